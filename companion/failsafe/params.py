@@ -1,0 +1,457 @@
+"""Parameters of the failsafe cores: frozen dataclasses holding the thesis constants.
+
+Every number cites the thesis line (``Lnnnn`` in ``/work/shared/seed/000_699518a6bf014dcc.txt``) or the spec section
+(``spec/failsafe.md``); values the thesis does not give are marked **[D]** (project decision, see
+``docs/failsafe.md``).
+
+- :class:`MulticopterParams` — the rigid-body/propeller model of [P3] §2 (spec §1), with presets
+  :func:`hummingbird` (the P3 quadrocopter, §5.1), :func:`quadspinner`, :func:`trispinner`, :func:`bispinner`
+  (§7) and :func:`hummingbird_with_point_mass` (§6, centre-of-mass study).
+- :class:`RelaxedHoverParams` — [P3] position loop and LQR weights (spec §3.2, §3.7).
+- :class:`LateralEstimatorParams`, :class:`EmergencyParams` — [P4] §4.1–§4.2 (spec §4.6, §4.7).
+- :class:`SupervisorParams` — [P4] §4.3 switching logic (spec §4.9) plus the propeller-loss branch.
+- :class:`PropellerLossParams` — the propeller-loss detector (not in the thesis, spec §6.2 item 6).
+
+All arrays are stored as tuples so that the dataclasses are hashable (they key the cached failure tables); the
+``*_array`` properties return fresh ``numpy`` arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "GRAVITY_M_S2",
+    "EmergencyParams",
+    "LateralEstimatorParams",
+    "MulticopterParams",
+    "PropellerLossParams",
+    "RelaxedHoverParams",
+    "SupervisorParams",
+    "bispinner",
+    "hummingbird",
+    "hummingbird_with_point_mass",
+    "quadspinner",
+    "trispinner",
+]
+
+GRAVITY_M_S2 = 9.81
+"""Gravity magnitude. Not stated in the thesis; 9.81 reproduces its hover tables (spec §1.6)."""
+
+Vec3 = tuple[float, float, float]
+Mat3 = tuple[Vec3, Vec3, Vec3]
+
+
+def _mat3(a: object) -> Mat3:
+    m = np.asarray(a, dtype=float)
+    if m.shape != (3, 3):
+        raise ValueError(f"expected a 3x3 matrix, got shape {m.shape}")
+    return tuple(tuple(float(x) for x in row) for row in m)  # type: ignore[return-value]
+
+
+def _diag3(d: tuple[float, float, float] | list[float]) -> Mat3:
+    return _mat3(np.diag(np.asarray(d, dtype=float)))
+
+
+@dataclass(frozen=True, slots=True)
+class MulticopterParams:
+    """Physical parameters of a multicopter with parallel, body-fixed propeller axes ([P3] §2, spec §1).
+
+    Frames: body FLU, ``z_B`` the common thrust axis, ``x_B`` towards propeller 1 (``docs/conventions.md``).
+    Rotor ``i`` is 0-based here (thesis propeller ``i + 1``).
+
+    Attributes
+    ----------
+    name : str
+    mass_kg : float — total mass m, propellers included (L6243).
+    inertia_kg_m2 : 3x3 tuple — body inertia I_B **without** propellers (L6253).
+    rotor_positions_m : tuple of (x, y, z) — r_Pi relative to the centre of mass, body frame.
+    rotor_spin : tuple of ±1 — σ_i; thrust is σ_i κ_f s|s| with s the air-relative speed (κ_fi = (−1)^i κ_f, (3.53)).
+    rotor_inertia_zz_kg_m2 : float — I_Pzz, propeller + rotor inertia about its axis (L6263).
+    kappa_f_N_s2 : float — |κ_f|, N s²/rad² (L6267).
+    kappa_tau_N_m_s2 : float — κ_τ, N m s²/rad² (L6269).
+    rot_drag_N_m_s2 : 3x3 tuple — K_d in τ_d = −‖ω‖ K_d ω (3.8), N m s²/rad² (L6277).
+    thrust_min_N, thrust_max_N : float — static thrust range of one propeller (L6271); used for the
+        ``infeasible_on_platform`` flag and for saturating commands.
+    tau_motor_s : float — first-order motor time constant (L6475).
+    gravity_m_s2 : float — ‖g‖.
+    """
+
+    name: str
+    mass_kg: float
+    inertia_kg_m2: Mat3
+    rotor_positions_m: tuple[Vec3, ...]
+    rotor_spin: tuple[int, ...]
+    rotor_inertia_zz_kg_m2: float
+    kappa_f_N_s2: float
+    kappa_tau_N_m_s2: float
+    rot_drag_N_m_s2: Mat3
+    thrust_min_N: float = 0.2
+    thrust_max_N: float = 3.8
+    tau_motor_s: float = 0.015
+    gravity_m_s2: float = GRAVITY_M_S2
+
+    def __post_init__(self) -> None:
+        if self.mass_kg <= 0:
+            raise ValueError(f"{self.name}: mass_kg must be > 0 kg, got {self.mass_kg}")
+        if len(self.rotor_positions_m) < 1 or any(len(r) != 3 for r in self.rotor_positions_m):
+            raise ValueError(f"{self.name}: rotor_positions_m must be a non-empty tuple of (x, y, z) in m")
+        if len(self.rotor_spin) != len(self.rotor_positions_m) or any(s not in (1, -1) for s in self.rotor_spin):
+            raise ValueError(f"{self.name}: rotor_spin must hold one ±1 per rotor")
+        inertia = np.asarray(self.inertia_kg_m2, dtype=float)
+        if inertia.shape != (3, 3) or not np.allclose(inertia, inertia.T) or np.any(np.linalg.eigvalsh(inertia) <= 0):
+            raise ValueError(f"{self.name}: inertia_kg_m2 must be a symmetric positive definite 3x3 matrix (kg m^2)")
+        if np.asarray(self.rot_drag_N_m_s2).shape != (3, 3):
+            raise ValueError(f"{self.name}: rot_drag_N_m_s2 must be a 3x3 matrix (N m s^2/rad^2)")
+        if self.kappa_f_N_s2 <= 0 or self.kappa_tau_N_m_s2 < 0 or self.rotor_inertia_zz_kg_m2 < 0:
+            raise ValueError(f"{self.name}: need kappa_f_N_s2 > 0, kappa_tau_N_m_s2 >= 0, rotor_inertia_zz_kg_m2 >= 0")
+        if not 0 <= self.thrust_min_N < self.thrust_max_N:
+            raise ValueError(f"{self.name}: need 0 <= thrust_min_N < thrust_max_N (N)")
+        if self.tau_motor_s <= 0 or self.gravity_m_s2 <= 0:
+            raise ValueError(f"{self.name}: need tau_motor_s > 0 s and gravity_m_s2 > 0 m/s^2")
+
+    @property
+    def n_rotors(self) -> int:
+        return len(self.rotor_positions_m)
+
+    @property
+    def inertia_array(self) -> NDArray[np.float64]:
+        """I_B, shape (3, 3), kg m²."""
+        return np.array(self.inertia_kg_m2, dtype=float)
+
+    @property
+    def rot_drag_array(self) -> NDArray[np.float64]:
+        """K_d, shape (3, 3), N m s²/rad²."""
+        return np.array(self.rot_drag_N_m_s2, dtype=float)
+
+    @property
+    def rotor_positions_array(self) -> NDArray[np.float64]:
+        """r_Pi, shape (R, 3), m, body frame."""
+        return np.array(self.rotor_positions_m, dtype=float)
+
+    @property
+    def rotor_spin_array(self) -> NDArray[np.float64]:
+        """σ_i, shape (R,)."""
+        return np.array(self.rotor_spin, dtype=float)
+
+    @property
+    def kappa_f_signed(self) -> NDArray[np.float64]:
+        """κ_fi = σ_i |κ_f|, shape (R,), N s²/rad² (3.53)."""
+        return self.rotor_spin_array * self.kappa_f_N_s2
+
+    @property
+    def torque_to_thrust_m(self) -> float:
+        """κ = κ_τ/κ_f, m: the yaw moment per newton of thrust ((4.4), 0.01716 m for the Hummingbird)."""
+        return self.kappa_tau_N_m_s2 / self.kappa_f_N_s2
+
+    def with_changes(self, **changes: object) -> MulticopterParams:
+        """A validated copy with some fields replaced."""
+        return replace(self, **changes)  # type: ignore[arg-type]
+
+
+def _plus_layout(n: int, arm_m: float) -> tuple[Vec3, ...]:
+    # Rotor 1 front (+x), then counter-clockwise seen from above: 2 left, 3 rear, 4 right (spec §1.5).
+    return tuple(
+        (arm_m * math.cos(2 * math.pi * i / n), arm_m * math.sin(2 * math.pi * i / n), 0.0) for i in range(n)
+    )
+
+
+def _clean(v: Vec3) -> Vec3:
+    # Remove the 1e-17 residue of cos(pi/2) so that the layout is exactly the thesis "+".
+    return tuple(0.0 if abs(x) < 1e-15 else x for x in v)  # type: ignore[return-value]
+
+
+def hummingbird() -> MulticopterParams:
+    """The AscTec Hummingbird of [P3] §5.1 (L6235–L6278; spec §1.6): the thesis "+" quadrocopter.
+
+    m = 0.50 kg, l = 0.17 m, I_B = diag(2.7, 2.7, 5.2)e−3 kg m², I_Pzz = 1.5e−5 kg m², |κ_f| = 6.41e−6 N s²,
+    κ_τ = 1.1e−7 N m s², K_d = diag(0.7, 0.7, 1.4)e−4 N m s², thrust 0.2–3.8 N per propeller,
+    σ = (−1, +1, −1, +1) (propellers 1 and 3 spin negative about z_B, (3.53)).
+    """
+    return MulticopterParams(
+        name="hummingbird",
+        mass_kg=0.50,
+        inertia_kg_m2=_diag3((2.7e-3, 2.7e-3, 5.2e-3)),
+        rotor_positions_m=tuple(_clean(r) for r in _plus_layout(4, 0.17)),
+        rotor_spin=(-1, 1, -1, 1),
+        rotor_inertia_zz_kg_m2=1.5e-5,
+        kappa_f_N_s2=6.41e-6,
+        kappa_tau_N_m_s2=1.1e-7,
+        rot_drag_N_m_s2=_diag3((0.7e-4, 0.7e-4, 1.4e-4)),
+        thrust_min_N=0.2,
+        thrust_max_N=3.8,
+        tau_motor_s=0.015,
+    )
+
+
+def quadspinner() -> MulticopterParams:
+    """[P3] §7.1 (L6933–L6951): the quadrocopter with two motors reversed, all propellers like propeller 1."""
+    return hummingbird().with_changes(name="quadspinner", rotor_spin=(-1, -1, -1, -1))
+
+
+def trispinner() -> MulticopterParams:
+    """[P3] §7.2 (L6952–L6991): three propellers at 120°, 0.17 m, all like propeller 1; m = 0.44 kg,
+    I_B = diag(2.4, 2.3, 4.4)e−3 kg m², K_d = diag(0.55, 0.55, 1.1)e−4 N m s²."""
+    return hummingbird().with_changes(
+        name="trispinner",
+        mass_kg=0.44,
+        inertia_kg_m2=_diag3((2.4e-3, 2.3e-3, 4.4e-3)),
+        rotor_positions_m=tuple(_clean(r) for r in _plus_layout(3, 0.17)),
+        rotor_spin=(-1, -1, -1),
+        rot_drag_N_m_s2=_diag3((0.55e-4, 0.55e-4, 1.1e-4)),
+    )
+
+
+def bispinner() -> MulticopterParams:
+    """[P3] §7.3 (L6992–L7026): two arms removed, propellers on the body x axis; m = 0.38 kg,
+    I_B = [[270, 65, 0], [65, 3300, 0], [0, 0, 3400]]e−6 kg m², K_d = diag(0, 3.6, 7.2)e−5 N m s²."""
+    return hummingbird().with_changes(
+        name="bispinner",
+        mass_kg=0.38,
+        inertia_kg_m2=_mat3(np.array([[270.0, 65.0, 0.0], [65.0, 3300.0, 0.0], [0.0, 0.0, 3400.0]]) * 1e-6),
+        rotor_positions_m=((0.17, 0.0, 0.0), (-0.17, 0.0, 0.0)),
+        rotor_spin=(-1, -1),
+        rot_drag_N_m_s2=_diag3((0.0, 3.6e-5, 7.2e-5)),
+    )
+
+
+def hummingbird_with_point_mass(rho_m: float, point_mass_kg: float = 0.1) -> MulticopterParams:
+    """[P3] §6 (L6835–L6851, spec §2.7): the quadrocopter plus a point mass at ρ along +x_B.
+
+    The centre of mass moves to ρ m_p/(m + m_p) (ρ/6 for 0.1 kg), rotor positions are re-expressed about it and
+    the inertia follows from the parallel-axis theorem; K_d is unchanged.
+    """
+    base = hummingbird()
+    m0, m_total = base.mass_kg, base.mass_kg + point_mass_kg
+    com = np.array([rho_m * point_mass_kg / m_total, 0.0, 0.0])
+
+    def parallel_axis(mass: float, d: NDArray[np.float64]) -> NDArray[np.float64]:
+        return mass * (float(d @ d) * np.eye(3) - np.outer(d, d))
+
+    inertia = (
+        base.inertia_array
+        + parallel_axis(m0, -com)
+        + parallel_axis(point_mass_kg, np.array([rho_m, 0.0, 0.0]) - com)
+    )
+    rotors = tuple(tuple(float(x) for x in np.asarray(r) - com) for r in base.rotor_positions_m)
+    return base.with_changes(
+        name=f"hummingbird+{point_mass_kg:g}kg@{rho_m:g}m",
+        mass_kg=m_total,
+        inertia_kg_m2=_mat3(inertia),
+        rotor_positions_m=rotors,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class RelaxedHoverParams:
+    """[P3] §5.3 control design (L6427–L6455; spec §3.2–§3.8).
+
+    Attributes
+    ----------
+    position_omega_n_rad_s : float — natural frequency of the position loop, 1.5 rad/s (L6441).
+    position_zeta : float — its damping ratio, 0.7 (L6441).
+    position_integral_gain_1_s : float — [D] optional integral term on the position error (L6513, L6553),
+        as a fraction of ω_n: a_I = k_I ω_n² ∫e dt. 0 (off) by default, as in the thesis simulation.
+    integral_limit_m_s2 : float — [D] anti-windup clamp of the integral acceleration.
+    q_eta : float — LQR cost on (η1, η2), 20 (L6451).
+    q_rate : float — LQR cost on (α1, α2, α3), 0 (L6452).
+    r_input_1_N2 : float — LQR input cost, identity in N⁻² (L6453–L6455).
+    q_yaw_rate_nominal : float — [D] LQR cost on α3 used only when the hover solution does not spin (w̄ = 0,
+        no failure): otherwise that mode has eigenvalue 0 (spec §3.7). Pole ≈ −0.33 rad/s with 0.01.
+    linearisation_step : float — central finite-difference step for (3.27) (spec §3.6).
+    saturate_thrust : bool — [D] clip per-propeller thrust commands to [thrust_min_N, thrust_max_N].
+    max_tilt_rad : float — [D] limit on the angle between the desired direction n_des and the vertical.
+    """
+
+    position_omega_n_rad_s: float = 1.5
+    position_zeta: float = 0.7
+    position_integral_gain_1_s: float = 0.0
+    integral_limit_m_s2: float = 2.0
+    q_eta: float = 20.0
+    q_rate: float = 0.0
+    r_input_1_N2: float = 1.0
+    q_yaw_rate_nominal: float = 0.01
+    linearisation_step: float = 1e-6
+    saturate_thrust: bool = True
+    max_tilt_rad: float = math.radians(35.0)
+
+    def __post_init__(self) -> None:
+        if self.position_omega_n_rad_s <= 0 or self.position_zeta <= 0:
+            raise ValueError("position_omega_n_rad_s and position_zeta must be > 0")
+        if self.q_eta <= 0 or self.q_rate < 0 or self.r_input_1_N2 <= 0 or self.q_yaw_rate_nominal < 0:
+            raise ValueError("need q_eta > 0, q_rate >= 0, r_input_1_N2 > 0, q_yaw_rate_nominal >= 0")
+        if not 0 < self.max_tilt_rad < math.pi / 2:
+            raise ValueError("max_tilt_rad must be in (0, pi/2) rad")
+
+
+@dataclass(frozen=True, slots=True)
+class LateralEstimatorParams:
+    """[P4] §4.1 onboard lateral state estimator (L7537–L7596; spec §4.6).
+
+    Attributes
+    ----------
+    dt_s : float — onboard step Δt; 1.25 ms (800 Hz) in the FMA (L7549). Our runtime: its fixed failsafe rate.
+    delay_steps : int — N, age of an offboard update in steps; 21 in the FMA (≈ 27 ms, L7763). Use
+        :func:`delay_steps_for` to convert a measured latency.
+    filter_lambda : float — λ of (4.18); [D] 0.9 (not given in the thesis).
+    replay : str — ``"repropagate"`` [D, default]: on an update, recompute the stored angle history from the fresh
+        θ̄ before summing (4.22); ``"stored"``: the thesis' literal (4.22) with the stored θ̂[l].
+    inertia_xx_kg_m2, inertia_yy_kg_m2 : float — for the model prediction (4.17) from motor forces.
+    arm_length_m : float — l in (4.4).
+    """
+
+    dt_s: float = 1.25e-3
+    delay_steps: int = 21
+    filter_lambda: float = 0.9
+    replay: str = "repropagate"
+    inertia_xx_kg_m2: float = 2.7e-3
+    inertia_yy_kg_m2: float = 2.7e-3
+    arm_length_m: float = 0.17
+    gravity_m_s2: float = GRAVITY_M_S2
+
+    def __post_init__(self) -> None:
+        if self.dt_s <= 0:
+            raise ValueError(f"dt_s must be > 0 s, got {self.dt_s}")
+        if self.delay_steps < 0:
+            raise ValueError(f"delay_steps must be >= 0 steps, got {self.delay_steps}")
+        if not 0.0 <= self.filter_lambda <= 1.0:
+            raise ValueError(f"filter_lambda must be in [0, 1], got {self.filter_lambda}")
+        if self.replay not in ("repropagate", "stored"):
+            raise ValueError(f"replay must be 'repropagate' or 'stored', got {self.replay!r}")
+
+    @staticmethod
+    def delay_steps_for(delay_s: float, rate_hz: float) -> int:
+        """N = round(delay · rate) (spec §8: 27 ms at 250 Hz gives N = 7; at 800 Hz N = 21–22)."""
+        if delay_s < 0 or rate_hz <= 0:
+            raise ValueError("need delay_s >= 0 s and rate_hz > 0 Hz")
+        return int(round(delay_s * rate_hz))
+
+
+@dataclass(frozen=True, slots=True)
+class EmergencyParams:
+    """[P4] §4.2 emergency controller (L7598–L7698; spec §4.7).
+
+    Attributes
+    ----------
+    k_q_1_s : float — rate-loop gain of (4.26), 100 s⁻¹ (L7650). Used for the model prediction and (4.27).
+    zeta : float — 0.7 (L7650, L7761).
+    omega_n_rad_s : float — 2 rad/s (L7652, L7761).
+    angle_limit_rad : float — |θ| < 60° on the desired angle (L7698).
+    descent_accel_m_s2 : float — crash-landing descent acceleration, c = g − 1 m/s² (L7722–L7724).
+    max_collective_m_s2 : float — [D] upper clamp of the tilt-compensated collective (4.30); 2g allows 60°.
+    tilt_compensate_descent : bool — [D] divide the crash-landing collective by cos θ̂ cos φ̂ as in (4.30).
+    """
+
+    k_q_1_s: float = 100.0
+    zeta: float = 0.7
+    omega_n_rad_s: float = 2.0
+    angle_limit_rad: float = math.radians(60.0)
+    descent_accel_m_s2: float = 1.0
+    max_collective_m_s2: float = 2.0 * GRAVITY_M_S2
+    tilt_compensate_descent: bool = True
+    gravity_m_s2: float = GRAVITY_M_S2
+
+    def __post_init__(self) -> None:
+        if self.k_q_1_s <= 0 or self.zeta <= 0 or self.omega_n_rad_s <= 0:
+            raise ValueError("k_q_1_s, zeta and omega_n_rad_s must be > 0")
+        if not 0 < self.angle_limit_rad < math.pi / 2:
+            raise ValueError("angle_limit_rad must be in (0, pi/2) rad")
+        if not 0 <= self.descent_accel_m_s2 < self.gravity_m_s2:
+            raise ValueError("descent_accel_m_s2 must be in [0, g) m/s^2")
+
+    @property
+    def second_order_valid(self) -> bool:
+        """k_q ≥ 10|ζω_n| (L7648): the dominant-pole approximation of (4.27) holds."""
+        return self.k_q_1_s >= 10.0 * abs(self.zeta * self.omega_n_rad_s)
+
+
+def _thesis_relaxed_hover_cases() -> frozenset[frozenset[int]]:
+    # [P3] §5.4 (L6491–L6499): only the single and the opposing failures can be flown by the platform; the
+    # adjacent and three-failure solutions need 6.9 N and 7.4 N > 3.8 N. tests check this equals the table.
+    singles = {frozenset({i}) for i in range(4)}
+    opposing = {frozenset({0, 2}), frozenset({1, 3})}
+    return frozenset(singles | opposing)
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorParams:
+    """[P4] §4.3 switching logic (L7700–L7737; spec §4.9) and the [P3] propeller-loss branch.
+
+    Attributes
+    ----------
+    gate_max_update_age_s : float — entry gate: last offboard update < 2 s old (L7710).
+    gate_max_angle_rad : float — entry gate: |φ̂| and |θ̂| < 60° each (L7711) [D: each angle].
+    gate_max_speed_m_s : float — entry gate: horizontal speed ‖(v̂x, v̂y)‖ < 10 m/s (L7712) [D: horizontal].
+    emergency_hover_s : float — 2 s of emergency hover (L7720).
+    descent_accel_m_s2 : float — crash-landing descent at 1 m/s²; duration sqrt(2h/a) (L7724–L7728).
+    command_timeout_s : float — [D] the ground command stream (Zenoh setpoints / GCS heartbeat) is lost when the
+        last command is older than this. 0.5 s (the thesis gives none; ≈ 30 missed 60 Hz frames).
+    data_timeout_s : float — [D] the data channel (EKF updates to the onboard estimator, 10 Hz) is lost when
+        the last update is older than this while positioning is healthy: 0.5 s = 5 missed updates.
+    relaxed_hover_cases : frozenset of frozensets — failed-propeller sets (0-based) with a hover solution flyable
+        on the platform; any other propeller loss cuts the motors [D]. Default: the thesis' single and
+        opposing failures (checked against :mod:`companion.failsafe.tables` by the tests).
+    """
+
+    gate_max_update_age_s: float = 2.0
+    gate_max_angle_rad: float = math.radians(60.0)
+    gate_max_speed_m_s: float = 10.0
+    emergency_hover_s: float = 2.0
+    descent_accel_m_s2: float = 1.0
+    command_timeout_s: float = 0.5
+    data_timeout_s: float = 0.5
+    relaxed_hover_cases: frozenset[frozenset[int]] = field(default_factory=_thesis_relaxed_hover_cases)
+
+    def __post_init__(self) -> None:
+        for name in ("gate_max_update_age_s", "gate_max_speed_m_s", "emergency_hover_s", "descent_accel_m_s2",
+                     "command_timeout_s", "data_timeout_s"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0")
+        if not 0 < self.gate_max_angle_rad <= math.pi:
+            raise ValueError("gate_max_angle_rad must be in (0, pi] rad")
+
+
+@dataclass(frozen=True, slots=True)
+class PropellerLossParams:
+    """Propeller-loss detector (not in the thesis, L6223–L6233; spec §6.2 item 6). All [D].
+
+    Two independent residuals; a propeller is declared lost when either fires.
+
+    ESC residual: the measured rotor speed magnitude leaves the first-order-lag prediction from the command by more
+    than ``esc_abs_threshold_rad_s + esc_rel_threshold · prediction`` for ``esc_persistence`` consecutive ESC
+    samples.
+
+    IMU residual: the measured angular acceleration (gyro difference, low-pass ``imu_filter_tau_s``) minus the one
+    the model predicts from the commanded thrusts, expressed as a moment, is matched to each propeller's loss
+    signature (its moment at the current commanded thrust). It fires when the best match explains more than
+    ``imu_min_fraction`` of the expected moment for ``imu_persistence_s``.
+
+    Attributes
+    ----------
+    esc_abs_threshold_rad_s, esc_rel_threshold, esc_persistence : ESC residual settings.
+    imu_filter_tau_s : float — low-pass time constant of the angular-acceleration residual.
+    imu_min_fraction : float — fraction of the expected loss moment the residual must reach.
+    imu_persistence_s : float — how long the IMU residual must persist.
+    use_esc, use_imu : bool — enable each residual.
+    """
+
+    esc_abs_threshold_rad_s: float = 80.0
+    esc_rel_threshold: float = 0.25
+    esc_persistence: int = 3
+    imu_filter_tau_s: float = 0.01
+    imu_min_fraction: float = 0.5
+    imu_persistence_s: float = 0.02
+    use_esc: bool = True
+    use_imu: bool = True
+
+    def __post_init__(self) -> None:
+        if self.esc_abs_threshold_rad_s <= 0 or self.esc_rel_threshold < 0 or self.esc_persistence < 1:
+            raise ValueError("ESC thresholds must be positive and esc_persistence >= 1 samples")
+        if self.imu_filter_tau_s <= 0 or not 0 < self.imu_min_fraction <= 1 or self.imu_persistence_s < 0:
+            raise ValueError("need imu_filter_tau_s > 0 s, imu_min_fraction in (0, 1], imu_persistence_s >= 0 s")
+        if not (self.use_esc or self.use_imu):
+            raise ValueError("enable at least one of use_esc, use_imu")

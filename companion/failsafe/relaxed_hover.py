@@ -1,0 +1,236 @@
+"""[P3] relaxed-hover controller: position loop, thrust/direction split, reduced-attitude LQR, motor mapping.
+
+Cascade (Fig. 3.6, L6446–L6449; spec §3.1)::
+
+    position error ─(position loop, ω_n 1.5, ζ 0.7)→ ã_des ─(3.20)→ f_Σ, n_des^E
+        ─(ξ of (3.24), u = −K ξ)→ u ─(§3.8)→ f_i ─(inverse (3.4))→ s_i ─→ Ω_cmd,i = s_i − r_meas
+
+Position loop [R] (spec §3.2): ``ã_des = a_ref − 2ζω_n (v − v_ref) − ω_n² (d − d_ref) [− k_I ω_n² ∫(d − d_ref)]``.
+
+Thrust/direction (3.20) solved [R]: ``f_Σ = m‖ã_des − g‖/(n·z_B)``, ``n_des^E = (ã_des − g)/‖ã_des − g‖``, with
+the tilt of ``n_des`` limited to ``max_tilt_rad`` [D].
+
+Motor mapping (§3.8 [D], validated in the reference simulation): ``f_i = f̄_i f_Σ/f̄_Σ + u_i`` for the first
+``N_p − 1`` working propellers, the last ``f̄_N f_Σ/f̄_Σ − Σu``; a single propeller gets ``f̄_1 f_Σ/f̄_Σ + u``.
+Forces are clipped to the platform range when ``saturate_thrust`` is set, then ``s_i = sgn(f_i/κ_fi)sqrt(|f_i/κ_fi|)``
+and the **body-relative** speed command is ``Ω_cmd,i = s_i − r_meas`` (the measured yaw rate).
+
+The runtime calls :func:`relaxed_hover_step` at a fixed rate ≥ 250 Hz (spec §8: closed-loop attitude poles reach
+|λ| ≈ 40 rad/s) with the estimated state, and sends the per-motor command (thrust or signed speed) to the vehicle.
+Failed motors get zero.
+
+References
+----------
+[P3] (3.20)–(3.27), §5.3, L6001–L6168, L6415–L6455; spec/failsafe.md §3.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.failsafe.params import RelaxedHoverParams
+from companion.failsafe.tables import FailureCase
+
+__all__ = [
+    "MotorCommand",
+    "PositionReference",
+    "RelaxedHoverMemory",
+    "VehicleState",
+    "desired_acceleration",
+    "motor_command",
+    "reduced_attitude_error",
+    "relaxed_hover_step",
+    "thrust_and_direction",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """The estimate the controller runs on.
+
+    Attributes
+    ----------
+    position_m : ndarray, shape (3,) — d, world ENU.
+    velocity_m_s : ndarray, shape (3,) — ḋ, world ENU.
+    R_WB : ndarray, shape (3, 3) — attitude, body FLU → world (C_EB of the thesis).
+    body_rate_rad_s : ndarray, shape (3,) — ω, body FLU (gyro).
+    """
+
+    position_m: NDArray[np.float64]
+    velocity_m_s: NDArray[np.float64]
+    R_WB: NDArray[np.float64]
+    body_rate_rad_s: NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class PositionReference:
+    """Position reference (world ENU). ``vertical_accel_m_s2`` replaces the vertical loop when set
+    (used for the relaxed crash landing: descend at a fixed acceleration, spec §4.9)."""
+
+    position_m: NDArray[np.float64]
+    velocity_m_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    accel_m_s2: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    vertical_accel_m_s2: float | None = None
+    use_position_feedback: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class RelaxedHoverMemory:
+    """Controller memory: the position-error integral (m s), world frame. Start with ``RelaxedHoverMemory()``."""
+
+    position_error_integral_m_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass(frozen=True, slots=True)
+class MotorCommand:
+    """Per-motor output of the relaxed-hover controller (all airframe rotors; failed ones get 0).
+
+    Attributes
+    ----------
+    thrust_N : ndarray, shape (R,) — commanded thrust per propeller, N (≥ 0).
+    speed_rad_s : ndarray, shape (R,) — commanded **body-relative** motor speed Ω_cmd, signed (σ_i Ω > 0 in the
+        intended direction), rad/s.
+    saturated : bool — a thrust hit the platform range.
+    total_thrust_N : float — f_Σ requested by (3.20).
+    n_des_W : ndarray, shape (3,) — desired thrust direction, world.
+    xi : ndarray, shape (5,) — reduced-attitude state deviation (3.24).
+    u_N : ndarray, shape (m,) — LQR output.
+    accel_des_m_s2 : ndarray, shape (3,) — ã_des.
+    """
+
+    thrust_N: NDArray[np.float64]
+    speed_rad_s: NDArray[np.float64]
+    saturated: bool
+    total_thrust_N: float
+    n_des_W: NDArray[np.float64]
+    xi: NDArray[np.float64]
+    u_N: NDArray[np.float64]
+    accel_des_m_s2: NDArray[np.float64]
+
+    @property
+    def speed_magnitude_rad_s(self) -> NDArray[np.float64]:
+        """|Ω_cmd| per motor (what an ESC takes), rad/s."""
+        return np.abs(self.speed_rad_s)
+
+
+def desired_acceleration(
+    state: VehicleState,
+    ref: PositionReference,
+    params: RelaxedHoverParams,
+    memory: RelaxedHoverMemory,
+    dt_s: float,
+) -> tuple[NDArray[np.float64], RelaxedHoverMemory]:
+    """The position loop (spec §3.2): a damped second-order response, ω_n = 1.5 rad/s, ζ = 0.7 (L6441)."""
+    wn, zeta = params.position_omega_n_rad_s, params.position_zeta
+    err = np.asarray(state.position_m) - ref.position_m
+    integral = memory.position_error_integral_m_s
+    if ref.use_position_feedback:
+        a = ref.accel_m_s2 - 2 * zeta * wn * (np.asarray(state.velocity_m_s) - ref.velocity_m_s) - wn**2 * err
+        if params.position_integral_gain_1_s > 0:
+            integral = integral + err * dt_s
+            a_int = params.position_integral_gain_1_s * wn**2 * integral
+            lim = params.integral_limit_m_s2
+            a_int = np.clip(a_int, -lim, lim)
+            integral = a_int / (params.position_integral_gain_1_s * wn**2)
+            a = a - a_int
+    else:
+        # No position estimate: hold the thrust direction vertical (zero lateral acceleration).
+        a = np.zeros(3)
+    a = np.array(a, dtype=float)
+    if ref.vertical_accel_m_s2 is not None:
+        a[2] = ref.vertical_accel_m_s2
+    return a, RelaxedHoverMemory(integral)
+
+
+def thrust_and_direction(
+    accel_des_m_s2: NDArray[np.float64], case: FailureCase, params: RelaxedHoverParams
+) -> tuple[float, NDArray[np.float64]]:
+    """(3.20) solved for f_Σ (N) and n_des^E (unit, world); the tilt of n_des is limited to ``max_tilt_rad``."""
+    v = case.solution.vehicle
+    g_vec = np.array([0.0, 0.0, -v.gravity_m_s2])
+    t = np.asarray(accel_des_m_s2, dtype=float) - g_vec  # ã_des − g
+    horiz = math.hypot(float(t[0]), float(t[1]))
+    tz = max(float(t[2]), 1e-3)
+    max_h = tz * math.tan(params.max_tilt_rad)
+    if horiz > max_h:  # keep the vertical component, shorten the horizontal one [D]
+        t = np.array([t[0] * max_h / horiz, t[1] * max_h / horiz, tz])
+    else:
+        t = np.array([t[0], t[1], tz])
+    norm = float(np.linalg.norm(t))
+    n_z = float(case.solution.thrust_direction_B[2])
+    return v.mass_kg * norm / n_z, t / norm  # (3.20)
+
+
+def reduced_attitude_error(case: FailureCase, R_WB: NDArray[np.float64], body_rate_rad_s: NDArray[np.float64],
+                           n_des_W: NDArray[np.float64]) -> NDArray[np.float64]:
+    """ξ of (3.24): (η1, η2, α1, α2, α3 − w̄) with n_des^C = C_CB R_WBᵀ n_des^E and ω^C = C_CB ω^B."""
+    c_cb = case.model.C_CB
+    eta = c_cb @ (np.asarray(R_WB).T @ n_des_W)  # (3.23)
+    alpha = c_cb @ np.asarray(body_rate_rad_s, dtype=float)  # (3.22)
+    return np.array([eta[0], eta[1], alpha[0], alpha[1], alpha[2] - case.model.spin_rate_rad_s])
+
+
+def motor_command(
+    case: FailureCase,
+    total_thrust_N: float,
+    u_N: NDArray[np.float64],
+    yaw_rate_rad_s: float,
+    params: RelaxedHoverParams,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], bool]:
+    """§3.8: per-propeller forces from f_Σ and u, then body-relative speed commands. Returns (f, Ω_cmd, saturated)
+    over all airframe rotors."""
+    sol = case.solution
+    v = sol.vehicle
+    f_bar = sol.thrust_N[list(v.active)]
+    f = f_bar * (total_thrust_N / float(np.sum(f_bar))) + case.model.input_map @ u_N  # (3.25)-(3.26), §3.8
+    saturated = False
+    if params.saturate_thrust:
+        lo, hi = v.params.thrust_min_N, v.params.thrust_max_N
+        clipped = np.clip(f, lo, hi)
+        saturated = bool(np.any(clipped != f))
+        f = clipped
+    else:
+        f = np.maximum(f, 0.0)
+    s = v.speed_from_force(f)  # inverse of (3.4)
+    omega_cmd = s - yaw_rate_rad_s  # body-relative: Ω = s − r
+    return v.full_vector(f), v.full_vector(omega_cmd), saturated
+
+
+def relaxed_hover_step(
+    case: FailureCase,
+    memory: RelaxedHoverMemory,
+    state: VehicleState,
+    ref: PositionReference,
+    params: RelaxedHoverParams,
+    dt_s: float,
+) -> tuple[RelaxedHoverMemory, MotorCommand]:
+    """One tick of the relaxed-hover controller (pure). ``dt_s`` is the tick period (for the integral term).
+
+    Parameters
+    ----------
+    case : FailureCase — from :func:`companion.failsafe.tables.failure_table` for the failed set.
+    memory : RelaxedHoverMemory — returned by the previous tick.
+    state : VehicleState — estimated position/velocity (world), attitude R_WB, gyro rate (body).
+    ref : PositionReference — the hold point (typically the position at failure detection).
+    params : RelaxedHoverParams.
+    dt_s : float — tick period, s.
+    """
+    accel, memory = desired_acceleration(state, ref, params, memory, dt_s)
+    total, n_des = thrust_and_direction(accel, case, params)
+    xi = reduced_attitude_error(case, state.R_WB, state.body_rate_rad_s, n_des)
+    u = -case.gain @ xi
+    f, omega_cmd, saturated = motor_command(case, total, u, float(state.body_rate_rad_s[2]), params)
+    return memory, MotorCommand(
+        thrust_N=f,
+        speed_rad_s=omega_cmd,
+        saturated=saturated,
+        total_thrust_N=total,
+        n_des_W=n_des,
+        xi=xi,
+        u_N=u,
+        accel_des_m_s2=accel,
+    )
