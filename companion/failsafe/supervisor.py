@@ -1,0 +1,404 @@
+"""Failsafe supervisor: the [P4] §4.3 switching logic plus the [P3] propeller-loss branch, as a table-driven
+state machine with a pure ``step(state, inputs, now_s) -> (state, actions)``.
+
+The structure (states × conditions × timeouts in one ordered table) follows the idea of Crazyflie's supervisor;
+no code is taken from it (GPL). Triggers are named for this system (spec §8): the thesis' *motion capture lost*
+is **UWB positioning lost / estimator unhealthy**, its *command channel* is the **command stream from the
+ground** (Zenoh setpoints or GCS heartbeat), its *data channel* is the **estimator-update stream** that feeds the
+onboard lateral estimator.
+
+Conditions (evaluated at ``now_s``)::
+
+    COMMAND_LOST    now − last_ground_command_s > command_timeout_s                       [D: 0.5 s]
+    POSITIONING_LOST  not positioning_ok
+    CAUSE           COMMAND_LOST or POSITIONING_LOST        (the emergency trigger, L7702–L7706)
+    DATA_LOST       now − last_data_s > data_timeout_s and not CAUSE                        [D: 0.5 s]
+    GATE_OK         now − last_update_s < 2 s, |φ̂| < 60°, |θ̂| < 60°, speed < 10 m/s        (L7708–L7714)
+    PROP_LOST       failed_propellers non-empty and different from the set being handled
+    FEASIBLE        failed_propellers ∈ relaxed_hover_cases
+
+Transition table (first matching row wins; rows are re-evaluated after a transition, so the entry gate and
+timer cascades resolve within one call; timer-driven rows enter the new state at the deadline, not at ``now``)::
+
+    #   from                                    condition                            to                reason
+    1   NORMAL CTRL_LANDING EHOVER CRASH        airborne, PROP_LOST, FEASIBLE,       RELAXED_HOVER     PROPELLER_LOST
+        RELAXED_HOVER                           positioning ok
+    2   same as 1 + RELAXED_LANDING             airborne, PROP_LOST, FEASIBLE        RELAXED_LANDING   PROPELLER_LOST
+    3   same as 2                               airborne, PROP_LOST, not FEASIBLE    MOTORS_OFF        RELAXED_HOVER_INFEASIBLE
+    4   EMERGENCY_HOVER CRASH_LANDING           not CAUSE                            NORMAL            CAUSE_CLEARED
+    5   NORMAL CONTROLLED_LANDING               airborne, CAUSE, GATE_OK             EMERGENCY_HOVER   the cause
+    6   NORMAL CONTROLLED_LANDING               airborne, CAUSE, not GATE_OK         MOTORS_OFF        the failed gate check
+    7   EMERGENCY_HOVER                         now ≥ entry + 2 s                    CRASH_LANDING     HOVER_TIMEOUT
+    8   CRASH_LANDING                           now ≥ entry + sqrt(2h/1 m s⁻²)       IDLE              DESCENT_COMPLETE
+    9   NORMAL                                  airborne, DATA_LOST                  CONTROLLED_LANDING DATA_CHANNEL_LOST
+    10  CONTROLLED_LANDING                      not DATA_LOST and not CAUSE          NORMAL            DATA_CHANNEL_RESTORED
+    11  RELAXED_HOVER                           CAUSE                                RELAXED_LANDING   the cause
+    12  RELAXED_LANDING                         now ≥ entry + sqrt(2h/1 m s⁻²)       IDLE              DESCENT_COMPLETE
+    13  CTRL_LANDING EHOVER CRASH RELAXED_*     not airborne                         IDLE              LANDED
+    14  IDLE MOTORS_OFF                         not airborne and not armed           NORMAL            RESET
+
+Notes:
+
+- The gate (rows 5/6) is evaluated only when the emergency controller is entered (its "first run", L7708); later
+  degradation inside EMERGENCY_HOVER is handled by the 60° limit of the controller, not by a motor cut (spec §6.5
+  item 6). Each new emergency episode (after a hand-back) is gated again [D].
+- h is the last measured height (the lateral estimator's height from the last offboard update), latched on entry.
+- Recovery (row 4) hands back at the first tick at which the cause is gone (L7730–L7737). IDLE and MOTORS_OFF are
+  not recovered in flight [D]; they reset to NORMAL once the vehicle is on the ground and disarmed (row 14).
+- Data-channel loss alone lands under normal control (L7467–L7473) and returns to NORMAL when it is back.
+- Relaxed hover holds the position at detection; without positioning (or without ground commands) it descends at
+  1 m/s² for sqrt(2h) s with the relaxed controller [D]. A propeller loss outside ``relaxed_hover_cases`` cuts the
+  motors [D] (the adjacent and three-failure solutions need 6.9 / 7.4 N > 3.8 N, L6411–L6413).
+- Triggers act only while ``airborne`` [D].
+
+References
+----------
+[P4] §4.3, L7700–L7737 (Fig. 4.4 is an image); spec/failsafe.md §4.9, §6.5; style.md §8 item 14.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from companion.failsafe.params import SupervisorParams
+
+__all__ = [
+    "Controller",
+    "Mode",
+    "Reason",
+    "SupervisorActions",
+    "SupervisorInputs",
+    "SupervisorState",
+    "TRANSITIONS",
+    "TransitionEvent",
+    "initial_state",
+    "step",
+]
+
+
+class Mode(enum.Enum):
+    """Supervisor states."""
+
+    NORMAL = "normal"  #: normal (offboard) control
+    CONTROLLED_LANDING = "controlled_landing"  #: data channel lost: land under normal control
+    EMERGENCY_HOVER = "emergency_hover"  #: [P4] emergency controller on the onboard estimate, 2 s
+    CRASH_LANDING = "crash_landing"  #: [P4] descend at 1 m/s² for sqrt(2h) s
+    RELAXED_HOVER = "relaxed_hover"  #: [P3] relaxed hover after propeller loss, holding position
+    RELAXED_LANDING = "relaxed_landing"  #: [P3] relaxed controller descending at 1 m/s² for sqrt(2h) s
+    MOTORS_OFF = "motors_off"  #: motors cut at once (bad estimate or infeasible failure): ballistic fall
+    IDLE = "idle"  #: motors off after a completed landing
+
+
+class Controller(enum.Enum):
+    """What the runtime must run in a mode."""
+
+    NORMAL = "normal"
+    NORMAL_LANDING = "normal_landing"
+    EMERGENCY_HOVER = "emergency_hover"
+    EMERGENCY_DESCENT = "emergency_descent"
+    RELAXED_HOVER = "relaxed_hover"
+    RELAXED_DESCENT = "relaxed_descent"
+    MOTORS_OFF = "motors_off"
+
+
+_CONTROLLER = {
+    Mode.NORMAL: Controller.NORMAL,
+    Mode.CONTROLLED_LANDING: Controller.NORMAL_LANDING,
+    Mode.EMERGENCY_HOVER: Controller.EMERGENCY_HOVER,
+    Mode.CRASH_LANDING: Controller.EMERGENCY_DESCENT,
+    Mode.RELAXED_HOVER: Controller.RELAXED_HOVER,
+    Mode.RELAXED_LANDING: Controller.RELAXED_DESCENT,
+    Mode.MOTORS_OFF: Controller.MOTORS_OFF,
+    Mode.IDLE: Controller.MOTORS_OFF,
+}
+
+
+class Reason(enum.Enum):
+    """Why a transition happened (reported as a STATUSTEXT-style event)."""
+
+    POSITIONING_LOST = "UWB positioning lost / estimator unhealthy"
+    COMMAND_STREAM_LOST = "command stream from the ground lost"
+    DATA_CHANNEL_LOST = "data channel (estimator updates) lost"
+    PROPELLER_LOST = "propeller lost"
+    RELAXED_HOVER_INFEASIBLE = "propeller loss without a flyable relaxed hover"
+    GATE_UPDATE_TOO_OLD = "entry gate: last estimator update too old"
+    GATE_ANGLE = "entry gate: estimated angle too large"
+    GATE_SPEED = "entry gate: estimated speed too high"
+    HOVER_TIMEOUT = "emergency hover time elapsed"
+    DESCENT_COMPLETE = "crash-landing descent time elapsed"
+    CAUSE_CLEARED = "emergency cause cleared"
+    DATA_CHANNEL_RESTORED = "data channel restored"
+    LANDED = "landed"
+    RESET = "on the ground and disarmed"
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorInputs:
+    """What the supervisor sees at one tick (times are on the same clock as ``now_s``).
+
+    Attributes
+    ----------
+    positioning_ok : bool — UWB positioning valid and estimator healthy.
+    last_ground_command_s : float — arrival time of the last command / heartbeat from the ground, s.
+    last_update_s : float — time of the last valid estimator update applied to the lateral estimator, s (gate age).
+    last_data_s : float — arrival time of the last message on the estimator-update stream (data channel), s.
+    roll_rad, pitch_rad : float — onboard estimate (lateral estimator).
+    speed_m_s : float — onboard horizontal speed estimate.
+    height_m : float — last measured height above the floor.
+    failed_propellers : frozenset of int — from the propeller-loss detector (0-based).
+    airborne : bool — the vehicle is in the air (PX4 land detector).
+    armed : bool
+    """
+
+    positioning_ok: bool
+    last_ground_command_s: float
+    last_update_s: float
+    last_data_s: float
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+    speed_m_s: float = 0.0
+    height_m: float = 0.0
+    failed_propellers: frozenset[int] = frozenset()
+    airborne: bool = True
+    armed: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class TransitionEvent:
+    """One transition: the failsafe timeline entry (for Zenoh and the flight log); ``row`` of the table."""
+
+    time_s: float
+    from_mode: Mode
+    to_mode: Mode
+    reason: Reason
+    detail: str = ""
+    row: int = 0
+
+    def text(self) -> str:
+        """STATUSTEXT-style one-liner."""
+        extra = f" ({self.detail})" if self.detail else ""
+        return f"failsafe: {self.from_mode.value} -> {self.to_mode.value}: {self.reason.value}{extra}"
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorState:
+    """Supervisor memory.
+
+    Attributes
+    ----------
+    mode : Mode
+    entered_s : float — when the mode was entered, s.
+    deadline_s : float — end of a timed mode (EMERGENCY_HOVER, CRASH_LANDING, RELAXED_LANDING), s; inf otherwise.
+    reason : Reason | None — why the mode was entered.
+    failed_propellers : frozenset of int — the failure being handled by the relaxed-hover branch.
+    descent_height_m : float — the height latched for the current descent.
+    """
+
+    mode: Mode = Mode.NORMAL
+    entered_s: float = 0.0
+    deadline_s: float = math.inf
+    reason: Reason | None = None
+    failed_propellers: frozenset[int] = field(default_factory=frozenset)
+    descent_height_m: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorActions:
+    """What the runtime must do after a tick.
+
+    Attributes
+    ----------
+    mode : Mode
+    controller : Controller — which controller to run.
+    motors_off : bool — stop all motors now.
+    descent_accel_m_s2 : float — descent acceleration of a crash landing (1 m/s²), 0 otherwise.
+    failed_propellers : frozenset of int — selects the relaxed-hover failure case.
+    time_left_s : float — time to the end of a timed mode, s (inf otherwise).
+    events : tuple of TransitionEvent — the transitions of this tick, in order.
+    """
+
+    mode: Mode
+    controller: Controller
+    motors_off: bool
+    descent_accel_m_s2: float
+    failed_propellers: frozenset[int]
+    time_left_s: float
+    events: tuple[TransitionEvent, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class _Ctx:
+    state: SupervisorState
+    inputs: SupervisorInputs
+    now_s: float
+    params: SupervisorParams
+
+    @property
+    def command_lost(self) -> bool:
+        return self.now_s - self.inputs.last_ground_command_s > self.params.command_timeout_s
+
+    @property
+    def cause(self) -> Reason | None:
+        if not self.inputs.positioning_ok:
+            return Reason.POSITIONING_LOST
+        if self.command_lost:
+            return Reason.COMMAND_STREAM_LOST
+        return None
+
+    @property
+    def data_lost(self) -> bool:
+        return self.now_s - self.inputs.last_data_s > self.params.data_timeout_s and self.cause is None
+
+    def gate_failure(self) -> tuple[Reason, str] | None:
+        """The entry gate (L7708–L7714); strict inequalities."""
+        p, i = self.params, self.inputs
+        age = self.now_s - i.last_update_s
+        if not age < p.gate_max_update_age_s:
+            return Reason.GATE_UPDATE_TOO_OLD, f"update age {age:.3f} s >= {p.gate_max_update_age_s:g} s"
+        worst = max(abs(i.roll_rad), abs(i.pitch_rad))
+        if not worst < p.gate_max_angle_rad:
+            return Reason.GATE_ANGLE, (f"angle {math.degrees(worst):.1f} deg >= "
+                                       f"{math.degrees(p.gate_max_angle_rad):g} deg")
+        if not i.speed_m_s < p.gate_max_speed_m_s:
+            return Reason.GATE_SPEED, f"speed {i.speed_m_s:.2f} m/s >= {p.gate_max_speed_m_s:g} m/s"
+        return None
+
+    @property
+    def prop_lost(self) -> bool:
+        f = self.inputs.failed_propellers
+        return bool(f) and f != self.state.failed_propellers
+
+    @property
+    def feasible(self) -> bool:
+        return self.inputs.failed_propellers in self.params.relaxed_hover_cases
+
+    def descent_time_s(self, height_m: float) -> float:
+        """sqrt(2h/a) (L7724–L7728); 0 for h ≤ 0."""
+        return math.sqrt(2.0 * max(height_m, 0.0) / self.params.descent_accel_m_s2)
+
+
+Guard = Callable[[_Ctx], "tuple[Reason, str] | None"]
+
+
+@dataclass(frozen=True, slots=True)
+class Transition:
+    """One row of the table: from ``sources``, if ``guard`` returns a reason, go to ``target``.
+
+    ``timed`` rows fire on the state's deadline and enter ``target`` at that deadline.
+    """
+
+    row: int
+    sources: frozenset[Mode]
+    guard: Guard
+    target: Mode
+    timed: bool = False
+
+
+def _r(reason: Reason | None, detail: str = "") -> tuple[Reason, str] | None:
+    return None if reason is None else (reason, detail)
+
+
+def _propellers(c: _Ctx) -> str:
+    return "propellers " + ",".join(str(i + 1) for i in sorted(c.inputs.failed_propellers)) + " (1-based)"
+
+
+_M = Mode
+_FLYING_CTRL = frozenset({_M.NORMAL, _M.CONTROLLED_LANDING, _M.EMERGENCY_HOVER, _M.CRASH_LANDING})
+_PROP_SOURCES_HOVER = _FLYING_CTRL | {_M.RELAXED_HOVER}
+_PROP_SOURCES = _PROP_SOURCES_HOVER | {_M.RELAXED_LANDING}
+
+TRANSITIONS: tuple[Transition, ...] = (
+    Transition(1, _PROP_SOURCES_HOVER, lambda c: _r(
+        Reason.PROPELLER_LOST if c.inputs.airborne and c.prop_lost and c.feasible and c.inputs.positioning_ok
+        else None, _propellers(c)), _M.RELAXED_HOVER),
+    Transition(2, _PROP_SOURCES, lambda c: _r(
+        Reason.PROPELLER_LOST if c.inputs.airborne and c.prop_lost and c.feasible else None,
+        _propellers(c) + ", no positioning"), _M.RELAXED_LANDING),
+    Transition(3, _PROP_SOURCES, lambda c: _r(
+        Reason.RELAXED_HOVER_INFEASIBLE if c.inputs.airborne and c.prop_lost and not c.feasible else None,
+        _propellers(c)), _M.MOTORS_OFF),
+    Transition(4, frozenset({_M.EMERGENCY_HOVER, _M.CRASH_LANDING}), lambda c: _r(
+        Reason.CAUSE_CLEARED if c.cause is None else None), _M.NORMAL),
+    Transition(5, frozenset({_M.NORMAL, _M.CONTROLLED_LANDING}), lambda c: _r(
+        c.cause if c.inputs.airborne and c.cause is not None and c.gate_failure() is None else None),
+        _M.EMERGENCY_HOVER),
+    Transition(6, frozenset({_M.NORMAL, _M.CONTROLLED_LANDING}), lambda c: (
+        c.gate_failure() if c.inputs.airborne and c.cause is not None else None), _M.MOTORS_OFF),
+    Transition(7, frozenset({_M.EMERGENCY_HOVER}), lambda c: _r(
+        Reason.HOVER_TIMEOUT if c.now_s >= c.state.deadline_s else None), _M.CRASH_LANDING, timed=True),
+    Transition(8, frozenset({_M.CRASH_LANDING}), lambda c: _r(
+        Reason.DESCENT_COMPLETE if c.now_s >= c.state.deadline_s else None), _M.IDLE, timed=True),
+    Transition(9, frozenset({_M.NORMAL}), lambda c: _r(
+        Reason.DATA_CHANNEL_LOST if c.inputs.airborne and c.data_lost else None), _M.CONTROLLED_LANDING),
+    Transition(10, frozenset({_M.CONTROLLED_LANDING}), lambda c: _r(
+        Reason.DATA_CHANNEL_RESTORED if not c.data_lost and c.cause is None else None), _M.NORMAL),
+    Transition(11, frozenset({_M.RELAXED_HOVER}), lambda c: _r(c.cause), _M.RELAXED_LANDING),
+    Transition(12, frozenset({_M.RELAXED_LANDING}), lambda c: _r(
+        Reason.DESCENT_COMPLETE if c.now_s >= c.state.deadline_s else None), _M.IDLE, timed=True),
+    Transition(13, frozenset({_M.CONTROLLED_LANDING, _M.EMERGENCY_HOVER, _M.CRASH_LANDING, _M.RELAXED_HOVER,
+                              _M.RELAXED_LANDING}), lambda c: _r(
+        Reason.LANDED if not c.inputs.airborne else None), _M.IDLE),
+    Transition(14, frozenset({_M.IDLE, _M.MOTORS_OFF}), lambda c: _r(
+        Reason.RESET if not c.inputs.airborne and not c.inputs.armed else None), _M.NORMAL),
+)
+
+
+def initial_state(now_s: float = 0.0) -> SupervisorState:
+    """The supervisor at power-on: NORMAL."""
+    return SupervisorState(mode=Mode.NORMAL, entered_s=now_s)
+
+
+def _enter(c: _Ctx, t: Transition, reason: Reason) -> SupervisorState:
+    s, i, p = c.state, c.inputs, c.params
+    at = s.deadline_s if t.timed else c.now_s
+    failed = s.failed_propellers
+    deadline = math.inf
+    height = s.descent_height_m
+    if reason in (Reason.PROPELLER_LOST, Reason.RELAXED_HOVER_INFEASIBLE):
+        failed = i.failed_propellers
+    if t.target is Mode.NORMAL:
+        failed = frozenset()
+    if t.target is Mode.EMERGENCY_HOVER:
+        deadline = at + p.emergency_hover_s
+    elif t.target in (Mode.CRASH_LANDING, Mode.RELAXED_LANDING):
+        height = i.height_m  # the last measured height (L7726)
+        deadline = at + c.descent_time_s(height)
+    return SupervisorState(mode=t.target, entered_s=at, deadline_s=deadline, reason=reason,
+                           failed_propellers=failed, descent_height_m=height)
+
+
+def step(
+    state: SupervisorState, inputs: SupervisorInputs, now_s: float, params: SupervisorParams | None = None
+) -> tuple[SupervisorState, SupervisorActions]:
+    """Advance the supervisor to ``now_s`` (pure). See the module docstring for the transition table."""
+    params = params or SupervisorParams()
+    events: list[TransitionEvent] = []
+    for _ in range(len(TRANSITIONS)):  # bounded cascade
+        ctx = _Ctx(state, inputs, now_s, params)
+        fired = None
+        for t in TRANSITIONS:
+            if state.mode in t.sources:
+                hit = t.guard(ctx)
+                if hit is not None:
+                    fired = (t, hit)
+                    break
+        if fired is None:
+            break
+        t, (reason, detail) = fired
+        new = _enter(ctx, t, reason)
+        events.append(TransitionEvent(new.entered_s, state.mode, new.mode, reason, detail, t.row))
+        state = new
+    descent = params.descent_accel_m_s2 if state.mode in (Mode.CRASH_LANDING, Mode.RELAXED_LANDING) else 0.0
+    actions = SupervisorActions(
+        mode=state.mode,
+        controller=_CONTROLLER[state.mode],
+        motors_off=state.mode in (Mode.MOTORS_OFF, Mode.IDLE),
+        descent_accel_m_s2=descent,
+        failed_propellers=state.failed_propellers,
+        time_left_s=max(state.deadline_s - now_s, 0.0),
+        events=tuple(events),
+    )
+    return state, actions
