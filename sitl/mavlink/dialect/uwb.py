@@ -6327,6 +6327,7 @@ enums["MAV_COMPONENT"][251] = EnumEntry("MAV_COMPONENT_ENUM_END", """""")
 # message IDs
 MAVLINK_MSG_ID_BAD_DATA = -1
 MAVLINK_MSG_ID_UNKNOWN = -2
+MAVLINK_MSG_ID_ESC_STATUS = 291
 MAVLINK_MSG_ID_UWB_RANGE = 52800
 MAVLINK_MSG_ID_MOTOR_THRUST_SETPOINT = 52801
 MAVLINK_MSG_ID_SYS_STATUS = 1
@@ -6539,6 +6540,51 @@ MAVLINK_MSG_ID_HYGROMETER_SENSOR = 12920
 MAVLINK_MSG_ID_GLOBAL_POSITION_INT = 33
 MAVLINK_MSG_ID_AUTOPILOT_VERSION = 148
 MAVLINK_MSG_ID_HEARTBEAT = 0
+
+
+class MAVLink_esc_status_message(MAVLink_message):
+    """
+    ESC information for higher rate streaming. Recommended streaming
+    rate is ~10 Hz. Information that changes more slowly is sent in
+    ESC_INFO. It should typically only be streamed on high-bandwidth
+    links (i.e. to a companion computer).
+    """
+
+    id = MAVLINK_MSG_ID_ESC_STATUS
+    msgname = "ESC_STATUS"
+    fieldnames = ["index", "time_usec", "rpm", "voltage", "current"]
+    ordered_fieldnames = ["time_usec", "rpm", "voltage", "current", "index"]
+    fieldtypes = ["uint8_t", "uint64_t", "int32_t", "float", "float"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "rpm": "rpm", "voltage": "V", "current": "A"}
+    native_format = bytearray(b"<QiffB")
+    orders = [4, 0, 1, 2, 3]
+    lengths = [1, 4, 4, 4, 1]
+    array_lengths = [0, 4, 4, 4, 0]
+    crc_extra = 10
+    unpacker = struct.Struct("<Q4i4f4fB")
+    instance_field = "index"
+    instance_offset = 56
+
+    def __init__(self, index: int, time_usec: int, rpm: Sequence[int], voltage: Sequence[float], current: Sequence[float]):
+        MAVLink_message.__init__(self, MAVLink_esc_status_message.id, MAVLink_esc_status_message.msgname)
+        self._fieldnames = MAVLink_esc_status_message.fieldnames
+        self._instance_field = MAVLink_esc_status_message.instance_field
+        self._instance_offset = MAVLink_esc_status_message.instance_offset
+        self.index = index
+        self.time_usec = time_usec
+        self.rpm = rpm
+        self.voltage = voltage
+        self.current = current
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.rpm[0], self.rpm[1], self.rpm[2], self.rpm[3], self.voltage[0], self.voltage[1], self.voltage[2], self.voltage[3], self.current[0], self.current[1], self.current[2], self.current[3], self.index), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_esc_status_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_uwb_range_message(MAVLink_message):
@@ -16707,6 +16753,7 @@ setattr(MAVLink_heartbeat_message, "name", mavlink_msg_deprecated_name_property(
 
 
 mavlink_map: Dict[int, Type[MAVLink_message]] = {
+    MAVLINK_MSG_ID_ESC_STATUS: MAVLink_esc_status_message,
     MAVLINK_MSG_ID_UWB_RANGE: MAVLink_uwb_range_message,
     MAVLINK_MSG_ID_MOTOR_THRUST_SETPOINT: MAVLink_motor_thrust_setpoint_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
@@ -17314,6 +17361,38 @@ class MAVLink(object):
         m._crc = crc
         m._header = MAVLink_header(msgId, incompat_flags, compat_flags, mlen, seq, srcSystem, srcComponent)
         return m
+
+    def esc_status_encode(self, index: int, time_usec: int, rpm: Sequence[int], voltage: Sequence[float], current: Sequence[float]) -> MAVLink_esc_status_message:
+        """
+        ESC information for higher rate streaming. Recommended streaming rate
+        is ~10 Hz. Information that changes more slowly is sent in
+        ESC_INFO. It should typically only be streamed on high-
+        bandwidth links (i.e. to a companion computer).
+
+        index                     : Index of the first ESC in this message. minValue = 0, maxValue = 60, increment = 4. (type:uint8_t)
+        time_usec                 : Timestamp (UNIX Epoch time or time since system boot). The receiving end can infer timestamp format (since 1.1.1970 or since system boot) by checking for the magnitude of the number. [us] (type:uint64_t)
+        rpm                       : Reported motor RPM from each ESC (negative for reverse rotation). [rpm] (type:int32_t)
+        voltage                   : Voltage measured from each ESC. [V] (type:float)
+        current                   : Current measured from each ESC. [A] (type:float)
+
+        """
+        return MAVLink_esc_status_message(index, time_usec, rpm, voltage, current)
+
+    def esc_status_send(self, index: int, time_usec: int, rpm: Sequence[int], voltage: Sequence[float], current: Sequence[float], force_mavlink1: bool = False) -> None:
+        """
+        ESC information for higher rate streaming. Recommended streaming rate
+        is ~10 Hz. Information that changes more slowly is sent in
+        ESC_INFO. It should typically only be streamed on high-
+        bandwidth links (i.e. to a companion computer).
+
+        index                     : Index of the first ESC in this message. minValue = 0, maxValue = 60, increment = 4. (type:uint8_t)
+        time_usec                 : Timestamp (UNIX Epoch time or time since system boot). The receiving end can infer timestamp format (since 1.1.1970 or since system boot) by checking for the magnitude of the number. [us] (type:uint64_t)
+        rpm                       : Reported motor RPM from each ESC (negative for reverse rotation). [rpm] (type:int32_t)
+        voltage                   : Voltage measured from each ESC. [V] (type:float)
+        current                   : Current measured from each ESC. [A] (type:float)
+
+        """
+        self.send(self.esc_status_encode(index, time_usec, rpm, voltage, current), force_mavlink1=force_mavlink1)
 
     def uwb_range_encode(self, time_usec: int, range_m: float, range_std_m: float, rssi_dbm: float, anchor_id: int, seq: int, flags: int) -> MAVLink_uwb_range_message:
         """

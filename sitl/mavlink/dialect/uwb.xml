@@ -36,6 +36,17 @@
     </enum>
   </enums>
   <messages>
+    <!-- ESC_STATUS is part of upstream common.xml (id 291) but missing from the common.xml pymavlink 2.4.50
+         ships; it is restated here with upstream's exact name, field names, types and order, so its CRC_EXTRA
+         equals upstream's and PX4/MAVSDK decode it. -->
+    <message id="291" name="ESC_STATUS">
+      <description>ESC information for higher rate streaming. Recommended streaming rate is ~10 Hz. Information that changes more slowly is sent in ESC_INFO. It should typically only be streamed on high-bandwidth links (i.e. to a companion computer).</description>
+      <field type="uint8_t" name="index" instance="true">Index of the first ESC in this message. minValue = 0, maxValue = 60, increment = 4.</field>
+      <field type="uint64_t" name="time_usec" units="us">Timestamp (UNIX Epoch time or time since system boot). The receiving end can infer timestamp format (since 1.1.1970 or since system boot) by checking for the magnitude of the number.</field>
+      <field type="int32_t[4]" name="rpm" units="rpm">Reported motor RPM from each ESC (negative for reverse rotation).</field>
+      <field type="float[4]" name="voltage" units="V">Voltage measured from each ESC.</field>
+      <field type="float[4]" name="current" units="A">Current measured from each ESC.</field>
+    </message>
     <message id="52800" name="UWB_RANGE">
       <description>One two-way-ranging result between the vehicle's UWB tag and a fixed anchor. Sent by the tag's own component when the exchange completes (event driven, not a configured stream). Anchor positions are configuration, not telemetry.</description>
       <field type="uint64_t" name="time_usec" units="us">Time the range was produced (end of the exchange), in the sender's boot time.</field>

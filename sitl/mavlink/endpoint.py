@@ -1,0 +1,454 @@
+"""``MavlinkEndpoint``: codec + microservices + streams of one emulated PX4 vehicle (sans-I/O, no clock).
+
+Usage (the transport calls these; ``now_us`` is vehicle time in integer µs)::
+
+    ep = MavlinkEndpoint(vehicle, ParameterTable.load(system_id=1))
+    replies = ep.on_bytes("onboard", datagram, now_us)     # -> [(link, frame_bytes), ...]  (ACKs etc.)
+    frames = ep.on_tick(now_us)                            # -> [(link, frame_bytes), ...]  (streams, retries)
+    ep.send_uwb_range(anchor_id=2, range_m=3.1, time_us=now_us)   # queued for the next on_tick
+    status = ep.gcs_link_status(now_us)                    # heartbeats per link, for link-loss failsafes
+
+Links are named; their kind (``"onboard"`` or ``"gcs"``) selects PX4's stream set and default rates. Incoming
+messages are routed to the command, parameter and mission services, setpoints and external vision are converted
+to project frames and handed to :class:`VehicleCommands`; PING and TIMESYNC are answered here.
+STATUSTEXT goes only to links with a current GCS heartbeat (PX4 behaviour, capture §6), unless
+``statustext_requires_gcs=False``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from sitl.mavlink import frames
+from sitl.mavlink.codec import MavlinkEncoder, MavlinkParser, Received, SigningState
+from sitl.mavlink.commands import CommandService
+from sitl.mavlink.dialect import uwb as d
+from sitl.mavlink.mission import MissionService
+from sitl.mavlink.outbox import Out
+from sitl.mavlink.params import ParameterTable, ParamService
+from sitl.mavlink.protocol import constants as C
+from sitl.mavlink.protocol.constants import MavResult
+from sitl.mavlink.streams import (
+    GCS,
+    ID_BY_NAME,
+    NAME_BY_ID,
+    ONBOARD,
+    BuildContext,
+    LinkStreams,
+    build,
+)
+from sitl.mavlink.vehicle_interface import (
+    NAN3,
+    AttitudeTarget,
+    CommandResult,
+    ExternalVisionSample,
+    GcsLinkStatus,
+    LinkHeartbeat,
+    ManualControlInput,
+    MotorThrustSetpoint,
+    PositionTarget,
+    VehicleCommands,
+    VehicleSnapshot,
+)
+
+DEFAULT_LINKS: Mapping[str, str] = {"onboard": ONBOARD, "gcs": GCS}
+Datagram = tuple[str, bytes]
+
+_POS_IGNORE = (0x1, 0x2, 0x4)
+_VEL_IGNORE = (0x8, 0x10, 0x20)
+_ACC_IGNORE = (0x40, 0x80, 0x100)
+_FORCE_SET = 0x200
+_YAW_IGNORE = 0x400
+_YAW_RATE_IGNORE = 0x800
+_LOCAL_FRAMES = {1: "local", 7: "local_offset", 8: "body", 9: "body"}
+
+
+@dataclass(slots=True)
+class _LinkState:
+    name: str
+    kind: str
+    streams: LinkStreams
+    parser: MavlinkParser
+    encoders: dict[int, MavlinkEncoder] = field(default_factory=dict)
+    last_gcs_heartbeat_us: int | None = None
+    last_any_heartbeat_us: int | None = None
+
+
+@dataclass(slots=True)
+class EndpointStats:
+    received: int = 0
+    sent: int = 0
+    unhandled: int = 0
+
+
+class MavlinkEndpoint:
+    """The MAVLink side of one vehicle.
+
+    Parameters
+    ----------
+    vehicle : VehicleCommands — the flight stack (commands, setpoints, snapshots)
+    params : ParameterTable — shared with the flight stack; MAV_SYS_ID gives the system id
+    links : mapping link name -> kind (``"onboard"`` / ``"gcs"``), default PX4 SITL's two links
+    signing_key : 32-byte MAVLink 2 signing key or None; when set, unsigned frames are refused (PX4's exceptions)
+    signing_initial_timestamp : signing clock seed in 10 µs ticks since 2015 (the shell passes wall time)
+    unix_epoch_offset_us : SYSTEM_TIME offset (unix µs at vehicle time 0), 0 = unknown
+    extra_rates_hz : per-link-kind extra default streams, e.g. ``{"onboard": {"HIL_STATE_QUATERNION": 25}}``
+    """
+
+    def __init__(self, vehicle: VehicleCommands, params: ParameterTable, *,
+                 links: Mapping[str, str] = DEFAULT_LINKS, signing_key: bytes | None = None,
+                 signing_initial_timestamp: int = 0, unix_epoch_offset_us: int = 0,
+                 extra_rates_hz: Mapping[str, Mapping[str, float]] | None = None,
+                 statustext_requires_gcs: bool = True,
+                 second_ack_delay_us: int = C.DO_SET_MODE_SECOND_ACK_DELAY_US,
+                 start_us: int = 0) -> None:
+        self.vehicle = vehicle
+        self.params = params
+        self.system_id = params.get_int("MAV_SYS_ID")
+        self.component_id = C.AUTOPILOT_COMPONENT_ID
+        self.signing = (SigningState(signing_key, timestamp=signing_initial_timestamp)
+                        if signing_key is not None else None)
+        extra = extra_rates_hz or {}
+        self.links: dict[str, _LinkState] = {
+            name: _LinkState(name, kind, LinkStreams(kind, start_us, extra_rates_hz=dict(extra.get(kind, {}))),
+                             MavlinkParser(self.signing))
+            for name, kind in links.items()}
+        self.ctx = BuildContext(self.system_id, mav_type=params.get_int("MAV_TYPE"),
+                                unix_epoch_offset_us=unix_epoch_offset_us)
+        self.commands = CommandService(vehicle, self, self.system_id, self.component_id,
+                                       second_ack_delay_us=second_ack_delay_us)
+        self.param_service = ParamService(params, self.system_id, self.component_id, tuple(self.links))
+        self.mission = MissionService(self.system_id, self.component_id, vehicle)
+        self.statustext_requires_gcs = statustext_requires_gcs
+        self.stats = EndpointStats()
+        self._queued: list[Out] = []
+        self._last_statustext_seq = -1
+        self._statustext_id = 0
+        self._last_reached_count = 0
+        self._last_offboard_us: int | None = None
+        self._last_snapshot: VehicleSnapshot | None = None
+        self._uwb_seq = 0
+
+    # ---------------------------------------------------------------------------------------------- encoding
+    def _encoder(self, link: _LinkState, compid: int) -> MavlinkEncoder:
+        enc = link.encoders.get(compid)
+        if enc is None:
+            enc = link.encoders[compid] = MavlinkEncoder(self.system_id, compid, self.signing)
+        return enc
+
+    def _gcs_connected(self, link: _LinkState, now_us: int) -> bool:
+        t = link.last_gcs_heartbeat_us
+        return t is not None and now_us - t <= C.GCS_HEARTBEAT_TIMEOUT_US
+
+    def _emit(self, outs: list[Out], now_us: int) -> list[Datagram]:
+        result: list[Datagram] = []
+        for o in outs:
+            is_text = o.msg is not None and o.msg.get_type() == "STATUSTEXT"
+            targets = [self.links[o.link]] if o.link is not None else list(self.links.values())
+            for lk in targets:
+                if is_text and o.link is None and self.statustext_requires_gcs and not self._gcs_connected(
+                        lk, now_us):
+                    continue
+                enc = self._encoder(lk, o.compid)
+                data = enc.encode(o.msg) if o.msg is not None else enc.encode_payload(*o.raw)  # type: ignore
+                result.append((lk.name, data))
+        self.stats.sent += len(result)
+        return result
+
+    # ------------------------------------------------------------------------------------------------ input
+    def on_bytes(self, link: str, data: bytes, now_us: int, *, datagram: bool = True) -> list[Datagram]:
+        """Feed received bytes of ``link`` (one UDP datagram, or a chunk of a byte stream with
+        ``datagram=False``); returns the immediate answers (ACKs, PARAM_VALUEs, mission requests, ...)."""
+        lk = self.links[link]
+        outs: list[Out] = []
+        for rec in lk.parser.feed(data, datagram=datagram):
+            self.stats.received += 1
+            try:
+                outs.extend(self._handle(rec, lk, now_us))
+            except (ValueError, TypeError, OverflowError, IndexError):
+                self.stats.unhandled += 1  # a malformed field never takes the vehicle down
+        return self._emit(outs, now_us)
+
+    def _handle(self, rec: Received, lk: _LinkState, now_us: int) -> list[Out]:
+        msg = rec.msg
+        kind = msg.get_type()
+        if rec.sysid == self.system_id and rec.compid in (self.component_id, C.UWB_TAG_COMPONENT_ID):
+            return []  # our own echo (e.g. a loopback) is never a command
+        if kind == "HEARTBEAT":
+            if msg.type == C.MAV_TYPE_GCS:
+                lk.last_gcs_heartbeat_us = now_us
+            lk.last_any_heartbeat_us = now_us
+            return []
+        if kind in CommandService.HANDLED:
+            return self.commands.on_message(rec, lk.name, now_us)
+        if kind in ParamService.HANDLED:
+            return self.param_service.on_message(rec, lk.name, now_us)
+        if kind in MissionService.HANDLED:
+            return self.mission.on_message(rec, lk.name, now_us)
+        if kind == "PING":
+            if msg.target_system == 0 and msg.target_component == 0:
+                return [Out(lk.name, msg=d.MAVLink_ping_message(msg.time_usec, msg.seq, rec.sysid, rec.compid))]
+            return []
+        if kind == "TIMESYNC":
+            if msg.tc1 == 0:
+                return [Out(lk.name, msg=d.MAVLink_timesync_message(now_us * 1000, msg.ts1))]
+            return []
+        handler = _INPUT_HANDLERS.get(kind)
+        if handler is None:
+            self.stats.unhandled += 1
+            return []
+        handler(self, rec, now_us)
+        return []
+
+    # --------------------------------------------------------------------------------------------- output
+    def on_tick(self, now_us: int, snapshot: VehicleSnapshot | None = None) -> list[Datagram]:
+        """Everything due at ``now_us``: streams, STATUSTEXT, MISSION_ITEM_REACHED, param list, retries."""
+        snap = snapshot if snapshot is not None else self.vehicle.snapshot(now_us)
+        self._last_snapshot = snap
+        self.ctx.mission_count = self.mission.count()
+        outs: list[Out] = list(self._queued)
+        self._queued.clear()
+        outs += self.commands.on_tick(now_us)
+        outs += self.param_service.on_tick(now_us)
+        outs += self.mission.on_tick(now_us)
+        outs += self._statustexts(snap)
+        if snap.mission.reached_count != self._last_reached_count:
+            self._last_reached_count = snap.mission.reached_count
+            outs.append(Out(None, msg=d.MAVLink_mission_item_reached_message(max(0, snap.mission.reached_seq))))
+        for lk in self.links.values():
+            for name in lk.streams.due(now_us):
+                for m in build(name, snap, self.ctx):
+                    outs.append(Out(lk.name, msg=m))
+        return self._emit(outs, now_us)
+
+    def _statustexts(self, snap: VehicleSnapshot) -> list[Out]:
+        out: list[Out] = []
+        for st in snap.statustexts:
+            if st.seq <= self._last_statustext_seq:
+                continue
+            self._last_statustext_seq = st.seq
+            out += self.statustext_outs(int(st.severity), st.text)
+        return out
+
+    def statustext_outs(self, severity: int, text: str) -> list[Out]:
+        """STATUSTEXT messages for ``text``: one if it fits 50 bytes, else 50-byte chunks sharing an id."""
+        raw = text.encode("utf-8", errors="replace")
+        if len(raw) <= C.STATUSTEXT_MAX_LEN:
+            return [Out(None, msg=d.MAVLink_statustext_message(severity, raw, 0, 0))]
+        self._statustext_id = (self._statustext_id % 0xFFFF) + 1
+        chunks = [raw[i:i + C.STATUSTEXT_MAX_LEN] for i in range(0, len(raw), C.STATUSTEXT_MAX_LEN)]
+        return [Out(None, msg=d.MAVLink_statustext_message(severity, c, self._statustext_id, i))
+                for i, c in enumerate(chunks)]
+
+    # ------------------------------------------------------------------------------- API for flight stack
+    def send_uwb_range(self, anchor_id: int, range_m: float, time_us: int, *, range_std_m: float = math.nan,
+                       rssi_dbm: float = math.nan, flags: int = 0, link: str | None = None) -> None:
+        """Queue a UWB_RANGE from the tag component (sent at the next ``on_tick`` on the onboard links)."""
+        self._uwb_seq = (self._uwb_seq + 1) & 0xFFFF
+        msg = d.MAVLink_uwb_range_message(int(time_us), float(range_m), float(range_std_m), float(rssi_dbm),
+                                          int(anchor_id), self._uwb_seq, int(flags))
+        targets = [link] if link is not None else [n for n, lk in self.links.items() if lk.kind == ONBOARD]
+        self._queued += [Out(t, msg=msg, compid=C.UWB_TAG_COMPONENT_ID) for t in targets]
+
+    def send_statustext(self, severity: int, text: str) -> None:
+        """Queue a STATUSTEXT outside the snapshot queue (e.g. from the launcher)."""
+        self._queued += self.statustext_outs(severity, text)
+
+    def complete_command(self, command: int, result: CommandResult) -> None:
+        """Final ACK for a command previously answered IN_PROGRESS."""
+        self._queued += self.commands.finish(command, result)
+
+    def gcs_link_status(self, now_us: int) -> GcsLinkStatus:
+        links = tuple(LinkHeartbeat(lk.name, lk.last_gcs_heartbeat_us, lk.last_any_heartbeat_us,
+                                    self._gcs_connected(lk, now_us)) for lk in self.links.values())
+        return GcsLinkStatus(now_us, links, self._last_offboard_us)
+
+    def parser_stats(self) -> dict[str, Any]:
+        return {name: lk.parser.stats for name, lk in self.links.items()}
+
+    # ---------------------------------------------------------------- MessageProvider (command service)
+    def _snapshot(self, now_us: int) -> VehicleSnapshot:
+        return self.vehicle.snapshot(now_us)
+
+    def request_message(self, msgid: int, link: str, params: tuple[float, ...], now_us: int) -> list[Out] | None:
+        name = NAME_BY_ID.get(msgid)
+        if name is None:
+            return None
+        self.ctx.mission_count = self.mission.count()
+        msgs = build(name, self._snapshot(now_us), self.ctx)
+        if not msgs:
+            return None
+        return [Out(link, msg=m) for m in msgs]
+
+    def set_message_interval(self, link: str, msgid: int, interval_us: float, now_us: int) -> MavResult:
+        name = NAME_BY_ID.get(msgid)
+        if name is None:
+            return MavResult.DENIED
+        return self.links[link].streams.set_interval(name, interval_us, now_us)
+
+    def get_message_interval(self, link: str, msgid: int) -> int:
+        name = NAME_BY_ID.get(msgid)
+        if name is None:
+            return 0
+        return self.links[link].streams.interval_us(name)
+
+    def stream_interval_us(self, link: str, name: str) -> int:
+        return self.links[link].streams.interval_us(name)
+
+    # --------------------------------------------------------------------------- setpoints / estimates in
+    def _targets_us(self, msg: Any) -> bool:
+        return (getattr(msg, "target_system", 0) in (0, self.system_id)
+                and getattr(msg, "target_component", 0) in (0, self.component_id))
+
+    def _current(self, now_us: int) -> VehicleSnapshot:
+        return self._last_snapshot if self._last_snapshot is not None else self._snapshot(now_us)
+
+    def _on_set_position_target_local_ned(self, rec: Received, now_us: int) -> None:
+        msg = rec.msg
+        if not self._targets_us(msg):
+            return
+        frame = _LOCAL_FRAMES.get(int(msg.coordinate_frame))
+        if frame is None:
+            return
+        tm = int(msg.type_mask)
+        pos = _masked((msg.x, msg.y, msg.z), tm, _POS_IGNORE)
+        vel = _masked((msg.vx, msg.vy, msg.vz), tm, _VEL_IGNORE)
+        acc = _masked((msg.afx, msg.afy, msg.afz), tm, _ACC_IGNORE)
+        if tm & _FORCE_SET and not all(math.isnan(c) for c in acc):
+            return  # PX4: "SET_POSITION_TARGET_LOCAL_NED force not supported"
+        snap = self._current(now_us)
+        if frame in ("body",):
+            yaw = frames.euler_zyx_from_quat(frames.quat_enu_flu_to_ned_frd(snap.q_enu_flu))[2]
+            pos, vel, acc = (_rotate_yaw(v, yaw) for v in (pos, vel, acc))
+        pos_enu = frames.ned_to_enu(pos)
+        if frame in ("local_offset", "body"):
+            pos_enu = tuple(p + c for p, c in zip(pos_enu, snap.position_enu_m, strict=True))
+        self._offboard_position(PositionTarget(
+            now_us, pos_enu, frames.ned_to_enu(vel), frames.ned_to_enu(acc),
+            math.nan if tm & _YAW_IGNORE else frames.yaw_ned_to_enu(msg.yaw),
+            math.nan if tm & _YAW_RATE_IGNORE else frames.yaw_rate_enu_to_ned(msg.yaw_rate),
+            tm, int(msg.coordinate_frame)), now_us)
+
+    def _on_set_position_target_global_int(self, rec: Received, now_us: int) -> None:
+        msg = rec.msg
+        if not self._targets_us(msg):
+            return
+        frame = int(msg.coordinate_frame)
+        if frame not in (0, 3, 5, 6, 10, 11):
+            return
+        tm = int(msg.type_mask)
+        snap = self._current(now_us)
+        proj = self.ctx.projection(snap)
+        pos_enu = NAN3
+        if proj is not None and not (tm & 0x3) == 0x3:
+            north, east = proj.project(msg.lat_int * 1e-7, msg.lon_int * 1e-7)
+            up = msg.alt - proj.alt0_m
+            if frame in (3, 6):
+                up = msg.alt + (snap.home_enu_m[2] if snap.home_enu_m is not None else 0.0)
+            pos_enu = (math.nan if tm & 0x1 else east, math.nan if tm & 0x2 else north, math.nan if tm & 0x4 else up)
+        vel = _masked((msg.vx, msg.vy, msg.vz), tm, _VEL_IGNORE)
+        acc = _masked((msg.afx, msg.afy, msg.afz), tm, _ACC_IGNORE)
+        self._offboard_position(PositionTarget(
+            now_us, pos_enu, frames.ned_to_enu(vel), frames.ned_to_enu(acc),
+            math.nan if tm & _YAW_IGNORE else frames.yaw_ned_to_enu(msg.yaw),
+            math.nan if tm & _YAW_RATE_IGNORE else frames.yaw_rate_enu_to_ned(msg.yaw_rate), tm, frame), now_us)
+
+    def _offboard_position(self, target: PositionTarget, now_us: int) -> None:
+        if not (target.controls_position or target.controls_velocity or target.controls_acceleration):
+            return
+        self._last_offboard_us = now_us
+        self.vehicle.offboard_position_target(target, now_us)
+
+    def _on_set_attitude_target(self, rec: Received, now_us: int) -> None:
+        msg = rec.msg
+        if not self._targets_us(msg):
+            return
+        tm = int(msg.type_mask)
+        q = None if tm & 0x80 else frames.quat_ned_frd_to_enu_flu(msg.q)
+        rates_frd = tuple(math.nan if tm & bit else float(v) for bit, v in
+                          zip((0x1, 0x2, 0x4), (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
+                              strict=True))
+        thrust = math.nan if tm & 0x40 else float(msg.thrust)
+        thrust_body = NAN3
+        tb = getattr(msg, "thrust_body", None)
+        if tm & 0x20 and tb is not None:
+            thrust_body = frames.frd_to_flu(tb)
+        if q is None and all(math.isnan(r) for r in rates_frd):
+            return
+        self._last_offboard_us = now_us
+        self.vehicle.offboard_attitude_target(AttitudeTarget(
+            now_us, q, frames.frd_to_flu(rates_frd), thrust, thrust_body, tm), now_us)
+
+    def _on_motor_thrust_setpoint(self, rec: Received, now_us: int) -> None:
+        msg = rec.msg
+        if not self._targets_us(msg):
+            return
+        n = max(0, min(8, int(msg.motor_count)))
+        self._last_offboard_us = now_us
+        self.vehicle.motor_thrust_setpoint(MotorThrustSetpoint(int(msg.time_usec), tuple(msg.thrust_n[:n])), now_us)
+
+    def _on_odometry(self, rec: Received, now_us: int) -> None:
+        msg = rec.msg
+        if int(msg.frame_id) not in (1, 16, 18, 20):
+            return
+        pos = frames.ned_to_enu((msg.x, msg.y, msg.z))
+        q = None if not math.isfinite(msg.q[0]) else frames.quat_ned_frd_to_enu_flu(msg.q)
+        child = int(msg.child_frame_id)
+        vel = NAN3
+        if child in (1, 16, 18, 20):
+            vel = frames.ned_to_enu((msg.vx, msg.vy, msg.vz))
+        elif child == 12 and q is not None:  # body FRD -> world
+            vel = frames.quat_rotate(q, frames.frd_to_flu((msg.vx, msg.vy, msg.vz)))
+        pc, vc = msg.pose_covariance, msg.velocity_covariance
+        self.vehicle.external_vision(ExternalVisionSample(
+            int(msg.time_usec), "odometry", pos, q, vel, frames.frd_to_flu((msg.rollspeed, msg.pitchspeed,
+                                                                           msg.yawspeed)),
+            frames.ned_variances_to_enu((pc[0], pc[6], pc[11])), frames.ned_variances_to_enu((vc[0], vc[6], vc[11])),
+            (pc[15], pc[18], pc[20]), int(msg.reset_counter), int(msg.quality), rec.sysid, rec.compid), now_us)
+
+    def _on_vision_position_estimate(self, rec: Received, now_us: int) -> None:
+        msg = rec.msg
+        pos = frames.ned_to_enu((msg.x, msg.y, msg.z))
+        q_ned = frames.quat_from_euler_zyx(msg.roll, msg.pitch, msg.yaw)
+        q = frames.quat_ned_frd_to_enu_flu(q_ned) if math.isfinite(q_ned[0]) else None
+        cov = msg.covariance
+        self.vehicle.external_vision(ExternalVisionSample(
+            int(msg.usec), "vision_position_estimate", pos, q,
+            position_var_m2=frames.ned_variances_to_enu((cov[0], cov[6], cov[11])),
+            attitude_var_rad2=(cov[15], cov[18], cov[20]), reset_counter=int(msg.reset_counter),
+            sysid=rec.sysid, compid=rec.compid), now_us)
+
+    def _on_manual_control(self, rec: Received, now_us: int) -> None:
+        msg = rec.msg
+        if msg.target not in (0, self.system_id):
+            return
+
+        def axis(v: int, scale: float = 1000.0) -> float:
+            return math.nan if v == 0x7FFF else max(-1.0, min(1.0, v / scale))
+        self.vehicle.manual_control(ManualControlInput(now_us, axis(msg.x), axis(msg.y), axis(msg.z),
+                                                       axis(msg.r), int(msg.buttons)), now_us)
+
+
+def _masked(v: tuple[float, float, float], mask: int, bits: tuple[int, int, int]) -> tuple[float, float, float]:
+    return tuple(math.nan if mask & b else float(x) for x, b in zip(v, bits, strict=True))  # type: ignore
+
+
+def _rotate_yaw(v: tuple[float, float, float], yaw_ned: float) -> tuple[float, float, float]:
+    """Rotate a NED vector given in the vehicle's heading frame (BODY_NED) into NED."""
+    c, s = math.cos(yaw_ned), math.sin(yaw_ned)
+    return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
+
+
+_INPUT_HANDLERS = {
+    "SET_POSITION_TARGET_LOCAL_NED": MavlinkEndpoint._on_set_position_target_local_ned,
+    "SET_POSITION_TARGET_GLOBAL_INT": MavlinkEndpoint._on_set_position_target_global_int,
+    "SET_ATTITUDE_TARGET": MavlinkEndpoint._on_set_attitude_target,
+    "MOTOR_THRUST_SETPOINT": MavlinkEndpoint._on_motor_thrust_setpoint,
+    "ODOMETRY": MavlinkEndpoint._on_odometry,
+    "VISION_POSITION_ESTIMATE": MavlinkEndpoint._on_vision_position_estimate,
+    "MANUAL_CONTROL": MavlinkEndpoint._on_manual_control,
+}
+_ = ID_BY_NAME  # re-exported for users of the endpoint

@@ -1,0 +1,512 @@
+"""Telemetry streams of PX4 v1.16 per link and the message builders (sans-I/O, integer-µs scheduling).
+
+Default rates are PX4's ``configure_streams_to_default()`` for the two SITL links (``mavlink_main.cpp``; the GCS
+link adds the ``mavlink stream`` overrides of ``px4-rc.mavlink``), checked against the v1.16 capture
+(``px4-v1.16-sih-wire.md``: e.g. 48.94 Hz measured for 50 Hz, PX4's clock ran at 0.96–0.97× wall time).
+``GPS_RAW_INT`` is "unlimited" on the onboard link in PX4 (sent per GPS sample); the SIH GPS gave 7.8 Hz, here
+it is an 8 Hz stream. Streams the capture shows but whose definitions are not in the pinned ``common.xml``
+(EVENT, CURRENT_EVENT_SEQUENCE, CURRENT_MODE, LINK_NODE_STATUS, TIME_ESTIMATE_TO_TARGET) and the Open Drone ID
+pair are not emitted (docs/mavlink.md lists them).
+
+Scheduling: each stream has an integer interval (µs) and a next-due time; when due it is sent and the next due
+time advances by exactly one interval (no float accumulation). A stream that fell more than one interval behind
+(a stalled caller) restarts from ``now`` instead of bursting.
+
+Builders convert the ENU/FLU :class:`VehicleSnapshot` to NED/FRD with ``sitl.mavlink.frames`` only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from sitl.mavlink import frames
+from sitl.mavlink.dialect import uwb as d
+from sitl.mavlink.protocol import constants as C
+from sitl.mavlink.protocol.constants import MavResult, SysStatusSensor
+from sitl.mavlink.vehicle_interface import VehicleSnapshot
+
+ONBOARD = "onboard"
+GCS = "gcs"
+
+# Configured PX4 rates (Hz) of the messages this SITL can produce, per link kind.
+ONBOARD_DEFAULT_RATES_HZ: dict[str, float] = {
+    "HEARTBEAT": 1.0, "TIMESYNC": 10.0, "HIGHRES_IMU": 50.0, "LOCAL_POSITION_NED": 30.0, "ATTITUDE": 100.0,
+    "ALTITUDE": 10.0, "DISTANCE_SENSOR": 10.0, "ESC_STATUS": 10.0, "ODOMETRY": 30.0,
+    "ATTITUDE_QUATERNION": 50.0, "ATTITUDE_TARGET": 10.0, "BATTERY_STATUS": 0.5, "ESTIMATOR_STATUS": 1.0,
+    "EXTENDED_SYS_STATE": 5.0, "GLOBAL_POSITION_INT": 50.0, "GPS_RAW_INT": 8.0, "HOME_POSITION": 0.5,
+    "PING": 1.0, "POSITION_TARGET_LOCAL_NED": 10.0, "SERVO_OUTPUT_RAW": 10.0, "SYS_STATUS": 5.0,
+    "SYSTEM_TIME": 1.0, "VFR_HUD": 10.0, "VIBRATION": 0.5, "SCALED_PRESSURE": 1.0, "MISSION_CURRENT": 1.0,
+}
+GCS_DEFAULT_RATES_HZ: dict[str, float] = {
+    "HEARTBEAT": 1.0, "ALTITUDE": 1.0, "ATTITUDE": 50.0, "ATTITUDE_QUATERNION": 50.0, "ATTITUDE_TARGET": 50.0,
+    "BATTERY_STATUS": 0.5, "DISTANCE_SENSOR": 0.5, "ESC_STATUS": 1.0, "ESTIMATOR_STATUS": 0.5,
+    "EXTENDED_SYS_STATE": 1.0, "GLOBAL_POSITION_INT": 50.0, "GPS_RAW_INT": 5.0, "HOME_POSITION": 0.5,
+    "LOCAL_POSITION_NED": 50.0, "PING": 0.1, "POSITION_TARGET_LOCAL_NED": 50.0, "SERVO_OUTPUT_RAW": 50.0,
+    "SYS_STATUS": 1.0, "VFR_HUD": 4.0, "VIBRATION": 0.1, "SCALED_PRESSURE": 1.0, "MISSION_CURRENT": 1.0,
+}
+DEFAULT_RATES_BY_KIND = {ONBOARD: ONBOARD_DEFAULT_RATES_HZ, GCS: GCS_DEFAULT_RATES_HZ}
+MIN_INTERVAL_US = 1000  # 1 kHz cap (HIGHRES_IMU on request)
+FIXED_RATE = frozenset({"HEARTBEAT"})  # PX4 never re-rates HEARTBEAT
+
+UINT16_MAX = 65535
+INT16_MAX = 32767
+
+
+def interval_us_from_hz(rate_hz: float) -> int:
+    return max(MIN_INTERVAL_US, int(round(1e6 / rate_hz)))
+
+
+def _i16(x: float) -> int:
+    return int(max(-32768, min(32767, round(x)))) if math.isfinite(x) else 0
+
+
+def _f(x: float) -> float:
+    return float(x)
+
+
+@dataclass(slots=True)
+class BuildContext:
+    """What the builders need besides the snapshot."""
+
+    system_id: int
+    mav_type: int = C.MAV_TYPE_QUADROTOR
+    mission_count: int = 0
+    unix_epoch_offset_us: int = 0  # SYSTEM_TIME: unix time = offset + vehicle time (0: unknown -> 0)
+    ping_seq: int = 0
+    _proj: frames.LocalProjection | None = None
+    _proj_key: tuple[float, float, float] | None = None
+
+    def projection(self, snap: VehicleSnapshot) -> frames.LocalProjection | None:
+        o = snap.origin
+        if o is None:
+            return None
+        key = (o.lat_deg, o.lon_deg, o.alt_amsl_m)
+        if key != self._proj_key:
+            self._proj = frames.LocalProjection(*key)
+            self._proj_key = key
+        return self._proj
+
+
+# --------------------------------------------------------------------------------------------------- builders
+def build_heartbeat(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    return d.MAVLink_heartbeat_message(ctx.mav_type, C.MAV_AUTOPILOT_PX4, C.px4_base_mode(s.main_mode, s.armed),
+                                       C.px4_custom_mode(s.main_mode, s.sub_mode), int(s.system_status),
+                                       C.MAVLINK_VERSION_FIELD)
+
+
+def sys_status_bits(s: VehicleSnapshot) -> tuple[int, int, int]:
+    """(present, enabled, health) bitmasks: the v1.16 capture, adjusted by the snapshot's health flags."""
+    h = s.health
+    present, enabled, health = (C.SYS_STATUS_PRESENT_CAPTURED, C.SYS_STATUS_ENABLED_CAPTURED,
+                                C.SYS_STATUS_HEALTH_CAPTURED)
+    flags = ((SysStatusSensor.GYRO_3D, h.gyro), (SysStatusSensor.ACCEL_3D, h.accel),
+             (SysStatusSensor.MAG_3D, h.mag), (SysStatusSensor.ABSOLUTE_PRESSURE, h.baro),
+             (SysStatusSensor.GPS, h.gps and h.gps_present), (SysStatusSensor.MOTOR_OUTPUTS, h.motors),
+             (SysStatusSensor.AHRS, h.ahrs), (SysStatusSensor.BATTERY, h.battery),
+             (SysStatusSensor.PREARM_CHECK, h.prearm_ok),
+             (SysStatusSensor.XY_POSITION_CONTROL, s.position_valid))
+    for bit, ok in flags:
+        if not ok:
+            health &= ~int(bit)
+    if not h.gps_present:
+        present &= ~int(SysStatusSensor.GPS)
+        enabled &= ~int(SysStatusSensor.GPS)
+    if h.vision_present:
+        present |= SysStatusSensor.VISION_POSITION
+        enabled |= SysStatusSensor.VISION_POSITION
+        if h.vision_position:
+            health |= SysStatusSensor.VISION_POSITION
+    if h.rc_present:
+        present |= SysStatusSensor.RC_RECEIVER
+        health |= SysStatusSensor.RC_RECEIVER
+    if h.geofence_enabled:
+        present |= SysStatusSensor.GEOFENCE
+        enabled |= SysStatusSensor.GEOFENCE
+        if h.geofence_ok:
+            health |= SysStatusSensor.GEOFENCE
+    return present, enabled, health
+
+
+def build_sys_status(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    present, enabled, health = sys_status_bits(s)
+    b = s.battery
+    voltage = int(round(b.voltage_v * 1000)) if math.isfinite(b.voltage_v) else UINT16_MAX
+    current = _i16(b.current_a * 100) if math.isfinite(b.current_a) else -1
+    remaining = int(round(b.remaining * 100)) if math.isfinite(b.remaining) else -1
+    load = int(max(0, min(1000, round(s.cpu_load * 1000))))
+    return d.MAVLink_sys_status_message(present, enabled, health, load, max(0, min(UINT16_MAX, voltage)),
+                                        current, max(-1, min(100, remaining)), 0, 0, 0, 0, 0, 0,
+                                        0, 0, C.SYS_STATUS_HEALTH_EXTENDED_CAPTURED)
+
+
+def build_extended_sys_state(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    return d.MAVLink_extended_sys_state_message(0, int(s.landed_state))
+
+
+def _boot_ms(s: VehicleSnapshot) -> int:
+    return (s.time_us // 1000) & 0xFFFFFFFF
+
+
+def build_attitude(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    q = frames.quat_enu_flu_to_ned_frd(s.q_enu_flu)
+    roll, pitch, yaw = frames.euler_zyx_from_quat(q)
+    p, qr, r = frames.flu_to_frd(s.omega_flu_rad_s)
+    return d.MAVLink_attitude_message(_boot_ms(s), roll, pitch, yaw, p, qr, r)
+
+
+def build_attitude_quaternion(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    q = frames.quat_enu_flu_to_ned_frd(s.q_enu_flu)
+    p, qr, r = frames.flu_to_frd(s.omega_flu_rad_s)
+    return d.MAVLink_attitude_quaternion_message(_boot_ms(s), q[0], q[1], q[2], q[3], p, qr, r, [0.0] * 4)
+
+
+def build_local_position_ned(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    x, y, z = frames.enu_to_ned(s.position_enu_m)
+    vx, vy, vz = frames.enu_to_ned(s.velocity_enu_m_s)
+    return d.MAVLink_local_position_ned_message(_boot_ms(s), x, y, z, vx, vy, vz)
+
+
+def _global(s: VehicleSnapshot, ctx: BuildContext) -> tuple[float, float, float] | None:
+    proj = ctx.projection(s)
+    if proj is None:
+        return None
+    return proj.global_from_enu(s.position_enu_m)
+
+
+def _home_up(s: VehicleSnapshot) -> float:
+    return s.home_enu_m[2] if s.home_enu_m is not None else 0.0
+
+
+def _heading_cdeg(s: VehicleSnapshot) -> int:
+    yaw = frames.euler_zyx_from_quat(frames.quat_enu_flu_to_ned_frd(s.q_enu_flu))[2]
+    if not math.isfinite(yaw):
+        return UINT16_MAX
+    return int(round(math.degrees(yaw) * 100)) % 36000
+
+
+def build_global_position_int(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    if not s.global_valid:
+        return None
+    g = _global(s, ctx)
+    if g is None:
+        return None
+    lat, lon, alt = g
+    vx, vy, vz = frames.enu_to_ned(s.velocity_enu_m_s)
+    return d.MAVLink_global_position_int_message(
+        _boot_ms(s), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+        int(round((s.position_enu_m[2] - _home_up(s)) * 1000)), _i16(vx * 100), _i16(vy * 100), _i16(vz * 100),
+        _heading_cdeg(s))
+
+
+def build_gps_raw_int(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    if not s.health.gps_present:
+        return None
+    g = _global(s, ctx)
+    if g is None:
+        return None
+    lat, lon, alt = g
+    ve, vn, _vu = s.velocity_enu_m_s
+    speed = math.hypot(ve, vn)
+    cog = int(round(math.degrees(math.atan2(ve, vn)) * 100)) % 36000 if speed > 0.1 else UINT16_MAX
+    eph = int(min(UINT16_MAX, round(s.eph_m * 100)))
+    epv = int(min(UINT16_MAX, round(s.epv_m * 100)))
+    return d.MAVLink_gps_raw_int_message(
+        s.time_us, s.gps_fix_type, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)), eph, epv,
+        int(min(UINT16_MAX - 1, round(speed * 100))), cog, s.gps_satellites, int(round(alt * 1000)),
+        int(s.eph_m * 1000), int(s.epv_m * 1000), 200, 0, 0)
+
+
+def build_home_position(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    proj = ctx.projection(s)
+    if proj is None or s.home_enu_m is None:
+        return None
+    lat, lon, alt = proj.global_from_enu(s.home_enu_m)
+    x, y, z = frames.enu_to_ned(s.home_enu_m)
+    yaw = frames.yaw_enu_to_ned(s.home_yaw_enu_rad)
+    q = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+    return d.MAVLink_home_position_message(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+                                           x, y, z, list(q), 0.0, 0.0, 0.0, s.time_us)
+
+
+def build_gps_global_origin(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    o = s.origin
+    if o is None:
+        return None
+    return d.MAVLink_gps_global_origin_message(int(round(o.lat_deg * 1e7)), int(round(o.lon_deg * 1e7)),
+                                               int(round(o.alt_amsl_m * 1000)), s.time_us)
+
+
+def build_battery_status(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    b = s.battery
+    cells = [UINT16_MAX] * 10
+    n = max(1, min(10, b.cell_count))
+    if math.isfinite(b.voltage_v):
+        cell_mv = int(round(b.voltage_v * 1000 / n))
+        cells[:n] = [cell_mv] * n
+    temp = _i16(b.temperature_c * 100) if math.isfinite(b.temperature_c) else INT16_MAX
+    current = _i16(b.current_a * 100) if math.isfinite(b.current_a) else -1
+    consumed = int(round(b.consumed_mah)) if math.isfinite(b.consumed_mah) else -1
+    remaining = int(round(b.remaining * 100)) if math.isfinite(b.remaining) else -1
+    return d.MAVLink_battery_status_message(0, 0, 1, temp, cells, current, consumed, -1,
+                                            max(-1, min(100, remaining)), 0, int(b.warning), [0] * 4, 0, 0)
+
+
+def build_altitude(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    up = s.position_enu_m[2]
+    origin_alt = s.origin.alt_amsl_m if s.origin is not None else 0.0
+    mono = s.imu.pressure_alt_m if (s.imu is not None and math.isfinite(s.imu.pressure_alt_m)) else origin_alt + up
+    return d.MAVLink_altitude_message(s.time_us, mono, origin_alt + up, up, up - _home_up(s), math.nan,
+                                      s.distance_to_ground_m if math.isfinite(s.distance_to_ground_m) else math.nan)
+
+
+def build_estimator_status(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    flags = 1  # ESTIMATOR_ATTITUDE
+    if s.velocity_valid:
+        flags |= 2 | 4  # VELOCITY_HORIZ | VELOCITY_VERT
+    if s.position_valid:
+        flags |= 8 | 32 | 256  # POS_HORIZ_REL | POS_VERT_ABS | PRED_POS_HORIZ_REL
+        if s.global_valid:
+            flags |= 16 | 512  # POS_HORIZ_ABS | PRED_POS_HORIZ_ABS
+    return d.MAVLink_estimator_status_message(s.time_us, flags, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, s.eph_m, s.epv_m)
+
+
+def build_highres_imu(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    imu = s.imu
+    if imu is None:
+        return None
+    ax, ay, az = frames.flu_to_frd(imu.accel_m_s2)
+    gx, gy, gz = frames.flu_to_frd(imu.gyro_rad_s)
+    mx, my, mz = frames.flu_to_frd(imu.mag_gauss)
+    fields = 0b111111  # accel, gyro
+    if all(math.isfinite(c) for c in (mx, my, mz)):
+        fields |= 0b111 << 6
+    fields |= 1 << 9 | 1 << 12  # abs pressure, temperature
+    palt = imu.pressure_alt_m if math.isfinite(imu.pressure_alt_m) else math.nan
+    if math.isfinite(palt):
+        fields |= 1 << 11
+    return d.MAVLink_highres_imu_message(imu.t_us, ax, ay, az, gx, gy, gz, mx, my, mz, imu.pressure_hpa, 0.0,
+                                         palt, imu.temperature_c, fields, 0)
+
+
+def build_esc_status(s: VehicleSnapshot, ctx: BuildContext) -> list[Any] | None:
+    if not s.esc_rpm:
+        return None
+    out = []
+    for index in range(0, len(s.esc_rpm), 4):
+        rpm = [int(round(r)) if math.isfinite(r) else 0 for r in s.esc_rpm[index:index + 4]]
+        rpm += [0] * (4 - len(rpm))
+        out.append(d.MAVLink_esc_status_message(index, s.time_us, rpm, [0.0] * 4, [0.0] * 4))
+    return out
+
+
+def build_odometry(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    q = frames.quat_enu_flu_to_ned_frd(s.q_enu_flu)
+    x, y, z = frames.enu_to_ned(s.position_enu_m)
+    v_ned = frames.enu_to_ned(s.velocity_enu_m_s)
+    inv = (q[0], -q[1], -q[2], -q[3])
+    vx, vy, vz = frames.quat_rotate(inv, v_ned)  # PX4 sends velocity in body FRD (child frame)
+    p, qr, r = frames.flu_to_frd(s.omega_flu_rad_s)
+    pos_var = s.eph_m ** 2
+    pose_cov = [math.nan] * 21
+    pose_cov[0], pose_cov[6], pose_cov[11] = pos_var, pos_var, s.epv_m ** 2
+    vel_cov = [math.nan] * 21
+    return d.MAVLink_odometry_message(s.time_us, 1, 12, x, y, z, list(q), vx, vy, vz, p, qr, r, pose_cov, vel_cov,
+                                      0, 0, 0)
+
+
+def build_autopilot_version(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    return d.MAVLink_autopilot_version_message(
+        C.PX4_CAPABILITIES, C.PX4_FLIGHT_SW_VERSION, C.PX4_MIDDLEWARE_SW_VERSION, C.PX4_OS_SW_VERSION,
+        C.PX4_BOARD_VERSION, list(C.PX4_FLIGHT_CUSTOM_VERSION), list(C.PX4_MIDDLEWARE_CUSTOM_VERSION),
+        list(C.PX4_OS_CUSTOM_VERSION), C.PX4_VENDOR_ID, C.PX4_PRODUCT_ID,
+        (C.PX4_UID + ctx.system_id - 1) & 0xFFFFFFFFFFFFFFFF, [0] * 18)
+
+
+def build_ping(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    ctx.ping_seq = (ctx.ping_seq + 1) & 0xFFFFFFFF
+    return d.MAVLink_ping_message(s.time_us, ctx.ping_seq, 0, 0)
+
+
+def build_timesync(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    return d.MAVLink_timesync_message(0, s.time_us * 1000)
+
+
+def build_mission_current(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    total = ctx.mission_count if ctx.mission_count > 0 else UINT16_MAX
+    seq = s.mission.current_seq if ctx.mission_count > 0 else 0
+    return d.MAVLink_mission_current_message(seq, total, s.mission.mission_state, 0)
+
+
+def build_attitude_target(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    t = s.attitude_target
+    q_src, rates, thrust = (t.q_enu_flu, t.body_rate_flu_rad_s, t.thrust) if t else (s.q_enu_flu, (0.0,) * 3, 0.0)
+    q = frames.quat_enu_flu_to_ned_frd(q_src)
+    p, qr, r = frames.flu_to_frd(rates)
+    return d.MAVLink_attitude_target_message(_boot_ms(s), 0, list(q), p, qr, r, thrust)
+
+
+def build_position_target_local_ned(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    t = s.position_target
+    if t is None:
+        pos, vel, acc, yaw, yr = s.position_enu_m, (0.0,) * 3, (0.0,) * 3, math.nan, math.nan
+    else:
+        pos, vel, acc, yaw, yr = (t.position_enu_m, t.velocity_enu_m_s, t.acceleration_enu_m_s2, t.yaw_enu_rad,
+                                  t.yaw_rate_enu_rad_s)
+    x, y, z = frames.enu_to_ned(pos)
+    vx, vy, vz = frames.enu_to_ned(vel)
+    ax, ay, az = frames.enu_to_ned(acc)
+    yaw_ned = frames.yaw_enu_to_ned(yaw) if math.isfinite(yaw) else math.nan
+    yr_ned = frames.yaw_rate_enu_to_ned(yr) if math.isfinite(yr) else math.nan
+    return d.MAVLink_position_target_local_ned_message(_boot_ms(s), 1, 0, x, y, z, vx, vy, vz, ax, ay, az,
+                                                       yaw_ned, yr_ned)
+
+
+def build_servo_output_raw(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    pwm = [0] * 16
+    for i, u in enumerate(s.actuator_outputs[:16]):
+        pwm[i] = int(round(1000 + 1000 * max(0.0, min(1.0, u)))) if (s.armed and math.isfinite(u)) else 900
+    return d.MAVLink_servo_output_raw_message(s.time_us & 0xFFFFFFFF, 0, *pwm)
+
+
+def build_vfr_hud(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    ve, vn, vu = s.velocity_enu_m_s
+    ground = math.hypot(ve, vn)
+    heading = _heading_cdeg(s)
+    heading_deg = heading // 100 if heading != UINT16_MAX else 0
+    origin_alt = s.origin.alt_amsl_m if s.origin is not None else 0.0
+    thr = s.attitude_target.thrust if s.attitude_target is not None else 0.0
+    return d.MAVLink_vfr_hud_message(ground, ground, int(heading_deg), int(round(100 * max(0.0, min(1.0, thr)))),
+                                     origin_alt + s.position_enu_m[2], vu)
+
+
+def build_scaled_pressure(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    press = s.imu.pressure_hpa if s.imu is not None else 1013.25
+    temp = s.imu.temperature_c if s.imu is not None else 25.0
+    return d.MAVLink_scaled_pressure_message(_boot_ms(s), press, 0.0, _i16(temp * 100), 0)
+
+
+def build_vibration(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    return d.MAVLink_vibration_message(s.time_us, 0.0, 0.0, 0.0, 0, 0, 0)
+
+
+def build_system_time(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    unix = ctx.unix_epoch_offset_us + s.time_us if ctx.unix_epoch_offset_us else 0
+    return d.MAVLink_system_time_message(unix, _boot_ms(s))
+
+
+def build_distance_sensor(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    dist = s.distance_to_ground_m
+    if not math.isfinite(dist):
+        return None
+    return d.MAVLink_distance_sensor_message(_boot_ms(s), 10, 4000, int(round(dist * 100)), 0, 0, 25, 0,
+                                             0.0, 0.0, [0.0] * 4, 0)
+
+
+def build_hil_state_quaternion(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    gt = s.ground_truth
+    if gt is None:
+        return None
+    proj = ctx.projection(s)
+    q = frames.quat_enu_flu_to_ned_frd(gt.q_enu_flu)
+    p, qr, r = frames.flu_to_frd(gt.omega_flu_rad_s)
+    lat, lon, alt = proj.global_from_enu(gt.position_enu_m) if proj is not None else (0.0, 0.0, 0.0)
+    vx, vy, vz = frames.enu_to_ned(gt.velocity_enu_m_s)
+    # body specific force (what an accelerometer measures), mG
+    f_enu = (gt.acceleration_enu_m_s2[0], gt.acceleration_enu_m_s2[1], gt.acceleration_enu_m_s2[2] + 9.81)
+    inv = (gt.q_enu_flu[0], -gt.q_enu_flu[1], -gt.q_enu_flu[2], -gt.q_enu_flu[3])
+    fx, fy, fz = frames.flu_to_frd(frames.quat_rotate(inv, f_enu))
+    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+    mg = 1000.0 / 9.81
+    return d.MAVLink_hil_state_quaternion_message(
+        s.time_us, list(q), p, qr, r, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+        _i16(vx * 100), _i16(vy * 100), _i16(vz * 100), int(min(UINT16_MAX, speed * 100)),
+        int(min(UINT16_MAX, speed * 100)), _i16(fx * mg), _i16(fy * mg), _i16(fz * mg))
+
+
+BUILDERS = {
+    "HEARTBEAT": build_heartbeat, "SYS_STATUS": build_sys_status, "EXTENDED_SYS_STATE": build_extended_sys_state,
+    "ATTITUDE": build_attitude, "ATTITUDE_QUATERNION": build_attitude_quaternion,
+    "LOCAL_POSITION_NED": build_local_position_ned, "GLOBAL_POSITION_INT": build_global_position_int,
+    "GPS_RAW_INT": build_gps_raw_int, "HOME_POSITION": build_home_position,
+    "GPS_GLOBAL_ORIGIN": build_gps_global_origin, "BATTERY_STATUS": build_battery_status,
+    "ALTITUDE": build_altitude, "ESTIMATOR_STATUS": build_estimator_status, "HIGHRES_IMU": build_highres_imu,
+    "ESC_STATUS": build_esc_status, "ODOMETRY": build_odometry, "AUTOPILOT_VERSION": build_autopilot_version,
+    "PING": build_ping, "TIMESYNC": build_timesync, "MISSION_CURRENT": build_mission_current,
+    "ATTITUDE_TARGET": build_attitude_target, "POSITION_TARGET_LOCAL_NED": build_position_target_local_ned,
+    "SERVO_OUTPUT_RAW": build_servo_output_raw, "VFR_HUD": build_vfr_hud, "SCALED_PRESSURE": build_scaled_pressure,
+    "VIBRATION": build_vibration, "SYSTEM_TIME": build_system_time, "DISTANCE_SENSOR": build_distance_sensor,
+    "HIL_STATE_QUATERNION": build_hil_state_quaternion,
+}
+NAME_BY_ID: dict[int, str] = {cls.id: name for name, cls in
+                              ((n, getattr(d, f"MAVLink_{n.lower()}_message")) for n in BUILDERS)}
+ID_BY_NAME = {v: k for k, v in NAME_BY_ID.items()}
+
+
+def build(name: str, snap: VehicleSnapshot, ctx: BuildContext) -> list[Any]:
+    """Messages of stream ``name`` for ``snap`` (empty if not available now)."""
+    m = BUILDERS[name](snap, ctx)
+    if m is None:
+        return []
+    return m if isinstance(m, list) else [m]
+
+
+@dataclass(slots=True)
+class _Stream:
+    interval_us: int
+    next_due_us: int
+
+
+@dataclass(slots=True)
+class LinkStreams:
+    """The stream set of one link: per-message interval and next due time (integer µs)."""
+
+    kind: str
+    start_us: int = 0
+    streams: dict[str, _Stream] = field(default_factory=dict)
+    extra_rates_hz: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.reset(self.start_us)
+
+    def defaults(self) -> dict[str, float]:
+        rates = dict(DEFAULT_RATES_BY_KIND[self.kind])
+        rates.update(self.extra_rates_hz)
+        return rates
+
+    def reset(self, now_us: int) -> None:
+        self.streams = {name: _Stream(interval_us_from_hz(hz), now_us) for name, hz in self.defaults().items()
+                        if hz > 0}
+
+    def due(self, now_us: int) -> list[str]:
+        """Names due at ``now_us``; advances their schedule by one interval."""
+        out = []
+        for name, st in self.streams.items():
+            if st.next_due_us <= now_us:
+                out.append(name)
+                st.next_due_us += st.interval_us
+                if st.next_due_us <= now_us:  # fell behind by more than one interval: no burst
+                    st.next_due_us = now_us + st.interval_us
+        return out
+
+    def set_interval(self, name: str, interval_us: float, now_us: int) -> MavResult:
+        """SET_MESSAGE_INTERVAL semantics: -1 stop, 0 default, >0 interval in µs (capped at 1 kHz)."""
+        if name in FIXED_RATE:
+            return MavResult.ACCEPTED
+        if interval_us < 0:
+            self.streams.pop(name, None)
+            return MavResult.ACCEPTED
+        if interval_us == 0:
+            hz = self.defaults().get(name, 0.0)
+            if hz <= 0:
+                self.streams.pop(name, None)
+            else:
+                self.streams[name] = _Stream(interval_us_from_hz(hz), now_us)
+            return MavResult.ACCEPTED
+        self.streams[name] = _Stream(max(MIN_INTERVAL_US, int(interval_us)), now_us)
+        return MavResult.ACCEPTED
+
+    def interval_us(self, name: str) -> int:
+        st = self.streams.get(name)
+        return st.interval_us if st is not None else -1

@@ -1,0 +1,209 @@
+"""Thin transports for :class:`~sitl.mavlink.endpoint.MavlinkEndpoint`: asyncio UDP links like PX4 SITL, and an
+in-memory byte pipe for lockstep runs in one event loop.
+
+UDP (PX4 ``px4-rc.mavlink``): instance ``i`` binds the onboard link to ``14580 + i`` and sends to
+``14540 + i`` (14549 for i > 9), binds the GCS link to ``18570 + i`` and sends to ``14550``; ``MAV_SYS_ID`` is
+``1 + i``. Like PX4, the vehicle starts sending to the default partner (127.0.0.1) and then answers whoever
+talks to it (the source address of the latest datagram). Bind and partner hosts are configurable; port 0 binds
+an ephemeral port (tests).
+
+In-memory (:func:`pipe_pair`): a pair of :class:`PipeEnd` objects carrying whole datagrams (real encoded MAVLink
+bytes) in both directions, standard library only. The byte-pipe interface a companion needs is just::
+
+    end.send(data: bytes) -> None          # one datagram
+    end.recv_nowait() -> bytes | None      # next datagram or None
+    await end.recv() -> bytes              # waits for the next datagram
+    len(end)                               # datagrams waiting
+
+:class:`InMemoryTransport.pump(now_us)` moves everything that is waiting into the endpoint and the endpoint's
+output for ``now_us`` back out, so a discrete-event scheduler can step vehicle and companion deterministically.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+from sitl.mavlink.endpoint import MavlinkEndpoint
+from sitl.mavlink.protocol import constants as C
+from sitl.mavlink.streams import GCS, ONBOARD
+
+
+@dataclass(frozen=True, slots=True)
+class UdpLinkConfig:
+    """One UDP link: name, stream kind, local bind address, initial partner address."""
+
+    name: str
+    kind: str
+    bind_host: str
+    bind_port: int
+    remote_host: str
+    remote_port: int
+
+
+def px4_sitl_links(instance: int = 0, *, bind_host: str = "127.0.0.1", remote_host: str = "127.0.0.1",
+                   ephemeral: bool = False) -> list[UdpLinkConfig]:
+    """PX4 SITL's two links for instance ``instance`` (``ephemeral``: bind port 0 for tests)."""
+    return [
+        UdpLinkConfig("onboard", ONBOARD, bind_host, 0 if ephemeral else C.ONBOARD_BIND_PORT + instance,
+                      remote_host, C.onboard_remote_port(instance)),
+        UdpLinkConfig("gcs", GCS, bind_host, 0 if ephemeral else C.GCS_BIND_PORT + instance,
+                      remote_host, C.GCS_REMOTE_PORT),
+    ]
+
+
+def instance_system_id(instance: int) -> int:
+    """MAV_SYS_ID of PX4 SITL instance ``instance``."""
+    return C.DEFAULT_SYSTEM_ID + instance
+
+
+class _LinkProtocol(asyncio.DatagramProtocol):
+    def __init__(self, owner: UdpTransport, name: str) -> None:
+        self.owner = owner
+        self.name = name
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.owner._received(self.name, data, addr)
+
+    def error_received(self, exc: Exception) -> None:  # ICMP port unreachable etc.: keep going
+        self.owner.send_errors += 1
+
+
+class UdpTransport:
+    """Runs an endpoint on UDP sockets; ``clock_us()`` gives vehicle time (wall clock × speed factor)."""
+
+    def __init__(self, endpoint: MavlinkEndpoint, links: list[UdpLinkConfig], clock_us: Callable[[], int],
+                 *, tick_us: int = 1000) -> None:
+        self.endpoint = endpoint
+        self.configs = {c.name: c for c in links}
+        self.clock_us = clock_us
+        self.tick_us = tick_us
+        self.partners: dict[str, tuple[str, int]] = {c.name: (c.remote_host, c.remote_port) for c in links}
+        self.local_ports: dict[str, int] = {}
+        self._protocols: dict[str, _LinkProtocol] = {}
+        self.send_errors = 0
+        self._task: asyncio.Task[None] | None = None
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        for name, cfg in self.configs.items():
+            transport, proto = await loop.create_datagram_endpoint(
+                lambda n=name: _LinkProtocol(self, n), local_addr=(cfg.bind_host, cfg.bind_port))
+            self._protocols[name] = proto
+            self.local_ports[name] = transport.get_extra_info("sockname")[1]
+        self._task = asyncio.get_running_loop().create_task(self._run())
+
+    def _send(self, out: list[tuple[str, bytes]]) -> None:
+        for link, data in out:
+            proto = self._protocols.get(link)
+            if proto is None or proto.transport is None:
+                continue
+            try:
+                proto.transport.sendto(data, self.partners[link])
+            except OSError:
+                self.send_errors += 1
+
+    def _received(self, link: str, data: bytes, addr: tuple[str, int]) -> None:
+        self.partners[link] = (addr[0], addr[1])  # answer whoever talks to us (PX4 "partner IP")
+        self._send(self.endpoint.on_bytes(link, data, self.clock_us()))
+
+    async def _run(self) -> None:
+        while True:
+            self._send(self.endpoint.on_tick(self.clock_us()))
+            await asyncio.sleep(self.tick_us / 1e6)
+
+    async def close(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            try:
+                await self._task
+            except asyncio.CancelledError:
+                pass
+            self._task = None
+        for proto in self._protocols.values():
+            if proto.transport is not None:
+                proto.transport.close()
+        self._protocols.clear()
+
+    async def __aenter__(self) -> UdpTransport:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+
+class PipeEnd:
+    """One end of an in-memory datagram pipe (see module docstring)."""
+
+    def __init__(self) -> None:
+        self._inbox: collections.deque[bytes] = collections.deque()
+        self._event = asyncio.Event() if _has_loop() else None
+        self.peer: PipeEnd | None = None
+        self.sent = 0
+
+    def send(self, data: bytes) -> None:
+        if self.peer is None:
+            raise RuntimeError("pipe end is not connected")
+        self.sent += 1
+        self.peer._inbox.append(bytes(data))
+        if self.peer._event is not None:
+            self.peer._event.set()
+
+    def recv_nowait(self) -> bytes | None:
+        return self._inbox.popleft() if self._inbox else None
+
+    async def recv(self) -> bytes:
+        if self._event is None:
+            self._event = asyncio.Event()
+        while not self._inbox:
+            self._event.clear()
+            await self._event.wait()
+        return self._inbox.popleft()
+
+    def __len__(self) -> int:
+        return len(self._inbox)
+
+
+def _has_loop() -> bool:
+    try:
+        asyncio.get_running_loop()
+        return True
+    except RuntimeError:
+        return False
+
+
+def pipe_pair() -> tuple[PipeEnd, PipeEnd]:
+    """Two connected pipe ends: what one sends, the other receives, datagram by datagram."""
+    a, b = PipeEnd(), PipeEnd()
+    a.peer, b.peer = b, a
+    return a, b
+
+
+class InMemoryTransport:
+    """Connects an endpoint's links to pipe ends for lockstep runs (``pump`` once per scheduler step)."""
+
+    def __init__(self, endpoint: MavlinkEndpoint, pipes: Mapping[str, PipeEnd]) -> None:
+        self.endpoint = endpoint
+        self.pipes = dict(pipes)
+
+    def pump(self, now_us: int) -> int:
+        """Deliver waiting datagrams to the endpoint, then send its answers and due output; returns datagrams
+        sent."""
+        sent = 0
+        for link, pipe in self.pipes.items():
+            while (data := pipe.recv_nowait()) is not None:
+                for out_link, out in self.endpoint.on_bytes(link, data, now_us):
+                    self.pipes[out_link].send(out)
+                    sent += 1
+        for out_link, out in self.endpoint.on_tick(now_us):
+            if out_link in self.pipes:
+                self.pipes[out_link].send(out)
+                sent += 1
+        return sent
