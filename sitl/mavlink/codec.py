@@ -290,7 +290,7 @@ class MavlinkEncoder:
 
     def encode(self, msg: Any) -> bytes:
         """Encode a pymavlink message object."""
-        return self.encode_payload(msg.id, msg.crc_extra, message_payload(msg))
+        return self.encode_payload(msg.get_msgId(), msg.crc_extra, message_payload(msg))
 
     def encode_payload(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
         """Encode a raw payload (full length; trailing zeros are trimmed as MAVLink 2 allows)."""
@@ -311,8 +311,8 @@ class MavlinkEncoder:
 
 def encode_v1(msg: Any, sysid: int, compid: int, seq: int = 0) -> bytes:
     """A MAVLink 1 frame of ``msg`` (for tests and for clients that still speak v1; id must be < 256)."""
-    if msg.id > 255:
-        raise ValueError(f"{msg.get_type()} (id {msg.id}) cannot be sent as MAVLink 1")
+    if msg.get_msgId() > 255:
+        raise ValueError(f"{msg.get_type()} (id {msg.get_msgId()}) cannot be sent as MAVLink 1")
     payload = message_payload(msg)
-    body = bytes((STX_V1, len(payload), seq & 0xFF, sysid, compid, msg.id)) + payload
+    body = bytes((STX_V1, len(payload), seq & 0xFF, sysid, compid, msg.get_msgId())) + payload
     return body + struct.pack("<H", _mcrf4xx(body[1:] + bytes((msg.crc_extra,)), 0xFFFF))
