@@ -31,7 +31,7 @@ def test_arm_is_acked_to_the_requester_with_statustext_first(gcs, vehicle):
     gcs.send(d.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3), now_us=3_000_000)
     gcs.send(cmd(400, 0), now_us=3_000_000)
     gcs.send(cmd(400, 1), now_us=3_100_000)  # outside the retry window: a new arm
-    assert "Armed by external command\t" in [m.text for m in gcs.tick(3_200_000)]
+    assert "Armed by external command\t" in [m.text for m in gcs.tick(3_200_000) if m.get_type() == "STATUSTEXT"]
 
 
 def test_targets_zero_and_own_are_served_others_ignored(gcs):
