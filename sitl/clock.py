@@ -1,0 +1,168 @@
+"""One clock for everything: a lockstep virtual clock and a wall clock with a speed factor.
+
+Both are asyncio event loops, so every task in the process (the SITL's physics and MAVLink endpoint, and the
+companion's tasks when they share the process) uses the same time through the standard asyncio API —
+``loop.time()``, ``asyncio.sleep``, ``loop.call_at``, ``asyncio.timeout`` — without importing this module.
+DESIGN.md §3.
+
+- :class:`VirtualTimeLoop` (lockstep): time is an integer number of microseconds that only moves when every task
+  is waiting. Whenever nothing is ready to run, the loop jumps straight to the earliest timer. A run is therefore
+  as fast as the CPU allows and bit-reproducible: the same inputs give the same interleaving. Only in-memory
+  transports belong in such a loop (real sockets would see simulated time race ahead).
+- :class:`ScaledTimeLoop` (wall clock × speed factor): ``time()`` advances ``speed`` simulated seconds per wall
+  second and timeouts are scaled accordingly; use it for separate processes and real clients over UDP.
+
+:class:`Clock` is the small integer-microsecond interface the shells use (``now_us``, ``sleep_until_us``), with
+:class:`LoopClock` implementing it over whichever loop is running.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import selectors
+import time
+from typing import Protocol
+
+__all__ = [
+    "Clock",
+    "LoopClock",
+    "ScaledTimeLoop",
+    "VirtualTimeLoop",
+    "VirtualTimeDeadlock",
+    "new_event_loop",
+]
+
+
+class VirtualTimeDeadlock(RuntimeError):
+    """The lockstep loop has nothing to run and no timer pending: every task waits on something that never comes."""
+
+
+class _VirtualSelector(selectors.DefaultSelector):  # type: ignore[misc, valid-type]
+    """Polls real file descriptors without blocking; "waiting" advances the virtual clock instead."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.loop: VirtualTimeLoop | None = None
+
+    def select(self, timeout: float | None = None) -> list:  # type: ignore[override]
+        events = super().select(0)
+        if events or timeout == 0:
+            return events
+        loop = self.loop
+        assert loop is not None
+        if timeout is None:
+            if loop._allow_idle_block:  # noqa: SLF001
+                return super().select(None)
+            raise VirtualTimeDeadlock("virtual-time loop is idle with no timer scheduled")
+        # Jump to the earliest timer, computed from its deadline rather than from the float ``timeout`` so that
+        # no rounding creeps in (1e-3 µs of slack absorbs the float noise of ``t_us / 1e6``).
+        scheduled = loop._scheduled  # noqa: SLF001
+        if scheduled:
+            target = math.ceil(scheduled[0].when() * 1e6 - 1e-3)
+        else:
+            target = loop.now_us + math.ceil(timeout * 1e6 - 1e-3)
+        loop._advance_us(target - loop.now_us)  # noqa: SLF001
+        return []
+
+
+class VirtualTimeLoop(asyncio.SelectorEventLoop):
+    """An asyncio loop on virtual time in integer microseconds (lockstep, discrete-event).
+
+    ``loop.time()`` returns ``now_us / 1e6``. Timers fire in time order, ties in scheduling order.
+    """
+
+    def __init__(self, start_us: int = 0, *, allow_idle_block: bool = False) -> None:
+        selector = _VirtualSelector()
+        super().__init__(selector)
+        selector.loop = self
+        self._now_us = int(start_us)
+        self._allow_idle_block = allow_idle_block
+        self._clock_resolution = 1e-6
+
+    def time(self) -> float:
+        return self._now_us / 1e6
+
+    @property
+    def now_us(self) -> int:
+        return self._now_us
+
+    def _advance_us(self, dt_us: int) -> None:
+        if dt_us > 0:
+            self._now_us += dt_us
+
+
+class _ScaledSelector(selectors.DefaultSelector):  # type: ignore[misc, valid-type]
+    def __init__(self, speed: float) -> None:
+        super().__init__()
+        self.speed = speed
+
+    def select(self, timeout: float | None = None) -> list:  # type: ignore[override]
+        return super().select(None if timeout is None else timeout / self.speed)
+
+
+class ScaledTimeLoop(asyncio.SelectorEventLoop):
+    """An asyncio loop whose clock runs at ``speed`` × wall time (1.0 = real time)."""
+
+    def __init__(self, speed: float = 1.0) -> None:
+        valid = isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0
+        super().__init__(_ScaledSelector(float(speed) if valid else 1.0))
+        if not valid:
+            self.close()
+            raise ValueError(f"speed factor must be a positive number, got {speed!r}")
+        self.speed = float(speed)
+        self._t0 = time.monotonic()
+
+    def time(self) -> float:
+        return (time.monotonic() - self._t0) * self.speed
+
+    @property
+    def now_us(self) -> int:
+        return int(self.time() * 1e6)
+
+
+def new_event_loop(mode: str = "lockstep", speed: float = 1.0) -> asyncio.AbstractEventLoop:
+    """``"lockstep"`` → :class:`VirtualTimeLoop`; ``"wall"`` → :class:`ScaledTimeLoop` at ``speed``."""
+    if mode == "lockstep":
+        return VirtualTimeLoop()
+    if mode == "wall":
+        return ScaledTimeLoop(speed)
+    raise ValueError(f"clock mode must be 'lockstep' or 'wall', got {mode!r}")
+
+
+class Clock(Protocol):
+    """Integer-microsecond time as the shells see it."""
+
+    def now_us(self) -> int: ...
+
+    async def sleep_until_us(self, t_us: int) -> None: ...
+
+
+class LoopClock:
+    """:class:`Clock` over the running asyncio loop (virtual, scaled or plain)."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop | None = None) -> None:
+        self._loop = loop
+
+    @property
+    def loop(self) -> asyncio.AbstractEventLoop:
+        return self._loop or asyncio.get_running_loop()
+
+    def now_us(self) -> int:
+        loop = self.loop
+        now = getattr(loop, "now_us", None)
+        return int(now) if now is not None else round(loop.time() * 1e6)
+
+    async def sleep_until_us(self, t_us: int) -> None:
+        loop = self.loop
+        fut = loop.create_future()
+        handle = loop.call_at(t_us / 1e6, _set_done, fut)
+        try:
+            await fut
+        finally:
+            handle.cancel()
+
+
+def _set_done(fut: asyncio.Future) -> None:
+    if not fut.done():
+        fut.set_result(None)

@@ -1,0 +1,545 @@
+"""Rigid-body multicopter dynamics with the thesis rotor and aerodynamic models (pure core).
+
+Model (frames: world ENU, body FLU; ``docs/conventions.md``):
+
+- Translation, [P3] (3.1) plus the [P6] aerodynamic force (6.5)::
+
+      m ẍ = R (Σ f_i e3 + f_a) + m g,      f_a = K_aero θ̇Σ Rᵀ (ẋ − w),   θ̇Σ = Σ |Ω_i|
+
+  with ``w`` the wind velocity (zero by default) so that ``Rᵀ(ẋ − w)`` is the air-relative velocity in body axes.
+- Attitude (3.2): ``Ṙ = R [ω×]``, integrated on the unit quaternion and renormalised every step.
+- Rotation (3.3) with the propeller angular momenta, I_P = diag(0, 0, I_Pzz) per attached propeller::
+
+      (I_B + N_p I_P) ω̇ = M − ω × (I_B ω + Σ I_Pzz (Ω_i + r) e3) − I_Pzz Σ Ω̇_i e3
+      M = Σ r_i × (f_i e3) + Σ τ_i e3 − ‖ω‖ K_d ω                                  (3.8)
+
+- Propellers (3.4)/(3.5) on the **air-relative** speed ``s_i = Ω_i + r`` (spec/failsafe.md §1.3)::
+
+      f_i = σ_i κ_f s_i |s_i|,    τ_i = −κ_τ s_i |s_i|
+
+- Motors: first-order lag ``Ω̇_i = (Ω_cmd,i − Ω_i)/τ_m`` (15 ms, L6475). Commands are speed magnitudes; the motor
+  spins with the sign σ_i of its rotor. A running motor is held to the static thrust range of the airframe
+  (``thrust_min_N`` … ``thrust_max_N``, L6271); a zero command stops it.
+- Propeller loss (spec/failsafe.md §1.7): a removed propeller produces no thrust, torque or inertia; its motor
+  keeps following its command (unloaded), so ESC speed telemetry still shows it turning while the ESC current drops.
+  A failed motor (``fail_motor``) additionally stops turning.
+- Ground contact: a flat floor at z = 0. The vehicle rests on it while the net vertical force does not lift it;
+  touching down faster than ``crash_speed_m_s`` or tilted beyond ``crash_tilt_rad`` is a crash (motors stop,
+  vehicle stays down). The impact speed of the last touch-down is recorded.
+
+Integration: a fixed-step explicit Runge–Kutta method on (x, ẋ, q, ω, Ω) at the caller's step (1 kHz by default),
+the quaternion renormalised after each step. The default ``integrator="rk2"`` is a Lie-group midpoint rule
+(second order, two model evaluations per step): the motor lag is integrated in closed form and the attitude is
+advanced by the exponential map of the midpoint body rate, so a vehicle spinning at 25 rad/s accumulates no
+rotation error of its own. ``"rk4"`` is the classical fourth-order method at twice the cost.
+``bench/bench_sitl_core.py`` states the error of both against a 10 kHz RK4 reference. The hot path uses plain
+Python floats: at this size numpy's per-call overhead dominates.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl.constants import GRAVITY_M_S2
+from sitl.physics.airframe import Airframe
+
+__all__ = ["ContactState", "Quadrotor", "RigidBodyState"]
+
+
+class ContactState(enum.Enum):
+    """Ground-contact state of the vehicle."""
+
+    AIRBORNE = "airborne"
+    RESTING = "resting"  # on the floor, weight carried by the ground
+    CRASHED = "crashed"  # hit the floor too hard or too tilted; motors stopped
+
+
+@dataclass(frozen=True, slots=True)
+class RigidBodyState:
+    """A snapshot of the vehicle state.
+
+    Attributes
+    ----------
+    position_m : ndarray, shape (3,) — centre of mass, world ENU, m.
+    velocity_m_s : ndarray, shape (3,) — world, m/s.
+    quat_wxyz : ndarray, shape (4,) — attitude R_WB, scalar first.
+    omega_rad_s : ndarray, shape (3,) — body rate, body FLU, rad/s.
+    rotor_omega_rad_s : ndarray, shape (R,) — signed body-relative motor speeds Ω_i, rad/s.
+    """
+
+    position_m: np.ndarray
+    velocity_m_s: np.ndarray
+    quat_wxyz: np.ndarray
+    omega_rad_s: np.ndarray
+    rotor_omega_rad_s: np.ndarray
+
+    @staticmethod
+    def at_rest(position_m: tuple[float, float, float] = (0.0, 0.0, 0.0), yaw_rad: float = 0.0,
+                n_rotors: int = 4) -> RigidBodyState:
+        """Level, still, motors stopped, at ``position_m`` with heading ``yaw_rad`` (from east towards north)."""
+        half = 0.5 * yaw_rad
+        return RigidBodyState(
+            position_m=np.array(position_m, dtype=float),
+            velocity_m_s=np.zeros(3),
+            quat_wxyz=np.array([math.cos(half), 0.0, 0.0, math.sin(half)]),
+            omega_rad_s=np.zeros(3),
+            rotor_omega_rad_s=np.zeros(n_rotors),
+        )
+
+    def rotation_matrix(self) -> np.ndarray:
+        """R_WB (body → world)."""
+        return quat_to_matrix(self.quat_wxyz)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion ``q_wxyz``."""
+    w, x, y, z = (float(c) for c in q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+class Quadrotor:
+    """The vehicle's rigid-body dynamics; holds the integrated state and the fault flags.
+
+    Parameters
+    ----------
+    airframe : Airframe
+    state : RigidBodyState, optional — initial state (default: at rest at the origin).
+    integrator : {"rk2", "rk4"} — Lie-group midpoint (default) or classical RK4.
+    crash_speed_m_s : float — touch-down speed above which contact is a crash.
+    crash_tilt_rad : float — tilt of the thrust axis from vertical above which contact is a crash.
+    wind_m_s : array_like, shape (3,) — constant wind velocity, world.
+    """
+
+    def __init__(
+        self,
+        airframe: Airframe,
+        state: RigidBodyState | None = None,
+        *,
+        integrator: str = "rk2",
+        crash_speed_m_s: float = 3.0,
+        crash_tilt_rad: float = math.radians(60.0),
+        wind_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        gravity_m_s2: float = GRAVITY_M_S2,
+    ) -> None:
+        if integrator not in ("rk4", "rk2"):
+            raise ValueError(f"integrator must be 'rk4' or 'rk2', got {integrator!r}")
+        self.airframe = airframe
+        self.integrator = integrator
+        self.crash_speed_m_s = float(crash_speed_m_s)
+        self.crash_tilt_rad = float(crash_tilt_rad)
+        self.gravity_m_s2 = float(gravity_m_s2)
+        self.wind_m_s = tuple(float(w) for w in wind_m_s)
+        n = airframe.n_rotors
+        self._n = n
+        self._rx = [float(v) for v in airframe.rotor_positions_m[:, 0]]
+        self._ry = [float(v) for v in airframe.rotor_positions_m[:, 1]]
+        self._spin = [float(v) for v in airframe.rotor_spin]
+        self._attached = [True] * n  # propeller on the motor
+        self._motor_ok = [True] * n  # motor able to turn
+        self._stopped = False  # all motors forced off (crash, kill)
+        self._cmd = [0.0] * n  # commanded speed magnitudes, rad/s
+        self._last_cmd = [0.0] * n  # what the motors were driven with in the last step
+        self._update_inertia()
+        self.contact = ContactState.RESTING
+        self.impact_speed_m_s: float | None = None
+        self._acc = [0.0, 0.0, 0.0]  # world acceleration of the last step
+        self._y: list[float] = []
+        self.reset(state or RigidBodyState.at_rest(n_rotors=n))
+
+    # ------------------------------------------------------------------------------------------------ set-up --
+    def _update_inertia(self) -> None:
+        af = self.airframe
+        n_p = sum(self._attached)
+        J = af.inertia_kg_m2.copy()
+        J[2, 2] += n_p * af.rotor_inertia_zz_kg_m2
+        self._IB = [float(v) for v in af.inertia_kg_m2.ravel()]
+        self._inv_tau = 1.0 / af.tau_motor_s
+        self._kt = float(af.kappa_tau_N_m_s2)
+        # plain floats: numpy scalars are several times slower in scalar arithmetic
+        self._mass = float(af.mass_kg)
+        self._ipzz = float(af.rotor_inertia_zz_kg_m2)
+        self._ka = tuple(float(v) for v in af.k_aero_N_s_m)
+        self._has_aero = any(v != 0.0 for v in self._ka)
+        self._kd = tuple(float(v) for v in af.rot_drag_N_m_s2)
+        self._wmin, self._wmax = af.omega_min_rad_s, af.omega_max_rad_s
+        # attached propellers: (index, σ_i κ_f, r_x, r_y)
+        self._props = tuple(
+            (i, self._spin[i] * af.kappa_f_N_s2, self._rx[i], self._ry[i]) for i in range(self._n) if self._attached[i]
+        )
+        self._Jinv = [float(v) for v in np.linalg.inv(J).ravel()]
+
+    def reset(self, state: RigidBodyState) -> None:
+        """Set the state (and clear contact/crash records). A state at or below z = 0 starts resting."""
+        q = np.asarray(state.quat_wxyz, dtype=float)
+        q = q / np.linalg.norm(q)
+        rotor = np.asarray(state.rotor_omega_rad_s, dtype=float)
+        if rotor.shape != (self._n,):
+            raise ValueError(f"rotor_omega_rad_s must have shape ({self._n},), got {rotor.shape}")
+        self._y = [
+            *map(float, state.position_m),
+            *map(float, state.velocity_m_s),
+            *map(float, q),
+            *map(float, state.omega_rad_s),
+            *map(float, rotor),
+        ]
+        self.impact_speed_m_s = None
+        self._stopped = False
+        self.contact = ContactState.RESTING if self._y[2] <= 0.0 else ContactState.AIRBORNE
+        if self.contact is ContactState.RESTING:
+            self._y[2] = 0.0
+            self._settle_on_ground()
+        self._acc = [0.0, 0.0, 0.0]
+
+    # ---------------------------------------------------------------------------------------------- faults --
+    def remove_propeller(self, i: int) -> None:
+        """Propeller ``i`` (0-based) comes off: no thrust, torque or inertia; the motor still turns."""
+        self._attached[i] = False
+        self._update_inertia()
+
+    def fail_motor(self, i: int) -> None:
+        """Motor ``i`` stops (PX4 ``INJECT_FAILURE`` motor off): treated like a removed propeller, speed 0."""
+        self._motor_ok[i] = False
+        self._attached[i] = False
+        self._update_inertia()
+
+    def restore_rotor(self, i: int) -> None:
+        """Undo :meth:`remove_propeller` / :meth:`fail_motor` for rotor ``i``."""
+        self._attached[i] = True
+        self._motor_ok[i] = True
+        self._update_inertia()
+
+    def stop_motors(self) -> None:
+        """Cut all motors (kill switch); they spin down with the motor lag."""
+        self._stopped = True
+
+    def release_motors(self) -> None:
+        """Allow the motors to run again after :meth:`stop_motors` (not after a crash)."""
+        if self.contact is not ContactState.CRASHED:
+            self._stopped = False
+
+    @property
+    def propeller_attached(self) -> tuple[bool, ...]:
+        return tuple(self._attached)
+
+    @property
+    def motor_ok(self) -> tuple[bool, ...]:
+        return tuple(self._motor_ok)
+
+    # --------------------------------------------------------------------------------------------- queries --
+    @property
+    def state(self) -> RigidBodyState:
+        y, n = self._y, self._n
+        return RigidBodyState(
+            position_m=np.array(y[0:3]),
+            velocity_m_s=np.array(y[3:6]),
+            quat_wxyz=np.array(y[6:10]),
+            omega_rad_s=np.array(y[10:13]),
+            rotor_omega_rad_s=np.array(y[13 : 13 + n]),
+        )
+
+    @property
+    def acceleration_m_s2(self) -> np.ndarray:
+        """World acceleration over the last step (zero while resting)."""
+        return np.array(self._acc)
+
+    def specific_force_body(self) -> tuple[float, float, float]:
+        """What an ideal accelerometer at the centre of mass reads: ``R_WBᵀ(a − g)``, body frame."""
+        ax, ay, az = self._acc
+        az += self.gravity_m_s2
+        _, _, _, _, _, _, qw, qx, qy, qz = self._y[:10]
+        # Rᵀ v for R = R(q)
+        r00 = 1 - 2 * (qy * qy + qz * qz)
+        r01 = 2 * (qx * qy - qw * qz)
+        r02 = 2 * (qx * qz + qw * qy)
+        r10 = 2 * (qx * qy + qw * qz)
+        r11 = 1 - 2 * (qx * qx + qz * qz)
+        r12 = 2 * (qy * qz - qw * qx)
+        r20 = 2 * (qx * qz - qw * qy)
+        r21 = 2 * (qy * qz + qw * qx)
+        r22 = 1 - 2 * (qx * qx + qy * qy)
+        return (
+            r00 * ax + r10 * ay + r20 * az,
+            r01 * ax + r11 * ay + r21 * az,
+            r02 * ax + r12 * ay + r22 * az,
+        )
+
+    def kinematics(self) -> tuple[tuple[float, float, float], tuple[float, float, float],
+                                  tuple[float, float, float, float], tuple[float, float, float],
+                                  tuple[float, float, float]]:
+        """(position, velocity, quat_wxyz, body rate, acceleration) as plain float tuples (cheap; no arrays)."""
+        y = self._y
+        return ((y[0], y[1], y[2]), (y[3], y[4], y[5]), (y[6], y[7], y[8], y[9]), (y[10], y[11], y[12]),
+                (self._acc[0], self._acc[1], self._acc[2]))
+
+    def body_rate(self) -> tuple[float, float, float]:
+        y = self._y
+        return (y[10], y[11], y[12])
+
+    def rotor_speeds(self) -> list[float]:
+        """Measured motor speed magnitudes |Ω_i| (what the ESCs report), rad/s."""
+        return [abs(w) for w in self._y[13 : 13 + self._n]]
+
+    def rotor_commands(self) -> list[float]:
+        """Commanded speed magnitudes of the last step, rad/s (after limits and faults)."""
+        return list(self._last_cmd)
+
+    def motor_currents_A(self) -> list[float]:
+        """Synthesised ESC current per motor from the reaction torque: |τ_i|/k_t + idle current."""
+        af = self.airframe
+        r = self._y[12]
+        out = []
+        for i, w in enumerate(self._y[13 : 13 + self._n]):
+            if not self._motor_ok[i] or w == 0.0:
+                out.append(0.0)
+                continue
+            load = af.kappa_tau_N_m_s2 * (w + r) ** 2 if self._attached[i] else 0.0
+            out.append(load / af.esc_torque_constant_N_m_A + af.esc_idle_current_A)
+        return out
+
+    def thrusts_N(self) -> list[float]:
+        """Current thrust of each propeller along +z_B (zero for removed ones), N."""
+        kf = self.airframe.kappa_f_N_s2
+        r = self._y[12]
+        out = []
+        for i, w in enumerate(self._y[13 : 13 + self._n]):
+            s = w + r
+            out.append(self._spin[i] * kf * s * abs(s) if self._attached[i] else 0.0)
+        return out
+
+    def mechanical_power_W(self) -> float:
+        """Σ P_Pi = Σ −τ_i Ω_i over attached propellers (3.7)."""
+        kt = self.airframe.kappa_tau_N_m_s2
+        r = self._y[12]
+        total = 0.0
+        for i, w in enumerate(self._y[13 : 13 + self._n]):
+            if self._attached[i]:
+                s = w + r
+                total += kt * s * abs(s) * w
+        return total
+
+    # ------------------------------------------------------------------------------------------- dynamics --
+    def set_rotor_commands(self, omega_cmd_rad_s) -> None:  # noqa: ANN001 - any sequence of floats
+        """Commanded motor speed magnitudes (rad/s, ≥ 0), one per rotor; NaN/inf or negative count as 0."""
+        cmd = []
+        for c in omega_cmd_rad_s:
+            c = float(c)
+            cmd.append(c if math.isfinite(c) and c > 0.0 else 0.0)
+        if len(cmd) != self._n:
+            raise ValueError(f"expected {self._n} rotor commands, got {len(cmd)}")
+        self._cmd = cmd
+
+    def _effective_cmd(self) -> list[float]:
+        if self._stopped:
+            return [0.0] * self._n
+        wmin, wmax = self._wmin, self._wmax
+        return [min(max(c, wmin), wmax) if ok and c > 0.0 else 0.0 for c, ok in zip(self._cmd, self._motor_ok)]
+
+    def _rhs(self, y: list[float], cmd_signed: list[float]) -> list[float]:
+        _px, _py, _pz, vx, vy, vz, qw, qx, qy, qz, p, q, r = y[:13]
+        inv_tau = self._inv_tau
+        drot = [(c - w) * inv_tau for c, w in zip(cmd_signed, y[13:], strict=True)]
+        fsum = mx = my = mz = 0.0
+        theta_sum = spin_momentum = dspin = 0.0
+        kt = self._kt
+        for i, spin_kf, rx, ry in self._props:
+            w = y[13 + i]
+            s = w + r
+            ss = s * abs(s)
+            f = spin_kf * ss
+            fsum += f
+            mx += ry * f
+            my -= rx * f
+            mz -= kt * ss
+            theta_sum += abs(w)
+            spin_momentum += s
+            dspin += drot[i]
+        ipzz, m = self._ipzz, self._mass
+
+        # rotation matrix R_WB
+        r00 = 1 - 2 * (qy * qy + qz * qz)
+        r01 = 2 * (qx * qy - qw * qz)
+        r02 = 2 * (qx * qz + qw * qy)
+        r10 = 2 * (qx * qy + qw * qz)
+        r11 = 1 - 2 * (qx * qx + qz * qz)
+        r12 = 2 * (qy * qz - qw * qx)
+        r20 = 2 * (qx * qz - qw * qy)
+        r21 = 2 * (qy * qz + qw * qx)
+        r22 = 1 - 2 * (qx * qx + qy * qy)
+
+        # aerodynamic force (6.5) in body axes on the air-relative velocity
+        ka = self._ka
+        fbx = fby = 0.0
+        fbz = fsum
+        if theta_sum != 0.0 and self._has_aero:
+            wx, wy, wz = self.wind_m_s
+            ux, uy, uz = vx - wx, vy - wy, vz - wz
+            bx = r00 * ux + r10 * uy + r20 * uz
+            by = r01 * ux + r11 * uy + r21 * uz
+            bz = r02 * ux + r12 * uy + r22 * uz
+            fbx = ka[0] * theta_sum * bx
+            fby = ka[1] * theta_sum * by
+            fbz += ka[2] * theta_sum * bz
+        ax = (r00 * fbx + r01 * fby + r02 * fbz) / m
+        ay = (r10 * fbx + r11 * fby + r12 * fbz) / m
+        az = (r20 * fbx + r21 * fby + r22 * fbz) / m - self.gravity_m_s2
+
+        # rotational drag (3.8)
+        kd = self._kd
+        wn = math.sqrt(p * p + q * q + r * r)
+        mx -= wn * kd[0] * p
+        my -= wn * kd[1] * q
+        mz -= wn * kd[2] * r
+
+        # (3.3): J ω̇ = M − ω × H − I_Pzz Σ Ω̇_i e3,  H = I_B ω + I_Pzz Σ s_i e3
+        ib = self._IB
+        hx = ib[0] * p + ib[1] * q + ib[2] * r
+        hy = ib[3] * p + ib[4] * q + ib[5] * r
+        hz = ib[6] * p + ib[7] * q + ib[8] * r + ipzz * spin_momentum
+        tx = mx - (q * hz - r * hy)
+        ty = my - (r * hx - p * hz)
+        tz = mz - (p * hy - q * hx) - ipzz * dspin
+        ji = self._Jinv
+        dp = ji[0] * tx + ji[1] * ty + ji[2] * tz
+        dq = ji[3] * tx + ji[4] * ty + ji[5] * tz
+        dr = ji[6] * tx + ji[7] * ty + ji[8] * tz
+
+        # quaternion kinematics q̇ = ½ q ⊗ (0, ω)
+        dqw = 0.5 * (-qx * p - qy * q - qz * r)
+        dqx = 0.5 * (qw * p + qy * r - qz * q)
+        dqy = 0.5 * (qw * q + qz * p - qx * r)
+        dqz = 0.5 * (qw * r + qx * q - qy * p)
+        return [vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz, dp, dq, dr, *drot]
+
+    def step(self, dt_s: float) -> None:
+        """Advance the state by ``dt_s`` with the current rotor commands held constant."""
+        cmd = self._last_cmd = self._effective_cmd()
+        cmd_signed = [self._spin[i] * c for i, c in enumerate(cmd)]
+        y0 = self._y
+        if self.contact is not ContactState.AIRBORNE:
+            self._step_on_ground(dt_s, cmd_signed)
+            return
+        h = dt_s
+        if self.integrator == "rk4":
+            k1 = self._rhs(y0, cmd_signed)
+            k2 = self._rhs([a + 0.5 * h * b for a, b in zip(y0, k1, strict=True)], cmd_signed)
+            k3 = self._rhs([a + 0.5 * h * b for a, b in zip(y0, k2, strict=True)], cmd_signed)
+            k4 = self._rhs([a + h * b for a, b in zip(y0, k3, strict=True)], cmd_signed)
+            c = h / 6.0
+            y1 = [a + c * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(y0, k1, k2, k3, k4, strict=True)]
+            acc = [(k1[3 + j] + 2.0 * (k2[3 + j] + k3[3 + j]) + k4[3 + j]) / 6.0 for j in range(3)]
+        else:
+            y1, acc = self._step_midpoint(y0, cmd_signed, h)
+        inv = 1.0 / math.sqrt(y1[6] * y1[6] + y1[7] * y1[7] + y1[8] * y1[8] + y1[9] * y1[9])
+        y1[6] *= inv
+        y1[7] *= inv
+        y1[8] *= inv
+        y1[9] *= inv
+        self._y = y1
+        self._acc = acc
+        if y1[2] < 0.0:
+            self._touch_down()
+
+    def _step_midpoint(self, y0: list[float], cmd_signed: list[float], h: float) -> tuple[list[float], list[float]]:
+        """Explicit midpoint rule on the body states, with two exact parts: the linear motor lag is integrated in
+        closed form (also at the midpoint), and the attitude is advanced on the group, q₁ = q₀ ⊗ exp(½ h ω_mid),
+        which is exact for a constant body rate (Munthe-Kaas RK2)."""
+        n = self._n
+        tau = self.airframe.tau_motor_s
+        e_half = math.exp(-0.5 * h / tau)
+        e_full = e_half * e_half
+        k1 = self._rhs(y0, cmd_signed)
+        ymid = [a + 0.5 * h * b for a, b in zip(y0[:13], k1[:13], strict=True)]
+        ymid += [c + (w - c) * e_half for c, w in zip(cmd_signed, y0[13:], strict=True)]
+        k2 = self._rhs(ymid, cmd_signed)
+        y1 = [a + h * b for a, b in zip(y0[:13], k2[:13], strict=True)]
+        y1 += [c + (w - c) * e_full for c, w in zip(cmd_signed, y0[13:13 + n], strict=True)]
+        # attitude on the group with the midpoint body rate
+        p, q, r = ymid[10], ymid[11], ymid[12]
+        rate = math.sqrt(p * p + q * q + r * r)
+        half = 0.5 * h * rate
+        if rate > 1e-12:
+            sn = math.sin(half) / rate
+            dw, dx, dy, dz = math.cos(half), sn * p, sn * q, sn * r
+        else:
+            dw, dx, dy, dz = 1.0, 0.5 * h * p, 0.5 * h * q, 0.5 * h * r
+        qw, qx, qy, qz = y0[6], y0[7], y0[8], y0[9]
+        y1[6] = qw * dw - qx * dx - qy * dy - qz * dz
+        y1[7] = qw * dx + qx * dw + qy * dz - qz * dy
+        y1[8] = qw * dy - qx * dz + qy * dw + qz * dx
+        y1[9] = qw * dz + qx * dy - qy * dx + qz * dw
+        return y1, [k2[3], k2[4], k2[5]]
+
+    def state_derivative(self) -> np.ndarray:
+        """d/dt of the flat state (position, velocity, quat_wxyz, body rate, rotor speeds) at the current state
+        and commands: the model's right-hand side, for tests and linearisation."""
+        cmd = self._effective_cmd()
+        return np.array(self._rhs(self._y, [self._spin[i] * c for i, c in enumerate(cmd)]))
+
+    # ----------------------------------------------------------------------------------------- the floor --
+    def _tilt_rad(self) -> float:
+        qx, qy = self._y[7], self._y[8]
+        r22 = 1 - 2 * (qx * qx + qy * qy)
+        return math.acos(max(-1.0, min(1.0, r22)))
+
+    def _touch_down(self) -> None:
+        y = self._y
+        speed = -y[5]
+        self.impact_speed_m_s = speed
+        crashed = speed > self.crash_speed_m_s or self._tilt_rad() > self.crash_tilt_rad
+        y[2] = 0.0
+        if crashed:
+            self.contact = ContactState.CRASHED
+            self._stopped = True
+        else:
+            self.contact = ContactState.RESTING
+        self._settle_on_ground()
+
+    def _settle_on_ground(self) -> None:
+        """Stand the vehicle on its landing gear: level, still, heading kept (a crash keeps its tilt)."""
+        y = self._y
+        y[3] = y[4] = y[5] = 0.0
+        y[10] = y[11] = y[12] = 0.0
+        self._acc = [0.0, 0.0, 0.0]
+        if self.contact is ContactState.CRASHED:
+            return
+        qw, qz = y[6], y[9]
+        norm = math.hypot(qw, qz)
+        if norm < 1e-9:  # upside down exactly: pick heading 0
+            qw, qz, norm = 1.0, 0.0, 1.0
+        y[6], y[7], y[8], y[9] = qw / norm, 0.0, 0.0, qz / norm
+
+    def _step_on_ground(self, dt_s: float, cmd_signed: list[float]) -> None:
+        y = self._y
+        n = self._n
+        decay = math.exp(-dt_s / self.airframe.tau_motor_s)
+        for i in range(n):
+            y[13 + i] = cmd_signed[i] + (y[13 + i] - cmd_signed[i]) * decay
+        if self.contact is ContactState.CRASHED:
+            return
+        # Lift-off when thrust (vehicle level on the floor) exceeds the weight.
+        lift = sum(self.thrusts_N())
+        if lift > self.airframe.mass_kg * self.gravity_m_s2:
+            self.contact = ContactState.AIRBORNE
+            self.impact_speed_m_s = None
+            self.step_airborne_from_ground(dt_s, cmd_signed)
+
+    def step_airborne_from_ground(self, dt_s: float, cmd_signed: list[float]) -> None:
+        """First airborne step after lift-off (rotor speeds already advanced; integrate the body only)."""
+        y0 = self._y
+        k1 = self._rhs(y0, cmd_signed)
+        y1 = list(y0)
+        for j in range(13):
+            y1[j] = y0[j] + dt_s * k1[j]
+        y1[2] = max(y1[2], 0.0)
+        self._y = y1
+        self._acc = [k1[3], k1[4], k1[5]]

@@ -1,0 +1,104 @@
+"""Accelerometer + rate gyro at the centre of mass (pure core).
+
+Outputs, body FLU: ``gyro = (1 + s_g) ⊙ ω + b_g + η_g`` and ``accel = (1 + s_a) ⊙ f + b_a + η_a`` with ``f`` the
+specific force ``R_WBᵀ(a − g)`` ([P6] (6.8)/(6.9) plus optional biases ``b``, scale errors ``s`` and saturation).
+The default noise variances are [P6]'s per-sample values at 1 kHz, (6.24)/(6.25)::
+
+    Var(η_gyro) = diag(0.01, 0.01, 0.25) rad²/s²,   Var(η_acc) = diag(9, 9, 81) m²/s⁴
+
+(the thesis' estimator variances, inflated by vibration: spec/estimation.md §3.6). Faults: ``off`` (no samples),
+``stuck`` (last output repeated).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl.sensors.noise import GaussianBlock
+
+__all__ = ["Imu", "ImuParams", "ImuSample"]
+
+P6_GYRO_VAR_RAD2_S2 = (0.01, 0.01, 0.25)  # (6.24), L11199
+P6_ACCEL_VAR_M2_S4 = (9.0, 9.0, 81.0)  # (6.25), L11201
+
+
+@dataclass(frozen=True, slots=True)
+class ImuParams:
+    """IMU configuration. Vectors are per body axis (x, y, z)."""
+
+    rate_hz: float = 1000.0
+    gyro_noise_var_rad2_s2: tuple[float, float, float] = P6_GYRO_VAR_RAD2_S2
+    accel_noise_var_m2_s4: tuple[float, float, float] = P6_ACCEL_VAR_M2_S4
+    gyro_bias_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    accel_bias_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gyro_scale_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    accel_scale_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gyro_range_rad_s: float = math.radians(2000.0)  # ±2000 °/s, typical MEMS full scale
+    accel_range_m_s2: float = 16 * 9.80665  # ±16 g
+
+    def __post_init__(self) -> None:
+        if not self.rate_hz > 0:
+            raise ValueError(f"imu rate_hz must be > 0, got {self.rate_hz}")
+        for name in ("gyro_noise_var_rad2_s2", "accel_noise_var_m2_s4"):
+            if any(v < 0 for v in getattr(self, name)):
+                raise ValueError(f"imu {name} must be >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """One IMU sample. ``t_us``: simulated time; vectors body FLU."""
+
+    t_us: int
+    gyro_rad_s: tuple[float, float, float]
+    accel_m_s2: tuple[float, float, float]
+
+
+class Imu:
+    """Stateful IMU model; call :meth:`sample` at its rate with the true body rate and specific force."""
+
+    def __init__(self, params: ImuParams, rng: np.random.Generator) -> None:
+        self.params = params
+        self._noise = GaussianBlock(rng, 6)
+        self._sg = tuple(math.sqrt(v) for v in params.gyro_noise_var_rad2_s2)
+        self._sa = tuple(math.sqrt(v) for v in params.accel_noise_var_m2_s4)
+        self._gyro_bias = list(params.gyro_bias_rad_s)
+        self._accel_bias = list(params.accel_bias_m_s2)
+        self.off = False
+        self.stuck = False
+        self._last: ImuSample | None = None
+
+    def add_bias(self, gyro_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 accel_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        """Add a step to the biases (fault injection)."""
+        for j in range(3):
+            self._gyro_bias[j] += gyro_rad_s[j]
+            self._accel_bias[j] += accel_m_s2[j]
+
+    def sample(self, t_us: int, omega_rad_s: tuple[float, float, float],
+               specific_force_m_s2: tuple[float, float, float]) -> ImuSample | None:
+        """The sensor output for the true body rate and specific force at ``t_us`` (None when the IMU is off)."""
+        n = self._noise.next()  # always draw, so faults do not shift later samples
+        if self.off:
+            return None
+        if self.stuck and self._last is not None:
+            self._last = ImuSample(t_us, self._last.gyro_rad_s, self._last.accel_m_s2)
+            return self._last
+        p = self.params
+        gr, ar = p.gyro_range_rad_s, p.accel_range_m_s2
+        sg, sa, bg, ba = self._sg, self._sa, self._gyro_bias, self._accel_bias
+        kg, ka = p.gyro_scale_error, p.accel_scale_error
+        wx, wy, wz = omega_rad_s
+        fx, fy, fz = specific_force_m_s2
+        gx = wx + kg[0] * wx + bg[0] + sg[0] * n[0]
+        gy = wy + kg[1] * wy + bg[1] + sg[1] * n[1]
+        gz = wz + kg[2] * wz + bg[2] + sg[2] * n[2]
+        ax = fx + ka[0] * fx + ba[0] + sa[0] * n[3]
+        ay = fy + ka[1] * fy + ba[1] + sa[1] * n[4]
+        az = fz + ka[2] * fz + ba[2] + sa[2] * n[5]
+        gyro = (min(gr, max(-gr, gx)), min(gr, max(-gr, gy)), min(gr, max(-gr, gz)))
+        accel = (min(ar, max(-ar, ax)), min(ar, max(-ar, ay)), min(ar, max(-ar, az)))
+        self._last = ImuSample(t_us, gyro, accel)  # type: ignore[arg-type]
+        return self._last

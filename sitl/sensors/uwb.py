@@ -1,0 +1,348 @@
+"""UWB two-way-ranging tag with the repeated-reply algorithm of [P6] §5 (pure core).
+
+Protocol (spec/estimation.md §3.7, thesis (6.19)–(6.21), L11012–L11124). The tag (on the vehicle) sends M0 at
+``Q_tx0`` on its own clock. The anchor timestamps its reception, waits its fixed reply delay δ = 1 ms **on its own
+clock**, sends M1, waits δ again and sends the repeated reply M2. The tag timestamps ``Q_rx1`` and ``Q_rx2`` and
+computes, in its clock ticks::
+
+    z_δQ  = Q_rx2 − Q_rx1                         = δ_Q + n2 − n1          (6.19)
+    δ̂_Q  ← low-pass(z_δQ)                         (one filter per anchor)
+    z_TOF = (Q_rx1 − Q_tx0 − δ̂_Q) / 2              = f + (n1 + n0)/2        (6.20)
+    z_uwb = c z_TOF                                 = ‖p_i − x‖ + η_uwb      (6.21)
+
+Emulation choices ([I] items of the spec, recorded here):
+
+- Every radio has a clock with a rate offset ε (initially uniform in ±``clock_ppm_max``) that drifts as a random walk
+  (``clock_random_walk_ppm_sqrt_s``). Clocks are 40-bit counters of DW1000 ticks (1/(128·499.2 MHz) ≈ 15.65 ps)
+  that wrap every 17.2 s; the tag does its timestamp arithmetic on integers modulo 2⁴⁰ (spec §4 item 5).
+- Each reception timestamp gets Gaussian noise of σ = 0.17 ns/√2, so that n2 − n1 and n1 + n0 both have
+  σ = 0.17 ns (L11074–L11076) and the range noise is c·0.17 ns/2 ≈ 0.0255 m.
+- δ̂_Q is a first-order low-pass (gain ``delta_q_filter_gain`` per exchange with that anchor, a running mean for
+  the first 1/gain exchanges) with a gate that rejects z_δQ more than ``delta_q_gate_s`` from the estimate
+  (the Fig. 6.3 outliers of n2 − n1). ``compensate_delta_q = False`` uses the nominal δ instead, which leaves the
+  bias c·ε·δ/2 that the repeated reply exists to remove (≈ 3 m at 20 ppm).
+- Timing: an exchange starts at its slot time ``t0``; the range is valid at ``t0 + δ/2`` (the midpoint of the two
+  legs it measures) and available at ``t0 + 2δ + processing_delay_s``. The vehicle moves during the exchange
+  (each leg uses the position at its own time).
+- Field faults (spec §3.8, T6.7): per-anchor constant bias, an orientation-dependent bias
+  ``orientation_bias_m · (1 − |cos θ|)`` with θ the angle between the tag antenna axis (body z) and the line of
+  sight (the thesis' suspected antenna group delay), outliers of three sizes at configurable rates (small ±0.3–0.7 m,
+  medium +3–5 m, large +20–100 m), NLOS (positive bias) and dropouts per anchor, and garbage.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sitl.constants import SPEED_OF_LIGHT_M_S
+from sitl.sensors.noise import GaussianBlock
+
+__all__ = [
+    "Anchor",
+    "DW_TICK_S",
+    "P6_DEFAULT_ANCHORS",
+    "RangeKind",
+    "RangeMeasurement",
+    "UwbParams",
+    "UwbTag",
+]
+
+DW_TICK_S = 1.0 / (128 * 499.2e6)
+"""DW1000 timestamp resolution, ≈ 15.65 ps."""
+_TICKS_PER_US = 1e-6 / DW_TICK_S  # 63897.6
+_WRAP = 1 << 40
+
+P6_DEFAULT_ANCHORS = (
+    (-4.0, -3.0, 0.0),
+    (4.0, -3.0, 0.0),
+    (0.0, 4.0, 0.0),
+    (-4.0, 3.0, 1.7),
+    (4.0, 3.0, 1.7),
+)
+"""Five anchors as described in P6 (L11140–L11158: three on the floor in an approximately isosceles triangle, two
+at about 1.7 m). The thesis gives no coordinates; these are the spec's (§3.11) in an 8 × 7 m room, world ENU, m.
+The floor triangle has sides 8.00, 8.06 and 8.06 m."""
+
+
+class RangeKind(enum.IntEnum):
+    """What produced a range (ground truth for tests; a real tag cannot know)."""
+
+    NOMINAL = 0
+    OUTLIER_SMALL = 1
+    OUTLIER_MEDIUM = 2
+    OUTLIER_LARGE = 3
+    NLOS = 4
+    GARBAGE = 5
+
+
+@dataclass(frozen=True, slots=True)
+class Anchor:
+    """A fixed UWB anchor. ``bias_m`` is a constant range bias (e.g. antenna delay miscalibration)."""
+
+    id: int
+    position_m: tuple[float, float, float]
+    bias_m: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class UwbParams:
+    """Two-way-ranging configuration (defaults: [P6] §5 and §6.1)."""
+
+    rate_hz: float = 200.0  # ranging requests per second, round-robin over the anchors (L11158–L11160)
+    reply_delay_s: float = 1e-3  # δ (L11047–L11049)
+    timestamp_noise_s: float = 0.17e-9 / math.sqrt(2.0)  # per reception; σ(n2 − n1) = 0.17 ns (L11074–L11076)
+    clock_ppm_max: float = 20.0
+    clock_random_walk_ppm_sqrt_s: float = 0.002
+    delta_q_filter_gain: float = 0.01
+    delta_q_gate_s: float = 1e-9
+    compensate_delta_q: bool = True
+    processing_delay_s: float = 100e-6
+    outlier_rate_small: float = 0.0
+    outlier_rate_medium: float = 0.0
+    outlier_rate_large: float = 0.0
+    timestamp_outlier_rate: float = 0.0  # outliers of n2 − n1 (Fig. 6.3), absorbed by the δ̂_Q gate
+    orientation_bias_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.rate_hz > 0:
+            raise ValueError(f"uwb rate_hz must be > 0, got {self.rate_hz}")
+        if not 0 < self.delta_q_filter_gain <= 1:
+            raise ValueError("uwb delta_q_filter_gain must be in (0, 1]")
+        for name in ("outlier_rate_small", "outlier_rate_medium", "outlier_rate_large", "timestamp_outlier_rate"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"uwb {name} must be in [0, 1]")
+        slot_s = 1.0 / self.rate_hz
+        if 2 * self.reply_delay_s + self.processing_delay_s >= slot_s:
+            raise ValueError(
+                f"uwb exchange (2 x reply_delay_s + processing_delay_s = "
+                f"{2 * self.reply_delay_s + self.processing_delay_s:g} s) must fit in one slot (1/rate_hz = {slot_s:g} s)"
+            )
+
+    @property
+    def sigma_m(self) -> float:
+        """Nominal range noise c·σ(n1 + n0)/2 (≈ 0.0255 m with the defaults, L11116–L11118)."""
+        return SPEED_OF_LIGHT_M_S * self.timestamp_noise_s * math.sqrt(2.0) / 2.0
+
+
+@dataclass(frozen=True, slots=True)
+class RangeMeasurement:
+    """One range produced by the tag.
+
+    ``t_us``: time the range refers to (validity); ``rx_t_us``: when the tag has it; ``anchor``: index into the
+    tag's anchor list; ``kind``: ground truth of what produced it.
+    """
+
+    t_us: int
+    rx_t_us: int
+    anchor: int
+    range_m: float
+    true_range_m: float
+    kind: RangeKind
+
+
+class _RadioClock:
+    """A free-running 40-bit tick counter with a drifting rate offset."""
+
+    def __init__(self, ppm: float, phase_ticks: int, rw_ppm_sqrt_s: float, rng: np.random.Generator) -> None:
+        self.eps = ppm * 1e-6
+        self.phase = phase_ticks % _WRAP  # integer part of the reading at ``t_us``
+        self.frac = 0.0  # fractional ticks
+        self.t_us = 0
+        self._rw = rw_ppm_sqrt_s * 1e-6
+        self._rng = rng
+
+    def advance_to(self, t_us: int) -> None:
+        dt_us = t_us - self.t_us
+        if dt_us <= 0:
+            return
+        ticks = self.frac + dt_us * _TICKS_PER_US * (1.0 + self.eps)
+        whole = math.floor(ticks)
+        self.phase = (self.phase + whole) % _WRAP
+        self.frac = ticks - whole
+        self.t_us = t_us
+        if self._rw > 0.0:
+            self.eps += self._rw * math.sqrt(dt_us * 1e-6) * float(self._rng.standard_normal())
+
+    def stamp(self, dt_s: float) -> int:
+        """Timestamp (integer ticks mod 2⁴⁰) of an event ``dt_s`` after ``t_us``."""
+        return (self.phase + math.floor(self.frac + dt_s * (1.0 + self.eps) / DW_TICK_S)) % _WRAP
+
+    def time_of(self, stamp: int) -> float:
+        """True time after ``t_us`` (s) at which this clock reads ``stamp`` (within one wrap)."""
+        delta = (stamp - self.phase) % _WRAP
+        return (delta - self.frac) * DW_TICK_S / (1.0 + self.eps)
+
+
+@dataclass
+class _DeltaQFilter:
+    estimate_ticks: float = 0.0
+    count: int = 0
+    rejected_in_row: int = 0
+    rejected: int = 0
+
+
+@dataclass
+class UwbFaults:
+    """Fault state switched by the scenario schedule or MAVLink failure injection."""
+
+    off: bool = False
+    garbage: bool = False
+    dropped: set[int] = field(default_factory=set)  # anchor indices
+    nlos_bias_m: dict[int, float] = field(default_factory=dict)
+    extra_outlier_rate: dict[str, float] = field(default_factory=dict)  # size -> rate
+
+
+class UwbTag:
+    """The vehicle's ranging radio. Call :meth:`due` / :meth:`exchange` from the simulation loop."""
+
+    def __init__(self, params: UwbParams, anchors: list[Anchor], rng: np.random.Generator) -> None:
+        if not anchors:
+            raise ValueError("the UWB tag needs at least one anchor")
+        self.params = params
+        self.anchors = list(anchors)
+        self._rng = rng
+        self._noise = GaussianBlock(rng, 3)
+        ppm = params.clock_ppm_max
+        self._tag_clock = _RadioClock(float(rng.uniform(-ppm, ppm)), int(rng.integers(0, _WRAP)),
+                                      params.clock_random_walk_ppm_sqrt_s, rng)
+        self._anchor_clocks = [
+            _RadioClock(float(rng.uniform(-ppm, ppm)), int(rng.integers(0, _WRAP)),
+                        params.clock_random_walk_ppm_sqrt_s, rng)
+            for _ in anchors
+        ]
+        self._filters = [_DeltaQFilter() for _ in anchors]
+        self._reply_ticks = round(params.reply_delay_s / DW_TICK_S)
+        self._slot_us = round(1e6 / params.rate_hz)
+        self._next_slot_us = 0
+        self._slot = 0
+        self.faults = UwbFaults()
+        self.exchanges = 0
+        self.dropouts = 0
+
+    # ------------------------------------------------------------------------------------------- queries --
+    def clock_offsets_ppm(self) -> tuple[float, list[float]]:
+        """Current rate offsets (tag, anchors) in ppm (ground truth)."""
+        return self._tag_clock.eps * 1e6, [c.eps * 1e6 for c in self._anchor_clocks]
+
+    def delta_q_estimates_s(self) -> list[float]:
+        """The tag's current δ̂_Q per anchor, s (NaN before the first exchange)."""
+        return [f.estimate_ticks * DW_TICK_S if f.count else math.nan for f in self._filters]
+
+    def delta_q_rejections(self) -> list[int]:
+        return [f.rejected for f in self._filters]
+
+    def due(self, t_us: int) -> bool:
+        """Whether a ranging slot starts at or before ``t_us``."""
+        return t_us >= self._next_slot_us
+
+    # ------------------------------------------------------------------------------------------ exchange --
+    def exchange(self, t_us: int, position_m: tuple[float, float, float], velocity_m_s: tuple[float, float, float],
+                 r_wb: np.ndarray | None = None) -> RangeMeasurement | None:
+        """Run the slot due at ``t_us`` (round-robin anchor) with the vehicle at ``position_m`` moving at
+        ``velocity_m_s``; ``r_wb`` (body → world) is needed only for the orientation-dependent bias.
+
+        Returns the measurement (available at its ``rx_t_us``) or None if the anchor did not answer.
+        """
+        p = self.params
+        t0_us = self._next_slot_us if self._next_slot_us <= t_us else t_us
+        self._next_slot_us = t0_us + self._slot_us
+        i = self._slot % len(self.anchors)
+        self._slot += 1
+        self.exchanges += 1
+        faults = self.faults
+        if faults.off or i in faults.dropped:
+            self.dropouts += 1
+            return None
+        anchor = self.anchors[i]
+        ax, ay, az = anchor.position_m
+        px, py, pz = position_m
+        vx, vy, vz = velocity_m_s
+        c = SPEED_OF_LIGHT_M_S
+
+        def dist(dt: float) -> float:
+            return math.sqrt((px + vx * dt - ax) ** 2 + (py + vy * dt - ay) ** 2 + (pz + vz * dt - az) ** 2)
+
+        tag, anc = self._tag_clock, self._anchor_clocks[i]
+        tag.advance_to(t0_us)
+        anc.advance_to(t0_us)
+        n0, n1, n2 = (p.timestamp_noise_s * e for e in self._noise.next())
+        q_tx0 = tag.stamp(0.0)
+        tof0 = dist(0.0) / c
+        a_rx0 = anc.stamp(tof0 + n0)
+        a_tx1 = (a_rx0 + self._reply_ticks) % _WRAP
+        t_tx1 = anc.time_of(a_tx1)
+        q_rx1 = tag.stamp(t_tx1 + dist(t_tx1) / c + n1)
+        a_tx2 = (a_tx1 + self._reply_ticks) % _WRAP
+        t_tx2 = anc.time_of(a_tx2)
+        if p.timestamp_outlier_rate > 0.0 and self._rng.random() < p.timestamp_outlier_rate:
+            n2 += float(self._rng.uniform(2e-9, 10e-9))  # a late first-path detection on M2 (Fig. 6.3)
+        q_rx2 = tag.stamp(t_tx2 + dist(t_tx2) / c + n2)
+
+        # --- what the tag computes, in integer ticks modulo 2^40 ---
+        z_dq = (q_rx2 - q_rx1) % _WRAP  # (6.19)
+        delta_q = self._filter_delta_q(i, z_dq) if p.compensate_delta_q else float(self._reply_ticks)
+        round_trip = (q_rx1 - q_tx0) % _WRAP
+        range_m = c * 0.5 * (round_trip - delta_q) * DW_TICK_S  # (6.20), (6.21)
+
+        t_valid_us = t0_us + round(0.5e6 * p.reply_delay_s)
+        true_range = dist(0.5 * p.reply_delay_s)
+        range_m += anchor.bias_m
+        if p.orientation_bias_m != 0.0 and r_wb is not None and true_range > 0.0:
+            mid = 0.5 * p.reply_delay_s
+            d_w = np.array([ax - (px + vx * mid), ay - (py + vy * mid), az - (pz + vz * mid)]) / true_range
+            cos_theta = float((np.asarray(r_wb).T @ d_w)[2])
+            range_m += p.orientation_bias_m * (1.0 - abs(cos_theta))
+        kind = RangeKind.NOMINAL
+        if i in faults.nlos_bias_m:
+            range_m += faults.nlos_bias_m[i] * (1.0 + 0.5 * float(self._rng.random()))
+            kind = RangeKind.NLOS
+        kind, range_m = self._outliers(kind, range_m)
+        if faults.garbage:
+            range_m = float(self._rng.uniform(-10.0, 200.0))
+            kind = RangeKind.GARBAGE
+        rx_us = t0_us + math.ceil((2 * p.reply_delay_s + p.processing_delay_s) * 1e6)
+        return RangeMeasurement(t_valid_us, rx_us, i, range_m, true_range, kind)
+
+    def _filter_delta_q(self, i: int, z_ticks: int) -> float:
+        f = self._filters[i]
+        p = self.params
+        gate = p.delta_q_gate_s / DW_TICK_S
+        settled = f.count >= 10
+        if settled and abs(z_ticks - f.estimate_ticks) > gate:
+            f.rejected += 1
+            f.rejected_in_row += 1
+            if f.rejected_in_row < 20:
+                return f.estimate_ticks
+            f.count = 0  # persistent disagreement: the clock jumped, start again
+        f.rejected_in_row = 0
+        f.count += 1
+        gain = max(p.delta_q_filter_gain, 1.0 / f.count)
+        f.estimate_ticks += gain * (z_ticks - f.estimate_ticks)
+        return f.estimate_ticks
+
+    def _outliers(self, kind: RangeKind, range_m: float) -> tuple[RangeKind, float]:
+        p, extra = self.params, self.faults.extra_outlier_rate
+        rates = (
+            (RangeKind.OUTLIER_LARGE, p.outlier_rate_large + extra.get("large", 0.0)),
+            (RangeKind.OUTLIER_MEDIUM, p.outlier_rate_medium + extra.get("medium", 0.0)),
+            (RangeKind.OUTLIER_SMALL, p.outlier_rate_small + extra.get("small", 0.0)),
+        )
+        if all(rate == 0.0 for _, rate in rates):
+            return kind, range_m
+        u = float(self._rng.random())
+        acc = 0.0
+        for k, rate in rates:
+            acc += rate
+            if u < acc:
+                if k is RangeKind.OUTLIER_SMALL:
+                    size = float(self._rng.uniform(0.3, 0.7)) * (1.0 if self._rng.random() < 0.5 else -1.0)
+                elif k is RangeKind.OUTLIER_MEDIUM:
+                    size = float(self._rng.uniform(3.0, 5.0))
+                else:
+                    size = float(self._rng.uniform(20.0, 100.0))
+                return k, range_m + size
+        return kind, range_m

@@ -1,0 +1,183 @@
+"""The simulated vehicle: physics + sensors + fault schedule, stepped in integer microseconds.
+
+:class:`SimVehicle` is the one object every simulation front end drives: the offline flight of ``sitl.flight``,
+and the lockstep or wall-clock SITL behind the MAVLink endpoint. It is deterministic for a given scenario seed:
+each sensor draws from its own child stream of ``numpy.random.SeedSequence(scenario.seed)``.
+
+Each :meth:`SimVehicle.step` advances the physics by one step (``physics.rate_hz``, 1 kHz by default) with the
+rotor commands last set, applies the faults due, and returns the sensor samples due at the new time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sitl.physics.quadrotor import ContactState, Quadrotor, RigidBodyState
+from sitl.scenario import FaultEvent, Scenario
+from sitl.sensors.esc import EscSample, EscTelemetry
+from sitl.sensors.imu import Imu, ImuSample
+from sitl.sensors.uwb import RangeMeasurement, UwbTag
+
+__all__ = ["SimVehicle", "StepOutput", "TruthSample", "VehicleEvent"]
+
+
+@dataclass(frozen=True, slots=True)
+class TruthSample:
+    """Ground truth ("motion capture"), world ENU / body FLU."""
+
+    t_us: int
+    position_m: tuple[float, float, float]
+    velocity_m_s: tuple[float, float, float]
+    quat_wxyz: tuple[float, float, float, float]
+    omega_rad_s: tuple[float, float, float]
+    acceleration_m_s2: tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleEvent:
+    t_us: int
+    kind: str  # "fault_on" | "fault_off" | "touchdown" | "crash" | "liftoff"
+    detail: str
+
+
+@dataclass(slots=True)
+class StepOutput:
+    t_us: int
+    imu: ImuSample | None = None
+    esc: EscSample | None = None
+    truth: TruthSample | None = None
+    ranges: list[RangeMeasurement] = field(default_factory=list)
+    events: list[VehicleEvent] = field(default_factory=list)
+
+
+class SimVehicle:
+    """Physics, sensors and faults of one vehicle for one scenario."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        seeds = np.random.SeedSequence(scenario.seed).spawn(4)
+        self.rng_imu, self.rng_esc, self.rng_uwb, self.rng_misc = (np.random.default_rng(s) for s in seeds)
+        af = scenario.vehicle
+        ph = scenario.physics
+        start = RigidBodyState.at_rest(scenario.initial_position_m, scenario.initial_yaw_rad, af.n_rotors)
+        self.quad = Quadrotor(af, start, integrator=ph.integrator, crash_speed_m_s=ph.crash_speed_m_s,
+                              crash_tilt_rad=ph.crash_tilt_rad, wind_m_s=ph.wind_m_s)
+        self.imu = Imu(scenario.imu, self.rng_imu)
+        self.esc = EscTelemetry(scenario.esc, af.n_rotors, self.rng_esc)
+        self.uwb = UwbTag(scenario.uwb, list(scenario.anchors), self.rng_uwb)
+        self.dt_us = ph.dt_us
+        self._dt_s = self.dt_us * 1e-6
+        self._imu_period_us = round(1e6 / scenario.imu.rate_hz)
+        self._esc_period_us = round(1e6 / scenario.esc.rate_hz)
+        self._truth_period_us = round(1e6 / scenario.mocap_rate_hz)
+        self.t_us = 0
+        self._pending_ranges: list[RangeMeasurement] = []
+        self._schedule: list[tuple[int, bool, FaultEvent]] = []
+        for ev in scenario.faults:
+            self._schedule.append((ev.t_us, True, ev))
+            if ev.duration_us is not None:
+                self._schedule.append((ev.t_us + ev.duration_us, False, ev))
+        self._schedule.sort(key=lambda item: (item[0], not item[1]))
+        self._next_fault = 0
+        self.events: list[VehicleEvent] = []
+        self._contact = self.quad.contact
+
+    # ----------------------------------------------------------------------------------------- control --
+    def set_rotor_commands(self, omega_cmd_rad_s: list[float]) -> None:
+        """Commanded rotor speed magnitudes, rad/s (held until the next call)."""
+        self.quad.set_rotor_commands(omega_cmd_rad_s)
+
+    @property
+    def state(self) -> RigidBodyState:
+        return self.quad.state
+
+    @property
+    def crashed(self) -> bool:
+        return self.quad.contact is ContactState.CRASHED
+
+    # ------------------------------------------------------------------------------------------ faults --
+    def apply_fault(self, ev: FaultEvent, on: bool) -> VehicleEvent:
+        """Switch a fault on or off now (used by the schedule and by MAVLink failure injection)."""
+        q, uwb, imu = self.quad, self.uwb, self.imu
+        k = ev.kind
+        idx = {self.scenario.anchor_index(a) for a in ev.anchors} if ev.anchors else set()
+        if k == "propeller_loss":
+            (q.remove_propeller if on else q.restore_rotor)(ev.rotor - 1)  # type: ignore[operator]
+        elif k == "motor_off":
+            (q.fail_motor if on else q.restore_rotor)(ev.rotor - 1)  # type: ignore[operator]
+        elif k == "uwb_dropout":
+            uwb.faults.dropped = uwb.faults.dropped | idx if on else uwb.faults.dropped - idx
+        elif k == "uwb_nlos":
+            for i in idx:
+                if on:
+                    uwb.faults.nlos_bias_m[i] = ev.bias_m
+                else:
+                    uwb.faults.nlos_bias_m.pop(i, None)
+        elif k == "uwb_outliers":
+            rates = uwb.faults.extra_outlier_rate
+            rates[ev.size] = rates.get(ev.size, 0.0) + (ev.rate if on else -ev.rate)
+        elif k == "uwb_off":
+            uwb.faults.off = on
+        elif k == "uwb_garbage":
+            uwb.faults.garbage = on
+        elif k == "imu_off":
+            imu.off = on
+        elif k == "imu_stuck":
+            imu.stuck = on
+        elif k == "gyro_bias":
+            sign = 1.0 if on else -1.0
+            imu.add_bias(gyro_rad_s=tuple(sign * v for v in ev.vector))  # type: ignore[arg-type]
+        elif k == "accel_bias":
+            sign = 1.0 if on else -1.0
+            imu.add_bias(accel_m_s2=tuple(sign * v for v in ev.vector))  # type: ignore[arg-type]
+        elif k == "wind":
+            q.wind_m_s = ev.vector if on else (0.0, 0.0, 0.0)
+        else:  # pragma: no cover - kinds are validated when the scenario is parsed
+            raise ValueError(f"unknown fault kind {k!r}")
+        event = VehicleEvent(self.t_us, "fault_on" if on else "fault_off", ev.describe())
+        self.events.append(event)
+        return event
+
+    # -------------------------------------------------------------------------------------------- step --
+    def step(self) -> StepOutput:
+        """Advance one physics step and return what the sensors produced at the new time."""
+        self.quad.step(self._dt_s)
+        self.t_us += self.dt_us
+        t = self.t_us
+        out = StepOutput(t)
+        sched = self._schedule
+        while self._next_fault < len(sched) and sched[self._next_fault][0] <= t:
+            _, on, ev = sched[self._next_fault]
+            self._next_fault += 1
+            out.events.append(self.apply_fault(ev, on))
+        contact = self.quad.contact
+        if contact is not self._contact:
+            kind = {ContactState.CRASHED: "crash", ContactState.RESTING: "touchdown",
+                    ContactState.AIRBORNE: "liftoff"}[contact]
+            speed = self.quad.impact_speed_m_s
+            detail = f"impact {speed:.2f} m/s" if speed is not None and kind != "liftoff" else ""
+            event = VehicleEvent(t, kind, detail)
+            self.events.append(event)
+            out.events.append(event)
+            self._contact = contact
+        q = self.quad
+        if t % self._imu_period_us == 0:
+            out.imu = self.imu.sample(t, q.body_rate(), q.specific_force_body())
+        if t % self._esc_period_us == 0:
+            out.esc = self.esc.sample(t, q.rotor_speeds(), q.motor_currents_A(), q.rotor_commands())
+        if t % self._truth_period_us == 0:
+            out.truth = TruthSample(t, *q.kinematics())
+        uwb = self.uwb
+        if uwb.due(t):
+            pos, vel, _, _, _ = q.kinematics()
+            r_wb = q.state.rotation_matrix() if uwb.params.orientation_bias_m else None
+            m = uwb.exchange(t, pos, vel, r_wb)
+            if m is not None:
+                self._pending_ranges.append(m)
+        if self._pending_ranges and self._pending_ranges[0].rx_t_us <= t:
+            ready = [m for m in self._pending_ranges if m.rx_t_us <= t]
+            self._pending_ranges = [m for m in self._pending_ranges if m.rx_t_us > t]
+            out.ranges = ready
+        return out
