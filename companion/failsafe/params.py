@@ -265,6 +265,13 @@ class RelaxedHoverParams:
     linearisation_step : float — central finite-difference step for (3.27) (spec §3.6).
     saturate_thrust : bool — [D] clip per-propeller thrust commands to [thrust_min_N, thrust_max_N].
     max_tilt_rad : float — [D] limit on the angle between the desired direction n_des and the vertical.
+    use_spin_up : bool — [D] after a propeller loss, first fly the untilted hover solution of a superset of the
+        failed propellers (a single failure: also stop the opposite propeller, the p̄ = q̄ = 0 choice of
+        L6762–L6768) until the spin rate is established, then hand over to the minimum-power solution. With a
+        tilted n and no spin the instantaneous thrust points away from the average one; spinning up untilted
+        halves the altitude lost in the transition (docs/failsafe.md).
+    spin_up_band : float — hand over when |ω·n − w̄| < band · |w̄| of the spin-up solution ...
+    spin_up_hold_s : float — ... for this long, s.
     """
 
     position_omega_n_rad_s: float = 1.5
@@ -278,6 +285,9 @@ class RelaxedHoverParams:
     linearisation_step: float = 1e-6
     saturate_thrust: bool = True
     max_tilt_rad: float = math.radians(35.0)
+    use_spin_up: bool = True
+    spin_up_band: float = 0.1
+    spin_up_hold_s: float = 0.3
 
     def __post_init__(self) -> None:
         if self.position_omega_n_rad_s <= 0 or self.position_zeta <= 0:
@@ -417,41 +427,43 @@ class SupervisorParams:
 
 @dataclass(frozen=True, slots=True)
 class PropellerLossParams:
-    """Propeller-loss detector (not in the thesis, L6223–L6233; spec §6.2 item 6). All [D].
+    """Propeller-loss detector (not in the thesis, L6223–L6233; spec §6.2 item 6). All values [D].
 
-    Two independent residuals; a propeller is declared lost when either fires.
-
-    ESC residual: the measured rotor speed magnitude leaves the first-order-lag prediction from the command by more
-    than ``esc_abs_threshold_rad_s + esc_rel_threshold · prediction`` for ``esc_persistence`` consecutive ESC
-    samples.
-
-    IMU residual: the measured angular acceleration (gyro difference, low-pass ``imu_filter_tau_s``) minus the one
-    the model predicts from the commanded thrusts, expressed as a moment, is matched to each propeller's loss
-    signature (its moment at the current commanded thrust). It fires when the best match explains more than
-    ``imu_min_fraction`` of the expected moment for ``imu_persistence_s``.
+    Two independent residuals; a propeller is declared lost when either fires (see
+    :mod:`companion.failsafe.propeller_loss`).
 
     Attributes
     ----------
-    esc_abs_threshold_rad_s, esc_rel_threshold, esc_persistence : ESC residual settings.
-    imu_filter_tau_s : float — low-pass time constant of the angular-acceleration residual.
-    imu_min_fraction : float — fraction of the expected loss moment the residual must reach.
-    imu_persistence_s : float — how long the IMU residual must persist.
-    use_esc, use_imu : bool — enable each residual.
+    imu_filter_tau_s : float — low-pass time constant of the IMU residual (angular acceleration and specific
+        force), s.
+    imu_match_fraction : float — a failed set F matches when ‖S − S_F‖ < (1 − fraction)‖S_F‖, S the residual
+        signature, S_F the signature F's loss would produce.
+    imu_min_signature_N_m : float — ignore candidate sets whose signature is below this (idle, on the ground).
+    imu_persistence_s : float — the same best match must hold this long.
+    max_simultaneous : int — largest set of propellers considered failing at the same instant.
+    esc_abs_threshold_rad_s, esc_rel_threshold : float — the ESC residual fires when
+        | |Ω_meas| − |Ω_pred| | > abs + rel · |Ω_pred|, Ω_pred the first-order-lag prediction from the command.
+    esc_persistence : int — consecutive ESC samples the ESC residual must hold.
+    use_imu, use_esc : bool — enable each residual.
     """
 
+    imu_filter_tau_s: float = 0.004
+    imu_match_fraction: float = 0.5
+    imu_min_signature_N_m: float = 0.02
+    imu_persistence_s: float = 0.004
+    max_simultaneous: int = 2
     esc_abs_threshold_rad_s: float = 80.0
     esc_rel_threshold: float = 0.25
     esc_persistence: int = 3
-    imu_filter_tau_s: float = 0.01
-    imu_min_fraction: float = 0.5
-    imu_persistence_s: float = 0.02
-    use_esc: bool = True
     use_imu: bool = True
+    use_esc: bool = True
 
     def __post_init__(self) -> None:
+        if self.imu_filter_tau_s <= 0 or not 0 < self.imu_match_fraction < 1 or self.imu_persistence_s < 0:
+            raise ValueError("need imu_filter_tau_s > 0 s, imu_match_fraction in (0, 1), imu_persistence_s >= 0 s")
+        if self.imu_min_signature_N_m <= 0 or self.max_simultaneous < 1:
+            raise ValueError("need imu_min_signature_N_m > 0 N m and max_simultaneous >= 1")
         if self.esc_abs_threshold_rad_s <= 0 or self.esc_rel_threshold < 0 or self.esc_persistence < 1:
-            raise ValueError("ESC thresholds must be positive and esc_persistence >= 1 samples")
-        if self.imu_filter_tau_s <= 0 or not 0 < self.imu_min_fraction <= 1 or self.imu_persistence_s < 0:
-            raise ValueError("need imu_filter_tau_s > 0 s, imu_min_fraction in (0, 1], imu_persistence_s >= 0 s")
+            raise ValueError("need esc_abs_threshold_rad_s > 0 rad/s, esc_rel_threshold >= 0, esc_persistence >= 1")
         if not (self.use_esc or self.use_imu):
             raise ValueError("enable at least one of use_esc, use_imu")

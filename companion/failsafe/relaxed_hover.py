@@ -26,24 +26,28 @@ References
 
 from __future__ import annotations
 
+import enum
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.failsafe.params import RelaxedHoverParams
-from companion.failsafe.tables import FailureCase
+from companion.failsafe.tables import FailureCase, spin_up_set
 
 __all__ = [
     "MotorCommand",
     "PositionReference",
     "RelaxedHoverMemory",
+    "RelaxedHoverPhase",
     "VehicleState",
     "desired_acceleration",
     "motor_command",
     "reduced_attitude_error",
     "relaxed_hover_step",
+    "relaxed_hover_tick",
+    "select_case",
     "thrust_and_direction",
 ]
 
@@ -78,11 +82,27 @@ class PositionReference:
     use_position_feedback: bool = True
 
 
+class RelaxedHoverPhase(enum.Enum):
+    """Phase of the relaxed hover after a propeller loss (:func:`select_case`)."""
+
+    SPIN_UP = "spin_up"  #: flying the untilted solution of a superset of the failed propellers
+    HOVER = "hover"  #: flying the minimum-power solution of the failed set
+
+
 @dataclass(frozen=True, slots=True)
 class RelaxedHoverMemory:
-    """Controller memory: the position-error integral (m s), world frame. Start with ``RelaxedHoverMemory()``."""
+    """Controller memory. Start with ``RelaxedHoverMemory()`` when relaxed hover is entered.
+
+    Attributes
+    ----------
+    position_error_integral_m_s : ndarray, shape (3,) — ∫ position error, m s, world.
+    phase : RelaxedHoverPhase
+    in_band_s : float — how long the spin rate has been within the hand-over band, s.
+    """
 
     position_error_integral_m_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    phase: RelaxedHoverPhase = RelaxedHoverPhase.SPIN_UP
+    in_band_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,6 +111,7 @@ class MotorCommand:
 
     Attributes
     ----------
+    failed_set : frozenset of int — the failure case flown (a superset of the lost ones while spinning up).
     thrust_N : ndarray, shape (R,) — commanded thrust per propeller, N (≥ 0).
     speed_rad_s : ndarray, shape (R,) — commanded **body-relative** motor speed Ω_cmd, signed (σ_i Ω > 0 in the
         intended direction), rad/s.
@@ -102,6 +123,7 @@ class MotorCommand:
     accel_des_m_s2 : ndarray, shape (3,) — ã_des.
     """
 
+    failed_set: frozenset[int]
     thrust_N: NDArray[np.float64]
     speed_rad_s: NDArray[np.float64]
     saturated: bool
@@ -143,7 +165,7 @@ def desired_acceleration(
     a = np.array(a, dtype=float)
     if ref.vertical_accel_m_s2 is not None:
         a[2] = ref.vertical_accel_m_s2
-    return a, RelaxedHoverMemory(integral)
+    return a, replace(memory, position_error_integral_m_s=integral)
 
 
 def thrust_and_direction(
@@ -225,6 +247,7 @@ def relaxed_hover_step(
     u = -case.gain @ xi
     f, omega_cmd, saturated = motor_command(case, total, u, float(state.body_rate_rad_s[2]), params)
     return memory, MotorCommand(
+        failed_set=case.failed,
         thrust_N=f,
         speed_rad_s=omega_cmd,
         saturated=saturated,
@@ -234,3 +257,49 @@ def relaxed_hover_step(
         u_N=u,
         accel_des_m_s2=accel,
     )
+
+
+def select_case(
+    table: dict[frozenset[int], FailureCase],
+    failed: frozenset[int],
+    memory: RelaxedHoverMemory,
+    body_rate_rad_s: NDArray[np.float64],
+    params: RelaxedHoverParams,
+    dt_s: float,
+) -> tuple[FailureCase, RelaxedHoverMemory]:
+    """Which failure case to fly now [D]: the spin-up case until the spin is established, then ``failed``'s.
+
+    In ``SPIN_UP`` the untilted case of :func:`~companion.failsafe.tables.spin_up_set` is flown; once the spin rate
+    about its thrust direction is within ``spin_up_band`` of its hover value for ``spin_up_hold_s`` the phase
+    becomes ``HOVER`` and the minimum-power case of ``failed`` is flown from then on.
+    """
+    target = table[failed]
+    if not params.use_spin_up or memory.phase is RelaxedHoverPhase.HOVER:
+        return target, replace(memory, phase=RelaxedHoverPhase.HOVER)
+    spin_set = spin_up_set(table, failed)
+    if spin_set == failed:
+        return target, replace(memory, phase=RelaxedHoverPhase.HOVER)
+    case = table[spin_set]
+    w_bar = case.solution.spin_rate_rad_s
+    w = float(case.solution.thrust_direction_B @ np.asarray(body_rate_rad_s, dtype=float))
+    in_band = memory.in_band_s + dt_s if abs(w - w_bar) < params.spin_up_band * abs(w_bar) else 0.0
+    if in_band >= params.spin_up_hold_s:
+        return target, replace(memory, phase=RelaxedHoverPhase.HOVER, in_band_s=in_band)
+    return case, replace(memory, in_band_s=in_band)
+
+
+def relaxed_hover_tick(
+    table: dict[frozenset[int], FailureCase],
+    failed: frozenset[int],
+    memory: RelaxedHoverMemory,
+    state: VehicleState,
+    ref: PositionReference,
+    params: RelaxedHoverParams,
+    dt_s: float,
+) -> tuple[RelaxedHoverMemory, MotorCommand]:
+    """One relaxed-hover tick for the failed set ``failed``: :func:`select_case` then :func:`relaxed_hover_step`.
+
+    This is what the runtime calls at ≥ 250 Hz in ``Controller.RELAXED_HOVER`` / ``RELAXED_DESCENT``.
+    """
+    case, memory = select_case(table, failed, memory, state.body_rate_rad_s, params, dt_s)
+    return relaxed_hover_step(case, memory, state, ref, params, dt_s)

@@ -43,6 +43,7 @@ __all__ = [
     "failure_table",
     "feasible_failure_sets",
     "render_table_module",
+    "spin_up_set",
 ]
 
 
@@ -155,6 +156,24 @@ def feasible_failure_sets(
     return frozenset(
         f for f, case in table.items() if f and case.feasible_on_platform and case.stabilisable and case.hurwitz
     )
+
+
+def spin_up_set(table: dict[frozenset[int], FailureCase], failed: frozenset[int],
+                max_tilt_rad: float = 1e-3) -> frozenset[int]:
+    """The failed set to fly while spinning up after losing ``failed`` [D].
+
+    ``failed`` itself if its hover solution is untilted (n = z_B); otherwise the smallest superset in ``table`` whose
+    solution is untilted, flyable on the platform and Hurwitz under the LQR (a single failure of the quadrocopter:
+    also stop the opposite propeller, the p̄ = q̄ = 0 choice of L6762–L6768). Falls back to ``failed``.
+    """
+    case = table[failed]
+    if case.solution.tilt_rad <= max_tilt_rad:
+        return failed
+    supersets = [
+        f for f, c in table.items()
+        if failed < f and c.solution.tilt_rad <= max_tilt_rad and c.feasible_on_platform and c.hurwitz
+    ]
+    return min(supersets, key=lambda f: (len(f), sorted(f))) if supersets else failed
 
 
 def render_table_module(params: MulticopterParams | None = None) -> str:
