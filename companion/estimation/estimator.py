@@ -1,0 +1,428 @@
+"""`Ekf`: the thin stateful wrapper the runtime drives — life cycle, time ordering, phases, supervision.
+
+The numerics are the pure functions of `ekf`, `mm_accel`, `mm_uwb` (or `ukfa`, same interface); this class
+only sequences them. It is still part of the pure core: no clock, no I/O, time stamps are arguments.
+
+Life cycle
+----------
+1. **Uninitialised.** IMU samples and ranges are buffered. As soon as the vehicle is at rest (mean gyro
+   norm and specific-force norm within `InitParams` limits over `accel_samples` samples) and at least
+   `min_anchors` anchors have `ranges_per_anchor` ranges each, the filter is initialised (`init.py`):
+   multilateration of the per-anchor median ranges, roll and pitch from the mean accelerometer, yaw from
+   the stated prior.
+2. **Ground phase.** While the rotor thrust (from the ESC speeds) is below `liftoff_thrust_ratio` · m‖g‖
+   — or while the runtime says the vehicle is landed — the flight model (6.9)/(6.15) does not hold: the
+   filter predicts without thrust/drag/gravity, applies the accelerometer as a gravity (tilt) measurement and
+   a zero-velocity pseudo-measurement, and keeps fusing ranges.
+3. **Flight phase.** P6: predict (6.14)–(6.17) at every IMU sample, accelerometer update (6.18), range
+   updates with the Mahalanobis gate.
+
+Per IMU sample (one "tick", the order spec §6 item 6 suggests): predict → accelerometer → ranges due,
+in time-stamp order. A range stamped t_r ≤ t is applied at the tick t with the first-order delay
+compensation of `mm_uwb.update_range` (delay t − t_r); ranges older than `max_delay_s` behind the filter
+time are rejected as STALE, ranges older than the last applied one as OUT_OF_ORDER, future ranges wait in a
+bounded queue. NaN/inf, unknown anchors and impossible ranges are rejected with a counted reason before they
+reach the filter.
+
+Supervision: after every tick `supervisor.check_state` runs; on a fault (non-finite, position/velocity
+bound, covariance bound) or when every range has been gated out for `reject_timeout_s`, the filter is reset
+in flight: position re-multilaterated from the latest ranges, velocity kept with an inflated variance,
+attitude kept with inflated variance. Anchor dropout is flagged (the covariance grows by itself) and the
+anchor counts as active again as soon as one of its ranges is accepted.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections import deque
+from dataclasses import dataclass
+from enum import Enum
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from . import ekf as ekf_core
+from . import mm_accel, mm_uwb
+from .attitude import quat_to_matrix
+from .ekf import NumericalError
+from .init import attitude_from_accel, initial_state, multilaterate
+from .params import EstimatorConfig
+from .state import EkfState, FloatArray, ImuSample, Innovation, Reason, RotorInput, rotor_input
+from .supervisor import Fault, HealthMonitor, HealthSummary, check_state
+
+__all__ = ["Ekf", "Phase", "Estimate", "FilterCore", "EKF_CORE"]
+
+
+class Phase(str, Enum):
+    """Life-cycle phase of the estimator."""
+
+    UNINITIALISED = "uninitialised"
+    GROUND = "ground"
+    FLIGHT = "flight"
+
+
+class Estimate(NamedTuple):
+    """What the runtime publishes (ODOMETRY, `uwb/<id>/est/state`).
+
+    Attributes
+    ----------
+    t_us : int — filter time, µs
+    pos_W_m : ndarray (3,) — position, m, world ENU
+    vel_W_m_s : ndarray (3,) — velocity R ρ, m/s, world ENU
+    vel_B_m_s : ndarray (3,) — ρ, m/s, body FLU
+    q_WB : ndarray (4,) — attitude, scalar first
+    P : ndarray (9, 9) — covariance of (x, ρ, δ)
+    phase : Phase
+    """
+
+    t_us: int
+    pos_W_m: FloatArray
+    vel_W_m_s: FloatArray
+    vel_B_m_s: FloatArray
+    q_WB: FloatArray
+    P: FloatArray
+    phase: Phase
+
+
+@dataclass(frozen=True, slots=True)
+class FilterCore:
+    """The four core functions a filter provides (the EKF here, the UKFA in `ukfa.py`)."""
+
+    name: str
+    predict: object
+    update_accel: object
+    update_zero_velocity: object
+    update_range: object
+
+
+EKF_CORE = FilterCore("ekf", ekf_core.predict, mm_accel.update_accel, mm_accel.update_zero_velocity,
+                      mm_uwb.update_range)
+
+
+def _core(name: str | FilterCore) -> FilterCore:
+    if isinstance(name, FilterCore):
+        return name
+    if name == "ekf":
+        return EKF_CORE
+    if name == "ukfa":
+        from .ukfa import UKFA_CORE
+        return UKFA_CORE
+    raise ValueError(f"filter: expected 'ekf' or 'ukfa', got {name!r}")
+
+
+class Ekf:
+    """The estimator the runtime drives (P6 EKF, or the P5 UKFA with ``filter="ukfa"``).
+
+    Parameters
+    ----------
+    config : EstimatorConfig
+    filter : "ekf" or "ukfa"
+
+    Examples
+    --------
+    >>> est = Ekf(EstimatorConfig())
+    >>> est.push_esc(0, [0.0, 0.0, 0.0, 0.0])             # doctest: +SKIP
+    >>> est.push_range(1000, anchor=2, range_m=4.1)       # doctest: +SKIP
+    >>> est.push_imu(1000, gyro_rad_s, accel_m_s2)        # doctest: +SKIP
+    >>> est.estimate(), est.health()                      # doctest: +SKIP
+    """
+
+    def __init__(self, config: EstimatorConfig | None = None, *, filter: str | FilterCore = "ekf") -> None:
+        self.config = EstimatorConfig() if config is None else config
+        self.params = self.config.ekf
+        self.core = _core(filter)
+        self.anchors = self.config.anchors_W_m
+        self._anchor_tuples = [tuple(a) for a in self.anchors.tolist()]
+        n_a = self.anchors.shape[0]
+        sup = self.config.supervisor
+        self.monitor = HealthMonitor(n_a, sup)
+        self.state: EkfState | None = None
+        self.t_us: int | None = None
+        self.phase = Phase.UNINITIALISED
+        self._flight_phase_guess = Phase.GROUND
+        self._rotors = RotorInput(0.0, 0.0)
+        self._esc_t_us: int | None = None
+        self._queue: list[tuple[int, int, int, float]] = []
+        self._seq = 0
+        self._last_range_t_us: int | None = None
+        self._landed_override: bool | None = None
+        self._below_since_us: int | None = None
+        ini = self.config.init
+        self._init_accel: deque[tuple[float, float, float]] = deque(maxlen=ini.accel_samples)
+        self._init_gyro: deque[tuple[float, float, float]] = deque(maxlen=ini.accel_samples)
+        self._recent: list[deque[tuple[int, float]]] = [deque(maxlen=max(ini.ranges_per_anchor, 3))
+                                                         for _ in range(n_a)]
+        self.last_innovations: dict[str, Innovation | tuple[Innovation, ...]] = {}
+        self._kept_q: FloatArray | None = None
+
+    # ------------------------------------------------------------------------------------------------
+    # inputs
+    # ------------------------------------------------------------------------------------------------
+    def push_esc(self, t_us: int, omega_rad_s: ArrayLike) -> bool:
+        """Latest ESC-measured rotor speeds (magnitudes, rad/s); held until the next sample."""
+        w = omega_rad_s.tolist() if isinstance(omega_rad_s, np.ndarray) else list(omega_rad_s)  # type: ignore
+        if len(w) != self.params.vehicle.n_rotors or not all(isinstance(v, (int, float)) for v in w):
+            self.monitor.reject("esc", Reason.BAD_SHAPE)
+            return False
+        if not math.isfinite(sum(w)):
+            self.monitor.reject("esc", Reason.NON_FINITE)
+            return False
+        if min(w) < 0.0:
+            self.monitor.reject("esc", Reason.OUT_OF_RANGE)
+            return False
+        if self._esc_t_us is not None and t_us < self._esc_t_us:
+            self.monitor.reject("esc", Reason.OUT_OF_ORDER)
+            return False
+        self._esc_t_us = int(t_us)
+        self._rotors = rotor_input(w, self.params.vehicle.kappa_f_N_s2)
+        return True
+
+    def push_range(self, t_us: int, anchor: int, range_m: float) -> Reason:
+        """Queue one UWB range; returns `Reason.NONE` if queued, else the rejection reason (counted)."""
+        t_us = int(t_us)
+        anchor = int(anchor)
+        sup = self.config.supervisor
+        reason = Reason.NONE
+        if not 0 <= anchor < self.anchors.shape[0]:
+            reason = Reason.UNKNOWN_ANCHOR
+        elif not math.isfinite(range_m):
+            reason = Reason.NON_FINITE
+        elif range_m < 0.0 or range_m > self.params.max_range_m:
+            reason = Reason.OUT_OF_RANGE
+        elif self._last_range_t_us is not None and t_us < self._last_range_t_us:
+            reason = Reason.OUT_OF_ORDER
+        elif self.t_us is not None and self.t_us - t_us > sup.max_delay_s * 1e6:
+            reason = Reason.STALE
+        if reason is not Reason.NONE:
+            self.monitor.reject("uwb", reason, anchor if 0 <= anchor < self.anchors.shape[0] else None)
+            return reason
+        if len(self._queue) >= sup.queue_size:
+            heapq.heappop(self._queue)
+            self.monitor.reject("uwb", Reason.QUEUE_OVERFLOW)
+        self._seq += 1
+        heapq.heappush(self._queue, (t_us, self._seq, anchor, float(range_m)))
+        return Reason.NONE
+
+    def set_landed(self, landed: bool | None) -> None:
+        """Override the thrust-based ground detection (e.g. with PX4's land detector); None = automatic."""
+        self._landed_override = landed
+
+    def push_imu(self, t_us: int, gyro_rad_s: ArrayLike, accel_m_s2: ArrayLike) -> bool:
+        """Run one filter tick at the IMU time stamp `t_us`. Returns False if the sample was rejected."""
+        t_us = int(t_us)
+        g = np.asarray(gyro_rad_s, dtype=float)
+        a = np.asarray(accel_m_s2, dtype=float)
+        if g.shape != (3,) or a.shape != (3,):
+            self.monitor.reject("imu", Reason.BAD_SHAPE)
+            return False
+        gl, al = g.tolist(), a.tolist()
+        if not math.isfinite(gl[0] + gl[1] + gl[2] + al[0] + al[1] + al[2]):
+            self.monitor.reject("imu", Reason.NON_FINITE)
+            return False
+        if self.t_us is not None and t_us <= self.t_us:
+            self.monitor.reject("imu", Reason.OUT_OF_ORDER)
+            return False
+        self.monitor.record_imu()
+        imu = ImuSample(g, a)
+        self._update_phase(t_us)
+        if self.state is None:
+            self._collect_for_init(t_us, gl, al)
+            self.t_us = t_us
+            return True
+        sup = self.config.supervisor
+        dt_s = (t_us - self.t_us) * 1e-6  # type: ignore[operator]
+        if dt_s > 1.0:
+            self._reset(t_us, Fault.IMU_GAP, reinitialise=True)
+            self.t_us = t_us
+            return True
+        n_sub = 1 if dt_s <= sup.max_dt_s else int(math.ceil(dt_s / sup.max_dt_s))
+        on_ground = self.phase is Phase.GROUND
+        core = self.core
+        try:
+            st = self.state
+            for _ in range(n_sub):
+                st = core.predict(st, imu, self._rotors, dt_s / n_sub, self.params, on_ground=on_ground)
+            st, acc = core.update_accel(st, imu, self._rotors, dt_s, self.params, on_ground=on_ground)
+            self.monitor.record_accel(acc)
+            if on_ground:
+                st, _ = core.update_zero_velocity(st, self.params)
+        except NumericalError:
+            self.t_us = t_us
+            self._reset(t_us, Fault.NON_FINITE)
+            return True
+        self.state = st
+        self.t_us = t_us
+        self._apply_ranges(t_us)
+        self._supervise(t_us)
+        return True
+
+    # ------------------------------------------------------------------------------------------------
+    # outputs
+    # ------------------------------------------------------------------------------------------------
+    def estimate(self) -> Estimate | None:
+        """The current estimate, or None before initialisation."""
+        if self.state is None or self.t_us is None:
+            return None
+        st = self.state
+        R = quat_to_matrix(st.q_ref)
+        rho = st.x[3:6].copy()
+        return Estimate(self.t_us, st.x[0:3].copy(), R @ rho, rho, st.q_ref.copy(), st.P.copy(), self.phase)
+
+    def health(self) -> HealthSummary:
+        """The health snapshot at the current filter time."""
+        return self.monitor.summary(self.t_us or 0, self.state, self.phase.value, self.params.mode.value)
+
+    # ------------------------------------------------------------------------------------------------
+    # internals
+    # ------------------------------------------------------------------------------------------------
+    def _thrust_ratio(self) -> float:
+        veh = self.params.vehicle
+        return self._rotors.thrust_N / (veh.mass_kg * veh.gravity_m_s2)
+
+    def _update_phase(self, t_us: int) -> None:
+        ph = self.config.phase
+        if self._landed_override is not None:
+            guess = Phase.GROUND if self._landed_override else Phase.FLIGHT
+        else:
+            ratio = self._thrust_ratio()
+            guess = self._flight_phase_guess
+            if guess is Phase.GROUND and ratio >= ph.liftoff_thrust_ratio:
+                guess = Phase.FLIGHT
+                self._below_since_us = None
+            elif guess is Phase.FLIGHT:
+                if ratio < ph.landed_thrust_ratio:
+                    if self._below_since_us is None:
+                        self._below_since_us = t_us
+                    if t_us - self._below_since_us >= ph.landed_hold_s * 1e6:
+                        guess = Phase.GROUND
+                else:
+                    self._below_since_us = None
+        self._flight_phase_guess = guess
+        if self.state is not None:
+            self.phase = guess
+
+    def _pop_due_ranges(self, t_us: int) -> list[tuple[int, int, float]]:
+        out = []
+        q = self._queue
+        while q and q[0][0] <= t_us:
+            t_r, _, anchor, r = heapq.heappop(q)
+            out.append((t_r, anchor, r))
+        return out
+
+    def _apply_ranges(self, t_us: int) -> None:
+        st = self.state
+        assert st is not None
+        update = self.core.update_range
+        for t_r, anchor, r in self._pop_due_ranges(t_us):
+            if self._last_range_t_us is not None and t_r < self._last_range_t_us:
+                self.monitor.reject("uwb", Reason.OUT_OF_ORDER, anchor)
+                continue
+            self._last_range_t_us = t_r
+            self._recent[anchor].append((t_r, r))
+            st, inn = update(st, r, self._anchor_tuples[anchor], self.params, delay_s=(t_us - t_r) * 1e-6)
+            self.monitor.record_range(t_us, anchor, inn)
+            self.last_innovations["uwb"] = inn
+        self.state = st
+
+    def _supervise(self, t_us: int) -> None:
+        assert self.state is not None
+        fault = check_state(self.state, self.config.supervisor)
+        if fault is None and self.monitor.innovation_fail(t_us):
+            fault = Fault.INNOVATION_FAIL
+        if fault is not None:
+            self._reset(t_us, fault)
+
+    def _collect_for_init(self, t_us: int, gyro: list[float], accel: list[float]) -> None:
+        self._init_gyro.append((gyro[0], gyro[1], gyro[2]))
+        self._init_accel.append((accel[0], accel[1], accel[2]))
+        for t_r, anchor, r in self._pop_due_ranges(t_us):
+            self._last_range_t_us = t_r
+            self._recent[anchor].append((t_r, r))
+        self._try_initialise(t_us)
+
+    def _latest_ranges(self, t_us: int, max_age_s: float, min_count: int) -> tuple[list[int], list[float]]:
+        idx, rng = [], []
+        for a, buf in enumerate(self._recent):
+            vals = [r for (t, r) in buf if t_us - t <= max_age_s * 1e6]
+            if len(vals) >= min_count:
+                idx.append(a)
+                rng.append(float(np.median(vals)))
+        return idx, rng
+
+    def _try_initialise(self, t_us: int) -> None:
+        ini = self.config.init
+        if len(self._init_accel) < ini.accel_samples:
+            return
+        acc = np.array(self._init_accel)
+        gyr = np.array(self._init_gyro)
+        f_mean = acc.mean(axis=0)
+        g = self.params.vehicle.gravity_m_s2
+        at_rest = (float(np.linalg.norm(gyr.mean(axis=0))) <= ini.max_rest_gyro_rad_s
+                   and abs(float(np.linalg.norm(f_mean)) - g) <= ini.max_rest_accel_dev_m_s2)
+        in_flight = self._flight_phase_guess is Phase.FLIGHT
+        if not at_rest and not in_flight:
+            return
+        idx, rng = self._latest_ranges(t_us, 2.0 if at_rest else 0.5, ini.ranges_per_anchor if at_rest else 1)
+        if len(idx) < ini.min_anchors:
+            return
+        ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.uwb_var_m2),
+                           max_residual_m=ini.max_residual_m, z_min_m=float(self.anchors[:, 2].min()) - 0.5)
+        if not ml.ok:
+            return
+        if at_rest:
+            q = attitude_from_accel(f_mean, ini.yaw_prior_rad)
+            var_xy = max(self.params.ground_accel_var_m2_s4[0], self.params.ground_accel_var_m2_s4[1])
+            tilt_std = math.sqrt(var_xy / len(acc)) / g
+            vel_std = None
+        else:
+            # (re)initialisation in flight: the accelerometer does not see the tilt here (6.9); keep the last
+            # attitude if there is one, else level, with a wide prior.
+            q = self._kept_q if self._kept_q is not None else attitude_from_accel((0.0, 0.0, g), ini.yaw_prior_rad)
+            tilt_std = math.radians(10.0)
+            vel_std = 2.0
+        self.state = initial_state(ml.pos_W_m, ml.cov_m2, q, init=ini, params=self.params, tilt_std_rad=tilt_std,
+                                   vel_std_m_s=vel_std)
+        self.phase = self._flight_phase_guess
+        self.monitor.first_reject_us = None
+
+    def _reset(self, t_us: int, fault: Fault, *, reinitialise: bool = False) -> None:
+        """Out-of-bounds / divergence reset (counted). In flight: re-multilaterate, keep attitude."""
+        self.monitor.record_reset(t_us, fault)
+        old = self.state
+        if reinitialise or old is None or not np.all(np.isfinite(old.q_ref)):
+            self._reinitialise()
+            return
+        idx, rng = self._latest_ranges(t_us, 0.5, 1)
+        if len(idx) < 4:
+            self._reinitialise()
+            return
+        x0 = old.x[0:3] if np.all(np.isfinite(old.x[0:3])) else None
+        ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.uwb_var_m2), x0_W_m=x0,
+                           max_residual_m=2.0)
+        if not ml.ok:
+            ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.uwb_var_m2),
+                               max_residual_m=2.0, z_min_m=float(self.anchors[:, 2].min()) - 0.5)
+            if not ml.ok:
+                self._reinitialise()
+                return
+        sup = self.config.supervisor
+        rho = old.x[3:6]
+        if not (np.all(np.isfinite(rho)) and np.all(np.abs(rho) < sup.max_velocity_m_s)):
+            rho = np.zeros(3)
+        att_std = np.sqrt(np.clip(np.diag(old.P)[6:9], 0.0, None)) if np.all(np.isfinite(old.P)) else np.zeros(3)
+        tilt = max(float(max(att_std[0], att_std[1])), math.radians(3.0))
+        yaw = max(float(att_std[2]), math.radians(15.0))
+        self.state = initial_state(ml.pos_W_m, ml.cov_m2, old.q_ref, init=self.config.init, params=self.params,
+                                   tilt_std_rad=tilt, vel_B_m_s=rho, vel_std_m_s=1.0, yaw_std_rad=yaw)
+        self.monitor.first_reject_us = None
+
+    def _reinitialise(self) -> None:
+        if self.state is not None and np.all(np.isfinite(self.state.q_ref)):
+            self._kept_q = self.state.q_ref.copy()
+        self.state = None
+        self.phase = Phase.UNINITIALISED
+        self._init_accel.clear()
+        self._init_gyro.clear()
+

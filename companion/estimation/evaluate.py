@@ -1,0 +1,214 @@
+"""Evaluation metrics of a replayed flight against its ground truth.
+
+Per axis mean / standard deviation / RMS of the position and velocity error (world frame) and of the Z-Y-X
+attitude angles (yaw, pitch, roll differences, as Fig. 6.5 of P6), with ε_RMS² = ε_µ² + ε_σ² (L11232–L11237).
+
+Consistency: the normalised estimation error squared NEES = eᵀ P⁻¹ e over the 9 filter states, with
+e = (x − x̂, ρ − ρ̂, δ) in the filter's own coordinates (ρ = R⁻¹ẋ body velocity, δ = log(R̂ᵀ R) the body-frame
+rotation vector, P6's δ). For a consistent filter each sample is χ²₉ distributed: mean 9 and a two-sided
+95 % band [2.70, 19.02]. `nees_in_band` is the fraction of samples inside that band (the samples are
+correlated in time, so the band is a per-sample statement, not a test of the mean).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from .attitude import euler_zyx_from_matrix_batch, quat_to_matrix_batch, wrap_angle
+from .replay import ReplayResult
+
+__all__ = ["AxisStats", "Evaluation", "truth_at", "evaluate", "state_errors", "nees_band", "rotvec_from_quat_batch"]
+
+
+def nees_band(dof: int = 9, confidence: float = 0.95) -> tuple[float, float]:
+    """Two-sided χ² band of one NEES sample with `dof` degrees of freedom."""
+    a = 0.5 * (1.0 - confidence)
+    return float(chi2.ppf(a, dof)), float(chi2.ppf(1.0 - a, dof))
+
+
+@dataclass(frozen=True)
+class AxisStats:
+    """mean, std, rms per axis (tuples of 3), in the unit of the quantity."""
+
+    mean: tuple[float, float, float]
+    std: tuple[float, float, float]
+    rms: tuple[float, float, float]
+
+    @classmethod
+    def of(cls, e: NDArray[np.float64]) -> AxisStats:
+        mean = e.mean(axis=0)
+        std = e.std(axis=0)
+        rms = np.sqrt(np.mean(e**2, axis=0))
+        return cls(tuple(mean.tolist()), tuple(std.tolist()), tuple(rms.tolist()))  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Metrics of one replay (errors are estimate − truth).
+
+    Attributes
+    ----------
+    n : int — samples evaluated
+    t_start_s, t_end_s : float — window, s
+    pos : AxisStats — m, world x/y/z
+    vel : AxisStats — m/s, world x/y/z
+    att : AxisStats — rad, (yaw, pitch, roll) Z-Y-X
+    nees_mean, nees_median : float
+    nees_in_band : float — fraction of samples in the 95 % χ²₉ band
+    nees_band : (float, float)
+    nees_pos_mean : float — 3-DOF NEES of the position block alone (ideal 3)
+    max_pos_error_m : float
+    rejections : dict — rejected measurement counts by "sensor:reason"
+    resets : dict
+    """
+
+    n: int
+    t_start_s: float
+    t_end_s: float
+    pos: AxisStats
+    vel: AxisStats
+    att: AxisStats
+    nees_mean: float
+    nees_median: float
+    nees_in_band: float
+    nees_band: tuple[float, float]
+    nees_pos_mean: float
+    max_pos_error_m: float
+    rejections: dict[str, int] = field(default_factory=dict)
+    accepted: dict[str, int] = field(default_factory=dict)
+    resets: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def pos_horizontal_std_m(self) -> float:
+        """Combined horizontal standard deviation √(σx² + σy²) (the thesis' '36 mm horizontally')."""
+        return math.hypot(self.pos.std[0], self.pos.std[1])
+
+    def table(self) -> str:
+        """A human-readable summary (what the `uwb-eval` command prints)."""
+        def row(name: str, s: AxisStats, scale: float, unit: str, axes: tuple[str, str, str]) -> list[str]:
+            out = []
+            for i, ax in enumerate(axes):
+                out.append(f"  {name:<9}{ax:<6}{s.mean[i] * scale:>+10.1f}{s.std[i] * scale:>10.1f}"
+                           f"{s.rms[i] * scale:>10.1f}  {unit}")
+            return out
+        lines = [f"evaluated {self.n} samples, t = {self.t_start_s:.1f} … {self.t_end_s:.1f} s",
+                 f"  {'':<9}{'axis':<6}{'mean':>10}{'std':>10}{'rms':>10}"]
+        lines += row("position", self.pos, 1e3, "mm", ("x", "y", "z"))
+        lines += row("velocity", self.vel, 1e3, "mm/s", ("x", "y", "z"))
+        lines += row("attitude", self.att, 180.0 / math.pi, "deg", ("yaw", "pitch", "roll"))
+        lo, hi = self.nees_band
+        lines.append(f"  horizontal std (combined) {self.pos_horizontal_std_m * 1e3:.1f} mm, "
+                     f"max |position error| {self.max_pos_error_m * 1e3:.0f} mm")
+        lines.append(f"  NEES (9 states): mean {self.nees_mean:.2f}, median {self.nees_median:.2f}, "
+                     f"{100 * self.nees_in_band:.1f} % of samples in the 95 % chi-square band "
+                     f"[{lo:.2f}, {hi:.2f}]; position-only NEES mean {self.nees_pos_mean:.2f} (ideal 3)")
+        acc = ", ".join(f"{k} {v}" for k, v in sorted(self.accepted.items())) or "none"
+        rej = ", ".join(f"{k} {v}" for k, v in sorted(self.rejections.items())) or "none"
+        res = ", ".join(f"{k} {v}" for k, v in sorted(self.resets.items())) or "none"
+        lines.append(f"  accepted: {acc}")
+        lines.append(f"  rejected: {rej}")
+        lines.append(f"  resets:   {res}")
+        return "\n".join(lines)
+
+
+def _nlerp(q0: NDArray[np.float64], q1: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
+    sign = np.where(np.sum(q0 * q1, axis=1) < 0.0, -1.0, 1.0)
+    q = (1.0 - w)[:, None] * q0 + w[:, None] * sign[:, None] * q1
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def truth_at(log: Any, t_us: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Ground truth (position, velocity, quaternion) at the times `t_us`, linearly interpolated (nlerp)."""
+    tt = np.asarray(log.truth_t_us, dtype=np.int64)
+    t = np.asarray(t_us, dtype=np.int64)
+    pos = np.column_stack([np.interp(t, tt, log.truth_pos_m[:, i]) for i in range(3)])
+    vel = np.column_stack([np.interp(t, tt, log.truth_vel_m_s[:, i]) for i in range(3)])
+    k = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, max(tt.size - 2, 0))
+    k1 = np.minimum(k + 1, tt.size - 1)
+    span = np.maximum(tt[k1] - tt[k], 1)
+    w = np.clip((t - tt[k]) / span, 0.0, 1.0)
+    q = _nlerp(np.asarray(log.truth_quat_wxyz)[k], np.asarray(log.truth_quat_wxyz)[k1], w)
+    return pos, vel, q
+
+
+def rotvec_from_quat_batch(q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rotation vectors (|v| ≤ π) of unit quaternions, shape (N, 4) → (N, 3)."""
+    q = np.where(q[:, :1] < 0.0, -q, q)
+    n = np.linalg.norm(q[:, 1:], axis=1)
+    ang = 2.0 * np.arctan2(n, q[:, 0])
+    scale = np.where(n > 1e-12, ang / np.maximum(n, 1e-300), 2.0 / np.maximum(q[:, 0], 1e-300))
+    return scale[:, None] * q[:, 1:]
+
+
+def _quat_conj_mul(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """conj(a) ⊗ b, row-wise."""
+    aw, ax, ay, az = a[:, 0], -a[:, 1], -a[:, 2], -a[:, 3]
+    bw, bx, by, bz = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    return np.column_stack([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ])
+
+
+def state_errors(result: ReplayResult, log: Any) -> dict[str, NDArray[np.float64]]:
+    """Errors along the replay: world position/velocity, Z-Y-X angles, and the filter-state error e (N, 9)."""
+    pos_t, vel_t, q_t = truth_at(log, result.t_us)
+    R_hat = quat_to_matrix_batch(result.q)
+    R_true = quat_to_matrix_batch(q_t)
+    vel_hat = np.einsum("nij,nj->ni", R_hat, result.x[:, 3:6])
+    rho_true = np.einsum("nji,nj->ni", R_true, vel_t)                     # R⁻¹ ẋ
+    delta_true = rotvec_from_quat_batch(_quat_conj_mul(result.q, q_t))    # log(R̂ᵀ R)
+    e_state = np.column_stack([pos_t - result.x[:, 0:3], rho_true - result.x[:, 3:6], delta_true])
+    eul_hat = euler_zyx_from_matrix_batch(R_hat)
+    eul_true = euler_zyx_from_matrix_batch(R_true)
+    return {
+        "t_s": result.t_us * 1e-6,
+        "pos": result.x[:, 0:3] - pos_t,
+        "vel": vel_hat - vel_t,
+        "att": wrap_angle(eul_hat - eul_true),
+        "state": e_state,
+        "pos_true": pos_t, "vel_true": vel_t, "eul_true": eul_true,
+        "pos_hat": result.x[:, 0:3], "vel_hat": vel_hat, "eul_hat": eul_hat,
+    }
+
+
+def evaluate(result: ReplayResult, log: Any, *, t_start_s: float | None = None, t_end_s: float | None = None,
+             settle_s: float = 10.0) -> Evaluation:
+    """Metrics over [t_start_s, t_end_s] (default: from `settle_s` after the first flight-phase sample)."""
+    if result.t_us.size == 0:
+        raise ValueError("evaluate: the replay recorded no estimate (filter never initialised)")
+    t_s = result.t_us * 1e-6
+    if t_start_s is None:
+        flight = np.flatnonzero(result.phase == "flight")
+        t0 = t_s[flight[0]] if flight.size else t_s[0]
+        t_start_s = float(t0 + settle_s)
+    if t_end_s is None:
+        t_end_s = float(t_s[-1])
+    sel = (t_s >= t_start_s) & (t_s <= t_end_s)
+    if not np.any(sel):
+        raise ValueError(f"evaluate: no samples in [{t_start_s:.1f}, {t_end_s:.1f}] s")
+    err = state_errors(result, log)
+    e = err["state"][sel]
+    P = result.P[sel]
+    nees = np.einsum("ni,ni->n", e, np.linalg.solve(P, e[:, :, None])[:, :, 0])
+    ep = e[:, 0:3]
+    nees_pos = np.einsum("ni,ni->n", ep, np.linalg.solve(P[:, 0:3, 0:3], ep[:, :, None])[:, :, 0])
+    lo, hi = nees_band(9)
+    h = result.final_health
+    return Evaluation(
+        n=int(sel.sum()), t_start_s=float(t_start_s), t_end_s=float(t_end_s),
+        pos=AxisStats.of(err["pos"][sel]), vel=AxisStats.of(err["vel"][sel]), att=AxisStats.of(err["att"][sel]),
+        nees_mean=float(np.mean(nees)), nees_median=float(np.median(nees)),
+        nees_in_band=float(np.mean((nees >= lo) & (nees <= hi))), nees_band=(lo, hi),
+        nees_pos_mean=float(np.mean(nees_pos)),
+        max_pos_error_m=float(np.max(np.linalg.norm(err["pos"][sel], axis=1))),
+        rejections=dict(h.rejected) if h else {}, accepted=dict(h.accepted) if h else {},
+        resets=dict(h.resets) if h else {})
