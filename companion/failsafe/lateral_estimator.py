@@ -52,6 +52,7 @@ __all__ = [
     "euler_zyx_from_matrix",
     "moment_accel_from_forces",
     "rate_loop_accel",
+    "steady_rate_error",
 ]
 
 
@@ -128,6 +129,20 @@ def rate_loop_accel(rate_cmd_rad_s: NDArray[np.float64], rate_est_rad_s: NDArray
     Use this in (4.17) when the flight controller closes the rate loop (we command SET_ATTITUDE_TARGET rates).
     """
     return k_q_1_s * (np.asarray(rate_cmd_rad_s, dtype=float) - np.asarray(rate_est_rad_s, dtype=float))
+
+
+def steady_rate_error(gyro_bias_rad_s: float, params: LateralEstimatorParams, k_q_1_s: float | None = None) -> float:
+    """Steady rate-estimate error e = q̂ − q for a constant gyro bias b when the model is exact except for b.
+
+    With the model prediction from commanded moments (4.17) the prediction does not depend on q̂, and
+    ``e[k+1] = λ e[k] + (1 − λ) b`` settles at e = b: the full bias drives (4.28)/(4.29). With the rate-loop model
+    (:func:`rate_loop_accel`, ``k_q_1_s`` given) the prediction uses q̂ itself, ``e[k+1] = λ(1 − Δt k_q) e[k] + (1 − λ) b``,
+    and only ``(1 − λ) b / (1 − λ(1 − Δt k_q))`` remains (0.47 b for λ = 0.9, k_q = 100 s⁻¹, 800 Hz).
+    """
+    lam = params.filter_lambda
+    if k_q_1_s is None:
+        return gyro_bias_rad_s
+    return (1.0 - lam) * gyro_bias_rad_s / (1.0 - lam * (1.0 - params.dt_s * k_q_1_s))
 
 
 def moment_accel_from_forces(forces_N: NDArray[np.float64], params: LateralEstimatorParams) -> NDArray[np.float64]:

@@ -61,6 +61,7 @@ class QuadTruthModel:
         self.ipzz = params.rotor_inertia_zz_kg_m2
         self.mass = params.mass_kg
         self.g = params.gravity_m_s2
+        self.disturbance_torque_N_m = np.zeros(3)  # unmodelled body torque (spec §6.2 item 5)
         self.set_failed(failed)
 
     def set_failed(self, failed: frozenset[int]) -> None:
@@ -85,6 +86,7 @@ class QuadTruthModel:
         m = self.arm.T @ f
         m[2] += -self.kt * float(ss.sum())  # (3.5)
         m -= math.sqrt(float(w @ w)) * (self.drag @ w)  # (3.8)
+        m += self.disturbance_torque_N_m
         h = self.inertia @ w
         h[2] += self.ipzz * float((self.active * s).sum())
         rhs = m - np.cross(w, h)
@@ -134,7 +136,7 @@ class Plant:
         return False
 
 
-class TestTruthPlant(Plant):
+class TruthPlant(Plant):
     """:class:`QuadTruthModel` with internal sub-steps of ``dt_s`` (0.2 ms by default, spec §1.8)."""
 
     def __init__(self, params: MulticopterParams, position_m: np.ndarray, R_WB: np.ndarray, body_rate: np.ndarray,
@@ -231,7 +233,7 @@ def make_plant(kind: str, params: MulticopterParams, position_m: np.ndarray, R_W
                body_rate: np.ndarray, motor_speed: np.ndarray, thrust_max_N: float | None = None) -> Plant:
     """``kind`` = ``"test"`` (this module, dt 0.2 ms) or ``"sitl"`` (sitl.physics, dt 1 ms)."""
     if kind == "test":
-        return TestTruthPlant(params, position_m, R_WB, body_rate, motor_speed)
+        return TruthPlant(params, position_m, R_WB, body_rate, motor_speed)
     if kind == "sitl":
         return SitlPlant(position_m, R_WB, body_rate, motor_speed, thrust_max_N=thrust_max_N)
     raise ValueError(kind)
