@@ -98,8 +98,9 @@ class PrimitiveBatch:
             return (x, y, z)
 
         c = self.end_cases[i].tolist()
-        return MotionPrimitive(float(self.duration_s[i]), t3(self.p0), t3(self.v0), t3(self.a0), t3(self.alpha),
-                               t3(self.beta), t3(self.gamma), t3(self.gravity), (c[0], c[1], c[2]))
+        return MotionPrimitive(float(self.duration_s[i]), t3(self.p0), t3(self.v0), t3(self.a0),
+                               t3(self.alpha), t3(self.beta), t3(self.gamma), t3(self.gravity),
+                               (c[0], c[1], c[2]))
 
     def take(self, index: ArrayLike) -> PrimitiveBatch:
         """The sub-batch ``index`` (integer or boolean index array)."""
@@ -114,13 +115,15 @@ class PrimitiveBatch:
     def velocity(self, t_s: ArrayLike) -> FArr:
         """Velocity at per-candidate times, shape (N, 3)."""
         t = np.broadcast_to(np.asarray(t_s, dtype=np.float64), self.duration_s.shape)[:, None]
-        return (((self.alpha / 24.0 * t + self.beta / 6.0) * t + 0.5 * self.gamma) * t + self.a0) * t + self.v0
+        al, be, ga = self.alpha, self.beta, self.gamma
+        return (((al / 24.0 * t + be / 6.0) * t + 0.5 * ga) * t + self.a0) * t + self.v0
 
     def position(self, t_s: ArrayLike) -> FArr:
         """Position at per-candidate times, shape (N, 3)."""
         t = np.broadcast_to(np.asarray(t_s, dtype=np.float64), self.duration_s.shape)[:, None]
-        return (((((self.alpha / 120.0 * t + self.beta / 24.0) * t + self.gamma / 6.0) * t + 0.5 * self.a0) * t
-                 + self.v0) * t + self.p0)
+        al, be, ga = self.alpha, self.beta, self.gamma
+        a0, v0, p0 = self.a0, self.v0, self.p0
+        return ((((al / 120.0 * t + be / 24.0) * t + ga / 6.0) * t + 0.5 * a0) * t + v0) * t + p0
 
 
 _FIELDS = ("duration_s", "p0", "v0", "a0", "alpha", "beta", "gamma", "gravity", "end_cases")
@@ -397,7 +400,7 @@ def check_plane_batch(batch: PrimitiveBatch, point: ArrayLike, normal: ArrayLike
 
 
 def plane_minimum_batch(batch: PrimitiveBatch, point: ArrayLike, normal: ArrayLike) -> tuple[FArr, FArr]:
-    """Batched :func:`~companion.trajectory.plane_minimum`: (minimum, time of the minimum), shape (N,) each."""
+    """Batched :func:`~companion.trajectory.plane_minimum`: (minimum, time of it), shape (N,) each."""
     value, s = poly5_min_01_batch(_plane_matrix(batch, point, normal))
     return value, s * batch.duration_s
 
@@ -427,7 +430,7 @@ def check_affine_batch(
     velocity_weights: ArrayLike = (0.0, 0.0, 0.0),
     acceleration_weights: ArrayLike = (0.0, 0.0, 0.0),
 ) -> NDArray[np.bool_]:
-    """Batched :func:`~companion.trajectory.check_affine` (``a^T sigma(t) <= b``); weights broadcast to (N, 3)."""
+    """Batched :func:`~companion.trajectory.check_affine` (``a^T sigma <= b``); weights broadcast (N, 3)."""
     b = batch
     n = len(b)
     bnd = np.broadcast_to(np.asarray(bound, dtype=np.float64), (n,))

@@ -166,7 +166,8 @@ def stationary_times(h2: float, h1: float, h0: float) -> tuple[float, float]:
     return r1, r2
 
 
-def _extrema(d: _AxisData, t1: float, t2: float) -> tuple[list[float], list[float], list[float], float, float]:
+def _extrema(d: _AxisData, t1: float, t2: float
+             ) -> tuple[list[float], list[float], list[float], float, float]:
     """Per-axis M_k, m_k, max j_k^2 on [t1, t2] and the exact f^2 at t1 and t2."""
     M: list[float] = [0.0, 0.0, 0.0]
     m: list[float] = [0.0, 0.0, 0.0]
@@ -254,7 +255,7 @@ def _section_thesis(d: _AxisData, t1: float, t2: float, fmin2: float, fmax2: flo
 
 def _axis_section(ax: tuple[float, ...], t1: float, t2: float, ua: float, ub: float, ja: float, jb: float
                   ) -> tuple[float, float, float]:
-    """``(M_k, m_k, max j_k^2)`` on ``[t1, t2]`` given the end values of u_k and j_k (same ops as _extrema)."""
+    """``(M_k, m_k, max j_k^2)`` on ``[t1, t2]`` from the end values of u_k, j_k (same ops as _extrema)."""
     c3, c2, c1, c0, h2, h1, h0, r1, r2, tv = ax
     if ua > ub:
         hi = ua
@@ -299,8 +300,8 @@ def _check_code_fast(prim: MotionPrimitive, fmin2: float, fmax2: float, wmax2: f
                      exhaustive: bool) -> int:
     """Published-code logic, depth first, with the u_k and j_k values at section ends passed down.
 
-    Mirrors :func:`_section_code` operation by operation (so it agrees with it and with the batched test
-    exactly); the only difference is that each end value is computed once instead of once per section.
+    Mirrors the batched ``_verdicts`` operation by operation, so both agree exactly; each end value of a
+    section is computed once and handed to both halves.
     """
     al, be, ga, a0, g = prim._alpha, prim._beta, prim._gamma, prim._a0, prim._g
     T = prim._T
@@ -358,7 +359,8 @@ def _check_code_fast(prim: MotionPrimitive, fmin2: float, fmax2: float, wmax2: f
             return _LOW
         if sm > fmax2:
             return _HIGH
-        if sm < fmin2 or sM > fmax2 or not (sm > 0.0 and J0 + J1 + J2 <= wmax2 * sm):  # (1.36), (1.37), (1.40)
+        # (1.36), (1.37), (1.40)
+        if sm < fmin2 or sM > fmax2 or not (sm > 0.0 and J0 + J1 + J2 <= wmax2 * sm):
             em = ends((t1 + t2) * 0.5)  # (1.41), (1.42): first half first
             stack.append((em, e2))
             stack.append((e1, em))
@@ -484,7 +486,8 @@ def _plane_coeffs(primitive: MotionPrimitive, point: ArrayLike, normal: ArrayLik
     if n == (0.0, 0.0, 0.0):
         raise ValueError("normal must be non-zero")
     p = primitive
-    return plane_polynomial(p._T, p._p0, p._v0, p._a0, p._alpha, p._beta, p._gamma, _tuple3(point, "point"), n)
+    return plane_polynomial(p._T, p._p0, p._v0, p._a0, p._alpha, p._beta, p._gamma, _tuple3(point, "point"),
+                            n)
 
 
 def check_plane(primitive: MotionPrimitive, point: ArrayLike, normal: ArrayLike) -> bool:

@@ -10,8 +10,8 @@ direction of the move relative to gravity:
 * ``T_fmax = sqrt(10 d / (sqrt(3) (f_max - |g|)))`` (1.48),
 * ``T_wmax = cbrt(60 d / (w_max f_min))`` (1.51),
 
-and ``T >= max{T_fmin, T_fmax, T_wmax}`` (1.52) guarantees feasibility of every rest-to-rest primitive within a
-ball of radius ``d``. The bounds need ``0 < f_min < |g| < f_max`` (spec/trajectory.md §2.9 [I]).
+and ``T >= max{T_fmin, T_fmax, T_wmax}`` (1.52) guarantees feasibility of every rest-to-rest primitive within
+a ball of radius ``d``. The bounds need ``0 < f_min < |g| < f_max`` (spec/trajectory.md §2.9 [I]).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ SQRT3 = math.sqrt(3.0)
 
 
 def rest_to_rest_coefficients(distance_m: float, duration_s: float) -> tuple[float, float, float]:
-    """``(alpha, beta, gamma)`` of the moving axis: ``720 d/T^5, -360 d/T^4, 60 d/T^3`` ((1.25) with rest ends)."""
+    """``(alpha, beta, gamma)`` of the moving axis, ``720 d/T^5, -360 d/T^4, 60 d/T^3`` ((1.25), at rest)."""
     d, T = float(distance_m), float(duration_s)
     return 720.0 * d / T**5, -360.0 * d / T**4, 60.0 * d / T**3
 
@@ -124,7 +124,8 @@ def guaranteed_durations(
         raise ValueError(f"distance_m must be finite and >= 0 m, got {distance_m}")
     if not (0.0 < fmin < g < fmax):
         raise ValueError(
-            f"the guarantee (1.52) needs 0 < f_min < |g| < f_max, got f_min={fmin}, |g|={g}, f_max={fmax} m/s^2"
+            f"the guarantee (1.52) needs 0 < f_min < |g| < f_max, got f_min={fmin}, |g|={g}, "
+            f"f_max={fmax} m/s^2"
         )
     return GuaranteedDurations(
         t_fmin_s=math.sqrt(10.0 * d / (SQRT3 * (g - fmin))),  # (1.47)

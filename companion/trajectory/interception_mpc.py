@@ -6,11 +6,11 @@ problem per axis is
 
     minimise  sum_k j[k]^2                                   (2.25)
     s.t.      z[0] = z0, z[N] = zf,  N = round(T/dt)         (2.26)-(2.27)
-              acc_min <= x_ddot[k] <= acc_max,  k = 0..N     (2.28)  (two-sided; the print is garbled, spec §7.10)
+              acc_min <= x_ddot[k] <= acc_max,  k = 0..N     (2.28)  (two-sided; misprinted, spec §7.10)
               |j[k]| <= j_max                                (2.29)
 
-with the conservative boxes (2.12)-(2.17): x and y accelerations in ``[-A, A]``, z in ``[f_min - g, A_z]`` with
-``A_x^2 + A_y^2 + (A_z + g)^2 <= f_max^2`` (2.15), and ``j_max = f_lo w_max / sqrt(3)`` (2.17), where
+with the conservative boxes (2.12)-(2.17): x and y accelerations in ``[-A, A]``, z in ``[f_min - g, A_z]``
+with ``A_x^2 + A_y^2 + (A_z + g)^2 <= f_max^2`` (2.15), and ``j_max = f_lo w_max / sqrt(3)`` (2.17), where
 ``f_lo = g + acc_min_z`` is the thrust the z box guarantees (``= f_min`` for the default box; the thesis
 raises it to 8.81 m/s^2 for its tightened example, L5132-L5136). Any solution then satisfies
 ``f_min <= f <= f_max`` and ``||omega|| <= w_max`` at *all* times, not only at the samples: the acceleration
@@ -538,12 +538,11 @@ def check_guarantee(trajectory: InterceptionTrajectory, limits: InputLimits, *, 
     Each stage is sampled at ``substeps + 1`` points including both ends, with that stage's jerk (so both
     one-sided jerks at every stage boundary are covered). ``substeps = 20`` at ``dt = 0.02 s`` is 1 ms.
     """
-    N, dt = trajectory.n_steps, trajectory._dt
+    dt = trajectory._dt
     z = trajectory._states  # (N+1, 3, 3)
     j = trajectory._jerk  # (N, 3)
     tau = np.linspace(0.0, dt, substeps + 1)[None, :, None]
-    p, v, a = z[:-1, 0, :][:, None, :], z[:-1, 1, :][:, None, :], z[:-1, 2, :][:, None, :]
-    del p, v
+    a = z[:-1, 2, :][:, None, :]
     jj = j[:, None, :]
     acc = a + tau * jj  # (N, S+1, 3)
     u = acc - trajectory.gravity

@@ -75,7 +75,9 @@ def _deltas(T: F, T2: F, p0: F, v0: F, a0: F, pf: F, vf: F, af: F) -> tuple[F, F
     return dp, dv, da
 
 
-def _coefficients(case: int, T: Any, T2: Any, T3: Any, T4: Any, T5: Any, dp: Any, dv: Any, da: Any) -> tuple[Any, Any, Any]:
+def _coefficients(
+    case: int, T: Any, T2: Any, T3: Any, T4: Any, T5: Any, dp: Any, dv: Any, da: Any
+) -> tuple[Any, Any, Any]:
     """(alpha, beta, gamma) of one axis for the end case ``case`` (1.25), (1.62)-(1.67)."""
     if case == 7:  # PVA (1.25)
         alpha = (720.0 * dp - 360.0 * T * dv + 60.0 * T2 * da) / T5
@@ -302,7 +304,8 @@ class MotionPrimitive:
     def axis_cost(self) -> NDArray[np.float64]:
         """Per-axis cost ``J_k`` (1.26), m^2/s^6, shape (3,)."""
         T = self._T
-        return np.array([axis_cost(T, a, b, c) for a, b, c in zip(self._alpha, self._beta, self._gamma)])
+        return np.array([axis_cost(T, a, b, c) for a, b, c in zip(self._alpha, self._beta, self._gamma,
+                                                                              strict=True)])
 
     @property
     def cost(self) -> float:

@@ -92,7 +92,9 @@ def plan_rest_to_rest(
     if verdict is not InputFeasibility.FEASIBLE:
         # the guaranteed duration satisfies the sufficient tests by construction; only an explicit
         # duration can get here (or a guarantee violated by rounding, which the tests would catch)
-        raise ValueError(f"rest-to-rest move of {distance:.3f} m in {T:.4f} s is not proven feasible: {verdict.name}")
+        raise ValueError(
+            f"rest-to-rest move of {distance:.3f} m in {T:.4f} s is not proven feasible: {verdict.name}"
+        )
     return PrimitiveTrajectory(prim, verdict)
 
 
@@ -119,5 +121,7 @@ def plan_waypoints(
     for i in range(pts.shape[0] - 1):
         if i > 0 and dwell_s > 0.0:
             segments.append(HoldTrajectory(pts[i], dwell_s, gravity=gravity))
-        segments.append(plan_rest_to_rest(pts[i], pts[i + 1], limits, mode=mode, dtau_s=dtau_s, gravity=gravity))
+        segments.append(
+            plan_rest_to_rest(pts[i], pts[i + 1], limits, mode=mode, dtau_s=dtau_s, gravity=gravity)
+        )
     return SequenceTrajectory(segments)

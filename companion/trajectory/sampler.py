@@ -1,10 +1,10 @@
 """Sampling-based selection of the best feasible [P1] primitive for a goal set ([P1] Sec. 9, L3339-L3581).
 
-The thesis' ball-catching generator evaluates up to 9 800 candidate end states per 50 Hz step (20 catch times
-x 49 end normals x 10 end thrusts), rejects candidates that fail the input test or leave the safe box, requires
-each survivor to have a feasible stopping primitive (end velocity and acceleration zero, position free;
-6 durations from 2 s down to 0.25 s, first feasible accepted), and flies the survivor with the lowest cost
-``J_Sigma``. :func:`select_best` implements this structure for any :class:`GoalSet`, fully batched
+The thesis' ball-catching generator evaluates up to 9 800 candidate end states per 50 Hz step (20 catch
+times x 49 end normals x 10 end thrusts), rejects candidates that fail the input test or leave the safe box,
+requires each survivor to have a feasible stopping primitive (end velocity and acceleration zero, position
+free; 6 durations from 2 s down to 0.25 s, first feasible accepted), and flies the survivor with the lowest
+cost ``J_Sigma``. :func:`select_best` implements this structure for any :class:`GoalSet`, fully batched
 (loops only over the stopping durations); :func:`catch_goal_set` builds the thesis' catch candidates.
 
 Frames. Per-axis decoupling means a goal with a velocity free *along the ball velocity* must be posed in a
@@ -265,11 +265,12 @@ def select_best(
     stop_traj: Trajectory | None = None
     if stop_durations_s is not None:
         pe, ve, ae = end_states[best]
-        stop_prim = generate_primitive(pe, ve, ae, float(stop_T[best]), pf=None, vf=np.zeros(3), af=np.zeros(3),
-                                       gravity=prim.gravity)
+        stop_prim = generate_primitive(pe, ve, ae, float(stop_T[best]), pf=None, vf=np.zeros(3),
+                                       af=np.zeros(3), gravity=prim.gravity)
         stop_traj = FramedTrajectory(PrimitiveTrajectory(stop_prim, InputFeasibility.FEASIBLE), Rb)
-    return Selection(best, float(prim.cost), FramedTrajectory(PrimitiveTrajectory(prim, InputFeasibility.FEASIBLE), Rb),
-                     stop_traj, prim, stop_prim, Rb, n, int(inp.sum()), int(pos.sum()), int(final.size), evaluated)
+    traj = FramedTrajectory(PrimitiveTrajectory(prim, InputFeasibility.FEASIBLE), Rb)
+    return Selection(best, float(prim.cost), traj, stop_traj, prim, stop_prim, Rb, n, int(inp.sum()),
+                     int(pos.sum()), int(final.size), evaluated)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -278,7 +279,7 @@ def select_best(
 
 
 def catch_times(time_to_impact_s: float, *, controller_period_s: float = 0.02, max_count: int = 20) -> FArr:
-    """Candidate catch times: at most ``max_count``, spaced no closer than the controller period (L3443-L3449)."""
+    """Catch times: at most ``max_count``, spaced no closer than the controller period (L3443-L3449)."""
     if not time_to_impact_s > 0.0:
         return np.empty(0)
     step = max(time_to_impact_s / max_count, controller_period_s)
@@ -297,7 +298,8 @@ def _normal_pattern(centre: FArr, half_angle_rad: float) -> FArr:
     for ring in (1, 2, 3):
         th = half_angle_rad * ring / 3.0
         phi = 2.0 * np.pi * np.arange(8 * ring) / (8 * ring)
-        ring_v = (np.cos(th) * c[None, :] + np.sin(th) * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2))
+        across = np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2
+        ring_v = np.cos(th) * c[None, :] + np.sin(th) * across
         out.extend(ring_v)
     return np.array(out)
 
@@ -337,7 +339,7 @@ def catch_goal_set(
         Net centre above the centre of mass along the thrust axis e3 (0.18 m in the thesis, L3376-L3380).
     n_thrusts : int
     normal_half_angle_rad : float
-        Opening of the normal pattern around the direction opposing the ball velocity (not given in the thesis).
+        Opening of the normal pattern around the direction opposing the ball velocity (not in the thesis).
     gravity : array_like, shape (3,)
 
     Returns

@@ -107,7 +107,8 @@ class PrimitiveTrajectory(Trajectory):
         return self.primitive.cost
 
     def __repr__(self) -> str:
-        return f"PrimitiveTrajectory(duration_s={self.duration_s:.4f}, input_feasibility={self.input_feasibility})"
+        verdict = self.input_feasibility
+        return f"PrimitiveTrajectory(duration_s={self.duration_s:.4f}, input_feasibility={verdict})"
 
 
 class HoldTrajectory(Trajectory):

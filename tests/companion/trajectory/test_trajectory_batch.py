@@ -47,10 +47,20 @@ def problems():
     rng = np.random.default_rng(31337)
     n = 4000
     x = _random_inputs(rng, n)
-    batch = generate_batch(x["p0"], x["v0"], x["a0"], x["T"], pf=x["pf"], vf=x["vf"], af=x["af"], gravity=x["g"])
+    batch = generate_batch(
+        x["p0"], x["v0"], x["a0"], x["T"], pf=x["pf"], vf=x["vf"], af=x["af"], gravity=x["g"]
+    )
     singles = [
-        generate_primitive(x["p0"][i], x["v0"][i], x["a0"][i], x["T"][i], pf=x["pf"][i], vf=x["vf"][i],
-                           af=x["af"][i], gravity=x["g"][i])
+        generate_primitive(
+            x["p0"][i],
+            x["v0"][i],
+            x["a0"][i],
+            x["T"][i],
+            pf=x["pf"][i],
+            vf=x["vf"][i],
+            af=x["af"][i],
+            gravity=x["g"][i],
+        )
         for i in range(n)
     ]
     return x, batch, singles
@@ -77,16 +87,25 @@ def test_coefficients_and_costs_are_bit_identical(problems) -> None:
 
 @pytest.mark.parametrize(
     ("logic", "exhaustive", "limits"),
-    [("code", False, (5.0, 25.0, 20.0)), ("thesis", False, (5.0, 25.0, 20.0)), ("code", True, (5.0, 25.0, 20.0)),
-     ("thesis", True, (2.0, 15.0, 8.0)), ("code", False, (0.0, 30.0, 5.0))],
+    [
+        ("code", False, (5.0, 25.0, 20.0)),
+        ("thesis", False, (5.0, 25.0, 20.0)),
+        ("code", True, (5.0, 25.0, 20.0)),
+        ("thesis", True, (2.0, 15.0, 8.0)),
+        ("code", False, (0.0, 30.0, 5.0)),
+    ],
 )
 def test_input_verdicts_are_identical(problems, logic, exhaustive, limits) -> None:
     _, batch, singles = problems
     lim = InputLimits(*limits)
     for dtau in (0.02, 0.005):
         v = check_input_feasibility_batch(batch, lim, dtau_s=dtau, logic=logic, exhaustive=exhaustive)
-        single = np.array([check_input_feasibility(p, lim, dtau_s=dtau, logic=logic, exhaustive=exhaustive)
-                           for p in singles])
+        single = np.array(
+            [
+                check_input_feasibility(p, lim, dtau_s=dtau, logic=logic, exhaustive=exhaustive)
+                for p in singles
+            ]
+        )
         np.testing.assert_array_equal(v, single)
         # every possible outcome occurs, so the comparison is not vacuous (the text-only logic has no
         # thrust-low proof, and f < f_min = 0 is impossible)
@@ -117,9 +136,15 @@ def test_plane_box_and_affine_results_are_identical(problems) -> None:
     wa = rng.normal(size=(n, 3))
     bound = rng.uniform(0, 10, n)
     aff = check_affine_batch(batch, bound, velocity_weights=wv, acceleration_weights=wa)
-    np.testing.assert_array_equal(aff, np.array([check_affine(p, bound[i], velocity_weights=wv[i],
-                                                              acceleration_weights=wa[i])
-                                                 for i, p in enumerate(singles)]))
+    np.testing.assert_array_equal(
+        aff,
+        np.array(
+            [
+                check_affine(p, bound[i], velocity_weights=wv[i], acceleration_weights=wa[i])
+                for i, p in enumerate(singles)
+            ]
+        ),
+    )
     assert 0.1 < aff.mean() < 0.9
 
 

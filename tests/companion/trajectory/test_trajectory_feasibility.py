@@ -83,7 +83,9 @@ def test_guarantee_needs_fmin_below_gravity_below_fmax() -> None:
 def test_sec7_fastest_tested_rest_to_rest_durations(d: float, horizontal: float, vertical: float) -> None:
     # spec §2.10 [V]: first feasible T on the 1 ms grid (dtau = 1 ms), limits 1 / 20 / 10
     limits = InputLimits(1.0, 20.0, 10.0)
-    assert shortest_tested_duration(ZERO, [d, 0, 0], limits, dtau_s=1e-3) == pytest.approx(horizontal, abs=1.5e-3)
+    assert shortest_tested_duration(ZERO, [d, 0, 0], limits, dtau_s=1e-3) == pytest.approx(
+        horizontal, abs=1.5e-3
+    )
     up = shortest_tested_duration(ZERO, [0, 0, d], limits, dtau_s=1e-3)
     down = shortest_tested_duration(ZERO, [0, 0, -d], limits, dtau_s=1e-3)
     assert up == pytest.approx(vertical, abs=1.5e-3) and down == pytest.approx(vertical, abs=1.5e-3)
@@ -102,8 +104,15 @@ def test_section_bounds_are_monotone_and_converge_to_the_thrust() -> None:
     rng = np.random.default_rng(6)
     for _ in range(50):
         T = rng.uniform(0.5, 4)
-        prim = generate_primitive(ZERO, rng.normal(size=3), rng.normal(size=3) * 3, T, pf=rng.normal(size=3) * 2,
-                                  vf=rng.normal(size=3), af=rng.normal(size=3) * 3)
+        prim = generate_primitive(
+            ZERO,
+            rng.normal(size=3),
+            rng.normal(size=3) * 3,
+            T,
+            pf=rng.normal(size=3) * 2,
+            vf=rng.normal(size=3),
+            af=rng.normal(size=3) * 3,
+        )
         t1, t2 = sorted(rng.uniform(0, T, 2))
         outer = section_bounds(prim, t1, t2)
         s1, s2 = sorted(rng.uniform(t1, t2, 2))
@@ -115,7 +124,9 @@ def test_section_bounds_are_monotone_and_converge_to_the_thrust() -> None:
         # and they bound the true thrust on the section
         ts = np.linspace(s1, s2, 2001)
         f2 = prim.thrust(ts) ** 2
-        assert f2.max() <= inner.thrust_sq_upper * (1 + 1e-12) and f2.min() >= inner.thrust_sq_lower * (1 - 1e-12)
+        assert f2.max() <= inner.thrust_sq_upper * (1 + 1e-12) and f2.min() >= inner.thrust_sq_lower * (
+            1 - 1e-12
+        )
         # shrinking to a point: the bounds converge to f(t)^2
         tm = 0.5 * (s1 + s2)
         tiny = section_bounds(prim, tm, tm + 1e-7)
@@ -131,7 +142,10 @@ def test_rate_test_is_not_exact_and_never_proves_infeasibility(dtau: float) -> N
     t = np.linspace(0, 2, 2001)
     assert prim.body_rate_norm(t).max() == 0.0
     assert prim.thrust(t).min() > 5.0 and prim.thrust(t).max() < 25.0
-    assert check_input_feasibility(prim, InputLimits(5.0, 25.0, 0.5), dtau_s=dtau) is InputFeasibility.INDETERMINABLE
+    assert (
+        check_input_feasibility(prim, InputLimits(5.0, 25.0, 0.5), dtau_s=dtau)
+        is InputFeasibility.INDETERMINABLE
+    )
 
 
 def test_rate_only_problems_are_never_reported_infeasible() -> None:
@@ -158,7 +172,10 @@ def test_sec8_statistics_reproduce_the_thesis() -> None:
     feasible = np.mean(v == InputFeasibility.FEASIBLE) * 100
     infeasible = np.mean(v >= InputFeasibility.INFEASIBLE_THRUST_HIGH) * 100
     indet = np.mean(v == InputFeasibility.INDETERMINABLE) * 100
-    print(f"Sec. 8 (code logic): feasible {feasible:.2f} %, infeasible {infeasible:.2f} %, indeterminate {indet:.2f} %")
+    print(
+        f"Sec. 8 (code logic): feasible {feasible:.2f} %, infeasible {infeasible:.2f} %, "
+        f"indeterminate {indet:.2f} %"
+    )
     assert feasible == pytest.approx(91.6, abs=0.4)
     assert infeasible == pytest.approx(6.4, abs=0.3)
     assert indet == pytest.approx(2.0, abs=0.2)
@@ -188,7 +205,9 @@ def test_dtau_controls_the_indeterminate_share() -> None:
     rng = np.random.default_rng(1)
     s = sec8_samples(rng, 50_000)
     b = generate_batch(ZERO, ZERO, ZERO, s["T"], pf=s["pf"], vf=s["vf"], af=s["af"])
-    indet = {d: np.mean(check_input_feasibility_batch(b, SEC8_LIMITS, dtau_s=d) == 1) * 100 for d in (0.01, 0.05)}
+    indet = {
+        d: np.mean(check_input_feasibility_batch(b, SEC8_LIMITS, dtau_s=d) == 1) * 100 for d in (0.01, 0.05)
+    }
     assert indet[0.01] == pytest.approx(1.68, abs=0.25)
     assert indet[0.05] == pytest.approx(2.64, abs=0.3)
 
@@ -201,7 +220,10 @@ def test_short_primitives_below_dtau_are_indeterminable_in_code_logic() -> None:
 
 def test_verdict_properties() -> None:
     assert InputFeasibility.FEASIBLE.is_feasible and not InputFeasibility.INDETERMINABLE.is_feasible
-    assert InputFeasibility.INFEASIBLE_THRUST_LOW.is_infeasible and not InputFeasibility.INDETERMINABLE.is_infeasible
+    assert (
+        InputFeasibility.INFEASIBLE_THRUST_LOW.is_infeasible
+        and not InputFeasibility.INDETERMINABLE.is_infeasible
+    )
     with pytest.raises(ValueError, match="dtau_s"):
         check_input_feasibility(generate_primitive(ZERO, ZERO, ZERO, 1.0), SEC8_LIMITS, dtau_s=0.0)
 
@@ -233,8 +255,15 @@ def _safety_run(n: int, seed: int) -> dict[str, float]:
     p0 = np.zeros((n, 3))
     v0 = np.concatenate([np.zeros((half, 3)), br["v0"]])
     a0 = np.concatenate([np.zeros((half, 3)), br["a0"]])
-    b = generate_batch(p0, v0, a0, np.concatenate([s8["T"], br["T"]]), pf=np.concatenate([s8["pf"], br["pf"]]),
-                       vf=np.concatenate([s8["vf"], br["vf"]]), af=np.concatenate([s8["af"], br["af"]]))
+    b = generate_batch(
+        p0,
+        v0,
+        a0,
+        np.concatenate([s8["T"], br["T"]]),
+        pf=np.concatenate([s8["pf"], br["pf"]]),
+        vf=np.concatenate([s8["vf"], br["vf"]]),
+        af=np.concatenate([s8["af"], br["af"]]),
+    )
     verdict = check_input_feasibility_batch(b, SEC8_LIMITS)
     # the floor of the Sec. 8 box, and a random tilted plane 0..3 m from the start
     normal = rng.normal(size=(n, 3))
@@ -252,8 +281,9 @@ def _safety_run(n: int, seed: int) -> dict[str, float]:
     low = verdict == InputFeasibility.INFEASIBLE_THRUST_LOW
     out = {
         "n": n,
-        "feasible_contradicted": int(np.sum(feas & ((fmin < 5.0 * (1 - TOL)) | (fmax > 25.0 * (1 + TOL))
-                                                   | (wmax > 20.0 * (1 + TOL))))),
+        "feasible_contradicted": int(
+            np.sum(feas & ((fmin < 5.0 * (1 - TOL)) | (fmax > 25.0 * (1 + TOL)) | (wmax > 20.0 * (1 + TOL))))
+        ),
         "infeasible": int(np.sum(high | low)),
         "infeasible_contradicted": int(np.sum(high & (fmax <= 25.0)) + np.sum(low & (fmin >= 5.0))),
         "floor_feasible_contradicted": int(np.sum(floor_ok & (dmin[:, 0] < -TOL))),
@@ -370,8 +400,9 @@ def test_every_polynomial_degree_matches_dense_sampling(case, degree: int) -> No
 
 def test_tiny_leading_coefficient_and_roots_at_the_interval_ends() -> None:
     # near-degenerate quintic: leading coefficient 1e-13 relative
-    prim = generate_primitive([0, 0, 0.3], [0, 0, -1.0], [0, 0, 2.0], 1.0, pf=[None, None, -0.2 + 1e-13],
-                              vf=None, af=None)
+    prim = generate_primitive(
+        [0, 0, 0.3], [0, 0, -1.0], [0, 0, 2.0], 1.0, pf=[None, None, -0.2 + 1e-13], vf=None, af=None
+    )
     t = np.linspace(0, 1, 100001)
     value, _ = plane_minimum(prim, [0, 0, 0], [0, 0, 1])
     assert value == pytest.approx(prim.position(t)[:, 2].min(), abs=1e-9)

@@ -1,4 +1,7 @@
-"""[P1] closed form: coefficients of every end case, cost, optimality, evaluation (spec §5.1 tests 1-3, 5, 9-11)."""
+"""[P1] closed form: coefficients of every end case, cost, optimality, evaluation.
+
+spec/trajectory.md §5.1 tests 1-3, 5, 9-11.
+"""
 
 from __future__ import annotations
 
@@ -32,7 +35,9 @@ def _random_problem(rng: np.random.Generator, mask: tuple[bool, bool, bool]):
     return p0, v0, a0, goal, T, (pf, vf, af)
 
 
-@pytest.mark.parametrize("mask", CASES, ids=lambda m: "".join(c if f else "-" for c, f in zip("pva", m, strict=True)))
+@pytest.mark.parametrize(
+    "mask", CASES, ids=lambda m: "".join(c if f else "-" for c, f in zip("pva", m, strict=True))
+)
 def test_every_end_case_meets_its_end_state_and_transversality(mask: tuple[bool, bool, bool]) -> None:
     rng = np.random.default_rng(sum(1 << i for i, m in enumerate(mask)))
     for _ in range(50):
@@ -64,7 +69,9 @@ def test_closed_form_cost_equals_integral_of_jerk_squared(mask: tuple[bool, bool
         p0, v0, a0, goal, T, _ = _random_problem(rng, mask)
         prim = generate_primitive(p0, v0, a0, T, pf=goal[0], vf=goal[1], af=goal[2])
         for k in range(3):
-            integral, _ = quad(lambda t: float(prim.jerk(t)[k]) ** 2, 0.0, T, epsabs=1e-12, epsrel=1e-12)
+            integral, _ = quad(
+                lambda t, p=prim, k=k: float(p.jerk(t)[k]) ** 2, 0.0, T, epsabs=1e-12, epsrel=1e-12
+            )
             assert prim.axis_cost[k] == pytest.approx(integral / T, rel=1e-9, abs=1e-12)  # (1.26)
         assert prim.cost == pytest.approx(prim.axis_cost.sum(), rel=1e-14)
 
@@ -135,12 +142,18 @@ def test_rest_to_rest_closed_form_extrema() -> None:
     assert x[:, 0].min() >= -1e-15 and x[:, 0].max() <= 1 + 1e-15  # (1.55)
     np.testing.assert_array_equal(x[:, 1:], 0.0)
     assert prim.cost == pytest.approx(720 / 2**6, rel=1e-12) == ext.cost
-    np.testing.assert_allclose(x[:, 0], 6 * (t / 2) ** 5 - 15 * (t / 2) ** 4 + 10 * (t / 2) ** 3, atol=1e-13)  # (1.53)
+    np.testing.assert_allclose(
+        x[:, 0], 6 * (t / 2) ** 5 - 15 * (t / 2) ** 4 + 10 * (t / 2) ** 3, atol=1e-13
+    )  # (1.53)
 
 
 @pytest.mark.parametrize(
     ("mask", "lo", "hi"),
-    [((True, True, False), -29 / 75, 1.0), ((True, False, False), -2 / 3, 1.0), ((False, True, False), -0.5, 1.0)],
+    [
+        ((True, True, False), -29 / 75, 1.0),
+        ((True, False, False), -2 / 3, 1.0),
+        ((False, True, False), -0.5, 1.0),
+    ],
 )
 def test_free_end_acceleration_asymptotics(mask, lo: float, hi: float) -> None:
     # spec §5.1 test 5 / Appendix B (1.81)-(1.88): a(xi T)/a0 over [0, 1] tends to [lo, hi]
@@ -159,7 +172,9 @@ def test_free_end_acceleration_asymptotics(mask, lo: float, hi: float) -> None:
             assert np.abs(prim.jerk(xi * T)).max() < 100.0 / T
 
 
-@pytest.mark.parametrize("mask", [(True, True, True), (False, True, True), (False, False, True), (True, False, True)])
+@pytest.mark.parametrize(
+    "mask", [(True, True, True), (False, True, True), (False, False, True), (True, False, True)]
+)
 def test_fixed_end_acceleration_asymptotics(mask) -> None:
     # (1.57)-(1.58), and the (p, a) case missing from Appendix B [V]
     rng = np.random.default_rng(6)
@@ -168,7 +183,9 @@ def test_fixed_end_acceleration_asymptotics(mask) -> None:
         for _ in range(5):
             a0, af = rng.normal(size=3), rng.normal(size=3)
             goal = [np.where(np.full(3, m), rng.normal(size=3), np.nan) for m in mask[:2]]
-            prim = generate_primitive(rng.normal(size=3), rng.normal(size=3), a0, T, pf=goal[0], vf=goal[1], af=af)
+            prim = generate_primitive(
+                rng.normal(size=3), rng.normal(size=3), a0, T, pf=goal[0], vf=goal[1], af=af
+            )
             bound = np.maximum(np.abs(a0), np.abs(af))
             assert np.all(np.abs(prim.acceleration(xi * T)).max(axis=0) <= bound + 50.0 / T)
             assert np.abs(prim.jerk(xi * T)).max() < 100.0 / T
@@ -177,7 +194,9 @@ def test_fixed_end_acceleration_asymptotics(mask) -> None:
 def test_fig_1_4_upside_down_example() -> None:
     # spec §5.1 test 9: 10 m in 2 s from rest to v = 0, af = -2g along x3 (upside down, f = g)
     g = 9.81
-    prim = generate_primitive([0, 0, 0], [0, 0, 0], [0, 0, 0], 2.0, pf=[10, 0, 0], vf=[0, 0, 0], af=[0, 0, -2 * g])
+    prim = generate_primitive(
+        [0, 0, 0], [0, 0, 0], [0, 0, 0], 2.0, pf=[10, 0, 0], vf=[0, 0, 0], af=[0, 0, -2 * g]
+    )
     np.testing.assert_allclose(prim.alpha, [225, 0, -147.15], rtol=1e-12)
     np.testing.assert_allclose(prim.beta, [-225, 0, 117.72], rtol=1e-12)
     np.testing.assert_allclose(prim.gamma, [75, 0, -29.43], rtol=1e-12)
@@ -202,7 +221,9 @@ def test_rotated_problem_gives_the_rotated_trajectory_and_same_cost() -> None:
         Q = Rotation.random(random_state=rng.integers(1 << 30)).as_matrix()
         p0, v0, a0, pf, vf, af = (rng.normal(size=3) for _ in range(6))
         prim = generate_primitive(p0, v0, a0, 1.7, pf=pf, vf=vf, af=af)
-        rot = generate_primitive(Q @ p0, Q @ v0, Q @ a0, 1.7, pf=Q @ pf, vf=Q @ vf, af=Q @ af, gravity=Q @ GRAVITY_W)
+        rot = generate_primitive(
+            Q @ p0, Q @ v0, Q @ a0, 1.7, pf=Q @ pf, vf=Q @ vf, af=Q @ af, gravity=Q @ GRAVITY_W
+        )
         np.testing.assert_allclose(rot.position(t), prim.position(t) @ Q.T, atol=1e-10)
         assert rot.cost == pytest.approx(prim.cost, rel=1e-10)
         np.testing.assert_allclose(rot.thrust(t), prim.thrust(t), rtol=1e-10)
@@ -214,7 +235,9 @@ LIMITS_DEMO = InputLimits(5.0, 25.0, 20.0)
 
 def test_python_demo_cross_check() -> None:
     # spec §5.1 test 11 [V]
-    prim = generate_primitive([0, 0, 2], [0, 0, 0], [0, 0, 0], 1.0, pf=[1, 0, 1], vf=[0, 0, 1], af=[0, 9.81, 0])
+    prim = generate_primitive(
+        [0, 0, 2], [0, 0, 0], [0, 0, 0], 1.0, pf=[1, 0, 1], vf=[0, 0, 1], af=[0, 9.81, 0]
+    )
     np.testing.assert_allclose(prim.alpha, [720, 588.6, -1080], rtol=1e-12)
     np.testing.assert_allclose(prim.beta, [-360, -235.44, 528], rtol=1e-12)
     np.testing.assert_allclose(prim.gamma, [60, 29.43, -84], rtol=1e-12)
@@ -235,11 +258,22 @@ def test_cpp_demo_cross_check() -> None:
 
 def test_derivatives_are_consistent_and_inputs_follow_1_9_to_1_12() -> None:
     rng = np.random.default_rng(9)
-    prim = generate_primitive(rng.normal(size=3), rng.normal(size=3), rng.normal(size=3), 1.5,
-                              pf=rng.normal(size=3), vf=rng.normal(size=3), af=rng.normal(size=3))
+    prim = generate_primitive(
+        rng.normal(size=3),
+        rng.normal(size=3),
+        rng.normal(size=3),
+        1.5,
+        pf=rng.normal(size=3),
+        vf=rng.normal(size=3),
+        af=rng.normal(size=3),
+    )
     t = np.linspace(0.1, 1.4, 7)
     h = 1e-5
-    for f, df in ((prim.position, prim.velocity), (prim.velocity, prim.acceleration), (prim.acceleration, prim.jerk)):
+    for f, df in (
+        (prim.position, prim.velocity),
+        (prim.velocity, prim.acceleration),
+        (prim.acceleration, prim.jerk),
+    ):
         np.testing.assert_allclose((f(t + h) - f(t - h)) / (2 * h), df(t), rtol=1e-6, atol=1e-6)
     # body rates (1.12): build an attitude with z axis n (any yaw), then omega_B = (w1, w2, 0) from R^T j / f
     for ti in t:

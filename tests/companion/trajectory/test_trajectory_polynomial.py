@@ -34,7 +34,7 @@ def _random_polys(rng: np.random.Generator, n: int) -> np.ndarray:
     D = rng.normal(size=(n, 6)) * 10.0 ** rng.uniform(-3, 3, (n, 1))
     degree = rng.integers(0, 6, n)
     for i in range(n):
-        D[i, degree[i] + 1:] = 0.0
+        D[i, degree[i] + 1 :] = 0.0
         if rng.random() < 0.2:  # near-degenerate leading coefficient
             D[i, degree[i]] *= 1e-12
     # products of shifted squares: double roots (touching) inside the interval

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from companion.trajectory import (
-    GRAVITY_W,
     DEFAULT_DTAU_S,
+    GRAVITY_W,
     GoalSet,
     InputFeasibility,
     InputLimits,
@@ -45,7 +45,9 @@ def test_catch_goal_set_has_the_thesis_structure() -> None:
     goals = catch_goal_set(t, pb, ub, LIMITS)
     assert len(goals) == 20 * 49 * 10 == 9800  # at most 9 800 per step (L3486-L3491)
     R = goals.R_WF
-    np.testing.assert_allclose(np.einsum("nij,nkj->nik", R, R), np.broadcast_to(np.eye(3), R.shape), atol=1e-12)
+    np.testing.assert_allclose(
+        np.einsum("nij,nkj->nik", R, R), np.broadcast_to(np.eye(3), R.shape), atol=1e-12
+    )
     k = np.searchsorted(t, goals.duration_s)
     # F's first axis is along the ball velocity; the velocity is free along it and zero across (8 of 9 fixed)
     np.testing.assert_allclose(R[:, :, 0], ub[k] / np.linalg.norm(ub[k], axis=1, keepdims=True), atol=1e-12)
@@ -60,7 +62,9 @@ def test_catch_goal_set_has_the_thesis_structure() -> None:
     np.testing.assert_allclose(np.unique(np.round(thrust, 9)), np.linspace(5, 25, 10), atol=1e-8)
     # the 49 normals are centred on the direction opposing the ball velocity
     centre = -ub[k] / np.linalg.norm(ub[k], axis=1, keepdims=True)
-    assert np.max(np.degrees(np.arccos(np.clip(np.sum(normal * centre, axis=1), -1, 1)))) == pytest.approx(30.0)
+    assert np.max(np.degrees(np.arccos(np.clip(np.sum(normal * centre, axis=1), -1, 1)))) == pytest.approx(
+        30.0
+    )
 
 
 def _brute_force(p0, v0, a0, goals: GoalSet, planes):
@@ -68,9 +72,20 @@ def _brute_force(p0, v0, a0, goals: GoalSet, planes):
     best, best_cost = -1, np.inf
     for i in range(len(goals)):
         R = goals.R_WF[i]
-        tf = lambda x: R.T @ np.asarray(x, float)  # noqa: E731
-        prim = generate_primitive(tf(p0), tf(v0), tf(a0), goals.duration_s[i], pf=goals.pf[i], vf=goals.vf[i],
-                                  af=goals.af[i], gravity=tf(GRAVITY_W))
+
+        def tf(x, R=R):
+            return R.T @ np.asarray(x, float)
+
+        prim = generate_primitive(
+            tf(p0),
+            tf(v0),
+            tf(a0),
+            goals.duration_s[i],
+            pf=goals.pf[i],
+            vf=goals.vf[i],
+            af=goals.af[i],
+            gravity=tf(GRAVITY_W),
+        )
         if check_input_feasibility(prim, LIMITS, dtau_s=DEFAULT_DTAU_S) is not InputFeasibility.FEASIBLE:
             continue
         if not all(check_plane(prim, tf(pl.point), tf(pl.normal)) for pl in planes):
@@ -79,7 +94,8 @@ def _brute_force(p0, v0, a0, goals: GoalSet, planes):
         for Ts in DEFAULT_STOP_DURATIONS_S:
             stop = generate_primitive(pe, ve, ae, Ts, vf=np.zeros(3), af=np.zeros(3), gravity=tf(GRAVITY_W))
             if check_input_feasibility(stop, LIMITS) is InputFeasibility.FEASIBLE and all(
-                    check_plane(stop, tf(pl.point), tf(pl.normal)) for pl in planes):
+                check_plane(stop, tf(pl.point), tf(pl.normal)) for pl in planes
+            ):
                 if prim.cost < best_cost:
                     best, best_cost = i, prim.cost
                 break

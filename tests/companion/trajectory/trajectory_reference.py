@@ -37,7 +37,7 @@ def dense_extrema(batch, planes=(), step_s: float = 1e-3, chunk: int = 64):
     dmin = np.empty((n, len(planes)))
     order = np.argsort(batch.duration_s)
     for start in range(0, n, chunk):
-        idx = order[start:start + chunk]
+        idx = order[start : start + chunk]
         T = batch.duration_s[idx]
         S = int(np.ceil(T.max() / step_s)) + 1
         t = np.minimum(np.arange(S)[None, :] * step_s, T[:, None])  # (M, S); padded with T
@@ -63,7 +63,9 @@ def dense_extrema(batch, planes=(), step_s: float = 1e-3, chunk: int = 64):
     return fmin, fmax, wmax, dmin
 
 
-def lp_feasible(z0, zf, n_steps: int, acc_min: float, acc_max: float, jerk_max: float, dt: float = 0.02) -> bool:
+def lp_feasible(
+    z0, zf, n_steps: int, acc_min: float, acc_max: float, jerk_max: float, dt: float = 0.02
+) -> bool:
     """Exact feasibility of the per-axis [P2] problem as an LP in the jerk sequence (state-space form)."""
     N = n_steps
     Ad = np.array([[1.0, dt, dt * dt / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
@@ -86,6 +88,7 @@ def lp_feasible(z0, zf, n_steps: int, acc_min: float, acc_max: float, jerk_max: 
         L = np.tril(np.ones((N, N)))[:-1] * dt * jerk_max
         A_ub = np.vstack([L, -L])
         b_ub = np.concatenate([np.full(N - 1, acc_max - a0), np.full(N - 1, a0 - acc_min)])
-    res = linprog(np.zeros(N), A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=[(-1.0, 1.0)] * N,
-                  method="highs")
+    res = linprog(
+        np.zeros(N), A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=[(-1.0, 1.0)] * N, method="highs"
+    )
     return bool(res.status == 0)
