@@ -26,9 +26,14 @@ from numpy.typing import NDArray
 
 from companion.failsafe.params import MulticopterParams
 
-__all__ = ["Multicopter", "Z_AXIS"]
+__all__ = ["Multicopter", "Z_AXIS", "cross3"]
 
 Z_AXIS = np.array([0.0, 0.0, 1.0])
+
+
+def cross3(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """a × b for 3-vectors (``np.cross`` costs ~40 µs per call at this size; this ~2 µs)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,8 +120,8 @@ class Multicopter:
         """Propeller and drag moment in B: Σ (r_i × z) f_i + z Σ τ_i + τ_d, N m ((3.3) right-hand side, (3.8))."""
         s = self.speed_from_force(f)
         m = self.moment_arm.T @ f
-        m = m + Z_AXIS * float(np.sum(-self.kappa_tau * s * np.abs(s)))  # (3.5)
-        return m - np.linalg.norm(w) * (self.drag @ w)  # (3.8)
+        m[2] -= self.kappa_tau * float(np.dot(s, np.abs(s)))  # (3.5)
+        return m - float(np.sqrt(w @ w)) * (self.drag @ w)  # (3.8)
 
     def angular_acceleration(self, f: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
         """ω̇ from (3.3) for propeller forces f (N, shape (N,)) and body rate w (rad/s, shape (3,)), rad/s².
@@ -125,8 +130,9 @@ class Multicopter:
         """
         w = np.asarray(w, dtype=float)
         s = self.speed_from_force(f)
-        h = self.inertia @ w + Z_AXIS * (self.rotor_inertia_zz * float(np.sum(s)))
-        return self.inertia_inv @ (self.body_moment(f, w) - np.cross(w, h))  # (3.3)
+        h = self.inertia @ w
+        h[2] += self.rotor_inertia_zz * float(np.sum(s))
+        return self.inertia_inv @ (self.body_moment(f, w) - cross3(w, h))  # (3.3)
 
     def hover_residual(self, f: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
         """(3.15) without the division and (3.17): shape (4,), [N rad/s, rad/s²]. Zero at a hover solution."""

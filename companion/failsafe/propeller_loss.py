@@ -34,6 +34,7 @@ spec/failsafe.md §1.3, §1.7, §6.2 item 6, §8; [P3] (3.3)–(3.5).
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,12 +100,18 @@ class PropellerLossDetector:
 
     def _set_failed(self, failed: frozenset[int]) -> None:
         self._failed = failed
+        if len(failed) >= self.vehicle.n_rotors:  # nothing left to model: report, stop isolating
+            self._candidates = []
+            return
         self._model = Multicopter.from_params(self.vehicle, failed)
         self._signature[:] = 0.0
         self._candidate, self._candidate_time_s = frozenset(), 0.0
         working = self._model.active
         k = min(self.params.max_simultaneous, len(working))
         self._candidates = [frozenset(c) for n in range(1, k + 1) for c in itertools.combinations(working, n)]
+        # incidence matrix: S_F = incidence @ per-propeller signatures, for all candidates at once
+        self._incidence = np.array([[1.0 if i in c else 0.0 for i in range(self.vehicle.n_rotors)]
+                                    for c in self._candidates]).reshape(len(self._candidates), self.vehicle.n_rotors)
 
     def reset_motor_model(self, motor_speed_rad_s: NDArray[np.float64]) -> None:
         """Initialise the motor-lag prediction (e.g. to the measured speeds at arming), signed rad/s."""
@@ -128,7 +135,8 @@ class PropellerLossDetector:
         motor_cmd_rad_s : ndarray, shape (R,) — commanded body-relative motor speeds, signed (σ_i Ω > 0), rad/s.
         dt_s : float — time since the previous sample, s.
         esc_speed_rad_s : ndarray, shape (R,), optional — measured |Ω| per motor if a new ESC sample arrived.
-        airborne : bool — the IMU residual is evaluated only in flight (ground contact forces are unmodelled).
+        airborne : bool — both residuals are evaluated only in flight (ground contact forces are unmodelled, and
+            motors spin up on arming); the motor-lag prediction keeps running.
         """
         p, veh, model = self.params, self.vehicle, self._model
         gyro = np.asarray(gyro_rad_s, dtype=float)
@@ -137,7 +145,7 @@ class PropellerLossDetector:
         source = ""
 
         # ESC residual on the lag prediction of the previous step (the speeds the ESC should report now)
-        if p.use_esc and esc_speed_rad_s is not None:
+        if p.use_esc and airborne and esc_speed_rad_s is not None:
             meas = np.abs(np.asarray(esc_speed_rad_s, dtype=float))
             pred = np.abs(self._omega_pred)
             bad = np.abs(meas - pred) > p.esc_abs_threshold_rad_s + p.esc_rel_threshold * pred
@@ -153,19 +161,18 @@ class PropellerLossDetector:
             wdot_meas = (gyro - self._prev_gyro) / dt_s
             d_m = model.inertia @ (wdot_meas - self._prev_wdot_pred)
             d_f = veh.mass_kg * float(accel_m_s2[2]) - self._prev_force_pred
-            raw = np.r_[d_m, self._arm_ref * d_f]
+            raw = np.array([d_m[0], d_m[1], d_m[2], self._arm_ref * d_f])
             self._signature += min(dt_s / p.imu_filter_tau_s, 1.0) * (raw - self._signature)
-            sig = self._signature
-            best_cost = float("inf")
-            for cand in self._candidates:
-                s_f = self._prev_sig_single[list(cand)].sum(axis=0)
-                norm_f = float(np.linalg.norm(s_f))
-                if norm_f < p.imu_min_signature_N_m:
-                    continue
-                r = float(np.linalg.norm(sig - s_f)) / norm_f
-                if r < best_cost:
-                    best_cost, best = r, cand
-            ratio = best_cost
+            if self._candidates:
+                s_f = self._incidence @ self._prev_sig_single  # (n_candidates, 4)
+                norm_f = np.sqrt(np.einsum("ij,ij->i", s_f, s_f))
+                diff = s_f - self._signature
+                cost = np.sqrt(np.einsum("ij,ij->i", diff, diff)) / np.maximum(norm_f, 1e-300)
+                cost[norm_f < p.imu_min_signature_N_m] = np.inf
+                j = int(np.argmin(cost))
+                ratio = float(cost[j])
+                if math.isfinite(ratio):
+                    best = self._candidates[j]
             if best and ratio < 1.0 - p.imu_match_fraction:
                 if best != self._candidate:
                     self._candidate, self._candidate_time_s = best, 0.0

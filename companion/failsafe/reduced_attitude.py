@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from scipy.linalg import solve_continuous_are
 
 from companion.failsafe.hover_solution import HoverSolution, minimal_rotation_to_z
-from companion.failsafe.multicopter import Multicopter
+from companion.failsafe.multicopter import Multicopter, cross3
 from companion.failsafe.params import MulticopterParams
 
 __all__ = [
@@ -88,7 +88,7 @@ def linearise(solution: HoverSolution, eps: float = 1e-6) -> ReducedAttitudeMode
         eta = np.array([x[0], x[1], math.sqrt(max(1.0 - x[0] ** 2 - x[1] ** 2, 0.0))])
         w_c = x[2:5]
         f = f_bar + e_map @ u  # (3.25)-(3.26)
-        eta_dot = -np.cross(w_c, eta)  # (3.23) with n_des^E constant
+        eta_dot = -cross3(w_c, eta)  # (3.23) with n_des^E constant
         return np.r_[eta_dot[:2], c_cb @ v.angular_acceleration(f, c_cb.T @ w_c)]
 
     x0 = np.array([0.0, 0.0, 0.0, 0.0, spin])

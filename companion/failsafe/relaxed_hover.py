@@ -98,11 +98,13 @@ class RelaxedHoverMemory:
     position_error_integral_m_s : ndarray, shape (3,) — ∫ position error, m s, world.
     phase : RelaxedHoverPhase
     in_band_s : float — how long the spin rate has been within the hand-over band, s.
+    spin_up_failed : frozenset of int, optional — the spin-up case (cached by :func:`select_case`).
     """
 
     position_error_integral_m_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
     phase: RelaxedHoverPhase = RelaxedHoverPhase.SPIN_UP
     in_band_s: float = 0.0
+    spin_up_failed: frozenset[int] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -276,7 +278,10 @@ def select_case(
     target = table[failed]
     if not params.use_spin_up or memory.phase is RelaxedHoverPhase.HOVER:
         return target, replace(memory, phase=RelaxedHoverPhase.HOVER)
-    spin_set = spin_up_set(table, failed)
+    spin_set = memory.spin_up_failed
+    if spin_set is None or not failed <= spin_set:
+        spin_set = spin_up_set(table, failed)
+        memory = replace(memory, spin_up_failed=spin_set)
     if spin_set == failed:
         return target, replace(memory, phase=RelaxedHoverPhase.HOVER)
     case = table[spin_set]

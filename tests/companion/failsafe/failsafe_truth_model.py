@@ -132,6 +132,9 @@ class Plant:
     def remove_propeller(self, i: int) -> None:
         raise NotImplementedError
 
+    def fail_motor(self, i: int) -> None:
+        raise NotImplementedError
+
     def on_ground(self) -> bool:
         return False
 
@@ -145,6 +148,7 @@ class TruthPlant(Plant):
         self.state = TruthState(np.asarray(position_m, float).copy(), np.zeros(3), np.asarray(R_WB, float).copy(),
                                 np.asarray(body_rate, float).copy(), np.asarray(motor_speed, float).copy())
         self.failed: set[int] = set()
+        self.stopped: set[int] = set()  # failed motors: the ESC reports 0
         self.cmd = self.state.motor_speed_rad_s.copy()
 
     def kinematics(self):  # noqa: ANN201
@@ -156,7 +160,9 @@ class TruthPlant(Plant):
         return s.R_WB.T @ (s.accel_m_s2 + np.array([0.0, 0.0, GRAVITY]))
 
     def esc_speeds(self) -> np.ndarray:
-        return np.abs(self.state.motor_speed_rad_s)  # a detached propeller: the motor keeps turning
+        w = np.abs(self.state.motor_speed_rad_s)  # a detached propeller: the motor keeps turning
+        w[list(self.stopped)] = 0.0
+        return w
 
     def command(self, omega_signed: np.ndarray) -> None:
         self.cmd = np.asarray(omega_signed, float).copy()
@@ -168,6 +174,10 @@ class TruthPlant(Plant):
     def remove_propeller(self, i: int) -> None:
         self.failed.add(i)
         self.model.set_failed(frozenset(self.failed))
+
+    def fail_motor(self, i: int) -> None:
+        self.stopped.add(i)
+        self.remove_propeller(i)
 
     def on_ground(self) -> bool:
         return bool(self.state.position_m[2] <= 0.0)
@@ -215,6 +225,9 @@ class SitlPlant(Plant):
     def remove_propeller(self, i: int) -> None:
         self.quad.remove_propeller(i)
 
+    def fail_motor(self, i: int) -> None:
+        self.quad.fail_motor(i)
+
     def on_ground(self) -> bool:
         from sitl.physics import ContactState
 
@@ -256,6 +269,7 @@ class FlightLog:
     detected: frozenset[int] = frozenset()
     ground_contact: bool = False
     events: list = field(default_factory=list)
+    detections: list = field(default_factory=list)
 
 
 def fly_relaxed_hover(plant: Plant, case, ref_position_m: np.ndarray, duration_s: float,  # noqa: ANN001
@@ -284,7 +298,9 @@ def fly_propeller_loss(plant: Plant, fail: frozenset[int], *, t_fail_s: float = 
                        failsafe_enabled: bool = True, detector_params=None, control=None,  # noqa: ANN001
                        gyro_sigma_rad_s: float = 0.0, accel_sigma_m_s2: float = 0.0,
                        rng: np.random.Generator | None = None, imu_hz: float = 1000.0, ctrl_hz: float = 500.0,
-                       stop_at_detection: bool = False) -> FlightLog:
+                       stop_at_detection: bool = False, fault: str = "propeller",
+                       second_fail: tuple[float, frozenset[int]] | None = None,
+                       ref_step_m: tuple[float, np.ndarray] | None = None) -> FlightLog:
     """Hover under the no-failure LQR ("normal control"), remove ``fail`` at ``t_fail_s``; the detector feeds the
     supervisor, which switches the runtime to the relaxed-hover tick holding the position at detection."""
     from companion.failsafe.params import RelaxedHoverParams, SupervisorParams, hummingbird
@@ -314,18 +330,25 @@ def fly_propeller_loss(plant: Plant, fail: frozenset[int], *, t_fail_s: float = 
     failed_now: frozenset[int] = frozenset()
     for k in range(int(round(duration_s * imu_hz))):
         t = k * dt_imu
-        if not failed_now and t >= t_fail_s - 1e-9:
+        if not failed_now and fail and t >= t_fail_s - 1e-9:
             for i in fail:
-                plant.remove_propeller(i)
+                plant.fail_motor(i) if fault == "motor" else plant.remove_propeller(i)
             failed_now = fail
+        if second_fail is not None and abs(t - second_fail[0]) < 0.5 * dt_imu:
+            for i in second_fail[1]:
+                plant.remove_propeller(i)
+        if ref_step_m is not None and abs(t - ref_step_m[0]) < 0.5 * dt_imu:
+            ref = PositionReference(ref.position_m + ref_step_m[1])
         p, v, R, w = plant.kinematics()
         gyro = w + gyro_sigma_rad_s * rng.standard_normal(3)
         accel = plant.specific_force() + accel_sigma_m_s2 * rng.standard_normal(3)
         out = detector.step(gyro, accel, cmd_speed, dt_imu, esc_speed_rad_s=plant.esc_speeds())
-        if out.detected_now and log.detect_time_s is None:
-            log.detect_time_s, log.detected = t, out.failed
-            if stop_at_detection:
-                break
+        if out.detected_now:
+            log.detections.append((t, out.detected_now, out.source))
+            if log.detect_time_s is None:
+                log.detect_time_s, log.detected = t, out.failed
+                if stop_at_detection:
+                    break
         if k % n_ctrl == 0:
             inputs = SupervisorInputs(positioning_ok=True, last_ground_command_s=t, last_update_s=t, last_data_s=t,
                                       height_m=float(p[2]),
@@ -335,8 +358,9 @@ def fly_propeller_loss(plant: Plant, fail: frozenset[int], *, t_fail_s: float = 
             log.events += list(act.events)
             state = VehicleState(p, v, R, gyro)
             if act.controller is Controller.RELAXED_HOVER:
-                if prev_mode is not sup.mode:
-                    ref = PositionReference(p.copy())  # hold the point of detection
+                if act.events:  # entered, or the failed set changed: start the relaxed hover (spin-up) afresh
+                    if prev_mode is not sup.mode:
+                        ref = PositionReference(p.copy())  # hold the point of the first detection
                     mem = RelaxedHoverMemory()
                 mem, cmd = relaxed_hover_tick(table, act.failed_propellers, mem, state, ref, control, dt_ctrl)
             elif act.motors_off:
