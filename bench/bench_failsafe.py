@@ -2,15 +2,18 @@
 
 Prints, each against a baseline measured in the same run:
 
-1. the P4 failsafe loop cost per tick in Python (supervisor.step + LateralEstimator.propagate + emergency_command
+1. the P4 failsafe loop cost per tick in Python (supervisor.step + LateralEstimator.propagate +
+emergency_command
    + the rate-loop model), against a straightforward inline-float implementation of the same equations;
 2. the P3 relaxed-hover tick (spin-up schedule + LQR + motor mapping) for a single failure, against the same
    controller flying the nominal (no-failure) case;
 3. the propeller-loss detector cost per IMU sample;
-4. the propeller-loss detection latency distribution over seeded runs (hover at 2 m, a random propeller removed at
+4. the propeller-loss detection latency distribution over seeded runs (hover at 2 m, a random propeller
+removed at
    a random instant, gyro/accelerometer noise) and the altitude lost during the recovery (median, worst).
 
-The closed-loop part uses the lead's ``sitl.physics`` when it is importable (``--plant sitl``), otherwise the small
+The closed-loop part uses the lead's ``sitl.physics`` when it is importable (``--plant sitl``), otherwise the
+small
 truth model beside the tests (``--plant test``). Run: ``.venv/bin/python bench/bench_failsafe.py --help``.
 """
 
@@ -27,7 +30,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests" / "companion" / "failsafe"))  # the closed-loop plants live with the tests
+sys.path.insert(
+    0, str(ROOT / "tests" / "companion" / "failsafe")
+)  # the closed-loop plants live with the tests
 
 from companion.failsafe import (  # noqa: E402
     EmergencyParams,
@@ -77,18 +82,33 @@ def bench_p4_loop(n: int) -> tuple[float, float]:
         k = state["k"] = state["k"] + 1
         now = 10.0 + k * lp.dt_s
         e = est.estimate
-        inputs = SupervisorInputs(positioning_ok=False, last_ground_command_s=now, last_update_s=10.0,
-                                  last_data_s=now, roll_rad=e.roll_rad, pitch_rad=e.pitch_rad,
-                                  speed_m_s=e.speed_m_s, height_m=e.height_m)
+        inputs = SupervisorInputs(
+            positioning_ok=False,
+            last_ground_command_s=now,
+            last_update_s=10.0,
+            last_data_s=now,
+            roll_rad=e.roll_rad,
+            pitch_rad=e.pitch_rad,
+            speed_m_s=e.speed_m_s,
+            height_m=e.height_m,
+        )
         state["sup"], _act = supervisor_step(state["sup"], inputs, 10.0 + (k % 1000) * lp.dt_s, sp)
         cmd = emergency_command(e, ep)
-        model = rate_loop_accel(np.array(cmd.body_rate_rad_s[:2]), np.array([e.roll_rate_rad_s, e.pitch_rate_rad_s]),
-                                ep.k_q_1_s)
+        model = rate_loop_accel(
+            np.array(cmd.body_rate_rad_s[:2]), np.array([e.roll_rate_rad_s, e.pitch_rate_rad_s]), ep.k_q_1_s
+        )
         est.propagate(gyro, model, cmd.collective_m_s2)
 
     # Baseline: the same equations for one axis pair in plain floats, no dataclasses, no supervisor table.
     b = {"p": 0.0, "q": 0.0, "phi": 0.0, "th": 0.0, "vx": 1.0, "vy": 0.0, "t_entry": 10.0}
-    dt, lam, kq, z, wn, lim = lp.dt_s, lp.filter_lambda, ep.k_q_1_s, ep.zeta, ep.omega_n_rad_s, ep.angle_limit_rad
+    dt, lam, kq, z, wn, lim = (
+        lp.dt_s,
+        lp.filter_lambda,
+        ep.k_q_1_s,
+        ep.zeta,
+        ep.omega_n_rad_s,
+        ep.angle_limit_rad,
+    )
 
     def inline() -> None:
         now = b["t_entry"] + 0.5
@@ -150,12 +170,25 @@ def bench_detection(runs: int, plant_kind: str, duration_s: float, seed: int) ->
         run_rng = np.random.default_rng(rng.integers(2**63))
         prop = int(run_rng.integers(4))
         t_fail = 0.5 + float(run_rng.uniform(0.0, 0.01))  # a random phase against the 1 kHz IMU ticks
-        plant = make_plant(plant_kind, hummingbird(), np.array([0.0, 0.0, 2.0]), np.eye(3), np.zeros(3),
-                           sol.rotor_speed_rad_s)
+        plant = make_plant(
+            plant_kind,
+            hummingbird(),
+            np.array([0.0, 0.0, 2.0]),
+            np.eye(3),
+            np.zeros(3),
+            sol.rotor_speed_rad_s,
+        )
         if plant_kind == "test":
             plant.model.dt = 5e-4
-        log = fly_propeller_loss(plant, frozenset({prop}), t_fail_s=t_fail, duration_s=duration_s,
-                                 gyro_sigma_rad_s=0.01, accel_sigma_m_s2=0.05, rng=run_rng)
+        log = fly_propeller_loss(
+            plant,
+            frozenset({prop}),
+            t_fail_s=t_fail,
+            duration_s=duration_s,
+            gyro_sigma_rad_s=0.01,
+            accel_sigma_m_s2=0.05,
+            rng=run_rng,
+        )
         if log.detect_time_s is None or log.detected != frozenset({prop}):
             latencies.append(math.inf)
         else:
@@ -168,28 +201,42 @@ def bench_detection(runs: int, plant_kind: str, duration_s: float, seed: int) ->
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--ticks", type=int, default=5000, help="calls per timing measurement (default 5000)")
-    parser.add_argument("--runs", type=int, default=50, help="seeded propeller-loss runs (default 50; 0 to skip)")
+    parser.add_argument(
+        "--runs", type=int, default=50, help="seeded propeller-loss runs (default 50; 0 to skip)"
+    )
     parser.add_argument("--duration", type=float, default=4.0, help="simulated seconds per run (default 4)")
-    parser.add_argument("--plant", choices=("auto", "sitl", "test"), default="auto",
-                        help="closed-loop plant: sitl.physics, the test truth model, or sitl if importable")
+    parser.add_argument(
+        "--plant",
+        choices=("auto", "sitl", "test"),
+        default="auto",
+        help="closed-loop plant: sitl.physics, the test truth model, or sitl if importable",
+    )
     parser.add_argument("--seed", type=int, default=6, help="seed of the run generator (default 6)")
     args = parser.parse_args(argv)
 
     print("failsafe loop cost per tick (Python, best of 3)")
     p4, p4_base = bench_p4_loop(args.ticks)
     print(f"  P4 loop (supervisor + lateral estimator + emergency controller): {p4:8.1f} us/tick")
-    print(f"  baseline, same equations inline in floats:                      {p4_base:8.1f} us/tick"
-          f"   ratio {p4 / p4_base:5.1f}x")
+    print(
+        f"  baseline, same equations inline in floats:                      {p4_base:8.1f} us/tick"
+        f"   ratio {p4 / p4_base:5.1f}x"
+    )
     print(f"  -> {1e6 / p4:,.0f} ticks/s possible; 800 Hz uses {100 * 800 * p4 / 1e6:.1f} % of one core")
     rh, rh_nom, det = bench_relaxed_hover(args.ticks)
     print(f"  P3 relaxed-hover tick, single failure (schedule + LQR + mapping): {rh:8.1f} us/tick")
-    print(f"  baseline, the same controller on the nominal case:                {rh_nom:8.1f} us/tick"
-          f"   ratio {rh / rh_nom:5.2f}x")
+    print(
+        f"  baseline, the same controller on the nominal case:                {rh_nom:8.1f} us/tick"
+        f"   ratio {rh / rh_nom:5.2f}x"
+    )
     print(f"  -> 500 Hz uses {100 * 500 * rh / 1e6:.1f} % of one core")
-    print(f"  propeller-loss detector per IMU sample (ESC + IMU residuals):   {det:8.1f} us"
-          f"   (1 kHz: {100 * 1000 * det / 1e6:.1f} % of one core)")
+    print(
+        f"  propeller-loss detector per IMU sample (ESC + IMU residuals):   {det:8.1f} us"
+        f"   (1 kHz: {100 * 1000 * det / 1e6:.1f} % of one core)"
+    )
 
     if args.runs > 0:
         kind = args.plant
@@ -200,18 +247,24 @@ def main(argv: list[str] | None = None) -> int:
                 kind = "sitl"
             except ImportError:
                 kind = "test"
-        print(f"\npropeller-loss detection over {args.runs} seeded runs (plant: {kind}, hover at 2 m, "
-              f"gyro 0.01 rad/s, accel 0.05 m/s^2 noise, IMU 1 kHz, control 500 Hz)")
+        print(
+            f"\npropeller-loss detection over {args.runs} seeded runs (plant: {kind}, hover at 2 m, "
+            f"gyro 0.01 rad/s, accel 0.05 m/s^2 noise, IMU 1 kHz, control 500 Hz)"
+        )
         res = bench_detection(args.runs, kind, args.duration, args.seed)
         lat = sorted(res["latency_ms"])
         finite = [x for x in lat if math.isfinite(x)]
         print(f"  detected (correct propeller): {len(finite)}/{len(lat)}")
         if finite:
-            print(f"  latency ms: min {finite[0]:.1f}  median {statistics.median(finite):.1f}  "
-                  f"p95 {finite[int(0.95 * (len(finite) - 1))]:.1f}  max {finite[-1]:.1f}")
+            print(
+                f"  latency ms: min {finite[0]:.1f}  median {statistics.median(finite):.1f}  "
+                f"p95 {finite[int(0.95 * (len(finite) - 1))]:.1f}  max {finite[-1]:.1f}"
+            )
         drops = sorted(res["altitude_lost_m"])
-        print(f"  altitude lost during recovery m: median {statistics.median(drops):.2f}  worst {drops[-1]:.2f}"
-              f"   ground contacts {int(res['contacts'][0])}")
+        print(
+            f"  altitude lost during recovery m: median {statistics.median(drops):.2f}  worst {drops[-1]:.2f}"
+            f"   ground contacts {int(res['contacts'][0])}"
+        )
     return 0
 
 

@@ -8,7 +8,8 @@
   :func:`failure_table` (hover solution, reduced-attitude linearisation, LQR per failed set) and
   :func:`relaxed_hover_tick` (per-motor thrust / speed commands).
 
-See ``companion/failsafe/README.md`` for the contract (rates, inputs, outputs) and ``docs/failsafe.md`` for the
+See ``companion/failsafe/README.md`` for the contract (rates, inputs, outputs) and ``docs/failsafe.md`` for
+the
 decisions and measured figures.
 """
 

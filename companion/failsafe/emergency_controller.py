@@ -17,7 +17,8 @@ Collective (4.30): ``c = g/(cos θ̂ cos φ̂)`` keeps the vertical acceleration
 The runtime sends the command as SET_ATTITUDE_TARGET body rates + thrust (convert FLU → FRD at the MAVLink
 boundary: (p, −q, −r)); thrust in N is ``m c``, normalised thrust is the runtime's mapping.
 
-Also here: the closed-loop poles of (4.27) and the per-propeller thrust calibration (4.31) (§5.2, L7773–L7852).
+Also here: the closed-loop poles of (4.27) and the per-propeller thrust calibration (4.31) (§5.2,
+L7773–L7852).
 
 References
 ----------
@@ -64,10 +65,10 @@ class RateThrustCommand:
         return mass_kg * self.collective_m_s2
 
 
-def emergency_command(est: LateralEstimate, params: EmergencyParams, *, descend: bool = False) -> (
-    RateThrustCommand
-):
-    """(4.24) on both axes with the 60° limit, and (4.30); ``descend`` selects the crash-landing collective."""
+def emergency_command(
+    est: LateralEstimate, params: EmergencyParams, *, descend: bool = False
+) -> RateThrustCommand:
+    """(4.24) on both axes with the 60° limit and (4.30); ``descend``: the crash-landing collective."""
     g, zeta, wn = params.gravity_m_s2, params.zeta, params.omega_n_rad_s
     lim = params.angle_limit_rad
     pitch_des = max(-lim, min(lim, -wn * est.velocity_x_m_s / (2.0 * zeta * g)))  # (4.24), limited (L7698)
@@ -81,8 +82,9 @@ def emergency_command(est: LateralEstimate, params: EmergencyParams, *, descend:
     else:
         c = base / max(tilt, 1e-3)  # (4.30)
     c = min(c, params.max_collective_m_s2)
-    return RateThrustCommand(body_rate_rad_s=(p_c, q_c, 0.0), collective_m_s2=c, roll_des_rad=roll_des,
-                             pitch_des_rad=pitch_des)
+    return RateThrustCommand(
+        body_rate_rad_s=(p_c, q_c, 0.0), collective_m_s2=c, roll_des_rad=roll_des, pitch_des_rad=pitch_des
+    )
 
 
 def braking_closed_loop_poles(params: EmergencyParams) -> NDArray[np.complex128]:
@@ -92,7 +94,11 @@ def braking_closed_loop_poles(params: EmergencyParams) -> NDArray[np.complex128]
 
 
 def calibrate_thrust_factors(
-    commanded_N: NDArray[np.float64], arm_length_m: float, torque_ratio_m: float, mass_kg: float, gravity_m_s2: float
+    commanded_N: NDArray[np.float64],
+    arm_length_m: float,
+    torque_ratio_m: float,
+    mass_kg: float,
+    gravity_m_s2: float,
 ) -> NDArray[np.float64]:
     """Per-propeller thrust factors γ_i with f_i = γ_i f_i^c from commands in stationary hover (4.31).
 

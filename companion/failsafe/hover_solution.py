@@ -4,14 +4,18 @@ A relaxed hover keeps the body rates and propeller speeds constant in the body f
 acceleration is zero ((3.9)–(3.19)). There are ``N_p + 6`` unknowns and 7 constraints; the ``N_p − 1`` free
 degrees of freedom are fixed by **minimum mechanical power** (L6304–L6312).
 
-Formulation (implementation-grade reconstruction, spec §2.3 [R]): the unknowns are the signed air-relative speeds
-``s_i`` of the working propellers, the body-fixed unit thrust direction ``n = (n_x, n_y, sqrt(1 − n_x² − n_y²))``
-and the spin rate ``w`` about it, ``ω̄ = w n`` (so ``n ∥ ω̄`` with ``n·z_B > 0``, L6034–L6040). The constraints are
+Formulation (implementation-grade reconstruction, spec §2.3 [R]): the unknowns are the signed air-relative
+speeds
+``s_i`` of the working propellers, the body-fixed unit thrust direction ``n = (n_x, n_y, sqrt(1 − n_x² −
+n_y²))``
+and the spin rate ``w`` about it, ``ω̄ = w n`` (so ``n ∥ ω̄`` with ``n·z_B > 0``, L6034–L6040). The
+constraints are
 
 - (3.15) ``Σ f̄_i · n_z = m‖g‖`` (the average thrust carries the weight; well defined at ``w → 0``), and
 - (3.17) ``ω̇(f̄, ω̄) = 0`` from (3.3).
 
-For ``N_p ≥ 2`` the mechanical power (3.7) is minimised with SLSQP from several starting points; for ``N_p = 1``
+For ``N_p ≥ 2`` the mechanical power (3.7) is minimised with SLSQP from several starting points; for ``N_p =
+1``
 the system is square and is solved by least squares. Of all converged local solutions the one with least power
 wins; a mirror solution with equal power (the adjacent failure, L6388–L6395) is broken in favour of the larger
 speed on the lowest-numbered working propeller (the thesis' "|Ω1| > |Ω2|", L6375–L6377).
@@ -52,7 +56,7 @@ _RESIDUAL_TOL = 1e-7
 
 @dataclass(frozen=True, slots=True)
 class HoverGuess:
-    """A starting point: air-relative speeds (rad/s, signed, one per working propeller) and body rate (rad/s)."""
+    """A starting point: air-relative speeds (rad/s, signed, one per working propeller), body rate (rad/s)."""
 
     air_speed_rad_s: tuple[float, ...]
     body_rate_rad_s: tuple[float, float, float]
@@ -124,7 +128,7 @@ class HoverSolution:
 
     @property
     def infeasible_on_platform(self) -> bool:
-        """True if a working propeller's thrust lies outside the platform's static range (L6271, L6411–L6413)."""
+        """A working propeller's thrust lies outside the platform's static range (L6271, L6411–L6413)."""
         p = self.vehicle.params
         f = self.thrust_N[list(self.vehicle.active)]
         return bool(np.any(f > p.thrust_max_N) or np.any(f < p.thrust_min_N))
@@ -227,7 +231,9 @@ def hover_solution_from_state(
 def _solve_from(v: Multicopter, x0: NDArray[np.float64], max_iter: int) -> HoverSolution | None:
     n_act = v.n_active
     if n_act == 1:
-        res = least_squares(lambda x: _constraints(v, x), x0, xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=max_iter)
+        res = least_squares(
+            lambda x: _constraints(v, x), x0, xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=max_iter
+        )
         x = res.x
     else:
         bounds = [(None, None)] * n_act + [(-0.995, 0.995)] * 2 + [(None, None)]
@@ -305,7 +311,8 @@ def solve_hover_branches(
 def conventional_hover(v: Multicopter) -> HoverSolution | None:
     """The conventional hover (ω̄ = 0, z_B up, Σf = m‖g‖, zero moments; L5727–L5735), if it exists.
 
-    The moment and weight balance is linear in the forces; its least-squares (minimum-norm) solution is used and
+    The moment and weight balance is linear in the forces; its least-squares (minimum-norm) solution is used
+    and
     accepted when it is exact and every working propeller pushes (f > 0). For four propellers it is unique.
     """
     mix = np.vstack([v.moment_arm.T[:2], -v.kappa_tau / v.kappa_f, np.ones(v.n_active)])  # M_x, M_y, M_z, Σf
@@ -350,7 +357,9 @@ def solve_hover(
     """
     branches = solve_hover_branches(v, guesses, n_random=n_random, seed=seed, max_iter=max_iter)
     conventional = conventional_hover(v)
-    if conventional is not None and (not branches or conventional.power_W <= branches[0].power_W * (1 + 1e-6)):
+    if conventional is not None and (
+        not branches or conventional.power_W <= branches[0].power_W * (1 + 1e-6)
+    ):
         # The relaxed optimum degenerates to ω̄ → 0 here; return the exact conventional solution instead.
         return conventional
     if not branches:

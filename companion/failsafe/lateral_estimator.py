@@ -1,10 +1,12 @@
 """[P4] onboard lateral state estimator: gyro dead-reckoning with bias estimate and delay-compensated updates.
 
-Near hover with constant yaw the axes decouple in the yawed frame Y (x_Y along the heading, z up; (4.11)–(4.16))::
+Near hover with constant yaw the axes decouple in the yawed frame Y (x_Y along the heading, z up;
+(4.11)–(4.16))::
 
     v̇_x = c sin θ cos φ,     v̇_y = −c sin φ,     (φ̇, θ̇) ≈ (p, q)
 
-(θ pitch about y_B, φ roll about x_B; body FLU, so positive pitch tilts the thrust towards +x.) Per onboard step
+(θ pitch about y_B, φ roll about x_B; body FLU, so positive pitch tilts the thrust towards +x.) Per onboard
+step
 Δt the estimator runs, for both axes at once (spec §4.6)::
 
     (4.17)  q̂⁻[k+1] = q̂[k] + Δt · q̇_model[k]             model prediction (commanded moments or rate loop)
@@ -12,21 +14,27 @@ Near hover with constant yaw the axes decouple in the yawed frame Y (x_Y along t
     (4.19)  θ̂[k+1]  = θ̂[k] + q̂[k] Δt
     (4.20)  v̂_x[k+1] = v̂_x[k] + c[k] sin θ̂[k] cos φ̂[k] Δt     (and v̂_y with −c sin φ̂)
 
-An offboard update (the EKF's velocity and attitude, 10 Hz in the thesis, L7749) is valid ``N`` steps in the past
+An offboard update (the EKF's velocity and attitude, 10 Hz in the thesis, L7749) is valid ``N`` steps in the
+past
 (its age, L7584–L7590). On arrival at step k (4.21)–(4.22) replace the state by the update propagated over the
 stored last N steps l = k−N … k−1 (N terms, exact for the Euler model [D], spec §4.6)::
 
     θ̂[k] = θ̄ + Σ q̂[l] Δt,     v̂_x[k] = v̄_x + Σ c[l] sin θ'[l] cos φ'[l] Δt
 
-with θ'[l] the angle history re-propagated from θ̄ (``replay="repropagate"``, default [D]) or the stored θ̂[l] (the
-literal (4.22), ``replay="stored"``). Without updates (positioning or data channel lost) only (4.17)–(4.20) run.
+with θ'[l] the angle history re-propagated from θ̄ (``replay="repropagate"``, default [D]) or the stored
+θ̂[l] (the
+literal (4.22), ``replay="stored"``). Without updates (positioning or data channel lost) only (4.17)–(4.20)
+run.
 
 There is no aerodynamic drag in this estimator (P4 has none, spec §4.6).
 
 Runtime: call :meth:`LateralEstimator.propagate` once per failsafe tick (250–800 Hz, ``params.dt_s``) with the
-bias-free-to-be gyro sample, the model angular acceleration (:func:`rate_loop_accel` of the commanded rates, or
-:func:`moment_accel_from_forces` of the commanded motor forces) and the collective acceleration c (commanded in an
-emergency state, measured specific force along z_B otherwise); call :meth:`LateralEstimator.apply_update` when an
+bias-free-to-be gyro sample, the model angular acceleration (:func:`rate_loop_accel` of the commanded rates,
+or
+:func:`moment_accel_from_forces` of the commanded motor forces) and the collective acceleration c (commanded
+in an
+emergency state, measured specific force along z_B otherwise); call :meth:`LateralEstimator.apply_update`
+when an
 EKF estimate arrives (10 Hz) with its age in ticks.
 
 References
@@ -84,9 +92,9 @@ class OffboardUpdate:
     height_m: float
 
     @classmethod
-    def from_world(cls, velocity_W_m_s: NDArray[np.float64], R_WB: NDArray[np.float64], height_m: float) -> (
-        OffboardUpdate
-    ):
+    def from_world(
+        cls, velocity_W_m_s: NDArray[np.float64], R_WB: NDArray[np.float64], height_m: float
+    ) -> OffboardUpdate:
         """From an ENU velocity and attitude R_WB: v^Y = R3(ψ)ᵀ v^W ((4.12))."""
         phi, theta, psi = euler_zyx_from_matrix(R_WB)
         c, s = math.cos(psi), math.sin(psi)
@@ -121,9 +129,9 @@ class LateralEstimate:
         return math.hypot(self.velocity_x_m_s, self.velocity_y_m_s)
 
 
-def rate_loop_accel(rate_cmd_rad_s: NDArray[np.float64], rate_est_rad_s: NDArray[np.float64], k_q_1_s: float) -> (
-    NDArray[np.float64]
-):
+def rate_loop_accel(
+    rate_cmd_rad_s: NDArray[np.float64], rate_est_rad_s: NDArray[np.float64], k_q_1_s: float
+) -> NDArray[np.float64]:
     """Model angular acceleration from the rate loop (4.26), q̇ = k_q (q_c − q), for (p, q), rad/s².
 
     Use this in (4.17) when the flight controller closes the rate loop (we command SET_ATTITUDE_TARGET rates).
@@ -131,12 +139,16 @@ def rate_loop_accel(rate_cmd_rad_s: NDArray[np.float64], rate_est_rad_s: NDArray
     return k_q_1_s * (np.asarray(rate_cmd_rad_s, dtype=float) - np.asarray(rate_est_rad_s, dtype=float))
 
 
-def steady_rate_error(gyro_bias_rad_s: float, params: LateralEstimatorParams, k_q_1_s: float | None = None) -> float:
+def steady_rate_error(
+    gyro_bias_rad_s: float, params: LateralEstimatorParams, k_q_1_s: float | None = None
+) -> float:
     """Steady rate-estimate error e = q̂ − q for a constant gyro bias b when the model is exact except for b.
 
     With the model prediction from commanded moments (4.17) the prediction does not depend on q̂, and
-    ``e[k+1] = λ e[k] + (1 − λ) b`` settles at e = b: the full bias drives (4.28)/(4.29). With the rate-loop model
-    (:func:`rate_loop_accel`, ``k_q_1_s`` given) the prediction uses q̂ itself, ``e[k+1] = λ(1 − Δt k_q) e[k] + (1 − λ) b``,
+    ``e[k+1] = λ e[k] + (1 − λ) b`` settles at e = b: the full bias drives (4.28)/(4.29). With the rate-loop
+    model
+    (:func:`rate_loop_accel`, ``k_q_1_s`` given) the prediction uses q̂ itself, ``e[k+1] = λ(1 − Δt k_q) e[k]
+    + (1 − λ) b``,
     and only ``(1 − λ) b / (1 − λ(1 − Δt k_q))`` remains (0.47 b for λ = 0.9, k_q = 100 s⁻¹, 800 Hz).
     """
     lam = params.filter_lambda
@@ -145,14 +157,18 @@ def steady_rate_error(gyro_bias_rad_s: float, params: LateralEstimatorParams, k_
     return (1.0 - lam) * gyro_bias_rad_s / (1.0 - lam * (1.0 - params.dt_s * k_q_1_s))
 
 
-def moment_accel_from_forces(forces_N: NDArray[np.float64], params: LateralEstimatorParams) -> NDArray[np.float64]:
+def moment_accel_from_forces(
+    forces_N: NDArray[np.float64], params: LateralEstimatorParams
+) -> NDArray[np.float64]:
     """(ṗ, q̇) from commanded forces of the "+" quadrocopter via (4.4): M_x = l(f2 − f4), M_y = l(f3 − f1).
 
     (4.17) is printed with the roll moment for q (erratum, spec §4.6); this uses M_y/I_yy for q.
     """
     f = np.asarray(forces_N, dtype=float)
     arm = params.arm_length_m
-    return np.array([arm * (f[1] - f[3]) / params.inertia_xx_kg_m2, arm * (f[2] - f[0]) / params.inertia_yy_kg_m2])
+    return np.array(
+        [arm * (f[1] - f[3]) / params.inertia_xx_kg_m2, arm * (f[2] - f[0]) / params.inertia_yy_kg_m2]
+    )
 
 
 class GyroBiasCalibrator:
@@ -232,7 +248,8 @@ class LateralEstimator:
         self._head = 0
         self._steps_since_update = 0
 
-    # -- (4.17)-(4.20) -------------------------------------------------------------------------------------------
+    # -- (4.17)-(4.20)
+    # -------------------------------------------------------------------------------------------
     def propagate(
         self,
         gyro_rad_s: NDArray[np.float64],
@@ -252,7 +269,12 @@ class LateralEstimator:
         # store step k for the delay compensation (4.21)-(4.22)
         row = self._hist[self._head]
         row[_P], row[_Q], row[_PHI], row[_THETA], row[_C] = (
-            self._rate[0], self._rate[1], self._angle[0], self._angle[1], collective_m_s2)
+            self._rate[0],
+            self._rate[1],
+            self._angle[0],
+            self._angle[1],
+            collective_m_s2,
+        )
         if p.delay_steps > 0:
             self._head = (self._head + 1) % self._hist.shape[0]
             self._filled = min(self._filled + 1, self._hist.shape[0])
@@ -271,9 +293,10 @@ class LateralEstimator:
         self._steps_since_update += 1
         return self.estimate
 
-    # -- (4.21)-(4.22) -------------------------------------------------------------------------------------------
+    # -- (4.21)-(4.22)
+    # -------------------------------------------------------------------------------------------
     def apply_update(self, update: OffboardUpdate, age_steps: int | None = None) -> LateralEstimate:
-        """Correct with an offboard estimate that is ``age_steps`` steps old (default ``params.delay_steps``)."""
+        """Correct with an offboard estimate ``age_steps`` steps old (default ``params.delay_steps``)."""
         p = self.params
         n = p.delay_steps if age_steps is None else int(age_steps)
         if n < 0:
@@ -293,7 +316,7 @@ class LateralEstimator:
             c = float(row[_C])
             vel[0] += c * math.sin(theta) * math.cos(phi) * dt  # (4.22)
             vel[1] += -c * math.sin(phi) * dt
-            angle += row[_P:_Q + 1] * dt  # (4.21)
+            angle += row[_P : _Q + 1] * dt  # (4.21)
         self._angle, self._vel = angle, vel
         self._yaw, self._height = update.yaw_rad, update.height_m
         self._steps_since_update = n

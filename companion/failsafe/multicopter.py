@@ -1,14 +1,16 @@
 """The [P3] multicopter model pieces the hover solver, the linearisation and the controller need (spec §1).
 
 A failed propeller is treated as **removed**: no thrust, no reaction torque, no inertia (spec §1.7). A
-:class:`Multicopter` therefore holds only the working propellers, and remembers which rotor of the airframe each
+:class:`Multicopter` therefore holds only the working propellers, and remembers which rotor of the airframe
+each
 one is (``active``).
 
 Propeller model (3.4)–(3.5) on the **air-relative** speed ``s_i = Ω_i + r`` (spec §1.3)::
 
     f_i = κ_fi s_i |s_i|          τ_i = −κ_τ s_i |s_i|  (= −(κ_τ/κ_fi) f_i)        P_i = −τ_i Ω_i   (3.7)
 
-Rotational dynamics (3.3) with the rotor inertia ``I_P = diag(0, 0, I_Pzz)`` and ``Ω̇_Pi`` neglected (L6143–L6147)::
+Rotational dynamics (3.3) with the rotor inertia ``I_P = diag(0, 0, I_Pzz)`` and ``Ω̇_Pi`` neglected
+(L6143–L6147)::
 
     I_B ω̇ = Σ (r_i × z_B) f_i + z_B Σ τ_i − ‖ω‖ K_d ω − ω × (I_B ω + z_B I_Pzz Σ s_i)
 
@@ -62,9 +64,9 @@ class Multicopter:
     moment_arm: NDArray[np.float64]
 
     @classmethod
-    def from_params(cls, params: MulticopterParams, failed: frozenset[int] | set[int] | tuple[int, ...] = ()) -> (
-        Multicopter
-    ):
+    def from_params(
+        cls, params: MulticopterParams, failed: frozenset[int] | set[int] | tuple[int, ...] = ()
+    ) -> Multicopter:
         """The vehicle ``params`` with the propellers in ``failed`` (0-based) removed."""
         failed_set = frozenset(int(i) for i in failed)
         if any(i < 0 or i >= params.n_rotors for i in failed_set):
@@ -117,7 +119,7 @@ class Multicopter:
         return self.kappa_f * s * np.abs(s)
 
     def body_moment(self, f: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Propeller and drag moment in B: Σ (r_i × z) f_i + z Σ τ_i + τ_d, N m ((3.3) right-hand side, (3.8))."""
+        """Propeller and drag moment in B: Σ (r_i × z) f_i + z Σ τ_i + τ_d, N m ((3.3), (3.8))."""
         s = self.speed_from_force(f)
         m = self.moment_arm.T @ f
         m[2] -= self.kappa_tau * float(np.dot(s, np.abs(s)))  # (3.5)
@@ -138,7 +140,9 @@ class Multicopter:
         """(3.15) without the division and (3.17): shape (4,), [N rad/s, rad/s²]. Zero at a hover solution."""
         w = np.asarray(w, dtype=float)
         g = self.gravity_m_s2
-        return np.r_[np.sum(f) * abs(w[2]) - self.mass_kg * g * np.linalg.norm(w), self.angular_acceleration(f, w)]
+        return np.r_[
+            np.sum(f) * abs(w[2]) - self.mass_kg * g * np.linalg.norm(w), self.angular_acceleration(f, w)
+        ]
 
     def mechanical_power(self, s: NDArray[np.float64], w: NDArray[np.float64]) -> float:
         """(3.7): P_Σ = Σ −τ_i Ω_i = Σ κ_τ s_i|s_i| (s_i − r), W; Ω_i = s_i − r is body-relative."""

@@ -1,6 +1,7 @@
 """Parameters of the failsafe cores: frozen dataclasses holding the thesis constants.
 
-Every number cites the thesis line (``Lnnnn`` in ``/work/shared/seed/000_699518a6bf014dcc.txt``) or the spec section
+Every number cites the thesis line (``Lnnnn`` in ``/work/shared/seed/000_699518a6bf014dcc.txt``) or the spec
+section
 (``spec/failsafe.md``); values the thesis does not give are marked **[D]** (project decision, see
 ``docs/failsafe.md``).
 
@@ -70,7 +71,8 @@ class MulticopterParams:
     mass_kg : float — total mass m, propellers included (L6243).
     inertia_kg_m2 : 3x3 tuple — body inertia I_B **without** propellers (L6253).
     rotor_positions_m : tuple of (x, y, z) — r_Pi relative to the centre of mass, body frame.
-    rotor_spin : tuple of ±1 — σ_i; thrust is σ_i κ_f s|s| with s the air-relative speed (κ_fi = (−1)^i κ_f, (3.53)).
+    rotor_spin : tuple of ±1 — σ_i; thrust is σ_i κ_f s|s| with s the air-relative speed (κ_fi = (−1)^i κ_f,
+        (3.53)).
     rotor_inertia_zz_kg_m2 : float — I_Pzz, propeller + rotor inertia about its axis (L6263).
     kappa_f_N_s2 : float — |κ_f|, N s²/rad² (L6267).
     kappa_tau_N_m_s2 : float — κ_τ, N m s²/rad² (L6269).
@@ -100,15 +102,25 @@ class MulticopterParams:
             raise ValueError(f"{self.name}: mass_kg must be > 0 kg, got {self.mass_kg}")
         if len(self.rotor_positions_m) < 1 or any(len(r) != 3 for r in self.rotor_positions_m):
             raise ValueError(f"{self.name}: rotor_positions_m must be a non-empty tuple of (x, y, z) in m")
-        if len(self.rotor_spin) != len(self.rotor_positions_m) or any(s not in (1, -1) for s in self.rotor_spin):
+        if len(self.rotor_spin) != len(self.rotor_positions_m) or any(
+            s not in (1, -1) for s in self.rotor_spin
+        ):
             raise ValueError(f"{self.name}: rotor_spin must hold one ±1 per rotor")
         inertia = np.asarray(self.inertia_kg_m2, dtype=float)
-        if inertia.shape != (3, 3) or not np.allclose(inertia, inertia.T) or np.any(np.linalg.eigvalsh(inertia) <= 0):
-            raise ValueError(f"{self.name}: inertia_kg_m2 must be a symmetric positive definite 3x3 matrix (kg m^2)")
+        if (
+            inertia.shape != (3, 3)
+            or not np.allclose(inertia, inertia.T)
+            or np.any(np.linalg.eigvalsh(inertia) <= 0)
+        ):
+            raise ValueError(
+                f"{self.name}: inertia_kg_m2 must be a symmetric positive definite 3x3 matrix (kg m^2)"
+            )
         if np.asarray(self.rot_drag_N_m_s2).shape != (3, 3):
             raise ValueError(f"{self.name}: rot_drag_N_m_s2 must be a 3x3 matrix (N m s^2/rad^2)")
         if self.kappa_f_N_s2 <= 0 or self.kappa_tau_N_m_s2 < 0 or self.rotor_inertia_zz_kg_m2 < 0:
-            raise ValueError(f"{self.name}: need kappa_f_N_s2 > 0, kappa_tau_N_m_s2 >= 0, rotor_inertia_zz_kg_m2 >= 0")
+            raise ValueError(
+                f"{self.name}: need kappa_f_N_s2 > 0, kappa_tau_N_m_s2 >= 0, rotor_inertia_zz_kg_m2 >= 0"
+            )
         if not 0 <= self.thrust_min_N < self.thrust_max_N:
             raise ValueError(f"{self.name}: need 0 <= thrust_min_N < thrust_max_N (N)")
         if self.tau_motor_s <= 0 or self.gravity_m_s2 <= 0:
@@ -222,7 +234,8 @@ def bispinner() -> MulticopterParams:
 def hummingbird_with_point_mass(rho_m: float, point_mass_kg: float = 0.1) -> MulticopterParams:
     """[P3] §6 (L6835–L6851, spec §2.7): the quadrocopter plus a point mass at ρ along +x_B.
 
-    The centre of mass moves to ρ m_p/(m + m_p) (ρ/6 for 0.1 kg), rotor positions are re-expressed about it and
+    The centre of mass moves to ρ m_p/(m + m_p) (ρ/6 for 0.1 kg), rotor positions are re-expressed about it
+    and
     the inertia follows from the parallel-axis theorem; K_d is unchanged.
     """
     base = hummingbird()
@@ -265,7 +278,8 @@ class RelaxedHoverParams:
     linearisation_step : float — central finite-difference step for (3.27) (spec §3.6).
     saturate_thrust : bool — [D] clip per-propeller thrust commands to [thrust_min_N, thrust_max_N].
     max_tilt_rad : float — [D] limit on the angle between the desired direction n_des and the vertical.
-    use_spin_up : bool — [D] after a propeller loss, first fly the untilted hover solution of a superset of the
+    use_spin_up : bool — [D] after a propeller loss, first fly the untilted hover solution of a superset of
+        the
         failed propellers (a single failure: also stop the opposite propeller, the p̄ = q̄ = 0 choice of
         L6762–L6768) until the spin rate is established, then hand over to the minimum-power solution. With a
         tilted n and no spin the instantaneous thrust points away from the average one; spinning up untilted
@@ -308,7 +322,8 @@ class LateralEstimatorParams:
     delay_steps : int — N, age of an offboard update in steps; 21 in the FMA (≈ 27 ms, L7763). Use
         :func:`delay_steps_for` to convert a measured latency.
     filter_lambda : float — λ of (4.18); [D] 0.9 (not given in the thesis).
-    replay : str — ``"repropagate"`` [D, default]: on an update, recompute the stored angle history from the fresh
+    replay : str — ``"repropagate"`` [D, default]: on an update, recompute the stored angle history from the
+        fresh
         θ̄ before summing (4.22); ``"stored"``: the thesis' literal (4.22) with the stored θ̂[l].
     inertia_xx_kg_m2, inertia_yy_kg_m2 : float — for the model prediction (4.17) from motor forces.
     arm_length_m : float — l in (4.4).
@@ -398,11 +413,13 @@ class SupervisorParams:
     gate_max_speed_m_s : float — entry gate: horizontal speed ‖(v̂x, v̂y)‖ < 10 m/s (L7712) [D: horizontal].
     emergency_hover_s : float — 2 s of emergency hover (L7720).
     descent_accel_m_s2 : float — crash-landing descent at 1 m/s²; duration sqrt(2h/a) (L7724–L7728).
-    command_timeout_s : float — [D] the ground command stream (Zenoh setpoints / GCS heartbeat) is lost when the
+    command_timeout_s : float — [D] the ground command stream (Zenoh setpoints / GCS heartbeat) is lost when
+        the
         last command is older than this. 0.5 s (the thesis gives none; ≈ 30 missed 60 Hz frames).
     data_timeout_s : float — [D] the data channel (EKF updates to the onboard estimator, 10 Hz) is lost when
         the last update is older than this while positioning is healthy: 0.5 s = 5 missed updates.
-    relaxed_hover_cases : frozenset of frozensets — failed-propeller sets (0-based) with a hover solution flyable
+    relaxed_hover_cases : frozenset of frozensets — failed-propeller sets (0-based) with a hover solution
+        flyable
         on the platform; any other propeller loss cuts the motors [D]. Default: the thesis' single and
         opposing failures (checked against :mod:`companion.failsafe.tables` by the tests).
     """
@@ -417,8 +434,14 @@ class SupervisorParams:
     relaxed_hover_cases: frozenset[frozenset[int]] = field(default_factory=_thesis_relaxed_hover_cases)
 
     def __post_init__(self) -> None:
-        for name in ("gate_max_update_age_s", "gate_max_speed_m_s", "emergency_hover_s", "descent_accel_m_s2",
-                     "command_timeout_s", "data_timeout_s"):
+        for name in (
+            "gate_max_update_age_s",
+            "gate_max_speed_m_s",
+            "emergency_hover_s",
+            "descent_accel_m_s2",
+            "command_timeout_s",
+            "data_timeout_s",
+        ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0")
         if not 0 < self.gate_max_angle_rad <= math.pi:
@@ -442,7 +465,8 @@ class PropellerLossParams:
     imu_persistence_s : float — the same best match must hold this long.
     max_simultaneous : int — largest set of propellers considered failing at the same instant.
     esc_abs_threshold_rad_s, esc_rel_threshold : float — the ESC residual fires when
-        | |Ω_meas| − |Ω_pred| | > abs + rel · |Ω_pred|, Ω_pred the first-order-lag prediction from the command.
+        | |Ω_meas| − |Ω_pred| | > abs + rel · |Ω_pred|, Ω_pred the first-order-lag prediction from the
+        command.
     esc_persistence : int — consecutive ESC samples the ESC residual must hold.
     use_imu, use_esc : bool — enable each residual.
     """
@@ -460,10 +484,14 @@ class PropellerLossParams:
 
     def __post_init__(self) -> None:
         if self.imu_filter_tau_s <= 0 or not 0 < self.imu_match_fraction < 1 or self.imu_persistence_s < 0:
-            raise ValueError("need imu_filter_tau_s > 0 s, imu_match_fraction in (0, 1), imu_persistence_s >= 0 s")
+            raise ValueError(
+                "need imu_filter_tau_s > 0 s, imu_match_fraction in (0, 1), imu_persistence_s >= 0 s"
+            )
         if self.imu_min_signature_N_m <= 0 or self.max_simultaneous < 1:
             raise ValueError("need imu_min_signature_N_m > 0 N m and max_simultaneous >= 1")
         if self.esc_abs_threshold_rad_s <= 0 or self.esc_rel_threshold < 0 or self.esc_persistence < 1:
-            raise ValueError("need esc_abs_threshold_rad_s > 0 rad/s, esc_rel_threshold >= 0, esc_persistence >= 1")
+            raise ValueError(
+                "need esc_abs_threshold_rad_s > 0 rad/s, esc_rel_threshold >= 0, esc_persistence >= 1"
+            )
         if not (self.use_esc or self.use_imu):
             raise ValueError("enable at least one of use_esc, use_imu")

@@ -1,14 +1,17 @@
-"""Propeller-loss detector from IMU residuals and ESC speed residuals (the thesis leaves detection open, L6223–L6233).
+"""Propeller-loss detector from IMU and ESC speed residuals (the thesis leaves detection open, L6223–L6233).
 
 **IMU residual** (model-based fault isolation). Each tick the detector predicts what the working propellers
-should produce from the **commanded** motor speeds: a first-order motor lag (τ of the airframe, 15 ms) gives the
-predicted body-relative speeds ``Ω̂_i``, the air-relative ``ŝ_i = Ω̂_i + r`` gives ``f̂_i = κ_fi ŝ_i|ŝ_i|`` and
+should produce from the **commanded** motor speeds: a first-order motor lag (τ of the airframe, 15 ms) gives
+the
+predicted body-relative speeds ``Ω̂_i``, the air-relative ``ŝ_i = Ω̂_i + r`` gives ``f̂_i = κ_fi ŝ_i|ŝ_i|``
+and
 (3.3) gives the predicted angular acceleration and specific force. It compares them with the gyro (difference
 quotient) and the accelerometer (z_B specific force)::
 
     ΔM = I_B (ω̇_meas − ω̇_pred),   ΔF = m a_z,meas − Σ f̂_i,    S = LPF_τ( ΔM_x, ΔM_y, ΔM_z, l ΔF )   [N m]
 
-Losing the set F of propellers produces the signature ``S_F = −Σ_{j∈F} ((r_j × z_B) f̂_j + z_B τ̂_j, l f̂_j)``. The
+Losing the set F of propellers produces the signature ``S_F = −Σ_{j∈F} ((r_j × z_B) f̂_j + z_B τ̂_j, l
+f̂_j)``. The
 best-matching candidate (every set of up to ``max_simultaneous`` working propellers) is declared lost when
 ``‖S − S_F‖ < (1 − imu_match_fraction) ‖S_F‖`` holds for ``imu_persistence_s``. The specific-force component
 separates two opposing propellers failing together (their moments cancel; the thrust drop does not).
@@ -18,7 +21,8 @@ separates two opposing propellers failing together (their moments cancel; the th
 motor racing after its propeller came off). An ESC that regulates speed hides a detached propeller, so the IMU
 residual is the primary detector.
 
-**Latency** (measured, ``tests/companion/failsafe/test_failsafe_propeller_loss.py`` and ``bench/bench_failsafe.py``):
+**Latency** (measured, ``tests/companion/failsafe/test_failsafe_propeller_loss.py`` and
+``bench/bench_failsafe.py``):
 the IMU residual needs the filter to reach the match fraction (≈ τ ln 2 ≈ 6 ms) plus the persistence (15 ms):
 about 20–25 ms from the loss at 1 kHz, noise-free or with 0.01 rad/s gyro noise.
 
@@ -78,8 +82,12 @@ class PropellerLossDetector:
     known_failed : frozenset of int — propellers already known lost.
     """
 
-    def __init__(self, vehicle: MulticopterParams, params: PropellerLossParams | None = None,
-                 known_failed: frozenset[int] = frozenset()) -> None:
+    def __init__(
+        self,
+        vehicle: MulticopterParams,
+        params: PropellerLossParams | None = None,
+        known_failed: frozenset[int] = frozenset(),
+    ) -> None:
         self.vehicle = vehicle
         self.params = params or PropellerLossParams()
         self._arm_ref = float(np.max(np.linalg.norm(vehicle.rotor_positions_array, axis=1)))
@@ -110,8 +118,9 @@ class PropellerLossDetector:
         k = min(self.params.max_simultaneous, len(working))
         self._candidates = [frozenset(c) for n in range(1, k + 1) for c in itertools.combinations(working, n)]
         # incidence matrix: S_F = incidence @ per-propeller signatures, for all candidates at once
-        self._incidence = np.array([[1.0 if i in c else 0.0 for i in range(self.vehicle.n_rotors)]
-                                    for c in self._candidates]).reshape(len(self._candidates), self.vehicle.n_rotors)
+        self._incidence = np.array(
+            [[1.0 if i in c else 0.0 for i in range(self.vehicle.n_rotors)] for c in self._candidates]
+        ).reshape(len(self._candidates), self.vehicle.n_rotors)
 
     def reset_motor_model(self, motor_speed_rad_s: NDArray[np.float64]) -> None:
         """Initialise the motor-lag prediction (e.g. to the measured speeds at arming), signed rad/s."""
@@ -132,10 +141,12 @@ class PropellerLossDetector:
         ----------
         gyro_rad_s : ndarray, shape (3,) — body rate, FLU, rad/s (bias-corrected if known).
         accel_m_s2 : ndarray, shape (3,) — accelerometer specific force, body FLU, m/s².
-        motor_cmd_rad_s : ndarray, shape (R,) — commanded body-relative motor speeds, signed (σ_i Ω > 0), rad/s.
+        motor_cmd_rad_s : ndarray, shape (R,) — commanded body-relative motor speeds, signed (σ_i Ω > 0),
+            rad/s.
         dt_s : float — time since the previous sample, s.
         esc_speed_rad_s : ndarray, shape (R,), optional — measured |Ω| per motor if a new ESC sample arrived.
-        airborne : bool — both residuals are evaluated only in flight (ground contact forces are unmodelled, and
+        airborne : bool — both residuals are evaluated only in flight (ground contact forces are unmodelled,
+            and
             motors spin up on arming); the motor-lag prediction keeps running.
         """
         p, veh, model = self.params, self.vehicle, self._model
@@ -150,7 +161,9 @@ class PropellerLossDetector:
             pred = np.abs(self._omega_pred)
             bad = np.abs(meas - pred) > p.esc_abs_threshold_rad_s + p.esc_rel_threshold * pred
             self._esc_count = np.where(bad, self._esc_count + 1, 0)
-            hits = frozenset(int(i) for i in np.flatnonzero(self._esc_count >= p.esc_persistence)) - self._failed
+            hits = (
+                frozenset(int(i) for i in np.flatnonzero(self._esc_count >= p.esc_persistence)) - self._failed
+            )
             if hits:
                 detected, source = hits, "esc"
 

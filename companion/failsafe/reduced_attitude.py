@@ -5,9 +5,11 @@ The control frame C is fixed in the body with ``C_CB n = (0, 0, 1)`` (3.21); we 
 
     ξ = (η1, η2, α1, α2, α3 − w̄),   n_des^C = (η1, η2, η3),   ω^C = C_CB ω^B = (α1, α2, α3),   w̄ = n·ω̄
 
-and the inputs follow (3.25)–(3.26): ``f_i = f̄_i + u_i`` for the first ``N_p − 1`` working propellers and the last
+and the inputs follow (3.25)–(3.26): ``f_i = f̄_i + u_i`` for the first ``N_p − 1`` working propellers and
+the last
 one takes ``−Σ u_i``, so the total thrust is constant; with one working propeller its force is the input
-(L6421–L6425). ``A`` and ``B`` are **central finite differences** of the nonlinear model (spec §3.6; forces are the
+(L6421–L6425). ``A`` and ``B`` are **central finite differences** of the nonlinear model (spec §3.6; forces
+are the
 inputs, ``Ω̇_Pi`` neglected, ``ṅ_des^E = 0``)::
 
     η̇ = −ω^C × η  (first two components),   α̇ = C_CB ω̇^B(f, ω^B)  with ω̇^B from (3.3)
@@ -137,8 +139,11 @@ def controllable_subspace_dim(a: NDArray[np.float64], b: NDArray[np.float64], to
     n = a.shape[0]
     scale = max(1.0, float(np.linalg.norm(a, 2)))
     basis = np.zeros((n, 0))
-    frontier = [b[:, j] / max(float(np.linalg.norm(b[:, j])), 1e-300) for j in range(b.shape[1])
-                if np.linalg.norm(b[:, j]) > 0]
+    frontier = [
+        b[:, j] / max(float(np.linalg.norm(b[:, j])), 1e-300)
+        for j in range(b.shape[1])
+        if np.linalg.norm(b[:, j]) > 0
+    ]
     rel = [1.0] * len(frontier)
     while frontier:
         new = []
@@ -163,7 +168,8 @@ class SimplifiedOpposingModel:
     Attributes
     ----------
     spin_rate_rad_s : float — r̄ of (3.60).
-    air_speed_rad_s : float — |Ω̄1| = sqrt(m‖g‖/(2κ_f)) of (3.61) (under ‖ω‖ ≪ Ω, air- and body-relative agree).
+    air_speed_rad_s : float — |Ω̄1| = sqrt(m‖g‖/(2κ_f)) of (3.61) (under ‖ω‖ ≪ Ω, air- and body-relative
+        agree).
     a11, a33, a12 : float — (3.62)–(3.64).
     b : float — q̇ gain of u = (f_P1 − f_P3)/2; magnitude 2l/I_xx (3.66), sign from the geometry (−).
     """
@@ -196,7 +202,7 @@ class SimplifiedOpposingModel:
 
 
 def opposing_failure_simplified(params: MulticopterParams) -> SimplifiedOpposingModel:
-    """Evaluate (3.60)–(3.66) for ``params`` (I_B = diag(I_xx, I_xx, I_zz) and K_d diagonal assumed, (3.51)–(3.55))."""
+    """(3.60)–(3.66) for ``params``; assumes I_B = diag(I_xx, I_xx, I_zz), diagonal K_d ((3.51)–(3.55))."""
     inertia, drag = params.inertia_array, params.rot_drag_array
     i_xx, i_zz = float(inertia[0, 0]), float(inertia[2, 2])
     kd_xx, kd_zz = float(drag[0, 0]), float(drag[2, 2])

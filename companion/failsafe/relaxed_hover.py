@@ -5,18 +5,24 @@ Cascade (Fig. 3.6, L6446–L6449; spec §3.1)::
     position error ─(position loop, ω_n 1.5, ζ 0.7)→ ã_des ─(3.20)→ f_Σ, n_des^E
         ─(ξ of (3.24), u = −K ξ)→ u ─(§3.8)→ f_i ─(inverse (3.4))→ s_i ─→ Ω_cmd,i = s_i − r_meas
 
-Position loop [R] (spec §3.2): ``ã_des = a_ref − 2ζω_n (v − v_ref) − ω_n² (d − d_ref) [− k_I ω_n² ∫(d − d_ref)]``.
+Position loop [R] (spec §3.2): ``ã_des = a_ref − 2ζω_n (v − v_ref) − ω_n² (d − d_ref) [− k_I ω_n² ∫(d −
+d_ref)]``.
 
-Thrust/direction (3.20) solved [R]: ``f_Σ = m‖ã_des − g‖/(n·z_B)``, ``n_des^E = (ã_des − g)/‖ã_des − g‖``, with
+Thrust/direction (3.20) solved [R]: ``f_Σ = m‖ã_des − g‖/(n·z_B)``, ``n_des^E = (ã_des − g)/‖ã_des − g‖``,
+with
 the tilt of ``n_des`` limited to ``max_tilt_rad`` [D].
 
 Motor mapping (§3.8 [D], validated in the reference simulation): ``f_i = f̄_i f_Σ/f̄_Σ + u_i`` for the first
-``N_p − 1`` working propellers, the last ``f̄_N f_Σ/f̄_Σ − Σu``; a single propeller gets ``f̄_1 f_Σ/f̄_Σ + u``.
-Forces are clipped to the platform range when ``saturate_thrust`` is set, then ``s_i = sgn(f_i/κ_fi)sqrt(|f_i/κ_fi|)``
+``N_p − 1`` working propellers, the last ``f̄_N f_Σ/f̄_Σ − Σu``; a single propeller gets ``f̄_1 f_Σ/f̄_Σ +
+u``.
+Forces are clipped to the platform range when ``saturate_thrust`` is set, then ``s_i =
+sgn(f_i/κ_fi)sqrt(|f_i/κ_fi|)``
 and the **body-relative** speed command is ``Ω_cmd,i = s_i − r_meas`` (the measured yaw rate).
 
-The runtime calls :func:`relaxed_hover_step` at a fixed rate ≥ 250 Hz (spec §8: closed-loop attitude poles reach
-|λ| ≈ 40 rad/s) with the estimated state, and sends the per-motor command (thrust or signed speed) to the vehicle.
+The runtime calls :func:`relaxed_hover_step` at a fixed rate ≥ 250 Hz (spec §8: closed-loop attitude poles
+reach
+|λ| ≈ 40 rad/s) with the estimated state, and sends the per-motor command (thrust or signed speed) to the
+vehicle.
 Failed motors get zero.
 
 References
@@ -115,7 +121,8 @@ class MotorCommand:
     ----------
     failed_set : frozenset of int — the failure case flown (a superset of the lost ones while spinning up).
     thrust_N : ndarray, shape (R,) — commanded thrust per propeller, N (≥ 0).
-    speed_rad_s : ndarray, shape (R,) — commanded **body-relative** motor speed Ω_cmd, signed (σ_i Ω > 0 in the
+    speed_rad_s : ndarray, shape (R,) — commanded **body-relative** motor speed Ω_cmd, signed (σ_i Ω > 0 in
+        the
         intended direction), rad/s.
     saturated : bool — a thrust hit the platform range.
     total_thrust_N : float — f_Σ requested by (3.20).
@@ -173,7 +180,7 @@ def desired_acceleration(
 def thrust_and_direction(
     accel_des_m_s2: NDArray[np.float64], case: FailureCase, params: RelaxedHoverParams
 ) -> tuple[float, NDArray[np.float64]]:
-    """(3.20) solved for f_Σ (N) and n_des^E (unit, world); the tilt of n_des is limited to ``max_tilt_rad``."""
+    """(3.20) solved for f_Σ (N) and n_des^E (unit, world); n_des tilts at most ``max_tilt_rad``."""
     v = case.solution.vehicle
     g_vec = np.array([0.0, 0.0, -v.gravity_m_s2])
     t = np.asarray(accel_des_m_s2, dtype=float) - g_vec  # ã_des − g
@@ -189,8 +196,12 @@ def thrust_and_direction(
     return v.mass_kg * norm / n_z, t / norm  # (3.20)
 
 
-def reduced_attitude_error(case: FailureCase, R_WB: NDArray[np.float64], body_rate_rad_s: NDArray[np.float64],
-                           n_des_W: NDArray[np.float64]) -> NDArray[np.float64]:
+def reduced_attitude_error(
+    case: FailureCase,
+    R_WB: NDArray[np.float64],
+    body_rate_rad_s: NDArray[np.float64],
+    n_des_W: NDArray[np.float64],
+) -> NDArray[np.float64]:
     """ξ of (3.24): (η1, η2, α1, α2, α3 − w̄) with n_des^C = C_CB R_WBᵀ n_des^E and ω^C = C_CB ω^B."""
     c_cb = case.model.C_CB
     eta = c_cb @ (np.asarray(R_WB).T @ n_des_W)  # (3.23)
@@ -205,7 +216,7 @@ def motor_command(
     yaw_rate_rad_s: float,
     params: RelaxedHoverParams,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool]:
-    """§3.8: per-propeller forces from f_Σ and u, then body-relative speed commands. Returns (f, Ω_cmd, saturated)
+    """§3.8: per-propeller forces from f_Σ and u, then body-relative speed commands; (f, Ω_cmd, saturated)
     over all airframe rotors."""
     sol = case.solution
     v = sol.vehicle
@@ -271,7 +282,8 @@ def select_case(
 ) -> tuple[FailureCase, RelaxedHoverMemory]:
     """Which failure case to fly now [D]: the spin-up case until the spin is established, then ``failed``'s.
 
-    In ``SPIN_UP`` the untilted case of :func:`~companion.failsafe.tables.spin_up_set` is flown; once the spin rate
+    In ``SPIN_UP`` the untilted case of :func:`~companion.failsafe.tables.spin_up_set` is flown; once the
+    spin rate
     about its thrust direction is within ``spin_up_band`` of its hover value for ``spin_up_hold_s`` the phase
     becomes ``HOVER`` and the minimum-power case of ``failed`` is flown from then on.
     """
@@ -302,7 +314,7 @@ def relaxed_hover_tick(
     params: RelaxedHoverParams,
     dt_s: float,
 ) -> tuple[RelaxedHoverMemory, MotorCommand]:
-    """One relaxed-hover tick for the failed set ``failed``: :func:`select_case` then :func:`relaxed_hover_step`.
+    """One relaxed-hover tick for ``failed``: :func:`select_case`, then :func:`relaxed_hover_step`.
 
     This is what the runtime calls at ≥ 250 Hz in ``Controller.RELAXED_HOVER`` / ``RELAXED_DESCENT``.
     """

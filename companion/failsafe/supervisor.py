@@ -1,53 +1,63 @@
 """Failsafe supervisor: the [P4] §4.3 switching logic plus the [P3] propeller-loss branch, as a table-driven
 state machine with a pure ``step(state, inputs, now_s) -> (state, actions)``.
 
-The structure (states × conditions × timeouts in one ordered table) follows the idea of Crazyflie's supervisor;
-no code is taken from it (GPL). Triggers are named for this system (spec §8): the thesis' *motion capture lost*
+The structure (states × conditions × timeouts in one ordered table) follows the idea of Crazyflie's
+supervisor;
+no code is taken from it (GPL). Triggers are named for this system (spec §8): the thesis' *motion capture
+lost*
 is **UWB positioning lost / estimator unhealthy**, its *command channel* is the **command stream from the
-ground** (Zenoh setpoints or GCS heartbeat), its *data channel* is the **estimator-update stream** that feeds the
+ground** (Zenoh setpoints or GCS heartbeat), its *data channel* is the **estimator-update stream** that feeds
+the
 onboard lateral estimator.
 
 Conditions (evaluated at ``now_s``)::
 
-    COMMAND_LOST    now − last_ground_command_s > command_timeout_s                       [D: 0.5 s]
+    COMMAND_LOST      now − last_ground_command_s > command_timeout_s                       [D: 0.5 s]
     POSITIONING_LOST  not positioning_ok
-    CAUSE           COMMAND_LOST or POSITIONING_LOST        (the emergency trigger, L7702–L7706)
-    DATA_LOST       now − last_data_s > data_timeout_s and not CAUSE                        [D: 0.5 s]
-    GATE_OK         now − last_update_s < 2 s, |φ̂| < 60°, |θ̂| < 60°, speed < 10 m/s        (L7708–L7714)
-    PROP_LOST       failed_propellers non-empty and different from the set being handled
-    FEASIBLE        failed_propellers ∈ relaxed_hover_cases
+    CAUSE             COMMAND_LOST or POSITIONING_LOST      (the emergency trigger, L7702–L7706)
+    DATA_LOST         now − last_data_s > data_timeout_s and not CAUSE                      [D: 0.5 s]
+    GATE_OK           now − last_update_s < 2 s, |φ̂| < 60°, |θ̂| < 60°, speed < 10 m/s     (L7708–L7714)
+    PROP_LOST         failed_propellers non-empty and not the set being handled
+    FEASIBLE          failed_propellers ∈ relaxed_hover_cases
 
-Transition table (first matching row wins; rows are re-evaluated after a transition, so the entry gate and
-timer cascades resolve within one call; timer-driven rows enter the new state at the deadline, not at ``now``)::
+Transition table (first matching row wins; after a transition the rows are evaluated again, so the entry gate
+and timer cascades resolve within one call; timed rows enter the new state at the deadline, not at ``now``).
+States: N NORMAL, CL CONTROLLED_LANDING, EH EMERGENCY_HOVER, CR CRASH_LANDING, RH RELAXED_HOVER,
+RL RELAXED_LANDING, MO MOTORS_OFF, ID IDLE; "air" = airborne::
 
-    #   from                                    condition                            to                reason
-    1   NORMAL CTRL_LANDING EHOVER CRASH        airborne, PROP_LOST, FEASIBLE,       RELAXED_HOVER     PROPELLER_LOST
-        RELAXED_HOVER                           positioning ok
-    2   same as 1 + RELAXED_LANDING             airborne, PROP_LOST, FEASIBLE        RELAXED_LANDING   PROPELLER_LOST
-    3   same as 2                               airborne, PROP_LOST, not FEASIBLE    MOTORS_OFF        RELAXED_HOVER_INFEASIBLE
-    4   EMERGENCY_HOVER CRASH_LANDING           not CAUSE                            NORMAL            CAUSE_CLEARED
-    5   NORMAL CONTROLLED_LANDING               airborne, CAUSE, GATE_OK             EMERGENCY_HOVER   the cause
-    6   NORMAL CONTROLLED_LANDING               airborne, CAUSE, not GATE_OK         MOTORS_OFF        the failed gate check
-    7   EMERGENCY_HOVER                         now ≥ entry + 2 s                    CRASH_LANDING     HOVER_TIMEOUT
-    8   CRASH_LANDING                           now ≥ entry + sqrt(2h/1 m s⁻²)       IDLE              DESCENT_COMPLETE
-    9   NORMAL                                  airborne, DATA_LOST                  CONTROLLED_LANDING DATA_CHANNEL_LOST
-    10  CONTROLLED_LANDING                      not DATA_LOST and not CAUSE          NORMAL            DATA_CHANNEL_RESTORED
-    11  RELAXED_HOVER                           CAUSE                                RELAXED_LANDING   the cause
-    12  RELAXED_LANDING                         now ≥ entry + sqrt(2h/1 m s⁻²)       IDLE              DESCENT_COMPLETE
-    13  CTRL_LANDING EHOVER CRASH RELAXED_*     not airborne                         IDLE              LANDED
-    14  IDLE MOTORS_OFF                         not airborne and not armed           NORMAL            RESET
+    #   from             condition                           to   reason
+    1   N CL EH CR RH    air, PROP_LOST, FEASIBLE, pos. ok    RH   PROPELLER_LOST
+    2   N CL EH CR RH RL air, PROP_LOST, FEASIBLE             RL   PROPELLER_LOST
+    3   N CL EH CR RH RL air, PROP_LOST, not FEASIBLE         MO   RELAXED_HOVER_INFEASIBLE
+    4   EH CR            not CAUSE                            N    CAUSE_CLEARED
+    5   N CL             air, CAUSE, GATE_OK                  EH   the cause
+    6   N CL             air, CAUSE, not GATE_OK              MO   the failed gate check
+    7   EH               now ≥ entry + 2 s                    CR   HOVER_TIMEOUT
+    8   CR               now ≥ entry + sqrt(2h / 1 m s⁻²)     ID   DESCENT_COMPLETE
+    9   N                air, DATA_LOST                       CL   DATA_CHANNEL_LOST
+    10  CL               not DATA_LOST, not CAUSE             N    DATA_CHANNEL_RESTORED
+    11  RH               CAUSE                                RL   the cause
+    12  RL               now ≥ entry + sqrt(2h / 1 m s⁻²)     ID   DESCENT_COMPLETE
+    13  CL EH CR RH RL   not air                              ID   LANDED
+    14  ID MO            not air, not armed                   N    RESET
 
 Notes:
 
-- The gate (rows 5/6) is evaluated only when the emergency controller is entered (its "first run", L7708); later
-  degradation inside EMERGENCY_HOVER is handled by the 60° limit of the controller, not by a motor cut (spec §6.5
+- The gate (rows 5/6) is evaluated only when the emergency controller is entered (its "first run", L7708);
+later
+  degradation inside EMERGENCY_HOVER is handled by the 60° limit of the controller, not by a motor cut (spec
+  §6.5
   item 6). Each new emergency episode (after a hand-back) is gated again [D].
-- h is the last measured height (the lateral estimator's height from the last offboard update), latched on entry.
-- Recovery (row 4) hands back at the first tick at which the cause is gone (L7730–L7737). IDLE and MOTORS_OFF are
+- h is the last measured height (the lateral estimator's height from the last offboard update), latched on
+entry.
+- Recovery (row 4) hands back at the first tick at which the cause is gone (L7730–L7737). IDLE and MOTORS_OFF
+are
   not recovered in flight [D]; they reset to NORMAL once the vehicle is on the ground and disarmed (row 14).
 - Data-channel loss alone lands under normal control (L7467–L7473) and returns to NORMAL when it is back.
-- Relaxed hover holds the position at detection; without positioning (or without ground commands) it descends at
-  1 m/s² for sqrt(2h) s with the relaxed controller [D]. A propeller loss outside ``relaxed_hover_cases`` cuts the
+- Relaxed hover holds the position at detection; without positioning (or without ground commands) it descends
+at
+  1 m/s² for sqrt(2h) s with the relaxed controller [D]. A propeller loss outside ``relaxed_hover_cases``
+  cuts the
   motors [D] (the adjacent and three-failure solutions need 6.9 / 7.4 N > 3.8 N, L6411–L6413).
 - Triggers act only while ``airborne`` [D].
 
@@ -143,7 +153,8 @@ class SupervisorInputs:
     ----------
     positioning_ok : bool — UWB positioning valid and estimator healthy.
     last_ground_command_s : float — arrival time of the last command / heartbeat from the ground, s.
-    last_update_s : float — time of the last valid estimator update applied to the lateral estimator, s (gate age).
+    last_update_s : float — time of the last valid estimator update applied to the lateral estimator, s (gate
+        age).
     last_data_s : float — arrival time of the last message on the estimator-update stream (data channel), s.
     roll_rad, pitch_rad : float — onboard estimate (lateral estimator).
     speed_m_s : float — onboard horizontal speed estimate.
@@ -191,7 +202,8 @@ class SupervisorState:
     ----------
     mode : Mode
     entered_s : float — when the mode was entered, s.
-    deadline_s : float — end of a timed mode (EMERGENCY_HOVER, CRASH_LANDING, RELAXED_LANDING), s; inf otherwise.
+    deadline_s : float — end of a timed mode (EMERGENCY_HOVER, CRASH_LANDING, RELAXED_LANDING), s; inf
+        otherwise.
     reason : Reason | None — why the mode was entered.
     failed_propellers : frozenset of int — the failure being handled by the relaxed-hover branch.
     descent_height_m : float — the height latched for the current descent.
@@ -260,8 +272,9 @@ class _Ctx:
             return Reason.GATE_UPDATE_TOO_OLD, f"update age {age:.3f} s >= {p.gate_max_update_age_s:g} s"
         worst = max(abs(i.roll_rad), abs(i.pitch_rad))
         if not worst < p.gate_max_angle_rad:
-            return Reason.GATE_ANGLE, (f"angle {math.degrees(worst):.1f} deg >= "
-                                       f"{math.degrees(p.gate_max_angle_rad):g} deg")
+            return Reason.GATE_ANGLE, (
+                f"angle {math.degrees(worst):.1f} deg >= {math.degrees(p.gate_max_angle_rad):g} deg"
+            )
         if not i.speed_m_s < p.gate_max_speed_m_s:
             return Reason.GATE_SPEED, f"speed {i.speed_m_s:.2f} m/s >= {p.gate_max_speed_m_s:g} m/s"
         return None
@@ -311,38 +324,109 @@ _PROP_SOURCES_HOVER = _FLYING_CTRL | {_M.RELAXED_HOVER}
 _PROP_SOURCES = _PROP_SOURCES_HOVER | {_M.RELAXED_LANDING}
 
 TRANSITIONS: tuple[Transition, ...] = (
-    Transition(1, _PROP_SOURCES_HOVER, lambda c: _r(
-        Reason.PROPELLER_LOST if c.inputs.airborne and c.prop_lost and c.feasible and c.inputs.positioning_ok
-        else None, _propellers(c)), _M.RELAXED_HOVER),
-    Transition(2, _PROP_SOURCES, lambda c: _r(
-        Reason.PROPELLER_LOST if c.inputs.airborne and c.prop_lost and c.feasible else None,
-        _propellers(c) + ", no positioning"), _M.RELAXED_LANDING),
-    Transition(3, _PROP_SOURCES, lambda c: _r(
-        Reason.RELAXED_HOVER_INFEASIBLE if c.inputs.airborne and c.prop_lost and not c.feasible else None,
-        _propellers(c)), _M.MOTORS_OFF),
-    Transition(4, frozenset({_M.EMERGENCY_HOVER, _M.CRASH_LANDING}), lambda c: _r(
-        Reason.CAUSE_CLEARED if c.cause is None else None), _M.NORMAL),
-    Transition(5, frozenset({_M.NORMAL, _M.CONTROLLED_LANDING}), lambda c: _r(
-        c.cause if c.inputs.airborne and c.cause is not None and c.gate_failure() is None else None),
-        _M.EMERGENCY_HOVER),
-    Transition(6, frozenset({_M.NORMAL, _M.CONTROLLED_LANDING}), lambda c: (
-        c.gate_failure() if c.inputs.airborne and c.cause is not None else None), _M.MOTORS_OFF),
-    Transition(7, frozenset({_M.EMERGENCY_HOVER}), lambda c: _r(
-        Reason.HOVER_TIMEOUT if c.now_s >= c.state.deadline_s else None), _M.CRASH_LANDING, timed=True),
-    Transition(8, frozenset({_M.CRASH_LANDING}), lambda c: _r(
-        Reason.DESCENT_COMPLETE if c.now_s >= c.state.deadline_s else None), _M.IDLE, timed=True),
-    Transition(9, frozenset({_M.NORMAL}), lambda c: _r(
-        Reason.DATA_CHANNEL_LOST if c.inputs.airborne and c.data_lost else None), _M.CONTROLLED_LANDING),
-    Transition(10, frozenset({_M.CONTROLLED_LANDING}), lambda c: _r(
-        Reason.DATA_CHANNEL_RESTORED if not c.data_lost and c.cause is None else None), _M.NORMAL),
+    Transition(
+        1,
+        _PROP_SOURCES_HOVER,
+        lambda c: _r(
+            Reason.PROPELLER_LOST
+            if c.inputs.airborne and c.prop_lost and c.feasible and c.inputs.positioning_ok
+            else None,
+            _propellers(c),
+        ),
+        _M.RELAXED_HOVER,
+    ),
+    Transition(
+        2,
+        _PROP_SOURCES,
+        lambda c: _r(
+            Reason.PROPELLER_LOST if c.inputs.airborne and c.prop_lost and c.feasible else None,
+            _propellers(c) + ", no positioning",
+        ),
+        _M.RELAXED_LANDING,
+    ),
+    Transition(
+        3,
+        _PROP_SOURCES,
+        lambda c: _r(
+            Reason.RELAXED_HOVER_INFEASIBLE if c.inputs.airborne and c.prop_lost and not c.feasible else None,
+            _propellers(c),
+        ),
+        _M.MOTORS_OFF,
+    ),
+    Transition(
+        4,
+        frozenset({_M.EMERGENCY_HOVER, _M.CRASH_LANDING}),
+        lambda c: _r(Reason.CAUSE_CLEARED if c.cause is None else None),
+        _M.NORMAL,
+    ),
+    Transition(
+        5,
+        frozenset({_M.NORMAL, _M.CONTROLLED_LANDING}),
+        lambda c: _r(
+            c.cause if c.inputs.airborne and c.cause is not None and c.gate_failure() is None else None
+        ),
+        _M.EMERGENCY_HOVER,
+    ),
+    Transition(
+        6,
+        frozenset({_M.NORMAL, _M.CONTROLLED_LANDING}),
+        lambda c: c.gate_failure() if c.inputs.airborne and c.cause is not None else None,
+        _M.MOTORS_OFF,
+    ),
+    Transition(
+        7,
+        frozenset({_M.EMERGENCY_HOVER}),
+        lambda c: _r(Reason.HOVER_TIMEOUT if c.now_s >= c.state.deadline_s else None),
+        _M.CRASH_LANDING,
+        timed=True,
+    ),
+    Transition(
+        8,
+        frozenset({_M.CRASH_LANDING}),
+        lambda c: _r(Reason.DESCENT_COMPLETE if c.now_s >= c.state.deadline_s else None),
+        _M.IDLE,
+        timed=True,
+    ),
+    Transition(
+        9,
+        frozenset({_M.NORMAL}),
+        lambda c: _r(Reason.DATA_CHANNEL_LOST if c.inputs.airborne and c.data_lost else None),
+        _M.CONTROLLED_LANDING,
+    ),
+    Transition(
+        10,
+        frozenset({_M.CONTROLLED_LANDING}),
+        lambda c: _r(Reason.DATA_CHANNEL_RESTORED if not c.data_lost and c.cause is None else None),
+        _M.NORMAL,
+    ),
     Transition(11, frozenset({_M.RELAXED_HOVER}), lambda c: _r(c.cause), _M.RELAXED_LANDING),
-    Transition(12, frozenset({_M.RELAXED_LANDING}), lambda c: _r(
-        Reason.DESCENT_COMPLETE if c.now_s >= c.state.deadline_s else None), _M.IDLE, timed=True),
-    Transition(13, frozenset({_M.CONTROLLED_LANDING, _M.EMERGENCY_HOVER, _M.CRASH_LANDING, _M.RELAXED_HOVER,
-                              _M.RELAXED_LANDING}), lambda c: _r(
-        Reason.LANDED if not c.inputs.airborne else None), _M.IDLE),
-    Transition(14, frozenset({_M.IDLE, _M.MOTORS_OFF}), lambda c: _r(
-        Reason.RESET if not c.inputs.airborne and not c.inputs.armed else None), _M.NORMAL),
+    Transition(
+        12,
+        frozenset({_M.RELAXED_LANDING}),
+        lambda c: _r(Reason.DESCENT_COMPLETE if c.now_s >= c.state.deadline_s else None),
+        _M.IDLE,
+        timed=True,
+    ),
+    Transition(
+        13,
+        frozenset(
+            {
+                _M.CONTROLLED_LANDING,
+                _M.EMERGENCY_HOVER,
+                _M.CRASH_LANDING,
+                _M.RELAXED_HOVER,
+                _M.RELAXED_LANDING,
+            }
+        ),
+        lambda c: _r(Reason.LANDED if not c.inputs.airborne else None),
+        _M.IDLE,
+    ),
+    Transition(
+        14,
+        frozenset({_M.IDLE, _M.MOTORS_OFF}),
+        lambda c: _r(Reason.RESET if not c.inputs.airborne and not c.inputs.armed else None),
+        _M.NORMAL,
+    ),
 )
 
 
@@ -366,8 +450,14 @@ def _enter(c: _Ctx, t: Transition, reason: Reason) -> SupervisorState:
     elif t.target in (Mode.CRASH_LANDING, Mode.RELAXED_LANDING):
         height = i.height_m  # the last measured height (L7726)
         deadline = at + c.descent_time_s(height)
-    return SupervisorState(mode=t.target, entered_s=at, deadline_s=deadline, reason=reason,
-                           failed_propellers=failed, descent_height_m=height)
+    return SupervisorState(
+        mode=t.target,
+        entered_s=at,
+        deadline_s=deadline,
+        reason=reason,
+        failed_propellers=failed,
+        descent_height_m=height,
+    )
 
 
 def step(

@@ -1,14 +1,18 @@
-"""Precomputed relaxed-hover failure cases: hover solution, linearisation and LQR gain per failed-propeller set.
+"""Precomputed relaxed-hover failure cases: hover solution, linearisation and LQR gain per failed set.
 
-The thesis recommends storing the hover solutions and gains per failure case and computing them offline (spec §8).
+The thesis recommends storing the hover solutions and gains per failure case and computing them offline (spec
+§8).
 The minimum-power hover solutions are the expensive part (≈ 15 s of SLSQP multi-starts for the 15 quadrocopter
-cases), so for the default airframe they are **committed** in :mod:`companion.failsafe.hover_table_data`, generated
+cases), so for the default airframe they are **committed** in :mod:`companion.failsafe.hover_table_data`,
+generated
 by one command::
 
-    .venv/bin/python -m companion.failsafe.tables > companion/failsafe/hover_table_data.py
+    .venv/bin/python -m companion.failsafe.regenerate_tables > companion/failsafe/hover_table_data.py
 
-The linearisation and the LQR gain are cheap (milliseconds) and are recomputed from the stored solution when the
-table is built. :func:`failure_table` caches its result per ``(params, control)``; any other airframe is solved on
+The linearisation and the LQR gain are cheap (milliseconds) and are recomputed from the stored solution when
+the
+table is built. :func:`failure_table` caches its result per ``(params, control)``; any other airframe is
+solved on
 first use. ``tests/companion/failsafe/test_failsafe_tables.py`` checks that the committed data is fresh.
 
 References
@@ -131,7 +135,10 @@ def _stored_solutions(params: MulticopterParams) -> dict[frozenset[int], HoverSo
 
 
 def _solve_all(params: MulticopterParams) -> dict[frozenset[int], HoverSolution]:
-    return {failed: solve_hover(Multicopter.from_params(params, failed)) for failed in failure_sets(params.n_rotors)}
+    return {
+        failed: solve_hover(Multicopter.from_params(params, failed))
+        for failed in failure_sets(params.n_rotors)
+    }
 
 
 @lru_cache(maxsize=8)
@@ -154,23 +161,29 @@ def feasible_failure_sets(
     """Failed sets (excluding no failure) whose hover solution is flyable on the platform and stabilisable."""
     table = failure_table(params, control)
     return frozenset(
-        f for f, case in table.items() if f and case.feasible_on_platform and case.stabilisable and case.hurwitz
+        f
+        for f, case in table.items()
+        if f and case.feasible_on_platform and case.stabilisable and case.hurwitz
     )
 
 
-def spin_up_set(table: dict[frozenset[int], FailureCase], failed: frozenset[int],
-                max_tilt_rad: float = 1e-3) -> frozenset[int]:
+def spin_up_set(
+    table: dict[frozenset[int], FailureCase], failed: frozenset[int], max_tilt_rad: float = 1e-3
+) -> frozenset[int]:
     """The failed set to fly while spinning up after losing ``failed`` [D].
 
-    ``failed`` itself if its hover solution is untilted (n = z_B); otherwise the smallest superset in ``table`` whose
-    solution is untilted, flyable on the platform and Hurwitz under the LQR (a single failure of the quadrocopter:
+    ``failed`` itself if its hover solution is untilted (n = z_B); otherwise the smallest superset in
+    ``table`` whose
+    solution is untilted, flyable on the platform and Hurwitz under the LQR (a single failure of the
+    quadrocopter:
     also stop the opposite propeller, the p̄ = q̄ = 0 choice of L6762–L6768). Falls back to ``failed``.
     """
     case = table[failed]
     if case.solution.tilt_rad <= max_tilt_rad:
         return failed
     supersets = [
-        f for f, c in table.items()
+        f
+        for f, c in table.items()
         if failed < f and c.solution.tilt_rad <= max_tilt_rad and c.feasible_on_platform and c.hurwitz
     ]
     return min(supersets, key=lambda f: (len(f), sorted(f))) if supersets else failed
@@ -183,27 +196,28 @@ def render_table_module(params: MulticopterParams | None = None) -> str:
     lines = [
         '"""Committed minimum-power hover solutions (generated; do not edit).',
         "",
-        "Regenerate with: .venv/bin/python -m companion.failsafe.tables > companion/failsafe/hover_table_data.py",
-        "Keys: failed propellers (0-based); values: (air-relative speeds s_i of the working propellers [rad/s],",
-        "body rate (p, q, r) [rad/s]). Checked for freshness by tests/companion/failsafe/test_failsafe_tables.py.",
+        "Regenerate with:",
+        "    .venv/bin/python -m companion.failsafe.regenerate_tables \\",
+        "        > companion/failsafe/hover_table_data.py",
+        "Keys: failed propellers (0-based). Values: (air-relative speeds s_i of the working propellers,",
+        "rad/s; body rate (p, q, r), rad/s). Freshness: tests/companion/failsafe/test_failsafe_tables.py.",
         '"""',
         "",
-        f"PARAMS_REPR = {repr(params)!r}",
+        "PARAMS_REPR = (",
+    ]
+    text = repr(params)
+    while text:
+        cut = len(text) if len(text) <= 100 else text.rfind(" ", 0, 100) + 1
+        lines.append(f"    {text[:cut]!r}")
+        text = text[cut:]
+    lines += [
+        ")",
         "",
         "CASES: dict[tuple[int, ...], tuple[tuple[float, ...], tuple[float, float, float]]] = {",
     ]
     for failed, sol in solutions.items():
         s = tuple(float(x) for x in sol.air_speed_rad_s)
         w = tuple(float(x) for x in sol.body_rate_rad_s)
-        lines.append(f"    {tuple(sorted(failed))!r}: ({s!r}, {w!r}),")
+        lines += [f"    {tuple(sorted(failed))!r}: (", f"        {s!r},", f"        {w!r},", "    ),"]
     lines.append("}")
     return "\n".join(lines) + "\n"
-
-
-def main() -> None:  # pragma: no cover - generator entry point
-    """Print the generated data module (see the module docstring for the command)."""
-    print(render_table_module(), end="")
-
-
-if __name__ == "__main__":  # pragma: no cover
-    main()

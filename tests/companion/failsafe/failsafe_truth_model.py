@@ -23,8 +23,13 @@ def rotation_exp(w: np.ndarray, dt: float) -> np.ndarray:
     """exp([w×] dt) by Rodrigues (3.10)."""
     theta_vec = w * dt
     th = math.sqrt(float(theta_vec @ theta_vec))
-    k = np.array([[0.0, -theta_vec[2], theta_vec[1]], [theta_vec[2], 0.0, -theta_vec[0]],
-                  [-theta_vec[1], theta_vec[0], 0.0]])
+    k = np.array(
+        [
+            [0.0, -theta_vec[2], theta_vec[1]],
+            [theta_vec[2], 0.0, -theta_vec[0]],
+            [-theta_vec[1], theta_vec[0], 0.0],
+        ]
+    )
     if th < 1e-12:
         return np.eye(3) + k
     return np.eye(3) + math.sin(th) / th * k + (1.0 - math.cos(th)) / th**2 * (k @ k)
@@ -32,7 +37,7 @@ def rotation_exp(w: np.ndarray, dt: float) -> np.ndarray:
 
 @dataclass
 class TruthState:
-    """Mutable truth state: world ENU position/velocity, R_WB, body rate, body-relative motor speeds (signed)."""
+    """Mutable truth state: ENU position/velocity, R_WB, body rate, signed body-relative motor speeds."""
 
     position_m: np.ndarray
     velocity_m_s: np.ndarray
@@ -47,8 +52,14 @@ class TruthState:
 class QuadTruthModel:
     """Integrates the multicopter of ``params`` with the propellers in ``failed`` (0-based) removed."""
 
-    def __init__(self, params: MulticopterParams, failed: frozenset[int] = frozenset(), dt_s: float = 2e-4,
-                 tau_motor_s: float | None = None, gyro_bias_rad_s: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        params: MulticopterParams,
+        failed: frozenset[int] = frozenset(),
+        dt_s: float = 2e-4,
+        tau_motor_s: float | None = None,
+        gyro_bias_rad_s: np.ndarray | None = None,
+    ) -> None:
         self.p = params
         self.dt = dt_s
         self.tau = params.tau_motor_s if tau_motor_s is None else tau_motor_s
@@ -103,9 +114,10 @@ class QuadTruthModel:
         state.t_s += dt
 
 
-# ---------------------------------------------------------------------------------------------------------------------
-# Plants: one interface over this module's truth model and the lead's ``sitl.physics.Quadrotor`` (when present).
-# ---------------------------------------------------------------------------------------------------------------------
+# ----------------------------------------------------------------------------------------------------
+# Plants: one interface over this module's truth model and the lead's ``sitl.physics.Quadrotor`` (when
+# present).
+# ----------------------------------------------------------------------------------------------------
 
 GRAVITY = 9.81
 
@@ -142,11 +154,23 @@ class Plant:
 class TruthPlant(Plant):
     """:class:`QuadTruthModel` with internal sub-steps of ``dt_s`` (0.2 ms by default, spec §1.8)."""
 
-    def __init__(self, params: MulticopterParams, position_m: np.ndarray, R_WB: np.ndarray, body_rate: np.ndarray,
-                 motor_speed: np.ndarray, dt_s: float = 2e-4) -> None:
+    def __init__(
+        self,
+        params: MulticopterParams,
+        position_m: np.ndarray,
+        R_WB: np.ndarray,
+        body_rate: np.ndarray,
+        motor_speed: np.ndarray,
+        dt_s: float = 2e-4,
+    ) -> None:
         self.model = QuadTruthModel(params, dt_s=dt_s)
-        self.state = TruthState(np.asarray(position_m, float).copy(), np.zeros(3), np.asarray(R_WB, float).copy(),
-                                np.asarray(body_rate, float).copy(), np.asarray(motor_speed, float).copy())
+        self.state = TruthState(
+            np.asarray(position_m, float).copy(),
+            np.zeros(3),
+            np.asarray(R_WB, float).copy(),
+            np.asarray(body_rate, float).copy(),
+            np.asarray(motor_speed, float).copy(),
+        )
         self.failed: set[int] = set()
         self.stopped: set[int] = set()  # failed motors: the ESC reports 0
         self.cmd = self.state.motor_speed_rad_s.copy()
@@ -186,8 +210,15 @@ class TruthPlant(Plant):
 class SitlPlant(Plant):
     """``sitl.physics.Quadrotor`` (the lead's SITL rigid body, rk2 at ``dt_s``) behind the same interface."""
 
-    def __init__(self, position_m: np.ndarray, R_WB: np.ndarray, body_rate: np.ndarray, motor_speed: np.ndarray,
-                 dt_s: float = 1e-3, thrust_max_N: float | None = None) -> None:
+    def __init__(
+        self,
+        position_m: np.ndarray,
+        R_WB: np.ndarray,
+        body_rate: np.ndarray,
+        motor_speed: np.ndarray,
+        dt_s: float = 1e-3,
+        thrust_max_N: float | None = None,
+    ) -> None:
         from scipy.spatial.transform import Rotation
 
         from sitl.airframes import load_airframe
@@ -198,8 +229,16 @@ class SitlPlant(Plant):
         if thrust_max_N is not None:
             af = af.with_changes(thrust_max_N=thrust_max_N)
         q = Rotation.from_matrix(np.asarray(R_WB, float)).as_quat(scalar_first=True)
-        self.quad = Quadrotor(af, RigidBodyState(np.asarray(position_m, float), np.zeros(3), q,
-                                                 np.asarray(body_rate, float), np.asarray(motor_speed, float)))
+        self.quad = Quadrotor(
+            af,
+            RigidBodyState(
+                np.asarray(position_m, float),
+                np.zeros(3),
+                q,
+                np.asarray(body_rate, float),
+                np.asarray(motor_speed, float),
+            ),
+        )
         self.dt = dt_s
         self.spin = af.rotor_spin
 
@@ -242,8 +281,15 @@ def sitl_physics_available() -> bool:
     return True
 
 
-def make_plant(kind: str, params: MulticopterParams, position_m: np.ndarray, R_WB: np.ndarray,
-               body_rate: np.ndarray, motor_speed: np.ndarray, thrust_max_N: float | None = None) -> Plant:
+def make_plant(
+    kind: str,
+    params: MulticopterParams,
+    position_m: np.ndarray,
+    R_WB: np.ndarray,
+    body_rate: np.ndarray,
+    motor_speed: np.ndarray,
+    thrust_max_N: float | None = None,
+) -> Plant:
     """``kind`` = ``"test"`` (this module, dt 0.2 ms) or ``"sitl"`` (sitl.physics, dt 1 ms)."""
     if kind == "test":
         return TruthPlant(params, position_m, R_WB, body_rate, motor_speed)
@@ -252,9 +298,10 @@ def make_plant(kind: str, params: MulticopterParams, position_m: np.ndarray, R_W
     raise ValueError(kind)
 
 
-# ---------------------------------------------------------------------------------------------------------------------
+# ----------------------------------------------------------------------------------------------------
 # Closed-loop runners
-# ---------------------------------------------------------------------------------------------------------------------
+# ----------------------------------------------------------------------------------------------------
+
 
 @dataclass
 class FlightLog:
@@ -272,11 +319,21 @@ class FlightLog:
     detections: list = field(default_factory=list)
 
 
-def fly_relaxed_hover(plant: Plant, case, ref_position_m: np.ndarray, duration_s: float,  # noqa: ANN001
-                      control, ctrl_hz: float = 500.0) -> FlightLog:  # noqa: ANN001
+def fly_relaxed_hover(
+    plant: Plant,
+    case,
+    ref_position_m: np.ndarray,
+    duration_s: float,  # noqa: ANN001
+    control,
+    ctrl_hz: float = 500.0,
+) -> FlightLog:  # noqa: ANN001
     """Fly one failure case from the plant's current state with perfect state feedback at ``ctrl_hz``."""
-    from companion.failsafe.relaxed_hover import PositionReference, RelaxedHoverMemory, VehicleState, \
-        relaxed_hover_step
+    from companion.failsafe.relaxed_hover import (
+        PositionReference,
+        RelaxedHoverMemory,
+        VehicleState,
+        relaxed_hover_step,
+    )
 
     ref = PositionReference(np.asarray(ref_position_m, float))
     mem = RelaxedHoverMemory()
@@ -294,19 +351,36 @@ def fly_relaxed_hover(plant: Plant, case, ref_position_m: np.ndarray, duration_s
     return FlightLog(np.array(ts), np.array(ps), np.array(ws), np.array(zs))
 
 
-def fly_propeller_loss(plant: Plant, fail: frozenset[int], *, t_fail_s: float = 1.0, duration_s: float = 10.0,
-                       failsafe_enabled: bool = True, detector_params=None, control=None,  # noqa: ANN001
-                       gyro_sigma_rad_s: float = 0.0, accel_sigma_m_s2: float = 0.0,
-                       rng: np.random.Generator | None = None, imu_hz: float = 1000.0, ctrl_hz: float = 500.0,
-                       stop_at_detection: bool = False, fault: str = "propeller",
-                       second_fail: tuple[float, frozenset[int]] | None = None,
-                       ref_step_m: tuple[float, np.ndarray] | None = None) -> FlightLog:
-    """Hover under the no-failure LQR ("normal control"), remove ``fail`` at ``t_fail_s``; the detector feeds the
+def fly_propeller_loss(
+    plant: Plant,
+    fail: frozenset[int],
+    *,
+    t_fail_s: float = 1.0,
+    duration_s: float = 10.0,
+    failsafe_enabled: bool = True,
+    detector_params=None,
+    control=None,  # noqa: ANN001
+    gyro_sigma_rad_s: float = 0.0,
+    accel_sigma_m_s2: float = 0.0,
+    rng: np.random.Generator | None = None,
+    imu_hz: float = 1000.0,
+    ctrl_hz: float = 500.0,
+    stop_at_detection: bool = False,
+    fault: str = "propeller",
+    second_fail: tuple[float, frozenset[int]] | None = None,
+    ref_step_m: tuple[float, np.ndarray] | None = None,
+) -> FlightLog:
+    """Hover under the no-failure LQR ("normal control"), remove ``fail`` at ``t_fail_s``; the detector feeds
     supervisor, which switches the runtime to the relaxed-hover tick holding the position at detection."""
     from companion.failsafe.params import RelaxedHoverParams, SupervisorParams, hummingbird
     from companion.failsafe.propeller_loss import PropellerLossDetector
-    from companion.failsafe.relaxed_hover import PositionReference, RelaxedHoverMemory, VehicleState, \
-        relaxed_hover_step, relaxed_hover_tick
+    from companion.failsafe.relaxed_hover import (
+        PositionReference,
+        RelaxedHoverMemory,
+        VehicleState,
+        relaxed_hover_step,
+        relaxed_hover_tick,
+    )
     from companion.failsafe.supervisor import Controller, SupervisorInputs, initial_state, step
     from companion.failsafe.tables import failure_table
 
@@ -350,9 +424,14 @@ def fly_propeller_loss(plant: Plant, fail: frozenset[int], *, t_fail_s: float = 
                 if stop_at_detection:
                     break
         if k % n_ctrl == 0:
-            inputs = SupervisorInputs(positioning_ok=True, last_ground_command_s=t, last_update_s=t, last_data_s=t,
-                                      height_m=float(p[2]),
-                                      failed_propellers=out.failed if failsafe_enabled else frozenset())
+            inputs = SupervisorInputs(
+                positioning_ok=True,
+                last_ground_command_s=t,
+                last_update_s=t,
+                last_data_s=t,
+                height_m=float(p[2]),
+                failed_propellers=out.failed if failsafe_enabled else frozenset(),
+            )
             prev_mode = sup.mode
             sup, act = step(sup, inputs, t, sup_params)
             log.events += list(act.events)
@@ -378,5 +457,10 @@ def fly_propeller_loss(plant: Plant, fail: frozenset[int], *, t_fail_s: float = 
         if plant.on_ground():
             log.ground_contact = True
             break
-    log.t_s, log.position_m, log.body_rate_rad_s, log.z_B_W = np.array(ts), np.array(ps), np.array(ws), np.array(zs)
+    log.t_s, log.position_m, log.body_rate_rad_s, log.z_B_W = (
+        np.array(ts),
+        np.array(ps),
+        np.array(ws),
+        np.array(zs),
+    )
     return log

@@ -1,4 +1,4 @@
-"""[P4] emergency controller (spec §6.3 items 3-6): the poles of (4.27), ideal braking, (4.30), the 60° limit, the
+"""[P4] emergency controller (spec §6.3 items 3-6): the poles of (4.27), ideal braking, (4.30), 60° limit, the
 roll sign flip, crash-landing collective, calibration (4.31), and the closed loop with a gyro bias."""
 
 from __future__ import annotations
@@ -27,16 +27,29 @@ P = EmergencyParams()
 
 
 def est(pitch: float = 0.0, roll: float = 0.0, vx: float = 0.0, vy: float = 0.0) -> LateralEstimate:
-    return LateralEstimate(roll_rad=roll, pitch_rad=pitch, yaw_rad=0.0, roll_rate_rad_s=0.0, pitch_rate_rad_s=0.0,
-                           velocity_x_m_s=vx, velocity_y_m_s=vy, height_m=2.0, steps_since_update=0)
+    return LateralEstimate(
+        roll_rad=roll,
+        pitch_rad=pitch,
+        yaw_rad=0.0,
+        roll_rate_rad_s=0.0,
+        pitch_rate_rad_s=0.0,
+        velocity_x_m_s=vx,
+        velocity_y_m_s=vy,
+        height_m=2.0,
+        steps_since_update=0,
+    )
 
 
-# -- item 3: the poles of (4.27) --------------------------------------------------------------------------------------
+# -- item 3: the poles of (4.27)
+# --------------------------------------------------------------------------------------
+
 
 def test_closed_loop_poles_of_4_27() -> None:
     poles = sorted(braking_closed_loop_poles(P), key=lambda z: z.real)
     assert poles[0].real == pytest.approx(-97.2, abs=0.05) and abs(poles[0].imag) < 1e-9
-    assert poles[1].real == pytest.approx(-1.42, abs=0.005) and abs(poles[1].imag) == pytest.approx(1.45, abs=0.005)
+    assert poles[1].real == pytest.approx(-1.42, abs=0.005) and abs(poles[1].imag) == pytest.approx(
+        1.45, abs=0.005
+    )
     # the ideal second-order pair of (4.25) and the k_q ≥ 10|ζω_n| rule (L7648)
     ideal = -P.zeta * P.omega_n_rad_s + 1j * P.omega_n_rad_s * math.sqrt(1 - P.zeta**2)
     assert (ideal.real, ideal.imag) == pytest.approx((-1.40, 1.43), abs=0.005)
@@ -49,7 +62,9 @@ def test_the_braking_law_is_4_24() -> None:
     assert cmd.body_rate_rad_s[2] == 0.0  # hold yaw
 
 
-# -- item 4: ideal braking ---------------------------------------------------------------------------------------------
+# -- item 4: ideal braking
+# ---------------------------------------------------------------------------------------------
+
 
 def _brake(v0: float, linear: bool = True, duration_s: float = 2.0, dt: float = 1.25e-3):  # noqa: ANN202
     """Perfect estimate, no drag; truth: v̇ = g θ (linear) or c sin θ, θ̇ = q, q̇ = k_q (q_c − q) (4.26)."""
@@ -78,11 +93,15 @@ def test_ideal_braking_scales_linearly_and_stays_close_with_the_nonlinear_model(
     v_lin, peak_lin, x_lin, _ = _brake(v0)
     assert v_lin == pytest.approx(-0.042 * v0, abs=0.001 * v0)
     assert x_lin == pytest.approx(0.74 * v0, abs=0.005 * v0)
-    v_nl, peak_nl, _, _ = _brake(v0, linear=False)  # with (4.30) the vertical balance holds and sin θ c = g tan θ
+    v_nl, peak_nl, _, _ = _brake(
+        v0, linear=False
+    )  # with (4.30) the vertical balance holds and sin θ c = g tan θ
     assert abs(v_nl) < 0.1 * v0 and peak_nl == pytest.approx(peak_lin, rel=0.1)
 
 
-# -- item 5: (4.30) ------------------------------------------------------------------------------------------------------
+# -- item 5: (4.30)
+# ------------------------------------------------------------------------------------------------------
+
 
 def test_thrust_4_30_compensates_the_tilt_and_is_never_below_g() -> None:
     assert emergency_command(est(), P).collective_m_s2 == pytest.approx(G)
@@ -92,11 +111,17 @@ def test_thrust_4_30_compensates_the_tilt_and_is_never_below_g() -> None:
 
 
 def test_angle_noise_makes_the_vehicle_climb() -> None:
-    # Truth level, the estimate noisy (zero mean): c = g/(cos θ̂ cos φ̂) ≥ g, so the mean vertical acceleration > 0
+    # Truth level, the estimate noisy (zero mean): c = g/(cos θ̂ cos φ̂) ≥ g, so the mean vertical
+    # acceleration > 0
     rng = np.random.default_rng(4)
     sigma = math.radians(2.0)
-    acc = [emergency_command(est(pitch=sigma * rng.standard_normal(), roll=sigma * rng.standard_normal()),
-                             P).collective_m_s2 - G for _ in range(4000)]
+    acc = [
+        emergency_command(
+            est(pitch=sigma * rng.standard_normal(), roll=sigma * rng.standard_normal()), P
+        ).collective_m_s2
+        - G
+        for _ in range(4000)
+    ]
     assert min(acc) >= 0.0
     assert np.mean(acc) == pytest.approx(G * sigma**2, rel=0.1)  # E[1/cos] − 1 ≈ σ²/2 per axis
 
@@ -104,7 +129,9 @@ def test_angle_noise_makes_the_vehicle_climb() -> None:
 def test_crash_landing_collective_descends_at_1_m_s2() -> None:
     tilt = math.radians(8)
     cmd = emergency_command(est(pitch=tilt), P, descend=True)
-    assert cmd.collective_m_s2 * math.cos(tilt) - G == pytest.approx(-1.0)  # c = g − 1 m/s² (L7722), compensated
+    assert cmd.collective_m_s2 * math.cos(tilt) - G == pytest.approx(
+        -1.0
+    )  # c = g − 1 m/s² (L7722), compensated
     plain = emergency_command(est(pitch=tilt), EmergencyParams(tilt_compensate_descent=False), descend=True)
     assert plain.collective_m_s2 == pytest.approx(G - 1.0)
 
@@ -115,7 +142,9 @@ def test_the_desired_angle_is_limited_to_60_degrees() -> None:
     assert math.degrees(cmd.roll_des_rad) == pytest.approx(-60.0)
     assert cmd.body_rate_rad_s[1] == pytest.approx(-2 * 0.7 * 2.0 * math.radians(60.0))
     small = emergency_command(est(vx=1.0), P)
-    assert math.degrees(small.pitch_des_rad) == pytest.approx(-math.degrees(2.0 / (2 * 0.7 * G)))  # −8.3°/(m/s)
+    assert math.degrees(small.pitch_des_rad) == pytest.approx(
+        -math.degrees(2.0 / (2 * 0.7 * G))
+    )  # −8.3°/(m/s)
 
 
 def test_the_roll_axis_has_the_sign_flip() -> None:
@@ -132,7 +161,9 @@ def test_the_roll_axis_has_the_sign_flip() -> None:
     assert v == pytest.approx(-0.042, abs=0.001)
 
 
-# -- item 6: calibration (4.31) ----------------------------------------------------------------------------------------
+# -- item 6: calibration (4.31)
+# ----------------------------------------------------------------------------------------
+
 
 def test_calibration_recovers_injected_thrust_factors() -> None:
     rng = np.random.default_rng(7)
@@ -149,11 +180,15 @@ def test_calibration_rejects_a_bad_shape() -> None:
         calibrate_thrust_factors(np.ones(3), 0.17, 0.017, 0.5, G)
 
 
-# -- estimator + controller in the loop: the predicted drift of a gyro bias --------------------------------------------
+# -- estimator + controller in the loop: the predicted drift of a gyro bias
+# --------------------------------------------
+
 
 def test_a_gyro_bias_in_the_loop_drifts_the_true_vehicle_as_predicted() -> None:
-    # Truth (pitch axis): hover; the gyro reads q + b. The controller holds θ̂ ≈ 0, so the true θ ≈ −e_q t and the
-    # true speed ≈ −½ g e_q t² (L7674-L7684), e_q the steady rate-estimate error: with the rate-loop model in (4.17)
+    # Truth (pitch axis): hover; the gyro reads q + b. The controller holds θ̂ ≈ 0, so the true θ ≈ −e_q t and
+    # the
+    # true speed ≈ −½ g e_q t² (L7674-L7684), e_q the steady rate-estimate error: with the rate-loop model in
+    # (4.17)
     # the prediction rejects part of the bias, e_q = 0.47 b here (steady_rate_error).
     b, dt = 0.01, 1.25e-3
     params = LateralEstimatorParams(dt_s=dt)
@@ -166,11 +201,14 @@ def test_a_gyro_bias_in_the_loop_drifts_the_true_vehicle_as_predicted() -> None:
     for _ in range(1600):
         e = estimator.estimate
         cmd = emergency_command(e, P)
-        model = rate_loop_accel(np.array(cmd.body_rate_rad_s[:2]), np.array([e.roll_rate_rad_s, e.pitch_rate_rad_s]),
-                                P.k_q_1_s)
+        model = rate_loop_accel(
+            np.array(cmd.body_rate_rad_s[:2]), np.array([e.roll_rate_rad_s, e.pitch_rate_rad_s]), P.k_q_1_s
+        )
         estimator.propagate(np.array([0.0, q + b, 0.0]), model, cmd.collective_m_s2)
         v += dt * cmd.collective_m_s2 * math.sin(th)
-        q += dt * P.k_q_1_s * (cmd.body_rate_rad_s[1] - q)  # the flight controller's rate loop on the true rate
+        q += (
+            dt * P.k_q_1_s * (cmd.body_rate_rad_s[1] - q)
+        )  # the flight controller's rate loop on the true rate
         th += dt * q
     assert th == pytest.approx(-e_q * 2.0, rel=0.05)
     # −0.092 m/s predicted; the controller's own transient on v̂ takes ~12 % of it

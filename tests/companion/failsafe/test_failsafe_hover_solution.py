@@ -1,4 +1,4 @@
-"""[P3] hover solutions (spec §6.1): the thesis table (3.31)–(3.50), the closed form (3.60)/(3.61), invariants,
+"""[P3] hover solutions (spec §6.1): the thesis table (3.31)–(3.50), closed form (3.60)/(3.61), invariants,
 the infeasible flags, the mirror branch, spinners (§7) and the centre-of-mass study (§6)."""
 
 from __future__ import annotations
@@ -50,7 +50,9 @@ def solve_case(failed: tuple[int, ...]):  # noqa: ANN201
     return solve_hover(Multicopter.from_params(QUAD, failed), thesis_guess(failed))
 
 
-# -- §6.1 items 1-5: the table -----------------------------------------------------------------------------------------
+# -- §6.1 items 1-5: the table
+# -----------------------------------------------------------------------------------------
+
 
 def test_no_failure_hovers_at_437_4_rad_s_with_36_8_W() -> None:
     sol = solve_case(())
@@ -106,9 +108,12 @@ def test_adjacent_failure_has_a_mirror_solution_with_equal_power_spinning_the_ot
     chosen = solve_hover(v)
     # the default choice is the thesis' |Omega1| > |Omega2|
     assert abs(chosen.rotor_speed_table_rad_s[0]) > abs(chosen.rotor_speed_table_rad_s[1])
-    mirror = [b for b in solve_hover_branches(v)
-              if abs(b.power_W - chosen.power_W) < 1e-3 * chosen.power_W
-              and abs(b.rotor_speed_table_rad_s[1]) > abs(b.rotor_speed_table_rad_s[0])]
+    mirror = [
+        b
+        for b in solve_hover_branches(v)
+        if abs(b.power_W - chosen.power_W) < 1e-3 * chosen.power_W
+        and abs(b.rotor_speed_table_rad_s[1]) > abs(b.rotor_speed_table_rad_s[0])
+    ]
     assert mirror, "no |Omega2| > |Omega1| branch found"
     m = mirror[0]
     assert m.rotor_speed_table_rad_s[:2] == pytest.approx(chosen.rotor_speed_table_rad_s[1::-1], abs=0.1)
@@ -135,7 +140,9 @@ def test_the_default_multistart_finds_the_same_solutions_without_thesis_guesses(
     assert sorted(sol.rotor_speed_table_rad_s[1:]) == pytest.approx([363.6, 583.7, 583.7], abs=0.2)
 
 
-# -- §6.1 item 6: invariants -------------------------------------------------------------------------------------------
+# -- §6.1 item 6: invariants
+# -------------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("failed", sorted(failure_table(), key=lambda f: (len(f), sorted(f))))
 def test_hover_invariants_hold_for_every_failure_set(failed: frozenset[int]) -> None:
@@ -184,7 +191,9 @@ def test_minimal_rotation_maps_n_to_up() -> None:
         assert c @ c.T == pytest.approx(np.eye(3), abs=1e-12) and np.linalg.det(c) == pytest.approx(1.0)
 
 
-# -- §6.1 item 7: spinners ----------------------------------------------------------------------------------------------
+# -- §6.1 item 7: spinners
+# ----------------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize(
     "factory, omega, rate, power",
@@ -211,7 +220,9 @@ def test_bispinner_linearisation_3_83_3_84_and_its_single_unstable_mode() -> Non
     assert len(unstable) == 1 and unstable[0].real == pytest.approx(35.2, abs=2.0)  # 33.8
 
 
-# -- §6.1 item 8: centre-of-mass offsets -------------------------------------------------------------------------------
+# -- §6.1 item 8: centre-of-mass offsets
+# -------------------------------------------------------------------------------
+
 
 def test_conventional_hover_needs_zero_rear_thrust_at_rho_0_51_m_and_is_impossible_beyond() -> None:
     at = conventional_hover(Multicopter.from_params(hummingbird_with_point_mass(0.51)))

@@ -29,7 +29,9 @@ def level(height_m: float = 2.0, **kw: float) -> OffboardUpdate:
     return OffboardUpdate(height_m=height_m, **base)
 
 
-# -- item 1: gyro bias ------------------------------------------------------------------------------------------------
+# -- item 1: gyro bias
+# ------------------------------------------------------------------------------------------------
+
 
 def test_a_gyro_bias_drifts_the_angle_linearly_and_the_speed_quadratically() -> None:
     # Arrange: true hover (q = 0), gyro reads a bias b; the estimator has been running (q̂ settled at b)
@@ -43,7 +45,9 @@ def test_a_gyro_bias_drifts_the_angle_linearly_and_the_speed_quadratically() -> 
     # Assert: the discrete forms (4.28)-(4.29) (with e_θ[0] = 0) hold exactly...
     e_theta = b * DT * steps  # θ − θ̂ = −e_θ
     e_v = 0.5 * G * b * DT**2 * steps * (steps - 1)
-    assert e.pitch_rad == pytest.approx(e_theta, rel=1e-12) and e.roll_rad == pytest.approx(e_theta, rel=1e-12)
+    assert e.pitch_rad == pytest.approx(e_theta, rel=1e-12) and e.roll_rad == pytest.approx(
+        e_theta, rel=1e-12
+    )
     assert e.velocity_x_m_s == pytest.approx(e_v, rel=2e-4)  # sin θ ≈ θ (θ ≤ 0.02 rad)
     assert e.velocity_y_m_s == pytest.approx(-e_v, rel=2e-4)  # v̇_y = −c sin φ
     # ... and the continuous ones to < 1 %: e_θ = b t, e_v = ½ g b t² (0.196 m/s after 2 s)
@@ -84,10 +88,12 @@ def test_an_initial_angle_error_makes_the_speed_grow_linearly() -> None:
     assert e.velocity_x_m_s == pytest.approx(G * math.sin(e0) * DT * 800)  # (4.29): g e_θ[0] Δt k
 
 
-# -- item 2: delay compensation ----------------------------------------------------------------------------------------
+# -- item 2: delay compensation
+# ----------------------------------------------------------------------------------------
+
 
 def _truth(steps: int):  # noqa: ANN202
-    """A noise-free manoeuvre on the estimator's own Euler model: rates, angles, speeds, collective per step."""
+    """A noise-free manoeuvre on the estimator's Euler model: rates, angles, speeds, collective per step."""
     k = np.arange(steps + 1)
     t = k * DT
     q = 0.6 * np.sin(3.0 * t)
@@ -104,7 +110,8 @@ def _truth(steps: int):  # noqa: ANN202
 
 @pytest.mark.parametrize("n_delay", [21, 7])
 def test_a_delayed_update_is_brought_forward_to_the_truth(n_delay: int) -> None:
-    # Arrange: λ = 0 and the gyro sample one step ahead make the onboard rate exact, so only the update matters.
+    # Arrange: λ = 0 and the gyro sample one step ahead make the onboard rate exact, so only the update
+    # matters.
     steps = 400
     p, q, phi, theta, vx, vy, c = _truth(steps)
     est = LateralEstimator(LateralEstimatorParams(dt_s=DT, delay_steps=n_delay, filter_lambda=0.0))
@@ -139,8 +146,9 @@ def test_delay_compensation_with_the_real_rate_filter_is_accurate_to_order_dt() 
     for k in range(steps):
         est.propagate(np.array([p[k], q[k], 0.0]), np.array([pdot[k], qdot[k]]), c[k])  # gyro at step k
     kv = steps - 21
-    after = est.apply_update(level(pitch_rad=theta[kv], roll_rad=phi[kv], velocity_x_m_s=vx[kv],
-                                   velocity_y_m_s=vy[kv]))
+    after = est.apply_update(
+        level(pitch_rad=theta[kv], roll_rad=phi[kv], velocity_x_m_s=vx[kv], velocity_y_m_s=vy[kv])
+    )
     max_rate = float(np.max(np.abs(np.diff(q)))) / DT  # |q̇|
     assert abs(after.pitch_rad - theta[steps]) < 21 * DT * max_rate * DT * 10  # O(Δt) per step over N steps
     assert abs(after.velocity_x_m_s - vx[steps]) < 1e-4
@@ -180,20 +188,26 @@ def test_periodic_updates_keep_the_estimate_on_the_truth_despite_a_bias() -> Non
         est.propagate(np.array([p[k + 1] + 0.02, q[k + 1] + 0.02, 0.0]), np.zeros(2), c[k])
         if (k + 1) % 80 == 0 and k + 1 >= 21:
             kv = k + 1 - 21
-            est.apply_update(level(pitch_rad=theta[kv], roll_rad=phi[kv], velocity_x_m_s=vx[kv],
-                                   velocity_y_m_s=vy[kv]))
+            est.apply_update(
+                level(pitch_rad=theta[kv], roll_rad=phi[kv], velocity_x_m_s=vx[kv], velocity_y_m_s=vy[kv])
+            )
         worst = max(worst, abs(est.estimate.velocity_x_m_s - vx[k + 1]))
     assert worst < 0.5 * G * 0.02 * (0.1 + 21 * DT) ** 2 * 1.5  # ½ g b t² over one update period plus the age
 
 
-# -- frames and model inputs -----------------------------------------------------------------------------------------
+# -- frames and model inputs
+# -----------------------------------------------------------------------------------------
+
 
 def test_offboard_update_from_world_uses_the_yawed_frame() -> None:
-    # heading north (ψ = 90° from east), flying north at 2 m/s and drifting west at 0.5 m/s, pitched 5° forward
+    # heading north (ψ = 90° from east), flying north at 2 m/s and drifting west at 0.5 m/s, pitched 5°
+    # forward
     R = Rotation.from_euler("ZYX", [math.pi / 2, math.radians(5.0), math.radians(-2.0)]).as_matrix()
     u = OffboardUpdate.from_world(np.array([-0.5, 2.0, 0.1]), R, height_m=1.7)
     assert (u.velocity_x_m_s, u.velocity_y_m_s) == pytest.approx((2.0, 0.5))  # forward, left
-    assert (u.yaw_rad, u.pitch_rad, u.roll_rad) == pytest.approx((math.pi / 2, math.radians(5.0), math.radians(-2.0)))
+    assert (u.yaw_rad, u.pitch_rad, u.roll_rad) == pytest.approx(
+        (math.pi / 2, math.radians(5.0), math.radians(-2.0))
+    )
     assert u.height_m == 1.7
 
 
@@ -201,13 +215,17 @@ def test_positive_pitch_accelerates_forward_and_positive_roll_to_the_right() -> 
     R = Rotation.from_euler("ZYX", [0.3, 0.2, 0.1]).as_matrix()
     phi, theta, psi = euler_zyx_from_matrix(R)
     z_y = Rotation.from_euler("Z", psi).as_matrix().T @ R[:, 2]  # thrust axis in the yawed frame, (4.16)
-    assert z_y == pytest.approx([math.sin(theta) * math.cos(phi), -math.sin(phi), math.cos(theta) * math.cos(phi)])
+    assert z_y == pytest.approx(
+        [math.sin(theta) * math.cos(phi), -math.sin(phi), math.cos(theta) * math.cos(phi)]
+    )
 
 
 def test_model_accelerations_from_forces_and_from_the_rate_loop() -> None:
     params = LateralEstimatorParams()
     acc = moment_accel_from_forces(np.array([1.0, 1.5, 1.2, 1.1]), params)
-    assert acc == pytest.approx([0.17 * 0.4 / 2.7e-3, 0.17 * 0.2 / 2.7e-3])  # l(f2 − f4)/I_xx, l(f3 − f1)/I_yy
+    assert acc == pytest.approx(
+        [0.17 * 0.4 / 2.7e-3, 0.17 * 0.2 / 2.7e-3]
+    )  # l(f2 − f4)/I_xx, l(f3 − f1)/I_yy
     assert rate_loop_accel(np.array([0.5, -0.2]), np.array([0.1, 0.0]), 100.0) == pytest.approx([40.0, -20.0])
 
 

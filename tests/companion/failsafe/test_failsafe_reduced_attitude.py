@@ -25,14 +25,18 @@ def case(name: str):  # noqa: ANN201
     return failure_table()[frozenset(CASES[name])]
 
 
-# -- item 1: the opposing case reproduces (3.62)-(3.66) ------------------------------------------------------------------
+# -- item 1: the opposing case reproduces (3.62)-(3.66)
+# ------------------------------------------------------------------
+
 
 def test_opposing_linearisation_reproduces_3_62_to_3_66() -> None:
     a, b = case("opposing").model.A, case("opposing").model.B[:, 0]
     assert np.allclose(case("opposing").model.C_CB, np.eye(3))  # C = B (n = z_B)
     assert a[2, 2] == pytest.approx(-0.636, abs=5e-4) and a[3, 3] == pytest.approx(-0.636, abs=5e-4)  # (3.62)
     assert a[4, 4] == pytest.approx(-1.320, abs=5e-4)  # (3.63)
-    assert a[2, 3] == pytest.approx(-15.831, abs=5e-3) and a[3, 2] == pytest.approx(15.831, abs=5e-3)  # (3.64)
+    assert a[2, 3] == pytest.approx(-15.831, abs=5e-3) and a[3, 2] == pytest.approx(
+        15.831, abs=5e-3
+    )  # (3.64)
     assert [a[2, 4], a[3, 4], a[4, 2], a[4, 3]] == pytest.approx([0.0] * 4, abs=1e-5)  # (3.65)
     assert a[0, 1] == pytest.approx(24.52, abs=0.005) and a[1, 0] == pytest.approx(-24.52, abs=0.005)
     assert a[0, 3] == -1.0 and a[1, 2] == 1.0
@@ -71,7 +75,9 @@ def test_input_maps() -> None:
     assert np.allclose(input_map(3).sum(axis=0), 0.0)  # the total thrust stays constant
 
 
-# -- item 2: controllability ranks, stabilisability, Hurwitz closed loops ------------------------------------------------
+# -- item 2: controllability ranks, stabilisability, Hurwitz closed loops
+# ------------------------------------------------
+
 
 def test_controllability_ranks_are_5_5_4_5_5() -> None:
     ranks = [case(n).controllable_dim for n in CASES]
@@ -121,11 +127,16 @@ def test_lqr_weights_are_the_thesis_ones_except_the_nominal_yaw_rate() -> None:
     assert np.allclose(case("opposing").gain, [[5.261, 3.511, -0.122, -0.225, 0.0]], atol=2e-3)
     nominal = case("none")
     assert np.allclose(nominal.weights, [20, 20, 0, 0, 0.01])  # [D] otherwise the yaw-rate mode stays at 0
-    assert np.allclose(nominal.gain[:, :4], [[3.162, 1.826, 0.098, -0.224], [0, 3.651, 0.197, 0],
-                                             [-3.162, 1.826, 0.098, 0.224]], atol=3e-3)
+    assert np.allclose(
+        nominal.gain[:, :4],
+        [[3.162, 1.826, 0.098, -0.224], [0, 3.651, 0.197, 0], [-3.162, 1.826, 0.098, 0.224]],
+        atol=3e-3,
+    )
 
 
-# -- item 3: the special-case conditions (3.67)-(3.69), PBH ---------------------------------------------------------------
+# -- item 3: the special-case conditions (3.67)-(3.69), PBH
+# ---------------------------------------------------------------
+
 
 def _with(i_zz: float, kd_xx: float):  # noqa: ANN202
     return QUAD.with_changes(
@@ -135,7 +146,9 @@ def _with(i_zz: float, kd_xx: float):  # noqa: ANN202
 
 
 I_ZZ_367 = 2.7e-3 + 1.5e-5 * math.sqrt(2 * 1.4e-4 / 1.1e-7)  # I_Pzz sqrt(2 K_dzz) = (I_zz − I_xx) sqrt(κ_τ)
-I_ZZ_369 = 2 * 2.7e-3 + 1.5e-5 * math.sqrt(2 * 1.4e-4 / 1.1e-7)  # … = (I_zz − 2 I_xx) sqrt(κ_τ), with K_dxx = 0
+I_ZZ_369 = 2 * 2.7e-3 + 1.5e-5 * math.sqrt(
+    2 * 1.4e-4 / 1.1e-7
+)  # … = (I_zz − 2 I_xx) sqrt(κ_τ), with K_dxx = 0
 
 
 def test_condition_3_67_removes_the_cross_coupling_and_p_becomes_uncontrollable() -> None:
@@ -167,11 +180,15 @@ def test_the_real_quadrocopter_is_well_away_from_both_conditions() -> None:
 
 def test_without_rotor_inertia_the_conditions_are_a_sphere_and_a_flat_plate() -> None:
     no_rotor = QUAD.with_changes(rotor_inertia_zz_kg_m2=0.0)
-    sphere = opposing_failure_simplified(no_rotor.with_changes(inertia_kg_m2=((2.7e-3, 0, 0), (0, 2.7e-3, 0),
-                                                                             (0, 0, 2.7e-3))))
+    sphere = opposing_failure_simplified(
+        no_rotor.with_changes(inertia_kg_m2=((2.7e-3, 0, 0), (0, 2.7e-3, 0), (0, 0, 2.7e-3)))
+    )
     assert sphere.a12 == pytest.approx(0.0, abs=1e-12)  # I_xx = I_zz
-    plate = opposing_failure_simplified(no_rotor.with_changes(
-        inertia_kg_m2=((2.7e-3, 0, 0), (0, 2.7e-3, 0), (0, 0, 5.4e-3)), rot_drag_N_m_s2=((0, 0, 0), (0, 0, 0),
-                                                                                      (0, 0, 1.4e-4))))
+    plate = opposing_failure_simplified(
+        no_rotor.with_changes(
+            inertia_kg_m2=((2.7e-3, 0, 0), (0, 2.7e-3, 0), (0, 0, 5.4e-3)),
+            rot_drag_N_m_s2=((0, 0, 0), (0, 0, 0), (0, 0, 1.4e-4)),
+        )
+    )
     assert plate.a12 == pytest.approx(-plate.spin_rate_rad_s, abs=1e-9)  # I_zz = 2 I_xx
     assert pbh_margin(*plate.reduced_matrices()) < 1e-12

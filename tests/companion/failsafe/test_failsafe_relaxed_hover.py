@@ -1,8 +1,10 @@
-"""[P3] relaxed-hover control: the thrust/direction split (3.20), the motor mapping (§3.8), and the closed loop of
+"""[P3] relaxed-hover control: thrust/direction split (3.20), motor mapping (§3.8), and the closed loop of
 spec §6.2 item 4 (1 m horizontal offset, 15 ms motor lag, no noise, all five cases converge) plus item 5.
 
-The closed loop runs against two plants: the small truth model beside these tests (spec §1.8, semi-implicit Euler,
-dt 0.2 ms) and, when it is importable, the lead's ``sitl.physics.Quadrotor`` (rk2, 1 kHz, thrust limit raised for
+The closed loop runs against two plants: the small truth model beside these tests (spec §1.8, semi-implicit
+Euler,
+dt 0.2 ms) and, when it is importable, the lead's ``sitl.physics.Quadrotor`` (rk2, 1 kHz, thrust limit raised
+for
 the two cases the real propellers cannot fly, as in the thesis simulation).
 """
 
@@ -32,8 +34,11 @@ G = 9.81
 CASES = {"none": (), "single": (3,), "opposing": (1, 3), "adjacent": (2, 3), "three": (1, 2, 3)}
 PLANTS = [
     pytest.param("test", id="test-truth-model"),
-    pytest.param("sitl", id="sitl-physics",
-                 marks=pytest.mark.skipif(not sitl_physics_available(), reason="sitl.physics not importable")),
+    pytest.param(
+        "sitl",
+        id="sitl-physics",
+        marks=pytest.mark.skipif(not sitl_physics_available(), reason="sitl.physics not importable"),
+    ),
 ]
 
 
@@ -41,7 +46,9 @@ def case(name: str):  # noqa: ANN201
     return failure_table()[frozenset(CASES[name])]
 
 
-# -- (3.20) and §3.8 -----------------------------------------------------------------------------------------------------
+# -- (3.20) and §3.8
+# -----------------------------------------------------------------------------------------------------
+
 
 def test_thrust_split_3_20_in_hover_gives_the_hover_thrust_and_up() -> None:
     c = case("single")
@@ -67,8 +74,13 @@ def test_thrust_split_limits_the_tilt_of_the_desired_direction() -> None:
 def test_motor_mapping_scales_the_hover_forces_and_keeps_u_zero_sum() -> None:
     c = case("single")
     f_bar = c.solution.thrust_N
-    f, omega, sat = motor_command(c, 1.1 * c.solution.total_thrust_N, np.array([0.1, -0.05]), 19.0,
-                                  RelaxedHoverParams(saturate_thrust=False))
+    f, omega, sat = motor_command(
+        c,
+        1.1 * c.solution.total_thrust_N,
+        np.array([0.1, -0.05]),
+        19.0,
+        RelaxedHoverParams(saturate_thrust=False),
+    )
     assert f[:3] == pytest.approx(1.1 * f_bar[:3] + np.array([0.1, -0.05, -0.05]))
     assert f[3] == 0.0 and omega[3] == 0.0 and not sat
     s = np.sign(QUAD.rotor_spin[:3]) * np.sqrt(f[:3] / QUAD.kappa_f_N_s2)
@@ -85,8 +97,14 @@ def test_controller_at_the_hover_solution_commands_the_hover_speeds() -> None:
     c = case("three")
     sol = c.solution
     state = VehicleState(np.zeros(3), np.zeros(3), sol.initial_attitude, sol.body_rate_rad_s)
-    _, cmd = relaxed_hover_step(c, RelaxedHoverMemory(), state, PositionReference(np.zeros(3)),
-                                RelaxedHoverParams(saturate_thrust=False), 0.002)
+    _, cmd = relaxed_hover_step(
+        c,
+        RelaxedHoverMemory(),
+        state,
+        PositionReference(np.zeros(3)),
+        RelaxedHoverParams(saturate_thrust=False),
+        0.002,
+    )
     assert cmd.xi == pytest.approx(np.zeros(5), abs=1e-12)
     assert cmd.speed_rad_s == pytest.approx(sol.rotor_speed_rad_s, abs=1e-6)
     assert cmd.thrust_N == pytest.approx(sol.thrust_N, abs=1e-9)
@@ -107,18 +125,33 @@ def test_spin_up_flies_the_untilted_pair_then_hands_over_to_the_minimum_power_ca
     assert c.failed == frozenset({3})
 
 
-# -- §6.2 item 4: the closed loop ----------------------------------------------------------------------------------------
+# -- §6.2 item 4: the closed loop
+# ----------------------------------------------------------------------------------------
+
 
 def _fly(plant_kind: str, name: str, ctrl_hz: float = 500.0, duration_s: float = 10.0):  # noqa: ANN202
     c = case(name)
     sol = c.solution
     start = np.array([1.0, 0.0, 5.0])  # at the hover attitude, 1 m horizontal offset (L6479-L6481)
-    plant = make_plant(plant_kind, QUAD, start, sol.initial_attitude, sol.body_rate_rad_s, sol.rotor_speed_rad_s,
-                       thrust_max_N=20.0)
+    plant = make_plant(
+        plant_kind,
+        QUAD,
+        start,
+        sol.initial_attitude,
+        sol.body_rate_rad_s,
+        sol.rotor_speed_rad_s,
+        thrust_max_N=20.0,
+    )
     for i in c.failed:
         plant.remove_propeller(i)  # removed: no thrust, torque or inertia (spec §1.7)
-    log = fly_relaxed_hover(plant, c, np.array([0.0, 0.0, 5.0]), duration_s,
-                            RelaxedHoverParams(saturate_thrust=False), ctrl_hz=ctrl_hz)
+    log = fly_relaxed_hover(
+        plant,
+        c,
+        np.array([0.0, 0.0, 5.0]),
+        duration_s,
+        RelaxedHoverParams(saturate_thrust=False),
+        ctrl_hz=ctrl_hz,
+    )
     err = log.position_m - np.array([0.0, 0.0, 5.0])
     return log.t_s, np.hypot(err[:, 0], err[:, 1]), err, sol
 
@@ -145,7 +178,9 @@ def test_closed_loop_is_also_stable_at_250_hz() -> None:
     assert horiz[t >= 4.0].max() < 0.05 and horiz[t >= 9.0].max() <= sol.circle_radius_m + 0.005
 
 
-# -- §6.2 item 5: unmodelled torque, the integral term --------------------------------------------------------------------
+# -- §6.2 item 5: unmodelled torque, the integral term
+# --------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("integral_gain, max_vertical_m", [(0.0, 0.05), (0.3, 0.003)])
 def test_an_unmodelled_yaw_torque_slows_the_spin_and_the_integral_term_removes_the_height_offset(
@@ -153,14 +188,24 @@ def test_an_unmodelled_yaw_torque_slows_the_spin_and_the_integral_term_removes_t
 ) -> None:
     c = case("single")
     sol = c.solution
-    plant = TruthPlant(QUAD, np.array([1.0, 0.0, 0.0]), sol.initial_attitude, sol.body_rate_rad_s,
-                           sol.rotor_speed_rad_s, dt_s=5e-4)
+    plant = TruthPlant(
+        QUAD,
+        np.array([1.0, 0.0, 0.0]),
+        sol.initial_attitude,
+        sol.body_rate_rad_s,
+        sol.rotor_speed_rad_s,
+        dt_s=5e-4,
+    )
     plant.remove_propeller(3)
     plant.model.disturbance_torque_N_m = np.array([0.0, 0.0, -0.006])
-    log = fly_relaxed_hover(plant, c, np.zeros(3), 20.0, RelaxedHoverParams(position_integral_gain_1_s=integral_gain))
+    log = fly_relaxed_hover(
+        plant, c, np.zeros(3), 20.0, RelaxedHoverParams(position_integral_gain_1_s=integral_gain)
+    )
     late = log.t_s >= 18.0
     spin = (log.body_rate_rad_s[late] @ sol.thrust_direction_B).mean()
-    assert spin < 0.97 * sol.spin_rate_rad_s  # slower than predicted, as in the experiment (15.8 vs 19.9, L6526)
+    assert (
+        spin < 0.97 * sol.spin_rate_rad_s
+    )  # slower than predicted, as in the experiment (15.8 vs 19.9, L6526)
     horiz = np.hypot(log.position_m[late, 0], log.position_m[late, 1])
     assert horiz.max() <= sol.circle_radius_m + 0.003  # the horizontal error still goes to zero (L6557)
     vertical = abs(log.position_m[late, 2].mean())

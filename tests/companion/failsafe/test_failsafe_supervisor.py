@@ -26,13 +26,21 @@ T0 = 100.0  # the instant the trigger happens
 
 def healthy(now: float, **kw: object) -> SupervisorInputs:
     """Inputs of a vehicle in good shape at ``now``: everything fresh, level, slow, 2 m high."""
-    base = SupervisorInputs(positioning_ok=True, last_ground_command_s=now, last_update_s=now, last_data_s=now,
-                            roll_rad=0.0, pitch_rad=0.0, speed_m_s=0.0, height_m=2.0)
+    base = SupervisorInputs(
+        positioning_ok=True,
+        last_ground_command_s=now,
+        last_update_s=now,
+        last_data_s=now,
+        roll_rad=0.0,
+        pitch_rad=0.0,
+        speed_m_s=0.0,
+        height_m=2.0,
+    )
     return replace(base, **kw)
 
 
 def lost_commands(now: float, **kw: object) -> SupervisorInputs:
-    """The ground stream has timed out by T0 (last command 0.501 s before); the last estimator update is at T0."""
+    """The ground stream has timed out at T0 (last command 0.501 s before); the last update is at T0."""
     return healthy(now, last_ground_command_s=T0 - P.command_timeout_s - 1e-3, last_update_s=T0, **kw)
 
 
@@ -45,7 +53,9 @@ def run(times: list[float], inputs_at, state: SupervisorState | None = None):  #
     return state, act, events
 
 
-# -- §6.5 item 1: command loss -> emergency hover -> crash landing -> idle -------------------------------------------
+# -- §6.5 item 1: command loss -> emergency hover -> crash landing -> idle
+# -------------------------------------------
+
 
 def test_command_loss_runs_hover_for_2_s_then_crash_lands_for_sqrt_2h_then_idles() -> None:
     # Arrange: commands stop; the timeout has expired at T0.
@@ -71,7 +81,9 @@ def test_command_loss_runs_hover_for_2_s_then_crash_lands_for_sqrt_2h_then_idles
 
 
 @pytest.mark.parametrize("height_m, descent_s", [(0.5, 1.0), (2.0, 2.0), (4.5, 3.0), (0.0, 0.0)])
-def test_crash_landing_lasts_sqrt_2h_over_1_m_s2_from_the_last_height(height_m: float, descent_s: float) -> None:
+def test_crash_landing_lasts_sqrt_2h_over_1_m_s2_from_the_last_height(
+    height_m: float, descent_s: float
+) -> None:
     s, _ = step(initial_state(), lost_commands(T0, height_m=height_m), T0, P)
     s, a = step(s, lost_commands(T0 + 2.0, height_m=height_m), T0 + 2.0, P)
     if descent_s == 0.0:
@@ -96,7 +108,9 @@ def test_command_stream_timeout_boundary(age_s: float, expected: Mode) -> None:
     assert a.mode is expected
 
 
-# -- §6.5 item 2: positioning lost flag ------------------------------------------------------------------------------
+# -- §6.5 item 2: positioning lost flag
+# ------------------------------------------------------------------------------
+
 
 def test_positioning_lost_takes_the_same_emergency_path() -> None:
     def inputs(t: float) -> SupervisorInputs:
@@ -107,7 +121,9 @@ def test_positioning_lost_takes_the_same_emergency_path() -> None:
     assert ev[0].reason is Reason.POSITIONING_LOST
 
 
-# -- §6.5 item 3: the entry gate, both sides of every boundary --------------------------------------------------------
+# -- §6.5 item 3: the entry gate, both sides of every boundary
+# --------------------------------------------------------
+
 
 @pytest.mark.parametrize(
     "field, good, bad, reason",
@@ -131,9 +147,13 @@ def test_entry_gate_boundaries_on_both_sides(field: str, good: float, bad: float
     assert a_bad.events[0].reason is reason
 
 
-# -- §6.5 item 4: recovery ------------------------------------------------------------------------------------------------
+# -- §6.5 item 4: recovery
+# ------------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("t_recover, mode_before", [(T0 + 1.0, Mode.EMERGENCY_HOVER), (T0 + 3.0, Mode.CRASH_LANDING)])
+
+@pytest.mark.parametrize(
+    "t_recover, mode_before", [(T0 + 1.0, Mode.EMERGENCY_HOVER), (T0 + 3.0, Mode.CRASH_LANDING)]
+)
 def test_recovery_hands_back_to_normal_at_the_next_tick(t_recover: float, mode_before: Mode) -> None:
     s, _, _ = run([T0, t_recover - 0.004], lambda t: lost_commands(t))
     assert s.mode is mode_before
@@ -157,7 +177,9 @@ def test_after_a_hand_back_a_new_episode_is_gated_again() -> None:
     assert a.mode is Mode.MOTORS_OFF
 
 
-# -- §6.5 item 5: data-channel loss alone ----------------------------------------------------------------------------------
+# -- §6.5 item 5: data-channel loss alone
+# ----------------------------------------------------------------------------------
+
 
 def test_data_channel_loss_lands_under_normal_control_and_returns_when_back() -> None:
     s, a = step(initial_state(), healthy(T0 + 0.49, last_data_s=T0), T0 + 0.49, P)
@@ -175,7 +197,9 @@ def test_controlled_landing_ends_idle_on_touchdown() -> None:
     assert a.mode is Mode.IDLE and a.events[0].reason is Reason.LANDED
 
 
-# -- §6.5 item 6: the gate runs only on the first run -------------------------------------------------------------------
+# -- §6.5 item 6: the gate runs only on the first run
+# -------------------------------------------------------------------
+
 
 def test_gate_is_not_re_evaluated_inside_emergency_hover() -> None:
     s, a = step(initial_state(), lost_commands(T0), T0, P)
@@ -190,7 +214,9 @@ def test_triggers_are_ignored_on_the_ground() -> None:
     assert a.mode is Mode.NORMAL and a.events == ()
 
 
-# -- propeller-loss branch -----------------------------------------------------------------------------------------------
+# -- propeller-loss branch
+# -----------------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("failed", [frozenset({0}), frozenset({3}), frozenset({1, 3})])
 def test_a_flyable_propeller_loss_enters_relaxed_hover_from_any_flying_mode(failed: frozenset[int]) -> None:
@@ -210,7 +236,9 @@ def test_a_propeller_loss_without_a_flyable_hover_cuts_the_motors(failed: frozen
 def test_relaxed_hover_descends_when_positioning_is_lost_and_then_idles() -> None:
     failed = frozenset({3})
     s, _ = step(initial_state(), healthy(T0, failed_propellers=failed), T0, P)
-    s, a = step(s, healthy(T0 + 5.0, failed_propellers=failed, positioning_ok=False, height_m=2.0), T0 + 5.0, P)
+    s, a = step(
+        s, healthy(T0 + 5.0, failed_propellers=failed, positioning_ok=False, height_m=2.0), T0 + 5.0, P
+    )
     assert a.mode is Mode.RELAXED_LANDING and a.controller is Controller.RELAXED_DESCENT
     assert a.descent_accel_m_s2 == pytest.approx(1.0) and a.failed_propellers == failed
     s, a = step(s, healthy(T0 + 6.99, failed_propellers=failed, positioning_ok=False), T0 + 6.99, P)
@@ -234,7 +262,9 @@ def test_an_unchanged_failure_does_not_retrigger() -> None:
     assert a.mode is Mode.RELAXED_HOVER and a.events == ()
 
 
-# -- every row of the transition table -------------------------------------------------------------------------------------
+# -- every row of the transition table
+# -------------------------------------------------------------------------------------
+
 
 def _st(mode: Mode, deadline: float = math.inf, failed: frozenset[int] = frozenset()) -> SupervisorState:
     return SupervisorState(mode=mode, entered_s=T0 - 1.0, deadline_s=deadline, failed_propellers=failed)
@@ -243,8 +273,11 @@ def _st(mode: Mode, deadline: float = math.inf, failed: frozenset[int] = frozens
 # row: (state, inputs that fire it, target, inputs that do not fire it from the same state)
 ROW_CASES = {
     1: (_st(Mode.NORMAL), healthy(T0, failed_propellers=frozenset({0})), Mode.RELAXED_HOVER),
-    2: (_st(Mode.EMERGENCY_HOVER, T0 + 1), healthy(T0, failed_propellers=frozenset({0}), positioning_ok=False),
-        Mode.RELAXED_LANDING),
+    2: (
+        _st(Mode.EMERGENCY_HOVER, T0 + 1),
+        healthy(T0, failed_propellers=frozenset({0}), positioning_ok=False),
+        Mode.RELAXED_LANDING,
+    ),
     3: (_st(Mode.CRASH_LANDING, T0 + 1), healthy(T0, failed_propellers=frozenset({0, 1})), Mode.MOTORS_OFF),
     4: (_st(Mode.CRASH_LANDING, T0 + 1), healthy(T0), Mode.NORMAL),
     5: (_st(Mode.CONTROLLED_LANDING), healthy(T0, positioning_ok=False), Mode.EMERGENCY_HOVER),
@@ -253,9 +286,16 @@ ROW_CASES = {
     8: (_st(Mode.CRASH_LANDING, T0), lost_commands(T0), Mode.IDLE),
     9: (_st(Mode.NORMAL), healthy(T0, last_data_s=T0 - 1.0), Mode.CONTROLLED_LANDING),
     10: (_st(Mode.CONTROLLED_LANDING), healthy(T0), Mode.NORMAL),
-    11: (_st(Mode.RELAXED_HOVER, failed=frozenset({2})),
-         lost_commands(T0 + 1, failed_propellers=frozenset({2})), Mode.RELAXED_LANDING),
-    12: (_st(Mode.RELAXED_LANDING, T0, frozenset({2})), healthy(T0, failed_propellers=frozenset({2})), Mode.IDLE),
+    11: (
+        _st(Mode.RELAXED_HOVER, failed=frozenset({2})),
+        lost_commands(T0 + 1, failed_propellers=frozenset({2})),
+        Mode.RELAXED_LANDING,
+    ),
+    12: (
+        _st(Mode.RELAXED_LANDING, T0, frozenset({2})),
+        healthy(T0, failed_propellers=frozenset({2})),
+        Mode.IDLE,
+    ),
     13: (_st(Mode.EMERGENCY_HOVER, T0 + 1), lost_commands(T0, airborne=False), Mode.IDLE),
     14: (_st(Mode.MOTORS_OFF), healthy(T0, airborne=False, armed=False), Mode.NORMAL),
 }

@@ -27,7 +27,8 @@ def test_the_table_covers_every_failure_set_leaving_a_propeller() -> None:
 
 @pytest.mark.parametrize("failed", [(), (3,), (1, 3), (2, 3), (1, 2, 3), (0, 1)])
 def test_committed_hover_solutions_are_fresh(failed: tuple[int, ...]) -> None:
-    # Regenerate with: .venv/bin/python -m companion.failsafe.tables > companion/failsafe/hover_table_data.py
+    # Regenerate with: .venv/bin/python -m companion.failsafe.regenerate_tables >
+    # companion/failsafe/hover_table_data.py
     stored = failure_table()[frozenset(failed)].solution
     fresh = solve_hover(Multicopter.from_params(hummingbird(), failed))
     assert fresh.power_W == pytest.approx(stored.power_W, rel=1e-6)
@@ -43,10 +44,14 @@ def test_the_stored_solutions_satisfy_the_hover_constraints() -> None:
 def test_only_single_and_opposing_failures_are_flyable_on_the_platform() -> None:
     feasible = feasible_failure_sets()
     assert feasible == frozenset({frozenset({i}) for i in range(4)} | {frozenset({0, 2}), frozenset({1, 3})})
-    assert SupervisorParams().relaxed_hover_cases == feasible  # the supervisor's default agrees with the table
+    assert (
+        SupervisorParams().relaxed_hover_cases == feasible
+    )  # the supervisor's default agrees with the table
     for failed, case in failure_table().items():
         thrust = case.solution.thrust_N[list(case.solution.vehicle.active)]
-        assert case.solution.infeasible_on_platform == bool(np.any(thrust > 3.8) or np.any(thrust < 0.2)), failed
+        assert case.solution.infeasible_on_platform == bool(np.any(thrust > 3.8) or np.any(thrust < 0.2)), (
+            failed
+        )
 
 
 def test_spin_up_flies_the_opposing_pair_after_a_single_failure() -> None:
