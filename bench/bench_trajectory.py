@@ -27,9 +27,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from companion.trajectory import (  # noqa: E402
+    GRAVITY_W,
     AxisBox,
     InputLimits,
     QPStatus,
+    box_planes,
+    catch_goal_set,
+    catch_times,
     check_box_batch,
     check_input_feasibility,
     check_input_feasibility_batch,
@@ -37,6 +41,7 @@ from companion.trajectory import (  # noqa: E402
     check_plane_batch,
     generate_batch,
     generate_primitive,
+    select_best,
     solve_axis,
 )
 from companion.trajectory.interception_mpc import _structure  # noqa: E402
@@ -198,6 +203,22 @@ def bench_batch(n: int, seed: int, repeats: int) -> dict[str, float]:
     return {"plane_per_s": n / best_plane, "box_per_s": n / best_box}
 
 
+def bench_sampler(repeats: int) -> dict[str, float]:
+    """One step of the Sec. 9 catch generator: 20 catch times x 49 normals x 10 thrusts + stop primitives."""
+    pb0, ub0 = np.array([4.0, 0.5, 1.0]), np.array([-3.0, 0.0, 5.0])
+    t_impact = (ub0[2] + np.sqrt(ub0[2] ** 2 + 2 * 9.81 * pb0[2])) / 9.81
+    t = catch_times(t_impact)
+    pb = pb0 + ub0 * t[:, None] + 0.5 * GRAVITY_W * t[:, None] ** 2
+    goals = catch_goal_set(t, pb, ub0 + GRAVITY_W * t[:, None], LIMITS)
+    planes = box_planes([-3.0, -3.0, 0.0], [5.0, 3.0, 4.0])
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sel = select_best([0.0, 0.0, 1.5], np.zeros(3), np.zeros(3), goals, LIMITS, planes=planes)
+        best = min(best, time.perf_counter() - t0)
+    return {"ms": best * 1e3, "candidates": len(goals), "evaluated": sel.n_primitives_evaluated}
+
+
 def bench_p2(per_horizon: int, seed: int) -> dict[str, float]:
     rng = np.random.default_rng(seed)
     box = AxisBox(-7.0, 7.0, 70.0)
@@ -256,6 +277,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  generate + input + 1 plane : {b['plane_per_s']:12,.0f} primitives/s   (target >= 250 000/s)")
     print(
         f"  generate + input + 6-plane box : {b['box_per_s']:8,.0f} primitives/s   (thesis C++: ~950 000/s)"
+    )
+    c = bench_sampler(args.batch_repeats)
+    print(
+        f"[P1] Sec. 9 sampler step: {c['candidates']} catch candidates "
+        f"({c['evaluated']} primitives with stops) "
+        f"in {c['ms']:.1f} ms   (thesis C++: 2 812 candidates in 3.05 ms)"
     )
     if not args.skip_p2:
         p = bench_p2(args.p2_per_horizon, args.seed + 2)

@@ -338,6 +338,11 @@ def check_input_feasibility_batch(
     t2 = batch.duration_s.copy()
     while idx.size:
         v = _verdicts(d, idx, t1, t2, fmin2, fmax2, wmax2, dtau, logic)
+        if logic == "code":
+            # a split whose two halves are both shorter than dtau ends in two indeterminable leaves (the
+            # halves are tested for length first): record the left one here instead of making both
+            tm = (t1 + t2) * 0.5
+            v = np.where((v == _SPLIT) & (tm - t1 < dtau) & (t2 - tm < dtau), np.int8(_INDET), v)
         if exhaustive:
             any_indet[idx[v == _INDET]] = True
             term = (v == _HIGH) | (v == _LOW)

@@ -301,11 +301,12 @@ def solve_axis(
     solver = clarabel.DefaultSolver(P, q, A, b, [clarabel.ZeroConeT(2), clarabel.NonnegativeConeT(4 * n + 2)],
                                     settings)
     sol = solver.solve()
-    status = str(sol.status)
+    code = sol.status
+    status = str(code).rsplit(".", 1)[-1]
     iters = int(sol.iterations)
-    if status in ("PrimalInfeasible", "AlmostPrimalInfeasible"):
+    if code in (clarabel.SolverStatus.PrimalInfeasible, clarabel.SolverStatus.AlmostPrimalInfeasible):
         return _empty(QPStatus.INFEASIBLE, status, iters)
-    if status not in ("Solved", "AlmostSolved"):
+    if code not in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved):
         return _empty(QPStatus.FAILED, status, iters)
     acc = np.concatenate(([a0], np.asarray(sol.x, dtype=np.float64), [af]))
     jerk = np.diff(acc) / dt

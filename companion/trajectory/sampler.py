@@ -171,7 +171,7 @@ class Selection:
 def _to_frame(R_WF: FArr, x: ArrayLike) -> FArr:
     """``x_F = R_WF^T x_W`` per candidate; ``x`` broadcast to (N, 3)."""
     xw = np.broadcast_to(np.asarray(x, dtype=np.float64), (R_WF.shape[0], 3))
-    return np.einsum("nji,nj->ni", R_WF, xw)
+    return (R_WF[:, 0, :] * xw[:, 0:1] + R_WF[:, 1, :] * xw[:, 1:2]) + R_WF[:, 2, :] * xw[:, 2:3]
 
 
 def _passes(batch: PrimitiveBatch, R_WF: FArr, limits: InputLimits, planes: tuple[Plane, ...], dtau: float

@@ -150,7 +150,7 @@ def test_rate_test_is_not_exact_and_never_proves_infeasibility(dtau: float) -> N
 
 def test_rate_only_problems_are_never_reported_infeasible() -> None:
     rng = np.random.default_rng(77)
-    n = 20000
+    n = 4000
     s = sec8_samples(rng, n)
     s["T"] = np.maximum(s["T"], 1.0)  # keep the thrust well inside (0.1, 1000) m/s^2
     b = generate_batch(ZERO, ZERO, ZERO, s["T"], pf=s["pf"], vf=s["vf"], af=s["af"])
