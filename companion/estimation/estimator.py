@@ -191,10 +191,10 @@ class Ekf:
             reason = Reason.NON_FINITE
         elif range_m < 0.0 or range_m > self.params.max_range_m:
             reason = Reason.OUT_OF_RANGE
-        elif self._last_range_t_us is not None and t_us < self._last_range_t_us:
-            reason = Reason.OUT_OF_ORDER
         elif self.t_us is not None and self.t_us - t_us > sup.max_delay_s * 1e6:
             reason = Reason.STALE
+        elif self._last_range_t_us is not None and t_us < self._last_range_t_us:
+            reason = Reason.OUT_OF_ORDER
         if reason is not Reason.NONE:
             self.monitor.reject("uwb", reason, anchor if 0 <= anchor < self.anchors.shape[0] else None)
             return reason
