@@ -219,26 +219,33 @@ def bench_sampler(repeats: int) -> dict[str, float]:
     return {"ms": best * 1e3, "candidates": len(goals), "evaluated": sel.n_primitives_evaluated}
 
 
-def bench_p2(per_horizon: int, seed: int) -> dict[str, float]:
+def bench_p2(per_horizon: int, seed: int, repeats: int) -> dict[str, float]:
     rng = np.random.default_rng(seed)
     box = AxisBox(-7.0, 7.0, 70.0)
     horizons = range(10, 201)
     for N in horizons:  # the thesis generated its solvers offline; build each horizon's structure first
         _structure(N)
-    times, solved = [], 0
+    first, best, solved = [], [], 0
     for N in horizons:
         for _ in range(per_horizon):
             zf = (rng.uniform(-3, 3), rng.uniform(-2, 2), rng.uniform(-5, 5))
-            t0 = time.perf_counter()
-            sol = solve_axis((0.0, 0.0, 0.0), zf, N, box)
-            times.append(time.perf_counter() - t0)
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                sol = solve_axis((0.0, 0.0, 0.0), zf, N, box)
+                times.append(time.perf_counter() - t0)
+            first.append(times[0])
+            best.append(min(times))
             solved += sol.status is QPStatus.SOLVED
-    t = np.array(times) * 1e3
+    t = np.array(first) * 1e3
+    b = np.array(best) * 1e3
     return {
         "n": t.size,
         "mean_ms": float(t.mean()),
         "max_ms": float(t.max()),
         "p99_ms": float(np.percentile(t, 99)),
+        "best_mean_ms": float(b.mean()),
+        "best_max_ms": float(b.max()),
         "solved_share": solved / t.size,
     }
 
@@ -254,6 +261,9 @@ def main(argv: list[str] | None = None) -> int:
         type=int,
         default=10,
         help="end states per horizon N = 10..200 (the thesis used 1000: 191 000 problems)",
+    )
+    ap.add_argument(
+        "--p2-repeats", type=int, default=3, help="solves per problem: the first is reported, and the best"
     )
     ap.add_argument("--seed", type=int, default=8, help="seed of the numpy Generator")
     ap.add_argument("--skip-p2", action="store_true", help="skip the [P2] solve-time study")
@@ -285,11 +295,15 @@ def main(argv: list[str] | None = None) -> int:
         f"in {c['ms']:.1f} ms   (thesis C++: 2 812 candidates in 3.05 ms)"
     )
     if not args.skip_p2:
-        p = bench_p2(args.p2_per_horizon, args.seed + 2)
+        p = bench_p2(args.p2_per_horizon, args.seed + 2, max(1, args.p2_repeats))
         print(f"[P2] per-axis QP (Clarabel), {p['n']} problems of the 191 000-problem protocol")
         print(
-            f"  mean {p['mean_ms']:.3f} ms, p99 {p['p99_ms']:.3f} ms, max {p['max_ms']:.3f} ms   "
-            f"(thesis FORCES: mean 1.5 ms, max 13.7 ms); solved {100 * p['solved_share']:.1f} %"
+            f"  first solve : mean {p['mean_ms']:.3f} ms, p99 {p['p99_ms']:.3f} ms, "
+            f"max {p['max_ms']:.3f} ms   (thesis FORCES: mean 1.5 ms, max 13.7 ms)"
+        )
+        print(
+            f"  best of {args.p2_repeats}   : mean {p['best_mean_ms']:.3f} ms, max {p['best_max_ms']:.3f} ms "
+            f"(scheduler noise removed); solved {100 * p['solved_share']:.1f} %"
         )
     return 0
 
