@@ -13,8 +13,8 @@ removed at
    a random instant, gyro/accelerometer noise) and the altitude lost during the recovery (median, worst).
 
 The closed-loop part uses the lead's ``sitl.physics`` when it is importable (``--plant sitl``), otherwise the
-small
-truth model beside the tests (``--plant test``). Run: ``.venv/bin/python bench/bench_failsafe.py --help``.
+small truth model beside the tests (``--plant test``). Run: ``.venv/bin/python bench/bench_failsafe.py
+--help``.
 """
 
 from __future__ import annotations
@@ -262,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         drops = sorted(res["altitude_lost_m"])
         print(
-            f"  altitude lost during recovery m: median {statistics.median(drops):.2f}  worst {drops[-1]:.2f}"
+            f"  altitude lost during recovery m: median {statistics.median(drops):.3f}  worst {drops[-1]:.3f}"
             f"   ground contacts {int(res['contacts'][0])}"
         )
     return 0

@@ -9,8 +9,7 @@
   :func:`relaxed_hover_tick` (per-motor thrust / speed commands).
 
 See ``companion/failsafe/README.md`` for the contract (rates, inputs, outputs) and ``docs/failsafe.md`` for
-the
-decisions and measured figures.
+the decisions and measured figures.
 """
 
 from companion.failsafe.emergency_controller import (

@@ -5,20 +5,17 @@ acceleration is zero ((3.9)–(3.19)). There are ``N_p + 6`` unknowns and 7 cons
 degrees of freedom are fixed by **minimum mechanical power** (L6304–L6312).
 
 Formulation (implementation-grade reconstruction, spec §2.3 [R]): the unknowns are the signed air-relative
-speeds
-``s_i`` of the working propellers, the body-fixed unit thrust direction ``n = (n_x, n_y, sqrt(1 − n_x² −
-n_y²))``
-and the spin rate ``w`` about it, ``ω̄ = w n`` (so ``n ∥ ω̄`` with ``n·z_B > 0``, L6034–L6040). The
+speeds ``s_i`` of the working propellers, the body-fixed unit thrust direction ``n = (n_x, n_y, sqrt(1 − n_x²
+− n_y²))`` and the spin rate ``w`` about it, ``ω̄ = w n`` (so ``n ∥ ω̄`` with ``n·z_B > 0``, L6034–L6040). The
 constraints are
 
 - (3.15) ``Σ f̄_i · n_z = m‖g‖`` (the average thrust carries the weight; well defined at ``w → 0``), and
 - (3.17) ``ω̇(f̄, ω̄) = 0`` from (3.3).
 
 For ``N_p ≥ 2`` the mechanical power (3.7) is minimised with SLSQP from several starting points; for ``N_p =
-1``
-the system is square and is solved by least squares. Of all converged local solutions the one with least power
-wins; a mirror solution with equal power (the adjacent failure, L6388–L6395) is broken in favour of the larger
-speed on the lowest-numbered working propeller (the thesis' "|Ω1| > |Ω2|", L6375–L6377).
+1`` the system is square and is solved by least squares. Of all converged local solutions the one with least
+power wins; a mirror solution with equal power (the adjacent failure, L6388–L6395) is broken in favour of the
+larger speed on the lowest-numbered working propeller (the thesis' "|Ω1| > |Ω2|", L6375–L6377).
 
 References
 ----------
@@ -312,8 +309,8 @@ def conventional_hover(v: Multicopter) -> HoverSolution | None:
     """The conventional hover (ω̄ = 0, z_B up, Σf = m‖g‖, zero moments; L5727–L5735), if it exists.
 
     The moment and weight balance is linear in the forces; its least-squares (minimum-norm) solution is used
-    and
-    accepted when it is exact and every working propeller pushes (f > 0). For four propellers it is unique.
+    and accepted when it is exact and every working propeller pushes (f > 0). For four propellers it is
+    unique.
     """
     mix = np.vstack([v.moment_arm.T[:2], -v.kappa_tau / v.kappa_f, np.ones(v.n_active)])  # M_x, M_y, M_z, Σf
     rhs = np.array([0.0, 0.0, 0.0, v.mass_kg * v.gravity_m_s2])
@@ -325,9 +322,9 @@ def conventional_hover(v: Multicopter) -> HoverSolution | None:
 
 
 def _preference_key(sol: HoverSolution) -> tuple[float, ...]:
-    # Least power first; equal power (within 1e-4 relative, the adjacent mirror pair) -> larger |s| on the
-    # lowest-numbered working propeller (L6375-L6377).
-    return (round(sol.power_W / 1e-4) * 1e-4, *(-abs(float(x)) for x in sol.air_speed_rad_s))
+    # Among equal-power solutions (the adjacent mirror pair): the larger |s| on the lowest-numbered working
+    # propeller (L6375-L6377).
+    return tuple(-abs(float(x)) for x in sol.air_speed_rad_s)
 
 
 def solve_hover(

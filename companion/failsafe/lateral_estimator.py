@@ -6,8 +6,7 @@ Near hover with constant yaw the axes decouple in the yawed frame Y (x_Y along t
     v̇_x = c sin θ cos φ,     v̇_y = −c sin φ,     (φ̇, θ̇) ≈ (p, q)
 
 (θ pitch about y_B, φ roll about x_B; body FLU, so positive pitch tilts the thrust towards +x.) Per onboard
-step
-Δt the estimator runs, for both axes at once (spec §4.6)::
+step Δt the estimator runs, for both axes at once (spec §4.6)::
 
     (4.17)  q̂⁻[k+1] = q̂[k] + Δt · q̇_model[k]             model prediction (commanded moments or rate loop)
     (4.18)  q̂[k+1]  = λ q̂⁻[k+1] + (1 − λ)(q̌[k] − q̂_0)     gyro correction with bias estimate q̂_0
@@ -15,27 +14,23 @@ step
     (4.20)  v̂_x[k+1] = v̂_x[k] + c[k] sin θ̂[k] cos φ̂[k] Δt     (and v̂_y with −c sin φ̂)
 
 An offboard update (the EKF's velocity and attitude, 10 Hz in the thesis, L7749) is valid ``N`` steps in the
-past
-(its age, L7584–L7590). On arrival at step k (4.21)–(4.22) replace the state by the update propagated over the
-stored last N steps l = k−N … k−1 (N terms, exact for the Euler model [D], spec §4.6)::
+past (its age, L7584–L7590). On arrival at step k (4.21)–(4.22) replace the state by the update propagated
+over the stored last N steps l = k−N … k−1 (N terms, exact for the Euler model [D], spec §4.6)::
 
     θ̂[k] = θ̄ + Σ q̂[l] Δt,     v̂_x[k] = v̄_x + Σ c[l] sin θ'[l] cos φ'[l] Δt
 
-with θ'[l] the angle history re-propagated from θ̄ (``replay="repropagate"``, default [D]) or the stored
-θ̂[l] (the
-literal (4.22), ``replay="stored"``). Without updates (positioning or data channel lost) only (4.17)–(4.20)
-run.
+with θ'[l] the angle history re-propagated from θ̄ (``replay="repropagate"``, default [D]) or the stored θ̂[l]
+(the literal (4.22), ``replay="stored"``). Without updates (positioning or data channel lost) only
+(4.17)–(4.20) run.
 
 There is no aerodynamic drag in this estimator (P4 has none, spec §4.6).
 
-Runtime: call :meth:`LateralEstimator.propagate` once per failsafe tick (250–800 Hz, ``params.dt_s``) with the
-bias-free-to-be gyro sample, the model angular acceleration (:func:`rate_loop_accel` of the commanded rates,
-or
-:func:`moment_accel_from_forces` of the commanded motor forces) and the collective acceleration c (commanded
-in an
-emergency state, measured specific force along z_B otherwise); call :meth:`LateralEstimator.apply_update`
-when an
-EKF estimate arrives (10 Hz) with its age in ticks.
+Runtime: call :meth:`LateralEstimator.propagate` once per failsafe tick (250–800 Hz, ``params.dt_s``) with
+the raw gyro sample (the bias estimate is subtracted inside), the model angular acceleration
+(:func:`rate_loop_accel` of the commanded rates, or :func:`moment_accel_from_forces` of the commanded motor
+forces) and the collective acceleration c (commanded in an emergency state, the measured specific force along
+z_B otherwise); call :meth:`LateralEstimator.apply_update` when an EKF estimate arrives (10 Hz), with its age
+in ticks.
 
 References
 ----------
@@ -144,12 +139,11 @@ def steady_rate_error(
 ) -> float:
     """Steady rate-estimate error e = q̂ − q for a constant gyro bias b when the model is exact except for b.
 
-    With the model prediction from commanded moments (4.17) the prediction does not depend on q̂, and
-    ``e[k+1] = λ e[k] + (1 − λ) b`` settles at e = b: the full bias drives (4.28)/(4.29). With the rate-loop
-    model
+    With the model prediction from commanded moments (4.17) the prediction does not depend on q̂, and ``e[k+1]
+    = λ e[k] + (1 − λ) b`` settles at e = b: the full bias drives (4.28)/(4.29). With the rate-loop model
     (:func:`rate_loop_accel`, ``k_q_1_s`` given) the prediction uses q̂ itself, ``e[k+1] = λ(1 − Δt k_q) e[k]
-    + (1 − λ) b``,
-    and only ``(1 − λ) b / (1 − λ(1 − Δt k_q))`` remains (0.47 b for λ = 0.9, k_q = 100 s⁻¹, 800 Hz).
+    + (1 − λ) b``, and only ``(1 − λ) b / (1 − λ(1 − Δt k_q))`` remains (0.47 b for λ = 0.9, k_q = 100 s⁻¹,
+    800 Hz).
     """
     lam = params.filter_lambda
     if k_q_1_s is None:

@@ -2,8 +2,7 @@
 
 A failed propeller is treated as **removed**: no thrust, no reaction torque, no inertia (spec §1.7). A
 :class:`Multicopter` therefore holds only the working propellers, and remembers which rotor of the airframe
-each
-one is (``active``).
+each one is (``active``).
 
 Propeller model (3.4)–(3.5) on the **air-relative** speed ``s_i = Ω_i + r`` (spec §1.3)::
 

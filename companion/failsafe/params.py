@@ -1,8 +1,7 @@
 """Parameters of the failsafe cores: frozen dataclasses holding the thesis constants.
 
 Every number cites the thesis line (``Lnnnn`` in ``/work/shared/seed/000_699518a6bf014dcc.txt``) or the spec
-section
-(``spec/failsafe.md``); values the thesis does not give are marked **[D]** (project decision, see
+section (``spec/failsafe.md``); values the thesis does not give are marked **[D]** (project decision, see
 ``docs/failsafe.md``).
 
 - :class:`MulticopterParams` — the rigid-body/propeller model of [P3] §2 (spec §1), with presets
@@ -235,8 +234,7 @@ def hummingbird_with_point_mass(rho_m: float, point_mass_kg: float = 0.1) -> Mul
     """[P3] §6 (L6835–L6851, spec §2.7): the quadrocopter plus a point mass at ρ along +x_B.
 
     The centre of mass moves to ρ m_p/(m + m_p) (ρ/6 for 0.1 kg), rotor positions are re-expressed about it
-    and
-    the inertia follows from the parallel-axis theorem; K_d is unchanged.
+    and the inertia follows from the parallel-axis theorem; K_d is unchanged.
     """
     base = hummingbird()
     m0, m_total = base.mass_kg, base.mass_kg + point_mass_kg
@@ -279,8 +277,7 @@ class RelaxedHoverParams:
     saturate_thrust : bool — [D] clip per-propeller thrust commands to [thrust_min_N, thrust_max_N].
     max_tilt_rad : float — [D] limit on the angle between the desired direction n_des and the vertical.
     use_spin_up : bool — [D] after a propeller loss, first fly the untilted hover solution of a superset of
-        the
-        failed propellers (a single failure: also stop the opposite propeller, the p̄ = q̄ = 0 choice of
+        the failed propellers (a single failure: also stop the opposite propeller, the p̄ = q̄ = 0 choice of
         L6762–L6768) until the spin rate is established, then hand over to the minimum-power solution. With a
         tilted n and no spin the instantaneous thrust points away from the average one; spinning up untilted
         halves the altitude lost in the transition (docs/failsafe.md).
@@ -323,8 +320,7 @@ class LateralEstimatorParams:
         :func:`delay_steps_for` to convert a measured latency.
     filter_lambda : float — λ of (4.18); [D] 0.9 (not given in the thesis).
     replay : str — ``"repropagate"`` [D, default]: on an update, recompute the stored angle history from the
-        fresh
-        θ̄ before summing (4.22); ``"stored"``: the thesis' literal (4.22) with the stored θ̂[l].
+        fresh θ̄ before summing (4.22); ``"stored"``: the thesis' literal (4.22) with the stored θ̂[l].
     inertia_xx_kg_m2, inertia_yy_kg_m2 : float — for the model prediction (4.17) from motor forces.
     arm_length_m : float — l in (4.4).
     """
@@ -414,13 +410,11 @@ class SupervisorParams:
     emergency_hover_s : float — 2 s of emergency hover (L7720).
     descent_accel_m_s2 : float — crash-landing descent at 1 m/s²; duration sqrt(2h/a) (L7724–L7728).
     command_timeout_s : float — [D] the ground command stream (Zenoh setpoints / GCS heartbeat) is lost when
-        the
-        last command is older than this. 0.5 s (the thesis gives none; ≈ 30 missed 60 Hz frames).
+        the last command is older than this. 0.5 s (the thesis gives none; ≈ 30 missed 60 Hz frames).
     data_timeout_s : float — [D] the data channel (EKF updates to the onboard estimator, 10 Hz) is lost when
         the last update is older than this while positioning is healthy: 0.5 s = 5 missed updates.
     relaxed_hover_cases : frozenset of frozensets — failed-propeller sets (0-based) with a hover solution
-        flyable
-        on the platform; any other propeller loss cuts the motors [D]. Default: the thesis' single and
+        flyable on the platform; any other propeller loss cuts the motors [D]. Default: the thesis' single and
         opposing failures (checked against :mod:`companion.failsafe.tables` by the tests).
     """
 

@@ -5,12 +5,10 @@ The control frame C is fixed in the body with ``C_CB n = (0, 0, 1)`` (3.21); we 
 
     ξ = (η1, η2, α1, α2, α3 − w̄),   n_des^C = (η1, η2, η3),   ω^C = C_CB ω^B = (α1, α2, α3),   w̄ = n·ω̄
 
-and the inputs follow (3.25)–(3.26): ``f_i = f̄_i + u_i`` for the first ``N_p − 1`` working propellers and
-the last
-one takes ``−Σ u_i``, so the total thrust is constant; with one working propeller its force is the input
+and the inputs follow (3.25)–(3.26): ``f_i = f̄_i + u_i`` for the first ``N_p − 1`` working propellers and the
+last one takes ``−Σ u_i``, so the total thrust is constant; with one working propeller its force is the input
 (L6421–L6425). ``A`` and ``B`` are **central finite differences** of the nonlinear model (spec §3.6; forces
-are the
-inputs, ``Ω̇_Pi`` neglected, ``ṅ_des^E = 0``)::
+are the inputs, ``Ω̇_Pi`` neglected, ``ṅ_des^E = 0``)::
 
     η̇ = −ω^C × η  (first two components),   α̇ = C_CB ω̇^B(f, ω^B)  with ω̇^B from (3.3)
 

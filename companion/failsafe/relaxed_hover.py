@@ -9,21 +9,17 @@ Position loop [R] (spec §3.2): ``ã_des = a_ref − 2ζω_n (v − v_ref) − �
 d_ref)]``.
 
 Thrust/direction (3.20) solved [R]: ``f_Σ = m‖ã_des − g‖/(n·z_B)``, ``n_des^E = (ã_des − g)/‖ã_des − g‖``,
-with
-the tilt of ``n_des`` limited to ``max_tilt_rad`` [D].
+with the tilt of ``n_des`` limited to ``max_tilt_rad`` [D].
 
 Motor mapping (§3.8 [D], validated in the reference simulation): ``f_i = f̄_i f_Σ/f̄_Σ + u_i`` for the first
 ``N_p − 1`` working propellers, the last ``f̄_N f_Σ/f̄_Σ − Σu``; a single propeller gets ``f̄_1 f_Σ/f̄_Σ +
-u``.
-Forces are clipped to the platform range when ``saturate_thrust`` is set, then ``s_i =
-sgn(f_i/κ_fi)sqrt(|f_i/κ_fi|)``
-and the **body-relative** speed command is ``Ω_cmd,i = s_i − r_meas`` (the measured yaw rate).
+u``. Forces are clipped to the platform range when ``saturate_thrust`` is set, then ``s_i =
+sgn(f_i/κ_fi)sqrt(|f_i/κ_fi|)`` and the **body-relative** speed command is ``Ω_cmd,i = s_i − r_meas`` (the
+measured yaw rate).
 
-The runtime calls :func:`relaxed_hover_step` at a fixed rate ≥ 250 Hz (spec §8: closed-loop attitude poles
-reach
-|λ| ≈ 40 rad/s) with the estimated state, and sends the per-motor command (thrust or signed speed) to the
-vehicle.
-Failed motors get zero.
+The runtime calls :func:`relaxed_hover_tick` (spin-up schedule, then :func:`relaxed_hover_step`) at a fixed
+rate ≥ 250 Hz (spec §8: the closed-loop attitude poles reach 40 rad/s) with the estimated state, and sends the
+per-motor command (thrust or signed speed) to the vehicle. Failed motors get zero.
 
 References
 ----------
@@ -122,8 +118,7 @@ class MotorCommand:
     failed_set : frozenset of int — the failure case flown (a superset of the lost ones while spinning up).
     thrust_N : ndarray, shape (R,) — commanded thrust per propeller, N (≥ 0).
     speed_rad_s : ndarray, shape (R,) — commanded **body-relative** motor speed Ω_cmd, signed (σ_i Ω > 0 in
-        the
-        intended direction), rad/s.
+        the intended direction), rad/s.
     saturated : bool — a thrust hit the platform range.
     total_thrust_N : float — f_Σ requested by (3.20).
     n_des_W : ndarray, shape (3,) — desired thrust direction, world.
@@ -282,10 +277,9 @@ def select_case(
 ) -> tuple[FailureCase, RelaxedHoverMemory]:
     """Which failure case to fly now [D]: the spin-up case until the spin is established, then ``failed``'s.
 
-    In ``SPIN_UP`` the untilted case of :func:`~companion.failsafe.tables.spin_up_set` is flown; once the
-    spin rate
-    about its thrust direction is within ``spin_up_band`` of its hover value for ``spin_up_hold_s`` the phase
-    becomes ``HOVER`` and the minimum-power case of ``failed`` is flown from then on.
+    In ``SPIN_UP`` the untilted case of :func:`~companion.failsafe.tables.spin_up_set` is flown; once the spin
+    rate about its thrust direction is within ``spin_up_band`` of its hover value for ``spin_up_hold_s`` the
+    phase becomes ``HOVER`` and the minimum-power case of ``failed`` is flown from then on.
     """
     target = table[failed]
     if not params.use_spin_up or memory.phase is RelaxedHoverPhase.HOVER:

@@ -2,13 +2,10 @@
 state machine with a pure ``step(state, inputs, now_s) -> (state, actions)``.
 
 The structure (states × conditions × timeouts in one ordered table) follows the idea of Crazyflie's
-supervisor;
-no code is taken from it (GPL). Triggers are named for this system (spec §8): the thesis' *motion capture
-lost*
-is **UWB positioning lost / estimator unhealthy**, its *command channel* is the **command stream from the
-ground** (Zenoh setpoints or GCS heartbeat), its *data channel* is the **estimator-update stream** that feeds
-the
-onboard lateral estimator.
+supervisor; no code is taken from it (GPL). Triggers are named for this system (spec §8): the thesis' *motion
+capture lost* is **UWB positioning lost / estimator unhealthy**, its *command channel* is the **command stream
+from the ground** (Zenoh setpoints or GCS heartbeat), its *data channel* is the **estimator-update stream**
+that feeds the onboard lateral estimator.
 
 Conditions (evaluated at ``now_s``)::
 
@@ -44,21 +41,17 @@ RL RELAXED_LANDING, MO MOTORS_OFF, ID IDLE; "air" = airborne::
 Notes:
 
 - The gate (rows 5/6) is evaluated only when the emergency controller is entered (its "first run", L7708);
-later
-  degradation inside EMERGENCY_HOVER is handled by the 60° limit of the controller, not by a motor cut (spec
-  §6.5
-  item 6). Each new emergency episode (after a hand-back) is gated again [D].
+  later degradation inside EMERGENCY_HOVER is handled by the 60° limit of the controller, not by a motor cut
+  (spec §6.5 item 6). Each new emergency episode (after a hand-back) is gated again [D].
 - h is the last measured height (the lateral estimator's height from the last offboard update), latched on
-entry.
+  entry.
 - Recovery (row 4) hands back at the first tick at which the cause is gone (L7730–L7737). IDLE and MOTORS_OFF
-are
-  not recovered in flight [D]; they reset to NORMAL once the vehicle is on the ground and disarmed (row 14).
+  are not recovered in flight [D]; they reset to NORMAL once the vehicle is on the ground and disarmed (row
+  14).
 - Data-channel loss alone lands under normal control (L7467–L7473) and returns to NORMAL when it is back.
 - Relaxed hover holds the position at detection; without positioning (or without ground commands) it descends
-at
-  1 m/s² for sqrt(2h) s with the relaxed controller [D]. A propeller loss outside ``relaxed_hover_cases``
-  cuts the
-  motors [D] (the adjacent and three-failure solutions need 6.9 / 7.4 N > 3.8 N, L6411–L6413).
+  at 1 m/s² for sqrt(2h) s with the relaxed controller [D]. A propeller loss outside ``relaxed_hover_cases``
+  cuts the motors [D] (the adjacent and three-failure solutions need 6.9 / 7.4 N > 3.8 N, L6411–L6413).
 - Triggers act only while ``airborne`` [D].
 
 References

@@ -1,4 +1,4 @@
-"""A small rigid-body truth model for the failsafe tests (spec §1.8), used until ``sitl.physics`` is wired in.
+"""Closed-loop scaffolding for the failsafe tests: a small truth model (spec §1.8) and plant adapters.
 
 [P3] (3.1)–(3.8) with the air-relative propeller model ``f_i = κ_fi s_i|s_i|``, ``τ_i = −κ_τ s_i|s_i|``,
 ``s_i = Ω_i + r``; rotor inertia ``I_Pzz`` including the ``Σ I_P Ω̇_Pi z_B`` term of (3.3); rotational drag
@@ -6,7 +6,10 @@
 torque and no inertia (spec §1.7). Semi-implicit Euler with the exponential map for the attitude, dt = 0.2 ms.
 No ground, no noise, no translational drag (P3 neglects it, L5510).
 
-This is test scaffolding, not product code: it lives beside the tests (tests may import it by module name).
+The closed-loop tests run against this model and, when importable, against the lead's
+``sitl.physics.Quadrotor`` through the same :class:`Plant` interface (``make_plant("test" | "sitl", ...)``).
+This is test scaffolding, not product code: it lives beside the tests, which import it by module name (so does
+``bench/bench_failsafe.py``).
 """
 
 from __future__ import annotations

@@ -2,10 +2,8 @@
 spec §6.2 item 4 (1 m horizontal offset, 15 ms motor lag, no noise, all five cases converge) plus item 5.
 
 The closed loop runs against two plants: the small truth model beside these tests (spec §1.8, semi-implicit
-Euler,
-dt 0.2 ms) and, when it is importable, the lead's ``sitl.physics.Quadrotor`` (rk2, 1 kHz, thrust limit raised
-for
-the two cases the real propellers cannot fly, as in the thesis simulation).
+Euler, dt 0.2 ms) and, when it is importable, the lead's ``sitl.physics.Quadrotor`` (rk2, 1 kHz, thrust limit
+raised for the two cases the real propellers cannot fly, as in the thesis simulation).
 """
 
 from __future__ import annotations
