@@ -1,0 +1,243 @@
+"""The companion's one place where project frames (ENU world, FLU body) meet MAVLink frames (NED, FRD).
+
+``docs/conventions.md``: ``p_NED = (p_y, p_x, -p_z)``, ``v_FRD = (v_x, -v_y, -v_z)``,
+``R_NED_FRD = T_NED_ENU · R_ENU_FLU · T_FLU_FRD``, ``yaw_NED = π/2 − yaw_ENU``. A vehicle flying north has ``+y``
+in ENU and ``+x`` in NED. Quaternions are scalar first ``(w, x, y, z)`` and represent body -> world.
+
+Both frame changes are proper rotations of 180°, so each map is its own inverse:
+
+- ``T_NED_ENU = [[0, 1, 0], [1, 0, 0], [0, 0, -1]]`` (180° about ``(1, 1, 0)/√2``, ``q = (0, √½, √½, 0)``),
+- ``T_FLU_FRD = diag(1, -1, -1)`` (180° about x, ``q = (0, 1, 0, 0)``).
+
+Covariances transform as ``Σ' = M Σ Mᵀ``. MAVLink ODOMETRY carries two 6×6 covariances as the 21-element upper
+triangle, row-major (``pose_covariance``: x, y, z, roll, pitch, yaw; ``velocity_covariance``: vx, vy, vz,
+rollspeed, pitchspeed, yawspeed), NaN in the first element when unknown. The pose block is world position +
+body attitude error (PX4: "orientation variance expressed in body frame"), so ``M = blkdiag(T_NED_ENU, T_FLU_FRD)``;
+the velocity block uses ``T_NED_ENU`` for a world velocity or ``T_FLU_FRD`` for a body velocity, and
+``T_FLU_FRD`` for the body rates.
+
+Vector functions take and return plain tuples (numpy arrays are accepted as inputs): they run per message at
+up to 1 kHz, where tuples are several times faster than small numpy arrays. Covariance functions use numpy.
+Nothing here reads a clock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+
+_S = math.sqrt(0.5)
+Q_NED_ENU: Quat = (0.0, _S, _S, 0.0)
+Q_FLU_FRD: Quat = (0.0, 1.0, 0.0, 0.0)
+T_NED_ENU: NDArray[np.float64] = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+T_FLU_FRD: NDArray[np.float64] = np.diag([1.0, -1.0, -1.0])
+_UPPER = np.triu_indices(6)  # row-major upper triangle, the MAVLink order
+
+__all__ = [
+    "enu_to_ned", "ned_to_enu", "flu_to_frd", "frd_to_flu", "frd_xyz_to_flu", "ned_xyz_to_enu", "quat_mul", "quat_rotate",
+    "quat_enu_flu_to_ned_frd", "quat_ned_frd_to_enu_flu", "quat_from_euler_zyx", "euler_zyx_from_quat",
+    "yaw_enu_to_ned", "yaw_ned_to_enu", "yaw_rate_enu_to_ned", "yaw_rate_ned_to_enu", "wrap_pi",
+    "quat_from_yaw_enu", "yaw_enu_from_quat",
+    "pose_covariance_enu_flu_to_ned_frd", "pose_covariance_ned_frd_to_enu_flu",
+    "velocity_covariance_to_mavlink", "covariance_to_upper_triangle", "covariance_from_upper_triangle",
+    "diagonal_covariance",
+]
+
+
+# ---------------------------------------------------------------------------------------------------- vectors
+def enu_to_ned(v: Sequence[float]) -> Vec3:
+    """World vector ENU -> NED: ``(n, e, d) = (y, x, -z)``."""
+    return (float(v[1]), float(v[0]), -float(v[2]))
+
+
+def ned_to_enu(v: Sequence[float]) -> Vec3:
+    """World vector NED -> ENU: ``(e, n, u) = (y, x, -z)`` (the same map)."""
+    return (float(v[1]), float(v[0]), -float(v[2]))
+
+
+def frd_xyz_to_flu(x: float, y: float, z: float) -> Vec3:
+    """Hot-path form of :func:`frd_to_flu` for three floats already unpacked from a payload."""
+    return (x, -y, -z)
+
+
+def ned_xyz_to_enu(x: float, y: float, z: float) -> Vec3:
+    """Hot-path form of :func:`ned_to_enu` for three floats already unpacked from a payload."""
+    return (y, x, -z)
+
+
+def flu_to_frd(v: Sequence[float]) -> Vec3:
+    """Body vector FLU -> FRD: ``(x, -y, -z)`` (also body rates p, q, r)."""
+    return (float(v[0]), -float(v[1]), -float(v[2]))
+
+
+def frd_to_flu(v: Sequence[float]) -> Vec3:
+    """Body vector FRD -> FLU: ``(x, -y, -z)``."""
+    return (float(v[0]), -float(v[1]), -float(v[2]))
+
+
+# ------------------------------------------------------------------------------------------------ quaternions
+def quat_mul(a: Sequence[float], b: Sequence[float]) -> Quat:
+    """Hamilton product ``a ⊗ b`` (scalar first)."""
+    a0, a1, a2, a3 = (float(x) for x in a)
+    b0, b1, b2, b3 = (float(x) for x in b)
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
+
+
+def quat_rotate(q: Sequence[float], v: Sequence[float]) -> Vec3:
+    """``R(q) v`` for a unit quaternion ``q``."""
+    w, x, y, z = (float(c) for c in q)
+    vx, vy, vz = (float(c) for c in v)
+    tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
+    return (vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx))
+
+
+def _canonical(q: Quat) -> Quat:
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if not (n > 0.0 and math.isfinite(n)):
+        return q  # NaN/zero stay visible to the caller
+    s = (1.0 if q[0] >= 0.0 else -1.0) / n
+    return (q[0] * s, q[1] * s, q[2] * s, q[3] * s)
+
+
+def quat_enu_flu_to_ned_frd(q_enu_flu: Sequence[float]) -> Quat:
+    """Attitude ``q_ENU_FLU`` -> ``q_NED_FRD`` (normalised, scalar part >= 0)."""
+    return _canonical(quat_mul(quat_mul(Q_NED_ENU, q_enu_flu), Q_FLU_FRD))
+
+
+def quat_ned_frd_to_enu_flu(q_ned_frd: Sequence[float]) -> Quat:
+    """Attitude ``q_NED_FRD`` -> ``q_ENU_FLU`` (normalised, scalar part >= 0)."""
+    return _canonical(quat_mul(quat_mul(Q_NED_ENU, q_ned_frd), Q_FLU_FRD))
+
+
+def quat_from_euler_zyx(roll: float, pitch: float, yaw: float) -> Quat:
+    """``R = Rz(yaw) Ry(pitch) Rx(roll)`` as a quaternion (MAVLink ATTITUDE angles for ``q_NED_FRD``)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def euler_zyx_from_quat(q: Sequence[float]) -> Vec3:
+    """(roll, pitch, yaw) in rad of ``R = Rz(yaw) Ry(pitch) Rx(roll)``."""
+    w, x, y, z = (float(c) for c in q)
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return (roll, pitch, yaw)
+
+
+def wrap_pi(a: float) -> float:
+    """Angle wrapped to [-π, π)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def yaw_enu_to_ned(yaw_enu_rad: float) -> float:
+    """Heading ENU (from east towards north) -> NED (from north towards east), wrapped to [-π, π)."""
+    return wrap_pi(math.pi / 2.0 - yaw_enu_rad)
+
+
+def yaw_ned_to_enu(yaw_ned_rad: float) -> float:
+    """Heading NED -> ENU (the same formula)."""
+    return wrap_pi(math.pi / 2.0 - yaw_ned_rad)
+
+
+def yaw_rate_enu_to_ned(rate_rad_s: float) -> float:
+    """Yaw rate about world up -> about world down."""
+    return -float(rate_rad_s)
+
+
+def yaw_rate_ned_to_enu(rate_rad_s: float) -> float:
+    """Yaw rate about world down -> about world up."""
+    return -float(rate_rad_s)
+
+
+def quat_from_yaw_enu(yaw_enu_rad: float) -> Quat:
+    """Level attitude with heading ``yaw_enu_rad`` (rotation about world up), ``q_ENU_FLU``."""
+    return (math.cos(yaw_enu_rad / 2.0), 0.0, 0.0, math.sin(yaw_enu_rad / 2.0))
+
+
+def yaw_enu_from_quat(q_enu_flu: Sequence[float]) -> float:
+    """Heading (ENU yaw, rad) of an attitude ``q_ENU_FLU`` (ZYX Euler yaw)."""
+    return euler_zyx_from_quat(q_enu_flu)[2]
+
+
+# ------------------------------------------------------------------------------------------------ covariances
+def _matrix6(cov: ArrayLike) -> NDArray[np.float64]:
+    m = np.asarray(cov, dtype=np.float64)
+    if m.shape != (6, 6):
+        raise ValueError(f"covariance must have shape (6, 6), got {m.shape}")
+    return m
+
+
+class _SignedPermutation:
+    """A signed permutation ``M`` (``(M v)_i = s_i v_{p_i}``), applied as ``M Σ Mᵀ`` by indexing, so that NaN
+    entries (unknown variances) stay where they are instead of spreading through a matrix product."""
+
+    def __init__(self, perm: tuple[int, ...], signs: tuple[float, ...]) -> None:
+        self.perm = np.asarray(perm)
+        self.signs = np.asarray(signs, dtype=np.float64)
+        self.outer = np.outer(self.signs, self.signs)
+
+    def congruence(self, m: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.outer * m[np.ix_(self.perm, self.perm)]
+
+
+# (x, y, z) ENU -> NED: (y, x, -z); (a, b, c) FLU -> FRD: (a, -b, -c). Both maps are their own inverses.
+_M_POSE = _SignedPermutation((1, 0, 2, 3, 4, 5), (1.0, 1.0, -1.0, 1.0, -1.0, -1.0))
+_M_VEL_WORLD = _M_POSE
+_M_VEL_BODY = _SignedPermutation((0, 1, 2, 3, 4, 5), (1.0, -1.0, -1.0, 1.0, -1.0, -1.0))
+
+
+def pose_covariance_enu_flu_to_ned_frd(cov: ArrayLike) -> NDArray[np.float64]:
+    """6×6 covariance of (position ENU, attitude error about body FLU axes) -> (position NED, FRD attitude)."""
+    return _M_POSE.congruence(_matrix6(cov))
+
+
+def pose_covariance_ned_frd_to_enu_flu(cov: ArrayLike) -> NDArray[np.float64]:
+    """Inverse of :func:`pose_covariance_enu_flu_to_ned_frd` (the same map)."""
+    return _M_POSE.congruence(_matrix6(cov))
+
+
+def velocity_covariance_to_mavlink(cov: ArrayLike, *, body: bool) -> NDArray[np.float64]:
+    """6×6 covariance of (velocity, body rates FLU) -> MAVLink frames.
+
+    ``body=False``: velocity in world ENU (-> NED); ``body=True``: velocity in body FLU (-> FRD). Its own inverse.
+    """
+    return (_M_VEL_BODY if body else _M_VEL_WORLD).congruence(_matrix6(cov))
+
+
+def covariance_to_upper_triangle(cov: ArrayLike | None) -> list[float]:
+    """21-element row-major upper triangle of a 6×6 covariance; ``None`` -> unknown (first element NaN)."""
+    if cov is None:
+        return [math.nan] + [0.0] * 20
+    m = _matrix6(cov)
+    return [float(x) for x in m[_UPPER]]
+
+
+def covariance_from_upper_triangle(values: Sequence[float]) -> NDArray[np.float64]:
+    """Symmetric 6×6 matrix from a 21-element row-major upper triangle."""
+    if len(values) != 21:
+        raise ValueError(f"an upper-triangle 6x6 covariance has 21 elements, got {len(values)}")
+    m = np.zeros((6, 6))
+    m[_UPPER] = np.asarray(values, dtype=np.float64)
+    return m + np.triu(m, 1).T
+
+
+def diagonal_covariance(first: Sequence[float] | None, second: Sequence[float] | None) -> NDArray[np.float64]:
+    """6×6 diagonal covariance from two 3-vectors of variances (NaN/None entries -> NaN on the diagonal)."""
+    d = [math.nan] * 6
+    if first is not None:
+        d[:3] = [float(x) for x in first]
+    if second is not None:
+        d[3:] = [float(x) for x in second]
+    return np.diag(d)
