@@ -1,10 +1,12 @@
 """``uwb-sitl``: the SITL vehicle's command line.
 
+    uwb-sitl [serve] [--scenario NAME|FILE] [-i N] [--speed X] [--param NAME=VALUE ...]
     uwb-sitl simulate [--scenario NAME|FILE] [--seed N] [--duration S] [--log PATH] [--plot PATH]
     uwb-sitl scenarios
 
-``simulate`` flies a scenario offline with the truth-feedback controller (no flight stack, no network), prints a
-summary and writes the flight log and a plot.
+``serve`` (the default) runs the emulated PX4 SITL on PX4's UDP ports until stopped: MAVSDK, pymavlink and
+QGroundControl connect to it as to PX4 SITL. ``simulate`` flies a scenario offline with the truth-feedback
+controller (no flight stack, no network), prints a summary and writes the flight log and a plot.
 """
 
 from __future__ import annotations
@@ -62,6 +64,72 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 1 if summary.crashed and not args.allow_crash else 0
 
 
+def _parse_params(items: list[str]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out[name.strip()] = float(value) if any(c in value for c in ".eE") else int(value)
+        except ValueError:
+            raise ConfigError(f"--param {item!r}: expected NAME=VALUE with a number, e.g. COM_DL_LOSS_T=5") from None
+    return out
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    import asyncio
+    import signal
+
+    from sitl.clock import ScaledTimeLoop
+    from sitl.mavlink.transport import px4_sitl_links
+    from sitl.runner import SitlInstance, serve_udp
+    from sitl.scenario import load_scenario
+
+    overrides: dict = {}
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    if args.profile:
+        overrides.setdefault("px4", {})["profile"] = args.profile
+    scenario = load_scenario(args.scenario, overrides or None)
+    params = _parse_params(args.param)
+    instance = SitlInstance(scenario, instance=args.instance, param_overrides=None)
+    for name, value in params.items():
+        if name not in instance.params:
+            raise ConfigError(f"--param {name}: not a PX4 v1.16 parameter")
+        if not instance.params.set(name, value):
+            raise ConfigError(f"--param {name}={value}: refused (out of range or wrong type)")
+
+    async def main() -> int:
+        links = px4_sitl_links(args.instance, bind_host=args.bind_host, remote_host=args.partner_host)
+        server = await serve_udp(instance, links)
+        print(f"uwb-sitl: PX4 v1.16 SITL emulation, scenario {scenario.name}, instance {args.instance} "
+              f"(MAV_SYS_ID {instance.params.get_int('MAV_SYS_ID')}), speed x{args.speed:g}")
+        for line in server.client_urls():
+            print(f"  {line}")
+        print("  Ctrl-C to stop", flush=True)
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        try:
+            if args.duration is not None:
+                try:
+                    async with asyncio.timeout(args.duration):
+                        await stop.wait()
+                except TimeoutError:
+                    pass
+            else:
+                await stop.wait()
+        finally:
+            await server.close()
+        print(f"uwb-sitl: stopped at t = {instance.now_us / 1e6:.1f} s", flush=True)
+        return 0
+
+    with asyncio.Runner(loop_factory=lambda: ScaledTimeLoop(args.speed)) as runner:
+        return runner.run(main())
+
+
 def _cmd_scenarios(_: argparse.Namespace) -> int:
     from sitl.scenario import list_scenarios, load_scenario
 
@@ -77,7 +145,22 @@ def build_parser() -> argparse.ArgumentParser:
         description="Python SITL quadrocopter with the thesis rotor/aero models, 1 kHz IMU and a UWB "
         "two-way-ranging tag.",
     )
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command")
+    srv = sub.add_parser("serve", help="run the emulated PX4 SITL on UDP (default)",
+                         description="Run the emulated PX4 v1.16 SITL on PX4's UDP ports (onboard 14580 -> 14540, "
+                         "GCS 18570 -> 14550, offset by the instance) until stopped with Ctrl-C or SIGTERM.")
+    srv.add_argument("--scenario", default="sitl_default",
+                     help="bundled scenario name or path to a .toml (default: sitl_default)")
+    srv.add_argument("-i", "--instance", type=int, default=0, help="PX4 instance: ports and MAV_SYS_ID offset")
+    srv.add_argument("--speed", type=float, default=1.0, help="speed factor (simulated s per wall s, default 1)")
+    srv.add_argument("--seed", type=int, help="override the scenario's seed")
+    srv.add_argument("--profile", choices=("headless", "strict"), help="override the scenario's PX4 profile")
+    srv.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                     help="set a PX4 parameter at boot (repeatable), e.g. --param COM_DL_LOSS_T=5")
+    srv.add_argument("--bind-host", default="127.0.0.1", help="local address to bind (default 127.0.0.1)")
+    srv.add_argument("--partner-host", default="127.0.0.1", help="initial partner address (default 127.0.0.1)")
+    srv.add_argument("--duration", type=float, help="stop after this many wall-clock seconds")
+    srv.set_defaults(func=_cmd_serve)
     sim = sub.add_parser("simulate", help="fly a scenario offline and record a flight log",
                          description="Fly a scenario with the truth-feedback controller, print a summary, "
                          "write the flight log (.npz, docs/flightlog.md) and a PNG plot.")
@@ -98,6 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or (argv[0].startswith("-") and argv[0] not in ("-h", "--help")):
+        argv = ["serve", *argv]  # `uwb-sitl` alone serves, like `make px4_sitl`
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))

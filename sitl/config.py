@@ -86,6 +86,10 @@ class Section:
     def has(self, key: str) -> bool:
         return key in self._data
 
+    def keys(self) -> list[str]:
+        """The keys present in this table (for free-form tables such as parameter overrides)."""
+        return list(self._data)
+
     # -- scalars -----------------------------------------------------------------------------------------------
     def number(
         self,

@@ -18,6 +18,7 @@ from sitl.config import ConfigError, Section, merge_overrides, read_toml
 from sitl.physics.airframe import Airframe
 from sitl.sensors.esc import EscParams
 from sitl.sensors.imu import ImuParams
+from sitl.sensors.navsensors import BaroParams, GpsParams, MagParams
 from sitl.sensors.uwb import P6_DEFAULT_ANCHORS, Anchor, UwbParams
 
 __all__ = [
@@ -25,6 +26,7 @@ __all__ = [
     "FaultEvent",
     "MissionConfig",
     "PhysicsConfig",
+    "Px4Config",
     "Scenario",
     "ScenarioError",
     "SCENARIO_DIR",
@@ -73,6 +75,21 @@ class MissionConfig:
     disturbance_tau_s: float = 0.5
 
 
+@dataclass(frozen=True, slots=True)
+class Px4Config:
+    """How the emulated PX4 (``uwb-sitl serve`` and the embedded companion runs) is set up."""
+
+    profile: str = "headless"  # "headless" (documented defaults for scripts) | "strict" (PX4 v1.16 SIH as captured)
+    aiding: str = "gps"  # "gps" (plain SITL) | "vision" (navigate on the companion's ODOMETRY; GPS off)
+    home_lat_deg: float = 47.397742  # PX4 SITL's default home (Zurich)
+    home_lon_deg: float = 8.545594
+    home_alt_m: float = 488.0
+    battery_capacity_wh: float = 25.0
+    battery_min_remaining: float = 0.5
+    params: tuple[tuple[str, float], ...] = ()  # PX4 parameter overrides, validated against the v1.16 table
+    signing_key_hex: str = ""  # 64 hex digits: MAVLink 2 signing on, unsigned commands refused
+
+
 FAULT_KINDS: dict[str, str] = {
     "propeller_loss": "rotor (1-based): the propeller comes off (no thrust, torque or inertia)",
     "motor_off": "rotor (1-based): the motor stops",
@@ -86,6 +103,7 @@ FAULT_KINDS: dict[str, str] = {
     "gyro_bias": "value_rad_s (3 numbers): gyro bias step",
     "accel_bias": "value_m_s2 (3 numbers): accelerometer bias step",
     "wind": "velocity_m_s (3 numbers): constant wind, world frame",
+    "gps_off": "no GPS fixes",
 }
 
 
@@ -136,6 +154,10 @@ class Scenario:
     mission: MissionConfig
     faults: tuple[FaultEvent, ...] = field(default_factory=tuple)
     source: str = ""
+    gps: GpsParams = GpsParams()
+    mag: MagParams = MagParams()
+    baro: BaroParams = BaroParams()
+    px4: Px4Config = Px4Config()
 
     @property
     def duration_us(self) -> int:
@@ -237,6 +259,42 @@ def _parse_mission(s: Section) -> MissionConfig:
     )
 
 
+def _parse_px4(s: Section) -> Px4Config:
+    from sitl.mavlink.params import ParameterTable
+
+    d = Px4Config()
+    overrides = s.table("params")
+    table = ParameterTable.load()
+    pairs = []
+    for name in overrides.keys():
+        if name not in table:
+            raise overrides.error(name, overrides.raw(name), "a PX4 v1.16 parameter name")
+        spec = table.spec(name)
+        if spec.ptype == "INT32":
+            value: float = overrides.integer(name)
+        else:
+            value = overrides.number(name, "")
+        problem = spec.check(value)
+        if problem:
+            raise overrides.error(name, value, problem)
+        pairs.append((name, value))
+    overrides.finish()
+    key_hex = s.string("signing_key_hex", "")
+    if key_hex and (len(key_hex) != 64 or any(c not in "0123456789abcdefABCDEF" for c in key_hex)):
+        raise s.error("signing_key_hex", key_hex, "64 hexadecimal digits (a 32-byte key)")
+    return Px4Config(
+        profile=s.string("profile", d.profile, choices=("headless", "strict")),
+        aiding=s.string("aiding", d.aiding, choices=("gps", "vision")),
+        home_lat_deg=s.number("home_lat_deg", "deg", d.home_lat_deg, ge=-90, le=90),
+        home_lon_deg=s.number("home_lon_deg", "deg", d.home_lon_deg, ge=-180, le=180),
+        home_alt_m=s.number("home_alt_m", "m AMSL", d.home_alt_m),
+        battery_capacity_wh=s.number("battery_capacity_wh", "Wh", d.battery_capacity_wh, gt=0),
+        battery_min_remaining=s.number("battery_min_remaining", "fraction", d.battery_min_remaining, ge=0, le=1),
+        params=tuple(pairs),
+        signing_key_hex=key_hex,
+    )
+
+
 def _parse_fault(s: Section, anchors: tuple[Anchor, ...], n_rotors: int) -> FaultEvent:
     kind = s.string("kind", choices=tuple(FAULT_KINDS))
     t_s = s.number("t_s", "s", ge=0)
@@ -316,6 +374,26 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
                 raise ScenarioError(f"{source}: {label} = {rate:g}: expected a rate that divides physics.rate_hz "
                                     f"({physics.rate_hz:g} Hz)")
 
+        px4_s = s.table("px4")
+        px4 = _parse_px4(px4_s)
+        px4_s.finish()
+        gps_s = s.table("gps")
+        gd = GpsParams()
+        gps = GpsParams(enabled=gps_s.boolean("enabled", px4.aiding == "gps"),
+                        rate_hz=gps_s.number("rate_hz", "Hz", gd.rate_hz, gt=0),
+                        horizontal_noise_m=gps_s.number("horizontal_noise_m", "m", gd.horizontal_noise_m, ge=0),
+                        vertical_noise_m=gps_s.number("vertical_noise_m", "m", gd.vertical_noise_m, ge=0),
+                        velocity_noise_m_s=gps_s.number("velocity_noise_m_s", "m/s", gd.velocity_noise_m_s, ge=0))
+        gps_s.finish()
+        mag_s = s.table("mag")
+        mag = MagParams(enabled=mag_s.boolean("enabled", True),
+                        noise_gauss=mag_s.number("noise_gauss", "gauss", MagParams().noise_gauss, ge=0))
+        mag_s.finish()
+        baro_s = s.table("baro")
+        baro = BaroParams(enabled=baro_s.boolean("enabled", True),
+                          noise_m=baro_s.number("noise_m", "m", BaroParams().noise_m, ge=0))
+        baro_s.finish()
+
         uwb_s = s.table("uwb")
         uwb = _parse_uwb(uwb_s)
         anchors = _parse_anchors(uwb_s)
@@ -333,6 +411,7 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
         name=name, description=description, seed=seed, duration_s=duration_s, vehicle=vehicle, physics=physics,
         initial_position_m=position, initial_yaw_rad=yaw, imu=imu, esc=esc, mocap_rate_hz=mocap_rate, uwb=uwb,
         anchors=anchors, mission=mission, faults=tuple(sorted(faults, key=lambda f: f.t_us)), source=source,
+        gps=gps, mag=mag, baro=baro, px4=px4,
     )
 
 

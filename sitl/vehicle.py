@@ -18,6 +18,7 @@ from sitl.physics.quadrotor import ContactState, Quadrotor, RigidBodyState
 from sitl.scenario import FaultEvent, Scenario
 from sitl.sensors.esc import EscSample, EscTelemetry
 from sitl.sensors.imu import Imu, ImuSample
+from sitl.sensors.navsensors import Barometer, Gps, GpsSample, Magnetometer
 from sitl.sensors.uwb import RangeMeasurement, UwbTag
 
 __all__ = ["SimVehicle", "StepOutput", "TruthSample", "VehicleEvent"]
@@ -50,6 +51,9 @@ class StepOutput:
     truth: TruthSample | None = None
     ranges: list[RangeMeasurement] = field(default_factory=list)
     events: list[VehicleEvent] = field(default_factory=list)
+    gps: GpsSample | None = None
+    mag_gauss: tuple[float, float, float] | None = None
+    baro_alt_m: float | None = None
 
 
 class SimVehicle:
@@ -57,8 +61,10 @@ class SimVehicle:
 
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
-        seeds = np.random.SeedSequence(scenario.seed).spawn(4)
-        self.rng_imu, self.rng_esc, self.rng_uwb, self.rng_misc = (np.random.default_rng(s) for s in seeds)
+        # one child stream per sensor; appending children keeps the earlier ones' samples unchanged
+        seeds = np.random.SeedSequence(scenario.seed).spawn(7)
+        (self.rng_imu, self.rng_esc, self.rng_uwb, self.rng_misc, rng_gps, rng_mag,
+         rng_baro) = (np.random.default_rng(s) for s in seeds)
         af = scenario.vehicle
         ph = scenario.physics
         start = RigidBodyState.at_rest(scenario.initial_position_m, scenario.initial_yaw_rad, af.n_rotors)
@@ -67,6 +73,12 @@ class SimVehicle:
         self.imu = Imu(scenario.imu, self.rng_imu)
         self.esc = EscTelemetry(scenario.esc, af.n_rotors, self.rng_esc)
         self.uwb = UwbTag(scenario.uwb, list(scenario.anchors), self.rng_uwb)
+        self.gps = Gps(scenario.gps, rng_gps)
+        self.mag = Magnetometer(scenario.mag, rng_mag)
+        self.baro = Barometer(scenario.baro, rng_baro)
+        self._gps_period_us = round(1e6 / scenario.gps.rate_hz)
+        self._mag_period_us = 20_000
+        self._baro_period_us = 20_000
         self.dt_us = ph.dt_us
         self._dt_s = self.dt_us * 1e-6
         self._imu_period_us = round(1e6 / scenario.imu.rate_hz)
@@ -134,6 +146,8 @@ class SimVehicle:
             imu.add_bias(accel_m_s2=tuple(sign * v for v in ev.vector))  # type: ignore[arg-type]
         elif k == "wind":
             q.wind_m_s = ev.vector if on else (0.0, 0.0, 0.0)
+        elif k == "gps_off":
+            self.gps.off = on or not self.scenario.gps.enabled
         else:  # pragma: no cover - kinds are validated when the scenario is parsed
             raise ValueError(f"unknown fault kind {k!r}")
         event = VehicleEvent(self.t_us, "fault_on" if on else "fault_off", ev.describe())
@@ -169,6 +183,13 @@ class SimVehicle:
             out.esc = self.esc.sample(t, q.rotor_speeds(), q.motor_currents_A(), q.rotor_commands())
         if t % self._truth_period_us == 0:
             out.truth = TruthSample(t, *q.kinematics())
+        if t % self._gps_period_us == 0 and not self.gps.off:
+            pos, vel, _, _, _ = q.kinematics()
+            out.gps = self.gps.sample(t, pos, vel)
+        if t % self._mag_period_us == 0 and not self.mag.off:
+            out.mag_gauss = self.mag.sample(q.state.rotation_matrix())
+        if t % self._baro_period_us == 0 and not self.baro.off:
+            out.baro_alt_m = self.baro.sample(t, q.kinematics()[0][2])
         uwb = self.uwb
         if uwb.due(t):
             pos, vel, _, _, _ = q.kinematics()

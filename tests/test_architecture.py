@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PURE_CORES = [
     "sitl/physics",
     "sitl/sensors",
+    "sitl/fc",
     "companion/estimation",
     "companion/trajectory",
     "companion/failsafe",

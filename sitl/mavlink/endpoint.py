@@ -81,7 +81,8 @@ class _LinkState:
 class EndpointStats:
     received: int = 0
     sent: int = 0
-    unhandled: int = 0
+    unhandled: int = 0  # messages whose handling raised (malformed fields): counted, never fatal
+    last_error: str = ""  # what the last unhandled message raised, for diagnosis
 
 
 class MavlinkEndpoint:
@@ -168,8 +169,9 @@ class MavlinkEndpoint:
             self.stats.received += 1
             try:
                 outs.extend(self._handle(rec, lk, now_us))
-            except (ValueError, TypeError, OverflowError, IndexError):
+            except (ValueError, TypeError, OverflowError, IndexError) as err:
                 self.stats.unhandled += 1  # a malformed field never takes the vehicle down
+                self.stats.last_error = f"{rec.msg.get_type()}: {type(err).__name__}: {err}"
         return self._emit(outs, now_us)
 
     def _handle(self, rec: Received, lk: _LinkState, now_us: int) -> list[Out]:

@@ -1,0 +1,316 @@
+"""PX4-like cascaded multicopter control (pure core), with PX4's parameter names and defaults.
+
+    position (P) → velocity (PID) → acceleration → thrust vector / attitude (P on the quaternion error, tilt before
+    yaw) → body rate (PID) → control allocation with saturation handling → per-motor thrust
+
+Follows the structure of PX4's ``PositionControl``, ``AttitudeControl``, ``RateControl`` and the multirotor control
+allocation (MC_AIRMODE = 0). Units are PX4's: normalised thrust 0…1 (1 = every motor at its maximum) and normalised
+torque (1 = the largest torque one motor at full thrust produces about that axis). Frames: world ENU, body FLU.
+
+The hover thrust is taken from the airframe (m g / (N f_max)) — the value PX4's hover-thrust estimator
+(MPC_USE_HTE) converges to — rather than the SIH default MPC_THR_HOVER = 0.5.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl.constants import GRAVITY_M_S2
+from sitl.physics.airframe import Airframe
+
+__all__ = [
+    "AttitudeController",
+    "ControlAllocator",
+    "PositionController",
+    "RateController",
+    "TrajectorySetpoint",
+    "quat_from_thrust_and_yaw",
+]
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+NAN = math.nan
+ParamGetter = Callable[[str], float]
+
+
+@dataclass(frozen=True, slots=True)
+class TrajectorySetpoint:
+    """PX4 ``trajectory_setpoint`` in world ENU: NaN where an axis is not controlled at that level."""
+
+    position_m: Vec3 = (NAN, NAN, NAN)
+    velocity_m_s: Vec3 = (NAN, NAN, NAN)
+    acceleration_m_s2: Vec3 = (NAN, NAN, NAN)
+    yaw_rad: float = NAN
+    yaw_rate_rad_s: float = NAN
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
+
+
+def _nz(x: float) -> float:
+    return 0.0 if math.isnan(x) else x
+
+
+def quat_from_thrust_and_yaw(z_w: Vec3, yaw_rad: float) -> Quat:
+    """Attitude whose body z is the unit vector ``z_w`` and whose heading is ``yaw_rad`` (PX4 bodyzToAttitude)."""
+    zx, zy, zz = z_w
+    yc = (-math.sin(yaw_rad), math.cos(yaw_rad), 0.0)  # y of the yaw-only frame
+    # x = yc × z, then y = z × x
+    xx, xy, xz = yc[1] * zz - yc[2] * zy, yc[2] * zx - yc[0] * zz, yc[0] * zy - yc[1] * zx
+    n = math.sqrt(xx * xx + xy * xy + xz * xz)
+    if n < 1e-6:  # thrust horizontal and along the heading: pick x up
+        xx, xy, xz = 0.0, 0.0, 1.0
+        n = 1.0
+    xx, xy, xz = xx / n, xy / n, xz / n
+    yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
+    R = ((xx, yx, zx), (xy, yy, zy), (xz, yz, zz))
+    return _quat_from_matrix(R)
+
+
+def _quat_from_matrix(R) -> Quat:  # noqa: ANN001
+    tr = R[0][0] + R[1][1] + R[2][2]
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        return (0.25 * s, (R[2][1] - R[1][2]) / s, (R[0][2] - R[2][0]) / s, (R[1][0] - R[0][1]) / s)
+    if R[0][0] > R[1][1] and R[0][0] > R[2][2]:
+        s = 2.0 * math.sqrt(1.0 + R[0][0] - R[1][1] - R[2][2])
+        return ((R[2][1] - R[1][2]) / s, 0.25 * s, (R[0][1] + R[1][0]) / s, (R[0][2] + R[2][0]) / s)
+    if R[1][1] > R[2][2]:
+        s = 2.0 * math.sqrt(1.0 + R[1][1] - R[0][0] - R[2][2])
+        return ((R[0][2] - R[2][0]) / s, (R[0][1] + R[1][0]) / s, 0.25 * s, (R[1][2] + R[2][1]) / s)
+    s = 2.0 * math.sqrt(1.0 + R[2][2] - R[0][0] - R[1][1])
+    return ((R[1][0] - R[0][1]) / s, (R[0][2] + R[2][0]) / s, (R[1][2] + R[2][1]) / s, 0.25 * s)
+
+
+def _qmul(a: Quat, b: Quat) -> Quat:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _qconj(q: Quat) -> Quat:
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+def _body_z(q: Quat) -> Vec3:
+    w, x, y, z = q
+    return (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
+
+
+class PositionController:
+    """PX4 ``PositionControl``: P on position, PID on velocity, acceleration → thrust vector."""
+
+    def __init__(self, params: ParamGetter, hover_thrust: float, gravity_m_s2: float = GRAVITY_M_S2) -> None:
+        self.param = params
+        self.hover_thrust = hover_thrust
+        self.g = gravity_m_s2
+        self.vel_int = [0.0, 0.0, 0.0]
+        self.vel_sp: Vec3 = (0.0, 0.0, 0.0)
+        self.acc_sp: Vec3 = (0.0, 0.0, 0.0)
+
+    def reset(self) -> None:
+        self.vel_int = [0.0, 0.0, 0.0]
+
+    def update(self, dt_s: float, position_m: Vec3, velocity_m_s: Vec3, acceleration_m_s2: Vec3,
+               sp: TrajectorySetpoint) -> tuple[Vec3, float]:
+        """Returns (thrust vector in world ENU, normalised: its norm is the collective thrust 0…1; tilt-limited)."""
+        P = self.param
+        xy_p, z_p = P("MPC_XY_P"), P("MPC_Z_P")
+        vel_ff = [_nz(v) for v in sp.velocity_m_s]
+        vel_sp = list(vel_ff)
+        for j in range(3):
+            if not math.isnan(sp.position_m[j]):
+                vel_sp[j] = (xy_p if j < 2 else z_p) * (sp.position_m[j] - position_m[j]) + vel_ff[j]
+        # velocity limits (PX4: horizontal norm, vertical up/down)
+        vmax_xy = P("MPC_XY_VEL_MAX")
+        vh = math.hypot(vel_sp[0], vel_sp[1])
+        if vh > vmax_xy:
+            vel_sp[0] *= vmax_xy / vh
+            vel_sp[1] *= vmax_xy / vh
+        vel_sp[2] = _clip(vel_sp[2], -P("MPC_Z_VEL_MAX_DN"), P("MPC_Z_VEL_MAX_UP"))
+        # axes with neither position nor velocity control are not controlled by the velocity loop
+        controlled = [not (math.isnan(sp.position_m[j]) and math.isnan(sp.velocity_m_s[j])) for j in range(3)]
+        gains = ((P("MPC_XY_VEL_P_ACC"), P("MPC_XY_VEL_I_ACC"), P("MPC_XY_VEL_D_ACC")),) * 2 + (
+            (P("MPC_Z_VEL_P_ACC"), P("MPC_Z_VEL_I_ACC"), P("MPC_Z_VEL_D_ACC")),)
+        acc_sp = [_nz(a) for a in sp.acceleration_m_s2]
+        for j in range(3):
+            if not controlled[j]:
+                continue
+            kp, ki, kd = gains[j]
+            err = vel_sp[j] - velocity_m_s[j]
+            acc_sp[j] += kp * err + ki * self.vel_int[j] - kd * acceleration_m_s2[j]
+        # acceleration → thrust: collective ∝ |a + g e3| with the hover thrust as the scale
+        tx, ty, tz = (self.hover_thrust / self.g) * acc_sp[0], (self.hover_thrust / self.g) * acc_sp[1], \
+            (self.hover_thrust / self.g) * (acc_sp[2] + self.g)
+        thr_min, thr_max = P("MPC_THR_MIN"), P("MPC_THR_MAX")
+        tz = max(tz, thr_min)
+        # tilt limit
+        tilt_max = math.radians(P("MPC_TILTMAX_AIR"))
+        th = math.hypot(tx, ty)
+        if th > tz * math.tan(tilt_max):
+            s = tz * math.tan(tilt_max) / th
+            tx, ty = tx * s, ty * s
+            th *= s
+        # total thrust limit: keep the vertical part, give the horizontal part what is left (MPC_THR_XY_MARG)
+        if tz > thr_max:
+            tz = thr_max
+        th_max = math.sqrt(max(thr_max * thr_max - tz * tz, 0.0))
+        th_marg = P("MPC_THR_XY_MARG") * thr_max
+        if th > th_max and th_max < th_marg:
+            tz = max(math.sqrt(max(thr_max * thr_max - th_marg * th_marg, 0.0)), thr_min)
+            th_max = th_marg
+        saturated_xy = th > th_max
+        if saturated_xy:
+            tx, ty = tx * th_max / th, ty * th_max / th
+        # integrators with anti-windup: stop integrating an axis that is saturated
+        for j in range(3):
+            if not controlled[j]:
+                continue
+            err = vel_sp[j] - velocity_m_s[j]
+            if j < 2 and saturated_xy:
+                continue
+            ki = gains[j][1]
+            self.vel_int[j] = _clip(self.vel_int[j] + err * dt_s, -10.0 / max(ki, 1e-3), 10.0 / max(ki, 1e-3))
+        self.vel_sp = (vel_sp[0], vel_sp[1], vel_sp[2])
+        self.acc_sp = (acc_sp[0], acc_sp[1], acc_sp[2])
+        return (tx, ty, tz), math.sqrt(tx * tx + ty * ty + tz * tz)
+
+
+class AttitudeController:
+    """PX4 ``AttitudeControl``: rate setpoint from the quaternion error, tilt prioritised over yaw."""
+
+    def __init__(self, params: ParamGetter) -> None:
+        self.param = params
+
+    def update(self, q: Quat, q_sp: Quat, yaw_rate_ff_rad_s: float = 0.0) -> Vec3:
+        P = self.param
+        gains = (P("MC_ROLL_P"), P("MC_PITCH_P"), P("MC_YAW_P"))
+        yaw_w = _clip(P("MC_YAW_WEIGHT"), 0.0, 1.0)
+        e_z = _body_z(q)
+        e_z_d = _body_z(q_sp)
+        # reduced attitude: the shortest rotation from the current thrust axis to the desired one (world frame)
+        cx = e_z[1] * e_z_d[2] - e_z[2] * e_z_d[1]
+        cy = e_z[2] * e_z_d[0] - e_z[0] * e_z_d[2]
+        cz = e_z[0] * e_z_d[1] - e_z[1] * e_z_d[0]
+        dot = e_z[0] * e_z_d[0] + e_z[1] * e_z_d[1] + e_z[2] * e_z_d[2]
+        if dot > -0.999999:
+            qr = (1.0 + dot, cx, cy, cz)
+        else:
+            qr = (0.0, 1.0, 0.0, 0.0)
+        n = math.sqrt(sum(c * c for c in qr))
+        qr = tuple(c / n for c in qr)
+        q_red = _qmul(qr, q)  # type: ignore[arg-type]
+        # the remaining yaw rotation, scaled by the yaw weight
+        q_mix = _qmul(_qconj(q_red), q_sp)
+        w = _clip(q_mix[0], -1.0, 1.0)
+        if w < 0:
+            q_mix = (-q_mix[0], -q_mix[1], -q_mix[2], -q_mix[3])
+            w = -w
+        angle_w = math.acos(_clip(w, -1.0, 1.0)) * yaw_w
+        sz = q_mix[3]
+        q_mix = (math.cos(angle_w), 0.0, 0.0, math.sin(angle_w) * (1.0 if sz >= 0 else -1.0))
+        q_d = _qmul(q_red, q_mix)
+        qe = _qmul(_qconj(q), q_d)
+        sign = 1.0 if qe[0] >= 0 else -1.0
+        e = (2 * sign * qe[1], 2 * sign * qe[2], 2 * sign * qe[3])
+        rate = [gains[0] * e[0], gains[1] * e[1], gains[2] * e[2]]
+        # yaw-rate feed-forward (world z in body axes)
+        if yaw_rate_ff_rad_s and math.isfinite(yaw_rate_ff_rad_s):
+            qw, qx, qy, qz = q
+            zb = (2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy))  # Rᵀ e3
+            for j in range(3):
+                rate[j] += zb[j] * yaw_rate_ff_rad_s
+        lim = (math.radians(P("MC_ROLLRATE_MAX")), math.radians(P("MC_PITCHRATE_MAX")),
+               math.radians(P("MC_YAWRATE_MAX")))
+        return (_clip(rate[0], -lim[0], lim[0]), _clip(rate[1], -lim[1], lim[1]), _clip(rate[2], -lim[2], lim[2]))
+
+
+class RateController:
+    """PX4 ``RateControl``: PID on the body rate, output normalised torque."""
+
+    _NAMES = (("MC_ROLLRATE_P", "MC_ROLLRATE_I", "MC_ROLLRATE_D", "MC_ROLLRATE_K", "MC_ROLLRATE_FF", "MC_RR_INT_LIM"),
+              ("MC_PITCHRATE_P", "MC_PITCHRATE_I", "MC_PITCHRATE_D", "MC_PITCHRATE_K", "MC_PITCHRATE_FF",
+               "MC_PR_INT_LIM"),
+              ("MC_YAWRATE_P", "MC_YAWRATE_I", "MC_YAWRATE_D", "MC_YAWRATE_K", "MC_YAWRATE_FF", "MC_YR_INT_LIM"))
+
+    def __init__(self, params: ParamGetter) -> None:
+        self.param = params
+        self.integral = [0.0, 0.0, 0.0]
+        self._last_rate: Vec3 | None = None
+
+    def reset(self) -> None:
+        self.integral = [0.0, 0.0, 0.0]
+        self._last_rate = None
+
+    def update(self, dt_s: float, rate: Vec3, rate_sp: Vec3, landed: bool, saturated: tuple[bool, bool, bool]) -> Vec3:
+        P = self.param
+        last = self._last_rate or rate
+        self._last_rate = rate
+        out = []
+        for j in range(3):
+            kp, ki, kd, k, ff, ilim = (P(n) for n in self._NAMES[j])
+            err = rate_sp[j] - rate[j]
+            deriv = (rate[j] - last[j]) / dt_s if dt_s > 0 else 0.0
+            torque = k * (kp * err + self.integral[j] - kd * deriv) + ff * rate_sp[j]
+            if not landed and not saturated[j]:
+                self.integral[j] = _clip(self.integral[j] + k * ki * err * dt_s, -ilim, ilim)
+            elif landed:
+                self.integral[j] = 0.0
+            out.append(torque)
+        return (out[0], out[1], out[2])
+
+
+class ControlAllocator:
+    """Per-motor normalised thrust u_i ∈ [0, 1] from collective thrust and normalised torque.
+
+    Effectiveness from the airframe geometry (f_i = u_i f_max): roll r_y f, pitch −r_x f, yaw −(κ_τ/κ_f) σ_i f,
+    each normalised by the largest single-motor contribution. Saturation handling as PX4 with MC_AIRMODE = 0:
+    roll and pitch come before yaw; the collective is lowered (never raised) to make room; what still does not fit
+    is scaled down. Reports per-axis saturation for the rate controllers' anti-windup.
+    """
+
+    def __init__(self, airframe: Airframe) -> None:
+        r = airframe.rotor_positions_m
+        k = airframe.kappa_tau_N_m_s2 / airframe.kappa_f_N_s2
+        eff = np.vstack([r[:, 1], -r[:, 0], -k * airframe.rotor_spin])  # torque per unit thrust, N m / N
+        self.scale = np.max(np.abs(eff), axis=1)
+        self.scale[self.scale == 0] = 1.0
+        eff_n = eff / self.scale[:, None]  # normalised torque per u (u in units of f_max)
+        B = np.vstack([np.full(airframe.n_rotors, 1.0 / airframe.n_rotors), eff_n])
+        self.mix = np.linalg.pinv(B)  # u = mix @ [thrust, roll, pitch, yaw]
+        self.n = airframe.n_rotors
+        self._rp = [[float(self.mix[i, 1]), float(self.mix[i, 2])] for i in range(self.n)]
+        self._yaw = [float(self.mix[i, 3]) for i in range(self.n)]
+        self._thr = [float(self.mix[i, 0]) for i in range(self.n)]
+
+    def allocate(self, thrust: float, torque: Vec3) -> tuple[list[float], tuple[bool, bool, bool]]:
+        n = self.n
+        thrust = _clip(thrust, 0.0, 1.0)
+        rp = [self._rp[i][0] * torque[0] + self._rp[i][1] * torque[1] for i in range(n)]
+        base = [self._thr[i] * thrust for i in range(n)]
+        # lower the collective (never raise it) until the largest motor fits, then scale roll/pitch down until the
+        # smallest one does
+        shift = max(0.0, max(base[i] + rp[i] for i in range(n)) - 1.0)
+        base = [b - shift for b in base]
+        scale = 1.0
+        for i in range(n):
+            if rp[i] < 0.0:
+                scale = min(scale, max(base[i], 0.0) / -rp[i])
+        u = [min(max(base[i] + scale * rp[i], 0.0), 1.0) for i in range(n)]
+        sat_rp = scale < 1.0
+        # yaw with what is left
+        yaw = [self._yaw[i] * torque[2] for i in range(n)]
+        k_yaw = 1.0
+        for i in range(n):
+            if yaw[i] > 0:
+                k_yaw = min(k_yaw, max(0.0, 1.0 - u[i]) / yaw[i])
+            elif yaw[i] < 0:
+                k_yaw = min(k_yaw, max(0.0, u[i]) / -yaw[i])
+        u = [min(max(u[i] + k_yaw * yaw[i], 0.0), 1.0) for i in range(n)]
+        return u, (sat_rp, sat_rp, k_yaw < 1.0)

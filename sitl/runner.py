@@ -1,0 +1,184 @@
+"""One emulated PX4 SITL instance: the simulated vehicle, the flight stack and the MAVLink endpoint, and the shells
+that run it in lockstep (one event loop, in-memory transport) or on the wall clock (UDP, like PX4 SITL).
+
+:class:`SitlInstance` is sans-I/O: :meth:`SitlInstance.step` advances one physics step (sensors → flight stack →
+motors, UWB ranges → the endpoint). The shells move bytes:
+
+- :func:`run_lockstep` — for a :class:`sitl.clock.VirtualTimeLoop`: steps the vehicle every physics step and pumps
+  the in-memory transport at the same instants, so a companion in the same loop sees every message on time and
+  the run is bit-reproducible.
+- :func:`serve_udp` — for a :class:`sitl.clock.ScaledTimeLoop`: PX4's UDP links (onboard 14580→14540, GCS
+  18570→14550, ``instance`` offsets), physics caught up to the scaled clock every millisecond.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from sitl.fc.stack import FlightStack, FlightStackConfig
+from sitl.mavlink.endpoint import MavlinkEndpoint
+from sitl.mavlink.params import ParameterTable
+from sitl.mavlink.transport import (
+    InMemoryTransport,
+    PipeEnd,
+    UdpLinkConfig,
+    UdpTransport,
+    instance_system_id,
+    px4_sitl_links,
+)
+from sitl.mavlink.vehicle_interface import GeoPoint, GroundTruth
+from sitl.scenario import FaultEvent, Scenario
+from sitl.sensors.esc import RAD_S_PER_RPM
+from sitl.vehicle import SimVehicle
+
+__all__ = ["SitlInstance", "run_lockstep", "serve_udp", "UdpServer"]
+
+
+class SitlInstance:
+    """Vehicle + flight stack + MAVLink endpoint for one scenario (PX4 SITL instance ``instance``)."""
+
+    def __init__(self, scenario: Scenario, *, instance: int = 0,
+                 param_overrides: dict[str, float] | None = None) -> None:
+        self.scenario = scenario
+        self.instance = instance
+        overrides = dict(scenario.px4.params)
+        overrides.update(param_overrides or {})
+        overrides["MAV_SYS_ID"] = instance_system_id(instance)
+        self.params = ParameterTable.load(overrides=overrides)
+        self.vehicle = SimVehicle(scenario)
+        px4 = scenario.px4
+        cfg = FlightStackConfig(aiding=px4.aiding, profile=px4.profile,
+                                home=GeoPoint(px4.home_lat_deg, px4.home_lon_deg, px4.home_alt_m),
+                                battery_capacity_wh=px4.battery_capacity_wh,
+                                battery_min_remaining=px4.battery_min_remaining)
+        self.stack = FlightStack(scenario.vehicle, self.params, cfg, faults=self._apply_fault,
+                                 start_position_m=scenario.initial_position_m, start_yaw_rad=scenario.initial_yaw_rad)
+        key = bytes.fromhex(px4.signing_key_hex) if px4.signing_key_hex else None
+        self.endpoint = MavlinkEndpoint(self.stack, self.params, signing_key=key,
+                                        extra_rates_hz={"onboard": {"HIL_STATE_QUATERNION": 25.0}})
+        self._anchor_ids = [a.id for a in scenario.anchors]
+        self._sigma_uwb = scenario.uwb.sigma_m
+        self.events: list[str] = []
+
+    @property
+    def now_us(self) -> int:
+        return self.vehicle.t_us
+
+    def _apply_fault(self, kind: str, on: bool, kw: dict) -> None:
+        ev = FaultEvent(t_us=self.vehicle.t_us, kind=kind, rotor=kw.get("rotor"), size=kw.get("size", ""),
+                        rate=kw.get("rate", 0.0))
+        self.events.append(self.vehicle.apply_fault(ev, on).detail)
+
+    def step(self) -> None:
+        """One physics step: sensors → flight stack → motor commands; ranges → the endpoint."""
+        out = self.vehicle.step()
+        st = self.stack
+        t = out.t_us
+        if out.imu is not None:
+            st.on_imu(t, out.imu.gyro_rad_s, out.imu.accel_m_s2)
+        if out.esc is not None:
+            st.on_esc(tuple(w / RAD_S_PER_RPM for w in out.esc.omega_rad_s))
+        if out.gps is not None:
+            st.on_gps(t, out.gps.position_m, out.gps.velocity_m_s, out.gps.eph_m)
+        if out.mag_gauss is not None:
+            st.on_mag(t, out.mag_gauss)
+        if out.truth is not None:
+            tr = out.truth
+            st.on_ground_truth(GroundTruth(tr.quat_wxyz, tr.omega_rad_s, tr.position_m, tr.velocity_m_s,
+                                           tr.acceleration_m_s2))
+        for m in out.ranges:
+            self.endpoint.send_uwb_range(self._anchor_ids[m.anchor], m.range_m, m.t_us, range_std_m=self._sigma_uwb)
+        if t % 20_000 == 0:
+            status = self.endpoint.gcs_link_status(t)
+            st.set_link_status(status.gcs_connected, status.last_gcs_heartbeat_us)
+        self.vehicle.set_rotor_commands(st.tick(t))
+
+    def advance_to(self, t_us: int) -> int:
+        """Step until the vehicle's time reaches ``t_us``; returns the number of steps."""
+        n = 0
+        dt = self.vehicle.dt_us
+        while self.vehicle.t_us + dt <= t_us:
+            self.step()
+            n += 1
+        return n
+
+
+async def run_lockstep(instance: SitlInstance, pipes: dict[str, PipeEnd], until_us: int | None = None,
+                       on_step: Callable[[SitlInstance], None] | None = None) -> None:
+    """Run ``instance`` on the running (virtual-time) loop: one physics step per ``dt``, the in-memory transport
+    pumped at the same instants. Stops at ``until_us`` (or runs until cancelled)."""
+    loop = asyncio.get_running_loop()
+    transport = InMemoryTransport(instance.endpoint, pipes)
+    dt = instance.vehicle.dt_us
+    fut: asyncio.Future[None]
+    while until_us is None or instance.now_us < until_us:
+        instance.step()
+        transport.pump(instance.now_us)
+        if on_step is not None:
+            on_step(instance)
+        fut = loop.create_future()
+        loop.call_at((instance.now_us + dt) / 1e6, _done, fut)
+        await fut
+
+
+def _done(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
+@dataclass
+class UdpServer:
+    instance: SitlInstance
+    transport: UdpTransport
+    task: asyncio.Task[None]
+
+    def client_urls(self) -> list[str]:
+        ob = self.transport.configs["onboard"]
+        gcs = self.transport.configs["gcs"]
+        return [f"MAVSDK / offboard API: udpin://0.0.0.0:{ob.remote_port}  (vehicle sends from "
+                f"{ob.bind_host}:{self.transport.local_ports.get('onboard', ob.bind_port)})",
+                f"QGroundControl / GCS:  udpin://0.0.0.0:{gcs.remote_port}  (vehicle sends from "
+                f"{gcs.bind_host}:{self.transport.local_ports.get('gcs', gcs.bind_port)})"]
+
+    async def close(self) -> None:
+        self.task.cancel()
+        try:
+            await self.task
+        except asyncio.CancelledError:
+            pass
+        await self.transport.close()
+
+
+async def serve_udp(instance: SitlInstance, links: list[UdpLinkConfig] | None = None) -> UdpServer:
+    """Start ``instance`` on PX4's UDP links on the running loop (wall clock × speed factor).
+
+    Physics is caught up to ``loop.time()`` every millisecond of simulated time. Returns a handle; ``close()``
+    stops it.
+    """
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+
+    def clock_us() -> int:
+        return instance.now_us
+
+    transport = UdpTransport(instance.endpoint, links or px4_sitl_links(instance.instance), clock_us)
+    await transport.start()
+
+    origin = [t0]  # wall-clock instant of simulated time 0 (moves if the CPU falls behind)
+
+    async def physics_loop() -> None:
+        dt = instance.vehicle.dt_us
+        while True:
+            target = int((loop.time() - origin[0]) * 1e6)
+            behind = target - instance.now_us
+            if behind > 50_000:  # the CPU cannot keep up: let simulated time slow down rather than burst
+                origin[0] += (behind - 50_000) / 1e6
+                target = int((loop.time() - origin[0]) * 1e6)
+            instance.advance_to(target)
+            await asyncio.sleep(dt / 1e6)
+
+    task = loop.create_task(physics_loop())
+    return UdpServer(instance, transport, task)
+
