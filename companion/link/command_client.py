@@ -143,6 +143,20 @@ class CommandClient:
         self._active[cmd.command] = cmd
         return token, [self._send(cmd, now_us)]
 
+    def cancel(self, token: int, now_us: int) -> list[object]:
+        """Forget a command without an outcome (e.g. a stream request when the vehicle is lost); if it was in
+        flight, the next one with its command id goes out now."""
+        for q in self._waiting.values():
+            for c in q:
+                if c.token == token:
+                    q.remove(c)
+                    return []
+        for cmd in self._active.values():
+            if cmd.token == token:
+                del self._active[cmd.command]
+                return self._start_next(cmd.command, now_us)
+        return []
+
     def pending(self) -> int:
         """Commands in flight or waiting."""
         return len(self._active) + sum(len(q) for q in self._waiting.values())
@@ -216,11 +230,14 @@ class CommandClient:
         out: list[object] = [CommandOutcome(cmd.token, cmd.command, cmd.call, result, cmd.sends,
                                             ack.progress if ack else cmd.progress,
                                             ack.result_param2 if ack else 0, now_us)]
-        q = self._waiting.get(cmd.command)
-        if q:
-            nxt = q.popleft()
-            if not q:
-                del self._waiting[cmd.command]
-            self._active[nxt.command] = nxt
-            out.append(self._send(nxt, now_us))
-        return out
+        return out + self._start_next(cmd.command, now_us)
+
+    def _start_next(self, command: int, now_us: int) -> list[object]:
+        q = self._waiting.get(command)
+        if not q:
+            return []
+        nxt = q.popleft()
+        if not q:
+            del self._waiting[command]
+        self._active[nxt.command] = nxt
+        return [self._send(nxt, now_us)]

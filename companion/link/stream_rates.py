@@ -122,11 +122,18 @@ class StreamManager:
                 t.accepted_us = now_us
         self._next_check_us = now_us + self.check_interval_us
 
-    def on_lost(self) -> None:
-        """The vehicle went away: stop requesting until it is back."""
+    def on_lost(self) -> list[int]:
+        """The vehicle went away: stop requesting until it is back; returns the tokens of requests in flight
+        (the caller cancels them)."""
+        tokens = []
         for t in self._tracked.values():
             t.due_us = None
+            if t.token is not None:
+                tokens.append(t.token)
+                self._by_token.pop(t.token, None)
+                t.token = None
         self._next_check_us = None
+        return tokens
 
     def due_requests(self, now_us: int) -> list[tuple[str, int, float]]:
         """Requests to submit now: ``(name, msgid, interval_us)`` (interval −1 = stop the stream)."""

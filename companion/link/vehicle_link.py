@@ -522,7 +522,8 @@ class VehicleLinkCore:
         if (self.state == LinkState.CONNECTED and self.last_heartbeat_us is not None
                 and now_us - self.last_heartbeat_us >= self.config.vehicle_timeout_us):
             self.state = LinkState.LOST
-            self.streams.on_lost()
+            for token in self.streams.on_lost():
+                out += self.commands.cancel(token, now_us)
             out.append(LinkStateChanged(now_us, LinkState.LOST, LinkState.CONNECTED, self.target_system or 0,
                                         self.target_component, self.last_heartbeat_us))
         self._route(self.commands.on_tick(now_us), now_us, out)
