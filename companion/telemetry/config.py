@@ -1,0 +1,259 @@
+"""Telemetry configuration: a frozen dataclass loaded from TOML, and the zenoh session config built from it.
+
+Defaults are safe for a laptop or a test run (DESIGN §5): **peer mode, listening on loopback only
+(``tcp/127.0.0.1:7447``), multicast and gossip scouting off**. Joining a real network means naming the
+router (``mode = "client"``, ``connect = ["tcp/192.168.1.10:7447"]``; see ``zenoh_router.example.toml``).
+Listening on every interface (``0.0.0.0``/``[::]``) needs the explicit ``listen_all_interfaces = true``.
+
+The TOML table (``[telemetry]`` in a larger file, or the whole file)::
+
+    prefix = "uwb"                      # key prefix, one or more chunks ("lab/uwb")
+    vehicle = "1"                       # vehicle id, one chunk
+    mode = "peer"                       # "peer" | "client"
+    listen = ["tcp/127.0.0.1:7447"]     # endpoints to listen on (empty in client mode)
+    connect = []                        # endpoints to connect to (router or peers)
+    multicast_scouting = false
+    gossip_scouting = false
+    listen_all_interfaces = false       # allow 0.0.0.0 / [::] listen endpoints
+    drop_wait_us = 0                    # zenoh wait_before_drop on a full transmit queue, µs
+    open_timeout_s = 5.0
+    close_timeout_s = 2.0
+    command_timeout_s = 5.0
+
+    [telemetry.rates]                   # publication rate limits, Hz (0 = every call)
+    state_hz = 100.0
+    setpoint_hz = 50.0
+    health_hz = 5.0
+    vehicle_hz = 5.0
+    failsafe_hz = 2.0
+    sched_hz = 1.0
+
+Every error is one line naming the key, the value and what was expected (`ConfigError`).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+import math
+import re
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from .keys import KeyExprError, check_chunk, check_prefix
+
+__all__ = [
+    "ConfigError",
+    "TelemetryRates",
+    "TelemetryConfig",
+    "load_config",
+    "config_from_mapping",
+    "zenoh_config",
+    "DEFAULT_ENDPOINT",
+    "check_endpoint",
+]
+
+#: Where the companion listens by default and where `uwb-monitor` connects by default.
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/(.+)$")
+_HOSTPORT = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[^:\[\]/]+):(\d{1,5})$")
+
+
+class ConfigError(ValueError):
+    """A telemetry configuration value that is missing, of the wrong type or out of range."""
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetryRates:
+    """Publication rate limits per topic, Hz; 0 publishes every call. Applied on record time stamps."""
+
+    state_hz: float = 100.0
+    setpoint_hz: float = 50.0
+    health_hz: float = 5.0
+    vehicle_hz: float = 5.0
+    failsafe_hz: float = 2.0
+    sched_hz: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"rates.{f.name} = {v!r}: expected a rate in Hz >= 0 (0 = every call)")
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetryConfig:
+    """Where and how the telemetry session talks (see the module docstring for each key)."""
+
+    prefix: str = "uwb"
+    vehicle: str = "1"
+    mode: str = "peer"
+    listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    gossip_scouting: bool = False
+    listen_all_interfaces: bool = False
+    drop_wait_us: int = 0
+    open_timeout_s: float = 5.0
+    close_timeout_s: float = 2.0
+    command_timeout_s: float = 5.0
+    rates: TelemetryRates = field(default_factory=TelemetryRates)
+
+    def __post_init__(self) -> None:
+        try:
+            check_prefix(self.prefix, "prefix")
+            check_chunk(self.vehicle, "vehicle")
+        except KeyExprError as err:
+            raise ConfigError(str(err)) from None
+        if self.mode not in ("peer", "client"):
+            raise ConfigError(f"mode = {self.mode!r}: expected \"peer\" or \"client\"")
+        for name in ("listen", "connect"):
+            eps = getattr(self, name)
+            if isinstance(eps, str) or not isinstance(eps, tuple):
+                raise ConfigError(f"{name} = {eps!r}: expected a list of endpoints like "
+                                  f"\"{DEFAULT_ENDPOINT}\"")
+            for ep in eps:
+                check_endpoint(ep, name)
+        if self.mode == "client":
+            if self.listen:
+                raise ConfigError(f"listen = {list(self.listen)!r}: a client does not listen; expected [] in "
+                                  "client mode")
+            if not self.connect:
+                raise ConfigError("connect = []: client mode needs at least one router endpoint, e.g. "
+                                  "[\"tcp/192.168.1.10:7447\"]")
+        for name in ("multicast_scouting", "gossip_scouting", "listen_all_interfaces"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} = {getattr(self, name)!r}: expected true or false")
+        if not self.listen_all_interfaces:
+            for ep in self.listen:
+                if _is_wildcard(ep):
+                    raise ConfigError(f"listen = {ep!r}: listens on every interface; name one address "
+                                      "(e.g. tcp/127.0.0.1:7447) or set listen_all_interfaces = true")
+        if isinstance(self.drop_wait_us, bool) or not isinstance(self.drop_wait_us, int) \
+                or not 0 <= self.drop_wait_us <= 1_000_000:
+            raise ConfigError(f"drop_wait_us = {self.drop_wait_us!r}: expected an integer number of µs in "
+                              "[0, 1000000]")
+        for name in ("open_timeout_s", "close_timeout_s", "command_timeout_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (0 < v <= 600):
+                raise ConfigError(f"{name} = {v!r}: expected a time in s in (0, 600]")
+        if not isinstance(self.rates, TelemetryRates):
+            raise ConfigError(f"rates = {self.rates!r}: expected a [telemetry.rates] table")
+
+    def with_(self, **changes: Any) -> TelemetryConfig:
+        """A copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+
+def _is_wildcard(endpoint: str) -> bool:
+    m = _ENDPOINT.match(endpoint)
+    if not m:
+        return False
+    host = _HOSTPORT.match(m.group(2).split("#")[0])
+    if not host:
+        return False
+    h = host.group(1).strip("[]")
+    try:
+        return ipaddress.ip_address(h).is_unspecified
+    except ValueError:
+        return False
+
+
+def check_endpoint(endpoint: object, what: str = "endpoint") -> str:
+    """Return `endpoint` if it looks like a zenoh locator ``proto/host:port``; else raise `ConfigError`."""
+    if not isinstance(endpoint, str):
+        raise ConfigError(f"{what} = {endpoint!r}: expected a string like \"{DEFAULT_ENDPOINT}\"")
+    m = _ENDPOINT.match(endpoint)
+    if not m:
+        raise ConfigError(f"{what} = {endpoint!r}: expected <proto>/<host>:<port> with proto tcp, udp, tls, "
+                          f"quic or ws (e.g. \"{DEFAULT_ENDPOINT}\")")
+    if m.group(1) != "unixsock-stream":
+        addr = m.group(2).split("#")[0]
+        hp = _HOSTPORT.match(addr)
+        if not hp or not 0 <= int(hp.group(2)) <= 65535:
+            raise ConfigError(f"{what} = {endpoint!r}: expected host:port with a port in [0, 65535] "
+                              f"(e.g. \"{DEFAULT_ENDPOINT}\")")
+    return endpoint
+
+
+_TOP_KEYS = {f.name for f in fields(TelemetryConfig)}
+_RATE_KEYS = {f.name for f in fields(TelemetryRates)}
+
+
+def config_from_mapping(data: Mapping[str, Any], *, where: str = "telemetry",
+                        base: TelemetryConfig | None = None) -> TelemetryConfig:
+    """Build a `TelemetryConfig` from a parsed TOML table; keys not given keep `base` (or the defaults)."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{where}: expected a table, got {type(data).__name__}")
+    base = base or TelemetryConfig()
+    unknown = sorted(set(data) - _TOP_KEYS)
+    if unknown:
+        raise ConfigError(f"{where}.{unknown[0]}: unknown key (expected one of "
+                          f"{', '.join(sorted(_TOP_KEYS))})")
+    kw: dict[str, Any] = {}
+    for k, v in data.items():
+        if k == "rates":
+            if not isinstance(v, Mapping):
+                raise ConfigError(f"{where}.rates = {v!r}: expected a table of rates in Hz")
+            bad = sorted(set(v) - _RATE_KEYS)
+            if bad:
+                raise ConfigError(f"{where}.rates.{bad[0]}: unknown key (expected one of "
+                                  f"{', '.join(sorted(_RATE_KEYS))})")
+            try:
+                kw["rates"] = replace(base.rates, **dict(v))
+            except ConfigError as err:
+                raise ConfigError(f"{where}.{err}") from None
+        elif k in ("listen", "connect"):
+            if not isinstance(v, list):
+                raise ConfigError(f"{where}.{k} = {v!r}: expected a list of endpoints like "
+                                  f"[\"{DEFAULT_ENDPOINT}\"]")
+            kw[k] = tuple(v)
+        else:
+            kw[k] = v
+    try:
+        return replace(base, **kw)
+    except ConfigError as err:
+        raise ConfigError(f"{where}.{err}") from None
+
+
+def load_config(path: str | Path, *, table: str = "telemetry") -> TelemetryConfig:
+    """Load the ``[telemetry]`` table of a TOML file (or the whole file if it has no such table)."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            doc = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no such file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{p}: not valid TOML ({err})") from None
+    data = doc.get(table, doc) if isinstance(doc.get(table), Mapping) else doc
+    try:
+        return config_from_mapping(data, where=table)
+    except ConfigError as err:
+        raise ConfigError(f"{p}: {err}") from None
+
+
+def zenoh_config(cfg: TelemetryConfig, *, listen: tuple[str, ...] | None = None) -> Any:
+    """The ``zenoh.Config`` for `cfg` (listen endpoints overridable, e.g. ``()`` for a pure subscriber).
+
+    Besides mode, endpoints and scouting it sets the transmit queue's ``wait_before_drop`` to
+    ``drop_wait_us`` (zenoh's default is 1000 µs: on a congested link every DROP put would wait 1 ms on
+    the caller's thread), and ``connect/exit_on_failure = false`` so an absent router never stops the
+    companion from opening its session (zenoh keeps retrying in the background).
+    """
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(cfg.mode))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    conf.insert_json5("scouting/gossip/enabled", json.dumps(cfg.gossip_scouting))
+    conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen if listen is None else listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    conf.insert_json5("connect/exit_on_failure", "false")
+    conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+                      json.dumps(cfg.drop_wait_us))
+    return conf
