@@ -11,7 +11,8 @@ Connect, wait for the vehicle, consume samples, command and send::
             ...
         await link.arm()                    # raises CommandDenied(result, "arm()") / CommandTimeout
         link.send_odometry(t_us, position_enu_m, q_enu_flu, velocity_enu_m_s=v, position_var_enu_m2=var)
-        link.send_position_target(position_enu_m=p, velocity_enu_m_s=v, acceleration_enu_m_s2=a, yaw_enu_rad=y)
+        link.send_position_target(position_enu_m=p, velocity_enu_m_s=v, acceleration_enu_m_s2=a,
+                                  yaw_enu_rad=y)
 
 Project frames (ENU/FLU) and SI units everywhere on this side; :mod:`companion.link.frames` is the only place
 that converts to and from NED/FRD. See ``companion/link/README.md`` for modules, decisions and PX4 settings.
@@ -45,6 +46,7 @@ __all__ = [
     "CommandError", "CommandDenied", "CommandTimeout", "NotConnected", "MavResult", "LandedState",
     "PX4_MODES", "px4_mode", "px4_mode_name",
     "ImuSample", "EscSample", "UwbRange", "AttitudeSample", "LocalPosition", "VehicleStatus", "StatusText",
-    "CommandAck", "CommandOutcome", "LinkState", "LinkStateChanged", "RateWarning", "StreamRate", "StreamState",
-    "LinkError", "register_pipe", "unregister_pipe", "registered_pipe", "LinkUrl", "LinkUrlError", "parse_url",
+    "CommandAck", "CommandOutcome", "LinkState", "LinkStateChanged", "RateWarning", "StreamRate",
+    "StreamState", "LinkError", "register_pipe", "unregister_pipe", "registered_pipe", "LinkUrl",
+    "LinkUrlError", "parse_url",
 ]

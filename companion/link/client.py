@@ -14,7 +14,8 @@ Time comes from the running loop only (``loop.now_us`` when the loop has it, as 
 loops do, else ``round(loop.time() * 1e6)``), so the link runs unchanged on a lockstep virtual-time loop, a
 scaled wall clock, or plain asyncio.
 
-**Queues** (one consumer each; ``async for x in link.imu``, ``await q.get()``, ``q.get_nowait()``, ``q.drain()``):
+**Queues** (one consumer each; ``async for x in link.imu``, ``await q.get()``, ``q.get_nowait()``,
+``q.drain()``):
 
 ============== ================ ======= ==================================================================
 queue          item             size    policy when full
@@ -148,8 +149,8 @@ class VehicleLink:
         self.rate_warnings: SampleQueue[RateWarning] = SampleQueue("rate_warnings", 32)
         self._queues: dict[type, SampleQueue[Any]] = {
             ImuSample: self.imu, UwbRange: self.uwb, EscSample: self.esc, AttitudeSample: self.attitude,
-            LocalPosition: self.local_position, VehicleStatus: self.status_updates, StatusText: self.statustext,
-            RateWarning: self.rate_warnings,
+            LocalPosition: self.local_position, VehicleStatus: self.status_updates,
+            StatusText: self.statustext, RateWarning: self.rate_warnings,
         }
         self._futures: dict[int, asyncio.Future[CommandOutcome]] = {}
         self._state_callbacks: list[Callable[[LinkStateChanged], None]] = []
@@ -193,7 +194,7 @@ class VehicleLink:
         return int(n) if n is not None else round(self._loop.time() * 1e6)
 
     def vehicle_time_us(self) -> int | None:
-        """Estimated vehicle boot time now (from the HIGHRES_IMU stamps), µs; None before the first IMU sample."""
+        """Estimated vehicle boot time now (from the HIGHRES_IMU stamps), µs; None before the first sample."""
         return self.core.vehicle_time_us(self.now_us())
 
     # ------------------------------------------------------------------------------------------- state
@@ -238,7 +239,8 @@ class VehicleLink:
         await self.wait_state(LinkState.CONNECTED)
 
     # ---------------------------------------------------------------------------------------- commands
-    async def command_long(self, command: int, *params: float | None, call: str | None = None) -> CommandOutcome:
+    async def command_long(self, command: int, *params: float | None,
+                           call: str | None = None) -> CommandOutcome:
         """Send COMMAND_LONG ``command`` (missing params NaN); return its outcome or raise its error."""
         token, outs = self.core.command(command, params, self.now_us(), call=call)
         fut: asyncio.Future[CommandOutcome] = self._loop.create_future()
@@ -271,8 +273,8 @@ class VehicleLink:
 
     async def takeoff(self, altitude_amsl_m: float | None = None) -> CommandOutcome:
         """NAV_TAKEOFF; without an altitude PX4 climbs to ``MIS_TAKEOFF_ALT`` above home (params NaN)."""
-        return await self.command_long(C.MAV_CMD_NAV_TAKEOFF, None, None, None, None, None, None, altitude_amsl_m,
-                                       call="takeoff()")
+        return await self.command_long(C.MAV_CMD_NAV_TAKEOFF, None, None, None, None, None, None,
+                                       altitude_amsl_m, call="takeoff()")
 
     async def land(self) -> CommandOutcome:
         """NAV_LAND at the current position (all params NaN)."""
@@ -280,11 +282,12 @@ class VehicleLink:
 
     async def request_message(self, msgid: int) -> CommandOutcome:
         """MAV_CMD_REQUEST_MESSAGE: ask the vehicle to send message ``msgid`` once."""
-        return await self.command_long(C.MAV_CMD_REQUEST_MESSAGE, float(msgid), call=f"request_message({msgid})")
+        return await self.command_long(C.MAV_CMD_REQUEST_MESSAGE, float(msgid),
+                                       call=f"request_message({msgid})")
 
     # ------------------------------------------------------------------------------------------- sends
-    def send_odometry(self, t_us: int, position_enu_m: Sequence[float], q_enu_flu: Sequence[float] | None = None,
-                      **kwargs: Any) -> None:
+    def send_odometry(self, t_us: int, position_enu_m: Sequence[float],
+                      q_enu_flu: Sequence[float] | None = None, **kwargs: Any) -> None:
         """ODOMETRY to the vehicle (external vision). ``t_us``: vehicle time of the estimate; position m ENU,
         attitude body FLU -> ENU, velocity (``velocity_enu_m_s`` or ``velocity_flu_m_s``), covariances and
         ``quality``: see :func:`companion.link.outbound.odometry_payload`."""
@@ -293,7 +296,8 @@ class VehicleLink:
     def send_position_target(self, *, position_enu_m: Sequence[float] | None = None,
                              velocity_enu_m_s: Sequence[float] | None = None,
                              acceleration_enu_m_s2: Sequence[float] | None = None,
-                             yaw_enu_rad: float | None = None, yaw_rate_enu_rad_s: float | None = None) -> None:
+                             yaw_enu_rad: float | None = None,
+                             yaw_rate_enu_rad_s: float | None = None) -> None:
         """SET_POSITION_TARGET_LOCAL_NED from an ENU setpoint (m, m/s, m/s², rad, rad/s; None = not set)."""
         self.transport.send(self.core.position_target(
             self.now_us(), position_enu_m=position_enu_m, velocity_enu_m_s=velocity_enu_m_s,
@@ -302,7 +306,8 @@ class VehicleLink:
 
     def send_attitude_target(self, *, thrust: float, body_rate_flu_rad_s: Sequence[float] | None = None,
                              q_enu_flu: Sequence[float] | None = None) -> None:
-        """SET_ATTITUDE_TARGET: normalised collective thrust 0..1 with body rates (FLU, rad/s) and/or attitude."""
+        """SET_ATTITUDE_TARGET: collective thrust (normalised 0..1) with body rates (FLU, rad/s) and/or an
+        attitude."""
         self.transport.send(self.core.attitude_target(self.now_us(), thrust=thrust,
                                                       body_rate_flu_rad_s=body_rate_flu_rad_s,
                                                       q_enu_flu=q_enu_flu))

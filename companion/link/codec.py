@@ -10,10 +10,12 @@ The layout of every message (id, CRC_EXTRA, payload struct) comes from the proje
 - **never stalls, never raises.** A bad CRC, an unknown message id or impossible header flags make the parser
   step one byte past the false start and scan again, so garbage that claims a long frame cannot swallow the
   valid frames behind it.
-- **datagram mode** (UDP, in-memory pipe): each datagram is parsed on its own; an incomplete frame at its end is
-  truncated garbage, not something to wait for. Stream mode (TCP, serial) keeps the tail for the next chunk.
-- MAVLink 1 and 2 are accepted; frames are sent as MAVLink 2 with trailing payload zeros trimmed. Signed frames
-  are accepted without verifying the signature (the companion holds no key; counted in ``stats.signed``).
+- **datagram mode** (UDP, in-memory pipe): each datagram is parsed on its own; an incomplete frame at its end
+  is truncated garbage, not something to wait for. Stream mode (TCP, serial) keeps the tail for the next
+  chunk.
+- MAVLink 1 and 2 are accepted; frames are sent as MAVLink 2 with trailing payload zeros trimmed. Signed
+  frames are accepted without verifying the signature (the companion holds no key; counted in
+  ``stats.signed``).
 """
 
 from __future__ import annotations
@@ -64,7 +66,7 @@ class MessageSpec:
     crc_extra: int
     size: int
     struct: struct.Struct
-    fields: tuple[str, ...]  # wire order (pymavlink ``ordered_fieldnames``); arrays are flattened in ``struct``
+    fields: tuple[str, ...]  # wire order (pymavlink ``ordered_fieldnames``); arrays flattened in ``struct``
 
 
 def _specs() -> dict[int, MessageSpec]:
@@ -234,7 +236,8 @@ class FrameEncoder:
 
     def __init__(self, sysid: int, compid: int) -> None:
         if not (1 <= sysid <= 255 and 0 <= compid <= 255):
-            raise ValueError(f"MAVLink system id must be 1..255 and component id 0..255, got {sysid}/{compid}")
+            raise ValueError(f"MAVLink system id must be 1..255 and component id 0..255, "
+                             f"got {sysid}/{compid}")
         self.sysid = sysid
         self.compid = compid
         self.seq = 0

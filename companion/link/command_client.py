@@ -14,9 +14,9 @@ Rules (MAVSDK ``mavlink_command_sender``; px4-mavlink.md §6; ``constants``):
   second ACK. After a first ACCEPTED the client waits ``DO_SET_MODE_SECOND_ACK_WINDOW_US`` for the verdict; a
   DENIED/TEMPORARILY_REJECTED there fails the command; no second ACK within the window -> ACCEPTED stands.
 
-Outputs of every entry point: ``bytes`` (a frame to send), :class:`CommandProgress` and :class:`CommandOutcome`.
-The shell turns an outcome into a return value or raises :func:`error_for` (:class:`CommandDenied`,
-:class:`CommandTimeout`).
+Outputs of every entry point: ``bytes`` (a frame to send), :class:`CommandProgress` and
+:class:`CommandOutcome`. The shell turns an outcome into a return value or raises :func:`error_for`
+(:class:`CommandDenied`, :class:`CommandTimeout`).
 """
 
 from __future__ import annotations
@@ -111,7 +111,8 @@ class CommandClient:
     """The command microservice; see the module docstring. Times are integer µs of the caller's clock."""
 
     def __init__(self, encoder: FrameEncoder, *, timeout_us: int = C.COMMAND_TIMEOUT_US,
-                 retries: int = C.COMMAND_RETRIES, in_progress_timeout_us: int = C.COMMAND_IN_PROGRESS_TIMEOUT_US,
+                 retries: int = C.COMMAND_RETRIES,
+                 in_progress_timeout_us: int = C.COMMAND_IN_PROGRESS_TIMEOUT_US,
                  second_ack_window_us: int = C.DO_SET_MODE_SECOND_ACK_WINDOW_US) -> None:
         self.encoder = encoder
         self.timeout_us = int(timeout_us)

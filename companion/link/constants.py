@@ -5,7 +5,8 @@ PX4 v1.16 ``src/modules/mavlink/mavlink_receiver.cpp`` and ``src/modules/command
 
 - command protocol: 0.5 s per try, 3 retries (4 sends in all), IN_PROGRESS extends the wait to 3 s per update
   (MAVSDK ``mavlink_command_sender``, ``DEFAULT_TIMEOUT_S = 0.5``, ``DEFAULT_RETRIES = 3``);
-- heartbeat: 1 Hz, a system is lost 3 s after its last HEARTBEAT (MAVSDK ``DEFAULT_HEARTBEAT_TIMEOUT_S = 3.0``);
+- heartbeat: 1 Hz, a system is lost 3 s after its last HEARTBEAT (MAVSDK
+  ``DEFAULT_HEARTBEAT_TIMEOUT_S = 3.0``);
 - PX4 custom modes: ``custom_mode = main << 16 | sub << 24`` (px4-mavlink.md §3.2).
 
 Times used for scheduling are integer microseconds (``*_US``).
@@ -35,9 +36,9 @@ COMMAND_TIMEOUT_US = 500_000  # per try (MAVSDK DEFAULT_TIMEOUT_S)
 COMMAND_RETRIES = 3  # resends after the first try: 4 sends, TIMEOUT after 2.0 s
 COMMAND_IN_PROGRESS_TIMEOUT_US = 3_000_000  # wait per IN_PROGRESS update (MAVSDK)
 DO_SET_MODE_SECOND_ACK_WINDOW_US = 300_000
-"""After PX4's first DO_SET_MODE ACK (ACCEPTED, from its MAVLink receiver) the commander's verdict follows as a
-second ACK (8–10 ms later in the v1.16 capture, docs/mavlink.md). We wait this long for it; if none comes the
-first ACCEPTED stands (older PX4 releases send one ACK only)."""
+"""After PX4's first DO_SET_MODE ACK (ACCEPTED, from its MAVLink receiver) the commander's verdict follows as
+a second ACK (8–10 ms later in the v1.16 capture, docs/mavlink.md). We wait this long for it; if none comes
+the first ACCEPTED stands (older PX4 releases send one ACK only)."""
 STREAM_RETRY_INTERVAL_US = 2_000_000  # re-send a SET_MESSAGE_INTERVAL that timed out
 STREAM_REREQUEST_INTERVAL_US = 5_000_000  # re-send one whose measured rate is off (at most this often)
 RATE_WINDOW_US = 2_000_000  # sliding window of the rate measurement
@@ -50,7 +51,7 @@ FLOOD_BURST_S = 0.25  # token-bucket depth in seconds of the limit (absorbs sche
 FLOOD_BURST_MIN = 50
 CLOCK_OFFSET_WINDOW_US = 5_000_000  # window of the vehicle-clock offset estimate (minimum latency)
 
-# ------------------------------------------------------------------------------------------------- message ids
+# --------------------------------------------------------------------------------------------- message ids
 MSG_ID_HEARTBEAT = 0
 MSG_ID_SYS_STATUS = 1
 MSG_ID_PING = 4
@@ -127,8 +128,9 @@ MAV_FRAME_BODY_FRD = 12
 MAV_FRAME_LOCAL_FRD = 20
 
 MAV_ESTIMATOR_TYPE_VISION = 4
-"""PX4 v1.16 routes ODOMETRY with estimator_type UNKNOWN/NAIVE/VISION/VIO to ``vehicle_visual_odometry`` (EKF2's
-external-vision input) and MOCAP to ``vehicle_mocap_odometry``; NAIVE makes it ignore the covariances."""
+"""PX4 v1.16 routes ODOMETRY with estimator_type UNKNOWN/NAIVE/VISION/VIO to ``vehicle_visual_odometry``
+(EKF2's external-vision input) and MOCAP to ``vehicle_mocap_odometry``; NAIVE makes it ignore the
+covariances."""
 
 UWB_RANGE_FLAG_INVALID = 1
 UWB_RANGE_FLAG_NLOS_SUSPECTED = 2

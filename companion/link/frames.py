@@ -1,8 +1,8 @@
 """The companion's one place where project frames (ENU world, FLU body) meet MAVLink frames (NED, FRD).
 
 ``docs/conventions.md``: ``p_NED = (p_y, p_x, -p_z)``, ``v_FRD = (v_x, -v_y, -v_z)``,
-``R_NED_FRD = T_NED_ENU · R_ENU_FLU · T_FLU_FRD``, ``yaw_NED = π/2 − yaw_ENU``. A vehicle flying north has ``+y``
-in ENU and ``+x`` in NED. Quaternions are scalar first ``(w, x, y, z)`` and represent body -> world.
+``R_NED_FRD = T_NED_ENU · R_ENU_FLU · T_FLU_FRD``, ``yaw_NED = π/2 − yaw_ENU``. A vehicle flying north has
+``+y`` in ENU and ``+x`` in NED. Quaternions are scalar first ``(w, x, y, z)`` and represent body -> world.
 
 Both frame changes are proper rotations of 180°, so each map is its own inverse:
 
@@ -12,7 +12,8 @@ Both frame changes are proper rotations of 180°, so each map is its own inverse
 Covariances transform as ``Σ' = M Σ Mᵀ``. MAVLink ODOMETRY carries two 6×6 covariances as the 21-element upper
 triangle, row-major (``pose_covariance``: x, y, z, roll, pitch, yaw; ``velocity_covariance``: vx, vy, vz,
 rollspeed, pitchspeed, yawspeed), NaN in the first element when unknown. The pose block is world position +
-body attitude error (PX4: "orientation variance expressed in body frame"), so ``M = blkdiag(T_NED_ENU, T_FLU_FRD)``;
+body attitude error (PX4: "orientation variance expressed in body frame"), so
+``M = blkdiag(T_NED_ENU, T_FLU_FRD)``;
 the velocity block uses ``T_NED_ENU`` for a world velocity or ``T_FLU_FRD`` for a body velocity, and
 ``T_FLU_FRD`` for the body rates.
 
@@ -40,13 +41,15 @@ T_FLU_FRD: NDArray[np.float64] = np.diag([1.0, -1.0, -1.0])
 _UPPER = np.triu_indices(6)  # row-major upper triangle, the MAVLink order
 
 __all__ = [
-    "enu_to_ned", "ned_to_enu", "flu_to_frd", "frd_to_flu", "frd_xyz_to_flu", "ned_xyz_to_enu", "quat_mul", "quat_rotate",
+    "enu_to_ned", "ned_to_enu", "flu_to_frd", "frd_to_flu", "frd_xyz_to_flu", "ned_xyz_to_enu", "quat_mul",
+    "quat_rotate",
     "quat_enu_flu_to_ned_frd", "quat_ned_frd_to_enu_flu", "quat_from_euler_zyx", "euler_zyx_from_quat",
     "yaw_enu_to_ned", "yaw_ned_to_enu", "yaw_rate_enu_to_ned", "yaw_rate_ned_to_enu", "wrap_pi",
     "quat_from_yaw_enu", "yaw_enu_from_quat",
     "pose_covariance_enu_flu_to_ned_frd", "pose_covariance_ned_frd_to_enu_flu",
     "velocity_covariance_to_mavlink", "covariance_to_upper_triangle", "covariance_from_upper_triangle",
-    "diagonal_covariance",
+    "diagonal_covariance", "pose_covariance_mavlink_triangle", "velocity_covariance_mavlink_triangle",
+    "variances_mavlink_triangle",
 ]
 
 
@@ -199,7 +202,8 @@ _M_VEL_BODY = _SignedPermutation((0, 1, 2, 3, 4, 5), (1.0, -1.0, -1.0, 1.0, -1.0
 
 
 def pose_covariance_enu_flu_to_ned_frd(cov: ArrayLike) -> NDArray[np.float64]:
-    """6×6 covariance of (position ENU, attitude error about body FLU axes) -> (position NED, FRD attitude)."""
+    """6×6 covariance of (position ENU, attitude error about body FLU axes) -> (position NED, attitude FRD)
+    (a signed permutation, its own inverse)."""
     return _M_POSE.congruence(_matrix6(cov))
 
 
@@ -211,9 +215,64 @@ def pose_covariance_ned_frd_to_enu_flu(cov: ArrayLike) -> NDArray[np.float64]:
 def velocity_covariance_to_mavlink(cov: ArrayLike, *, body: bool) -> NDArray[np.float64]:
     """6×6 covariance of (velocity, body rates FLU) -> MAVLink frames.
 
-    ``body=False``: velocity in world ENU (-> NED); ``body=True``: velocity in body FLU (-> FRD). Its own inverse.
+    ``body=False``: velocity in world ENU (-> NED); ``body=True``: velocity in body FLU (-> FRD). Its own
+    inverse.
     """
     return (_M_VEL_BODY if body else _M_VEL_WORLD).congruence(_matrix6(cov))
+
+
+# The same congruences written straight into MAVLink's 21-element upper triangle (no 6×6 temporaries): the
+# element (i, j), i <= j, of ``M Σ Mᵀ`` is ``s_i s_j Σ[p_i, p_j]``. Used per ODOMETRY message.
+def _tri_plan(sp: _SignedPermutation) -> tuple[tuple[int, float], ...]:
+    plan = []
+    for i in range(6):
+        for j in range(i, 6):
+            plan.append((int(sp.perm[i]) * 6 + int(sp.perm[j]), float(sp.signs[i] * sp.signs[j])))
+    return tuple(plan)
+
+
+_TRI_POSE = _tri_plan(_M_POSE)
+_TRI_VEL_WORLD = _tri_plan(_M_VEL_WORLD)
+_TRI_VEL_BODY = _tri_plan(_M_VEL_BODY)
+_TRI_DIAG = (0, 6, 11, 15, 18, 20)  # positions of the diagonal in the upper triangle
+
+
+def _flat36(cov: ArrayLike) -> list[float]:
+    if isinstance(cov, np.ndarray):
+        if cov.shape != (6, 6):
+            raise ValueError(f"covariance must have shape (6, 6), got {cov.shape}")
+        return cov.ravel().tolist()  # type: ignore[no-any-return]
+    return _matrix6(cov).ravel().tolist()  # type: ignore[no-any-return]
+
+
+def pose_covariance_mavlink_triangle(cov: ArrayLike) -> list[float]:
+    """ODOMETRY ``pose_covariance`` (NED/FRD upper triangle) of a 6×6 (position ENU, attitude FLU) covariance;
+    equal to ``covariance_to_upper_triangle(pose_covariance_enu_flu_to_ned_frd(cov))``."""
+    flat = _flat36(cov)
+    return [s * flat[k] for k, s in _TRI_POSE]
+
+
+def velocity_covariance_mavlink_triangle(cov: ArrayLike, *, body: bool) -> list[float]:
+    """ODOMETRY ``velocity_covariance`` upper triangle of a 6×6 (velocity, body rates FLU) covariance."""
+    flat = _flat36(cov)
+    return [s * flat[k] for k, s in (_TRI_VEL_BODY if body else _TRI_VEL_WORLD)]
+
+
+def variances_mavlink_triangle(first: Sequence[float] | None, second: Sequence[float] | None, *,
+                               world_first: bool) -> list[float]:
+    """Upper triangle of a diagonal covariance given as two 3-vectors of variances (None/NaN = unknown).
+
+    ``world_first``: the first three are a world ENU vector's (permuted to NED); else a body FLU vector's
+    (signs only, variances unchanged). The second three are always body FLU (attitude or rates).
+    """
+    tri = [0.0] * 21
+    nan = math.nan
+    a = (nan, nan, nan) if first is None else first
+    b = (nan, nan, nan) if second is None else second
+    d = ((float(a[1]), float(a[0]), float(a[2])) if world_first else (float(a[0]), float(a[1]), float(a[2])))
+    for k, v in zip(_TRI_DIAG, d + (float(b[0]), float(b[1]), float(b[2])), strict=True):
+        tri[k] = v
+    return tri
 
 
 def covariance_to_upper_triangle(cov: ArrayLike | None) -> list[float]:

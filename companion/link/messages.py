@@ -29,8 +29,8 @@ NAN3: Vec3 = (NAN, NAN, NAN)
 class ImuSample:
     """One HIGHRES_IMU sample, body FLU.
 
-    ``index`` counts the IMU samples the link accepted (0, 1, 2, …); a gap seen by a consumer means samples were
-    dropped between the link and the consumer (queue overflow, counted in ``VehicleLink.stats``).
+    ``index`` counts the IMU samples the link accepted (0, 1, 2, …); a gap seen by a consumer means samples
+    were dropped between the link and the consumer (queue overflow, counted in ``SampleQueue.dropped``).
     ``mag_flu_gauss`` is NaN unless the vehicle flagged the magnetometer fields as updated.
     """
 
@@ -181,7 +181,7 @@ class LinkState(StrEnum):
 
 @dataclass(frozen=True, slots=True)
 class LinkStateChanged:
-    """The link changed state at ``t_us`` (loop time); ``last_heartbeat_us`` is the vehicle's last HEARTBEAT."""
+    """The link changed state at ``t_us`` (loop time); ``last_heartbeat_us``: the vehicle's last HEARTBEAT."""
 
     t_us: int
     state: LinkState

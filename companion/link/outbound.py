@@ -11,19 +11,19 @@ ODOMETRY as PX4 v1.16 expects it (``mavlink_receiver.cpp::handle_message_odometr
   LOCAL_NED/LOCAL_ENU/LOCAL_FRD/LOCAL_FLU for the pose (VISION_NED/ESTIM_NED/MOCAP_NED of older releases are
   ignored). LOCAL_FRD becomes EKF2 ``POSE_FRAME_FRD`` ("arbitrary heading reference"): with EV yaw fusion
   (``EKF2_EV_CTRL`` bit 3) EKF2 adopts our heading and fuses the position as sent, without it EKF2 rotates
-  it by its own estimate of the frame offset. LOCAL_NED (``POSE_FRAME_NED``) is fused only while EKF2's heading
-  is aligned to true north (``yaw_align``, from a magnetometer or GNSS): use it only for anchor frames surveyed
-  in true ENU on vehicles with a north reference;
-- ``child_frame_id``: ``MAV_FRAME_BODY_FRD`` (12) for a body-frame velocity, or the pose frame for a world-frame
-  velocity (PX4: velocity frame FRD/NED);
+  it by its own estimate of the frame offset. LOCAL_NED (``POSE_FRAME_NED``) is fused only while EKF2's
+  heading is aligned to true north (``yaw_align``, from a magnetometer or GNSS): use it only for anchor frames
+  surveyed in true ENU on vehicles with a north reference;
+- ``child_frame_id``: ``MAV_FRAME_BODY_FRD`` (12) for a body-frame velocity, or the pose frame for a
+  world-frame velocity (PX4: velocity frame FRD/NED);
 - ``estimator_type``: ``MAV_ESTIMATOR_TYPE_VISION`` (NAIVE would make PX4 ignore the covariances, MOCAP would
   route it past EKF2);
 - ``pose_covariance``/``velocity_covariance``: PX4 reads the diagonal (indices 0, 6, 11, 15, 18, 20); the
   full upper triangle is sent; NaN first element = unknown (EKF2 then uses ``EKF2_EVP_NOISE`` etc.);
 - ``quality``: −1 failed, 0 unknown, 1..100 (EKF2 drops samples below ``EKF2_EV_QMIN``, default 0);
-- ``time_usec``: the vehicle time the estimate refers to (the companion answers PX4's TIMESYNC with its estimate
-  of vehicle time, so once PX4's timesync converges the stamp passes through unchanged; before that PX4 stamps
-  arrival time). EKF2 wants samples less than 200 ms apart (send at 30–50 Hz).
+- ``time_usec``: the vehicle time the estimate refers to (the companion answers PX4's TIMESYNC with its
+  estimate of vehicle time, so once PX4's timesync converges the stamp passes through unchanged; before that
+  PX4 stamps arrival time). EKF2 wants samples less than 200 ms apart (send at 30–50 Hz).
 """
 
 from __future__ import annotations
@@ -120,18 +120,16 @@ def odometry_payload(t_us: int, position_enu_m: Sequence[float], q_enu_flu: Sequ
     rates = frames.flu_to_frd(w) if w is not None else (NAN, NAN, NAN)
 
     if pose_covariance is not None:
-        pose_cov = frames.covariance_to_upper_triangle(frames.pose_covariance_enu_flu_to_ned_frd(pose_covariance))
+        pose_cov = frames.pose_covariance_mavlink_triangle(pose_covariance)
     elif position_var_enu_m2 is not None or attitude_var_flu_rad2 is not None:
-        diag = frames.diagonal_covariance(position_var_enu_m2, attitude_var_flu_rad2)
-        pose_cov = frames.covariance_to_upper_triangle(frames.pose_covariance_enu_flu_to_ned_frd(diag))
+        pose_cov = frames.variances_mavlink_triangle(position_var_enu_m2, attitude_var_flu_rad2,
+                                                     world_first=True)
     else:
         pose_cov = frames.covariance_to_upper_triangle(None)
     if velocity_covariance is not None:
-        vel_cov = frames.covariance_to_upper_triangle(
-            frames.velocity_covariance_to_mavlink(velocity_covariance, body=body))
+        vel_cov = frames.velocity_covariance_mavlink_triangle(velocity_covariance, body=body)
     elif velocity_var_m2_s2 is not None:
-        diag = frames.diagonal_covariance(velocity_var_m2_s2, None)
-        vel_cov = frames.covariance_to_upper_triangle(frames.velocity_covariance_to_mavlink(diag, body=body))
+        vel_cov = frames.variances_mavlink_triangle(velocity_var_m2_s2, None, world_first=not body)
     else:
         vel_cov = frames.covariance_to_upper_triangle(None)
     q_int = max(-1, min(100, int(quality)))
@@ -139,7 +137,8 @@ def odometry_payload(t_us: int, position_enu_m: Sequence[float], q_enu_flu: Sequ
                                 int(reset_counter) & 0xFF, C.MAV_ESTIMATOR_TYPE_VISION, q_int)
 
 
-def _masked(v: tuple[float, float, float] | None, bits: tuple[int, int, int]) -> tuple[tuple[float, ...], int]:
+def _masked(v: tuple[float, float, float] | None,
+            bits: tuple[int, int, int]) -> tuple[tuple[float, ...], int]:
     """Values for the wire and the ignore bits of the components that are None/NaN."""
     if v is None:
         return (0.0, 0.0, 0.0), bits[0] | bits[1] | bits[2]

@@ -2,14 +2,15 @@
 
 :class:`StreamManager` keeps the message rates the companion wants from the vehicle:
 
-- each requested stream gets a ``MAV_CMD_SET_MESSAGE_INTERVAL`` (param1 msgid, param2 interval µs; a rate of 0 Hz
-  asks for the stream to stop, interval −1) whenever the vehicle (re)connects. A request that timed out is sent
-  again after ``STREAM_RETRY_INTERVAL_US`` until it is ACKed; an ACK other than ACCEPTED marks it REFUSED;
+- each requested stream gets a ``MAV_CMD_SET_MESSAGE_INTERVAL`` (param1 msgid, param2 interval µs; a rate of
+  0 Hz asks for the stream to stop, interval −1) whenever the vehicle (re)connects. A request that timed out
+  is sent again after ``STREAM_RETRY_INTERVAL_US`` until it is ACKed; an ACK other than ACCEPTED marks it
+  REFUSED;
 - every tracked message (requested, or merely *expected* such as the event-driven UWB_RANGE) has its arrivals
   counted over a sliding window of ``RATE_WINDOW_US``. Once the window after acceptance is full, the measured
   rate is compared with the requested one: ``|measured − requested| ≤ max(tolerance · requested, 1.5/window)``
-  (the absolute term is ±1.5 messages per window, the quantisation of a count). A verdict that changes produces
-  a :class:`RateWarning`; a stream that stays off is requested again at most every
+  (the absolute term is ±1.5 messages per window, the quantisation of a count). A verdict that turns bad, and
+  one that recovers, produces a :class:`RateWarning`; a stream that stays off is requested again at most every
   ``STREAM_REREQUEST_INTERVAL_US`` (another client may have changed it on the vehicle).
 
 Arrival times are the caller's receive times (µs), so the measured rate is what the companion actually gets.
@@ -64,7 +65,8 @@ class StreamManager:
         req = _check_names(requested, "stream_rates_hz")
         exp = _check_names(expected or {}, "expected_rates_hz")
         if window_us <= 0 or not (0 < tolerance < 1):
-            raise ValueError(f"rate window must be > 0 µs and tolerance in (0, 1), got {window_us}, {tolerance}")
+            raise ValueError(f"rate window must be > 0 µs and tolerance in (0, 1), "
+                             f"got {window_us}, {tolerance}")
         self.window_us = int(window_us)
         self.tolerance = float(tolerance)
         self.check_interval_us = int(check_interval_us)
@@ -87,6 +89,12 @@ class StreamManager:
 
     def tracks(self, msgid: int) -> bool:
         return msgid in self._by_msgid
+
+    def arrivals(self, msgid: int) -> collections.deque[int] | None:
+        """The arrival-time deque of a tracked message, for a caller that appends to it directly (and prunes
+        entries older than ``window_us``, as :meth:`on_arrival` does); None if not tracked."""
+        t = self._by_msgid.get(msgid)
+        return t.arrivals if t is not None else None
 
     def rates(self, now_us: int) -> dict[str, StreamRate]:
         """Requested/expected vs measured rate of every tracked message."""
@@ -168,7 +176,8 @@ class StreamManager:
         return True
 
     def on_tick(self, now_us: int) -> list[object]:
-        """Rate verdicts due at ``now_us``: a :class:`RateWarning` when a verdict turns bad and when it recovers."""
+        """Rate verdicts due at ``now_us``: a :class:`RateWarning` when a verdict turns bad and when it
+        recovers."""
         if self._next_check_us is None or now_us < self._next_check_us:
             return []
         self._next_check_us = now_us + self.check_interval_us

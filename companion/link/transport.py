@@ -304,7 +304,7 @@ class TcpServerTransport(_StreamTransport):
 
 # --------------------------------------------------------------------------------------------------- serial
 class SerialTransport:
-    """``serial``: a POSIX serial port through pyserial (optional dependency), read via ``loop.add_reader``."""
+    """``serial``: a POSIX serial port through pyserial (optional), read via ``loop.add_reader``."""
 
     datagram = False
 

@@ -3,10 +3,11 @@
 ==================================  ==========================================================================
 URL                                 meaning
 ==================================  ==========================================================================
-``udpin://HOST:PORT``               bind HOST:PORT and answer whoever sends to it (PX4 SITL's onboard link sends
-                                    to 14540: ``udpin://127.0.0.1:14540``; ``0.0.0.0`` listens on every
-                                    interface and must be asked for explicitly). Port 0 binds an ephemeral port.
-``udpout://HOST:PORT``              send to HOST:PORT from an ephemeral port (PX4 learns us from our heartbeat)
+``udpin://HOST:PORT``               bind HOST:PORT and answer whoever sends to it (PX4 SITL's onboard link
+                                    sends to 14540: ``udpin://127.0.0.1:14540``; ``0.0.0.0`` listens on every
+                                    interface and must be asked for explicitly); port 0: an ephemeral port
+``udpout://HOST:PORT``              send to HOST:PORT from an ephemeral port (PX4 learns us from our
+                                    heartbeat)
 ``tcpout://HOST:PORT``              TCP client (``tcp://`` is accepted as an alias)
 ``tcpin://HOST:PORT``               TCP server; the latest connection is the vehicle
 ``serial://DEVICE:BAUD``            serial port, e.g. ``serial:///dev/ttyACM0:921600`` (needs pyserial)
@@ -105,8 +106,8 @@ def parse_url(url: str) -> LinkUrl:
                            f"{', '.join(SCHEMES)} (e.g. udpin://127.0.0.1:14540)")
     scheme = scheme.lower()
     if scheme == "udp":
-        raise LinkUrlError(f"bad connection URL {url!r}: udp:// is ambiguous; use udpin://HOST:PORT to listen "
-                           "or udpout://HOST:PORT to send")
+        raise LinkUrlError(f"bad connection URL {url!r}: udp:// is ambiguous; use udpin://HOST:PORT to "
+                           "listen or udpout://HOST:PORT to send")
     scheme = _ALIASES.get(scheme, scheme)
     if scheme not in SCHEMES:
         raise LinkUrlError(f"bad connection URL {url!r}: unknown scheme {scheme!r}; expected one of "

@@ -30,8 +30,8 @@
 
   plus the parser's ``bad_crc``, ``unknown_id``, ``bad_header``, ``truncated`` (``stats.parser``). A backwards
   jump of more than ``VEHICLE_TIME_RESET_US`` is a vehicle reboot: accepted, counted in ``stats.time_resets``.
-- **answers**: PING requests, TIMESYNC requests (with the estimated vehicle time, see :meth:`vehicle_time_us`),
-  and ACK UNSUPPORTED to commands addressed to the companion;
+- **answers**: PING requests, TIMESYNC requests (with the estimated vehicle time, see
+  :meth:`vehicle_time_us`), and ACK UNSUPPORTED to commands addressed to the companion;
 - **outbound encoders** for ODOMETRY and the setpoints (:mod:`companion.link.outbound`).
 
 Every entry point returns a list whose ``bytes`` items are frames to send and whose other items are events:
@@ -44,8 +44,9 @@ Time is the caller's clock in integer µs; nothing here reads a clock. Call :met
 
 from __future__ import annotations
 
+import collections
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from companion.link import constants as C
@@ -103,9 +104,10 @@ _NOT_AUTOPILOT_TYPES = frozenset({C.MAV_TYPE_GCS, C.MAV_TYPE_ONBOARD_CONTROLLER}
 class LinkConfig:
     """Configuration of the link (all times integer µs, rates Hz).
 
-    ``stream_rates_hz``: messages to request (0 Hz = ask the vehicle to stop sending it); ``expected_rates_hz``:
-    messages to verify without requesting (e.g. ``{"UWB_RANGE": 40.0}``); ``target_system`` None = the first
-    autopilot seen; ``odometry_frame``: ``MAV_FRAME_LOCAL_FRD`` (default) or ``MAV_FRAME_LOCAL_NED``.
+    ``stream_rates_hz``: messages to request (0 Hz = ask the vehicle to stop sending it);
+    ``expected_rates_hz``: messages to verify without requesting (e.g. ``{"UWB_RANGE": 40.0}``);
+    ``target_system`` None = the first autopilot seen; ``odometry_frame``: ``MAV_FRAME_LOCAL_FRD`` (default)
+    or ``MAV_FRAME_LOCAL_NED``.
     """
 
     system_id: int = C.DEFAULT_COMPANION_SYSTEM_ID
@@ -128,7 +130,8 @@ class LinkConfig:
 
     def __post_init__(self) -> None:
         if not 1 <= self.system_id <= 255 or not 1 <= self.component_id <= 255:
-            raise ValueError(f"system_id and component_id must be 1..255, got {self.system_id}/{self.component_id}")
+            raise ValueError(f"system_id and component_id must be 1..255, "
+                             f"got {self.system_id}/{self.component_id}")
         if self.target_system is not None and not 1 <= self.target_system <= 255:
             raise ValueError(f"target_system must be 1..255 or None, got {self.target_system}")
         if self.odometry_frame not in outbound.ODOMETRY_FRAMES:
@@ -173,24 +176,21 @@ class LinkStats:
         return {SPECS[k].name: v for k, v in sorted(self.by_msgid.items()) if k in SPECS}
 
 
-class _Bucket:
-    __slots__ = ("rate", "cap", "tokens", "last_us")
+class _PerMessage:
+    """Per message id: its flood token bucket (``rate`` tokens/µs, ``cap`` tokens), its rate-verification
+    arrivals (or None) and its decoder (or None). One dict lookup per frame finds all three."""
 
-    def __init__(self, rate_hz: float, now_us: int) -> None:
-        self.rate = rate_hz
+    __slots__ = ("rate", "cap", "tokens", "last_us", "arrivals", "window_us", "handler")
+
+    def __init__(self, rate_hz: float, now_us: int, arrivals: collections.deque[int] | None, window_us: int,
+                 handler: Callable[[Frame, int, list[object]], None] | None) -> None:
+        self.rate = rate_hz * 1e-6  # tokens per µs
         self.cap = max(float(C.FLOOD_BURST_MIN), rate_hz * C.FLOOD_BURST_S)
         self.tokens = self.cap
         self.last_us = now_us
-
-    def take(self, now_us: int) -> bool:
-        dt = now_us - self.last_us
-        if dt > 0:
-            self.tokens = min(self.cap, self.tokens + dt * self.rate * 1e-6)
-            self.last_us = now_us
-        if self.tokens >= 1.0:
-            self.tokens -= 1.0
-            return True
-        return False
+        self.arrivals = arrivals
+        self.window_us = window_us
+        self.handler = handler
 
 
 class _ClockOffset:
@@ -243,10 +243,11 @@ class VehicleLinkCore:
         self._next_heartbeat_us = int(now_us)
         self._last_t: dict[object, int] = {}
         self._last_uwb_seq: dict[int, int] = {}
-        self._buckets: dict[int, _Bucket] = {}
+        self._per_msg: dict[int, _PerMessage] = {}
         self._imu_index = 0
         self._offset = _ClockOffset(C.CLOCK_OFFSET_WINDOW_US)
-        self._hb: tuple[int, int, int, int, int, int] | None = None  # custom, type, autopilot, base, status, compid
+        # custom_mode, type, autopilot, base_mode, system_status, compid of the last autopilot HEARTBEAT
+        self._hb: tuple[int, int, int, int, int, int] | None = None
         self._sys: tuple[int, int, int, float, float, float] | None = None
         self._landed = LandedState.UNDEFINED
         self._text_parts: dict[tuple[int, int, int], dict[int, str]] = {}
@@ -300,23 +301,37 @@ class VehicleLinkCore:
         if f.sysid != tgt:
             st.drop("wrong_sysid")
             return
-        bucket = self._buckets.get(msgid)
-        if bucket is None:
-            hz = self.streams.expected_hz(msgid)
-            limit = self.config.flood_floor_hz if not hz else max(self.config.flood_floor_hz / 4,
-                                                                  hz * self.config.flood_factor)
-            bucket = self._buckets[msgid] = _Bucket(limit, now_us)
-        if not bucket.take(now_us):
+        pm = self._per_msg.get(msgid)
+        if pm is None:
+            pm = self._per_msg[msgid] = self._new_per_message(msgid, now_us)
+        dt = now_us - pm.last_us  # flood control: token bucket
+        if dt > 0:
+            tokens = pm.tokens + dt * pm.rate
+            pm.tokens = tokens if tokens < pm.cap else pm.cap
+            pm.last_us = now_us
+        if pm.tokens < 1.0:
             st.drop("flood")
             return
+        pm.tokens -= 1.0
         st.by_msgid[msgid] = st.by_msgid.get(msgid, 0) + 1
-        if self.streams.tracks(msgid):
-            self.streams.on_arrival(msgid, now_us)
-        handler = self._handlers.get(msgid)
+        arr = pm.arrivals
+        if arr is not None:  # rate verification
+            arr.append(now_us)
+            limit = now_us - pm.window_us
+            while arr[0] <= limit:
+                arr.popleft()
+        handler = pm.handler
         if handler is None:
             st.ignored += 1
             return
         handler(f, now_us, out)
+
+    def _new_per_message(self, msgid: int, now_us: int) -> _PerMessage:
+        cfg = self.config
+        hz = self.streams.expected_hz(msgid)
+        limit = cfg.flood_floor_hz if not hz else max(cfg.flood_floor_hz / 4, hz * cfg.flood_factor)
+        return _PerMessage(limit, now_us, self.streams.arrivals(msgid), self.streams.window_us,
+                           self._handlers.get(msgid))
 
     def _in_order(self, key: object, t_us: int) -> str | None:
         """None if ``t_us`` may follow the last accepted time of stream ``key``, else the drop reason."""
@@ -348,8 +363,8 @@ class VehicleLinkCore:
             st.drop(reason)
             return
         mag = frames.frd_xyz_to_flu(mx, my, mz) if fields & _MAG_FIELDS == _MAG_FIELDS else NAN3
-        out.append(ImuSample(t, now_us, frames.frd_xyz_to_flu(gx, gy, gz), frames.frd_xyz_to_flu(ax, ay, az), mag,
-                             pabs, temp, fields, self._imu_index))
+        out.append(ImuSample(t, now_us, frames.frd_xyz_to_flu(gx, gy, gz), frames.frd_xyz_to_flu(ax, ay, az),
+                             mag, pabs, temp, fields, self._imu_index))
         self._imu_index += 1
         self._offset.add(t, now_us)
         st.samples += 1
@@ -475,7 +490,8 @@ class VehicleLinkCore:
         parts[chunk] = text
         if complete or len(parts) >= 20:  # 20 chunks × 50 bytes: the longest text we reassemble
             del self._text_parts[key]
-            out.append(StatusText(now_us, f.sysid, f.compid, severity, "".join(parts[k] for k in sorted(parts))))
+            text = "".join(parts[k] for k in sorted(parts))
+            out.append(StatusText(now_us, f.sysid, f.compid, severity, text))
         while len(self._text_parts) > 16:  # texts whose last chunk never came
             del self._text_parts[next(iter(self._text_parts))]
 
@@ -558,8 +574,8 @@ class VehicleLinkCore:
     # ======================================================================================== commands
     def command(self, command: int, params: Params | Sequence[float | None], now_us: int, *,
                 call: str | None = None) -> tuple[int, list[object]]:
-        """Submit a COMMAND_LONG to the vehicle; returns ``(token, outputs)``; the :class:`CommandOutcome` with
-        that token ends it. Raises :class:`NotConnected` unless the vehicle is connected."""
+        """Submit a COMMAND_LONG to the vehicle; returns ``(token, outputs)``; the :class:`CommandOutcome`
+        with that token ends it. Raises :class:`NotConnected` unless the vehicle is connected."""
         call = call or f"command({command})"
         if self.state != LinkState.CONNECTED or self.target_system is None:
             raise NotConnected(call)
@@ -622,13 +638,16 @@ class VehicleLinkCore:
         return self._framed("SET_POSITION_TARGET_LOCAL_NED",
                             outbound.position_target_payload(now_us, *self._target(), **kwargs))  # type: ignore
 
-    def attitude_target(self, now_us: int, *, thrust: float, body_rate_flu_rad_s: Sequence[float] | None = None,
+    def attitude_target(self, now_us: int, *, thrust: float,
+                        body_rate_flu_rad_s: Sequence[float] | None = None,
                         q_enu_flu: Sequence[float] | None = None) -> bytes:
         """SET_ATTITUDE_TARGET frame (rates FLU rad/s and/or attitude, thrust 0..1)."""
         return self._framed("SET_ATTITUDE_TARGET", outbound.attitude_target_payload(
-            now_us, *self._target(), thrust=thrust, body_rate_flu_rad_s=body_rate_flu_rad_s, q_enu_flu=q_enu_flu))
+            now_us, *self._target(), thrust=thrust, body_rate_flu_rad_s=body_rate_flu_rad_s,
+            q_enu_flu=q_enu_flu))
 
     def motor_thrust(self, t_us: int, thrust_n: Sequence[float]) -> bytes:
         """MOTOR_THRUST_SETPOINT frame (N per motor, NaN = off)."""
-        return self._framed("MOTOR_THRUST_SETPOINT", outbound.motor_thrust_payload(t_us, *self._target(), thrust_n))
+        return self._framed("MOTOR_THRUST_SETPOINT",
+                            outbound.motor_thrust_payload(t_us, *self._target(), thrust_n))
 

@@ -34,7 +34,7 @@ ESC_RPM = (1000.0, 2000.0, 3000.0, 4000.0)
 class SensorVehicle(FakeVehicle):
     """The fake vehicle with a distinctive IMU (FLU, so frame errors show), ESC speeds, and a slow command.
 
-    Command 31000 (MAV_CMD_USER_1) answers IN_PROGRESS; the test finishes it via ``endpoint.complete_command``.
+    Command 31000 (MAV_CMD_USER_1) answers IN_PROGRESS; a test finishes it with ``endpoint.complete_command``.
     """
 
     def snapshot(self, now_us: int):  # noqa: ANN201
@@ -74,12 +74,14 @@ class _TapPipe:
 
 
 class LockstepSitl:
-    """Vehicle side for the tests (see the module docstring). ``companion_end`` is what the link connects to."""
+    """Vehicle side of the tests (see the module docstring); the link connects to ``companion_end``."""
 
-    def __init__(self, vehicle_cls: type = SensorVehicle, *, tick_us: int = 1000, **endpoint_kwargs: Any) -> None:
+    def __init__(self, vehicle_cls: type = SensorVehicle, *, tick_us: int = 1000,
+                 **endpoint_kwargs: Any) -> None:
         self.params = ParameterTable.load()
         self.vehicle = vehicle_cls(self.params)
-        self.endpoint = MavlinkEndpoint(self.vehicle, self.params, links={"onboard": "onboard"}, **endpoint_kwargs)
+        self.endpoint = MavlinkEndpoint(self.vehicle, self.params, links={"onboard": "onboard"},
+                                        **endpoint_kwargs)
         self.vehicle_end, self.companion_end = pipe_pair()
         self.transport = InMemoryTransport(self.endpoint, {"onboard": _TapPipe(self.vehicle_end, self)})
         self.tick_us = tick_us
@@ -87,7 +89,7 @@ class LockstepSitl:
         self.silenced = 0
         self.drop_inbound: Callable[[bytes], bool] | None = None
         self.dropped_inbound = 0
-        self.received: list[tuple[int, Any]] = []  # (vehicle time µs, pymavlink message) sent by the companion
+        self.received: list[tuple[int, Any]] = []  # what the companion sent: (time µs, pymavlink message)
         self._mav = sitl_dialect.MAVLink(None)
         self._mav.robust_parsing = True
 
@@ -129,8 +131,8 @@ def frame(msg: Any, sysid: int = 1, compid: int = 1, seq: int = 0) -> bytes:
 def highres_imu(t_us: int, accel_frd: tuple[float, float, float] = (0.0, 0.0, -9.81),
                 gyro_frd: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Any:
     nan = math.nan
-    return sitl_dialect.MAVLink_highres_imu_message(t_us, *accel_frd, *gyro_frd, nan, nan, nan, 1013.0, 0.0, nan,
-                                                    25.0, 0x3F, 0)
+    return sitl_dialect.MAVLink_highres_imu_message(t_us, *accel_frd, *gyro_frd, nan, nan, nan, 1013.0, 0.0,
+                                                    nan, 25.0, 0x3F, 0)
 
 
 d = sitl_dialect

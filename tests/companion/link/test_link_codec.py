@@ -47,7 +47,8 @@ def test_parser_reads_mavlink_1_and_2_signed_frames_and_zero_extends_payloads():
     signed = MavlinkEncoder(1, 1, SigningState(bytes(range(32)))).encode(_imu(43))
     p = FrameParser()
     frames = p.feed(v2 + v1 + signed)
-    assert [(f.msgid, f.version, f.signed) for f in frames] == [(105, 2, False), (30, 1, False), (105, 2, True)]
+    assert [(f.msgid, f.version, f.signed) for f in frames] == [(105, 2, False), (30, 1, False),
+                                                                (105, 2, True)]
     assert all(len(f.payload) == SPEC_BY_NAME[n].size for f, n in zip(frames, ["HIGHRES_IMU", "ATTITUDE",
                                                                                "HIGHRES_IMU"], strict=True))
     assert SPEC_BY_NAME["HIGHRES_IMU"].struct.unpack(frames[0].payload)[0] == 42
@@ -61,7 +62,8 @@ def test_garbage_claiming_a_long_frame_does_not_swallow_the_frames_behind_it():
     bad_flags = bytes([0xFD, 3, 0x80, 0, 0, 1, 1, 0, 0, 0, 1, 2, 3, 0, 0])
     corrupt = bytearray(good[0])
     corrupt[15] ^= 1
-    data = false_start + good[1] + unknown + good[2] + bad_flags + bytes(corrupt) + good[3] + b"\xfe\x09" + good[4]
+    data = (false_start + good[1] + unknown + good[2] + bad_flags + bytes(corrupt) + good[3] + b"\xfe\x09"
+            + good[4])
     data += good[0][:20]  # a datagram that ends inside a frame
     p = FrameParser()
     frames = p.feed(data)

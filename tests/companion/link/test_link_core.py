@@ -1,4 +1,4 @@
-"""The sans-I/O core on a fake clock (MAVSDK's FakeTime style): bytes and integer µs in, frames and events out."""
+"""The sans-I/O core on a fake clock (MAVSDK's FakeTime style): bytes and µs in, frames and events out."""
 
 from __future__ import annotations
 
@@ -119,7 +119,8 @@ def test_retries_are_half_a_second_apart_with_increasing_confirmation_then_timeo
         msgs = [m for m in _decode(core.on_tick(t)) if m.get_type() == "COMMAND_LONG"]
         if msgs:
             sends.append((t, msgs))
-    assert [(t, m[0].confirmation) for t, m in sends] == [(0, 0), (500 * MS, 1), (1000 * MS, 2), (1500 * MS, 3)]
+    assert [(t, m[0].confirmation) for t, m in sends] == [(0, 0), (500 * MS, 1), (1000 * MS, 2),
+                                                          (1500 * MS, 3)]
     (out,) = [o for o in core.on_tick(2 * S) if isinstance(o, CommandOutcome)]
     assert (out.token, out.result, out.sends, out.call) == (token, MavResult.TIMEOUT, 4, "arm()")
     assert isinstance(error_for(out), CommandTimeout)
@@ -190,7 +191,7 @@ def test_stream_requests_are_retried_until_acked_and_refusals_are_kept():
         core.receive(_hb(), t)
         core.on_tick(t)
     sent = [m for m in _decode(core.receive(_ack(511, 2), 2_001 * MS)) if m.get_type() == "COMMAND_LONG"]
-    assert sent == []  # the ESC request went out at 2.0 s when the IMU one timed out; this DENIED is its answer
+    assert sent == []  # the ESC request went out at 2.0 s when the IMU one timed out: this DENIES it
     rates = core.rates(2_001 * MS)
     assert rates["ESC_STATUS"].state == StreamState.REFUSED
     assert rates["HIGHRES_IMU"].state == StreamState.PENDING
@@ -283,7 +284,8 @@ def test_ping_timesync_commands_to_us_statustext_and_echoes():
     (pong,) = _decode(core.receive(frame(d.MAVLink_ping_message(77, 5, 0, 0)), 1 * MS))
     assert (pong.get_type(), pong.time_usec, pong.seq, pong.target_system, pong.target_component) == (
         "PING", 77, 5, 1, 1)
-    assert _decode(core.receive(frame(d.MAVLink_timesync_message(0, 123)), 1 * MS)) == []  # no vehicle time yet
+    # no vehicle time known yet: no answer
+    assert _decode(core.receive(frame(d.MAVLink_timesync_message(0, 123)), 1 * MS)) == []
     for k, latency in enumerate((900, 300, 700)):  # vehicle clock 5 ms ahead of ours, variable latency
         t_rx = 100 * MS + 10 * MS * k
         core.receive(frame(highres_imu(t_rx + 5 * MS - latency)), t_rx)
@@ -295,7 +297,8 @@ def test_ping_timesync_commands_to_us_statustext_and_echoes():
     assert (nack.get_type(), nack.command, nack.result, nack.target_component) == ("COMMAND_ACK", 520, 3, 1)
     texts = []
     for k, chunk in enumerate([b"A" * 50, b"B" * 50, b"end"]):
-        texts += _events(core.receive(frame(d.MAVLink_statustext_message(4, chunk, 7, k)), 1 * MS), StatusText)
+        msg = d.MAVLink_statustext_message(4, chunk, 7, k)
+        texts += _events(core.receive(frame(msg), 1 * MS), StatusText)
     texts += _events(core.receive(frame(d.MAVLink_statustext_message(6, b"Armed by external command\t")),
                                   1 * MS), StatusText)
     assert [t.text for t in texts] == ["A" * 50 + "B" * 50 + "end", "Armed by external command\t"]

@@ -100,3 +100,20 @@ def test_unknown_variances_stay_where_they_are_and_the_upper_triangle_is_row_maj
         F.pose_covariance_enu_flu_to_ned_frd(np.eye(3))
     with pytest.raises(ValueError, match="21 elements, got 20"):
         F.covariance_from_upper_triangle([0.0] * 20)
+
+
+def test_the_direct_triangle_paths_equal_the_matrix_route():
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        cov = _random_spd(rng)
+        assert F.pose_covariance_mavlink_triangle(cov) == pytest.approx(
+            F.covariance_to_upper_triangle(F.pose_covariance_enu_flu_to_ned_frd(cov)), abs=1e-15)
+        for body in (False, True):
+            assert F.velocity_covariance_mavlink_triangle(cov.tolist(), body=body) == pytest.approx(
+                F.covariance_to_upper_triangle(F.velocity_covariance_to_mavlink(cov, body=body)), abs=1e-15)
+    pos, att = (0.01, 0.04, 0.09), (0.001, 0.002, 0.003)
+    assert F.variances_mavlink_triangle(pos, att, world_first=True) == F.covariance_to_upper_triangle(
+        F.pose_covariance_enu_flu_to_ned_frd(F.diagonal_covariance(pos, att)))
+    assert F.variances_mavlink_triangle(pos, None, world_first=False) == pytest.approx(
+        F.covariance_to_upper_triangle(F.velocity_covariance_to_mavlink(F.diagonal_covariance(pos, None),
+                                                                         body=True)), nan_ok=True)

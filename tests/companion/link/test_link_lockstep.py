@@ -43,7 +43,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 async def _with_link(h: LockstepSitl, body, config: LinkConfig | None = None, target=None):
     async with asyncio.TaskGroup() as tg:
         sitl = tg.create_task(h.run())
-        async with VehicleLink.connect(target if target is not None else h.companion_end, config=config) as link:
+        async with VehicleLink.connect(h.companion_end if target is None else target, config=config) as link:
             result = await body(link)
         sitl.cancel()
     return result
@@ -386,7 +386,8 @@ def test_setpoints_arrive_at_the_vehicle_in_enu_one_metre_north_is_plus_y():
     assert full.yaw_enu_rad == pytest.approx(math.pi / 2)
     (_, w1), (_, w2) = h.sent("SET_POSITION_TARGET_LOCAL_NED")[-2:]
     assert (w1.x, w1.y, w1.z) == pytest.approx((1.0, 0.0, -2.0))  # north, east, down
-    assert w1.coordinate_frame == 1 and w1.type_mask == 0x8 | 0x10 | 0x20 | 0x40 | 0x80 | 0x100 | 0x400 | 0x800
+    assert w1.coordinate_frame == 1
+    assert w1.type_mask == 0x8 | 0x10 | 0x20 | 0x40 | 0x80 | 0x100 | 0x400 | 0x800
     assert w2.type_mask == 0x800 and w2.yaw == pytest.approx(0.0)  # heading north
     att = h.vehicle.attitude_targets[-1]
     assert att.q_enu_flu is None and att.thrust == pytest.approx(0.6)
