@@ -108,7 +108,10 @@ def check_prefix(prefix: str, what: str = "prefix") -> str:
     for chunk in prefix.split("/"):
         if not chunk:
             raise KeyExprError(f"{what} = {prefix!r}: no leading, trailing or double '/' allowed")
-        check_chunk(chunk, what)
+        try:
+            check_chunk(chunk, what)
+        except KeyExprError as err:
+            raise KeyExprError(f"{what} = {prefix!r}: {str(err).split(': ', 1)[1]}") from None
     return prefix
 
 
