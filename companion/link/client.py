@@ -169,6 +169,7 @@ class VehicleLink:
         pipe end."""
         transport = open_transport(target)
         await transport.open()
+        body_error: Exception | None = None
         try:
             link = cls(transport, config or LinkConfig(), imu_queue_size=imu_queue_size,
                        uwb_queue_size=uwb_queue_size)
@@ -177,11 +178,17 @@ class VehicleLink:
                          tg.create_task(link._tick_loop(), name="link-tick")]
                 try:
                     yield link
+                except Exception as exc:  # noqa: BLE001 - re-raised below, unwrapped
+                    # An error of the caller's block leaves as itself, not wrapped in the TaskGroup's
+                    # ExceptionGroup; cancellation and the link's own failures go through the group.
+                    body_error = exc
                 finally:
                     for t in tasks:
                         t.cancel()
                     for fut in link._futures.values():
                         fut.cancel()
+            if body_error is not None:
+                raise body_error
         finally:
             with contextlib.suppress(Exception):
                 async with asyncio.timeout(1.0):

@@ -151,7 +151,6 @@ class LinkStats:
     rx_bytes: int = 0
     rx_chunks: int = 0
     rx_frames: int = 0
-    tx_frames: int = 0
     samples: int = 0
     time_resets: int = 0
     ignored: int = 0  # valid frames of messages the link does not consume
@@ -582,7 +581,6 @@ class VehicleLinkCore:
         p = nan_params(*params) if len(params) < 7 or any(v is None for v in params) else tuple(params)
         token, outs = self.commands.submit(command, p, self.target_system, self.target_component,  # type: ignore
                                            now_us, call)
-        self.stats.tx_frames += sum(1 for o in outs if isinstance(o, bytes))
         return token, outs
 
     def _submit_stream_requests(self, now_us: int, out: list[object]) -> None:
@@ -618,7 +616,6 @@ class VehicleLinkCore:
         return (self.target_system or 0, self.target_component)
 
     def _framed(self, spec_name: str, payload: bytes) -> bytes:
-        self.stats.tx_frames += 1
         return self.encoder.encode(SPEC_BY_NAME[spec_name], payload)
 
     def heartbeat(self) -> bytes:

@@ -491,3 +491,45 @@ def test_garbage_nan_wrong_sysid_reordering_and_floods_are_counted_and_survived(
     assert len(imu) >= 900 and all(b.t_us > a.t_us for a, b in zip(imu, imu[1:], strict=False))
     assert all(math.isfinite(sum(s.accel_flu_m_s2)) for s in imu)
     assert att is not None and att.rx_us > injected["t"] + 500_000
+
+
+# ------------------------------------------------------------------------------------------ cancellation
+def test_leaving_the_block_cancels_the_link_cleanly_and_errors_keep_their_type():
+    h = LockstepSitl()
+
+    async def main():
+        async with asyncio.TaskGroup() as tg:
+            sitl = tg.create_task(h.run())
+            base = {t for t in asyncio.all_tasks() if t is not asyncio.current_task()}
+            # an error in the caller's block comes out as itself, and the link's tasks are gone
+            with pytest.raises(KeyError, match="boom"):
+                async with VehicleLink.connect(h.companion_end) as link:
+                    await link.wait_connected()
+                    raise KeyError("boom")
+            await asyncio.sleep(0)
+            after_error = {t for t in asyncio.all_tasks() if t is not asyncio.current_task()} - base
+            # a timeout scoped around the block cancels a pending command and the link
+            t0 = _loop_us()
+            with pytest.raises(TimeoutError):
+                async with asyncio.timeout(1.5):
+                    async with VehicleLink.connect(h.companion_end) as link:
+                        await link.wait_connected()  # the SITL's next HEARTBEAT, at 1 s
+                        h.drop_inbound = _is_arm
+                        await link.arm()  # never answered: would take 2 s
+            h.drop_inbound = None
+            t_cancelled = _loop_us() - t0
+            arms = [t for t, m in h.sent("COMMAND_LONG") if m.command == 400]
+            await asyncio.sleep(0)
+            after_timeout = {t for t in asyncio.all_tasks() if t is not asyncio.current_task()} - base
+            hb_before = len(h.sent("HEARTBEAT"))
+            await asyncio.sleep(2.0)
+            hb_after = len(h.sent("HEARTBEAT"))
+            sitl.cancel()
+        return after_error, after_timeout, t_cancelled, arms, hb_before, hb_after
+
+    after_error, after_timeout, t_cancelled, arms, hb_before, hb_after = run_lockstep(main)
+    assert after_error == set() and after_timeout == set()
+    assert 1_500_000 <= t_cancelled <= 1_502_000
+    assert 1_000_000 <= arms[0] <= 1_003_000  # the arm was in flight when the scope ran out
+    assert len(arms) <= 2 and arms[-1] <= 1_501_000  # (its first retry falls due at 1.5 s too)
+    assert hb_after == hb_before  # nothing of the closed links is still running
