@@ -191,7 +191,7 @@ class VehicleLink:
                 raise body_error
         finally:
             with contextlib.suppress(Exception):
-                async with asyncio.timeout(1.0):
+                async with asyncio.timeout(C.TRANSPORT_CLOSE_TIMEOUT_S):
                     await transport.close()
 
     # ------------------------------------------------------------------------------------------- time

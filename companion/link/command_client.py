@@ -74,7 +74,9 @@ def error_for(outcome: CommandOutcome) -> CommandError | None:
 
 def nan_params(*given: float | None) -> Params:
     """Seven COMMAND_LONG params; missing/None ones are NaN ("use the default", as MAVSDK sends them)."""
-    vals = [math.nan if v is None else float(v) for v in given][:7]
+    if len(given) > 7:
+        raise ValueError(f"COMMAND_LONG takes 7 params, got {len(given)}")
+    vals = [math.nan if v is None else float(v) for v in given]
     vals += [math.nan] * (7 - len(vals))
     return tuple(vals)  # type: ignore[return-value]
 

@@ -50,6 +50,7 @@ FLOOD_FLOOR_HZ = 400.0  # rate limit for messages without an expected rate
 FLOOD_BURST_S = 0.25  # token-bucket depth in seconds of the limit (absorbs scheduling jitter)
 FLOOD_BURST_MIN = 50
 CLOCK_OFFSET_WINDOW_US = 5_000_000  # window of the vehicle-clock offset estimate (minimum latency)
+TRANSPORT_CLOSE_TIMEOUT_S = 1.0  # bound on closing the transport when the link shuts down
 
 # --------------------------------------------------------------------------------------------- message ids
 MSG_ID_HEARTBEAT = 0

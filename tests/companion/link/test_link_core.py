@@ -316,3 +316,13 @@ def test_config_is_validated_with_clear_messages():
         LinkConfig(odometry_frame=18)
     with pytest.raises(ValueError, match="1..255"):
         LinkConfig(component_id=0)
+
+
+def test_command_params_are_nan_padded_and_never_more_than_seven():
+    core = _connected()
+    _, outs = core.command(400, (1.0,), 0)
+    (m,) = _decode(outs)
+    assert m.param1 == 1.0 and all(math.isnan(p) for p in (m.param2, m.param3, m.param4, m.param5, m.param6,
+                                                             m.param7))
+    with pytest.raises(ValueError, match="7 params, got 8"):
+        core.command(22, (0.0,) * 8, 0)
