@@ -13,7 +13,7 @@ from collections.abc import Iterator
 import pytest
 from telemetry_helpers import free_port
 
-from companion.telemetry import TelemetryConfig, TelemetryRates, open_session
+from companion.telemetry import TelemetryConfig, TelemetryRates, zenoh_config
 
 _counter = itertools.count()
 
@@ -35,7 +35,17 @@ def pub_config(endpoint: str, prefix: str) -> TelemetryConfig:
 
 @pytest.fixture
 def consumer(endpoint: str, prefix: str) -> Iterator[object]:
-    """A consumer zenoh session connected to the publisher's endpoint (listens nowhere)."""
-    s = open_session(TelemetryConfig(prefix=prefix, listen=(), connect=(endpoint,)))
+    """A consumer zenoh session connecting to the publisher's endpoint (listens nowhere).
+
+    It is usually opened before the publisher listens, so it retries every 20 ms (zenoh's default first
+    retry is after 1 s) and does not wait in open() to keep the tests short; tests wait for the connection.
+    """
+    import zenoh
+
+    conf = zenoh_config(TelemetryConfig(prefix=prefix, listen=(), connect=(endpoint,)), listen=())
+    conf.insert_json5("connect/retry",
+                      '{"period_init_ms": 20, "period_max_ms": 100, "period_increase_factor": 2}')
+    conf.insert_json5("scouting/delay", "0")  # do not wait 0.5 s in open() for the (absent) peer
+    s = zenoh.open(conf)
     yield s
     s.close()
