@@ -178,7 +178,7 @@ class FleetState:
             v = self.view(d.vehicle, d.prefix)
             v.topic(d.topic).add(d.seq, now_s)
             v.last[d.topic] = d.record
-            v.last_rx_s = now_s
+            v.last_rx_s = now_s if v.last_rx_s is None else max(v.last_rx_s, now_s)
             if d.topic is Topic.RANGE:
                 v.anchors[d.record.anchor_id] = d.record  # type: ignore[union-attr]
             elif d.topic is Topic.EVENT:
