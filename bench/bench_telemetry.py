@@ -15,7 +15,9 @@ Measures, in the same run:
    * *TelemetryPublisher*: ``publish_state`` (rate limit, encode, bounded hand-off, drain task, put),
      decoded by the receiver with the shipped ``companion.telemetry.decode``.
    The ratio publisher/bare is the figure of merit (target <= 2).
-2. **Codec cost**: encode and decode µs per record, per record type (``timeit``, best of 5 x 20000).
+2. **Caller cost**: µs per ``publish_state`` call on the caller's thread (accepted: encode + hand-off;
+   rate-limited: skipped), beside a bare zenoh ``put``.
+3. **Codec cost**: encode and decode µs per record, per record type (``timeit``, best of 5 x 20000).
 """
 
 from __future__ import annotations
@@ -194,6 +196,30 @@ def codec_table() -> list[tuple[str, int, float, float]]:
     return rows
 
 
+async def caller_cost() -> list[tuple[str, float]]:
+    """µs per call on the caller's (estimator's) thread: our publish_state vs a bare zenoh put."""
+    import zenoh
+
+    rec = samples()["est/state"]
+    n = 20000
+    out = []
+    cfg = TelemetryConfig(prefix=f"benchc{os.getpid()}", vehicle="1", listen=(),
+                          rates=TelemetryRates(state_hz=0.0))
+    async with TelemetryPublisher(cfg) as tel:
+        pub = tel.session.declare_publisher("benchcost/raw", congestion_control=zenoh.CongestionControl.DROP)
+        payload = R.encode(rec)
+        out.append(("bare zenoh put (no subscriber)",
+                    min(timeit.repeat(lambda: pub.put(payload), number=n, repeat=5)) / n * 1e6))
+        out.append(("publish_state, accepted (encode + queue)",
+                    min(timeit.repeat(lambda: tel.publish_state(rec), number=n, repeat=5)) / n * 1e6))
+    cfg = cfg.with_(rates=TelemetryRates(state_hz=100.0))
+    async with TelemetryPublisher(cfg) as tel:
+        tel.publish_state(rec)
+        out.append(("publish_state, rate-limited (skipped)",
+                    min(timeit.repeat(lambda: tel.publish_state(rec), number=n, repeat=5)) / n * 1e6))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rate", type=float, default=500.0, help="publish rate per path, Hz (default 500)")
@@ -224,7 +250,11 @@ def main() -> None:
     b, o = res["bare"], res["ours"]
     print(f"  ratio publisher/bare: p50 {o[1] / b[1]:.2f}x, p99 {o[2] / b[2]:.2f}x  (target <= 2x)")
 
-    print("\n2. codec cost per record (best of 5 x 20000)")
+    print("\n2. cost on the caller's thread per call (best of 5 x 20000)")
+    for label, us in asyncio.run(caller_cost()):
+        print(f"  {label:<44}{us:>7.2f} µs")
+
+    print("\n3. codec cost per record (best of 5 x 20000)")
     print(f"  {'topic':<16}{'bytes':>6}{'encode µs':>11}{'decode µs':>11}")
     for topic, size, enc, dec in codec_table():
         print(f"  {topic:<16}{size:>6}{enc:>11.2f}{dec:>11.2f}")

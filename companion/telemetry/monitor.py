@@ -258,7 +258,7 @@ def render_lines(fleet: FleetState | Mapping[str, VehicleView], now_s: float) ->
                 parts.append(f"{'armed' if vh.armed else 'disarmed'} {vh.px4_mode} "
                              f"link={vh.link_state.name.lower()}")
             age = v.age_s(now_s)
-            parts.append(f"age {'-' if age is None else f'{age:.2f}'}s")
+            parts.append("age never" if age is None else f"age {age:.2f}s")
             parts.append(f"lost {sum(tv.lost for tv in v.topics.values())} errors {v.decode_errors}")
             out.append(" ".join(parts))
         return out
