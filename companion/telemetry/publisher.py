@@ -309,6 +309,17 @@ class TelemetryPublisher:
     def is_open(self) -> bool:
         return self._open
 
+    async def serve(self, ready: asyncio.Event | None = None) -> None:
+        """Open, set `ready`, stay open until cancelled, then close: the runtime's ``telemetry_pub`` task.
+
+        ``tg.create_task(tel.serve(ready)); await ready.wait()`` (style §8 item 10). Other tasks call
+        ``tel.publish_*`` meanwhile (before `ready` they return False and are counted as ``closed``).
+        """
+        async with self:
+            if ready is not None:
+                ready.set()
+            await asyncio.Event().wait()
+
     # -- publishing (never blocks) ---------------------------------------------------------------------
     def publish(self, rec: Record, *, force: bool = False) -> bool:
         """Queue any record for its topic. True if accepted (not rate-limited, publisher open).

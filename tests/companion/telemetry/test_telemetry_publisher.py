@@ -220,6 +220,45 @@ async def test_a_monitor_sees_the_vehicle_appear_and_disappear(
         sub.close()
 
 
+async def test_cancelling_the_owner_task_closes_the_session_and_the_vehicle_disappears(
+        pub_config: TelemetryConfig, consumer: object) -> None:
+    sub = TelemetrySubscriber(consumer, prefix=pub_config.prefix).start()
+    opened = asyncio.Event()
+    seen: list[TelemetryPublisher] = []
+
+    async def runtime() -> None:
+        async with TelemetryPublisher(pub_config) as tel:
+            seen.append(tel)
+            opened.set()
+            while True:
+                tel.publish_state(state(int(time.monotonic() * 1e6)))
+                await asyncio.sleep(0.005)
+
+    try:
+        async with asyncio.TaskGroup() as tg:
+            task = tg.create_task(runtime())
+            await opened.wait()
+            assert await wait_for(lambda: "1" in sub.fleet.vehicles and sub.fleet.vehicles["1"].alive is True)
+            task.cancel()
+        assert task.cancelled()
+        assert not seen[0].is_open and seen[0].session.is_closed()
+        assert await wait_for(lambda: sub.fleet.vehicles["1"].alive is False)
+    finally:
+        sub.close()
+
+
+async def test_serve_runs_the_publisher_as_a_task_of_the_runtimes_task_group(
+        pub_config: TelemetryConfig) -> None:
+    tel = TelemetryPublisher(pub_config)
+    ready = asyncio.Event()
+    async with asyncio.TaskGroup() as tg:
+        task = tg.create_task(tel.serve(ready))
+        await ready.wait()
+        assert tel.is_open and tel.publish_state(state(1)) is True
+        task.cancel()
+    assert not tel.is_open and tel.stats()["est/state"].sent == 1
+
+
 async def test_a_late_monitor_learns_of_a_vehicle_already_present(pub_config: TelemetryConfig,
                                                                   consumer: object) -> None:
     async with TelemetryPublisher(pub_config):
