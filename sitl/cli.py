@@ -93,7 +93,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         overrides.setdefault("px4", {})["profile"] = args.profile
     scenario = load_scenario(args.scenario, overrides or None)
     params = _parse_params(args.param)
-    instance = SitlInstance(scenario, instance=args.instance, param_overrides=None)
+    instance = SitlInstance(scenario, instance=args.instance, speed_factor=args.speed)
     for name, value in params.items():
         if name not in instance.params:
             raise ConfigError(f"--param {name}: not a PX4 v1.16 parameter")

@@ -33,19 +33,33 @@ from sitl.scenario import FaultEvent, Scenario
 from sitl.sensors.esc import RAD_S_PER_RPM
 from sitl.vehicle import SimVehicle
 
-__all__ = ["SitlInstance", "run_lockstep", "serve_udp", "UdpServer"]
+__all__ = ["LINK_TIMEOUT_PARAMS", "SitlInstance", "run_lockstep", "serve_udp", "UdpServer"]
+
+LINK_TIMEOUT_PARAMS = ("COM_DL_LOSS_T", "COM_OF_LOSS_T", "COM_RC_LOSS_T", "COM_OBC_LOSS_T")
 
 
 class SitlInstance:
     """Vehicle + flight stack + MAVLink endpoint for one scenario (PX4 SITL instance ``instance``)."""
 
     def __init__(self, scenario: Scenario, *, instance: int = 0,
-                 param_overrides: dict[str, float] | None = None) -> None:
+                 param_overrides: dict[str, float] | None = None, speed_factor: float = 1.0) -> None:
         self.scenario = scenario
         self.instance = instance
         overrides = dict(scenario.px4.params)
         overrides.update(param_overrides or {})
         overrides["MAV_SYS_ID"] = instance_system_id(instance)
+        # Like PX4's SITL start-up scripts, scale the link-loss timeouts with the speed factor so that clients
+        # running on the wall clock (MAVSDK: 1 Hz heartbeats, 20 Hz offboard setpoints) are not declared lost.
+        self.speed_factor = speed_factor
+        if speed_factor != 1.0:
+            base = ParameterTable.load()
+            for name in LINK_TIMEOUT_PARAMS:
+                if name not in overrides:
+                    spec = base.spec(name)
+                    value = float(base.get(name)) * speed_factor
+                    if spec.max is not None:
+                        value = min(value, spec.max)
+                    overrides[name] = round(value) if spec.ptype == "INT32" else value
         self.params = ParameterTable.load(overrides=overrides)
         self.vehicle = SimVehicle(scenario)
         px4 = scenario.px4
@@ -58,6 +72,7 @@ class SitlInstance:
         key = bytes.fromhex(px4.signing_key_hex) if px4.signing_key_hex else None
         self.endpoint = MavlinkEndpoint(self.stack, self.params, signing_key=key,
                                         extra_rates_hz={"onboard": {"HIL_STATE_QUATERNION": 25.0}})
+        self.endpoint.gcs_heartbeat_timeout_us = round(self.endpoint.gcs_heartbeat_timeout_us * speed_factor)
         self._anchor_ids = [a.id for a in scenario.anchors]
         self._sigma_uwb = scenario.uwb.sigma_m
         self.events: list[str] = []
@@ -88,6 +103,8 @@ class SitlInstance:
             tr = out.truth
             st.on_ground_truth(GroundTruth(tr.quat_wxyz, tr.omega_rad_s, tr.position_m, tr.velocity_m_s,
                                            tr.acceleration_m_s2))
+        for e in out.events:
+            st.on_vehicle_event(e.kind, e.detail)
         for m in out.ranges:
             self.endpoint.send_uwb_range(self._anchor_ids[m.anchor], m.range_m, m.t_us, range_std_m=self._sigma_uwb)
         if t % 20_000 == 0:

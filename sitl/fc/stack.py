@@ -172,6 +172,8 @@ class FlightStack:
         self._last_gcs_hb_us: int | None = None
         self._last_rotor_cmd = [0.0] * airframe.n_rotors
         self._prev_mode = self.cmdr.nav_mode
+        self._attitude_fail_since_us: int | None = None
+        self.attitude_failure = False
         if self.cfg.aiding == "vision" and int(params.get("EKF2_EV_CTRL")) == 0:
             params.set("EKF2_EV_CTRL", 15)  # horizontal + vertical position, velocity, yaw
             params.set("EKF2_HGT_REF", 3)  # vision
@@ -271,6 +273,28 @@ class FlightStack:
     def on_ground_truth(self, truth: GroundTruth) -> None:
         self._ground_truth = truth
 
+    def on_vehicle_event(self, kind: str, detail: str) -> None:
+        """Physical events from the simulation that a real autopilot would notice (an impact)."""
+        if kind == "crash":
+            self._text(MavSeverity.CRITICAL, f"Crash detected: {detail}\t" if detail else "Crash detected\t")
+
+    def _failure_detector(self, est: NavEstimate) -> None:
+        """PX4's attitude failure detector: roll or pitch beyond FD_FAIL_R / FD_FAIL_P for FD_FAIL_*_TTRI.
+        With CBRK_FLIGHTTERM set (the v1.16 default) PX4 only reports it; so does this emulation."""
+        w, x, y, z = est.q_wxyz
+        roll = math.degrees(math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
+        pitch = math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))))
+        bad = self.cmdr.armed and (abs(roll) > self.param("FD_FAIL_R") or abs(pitch) > self.param("FD_FAIL_P"))
+        if not bad:
+            self._attitude_fail_since_us = None
+            return
+        if self._attitude_fail_since_us is None:
+            self._attitude_fail_since_us = self.now_us
+        ttri = min(self.param("FD_FAIL_R_TTRI"), self.param("FD_FAIL_P_TTRI"))
+        if not self.attitude_failure and self.now_us - self._attitude_fail_since_us >= ttri * 1e6:
+            self.attitude_failure = True
+            self._text(MavSeverity.CRITICAL, f"Attitude failure detected (roll {roll:.0f} deg, pitch {pitch:.0f} deg)\t")
+
     def _ev_enabled(self) -> bool:
         return int(self.param("EKF2_EV_CTRL")) != 0
 
@@ -303,6 +327,7 @@ class FlightStack:
             self.home_yaw = est.yaw_rad
             self.nav.set_home(self.home_m)
         self._drain_battery(0.02)
+        self._failure_detector(est)
         cmd = self.cmdr
         inp = self._inputs()
         landed = self.landdet.update(now_us, cmd.armed, est.position_m[2], est.velocity_m_s, est.omega_rad_s,
@@ -388,7 +413,6 @@ class FlightStack:
             self._thrust_sp = 0.0
             self._q_sp = quat_from_thrust_and_yaw((0.0, 0.0, 1.0), est.yaw_rad)
             self.rate_ctrl.reset()
-        self.cmdr.set_mission_available(bool(self.nav.mission_items))
 
     def _on_mode_entry(self, mode, est: NavEstimate) -> None:  # noqa: ANN001
         if mode == HOLD:
@@ -708,6 +732,7 @@ class FlightStack:
     def mission_changed(self, mission_type: int, items: tuple, now_us: int) -> None:
         if mission_type == 0:
             self.nav.set_mission(items)
+            self.cmdr.set_mission_available(bool(items))
 
     # ---------------------------------------------------------------------------------------- snapshot --
     def snapshot(self, now_us: int) -> VehicleSnapshot:

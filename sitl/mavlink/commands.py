@@ -84,6 +84,7 @@ class CommandService:
         self.component_id = component_id
         self.second_ack_delay_us = second_ack_delay_us
         self._answered: list[_Answered] = []
+        self._deferred: list[Out] = []
         self._pending: list[_Pending] = []
         self._in_progress: dict[int, tuple[str, int, int]] = {}  # command -> (link, sysid, compid)
         self.handler_calls = 0
@@ -149,8 +150,10 @@ class CommandService:
             if a.key == key and a.until_us > now_us:
                 return [o for o in a.outs if o.msg is not None and o.msg.get_type() == "COMMAND_ACK"]
 
+        self._deferred = []
         out = self._dispatch(request, link, sysid, compid, now_us)
-        self._answered.append(_Answered(key, now_us + RETRY_WINDOW_US, out))
+        # a retry replays every ACK of the first answer, including DO_SET_MODE's deferred verdict
+        self._answered.append(_Answered(key, now_us + RETRY_WINDOW_US, out + self._deferred))
         return out
 
     # --------------------------------------------------------------------------------------------------
@@ -201,6 +204,7 @@ class CommandService:
                 self._ack(link, cmd, verdict, sysid, compid)]
             if self.second_ack_delay_us > 0:
                 self._pending.append(_Pending(now_us + self.second_ack_delay_us, second))
+                self._deferred = second
                 return [first]
             return [first] + second
         elif cmd == C.MAV_CMD_NAV_TAKEOFF:

@@ -124,6 +124,9 @@ class MavlinkEndpoint:
         self.param_service = ParamService(params, self.system_id, self.component_id, tuple(self.links))
         self.mission = MissionService(self.system_id, self.component_id, vehicle)
         self.statustext_requires_gcs = statustext_requires_gcs
+        # a link counts as GCS-connected until this long after its last GCS heartbeat (PX4: 2.5 s; a launcher
+        # running faster than real time scales it, as PX4's SITL scripts scale the link-loss parameters)
+        self.gcs_heartbeat_timeout_us = C.GCS_HEARTBEAT_TIMEOUT_US
         self.stats = EndpointStats()
         self._queued: list[Out] = []
         self._last_statustext_seq = -1
@@ -142,7 +145,7 @@ class MavlinkEndpoint:
 
     def _gcs_connected(self, link: _LinkState, now_us: int) -> bool:
         t = link.last_gcs_heartbeat_us
-        return t is not None and now_us - t <= C.GCS_HEARTBEAT_TIMEOUT_US
+        return t is not None and now_us - t <= self.gcs_heartbeat_timeout_us
 
     def _emit(self, outs: list[Out], now_us: int) -> list[Datagram]:
         result: list[Datagram] = []
@@ -393,15 +396,25 @@ class MavlinkEndpoint:
         self.vehicle.motor_thrust_setpoint(MotorThrustSetpoint(int(msg.time_usec), tuple(msg.thrust_n[:n])), now_us)
 
     def _on_odometry(self, rec: Received, now_us: int) -> None:
+        """ODOMETRY as PX4 v1.16's receiver takes it: pose in MAV_FRAME_LOCAL_NED (1), LOCAL_ENU (4), LOCAL_FRD
+        (20) or LOCAL_FLU (21); other frames (e.g. VISION_NED 16, ESTIM_NED 18) are ignored. Velocity in the same
+        kind of frame or in the body (BODY_FRD 12)."""
         msg = rec.msg
-        if int(msg.frame_id) not in (1, 16, 18, 20):
+        frame = int(msg.frame_id)
+        if frame not in _EV_NED_FRAMES and frame not in _EV_ENU_FRAMES:
             return
-        pos = frames.ned_to_enu((msg.x, msg.y, msg.z))
-        q = None if not math.isfinite(msg.q[0]) else frames.quat_ned_frd_to_enu_flu(msg.q)
+        ned = frame in _EV_NED_FRAMES
+        pos = frames.ned_to_enu((msg.x, msg.y, msg.z)) if ned else (float(msg.x), float(msg.y), float(msg.z))
+        if not math.isfinite(msg.q[0]):
+            q = None
+        else:
+            q = frames.quat_ned_frd_to_enu_flu(msg.q) if ned else tuple(float(c) for c in msg.q)
         child = int(msg.child_frame_id)
         vel = NAN3
-        if child in (1, 16, 18, 20):
+        if child in _EV_NED_FRAMES:
             vel = frames.ned_to_enu((msg.vx, msg.vy, msg.vz))
+        elif child in _EV_ENU_FRAMES:
+            vel = (float(msg.vx), float(msg.vy), float(msg.vz))
         elif child == 12 and q is not None:  # body FRD -> world
             vel = frames.quat_rotate(q, frames.frd_to_flu((msg.vx, msg.vy, msg.vz)))
         pc, vc = msg.pose_covariance, msg.velocity_covariance
@@ -432,6 +445,10 @@ class MavlinkEndpoint:
             return math.nan if v == 0x7FFF else max(-1.0, min(1.0, v / scale))
         self.vehicle.manual_control(ManualControlInput(now_us, axis(msg.x), axis(msg.y), axis(msg.z),
                                                        axis(msg.r), int(msg.buttons)), now_us)
+
+
+_EV_NED_FRAMES = frozenset({1, 20})  # MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD
+_EV_ENU_FRAMES = frozenset({4, 21})  # MAV_FRAME_LOCAL_ENU, MAV_FRAME_LOCAL_FLU
 
 
 def _masked(v: tuple[float, float, float], mask: int, bits: tuple[int, int, int]) -> tuple[float, float, float]:
