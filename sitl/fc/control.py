@@ -243,18 +243,27 @@ class RateController:
         self.param = params
         self.integral = [0.0, 0.0, 0.0]
         self._last_rate: Vec3 | None = None
+        self._gain_version: object = object()
+        self._gain_cache: list[tuple[float, ...]] = []
 
     def reset(self) -> None:
         self.integral = [0.0, 0.0, 0.0]
         self._last_rate = None
 
+    def _gains(self) -> list[tuple[float, ...]]:
+        version = getattr(self.param, "version", None)
+        if version is None or version != self._gain_version:
+            self._gain_cache = [tuple(self.param(n) for n in names) for names in self._NAMES]
+            self._gain_version = version
+        return self._gain_cache
+
     def update(self, dt_s: float, rate: Vec3, rate_sp: Vec3, landed: bool, saturated: tuple[bool, bool, bool]) -> Vec3:
-        P = self.param
         last = self._last_rate or rate
         self._last_rate = rate
         out = []
+        gains = self._gains()
         for j in range(3):
-            kp, ki, kd, k, ff, ilim = (P(n) for n in self._NAMES[j])
+            kp, ki, kd, k, ff, ilim = gains[j]
             err = rate_sp[j] - rate[j]
             deriv = (rate[j] - last[j]) / dt_s if dt_s > 0 else 0.0
             torque = k * (kp * err + self.integral[j] - kd * deriv) + ff * rate_sp[j]

@@ -135,12 +135,15 @@ class OnboardEstimator:
         self._aid_sigma = 1.0
         self._last_pos_meas: tuple[int, Vec3] | None = None
         self.resets = 0
+        self._revision = 0  # bumped by every predict/aid: estimate() is cached in between
+        self._cached: tuple[int, NavEstimate] | None = None
 
     # ------------------------------------------------------------------------------------------ prediction --
     def predict(self, t_us: int, gyro_rad_s: Vec3, accel_m_s2: Vec3) -> None:
         """Propagate with one IMU sample (body FLU)."""
         dt = (t_us - self.time_us) * 1e-6 if self.time_us else 0.0
         self.time_us = t_us
+        self._revision += 1
         if not (0.0 < dt < 0.1):
             return
         if not all(math.isfinite(c) for c in (*gyro_rad_s, *accel_m_s2)):
@@ -185,6 +188,7 @@ class OnboardEstimator:
         """Fuse a position (and optionally velocity) measurement, world ENU. Returns False if rejected."""
         if not all(math.isfinite(c) for c in position_m):
             return False
+        self._revision += 1
         vel_ok = velocity_m_s is not None and all(math.isfinite(c) for c in velocity_m_s)
         cfg = self.cfg
         if not self._aided(t_us) or self._aid_source != source:
@@ -231,6 +235,7 @@ class OnboardEstimator:
         """Fuse a heading (ENU yaw) from external vision or the magnetometer."""
         if not math.isfinite(yaw_rad):
             return
+        self._revision += 1
         if source == "mag" and self._last_heading_from_ev_us is not None and \
                 t_us - self._last_heading_from_ev_us < self.cfg.no_aid_timeout_us:
             return  # external-vision yaw wins while it is current (EKF2_EV_CTRL yaw bit)
@@ -253,6 +258,13 @@ class OnboardEstimator:
         return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
     def estimate(self) -> NavEstimate:
+        if self._cached is not None and self._cached[0] == self._revision:
+            return self._cached[1]
+        est = self._build_estimate()
+        self._cached = (self._revision, est)
+        return est
+
+    def _build_estimate(self) -> NavEstimate:
         t = self.time_us
         aided = self._aided(t)
         if aided:

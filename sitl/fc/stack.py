@@ -68,7 +68,7 @@ from sitl.mavlink.vehicle_interface import (
 from sitl.physics.airframe import Airframe
 from sitl.sensors.navsensors import Magnetometer
 
-__all__ = ["FlightStack", "FlightStackConfig", "FaultSink"]
+__all__ = ["FlightStack", "FlightStackConfig", "FaultSink", "ParamView"]
 
 Vec3 = tuple[float, float, float]
 NAN = math.nan
@@ -78,6 +78,27 @@ FaultSink = Callable[[str, bool, dict], None]
 UNIT_GYRO, UNIT_ACCEL, UNIT_MAG, UNIT_BARO, UNIT_GPS, UNIT_FLOW, UNIT_VIO, UNIT_DISTANCE = 0, 1, 2, 3, 4, 5, 6, 7
 UNIT_BATTERY, UNIT_MOTOR = 100, 101
 TYPE_OK, TYPE_OFF, TYPE_STUCK, TYPE_GARBAGE, TYPE_WRONG, TYPE_SLOW, TYPE_DELAYED, TYPE_INTERMITTENT = range(8)
+
+
+class ParamView:
+    """Cached float reads of the parameter table; ``version`` changes whenever any parameter does, so loops can
+    cache their gains and refetch only then."""
+
+    def __init__(self, table: ParameterTable) -> None:
+        self.table = table
+        self.version = 0
+        self._cache: dict[str, float] = {}
+        table.subscribe(self._changed)
+
+    def _changed(self, name: str, _value: float | int) -> None:
+        self._cache.pop(name, None)
+        self.version += 1
+
+    def __call__(self, name: str) -> float:
+        v = self._cache.get(name)
+        if v is None:
+            v = self._cache[name] = float(self.table.get(name))
+        return v
 
 
 @dataclass(frozen=True, slots=True)
@@ -128,8 +149,7 @@ class FlightStack:
         self.cfg = config or FlightStackConfig()
         self._faults_sink = faults
         self.g = gravity_m_s2
-        self._pcache: dict[str, float] = {}
-        params.subscribe(lambda name, _v: self._pcache.pop(name, None))
+        self.param = ParamView(params)
         self.texts = StatusTextQueue()
         self.projection = LocalProjection(self.cfg.home.lat_deg, self.cfg.home.lon_deg, self.cfg.home.alt_amsl_m)
         self.hover_thrust = airframe.mass_kg * gravity_m_s2 / (airframe.n_rotors * airframe.thrust_max_N)
@@ -173,6 +193,8 @@ class FlightStack:
         self._last_rotor_cmd = [0.0] * airframe.n_rotors
         self._prev_mode = self.cmdr.nav_mode
         self._attitude_fail_since_us: int | None = None
+        self._snap_text_seq = -1
+        self._snap_reached = 0
         self.attitude_failure = False
         if self.cfg.aiding == "vision" and int(params.get("EKF2_EV_CTRL")) == 0:
             params.set("EKF2_EV_CTRL", 15)  # horizontal + vertical position, velocity, yaw
@@ -181,13 +203,6 @@ class FlightStack:
             params.set("COM_RC_IN_MODE", 4)  # no manual control expected: sticks count as centred
 
     # ---------------------------------------------------------------------------------------- utilities --
-    def param(self, name: str) -> float:
-        v = self._pcache.get(name)
-        if v is None:
-            v = float(self.params.get(name))
-            self._pcache[name] = v
-        return v
-
     def _text(self, severity: int, text: str) -> None:
         self.texts.push(MavSeverity(severity), text)
 
@@ -735,6 +750,12 @@ class FlightStack:
             self.cmdr.set_mission_available(bool(items))
 
     # ---------------------------------------------------------------------------------------- snapshot --
+    def has_news(self, now_us: int) -> bool:
+        """Whether a snapshot would carry something new besides the streams (a STATUSTEXT, mission progress)."""
+        texts = self.texts.items
+        return (bool(texts) and texts[-1].seq != self._snap_text_seq) or \
+            self.nav.mission.reached_count != self._snap_reached
+
     def snapshot(self, now_us: int) -> VehicleSnapshot:
         est = self.est.estimate()
         cmd = self.cmdr
@@ -761,6 +782,8 @@ class FlightStack:
             geofence_ok=not inp.geofence_breached,
         )
         main, sub = cmd.nav_mode if cmd.armed or cmd.in_failsafe else cmd.user_mode
+        self._snap_text_seq = self.texts.items[-1].seq if self.texts.items else -1
+        self._snap_reached = self.nav.mission.reached_count
         pos_ok = inp.position_valid
         return VehicleSnapshot(
             time_us=now_us,

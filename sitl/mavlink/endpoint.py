@@ -210,21 +210,30 @@ class MavlinkEndpoint:
 
     # --------------------------------------------------------------------------------------------- output
     def on_tick(self, now_us: int, snapshot: VehicleSnapshot | None = None) -> list[Datagram]:
-        """Everything due at ``now_us``: streams, STATUSTEXT, MISSION_ITEM_REACHED, param list, retries."""
-        snap = snapshot if snapshot is not None else self.vehicle.snapshot(now_us)
-        self._last_snapshot = snap
+        """Everything due at ``now_us``: streams, STATUSTEXT, MISSION_ITEM_REACHED, param list, retries.
+
+        The vehicle's snapshot is only taken when something needs it: a stream is due, or the vehicle reports news
+        (a new STATUSTEXT or mission progress) through an optional ``has_news(now_us)`` method.
+        """
         self.ctx.mission_count = self.mission.count()
         outs: list[Out] = list(self._queued)
         self._queued.clear()
         outs += self.commands.on_tick(now_us)
         outs += self.param_service.on_tick(now_us)
         outs += self.mission.on_tick(now_us)
+        due = [(lk, lk.streams.due(now_us)) for lk in self.links.values()]
+        has_news = getattr(self.vehicle, "has_news", None)
+        needed = snapshot is not None or any(names for _, names in due) or has_news is None or has_news(now_us)
+        if not needed:
+            return self._emit(outs, now_us) if outs else []
+        snap = snapshot if snapshot is not None else self.vehicle.snapshot(now_us)
+        self._last_snapshot = snap
         outs += self._statustexts(snap)
         if snap.mission.reached_count != self._last_reached_count:
             self._last_reached_count = snap.mission.reached_count
             outs.append(Out(None, msg=d.MAVLink_mission_item_reached_message(max(0, snap.mission.reached_seq))))
-        for lk in self.links.values():
-            for name in lk.streams.due(now_us):
+        for lk, names in due:
+            for name in names:
                 for m in build(name, snap, self.ctx):
                     outs.append(Out(lk.name, msg=m))
         return self._emit(outs, now_us)

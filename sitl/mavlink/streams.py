@@ -466,6 +466,7 @@ class LinkStreams:
     start_us: int = 0
     streams: dict[str, _Stream] = field(default_factory=dict)
     extra_rates_hz: dict[str, float] = field(default_factory=dict)
+    next_any_us: int = 0  # earliest next_due_us over all streams (a fast "nothing due" check)
 
     def __post_init__(self) -> None:
         self.reset(self.start_us)
@@ -478,20 +479,28 @@ class LinkStreams:
     def reset(self, now_us: int) -> None:
         self.streams = {name: _Stream(interval_us_from_hz(hz), now_us) for name, hz in self.defaults().items()
                         if hz > 0}
+        self.next_any_us = now_us
 
     def due(self, now_us: int) -> list[str]:
         """Names due at ``now_us``; advances their schedule by one interval."""
+        if now_us < self.next_any_us:
+            return []
         out = []
+        earliest = None
         for name, st in self.streams.items():
             if st.next_due_us <= now_us:
                 out.append(name)
                 st.next_due_us += st.interval_us
                 if st.next_due_us <= now_us:  # fell behind by more than one interval: no burst
                     st.next_due_us = now_us + st.interval_us
+            if earliest is None or st.next_due_us < earliest:
+                earliest = st.next_due_us
+        self.next_any_us = earliest if earliest is not None else now_us + 1_000_000
         return out
 
     def set_interval(self, name: str, interval_us: float, now_us: int) -> MavResult:
         """SET_MESSAGE_INTERVAL semantics: -1 stop, 0 default, >0 interval in µs (capped at 1 kHz)."""
+        self.next_any_us = min(self.next_any_us, now_us)
         if name in FIXED_RATE:
             return MavResult.ACCEPTED
         if interval_us < 0:
