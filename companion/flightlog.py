@@ -136,7 +136,7 @@ def _load_meta(data: Any, path: Path) -> dict[str, Any]:
 
 
 def load_flightlog(path: str | Path) -> FlightLog:
-    """Read and validate a flight log written by `sitl.flightlog.FlightLog.save` (or any writer of the format).
+    """Read and validate a flight log (written by `sitl.flightlog.FlightLog.save` or any other writer).
 
     Raises
     ------
@@ -157,7 +157,8 @@ def load_flightlog(path: str | Path) -> FlightLog:
             if key not in data:
                 raise FlightLogError(f"{path}: missing array {key!r}")
             arr = np.asarray(data[key])
-            if arr.dtype.kind not in (kind, "u" if kind == "i" else kind) or (kind == "f" and arr.dtype != np.float64):
+            ok_kind = arr.dtype.kind in (kind, "u" if kind == "i" else kind)
+            if not ok_kind or (kind == "f" and arr.dtype != np.float64):
                 raise FlightLogError(f"{path}: {key!r} has dtype {arr.dtype}, expected "
                                      f"{'float64' if kind == 'f' else 'an integer type'}")
             if arr.ndim != 1 + len(trailing):
@@ -168,10 +169,11 @@ def load_flightlog(path: str | Path) -> FlightLog:
                 else:
                     raise FlightLogError(f"{path}: {key!r} has shape {arr.shape}, expected (N, "
                                          f"{', '.join(map(str, trailing))})")
-            for dim, want in zip(arr.shape[1:], trailing):
+            for dim, want in zip(arr.shape[1:], trailing, strict=True):
                 if isinstance(want, str):
                     if want in symbols and symbols[want] != dim and arr.shape[0] > 0:
-                        raise FlightLogError(f"{path}: {key!r} has {dim} columns, other arrays have {symbols[want]}")
+                        raise FlightLogError(f"{path}: {key!r} has {dim} columns, "
+                                             f"other arrays have {symbols[want]}")
                     if arr.shape[0] > 0:
                         symbols.setdefault(want, dim)
                 elif dim != want:

@@ -187,7 +187,8 @@ def rot_inv_batch(R: ArrayLike) -> FloatArray:
     """rot⁻¹ for each matrix of R, shape (N, 3, 3) → (N, 3) (no 180° guard: callers check)."""
     R = np.asarray(R, dtype=float)
     den = 1.0 + np.trace(R, axis1=-2, axis2=-1)
-    num = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    num = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0,
+                                                                                               1]], axis=-1)
     return num / den[..., None]
 
 
@@ -242,7 +243,8 @@ def rodrigues_rate(d: ArrayLike, omega: ArrayLike) -> FloatArray:
 # ----------------------------------------------------------------------------------------------------------
 # First-order reset: Theorem 1 and the full-state T_reset (5.28)–(5.29), (5.53)–(5.57)
 # ----------------------------------------------------------------------------------------------------------
-def reset_first_order(R_ref_pre: ArrayLike, mu_pre: ArrayLike, Sigma_pre: ArrayLike) -> tuple[FloatArray, FloatArray]:
+def reset_first_order(R_ref_pre: ArrayLike, mu_pre: ArrayLike, Sigma_pre: ArrayLike) -> tuple[FloatArray,
+                                                                                              FloatArray]:
     """Theorem 1: move the mean attitude error into the reference attitude, to first order.
 
     R_ref,post = R_ref,pre rot(µ_pre) (5.28) and Σ_post = rot(−½ µ_pre) Σ_pre rot(−½ µ_pre)ᵀ (5.29); the

@@ -1,4 +1,4 @@
-"""A straightforward dense-numpy implementation of the same filter: the test oracle and the benchmark baseline.
+"""The same filter in straightforward dense numpy: the test oracle and the benchmark baseline.
 
 Everything is built as full matrices from the explicit model in `ekf.dynamics` / `ekf.jacobians`:
 F = I + AΔt (9×9), Q = G Σ Gᵀ · scale, P ← F P Fᵀ + Q, the reset as T P Tᵀ with a full 9×9 T, the

@@ -55,10 +55,14 @@ __all__ = [
 
 _SMALL = 1e-3
 # Packing a tuple of Python floats with a precompiled struct and viewing the bytes is ~3× cheaper than
-# np.array(tuple) for the 9×15 [F | L] block built every prediction (numpy's per-element conversion dominates).
+# np.array(tuple) for the 9×15 [F | L] block built every prediction (numpy's per-element conversion
+# dominates).
 _PACK_FL = struct.Struct("135d").pack
-_PACK_81 = struct.Struct("81d").pack
-_PACK_9 = struct.Struct("9d").pack
+_EYE9 = np.eye(9)
+_EYE9.setflags(write=False)
+#: Flat indices of the δδ block of a 9×9 row-major matrix.
+_ATT_BLOCK_FLAT = np.array([60, 61, 62, 69, 70, 71, 78, 79, 80])
+_PACK_12 = struct.Struct("12d").pack
 
 
 
@@ -108,6 +112,12 @@ def _exps_half_neg(t0: float, t1: float, t2: float) -> tuple[float, ...]:
 def _quat_times_rotvec(q: FloatArray, t0: float, t1: float, t2: float) -> FloatArray:
     """q ⊗ quat(exps(t)), renormalised: R_ref ← R_ref exps(δ̂) (the reset of spec §3.4)."""
     w, x, y, z = q.tolist()
+    return _quat_times_rotvec_f(w, x, y, z, t0, t1, t2)
+
+
+def _quat_times_rotvec_f(w: float, x: float, y: float, z: float, t0: float, t1: float,
+                         t2: float) -> FloatArray:
+    """`_quat_times_rotvec` on the four floats of q."""
     phi = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
     if phi < _SMALL:
         c = 1.0 - phi * phi / 8.0
@@ -140,7 +150,8 @@ def make_state(pos_W_m: FloatArray, vel_B_m_s: FloatArray, q_ref: FloatArray, P:
     q = np.asarray(q_ref, dtype=float)
     P = np.array(P, dtype=float)
     if pos.shape != (3,) or vel.shape != (3,) or q.shape != (4,) or P.shape != (9, 9):
-        raise ValueError(f"make_state: expected shapes (3,), (3,), (4,), (9, 9); got {pos.shape}, {vel.shape}, "
+        raise ValueError("make_state: expected shapes (3,), (3,), (4,), (9, 9); "
+                         f"got {pos.shape}, {vel.shape}, "
                          f"{q.shape}, {P.shape}")
     n = float(np.linalg.norm(q))
     if not math.isfinite(n) or abs(n - 1.0) > 1e-6:
@@ -196,7 +207,8 @@ def predict(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, pa
     x = state.x
     gx, gy, gz = imu.gyro_rad_s.tolist() if isinstance(imu.gyro_rad_s, np.ndarray) else imu.gyro_rad_s
     px, py, pz, vx, vy, vz = x[0:6].tolist()
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_rotation(*state.q_ref.tolist())
+    qw, qx, qy, qz = state.q_ref.tolist()
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_rotation(qw, qx, qy, qz)
     dt = dt_s
     g = veh.gravity_m_s2
     mode_b = params.mode is Mode.B
@@ -228,7 +240,7 @@ def predict(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, pa
     nvz = vz + dt * (f_m + ka * vz - cz - gg * r22)
     # (6.16) δ̂ = Δt ω̂, folded into R_ref right away (reset)
     t0, t1, t2 = dt * gx, dt * gy, dt * gz
-    q_new = _quat_times_rotvec(state.q_ref, t0, t1, t2)
+    q_new = _quat_times_rotvec_f(qw, qx, qy, qz, t0, t1, t2)
 
     # ---- F = T (I + AΔt) --------------------------------------------------------------------------------
     # x row: [I, R Δt, −R[ρ×] Δt]
@@ -259,9 +271,11 @@ def predict(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, pa
     else:
         e00, e01, e02, e10, e11, e12, e20, e21, e22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     # ---- Q = (TG) Σ (TG)ᵀ · scale = L Lᵀ with L = TG √(Σ · scale) (9×6; its position rows are 0) --------
-    scale = process_noise_scale(dt, params)
-    sg0, sg1, sg2 = (math.sqrt(v * scale) for v in params.gyro_var_rad2_s2)
-    sa0, sa1, sa2 = (math.sqrt(v * scale) for v in acc_proc)
+    scale = params.nominal_dt_s * dt if params.q_discretisation is QDiscretisation.DT2 else dt
+    v0, v1, v2 = params.gyro_var_rad2_s2
+    sg0, sg1, sg2 = math.sqrt(v0 * scale), math.sqrt(v1 * scale), math.sqrt(v2 * scale)
+    v0, v1, v2 = acc_proc
+    sa0, sa1, sa2 = math.sqrt(v0 * scale), math.sqrt(v1 * scale), math.sqrt(v2 * scale)
     if params.gyro_noise_in_rho:
         # gyro-noise column k of G on ρ: −[ρ×] e_k  (ρ̇ = −[ω×]ρ with ω = z − η  ⇒  ∂ρ̇/∂η = −[ρ×])
         l01, l02 = vz * sg1, -vy * sg2
@@ -275,7 +289,7 @@ def predict(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, pa
         m00, m01, m02, m10, m11, m12, m20, m21, m22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
 
     # F (9×9) and L (9×6) in one array: F = T (I + AΔt), rows as in the docstring
-    FL = np.frombuffer(_PACK_FL(
+    buf = _PACK_FL(
         1.0, 0.0, 0.0, a00, a01, a02, b00, b01, b02,
         0.0, 1.0, 0.0, a10, a11, a12, b10, b11, b12,
         0.0, 0.0, 1.0, a20, a21, a22, b20, b21, b22,
@@ -295,9 +309,9 @@ def predict(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, pa
         -m00 * sg0, -m01 * sg1, -m02 * sg2, 0.0, 0.0, 0.0,
         -m10 * sg0, -m11 * sg1, -m12 * sg2, 0.0, 0.0, 0.0,
         -m20 * sg0, -m21 * sg1, -m22 * sg2, 0.0, 0.0, 0.0,
-    ), dtype=np.float64)
-    F = FL[:81].reshape(9, 9)
-    L = FL[81:].reshape(9, 6)
+    )
+    F = np.ndarray((9, 9), np.float64, buf)
+    L = np.ndarray((9, 6), np.float64, buf, 648)
 
     # ---- P ← F P Fᵀ + Q (5.86), symmetrised, clamped -----------------------------------------------------
     M = np.dot(np.dot(F, state.P), F.T)
@@ -353,9 +367,11 @@ def scalar_update(x: FloatArray, P: FloatArray, idx: tuple[int, ...], h: tuple[f
     return x_new, P_new, s
 
 
-def sequential_update3(x: FloatArray, P: FloatArray, c0: int, H: tuple[float, ...], nu: tuple[float, float, float],
+def sequential_update3(x: FloatArray, P: FloatArray, c0: int, H: tuple[float, ...], nu: tuple[float,
+                                                                                              float, float],
                        r: tuple[float, float, float]
-                       ) -> tuple[FloatArray, FloatArray, tuple[float, float, float], tuple[float, float, float]]:
+                       ) -> tuple[FloatArray, FloatArray, tuple[float, float, float], tuple[float, float,
+                                                                                            float]]:
     """Three sequential scalar updates whose H rows act on the same 3-column block [c0, c0 + 3).
 
     Equal to calling `scalar_update` three times (rows k = 0, 1, 2 of H, diagonal R = diag(r)), computed in
@@ -384,7 +400,8 @@ def sequential_update3(x: FloatArray, P: FloatArray, c0: int, H: tuple[float, ..
     h00, h01, h02, h10, h11, h12, h20, h21, h22 = H
     item = P.item
     k0 = c0 * 10                                        # flat index of P[c0, c0]
-    p00, p10, p11, p20, p21, p22 = item(k0), item(k0 + 9), item(k0 + 10), item(k0 + 18), item(k0 + 19), item(k0 + 20)
+    p00, p10, p11 = item(k0), item(k0 + 9), item(k0 + 10)
+    p20, p21, p22 = item(k0 + 18), item(k0 + 19), item(k0 + 20)
     if h01 == 0.0 and h02 == 0.0 and h10 == 0.0 and h12 == 0.0 and h20 == 0.0 and h21 == 0.0:
         # diagonal H (the flight accelerometer): S = G P_bb G + R
         s00 = h00 * h00 * p00 + r[0]
@@ -435,13 +452,17 @@ def sequential_update3(x: FloatArray, P: FloatArray, c0: int, H: tuple[float, ..
     w0 = n0 * i00
     w1 = (n1 - l10 * w0) * i11
     w2 = (n2 - l20 * w0 - l21 * w1) * i22
-    # A = Hᵀ L⁻ᵀ (3×3), W = P[:, b] A (9×3)
-    A = np.frombuffer(_PACK_9(
-        h00 * i00, h00 * i10 + h10 * i11, h00 * i20 + h10 * i21 + h20 * i22,
-        h01 * i00, h01 * i10 + h11 * i11, h01 * i20 + h11 * i21 + h21 * i22,
-        h02 * i00, h02 * i10 + h12 * i11, h02 * i20 + h12 * i21 + h22 * i22), dtype=np.float64).reshape(3, 3)
-    W = np.dot(P[:, c0:c0 + 3], A)
-    x_new = x + np.dot(W, (w0, w1, w2))                # x + Σ K_k ν_k
+    # A = Hᵀ L⁻ᵀ (3×3) and its fourth column A w, so that [W | Kν] = P[:, b] [A | A w] in one product
+    a00, a01, a02 = h00 * i00, h00 * i10 + h10 * i11, h00 * i20 + h10 * i21 + h20 * i22
+    a10, a11, a12 = h01 * i00, h01 * i10 + h11 * i11, h01 * i20 + h11 * i21 + h21 * i22
+    a20, a21, a22 = h02 * i00, h02 * i10 + h12 * i11, h02 * i20 + h12 * i21 + h22 * i22
+    A4 = np.ndarray((3, 4), np.float64, _PACK_12(
+        a00, a01, a02, a00 * w0 + a01 * w1 + a02 * w2,
+        a10, a11, a12, a10 * w0 + a11 * w1 + a12 * w2,
+        a20, a21, a22, a20 * w0 + a21 * w1 + a22 * w2))
+    WK = np.dot(P[:, c0:c0 + 3], A4)
+    W = WK[:, 0:3]
+    x_new = x + WK[:, 3]                                # x + Σ K_k ν_k
     P_new = P - np.dot(W, W.T)                          # P − Σ w_k w_kᵀ
     return x_new, P_new, (s00, d11, d22), (w0 * l00, w1 * l11, w2 * l22)
 
@@ -455,26 +476,32 @@ def reset_attitude(x: FloatArray, P: FloatArray, q_ref: FloatArray, params: EkfP
     and the trace is preserved (T is orthogonal). T P Tᵀ comes out symmetric to about one ulp; the explicit
     symmetrisation happens once per filter tick, in `predict` (which every tick starts with).
 
-    `x` must be an array the caller owns (δ̂ is zeroed in place); `P` is returned as is (mode A) or as a new
-    array (mode B); `q_ref` is not modified.
+    `EkfParams.measurement_reset_cov = False` skips the covariance rotation here (mode B then corrects P at
+    the
+    prediction reset only, which is the MEKF-equivalent part (5.142)); P5's remark L10476–L10492 says the
+    measurement reset matters little for a well-tuned filter, and on the SITL fast rectangle it changes the
+    mean
+    NEES by < 1 % (docs/estimation.md). Default: True (the EKFA exactly).
+
+    Parameters
+    ----------
+    x : ndarray, shape (9,) — state mean after an update; an array the caller owns (δ̂ is zeroed in place)
+    P : ndarray, shape (9, 9) — its covariance; returned as is (mode A) or as a new array (mode B)
+    q_ref : ndarray, shape (4,) — R_ref before the reset (not modified)
+    params : EkfParams
+
+    Returns
+    -------
+    (x, P, q_ref_new)
     """
     t0, t1, t2 = x[6:9].tolist()
     if t0 == 0.0 and t1 == 0.0 and t2 == 0.0:
         return x, P, q_ref
     q_new = _quat_times_rotvec(q_ref, t0, t1, t2)
     x[6:9] = 0.0
-    if params.mode is Mode.B:
-        e00, e01, e02, e10, e11, e12, e20, e21, e22 = _exps_half_neg(t0, t1, t2)
-        T = np.frombuffer(_PACK_81(                             # T = diag(I₆, exps(−½ δ̂))
-            1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-            0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-            0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-            0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-            0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0,
-            0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0,
-            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, e00, e01, e02,
-            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, e10, e11, e12,
-            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, e20, e21, e22), dtype=np.float64).reshape(9, 9)
+    if params.mode is Mode.B and params.measurement_reset_cov:
+        T = _EYE9.copy()                                        # T = diag(I₆, exps(−½ δ̂))
+        T.put(_ATT_BLOCK_FLAT, _exps_half_neg(t0, t1, t2))
         # T P Tᵀ is symmetric to ~1 ulp (not exactly: two products); the next `predict` symmetrises.
         P = np.dot(np.dot(T, P), T.T)
     return x, P, q_new
@@ -486,7 +513,17 @@ def finalize(P: FloatArray, params: EkfParams, *, ceiling: bool = False) -> Floa
     Called after every prediction (ceiling) and update (floor only; updates never raise the diagonal).
     Clamping only the diagonal keeps every |P_ij| ≤ √(P_ii P_jj) bounded for a positive semi-definite P.
     A NaN or inf anywhere in P reaches the diagonal at the next F P Fᵀ, so the diagonal is what is checked
-    every step (a full check, `np.isfinite(P).all()`, is in the supervisor). Returns `P` or a clamped copy.
+    every step (a full check, `np.isfinite(P).all()`, is in the supervisor).
+
+    Parameters
+    ----------
+    P : ndarray, shape (9, 9)
+    params : EkfParams — `min_var`, `max_var`
+    ceiling : bool — also clamp from above (after a prediction)
+
+    Returns
+    -------
+    ndarray — `P` itself, or a clamped copy
 
     Raises
     ------

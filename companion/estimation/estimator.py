@@ -37,7 +37,7 @@ import heapq
 import math
 from collections import deque
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from typing import NamedTuple
 
 import numpy as np
@@ -55,7 +55,7 @@ from .supervisor import Fault, HealthMonitor, HealthSummary, check_state
 __all__ = ["Ekf", "Phase", "Estimate", "FilterCore", "EKF_CORE"]
 
 
-class Phase(str, Enum):
+class Phase(StrEnum):
     """Life-cycle phase of the estimator."""
 
     UNINITIALISED = "uninitialised"
@@ -129,7 +129,8 @@ class Ekf:
     >>> est.estimate(), est.health()                      # doctest: +SKIP
     """
 
-    def __init__(self, config: EstimatorConfig | None = None, *, filter: str | FilterCore = "ekf") -> None:
+    def __init__(self, config: EstimatorConfig | None = None, *, filter: str | FilterCore = "ekf",
+                 record_ranges: bool = False) -> None:
         self.config = EstimatorConfig() if config is None else config
         self.params = self.config.ekf
         self.core = _core(filter)
@@ -156,6 +157,9 @@ class Ekf:
                                                          for _ in range(n_a)]
         self.last_innovations: dict[str, Innovation | tuple[Innovation, ...]] = {}
         self._kept_q: FloatArray | None = None
+        #: (t_us of the range, anchor, range_m, accepted, nu, S, reason) of every range applied, if enabled
+        self.range_record: list[tuple[int, int, float, bool, float, float, str]] | None = \
+            [] if record_ranges else None
 
     # ------------------------------------------------------------------------------------------------
     # inputs
@@ -163,7 +167,8 @@ class Ekf:
     def push_esc(self, t_us: int, omega_rad_s: ArrayLike) -> bool:
         """Latest ESC-measured rotor speeds (magnitudes, rad/s); held until the next sample."""
         w = omega_rad_s.tolist() if isinstance(omega_rad_s, np.ndarray) else list(omega_rad_s)  # type: ignore
-        if len(w) != self.params.vehicle.n_rotors or not all(isinstance(v, (int, float)) for v in w):
+        if len(w) != self.params.vehicle.n_rotors or not all(type(v) is float or isinstance(v, (int, float))
+                                                             for v in w):
             self.monitor.reject("esc", Reason.BAD_SHAPE)
             return False
         if not math.isfinite(sum(w)):
@@ -212,8 +217,10 @@ class Ekf:
     def push_imu(self, t_us: int, gyro_rad_s: ArrayLike, accel_m_s2: ArrayLike) -> bool:
         """Run one filter tick at the IMU time stamp `t_us`. Returns False if the sample was rejected."""
         t_us = int(t_us)
-        g = np.asarray(gyro_rad_s, dtype=float)
-        a = np.asarray(accel_m_s2, dtype=float)
+        g = gyro_rad_s if type(gyro_rad_s) is np.ndarray and gyro_rad_s.dtype == np.float64 \
+            else np.asarray(gyro_rad_s, dtype=float)
+        a = accel_m_s2 if type(accel_m_s2) is np.ndarray and accel_m_s2.dtype == np.float64 \
+            else np.asarray(accel_m_s2, dtype=float)
         if g.shape != (3,) or a.shape != (3,):
             self.monitor.reject("imu", Reason.BAD_SHAPE)
             return False
@@ -323,6 +330,8 @@ class Ekf:
             self._recent[anchor].append((t_r, r))
             st, inn = update(st, r, self._anchor_tuples[anchor], self.params, delay_s=(t_us - t_r) * 1e-6)
             self.monitor.record_range(t_us, anchor, inn)
+            if self.range_record is not None:
+                self.range_record.append((t_r, anchor, r, inn.accepted, inn.nu, inn.S, inn.reason.value))
             self.last_innovations["uwb"] = inn
         self.state = st
 
@@ -379,10 +388,12 @@ class Ekf:
         else:
             # (re)initialisation in flight: the accelerometer does not see the tilt here (6.9); keep the last
             # attitude if there is one, else level, with a wide prior.
-            q = self._kept_q if self._kept_q is not None else attitude_from_accel((0.0, 0.0, g), ini.yaw_prior_rad)
+            q = self._kept_q if self._kept_q is not None else attitude_from_accel((0.0, 0.0, g),
+                                                                                  ini.yaw_prior_rad)
             tilt_std = math.radians(10.0)
             vel_std = 2.0
-        self.state = initial_state(ml.pos_W_m, ml.cov_m2, q, init=ini, params=self.params, tilt_std_rad=tilt_std,
+        self.state = initial_state(ml.pos_W_m, ml.cov_m2, q, init=ini, params=self.params,
+                                   tilt_std_rad=tilt_std,
                                    vel_std_m_s=vel_std)
         self.phase = self._flight_phase_guess
         self.monitor.first_reject_us = None
@@ -411,10 +422,12 @@ class Ekf:
         rho = old.x[3:6]
         if not (np.all(np.isfinite(rho)) and np.all(np.abs(rho) < sup.max_velocity_m_s)):
             rho = np.zeros(3)
-        att_std = np.sqrt(np.clip(np.diag(old.P)[6:9], 0.0, None)) if np.all(np.isfinite(old.P)) else np.zeros(3)
+        att_std = np.sqrt(np.clip(np.diag(old.P)[6:9], 0.0,
+                                  None)) if np.all(np.isfinite(old.P)) else np.zeros(3)
         tilt = max(float(max(att_std[0], att_std[1])), math.radians(3.0))
         yaw = max(float(att_std[2]), math.radians(15.0))
-        self.state = initial_state(ml.pos_W_m, ml.cov_m2, old.q_ref, init=self.config.init, params=self.params,
+        self.state = initial_state(ml.pos_W_m, ml.cov_m2, old.q_ref, init=self.config.init,
+                                   params=self.params,
                                    tilt_std_rad=tilt, vel_B_m_s=rho, vel_std_m_s=1.0, yaw_std_rad=yaw)
         self.monitor.first_reject_us = None
 

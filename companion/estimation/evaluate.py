@@ -23,7 +23,9 @@ from scipy.stats import chi2
 from .attitude import euler_zyx_from_matrix_batch, quat_to_matrix_batch, wrap_angle
 from .replay import ReplayResult
 
-__all__ = ["AxisStats", "Evaluation", "truth_at", "evaluate", "state_errors", "nees_band", "rotvec_from_quat_batch"]
+__all__ = ["AxisStats", "Evaluation", "truth_at", "evaluate", "state_errors", "nees_band",
+           "rotvec_from_quat_batch",
+           "sigma_bands"]
 
 
 def nees_band(dof: int = 9, confidence: float = 0.95) -> tuple[float, float]:
@@ -123,7 +125,8 @@ def _nlerp(q0: NDArray[np.float64], q1: NDArray[np.float64], w: NDArray[np.float
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
-def truth_at(log: Any, t_us: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+def truth_at(log: Any, t_us: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                                         NDArray[np.float64]]:
     """Ground truth (position, velocity, quaternion) at the times `t_us`, linearly interpolated (nlerp)."""
     tt = np.asarray(log.truth_t_us, dtype=np.int64)
     t = np.asarray(t_us, dtype=np.int64)
@@ -205,10 +208,43 @@ def evaluate(result: ReplayResult, log: Any, *, t_start_s: float | None = None, 
     h = result.final_health
     return Evaluation(
         n=int(sel.sum()), t_start_s=float(t_start_s), t_end_s=float(t_end_s),
-        pos=AxisStats.of(err["pos"][sel]), vel=AxisStats.of(err["vel"][sel]), att=AxisStats.of(err["att"][sel]),
+        pos=AxisStats.of(err["pos"][sel]), vel=AxisStats.of(err["vel"][sel]),
+        att=AxisStats.of(err["att"][sel]),
         nees_mean=float(np.mean(nees)), nees_median=float(np.median(nees)),
         nees_in_band=float(np.mean((nees >= lo) & (nees <= hi))), nees_band=(lo, hi),
         nees_pos_mean=float(np.mean(nees_pos)),
         max_pos_error_m=float(np.max(np.linalg.norm(err["pos"][sel], axis=1))),
         rejections=dict(h.rejected) if h else {}, accepted=dict(h.accepted) if h else {},
         resets=dict(h.resets) if h else {})
+
+
+def sigma_bands(result: ReplayResult) -> dict[str, NDArray[np.float64]]:
+    """1σ of the plotted quantities along a replay: position (world), velocity (world), Z-Y-X angles.
+
+    v = R ρ, so δv = R δρ − R[ρ×] δ and Σ_v = J P_(ρ,δ) Jᵀ with J = [R, −R[ρ×]]. The Z-Y-X angle rates
+    are W(φ, θ) ω for a body rate ω, so a small body rotation δ changes (φ, θ, ψ) by W δ:
+    W = [[1, sφ tθ, cφ tθ], [0, cφ, −sφ], [0, sφ/cθ, cφ/cθ]]; returned in (yaw, pitch, roll) order.
+    """
+    P = result.P
+    R = quat_to_matrix_batch(result.q)
+    rho = result.x[:, 3:6]
+    S = np.zeros((rho.shape[0], 3, 3))
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 0] = -rho[:, 2], rho[:, 1], rho[:, 2]
+    S[:, 1, 2], S[:, 2, 0], S[:, 2, 1] = -rho[:, 0], -rho[:, 1], rho[:, 0]
+    J = np.concatenate([R, -R @ S], axis=2)                                  # (N, 3, 6)
+    cov_v = J @ P[:, 3:9, 3:9] @ np.transpose(J, (0, 2, 1))
+    ypr = euler_zyx_from_matrix_batch(R)
+    th, ph = ypr[:, 1], ypr[:, 2]
+    W = np.zeros((rho.shape[0], 3, 3))
+    ct = np.maximum(np.cos(th), 1e-6)
+    W[:, 0, 0] = 1.0
+    W[:, 0, 1], W[:, 0, 2] = np.sin(ph) * np.tan(th), np.cos(ph) * np.tan(th)
+    W[:, 1, 1], W[:, 1, 2] = np.cos(ph), -np.sin(ph)
+    W[:, 2, 1], W[:, 2, 2] = np.sin(ph) / ct, np.cos(ph) / ct
+    cov_e = W @ P[:, 6:9, 6:9] @ np.transpose(W, (0, 2, 1))                  # (roll, pitch, yaw)
+    sd_e = np.sqrt(np.maximum(np.diagonal(cov_e, axis1=1, axis2=2), 0.0))
+    return {
+        "pos": np.sqrt(np.maximum(np.diagonal(P[:, 0:3, 0:3], axis1=1, axis2=2), 0.0)),
+        "vel": np.sqrt(np.maximum(np.diagonal(cov_v, axis1=1, axis2=2), 0.0)),
+        "att": sd_e[:, ::-1],
+    }

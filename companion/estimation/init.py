@@ -71,7 +71,8 @@ def multilaterate(anchors_W_m: ArrayLike, ranges_m: ArrayLike, *, sigma_m: float
     p = np.asarray(anchors_W_m, dtype=float)
     r = np.asarray(ranges_m, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3 or r.shape != (p.shape[0],):
-        raise ValueError(f"multilaterate: expected anchors (A, 3) and ranges (A,), got {p.shape} and {r.shape}")
+        raise ValueError(f"multilaterate: expected anchors (A, 3) and ranges (A,), "
+                         f"got {p.shape} and {r.shape}")
     if p.shape[0] < 4:
         raise ValueError(f"multilaterate: 3-D position needs ≥ 4 anchors, got {p.shape[0]}")
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(r))):
@@ -85,7 +86,7 @@ def multilaterate(anchors_W_m: ArrayLike, ranges_m: ArrayLike, *, sigma_m: float
         x = np.array(x0_W_m, dtype=float)
     it = 0
     J = np.zeros((p.shape[0], 3))
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007 (`it` is reported)
         d = x - p
         dist = np.linalg.norm(d, axis=1)
         dist = np.maximum(dist, 1e-9)
@@ -108,7 +109,8 @@ def multilaterate(anchors_W_m: ArrayLike, ranges_m: ArrayLike, *, sigma_m: float
         mirrored = x - 2.0 * float((x - centroid) @ nrm) * nrm
         alt = multilaterate(p, r, sigma_m=sigma_m, x0_W_m=mirrored, max_iterations=max_iterations,
                             max_residual_m=max_residual_m)
-        if alt.pos_W_m[2] >= z_min_m and alt.residual_rms_m <= max(float(np.sqrt(np.mean(res**2))), 1e-3) * 1.5:
+        if alt.pos_W_m[2] >= z_min_m and alt.residual_rms_m <= max(float(np.sqrt(np.mean(res**2))),
+                                                                   1e-3) * 1.5:
             return alt
     rms = float(np.sqrt(np.mean(res**2)))
     ok = bool(np.isfinite(cond) and cond < 1e8 and rms <= max_residual_m and np.all(np.isfinite(x)))

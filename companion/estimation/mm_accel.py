@@ -86,8 +86,17 @@ def update_accel(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: floa
     rate = params.nominal_dt_s / dt_s
     var = params.ground_accel_var_m2_s4 if on_ground else params.accel_var_m2_s4
     r = (var[0] * rate, var[1] * rate, var[2] * rate)
-    (h0, h1, h2), c0, H = accel_model(state, rotors, params, on_ground=on_ground)
-    nu = (z0 - h0, z1 - h1, z2 - h2)
+    if on_ground:
+        (h0, h1, h2), c0, H = accel_model(state, rotors, params, on_ground=True)
+        nu = (z0 - h0, z1 - h1, z2 - h2)
+    else:                                                # accel_model inlined (hot path)
+        veh = params.vehicle
+        s_m = rotors.speed_sum_rad_s / veh.mass_kg
+        k0 = k1 = s_m * veh.kappa_perp
+        k2 = s_m * veh.kappa_par
+        v0, v1, v2 = state.x[3:6].tolist()
+        c0, H = 3, (k0, 0.0, 0.0, 0.0, k1, 0.0, 0.0, 0.0, k2)
+        nu = (z0 - k0 * v0, z1 - k1 * v1, z2 - rotors.thrust_N / veh.mass_kg - k2 * v2)   # (6.18)
     gate = params.accel_gate_nis
     if params.accel_gating:
         return _update_accel_gated(state, c0, H, nu, r, params)
@@ -122,7 +131,8 @@ def _update_accel_gated(state: EkfState, c0: int, H: tuple[float, ...], nu: tupl
         # ν at the current (partly updated) estimate; the model is linear in the block
         dx = x[c0:c0 + 3] - x0
         nu_k = nu[k] - (row[0] * dx[0] + row[1] * dx[1] + row[2] * dx[2])
-        s_pred = float(sum(h[a] * h[b] * P[idx[a], idx[b]] for a in range(len(h)) for b in range(len(h)))) + r[k]
+        s_pred = float(sum(h[a] * h[b] * P[idx[a],
+                                           idx[b]] for a in range(len(h)) for b in range(len(h)))) + r[k]
         ratio = nu_k * nu_k / (s_pred * params.accel_gate_nis)
         if ratio > 1.0:
             out.append(Innovation(nu_k, s_pred, ratio, False, Reason.GATE))
@@ -136,11 +146,11 @@ def _update_accel_gated(state: EkfState, c0: int, H: tuple[float, ...], nu: tupl
 
 
 def update_zero_velocity(state: EkfState, params: EkfParams) -> tuple[EkfState, Innovations3]:
-    """Ground phase: the pseudo-measurement ρ = 0 with variance `ground_velocity_var_m2_s2`, three scalars [I]."""
+    """Ground phase: pseudo-measurement ρ = 0, variance `ground_velocity_var_m2_s2`, three scalars [I]."""
     r = params.ground_velocity_var_m2_s2
     v0, v1, v2 = state.x[3:6].tolist()
     x, P, s, nu_seq = sequential_update3(state.x, state.P, 3, (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
                                          (-v0, -v1, -v2), (r, r, r))
     x, P, q = reset_attitude(x, P, state.q_ref, params)
-    out = tuple(Innovation(n, sk, 0.0, True) for n, sk in zip(nu_seq, s))
+    out = tuple(Innovation(n, sk, 0.0, True) for n, sk in zip(nu_seq, s, strict=True))
     return EkfState(x, finalize(P, params), q), (out[0], out[1], out[2])

@@ -30,7 +30,8 @@ from .state import EkfState, FloatArray, Innovation, Reason, rejected
 __all__ = ["update_range", "range_prediction"]
 
 
-def range_prediction(state: EkfState, anchor_W_m: FloatArray | tuple[float, float, float], delay_s: float = 0.0
+def range_prediction(state: EkfState, anchor_W_m: FloatArray | tuple[float, float, float],
+                     delay_s: float = 0.0
                      ) -> tuple[float, tuple[float, float, float]]:
     """h = ‖x̂(t − delay) − p_i‖ and the unit vector u = (x̂ − p_i)/h (the position part of H_uwb)."""
     px, py, pz = state.x[0:3].tolist()

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from enum import Enum
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -58,10 +58,11 @@ THESIS_IMU_RATE_HZ = 1000.0
 #: UWB ranging rate, one anchor at a time, 200 Hz (L11158–L11160).
 THESIS_UWB_RATE_HZ = 200.0
 #: The five-anchor geometry of `spec` §3.11 [I, invented to match L11140–L11158], metres, world ENU.
-P6_DEFAULT_ANCHORS_M = ((-4.0, -3.0, 0.0), (4.0, -3.0, 0.0), (0.0, 4.0, 0.0), (-4.0, 3.0, 1.7), (4.0, 3.0, 1.7))
+P6_DEFAULT_ANCHORS_M = ((-4.0, -3.0, 0.0), (4.0, -3.0, 0.0), (0.0, 4.0, 0.0), (-4.0, 3.0, 1.7), (4.0, 3.0,
+                                                                                                 1.7))
 
 
-class Mode(str, Enum):
+class Mode(StrEnum):
     """Attitude-reset mode of the EKF (`spec` §3.10)."""
 
     #: Thesis-faithful P6: A_δδ = 0 and the covariance is left unchanged at each reset (L10883–L10887).
@@ -70,7 +71,7 @@ class Mode(str, Enum):
     B = "B"
 
 
-class GateMode(str, Enum):
+class GateMode(StrEnum):
     """How the UWB Mahalanobis threshold is read (`spec` §3.4, ambiguity §6 item 4)."""
 
     #: Literal reading: reject when ν²/s > gate (gate 3 ≈ a 1.73σ gate).
@@ -79,11 +80,11 @@ class GateMode(str, Enum):
     SIGMA = "sigma"
 
 
-class QDiscretisation(str, Enum):
+class QDiscretisation(StrEnum):
     """Process-noise discretisation (`spec` §3.4, ambiguity §6 item 3)."""
 
     #: Q = G Σ Gᵀ Δt₀ Δt: Σ is the variance of the zero-order-held input noise at the nominal rate
-    #: (Δt₀ = 1 ms), with the implied spectral density held constant at other rates. Equals G Σ Gᵀ Δt² at 1 kHz.
+    #: (Δt₀ = 1 ms), the implied spectral density held constant at other rates (G Σ Gᵀ Δt² at 1 kHz).
     DT2 = "dt2"
     #: Q = G Σ Gᵀ Δt: Σ read as a power spectral density.
     PSD = "psd"
@@ -94,7 +95,8 @@ def _vec3(name: str, value: Any, *, positive: bool = True) -> tuple[float, float
     if arr.shape != (3,):
         raise ValueError(f"{name}: expected 3 values, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)) or (positive and np.any(arr <= 0.0)):
-        raise ValueError(f"{name}: expected finite {'positive ' if positive else ''}values, got {arr.tolist()}")
+        raise ValueError(f"{name}: expected finite {'positive ' if positive else ''}values, "
+                         f"got {arr.tolist()}")
     return (float(arr[0]), float(arr[1]), float(arr[2]))
 
 
@@ -136,7 +138,8 @@ class VehicleParams:
         for name in ("kappa_perp", "kappa_par"):
             value = getattr(self, name)
             if not math.isfinite(value) or value > 0.0:
-                raise ValueError(f"{name}: expected a finite value ≤ 0 N/((rad/s)(m/s)) (drag), got {value!r}")
+                raise ValueError(f"{name}: expected a finite value ≤ 0 N/((rad/s)(m/s)) (drag), "
+                                 f"got {value!r}")
         if self.n_rotors < 1:
             raise ValueError(f"n_rotors: expected ≥ 1, got {self.n_rotors}")
 
@@ -165,6 +168,10 @@ class EkfParams:
     ----------
     mode : Mode
         A (thesis-faithful) or B (P5-corrected, default), `spec` §3.10.
+    measurement_reset_cov : bool
+        Mode B only: also rotate P at the measurement resets (P5's EKFA step 4, default). False keeps the
+        prediction-reset correction only (cheaper; no measurable difference in our flights,
+        docs/estimation.md).
     vehicle : VehicleParams
         The airframe model of (6.1)–(6.7).
     gyro_var_rad2_s2 : tuple of 3 float
@@ -186,7 +193,8 @@ class EkfParams:
     gyro_noise_in_rho : bool
         Keep the −[ρ̂×] gyro-noise coupling into ρ in G (`spec` §6 item 8) [I: yes].
     accel_gating : bool
-        Reject accelerometer samples whose NIS exceeds `accel_gate_nis` (the thesis does not gate; default off).
+        Reject accelerometer samples whose NIS exceeds `accel_gate_nis` (the thesis does not gate; default
+        off).
     accel_gate_nis : float
         NIS threshold the accelerometer test ratio is reported against (and gated at if enabled).
     ground_accel_var_m2_s4 : tuple of 3 float
@@ -206,6 +214,7 @@ class EkfParams:
     """
 
     mode: Mode = Mode.B
+    measurement_reset_cov: bool = True
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     gyro_var_rad2_s2: tuple[float, float, float] = THESIS_GYRO_VAR_RAD2_S2
     accel_var_m2_s4: tuple[float, float, float] = THESIS_ACCEL_VAR_M2_S4
@@ -394,7 +403,7 @@ def anchors_array(anchors_W_m: Any) -> NDArray[np.float64]:
 
 @dataclass(frozen=True, slots=True)
 class EstimatorConfig:
-    """Everything the runtime `Ekf` needs: filter tuning (with the airframe), life cycle, supervision, anchors."""
+    """Everything the runtime `Ekf` needs: tuning (with the airframe), life cycle, supervision, anchors."""
 
     ekf: EkfParams = field(default_factory=EkfParams)
     init: InitParams = field(default_factory=InitParams)

@@ -50,6 +50,8 @@ class ReplayResult:
     final_health: HealthSummary | None = None
     mode: str = "B"
     filter: str = "ekf"
+    #: per applied range: t_us, anchor, range_m, accepted (0/1), nu, S — shape (M, 6), if recorded
+    ranges: NDArray[np.float64] | None = None
 
 
 def config_for_log(log: Any, base: EstimatorConfig | None = None) -> EstimatorConfig:
@@ -66,7 +68,7 @@ def config_for_log(log: Any, base: EstimatorConfig | None = None) -> EstimatorCo
 def replay(log: Any, config: EstimatorConfig | None = None, *, filter: str = "ekf",
            record_t_us: NDArray[np.int64] | None = None, health_every_s: float = 1.0,
            t_end_us: int | None = None, progress: Callable[[float], None] | None = None,
-           on_tick: Callable[[Ekf], None] | None = None) -> ReplayResult:
+           on_tick: Callable[[Ekf], None] | None = None, record_ranges: bool = False) -> ReplayResult:
     """Run the estimator over a flight log.
 
     Parameters
@@ -79,9 +81,10 @@ def replay(log: Any, config: EstimatorConfig | None = None, *, filter: str = "ek
     t_end_us : int, optional — stop after this IMU time
     progress : callable(fraction), optional — called about 100 times
     on_tick : callable(Ekf), optional — called after every IMU tick (tests use it to inject faults)
+    record_ranges : bool — keep the outcome of every applied range in `ReplayResult.ranges`
     """
     cfg = config_for_log(log) if config is None else config
-    est = Ekf(cfg, filter=filter)
+    est = Ekf(cfg, filter=filter, record_ranges=record_ranges)
     imu_t = np.asarray(log.imu_t_us, dtype=np.int64)
     gyro = np.asarray(log.imu_gyro_rad_s, dtype=float)
     acc = np.asarray(log.imu_accel_m_s2, dtype=float)
@@ -142,5 +145,8 @@ def replay(log: Any, config: EstimatorConfig | None = None, *, filter: str = "ek
         q=np.asarray(qs, dtype=float).reshape(n, 4),
         P=np.asarray(Ps, dtype=float).reshape(n, 9, 9),
         phase=np.asarray(phases, dtype=str),
-        health=health, final_health=est.health(), mode=cfg.ekf.mode.value, filter=filter)
+        health=health, final_health=est.health(), mode=cfg.ekf.mode.value, filter=filter,
+        ranges=None if est.range_record is None else
+        np.array([(t, a, r, float(ok), nu, s) for (t, a, r, ok, nu, s, _) in est.range_record], dtype=float
+                 ).reshape(-1, 6))
 

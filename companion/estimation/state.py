@@ -19,7 +19,7 @@ index     name   meaning
 
 from __future__ import annotations
 
-from enum import Enum, IntEnum
+from enum import IntEnum, StrEnum
 from typing import NamedTuple
 
 import numpy as np
@@ -90,7 +90,7 @@ class RotorInput(NamedTuple):
     speed_sum_rad_s: float
 
 
-class Reason(str, Enum):
+class Reason(StrEnum):
     """Why a measurement was not applied (rejection reasons are counted by the health supervisor)."""
 
     NONE = "none"                        #: accepted

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
@@ -27,7 +27,7 @@ from .state import EkfState, Innovation, Reason
 __all__ = ["Fault", "Flag", "check_state", "HealthMonitor", "HealthSummary", "AnchorHealth"]
 
 
-class Fault(str, Enum):
+class Fault(StrEnum):
     """Why the state was found unusable (the runtime resets the filter)."""
 
     NON_FINITE = "non_finite"
@@ -38,7 +38,7 @@ class Fault(str, Enum):
     IMU_GAP = "imu_gap"
 
 
-class Flag(str, Enum):
+class Flag(StrEnum):
     """Conditions the health summary reports (the estimate is still used)."""
 
     NOT_INITIALISED = "not_initialised"
@@ -143,7 +143,8 @@ class HealthSummary:
             "range_nis_mean": clean(self.range_nis_mean),
             "accel_test_ratio": [clean(v) for v in self.accel_test_ratio],
             "accepted": dict(self.accepted), "rejected": dict(self.rejected), "resets": dict(self.resets),
-            "anchors": [{"index": a.index, "active": a.active, "age_s": clean(a.age_s), "accepted": a.accepted,
+            "anchors": [{"index": a.index, "active": a.active, "age_s": clean(a.age_s),
+                         "accepted": a.accepted,
                          "rejected": a.rejected, "last_test_ratio": clean(a.last_test_ratio)}
                         for a in self.anchors],
             "active_anchors": self.active_anchors, "flags": list(self.flags),

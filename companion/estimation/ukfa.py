@@ -1,4 +1,4 @@
-"""UKFA — the unscented Kalman filter with an attitude of P5 (§2.8), on the P6 model, same interface as the EKF.
+"""UKFA — P5's unscented Kalman filter with an attitude (§2.8) on the P6 model, with the EKF's interface.
 
 `predict`, `update_accel`, `update_zero_velocity` and `update_range` take and return the same `EkfState`
 (and the same δ convention at the interface: the body-frame rotation vector of P6, so evaluation and the
@@ -110,7 +110,7 @@ def predict(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, pa
 
 def _update(state: EkfState, h_fn, z: FloatArray, R_diag: FloatArray, params: EkfParams,
             gate_nis: float | None) -> tuple[EkfState, FloatArray, FloatArray, bool]:
-    """Unscented measurement update (5.116)–(5.124) + measurement reset. Returns (state, ν, diag P̂z, accepted)."""
+    """Unscented update (5.116)–(5.124) + measurement reset → (state, ν, diag P̂z, accepted)."""
     X = _sigma(state.x, _to_rodrigues(state.P))
     Z = h_fn(X)                                                                          # (5.117)
     z_hat = Z.mean(axis=0)                                                               # (5.118)

@@ -21,7 +21,8 @@ def synth_hover_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def synth_rectangle_yaw_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Fast rectangle, 2 laps, true yaw 0.25 rad while the filter's yaw prior is 0."""
-    return make_log(tmp_path_factory.mktemp("est") / "rect_yaw.npz", kind="rectangle", duration_s=26.0, seed=4,
+    return make_log(tmp_path_factory.mktemp("est") / "rect_yaw.npz", kind="rectangle", duration_s=26.0,
+                    seed=4,
                     yaw_rad=0.25, laps=2)
 
 

@@ -41,12 +41,14 @@ class SynthConfig:
     uwb_sigma_m: float = 0.025
     anchor_bias_m: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
     dropouts: list[tuple[float, float, tuple[int, ...]]] = field(default_factory=list)   # (t0, t1, anchors)
-    outliers: list[tuple[float, float, float, int]] = field(default_factory=list)       # (t0, t1, size_m, kind)
+    # (t0, t1, size_m, kind)
+    outliers: list[tuple[float, float, float, int]] = field(default_factory=list)
 
 
 def _quintic(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     s = np.clip(s, 0.0, 1.0)
-    return 10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4, 60 * s - 180 * s**2 + 120 * s**3
+    return (10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4,
+            60 * s - 180 * s**2 + 120 * s**3)
 
 
 def _trajectory(cfg: SynthConfig, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -189,11 +191,14 @@ def simulate(cfg: SynthConfig) -> dict[str, np.ndarray | dict]:
     ui, anchor, true_r, rng_m, kind = ui[keep], anchor[keep], true_r[keep], rng_m[keep], kind[keep]
     meta = {
         "format": "uwb-flightlog", "version": 1, "scenario": f"synthetic-{cfg.kind}", "seed": cfg.seed,
-        "vehicle": {"name": "p6", "mass_kg": MASS, "kappa_f_N_s2": KAPPA, "kappa_perp": KPERP, "kappa_par": KPAR,
+        "vehicle": {"name": "p6", "mass_kg": MASS, "kappa_f_N_s2": KAPPA, "kappa_perp": KPERP,
+                    "kappa_par": KPAR,
                     "rotor_positions_m": [[0.17, 0, 0], [0, 0.17, 0], [-0.17, 0, 0], [0, -0.17, 0]],
                     "rotor_spin": [-1, 1, -1, 1]},
-        "imu": {"rate_hz": cfg.imu_rate_hz, "gyro_var_rad2_s2": list(cfg.gyro_var), "accel_var_m2_s4": list(cfg.accel_var)},
-        "uwb": {"rate_hz": cfg.uwb_rate_hz, "sigma_m": cfg.uwb_sigma_m, "anchor_ids": list(range(len(ANCHORS)))},
+        "imu": {"rate_hz": cfg.imu_rate_hz, "gyro_var_rad2_s2": list(cfg.gyro_var),
+                "accel_var_m2_s4": list(cfg.accel_var)},
+        "uwb": {"rate_hz": cfg.uwb_rate_hz, "sigma_m": cfg.uwb_sigma_m,
+                "anchor_ids": list(range(len(ANCHORS)))},
         "events": [{"t_us": int(t_to * 1e6), "kind": "takeoff", "detail": "synthetic"}],
         "stats": {},
     }
@@ -206,7 +211,8 @@ def simulate(cfg: SynthConfig) -> dict[str, np.ndarray | dict]:
         "truth_omega_rad_s": omega[ti], "truth_acc_m_s2": acc_W[ti],
         "uwb_t_us": t_us[ui], "uwb_anchor": anchor, "uwb_range_m": rng_m, "uwb_true_range_m": true_r,
         "uwb_kind": kind, "anchors_pos_m": ANCHORS.copy(),
-        "setpoint_t_us": t_us[ti], "setpoint_pos_m": p[ti], "setpoint_vel_m_s": v[ti], "setpoint_acc_m_s2": a[ti],
+        "setpoint_t_us": t_us[ti], "setpoint_pos_m": p[ti], "setpoint_vel_m_s": v[ti],
+        "setpoint_acc_m_s2": a[ti],
     }
 
 

@@ -42,7 +42,7 @@ def test_rot_inv_inverts_rot_and_exps_is_orthonormal() -> None:
 
 def test_gibbs_composition_formula_matches_matrix_product() -> None:
     rng = np.random.default_rng(3)
-    for a, b in zip(_random_rotvecs(rng, 30, 0.4), _random_rotvecs(rng, 30, 0.4)):
+    for a, b in zip(_random_rotvecs(rng, 30, 0.4), _random_rotvecs(rng, 30, 0.4), strict=True):
         assert np.allclose(at.rot(at.compose_rodrigues(a, b)), at.rot(a) @ at.rot(b), atol=1e-12)
         assert np.allclose(at.rot(-a), at.rot(a).T, atol=1e-13)
 
@@ -77,7 +77,8 @@ def test_skew_is_the_cross_product_and_conjugates() -> None:
     assert np.allclose(at.skew(a) @ b, np.cross(a, b))
     R = at.exps(rng.normal(size=3))
     assert np.allclose(at.skew(R @ a), R @ at.skew(a) @ R.T, atol=1e-13)  # (5.3)
-    assert np.allclose(np.sort(np.abs(np.linalg.eigvals(at.skew(a)))), [0, *[np.linalg.norm(a)] * 2])  # Prop 1
+    # Prop 1
+    assert np.allclose(np.sort(np.abs(np.linalg.eigvals(at.skew(a)))), [0, *[np.linalg.norm(a)] * 2])
 
 
 def test_rot_inv_raises_at_180_degrees() -> None:
@@ -152,7 +153,8 @@ def test_unscented_reset_single_example_is_exact() -> None:
     S_post = at.sigma_var(res.d_post)
     assert np.allclose(S_post, EXACT_SIGMA_POST, atol=1e-12, rtol=0)
     # the same R_ref,post as Theorem 1 (L9504)
-    assert np.allclose(res.R_ref_post, at.reset_first_order(np.eye(3), SINGLE_MU, SINGLE_SIGMA)[0], atol=1e-14)
+    assert np.allclose(res.R_ref_post, at.reset_first_order(np.eye(3), SINGLE_MU, SINGLE_SIGMA)[0],
+                       atol=1e-14)
 
 
 def test_unscented_reset_error_against_the_thesis_monte_carlo() -> None:
@@ -190,10 +192,13 @@ def test_ekfa_with_reset_equals_mekf_jacobian_to_first_order() -> None:
     errors = []
     for dt in (1e-2, 5e-3, 2.5e-3):
         w = (g - b) * dt
-        F = np.block([[np.eye(3), np.zeros((3, 3))], [-0.5 * np.eye(3) * dt, np.eye(3) - 0.5 * at.skew(w)]])  # (5.137)
-        d_p = at.rot_inv(at.exps(w))                                                                       # (5.134)
+        # (5.137)
+        F = np.block([[np.eye(3), np.zeros((3, 3))], [-0.5 * np.eye(3) * dt, np.eye(3) - 0.5 * at.skew(w)]])
+        # (5.134)
+        d_p = at.rot_inv(at.exps(w))
         T = at.t_reset(d_p, 3)
-        F_M = np.block([[np.eye(3), np.zeros((3, 3))], [-0.5 * np.eye(3) * dt, np.eye(3) - at.skew(w)]])    # (5.133)
+        # (5.133)
+        F_M = np.block([[np.eye(3), np.zeros((3, 3))], [-0.5 * np.eye(3) * dt, np.eye(3) - at.skew(w)]])
         errors.append(np.linalg.norm(T @ F - F_M))
     assert errors[0] / errors[1] == pytest.approx(4.0, rel=0.05)
     assert errors[1] / errors[2] == pytest.approx(4.0, rel=0.05)
@@ -212,7 +217,8 @@ def test_t_reset_is_orthogonal_and_keeps_the_trace() -> None:
         x[6:9] = mu
         x_post, P_post, R_post = at.reset_full_state_first_order(x, P, np.eye(3))
         assert np.isclose(np.trace(P_post), np.trace(P), rtol=1e-13)                      # L9093
-        assert np.allclose(P_post[:6, :6], P[:6, :6])                                       # ξ block untouched
+        # ξ block untouched
+        assert np.allclose(P_post[:6, :6], P[:6, :6])
         assert np.allclose(x_post[:6], x[:6]) and np.all(x_post[6:] == 0.0)                 # (5.55)
         assert np.allclose(R_post, at.rot(mu))                                              # (5.57)
 

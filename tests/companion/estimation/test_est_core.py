@@ -1,4 +1,6 @@
-"""The fast core against the dense reference (filterpy's procedure-form parity template), numerics, NaN guards."""
+"""The fast core against the dense reference (filterpy's procedure-form parity template), numerics, NaN
+guards.
+"""
 
 from __future__ import annotations
 
@@ -64,7 +66,8 @@ def test_fast_core_matches_dense_reference_over_2000_steps(mode: Mode, q_disc: Q
             fast, inn_f = update_range(fast, r, a, params)
             slow, inn_s = dense.update_range_dense(slow, r, a, params)
             assert inn_f.accepted == inn_s.accepted
-            assert inn_f.nu == pytest.approx(inn_s.nu, abs=1e-9) and inn_f.S == pytest.approx(inn_s.S, rel=1e-9)
+            assert inn_f.nu == pytest.approx(inn_s.nu, abs=1e-9) and inn_f.S == pytest.approx(inn_s.S,
+                                                                                              rel=1e-9)
         # Assert at every step
         assert np.linalg.norm(fast.x - slow.x) < 1e-9
         assert np.max(np.abs(fast.P - slow.P)) < 1e-11
@@ -159,7 +162,8 @@ def test_mode_b_prediction_delta_block_is_the_mekf_transition() -> None:
     st = make_state(np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), P)
     w = np.array([3.0, -2.0, 1.0])
     dt = 1e-3
-    out = predict(st, ImuSample(w, np.zeros(3)), rotor_input(np.zeros(4), 6.41e-6), dt, params, on_ground=True)
+    out = predict(st, ImuSample(w, np.zeros(3)), rotor_input(np.zeros(4), 6.41e-6), dt, params,
+                  on_ground=True)
     th = w * dt
     S = np.array([[0, -th[2], th[1]], [th[2], 0, -th[0]], [-th[1], th[0], 0]])
     F_dd = exps(-0.5 * th) @ (np.eye(3) - 0.5 * S)

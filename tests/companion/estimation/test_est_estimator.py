@@ -30,6 +30,12 @@ def hover(synth_hover_path: Path) -> tuple[FlightLog, ReplayResult]:
     return log, replay(log)
 
 
+@pytest.fixture(scope="module")
+def faults(synth_faults_path: Path) -> tuple[FlightLog, ReplayResult]:
+    log = load_flightlog(synth_faults_path)
+    return log, replay(log, health_every_s=0.5)
+
+
 # ------------------------------------------------------------------------------------------ initialisation
 def test_multilateration_recovers_the_position_on_the_floor() -> None:
     rng = np.random.default_rng(41)
@@ -59,7 +65,8 @@ def test_filter_initialises_on_the_ground_from_ranges_and_accelerometer(hover) -
     assert np.linalg.norm(res.x[0, 0:3] - pos_t[0]) < 0.15
     ypr_hat = euler_zyx_from_matrix_batch(quat_to_matrix(res.q[0])[None])[0]
     ypr_true = euler_zyx_from_matrix_batch(quat_to_matrix(q_t[0])[None])[0]
-    # roll/pitch of the tilted floor from 200 accelerometer samples of σ = 3 m/s²: σ_tilt = 3/(9.81√200) = 1.24°
+    # roll/pitch of the tilted floor from 200 accelerometer samples of σ = 3 m/s²: σ_tilt = 3/(9.81√200) =
+    # 1.24°
     tilt_std = np.sqrt(np.diag(res.P[0])[6:8])
     assert np.allclose(tilt_std, np.radians(1.24), rtol=0.1)
     assert np.all(np.abs(ypr_hat[1:] - ypr_true[1:]) < 3 * tilt_std)
@@ -91,7 +98,8 @@ def test_hover_accuracy_and_consistency_on_a_synthetic_flight(hover) -> None:
     ev = evaluate(res, log, t_start_s=10.0)
     assert max(ev.pos.std) < 0.025 and max(abs(m) for m in ev.pos.mean) < 0.02
     assert max(ev.att.rms[1:]) < np.radians(0.5)
-    assert 0.3 < ev.nees_mean < 9.0                                           # conservative, R_uwb inflated 100×
+    # conservative, R_uwb inflated 100×
+    assert 0.3 < ev.nees_mean < 9.0
     assert ev.resets == {}
 
 
@@ -109,9 +117,8 @@ def test_yaw_prior_converges_in_flight(synth_rectangle_yaw_path: Path) -> None:
 
 
 # ----------------------------------------------------------------------------------- dropout and outliers
-def test_anchor_dropout_is_flagged_and_the_filter_recovers(synth_faults_path: Path) -> None:
-    log = load_flightlog(synth_faults_path)
-    res = replay(log, health_every_s=0.5)
+def test_anchor_dropout_is_flagged_and_the_filter_recovers(faults) -> None:
+    log, res = faults
     err = state_errors(res, log)
     t = err["t_s"]
     pos_err = np.linalg.norm(err["pos"], axis=1)
@@ -126,9 +133,8 @@ def test_anchor_dropout_is_flagged_and_the_filter_recovers(synth_faults_path: Pa
     assert res.final_health.resets == {}
 
 
-def test_outlier_burst_is_rejected(synth_faults_path: Path) -> None:
-    log = load_flightlog(synth_faults_path)
-    res = replay(log)
+def test_outlier_burst_is_rejected(faults) -> None:
+    log, res = faults
     n_outliers = int(np.sum(log.uwb_kind == 2))
     assert n_outliers >= 90
     assert res.final_health.rejected.get("uwb:gate", 0) >= n_outliers
@@ -152,7 +158,7 @@ def _initialised_ekf(log: FlightLog, t_end_us: int = 1_000_000) -> Ekf:
     return est
 
 
-def test_nan_inf_unknown_and_impossible_measurements_are_counted_and_never_propagated(synth_hover_path) -> None:
+def test_nan_inf_unknown_and_impossible_measurements_are_counted_never_propagated(synth_hover_path) -> None:
     log = load_flightlog(synth_hover_path)
     est = _initialised_ekf(log)
     t = est.t_us
@@ -229,7 +235,7 @@ def test_divergence_is_detected_and_the_filter_reset(synth_hover_path) -> None:
             est.state = type(st)(x, st.P.copy(), st.q_ref)
             corrupted["done"] = True
 
-    res = replay(log, on_tick=kick)
+    res = replay(log, on_tick=kick, t_end_us=20_000_000)
     assert res.final_health.resets.get(Fault.INNOVATION_FAIL.value) == 1
     err = state_errors(res, log)
     late = err["t_s"] > 16.0
@@ -248,7 +254,7 @@ def test_position_bound_violation_resets_the_filter(synth_hover_path) -> None:
             est.state = type(st)(x, st.P.copy(), st.q_ref)
             done["k"] = True
 
-    res = replay(log, on_tick=kick)
+    res = replay(log, on_tick=kick, t_end_us=17_000_000)
     assert res.final_health.resets.get(Fault.POSITION_BOUND.value) == 1
     err = state_errors(res, log)
     assert np.all(np.linalg.norm(err["pos"][err["t_s"] > 14.0], axis=1) < 0.1)

@@ -87,4 +87,5 @@ def test_reads_the_vehicle_core_writer(tmp_path: Path) -> None:
     ours = load_flightlog(path)
     assert ours.meta["scenario"] == "hover"
     assert np.array_equal(ours.imu_accel_m_s2, log.imu_accel_m_s2)
-    assert np.array_equal(ours.uwb_t_us, log.uwb_t_us) and np.array_equal(ours.anchors_pos_m, log.anchors_pos_m)
+    assert np.array_equal(ours.uwb_t_us, log.uwb_t_us) and np.array_equal(ours.anchors_pos_m,
+                                                                          log.anchors_pos_m)

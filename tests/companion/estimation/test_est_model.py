@@ -1,4 +1,6 @@
-"""P6 model structure: constants (T6.1), Jacobians vs finite differences (T6.2), hover gain (T6.3), gate (T6.4)."""
+"""P6 model structure: constants (T6.1), Jacobians vs finite differences (T6.2), hover gain (T6.3), gate
+(T6.4).
+"""
 
 from __future__ import annotations
 
@@ -85,13 +87,15 @@ def test_jacobians_match_finite_differences_of_the_dynamics(mode: Mode, on_groun
             dx = np.zeros(9)
             dx[j] = h
             A_fd[:, j] = (dynamics(st.x + dx, st.q_ref, gyro, rotors, params, on_ground=on_ground)
-                          - dynamics(st.x - dx, st.q_ref, gyro, rotors, params, on_ground=on_ground)) / (2 * h)
+                          - dynamics(st.x - dx, st.q_ref, gyro, rotors, params,
+                                     on_ground=on_ground)) / (2 * h)
         G_fd = np.zeros((9, 6))
         for j in range(6):
             de = np.zeros(6)
             de[j] = h
             G_fd[:, j] = (dynamics(st.x, st.q_ref, gyro, rotors, params, de, on_ground=on_ground)
-                          - dynamics(st.x, st.q_ref, gyro, rotors, params, -de, on_ground=on_ground)) / (2 * h)
+                          - dynamics(st.x, st.q_ref, gyro, rotors, params, -de,
+                                     on_ground=on_ground)) / (2 * h)
         assert np.allclose(A, A_fd, atol=1e-7)
         assert np.allclose(G, G_fd, atol=1e-7)
     if mode is Mode.B:

@@ -1,0 +1,208 @@
+"""Benchmark of the estimator core (issue 3): µs per predict + accelerometer update and per UWB range update.
+
+Median over N calls (default 10⁵) of each operation, for the fast core (`companion.estimation.ekf` /
+`mm_accel` / `mm_uwb`) beside the straightforward dense-numpy implementation of the same equations
+(`companion.estimation.dense`) measured in the same run, with the ratio; modes A and B. Then the highest IMU
+rate one core sustains: the full runtime tick (`Ekf.push_imu` with ranges at 200 Hz, supervision included)
+replayed over a synthetic flight, and the core alone. Targets: ≤ 30 µs per predict + accelerometer update,
+≤ 15 µs per range update.
+
+    .venv/bin/python bench/bench_estimation.py            # 10⁵ calls per figure (~2 min)
+    .venv/bin/python bench/bench_estimation.py --calls 20000 --ukfa
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from companion.estimation import dense  # noqa: E402
+from companion.estimation.ekf import make_state, predict  # noqa: E402
+from companion.estimation.estimator import Ekf  # noqa: E402
+from companion.estimation.mm_accel import update_accel  # noqa: E402
+from companion.estimation.mm_uwb import update_range  # noqa: E402
+from companion.estimation.params import P6_DEFAULT_ANCHORS_M, EkfParams, EstimatorConfig, Mode  # noqa: E402
+from companion.estimation.state import ImuSample, rotor_input  # noqa: E402
+
+HOVER_SPEED = math.sqrt(0.56 * 9.81 / (4 * 6.41e-6))
+ANCHOR = np.array(P6_DEFAULT_ANCHORS_M[4])
+
+
+def _median_us(fn, calls: int) -> float:
+    """Median wall time of one call, µs (each call timed on its own with perf_counter_ns)."""
+    clock = time.perf_counter_ns
+    samples = []
+    for _ in range(min(200, calls)):            # warm-up
+        fn()
+    for _ in range(calls):
+        t0 = clock()
+        fn()
+        samples.append(clock() - t0)
+    return statistics.median(samples) * 1e-3
+
+
+def _steady_state(params: EkfParams):
+    """A hover state with a realistic covariance (after 2 s of filtering)."""
+    rng = np.random.default_rng(0)
+    P = np.diag([0.05**2] * 3 + [0.1**2] * 3 + [math.radians(2) ** 2] * 2 + [math.radians(20) ** 2])
+    st = make_state(np.array([0.1, -0.2, 1.5]), np.array([0.2, -0.1, 0.05]), np.array([1.0, 0, 0, 0]), P)
+    rotors = rotor_input(np.full(4, HOVER_SPEED), params.vehicle.kappa_f_N_s2)
+    for k in range(2000):
+        imu = ImuSample(rng.normal(size=3) * 0.1, np.array([0, 0, 9.81]) + rng.normal(size=3) * 3)
+        st = predict(st, imu, rotors, 1e-3, params)
+        st, _ = update_accel(st, imu, rotors, 1e-3, params)
+        if k % 5 == 0:
+            a = np.array(P6_DEFAULT_ANCHORS_M[(k // 5) % 5])
+            st, _ = update_range(st, float(np.linalg.norm(st.x[0:3] - a)) + rng.normal() * 0.025, a, params)
+    imu = ImuSample(np.array([0.01, -0.02, 0.03]), np.array([0.1, -0.1, 9.8]))
+    r = float(np.linalg.norm(st.x[0:3] - ANCHOR)) + 0.02
+    return st, imu, rotors, r
+
+
+def _bench_mode(mode: Mode, calls: int, dense_calls: int) -> dict[str, float]:
+    params = EkfParams(mode=mode)
+    st, imu, rotors, r = _steady_state(params)
+
+    def fast_tick():
+        s = predict(st, imu, rotors, 1e-3, params)
+        return update_accel(s, imu, rotors, 1e-3, params)
+
+    def dense_tick():
+        s = dense.predict_dense(st, imu, rotors, 1e-3, params)
+        return dense.update_accel_dense(s, imu, rotors, 1e-3, params)
+
+    m = mode.value
+    return {
+        f"{m} predict+accel fast": _median_us(fast_tick, calls),
+        f"{m} predict+accel dense": _median_us(dense_tick, dense_calls),
+        f"{m} predict fast": _median_us(lambda: predict(st, imu, rotors, 1e-3, params), calls),
+        f"{m} range fast": _median_us(lambda: update_range(st, r, ANCHOR, params), calls),
+        f"{m} range dense": _median_us(lambda: dense.update_range_dense(st, r, ANCHOR, params), dense_calls),
+    }
+
+
+def bench_core(calls: int, dense_calls: int) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for mode in (Mode.A, Mode.B):
+        out.update(_bench_mode(mode, calls, dense_calls))
+    out.update({f"B* {k[2:]}": v for k, v in
+                _bench_mode_nomr(calls).items()})
+    return out
+
+
+def _bench_mode_nomr(calls: int) -> dict[str, float]:
+    """Mode B with `measurement_reset_cov=False` (prediction-reset correction only)."""
+    params = EkfParams(mode=Mode.B, measurement_reset_cov=False)
+    st, imu, rotors, r = _steady_state(params)
+
+    def fast_tick():
+        s = predict(st, imu, rotors, 1e-3, params)
+        return update_accel(s, imu, rotors, 1e-3, params)
+
+    return {"B predict+accel fast": _median_us(fast_tick, calls),
+            "B range fast": _median_us(lambda: update_range(st, r, ANCHOR, params), calls)}
+
+
+def bench_runtime(seconds: float) -> tuple[float, float]:
+    """(µs per full runtime tick, µs per core-only tick) over a synthetic hover replay."""
+    sys.path.insert(0, str(ROOT / "tests" / "companion" / "estimation"))
+    from est_synthetic import SynthConfig, simulate
+
+    data = simulate(SynthConfig(kind="hover", duration_s=seconds, seed=11))
+    anchors = data["anchors_pos_m"]
+    est = Ekf(EstimatorConfig(anchors_W_m=anchors))
+    imu_t, gyro, acc = data["imu_t_us"].tolist(), data["imu_gyro_rad_s"], data["imu_accel_m_s2"]
+    esc = data["esc_omega_rad_s"]
+    uwb_t, uwb_a, uwb_r = data["uwb_t_us"].tolist(), data["uwb_anchor"].tolist(), data["uwb_range_m"].tolist()
+    j = 0
+    n = len(imu_t)
+    t0 = time.perf_counter()
+    for k in range(n):
+        t = imu_t[k]
+        est.push_esc(t, esc[k])
+        while j < len(uwb_t) and uwb_t[j] <= t:
+            est.push_range(uwb_t[j], uwb_a[j], uwb_r[j])
+            j += 1
+        est.push_imu(t, gyro[k], acc[k])
+    full = (time.perf_counter() - t0) / n * 1e6
+    # the core alone on the same inputs, in flight
+    params = EkfParams()
+    st = est.state
+    rotors = rotor_input(esc[-1], params.vehicle.kappa_f_N_s2)
+    t0 = time.perf_counter()
+    m = 0
+    for k in range(min(n, 20000)):
+        imu = ImuSample(gyro[k], acc[k])
+        st = predict(st, imu, rotors, 1e-3, params)
+        st, _ = update_accel(st, imu, rotors, 1e-3, params)
+        if k % 5 == 0:
+            a = anchors[uwb_a[k // 5 % len(uwb_a)]]
+            st, _ = update_range(st, float(np.linalg.norm(st.x[0:3] - a)), a, params)
+        m += 1
+    core = (time.perf_counter() - t0) / m * 1e6
+    return full, core
+
+
+def bench_ukfa(calls: int) -> tuple[float, float]:
+    from companion.estimation import ukfa
+    params = EkfParams()
+    st, imu, rotors, r = _steady_state(params)
+
+    def tick():
+        s = ukfa.predict(st, imu, rotors, 1e-3, params)
+        return ukfa.update_accel(s, imu, rotors, 1e-3, params)
+
+    return _median_us(tick, calls), _median_us(lambda: ukfa.update_range(st, r, ANCHOR, params), calls)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--calls", type=int, default=100_000, help="calls per fast-core figure (default 10^5)")
+    ap.add_argument("--dense-calls", type=int, default=None,
+                    help="calls per dense-baseline figure (default: calls / 10, at least 2000)")
+    ap.add_argument("--runtime-seconds", type=float, default=30.0,
+                    help="simulated seconds of the runtime-tick measurement (default 30)")
+    ap.add_argument("--ukfa", action="store_true", help="also time the UKFA (slow)")
+    args = ap.parse_args(argv)
+    dense_calls = args.dense_calls or max(2000, args.calls // 10)
+
+    print(f"estimation benchmark — Python {platform.python_version()}, numpy {np.__version__}, "
+          f"{platform.machine()}; median of {args.calls} calls (dense baseline: {dense_calls})")
+    r = bench_core(args.calls, dense_calls)
+    print(f"{'':<6}{'operation':<26}{'fast µs':>10}{'dense µs':>10}{'ratio':>8}{'target':>10}")
+    for mode in "AB":
+        for op, target in (("predict+accel", 30.0), ("range", 15.0)):
+            f, d = r[f"{mode} {op} fast"], r[f"{mode} {op} dense"]
+            ok = "ok" if f <= target else "MISSED"
+            print(f"{mode:<6}{op:<26}{f:>10.1f}{d:>10.1f}{d / f:>7.1f}×{target:>7.0f} µs {ok}")
+        print(f"{mode:<6}{'(predict alone)':<26}{r[f'{mode} predict fast']:>10.1f}")
+    bstar = r["B* predict+accel fast"]
+    print(f"{'B*':<6}{'predict+accel':<26}{bstar:>10.1f}{'':>18}{30:>7.0f} µs "
+          f"{'ok' if bstar <= 30 else 'MISSED'}   (B* = mode B with measurement_reset_cov=False)")
+    print(f"{'B*':<6}{'range':<26}{r['B* range fast']:>10.1f}{'':>18}{15:>7.0f} µs "
+          f"{'ok' if r['B* range fast'] <= 15 else 'MISSED'}")
+    full, core = bench_runtime(args.runtime_seconds)
+    print(f"runtime tick (Ekf.push_imu incl. ranges at 200 Hz, phase, supervision): {full:.1f} µs mean "
+          f"→ {1e6 / full:.0f} Hz sustained on one core")
+    print(f"core only (predict + accelerometer + 1/5 range, mode B):            {core:.1f} µs mean "
+          f"→ {1e6 / core:.0f} Hz")
+    if args.ukfa:
+        tu, ru = bench_ukfa(max(200, args.calls // 100))
+        print(f"UKFA: predict+accel {tu:.0f} µs ({tu / r['B predict+accel fast']:.0f}× the EKF), "
+              f"range {ru:.0f} µs")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
