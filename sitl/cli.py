@@ -80,6 +80,7 @@ def _parse_params(items: list[str]) -> dict[str, float]:
 def _cmd_serve(args: argparse.Namespace) -> int:
     import asyncio
     import signal
+    from dataclasses import replace
 
     from sitl.clock import ScaledTimeLoop
     from sitl.mavlink.transport import px4_sitl_links
@@ -102,6 +103,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
     async def main() -> int:
         links = px4_sitl_links(args.instance, bind_host=args.bind_host, remote_host=args.partner_host)
+        if args.gcs_remote_port is not None:
+            links = [replace(lk, remote_port=args.gcs_remote_port) if lk.name == "gcs" else lk for lk in links]
         server = await serve_udp(instance, links)
         print(f"uwb-sitl: PX4 v1.16 SITL emulation, scenario {scenario.name}, instance {args.instance} "
               f"(MAV_SYS_ID {instance.params.get_int('MAV_SYS_ID')}), speed x{args.speed:g}")
@@ -159,6 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="set a PX4 parameter at boot (repeatable), e.g. --param COM_DL_LOSS_T=5")
     srv.add_argument("--bind-host", default="127.0.0.1", help="local address to bind (default 127.0.0.1)")
     srv.add_argument("--partner-host", default="127.0.0.1", help="initial partner address (default 127.0.0.1)")
+    srv.add_argument("--gcs-remote-port", type=int, help="where the GCS link sends until a GCS talks to it "
+                     "(default 14550, as PX4)")
     srv.add_argument("--duration", type=float, help="stop after this many wall-clock seconds")
     srv.set_defaults(func=_cmd_serve)
     sim = sub.add_parser("simulate", help="fly a scenario offline and record a flight log",
