@@ -99,6 +99,8 @@ class SitlInstance:
             st.on_gps(t, out.gps.position_m, out.gps.velocity_m_s, out.gps.eph_m)
         if out.mag_gauss is not None:
             st.on_mag(t, out.mag_gauss)
+        if out.baro_alt_m is not None:
+            st.on_baro(t, out.baro_alt_m)
         if out.truth is not None:
             tr = out.truth
             st.on_ground_truth(GroundTruth(tr.quat_wxyz, tr.omega_rad_s, tr.position_m, tr.velocity_m_s,

@@ -136,6 +136,9 @@ class OnboardEstimator:
         self._last_pos_meas: tuple[int, Vec3] | None = None
         self.resets = 0
         self._revision = 0  # bumped by every predict/aid: estimate() is cached in between
+        self._baro_offset: float | None = None
+        self._last_baro_us: int | None = None
+        self._baro_height_valid_until_us = 0
         self._cached: tuple[int, NavEstimate] | None = None
 
     # ------------------------------------------------------------------------------------------ prediction --
@@ -231,6 +234,28 @@ class OnboardEstimator:
         self._pending_corr[1] += kt * e_v[0]
         return True
 
+    def aid_baro(self, t_us: int, altitude_m: float) -> None:
+        """Barometric altitude. While another source aids (a measurement in the last 0.3 s), learn the baro
+        offset; without one, hold the height (and the vertical speed) on the barometer — EKF2 keeps fusing its
+        baro height as a secondary source."""
+        if not math.isfinite(altitude_m):
+            return
+        if self._baro_offset is None:
+            self._baro_offset = altitude_m - self.p[2]
+        fresh = self._last_aid_us is not None and t_us - self._last_aid_us < 300_000
+        if fresh:  # another height source is current: only track the baro's offset
+            self._baro_offset += 0.01 * ((altitude_m - self.p[2]) - self._baro_offset)
+            return
+        self._revision += 1
+        z_meas = altitude_m - self._baro_offset
+        last = self._last_baro_us
+        self._last_baro_us = t_us
+        dt = min(max((t_us - last) * 1e-6, 1e-3), 0.5) if last is not None else 0.02
+        err = z_meas - self.p[2]
+        self.p[2] += min(1.0, dt / 0.3) * err
+        self.v[2] += min(1.0, dt / 1.0) * err / 0.5
+        self._baro_height_valid_until_us = t_us + 500_000
+
     def aid_heading(self, t_us: int, yaw_rad: float, source: str) -> None:
         """Fuse a heading (ENU yaw) from external vision or the magnetometer."""
         if not math.isfinite(yaw_rad):
@@ -283,7 +308,7 @@ class OnboardEstimator:
             omega_rad_s=self.omega,
             position_valid=aided,
             velocity_valid=aided,
-            altitude_valid=aided,
+            altitude_valid=aided or t < self._baro_height_valid_until_us,
             eph_m=eph,
             epv_m=1.5 * eph,
             aiding=self._aid_source if aided else "none",

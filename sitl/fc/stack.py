@@ -285,6 +285,9 @@ class FlightStack:
         tilt = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R
         self.est.aid_heading(t_us, Magnetometer.heading_from(field_body, tilt), "mag")
 
+    def on_baro(self, t_us: int, altitude_m: float) -> None:
+        self.est.aid_baro(t_us, altitude_m)
+
     def on_ground_truth(self, truth: GroundTruth) -> None:
         self._ground_truth = truth
 

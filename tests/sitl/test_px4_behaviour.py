@@ -214,3 +214,143 @@ def test_failure_injection_is_refused_when_sys_failure_en_is_off(gcs: LockstepGc
     gcs.run(0.5)
     assert gcs.acks(mav.MAV_CMD_INJECT_FAILURE, t0) == [DENIED]
     assert gcs.instance.vehicle.quad.motor_ok == (True,) * 4
+
+
+def _odometry(gcs: LockstepGcs) -> None:
+    """External vision from the truth (what the companion's EKF provides), ODOMETRY in LOCAL_FRD (PX4 v1.16)."""
+    pos, vel, q, _, _ = gcs.truth()
+    qw, qx, qy, qz = q
+    # ENU/FLU -> NED/FRD: position (y, x, -z); attitude q_ned_frd = q_ned_enu ⊗ q ⊗ q_flu_frd
+    s = math.sqrt(0.5)
+    a = (0.0, s, s, 0.0)  # NED <- ENU
+
+    def mul(p, r):  # noqa: ANN001, ANN202
+        return (p[0] * r[0] - p[1] * r[1] - p[2] * r[2] - p[3] * r[3], p[0] * r[1] + p[1] * r[0] + p[2] * r[3] - p[3] * r[2],
+                p[0] * r[2] - p[1] * r[3] + p[2] * r[0] + p[3] * r[1], p[0] * r[3] + p[1] * r[2] - p[2] * r[1] + p[3] * r[0])
+
+    q_ned = mul(mul(a, (qw, qx, qy, qz)), (0.0, 1.0, 0.0, 0.0))
+    cov = [float("nan")] * 21
+    cov[0] = cov[6] = cov[11] = 0.01
+    gcs.send(mav.MAVLink_odometry_message(gcs.now_us, 20, 20, pos[1], pos[0], -pos[2], q_ned, vel[1], vel[0], -vel[2],
+                                          0, 0, 0, cov, cov, 0, mav.MAV_ESTIMATOR_TYPE_VISION, 100), "onboard")
+
+
+def test_losing_external_vision_in_vision_mode_triggers_position_loss_and_a_descent():
+    gcs = LockstepGcs.for_scenario("hover", {"px4": {"aiding": "vision"}})
+    assert gcs.stack.params.get_int("EKF2_EV_CTRL") == 15
+    assert gcs.run(2.0)
+    assert gcs.stack.home_m is None  # no GPS: no position until vision arrives
+    for _ in range(100):
+        _odometry(gcs)
+        gcs.run(0.03)
+    assert gcs.stack.home_m is not None
+    gcs.arm()
+    gcs.takeoff()
+    for _ in range(400):  # 12 s with ODOMETRY at 33 Hz
+        _odometry(gcs)
+        gcs.run(0.03)
+    assert gcs.stack.cmdr.nav_mode == HOLD and gcs.truth()[0][2] == pytest.approx(2.5, abs=0.3)
+    t0 = gcs.now_us
+    assert gcs.run(8.0, until=lambda: gcs.stack.cmdr.failsafe_action != 0)
+    # EKF2_NOAID_TOUT = 5 s without aiding -> the position is invalid -> Hold cannot run -> Descend (AUTO.LAND)
+    assert (gcs.now_us - t0) / 1e6 == pytest.approx(5.0, abs=0.1)
+    assert gcs.stack.cmdr.nav_mode == LAND
+    assert "Failsafe activated\t" in gcs.texts(t0)
+    z0 = gcs.truth()[0][2]
+    gcs.run(2.0)
+    assert gcs.truth()[0][2] < z0 - 0.5  # descending
+
+
+def test_a_critical_battery_triggers_the_low_battery_action():
+    gcs = LockstepGcs.for_scenario(overrides={"px4": {"battery_capacity_wh": 0.15, "battery_min_remaining": 0.0}})
+    gcs.fly_to_hold()
+    assert gcs.stack.params.get_int("COM_LOW_BAT_ACT") == 3  # Return, then land (v1.16 default)
+    t0 = gcs.now_us
+    assert gcs.run(60.0, until=lambda: gcs.stack.cmdr.nav_mode in (RTL, LAND))
+    assert gcs.stack.battery.remaining <= gcs.stack.params.get_float("BAT_CRIT_THR")
+    assert "Failsafe activated\t" in gcs.texts(t0)
+    levels = [r.msg.battery_remaining for r in gcs.messages("BATTERY_STATUS", "gcs", t0)]
+    assert levels[0] > levels[-1] >= 0
+
+
+def test_geofence_breach_triggers_gf_action():
+    gcs = LockstepGcs.for_scenario()
+    gcs.stack.params.set("GF_MAX_HOR_DIST", 6.0)
+    gcs.stack.params.set("GF_ACTION", 3)  # Return
+    gcs.fly_to_hold()
+    t0 = gcs.now_us
+    gcs.goto(12.0, 0.0, 3.0)
+    assert gcs.run(20.0, until=lambda: gcs.stack.cmdr.nav_mode == RTL)
+    assert "Failsafe activated\t" in gcs.texts(t0)
+    home = gcs.stack.home_m
+    pos = gcs.truth()[0]
+    assert 5.0 < math.hypot(pos[0] - home[0], pos[1] - home[1]) < 9.0  # caught just past the fence
+
+
+@pytest.mark.parametrize(("profile", "descends"), [("strict", True), ("headless", False)])
+def test_position_mode_without_sticks_descends_in_the_strict_profile_and_holds_headless(profile, descends):
+    gcs = LockstepGcs.for_scenario(overrides={"px4": {"profile": profile}})
+    gcs.fly_to_hold()
+    gcs.set_mode(3)  # POSCTL, no MANUAL_CONTROL
+    gcs.run(0.5)
+    z0 = gcs.truth()[0][2]
+    gcs.run(3.0)
+    dz = gcs.truth()[0][2] - z0
+    if descends:  # PX4 v1.16 SIH: "Matching flight task was not able to run", ~0.6-0.7 m/s down
+        assert dz == pytest.approx(-0.7 * 3.0, abs=0.6)
+    else:
+        assert abs(dz) < 0.3
+
+
+def test_signed_links_refuse_unsigned_commands():
+    key = "00" * 31 + "2a"
+    gcs = LockstepGcs.for_scenario(overrides={"px4": {"signing_key_hex": key}})
+    gcs.run(3.0)
+    gcs.arm()  # unsigned
+    gcs.run(1.0)
+    assert not gcs.stack.cmdr.armed
+    assert gcs.acks(mav.MAV_CMD_COMPONENT_ARM_DISARM) == []
+
+
+def test_garbage_and_hostile_messages_never_crash_or_stall_the_flying_vehicle():
+    rng = np.random.default_rng(20261213)
+    gcs = LockstepGcs.for_scenario()
+    gcs.fly_to_hold()
+    good = mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0).pack(gcs.mav["gcs"])
+    hostile = [
+        mav.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0, *([float("nan")] * 11)),
+        mav.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0, float("inf"), -1e30, 1e30, *([0.0] * 8)),
+        mav.MAVLink_set_attitude_target_message(0, 1, 1, 0, [float("nan")] * 4, float("inf"), 0, 0, 5.0),
+        mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, 99, 77, 0, 0, 0, 0),
+        mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_NAV_TAKEOFF, 0, *([float("inf")] * 7)),
+        mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_DO_REPOSITION, 0, -5, 1, 0, float("nan"), 1e9, -1e9, 1e9),
+        mav.MAVLink_command_long_message(1, 1, 31999, 0, *([1.0] * 7)),  # unknown command
+        mav.MAVLink_command_long_message(7, 9, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0),  # wrong target
+        mav.MAVLink_param_set_message(1, 1, b"MPC_XY_CRUISE", float("nan"), 9),
+        mav.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1.0, 9),
+        mav.MAVLink_mission_count_message(1, 1, 65535, 0),
+        mav.MAVLink_manual_control_message(1, 32767, -32768, 5000, 1000, 0),
+    ]
+    answered_pings = 0
+    for k in range(300):
+        choice = rng.integers(4)
+        link = "gcs" if rng.random() < 0.5 else "onboard"
+        if choice == 0:
+            gcs.ends[link].send(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes())
+        elif choice == 1:
+            data = bytearray(good)
+            data[int(rng.integers(len(data)))] ^= 0xFF  # bad CRC or corrupted field
+            gcs.ends[link].send(bytes(data[: int(rng.integers(1, len(data) + 1))]))  # maybe truncated
+        elif choice == 2:
+            gcs.send(hostile[int(rng.integers(len(hostile)))], link)
+        else:
+            gcs.send(mav.MAVLink_ping_message(gcs.now_us, k, 0, 0), "gcs")
+        gcs.run(0.01)
+    gcs.run(1.0)
+    answered_pings = len([r for r in gcs.messages("PING", "gcs") if r.msg.target_system == 255])
+    assert answered_pings > 50
+    assert not gcs.instance.vehicle.crashed and gcs.stack.cmdr.armed
+    assert gcs.truth()[0][2] > 1.0  # still flying
+    hb_times = [r.t_us for r in gcs.messages("HEARTBEAT", "gcs") if r.msg.get_srcComponent() == 1]
+    assert max(np.diff(hb_times[-5:])) <= 1_000_000  # heartbeats kept coming at 1 Hz
+    assert gcs.instance.endpoint.stats.unhandled == 0, gcs.instance.endpoint.stats.last_error
