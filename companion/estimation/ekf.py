@@ -501,7 +501,18 @@ def reset_attitude(x: FloatArray, P: FloatArray, q_ref: FloatArray, params: EkfP
     x[6:9] = 0.0
     if params.mode is Mode.B and params.measurement_reset_cov:
         T = _EYE9.copy()                                        # T = diag(I₆, exps(−½ δ̂))
-        T.put(_ATT_BLOCK_FLAT, _exps_half_neg(t0, t1, t2))
+        h0, h1, h2 = -0.5 * t0, -0.5 * t1, -0.5 * t2
+        n2 = h0 * h0 + h1 * h1 + h2 * h2
+        if n2 < _SMALL * _SMALL:
+            a, b = 1.0 - n2 / 6.0, 0.5 - n2 / 24.0
+        else:
+            a, b = exps_coefficients(math.sqrt(n2))
+        # exps(h) = I + a[h×] + b[h×]², [h×]² = h hᵀ − |h|² I
+        d = 1.0 - b * n2
+        b01, b02, b12 = b * h0 * h1, b * h0 * h2, b * h1 * h2
+        T.put(_ATT_BLOCK_FLAT, (d + b * h0 * h0, -a * h2 + b01, a * h1 + b02,
+                                a * h2 + b01, d + b * h1 * h1, -a * h0 + b12,
+                                -a * h1 + b02, a * h0 + b12, d + b * h2 * h2))
         # T P Tᵀ is symmetric to ~1 ulp (not exactly: two products); the next `predict` symmetrises.
         P = np.dot(np.dot(T, P), T.T)
     return x, P, q_new

@@ -25,7 +25,7 @@ import math
 
 from .ekf import NumericalError, finalize, quat_to_rotation, reset_attitude, scalar_update, sequential_update3
 from .params import EkfParams
-from .state import EkfState, ImuSample, Innovation, Reason, RotorInput, rejected
+from .state import EkfState, ImuSample, Innovation, Reason, RotorInput, accepted, rejected
 
 __all__ = ["update_accel", "update_zero_velocity", "accel_gain", "accel_model"]
 
@@ -113,9 +113,9 @@ def update_accel(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: floa
         return state, (bad, bad, bad)
     n0, n1, n2 = nu_seq
     s0, s1, s2 = s
-    return EkfState(x, P, q), (Innovation(n0, s0, n0 * n0 / (s0 * gate), True),
-                               Innovation(n1, s1, n1 * n1 / (s1 * gate), True),
-                               Innovation(n2, s2, n2 * n2 / (s2 * gate), True))
+    return EkfState(x, P, q), (accepted(n0, s0, n0 * n0 / (s0 * gate)),
+                               accepted(n1, s1, n1 * n1 / (s1 * gate)),
+                               accepted(n2, s2, n2 * n2 / (s2 * gate)))
 
 
 def _update_accel_gated(state: EkfState, c0: int, H: tuple[float, ...], nu: tuple[float, float, float],

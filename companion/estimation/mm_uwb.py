@@ -25,7 +25,7 @@ import numpy as np
 
 from .ekf import finalize, quat_to_rotation, reset_attitude
 from .params import EkfParams
-from .state import EkfState, FloatArray, Innovation, Reason, rejected
+from .state import EkfState, FloatArray, Innovation, Reason, accepted, rejected
 
 __all__ = ["update_range", "range_prediction"]
 
@@ -95,5 +95,5 @@ def update_range(state: EkfState, range_m: float, anchor_W_m: FloatArray | tuple
         P_new = finalize(P_new, params)
     except ArithmeticError:
         return state, rejected(Reason.NUMERIC, nu, s)
-    return EkfState(x_new, P_new, q), Innovation(nu, s, ratio, True)
+    return EkfState(x_new, P_new, q), accepted(nu, s, ratio)
 

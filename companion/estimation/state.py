@@ -131,6 +131,14 @@ class Innovation(NamedTuple):
         return self.nu * self.nu / self.S if self.S > 0.0 else float("nan")
 
 
+def accepted(nu: float, S: float, test_ratio: float) -> Innovation:
+    """An accepted `Innovation` (built without the NamedTuple keyword machinery: it is on the hot path)."""
+    return _tuple_new(Innovation, (nu, S, test_ratio, True, Reason.NONE))
+
+
+_tuple_new = tuple.__new__
+
+
 def rejected(reason: Reason, nu: float = float("nan"), S: float = float("nan")) -> Innovation:
     """An `Innovation` for a measurement that was not applied."""
     return Innovation(nu, S, float("nan"), False, reason)

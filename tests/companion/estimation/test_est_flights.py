@@ -212,3 +212,19 @@ def test_vertical_rectangle_smoke(tmp_path_factory) -> None:
     log = load_flightlog(path)
     ev = evaluate(results[("B", False)], log, t_start_s=HOVER_START_S)
     assert max(ev.pos.std) < 0.05 and max(abs(m) for m in ev.pos.mean) < 0.05 and ev.resets == {}
+
+
+@pytest.mark.slow
+def test_yaw_prior_converges_on_the_fast_rectangle(tmp_path_factory) -> None:
+    """The vehicle points 0.3 rad (17°) away from the yaw prior 0 ± 20°: flying makes yaw observable."""
+    from est_flightjobs import Job
+    overrides = {"duration_s": 30.0, "initial": {"yaw_rad": 0.3}, "mission": {"laps": 2, "yaw_rad": 0.3}}
+    job = Job("rect_yaw", "fast_rectangle", overrides, (("B", False, False),))
+    path, results = run_job(job, str(tmp_path_factory.mktemp("rect_yaw")))
+    log, res = load_flightlog(path), results[("B", False)]
+    err = state_errors(res, log)
+    t, yaw_err = err["t_s"], np.degrees(err["att"][:, 0])
+    assert abs(yaw_err[0] + 17.2) < 2.0                           # initialised with the wrong prior
+    late = t > 16.0                                               # after the first laps
+    assert np.sqrt(np.mean(yaw_err[late] ** 2)) < 3.0
+    assert np.all(np.degrees(np.sqrt(res.P[late, 8, 8])) < 4.0)
