@@ -1,0 +1,421 @@
+"""Runtime configuration: frozen dataclasses loaded from TOML, every error one line naming key, value, unit.
+
+A companion configuration file (all tables optional; missing keys keep their defaults)::
+
+    [companion]
+    estimator = "python"          # estimator backend ("python"; issue 7 adds "c")
+    odometry_hz = 50.0            # ODOMETRY to the vehicle, Hz in [30, 50] (EKF2 wants < 200 ms gaps)
+    setpoint_hz = 50.0            # offboard setpoints, Hz in [20, 100] (50 in the thesis)
+    health_hz = 5.0               # estimator health evaluation + est/health, Hz in [1, 10]
+    failsafe_hz = 50.0            # the failsafe task's slot (issue 6), Hz in [0, 1000]; 0 = not scheduled
+    state_hz = 100.0              # est/state telemetry + flight-log estimate rate, Hz in [1, 1000]
+    sched_stats_hz = 1.0          # scheduler statistics (sched/stats), Hz in [0.1, 10]
+    imu_stale_s = 0.02            # no IMU sample for this long: estimate flagged IMU_STALE, s
+    connect_timeout_s = 15.0      # first HEARTBEAT of the vehicle, s
+    command_timeout_s = 5.0       # bound on one command (arm, mode, takeoff, land) incl. PX4's retries, s
+    telemetry = true              # publish over Zenoh ([telemetry] table, companion/telemetry/config.py)
+
+    [link]
+    system_id = 1                 # our MAVLink identity (companion computer 1/191)
+    component_id = 191
+    target_system = 0             # 0 = the first autopilot that sends a HEARTBEAT
+    imu_rate_hz = 1000.0          # HIGHRES_IMU requested = the estimator's prediction rate, Hz
+    esc_rate_hz = 100.0           # ESC_STATUS requested (rotor speeds of the drag model), Hz
+    uwb_rate_hz = 200.0           # UWB_RANGE expected (all anchors together, verified not requested), Hz
+    odometry_frame = "frd"        # "frd" (MAV_FRAME_LOCAL_FRD, default) | "ned"
+
+    [estimator]
+    filter = "ekf"                # "ekf" (P6) | "ukfa" (P5)
+    mode = "B"                    # "A" thesis-faithful P6 | "B" P5-corrected
+    yaw_prior_rad = 0.0           # initial heading (ENU, from east towards north): no magnetometer indoors
+
+    [vehicle]                     # what the estimator's model needs of the airframe ((6.4)-(6.7))
+    mass_kg = 0.56
+    kappa_f_N_s2 = 6.41e-6
+    kappa_perp = -0.00011         # N/((rad/s)(m/s))
+    kappa_par = -0.00023
+    n_rotors = 4
+
+    [[anchors]]                   # anchor positions are configuration (world ENU, m), not telemetry
+    id = 0
+    position_m = [-4.0, -3.0, 0.0]
+
+    [flight]
+    pattern = "hover"             # "hover" | "vertical_rectangle" | "fast_rectangle" | "none"
+    center_m = [0.0, 0.0, 1.5]
+    yaw_rad = 0.0
+    hover_s = 60.0                # hover pattern length, s
+    laps = 3
+    width_m = 4.0
+    height_m = 3.0
+    speed_m_s = 1.0               # vertical rectangle
+    edge_long_s = 2.2             # fast rectangle (rest-to-rest edges)
+    edge_short_s = 1.9
+    settle_s = 2.0                # hold before a pattern starts, s
+    land = true
+    max_flight_s = 0.0            # 0 = no limit; else the pattern is cut short to land in time
+    goto_f_min_m_s2 = 7.0         # P1 input limits of goto moves (mass-normalised thrust, body rates)
+    goto_f_max_m_s2 = 13.0
+    goto_w_max_rad_s = 10.0
+    setpoint_lead_s = 0.15        # the plan is sent this far ahead: PX4's acceleration-to-tilt lag (README)
+
+    [telemetry]                   # see docs/telemetry.md
+
+`load_config(path)` reads a file, `config_from_mapping(doc)` a parsed document. Errors are `ConfigError` with one
+line, e.g. ``vehicle.toml: companion.odometry_hz = 60: expected a rate in Hz in [30, 50]``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from companion.telemetry.config import ConfigError as TelemetryConfigError
+from companion.telemetry.config import TelemetryConfig
+from companion.telemetry.config import config_from_mapping as telemetry_from_mapping
+
+__all__ = [
+    "ESTIMATOR_BACKENDS",
+    "PATTERNS",
+    "ConfigError",
+    "AnchorConfig",
+    "CompanionConfig",
+    "LinkSettings",
+    "EstimatorSettings",
+    "VehicleModel",
+    "FlightConfig",
+    "RuntimeConfig",
+    "config_from_mapping",
+    "load_config",
+]
+
+#: Estimator backends the runtime can run (issue 7 adds "c", the C99 port loaded from Python).
+ESTIMATOR_BACKENDS = ("python",)
+PATTERNS = ("hover", "vertical_rectangle", "fast_rectangle", "none")
+
+# The P6 defaults (companion.estimation.params holds the same numbers; repeated here as plain data so that
+# this module stays importable without numpy).
+_P6_ANCHORS = ((0, (-4.0, -3.0, 0.0)), (1, (4.0, -3.0, 0.0)), (2, (0.0, 4.0, 0.0)), (3, (-4.0, 3.0, 1.7)),
+               (4, (4.0, 3.0, 1.7)))
+
+
+class ConfigError(ValueError):
+    """A configuration value that is missing, of the wrong type or out of range (one-line message)."""
+
+
+def _num(where: str, v: Any, unit: str, lo: float | None = None, hi: float | None = None, *,
+         lo_open: bool = False) -> float:
+    ok = not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+    if ok and lo is not None:
+        ok = v > lo if lo_open else v >= lo
+    if ok and hi is not None:
+        ok = v <= hi
+    if not ok:
+        if lo is not None and hi is not None:
+            rng = f" in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+        elif lo is not None:
+            rng = f" {'>' if lo_open else '>='} {lo:g}"
+        else:
+            rng = ""
+        raise ConfigError(f"{where} = {v!r}: expected {unit}{rng}")
+    return float(v)
+
+
+def _int(where: str, v: Any, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise ConfigError(f"{where} = {v!r}: expected an integer in [{lo}, {hi}]")
+    return int(v)
+
+
+def _choice(where: str, v: Any, choices: tuple[str, ...]) -> str:
+    if v not in choices:
+        raise ConfigError(f"{where} = {v!r}: expected one of {', '.join(repr(c) for c in choices)}")
+    return str(v)
+
+
+def _bool(where: str, v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise ConfigError(f"{where} = {v!r}: expected true or false")
+    return v
+
+
+def _vec3(where: str, v: Any, unit: str) -> tuple[float, float, float]:
+    if not isinstance(v, list | tuple) or len(v) != 3:
+        raise ConfigError(f"{where} = {v!r}: expected 3 numbers in {unit}")
+    return (_num(where, v[0], unit), _num(where, v[1], unit), _num(where, v[2], unit))
+
+
+@dataclass(frozen=True, slots=True)
+class CompanionConfig:
+    """Rates and timeouts of the runtime's tasks (see the module docstring for each key)."""
+
+    estimator: str = "python"
+    odometry_hz: float = 50.0
+    setpoint_hz: float = 50.0
+    health_hz: float = 5.0
+    failsafe_hz: float = 50.0
+    state_hz: float = 100.0
+    sched_stats_hz: float = 1.0
+    imu_stale_s: float = 0.02
+    connect_timeout_s: float = 15.0
+    command_timeout_s: float = 5.0
+    telemetry: bool = True
+
+    def __post_init__(self) -> None:
+        w = "companion."
+        _choice(w + "estimator", self.estimator, ESTIMATOR_BACKENDS)
+        _num(w + "odometry_hz", self.odometry_hz, "a rate in Hz", 30, 50)
+        _num(w + "setpoint_hz", self.setpoint_hz, "a rate in Hz", 20, 100)
+        _num(w + "health_hz", self.health_hz, "a rate in Hz", 1, 10)
+        _num(w + "failsafe_hz", self.failsafe_hz, "a rate in Hz", 0, 1000)
+        _num(w + "state_hz", self.state_hz, "a rate in Hz", 1, 1000)
+        _num(w + "sched_stats_hz", self.sched_stats_hz, "a rate in Hz", 0.1, 10)
+        _num(w + "imu_stale_s", self.imu_stale_s, "a time in s", 0.002, 1.0)
+        _num(w + "connect_timeout_s", self.connect_timeout_s, "a time in s", 0.0, 600, lo_open=True)
+        _num(w + "command_timeout_s", self.command_timeout_s, "a time in s", 0.0, 60, lo_open=True)
+        _bool(w + "telemetry", self.telemetry)
+
+
+@dataclass(frozen=True, slots=True)
+class LinkSettings:
+    """MAVLink identity and the streams the estimator needs."""
+
+    system_id: int = 1
+    component_id: int = 191
+    target_system: int = 0
+    imu_rate_hz: float = 1000.0
+    esc_rate_hz: float = 100.0
+    uwb_rate_hz: float = 200.0
+    odometry_frame: str = "frd"
+
+    def __post_init__(self) -> None:
+        w = "link."
+        _int(w + "system_id", self.system_id, 1, 255)
+        _int(w + "component_id", self.component_id, 1, 255)
+        _int(w + "target_system", self.target_system, 0, 255)
+        _num(w + "imu_rate_hz", self.imu_rate_hz, "a rate in Hz", 50, 1000)
+        _num(w + "esc_rate_hz", self.esc_rate_hz, "a rate in Hz", 1, 1000)
+        _num(w + "uwb_rate_hz", self.uwb_rate_hz, "a rate in Hz", 0, 2000)
+        _choice(w + "odometry_frame", self.odometry_frame, ("frd", "ned"))
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorSettings:
+    """Which filter and how it starts."""
+
+    filter: str = "ekf"
+    mode: str = "B"
+    yaw_prior_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        _choice("estimator.filter", self.filter, ("ekf", "ukfa"))
+        _choice("estimator.mode", self.mode, ("A", "B"))
+        _num("estimator.yaw_prior_rad", self.yaw_prior_rad, "an angle in rad", -2 * math.pi, 2 * math.pi)
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleModel:
+    """The airframe parameters of the estimator's model (P6 (6.4)-(6.7)); defaults: the P6 Hummingbird."""
+
+    mass_kg: float = 0.56
+    kappa_f_N_s2: float = 6.41e-6
+    kappa_perp: float = -0.00011
+    kappa_par: float = -0.00023
+    n_rotors: int = 4
+
+    def __post_init__(self) -> None:
+        _num("vehicle.mass_kg", self.mass_kg, "a mass in kg", 0.0, 1000, lo_open=True)
+        _num("vehicle.kappa_f_N_s2", self.kappa_f_N_s2, "a thrust coefficient in N/(rad/s)^2", 0.0, 1.0,
+             lo_open=True)
+        _num("vehicle.kappa_perp", self.kappa_perp, "a drag coefficient in N/((rad/s)(m/s)) (<= 0)", -1.0, 0.0)
+        _num("vehicle.kappa_par", self.kappa_par, "a drag coefficient in N/((rad/s)(m/s)) (<= 0)", -1.0, 0.0)
+        _int("vehicle.n_rotors", self.n_rotors, 1, 8)
+
+
+@dataclass(frozen=True, slots=True)
+class AnchorConfig:
+    """One UWB anchor: the id the tag reports (UWB_RANGE ``anchor_id``) and its position, m, world ENU."""
+
+    id: int
+    position_m: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        _int("anchors.id", self.id, 0, 65535)
+        _vec3(f"anchors[{self.id}].position_m", self.position_m, "m")
+
+
+@dataclass(frozen=True, slots=True)
+class FlightConfig:
+    """What the flight task flies (see the module docstring; patterns in `companion.runtime.mission`)."""
+
+    pattern: str = "hover"
+    center_m: tuple[float, float, float] = (0.0, 0.0, 1.5)
+    yaw_rad: float = 0.0
+    hover_s: float = 60.0
+    laps: int = 3
+    width_m: float = 4.0
+    height_m: float = 3.0
+    speed_m_s: float = 1.0
+    edge_long_s: float = 2.2
+    edge_short_s: float = 1.9
+    settle_s: float = 2.0
+    land: bool = True
+    max_flight_s: float = 0.0
+    goto_f_min_m_s2: float = 7.0
+    goto_f_max_m_s2: float = 13.0
+    goto_w_max_rad_s: float = 10.0
+    setpoint_lead_s: float = 0.15
+
+    def __post_init__(self) -> None:
+        w = "flight."
+        _choice(w + "pattern", self.pattern, PATTERNS)
+        _vec3(w + "center_m", self.center_m, "m")
+        if self.center_m[2] < 0.3:
+            raise ConfigError(f"{w}center_m = {list(self.center_m)!r}: expected a height z >= 0.3 m")
+        _num(w + "yaw_rad", self.yaw_rad, "an angle in rad", -2 * math.pi, 2 * math.pi)
+        _num(w + "hover_s", self.hover_s, "a time in s", 0, 86400)
+        _int(w + "laps", self.laps, 0, 1000)
+        _num(w + "width_m", self.width_m, "a length in m", 0.0, 100, lo_open=True)
+        _num(w + "height_m", self.height_m, "a length in m", 0.0, 100, lo_open=True)
+        _num(w + "speed_m_s", self.speed_m_s, "a speed in m/s", 0.0, 10, lo_open=True)
+        _num(w + "edge_long_s", self.edge_long_s, "a time in s", 0.0, 600, lo_open=True)
+        _num(w + "edge_short_s", self.edge_short_s, "a time in s", 0.0, 600, lo_open=True)
+        _num(w + "settle_s", self.settle_s, "a time in s", 0, 600)
+        _bool(w + "land", self.land)
+        _num(w + "max_flight_s", self.max_flight_s, "a time in s (0 = no limit)", 0, 86400)
+        _num(w + "goto_f_min_m_s2", self.goto_f_min_m_s2, "a thrust in m/s^2", 0.0, 9.81, lo_open=True)
+        _num(w + "goto_f_max_m_s2", self.goto_f_max_m_s2, "a thrust in m/s^2", 9.81, 100, lo_open=True)
+        _num(w + "goto_w_max_rad_s", self.goto_w_max_rad_s, "a body rate in rad/s", 0.0, 100, lo_open=True)
+        _num(w + "setpoint_lead_s", self.setpoint_lead_s, "a time in s", 0.0, 1.0)
+
+
+def _default_anchors() -> tuple[AnchorConfig, ...]:
+    return tuple(AnchorConfig(i, p) for i, p in _P6_ANCHORS)
+
+
+@dataclass(frozen=True, slots=True)
+class RuntimeConfig:
+    """Everything `companion.runtime.app.run` needs."""
+
+    companion: CompanionConfig = field(default_factory=CompanionConfig)
+    link: LinkSettings = field(default_factory=LinkSettings)
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    vehicle: VehicleModel = field(default_factory=VehicleModel)
+    anchors: tuple[AnchorConfig, ...] = field(default_factory=_default_anchors)
+    flight: FlightConfig = field(default_factory=FlightConfig)
+    telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+
+    def __post_init__(self) -> None:
+        if len(self.anchors) < 4:
+            raise ConfigError(f"anchors: {len(self.anchors)} given: expected at least 4 [[anchors]] "
+                              "(3-D multilateration)")
+        ids = [a.id for a in self.anchors]
+        if len(set(ids)) != len(ids):
+            dup = next(i for i in ids if ids.count(i) > 1)
+            raise ConfigError(f"anchors.id = {dup}: used twice; expected distinct anchor ids")
+
+    def with_(self, **changes: Any) -> RuntimeConfig:
+        """A copy with whole sections replaced (validated again)."""
+        return replace(self, **changes)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict (flight-log metadata)."""
+        def sect(obj: Any) -> dict[str, Any]:
+            return {f.name: _plain(getattr(obj, f.name)) for f in fields(obj)}
+        return {"companion": sect(self.companion), "link": sect(self.link), "estimator": sect(self.estimator),
+                "vehicle": sect(self.vehicle),
+                "anchors": [{"id": a.id, "position_m": list(a.position_m)} for a in self.anchors],
+                "flight": sect(self.flight),
+                "telemetry": {"prefix": self.telemetry.prefix, "vehicle": self.telemetry.vehicle,
+                              "listen": list(self.telemetry.listen), "connect": list(self.telemetry.connect)}}
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    return v
+
+
+_SECTIONS: dict[str, type] = {"companion": CompanionConfig, "link": LinkSettings, "estimator": EstimatorSettings,
+                              "vehicle": VehicleModel, "flight": FlightConfig}
+_VEC_KEYS = {"center_m"}
+
+
+def _section(name: str, cls: type, data: Any, base: Any) -> Any:
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{name} = {data!r}: expected a table [{name}]")
+    known = {f.name for f in fields(cls)}
+    for k in data:
+        if k not in known:
+            raise ConfigError(f"{name}.{k}: unknown key (expected one of {', '.join(sorted(known))})")
+    kw = {k: (tuple(v) if k in _VEC_KEYS and isinstance(v, list) else v) for k, v in data.items()}
+    if name == "flight" and "center_m" in kw:
+        _vec3("flight.center_m", kw["center_m"], "m")
+    if cls is VehicleModel and "kappa_f_N_s2" in kw and isinstance(kw["kappa_f_N_s2"], int):
+        kw["kappa_f_N_s2"] = float(kw["kappa_f_N_s2"])
+    for k, v in list(kw.items()):  # integers where floats are expected are fine in TOML (1 == 1.0)
+        default = getattr(base, k)
+        if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
+            kw[k] = float(v)
+    return replace(base, **kw)
+
+
+def _anchors(data: Any) -> tuple[AnchorConfig, ...]:
+    if not isinstance(data, list) or not all(isinstance(a, Mapping) for a in data):
+        raise ConfigError(f"anchors = {data!r}: expected [[anchors]] tables with id and position_m")
+    out = []
+    for i, a in enumerate(data):
+        unknown = sorted(set(a) - {"id", "position_m"})
+        if unknown:
+            raise ConfigError(f"anchors[{i}].{unknown[0]}: unknown key (expected id, position_m)")
+        if "id" not in a or "position_m" not in a:
+            raise ConfigError(f"anchors[{i}]: expected both id and position_m (m, world ENU)")
+        out.append(AnchorConfig(_int(f"anchors[{i}].id", a["id"], 0, 65535),
+                                _vec3(f"anchors[{i}].position_m", a["position_m"], "m")))
+    return tuple(out)
+
+
+def config_from_mapping(doc: Mapping[str, Any], *, base: RuntimeConfig | None = None) -> RuntimeConfig:
+    """Build a `RuntimeConfig` from a parsed TOML document; tables not given keep ``base`` (or defaults)."""
+    base = base or RuntimeConfig()
+    if not isinstance(doc, Mapping):
+        raise ConfigError(f"expected a TOML document, got {type(doc).__name__}")
+    allowed = set(_SECTIONS) | {"anchors", "telemetry"}
+    for k in doc:
+        if k not in allowed:
+            raise ConfigError(f"{k}: unknown table (expected one of {', '.join(sorted(allowed))})")
+    kw: dict[str, Any] = {}
+    for name, cls in _SECTIONS.items():
+        if name in doc:
+            kw[name] = _section(name, cls, doc[name], getattr(base, name))
+    if "anchors" in doc:
+        kw["anchors"] = _anchors(doc["anchors"])
+    if "telemetry" in doc:
+        try:
+            kw["telemetry"] = telemetry_from_mapping(doc["telemetry"], where="telemetry", base=base.telemetry)
+        except TelemetryConfigError as err:
+            raise ConfigError(str(err)) from None
+    try:
+        return replace(base, **kw)
+    except TypeError as err:  # a wrong type that the field checks did not catch
+        raise ConfigError(str(err).splitlines()[0]) from None
+
+
+def load_config(path: str | Path, *, base: RuntimeConfig | None = None) -> RuntimeConfig:
+    """Load a companion configuration file (TOML); errors are one line naming the file and the key."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            doc = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no such file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{p}: not valid TOML ({err})") from None
+    try:
+        return config_from_mapping(doc, base=base)
+    except ConfigError as err:
+        raise ConfigError(f"{p}: {err}") from None

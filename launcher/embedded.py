@@ -1,0 +1,249 @@
+"""The embedded launcher: the SITL and the companion in one event loop, over an in-memory MAVLink pipe.
+
+Lockstep by default (`sitl.clock.VirtualTimeLoop`: integer-µs virtual time that jumps to the next timer when
+every task waits, so a run is bit-reproducible for a seed and as fast as the CPU allows); with ``speed`` the same
+loop runs on the wall clock times a speed factor (`sitl.clock.ScaledTimeLoop`), for real clients watching over
+Zenoh. The SITL (`sitl.runner.run_lockstep`) steps the vehicle every physics step and pumps real encoded MAVLink
+bytes through `sitl.mavlink.transport.pipe_pair`; the companion (`companion.runtime.app.Companion`) is connected to
+the other end exactly as it would be to a UDP socket.
+
+This module (with `launcher.cli`) is the only place that imports both ``sitl`` and ``companion``
+(``tests/test_architecture.py``). What the companion gets from the scenario is **configuration**, as on a real
+vehicle: the anchor positions, the airframe parameters of the estimator's model (mass, κ, K_aero), the initial
+heading (no magnetometer indoors) and the pattern to fly. The emulated PX4 navigates on the companion's ODOMETRY
+(``px4.aiding = "vision"``: EKF2_EV_CTRL = 15, GPS off). Ground truth is read from the simulation for the flight
+log only (200 Hz), never by the companion.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from companion.runtime.app import Companion, Progress, RunReport
+from companion.runtime.config import AnchorConfig, RuntimeConfig, VehicleModel
+from companion.runtime.flightlog import FlightRecorder
+from companion.runtime.scheduler import loop_now_us
+from companion.telemetry.config import zenoh_config
+from sitl.clock import ScaledTimeLoop, VirtualTimeLoop
+from sitl.mavlink.transport import PipeEnd, pipe_pair
+from sitl.runner import SitlInstance, run_lockstep
+from sitl.scenario import Scenario, load_scenario
+
+__all__ = ["embedded_scenario", "runtime_config_for", "InterruptiblePipe", "EmbeddedResult", "fly_embedded",
+           "fly_embedded_async", "TRUTH_PERIOD_US", "PATTERN_OVERHEAD_S"]
+
+TRUTH_PERIOD_US = 5_000     # ground truth into the flight log at 200 Hz
+PATTERN_OVERHEAD_S = 22.0   # arm + take-off + OFFBOARD + goto + land, for --duration → hover time
+LANDING_GRACE_S = 60.0      # the run is stopped this long after the planned end at the latest
+
+
+def embedded_scenario(name_or_path: str, *, seed: int | None = None, duration_s: float | None = None,
+                      overrides: dict[str, Any] | None = None) -> Scenario:
+    """Load a scenario for a closed-loop companion flight: PX4 navigates on the companion's ODOMETRY."""
+    ov: dict[str, Any] = {"px4": {"aiding": "vision"}}
+    if seed is not None:
+        ov["seed"] = seed
+    if duration_s is not None:
+        ov["duration_s"] = duration_s
+    for k, v in (overrides or {}).items():
+        if isinstance(v, dict) and isinstance(ov.get(k), dict):
+            ov[k] = {**ov[k], **v}
+        else:
+            ov[k] = v
+    return load_scenario(name_or_path, ov)
+
+
+def runtime_config_for(scenario: Scenario, base: RuntimeConfig | None = None, *, hover_s: float | None = None,
+                       laps: int | None = None) -> RuntimeConfig:
+    """The companion's configuration for ``scenario``: anchors, airframe model, initial heading and pattern.
+
+    ``hover_s`` defaults to the scenario's duration minus `PATTERN_OVERHEAD_S`; ``laps`` to the scenario's.
+    Everything else (rates, link, telemetry) comes from ``base``.
+    """
+    base = base or RuntimeConfig()
+    af = scenario.vehicle
+    m = scenario.mission
+    k_aero = [float(v) for v in af.k_aero_N_s_m]
+    vehicle = VehicleModel(mass_kg=float(af.mass_kg), kappa_f_N_s2=float(af.kappa_f_N_s2), kappa_perp=k_aero[0],
+                           kappa_par=k_aero[2], n_rotors=int(af.n_rotors))
+    anchors = tuple(AnchorConfig(int(a.id), tuple(float(c) for c in a.position_m))  # type: ignore[arg-type]
+                    for a in scenario.anchors)
+    pattern = m.pattern if m.pattern in ("hover", "vertical_rectangle", "fast_rectangle") else "none"
+    flight = replace(base.flight, pattern=pattern, center_m=tuple(float(c) for c in m.center_m),
+                     yaw_rad=float(m.yaw_rad), laps=int(m.laps if laps is None else laps), width_m=float(m.width_m),
+                     height_m=float(m.height_m), speed_m_s=float(m.speed_m_s), edge_long_s=float(m.edge_long_s),
+                     edge_short_s=float(m.edge_short_s),
+                     hover_s=float(hover_s if hover_s is not None
+                                   else max(5.0, scenario.duration_s - PATTERN_OVERHEAD_S)))
+    est = replace(base.estimator, yaw_prior_rad=float(scenario.initial_yaw_rad))
+    return replace(base, vehicle=vehicle, anchors=anchors, flight=flight, estimator=est)
+
+
+class InterruptiblePipe:
+    """Wraps the companion's pipe end; while a cut is active (loop time in ``[t0, t1)``, µs) every datagram in
+    either direction is lost, like an unplugged cable. Tests and ``--link-cut`` use it."""
+
+    def __init__(self, end: PipeEnd, cuts_us: Sequence[tuple[int, int]] = ()) -> None:
+        self.end = end
+        self.cuts_us = [(int(a), int(b)) for a, b in cuts_us]
+        self.dropped_rx = 0
+        self.dropped_tx = 0
+        self.manual_cut = False
+
+    def _cut(self) -> bool:
+        if self.manual_cut:
+            return True
+        if not self.cuts_us:
+            return False
+        now = loop_now_us()
+        return any(a <= now < b for a, b in self.cuts_us)
+
+    def send(self, data: bytes) -> None:
+        if self._cut():
+            self.dropped_tx += 1
+            return
+        self.end.send(data)
+
+    async def recv(self) -> bytes:
+        while True:
+            data = await self.end.recv()
+            if not self._cut():
+                return data
+            self.dropped_rx += 1
+
+    def recv_nowait(self) -> bytes | None:
+        while True:
+            data = self.end.recv_nowait()
+            if data is None or not self._cut():
+                return data
+            self.dropped_rx += 1
+
+    def __len__(self) -> int:
+        return len(self.end)
+
+
+@dataclass
+class EmbeddedResult:
+    """A finished embedded run."""
+
+    report: RunReport
+    recorder: FlightRecorder
+    scenario: Scenario
+    config: RuntimeConfig
+    wall_s: float
+    sim_s: float
+    sitl_events: list[str] = field(default_factory=list)
+    sitl_wall_s: float = 0.0   #: wall time spent in the SITL's physics step and transport pump
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else float("nan")
+
+
+async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *, recorder: FlightRecorder | None = None,
+                             on_progress: Callable[[Progress], None] | None = None, progress_hz: float = 1.0,
+                             link_cuts_s: Sequence[tuple[float, float]] = (), telemetry_session: Any = None,
+                             pipe_wrapper: Callable[[PipeEnd], Any] | None = None,
+                             max_sim_s: float | None = None, fly: bool = True, handle_signals: bool = False,
+                             companion_kwargs: dict[str, Any] | None = None) -> EmbeddedResult:
+    """Run SITL + companion on the running loop until the companion's flight ends (or ``max_sim_s``).
+
+    ``link_cuts_s``: (start, duration) pairs in simulated seconds during which the MAVLink pipe loses every
+    datagram. ``pipe_wrapper(end)`` may wrap the companion's pipe end further (tests inject bad input there).
+    ``handle_signals``: SIGINT/SIGTERM stop the run cleanly (the log is kept).
+    """
+    recorder = recorder if recorder is not None else FlightRecorder()
+    sitl = SitlInstance(scenario)
+    vehicle_end, companion_end = pipe_pair()
+    end: Any = companion_end
+    if link_cuts_s:
+        end = InterruptiblePipe(companion_end, [(round(a * 1e6), round((a + d) * 1e6)) for a, d in link_cuts_s])
+    if pipe_wrapper is not None:
+        end = pipe_wrapper(end)
+    stop = asyncio.Event()
+    if handle_signals:
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+    cap_us = round((max_sim_s if max_sim_s is not None else scenario.duration_s + LANDING_GRACE_S) * 1e6)
+    perf = time.perf_counter
+    sitl_wall = [0.0]
+    n_events = [0]
+
+    def on_step(inst: SitlInstance) -> None:
+        t = inst.now_us
+        if t % TRUTH_PERIOD_US == 0:
+            p, v, q, _w, _a = inst.vehicle.quad.kinematics()
+            recorder.truth(t, p, v, q)
+        if len(inst.events) > n_events[0]:
+            for text in inst.events[n_events[0]:]:
+                recorder.event(t, "sitl", 5, text)
+            n_events[0] = len(inst.events)
+        if t >= cap_us:
+            stop.set()
+
+    async def sitl_task() -> None:
+        # run_lockstep with the time it spends stepping measured (the profile's "SITL" share)
+        orig_step = sitl.step
+
+        def timed_step() -> None:
+            t0 = perf()
+            orig_step()
+            sitl_wall[0] += perf() - t0
+
+        sitl.step = timed_step  # type: ignore[method-assign]
+        await run_lockstep(sitl, {"onboard": vehicle_end}, on_step=on_step)
+
+    companion = Companion(cfg, recorder=recorder, telemetry_session=telemetry_session, on_progress=on_progress,
+                          progress_hz=progress_hz, truth=False, fly=fly, **(companion_kwargs or {}))
+    wall0 = perf()
+    t0_us = loop_now_us()
+    async with asyncio.TaskGroup() as tg:
+        task = tg.create_task(sitl_task(), name="sitl")
+        try:
+            report = await companion.run(end, stop=stop)
+        finally:
+            task.cancel()
+    wall = perf() - wall0
+    result = EmbeddedResult(report, recorder, scenario, cfg, wall, (loop_now_us() - t0_us) * 1e-6,
+                            list(sitl.events), sitl_wall[0])
+    result.companion = companion  # type: ignore[attr-defined]
+    result.sitl = sitl  # type: ignore[attr-defined]
+    recorder.meta.setdefault("run", {}).update({
+        "mode": "embedded", "scenario": scenario.name, "seed": scenario.seed,
+        "scenario_duration_s": scenario.duration_s, "sim_s": result.sim_s,
+        "link_cuts_s": [list(c) for c in link_cuts_s]})
+    return result
+
+
+def fly_embedded(scenario: Scenario, cfg: RuntimeConfig, *, speed: float | None = None,
+                 **kwargs: Any) -> EmbeddedResult:
+    """`fly_embedded_async` on a fresh loop: lockstep (``speed=None``, as fast as possible) or ``speed`` × wall.
+
+    In lockstep the Zenoh session (if telemetry is on) is opened before virtual time starts (opening takes wall
+    time, which virtual time would otherwise race through) and closed after the run.
+    """
+    session = kwargs.pop("telemetry_session", None)
+    own_session = None
+    if cfg.companion.telemetry and session is None and speed is None:
+        import zenoh
+
+        own_session = session = zenoh.open(zenoh_config(cfg.telemetry))
+    factory: Callable[[], asyncio.AbstractEventLoop]
+    if speed is None:
+        factory = VirtualTimeLoop
+    else:
+        factory = lambda: ScaledTimeLoop(speed)  # noqa: E731
+    try:
+        with asyncio.Runner(loop_factory=factory) as runner:
+            return runner.run(fly_embedded_async(scenario, cfg, telemetry_session=session, **kwargs))
+    finally:
+        if own_session is not None:
+            with contextlib.suppress(Exception):
+                own_session.close()
