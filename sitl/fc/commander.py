@@ -14,8 +14,9 @@ Emulates PX4 v1.16's observable behaviour (``reference/px4-v1.16-sih-behaviour.m
   AUTO.TAKEOFF → Hold when the climb is done; mission end → Hold; disarm after AUTO.LAND/RTL → Hold.
 - **Failsafes** (PX4's failsafe framework, simplified): each tick the active conditions give an action; the most
   severe wins. Mode fallbacks (offboard loss → COM_OBL_RC_ACT, position loss → Descend) act at once and clear
-  when the condition clears; link-loss actions (GCS loss → NAV_DLL_ACT after COM_DL_LOSS_T, battery →
-  COM_LOW_BAT_ACT, geofence → GF_ACTION) first hold for COM_FAIL_ACT_T and clear on a mode change or disarm.
+  when the condition clears; link-loss actions (GCS loss → NAV_DLL_ACT after COM_DL_LOSS_T, manual-control loss
+  → NAV_RCL_ACT after COM_RC_LOSS_T, battery → COM_LOW_BAT_ACT, geofence → GF_ACTION) first hold for
+  COM_FAIL_ACT_T and clear on a mode change or disarm.
   "Failsafe activated" (CRITICAL) when one engages; HEARTBEAT system_status CRITICAL while active.
 """
 
@@ -116,6 +117,7 @@ class Commander:
         self.terminated = False
         self.prearm_failures: list[str] = []
         self.mode_changed_by_user_us = 0
+        self._manual_seen = False
 
     # ------------------------------------------------------------------------------------------- checks --
     def preflight_failures(self, inp: CommanderInputs, mode: Mode | None = None) -> list[str]:
@@ -251,6 +253,17 @@ class Commander:
             self._sticky.add("gcs")
         if "gcs" in self._sticky:
             a = self._link_loss_action(dll_act)
+            if a > action:
+                action, deferrable = a, True
+        # manual-control (RC / joystick) loss: only if manual control was present while armed (PX4 ignores its loss
+        # when the vehicle was armed without it) and COM_RC_IN_MODE does not disable manual control
+        if self.armed and inp.manual_control_present:
+            self._manual_seen = True
+        if not self.armed:
+            self._manual_seen = False
+        rc_mode = int(P("COM_RC_IN_MODE"))
+        if self._manual_seen and not inp.manual_control_present and rc_mode != 4 and not inp.landed:
+            a = self._link_loss_action(int(P("NAV_RCL_ACT")))
             if a > action:
                 action, deferrable = a, True
         # battery

@@ -354,3 +354,50 @@ def test_garbage_and_hostile_messages_never_crash_or_stall_the_flying_vehicle():
     hb_times = [r.t_us for r in gcs.messages("HEARTBEAT", "gcs") if r.msg.get_srcComponent() == 1]
     assert max(np.diff(hb_times[-5:])) <= 1_000_000  # heartbeats kept coming at 1 Hz
     assert gcs.instance.endpoint.stats.unhandled == 0, gcs.instance.endpoint.stats.last_error
+
+
+def test_manual_control_loss_after_flying_with_sticks_triggers_nav_rcl_act():
+    gcs = LockstepGcs.for_scenario(overrides={"px4": {"profile": "strict"}})
+    gcs.stack.params.set("COM_RC_IN_MODE", 1)
+    gcs.fly_to_hold()
+    gcs.set_mode(3)  # POSCTL, sticks centred: holds
+    for _ in range(100):
+        gcs.send(mav.MAVLink_manual_control_message(1, 0, 0, 500, 0, 0))
+        gcs.run(0.02)
+    z0 = gcs.truth()[0][2]
+    assert gcs.stack.cmdr.nav_mode == POSCTL and abs(z0 - 2.5) < 0.4
+    t0 = gcs.now_us
+    assert gcs.run(10.0, until=lambda: gcs.stack.cmdr.nav_mode == RTL)  # NAV_RCL_ACT = 2 (Return)
+    # COM_RC_LOSS_T 0.5 s, then Hold for COM_FAIL_ACT_T 5 s, then Return
+    assert (gcs.now_us - t0) / 1e6 == pytest.approx(0.5 + 5.0, abs=0.1)
+
+
+def test_offboard_body_rates_and_per_motor_thrust_setpoints_drive_the_vehicle():
+    gcs = LockstepGcs.for_scenario()
+    gcs.fly_to_hold()
+    af = gcs.instance.scenario.vehicle
+    hover_thrust = gcs.stack.hover_thrust
+    # SET_ATTITUDE_TARGET: body rates (ignore attitude, bit 7) + hover thrust -> a roll rate to the right (FRD +x)
+    for _ in range(10):
+        gcs.send(mav.MAVLink_set_attitude_target_message(0, 1, 1, 0b1000_0000, [1, 0, 0, 0], 0.0, 0, 0,
+                                                         hover_thrust), "onboard")
+        gcs.run(0.02)
+    gcs.set_mode(6)
+    for _ in range(15):
+        gcs.send(mav.MAVLink_set_attitude_target_message(0, 1, 1, 0b1000_0000, [1, 0, 0, 0], 0.5, 0, 0,
+                                                         hover_thrust), "onboard")
+        gcs.run(0.02)
+    _, _, _, omega, _ = gcs.truth()
+    assert omega[0] == pytest.approx(0.5, abs=0.15)  # FRD roll rate +0.5 = FLU +0.5 about x
+    # MOTOR_THRUST_SETPOINT (project dialect): equal thrusts of m g / 4 hold the vehicle up for a moment
+    from sitl.mavlink.dialect import uwb as dialect
+
+    dm = dialect.MAVLink(None, 255, 190)
+    each = af.mass_kg * 9.81 / 4
+    for _ in range(50):
+        msg = dialect.MAVLink_motor_thrust_setpoint_message(gcs.now_us, [each] * 4 + [math.nan] * 4, 1, 1, 4)
+        gcs.ends["onboard"].send(msg.pack(dm))
+        gcs.run(0.004)
+    assert gcs.stack._control_kind == "motors"  # noqa: SLF001
+    thrusts = gcs.instance.vehicle.quad.thrusts_N()
+    assert sum(thrusts) == pytest.approx(af.mass_kg * 9.81, rel=0.05)
