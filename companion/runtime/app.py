@@ -251,6 +251,8 @@ class Companion:
         self._armed_prev = False
         self.ground_z_m: float | None = None
         self._landed_override: bool | None = None
+        lim = cfg.telemetry.rates.state_hz
+        self._state_unlimited = lim == 0 or lim >= cfg.companion.state_hz
 
     # ------------------------------------------------------------------------------------ life cycle
     async def run(self, target: Any, *, stop: asyncio.Event | None = None) -> RunReport:
@@ -678,7 +680,9 @@ class Companion:
                                          mode=enum_from_name(EstimatorMode, self.cfg.estimator.mode,
                                                              EstimatorMode.UNKNOWN))
         if self.tel is not None:
-            self.tel.publish_state(rec)
+            # the state task is the rate source (loop clock); the publisher's own limit runs on record time
+            # (filter time), which drifts from the loop clock on a vehicle slower than real time
+            self.tel.publish(rec, force=self._state_unlimited)
         if self.recorder is not None:
             self.recorder.estimate(e.t_us, rec.position_m, rec.velocity_m_s, rec.q_wxyz, rec.cov_diag, int(flags),
                                    _PHASE_CODE[e.phase], self.vehicle_time_us())

@@ -125,6 +125,12 @@ def _num(where: str, v: Any, unit: str, lo: float | None = None, hi: float | Non
     return float(v)
 
 
+def _fnum(obj: Any, prefix: str, name: str, unit: str, lo: float | None = None, hi: float | None = None, *,
+          lo_open: bool = False) -> None:
+    """Validate ``obj.name`` as a number and store it as a float (TOML integers are fine where floats go)."""
+    object.__setattr__(obj, name, _num(prefix + name, getattr(obj, name), unit, lo, hi, lo_open=lo_open))
+
+
 def _int(where: str, v: Any, lo: int, hi: int) -> int:
     if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
         raise ConfigError(f"{where} = {v!r}: expected an integer in [{lo}, {hi}]")
@@ -168,15 +174,15 @@ class CompanionConfig:
     def __post_init__(self) -> None:
         w = "companion."
         _choice(w + "estimator", self.estimator, ESTIMATOR_BACKENDS)
-        _num(w + "odometry_hz", self.odometry_hz, "a rate in Hz", 30, 50)
-        _num(w + "setpoint_hz", self.setpoint_hz, "a rate in Hz", 20, 100)
-        _num(w + "health_hz", self.health_hz, "a rate in Hz", 1, 10)
-        _num(w + "failsafe_hz", self.failsafe_hz, "a rate in Hz", 0, 1000)
-        _num(w + "state_hz", self.state_hz, "a rate in Hz", 1, 1000)
-        _num(w + "sched_stats_hz", self.sched_stats_hz, "a rate in Hz", 0.1, 10)
-        _num(w + "imu_stale_s", self.imu_stale_s, "a time in s", 0.002, 1.0)
-        _num(w + "connect_timeout_s", self.connect_timeout_s, "a time in s", 0.0, 600, lo_open=True)
-        _num(w + "command_timeout_s", self.command_timeout_s, "a time in s", 0.0, 60, lo_open=True)
+        _fnum(self, w, "odometry_hz", "a rate in Hz", 30, 50)
+        _fnum(self, w, "setpoint_hz", "a rate in Hz", 20, 100)
+        _fnum(self, w, "health_hz", "a rate in Hz", 1, 10)
+        _fnum(self, w, "failsafe_hz", "a rate in Hz", 0, 1000)
+        _fnum(self, w, "state_hz", "a rate in Hz", 1, 1000)
+        _fnum(self, w, "sched_stats_hz", "a rate in Hz", 0.1, 10)
+        _fnum(self, w, "imu_stale_s", "a time in s", 0.002, 1.0)
+        _fnum(self, w, "connect_timeout_s", "a time in s", 0.0, 600, lo_open=True)
+        _fnum(self, w, "command_timeout_s", "a time in s", 0.0, 60, lo_open=True)
         _bool(w + "telemetry", self.telemetry)
 
 
@@ -197,9 +203,9 @@ class LinkSettings:
         _int(w + "system_id", self.system_id, 1, 255)
         _int(w + "component_id", self.component_id, 1, 255)
         _int(w + "target_system", self.target_system, 0, 255)
-        _num(w + "imu_rate_hz", self.imu_rate_hz, "a rate in Hz", 50, 1000)
-        _num(w + "esc_rate_hz", self.esc_rate_hz, "a rate in Hz", 1, 1000)
-        _num(w + "uwb_rate_hz", self.uwb_rate_hz, "a rate in Hz", 0, 2000)
+        _fnum(self, w, "imu_rate_hz", "a rate in Hz", 50, 1000)
+        _fnum(self, w, "esc_rate_hz", "a rate in Hz", 1, 1000)
+        _fnum(self, w, "uwb_rate_hz", "a rate in Hz", 0, 2000)
         _choice(w + "odometry_frame", self.odometry_frame, ("frd", "ned"))
 
 
@@ -214,7 +220,7 @@ class EstimatorSettings:
     def __post_init__(self) -> None:
         _choice("estimator.filter", self.filter, ("ekf", "ukfa"))
         _choice("estimator.mode", self.mode, ("A", "B"))
-        _num("estimator.yaw_prior_rad", self.yaw_prior_rad, "an angle in rad", -2 * math.pi, 2 * math.pi)
+        _fnum(self, "estimator.", "yaw_prior_rad", "an angle in rad", -2 * math.pi, 2 * math.pi)
 
 
 @dataclass(frozen=True, slots=True)
@@ -228,11 +234,11 @@ class VehicleModel:
     n_rotors: int = 4
 
     def __post_init__(self) -> None:
-        _num("vehicle.mass_kg", self.mass_kg, "a mass in kg", 0.0, 1000, lo_open=True)
-        _num("vehicle.kappa_f_N_s2", self.kappa_f_N_s2, "a thrust coefficient in N/(rad/s)^2", 0.0, 1.0,
+        _fnum(self, "vehicle.", "mass_kg", "a mass in kg", 0.0, 1000, lo_open=True)
+        _fnum(self, "vehicle.", "kappa_f_N_s2", "a thrust coefficient in N/(rad/s)^2", 0.0, 1.0,
              lo_open=True)
-        _num("vehicle.kappa_perp", self.kappa_perp, "a drag coefficient in N/((rad/s)(m/s)) (<= 0)", -1.0, 0.0)
-        _num("vehicle.kappa_par", self.kappa_par, "a drag coefficient in N/((rad/s)(m/s)) (<= 0)", -1.0, 0.0)
+        _fnum(self, "vehicle.", "kappa_perp", "a drag coefficient in N/((rad/s)(m/s)) (<= 0)", -1.0, 0.0)
+        _fnum(self, "vehicle.", "kappa_par", "a drag coefficient in N/((rad/s)(m/s)) (<= 0)", -1.0, 0.0)
         _int("vehicle.n_rotors", self.n_rotors, 1, 8)
 
 
@@ -245,7 +251,7 @@ class AnchorConfig:
 
     def __post_init__(self) -> None:
         _int("anchors.id", self.id, 0, 65535)
-        _vec3(f"anchors[{self.id}].position_m", self.position_m, "m")
+        object.__setattr__(self, "position_m", _vec3(f"anchors[{self.id}].position_m", self.position_m, "m"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -273,24 +279,25 @@ class FlightConfig:
     def __post_init__(self) -> None:
         w = "flight."
         _choice(w + "pattern", self.pattern, PATTERNS)
-        _vec3(w + "center_m", self.center_m, "m")
+        given = list(self.center_m) if isinstance(self.center_m, list | tuple) else self.center_m
+        object.__setattr__(self, "center_m", _vec3(w + "center_m", given, "m"))
         if self.center_m[2] < 0.3:
-            raise ConfigError(f"{w}center_m = {list(self.center_m)!r}: expected a height z >= 0.3 m")
-        _num(w + "yaw_rad", self.yaw_rad, "an angle in rad", -2 * math.pi, 2 * math.pi)
-        _num(w + "hover_s", self.hover_s, "a time in s", 0, 86400)
+            raise ConfigError(f"{w}center_m = {given!r}: expected a height z >= 0.3 m")
+        _fnum(self, w, "yaw_rad", "an angle in rad", -2 * math.pi, 2 * math.pi)
+        _fnum(self, w, "hover_s", "a time in s", 0, 86400)
         _int(w + "laps", self.laps, 0, 1000)
-        _num(w + "width_m", self.width_m, "a length in m", 0.0, 100, lo_open=True)
-        _num(w + "height_m", self.height_m, "a length in m", 0.0, 100, lo_open=True)
-        _num(w + "speed_m_s", self.speed_m_s, "a speed in m/s", 0.0, 10, lo_open=True)
-        _num(w + "edge_long_s", self.edge_long_s, "a time in s", 0.0, 600, lo_open=True)
-        _num(w + "edge_short_s", self.edge_short_s, "a time in s", 0.0, 600, lo_open=True)
-        _num(w + "settle_s", self.settle_s, "a time in s", 0, 600)
+        _fnum(self, w, "width_m", "a length in m", 0.0, 100, lo_open=True)
+        _fnum(self, w, "height_m", "a length in m", 0.0, 100, lo_open=True)
+        _fnum(self, w, "speed_m_s", "a speed in m/s", 0.0, 10, lo_open=True)
+        _fnum(self, w, "edge_long_s", "a time in s", 0.0, 600, lo_open=True)
+        _fnum(self, w, "edge_short_s", "a time in s", 0.0, 600, lo_open=True)
+        _fnum(self, w, "settle_s", "a time in s", 0, 600)
         _bool(w + "land", self.land)
-        _num(w + "max_flight_s", self.max_flight_s, "a time in s (0 = no limit)", 0, 86400)
-        _num(w + "goto_f_min_m_s2", self.goto_f_min_m_s2, "a thrust in m/s^2", 0.0, 9.81, lo_open=True)
-        _num(w + "goto_f_max_m_s2", self.goto_f_max_m_s2, "a thrust in m/s^2", 9.81, 100, lo_open=True)
-        _num(w + "goto_w_max_rad_s", self.goto_w_max_rad_s, "a body rate in rad/s", 0.0, 100, lo_open=True)
-        _num(w + "setpoint_lead_s", self.setpoint_lead_s, "a time in s", 0.0, 1.0)
+        _fnum(self, w, "max_flight_s", "a time in s (0 = no limit)", 0, 86400)
+        _fnum(self, w, "goto_f_min_m_s2", "a thrust in m/s^2", 0.0, 9.81, lo_open=True)
+        _fnum(self, w, "goto_f_max_m_s2", "a thrust in m/s^2", 9.81, 100, lo_open=True)
+        _fnum(self, w, "goto_w_max_rad_s", "a body rate in rad/s", 0.0, 100, lo_open=True)
+        _fnum(self, w, "setpoint_lead_s", "a time in s", 0.0, 1.0)
 
 
 def _default_anchors() -> tuple[AnchorConfig, ...]:
@@ -342,7 +349,6 @@ def _plain(v: Any) -> Any:
 
 _SECTIONS: dict[str, type] = {"companion": CompanionConfig, "link": LinkSettings, "estimator": EstimatorSettings,
                               "vehicle": VehicleModel, "flight": FlightConfig}
-_VEC_KEYS = {"center_m"}
 
 
 def _section(name: str, cls: type, data: Any, base: Any) -> Any:
@@ -352,15 +358,7 @@ def _section(name: str, cls: type, data: Any, base: Any) -> Any:
     for k in data:
         if k not in known:
             raise ConfigError(f"{name}.{k}: unknown key (expected one of {', '.join(sorted(known))})")
-    kw = {k: (tuple(v) if k in _VEC_KEYS and isinstance(v, list) else v) for k, v in data.items()}
-    if name == "flight" and "center_m" in kw:
-        _vec3("flight.center_m", kw["center_m"], "m")
-    if cls is VehicleModel and "kappa_f_N_s2" in kw and isinstance(kw["kappa_f_N_s2"], int):
-        kw["kappa_f_N_s2"] = float(kw["kappa_f_N_s2"])
-    for k, v in list(kw.items()):  # integers where floats are expected are fine in TOML (1 == 1.0)
-        default = getattr(base, k)
-        if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
-            kw[k] = float(v)
+    kw = dict(data)
     return replace(base, **kw)
 
 

@@ -296,13 +296,25 @@ class FlightDirector:
         ctx.event("flight", 6, "landed and disarmed")
 
     async def _after_interruption(self) -> None:
-        """The autopilot took over: wait (bounded) until it has the vehicle on the ground."""
+        """The autopilot took the vehicle out of OFFBOARD: the plan is over. Land it (NAV_LAND, retried while
+        the link is down) unless it is on the ground already, and wait (bounded) until it is down and
+        disarmed. The companion does not try to resume the plan."""
+        ctx = self.ctx
         try:
-            await self._until(lambda: self._landed_and_disarmed(), LAND_TIMEOUT_S, "")
+            async with asyncio.timeout(LAND_TIMEOUT_S):
+                while not self._landed_and_disarmed():
+                    if self._mode() != "AUTO.LAND" and ctx.link.state == LinkState.CONNECTED:
+                        try:
+                            async with asyncio.timeout(ctx.command_timeout_s):
+                                await ctx.link.land()
+                            ctx.event("flight", 5, "landing after the interruption")
+                        except (CommandDenied, CommandTimeout, NotConnected, TimeoutError) as err:
+                            log.info("land(): %s; retrying", err or "no answer")
+                    await asyncio.sleep(1.0)
             self.outcome.landed_us = loop_now_us()
-            self.ctx.event("flight", 6, "vehicle on the ground after the interruption")
-        except FlightError:
-            pass
+            ctx.event("flight", 6, "vehicle on the ground after the interruption")
+        except TimeoutError:
+            ctx.event("flight", 4, f"vehicle not on the ground {LAND_TIMEOUT_S:g} s after the interruption")
 
     # ------------------------------------------------------------------------------------- helpers
     def _mode(self) -> str:
