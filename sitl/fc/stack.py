@@ -195,6 +195,9 @@ class FlightStack:
         self._attitude_fail_since_us: int | None = None
         self._snap_text_seq = -1
         self._snap_reached = 0
+        self._outer_ticks = 0
+        self._slow_key: tuple | None = None
+        self._slow_fields: dict | None = None
         self.attitude_failure = False
         if self.cfg.aiding == "vision" and int(params.get("EKF2_EV_CTRL")) == 0:
             params.set("EKF2_EV_CTRL", 15)  # horizontal + vertical position, velocity, yaw
@@ -339,6 +342,7 @@ class FlightStack:
         return self._last_rotor_cmd
 
     def _outer_loop(self, now_us: int) -> None:
+        self._outer_ticks += 1
         est = self.est.estimate()
         if self.home_m is None and est.position_valid:
             self.home_m = est.position_m
@@ -759,16 +763,15 @@ class FlightStack:
         return (bool(texts) and texts[-1].seq != self._snap_text_seq) or \
             self.nav.mission.reached_count != self._snap_reached
 
-    def snapshot(self, now_us: int) -> VehicleSnapshot:
-        est = self.est.estimate()
+    def _slow_snapshot_fields(self, now_us: int) -> dict:
+        """The parts of the snapshot that change at most at the commander's rate (50 Hz) or on an event:
+        rebuilt only when the outer loop has run or a text was queued since."""
+        key = (self._outer_ticks, self.texts.items[-1].seq if self.texts.items else -1, self.cmdr.armed,
+               self.cmdr.nav_mode, self.cmdr.user_mode, self.nav.mission.reached_count)
+        if self._slow_key == key and self._slow_fields is not None:
+            return self._slow_fields
         cmd = self.cmdr
         inp = self._inputs()
-        home = self.home_m
-        sp = self._traj_sp
-        position_target = None
-        if sp is not None and self._control_kind == "trajectory":
-            position_target = PositionTargetState(sp.position_m, self.pos_ctrl.vel_sp, sp.acceleration_m_s2,
-                                                  sp.yaw_rad, sp.yaw_rate_rad_s)
         cells = self.cfg.battery_cells
         voltage = cells * (self.param("BAT1_V_EMPTY") + (self.param("BAT1_V_CHARGED") - self.param("BAT1_V_EMPTY"))
                            * self.battery.remaining)
@@ -785,9 +788,34 @@ class FlightStack:
             geofence_ok=not inp.geofence_breached,
         )
         main, sub = cmd.nav_mode if cmd.armed or cmd.in_failsafe else cmd.user_mode
+        pos_ok = inp.position_valid
+        self._slow_fields = {
+            "position_valid": pos_ok, "velocity_valid": pos_ok, "global_valid": pos_ok,
+            "origin": self.cfg.home, "home_enu_m": self.home_m, "home_yaw_enu_rad": self.home_yaw,
+            "armed": cmd.armed, "main_mode": main, "sub_mode": sub, "system_status": cmd.system_status(inp),
+            "landed_state": cmd.landed_state, "failsafe": cmd.in_failsafe,
+            "battery": BatteryState(voltage_v=voltage, remaining=self.battery.remaining,
+                                    consumed_mah=self.battery.consumed_wh / max(voltage, 1e-3) * 1000.0,
+                                    cell_count=cells, warning=warn + 1 if warn else 1),
+            "health": health,
+            "mission": MissionProgress(current_seq=self.nav.mission_current_seq(),
+                                       reached_seq=self.nav.mission.reached_seq,
+                                       reached_count=self.nav.mission.reached_count),
+            "statustexts": self.texts.items,
+        }
+        self._slow_key = key
+        return self._slow_fields
+
+    def snapshot(self, now_us: int) -> VehicleSnapshot:
+        est = self.est.estimate()
+        slow = self._slow_snapshot_fields(now_us)
+        sp = self._traj_sp
+        position_target = None
+        if sp is not None and self._control_kind == "trajectory":
+            position_target = PositionTargetState(sp.position_m, self.pos_ctrl.vel_sp, sp.acceleration_m_s2,
+                                                  sp.yaw_rad, sp.yaw_rate_rad_s)
         self._snap_text_seq = self.texts.items[-1].seq if self.texts.items else -1
         self._snap_reached = self.nav.mission.reached_count
-        pos_ok = inp.position_valid
         return VehicleSnapshot(
             time_us=now_us,
             q_enu_flu=est.q_wxyz,
@@ -795,33 +823,14 @@ class FlightStack:
             position_enu_m=est.position_m,
             velocity_enu_m_s=est.velocity_m_s,
             acceleration_enu_m_s2=est.acceleration_m_s2,
-            position_valid=pos_ok,
-            velocity_valid=pos_ok,
-            global_valid=pos_ok,
             eph_m=min(est.eph_m, 1e3),
             epv_m=min(est.epv_m, 1e3),
-            origin=self.cfg.home,
-            home_enu_m=home,
-            home_yaw_enu_rad=self.home_yaw,
             distance_to_ground_m=max(est.position_m[2], 0.0),
-            armed=cmd.armed,
-            main_mode=main,
-            sub_mode=sub,
-            system_status=cmd.system_status(inp),
-            landed_state=cmd.landed_state,
-            failsafe=cmd.in_failsafe,
-            battery=BatteryState(voltage_v=voltage, remaining=self.battery.remaining,
-                                 consumed_mah=self.battery.consumed_wh / max(voltage, 1e-3) * 1000.0,
-                                 cell_count=cells, warning=warn + 1 if warn else 1),
-            health=health,
             imu=self._last_imu,
             esc_rpm=self._esc_rpm,
             actuator_outputs=tuple(self._motor_u),
             attitude_target=AttitudeTargetState(self._q_sp, self._rate_sp, self._thrust_sp),
             position_target=position_target,
             ground_truth=self._ground_truth,
-            mission=MissionProgress(current_seq=self.nav.mission_current_seq(),
-                                    reached_seq=self.nav.mission.reached_seq,
-                                    reached_count=self.nav.mission.reached_count),
-            statustexts=self.texts.items,
+            **slow,
         )
