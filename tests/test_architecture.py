@@ -66,3 +66,28 @@ def test_packages_do_not_import_each_other(package: str, other: str) -> None:
 def test_the_checked_packages_exist() -> None:
     # Guards the two tests above against passing vacuously after a rename.
     assert _py_files("sitl") and _py_files("companion")
+
+
+def _top_level_packages() -> list[str]:
+    return sorted(p.parent.name for p in ROOT.glob("*/__init__.py") if p.parent.name not in ("tests", "bench"))
+
+
+def test_launcher_is_the_only_package_importing_both_sitl_and_companion() -> None:
+    # DESIGN §2: only the launchers (the CLI's embedded default) and tests put the two together.
+    both = []
+    for package in _top_level_packages():
+        tops = {name.split(".")[0] for path in _py_files(package) for name in _imports(path)}
+        if {"sitl", "companion"} <= tops:
+            both.append(package)
+    assert both == ["launcher"]
+
+
+def test_the_launcher_does_not_reach_into_the_pure_cores_of_the_sitl() -> None:
+    # it drives the SITL through its runner, clock, transport and scenario shells only
+    allowed = {"sitl.clock", "sitl.mavlink.transport", "sitl.runner", "sitl.scenario"}
+    offenders = []
+    for path in _py_files("launcher"):
+        for name in _imports(path):
+            if name.split(".")[0] == "sitl" and name not in allowed:
+                offenders.append(f"{path.relative_to(ROOT)} imports {name}")
+    assert offenders == []

@@ -679,13 +679,13 @@ class Companion:
                                          anchors_active=h.active_anchors if h is not None else 0,
                                          mode=enum_from_name(EstimatorMode, self.cfg.estimator.mode,
                                                              EstimatorMode.UNKNOWN))
+        if self.recorder is not None:
+            self.recorder.estimate(e.t_us, rec.position_m, rec.velocity_m_s, rec.q_wxyz, rec.cov_diag, int(flags),
+                                   _PHASE_CODE[e.phase], self.vehicle_time_us())
         if self.tel is not None:
             # the state task is the rate source (loop clock); the publisher's own limit runs on record time
             # (filter time), which drifts from the loop clock on a vehicle slower than real time
             self.tel.publish(rec, force=self._state_unlimited)
-        if self.recorder is not None:
-            self.recorder.estimate(e.t_us, rec.position_m, rec.velocity_m_s, rec.q_wxyz, rec.cov_diag, int(flags),
-                                   _PHASE_CODE[e.phase], self.vehicle_time_us())
 
     def _vehicle_tick(self, deadline_us: int) -> None:
         link = self.link

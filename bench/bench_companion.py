@@ -1,0 +1,386 @@
+#!/usr/bin/env python3
+"""Benchmark of the companion runtime (issue 5): embedded real-time factor with a per-part profile, networked
+lateness and ODOMETRY latency at 1x, Zenoh publish-to-receive latency beside bare zenoh.
+
+    python bench/bench_companion.py                     # all three parts (~2 min)
+    python bench/bench_companion.py --part embedded --sim-s 60
+    python bench/bench_companion.py --part networked --seconds 30
+
+1. **embedded** — SITL + companion in one lockstep `VirtualTimeLoop` over the in-memory MAVLink pipe, hover
+   scenario, 1 kHz HIGHRES_IMU, the vehicle flying on the companion's ODOMETRY (take-off, OFFBOARD, hover):
+   real-time factor unprofiled, then the same run under cProfile with the time split by part (SITL physics +
+   sensors, SITL flight stack, SITL MAVLink endpoint (encode + streams), companion link (decode + encode),
+   EKF, companion runtime tasks + scheduler, telemetry, event loop, other). Baselines in the same run: the
+   SITL alone in lockstep (no companion; a GPS-aided vehicle idling on the ground) and the EKF alone
+   (``Ekf.push_imu`` over the same number of ticks, replayed from the embedded run's own samples).
+2. **networked** — ``uwb-sitl serve`` at 1x in a subprocess, the companion over loopback UDP: estimator
+   lateness (age of each IMU sample when the filter processes it, relative to the least-delayed one) p50/p99,
+   ODOMETRY latency (age of the estimate it carries at the send) p50/p99, measured HIGHRES_IMU rate.
+3. **zenoh** — during the networked run, a receiver in another process timestamps every ``est/state``
+   record of the companion (publish call → receiver callback, shared CLOCK_MONOTONIC) and a bare zenoh put of
+   a 112-byte payload made 5 ms after each one (half a state period, so never in the same zenoh batch) on the
+   same session and loop: p50/p99 of both and the ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import cProfile
+import json
+import os
+import pstats
+import signal
+import socket
+import statistics
+import struct
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+from companion.runtime import app as runtime_app  # noqa: E402
+from companion.runtime.config import CompanionConfig, RuntimeConfig  # noqa: E402
+from companion.runtime.flightlog import FlightRecorder  # noqa: E402
+from companion.telemetry import StateRecord, TelemetryConfig, Topic  # noqa: E402
+from companion.telemetry.config import zenoh_config  # noqa: E402
+from launcher.embedded import embedded_scenario, fly_embedded, runtime_config_for  # noqa: E402
+
+STAMP = struct.Struct("<Q104x")  # 112 bytes, like a StateRecord
+BARE_SUFFIX = "benchbare"
+
+PARTS = [  # (label, path fragments), first match wins
+    ("SITL physics + sensors", ("sitl/physics/", "sitl/sensors/", "sitl/vehicle.py")),
+    ("SITL flight stack", ("sitl/fc/",)),
+    ("SITL MAVLink (endpoint, streams, encode)", ("sitl/mavlink/", "pymavlink/")),
+    ("SITL runner", ("sitl/runner.py", "sitl/clock.py")),
+    ("companion link (decode, encode, frames)", ("companion/link/",)),
+    ("EKF (companion/estimation)", ("companion/estimation/",)),
+    ("companion runtime tasks + scheduler", ("companion/runtime/", "launcher/")),
+    ("telemetry", ("companion/telemetry/", "zenoh")),
+    ("trajectory sampling", ("companion/trajectory/",)),
+    ("numpy", ("numpy/",)),
+    ("asyncio event loop", ("asyncio/", "selectors.py")),
+]
+
+
+def _pct(v: list[float], p: float) -> float:
+    if not v:
+        return float("nan")
+    s = sorted(v)
+    return s[min(len(s) - 1, max(0, round(p / 100 * (len(s) - 1))))]
+
+
+def _cfg(scenario, hover_s: float, telemetry: TelemetryConfig | None = None) -> RuntimeConfig:  # noqa: ANN001
+    base = RuntimeConfig(companion=CompanionConfig(telemetry=telemetry is not None),
+                         telemetry=telemetry or TelemetryConfig())
+    cfg = runtime_config_for(scenario, base, hover_s=hover_s)
+    return replace(cfg, flight=replace(cfg.flight, land=False))
+
+
+# ------------------------------------------------------------------------------------------------- embedded
+def sitl_alone(sim_s: float) -> float:
+    """RTF of the SITL alone in lockstep (GPS-aided, on the ground, its MAVLink endpoint streaming to a pipe
+    that nobody reads beyond draining)."""
+    from sitl.clock import VirtualTimeLoop
+    from sitl.mavlink.transport import pipe_pair
+    from sitl.runner import SitlInstance, run_lockstep
+
+    sc = embedded_scenario("hover", overrides={"px4": {"aiding": "gps"}})
+    inst = SitlInstance(sc)
+    v_end, c_end = pipe_pair()
+
+    def drain(_inst) -> None:  # noqa: ANN001
+        while c_end.recv_nowait() is not None:
+            pass
+
+    async def main() -> None:
+        await run_lockstep(inst, {"onboard": v_end}, until_us=round(sim_s * 1e6), on_step=drain)
+
+    t0 = time.perf_counter()
+    with asyncio.Runner(loop_factory=VirtualTimeLoop) as r:
+        r.run(main())
+    return sim_s / (time.perf_counter() - t0)
+
+
+def ekf_alone(n_ticks: int) -> float:
+    """µs per Ekf.push_imu tick (predict + accelerometer update + the ranges due), synthetic hover stream."""
+    import numpy as np
+
+    from companion.estimation import Ekf, EstimatorConfig
+
+    cfg = RuntimeConfig()
+    est = runtime_app.make_estimator(cfg)
+    assert isinstance(est, Ekf) and isinstance(est.config, EstimatorConfig)
+    rng = np.random.default_rng(0)
+    anchors = np.array([a.position_m for a in cfg.anchors])
+    pos = np.array([0.0, 0.0, 1.5])
+    w = float(np.sqrt(0.56 * 9.81 / (4 * 6.41e-6)))
+    gyro = rng.normal(0, 0.1, (n_ticks, 3))
+    acc = rng.normal(0, 3.0, (n_ticks, 3)) + [0, 0, 9.81]
+    # initialise at rest on the floor first (ground phase), then time the flight ticks
+    for k in range(400):
+        for a in range(5):
+            est.push_range(k * 1000, a, float(np.linalg.norm(anchors[a] - [0, 0, 0.0])))
+        est.push_imu((k + 1) * 1000, [0.0, 0.0, 0.0], [0.0, 0.0, 9.81])
+    est.set_landed(False)
+    est.push_esc(400_000, [w] * 4)
+    t_us = 400_000
+    times = []
+    clock = time.perf_counter_ns
+    for k in range(n_ticks):
+        t_us += 1000
+        if k % 5 == 0:
+            a = (k // 5) % 5
+            est.push_range(t_us - 2000, a, float(np.linalg.norm(anchors[a] - pos)) + rng.normal(0, 0.025))
+        t0 = clock()
+        est.push_imu(t_us, gyro[k], acc[k])
+        times.append(clock() - t0)
+    return statistics.median(times) * 1e-3
+
+
+def embedded(sim_s: float, profile: bool) -> dict:
+    sc = embedded_scenario("hover", duration_s=sim_s + 30)
+    cfg = _cfg(sc, hover_s=max(1.0, sim_s - 12.0))
+    out: dict = {}
+    res = fly_embedded(sc, cfg, recorder=FlightRecorder(), max_sim_s=sim_s)
+    out["sim_s"] = res.sim_s
+    out["wall_s"] = res.wall_s
+    out["rtf"] = res.real_time_factor
+    out["sitl_step_share"] = res.sitl_wall_s / res.wall_s
+    out["exec_us"] = {s.name: (s.exec_p50_us, s.runs) for s in res.report.scheduler}
+    if profile:
+        prof = cProfile.Profile()
+        prof.enable()
+        res2 = fly_embedded(sc, cfg, recorder=FlightRecorder(), max_sim_s=sim_s)
+        prof.disable()
+        st = pstats.Stats(prof)
+        by: dict[str, float] = {label: 0.0 for label, _ in PARTS}
+        by["other"] = 0.0
+        total = 0.0
+        for (fname, _line, _fn), (_cc, _nc, tt, _ct, _callers) in st.stats.items():  # type: ignore[attr-defined]
+            total += tt
+            path = fname.replace("\\", "/")
+            for label, frags in PARTS:
+                if any(f in path for f in frags):
+                    by[label] += tt
+                    break
+            else:
+                by["other"] += tt
+        out["profile"] = {k: v / total for k, v in by.items()}
+        out["profiled_wall_s"] = res2.wall_s
+    return out
+
+
+# ------------------------------------------------------------------------------------------------ networked
+def _udp_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def _free_tcp() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def receiver(endpoint: str, prefix: str) -> None:
+    """Receiver process: every est/state record's (seq, receive time) and every bare payload's latency."""
+    import threading
+
+    import zenoh
+
+    from companion.telemetry.records import decode_payload
+
+    cfg = TelemetryConfig(prefix="rx", listen=(), connect=(endpoint,))
+    conf = zenoh_config(cfg, listen=())
+    conf.insert_json5("scouting/delay", "0")
+    s = zenoh.open(conf)
+    lock = threading.Lock()
+    ours: dict[int, int] = {}
+    bare: list[int] = []
+
+    def on_state(sample: zenoh.Sample) -> None:
+        t = time.monotonic_ns()
+        seq, _rec = decode_payload(Topic.STATE, sample.payload.to_bytes())
+        with lock:
+            ours[seq] = t
+
+    def on_bare(sample: zenoh.Sample) -> None:
+        t = time.monotonic_ns()
+        (t0,) = STAMP.unpack_from(sample.payload.to_bytes())
+        with lock:
+            bare.append(t - t0)
+
+    subs = [s.declare_subscriber(f"{prefix}/1/est/state", on_state),
+            s.declare_subscriber(f"{prefix}/1/{BARE_SUFFIX}", on_bare)]
+    print("ready", flush=True)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop.wait()
+    for sub in subs:
+        sub.undeclare()
+    with lock:
+        print(json.dumps({"ours": ours, "bare": bare}), flush=True)
+    s.close()
+
+
+def networked(seconds: float) -> dict:
+    from sitl.clock import ScaledTimeLoop
+    from sitl.scenario import load_scenario
+
+    inst = next((i for i in range(2, 10) if all(_udp_free(p) for p in (14540 + i, 14580 + i, 18570 + i))), None)
+    if inst is None:
+        return {"error": "no free PX4 instance"}
+    tmp = Path(os.environ.get("TMPDIR", "/tmp")) / f"bench_companion_{os.getpid()}.toml"
+    tmp.write_text((ROOT / "sitl/scenarios/hover.toml").read_text() + '\n[px4]\naiding = "vision"\n')
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl", "serve", "--scenario", str(tmp), "-i", str(inst),
+                             "--speed", "1", "--gcs-remote-port", str(_free_tcp()), "--duration",
+                             str(seconds + 60)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    endpoint = f"tcp/127.0.0.1:{_free_tcp()}"
+    prefix = f"bench{os.getpid()}/uwb"
+    rx = None
+    pub_times: list[int] = []
+    bare_pub: list[object] = []
+    orig_make = runtime_app.Companion._make_publisher
+
+    def make(self):  # noqa: ANN001, ANN202
+        tel = orig_make(self)
+        orig_publish = tel.publish
+
+        def publish(rec, *, force=False):  # noqa: ANN001, ANN202
+            ok = orig_publish(rec, force=force)
+            if ok and isinstance(rec, StateRecord):
+                pub_times.append(time.monotonic_ns())
+                if not bare_pub and tel.session is not None:
+                    bare_pub.append(tel.session.declare_publisher(
+                        f"{prefix}/1/{BARE_SUFFIX}", congestion_control=__import__("zenoh").CongestionControl.DROP))
+                if bare_pub:  # half a period later: not in the same zenoh batch as ours
+                    asyncio.get_running_loop().call_later(
+                        0.005, lambda: bare_pub[0].put(STAMP.pack(time.monotonic_ns())))  # type: ignore
+            return ok
+
+        tel.publish = publish  # type: ignore[method-assign]
+        return tel
+
+    runtime_app.Companion._make_publisher = make  # type: ignore[method-assign]
+    try:
+        assert "uwb-sitl" in sitl.stdout.readline()
+        sc = load_scenario(tmp)
+        cfg = _cfg(sc, hover_s=seconds, telemetry=TelemetryConfig(prefix=prefix, vehicle="1", listen=(endpoint,)))
+        comp = runtime_app.Companion(cfg, recorder=FlightRecorder(), truth=False)
+
+        async def main():  # noqa: ANN202
+            nonlocal rx
+            run = asyncio.ensure_future(comp.run(f"udpin://127.0.0.1:{14540 + inst}"))
+            while comp.tel is None or not comp.tel.is_open:
+                await asyncio.sleep(0.05)
+            rx = subprocess.Popen([sys.executable, __file__, "--receiver", endpoint, prefix],
+                                  stdout=subprocess.PIPE, text=True)
+            await asyncio.to_thread(rx.stdout.readline)  # "ready"
+            return await run
+
+        with asyncio.Runner(loop_factory=lambda: ScaledTimeLoop(1.0)) as r:
+            report = r.run(main())
+        time.sleep(0.3)
+        rx.send_signal(signal.SIGINT)
+        data = json.loads(rx.communicate(timeout=20)[0].splitlines()[-1])
+    finally:
+        runtime_app.Companion._make_publisher = orig_make  # type: ignore[method-assign]
+        for p in (rx, sitl):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+        tmp.unlink(missing_ok=True)
+    comp_ = comp
+    meter = comp_.sched.meters["estimator"]
+    lat = list(meter._all_lateness)  # noqa: SLF001
+    odom_age = [row[1] for row in comp_.recorder._rows["odom"]]  # noqa: SLF001
+    ours = {int(k): v for k, v in data["ours"].items()}
+    zl = [(ours[k] - pub_times[k]) / 1e3 for k in ours if k < len(pub_times)]
+    bare = [v / 1e3 for v in data["bare"]]
+    st = {s.name: s for s in report.scheduler}
+    return {
+        "instance": inst, "imu_rate_hz": st["estimator"].rate_hz,
+        "estimator_lateness_p50_us": _pct(lat, 50), "estimator_lateness_p99_us": _pct(lat, 99),
+        "estimator_exec_p50_us": st["estimator"].exec_p50_us,
+        "odometry_age_p50_us": _pct(odom_age, 50), "odometry_age_p99_us": _pct(odom_age, 99),
+        "odometry_rate_hz": st["odometry"].rate_hz,
+        "odometry_lateness_p99_us": st["odometry"].lateness_p99_us,
+        "zenoh_ours_p50_us": _pct(zl, 50), "zenoh_ours_p99_us": _pct(zl, 99), "zenoh_ours_n": len(zl),
+        "zenoh_bare_p50_us": _pct(bare, 50), "zenoh_bare_p99_us": _pct(bare, 99), "zenoh_bare_n": len(bare),
+        "state_published": len(pub_times), "state_received": len(ours),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--part", choices=("all", "embedded", "networked"), default="all")
+    ap.add_argument("--sim-s", type=float, default=40.0, help="simulated seconds of the embedded run (40)")
+    ap.add_argument("--seconds", type=float, default=20.0, help="hover seconds of the networked run (20)")
+    ap.add_argument("--no-profile", action="store_true", help="skip the cProfile run")
+    ap.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    ap.add_argument("--receiver", nargs=2, metavar=("ENDPOINT", "PREFIX"), help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.receiver:
+        receiver(*args.receiver)
+        return
+    print(f"bench_companion: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}, Python {sys.version.split()[0]}")
+    figures: dict = {}
+    if args.part in ("all", "embedded"):
+        e = embedded(args.sim_s, not args.no_profile)
+        base_sitl = sitl_alone(min(args.sim_s, 20.0))
+        n_ticks = 20_000
+        ekf_us = ekf_alone(n_ticks)
+        e.update({"sitl_alone_rtf": base_sitl, "ekf_alone_us_per_tick": ekf_us})
+        figures["embedded"] = e
+        print(f"\n1. embedded lockstep, hover, 1 kHz IMU, {e['sim_s']:.0f} s simulated")
+        print(f"   real-time factor          {e['rtf']:6.2f} x   (target >= 10 x)")
+        print(f"   SITL alone (same loop)    {base_sitl:6.2f} x   -> SITL + companion is "
+              f"{base_sitl / e['rtf']:.1f} x slower than the SITL alone")
+        print(f"   EKF alone                 {ekf_us:6.1f} µs per 1 kHz tick -> at most "
+              f"{1e6 / ekf_us / 1000:.1f} x real time for the filter alone")
+        print("   task bodies, wall µs p50:  " + ", ".join(f"{k} {v[0]:.0f}" for k, v in e["exec_us"].items()))
+        if "profile" in e:
+            print(f"   profile (cProfile, tottime shares; profiled run {e['profiled_wall_s']:.1f} s wall):")
+            for k, v in sorted(e["profile"].items(), key=lambda kv: -kv[1]):
+                print(f"     {k:<44} {100 * v:5.1f} %")
+    if args.part in ("all", "networked"):
+        n = networked(args.seconds)
+        figures["networked"] = n
+        print(f"\n2. networked at 1x: uwb-sitl serve (instance {n.get('instance')}) over loopback UDP")
+        if "error" in n:
+            print("   " + n["error"])
+        else:
+            print(f"   HIGHRES_IMU measured      {n['imu_rate_hz']:7.1f} Hz (requested 1000)")
+            print(f"   estimator lateness        p50 {n['estimator_lateness_p50_us']:7.0f} µs  p99 "
+                  f"{n['estimator_lateness_p99_us']:7.0f} µs  (IMU sample age at the filter)")
+            print(f"   ODOMETRY latency          p50 {n['odometry_age_p50_us']:7.0f} µs  p99 "
+                  f"{n['odometry_age_p99_us']:7.0f} µs  (estimate age at the send), {n['odometry_rate_hz']:.1f} Hz")
+            print(f"\n3. zenoh est/state publish -> receive, another process, during the flight")
+            print(f"   companion (TelemetryPublisher + decode)  p50 {n['zenoh_ours_p50_us']:6.0f} µs  p99 "
+                  f"{n['zenoh_ours_p99_us']:6.0f} µs  (n {n['zenoh_ours_n']})")
+            print(f"   bare zenoh put, same session             p50 {n['zenoh_bare_p50_us']:6.0f} µs  p99 "
+                  f"{n['zenoh_bare_p99_us']:6.0f} µs  (n {n['zenoh_bare_n']})")
+            print(f"   ratio                                    p50 "
+                  f"{n['zenoh_ours_p50_us'] / n['zenoh_bare_p50_us']:.2f} x  p99 "
+                  f"{n['zenoh_ours_p99_us'] / n['zenoh_bare_p99_us']:.2f} x  (target <= 2 x)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(figures, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
