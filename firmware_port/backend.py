@@ -1,0 +1,823 @@
+"""Python loader of the C port: ctypes wrappers of the core functions and the `CEkf` runtime class.
+
+(a) Thin wrappers with the signatures of the Python reference (`companion.estimation`), for the parity
+    tests: `predict`, `update_accel`, `update_zero_velocity`, `update_range`, `scalar_update`,
+    `sequential_update3`, `reset_attitude`, `finalize`, `check_state`, `multilaterate`,
+    `attitude_from_accel`, `initial_state`, `rotor_input`. They take and return the reference's float64
+    types (`EkfState`, `Innovation`, ...); the C side computes in float32.
+(b) `CEkf`: exactly the runtime interface of `companion.estimation.Ekf` (`push_imu`, `push_esc`,
+    `push_range`, `set_landed`, `estimate()`, `health()`, `state`, `t_us`, `phase`, `monitor.resets`,
+    `range_record`, `last_innovations`), so the companion runtime can select it (``--estimator c``).
+    `replay` mirrors `companion.estimation.replay.replay` for offline flights.
+
+The shared library is built by ``pip install -e .`` (root ``setup.py``, a setuptools Extension compiled from
+``firmware_port/src``). If the installed library's source hash differs from the sources in this tree (C
+edited since the install), it is rebuilt into ``firmware_port/.build/`` with the system compiler.
+
+Values outside the float32 range become ±inf at the boundary (the port is float32); NaN/inf inputs are
+rejected with a counted reason exactly as in the reference.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import threading
+from collections.abc import Callable
+from ctypes import (
+    CFUNCTYPE,
+    POINTER,
+    Structure,
+    c_char_p,
+    c_float,
+    c_int,
+    c_int32,
+    c_int64,
+    c_size_t,
+    c_uint8,
+    c_uint32,
+    c_void_p,
+)
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from companion.estimation.ekf import NumericalError
+from companion.estimation.estimator import Estimate, Phase
+from companion.estimation.init import MultilaterationResult
+from companion.estimation.params import (
+    EkfParams,
+    EstimatorConfig,
+    GateMode,
+    InitParams,
+    Mode,
+    QDiscretisation,
+    SupervisorParams,
+)
+from companion.estimation.replay import ReplayResult, config_for_log
+from companion.estimation.state import EkfState, ImuSample, Innovation, Reason, RotorInput
+from companion.estimation.supervisor import AnchorHealth, Fault, Flag, HealthSummary
+
+from . import codegen
+from . import sources as _sources
+
+__all__ = [
+    "library", "library_path", "layout",
+    "params_struct", "config_struct",
+    "predict", "update_accel", "update_zero_velocity", "update_range", "scalar_update", "sequential_update3",
+    "reset_attitude", "finalize", "check_state", "multilaterate", "attitude_from_accel", "initial_state",
+    "rotor_input", "quat_to_rotation", "exps_coefficients",
+    "CEkf", "replay",
+    "EKF_OK", "EKF_ERR_ARG", "EKF_ERR_NUMERIC", "EKF_ERR_CONFIG",
+]
+
+EKF_OK, EKF_ERR_ARG, EKF_ERR_NUMERIC, EKF_ERR_CONFIG = 0, -1, -2, -3
+DIM = 9
+CAP = codegen.CAPACITIES
+N_SENSORS = len(codegen.SENSORS)
+N_REASONS = len(Reason)
+N_FAULTS = len(Fault) + 1
+REASONS = list(Reason)
+FAULTS = [None, *Fault]
+FLAGS = list(Flag)
+PHASES = list(Phase)
+F32_MAX = float(np.finfo(np.float32).max)
+
+
+# ------------------------------------------------------------------------------------------------------
+# ctypes mirrors of the C structs
+# ------------------------------------------------------------------------------------------------------
+def _ctype(f: codegen.Field) -> Any:
+    if f.kind == "float":
+        return c_float * f.length if f.length else c_float
+    if f.kind == "bool":
+        return c_uint8
+    if f.kind == "int32" or f.kind.startswith("enum:"):
+        return c_int32
+    return _STRUCT_TYPES[f.kind.split(":", 1)[1]]
+
+
+_STRUCT_TYPES: dict[str, type[Structure]] = {}
+for _cname, _cls in codegen.STRUCTS:
+    _STRUCT_TYPES[_cname] = type(_cname, (Structure,),
+                                 {"_fields_": [(f.name, _ctype(f)) for f in codegen.struct_fields(_cls)]})
+
+
+class ConfigC(Structure):
+    """ekf_config_t (companion.estimation.params.EstimatorConfig)."""
+
+    _fields_ = [("ekf", _STRUCT_TYPES["ekf_params_t"]), ("init", _STRUCT_TYPES["ekf_init_params_t"]),
+                ("supervisor", _STRUCT_TYPES["ekf_supervisor_params_t"]),
+                ("phase", _STRUCT_TYPES["ekf_phase_params_t"]), ("n_anchors", c_int32),
+                ("anchors_W_m", (c_float * 3) * CAP["EKF_MAX_ANCHORS"])]
+
+
+ParamsC = _STRUCT_TYPES["ekf_params_t"]
+SupervisorC = _STRUCT_TYPES["ekf_supervisor_params_t"]
+InitC = _STRUCT_TYPES["ekf_init_params_t"]
+_STRUCT_TYPES["ekf_config_t"] = ConfigC
+
+
+class RotorInputC(Structure):
+    _fields_ = [("thrust_N", c_float), ("speed_sum_rad_s", c_float)]
+
+
+class InnovationC(Structure):
+    _fields_ = [("nu", c_float), ("S", c_float), ("test_ratio", c_float), ("accepted", c_uint8),
+                ("reason", c_uint8)]
+
+
+class PredictScratchC(Structure):
+    _fields_ = [(n, c_float * 9) for n in ("R", "A", "B", "C", "D", "E", "M", "Nq", "Lg", "Ux", "Uv", "Ud", "Vv",
+                                           "Vd", "Wd")]
+
+
+class CoreC(Structure):
+    """ekf_core_t: x, P, q_ref (and the scratch)."""
+
+    _fields_ = [("x", c_float * DIM), ("P", (c_float * DIM) * DIM), ("q_ref", c_float * 4), ("pht", c_float * DIM),
+                ("scratch", PredictScratchC)]
+
+
+class MultilaterationC(Structure):
+    _fields_ = [("pos_W_m", c_float * 3), ("cov_m2", (c_float * 3) * 3), ("residual_rms_m", c_float),
+                ("iterations", c_int32), ("ok", c_uint8)]
+
+
+class RangeRecordC(Structure):
+    _fields_ = [("t_us", c_int64), ("anchor", c_int32), ("range_m", c_float), ("nu", c_float), ("S", c_float),
+                ("test_ratio", c_float), ("accepted", c_uint8), ("reason", c_uint8)]
+
+
+class EstimateC(Structure):
+    _fields_ = [("t_us", c_int64), ("pos_W_m", c_float * 3), ("vel_W_m_s", c_float * 3), ("vel_B_m_s", c_float * 3),
+                ("q_WB", c_float * 4), ("P", (c_float * DIM) * DIM), ("phase", c_int32)]
+
+
+class AnchorHealthC(Structure):
+    _fields_ = [("age_s", c_float), ("last_test_ratio", c_float), ("accepted", c_uint32), ("rejected", c_uint32),
+                ("active", c_uint8)]
+
+
+class HealthC(Structure):
+    _fields_ = [("t_us", c_int64), ("initialised", c_uint8), ("phase", c_int32), ("mode", c_int32),
+                ("pos_std_m", c_float * 3), ("vel_std_m_s", c_float * 3), ("att_std_rad", c_float * 3),
+                ("range_test_ratio", c_float), ("range_nis_mean", c_float), ("accel_test_ratio", c_float * 3),
+                ("accepted", c_uint32 * 3), ("rejected", (c_uint32 * N_REASONS) * N_SENSORS),
+                ("resets", c_uint32 * N_FAULTS), ("n_anchors", c_int32),
+                ("anchors", AnchorHealthC * CAP["EKF_MAX_ANCHORS"]), ("active_anchors", c_int32),
+                ("flags", c_uint32)]
+
+
+#: C layout names → ctypes types whose sizes and offsets `layout()` is checked against.
+CTYPES_BY_C_NAME: dict[str, type[Structure]] = {
+    **_STRUCT_TYPES, "ekf_rotor_input_t": RotorInputC, "ekf_innovation_t": InnovationC, "ekf_core_t": CoreC,
+    "ekf_predict_scratch_t": PredictScratchC, "ekf_multilateration_t": MultilaterationC,
+    "ekf_range_record_t": RangeRecordC, "ekf_estimate_t": EstimateC, "ekf_anchor_health_t": AnchorHealthC,
+    "ekf_health_t": HealthC,
+}
+
+_HOOK = CFUNCTYPE(None, c_void_p, POINTER(RangeRecordC))
+_F3 = c_float * 3
+_F9 = c_float * 9
+
+
+# ------------------------------------------------------------------------------------------------------
+# loading
+# ------------------------------------------------------------------------------------------------------
+_lib: ctypes.CDLL | None = None
+_lib_path: Path | None = None
+_lock = threading.Lock()
+
+
+def _installed_library() -> Path | None:
+    import importlib.machinery
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        p = _sources.ROOT / f"_ekf_host{suffix}"
+        if p.exists():
+            return p
+    return None
+
+
+def _open(path: Path) -> ctypes.CDLL:
+    lib = ctypes.CDLL(str(path))
+    lib.ekf_host_build_hash.restype = c_char_p
+    lib.ekf_host_build_hash.argtypes = []
+    return lib
+
+
+def _declare(lib: ctypes.CDLL) -> None:
+    P_core, P_par = POINTER(CoreC), POINTER(ParamsC)
+    P_f, P_inn = POINTER(c_float), POINTER(InnovationC)
+    sigs: dict[str, tuple[Any, list[Any]]] = {
+        "ekf_host_layout": (c_size_t, [c_size_t, POINTER(c_char_p)]),
+        "ekf_config_default": (None, [POINTER(ConfigC)]),
+        "ekf_config_check": (c_int, [POINTER(ConfigC)]),
+        "ekf_rotor_input": (None, [P_f, c_int32, c_float, POINTER(RotorInputC)]),
+        "ekf_quat_to_rotation": (None, [P_f, P_f]),
+        "ekf_exps_coefficients": (None, [c_float, P_f, P_f]),
+        "ekf_sincosf": (None, [c_float, P_f, P_f]),
+        "ekf_predict": (c_int, [P_core, P_f, POINTER(RotorInputC), c_float, P_par, c_int]),
+        "ekf_scalar_update": (c_int, [P_core, POINTER(c_uint8), P_f, c_uint32, c_float, c_float, P_f]),
+        "ekf_sequential_update3": (c_int, [P_core, c_uint32, P_f, P_f, P_f, P_f, P_f]),
+        "ekf_reset_attitude": (None, [P_core, P_par]),
+        "ekf_finalize": (c_int, [P_core, P_par, c_int]),
+        "ekf_update_accel": (c_int, [P_core, P_f, POINTER(RotorInputC), c_float, P_par, c_int, P_inn]),
+        "ekf_update_zero_velocity": (c_int, [P_core, P_par, P_inn]),
+        "ekf_update_range": (None, [P_core, c_float, P_f, P_par, c_float, P_inn]),
+        "ekf_check_state": (c_int, [P_core, POINTER(SupervisorC)]),
+        "ekf_multilaterate": (c_int, [P_f, P_f, c_int32, c_float, P_f, c_int32, c_float, P_f,
+                                      POINTER(MultilaterationC)]),
+        "ekf_attitude_from_accel": (c_int, [P_f, c_float, P_f]),
+        "ekf_initial_state": (None, [P_core, P_f, P_f, P_f, POINTER(InitC), P_par, c_float, P_f, c_float, c_float]),
+        "ekf_init": (c_int, [c_void_p, POINTER(ConfigC)]),
+        "ekf_set_range_hook": (None, [c_void_p, _HOOK, c_void_p]),
+        "ekf_push_esc": (c_int, [c_void_p, c_int64, P_f, c_int32]),
+        "ekf_push_range": (c_int, [c_void_p, c_int64, c_int32, c_float]),
+        "ekf_push_imu": (c_int, [c_void_p, c_int64, P_f, P_f]),
+        "ekf_set_landed": (None, [c_void_p, c_int32]),
+        "ekf_get_state": (c_int, [c_void_p, POINTER(EstimateC)]),
+        "ekf_health": (None, [c_void_p, POINTER(HealthC)]),
+        "ekf_reject": (None, [c_void_p, c_int32, c_int32, c_int32]),
+    }
+    for name, (res, args) in sigs.items():
+        fn = getattr(lib, name)
+        fn.restype = res
+        fn.argtypes = args
+
+
+def library_path() -> Path:
+    """Path of the loaded host library (loads it)."""
+    library()
+    assert _lib_path is not None
+    return _lib_path
+
+
+def library() -> ctypes.CDLL:
+    """The host shared library, loaded once; rebuilt into ``.build/`` if the installed one is stale."""
+    global _lib, _lib_path
+    with _lock:
+        if _lib is not None:
+            return _lib
+        want = _sources.source_hash()
+        path = _installed_library()
+        lib = None
+        if path is not None:
+            lib = _open(path)
+            if lib.ekf_host_build_hash().decode() != want:
+                lib = None
+        if lib is None:
+            path = _sources.ROOT / ".build" / f"_ekf_host_{want}.so"
+            if not path.exists():
+                _sources.build_host_library(path)
+            lib = _open(path)
+            if lib.ekf_host_build_hash().decode() != want:  # pragma: no cover - a concurrent edit
+                raise RuntimeError(f"firmware_port: rebuilt library {path} does not match the sources")
+        _declare(lib)
+        _lib, _lib_path = lib, path
+        return lib
+
+
+def layout() -> dict[str, int]:
+    """Struct sizes ("ekf_t") and field offsets ("ekf_t.core") as the C compiler laid them out."""
+    lib = library()
+    out: dict[str, int] = {}
+    i = 0
+    name = c_char_p()
+    while True:
+        v = lib.ekf_host_layout(i, ctypes.byref(name))
+        if name.value is None:
+            return out
+        out[name.value.decode()] = int(v)
+        i += 1
+
+
+# ------------------------------------------------------------------------------------------------------
+# parameters
+# ------------------------------------------------------------------------------------------------------
+def _fill(struct: Structure, obj: Any, fields: list[codegen.Field]) -> None:
+    for f in fields:
+        val = getattr(obj, f.name)
+        if f.kind.startswith("struct:"):
+            _fill(getattr(struct, f.name), val, codegen.struct_fields(type(val)))
+        elif f.kind.startswith("enum:"):
+            setattr(struct, f.name, list(type(val)).index(val))
+        elif f.kind == "bool":
+            setattr(struct, f.name, 1 if val else 0)
+        elif f.kind == "int32":
+            setattr(struct, f.name, int(val))
+        elif f.length:
+            arr = getattr(struct, f.name)
+            for i, v in enumerate(val):
+                arr[i] = float(v)
+        else:
+            setattr(struct, f.name, float(val))
+
+
+def params_struct(params: EkfParams | SupervisorParams | InitParams) -> Structure:
+    """The C struct of one parameter dataclass (same fields, float32)."""
+    cname = {cls: name for name, cls in codegen.STRUCTS}[type(params)]
+    s = _STRUCT_TYPES[cname]()
+    _fill(s, params, codegen.struct_fields(type(params)))
+    return s
+
+
+def config_struct(config: EstimatorConfig) -> ConfigC:
+    """ekf_config_t of an EstimatorConfig. Raises ValueError above the C capacities."""
+    c = ConfigC()
+    for f in codegen.config_fields()[:4]:
+        val = getattr(config, f.name)
+        _fill(getattr(c, f.name), val, codegen.struct_fields(type(val)))
+    a = np.asarray(config.anchors_W_m, dtype=float)
+    if a.shape[0] > CAP["EKF_MAX_ANCHORS"]:
+        raise ValueError(f"anchors: the C port holds at most {CAP['EKF_MAX_ANCHORS']}, got {a.shape[0]}")
+    c.n_anchors = a.shape[0]
+    for i, row in enumerate(a.tolist()):
+        for j in range(3):
+            c.anchors_W_m[i][j] = row[j]
+    return c
+
+
+# ------------------------------------------------------------------------------------------------------
+# (a) thin wrappers of the core functions, with the reference's signatures
+# ------------------------------------------------------------------------------------------------------
+def _f(v: Any) -> Any:
+    return ctypes.cast(v, POINTER(c_float))
+
+
+def _core_of(state: EkfState | None = None, x: ArrayLike | None = None, P: ArrayLike | None = None,
+             q: ArrayLike | None = None) -> CoreC:
+    core = CoreC()
+    xs = state.x if state is not None else x
+    Ps = state.P if state is not None else P
+    qs = state.q_ref if state is not None else q
+    if xs is not None:
+        ctypes.memmove(core.x, np.ascontiguousarray(xs, dtype=np.float32).ctypes.data, 4 * DIM)
+    if Ps is not None:
+        ctypes.memmove(core.P, np.ascontiguousarray(Ps, dtype=np.float32).ctypes.data, 4 * DIM * DIM)
+    if qs is not None:
+        ctypes.memmove(core.q_ref, np.ascontiguousarray(qs, dtype=np.float32).ctypes.data, 16)
+    return core
+
+
+def _x(core: CoreC) -> NDArray[np.float64]:
+    return np.ctypeslib.as_array(core.x).astype(np.float64)
+
+
+def _P(core: CoreC) -> NDArray[np.float64]:
+    return np.ctypeslib.as_array(core.P).astype(np.float64)
+
+
+def _q(core: CoreC) -> NDArray[np.float64]:
+    return np.ctypeslib.as_array(core.q_ref).astype(np.float64)
+
+
+def _state(core: CoreC) -> EkfState:
+    return EkfState(_x(core), _P(core), _q(core))
+
+
+def _inn(c: InnovationC) -> Innovation:
+    return Innovation(float(c.nu), float(c.S), float(c.test_ratio), bool(c.accepted), REASONS[c.reason])
+
+
+def _vec3(v: ArrayLike) -> Any:
+    a = np.asarray(v, dtype=float).reshape(3).tolist()
+    return _F3(*a)
+
+
+def _rotors(r: RotorInput) -> RotorInputC:
+    return RotorInputC(float(r.thrust_N), float(r.speed_sum_rad_s))
+
+
+def rotor_input(omega_rad_s: ArrayLike, kappa_f_N_s2: float) -> RotorInput:
+    """ekf_rotor_input (state.rotor_input)."""
+    w = np.asarray(omega_rad_s, dtype=np.float32).reshape(-1)
+    out = RotorInputC()
+    library().ekf_rotor_input(_f(w.ctypes.data), int(w.size), float(kappa_f_N_s2), ctypes.byref(out))
+    return RotorInput(float(out.thrust_N), float(out.speed_sum_rad_s))
+
+
+def quat_to_rotation(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
+    """ekf_quat_to_rotation (ekf.quat_to_rotation)."""
+    q = (c_float * 4)(w, x, y, z)
+    R = _F9()
+    library().ekf_quat_to_rotation(q, R)
+    return tuple(float(v) for v in R)
+
+
+def exps_coefficients(phi: float) -> tuple[float, float]:
+    """ekf_exps_coefficients (ekf.exps_coefficients)."""
+    a, b = c_float(), c_float()
+    library().ekf_exps_coefficients(float(phi), ctypes.byref(a), ctypes.byref(b))
+    return float(a.value), float(b.value)
+
+
+def sincos(x: float) -> tuple[float, float]:
+    """The port's own float32 sin/cos approximation."""
+    s, c = c_float(), c_float()
+    library().ekf_sincosf(float(x), ctypes.byref(s), ctypes.byref(c))
+    return float(s.value), float(c.value)
+
+
+def predict(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, params: EkfParams,
+            *, on_ground: bool = False) -> EkfState:
+    """ekf_predict (ekf.predict). Raises NumericalError (non-finite result) or ValueError (bad dt)."""
+    core = _core_of(state)
+    st = library().ekf_predict(ctypes.byref(core), _vec3(imu.gyro_rad_s), ctypes.byref(_rotors(rotors)),
+                               float(dt_s), ctypes.byref(params_struct(params)), int(bool(on_ground)))
+    if st == EKF_ERR_ARG:
+        raise ValueError(f"predict: dt_s must be a finite positive number of seconds, got {dt_s!r}")
+    if st != EKF_OK:
+        raise NumericalError("predicted state is not finite")
+    return _state(core)
+
+
+def update_accel(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, params: EkfParams,
+                 *, on_ground: bool = False) -> tuple[EkfState, tuple[Innovation, Innovation, Innovation]]:
+    """ekf_update_accel (mm_accel.update_accel)."""
+    core = _core_of(state)
+    out = (InnovationC * 3)()
+    library().ekf_update_accel(ctypes.byref(core), _vec3(imu.accel_m_s2), ctypes.byref(_rotors(rotors)),
+                               float(dt_s), ctypes.byref(params_struct(params)), int(bool(on_ground)), out)
+    inns = (_inn(out[0]), _inn(out[1]), _inn(out[2]))
+    return (_state(core) if any(i.accepted for i in inns) else state), inns
+
+
+def update_zero_velocity(state: EkfState, params: EkfParams
+                         ) -> tuple[EkfState, tuple[Innovation, Innovation, Innovation]]:
+    """ekf_update_zero_velocity (mm_accel.update_zero_velocity). Raises NumericalError."""
+    core = _core_of(state)
+    out = (InnovationC * 3)()
+    st = library().ekf_update_zero_velocity(ctypes.byref(core), ctypes.byref(params_struct(params)), out)
+    if st != EKF_OK:
+        raise NumericalError("innovation variance not positive")
+    return _state(core), (_inn(out[0]), _inn(out[1]), _inn(out[2]))
+
+
+def update_range(state: EkfState, range_m: float, anchor_W_m: ArrayLike, params: EkfParams,
+                 *, delay_s: float = 0.0) -> tuple[EkfState, Innovation]:
+    """ekf_update_range (mm_uwb.update_range)."""
+    core = _core_of(state)
+    out = InnovationC()
+    library().ekf_update_range(ctypes.byref(core), float(range_m), _vec3(anchor_W_m),
+                               ctypes.byref(params_struct(params)), float(delay_s), ctypes.byref(out))
+    inn = _inn(out)
+    return (_state(core) if inn.accepted else state), inn
+
+
+def scalar_update(x: ArrayLike, P: ArrayLike, idx: tuple[int, ...], h: tuple[float, ...], nu: float,
+                  r: float) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """ekf_scalar_update (ekf.scalar_update); unchanged inputs when s ≤ 0."""
+    core = _core_of(x=x, P=P, q=(1.0, 0.0, 0.0, 0.0))
+    s = c_float()
+    st = library().ekf_scalar_update(ctypes.byref(core), (c_uint8 * len(idx))(*idx), (c_float * len(h))(*h),
+                                     len(idx), float(nu), float(r), ctypes.byref(s))
+    if st == EKF_ERR_ARG:
+        raise ValueError(f"scalar_update: column index out of range: {idx}")
+    if st != EKF_OK:
+        return np.asarray(x, dtype=float), np.asarray(P, dtype=float), float(s.value)
+    return _x(core), _P(core), float(s.value)
+
+
+def sequential_update3(x: ArrayLike, P: ArrayLike, c0: int, H: tuple[float, ...], nu: tuple[float, float, float],
+                       r: tuple[float, float, float]):
+    """ekf_sequential_update3 (ekf.sequential_update3). Raises NumericalError."""
+    core = _core_of(x=x, P=P, q=(1.0, 0.0, 0.0, 0.0))
+    s, nus = _F3(), _F3()
+    st = library().ekf_sequential_update3(ctypes.byref(core), int(c0), _F9(*H), _F3(*nu), _F3(*r), s, nus)
+    if st == EKF_ERR_ARG:
+        raise ValueError(f"sequential_update3: block start {c0} out of range")
+    if st != EKF_OK:
+        raise NumericalError("innovation variance not positive")
+    return _x(core), _P(core), tuple(float(v) for v in s), tuple(float(v) for v in nus)
+
+
+def reset_attitude(x: ArrayLike, P: ArrayLike, q_ref: ArrayLike, params: EkfParams):
+    """ekf_reset_attitude (ekf.reset_attitude) → (x, P, q_ref)."""
+    core = _core_of(x=x, P=P, q=q_ref)
+    library().ekf_reset_attitude(ctypes.byref(core), ctypes.byref(params_struct(params)))
+    return _x(core), _P(core), _q(core)
+
+
+def finalize(P: ArrayLike, params: EkfParams, *, ceiling: bool = False) -> NDArray[np.float64]:
+    """ekf_finalize (ekf.finalize). Raises NumericalError on a non-finite diagonal."""
+    core = _core_of(x=np.zeros(DIM), P=P, q=(1.0, 0.0, 0.0, 0.0))
+    if library().ekf_finalize(ctypes.byref(core), ctypes.byref(params_struct(params)), int(ceiling)) != EKF_OK:
+        raise NumericalError("covariance is not finite")
+    return _P(core)
+
+
+def check_state(state: EkfState, params: SupervisorParams) -> Fault | None:
+    """ekf_check_state (supervisor.check_state)."""
+    f = library().ekf_check_state(ctypes.byref(_core_of(state)), ctypes.byref(params_struct(params)))
+    return FAULTS[f]
+
+
+def multilaterate(anchors_W_m: ArrayLike, ranges_m: ArrayLike, *, sigma_m: float = 0.25,
+                  x0_W_m: ArrayLike | None = None, max_iterations: int = 20, max_residual_m: float = 0.5,
+                  z_min_m: float | None = None) -> MultilaterationResult:
+    """ekf_multilaterate (init.multilaterate)."""
+    p = np.ascontiguousarray(anchors_W_m, dtype=np.float32)
+    r = np.ascontiguousarray(ranges_m, dtype=np.float32)
+    if p.ndim != 2 or p.shape[1] != 3 or r.shape != (p.shape[0],):
+        raise ValueError(f"multilaterate: expected anchors (A, 3) and ranges (A,), got {p.shape} and {r.shape}")
+    out = MultilaterationC()
+    x0 = None if x0_W_m is None else _vec3(x0_W_m)
+    zm = None if z_min_m is None else ctypes.byref(c_float(z_min_m))
+    st = library().ekf_multilaterate(_f(p.ctypes.data), _f(r.ctypes.data), p.shape[0], float(sigma_m), x0,
+                                     int(max_iterations), float(max_residual_m), zm, ctypes.byref(out))
+    if st != EKF_OK:
+        raise ValueError("multilaterate: needs 4 to 8 finite anchors and ranges")
+    return MultilaterationResult(np.array(out.pos_W_m[:], dtype=float),
+                                 np.array([row[:] for row in out.cov_m2], dtype=float),
+                                 float(out.residual_rms_m), int(out.iterations), bool(out.ok))
+
+
+def attitude_from_accel(accel_mean_m_s2: ArrayLike, yaw_rad: float) -> NDArray[np.float64]:
+    """ekf_attitude_from_accel (init.attitude_from_accel)."""
+    q = (c_float * 4)()
+    if library().ekf_attitude_from_accel(_vec3(accel_mean_m_s2), float(yaw_rad), q) != EKF_OK:
+        raise ValueError(f"attitude_from_accel: expected a finite non-zero specific force (3,), "
+                         f"got {accel_mean_m_s2!r}")
+    return np.array(q[:], dtype=float)
+
+
+def initial_state(pos_W_m: ArrayLike, pos_cov_m2: ArrayLike, q_WB: ArrayLike, *, init: InitParams,
+                  params: EkfParams, tilt_std_rad: float, vel_B_m_s: ArrayLike = (0.0, 0.0, 0.0),
+                  vel_std_m_s: float | None = None, yaw_std_rad: float | None = None) -> EkfState:
+    """ekf_initial_state (init.initial_state)."""
+    core = CoreC()
+    cov = np.ascontiguousarray(pos_cov_m2, dtype=np.float32).reshape(3, 3)
+    q = (c_float * 4)(*np.asarray(q_WB, dtype=float).tolist())
+    library().ekf_initial_state(ctypes.byref(core), _vec3(pos_W_m), _f(cov.ctypes.data), q,
+                                ctypes.byref(params_struct(init)), ctypes.byref(params_struct(params)),
+                                float(tilt_std_rad), _vec3(vel_B_m_s),
+                                -1.0 if vel_std_m_s is None else float(vel_std_m_s),
+                                -1.0 if yaw_std_rad is None else float(yaw_std_rad))
+    return _state(core)
+
+
+# ------------------------------------------------------------------------------------------------------
+# (b) the runtime class, interface of companion.estimation.Ekf
+# ------------------------------------------------------------------------------------------------------
+class _MonitorView:
+    """The parts of `HealthMonitor` the runtime reads (`resets`, `accepted`, `rejected`), from the C monitor."""
+
+    def __init__(self, owner: CEkf) -> None:
+        self._owner = owner
+
+    @property
+    def resets(self) -> dict[str, int]:
+        return dict(self._owner.health().resets)
+
+    @property
+    def accepted(self) -> dict[str, int]:
+        return dict(self._owner.health().accepted)
+
+    @property
+    def rejected(self) -> dict[str, int]:
+        return dict(self._owner.health().rejected)
+
+
+def _clamp_t(t_us: int) -> int:
+    return max(-(2**62), min(2**62, int(t_us)))
+
+
+class CEkf:
+    """The C port as a drop-in for `companion.estimation.Ekf` (``filter="ekf"`` only; no UKFA in C).
+
+    Parameters
+    ----------
+    config : EstimatorConfig
+    filter : "ekf"
+    record_ranges : bool — keep every applied range in `range_record` (as the reference)
+    """
+
+    backend = "c"
+
+    def __init__(self, config: EstimatorConfig | None = None, *, filter: str = "ekf",
+                 record_ranges: bool = False) -> None:
+        if filter != "ekf":
+            raise ValueError(f"filter: the C port implements the EKF only, got {filter!r}")
+        self.config = EstimatorConfig() if config is None else config
+        self.params = self.config.ekf
+        self.anchors = self.config.anchors_W_m
+        lib = self._lib = library()
+        sizes = layout()
+        self._buf = ctypes.create_string_buffer(sizes["ekf_t"])
+        self._ptr = ctypes.cast(self._buf, c_void_p)
+        self._cfg = config_struct(self.config)
+        if lib.ekf_init(self._ptr, ctypes.byref(self._cfg)) != EKF_OK:
+            raise ValueError("EstimatorConfig outside the C port's capacities "
+                             f"({', '.join(f'{k} = {v}' for k, v in CAP.items())})")
+        off = sizes["ekf_t.core"]
+        base = ctypes.addressof(self._buf)
+        self._core = CoreC.from_address(base + off)
+        self._initialised = c_uint8.from_address(base + sizes["ekf_t.initialised"])
+        self._phase = c_int32.from_address(base + sizes["ekf_t.phase"])
+        self._t = c_int64.from_address(base + sizes["ekf_t.t_us"])
+        self._last_range = InnovationC.from_address(base + sizes["ekf_t.last_range_innovation"])
+        self._x_view = np.ctypeslib.as_array(self._core.x)
+        self._P_view = np.ctypeslib.as_array(self._core.P)
+        self._q_view = np.ctypeslib.as_array(self._core.q_ref)
+        self._g, self._a = _F3(), _F3()
+        self._n_rotors = self.params.vehicle.n_rotors
+        self._w = (c_float * self._n_rotors)()
+        self._push_imu = lib.ekf_push_imu
+        self._push_range = lib.ekf_push_range
+        self._push_esc = lib.ekf_push_esc
+        self.range_record: list[tuple[int, int, float, bool, float, float, str]] | None = \
+            [] if record_ranges else None
+        self._hook = _HOOK(self._on_range) if record_ranges else None
+        if self._hook is not None:
+            lib.ekf_set_range_hook(self._ptr, self._hook, None)
+        self.monitor = _MonitorView(self)
+
+    # ---- inputs --------------------------------------------------------------------------------------
+    def push_esc(self, t_us: int, omega_rad_s: ArrayLike) -> bool:
+        """Latest ESC rotor speeds (magnitudes, rad/s); held until the next sample."""
+        w = omega_rad_s.tolist() if isinstance(omega_rad_s, np.ndarray) else list(omega_rad_s)  # type: ignore
+        try:
+            vals = [float(v) for v in w]
+        except (TypeError, ValueError):
+            self._lib.ekf_reject(self._ptr, 3, REASONS.index(Reason.BAD_SHAPE), -1)
+            return False
+        if len(vals) != self._n_rotors:
+            arr = (c_float * max(len(vals), 1))(*[_to_f32(v) for v in vals])
+            return bool(self._push_esc(self._ptr, _clamp_t(t_us), arr, len(vals)))
+        buf = self._w
+        for i, v in enumerate(vals):
+            buf[i] = _to_f32(v)
+        return bool(self._push_esc(self._ptr, _clamp_t(t_us), buf, self._n_rotors))
+
+    def push_range(self, t_us: int, anchor: int, range_m: float) -> Reason:
+        """Queue one UWB range; `Reason.NONE` if queued, else the (counted) rejection reason."""
+        a = int(anchor)
+        if not -(2**31) <= a < 2**31:
+            a = -1
+        return REASONS[self._push_range(self._ptr, _clamp_t(t_us), a, _to_f32(float(range_m)))]
+
+    def set_landed(self, landed: bool | None) -> None:
+        """Override the thrust-based ground detection; None = automatic."""
+        self._lib.ekf_set_landed(self._ptr, -1 if landed is None else (1 if landed else 0))
+
+    def push_imu(self, t_us: int, gyro_rad_s: ArrayLike, accel_m_s2: ArrayLike) -> bool:
+        """Run one filter tick at the IMU time stamp. False if the sample was rejected."""
+        g = gyro_rad_s.tolist() if isinstance(gyro_rad_s, np.ndarray) else gyro_rad_s
+        a = accel_m_s2.tolist() if isinstance(accel_m_s2, np.ndarray) else accel_m_s2
+        try:
+            if len(g) != 3 or len(a) != 3:  # type: ignore[arg-type]
+                raise ValueError
+            gb, ab = self._g, self._a
+            gb[0], gb[1], gb[2] = (_to_f32(float(v)) for v in g)  # type: ignore[union-attr]
+            ab[0], ab[1], ab[2] = (_to_f32(float(v)) for v in a)  # type: ignore[union-attr]
+        except (TypeError, ValueError):
+            self._lib.ekf_reject(self._ptr, 0, REASONS.index(Reason.BAD_SHAPE), -1)
+            return False
+        return bool(self._push_imu(self._ptr, _clamp_t(t_us), gb, ab))
+
+    # ---- outputs -------------------------------------------------------------------------------------
+    @property
+    def t_us(self) -> int | None:
+        t = int(self._t.value)
+        return None if t == -(2**63) else t
+
+    @property
+    def phase(self) -> Phase:
+        return PHASES[self._phase.value]
+
+    @property
+    def state(self) -> EkfState | None:
+        """The filter state as float64 copies (None before initialisation)."""
+        if not self._initialised.value:
+            return None
+        return EkfState(self._x_view.astype(np.float64), self._P_view.astype(np.float64),
+                        self._q_view.astype(np.float64))
+
+    @property
+    def last_innovations(self) -> dict[str, Innovation]:
+        inn = self._last_range
+        return {} if math.isnan(inn.nu) and not inn.accepted and inn.reason == 0 else {"uwb": _inn(inn)}
+
+    def estimate(self) -> Estimate | None:
+        """The current estimate, or None before initialisation."""
+        e = EstimateC()
+        if not self._lib.ekf_get_state(self._ptr, ctypes.byref(e)):
+            return None
+        return Estimate(int(e.t_us), np.array(e.pos_W_m[:], dtype=float), np.array(e.vel_W_m_s[:], dtype=float),
+                        np.array(e.vel_B_m_s[:], dtype=float), np.array(e.q_WB[:], dtype=float),
+                        np.ctypeslib.as_array(e.P).astype(np.float64), PHASES[e.phase])
+
+    def health(self) -> HealthSummary:
+        """The health snapshot at the current filter time (a `HealthSummary`, as the reference)."""
+        h = HealthC()
+        self._lib.ekf_health(self._ptr, ctypes.byref(h))
+        rejected = {}
+        for s, sensor in enumerate(codegen.SENSORS):
+            row = h.rejected[s]
+            for r, reason in enumerate(REASONS):
+                if row[r]:
+                    rejected[f"{sensor}:{reason.value}"] = int(row[r])
+        resets = {FAULTS[i].value: int(h.resets[i]) for i in range(1, N_FAULTS) if h.resets[i]}  # type: ignore
+        anchors = tuple(AnchorHealth(i, bool(a.active), float(a.age_s), int(a.accepted), int(a.rejected),
+                                     float(a.last_test_ratio))
+                        for i, a in enumerate(h.anchors[:h.n_anchors]))
+        flags = tuple(f.value for i, f in enumerate(FLAGS) if h.flags & (1 << i))
+        return HealthSummary(
+            t_us=int(h.t_us), initialised=bool(h.initialised), phase=PHASES[h.phase].value,
+            mode=list(Mode)[h.mode].value, pos_std_m=tuple(float(v) for v in h.pos_std_m),  # type: ignore
+            vel_std_m_s=tuple(float(v) for v in h.vel_std_m_s),  # type: ignore[arg-type]
+            att_std_rad=tuple(float(v) for v in h.att_std_rad),  # type: ignore[arg-type]
+            range_test_ratio=float(h.range_test_ratio), range_nis_mean=float(h.range_nis_mean),
+            accel_test_ratio=tuple(float(v) for v in h.accel_test_ratio),  # type: ignore[arg-type]
+            accepted={"imu": int(h.accepted[0]), "accel": int(h.accepted[1]), "uwb": int(h.accepted[2])},
+            rejected=rejected, resets=resets, anchors=anchors, active_anchors=int(h.active_anchors), flags=flags)
+
+    # ---- internals -----------------------------------------------------------------------------------
+    def _on_range(self, _ctx: Any, rec_p: Any) -> None:
+        rec = rec_p.contents
+        if self.range_record is not None:
+            self.range_record.append((int(rec.t_us), int(rec.anchor), float(rec.range_m), bool(rec.accepted),
+                                      float(rec.nu), float(rec.S), REASONS[rec.reason].value))
+
+    def state_views(self) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
+        """Live float32 views (x, P, q_ref) into the C struct (no copy; valid while this object lives)."""
+        return self._x_view, self._P_view, self._q_view
+
+
+def _to_f32(v: float) -> float:
+    """v as the float32 the C side receives (ctypes would raise nothing but round; clamp ±inf explicitly)."""
+    if v != v or -F32_MAX <= v <= F32_MAX:
+        return v
+    return math.inf if v > 0 else -math.inf
+
+
+# keep Enum imported for type checkers of _fill's callers
+_ = (Enum, GateMode, QDiscretisation)
+
+
+def replay(log: Any, config: EstimatorConfig | None = None, *, record_t_us: NDArray[np.int64] | None = None,
+           health_every_s: float = 1.0, t_end_us: int | None = None, record_ranges: bool = False,
+           estimator: Callable[[EstimatorConfig], Any] | None = None) -> ReplayResult:
+    """`companion.estimation.replay.replay` with the C backend (or any `estimator(config)` factory).
+
+    Same stream merge (ESC and ranges stamped ≤ t pushed before the IMU sample at t) and the same records
+    (the estimate after the first tick at or past each truth stamp), so `evaluate` applies unchanged.
+    """
+    cfg = config_for_log(log) if config is None else config
+    est = CEkf(cfg, record_ranges=record_ranges) if estimator is None else estimator(cfg)
+    imu_t = np.asarray(log.imu_t_us, dtype=np.int64)
+    gyro = np.asarray(log.imu_gyro_rad_s, dtype=float)
+    acc = np.asarray(log.imu_accel_m_s2, dtype=float)
+    esc_t = np.asarray(log.esc_t_us, dtype=np.int64)
+    esc_w = np.asarray(log.esc_omega_rad_s, dtype=float)
+    uwb_t = np.asarray(log.uwb_t_us, dtype=np.int64)
+    uwb_a = np.asarray(log.uwb_anchor).astype(int).tolist()
+    uwb_r = np.asarray(log.uwb_range_m, dtype=float).tolist()
+    rec_t = np.asarray(log.truth_t_us if record_t_us is None else record_t_us, dtype=np.int64)
+    n_imu = imu_t.size if t_end_us is None else int(np.searchsorted(imu_t, t_end_us, side="right"))
+    esc_upto = np.searchsorted(esc_t, imu_t[:n_imu], side="right").tolist()
+    uwb_upto = np.searchsorted(uwb_t, imu_t[:n_imu], side="right").tolist()
+    rec_upto = np.searchsorted(rec_t, imu_t[:n_imu], side="right").tolist()
+    uwb_tl, imu_tl = uwb_t.tolist(), imu_t.tolist()
+    gl, al = gyro.tolist(), acc.tolist()
+    i_esc = i_uwb = i_rec = 0
+    xs, qs, Ps, ts, phases = [], [], [], [], []
+    health: list[HealthSummary] = []
+    next_health = imu_tl[0] if n_imu else 0
+    for k in range(n_imu):
+        t = imu_tl[k]
+        e_hi = esc_upto[k]
+        if e_hi > i_esc:
+            est.push_esc(int(esc_t[e_hi - 1]), esc_w[e_hi - 1])
+            i_esc = e_hi
+        u_hi = uwb_upto[k]
+        while i_uwb < u_hi:
+            est.push_range(uwb_tl[i_uwb], uwb_a[i_uwb], uwb_r[i_uwb])
+            i_uwb += 1
+        est.push_imu(t, gl[k], al[k])
+        r_hi = rec_upto[k]
+        if r_hi > i_rec:
+            i_rec = r_hi
+            st = est.state
+            if st is not None:
+                ts.append(t)
+                xs.append(st.x)
+                qs.append(st.q_ref)
+                Ps.append(st.P)
+                phases.append(est.phase.value)
+        if t >= next_health:
+            health.append(est.health())
+            next_health = t + int(health_every_s * 1e6)
+    n = len(ts)
+    rr = getattr(est, "range_record", None)
+    return ReplayResult(
+        t_us=np.asarray(ts, dtype=np.int64), x=np.asarray(xs, dtype=float).reshape(n, 9),
+        q=np.asarray(qs, dtype=float).reshape(n, 4), P=np.asarray(Ps, dtype=float).reshape(n, 9, 9),
+        phase=np.asarray(phases, dtype=str), health=health, final_health=est.health(), mode=cfg.ekf.mode.value,
+        filter="ekf",
+        ranges=None if rr is None else
+        np.array([(t, a, r, float(ok), nu, s) for (t, a, r, ok, nu, s, _) in rr], dtype=float).reshape(-1, 6))

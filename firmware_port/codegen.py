@@ -1,0 +1,289 @@
+"""Generate the C port's shared constants from the Python reference (single source of truth).
+
+``python -m firmware_port.codegen`` writes
+
+* ``firmware_port/include/ekf_generated.h`` — the state layout enum (`StateIdx`), the enums of `Mode`,
+  `GateMode`, `QDiscretisation`, `Reason`, `Fault`, `Flag`, `Phase`, the parameter structs (one per frozen
+  dataclass of `companion/estimation/params.py`, fields in the same order with the same names), the thesis
+  constants and the compile-time capacities;
+* ``firmware_port/src/ekf_defaults.c`` — ``ekf_config_default()``, the dataclass defaults.
+
+``python -m firmware_port.codegen --check`` exits 1 when a committed file is stale (a test runs it), so the
+C port cannot drift from the Python parameters (crazyflie's single-source defaults, PX4-ECL's codegen;
+style guide §5, §8 item 15). The same field specification builds the ctypes mirrors in `backend.py`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+from enum import Enum
+from pathlib import Path
+from typing import Any, get_type_hints
+
+from companion.estimation import params as P
+from companion.estimation.estimator import Phase
+from companion.estimation.state import Reason, StateIdx
+from companion.estimation.supervisor import Fault, Flag
+
+__all__ = ["Field", "STRUCTS", "ENUMS", "SENSORS", "CAPACITIES", "struct_fields", "generate", "main"]
+
+ROOT = Path(__file__).resolve().parent
+HEADER = ROOT / "include" / "ekf_generated.h"
+DEFAULTS = ROOT / "src" / "ekf_defaults.c"
+
+#: Compile-time capacities of the caller-owned structs (no heap): `ekf_init` refuses a configuration above
+#: them. Defaults of the Python dataclasses fit.
+CAPACITIES = {
+    "EKF_MAX_ANCHORS": 8,          # EstimatorConfig.anchors_W_m rows
+    "EKF_MAX_ROTORS": 8,           # VehicleParams.n_rotors
+    "EKF_QUEUE_MAX": 64,           # SupervisorParams.queue_size
+    "EKF_NIS_WINDOW_MAX": 200,     # SupervisorParams.nis_window
+    "EKF_INIT_SAMPLES_MAX": 200,   # InitParams.accel_samples
+    "EKF_RECENT_MAX": 5,           # max(InitParams.ranges_per_anchor, 3)
+}
+
+#: Sensors the health monitor counts (the "sensor" of HealthMonitor's "sensor:reason" keys).
+SENSORS = ("imu", "accel", "uwb", "esc")
+
+#: Enums mirrored into C: (C prefix, Python enum, kind). kind "index": value = definition order;
+#: "bit": value = 1 << definition order; "none_first": NONE = 0, then the members from 1.
+ENUMS: tuple[tuple[str, type[Enum], str], ...] = (
+    ("EKF_MODE", P.Mode, "index"),
+    ("EKF_GATE", P.GateMode, "index"),
+    ("EKF_Q", P.QDiscretisation, "index"),
+    ("EKF_REASON", Reason, "index"),
+    ("EKF_FAULT", Fault, "none_first"),
+    ("EKF_FLAG", Flag, "bit"),
+    ("EKF_PHASE", Phase, "index"),
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Field:
+    """One C struct field: name (= the Python field name), C kind, array length (0: scalar)."""
+
+    name: str
+    kind: str            # "float", "int32", "bool", "enum:<C prefix>", "struct:<c type>"
+    length: int = 0
+
+
+#: (C type name, Python dataclass) in dependency order.
+STRUCTS: tuple[tuple[str, type], ...] = (
+    ("ekf_vehicle_params_t", P.VehicleParams),
+    ("ekf_params_t", P.EkfParams),
+    ("ekf_init_params_t", P.InitParams),
+    ("ekf_supervisor_params_t", P.SupervisorParams),
+    ("ekf_phase_params_t", P.PhaseParams),
+)
+_ENUM_PREFIX = {cls: prefix for prefix, cls, _ in ENUMS}
+_STRUCT_NAME = {cls: name for name, cls in STRUCTS}
+
+
+def struct_fields(cls: type) -> list[Field]:
+    """The C fields of a parameter dataclass, in declaration order."""
+    hints = get_type_hints(cls)
+    out: list[Field] = []
+    for f in dataclasses.fields(cls):
+        t = hints[f.name]
+        if t is float:
+            out.append(Field(f.name, "float"))
+        elif t is bool:
+            out.append(Field(f.name, "bool"))
+        elif t is int:
+            out.append(Field(f.name, "int32"))
+        elif isinstance(t, type) and issubclass(t, Enum):
+            out.append(Field(f.name, f"enum:{_ENUM_PREFIX[t]}"))
+        elif t in _STRUCT_NAME:
+            out.append(Field(f.name, f"struct:{_STRUCT_NAME[t]}"))
+        elif getattr(t, "__origin__", None) is tuple and all(a is float for a in t.__args__):
+            out.append(Field(f.name, "float", len(t.__args__)))
+        else:  # pragma: no cover - a new field type needs a mapping here
+            raise TypeError(f"{cls.__name__}.{f.name}: no C mapping for {t!r}")
+    return out
+
+
+def config_fields() -> list[Field]:
+    """`EstimatorConfig` as the C `ekf_config_t` (anchors as a fixed array plus a count)."""
+    return [Field("ekf", "struct:ekf_params_t"), Field("init", "struct:ekf_init_params_t"),
+            Field("supervisor", "struct:ekf_supervisor_params_t"), Field("phase", "struct:ekf_phase_params_t"),
+            Field("n_anchors", "int32"), Field("anchors_W_m", "float", CAPACITIES["EKF_MAX_ANCHORS"] * 3)]
+
+
+def enum_members(prefix: str) -> list[tuple[str, int]]:
+    """(C name, value) of one mirrored enum."""
+    for p, cls, kind in ENUMS:
+        if p == prefix:
+            members = list(cls)
+            if kind == "index":
+                return [(f"{p}_{m.name}", i) for i, m in enumerate(members)]
+            if kind == "bit":
+                return [(f"{p}_{m.name}", 1 << i) for i, m in enumerate(members)]
+            return [(f"{p}_NONE", 0)] + [(f"{p}_{m.name}", i + 1) for i, m in enumerate(members)]
+    raise KeyError(prefix)
+
+
+def _c_float(v: float) -> str:
+    if not math.isfinite(v):  # pragma: no cover - parameters are validated finite
+        raise ValueError(v)
+    text = repr(float(v))
+    if "e" not in text and "." not in text:
+        text += ".0"
+    return text + "f"
+
+
+def _c_type(f: Field) -> str:
+    if f.kind == "float":
+        return "float"
+    if f.kind in ("int32",) or f.kind.startswith("enum:"):
+        return "int32_t"
+    if f.kind == "bool":
+        return "uint8_t"
+    return f.kind.split(":", 1)[1]
+
+
+def _enum_comment(f: Field) -> str:
+    if f.kind.startswith("enum:"):
+        return f"  /* {f.kind[5:]}_* */"
+    return ""
+
+
+def _header() -> str:
+    lines = [
+        "/* ekf_generated.h — GENERATED by `python -m firmware_port.codegen` from companion/estimation.",
+        " * DO NOT EDIT: change the Python reference and regenerate (a test fails when this file is stale). */",
+        "#ifndef EKF_GENERATED_H",
+        "#define EKF_GENERATED_H",
+        "",
+        "#include <stdint.h>",
+        "",
+        "/* Compile-time capacities of the caller-owned structs (no heap). */",
+    ]
+    for k, v in CAPACITIES.items():
+        lines.append(f"#define {k} {v}")
+    lines += ["", "/* Thesis constants (params.py, P6 §6.1, seed L11182–L11226), float32. */"]
+    for name in dir(P):
+        if name.startswith(("THESIS_", "GRAVITY_")):
+            val = getattr(P, name)
+            if isinstance(val, float):
+                lines.append(f"#define EKF_{name} {_c_float(val)}")
+    lines += ["", "/* State layout, StateIdx (state.py): position W, ρ = R⁻¹ẋ body velocity, δ attitude error. */",
+              "typedef enum {"]
+    for m in StateIdx:
+        lines.append(f"    EKF_STATE_{m.name} = {int(m)},")
+    lines += ["} ekf_state_idx_t;", ""]
+    for prefix, cls, kind in ENUMS:
+        label = {"bit": "bit mask", "index": "definition order", "none_first": "NONE = 0, then definition order"}
+        lines.append(f"/* {cls.__module__}.{cls.__name__} ({label[kind]}) */")
+        lines.append("enum {")
+        for name, val in enum_members(prefix):
+            lines.append(f"    {name} = {'0x%04xu' % val if kind == 'bit' else val},")
+        n = len(list(cls)) + (1 if kind == "none_first" else 0)
+        if kind != "bit":
+            lines.append(f"    {prefix}_COUNT = {n}")
+        else:
+            lines[-1] = lines[-1].rstrip(",")
+        lines += ["};", ""]
+    lines.append("/* Sensors of the health counters (\"sensor:reason\" keys of HealthMonitor). */")
+    lines.append("enum {")
+    for i, s in enumerate(SENSORS):
+        lines.append(f"    EKF_SENSOR_{s.upper()} = {i},")
+    lines += [f"    EKF_SENSOR_COUNT = {len(SENSORS)}", "};", ""]
+    for cname, cls in STRUCTS:
+        lines.append(f"/* {cls.__module__}.{cls.__name__}: same fields, same order. */")
+        lines.append("typedef struct {")
+        for f in struct_fields(cls):
+            arr = f"[{f.length}]" if f.length else ""
+            lines.append(f"    {_c_type(f)} {f.name}{arr};{_enum_comment(f)}")
+        lines += [f"}} {cname};", ""]
+    lines.append("/* companion.estimation.params.EstimatorConfig (anchors: the first n_anchors rows, m, world W). */")
+    lines.append("typedef struct {")
+    for f in config_fields():
+        arr = "[EKF_MAX_ANCHORS][3]" if f.name == "anchors_W_m" else (f"[{f.length}]" if f.length else "")
+        lines.append(f"    {_c_type(f)} {f.name}{arr};")
+    lines += ["} ekf_config_t;", "", "#endif /* EKF_GENERATED_H */", ""]
+    return "\n".join(lines)
+
+
+def _assign(prefix: str, fields: list[Field], obj: Any, out: list[str]) -> None:
+    for f in fields:
+        val = getattr(obj, f.name)
+        target = f"{prefix}{f.name}"
+        if f.kind.startswith("struct:"):
+            cls = type(val)
+            _assign(f"{target}.", struct_fields(cls), val, out)
+        elif f.kind.startswith("enum:"):
+            out.append(f"    {target} = {f.kind[5:]}_{type(val)(val).name};")
+        elif f.kind == "bool":
+            out.append(f"    {target} = {1 if val else 0}u;")
+        elif f.kind == "int32":
+            out.append(f"    {target} = {int(val)};")
+        elif f.length:
+            for i, v in enumerate(val):
+                out.append(f"    {target}[{i}] = {_c_float(v)};")
+        else:
+            out.append(f"    {target} = {_c_float(val)};")
+
+
+def _defaults() -> str:
+    cfg = P.EstimatorConfig()
+    body: list[str] = []
+    for f in config_fields()[:4]:
+        val = getattr(cfg, f.name)
+        _assign(f"cfg->{f.name}.", struct_fields(type(val)), val, body)
+    anchors = cfg.anchors_W_m.tolist()
+    body.append(f"    cfg->n_anchors = {len(anchors)};")
+    for i, a in enumerate(anchors):
+        for j, v in enumerate(a):
+            body.append(f"    cfg->anchors_W_m[{i}][{j}] = {_c_float(v)};")
+    lines = [
+        "/* ekf_defaults.c — GENERATED by `python -m firmware_port.codegen` from the dataclass defaults of",
+        " * companion/estimation/params.py (EstimatorConfig()). DO NOT EDIT. */",
+        '#include "ekf.h"',
+        "",
+        "void ekf_config_default(ekf_config_t *cfg)",
+        "{",
+        "    uint32_t i;",
+        "    uint8_t *bytes = (uint8_t *)cfg;",
+        "    for (i = 0u; i < (uint32_t)sizeof(*cfg); ++i) {",
+        "        bytes[i] = 0u;",
+        "    }",
+        *body,
+        "}",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def generate() -> dict[Path, str]:
+    """The generated files and their contents."""
+    return {HEADER: _header(), DEFAULTS: _defaults()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m firmware_port.codegen", description=__doc__.split("\n")[0])
+    ap.add_argument("--check", action="store_true", help="exit 1 if a committed generated file is stale")
+    args = ap.parse_args(argv)
+    stale = []
+    for path, text in generate().items():
+        current = path.read_text() if path.exists() else None
+        if current != text:
+            stale.append(path)
+            if not args.check:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_text(text)
+    rel = [str(p.relative_to(ROOT.parent)) for p in stale]
+    if args.check:
+        if stale:
+            print("stale generated files (run `python -m firmware_port.codegen`): " + ", ".join(rel))
+            return 1
+        print("generated files are fresh")
+        return 0
+    print("wrote " + (", ".join(rel) if rel else "nothing (already fresh)"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

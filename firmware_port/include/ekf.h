@@ -1,0 +1,361 @@
+/*
+ * ekf.h — the UWB + IMU EKF of P6 with the P5 attitude-reset correction, C99 for a Cortex-M4F flight
+ * controller. The one public header of firmware_port (the C port of companion/estimation, issue 7).
+ *
+ * It mirrors the Python reference function by function (ekf_ prefix, same names, same state layout, same
+ * parameter fields, same equations); tests/parity replays recorded flights through both.
+ *
+ *   Python (companion.estimation)       C
+ *   ekf.predict                          ekf_predict              (6.14)–(6.17), F = I + AΔt, (5.86), (5.92)
+ *   ekf.scalar_update                    ekf_scalar_update        one scalar update, sparse H row
+ *   ekf.sequential_update3               ekf_sequential_update3   three scalar updates on one 3-block
+ *   ekf.reset_attitude                   ekf_reset_attitude       R_ref ← R_ref exps(δ̂); mode B: T P Tᵀ (5.94)
+ *   ekf.finalize                         ekf_finalize             clamp diag(P), finiteness check
+ *   mm_accel.update_accel                ekf_update_accel         (6.18); gravity model on the ground
+ *   mm_accel.update_zero_velocity        ekf_update_zero_velocity ρ = 0 pseudo-measurement (ground)
+ *   mm_uwb.update_range                  ekf_update_range         (6.10) + Mahalanobis gate (L10992–L11010)
+ *   supervisor.check_state               ekf_check_state          bounds / finiteness
+ *   supervisor.HealthMonitor/.summary    ekf_monitor_t / ekf_health
+ *   init.multilaterate                   ekf_multilaterate        least squares from ≥ 4 ranges
+ *   init.attitude_from_accel             ekf_attitude_from_accel  roll/pitch at rest + yaw prior
+ *   init.initial_state                   ekf_initial_state        x̂(0), R_ref(0), P0
+ *   estimator.Ekf                        ekf_t: ekf_init, ekf_push_esc, ekf_push_range, ekf_push_imu,
+ *                                        ekf_set_landed, ekf_get_state (= estimate()), ekf_health
+ *
+ * Frames and units (docs/conventions.md): world W = ENU (z up), body B = FLU (z along thrust),
+ * g = (0, 0, −‖g‖); quaternions scalar first (w, x, y, z) representing R_WB; SI units; time stamps are
+ * integer microseconds (int64_t t_us), never accumulated floats.
+ *
+ * Rules of the implementation: C99, float32 only (no double anywhere: -Wdouble-promotion -Wfloat-conversion
+ * -Werror, and the budget check fails on any __aeabi_d* helper), no heap, no recursion, no libc (own
+ * sin/cos approximations, sqrtf as the compiler builtin), the whole state in one caller-owned struct
+ * (ekf_t, or ekf_core_t for the core functions), no static data, time as an argument.
+ *
+ * References: [P6] M. W. Mueller, M. Hamer, R. D'Andrea, "Fusing ultra-wideband range measurements with
+ * accelerometers and rate gyroscopes for quadrocopter state estimation", ICRA 2015 (seed L10495–L11343);
+ * [P5] M. W. Mueller, M. Hehn, R. D'Andrea, "Covariance correction step for Kalman filtering with an
+ * attitude", JGCD 2017 (seed L7957–L10493); spec/estimation.md §3, §4.
+ */
+#ifndef EKF_H
+#define EKF_H
+
+#include <stdint.h>
+
+#include "ekf_generated.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* ------------------------------------------------------------------------------------------------------ */
+/* Status codes                                                                                            */
+/* ------------------------------------------------------------------------------------------------------ */
+#define EKF_OK 0
+#define EKF_ERR_ARG (-1)     /* argument outside its domain (dt ≤ 0 or not finite, bad index): nothing changed */
+#define EKF_ERR_NUMERIC (-2) /* innovation variance not positive / result not finite (Python: NumericalError) */
+#define EKF_ERR_CONFIG (-3)  /* configuration invalid or above the compile-time capacities */
+
+/* "No time stamp yet" (Python: None) for the int64 time fields. */
+#define EKF_T_NONE INT64_MIN
+
+/* ------------------------------------------------------------------------------------------------------ */
+/* Value types (state.py)                                                                                  */
+/* ------------------------------------------------------------------------------------------------------ */
+/* RotorInput: f = κ Σ θ̇ᵢ² (6.4), N, and θ̇Σ = Σ |θ̇ᵢ| (6.7), rad/s. */
+typedef struct {
+    float thrust_N;
+    float speed_sum_rad_s;
+} ekf_rotor_input_t;
+
+/* Innovation: ν = z − h(x̂), S = H P Hᵀ + R, test_ratio = ν²/(S · gate_nis) (> 1: gated), reason EKF_REASON_*. */
+typedef struct {
+    float nu;
+    float S;
+    float test_ratio;
+    uint8_t accepted;
+    uint8_t reason;
+} ekf_innovation_t;
+
+/* Scratch of ekf_predict: the 3×3 blocks of F (x row [I, A, B], ρ row [0, C, D], δ row [0, 0, E]), the
+ * reset rotation M, the noise factors and the block products (kept here, not on the stack). */
+typedef struct {
+    float R[9];
+    float A[9];
+    float B[9];
+    float C[9];
+    float D[9];
+    float E[9];
+    float M[9];
+    float Nq[9];
+    float Lg[9];
+    float Ux[9];
+    float Uv[9];
+    float Ud[9];
+    float Vv[9];
+    float Vd[9];
+    float Wd[9];
+} ekf_predict_scratch_t;
+
+/* EkfState: mean x (layout ekf_state_idx_t, δ = 0 between steps), covariance P (symmetric, both triangles
+ * stored), R_ref as a unit quaternion; plus the scratch of the steps (no N×N stack temporaries). */
+typedef struct {
+    float x[EKF_STATE_DIM];
+    float P[EKF_STATE_DIM][EKF_STATE_DIM];
+    float q_ref[4];
+    float pht[EKF_STATE_DIM]; /* scratch: P Hᵀ of the scalar update in progress */
+    ekf_predict_scratch_t scratch;
+} ekf_core_t;
+
+/* MultilaterationResult. */
+typedef struct {
+    float pos_W_m[3];
+    float cov_m2[3][3];
+    float residual_rms_m;
+    int32_t iterations;
+    uint8_t ok;
+} ekf_multilateration_t;
+
+/* ------------------------------------------------------------------------------------------------------ */
+/* Core functions (ekf.py, mm_accel.py, mm_uwb.py): pure, on a caller-owned ekf_core_t                      */
+/* ------------------------------------------------------------------------------------------------------ */
+/* Fills cfg with EstimatorConfig() (generated from params.py: src/ekf_defaults.c). */
+void ekf_config_default(ekf_config_t *cfg);
+
+/* Validates cfg like the dataclasses' __post_init__ plus the compile-time capacities. EKF_OK or
+ * EKF_ERR_CONFIG. */
+int ekf_config_check(const ekf_config_t *cfg);
+
+/* rotor_input: thrust and speed sum of n rotor speeds (rad/s). */
+void ekf_rotor_input(const float *omega_rad_s, int32_t n, float kappa_f_N_s2, ekf_rotor_input_t *out);
+
+/* R_WB of a unit quaternion, 9 floats row major (quat_to_rotation). */
+void ekf_quat_to_rotation(const float q[4], float R[9]);
+
+/* (sin φ/φ, (1 − cos φ)/φ²) of exps (exps_coefficients; half-angle form, float32-safe). */
+void ekf_exps_coefficients(float phi, float *a, float *b);
+
+/* One prediction step of dt_s with the gyro as input and the prediction reset (predict). EKF_ERR_ARG for
+ * dt_s ≤ 0 or not finite (state unchanged); EKF_ERR_NUMERIC when the result is not finite (the state is
+ * then invalid: the runtime resets the filter, as Python's NumericalError does). */
+int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_input_t *rotors, float dt_s,
+                const ekf_params_t *params, int on_ground);
+
+/* One scalar update with the sparse H row (h[k] at column idx[k], k < n) (scalar_update). *s receives
+ * H P Hᵀ + r. EKF_ERR_NUMERIC (state unchanged) when s ≤ 0 or P Hᵀ/ν is not finite. */
+int ekf_scalar_update(ekf_core_t *core, const uint8_t *idx, const float *h, uint32_t n, float nu, float r,
+                      float *s);
+
+/* Three sequential scalar updates with the 3×3 block H (row major) on columns [c0, c0 + 3), diagonal
+ * R = diag(r), innovations nu at the prior (sequential_update3). s and nu_seq receive the sequential
+ * innovation variances and innovations. EKF_ERR_NUMERIC (state unchanged) if S is not positive definite. */
+int ekf_sequential_update3(ekf_core_t *core, uint32_t c0, const float H[9], const float nu[3],
+                           const float r[3], float s[3], float nu_seq[3]);
+
+/* Measurement reset (reset_attitude): R_ref ← R_ref exps(δ̂), δ̂ ← 0; mode B (with measurement_reset_cov)
+ * also P ← T P Tᵀ, T = diag(I₆, exps(−½ δ̂)). */
+void ekf_reset_attitude(ekf_core_t *core, const ekf_params_t *params);
+
+/* Clamp diag(P) to [min_var, max_var] (the ceiling only with `ceiling`) (finalize). EKF_ERR_NUMERIC when
+ * the diagonal is not finite. */
+int ekf_finalize(ekf_core_t *core, const ekf_params_t *params, int ceiling);
+
+/* Accelerometer update (update_accel): (6.18) in flight, gravity model on the ground; then the reset.
+ * Returns EKF_OK, or the reason of a rejection also written to all three innovations. */
+int ekf_update_accel(ekf_core_t *core, const float accel_m_s2[3], const ekf_rotor_input_t *rotors, float dt_s,
+                     const ekf_params_t *params, int on_ground, ekf_innovation_t out[3]);
+
+/* Ground phase: ρ = 0 pseudo-measurement (update_zero_velocity). EKF_ERR_NUMERIC if S is not PD. */
+int ekf_update_zero_velocity(ekf_core_t *core, const ekf_params_t *params, ekf_innovation_t out[3]);
+
+/* One UWB range update with the Mahalanobis gate, then the reset (update_range). The state is unchanged
+ * unless out->accepted. delay_s ≥ 0: how long before the filter time the range was taken. */
+void ekf_update_range(ekf_core_t *core, float range_m, const float anchor_W_m[3], const ekf_params_t *params,
+                      float delay_s, ekf_innovation_t *out);
+
+/* Bounds check (check_state): EKF_FAULT_NONE or the first fault found. */
+int ekf_check_state(const ekf_core_t *core, const ekf_supervisor_params_t *params);
+
+/* Least-squares position from n ≥ 4 ranges (multilaterate). x0 and z_min_m may be NULL. */
+int ekf_multilaterate(const float anchors_W_m[][3], const float *ranges_m, int32_t n, float sigma_m,
+                      const float *x0_W_m, int32_t max_iterations, float max_residual_m, const float *z_min_m,
+                      ekf_multilateration_t *out);
+
+/* Quaternion of R_WB from the mean specific force at rest and a yaw (attitude_from_accel). */
+int ekf_attitude_from_accel(const float accel_mean_m_s2[3], float yaw_rad, float q[4]);
+
+/* x̂(0) = (x, ρ, 0), R_ref(0) = q, P0 = blockdiag(Σ_x floored, σ_v² I, R̂ᵀ diag(σ_t², σ_t², σ_ψ²) R̂)
+ * (initial_state). vel_std_m_s / yaw_std_rad < 0 select the InitParams defaults (Python's None). */
+void ekf_initial_state(ekf_core_t *core, const float pos_W_m[3], const float pos_cov_m2[3][3], const float q[4],
+                       const ekf_init_params_t *init, const ekf_params_t *params, float tilt_std_rad,
+                       const float vel_B_m_s[3], float vel_std_m_s, float yaw_std_rad);
+
+/* ------------------------------------------------------------------------------------------------------ */
+/* Runtime (estimator.py Ekf, supervisor.py HealthMonitor)                                                  */
+/* ------------------------------------------------------------------------------------------------------ */
+typedef struct {
+    int64_t t_us;
+    float range_m;
+    int32_t anchor;
+    uint32_t seq;
+} ekf_queued_range_t;
+
+typedef struct {
+    int64_t t_us;
+    float range_m;
+} ekf_recent_range_t;
+
+/* HealthMonitor: counters and timers (time stamps EKF_T_NONE = never). */
+typedef struct {
+    uint32_t accepted[3]; /* EKF_SENSOR_IMU, _ACCEL, _UWB */
+    uint32_t rejected[EKF_SENSOR_COUNT][EKF_REASON_COUNT];
+    uint32_t resets[EKF_FAULT_COUNT];
+    int64_t anchor_last_ok_us[EKF_MAX_ANCHORS];
+    uint32_t anchor_accepted[EKF_MAX_ANCHORS];
+    uint32_t anchor_rejected[EKF_MAX_ANCHORS];
+    float anchor_ratio[EKF_MAX_ANCHORS];
+    float range_ratio;
+    float accel_ratio[3];
+    float nis[EKF_NIS_WINDOW_MAX]; /* ring of the last nis_window ν²/S */
+    uint32_t nis_len;
+    uint32_t nis_head;
+    int64_t last_range_ok_us;
+    int64_t first_reject_us;
+    int64_t last_reset_us;
+} ekf_monitor_t;
+
+/* One applied range (Ekf.range_record): stamp of the range, anchor, range, outcome. */
+typedef struct {
+    int64_t t_us;
+    int32_t anchor;
+    float range_m;
+    float nu;
+    float S;
+    float test_ratio;
+    uint8_t accepted;
+    uint8_t reason;
+} ekf_range_record_t;
+
+/* Called synchronously for every applied range (telemetry hook; may be NULL). */
+typedef void (*ekf_range_hook_t)(void *ctx, const ekf_range_record_t *record);
+
+/* The estimator: everything in one caller-owned struct (no heap, no static data). */
+typedef struct {
+    ekf_config_t cfg;
+    ekf_core_t core;
+    uint8_t initialised; /* Python: state is not None */
+    int32_t phase;       /* EKF_PHASE_* */
+    int32_t flight_phase_guess;
+    int64_t t_us;
+    ekf_rotor_input_t rotors;
+    int64_t esc_t_us;
+    ekf_queued_range_t queue[EKF_QUEUE_MAX]; /* sorted by (t_us, seq): a heap's pop order */
+    uint32_t queue_len;
+    uint32_t seq;
+    int64_t last_range_t_us;
+    int32_t landed_override; /* −1 automatic, 0 flying, 1 landed */
+    int64_t below_since_us;
+    float init_gyro[EKF_INIT_SAMPLES_MAX][3]; /* ring of the last accel_samples IMU samples */
+    float init_accel[EKF_INIT_SAMPLES_MAX][3];
+    uint32_t init_len;
+    uint32_t init_head;
+    ekf_recent_range_t recent[EKF_MAX_ANCHORS][EKF_RECENT_MAX];
+    uint32_t recent_len[EKF_MAX_ANCHORS];
+    uint32_t recent_head[EKF_MAX_ANCHORS];
+    float kept_q[4];
+    uint8_t has_kept_q;
+    ekf_monitor_t monitor;
+    /* pre-tick copy of what an in-flight reset keeps (Python keeps the pre-tick EkfState object) */
+    float backup_x[6];
+    float backup_q[4];
+    float backup_att_var[3];
+    /* integer-µs forms of the _s parameters (computed once by ekf_init) */
+    int64_t anchor_timeout_us;
+    int64_t reject_timeout_us;
+    int64_t max_delay_us;
+    int64_t max_dt_us;
+    int64_t landed_hold_us;
+    /* scratch of the (re)initialisation: the anchors with recent ranges, their median ranges, the fix */
+    float ml_anchors[EKF_MAX_ANCHORS][3];
+    float ml_ranges[EKF_MAX_ANCHORS];
+    ekf_multilateration_t ml;
+    ekf_innovation_t last_range_innovation;
+    ekf_innovation_t last_accel_innovation[3];
+    ekf_range_hook_t range_hook;
+    void *range_hook_ctx;
+} ekf_t;
+
+/* Estimate (Ekf.estimate()). */
+typedef struct {
+    int64_t t_us;
+    float pos_W_m[3];
+    float vel_W_m_s[3];
+    float vel_B_m_s[3];
+    float q_WB[4];
+    float P[EKF_STATE_DIM][EKF_STATE_DIM];
+    int32_t phase;
+} ekf_estimate_t;
+
+/* AnchorHealth. age_s = +inf when the anchor never had a range accepted. */
+typedef struct {
+    float age_s;
+    float last_test_ratio;
+    uint32_t accepted;
+    uint32_t rejected;
+    uint8_t active;
+} ekf_anchor_health_t;
+
+/* HealthSummary (flags: EKF_FLAG_* bits; counters as in ekf_monitor_t). */
+typedef struct {
+    int64_t t_us;
+    uint8_t initialised;
+    int32_t phase;
+    int32_t mode;
+    float pos_std_m[3];
+    float vel_std_m_s[3];
+    float att_std_rad[3];
+    float range_test_ratio;
+    float range_nis_mean;
+    float accel_test_ratio[3];
+    uint32_t accepted[3];
+    uint32_t rejected[EKF_SENSOR_COUNT][EKF_REASON_COUNT];
+    uint32_t resets[EKF_FAULT_COUNT];
+    int32_t n_anchors;
+    ekf_anchor_health_t anchors[EKF_MAX_ANCHORS];
+    int32_t active_anchors;
+    uint32_t flags;
+} ekf_health_t;
+
+/* Validates cfg (ekf_config_check), copies it and starts uninitialised. EKF_OK or EKF_ERR_CONFIG. */
+int ekf_init(ekf_t *ekf, const ekf_config_t *cfg);
+
+void ekf_set_range_hook(ekf_t *ekf, ekf_range_hook_t hook, void *ctx);
+
+/* Latest ESC rotor speeds (magnitudes, rad/s, n = n_rotors); held until the next. 1 if taken, else 0
+ * (rejection counted: BAD_SHAPE, NON_FINITE, OUT_OF_RANGE, OUT_OF_ORDER). */
+int ekf_push_esc(ekf_t *ekf, int64_t t_us, const float *omega_rad_s, int32_t n);
+
+/* Queue one range; EKF_REASON_NONE if queued, else the (counted) rejection reason. */
+int ekf_push_range(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m);
+
+/* One filter tick at the IMU stamp: predict → accelerometer → ranges due → supervision. 1 if the sample
+ * was used, 0 if rejected (NON_FINITE, OUT_OF_ORDER: counted). */
+int ekf_push_imu(ekf_t *ekf, int64_t t_us, const float gyro_rad_s[3], const float accel_m_s2[3]);
+
+/* Override the thrust-based ground detection: 1 landed, 0 flying, −1 automatic. */
+void ekf_set_landed(ekf_t *ekf, int32_t landed);
+
+/* The current estimate; 1 if there is one, 0 before initialisation. */
+int ekf_get_state(const ekf_t *ekf, ekf_estimate_t *out);
+
+/* The health snapshot at the current filter time. */
+void ekf_health(const ekf_t *ekf, ekf_health_t *out);
+
+/* Count a measurement the shell rejected before it reached the filter (HealthMonitor.reject); anchor < 0:
+ * none. */
+void ekf_reject(ekf_t *ekf, int32_t sensor, int32_t reason, int32_t anchor);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* EKF_H */

@@ -1,0 +1,699 @@
+/*
+ * estimator.c — the runtime around the core: life cycle, ground/flight phase, time ordering, supervision
+ * and resets (mirrors the `Ekf` class of companion/estimation/estimator.py method by method) [I].
+ *
+ * Life cycle: uninitialised (IMU samples and ranges buffered until the vehicle is at rest and ≥ min_anchors
+ * anchors have ranges_per_anchor ranges: multilateration + attitude from the accelerometer + yaw prior) →
+ * ground phase (ρ̇ = −[ω×]ρ, gravity accelerometer model, ρ = 0 pseudo-measurement) ⇄ flight phase (P6).
+ * Per IMU sample (one tick): predict → accelerometer → ranges due (time order, first-order delay
+ * compensation) → check_state / innovation-fail → reset if needed.
+ * Integer microseconds throughout; a float only for each step's Δt (≤ 1 s) and delays (≤ max_delay_s).
+ */
+#include "ekf_internal.h"
+#include "ekf_math.h"
+
+#define DEG2RAD (EKF_PI_F / 180.0f)
+
+/* floor(v · 1e6) for a non-negative duration in seconds (the reference compares integer µs against the
+ * float64 product; the float32 product of the decimal parameters rounds to the same integer). */
+static int64_t seconds_to_us(float v)
+{
+    const float us = v * 1e6f;
+    if (!(us < 2.0e9f)) {
+        return (int64_t)1 << 52; /* "never" on any flight time scale */
+    }
+    return (int64_t)(int32_t)us;
+}
+
+static int positive(float v)
+{
+    return EKF_ISFINITE(v) && v > 0.0f;
+}
+
+static int vec3_positive(const float v[3])
+{
+    return positive(v[0]) && positive(v[1]) && positive(v[2]);
+}
+
+int ekf_config_check(const ekf_config_t *cfg)
+{
+    const ekf_params_t *e = &cfg->ekf;
+    const ekf_vehicle_params_t *v = &e->vehicle;
+    const ekf_init_params_t *in = &cfg->init;
+    const ekf_supervisor_params_t *s = &cfg->supervisor;
+    const ekf_phase_params_t *ph = &cfg->phase;
+    int32_t i;
+    int ok = 1;
+    ok = ok && (e->mode == EKF_MODE_A || e->mode == EKF_MODE_B);
+    ok = ok && (e->uwb_gate_mode == EKF_GATE_SQUARED || e->uwb_gate_mode == EKF_GATE_SIGMA);
+    ok = ok && (e->q_discretisation == EKF_Q_DT2 || e->q_discretisation == EKF_Q_PSD);
+    ok = ok && positive(v->mass_kg) && positive(v->kappa_f_N_s2) && positive(v->gravity_m_s2);
+    ok = ok && EKF_ISFINITE(v->kappa_perp) && v->kappa_perp <= 0.0f;
+    ok = ok && EKF_ISFINITE(v->kappa_par) && v->kappa_par <= 0.0f;
+    ok = ok && v->n_rotors >= 1 && v->n_rotors <= EKF_MAX_ROTORS;
+    ok = ok && vec3_positive(e->gyro_var_rad2_s2) && vec3_positive(e->accel_var_m2_s4) &&
+         vec3_positive(e->accel_process_var_m2_s4) && vec3_positive(e->ground_accel_var_m2_s4) &&
+         vec3_positive(e->ground_process_var_m2_s4);
+    ok = ok && positive(e->uwb_var_m2) && positive(e->uwb_gate) && positive(e->nominal_dt_s) &&
+         positive(e->accel_gate_nis) && positive(e->ground_velocity_var_m2_s2) && positive(e->min_var) &&
+         positive(e->max_var) && positive(e->max_abs_cov) && positive(e->range_min_distance_m) &&
+         positive(e->max_range_m) && e->min_var < e->max_var;
+    ok = ok && in->min_anchors >= 4 && in->ranges_per_anchor >= 1 && in->ranges_per_anchor <= EKF_RECENT_MAX &&
+         in->accel_samples >= 1 && in->accel_samples <= EKF_INIT_SAMPLES_MAX;
+    ok = ok && positive(in->yaw_prior_std_rad) && positive(in->max_rest_gyro_rad_s) &&
+         positive(in->max_rest_accel_dev_m_s2) && positive(in->pos_std_floor_m) && positive(in->vel_std_m_s) &&
+         positive(in->tilt_std_floor_rad) && positive(in->max_residual_m) && EKF_ISFINITE(in->yaw_prior_rad);
+    ok = ok && positive(s->max_position_m) && positive(s->max_velocity_m_s) && positive(s->max_pos_std_m) &&
+         positive(s->max_vel_std_m_s) && positive(s->max_att_std_rad) && positive(s->anchor_timeout_s) &&
+         positive(s->reject_timeout_s) && positive(s->max_mean_nis) && positive(s->max_delay_s) &&
+         positive(s->max_dt_s);
+    ok = ok && s->nis_window >= 1 && s->nis_window <= EKF_NIS_WINDOW_MAX && s->queue_size >= 1 &&
+         s->queue_size <= EKF_QUEUE_MAX && s->min_active_anchors >= 1;
+    ok = ok && ph->landed_thrust_ratio > 0.0f && ph->landed_thrust_ratio < ph->liftoff_thrust_ratio &&
+         EKF_ISFINITE(ph->liftoff_thrust_ratio) && EKF_ISFINITE(ph->landed_hold_s) && ph->landed_hold_s >= 0.0f;
+    ok = ok && cfg->n_anchors >= 1 && cfg->n_anchors <= EKF_MAX_ANCHORS;
+    for (i = 0; ok && i < cfg->n_anchors; ++i) {
+        ok = ekf_all_finite(cfg->anchors_W_m[i], 3u);
+    }
+    return ok ? EKF_OK : EKF_ERR_CONFIG;
+}
+
+int ekf_init(ekf_t *ekf, const ekf_config_t *cfg)
+{
+    uint8_t *bytes = (uint8_t *)ekf;
+    uint32_t i;
+    if (ekf_config_check(cfg) != EKF_OK) {
+        return EKF_ERR_CONFIG;
+    }
+    for (i = 0u; i < (uint32_t)sizeof(*ekf); ++i) {
+        bytes[i] = 0u;
+    }
+    ekf_copy_bytes(&ekf->cfg, cfg, (uint32_t)sizeof(*cfg));
+    ekf->initialised = 0u;
+    ekf->phase = EKF_PHASE_UNINITIALISED;
+    ekf->flight_phase_guess = EKF_PHASE_GROUND;
+    ekf->t_us = EKF_T_NONE;
+    ekf->esc_t_us = EKF_T_NONE;
+    ekf->last_range_t_us = EKF_T_NONE;
+    ekf->landed_override = -1;
+    ekf->below_since_us = EKF_T_NONE;
+    ekf_monitor_init(&ekf->monitor);
+    ekf->anchor_timeout_us = seconds_to_us(cfg->supervisor.anchor_timeout_s);
+    ekf->reject_timeout_us = seconds_to_us(cfg->supervisor.reject_timeout_s);
+    ekf->max_delay_us = seconds_to_us(cfg->supervisor.max_delay_s);
+    ekf->max_dt_us = seconds_to_us(cfg->supervisor.max_dt_s);
+    ekf->landed_hold_us = seconds_to_us(cfg->phase.landed_hold_s);
+    if (ekf->max_dt_us < 1) {
+        ekf->max_dt_us = 1;
+    }
+    ekf->last_range_innovation.nu = EKF_NANF;
+    ekf->last_range_innovation.S = EKF_NANF;
+    ekf->last_range_innovation.test_ratio = EKF_NANF;
+    for (i = 0u; i < 3u; ++i) {
+        ekf->last_accel_innovation[i] = ekf->last_range_innovation;
+    }
+    return EKF_OK;
+}
+
+void ekf_set_range_hook(ekf_t *ekf, ekf_range_hook_t hook, void *ctx)
+{
+    ekf->range_hook = hook;
+    ekf->range_hook_ctx = ctx;
+}
+
+void ekf_reject(ekf_t *ekf, int32_t sensor, int32_t reason, int32_t anchor)
+{
+    ekf_monitor_reject(&ekf->monitor, ekf->cfg.n_anchors, sensor, reason, anchor);
+}
+
+void ekf_set_landed(ekf_t *ekf, int32_t landed)
+{
+    ekf->landed_override = landed < 0 ? -1 : (landed ? 1 : 0);
+}
+
+/* ------------------------------------------------------------------------------------------------------ */
+/* inputs                                                                                                  */
+/* ------------------------------------------------------------------------------------------------------ */
+int ekf_push_esc(ekf_t *ekf, int64_t t_us, const float *omega_rad_s, int32_t n)
+{
+    float sum = 0.0f;
+    float lo = 0.0f;
+    int32_t i;
+    if (omega_rad_s == 0 || n != ekf->cfg.ekf.vehicle.n_rotors) {
+        ekf_reject(ekf, EKF_SENSOR_ESC, EKF_REASON_BAD_SHAPE, -1);
+        return 0;
+    }
+    for (i = 0; i < n; ++i) {
+        sum += omega_rad_s[i];
+        lo = (i == 0 || omega_rad_s[i] < lo) ? omega_rad_s[i] : lo;
+    }
+    if (!EKF_ISFINITE(sum)) {
+        ekf_reject(ekf, EKF_SENSOR_ESC, EKF_REASON_NON_FINITE, -1);
+        return 0;
+    }
+    if (lo < 0.0f) {
+        ekf_reject(ekf, EKF_SENSOR_ESC, EKF_REASON_OUT_OF_RANGE, -1);
+        return 0;
+    }
+    if (ekf->esc_t_us != EKF_T_NONE && t_us < ekf->esc_t_us) {
+        ekf_reject(ekf, EKF_SENSOR_ESC, EKF_REASON_OUT_OF_ORDER, -1);
+        return 0;
+    }
+    ekf->esc_t_us = t_us;
+    ekf_rotor_input(omega_rad_s, n, ekf->cfg.ekf.vehicle.kappa_f_N_s2, &ekf->rotors);
+    return 1;
+}
+
+void ekf_rotor_input(const float *omega_rad_s, int32_t n, float kappa_f_N_s2, ekf_rotor_input_t *out)
+{
+    /* f = κ Σ θ̇ᵢ² (6.4), θ̇Σ = Σ |θ̇ᵢ| (6.7); (6.18) prints the square lost */
+    float s2 = 0.0f;
+    float s1 = 0.0f;
+    int32_t i;
+    for (i = 0; i < n; ++i) {
+        const float w = omega_rad_s[i];
+        s2 += w * w;
+        s1 += w >= 0.0f ? w : -w;
+    }
+    out->thrust_N = kappa_f_N_s2 * s2;
+    out->speed_sum_rad_s = s1;
+}
+
+/* Insert into the queue sorted by (t_us, seq); full: drop the earliest (a heap's heappop). */
+static void queue_push(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m)
+{
+    uint32_t pos;
+    uint32_t i;
+    if (ekf->queue_len >= (uint32_t)ekf->cfg.supervisor.queue_size) {
+        for (i = 1u; i < ekf->queue_len; ++i) {
+            ekf->queue[i - 1u] = ekf->queue[i];
+        }
+        ekf->queue_len -= 1u;
+        ekf_reject(ekf, EKF_SENSOR_UWB, EKF_REASON_QUEUE_OVERFLOW, -1);
+    }
+    ekf->seq += 1u;
+    pos = ekf->queue_len;
+    while (pos > 0u && ekf->queue[pos - 1u].t_us > t_us) {
+        ekf->queue[pos] = ekf->queue[pos - 1u];
+        --pos;
+    }
+    ekf->queue[pos].t_us = t_us;
+    ekf->queue[pos].range_m = range_m;
+    ekf->queue[pos].anchor = anchor;
+    ekf->queue[pos].seq = ekf->seq;
+    ekf->queue_len += 1u;
+}
+
+int ekf_push_range(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m)
+{
+    const ekf_supervisor_params_t *sup = &ekf->cfg.supervisor;
+    int32_t reason = EKF_REASON_NONE;
+    if (anchor < 0 || anchor >= ekf->cfg.n_anchors) {
+        reason = EKF_REASON_UNKNOWN_ANCHOR;
+    } else if (!EKF_ISFINITE(range_m)) {
+        reason = EKF_REASON_NON_FINITE;
+    } else if (range_m < 0.0f || range_m > ekf->cfg.ekf.max_range_m) {
+        reason = EKF_REASON_OUT_OF_RANGE;
+    } else if (ekf->t_us != EKF_T_NONE && ekf->t_us - t_us > ekf->max_delay_us) {
+        reason = EKF_REASON_STALE;
+    } else if (ekf->last_range_t_us != EKF_T_NONE && t_us < ekf->last_range_t_us) {
+        reason = EKF_REASON_OUT_OF_ORDER;
+    }
+    (void)sup;
+    if (reason != EKF_REASON_NONE) {
+        ekf_reject(ekf, EKF_SENSOR_UWB, reason, reason == EKF_REASON_UNKNOWN_ANCHOR ? -1 : anchor);
+        return reason;
+    }
+    queue_push(ekf, t_us, anchor, range_m);
+    return EKF_REASON_NONE;
+}
+
+/* ------------------------------------------------------------------------------------------------------ */
+/* internals                                                                                               */
+/* ------------------------------------------------------------------------------------------------------ */
+static void update_phase(ekf_t *ekf, int64_t t_us)
+{
+    const ekf_phase_params_t *ph = &ekf->cfg.phase;
+    int32_t guess = ekf->flight_phase_guess;
+    if (ekf->landed_override >= 0) {
+        guess = ekf->landed_override ? EKF_PHASE_GROUND : EKF_PHASE_FLIGHT;
+    } else {
+        const ekf_vehicle_params_t *veh = &ekf->cfg.ekf.vehicle;
+        const float ratio = ekf->rotors.thrust_N / (veh->mass_kg * veh->gravity_m_s2);
+        if (guess == EKF_PHASE_GROUND && ratio >= ph->liftoff_thrust_ratio) {
+            guess = EKF_PHASE_FLIGHT;
+            ekf->below_since_us = EKF_T_NONE;
+        } else if (guess == EKF_PHASE_FLIGHT) {
+            if (ratio < ph->landed_thrust_ratio) {
+                if (ekf->below_since_us == EKF_T_NONE) {
+                    ekf->below_since_us = t_us;
+                }
+                if (t_us - ekf->below_since_us >= ekf->landed_hold_us) {
+                    guess = EKF_PHASE_GROUND;
+                }
+            } else {
+                ekf->below_since_us = EKF_T_NONE;
+            }
+        }
+    }
+    ekf->flight_phase_guess = guess;
+    if (ekf->initialised) {
+        ekf->phase = guess;
+    }
+}
+
+static void recent_append(ekf_t *ekf, int32_t anchor, int64_t t_us, float range_m)
+{
+    const uint32_t cap = (uint32_t)(ekf->cfg.init.ranges_per_anchor > 3 ? ekf->cfg.init.ranges_per_anchor : 3);
+    const uint32_t head = ekf->recent_head[anchor];
+    ekf->recent[anchor][head].t_us = t_us;
+    ekf->recent[anchor][head].range_m = range_m;
+    ekf->recent_head[anchor] = head + 1u >= cap ? 0u : head + 1u;
+    if (ekf->recent_len[anchor] < cap) {
+        ekf->recent_len[anchor] += 1u;
+    }
+}
+
+/* Per anchor with ≥ min_count ranges no older than max_age_us: the median range (_latest_ranges).
+ * Returns the number of anchors; idx/anchors/rng filled in anchor order. */
+static int32_t latest_ranges(const ekf_t *ekf, int64_t t_us, int64_t max_age_us, int32_t min_count,
+                             float anchors[][3], float *rng)
+{
+    int32_t count = 0;
+    int32_t a;
+    for (a = 0; a < ekf->cfg.n_anchors; ++a) {
+        float vals[EKF_RECENT_MAX];
+        int32_t nv = 0;
+        uint32_t i;
+        int32_t j;
+        for (i = 0u; i < ekf->recent_len[a]; ++i) {
+            /* the ring's entries in insertion order do not matter for a median */
+            const ekf_recent_range_t *e = &ekf->recent[a][i];
+            if (t_us - e->t_us <= max_age_us) {
+                /* insertion sort */
+                j = nv;
+                while (j > 0 && vals[j - 1] > e->range_m) {
+                    vals[j] = vals[j - 1];
+                    --j;
+                }
+                vals[j] = e->range_m;
+                ++nv;
+            }
+        }
+        if (nv >= min_count && nv > 0) {
+            anchors[count][0] = ekf->cfg.anchors_W_m[a][0];
+            anchors[count][1] = ekf->cfg.anchors_W_m[a][1];
+            anchors[count][2] = ekf->cfg.anchors_W_m[a][2];
+            rng[count] = (nv % 2 == 1) ? vals[nv / 2] : 0.5f * (vals[nv / 2 - 1] + vals[nv / 2]);
+            ++count;
+        }
+    }
+    return count;
+}
+
+static float min_anchor_z(const ekf_t *ekf)
+{
+    float z = ekf->cfg.anchors_W_m[0][2];
+    int32_t a;
+    for (a = 1; a < ekf->cfg.n_anchors; ++a) {
+        z = ekf->cfg.anchors_W_m[a][2] < z ? ekf->cfg.anchors_W_m[a][2] : z;
+    }
+    return z;
+}
+
+static void reinitialise(ekf_t *ekf)
+{
+    if (ekf->initialised && ekf_all_finite(ekf->core.q_ref, 4u)) {
+        uint32_t i;
+        for (i = 0u; i < 4u; ++i) {
+            ekf->kept_q[i] = ekf->core.q_ref[i];
+        }
+        ekf->has_kept_q = 1u;
+    }
+    ekf->initialised = 0u;
+    ekf->phase = EKF_PHASE_UNINITIALISED;
+    ekf->init_len = 0u;
+    ekf->init_head = 0u;
+}
+
+static EKF_NOINLINE void try_initialise(ekf_t *ekf, int64_t t_us)
+{
+    const ekf_init_params_t *ini = &ekf->cfg.init;
+    const ekf_params_t *p = &ekf->cfg.ekf;
+    const float g = p->vehicle.gravity_m_s2;
+    float fm[3] = {0.0f, 0.0f, 0.0f};
+    float gm[3] = {0.0f, 0.0f, 0.0f};
+    float (*anchors)[3] = ekf->ml_anchors;
+    float *rng = ekf->ml_ranges;
+    ekf_multilateration_t *ml = &ekf->ml;
+    float q[4];
+    float tilt_std;
+    float vel_std;
+    float z_min;
+    float fnorm;
+    int32_t n;
+    int at_rest;
+    uint32_t i;
+    uint32_t k;
+    static const float zero3[3] = {0.0f, 0.0f, 0.0f};
+    if (ekf->init_len < (uint32_t)ini->accel_samples) {
+        return;
+    }
+    for (i = 0u; i < ekf->init_len; ++i) {
+        for (k = 0u; k < 3u; ++k) {
+            fm[k] += ekf->init_accel[i][k];
+            gm[k] += ekf->init_gyro[i][k];
+        }
+    }
+    for (k = 0u; k < 3u; ++k) {
+        fm[k] /= (float)ekf->init_len;
+        gm[k] /= (float)ekf->init_len;
+    }
+    fnorm = EKF_SQRTF(fm[0] * fm[0] + fm[1] * fm[1] + fm[2] * fm[2]);
+    {
+        const float dev = fnorm - g;
+        at_rest = EKF_SQRTF(gm[0] * gm[0] + gm[1] * gm[1] + gm[2] * gm[2]) <= ini->max_rest_gyro_rad_s &&
+                  (dev >= 0.0f ? dev : -dev) <= ini->max_rest_accel_dev_m_s2;
+    }
+    if (!at_rest && ekf->flight_phase_guess != EKF_PHASE_FLIGHT) {
+        return;
+    }
+    n = latest_ranges(ekf, t_us, at_rest ? 2000000 : 500000, at_rest ? ini->ranges_per_anchor : 1, anchors, rng);
+    if (n < ini->min_anchors) {
+        return;
+    }
+    z_min = min_anchor_z(ekf) - 0.5f;
+    if (ekf_multilaterate((const float(*)[3])anchors, rng, n, EKF_SQRTF(p->uwb_var_m2), 0, 20,
+                          ini->max_residual_m, &z_min, ml) != EKF_OK ||
+        !ml->ok) {
+        return;
+    }
+    if (at_rest) {
+        const float var_xy = p->ground_accel_var_m2_s4[0] > p->ground_accel_var_m2_s4[1]
+                                 ? p->ground_accel_var_m2_s4[0]
+                                 : p->ground_accel_var_m2_s4[1];
+        if (ekf_attitude_from_accel(fm, ini->yaw_prior_rad, q) != EKF_OK) {
+            return;
+        }
+        tilt_std = EKF_SQRTF(var_xy / (float)ekf->init_len) / g;
+        vel_std = -1.0f;
+    } else {
+        /* (re)initialisation in flight: the accelerometer does not see the tilt (6.9): keep the last
+         * attitude if there is one, else level, with a wide prior */
+        if (ekf->has_kept_q) {
+            for (i = 0u; i < 4u; ++i) {
+                q[i] = ekf->kept_q[i];
+            }
+        } else {
+            const float up[3] = {0.0f, 0.0f, g};
+            if (ekf_attitude_from_accel(up, ini->yaw_prior_rad, q) != EKF_OK) {
+                return;
+            }
+        }
+        tilt_std = 10.0f * DEG2RAD;
+        vel_std = 2.0f;
+    }
+    ekf_initial_state(&ekf->core, ml->pos_W_m, (const float(*)[3])ml->cov_m2, q, ini, p, tilt_std, zero3, vel_std,
+                      -1.0f);
+    ekf->initialised = 1u;
+    ekf->phase = ekf->flight_phase_guess;
+    ekf->monitor.first_reject_us = EKF_T_NONE;
+}
+
+/* Out-of-bounds / divergence reset (counted). In flight: re-multilaterate, keep velocity and attitude.
+ * `old` = the state the reset keeps from: the current one, or the pre-tick backup after a failed step. */
+static EKF_NOINLINE void reset(ekf_t *ekf, int64_t t_us, int32_t fault, int reinit, int from_backup)
+{
+    const ekf_params_t *p = &ekf->cfg.ekf;
+    const ekf_supervisor_params_t *sup = &ekf->cfg.supervisor;
+    float (*anchors)[3] = ekf->ml_anchors;
+    float *rng = ekf->ml_ranges;
+    ekf_multilateration_t *ml = &ekf->ml;
+    float pos_old[3];
+    float rho[3];
+    float q_old[4];
+    float att_var[3];
+    float tilt;
+    float yaw;
+    int32_t n;
+    int p_finite;
+    uint32_t i;
+    ekf_monitor_record_reset(&ekf->monitor, t_us, fault);
+    if (from_backup) {
+        for (i = 0u; i < 3u; ++i) {
+            pos_old[i] = ekf->backup_x[i];
+            rho[i] = ekf->backup_x[3u + i];
+            att_var[i] = ekf->backup_att_var[i];
+        }
+        for (i = 0u; i < 4u; ++i) {
+            q_old[i] = ekf->backup_q[i];
+        }
+        p_finite = ekf_all_finite(att_var, 3u); /* the pre-tick P passed finalize: its diagonal was finite */
+    } else {
+        for (i = 0u; i < 3u; ++i) {
+            pos_old[i] = ekf->core.x[i];
+            rho[i] = ekf->core.x[3u + i];
+            att_var[i] = ekf->core.P[6u + i][6u + i];
+        }
+        for (i = 0u; i < 4u; ++i) {
+            q_old[i] = ekf->core.q_ref[i];
+        }
+        p_finite = ekf_all_finite(&ekf->core.P[0][0], EKF_STATE_DIM * EKF_STATE_DIM);
+    }
+    if (reinit || !ekf->initialised || !ekf_all_finite(q_old, 4u)) {
+        if (from_backup) {
+            for (i = 0u; i < 4u; ++i) {
+                ekf->core.q_ref[i] = q_old[i];
+            }
+        }
+        reinitialise(ekf);
+        return;
+    }
+    n = latest_ranges(ekf, t_us, 500000, 1, anchors, rng);
+    if (n < 4) {
+        for (i = 0u; i < 4u; ++i) {
+            ekf->core.q_ref[i] = q_old[i];
+        }
+        reinitialise(ekf);
+        return;
+    }
+    {
+        const float sigma = EKF_SQRTF(p->uwb_var_m2);
+        const int pos_ok = ekf_all_finite(pos_old, 3u);
+        (void)ekf_multilaterate((const float(*)[3])anchors, rng, n, sigma, pos_ok ? pos_old : 0, 20, 2.0f, 0, ml);
+        if (!ml->ok) {
+            const float z_min = min_anchor_z(ekf) - 0.5f;
+            (void)ekf_multilaterate((const float(*)[3])anchors, rng, n, sigma, 0, 20, 2.0f, &z_min, ml);
+            if (!ml->ok) {
+                for (i = 0u; i < 4u; ++i) {
+                    ekf->core.q_ref[i] = q_old[i];
+                }
+                reinitialise(ekf);
+                return;
+            }
+        }
+    }
+    {
+        int rho_ok = ekf_all_finite(rho, 3u);
+        for (i = 0u; i < 3u; ++i) {
+            rho_ok = rho_ok && rho[i] < sup->max_velocity_m_s && rho[i] > -sup->max_velocity_m_s;
+        }
+        if (!rho_ok) {
+            rho[0] = 0.0f;
+            rho[1] = 0.0f;
+            rho[2] = 0.0f;
+        }
+    }
+    for (i = 0u; i < 3u; ++i) {
+        att_var[i] = p_finite ? EKF_SQRTF(att_var[i] > 0.0f ? att_var[i] : 0.0f) : 0.0f; /* → std */
+    }
+    tilt = att_var[0] > att_var[1] ? att_var[0] : att_var[1];
+    tilt = tilt > 3.0f * DEG2RAD ? tilt : 3.0f * DEG2RAD;
+    yaw = att_var[2] > 15.0f * DEG2RAD ? att_var[2] : 15.0f * DEG2RAD;
+    ekf_initial_state(&ekf->core, ml->pos_W_m, (const float(*)[3])ml->cov_m2, q_old, &ekf->cfg.init, p, tilt, rho,
+                      1.0f, yaw);
+    ekf->monitor.first_reject_us = EKF_T_NONE;
+}
+
+static void emit_range(ekf_t *ekf, int64_t t_r, int32_t anchor, float range_m, const ekf_innovation_t *inn)
+{
+    ekf_range_record_t rec;
+    if (ekf->range_hook == 0) {
+        return;
+    }
+    rec.t_us = t_r;
+    rec.anchor = anchor;
+    rec.range_m = range_m;
+    rec.nu = inn->nu;
+    rec.S = inn->S;
+    rec.test_ratio = inn->test_ratio;
+    rec.accepted = inn->accepted;
+    rec.reason = inn->reason;
+    ekf->range_hook(ekf->range_hook_ctx, &rec);
+}
+
+/* Pop every queued range stamped ≤ t_us, in (t_us, seq) order; `apply` selects the filter update
+ * (initialised) or only the buffering for the initialisation. */
+static void take_due_ranges(ekf_t *ekf, int64_t t_us, int apply)
+{
+    uint32_t taken = 0u;
+    uint32_t i;
+    while (taken < ekf->queue_len && ekf->queue[taken].t_us <= t_us) {
+        const ekf_queued_range_t e = ekf->queue[taken];
+        ++taken;
+        if (!apply) {
+            ekf->last_range_t_us = e.t_us;
+            recent_append(ekf, e.anchor, e.t_us, e.range_m);
+            continue;
+        }
+        if (ekf->last_range_t_us != EKF_T_NONE && e.t_us < ekf->last_range_t_us) {
+            ekf_reject(ekf, EKF_SENSOR_UWB, EKF_REASON_OUT_OF_ORDER, e.anchor);
+            continue;
+        }
+        ekf->last_range_t_us = e.t_us;
+        recent_append(ekf, e.anchor, e.t_us, e.range_m);
+        {
+            ekf_innovation_t inn;
+            const float delay_s = ekf_us_to_s(t_us - e.t_us);
+            ekf_update_range(&ekf->core, e.range_m, ekf->cfg.anchors_W_m[e.anchor], &ekf->cfg.ekf, delay_s, &inn);
+            ekf_monitor_record_range(&ekf->monitor, &ekf->cfg.supervisor, t_us, e.anchor, &inn);
+            emit_range(ekf, e.t_us, e.anchor, e.range_m, &inn);
+            ekf->last_range_innovation = inn;
+        }
+    }
+    for (i = taken; i < ekf->queue_len; ++i) {
+        ekf->queue[i - taken] = ekf->queue[i];
+    }
+    ekf->queue_len -= taken;
+}
+
+static void supervise(ekf_t *ekf, int64_t t_us)
+{
+    int32_t fault = ekf_check_state(&ekf->core, &ekf->cfg.supervisor);
+    if (fault == EKF_FAULT_NONE && ekf_monitor_innovation_fail(&ekf->monitor, t_us, ekf->reject_timeout_us)) {
+        fault = EKF_FAULT_INNOVATION_FAIL;
+    }
+    if (fault != EKF_FAULT_NONE) {
+        reset(ekf, t_us, fault, 0, 0);
+    }
+}
+
+static EKF_NOINLINE void collect_for_init(ekf_t *ekf, int64_t t_us, const float gyro[3], const float accel[3])
+{
+    const uint32_t cap = (uint32_t)ekf->cfg.init.accel_samples;
+    const uint32_t head = ekf->init_head;
+    uint32_t k;
+    for (k = 0u; k < 3u; ++k) {
+        ekf->init_gyro[head][k] = gyro[k];
+        ekf->init_accel[head][k] = accel[k];
+    }
+    ekf->init_head = head + 1u >= cap ? 0u : head + 1u;
+    if (ekf->init_len < cap) {
+        ekf->init_len += 1u;
+    }
+    take_due_ranges(ekf, t_us, 0);
+    try_initialise(ekf, t_us);
+}
+
+int ekf_push_imu(ekf_t *ekf, int64_t t_us, const float gyro_rad_s[3], const float accel_m_s2[3])
+{
+    const ekf_params_t *p = &ekf->cfg.ekf;
+    int64_t dt_us;
+    int32_t n_sub;
+    int32_t k;
+    int on_ground;
+    float dt_s;
+    uint32_t i;
+    int status = EKF_OK;
+    if (!ekf_all_finite(gyro_rad_s, 3u) || !ekf_all_finite(accel_m_s2, 3u)) {
+        ekf_reject(ekf, EKF_SENSOR_IMU, EKF_REASON_NON_FINITE, -1);
+        return 0;
+    }
+    if (ekf->t_us != EKF_T_NONE && t_us <= ekf->t_us) {
+        ekf_reject(ekf, EKF_SENSOR_IMU, EKF_REASON_OUT_OF_ORDER, -1);
+        return 0;
+    }
+    ekf->monitor.accepted[EKF_SENSOR_IMU] += 1u;
+    update_phase(ekf, t_us);
+    if (!ekf->initialised) {
+        collect_for_init(ekf, t_us, gyro_rad_s, accel_m_s2);
+        ekf->t_us = t_us;
+        return 1;
+    }
+    dt_us = t_us - ekf->t_us;
+    if (dt_us > 1000000) {
+        reset(ekf, t_us, EKF_FAULT_IMU_GAP, 1, 0);
+        ekf->t_us = t_us;
+        return 1;
+    }
+    /* sub-step gaps longer than max_dt_s */
+    if (dt_us <= ekf->max_dt_us) {
+        n_sub = 1;
+    } else { /* here max_dt_us < dt_us ≤ 1 s: int32 division (no int64 library helper) */
+        const int32_t d = (int32_t)dt_us;
+        const int32_t m = (int32_t)ekf->max_dt_us;
+        n_sub = (d + m - 1) / m;
+    }
+    dt_s = (float)(int32_t)dt_us * 1e-6f;
+    on_ground = ekf->phase == EKF_PHASE_GROUND;
+    for (i = 0u; i < 6u; ++i) {
+        ekf->backup_x[i] = ekf->core.x[i];
+    }
+    for (i = 0u; i < 4u; ++i) {
+        ekf->backup_q[i] = ekf->core.q_ref[i];
+    }
+    for (i = 0u; i < 3u; ++i) {
+        ekf->backup_att_var[i] = ekf->core.P[6u + i][6u + i];
+    }
+    for (k = 0; k < n_sub && status == EKF_OK; ++k) {
+        status = ekf_predict(&ekf->core, gyro_rad_s, &ekf->rotors, dt_s / (float)n_sub, p, on_ground);
+    }
+    if (status == EKF_OK) {
+        (void)ekf_update_accel(&ekf->core, accel_m_s2, &ekf->rotors, dt_s, p, on_ground, ekf->last_accel_innovation);
+        ekf_monitor_record_accel(&ekf->monitor, ekf->last_accel_innovation);
+        if (on_ground) {
+            ekf_innovation_t zv[3];
+            status = ekf_update_zero_velocity(&ekf->core, p, zv);
+        }
+    }
+    if (status != EKF_OK) {
+        ekf->t_us = t_us;
+        reset(ekf, t_us, EKF_FAULT_NON_FINITE, 0, 1);
+        return 1;
+    }
+    ekf->t_us = t_us;
+    take_due_ranges(ekf, t_us, 1);
+    supervise(ekf, t_us);
+    return 1;
+}
+
+/* ------------------------------------------------------------------------------------------------------ */
+/* outputs                                                                                                 */
+/* ------------------------------------------------------------------------------------------------------ */
+int ekf_get_state(const ekf_t *ekf, ekf_estimate_t *out)
+{
+    float R[9];
+    uint32_t i;
+    uint32_t j;
+    const float *x = ekf->core.x;
+    if (!ekf->initialised || ekf->t_us == EKF_T_NONE) {
+        return 0;
+    }
+    ekf_quat_to_rotation(ekf->core.q_ref, R);
+    out->t_us = ekf->t_us;
+    for (i = 0u; i < 3u; ++i) {
+        out->pos_W_m[i] = x[i];
+        out->vel_B_m_s[i] = x[3u + i];
+        out->vel_W_m_s[i] = R[3u * i] * x[3] + R[3u * i + 1u] * x[4] + R[3u * i + 2u] * x[5];
+    }
+    for (i = 0u; i < 4u; ++i) {
+        out->q_WB[i] = ekf->core.q_ref[i];
+    }
+    for (i = 0u; i < EKF_STATE_DIM; ++i) {
+        for (j = 0u; j < EKF_STATE_DIM; ++j) {
+            out->P[i][j] = ekf->core.P[i][j];
+        }
+    }
+    out->phase = ekf->phase;
+    return 1;
+}

@@ -1,0 +1,435 @@
+/*
+ * init.c — filter initialisation: least-squares multilateration, attitude at rest, P0 (mirrors
+ * companion/estimation/init.py) [I].
+ *
+ * The thesis gives no initial state or P0 (spec §3.6). Position: Gauss–Newton on the ranges, started from
+ * the linear difference-of-squares solution; covariance σ²(JᵀJ)⁻¹. numpy's lstsq/pinv/cond/svd become one
+ * 3×3 symmetric eigen-decomposition (cyclic Jacobi, a bounded number of sweeps, square roots only):
+ * lstsq(J, r) = pinv(JᵀJ) Jᵀ r (the minimum-norm solution), cond(JᵀJ) = λmax/λmin, and the anchor-plane
+ * normal of the mirror test is the eigenvector of the smallest eigenvalue of the anchors' scatter matrix.
+ * float32 differences from the float64 reference (documented in docs/firmware_port.md): eigenvalues below
+ * 1e-6 λmax count as zero in the pseudo-inverses, the Gauss–Newton loop stops at a step below 1 µm (the
+ * reference at 1 nm, below float32 resolution of a position in metres).
+ */
+#include "ekf.h"
+#include "ekf_math.h"
+
+#define PINV_RCOND 1e-6f
+#define GN_STOP_STEP_M 1e-6f
+#define JACOBI_SWEEPS 12u
+
+/* Eigen-decomposition of a symmetric 3×3 matrix (row major): A = V diag(w) Vᵀ, eigenvectors as the
+ * columns of V. Cyclic Jacobi rotations (Numerical Recipes' update form). */
+static void sym3_eigen(const float A[9], float w[3], float V[9])
+{
+    static const uint8_t PQ[3][2] = {{0u, 1u}, {0u, 2u}, {1u, 2u}};
+    float a[9];
+    uint32_t i;
+    uint32_t sweep;
+    for (i = 0u; i < 9u; ++i) {
+        a[i] = A[i];
+        V[i] = (i % 4u == 0u) ? 1.0f : 0.0f;
+    }
+    for (sweep = 0u; sweep < JACOBI_SWEEPS; ++sweep) {
+        const float off = a[1] * a[1] + a[2] * a[2] + a[5] * a[5];
+        const float diag = a[0] * a[0] + a[4] * a[4] + a[8] * a[8];
+        uint32_t k;
+        if (!(off > 1e-14f * diag)) {
+            break;
+        }
+        for (k = 0u; k < 3u; ++k) {
+            const uint32_t p = PQ[k][0];
+            const uint32_t q = PQ[k][1];
+            const float apq = a[3u * p + q];
+            float theta;
+            float t;
+            float c;
+            float s;
+            float tau;
+            uint32_t r;
+            if (apq == 0.0f) {
+                continue;
+            }
+            theta = (a[4u * q] - a[4u * p]) / (2.0f * apq);
+            if (theta > 1e18f || theta < -1e18f) {
+                t = 0.5f / theta;
+            } else {
+                t = 1.0f / ((theta >= 0.0f ? theta : -theta) + EKF_SQRTF(theta * theta + 1.0f));
+                if (theta < 0.0f) {
+                    t = -t;
+                }
+            }
+            c = 1.0f / EKF_SQRTF(t * t + 1.0f);
+            s = t * c;
+            tau = s / (1.0f + c);
+            a[4u * p] -= t * apq;
+            a[4u * q] += t * apq;
+            a[3u * p + q] = 0.0f;
+            a[3u * q + p] = 0.0f;
+            for (r = 0u; r < 3u; ++r) {
+                if (r != p && r != q) {
+                    const float g = a[3u * r + p];
+                    const float h = a[3u * r + q];
+                    a[3u * r + p] = g - s * (h + g * tau);
+                    a[3u * p + r] = a[3u * r + p];
+                    a[3u * r + q] = h + s * (g - h * tau);
+                    a[3u * q + r] = a[3u * r + q];
+                }
+            }
+            for (r = 0u; r < 3u; ++r) {
+                const float g = V[3u * r + p];
+                const float h = V[3u * r + q];
+                V[3u * r + p] = g - s * (h + g * tau);
+                V[3u * r + q] = h + s * (g - h * tau);
+            }
+        }
+    }
+    w[0] = a[0];
+    w[1] = a[4];
+    w[2] = a[8];
+}
+
+/* out = pinv(A) for symmetric A; returns the condition number λmax/λmin (inf when λmin ≤ 0). */
+static float sym3_pinv(const float A[9], float out[9])
+{
+    float w[3];
+    float V[9];
+    float inv[3];
+    float wmax;
+    float wmin;
+    uint32_t i;
+    uint32_t j;
+    sym3_eigen(A, w, V);
+    wmax = w[0];
+    wmin = w[0];
+    for (i = 1u; i < 3u; ++i) {
+        wmax = w[i] > wmax ? w[i] : wmax;
+        wmin = w[i] < wmin ? w[i] : wmin;
+    }
+    for (i = 0u; i < 3u; ++i) {
+        inv[i] = (w[i] > PINV_RCOND * wmax && w[i] > 0.0f) ? 1.0f / w[i] : 0.0f;
+    }
+    for (i = 0u; i < 3u; ++i) {
+        for (j = 0u; j < 3u; ++j) {
+            out[3u * i + j] = V[3u * i] * inv[0] * V[3u * j] + V[3u * i + 1u] * inv[1] * V[3u * j + 1u] +
+                              V[3u * i + 2u] * inv[2] * V[3u * j + 2u];
+        }
+    }
+    if (!(wmin > 0.0f)) {
+        return EKF_INFF;
+    }
+    return wmax / wmin;
+}
+
+/* JᵀJ and Jᵀ res of the range residuals at x (res_i = r_i − ‖x − p_i‖, J_i = (x − p_i)/‖x − p_i‖);
+ * returns Σ res_i². */
+static float normal_equations(const float p[][3], const float *r, int32_t n, const float x[3], float JtJ[9],
+                              float Jtr[3])
+{
+    float ss = 0.0f;
+    int32_t i;
+    uint32_t a;
+    uint32_t b;
+    for (a = 0u; a < 9u; ++a) {
+        JtJ[a] = 0.0f;
+    }
+    Jtr[0] = 0.0f;
+    Jtr[1] = 0.0f;
+    Jtr[2] = 0.0f;
+    for (i = 0; i < n; ++i) {
+        float d[3];
+        float dist;
+        float res;
+        d[0] = x[0] - p[i][0];
+        d[1] = x[1] - p[i][1];
+        d[2] = x[2] - p[i][2];
+        dist = EKF_SQRTF(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+        dist = dist > 1e-9f ? dist : 1e-9f;
+        res = r[i] - dist;
+        ss += res * res;
+        for (a = 0u; a < 3u; ++a) {
+            const float ja = d[a] / dist;
+            Jtr[a] += ja * res;
+            for (b = 0u; b < 3u; ++b) {
+                JtJ[3u * a + b] += ja * (d[b] / dist);
+            }
+        }
+    }
+    return ss;
+}
+
+/* Gauss–Newton from x (in/out); returns the iterations used. */
+static int32_t gauss_newton(const float p[][3], const float *r, int32_t n, float x[3], int32_t max_iterations)
+{
+    int32_t it = 0;
+    int32_t k;
+    for (k = 1; k <= max_iterations; ++k) {
+        float JtJ[9];
+        float Jtr[3];
+        float Pi[9];
+        float step[3];
+        uint32_t a;
+        it = k;
+        (void)normal_equations(p, r, n, x, JtJ, Jtr);
+        (void)sym3_pinv(JtJ, Pi);
+        for (a = 0u; a < 3u; ++a) {
+            step[a] = Pi[3u * a] * Jtr[0] + Pi[3u * a + 1u] * Jtr[1] + Pi[3u * a + 2u] * Jtr[2];
+            x[a] += step[a];
+        }
+        if (step[0] * step[0] + step[1] * step[1] + step[2] * step[2] < GN_STOP_STEP_M * GN_STOP_STEP_M) {
+            break;
+        }
+    }
+    return it;
+}
+
+/* One multilateration from a start point (the reference's body without the mirror test). */
+static void solve_from(const float p[][3], const float *r, int32_t n, float sigma_m, const float x_start[3],
+                       int32_t max_iterations, float max_residual_m, ekf_multilateration_t *out)
+{
+    float JtJ[9];
+    float Jtr[3];
+    float Pi[9];
+    float ss;
+    float cond;
+    uint32_t a;
+    uint32_t b;
+    out->pos_W_m[0] = x_start[0];
+    out->pos_W_m[1] = x_start[1];
+    out->pos_W_m[2] = x_start[2];
+    out->iterations = gauss_newton(p, r, n, out->pos_W_m, max_iterations);
+    ss = normal_equations(p, r, n, out->pos_W_m, JtJ, Jtr);
+    cond = sym3_pinv(JtJ, Pi);
+    out->residual_rms_m = EKF_SQRTF(ss / (float)n);
+    for (a = 0u; a < 3u; ++a) {
+        for (b = 0u; b < 3u; ++b) {
+            out->cov_m2[a][b] = sigma_m * sigma_m * Pi[3u * a + b]; /* σ² (JᵀJ)⁻¹ */
+        }
+    }
+    out->ok = (uint8_t)(EKF_ISFINITE(cond) && cond < 1e8f && out->residual_rms_m <= max_residual_m &&
+                        ekf_all_finite(out->pos_W_m, 3u));
+}
+
+/* Start point: the linear difference-of-squares solution 2 (p_i − p_0)ᵀ x = |p_i|² − |p_0|² − r_i² + r_0²,
+ * least squares (minimum norm). */
+static EKF_NOINLINE void linear_solution(const float p[][3], const float *ranges_m, int32_t n, float x[3])
+{
+    float AtA[9];
+    float Atb[3];
+    float Pi[9];
+    const float n0 = p[0][0] * p[0][0] + p[0][1] * p[0][1] + p[0][2] * p[0][2];
+    int32_t i;
+    uint32_t a;
+    uint32_t b;
+    for (a = 0u; a < 9u; ++a) {
+        AtA[a] = 0.0f;
+    }
+    Atb[0] = 0.0f;
+    Atb[1] = 0.0f;
+    Atb[2] = 0.0f;
+    for (i = 1; i < n; ++i) {
+        float row[3];
+        const float bi = p[i][0] * p[i][0] + p[i][1] * p[i][1] + p[i][2] * p[i][2] - n0 -
+                         ranges_m[i] * ranges_m[i] + ranges_m[0] * ranges_m[0];
+        for (a = 0u; a < 3u; ++a) {
+            row[a] = 2.0f * (p[i][a] - p[0][a]);
+        }
+        for (a = 0u; a < 3u; ++a) {
+            Atb[a] += row[a] * bi;
+            for (b = 0u; b < 3u; ++b) {
+                AtA[3u * a + b] += row[a] * row[b];
+            }
+        }
+    }
+    (void)sym3_pinv(AtA, Pi);
+    for (a = 0u; a < 3u; ++a) {
+        x[a] = Pi[3u * a] * Atb[0] + Pi[3u * a + 1u] * Atb[1] + Pi[3u * a + 2u] * Atb[2];
+    }
+}
+
+/* The solution lies below z_min: mirror it through the best-fit anchor plane (normal = eigenvector of the
+ * smallest eigenvalue of the anchors' scatter matrix, the SVD's last right vector) and keep the mirrored
+ * solution if it fits as well. */
+static EKF_NOINLINE void mirror_test(const float p[][3], const float *ranges_m, int32_t n, float sigma_m,
+                                     int32_t max_iterations, float max_residual_m, float z_min_m,
+                                     ekf_multilateration_t *out)
+{
+    float c[3] = {0.0f, 0.0f, 0.0f};
+    float S[9];
+    float w[3];
+    float V[9];
+    float nrm[3];
+    float x[3];
+    float proj;
+    float rms;
+    uint32_t kmin = 0u;
+    int32_t i;
+    uint32_t a;
+    uint32_t b;
+    ekf_multilateration_t alt;
+    for (i = 0; i < n; ++i) {
+        for (a = 0u; a < 3u; ++a) {
+            c[a] += p[i][a];
+        }
+    }
+    for (a = 0u; a < 3u; ++a) {
+        c[a] /= (float)n;
+    }
+    for (a = 0u; a < 9u; ++a) {
+        S[a] = 0.0f;
+    }
+    for (i = 0; i < n; ++i) {
+        for (a = 0u; a < 3u; ++a) {
+            for (b = 0u; b < 3u; ++b) {
+                S[3u * a + b] += (p[i][a] - c[a]) * (p[i][b] - c[b]);
+            }
+        }
+    }
+    sym3_eigen(S, w, V);
+    for (a = 1u; a < 3u; ++a) {
+        if (w[a] < w[kmin]) {
+            kmin = a;
+        }
+    }
+    for (a = 0u; a < 3u; ++a) {
+        nrm[a] = V[3u * a + kmin];
+    }
+    proj = (out->pos_W_m[0] - c[0]) * nrm[0] + (out->pos_W_m[1] - c[1]) * nrm[1] +
+           (out->pos_W_m[2] - c[2]) * nrm[2];
+    for (a = 0u; a < 3u; ++a) {
+        x[a] = out->pos_W_m[a] - 2.0f * proj * nrm[a];
+    }
+    solve_from(p, ranges_m, n, sigma_m, x, max_iterations, max_residual_m, &alt);
+    rms = out->residual_rms_m > 1e-3f ? out->residual_rms_m : 1e-3f;
+    if (alt.pos_W_m[2] >= z_min_m && alt.residual_rms_m <= rms * 1.5f) {
+        ekf_copy_bytes(out, &alt, (uint32_t)sizeof(alt));
+    }
+}
+
+int ekf_multilaterate(const float anchors_W_m[][3], const float *ranges_m, int32_t n, float sigma_m,
+                      const float *x0_W_m, int32_t max_iterations, float max_residual_m, const float *z_min_m,
+                      ekf_multilateration_t *out)
+{
+    const float(*p)[3] = anchors_W_m;
+    float x[3];
+    int32_t i;
+    if (n < 4 || n > EKF_MAX_ANCHORS) {
+        return EKF_ERR_ARG;
+    }
+    for (i = 0; i < n; ++i) {
+        if (!ekf_all_finite(p[i], 3u) || !EKF_ISFINITE(ranges_m[i])) {
+            return EKF_ERR_ARG;
+        }
+    }
+    if (x0_W_m == 0) {
+        linear_solution(p, ranges_m, n, x);
+    } else {
+        x[0] = x0_W_m[0];
+        x[1] = x0_W_m[1];
+        x[2] = x0_W_m[2];
+    }
+    solve_from(p, ranges_m, n, sigma_m, x, max_iterations, max_residual_m, out);
+    if (z_min_m != 0 && out->pos_W_m[2] < *z_min_m) {
+        mirror_test(p, ranges_m, n, sigma_m, max_iterations, max_residual_m, *z_min_m, out);
+    }
+    return EKF_OK;
+}
+
+/* (cos(α/2), sin(α/2)) of the angle α = atan2(s, c) ∈ (−π, π] given c = cos α, s = sin α (no atan2). */
+static void half_angle(float c, float s, float *ch, float *sh)
+{
+    if (c >= 0.0f) {
+        *ch = EKF_SQRTF(0.5f * (1.0f + c));
+        *sh = s / (2.0f * *ch);
+    } else {
+        *sh = EKF_SQRTF(0.5f * (1.0f - c));
+        if (s < 0.0f) {
+            *sh = -*sh;
+        }
+        *ch = s / (2.0f * *sh);
+    }
+}
+
+int ekf_attitude_from_accel(const float accel_mean_m_s2[3], float yaw_rad, float q[4])
+{
+    /* At rest f_B = R⁻¹(0, 0, ‖g‖) = ‖g‖(−sin θ, sin φ cos θ, cos φ cos θ) for R = Rz(ψ) Ry(θ) Rx(φ):
+     * φ = atan2(f_y, f_z), θ = atan2(−f_x, √(f_y² + f_z²)); the half angles come from the vector directly. */
+    const float fx = accel_mean_m_s2[0];
+    const float fy = accel_mean_m_s2[1];
+    const float fz = accel_mean_m_s2[2];
+    const float n1 = EKF_SQRTF(fy * fy + fz * fz);
+    const float nf = EKF_SQRTF(fx * fx + fy * fy + fz * fz);
+    float cr;
+    float sr;
+    float cp;
+    float sp;
+    float cy;
+    float sy;
+    if (!ekf_all_finite(accel_mean_m_s2, 3u) || !(nf >= 1e-6f) || !EKF_ISFINITE(yaw_rad)) {
+        return EKF_ERR_ARG;
+    }
+    if (n1 > 0.0f) {
+        half_angle(fz / n1, fy / n1, &cr, &sr); /* roll */
+    } else {
+        cr = 1.0f;
+        sr = 0.0f;
+    }
+    half_angle(n1 / nf, -fx / nf, &cp, &sp); /* pitch */
+    ekf_sincosf(0.5f * yaw_rad, &sy, &cy);
+    /* quat_from_euler_zyx */
+    q[0] = cr * cp * cy + sr * sp * sy;
+    q[1] = sr * cp * cy - cr * sp * sy;
+    q[2] = cr * sp * cy + sr * cp * sy;
+    q[3] = cr * cp * sy - sr * sp * cy;
+    return EKF_OK;
+}
+
+void ekf_initial_state(ekf_core_t *core, const float pos_W_m[3], const float pos_cov_m2[3][3], const float q[4],
+                       const ekf_init_params_t *init, const ekf_params_t *params, float tilt_std_rad,
+                       const float vel_B_m_s[3], float vel_std_m_s, float yaw_std_rad)
+{
+    const float floor = init->pos_std_floor_m * init->pos_std_floor_m;
+    const float s_t = tilt_std_rad > init->tilt_std_floor_rad ? tilt_std_rad : init->tilt_std_floor_rad;
+    const float s_y = yaw_std_rad < 0.0f ? init->yaw_prior_std_rad : yaw_std_rad;
+    const float s_v = vel_std_m_s < 0.0f ? init->vel_std_m_s : vel_std_m_s;
+    const float var[3] = {s_t * s_t, s_t * s_t, s_y * s_y};
+    float (*P)[EKF_STATE_DIM] = core->P;
+    float R[9];
+    float inv;
+    uint32_t i;
+    uint32_t j;
+    inv = 1.0f / EKF_SQRTF(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    for (i = 0u; i < 4u; ++i) {
+        core->q_ref[i] = q[i] * inv;
+    }
+    ekf_quat_to_rotation(core->q_ref, R);
+    for (i = 0u; i < EKF_STATE_DIM; ++i) {
+        core->x[i] = 0.0f;
+        core->pht[i] = 0.0f;
+        for (j = 0u; j < EKF_STATE_DIM; ++j) {
+            P[i][j] = 0.0f;
+        }
+    }
+    for (i = 0u; i < 3u; ++i) {
+        core->x[i] = pos_W_m[i];
+        core->x[3u + i] = vel_B_m_s[i];
+        for (j = i; j < 3u; ++j) {
+            P[i][j] = 0.5f * (pos_cov_m2[i][j] + pos_cov_m2[j][i]); /* symmetrised, diagonal floored */
+        }
+        if (P[i][i] < floor) {
+            P[i][i] = floor;
+        }
+        P[3u + i][3u + i] = s_v * s_v;
+        for (j = i; j < 3u; ++j) { /* Var δ = R̂ᵀ diag(σ_t², σ_t², σ_ψ²) R̂ (world-axes attitude prior) */
+            P[6u + i][6u + j] = R[i] * var[0] * R[j] + R[3u + i] * var[1] * R[3u + j] + R[6u + i] * var[2] * R[6u + j];
+        }
+    }
+    for (i = 0u; i < EKF_STATE_DIM; ++i) {
+        if (P[i][i] < params->min_var) {
+            P[i][i] = params->min_var;
+        }
+        for (j = 0u; j < i; ++j) {
+            P[i][j] = P[j][i];
+        }
+    }
+}
