@@ -239,7 +239,8 @@ def networked(seconds: float) -> dict:
     from sitl.clock import ScaledTimeLoop
     from sitl.scenario import load_scenario
 
-    inst = next((i for i in range(2, 10) if all(_udp_free(p) for p in (14540 + i, 14580 + i, 18570 + i))), None)
+    inst = next((i for i in range(2, 10)
+                 if all(_udp_free(p) for p in (14540 + i, 14580 + i, 18570 + i))), None)
     if inst is None:
         return {"error": "no free PX4 instance"}
     tmp = Path(os.environ.get("TMPDIR", "/tmp")) / f"bench_companion_{os.getpid()}.toml"
@@ -263,8 +264,10 @@ def networked(seconds: float) -> dict:
             if ok and isinstance(rec, StateRecord):
                 pub_times.append(time.monotonic_ns())
                 if not bare_pub and tel.session is not None:
+                    import zenoh
+
                     bare_pub.append(tel.session.declare_publisher(
-                        f"{prefix}/1/{BARE_SUFFIX}", congestion_control=__import__("zenoh").CongestionControl.DROP))
+                        f"{prefix}/1/{BARE_SUFFIX}", congestion_control=zenoh.CongestionControl.DROP))
                 if bare_pub:  # half a period later: not in the same zenoh batch as ours
                     asyncio.get_running_loop().call_later(
                         0.005, lambda: bare_pub[0].put(STAMP.pack(time.monotonic_ns())))  # type: ignore
@@ -277,7 +280,8 @@ def networked(seconds: float) -> dict:
     try:
         assert "uwb-sitl" in sitl.stdout.readline()
         sc = load_scenario(tmp)
-        cfg = _cfg(sc, hover_s=seconds, telemetry=TelemetryConfig(prefix=prefix, vehicle="1", listen=(endpoint,)))
+        tel_cfg = TelemetryConfig(prefix=prefix, vehicle="1", listen=(endpoint,))
+        cfg = _cfg(sc, hover_s=seconds, telemetry=tel_cfg)
         comp = runtime_app.Companion(cfg, recorder=FlightRecorder(), truth=False)
 
         async def main():  # noqa: ANN202
@@ -338,7 +342,8 @@ def main() -> None:
     if args.receiver:
         receiver(*args.receiver)
         return
-    print(f"bench_companion: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}, Python {sys.version.split()[0]}")
+    print(f"bench_companion: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}, "
+          f"Python {sys.version.split()[0]}")
     figures: dict = {}
     if args.part in ("all", "embedded"):
         e = embedded(args.sim_s, not args.no_profile)
@@ -353,7 +358,8 @@ def main() -> None:
               f"{base_sitl / e['rtf']:.1f} x slower than the SITL alone")
         print(f"   EKF alone                 {ekf_us:6.1f} µs per 1 kHz tick -> at most "
               f"{1e6 / ekf_us / 1000:.1f} x real time for the filter alone")
-        print("   task bodies, wall µs p50:  " + ", ".join(f"{k} {v[0]:.0f}" for k, v in e["exec_us"].items()))
+        bodies = ", ".join(f"{k} {v[0]:.0f}" for k, v in e["exec_us"].items())
+        print(f"   task bodies, wall µs p50:  {bodies}")
         if "profile" in e:
             print(f"   profile (cProfile, tottime shares; profiled run {e['profiled_wall_s']:.1f} s wall):")
             for k, v in sorted(e["profile"].items(), key=lambda kv: -kv[1]):
@@ -369,8 +375,9 @@ def main() -> None:
             print(f"   estimator lateness        p50 {n['estimator_lateness_p50_us']:7.0f} µs  p99 "
                   f"{n['estimator_lateness_p99_us']:7.0f} µs  (IMU sample age at the filter)")
             print(f"   ODOMETRY latency          p50 {n['odometry_age_p50_us']:7.0f} µs  p99 "
-                  f"{n['odometry_age_p99_us']:7.0f} µs  (estimate age at the send), {n['odometry_rate_hz']:.1f} Hz")
-            print(f"\n3. zenoh est/state publish -> receive, another process, during the flight")
+                  f"{n['odometry_age_p99_us']:7.0f} µs  (estimate age at the send), "
+                  f"{n['odometry_rate_hz']:.1f} Hz")
+            print("\n3. zenoh est/state publish -> receive, another process, during the flight")
             print(f"   companion (TelemetryPublisher + decode)  p50 {n['zenoh_ours_p50_us']:6.0f} µs  p99 "
                   f"{n['zenoh_ours_p99_us']:6.0f} µs  (n {n['zenoh_ours_n']})")
             print(f"   bare zenoh put, same session             p50 {n['zenoh_bare_p50_us']:6.0f} µs  p99 "

@@ -2,11 +2,11 @@
 
     uwb-companion fly                                   # embedded SITL, bundled hover scenario, lockstep
     uwb-companion fly --scenario fast_rectangle --seed 3 --out out/
-    uwb-companion fly --speed 1                         # embedded, on the wall clock (watch it with uwb-monitor)
-    uwb-companion fly --connect udpin://0.0.0.0:14540 --config vehicle.toml   # a vehicle on PX4's onboard port
+    uwb-companion fly --speed 1                         # embedded on the wall clock (watch with uwb-monitor)
+    uwb-companion fly --connect udpin://0.0.0.0:14540 --config vehicle.toml   # PX4's onboard port
 
-At the end it prints a summary (estimation error vs truth when the vehicle is simulated, tracking error, rates,
-lateness) and writes the flight log (``.npz``, companion/runtime/README.md "Flight log"), a PNG (truth,
+At the end it prints a summary (estimation error vs truth when the vehicle is simulated, tracking error,
+rates, lateness) and writes the flight log (``.npz``, companion/runtime/README.md "Flight log"), a PNG (truth,
 estimate, ±3σ, setpoint) and the summary as JSON. Exit status: 0 flight completed (or stopped), 1 the flight
 failed or was interrupted by the autopilot, 2 bad arguments or configuration, 3 no vehicle / no telemetry.
 """
@@ -43,8 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
     fly = sub.add_parser(
         "fly", help="take off, fly the scenario's pattern on the companion's estimate, land",
-        description="Fly: embedded lockstep SITL by default (as fast as the CPU allows, bit-reproducible for a "
-                    "seed); an external vehicle with --connect. Prints progress and a summary; writes the "
+        description="Fly: embedded lockstep SITL by default (as fast as the CPU allows, bit-reproducible "
+                    "for a seed); an external vehicle with --connect. Prints progress and a summary; writes "
+                    "the "
                     "flight log, a plot and the summary.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples:\n  uwb-companion fly\n  uwb-companion fly --scenario fast_rectangle --laps 3\n"
@@ -52,19 +53,20 @@ def build_parser() -> argparse.ArgumentParser:
                "  uwb-sitl serve --scenario my_vision.toml -i 1 &\n"
                "  uwb-companion fly --connect udpin://127.0.0.1:14541 --scenario my_vision.toml")
     fly.add_argument("--scenario", default="hover",
-                     help="bundled scenario name or path to a .toml (default: hover); with --connect it supplies "
-                          "the anchors, airframe model and pattern unless --config does")
+                     help="bundled scenario name or path to a .toml (default: hover); with --connect it "
+                          "supplies the anchors, airframe model and pattern unless --config does")
     fly.add_argument("--connect", metavar="URL",
                      help="fly an external vehicle instead of the embedded SITL, e.g. udpin://0.0.0.0:14540, "
                           "udpout://HOST:14580, tcpout://HOST:5760, serial:///dev/ttyACM0:921600")
-    fly.add_argument("--config", metavar="FILE", help="companion configuration (TOML, companion/runtime/README.md)")
+    fly.add_argument("--config", metavar="FILE",
+                     help="companion configuration (TOML, companion/runtime/README.md)")
     fly.add_argument("--seed", type=int, help="override the scenario's seed (embedded)")
     fly.add_argument("--speed", type=float,
-                     help="run on the wall clock at this speed factor (embedded default: lockstep, as fast as "
-                          "possible; external default: 1)")
+                     help="run on the wall clock at this speed factor (embedded default: lockstep, as fast "
+                          "as possible; external default: 1)")
     fly.add_argument("--duration", type=float, metavar="S",
-                     help="simulated seconds of the scenario (default: the scenario's); the hover time follows "
-                          "from it")
+                     help="simulated seconds of the scenario (default: the scenario's); the hover time "
+                          "follows from it")
     fly.add_argument("--hover", type=float, metavar="S", help="hover time of the hover pattern, s")
     fly.add_argument("--laps", type=int, help="laps of a rectangle pattern (default: the scenario's)")
     fly.add_argument("--out", default="out", metavar="DIR", help="directory for the log, plot and summary")
@@ -184,9 +186,10 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     recorder = FlightRecorder()
     printer = _ProgressPrinter(args.quiet, recorder)
     mode = "lockstep" if args.speed is None else f"wall clock x{args.speed:g}"
+    tel = cfg.telemetry
     print(f"uwb-companion: embedded SITL ({mode}), scenario {scenario.name}, seed {scenario.seed}, pattern "
           f"{cfg.flight.pattern}, estimator {cfg.companion.estimator}"
-          + (f", telemetry {cfg.telemetry.prefix}/{cfg.telemetry.vehicle} on {', '.join(cfg.telemetry.listen)}"
+          + (f", telemetry {tel.prefix}/{tel.vehicle} on {', '.join(tel.listen)}"
              if cfg.companion.telemetry else ""), flush=True)
     res = fly_embedded(scenario, cfg, speed=args.speed, recorder=recorder, on_progress=printer,
                        link_cuts_s=cuts, handle_signals=True)

@@ -1,18 +1,18 @@
 """The embedded launcher: the SITL and the companion in one event loop, over an in-memory MAVLink pipe.
 
 Lockstep by default (`sitl.clock.VirtualTimeLoop`: integer-µs virtual time that jumps to the next timer when
-every task waits, so a run is bit-reproducible for a seed and as fast as the CPU allows); with ``speed`` the same
-loop runs on the wall clock times a speed factor (`sitl.clock.ScaledTimeLoop`), for real clients watching over
-Zenoh. The SITL (`sitl.runner.run_lockstep`) steps the vehicle every physics step and pumps real encoded MAVLink
-bytes through `sitl.mavlink.transport.pipe_pair`; the companion (`companion.runtime.app.Companion`) is connected to
-the other end exactly as it would be to a UDP socket.
+every task waits, so a run is bit-reproducible for a seed and as fast as the CPU allows); with ``speed`` the
+same loop runs on the wall clock times a speed factor (`sitl.clock.ScaledTimeLoop`), for real clients watching
+over Zenoh. The SITL (`sitl.runner.run_lockstep`) steps the vehicle every physics step and pumps real encoded
+MAVLink bytes through `sitl.mavlink.transport.pipe_pair`; the companion (`companion.runtime.app.Companion`) is
+connected to the other end exactly as it would be to a UDP socket.
 
 This module (with `launcher.cli`) is the only place that imports both ``sitl`` and ``companion``
 (``tests/test_architecture.py``). What the companion gets from the scenario is **configuration**, as on a real
 vehicle: the anchor positions, the airframe parameters of the estimator's model (mass, κ, K_aero), the initial
-heading (no magnetometer indoors) and the pattern to fly. The emulated PX4 navigates on the companion's ODOMETRY
-(``px4.aiding = "vision"``: EKF2_EV_CTRL = 15, GPS off). Ground truth is read from the simulation for the flight
-log only (200 Hz), never by the companion.
+heading (no magnetometer indoors) and the pattern to fly. The emulated PX4 navigates on the companion's
+ODOMETRY (``px4.aiding = "vision"``: EKF2_EV_CTRL = 15, GPS off). Ground truth is read from the simulation for
+the flight log only (200 Hz), never by the companion.
 """
 
 from __future__ import annotations
@@ -70,15 +70,15 @@ def runtime_config_for(scenario: Scenario, base: RuntimeConfig | None = None, *,
     af = scenario.vehicle
     m = scenario.mission
     k_aero = [float(v) for v in af.k_aero_N_s_m]
-    vehicle = VehicleModel(mass_kg=float(af.mass_kg), kappa_f_N_s2=float(af.kappa_f_N_s2), kappa_perp=k_aero[0],
-                           kappa_par=k_aero[2], n_rotors=int(af.n_rotors))
+    vehicle = VehicleModel(mass_kg=float(af.mass_kg), kappa_f_N_s2=float(af.kappa_f_N_s2),
+                           kappa_perp=k_aero[0], kappa_par=k_aero[2], n_rotors=int(af.n_rotors))
     anchors = tuple(AnchorConfig(int(a.id), tuple(float(c) for c in a.position_m))  # type: ignore[arg-type]
                     for a in scenario.anchors)
     pattern = m.pattern if m.pattern in ("hover", "vertical_rectangle", "fast_rectangle") else "none"
     flight = replace(base.flight, pattern=pattern, center_m=tuple(float(c) for c in m.center_m),
-                     yaw_rad=float(m.yaw_rad), laps=int(m.laps if laps is None else laps), width_m=float(m.width_m),
-                     height_m=float(m.height_m), speed_m_s=float(m.speed_m_s), edge_long_s=float(m.edge_long_s),
-                     edge_short_s=float(m.edge_short_s),
+                     yaw_rad=float(m.yaw_rad), laps=int(m.laps if laps is None else laps),
+                     width_m=float(m.width_m), height_m=float(m.height_m), speed_m_s=float(m.speed_m_s),
+                     edge_long_s=float(m.edge_long_s), edge_short_s=float(m.edge_short_s),
                      hover_s=float(hover_s if hover_s is not None
                                    else max(5.0, scenario.duration_s - PATTERN_OVERHEAD_S)))
     est = replace(base.estimator, yaw_prior_rad=float(scenario.initial_yaw_rad))
@@ -146,7 +146,8 @@ class EmbeddedResult:
         return self.sim_s / self.wall_s if self.wall_s > 0 else float("nan")
 
 
-async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *, recorder: FlightRecorder | None = None,
+async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
+                             recorder: FlightRecorder | None = None,
                              on_progress: Callable[[Progress], None] | None = None, progress_hz: float = 1.0,
                              link_cuts_s: Sequence[tuple[float, float]] = (), telemetry_session: Any = None,
                              pipe_wrapper: Callable[[PipeEnd], Any] | None = None,
@@ -163,7 +164,8 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *, recorder
     vehicle_end, companion_end = pipe_pair()
     end: Any = companion_end
     if link_cuts_s:
-        end = InterruptiblePipe(companion_end, [(round(a * 1e6), round((a + d) * 1e6)) for a, d in link_cuts_s])
+        cuts = [(round(a * 1e6), round((a + d) * 1e6)) for a, d in link_cuts_s]
+        end = InterruptiblePipe(companion_end, cuts)
     if pipe_wrapper is not None:
         end = pipe_wrapper(end)
     stop = asyncio.Event()
@@ -200,8 +202,9 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *, recorder
         sitl.step = timed_step  # type: ignore[method-assign]
         await run_lockstep(sitl, {"onboard": vehicle_end}, on_step=on_step)
 
-    companion = Companion(cfg, recorder=recorder, telemetry_session=telemetry_session, on_progress=on_progress,
-                          progress_hz=progress_hz, truth=False, fly=fly, **(companion_kwargs or {}))
+    companion = Companion(cfg, recorder=recorder, telemetry_session=telemetry_session,
+                          on_progress=on_progress, progress_hz=progress_hz, truth=False, fly=fly,
+                          **(companion_kwargs or {}))
     wall0 = perf()
     t0_us = loop_now_us()
     async with asyncio.TaskGroup() as tg:
@@ -224,10 +227,11 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *, recorder
 
 def fly_embedded(scenario: Scenario, cfg: RuntimeConfig, *, speed: float | None = None,
                  **kwargs: Any) -> EmbeddedResult:
-    """`fly_embedded_async` on a fresh loop: lockstep (``speed=None``, as fast as possible) or ``speed`` × wall.
+    """`fly_embedded_async` on a fresh loop: lockstep (``speed=None``, as fast as possible) or at ``speed``
+    × the wall clock.
 
-    In lockstep the Zenoh session (if telemetry is on) is opened before virtual time starts (opening takes wall
-    time, which virtual time would otherwise race through) and closed after the run.
+    In lockstep the Zenoh session (if telemetry is on) is opened before virtual time starts (opening takes
+    wall time, which virtual time would otherwise race through) and closed after the run.
     """
     session = kwargs.pop("telemetry_session", None)
     own_session = None

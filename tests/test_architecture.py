@@ -69,7 +69,8 @@ def test_the_checked_packages_exist() -> None:
 
 
 def _top_level_packages() -> list[str]:
-    return sorted(p.parent.name for p in ROOT.glob("*/__init__.py") if p.parent.name not in ("tests", "bench"))
+    return sorted(p.parent.name for p in ROOT.glob("*/__init__.py")
+                  if p.parent.name not in ("tests", "bench"))
 
 
 def test_launcher_is_the_only_package_importing_both_sitl_and_companion() -> None:

@@ -1,26 +1,26 @@
 """The companion runtime: one asyncio TaskGroup that closes the loop (issue 5; DESIGN §2–§6).
 
-``await run(cfg, target)`` (or ``Companion(cfg).run(target)``) connects to the vehicle (``target``: a URL such as
-``udpin://0.0.0.0:14540`` or an in-memory pipe end of an embedded SITL), then runs, in **one TaskGroup**:
+``await run(cfg, target)`` (or ``Companion(cfg).run(target)``) connects to the vehicle (``target``: a URL
+such as ``udpin://0.0.0.0:14540`` or an in-memory pipe end of an embedded SITL), then runs, in **one
+TaskGroup**:
 
-============== ============ ========================================================================================
-task           rate         what
-============== ============ ========================================================================================
-telemetry      —            `TelemetryPublisher.serve` (Zenoh session, liveliness, queryables); optional
-estimator      every IMU    HIGHRES_IMU → ``Ekf.push_imu`` (predict + accelerometer update), after pushing every UWB
-               sample       range received so far (time-aligned by the filter: applied at the first tick at or
-                            after their stamp, with the delay compensation of ``mm_uwb``) and the ESC speeds
-odometry       30–50 Hz     ODOMETRY (external vision, LOCAL_FRD) with covariances, quality, reset counter
-setpoint       50 Hz        SET_POSITION_TARGET_LOCAL_NED: the flight director's leg sampled (p, v, a, yaw)
-health         1–10 Hz      ``Ekf.health()``: healthy / flags cached for the state records, est/health, events
-state          100 Hz       est/state telemetry and the flight log's estimate record (flags incl. link loss,
-                            stale IMU)
-vehicle        10 Hz        vehicle/status telemetry and log, PX4 mode changes and STATUSTEXTs as events
-failsafe       50 Hz        the failsafe's slot (issue 6): builds `FailsafeInputs`, calls the hook if one is given
-sched          1 Hz         sched/stats (rate, lateness p50/p99/max, missed deadlines of every task), rate warnings
-progress       1 Hz         the caller's progress callback (optional)
-flight         —            `FlightDirector.fly` (the body of the group); when it ends the others are cancelled
-============== ============ ========================================================================================
+========== ========= ===================================================================================
+task       rate      what
+========== ========= ===================================================================================
+telemetry  —         `TelemetryPublisher.serve` (Zenoh session, liveliness, queryables); optional
+estimator  every IMU HIGHRES_IMU → ``Ekf.push_imu`` (predict + accelerometer update), after pushing every
+                     UWB range received so far (time-aligned by the filter: applied at the first tick at
+                     or after their stamp, with ``mm_uwb``'s delay compensation) and the ESC speeds
+odometry   30–50 Hz  ODOMETRY (external vision, LOCAL_FRD) with covariances, quality, reset counter
+setpoint   50 Hz     SET_POSITION_TARGET_LOCAL_NED: the flight director's leg sampled (p, v, a, yaw)
+health     1–10 Hz   ``Ekf.health()``: healthy / flags cached for the state records, est/health, events
+state      100 Hz    est/state and the flight log's estimate record (flags incl. link loss, stale IMU)
+vehicle    10 Hz     vehicle/status telemetry and log, PX4 mode changes and STATUSTEXTs as events
+failsafe   50 Hz     the failsafe's slot (issue 6): builds `FailsafeInputs`, calls the hook if given
+sched      1 Hz      sched/stats (rate, lateness p50/p99/max, missed deadlines per task), rate warnings
+progress   1 Hz      the caller's progress callback (optional)
+flight     —         `FlightDirector.fly` (the body of the group); when it ends the others are cancelled
+========== ========= ===================================================================================
 
 Readiness handshakes: the telemetry session is open, the vehicle connected (first HEARTBEAT, bounded by
 ``connect_timeout_s``) and the estimator task waiting on the IMU queue before the periodic tasks start; the
@@ -288,9 +288,9 @@ class Companion:
                     async with asyncio.timeout(cfg.companion.connect_timeout_s):
                         await link.wait_connected()
                 except TimeoutError:
-                    raise VehicleNotFound(f"no vehicle HEARTBEAT within {cfg.companion.connect_timeout_s:g} s "
-                                          f"on {target if isinstance(target, str) else 'the in-memory link'}"
-                                          ) from None
+                    where = target if isinstance(target, str) else "the in-memory link"
+                    raise VehicleNotFound(f"no vehicle HEARTBEAT within "
+                                          f"{cfg.companion.connect_timeout_s:g} s on {where}") from None
                 if self._tap is not None:
                     tasks.append(tg.create_task(self._request_origin(), name="origin"))
                 ready = asyncio.Event()
@@ -311,7 +311,8 @@ class Companion:
                     periodic.append(("progress", self.progress_hz, self._progress_tick))
                 for name, hz, body in periodic:
                     ready = asyncio.Event()
-                    tasks.append(tg.create_task(self.sched.run_periodic(name, hz, body, ready=ready), name=name))
+                    tasks.append(tg.create_task(self.sched.run_periodic(name, hz, body, ready=ready),
+                                                name=name))
                     await ready.wait()
                 self.event("runtime", Severity.INFO, f"running: vehicle {link.target_system}, "
                                                      f"{len(tasks)} tasks")
@@ -324,8 +325,8 @@ class Companion:
             rates = {k: {"requested_hz": r.requested_hz, "measured_hz": r.measured_hz, "ok": r.ok}
                      for k, r in link.rates().items()}
             counts = self.count_summary()
-        report = RunReport(outcome, list(self.events), counts, self.sched.totals(ended), self._started_us, ended,
-                           time.perf_counter() - wall0, self.est.health(), rates)
+        report = RunReport(outcome, list(self.events), counts, self.sched.totals(ended), self._started_us,
+                           ended, time.perf_counter() - wall0, self.est.health(), rates)
         if self.recorder is not None:
             self._finish_log(report)
         return report
@@ -432,8 +433,8 @@ class Companion:
     def _on_link_state(self, ev: LinkStateChanged) -> None:
         if ev.state == LinkState.LOST:
             age = (ev.t_us - (ev.last_heartbeat_us or ev.t_us)) / 1e6
-            self.event("link", Severity.CRITICAL, f"vehicle link lost: no HEARTBEAT for {age:.1f} s; estimate "
-                                                  "flagged")
+            self.event("link", Severity.CRITICAL,
+                       f"vehicle link lost: no HEARTBEAT for {age:.1f} s; estimate flagged")
         elif ev.state == LinkState.CONNECTED:
             if ev.previous == LinkState.LOST:
                 self.event("link", Severity.NOTICE, "vehicle link back: estimator resumes")
@@ -680,8 +681,8 @@ class Companion:
                                          mode=enum_from_name(EstimatorMode, self.cfg.estimator.mode,
                                                              EstimatorMode.UNKNOWN))
         if self.recorder is not None:
-            self.recorder.estimate(e.t_us, rec.position_m, rec.velocity_m_s, rec.q_wxyz, rec.cov_diag, int(flags),
-                                   _PHASE_CODE[e.phase], self.vehicle_time_us())
+            self.recorder.estimate(e.t_us, rec.position_m, rec.velocity_m_s, rec.q_wxyz, rec.cov_diag,
+                                   int(flags), _PHASE_CODE[e.phase], self.vehicle_time_us())
         if self.tel is not None:
             # the state task is the rate source (loop clock); the publisher's own limit runs on record time
             # (filter time), which drifts from the loop clock on a vehicle slower than real time
@@ -720,9 +721,9 @@ class Companion:
         """Tell the estimator when the vehicle is on the floor during a landing.
 
         The flight model (6.9) has no ground reaction: a vehicle resting on the floor with 97 % hover thrust
-        looks to it like one sinking at 0.2 m/s (thrust deficit against drag), and PX4 — flying on that velocity
-        — keeps the hover thrust, so neither the estimator's thrust-based ground detection nor PX4's land
-        detector ever fires. During PX4's landing (MAV_LANDED_STATE LANDING) an estimate within
+        looks to it like one sinking at 0.2 m/s (thrust deficit against drag), and PX4 — flying on that
+        velocity — keeps the hover thrust, so neither the estimator's thrust-based ground detection nor PX4's
+        land detector ever fires. During PX4's landing (MAV_LANDED_STATE LANDING) an estimate within
         ``TOUCHDOWN_MARGIN_M`` of the height at arming is a touchdown: ``Ekf.set_landed(True)`` (ground model,
         zero-velocity updates) until PX4 disarms or takes off again; otherwise automatic (thrust-based).
         """

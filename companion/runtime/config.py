@@ -61,8 +61,8 @@ A companion configuration file (all tables optional; missing keys keep their def
 
     [telemetry]                   # see docs/telemetry.md
 
-`load_config(path)` reads a file, `config_from_mapping(doc)` a parsed document. Errors are `ConfigError` with one
-line, e.g. ``vehicle.toml: companion.odometry_hz = 60: expected a rate in Hz in [30, 50]``.
+`load_config(path)` reads a file, `config_from_mapping(doc)` a parsed document. Errors are `ConfigError` with
+one line, e.g. ``vehicle.toml: companion.odometry_hz = 60: expected a rate in Hz in [30, 50]``.
 """
 
 from __future__ import annotations
@@ -347,8 +347,8 @@ def _plain(v: Any) -> Any:
     return v
 
 
-_SECTIONS: dict[str, type] = {"companion": CompanionConfig, "link": LinkSettings, "estimator": EstimatorSettings,
-                              "vehicle": VehicleModel, "flight": FlightConfig}
+_SECTIONS: dict[str, type] = {"companion": CompanionConfig, "link": LinkSettings,
+                              "estimator": EstimatorSettings, "vehicle": VehicleModel, "flight": FlightConfig}
 
 
 def _section(name: str, cls: type, data: Any, base: Any) -> Any:

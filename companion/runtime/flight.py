@@ -11,10 +11,10 @@ Sequence (`FlightDirector.fly`), every step bounded by a timeout on the loop clo
 4. **OFFBOARD** — hold the current estimate as the setpoint (the setpoint task streams it at 50 Hz, so PX4
    sees the offboard signal before the switch, ``COM_OF_LOSS_T``), then DO_SET_MODE OFFBOARD;
 5. **the plan** — the legs of `companion.runtime.mission.pattern_legs` (goto with the shortest guaranteed-
-   feasible [P1] primitive, then the pattern), each leg starting exactly when the previous one ends (integer µs
-   of loop time). The setpoint task samples the active leg: position, velocity and acceleration feed-forward,
-   yaw. If PX4 leaves OFFBOARD (its own failsafe, a pilot) the plan is abandoned: the companion does not fight
-   the autopilot;
+   feasible [P1] primitive, then the pattern), each leg starting exactly when the previous one ends (integer
+   µs of loop time). The setpoint task samples the active leg: position, velocity and acceleration
+   feed-forward, yaw. If PX4 leaves OFFBOARD (its own failsafe, a pilot) the plan is abandoned: the companion
+   does not fight the autopilot;
 6. **land** — NAV_LAND, wait until PX4 reports on ground and disarmed.
 
 The director is I/O-free except through the companion it is given (link commands, estimate, events).
@@ -67,6 +67,12 @@ class FlightPhase(StrEnum):
 
 class FlightError(RuntimeError):
     """A step of the flight did not complete (one line: what and why)."""
+
+
+#: outside OFFBOARD PX4 ignores setpoints: they follow the estimate so that a switch is smooth
+_TRACK_ESTIMATE = frozenset({FlightPhase.IDLE, FlightPhase.WAIT_ESTIMATE, FlightPhase.ARMING,
+                             FlightPhase.TAKEOFF, FlightPhase.LANDING, FlightPhase.LANDED,
+                             FlightPhase.INTERRUPTED, FlightPhase.FAILED})
 
 
 class FlightInterrupted(FlightError):
@@ -131,7 +137,7 @@ class FlightContext(Protocol):
 
 
 class FlightDirector:
-    """Flies a `FlightConfig` (see the module docstring); `setpoint(now_us)` is what the setpoint task sends."""
+    """Flies a `FlightConfig` (module docstring); `setpoint(now_us)` is what the setpoint task sends."""
 
     def __init__(self, cfg: FlightConfig, ctx: FlightContext) -> None:
         self.cfg = cfg
@@ -162,9 +168,7 @@ class FlightDirector:
             _, ps, vs, as_ = self._sample(now_us + self._lead_us)
             ref = (_t3(p), _t3(v), _t3(a))
             return Setpoint(_t3(ps), _t3(vs), _t3(as_), self.legs[k].yaw_rad, k, self._segment_id, ref)
-        if self.phase in (FlightPhase.IDLE, FlightPhase.WAIT_ESTIMATE, FlightPhase.ARMING, FlightPhase.TAKEOFF,
-                          FlightPhase.LANDING, FlightPhase.LANDED, FlightPhase.INTERRUPTED,
-                          FlightPhase.FAILED):
+        if self.phase in _TRACK_ESTIMATE:
             # PX4 ignores setpoints outside OFFBOARD; keep them at the vehicle so a switch is smooth
             pos = self.ctx.estimate_position()
             if pos is None or not all(math.isfinite(float(c)) for c in pos):

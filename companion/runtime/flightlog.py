@@ -1,50 +1,50 @@
-"""The companion's own flight log: `.npz`, format ``uwb-companion-log`` version 1 (README.md, "Flight log").
+"""The companion's own flight log: `.npz`, format ``uwb-companion-log`` v1 (README.md, "Flight log").
 
 What the runtime estimated, commanded and saw, plus the ground truth when the vehicle is simulated:
 
-======================  ===================  ======================================================================
-key                     dtype, shape         meaning
-======================  ===================  ======================================================================
-``meta_json``           uint8 (n,)           UTF-8 JSON: format, version, config, anchors, events, scheduler, counts
-``est_t_us``            int64 (N,)           filter time of the estimate (vehicle time, µs)
-``est_pos_m``           float64 (N, 3)       position, world ENU
-``est_vel_m_s``         float64 (N, 3)       velocity R ρ, world ENU
-``est_q_wxyz``          float64 (N, 4)       attitude R_WB
-``est_var``             float64 (N, 9)       variances: position W (m²), velocity W ((m/s)²), attitude error δ B (rad²)
-``est_flags``           uint32 (N,)          ``StateFlag`` bits (docs/telemetry.md) at the record
-``est_phase``           int8 (N,)            0 uninitialised, 1 ground, 2 flight
-``est_loop_t_us``       int64 (N,)           vehicle time when the record was taken (≥ ``est_t_us``)
-``setpoint_t_us``       int64 (S,)           vehicle time a setpoint was sent (50 Hz)
-``setpoint_pos_m``      float64 (S, 3)       the reference position at that time, world ENU (PX4 is sent the
-                                             reference ``flight.setpoint_lead_s`` later, see the README)
-``setpoint_vel_m_s``    float64 (S, 3)       reference velocity
-``setpoint_acc_m_s2``   float64 (S, 3)       reference acceleration
-``setpoint_yaw_rad``    float64 (S,)         yaw, ENU from east
-``setpoint_leg``        int32 (S,)           index of the leg in ``meta.legs`` (−1: hold before the plan)
-``truth_t_us``          int64 (K,)           ground-truth time (vehicle time; empty when no truth)
-``truth_pos_m``         float64 (K, 3)       true position, world ENU
-``truth_vel_m_s``       float64 (K, 3)       true velocity, world ENU
-``truth_q_wxyz``        float64 (K, 4)       true attitude R_WB
-``odom_t_us``           int64 (M,)           vehicle time an ODOMETRY was sent
-``odom_age_us``         int64 (M,)           age of the estimate it carried (send time − filter time), µs
-``vehicle_t_us``        int64 (V,)           vehicle status samples (10 Hz)
-``vehicle_custom_mode`` uint32 (V,)          PX4 custom_mode (main mode byte 2, sub mode byte 3)
+======================= =============== ====================================================================
+key                     dtype, shape    meaning
+======================= =============== ====================================================================
+``meta_json``           uint8 (n,)      UTF-8 JSON: format, version, config, anchors, events, scheduler, …
+``est_t_us``            int64 (N,)      filter time of the estimate (vehicle time, µs)
+``est_pos_m``           float64 (N, 3)  position, world ENU
+``est_vel_m_s``         float64 (N, 3)  velocity R ρ, world ENU
+``est_q_wxyz``          float64 (N, 4)  attitude R_WB
+``est_var``             float64 (N, 9)  variances: position W (m²), velocity W ((m/s)²), attitude δ B (rad²)
+``est_flags``           uint32 (N,)     ``StateFlag`` bits (docs/telemetry.md) at the record
+``est_phase``           int8 (N,)       0 uninitialised, 1 ground, 2 flight
+``est_loop_t_us``       int64 (N,)      vehicle time when the record was taken (≥ ``est_t_us``)
+``setpoint_t_us``       int64 (S,)      vehicle time a setpoint was sent (50 Hz)
+``setpoint_pos_m``      float64 (S, 3)  reference position then, world ENU (PX4 is sent the reference
+                                        ``flight.setpoint_lead_s`` later, see the README)
+``setpoint_vel_m_s``    float64 (S, 3)  reference velocity
+``setpoint_acc_m_s2``   float64 (S, 3)  reference acceleration
+``setpoint_yaw_rad``    float64 (S,)    yaw, ENU from east
+``setpoint_leg``        int32 (S,)      index of the leg in ``meta.legs`` (−1: hold before the plan)
+``truth_t_us``          int64 (K,)      ground-truth time (vehicle time; empty when no truth)
+``truth_pos_m``         float64 (K, 3)  true position, world ENU
+``truth_vel_m_s``       float64 (K, 3)  true velocity, world ENU
+``truth_q_wxyz``        float64 (K, 4)  true attitude R_WB
+``odom_t_us``           int64 (M,)      vehicle time an ODOMETRY was sent
+``odom_age_us``         int64 (M,)      age of the estimate it carried (send time − filter time), µs
+``vehicle_t_us``        int64 (V,)      vehicle status samples (10 Hz)
+``vehicle_custom_mode`` uint32 (V,)     PX4 custom_mode (main mode byte 2, sub mode byte 3)
 ``vehicle_armed``       bool (V,)
-``vehicle_landed``      uint8 (V,)           MAV_LANDED_STATE
-``vehicle_link``        uint8 (V,)           0 searching, 1 connected, 2 lost
-``vehicle_pos_m``       float64 (V, 3)       the vehicle's own position estimate (LOCAL_POSITION_NED), world ENU
-``health_t_us``         int64 (H,)           estimator health evaluations
+``vehicle_landed``      uint8 (V,)      MAV_LANDED_STATE
+``vehicle_link``        uint8 (V,)      0 searching, 1 connected, 2 lost
+``vehicle_pos_m``       float64 (V, 3)  the vehicle's own estimate (LOCAL_POSITION_NED), world ENU
+``health_t_us``         int64 (H,)      estimator health evaluations
 ``health_healthy``      bool (H,)
-``health_active``       uint8 (H,)           active anchors
-``health_nis``          float64 (H,)         running mean range NIS
-======================  ===================  ======================================================================
+``health_active``       uint8 (H,)      active anchors
+``health_nis``          float64 (H,)    running mean range NIS
+======================= =============== ====================================================================
 
 ``meta_json`` holds ``format`` = ``"uwb-companion-log"``, ``version`` = 1, ``config`` (the `RuntimeConfig` as
 a dict), ``anchors`` (id and position), ``legs`` (name, kind, start time, duration), ``events`` (time, source,
-severity, text), ``scheduler`` (per-task runs, missed deadlines, rate and lateness over the run, in loop time),
-``counts`` (link rejects by reason, estimator rejects and resets, runtime counters) and free-form ``run``
-information. Wall-clock figures (execution times, real-time factor) are **not** in the log, so a lockstep run
-gives a byte-identical file for a seed: the archive is written with fixed zip timestamps.
+severity, text), ``scheduler`` (per-task runs, missed deadlines, rate and lateness over the run, in loop
+time), ``counts`` (link rejects by reason, estimator rejects and resets, runtime counters) and free-form
+``run`` information. Wall-clock figures (execution times, real-time factor) are **not** in the log, so a
+lockstep run gives a byte-identical file for a seed: the archive is written with fixed zip timestamps.
 
 Frames world ENU / body FLU, SI units, times integer µs of vehicle time (docs/conventions.md).
 """
@@ -72,8 +72,9 @@ KEYS: dict[str, tuple[str, tuple[int, ...]]] = {
     "est_t_us": ("int64", ()), "est_pos_m": ("float64", (3,)), "est_vel_m_s": ("float64", (3,)),
     "est_q_wxyz": ("float64", (4,)), "est_var": ("float64", (9,)), "est_flags": ("uint32", ()),
     "est_phase": ("int8", ()), "est_loop_t_us": ("int64", ()),
-    "setpoint_t_us": ("int64", ()), "setpoint_pos_m": ("float64", (3,)), "setpoint_vel_m_s": ("float64", (3,)),
-    "setpoint_acc_m_s2": ("float64", (3,)), "setpoint_yaw_rad": ("float64", ()), "setpoint_leg": ("int32", ()),
+    "setpoint_t_us": ("int64", ()), "setpoint_pos_m": ("float64", (3,)),
+    "setpoint_vel_m_s": ("float64", (3,)), "setpoint_acc_m_s2": ("float64", (3,)),
+    "setpoint_yaw_rad": ("float64", ()), "setpoint_leg": ("int32", ()),
     "truth_t_us": ("int64", ()), "truth_pos_m": ("float64", (3,)), "truth_vel_m_s": ("float64", (3,)),
     "truth_q_wxyz": ("float64", (4,)),
     "odom_t_us": ("int64", ()), "odom_age_us": ("int64", ()),
@@ -106,7 +107,8 @@ class FlightRecorder:
                                   int(phase), int(loop_t_us)))
 
     def setpoint(self, t_us: int, pos: Any, vel: Any, acc: Any, yaw_rad: float, leg: int) -> None:
-        self._rows["setpoint"].append((int(t_us), tuple(pos), tuple(vel), tuple(acc), float(yaw_rad), int(leg)))
+        row = (int(t_us), tuple(pos), tuple(vel), tuple(acc), float(yaw_rad), int(leg))
+        self._rows["setpoint"].append(row)
 
     def truth(self, t_us: int, pos: Any, vel: Any, q: Any) -> None:
         self._rows["truth"].append((int(t_us), tuple(pos), tuple(vel), tuple(q)))

@@ -3,12 +3,12 @@
 - **goto** — `plan_goto(p0, p1, limits)`: the [P1] rest-to-rest primitive with the *shortest duration
   guaranteed feasible* by (1.52) (`companion.trajectory.plan_rest_to_rest`, ``mode="guaranteed"``);
 - **hover** — [P6] experiment 1: goto the centre, hold it ``hover_s``;
-- **vertical rectangle** — [P6] experiment 2 (L11260–L11268): ``width_m`` × ``height_m`` in the vertical x–z plane,
-  the setpoint moved at a constant ``speed_m_s`` (velocity feed-forward, corners as in the thesis);
-- **fast rectangle** — [P6] experiment 3 (L11270–L11284): ``width_m`` × ``height_m`` horizontal, corner to corner with
-  rest-to-rest [P1] edges of ``edge_long_s`` / ``edge_short_s`` (quintic; 4 m in 2.2 s peaks at 3.41 m/s). Each edge
-  is checked with the [P1] input test against the goto limits widened to the airframe's (a verdict other than
-  FEASIBLE refuses the plan).
+- **vertical rectangle** — [P6] experiment 2 (L11260–L11268): ``width_m`` × ``height_m`` in the vertical x–z
+  plane, the setpoint moved at a constant ``speed_m_s`` (velocity feed-forward, corners as in the thesis);
+- **fast rectangle** — [P6] experiment 3 (L11270–L11284): ``width_m`` × ``height_m`` horizontal, corner to
+  corner with rest-to-rest [P1] edges of ``edge_long_s`` / ``edge_short_s`` (quintic; 4 m in 2.2 s peaks at
+  3.41 m/s). Each edge is checked with the [P1] input test against `PATTERN_LIMITS` ([P2] flight limits 5 / 20
+  m/s², 25 rad/s); a verdict other than FEASIBLE refuses the plan.
 
 Every leg's trajectory is sampled relative to the leg's own start (`Trajectory.sample`), giving position,
 velocity and acceleration feed-forward in world ENU; the yaw is constant per plan (ENU, from east).
@@ -32,7 +32,7 @@ __all__ = ["Leg", "LinearTrajectory", "plan_goto", "goto_limits", "pattern_legs"
 
 FArr = NDArray[np.float64]
 
-#: Input limits the fixed-duration pattern edges are tested against ([P2] flight limits, thesis (2.30)-(2.32)).
+#: Input limits the fixed-duration pattern edges are tested against ([P2] flight limits, (2.30)-(2.32)).
 PATTERN_LIMITS = InputLimits(5.0, 20.0, 25.0)
 
 
@@ -102,7 +102,8 @@ def rectangle_corners(flight: FlightConfig) -> list[tuple[float, float, float]]:
     cx, cy, cz = flight.center_m
     hw, hh = 0.5 * flight.width_m, 0.5 * flight.height_m
     if flight.pattern == "vertical_rectangle":  # x-z plane
-        return [(cx - hw, cy, cz - hh), (cx + hw, cy, cz - hh), (cx + hw, cy, cz + hh), (cx - hw, cy, cz + hh)]
+        return [(cx - hw, cy, cz - hh), (cx + hw, cy, cz - hh), (cx + hw, cy, cz + hh),
+                (cx - hw, cy, cz + hh)]
     return [(cx - hw, cy - hh, cz), (cx + hw, cy - hh, cz), (cx + hw, cy + hh, cz), (cx - hw, cy + hh, cz)]
 
 

@@ -5,11 +5,10 @@ lockstep `VirtualTimeLoop` and `ScaledTimeLoop`), else ``round(loop.time() · 10
 the wall clock for scheduling; it reads ``time.perf_counter_ns`` only to measure how long a task's body took
 (the CPU profile, never logged into the deterministic flight log).
 
-Deadlines are integer microseconds on a fixed grid: run k of a task with period T is due at
-``t0 + k·T`` (no accumulated floats, no drift). After each run the task sleeps until its next deadline
-(``loop.call_at``). When it wakes ``lateness = now − deadline`` (µs, loop time) is recorded; if it wakes a whole
-period late or more, the deadlines it slept through are **missed** (counted, not run in a burst) and the task
-resumes on the grid.
+Deadlines are integer microseconds on a fixed grid: run k of a task with period T is due at ``t0 + k·T`` (no
+accumulated floats, no drift). After each run the task sleeps until its next deadline (``loop.call_at``). When
+it wakes ``lateness = now − deadline`` (µs, loop time) is recorded; if it wakes a whole period late or more,
+the deadlines it slept through are **missed** (counted, not run in a burst) and the task resumes on the grid.
 
 Event-driven tasks (the estimator runs once per IMU sample) use :meth:`Scheduler.event_task` and report each
 run themselves with their own lateness (the sample's age when the filter processes it).
@@ -170,8 +169,8 @@ Body = Callable[[int], Awaitable[None] | None]
 class Scheduler:
     """Runs fixed-rate task bodies on the loop clock and keeps their `TaskMeter` s.
 
-    ``await sched.run_periodic("odometry", 50.0, body)`` runs ``body(deadline_us)`` every 20 ms until cancelled
-    (use it as a TaskGroup task). Bodies may be plain functions or coroutines; they must not block.
+    ``await sched.run_periodic("odometry", 50.0, body)`` runs ``body(deadline_us)`` every 20 ms until
+    cancelled (use it as a TaskGroup task). Bodies may be plain functions or coroutines; they must not block.
     """
 
     def __init__(self) -> None:
@@ -238,4 +237,5 @@ class Scheduler:
 
     def sched_record(self, now_us: int, window_s: float) -> SchedRecord:
         """``sched/stats`` record of the current window (starts a new window)."""
-        return SchedRecord(int(now_us), float(window_s), tuple(s.as_task_stats() for s in self.windows(now_us)))
+        tasks = tuple(s.as_task_stats() for s in self.windows(now_us))
+        return SchedRecord(int(now_us), float(window_s), tasks)

@@ -5,7 +5,8 @@
 - **tracking error** (truth − setpoint position, per axis RMS and max, and the norm) over the same window, the
   truth interpolated to the setpoint times; without truth the tracking error is measured against the
   estimate (what the vehicle could know);
-- rates and lateness of every task (from the log's scheduler figures), ODOMETRY age, link and estimator counts.
+- rates and lateness of every task (from the log's scheduler figures), ODOMETRY age, link and estimator
+counts.
 
 The evaluation window is the pattern (after the goto to its start and the settle hold) unless given.
 `plot(log, path)` draws truth, estimate, ±3σ and setpoint per axis (matplotlib, Agg).
@@ -98,16 +99,18 @@ class FlightSummary:
             lines.append(f"  std                           {mm(e.std)}")
             lines.append(f"  RMS                           {mm(e.rms)}")
             if self.within_3sigma:
-                lines.append("  inside ±3σ (%)                " + " ".join(f"{100 * x:7.1f}" for x in self.within_3sigma))
+                pct = " ".join(f"{100 * x:7.1f}" for x in self.within_3sigma)
+                lines.append(f"  inside ±3σ (%)                {pct}")
         else:
             lines.append("estimation error: no ground truth available")
         if self.tracking is not None and self.tracking.n:
             t = self.tracking
             lines.append(f"tracking error ({self.tracking_reference} − setpoint, mm)")
-            lines.append(f"  RMS                           {mm(t.rms)}   |e| RMS {1000 * self.tracking_norm_rms_m:.1f}")
-            lines.append(f"  max                           {mm(t.max_abs)}   |e| max {1000 * self.tracking_norm_max_m:.1f}")
-        lines.append(f"ODOMETRY: {self.odometry_rate_hz:.1f} Hz, estimate age p50 {self.odometry_age_p50_us:.0f} µs, "
-                     f"p99 {self.odometry_age_p99_us:.0f} µs")
+            nrms, nmax = 1000 * self.tracking_norm_rms_m, 1000 * self.tracking_norm_max_m
+            lines.append(f"  RMS                           {mm(t.rms)}   |e| RMS {nrms:.1f}")
+            lines.append(f"  max                           {mm(t.max_abs)}   |e| max {nmax:.1f}")
+        lines.append(f"ODOMETRY: {self.odometry_rate_hz:.1f} Hz, estimate age p50 "
+                     f"{self.odometry_age_p50_us:.0f} µs, p99 {self.odometry_age_p99_us:.0f} µs")
         if self.scheduler:
             lines.append("task           target Hz  rate Hz  late p50 µs  p99 µs   max µs   runs  missed")
             for s in self.scheduler:
@@ -120,7 +123,8 @@ class FlightSummary:
         if rej:
             lines.append("rejected input: " + ", ".join(f"{k} {v}" for k, v in rej.items()))
         if c.get("estimator_resets"):
-            lines.append("estimator resets: " + ", ".join(f"{k} {v}" for k, v in c["estimator_resets"].items()))
+            resets = ", ".join(f"{k} {v}" for k, v in c["estimator_resets"].items())
+            lines.append(f"estimator resets: {resets}")
         for k, v in self.extra.items():
             if isinstance(v, int | float | str):
                 lines.append(f"{k}: {v:.3g}" if isinstance(v, float) else f"{k}: {v}")
@@ -206,8 +210,8 @@ def plot(log: CompanionLog, path: str | Path, *, window_us: tuple[int, int] | No
         if log.has_truth:
             ax.plot(ts(log.truth_t_us), log.truth_pos_m[:, k], color="k", lw=1.0, label="truth")
         ax.plot(ts(log.est_t_us), log.est_pos_m[:, k], color="tab:blue", lw=0.8, label="estimate")
-        ax.fill_between(ts(log.est_t_us), log.est_pos_m[:, k] - 3 * sd[:, k], log.est_pos_m[:, k] + 3 * sd[:, k],
-                        color="tab:blue", alpha=0.2, lw=0, label="±3σ")
+        lo, hi = log.est_pos_m[:, k] - 3 * sd[:, k], log.est_pos_m[:, k] + 3 * sd[:, k]
+        ax.fill_between(ts(log.est_t_us), lo, hi, color="tab:blue", alpha=0.2, lw=0, label="±3σ")
         if log.setpoint_t_us.size:
             ax.plot(ts(log.setpoint_t_us), log.setpoint_pos_m[:, k], color="tab:orange", lw=0.8, ls="--",
                     label="setpoint")
@@ -232,8 +236,8 @@ def plot(log: CompanionLog, path: str | Path, *, window_us: tuple[int, int] | No
         for a in axes:
             a.axvspan(ts(win[0]), ts(win[1]), color="0.9", zorder=-1)
     run = log.meta.get("run", {})
-    fig.suptitle(f"uwb-companion: {run.get('scenario', '')} seed {run.get('seed', '')} — truth, estimate ±3σ, "
-                 f"setpoint (grey: evaluation window)", fontsize=10)
+    fig.suptitle(f"uwb-companion: {run.get('scenario', '')} seed {run.get('seed', '')} — truth, estimate "
+                 "±3σ, setpoint (grey: evaluation window)", fontsize=10)
     fig.tight_layout()
     fig.savefig(p, dpi=110)
     plt.close(fig)

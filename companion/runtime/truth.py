@@ -31,7 +31,7 @@ _ORIGIN = SPEC_BY_NAME["GPS_GLOBAL_ORIGIN"]
 
 @dataclass(frozen=True, slots=True)
 class TruthSample:
-    """True state at vehicle time ``t_us``: position m and velocity m/s in world ENU, attitude R_WB (w, x, y, z)."""
+    """True state at vehicle time ``t_us``: position m, velocity m/s (world ENU), attitude R_WB (wxyz)."""
 
     t_us: int
     position_m: tuple[float, float, float]
@@ -39,8 +39,9 @@ class TruthSample:
     q_wxyz: tuple[float, float, float, float]
 
 
-def local_from_global(lat_deg: float, lon_deg: float, lat0_deg: float, lon0_deg: float) -> tuple[float, float]:
-    """(north_m, east_m) of a point relative to a reference, azimuthal equidistant projection (PX4 lib/geo)."""
+def local_from_global(lat_deg: float, lon_deg: float, lat0_deg: float,
+                      lon0_deg: float) -> tuple[float, float]:
+    """(north_m, east_m) of a point relative to a reference: azimuthal equidistant (PX4 lib/geo)."""
     lat, lon = math.radians(lat_deg), math.radians(lon_deg)
     lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
     sin0, cos0 = math.sin(lat0), math.cos(lat0)

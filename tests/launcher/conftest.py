@@ -18,7 +18,8 @@ def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Compani
 
     out = tmp_path_factory.mktemp("companion_flights")
     ctx = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(max_workers=2, mp_context=ctx) as pool:
+    # a fresh process per job: det_a and det_b then run in different interpreters (other hash seeds)
+    with concurrent.futures.ProcessPoolExecutor(max_workers=2, mp_context=ctx, max_tasks_per_child=1) as pool:
         futures = {job.name: pool.submit(run_job, job, str(out)) for job in JOBS}
         done = {name: f.result() for name, f in futures.items()}
     return {name: (load_log(path), info) for name, (path, info) in done.items()}

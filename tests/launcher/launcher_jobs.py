@@ -1,8 +1,8 @@
 """Closed-loop flights of the launcher tests: SITL + companion in lockstep, run in worker processes.
 
-Every job flies the embedded stack (`launcher.embedded`) once per session, saves the companion's flight log and
-returns plain data (picklable) about the run; the tests load the log with the companion's reader. Two workers
-(spawn) keep both cores of the machine busy.
+Every job flies the embedded stack (`launcher.embedded`) once per session, saves the companion's flight log
+and returns plain data (picklable) about the run; the tests load the log with the companion's reader. Two
+workers (spawn) keep both cores of the machine busy.
 """
 
 from __future__ import annotations
@@ -109,13 +109,15 @@ class BadInputPipe:
                     batch.append(self._imu(self.stranger, t + i, (0.0, 0.0, 9.81)))
                 kind = "wrong_sysid"
             elif k == 2:
-                batch = [self._imu(self.vehicle, t - 200_000 - i, (0.0, 0.0, 9.81)) for i in range(self.N_OLD)]
+                batch = [self._imu(self.vehicle, t - 200_000 - i, (0.0, 0.0, 9.81))
+                         for i in range(self.N_OLD)]
                 kind = "out_of_order"
             elif k == 3:
                 batch = [self.last_imu] * self.N_DUP
                 kind = "duplicate"
             elif k == 4:
-                a = self.vehicle.encode(self.att, self.att.struct.pack(t // 1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+                a = self.vehicle.encode(self.att,
+                                        self.att.struct.pack(t // 1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
                 batch = [a] * self.N_ATT
                 kind = "flood"
             else:
@@ -144,6 +146,23 @@ class BadInputPipe:
         return data
 
 
+class RecordingFailsafe:
+    """A stand-in for the issue-6 failsafe: records what the ``failsafe`` task hands it (transitions only)."""
+
+    def __init__(self) -> None:
+        self.steps = 0
+        self.transitions: list[tuple[int, bool, str, bool]] = []  # (t_us, positioning_ok, link, healthy)
+        self.max_imu_age_s = 0.0
+
+    def step(self, inputs: Any) -> None:
+        self.steps += 1
+        key = (inputs.positioning_ok, inputs.link_state.value, inputs.healthy)
+        if not self.transitions or self.transitions[-1][1:] != key:
+            self.transitions.append((inputs.t_us, *key))
+        if inputs.armed and inputs.imu_age_s != float("inf"):
+            self.max_imu_age_s = max(self.max_imu_age_s, inputs.imu_age_s)
+
+
 def run_job(job: Job, out_dir: str) -> tuple[str, dict[str, Any]]:
     """Fly ``job``; returns (log path, info)."""
     from dataclasses import replace
@@ -166,8 +185,9 @@ def run_job(job: Job, out_dir: str) -> tuple[str, dict[str, Any]]:
         holder["pipe"] = BadInputPipe(end)
         return holder["pipe"]
 
+    hook = RecordingFailsafe()
     res = fly_embedded(scenario, cfg, recorder=recorder, link_cuts_s=job.link_cuts_s,
-                       pipe_wrapper=wrap if job.bad_input else None)
+                       pipe_wrapper=wrap if job.bad_input else None, companion_kwargs={"failsafe": hook})
     path = recorder.save(Path(out_dir) / f"{job.name}.npz")
     rep = res.report
     info = {
@@ -179,5 +199,7 @@ def run_job(job: Job, out_dir: str) -> tuple[str, dict[str, Any]]:
         "wall_s": res.wall_s, "sim_s": res.sim_s, "rtf": res.real_time_factor, "sitl_wall_s": res.sitl_wall_s,
         "link_rates": rep.link_rates, "injected": holder["pipe"].injected if "pipe" in holder else {},
         "final_flags": list(rep.final_health.flags) if rep.final_health else [],
+        "failsafe": {"steps": hook.steps, "transitions": hook.transitions,
+                     "max_imu_age_s": hook.max_imu_age_s},
     }
     return str(path), info

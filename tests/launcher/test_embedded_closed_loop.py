@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from launcher_jobs import HOVER_S
 
 from companion.runtime.flightlog import load_log
 from companion.runtime.summary import evaluation_window_us, plot, summarize
 from companion.telemetry import StateFlag
-from launcher_jobs import HOVER_S
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 
@@ -58,6 +58,12 @@ def test_hover_rates_lateness_and_odometry_age_in_lockstep(flights) -> None:
                      ("failsafe", 50.0), ("vehicle", 10.0)):
         assert t[name]["rate_hz"] == pytest.approx(hz, rel=0.01), name
         assert t[name]["missed"] == 0 and t[name]["lateness_max_us"] == 0.0, name  # virtual time
+    # the failsafe's slot runs at 50 Hz with the signals it needs; positioning stays OK through the hover
+    fs = info["failsafe"]
+    assert fs["steps"] == t["failsafe"]["runs"] and fs["max_imu_age_s"] <= 0.0011
+    win = evaluation_window_us(log)
+    in_hover = [ok for (tt, ok, _link, _h) in fs["transitions"] if win[0] <= tt <= win[1]]
+    assert all(in_hover)
     # an IMU sample waits at most one physics step (1 ms) for the filter in lockstep
     assert t["estimator"]["lateness_max_us"] <= 1000.0
     s = summarize(log)

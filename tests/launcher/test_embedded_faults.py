@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from launcher_jobs import BAD_INPUT_T0_S, LINK_CUT, UWB_OFF, BadInputPipe
 
 from companion.runtime.summary import summarize
 from companion.telemetry import StateFlag
-from launcher_jobs import BAD_INPUT_T0_S, LINK_CUT, UWB_OFF, BadInputPipe
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 
@@ -51,6 +51,12 @@ def test_losing_the_vehicle_link_is_reported_flagged_and_the_estimate_resumes(fl
     s = summarize(log, ((back[0] + 2.0) * S, (back[0] + 4.0) * S))
     assert max(s.estimation.rms) < 0.1, s.text()
     assert info["counts"]["estimator_resets"].get("imu_gap", 0) == 1  # the gap re-initialised the filter
+    # the failsafe's slot saw positioning lost at the cut and back after the link returned
+    fs = info["failsafe"]["transitions"]
+    off = [t / S for (t, ok, _link, _h) in fs if not ok and t / S > 9.0]
+    on = [t / S for (t, ok, _link, _h) in fs if ok and t / S > cut0]
+    assert off and cut0 <= off[0] <= cut0 + 0.05
+    assert ("lost" in {link for (_t, _ok, link, _h) in fs}) and on and back[0] <= on[0] <= back[0] + 2.0
     # PX4 left OFFBOARD on the offboard loss; the companion abandoned the plan and landed the vehicle
     assert info["phase"] == "interrupted" and "left OFFBOARD" in info["reason"]
     assert _events(info, "flight", "vehicle on the ground after the interruption")
@@ -70,6 +76,10 @@ def test_losing_the_uwb_stream_flags_the_estimate_unhealthy_and_it_recovers(flig
     assert h.sum() >= 5 and not np.any(log.health_healthy[h]) and np.all(log.health_active[h] == 0)
     good = [t for t in _events(info, "estimator", "estimate healthy") if t > off1]
     assert good and good[0] <= off1 + 1.0
+    # the failsafe's slot got positioning_ok = False while the link stayed up (its input for [P4])
+    fs = [(t / S, ok, link) for (t, ok, link, _h) in info["failsafe"]["transitions"] if t / S > off0]
+    assert fs[0][1] is False and fs[0][2] == "connected" and off0 + 0.5 <= fs[0][0] <= off0 + 0.75
+    assert any(ok for (_t, ok, _l) in fs[1:])
     # dead reckoning on IMU + drag model for 2 s, then the ranges pull it back
     s_drift = summarize(log, (round(off0 * S), round(off1 * S)))
     assert max(s_drift.estimation.max_abs) < 0.5, s_drift.text()

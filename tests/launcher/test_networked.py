@@ -130,8 +130,8 @@ def test_the_companion_flies_uwb_sitl_over_udp_while_mavsdk_and_a_zenoh_monitor_
             t0 = time.monotonic()
             while not (comp.tel is not None and comp.tel.is_open) and time.monotonic() - t0 < 20:
                 await asyncio.sleep(0.05)
-            monitor = subprocess.Popen([sys.executable, "-m", "companion.telemetry.monitor", "--connect", zenoh_ep,
-                                        "--prefix", prefix, "--json"],
+            monitor = subprocess.Popen([sys.executable, "-m", "companion.telemetry.monitor", "--connect",
+                                        zenoh_ep, "--prefix", prefix, "--json"],
                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             while not comp.tel.has_subscribers(Topic.STATE) and time.monotonic() - t0 < 30:
                 await asyncio.sleep(0.05)

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from companion.runtime.config import (
-    ConfigError,
     CompanionConfig,
+    ConfigError,
     FlightConfig,
     RuntimeConfig,
     config_from_mapping,
@@ -83,8 +83,10 @@ def test_a_file_with_every_table_loads_into_frozen_dataclasses(tmp_path: Path) -
 
 
 @pytest.mark.parametrize(("doc", "match"), [
-    ({"companion": {"odometry_hz": 60}}, r"^companion\.odometry_hz = 60: expected a rate in Hz in \[30, 50\]$"),
-    ({"companion": {"odometry_hz": 20.0}}, r"companion\.odometry_hz = 20\.0: expected a rate in Hz in \[30, 50\]"),
+    ({"companion": {"odometry_hz": 60}},
+     r"^companion\.odometry_hz = 60: expected a rate in Hz in \[30, 50\]$"),
+    ({"companion": {"odometry_hz": 20.0}},
+     r"companion\.odometry_hz = 20\.0: expected a rate in Hz in \[30, 50\]"),
     ({"companion": {"health_hz": 0.5}}, r"companion\.health_hz = 0\.5: expected a rate in Hz in \[1, 10\]"),
     ({"companion": {"health_hz": 11}}, r"companion\.health_hz = 11: expected a rate in Hz in \[1, 10\]"),
     ({"companion": {"setpoint_hz": "fast"}}, r"companion\.setpoint_hz = 'fast': expected a rate in Hz"),
@@ -95,11 +97,13 @@ def test_a_file_with_every_table_loads_into_frozen_dataclasses(tmp_path: Path) -
     ({"vehicle": {"kappa_perp": 0.1}}, r"vehicle\.kappa_perp = 0\.1: expected a drag coefficient"),
     ({"flight": {"pattern": "circle"}}, r"flight\.pattern = 'circle': expected one of 'hover'"),
     ({"flight": {"center_m": [0, 0]}}, r"flight\.center_m = \[0, 0\]: expected 3 numbers in m"),
-    ({"flight": {"center_m": [0, 0, 0.1]}}, r"flight\.center_m = \[0, 0, 0\.1\]: expected a height z >= 0\.3 m"),
+    ({"flight": {"center_m": [0, 0, 0.1]}},
+     r"flight\.center_m = \[0, 0, 0\.1\]: expected a height z >= 0\.3 m"),
     ({"anchors": [{"id": 0, "position_m": [0, 0, 0]}]}, r"anchors: 1 given: expected at least 4"),
     ({"anchors": [{"id": 1, "position_m": [0, 0, 0]}] * 4}, r"anchors\.id = 1: used twice"),
     ({"anchors": [{"id": 1}]}, r"anchors\[0\]: expected both id and position_m"),
-    ({"telemetry": {"listen": ["tcp/0.0.0.0:7447"]}}, r"telemetry\.listen = 'tcp/0\.0\.0\.0:7447': listens on every"),
+    ({"telemetry": {"listen": ["tcp/0.0.0.0:7447"]}},
+     r"telemetry\.listen = 'tcp/0\.0\.0\.0:7447': listens on every"),
     ({"runtime": {}}, r"runtime: unknown table"),
 ])
 def test_a_bad_value_is_one_line_naming_key_value_and_unit(doc: dict, match: str) -> None:
@@ -117,7 +121,8 @@ def test_file_errors_name_the_file(tmp_path: Path) -> None:
         load_config(bad)
     rate = tmp_path / "rate.toml"
     rate.write_text("[companion]\nodometry_hz = 100\n")
-    with pytest.raises(ConfigError, match=r"^.*rate\.toml: companion\.odometry_hz = 100: expected a rate in Hz"):
+    with pytest.raises(ConfigError,
+                       match=r"^.*rate\.toml: companion\.odometry_hz = 100: expected a rate in Hz"):
         load_config(rate)
 
 

@@ -43,7 +43,8 @@ def test_goto_takes_the_shortest_guaranteed_duration_and_is_proven_feasible() ->
 
 
 def test_hover_is_a_goto_to_the_centre_then_a_hold_of_hover_s() -> None:
-    legs = pattern_legs(FlightConfig(pattern="hover", center_m=(0.5, 1.0, 1.5), hover_s=60.0), [0.0, 0.0, 2.5])
+    cfg = FlightConfig(pattern="hover", center_m=(0.5, 1.0, 1.5), hover_s=60.0)
+    legs = pattern_legs(cfg, [0.0, 0.0, 2.5])
     assert [lg.kind for lg in legs] == [TrajectoryKind.GOTO, TrajectoryKind.PATTERN]
     assert legs[1].duration_s == 60.0 and np.allclose(legs[1].end_m, [0.5, 1.0, 1.5])
     assert np.allclose(legs[0].end_m, [0.5, 1.0, 1.5]) and (legs[0].index, legs[0].count) == (0, 2)
@@ -67,7 +68,8 @@ def test_the_fast_rectangle_has_4_x_3_m_rest_to_rest_edges_of_2_2_and_1_9_s_peak
 
 
 def test_the_vertical_rectangle_moves_the_setpoint_at_1_m_s_round_3_5_x_3_m() -> None:
-    f = FlightConfig(pattern="vertical_rectangle", center_m=(0.0, 0.0, 2.0), width_m=3.5, height_m=3.0, laps=2)
+    f = FlightConfig(pattern="vertical_rectangle", center_m=(0.0, 0.0, 2.0), width_m=3.5, height_m=3.0,
+                     laps=2)
     legs = pattern_legs(f, [0.0, 0.0, 2.5])
     edges = [lg for lg in legs if lg.kind is TrajectoryKind.PATTERN]
     assert len(edges) == 8 and all(isinstance(lg.trajectory, LinearTrajectory) for lg in edges)

@@ -26,7 +26,8 @@ def test_a_50_hz_task_runs_on_the_integer_microsecond_grid_with_zero_lateness() 
     async def main() -> Scheduler:
         sched = Scheduler()
         await sleep_until_us(3_333)  # start off the grid
-        task = asyncio.ensure_future(sched.run_periodic("odometry", 50.0, lambda d: times.append(loop_now_us())))
+        body = lambda d: times.append(loop_now_us())  # noqa: E731
+        task = asyncio.ensure_future(sched.run_periodic("odometry", 50.0, body))
         await sleep_until_us(3_333 + 10_000_000)
         task.cancel()
         return sched
