@@ -269,9 +269,16 @@ def networked(seconds: float) -> dict:
                     bare_pub.append(tel.session.declare_publisher(
                         f"{prefix}/1/{BARE_SUFFIX}", congestion_control=zenoh.CongestionControl.DROP))
                 if bare_pub:  # half a period later: not in the same zenoh batch as ours
-                    asyncio.get_running_loop().call_later(
-                        0.005, lambda: bare_pub[0].put(STAMP.pack(time.monotonic_ns())))  # type: ignore
+                    asyncio.get_running_loop().call_later(0.005, put_bare)
             return ok
+
+        def put_bare() -> None:
+            import zenoh
+
+            try:
+                bare_pub[0].put(STAMP.pack(time.monotonic_ns()))  # type: ignore[attr-defined]
+            except zenoh.ZError:
+                pass  # the session closed at the end of the run
 
         tel.publish = publish  # type: ignore[method-assign]
         return tel
