@@ -640,7 +640,9 @@ class Companion:
         self.healthy = self._runtime_healthy(h, now)
         ok = self.healthy and fresh
         if ok != self._ok_prev:
-            why = ", ".join(h.flags) if h.flags else ("IMU stale" if not fresh else "")
+            reasons = [] if fresh else ["IMU stale" if self.link.state == LinkState.CONNECTED
+                                        else "vehicle link lost"]
+            why = ", ".join(reasons + list(h.flags))
             if ok:
                 self.event("estimator", Severity.INFO, "estimate healthy")
             elif self._ok_prev is not None:

@@ -32,6 +32,9 @@ def test_losing_the_vehicle_link_is_reported_flagged_and_the_estimate_resumes(fl
     # declared lost exactly 3 s after the last HEARTBEAT before the cut (1 Hz heartbeats)
     assert len(lost) == 1 and cut0 + 2.0 <= lost[0] <= cut0 + 3.01
     assert len(back) == 1 and cut1 <= back[0] <= cut1 + 1.01
+    # reported unhealthy at the next health evaluation after the cut (5 Hz), because the IMU stopped
+    stale_ev = _events(info, "estimator", "estimate unhealthy: IMU stale")
+    assert stale_ev and cut0 < stale_ev[0] <= cut0 + 0.21
     # from the cut on the IMU is stale, then the link is lost: never healthy, the filter time frozen
     stale = _between(log, cut0 + 0.05, back[0] - 0.01)
     assert np.all(log.est_flags[stale] & StateFlag.IMU_STALE)
@@ -82,7 +85,7 @@ def test_losing_the_uwb_stream_flags_the_estimate_unhealthy_and_it_recovers(flig
     assert any(ok for (_t, ok, _l) in fs[1:])
     # dead reckoning on IMU + drag model for 2 s, then the ranges pull it back
     s_drift = summarize(log, (round(off0 * S), round(off1 * S)))
-    assert max(s_drift.estimation.max_abs) < 0.5, s_drift.text()
+    assert max(s_drift.estimation.max_abs) < 0.15, s_drift.text()  # 55 mm for seed 1
     s_after = summarize(log, (round((off1 + 2.0) * S), round((off1 + 4.0) * S)))
     assert max(s_after.estimation.rms) < 0.05, s_after.text()
     assert info["phase"] == "landed"
