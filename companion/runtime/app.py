@@ -608,6 +608,8 @@ class Companion:
         return int(max(1, min(100, round(100.0 * (1.0 - (sd - 0.01) / 0.99)))))
 
     def _setpoint_tick(self, deadline_us: int) -> None:
+        if not self.fly:
+            return  # estimation only: the companion does not command the vehicle
         sp: Setpoint | None = self.director.setpoint(loop_now_us())
         if sp is None or self.link.state != LinkState.CONNECTED:
             return
