@@ -131,8 +131,8 @@ class InnovationC(Structure):
 
 
 class PredictScratchC(Structure):
-    _fields_ = [(n, c_float * 9) for n in ("R", "A", "B", "C", "D", "E", "M", "Nq", "Lg", "Ux", "Uv", "Ud", "Vv",
-                                           "Vd", "Wd")]
+    _fields_ = [*((n, c_float * 9) for n in ("R", "A", "B", "C", "E", "M", "Nq", "Lg")),
+                ("FP", (c_float * DIM) * DIM), ("W", (c_float * 3) * DIM)]
 
 
 class CoreC(Structure):
@@ -367,8 +367,14 @@ def _x(core: CoreC) -> NDArray[np.float64]:
     return np.ctypeslib.as_array(core.x).astype(np.float64)
 
 
+def symmetric(P_upper: NDArray[np.floating]) -> NDArray[np.float64]:
+    """The full covariance from the C storage (the upper triangle is the stored half; the lower is scratch)."""
+    U = np.triu(np.asarray(P_upper, dtype=np.float64))
+    return U + np.triu(U, 1).T
+
+
 def _P(core: CoreC) -> NDArray[np.float64]:
-    return np.ctypeslib.as_array(core.P).astype(np.float64)
+    return symmetric(np.ctypeslib.as_array(core.P))
 
 
 def _q(core: CoreC) -> NDArray[np.float64]:
@@ -694,8 +700,7 @@ class CEkf:
         """The filter state as float64 copies (None before initialisation)."""
         if not self._initialised.value:
             return None
-        return EkfState(self._x_view.astype(np.float64), self._P_view.astype(np.float64),
-                        self._q_view.astype(np.float64))
+        return EkfState(self._x_view.astype(np.float64), symmetric(self._P_view), self._q_view.astype(np.float64))
 
     @property
     def last_innovations(self) -> dict[str, Innovation]:
@@ -744,7 +749,8 @@ class CEkf:
                                       float(rec.nu), float(rec.S), REASONS[rec.reason].value))
 
     def state_views(self) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
-        """Live float32 views (x, P, q_ref) into the C struct (no copy; valid while this object lives)."""
+        """Live float32 views (x, P, q_ref) into the C struct (no copy; valid while this object lives).
+        P: only its upper triangle is maintained (`symmetric` gives the full matrix)."""
         return self._x_view, self._P_view, self._q_view
 
 

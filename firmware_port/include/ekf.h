@@ -76,28 +76,26 @@ typedef struct {
     uint8_t reason;
 } ekf_innovation_t;
 
-/* Scratch of ekf_predict: the 3×3 blocks of F (x row [I, A, B], ρ row [0, C, D], δ row [0, 0, E]), the
- * reset rotation M, the noise factors and the block products (kept here, not on the stack). */
+/* Scratch of ekf_predict (and of ekf_sequential_update3), kept here rather than on the stack: the 3×3
+ * blocks of F (x row [I, A, B], ρ row [0, C, D], δ row [0, 0, E]), the reset rotation M, the noise
+ * factors, the product F P, and the three sequential gains. */
 typedef struct {
     float R[9];
     float A[9];
     float B[9];
     float C[9];
-    float D[9];
     float E[9];
     float M[9];
     float Nq[9];
     float Lg[9];
-    float Ux[9];
-    float Uv[9];
-    float Ud[9];
-    float Vv[9];
-    float Vd[9];
-    float Wd[9];
+    float FP[EKF_STATE_DIM][EKF_STATE_DIM];
+    float W[EKF_STATE_DIM][3]; /* the three gains of ekf_sequential_update3 */
 } ekf_predict_scratch_t;
 
-/* EkfState: mean x (layout ekf_state_idx_t, δ = 0 between steps), covariance P (symmetric, both triangles
- * stored), R_ref as a unit quaternion; plus the scratch of the steps (no N×N stack temporaries). */
+/* EkfState: mean x (layout ekf_state_idx_t, δ = 0 between steps), covariance P, R_ref as a unit quaternion;
+ * plus the scratch of the steps (no N×N stack temporaries). P is kept as its UPPER TRIANGLE (P[i][j],
+ * j ≥ i): every function reads and writes only that half, the lower half is scratch. ekf_get_state and
+ * ekf_initial_state deal in the full symmetric matrix. */
 typedef struct {
     float x[EKF_STATE_DIM];
     float P[EKF_STATE_DIM][EKF_STATE_DIM];

@@ -6,7 +6,7 @@
  * vector, body frame, R = R_ref (I + [δ×]) (6.13)); R_ref as a unit quaternion without covariance.
  *
  * Numerics (spec/estimation.md §4): sequential scalar updates only (no matrix inverse), P ← P − v vᵀ with
- * v = P Hᵀ/√s, only the upper triangle computed and mirrored (P stays exactly symmetric), the prediction's
+ * v = P Hᵀ/√s; P is stored as its upper triangle (exactly symmetric by construction, half the work), the prediction's
  * F P Fᵀ from the 3×3 blocks of F (x row [I, R_refΔt, −R_ref[ρ×]Δt], ρ row [0, C, D], δ row [0, 0, E]),
  * never as dense 9×9 products, the reset as a rotation of the δ rows and columns only.
  */
@@ -66,34 +66,56 @@ void ekf_sincosf(float x, float *s, float *c)
 }
 
 /* ------------------------------------------------------------------------------------------------------ */
-/* 3×3 block helpers (row major, leading dimension ld; inlined with constant strides)                       */
+/* 3×3 block helpers (row major, leading dimension ld), straight-line: 27 multiply-adds each              */
 /* ------------------------------------------------------------------------------------------------------ */
-/* C = A B (+ C if acc) */
-static inline void mm3(const float *A, uint32_t lda, const float *B, uint32_t ldb, float *C, uint32_t ldc,
-                       int acc)
+/* C = A B, or C += A B with acc */
+EKF_KERNEL void mm3(const float *A, uint32_t lda, const float *B, uint32_t ldb, float *C, uint32_t ldc, int acc)
 {
     uint32_t i;
-    uint32_t j;
+    const float b00 = B[0], b01 = B[1], b02 = B[2];
+    const float b10 = B[ldb], b11 = B[ldb + 1u], b12 = B[ldb + 2u];
+    const float b20 = B[2u * ldb], b21 = B[2u * ldb + 1u], b22 = B[2u * ldb + 2u];
+    EKF_UNROLL
     for (i = 0u; i < 3u; ++i) {
-        for (j = 0u; j < 3u; ++j) {
-            const float v = A[i * lda] * B[j] + A[i * lda + 1u] * B[ldb + j] + A[i * lda + 2u] * B[2u * ldb + j];
-            C[i * ldc + j] = acc ? C[i * ldc + j] + v : v;
+        const float a0 = A[i * lda], a1 = A[i * lda + 1u], a2 = A[i * lda + 2u];
+        const float c0 = a0 * b00 + a1 * b10 + a2 * b20;
+        const float c1 = a0 * b01 + a1 * b11 + a2 * b21;
+        const float c2 = a0 * b02 + a1 * b12 + a2 * b22;
+        float *c = &C[i * ldc];
+        if (acc) {
+            c[0] += c0;
+            c[1] += c1;
+            c[2] += c2;
+        } else {
+            c[0] = c0;
+            c[1] = c1;
+            c[2] = c2;
         }
     }
 }
 
-/* C = A Bᵀ (+ C if acc) */
-static inline void mmt3(const float *A, uint32_t lda, const float *B, uint32_t ldb, float *C, uint32_t ldc,
-                        int acc)
+/* C = A Bᵀ, or C += A Bᵀ with acc; upper: only the entries j ≥ i (a symmetric result) */
+EKF_KERNEL void mmt3(const float *A, uint32_t lda, const float *B, uint32_t ldb, float *C, uint32_t ldc, int acc,
+                     int upper)
 {
     uint32_t i;
-    uint32_t j;
+    const float b00 = B[0], b01 = B[1], b02 = B[2];
+    const float b10 = B[ldb], b11 = B[ldb + 1u], b12 = B[ldb + 2u];
+    const float b20 = B[2u * ldb], b21 = B[2u * ldb + 1u], b22 = B[2u * ldb + 2u];
+    EKF_UNROLL
     for (i = 0u; i < 3u; ++i) {
-        for (j = 0u; j < 3u; ++j) {
-            const float v = A[i * lda] * B[j * ldb] + A[i * lda + 1u] * B[j * ldb + 1u] +
-                            A[i * lda + 2u] * B[j * ldb + 2u];
-            C[i * ldc + j] = acc ? C[i * ldc + j] + v : v;
+        const float a0 = A[i * lda], a1 = A[i * lda + 1u], a2 = A[i * lda + 2u];
+        float *c = &C[i * ldc];
+        const float c2 = a0 * b20 + a1 * b21 + a2 * b22;
+        if (!upper || i == 0u) {
+            const float c0 = a0 * b00 + a1 * b01 + a2 * b02;
+            c[0] = acc ? c[0] + c0 : c0;
         }
+        if (!upper || i <= 1u) {
+            const float c1 = a0 * b10 + a1 * b11 + a2 * b12;
+            c[1] = acc ? c[1] + c1 : c1;
+        }
+        c[2] = acc ? c[2] + c2 : c2;
     }
 }
 
@@ -200,7 +222,8 @@ static void quat_times_rotvec(float q[4], float t0, float t1, float t2)
     q[3] = nz * inv;
 }
 
-/* Copy the upper triangle of P into the lower one (P exactly symmetric). */
+#if EKF_SIZE_BUILD
+/* Copy the upper triangle of P into the lower one (size builds, see EKF_PR). */
 static void mirror_upper(float P[N][N])
 {
     uint32_t i;
@@ -211,16 +234,21 @@ static void mirror_upper(float P[N][N])
         }
     }
 }
+#endif
 
 /* ------------------------------------------------------------------------------------------------------ */
 /* Prediction (6.14)–(6.17) + prediction reset                                                             */
 /* ------------------------------------------------------------------------------------------------------ */
+/* Below this |angle|² the S² term of a small rotation I + c1 S + c2 S² (c2 ≤ ½) is under 5e-9 relative,
+ * i.e. below float32 resolution, and the rotation is applied as I + c1 S (skew products only). */
+#define SMALL_ROT2 1e-8f
+
 int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_input_t *rotors, float dt_s,
                 const ekf_params_t *params, int on_ground)
 {
     const ekf_vehicle_params_t *veh = &params->vehicle;
     float *x = core->x;
-    float (*P)[N] = core->P;
+    float (*restrict P)[N] = core->P;
     const float dt = dt_s;
     const float gx = gyro_rad_s[0];
     const float gy = gyro_rad_s[1];
@@ -228,34 +256,29 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
     const float vx = x[EKF_STATE_PX];
     const float vy = x[EKF_STATE_PY];
     const float vz = x[EKF_STATE_PZ];
+    /* Mode A is mode B with E = M = I; size builds run that one path (1·m + 0·m' = m for finite values:
+     * the same numbers), speed builds skip the identity products. */
     const int mode_b = params->mode == EKF_MODE_B;
+    const int e_products = mode_b || EKF_SIZE_BUILD;
     const float *acc_proc;
     ekf_predict_scratch_t *w = &core->scratch;
-    float *R = w->R;
-    float *A = w->A;
-    float *B = w->B;
-    float *C = w->C;
-    float *D = w->D;
-    float *E = w->E;
-    float *M = w->M;
-    float *Uv = w->Uv;
-    float *Ud = w->Ud;
-    float *Vv = w->Vv;
-    float *Vd = w->Vd;
-    float *Wd = w->Wd;
-    float *Ux = w->Ux;
-    float *Nq = w->Nq;
-    float *Lg = w->Lg;
+    float *restrict R = w->R;
+    float *restrict A = w->A;  /* x row, ρ columns: R_ref Δt */
+    float *restrict B = w->B;  /* x row, δ columns: −R_ref[ρ×] Δt */
+    float *restrict C = w->C;  /* ρ row, ρ columns: I + ((θ̇Σ/m) K_aero − [ω×]) Δt */
+    float *restrict E = w->E;  /* δ row, δ columns: mode A I, mode B exps(−½θ)(I − ½[θ×]) */
+    float *restrict M = w->M;  /* exps(−½θ): the δ block of the reset rotation T (noise columns) */
+    float *restrict Nq = w->Nq; /* M diag(σ_g) */
+    float *restrict Lg = w->Lg; /* gyro-noise columns of G on ρ: −[ρ×] diag(σ_g) */
+    float (*restrict FP)[N] = w->FP;
     float npos[3];
     float nvel[3];
     float qn[4];
+    float ga[3]; /* ρ row, δ columns: D = −‖g‖[a×]Δt = −[γ×], γ = ‖g‖Δt R_refᵀe3 */
     float kp;
     float ka;
     float f_m;
     float gg;
-    float cx;
-    float cy;
-    float cz;
     float t0;
     float t1;
     float t2;
@@ -264,6 +287,7 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
     float sa[3];
     uint32_t i;
     uint32_t j;
+    uint32_t r;
 
     if (!(dt > 0.0f) || !EKF_ISFINITE(dt)) {
         return EKF_ERR_ARG;
@@ -275,10 +299,6 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
     npos[0] = x[0] + dt * (R[0] * vx + R[1] * vy + R[2] * vz);
     npos[1] = x[1] + dt * (R[3] * vx + R[4] * vy + R[5] * vz);
     npos[2] = x[2] + dt * (R[6] * vx + R[7] * vy + R[8] * vz);
-    /* ω × ρ */
-    cx = gy * vz - gz * vy;
-    cy = gz * vx - gx * vz;
-    cz = gx * vy - gy * vx;
     if (on_ground) {
         /* ground phase: ρ̇ = −[ω×]ρ, no thrust, drag or gravity (the ground carries the weight) */
         kp = 0.0f;
@@ -295,9 +315,9 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
         acc_proc = params->accel_process_var_m2_s4;
     }
     /* (6.15) ρ̇ = (f/m)e3 + ((θ̇Σ/m)K − [ω×])ρ − ‖g‖ R_refᵀ e3  (R_refᵀ e3 = third row of R_ref) */
-    nvel[0] = vx + dt * (kp * vx - cx - gg * R[6]);
-    nvel[1] = vy + dt * (kp * vy - cy - gg * R[7]);
-    nvel[2] = vz + dt * (f_m + ka * vz - cz - gg * R[8]);
+    nvel[0] = vx + dt * (kp * vx - (gy * vz - gz * vy) - gg * R[6]);
+    nvel[1] = vy + dt * (kp * vy - (gz * vx - gx * vz) - gg * R[7]);
+    nvel[2] = vz + dt * (f_m + ka * vz - (gx * vy - gy * vx) - gg * R[8]);
     /* (6.16) δ̂ = Δt ω̂, folded into R_ref at once (the prediction reset, (6.17)/(5.93)) */
     t0 = dt * gx;
     t1 = dt * gy;
@@ -308,12 +328,13 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
     qn[3] = core->q_ref[3];
     quat_times_rotvec(qn, t0, t1, t2);
 
-    /* ---- F = T (I + AΔt), by blocks ------------------------------------------------------------------ */
+    /* ---- F = T (I + AΔt), by blocks: x row [I, A, B], ρ row [0, C, D], δ row [0, 0, E] --------------- */
+    EKF_UNROLL
     for (i = 0u; i < 9u; ++i) {
         A[i] = R[i] * dt;
     }
-    /* −R[ρ×]Δt, column by column */
-    for (i = 0u; i < 3u; ++i) {
+    EKF_UNROLL
+    for (i = 0u; i < 3u; ++i) { /* −R[ρ×]Δt */
         B[3u * i + 0u] = A[3u * i + 2u] * vy - A[3u * i + 1u] * vz;
         B[3u * i + 1u] = A[3u * i + 0u] * vz - A[3u * i + 2u] * vx;
         B[3u * i + 2u] = A[3u * i + 1u] * vx - A[3u * i + 0u] * vy;
@@ -327,35 +348,25 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
     C[6] = t1;
     C[7] = -t0;
     C[8] = 1.0f + ka * dt;
-    {
-        const float ga0 = gg * dt * R[6];
-        const float ga1 = gg * dt * R[7];
-        const float ga2 = gg * dt * R[8];
-        D[0] = 0.0f;
-        D[1] = ga2;
-        D[2] = -ga1;
-        D[3] = -ga2;
-        D[4] = 0.0f;
-        D[5] = ga0;
-        D[6] = ga1;
-        D[7] = -ga0;
-        D[8] = 0.0f;
-    }
+    ga[0] = gg * dt * R[6];
+    ga[1] = gg * dt * R[7];
+    ga[2] = gg * dt * R[8];
     if (mode_b) {
         /* T·F on the δ block: exps(−½θ)(I − ½[θ×]) = I − c1 S + c2 S² (S = [θ×]), with
-         * ea = sin(φ/2)/(φ/2), eb = (1 − cos(φ/2))/(φ/2)² (spec §3.10, (5.142)) */
-        const float phi = EKF_SQRTF(t0 * t0 + t1 * t1 + t2 * t2);
+         * ea = sin(φ/2)/(φ/2), eb = (1 − cos(φ/2))/(φ/2)² (spec §3.10, (5.142)); M = exps(−½θ) */
+        const float phi2 = t0 * t0 + t1 * t1 + t2 * t2;
+        const float phi = EKF_SQRTF(phi2);
         float ea;
         float eb;
         float c1;
         float c2;
         ekf_exps_coefficients(0.5f * phi, &ea, &eb);
-        c1 = 0.5f * (1.0f + ea) - eb * phi * phi * 0.125f;
-        c2 = 0.25f * (ea + eb);
+        c1 = 0.5f * (1.0f + ea) - eb * phi2 * 0.125f;
+        c2 = phi2 < SMALL_ROT2 ? 0.0f : 0.25f * (ea + eb);
         poly_s(1.0f, -c1, c2, t0, t1, t2, E);
-        /* M = exps(−½θ) = I + ea S(−½θ) + eb S(−½θ)² */
-        poly_s(1.0f, ea, eb, -0.5f * t0, -0.5f * t1, -0.5f * t2, M);
+        poly_s(1.0f, ea, phi2 < SMALL_ROT2 ? 0.0f : eb, -0.5f * t0, -0.5f * t1, -0.5f * t2, M);
     } else {
+        EKF_UNROLL
         for (i = 0u; i < 9u; ++i) {
             E[i] = (i % 4u == 0u) ? 1.0f : 0.0f;
             M[i] = E[i];
@@ -364,6 +375,7 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
 
     /* ---- Q = (TG) Σ (TG)ᵀ · scale = L Lᵀ, L = TG √(Σ scale) (5.86); its position rows are 0 ----------- */
     scale = params->q_discretisation == EKF_Q_DT2 ? params->nominal_dt_s * dt : dt;
+    EKF_UNROLL
     for (i = 0u; i < 3u; ++i) {
         sg[i] = EKF_SQRTF(params->gyro_var_rad2_s2[i] * scale);
         sa[i] = EKF_SQRTF(acc_proc[i] * scale);
@@ -380,77 +392,107 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
         Lg[7] = -vx * sg[1];
         Lg[8] = 0.0f;
     } else {
+        EKF_UNROLL
         for (i = 0u; i < 9u; ++i) {
             Lg[i] = 0.0f;
         }
     }
+    EKF_UNROLL
     for (i = 0u; i < 3u; ++i) {
+        EKF_UNROLL
         for (j = 0u; j < 3u; ++j) {
             Nq[3u * i + j] = M[3u * i + j] * sg[j];
         }
     }
 
-    /* ---- P ← F P Fᵀ + Q from the blocks (upper triangle, then mirrored) ---------------------------------- */
-    /* (F P) rows: x = [Ux, Uv, Ud] = [I A B] P;  ρ = [·, Vv, Vd] = [0 C D] P;  δ = [·, ·, Wd] = [0 0 E] P */
-    mmt3(A, 3u, &P[0][3], N, Ux, 3u, 0);       /* A Pvx = A Pxvᵀ */
-    mmt3(B, 3u, &P[0][6], N, Ux, 3u, 1);       /* + B Pdx = B Pxdᵀ */
-    mm3(A, 3u, &P[3][3], N, Uv, 3u, 0);        /* A Pvv */
-    mmt3(B, 3u, &P[3][6], N, Uv, 3u, 1);       /* + B Pdv = B Pvdᵀ */
-    mm3(A, 3u, &P[3][6], N, Ud, 3u, 0);        /* A Pvd */
-    mm3(B, 3u, &P[6][6], N, Ud, 3u, 1);        /* + B Pdd */
-    for (i = 0u; i < 3u; ++i) {
-        for (j = 0u; j < 3u; ++j) {
-            Ux[3u * i + j] += P[i][j];
-            Uv[3u * i + j] += P[i][3u + j];
-            Ud[3u * i + j] += P[i][6u + j];
-        }
-    }
-    mm3(C, 3u, &P[3][3], N, Vv, 3u, 0);        /* C Pvv */
-    mmt3(D, 3u, &P[3][6], N, Vv, 3u, 1);       /* + D Pdv */
-    mm3(C, 3u, &P[3][6], N, Vd, 3u, 0);        /* C Pvd */
-    mm3(D, 3u, &P[6][6], N, Vd, 3u, 1);        /* + D Pdd */
-    if (mode_b) {
-        mm3(E, 3u, &P[6][6], N, Wd, 3u, 0);    /* E Pdd */
-    }
-    /* new blocks (F P Fᵀ: Fᵀ columns are [I A B]ᵀ, [0 C D]ᵀ, [0 0 E]ᵀ) */
-    mmt3(Uv, 3u, A, 3u, Ux, 3u, 1);            /* P'xx = Ux + Uv Aᵀ + Ud Bᵀ */
-    mmt3(Ud, 3u, B, 3u, Ux, 3u, 1);
-    mmt3(Uv, 3u, C, 3u, &P[0][3], N, 0);       /* P'xv = Uv Cᵀ + Ud Dᵀ */
-    mmt3(Ud, 3u, D, 3u, &P[0][3], N, 1);
-    mmt3(Vv, 3u, C, 3u, &P[3][3], N, 0);       /* P'vv = Vv Cᵀ + Vd Dᵀ */
-    mmt3(Vd, 3u, D, 3u, &P[3][3], N, 1);
-    if (mode_b) {
-        mmt3(Ud, 3u, E, 3u, &P[0][6], N, 0);   /* P'xd = Ud Eᵀ */
-        mmt3(Vd, 3u, E, 3u, &P[3][6], N, 0);   /* P'vd = Vd Eᵀ */
-        mmt3(Wd, 3u, E, 3u, &P[6][6], N, 0);   /* P'dd = E Pdd Eᵀ */
-    } else {
-        for (i = 0u; i < 3u; ++i) {
-            for (j = 0u; j < 3u; ++j) {
-                P[i][6u + j] = Ud[3u * i + j];
-                P[3u + i][6u + j] = Vd[3u * i + j];
-            }
-        }
-    }
-    for (i = 0u; i < 3u; ++i) {
-        for (j = i; j < 3u; ++j) {
-            P[i][j] = Ux[3u * i + j];
-        }
-    }
-    /* + Q: Qvv = Lg Lgᵀ + diag(σ_a²), Qvd = −Lg Nᵀ, Qdd = N Nᵀ */
-    for (i = 0u; i < 3u; ++i) {
-        for (j = 0u; j < 3u; ++j) {
-            const float lv = Lg[3u * i] * Lg[3u * j] + Lg[3u * i + 1u] * Lg[3u * j + 1u] +
-                             Lg[3u * i + 2u] * Lg[3u * j + 2u];
-            const float ld = Lg[3u * i] * Nq[3u * j] + Lg[3u * i + 1u] * Nq[3u * j + 1u] +
-                             Lg[3u * i + 2u] * Nq[3u * j + 2u];
-            const float dd = Nq[3u * i] * Nq[3u * j] + Nq[3u * i + 1u] * Nq[3u * j + 1u] +
-                             Nq[3u * i + 2u] * Nq[3u * j + 2u];
-            P[3u + i][3u + j] += lv + (i == j ? sa[i] * sa[i] : 0.0f);
-            P[3u + i][6u + j] -= ld;
-            P[6u + i][6u + j] += dd;
-        }
-    }
+    /* ---- P ← F P Fᵀ + Q, row by row (P is full on entry; the result's upper triangle, then mirrored) ---- */
+#if EKF_SIZE_BUILD
     mirror_upper(P);
+#endif
+    /* FP = F P (P read from its upper triangle): x rows (columns j ≥ i and 3..8), ρ rows (columns 3..8),
+     * δ rows (columns 6..8): what the upper triangle of P' = FP Fᵀ needs */
+    EKF_UNROLL
+    for (i = 0u; i < 3u; ++i) {
+        const float a0 = A[3u * i], a1 = A[3u * i + 1u], a2 = A[3u * i + 2u];
+        const float b0 = B[3u * i], b1 = B[3u * i + 1u], b2 = B[3u * i + 2u];
+        EKF_UNROLL
+        for (j = 0u; j < N; ++j) {
+            FP[i][j] = EKF_PR(P, i, j) + a0 * EKF_PR(P, 3u, j) + a1 * EKF_PR(P, 4u, j) + a2 * EKF_PR(P, 5u, j) + b0 * EKF_PR(P, 6u, j) + b1 * EKF_PR(P, 7u, j) +
+                       b2 * EKF_PR(P, 8u, j);
+        }
+    }
+    EKF_UNROLL
+    for (j = 3u; j < N; ++j) { /* D = −[γ×]: rows (0, −γ2, γ1)·(−1)… written out */
+        FP[3][j] = C[0] * EKF_PR(P, 3u, j) + C[1] * EKF_PR(P, 4u, j) + C[2] * EKF_PR(P, 5u, j) + ga[2] * EKF_PR(P, 7u, j) - ga[1] * EKF_PR(P, 8u, j);
+        FP[4][j] = C[3] * EKF_PR(P, 3u, j) + C[4] * EKF_PR(P, 4u, j) + C[5] * EKF_PR(P, 5u, j) - ga[2] * EKF_PR(P, 6u, j) + ga[0] * EKF_PR(P, 8u, j);
+        FP[5][j] = C[6] * EKF_PR(P, 3u, j) + C[7] * EKF_PR(P, 4u, j) + C[8] * EKF_PR(P, 5u, j) + ga[1] * EKF_PR(P, 6u, j) - ga[0] * EKF_PR(P, 7u, j);
+    }
+    if (e_products) {
+        EKF_UNROLL
+        for (j = 6u; j < N; ++j) {
+            FP[6][j] = E[0] * EKF_PR(P, 6u, j) + E[1] * EKF_PR(P, 7u, j) + E[2] * EKF_PR(P, 8u, j);
+            FP[7][j] = E[3] * EKF_PR(P, 6u, j) + E[4] * EKF_PR(P, 7u, j) + E[5] * EKF_PR(P, 8u, j);
+            FP[8][j] = E[6] * EKF_PR(P, 6u, j) + E[7] * EKF_PR(P, 7u, j) + E[8] * EKF_PR(P, 8u, j);
+        }
+    } else {
+        EKF_UNROLL
+        for (j = 6u; j < N; ++j) {
+            FP[6][j] = EKF_PR(P, 6u, j);
+            FP[7][j] = EKF_PR(P, 7u, j);
+            FP[8][j] = EKF_PR(P, 8u, j);
+        }
+    }
+    /* P'[r][s] = FP[r] · F[s] for s ≥ r */
+    EKF_UNROLL
+    for (r = 0u; r < N; ++r) {
+        const float m3 = FP[r][3], m4 = FP[r][4], m5 = FP[r][5];
+        const float m6 = FP[r][6], m7 = FP[r][7], m8 = FP[r][8];
+        EKF_UNROLL
+        for (j = r; j < 3u; ++j) { /* x columns: FP[r][j] + A_j·FP[r][3:6] + B_j·FP[r][6:9] */
+            P[r][j] = FP[r][j] + A[3u * j] * m3 + A[3u * j + 1u] * m4 + A[3u * j + 2u] * m5 + B[3u * j] * m6 +
+                      B[3u * j + 1u] * m7 + B[3u * j + 2u] * m8;
+        }
+        if (r <= 3u) {
+            P[r][3] = C[0] * m3 + C[1] * m4 + C[2] * m5 + ga[2] * m7 - ga[1] * m8;
+        }
+        if (r <= 4u) {
+            P[r][4] = C[3] * m3 + C[4] * m4 + C[5] * m5 - ga[2] * m6 + ga[0] * m8;
+        }
+        if (r <= 5u) {
+            P[r][5] = C[6] * m3 + C[7] * m4 + C[8] * m5 + ga[1] * m6 - ga[0] * m7;
+        }
+        if (e_products) {
+            if (r <= 6u) {
+                P[r][6] = E[0] * m6 + E[1] * m7 + E[2] * m8;
+            }
+            if (r <= 7u) {
+                P[r][7] = E[3] * m6 + E[4] * m7 + E[5] * m8;
+            }
+            P[r][8] = E[6] * m6 + E[7] * m7 + E[8] * m8;
+        } else {
+            if (r <= 6u) {
+                P[r][6] = m6;
+            }
+            if (r <= 7u) {
+                P[r][7] = m7;
+            }
+            P[r][8] = m8;
+        }
+    }
+    /* + Q (upper): Qvv = Lg Lgᵀ + diag(σ_a²), Qvd = −Lg Nᵀ, Qdd = N Nᵀ */
+    mmt3(Lg, 3u, Lg, 3u, &P[3][3], N, 1, 1);
+    P[3][3] += sa[0] * sa[0];
+    P[4][4] += sa[1] * sa[1];
+    P[5][5] += sa[2] * sa[2];
+    EKF_UNROLL
+    for (i = 0u; i < 3u; ++i) {
+        EKF_UNROLL
+        for (j = 0u; j < 3u; ++j) {
+            P[3u + i][6u + j] -= Lg[3u * i] * Nq[3u * j] + Lg[3u * i + 1u] * Nq[3u * j + 1u] +
+                                 Lg[3u * i + 2u] * Nq[3u * j + 2u];
+        }
+    }
+    mmt3(Nq, 3u, Nq, 3u, &P[6][6], N, 1, 1);
 
     /* ---- commit the mean -------------------------------------------------------------------------- */
     x[0] = npos[0];
@@ -475,9 +517,41 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
 /* ------------------------------------------------------------------------------------------------------ */
 /* Scalar update, reset, finalize                                                                          */
 /* ------------------------------------------------------------------------------------------------------ */
-/* s = H P Hᵀ + r; K = P Hᵀ/s; x ← x + K ν; P ← P − v vᵀ, v = P Hᵀ/√s (core->pht holds P Hᵀ on entry).
- * The v vᵀ form keeps P exactly symmetric (only the upper triangle is computed). */
-static void apply_update(ekf_core_t *core, float nu, float s)
+/* P Hᵀ of a sparse row, read from the upper triangle, into core->pht; returns H P Hᵀ + r. */
+static EKF_SIZE_NOINLINE float sparse_pht(ekf_core_t *core, const uint8_t *idx, const float *h, uint32_t n, float r)
+{
+    float (*P)[N] = core->P;
+    float *pht = core->pht;
+    float s = r;
+    uint32_t i;
+    uint32_t k;
+    EKF_UNROLL
+    for (i = 0u; i < N; ++i) {
+        pht[i] = 0.0f;
+    }
+    EKF_UNROLL
+    for (k = 0u; k < n; ++k) {
+        const uint32_t c = idx[k];
+        const float hk = h[k];
+        EKF_UNROLL
+        for (i = 0u; i < c; ++i) {
+            pht[i] += P[i][c] * hk;
+        }
+        EKF_UNROLL
+        for (i = c; i < N; ++i) {
+            pht[i] += P[c][i] * hk;
+        }
+    }
+    EKF_UNROLL
+    for (k = 0u; k < n; ++k) {
+        s += h[k] * pht[idx[k]];
+    }
+    return s;
+}
+
+/* x ← x + K ν, K = P Hᵀ/s; P ← P − v vᵀ, v = P Hᵀ/√s, upper triangle only (core->pht holds P Hᵀ).
+ * The v vᵀ form is the cheap Joseph-equivalent of spec §4 item 1 and keeps P symmetric. */
+static EKF_SIZE_NOINLINE void apply_update_upper(ekf_core_t *core, float nu, float s)
 {
     float *v = core->pht;
     float (*P)[N] = core->P;
@@ -485,37 +559,19 @@ static void apply_update(ekf_core_t *core, float nu, float s)
     const float inv = 1.0f / EKF_SQRTF(s);
     uint32_t i;
     uint32_t j;
+    EKF_UNROLL
     for (i = 0u; i < N; ++i) {
         core->x[i] += v[i] * k; /* x + K ν */
         v[i] *= inv;
     }
+    EKF_UNROLL
     for (i = 0u; i < N; ++i) {
         const float vi = v[i];
+        EKF_UNROLL
         for (j = i; j < N; ++j) {
             P[i][j] -= vi * v[j]; /* P − K H P */
         }
     }
-    mirror_upper(P);
-}
-
-/* P Hᵀ for a sparse row, into core->pht; returns H P Hᵀ + r. */
-static float sparse_pht(ekf_core_t *core, const uint8_t *idx, const float *h, uint32_t n, float r)
-{
-    float *pht = core->pht;
-    float s = r;
-    uint32_t i;
-    uint32_t k;
-    for (i = 0u; i < N; ++i) {
-        float acc = 0.0f;
-        for (k = 0u; k < n; ++k) {
-            acc += core->P[i][idx[k]] * h[k];
-        }
-        pht[i] = acc;
-    }
-    for (k = 0u; k < n; ++k) {
-        s += h[k] * pht[idx[k]];
-    }
-    return s;
 }
 
 int ekf_scalar_update(ekf_core_t *core, const uint8_t *idx, const float *h, uint32_t n, float nu, float r,
@@ -523,6 +579,7 @@ int ekf_scalar_update(ekf_core_t *core, const uint8_t *idx, const float *h, uint
 {
     uint32_t k;
     float sv;
+    EKF_UNROLL
     for (k = 0u; k < n; ++k) {
         if (idx[k] >= N) {
             return EKF_ERR_ARG;
@@ -533,15 +590,15 @@ int ekf_scalar_update(ekf_core_t *core, const uint8_t *idx, const float *h, uint
     if (!(sv > 0.0f) || !EKF_ISFINITE(sv) || !EKF_ISFINITE(nu) || !ekf_all_finite(core->pht, N)) {
         return EKF_ERR_NUMERIC;
     }
-    apply_update(core, nu, sv);
+    apply_update_upper(core, nu, sv);
     return EKF_OK;
 }
 
-int ekf_sequential_update3(ekf_core_t *core, uint32_t c0, const float H[9], const float nu[3],
-                           const float r[3], float s[3], float nu_seq[3])
+/* The three sequential updates on the upper triangle (no mirror); EKF_ERR_NUMERIC before any change. */
+static int sequential_update3_upper(ekf_core_t *core, uint32_t c0, const float H[9], const float nu[3],
+                                    const float r[3], float s[3], float nu_seq[3])
 {
     float (*P)[N] = core->P;
-    float x0[3];
     float s00;
     float s10;
     float s20;
@@ -555,8 +612,8 @@ int ekf_sequential_update3(ekf_core_t *core, uint32_t c0, const float H[9], cons
     float l11;
     float l21;
     float d22;
+    float l22;
     uint32_t i;
-    uint32_t k;
     if (c0 > N - 3u) {
         return EKF_ERR_ARG;
     }
@@ -564,30 +621,21 @@ int ekf_sequential_update3(ekf_core_t *core, uint32_t c0, const float H[9], cons
      * (Python's NumericalError); checked before anything changes. */
     {
         const float p00 = P[c0][c0];
-        const float p10 = P[c0 + 1u][c0];
+        const float p10 = P[c0][c0 + 1u];
         const float p11 = P[c0 + 1u][c0 + 1u];
-        const float p20 = P[c0 + 2u][c0];
-        const float p21 = P[c0 + 2u][c0 + 1u];
+        const float p20 = P[c0][c0 + 2u];
+        const float p21 = P[c0 + 1u][c0 + 2u];
         const float p22 = P[c0 + 2u][c0 + 2u];
-        if (H[1] == 0.0f && H[2] == 0.0f && H[3] == 0.0f && H[5] == 0.0f && H[6] == 0.0f && H[7] == 0.0f) {
-            /* diagonal H (the flight accelerometer) */
-            s00 = H[0] * H[0] * p00 + r[0];
-            s10 = H[4] * H[0] * p10;
-            s20 = H[8] * H[0] * p20;
-            s11 = H[4] * H[4] * p11 + r[1];
-            s21 = H[8] * H[4] * p21;
-            s22 = H[8] * H[8] * p22 + r[2];
-        } else {
-            float b[9];
-            const float pb[9] = {p00, p10, p20, p10, p11, p21, p20, p21, p22};
-            mm3(H, 3u, pb, 3u, b, 3u, 0); /* B = H P_bb */
-            s00 = b[0] * H[0] + b[1] * H[1] + b[2] * H[2] + r[0];
-            s10 = b[3] * H[0] + b[4] * H[1] + b[5] * H[2];
-            s20 = b[6] * H[0] + b[7] * H[1] + b[8] * H[2];
-            s11 = b[3] * H[3] + b[4] * H[4] + b[5] * H[5] + r[1];
-            s21 = b[6] * H[3] + b[7] * H[4] + b[8] * H[5];
-            s22 = b[6] * H[6] + b[7] * H[7] + b[8] * H[8] + r[2];
-        }
+        /* B = H P_bb, S = B Hᵀ + diag(r) (the reference's diagonal-H shortcut is the same sum) */
+        float b[9];
+        const float pb[9] = {p00, p10, p20, p10, p11, p21, p20, p21, p22};
+        mm3(H, 3u, pb, 3u, b, 3u, 0); /* B = H P_bb */
+        s00 = b[0] * H[0] + b[1] * H[1] + b[2] * H[2] + r[0];
+        s10 = b[3] * H[0] + b[4] * H[1] + b[5] * H[2];
+        s20 = b[6] * H[0] + b[7] * H[1] + b[8] * H[2];
+        s11 = b[3] * H[3] + b[4] * H[4] + b[5] * H[5] + r[1];
+        s21 = b[6] * H[3] + b[7] * H[4] + b[8] * H[5];
+        s22 = b[6] * H[6] + b[7] * H[7] + b[8] * H[8] + r[2];
     }
     if (!(s00 > 0.0f) || !EKF_ISFINITE(s00)) {
         return EKF_ERR_NUMERIC;
@@ -605,43 +653,77 @@ int ekf_sequential_update3(ekf_core_t *core, uint32_t c0, const float H[9], cons
     if (!(d22 > 0.0f) || !EKF_ISFINITE(d22)) {
         return EKF_ERR_NUMERIC;
     }
-    /* the three columns of the block and ν must be finite, then every later P Hᵀ is */
+    l22 = EKF_SQRTF(d22);
     {
-        float acc = 0.0f * nu[0] + 0.0f * nu[1] + 0.0f * nu[2];
+        /* One pass (as the reference): with S = L Lᵀ the sequential gains are the columns of
+         * W = P[:, b] Hᵀ L⁻ᵀ (the k-th scalar update subtracts w_k w_kᵀ), s_k = L_kk², and the sequential
+         * innovations are ν_k = L_kk (L⁻¹ν)_k. */
+        const float i00 = 1.0f / l00;
+        const float i11 = 1.0f / l11;
+        const float i22 = 1.0f / l22;
+        const float i10 = -l10 * i00 * i11;
+        const float i21 = -l21 * i11 * i22;
+        const float i20 = -(l20 * i00 + l21 * i10) * i22;
+        const float w0 = nu[0] * i00;
+        const float w1 = (nu[1] - l10 * w0) * i11;
+        const float w2 = (nu[2] - l20 * w0 - l21 * w1) * i22;
+        /* Am = Hᵀ L⁻ᵀ (3×3), and Am w */
+        const float a00 = H[0] * i00, a01 = H[0] * i10 + H[3] * i11, a02 = H[0] * i20 + H[3] * i21 + H[6] * i22;
+        const float a10 = H[1] * i00, a11 = H[1] * i10 + H[4] * i11, a12 = H[1] * i20 + H[4] * i21 + H[7] * i22;
+        const float a20 = H[2] * i00, a21 = H[2] * i10 + H[5] * i11, a22 = H[2] * i20 + H[5] * i21 + H[8] * i22;
+        const float aw0 = a00 * w0 + a01 * w1 + a02 * w2;
+        const float aw1 = a10 * w0 + a11 * w1 + a12 * w2;
+        const float aw2 = a20 * w0 + a21 * w1 + a22 * w2;
+        float (*W)[3] = core->scratch.W;
+        float acc = 0.0f * w0 + 0.0f * w1 + 0.0f * w2;
+        uint32_t j;
+#if EKF_SIZE_BUILD
+        mirror_upper(P);
+#endif
+        EKF_UNROLL
         for (i = 0u; i < N; ++i) {
-            acc += 0.0f * P[i][c0] + 0.0f * P[i][c0 + 1u] + 0.0f * P[i][c0 + 2u];
+            /* row i of P[:, b], read from the upper triangle */
+            const float p0 = EKF_PR(P, i, c0);
+            const float p1 = EKF_PR(P, i, c0 + 1u);
+            const float p2 = EKF_PR(P, i, c0 + 2u);
+            W[i][0] = p0 * a00 + p1 * a10 + p2 * a20;
+            W[i][1] = p0 * a01 + p1 * a11 + p2 * a21;
+            W[i][2] = p0 * a02 + p1 * a12 + p2 * a22;
+            core->pht[i] = p0 * aw0 + p1 * aw1 + p2 * aw2; /* Σ K_k ν_k */
+            acc += 0.0f * core->pht[i] + 0.0f * W[i][0] + 0.0f * W[i][1] + 0.0f * W[i][2];
         }
         if (!(acc == 0.0f)) {
-            return EKF_ERR_NUMERIC;
+            return EKF_ERR_NUMERIC; /* non-finite P column or ν: nothing changed */
         }
-    }
-    for (k = 0u; k < 3u; ++k) {
-        x0[k] = core->x[c0 + k];
-    }
-    /* = three scalar updates, rows k of H; ν_k at the partly updated estimate (the model is linear in the
-     * block): ν_k = ν_k(prior) − H_k (x_b − x_b(prior)) */
-    for (k = 0u; k < 3u; ++k) {
-        uint8_t idx[3];
-        float h[3];
-        uint32_t n = 0u;
-        float nu_k = nu[k];
-        for (i = 0u; i < 3u; ++i) {
-            const float hk = H[3u * k + i];
-            nu_k -= hk * (core->x[c0 + i] - x0[i]);
-            if (hk != 0.0f) {
-                idx[n] = (uint8_t)(c0 + i);
-                h[n] = hk;
-                ++n;
+        EKF_UNROLL
+        for (i = 0u; i < N; ++i) {
+            const float wi0 = W[i][0];
+            const float wi1 = W[i][1];
+            const float wi2 = W[i][2];
+            core->x[i] += core->pht[i]; /* x + Σ K_k ν_k */
+            EKF_UNROLL
+            for (j = i; j < N; ++j) {
+                P[i][j] -= wi0 * W[j][0] + wi1 * W[j][1] + wi2 * W[j][2]; /* P − Σ w_k w_kᵀ */
             }
         }
-        s[k] = sparse_pht(core, idx, h, n, r[k]);
-        nu_seq[k] = nu_k;
-        apply_update(core, nu_k, s[k]);
+        s[0] = s00;
+        s[1] = d11;
+        s[2] = d22;
+        nu_seq[0] = w0 * l00;
+        nu_seq[1] = w1 * l11;
+        nu_seq[2] = w2 * l22;
     }
     return EKF_OK;
 }
 
-void ekf_reset_attitude(ekf_core_t *core, const ekf_params_t *params)
+int ekf_sequential_update3(ekf_core_t *core, uint32_t c0, const float H[9], const float nu[3],
+                           const float r[3], float s[3], float nu_seq[3])
+{
+    return sequential_update3_upper(core, c0, H, nu, r, s, nu_seq);
+}
+
+/* The reset on the upper triangle (no mirror). */
+static void reset_attitude_upper(ekf_core_t *core, const ekf_params_t *params)
 {
     float *x = core->x;
     float (*P)[N] = core->P;
@@ -649,7 +731,6 @@ void ekf_reset_attitude(ekf_core_t *core, const ekf_params_t *params)
     const float t1 = x[EKF_STATE_D1];
     const float t2 = x[EKF_STATE_D2];
     uint32_t i;
-    uint32_t j;
     if (t0 == 0.0f && t1 == 0.0f && t2 == 0.0f) {
         return;
     }
@@ -667,24 +748,67 @@ void ekf_reset_attitude(ekf_core_t *core, const ekf_params_t *params)
         float b;
         float E[9];
         float Pd[9];
+        float EP[9];
         ekf_exps_coefficients(EKF_SQRTF(h0 * h0 + h1 * h1 + h2 * h2), &a, &b);
         poly_s(1.0f, a, b, h0, h1, h2, E);
+        EKF_UNROLL
         for (i = 0u; i < 6u; ++i) { /* P[0:6, δ] ← P[0:6, δ] Eᵀ */
             const float p0 = P[i][6];
             const float p1 = P[i][7];
             const float p2 = P[i][8];
-            for (j = 0u; j < 3u; ++j) {
-                P[i][6u + j] = p0 * E[3u * j] + p1 * E[3u * j + 1u] + p2 * E[3u * j + 2u];
-            }
+            P[i][6] = p0 * E[0] + p1 * E[1] + p2 * E[2];
+            P[i][7] = p0 * E[3] + p1 * E[4] + p2 * E[5];
+            P[i][8] = p0 * E[6] + p1 * E[7] + p2 * E[8];
         }
-        mm3(E, 3u, &P[6][6], N, Pd, 3u, 0); /* P[δ, δ] ← E P_dd Eᵀ */
-        mmt3(Pd, 3u, E, 3u, &P[6][6], N, 0);
-        for (i = 0u; i < 3u; ++i) {
-            for (j = 0u; j < 9u; ++j) {
-                if (j < 6u + i) {
-                    P[6u + i][j] = P[j][6u + i];
-                }
-            }
+        /* P[δ, δ] ← E P_dd Eᵀ (P_dd from its upper triangle; upper triangle of the result) */
+        Pd[0] = P[6][6];
+        Pd[1] = P[6][7];
+        Pd[2] = P[6][8];
+        Pd[3] = P[6][7];
+        Pd[4] = P[7][7];
+        Pd[5] = P[7][8];
+        Pd[6] = P[6][8];
+        Pd[7] = P[7][8];
+        Pd[8] = P[8][8];
+        mm3(E, 3u, Pd, 3u, EP, 3u, 0);
+        P[6][6] = EP[0] * E[0] + EP[1] * E[1] + EP[2] * E[2];
+        P[6][7] = EP[0] * E[3] + EP[1] * E[4] + EP[2] * E[5];
+        P[6][8] = EP[0] * E[6] + EP[1] * E[7] + EP[2] * E[8];
+        P[7][7] = EP[3] * E[3] + EP[4] * E[4] + EP[5] * E[5];
+        P[7][8] = EP[3] * E[6] + EP[4] * E[7] + EP[5] * E[8];
+        P[8][8] = EP[6] * E[6] + EP[7] * E[7] + EP[8] * E[8];
+    }
+}
+
+void ekf_reset_attitude(ekf_core_t *core, const ekf_params_t *params)
+{
+    reset_attitude_upper(core, params);
+}
+
+/* Internal: the accelerometer and range models call the upper-triangle forms and mirror once. */
+int ekf_sequential_update3_upper(ekf_core_t *core, uint32_t c0, const float H[9], const float nu[3],
+                                 const float r[3], float s[3], float nu_seq[3])
+{
+    return sequential_update3_upper(core, c0, H, nu, r, s, nu_seq);
+}
+
+void ekf_reset_attitude_upper(ekf_core_t *core, const ekf_params_t *params)
+{
+    reset_attitude_upper(core, params);
+}
+
+void ekf_apply_update_upper(ekf_core_t *core, float nu, float s)
+{
+    apply_update_upper(core, nu, s);
+}
+
+void ekf_symmetric_copy(const float P[N][N], float out[N][N])
+{
+    uint32_t i;
+    uint32_t j;
+    for (i = 0u; i < N; ++i) {
+        for (j = 0u; j < N; ++j) {
+            out[i][j] = EKF_PU(P, i, j);
         }
     }
 }
@@ -694,12 +818,14 @@ int ekf_finalize(ekf_core_t *core, const ekf_params_t *params, int ceiling)
     float (*P)[N] = core->P;
     float acc = 0.0f;
     uint32_t i;
+    EKF_UNROLL
     for (i = 0u; i < N; ++i) {
         acc += 0.0f * P[i][i];
     }
     if (!(acc == 0.0f)) {
         return EKF_ERR_NUMERIC; /* a NaN/inf anywhere in P reaches the diagonal at the next F P Fᵀ */
     }
+    EKF_UNROLL
     for (i = 0u; i < N; ++i) {
         if (P[i][i] < params->min_var) {
             P[i][i] = params->min_var;

@@ -15,4 +15,12 @@ void ekf_monitor_record_accel(ekf_monitor_t *m, const ekf_innovation_t inn[3]);
 void ekf_monitor_record_reset(ekf_monitor_t *m, int64_t t_us, int32_t fault);
 int ekf_monitor_innovation_fail(const ekf_monitor_t *m, int64_t t_us, int64_t reject_timeout_us);
 
+/* Internal entry points of ekf_core.c shared with the measurement models. */
+int ekf_sequential_update3_upper(ekf_core_t *core, uint32_t c0, const float H[9], const float nu[3],
+                                 const float r[3], float s[3], float nu_seq[3]);
+void ekf_reset_attitude_upper(ekf_core_t *core, const ekf_params_t *params);
+void ekf_apply_update_upper(ekf_core_t *core, float nu, float s);
+/* out = the full symmetric matrix of an upper-triangle covariance. */
+void ekf_symmetric_copy(const float P[EKF_STATE_DIM][EKF_STATE_DIM], float out[EKF_STATE_DIM][EKF_STATE_DIM]);
+
 #endif /* EKF_INTERNAL_H */

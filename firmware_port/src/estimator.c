@@ -9,6 +9,8 @@
  * compensation) → check_state / innovation-fail → reset if needed.
  * Integer microseconds throughout; a float only for each step's Δt (≤ 1 s) and delays (≤ max_delay_s).
  */
+#include <stddef.h>
+
 #include "ekf_internal.h"
 #include "ekf_math.h"
 
@@ -16,7 +18,7 @@
 
 /* floor(v · 1e6) for a non-negative duration in seconds (the reference compares integer µs against the
  * float64 product; the float32 product of the decimal parameters rounds to the same integer). */
-static int64_t seconds_to_us(float v)
+static EKF_NOINLINE int64_t seconds_to_us(float v)
 {
     const float us = v * 1e6f;
     if (!(us < 2.0e9f)) {
@@ -30,49 +32,72 @@ static int positive(float v)
     return EKF_ISFINITE(v) && v > 0.0f;
 }
 
-static int vec3_positive(const float v[3])
-{
-    return positive(v[0]) && positive(v[1]) && positive(v[2]);
-}
+#define CFG_OFF(f) ((uint16_t)offsetof(ekf_config_t, f))
+/* Every float parameter that must be finite and > 0 (the dataclasses' __post_init__ checks). */
+static const uint16_t POSITIVE_FLOATS[] = {
+    CFG_OFF(ekf.vehicle.mass_kg), CFG_OFF(ekf.vehicle.kappa_f_N_s2), CFG_OFF(ekf.vehicle.gravity_m_s2),
+    CFG_OFF(ekf.gyro_var_rad2_s2[0]), CFG_OFF(ekf.gyro_var_rad2_s2[1]), CFG_OFF(ekf.gyro_var_rad2_s2[2]),
+    CFG_OFF(ekf.accel_var_m2_s4[0]), CFG_OFF(ekf.accel_var_m2_s4[1]), CFG_OFF(ekf.accel_var_m2_s4[2]),
+    CFG_OFF(ekf.accel_process_var_m2_s4[0]), CFG_OFF(ekf.accel_process_var_m2_s4[1]),
+    CFG_OFF(ekf.accel_process_var_m2_s4[2]), CFG_OFF(ekf.uwb_var_m2), CFG_OFF(ekf.uwb_gate),
+    CFG_OFF(ekf.nominal_dt_s), CFG_OFF(ekf.accel_gate_nis), CFG_OFF(ekf.ground_accel_var_m2_s4[0]),
+    CFG_OFF(ekf.ground_accel_var_m2_s4[1]), CFG_OFF(ekf.ground_accel_var_m2_s4[2]),
+    CFG_OFF(ekf.ground_velocity_var_m2_s2), CFG_OFF(ekf.ground_process_var_m2_s4[0]),
+    CFG_OFF(ekf.ground_process_var_m2_s4[1]), CFG_OFF(ekf.ground_process_var_m2_s4[2]), CFG_OFF(ekf.min_var),
+    CFG_OFF(ekf.max_var), CFG_OFF(ekf.max_abs_cov), CFG_OFF(ekf.range_min_distance_m), CFG_OFF(ekf.max_range_m),
+    CFG_OFF(init.yaw_prior_std_rad), CFG_OFF(init.max_rest_gyro_rad_s), CFG_OFF(init.max_rest_accel_dev_m_s2),
+    CFG_OFF(init.pos_std_floor_m), CFG_OFF(init.vel_std_m_s), CFG_OFF(init.tilt_std_floor_rad),
+    CFG_OFF(init.max_residual_m), CFG_OFF(supervisor.max_position_m), CFG_OFF(supervisor.max_velocity_m_s),
+    CFG_OFF(supervisor.max_pos_std_m), CFG_OFF(supervisor.max_vel_std_m_s), CFG_OFF(supervisor.max_att_std_rad),
+    CFG_OFF(supervisor.anchor_timeout_s), CFG_OFF(supervisor.reject_timeout_s), CFG_OFF(supervisor.max_mean_nis),
+    CFG_OFF(supervisor.max_delay_s), CFG_OFF(supervisor.max_dt_s), CFG_OFF(phase.landed_thrust_ratio),
+    CFG_OFF(phase.liftoff_thrust_ratio),
+};
+
+/* An int32 parameter within [lo, hi]. */
+typedef struct {
+    uint16_t off;
+    int16_t lo;
+    int16_t hi;
+} int_range_t;
+
+static const int_range_t INT_RANGES[] = {
+    {CFG_OFF(ekf.mode), EKF_MODE_A, EKF_MODE_B},
+    {CFG_OFF(ekf.uwb_gate_mode), EKF_GATE_SQUARED, EKF_GATE_SIGMA},
+    {CFG_OFF(ekf.q_discretisation), EKF_Q_DT2, EKF_Q_PSD},
+    {CFG_OFF(ekf.vehicle.n_rotors), 1, EKF_MAX_ROTORS},
+    {CFG_OFF(init.min_anchors), 4, EKF_MAX_ANCHORS},
+    {CFG_OFF(init.ranges_per_anchor), 1, EKF_RECENT_MAX},
+    {CFG_OFF(init.accel_samples), 1, EKF_INIT_SAMPLES_MAX},
+    {CFG_OFF(supervisor.nis_window), 1, EKF_NIS_WINDOW_MAX},
+    {CFG_OFF(supervisor.queue_size), 1, EKF_QUEUE_MAX},
+    {CFG_OFF(supervisor.min_active_anchors), 1, 32767},
+    {CFG_OFF(n_anchors), 1, EKF_MAX_ANCHORS},
+};
 
 int ekf_config_check(const ekf_config_t *cfg)
 {
+    const uint8_t *base = (const uint8_t *)cfg;
     const ekf_params_t *e = &cfg->ekf;
-    const ekf_vehicle_params_t *v = &e->vehicle;
-    const ekf_init_params_t *in = &cfg->init;
-    const ekf_supervisor_params_t *s = &cfg->supervisor;
-    const ekf_phase_params_t *ph = &cfg->phase;
-    int32_t i;
+    uint32_t i;
     int ok = 1;
-    ok = ok && (e->mode == EKF_MODE_A || e->mode == EKF_MODE_B);
-    ok = ok && (e->uwb_gate_mode == EKF_GATE_SQUARED || e->uwb_gate_mode == EKF_GATE_SIGMA);
-    ok = ok && (e->q_discretisation == EKF_Q_DT2 || e->q_discretisation == EKF_Q_PSD);
-    ok = ok && positive(v->mass_kg) && positive(v->kappa_f_N_s2) && positive(v->gravity_m_s2);
-    ok = ok && EKF_ISFINITE(v->kappa_perp) && v->kappa_perp <= 0.0f;
-    ok = ok && EKF_ISFINITE(v->kappa_par) && v->kappa_par <= 0.0f;
-    ok = ok && v->n_rotors >= 1 && v->n_rotors <= EKF_MAX_ROTORS;
-    ok = ok && vec3_positive(e->gyro_var_rad2_s2) && vec3_positive(e->accel_var_m2_s4) &&
-         vec3_positive(e->accel_process_var_m2_s4) && vec3_positive(e->ground_accel_var_m2_s4) &&
-         vec3_positive(e->ground_process_var_m2_s4);
-    ok = ok && positive(e->uwb_var_m2) && positive(e->uwb_gate) && positive(e->nominal_dt_s) &&
-         positive(e->accel_gate_nis) && positive(e->ground_velocity_var_m2_s2) && positive(e->min_var) &&
-         positive(e->max_var) && positive(e->max_abs_cov) && positive(e->range_min_distance_m) &&
-         positive(e->max_range_m) && e->min_var < e->max_var;
-    ok = ok && in->min_anchors >= 4 && in->ranges_per_anchor >= 1 && in->ranges_per_anchor <= EKF_RECENT_MAX &&
-         in->accel_samples >= 1 && in->accel_samples <= EKF_INIT_SAMPLES_MAX;
-    ok = ok && positive(in->yaw_prior_std_rad) && positive(in->max_rest_gyro_rad_s) &&
-         positive(in->max_rest_accel_dev_m_s2) && positive(in->pos_std_floor_m) && positive(in->vel_std_m_s) &&
-         positive(in->tilt_std_floor_rad) && positive(in->max_residual_m) && EKF_ISFINITE(in->yaw_prior_rad);
-    ok = ok && positive(s->max_position_m) && positive(s->max_velocity_m_s) && positive(s->max_pos_std_m) &&
-         positive(s->max_vel_std_m_s) && positive(s->max_att_std_rad) && positive(s->anchor_timeout_s) &&
-         positive(s->reject_timeout_s) && positive(s->max_mean_nis) && positive(s->max_delay_s) &&
-         positive(s->max_dt_s);
-    ok = ok && s->nis_window >= 1 && s->nis_window <= EKF_NIS_WINDOW_MAX && s->queue_size >= 1 &&
-         s->queue_size <= EKF_QUEUE_MAX && s->min_active_anchors >= 1;
-    ok = ok && ph->landed_thrust_ratio > 0.0f && ph->landed_thrust_ratio < ph->liftoff_thrust_ratio &&
-         EKF_ISFINITE(ph->liftoff_thrust_ratio) && EKF_ISFINITE(ph->landed_hold_s) && ph->landed_hold_s >= 0.0f;
-    ok = ok && cfg->n_anchors >= 1 && cfg->n_anchors <= EKF_MAX_ANCHORS;
-    for (i = 0; ok && i < cfg->n_anchors; ++i) {
+    for (i = 0u; i < sizeof(POSITIVE_FLOATS) / sizeof(POSITIVE_FLOATS[0]); ++i) {
+        float v;
+        ekf_copy_bytes(&v, base + POSITIVE_FLOATS[i], (uint32_t)sizeof(v));
+        ok = ok && positive(v);
+    }
+    for (i = 0u; i < sizeof(INT_RANGES) / sizeof(INT_RANGES[0]); ++i) {
+        int32_t v;
+        ekf_copy_bytes(&v, base + INT_RANGES[i].off, (uint32_t)sizeof(v));
+        ok = ok && v >= INT_RANGES[i].lo && v <= INT_RANGES[i].hi;
+    }
+    /* drag coefficients ≤ 0, min_var < max_var, 0 < landed < liftoff, hold ≥ 0, finite yaw prior */
+    ok = ok && EKF_ISFINITE(e->vehicle.kappa_perp) && e->vehicle.kappa_perp <= 0.0f;
+    ok = ok && EKF_ISFINITE(e->vehicle.kappa_par) && e->vehicle.kappa_par <= 0.0f;
+    ok = ok && e->min_var < e->max_var && cfg->phase.landed_thrust_ratio < cfg->phase.liftoff_thrust_ratio;
+    ok = ok && EKF_ISFINITE(cfg->phase.landed_hold_s) && cfg->phase.landed_hold_s >= 0.0f;
+    ok = ok && EKF_ISFINITE(cfg->init.yaw_prior_rad);
+    for (i = 0u; ok && i < (uint32_t)cfg->n_anchors; ++i) {
         ok = ekf_all_finite(cfg->anchors_W_m[i], 3u);
     }
     return ok ? EKF_OK : EKF_ERR_CONFIG;
@@ -321,6 +346,21 @@ static float min_anchor_z(const ekf_t *ekf)
     return z;
 }
 
+/* latest_ranges + multilaterate into ekf->ml: the fix both the initialisation and the in-flight reset use.
+ * 1 if ekf->ml holds a usable fix. */
+static EKF_NOINLINE int fix_from_ranges(ekf_t *ekf, int64_t t_us, int64_t max_age_us, int32_t min_count,
+                                        int32_t min_anchors, const float *x0, float max_residual_m, int mirror)
+{
+    const int32_t n = latest_ranges(ekf, t_us, max_age_us, min_count, ekf->ml_anchors, ekf->ml_ranges);
+    const float z_min = min_anchor_z(ekf) - 0.5f;
+    if (n < min_anchors) {
+        return 0;
+    }
+    return ekf_multilaterate((const float(*)[3])ekf->ml_anchors, ekf->ml_ranges, n, EKF_SQRTF(ekf->cfg.ekf.uwb_var_m2),
+                             x0, 20, max_residual_m, mirror ? &z_min : 0, &ekf->ml) == EKF_OK &&
+           ekf->ml.ok;
+}
+
 static void reinitialise(ekf_t *ekf)
 {
     if (ekf->initialised && ekf_all_finite(ekf->core.q_ref, 4u)) {
@@ -343,15 +383,11 @@ static EKF_NOINLINE void try_initialise(ekf_t *ekf, int64_t t_us)
     const float g = p->vehicle.gravity_m_s2;
     float fm[3] = {0.0f, 0.0f, 0.0f};
     float gm[3] = {0.0f, 0.0f, 0.0f};
-    float (*anchors)[3] = ekf->ml_anchors;
-    float *rng = ekf->ml_ranges;
-    ekf_multilateration_t *ml = &ekf->ml;
+    const ekf_multilateration_t *ml = &ekf->ml;
     float q[4];
     float tilt_std;
     float vel_std;
-    float z_min;
     float fnorm;
-    int32_t n;
     int at_rest;
     uint32_t i;
     uint32_t k;
@@ -378,14 +414,8 @@ static EKF_NOINLINE void try_initialise(ekf_t *ekf, int64_t t_us)
     if (!at_rest && ekf->flight_phase_guess != EKF_PHASE_FLIGHT) {
         return;
     }
-    n = latest_ranges(ekf, t_us, at_rest ? 2000000 : 500000, at_rest ? ini->ranges_per_anchor : 1, anchors, rng);
-    if (n < ini->min_anchors) {
-        return;
-    }
-    z_min = min_anchor_z(ekf) - 0.5f;
-    if (ekf_multilaterate((const float(*)[3])anchors, rng, n, EKF_SQRTF(p->uwb_var_m2), 0, 20,
-                          ini->max_residual_m, &z_min, ml) != EKF_OK ||
-        !ml->ok) {
+    if (!fix_from_ranges(ekf, t_us, at_rest ? 2000000 : 500000, at_rest ? ini->ranges_per_anchor : 1,
+                         ini->min_anchors, 0, ini->max_residual_m, 1)) {
         return;
     }
     if (at_rest) {
@@ -426,16 +456,13 @@ static EKF_NOINLINE void reset(ekf_t *ekf, int64_t t_us, int32_t fault, int rein
 {
     const ekf_params_t *p = &ekf->cfg.ekf;
     const ekf_supervisor_params_t *sup = &ekf->cfg.supervisor;
-    float (*anchors)[3] = ekf->ml_anchors;
-    float *rng = ekf->ml_ranges;
-    ekf_multilateration_t *ml = &ekf->ml;
+    const ekf_multilateration_t *ml = &ekf->ml;
     float pos_old[3];
     float rho[3];
     float q_old[4];
     float att_var[3];
     float tilt;
     float yaw;
-    int32_t n;
     int p_finite;
     uint32_t i;
     ekf_monitor_record_reset(&ekf->monitor, t_us, fault);
@@ -458,7 +485,10 @@ static EKF_NOINLINE void reset(ekf_t *ekf, int64_t t_us, int32_t fault, int rein
         for (i = 0u; i < 4u; ++i) {
             q_old[i] = ekf->core.q_ref[i];
         }
-        p_finite = ekf_all_finite(&ekf->core.P[0][0], EKF_STATE_DIM * EKF_STATE_DIM);
+        p_finite = 1;
+        for (i = 0u; i < EKF_STATE_DIM; ++i) { /* the upper triangle (the stored part) */
+            p_finite = p_finite && ekf_all_finite(&ekf->core.P[i][i], EKF_STATE_DIM - i);
+        }
     }
     if (reinit || !ekf->initialised || !ekf_all_finite(q_old, 4u)) {
         if (from_backup) {
@@ -469,29 +499,14 @@ static EKF_NOINLINE void reset(ekf_t *ekf, int64_t t_us, int32_t fault, int rein
         reinitialise(ekf);
         return;
     }
-    n = latest_ranges(ekf, t_us, 500000, 1, anchors, rng);
-    if (n < 4) {
+    /* re-multilaterate from the latest ranges, from the old position, then without it (mirror test) */
+    if (!fix_from_ranges(ekf, t_us, 500000, 1, 4, ekf_all_finite(pos_old, 3u) ? pos_old : 0, 2.0f, 0) &&
+        !fix_from_ranges(ekf, t_us, 500000, 1, 4, 0, 2.0f, 1)) {
         for (i = 0u; i < 4u; ++i) {
             ekf->core.q_ref[i] = q_old[i];
         }
         reinitialise(ekf);
         return;
-    }
-    {
-        const float sigma = EKF_SQRTF(p->uwb_var_m2);
-        const int pos_ok = ekf_all_finite(pos_old, 3u);
-        (void)ekf_multilaterate((const float(*)[3])anchors, rng, n, sigma, pos_ok ? pos_old : 0, 20, 2.0f, 0, ml);
-        if (!ml->ok) {
-            const float z_min = min_anchor_z(ekf) - 0.5f;
-            (void)ekf_multilaterate((const float(*)[3])anchors, rng, n, sigma, 0, 20, 2.0f, &z_min, ml);
-            if (!ml->ok) {
-                for (i = 0u; i < 4u; ++i) {
-                    ekf->core.q_ref[i] = q_old[i];
-                }
-                reinitialise(ekf);
-                return;
-            }
-        }
     }
     {
         int rho_ok = ekf_all_finite(rho, 3u);
@@ -515,7 +530,7 @@ static EKF_NOINLINE void reset(ekf_t *ekf, int64_t t_us, int32_t fault, int rein
     ekf->monitor.first_reject_us = EKF_T_NONE;
 }
 
-static void emit_range(ekf_t *ekf, int64_t t_r, int32_t anchor, float range_m, const ekf_innovation_t *inn)
+static EKF_NOINLINE void emit_range(ekf_t *ekf, int64_t t_r, int32_t anchor, float range_m, const ekf_innovation_t *inn)
 {
     ekf_range_record_t rec;
     if (ekf->range_hook == 0) {
@@ -534,7 +549,7 @@ static void emit_range(ekf_t *ekf, int64_t t_r, int32_t anchor, float range_m, c
 
 /* Pop every queued range stamped ≤ t_us, in (t_us, seq) order; `apply` selects the filter update
  * (initialised) or only the buffering for the initialisation. */
-static void take_due_ranges(ekf_t *ekf, int64_t t_us, int apply)
+static EKF_NOINLINE void take_due_ranges(ekf_t *ekf, int64_t t_us, int apply)
 {
     uint32_t taken = 0u;
     uint32_t i;
@@ -674,7 +689,6 @@ int ekf_get_state(const ekf_t *ekf, ekf_estimate_t *out)
 {
     float R[9];
     uint32_t i;
-    uint32_t j;
     const float *x = ekf->core.x;
     if (!ekf->initialised || ekf->t_us == EKF_T_NONE) {
         return 0;
@@ -689,11 +703,7 @@ int ekf_get_state(const ekf_t *ekf, ekf_estimate_t *out)
     for (i = 0u; i < 4u; ++i) {
         out->q_WB[i] = ekf->core.q_ref[i];
     }
-    for (i = 0u; i < EKF_STATE_DIM; ++i) {
-        for (j = 0u; j < EKF_STATE_DIM; ++j) {
-            out->P[i][j] = ekf->core.P[i][j];
-        }
-    }
+    ekf_symmetric_copy((const float(*)[EKF_STATE_DIM])ekf->core.P, out->P);
     out->phase = ekf->phase;
     return 1;
 }

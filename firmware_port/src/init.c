@@ -19,68 +19,54 @@
 #define JACOBI_SWEEPS 12u
 
 /* Eigen-decomposition of a symmetric 3×3 matrix (row major): A = V diag(w) Vᵀ, eigenvectors as the
- * columns of V. Cyclic Jacobi rotations (Numerical Recipes' update form). */
+ * columns of V. Cyclic Jacobi: each rotation J in the (p, q) plane zeroes a_pq, A ← Jᵀ A J, V ← V J
+ * (a bounded number of sweeps; square roots only). */
 static void sym3_eigen(const float A[9], float w[3], float V[9])
 {
-    static const uint8_t PQ[3][2] = {{0u, 1u}, {0u, 2u}, {1u, 2u}};
     float a[9];
     uint32_t i;
     uint32_t sweep;
+    uint32_t k;
     for (i = 0u; i < 9u; ++i) {
         a[i] = A[i];
         V[i] = (i % 4u == 0u) ? 1.0f : 0.0f;
     }
     for (sweep = 0u; sweep < JACOBI_SWEEPS; ++sweep) {
-        const float off = a[1] * a[1] + a[2] * a[2] + a[5] * a[5];
-        const float diag = a[0] * a[0] + a[4] * a[4] + a[8] * a[8];
-        uint32_t k;
-        if (!(off > 1e-14f * diag)) {
+        if (!(a[1] * a[1] + a[2] * a[2] + a[5] * a[5] > 1e-14f * (a[0] * a[0] + a[4] * a[4] + a[8] * a[8]))) {
             break;
         }
         for (k = 0u; k < 3u; ++k) {
-            const uint32_t p = PQ[k][0];
-            const uint32_t q = PQ[k][1];
+            const uint32_t p = k == 2u ? 1u : 0u;
+            const uint32_t q = k == 0u ? 1u : 2u;
             const float apq = a[3u * p + q];
             float theta;
             float t;
             float c;
             float s;
-            float tau;
             uint32_t r;
             if (apq == 0.0f) {
                 continue;
             }
             theta = (a[4u * q] - a[4u * p]) / (2.0f * apq);
-            if (theta > 1e18f || theta < -1e18f) {
-                t = 0.5f / theta;
-            } else {
-                t = 1.0f / ((theta >= 0.0f ? theta : -theta) + EKF_SQRTF(theta * theta + 1.0f));
-                if (theta < 0.0f) {
-                    t = -t;
-                }
-            }
+            t = 1.0f / ((theta >= 0.0f ? theta : -theta) + EKF_SQRTF(theta * theta + 1.0f));
+            t = theta < 0.0f ? -t : t; /* tan of the rotation angle (the smaller root) */
             c = 1.0f / EKF_SQRTF(t * t + 1.0f);
             s = t * c;
-            tau = s / (1.0f + c);
-            a[4u * p] -= t * apq;
-            a[4u * q] += t * apq;
-            a[3u * p + q] = 0.0f;
-            a[3u * q + p] = 0.0f;
-            for (r = 0u; r < 3u; ++r) {
-                if (r != p && r != q) {
-                    const float g = a[3u * r + p];
-                    const float h = a[3u * r + q];
-                    a[3u * r + p] = g - s * (h + g * tau);
-                    a[3u * p + r] = a[3u * r + p];
-                    a[3u * r + q] = h + s * (g - h * tau);
-                    a[3u * q + r] = a[3u * r + q];
-                }
+            for (r = 0u; r < 3u; ++r) { /* columns p, q of A J and V J */
+                const float ap = a[3u * r + p];
+                const float aq = a[3u * r + q];
+                const float vp = V[3u * r + p];
+                const float vq = V[3u * r + q];
+                a[3u * r + p] = c * ap - s * aq;
+                a[3u * r + q] = s * ap + c * aq;
+                V[3u * r + p] = c * vp - s * vq;
+                V[3u * r + q] = s * vp + c * vq;
             }
-            for (r = 0u; r < 3u; ++r) {
-                const float g = V[3u * r + p];
-                const float h = V[3u * r + q];
-                V[3u * r + p] = g - s * (h + g * tau);
-                V[3u * r + q] = h + s * (g - h * tau);
+            for (r = 0u; r < 3u; ++r) { /* rows p, q of Jᵀ (A J) */
+                const float ap = a[3u * p + r];
+                const float aq = a[3u * q + r];
+                a[3u * p + r] = c * ap - s * aq;
+                a[3u * q + r] = s * ap + c * aq;
             }
         }
     }

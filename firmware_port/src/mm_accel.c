@@ -10,12 +10,13 @@
  * On the ground the accelerometer measures the reaction R⁻¹(0, 0, ‖g‖): h(δ) = ‖g‖ (I − [δ×]) R_refᵀ e3,
  * H_δ = ‖g‖ [a×], a = R_refᵀ e3; plus the ρ = 0 pseudo-measurement [I].
  */
-#include "ekf.h"
+#include "ekf_internal.h"
 #include "ekf_math.h"
 
 static void set3(ekf_innovation_t out[3], uint8_t reason)
 {
     uint32_t k;
+    EKF_UNROLL
     for (k = 0u; k < 3u; ++k) {
         out[k].nu = EKF_NANF;
         out[k].S = EKF_NANF;
@@ -33,9 +34,11 @@ static int update_accel_gated(ekf_core_t *core, uint32_t c0, const float H[9], c
     uint32_t k;
     uint32_t j;
     int applied = 0;
+    EKF_UNROLL
     for (j = 0u; j < 3u; ++j) {
         x0[j] = core->x[c0 + j];
     }
+    EKF_UNROLL
     for (k = 0u; k < 3u; ++k) {
         uint8_t idx[3];
         float h[3];
@@ -46,6 +49,7 @@ static int update_accel_gated(ekf_core_t *core, uint32_t c0, const float H[9], c
         float s_pred = r[k];
         float ratio;
         float s;
+        EKF_UNROLL
         for (j = 0u; j < 3u; ++j) {
             const float hj = H[3u * k + j];
             nu_k -= hj * (core->x[c0 + j] - x0[j]); /* ν at the partly updated estimate */
@@ -55,9 +59,11 @@ static int update_accel_gated(ekf_core_t *core, uint32_t c0, const float H[9], c
                 ++n;
             }
         }
+        EKF_UNROLL
         for (a = 0u; a < n; ++a) {
+            EKF_UNROLL
             for (b = 0u; b < n; ++b) {
-                s_pred += h[a] * h[b] * core->P[idx[a]][idx[b]];
+                s_pred += h[a] * h[b] * EKF_PU(core->P, idx[a], idx[b]);
             }
         }
         ratio = nu_k * nu_k / (s_pred * params->accel_gate_nis);
@@ -110,6 +116,7 @@ int ekf_update_accel(ekf_core_t *core, const float accel_m_s2[3], const ekf_roto
     }
     rate = params->nominal_dt_s / dt_s; /* R_acc = Var(η_acc) Δt₀/Δt (spec §3.4 rate scaling) */
     var = on_ground ? params->ground_accel_var_m2_s4 : params->accel_var_m2_s4;
+    EKF_UNROLL
     for (k = 0u; k < 3u; ++k) {
         r[k] = var[k] * rate;
         H[3u * k] = 0.0f;
@@ -150,16 +157,17 @@ int ekf_update_accel(ekf_core_t *core, const float accel_m_s2[3], const ekf_roto
         }
         return EKF_OK;
     }
-    if (ekf_sequential_update3(core, c0, H, nu, r, s, nu_seq) != EKF_OK) {
+    if (ekf_sequential_update3_upper(core, c0, H, nu, r, s, nu_seq) != EKF_OK) {
         set3(out, EKF_REASON_NUMERIC);
         return EKF_REASON_NUMERIC;
     }
-    ekf_reset_attitude(core, params);
+    ekf_reset_attitude_upper(core, params);
     if (ekf_finalize(core, params, 0) != EKF_OK) {
         set3(out, EKF_REASON_NUMERIC);
         return EKF_REASON_NUMERIC;
     }
     gate = params->accel_gate_nis;
+    EKF_UNROLL
     for (k = 0u; k < 3u; ++k) {
         out[k].nu = nu_seq[k];
         out[k].S = s[k];
@@ -183,13 +191,14 @@ int ekf_update_zero_velocity(ekf_core_t *core, const ekf_params_t *params, ekf_i
     nu[0] = -core->x[EKF_STATE_PX];
     nu[1] = -core->x[EKF_STATE_PY];
     nu[2] = -core->x[EKF_STATE_PZ];
-    status = ekf_sequential_update3(core, EKF_STATE_PX, I3, nu, r, s, nu_seq);
+    status = ekf_sequential_update3_upper(core, EKF_STATE_PX, I3, nu, r, s, nu_seq);
     if (status != EKF_OK) {
         set3(out, EKF_REASON_NUMERIC);
         return status;
     }
-    ekf_reset_attitude(core, params);
+    ekf_reset_attitude_upper(core, params);
     status = ekf_finalize(core, params, 0);
+    EKF_UNROLL
     for (k = 0u; k < 3u; ++k) {
         out[k].nu = nu_seq[k];
         out[k].S = s[k];

@@ -9,10 +9,10 @@
  * ν² with gate_nis · s (no division, spec §4 item 4); gate_nis = gate (literal reading, ν²/s > 3) or gate²
  * (3σ). A late range (stamped delay_s before the filter time) is compared with x̂ − R_ref ρ̂ · delay.
  */
-#include "ekf.h"
+#include "ekf_internal.h"
 #include "ekf_math.h"
 
-static void reject(ekf_innovation_t *out, uint8_t reason, float nu, float s, float ratio)
+static EKF_NOINLINE void reject(ekf_innovation_t *out, uint8_t reason, float nu, float s, float ratio)
 {
     out->nu = nu;
     out->S = s;
@@ -78,8 +78,13 @@ void ekf_update_range(ekf_core_t *core, float range_m, const float anchor_W_m[3]
     u1 = dy / h;
     u2 = dz / h;
     nu = range_m - h;
-    for (i = 0u; i < EKF_STATE_DIM; ++i) {
-        pht[i] = P[i][0] * u0 + P[i][1] * u1 + P[i][2] * u2; /* P Hᵀ */
+    /* P Hᵀ = P[:, 0:3] u, from the upper triangle */
+    pht[0] = P[0][0] * u0 + P[0][1] * u1 + P[0][2] * u2;
+    pht[1] = P[0][1] * u0 + P[1][1] * u1 + P[1][2] * u2;
+    pht[2] = P[0][2] * u0 + P[1][2] * u1 + P[2][2] * u2;
+    EKF_UNROLL
+    for (i = 3u; i < EKF_STATE_DIM; ++i) {
+        pht[i] = P[0][i] * u0 + P[1][i] * u1 + P[2][i] * u2;
     }
     s = u0 * pht[0] + u1 * pht[1] + u2 * pht[2] + r; /* H P Hᵀ + R */
     if (!(s > 0.0f) || !EKF_ISFINITE(s) || !ekf_all_finite(pht, EKF_STATE_DIM)) {
@@ -96,28 +101,9 @@ void ekf_update_range(ekf_core_t *core, float range_m, const float anchor_W_m[3]
         out->S = s;
         out->test_ratio = ratio;
     }
-    {
-        /* x ← x + K ν, P ← P − v vᵀ (v = P Hᵀ/√s): ekf_scalar_update with H = [uᵀ, 0, 0] written out */
-        const float k = nu / s;
-        const float inv = 1.0f / EKF_SQRTF(s);
-        uint32_t j;
-        for (i = 0u; i < EKF_STATE_DIM; ++i) {
-            core->x[i] += pht[i] * k;
-            pht[i] *= inv;
-        }
-        for (i = 0u; i < EKF_STATE_DIM; ++i) {
-            const float vi = pht[i];
-            for (j = i; j < EKF_STATE_DIM; ++j) {
-                P[i][j] -= vi * pht[j];
-            }
-        }
-        for (i = 1u; i < EKF_STATE_DIM; ++i) {
-            for (j = 0u; j < i; ++j) {
-                P[i][j] = P[j][i];
-            }
-        }
-    }
-    ekf_reset_attitude(core, params);
+    /* x ← x + K ν, P ← P − v vᵀ (v = P Hᵀ/√s): ekf_scalar_update with H = [uᵀ, 0, 0] written out */
+    ekf_apply_update_upper(core, nu, s);
+    ekf_reset_attitude_upper(core, params);
     if (ekf_finalize(core, params, 0) != EKF_OK) {
         out->accepted = 0u;
         out->reason = EKF_REASON_NUMERIC;

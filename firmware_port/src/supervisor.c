@@ -7,6 +7,7 @@
  * innovation-fail timer; ekf_health assembles the HealthSummary. Time is an argument; no clock.
  */
 #include "ekf_internal.h"
+#define EKF_DEFINE_HELPERS
 #include "ekf_math.h"
 
 int ekf_check_state(const ekf_core_t *core, const ekf_supervisor_params_t *params)
@@ -166,11 +167,11 @@ void ekf_health(const ekf_t *ekf, ekf_health_t *out)
     const ekf_supervisor_params_t *p = &ekf->cfg.supervisor;
     const int64_t t_us = ekf->t_us == EKF_T_NONE ? 0 : ekf->t_us;
     const int32_t n_a = ekf->cfg.n_anchors;
+    const float nis = nis_mean(m);
     uint32_t flags = 0u;
     int32_t n_active = 0;
     int32_t a;
     uint32_t i;
-    uint32_t j;
     out->t_us = t_us;
     out->initialised = ekf->initialised;
     out->phase = ekf->phase;
@@ -203,7 +204,6 @@ void ekf_health(const ekf_t *ekf, ekf_health_t *out)
             out->att_std_rad[i] = EKF_NANF;
         }
     } else {
-        const float mean = nis_mean(m);
         const uint32_t min_len = p->nis_window < 50 ? (uint32_t)p->nis_window : 50u;
         for (i = 0u; i < 3u; ++i) {
             const float dp = ekf->core.P[i][i];
@@ -221,7 +221,7 @@ void ekf_health(const ekf_t *ekf, ekf_health_t *out)
         } else if (n_active < p->min_active_anchors) {
             flags |= EKF_FLAG_DEGRADED_GEOMETRY;
         }
-        if (EKF_ISFINITE(mean) && m->nis_len >= min_len && mean > p->max_mean_nis) {
+        if (EKF_ISFINITE(nis) && m->nis_len >= min_len && nis > p->max_mean_nis) {
             flags |= EKF_FLAG_INCONSISTENT;
         }
         if (m->first_reject_us != EKF_T_NONE && t_us - m->first_reject_us > 250000) {
@@ -232,18 +232,11 @@ void ekf_health(const ekf_t *ekf, ekf_health_t *out)
         flags |= EKF_FLAG_RECENT_RESET;
     }
     out->range_test_ratio = m->range_ratio;
-    out->range_nis_mean = nis_mean(m);
+    out->range_nis_mean = nis;
     for (i = 0u; i < 3u; ++i) {
         out->accel_test_ratio[i] = m->accel_ratio[i];
-        out->accepted[i] = m->accepted[i];
     }
-    for (i = 0u; i < EKF_SENSOR_COUNT; ++i) {
-        for (j = 0u; j < EKF_REASON_COUNT; ++j) {
-            out->rejected[i][j] = m->rejected[i][j];
-        }
-    }
-    for (i = 0u; i < EKF_FAULT_COUNT; ++i) {
-        out->resets[i] = m->resets[i];
-    }
+    /* accepted, rejected, resets: the same contiguous uint32 block in both structs */
+    ekf_copy_bytes(out->accepted, m->accepted, (uint32_t)(sizeof(m->accepted) + sizeof(m->rejected) + sizeof(m->resets)));
     out->flags = flags;
 }
