@@ -131,7 +131,7 @@ class InnovationC(Structure):
 
 
 class PredictScratchC(Structure):
-    _fields_ = [*((n, c_float * 9) for n in ("R", "A", "B", "C", "E", "M", "Nq", "Lg")),
+    _fields_ = [*((n, c_float * 9) for n in ("R", "A", "B", "C", "D", "E", "M", "Nq", "Lg")),
                 ("FP", (c_float * DIM) * DIM), ("W", (c_float * 3) * DIM)]
 
 

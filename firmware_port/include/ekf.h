@@ -84,6 +84,7 @@ typedef struct {
     float A[9];
     float B[9];
     float C[9];
+    float D[9];
     float E[9];
     float M[9];
     float Nq[9];
@@ -194,7 +195,6 @@ typedef struct {
     int64_t t_us;
     float range_m;
     int32_t anchor;
-    uint32_t seq;
 } ekf_queued_range_t;
 
 typedef struct {
@@ -204,21 +204,21 @@ typedef struct {
 
 /* HealthMonitor: counters and timers (time stamps EKF_T_NONE = never). */
 typedef struct {
-    uint32_t accepted[3]; /* EKF_SENSOR_IMU, _ACCEL, _UWB */
+    int64_t last_range_ok_us;
+    int64_t first_reject_us;
+    int64_t last_reset_us;
+    uint32_t nis_len;
+    uint32_t nis_head;
+    float range_ratio;
+    float accel_ratio[3];
+    uint32_t accepted[3]; /* EKF_SENSOR_IMU, _ACCEL, _UWB; accepted, rejected, resets are one block */
     uint32_t rejected[EKF_SENSOR_COUNT][EKF_REASON_COUNT];
     uint32_t resets[EKF_FAULT_COUNT];
     int64_t anchor_last_ok_us[EKF_MAX_ANCHORS];
     uint32_t anchor_accepted[EKF_MAX_ANCHORS];
     uint32_t anchor_rejected[EKF_MAX_ANCHORS];
     float anchor_ratio[EKF_MAX_ANCHORS];
-    float range_ratio;
-    float accel_ratio[3];
     float nis[EKF_NIS_WINDOW_MAX]; /* ring of the last nis_window ν²/S */
-    uint32_t nis_len;
-    uint32_t nis_head;
-    int64_t last_range_ok_us;
-    int64_t first_reject_us;
-    int64_t last_reset_us;
 } ekf_monitor_t;
 
 /* One applied range (Ekf.range_record): stamp of the range, anchor, range, outcome. */
@@ -236,50 +236,50 @@ typedef struct {
 /* Called synchronously for every applied range (telemetry hook; may be NULL). */
 typedef void (*ekf_range_hook_t)(void *ctx, const ekf_range_record_t *record);
 
-/* The estimator: everything in one caller-owned struct (no heap, no static data). */
+/* The estimator: everything in one caller-owned struct (no heap, no static data). The small, hot fields
+ * come first and the big buffers last, so that most fields sit within the short load offsets of Thumb-2. */
 typedef struct {
-    ekf_config_t cfg;
-    ekf_core_t core;
     uint8_t initialised; /* Python: state is not None */
+    uint8_t has_kept_q;
     int32_t phase;       /* EKF_PHASE_* */
     int32_t flight_phase_guess;
-    int64_t t_us;
-    ekf_rotor_input_t rotors;
-    int64_t esc_t_us;
-    ekf_queued_range_t queue[EKF_QUEUE_MAX]; /* sorted by (t_us, seq): a heap's pop order */
-    uint32_t queue_len;
-    uint32_t seq;
-    int64_t last_range_t_us;
     int32_t landed_override; /* −1 automatic, 0 flying, 1 landed */
-    int64_t below_since_us;
-    float init_gyro[EKF_INIT_SAMPLES_MAX][3]; /* ring of the last accel_samples IMU samples */
-    float init_accel[EKF_INIT_SAMPLES_MAX][3];
+    uint32_t queue_len;
     uint32_t init_len;
     uint32_t init_head;
-    ekf_recent_range_t recent[EKF_MAX_ANCHORS][EKF_RECENT_MAX];
-    uint32_t recent_len[EKF_MAX_ANCHORS];
-    uint32_t recent_head[EKF_MAX_ANCHORS];
-    float kept_q[4];
-    uint8_t has_kept_q;
-    ekf_monitor_t monitor;
-    /* pre-tick copy of what an in-flight reset keeps (Python keeps the pre-tick EkfState object) */
-    float backup_x[6];
-    float backup_q[4];
-    float backup_att_var[3];
+    int64_t t_us;
+    int64_t esc_t_us;
+    int64_t last_range_t_us;
+    int64_t below_since_us;
     /* integer-µs forms of the _s parameters (computed once by ekf_init) */
     int64_t anchor_timeout_us;
     int64_t reject_timeout_us;
     int64_t max_delay_us;
     int64_t max_dt_us;
     int64_t landed_hold_us;
-    /* scratch of the (re)initialisation: the anchors with recent ranges, their median ranges, the fix */
-    float ml_anchors[EKF_MAX_ANCHORS][3];
-    float ml_ranges[EKF_MAX_ANCHORS];
-    ekf_multilateration_t ml;
+    ekf_rotor_input_t rotors;
+    float kept_q[4];
+    /* pre-tick copy of what an in-flight reset keeps (Python keeps the pre-tick EkfState object) */
+    float backup_x[6];
+    float backup_q[4];
+    float backup_att_var[3];
     ekf_innovation_t last_range_innovation;
     ekf_innovation_t last_accel_innovation[3];
     ekf_range_hook_t range_hook;
     void *range_hook_ctx;
+    ekf_config_t cfg;
+    ekf_core_t core;
+    ekf_monitor_t monitor;
+    uint32_t recent_len[EKF_MAX_ANCHORS];
+    uint32_t recent_head[EKF_MAX_ANCHORS];
+    ekf_recent_range_t recent[EKF_MAX_ANCHORS][EKF_RECENT_MAX];
+    /* scratch of the (re)initialisation: the anchors with recent ranges, their median ranges, the fix */
+    float ml_anchors[EKF_MAX_ANCHORS][3];
+    float ml_ranges[EKF_MAX_ANCHORS];
+    ekf_multilateration_t ml;
+    ekf_queued_range_t queue[EKF_QUEUE_MAX]; /* sorted by t_us, FIFO among equal stamps: a heap's pop order */
+    float init_gyro[EKF_INIT_SAMPLES_MAX][3]; /* ring of the last accel_samples IMU samples */
+    float init_accel[EKF_INIT_SAMPLES_MAX][3];
 } ekf_t;
 
 /* Estimate (Ekf.estimate()). */

@@ -266,6 +266,7 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
     float *restrict A = w->A;  /* x row, ρ columns: R_ref Δt */
     float *restrict B = w->B;  /* x row, δ columns: −R_ref[ρ×] Δt */
     float *restrict C = w->C;  /* ρ row, ρ columns: I + ((θ̇Σ/m) K_aero − [ω×]) Δt */
+    float *restrict D = w->D;  /* ρ row, δ columns: −‖g‖[a×]Δt = −[γ×] */
     float *restrict E = w->E;  /* δ row, δ columns: mode A I, mode B exps(−½θ)(I − ½[θ×]) */
     float *restrict M = w->M;  /* exps(−½θ): the δ block of the reset rotation T (noise columns) */
     float *restrict Nq = w->Nq; /* M diag(σ_g) */
@@ -287,7 +288,6 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
     float sa[3];
     uint32_t i;
     uint32_t j;
-    uint32_t r;
 
     if (!(dt > 0.0f) || !EKF_ISFINITE(dt)) {
         return EKF_ERR_ARG;
@@ -351,6 +351,15 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
     ga[0] = gg * dt * R[6];
     ga[1] = gg * dt * R[7];
     ga[2] = gg * dt * R[8];
+    D[0] = 0.0f;
+    D[1] = ga[2];
+    D[2] = -ga[1];
+    D[3] = -ga[2];
+    D[4] = 0.0f;
+    D[5] = ga[0];
+    D[6] = ga[1];
+    D[7] = -ga[0];
+    D[8] = 0.0f;
     if (mode_b) {
         /* T·F on the δ block: exps(−½θ)(I − ½[θ×]) = I − c1 S + c2 S² (S = [θ×]), with
          * ea = sin(φ/2)/(φ/2), eb = (1 − cos(φ/2))/(φ/2)² (spec §3.10, (5.142)); M = exps(−½θ) */
@@ -427,13 +436,18 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
         FP[4][j] = C[3] * EKF_PR(P, 3u, j) + C[4] * EKF_PR(P, 4u, j) + C[5] * EKF_PR(P, 5u, j) - ga[2] * EKF_PR(P, 6u, j) + ga[0] * EKF_PR(P, 8u, j);
         FP[5][j] = C[6] * EKF_PR(P, 3u, j) + C[7] * EKF_PR(P, 4u, j) + C[8] * EKF_PR(P, 5u, j) + ga[1] * EKF_PR(P, 6u, j) - ga[0] * EKF_PR(P, 7u, j);
     }
-    if (e_products) {
-        EKF_UNROLL
-        for (j = 6u; j < N; ++j) {
-            FP[6][j] = E[0] * EKF_PR(P, 6u, j) + E[1] * EKF_PR(P, 7u, j) + E[2] * EKF_PR(P, 8u, j);
-            FP[7][j] = E[3] * EKF_PR(P, 6u, j) + E[4] * EKF_PR(P, 7u, j) + E[5] * EKF_PR(P, 8u, j);
-            FP[8][j] = E[6] * EKF_PR(P, 6u, j) + E[7] * EKF_PR(P, 7u, j) + E[8] * EKF_PR(P, 8u, j);
-        }
+    if (e_products) { /* FP[δ, δ] = E P_dd (P_dd symmetric, from its upper triangle) */
+        float Pd[9];
+        Pd[0] = P[6][6];
+        Pd[1] = P[6][7];
+        Pd[2] = P[6][8];
+        Pd[3] = P[6][7];
+        Pd[4] = P[7][7];
+        Pd[5] = P[7][8];
+        Pd[6] = P[6][8];
+        Pd[7] = P[7][8];
+        Pd[8] = P[8][8];
+        mm3(E, 3u, Pd, 3u, &FP[6][6], N, 0);
     } else {
         EKF_UNROLL
         for (j = 6u; j < N; ++j) {
@@ -442,41 +456,31 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
             FP[8][j] = EKF_PR(P, 8u, j);
         }
     }
-    /* P'[r][s] = FP[r] · F[s] for s ≥ r */
+    /* P' = FP Fᵀ, upper triangle, block by block (Fᵀ columns: [I A B]ᵀ, [0 C D]ᵀ, [0 0 E]ᵀ) */
     EKF_UNROLL
-    for (r = 0u; r < N; ++r) {
-        const float m3 = FP[r][3], m4 = FP[r][4], m5 = FP[r][5];
-        const float m6 = FP[r][6], m7 = FP[r][7], m8 = FP[r][8];
+    for (i = 0u; i < 3u; ++i) {
         EKF_UNROLL
-        for (j = r; j < 3u; ++j) { /* x columns: FP[r][j] + A_j·FP[r][3:6] + B_j·FP[r][6:9] */
-            P[r][j] = FP[r][j] + A[3u * j] * m3 + A[3u * j + 1u] * m4 + A[3u * j + 2u] * m5 + B[3u * j] * m6 +
-                      B[3u * j + 1u] * m7 + B[3u * j + 2u] * m8;
+        for (j = i; j < 3u; ++j) {
+            P[i][j] = FP[i][j];
         }
-        if (r <= 3u) {
-            P[r][3] = C[0] * m3 + C[1] * m4 + C[2] * m5 + ga[2] * m7 - ga[1] * m8;
-        }
-        if (r <= 4u) {
-            P[r][4] = C[3] * m3 + C[4] * m4 + C[5] * m5 - ga[2] * m6 + ga[0] * m8;
-        }
-        if (r <= 5u) {
-            P[r][5] = C[6] * m3 + C[7] * m4 + C[8] * m5 + ga[1] * m6 - ga[0] * m7;
-        }
-        if (e_products) {
-            if (r <= 6u) {
-                P[r][6] = E[0] * m6 + E[1] * m7 + E[2] * m8;
+    }
+    mmt3(&FP[0][3], N, A, 3u, &P[0][0], N, 1, 1); /* P'xx = FPxx + FPxv Aᵀ + FPxd Bᵀ */
+    mmt3(&FP[0][6], N, B, 3u, &P[0][0], N, 1, 1);
+    mmt3(&FP[0][3], N, C, 3u, &P[0][3], N, 0, 0); /* P'xv = FPxv Cᵀ + FPxd Dᵀ */
+    mmt3(&FP[0][6], N, D, 3u, &P[0][3], N, 1, 0);
+    mmt3(&FP[3][3], N, C, 3u, &P[3][3], N, 0, 1); /* P'vv = FPvv Cᵀ + FPvd Dᵀ */
+    mmt3(&FP[3][6], N, D, 3u, &P[3][3], N, 1, 1);
+    if (e_products) { /* P'[·, δ] = FP[·, δ] Eᵀ (rows 0..5 whole, rows 6..8 upper) */
+        mmt3(&FP[0][6], N, E, 3u, &P[0][6], N, 0, 0);
+        mmt3(&FP[3][6], N, E, 3u, &P[3][6], N, 0, 0);
+        mmt3(&FP[6][6], N, E, 3u, &P[6][6], N, 0, 1);
+    } else {
+        EKF_UNROLL
+        for (i = 0u; i < N; ++i) {
+            EKF_UNROLL
+            for (j = i > 6u ? i : 6u; j < N; ++j) {
+                P[i][j] = FP[i][j];
             }
-            if (r <= 7u) {
-                P[r][7] = E[3] * m6 + E[4] * m7 + E[5] * m8;
-            }
-            P[r][8] = E[6] * m6 + E[7] * m7 + E[8] * m8;
-        } else {
-            if (r <= 6u) {
-                P[r][6] = m6;
-            }
-            if (r <= 7u) {
-                P[r][7] = m7;
-            }
-            P[r][8] = m8;
         }
     }
     /* + Q (upper): Qvv = Lg Lgᵀ + diag(σ_a²), Qvd = −Lg Nᵀ, Qdd = N Nᵀ */
@@ -612,7 +616,9 @@ static int sequential_update3_upper(ekf_core_t *core, uint32_t c0, const float H
     float l11;
     float l21;
     float d22;
+#if !EKF_SIZE_BUILD
     float l22;
+#endif
     uint32_t i;
     if (c0 > N - 3u) {
         return EKF_ERR_ARG;
@@ -630,12 +636,16 @@ static int sequential_update3_upper(ekf_core_t *core, uint32_t c0, const float H
         float b[9];
         const float pb[9] = {p00, p10, p20, p10, p11, p21, p20, p21, p22};
         mm3(H, 3u, pb, 3u, b, 3u, 0); /* B = H P_bb */
-        s00 = b[0] * H[0] + b[1] * H[1] + b[2] * H[2] + r[0];
-        s10 = b[3] * H[0] + b[4] * H[1] + b[5] * H[2];
-        s20 = b[6] * H[0] + b[7] * H[1] + b[8] * H[2];
-        s11 = b[3] * H[3] + b[4] * H[4] + b[5] * H[5] + r[1];
-        s21 = b[6] * H[3] + b[7] * H[4] + b[8] * H[5];
-        s22 = b[6] * H[6] + b[7] * H[7] + b[8] * H[8] + r[2];
+        {
+            float S[9];
+            mmt3(b, 3u, H, 3u, S, 3u, 0, 1); /* S = B Hᵀ (+ diag r): upper triangle */
+            s00 = S[0] + r[0];
+            s10 = S[1];
+            s20 = S[2];
+            s11 = S[4] + r[1];
+            s21 = S[5];
+            s22 = S[8] + r[2];
+        }
     }
     if (!(s00 > 0.0f) || !EKF_ISFINITE(s00)) {
         return EKF_ERR_NUMERIC;
@@ -653,6 +663,42 @@ static int sequential_update3_upper(ekf_core_t *core, uint32_t c0, const float H
     if (!(d22 > 0.0f) || !EKF_ISFINITE(d22)) {
         return EKF_ERR_NUMERIC;
     }
+#if EKF_SIZE_BUILD
+    /* size build: the three scalar updates one after the other (the same gains; shared helpers) */
+    {
+        float x0[3];
+        float acc = 0.0f * nu[0] + 0.0f * nu[1] + 0.0f * nu[2];
+        uint32_t k;
+        (void)d22;
+        for (k = 0u; k < 3u; ++k) {
+            for (i = 0u; i < N; ++i) {
+                acc += 0.0f * EKF_PU(P, i, c0 + k);
+            }
+            x0[k] = core->x[c0 + k];
+        }
+        if (!(acc == 0.0f)) {
+            return EKF_ERR_NUMERIC;
+        }
+        for (k = 0u; k < 3u; ++k) { /* ν_k at the partly updated estimate: ν_k − H_k (x_b − x_b(prior)) */
+            uint8_t idx[3];
+            float h[3];
+            uint32_t n = 0u;
+            float nu_k = nu[k];
+            for (i = 0u; i < 3u; ++i) {
+                const float hk = H[3u * k + i];
+                nu_k -= hk * (core->x[c0 + i] - x0[i]);
+                if (hk != 0.0f) {
+                    idx[n] = (uint8_t)(c0 + i);
+                    h[n] = hk;
+                    ++n;
+                }
+            }
+            s[k] = sparse_pht(core, idx, h, n, r[k]);
+            nu_seq[k] = nu_k;
+            apply_update_upper(core, nu_k, s[k]);
+        }
+    }
+#else
     l22 = EKF_SQRTF(d22);
     {
         /* One pass (as the reference): with S = L Lᵀ the sequential gains are the columns of
@@ -677,9 +723,6 @@ static int sequential_update3_upper(ekf_core_t *core, uint32_t c0, const float H
         float (*W)[3] = core->scratch.W;
         float acc = 0.0f * w0 + 0.0f * w1 + 0.0f * w2;
         uint32_t j;
-#if EKF_SIZE_BUILD
-        mirror_upper(P);
-#endif
         EKF_UNROLL
         for (i = 0u; i < N; ++i) {
             /* row i of P[:, b], read from the upper triangle */
@@ -713,6 +756,7 @@ static int sequential_update3_upper(ekf_core_t *core, uint32_t c0, const float H
         nu_seq[1] = w1 * l11;
         nu_seq[2] = w2 * l22;
     }
+#endif
     return EKF_OK;
 }
 
@@ -730,7 +774,6 @@ static void reset_attitude_upper(ekf_core_t *core, const ekf_params_t *params)
     const float t0 = x[EKF_STATE_D0];
     const float t1 = x[EKF_STATE_D1];
     const float t2 = x[EKF_STATE_D2];
-    uint32_t i;
     if (t0 == 0.0f && t1 == 0.0f && t2 == 0.0f) {
         return;
     }
@@ -751,15 +794,8 @@ static void reset_attitude_upper(ekf_core_t *core, const ekf_params_t *params)
         float EP[9];
         ekf_exps_coefficients(EKF_SQRTF(h0 * h0 + h1 * h1 + h2 * h2), &a, &b);
         poly_s(1.0f, a, b, h0, h1, h2, E);
-        EKF_UNROLL
-        for (i = 0u; i < 6u; ++i) { /* P[0:6, δ] ← P[0:6, δ] Eᵀ */
-            const float p0 = P[i][6];
-            const float p1 = P[i][7];
-            const float p2 = P[i][8];
-            P[i][6] = p0 * E[0] + p1 * E[1] + p2 * E[2];
-            P[i][7] = p0 * E[3] + p1 * E[4] + p2 * E[5];
-            P[i][8] = p0 * E[6] + p1 * E[7] + p2 * E[8];
-        }
+        mmt3(&P[0][6], N, E, 3u, &P[0][6], N, 0, 0); /* P[0:6, δ] ← P[0:6, δ] Eᵀ (row-wise in place) */
+        mmt3(&P[3][6], N, E, 3u, &P[3][6], N, 0, 0);
         /* P[δ, δ] ← E P_dd Eᵀ (P_dd from its upper triangle; upper triangle of the result) */
         Pd[0] = P[6][6];
         Pd[1] = P[6][7];
@@ -771,12 +807,7 @@ static void reset_attitude_upper(ekf_core_t *core, const ekf_params_t *params)
         Pd[7] = P[7][8];
         Pd[8] = P[8][8];
         mm3(E, 3u, Pd, 3u, EP, 3u, 0);
-        P[6][6] = EP[0] * E[0] + EP[1] * E[1] + EP[2] * E[2];
-        P[6][7] = EP[0] * E[3] + EP[1] * E[4] + EP[2] * E[5];
-        P[6][8] = EP[0] * E[6] + EP[1] * E[7] + EP[2] * E[8];
-        P[7][7] = EP[3] * E[3] + EP[4] * E[4] + EP[5] * E[5];
-        P[7][8] = EP[3] * E[6] + EP[4] * E[7] + EP[5] * E[8];
-        P[8][8] = EP[6] * E[6] + EP[7] * E[7] + EP[8] * E[8];
+        mmt3(EP, 3u, E, 3u, &P[6][6], N, 0, 1);
     }
 }
 
@@ -795,6 +826,11 @@ int ekf_sequential_update3_upper(ekf_core_t *core, uint32_t c0, const float H[9]
 void ekf_reset_attitude_upper(ekf_core_t *core, const ekf_params_t *params)
 {
     reset_attitude_upper(core, params);
+}
+
+float ekf_sparse_pht(ekf_core_t *core, const uint8_t *idx, const float *h, uint32_t n, float r)
+{
+    return sparse_pht(core, idx, h, n, r);
 }
 
 void ekf_apply_update_upper(ekf_core_t *core, float nu, float s)

@@ -20,6 +20,7 @@ int ekf_sequential_update3_upper(ekf_core_t *core, uint32_t c0, const float H[9]
                                  const float r[3], float s[3], float nu_seq[3]);
 void ekf_reset_attitude_upper(ekf_core_t *core, const ekf_params_t *params);
 void ekf_apply_update_upper(ekf_core_t *core, float nu, float s);
+float ekf_sparse_pht(ekf_core_t *core, const uint8_t *idx, const float *h, uint32_t n, float r);
 /* out = the full symmetric matrix of an upper-triangle covariance. */
 void ekf_symmetric_copy(const float P[EKF_STATE_DIM][EKF_STATE_DIM], float out[EKF_STATE_DIM][EKF_STATE_DIM]);
 

@@ -204,7 +204,7 @@ void ekf_rotor_input(const float *omega_rad_s, int32_t n, float kappa_f_N_s2, ek
     out->speed_sum_rad_s = s1;
 }
 
-/* Insert into the queue sorted by (t_us, seq); full: drop the earliest (a heap's heappop). */
+/* Insert into the queue sorted by t_us (stable); full: drop the earliest (a heap's heappop). */
 static void queue_push(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m)
 {
     uint32_t pos;
@@ -216,8 +216,7 @@ static void queue_push(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m)
         ekf->queue_len -= 1u;
         ekf_reject(ekf, EKF_SENSOR_UWB, EKF_REASON_QUEUE_OVERFLOW, -1);
     }
-    ekf->seq += 1u;
-    pos = ekf->queue_len;
+    pos = ekf->queue_len; /* insert after the equal stamps: first in, first out, as the heap's (t, seq) */
     while (pos > 0u && ekf->queue[pos - 1u].t_us > t_us) {
         ekf->queue[pos] = ekf->queue[pos - 1u];
         --pos;
@@ -225,7 +224,6 @@ static void queue_push(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m)
     ekf->queue[pos].t_us = t_us;
     ekf->queue[pos].range_m = range_m;
     ekf->queue[pos].anchor = anchor;
-    ekf->queue[pos].seq = ekf->seq;
     ekf->queue_len += 1u;
 }
 
@@ -418,28 +416,23 @@ static EKF_NOINLINE void try_initialise(ekf_t *ekf, int64_t t_us)
                          ini->min_anchors, 0, ini->max_residual_m, 1)) {
         return;
     }
+    if (!at_rest && ekf->has_kept_q) {
+        /* (re)initialisation in flight: the accelerometer does not see the tilt (6.9): keep the last
+         * attitude (else level), with a wide prior */
+        ekf_copy_bytes(q, ekf->kept_q, (uint32_t)sizeof(q));
+    } else {
+        const float up[3] = {0.0f, 0.0f, g};
+        if (ekf_attitude_from_accel(at_rest ? fm : up, ini->yaw_prior_rad, q) != EKF_OK) {
+            return;
+        }
+    }
     if (at_rest) {
         const float var_xy = p->ground_accel_var_m2_s4[0] > p->ground_accel_var_m2_s4[1]
                                  ? p->ground_accel_var_m2_s4[0]
                                  : p->ground_accel_var_m2_s4[1];
-        if (ekf_attitude_from_accel(fm, ini->yaw_prior_rad, q) != EKF_OK) {
-            return;
-        }
         tilt_std = EKF_SQRTF(var_xy / (float)ekf->init_len) / g;
         vel_std = -1.0f;
     } else {
-        /* (re)initialisation in flight: the accelerometer does not see the tilt (6.9): keep the last
-         * attitude if there is one, else level, with a wide prior */
-        if (ekf->has_kept_q) {
-            for (i = 0u; i < 4u; ++i) {
-                q[i] = ekf->kept_q[i];
-            }
-        } else {
-            const float up[3] = {0.0f, 0.0f, g};
-            if (ekf_attitude_from_accel(up, ini->yaw_prior_rad, q) != EKF_OK) {
-                return;
-            }
-        }
         tilt_std = 10.0f * DEG2RAD;
         vel_std = 2.0f;
     }
@@ -457,75 +450,51 @@ static EKF_NOINLINE void reset(ekf_t *ekf, int64_t t_us, int32_t fault, int rein
     const ekf_params_t *p = &ekf->cfg.ekf;
     const ekf_supervisor_params_t *sup = &ekf->cfg.supervisor;
     const ekf_multilateration_t *ml = &ekf->ml;
+    float *q = ekf->core.q_ref;
     float pos_old[3];
     float rho[3];
-    float q_old[4];
-    float att_var[3];
+    float att_std[3];
     float tilt;
     float yaw;
     int p_finite;
+    int rho_ok;
     uint32_t i;
     ekf_monitor_record_reset(&ekf->monitor, t_us, fault);
+    /* what the reset keeps: the pre-tick copy after a failed step (put back), else the current state */
     if (from_backup) {
-        for (i = 0u; i < 3u; ++i) {
-            pos_old[i] = ekf->backup_x[i];
-            rho[i] = ekf->backup_x[3u + i];
-            att_var[i] = ekf->backup_att_var[i];
-        }
-        for (i = 0u; i < 4u; ++i) {
-            q_old[i] = ekf->backup_q[i];
-        }
-        p_finite = ekf_all_finite(att_var, 3u); /* the pre-tick P passed finalize: its diagonal was finite */
-    } else {
-        for (i = 0u; i < 3u; ++i) {
-            pos_old[i] = ekf->core.x[i];
-            rho[i] = ekf->core.x[3u + i];
-            att_var[i] = ekf->core.P[6u + i][6u + i];
-        }
-        for (i = 0u; i < 4u; ++i) {
-            q_old[i] = ekf->core.q_ref[i];
-        }
-        p_finite = 1;
-        for (i = 0u; i < EKF_STATE_DIM; ++i) { /* the upper triangle (the stored part) */
-            p_finite = p_finite && ekf_all_finite(&ekf->core.P[i][i], EKF_STATE_DIM - i);
-        }
-    }
-    if (reinit || !ekf->initialised || !ekf_all_finite(q_old, 4u)) {
-        if (from_backup) {
-            for (i = 0u; i < 4u; ++i) {
-                ekf->core.q_ref[i] = q_old[i];
-            }
-        }
-        reinitialise(ekf);
-        return;
-    }
-    /* re-multilaterate from the latest ranges, from the old position, then without it (mirror test) */
-    if (!fix_from_ranges(ekf, t_us, 500000, 1, 4, ekf_all_finite(pos_old, 3u) ? pos_old : 0, 2.0f, 0) &&
-        !fix_from_ranges(ekf, t_us, 500000, 1, 4, 0, 2.0f, 1)) {
-        for (i = 0u; i < 4u; ++i) {
-            ekf->core.q_ref[i] = q_old[i];
-        }
-        reinitialise(ekf);
-        return;
-    }
-    {
-        int rho_ok = ekf_all_finite(rho, 3u);
-        for (i = 0u; i < 3u; ++i) {
-            rho_ok = rho_ok && rho[i] < sup->max_velocity_m_s && rho[i] > -sup->max_velocity_m_s;
-        }
-        if (!rho_ok) {
-            rho[0] = 0.0f;
-            rho[1] = 0.0f;
-            rho[2] = 0.0f;
-        }
+        ekf_copy_bytes(q, ekf->backup_q, (uint32_t)sizeof(ekf->backup_q));
+        ekf_copy_bytes(ekf->core.x, ekf->backup_x, (uint32_t)sizeof(ekf->backup_x));
     }
     for (i = 0u; i < 3u; ++i) {
-        att_var[i] = p_finite ? EKF_SQRTF(att_var[i] > 0.0f ? att_var[i] : 0.0f) : 0.0f; /* → std */
+        pos_old[i] = ekf->core.x[i];
+        rho[i] = ekf->core.x[3u + i];
+        att_std[i] = from_backup ? ekf->backup_att_var[i] : ekf->core.P[6u + i][6u + i];
     }
-    tilt = att_var[0] > att_var[1] ? att_var[0] : att_var[1];
+    p_finite = ekf_all_finite(att_std, 3u); /* the pre-tick P passed finalize: its diagonal was finite */
+    for (i = 0u; !from_backup && i < EKF_STATE_DIM; ++i) { /* the upper triangle (the stored part) */
+        p_finite = p_finite && ekf_all_finite(&ekf->core.P[i][i], EKF_STATE_DIM - i);
+    }
+    if (reinit || !ekf->initialised || !ekf_all_finite(q, 4u) ||
+        /* re-multilaterate from the latest ranges, from the old position, then without it (mirror test) */
+        (!fix_from_ranges(ekf, t_us, 500000, 1, 4, ekf_all_finite(pos_old, 3u) ? pos_old : 0, 2.0f, 0) &&
+         !fix_from_ranges(ekf, t_us, 500000, 1, 4, 0, 2.0f, 1))) {
+        reinitialise(ekf);
+        return;
+    }
+    rho_ok = ekf_all_finite(rho, 3u);
+    for (i = 0u; i < 3u; ++i) {
+        rho_ok = rho_ok && rho[i] < sup->max_velocity_m_s && rho[i] > -sup->max_velocity_m_s;
+        att_std[i] = p_finite && att_std[i] > 0.0f ? EKF_SQRTF(att_std[i]) : 0.0f;
+    }
+    if (!rho_ok) {
+        rho[0] = 0.0f;
+        rho[1] = 0.0f;
+        rho[2] = 0.0f;
+    }
+    tilt = att_std[0] > att_std[1] ? att_std[0] : att_std[1];
     tilt = tilt > 3.0f * DEG2RAD ? tilt : 3.0f * DEG2RAD;
-    yaw = att_var[2] > 15.0f * DEG2RAD ? att_var[2] : 15.0f * DEG2RAD;
-    ekf_initial_state(&ekf->core, ml->pos_W_m, (const float(*)[3])ml->cov_m2, q_old, &ekf->cfg.init, p, tilt, rho,
+    yaw = att_std[2] > 15.0f * DEG2RAD ? att_std[2] : 15.0f * DEG2RAD;
+    ekf_initial_state(&ekf->core, ml->pos_W_m, (const float(*)[3])ml->cov_m2, q, &ekf->cfg.init, p, tilt, rho,
                       1.0f, yaw);
     ekf->monitor.first_reject_us = EKF_T_NONE;
 }
@@ -651,12 +620,8 @@ int ekf_push_imu(ekf_t *ekf, int64_t t_us, const float gyro_rad_s[3], const floa
     }
     dt_s = (float)(int32_t)dt_us * 1e-6f;
     on_ground = ekf->phase == EKF_PHASE_GROUND;
-    for (i = 0u; i < 6u; ++i) {
-        ekf->backup_x[i] = ekf->core.x[i];
-    }
-    for (i = 0u; i < 4u; ++i) {
-        ekf->backup_q[i] = ekf->core.q_ref[i];
-    }
+    ekf_copy_bytes(ekf->backup_x, ekf->core.x, (uint32_t)sizeof(ekf->backup_x));
+    ekf_copy_bytes(ekf->backup_q, ekf->core.q_ref, (uint32_t)sizeof(ekf->backup_q));
     for (i = 0u; i < 3u; ++i) {
         ekf->backup_att_var[i] = ekf->core.P[6u + i][6u + i];
     }

@@ -107,6 +107,39 @@ static float sym3_pinv(const float A[9], float out[9])
     return wmax / wmin;
 }
 
+/* AᵀA += row rowᵀ, Aᵀb += row · b (one row of a least-squares system). */
+static EKF_NOINLINE void accumulate(float AtA[9], float Atb[3], const float row[3], float b)
+{
+    uint32_t a;
+    uint32_t c;
+    for (a = 0u; a < 3u; ++a) {
+        Atb[a] += row[a] * b;
+        for (c = 0u; c < 3u; ++c) {
+            AtA[3u * a + c] += row[a] * row[c];
+        }
+    }
+}
+
+static void clear12(float AtA[9], float Atb[3])
+{
+    uint32_t a;
+    for (a = 0u; a < 9u; ++a) {
+        AtA[a] = 0.0f;
+    }
+    Atb[0] = 0.0f;
+    Atb[1] = 0.0f;
+    Atb[2] = 0.0f;
+}
+
+/* out = Pi v (3×3 times 3) */
+static void mv3(const float Pi[9], const float v[3], float out[3])
+{
+    uint32_t a;
+    for (a = 0u; a < 3u; ++a) {
+        out[a] = Pi[3u * a] * v[0] + Pi[3u * a + 1u] * v[1] + Pi[3u * a + 2u] * v[2];
+    }
+}
+
 /* JᵀJ and Jᵀ res of the range residuals at x (res_i = r_i − ‖x − p_i‖, J_i = (x − p_i)/‖x − p_i‖);
  * returns Σ res_i². */
 static float normal_equations(const float p[][3], const float *r, int32_t n, const float x[3], float JtJ[9],
@@ -115,58 +148,46 @@ static float normal_equations(const float p[][3], const float *r, int32_t n, con
     float ss = 0.0f;
     int32_t i;
     uint32_t a;
-    uint32_t b;
-    for (a = 0u; a < 9u; ++a) {
-        JtJ[a] = 0.0f;
-    }
-    Jtr[0] = 0.0f;
-    Jtr[1] = 0.0f;
-    Jtr[2] = 0.0f;
+    clear12(JtJ, Jtr);
     for (i = 0; i < n; ++i) {
         float d[3];
         float dist;
         float res;
-        d[0] = x[0] - p[i][0];
-        d[1] = x[1] - p[i][1];
-        d[2] = x[2] - p[i][2];
+        for (a = 0u; a < 3u; ++a) {
+            d[a] = x[a] - p[i][a];
+        }
         dist = EKF_SQRTF(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
         dist = dist > 1e-9f ? dist : 1e-9f;
         res = r[i] - dist;
         ss += res * res;
         for (a = 0u; a < 3u; ++a) {
-            const float ja = d[a] / dist;
-            Jtr[a] += ja * res;
-            for (b = 0u; b < 3u; ++b) {
-                JtJ[3u * a + b] += ja * (d[b] / dist);
-            }
+            d[a] /= dist;
         }
+        accumulate(JtJ, Jtr, d, res);
     }
     return ss;
 }
 
-/* Gauss–Newton from x (in/out); returns the iterations used. */
+/* Gauss–Newton from x (in/out): step = lstsq(J, res) = pinv(JᵀJ) Jᵀ res; returns the iterations used. */
 static int32_t gauss_newton(const float p[][3], const float *r, int32_t n, float x[3], int32_t max_iterations)
 {
-    int32_t it = 0;
     int32_t k;
     for (k = 1; k <= max_iterations; ++k) {
         float JtJ[9];
         float Jtr[3];
         float Pi[9];
         float step[3];
-        uint32_t a;
-        it = k;
         (void)normal_equations(p, r, n, x, JtJ, Jtr);
         (void)sym3_pinv(JtJ, Pi);
-        for (a = 0u; a < 3u; ++a) {
-            step[a] = Pi[3u * a] * Jtr[0] + Pi[3u * a + 1u] * Jtr[1] + Pi[3u * a + 2u] * Jtr[2];
-            x[a] += step[a];
-        }
+        mv3(Pi, Jtr, step);
+        x[0] += step[0];
+        x[1] += step[1];
+        x[2] += step[2];
         if (step[0] * step[0] + step[1] * step[1] + step[2] * step[2] < GN_STOP_STEP_M * GN_STOP_STEP_M) {
-            break;
+            return k;
         }
     }
-    return it;
+    return max_iterations;
 }
 
 /* One multilateration from a start point (the reference's body without the mirror test). */
@@ -179,7 +200,6 @@ static void solve_from(const float p[][3], const float *r, int32_t n, float sigm
     float ss;
     float cond;
     uint32_t a;
-    uint32_t b;
     out->pos_W_m[0] = x_start[0];
     out->pos_W_m[1] = x_start[1];
     out->pos_W_m[2] = x_start[2];
@@ -187,10 +207,8 @@ static void solve_from(const float p[][3], const float *r, int32_t n, float sigm
     ss = normal_equations(p, r, n, out->pos_W_m, JtJ, Jtr);
     cond = sym3_pinv(JtJ, Pi);
     out->residual_rms_m = EKF_SQRTF(ss / (float)n);
-    for (a = 0u; a < 3u; ++a) {
-        for (b = 0u; b < 3u; ++b) {
-            out->cov_m2[a][b] = sigma_m * sigma_m * Pi[3u * a + b]; /* σ² (JᵀJ)⁻¹ */
-        }
+    for (a = 0u; a < 9u; ++a) {
+        out->cov_m2[a / 3u][a % 3u] = sigma_m * sigma_m * Pi[a]; /* σ² (JᵀJ)⁻¹ */
     }
     out->ok = (uint8_t)(EKF_ISFINITE(cond) && cond < 1e8f && out->residual_rms_m <= max_residual_m &&
                         ekf_all_finite(out->pos_W_m, 3u));
@@ -206,13 +224,7 @@ static EKF_NOINLINE void linear_solution(const float p[][3], const float *ranges
     const float n0 = p[0][0] * p[0][0] + p[0][1] * p[0][1] + p[0][2] * p[0][2];
     int32_t i;
     uint32_t a;
-    uint32_t b;
-    for (a = 0u; a < 9u; ++a) {
-        AtA[a] = 0.0f;
-    }
-    Atb[0] = 0.0f;
-    Atb[1] = 0.0f;
-    Atb[2] = 0.0f;
+    clear12(AtA, Atb);
     for (i = 1; i < n; ++i) {
         float row[3];
         const float bi = p[i][0] * p[i][0] + p[i][1] * p[i][1] + p[i][2] * p[i][2] - n0 -
@@ -220,17 +232,10 @@ static EKF_NOINLINE void linear_solution(const float p[][3], const float *ranges
         for (a = 0u; a < 3u; ++a) {
             row[a] = 2.0f * (p[i][a] - p[0][a]);
         }
-        for (a = 0u; a < 3u; ++a) {
-            Atb[a] += row[a] * bi;
-            for (b = 0u; b < 3u; ++b) {
-                AtA[3u * a + b] += row[a] * row[b];
-            }
-        }
+        accumulate(AtA, Atb, row, bi);
     }
     (void)sym3_pinv(AtA, Pi);
-    for (a = 0u; a < 3u; ++a) {
-        x[a] = Pi[3u * a] * Atb[0] + Pi[3u * a + 1u] * Atb[1] + Pi[3u * a + 2u] * Atb[2];
-    }
+    mv3(Pi, Atb, x);
 }
 
 /* The solution lies below z_min: mirror it through the best-fit anchor plane (normal = eigenvector of the
@@ -251,7 +256,6 @@ static EKF_NOINLINE void mirror_test(const float p[][3], const float *ranges_m, 
     uint32_t kmin = 0u;
     int32_t i;
     uint32_t a;
-    uint32_t b;
     ekf_multilateration_t alt;
     for (i = 0; i < n; ++i) {
         for (a = 0u; a < 3u; ++a) {
@@ -261,15 +265,13 @@ static EKF_NOINLINE void mirror_test(const float p[][3], const float *ranges_m, 
     for (a = 0u; a < 3u; ++a) {
         c[a] /= (float)n;
     }
-    for (a = 0u; a < 9u; ++a) {
-        S[a] = 0.0f;
-    }
+    clear12(S, w);
     for (i = 0; i < n; ++i) {
+        float d[3];
         for (a = 0u; a < 3u; ++a) {
-            for (b = 0u; b < 3u; ++b) {
-                S[3u * a + b] += (p[i][a] - c[a]) * (p[i][b] - c[b]);
-            }
+            d[a] = p[i][a] - c[a];
         }
+        accumulate(S, w, d, 0.0f);
     }
     sym3_eigen(S, w, V);
     for (a = 1u; a < 3u; ++a) {
@@ -390,32 +392,24 @@ void ekf_initial_state(ekf_core_t *core, const float pos_W_m[3], const float pos
     }
     ekf_quat_to_rotation(core->q_ref, R);
     for (i = 0u; i < EKF_STATE_DIM; ++i) {
-        core->x[i] = 0.0f;
-        core->pht[i] = 0.0f;
-        for (j = 0u; j < EKF_STATE_DIM; ++j) {
-            P[i][j] = 0.0f;
-        }
-    }
-    for (i = 0u; i < 3u; ++i) {
-        core->x[i] = pos_W_m[i];
-        core->x[3u + i] = vel_B_m_s[i];
-        for (j = i; j < 3u; ++j) {
-            P[i][j] = 0.5f * (pos_cov_m2[i][j] + pos_cov_m2[j][i]); /* symmetrised, diagonal floored */
-        }
-        if (P[i][i] < floor) {
-            P[i][i] = floor;
-        }
-        P[3u + i][3u + i] = s_v * s_v;
-        for (j = i; j < 3u; ++j) { /* Var δ = R̂ᵀ diag(σ_t², σ_t², σ_ψ²) R̂ (world-axes attitude prior) */
-            P[6u + i][6u + j] = R[i] * var[0] * R[j] + R[3u + i] * var[1] * R[3u + j] + R[6u + i] * var[2] * R[6u + j];
-        }
-    }
-    for (i = 0u; i < EKF_STATE_DIM; ++i) {
-        if (P[i][i] < params->min_var) {
-            P[i][i] = params->min_var;
-        }
-        for (j = 0u; j < i; ++j) {
-            P[i][j] = P[j][i];
+        core->x[i] = i < 3u ? pos_W_m[i] : (i < 6u ? vel_B_m_s[i - 3u] : 0.0f);
+        for (j = i; j < EKF_STATE_DIM; ++j) {
+            float v = 0.0f;
+            if (j < 3u) { /* position block: symmetrised */
+                v = 0.5f * (pos_cov_m2[i][j] + pos_cov_m2[j][i]);
+            } else if (i >= 3u && j < 6u) {
+                v = i == j ? s_v * s_v : 0.0f;
+            } else if (i >= 6u) { /* Var δ = R̂ᵀ diag(σ_t², σ_t², σ_ψ²) R̂ (world-axes attitude prior) */
+                const uint32_t a = i - 6u;
+                const uint32_t b = j - 6u;
+                v = R[a] * var[0] * R[b] + R[3u + a] * var[1] * R[3u + b] + R[6u + a] * var[2] * R[6u + b];
+            }
+            if (i == j) {
+                v = (i < 3u && v < floor) ? floor : v; /* position diagonal floored */
+                v = v < params->min_var ? params->min_var : v;
+            }
+            P[i][j] = v;
+            P[j][i] = v;
         }
     }
 }

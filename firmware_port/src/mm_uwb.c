@@ -79,6 +79,15 @@ void ekf_update_range(ekf_core_t *core, float range_m, const float anchor_W_m[3]
     u2 = dz / h;
     nu = range_m - h;
     /* P Hᵀ = P[:, 0:3] u, from the upper triangle */
+#if EKF_SIZE_BUILD
+    (void)P;
+    (void)i;
+    {
+        static const uint8_t idx[3] = {0u, 1u, 2u};
+        const float u[3] = {u0, u1, u2};
+        (void)ekf_sparse_pht(core, idx, u, 3u, 0.0f); /* the same sums, one shared copy */
+    }
+#else
     pht[0] = P[0][0] * u0 + P[0][1] * u1 + P[0][2] * u2;
     pht[1] = P[0][1] * u0 + P[1][1] * u1 + P[1][2] * u2;
     pht[2] = P[0][2] * u0 + P[1][2] * u1 + P[2][2] * u2;
@@ -86,6 +95,7 @@ void ekf_update_range(ekf_core_t *core, float range_m, const float anchor_W_m[3]
     for (i = 3u; i < EKF_STATE_DIM; ++i) {
         pht[i] = P[0][i] * u0 + P[1][i] * u1 + P[2][i] * u2;
     }
+#endif
     s = u0 * pht[0] + u1 * pht[1] + u2 * pht[2] + r; /* H P Hᵀ + R */
     if (!(s > 0.0f) || !EKF_ISFINITE(s) || !ekf_all_finite(pht, EKF_STATE_DIM)) {
         reject(out, EKF_REASON_NUMERIC, nu, s, EKF_NANF);

@@ -25,16 +25,10 @@ int ekf_check_state(const ekf_core_t *core, const ekf_supervisor_params_t *param
     if (!(acc == 0.0f)) {
         return EKF_FAULT_NON_FINITE;
     }
-    lim = params->max_position_m;
-    for (i = 0u; i < 3u; ++i) {
+    for (i = 0u; i < 6u; ++i) {
+        lim = i < 3u ? params->max_position_m : params->max_velocity_m_s;
         if (x[i] > lim || x[i] < -lim) {
-            return EKF_FAULT_POSITION_BOUND;
-        }
-    }
-    lim = params->max_velocity_m_s;
-    for (i = 3u; i < 6u; ++i) {
-        if (x[i] > lim || x[i] < -lim) {
-            return EKF_FAULT_VELOCITY_BOUND;
+            return i < 3u ? EKF_FAULT_POSITION_BOUND : EKF_FAULT_VELOCITY_BOUND;
         }
     }
     if (params->reset_on_cov_bound) {
@@ -177,17 +171,9 @@ void ekf_health(const ekf_t *ekf, ekf_health_t *out)
     out->phase = ekf->phase;
     out->mode = ekf->cfg.ekf.mode;
     out->n_anchors = n_a;
-    for (a = 0; a < EKF_MAX_ANCHORS; ++a) {
+    for (a = 0; a < n_a; ++a) { /* entries past n_anchors are left as they are */
         ekf_anchor_health_t *ah = &out->anchors[a];
         const int64_t last = m->anchor_last_ok_us[a];
-        if (a >= n_a) {
-            ah->active = 0u;
-            ah->age_s = EKF_INFF;
-            ah->accepted = 0u;
-            ah->rejected = 0u;
-            ah->last_test_ratio = EKF_NANF;
-            continue;
-        }
         ah->active = (uint8_t)(last != EKF_T_NONE && t_us - last <= ekf->anchor_timeout_us);
         ah->age_s = last == EKF_T_NONE ? EKF_INFF : ekf_us_to_s(t_us - last);
         ah->accepted = m->anchor_accepted[a];
