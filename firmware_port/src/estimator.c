@@ -579,7 +579,16 @@ static EKF_NOINLINE void collect_for_init(ekf_t *ekf, int64_t t_us, const float 
     try_initialise(ekf, t_us);
 }
 
-int ekf_push_imu(ekf_t *ekf, int64_t t_us, const float gyro_rad_s[3], const float accel_m_s2[3])
+/* The ground phase's ρ = 0 pseudo-measurement (its innovations are not reported, as in the reference). */
+static EKF_NOINLINE int ground_zero_velocity(ekf_t *ekf)
+{
+    ekf_innovation_t zv[3];
+    return ekf_update_zero_velocity(&ekf->core, &ekf->cfg.ekf, zv);
+}
+
+/* One tick of the initialised filter (push_imu after the checks): predict (sub-stepped over long gaps) →
+ * accelerometer (→ zero velocity on the ground) → ranges due → supervision; a failed step resets. */
+static EKF_NOINLINE void tick_initialised(ekf_t *ekf, int64_t t_us, const float gyro_rad_s[3], const float accel_m_s2[3])
 {
     const ekf_params_t *p = &ekf->cfg.ekf;
     int64_t dt_us;
@@ -589,26 +598,11 @@ int ekf_push_imu(ekf_t *ekf, int64_t t_us, const float gyro_rad_s[3], const floa
     float dt_s;
     uint32_t i;
     int status = EKF_OK;
-    if (!ekf_all_finite(gyro_rad_s, 3u) || !ekf_all_finite(accel_m_s2, 3u)) {
-        ekf_reject(ekf, EKF_SENSOR_IMU, EKF_REASON_NON_FINITE, -1);
-        return 0;
-    }
-    if (ekf->t_us != EKF_T_NONE && t_us <= ekf->t_us) {
-        ekf_reject(ekf, EKF_SENSOR_IMU, EKF_REASON_OUT_OF_ORDER, -1);
-        return 0;
-    }
-    ekf->monitor.accepted[EKF_SENSOR_IMU] += 1u;
-    update_phase(ekf, t_us);
-    if (!ekf->initialised) {
-        collect_for_init(ekf, t_us, gyro_rad_s, accel_m_s2);
-        ekf->t_us = t_us;
-        return 1;
-    }
     dt_us = t_us - ekf->t_us;
     if (dt_us > 1000000) {
         reset(ekf, t_us, EKF_FAULT_IMU_GAP, 1, 0);
         ekf->t_us = t_us;
-        return 1;
+        return;
     }
     /* sub-step gaps longer than max_dt_s */
     if (dt_us <= ekf->max_dt_us) {
@@ -632,18 +626,37 @@ int ekf_push_imu(ekf_t *ekf, int64_t t_us, const float gyro_rad_s[3], const floa
         (void)ekf_update_accel(&ekf->core, accel_m_s2, &ekf->rotors, dt_s, p, on_ground, ekf->last_accel_innovation);
         ekf_monitor_record_accel(&ekf->monitor, ekf->last_accel_innovation);
         if (on_ground) {
-            ekf_innovation_t zv[3];
-            status = ekf_update_zero_velocity(&ekf->core, p, zv);
+            status = ground_zero_velocity(ekf);
         }
     }
     if (status != EKF_OK) {
         ekf->t_us = t_us;
         reset(ekf, t_us, EKF_FAULT_NON_FINITE, 0, 1);
-        return 1;
+        return;
     }
     ekf->t_us = t_us;
     take_due_ranges(ekf, t_us, 1);
     supervise(ekf, t_us);
+}
+
+int ekf_push_imu(ekf_t *ekf, int64_t t_us, const float gyro_rad_s[3], const float accel_m_s2[3])
+{
+    if (!ekf_all_finite(gyro_rad_s, 3u) || !ekf_all_finite(accel_m_s2, 3u)) {
+        ekf_reject(ekf, EKF_SENSOR_IMU, EKF_REASON_NON_FINITE, -1);
+        return 0;
+    }
+    if (ekf->t_us != EKF_T_NONE && t_us <= ekf->t_us) {
+        ekf_reject(ekf, EKF_SENSOR_IMU, EKF_REASON_OUT_OF_ORDER, -1);
+        return 0;
+    }
+    ekf->monitor.accepted[EKF_SENSOR_IMU] += 1u;
+    update_phase(ekf, t_us);
+    if (!ekf->initialised) {
+        collect_for_init(ekf, t_us, gyro_rad_s, accel_m_s2);
+        ekf->t_us = t_us;
+        return 1;
+    }
+    tick_initialised(ekf, t_us, gyro_rad_s, accel_m_s2);
     return 1;
 }
 

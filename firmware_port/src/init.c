@@ -243,54 +243,54 @@ static EKF_NOINLINE void linear_solution(const float p[][3], const float *ranges
  * solution if it fits as well. */
 static EKF_NOINLINE void mirror_test(const float p[][3], const float *ranges_m, int32_t n, float sigma_m,
                                      int32_t max_iterations, float max_residual_m, float z_min_m,
-                                     ekf_multilateration_t *out)
+                                     const float x_start[3], ekf_multilateration_t *out)
 {
-    float c[3] = {0.0f, 0.0f, 0.0f};
-    float S[9];
-    float w[3];
-    float V[9];
-    float nrm[3];
     float x[3];
-    float proj;
     float rms;
-    uint32_t kmin = 0u;
-    int32_t i;
     uint32_t a;
-    ekf_multilateration_t alt;
-    for (i = 0; i < n; ++i) {
+    {
+        /* block scope: the stack of the plane fit is reused by the second solve below */
+        float c[3] = {0.0f, 0.0f, 0.0f};
+        float S[9];
+        float w[3];
+        float V[9];
+        float proj;
+        uint32_t kmin = 0u;
+        int32_t i;
+        for (i = 0; i < n; ++i) {
+            for (a = 0u; a < 3u; ++a) {
+                c[a] += p[i][a];
+            }
+        }
         for (a = 0u; a < 3u; ++a) {
-            c[a] += p[i][a];
+            c[a] /= (float)n;
         }
-    }
-    for (a = 0u; a < 3u; ++a) {
-        c[a] /= (float)n;
-    }
-    clear12(S, w);
-    for (i = 0; i < n; ++i) {
-        float d[3];
+        clear12(S, w);
+        for (i = 0; i < n; ++i) {
+            float d[3];
+            for (a = 0u; a < 3u; ++a) {
+                d[a] = p[i][a] - c[a];
+            }
+            accumulate(S, w, d, 0.0f);
+        }
+        sym3_eigen(S, w, V);
+        for (a = 1u; a < 3u; ++a) {
+            if (w[a] < w[kmin]) {
+                kmin = a;
+            }
+        }
+        proj = (out->pos_W_m[0] - c[0]) * V[kmin] + (out->pos_W_m[1] - c[1]) * V[3u + kmin] +
+               (out->pos_W_m[2] - c[2]) * V[6u + kmin];
         for (a = 0u; a < 3u; ++a) {
-            d[a] = p[i][a] - c[a];
-        }
-        accumulate(S, w, d, 0.0f);
-    }
-    sym3_eigen(S, w, V);
-    for (a = 1u; a < 3u; ++a) {
-        if (w[a] < w[kmin]) {
-            kmin = a;
+            x[a] = out->pos_W_m[a] - 2.0f * proj * V[3u * a + kmin];
         }
     }
-    for (a = 0u; a < 3u; ++a) {
-        nrm[a] = V[3u * a + kmin];
-    }
-    proj = (out->pos_W_m[0] - c[0]) * nrm[0] + (out->pos_W_m[1] - c[1]) * nrm[1] +
-           (out->pos_W_m[2] - c[2]) * nrm[2];
-    for (a = 0u; a < 3u; ++a) {
-        x[a] = out->pos_W_m[a] - 2.0f * proj * nrm[a];
-    }
-    solve_from(p, ranges_m, n, sigma_m, x, max_iterations, max_residual_m, &alt);
     rms = out->residual_rms_m > 1e-3f ? out->residual_rms_m : 1e-3f;
-    if (alt.pos_W_m[2] >= z_min_m && alt.residual_rms_m <= rms * 1.5f) {
-        ekf_copy_bytes(out, &alt, (uint32_t)sizeof(alt));
+    /* solve the mirrored start into out; if it does not fit as well, solve the original start again (the
+     * same deterministic result as before, and no second result struct on the stack) */
+    solve_from(p, ranges_m, n, sigma_m, x, max_iterations, max_residual_m, out);
+    if (!(out->pos_W_m[2] >= z_min_m && out->residual_rms_m <= rms * 1.5f)) {
+        solve_from(p, ranges_m, n, sigma_m, x_start, max_iterations, max_residual_m, out);
     }
 }
 
@@ -318,7 +318,7 @@ int ekf_multilaterate(const float anchors_W_m[][3], const float *ranges_m, int32
     }
     solve_from(p, ranges_m, n, sigma_m, x, max_iterations, max_residual_m, out);
     if (z_min_m != 0 && out->pos_W_m[2] < *z_min_m) {
-        mirror_test(p, ranges_m, n, sigma_m, max_iterations, max_residual_m, *z_min_m, out);
+        mirror_test(p, ranges_m, n, sigma_m, max_iterations, max_residual_m, *z_min_m, x, out);
     }
     return EKF_OK;
 }
