@@ -180,6 +180,8 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
 
     def on_step(inst: SitlInstance) -> None:
         t = inst.now_us
+        if companion.finished_us is not None:
+            return  # the companion is shutting down (telemetry close takes wall time): nothing more to log
         if t % TRUTH_PERIOD_US == 0:
             p, v, q, _w, _a = inst.vehicle.quad.kinematics()
             recorder.truth(t, p, v, q)
@@ -214,7 +216,8 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
         finally:
             task.cancel()
     wall = perf() - wall0
-    result = EmbeddedResult(report, recorder, scenario, cfg, wall, (loop_now_us() - t0_us) * 1e-6,
+    end_us = companion.finished_us if companion.finished_us is not None else loop_now_us()
+    result = EmbeddedResult(report, recorder, scenario, cfg, wall, (end_us - t0_us) * 1e-6,
                             list(sitl.events), sitl_wall[0])
     result.companion = companion  # type: ignore[attr-defined]
     result.sitl = sitl  # type: ignore[attr-defined]

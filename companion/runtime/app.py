@@ -245,6 +245,8 @@ class Companion:
         self._was_connected = False
         self._started_us = 0
         self._tap: TruthTap | None = None
+        #: loop time at which the run ended (before the shutdown); None while running
+        self.finished_us: int | None = None
         self.truth_samples = 0
         self._ok_prev: bool | None = None
         self._inconsistent_since: int | None = None
@@ -319,16 +321,21 @@ class Companion:
                 try:
                     outcome = await self._main(tg, stop)
                 finally:
+                    # everything the report and the log say is taken here, before the shutdown: closing the
+                    # telemetry session takes wall time, which a lockstep loop would fill with virtual time
+                    self.finished_us = ended = loop_now_us()
+                    rates = {k: {"requested_hz": r.requested_hz, "measured_hz": r.measured_hz, "ok": r.ok}
+                             for k, r in link.rates().items()}
+                    counts = self.count_summary()
+                    totals = self.sched.totals(ended)
+                    health = self.est.health()
+                    offset = self.vehicle_time_us() - ended
                     for t in tasks:
                         t.cancel()
-            ended = loop_now_us()
-            rates = {k: {"requested_hz": r.requested_hz, "measured_hz": r.measured_hz, "ok": r.ok}
-                     for k, r in link.rates().items()}
-            counts = self.count_summary()
-        report = RunReport(outcome, list(self.events), counts, self.sched.totals(ended), self._started_us,
-                           ended, time.perf_counter() - wall0, self.est.health(), rates)
+        report = RunReport(outcome, list(self.events), counts, totals, self._started_us, ended,
+                           time.perf_counter() - wall0, health, rates)
         if self.recorder is not None:
-            self._finish_log(report)
+            self._finish_log(report, offset)
         return report
 
     async def _main(self, tg: asyncio.TaskGroup, stop: asyncio.Event | None) -> FlightOutcome | None:
@@ -792,7 +799,7 @@ class Companion:
                                   self.link.state.value, pos, sd, self.healthy, leg))
 
     # --------------------------------------------------------------------------------------- the log
-    def _finish_log(self, report: RunReport) -> None:
+    def _finish_log(self, report: RunReport, loop_to_vehicle_us: int) -> None:
         rec = self.recorder
         assert rec is not None
         out = report.outcome
@@ -804,7 +811,7 @@ class Companion:
                        **{k: getattr(out, k) for k in ("armed_us", "takeoff_done_us", "offboard_us",
                                                        "plan_start_us", "plan_end_us", "landed_us")}}
             if out is not None else {},
-            "loop_to_vehicle_us": self.vehicle_time_us() - loop_now_us(),
+            "loop_to_vehicle_us": loop_to_vehicle_us,
             "scheduler": [_snap_dict(s) for s in report.scheduler],
             "counts": report.counts,
             "link_rates": report.link_rates,

@@ -32,6 +32,7 @@ class Job:
     faults: tuple[dict[str, Any], ...] = ()
     bad_input: bool = False
     duration_s: float = 200.0
+    telemetry: bool = False
     flight: dict[str, Any] = field(default_factory=dict)
 
 
@@ -46,6 +47,8 @@ JOBS = (
     Job("det_a", "hover", seed=2, hover_s=2.0, land=False),
     Job("det_b", "hover", seed=2, hover_s=2.0, land=False),
     Job("det_c", "hover", seed=3, hover_s=2.0, land=False),
+    Job("det_ta", "hover", seed=2, hover_s=2.0, land=False, telemetry=True),   # Zenoh publishing as well
+    Job("det_tb", "hover", seed=2, hover_s=2.0, land=False, telemetry=True),
     Job("link_cut", "hover", hover_s=20.0, link_cuts_s=(LINK_CUT,)),
     Job("uwb_off", "hover", hover_s=8.0,
         faults=({"t_s": UWB_OFF[0], "kind": "uwb_off", "duration_s": UWB_OFF[1]},)),
@@ -175,7 +178,18 @@ def run_job(job: Job, out_dir: str) -> tuple[str, dict[str, Any]]:
     if job.faults:
         overrides["faults"] = [dict(f) for f in job.faults]
     scenario = embedded_scenario(job.scenario, seed=job.seed, duration_s=job.duration_s, overrides=overrides)
-    base = RuntimeConfig(companion=CompanionConfig(telemetry=False))
+    if job.telemetry:  # a free loopback port and a prefix of our own
+        import socket
+
+        from companion.telemetry import TelemetryConfig
+
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        tel = TelemetryConfig(prefix=f"det{os.getpid()}/uwb", listen=(f"tcp/127.0.0.1:{port}",))
+        base = RuntimeConfig(companion=CompanionConfig(telemetry=True), telemetry=tel)
+    else:
+        base = RuntimeConfig(companion=CompanionConfig(telemetry=False))
     cfg = runtime_config_for(scenario, base, hover_s=job.hover_s, laps=job.laps)
     cfg = replace(cfg, flight=replace(cfg.flight, land=job.land, **job.flight))
     recorder = FlightRecorder()

@@ -108,6 +108,17 @@ def test_the_same_seed_gives_a_byte_identical_log_and_another_seed_does_not(flig
     assert a.path.read_bytes() == b.path.read_bytes()
     assert a.est_t_us.size > 1000 and np.array_equal(a.est_pos_m, b.est_pos_m)
     assert not np.array_equal(a.est_pos_m[-500:], c.est_pos_m[-500:])
+    # with Zenoh publishing too (the default of uwb-companion fly): the session is opened before virtual time
+    # starts and everything logged is taken before its (wall-clock) close
+    # (the runs listen on different ports under different prefixes: only that part of the metadata differs)
+    ta, tb = (flights[k][0] for k in ("det_ta", "det_tb"))
+    assert ta.arrays.keys() == tb.arrays.keys()
+    assert all(np.array_equal(ta.arrays[k], tb.arrays[k], equal_nan=ta.arrays[k].dtype.kind == "f")
+               for k in ta.arrays)
+    ma, mb = ({k: v for k, v in m.meta.items() if k != "config"} for m in (ta, tb))
+    assert ma == mb and ta.meta["config"]["flight"] == tb.meta["config"]["flight"]
+    assert ta.meta["config"]["telemetry"]["listen"] != tb.meta["config"]["telemetry"]["listen"]
+    assert ta.meta["config"]["companion"]["telemetry"] is True and ta.est_t_us.size > 1000
 
 
 def test_the_flight_log_is_what_the_readme_documents(flights) -> None:
