@@ -182,7 +182,10 @@ async def serve_udp(instance: SitlInstance, links: list[UdpLinkConfig] | None = 
     def clock_us() -> int:
         return instance.now_us
 
-    transport = UdpTransport(instance.endpoint, links or px4_sitl_links(instance.instance), clock_us)
+    # the physics loop ticks the endpoint after every step: at 1x the loop wakes about every 1-2 ms, and ticking
+    # per step (not per wake) keeps every stream at its rate, HIGHRES_IMU at 1 kHz included
+    transport = UdpTransport(instance.endpoint, links or px4_sitl_links(instance.instance), clock_us,
+                             self_tick=False)
     await transport.start()
 
     origin = [t0]  # wall-clock instant of simulated time 0 (moves if the CPU falls behind)
@@ -195,7 +198,9 @@ async def serve_udp(instance: SitlInstance, links: list[UdpLinkConfig] | None = 
             if behind > 50_000:  # the CPU cannot keep up: let simulated time slow down rather than burst
                 origin[0] += (behind - 50_000) / 1e6
                 target = int((loop.time() - origin[0]) * 1e6)
-            instance.advance_to(target)
+            while instance.now_us + dt <= target:
+                instance.step()
+                transport.tick(instance.now_us)
             await asyncio.sleep(dt / 1e6)
 
     task = loop.create_task(physics_loop())

@@ -79,8 +79,11 @@ class UdpTransport:
     """Runs an endpoint on UDP sockets; ``clock_us()`` gives vehicle time (wall clock × speed factor)."""
 
     def __init__(self, endpoint: MavlinkEndpoint, links: list[UdpLinkConfig], clock_us: Callable[[], int],
-                 *, tick_us: int = 1000) -> None:
+                 *, tick_us: int = 1000, self_tick: bool = True) -> None:
+        """``self_tick``: tick the endpoint from an own task every ``tick_us``; False when the owner calls
+        :meth:`tick` itself (e.g. once per physics step, so no stream is ever skipped)."""
         self.endpoint = endpoint
+        self.self_tick = self_tick
         self.configs = {c.name: c for c in links}
         self.clock_us = clock_us
         self.tick_us = tick_us
@@ -97,7 +100,12 @@ class UdpTransport:
                 lambda n=name: _LinkProtocol(self, n), local_addr=(cfg.bind_host, cfg.bind_port))
             self._protocols[name] = proto
             self.local_ports[name] = transport.get_extra_info("sockname")[1]
-        self._task = asyncio.get_running_loop().create_task(self._run())
+        if self.self_tick:
+            self._task = asyncio.get_running_loop().create_task(self._run())
+
+    def tick(self, now_us: int) -> None:
+        """Send everything due at ``now_us`` (for owners that drive the endpoint themselves)."""
+        self._send(self.endpoint.on_tick(now_us))
 
     def _send(self, out: list[tuple[str, bytes]]) -> None:
         for link, data in out:
