@@ -27,6 +27,10 @@ from .state import EkfState, Innovation, Reason
 __all__ = ["Fault", "Flag", "check_state", "HealthMonitor", "HealthSummary", "AnchorHealth"]
 
 
+
+NIS_CLIP = 10.0
+"""Cap on one range's ν²/s in the running NIS mean (a robust mean: isolated outliers do not flag the filter)."""
+
 class Fault(StrEnum):
     """Why the state was found unusable (the runtime resets the filter)."""
 
@@ -98,7 +102,8 @@ class HealthSummary:
     mode : str — "A" or "B"
     pos_std_m, vel_std_m_s, att_std_rad : tuple of 3 float — √diag(P) blocks (ρ and δ in body axes)
     range_test_ratio : float — last UWB test ratio (> 1: rejected)
-    range_nis_mean : float — running mean of ν²/s over the last `nis_window` accepted or gated ranges
+    range_nis_mean : float — running mean of ν²/s (each clipped at NIS_CLIP) over the last `nis_window` accepted
+        or gated ranges
     accel_test_ratio : tuple of 3 float — last accelerometer test ratios (against `accel_gate_nis`)
     accepted : dict — accepted count per sensor ("uwb", "accel", "imu")
     rejected : dict — rejected count per "sensor:reason"
@@ -201,7 +206,9 @@ class HealthMonitor:
         if math.isfinite(inn.test_ratio):
             self.range_ratio = inn.test_ratio
             self.anchor_ratio[anchor] = inn.test_ratio
-            nis = inn.nu * inn.nu / inn.S
+            # clipped: one gated outlier (a 50 m range has ν²/s ~ 1e4) moves the mean by at most NIS_CLIP/window,
+            # while a filter that gates everything still drives the mean to NIS_CLIP > max_mean_nis
+            nis = min(inn.nu * inn.nu / inn.S, NIS_CLIP)
             if len(self._nis) == self._nis.maxlen:
                 self._nis_sum -= self._nis[0]
             self._nis.append(nis)
