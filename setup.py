@@ -11,7 +11,9 @@ from pathlib import Path
 from setuptools import Extension, setup
 
 _HERE = Path(__file__).resolve().parent
-_spec = importlib.util.spec_from_file_location("_firmware_port_sources", _HERE / "firmware_port" / "sources.py")
+_spec = importlib.util.spec_from_file_location(
+    "_firmware_port_sources", _HERE / "firmware_port" / "sources.py"
+)
 _src = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_src)
 

@@ -65,13 +65,34 @@ from . import codegen
 from . import sources as _sources
 
 __all__ = [
-    "library", "library_path", "layout",
-    "params_struct", "config_struct",
-    "predict", "update_accel", "update_zero_velocity", "update_range", "scalar_update", "sequential_update3",
-    "reset_attitude", "finalize", "check_state", "multilaterate", "attitude_from_accel", "initial_state",
-    "rotor_input", "quat_to_rotation", "exps_coefficients",
-    "CEkf", "replay",
-    "EKF_OK", "EKF_ERR_ARG", "EKF_ERR_NUMERIC", "EKF_ERR_CONFIG",
+    "library",
+    "library_path",
+    "library_override",
+    "layout",
+    "symmetric",
+    "params_struct",
+    "config_struct",
+    "predict",
+    "update_accel",
+    "update_zero_velocity",
+    "update_range",
+    "scalar_update",
+    "sequential_update3",
+    "reset_attitude",
+    "finalize",
+    "check_state",
+    "multilaterate",
+    "attitude_from_accel",
+    "initial_state",
+    "rotor_input",
+    "quat_to_rotation",
+    "exps_coefficients",
+    "CEkf",
+    "replay",
+    "EKF_OK",
+    "EKF_ERR_ARG",
+    "EKF_ERR_NUMERIC",
+    "EKF_ERR_CONFIG",
 ]
 
 EKF_OK, EKF_ERR_ARG, EKF_ERR_NUMERIC, EKF_ERR_CONFIG = 0, -1, -2, -3
@@ -102,17 +123,22 @@ def _ctype(f: codegen.Field) -> Any:
 
 _STRUCT_TYPES: dict[str, type[Structure]] = {}
 for _cname, _cls in codegen.STRUCTS:
-    _STRUCT_TYPES[_cname] = type(_cname, (Structure,),
-                                 {"_fields_": [(f.name, _ctype(f)) for f in codegen.struct_fields(_cls)]})
+    _STRUCT_TYPES[_cname] = type(
+        _cname, (Structure,), {"_fields_": [(f.name, _ctype(f)) for f in codegen.struct_fields(_cls)]}
+    )
 
 
 class ConfigC(Structure):
     """ekf_config_t (companion.estimation.params.EstimatorConfig)."""
 
-    _fields_ = [("ekf", _STRUCT_TYPES["ekf_params_t"]), ("init", _STRUCT_TYPES["ekf_init_params_t"]),
-                ("supervisor", _STRUCT_TYPES["ekf_supervisor_params_t"]),
-                ("phase", _STRUCT_TYPES["ekf_phase_params_t"]), ("n_anchors", c_int32),
-                ("anchors_W_m", (c_float * 3) * CAP["EKF_MAX_ANCHORS"])]
+    _fields_ = [
+        ("ekf", _STRUCT_TYPES["ekf_params_t"]),
+        ("init", _STRUCT_TYPES["ekf_init_params_t"]),
+        ("supervisor", _STRUCT_TYPES["ekf_supervisor_params_t"]),
+        ("phase", _STRUCT_TYPES["ekf_phase_params_t"]),
+        ("n_anchors", c_int32),
+        ("anchors_W_m", (c_float * 3) * CAP["EKF_MAX_ANCHORS"]),
+    ]
 
 
 ParamsC = _STRUCT_TYPES["ekf_params_t"]
@@ -126,57 +152,113 @@ class RotorInputC(Structure):
 
 
 class InnovationC(Structure):
-    _fields_ = [("nu", c_float), ("S", c_float), ("test_ratio", c_float), ("accepted", c_uint8),
-                ("reason", c_uint8)]
+    _fields_ = [
+        ("nu", c_float),
+        ("S", c_float),
+        ("test_ratio", c_float),
+        ("accepted", c_uint8),
+        ("reason", c_uint8),
+    ]
 
 
 class PredictScratchC(Structure):
-    _fields_ = [*((n, c_float * 9) for n in ("R", "A", "B", "C", "D", "E", "M", "Nq", "Lg")),
-                ("FP", (c_float * DIM) * DIM), ("W", (c_float * 3) * DIM)]
+    _fields_ = [
+        *((n, c_float * 9) for n in ("R", "A", "B", "C", "D", "E", "M", "Nq", "Lg")),
+        ("FP", (c_float * DIM) * DIM),
+        ("W", (c_float * 3) * DIM),
+    ]
 
 
 class CoreC(Structure):
     """ekf_core_t: x, P, q_ref (and the scratch)."""
 
-    _fields_ = [("x", c_float * DIM), ("P", (c_float * DIM) * DIM), ("q_ref", c_float * 4), ("pht", c_float * DIM),
-                ("scratch", PredictScratchC)]
+    _fields_ = [
+        ("x", c_float * DIM),
+        ("P", (c_float * DIM) * DIM),
+        ("q_ref", c_float * 4),
+        ("pht", c_float * DIM),
+        ("scratch", PredictScratchC),
+    ]
 
 
 class MultilaterationC(Structure):
-    _fields_ = [("pos_W_m", c_float * 3), ("cov_m2", (c_float * 3) * 3), ("residual_rms_m", c_float),
-                ("iterations", c_int32), ("ok", c_uint8)]
+    _fields_ = [
+        ("pos_W_m", c_float * 3),
+        ("cov_m2", (c_float * 3) * 3),
+        ("residual_rms_m", c_float),
+        ("iterations", c_int32),
+        ("ok", c_uint8),
+    ]
 
 
 class RangeRecordC(Structure):
-    _fields_ = [("t_us", c_int64), ("anchor", c_int32), ("range_m", c_float), ("nu", c_float), ("S", c_float),
-                ("test_ratio", c_float), ("accepted", c_uint8), ("reason", c_uint8)]
+    _fields_ = [
+        ("t_us", c_int64),
+        ("anchor", c_int32),
+        ("range_m", c_float),
+        ("nu", c_float),
+        ("S", c_float),
+        ("test_ratio", c_float),
+        ("accepted", c_uint8),
+        ("reason", c_uint8),
+    ]
 
 
 class EstimateC(Structure):
-    _fields_ = [("t_us", c_int64), ("pos_W_m", c_float * 3), ("vel_W_m_s", c_float * 3), ("vel_B_m_s", c_float * 3),
-                ("q_WB", c_float * 4), ("P", (c_float * DIM) * DIM), ("phase", c_int32)]
+    _fields_ = [
+        ("t_us", c_int64),
+        ("pos_W_m", c_float * 3),
+        ("vel_W_m_s", c_float * 3),
+        ("vel_B_m_s", c_float * 3),
+        ("q_WB", c_float * 4),
+        ("P", (c_float * DIM) * DIM),
+        ("phase", c_int32),
+    ]
 
 
 class AnchorHealthC(Structure):
-    _fields_ = [("age_s", c_float), ("last_test_ratio", c_float), ("accepted", c_uint32), ("rejected", c_uint32),
-                ("active", c_uint8)]
+    _fields_ = [
+        ("age_s", c_float),
+        ("last_test_ratio", c_float),
+        ("accepted", c_uint32),
+        ("rejected", c_uint32),
+        ("active", c_uint8),
+    ]
 
 
 class HealthC(Structure):
-    _fields_ = [("t_us", c_int64), ("initialised", c_uint8), ("phase", c_int32), ("mode", c_int32),
-                ("pos_std_m", c_float * 3), ("vel_std_m_s", c_float * 3), ("att_std_rad", c_float * 3),
-                ("range_test_ratio", c_float), ("range_nis_mean", c_float), ("accel_test_ratio", c_float * 3),
-                ("accepted", c_uint32 * 3), ("rejected", (c_uint32 * N_REASONS) * N_SENSORS),
-                ("resets", c_uint32 * N_FAULTS), ("n_anchors", c_int32),
-                ("anchors", AnchorHealthC * CAP["EKF_MAX_ANCHORS"]), ("active_anchors", c_int32),
-                ("flags", c_uint32)]
+    _fields_ = [
+        ("t_us", c_int64),
+        ("initialised", c_uint8),
+        ("phase", c_int32),
+        ("mode", c_int32),
+        ("pos_std_m", c_float * 3),
+        ("vel_std_m_s", c_float * 3),
+        ("att_std_rad", c_float * 3),
+        ("range_test_ratio", c_float),
+        ("range_nis_mean", c_float),
+        ("accel_test_ratio", c_float * 3),
+        ("accepted", c_uint32 * 3),
+        ("rejected", (c_uint32 * N_REASONS) * N_SENSORS),
+        ("resets", c_uint32 * N_FAULTS),
+        ("n_anchors", c_int32),
+        ("anchors", AnchorHealthC * CAP["EKF_MAX_ANCHORS"]),
+        ("active_anchors", c_int32),
+        ("flags", c_uint32),
+    ]
 
 
 #: C layout names → ctypes types whose sizes and offsets `layout()` is checked against.
 CTYPES_BY_C_NAME: dict[str, type[Structure]] = {
-    **_STRUCT_TYPES, "ekf_rotor_input_t": RotorInputC, "ekf_innovation_t": InnovationC, "ekf_core_t": CoreC,
-    "ekf_predict_scratch_t": PredictScratchC, "ekf_multilateration_t": MultilaterationC,
-    "ekf_range_record_t": RangeRecordC, "ekf_estimate_t": EstimateC, "ekf_anchor_health_t": AnchorHealthC,
+    **_STRUCT_TYPES,
+    "ekf_rotor_input_t": RotorInputC,
+    "ekf_innovation_t": InnovationC,
+    "ekf_core_t": CoreC,
+    "ekf_predict_scratch_t": PredictScratchC,
+    "ekf_multilateration_t": MultilaterationC,
+    "ekf_range_record_t": RangeRecordC,
+    "ekf_estimate_t": EstimateC,
+    "ekf_anchor_health_t": AnchorHealthC,
     "ekf_health_t": HealthC,
 }
 
@@ -195,6 +277,7 @@ _lock = threading.Lock()
 
 def _installed_library() -> Path | None:
     import importlib.machinery
+
     for suffix in importlib.machinery.EXTENSION_SUFFIXES:
         p = _sources.ROOT / f"_ekf_host{suffix}"
         if p.exists():
@@ -229,10 +312,15 @@ def _declare(lib: ctypes.CDLL) -> None:
         "ekf_update_zero_velocity": (c_int, [P_core, P_par, P_inn]),
         "ekf_update_range": (None, [P_core, c_float, P_f, P_par, c_float, P_inn]),
         "ekf_check_state": (c_int, [P_core, POINTER(SupervisorC)]),
-        "ekf_multilaterate": (c_int, [P_f, P_f, c_int32, c_float, P_f, c_int32, c_float, P_f,
-                                      POINTER(MultilaterationC)]),
+        "ekf_multilaterate": (
+            c_int,
+            [P_f, P_f, c_int32, c_float, P_f, c_int32, c_float, P_f, POINTER(MultilaterationC)],
+        ),
         "ekf_attitude_from_accel": (c_int, [P_f, c_float, P_f]),
-        "ekf_initial_state": (None, [P_core, P_f, P_f, P_f, POINTER(InitC), P_par, c_float, P_f, c_float, c_float]),
+        "ekf_initial_state": (
+            None,
+            [P_core, P_f, P_f, P_f, POINTER(InitC), P_par, c_float, P_f, c_float, c_float],
+        ),
         "ekf_init": (c_int, [c_void_p, POINTER(ConfigC)]),
         "ekf_set_range_hook": (None, [c_void_p, _HOOK, c_void_p]),
         "ekf_push_esc": (c_int, [c_void_p, c_int64, P_f, c_int32]),
@@ -279,6 +367,27 @@ def library() -> ctypes.CDLL:
         _declare(lib)
         _lib, _lib_path = lib, path
         return lib
+
+
+class library_override:  # noqa: N801 - used as a context manager
+    """Temporarily load another build of the host library (tests: the size build), e.g.
+    ``with library_override(path): est = CEkf(cfg)``; objects made inside keep that library."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+
+    def __enter__(self) -> ctypes.CDLL:
+        global _lib, _lib_path
+        library()
+        self._saved = (_lib, _lib_path)
+        lib = _open(self.path)
+        _declare(lib)
+        _lib, _lib_path = lib, self.path
+        return lib
+
+    def __exit__(self, *exc: object) -> None:
+        global _lib, _lib_path
+        _lib, _lib_path = self._saved
 
 
 def layout() -> dict[str, int]:
@@ -348,8 +457,12 @@ def _f(v: Any) -> Any:
     return ctypes.cast(v, POINTER(c_float))
 
 
-def _core_of(state: EkfState | None = None, x: ArrayLike | None = None, P: ArrayLike | None = None,
-             q: ArrayLike | None = None) -> CoreC:
+def _core_of(
+    state: EkfState | None = None,
+    x: ArrayLike | None = None,
+    P: ArrayLike | None = None,
+    q: ArrayLike | None = None,
+) -> CoreC:
     core = CoreC()
     xs = state.x if state is not None else x
     Ps = state.P if state is not None else P
@@ -368,7 +481,7 @@ def _x(core: CoreC) -> NDArray[np.float64]:
 
 
 def symmetric(P_upper: NDArray[np.floating]) -> NDArray[np.float64]:
-    """The full covariance from the C storage (the upper triangle is the stored half; the lower is scratch)."""
+    """The full covariance from the C storage (the stored upper triangle; the lower one is scratch)."""
     U = np.triu(np.asarray(P_upper, dtype=np.float64))
     return U + np.triu(U, 1).T
 
@@ -428,12 +541,25 @@ def sincos(x: float) -> tuple[float, float]:
     return float(s.value), float(c.value)
 
 
-def predict(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, params: EkfParams,
-            *, on_ground: bool = False) -> EkfState:
+def predict(
+    state: EkfState,
+    imu: ImuSample,
+    rotors: RotorInput,
+    dt_s: float,
+    params: EkfParams,
+    *,
+    on_ground: bool = False,
+) -> EkfState:
     """ekf_predict (ekf.predict). Raises NumericalError (non-finite result) or ValueError (bad dt)."""
     core = _core_of(state)
-    st = library().ekf_predict(ctypes.byref(core), _vec3(imu.gyro_rad_s), ctypes.byref(_rotors(rotors)),
-                               float(dt_s), ctypes.byref(params_struct(params)), int(bool(on_ground)))
+    st = library().ekf_predict(
+        ctypes.byref(core),
+        _vec3(imu.gyro_rad_s),
+        ctypes.byref(_rotors(rotors)),
+        float(dt_s),
+        ctypes.byref(params_struct(params)),
+        int(bool(on_ground)),
+    )
     if st == EKF_ERR_ARG:
         raise ValueError(f"predict: dt_s must be a finite positive number of seconds, got {dt_s!r}")
     if st != EKF_OK:
@@ -441,19 +567,34 @@ def predict(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, pa
     return _state(core)
 
 
-def update_accel(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, params: EkfParams,
-                 *, on_ground: bool = False) -> tuple[EkfState, tuple[Innovation, Innovation, Innovation]]:
+def update_accel(
+    state: EkfState,
+    imu: ImuSample,
+    rotors: RotorInput,
+    dt_s: float,
+    params: EkfParams,
+    *,
+    on_ground: bool = False,
+) -> tuple[EkfState, tuple[Innovation, Innovation, Innovation]]:
     """ekf_update_accel (mm_accel.update_accel)."""
     core = _core_of(state)
     out = (InnovationC * 3)()
-    library().ekf_update_accel(ctypes.byref(core), _vec3(imu.accel_m_s2), ctypes.byref(_rotors(rotors)),
-                               float(dt_s), ctypes.byref(params_struct(params)), int(bool(on_ground)), out)
+    library().ekf_update_accel(
+        ctypes.byref(core),
+        _vec3(imu.accel_m_s2),
+        ctypes.byref(_rotors(rotors)),
+        float(dt_s),
+        ctypes.byref(params_struct(params)),
+        int(bool(on_ground)),
+        out,
+    )
     inns = (_inn(out[0]), _inn(out[1]), _inn(out[2]))
     return (_state(core) if any(i.accepted for i in inns) else state), inns
 
 
-def update_zero_velocity(state: EkfState, params: EkfParams
-                         ) -> tuple[EkfState, tuple[Innovation, Innovation, Innovation]]:
+def update_zero_velocity(
+    state: EkfState, params: EkfParams
+) -> tuple[EkfState, tuple[Innovation, Innovation, Innovation]]:
     """ekf_update_zero_velocity (mm_accel.update_zero_velocity). Raises NumericalError."""
     core = _core_of(state)
     out = (InnovationC * 3)()
@@ -463,24 +604,39 @@ def update_zero_velocity(state: EkfState, params: EkfParams
     return _state(core), (_inn(out[0]), _inn(out[1]), _inn(out[2]))
 
 
-def update_range(state: EkfState, range_m: float, anchor_W_m: ArrayLike, params: EkfParams,
-                 *, delay_s: float = 0.0) -> tuple[EkfState, Innovation]:
+def update_range(
+    state: EkfState, range_m: float, anchor_W_m: ArrayLike, params: EkfParams, *, delay_s: float = 0.0
+) -> tuple[EkfState, Innovation]:
     """ekf_update_range (mm_uwb.update_range)."""
     core = _core_of(state)
     out = InnovationC()
-    library().ekf_update_range(ctypes.byref(core), float(range_m), _vec3(anchor_W_m),
-                               ctypes.byref(params_struct(params)), float(delay_s), ctypes.byref(out))
+    library().ekf_update_range(
+        ctypes.byref(core),
+        float(range_m),
+        _vec3(anchor_W_m),
+        ctypes.byref(params_struct(params)),
+        float(delay_s),
+        ctypes.byref(out),
+    )
     inn = _inn(out)
     return (_state(core) if inn.accepted else state), inn
 
 
-def scalar_update(x: ArrayLike, P: ArrayLike, idx: tuple[int, ...], h: tuple[float, ...], nu: float,
-                  r: float) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+def scalar_update(
+    x: ArrayLike, P: ArrayLike, idx: tuple[int, ...], h: tuple[float, ...], nu: float, r: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
     """ekf_scalar_update (ekf.scalar_update); unchanged inputs when s ≤ 0."""
     core = _core_of(x=x, P=P, q=(1.0, 0.0, 0.0, 0.0))
     s = c_float()
-    st = library().ekf_scalar_update(ctypes.byref(core), (c_uint8 * len(idx))(*idx), (c_float * len(h))(*h),
-                                     len(idx), float(nu), float(r), ctypes.byref(s))
+    st = library().ekf_scalar_update(
+        ctypes.byref(core),
+        (c_uint8 * len(idx))(*idx),
+        (c_float * len(h))(*h),
+        len(idx),
+        float(nu),
+        float(r),
+        ctypes.byref(s),
+    )
     if st == EKF_ERR_ARG:
         raise ValueError(f"scalar_update: column index out of range: {idx}")
     if st != EKF_OK:
@@ -488,8 +644,14 @@ def scalar_update(x: ArrayLike, P: ArrayLike, idx: tuple[int, ...], h: tuple[flo
     return _x(core), _P(core), float(s.value)
 
 
-def sequential_update3(x: ArrayLike, P: ArrayLike, c0: int, H: tuple[float, ...], nu: tuple[float, float, float],
-                       r: tuple[float, float, float]):
+def sequential_update3(
+    x: ArrayLike,
+    P: ArrayLike,
+    c0: int,
+    H: tuple[float, ...],
+    nu: tuple[float, float, float],
+    r: tuple[float, float, float],
+):
     """ekf_sequential_update3 (ekf.sequential_update3). Raises NumericalError."""
     core = _core_of(x=x, P=P, q=(1.0, 0.0, 0.0, 0.0))
     s, nus = _F3(), _F3()
@@ -511,7 +673,10 @@ def reset_attitude(x: ArrayLike, P: ArrayLike, q_ref: ArrayLike, params: EkfPara
 def finalize(P: ArrayLike, params: EkfParams, *, ceiling: bool = False) -> NDArray[np.float64]:
     """ekf_finalize (ekf.finalize). Raises NumericalError on a non-finite diagonal."""
     core = _core_of(x=np.zeros(DIM), P=P, q=(1.0, 0.0, 0.0, 0.0))
-    if library().ekf_finalize(ctypes.byref(core), ctypes.byref(params_struct(params)), int(ceiling)) != EKF_OK:
+    if (
+        library().ekf_finalize(ctypes.byref(core), ctypes.byref(params_struct(params)), int(ceiling))
+        != EKF_OK
+    ):
         raise NumericalError("covariance is not finite")
     return _P(core)
 
@@ -522,47 +687,86 @@ def check_state(state: EkfState, params: SupervisorParams) -> Fault | None:
     return FAULTS[f]
 
 
-def multilaterate(anchors_W_m: ArrayLike, ranges_m: ArrayLike, *, sigma_m: float = 0.25,
-                  x0_W_m: ArrayLike | None = None, max_iterations: int = 20, max_residual_m: float = 0.5,
-                  z_min_m: float | None = None) -> MultilaterationResult:
+def multilaterate(
+    anchors_W_m: ArrayLike,
+    ranges_m: ArrayLike,
+    *,
+    sigma_m: float = 0.25,
+    x0_W_m: ArrayLike | None = None,
+    max_iterations: int = 20,
+    max_residual_m: float = 0.5,
+    z_min_m: float | None = None,
+) -> MultilaterationResult:
     """ekf_multilaterate (init.multilaterate)."""
     p = np.ascontiguousarray(anchors_W_m, dtype=np.float32)
     r = np.ascontiguousarray(ranges_m, dtype=np.float32)
     if p.ndim != 2 or p.shape[1] != 3 or r.shape != (p.shape[0],):
-        raise ValueError(f"multilaterate: expected anchors (A, 3) and ranges (A,), got {p.shape} and {r.shape}")
+        raise ValueError(
+            f"multilaterate: expected anchors (A, 3) and ranges (A,), got {p.shape} and {r.shape}"
+        )
     out = MultilaterationC()
     x0 = None if x0_W_m is None else _vec3(x0_W_m)
     zm = None if z_min_m is None else ctypes.byref(c_float(z_min_m))
-    st = library().ekf_multilaterate(_f(p.ctypes.data), _f(r.ctypes.data), p.shape[0], float(sigma_m), x0,
-                                     int(max_iterations), float(max_residual_m), zm, ctypes.byref(out))
+    st = library().ekf_multilaterate(
+        _f(p.ctypes.data),
+        _f(r.ctypes.data),
+        p.shape[0],
+        float(sigma_m),
+        x0,
+        int(max_iterations),
+        float(max_residual_m),
+        zm,
+        ctypes.byref(out),
+    )
     if st != EKF_OK:
         raise ValueError("multilaterate: needs 4 to 8 finite anchors and ranges")
-    return MultilaterationResult(np.array(out.pos_W_m[:], dtype=float),
-                                 np.array([row[:] for row in out.cov_m2], dtype=float),
-                                 float(out.residual_rms_m), int(out.iterations), bool(out.ok))
+    return MultilaterationResult(
+        np.array(out.pos_W_m[:], dtype=float),
+        np.array([row[:] for row in out.cov_m2], dtype=float),
+        float(out.residual_rms_m),
+        int(out.iterations),
+        bool(out.ok),
+    )
 
 
 def attitude_from_accel(accel_mean_m_s2: ArrayLike, yaw_rad: float) -> NDArray[np.float64]:
     """ekf_attitude_from_accel (init.attitude_from_accel)."""
     q = (c_float * 4)()
     if library().ekf_attitude_from_accel(_vec3(accel_mean_m_s2), float(yaw_rad), q) != EKF_OK:
-        raise ValueError(f"attitude_from_accel: expected a finite non-zero specific force (3,), "
-                         f"got {accel_mean_m_s2!r}")
+        raise ValueError(
+            f"attitude_from_accel: expected a finite non-zero specific force (3,), got {accel_mean_m_s2!r}"
+        )
     return np.array(q[:], dtype=float)
 
 
-def initial_state(pos_W_m: ArrayLike, pos_cov_m2: ArrayLike, q_WB: ArrayLike, *, init: InitParams,
-                  params: EkfParams, tilt_std_rad: float, vel_B_m_s: ArrayLike = (0.0, 0.0, 0.0),
-                  vel_std_m_s: float | None = None, yaw_std_rad: float | None = None) -> EkfState:
+def initial_state(
+    pos_W_m: ArrayLike,
+    pos_cov_m2: ArrayLike,
+    q_WB: ArrayLike,
+    *,
+    init: InitParams,
+    params: EkfParams,
+    tilt_std_rad: float,
+    vel_B_m_s: ArrayLike = (0.0, 0.0, 0.0),
+    vel_std_m_s: float | None = None,
+    yaw_std_rad: float | None = None,
+) -> EkfState:
     """ekf_initial_state (init.initial_state)."""
     core = CoreC()
     cov = np.ascontiguousarray(pos_cov_m2, dtype=np.float32).reshape(3, 3)
     q = (c_float * 4)(*np.asarray(q_WB, dtype=float).tolist())
-    library().ekf_initial_state(ctypes.byref(core), _vec3(pos_W_m), _f(cov.ctypes.data), q,
-                                ctypes.byref(params_struct(init)), ctypes.byref(params_struct(params)),
-                                float(tilt_std_rad), _vec3(vel_B_m_s),
-                                -1.0 if vel_std_m_s is None else float(vel_std_m_s),
-                                -1.0 if yaw_std_rad is None else float(yaw_std_rad))
+    library().ekf_initial_state(
+        ctypes.byref(core),
+        _vec3(pos_W_m),
+        _f(cov.ctypes.data),
+        q,
+        ctypes.byref(params_struct(init)),
+        ctypes.byref(params_struct(params)),
+        float(tilt_std_rad),
+        _vec3(vel_B_m_s),
+        -1.0 if vel_std_m_s is None else float(vel_std_m_s),
+        -1.0 if yaw_std_rad is None else float(yaw_std_rad),
+    )
     return _state(core)
 
 
@@ -570,7 +774,7 @@ def initial_state(pos_W_m: ArrayLike, pos_cov_m2: ArrayLike, q_WB: ArrayLike, *,
 # (b) the runtime class, interface of companion.estimation.Ekf
 # ------------------------------------------------------------------------------------------------------
 class _MonitorView:
-    """The parts of `HealthMonitor` the runtime reads (`resets`, `accepted`, `rejected`), from the C monitor."""
+    """What the runtime reads of `HealthMonitor` (`resets`, `accepted`, `rejected`), from the C side."""
 
     def __init__(self, owner: CEkf) -> None:
         self._owner = owner
@@ -604,8 +808,9 @@ class CEkf:
 
     backend = "c"
 
-    def __init__(self, config: EstimatorConfig | None = None, *, filter: str = "ekf",
-                 record_ranges: bool = False) -> None:
+    def __init__(
+        self, config: EstimatorConfig | None = None, *, filter: str = "ekf", record_ranges: bool = False
+    ) -> None:
         if filter != "ekf":
             raise ValueError(f"filter: the C port implements the EKF only, got {filter!r}")
         self.config = EstimatorConfig() if config is None else config
@@ -617,8 +822,10 @@ class CEkf:
         self._ptr = ctypes.cast(self._buf, c_void_p)
         self._cfg = config_struct(self.config)
         if lib.ekf_init(self._ptr, ctypes.byref(self._cfg)) != EKF_OK:
-            raise ValueError("EstimatorConfig outside the C port's capacities "
-                             f"({', '.join(f'{k} = {v}' for k, v in CAP.items())})")
+            raise ValueError(
+                "EstimatorConfig outside the C port's capacities "
+                f"({', '.join(f'{k} = {v}' for k, v in CAP.items())})"
+            )
         off = sizes["ekf_t.core"]
         base = ctypes.addressof(self._buf)
         self._core = CoreC.from_address(base + off)
@@ -635,8 +842,9 @@ class CEkf:
         self._push_imu = lib.ekf_push_imu
         self._push_range = lib.ekf_push_range
         self._push_esc = lib.ekf_push_esc
-        self.range_record: list[tuple[int, int, float, bool, float, float, str]] | None = \
+        self.range_record: list[tuple[int, int, float, bool, float, float, str]] | None = (
             [] if record_ranges else None
+        )
         self._hook = _HOOK(self._on_range) if record_ranges else None
         if self._hook is not None:
             lib.ekf_set_range_hook(self._ptr, self._hook, None)
@@ -700,7 +908,9 @@ class CEkf:
         """The filter state as float64 copies (None before initialisation)."""
         if not self._initialised.value:
             return None
-        return EkfState(self._x_view.astype(np.float64), symmetric(self._P_view), self._q_view.astype(np.float64))
+        return EkfState(
+            self._x_view.astype(np.float64), symmetric(self._P_view), self._q_view.astype(np.float64)
+        )
 
     @property
     def last_innovations(self) -> dict[str, Innovation]:
@@ -712,9 +922,15 @@ class CEkf:
         e = EstimateC()
         if not self._lib.ekf_get_state(self._ptr, ctypes.byref(e)):
             return None
-        return Estimate(int(e.t_us), np.array(e.pos_W_m[:], dtype=float), np.array(e.vel_W_m_s[:], dtype=float),
-                        np.array(e.vel_B_m_s[:], dtype=float), np.array(e.q_WB[:], dtype=float),
-                        np.ctypeslib.as_array(e.P).astype(np.float64), PHASES[e.phase])
+        return Estimate(
+            int(e.t_us),
+            np.array(e.pos_W_m[:], dtype=float),
+            np.array(e.vel_W_m_s[:], dtype=float),
+            np.array(e.vel_B_m_s[:], dtype=float),
+            np.array(e.q_WB[:], dtype=float),
+            np.ctypeslib.as_array(e.P).astype(np.float64),
+            PHASES[e.phase],
+        )
 
     def health(self) -> HealthSummary:
         """The health snapshot at the current filter time (a `HealthSummary`, as the reference)."""
@@ -727,26 +943,47 @@ class CEkf:
                 if row[r]:
                     rejected[f"{sensor}:{reason.value}"] = int(row[r])
         resets = {FAULTS[i].value: int(h.resets[i]) for i in range(1, N_FAULTS) if h.resets[i]}  # type: ignore
-        anchors = tuple(AnchorHealth(i, bool(a.active), float(a.age_s), int(a.accepted), int(a.rejected),
-                                     float(a.last_test_ratio))
-                        for i, a in enumerate(h.anchors[:h.n_anchors]))
+        anchors = tuple(
+            AnchorHealth(
+                i, bool(a.active), float(a.age_s), int(a.accepted), int(a.rejected), float(a.last_test_ratio)
+            )
+            for i, a in enumerate(h.anchors[: h.n_anchors])
+        )
         flags = tuple(f.value for i, f in enumerate(FLAGS) if h.flags & (1 << i))
         return HealthSummary(
-            t_us=int(h.t_us), initialised=bool(h.initialised), phase=PHASES[h.phase].value,
-            mode=list(Mode)[h.mode].value, pos_std_m=tuple(float(v) for v in h.pos_std_m),  # type: ignore
+            t_us=int(h.t_us),
+            initialised=bool(h.initialised),
+            phase=PHASES[h.phase].value,
+            mode=list(Mode)[h.mode].value,
+            pos_std_m=tuple(float(v) for v in h.pos_std_m),  # type: ignore
             vel_std_m_s=tuple(float(v) for v in h.vel_std_m_s),  # type: ignore[arg-type]
             att_std_rad=tuple(float(v) for v in h.att_std_rad),  # type: ignore[arg-type]
-            range_test_ratio=float(h.range_test_ratio), range_nis_mean=float(h.range_nis_mean),
+            range_test_ratio=float(h.range_test_ratio),
+            range_nis_mean=float(h.range_nis_mean),
             accel_test_ratio=tuple(float(v) for v in h.accel_test_ratio),  # type: ignore[arg-type]
             accepted={"imu": int(h.accepted[0]), "accel": int(h.accepted[1]), "uwb": int(h.accepted[2])},
-            rejected=rejected, resets=resets, anchors=anchors, active_anchors=int(h.active_anchors), flags=flags)
+            rejected=rejected,
+            resets=resets,
+            anchors=anchors,
+            active_anchors=int(h.active_anchors),
+            flags=flags,
+        )
 
     # ---- internals -----------------------------------------------------------------------------------
     def _on_range(self, _ctx: Any, rec_p: Any) -> None:
         rec = rec_p.contents
         if self.range_record is not None:
-            self.range_record.append((int(rec.t_us), int(rec.anchor), float(rec.range_m), bool(rec.accepted),
-                                      float(rec.nu), float(rec.S), REASONS[rec.reason].value))
+            self.range_record.append(
+                (
+                    int(rec.t_us),
+                    int(rec.anchor),
+                    float(rec.range_m),
+                    bool(rec.accepted),
+                    float(rec.nu),
+                    float(rec.S),
+                    REASONS[rec.reason].value,
+                )
+            )
 
     def state_views(self) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
         """Live float32 views (x, P, q_ref) into the C struct (no copy; valid while this object lives).
@@ -765,9 +1002,16 @@ def _to_f32(v: float) -> float:
 _ = (Enum, GateMode, QDiscretisation)
 
 
-def replay(log: Any, config: EstimatorConfig | None = None, *, record_t_us: NDArray[np.int64] | None = None,
-           health_every_s: float = 1.0, t_end_us: int | None = None, record_ranges: bool = False,
-           estimator: Callable[[EstimatorConfig], Any] | None = None) -> ReplayResult:
+def replay(
+    log: Any,
+    config: EstimatorConfig | None = None,
+    *,
+    record_t_us: NDArray[np.int64] | None = None,
+    health_every_s: float = 1.0,
+    t_end_us: int | None = None,
+    record_ranges: bool = False,
+    estimator: Callable[[EstimatorConfig], Any] | None = None,
+) -> ReplayResult:
     """`companion.estimation.replay.replay` with the C backend (or any `estimator(config)` factory).
 
     Same stream merge (ESC and ranges stamped ≤ t pushed before the IMU sample at t) and the same records
@@ -821,9 +1065,18 @@ def replay(log: Any, config: EstimatorConfig | None = None, *, record_t_us: NDAr
     n = len(ts)
     rr = getattr(est, "range_record", None)
     return ReplayResult(
-        t_us=np.asarray(ts, dtype=np.int64), x=np.asarray(xs, dtype=float).reshape(n, 9),
-        q=np.asarray(qs, dtype=float).reshape(n, 4), P=np.asarray(Ps, dtype=float).reshape(n, 9, 9),
-        phase=np.asarray(phases, dtype=str), health=health, final_health=est.health(), mode=cfg.ekf.mode.value,
+        t_us=np.asarray(ts, dtype=np.int64),
+        x=np.asarray(xs, dtype=float).reshape(n, 9),
+        q=np.asarray(qs, dtype=float).reshape(n, 4),
+        P=np.asarray(Ps, dtype=float).reshape(n, 9, 9),
+        phase=np.asarray(phases, dtype=str),
+        health=health,
+        final_health=est.health(),
+        mode=cfg.ekf.mode.value,
         filter="ekf",
-        ranges=None if rr is None else
-        np.array([(t, a, r, float(ok), nu, s) for (t, a, r, ok, nu, s, _) in rr], dtype=float).reshape(-1, 6))
+        ranges=None
+        if rr is None
+        else np.array([(t, a, r, float(ok), nu, s) for (t, a, r, ok, nu, s, _) in rr], dtype=float).reshape(
+            -1, 6
+        ),
+    )

@@ -33,8 +33,21 @@ from pathlib import Path
 
 from . import sources as S
 
-__all__ = ["TARGETS", "BUDGET_FILE", "Measurement", "BudgetReport", "measure", "check", "main",
-           "ToolMissing", "PROXY_FLAGS", "SSE2_FLAGS", "CPI_ASSUMED", "CPI_PESSIMISTIC", "MCU_HZ"]
+__all__ = [
+    "TARGETS",
+    "BUDGET_FILE",
+    "Measurement",
+    "BudgetReport",
+    "measure",
+    "check",
+    "main",
+    "ToolMissing",
+    "PROXY_FLAGS",
+    "SSE2_FLAGS",
+    "CPI_ASSUMED",
+    "CPI_PESSIMISTIC",
+    "MCU_HZ",
+]
 
 BUDGET_FILE = S.ROOT / "budget.json"
 HARNESS = S.ROOT / "tests" / "budget_harness.c"
@@ -99,8 +112,10 @@ class BudgetReport:
 def _tool(name: str) -> str:
     path = shutil.which(name)
     if path is None:
-        hint = {"arm-none-eabi-gcc": "apt-get install -y --no-install-recommends gcc-arm-none-eabi",
-                "valgrind": "apt-get install -y valgrind"}.get(name, "install it")
+        hint = {
+            "arm-none-eabi-gcc": "apt-get install -y --no-install-recommends gcc-arm-none-eabi",
+            "valgrind": "apt-get install -y valgrind",
+        }.get(name, "install it")
         raise ToolMissing(f"{name} not found ({hint})")
     return path
 
@@ -140,7 +155,7 @@ def _stack_depth(ci_files: list[Path]) -> tuple[int, list[str]]:
                 continue
             m = any_node.search(line)
             if m:
-                frames.setdefault(m.group(1), 0)     # external callee declared in this unit
+                frames.setdefault(m.group(1), 0)  # external callee declared in this unit
                 continue
             m = edge_re.search(line)
             if m:
@@ -179,7 +194,10 @@ def measure_arm(m: Measurement, work: Path) -> None:
     objs: list[Path] = []
     for src in S.CORE_SOURCES:
         obj = work / (Path(src).stem + ".o")
-        _run([cc, *S.ARM_FLAGS, f"-I{S.ROOT / S.INCLUDE_DIR}", "-c", str(S.ROOT / src), "-o", str(obj)], cwd=work)
+        _run(
+            [cc, *S.ARM_FLAGS, f"-I{S.ROOT / S.INCLUDE_DIR}", "-c", str(S.ROOT / src), "-o", str(obj)],
+            cwd=work,
+        )
         objs.append(obj)
     sections: dict[str, int] = {}
     for obj in objs:
@@ -221,8 +239,10 @@ def measure_arm(m: Measurement, work: Path) -> None:
     m.stack_path = chain
     probe = work / "probe.c"
     probe.write_text(_PROBE)
-    _run([cc, *S.ARM_FLAGS, f"-I{S.ROOT / S.INCLUDE_DIR}", "-c", str(probe), "-o", str(work / "probe.o")],
-         cwd=work)
+    _run(
+        [cc, *S.ARM_FLAGS, f"-I{S.ROOT / S.INCLUDE_DIR}", "-c", str(probe), "-o", str(work / "probe.o")],
+        cwd=work,
+    )
     dump = _run([objdump, "-s", "-j", ".rodata", str(work / "probe.o")])
     words: list[int] = []
     for line in dump.splitlines():
@@ -243,8 +263,17 @@ def _build_harness(flags: tuple[str, ...], out: Path) -> Path:
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         raise ToolMissing("no host C compiler (cc)")
-    _run([cc, *flags, f"-I{S.ROOT / S.INCLUDE_DIR}", *[str(S.ROOT / s) for s in S.CORE_SOURCES], str(HARNESS),
-          "-o", str(out)])
+    _run(
+        [
+            cc,
+            *flags,
+            f"-I{S.ROOT / S.INCLUDE_DIR}",
+            *[str(S.ROOT / s) for s in S.CORE_SOURCES],
+            str(HARNESS),
+            "-o",
+            str(out),
+        ]
+    )
     return out
 
 
@@ -252,8 +281,18 @@ def _callgrind(exe: Path, mode: str, work: Path) -> dict[str, float]:
     valgrind = _tool("valgrind")
     annotate = _tool("callgrind_annotate")
     out = work / f"cg.{exe.name}.{mode}.out"
-    _run([valgrind, "--tool=callgrind", f"--callgrind-out-file={out}",
-          *[f"--toggle-collect={b}" for b in _BENCH], str(exe), "count", str(N_CALLS), mode])
+    _run(
+        [
+            valgrind,
+            "--tool=callgrind",
+            f"--callgrind-out-file={out}",
+            *[f"--toggle-collect={b}" for b in _BENCH],
+            str(exe),
+            "count",
+            str(N_CALLS),
+            mode,
+        ]
+    )
     text = _run([annotate, "--inclusive=yes", "--threshold=100", str(out)])
     counts: dict[str, float] = {}
     for line in text.splitlines():
@@ -329,31 +368,43 @@ def check(m: Measurement, budget: dict[str, int]) -> BudgetReport:
             failures.append(f"{key}: {val} > committed budget {limit} (measured + 10 %)")
         elif limit is None:
             status = "ok (no budget yet)"
-        lines.append(f"{key:<28} {val:>9} {('' if target is None else target):>9} "
-                     f"{('' if limit is None else limit):>9}  {status}")
+        lines.append(
+            f"{key:<28} {val:>9} {('' if target is None else target):>9} "
+            f"{('' if limit is None else limit):>9}  {status}"
+        )
     if m.double_helpers or m.f64_instructions:
-        failures.append(f"double precision in the object: helpers {m.double_helpers}, "
-                        f"{m.f64_instructions} .f64 instructions")
+        failures.append(
+            f"double precision in the object: helpers {m.double_helpers}, "
+            f"{m.f64_instructions} .f64 instructions"
+        )
     libc = [s for s in m.undefined if s not in ALLOWED_EXTERNAL and not _DOUBLE_HELPER.match(s)]
     if libc:
         failures.append(f"undefined symbols outside the allowed set {sorted(ALLOWED_EXTERNAL)}: {libc}")
-    lines.append(f"double-precision helpers: {m.double_helpers or 'none'}; .f64 instructions: "
-                 f"{m.f64_instructions}; undefined symbols: {m.undefined or 'none'}")
+    lines.append(
+        f"double-precision helpers: {m.double_helpers or 'none'}; .f64 instructions: "
+        f"{m.f64_instructions}; undefined symbols: {m.undefined or 'none'}"
+    )
     if m.sections:
         lines.append("sections (Cortex-M4F, -Os): " + ", ".join(f"{k} {v}" for k, v in m.sections.items()))
     if m.struct_sizes_arm:
-        lines.append("caller-owned structs (Cortex-M4F): "
-                     + ", ".join(f"{k} {v} B" for k, v in m.struct_sizes_arm.items()))
+        lines.append(
+            "caller-owned structs (Cortex-M4F): "
+            + ", ".join(f"{k} {v} B" for k, v in m.struct_sizes_arm.items())
+        )
     if m.stack_path:
         lines.append("deepest call chain: " + " → ".join(s.split(":")[-1] for s in m.stack_path))
     if m.vfp_mnemonics:
-        lines.append("most frequent VFP instructions: " + ", ".join(f"{k} {v}" for k, v in m.vfp_mnemonics.items()))
+        lines.append(
+            "most frequent VFP instructions: " + ", ".join(f"{k} {v}" for k, v in m.vfp_mnemonics.items())
+        )
     if m.info:
         i = m.info
-        lines.append(f"CPU load at {IMU_HZ:.0f} Hz IMU + {UWB_HZ:.0f} Hz UWB on a {MCU_HZ / 1e6:.0f} MHz Cortex-M4F, "
-                     f"{CPI_ASSUMED} cycles per proxy instruction: core {i['cpu_load_core_pct']:.2f} %, "
-                     f"whole runtime tick {i['cpu_load_runtime_pct']:.2f} % ({i['us_per_tick']:.1f} µs per tick); "
-                     f"at {CPI_PESSIMISTIC} cycles/instruction {i['cpu_load_runtime_pessimistic_pct']:.2f} %")
+        lines.append(
+            f"CPU load at {IMU_HZ:.0f} Hz IMU + {UWB_HZ:.0f} Hz UWB on a {MCU_HZ / 1e6:.0f} MHz Cortex-M4F, "
+            f"{CPI_ASSUMED} cycles per proxy instruction: core {i['cpu_load_core_pct']:.2f} %, "
+            f"whole runtime tick {i['cpu_load_runtime_pct']:.2f} % ({i['us_per_tick']:.1f} µs per tick); "
+            f"at {CPI_PESSIMISTIC} cycles/instruction {i['cpu_load_runtime_pessimistic_pct']:.2f} %"
+        )
     return BudgetReport(m, budget, failures, lines)
 
 
@@ -366,9 +417,11 @@ def tightened(m: Measurement, budget: dict[str, int]) -> dict[str, int]:
 
 
 def write_budget(budget: dict[str, int], path: Path = BUDGET_FILE) -> None:
-    data = {"comment": "committed budget of firmware_port (measured + 10 %, python -m firmware_port.budget "
-                       "--tighten); it only ever tightens. Targets: firmware_port/budget.py TARGETS.",
-            "budget": dict(sorted(budget.items()))}
+    data = {
+        "comment": "committed budget of firmware_port (measured + 10 %, python -m firmware_port.budget "
+        "--tighten); it only ever tightens. Targets: firmware_port/budget.py TARGETS.",
+        "budget": dict(sorted(budget.items())),
+    }
     path.write_text(json.dumps(data, indent=2) + "\n")
 
 
@@ -386,9 +439,19 @@ def main(argv: list[str] | None = None) -> int:
     report = check(m, budget)
     print("\n".join(report.lines))
     if args.json:
-        args.json.write_text(json.dumps({"values": m.values, "info": m.info, "sections": m.sections,
-                                         "struct_sizes_arm": m.struct_sizes_arm, "stack_path": m.stack_path,
-                                         "function_sizes": m.function_sizes}, indent=2))
+        args.json.write_text(
+            json.dumps(
+                {
+                    "values": m.values,
+                    "info": m.info,
+                    "sections": m.sections,
+                    "struct_sizes_arm": m.struct_sizes_arm,
+                    "stack_path": m.stack_path,
+                    "function_sizes": m.function_sizes,
+                },
+                indent=2,
+            )
+        )
     if args.tighten:
         write_budget(tightened(m, budget))
         print(f"budget written to {BUDGET_FILE}")

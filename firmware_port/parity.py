@@ -33,14 +33,14 @@ class LockstepResult:
     x_c: NDArray[np.float64]
     q_py: NDArray[np.float64]
     q_c: NDArray[np.float64]
-    P_py: NDArray[np.float64]          # every `p_every`-th row
+    P_py: NDArray[np.float64]  # every `p_every`-th row
     P_c: NDArray[np.float64]
-    P_rows: NDArray[np.int64]          # row indices of the P samples
+    P_rows: NDArray[np.int64]  # row indices of the P samples
     init_tick_py: int | None
     init_tick_c: int | None
     phase_py: list[str]
     phase_c: list[str]
-    ranges_py: list[tuple]             # (t, anchor, r, accepted, nu, S, reason)
+    ranges_py: list[tuple]  # (t, anchor, r, accepted, nu, S, reason)
     ranges_c: list[tuple]
     health_py: HealthSummary | None = None
     health_c: HealthSummary | None = None
@@ -66,8 +66,11 @@ class LockstepResult:
     def gate_decisions(self) -> tuple[int, int, list[tuple[tuple, tuple]]]:
         """(ranges compared, decisions that differ, the differing pairs)."""
         n = min(len(self.ranges_py), len(self.ranges_c))
-        diff = [(self.ranges_py[i], self.ranges_c[i]) for i in range(n)
-                if bool(self.ranges_py[i][3]) != bool(self.ranges_c[i][3])]
+        diff = [
+            (self.ranges_py[i], self.ranges_c[i])
+            for i in range(n)
+            if bool(self.ranges_py[i][3]) != bool(self.ranges_c[i][3])
+        ]
         return n, len(diff), diff
 
 
@@ -85,8 +88,9 @@ def quat_angle(qa: NDArray[np.float64], qb: NDArray[np.float64]) -> NDArray[np.f
     return 4.0 * np.arctan2(np.linalg.norm(a - s * b, axis=1), np.linalg.norm(a + s * b, axis=1))
 
 
-def lockstep(log: Any, config: EstimatorConfig | None = None, *, p_every: int = 10,
-             t_end_us: int | None = None) -> LockstepResult:
+def lockstep(
+    log: Any, config: EstimatorConfig | None = None, *, p_every: int = 10, t_end_us: int | None = None
+) -> LockstepResult:
     """Replay `log` through both estimators in lockstep (same pushes, same order)."""
     cfg = config_for_log(log) if config is None else config
     py = Ekf(cfg, record_ranges=True)
@@ -119,8 +123,10 @@ def lockstep(log: Any, config: EstimatorConfig | None = None, *, p_every: int = 
                 mism.append(("esc", t, a, b))
             i_esc = e_hi
         while i_uwb < uwb_upto[k]:
-            a, b = (py.push_range(uwb_t[i_uwb], uwb_a[i_uwb], uwb_r[i_uwb]),
-                    c.push_range(uwb_t[i_uwb], uwb_a[i_uwb], uwb_r[i_uwb]))
+            a, b = (
+                py.push_range(uwb_t[i_uwb], uwb_a[i_uwb], uwb_r[i_uwb]),
+                c.push_range(uwb_t[i_uwb], uwb_a[i_uwb], uwb_r[i_uwb]),
+            )
             if a != b:
                 mism.append(("range", t, a, b))
             i_uwb += 1
@@ -147,13 +153,25 @@ def lockstep(log: Any, config: EstimatorConfig | None = None, *, p_every: int = 
             ph_p.append(py.phase.value)
             ph_c.append(c.phase.value)
     from .backend import symmetric
+
     n = len(ts)
     return LockstepResult(
         t_us=np.asarray(ts, dtype=np.int64),
-        x_py=np.asarray(xp, dtype=float).reshape(n, 9), x_c=np.asarray(xc, dtype=float).reshape(n, 9),
-        q_py=np.asarray(qp, dtype=float).reshape(n, 4), q_c=np.asarray(qc, dtype=float).reshape(n, 4),
+        x_py=np.asarray(xp, dtype=float).reshape(n, 9),
+        x_c=np.asarray(xc, dtype=float).reshape(n, 9),
+        q_py=np.asarray(qp, dtype=float).reshape(n, 4),
+        q_c=np.asarray(qc, dtype=float).reshape(n, 4),
         P_py=np.asarray(Pp, dtype=float).reshape(-1, 9, 9),
         P_c=np.asarray([symmetric(p) for p in Pc], dtype=float).reshape(-1, 9, 9),
-        P_rows=np.asarray(prow, dtype=np.int64), init_tick_py=init_p, init_tick_c=init_c,
-        phase_py=ph_p, phase_c=ph_c, ranges_py=list(py.range_record or []), ranges_c=list(c.range_record or []),
-        health_py=py.health(), health_c=c.health(), push_mismatches=mism, n_ticks=n_imu)
+        P_rows=np.asarray(prow, dtype=np.int64),
+        init_tick_py=init_p,
+        init_tick_c=init_c,
+        phase_py=ph_p,
+        phase_c=ph_c,
+        ranges_py=list(py.range_record or []),
+        ranges_c=list(c.range_record or []),
+        health_py=py.health(),
+        health_c=c.health(),
+        push_mismatches=mism,
+        n_ticks=n_imu,
+    )

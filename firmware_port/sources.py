@@ -29,16 +29,34 @@ HOST_SOURCES = CORE_SOURCES + ("host/ekf_host.c",)
 INCLUDE_DIR = "include"
 
 #: The issue's warning set (float32 only: -Wdouble-promotion -Wfloat-conversion), as errors.
-WARNINGS = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Wdouble-promotion", "-Wfloat-conversion", "-Werror")
+WARNINGS = (
+    "-std=c99",
+    "-pedantic",
+    "-Wall",
+    "-Wextra",
+    "-Wdouble-promotion",
+    "-Wfloat-conversion",
+    "-Werror",
+)
 #: sqrtf as one instruction (no errno path); keep copy/zero loops as loops (no memcpy/memset calls).
 COMMON = ("-fno-math-errno", "-fno-tree-loop-distribute-patterns")
 #: Host shared library (the one Python loads).
 HOST_FLAGS = WARNINGS + COMMON + ("-O2",)
 #: Cortex-M4F object build (size and stack reports).
 ARM_CC = "arm-none-eabi-gcc"
-ARM_FLAGS = WARNINGS + COMMON + (
-    "-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-Os", "-ffreestanding",
-    "-fstack-usage", "-fcallgraph-info=su",
+ARM_FLAGS = (
+    WARNINGS
+    + COMMON
+    + (
+        "-mcpu=cortex-m4",
+        "-mthumb",
+        "-mfpu=fpv4-sp-d16",
+        "-mfloat-abi=hard",
+        "-Os",
+        "-ffreestanding",
+        "-fstack-usage",
+        "-fcallgraph-info=su",
+    )
 )
 
 
@@ -49,7 +67,7 @@ def hashed_files(root: Path = ROOT) -> list[Path]:
 
 
 def source_hash(root: Path = ROOT) -> str:
-    """SHA-256 (first 16 hex digits) over the relative paths and contents of `hashed_files`, plus the flags."""
+    """SHA-256 (16 hex digits) of the relative paths and contents of `hashed_files`, and the flags."""
     h = hashlib.sha256()
     h.update(" ".join(HOST_FLAGS).encode())
     for p in hashed_files(root):
@@ -65,8 +83,17 @@ def build_host_library(out_path: Path, root: Path = ROOT, cc: str | None = None)
     cc = cc or os.environ.get("CC", "cc")
     out_path.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_path.with_suffix(out_path.suffix + f".{os.getpid()}.tmp")
-    cmd = [cc, "-shared", "-fPIC", *HOST_FLAGS, f"-I{root / INCLUDE_DIR}",
-           f'-DEKF_BUILD_HASH="{source_hash(root)}"', *[str(root / s) for s in HOST_SOURCES], "-o", str(tmp)]
+    cmd = [
+        cc,
+        "-shared",
+        "-fPIC",
+        *HOST_FLAGS,
+        f"-I{root / INCLUDE_DIR}",
+        f'-DEKF_BUILD_HASH="{source_hash(root)}"',
+        *[str(root / s) for s in HOST_SOURCES],
+        "-o",
+        str(tmp),
+    ]
     subprocess.run(cmd, check=True, capture_output=True, text=True)
     os.replace(tmp, out_path)
     return out_path

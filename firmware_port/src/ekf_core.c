@@ -10,7 +10,7 @@
  * F P Fᵀ from the 3×3 blocks of F (x row [I, R_refΔt, −R_ref[ρ×]Δt], ρ row [0, C, D], δ row [0, 0, E]),
  * never as dense 9×9 products, the reset as a rotation of the δ rows and columns only.
  */
-#include "ekf.h"
+#include "ekf_internal.h"
 #include "ekf_math.h"
 
 #define N EKF_STATE_DIM

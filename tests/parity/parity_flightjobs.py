@@ -16,13 +16,25 @@ FLIGHTS: dict[str, tuple[str, dict[str, Any]]] = {
     # fast rectangle 4 × 3 m, quintic edges, 2 laps (peak 3.41 m/s)
     "rect": ("fast_rectangle", {"duration_s": 25.0, "mission": {"laps": 2}}),
     # anchors 0 and 1 silent for 6 s in hover
-    "dropout": ("anchor_dropout", {"duration_s": 22.0, "faults": [
-        {"t_s": 11.0, "kind": "uwb_dropout", "anchors": [0, 1], "duration_s": 6.0}]}),
+    "dropout": (
+        "anchor_dropout",
+        {
+            "duration_s": 22.0,
+            "faults": [{"t_s": 11.0, "kind": "uwb_dropout", "anchors": [0, 1], "duration_s": 6.0}],
+        },
+    ),
     # one-second bursts (every other range) of small, medium and large outliers
-    "outliers": ("outlier_burst", {"duration_s": 18.0, "faults": [
-        {"t_s": 9.0, "kind": "uwb_outliers", "size": "small", "rate": 0.5, "duration_s": 1.0},
-        {"t_s": 11.0, "kind": "uwb_outliers", "size": "medium", "rate": 0.5, "duration_s": 1.0},
-        {"t_s": 13.0, "kind": "uwb_outliers", "size": "large", "rate": 0.5, "duration_s": 1.0}]}),
+    "outliers": (
+        "outlier_burst",
+        {
+            "duration_s": 18.0,
+            "faults": [
+                {"t_s": 9.0, "kind": "uwb_outliers", "size": "small", "rate": 0.5, "duration_s": 1.0},
+                {"t_s": 11.0, "kind": "uwb_outliers", "size": "medium", "rate": 0.5, "duration_s": 1.0},
+                {"t_s": 13.0, "kind": "uwb_outliers", "size": "large", "rate": 0.5, "duration_s": 1.0},
+            ],
+        },
+    ),
 }
 
 

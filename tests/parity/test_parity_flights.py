@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from parity_flightjobs import FLIGHTS
 
 pytestmark = pytest.mark.integration
@@ -26,9 +25,9 @@ def test_states_agree_within_float32_tolerances(lockstep_runs, flight: str, mode
     r = lockstep_runs[(flight, mode)]
     # Arrange: both initialised at the same IMU tick, after 200 samples at rest
     assert r.init_tick_py == r.init_tick_c == 199
-    assert r.push_mismatches == []                        # every push accepted/rejected alike
-    assert len(r.t_us) >= r.n_ticks - 200                 # compared at every tick after initialisation
-    assert r.phase_py == r.phase_c                        # ground/flight phases switch at the same tick
+    assert r.push_mismatches == []  # every push accepted/rejected alike
+    assert len(r.t_us) >= r.n_ticks - 200  # compared at every tick after initialisation
+    assert r.phase_py == r.phase_c  # ground/flight phases switch at the same tick
     # Assert
     pos_tol = 1e-3 + 1e-4 * np.abs(r.x_py[:, 0:3])
     vel_tol = 1e-3 + 1e-4 * np.abs(r.x_py[:, 3:6])
@@ -41,7 +40,9 @@ def test_states_agree_within_float32_tolerances(lockstep_runs, flight: str, mode
 
 
 @pytest.mark.parametrize(("flight", "mode"), CASES)
-def test_covariances_are_symmetric_positive_definite_throughout(lockstep_runs, flight: str, mode: str) -> None:
+def test_covariances_are_symmetric_positive_definite_throughout(
+    lockstep_runs, flight: str, mode: str
+) -> None:
     r = lockstep_runs[(flight, mode)]
     assert len(r.P_c) >= 1500
     for P in (r.P_c, r.P_py):
@@ -61,7 +62,7 @@ def test_gate_decisions_are_the_same(lockstep_runs, flight: str, mode: str) -> N
     # a differing decision is allowed only exactly on the threshold; report the count
     assert len(on_threshold) == n_diff
     print(f"{flight} {mode}: {n} ranges, {n_diff} decisions differ (all within {ON_THRESHOLD} of the gate)")
-    assert n_diff == 0                                     # measured: none in these flights
+    assert n_diff == 0  # measured: none in these flights
     # and the innovations agree to float32 precision
     nu_py = np.array([a[4] for a in r.ranges_py[:n]])
     nu_c = np.array([b[4] for b in r.ranges_c[:n]])
@@ -69,7 +70,7 @@ def test_gate_decisions_are_the_same(lockstep_runs, flight: str, mode: str) -> N
 
 
 def _gate(mode: str) -> float:
-    return 3.0                                             # EkfParams default: literal reading ν²/s > 3
+    return 3.0  # EkfParams default: literal reading ν²/s > 3
 
 
 def test_health_counters_agree(lockstep_runs) -> None:

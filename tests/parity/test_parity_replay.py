@@ -50,7 +50,9 @@ def test_anchor_dropout_is_flagged_and_survived_with_the_c_backend(replays, pari
     err = state_errors(c, log)
     t, pos_err = err["t_s"], np.linalg.norm(err["pos"], axis=1)
     h = {round(s.t_us * 1e-6): s for s in c.health}
-    assert "anchor_dropout" in h[14].flags and "degraded_geometry" in h[14].flags and h[14].active_anchors == 3
+    assert (
+        "anchor_dropout" in h[14].flags and "degraded_geometry" in h[14].flags and h[14].active_anchors == 3
+    )
     assert "anchor_dropout" not in h[19].flags and h[19].active_anchors == 5
     assert np.all(pos_err[(t > 11) & (t < 17)] < 0.25) and c.final_health.resets == {}
     assert [s.flags for s in c.health] == [s.flags for s in py.health]
