@@ -26,6 +26,7 @@ from typing import Any, get_type_hints
 from companion.estimation import params as P
 from companion.estimation.estimator import Phase
 from companion.estimation.state import Reason, StateIdx
+from companion.estimation import supervisor as _supervisor
 from companion.estimation.supervisor import Fault, Flag
 
 __all__ = ["Field", "STRUCTS", "ENUMS", "SENSORS", "CAPACITIES", "struct_fields", "generate", "main"]
@@ -174,6 +175,9 @@ def _header() -> str:
             val = getattr(P, name)
             if isinstance(val, float):
                 lines.append(f"#define EKF_{name} {_c_float(val)}")
+    lines += ["", "/* Supervisor constants (supervisor.py). */"]
+    for name in ("NIS_CLIP",):
+        lines.append(f"#define EKF_{name} {_c_float(getattr(_supervisor, name))}")
     lines += [
         "",
         "/* State layout, StateIdx (state.py): position W, ρ = R⁻¹ẋ body velocity, δ attitude error. */",

@@ -27,6 +27,9 @@
 #define EKF_THESIS_UWB_RATE_HZ 200.0f
 #define EKF_THESIS_UWB_VAR_M2 0.0625f
 
+/* Supervisor constants (supervisor.py). */
+#define EKF_NIS_CLIP 10.0f
+
 /* State layout, StateIdx (state.py): position W, ρ = R⁻¹ẋ body velocity, δ attitude error. */
 typedef enum {
     EKF_STATE_X = 0,

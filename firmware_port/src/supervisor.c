@@ -98,7 +98,9 @@ void ekf_monitor_record_range(ekf_monitor_t *m, const ekf_supervisor_params_t *p
         const uint32_t window = (uint32_t)p->nis_window;
         m->range_ratio = inn->test_ratio;
         m->anchor_ratio[anchor] = inn->test_ratio;
-        m->nis[m->nis_head] = inn->nu * inn->nu / inn->S;
+        /* clipped at NIS_CLIP: one gated outlier moves the mean by at most NIS_CLIP/window */
+        const float nis = inn->nu * inn->nu / inn->S;
+        m->nis[m->nis_head] = nis < EKF_NIS_CLIP ? nis : EKF_NIS_CLIP;
         m->nis_head = m->nis_head + 1u >= window ? 0u : m->nis_head + 1u;
         if (m->nis_len < window) {
             m->nis_len += 1u;

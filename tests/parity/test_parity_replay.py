@@ -17,7 +17,7 @@ START_S = 8.0
 
 @pytest.fixture(scope="module")
 def replays(parity_logs):
-    return {name: (replay_py(log), replay_c(log)) for name, log in parity_logs.items() if name != "outliers"}
+    return {name: (replay_py(log), replay_c(log)) for name, log in parity_logs.items()}
 
 
 def test_hover_meets_the_thesis_bounds_with_the_c_backend(replays, parity_logs) -> None:
@@ -56,3 +56,14 @@ def test_anchor_dropout_is_flagged_and_survived_with_the_c_backend(replays, pari
     assert "anchor_dropout" not in h[19].flags and h[19].active_anchors == 5
     assert np.all(pos_err[(t > 11) & (t < 17)] < 0.25) and c.final_health.resets == {}
     assert [s.flags for s in c.health] == [s.flags for s in py.health]
+
+
+def test_health_snapshots_agree_through_the_outlier_bursts(replays) -> None:
+    py, c = replays["outliers"]
+    assert len(c.health) == len(py.health) >= 17
+    for hp, hc in zip(py.health, c.health, strict=True):
+        assert hc.flags == hp.flags and hc.rejected == hp.rejected and hc.accepted == hp.accepted
+        assert hc.range_nis_mean == pytest.approx(hp.range_nis_mean, rel=1e-3, nan_ok=True)
+    # each range's NIS enters the mean clipped at supervisor.NIS_CLIP (10): a burst of 50 % outliers in the
+    # 200-range window lifts the mean to about 5 in both, not to ~1e3
+    assert 2.0 < np.nanmax([h.range_nis_mean for h in c.health]) < 10.0
