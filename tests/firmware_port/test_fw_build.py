@@ -60,7 +60,23 @@ def test_sources_compile_warning_free_for_the_cortex_m4f(tmp_path: Path) -> None
             "arm-none-eabi-gcc is missing: apt-get install -y --no-install-recommends gcc-arm-none-eabi "
             "(the budget check needs it too)"
         )
-    _compile(cc, (*STRICT, *[f for f in S.ARM_FLAGS if not f.startswith("-W") and f != "-std=c99"]), tmp_path)
+    flags = (*STRICT, *[f for f in S.ARM_FLAGS if not f.startswith("-W") and f != "-std=c99"])
+    _compile(cc, flags, tmp_path)
+    # and the example MCU glue (port/: static instance in CCM, DWT cycle counter) against the public header
+    res = subprocess.run(
+        [
+            cc,
+            *flags,
+            f"-I{S.ROOT / S.INCLUDE_DIR}",
+            "-c",
+            str(S.ROOT / "port" / "ekf_port_cortex_m4.c"),
+            "-o",
+            str(tmp_path / "port.o"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert res.returncode == 0 and res.stderr == "", res.stderr
 
 
 def test_host_library_has_no_double_precision_instructions() -> None:
