@@ -31,9 +31,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from companion.estimation import Ekf, EstimatorConfig  # noqa: E402
+from companion.estimation import Ekf, EstimatorConfig, mm_accel, mm_uwb  # noqa: E402
 from companion.estimation import ekf as py_ekf  # noqa: E402
-from companion.estimation import mm_accel, mm_uwb  # noqa: E402
 from companion.estimation.init import initial_state  # noqa: E402
 from companion.estimation.params import P6_DEFAULT_ANCHORS_M, EkfParams, InitParams  # noqa: E402
 from companion.estimation.state import ImuSample, rotor_input  # noqa: E402
@@ -58,11 +57,23 @@ def best_of(fn, n: int, repeat: int) -> float:
 def native(repeat: int) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         exe = Path(tmp) / "harness"
-        subprocess.run(["cc", *S.HOST_FLAGS, f"-I{S.ROOT / S.INCLUDE_DIR}", *[str(S.ROOT / s) for s in S.CORE_SOURCES],
-                        str(B.HARNESS), "-o", str(exe)], check=True)
+        subprocess.run(
+            [
+                "cc",
+                *S.HOST_FLAGS,
+                f"-I{S.ROOT / S.INCLUDE_DIR}",
+                *[str(S.ROOT / s) for s in S.CORE_SOURCES],
+                str(B.HARNESS),
+                "-o",
+                str(exe),
+            ],
+            check=True,
+        )
         runs: dict[str, list[float]] = {}
         for _ in range(repeat):
-            out = subprocess.run([str(exe), "time", "20000", "B"], capture_output=True, text=True, check=True).stdout
+            out = subprocess.run(
+                [str(exe), "time", "20000", "B"], capture_output=True, text=True, check=True
+            ).stdout
             for line in out.splitlines():
                 k, v = line.split()
                 runs.setdefault(k, []).append(float(v) * 1e-9)
@@ -70,8 +81,15 @@ def native(repeat: int) -> dict[str, float]:
 
 
 def hover_state(params: EkfParams):
-    st = initial_state([0.1, -0.2, 1.5], np.eye(3) * 0.0025, [1.0, 0, 0, 0], init=InitParams(), params=params,
-                       tilt_std_rad=0.02, vel_std_m_s=0.1)
+    st = initial_state(
+        [0.1, -0.2, 1.5],
+        np.eye(3) * 0.0025,
+        [1.0, 0, 0, 0],
+        init=InitParams(),
+        params=params,
+        tilt_std_rad=0.02,
+        vel_std_m_s=0.1,
+    )
     rot = rotor_input([HOVER_W] * 4, 6.41e-6)
     rng = np.random.default_rng(1)
     for _ in range(2000):  # warm up to the hover covariance
@@ -180,15 +198,22 @@ def main() -> int:
     py = python_core(params, args.repeat)
     tick_c, tick_py = runtime_tick(C.CEkf, args.repeat), runtime_tick(Ekf, args.repeat)
     print(f"Host calls per second (mode B, median of {args.repeat} runs; this machine is shared, ±10 %)")
-    print(f"{'operation':<36} {'C native':>12} {'C ctypes':>12} {'Python':>12} {'C nat/Py':>9} {'ctypes/Py':>9}")
+    head = ("operation", "C native", "C ctypes", "Python", "C nat/Py", "ctypes/Py")
+    print(f"{head[0]:<36} {head[1]:>12} {head[2]:>12} {head[3]:>12} {head[4]:>9} {head[5]:>9}")
     for key, label in (("predict_accel", "predict + accelerometer update"), ("range", "range update")):
-        print(f"{label:<36} {1 / nat[key]:>12,.0f} {1 / ct[key]:>12,.0f} {1 / py[key]:>12,.0f} "
-              f"{py[key] / nat[key]:>8.0f}× {py[key] / ct[key]:>8.1f}×")
-    print(f"{'runtime tick (push_imu, 200 Hz UWB)':<36} {1 / nat['tick']:>12,.0f} {1 / tick_c:>12,.0f} "
-          f"{1 / tick_py:>12,.0f} {tick_py / nat['tick']:>8.0f}× {tick_py / tick_c:>8.1f}×")
-    print(f"  (µs per call: C native {nat['predict_accel'] * 1e6:.2f} / {nat['range'] * 1e6:.2f} / "
-          f"{nat['tick'] * 1e6:.2f}; Python {py['predict_accel'] * 1e6:.1f} / {py['range'] * 1e6:.1f} / "
-          f"{tick_py * 1e6:.1f})")
+        print(
+            f"{label:<36} {1 / nat[key]:>12,.0f} {1 / ct[key]:>12,.0f} {1 / py[key]:>12,.0f} "
+            f"{py[key] / nat[key]:>8.0f}× {py[key] / ct[key]:>8.1f}×"
+        )
+    print(
+        f"{'runtime tick (push_imu, 200 Hz UWB)':<36} {1 / nat['tick']:>12,.0f} {1 / tick_c:>12,.0f} "
+        f"{1 / tick_py:>12,.0f} {tick_py / nat['tick']:>8.0f}× {tick_py / tick_c:>8.1f}×"
+    )
+    print(
+        f"  (µs per call: C native {nat['predict_accel'] * 1e6:.2f} / {nat['range'] * 1e6:.2f} / "
+        f"{nat['tick'] * 1e6:.2f}; Python {py['predict_accel'] * 1e6:.1f} / {py['range'] * 1e6:.1f} / "
+        f"{tick_py * 1e6:.1f})"
+    )
     if args.replay:
         t_py, t_c = replay_times()
         print(f"replay of a 20 s SITL hover: Python {t_py:.2f} s, C backend {t_c:.2f} s ({t_py / t_c:.1f}×)")
