@@ -22,6 +22,7 @@ import sys
 import textwrap
 import time
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from sitl.mavlink.transport import InMemoryTransport, pipe_pair
@@ -59,12 +60,22 @@ def lockstep_factor(seconds: float) -> dict[str, float]:
     t0 = time.perf_counter()
     run(steps)
     total = time.perf_counter() - t0
-    # the same vehicle core alone (physics + sensors), same hover
+    # the same vehicle core alone (physics + sensors): put it back in an exact hover (fixed hover rotor speeds,
+    # no controller), so that it keeps flying rather than settling on the floor, where physics is cheap
+    from sitl.physics import RigidBodyState
+
     veh = inst.vehicle
+    af = veh.scenario.vehicle
+    w = af.hover_omega_rad_s()
+    st = veh.quad.state
+    veh.quad.reset(RigidBodyState(st.position_m, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3),
+                                  af.rotor_spin * w))
+    veh.set_rotor_commands([w] * af.n_rotors)
     t0 = time.perf_counter()
     for _ in range(steps):
         veh.step()
     core = time.perf_counter() - t0
+    assert veh.quad.contact.value == "airborne", "the reference hover must stay in the air"
     return {"whole": seconds / total, "core": seconds / core, "stack_and_mavlink_share": 1 - core / total}
 
 

@@ -95,16 +95,16 @@ class RigidBodyState:
         return quat_to_matrix(self.quat_wxyz)
 
 
+def _rotation(qw: float, qx: float, qy: float, qz: float) -> tuple[float, ...]:
+    """The nine elements of R(q), row by row, from plain floats (the hot paths use this, not numpy)."""
+    return (1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy),
+            2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx),
+            2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy))
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of a unit quaternion ``q_wxyz``."""
-    w, x, y, z = (float(c) for c in q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return np.array(_rotation(*(float(c) for c in q))).reshape(3, 3)
 
 
 class Quadrotor:
@@ -256,17 +256,9 @@ class Quadrotor:
         """What an ideal accelerometer at the centre of mass reads: ``R_WBᵀ(a − g)``, body frame."""
         ax, ay, az = self._acc
         az += self.gravity_m_s2
-        _, _, _, _, _, _, qw, qx, qy, qz = self._y[:10]
-        # Rᵀ v for R = R(q)
-        r00 = 1 - 2 * (qy * qy + qz * qz)
-        r01 = 2 * (qx * qy - qw * qz)
-        r02 = 2 * (qx * qz + qw * qy)
-        r10 = 2 * (qx * qy + qw * qz)
-        r11 = 1 - 2 * (qx * qx + qz * qz)
-        r12 = 2 * (qy * qz - qw * qx)
-        r20 = 2 * (qx * qz - qw * qy)
-        r21 = 2 * (qy * qz + qw * qx)
-        r22 = 1 - 2 * (qx * qx + qy * qy)
+        y = self._y
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(y[6], y[7], y[8], y[9])
+        # Rᵀ v
         return (
             r00 * ax + r10 * ay + r20 * az,
             r01 * ax + r11 * ay + r21 * az,
@@ -365,16 +357,7 @@ class Quadrotor:
             dspin += drot[i]
         ipzz, m = self._ipzz, self._mass
 
-        # rotation matrix R_WB
-        r00 = 1 - 2 * (qy * qy + qz * qz)
-        r01 = 2 * (qx * qy - qw * qz)
-        r02 = 2 * (qx * qz + qw * qy)
-        r10 = 2 * (qx * qy + qw * qz)
-        r11 = 1 - 2 * (qx * qx + qz * qz)
-        r12 = 2 * (qy * qz - qw * qx)
-        r20 = 2 * (qx * qz - qw * qy)
-        r21 = 2 * (qy * qz + qw * qx)
-        r22 = 1 - 2 * (qx * qx + qy * qy)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(qw, qx, qy, qz)  # R_WB
 
         # aerodynamic force (6.5) in body axes on the air-relative velocity
         ka = self._ka

@@ -26,6 +26,7 @@ from companion.telemetry import TelemetryConfig, Topic
 from launcher.embedded import runtime_config_for
 from sitl.clock import ScaledTimeLoop
 from sitl.scenario import load_scenario
+from tests.netutil import free_port, free_px4_instance
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -46,27 +47,6 @@ aiding = "vision"
 """
 
 
-def _udp_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def _free_instance() -> int:
-    """A PX4 instance 2..9 whose onboard and GCS ports are all free (others may run SITLs on 0 and 1)."""
-    for i in range(2, 10):
-        if all(_udp_free(p) for p in (14540 + i, 14580 + i, 18570 + i)):
-            return i
-    pytest.skip("no free PX4 SITL instance (ports 1454x/1458x/1857x busy)")
-
-
-def _free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 async def _mavsdk_watch(port: int, seen: dict, stop: asyncio.Event) -> None:
@@ -105,8 +85,8 @@ async def _mavsdk_watch(port: int, seen: dict, stop: asyncio.Event) -> None:
 def test_the_companion_flies_uwb_sitl_over_udp_while_mavsdk_and_a_zenoh_monitor_watch(tmp_path: Path) -> None:
     scen = tmp_path / "net_hover.toml"
     scen.write_text(SCENARIO)
-    inst, gcs_port = _free_instance(), _free_port()
-    zenoh_ep = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
+    inst, gcs_port = free_px4_instance(), free_port()
+    zenoh_ep = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     prefix = f"net{time.monotonic_ns() % 10**9}/uwb"
     sitl = subprocess.Popen([sys.executable, "-m", "sitl", "serve", "--scenario", str(scen), "-i", str(inst),
                              "--speed", "1", "--gcs-remote-port", str(gcs_port), "--duration", "150"],

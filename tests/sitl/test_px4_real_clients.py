@@ -10,7 +10,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import socket
 import subprocess
 import sys
 import time
@@ -19,31 +18,11 @@ from collections.abc import Iterator
 import pytest
 from pymavlink import mavutil
 
+from tests.netutil import free_port, free_px4_instance, udp_port_free
+
 pytestmark = pytest.mark.integration
 
 SPEED = 4.0
-
-
-def _port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def _free_instance(exclude: set[int] = frozenset()) -> int:  # type: ignore[assignment]
-    for i in range(3, 10):
-        if i not in exclude and all(_port_free(p) for p in (14540 + i, 14580 + i, 18570 + i)):
-            return i
-    pytest.fail("no free PX4 SITL instance ports")
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @contextlib.contextmanager
@@ -92,8 +71,8 @@ def test_mavsdk_flies_the_px4_script_unchanged():
     from mavsdk.plugins.info import Info  # noqa: F401 - imported for the Autopilot enum module side effects
     from mavsdk.system import Autopilot
 
-    instance = _free_instance()
-    with sitl_process(instance, _free_udp_port()):
+    instance = free_px4_instance(first=3)
+    with sitl_process(instance, free_port()):
         async def main() -> None:
             cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
             async with Mavsdk(cfg) as mavsdk:
@@ -169,8 +148,8 @@ def test_mavsdk_mission_then_return_to_launch():
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
     from mavsdk.plugins.mission import MissionItem, MissionPlan
 
-    instance = _free_instance()
-    with sitl_process(instance, _free_udp_port(), "--param", "RTL_RETURN_ALT=8"):
+    instance = free_px4_instance(first=3)
+    with sitl_process(instance, free_port(), "--param", "RTL_RETURN_ALT=8"):
         async def main() -> None:
             cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
             async with Mavsdk(cfg) as mavsdk:
@@ -210,8 +189,8 @@ def test_mavsdk_mission_then_return_to_launch():
 
 
 def test_pymavlink_as_a_gcs_sees_px4_modes_switches_to_takeoff_and_arms():
-    instance = _free_instance()
-    gcs_port = 14550 if _port_free(14550) else _free_udp_port()
+    instance = free_px4_instance(first=3)
+    gcs_port = 14550 if udp_port_free(14550) else free_port()
     with sitl_process(instance, gcs_port):
         conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
         try:
@@ -247,9 +226,9 @@ def test_pymavlink_as_a_gcs_sees_px4_modes_switches_to_takeoff_and_arms():
 
 
 def test_two_instances_run_side_by_side_with_distinct_sysids_and_ports():
-    a = _free_instance()
-    b = _free_instance({a})
-    with sitl_process(a, _free_udp_port()), sitl_process(b, _free_udp_port()):
+    a = free_px4_instance(first=3)
+    b = free_px4_instance({a}, first=3)
+    with sitl_process(a, free_port()), sitl_process(b, free_port()):
         seen = {}
         for inst in (a, b):
             conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + inst}", source_system=245)
