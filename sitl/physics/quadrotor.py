@@ -149,6 +149,11 @@ class Quadrotor:
         self._stopped = False  # all motors forced off (crash, kill)
         self._cmd = [0.0] * n  # commanded speed magnitudes, rad/s
         self._last_cmd = [0.0] * n  # what the motors were driven with in the last step
+        self._cmd_version = 0
+        self._cmd_key: tuple | None = None
+        self._cmd_cached: list[float] = [0.0] * n
+        self._signed_for: list[float] | None = None
+        self._cmd_signed: list[float] = [0.0] * n
         self._update_inertia()
         self.contact = ContactState.RESTING
         self.impact_speed_m_s: float | None = None
@@ -329,8 +334,17 @@ class Quadrotor:
         if len(cmd) != self._n:
             raise ValueError(f"expected {self._n} rotor commands, got {len(cmd)}")
         self._cmd = cmd
+        self._cmd_version += 1
 
     def _effective_cmd(self) -> list[float]:
+        """The motor commands after limits and faults (cached: commands change at the controller's rate)."""
+        key = (self._cmd_version, self._stopped, tuple(self._motor_ok))
+        if key != self._cmd_key:
+            self._cmd_key = key
+            self._cmd_cached = self._compute_effective_cmd()
+        return self._cmd_cached
+
+    def _compute_effective_cmd(self) -> list[float]:
         if self._stopped:
             return [0.0] * self._n
         wmin, wmax = self._wmin, self._wmax
@@ -406,7 +420,10 @@ class Quadrotor:
     def step(self, dt_s: float) -> None:
         """Advance the state by ``dt_s`` with the current rotor commands held constant."""
         cmd = self._last_cmd = self._effective_cmd()
-        cmd_signed = [self._spin[i] * c for i, c in enumerate(cmd)]
+        if cmd is not self._signed_for:
+            self._signed_for = cmd
+            self._cmd_signed = [self._spin[i] * c for i, c in enumerate(cmd)]
+        cmd_signed = self._cmd_signed
         y0 = self._y
         if self.contact is not ContactState.AIRBORNE:
             self._step_on_ground(dt_s, cmd_signed)
