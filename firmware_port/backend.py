@@ -345,19 +345,25 @@ def library_path() -> Path:
 
 
 def library() -> ctypes.CDLL:
-    """The host shared library, loaded once; rebuilt into ``.build/`` if the installed one is stale."""
+    """The host shared library, loaded once; rebuilt into ``.build/`` if the installed one is stale.
+
+    Without C sources beside the package (a wheel install) the installed library is used as it is.
+    """
     global _lib, _lib_path
     with _lock:
         if _lib is not None:
             return _lib
-        want = _sources.source_hash()
+        have_sources = bool(_sources.hashed_files())
+        want = _sources.source_hash() if have_sources else None
         path = _installed_library()
         lib = None
         if path is not None:
             lib = _open(path)
-            if lib.ekf_host_build_hash().decode() != want:
+            if want is not None and lib.ekf_host_build_hash().decode() != want:
                 lib = None
         if lib is None:
+            if want is None:
+                raise RuntimeError("firmware_port: no host library installed and no C sources to build it")
             path = _sources.ROOT / ".build" / f"_ekf_host_{want}.so"
             if not path.exists():
                 _sources.build_host_library(path)
@@ -849,6 +855,8 @@ class CEkf:
         if self._hook is not None:
             lib.ekf_set_range_hook(self._ptr, self._hook, None)
         self.monitor = _MonitorView(self)
+        self._gen = 0  # bumped by every call that can change the filter state (push_imu)
+        self._state_cache: tuple[int, EkfState | None] = (-1, None)
 
     # ---- inputs --------------------------------------------------------------------------------------
     def push_esc(self, t_us: int, omega_rad_s: ArrayLike) -> bool:
@@ -891,6 +899,7 @@ class CEkf:
         except (TypeError, ValueError):
             self._lib.ekf_reject(self._ptr, 0, REASONS.index(Reason.BAD_SHAPE), -1)
             return False
+        self._gen += 1
         return bool(self._push_imu(self._ptr, _clamp_t(t_us), gb, ab))
 
     # ---- outputs -------------------------------------------------------------------------------------
