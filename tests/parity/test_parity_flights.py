@@ -94,3 +94,28 @@ def test_outlier_flight_gates_the_bursts_in_both(lockstep_runs, parity_logs) -> 
     assert len(t_big) >= 100
     assert not any(applied_c.get(t, False) for t in t_big)  # every medium/large outlier rejected by C
     assert r.health_c.rejected.get("uwb:gate", 0) >= 150
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["hover", "fast_rectangle"])
+def test_full_length_flights_do_not_drift_apart(scenario: str) -> None:
+    """The thesis-length scenarios (130 s hover, 105 s fast rectangle, mode B): no drift of the states over
+    minutes. The only quantity that drifts measurably is the weakly observable yaw variance in hover, which
+    float32 accumulates 0.17 % low over 130 s (measured; docs/firmware_port.md §4): hence 5e-3 on P here."""
+    from companion.estimation.replay import config_for_log
+    from firmware_port.parity import lockstep
+    from sitl.flight import fly
+    from sitl.scenario import load_scenario
+
+    log = fly(load_scenario(scenario))
+    r = lockstep(log, config_for_log(log), p_every=50)
+    n, n_diff, _ = r.gate_decisions()
+    print(
+        f"{scenario}: {r.n_ticks} ticks, max Δpos {r.pos_err().max() * 1e3:.4f} mm, Δvel "
+        f"{r.vel_err().max() * 1e3:.4f} mm/s, Δatt {r.att_err().max() * 1e6:.1f} µrad, "
+        f"ΔP {r.cov_rel_err().max():.1e}, {n_diff}/{n} gate decisions differ"
+    )
+    assert np.all(r.pos_err() <= 1e-3 + 1e-4 * np.abs(r.x_py[:, 0:3]))
+    assert np.all(r.vel_err() <= 1e-3 + 1e-4 * np.abs(r.x_py[:, 3:6]))
+    assert r.att_err().max() <= 1e-4 and r.cov_rel_err().max() <= 5e-3
+    assert n_diff == 0 and r.push_mismatches == []
