@@ -6,9 +6,9 @@
  * vector, body frame, R = R_ref (I + [δ×]) (6.13)); R_ref as a unit quaternion without covariance.
  *
  * Numerics (spec/estimation.md §4): sequential scalar updates only (no matrix inverse), P ← P − v vᵀ with
- * v = P Hᵀ/√s; P is stored as its upper triangle (exactly symmetric by construction, half the work), the prediction's
- * F P Fᵀ from the 3×3 blocks of F (x row [I, R_refΔt, −R_ref[ρ×]Δt], ρ row [0, C, D], δ row [0, 0, E]),
- * never as dense 9×9 products, the reset as a rotation of the δ rows and columns only.
+ * v = P Hᵀ/√s; P stored as its upper triangle (exactly symmetric by construction, half the work); the
+ * prediction's F P Fᵀ from the 3×3 blocks of F (x row [I, R_refΔt, −R_ref[ρ×]Δt], ρ row [0, C, D],
+ * δ row [0, 0, E]), never as dense 9×9 products; the reset as a rotation of the δ rows and columns only.
  */
 #include "ekf_internal.h"
 #include "ekf_math.h"
@@ -414,7 +414,7 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
         }
     }
 
-    /* ---- P ← F P Fᵀ + Q, row by row (P is full on entry; the result's upper triangle, then mirrored) ---- */
+    /* ---- P ← F P Fᵀ + Q: the upper triangle, from the upper triangle of P (size builds mirror it first) -- */
 #if EKF_SIZE_BUILD
     mirror_upper(P);
 #endif
@@ -598,7 +598,7 @@ int ekf_scalar_update(ekf_core_t *core, const uint8_t *idx, const float *h, uint
     return EKF_OK;
 }
 
-/* The three sequential updates on the upper triangle (no mirror); EKF_ERR_NUMERIC before any change. */
+/* The three sequential updates on the upper triangle; EKF_ERR_NUMERIC before any change. */
 static int sequential_update3_upper(ekf_core_t *core, uint32_t c0, const float H[9], const float nu[3],
                                     const float r[3], float s[3], float nu_seq[3])
 {
@@ -766,7 +766,7 @@ int ekf_sequential_update3(ekf_core_t *core, uint32_t c0, const float H[9], cons
     return sequential_update3_upper(core, c0, H, nu, r, s, nu_seq);
 }
 
-/* The reset on the upper triangle (no mirror). */
+/* The reset on the upper triangle. */
 static void reset_attitude_upper(ekf_core_t *core, const ekf_params_t *params)
 {
     float *x = core->x;
@@ -816,7 +816,7 @@ void ekf_reset_attitude(ekf_core_t *core, const ekf_params_t *params)
     reset_attitude_upper(core, params);
 }
 
-/* Internal: the accelerometer and range models call the upper-triangle forms and mirror once. */
+/* Internal entry points for the measurement models (ekf_internal.h). */
 int ekf_sequential_update3_upper(ekf_core_t *core, uint32_t c0, const float H[9], const float nu[3],
                                  const float r[3], float s[3], float nu_seq[3])
 {

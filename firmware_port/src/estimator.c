@@ -229,7 +229,6 @@ static void queue_push(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m)
 
 int ekf_push_range(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m)
 {
-    const ekf_supervisor_params_t *sup = &ekf->cfg.supervisor;
     int32_t reason = EKF_REASON_NONE;
     if (anchor < 0 || anchor >= ekf->cfg.n_anchors) {
         reason = EKF_REASON_UNKNOWN_ANCHOR;
@@ -242,7 +241,6 @@ int ekf_push_range(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m)
     } else if (ekf->last_range_t_us != EKF_T_NONE && t_us < ekf->last_range_t_us) {
         reason = EKF_REASON_OUT_OF_ORDER;
     }
-    (void)sup;
     if (reason != EKF_REASON_NONE) {
         ekf_reject(ekf, EKF_SENSOR_UWB, reason, reason == EKF_REASON_UNKNOWN_ANCHOR ? -1 : anchor);
         return reason;
