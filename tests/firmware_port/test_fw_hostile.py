@@ -174,3 +174,27 @@ def test_non_finite_covariance_is_reported_not_propagated() -> None:
             EkfParams(),
         )
     assert math.isnan(C.update_range(st, NAN, ANCHORS[0], EkfParams())[1].nu)
+
+
+def test_innovation_fail_reset_takes_the_same_path_as_the_reference() -> None:
+    """2 s of ranges all 3 m long: every one gated, after 1.5 s the filter is reset in place (re-multilaterated
+    from the latest ranges, velocity and attitude kept) — the C state after the reset matches the reference's."""
+    c, p = C.CEkf(config()), Ekf(config())
+    t = start([c, p])
+    dist = np.linalg.norm(ANCHORS - np.array([0.2, -0.1, 0.05]), axis=1)
+    for k in range(2000):
+        for est in (c, p):
+            if k % 5 == 0:
+                a = (k // 5) % 5
+                est.push_range(t - 200, a, float(dist[a] + 3.0))
+            est.push_imu(t, [0.0, 0.0, 0.0], [0.0, 0.0, 9.81])
+        t += 1000
+        sc, sp = c.state, p.state
+        assert (sc is None) == (sp is None)
+        if sc is not None:
+            assert np.abs(sc.x - sp.x).max() < 1e-4, k
+            assert np.abs(sc.P - sp.P).max() < 1e-4 * max(1.0, np.abs(sp.P).max()), k
+    hc, hp = c.health(), p.health()
+    assert hc.resets == hp.resets and hc.resets.get("innovation_fail", 0) >= 1
+    assert hc.rejected == hp.rejected and hc.flags == hp.flags
+    defined(c)
