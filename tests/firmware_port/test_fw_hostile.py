@@ -177,8 +177,9 @@ def test_non_finite_covariance_is_reported_not_propagated() -> None:
 
 
 def test_innovation_fail_reset_takes_the_same_path_as_the_reference() -> None:
-    """2 s of ranges all 3 m long: every one gated, after 1.5 s the filter is reset in place (re-multilaterated
-    from the latest ranges, velocity and attitude kept) — the C state after the reset matches the reference's."""
+    """2 s of ranges all 3 m too long: every one gated; after 1.5 s the filter is reset in place
+    (re-multilaterated from the latest ranges, velocity and attitude kept) — the C state after the reset
+    matches the reference's."""
     c, p = C.CEkf(config()), Ekf(config())
     t = start([c, p])
     dist = np.linalg.norm(ANCHORS - np.array([0.2, -0.1, 0.05]), axis=1)
