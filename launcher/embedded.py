@@ -36,7 +36,8 @@ from sitl.runner import SitlInstance, run_lockstep
 from sitl.scenario import Scenario, load_scenario
 
 __all__ = ["embedded_scenario", "runtime_config_for", "InterruptiblePipe", "EmbeddedResult", "fly_embedded",
-           "fly_embedded_async", "TRUTH_PERIOD_US", "PATTERN_OVERHEAD_S"]
+           "fly_embedded_async", "TRUTH_PERIOD_US", "PATTERN_OVERHEAD_S", "failsafe_config_for",
+           "failsafe_airframe"]
 
 TRUTH_PERIOD_US = 5_000     # ground truth into the flight log at 200 Hz
 PATTERN_OVERHEAD_S = 22.0   # arm + take-off + OFFBOARD + goto + land, for --duration → hover time
@@ -83,6 +84,39 @@ def runtime_config_for(scenario: Scenario, base: RuntimeConfig | None = None, *,
                                    else max(5.0, scenario.duration_s - PATTERN_OVERHEAD_S)))
     est = replace(base.estimator, yaw_prior_rad=float(scenario.initial_yaw_rad))
     return replace(base, vehicle=vehicle, anchors=anchors, flight=flight, estimator=est)
+
+
+def failsafe_airframe(scenario: Scenario) -> Any:
+    """The failsafe's airframe model (`companion.failsafe.MulticopterParams`) of the simulated airframe:
+    what a real vehicle's ``[failsafe]`` table would state. The P3 airframe is exactly the cores' Hummingbird
+    (whose relaxed-hover table is committed)."""
+    import numpy as np
+
+    from companion.failsafe import MulticopterParams, hummingbird
+
+    af = scenario.vehicle
+    pos = tuple(tuple(0.0 if abs(float(c)) < 1e-12 else float(c) for c in r) for r in af.rotor_positions_m)
+    params = MulticopterParams(
+        name=af.name, mass_kg=float(af.mass_kg),
+        inertia_kg_m2=tuple(tuple(float(c) for c in row) for row in np.asarray(af.inertia_kg_m2)),
+        rotor_positions_m=pos, rotor_spin=tuple(int(s) for s in af.rotor_spin),
+        rotor_inertia_zz_kg_m2=float(af.rotor_inertia_zz_kg_m2), kappa_f_N_s2=float(af.kappa_f_N_s2),
+        kappa_tau_N_m_s2=float(af.kappa_tau_N_m_s2),
+        rot_drag_N_m_s2=tuple(tuple(float(c) for c in row)
+                              for row in np.diag(np.asarray(af.rot_drag_N_m_s2))),
+        thrust_min_N=float(af.thrust_min_N), thrust_max_N=float(af.thrust_max_N),
+        tau_motor_s=float(af.tau_motor_s))
+    ref = hummingbird()
+    if params.with_changes(name=ref.name) == ref:
+        return ref
+    return params
+
+
+def failsafe_config_for(scenario: Scenario, base: Any = None) -> Any:
+    """The failsafe's configuration for ``scenario``: ``base`` (a `FailsafeConfig`) with its airframe."""
+    from companion.failsafe_runtime import FailsafeConfig
+
+    return replace(base if base is not None else FailsafeConfig(), airframe=failsafe_airframe(scenario))
 
 
 class InterruptiblePipe:
@@ -152,12 +186,15 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
                              link_cuts_s: Sequence[tuple[float, float]] = (), telemetry_session: Any = None,
                              pipe_wrapper: Callable[[PipeEnd], Any] | None = None,
                              max_sim_s: float | None = None, fly: bool = True, handle_signals: bool = False,
-                             companion_kwargs: dict[str, Any] | None = None) -> EmbeddedResult:
+                             companion_kwargs: dict[str, Any] | None = None,
+                             on_sitl_step: Callable[[SitlInstance], None] | None = None) -> EmbeddedResult:
     """Run SITL + companion on the running loop until the companion's flight ends (or ``max_sim_s``).
 
     ``link_cuts_s``: (start, duration) pairs in simulated seconds during which the MAVLink pipe loses every
     datagram. ``pipe_wrapper(end)`` may wrap the companion's pipe end further (tests inject bad input there).
-    ``handle_signals``: SIGINT/SIGTERM stop the run cleanly (the log is kept).
+    ``handle_signals``: SIGINT/SIGTERM stop the run cleanly (the log is kept). ``on_sitl_step(sitl)`` is
+    called after every physics step (tests inject faults with ``sitl.vehicle.apply_fault`` from it, e.g. when
+    the truth crosses a line); it runs in the physics loop and must be cheap.
     """
     recorder = recorder if recorder is not None else FlightRecorder()
     sitl = SitlInstance(scenario)
@@ -189,6 +226,8 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
             for text in inst.events[n_events[0]:]:
                 recorder.event(t, "sitl", 5, text)
             n_events[0] = len(inst.events)
+        if on_sitl_step is not None:
+            on_sitl_step(inst)
         if t >= cap_us:
             stop.set()
 

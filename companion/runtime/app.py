@@ -129,10 +129,20 @@ class FailsafeInputs:
     accel_flu_m_s2: tuple[float, float, float]
     armed: bool
     in_air: bool
+    #: age of the last valid UWB range (vehicle time now − its stamp), s; inf before the first (issue 6)
+    uwb_age_s: float = math.inf
 
 
 class FailsafeHook(Protocol):
-    """The failsafe (issue 6) plugs in here: ``step`` runs in the ``failsafe`` task at ``failsafe_hz``."""
+    """The failsafe (issue 6) plugs in here: ``step`` runs in the ``failsafe`` task at ``failsafe_hz``.
+
+    Optional members the runtime uses when the hook has them (`companion.failsafe_runtime.FailsafeTask` has
+    all): ``stream_rates_hz`` (extra MAVLink streams to request), ``attach(companion)`` (once, when the
+    vehicle is connected), ``serve()`` (a coroutine run in the TaskGroup), ``on_imu(sample, esc)`` (every
+    IMU sample, with the ESC sample pushed with it or None), ``owns_setpoints`` (True: the setpoint task
+    sends nothing), ``ground_commands(commands)`` (wraps the Zenoh ``cmd/*`` handlers), ``takes_landing()``
+    (the flight director hands its landing over).
+    """
 
     def step(self, inputs: FailsafeInputs) -> None: ...
 
@@ -180,13 +190,15 @@ def make_estimator(cfg: RuntimeConfig) -> Ekf:
                record_ranges=True)
 
 
-def link_config(cfg: RuntimeConfig) -> LinkConfig:
+def link_config(cfg: RuntimeConfig, extra_streams_hz: dict[str, float] | None = None) -> LinkConfig:
+    """The link's configuration; ``extra_streams_hz``: streams a failsafe hook asks for (issue 6)."""
     ls = cfg.link
     return LinkConfig(
         system_id=ls.system_id, component_id=ls.component_id,
         target_system=ls.target_system or None,
         stream_rates_hz={"HIGHRES_IMU": ls.imu_rate_hz, "ESC_STATUS": ls.esc_rate_hz, "ATTITUDE": 50.0,
-                         "LOCAL_POSITION_NED": 30.0, "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 5.0},
+                         "LOCAL_POSITION_NED": 30.0, "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 5.0,
+                         **(extra_streams_hz or {})},
         expected_rates_hz={"UWB_RANGE": ls.uwb_rate_hz} if ls.uwb_rate_hz > 0 else {},
         odometry_frame=LC.MAV_FRAME_LOCAL_FRD if ls.odometry_frame == "frd" else LC.MAV_FRAME_LOCAL_NED)
 
@@ -253,6 +265,11 @@ class Companion:
         self._armed_prev = False
         self.ground_z_m: float | None = None
         self._landed_override: bool | None = None
+        self._last_range_t_us: int | None = None  # the last valid UWB range (issue 6: UWB positioning lost)
+        #: rotor spin signs σ_i; when set (by the failsafe, issue 6) the estimator gets the air-relative rotor
+        #: speeds | |Ω_i| + σ_i r | instead of the ESCs' body-relative |Ω_i| (module docstring of _push_esc)
+        self.rotor_spin: tuple[int, ...] | None = None
+        self._fs_on_imu = getattr(failsafe, "on_imu", None)
         lim = cfg.telemetry.rates.state_hz
         self._state_unlimited = lim == 0 or lim >= cfg.companion.state_hz
 
@@ -271,7 +288,8 @@ class Companion:
     async def _run(self, target: Any, stop: asyncio.Event | None, wall0: float) -> RunReport:
         cfg = self.cfg
         outcome: FlightOutcome | None = None
-        async with VehicleLink.connect(target, config=link_config(cfg)) as link:
+        extra = getattr(self.failsafe, "stream_rates_hz", None)
+        async with VehicleLink.connect(target, config=link_config(cfg, extra)) as link:
             self.link = link
             self._started_us = loop_now_us()
             if self.truth and self.recorder is not None:
@@ -295,6 +313,10 @@ class Companion:
                                           f"{cfg.companion.connect_timeout_s:g} s on {where}") from None
                 if self._tap is not None:
                     tasks.append(tg.create_task(self._request_origin(), name="origin"))
+                if hasattr(self.failsafe, "attach"):  # issue 6: the failsafe sees the connected link
+                    self.failsafe.attach(self)  # type: ignore[union-attr]
+                if hasattr(self.failsafe, "serve"):
+                    tasks.append(tg.create_task(self.failsafe.serve(), name="failsafe-commands"))  # type: ignore
                 ready = asyncio.Event()
                 tasks.append(tg.create_task(self._estimator_loop(ready), name="estimator"))
                 await ready.wait()
@@ -379,7 +401,10 @@ class Companion:
             self.director.request_land()
             return {"phase": self.director.phase.value}
 
-        return TelemetryPublisher(c.telemetry, params=params, commands={"land": land},
+        commands: dict[str, Any] = {"land": land}
+        if hasattr(self.failsafe, "ground_commands"):  # issue 6: the ground command stream (+ cmd/heartbeat)
+            commands = self.failsafe.ground_commands(commands)  # type: ignore[union-attr]
+        return TelemetryPublisher(c.telemetry, params=params, commands=commands,
                                   clock_us=self.vehicle_time_us, session=self._tel_session)
 
     # ----------------------------------------------------------------------------------- helpers
@@ -410,6 +435,15 @@ class Companion:
 
     def estimate_ok(self) -> bool:
         return self.healthy and self.est.state is not None
+
+    def failsafe_takes_landing(self) -> bool:
+        """The flight director asks before NAV_LAND: True if the failsafe lands the vehicle (issue 6)."""
+        fn = getattr(self.failsafe, "takes_landing", None)
+        return bool(fn()) if fn is not None else False
+
+    def send_setpoint_now(self) -> None:
+        """Send the director's setpoint at once (the failsafe hands the setpoint stream back, issue 6)."""
+        self._setpoint_tick(loop_now_us())
 
     def imu_age_us(self, now_us: int | None = None) -> int | None:
         if self._last_imu_loop_us is None:
@@ -507,10 +541,12 @@ class Companion:
         for u in link.uwb.drain():
             self._push_range(u)
         e = self._pending_esc or link.esc.get_nowait()
+        esc_pushed = None
         if e is not None:
             if e.t_us <= s.t_us:
                 self._push_esc(e)
                 self._pending_esc = None
+                esc_pushed = e
             else:
                 self._pending_esc = e
         if not est.push_imu(s.t_us, s.gyro_flu_rad_s, s.accel_flu_m_s2):
@@ -527,6 +563,8 @@ class Companion:
             rr.clear()
         self._last_imu = s
         self._last_imu_loop_us = loop_now_us()
+        if self._fs_on_imu is not None:  # issue 6: the propeller-loss detector runs at the IMU rate
+            self._fs_on_imu(s, esc_pushed)
 
     def _push_range(self, u: UwbRange) -> None:
         if u.invalid:
@@ -538,14 +576,23 @@ class Companion:
             return
         if u.nlos_suspected:
             self.count("uwb_nlos_flagged")  # fused: the Mahalanobis gate decides
+        self._last_range_t_us = u.t_us
         self.est.push_range(u.t_us, idx, u.range_m)  # rejections are counted by the estimator
 
     def _push_esc(self, e: Any) -> None:
+        """The ESC speeds into the estimator's rotor input. Thrust follows the *air-relative* speed s = Ω + r
+        (spec/failsafe.md §1.3); the ESCs report the body-relative |Ω|. With ``rotor_spin`` known (issue 6)
+        the estimator gets | |Ω_i| + σ_i r |: the same in normal flight (r ≈ 0), but spinning at 20 rad/s
+        after a propeller loss the body-relative speeds overstate the thrust by 4 % (measured: +0.3 m height
+        bias of the estimate and a 0.7 m sag of the relaxed hover)."""
         n = len(self._rotor_w)
+        spin = self.rotor_spin
+        last = self._last_imu
+        r = last.gyro_flu_rad_s[2] if spin is not None and last is not None else 0.0
         for k, w in enumerate(e.omega_rad_s):
             i = e.first_index + k
             if i < n:
-                self._rotor_w[i] = abs(w)
+                self._rotor_w[i] = abs(w) if spin is None or w == 0.0 else abs(abs(w) + spin[i] * r)
         if not self.est.push_esc(e.t_us, self._rotor_w):
             self.count("esc_rejected")
 
@@ -617,6 +664,8 @@ class Companion:
     def _setpoint_tick(self, deadline_us: int) -> None:
         if not self.fly:
             return  # estimation only: the companion does not command the vehicle
+        if getattr(self.failsafe, "owns_setpoints", False):
+            return  # issue 6: the failsafe commands the vehicle (rates + thrust or per-motor thrust)
         sp: Setpoint | None = self.director.setpoint(loop_now_us())
         if sp is None or self.link.state != LinkState.CONNECTED:
             return
@@ -765,14 +814,17 @@ class Companion:
         st = link.status
         hb = link.core.last_heartbeat_us
         age = self.imu_age_us(now)
+        vt = self.vehicle_time_us()
+        uwb_age = (vt - self._last_range_t_us) / 1e6 if self._last_range_t_us is not None else math.inf
         inputs = FailsafeInputs(
-            t_us=self.vehicle_time_us(), estimate=self.est.estimate(), health=self.health,
+            t_us=vt, estimate=self.est.estimate(), health=self.health,
             healthy=self.healthy, positioning_ok=bool(flags & StateFlag.HEALTHY),
             link_state=link.state, heartbeat_age_s=(now - hb) / 1e6 if hb is not None else math.inf,
             imu_age_s=age / 1e6 if age is not None else math.inf,
             gyro_flu_rad_s=last.gyro_flu_rad_s if last is not None else (math.nan,) * 3,  # type: ignore[arg-type]
             accel_flu_m_s2=last.accel_flu_m_s2 if last is not None else (math.nan,) * 3,  # type: ignore[arg-type]
-            armed=bool(st is not None and st.armed), in_air=bool(st is not None and st.in_air))
+            armed=bool(st is not None and st.armed), in_air=bool(st is not None and st.in_air),
+            uwb_age_s=uwb_age)
         self.failsafe_inputs = inputs
         if self.failsafe is not None:
             self.failsafe.step(inputs)

@@ -382,7 +382,7 @@ def config_from_mapping(doc: Mapping[str, Any], *, base: RuntimeConfig | None = 
     base = base or RuntimeConfig()
     if not isinstance(doc, Mapping):
         raise ConfigError(f"expected a TOML document, got {type(doc).__name__}")
-    allowed = set(_SECTIONS) | {"anchors", "telemetry"}
+    allowed = set(_SECTIONS) | {"anchors", "telemetry", "failsafe"}  # [failsafe]: companion.failsafe_runtime
     for k in doc:
         if k not in allowed:
             raise ConfigError(f"{k}: unknown table (expected one of {', '.join(sorted(allowed))})")

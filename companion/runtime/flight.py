@@ -292,7 +292,11 @@ class FlightDirector:
         pos = ctx.estimate_position()
         self._hold = _t3(pos) if pos is not None else self._hold
         self._set(FlightPhase.LANDING)
-        await self._command(ctx.link.land(), "land()")
+        takes = getattr(ctx, "failsafe_takes_landing", None)
+        if takes is not None and takes():  # issue 6: after a propeller loss the failsafe lands, not PX4
+            ctx.event("flight", 5, "landing handed to the failsafe")
+        else:
+            await self._command(ctx.link.land(), "land()")
         ctx.event("flight", 6, "landing")
         await self._until(lambda: self._landed_and_disarmed(), LAND_TIMEOUT_S, "PX4 did not land and disarm")
         out.landed_us = loop_now_us()

@@ -1,0 +1,686 @@
+"""The failsafe task: the cores of `companion.failsafe` wired into the runtime (`companion.runtime.app`).
+
+`FailsafeTask` is the runtime's `FailsafeHook` (``Companion(cfg, failsafe=FailsafeTask(fs_cfg))``). The
+runtime drives it through five calls (all on its one event loop, no threads):
+
+=================== ================ ======================================================================
+call                when             what
+=================== ================ ======================================================================
+``attach(c)``       link connected   installs the SERVO_OUTPUT_RAW decoder, builds the parameter sets and
+                                     the relaxed-hover table, checks ``companion.failsafe_hz == rate_hz``
+``serve()``         in the TaskGroup the failsafe's commands that need an ACK (OFFBOARD on take-over, the
+                                     mode back on hand-back, force-disarm = kill), from a bounded queue
+``on_imu(s, esc)``  every IMU sample gyro-bias calibration at rest; the propeller-loss detector at
+                                     ``detector_hz`` (every n-th sample) with the commanded motor speeds
+``step(inputs)``    ``rate_hz``      [P4] lateral estimator (EKF updates at ``update_hz`` with delay
+                                     compensation), supervisor, the active controller's command, timeline
+``ground_commands`` telemetry open   wraps the Zenoh ``cmd/*`` handlers (adds ``cmd/heartbeat``): the
+                                     ground command stream (`companion.failsafe_runtime.ground`)
+=================== ================ ======================================================================
+
+plus two queries: ``owns_setpoints`` (the setpoint task pauses while the failsafe commands the vehicle) and
+``takes_landing()`` (the flight director hands its landing to the relaxed controller after a propeller loss).
+
+**Trigger mapping** (docs/failsafe.md §6): the thesis' *motion capture lost* = UWB positioning lost (no range
+for ``uwb_timeout_s``) or the estimate unhealthy (`FailsafeInputs.positioning_ok`: initialised, healthy, IMU
+fresh, link up); *command channel* = the ground command stream (action ``emergency`` only; ``land`` and
+``report`` are handled here, outside the supervisor); *data channel* = the EKF → onboard-estimator update
+stream (an estimate newer than the last one); *propeller lost* = the detector's set.
+
+**Outputs by controller**: NORMAL — nothing (the flight director's setpoints); NORMAL_LANDING — the director
+lands (PX4 NAV_LAND); EMERGENCY_HOVER / _DESCENT — SET_ATTITUDE_TARGET body rates (FLU → FRD in the link) and
+thrust ``m c / thrust_full`` every tick; RELAXED_HOVER / _DESCENT — MOTOR_THRUST_SETPOINT per-motor thrust (N)
+every tick; MOTORS_OFF — zero per-motor thrust every tick and one force-disarm (kill). The first failsafe
+command switches PX4 to OFFBOARD if it is not (take-off, landing, hold); hand-back resumes the director's
+setpoints at once and restores the mode the failsafe left.
+
+**Inputs of the [P4] estimator** per tick: the raw gyro (calibrated bias subtracted inside), the model
+angular acceleration (4.17) from the commanded motor forces — PX4's actuator outputs, lagged by the motor
+time constant — or, without actuator outputs, the rate-loop model (4.26) of the commanded rates; the
+collective c: the commanded one in an emergency state, Σf/m of the actuator outputs otherwise.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import Awaitable, Callable, Mapping
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from companion.estimation.attitude import quat_to_matrix
+from companion.failsafe import (
+    Controller,
+    GyroBiasCalibrator,
+    LateralEstimator,
+    LateralEstimatorParams,
+    Mode,
+    MotorCommand,
+    OffboardUpdate,
+    PositionReference,
+    PropellerLossDetector,
+    RelaxedHoverMemory,
+    SupervisorInputs,
+    SupervisorParams,
+    VehicleState,
+    emergency_command,
+    failure_table,
+    feasible_failure_sets,
+    initial_state,
+    moment_accel_from_forces,
+    rate_loop_accel,
+    relaxed_hover_tick,
+    supervisor_step,
+)
+from companion.failsafe.supervisor import SupervisorActions
+from companion.failsafe.tables import FailureCase
+from companion.failsafe_runtime.actuators import ActuatorTap, MotorModel
+from companion.failsafe_runtime.config import FailsafeConfig, GroundLossAction
+from companion.failsafe_runtime.ground import GroundCommandWatchdog
+from companion.failsafe_runtime.timeline import Timeline, failsafe_record, severity_of
+from companion.runtime.scheduler import loop_now_us
+from companion.telemetry import Severity
+
+__all__ = ["FailsafeTask", "TaskCost"]
+
+log = logging.getLogger("companion.failsafe")
+
+ACTUATOR_MAX_AGE_US = 50_000   # actuator outputs older than this are not used as the commanded motor state
+QUEUE_SIZE = 8                 # failsafe commands waiting for the serve task (mode switches, kill)
+KILL_HOLD_S = 3.0              # after a kill the vehicle counts as airborne this long (it may still fall)
+_OWNING = {Controller.EMERGENCY_HOVER, Controller.EMERGENCY_DESCENT, Controller.RELAXED_HOVER,
+           Controller.RELAXED_DESCENT, Controller.MOTORS_OFF}
+_RELAXED = {Controller.RELAXED_HOVER, Controller.RELAXED_DESCENT}
+_EMERGENCY = {Controller.EMERGENCY_HOVER, Controller.EMERGENCY_DESCENT}
+
+
+class TaskCost:
+    """Execution time of the failsafe's calls by kind (perf_counter ns: wall-clock, not in the log)."""
+
+    def __init__(self) -> None:
+        self.ns: dict[str, list[int]] = {}
+
+    def add(self, kind: str, ns: int) -> None:
+        lst = self.ns.get(kind)
+        if lst is None:
+            lst = self.ns[kind] = []
+        if len(lst) < 200_000:
+            lst.append(ns)
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        out = {}
+        for k, v in sorted(self.ns.items()):
+            a = np.sort(np.asarray(v, dtype=float)) * 1e-3
+            out[k] = {"n": int(a.size), "mean_us": float(a.mean()), "p50_us": float(a[a.size // 2]),
+                      "p99_us": float(a[min(a.size - 1, int(0.99 * a.size))]), "max_us": float(a[-1])}
+        return out
+
+
+class FailsafeTask:
+    """The runtime's failsafe hook (module docstring). One instance per run.
+
+    Parameters
+    ----------
+    cfg : FailsafeConfig
+    record_detector : bool — keep the detector's inputs (gyro, accel, commanded speeds, ESC) for offline study
+    trace : bool — keep (t_us, mode, lateral estimate, rate command, collective) per tick for offline study
+    """
+
+    def __init__(self, cfg: FailsafeConfig | None = None, *, record_detector: bool = False,
+                 trace: bool = False) -> None:
+        self.cfg = cfg = cfg or FailsafeConfig()
+        self.companion: Any = None
+        self.link: Any = None
+        self.motor = MotorModel(cfg.airframe)
+        self.tap = ActuatorTap(cfg.pwm_min_us, cfg.pwm_max_us, cfg.airframe.n_rotors)
+        #: what the runtime requests from the vehicle for the failsafe (merged into the link's stream rates)
+        self.stream_rates_hz: dict[str, float] = {"SERVO_OUTPUT_RAW": min(cfg.rate_hz, 500.0)}
+        self.ground = GroundCommandWatchdog(cfg.ground_timeout_s)
+        self.timeline = Timeline()
+        self.cost = TaskCost()
+        self.state = initial_state(0.0)
+        self.actions: SupervisorActions | None = None
+        self.failed: frozenset[int] = frozenset()
+        self.detections: list[dict[str, Any]] = []
+        self.detector_record: list[tuple[Any, ...]] | None = [] if record_detector else None
+        self.commands_sent: dict[str, int] = {}
+        self.trace: list[tuple[Any, ...]] | None = [] if trace else None
+        self._dt_s = 1.0 / cfg.rate_hz
+        self._tick_us = round(1e6 / cfg.rate_hz)
+        af = cfg.airframe
+        arm = float(max(math.hypot(r[0], r[1]) for r in af.rotor_positions_m))
+        self._lat_params = LateralEstimatorParams(
+            dt_s=self._dt_s, delay_steps=max(1, LateralEstimatorParams.delay_steps_for(0.05, cfg.rate_hz)),
+            inertia_xx_kg_m2=af.inertia_kg_m2[0][0], inertia_yy_kg_m2=af.inertia_kg_m2[1][1],
+            arm_length_m=arm,
+            gravity_m_s2=af.gravity_m_s2)
+        self.lateral = LateralEstimator(self._lat_params)
+        self.calibrator = GyroBiasCalibrator()
+        self._imu_sq = np.zeros(6)  # Σ gyro², Σ accel² at rest (the detector's noise check)
+        self._imu_sum = np.zeros(6)
+        self.imu_noise: tuple[float, ...] | None = None  # σ gyro (3), accel (3) at rest
+        self._bias = np.zeros(3)
+        self._calibrated = False
+        self._table: dict[frozenset[int], FailureCase] | None = None
+        self._sup_params = SupervisorParams(command_timeout_s=cfg.ground_timeout_s,
+                                            data_timeout_s=cfg.data_timeout_s,
+                                            relaxed_hover_cases=frozenset())
+        self.detector: PropellerLossDetector | None = None
+        self._det_every = 1
+        self._det_count = 0
+        self._det_prev_t_us: int | None = None
+        self._airborne_since_us: int | None = None
+        self._airborne = False
+        self._armed = False
+        # lateral estimator feed
+        self._updated_once = False
+        self._next_update_us = 0
+        self._last_update_s = -math.inf
+        self._last_est_t_us: int | None = None
+        self._last_data_s = -math.inf
+        self._forces_lagged = [0.0] * af.n_rotors
+        self._alpha_motor = min(self._dt_s / af.tau_motor_s, 1.0)
+        # (4.4) for the "+" quadrocopter: roll from f2 − f4, pitch from f3 − f1 (moment_accel_from_forces)
+        self._plus = af.n_rotors == 4
+        self._roll_gain = arm / af.inertia_kg_m2[0][0]
+        self._pitch_gain = arm / af.inertia_kg_m2[1][1]
+        # controller memory
+        self._owns = False
+        self._relaxed_mem = RelaxedHoverMemory()
+        self._relaxed_set: frozenset[int] | None = None
+        self._hold_m: np.ndarray | None = None
+        self._relaxed_landing_since_s: float | None = None
+        self._relaxed_cmd: MotorCommand | None = None
+        self._rate_cmd = np.zeros(3)
+        self._collective = af.gravity_m_s2
+        self._killed_at_s: float | None = None
+        self._mode_before: str | None = None
+        self._requested_land = False
+        self._ground_lost = False
+        self._queue: asyncio.Queue[tuple[str, Any]] | None = None
+        self._queue_drops = 0
+        self._ground_z_m: float | None = None
+        self._last_mode_name = ""
+
+    # ================================================================================ runtime hook surface
+    @property
+    def owns_setpoints(self) -> bool:
+        """The failsafe is commanding the vehicle: the runtime's setpoint task sends nothing."""
+        return self._owns
+
+    def attach(self, companion: Any) -> None:
+        """Called by the runtime once the vehicle link is connected (before the periodic tasks start)."""
+        self.companion = companion
+        self.link = companion.link
+        self.tap.install(self.link)
+        if len(self.cfg.airframe.rotor_spin) == companion.cfg.vehicle.n_rotors:
+            companion.rotor_spin = self.cfg.airframe.rotor_spin  # the estimator's air-relative rotor speeds
+        hz = float(companion.cfg.companion.failsafe_hz)
+        if abs(hz - self.cfg.rate_hz) > 1e-9:
+            raise ValueError(f"companion.failsafe_hz = {hz:g} Hz but the failsafe runs at "
+                             f"{self.cfg.rate_hz:g} "
+                             "Hz (set companion.failsafe_hz to failsafe.rate_hz)")
+        imu_hz = self._imu_hz = float(companion.cfg.link.imu_rate_hz)
+        self._det_every = max(1, round(imu_hz / self.cfg.detector_hz))
+        cfg = self.cfg
+        cases: frozenset[frozenset[int]] = frozenset()
+        table_note = "relaxed hover off"
+        if cfg.propeller_loss and cfg.relaxed_hover != "off":
+            t0 = time.perf_counter()
+            self._table = _table_for(cfg)
+            if self._table is not None:
+                cases = feasible_failure_sets(cfg.airframe, cfg.relaxed)
+                table_note = (f"relaxed-hover table for {cfg.airframe.name} ({len(cases)} flyable failure "
+                              f"sets, {time.perf_counter() - t0:.1f} s)")
+            else:
+                table_note = (f"no precomputed relaxed-hover table for airframe {cfg.airframe.name} "
+                              f"(m = {cfg.airframe.mass_kg:g} kg): a detected propeller loss cuts the "
+                              "motors; "
+                              "failsafe.relaxed_hover = 'solve' computes one at start-up")
+        self._sup_params = replace(self._sup_params, relaxed_hover_cases=cases)
+        if cfg.propeller_loss:
+            self.detector = PropellerLossDetector(cfg.airframe, cfg.detector)
+        self._event(Severity.INFO if self._table is not None or not cfg.propeller_loss else Severity.WARNING,
+                    f"failsafe armed: {cfg.rate_hz:g} Hz, EKF updates {cfg.update_hz:g} Hz, detector "
+                    f"{imu_hz / self._det_every:g} Hz" + ("" if cfg.propeller_loss else " (off)")
+                    + f", ground stream {cfg.ground_timeout_s:g} s -> {cfg.ground_action.value}; "
+                    + table_note)
+        self._meta()
+
+    async def serve(self) -> None:
+        """Runs the failsafe's acknowledged commands (in the runtime's TaskGroup; never raises on refusal)."""
+        from companion.link import CommandDenied, CommandTimeout, NotConnected
+
+        self._queue = asyncio.Queue(QUEUE_SIZE)
+        timeout = float(self.companion.cfg.companion.command_timeout_s) if self.companion else 5.0
+        while True:
+            kind, arg = await self._queue.get()
+            try:
+                async with asyncio.timeout(timeout):
+                    if kind == "mode":
+                        await self.link.set_mode(arg)
+                    elif kind == "kill":
+                        await self.link.disarm(force=True)
+                self._count(f"ack_{kind}")
+            except (CommandDenied, CommandTimeout, NotConnected, TimeoutError) as err:
+                self._event(Severity.WARNING, f"{kind} {arg or ''}: {err or 'no answer'}".replace("  ", " "))
+
+    def ground_commands(self, commands: Mapping[str, Callable[[dict[str, Any]], Awaitable[Any]]]
+                        ) -> dict[str, Callable[[dict[str, Any]], Awaitable[Any]]]:
+        """The runtime's Zenoh command handlers, each noting the ground command stream, plus ``heartbeat``."""
+        out: dict[str, Callable[[dict[str, Any]], Awaitable[Any]]] = {}
+
+        def wrap(name: str, fn: Callable[[dict[str, Any]], Awaitable[Any]]) -> Callable[..., Awaitable[Any]]:
+            async def handler(args: dict[str, Any]) -> Any:
+                self.note_ground_command(name)
+                return await fn(args)
+            return handler
+
+        async def heartbeat(_args: dict[str, Any]) -> dict[str, Any]:
+            return {"failsafe": self.state.mode.value, "ground_timeout_s": self.cfg.ground_timeout_s}
+
+        for name, fn in {**commands, "heartbeat": heartbeat}.items():
+            out[name] = wrap(name, fn)
+        return out
+
+    def note_ground_command(self, name: str = "heartbeat", t_us: int | None = None) -> None:
+        """A command from the ground arrived (vehicle time ``t_us``, default now)."""
+        if t_us is None:
+            t_us = self.companion.vehicle_time_us() if self.companion is not None else 0
+        was_lost = self._ground_lost
+        self.ground.note(t_us * 1e-6, name)
+        if was_lost:
+            self._ground_lost = False
+            self._event(Severity.NOTICE, "failsafe: ground command stream back", t_us=t_us)
+            self.timeline.note(t_us, "ground_stream_back", "ground command stream back")
+
+    def takes_landing(self) -> bool:
+        """The flight director wants to land: True if the failsafe lands instead (after a propeller loss the
+        relaxed controller descends to the floor and cuts the motors; PX4's landing cannot fly it)."""
+        c = self.actions.controller if self.actions is not None else Controller.NORMAL
+        if c in _RELAXED:
+            if self._relaxed_landing_since_s is None:
+                self._relaxed_landing_since_s = self._now_s
+                self._event(Severity.WARNING, "failsafe: landing with the relaxed-hover controller")
+                self.timeline.note(round(self._now_s * 1e6), "relaxed_landing", "landing requested")
+            return True
+        return c in _OWNING
+
+    # ====================================================================================== IMU rate
+    def on_imu(self, s: Any, esc: Any) -> None:
+        """Every IMU sample (`companion.link.ImuSample`) and the ESC sample pushed with it (or None)."""
+        t0 = time.perf_counter_ns()
+        cfg = self.cfg
+        if not self._calibrated and not self._armed:
+            if self.calibrator.samples < cfg.calibration_s * self._imu_hz and not self._airborne:
+                g = np.asarray(s.gyro_flu_rad_s)
+                self.calibrator.add(g)
+                x = np.concatenate((g, np.asarray(s.accel_flu_m_s2)))
+                self._imu_sum += x
+                self._imu_sq += x * x
+        elif not self._calibrated:
+            self._finish_calibration()
+        det = self.detector
+        if det is None:
+            return
+        self._det_count += 1
+        if self._det_count < self._det_every:
+            return
+        self._det_count = 0
+        prev = self._det_prev_t_us
+        self._det_prev_t_us = s.t_us
+        if prev is None or s.t_us <= prev:
+            return
+        dt = (s.t_us - prev) * 1e-6
+        gyro = np.asarray(s.gyro_flu_rad_s, dtype=float) - self._bias
+        accel = np.asarray(s.accel_flu_m_s2, dtype=float)
+        cmd = self._commanded_speeds(float(gyro[2]))
+        esc_w = None
+        if esc is not None and esc.first_index == 0:
+            esc_w = np.abs(np.asarray(esc.omega_rad_s[: cfg.airframe.n_rotors], dtype=float))
+        airborne = self._airborne and self._airborne_since_us is not None and \
+            s.t_us - self._airborne_since_us >= cfg.airborne_holdoff_s * 1e6
+        out = det.step(gyro, accel, cmd, dt, esc_speed_rad_s=esc_w, airborne=airborne)
+        if self.detector_record is not None:
+            self.detector_record.append((s.t_us, tuple(gyro), tuple(accel), tuple(cmd),
+                                         None if esc_w is None else tuple(esc_w), airborne))
+        if out.detected_now:
+            self.failed = out.failed
+            props = ",".join(str(i + 1) for i in sorted(out.detected_now))
+            self.detections.append({"t_us": s.t_us, "propellers": sorted(out.detected_now),
+                                    "source": out.source,
+                                    "match_ratio": out.match_ratio})
+            self._event(Severity.CRITICAL, f"failsafe: propeller loss detected: propeller(s) {props} "
+                                           f"(1-based, "
+                                           f"{out.source} residual)", t_us=s.t_us)
+            self.timeline.note(s.t_us, "propeller_loss_detected", props, source=out.source)
+            self._meta()
+        self.cost.add("detector", time.perf_counter_ns() - t0)
+
+    def _finish_calibration(self) -> None:
+        n = self.calibrator.samples
+        if n:
+            self._bias = self.calibrator.bias_rad_s
+            self.lateral.set_bias(self._bias)
+        self._calibrated = True
+        b = self._bias
+        self._event(Severity.INFO, f"failsafe: gyro bias calibrated over {n} samples: "
+                                   f"({b[0]:+.4f}, {b[1]:+.4f}, {b[2]:+.4f}) rad/s")
+        if n >= 100:  # the detector's noise check at rest
+            mean = self._imu_sum / n
+            sd = np.sqrt(np.maximum(self._imu_sq / n - mean * mean, 0.0))
+            self.imu_noise = tuple(float(x) for x in sd)
+            cfg = self.cfg
+            if self.detector is not None and (max(sd[:3]) > cfg.detector_max_gyro_noise_rad_s
+                                              or max(sd[3:]) > cfg.detector_max_accel_noise_m_s2):
+                self.detector = None
+                self._event(Severity.WARNING,
+                            "failsafe: propeller-loss detector off: IMU noise at rest gyro "
+                            f"{max(sd[:3]):.3f} rad/s, accelerometer {max(sd[3:]):.2f} m/s² (1 sigma per "
+                            "sample) "
+                            f"exceeds its validated range ({cfg.detector_max_gyro_noise_rad_s:g} rad/s, "
+                            f"{cfg.detector_max_accel_noise_m_s2:g} m/s²)")
+                self.timeline.note(0, "detector_off", "IMU noise", gyro_sd=float(max(sd[:3])),
+                                   accel_sd=float(max(sd[3:])))
+            self._meta()
+
+    def _commanded_speeds(self, r: float) -> np.ndarray:
+        """Signed commanded body-relative motor speeds: ours in the relaxed/off states, else PX4's."""
+        n = self.cfg.airframe.n_rotors
+        c = self.actions.controller if self.actions is not None else Controller.NORMAL
+        if c is Controller.MOTORS_OFF:
+            return np.zeros(n)
+        if c in _RELAXED and self._relaxed_cmd is not None:
+            return self._relaxed_cmd.speed_rad_s
+        a = self.tap.latest
+        if a is None or not a.armed or self.companion is None:
+            return np.zeros(n)
+        return np.array(self.motor.speed_rad_s(self.motor.thrust_N(a.u), r))
+
+    # ===================================================================================== tick
+    def step(self, inputs: Any) -> None:
+        """One failsafe tick (`companion.runtime.app.FailsafeInputs`)."""
+        t0 = time.perf_counter_ns()
+        cfg = self.cfg
+        now_us = int(inputs.t_us)
+        now = now_us * 1e-6
+        self._now_s = now
+        comp = self.companion
+        if inputs.armed and not self._armed and self._ground_z_m is None:
+            pos = comp.estimate_position() if comp is not None else None
+            self._ground_z_m = pos[2] if pos is not None else 0.0
+        if inputs.armed and not self._calibrated:
+            self._finish_calibration()
+        self._armed = bool(inputs.armed)
+        airborne = bool(inputs.in_air and inputs.armed)
+        if airborne and not self._airborne:
+            self._airborne_since_us = now_us
+        self._airborne = airborne
+        e = inputs.estimate
+        # data channel: the EKF -> failsafe update stream
+        if e is not None and (self._last_est_t_us is None or e.t_us > self._last_est_t_us):
+            self._last_est_t_us = e.t_us
+            self._last_data_s = now
+        positioning_ok = bool(inputs.positioning_ok) and getattr(inputs, "uwb_age_s", 0.0) < cfg.uwb_timeout_s
+        ground_z = self._ground_z_m if self._ground_z_m is not None else 0.0
+        if positioning_ok and e is not None and now_us >= self._next_update_us:
+            self._apply_update(e, now_us, ground_z)
+        # the ground command stream
+        ground_lost = self.ground.lost(now)
+        if ground_lost and not self._ground_lost:
+            self._ground_lost = True
+            self._on_ground_lost(now_us)
+        if cfg.ground_action is GroundLossAction.EMERGENCY and self.ground.armed:
+            last_ground = self.ground.last_s
+        else:
+            last_ground = now
+        # supervisor
+        lat = self.lateral.estimate
+        self._lat = lat
+        sup_airborne = airborne or (self._killed_at_s is not None and now - self._killed_at_s < KILL_HOLD_S)
+        if self._relaxed_landing_since_s is not None and e is not None and \
+                float(e.pos_W_m[2]) <= ground_z + cfg.touchdown_margin_m:
+            sup_airborne = False  # the relaxed landing reached the floor: LANDED -> IDLE (motors off)
+        sin = SupervisorInputs(
+            positioning_ok=positioning_ok, last_ground_command_s=last_ground,
+            last_update_s=self._last_update_s,
+            last_data_s=self._last_data_s, roll_rad=lat.roll_rad, pitch_rad=lat.pitch_rad,
+            speed_m_s=lat.speed_m_s, height_m=lat.height_m,
+            failed_propellers=self.failed if self.detector is not None else frozenset(),
+            airborne=sup_airborne, armed=bool(inputs.armed))
+        prev_controller = self.actions.controller if self.actions is not None else Controller.NORMAL
+        self.state, act = supervisor_step(self.state, sin, now, self._sup_params)
+        self.actions = act
+        for ev in act.events:
+            self._transition(ev, now_us)
+        if act.events or (comp is not None and comp.tel is not None):
+            self._publish(now_us, force=bool(act.events))
+        # the controller of the mode
+        c = act.controller
+        gyro = inputs.gyro_flu_rad_s
+        if not (math.isfinite(gyro[0]) and math.isfinite(gyro[1]) and math.isfinite(gyro[2])):
+            gyro = (0.0, 0.0, 0.0)
+        if c in _OWNING and not self._owns:
+            self._take_over()
+        elif c not in _OWNING and self._owns:
+            self._hand_back(now_us)
+        if c in _EMERGENCY:
+            self._emergency(c is Controller.EMERGENCY_DESCENT)
+        elif c in _RELAXED:
+            b = self._bias
+            gyro_c = np.array((gyro[0] - b[0], gyro[1] - b[1], gyro[2] - b[2]))
+            self._relaxed(act, e, gyro_c, now, ground_z, positioning_ok, prev_controller)
+        elif c is Controller.MOTORS_OFF:
+            self._motors_off(now)
+        elif c is Controller.NORMAL_LANDING and not self._requested_land:
+            self._requested_land = True
+            if comp is not None:
+                comp.director.request_land()
+        if c not in _RELAXED:
+            self._relaxed_cmd = None
+            self._propagate(gyro, inputs, c, lat)
+        if c is not Controller.NORMAL_LANDING:
+            self._requested_land = False
+        if self.trace is not None:
+            le = self.lateral.estimate
+            self.trace.append((now_us, self.state.mode.value, le.roll_rad, le.pitch_rad, le.velocity_x_m_s,
+                               le.velocity_y_m_s, le.height_m, *self._rate_cmd.tolist(), self._collective))
+        self.cost.add(f"tick_{c.value}", time.perf_counter_ns() - t0)
+
+    # ------------------------------------------------------------------------------- [P4] estimator
+    def _apply_update(self, e: Any, now_us: int, ground_z: float) -> None:
+        upd = OffboardUpdate.from_world(e.vel_W_m_s, quat_to_matrix(e.q_WB), float(e.pos_W_m[2]) - ground_z)
+        if not self._updated_once:
+            self.lateral.reset(upd)
+            self._updated_once = True
+        else:
+            age = max(0, round((now_us - e.t_us) / self._tick_us))  # the estimate's age in ticks (4.21)
+            self.lateral.apply_update(upd, age)
+        self._last_update_s = now_us * 1e-6
+        self._next_update_us = now_us + round(1e6 / self.cfg.update_hz)
+
+    def _propagate(self, gyro: tuple[float, float, float], inputs: Any, c: Controller, est: Any) -> None:
+        af = self.cfg.airframe
+        a = self.tap.latest
+        fresh = a is not None and a.armed and _loop_us() - a.rx_us <= ACTUATOR_MAX_AGE_US
+        model: Any
+        if fresh and self._plus:
+            alpha, fl = self._alpha_motor, self._forces_lagged
+            for i, f in enumerate(self.motor.thrust_N(a.u)):  # type: ignore[union-attr]
+                fl[i] += alpha * (f - fl[i])  # the motor lag before (4.4)
+            # (4.17) from the commanded forces, (4.4) (= moment_accel_from_forces, in floats)
+            model = (self._roll_gain * (fl[1] - fl[3]), self._pitch_gain * (fl[2] - fl[0]))
+            collective = (fl[0] + fl[1] + fl[2] + fl[3]) / af.mass_kg
+        elif fresh:
+            alpha, fl = self._alpha_motor, self._forces_lagged
+            for i, f in enumerate(self.motor.thrust_N(a.u)):  # type: ignore[union-attr]
+                fl[i] += alpha * (f - fl[i])
+            model = moment_accel_from_forces(np.array(fl), self._lat_params)
+            collective = sum(fl) / af.mass_kg
+        else:
+            model = rate_loop_accel(self._rate_cmd[:2], np.array([est.roll_rate_rad_s, est.pitch_rate_rad_s]),
+                                    self.cfg.emergency.k_q_1_s)  # (4.26)
+            az = float(inputs.accel_flu_m_s2[2])
+            collective = az if math.isfinite(az) else af.gravity_m_s2
+        if c in _EMERGENCY:
+            collective = self._collective  # (4.20): the commanded collective
+        elif not inputs.armed:
+            collective = 0.0
+        self.lateral.propagate(gyro, model, collective)
+
+    # ------------------------------------------------------------------------------------ controllers
+    def _emergency(self, descend: bool) -> None:
+        cmd = emergency_command(self._lat, self.cfg.emergency, descend=descend)
+        self._rate_cmd = np.array(cmd.body_rate_rad_s)
+        self._collective = cmd.collective_m_s2
+        thrust = min(1.0, max(0.0, self.cfg.airframe.mass_kg * cmd.collective_m_s2 / self.cfg.full_thrust_N))
+        self.link.send_attitude_target(thrust=thrust, body_rate_flu_rad_s=cmd.body_rate_rad_s)
+        self._count("set_attitude_target")
+
+    def _relaxed(self, act: SupervisorActions, e: Any, gyro: np.ndarray, now: float, ground_z: float,
+                 positioning_ok: bool, prev: Controller) -> None:
+        table = self._table
+        if table is None or e is None:  # cannot happen: the supervisor enters only feasible, tabled cases
+            self._motors_off(now)
+            return
+        failed = act.failed_propellers
+        pos = np.asarray(e.pos_W_m, dtype=float)
+        if prev not in _RELAXED or failed != self._relaxed_set:
+            self._relaxed_mem = RelaxedHoverMemory()  # start (or restart with the larger set) the spin-up
+            if prev not in _RELAXED or self._hold_m is None:
+                self._hold_m = pos.copy()  # hold the point of the first detection
+            self._relaxed_set = failed
+        assert self._hold_m is not None
+        if act.controller is Controller.RELAXED_DESCENT:
+            ref = PositionReference(self._hold_m, vertical_accel_m_s2=-act.descent_accel_m_s2,
+                                    use_position_feedback=positioning_ok)
+        elif self._relaxed_landing_since_s is not None:
+            v = self.cfg.relaxed_landing_speed_m_s
+            z = max(ground_z, float(self._hold_m[2]) - v * (now - self._relaxed_landing_since_s))
+            vz = -v if z > ground_z else 0.0
+            ref = PositionReference(np.array([self._hold_m[0], self._hold_m[1], z]),
+                                    velocity_m_s=np.array([0.0, 0.0, vz]),
+                                    use_position_feedback=positioning_ok)
+        else:
+            ref = PositionReference(self._hold_m, use_position_feedback=positioning_ok)
+        state = VehicleState(pos, np.asarray(e.vel_W_m_s, dtype=float), quat_to_matrix(e.q_WB), gyro)
+        self._relaxed_mem, cmd = relaxed_hover_tick(table, failed, self._relaxed_mem, state, ref,
+                                                    self.cfg.relaxed, self._dt_s)
+        self._relaxed_cmd = cmd
+        self.link.send_motor_thrust(cmd.thrust_N.tolist())
+        self._count("motor_thrust_setpoint")
+
+    def _motors_off(self, now: float) -> None:
+        self.link.send_motor_thrust([0.0] * self.cfg.airframe.n_rotors)
+        self._count("motor_thrust_setpoint_zero")
+        if self._killed_at_s is None and self._armed:
+            self._killed_at_s = now
+            self._submit("kill", None)
+            self._event(Severity.CRITICAL, "failsafe: motors off (kill: zero motor thrust, force disarm)")
+            self.timeline.note(round(now * 1e6), "kill", "motors off")
+            if self.companion is not None:
+                self.companion.director.request_land()  # end the plan: the director waits for disarmed
+
+    def _take_over(self) -> None:
+        self._owns = True
+        st = self.link.status if self.link is not None else None
+        mode = st.mode if st is not None else ""
+        if mode != "OFFBOARD":
+            self._mode_before = mode or None
+            self._submit("mode", "OFFBOARD")
+            self._event(Severity.WARNING, f"failsafe: PX4 in {mode or 'unknown mode'}: switching to OFFBOARD")
+
+    def _hand_back(self, now_us: int) -> None:
+        self._owns = False
+        self._relaxed_landing_since_s = None
+        comp = self.companion
+        if comp is not None:
+            comp.send_setpoint_now()  # the director's setpoint at once: hand-back within the tick
+        if self._mode_before is not None and self._armed and self._killed_at_s is None:
+            self._submit("mode", self._mode_before)
+        self._mode_before = None
+
+    # ----------------------------------------------------------------------------------- ground stream
+    def _on_ground_lost(self, now_us: int) -> None:
+        act = self.cfg.ground_action
+        age = self.ground.age_s(now_us * 1e-6)
+        text = (f"failsafe: ground command stream lost ({age:.2f} s since the last command): action "
+                f"{act.value}")
+        self._event(Severity.CRITICAL if act is not GroundLossAction.REPORT else Severity.WARNING, text,
+                    t_us=now_us)
+        self.timeline.note(now_us, "ground_stream_lost", act.value, age_s=age)
+        if act is GroundLossAction.LAND and self._airborne and self.companion is not None:
+            self.companion.director.request_land()
+
+    # ------------------------------------------------------------------------------------------ helpers
+    def _transition(self, ev: Any, now_us: int) -> None:
+        self.timeline.add(ev)
+        self._event(severity_of(ev), ev.text(), t_us=round(ev.time_s * 1e6))
+        if ev.to_mode is Mode.NORMAL:
+            self._killed_at_s = None if not self._armed else self._killed_at_s
+        self._meta()
+
+    def _publish(self, now_us: int, *, force: bool) -> None:
+        comp = self.companion
+        if comp is None or comp.tel is None or self.actions is None:
+            return
+        comp.tel.publish(failsafe_record(now_us, self.state, self.actions), force=force)
+        if force:
+            comp.tel.set_status(failsafe=self.state.mode.value)
+
+    def _event(self, severity: int, text: str, *, t_us: int | None = None) -> None:
+        comp = self.companion
+        if comp is not None:
+            comp.event("failsafe", severity, text)
+        else:
+            log.info("%s", text)
+
+    def _submit(self, kind: str, arg: Any) -> None:
+        q = self._queue
+        if q is None or q.full():
+            self._queue_drops += 1
+            self._event(Severity.WARNING, f"failsafe: {kind} {arg or ''} not sent (command queue)")
+            return
+        q.put_nowait((kind, arg))
+
+    def _count(self, key: str) -> None:
+        self.commands_sent[key] = self.commands_sent.get(key, 0) + 1
+
+    def _meta(self) -> None:
+        comp = self.companion
+        if comp is None or comp.recorder is None:
+            return
+        comp.recorder.meta["failsafe"] = {"config": self.cfg.as_dict(), **self.timeline.as_dict(),
+                                          "detections": list(self.detections),
+                                          "failed_propellers": sorted(self.failed)}
+
+    def report(self) -> dict[str, Any]:
+        """Figures of the run (counts, detections, timeline, cost; wall-clock cost is not deterministic)."""
+        return {"timeline": [e.as_dict() for e in self.timeline.transitions],
+                "notes": list(self.timeline.notes),
+                "detections": list(self.detections), "commands": dict(self.commands_sent),
+                "ground": {"armed": self.ground.armed, "count": self.ground.count,
+                           "by_command": dict(self.ground.by_command)},
+                "bias_rad_s": self._bias.tolist(), "calibration_samples": self.calibrator.samples,
+                "imu_noise_at_rest": self.imu_noise, "detector_on": self.detector is not None,
+                "queue_drops": self._queue_drops, "cost": self.cost.summary()}
+
+    _now_s = 0.0
+    _imu_hz = 1000.0
+
+
+def _loop_us() -> int:
+    return loop_now_us()
+
+
+def _table_for(cfg: FailsafeConfig) -> dict[frozenset[int], FailureCase] | None:
+    """The relaxed-hover table: the committed one (the default airframe), or solved when configured."""
+    from companion.failsafe import hover_table_data
+
+    if cfg.relaxed_hover == "auto" and hover_table_data.PARAMS_REPR != repr(cfg.airframe):
+        return None
+    return failure_table(cfg.airframe, cfg.relaxed)

@@ -1,0 +1,163 @@
+"""Closed-loop failsafe flights (issue 6): SITL + companion + `FailsafeTask` in lockstep, in worker processes.
+
+Every job flies the embedded stack once per session (`launcher.embedded.fly_embedded`), injects its fault from
+the SITL's physics loop (``on_sitl_step``: the UWB tag cut when the truth crosses x = 0, a propeller removed
+at a time, a gyro bias), saves the companion's flight log and returns plain data (picklable). Used by the
+tests beside this file and by ``bench/bench_failsafe_e2e.py``.
+
+The [P4] straight-flight plan (`companion.failsafe_runtime.straight_flight`) is not one of the runtime's
+patterns: a job flies it by replacing the flight director's plan builder (``companion.runtime.flight.
+pattern_legs``) in its own worker process.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+
+ACCEL_M_S2 = 3.0        # peak acceleration of the straight-flight ramp
+CRUISE_BEFORE_S = 1.0   # constant v0 for this long before the cut line
+HEIGHT_M = 2.0          # flight height of every job
+HOVER_CUT_S = 13.0      # v0 = 0: the cut, during the hover at the cut point
+P3_FAIL_S = 12.0        # the propeller loss, hovering at 2 m since ~10.9 s
+
+
+@dataclass(frozen=True)
+class Job:
+    name: str
+    kind: str                         # "straight" (P4 corridor, p6) | "hover_p3" (P3 airframe)
+    v0_m_s: float = 0.0
+    seed: int = 1
+    failsafe: bool = True
+    rotors: tuple[int, ...] = ()      # 1-based, removed at fail_s
+    fail_s: float = P3_FAIL_S
+    gyro_bias_rad_s: tuple[float, float, float] | None = None   # injected together with the cut
+    uwb_dropout_s: tuple[float, float] | None = None             # (start, duration) of a UWB cut by time
+    ground_heartbeats_s: tuple[float, float, float] | None = None  # (start, end, period) of cmd/heartbeat
+    max_sim_s: float = 40.0
+    fs: dict[str, Any] = field(default_factory=dict)              # FailsafeConfig overrides
+
+
+def straight_start_x(v0: float) -> float:
+    from companion.failsafe_runtime.straight_flight import start_x_m
+
+    return start_x_m(v0, ACCEL_M_S2, CRUISE_BEFORE_S) if v0 > 0 else 0.0
+
+
+def _install_plan(job: Job) -> None:
+    """The straight-flight plan in place of the runtime's pattern (this worker process only)."""
+    import companion.runtime.flight as flight_mod
+    from companion.failsafe_runtime.straight_flight import straight_flight_legs
+    from companion.runtime.mission import Leg, goto_limits, plan_goto
+    from companion.telemetry.records import TrajectoryKind
+
+    start = np.array([straight_start_x(job.v0_m_s), 0.0, HEIGHT_M])
+
+    def legs(cfg: Any, here: Any) -> list[Any]:
+        first = Leg("goto start", TrajectoryKind.GOTO, plan_goto(here, start, goto_limits(cfg)), 0.0)
+        plan = [first, *straight_flight_legs(start, job.v0_m_s, accel_m_s2=ACCEL_M_S2,
+                                             cruise_before_s=CRUISE_BEFORE_S, hover_s=8.0)]
+        n = len(plan)
+        return [Leg(lg.name, lg.kind, lg.trajectory, lg.yaw_rad, 0, i, n) for i, lg in enumerate(plan)]
+
+    flight_mod.pattern_legs = legs  # type: ignore[assignment]
+
+
+def run_job(job: Job, out_dir: str) -> tuple[str, dict[str, Any]]:
+    """Fly ``job``; returns (log path, info)."""
+    from dataclasses import replace
+
+    from companion.failsafe_runtime import FailsafeTask
+    from companion.runtime.config import RuntimeConfig
+    from companion.runtime.flightlog import FlightRecorder
+    from launcher.embedded import embedded_scenario, failsafe_config_for, fly_embedded, runtime_config_for
+    from sitl.scenario import FaultEvent
+
+    if job.kind == "straight":
+        _install_plan(job)
+        scenario = embedded_scenario("failsafe_corridor", seed=job.seed, duration_s=job.max_sim_s, overrides={
+            "initial": {"position_m": [straight_start_x(job.v0_m_s), 0.0, 0.0]}})
+    else:
+        scenario = embedded_scenario("failsafe_hover_p3", seed=job.seed, duration_s=job.max_sim_s)
+    base = RuntimeConfig()
+    fcfg = replace(failsafe_config_for(scenario), **job.fs)
+    base = replace(base, companion=replace(base.companion, telemetry=False,
+                                           failsafe_hz=fcfg.rate_hz if job.failsafe else 50.0))
+    cfg = runtime_config_for(scenario, base, hover_s=job.max_sim_s)
+    hook = FailsafeTask(fcfg) if job.failsafe else None
+    info: dict[str, Any] = {"cut_us": None, "fail_us": None, "contacts": [], "cut_state": None}
+    state = {"n_ev": 0, "next_hb_us": None}
+
+    def on_step(inst: Any) -> None:
+        t = inst.now_us
+        veh = inst.vehicle
+        if len(veh.events) > state["n_ev"]:
+            for ev in veh.events[state["n_ev"]:]:
+                if ev.kind in ("touchdown", "crash"):
+                    info["contacts"].append((ev.t_us, ev.kind, ev.detail))
+            state["n_ev"] = len(veh.events)
+        if job.kind == "straight" and info["cut_us"] is None:
+            p, v, *_ = veh.quad.kinematics()
+            due = (p[0] >= 0.0 and p[2] > 1.0 and t > 5e6) if job.v0_m_s > 0 else t >= HOVER_CUT_S * 1e6
+            if due:
+                info["cut_us"] = t
+                info["cut_state"] = (list(map(float, p)), list(map(float, v)))
+                veh.apply_fault(FaultEvent(t, "uwb_off"), True)
+                if job.gyro_bias_rad_s is not None:
+                    veh.apply_fault(FaultEvent(t, "gyro_bias", vector=job.gyro_bias_rad_s), True)
+        if job.rotors and info["fail_us"] is None and t >= round(job.fail_s * 1e6):
+            info["fail_us"] = t
+            info["fail_state"] = list(map(float, veh.quad.kinematics()[0]))
+            for r in job.rotors:
+                veh.apply_fault(FaultEvent(t, "propeller_loss", rotor=r), True)
+        if job.uwb_dropout_s is not None:
+            a, d = job.uwb_dropout_s
+            if t == round(a * 1e6):
+                veh.apply_fault(FaultEvent(t, "uwb_off"), True)
+            elif t == round((a + d) * 1e6):
+                veh.apply_fault(FaultEvent(t, "uwb_off"), False)
+        if job.ground_heartbeats_s is not None and hook is not None:
+            a, b, dt = job.ground_heartbeats_s
+            nxt = state["next_hb_us"] if state["next_hb_us"] is not None else round(a * 1e6)
+            if a * 1e6 <= t <= b * 1e6 and t >= nxt:
+                hook.note_ground_command("heartbeat", t)
+                state["next_hb_us"] = t + round(dt * 1e6)
+
+    recorder = FlightRecorder()
+    res = fly_embedded(scenario, cfg, recorder=recorder, companion_kwargs={"failsafe": hook} if hook else {},
+                       on_sitl_step=on_step, max_sim_s=job.max_sim_s)
+    path = recorder.save(Path(out_dir) / f"{job.name}.npz")
+    rep = res.report
+    info.update({
+        "phase": rep.outcome.phase.value if rep.outcome else None,
+        "reason": rep.outcome.reason if rep.outcome else "",
+        "events": rep.events, "wall_s": res.wall_s, "sim_s": res.sim_s,
+        "mass_kg": float(scenario.vehicle.mass_kg),
+        "failsafe": hook.report() if hook is not None else None,
+        "sched": {s.name: {"rate_hz": s.rate_hz, "missed": s.missed, "exec_p50_us": s.exec_p50_us}
+                  for s in rep.scheduler},
+    })
+    return str(path), info
+
+
+def run_jobs(jobs: tuple[Job, ...] | list[Job], out_dir: str, workers: int = 2) -> dict[str, tuple[str, Any]]:
+    """Every job in a fresh spawned process, ``workers`` at a time."""
+    import concurrent.futures
+    import multiprocessing
+    import sys
+
+    here = str(Path(__file__).resolve().parent)
+    if here not in sys.path:
+        sys.path.insert(0, here)
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                                max_tasks_per_child=1) as pool:
+        futures = {job.name: pool.submit(run_job, job, out_dir) for job in jobs}
+        return {name: f.result() for name, f in futures.items()}

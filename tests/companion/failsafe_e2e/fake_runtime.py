@@ -1,0 +1,128 @@
+"""A stand-in for the runtime around `FailsafeTask`: what `companion.runtime.app.Companion` gives the hook
+(link with status and sends, director, events, recorder metadata, telemetry) on a fake clock. Used by the
+unit tests of the failsafe task and by ``bench/bench_failsafe_e2e.py`` (the task's cost per tick)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from companion.estimation import Phase
+from companion.estimation.estimator import Estimate
+from companion.link import LinkState
+from companion.runtime.app import FailsafeInputs
+
+
+@dataclass
+class FakeStatus:
+    armed: bool = True
+    mode: str = "OFFBOARD"
+    in_air: bool = True
+
+
+@dataclass
+class FakeLink:
+    status: FakeStatus = field(default_factory=FakeStatus)
+    sent: list[tuple[str, Any]] = field(default_factory=list)
+    keep: bool = True
+    core: Any = field(default_factory=lambda: SimpleNamespace(_handlers={}, _per_msg={}))
+
+    def send_attitude_target(self, *, thrust: float, body_rate_flu_rad_s: Any = None,
+                             q_enu_flu: Any = None) -> None:
+        if self.keep:
+            self.sent.append(("attitude", (thrust, tuple(body_rate_flu_rad_s))))
+
+    def send_motor_thrust(self, thrust_n: Any) -> None:
+        if self.keep:
+            self.sent.append(("motors", tuple(thrust_n)))
+
+    async def set_mode(self, mode: str) -> None:
+        self.sent.append(("mode", mode))
+        self.status.mode = mode
+
+    async def disarm(self, *, force: bool = False) -> None:
+        self.sent.append(("disarm", force))
+        self.status.armed = False
+
+
+class FakeDirector:
+    def __init__(self) -> None:
+        self.land_requests = 0
+
+    def request_land(self) -> None:
+        self.land_requests += 1
+
+
+class FakeTelemetry:
+    def __init__(self) -> None:
+        self.records: list[tuple[Any, bool]] = []
+        self.status: dict[str, Any] = {}
+
+    def publish(self, rec: Any, *, force: bool = False) -> bool:
+        self.records.append((rec, force))
+        return True
+
+    def set_status(self, **kw: Any) -> None:
+        self.status.update(kw)
+
+
+class FakeCompanion:
+    """Enough of `Companion` for `FailsafeTask` (attach, events, director, telemetry, recorder meta)."""
+
+    def __init__(self, failsafe_hz: float = 500.0, imu_rate_hz: float = 1000.0,
+                 telemetry: bool = False) -> None:
+        self.cfg = SimpleNamespace(companion=SimpleNamespace(failsafe_hz=failsafe_hz, command_timeout_s=5.0),
+                                   link=SimpleNamespace(imu_rate_hz=imu_rate_hz),
+                                   vehicle=SimpleNamespace(n_rotors=4))
+        self.rotor_spin: tuple[int, ...] | None = None
+        self.link = FakeLink()
+        self.director = FakeDirector()
+        self.tel = FakeTelemetry() if telemetry else None
+        self.recorder = SimpleNamespace(meta={})
+        self.events: list[tuple[int, str, int, str]] = []
+        self.t_us = 0
+        self.pos = np.array([0.0, 0.0, 0.0])
+        self.setpoints_now = 0
+
+    def vehicle_time_us(self) -> int:
+        return self.t_us
+
+    def event(self, source: str, severity: int, text: str) -> None:
+        self.events.append((self.t_us, source, int(severity), text))
+
+    def estimate_position(self) -> tuple[float, float, float]:
+        return (float(self.pos[0]), float(self.pos[1]), float(self.pos[2]))
+
+    def send_setpoint_now(self) -> None:
+        self.setpoints_now += 1
+
+    def texts(self, source: str = "failsafe") -> list[str]:
+        return [e[3] for e in self.events if e[1] == source]
+
+
+def estimate(t_us: int, pos: Any = (0.0, 0.0, 2.0), vel: Any = (0.0, 0.0, 0.0),
+             q: Any = (1.0, 0.0, 0.0, 0.0)) -> Estimate:
+    v = np.asarray(vel, dtype=float)
+    return Estimate(int(t_us), np.asarray(pos, dtype=float), v, v.copy(), np.asarray(q, dtype=float),
+                    np.eye(9) * 1e-4, Phase.FLIGHT)
+
+
+def inputs(t_us: int, *, est: Estimate | None = None, positioning_ok: bool = True, uwb_age_s: float = 0.005,
+           armed: bool = True, in_air: bool = True, gyro: Any = (0.0, 0.0, 0.0),
+           accel: Any = (0.0, 0.0, 9.81)) -> FailsafeInputs:
+    return FailsafeInputs(t_us=int(t_us), estimate=est if est is not None else estimate(t_us - 1000),
+                          health=None, healthy=positioning_ok, positioning_ok=positioning_ok,
+                          link_state=LinkState.CONNECTED, heartbeat_age_s=0.5, imu_age_s=0.001,
+                          gyro_flu_rad_s=tuple(gyro), accel_flu_m_s2=tuple(accel), armed=armed, in_air=in_air,
+                          uwb_age_s=uwb_age_s)
+
+
+def imu(t_us: int, gyro: Any = (0.0, 0.0, 0.0), accel: Any = (0.0, 0.0, 9.81)) -> Any:
+    return SimpleNamespace(t_us=int(t_us), gyro_flu_rad_s=tuple(gyro), accel_flu_m_s2=tuple(accel))
+
+
+__all__ = ["FakeCompanion", "FakeLink", "estimate", "imu", "inputs", "math"]
