@@ -17,7 +17,8 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
 
 def test_the_hover_scenario_streams_imu_and_uwb_at_their_rates_and_takes_off_on_command():
-    scenario = load_scenario("hover")
+    # GPS aiding: this test has no estimator sending ODOMETRY, so the vehicle needs its own position to arm
+    scenario = load_scenario("hover", {"px4": {"aiding": "gps"}})
     uwb_hz = scenario.uwb.rate_hz
     cfg = LinkConfig(expected_rates_hz={"UWB_RANGE": uwb_hz})
 
