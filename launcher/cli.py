@@ -75,6 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--no-telemetry", action="store_true", help="do not open a Zenoh session")
     fly.add_argument("--link-cut", action="append", default=[], metavar="T:D",
                      help="embedded: lose every MAVLink datagram from T s for D s (repeatable)")
+    fly.add_argument("--failsafe", choices=("on", "off"), default="on",
+                     help="the on-board failsafe (issue 6; docs/failsafe.md): [P4] emergency hover and crash "
+                          "landing, [P3] relaxed hover after a propeller loss; [failsafe] table of --config "
+                          "(default on)")
     fly.add_argument("--no-plot", action="store_true", help="do not write the PNG")
     fly.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     return ap
@@ -139,6 +143,46 @@ def _config(args: argparse.Namespace) -> RuntimeConfig:
     return replace(base, companion=comp)
 
 
+def _failsafe(args: argparse.Namespace, cfg: RuntimeConfig, scenario: Any = None
+              ) -> tuple[RuntimeConfig, dict[str, Any]]:
+    """The failsafe hook (``--failsafe on``) and the runtime configuration that schedules it at its rate."""
+    if args.failsafe == "off":
+        return cfg, {}
+    from companion.failsafe_runtime import FailsafeConfig, FailsafeTask, load_failsafe_config
+
+    fs = load_failsafe_config(args.config) if args.config else FailsafeConfig()
+    if scenario is not None and not (args.config and _has_failsafe_airframe(args.config)):
+        from launcher.embedded import failsafe_config_for
+
+        fs = failsafe_config_for(scenario, fs)  # the simulated airframe's model
+    if not fs.enabled:
+        return cfg, {}
+    cfg = replace(cfg, companion=replace(cfg.companion, failsafe_hz=fs.rate_hz))
+    return cfg, {"failsafe": FailsafeTask(fs)}
+
+
+def _print_failsafe(kw: dict[str, Any]) -> None:
+    hook = kw.get("failsafe")
+    if hook is None:
+        return
+    rep = hook.report()
+    tl = rep["timeline"]
+    print(f"failsafe: {len(tl)} transition(s)" + ("" if tl else " (stayed normal)")
+          + (f", detector {'on' if rep['detector_on'] else 'off'}"))
+    for e in tl:
+        print(f"  t {e['t_us'] * 1e-6:8.3f} s  {e['from']} -> {e['to']}: {e['reason']}"
+              + (f" ({e['detail']})" if e["detail"] else ""))
+
+
+def _has_failsafe_airframe(path: str) -> bool:
+    import tomllib
+
+    with open(path, "rb") as fh:
+        doc = tomllib.load(fh)
+    table = doc.get("failsafe", {})
+    return isinstance(table, dict) and "airframe" in table
+
+
 def _write_outputs(recorder: FlightRecorder, out_dir: Path, stem: str, plot_png: bool,
                    extra: dict[str, Any]) -> tuple[Path, Path | None, Path, Any]:
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -183,6 +227,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
 
     scenario = embedded_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
     cfg = runtime_config_for(scenario, cfg, hover_s=args.hover, laps=args.laps)
+    cfg, kw = _failsafe(args, cfg, scenario)
     recorder = FlightRecorder()
     printer = _ProgressPrinter(args.quiet, recorder)
     mode = "lockstep" if args.speed is None else f"wall clock x{args.speed:g}"
@@ -190,15 +235,18 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     print(f"uwb-companion: embedded SITL ({mode}), scenario {scenario.name}, seed {scenario.seed}, pattern "
           f"{cfg.flight.pattern}, estimator {cfg.companion.estimator}"
           + (f", telemetry {tel.prefix}/{tel.vehicle} on {', '.join(tel.listen)}"
-             if cfg.companion.telemetry else ""), flush=True)
+             if cfg.companion.telemetry else "") + f", failsafe {'on' if kw else 'off'}", flush=True)
     res = fly_embedded(scenario, cfg, speed=args.speed, recorder=recorder, on_progress=printer,
-                       link_cuts_s=cuts, handle_signals=True)
+                       link_cuts_s=cuts, handle_signals=True, companion_kwargs=kw)
     printer.done()
     stem = f"companion_{scenario.name}_seed{scenario.seed}"
     extra = {"wall_s": res.wall_s, "sim_s": res.sim_s, "real_time_factor": res.real_time_factor,
              "sitl_wall_s": res.sitl_wall_s, "task_exec_us": _wall_profile(res.report)}
+    if kw:
+        extra["failsafe"] = kw["failsafe"].report()
     path, png, js, summary = _write_outputs(recorder, Path(args.out), stem, not args.no_plot, extra)
     print(summary.text())
+    _print_failsafe(kw)
     print(f"flight log {path}" + (f", plot {png}" if png else "") + f", summary {js}")
     return _exit_code(res.report, False)
 
@@ -211,15 +259,17 @@ def _fly_external(args: argparse.Namespace, cfg: RuntimeConfig) -> int:
         cfg = runtime_config_for(scenario, cfg, hover_s=args.hover, laps=args.laps)
         name = scenario.name
     else:
+        scenario = None
         fl = cfg.flight
         cfg = replace(cfg, flight=replace(fl, hover_s=args.hover if args.hover is not None else fl.hover_s,
                                           laps=args.laps if args.laps is not None else fl.laps))
         name = Path(args.config).stem
     speed = args.speed if args.speed is not None else 1.0
+    cfg, kw = _failsafe(args, cfg, scenario if args.config is None else None)
     recorder = FlightRecorder()
     printer = _ProgressPrinter(args.quiet, recorder)
     print(f"uwb-companion: vehicle at {args.connect} (wall clock x{speed:g}), pattern {cfg.flight.pattern}, "
-          f"estimator {cfg.companion.estimator}", flush=True)
+          f"estimator {cfg.companion.estimator}, failsafe {'on' if kw else 'off'}", flush=True)
     from sitl.clock import ScaledTimeLoop
 
     stopped = [False]
@@ -234,7 +284,7 @@ def _fly_external(args: argparse.Namespace, cfg: RuntimeConfig) -> int:
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, on_signal)
-        comp = Companion(cfg, recorder=recorder, on_progress=printer, truth=True)
+        comp = Companion(cfg, recorder=recorder, on_progress=printer, truth=True, **kw)
         return await comp.run(args.connect, stop=stop)
 
     wall0 = time.perf_counter()
@@ -244,9 +294,12 @@ def _fly_external(args: argparse.Namespace, cfg: RuntimeConfig) -> int:
     recorder.meta.setdefault("run", {}).update({"mode": "external", "url": args.connect, "speed": speed,
                                                 "scenario": name})
     extra = {"wall_s": time.perf_counter() - wall0, "task_exec_us": _wall_profile(report)}
+    if kw:
+        extra["failsafe"] = kw["failsafe"].report()
     path, png, js, summary = _write_outputs(recorder, Path(args.out), f"companion_{name}_external",
                                             not args.no_plot, extra)
     print(summary.text())
+    _print_failsafe(kw)
     print(f"flight log {path}" + (f", plot {png}" if png else "") + f", summary {js}")
     return _exit_code(report, stopped[0])
 

@@ -235,6 +235,15 @@ def plot(log: CompanionLog, path: str | Path, *, window_us: tuple[int, int] | No
     if win is not None:
         for a in axes:
             a.axvspan(ts(win[0]), ts(win[1]), color="0.9", zorder=-1)
+    for e in log.events:  # issue 6: the failsafe's transitions ("failsafe: normal -> emergency_hover: ...")
+        text = str(e.get("text", ""))
+        if e.get("source") == "failsafe" and text.startswith("failsafe: ") and " -> " in text:
+            x = float(ts(e["t_us"]))
+            for a in axes:
+                a.axvline(x, color="tab:red", lw=0.8, ls="-.", alpha=0.7)
+            axes[0].annotate(text.split(" -> ", 1)[1].split(":", 1)[0], (x, 0.98),
+                             xycoords=("data", "axes fraction"), rotation=90, fontsize=7, color="tab:red",
+                             va="top", ha="right")
     run = log.meta.get("run", {})
     fig.suptitle(f"uwb-companion: {run.get('scenario', '')} seed {run.get('seed', '')} — truth, estimate "
                  "±3σ, setpoint (grey: evaluation window)", fontsize=10)

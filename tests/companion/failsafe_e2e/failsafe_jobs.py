@@ -45,6 +45,23 @@ class Job:
     fs: dict[str, Any] = field(default_factory=dict)              # FailsafeConfig overrides
 
 
+#: the [P4] §4.11 protocol (spec §6.4) and the thesis bounds on |v(2 s)|; P3 propeller loss in hover at 2 m
+P4_BOUNDS_M_S = {0.0: 0.3, 1.0: 0.6, 2.0: 1.1, 4.0: 2.0}
+GYRO_BIAS_RAD_S = 0.05  # about body y (pitch), injected at the cut of a hover
+UWB_DROPOUT = (11.5, 1.0)       # ground job: the tag silent from 11.5 s for 1 s (emergency hover, hand-back)
+HEARTBEATS = (9.0, 16.0, 0.25)  # ground job: cmd/heartbeat every 0.25 s from 9 s to 16 s, then nothing
+
+JOBS = (
+    *(Job(f"p4_v{int(v)}", "straight", v, max_sim_s=22.0 if v == 0 else 24.0) for v in P4_BOUNDS_M_S),
+    Job("p4_v8", "straight", 8.0, max_sim_s=26.0),
+    Job("p4_bias", "straight", 0.0, gyro_bias_rad_s=(0.0, GYRO_BIAS_RAD_S, 0.0), max_sim_s=22.0),
+    Job("p3_single", "hover_p3", rotors=(4,), seed=1, max_sim_s=38.0),
+    Job("p3_opposing", "hover_p3", rotors=(2, 4), seed=2, max_sim_s=38.0),
+    Job("p3_off", "hover_p3", rotors=(4,), failsafe=False, max_sim_s=16.0),
+    Job("ground", "hover_p3", uwb_dropout_s=UWB_DROPOUT, ground_heartbeats_s=HEARTBEATS, max_sim_s=36.0),
+)
+
+
 def straight_start_x(v0: float) -> float:
     from companion.failsafe_runtime.straight_flight import start_x_m
 

@@ -1,0 +1,373 @@
+"""`FailsafeTask` against a stand-in runtime (fake clock, fake link): the trigger mapping and its timeouts,
+what is commanded in each mode and how, take-over and hand-back, the ground command stream, the detector's IMU
+noise check, the timeline and the ``failsafe/state`` records; the SERVO_OUTPUT_RAW decoder and the
+configuration. The closed-loop behaviour is in ``test_failsafe_e2e_*.py``."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from fake_runtime import FakeCompanion, estimate, imu, inputs
+
+import companion.failsafe_runtime.task as task_mod
+from companion.failsafe import hummingbird
+from companion.failsafe_runtime import (
+    ActuatorTap,
+    FailsafeConfig,
+    FailsafeTask,
+    GroundLossAction,
+    MotorModel,
+    failsafe_config_from_mapping,
+    load_failsafe_config,
+)
+from companion.failsafe_runtime.straight_flight import CruiseTrajectory, start_x_m, straight_flight_legs
+from companion.link.codec import SPEC_BY_NAME, FrameEncoder, FrameParser
+from companion.runtime.config import ConfigError, load_config
+from companion.telemetry import FailsafeMode, FailsafeReason, Severity
+from companion.telemetry.records import decode_failsafe, encode_failsafe
+
+TICK_US = 2000  # 500 Hz
+G = 9.81
+
+
+@pytest.fixture(autouse=True)
+def _restore_the_loop_clock(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(task_mod, "_loop_us", task_mod._loop_us)  # a Rig replaces it with its fake clock
+
+
+class Rig:
+    """A FailsafeTask on a FakeCompanion, ticked at 500 Hz; IMU samples at 1 kHz between ticks."""
+
+    def __init__(self, cfg: FailsafeConfig | None = None, *, quiet_imu: bool = True) -> None:
+        self.comp = FakeCompanion(telemetry=True)
+        task_mod._loop_us = lambda: self.comp.t_us  # the actuator-age check reads the loop clock
+        self.fs = FailsafeTask(cfg or FailsafeConfig(airframe=hummingbird()))
+        self.fs.attach(self.comp)
+        self.est_t_us = 0
+        self.rng = np.random.default_rng(3)
+        self.gyro_sd = 0.0 if quiet_imu else 0.1
+
+    def run(self, seconds: float, *, advance_estimate: bool = True, est_age_us: int = 1000,
+            pos: tuple[float, float, float] = (0.0, 0.0, 2.0), **kw: object) -> None:
+        for _ in range(round(seconds * 1e6 / TICK_US)):
+            self.comp.t_us += TICK_US
+            t = self.comp.t_us
+            for dt in (-1000, 0):
+                g = tuple(self.gyro_sd * self.rng.standard_normal(3))
+                self.fs.on_imu(imu(t + dt, gyro=g), None)
+            if advance_estimate:
+                self.est_t_us = t - est_age_us
+            self.fs.step(inputs(t, est=estimate(self.est_t_us, pos=pos), **kw))  # type: ignore[arg-type]
+
+    @property
+    def mode(self) -> str:
+        return self.fs.state.mode.value
+
+    def sent(self, kind: str) -> list[object]:
+        return [v for k, v in self.comp.link.sent if k == kind]
+
+    def texts(self) -> list[str]:
+        return self.comp.texts()
+
+
+def airborne_rig(cfg: FailsafeConfig | None = None) -> Rig:
+    """Calibrated on the ground (disarmed 1 s), then armed and in the air for 1 s."""
+    r = Rig(cfg)
+    r.run(1.0, armed=False, in_air=False)
+    r.run(1.0)
+    assert r.mode == "normal"
+    return r
+
+
+# ------------------------------------------------------------------------------------------ UWB positioning
+def test_uwb_silent_for_longer_than_its_timeout_enters_emergency_hover_on_that_tick() -> None:
+    r = airborne_rig()
+    r.run(0.2, uwb_age_s=0.099)
+    assert r.mode == "normal" and r.sent("attitude") == []
+    r.run(0.002, uwb_age_s=0.101)
+    assert r.mode == "emergency_hover" and r.fs.owns_setpoints
+    tl = r.fs.timeline.transitions[-1]
+    assert (tl.to_mode, tl.reason, tl.t_us) == ("emergency_hover", "positioning_lost", r.comp.t_us)
+    # the command of the tick: SET_ATTITUDE_TARGET, thrust m c / (4 f_max) with c = g/(cos θ cos φ) ~ g
+    thrust, rates = r.sent("attitude")[-1]  # type: ignore[misc]
+    assert thrust == pytest.approx(0.5 * G / (4 * 3.8), rel=0.01)
+    assert np.allclose(rates, 0.0, atol=0.05)
+
+
+def test_an_unhealthy_estimate_is_positioning_lost_even_while_ranges_arrive() -> None:
+    r = airborne_rig()
+    r.run(0.01, positioning_ok=False, uwb_age_s=0.005)
+    assert r.mode == "emergency_hover"
+
+
+def test_emergency_hover_lasts_2_s_then_crash_landing_for_sqrt_2h_then_motors_off_and_kill() -> None:
+    r = airborne_rig()
+    r.run(0.01, uwb_age_s=1.0)
+    t0 = r.fs.timeline.transitions[-1].t_us
+    r.run(4.5, uwb_age_s=1.0)
+    names = [(e.to_mode, e.t_us - t0) for e in r.fs.timeline.transitions[-3:]]
+    h = 2.0  # the estimate's height above the take-off height (0) of the last update
+    assert names[0] == ("emergency_hover", 0)
+    assert names[1] == ("crash_landing", 2_000_000)
+    assert names[2][0] == "idle" and names[2][1] == pytest.approx(2e6 + math.sqrt(2 * h) * 1e6, abs=5)
+    # crash landing: collective (g − 1)/(cos θ cos φ); then zero per-motor thrust and one force-disarm
+    assert any(t < 0.5 * 8.81 / (4 * 3.8) * 1.01 and t > 0.5 * 8.81 / (4 * 3.8) * 0.99
+               for t, _ in r.sent("attitude"))  # type: ignore[misc]
+    assert r.sent("motors")[-1] == (0.0, 0.0, 0.0, 0.0)
+    assert any("motors off (kill" in t for t in r.texts())
+    assert r.comp.director.land_requests == 1  # the plan ends; the director waits for disarmed
+
+
+def test_the_cause_clearing_hands_back_at_once_and_resumes_the_setpoint_stream() -> None:
+    r = airborne_rig()
+    r.run(0.5, uwb_age_s=1.0)
+    n_att = len(r.sent("attitude"))
+    r.run(0.002, uwb_age_s=0.005)
+    assert r.mode == "normal" and not r.fs.owns_setpoints
+    assert r.fs.timeline.transitions[-1].reason == "cause_cleared"
+    assert r.comp.setpoints_now == 1  # the director's setpoint within the same tick
+    r.run(0.1)
+    assert len(r.sent("attitude")) == n_att  # nothing more from the failsafe
+
+
+def test_take_over_outside_offboard_switches_px4_to_offboard_and_hand_back_restores_the_mode() -> None:
+    async def scenario() -> None:
+        r = airborne_rig()
+        r.comp.link.status.mode = "AUTO.LOITER"
+        serve = asyncio.get_running_loop().create_task(r.fs.serve())
+        await asyncio.sleep(0)
+        r.run(0.01, uwb_age_s=1.0)
+        await asyncio.sleep(0.01)
+        assert ("mode", "OFFBOARD") in r.comp.link.sent
+        r.run(0.01)
+        await asyncio.sleep(0.01)
+        assert r.comp.link.sent[-1] == ("mode", "AUTO.LOITER")
+        serve.cancel()
+
+    asyncio.run(scenario())
+
+
+# ----------------------------------------------------------------------------------- ground command stream
+def test_without_a_ground_station_the_ground_stream_never_counts_as_lost() -> None:
+    r = airborne_rig()
+    r.run(3.0)
+    assert r.mode == "normal" and not any("ground command stream" in t for t in r.texts())
+
+
+def test_the_ground_stream_lost_at_its_timeout_lands_under_normal_control_and_is_reported() -> None:
+    r = airborne_rig()
+    t_cmd = r.comp.t_us
+    r.fs.note_ground_command("heartbeat")
+    r.run(0.998)
+    assert r.comp.director.land_requests == 0
+    r.run(0.004)  # the first tick more than 1.0 s after the command
+    assert r.comp.director.land_requests == 1 and r.mode == "normal"
+    note = r.fs.timeline.notes[-1]
+    assert note["kind"] == "ground_stream_lost" and 1.0 < note["t_us"] * 1e-6 - t_cmd * 1e-6 <= 1.002
+    ev = [e for e in r.comp.events if "ground command stream lost" in e[3]]
+    assert ev and ev[0][2] == Severity.CRITICAL and "action land" in ev[0][3]
+    r.fs.note_ground_command("land")
+    assert any("ground command stream back" in t for t in r.texts())
+
+
+def test_the_emergency_ground_action_is_the_thesis_command_channel_loss() -> None:
+    r = airborne_rig(FailsafeConfig(airframe=hummingbird(), ground_action=GroundLossAction.EMERGENCY))
+    r.fs.note_ground_command()
+    r.run(1.002)
+    assert r.mode == "emergency_hover" and r.fs.timeline.transitions[-1].reason == "command_stream_lost"
+    r.fs.note_ground_command()
+    r.run(0.002)
+    assert r.mode == "normal"
+
+
+def test_the_report_ground_action_only_reports() -> None:
+    r = airborne_rig(FailsafeConfig(airframe=hummingbird(), ground_action=GroundLossAction.REPORT))
+    r.fs.note_ground_command()
+    r.run(1.5)
+    assert r.mode == "normal" and r.comp.director.land_requests == 0
+    assert any("action report" in t for t in r.texts())
+
+
+def test_every_zenoh_command_counts_as_ground_traffic_and_heartbeat_is_added() -> None:
+    r = airborne_rig()
+    called = []
+
+    async def land(args: dict) -> dict:
+        called.append(args)
+        return {"phase": "landing"}
+
+    cmds = r.fs.ground_commands({"land": land})
+    assert set(cmds) == {"land", "heartbeat"}
+    out = asyncio.run(cmds["heartbeat"]({}))
+    assert out["failsafe"] == "normal"
+    asyncio.run(cmds["land"]({"x": 1}))
+    assert called == [{"x": 1}] and r.fs.ground.by_command == {"heartbeat": 1, "land": 1}
+
+
+# ----------------------------------------------------------------------------------------- data channel
+def test_the_update_stream_stalling_while_positioning_is_fine_lands_under_normal_control() -> None:
+    r = airborne_rig()
+    r.run(0.498, advance_estimate=False)
+    assert r.mode == "normal"
+    r.run(0.006, advance_estimate=False)
+    assert r.mode == "controlled_landing" and r.comp.director.land_requests == 1
+    assert r.sent("attitude") == [] and not r.fs.owns_setpoints  # normal control lands
+    r.run(0.002)
+    assert r.mode == "normal" and r.fs.timeline.transitions[-1].reason == "data_channel_restored"
+
+
+def test_the_lateral_estimator_is_updated_at_10_hz_with_the_estimate_age_in_ticks() -> None:
+    r = airborne_rig()
+    seen = []
+    orig = r.fs.lateral.apply_update
+    r.fs.lateral.apply_update = lambda upd, age=None: seen.append((r.comp.t_us, age)) or orig(upd, age)
+    r.run(1.0)
+    times = np.diff([t for t, _ in seen])
+    assert len(seen) == 10 and np.all(times == 100_000)
+    assert {a for _, a in seen} == {0}  # the estimate is 1 ms old: half a tick, rounded to even
+    seen.clear()
+    r.run(0.2, est_age_us=9_000)
+    assert [a for _, a in seen] == [4, 4]  # 9 ms old at 500 Hz
+
+
+# ------------------------------------------------------------------------------------ propeller branch
+def test_a_detected_single_loss_flies_the_relaxed_hover_with_per_motor_thrust() -> None:
+    r = airborne_rig()
+    r.fs.failed = frozenset({3})
+    r.run(0.01, gyro=(0.0, 0.0, 0.0))
+    assert r.mode == "relaxed_hover" and r.fs.owns_setpoints
+    f = np.array(r.sent("motors")[-1])  # type: ignore[arg-type]
+    # spin-up: the untilted opposing solution first (propellers 2 and 4 stopped), 2.45 N on 1 and 3
+    assert f[1] == 0.0 and f[3] == 0.0 and np.allclose(f[[0, 2]], 2.45, rtol=0.1)
+    assert r.fs.takes_landing()  # the director hands its landing over
+
+
+def test_a_relaxed_landing_on_request_descends_and_cuts_the_motors_on_the_floor() -> None:
+    r = airborne_rig()
+    r.fs.failed = frozenset({1, 3})
+    r.run(0.01)
+    assert r.fs.takes_landing()
+    z = 2.0
+    while r.mode == "relaxed_hover" and z > -0.1:
+        z -= 0.5 * 0.02
+        r.run(0.02, pos=(0.0, 0.0, z))
+    assert r.mode in ("idle", "normal") and z <= 0.08 + 1e-9
+    assert any(e.reason == "landed" for e in r.fs.timeline.transitions)
+    assert r.sent("motors")[-1] == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_a_loss_without_a_flyable_relaxed_hover_cuts_the_motors() -> None:
+    r = airborne_rig()
+    r.fs.failed = frozenset({2, 3})  # adjacent: 6.9 N > 3.8 N
+    r.run(0.01)
+    assert r.mode == "motors_off" and r.fs.timeline.transitions[-1].reason == "relaxed_hover_infeasible"
+    assert r.sent("motors")[-1] == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_without_a_committed_table_any_detected_loss_cuts_the_motors() -> None:
+    heavy = hummingbird().with_changes(name="p6", mass_kg=0.56)
+    r = airborne_rig(FailsafeConfig(airframe=heavy))
+    assert any("no precomputed relaxed-hover table" in t for t in r.texts())
+    r.fs.failed = frozenset({3})
+    r.run(0.01)
+    assert r.mode == "motors_off"
+
+
+def test_the_detector_switches_itself_off_when_the_imu_is_noisier_than_validated() -> None:
+    noisy = Rig(quiet_imu=False)
+    noisy.run(1.0, armed=False, in_air=False)
+    noisy.run(0.01)
+    assert noisy.fs.detector is None and any("detector off" in t for t in noisy.texts())
+    assert noisy.fs.imu_noise is not None and noisy.fs.imu_noise[0] == pytest.approx(0.1, rel=0.1)
+    quiet = Rig()
+    quiet.run(1.0, armed=False, in_air=False)
+    quiet.run(0.01)
+    assert quiet.fs.detector is not None and quiet.fs.imu_noise[0] == 0.0  # type: ignore[index]
+
+
+# ------------------------------------------------------------------------------ timeline and telemetry
+def test_transitions_become_events_timeline_entries_and_forced_failsafe_state_records() -> None:
+    r = airborne_rig()
+    r.run(0.01, uwb_age_s=1.0)
+    ev = [e for e in r.comp.events if " -> " in e[3]]
+    assert ev[-1][3] == "failsafe: normal -> emergency_hover: UWB positioning lost / estimator unhealthy"
+    assert ev[-1][2] == Severity.CRITICAL
+    meta = r.comp.recorder.meta["failsafe"]
+    assert meta["timeline"][-1]["to"] == "emergency_hover" and meta["config"]["rate_hz"] == 500.0
+    forced = [rec for rec, force in r.comp.tel.records if force]  # type: ignore[union-attr]
+    rec = forced[-1]
+    assert rec.mode == FailsafeMode.EMERGENCY_HOVER and rec.reason == FailsafeReason.POSITIONING_LOST
+    assert rec.time_left_s == 2.0 and rec.since_us == rec.time_us == 2_002_000  # the transition tick
+    assert decode_failsafe(encode_failsafe(rec)).mode == FailsafeMode.EMERGENCY_HOVER
+    assert r.comp.tel.status["failsafe"] == "emergency_hover"  # type: ignore[union-attr]
+
+
+def test_attach_refuses_a_runtime_scheduling_the_failsafe_at_another_rate() -> None:
+    with pytest.raises(ValueError, match="failsafe_hz = 50 Hz but the failsafe runs at 500 Hz"):
+        FailsafeTask(FailsafeConfig()).attach(FakeCompanion(failsafe_hz=50.0))
+
+
+# ---------------------------------------------------------------------------------- actuator outputs
+def test_servo_output_raw_is_decoded_into_normalised_outputs_thrust_and_commanded_speeds() -> None:
+    spec = SPEC_BY_NAME["SERVO_OUTPUT_RAW"]
+    frame = FrameEncoder(1, 1).encode(spec, spec.struct.pack(123456, 1323, 1000, 2000, 1500, 0, 0, 0, 0, 0,
+                                                               0, 0, 0, 0, 0, 0, 0, 0))
+    tap = ActuatorTap()
+    (f,) = FrameParser().feed(frame)
+    tap._on_servo(f, 7, [])
+    a = tap.latest
+    assert a is not None and a.t_us == 123456 and a.rx_us == 7
+    assert a.u == pytest.approx((0.323, 0.0, 1.0, 0.5))
+    m = MotorModel(hummingbird())
+    thrust = m.thrust_N(a.u)
+    assert thrust == pytest.approx([0.323 * 3.8, 0.2, 3.8, 1.9])  # f_min clamps a zero output
+    w = m.speed_rad_s(thrust, 2.0)  # σ = (−1, 1, −1, 1): Ω = σ sqrt(f/κ_f) − r
+    assert w[0] == pytest.approx(-math.sqrt(0.323 * 3.8 / 6.41e-6) - 2.0)
+    assert w[1] == pytest.approx(math.sqrt(0.2 / 6.41e-6) - 2.0)
+    disarmed = FrameEncoder(1, 1).encode(spec, spec.struct.pack(1, *([900] * 8), 0, *([0] * 8)))
+    tap._on_servo(FrameParser().feed(disarmed)[0], 8, [])
+    assert not tap.latest.armed  # type: ignore[union-attr]
+
+
+# ------------------------------------------------------------------------------------- configuration
+def test_the_failsafe_table_is_validated_with_one_line_errors(tmp_path) -> None:  # noqa: ANN001
+    cfg = failsafe_config_from_mapping({"rate_hz": 400, "ground_action": "emergency", "mass_kg": 0.56})
+    assert cfg.rate_hz == 400 and cfg.ground_action is GroundLossAction.EMERGENCY
+    assert cfg.airframe.mass_kg == 0.56
+    for doc, msg in (({"rate_hz": 5000}, "failsafe.rate_hz = 5000: expected a rate in Hz"),
+                     ({"ground_action": "panic"}, "failsafe.ground_action = 'panic'"),
+                     ({"airframe": "x500"}, "failsafe.airframe = 'x500'"),
+                     ({"ratehz": 1}, "failsafe.ratehz: unknown key"),
+                     ({"enabled": "yes"}, "failsafe.enabled = 'yes': expected true or false")):
+        with pytest.raises(ConfigError, match=msg.replace("(", r"\(")):
+            failsafe_config_from_mapping(doc)
+    path = tmp_path / "vehicle.toml"
+    path.write_text('[companion]\nfailsafe_hz = 500.0\n[failsafe]\nground_timeout_s = 2.5\n')
+    assert load_failsafe_config(str(path)).ground_timeout_s == 2.5
+    assert load_config(path).companion.failsafe_hz == 500.0  # the runtime's loader accepts the table
+    assert replace(FailsafeConfig(), thrust_full_N=12.0).full_thrust_N == 12.0
+
+
+# ------------------------------------------------------------------------------ straight-flight plan
+def test_the_straight_flight_reaches_v0_and_crosses_x0_after_the_ramp_and_the_first_cruise_second() -> None:
+    v0, a = 4.0, 3.0
+    x0 = start_x_m(v0, a, 1.0)
+    legs = straight_flight_legs((x0, 0.0, 2.0), v0, accel_m_s2=a, cruise_before_s=1.0, settle_s=2.0)
+    traj = legs[1].trajectory
+    assert isinstance(traj, CruiseTrajectory)
+    t_ramp = 1.5 * v0 / a
+    p, v, acc = traj.sample(np.array([t_ramp, t_ramp + 1.0]))
+    assert np.allclose(v[:, 0], v0) and p[1, 0] == pytest.approx(0.0, abs=1e-12)
+    tt = np.linspace(0, traj.duration_s, 4001)
+    p, v, acc = traj.sample(tt)
+    assert acc[:, 0].max() == pytest.approx(a, rel=1e-3)  # the peak acceleration of the ramp
+    assert np.allclose(np.gradient(p[:, 0], tt), v[:, 0], atol=2e-3)
+    inner = np.array([0.3, 1.1, 2.5, 5.0, 7.3])  # inside the phases (the smoothstep's jerk steps at the ends)
+    h = 1e-6
+    da = (traj.sample(inner + h)[2] - traj.sample(inner - h)[2])[:, 0] / (2 * h)
+    assert np.allclose(da, traj.jerk(inner)[:, 0], atol=1e-4)
+    assert v[-1, 0] == 0.0 and traj.end_state[0][0] == pytest.approx(p[-1, 0])
