@@ -17,6 +17,7 @@ optional; the runtime's own loader ignores it)::
     propeller_loss = true         # run the propeller-loss detector (and the [P3] branch when available)
     relaxed_hover = "auto"        # "auto": precomputed table if committed for the airframe | "solve" | "off"
     calibration_s = 2.0           # gyro-bias calibration at rest before arming ([P4] L7784), s
+    descent_height = "dead_reckoned"  # crash-landing height: "dead_reckoned" (EKF) | "last_update" ([P4])
     airframe = "hummingbird"      # preset of companion.failsafe.params (the P3 Hummingbird) ...
     mass_kg = 0.5                 # ... with these overrides (any MulticopterParams number field)
 
@@ -86,6 +87,11 @@ class FailsafeConfig:
     propeller_loss : bool — run the detector.
     relaxed_hover : str — "auto" | "solve" | "off" (docs/failsafe.md §6, "relaxed-hover table").
     calibration_s : float — gyro-bias calibration window at rest, s.
+    descent_height : str — the height whose descent time the crash (and relaxed) landing lasts:
+        ``"last_update"`` — the thesis' last measured height (L7726), from the last EKF update before loss;
+        ``"dead_reckoned"`` (default) — the EKF's dead-reckoned height and vertical speed at the start of the
+        descent, as the equivalent height of the descent time with the estimator's vertical drag, × 1.2; the
+        descent then also ends at touchdown (estimated height within ``touchdown_margin_m`` of the floor).
     airframe : MulticopterParams — the model of the detector and of the relaxed hover (the launcher builds it
         from the simulated airframe; on a real vehicle from the preset and overrides).
     thrust_full_N : float | None — total thrust at SET_ATTITUDE_TARGET thrust = 1, N (None: N · thrust_max_N,
@@ -110,6 +116,7 @@ class FailsafeConfig:
     propeller_loss: bool = True
     relaxed_hover: str = "auto"
     calibration_s: float = 2.0
+    descent_height: str = "dead_reckoned"
     airframe: MulticopterParams = field(default_factory=hummingbird)
     thrust_full_N: float | None = None
     pwm_min_us: int = 1000
@@ -137,6 +144,9 @@ class FailsafeConfig:
         _check(w + "touchdown_margin_m", self.touchdown_margin_m, "a height in m", 0.0, 1.0)
         _check(w + "relaxed_landing_speed_m_s", self.relaxed_landing_speed_m_s, "a speed in m/s", 0.05, 3.0)
         _check(w + "airborne_holdoff_s", self.airborne_holdoff_s, "a time in s", 0.0, 10.0)
+        if self.descent_height not in ("dead_reckoned", "last_update"):
+            raise ConfigError(f"{w}descent_height = {self.descent_height!r}: expected 'dead_reckoned' or "
+                              "'last_update'")
         if self.relaxed_hover not in ("auto", "solve", "off"):
             raise ConfigError(f"{w}relaxed_hover = {self.relaxed_hover!r}: expected 'auto', 'solve' or 'off'")
         if not isinstance(self.ground_action, GroundLossAction):
@@ -165,6 +175,7 @@ class FailsafeConfig:
                 "data_timeout_s": self.data_timeout_s, "ground_timeout_s": self.ground_timeout_s,
                 "ground_action": self.ground_action.value, "propeller_loss": self.propeller_loss,
                 "relaxed_hover": self.relaxed_hover, "calibration_s": self.calibration_s,
+                "descent_height": self.descent_height,
                 "airframe": {"name": af.name, "mass_kg": af.mass_kg, "n_rotors": af.n_rotors,
                              "thrust_max_N": af.thrust_max_N}, "full_thrust_N": self.full_thrust_N}
 

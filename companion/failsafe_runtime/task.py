@@ -79,6 +79,7 @@ from companion.failsafe import (
 from companion.failsafe.supervisor import SupervisorActions
 from companion.failsafe.tables import FailureCase
 from companion.failsafe_runtime.actuators import ActuatorTap, MotorModel
+from companion.failsafe_runtime.calibration import HoverThrustCalibrator
 from companion.failsafe_runtime.config import FailsafeConfig, GroundLossAction
 from companion.failsafe_runtime.ground import GroundCommandWatchdog
 from companion.failsafe_runtime.timeline import Timeline, failsafe_record, severity_of
@@ -160,6 +161,7 @@ class FailsafeTask:
             gravity_m_s2=af.gravity_m_s2)
         self.lateral = LateralEstimator(self._lat_params)
         self.calibrator = GyroBiasCalibrator()
+        self.thrust_cal = HoverThrustCalibrator(cfg.airframe)
         self._imu_sq = np.zeros(6)  # Σ gyro², Σ accel² at rest (the detector's noise check)
         self._imu_sum = np.zeros(6)
         self.imu_noise: tuple[float, ...] | None = None  # σ gyro (3), accel (3) at rest
@@ -225,6 +227,10 @@ class FailsafeTask:
                              f"{self.cfg.rate_hz:g} "
                              "Hz (set companion.failsafe_hz to failsafe.rate_hz)")
         imu_hz = self._imu_hz = float(companion.cfg.link.imu_rate_hz)
+        veh = companion.cfg.vehicle  # the estimator's drag model (6.6): vertical drag at hover thrust
+        af = self.cfg.airframe
+        speed_sum = af.n_rotors * math.sqrt(af.mass_kg * af.gravity_m_s2 / (af.n_rotors * af.kappa_f_N_s2))
+        self._vertical_drag_1_s = max(0.0, -float(getattr(veh, "kappa_par", 0.0)) * speed_sum / af.mass_kg)
         self._det_every = max(1, round(imu_hz / self.cfg.detector_hz))
         cfg = self.cfg
         cases: frozenset[frozenset[int]] = frozenset()
@@ -442,14 +448,21 @@ class FailsafeTask:
         lat = self.lateral.estimate
         self._lat = lat
         sup_airborne = airborne or (self._killed_at_s is not None and now - self._killed_at_s < KILL_HOLD_S)
-        if self._relaxed_landing_since_s is not None and e is not None and \
-                float(e.pos_W_m[2]) <= ground_z + cfg.touchdown_margin_m:
-            sup_airborne = False  # the relaxed landing reached the floor: LANDED -> IDLE (motors off)
+        mode = self.state.mode
+        on_floor = e is not None and float(e.pos_W_m[2]) <= ground_z + cfg.touchdown_margin_m
+        if on_floor and (self._relaxed_landing_since_s is not None or (
+                mode is Mode.CRASH_LANDING and cfg.descent_height == "dead_reckoned")):
+            sup_airborne = False  # a descent reached the floor: LANDED -> IDLE (motors off)
+        height = lat.height_m  # the thesis: the last measured height (the last update's)
+        if cfg.descent_height == "dead_reckoned" and e is not None and inputs.imu_age_s < 0.05 and (
+                (mode is Mode.EMERGENCY_HOVER and now >= self.state.deadline_s - 1e-9)
+                or (mode is Mode.RELAXED_HOVER and not positioning_ok)):
+            height = self._descent_height(e, ground_z)  # only when a descent can start at this tick
         sin = SupervisorInputs(
             positioning_ok=positioning_ok, last_ground_command_s=last_ground,
             last_update_s=self._last_update_s,
             last_data_s=self._last_data_s, roll_rad=lat.roll_rad, pitch_rad=lat.pitch_rad,
-            speed_m_s=lat.speed_m_s, height_m=lat.height_m,
+            speed_m_s=lat.speed_m_s, height_m=height,
             failed_propellers=self.failed if self.detector is not None else frozenset(),
             airborne=sup_airborne, armed=bool(inputs.armed))
         prev_controller = self.actions.controller if self.actions is not None else Controller.NORMAL
@@ -508,17 +521,28 @@ class FailsafeTask:
         a = self.tap.latest
         fresh = a is not None and a.armed and _loop_us() - a.rx_us <= ACTUATOR_MAX_AGE_US
         model: Any
+        if fresh and c is Controller.NORMAL and self._airborne_since_us is not None and self._airborne:
+            e = inputs.estimate
+            still = e is not None and float(np.linalg.norm(e.vel_W_m_s)) < self.thrust_cal.max_speed_m_s \
+                and math.hypot(est.roll_rate_rad_s, est.pitch_rate_rad_s) < self.thrust_cal.max_rate_rad_s \
+                and inputs.t_us - self._airborne_since_us > 3_000_000
+            if self.thrust_cal.add(inputs.t_us * 1e-6, self.motor.thrust_N(a.u), still):  # type: ignore[union-attr]
+                if self.thrust_cal.windows == 1:
+                    g = self.thrust_cal.gamma
+                    self._event(Severity.INFO, "failsafe: thrust factors (4.31) from stationary hover: "
+                                               + ", ".join(f"{x:.3f}" for x in g))
+        gamma = self.thrust_cal.gamma
         if fresh and self._plus:
             alpha, fl = self._alpha_motor, self._forces_lagged
             for i, f in enumerate(self.motor.thrust_N(a.u)):  # type: ignore[union-attr]
-                fl[i] += alpha * (f - fl[i])  # the motor lag before (4.4)
+                fl[i] += alpha * (gamma[i] * f - fl[i])  # calibrated (4.31), the motor lag, then (4.4)
             # (4.17) from the commanded forces, (4.4) (= moment_accel_from_forces, in floats)
             model = (self._roll_gain * (fl[1] - fl[3]), self._pitch_gain * (fl[2] - fl[0]))
             collective = (fl[0] + fl[1] + fl[2] + fl[3]) / af.mass_kg
         elif fresh:
             alpha, fl = self._alpha_motor, self._forces_lagged
             for i, f in enumerate(self.motor.thrust_N(a.u)):  # type: ignore[union-attr]
-                fl[i] += alpha * (f - fl[i])
+                fl[i] += alpha * (gamma[i] * f - fl[i])
             model = moment_accel_from_forces(np.array(fl), self._lat_params)
             collective = sum(fl) / af.mass_kg
         else:
@@ -532,12 +556,40 @@ class FailsafeTask:
             collective = 0.0
         self.lateral.propagate(gyro, model, collective)
 
+    def _descent_height(self, e: Any, ground_z: float) -> float:
+        """The equivalent height h (T = sqrt(2h/a)) of the dead-reckoned descent: from the EKF's height z and
+        vertical speed w, the time T to the floor under z̈ = −a − k ż (a the descent acceleration, k the
+        estimator's vertical drag −κ∥ θ̇Σ/m at hover thrust), with a 20 % margin; h = ½ a (1.2 T)²."""
+        a = self.cfg.emergency.descent_accel_m_s2
+        z = max(float(e.pos_W_m[2]) - ground_z, 0.0)
+        w = float(e.vel_W_m_s[2])
+        k = self._vertical_drag_1_s
+        if k < 1e-6:
+            T = (w + math.sqrt(w * w + 2 * a * z)) / a
+        else:
+            v_inf = -a / k  # z(t) = z + v∞ t + (w − v∞)(1 − e^{−kt})/k; Newton from the drag-free time
+            T = (w + math.sqrt(w * w + 2 * a * z)) / a
+            for _ in range(20):
+                ex = math.exp(-k * T)
+                f = z + v_inf * T + (w - v_inf) * (1 - ex) / k
+                df = v_inf + (w - v_inf) * ex
+                if df >= 0.0:
+                    break
+                step = f / df
+                T = max(T - step, 1e-3)
+                if abs(step) < 1e-6:
+                    break
+        T *= 1.2
+        return 0.5 * a * T * T
+
     # ------------------------------------------------------------------------------------ controllers
     def _emergency(self, descend: bool) -> None:
         cmd = emergency_command(self._lat, self.cfg.emergency, descend=descend)
         self._rate_cmd = np.array(cmd.body_rate_rad_s)
         self._collective = cmd.collective_m_s2
-        thrust = min(1.0, max(0.0, self.cfg.airframe.mass_kg * cmd.collective_m_s2 / self.cfg.full_thrust_N))
+        # normalised thrust: m c over the full thrust, corrected by the hover calibration (4.31)
+        full = self.cfg.full_thrust_N * self.thrust_cal.collective_factor
+        thrust = min(1.0, max(0.0, self.cfg.airframe.mass_kg * cmd.collective_m_s2 / full))
         self.link.send_attitude_target(thrust=thrust, body_rate_flu_rad_s=cmd.body_rate_rad_s)
         self._count("set_attitude_target")
 
@@ -667,10 +719,12 @@ class FailsafeTask:
                            "by_command": dict(self.ground.by_command)},
                 "bias_rad_s": self._bias.tolist(), "calibration_samples": self.calibrator.samples,
                 "imu_noise_at_rest": self.imu_noise, "detector_on": self.detector is not None,
+                "thrust_factors": self.thrust_cal.gamma.tolist(), "thrust_windows": self.thrust_cal.windows,
                 "queue_drops": self._queue_drops, "cost": self.cost.summary()}
 
     _now_s = 0.0
     _imu_hz = 1000.0
+    _vertical_drag_1_s = 0.0
 
 
 def _loop_us() -> int:

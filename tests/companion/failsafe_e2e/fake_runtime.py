@@ -77,7 +77,7 @@ class FakeCompanion:
                  telemetry: bool = False) -> None:
         self.cfg = SimpleNamespace(companion=SimpleNamespace(failsafe_hz=failsafe_hz, command_timeout_s=5.0),
                                    link=SimpleNamespace(imu_rate_hz=imu_rate_hz),
-                                   vehicle=SimpleNamespace(n_rotors=4))
+                                   vehicle=SimpleNamespace(n_rotors=4, kappa_par=0.0))
         self.rotor_spin: tuple[int, ...] | None = None
         self.link = FakeLink()
         self.director = FakeDirector()

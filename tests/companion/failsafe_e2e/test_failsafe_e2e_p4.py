@@ -46,10 +46,11 @@ def test_uwb_cut_in_straight_flight_brakes_within_the_thesis_bound_then_lands_an
     eh = _entry(info, "emergency_hover")
     assert eh["reason"] == "positioning_lost" and eh["from"] == "normal"
     assert 0.1 - 0.0055 <= eh["t_us"] / S - cut <= 0.1 + 0.0021
-    # 2 s of emergency hover, then the crash landing for sqrt(2h) with h the last height (~2 m), then idle
+    # 2 s of emergency hover, then the crash landing (c = g − 1 m/s²) until the dead-reckoned estimate is at
+    # floor (before the deadline: the drag-aware descent time from the EKF's height and vertical speed, × 1.2)
     cr, idle = _entry(info, "crash_landing"), _entry(info, "idle")
     assert cr["t_us"] - eh["t_us"] == 2_000_000 and cr["reason"] == "hover_timeout"
-    assert idle["reason"] == "descent_complete" and 1.85 <= (idle["t_us"] - cr["t_us"]) / S <= 2.05
+    assert idle["reason"] == "landed" and 1.9 <= (idle["t_us"] - cr["t_us"]) / S <= 3.2
     # the thesis measure: the speed at the end of the 2 s of emergency control
     _, v2 = _truth_at(log, eh["t_us"] / S + 2.0)
     speed = math.hypot(v2[0], v2[1])
@@ -61,7 +62,8 @@ def test_uwb_cut_in_straight_flight_brakes_within_the_thesis_bound_then_lands_an
     assert info["phase"] == "landed"
     assert any(e["source"] == "flight" and e["text"] == "landed and disarmed" for e in info["events"])
     contacts = [c for c in info["contacts"] if c[0] > info["cut_us"]]
-    assert contacts and contacts[0][0] <= idle["t_us"] + 1.0 * S  # down at (or soon after) the motors-off
+    assert contacts and idle["t_us"] - 0.05 * S <= contacts[0][0] <= idle["t_us"] + 0.3 * S
+    assert contacts[0][1] == "touchdown" and float(contacts[0][2].split()[1]) < 2.5  # m/s, not a crash
     assert abs(log.truth_vel_m_s[-1]).max() < 0.05 and log.truth_pos_m[-1][2] < 0.05
     # the failsafe took the setpoint stream: no position setpoint from the cut + 0.1 s until the end
     sp = log.setpoint_t_us

@@ -24,6 +24,8 @@ from companion.failsafe_runtime import (
     failsafe_config_from_mapping,
     load_failsafe_config,
 )
+from companion.failsafe_runtime.actuators import ActuatorOutputs
+from companion.failsafe_runtime.calibration import HoverThrustCalibrator
 from companion.failsafe_runtime.straight_flight import CruiseTrajectory, start_x_m, straight_flight_legs
 from companion.link.codec import SPEC_BY_NAME, FrameEncoder, FrameParser
 from companion.runtime.config import ConfigError, load_config
@@ -52,10 +54,13 @@ class Rig:
         self.gyro_sd = 0.0 if quiet_imu else 0.1
 
     def run(self, seconds: float, *, advance_estimate: bool = True, est_age_us: int = 1000,
-            pos: tuple[float, float, float] = (0.0, 0.0, 2.0), **kw: object) -> None:
+            pos: tuple[float, float, float] = (0.0, 0.0, 2.0), outputs: tuple[float, ...] | None = None,
+            **kw: object) -> None:
         for _ in range(round(seconds * 1e6 / TICK_US)):
             self.comp.t_us += TICK_US
             t = self.comp.t_us
+            if outputs is not None:  # PX4's SERVO_OUTPUT_RAW, as decoded
+                self.fs.tap.latest = ActuatorOutputs(t, t, outputs)
             for dt in (-1000, 0):
                 g = tuple(self.gyro_sd * self.rng.standard_normal(3))
                 self.fs.on_imu(imu(t + dt, gyro=g), None)
@@ -104,22 +109,47 @@ def test_an_unhealthy_estimate_is_positioning_lost_even_while_ranges_arrive() ->
     assert r.mode == "emergency_hover"
 
 
-def test_emergency_hover_lasts_2_s_then_crash_landing_for_sqrt_2h_then_motors_off_and_kill() -> None:
-    r = airborne_rig()
+@pytest.mark.parametrize(("descent", "duration_s"), [("last_update", math.sqrt(2 * 2.0)),
+                                                     ("dead_reckoned", 1.2 * math.sqrt(2 * 2.0))])
+def test_emergency_hover_lasts_2_s_then_crash_landing_for_sqrt_2h_then_motors_off_and_kill(
+        descent: str, duration_s: float) -> None:
+    # h = 2 m: the last update's height ([P4] L7726) or the EKF's (here the same, at rest vertically: the
+    # drag-free descent time × 1.2)
+    r = airborne_rig(FailsafeConfig(airframe=hummingbird(), descent_height=descent))
     r.run(0.01, uwb_age_s=1.0)
     t0 = r.fs.timeline.transitions[-1].t_us
-    r.run(4.5, uwb_age_s=1.0)
+    r.run(5.0, uwb_age_s=1.0)
     names = [(e.to_mode, e.t_us - t0) for e in r.fs.timeline.transitions[-3:]]
-    h = 2.0  # the estimate's height above the take-off height (0) of the last update
     assert names[0] == ("emergency_hover", 0)
     assert names[1] == ("crash_landing", 2_000_000)
-    assert names[2][0] == "idle" and names[2][1] == pytest.approx(2e6 + math.sqrt(2 * h) * 1e6, abs=5)
+    assert names[2][0] == "idle" and names[2][1] == pytest.approx(2e6 + duration_s * 1e6, abs=5)
     # crash landing: collective (g − 1)/(cos θ cos φ); then zero per-motor thrust and one force-disarm
     assert any(t < 0.5 * 8.81 / (4 * 3.8) * 1.01 and t > 0.5 * 8.81 / (4 * 3.8) * 0.99
                for t, _ in r.sent("attitude"))  # type: ignore[misc]
     assert r.sent("motors")[-1] == (0.0, 0.0, 0.0, 0.0)
     assert any("motors off (kill" in t for t in r.texts())
     assert r.comp.director.land_requests == 1  # the plan ends; the director waits for disarmed
+
+
+def test_the_dead_reckoned_descent_height_accounts_for_vertical_speed_and_drag() -> None:
+    r = airborne_rig()
+    r.fs._vertical_drag_1_s = 0.76  # the P6 estimator's κ∥ θ̇Σ/m at hover
+    h = r.fs._descent_height(estimate(0, pos=(0.0, 0.0, 2.3), vel=(0.0, 0.0, 0.1)), 0.0)
+    T = math.sqrt(2 * h / 1.0) / 1.2
+    z, w, dt = 2.3, 0.1, 1e-5  # the descent it predicts, integrated: reaches the floor at T
+    for _ in range(round(T / dt)):
+        w += (-1.0 - 0.76 * w) * dt
+        z += w * dt
+    assert z == pytest.approx(0.0, abs=2e-3)
+    assert T > (0.1 + math.sqrt(0.01 + 2 * 2.3)) / 1.0  # slower than without drag
+
+
+def test_a_crash_landing_reaching_the_floor_cuts_the_motors_at_touchdown() -> None:
+    r = airborne_rig()
+    r.run(2.01, uwb_age_s=1.0)
+    assert r.mode == "crash_landing"
+    r.run(0.01, uwb_age_s=1.0, pos=(0.0, 0.0, 0.05))  # the (dead-reckoned) estimate at the floor
+    assert r.mode == "idle" and r.fs.timeline.transitions[-1].reason == "landed"
 
 
 def test_the_cause_clearing_hands_back_at_once_and_resumes_the_setpoint_stream() -> None:
@@ -232,6 +262,31 @@ def test_the_lateral_estimator_is_updated_at_10_hz_with_the_estimate_age_in_tick
     seen.clear()
     r.run(0.2, est_age_us=9_000)
     assert [a for _, a in seen] == [4, 4]  # 9 ms old at 500 Hz
+
+
+# ------------------------------------------------------------------------------- thrust calibration (4.31)
+def test_the_hover_calibration_recovers_the_thrust_factors_of_4_31() -> None:
+    quad = hummingbird()
+    gamma = np.array([0.95, 0.97, 0.96, 0.98])
+    f_true = np.full(4, quad.mass_kg * G / 4)  # stationary hover: zero moments, total m g
+    cal = HoverThrustCalibrator(quad, window_s=2.0)
+    assert not any(cal.add(k * 0.002, list(f_true / gamma), True) for k in range(1000))
+    assert cal.add(2.0, list(f_true / gamma), True)  # the window is complete
+    assert np.allclose(cal.gamma, gamma, atol=1e-9) and cal.collective_factor == pytest.approx(0.965)
+    cal.add(3.0, list(f_true), False)  # motion resets the window; the factors stay
+    assert cal.windows == 1 and np.allclose(cal.gamma, gamma)
+
+
+def test_the_calibrated_factors_scale_the_emergency_collective() -> None:
+    r = Rig()
+    r.run(1.0, armed=False, in_air=False)
+    u = 1.04 * 0.5 * G / 4 / 3.8  # PX4 hovers commanding 4 % more than m g (its rate loop's jitter)
+    r.run(5.5, outputs=(u,) * 4)  # airborne: 3 s settling, then one 2 s stationary window
+    assert r.fs.thrust_cal.windows >= 1 and r.fs.thrust_cal.collective_factor == pytest.approx(1 / 1.04)
+    assert any("thrust factors (4.31)" in t for t in r.texts())
+    r.run(0.004, uwb_age_s=1.0, outputs=(u,) * 4)
+    thrust, _ = r.sent("attitude")[-1]  # type: ignore[misc]
+    assert thrust == pytest.approx(1.04 * 0.5 * G / (4 * 3.8), rel=0.01)
 
 
 # ------------------------------------------------------------------------------------ propeller branch

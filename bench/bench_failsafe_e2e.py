@@ -1,0 +1,295 @@
+"""Benchmark of the failsafe in the runtime (issue 6): cost per tick, propeller-loss detection latency in the
+closed loop, altitude lost during the recovery.
+
+Prints, each against a baseline measured in the same run:
+
+1. **cost per call of `FailsafeTask`** on a stand-in runtime (no SITL, no event loop: the task's own work):
+   the failsafe tick in normal flight, in emergency hover and in relaxed hover, and the propeller-loss
+   detector per call — against the cores' calls alone for the same inputs (supervisor + lateral estimator +
+   emergency controller; relaxed_hover_tick; PropellerLossDetector.step), i.e. the wiring's overhead;
+2. **the same inside the closed loop** (embedded lockstep SITL + companion, P3 hover): the task's own timer
+   (median per call) and the real-time factor with the failsafe on against off;
+3. **propeller-loss detection latency over N seeded closed-loop runs** (default 50): the P3 Hummingbird
+   hovering at 2 m on the companion's UWB estimate (IMU 0.01 rad/s / 0.1 m/s²), one propeller or two opposing
+   ones (random) removed at a random instant in [11.5, 12.5] s, the failsafe on (detector at 250 Hz); each run
+   flies 4 s past the loss. Latency = detection time − loss time; altitude lost = height at the loss − the
+   lowest height after it; ground contacts counted.
+
+Run: ``.venv/bin/python bench/bench_failsafe_e2e.py --help`` (``--runs 0`` skips part 3; ~3 min for 50 runs on
+two cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from tempfile import TemporaryDirectory
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests" / "companion" / "failsafe_e2e"))  # the job runner, the stand-in runtime
+
+
+def _per_call_us(fn, n: int) -> float:  # noqa: ANN001
+    """Best of 3 of the mean time per call, µs."""
+    best = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best * 1e6
+
+
+def bench_task(n: int) -> dict[str, tuple[float, float]]:
+    """{kind: (task µs per call, cores-alone µs per call)} on the stand-in runtime."""
+    from fake_runtime import FakeCompanion, estimate, imu, inputs
+
+    import companion.failsafe_runtime.task as task_mod
+    from companion.failsafe import (
+        EmergencyParams,
+        LateralEstimator,
+        LateralEstimatorParams,
+        OffboardUpdate,
+        PositionReference,
+        PropellerLossDetector,
+        RelaxedHoverMemory,
+        SupervisorInputs,
+        SupervisorParams,
+        VehicleState,
+        emergency_command,
+        failure_table,
+        feasible_failure_sets,
+        hummingbird,
+        relaxed_hover_tick,
+        supervisor_step,
+    )
+    from companion.failsafe_runtime import FailsafeConfig, FailsafeTask
+    from companion.failsafe_runtime.actuators import ActuatorOutputs
+
+    out: dict[str, tuple[float, float]] = {}
+    comp = FakeCompanion()
+    comp.link.keep = False
+    task_mod._loop_us = lambda: comp.t_us  # noqa: SLF001 - the stand-in clock
+    fs = FailsafeTask(FailsafeConfig(airframe=hummingbird()))
+    fs.attach(comp)
+    state = {"uwb": 0.005}
+    # the runtime builds FailsafeInputs (and the Estimate) each tick: prebuilt here, not timed
+    pre: dict[float, list] = {}
+
+    def prebuilt(uwb: float, k: int) -> object:
+        lst = pre.setdefault(uwb, [])
+        if not lst:
+            t0 = comp.t_us
+            lst.extend(inputs(t0 + 2000 * (i + 1), est=estimate(t0 + 2000 * i + 1000), uwb_age_s=uwb)
+                       for i in range(k))
+        return lst.pop(0)
+
+    def tick() -> None:
+        inp = prebuilt(state["uwb"], 4 * n + 16)
+        comp.t_us = inp.t_us  # type: ignore[attr-defined]
+        fs.tap.latest = ActuatorOutputs(comp.t_us, comp.t_us, (0.323, 0.323, 0.323, 0.323))
+        fs.step(inp)
+
+    for _ in range(1500):  # disarmed calibration is skipped: armed from the start; fill the estimator
+        tick()
+    pre.clear()
+    # cores alone, same work per tick: supervisor step + lateral estimator propagate + emergency command
+    lp = LateralEstimatorParams(dt_s=0.002, delay_steps=25)
+    est = LateralEstimator(lp)
+    est.reset(OffboardUpdate(0.0, 0.0, 0.0, 0.0, 0.0, 2.0))
+    sp = SupervisorParams(relaxed_hover_cases=feasible_failure_sets())
+    sup = {"s": fs.state, "t": 10.0}
+    ep = EmergencyParams()
+    gyro = np.zeros(3)
+
+    def cores(emergency: bool) -> None:
+        t = sup["t"] = sup["t"] + 0.002
+        e = est.estimate
+        si = SupervisorInputs(positioning_ok=not emergency, last_ground_command_s=t, last_update_s=t - 0.05,
+                              last_data_s=t, roll_rad=e.roll_rad, pitch_rad=e.pitch_rad,
+                              speed_m_s=e.speed_m_s, height_m=e.height_m)
+        s0 = sup["s"]
+        if emergency and s0.mode.value == "emergency_hover":
+            s0 = replace(s0, deadline_s=t + 1.0)  # stay in the emergency hover
+        sup["s"], _ = supervisor_step(s0, si, t, sp)
+        c = emergency_command(e, ep) if emergency else None
+        est.propagate(gyro, (0.0, 0.0), c.collective_m_s2 if c else 9.81)
+
+    out["tick, normal flight"] = (_per_call_us(tick, n), _per_call_us(lambda: cores(False), n))
+    state["uwb"] = 1.0
+    pre.clear()
+    tick()
+    assert fs.state.mode.value == "emergency_hover"
+
+    def tick_eh() -> None:
+        fs.state = replace(fs.state, deadline_s=comp.t_us * 1e-6 + 1.0)  # stay in the emergency hover
+        tick()
+
+    out["tick, emergency hover"] = (_per_call_us(tick_eh, n), _per_call_us(lambda: cores(True), n))
+    # relaxed hover
+    state["uwb"] = 0.005
+    pre.clear()
+    tick()
+    fs.failed = frozenset({3})
+    for _ in range(5):
+        tick()
+    assert fs.state.mode.value == "relaxed_hover"
+    table = failure_table()
+    sol = table[frozenset({3})].solution
+    vs = VehicleState(np.array([0.0, 0.0, 2.0]), np.zeros(3), np.eye(3), sol.body_rate_rad_s)
+    ref = PositionReference(np.array([0.0, 0.0, 2.0]))
+    mem = {"m": RelaxedHoverMemory()}
+
+    sup_rh = {"s": fs.state, "t": 30.0}
+
+    def core_rh() -> None:  # supervisor step + relaxed_hover_tick
+        t = sup_rh["t"] = sup_rh["t"] + 0.002
+        si = SupervisorInputs(positioning_ok=True, last_ground_command_s=t, last_update_s=t - 0.05,
+                              last_data_s=t, height_m=2.0, failed_propellers=frozenset({3}))
+        sup_rh["s"], _ = supervisor_step(sup_rh["s"], si, t, sp)
+        mem["m"], _ = relaxed_hover_tick(table, frozenset({3}), mem["m"], vs, ref, fs.cfg.relaxed, 0.002)
+
+    out["tick, relaxed hover"] = (_per_call_us(tick, n), _per_call_us(core_rh, n))
+    # the detector: the task's call (commanded speeds from the actuator outputs) vs the core's step
+    fs2 = FailsafeTask(FailsafeConfig(airframe=hummingbird(), detector_hz=1000.0))
+    comp2 = FakeCompanion()
+    fs2.attach(comp2)
+    fs2.tap.latest = ActuatorOutputs(0, 0, (0.323,) * 4)
+    fs2.step(inputs(1000, armed=True, in_air=True))
+    k = {"t": 2000}
+
+    def det_call() -> None:
+        k["t"] += 1000
+        fs2.on_imu(imu(k["t"]), None)
+
+    det = PropellerLossDetector(hummingbird())
+    cmd = table[frozenset()].solution.rotor_speed_rad_s
+    acc = np.array([0.0, 0.0, 9.81])
+
+    def det_core() -> None:
+        det.step(np.zeros(3), acc, cmd, 0.004)
+
+    out["detector, per call"] = (_per_call_us(det_call, n), _per_call_us(det_core, n))
+    return out
+
+
+def bench_closed_loop(out_dir: str) -> dict[str, dict]:
+    """The P3 hover with the failsafe on and off (no fault); a propeller loss and a UWB cut for the costs."""
+    from failsafe_jobs import Job, run_jobs
+
+    jobs = [Job("bench_on", "hover_p3", max_sim_s=22.0), Job("bench_off", "hover_p3", failsafe=False,
+                                                            max_sim_s=22.0),
+            Job("bench_rh", "hover_p3", rotors=(4,), max_sim_s=22.0),
+            Job("bench_eh", "straight", 0.0, max_sim_s=20.0)]
+    done = run_jobs(jobs, out_dir, workers=1)  # one at a time: the wall-clock figures need a quiet core
+    return {name: info for name, (_path, info) in done.items()}
+
+
+def bench_detection(runs: int, seed: int, out_dir: str, workers: int) -> list[dict]:
+    from failsafe_jobs import Job, run_jobs
+
+    rng = np.random.default_rng(seed)
+    cases = [(1,), (2,), (3,), (4,), (1, 3), (2, 4)]
+    jobs = []
+    for k in range(runs):
+        rotors = cases[int(rng.integers(len(cases)))]
+        t_fail = round(float(rng.uniform(11.5, 12.5)), 3)
+        jobs.append(Job(f"det_{k:03d}", "hover_p3", rotors=rotors, fail_s=t_fail,
+                        seed=int(rng.integers(1, 10_000)), max_sim_s=t_fail + 4.0))
+    t0 = time.perf_counter()
+    done = run_jobs(jobs, out_dir, workers=workers)
+    print(f"  {runs} runs in {time.perf_counter() - t0:.0f} s wall")
+    from companion.runtime.flightlog import load_log
+
+    rows = []
+    for job in jobs:
+        path, info = done[job.name]
+        log = load_log(path)
+        fs = info["failsafe"]
+        t_fail = info["fail_us"]
+        dets = fs["detections"]
+        want = frozenset(r - 1 for r in job.rotors)
+        first = dets[0] if dets else None
+        t = log.truth_t_us
+        z = log.truth_pos_m[:, 2]
+        z_fail = float(info["fail_state"][2])
+        lost = z_fail - float(z[t >= t_fail].min())
+        latency = (first["t_us"] - t_fail) / 1e3 if first else math.inf
+        rows.append({"rotors": job.rotors, "latency_ms": latency,
+                     "correct": bool(first) and frozenset(first["propellers"]) == want and len(dets) == 1,
+                     "altitude_lost_m": lost, "contact": bool([c for c in info["contacts"] if c[0] > t_fail]),
+                     "relaxed": any(e["to"] == "relaxed_hover" for e in fs["timeline"])})
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--calls", type=int, default=3000, help="calls per timing measurement (default 3000)")
+    ap.add_argument("--runs", type=int, default=50, help="seeded closed-loop loss runs (default 50)")
+    ap.add_argument("--workers", type=int, default=2, help="worker processes for the runs (default 2)")
+    ap.add_argument("--seed", type=int, default=6, help="seed of the run generator (default 6)")
+    ap.add_argument("--no-closed-loop-cost", action="store_true", help="skip part 2")
+    args = ap.parse_args(argv)
+
+    print("1. FailsafeTask cost per call (stand-in runtime, best of 3; baseline: the cores' calls alone)")
+    res = bench_task(args.calls)
+    for kind, (task_us, core_us) in res.items():
+        print(f"  {kind:<24} {task_us:7.1f} us   cores alone {core_us:7.1f} us   "
+              f"ratio {task_us / core_us:4.2f}x")
+    det = res["detector, per call"][0]
+    for mode in ("normal flight", "emergency hover", "relaxed hover"):
+        share = 500 * res[f"tick, {mode}"][0] + 250 * det
+        print(f"  -> {mode}: 500 Hz ticks + 250 Hz detector = {share / 1e4:.1f} % of a core "
+              f"(detector at 1 kHz instead: {(500 * res[f'tick, {mode}'][0] + 1000 * det) / 1e4:.1f} %)")
+
+    with TemporaryDirectory() as tmp:
+        if not args.no_closed_loop_cost:
+            print("\n2. in the closed loop (embedded lockstep, P3 hover 22 s; one run at a time)")
+            info = bench_closed_loop(tmp)
+            on, off = info["bench_on"], info["bench_off"]
+            rtf_on, rtf_off = on["sim_s"] / on["wall_s"], off["sim_s"] / off["wall_s"]
+            extra = 100 * (on["wall_s"] / off["wall_s"] - 1)
+            print(f"  real-time factor: failsafe on {rtf_on:.2f}x, off {rtf_off:.2f}x "
+                  f"(wall {on['wall_s']:.1f} s vs {off['wall_s']:.1f} s: {extra:+.0f} %)")
+            for name in ("bench_on", "bench_eh", "bench_rh"):
+                for kind, c in sorted(info[name]["failsafe"]["cost"].items()):
+                    if c["n"] >= 100:
+                        rate = 250.0 if kind == "detector" else 500.0
+                        print(f"  {name:<9} {kind:<24} p50 {c['p50_us']:6.1f} us  p99 {c['p99_us']:6.1f} us  "
+                              f"({100 * rate * c['p50_us'] / 1e6:.1f} % of a core at {rate:g} Hz)")
+            sched = on["sched"]
+            print(f"  failsafe task: {sched['failsafe']['rate_hz']:.1f} Hz, missed deadlines "
+                  f"{sched['failsafe']['missed']}; estimator task exec p50 "
+                  f"{sched['estimator']['exec_p50_us']:.0f} us (the EKF tick, for scale)")
+        if args.runs > 0:
+            print(f"\n3. propeller-loss detection over {args.runs} seeded closed-loop runs (P3 hover at 2 m, "
+                  "failsafe on, detector 250 Hz)")
+            rows = bench_detection(args.runs, args.seed, tmp, args.workers)
+            lat = sorted(r["latency_ms"] for r in rows if r["correct"])
+            n_ok, n_rh = sum(r["correct"] for r in rows), sum(r["relaxed"] for r in rows)
+            print(f"  detected, correct set, once: {n_ok}/{len(rows)}; relaxed hover entered "
+                  f"{n_rh}/{len(rows)}; ground contacts {sum(r['contact'] for r in rows)}")
+            if lat:
+                print(f"  latency ms: min {lat[0]:.1f}  median {statistics.median(lat):.1f}  "
+                      f"p95 {lat[int(0.95 * (len(lat) - 1))]:.1f}  max {lat[-1]:.1f}")
+            for label, size in (("single", 1), ("opposing", 2)):
+                d = sorted(r["altitude_lost_m"] for r in rows if len(r["rotors"]) == size)
+                if d:
+                    print(f"  altitude lost, {label:<8} ({len(d):2d} runs): median "
+                          f"{statistics.median(d):.2f} m  worst {d[-1]:.2f} m")
+            d = sorted(r["altitude_lost_m"] for r in rows)
+            print(f"  altitude lost, all      ({len(d):2d} runs): median {statistics.median(d):.2f} m  "
+                  f"worst {d[-1]:.2f} m")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
