@@ -47,7 +47,8 @@ def test_uwb_cut_in_straight_flight_brakes_within_the_thesis_bound_then_lands_an
     assert eh["reason"] == "positioning_lost" and eh["from"] == "normal"
     assert 0.1 - 0.0055 <= eh["t_us"] / S - cut <= 0.1 + 0.0021
     # 2 s of emergency hover, then the crash landing (c = g − 1 m/s²) until the dead-reckoned estimate is at
-    # floor (before the deadline: the drag-aware descent time from the EKF's height and vertical speed, × 1.2)
+    # the floor (before the deadline: the drag-aware descent time from the EKF's height and vertical speed,
+    # × 1.2)
     cr, idle = _entry(info, "crash_landing"), _entry(info, "idle")
     assert cr["t_us"] - eh["t_us"] == 2_000_000 and cr["reason"] == "hover_timeout"
     assert idle["reason"] == "landed" and 1.9 <= (idle["t_us"] - cr["t_us"]) / S <= 3.2
