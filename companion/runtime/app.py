@@ -177,17 +177,23 @@ class RunReport:
 
 
 def make_estimator(cfg: RuntimeConfig) -> Ekf:
-    """The estimator of the configured backend (``python``: `companion.estimation.Ekf`)."""
-    if cfg.companion.estimator != "python":  # pragma: no cover - validated by the config
-        raise ValueError(f"estimator backend {cfg.companion.estimator!r} is not available")
+    """The estimator of the configured backend: ``python`` is `companion.estimation.Ekf`; ``c`` is
+    `firmware_port.backend.CEkf`, the C99 float32 port with the same interface (EKF only, not the UKFA)."""
+    backend = cfg.companion.estimator
+    if backend not in ("python", "c"):  # pragma: no cover - validated by the config
+        raise ValueError(f"estimator backend {backend!r} is not available")
     v = cfg.vehicle
     vehicle = VehicleParams(mass_kg=v.mass_kg, kappa_f_N_s2=v.kappa_f_N_s2, kappa_perp=v.kappa_perp,
                             kappa_par=v.kappa_par, n_rotors=v.n_rotors)
     ekf = EkfParams(mode=Mode(cfg.estimator.mode), vehicle=vehicle)
     init = InitParams(yaw_prior_rad=cfg.estimator.yaw_prior_rad)
     anchors = [a.position_m for a in cfg.anchors]
-    return Ekf(EstimatorConfig(ekf=ekf, init=init, anchors_W_m=anchors), filter=cfg.estimator.filter,
-               record_ranges=True)
+    config = EstimatorConfig(ekf=ekf, init=init, anchors_W_m=anchors)
+    if backend == "c":
+        from firmware_port.backend import CEkf  # only when selected: the host library is loaded on import
+
+        return CEkf(config, filter=cfg.estimator.filter, record_ranges=True)  # type: ignore[return-value]
+    return Ekf(config, filter=cfg.estimator.filter, record_ranges=True)
 
 
 def link_config(cfg: RuntimeConfig, extra_streams_hz: dict[str, float] | None = None) -> LinkConfig:

@@ -94,7 +94,7 @@ __all__ = [
 ]
 
 #: Estimator backends the runtime can run (issue 7 adds "c", the C99 port loaded from Python).
-ESTIMATOR_BACKENDS = ("python",)
+ESTIMATOR_BACKENDS = ("python", "c")  # c: the firmware_port C99 EKF through ctypes (issue 7)
 PATTERNS = ("hover", "vertical_rectangle", "fast_rectangle", "none")
 
 # The P6 defaults (companion.estimation.params holds the same numbers; repeated here as plain data so that

@@ -34,6 +34,7 @@ class Job:
     duration_s: float = 200.0
     telemetry: bool = False
     flight: dict[str, Any] = field(default_factory=dict)
+    estimator: str = "python"
 
 
 HOVER_S = 60.0
@@ -53,6 +54,7 @@ JOBS = (
     Job("uwb_off", "hover", hover_s=8.0,
         faults=({"t_s": UWB_OFF[0], "kind": "uwb_off", "duration_s": UWB_OFF[1]},)),
     Job("bad_input", "hover", hover_s=10.0, bad_input=True),
+    Job("hover_c", "hover", hover_s=30.0, estimator="c"),  # the firmware_port C99 EKF (issue 7) in the loop
 )
 
 
@@ -187,9 +189,9 @@ def run_job(job: Job, out_dir: str) -> tuple[str, dict[str, Any]]:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
         tel = TelemetryConfig(prefix=f"det{os.getpid()}/uwb", listen=(f"tcp/127.0.0.1:{port}",))
-        base = RuntimeConfig(companion=CompanionConfig(telemetry=True), telemetry=tel)
+        base = RuntimeConfig(companion=CompanionConfig(telemetry=True, estimator=job.estimator), telemetry=tel)
     else:
-        base = RuntimeConfig(companion=CompanionConfig(telemetry=False))
+        base = RuntimeConfig(companion=CompanionConfig(telemetry=False, estimator=job.estimator))
     cfg = runtime_config_for(scenario, base, hover_s=job.hover_s, laps=job.laps)
     cfg = replace(cfg, flight=replace(cfg.flight, land=job.land, **job.flight))
     recorder = FlightRecorder()

@@ -134,3 +134,21 @@ def test_the_flight_log_is_what_the_readme_documents(flights) -> None:
     assert np.all(np.diff(reread.truth_t_us) == 5000)
     assert np.median(np.diff(reread.est_loop_t_us)) == 10_000
     assert np.median(np.diff(reread.setpoint_t_us)) == 20_000
+
+
+def test_the_c_estimator_backend_flies_the_closed_loop_within_the_same_bounds(flights) -> None:
+    """Issue 7: `--estimator c` (firmware_port's float32 C99 EKF through ctypes) in the embedded closed loop."""
+    log, info = flights["hover_c"]
+    assert info["phase"] == "landed", info["reason"]
+    s = summarize(log)
+    e = s.estimation
+    assert e is not None and e.n >= 2990
+    assert e.std[0] <= 0.036 and e.std[1] <= 0.036 and e.std[2] <= 0.053, s.text()
+    assert max(abs(m) for m in e.mean) <= 0.050, s.text()
+    assert max(e.std) < 0.025, s.text()  # as good as the Python reference in the same flight
+    assert info["counts"]["estimator_resets"] == {}
+    # the same first 30 s of hover as the Python backend, to float32 precision on the estimate
+    ref, _ = flights["hover60"]
+    n = min(len(ref.est_t_us), len(log.est_t_us)) // 4
+    assert np.array_equal(ref.est_t_us[:n], log.est_t_us[:n])
+    assert np.max(np.abs(ref.est_pos_m[:n] - log.est_pos_m[:n])) < 0.01
