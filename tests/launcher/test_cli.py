@@ -24,7 +24,7 @@ def test_help_lists_the_documented_options(capsys: pytest.CaptureFixture[str]) -
     for opt in ("--scenario", "--connect", "--seed", "--speed", "--duration", "--out", "--estimator",
                 "--no-telemetry", "--link-cut"):
         assert opt in out
-    assert "{python}" in out  # the only estimator backend until issue 7 adds c
+    assert "{python,c}" in out  # the Python reference and the firmware_port C99 EKF
 
 
 @pytest.mark.parametrize(("argv", "message"), [
@@ -41,9 +41,9 @@ def test_bad_arguments_exit_2_with_one_line(argv: list[str], message: str,
 
 def test_an_unknown_estimator_backend_is_refused_by_argparse(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as info:
-        main(["fly", "--estimator", "c"])
+        main(["fly", "--estimator", "fortran"])
     assert info.value.code == 2
-    assert "invalid choice: 'c'" in capsys.readouterr().err
+    assert "invalid choice: 'fortran'" in capsys.readouterr().err
 
 
 @pytest.mark.integration

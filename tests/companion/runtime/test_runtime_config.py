@@ -90,7 +90,7 @@ def test_a_file_with_every_table_loads_into_frozen_dataclasses(tmp_path: Path) -
     ({"companion": {"health_hz": 0.5}}, r"companion\.health_hz = 0\.5: expected a rate in Hz in \[1, 10\]"),
     ({"companion": {"health_hz": 11}}, r"companion\.health_hz = 11: expected a rate in Hz in \[1, 10\]"),
     ({"companion": {"setpoint_hz": "fast"}}, r"companion\.setpoint_hz = 'fast': expected a rate in Hz"),
-    ({"companion": {"estimator": "c"}}, r"companion\.estimator = 'c': expected one of 'python'"),
+    ({"companion": {"estimator": "rust"}}, r"companion\.estimator = 'rust': expected one of 'python', 'c'"),
     ({"companion": {"odometry": 50}}, r"companion\.odometry: unknown key \(expected one of"),
     ({"link": {"imu_rate_hz": 5000}}, r"link\.imu_rate_hz = 5000: expected a rate in Hz in \[50, 1000\]"),
     ({"vehicle": {"mass_kg": -1}}, r"vehicle\.mass_kg = -1: expected a mass in kg in \(0, 1000\]"),
