@@ -15,6 +15,9 @@ Prints, each against a baseline measured in the same run:
    flies 4 s past the loss. Latency = detection time − loss time; altitude lost = height at the loss − the
    lowest height after it; ground contacts counted.
 
+4. with ``--p4-seeds N``: the [P4] straight-flight protocol (spec §6.4) over N seeds per speed: |v| after the
+   2 s of emergency hover (mean, max) against the thesis' means, and from 8 m/s the kinetic energy at contact.
+
 Run: ``.venv/bin/python bench/bench_failsafe_e2e.py --help`` (``--runs 0`` skips part 3; ~3 min for 50 runs on
 two cores).
 """
@@ -230,6 +233,42 @@ def bench_detection(runs: int, seed: int, out_dir: str, workers: int) -> list[di
     return rows
 
 
+def bench_p4(seeds: int, out_dir: str, workers: int) -> None:
+    from failsafe_jobs import P4_BOUNDS_M_S, p4_seed_jobs
+
+    from companion.runtime.flightlog import load_log
+
+    jobs = p4_seed_jobs(tuple(range(1, seeds + 1)))
+    done = run_jobs_timed(jobs, out_dir, workers)
+    for v0 in (*P4_BOUNDS_M_S, 8.0):
+        speeds, ke = [], []
+        for s in range(1, seeds + 1):
+            path, info = done[f"p4s_v{int(v0)}_s{s}"]
+            log = load_log(path)
+            eh = next(e for e in info["failsafe"]["timeline"] if e["to"] == "emergency_hover")["t_us"]
+            i = int(np.searchsorted(log.truth_t_us, eh + 2_000_000))
+            speeds.append(math.hypot(*log.truth_vel_m_s[i, :2]))
+            contact = [c[0] for c in info["contacts"] if c[0] > info["cut_us"]]
+            if contact and v0 > 0:
+                v_cut = np.array(info["cut_state"][1])
+                v = log.truth_vel_m_s[int(np.searchsorted(log.truth_t_us, contact[0] - 2000))]
+                ke.append(float(np.dot(v, v) / np.dot(v_cut, v_cut)))
+        bound = P4_BOUNDS_M_S.get(v0)
+        print(f"  v0 {v0:3.0f} m/s: |v(2 s)| mean {np.mean(speeds):.2f}  max {max(speeds):.2f} m/s"
+              + (f"   (thesis mean {bound:.1f})" if bound is not None else "")
+              + (f";  KE at contact: mean {100 * np.mean(ke):.0f} %, max {100 * max(ke):.0f} %"
+                 if ke else ""))
+
+
+def run_jobs_timed(jobs, out_dir: str, workers: int) -> dict:  # noqa: ANN001
+    from failsafe_jobs import run_jobs
+
+    t0 = time.perf_counter()
+    done = run_jobs(jobs, out_dir, workers=workers)
+    print(f"  {len(jobs)} runs in {time.perf_counter() - t0:.0f} s wall")
+    return done
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--calls", type=int, default=3000, help="calls per timing measurement (default 3000)")
@@ -237,6 +276,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="worker processes for the runs (default 2)")
     ap.add_argument("--seed", type=int, default=6, help="seed of the run generator (default 6)")
     ap.add_argument("--no-closed-loop-cost", action="store_true", help="skip part 2")
+    ap.add_argument("--p4-seeds", type=int, default=0, help="part 4: seeds per speed (default 0: skip)")
     args = ap.parse_args(argv)
 
     print("1. FailsafeTask cost per call (stand-in runtime, best of 3; baseline: the cores' calls alone)")
@@ -288,6 +328,10 @@ def main(argv: list[str] | None = None) -> int:
             d = sorted(r["altitude_lost_m"] for r in rows)
             print(f"  altitude lost, all      ({len(d):2d} runs): median {statistics.median(d):.2f} m  "
                   f"worst {d[-1]:.2f} m")
+        if args.p4_seeds > 0:
+            print(f"\n4. [P4] straight flight, UWB cut at x = 0, {args.p4_seeds} seeds per speed "
+                  "(P6 vehicle)")
+            bench_p4(args.p4_seeds, tmp, args.workers)
     return 0
 
 

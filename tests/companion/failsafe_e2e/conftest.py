@@ -18,3 +18,13 @@ def failsafe_flights(tmp_path_factory: pytest.TempPathFactory
     out = tmp_path_factory.mktemp("failsafe_flights")
     done = run_jobs(JOBS, str(out))
     return {name: (load_log(path), info) for name, (path, info) in done.items()}
+
+
+@pytest.fixture(scope="session")
+def failsafe_slow_flights(tmp_path_factory: pytest.TempPathFactory
+                          ) -> dict[str, tuple[CompanionLog, dict[str, Any]]]:
+    from failsafe_jobs import SLOW_JOBS, run_jobs
+
+    out = tmp_path_factory.mktemp("failsafe_slow_flights")
+    done = run_jobs(SLOW_JOBS, str(out))
+    return {name: (load_log(path), info) for name, (path, info) in done.items()}

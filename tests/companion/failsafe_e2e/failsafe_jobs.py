@@ -62,6 +62,36 @@ JOBS = (
 )
 
 
+#: the longer study (``-m slow``, and ``bench/bench_failsafe_e2e.py --p4-seeds``): the thesis protocol over
+#: more seeds (its figures are means of 10 runs) and the other failure sets
+SLOW_SEEDS = (2, 3, 4, 5, 6)
+
+
+def p4_seed_jobs(seeds: tuple[int, ...] = SLOW_SEEDS) -> tuple[Job, ...]:
+    return tuple(Job(f"p4s_v{int(v)}_s{s}", "straight", v, seed=s, max_sim_s=26.0)
+                 for v in (*P4_BOUNDS_M_S, 8.0) for s in seeds)
+
+
+SLOW_JOBS = (
+    *p4_seed_jobs(),
+    *(Job(f"p3s_{'_'.join(map(str, r))}", "hover_p3", rotors=r, seed=10 + i, max_sim_s=38.0)
+      for i, r in enumerate(((1,), (2,), (3,), (1, 3)))),
+)
+
+
+def spin_about_n(log: Any, failed: frozenset[int], t0_s: float, t1_s: float) -> float:
+    """Mean body rate about the hover solution's thrust direction n, from the true attitude, rad/s."""
+    from scipy.spatial.transform import Rotation
+
+    from companion.failsafe import failure_table
+
+    t = log.truth_t_us * 1e-6
+    sel = (t >= t0_s) & (t <= t1_s)
+    R = Rotation.from_quat(log.truth_q_wxyz[sel], scalar_first=True)
+    omega_B = (R[:-1].inv() * R[1:]).as_rotvec() / np.diff(t[sel])[:, None]
+    return float(np.mean(omega_B @ failure_table()[failed].solution.thrust_direction_B))
+
+
 def straight_start_x(v0: float) -> float:
     from companion.failsafe_runtime.straight_flight import start_x_m
 

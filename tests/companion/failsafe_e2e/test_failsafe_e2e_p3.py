@@ -8,24 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from failsafe_jobs import P3_FAIL_S
-from scipy.spatial.transform import Rotation
+from failsafe_jobs import P3_FAIL_S, spin_about_n
 
 from companion.failsafe import failure_table
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
 
 S = 1e6
-
-
-def _spin_about_n(log, failed: frozenset[int], t0_s: float, t1_s: float) -> float:  # noqa: ANN001
-    """Mean body rate about the hover solution's thrust direction n, from the true attitude (200 Hz)."""
-    t = log.truth_t_us * 1e-6
-    sel = (t >= t0_s) & (t <= t1_s)
-    R = Rotation.from_quat(log.truth_q_wxyz[sel], scalar_first=True)
-    omega_B = (R[:-1].inv() * R[1:]).as_rotvec() / np.diff(t[sel])[:, None]
-    n_B = failure_table()[failed].solution.thrust_direction_B
-    return float(np.mean(omega_B @ n_B))
 
 
 @pytest.mark.parametrize(("job", "failed"), [("p3_single", frozenset({3})),
@@ -58,7 +47,7 @@ def test_a_propeller_loss_in_hover_is_detected_and_the_relaxed_hover_holds_the_f
     assert abs(p[hold, 2] - p_fail[2]).max() < 0.3  # the height is held too (air-relative rotor speeds)
     # the spin about the thrust axis: within 10 % of the hover solution (19.86 rad/s single, 24.52 opposing)
     w_bar = failure_table()[failed].solution.spin_rate_rad_s
-    w = _spin_about_n(log, failed, t_fail + 5.0, t_fail + 25.0)
+    w = spin_about_n(log, failed, t_fail + 5.0, t_fail + 25.0)
     assert abs(w - w_bar) <= 0.1 * abs(w_bar), f"spin {w:.2f} rad/s vs {w_bar:.2f}"
 
 
