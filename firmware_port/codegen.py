@@ -24,9 +24,9 @@ from pathlib import Path
 from typing import Any, get_type_hints
 
 from companion.estimation import params as P
+from companion.estimation import supervisor as _supervisor
 from companion.estimation.estimator import Phase
 from companion.estimation.state import Reason, StateIdx
-from companion.estimation import supervisor as _supervisor
 from companion.estimation.supervisor import Fault, Flag
 
 __all__ = ["Field", "STRUCTS", "ENUMS", "SENSORS", "CAPACITIES", "struct_fields", "generate", "main"]

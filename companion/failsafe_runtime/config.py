@@ -45,7 +45,7 @@ from companion.failsafe import (
     RelaxedHoverParams,
     hummingbird,
 )
-from companion.runtime.config import ConfigError
+from companion.tomlconfig import ConfigError, read_toml
 
 __all__ = ["FailsafeConfig", "GroundLossAction", "failsafe_config_from_mapping", "load_failsafe_config",
            "DETECTOR_DEFAULTS"]
@@ -239,20 +239,10 @@ def failsafe_config_from_mapping(doc: Mapping[str, Any], *, base: FailsafeConfig
 
 def load_failsafe_config(path: str, *, base: FailsafeConfig | None = None) -> FailsafeConfig:
     """The ``[failsafe]`` table of a companion configuration file (defaults when the file has none)."""
-    import tomllib
-    from pathlib import Path
-
-    p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: no such file") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{p}: not valid TOML ({err})") from None
+    doc = read_toml(path)
     if "failsafe" not in doc:
         return base or FailsafeConfig()
     try:
         return failsafe_config_from_mapping(doc["failsafe"], base=base)
     except ConfigError as err:
-        raise ConfigError(f"{p}: {err}") from None
+        raise ConfigError(f"{path}: {err}") from None

@@ -68,15 +68,14 @@ one line, e.g. ``vehicle.toml: companion.odometry_hz = 60: expected a rate in Hz
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from companion.telemetry.config import ConfigError as TelemetryConfigError
 from companion.telemetry.config import TelemetryConfig
 from companion.telemetry.config import config_from_mapping as telemetry_from_mapping
+from companion.tomlconfig import ConfigError, read_toml
 
 __all__ = [
     "ESTIMATOR_BACKENDS",
@@ -101,10 +100,6 @@ PATTERNS = ("hover", "vertical_rectangle", "fast_rectangle", "none")
 # this module stays importable without numpy).
 _P6_ANCHORS = ((0, (-4.0, -3.0, 0.0)), (1, (4.0, -3.0, 0.0)), (2, (0.0, 4.0, 0.0)), (3, (-4.0, 3.0, 1.7)),
                (4, (4.0, 3.0, 1.7)))
-
-
-class ConfigError(ValueError):
-    """A configuration value that is missing, of the wrong type or out of range (one-line message)."""
 
 
 def _num(where: str, v: Any, unit: str, lo: float | None = None, hi: float | None = None, *,
@@ -393,10 +388,7 @@ def config_from_mapping(doc: Mapping[str, Any], *, base: RuntimeConfig | None = 
     if "anchors" in doc:
         kw["anchors"] = _anchors(doc["anchors"])
     if "telemetry" in doc:
-        try:
-            kw["telemetry"] = telemetry_from_mapping(doc["telemetry"], where="telemetry", base=base.telemetry)
-        except TelemetryConfigError as err:
-            raise ConfigError(str(err)) from None
+        kw["telemetry"] = telemetry_from_mapping(doc["telemetry"], where="telemetry", base=base.telemetry)
     try:
         return replace(base, **kw)
     except TypeError as err:  # a wrong type that the field checks did not catch
@@ -406,13 +398,7 @@ def config_from_mapping(doc: Mapping[str, Any], *, base: RuntimeConfig | None = 
 def load_config(path: str | Path, *, base: RuntimeConfig | None = None) -> RuntimeConfig:
     """Load a companion configuration file (TOML); errors are one line naming the file and the key."""
     p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: no such file") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{p}: not valid TOML ({err})") from None
+    doc = read_toml(p)
     try:
         return config_from_mapping(doc, base=base)
     except ConfigError as err:

@@ -37,11 +37,12 @@ import ipaddress
 import json
 import math
 import re
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
+
+from companion.tomlconfig import ConfigError, read_toml
 
 from .keys import KeyExprError, check_chunk, check_prefix
 
@@ -61,10 +62,6 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/(.+)$")
 _HOSTPORT = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[^:\[\]/]+):(\d{1,5})$")
-
-
-class ConfigError(ValueError):
-    """A telemetry configuration value that is missing, of the wrong type or out of range."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -223,13 +220,7 @@ def config_from_mapping(data: Mapping[str, Any], *, where: str = "telemetry",
 def load_config(path: str | Path, *, table: str = "telemetry") -> TelemetryConfig:
     """Load the ``[telemetry]`` table of a TOML file (or the whole file if it has no such table)."""
     p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: no such file") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{p}: not valid TOML ({err})") from None
+    doc = read_toml(p)
     data = doc.get(table, doc) if isinstance(doc.get(table), Mapping) else doc
     try:
         return config_from_mapping(data, where=table)

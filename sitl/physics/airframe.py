@@ -11,6 +11,7 @@ for every number:
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+
 import numpy as np
 
 from sitl.config import ConfigError

@@ -348,7 +348,8 @@ class Quadrotor:
         if self._stopped:
             return [0.0] * self._n
         wmin, wmax = self._wmin, self._wmax
-        return [min(max(c, wmin), wmax) if ok and c > 0.0 else 0.0 for c, ok in zip(self._cmd, self._motor_ok)]
+        return [min(max(c, wmin), wmax) if ok and c > 0.0 else 0.0
+                for c, ok in zip(self._cmd, self._motor_ok, strict=True)]
 
     def _rhs(self, y: list[float], cmd_signed: list[float]) -> list[float]:
         _px, _py, _pz, vx, vy, vz, qw, qx, qy, qz, p, q, r = y[:13]

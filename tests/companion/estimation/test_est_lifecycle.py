@@ -2,9 +2,9 @@
 
 def test_one_gated_outlier_does_not_flag_the_filter_inconsistent():
     """A correctly rejected 50 m range must not raise INCONSISTENT (the running NIS mean is clipped)."""
+    from companion.estimation.params import SupervisorParams
     from companion.estimation.state import Innovation, Reason
     from companion.estimation.supervisor import NIS_CLIP, HealthMonitor
-    from companion.estimation.params import SupervisorParams
 
     mon = HealthMonitor(5, SupervisorParams())
     nominal = Innovation(0.02, 0.07, 0.02**2 / 0.07 / 3.0, True, Reason.NONE)
