@@ -404,6 +404,12 @@ def test_the_failsafe_table_is_validated_with_one_line_errors(tmp_path) -> None:
     path.write_text('[companion]\nfailsafe_hz = 500.0\n[failsafe]\nground_timeout_s = 2.5\n')
     assert load_failsafe_config(str(path)).ground_timeout_s == 2.5
     assert load_config(path).companion.failsafe_hz == 500.0  # the runtime's loader accepts the table
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[failsafe]\nrate_hz = 5000\n')
+    with pytest.raises(ConfigError, match=r"^.*bad\.toml: failsafe\.rate_hz = 5000: expected a rate in Hz"):
+        load_failsafe_config(str(bad))
+    with pytest.raises(ConfigError, match=r"nowhere\.toml: no such file"):
+        load_failsafe_config(str(tmp_path / "nowhere.toml"))
     assert replace(FailsafeConfig(), thrust_full_N=12.0).full_thrust_N == 12.0
 
 
