@@ -249,7 +249,7 @@ def bench_p4(seeds: int, out_dir: str, workers: int) -> None:
             i = int(np.searchsorted(log.truth_t_us, eh + 2_000_000))
             speeds.append(math.hypot(*log.truth_vel_m_s[i, :2]))
             contact = [c[0] for c in info["contacts"] if c[0] > info["cut_us"]]
-            if contact and v0 > 0:
+            if contact and v0 >= 8.0:  # the thesis criterion is for 8 m/s only (below, the descent dominates)
                 v_cut = np.array(info["cut_state"][1])
                 v = log.truth_vel_m_s[int(np.searchsorted(log.truth_t_us, contact[0] - 2000))]
                 ke.append(float(np.dot(v, v) / np.dot(v_cut, v_cut)))
