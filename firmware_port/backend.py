@@ -1,7 +1,7 @@
 """Python loader of the C port: ctypes wrappers of the core functions and the `CEkf` runtime class.
 
 (a) Thin wrappers with the signatures of the Python reference (`companion.estimation`), for the parity
-    tests: `predict`, `update_accel`, `update_zero_velocity`, `update_range`, `scalar_update`,
+    tests: `predict`, `update_accel`, `update_zero_velocity`, `touchdown`, `update_range`, `scalar_update`,
     `sequential_update3`, `reset_attitude`, `finalize`, `check_state`, `multilaterate`,
     `attitude_from_accel`, `initial_state`, `rotor_input`. They take and return the reference's float64
     types (`EkfState`, `Innovation`, ...); the C side computes in float32.
@@ -75,6 +75,7 @@ __all__ = [
     "predict",
     "update_accel",
     "update_zero_velocity",
+    "touchdown",
     "update_range",
     "scalar_update",
     "sequential_update3",
@@ -310,6 +311,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "ekf_finalize": (c_int, [P_core, P_par, c_int]),
         "ekf_update_accel": (c_int, [P_core, P_f, POINTER(RotorInputC), c_float, P_par, c_int, P_inn]),
         "ekf_update_zero_velocity": (c_int, [P_core, P_par, P_inn]),
+        "ekf_touchdown": (None, [P_core, P_par]),
         "ekf_update_range": (None, [P_core, c_float, P_f, P_par, c_float, P_inn]),
         "ekf_check_state": (c_int, [P_core, POINTER(SupervisorC)]),
         "ekf_multilaterate": (
@@ -608,6 +610,13 @@ def update_zero_velocity(
     if st != EKF_OK:
         raise NumericalError("innovation variance not positive")
     return _state(core), (_inn(out[0]), _inn(out[1]), _inn(out[2]))
+
+
+def touchdown(state: EkfState, params: EkfParams) -> EkfState:
+    """ekf_touchdown (mm_accel.touchdown)."""
+    core = _core_of(state)
+    library().ekf_touchdown(ctypes.byref(core), ctypes.byref(params_struct(params)))
+    return _state(core)
 
 
 def update_range(

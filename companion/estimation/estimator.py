@@ -308,6 +308,8 @@ class Ekf:
                     self._below_since_us = None
         self._flight_phase_guess = guess
         if self.state is not None:
+            if guess is Phase.GROUND and self.phase is Phase.FLIGHT:
+                self.state = mm_accel.touchdown(self.state, self.params)  # the contact stops the vehicle
             self.phase = guess
 
     def _pop_due_ranges(self, t_us: int) -> list[tuple[int, int, float]]:

@@ -14,6 +14,12 @@ accelerometer measures the reaction, R⁻¹(0, 0, ‖g‖), which observes roll 
 zero. `update_accel(..., on_ground=True)` applies that gravity model, h(δ) = ‖g‖ (I − [δ×]) R_refᵀ e3, so
 H_δ = ‖g‖ [a×] with a = R_refᵀ e3, and `update_zero_velocity` the ρ = 0 pseudo-measurement [I].
 
+`touchdown` is the flight → ground transition [D]: the contact stops the vehicle by a force the flight model
+does not have, so the velocity is *reset* (ρ = 0 with the ground variance, its correlations dropped) rather
+than measured. Measuring it instead (the ρ = 0 update on a state still correlated with the descent) would
+move the position by Cov(x, ρ) Var(ρ)⁻¹ ρ: the estimate jumped 0.15 m up at every landing at 0.25 m/s, and
+by metres after a crash landing on dead reckoning.
+
 References
 ----------
 [P6] (6.4)–(6.9), (6.18), seed L10646–L10781, L10948–L10985; spec/estimation.md §3.3, §3.4, §6 items 6–7.
@@ -27,7 +33,7 @@ from .ekf import NumericalError, finalize, quat_to_rotation, reset_attitude, sca
 from .params import EkfParams
 from .state import EkfState, ImuSample, Innovation, Reason, RotorInput, accepted, rejected
 
-__all__ = ["update_accel", "update_zero_velocity", "accel_gain", "accel_model"]
+__all__ = ["update_accel", "update_zero_velocity", "touchdown", "accel_gain", "accel_model"]
 
 Innovations3 = tuple[Innovation, Innovation, Innovation]
 
@@ -143,6 +149,18 @@ def _update_accel_gated(state: EkfState, c0: int, H: tuple[float, ...], nu: tupl
         return state, (out[0], out[1], out[2])
     x, P, q = reset_attitude(x.copy(), P, state.q_ref, params)
     return EkfState(x, finalize(P, params), q), (out[0], out[1], out[2])
+
+
+def touchdown(state: EkfState, params: EkfParams) -> EkfState:
+    """Flight → ground: ρ := 0, Var(ρ) = `ground_velocity_var_m2_s2` I, Cov(ρ, ·) = 0 (a reset, not an update)."""
+    x = state.x.copy()
+    P = state.P.copy()
+    x[3:6] = 0.0
+    P[3:6, :] = 0.0
+    P[:, 3:6] = 0.0
+    r = params.ground_velocity_var_m2_s2
+    P[3, 3] = P[4, 4] = P[5, 5] = r
+    return EkfState(x, P, state.q_ref)
 
 
 def update_zero_velocity(state: EkfState, params: EkfParams) -> tuple[EkfState, Innovations3]:

@@ -18,8 +18,9 @@ call                when             what
                                      ground command stream (`companion.failsafe_runtime.ground`)
 =================== ================ ======================================================================
 
-plus two queries: ``owns_setpoints`` (the setpoint task pauses while the failsafe commands the vehicle) and
-``takes_landing()`` (the flight director hands its landing to the relaxed controller after a propeller loss).
+plus three queries: ``owns_setpoints`` (the setpoint task pauses while the failsafe commands the vehicle),
+``landed`` (its landing ended, motors cut: the estimator's ground model) and ``takes_landing()`` (the flight
+director hands its landing to the relaxed controller after a propeller loss).
 
 **Trigger mapping** (docs/failsafe.md §6): the thesis' *motion capture lost* = UWB positioning lost (no range
 for ``uwb_timeout_s``) or the estimate unhealthy (`FailsafeInputs.positioning_ok`: initialised, healthy, IMU
@@ -213,6 +214,12 @@ class FailsafeTask:
     def owns_setpoints(self) -> bool:
         """The failsafe is commanding the vehicle: the runtime's setpoint task sends nothing."""
         return self._owns
+
+    @property
+    def landed(self) -> bool:
+        """The failsafe landed the vehicle and cut its motors (IDLE): the runtime puts the estimator in its ground
+        model at once (PX4's disarm reaches it with the next 1 Hz HEARTBEAT)."""
+        return self.state.mode is Mode.IDLE
 
     def attach(self, companion: Any) -> None:
         """Called by the runtime once the vehicle link is connected (before the periodic tasks start)."""

@@ -140,7 +140,8 @@ class FailsafeHook(Protocol):
     all): ``stream_rates_hz`` (extra MAVLink streams to request), ``attach(companion)`` (once, when the
     vehicle is connected), ``serve()`` (a coroutine run in the TaskGroup), ``on_imu(sample, esc)`` (every
     IMU sample, with the ESC sample pushed with it or None), ``owns_setpoints`` (True: the setpoint task
-    sends nothing), ``ground_commands(commands)`` (wraps the Zenoh ``cmd/*`` handlers), ``takes_landing()``
+    sends nothing), ``landed`` (True: its landing ended and the motors are cut; the estimator goes to its
+    ground model), ``ground_commands(commands)`` (wraps the Zenoh ``cmd/*`` handlers), ``takes_landing()``
     (the flight director hands its landing over).
     """
 
@@ -791,15 +792,26 @@ class Companion:
         velocity — keeps the hover thrust, so neither the estimator's thrust-based ground detection nor PX4's
         land detector ever fires. During PX4's landing (MAV_LANDED_STATE LANDING) an estimate within
         ``TOUCHDOWN_MARGIN_M`` of the height at arming is a touchdown: ``Ekf.set_landed(True)`` (ground model,
-        zero-velocity updates) until PX4 disarms or takes off again; otherwise automatic (thrust-based).
+        zero-velocity updates) until PX4 takes off again. Disarming (after a landing, or the failsafe's kill after
+        its crash landing) is a touchdown too, until the next arming: the stopped rotors would otherwise leave the
+        estimator integrating a free fall for the thrust-based detection's hold time (0.5 s, ≈ 1.3 m).
+        Otherwise automatic (thrust-based).
         """
         armed = bool(st.armed)
+        was_armed = self._armed_prev
         pos = self.estimate_position()
-        if armed and not self._armed_prev and pos is not None:
+        if armed and not was_armed and pos is not None:
             self.ground_z_m = pos[2]
         self._armed_prev = armed
         want: bool | None = None
-        if armed and st.landed_state == LandedState.LANDING:
+        if armed and getattr(self.failsafe, "landed", False):
+            want = True  # the failsafe's landing ended and it cut the motors
+        elif not armed:
+            if was_armed or self._landed_override:
+                want = True  # disarmed (a landing, or the failsafe's kill): the motors are stopped
+        elif not was_armed:
+            want = None  # armed: automatic again (liftoff by thrust)
+        elif st.landed_state == LandedState.LANDING:
             touch = pos is not None and self.ground_z_m is not None \
                 and pos[2] <= self.ground_z_m + TOUCHDOWN_MARGIN_M
             if touch or self._landed_override:
@@ -810,7 +822,8 @@ class Companion:
             self._landed_override = want
             self.est.set_landed(want)
             if want:
-                self.event("estimator", Severity.INFO, "touchdown: estimator in ground mode")
+                self.event("estimator", Severity.INFO, "touchdown: estimator in ground mode" if armed
+                           else "disarmed: estimator in ground mode")
 
     def _failsafe_tick(self, deadline_us: int) -> None:
         link = self.link

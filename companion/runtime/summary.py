@@ -8,7 +8,8 @@
 - rates and lateness of every task (from the log's scheduler figures), ODOMETRY age, link and estimator
 counts.
 
-The evaluation window is the pattern (after the goto to its start and the settle hold) unless given.
+The evaluation window is the pattern (after the goto to its start and the settle hold), ended by the first failsafe
+take-over, unless given.
 `plot(log, path)` draws truth, estimate, ±3σ and setpoint per axis (matplotlib, Agg).
 """
 
@@ -139,12 +140,32 @@ def _f(v: Any) -> str:
 
 
 def evaluation_window_us(log: CompanionLog) -> tuple[int, int] | None:
-    """The pattern's legs (kind ``pattern`` and flown), in vehicle time."""
+    """The pattern's legs (kind ``pattern`` and flown), in vehicle time, up to the first failsafe take-over
+    (the pattern is not flown after it; the failsafe's own figures are reported apart) and the end of the log."""
     legs = [leg for leg in log.meta.get("legs", []) if leg.get("kind") == "pattern" and leg.get("flown")]
     if not legs:
         return None
     off = int(log.meta.get("loop_to_vehicle_us", 0))
-    return legs[0]["start_us"] + off, legs[-1]["start_us"] + legs[-1]["duration_us"] + off
+    a, b = legs[0]["start_us"] + off, legs[-1]["start_us"] + legs[-1]["duration_us"] + off
+    for e in log.events:
+        t = int(e.get("t_us", -1))
+        if a < t < b and e.get("source") == "failsafe" and str(e.get("text", "")).startswith("failsafe: normal -> "):
+            b = t
+            break
+    if log.est_t_us.size:
+        b = min(b, int(log.est_t_us[-1]))
+    return (a, b) if b > a else None
+
+
+def _gaps_as_nan(t_us: NDArray[np.int64], v: NDArray[np.float64], max_gap_us: int = 200_000
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Times (µs, as floats) and values with a NaN row inserted at every gap longer than `max_gap_us`, so that a
+    plotted line breaks where the stream paused (e.g. the setpoints while the failsafe commands)."""
+    if t_us.size < 2:
+        return t_us.astype(float), v
+    cut = np.flatnonzero(np.diff(t_us) > max_gap_us) + 1
+    t = np.insert(t_us.astype(float), cut, np.nan)
+    return t, np.insert(v, cut, np.nan, axis=0)
 
 
 def _interp(t_src: NDArray[np.int64], v: NDArray[np.float64], t: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -213,8 +234,8 @@ def plot(log: CompanionLog, path: str | Path, *, window_us: tuple[int, int] | No
         lo, hi = log.est_pos_m[:, k] - 3 * sd[:, k], log.est_pos_m[:, k] + 3 * sd[:, k]
         ax.fill_between(ts(log.est_t_us), lo, hi, color="tab:blue", alpha=0.2, lw=0, label="±3σ")
         if log.setpoint_t_us.size:
-            ax.plot(ts(log.setpoint_t_us), log.setpoint_pos_m[:, k], color="tab:orange", lw=0.8, ls="--",
-                    label="setpoint")
+            t_sp, p_sp = _gaps_as_nan(log.setpoint_t_us, log.setpoint_pos_m)
+            ax.plot(ts(t_sp), p_sp[:, k], color="tab:orange", lw=0.8, ls="--", label="setpoint")
         ax.set_ylabel(f"{name} (m)")
         ax.grid(True, alpha=0.3)
     axes[0].legend(loc="upper right", ncol=4, fontsize=8)

@@ -13,6 +13,7 @@
  *   ekf.finalize                         ekf_finalize             clamp diag(P), finiteness check
  *   mm_accel.update_accel                ekf_update_accel         (6.18); gravity model on the ground
  *   mm_accel.update_zero_velocity        ekf_update_zero_velocity ρ = 0 pseudo-measurement (ground)
+ *   mm_accel.touchdown                   ekf_touchdown            flight → ground: ρ reset to 0, decorrelated
  *   mm_uwb.update_range                  ekf_update_range         (6.10) + Mahalanobis gate (L10992–L11010)
  *   supervisor.check_state               ekf_check_state          bounds / finiteness
  *   supervisor.HealthMonitor/.summary    ekf_monitor_t / ekf_health
@@ -165,6 +166,10 @@ int ekf_update_accel(ekf_core_t *core, const float accel_m_s2[3], const ekf_roto
 
 /* Ground phase: ρ = 0 pseudo-measurement (update_zero_velocity). EKF_ERR_NUMERIC if S is not PD. */
 int ekf_update_zero_velocity(ekf_core_t *core, const ekf_params_t *params, ekf_innovation_t out[3]);
+
+/* Flight → ground (touchdown): ρ := 0, Var(ρ) = ground_velocity_var I, Cov(ρ, ·) = 0 — a reset of the
+ * velocity the contact stopped, not a measurement (which would move x by Cov(x, ρ) Var(ρ)⁻¹ ρ). */
+void ekf_touchdown(ekf_core_t *core, const ekf_params_t *params);
 
 /* One UWB range update with the Mahalanobis gate, then the reset (update_range). The state is unchanged
  * unless out->accepted. delay_s ≥ 0: how long before the filter time the range was taken. */

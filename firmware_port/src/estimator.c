@@ -279,6 +279,9 @@ static void update_phase(ekf_t *ekf, int64_t t_us)
     }
     ekf->flight_phase_guess = guess;
     if (ekf->initialised) {
+        if (guess == EKF_PHASE_GROUND && ekf->phase == EKF_PHASE_FLIGHT) {
+            ekf_touchdown(&ekf->core, &ekf->cfg.ekf); /* the contact stops the vehicle (mm_accel.touchdown) */
+        }
         ekf->phase = guess;
     }
 }

@@ -178,6 +178,20 @@ int ekf_update_accel(ekf_core_t *core, const float accel_m_s2[3], const ekf_roto
     return EKF_OK;
 }
 
+void ekf_touchdown(ekf_core_t *core, const ekf_params_t *params)
+{
+    uint32_t i;
+    uint32_t j;
+    for (j = (uint32_t)EKF_STATE_PX; j <= (uint32_t)EKF_STATE_PZ; ++j) {
+        core->x[j] = 0.0f;
+        for (i = 0u; i < (uint32_t)EKF_STATE_DIM; ++i) {
+            core->P[i][j] = 0.0f;
+            core->P[j][i] = 0.0f;
+        }
+        core->P[j][j] = params->ground_velocity_var_m2_s2;
+    }
+}
+
 int ekf_update_zero_velocity(ekf_core_t *core, const ekf_params_t *params, ekf_innovation_t out[3])
 {
     static const float I3[9] = {1.0f, 0.0f, 0.0f, 0.0f, 1.0f, 0.0f, 0.0f, 0.0f, 1.0f};

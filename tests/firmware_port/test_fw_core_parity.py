@@ -138,6 +138,16 @@ def test_update_zero_velocity_matches_the_reference() -> None:
             assert [i.nu for i in ic] == pytest.approx([i.nu for i in ip], rel=1e-4, abs=1e-6)
 
 
+def test_touchdown_matches_the_reference() -> None:
+    rng = np.random.default_rng(17)
+    for params in PARAM_SETS[:2]:
+        for _ in range(20):
+            st = random_state(rng, tilt=0.05)
+            p, c = py_accel.touchdown(st, params), C.touchdown(st, params)
+            assert_state_close(c, p)
+            assert np.all(c.x[3:6] == 0.0) and np.all(c.P[3:6, 0:3] == 0.0) and np.all(c.P[6:9, 3:6] == 0.0)
+
+
 @pytest.mark.parametrize("params", PARAM_SETS, ids=lambda p: f"{p.mode}-{p.uwb_gate_mode}")
 def test_update_range_matches_the_reference_including_the_gate(params: EkfParams) -> None:
     rng = np.random.default_rng(14)

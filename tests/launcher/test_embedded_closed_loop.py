@@ -49,6 +49,16 @@ def test_hover_60_s_on_the_companion_estimate_meets_the_thesis_bounds(flights, t
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
 
 
+def test_after_touchdown_the_estimate_stays_on_the_floor(flights) -> None:
+    # the flight -> ground transition resets the velocity (mm_accel.touchdown); measuring it instead lifted the
+    # estimate 0.15-0.2 m at every landing (the descent's height-velocity correlation)
+    log, info = flights["hover60"]
+    (td,) = [e["t_us"] for e in info["events"] if e["text"] == "touchdown: estimator in ground mode"]
+    sel = log.est_t_us >= td
+    truth = np.interp(log.est_t_us[sel], log.truth_t_us, log.truth_pos_m[:, 2])
+    assert sel.sum() > 100 and np.abs(log.est_pos_m[sel, 2] - truth).max() < 0.08
+
+
 def test_hover_rates_lateness_and_odometry_age_in_lockstep(flights) -> None:
     log, info = flights["hover60"]
     t = _tasks(info)

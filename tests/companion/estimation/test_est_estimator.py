@@ -285,3 +285,34 @@ def test_landed_override_forces_the_ground_model(synth_hover_path) -> None:
     est.set_landed(True)
     est.push_imu(est.t_us + 1000, [0, 0, 0], [0, 0, 9.81])
     assert est.phase is Phase.GROUND
+
+
+def test_touchdown_resets_the_velocity_instead_of_moving_the_position(synth_hover_path) -> None:
+    # a descent at 0.25 m/s whose height and vertical speed are strongly correlated (a landing on dead
+    # reckoning): at the flight -> ground transition the contact stops the vehicle; the position stays
+    from companion.estimation.mm_accel import touchdown, update_zero_velocity
+    from companion.estimation.state import EkfState
+
+    log = load_flightlog(synth_hover_path)
+    est = _initialised_ekf(log)
+    est.set_landed(False)
+    est.push_imu(est.t_us + 1000, [0, 0, 0], [0, 0, 9.81])
+    assert est.phase is Phase.FLIGHT
+    st = est.state
+    x, P = st.x.copy(), st.P.copy()
+    x[3:6] = (0.0, 0.0, -0.25)
+    P[2, 2], P[5, 5] = 0.04, 0.01
+    P[2, 5] = P[5, 2] = 0.9 * math.sqrt(P[2, 2] * P[5, 5])
+    est.state = EkfState(x, P, st.q_ref)
+    # what measuring ρ = 0 instead would do: lift the estimate by Cov(z, ρz) / Var(ρz) · 0.25 ≈ 0.45 m
+    measured, _ = update_zero_velocity(est.state, est.params)
+    assert measured.x[2] - x[2] > 0.4
+    est.set_landed(True)
+    est.push_imu(est.t_us + 1000, [0, 0, 0], [0, 0, 9.81])
+    assert est.phase is Phase.GROUND
+    assert abs(est.state.x[2] - x[2]) < 0.002
+    assert np.abs(est.state.x[3:6]).max() < 1e-3
+    reset = touchdown(EkfState(x, P, st.q_ref), est.params)
+    assert np.all(reset.x[3:6] == 0.0) and np.array_equal(reset.x[[0, 1, 2, 6, 7, 8]], x[[0, 1, 2, 6, 7, 8]])
+    assert np.all(reset.P[3:6, [0, 1, 2, 6, 7, 8]] == 0.0) and np.allclose(reset.P, reset.P.T)
+    assert np.all(np.linalg.eigvalsh(reset.P) > 0.0)
