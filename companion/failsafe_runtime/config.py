@@ -11,6 +11,8 @@ optional; the runtime's own loader ignores it)::
     detector_max_gyro_noise_rad_s = 0.03    # at-rest IMU noise above which the detector is switched off
     detector_max_accel_noise_m_s2 = 0.3     # (1 sigma per sample, any axis; measured while calibrating)
     uwb_timeout_s = 0.1           # no UWB range for this long = UWB positioning lost, s
+    degraded_max_pos_std_m = 0.25 # degraded UWB (anchors out) still flown on while every position sigma is
+    degraded_min_anchors = 3      # below this and this many anchors are active; 0 m: degraded = lost
     data_timeout_s = 0.5          # no fresh EKF estimate for this long = data channel lost, s
     ground_timeout_s = 1.0        # ground command stream (Zenoh cmd/*) silent this long = lost, s
     ground_action = "land"        # "land" (controlled landing) | "emergency" ([P4]) | "report" (event only)
@@ -83,6 +85,10 @@ class FailsafeConfig:
     detector_max_gyro_noise_rad_s, detector_max_accel_noise_m_s2 : float — the detector is switched off when
         the IMU noise measured at rest (calibration) exceeds either (1σ per sample, worst axis).
     uwb_timeout_s, data_timeout_s, ground_timeout_s : float — s.
+    degraded_max_pos_std_m : float — an estimate flagged only for anchors out (``anchor_dropout``,
+        ``degraded_geometry``) counts as positioning OK (a WARNING event, no emergency) while every position
+        σ is at most this and at least ``degraded_min_anchors`` anchors are active, m; 0 treats it as lost.
+    degraded_min_anchors : int
     ground_action : GroundLossAction
     propeller_loss : bool — run the detector.
     relaxed_hover : str — "auto" | "solve" | "off" (docs/failsafe.md §6, "relaxed-hover table").
@@ -110,6 +116,8 @@ class FailsafeConfig:
     detector_max_gyro_noise_rad_s: float = 0.03
     detector_max_accel_noise_m_s2: float = 0.3
     uwb_timeout_s: float = 0.1
+    degraded_max_pos_std_m: float = 0.25
+    degraded_min_anchors: int = 3
     data_timeout_s: float = 0.5
     ground_timeout_s: float = 1.0
     ground_action: GroundLossAction = GroundLossAction.LAND
@@ -139,6 +147,11 @@ class FailsafeConfig:
                "m/s^2", 0.0, 1000.0)
         _check(w + "uwb_timeout_s", self.uwb_timeout_s, "a time in s", 0.005, 10.0)
         _check(w + "data_timeout_s", self.data_timeout_s, "a time in s", 0.05, 10.0)
+        _check(w + "degraded_max_pos_std_m", self.degraded_max_pos_std_m, "a standard deviation in m", 0.0, 10.0)
+        if isinstance(self.degraded_min_anchors, bool) or not isinstance(self.degraded_min_anchors, int) \
+                or not 1 <= self.degraded_min_anchors <= 64:
+            raise ConfigError(f"{w}degraded_min_anchors = {self.degraded_min_anchors!r}: expected an integer "
+                              "in [1, 64]")
         _check(w + "ground_timeout_s", self.ground_timeout_s, "a time in s", 0.05, 600.0)
         _check(w + "calibration_s", self.calibration_s, "a time in s", 0.0, 60.0)
         _check(w + "touchdown_margin_m", self.touchdown_margin_m, "a height in m", 0.0, 1.0)
@@ -172,6 +185,7 @@ class FailsafeConfig:
                 "detector_max_noise": [self.detector_max_gyro_noise_rad_s,
                                        self.detector_max_accel_noise_m_s2],
                 "uwb_timeout_s": self.uwb_timeout_s,
+                "degraded": [self.degraded_max_pos_std_m, self.degraded_min_anchors],
                 "data_timeout_s": self.data_timeout_s, "ground_timeout_s": self.ground_timeout_s,
                 "ground_action": self.ground_action.value, "propeller_loss": self.propeller_loss,
                 "relaxed_hover": self.relaxed_hover, "calibration_s": self.calibration_s,

@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 
 from companion.estimation.attitude import quat_to_matrix
+from companion.estimation.supervisor import Flag
 from companion.failsafe import (
     Controller,
     GyroBiasCalibrator,
@@ -84,6 +85,7 @@ from companion.failsafe_runtime.calibration import HoverThrustCalibrator
 from companion.failsafe_runtime.config import FailsafeConfig, GroundLossAction
 from companion.failsafe_runtime.ground import GroundCommandWatchdog
 from companion.failsafe_runtime.timeline import Timeline, failsafe_record, severity_of
+from companion.link.messages import LinkState
 from companion.runtime.scheduler import loop_now_us
 from companion.telemetry import Severity
 
@@ -98,6 +100,7 @@ _OWNING = {Controller.EMERGENCY_HOVER, Controller.EMERGENCY_DESCENT, Controller.
            Controller.RELAXED_DESCENT, Controller.MOTORS_OFF}
 _RELAXED = {Controller.RELAXED_HOVER, Controller.RELAXED_DESCENT}
 _EMERGENCY = {Controller.EMERGENCY_HOVER, Controller.EMERGENCY_DESCENT}
+_DEGRADED_FLAGS = {Flag.ANCHOR_DROPOUT.value, Flag.DEGRADED_GEOMETRY.value}  # anchors out, nothing else
 
 
 class TaskCost:
@@ -204,6 +207,7 @@ class FailsafeTask:
         self._mode_before: str | None = None
         self._requested_land = False
         self._ground_lost = False
+        self._degraded = False
         self._queue: asyncio.Queue[tuple[str, Any]] | None = None
         self._queue_drops = 0
         self._ground_z_m: float | None = None
@@ -374,6 +378,35 @@ class FailsafeTask:
             self._meta()
         self.cost.add("detector", time.perf_counter_ns() - t0)
 
+    def _positioning(self, inputs: Any, now_us: int) -> bool:
+        """The runtime's positioning_ok, or anchors out with the rest still fused and the covariance small:
+        fly on (reported once per episode).
+
+        The estimator calls fewer than `min_active_anchors` (4) anchors *degraded geometry* and so unhealthy;
+        with three anchors the P6 EKF still holds the position to a few cm (anchor_dropout scenario: 58 mm
+        worst, σ ≤ 0.11 m), better than the [P4] gyro dead reckoning the emergency hover would switch to.
+        """
+        if inputs.positioning_ok:
+            if self._degraded:
+                self._event(Severity.INFO, "failsafe: positioning restored", t_us=now_us)
+                self._degraded = False
+            return True
+        cfg = self.cfg
+        h = inputs.health
+        ok = False
+        if h is not None and h.initialised and cfg.degraded_max_pos_std_m > 0.0 \
+                and inputs.link_state is LinkState.CONNECTED and inputs.imu_age_s < 0.05:
+            flags = set(h.flags)
+            ok = (bool(flags) and flags <= _DEGRADED_FLAGS and h.active_anchors >= cfg.degraded_min_anchors
+                  and max(h.pos_std_m) <= cfg.degraded_max_pos_std_m)
+        if ok and not self._degraded:
+            self._event(Severity.WARNING, f"failsafe: positioning degraded ({h.active_anchors} anchors active, position "
+                                          f"σ {max(h.pos_std_m):.2f} m): flying on", t_us=now_us)
+            self.timeline.note(now_us, "positioning_degraded", f"{h.active_anchors} anchors",
+                               pos_std_m=float(max(h.pos_std_m)))
+        self._degraded = ok
+        return ok
+
     def _finish_calibration(self) -> None:
         n = self.calibrator.samples
         if n:
@@ -438,7 +471,8 @@ class FailsafeTask:
         if e is not None and (self._last_est_t_us is None or e.t_us > self._last_est_t_us):
             self._last_est_t_us = e.t_us
             self._last_data_s = now
-        positioning_ok = bool(inputs.positioning_ok) and getattr(inputs, "uwb_age_s", 0.0) < cfg.uwb_timeout_s
+        positioning_ok = self._positioning(inputs, now_us)
+        positioning_ok = positioning_ok and getattr(inputs, "uwb_age_s", 0.0) < cfg.uwb_timeout_s
         ground_z = self._ground_z_m if self._ground_z_m is not None else 0.0
         if positioning_ok and e is not None and now_us >= self._next_update_us:
             self._apply_update(e, now_us, ground_z)

@@ -32,7 +32,7 @@ P3_FAIL_S = 12.0        # the propeller loss, hovering at 2 m since ~10.9 s
 @dataclass(frozen=True)
 class Job:
     name: str
-    kind: str                         # "straight" (P4 corridor, p6) | "hover_p3" (P3 airframe)
+    kind: str                         # "straight" (P4 corridor, p6) | "hover_p3" (P3 airframe) | a scenario name
     v0_m_s: float = 0.0
     seed: int = 1
     failsafe: bool = True
@@ -59,6 +59,8 @@ JOBS = (
     Job("p3_opposing", "hover_p3", rotors=(2, 4), seed=2, max_sim_s=38.0),
     Job("p3_off", "hover_p3", rotors=(4,), failsafe=False, max_sim_s=16.0),
     Job("ground", "hover_p3", uwb_dropout_s=UWB_DROPOUT, ground_heartbeats_s=HEARTBEATS, max_sim_s=36.0),
+    # the P6 anchor_dropout scenario: anchors 1 and 2 (0-based 0, 1) silent from 40 s for 10 s, 3 of 5 left
+    Job("anchors_out", "anchor_dropout", max_sim_s=54.0),
 )
 
 
@@ -131,8 +133,10 @@ def run_job(job: Job, out_dir: str) -> tuple[str, dict[str, Any]]:
         _install_plan(job)
         scenario = embedded_scenario("failsafe_corridor", seed=job.seed, duration_s=job.max_sim_s, overrides={
             "initial": {"position_m": [straight_start_x(job.v0_m_s), 0.0, 0.0]}})
-    else:
+    elif job.kind == "hover_p3":
         scenario = embedded_scenario("failsafe_hover_p3", seed=job.seed, duration_s=job.max_sim_s)
+    else:
+        scenario = embedded_scenario(job.kind, seed=job.seed, duration_s=job.max_sim_s)
     base = RuntimeConfig()
     fcfg = replace(failsafe_config_for(scenario), **job.fs)
     base = replace(base, companion=replace(base.companion, telemetry=False,

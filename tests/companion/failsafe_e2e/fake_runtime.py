@@ -113,9 +113,9 @@ def estimate(t_us: int, pos: Any = (0.0, 0.0, 2.0), vel: Any = (0.0, 0.0, 0.0),
 
 def inputs(t_us: int, *, est: Estimate | None = None, positioning_ok: bool = True, uwb_age_s: float = 0.005,
            armed: bool = True, in_air: bool = True, gyro: Any = (0.0, 0.0, 0.0),
-           accel: Any = (0.0, 0.0, 9.81)) -> FailsafeInputs:
+           accel: Any = (0.0, 0.0, 9.81), health: Any = None) -> FailsafeInputs:
     return FailsafeInputs(t_us=int(t_us), estimate=est if est is not None else estimate(t_us - 1000),
-                          health=None, healthy=positioning_ok, positioning_ok=positioning_ok,
+                          health=health, healthy=positioning_ok, positioning_ok=positioning_ok,
                           link_state=LinkState.CONNECTED, heartbeat_age_s=0.5, imu_age_s=0.001,
                           gyro_flu_rad_s=tuple(gyro), accel_flu_m_s2=tuple(accel), armed=armed, in_air=in_air,
                           uwb_age_s=uwb_age_s)

@@ -2,7 +2,8 @@
 every 0.25 s from 9 s to 16 s (noted on the failsafe as the Zenoh command handler does), a 1 s UWB dropout at
 11.5 s in between. The dropout: emergency hover, and the normal control back the moment positioning is; the
 silence after the last heartbeat: at the 1 s timeout the configured action (``land``) lands the vehicle under
-normal control, reported as an event and in the timeline. Embedded lockstep SITL, P3 airframe."""
+normal control, reported as an event and in the timeline. Embedded lockstep SITL, P3 airframe. And the P6
+anchor_dropout scenario (two of five anchors out for 10 s): degraded, flown through, no emergency."""
 
 from __future__ import annotations
 
@@ -58,3 +59,19 @@ def test_losing_the_ground_command_stream_lands_at_its_timeout_and_is_reported(f
     assert touch and touch[0][1] == "touchdown"
     # a controlled landing, not the failsafe's: no failsafe transition after the loss
     assert not [e for e in fs["timeline"] if e["t_us"] >= lost["t_us"]]
+
+
+def test_two_anchors_out_of_five_are_flown_through_without_an_emergency(failsafe_flights) -> None:  # noqa: ANN001
+    # the estimator flags three anchors "degraded geometry" (unhealthy); the failsafe flies on while the
+    # covariance stays small (docs/failsafe.md §6): an emergency hover on dead reckoning would be worse
+    log, info = failsafe_flights["anchors_out"]
+    fs = info["failsafe"]
+    assert fs["timeline"] == [], fs["timeline"]
+    texts = [e["text"] for e in info["events"] if e["source"] == "failsafe"]
+    degraded = [t for t in texts if t.startswith("failsafe: positioning degraded (3 anchors active")]
+    assert len(degraded) == 1 and "failsafe: positioning restored" in texts
+    t = log.est_t_us
+    sel = (t >= 40 * S) & (t <= 50 * S)
+    truth = np.stack([np.interp(t[sel], log.truth_t_us, log.truth_pos_m[:, k]) for k in range(3)], axis=1)
+    assert np.abs(log.est_pos_m[sel] - truth).max() < 0.1
+    assert not [c for c in info["contacts"] if c[0] > 10 * S]

@@ -89,6 +89,46 @@ def airborne_rig(cfg: FailsafeConfig | None = None) -> Rig:
 
 
 # ------------------------------------------------------------------------------------------ UWB positioning
+def _health(flags: tuple[str, ...], active: int, pos_std_m: float) -> object:
+    from companion.estimation.supervisor import HealthSummary
+
+    return HealthSummary(t_us=0, initialised=True, phase="flight", mode="B", pos_std_m=(pos_std_m,) * 3,
+                         vel_std_m_s=(0.05,) * 3, att_std_rad=(0.01,) * 3, range_test_ratio=0.2,
+                         range_nis_mean=1.0, accel_test_ratio=(0.1,) * 3, active_anchors=active, flags=flags)
+
+
+DEGRADED = ("anchor_dropout", "degraded_geometry")
+
+
+def test_anchors_out_with_a_small_covariance_is_flown_on_and_reported_once() -> None:
+    r = airborne_rig()
+    r.run(1.0, positioning_ok=False, health=_health(DEGRADED, 3, 0.06))
+    assert r.mode == "normal" and r.sent("attitude") == [] and not r.fs.owns_setpoints
+    warn = [t for t in r.texts() if "positioning degraded" in t]
+    assert warn == ["failsafe: positioning degraded (3 anchors active, position σ 0.06 m): flying on"]
+    assert [n["kind"] for n in r.fs.timeline.notes].count("positioning_degraded") == 1
+    r.run(0.1, health=_health((), 5, 0.03))
+    assert "failsafe: positioning restored" in r.texts()
+
+
+@pytest.mark.parametrize(("flags", "active", "sd"), [
+    (DEGRADED, 3, 0.26),                         # the covariance grew past the bound
+    (DEGRADED, 2, 0.05),                         # too few anchors left
+    ((*DEGRADED, "inconsistent"), 3, 0.05),      # not only anchors out
+    (("no_ranges", "anchor_dropout"), 0, 0.05),  # nothing fused at all
+])
+def test_degraded_beyond_its_bounds_is_positioning_lost(flags: tuple[str, ...], active: int, sd: float) -> None:
+    r = airborne_rig()
+    r.run(0.004, positioning_ok=False, health=_health(flags, active, sd))
+    assert r.mode == "emergency_hover" and r.fs.timeline.transitions[-1].reason == "positioning_lost"
+
+
+def test_degraded_max_pos_std_0_restores_the_strict_mapping() -> None:
+    r = airborne_rig(FailsafeConfig(airframe=hummingbird(), degraded_max_pos_std_m=0.0))
+    r.run(0.004, positioning_ok=False, health=_health(DEGRADED, 4, 0.01))
+    assert r.mode == "emergency_hover"
+
+
 def test_uwb_silent_for_longer_than_its_timeout_enters_emergency_hover_on_that_tick() -> None:
     r = airborne_rig()
     r.run(0.2, uwb_age_s=0.099)
@@ -397,6 +437,8 @@ def test_the_failsafe_table_is_validated_with_one_line_errors(tmp_path) -> None:
                      ({"ground_action": "panic"}, "failsafe.ground_action = 'panic'"),
                      ({"airframe": "x500"}, "failsafe.airframe = 'x500'"),
                      ({"ratehz": 1}, "failsafe.ratehz: unknown key"),
+                     ({"degraded_min_anchors": 2.5}, "failsafe.degraded_min_anchors = 2.5: expected an integer"),
+                     ({"degraded_max_pos_std_m": -1}, "failsafe.degraded_max_pos_std_m = -1: expected a standard"),
                      ({"enabled": "yes"}, "failsafe.enabled = 'yes': expected true or false")):
         with pytest.raises(ConfigError, match=msg.replace("(", r"\(")):
             failsafe_config_from_mapping(doc)
