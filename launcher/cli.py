@@ -8,7 +8,8 @@
 At the end it prints a summary (estimation error vs truth when the vehicle is simulated, tracking error,
 rates, lateness) and writes the flight log (``.npz``, companion/runtime/README.md "Flight log"), a PNG (truth,
 estimate, ±3σ, setpoint) and the summary as JSON. Exit status: 0 flight completed (or stopped), 1 the flight
-failed or was interrupted by the autopilot, 2 bad arguments or configuration, 3 no vehicle / no telemetry.
+failed, was interrupted by the autopilot, or (embedded) the simulated vehicle crashed, 2 bad arguments or
+configuration, 3 no vehicle / no telemetry.
 """
 
 from __future__ import annotations
@@ -174,6 +175,17 @@ def _print_failsafe(kw: dict[str, Any]) -> None:
               + (f" ({e['detail']})" if e["detail"] else ""))
 
 
+def _print_truth(events: list[tuple[int, str, str]]) -> None:
+    """The simulated vehicle's own account: faults, contacts (a crash is the flight's outcome, whatever the
+    autopilot reports after it)."""
+    shown = [e for e in events if e[1] != "liftoff"]
+    if not shown:
+        return
+    print("simulated vehicle (truth):")
+    for t, kind, detail in shown:
+        print(f"  t {t * 1e-6:8.3f} s  {'CRASH' if kind == 'crash' else kind}" + (f": {detail}" if detail else ""))
+
+
 def _has_failsafe_airframe(path: str) -> bool:
     import tomllib
 
@@ -244,11 +256,13 @@ def _cmd_fly(args: argparse.Namespace) -> int:
              "sitl_wall_s": res.sitl_wall_s, "task_exec_us": _wall_profile(res.report)}
     if kw:
         extra["failsafe"] = kw["failsafe"].report()
+    extra["vehicle_events"] = [{"t_us": t, "kind": k, "detail": d} for t, k, d in res.vehicle_events]
     path, png, js, summary = _write_outputs(recorder, Path(args.out), stem, not args.no_plot, extra)
     print(summary.text())
     _print_failsafe(kw)
+    _print_truth(res.vehicle_events)
     print(f"flight log {path}" + (f", plot {png}" if png else "") + f", summary {js}")
-    return _exit_code(res.report, False)
+    return 1 if res.crashed else _exit_code(res.report, False)
 
 
 def _fly_external(args: argparse.Namespace, cfg: RuntimeConfig) -> int:

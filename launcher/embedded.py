@@ -162,6 +162,9 @@ class InterruptiblePipe:
         return len(self.end)
 
 
+_TRUTH_SEVERITY = {"crash": 2, "fault_on": 4, "fault_off": 5}  # MAV_SEVERITY: critical, warning, notice
+
+
 @dataclass
 class EmbeddedResult:
     """A finished embedded run."""
@@ -174,6 +177,12 @@ class EmbeddedResult:
     sim_s: float
     sitl_events: list[str] = field(default_factory=list)
     sitl_wall_s: float = 0.0   #: wall time spent in the SITL's physics step and transport pump
+    #: the simulated truth's events (t_us, kind, detail): fault_on/off, liftoff, touchdown, crash (impact speed)
+    vehicle_events: list[tuple[int, str, str]] = field(default_factory=list)
+
+    @property
+    def crashed(self) -> bool:
+        return any(kind == "crash" for _, kind, _ in self.vehicle_events)
 
     @property
     def real_time_factor(self) -> float:
@@ -222,10 +231,12 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
         if t % TRUTH_PERIOD_US == 0:
             p, v, q, _w, _a = inst.vehicle.quad.kinematics()
             recorder.truth(t, p, v, q)
-        if len(inst.events) > n_events[0]:
-            for text in inst.events[n_events[0]:]:
-                recorder.event(t, "sitl", 5, text)
-            n_events[0] = len(inst.events)
+        vev = inst.vehicle.events  # the simulated truth: faults (scheduled or injected), liftoff, contacts
+        if len(vev) > n_events[0]:
+            for e in vev[n_events[0]:]:
+                recorder.event(e.t_us, "sitl", _TRUTH_SEVERITY.get(e.kind, 6),
+                               f"{e.kind}: {e.detail}" if e.detail else e.kind)
+            n_events[0] = len(vev)
         if on_sitl_step is not None:
             on_sitl_step(inst)
         if t >= cap_us:
@@ -257,7 +268,8 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
     wall = perf() - wall0
     end_us = companion.finished_us if companion.finished_us is not None else loop_now_us()
     result = EmbeddedResult(report, recorder, scenario, cfg, wall, (end_us - t0_us) * 1e-6,
-                            list(sitl.events), sitl_wall[0])
+                            list(sitl.events), sitl_wall[0],
+                            [(e.t_us, e.kind, e.detail) for e in sitl.vehicle.events])
     result.companion = companion  # type: ignore[attr-defined]
     result.sitl = sitl  # type: ignore[attr-defined]
     recorder.meta.setdefault("run", {}).update({

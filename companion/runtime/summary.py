@@ -265,9 +265,19 @@ def plot(log: CompanionLog, path: str | Path, *, window_us: tuple[int, int] | No
             axes[0].annotate(text.split(" -> ", 1)[1].split(":", 1)[0], (x, 0.98),
                              xycoords=("data", "axes fraction"), rotation=90, fontsize=7, color="tab:red",
                              va="top", ha="right")
+    for e in log.events:  # the simulated truth's faults and contacts (embedded runs)
+        text = str(e.get("text", ""))
+        if e.get("source") == "sitl" and text.split(":", 1)[0] in ("fault_on", "fault_off", "crash"):
+            x = float(ts(e["t_us"]))
+            for a in axes:
+                a.axvline(x, color="k", lw=0.8, ls=":", alpha=0.7)
+            axes[0].annotate(text.replace("fault_on: ", "").replace("fault_off: ", "end ")[:28], (x, 0.02),
+                             xycoords=("data", "axes fraction"), rotation=90, fontsize=7, color="k",
+                             va="bottom", ha="right")
     run = log.meta.get("run", {})
     fig.suptitle(f"uwb-companion: {run.get('scenario', '')} seed {run.get('seed', '')} — truth, estimate "
-                 "±3σ, setpoint (grey: evaluation window)", fontsize=10)
+                 "±3σ, setpoint (grey: evaluation window; red: failsafe, black dotted: simulated faults and contacts)",
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(p, dpi=110)
     plt.close(fig)

@@ -64,3 +64,23 @@ def test_a_short_embedded_flight_prints_a_summary_and_writes_log_plot_and_json(t
     assert summary["flight"]["phase"] == "landed"
     assert max(summary["estimation_error"]["std_m"]) < 0.036
     assert summary["real_time_factor"] > 1.0 and summary["sim_s"] > 20
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(180)
+def test_a_crash_of_the_simulated_vehicle_is_reported_and_exits_1(tmp_path: Path) -> None:
+    # propeller 4 off at 15 s on the P6-noise P3 scenario (the detector is off at that noise): PX4 lands the
+    # wreck and disarms ("landed"), but the simulated truth saw the impact; the CLI says so and fails
+    r = subprocess.run([*CLI, "fly", "--scenario", "propeller_loss", "--no-telemetry", "-q", "--no-plot",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=170)
+    assert r.returncode == 1, r.stdout[-2000:] + r.stderr
+    assert "simulated vehicle (truth):" in r.stdout
+    assert "  t   15.000 s  fault_on: propeller_loss rotor 4" in r.stdout
+    crash = [ln for ln in r.stdout.splitlines() if "CRASH: impact" in ln]
+    assert len(crash) == 1 and 15.0 < float(crash[0].split()[1]) < 17.0
+    summary = json.loads((tmp_path / "companion_propeller_loss_seed1_summary.json").read_text())
+    kinds = [e["kind"] for e in summary["vehicle_events"]]
+    assert kinds[:3] == ["liftoff", "fault_on", "crash"]
+    log = load_log(tmp_path / "companion_propeller_loss_seed1.npz")
+    texts = [e["text"] for e in log.events if e["source"] == "sitl"]
+    assert "fault_on: propeller_loss rotor 4" in texts and any(t.startswith("crash: impact") for t in texts)
