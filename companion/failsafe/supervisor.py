@@ -320,30 +320,25 @@ TRANSITIONS: tuple[Transition, ...] = (
     Transition(
         1,
         _PROP_SOURCES_HOVER,
-        lambda c: _r(
-            Reason.PROPELLER_LOST
-            if c.inputs.airborne and c.prop_lost and c.feasible and c.inputs.positioning_ok
-            else None,
-            _propellers(c),
-        ),
+        lambda c: (Reason.PROPELLER_LOST, _propellers(c))
+        if c.inputs.airborne and c.prop_lost and c.feasible and c.inputs.positioning_ok
+        else None,
         _M.RELAXED_HOVER,
     ),
     Transition(
         2,
         _PROP_SOURCES,
-        lambda c: _r(
-            Reason.PROPELLER_LOST if c.inputs.airborne and c.prop_lost and c.feasible else None,
-            _propellers(c) + ", no positioning",
-        ),
+        lambda c: (Reason.PROPELLER_LOST, _propellers(c) + ", no positioning")
+        if c.inputs.airborne and c.prop_lost and c.feasible
+        else None,
         _M.RELAXED_LANDING,
     ),
     Transition(
         3,
         _PROP_SOURCES,
-        lambda c: _r(
-            Reason.RELAXED_HOVER_INFEASIBLE if c.inputs.airborne and c.prop_lost and not c.feasible else None,
-            _propellers(c),
-        ),
+        lambda c: (Reason.RELAXED_HOVER_INFEASIBLE, _propellers(c))
+        if c.inputs.airborne and c.prop_lost and not c.feasible
+        else None,
         _M.MOTORS_OFF,
     ),
     Transition(
@@ -423,6 +418,12 @@ TRANSITIONS: tuple[Transition, ...] = (
 )
 
 
+#: the rows that can fire from each mode, in table order (one lookup per evaluation instead of 14 set tests)
+_ROWS_FROM: dict[Mode, tuple[Transition, ...]] = {m: tuple(t for t in TRANSITIONS if m in t.sources) for m in Mode}
+_MOTORS_OFF_MODES = frozenset({Mode.MOTORS_OFF, Mode.IDLE})
+_DESCENT_MODES = frozenset({Mode.CRASH_LANDING, Mode.RELAXED_LANDING})
+
+
 def initial_state(now_s: float = 0.0) -> SupervisorState:
     """The supervisor at power-on: NORMAL."""
     return SupervisorState(mode=Mode.NORMAL, entered_s=now_s)
@@ -462,23 +463,23 @@ def step(
     for _ in range(len(TRANSITIONS)):  # bounded cascade
         ctx = _Ctx(state, inputs, now_s, params)
         fired = None
-        for t in TRANSITIONS:
-            if state.mode in t.sources:
-                hit = t.guard(ctx)
-                if hit is not None:
-                    fired = (t, hit)
-                    break
+        for t in _ROWS_FROM[state.mode]:
+            hit = t.guard(ctx)
+            if hit is not None:
+                fired = (t, hit)
+                break
         if fired is None:
             break
         t, (reason, detail) = fired
         new = _enter(ctx, t, reason)
         events.append(TransitionEvent(new.entered_s, state.mode, new.mode, reason, detail, t.row))
         state = new
-    descent = params.descent_accel_m_s2 if state.mode in (Mode.CRASH_LANDING, Mode.RELAXED_LANDING) else 0.0
+    mode = state.mode
+    descent = params.descent_accel_m_s2 if mode in _DESCENT_MODES else 0.0
     actions = SupervisorActions(
-        mode=state.mode,
-        controller=_CONTROLLER[state.mode],
-        motors_off=state.mode in (Mode.MOTORS_OFF, Mode.IDLE),
+        mode=mode,
+        controller=_CONTROLLER[mode],
+        motors_off=mode in _MOTORS_OFF_MODES,
         descent_accel_m_s2=descent,
         failed_propellers=state.failed_propellers,
         time_left_s=max(state.deadline_s - now_s, 0.0),

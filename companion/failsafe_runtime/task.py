@@ -561,13 +561,14 @@ class FailsafeTask:
         af = self.cfg.airframe
         a = self.tap.latest
         fresh = a is not None and a.armed and _loop_us() - a.rx_us <= ACTUATOR_MAX_AGE_US
+        f_cmd = self.motor.thrust_N(a.u) if fresh else None  # type: ignore[union-attr]
         model: Any
         if fresh and c is Controller.NORMAL and self._airborne_since_us is not None and self._airborne:
             e = inputs.estimate
-            still = e is not None and float(np.linalg.norm(e.vel_W_m_s)) < self.thrust_cal.max_speed_m_s \
+            still = e is not None and math.hypot(*e.vel_W_m_s.tolist()) < self.thrust_cal.max_speed_m_s \
                 and math.hypot(est.roll_rate_rad_s, est.pitch_rate_rad_s) < self.thrust_cal.max_rate_rad_s \
                 and inputs.t_us - self._airborne_since_us > 3_000_000
-            if self.thrust_cal.add(inputs.t_us * 1e-6, self.motor.thrust_N(a.u), still):  # type: ignore[union-attr]
+            if self.thrust_cal.add(inputs.t_us * 1e-6, f_cmd, still):  # type: ignore[arg-type]
                 if self.thrust_cal.windows == 1:
                     g = self.thrust_cal.gamma
                     self._event(Severity.INFO, "failsafe: thrust factors (4.31) from stationary hover: "
@@ -575,14 +576,14 @@ class FailsafeTask:
         gamma = self.thrust_cal.gamma
         if fresh and self._plus:
             alpha, fl = self._alpha_motor, self._forces_lagged
-            for i, f in enumerate(self.motor.thrust_N(a.u)):  # type: ignore[union-attr]
+            for i, f in enumerate(f_cmd):  # type: ignore[arg-type]
                 fl[i] += alpha * (gamma[i] * f - fl[i])  # calibrated (4.31), the motor lag, then (4.4)
             # (4.17) from the commanded forces, (4.4) (= moment_accel_from_forces, in floats)
             model = (self._roll_gain * (fl[1] - fl[3]), self._pitch_gain * (fl[2] - fl[0]))
             collective = (fl[0] + fl[1] + fl[2] + fl[3]) / af.mass_kg
         elif fresh:
             alpha, fl = self._alpha_motor, self._forces_lagged
-            for i, f in enumerate(self.motor.thrust_N(a.u)):  # type: ignore[union-attr]
+            for i, f in enumerate(f_cmd):  # type: ignore[arg-type]
                 fl[i] += alpha * (gamma[i] * f - fl[i])
             model = moment_accel_from_forces(np.array(fl), self._lat_params)
             collective = sum(fl) / af.mass_kg
