@@ -1,28 +1,13 @@
 """Loopback port helpers shared by the tests that start SITL processes (so they never collide with each other
-or with a SITL someone else runs on instances 0 and 1)."""
+or with a SITL someone else runs on instances 0 and 1). The implementations are public: `sitl.testing`."""
 
 from __future__ import annotations
 
 import socket
 
-import pytest
+from sitl.testing import free_px4_instance, udp_port_free
 
-
-def udp_port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def free_px4_instance(exclude: frozenset[int] | set[int] = frozenset(), first: int = 2) -> int:
-    """A PX4 SITL instance number whose onboard and GCS ports (1454x, 1458x, 1857x) are all free."""
-    for i in range(first, 10):
-        if i not in exclude and all(udp_port_free(p) for p in (14540 + i, 14580 + i, 18570 + i)):
-            return i
-    pytest.fail("no free PX4 SITL instance: ports 1454x/1458x/1857x are busy")
+__all__ = ["free_port", "free_px4_instance", "udp_port_free"]
 
 
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from tests.sitl.px4_harness import LockstepGcs, upload_mission, waypoint
+from sitl.testing import LockstepGcs, upload_mission, waypoint
 
 ACCEPTED, TEMPORARILY_REJECTED, DENIED = 0, 1, 2
 HOLD, TAKEOFF, LAND, RTL, MISSION = (4, 3), (4, 2), (4, 6), (4, 5), (4, 4)

@@ -10,14 +10,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 
 import pytest
 from pymavlink import mavutil
 
+from sitl.testing import ServedSitl, serve_process
 from tests.netutil import free_port, free_px4_instance, udp_port_free
 
 pytestmark = pytest.mark.integration
@@ -26,32 +25,14 @@ SPEED = 4.0
 
 
 @contextlib.contextmanager
-def sitl_process(instance: int, gcs_port: int, *extra: str) -> Iterator[subprocess.Popen]:
-    cmd = [sys.executable, "-m", "sitl", "serve", "-i", str(instance), "--speed", str(SPEED),
-           "--gcs-remote-port", str(gcs_port), "--duration", "400", *extra]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    banner = []
-    try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            line = proc.stdout.readline()  # type: ignore[union-attr]
-            banner.append(line)
-            if "Ctrl-C to stop" in line:
-                break
-            if proc.poll() is not None:
-                break
-        assert any(f"udpin://0.0.0.0:{14540 + instance}" in b for b in banner), "".join(banner)
-        yield proc
-    finally:
-        proc.terminate()
-        try:
-            out, _ = proc.communicate(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
-        # clean shutdown on SIGTERM: exit code 0 and the stop line
-        assert proc.returncode == 0, out
-        assert "uwb-sitl: stopped at" in out
+def sitl_process(instance: int, gcs_port: int, *extra: str) -> Iterator[ServedSitl]:
+    with serve_process(instance, speed=SPEED, gcs_port=gcs_port, duration_s=400, extra=extra) as served:
+        assert served.mavsdk_url.endswith(str(14540 + instance))
+        assert any(f"udpin://0.0.0.0:{14540 + instance}" in b for b in served.banner), "".join(served.banner)
+        yield served
+    # clean shutdown on SIGTERM: exit code 0 and the stop line
+    assert served.process.returncode == 0, served.output
+    assert "uwb-sitl: stopped at" in served.output
 
 
 async def _wait_for(agen, predicate, timeout_s: float):  # noqa: ANN001, ANN202
