@@ -278,6 +278,11 @@ class ServedSitl:
         return f"udpin://127.0.0.1:{14540 + self.instance}"
 
     @property
+    def system_id(self) -> int:
+        """The vehicle's MAV_SYS_ID: 1 + instance, as PX4's SITL scripts set it."""
+        return 1 + self.instance
+
+    @property
     def pymavlink_url(self) -> str:
         return f"udpin:127.0.0.1:{14540 + self.instance}"
 

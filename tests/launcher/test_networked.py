@@ -146,7 +146,7 @@ def test_the_companion_flies_uwb_sitl_over_udp_while_mavsdk_and_a_zenoh_monitor_
     assert s.tracking is not None and s.tracking_norm_rms_m < 0.25, s.text()
     assert s.odometry_rate_hz == pytest.approx(50.0, rel=0.02)
     est = {t.name: t for t in report.scheduler}["estimator"]
-    assert est.rate_hz > 500  # uwb-sitl serve delivers ~600-1000 Hz HIGHRES_IMU at 1x (README)
+    assert est.rate_hz > 500  # uwb-sitl serve delivers 900-1000 Hz HIGHRES_IMU at 1x (runtime README); loaded CI boxes less
     assert est.lateness_p99_us < 20_000
 
     # MAVSDK on the GCS link saw OFFBOARD, and the vehicle where the companion put it (NED: north first)
