@@ -8,8 +8,8 @@ output; the emulated PX4 as ``1000 + 1000 u`` with u the allocator's normalised 
 disarmed) — ACTUATOR_OUTPUT_STATUS is not streamed by the SITL.
 
 `companion.link` decodes only what the estimator consumes, so this module registers one extra decoder on the
-link's sans-I/O core, exactly as the runtime's ground-truth tap does (`companion.runtime.truth`; the link
-README's "Link workaround": a public extra-decoder hook on ``VehicleLinkCore`` would remove both). The runtime
+link's sans-I/O core (``VehicleLinkCore.set_decoder``), as the runtime's ground-truth tap does
+(`companion.runtime.truth`). The runtime
 requests the stream at the failsafe's rate (``Companion.link`` config, ``stream_rates_hz``) so that the link's
 flood limit and rate verification know it.
 
@@ -82,11 +82,7 @@ class ActuatorTap:
 
     def install(self, link: object) -> None:
         """Register the decoder on ``link.core`` (a `companion.link.VehicleLink`); module docstring."""
-        core = link.core  # type: ignore[attr-defined]
-        core._handlers[SERVO_OUTPUT_RAW.msgid] = self._on_servo  # noqa: SLF001 - module docstring
-        per_msg = core._per_msg  # noqa: SLF001
-        if SERVO_OUTPUT_RAW.msgid in per_msg:  # already seen before the tap was installed
-            per_msg[SERVO_OUTPUT_RAW.msgid].handler = self._on_servo
+        link.core.set_decoder(SERVO_OUTPUT_RAW.msgid, self._on_servo)  # type: ignore[attr-defined]
         self._link = link
 
     def _on_servo(self, f: Frame, now_us: int, out: list[object]) -> None:

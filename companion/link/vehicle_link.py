@@ -267,6 +267,16 @@ class VehicleLinkCore:
         }
 
     # ============================================================================================ input
+    def set_decoder(self, msgid: int, handler: Callable[[Frame, int, list[object]], None]) -> None:
+        """Decode message `msgid` with ``handler(frame, now_us, out)`` from now on (replacing the built-in one,
+        if any). The frame has passed the vehicle, flood and sysid checks; ``out`` collects what the handler
+        wants returned from `receive`. The hook for consumers of messages the link does not decode itself
+        (the truth tap's HIL_STATE_QUATERNION, the failsafe's SERVO_OUTPUT_RAW)."""
+        self._handlers[msgid] = handler
+        pm = self._per_msg.get(msgid)
+        if pm is not None:  # already seen: its cached handler too
+            pm.handler = handler
+
     def receive(self, data: bytes, now_us: int, *, datagram: bool = True) -> list[object]:
         """Feed received bytes (one datagram, or a chunk of a byte stream with ``datagram=False``)."""
         self.stats.rx_bytes += len(data)

@@ -8,8 +8,8 @@ the vehicle's GPS_GLOBAL_ORIGIN (requested once with MAV_CMD_REQUEST_MESSAGE); v
 through `companion.link.frames` (the companion's only NED/FRD ↔ ENU/FLU module).
 
 `companion.link` decodes only the messages the runtime consumes and counts the rest as ``ignored``; this
-module registers two extra decoders on the link's sans-I/O core (`TruthTap.install`, the one place the runtime
-reaches into the link's per-message handler table — see the package README, "Link workaround"). Resolution of
+module registers two extra decoders on the link's sans-I/O core (`TruthTap.install`, through
+`VehicleLinkCore.set_decoder`). Resolution of
 the wire format: 1e-7° ≈ 11 mm north, 7.5 mm east at 47° latitude, 1 mm up, 1 cm/s.
 """
 
@@ -70,14 +70,10 @@ class TruthTap:
         self.rejected = 0
 
     def install(self, link: object) -> None:
-        """Register the decoders on ``link.core`` (a `companion.link.VehicleLink`)."""
-        handlers = link.core._handlers  # type: ignore[attr-defined]  # noqa: SLF001 - see module docstring
-        handlers[_HIL.msgid] = self._on_hil_state
-        handlers[_ORIGIN.msgid] = self._on_origin
-        per_msg = link.core._per_msg  # type: ignore[attr-defined]  # noqa: SLF001
-        for msgid, fn in ((_HIL.msgid, self._on_hil_state), (_ORIGIN.msgid, self._on_origin)):
-            if msgid in per_msg:  # already seen before the tap was installed
-                per_msg[msgid].handler = fn
+        """Register the decoders on ``link.core`` (a `companion.link.VehicleLink`, its `set_decoder` hook)."""
+        core = link.core  # type: ignore[attr-defined]
+        core.set_decoder(_HIL.msgid, self._on_hil_state)
+        core.set_decoder(_ORIGIN.msgid, self._on_origin)
 
     def _on_origin(self, f: Frame, now_us: int, out: list[object]) -> None:
         lat, lon, alt, _t = _ORIGIN.struct.unpack(f.payload)

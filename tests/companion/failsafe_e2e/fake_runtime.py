@@ -24,12 +24,22 @@ class FakeStatus:
     in_air: bool = True
 
 
+class _FakeCore:
+    """The link core's decoder hook only (`VehicleLinkCore.set_decoder`)."""
+
+    def __init__(self) -> None:
+        self.decoders: dict[int, Any] = {}
+
+    def set_decoder(self, msgid: int, handler: Any) -> None:
+        self.decoders[msgid] = handler
+
+
 @dataclass
 class FakeLink:
     status: FakeStatus = field(default_factory=FakeStatus)
     sent: list[tuple[str, Any]] = field(default_factory=list)
     keep: bool = True
-    core: Any = field(default_factory=lambda: SimpleNamespace(_handlers={}, _per_msg={}))
+    core: Any = field(default_factory=lambda: _FakeCore())
 
     def send_attitude_target(self, *, thrust: float, body_rate_flu_rad_s: Any = None,
                              q_enu_flu: Any = None) -> None:

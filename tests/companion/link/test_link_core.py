@@ -326,3 +326,17 @@ def test_command_params_are_nan_padded_and_never_more_than_seven():
                                                              m.param7))
     with pytest.raises(ValueError, match="7 params, got 8"):
         core.command(22, (0.0,) * 8, 0)
+
+
+def test_set_decoder_adds_a_decoder_for_a_message_the_link_ignores_even_after_it_was_seen():
+    core = _connected()
+    servo = frame(d.MAVLink_servo_output_raw_message(1000, 0, *([1500] * 8)), 1, 1)
+    ignored = core.stats.ignored
+    core.receive(servo, 1000)
+    assert core.stats.ignored == ignored + 1  # not decoded by the link itself
+    got = []
+    core.set_decoder(36, lambda f, now_us, out: (got.append((f.msgid, now_us)), out.append("servo")))
+    assert core.receive(servo, 2000) == ["servo"] and got == [(36, 2000)]
+    other = frame(d.MAVLink_servo_output_raw_message(1000, 0, *([1500] * 8)), 7, 1)  # another system
+    core.receive(other, 3000)
+    assert got == [(36, 2000)]  # the sysid check still applies
