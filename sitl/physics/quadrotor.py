@@ -352,7 +352,7 @@ class Quadrotor:
                 for c, ok in zip(self._cmd, self._motor_ok, strict=True)]
 
     def _rhs(self, y: list[float], cmd_signed: list[float]) -> list[float]:
-        _px, _py, _pz, vx, vy, vz, qw, qx, qy, qz, p, q, r = y[:13]
+        vx, vy, vz, qw, qx, qy, qz, p, q, r = y[3], y[4], y[5], y[6], y[7], y[8], y[9], y[10], y[11], y[12]
         inv_tau = self._inv_tau
         drot = [(c - w) * inv_tau for c, w in zip(cmd_signed, y[13:], strict=True)]
         fsum = mx = my = mz = 0.0
