@@ -50,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "flight log, a plot and the summary.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples:\n  uwb-companion fly\n  uwb-companion fly --scenario fast_rectangle --laps 3\n"
+               "  uwb-companion fly --estimator c                       # the C99 EKF of firmware_port\n"
+               "  uwb-companion fly --scenario failsafe_uwb_cut         # [P4] emergency hover, crash landing\n"
+               "  uwb-companion fly --scenario failsafe_propeller_loss  # [P3] relaxed hover (--failsafe off: crash)\n"
                "  uwb-companion fly --speed 1 &  uwb-monitor\n"
                "  uwb-sitl serve --scenario my_vision.toml -i 1 &\n"
                "  uwb-companion fly --connect udpin://127.0.0.1:14541 --scenario my_vision.toml")
