@@ -114,13 +114,22 @@ def test_anchors_out_with_a_small_covariance_is_flown_on_and_reported_once() -> 
 @pytest.mark.parametrize(("flags", "active", "sd"), [
     (DEGRADED, 3, 0.26),                         # the covariance grew past the bound
     (DEGRADED, 2, 0.05),                         # too few anchors left
-    ((*DEGRADED, "inconsistent"), 3, 0.05),      # not only anchors out
+    ((*DEGRADED, "rejecting"), 3, 0.05),         # not only anchors out
     (("no_ranges", "anchor_dropout"), 0, 0.05),  # nothing fused at all
 ])
 def test_degraded_beyond_its_bounds_is_positioning_lost(flags: tuple[str, ...], active: int, sd: float) -> None:
     r = airborne_rig()
     r.run(0.004, positioning_ok=False, health=_health(flags, active, sd))
     assert r.mode == "emergency_hover" and r.fs.timeline.transitions[-1].reason == "positioning_lost"
+
+
+def test_an_inconsistent_flag_with_anchors_out_is_tolerated_for_the_runtime_s_2_s_hold_only() -> None:
+    r = airborne_rig()
+    h = _health((*DEGRADED, "inconsistent"), 3, 0.05)
+    r.run(1.99, positioning_ok=False, health=h)
+    assert r.mode == "normal"
+    r.run(0.02, positioning_ok=False, health=h)
+    assert r.mode == "emergency_hover"
 
 
 def test_degraded_max_pos_std_0_restores_the_strict_mapping() -> None:
