@@ -431,7 +431,8 @@ class Companion:
             self.recorder.event(t, source, int(severity), text)
         if self.tel is not None:
             self.tel.publish_event(EventRecord(t, Severity(int(severity)), source[:32], text[:1024]))
-        (log.warning if severity <= Severity.WARNING else log.info)("%s: %s", source, text)
+        line = text if text.startswith(f"{source}: ") else f"{source}: {text}"  # "failsafe: ..." texts once
+        (log.warning if severity <= Severity.WARNING else log.info)("%s", line)
 
     def estimate_position(self) -> tuple[float, float, float] | None:
         st = self.est.state

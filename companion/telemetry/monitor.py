@@ -209,7 +209,8 @@ def _block(v: VehicleView, now_s: float, color: bool) -> list[str]:
             sev = _c(color, _RED, sev)
         elif e.severity == 4:
             sev = _c(color, _YELLOW, sev)
-        out.append(f"  event     {e.time_us * 1e-6:.3f} s [{sev}] {e.source}: {e.text}")
+        text = e.text if e.text.startswith(f"{e.source}: ") else f"{e.source}: {e.text}"  # the source once
+        out.append(f"  event     {e.time_us * 1e-6:.3f} s [{sev}] {text}")
     return out
 
 

@@ -109,7 +109,7 @@ def test_the_view_shows_presence_estimate_health_rates_failsafe_and_vehicle() ->
     assert rates.startswith("  rates Hz  state 90.0  range 100.0") and rates.endswith("lost 1  decode errors 0")
     assert "  sched     estimator 998/1000 Hz p99 120 µs max 850 µs missed 2" in lines
     assert lines[lines.index("  sched     estimator 998/1000 Hz p99 120 µs max 850 µs missed 2") + 1] == (
-        "  event     9.000 s [CRITICAL] failsafe: failsafe: normal -> emergency_hover: UWB positioning lost / "
+        "  event     9.000 s [CRITICAL] failsafe: normal -> emergency_hover: UWB positioning lost / "
         "estimator unhealthy")
     # vehicle 2: gone 10.6 s ago, last heard 40.6 s ago, no rates any more
     i = lines.index("uwb/2  GONE   last update 40.60 s ago   (gone 10.6 s)")
