@@ -86,7 +86,7 @@ from companion.failsafe_runtime.config import FailsafeConfig, GroundLossAction
 from companion.failsafe_runtime.ground import GroundCommandWatchdog
 from companion.failsafe_runtime.timeline import Timeline, failsafe_record, severity_of
 from companion.link.messages import LinkState
-from companion.runtime.app import INCONSISTENT_HOLD_S
+from companion.runtime.app import INCONSISTENT_HOLD_S, FlagHold
 from companion.runtime.scheduler import loop_now_us
 from companion.telemetry import Severity
 
@@ -209,7 +209,7 @@ class FailsafeTask:
         self._requested_land = False
         self._ground_lost = False
         self._degraded = False
-        self._inconsistent_since_us: int | None = None
+        self._inconsistent = FlagHold(Flag.INCONSISTENT.value, INCONSISTENT_HOLD_S)
         self._queue: asyncio.Queue[tuple[str, Any]] | None = None
         self._queue_drops = 0
         self._ground_z_m: float | None = None
@@ -398,14 +398,7 @@ class FailsafeTask:
         ok = False
         if h is not None and h.initialised and cfg.degraded_max_pos_std_m > 0.0 \
                 and inputs.link_state is LinkState.CONNECTED and inputs.imu_age_s < 0.05:
-            flags = set(h.flags)
-            if Flag.INCONSISTENT.value in flags:  # tolerated as long as the runtime tolerates it (its 2 s hold)
-                if self._inconsistent_since_us is None:
-                    self._inconsistent_since_us = now_us
-                if now_us - self._inconsistent_since_us < INCONSISTENT_HOLD_S * 1e6:
-                    flags.discard(Flag.INCONSISTENT.value)
-            else:
-                self._inconsistent_since_us = None
+            flags = self._inconsistent.apply(set(h.flags), now_us)  # the runtime's 2 s hold, as on its path
             ok = (bool(flags) and flags <= _DEGRADED_FLAGS and h.active_anchors >= cfg.degraded_min_anchors
                   and max(h.pos_std_m) <= cfg.degraded_max_pos_std_m)
         if ok and not self._degraded:

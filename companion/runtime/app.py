@@ -98,6 +98,30 @@ ODOMETRY_MAX_AGE_US = 100_000  # an estimate older than this is not sent (the IM
 VEHICLE_HZ = 10.0
 BATCH = 32  # IMU samples processed before the estimator task yields
 INCONSISTENT_HOLD_S = 2.0  # the estimator's INCONSISTENT flag makes the estimate unhealthy after this long
+
+
+class FlagHold:
+    """A health flag that counts only once it has been raised for `hold_s` (the runtime's INCONSISTENT hold;
+    the failsafe's degraded-positioning path applies the same)."""
+
+    def __init__(self, flag: str, hold_s: float) -> None:
+        self.flag = flag
+        self.hold_us = round(hold_s * 1e6)
+        self.since_us: int | None = None
+
+    def reset(self) -> None:
+        self.since_us = None
+
+    def apply(self, flags: set[str], now_us: int) -> set[str]:
+        """`flags` (modified in place and returned) without the flag while it is younger than the hold."""
+        if self.flag in flags:
+            if self.since_us is None:
+                self.since_us = now_us
+            if now_us - self.since_us < self.hold_us:
+                flags.discard(self.flag)
+        else:
+            self.since_us = None
+        return flags
 TOUCHDOWN_MARGIN_M = 0.05  # landing: estimate within this of the take-off height = on the floor
 _UNHEALTHY = {Flag.NOT_INITIALISED.value, Flag.DEGRADED_GEOMETRY.value, Flag.NO_RANGES.value,
               Flag.INCONSISTENT.value, Flag.REJECTING.value}
@@ -268,7 +292,7 @@ class Companion:
         self.finished_us: int | None = None
         self.truth_samples = 0
         self._ok_prev: bool | None = None
-        self._inconsistent_since: int | None = None
+        self._inconsistent = FlagHold(Flag.INCONSISTENT.value, INCONSISTENT_HOLD_S)
         self._armed_prev = False
         self.ground_z_m: float | None = None
         self._landed_override: bool | None = None
@@ -722,19 +746,11 @@ class Companion:
     def _runtime_healthy(self, h: HealthSummary, now_us: int) -> bool:
         """`HealthSummary.healthy`, except that INCONSISTENT counts only once it has lasted
         ``INCONSISTENT_HOLD_S``: the estimator's running NIS mean includes *gated* ranges, so one correctly
-        rejected 50 m outlier raises the flag for about a second (README, "Estimator workaround")."""
+        rejected 50 m outlier raised the flag for about a second (README, "INCONSISTENT counts only after 2 s")."""
         if not h.initialised:
-            self._inconsistent_since = None
+            self._inconsistent.reset()
             return False
-        flags = set(h.flags)
-        if Flag.INCONSISTENT.value in flags:
-            if self._inconsistent_since is None:
-                self._inconsistent_since = now_us
-            if now_us - self._inconsistent_since < INCONSISTENT_HOLD_S * 1e6:
-                flags.discard(Flag.INCONSISTENT.value)
-        else:
-            self._inconsistent_since = None
-        return not (_UNHEALTHY & flags)
+        return not (_UNHEALTHY & self._inconsistent.apply(set(h.flags), now_us))
 
     def _state_tick(self, deadline_us: int) -> None:
         e = self.est.estimate()
