@@ -57,7 +57,7 @@ from companion.estimation.params import (
     QDiscretisation,
     SupervisorParams,
 )
-from companion.estimation.replay import ReplayResult, config_for_log
+from companion.estimation.replay import ReplayResult
 from companion.estimation.state import EkfState, ImuSample, Innovation, Reason, RotorInput
 from companion.estimation.supervisor import AnchorHealth, Fault, Flag, HealthSummary
 
@@ -1030,71 +1030,12 @@ def replay(
     record_ranges: bool = False,
     estimator: Callable[[EstimatorConfig], Any] | None = None,
 ) -> ReplayResult:
-    """`companion.estimation.replay.replay` with the C backend (or any `estimator(config)` factory).
+    """`companion.estimation.replay.replay` with the C backend (or any `estimator(config)` factory): the same
+    stream merge and records, so `evaluate` applies unchanged."""
+    from companion.estimation.replay import replay as replay_reference
 
-    Same stream merge (ESC and ranges stamped ≤ t pushed before the IMU sample at t) and the same records
-    (the estimate after the first tick at or past each truth stamp), so `evaluate` applies unchanged.
-    """
-    cfg = config_for_log(log) if config is None else config
-    est = CEkf(cfg, record_ranges=record_ranges) if estimator is None else estimator(cfg)
-    imu_t = np.asarray(log.imu_t_us, dtype=np.int64)
-    gyro = np.asarray(log.imu_gyro_rad_s, dtype=float)
-    acc = np.asarray(log.imu_accel_m_s2, dtype=float)
-    esc_t = np.asarray(log.esc_t_us, dtype=np.int64)
-    esc_w = np.asarray(log.esc_omega_rad_s, dtype=float)
-    uwb_t = np.asarray(log.uwb_t_us, dtype=np.int64)
-    uwb_a = np.asarray(log.uwb_anchor).astype(int).tolist()
-    uwb_r = np.asarray(log.uwb_range_m, dtype=float).tolist()
-    rec_t = np.asarray(log.truth_t_us if record_t_us is None else record_t_us, dtype=np.int64)
-    n_imu = imu_t.size if t_end_us is None else int(np.searchsorted(imu_t, t_end_us, side="right"))
-    esc_upto = np.searchsorted(esc_t, imu_t[:n_imu], side="right").tolist()
-    uwb_upto = np.searchsorted(uwb_t, imu_t[:n_imu], side="right").tolist()
-    rec_upto = np.searchsorted(rec_t, imu_t[:n_imu], side="right").tolist()
-    uwb_tl, imu_tl = uwb_t.tolist(), imu_t.tolist()
-    gl, al = gyro.tolist(), acc.tolist()
-    i_esc = i_uwb = i_rec = 0
-    xs, qs, Ps, ts, phases = [], [], [], [], []
-    health: list[HealthSummary] = []
-    next_health = imu_tl[0] if n_imu else 0
-    for k in range(n_imu):
-        t = imu_tl[k]
-        e_hi = esc_upto[k]
-        if e_hi > i_esc:
-            est.push_esc(int(esc_t[e_hi - 1]), esc_w[e_hi - 1])
-            i_esc = e_hi
-        u_hi = uwb_upto[k]
-        while i_uwb < u_hi:
-            est.push_range(uwb_tl[i_uwb], uwb_a[i_uwb], uwb_r[i_uwb])
-            i_uwb += 1
-        est.push_imu(t, gl[k], al[k])
-        r_hi = rec_upto[k]
-        if r_hi > i_rec:
-            i_rec = r_hi
-            st = est.state
-            if st is not None:
-                ts.append(t)
-                xs.append(st.x)
-                qs.append(st.q_ref)
-                Ps.append(st.P)
-                phases.append(est.phase.value)
-        if t >= next_health:
-            health.append(est.health())
-            next_health = t + int(health_every_s * 1e6)
-    n = len(ts)
-    rr = getattr(est, "range_record", None)
-    return ReplayResult(
-        t_us=np.asarray(ts, dtype=np.int64),
-        x=np.asarray(xs, dtype=float).reshape(n, 9),
-        q=np.asarray(qs, dtype=float).reshape(n, 4),
-        P=np.asarray(Ps, dtype=float).reshape(n, 9, 9),
-        phase=np.asarray(phases, dtype=str),
-        health=health,
-        final_health=est.health(),
-        mode=cfg.ekf.mode.value,
-        filter="ekf",
-        ranges=None
-        if rr is None
-        else np.array([(t, a, r, float(ok), nu, s) for (t, a, r, ok, nu, s, _) in rr], dtype=float).reshape(
-            -1, 6
-        ),
-    )
+    def make(cfg: EstimatorConfig) -> Any:
+        return CEkf(cfg, record_ranges=record_ranges) if estimator is None else estimator(cfg)
+
+    return replay_reference(log, config, record_t_us=record_t_us, health_every_s=health_every_s,
+                            t_end_us=t_end_us, estimator=make)

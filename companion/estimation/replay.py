@@ -68,7 +68,8 @@ def config_for_log(log: Any, base: EstimatorConfig | None = None) -> EstimatorCo
 def replay(log: Any, config: EstimatorConfig | None = None, *, filter: str = "ekf",
            record_t_us: NDArray[np.int64] | None = None, health_every_s: float = 1.0,
            t_end_us: int | None = None, progress: Callable[[float], None] | None = None,
-           on_tick: Callable[[Ekf], None] | None = None, record_ranges: bool = False) -> ReplayResult:
+           on_tick: Callable[[Ekf], None] | None = None, record_ranges: bool = False,
+           estimator: Callable[[EstimatorConfig], Any] | None = None) -> ReplayResult:
     """Run the estimator over a flight log.
 
     Parameters
@@ -82,9 +83,11 @@ def replay(log: Any, config: EstimatorConfig | None = None, *, filter: str = "ek
     progress : callable(fraction), optional — called about 100 times
     on_tick : callable(Ekf), optional — called after every IMU tick (tests use it to inject faults)
     record_ranges : bool — keep the outcome of every applied range in `ReplayResult.ranges`
+    estimator : callable(EstimatorConfig), optional — builds another estimator with `Ekf`'s runtime interface
+        (e.g. `firmware_port.backend.CEkf`) in place of ``Ekf(cfg, filter=filter, record_ranges=...)``
     """
     cfg = config_for_log(log) if config is None else config
-    est = Ekf(cfg, filter=filter, record_ranges=record_ranges)
+    est = Ekf(cfg, filter=filter, record_ranges=record_ranges) if estimator is None else estimator(cfg)
     imu_t = np.asarray(log.imu_t_us, dtype=np.int64)
     gyro = np.asarray(log.imu_gyro_rad_s, dtype=float)
     acc = np.asarray(log.imu_accel_m_s2, dtype=float)
@@ -139,6 +142,7 @@ def replay(log: Any, config: EstimatorConfig | None = None, *, filter: str = "ek
     if progress is not None:
         progress(1.0)
     n = len(ts)
+    rr = getattr(est, "range_record", None)
     return ReplayResult(
         t_us=np.asarray(ts, dtype=np.int64),
         x=np.asarray(xs, dtype=float).reshape(n, 9),
@@ -146,7 +150,6 @@ def replay(log: Any, config: EstimatorConfig | None = None, *, filter: str = "ek
         P=np.asarray(Ps, dtype=float).reshape(n, 9, 9),
         phase=np.asarray(phases, dtype=str),
         health=health, final_health=est.health(), mode=cfg.ekf.mode.value, filter=filter,
-        ranges=None if est.range_record is None else
-        np.array([(t, a, r, float(ok), nu, s) for (t, a, r, ok, nu, s, _) in est.range_record], dtype=float
-                 ).reshape(-1, 6))
+        ranges=None if rr is None else
+        np.array([(t, a, r, float(ok), nu, s) for (t, a, r, ok, nu, s, _) in rr], dtype=float).reshape(-1, 6))
 
