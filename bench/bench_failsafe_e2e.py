@@ -38,17 +38,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "companion" / "failsafe_e2e"))  # the job runner, the stand-in runtime
+sys.path.insert(0, str(ROOT / "bench"))
 
-
-def _per_call_us(fn, n: int) -> float:  # noqa: ANN001
-    """Best of 3 of the mean time per call, µs."""
-    best = math.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        best = min(best, (time.perf_counter() - t0) / n)
-    return best * 1e6
+from bench_failsafe import _time_per_call  # noqa: E402 - best of 3 of the mean time per call, µs
 
 
 def bench_task(n: int) -> dict[str, tuple[float, float]]:
@@ -126,7 +118,7 @@ def bench_task(n: int) -> dict[str, tuple[float, float]]:
         c = emergency_command(e, ep) if emergency else None
         est.propagate(gyro, (0.0, 0.0), c.collective_m_s2 if c else 9.81)
 
-    out["tick, normal flight"] = (_per_call_us(tick, n), _per_call_us(lambda: cores(False), n))
+    out["tick, normal flight"] = (_time_per_call(tick, n), _time_per_call(lambda: cores(False), n))
     state["uwb"] = 1.0
     pre.clear()
     tick()
@@ -136,7 +128,7 @@ def bench_task(n: int) -> dict[str, tuple[float, float]]:
         fs.state = replace(fs.state, deadline_s=comp.t_us * 1e-6 + 1.0)  # stay in the emergency hover
         tick()
 
-    out["tick, emergency hover"] = (_per_call_us(tick_eh, n), _per_call_us(lambda: cores(True), n))
+    out["tick, emergency hover"] = (_time_per_call(tick_eh, n), _time_per_call(lambda: cores(True), n))
     # relaxed hover
     state["uwb"] = 0.005
     pre.clear()
@@ -160,7 +152,7 @@ def bench_task(n: int) -> dict[str, tuple[float, float]]:
         sup_rh["s"], _ = supervisor_step(sup_rh["s"], si, t, sp)
         mem["m"], _ = relaxed_hover_tick(table, frozenset({3}), mem["m"], vs, ref, fs.cfg.relaxed, 0.002)
 
-    out["tick, relaxed hover"] = (_per_call_us(tick, n), _per_call_us(core_rh, n))
+    out["tick, relaxed hover"] = (_time_per_call(tick, n), _time_per_call(core_rh, n))
     # the detector: the task's call (commanded speeds from the actuator outputs) vs the core's step
     fs2 = FailsafeTask(FailsafeConfig(airframe=hummingbird(), detector_hz=1000.0))
     comp2 = FakeCompanion()
@@ -180,7 +172,7 @@ def bench_task(n: int) -> dict[str, tuple[float, float]]:
     def det_core() -> None:
         det.step(np.zeros(3), acc, cmd, 0.004)
 
-    out["detector, per call"] = (_per_call_us(det_call, n), _per_call_us(det_core, n))
+    out["detector, per call"] = (_time_per_call(det_call, n), _time_per_call(det_core, n))
     return out
 
 
