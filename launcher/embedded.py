@@ -175,7 +175,6 @@ class EmbeddedResult:
     config: RuntimeConfig
     wall_s: float
     sim_s: float
-    sitl_events: list[str] = field(default_factory=list)
     sitl_wall_s: float = 0.0   #: wall time spent in the SITL's physics step and transport pump
     #: the simulated truth's events (t_us, kind, detail): fault_on/off, liftoff, touchdown, crash (impact speed)
     vehicle_events: list[tuple[int, str, str]] = field(default_factory=list)
@@ -267,8 +266,7 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
             task.cancel()
     wall = perf() - wall0
     end_us = companion.finished_us if companion.finished_us is not None else loop_now_us()
-    result = EmbeddedResult(report, recorder, scenario, cfg, wall, (end_us - t0_us) * 1e-6,
-                            list(sitl.events), sitl_wall[0],
+    result = EmbeddedResult(report, recorder, scenario, cfg, wall, (end_us - t0_us) * 1e-6, sitl_wall[0],
                             [(e.t_us, e.kind, e.detail) for e in sitl.vehicle.events])
     result.companion = companion  # type: ignore[attr-defined]
     result.sitl = sitl  # type: ignore[attr-defined]

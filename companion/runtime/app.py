@@ -833,7 +833,7 @@ class Companion:
                 and pos[2] <= self.ground_z_m + TOUCHDOWN_MARGIN_M
             if touch or self._landed_override:
                 want = True
-        elif armed and st.landed_state == LandedState.ON_GROUND and self._landed_override:
+        elif st.landed_state == LandedState.ON_GROUND and self._landed_override:
             want = True  # landed, not yet disarmed
         if want != self._landed_override:
             self._landed_override = want
