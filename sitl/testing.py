@@ -43,7 +43,7 @@ from sitl.mavlink.transport import InMemoryTransport, pipe_pair
 from sitl.runner import SitlInstance
 from sitl.scenario import load_scenario
 
-__all__ = ["LockstepGcs", "Received", "ServedSitl", "free_px4_instance", "free_udp_port", "serve_process",
+__all__ = ["LockstepGcs", "Received", "ServedSitl", "free_port", "free_px4_instance", "serve_process",
            "udp_port_free", "upload_mission", "waypoint", "NAV_STATE_HOLD"]
 
 NAN = math.nan
@@ -255,9 +255,9 @@ def free_px4_instance(exclude: frozenset[int] | set[int] = frozenset(), first: i
     raise RuntimeError("no free PX4 SITL instance: ports 1454x/1458x/1857x are all busy")
 
 
-def free_udp_port() -> int:
-    """An ephemeral loopback UDP port."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    """An ephemeral loopback port of the given socket kind (UDP by default)."""
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
@@ -299,7 +299,7 @@ def serve_process(instance: int | None = None, *, speed: float = 1.0, scenario: 
     """
     inst = free_px4_instance() if instance is None else instance
     cmd = [sys.executable, "-m", "sitl", "serve", "-i", str(inst), "--speed", f"{speed:g}", "--scenario", scenario,
-           "--gcs-remote-port", str(gcs_port if gcs_port is not None else free_udp_port()),
+           "--gcs-remote-port", str(gcs_port if gcs_port is not None else free_port()),
            "--duration", f"{duration_s:g}", *extra]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     banner: list[str] = []

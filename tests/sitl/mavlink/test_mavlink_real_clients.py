@@ -7,7 +7,6 @@ link and pymavlink ``mavutil`` as a GCS on the GCS link.
 from __future__ import annotations
 
 import asyncio
-import socket
 import time
 
 import pytest
@@ -16,16 +15,9 @@ from mavlink_fake_vehicle import FakeVehicle
 from sitl.mavlink.endpoint import MavlinkEndpoint
 from sitl.mavlink.params import ParameterTable
 from sitl.mavlink.transport import UdpLinkConfig, UdpTransport
+from sitl.testing import free_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def wall_clock_us():
@@ -53,9 +45,9 @@ async def test_mavsdk_discovers_a_healthy_px4_sets_params_arms_takes_off_and_upl
     params = ParameterTable.load()
     vehicle = FakeVehicle(params)
     endpoint = MavlinkEndpoint(vehicle, params)
-    port = free_udp_port()
+    port = free_port()
     links = [UdpLinkConfig("onboard", "onboard", "127.0.0.1", 0, "127.0.0.1", port),
-             UdpLinkConfig("gcs", "gcs", "127.0.0.1", 0, "127.0.0.1", free_udp_port())]
+             UdpLinkConfig("gcs", "gcs", "127.0.0.1", 0, "127.0.0.1", free_port())]
     async with UdpTransport(endpoint, links, wall_clock_us()):
         async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as mavsdk:
             await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
@@ -95,8 +87,8 @@ def test_pymavlink_gcs_sees_px4_modes_sets_takeoff_and_arms():
     params = ParameterTable.load()
     vehicle = FakeVehicle(params)
     endpoint = MavlinkEndpoint(vehicle, params)
-    port = free_udp_port()
-    links = [UdpLinkConfig("onboard", "onboard", "127.0.0.1", 0, "127.0.0.1", free_udp_port()),
+    port = free_port()
+    links = [UdpLinkConfig("onboard", "onboard", "127.0.0.1", 0, "127.0.0.1", free_port()),
              UdpLinkConfig("gcs", "gcs", "127.0.0.1", 0, "127.0.0.1", port)]
 
     async def scenario():
