@@ -26,7 +26,7 @@ import numpy as np
 from companion.link import LinkConfig, VehicleLinkCore
 from companion.link import frames as F
 from companion.link.codec import FrameParser
-from companion.link.dialect import uwb as d
+from uwbproto.dialect import uwb as d
 from companion.link.messages import ImuSample
 
 N_FRAMES = 2000

@@ -1,7 +1,7 @@
 """MAVLink framing for the companion: bytes -> frames, payloads -> bytes (sans-I/O, no clock).
 
 The layout of every message (id, CRC_EXTRA, payload struct) comes from the project dialect
-(:mod:`companion.link.dialect.uwb`, pymavlink-generated), but framing and decoding are done here:
+(:mod:`uwbproto.dialect.uwb`, pymavlink-generated), but framing and decoding are done here:
 
 - **pre-filtered decoding.** The parser checks header and CRC and hands out raw :class:`Frame` s; only the
   messages the link consumes are unpacked (one ``struct.unpack`` straight into a project dataclass, see
@@ -24,7 +24,7 @@ import struct
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from companion.link.dialect import uwb as dialect
+from uwbproto.dialect import uwb as dialect
 
 try:  # the same C CRC pymavlink uses when present
     import fastcrc

@@ -27,7 +27,7 @@ from typing import Any
 
 import fastcrc
 
-from sitl.mavlink.dialect import uwb as dialect
+from uwbproto.dialect import uwb as dialect
 from sitl.mavlink.protocol.constants import (
     SIGNING_NEW_STREAM_WINDOW,
     SIGNING_UNSIGNED_ALLOWED_MSG_IDS,

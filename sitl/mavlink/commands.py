@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from sitl.mavlink import frames
-from sitl.mavlink.dialect import uwb as dialect
+from uwbproto.dialect import uwb as dialect
 from sitl.mavlink.outbox import ALL_LINKS, Out
 from sitl.mavlink.protocol import constants as C
 from sitl.mavlink.protocol.constants import MavResult, MavSeverity

@@ -25,7 +25,7 @@ from typing import Any
 from sitl.mavlink import frames
 from sitl.mavlink.codec import MavlinkEncoder, MavlinkParser, Received, SigningState
 from sitl.mavlink.commands import CommandService
-from sitl.mavlink.dialect import uwb as d
+from uwbproto.dialect import uwb as d
 from sitl.mavlink.mission import MissionService
 from sitl.mavlink.outbox import Out
 from sitl.mavlink.params import ParameterTable, ParamService

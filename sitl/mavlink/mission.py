@@ -25,7 +25,7 @@ import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
-from sitl.mavlink.dialect import uwb as dialect
+from uwbproto.dialect import uwb as dialect
 from sitl.mavlink.outbox import Out
 from sitl.mavlink.protocol import constants as C
 

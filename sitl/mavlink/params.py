@@ -29,7 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from sitl.mavlink.dialect import uwb as dialect
+from uwbproto.dialect import uwb as dialect
 from sitl.mavlink.outbox import ALL_LINKS, Out
 from sitl.mavlink.protocol.constants import (
     MAV_PARAM_TYPE_INT32,

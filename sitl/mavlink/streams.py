@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from sitl.mavlink import frames
-from sitl.mavlink.dialect import uwb as d
+from uwbproto.dialect import uwb as d
 from sitl.mavlink.protocol import constants as C
 from sitl.mavlink.protocol.constants import MavResult, SysStatusSensor
 from sitl.mavlink.vehicle_interface import VehicleSnapshot

@@ -390,7 +390,7 @@ def test_offboard_body_rates_and_per_motor_thrust_setpoints_drive_the_vehicle():
     _, _, _, omega, _ = gcs.truth()
     assert omega[0] == pytest.approx(0.5, abs=0.15)  # FRD roll rate +0.5 = FLU +0.5 about x
     # MOTOR_THRUST_SETPOINT (project dialect): equal thrusts of m g / 4 hold the vehicle up for a moment
-    from sitl.mavlink.dialect import uwb as dialect
+    from uwbproto.dialect import uwb as dialect
 
     dm = dialect.MAVLink(None, 255, 190)
     each = af.mass_kg * 9.81 / 4

@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "sitl" / "mavlink")
 from mavlink_fake_vehicle import FakeVehicle  # noqa: E402
 
 from sitl.clock import VirtualTimeLoop  # noqa: E402
-from sitl.mavlink.dialect import uwb as sitl_dialect  # noqa: E402
+from uwbproto.dialect import uwb as sitl_dialect  # noqa: E402
 from sitl.mavlink.endpoint import MavlinkEndpoint  # noqa: E402
 from sitl.mavlink.params import ParameterTable  # noqa: E402
 from sitl.mavlink.transport import InMemoryTransport, pipe_pair  # noqa: E402

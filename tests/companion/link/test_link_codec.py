@@ -9,7 +9,7 @@ import pytest
 
 from companion.link.codec import SPEC_BY_NAME, FrameEncoder, FrameParser, crc16_mcrf4xx
 from sitl.mavlink.codec import MavlinkEncoder, SigningState, encode_v1
-from sitl.mavlink.dialect import uwb as d
+from uwbproto.dialect import uwb as d
 
 
 def _pymavlink_decode(data: bytes):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sitl.mavlink.codec import MavlinkEncoder, MavlinkParser, SigningState, encode_v1
-from sitl.mavlink.dialect import uwb as d
+from uwbproto.dialect import uwb as d
 
 KEY = bytes(range(32))
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from sitl.mavlink.dialect import uwb as d
+from uwbproto.dialect import uwb as d
 from sitl.mavlink.endpoint import MavlinkEndpoint
 from sitl.mavlink.protocol.constants import MavResult
 

@@ -2,32 +2,12 @@
 
 from __future__ import annotations
 
-import glob
 import math
-import re
-from pathlib import Path
 
-import pymavlink
-
-from sitl.mavlink.dialect import regenerate
-from sitl.mavlink.dialect import uwb as d
 from sitl.mavlink.endpoint import MavlinkEndpoint
 from sitl.mavlink.params import ParameterTable
 from sitl.mavlink.transport import InMemoryTransport, instance_system_id, pipe_pair, px4_sitl_links
-
-
-def test_generated_dialect_is_reproducible_from_the_xml(tmp_path):
-    fresh = regenerate.generate(tmp_path)
-    assert fresh.read_text() == (Path(regenerate.HERE) / "uwb.py").read_text()
-
-
-def test_dialect_ids_are_not_used_by_any_dialect_shipped_with_pymavlink():
-    ours = {int(i) for i in re.findall(r'<message id="(\d+)"', (Path(regenerate.HERE) / "uwb.xml").read_text())}
-    ours -= {291}  # ESC_STATUS restated from upstream common.xml
-    used = set()
-    for f in glob.glob(str(Path(pymavlink.__file__).parent / "dialects" / "v20" / "*.xml")):
-        used |= {int(i) for i in re.findall(r'<message id="(\d+)"', Path(f).read_text())}
-    assert ours == {52800, 52801} and not ours & used
+from uwbproto.dialect import uwb as d
 
 
 def test_px4_instance_ports_and_system_ids():

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sitl.mavlink.dialect import uwb as d
+from uwbproto.dialect import uwb as d
 
 
 def item(seq, lat=473977420, lon=85455940, alt=5.0, cmd=16, mtype=0, frame=6):

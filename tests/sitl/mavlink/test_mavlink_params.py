@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl.mavlink.dialect import uwb as d
+from uwbproto.dialect import uwb as d
 from sitl.mavlink.params import ParameterTable, float32
 
 SHARED_TSV = Path(__file__).resolve().parents[3].parent / "shared" / "reference" / "px4-v1.16-sih-params.tsv"

@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import pytest
 
-from sitl.mavlink.dialect import uwb as d
+from uwbproto.dialect import uwb as d
 from sitl.mavlink.endpoint import MavlinkEndpoint
 from sitl.mavlink.vehicle_interface import GroundTruth
 

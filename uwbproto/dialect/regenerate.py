@@ -2,8 +2,8 @@
 
 Run from the repository root::
 
-    python -m sitl.mavlink.dialect.regenerate            # rewrites sitl/mavlink/dialect/uwb.py
-    python -m sitl.mavlink.dialect.regenerate --out DIR  # writes DIR/uwb.py (used by the freshness test)
+    python -m uwbproto.dialect.regenerate            # rewrites uwbproto/dialect/uwb.py
+    python -m uwbproto.dialect.regenerate --out DIR  # writes DIR/uwb.py (used by the freshness test)
 
 The generator is pymavlink's own ``mavgen`` (language Python3, wire protocol 2.0). ``uwb.xml`` includes the
 pinned copies of ``common.xml``, ``standard.xml`` and ``minimal.xml`` beside it, so the output depends only on

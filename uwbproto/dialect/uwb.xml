@@ -14,11 +14,11 @@
 
   Message ids: 52800-52809 is reserved for this dialect. It lies in the unallocated gap above csAirLink
   (52000-52099; pymavlink's all.xml names 52100 as the next range to allocate) and below storm32 (60000-60049);
-  no dialect shipped with pymavlink 2.4.50 uses an id between 52002 and 59999 (tests/sitl/mavlink/test_dialect.py
+  no dialect shipped with pymavlink 2.4.50 uses an id between 52002 and 59999 (tests/uwbproto/test_dialect.py
   checks this). Clients that do not know the dialect drop these frames (unknown id, CRC extra unknown).
 
   Regenerate the Python module (committed beside this file) with:
-    python -m sitl.mavlink.dialect.regenerate
+    python -m uwbproto.dialect.regenerate
 -->
 <mavlink>
   <include>common.xml</include>
