@@ -1,9 +1,10 @@
-"""Derive ``px4_v1_16_params.tsv`` (committed beside this file) from the shared v1.16.0 SIH capture.
+"""Derive ``px4_v1_16_params.tsv`` from the PX4 v1.16.0 SIH parameter capture (both committed beside this file).
 
-    python -m sitl.mavlink.data.derive_params [path/to/px4-v1.16-sih-params.tsv]
+    python -m sitl.mavlink.data.derive_params [path/to/capture.tsv]
 
-Input: ``/work/shared/reference/px4-v1.16-sih-params.tsv`` (name, type, value after a fresh boot; 916 rows plus
-``_HASH_CHECK``). Output columns: ``name type default min max values source``.
+Input: ``px4_v1_16_sih_capture.tsv`` (name, type, value as PX4 sent them over MAVLink after a fresh boot; 916
+rows plus ``_HASH_CHECK``; provenance in ``README.md`` here). Output columns:
+``name type default min max values source``.
 
 - Every parameter of the capture is kept, with its type and fresh-boot value as the default.
 - Capture artefact: the 25 INT32 rows reading ``2143289344`` (0x7FC00000, the canonical float NaN) are PX4's
@@ -23,7 +24,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "px4_v1_16_params.tsv"
-DEFAULT_IN = Path("/work/shared/reference/px4-v1.16-sih-params.tsv")
+DEFAULT_IN = HERE / "px4_v1_16_sih_capture.tsv"
 NAN_COLLAPSED_INT = 2143289344
 
 CMD = "commander/commander_params.yaml"

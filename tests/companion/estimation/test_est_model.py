@@ -19,7 +19,8 @@ from companion.estimation.mm_uwb import range_prediction, update_range
 from companion.estimation.params import EkfParams, GateMode, Mode
 from companion.estimation.state import EkfState, Reason, RotorInput, rotor_input
 
-SEED = Path("/work/shared/seed/000_699518a6bf014dcc.txt")
+THESIS_P6_PARAMS = Path(__file__).resolve().parents[2] / "data" / "thesis_p6_estimator_parameters.txt"
+"""[P6] §6.1 "Estimator parameters", verbatim from the thesis text (provenance in the file's header)."""
 HOVER_SPEED = math.sqrt(0.56 * 9.81 / (4 * 6.41e-6))
 
 
@@ -42,10 +43,9 @@ def test_thesis_constants_are_the_defaults() -> None:
     assert prm.THESIS_TWR_REPLY_DELAY_S == 1e-3 and prm.THESIS_TWR_TIMESTAMP_STD_S == 0.17e-9
 
 
-@pytest.mark.skipif(not SEED.exists(), reason="thesis text not available")
-def test_thesis_constants_match_the_seed_text() -> None:
-    lines = SEED.read_text(encoding="utf-8").splitlines()
-    text = "\n".join(lines[11181:11226])           # §6.1, L11182–L11226
+def test_thesis_constants_match_the_thesis_text() -> None:
+    lines = THESIS_P6_PARAMS.read_text(encoding="utf-8").splitlines()
+    text = "\n".join(ln for ln in lines if not ln.startswith("#"))    # [P6] §6.1, Eqs. (6.22)-(6.25)
     flat = re.sub(r"\s+", " ", text)
     assert "mass of 0.56 kg" in flat and f"{prm.THESIS_MASS_KG}" == "0.56"
     assert "κ = 6.41 µN s2 rad−2" in flat and prm.THESIS_KAPPA_F_N_S2 == 6.41e-6

@@ -10,7 +10,7 @@ import pytest
 from uwbproto.dialect import uwb as d
 from sitl.mavlink.params import ParameterTable, float32
 
-SHARED_TSV = Path(__file__).resolve().parents[3].parent / "shared" / "reference" / "px4-v1.16-sih-params.tsv"
+CAPTURE_TSV = Path(__file__).resolve().parents[3] / "sitl" / "mavlink" / "data" / "px4_v1_16_sih_capture.tsv"
 
 
 def _bytewise(i: int) -> float:
@@ -18,10 +18,8 @@ def _bytewise(i: int) -> float:
 
 
 def test_table_matches_the_v116_capture():
-    if not SHARED_TSV.exists():
-        pytest.skip("shared reference not available")
     table = ParameterTable.load()
-    rows = [ln.split("\t") for ln in SHARED_TSV.read_text().splitlines()
+    rows = [ln.split("\t") for ln in CAPTURE_TSV.read_text().splitlines()
             if ln and not ln.startswith("#") and not ln.startswith("name\t") and not ln.startswith("_HASH")]
     assert len(table) == len(rows) == 916
     for name, ptype, value in rows:
