@@ -1,4 +1,4 @@
-"""Benchmark of the estimator core (issue 3): µs per predict + accelerometer update and per UWB range update.
+"""Benchmark of the estimator core: µs per predict + accelerometer update and per UWB range update.
 
 Median over N calls (default 10⁵) of each operation, for the fast core (`companion.estimation.ekf` /
 `mm_accel` / `mm_uwb`) beside the straightforward dense-numpy implementation of the same equations

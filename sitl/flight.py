@@ -69,7 +69,7 @@ def fly(scenario: Scenario, *, progress: Callable[[float], None] | None = None) 
     recorder = FlightRecorder(af.n_rotors, np.array([a.position_m for a in scenario.anchors]))
     ctrl_period_us = round(1e6 / CONTROLLER_RATE_HZ)
     dt_ctrl = ctrl_period_us * 1e-6
-    # Ornstein–Uhlenbeck commanded-acceleration disturbance: "corrective motions" (spec/estimation.md §3.11)
+    # Ornstein–Uhlenbeck commanded-acceleration disturbance: "corrective motions" (docs/estimation.md)
     decay = math.exp(-dt_ctrl / mission.disturbance_tau_s)
     kick = mission.disturbance_m_s2 * math.sqrt(1.0 - decay * decay)
     disturbance = np.zeros(3)

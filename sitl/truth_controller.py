@@ -7,7 +7,7 @@ only to produce data). It is not the PX4-like flight stack.
 Structure: position PD with acceleration feed-forward → desired thrust vector (tilt-limited) → geometric attitude
 control on SO(3) (Lee, Leok, McClamroch 2010) with body-rate feed-forward from the reference jerk → body
 moments → rotor forces by the inverse of the allocation matrix →
-rotor speeds from ``f = κ_f s|s|`` with the air-relative speed ``s = Ω + r`` (spec/failsafe.md §1.3).
+rotor speeds from ``f = κ_f s|s|`` with the air-relative speed ``s = Ω + r`` ([P3] §2.1).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """[P4] emergency controller: bring the lateral speeds to zero on the onboard estimate, and thrust (4.30).
 
-Pitch axis (spec §4.7), designed on the linearised (4.23) ``v̈_x ≈ g θ̇``, ``θ̇ = q_c``::
+Pitch axis ([P4] §4.2), designed on the linearised (4.23) ``v̈_x ≈ g θ̇``, ``θ̇ = q_c``::
 
     (4.24)  q_c = −2ζω_n θ̂ − (ω_n²/g) v̂_x = −2ζω_n (θ̂ − θ_des),   θ_des = −ω_n v̂_x / (2ζ g)
     (4.25)  v̈_x + 2ζω_n v̇_x + ω_n² v_x = 0
@@ -22,7 +22,7 @@ L7773–L7852).
 
 References
 ----------
-[P4] (4.23)–(4.31), L7598–L7698, L7773–L7852; spec/failsafe.md §4.7, §4.10.
+[P4] (4.23)–(4.31), L7598–L7698, L7773–L7852; [P4] §4.2, [P4] §5.2.
 """
 
 from __future__ import annotations

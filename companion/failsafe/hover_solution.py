@@ -1,10 +1,10 @@
-"""Relaxed hover solutions of [P3] §3 for any set of failed propellers (spec §2).
+"""Relaxed hover solutions of [P3] §3 for any set of failed propellers.
 
 A relaxed hover keeps the body rates and propeller speeds constant in the body frame while the average
 acceleration is zero ((3.9)–(3.19)). There are ``N_p + 6`` unknowns and 7 constraints; the ``N_p − 1`` free
 degrees of freedom are fixed by **minimum mechanical power** (L6304–L6312).
 
-Formulation (implementation-grade reconstruction, spec §2.3 [R]): the unknowns are the signed air-relative
+Formulation (implementation-grade reconstruction, [P3] §3.1): the unknowns are the signed air-relative
 speeds ``s_i`` of the working propellers, the body-fixed unit thrust direction ``n = (n_x, n_y, sqrt(1 − n_x²
 − n_y²))`` and the spin rate ``w`` about it, ``ω̄ = w n`` (so ``n ∥ ω̄`` with ``n·z_B > 0``, L6034–L6040). The
 constraints are
@@ -19,7 +19,7 @@ larger speed on the lowest-numbered working propeller (the thesis' "|Ω1| > |Ω2
 
 References
 ----------
-[P3] (3.9)–(3.19), (3.31)–(3.50), L5686–L6409; spec/failsafe.md §2, Appendix A.
+[P3] (3.9)–(3.19), (3.31)–(3.50), L5686–L6409; decisions in ``docs/failsafe.md``.
 """
 
 from __future__ import annotations
@@ -120,7 +120,7 @@ class HoverSolution:
 
     @property
     def initial_attitude(self) -> NDArray[np.float64]:
-        """A C_EB(0) with C_EB(0) n = (0, 0, 1) (L5893, spec §2.3 step 5): the minimal rotation."""
+        """A C_EB(0) with C_EB(0) n = (0, 0, 1) (L5893, [P3] §3.1 step 5): the minimal rotation."""
         return minimal_rotation_to_z(self.thrust_direction_B)
 
     @property
@@ -154,7 +154,7 @@ def circle_radius_m(body_rate_rad_s: NDArray[np.float64], gravity_m_s2: float) -
 
 
 def minimal_rotation_to_z(n: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The rotation C with C n = (0, 0, 1) of least angle (Rodrigues; spec §3.4 [D]), shape (3, 3)."""
+    """The rotation C with C n = (0, 0, 1) of least angle (Rodrigues; [P3] §4.2), shape (3, 3)."""
     n = np.asarray(n, dtype=float)
     n = n / np.linalg.norm(n)
     a = np.cross(n, Z_AXIS)
@@ -335,7 +335,7 @@ def solve_hover(
     seed: int = 0,
     max_iter: int = 200,
 ) -> HoverSolution:
-    """The minimum-power relaxed hover solution of ``v`` (spec §2.3).
+    """The minimum-power relaxed hover solution of ``v`` ([P3] §3.1).
 
     Parameters
     ----------

@@ -6,7 +6,7 @@ Near hover with constant yaw the axes decouple in the yawed frame Y (x_Y along t
     v̇_x = c sin θ cos φ,     v̇_y = −c sin φ,     (φ̇, θ̇) ≈ (p, q)
 
 (θ pitch about y_B, φ roll about x_B; body FLU, so positive pitch tilts the thrust towards +x.) Per onboard
-step Δt the estimator runs, for both axes at once (spec §4.6)::
+step Δt the estimator runs, for both axes at once ([P4] §4.1)::
 
     (4.17)  q̂⁻[k+1] = q̂[k] + Δt · q̇_model[k]             model prediction (commanded moments or rate loop)
     (4.18)  q̂[k+1]  = λ q̂⁻[k+1] + (1 − λ)(q̌[k] − q̂_0)     gyro correction with bias estimate q̂_0
@@ -15,7 +15,7 @@ step Δt the estimator runs, for both axes at once (spec §4.6)::
 
 An offboard update (the EKF's velocity and attitude, 10 Hz in the thesis, L7749) is valid ``N`` steps in the
 past (its age, L7584–L7590). On arrival at step k (4.21)–(4.22) replace the state by the update propagated
-over the stored last N steps l = k−N … k−1 (N terms, exact for the Euler model [D], spec §4.6)::
+over the stored last N steps l = k−N … k−1 (N terms, exact for the Euler model [D], [P4] §4.1)::
 
     θ̂[k] = θ̄ + Σ q̂[l] Δt,     v̂_x[k] = v̄_x + Σ c[l] sin θ'[l] cos φ'[l] Δt
 
@@ -23,7 +23,7 @@ with θ'[l] the angle history re-propagated from θ̄ (``replay="repropagate"``,
 (the literal (4.22), ``replay="stored"``). Without updates (positioning or data channel lost) only
 (4.17)–(4.20) run.
 
-There is no aerodynamic drag in this estimator (P4 has none, spec §4.6).
+There is no aerodynamic drag in this estimator (P4 has none, [P4] §4.1).
 
 Runtime: call :meth:`LateralEstimator.propagate` once per failsafe tick (250–800 Hz, ``params.dt_s``) with
 the raw gyro sample (the bias estimate is subtracted inside), the model angular acceleration
@@ -34,7 +34,7 @@ in ticks.
 
 References
 ----------
-[P4] (4.11)–(4.22), L7487–L7596; spec/failsafe.md §4.5, §4.6, §4.10.
+[P4] (4.11)–(4.22), L7487–L7596; [P4] §4.1, [P4] §5.2.
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ class OffboardUpdate:
     ----------
     velocity_x_m_s, velocity_y_m_s : float — v̄_x, v̄_y, yawed frame.
     pitch_rad, roll_rad, yaw_rad : float — θ̄, φ̄, ψ̄ (ZYX Euler of R_WB).
-    height_m : float — height above the floor (needed for the crash-landing duration, spec §4.6 [R]).
+    height_m : float — height above the floor (needed for the crash-landing duration, [P4] §4.1).
     """
 
     velocity_x_m_s: float
@@ -156,7 +156,7 @@ def moment_accel_from_forces(
 ) -> NDArray[np.float64]:
     """(ṗ, q̇) from commanded forces of the "+" quadrocopter via (4.4): M_x = l(f2 − f4), M_y = l(f3 − f1).
 
-    (4.17) is printed with the roll moment for q (erratum, spec §4.6); this uses M_y/I_yy for q.
+    (4.17) is printed with the roll moment for q (erratum, [P4] §4.1); this uses M_y/I_yy for q.
     """
     f = np.asarray(forces_N, dtype=float)
     arm = params.arm_length_m

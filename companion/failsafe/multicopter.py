@@ -1,10 +1,10 @@
-"""The [P3] multicopter model pieces the hover solver, the linearisation and the controller need (spec §1).
+"""The [P3] multicopter model pieces the hover solver, the linearisation and the controller need ([P3] §2).
 
-A failed propeller is treated as **removed**: no thrust, no reaction torque, no inertia (spec §1.7). A
+A failed propeller is treated as **removed**: no thrust, no reaction torque, no inertia (docs/failsafe.md). A
 :class:`Multicopter` therefore holds only the working propellers, and remembers which rotor of the airframe
 each one is (``active``).
 
-Propeller model (3.4)–(3.5) on the **air-relative** speed ``s_i = Ω_i + r`` (spec §1.3)::
+Propeller model (3.4)–(3.5) on the **air-relative** speed ``s_i = Ω_i + r`` ([P3] §2.1)::
 
     f_i = κ_fi s_i |s_i|          τ_i = −κ_τ s_i |s_i|  (= −(κ_τ/κ_fi) f_i)        P_i = −τ_i Ω_i   (3.7)
 
@@ -15,7 +15,7 @@ Rotational dynamics (3.3) with the rotor inertia ``I_P = diag(0, 0, I_Pzz)`` and
 
 References
 ----------
-[P3] eq. (3.3)–(3.8), L5522–L5680; spec/failsafe.md §1, Appendix A.
+[P3] eq. (3.3)–(3.8), L5522–L5680; decisions in ``docs/failsafe.md``.
 """
 
 from __future__ import annotations

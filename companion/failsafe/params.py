@@ -1,16 +1,15 @@
 """Parameters of the failsafe cores: frozen dataclasses holding the thesis constants.
 
-Every number cites the thesis line (``Lnnnn`` in ``/work/shared/seed/000_699518a6bf014dcc.txt``) or the spec
-section (``spec/failsafe.md``); values the thesis does not give are marked **[D]** (project decision, see
-``docs/failsafe.md``).
+Every number cites the thesis ([P3]/[P4] section, equation or table; ``docs/references.md``); values the thesis
+does not give are marked **[D]** (project decision, see ``docs/failsafe.md``).
 
-- :class:`MulticopterParams` — the rigid-body/propeller model of [P3] §2 (spec §1), with presets
+- :class:`MulticopterParams` — the rigid-body/propeller model of [P3] §2, with presets
   :func:`hummingbird` (the P3 quadrocopter, §5.1), :func:`quadspinner`, :func:`trispinner`, :func:`bispinner`
   (§7) and :func:`hummingbird_with_point_mass` (§6, centre-of-mass study).
-- :class:`RelaxedHoverParams` — [P3] position loop and LQR weights (spec §3.2, §3.7).
-- :class:`LateralEstimatorParams`, :class:`EmergencyParams` — [P4] §4.1–§4.2 (spec §4.6, §4.7).
-- :class:`SupervisorParams` — [P4] §4.3 switching logic (spec §4.9) plus the propeller-loss branch.
-- :class:`PropellerLossParams` — the propeller-loss detector (not in the thesis, spec §6.2 item 6).
+- :class:`RelaxedHoverParams` — [P3] position loop and LQR weights ([P3] §4.1, [P3] §5.3).
+- :class:`LateralEstimatorParams`, :class:`EmergencyParams` — [P4] §4.1–§4.2.
+- :class:`SupervisorParams` — [P4] §4.3 switching logic plus the propeller-loss branch.
+- :class:`PropellerLossParams` — the propeller-loss detector (not in the thesis; ``docs/failsafe.md`` §3).
 
 All arrays are stored as tuples so that the dataclasses are hashable (they key the cached failure tables); the
 ``*_array`` properties return fresh ``numpy`` arrays.
@@ -40,7 +39,7 @@ __all__ = [
 ]
 
 GRAVITY_M_S2 = 9.81
-"""Gravity magnitude. Not stated in the thesis; 9.81 reproduces its hover tables (spec §1.6)."""
+"""Gravity magnitude. Not stated in the thesis; 9.81 reproduces its hover tables ([P3] §5.1)."""
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -59,7 +58,7 @@ def _diag3(d: tuple[float, float, float] | list[float]) -> Mat3:
 
 @dataclass(frozen=True, slots=True)
 class MulticopterParams:
-    """Physical parameters of a multicopter with parallel, body-fixed propeller axes ([P3] §2, spec §1).
+    """Physical parameters of a multicopter with parallel, body-fixed propeller axes ([P3] §2).
 
     Frames: body FLU, ``z_B`` the common thrust axis, ``x_B`` towards propeller 1 (``docs/conventions.md``).
     Rotor ``i`` is 0-based here (thesis propeller ``i + 1``).
@@ -165,7 +164,7 @@ class MulticopterParams:
 
 
 def _plus_layout(n: int, arm_m: float) -> tuple[Vec3, ...]:
-    # Rotor 1 front (+x), then counter-clockwise seen from above: 2 left, 3 rear, 4 right (spec §1.5).
+    # Rotor 1 front (+x), then counter-clockwise seen from above: 2 left, 3 rear, 4 right ([P3] §5.1).
     return tuple(
         (arm_m * math.cos(2 * math.pi * i / n), arm_m * math.sin(2 * math.pi * i / n), 0.0) for i in range(n)
     )
@@ -177,7 +176,7 @@ def _clean(v: Vec3) -> Vec3:
 
 
 def hummingbird() -> MulticopterParams:
-    """The AscTec Hummingbird of [P3] §5.1 (L6235–L6278; spec §1.6): the thesis "+" quadrocopter.
+    """The AscTec Hummingbird of [P3] §5.1 (L6235–L6278): the thesis "+" quadrocopter.
 
     m = 0.50 kg, l = 0.17 m, I_B = diag(2.7, 2.7, 5.2)e−3 kg m², I_Pzz = 1.5e−5 kg m², |κ_f| = 6.41e−6 N s²,
     κ_τ = 1.1e−7 N m s², K_d = diag(0.7, 0.7, 1.4)e−4 N m s², thrust 0.2–3.8 N per propeller,
@@ -231,7 +230,7 @@ def bispinner() -> MulticopterParams:
 
 
 def hummingbird_with_point_mass(rho_m: float, point_mass_kg: float = 0.1) -> MulticopterParams:
-    """[P3] §6 (L6835–L6851, spec §2.7): the quadrocopter plus a point mass at ρ along +x_B.
+    """[P3] §6 (L6835–L6851): the quadrocopter plus a point mass at ρ along +x_B.
 
     The centre of mass moves to ρ m_p/(m + m_p) (ρ/6 for 0.1 kg), rotor positions are re-expressed about it
     and the inertia follows from the parallel-axis theorem; K_d is unchanged.
@@ -259,7 +258,7 @@ def hummingbird_with_point_mass(rho_m: float, point_mass_kg: float = 0.1) -> Mul
 
 @dataclass(frozen=True, slots=True)
 class RelaxedHoverParams:
-    """[P3] §5.3 control design (L6427–L6455; spec §3.2–§3.8).
+    """[P3] §5.3 control design (L6427–L6455; [P3] §4.1, [P3] §5.3).
 
     Attributes
     ----------
@@ -272,8 +271,8 @@ class RelaxedHoverParams:
     q_rate : float — LQR cost on (α1, α2, α3), 0 (L6452).
     r_input_1_N2 : float — LQR input cost, identity in N⁻² (L6453–L6455).
     q_yaw_rate_nominal : float — [D] LQR cost on α3 used only when the hover solution does not spin (w̄ = 0,
-        no failure): otherwise that mode has eigenvalue 0 (spec §3.7). Pole ≈ −0.33 rad/s with 0.01.
-    linearisation_step : float — central finite-difference step for (3.27) (spec §3.6).
+        no failure): otherwise that mode has eigenvalue 0 ([P3] §5.3). Pole ≈ −0.33 rad/s with 0.01.
+    linearisation_step : float — central finite-difference step for (3.27) ([P3] §4.2).
     saturate_thrust : bool — [D] clip per-propeller thrust commands to [thrust_min_N, thrust_max_N].
     max_tilt_rad : float — [D] limit on the angle between the desired direction n_des and the vertical.
     use_spin_up : bool — [D] after a propeller loss, first fly the untilted hover solution of a superset of
@@ -311,7 +310,7 @@ class RelaxedHoverParams:
 
 @dataclass(frozen=True, slots=True)
 class LateralEstimatorParams:
-    """[P4] §4.1 onboard lateral state estimator (L7537–L7596; spec §4.6).
+    """[P4] §4.1 onboard lateral state estimator (L7537–L7596).
 
     Attributes
     ----------
@@ -346,7 +345,7 @@ class LateralEstimatorParams:
 
     @staticmethod
     def delay_steps_for(delay_s: float, rate_hz: float) -> int:
-        """N = round(delay · rate) (spec §8: 27 ms at 250 Hz gives N = 7; at 800 Hz N = 21–22)."""
+        """N = round(delay · rate) (docs/failsafe.md: 27 ms at 250 Hz gives N = 7; at 800 Hz N = 21–22)."""
         if delay_s < 0 or rate_hz <= 0:
             raise ValueError("need delay_s >= 0 s and rate_hz > 0 Hz")
         return int(round(delay_s * rate_hz))
@@ -354,7 +353,7 @@ class LateralEstimatorParams:
 
 @dataclass(frozen=True, slots=True)
 class EmergencyParams:
-    """[P4] §4.2 emergency controller (L7598–L7698; spec §4.7).
+    """[P4] §4.2 emergency controller (L7598–L7698).
 
     Attributes
     ----------
@@ -400,7 +399,7 @@ def _thesis_relaxed_hover_cases() -> frozenset[frozenset[int]]:
 
 @dataclass(frozen=True, slots=True)
 class SupervisorParams:
-    """[P4] §4.3 switching logic (L7700–L7737; spec §4.9) and the [P3] propeller-loss branch.
+    """[P4] §4.3 switching logic (L7700–L7737) and the [P3] propeller-loss branch.
 
     Attributes
     ----------
@@ -444,7 +443,8 @@ class SupervisorParams:
 
 @dataclass(frozen=True, slots=True)
 class PropellerLossParams:
-    """Propeller-loss detector (not in the thesis, L6223–L6233; spec §6.2 item 6). All values [D].
+    """Propeller-loss detector (not in the thesis, which assumes the failure is known,
+    L6223–L6233; ``docs/failsafe.md`` §3). All values [D].
 
     Two independent residuals; a propeller is declared lost when either fires (see
     :mod:`companion.failsafe.propeller_loss`).

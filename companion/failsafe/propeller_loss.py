@@ -29,7 +29,7 @@ magnitudes. Feed the cumulative ``failed`` set to the supervisor.
 
 References
 ----------
-spec/failsafe.md §1.3, §1.7, §6.2 item 6, §8; [P3] (3.3)–(3.5).
+[P3] §2.1, docs/failsafe.md, [P3] §5.3; [P3] (3.3)–(3.5).
 """
 
 from __future__ import annotations
@@ -198,7 +198,7 @@ class PropellerLossDetector:
         alpha = min(dt_s / veh.tau_motor_s, 1.0)
         self._omega_pred = self._omega_pred + alpha * (cmd - self._omega_pred)
         active = list(model.active)
-        s = self._omega_pred[active] + gyro[2]  # air-relative (spec §1.3)
+        s = self._omega_pred[active] + gyro[2]  # air-relative ([P3] §2.1)
         f = np.maximum(model.force_from_speed(s), 0.0)
         self._prev_wdot_pred = model.angular_acceleration(f, gyro)
         self._prev_force_pred = float(np.sum(f))

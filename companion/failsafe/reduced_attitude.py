@@ -1,22 +1,22 @@
-"""Reduced-attitude linearisation (3.27) of [P3] §4.2 and its controllability tests (spec §3.4–§3.9).
+"""Reduced-attitude linearisation (3.27) of [P3] §4.2 and its controllability tests ([P3] §4.2, [P3] §5.5).
 
 The control frame C is fixed in the body with ``C_CB n = (0, 0, 1)`` (3.21); we take the minimal rotation [D]
-(spec §3.4), so A, B and K are reproducible. The state deviation (3.24) is::
+([P3] §4.2), so A, B and K are reproducible. The state deviation (3.24) is::
 
     ξ = (η1, η2, α1, α2, α3 − w̄),   n_des^C = (η1, η2, η3),   ω^C = C_CB ω^B = (α1, α2, α3),   w̄ = n·ω̄
 
 and the inputs follow (3.25)–(3.26): ``f_i = f̄_i + u_i`` for the first ``N_p − 1`` working propellers and the
 last one takes ``−Σ u_i``, so the total thrust is constant; with one working propeller its force is the input
-(L6421–L6425). ``A`` and ``B`` are **central finite differences** of the nonlinear model (spec §3.6; forces
+(L6421–L6425). ``A`` and ``B`` are **central finite differences** of the nonlinear model ([P3] §4.2; forces
 are the inputs, ``Ω̇_Pi`` neglected, ``ṅ_des^E = 0``)::
 
     η̇ = −ω^C × η  (first two components),   α̇ = C_CB ω̇^B(f, ω^B)  with ω̇^B from (3.3)
 
-The sign of B comes from the geometry, not from the printed (3.66) (sign erratum, spec §1.5).
+The sign of B comes from the geometry, not from the printed (3.66) (sign erratum, [P3] §5.1).
 
 References
 ----------
-[P3] (3.21)–(3.27), (3.56)–(3.69), L6062–L6168, L6570–L6784; spec/failsafe.md §3.4–§3.9, Appendix A.
+[P3] (3.21)–(3.27), (3.56)–(3.69), L6062–L6168, L6570–L6784; decisions in ``docs/failsafe.md``.
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ def input_map(n_active: int) -> NDArray[np.float64]:
 
 
 def linearise(solution: HoverSolution, eps: float = 1e-6) -> ReducedAttitudeModel:
-    """(3.27) about ``solution`` by central finite differences with step ``eps`` (spec §3.6)."""
+    """(3.27) about ``solution`` by central finite differences with step ``eps`` ([P3] §4.2)."""
     v: Multicopter = solution.vehicle
     f_bar = solution.thrust_N[list(v.active)]
     w_bar = solution.body_rate_rad_s
@@ -101,7 +101,7 @@ def linearise(solution: HoverSolution, eps: float = 1e-6) -> ReducedAttitudeMode
 def lqr_gain(
     a: NDArray[np.float64], b: NDArray[np.float64], q: NDArray[np.float64], r: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """Continuous-time LQR gain K = R⁻¹ Bᵀ P with P from the CARE (spec §3.7 [R]); u = −K ξ."""
+    """Continuous-time LQR gain K = R⁻¹ Bᵀ P with P from the CARE ([P3] §5.3); u = −K ξ."""
     p = solve_continuous_are(a, b, q, r)
     return np.linalg.solve(r, b.T @ p)
 
@@ -131,7 +131,7 @@ def controllable_subspace_dim(a: NDArray[np.float64], b: NDArray[np.float64], to
     """Dimension of the controllable subspace (the rank of the controllability matrix), computed robustly.
 
     The raw controllability matrix of the quadrocopter is badly scaled (σ_min/σ_max ≈ 1e−5 although it is
-    controllable, spec §3.9), so the Krylov subspace is built with orthonormalisation at every step: a new
+    controllable, [P3] §5.5), so the Krylov subspace is built with orthonormalisation at every step: a new
     direction counts when its component outside the current basis exceeds ``tol`` relative to ‖A‖ (or 1).
     """
     n = a.shape[0]
@@ -215,5 +215,5 @@ def opposing_failure_simplified(params: MulticopterParams) -> SimplifiedOpposing
         a11=-kd_xx * r_bar / i_xx,  # (3.62)
         a33=-2 * kd_zz * r_bar / i_zz,  # (3.63)
         a12=a12,
-        b=-2 * arm / i_xx,  # (3.66), sign from the geometry: M_y = l (f3 − f1) (spec §1.5)
+        b=-2 * arm / i_xx,  # (3.66), sign from the geometry: M_y = l (f3 − f1) ([P3] §5.1)
     )

@@ -1,11 +1,11 @@
 """[P3] relaxed-hover controller: position loop, thrust/direction split, reduced-attitude LQR, motor mapping.
 
-Cascade (Fig. 3.6, L6446–L6449; spec §3.1)::
+Cascade (Fig. 3.6, L6446–L6449; [P3] §4)::
 
     position error ─(position loop, ω_n 1.5, ζ 0.7)→ ã_des ─(3.20)→ f_Σ, n_des^E
         ─(ξ of (3.24), u = −K ξ)→ u ─(§3.8)→ f_i ─(inverse (3.4))→ s_i ─→ Ω_cmd,i = s_i − r_meas
 
-Position loop [R] (spec §3.2): ``ã_des = a_ref − 2ζω_n (v − v_ref) − ω_n² (d − d_ref) [− k_I ω_n² ∫(d −
+Position loop [R] ([P3] §4.1): ``ã_des = a_ref − 2ζω_n (v − v_ref) − ω_n² (d − d_ref) [− k_I ω_n² ∫(d −
 d_ref)]``.
 
 Thrust/direction (3.20) solved [R]: ``f_Σ = m‖ã_des − g‖/(n·z_B)``, ``n_des^E = (ã_des − g)/‖ã_des − g‖``,
@@ -18,12 +18,12 @@ sgn(f_i/κ_fi)sqrt(|f_i/κ_fi|)`` and the **body-relative** speed command is ``�
 measured yaw rate).
 
 The runtime calls :func:`relaxed_hover_tick` (spin-up schedule, then :func:`relaxed_hover_step`) at a fixed
-rate ≥ 250 Hz (spec §8: the closed-loop attitude poles reach 40 rad/s) with the estimated state, and sends the
+rate ≥ 250 Hz (docs/failsafe.md: the closed-loop attitude poles reach 40 rad/s) with the estimated state, and sends the
 per-motor command (thrust or signed speed) to the vehicle. Failed motors get zero.
 
 References
 ----------
-[P3] (3.20)–(3.27), §5.3, L6001–L6168, L6415–L6455; spec/failsafe.md §3.
+[P3] (3.20)–(3.27), §5.3, L6001–L6168, L6415–L6455; [P3] §4.
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ class VehicleState:
 @dataclass(frozen=True, slots=True)
 class PositionReference:
     """Position reference (world ENU). ``vertical_accel_m_s2`` replaces the vertical loop when set
-    (used for the relaxed crash landing: descend at a fixed acceleration, spec §4.9)."""
+    (used for the relaxed crash landing: descend at a fixed acceleration, [P4] §4.3)."""
 
     position_m: NDArray[np.float64]
     velocity_m_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
@@ -150,7 +150,7 @@ def desired_acceleration(
     memory: RelaxedHoverMemory,
     dt_s: float,
 ) -> tuple[NDArray[np.float64], RelaxedHoverMemory]:
-    """The position loop (spec §3.2): a damped second-order response, ω_n = 1.5 rad/s, ζ = 0.7 (L6441)."""
+    """The position loop ([P3] §4.1): a damped second-order response, ω_n = 1.5 rad/s, ζ = 0.7 (L6441)."""
     wn, zeta = params.position_omega_n_rad_s, params.position_zeta
     err = np.asarray(state.position_m) - ref.position_m
     integral = memory.position_error_integral_m_s

@@ -2,7 +2,7 @@
 state machine with a pure ``step(state, inputs, now_s) -> (state, actions)``.
 
 The structure (states × conditions × timeouts in one ordered table) follows the idea of Crazyflie's
-supervisor; no code is taken from it (GPL). Triggers are named for this system (spec §8): the thesis' *motion
+supervisor; no code is taken from it (GPL). Triggers are named for this system (docs/failsafe.md): the thesis' *motion
 capture lost* is **UWB positioning lost / estimator unhealthy**, its *command channel* is the **command stream
 from the ground** (Zenoh setpoints or GCS heartbeat), its *data channel* is the **estimator-update stream**
 that feeds the onboard lateral estimator.
@@ -42,7 +42,7 @@ Notes:
 
 - The gate (rows 5/6) is evaluated only when the emergency controller is entered (its "first run", L7708);
   later degradation inside EMERGENCY_HOVER is handled by the 60° limit of the controller, not by a motor cut
-  (spec §6.5 item 6). Each new emergency episode (after a hand-back) is gated again [D].
+  ([P4] §4.3). Each new emergency episode (after a hand-back) is gated again [D].
 - h is the last measured height (the lateral estimator's height from the last offboard update), latched on
   entry.
 - Recovery (row 4) hands back at the first tick at which the cause is gone (L7730–L7737). IDLE and MOTORS_OFF
@@ -56,7 +56,7 @@ Notes:
 
 References
 ----------
-[P4] §4.3, L7700–L7737 (Fig. 4.4 is an image); spec/failsafe.md §4.9, §6.5; style.md §8 item 14.
+[P4] §4.3, L7700–L7737 (Fig. 4.4, the state machine). Decisions: ``docs/failsafe.md``.
 """
 
 from __future__ import annotations

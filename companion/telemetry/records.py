@@ -37,6 +37,10 @@ from dataclasses import dataclass, field
 from enum import Enum, IntEnum, IntFlag
 from typing import Any, NamedTuple, TypeVar
 
+from uwbproto.mavlink import LandedState as MavLandedState
+from uwbproto.mavlink import MavSeverity
+from uwbproto.px4 import px4_mode_name
+
 from .keys import KeyExprError, Topic, parse_key
 
 __all__ = [
@@ -220,7 +224,7 @@ class EstimatorPhase(IntEnum):
 
 
 class EstimatorMode(IntEnum):
-    """``est/state`` byte 110: estimator variant (spec/estimation.md §3.10)."""
+    """``est/state`` byte 110: estimator variant (docs/estimation.md)."""
 
     UNKNOWN = 0
     A = 1  #: thesis-faithful P6
@@ -314,45 +318,11 @@ class LinkState(IntEnum):
     LOST = 2
 
 
-class LandedState(IntEnum):
-    """``vehicle/status`` byte 33: MAVLink MAV_LANDED_STATE."""
+LandedState = MavLandedState
+"""``vehicle/status`` byte 33: MAVLink MAV_LANDED_STATE (:class:`uwbproto.mavlink.LandedState`)."""
 
-    UNDEFINED = 0
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
-
-
-class Severity(IntEnum):
-    """``log/event`` byte 16: MAVLink MAV_SEVERITY."""
-
-    EMERGENCY = 0
-    ALERT = 1
-    CRITICAL = 2
-    ERROR = 3
-    WARNING = 4
-    NOTICE = 5
-    INFO = 6
-    DEBUG = 7
-
-
-_PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED",
-             8: "RATTITUDE"}
-_PX4_AUTO = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET",
-             9: "PRECLAND", 10: "VTOL_TAKEOFF"}
-
-
-def px4_mode_name(custom_mode: int) -> str:
-    """PX4 mode name of a HEARTBEAT ``custom_mode`` (main = byte 2, sub = byte 3), e.g. ``AUTO.LOITER``."""
-    main = (custom_mode >> 16) & 0xFF
-    sub = (custom_mode >> 24) & 0xFF
-    if main == 0:
-        return "UNKNOWN"
-    name = _PX4_MAIN.get(main, f"MAIN{main}")
-    if main == 4:
-        return f"AUTO.{_PX4_AUTO.get(sub, f'SUB{sub}')}"
-    return name if sub == 0 else f"{name}.{sub}"
+Severity = MavSeverity
+"""``log/event`` byte 16: MAVLink MAV_SEVERITY (:class:`uwbproto.mavlink.MavSeverity`)."""
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -822,24 +792,19 @@ def state_record_from_estimate(est: Any, *, omega_rad_s: Sequence[float] = (0.0,
                                mode: EstimatorMode | str = EstimatorMode.UNKNOWN) -> StateRecord:
     """Build a `StateRecord` from an estimator `Estimate` (read by attribute, nothing imported).
 
-    Uses ``est.t_us``, ``est.pos_W_m``, ``est.vel_W_m_s``, ``est.q_WB`` and ``est.P`` (9 × 9 over
-    (x, ρ, δ), spec layout `StateIdx`) and ``est.phase``. The velocity variance is rotated into W:
-    diag(R P_ρρ Rᵀ) with R = R_WB(q).
+    Uses ``est.t_us``, ``est.pos_W_m``, ``est.vel_W_m_s``, ``est.q_WB``, the world-frame covariances
+    ``est.pos_cov_W_m2``, ``est.vel_cov_W_m2_s2`` and ``est.att_cov_rad2`` (3 × 3, computed by the estimator)
+    and ``est.phase``.
     """
-    P = est.P
+    Pp, Pv, Pa = est.pos_cov_W_m2, est.vel_cov_W_m2_s2, est.att_cov_rad2
     w, x, y, z = (float(c) for c in est.q_WB)
-    R = ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-         (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-         (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
-    vel_var = tuple(sum(R[i][a] * float(P[3 + a][3 + b]) * R[i][b] for a in range(3) for b in range(3))
-                    for i in range(3))
     phase = getattr(est, "phase", EstimatorPhase.UNINITIALISED)
     return StateRecord(
         time_us=int(est.t_us), position_m=tuple(map(float, est.pos_W_m)),  # type: ignore[arg-type]
         velocity_m_s=tuple(map(float, est.vel_W_m_s)),  # type: ignore[arg-type]
         q_wxyz=(w, x, y, z), omega_rad_s=tuple(map(float, omega_rad_s)),  # type: ignore[arg-type]
-        cov_diag=(float(P[0][0]), float(P[1][1]), float(P[2][2]), *vel_var,
-                  float(P[6][6]), float(P[7][7]), float(P[8][8])),
+        cov_diag=(float(Pp[0][0]), float(Pp[1][1]), float(Pp[2][2]), float(Pv[0][0]), float(Pv[1][1]),
+                  float(Pv[2][2]), float(Pa[0][0]), float(Pa[1][1]), float(Pa[2][2])),
         flags=StateFlag(int(flags)), anchors_active=int(anchors_active),
         phase=enum_from_name(EstimatorPhase, phase, EstimatorPhase.UNINITIALISED),
         mode=enum_from_name(EstimatorMode, mode, EstimatorMode.UNKNOWN))

@@ -1,6 +1,6 @@
 """[P1] feasibility tests of a generated primitive: the recursive input test and the affine position test.
 
-Input test ([P1] Sec. 4.1, L2395-L2720; spec/trajectory.md §2.5-§2.6)
+Input test ([P1] Sec. 4.1, L2395-L2720; [P1] §4.1)
     On a section ``I = [t1, t2]`` the per-axis extrema of ``u_k = x_ddot_k - g_k`` (a cubic; its stationary
     points are the roots of the jerk, a quadratic) give ``M_k = max_I u_k^2`` (1.33) and ``m_k = min_I u_k^2``
     (1.34). With ``sum_k M_k`` and ``sum_k m_k`` bounding ``f^2`` (1.31)-(1.32) and
@@ -11,7 +11,7 @@ Input test ([P1] Sec. 4.1, L2395-L2720; spec/trajectory.md §2.5-§2.6)
     at the section ends, and the whole bound interval outside ``[f_min, f_max]``) and tests the minimum
     section length ``dtau`` on entry; it reproduces the thesis' Sec. 8 statistics (91.6 / 6.4 / 2.0 %) with
     ``dtau = 0.02 s``. ``logic="thesis"`` is the text-only variant (91.7 / 5.0 / 3.3 %). The thrust tests
-    compare squares (the extraction lost them; spec §7.1). The rate test can never prove infeasibility.
+    compare squares (the extraction lost them; docs/trajectory.md). The rate test can never prove infeasibility.
 
     The depth-first recursion reports the *first* non-feasible section, so an indeterminable first half
     hides an infeasible second half (as in the thesis). ``exhaustive=True`` visits every section and reports
@@ -55,7 +55,7 @@ __all__ = [
 ]
 
 #: Default minimum section length of the recursive input test, s. The thesis leaves it open; the published
-#: demos use 0.02 s, which reproduces the Sec. 8 statistics (spec/trajectory.md §2.6, §7.6).
+#: demos use 0.02 s, which reproduces the Sec. 8 statistics ([P1] §4.1, docs/trajectory.md).
 DEFAULT_DTAU_S = 0.02
 
 Logic = Literal["code", "thesis"]
@@ -150,7 +150,7 @@ def stationary_times(h2: float, h1: float, h0: float) -> tuple[float, float]:
     """Real roots of the jerk ``h2 t^2 + h1 t + h0`` (stationary points of the acceleration), NaN if absent.
 
     The stable form of the quadratic formula is used (no cancellation for small ``h2``); ``h2 = 0`` falls
-    through to the linear root and ``h2 = h1 = 0`` to none (spec/trajectory.md §2.5).
+    through to the linear root and ``h2 = h1 = 0`` to none ([P1] §4.1).
     """
     if h2 == 0.0:
         if h1 == 0.0:
@@ -383,7 +383,7 @@ def check_input_feasibility(
     limits : InputLimits
         ``f_min``, ``f_max`` (m/s^2) and ``w_max`` (rad/s), (1.4)-(1.5).
     dtau_s : float
-        Minimum section length, s (default 0.02 s; spec §7.6).
+        Minimum section length, s (default 0.02 s; docs/trajectory.md).
     logic : {"code", "thesis"}
         ``"code"``: the thesis tests plus the published code's extra infeasibility checks (default; reproduces
         Sec. 8). ``"thesis"``: the text-only logic.

@@ -11,7 +11,7 @@ direction of the move relative to gravity:
 * ``T_wmax = cbrt(60 d / (w_max f_min))`` (1.51),
 
 and ``T >= max{T_fmin, T_fmax, T_wmax}`` (1.52) guarantees feasibility of every rest-to-rest primitive within
-a ball of radius ``d``. The bounds need ``0 < f_min < |g| < f_max`` (spec/trajectory.md §2.9 [I]).
+a ball of radius ``d``. The bounds need ``0 < f_min < |g| < f_max`` ([P1] §6).
 """
 
 from __future__ import annotations
@@ -155,7 +155,7 @@ def shortest_tested_duration(
     This is the search of [P1] Sec. 7 (L3241-L3245: end times scanned in 1 ms increments, the first one
     whose primitive tests feasible). Feasibility need not be monotone in ``T``, so the whole grid up to the
     guaranteed duration (1.52) is tested (batched, in one call) and the first feasible point returned; the
-    guarantee itself is the fallback. Typically 2-3x shorter than (1.52) (spec §2.10).
+    guarantee itself is the fallback. Typically 2-3x shorter than (1.52) ([P1] §7).
 
     Parameters
     ----------

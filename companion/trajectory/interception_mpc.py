@@ -6,7 +6,7 @@ problem per axis is
 
     minimise  sum_k j[k]^2                                   (2.25)
     s.t.      z[0] = z0, z[N] = zf,  N = round(T/dt)         (2.26)-(2.27)
-              acc_min <= x_ddot[k] <= acc_max,  k = 0..N     (2.28)  (two-sided; misprinted, spec §7.10)
+              acc_min <= x_ddot[k] <= acc_max,  k = 0..N     (2.28)  (two-sided; misprinted, docs/trajectory.md)
               |j[k]| <= j_max                                (2.29)
 
 with the conservative boxes (2.12)-(2.17): x and y accelerations in ``[-A, A]``, z in ``[f_min - g, A_z]``

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 __all__ = ["GRAVITY_M_S2", "GRAVITY_W", "InputLimits"]
 
 #: Magnitude of gravity, m/s^2. The thesis never states it; 9.81 reproduces the [P2] numbers
-#: 7.31, 16.80 and 8.81 (spec/trajectory.md §1.1, docs/conventions.md).
+#: 7.31, 16.80 and 8.81 ([P1] §2.1, docs/conventions.md).
 GRAVITY_M_S2: float = 9.81
 
 

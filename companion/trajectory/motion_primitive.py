@@ -5,7 +5,7 @@ primitive minimises ``J_k = (1/T) int_0^T j_k(t)^2 dt`` (1.16) from a fully spec
 ``(p0, v0, a0)`` to any subset of the end components ``(pf, vf, af)`` in a fixed duration ``T``.
 Pontryagin's principle gives the jerk ``j_k(t) = alpha/2 t^2 + beta t + gamma`` (1.21) and the quintic
 position (1.22); the coefficients follow from (1.25) and (1.61)-(1.67), with the free components fixed by
-transversality (spec/trajectory.md §2.2-§2.3).
+transversality ([P1] §3.3).
 
 Frames and units: world frame W (ENU, z up), SI units (m, s). The gravity vector is a parameter; the
 default is ``(0, 0, -9.81)`` m/s^2. Axes are 0-indexed.
@@ -148,7 +148,7 @@ def axis_cost(T: F, alpha: F, beta: F, gamma: F) -> F:
     """Cost ``J_k = (1/T) int_0^T j_k^2 dt`` of one axis, closed form (1.26), m^2/s^6.
 
     Valid for every end case. (The first release of the published code divided the whole expression by
-    20; this is the corrected form, spec/trajectory.md §2.4.)
+    20; this is the corrected form, [P1] §3.3.)
     """
     T2 = T * T
     T3 = T2 * T

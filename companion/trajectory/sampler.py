@@ -8,7 +8,7 @@ cost ``J_Sigma``. :func:`select_best` implements this structure for any :class:`
 (loops only over the stopping durations); :func:`catch_goal_set` builds the thesis' catch candidates.
 
 Frames. Per-axis decoupling means a goal with a velocity free *along the ball velocity* must be posed in a
-frame ``F`` with its first axis along that velocity (spec/trajectory.md §2.12 [I], §2.8). Each candidate
+frame ``F`` with its first axis along that velocity ([P1] §9, [P1] §5). Each candidate
 therefore carries its rotation ``R_WF`` (F to W); the initial state, gravity and planes are rotated into
 ``F`` before generation and testing, and the selected trajectory is rotated back
 (:class:`FramedTrajectory`). The cost is rotation invariant, so costs of different frames compare.

@@ -1,6 +1,6 @@
 /*
  * ekf.h — the UWB + IMU EKF of P6 with the P5 attitude-reset correction, C99 for a Cortex-M4F flight
- * controller. The one public header of firmware_port (the C port of companion/estimation, issue 7).
+ * controller. The one public header of firmware_port (the C port of companion/estimation).
  *
  * It mirrors the Python reference function by function (ekf_ prefix, same names, same state layout, same
  * parameter fields, same equations); tests/parity replays recorded flights through both.
@@ -33,9 +33,10 @@
  * (ekf_t, or ekf_core_t for the core functions), no static data, time as an argument.
  *
  * References: [P6] M. W. Mueller, M. Hamer, R. D'Andrea, "Fusing ultra-wideband range measurements with
- * accelerometers and rate gyroscopes for quadrocopter state estimation", ICRA 2015 (seed L10495–L11343);
+ * accelerometers and rate gyroscopes for quadrocopter state estimation", ICRA 2015;
  * [P5] M. W. Mueller, M. Hehn, R. D'Andrea, "Covariance correction step for Kalman filtering with an
- * attitude", JGCD 2017 (seed L7957–L10493); spec/estimation.md §3, §4.
+ * attitude", JGCD 2017; both are papers of the thesis cited in docs/references.md. Port decisions and
+ * figures: docs/firmware_port.md.
  */
 #ifndef EKF_H
 #define EKF_H

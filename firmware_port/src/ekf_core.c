@@ -5,7 +5,7 @@
  * State ξ = (x, ρ, δ) (6.12): position in W, body-frame velocity ρ = R⁻¹ẋ, attitude error δ (rotation
  * vector, body frame, R = R_ref (I + [δ×]) (6.13)); R_ref as a unit quaternion without covariance.
  *
- * Numerics (spec/estimation.md §4): sequential scalar updates only (no matrix inverse), P ← P − v vᵀ with
+ * Numerics (docs/firmware_port.md): sequential scalar updates only (no matrix inverse), P ← P − v vᵀ with
  * v = P Hᵀ/√s; P stored as its upper triangle (exactly symmetric by construction, half the work); the
  * prediction's F P Fᵀ from the 3×3 blocks of F (x row [I, R_refΔt, −R_ref[ρ×]Δt], ρ row [0, C, D],
  * δ row [0, 0, E]), never as dense 9×9 products; the reset as a rotation of the δ rows and columns only.
@@ -362,7 +362,7 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
     D[8] = 0.0f;
     if (mode_b) {
         /* T·F on the δ block: exps(−½θ)(I − ½[θ×]) = I − c1 S + c2 S² (S = [θ×]), with
-         * ea = sin(φ/2)/(φ/2), eb = (1 − cos(φ/2))/(φ/2)² (spec §3.10, (5.142)); M = exps(−½θ) */
+         * ea = sin(φ/2)/(φ/2), eb = (1 − cos(φ/2))/(φ/2)² (docs/estimation.md, (5.142)); M = exps(−½θ) */
         const float phi2 = t0 * t0 + t1 * t1 + t2 * t2;
         const float phi = EKF_SQRTF(phi2);
         float ea;
@@ -554,7 +554,7 @@ static EKF_SIZE_NOINLINE float sparse_pht(ekf_core_t *core, const uint8_t *idx, 
 }
 
 /* x ← x + K ν, K = P Hᵀ/s; P ← P − v vᵀ, v = P Hᵀ/√s, upper triangle only (core->pht holds P Hᵀ).
- * The v vᵀ form is the cheap Joseph-equivalent of spec §4 item 1 and keeps P symmetric. */
+ * The v vᵀ form is the cheap Joseph-equivalent of docs/firmware_port.md and keeps P symmetric. */
 static EKF_SIZE_NOINLINE void apply_update_upper(ekf_core_t *core, float nu, float s)
 {
     float *v = core->pht;
@@ -782,7 +782,7 @@ static void reset_attitude_upper(ekf_core_t *core, const ekf_params_t *params)
     x[EKF_STATE_D1] = 0.0f;
     x[EKF_STATE_D2] = 0.0f;
     if (params->mode == EKF_MODE_B && params->measurement_reset_cov) {
-        /* T = diag(I₆, E), E = exps(h), h = −½ δ̂ (P5 (5.94) in rotation-vector form, spec §3.10):
+        /* T = diag(I₆, E), E = exps(h), h = −½ δ̂ (P5 (5.94) in rotation-vector form, docs/estimation.md):
          * only the δ rows and columns change, the trace is kept (T orthogonal) */
         const float h0 = -0.5f * t0;
         const float h1 = -0.5f * t1;

@@ -2,7 +2,7 @@
  * init.c — filter initialisation: least-squares multilateration, attitude at rest, P0 (mirrors
  * companion/estimation/init.py) [I].
  *
- * The thesis gives no initial state or P0 (spec §3.6). Position: Gauss–Newton on the ranges, started from
+ * The thesis gives no initial state or P0 ([P6] §6.1). Position: Gauss–Newton on the ranges, started from
  * the linear difference-of-squares solution; covariance σ²(JᵀJ)⁻¹. numpy's lstsq/pinv/cond/svd become one
  * 3×3 symmetric eigen-decomposition (cyclic Jacobi, a bounded number of sweeps, square roots only):
  * lstsq(J, r) = pinv(JᵀJ) Jᵀ r (the minimum-norm solution), cond(JᵀJ) = λmax/λmin, and the anchor-plane

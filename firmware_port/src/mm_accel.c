@@ -114,7 +114,7 @@ int ekf_update_accel(ekf_core_t *core, const float accel_m_s2[3], const ekf_roto
         set3(out, EKF_REASON_NUMERIC); /* Δt₀/Δt undefined: nothing applied */
         return EKF_REASON_NUMERIC;
     }
-    rate = params->nominal_dt_s / dt_s; /* R_acc = Var(η_acc) Δt₀/Δt (spec §3.4 rate scaling) */
+    rate = params->nominal_dt_s / dt_s; /* R_acc = Var(η_acc) Δt₀/Δt ([P6] §4 rate scaling) */
     var = on_ground ? params->ground_accel_var_m2_s4 : params->accel_var_m2_s4;
     EKF_UNROLL
     for (k = 0u; k < 3u; ++k) {

@@ -6,7 +6,7 @@
  *     h_i = ‖p_i − x̂‖,  H_uwb = [(x̂ − p_i)ᵀ/‖x̂ − p_i‖, 0₁ₓ₃, 0₁ₓ₃],  R = Var(η_uwb)
  *
  * A scalar update with three nonzeros in H (P Hᵀ = P[:, 0:3] u, 27 multiply-adds). The gate compares
- * ν² with gate_nis · s (no division, spec §4 item 4); gate_nis = gate (literal reading, ν²/s > 3) or gate²
+ * ν² with gate_nis · s (no division, docs/firmware_port.md); gate_nis = gate (literal reading, ν²/s > 3) or gate²
  * (3σ). A late range (stamped delay_s before the filter time) is compared with x̂ − R_ref ρ̂ · delay.
  */
 #include "ekf_internal.h"
@@ -70,7 +70,7 @@ void ekf_update_range(ekf_core_t *core, float range_m, const float anchor_W_m[3]
         return;
     }
     if (h < params->range_min_distance_m) {
-        /* ‖p_i − x̂‖ < ε: the anchor sits on the vehicle, H_uwb undefined (spec §4 item 5) */
+        /* ‖p_i − x̂‖ < ε: the anchor sits on the vehicle, H_uwb undefined (docs/firmware_port.md) */
         reject(out, EKF_REASON_DEGENERATE, EKF_NANF, EKF_NANF, EKF_NANF);
         return;
     }

@@ -23,7 +23,7 @@ def _layout(section: Section, arm_m: float, n: int) -> tuple[np.ndarray, np.ndar
         pos = section.matrix("rotor_positions_m", (n, 3), "m")
         spin = section.vector("rotor_spin", n, "")
         return pos, spin
-    # Thesis numbering (spec/failsafe.md §1.5): rotor 1 front, 2 left, 3 rear, 4 right, κ_fi = (−1)^i κ_f.
+    # Thesis numbering ([P3] §5.1): rotor 1 front, 2 left, 3 rear, 4 right, κ_fi = (−1)^i κ_f.
     angles = np.arange(n) * (2 * np.pi / n) + (np.pi / n if layout == "x" else 0.0)
     pos = np.stack([arm_m * np.cos(angles), arm_m * np.sin(angles), np.zeros(n)], axis=1)
     spin = np.array([(-1.0) ** (i + 1) for i in range(n)])

@@ -1,4 +1,4 @@
-"""Rigid-body physics against closed forms and the thesis numbers (spec/failsafe.md §1, §2.4, §6.1)."""
+"""Rigid-body physics against closed forms and the thesis numbers ([P3] §2, [P3] §5.2)."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def _quat_from_two_vectors(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def test_p3_hover_rotor_speed_and_power_match_the_thesis():
     af = load_airframe("p3")
     omega = af.hover_omega_rad_s()
-    # spec §2.4 / §6.1: 437.4 rad/s (thesis 438 ± 1), 36.8–36.9 W
+    # [P3] §5.2: 437.4 rad/s (thesis 438 ± 1), 36.8–36.9 W
     assert omega == pytest.approx(437.4, abs=0.1)
     assert abs(omega - 438.0) <= 1.0
     quad = Quadrotor(af, _state(pos=(0, 0, 2.0), rotors=af.rotor_spin * omega))
@@ -49,8 +49,8 @@ def test_p3_hover_rotor_speed_and_power_match_the_thesis():
 
 
 def test_opposing_failure_hover_solution_is_an_equilibrium_of_the_air_relative_rotor_model():
-    # props 2 & 4 removed; spec §2.4: body-relative |Ω| = 643.1 rad/s, r = 24.52 rad/s, air-relative s = 618.5.
-    # Only thrust on the air-relative speed s = Ω + r balances gravity and the yaw drag (spec §1.3).
+    # props 2 & 4 removed; [P3] §5.2: body-relative |Ω| = 643.1 rad/s, r = 24.52 rad/s, air-relative s = 618.5.
+    # Only thrust on the air-relative speed s = Ω + r balances gravity and the yaw drag ([P3] §2.1).
     af = load_airframe("p3")
     omega_body = 643.1
     r = 24.52
@@ -69,7 +69,7 @@ def test_opposing_failure_hover_solution_is_an_equilibrium_of_the_air_relative_r
 
 
 def test_single_failure_relaxed_hover_stays_bounded_for_one_period_in_open_loop():
-    # prop 4 removed; spec §2.4 reproduction: Ω = (583.7, 363.6, 583.7, 0), ω = (0.16, 4.28, 19.40), n ∥ ω
+    # prop 4 removed; [P3] §5.2 reproduction: Ω = (583.7, 363.6, 583.7, 0), ω = (0.16, 4.28, 19.40), n ∥ ω
     af = load_airframe("p3")
     omega_b = np.array([0.16, 4.28, 19.40])
     n_b = omega_b / np.linalg.norm(omega_b)
@@ -98,8 +98,8 @@ def test_single_failure_relaxed_hover_stays_bounded_for_one_period_in_open_loop(
     st0 = quad.state
     quad.reset(RigidBodyState(st0.position_m, v0, st0.quat_wxyz, st0.omega_rad_s, st0.rotor_omega_rad_s))
     radius = np.hypot(a0[0], a0[1]) / np.linalg.norm(omega_b) ** 2
-    assert radius == pytest.approx(0.0055, abs=0.001)  # r̄_hvr = 5.5 mm (spec §2.4)
-    assert sum(quad.thrusts_N()) == pytest.approx(5.02, abs=0.01)  # Σf = 5.02 N > mg (spec §6.1 item 2)
+    assert radius == pytest.approx(0.0055, abs=0.001)  # r̄_hvr = 5.5 mm ([P3] §5.2)
+    assert sum(quad.thrusts_N()) == pytest.approx(5.02, abs=0.01)  # Σf = 5.02 N > mg ([P3] §5.2)
     assert quad.mechanical_power_W() == pytest.approx(46.8, abs=0.2)
     period = 2 * math.pi / np.linalg.norm(omega_b)
     positions = []
@@ -269,7 +269,7 @@ def test_p6_aerodynamic_drag_opposes_the_body_velocity_with_the_thesis_gain():
     quad = Quadrotor(af, _state(vel=(1.0, 0.0, 0.0), rotors=af.rotor_spin * w))
     quad.set_rotor_commands([w] * 4)
     quad.step(1e-4)
-    # (6.5): a_x = κ⊥ θ̇Σ v_x / m with θ̇Σ = 4 ω_hover; spec §3.6: ≈ −0.364 s⁻¹
+    # (6.5): a_x = κ⊥ θ̇Σ v_x / m with θ̇Σ = 4 ω_hover; [P6] §2.2: ≈ −0.364 s⁻¹
     gain = af.k_aero_N_s_m[0] * 4 * w / af.mass_kg
     assert gain == pytest.approx(-0.364, abs=0.002)
     assert quad.acceleration_m_s2[0] == pytest.approx(gain * 1.0, rel=1e-3)

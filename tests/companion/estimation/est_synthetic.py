@@ -3,7 +3,7 @@
 An independent writer of docs/flightlog.md (the companion reader is tested against it) and a truth model
 that is exactly the estimator's: point mass with thrust and the P6 drag model (6.1)/(6.5), equal rotor
 speeds θ̇ = √(f/4κ), attitude from differential flatness (thrust direction + yaw), 1 kHz IMU with the thesis
-noise variances per sample, 200 Hz round-robin UWB with σ = 0.025 m (spec §3.11). The vehicle starts on the
+noise variances per sample, 200 Hz round-robin UWB with σ = 0.025 m (docs/estimation.md). The vehicle starts on the
 ground (slightly tilted), spools up, takes off with a quintic climb, then hovers with small smooth
 "corrective" motions or flies the fast 4 × 3 m rectangle with quintic rest-to-rest edges.
 """

@@ -1,4 +1,4 @@
-"""P5 attitude machinery against the thesis numbers (spec/estimation.md §2, tests T5.1–T5.9)."""
+"""P5 attitude machinery against the thesis numbers ([P5], tests T5.1–T5.9)."""
 
 from __future__ import annotations
 
@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from companion.estimation import attitude as at
+from uwbproto import rotation
 
 SINGLE_MU = np.array([0.1, 0.0, 0.0])               # (5.43)
 SINGLE_SIGMA = np.diag([0.0, 10.0, 0.0]) * 1e-2     # (5.44)
-# Exact post-reset covariance of the single example (spec §2.5 [V]): δ1 ≡ 0.1 is deterministic, so the
+# Exact post-reset covariance of the single example ([P5] §4.2): δ1 ≡ 0.1 is deterministic, so the
 # post-reset error is linear in δ2.
 EXACT_SIGMA_POST = 0.1 / 1.0201 * np.array([[0, 0, 0], [0, 1, -0.1], [0, -0.1, 0.01]])
 
@@ -227,20 +228,21 @@ def test_t_reset_is_orthogonal_and_keeps_the_trace() -> None:
 def test_quaternion_helpers_round_trip() -> None:
     rng = np.random.default_rng(10)
     for v in _random_rotvecs(rng, 20, 1.0):
-        q = at.quat_from_rotvec(v)
+        q = np.array(rotation.quat_from_rotvec(v))
         R = at.quat_to_matrix(q)
         assert np.allclose(R, at.exps(v), atol=1e-13)
         assert np.allclose(at.quat_from_matrix(R), q if q[0] >= 0 else -q, atol=1e-12)
-        assert np.allclose(at.rotvec_from_quat(q), v, atol=1e-12)
-    p, q = at.quat_from_rotvec([0.1, 0.2, 0.3]), at.quat_from_rotvec([-0.3, 0.1, 0.5])
-    assert np.allclose(at.quat_to_matrix(at.quat_multiply(p, q)), at.quat_to_matrix(p) @ at.quat_to_matrix(q))
-    ypr = at.euler_zyx_from_matrix_batch(at.quat_to_matrix(at.quat_from_euler_zyx(0.3, -0.2, 0.1))[None])[0]
-    assert np.allclose(ypr, [0.3, -0.2, 0.1])
+        assert np.allclose(rotation.rotvec_from_quat(q), v, atol=1e-12)
+        assert np.allclose(at.logs(R), v, atol=1e-12)
+    p, q = rotation.quat_from_rotvec([0.1, 0.2, 0.3]), rotation.quat_from_rotvec([-0.3, 0.1, 0.5])
+    assert np.allclose(at.quat_to_matrix(rotation.quat_mul(p, q)), at.quat_to_matrix(p) @ at.quat_to_matrix(q))
+    rpy = rotation.euler_zyx_from_matrix_batch(at.quat_to_matrix(rotation.quat_from_euler_zyx(0.1, -0.2, 0.3))[None])
+    assert np.allclose(rpy[0], [0.1, -0.2, 0.3])
 
 
 # ------------------------------------------------------------------------------------- T5.6 / T5.7 (slow)
 def _ensemble_instance(rng: np.random.Generator, rho_deg: float) -> tuple[np.ndarray, np.ndarray]:
-    sd = np.radians(rho_deg)                    # "N(0, (ρπ/180) I)" read as a standard deviation (spec §2.5)
+    sd = np.radians(rho_deg)                    # "N(0, (ρπ/180) I)" read as a standard deviation ([P5] §4.2)
     mu = rng.normal(size=3) * sd
     s = rng.normal(size=(3, 3)) * sd            # rows s_k
     return mu, s.T @ s                          # Σ = Σ_k s_k s_kᵀ (5.52)

@@ -58,7 +58,7 @@ def test_hover_meets_the_thesis_bounds(flights, seed: int) -> None:
     ev = evaluate(res, log, t_start_s=HOVER_START_S)
     assert ev.t_end_s - ev.t_start_s >= 119.99
     _hover_ok(ev)
-    # unbiased SITL beats the thesis (spec §3.11 d)
+    # unbiased SITL beats the thesis (reference simulation, docs/estimation.md)
     assert max(ev.pos.std) < 0.025
     assert ev.resets == {} and np.all(res.phase[res.t_us > 4e6] == "flight")
     assert max(ev.att.rms[1:]) < np.radians(0.5)                 # roll/pitch

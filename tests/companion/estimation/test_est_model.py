@@ -12,12 +12,13 @@ import numpy as np
 import pytest
 
 from companion.estimation import params as prm
-from companion.estimation.attitude import exps, quat_from_rotvec, quat_to_matrix
+from companion.estimation.attitude import exps, quat_to_matrix
 from companion.estimation.ekf import dynamics, jacobians, make_state
 from companion.estimation.mm_accel import accel_gain, accel_model
 from companion.estimation.mm_uwb import range_prediction, update_range
 from companion.estimation.params import EkfParams, GateMode, Mode
 from companion.estimation.state import EkfState, Reason, RotorInput, rotor_input
+from uwbproto.rotation import quat_from_rotvec
 
 THESIS_P6_PARAMS = Path(__file__).resolve().parents[2] / "data" / "thesis_p6_estimator_parameters.txt"
 """[P6] §6.1 "Estimator parameters", verbatim from the thesis text (provenance in the file's header)."""
@@ -26,7 +27,7 @@ HOVER_SPEED = math.sqrt(0.56 * 9.81 / (4 * 6.41e-6))
 
 def _state(rng: np.random.Generator, P_scale: float = 1e-2) -> EkfState:
     a = rng.normal(size=(9, 9))
-    q = quat_from_rotvec(rng.normal(size=3) * 0.4)
+    q = np.array(quat_from_rotvec(rng.normal(size=3) * 0.4))
     return make_state(rng.normal(size=3), rng.normal(size=3), q, a @ a.T * P_scale)
 
 
@@ -168,7 +169,7 @@ def test_hover_accelerometer_gain() -> None:
     params = EkfParams()
     rotors = rotor_input(np.full(4, HOVER_SPEED), params.vehicle.kappa_f_N_s2)
     assert rotors.thrust_N == pytest.approx(0.56 * 9.81)
-    assert HOVER_SPEED == pytest.approx(463, abs=1)          # ≈ 4420 rpm per rotor (spec §3.6)
+    assert HOVER_SPEED == pytest.approx(463, abs=1)          # ≈ 4420 rpm per rotor ([P6] §6.1)
     gx, gy, gz = accel_gain(rotors, params)
     assert gx == pytest.approx(-0.364, abs=1e-3)
     assert gy == pytest.approx(-0.364, abs=1e-3)

@@ -1,9 +1,9 @@
-"""Closed-loop scaffolding for the failsafe tests: a small truth model (spec §1.8) and plant adapters.
+"""Closed-loop scaffolding for the failsafe tests: a small truth model (docs/failsafe.md) and plant adapters.
 
 [P3] (3.1)–(3.8) with the air-relative propeller model ``f_i = κ_fi s_i|s_i|``, ``τ_i = −κ_τ s_i|s_i|``,
 ``s_i = Ω_i + r``; rotor inertia ``I_Pzz`` including the ``Σ I_P Ω̇_Pi z_B`` term of (3.3); rotational drag
 ``−‖ω‖K_d ω``; first-order motor lag (15 ms) on the body-relative speed; a removed propeller has no thrust, no
-torque and no inertia (spec §1.7). Semi-implicit Euler with the exponential map for the attitude, dt = 0.2 ms.
+torque and no inertia (docs/failsafe.md). Semi-implicit Euler with the exponential map for the attitude, dt = 0.2 ms.
 No ground, no noise, no translational drag (P3 neglects it, L5510).
 
 The closed-loop tests run against this model and, when importable, against the lead's
@@ -75,7 +75,7 @@ class QuadTruthModel:
         self.ipzz = params.rotor_inertia_zz_kg_m2
         self.mass = params.mass_kg
         self.g = params.gravity_m_s2
-        self.disturbance_torque_N_m = np.zeros(3)  # unmodelled body torque (spec §6.2 item 5)
+        self.disturbance_torque_N_m = np.zeros(3)  # unmodelled body torque ([P3] §5.3)
         self.set_failed(failed)
 
     def set_failed(self, failed: frozenset[int]) -> None:
@@ -94,7 +94,7 @@ class QuadTruthModel:
         om_dot = (np.asarray(omega_cmd, dtype=float) - state.motor_speed_rad_s) / self.tau
         state.motor_speed_rad_s = state.motor_speed_rad_s + dt * om_dot  # motor lag (semi-implicit)
         w = state.body_rate_rad_s
-        s = state.motor_speed_rad_s + w[2]  # air-relative (spec §1.3)
+        s = state.motor_speed_rad_s + w[2]  # air-relative ([P3] §2.1)
         ss = self.active * s * np.abs(s)
         f = self.kf * ss  # (3.4)
         m = self.arm.T @ f
@@ -155,7 +155,7 @@ class Plant:
 
 
 class TruthPlant(Plant):
-    """:class:`QuadTruthModel` with internal sub-steps of ``dt_s`` (0.2 ms by default, spec §1.8)."""
+    """:class:`QuadTruthModel` with internal sub-steps of ``dt_s`` (0.2 ms by default, docs/failsafe.md)."""
 
     def __init__(
         self,

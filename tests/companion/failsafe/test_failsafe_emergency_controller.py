@@ -1,4 +1,4 @@
-"""[P4] emergency controller (spec §6.3 items 3-6): the poles of (4.27), ideal braking, (4.30), 60° limit, the
+"""[P4] emergency controller ([P4] §4): the poles of (4.27), ideal braking, (4.30), 60° limit, the
 roll sign flip, crash-landing collective, calibration (4.31), and the closed loop with a gyro bias."""
 
 from __future__ import annotations

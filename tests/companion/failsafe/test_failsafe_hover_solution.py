@@ -1,4 +1,4 @@
-"""[P3] hover solutions (spec §6.1): the thesis table (3.31)–(3.50), closed form (3.60)/(3.61), invariants,
+"""[P3] hover solutions ([P3] §5.2): the thesis table (3.31)–(3.50), closed form (3.60)/(3.61), invariants,
 the infeasible flags, the mirror branch, spinners (§7) and the centre-of-mass study (§6)."""
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ QUAD = hummingbird()
 
 
 def thesis_guess(failed: tuple[int, ...]) -> list[HoverGuess]:
-    """The thesis' own numbers as a starting point (air-relative s = σΩ + r), as in spec Appendix A."""
+    """The thesis' own numbers as a starting point (air-relative s = σΩ + r), as the solver does."""
     rows = {
         (): ((438, 438, 438, 438), (0.0, 0.0, 0.0)),
         (3,): ((585, 362, 585), (0.2, 4.3, 19.5)),
@@ -94,9 +94,9 @@ def test_opposing_failure_uses_air_relative_speed_and_matches_the_closed_form() 
 
 def test_adjacent_failure_matches_3_43_and_is_flagged_infeasible() -> None:
     sol = solve_case((2, 3))
-    assert sol.rotor_speed_table_rad_s[:2] == pytest.approx([1067, 218], rel=0.015)  # ±1.5 % (spec §2.4)
+    assert sol.rotor_speed_table_rad_s[:2] == pytest.approx([1067, 218], rel=0.015)  # ±1.5 % ([P3] §5.2)
     assert sol.body_rate_rad_s == pytest.approx([26.0, 0.0, 23.3], abs=0.8)
-    assert sol.power_W == pytest.approx(129, rel=0.03)  # 127.0 W against 129 W: unexplained 1.6 % (spec §2.4)
+    assert sol.power_W == pytest.approx(129, rel=0.03)  # 127.0 W against 129 W: unexplained 1.6 % ([P3] §5.2)
     assert 1e3 * sol.circle_radius_m == pytest.approx(9.0, abs=1.0)
     assert sol.thrust_N[0] == pytest.approx(6.90, abs=0.01)
     assert sol.thrust_N[0] > QUAD.thrust_max_N
@@ -202,7 +202,7 @@ def test_minimal_rotation_maps_n_to_up() -> None:
 def test_spinner_hover_solutions(factory, omega: float, rate: float, power: float) -> None:  # noqa: ANN001
     sol = solve_hover(Multicopter.from_params(factory()), n_random=0)
     assert sol.rotor_speed_table_rad_s == pytest.approx([omega] * len(sol.air_speed_rad_s), rel=0.01)
-    # r: 24.52 against 24.2 (the quadspinner's torque balance gives 24.5, spec §7 item 5): 1.5 %
+    # r: 24.52 against 24.2 (the quadspinner's torque balance gives 24.5, docs/failsafe.md): 1.5 %
     assert sol.body_rate_rad_s[2] == pytest.approx(rate, rel=0.015)
     assert sol.power_W == pytest.approx(power, rel=0.012)  # trispinner 37.0 against 36.6 W
 
@@ -212,7 +212,7 @@ def test_bispinner_linearisation_3_83_3_84_and_its_single_unstable_mode() -> Non
     a, b = model.A, model.B[:, 0]
     thesis = {(2, 2): 1.6, (2, 3): 54.1, (3, 2): 22.8, (3, 3): -2.0, (4, 4): -1.3}
     for (i, j), value in thesis.items():
-        assert a[i, j] == pytest.approx(value, rel=0.10), (i, j)  # entries ±10 % (spec §2.6)
+        assert a[i, j] == pytest.approx(value, rel=0.10), (i, j)  # entries ±10 % ([P3] §7)
     assert a[0, 1] == pytest.approx(29.7, rel=0.01) and a[1, 0] == pytest.approx(-29.7, rel=0.01)
     assert b[2:4] == pytest.approx([24.9, -103.5], rel=0.01)
     eig = np.linalg.eigvals(a)

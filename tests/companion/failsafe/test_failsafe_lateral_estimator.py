@@ -1,4 +1,4 @@
-"""[P4] onboard lateral estimator (spec §6.3 items 1-2): bias-drift formulas (4.28)/(4.29), delay compensation
+"""[P4] onboard lateral estimator ([P4] §4): bias-drift formulas (4.28)/(4.29), delay compensation
 (4.21)/(4.22) with a ring buffer of the last N steps, the yawed-frame conversion."""
 
 from __future__ import annotations
@@ -230,7 +230,7 @@ def test_model_accelerations_from_forces_and_from_the_rate_loop() -> None:
 
 
 def test_delay_steps_for_a_rate() -> None:
-    assert LateralEstimatorParams.delay_steps_for(0.027, 250.0) == 7  # spec §8
+    assert LateralEstimatorParams.delay_steps_for(0.027, 250.0) == 7  # docs/failsafe.md
     assert LateralEstimatorParams.delay_steps_for(0.02625, 800.0) == 21
     with pytest.raises(ValueError, match="rate_hz"):
         LateralEstimatorParams.delay_steps_for(0.01, 0.0)

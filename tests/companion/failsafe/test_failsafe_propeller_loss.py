@@ -1,5 +1,5 @@
-"""Propeller-loss detection and the transition into relaxed hover (spec §6.2 item 6; issue 6, "propeller
-loss in hover at 2 m"): latency, isolation of the failed set, no false alarm under noise, the ESC residual, a
+"""Propeller-loss detection and the transition into relaxed hover ([P3] §5; the acceptance case: propeller
+loss in hover at 2 m): latency, isolation of the failed set, no false alarm under noise, the ESC residual, a
 second failure, and the full recovery scenario on the available plants (a failsafe-disabled run crashes)."""
 
 from __future__ import annotations
@@ -108,7 +108,7 @@ def test_detector_validates_dt_free_inputs() -> None:
     assert out.failed == frozenset() and out.source == ""
 
 
-# -- the recovery scenario (issue 6: propeller loss in hover at 2 m)
+# -- the recovery scenario (propeller loss in hover at 2 m)
 # ----------------------------------------------------
 
 

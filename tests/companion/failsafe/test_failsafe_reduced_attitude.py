@@ -1,4 +1,4 @@
-"""Reduced-attitude linearisation (3.27), controllability and LQR (spec §6.2 items 1-3)."""
+"""Reduced-attitude linearisation (3.27), controllability and LQR ([P3] §5.3)."""
 
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ def test_opposing_linearisation_reproduces_3_62_to_3_66() -> None:
     assert [a[2, 4], a[3, 4], a[4, 2], a[4, 3]] == pytest.approx([0.0] * 4, abs=1e-5)  # (3.65)
     assert a[0, 1] == pytest.approx(24.52, abs=0.005) and a[1, 0] == pytest.approx(-24.52, abs=0.005)
     assert a[0, 3] == -1.0 and a[1, 2] == 1.0
-    # (3.66): |B| = 2l/I_xx = 125.93 on q̇ only; the sign follows the geometry (erratum, spec §1.5)
+    # (3.66): |B| = 2l/I_xx = 125.93 on q̇ only; the sign follows the geometry (erratum, [P3] §5.1)
     assert abs(b[3]) == pytest.approx(2 * 0.17 / 2.7e-3, rel=1e-6) == pytest.approx(125.93, abs=0.005)
     assert b[3] < 0 and np.allclose(np.delete(b, 3), 0.0, atol=1e-6)
 
@@ -96,7 +96,7 @@ def test_raw_controllability_matrix_is_badly_scaled_but_the_robust_rank_is_full(
     model = case("single").model
     ctrb = np.hstack([np.linalg.matrix_power(model.A, k) @ model.B for k in range(5)])
     s = np.linalg.svd(ctrb, compute_uv=False)
-    assert s[-1] / s[0] < 1e-4  # spec §3.9: σ_min/σ_max ≈ 1e-5 although controllable
+    assert s[-1] / s[0] < 1e-4  # [P3] §5.5: σ_min/σ_max ≈ 1e-5 although controllable
     assert controllable_subspace_dim(model.A, model.B) == 5 and pbh_margin(model.A, model.B) > 0.1
 
 
@@ -119,7 +119,7 @@ def test_lqr_closed_loop_is_hurwitz_in_every_case(name: str) -> None:
 def test_lqr_closed_loop_eigenvalues_match_the_reference_design(name: str, eig: list[complex]) -> None:
     got = case(name).closed_loop_eigenvalues
     for e in eig:
-        assert np.min(np.abs(got - e)) < 0.05 * abs(e) + 0.02  # spec §3.7 table (non-normative)
+        assert np.min(np.abs(got - e)) < 0.05 * abs(e) + 0.02  # [P3] §5.3 table (non-normative)
 
 
 def test_lqr_weights_are_the_thesis_ones_except_the_nominal_yaw_rate() -> None:

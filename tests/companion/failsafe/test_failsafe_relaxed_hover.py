@@ -1,7 +1,7 @@
-"""[P3] relaxed-hover control: thrust/direction split (3.20), motor mapping (§3.8), and the closed loop of
-spec §6.2 item 4 (1 m horizontal offset, 15 ms motor lag, no noise, all five cases converge) plus item 5.
+"""[P3] relaxed-hover control: thrust/direction split (3.20), motor mapping ([P3] §5.3), and the closed
+loop of [P3] §5.3 (1 m horizontal offset, 15 ms motor lag, no noise, all five cases converge) plus an unmodelled body torque.
 
-The closed loop runs against two plants: the small truth model beside these tests (spec §1.8, semi-implicit
+The closed loop runs against two plants: the small truth model beside these tests (docs/failsafe.md, semi-implicit
 Euler, dt 0.2 ms) and, when it is importable, the lead's ``sitl.physics.Quadrotor`` (rk2, 1 kHz, thrust limit
 raised for the two cases the real propellers cannot fly, as in the thesis simulation).
 """
@@ -141,7 +141,7 @@ def _fly(plant_kind: str, name: str, ctrl_hz: float = 500.0, duration_s: float =
         thrust_max_N=20.0,
     )
     for i in c.failed:
-        plant.remove_propeller(i)  # removed: no thrust, torque or inertia (spec §1.7)
+        plant.remove_propeller(i)  # removed: no thrust, torque or inertia (docs/failsafe.md)
     log = fly_relaxed_hover(
         plant,
         c,
@@ -158,7 +158,7 @@ def _fly(plant_kind: str, name: str, ctrl_hz: float = 500.0, duration_s: float =
 @pytest.mark.parametrize("name", list(CASES))
 def test_closed_loop_converges_from_a_1_m_offset(plant_kind: str, name: str) -> None:
     t, horiz, err, sol = _fly(plant_kind, name)
-    assert horiz[t >= 2.5].max() < 0.10  # spec §6.2 item 4 (reference: < 0.1 m at 1.6-1.75 s)
+    assert horiz[t >= 2.5].max() < 0.10  # [P3] §5.3 (reference: < 0.1 m at 1.6-1.75 s)
     assert horiz[t >= 4.0].max() < 0.05
     assert horiz[t >= 9.0].max() <= sol.circle_radius_m + 0.005  # only the hover circle (3.19) remains
     assert max(0.0, -err[:, 0].min()) <= 0.08  # overshoot past the origin

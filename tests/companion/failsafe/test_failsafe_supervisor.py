@@ -1,4 +1,4 @@
-"""Switching logic (spec §6.5): every boundary on both sides, recovery, data-channel loss, gate only on entry,
+"""Switching logic ([P4] §4.3): every boundary on both sides, recovery, data-channel loss, gate only on entry,
 the propeller-loss branch, and one test per row of the transition table."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """[P1] feasibility tests: recursive input test, guarantees, Sec. 8 statistics, safety and degenerate planes.
 
-spec/trajectory.md §5.1 tests 4, 6, 7, 8 and the issue's safety requirements.
+The [P1] §4 and §6 tests, and the package's safety requirements (``docs/trajectory.md``).
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ def test_guaranteed_duration_spot_values(limits, expected) -> None:
 
 
 def test_guarantee_1_52_holds_at_the_top_level_on_random_problems() -> None:
-    # spec §5.1 test 4: at T = max{T_fmin, T_fmax, T_wmax} the input test passes without any split
+    # [P1]: at T = max{T_fmin, T_fmax, T_wmax} the input test passes without any split
     # (dtau = T makes every split indeterminable), for random limits, distances and directions
     rng = np.random.default_rng(152)
     n = 3000
@@ -81,7 +81,7 @@ def test_guarantee_needs_fmin_below_gravity_below_fmax() -> None:
     [(0.5, 0.674, 0.679), (1.0, 0.849, 0.880), (2.0, 1.070, 1.171), (4.0, 1.348, 1.620)],
 )
 def test_sec7_fastest_tested_rest_to_rest_durations(d: float, horizontal: float, vertical: float) -> None:
-    # spec §2.10 [V]: first feasible T on the 1 ms grid (dtau = 1 ms), limits 1 / 20 / 10
+    # [P1] §7: first feasible T on the 1 ms grid (dtau = 1 ms), limits 1 / 20 / 10
     limits = InputLimits(1.0, 20.0, 10.0)
     assert shortest_tested_duration(ZERO, [d, 0, 0], limits, dtau_s=1e-3) == pytest.approx(
         horizontal, abs=1.5e-3
@@ -100,7 +100,7 @@ def test_sec7_fastest_tested_rest_to_rest_durations(d: float, horizontal: float,
 
 
 def test_section_bounds_are_monotone_and_converge_to_the_thrust() -> None:
-    # spec §5.1 test 6
+    # [P1]
     rng = np.random.default_rng(6)
     for _ in range(50):
         T = rng.uniform(0.5, 4)
@@ -137,7 +137,7 @@ def test_section_bounds_are_monotone_and_converge_to_the_thrust() -> None:
 
 @pytest.mark.parametrize("dtau", [0.2, 0.02, 0.002])
 def test_rate_test_is_not_exact_and_never_proves_infeasibility(dtau: float) -> None:
-    # spec §5.1 test 7: vertical rest-to-rest, true rates 0, but ||j||/f ~ 7.5/9.81 > 0.5 at the ends
+    # [P1]: vertical rest-to-rest, true rates 0, but ||j||/f ~ 7.5/9.81 > 0.5 at the ends
     prim = generate_primitive(ZERO, ZERO, ZERO, 2.0, pf=[0, 0, 1], vf=ZERO, af=ZERO)
     t = np.linspace(0, 2, 2001)
     assert prim.body_rate_norm(t).max() == 0.0
@@ -163,7 +163,7 @@ def test_rate_only_problems_are_never_reported_infeasible() -> None:
 
 
 def test_sec8_statistics_reproduce_the_thesis() -> None:
-    # spec §5.1 test 8: n = 1e5, code logic, dtau = 0.02 s -> 91.6 / 6.4 / 2.0 % (thesis L3315-L3317)
+    # [P1]: n = 1e5, code logic, dtau = 0.02 s -> 91.6 / 6.4 / 2.0 % (thesis L3315-L3317)
     rng = np.random.default_rng(20150801)
     n = 100_000
     s = sec8_samples(rng, n)
@@ -179,7 +179,7 @@ def test_sec8_statistics_reproduce_the_thesis() -> None:
     assert feasible == pytest.approx(91.6, abs=0.4)
     assert infeasible == pytest.approx(6.4, abs=0.3)
     assert indet == pytest.approx(2.0, abs=0.2)
-    # the text-only logic proves fewer infeasibilities (spec §2.6 [V]: 91.70 / 4.99 / 3.31)
+    # the text-only logic proves fewer infeasibilities ([P1] §4.1: 91.70 / 4.99 / 3.31)
     vt = check_input_feasibility_batch(b, SEC8_LIMITS, logic="thesis")
     assert np.mean(vt == InputFeasibility.FEASIBLE) * 100 == pytest.approx(91.70, abs=0.3)
     assert np.mean(vt >= InputFeasibility.INFEASIBLE_THRUST_HIGH) * 100 == pytest.approx(4.99, abs=0.25)
@@ -201,7 +201,7 @@ def test_sec8_statistics_reproduce_the_thesis() -> None:
 
 
 def test_dtau_controls_the_indeterminate_share() -> None:
-    # spec §2.6 [V]: 0.01 s -> 1.68 %, 0.05 s -> 2.64 % indeterminate
+    # [P1] §4.1: 0.01 s -> 1.68 %, 0.05 s -> 2.64 % indeterminate
     rng = np.random.default_rng(1)
     s = sec8_samples(rng, 50_000)
     b = generate_batch(ZERO, ZERO, ZERO, s["T"], pf=s["pf"], vf=s["vf"], af=s["af"])

@@ -1,4 +1,4 @@
-"""[P2] interception MPC: Fig. 2.3, box sizing, minimum time, completeness, guarantee (spec §5.2)."""
+"""[P2] interception MPC: Fig. 2.3, box sizing, minimum time, completeness, guarantee ([P2])."""
 
 from __future__ import annotations
 
@@ -78,7 +78,7 @@ def test_minimum_time_for_the_4m_move_is_1_60_s() -> None:
 
 
 def test_tightened_boxes_beat_the_thesis_figure() -> None:
-    # the thesis reports 1.24 s ("22.5 %" faster); the exact optimum with j_max = 127.16 is 1.12 s (spec §3.7)
+    # the thesis reports 1.24 s ("22.5 %" faster); the exact optimum with j_max = 127.16 is 1.12 s ([P2] §4)
     tight = conservative_boxes(FLIGHT, acc_max_y=1.0, acc_z=(-1.0, 1.0))
     res = minimum_duration_interception(REST, REST, REST, [4, 0, 0], REST, REST, tight)
     assert res.status is QPStatus.SOLVED
@@ -107,7 +107,7 @@ def _completeness(n: int, seed: int) -> tuple[float, float, int]:
 
 
 def test_completeness_study_default_size() -> None:
-    # spec §5.2 test 4 with 2 000 samples: share 52.8 % +/- 3.4 % (3 sigma at n = 2 000), >= 99 % found
+    # [P2] with 2 000 samples: share 52.8 % +/- 3.4 % (3 sigma at n = 2 000), >= 99 % found
     share, found, spurious = _completeness(2000, seed=4964)
     print(f"completeness (2e3): feasible {share:.2f} %, found {found:.2f} %, spurious {spurious}")
     assert share == pytest.approx(52.8, abs=3.4)
@@ -126,7 +126,7 @@ def test_completeness_study_thesis_size() -> None:
 
 @pytest.mark.parametrize(("n_steps", "expected"), [(25, 6.8), (50, 44.7), (75, 91.7), (100, 100.0)])
 def test_solved_share_per_horizon_follows_the_exact_lp(n_steps: int, expected: float) -> None:
-    # Fig. 2.4 bottom, spec §3.4 [V] (1 000 samples, +/-1.5 %): the solve-time protocol's end states
+    # Fig. 2.4 bottom, [P2] §3.2 (1 000 samples, +/-1.5 %): the solve-time protocol's end states
     rng = np.random.default_rng(n_steps)
     m = 400
     zf = np.stack([rng.uniform(-3, 3, m), rng.uniform(-2, 2, m), rng.uniform(-5, 5, m)], axis=1)
@@ -140,7 +140,7 @@ def test_solved_share_per_horizon_follows_the_exact_lp(n_steps: int, expected: f
 
 
 def test_solutions_respect_thrust_and_rate_limits_on_a_fine_grid() -> None:
-    # spec §5.2 test 5: map to (2.4)/(2.8) on a 1 ms grid of the piecewise-constant-jerk trajectory
+    # [P2]: map to (2.4)/(2.8) on a 1 ms grid of the piecewise-constant-jerk trajectory
     rng = np.random.default_rng(55)
     boxes = conservative_boxes(FLIGHT)
     n_solved = 0
@@ -163,7 +163,7 @@ def test_solutions_respect_thrust_and_rate_limits_on_a_fine_grid() -> None:
 
 
 def test_continuum_limit_approaches_the_p1_solution() -> None:
-    # spec §5.2 test 6: unconstrained, 1.25 m rest-to-rest in 1 s
+    # [P2]: unconstrained, 1.25 m rest-to-rest in 1 s
     big = AxisBox(-1e3, 1e3, 1e6)
     errors, costs = [], []
     for dt in (0.02, 0.01, 0.005):
@@ -180,7 +180,7 @@ def test_continuum_limit_approaches_the_p1_solution() -> None:
 
 
 def test_hard_trajectory_plan_is_feasible() -> None:
-    # (2.34)-(2.36) with the equal-split boxes, T = 1.5 s ("expected feasible", spec §5.2 test 7)
+    # (2.34)-(2.36) with the equal-split boxes, T = 1.5 s ("expected feasible", [P2])
     boxes = conservative_boxes(FLIGHT)
     res = solve_interception(REST, REST, REST, [3, -3, 2], [5, 0, 0], [0, 4.9, 0], 1.5, boxes)
     assert res.status is QPStatus.SOLVED

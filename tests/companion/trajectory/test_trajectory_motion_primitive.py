@@ -1,6 +1,4 @@
-"""[P1] closed form: coefficients of every end case, cost, optimality, evaluation.
-
-spec/trajectory.md §5.1 tests 1-3, 5, 9-11.
+"""[P1] closed form: coefficients of every end case, cost, optimality, evaluation ([P1] §3, Appendix A).
 """
 
 from __future__ import annotations
@@ -99,7 +97,7 @@ def _discrete_optimum(p0, v0, a0, T, goal, M=3000) -> float:
 
 @pytest.mark.parametrize("mask", CASES[:-1])
 def test_primitive_is_optimal_against_a_fine_discretised_problem(mask: tuple[bool, bool, bool]) -> None:
-    # spec §5.1 test 2: the continuous optimum is a lower bound of any piecewise-constant jerk, and the
+    # [P1]: the continuous optimum is a lower bound of any piecewise-constant jerk, and the
     # discretised optimum converges to it
     rng = np.random.default_rng(11)
     for _ in range(5):
@@ -118,7 +116,7 @@ def test_no_specified_component_gives_the_ballistic_continuation() -> None:
 
 
 def test_rest_to_rest_closed_form_extrema() -> None:
-    # spec §5.1 test 3: pf = 1, T = 2
+    # [P1]: pf = 1, T = 2
     prim = generate_primitive([0, 0, 0], [0, 0, 0], [0, 0, 0], 2.0, pf=[1, 0, 0], vf=[0, 0, 0], af=[0, 0, 0])
     np.testing.assert_allclose(prim.alpha, [720 / 32, 0, 0])
     np.testing.assert_allclose(prim.beta, [-360 / 16, 0, 0])
@@ -156,7 +154,7 @@ def test_rest_to_rest_closed_form_extrema() -> None:
     ],
 )
 def test_free_end_acceleration_asymptotics(mask, lo: float, hi: float) -> None:
-    # spec §5.1 test 5 / Appendix B (1.81)-(1.88): a(xi T)/a0 over [0, 1] tends to [lo, hi]
+    # [P1] / Appendix B (1.81)-(1.88): a(xi T)/a0 over [0, 1] tends to [lo, hi]
     rng = np.random.default_rng(5)
     xi = np.linspace(0, 1, 20001)
     for T in (1e3, 1e4):
@@ -192,7 +190,7 @@ def test_fixed_end_acceleration_asymptotics(mask) -> None:
 
 
 def test_fig_1_4_upside_down_example() -> None:
-    # spec §5.1 test 9: 10 m in 2 s from rest to v = 0, af = -2g along x3 (upside down, f = g)
+    # [P1]: 10 m in 2 s from rest to v = 0, af = -2g along x3 (upside down, f = g)
     g = 9.81
     prim = generate_primitive(
         [0, 0, 0], [0, 0, 0], [0, 0, 0], 2.0, pf=[10, 0, 0], vf=[0, 0, 0], af=[0, 0, -2 * g]
@@ -214,7 +212,7 @@ def test_fig_1_4_upside_down_example() -> None:
 
 
 def test_rotated_problem_gives_the_rotated_trajectory_and_same_cost() -> None:
-    # spec §5.1 test 10 / §2.8
+    # [P1], [P1] §5
     rng = np.random.default_rng(3)
     t = np.linspace(0, 1.7, 50)
     for _ in range(20):
@@ -234,7 +232,7 @@ LIMITS_DEMO = InputLimits(5.0, 25.0, 20.0)
 
 
 def test_python_demo_cross_check() -> None:
-    # spec §5.1 test 11 [V]
+    # [P1]
     prim = generate_primitive(
         [0, 0, 2], [0, 0, 0], [0, 0, 0], 1.0, pf=[1, 0, 1], vf=[0, 0, 1], af=[0, 9.81, 0]
     )
