@@ -3,7 +3,6 @@
 Both are asyncio event loops, so every task in the process (the SITL's physics and MAVLink endpoint, and the
 companion's tasks when they share the process) uses the same time through the standard asyncio API —
 ``loop.time()``, ``asyncio.sleep``, ``loop.call_at``, ``asyncio.timeout`` — without importing this module.
-DESIGN.md §3.
 
 - :class:`VirtualTimeLoop` (lockstep): time is an integer number of microseconds that only moves when every task
   is waiting. Whenever nothing is ready to run, the loop jumps straight to the earliest timer. A run is therefore

@@ -1,4 +1,4 @@
-"""Zenoh telemetry of the companion (DESIGN §5): record schema, publisher, consumer helpers, ``uwb-monitor``.
+"""Zenoh telemetry of the companion: record schema, publisher, consumer helpers, ``uwb-monitor``.
 
 Keys ``<prefix>/<vehicle>/...`` (`keys`), fixed-layout little-endian records with a version byte and JSON
 health (`records`, byte layout in ``docs/telemetry.md``), TOML configuration with loopback-only,

@@ -1,6 +1,6 @@
 """Telemetry configuration: a frozen dataclass loaded from TOML, and the zenoh session config built from it.
 
-Defaults are safe for a laptop or a test run (DESIGN §5): **peer mode, listening on loopback only
+Defaults are safe for a laptop or a test run: **peer mode, listening on loopback only
 (``tcp/127.0.0.1:7447``), multicast and gossip scouting off**. Joining a real network means naming the
 router (``mode = "client"``, ``connect = ["tcp/192.168.1.10:7447"]``; see ``zenoh_router.example.toml``).
 Listening on every interface (``0.0.0.0``/``[::]``) needs the explicit ``listen_all_interfaces = true``.

@@ -1,4 +1,4 @@
-"""Zenoh key expressions of the telemetry layer (DESIGN §5): ``<prefix>/<vehicle>/<topic>``.
+"""Zenoh key expressions of the telemetry layer: ``<prefix>/<vehicle>/<topic>``.
 
 Every key this package publishes, declares or serves is built here, and `parse_key` is the one inverse.
 

@@ -1,4 +1,4 @@
-"""The two-way-ranging tag: the statistics of spec T6.5 and the field faults."""
+"""The two-way-ranging tag: the [P6] §5 statistics (repeated-reply TWR) and the field faults."""
 
 from __future__ import annotations
 
@@ -61,7 +61,7 @@ def test_without_delta_q_compensation_the_bias_is_c_eps_delta_over_2():
     for i in range(len(ANCHORS)):
         err = np.mean([m.range_m - m.true_range_m for m in ms if m.anchor == i])
         eps = (tag_ppm - anchor_ppm[i]) * 1e-6
-        expected = C * eps * params.reply_delay_s / 2  # about 3 m at 20 ppm (spec T6.5)
+        expected = C * eps * params.reply_delay_s / 2  # about 3 m at 20 ppm ([P6] §5)
         assert err == pytest.approx(expected, abs=0.01)
     assert max(abs(np.mean([m.range_m - m.true_range_m for m in ms if m.anchor == i])) for i in range(5)) > 0.5
 
