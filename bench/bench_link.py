@@ -26,8 +26,8 @@ import numpy as np
 from companion.link import LinkConfig, VehicleLinkCore
 from companion.link import frames as F
 from companion.link.codec import FrameParser
-from uwbproto.dialect import uwb as d
 from companion.link.messages import ImuSample
+from uwbproto.dialect import uwb as d
 
 N_FRAMES = 2000
 
