@@ -9,7 +9,8 @@ frame (``R_WB``), quaternions are scalar first ``(w, x, y, z)``. Two attitude-er
 ``rot(δ) = exps(v)`` under that map, and δ ≈ v/2 for small angles. Never mix them without the factor 2.
 
 Every function works on one vector / matrix; the ``*_batch`` variants take a leading sample axis (for the
-Monte Carlo studies and the UKFA sigma points).
+Monte Carlo studies and the UKFA sigma points). Quaternions, Euler angles and their conversions are not here:
+they are `uwbproto.rotation`, the project's one rotation module.
 
 References
 ----------
@@ -26,6 +27,8 @@ from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from uwbproto import rotation
 
 FloatArray = NDArray[np.float64]
 
@@ -83,8 +86,8 @@ def vee(S: ArrayLike) -> FloatArray:
     return 0.5 * np.array([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]])
 
 
-def _exps_coefficients(theta: float) -> tuple[float, float]:
-    """(sin θ/θ, (1 − cos θ)/θ²), with the series below 1e-3 rad so 0/0 is never evaluated (spec §4.3)."""
+def exps_coefficients(theta: float) -> tuple[float, float]:
+    """(sin θ/θ, (1 − cos θ)/θ²) of exps, with the series below 1e-3 rad so 0/0 is never evaluated."""
     if theta < _SMALL_ANGLE_RAD:
         t2 = theta * theta
         return 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
@@ -105,7 +108,7 @@ def exps(v: ArrayLike) -> FloatArray:
     ndarray, shape (3, 3) — rotation matrix
     """
     v = _vec3(v)
-    a, b = _exps_coefficients(float(np.linalg.norm(v)))
+    a, b = exps_coefficients(float(np.linalg.norm(v)))
     S = skew(v)
     return np.eye(3) + a * S + b * (S @ S)
 
@@ -133,8 +136,7 @@ def logs(R: ArrayLike) -> FloatArray:
     -------
     ndarray, shape (3,) — rotation vector, rad
     """
-    R = _mat3(R)
-    return rotvec_from_quat(quat_from_matrix(R))
+    return np.array(rotation.rotvec_from_quat(rotation.quat_from_matrix(_mat3(R))))
 
 
 def rot(d: ArrayLike) -> FloatArray:
@@ -418,116 +420,12 @@ def eps_sigma(var_post: ArrayLike, Sigma_bar: ArrayLike, Sigma_pre: ArrayLike) -
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Quaternions (scalar first, R_WB) and Euler angles
+# Quaternions: the one implementation is `uwbproto.rotation` (Hamilton, scalar first, q_WB). The two names this
+# package's array code and its neighbours import from here:
 # ----------------------------------------------------------------------------------------------------------
-def quat_multiply(p: ArrayLike, q: ArrayLike) -> FloatArray:
-    """Hamilton product p ⊗ q (scalar first); R(p ⊗ q) = R(p) R(q)."""
-    pw, px, py, pz = np.asarray(p, dtype=float).tolist()
-    qw, qx, qy, qz = np.asarray(q, dtype=float).tolist()
-    return np.array([
-        pw * qw - px * qx - py * qy - pz * qz,
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-    ])
-
-
-def quat_from_rotvec(v: ArrayLike) -> FloatArray:
-    """Unit quaternion of exps(v): (cos(θ/2), sin(θ/2) v/θ), with the series for small θ."""
-    v = _vec3(v)
-    theta = float(np.linalg.norm(v))
-    if theta < _SMALL_ANGLE_RAD:
-        s = 0.5 - theta * theta / 48.0
-        c = 1.0 - theta * theta / 8.0
-        q = np.array([c, s * v[0], s * v[1], s * v[2]])
-        return q / np.linalg.norm(q)
-    s = math.sin(0.5 * theta) / theta
-    return np.array([math.cos(0.5 * theta), s * v[0], s * v[1], s * v[2]])
-
-
-def rotvec_from_quat(q: ArrayLike) -> FloatArray:
-    """Rotation vector (|v| ≤ π) of a unit quaternion."""
-    q = np.asarray(q, dtype=float)
-    if q[0] < 0.0:
-        q = -q
-    w = float(q[0])
-    n = float(np.linalg.norm(q[1:]))
-    if n < 1e-12:
-        return 2.0 * q[1:] / max(w, 1e-300)
-    return (2.0 * math.atan2(n, w) / n) * q[1:]
-
-
-def quat_to_matrix(q: ArrayLike) -> FloatArray:
-    """R_WB of a unit quaternion (scalar first)."""
-    w, x, y, z = np.asarray(q, dtype=float).tolist()
-    return np.array([
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
-    ])
-
-
-def quat_to_matrix_batch(q: ArrayLike) -> FloatArray:
-    """R_WB for each row of q, shape (N, 4) → (N, 3, 3)."""
-    q = np.asarray(q, dtype=float)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    R = np.empty(q.shape[:-1] + (3, 3))
-    R[..., 0, 0] = 1.0 - 2.0 * (y * y + z * z)
-    R[..., 0, 1] = 2.0 * (x * y - w * z)
-    R[..., 0, 2] = 2.0 * (x * z + w * y)
-    R[..., 1, 0] = 2.0 * (x * y + w * z)
-    R[..., 1, 1] = 1.0 - 2.0 * (x * x + z * z)
-    R[..., 1, 2] = 2.0 * (y * z - w * x)
-    R[..., 2, 0] = 2.0 * (x * z - w * y)
-    R[..., 2, 1] = 2.0 * (y * z + w * x)
-    R[..., 2, 2] = 1.0 - 2.0 * (x * x + y * y)
-    return R
+quat_to_matrix = rotation.quat_to_matrix
 
 
 def quat_from_matrix(R: ArrayLike) -> FloatArray:
-    """Unit quaternion (scalar first, w ≥ 0) of a rotation matrix (Shepperd's method)."""
-    R = _mat3(R)
-    tr = float(np.trace(R))
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(1.0 + tr)
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
-    else:
-        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
-    if q[0] < 0.0:
-        q = -q
-    return q / np.linalg.norm(q)
-
-
-def quat_from_euler_zyx(yaw_rad: float, pitch_rad: float, roll_rad: float) -> FloatArray:
-    """Quaternion of R = Rz(yaw) Ry(pitch) Rx(roll) (Z-Y-X, yaw from x towards y in ENU)."""
-    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
-    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
-    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
-    return np.array([
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ])
-
-
-def euler_zyx_from_matrix_batch(R: ArrayLike) -> FloatArray:
-    """(yaw, pitch, roll) in rad of R = Rz(yaw) Ry(pitch) Rx(roll), for R of shape (..., 3, 3)."""
-    R = np.asarray(R, dtype=float)
-    yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
-    pitch = np.arcsin(np.clip(-R[..., 2, 0], -1.0, 1.0))
-    roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
-    return np.stack([yaw, pitch, roll], axis=-1)
-
-
-def wrap_angle(a: ArrayLike) -> FloatArray:
-    """Wrap angles to (−π, π]."""
-    a = np.asarray(a, dtype=float)
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    """`uwbproto.rotation.quat_from_matrix` (unit, w ≥ 0) of a (3, 3) matrix, as the ndarray `EkfState` holds."""
+    return np.array(rotation.quat_from_matrix(_mat3(R)))

@@ -13,7 +13,9 @@ import math
 
 import numpy as np
 
-from .attitude import exps, quat_from_rotvec, quat_multiply, quat_to_matrix
+from uwbproto.rotation import quat_canonical, quat_from_rotvec, quat_mul
+
+from .attitude import exps, quat_to_matrix
 from .ekf import dynamics, jacobians, process_noise_scale
 from .params import EkfParams, Mode
 from .state import EkfState, FloatArray, ImuSample, Innovation, Reason, RotorInput, rejected
@@ -27,10 +29,7 @@ def reset_dense(x: FloatArray, P: FloatArray, q: FloatArray, params: EkfParams
     d = x[6:9].copy()
     x = x.copy()
     x[6:9] = 0.0
-    q_new = quat_multiply(q, quat_from_rotvec(d))
-    q_new = q_new / np.linalg.norm(q_new)
-    if q_new[0] < 0.0:
-        q_new = -q_new
+    q_new = np.array(quat_canonical(quat_mul(q, quat_from_rotvec(d))))
     if params.mode is Mode.B:
         T = np.eye(9)
         T[6:9, 6:9] = exps(-0.5 * d)

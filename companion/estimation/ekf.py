@@ -35,6 +35,9 @@ import struct
 
 import numpy as np
 
+from uwbproto.rotation import quat_canonical, quat_mul_rotvec, quat_to_matrix9
+
+from .attitude import exps_coefficients
 from .params import EkfParams, Mode, QDiscretisation
 from .state import EkfState, FloatArray, ImuSample, RotorInput
 
@@ -74,22 +77,8 @@ class NumericalError(ArithmeticError):
 # ----------------------------------------------------------------------------------------------------------
 # Scalar helpers (plain floats; the C port writes them the same way)
 # ----------------------------------------------------------------------------------------------------------
-def quat_to_rotation(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
-    """R_WB of a unit quaternion as 9 floats, row major (r00, r01, ..., r22)."""
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    return (1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
-            2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
-            2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy))
-
-
-def exps_coefficients(phi: float) -> tuple[float, float]:
-    """(sin φ/φ, (1 − cos φ)/φ²) of exps, with the series below 1e-3 rad (spec §4 item 3)."""
-    if phi < _SMALL:
-        p2 = phi * phi
-        return 1.0 - p2 / 6.0, 0.5 - p2 / 24.0
-    return math.sin(phi) / phi, (1.0 - math.cos(phi)) / (phi * phi)
+#: R_WB of a unit quaternion as 9 floats, row major — the one implementation, `uwbproto.rotation`.
+quat_to_rotation = quat_to_matrix9
 
 
 def _poly_s(c0: float, c1: float, c2: float, t0: float, t1: float, t2: float) -> tuple[float, ...]:
@@ -110,30 +99,9 @@ def _exps_half_neg(t0: float, t1: float, t2: float) -> tuple[float, ...]:
 
 
 def _quat_times_rotvec(q: FloatArray, t0: float, t1: float, t2: float) -> FloatArray:
-    """q ⊗ quat(exps(t)), renormalised: R_ref ← R_ref exps(δ̂) (the reset of spec §3.4)."""
+    """q ⊗ quat(exps(t)), renormalised with w ≥ 0: R_ref ← R_ref exps(δ̂) (the attitude reset, [P6] (6.17))."""
     w, x, y, z = q.tolist()
-    return _quat_times_rotvec_f(w, x, y, z, t0, t1, t2)
-
-
-def _quat_times_rotvec_f(w: float, x: float, y: float, z: float, t0: float, t1: float,
-                         t2: float) -> FloatArray:
-    """`_quat_times_rotvec` on the four floats of q."""
-    phi = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-    if phi < _SMALL:
-        c = 1.0 - phi * phi / 8.0
-        s = 0.5 - phi * phi / 48.0
-    else:
-        c = math.cos(0.5 * phi)
-        s = math.sin(0.5 * phi) / phi
-    bx, by, bz = s * t0, s * t1, s * t2
-    nw = w * c - x * bx - y * by - z * bz
-    nx = w * bx + x * c + y * bz - z * by
-    ny = w * by - x * bz + y * c + z * bx
-    nz = w * bz + x * by - y * bx + z * c
-    inv = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-    if nw < 0.0:
-        inv = -inv
-    return np.array((nw * inv, nx * inv, ny * inv, nz * inv))
+    return np.array(quat_canonical(quat_mul_rotvec(w, x, y, z, t0, t1, t2)))
 
 
 def process_noise_scale(dt_s: float, params: EkfParams) -> float:
@@ -240,7 +208,7 @@ def predict(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, pa
     nvz = vz + dt * (f_m + ka * vz - cz - gg * r22)
     # (6.16) δ̂ = Δt ω̂, folded into R_ref right away (reset)
     t0, t1, t2 = dt * gx, dt * gy, dt * gz
-    q_new = _quat_times_rotvec_f(qw, qx, qy, qz, t0, t1, t2)
+    q_new = np.array(quat_canonical(quat_mul_rotvec(qw, qx, qy, qz, t0, t1, t2)))
 
     # ---- F = T (I + AΔt) --------------------------------------------------------------------------------
     # x row: [I, R Δt, −R[ρ×] Δt]

@@ -20,12 +20,17 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
-from .attitude import euler_zyx_from_matrix_batch, quat_to_matrix_batch, wrap_angle
+from uwbproto.rotation import (
+    euler_zyx_from_matrix_batch,
+    quat_conj_mul_batch,
+    quat_to_matrix_batch,
+    rotvec_from_quat_batch,
+    wrap_pi_batch,
+)
+
 from .replay import ReplayResult
 
-__all__ = ["AxisStats", "Evaluation", "truth_at", "evaluate", "state_errors", "nees_band",
-           "rotvec_from_quat_batch",
-           "sigma_bands"]
+__all__ = ["AxisStats", "Evaluation", "truth_at", "evaluate", "state_errors", "nees_band", "sigma_bands"]
 
 
 def nees_band(dof: int = 9, confidence: float = 0.95) -> tuple[float, float]:
@@ -140,25 +145,10 @@ def truth_at(log: Any, t_us: NDArray[np.int64]) -> tuple[NDArray[np.float64], ND
     return pos, vel, q
 
 
-def rotvec_from_quat_batch(q: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Rotation vectors (|v| ≤ π) of unit quaternions, shape (N, 4) → (N, 3)."""
-    q = np.where(q[:, :1] < 0.0, -q, q)
-    n = np.linalg.norm(q[:, 1:], axis=1)
-    ang = 2.0 * np.arctan2(n, q[:, 0])
-    scale = np.where(n > 1e-12, ang / np.maximum(n, 1e-300), 2.0 / np.maximum(q[:, 0], 1e-300))
-    return scale[:, None] * q[:, 1:]
-
-
-def _quat_conj_mul(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-    """conj(a) ⊗ b, row-wise."""
-    aw, ax, ay, az = a[:, 0], -a[:, 1], -a[:, 2], -a[:, 3]
-    bw, bx, by, bz = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
-    return np.column_stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ])
+def _yaw_pitch_roll(R: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Z-Y-X angles of R (N, 3, 3) in the (yaw, pitch, roll) column order of this module's reports (`eval_cli`
+    prints and plots them in that order); `uwbproto.rotation` returns (roll, pitch, yaw)."""
+    return euler_zyx_from_matrix_batch(R)[:, ::-1]
 
 
 def state_errors(result: ReplayResult, log: Any) -> dict[str, NDArray[np.float64]]:
@@ -168,15 +158,15 @@ def state_errors(result: ReplayResult, log: Any) -> dict[str, NDArray[np.float64
     R_true = quat_to_matrix_batch(q_t)
     vel_hat = np.einsum("nij,nj->ni", R_hat, result.x[:, 3:6])
     rho_true = np.einsum("nji,nj->ni", R_true, vel_t)                     # R⁻¹ ẋ
-    delta_true = rotvec_from_quat_batch(_quat_conj_mul(result.q, q_t))    # log(R̂ᵀ R)
+    delta_true = rotvec_from_quat_batch(quat_conj_mul_batch(result.q, q_t))    # log(R̂ᵀ R)
     e_state = np.column_stack([pos_t - result.x[:, 0:3], rho_true - result.x[:, 3:6], delta_true])
-    eul_hat = euler_zyx_from_matrix_batch(R_hat)
-    eul_true = euler_zyx_from_matrix_batch(R_true)
+    eul_hat = _yaw_pitch_roll(R_hat)
+    eul_true = _yaw_pitch_roll(R_true)
     return {
         "t_s": result.t_us * 1e-6,
         "pos": result.x[:, 0:3] - pos_t,
         "vel": vel_hat - vel_t,
-        "att": wrap_angle(eul_hat - eul_true),
+        "att": wrap_pi_batch(eul_hat - eul_true),
         "state": e_state,
         "pos_true": pos_t, "vel_true": vel_t, "eul_true": eul_true,
         "pos_hat": result.x[:, 0:3], "vel_hat": vel_hat, "eul_hat": eul_hat,
@@ -233,7 +223,7 @@ def sigma_bands(result: ReplayResult) -> dict[str, NDArray[np.float64]]:
     S[:, 1, 2], S[:, 2, 0], S[:, 2, 1] = -rho[:, 0], -rho[:, 1], rho[:, 0]
     J = np.concatenate([R, -R @ S], axis=2)                                  # (N, 3, 6)
     cov_v = J @ P[:, 3:9, 3:9] @ np.transpose(J, (0, 2, 1))
-    ypr = euler_zyx_from_matrix_batch(R)
+    ypr = _yaw_pitch_roll(R)
     th, ph = ypr[:, 1], ypr[:, 2]
     W = np.zeros((rho.shape[0], 3, 3))
     ct = np.maximum(np.cos(th), 1e-6)

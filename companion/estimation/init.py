@@ -23,7 +23,9 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .attitude import quat_from_euler_zyx, quat_to_matrix
+from uwbproto.rotation import quat_from_euler_zyx
+
+from .attitude import quat_to_matrix
 from .ekf import make_state
 from .params import EkfParams, InitParams
 from .state import EkfState, FloatArray
@@ -129,7 +131,7 @@ def attitude_from_accel(accel_mean_m_s2: ArrayLike, yaw_rad: float) -> FloatArra
         raise ValueError(f"attitude_from_accel: expected a finite non-zero specific force (3,), got {f!r}")
     roll = math.atan2(f[1], f[2])
     pitch = math.atan2(-f[0], math.hypot(f[1], f[2]))
-    return quat_from_euler_zyx(yaw_rad, pitch, roll)
+    return np.array(quat_from_euler_zyx(roll, pitch, yaw_rad))
 
 
 def initial_state(pos_W_m: ArrayLike, pos_cov_m2: ArrayLike, q_WB: ArrayLike, *, init: InitParams,

@@ -29,7 +29,9 @@ from __future__ import annotations
 
 import math
 
-from .ekf import NumericalError, finalize, quat_to_rotation, reset_attitude, scalar_update, sequential_update3
+from uwbproto.rotation import quat_to_matrix9
+
+from .ekf import NumericalError, finalize, reset_attitude, scalar_update, sequential_update3
 from .params import EkfParams
 from .state import EkfState, ImuSample, Innovation, Reason, RotorInput, accepted, rejected
 
@@ -58,7 +60,7 @@ def accel_model(state: EkfState, rotors: RotorInput, params: EkfParams, *, on_gr
         f_m = rotors.thrust_N / params.vehicle.mass_kg
         return (k0 * v0, k1 * v1, f_m + k2 * v2), 3, (k0, 0.0, 0.0, 0.0, k1, 0.0, 0.0, 0.0, k2)
     g = params.vehicle.gravity_m_s2
-    _, _, _, _, _, _, a0, a1, a2 = quat_to_rotation(*state.q_ref.tolist())
+    _, _, _, _, _, _, a0, a1, a2 = quat_to_matrix9(*state.q_ref.tolist())
     H = (0.0, -g * a2, g * a1, g * a2, 0.0, -g * a0, -g * a1, g * a0, 0.0)
     return (g * a0, g * a1, g * a2), 6, H
 

@@ -23,7 +23,9 @@ import math
 
 import numpy as np
 
-from .ekf import finalize, quat_to_rotation, reset_attitude
+from uwbproto.rotation import quat_to_matrix9
+
+from .ekf import finalize, reset_attitude
 from .params import EkfParams
 from .state import EkfState, FloatArray, Innovation, Reason, accepted, rejected
 
@@ -37,7 +39,7 @@ def range_prediction(state: EkfState, anchor_W_m: FloatArray | tuple[float, floa
     px, py, pz = state.x[0:3].tolist()
     if delay_s != 0.0:
         vx, vy, vz = state.x[3:6].tolist()
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_rotation(*state.q_ref.tolist())
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_matrix9(*state.q_ref.tolist())
         px -= delay_s * (r00 * vx + r01 * vy + r02 * vz)
         py -= delay_s * (r10 * vx + r11 * vy + r12 * vz)
         pz -= delay_s * (r20 * vx + r21 * vy + r22 * vz)

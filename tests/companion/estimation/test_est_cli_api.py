@@ -63,8 +63,9 @@ def test_public_core_api_is_documented() -> None:
 
 
 def test_estimation_core_imports_only_numpy_scipy_and_the_standard_library() -> None:
+    """... and the project's one rotation module, ``uwbproto.rotation`` (pure: math + numpy)."""
     import sys
-    allowed = {"numpy", "scipy", "companion"} | set(sys.stdlib_module_names)
+    allowed = {"numpy", "scipy", "companion", "uwbproto"} | set(sys.stdlib_module_names)
     bad = []
     for path in sorted((ROOT / "companion" / "estimation").rglob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):
@@ -75,7 +76,8 @@ def test_estimation_core_imports_only_numpy_scipy_and_the_standard_library() -> 
                 names = [node.module]
             for n in names:
                 top = n.split(".")[0]
-                foreign = n.startswith("companion.") and not n.startswith("companion.estimation")
+                foreign = (n.startswith("companion.") and not n.startswith("companion.estimation")) or (
+                    top == "uwbproto" and n not in ("uwbproto", "uwbproto.rotation"))
                 if top not in allowed or foreign:
                     bad.append(f"{path.name}: {n}")
     assert bad == []

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from companion.estimation import dense
-from companion.estimation.attitude import exps, quat_from_rotvec
+from companion.estimation.attitude import exps
 from companion.estimation.ekf import (
     NumericalError,
     finalize,
@@ -24,6 +24,7 @@ from companion.estimation.mm_accel import update_accel, update_zero_velocity
 from companion.estimation.mm_uwb import update_range
 from companion.estimation.params import P6_DEFAULT_ANCHORS_M, EkfParams, Mode, QDiscretisation
 from companion.estimation.state import EkfState, ImuSample, Reason, StateIdx, rotor_input
+from uwbproto.rotation import quat_from_rotvec
 
 ANCHORS = np.array(P6_DEFAULT_ANCHORS_M)
 HOVER = math.sqrt(0.56 * 9.81 / (4 * 6.41e-6))
@@ -32,7 +33,7 @@ HOVER = math.sqrt(0.56 * 9.81 / (4 * 6.41e-6))
 def _initial(rng: np.random.Generator) -> EkfState:
     P = np.diag([0.05**2] * 3 + [0.1**2] * 3 + [np.radians(2) ** 2] * 2 + [np.radians(20) ** 2])
     return make_state(np.array([0.3, -0.2, 1.4]), rng.normal(size=3) * 0.5,
-                      quat_from_rotvec(np.array([0.05, -0.03, 0.7])), P)
+                      np.array(quat_from_rotvec(np.array([0.05, -0.03, 0.7]))), P)
 
 
 def test_state_layout_is_the_c_contract() -> None:
@@ -142,7 +143,7 @@ def test_mode_b_reset_rotates_the_attitude_block_and_keeps_the_trace() -> None:
     d = np.array([0.02, -0.01, 0.03])
     x = np.zeros(9)
     x[6:9] = d
-    q = quat_from_rotvec(np.array([0.1, 0.2, 0.3]))
+    q = np.array(quat_from_rotvec(np.array([0.1, 0.2, 0.3])))
     xa, Pa, qa = reset_attitude(x.copy(), P.copy(), q, EkfParams(mode=Mode.A))
     xb, Pb, qb = reset_attitude(x.copy(), P.copy(), q, EkfParams(mode=Mode.B))
     assert np.array_equal(Pa, P)                                           # P6: covariance unchanged

@@ -13,13 +13,14 @@ import numpy as np
 import pytest
 
 from companion.estimation import Ekf, EstimatorConfig, Phase, Reason
-from companion.estimation.attitude import euler_zyx_from_matrix_batch, quat_to_matrix
+from companion.estimation.attitude import quat_to_matrix
 from companion.estimation.evaluate import evaluate, state_errors, truth_at
 from companion.estimation.init import attitude_from_accel, multilaterate
 from companion.estimation.params import P6_DEFAULT_ANCHORS_M, InitParams
 from companion.estimation.replay import ReplayResult, config_for_log, replay
 from companion.estimation.supervisor import Fault, Flag
 from companion.flightlog import FlightLog, load_flightlog
+from uwbproto.rotation import euler_zyx_from_matrix_batch, quat_from_euler_zyx
 
 ANCHORS = np.array(P6_DEFAULT_ANCHORS_M)
 
@@ -50,11 +51,10 @@ def test_multilateration_recovers_the_position_on_the_floor() -> None:
 
 
 def test_attitude_from_accelerometer_at_rest() -> None:
-    from companion.estimation.attitude import quat_from_euler_zyx
-    q_true = quat_from_euler_zyx(0.4, np.radians(3.0), np.radians(-2.0))
+    q_true = quat_from_euler_zyx(np.radians(-2.0), np.radians(3.0), 0.4)     # (roll, pitch, yaw)
     f = quat_to_matrix(q_true).T @ np.array([0.0, 0.0, 9.81])
-    ypr = euler_zyx_from_matrix_batch(quat_to_matrix(attitude_from_accel(f, 0.4))[None])[0]
-    assert np.allclose(ypr, [0.4, np.radians(3.0), np.radians(-2.0)], atol=1e-12)
+    rpy = euler_zyx_from_matrix_batch(quat_to_matrix(attitude_from_accel(f, 0.4))[None])[0]
+    assert np.allclose(rpy, [np.radians(-2.0), np.radians(3.0), 0.4], atol=1e-12)
 
 
 def test_filter_initialises_on_the_ground_from_ranges_and_accelerometer(hover) -> None:
@@ -63,14 +63,14 @@ def test_filter_initialises_on_the_ground_from_ranges_and_accelerometer(hover) -
     assert res.phase[0] == "ground" and res.t_us[0] <= 400_000
     pos_t, _, q_t = truth_at(log, res.t_us[:1])
     assert np.linalg.norm(res.x[0, 0:3] - pos_t[0]) < 0.15
-    ypr_hat = euler_zyx_from_matrix_batch(quat_to_matrix(res.q[0])[None])[0]
-    ypr_true = euler_zyx_from_matrix_batch(quat_to_matrix(q_t[0])[None])[0]
+    rpy_hat = euler_zyx_from_matrix_batch(quat_to_matrix(res.q[0])[None])[0]
+    rpy_true = euler_zyx_from_matrix_batch(quat_to_matrix(q_t[0])[None])[0]
     # roll/pitch of the tilted floor from 200 accelerometer samples of σ = 3 m/s²: σ_tilt = 3/(9.81√200) =
     # 1.24°
     tilt_std = np.sqrt(np.diag(res.P[0])[6:8])
     assert np.allclose(tilt_std, np.radians(1.24), rtol=0.1)
-    assert np.all(np.abs(ypr_hat[1:] - ypr_true[1:]) < 3 * tilt_std)
-    assert ypr_hat[0] == pytest.approx(InitParams().yaw_prior_rad, abs=0.01)  # yaw: the stated prior
+    assert np.all(np.abs(rpy_hat[:2] - rpy_true[:2]) < 3 * tilt_std)
+    assert rpy_hat[2] == pytest.approx(InitParams().yaw_prior_rad, abs=0.01)  # yaw: the stated prior
     assert math.sqrt(res.P[0, 8, 8]) == pytest.approx(InitParams().yaw_prior_std_rad, rel=0.05)
     # the ground-phase gravity update keeps refining the tilt while the vehicle waits (2 s at 1 kHz)
     err = state_errors(res, log)
