@@ -20,7 +20,6 @@ that converts to and from NED/FRD. See ``companion/link/README.md`` for modules,
 
 from companion.link.client import SampleQueue, VehicleLink
 from companion.link.command_client import CommandDenied, CommandError, CommandTimeout, NotConnected
-from companion.link.constants import PX4_MODES, LandedState, MavResult, px4_mode, px4_mode_name
 from companion.link.messages import (
     AttitudeSample,
     CommandAck,
@@ -40,6 +39,8 @@ from companion.link.messages import (
 from companion.link.transport import LinkError, register_pipe, registered_pipe, unregister_pipe
 from companion.link.urls import LinkUrl, LinkUrlError, parse_url
 from companion.link.vehicle_link import DEFAULT_STREAM_RATES_HZ, LinkConfig, LinkStats, VehicleLinkCore
+from uwbproto.mavlink import LandedState, MavResult
+from uwbproto.px4 import PX4_MODES, px4_mode, px4_mode_name
 
 __all__ = [
     "VehicleLink", "SampleQueue", "LinkConfig", "LinkStats", "VehicleLinkCore", "DEFAULT_STREAM_RATES_HZ",

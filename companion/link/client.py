@@ -67,6 +67,8 @@ from companion.link.messages import (
 from companion.link.transport import BytePipe, Transport, open_transport
 from companion.link.urls import LinkUrl
 from companion.link.vehicle_link import LinkConfig, LinkStats, VehicleLinkCore
+from uwbproto import mavlink as M
+from uwbproto import px4 as PX4
 
 log = logging.getLogger("companion.link")
 T = TypeVar("T")
@@ -264,32 +266,32 @@ class VehicleLink:
         return outcome
 
     async def arm(self, *, force: bool = False) -> CommandOutcome:
-        return await self.command_long(C.MAV_CMD_COMPONENT_ARM_DISARM, *self.core.arm_params(True, force),
+        return await self.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, *self.core.arm_params(True, force),
                                        call="arm()")
 
     async def disarm(self, *, force: bool = False) -> CommandOutcome:
-        return await self.command_long(C.MAV_CMD_COMPONENT_ARM_DISARM, *self.core.arm_params(False, force),
+        return await self.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, *self.core.arm_params(False, force),
                                        call="disarm()")
 
     async def set_mode(self, mode: str) -> CommandOutcome:
         """DO_SET_MODE to a PX4 mode by name (``"OFFBOARD"``, ``"AUTO.LOITER"``/``"HOLD"``, ``"AUTO.LAND"``…);
         waits for PX4's second ACK (the commander's verdict)."""
         params = self.core.set_mode_params(mode)
-        name = C.px4_mode_name(C.px4_custom_mode(int(params[1]), int(params[2])))
-        return await self.command_long(C.MAV_CMD_DO_SET_MODE, *params, call=f"set_mode({name})")
+        name = PX4.px4_mode_name(PX4.px4_custom_mode(int(params[1]), int(params[2])))
+        return await self.command_long(M.MAV_CMD_DO_SET_MODE, *params, call=f"set_mode({name})")
 
     async def takeoff(self, altitude_amsl_m: float | None = None) -> CommandOutcome:
         """NAV_TAKEOFF; without an altitude PX4 climbs to ``MIS_TAKEOFF_ALT`` above home (params NaN)."""
-        return await self.command_long(C.MAV_CMD_NAV_TAKEOFF, None, None, None, None, None, None,
+        return await self.command_long(M.MAV_CMD_NAV_TAKEOFF, None, None, None, None, None, None,
                                        altitude_amsl_m, call="takeoff()")
 
     async def land(self) -> CommandOutcome:
         """NAV_LAND at the current position (all params NaN)."""
-        return await self.command_long(C.MAV_CMD_NAV_LAND, call="land()")
+        return await self.command_long(M.MAV_CMD_NAV_LAND, call="land()")
 
     async def request_message(self, msgid: int) -> CommandOutcome:
         """MAV_CMD_REQUEST_MESSAGE: ask the vehicle to send message ``msgid`` once."""
-        return await self.command_long(C.MAV_CMD_REQUEST_MESSAGE, float(msgid),
+        return await self.command_long(M.MAV_CMD_REQUEST_MESSAGE, float(msgid),
                                        call=f"request_message({msgid})")
 
     # ------------------------------------------------------------------------------------------- sends

@@ -27,8 +27,9 @@ from dataclasses import dataclass, field
 
 from companion.link import constants as C
 from companion.link.codec import SPEC_BY_NAME, FrameEncoder
-from companion.link.constants import MavResult
 from companion.link.messages import CommandAck, CommandOutcome, CommandProgress
+from uwbproto import mavlink as M
+from uwbproto.mavlink import MavResult
 
 _COMMAND_LONG = SPEC_BY_NAME["COMMAND_LONG"]
 Params = tuple[float, float, float, float, float, float, float]
@@ -112,9 +113,9 @@ class CommandStats:
 class CommandClient:
     """The command microservice; see the module docstring. Times are integer µs of the caller's clock."""
 
-    def __init__(self, encoder: FrameEncoder, *, timeout_us: int = C.COMMAND_TIMEOUT_US,
-                 retries: int = C.COMMAND_RETRIES,
-                 in_progress_timeout_us: int = C.COMMAND_IN_PROGRESS_TIMEOUT_US,
+    def __init__(self, encoder: FrameEncoder, *, timeout_us: int = M.COMMAND_TIMEOUT_US,
+                 retries: int = M.COMMAND_RETRIES,
+                 in_progress_timeout_us: int = M.COMMAND_IN_PROGRESS_TIMEOUT_US,
                  second_ack_window_us: int = C.DO_SET_MODE_SECOND_ACK_WINDOW_US) -> None:
         self.encoder = encoder
         self.timeout_us = int(timeout_us)
@@ -186,7 +187,7 @@ class CommandClient:
             cmd.progress = int(ack.progress)
             cmd.deadline_us = now_us + self.in_progress_timeout_us
             return [CommandProgress(cmd.token, cmd.command, cmd.call, cmd.progress, now_us)]
-        if (cmd.command == C.MAV_CMD_DO_SET_MODE and result == MavResult.ACCEPTED and cmd.phase == "wait_ack"
+        if (cmd.command == M.MAV_CMD_DO_SET_MODE and result == MavResult.ACCEPTED and cmd.phase == "wait_ack"
                 and self.second_ack_window_us > 0):
             cmd.phase = "wait_second"
             cmd.first_result = result

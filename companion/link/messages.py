@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 from enum import StrEnum
 
-from companion.link.constants import LandedState, MavResult
+from uwbproto.mavlink import LandedState, MavResult
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]

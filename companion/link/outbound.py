@@ -33,9 +33,9 @@ from collections.abc import Sequence
 
 from numpy.typing import ArrayLike
 
-from companion.link import constants as C
 from companion.link import frames
 from companion.link.codec import SPEC_BY_NAME
+from uwbproto import mavlink as M
 
 ODOMETRY = SPEC_BY_NAME["ODOMETRY"]
 SET_POSITION_TARGET_LOCAL_NED = SPEC_BY_NAME["SET_POSITION_TARGET_LOCAL_NED"]
@@ -43,7 +43,7 @@ SET_ATTITUDE_TARGET = SPEC_BY_NAME["SET_ATTITUDE_TARGET"]
 MOTOR_THRUST_SETPOINT = SPEC_BY_NAME["MOTOR_THRUST_SETPOINT"]
 HEARTBEAT = SPEC_BY_NAME["HEARTBEAT"]
 
-ODOMETRY_FRAMES = (C.MAV_FRAME_LOCAL_FRD, C.MAV_FRAME_LOCAL_NED)
+ODOMETRY_FRAMES = (M.MAV_FRAME_LOCAL_FRD, M.MAV_FRAME_LOCAL_NED)
 NAN = math.nan
 
 
@@ -60,10 +60,10 @@ def time_boot_ms(now_us: int) -> int:
     return (int(now_us) // 1000) & 0xFFFFFFFF
 
 
-def heartbeat_payload(mav_type: int = C.MAV_TYPE_ONBOARD_CONTROLLER) -> bytes:
+def heartbeat_payload(mav_type: int = M.MAV_TYPE_ONBOARD_CONTROLLER) -> bytes:
     """A companion's HEARTBEAT: not an autopilot, ACTIVE."""
-    return HEARTBEAT.struct.pack(0, mav_type, C.MAV_AUTOPILOT_INVALID, 0, C.MAV_STATE_ACTIVE,
-                                 C.MAVLINK_VERSION_FIELD)
+    return HEARTBEAT.struct.pack(0, mav_type, M.MAV_AUTOPILOT_INVALID, 0, M.MavState.ACTIVE,
+                                 M.MAVLINK_VERSION_FIELD)
 
 
 def odometry_payload(t_us: int, position_enu_m: Sequence[float], q_enu_flu: Sequence[float] | None = None, *,
@@ -76,7 +76,7 @@ def odometry_payload(t_us: int, position_enu_m: Sequence[float], q_enu_flu: Sequ
                      attitude_var_flu_rad2: Sequence[float] | None = None,
                      velocity_var_m2_s2: Sequence[float] | None = None,
                      reset_counter: int = 0, quality: int = 0,
-                     frame_id: int = C.MAV_FRAME_LOCAL_FRD) -> bytes:
+                     frame_id: int = M.MAV_FRAME_LOCAL_FRD) -> bytes:
     """ODOMETRY (external vision) from an estimate in project frames.
 
     Parameters
@@ -111,7 +111,7 @@ def odometry_payload(t_us: int, position_enu_m: Sequence[float], q_enu_flu: Sequ
     body = velocity_flu_m_s is not None
     if body:
         v = frames.flu_to_frd(_vec3(velocity_flu_m_s, "velocity_flu_m_s"))  # type: ignore[arg-type]
-        child = C.MAV_FRAME_BODY_FRD
+        child = M.MAV_FRAME_BODY_FRD
     else:
         ve = _vec3(velocity_enu_m_s, "velocity_enu_m_s")
         v = frames.enu_to_ned(ve) if ve is not None else (NAN, NAN, NAN)
@@ -134,7 +134,7 @@ def odometry_payload(t_us: int, position_enu_m: Sequence[float], q_enu_flu: Sequ
         vel_cov = frames.covariance_to_upper_triangle(None)
     q_int = max(-1, min(100, int(quality)))
     return ODOMETRY.struct.pack(int(t_us), x, y, z, *q, *v, *rates, *pose_cov, *vel_cov, frame_id, child,
-                                int(reset_counter) & 0xFF, C.MAV_ESTIMATOR_TYPE_VISION, q_int)
+                                int(reset_counter) & 0xFF, M.MAV_ESTIMATOR_TYPE_VISION, q_int)
 
 
 def _masked(v: tuple[float, float, float] | None,
@@ -175,15 +175,15 @@ def position_target_payload(now_us: int, target_system: int, target_component: i
     a, m3 = _masked(frames.enu_to_ned(acc) if acc is not None else None, (0x40, 0x80, 0x100))
     mask = m1 | m2 | m3
     if yaw_enu_rad is None or not math.isfinite(yaw_enu_rad):
-        yaw, mask = 0.0, mask | C.YAW_IGNORE
+        yaw, mask = 0.0, mask | M.YAW_IGNORE
     else:
         yaw = frames.yaw_enu_to_ned(yaw_enu_rad)
     if yaw_rate_enu_rad_s is None or not math.isfinite(yaw_rate_enu_rad_s):
-        yaw_rate, mask = 0.0, mask | C.YAW_RATE_IGNORE
+        yaw_rate, mask = 0.0, mask | M.YAW_RATE_IGNORE
     else:
         yaw_rate = frames.yaw_rate_enu_to_ned(yaw_rate_enu_rad_s)
     return SET_POSITION_TARGET_LOCAL_NED.struct.pack(time_boot_ms(now_us), *p, *v, *a, yaw, yaw_rate, mask,
-                                                     target_system, target_component, C.MAV_FRAME_LOCAL_NED)
+                                                     target_system, target_component, M.MAV_FRAME_LOCAL_NED)
 
 
 def attitude_target_payload(now_us: int, target_system: int, target_component: int, *, thrust: float,
@@ -198,14 +198,14 @@ def attitude_target_payload(now_us: int, target_system: int, target_component: i
     mask = 0
     if q_enu_flu is None:
         q = (1.0, 0.0, 0.0, 0.0)
-        mask |= C.ATT_ATTITUDE_IGNORE
+        mask |= M.ATT_ATTITUDE_IGNORE
     else:
         if len(q_enu_flu) != 4:
             raise ValueError(f"q_enu_flu must be a quaternion (w, x, y, z), got {len(q_enu_flu)} values")
         q = frames.quat_enu_flu_to_ned_frd(q_enu_flu)
     rates_in = _vec3(body_rate_flu_rad_s, "body_rate_flu_rad_s")
     rates, rmask = _masked(frames.flu_to_frd(rates_in) if rates_in is not None else None,
-                           (C.ATT_ROLL_RATE_IGNORE, C.ATT_PITCH_RATE_IGNORE, C.ATT_YAW_RATE_IGNORE))
+                           (M.ATT_ROLL_RATE_IGNORE, M.ATT_PITCH_RATE_IGNORE, M.ATT_YAW_RATE_IGNORE))
     mask |= rmask
     return SET_ATTITUDE_TARGET.struct.pack(time_boot_ms(now_us), *q, *rates, float(thrust), target_system,
                                            target_component, mask)

@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 
 from companion.link import constants as C
 from companion.link.codec import SPEC_BY_NAME
-from companion.link.constants import MavResult
 from companion.link.messages import CommandOutcome, RateWarning, StreamRate, StreamState
+from uwbproto.mavlink import MavResult
 
 
 def _check_names(rates: Mapping[str, float], what: str) -> dict[str, float]:

@@ -53,7 +53,6 @@ from companion.link import constants as C
 from companion.link import frames, outbound
 from companion.link.codec import SPEC_BY_NAME, SPECS, Frame, FrameEncoder, FrameParser, ParserStats
 from companion.link.command_client import CommandClient, NotConnected, Params, nan_params
-from companion.link.constants import LandedState
 from companion.link.messages import (
     NAN3,
     AttitudeSample,
@@ -70,6 +69,9 @@ from companion.link.messages import (
     VehicleStatus,
 )
 from companion.link.stream_rates import StreamManager
+from uwbproto import mavlink as M
+from uwbproto import px4 as PX4
+from uwbproto.mavlink import LandedState
 
 DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = {
     "HIGHRES_IMU": 1000.0,  # the estimator's prediction rate (1 kHz IMU, issue 5)
@@ -97,7 +99,7 @@ _CMD = SPEC_BY_NAME["COMMAND_LONG"].struct
 _TSYNC_SPEC = SPEC_BY_NAME["TIMESYNC"]
 _PING_SPEC = SPEC_BY_NAME["PING"]
 _MAG_FIELDS = 0x1C0  # HIGHRES_IMU fields_updated bits 6..8: xmag, ymag, zmag
-_NOT_AUTOPILOT_TYPES = frozenset({C.MAV_TYPE_GCS, C.MAV_TYPE_ONBOARD_CONTROLLER})
+_NOT_AUTOPILOT_TYPES = frozenset({M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER})
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,15 +115,15 @@ class LinkConfig:
     system_id: int = C.DEFAULT_COMPANION_SYSTEM_ID
     component_id: int = C.DEFAULT_COMPANION_COMPONENT_ID
     target_system: int | None = None
-    target_component: int = C.AUTOPILOT_COMPONENT_ID
+    target_component: int = M.AUTOPILOT_COMPONENT_ID
     stream_rates_hz: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_STREAM_RATES_HZ))
     expected_rates_hz: Mapping[str, float] = field(default_factory=dict)
-    odometry_frame: int = C.MAV_FRAME_LOCAL_FRD
+    odometry_frame: int = M.MAV_FRAME_LOCAL_FRD
     imu_instance: int = 0
-    heartbeat_interval_us: int = C.HEARTBEAT_INTERVAL_US
-    vehicle_timeout_us: int = C.VEHICLE_TIMEOUT_US
-    command_timeout_us: int = C.COMMAND_TIMEOUT_US
-    command_retries: int = C.COMMAND_RETRIES
+    heartbeat_interval_us: int = M.HEARTBEAT_INTERVAL_US
+    vehicle_timeout_us: int = M.HEARTBEAT_TIMEOUT_US
+    command_timeout_us: int = M.COMMAND_TIMEOUT_US
+    command_retries: int = M.COMMAND_RETRIES
     rate_window_us: int = C.RATE_WINDOW_US
     rate_tolerance: float = C.RATE_TOLERANCE
     flood_factor: float = C.FLOOD_FACTOR
@@ -251,19 +253,19 @@ class VehicleLinkCore:
         self._landed = LandedState.UNDEFINED
         self._text_parts: dict[tuple[int, int, int], dict[int, str]] = {}
         self._handlers = {
-            C.MSG_ID_HIGHRES_IMU: self._on_highres_imu,
-            C.MSG_ID_UWB_RANGE: self._on_uwb_range,
-            C.MSG_ID_ESC_STATUS: self._on_esc_status,
-            C.MSG_ID_HEARTBEAT: self._on_heartbeat,
-            C.MSG_ID_SYS_STATUS: self._on_sys_status,
-            C.MSG_ID_EXTENDED_SYS_STATE: self._on_extended_sys_state,
-            C.MSG_ID_ATTITUDE: self._on_attitude,
-            C.MSG_ID_LOCAL_POSITION_NED: self._on_local_position,
-            C.MSG_ID_STATUSTEXT: self._on_statustext,
-            C.MSG_ID_COMMAND_ACK: self._on_command_ack,
-            C.MSG_ID_COMMAND_LONG: self._on_command_long,
-            C.MSG_ID_TIMESYNC: self._on_timesync,
-            C.MSG_ID_PING: self._on_ping,
+            M.MSG_ID_HIGHRES_IMU: self._on_highres_imu,
+            M.MSG_ID_UWB_RANGE: self._on_uwb_range,
+            M.MSG_ID_ESC_STATUS: self._on_esc_status,
+            M.MSG_ID_HEARTBEAT: self._on_heartbeat,
+            M.MSG_ID_SYS_STATUS: self._on_sys_status,
+            M.MSG_ID_EXTENDED_SYS_STATE: self._on_extended_sys_state,
+            M.MSG_ID_ATTITUDE: self._on_attitude,
+            M.MSG_ID_LOCAL_POSITION_NED: self._on_local_position,
+            M.MSG_ID_STATUSTEXT: self._on_statustext,
+            M.MSG_ID_COMMAND_ACK: self._on_command_ack,
+            M.MSG_ID_COMMAND_LONG: self._on_command_long,
+            M.MSG_ID_TIMESYNC: self._on_timesync,
+            M.MSG_ID_PING: self._on_ping,
         }
 
     # ============================================================================================ input
@@ -301,7 +303,7 @@ class VehicleLinkCore:
             return
         tgt = self.target_system
         if tgt is None:
-            if msgid == C.MSG_ID_HEARTBEAT:
+            if msgid == M.MSG_ID_HEARTBEAT:
                 st.by_msgid[msgid] = st.by_msgid.get(msgid, 0) + 1
                 self._on_heartbeat(f, now_us, out)
             else:
@@ -381,7 +383,7 @@ class VehicleLinkCore:
     def _on_uwb_range(self, f: Frame, now_us: int, out: list[object]) -> None:
         t, rng, std, rssi, anchor, seq, flags = _UWB.unpack(f.payload)
         st = self.stats
-        if not flags & C.UWB_RANGE_FLAG_INVALID and not (math.isfinite(rng) and rng >= 0.0):
+        if not flags & M.UWB_RANGE_FLAG_INVALID and not (math.isfinite(rng) and rng >= 0.0):
             st.drop("nan")
             return
         key = ("uwb", f.compid)
@@ -430,7 +432,7 @@ class VehicleLinkCore:
         custom, mav_type, autopilot, base, sys_status, _ver = _HB.unpack(f.payload)
         if f.compid != self.target_component:
             return  # another component of the vehicle (camera, tag, ...): not the autopilot's heartbeat
-        if autopilot == C.MAV_AUTOPILOT_INVALID or mav_type in _NOT_AUTOPILOT_TYPES:
+        if autopilot == M.MAV_AUTOPILOT_INVALID or mav_type in _NOT_AUTOPILOT_TYPES:
             self.stats.drop("not_autopilot")
             return
         if self.target_system is None:
@@ -481,8 +483,8 @@ class VehicleLinkCore:
         if self._sys is not None:
             present, enabled, health, load, voltage, remaining = self._sys
         self.status = VehicleStatus(
-            now_us, self.target_system or 0, compid, bool(base & C.MAV_MODE_FLAG_SAFETY_ARMED),
-            C.px4_mode_name(custom), (custom >> 16) & 0xFF, (custom >> 24) & 0xFF, base, custom, sys_status,
+            now_us, self.target_system or 0, compid, bool(base & M.MAV_MODE_FLAG_SAFETY_ARMED),
+            PX4.px4_mode_name(custom), (custom >> 16) & 0xFF, (custom >> 24) & 0xFF, base, custom, sys_status,
             mav_type, autopilot, self._landed, present, enabled, health, voltage, remaining, load)
         out.append(self.status)
 
@@ -520,7 +522,7 @@ class VehicleLinkCore:
         command, tsys, tcomp = vals[7], vals[8], vals[9]
         if tsys == self.config.system_id and tcomp == self.config.component_id:
             out.append(self.encoder.encode(_ACK_SPEC, _ACK_SPEC.struct.pack(
-                command, int(C.MavResult.UNSUPPORTED), 0, 0, f.sysid, f.compid)))
+                command, int(M.MavResult.UNSUPPORTED), 0, 0, f.sysid, f.compid)))
 
     def _on_timesync(self, f: Frame, now_us: int, out: list[object]) -> None:
         tc1, ts1 = _TSYNC_SPEC.struct.unpack(f.payload)
@@ -597,7 +599,7 @@ class VehicleLinkCore:
         if self.target_system is None:
             return
         for name, msgid, interval_us in self.streams.due_requests(now_us):
-            token, outs = self.commands.submit(C.MAV_CMD_SET_MESSAGE_INTERVAL,
+            token, outs = self.commands.submit(M.MAV_CMD_SET_MESSAGE_INTERVAL,
                                                nan_params(msgid, interval_us, 0.0), self.target_system,
                                                self.target_component, now_us, f"set_message_interval({name})")
             self.streams.request_submitted(name, token)
@@ -612,13 +614,13 @@ class VehicleLinkCore:
     # ================================================================================ command helpers
     @staticmethod
     def arm_params(arm: bool = True, force: bool = False) -> Params:
-        return nan_params(1.0 if arm else 0.0, float(C.ARM_FORCE_MAGIC) if force else 0.0)
+        return nan_params(1.0 if arm else 0.0, float(M.ARM_FORCE_MAGIC) if force else 0.0)
 
     def set_mode_params(self, name: str) -> Params:
         """DO_SET_MODE params for a PX4 mode name (base_mode: CUSTOM, plus ARMED while armed, as MAVSDK)."""
-        main, sub = C.px4_mode(name)
+        main, sub = PX4.px4_mode(name)
         armed = self.status is not None and self.status.armed
-        base = C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (C.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
         return nan_params(float(base), float(main), float(sub))
 
     # ================================================================================ outbound frames

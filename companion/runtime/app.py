@@ -62,7 +62,6 @@ from companion.link import (
     UwbRange,
     VehicleLink,
 )
-from companion.link import constants as LC
 from companion.runtime.config import RuntimeConfig
 from companion.runtime.flight import FlightDirector, FlightOutcome, FlightPhase, Setpoint
 from companion.runtime.flightlog import FlightRecorder
@@ -88,6 +87,7 @@ from companion.telemetry import (
 )
 from companion.telemetry import LandedState as TLanded
 from companion.telemetry import LinkState as TLink
+from uwbproto import mavlink as M
 
 __all__ = ["Companion", "run", "RunReport", "FailsafeInputs", "FailsafeHook", "Progress", "VehicleNotFound",
            "make_estimator"]
@@ -231,7 +231,7 @@ def link_config(cfg: RuntimeConfig, extra_streams_hz: dict[str, float] | None = 
                          "LOCAL_POSITION_NED": 30.0, "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 5.0,
                          **(extra_streams_hz or {})},
         expected_rates_hz={"UWB_RANGE": ls.uwb_rate_hz} if ls.uwb_rate_hz > 0 else {},
-        odometry_frame=LC.MAV_FRAME_LOCAL_FRD if ls.odometry_frame == "frd" else LC.MAV_FRAME_LOCAL_NED)
+        odometry_frame=M.MAV_FRAME_LOCAL_FRD if ls.odometry_frame == "frd" else M.MAV_FRAME_LOCAL_NED)
 
 
 class Companion:

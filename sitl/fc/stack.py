@@ -20,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from uwbproto.mavlink import MavResult, MavSeverity
 
 from sitl.constants import GRAVITY_M_S2
 from sitl.fc.commander import (
@@ -45,7 +46,6 @@ from sitl.fc.land_detector import LandDetector
 from sitl.fc.navigator import NavEvents, Navigator
 from sitl.mavlink.frames import LocalProjection
 from sitl.mavlink.params import ParameterTable
-from sitl.mavlink.protocol.constants import MavResult, MavSeverity
 from sitl.mavlink.vehicle_interface import (
     AttitudeTarget,
     AttitudeTargetState,

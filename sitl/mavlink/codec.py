@@ -28,10 +28,7 @@ from typing import Any
 import fastcrc
 
 from uwbproto.dialect import uwb as dialect
-from sitl.mavlink.protocol.constants import (
-    SIGNING_NEW_STREAM_WINDOW,
-    SIGNING_UNSIGNED_ALLOWED_MSG_IDS,
-)
+from uwbproto.mavlink import SIGNING_NEW_STREAM_WINDOW, SIGNING_UNSIGNED_ALLOWED_MSG_IDS
 
 STX_V1 = 0xFE
 STX_V2 = 0xFD

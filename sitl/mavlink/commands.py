@@ -27,13 +27,14 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from sitl.mavlink import frames
-from uwbproto.dialect import uwb as dialect
 from sitl.mavlink.outbox import ALL_LINKS, Out
 from sitl.mavlink.protocol import constants as C
-from sitl.mavlink.protocol.constants import MavResult, MavSeverity
 from sitl.mavlink.vehicle_interface import CommandRequest, CommandResult, GeoPoint, VehicleCommands
+from uwbproto import mavlink as M
+from uwbproto.dialect import uwb as dialect
+from uwbproto.mavlink import MavResult, MavSeverity
 
-RETRY_WINDOW_US = int(C.MAVSDK_COMMAND_TIMEOUT_S * (C.MAVSDK_COMMAND_RETRIES + 1) * 1e6)
+RETRY_WINDOW_US = int(M.COMMAND_TIMEOUT_US / 1e6 * (M.COMMAND_RETRIES + 1) * 1e6)
 
 # MAV_FRAME values of global COMMAND_INT frames and whether z is relative to home
 _GLOBAL_FRAMES = {0: False, 3: True, 5: False, 6: True, 10: False, 11: False}
@@ -76,7 +77,7 @@ class CommandService:
     HANDLED = frozenset({"COMMAND_LONG", "COMMAND_INT"})
 
     def __init__(self, vehicle: VehicleCommands, messages: MessageProvider, system_id: int,
-                 component_id: int = C.AUTOPILOT_COMPONENT_ID, *,
+                 component_id: int = M.AUTOPILOT_COMPONENT_ID, *,
                  second_ack_delay_us: int = C.DO_SET_MODE_SECOND_ACK_DELAY_US) -> None:
         self.vehicle = vehicle
         self.messages = messages
@@ -159,24 +160,24 @@ class CommandService:
     # --------------------------------------------------------------------------------------------------
     def _builtin(self, r: CommandRequest, link: str, sysid: int, compid: int, now_us: int) -> list[Out] | None:
         p = r.params
-        if r.command in (C.MAV_CMD_REQUEST_MESSAGE, C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-                         C.MAV_CMD_REQUEST_PROTOCOL_VERSION):
-            if r.command == C.MAV_CMD_REQUEST_MESSAGE:
+        if r.command in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                         M.MAV_CMD_REQUEST_PROTOCOL_VERSION):
+            if r.command == M.MAV_CMD_REQUEST_MESSAGE:
                 msgid = int(p[0]) if math.isfinite(p[0]) else -1
-            elif r.command == C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-                msgid = C.MSG_ID_AUTOPILOT_VERSION
+            elif r.command == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+                msgid = M.MSG_ID_AUTOPILOT_VERSION
             else:
                 msgid = 300  # PROTOCOL_VERSION (not in the pinned common.xml: answered DENIED)
             msgs = self.messages.request_message(msgid, link, tuple(p[1:]), now_us) if msgid >= 0 else None
             if msgs is None:
                 return [self._ack(link, r.command, MavResult.DENIED, sysid, compid)]
             return [self._ack(link, r.command, MavResult.ACCEPTED, sysid, compid)] + msgs
-        if r.command == C.MAV_CMD_SET_MESSAGE_INTERVAL:
+        if r.command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             if not (math.isfinite(p[0]) and math.isfinite(p[1])):
                 return [self._ack(link, r.command, MavResult.DENIED, sysid, compid)]
             result = self.messages.set_message_interval(link, int(p[0]), p[1], now_us)
             return [self._ack(link, r.command, result, sysid, compid)]
-        if r.command == C.MAV_CMD_GET_MESSAGE_INTERVAL:
+        if r.command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
             if not math.isfinite(p[0]):
                 return [self._ack(link, r.command, MavResult.DENIED, sysid, compid)]
             interval = self.messages.get_message_interval(link, int(p[0]))
@@ -191,10 +192,10 @@ class CommandService:
         cmd = r.command
         ack_sys, ack_comp = sysid, compid
         result: CommandResult | None
-        if cmd == C.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = math.isfinite(p[1]) and int(round(p[1])) == C.ARM_FORCE_MAGIC
+        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = math.isfinite(p[1]) and int(round(p[1])) == M.ARM_FORCE_MAGIC
             result = v.arm(force, now_us) if (math.isfinite(p[0]) and p[0] > 0.5) else v.disarm(force, now_us)
-        elif cmd == C.MAV_CMD_DO_SET_MODE:
+        elif cmd == M.MAV_CMD_DO_SET_MODE:
             base = int(p[0]) if math.isfinite(p[0]) else 0
             main = int(p[1]) if math.isfinite(p[1]) else 0
             sub = int(p[2]) if math.isfinite(p[2]) else 0
@@ -207,36 +208,36 @@ class CommandService:
                 self._deferred = second
                 return [first]
             return [first] + second
-        elif cmd == C.MAV_CMD_NAV_TAKEOFF:
+        elif cmd == M.MAV_CMD_NAV_TAKEOFF:
             result = v.takeoff(_opt(p[6]), self._yaw(p[3]), self._geo(r, p[4], p[5], math.nan, now_us), now_us)
-        elif cmd == C.MAV_CMD_NAV_LAND:
+        elif cmd == M.MAV_CMD_NAV_LAND:
             result = v.land(self._geo(r, p[4], p[5], p[6], now_us), self._yaw(p[3]), now_us)
-        elif cmd == C.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             result = v.return_to_launch(now_us)
-        elif cmd == C.MAV_CMD_DO_REPOSITION:
+        elif cmd == M.MAV_CMD_DO_REPOSITION:
             change_mode = math.isfinite(p[1]) and (int(p[1]) & 1) == 1
             speed = _opt(p[0])
             speed = speed if speed is not None and speed > 0 else None
             result = v.reposition(self._geo(r, p[4], p[5], p[6], now_us), self._yaw(p[3]), speed, change_mode,
                                   now_us)
-        elif cmd == C.MAV_CMD_MISSION_START:
+        elif cmd == M.MAV_CMD_MISSION_START:
             first = int(p[0]) if math.isfinite(p[0]) else 0
             last = int(p[1]) if math.isfinite(p[1]) else -1
             result = v.mission_start(first, last, now_us)
-        elif cmd == C.MAV_CMD_DO_SET_MISSION_CURRENT:
+        elif cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT:
             result = v.set_mission_current(int(p[0]) if math.isfinite(p[0]) else -1, now_us)
-        elif cmd == C.MAV_CMD_DO_CHANGE_SPEED:
+        elif cmd == M.MAV_CMD_DO_CHANGE_SPEED:
             speed = _opt(p[1])
             result = v.change_speed(int(p[0]) if math.isfinite(p[0]) else 1,
                                     speed if speed is not None and speed >= 0 else None, now_us)
-        elif cmd == C.MAV_CMD_INJECT_FAILURE:
+        elif cmd == M.MAV_CMD_INJECT_FAILURE:
             vals = [int(x) if math.isfinite(x) else 0 for x in p[:3]]
             result = v.inject_failure(vals[0], vals[1], vals[2], now_us)
             ack_sys, ack_comp = 0, 0  # as captured from PX4 v1.16
-        elif cmd == C.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
+        elif cmd == M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
             what = int(p[0]) if math.isfinite(p[0]) else 0
             result = v.reboot(what == 2, now_us) if what in (1, 2) else CommandResult(MavResult.ACCEPTED)
-        elif cmd == C.MAV_CMD_DO_FLIGHTTERMINATION:
+        elif cmd == M.MAV_CMD_DO_FLIGHTTERMINATION:
             result = v.terminate(now_us) if (math.isfinite(p[0]) and p[0] > 0.5) else CommandResult(
                 MavResult.ACCEPTED)
         else:

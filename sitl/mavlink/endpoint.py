@@ -25,12 +25,10 @@ from typing import Any
 from sitl.mavlink import frames
 from sitl.mavlink.codec import MavlinkEncoder, MavlinkParser, Received, SigningState
 from sitl.mavlink.commands import CommandService
-from uwbproto.dialect import uwb as d
 from sitl.mavlink.mission import MissionService
 from sitl.mavlink.outbox import Out
 from sitl.mavlink.params import ParameterTable, ParamService
 from sitl.mavlink.protocol import constants as C
-from sitl.mavlink.protocol.constants import MavResult
 from sitl.mavlink.streams import (
     GCS,
     ID_BY_NAME,
@@ -53,6 +51,9 @@ from sitl.mavlink.vehicle_interface import (
     VehicleCommands,
     VehicleSnapshot,
 )
+from uwbproto import mavlink as M
+from uwbproto.dialect import uwb as d
+from uwbproto.mavlink import MavResult
 
 DEFAULT_LINKS: Mapping[str, str] = {"onboard": ONBOARD, "gcs": GCS}
 Datagram = tuple[str, bytes]
@@ -109,7 +110,7 @@ class MavlinkEndpoint:
         self.vehicle = vehicle
         self.params = params
         self.system_id = params.get_int("MAV_SYS_ID")
-        self.component_id = C.AUTOPILOT_COMPONENT_ID
+        self.component_id = M.AUTOPILOT_COMPONENT_ID
         self.signing = (SigningState(signing_key, timestamp=signing_initial_timestamp)
                         if signing_key is not None else None)
         extra = extra_rates_hz or {}
@@ -180,10 +181,10 @@ class MavlinkEndpoint:
     def _handle(self, rec: Received, lk: _LinkState, now_us: int) -> list[Out]:
         msg = rec.msg
         kind = msg.get_type()
-        if rec.sysid == self.system_id and rec.compid in (self.component_id, C.UWB_TAG_COMPONENT_ID):
+        if rec.sysid == self.system_id and rec.compid in (self.component_id, M.UWB_TAG_COMPONENT_ID):
             return []  # our own echo (e.g. a loopback) is never a command
         if kind == "HEARTBEAT":
-            if msg.type == C.MAV_TYPE_GCS:
+            if msg.type == M.MAV_TYPE_GCS:
                 lk.last_gcs_heartbeat_us = now_us
             lk.last_any_heartbeat_us = now_us
             return []
@@ -265,7 +266,7 @@ class MavlinkEndpoint:
         msg = d.MAVLink_uwb_range_message(int(time_us), float(range_m), float(range_std_m), float(rssi_dbm),
                                           int(anchor_id), self._uwb_seq, int(flags))
         targets = [link] if link is not None else [n for n, lk in self.links.items() if lk.kind == ONBOARD]
-        self._queued += [Out(t, msg=msg, compid=C.UWB_TAG_COMPONENT_ID) for t in targets]
+        self._queued += [Out(t, msg=msg, compid=M.UWB_TAG_COMPONENT_ID) for t in targets]
 
     def send_statustext(self, severity: int, text: str) -> None:
         """Queue a STATUSTEXT outside the snapshot queue (e.g. from the launcher)."""

@@ -25,9 +25,10 @@ import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
-from uwbproto.dialect import uwb as dialect
 from sitl.mavlink.outbox import Out
 from sitl.mavlink.protocol import constants as C
+from uwbproto import mavlink as M
+from uwbproto.dialect import uwb as dialect
 
 MAV_MISSION_ACCEPTED = 0
 MAV_MISSION_ERROR = 1
@@ -38,7 +39,7 @@ MAV_MISSION_INVALID_SEQUENCE = 13
 MAV_MISSION_DENIED = 14
 MAV_MISSION_OPERATION_CANCELLED = 15
 
-MAX_ITEMS = {C.MISSION_TYPE_MISSION: 2000, C.MISSION_TYPE_FENCE: 256, C.MISSION_TYPE_RALLY: 32}
+MAX_ITEMS = {M.MISSION_TYPE_MISSION: 2000, M.MISSION_TYPE_FENCE: 256, M.MISSION_TYPE_RALLY: 32}
 GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})  # GLOBAL, GLOBAL_RELATIVE_ALT, *_INT, TERRAIN_ALT(_INT)
 MISSION_FRAME = 2  # MAV_FRAME_MISSION: non-positional items
 LOCAL_FRAMES = frozenset({1, 7, 8, 9})
@@ -93,8 +94,8 @@ def _item_from_msg(msg: Any, mission_type: int) -> MissionItem:
 
 def validate_item(item: MissionItem) -> int:
     """MAV_MISSION_RESULT for one item (ACCEPTED if fine)."""
-    allowed = {C.MISSION_TYPE_MISSION: MISSION_COMMANDS, C.MISSION_TYPE_FENCE: FENCE_COMMANDS,
-               C.MISSION_TYPE_RALLY: RALLY_COMMANDS}.get(item.mission_type, frozenset())
+    allowed = {M.MISSION_TYPE_MISSION: MISSION_COMMANDS, M.MISSION_TYPE_FENCE: FENCE_COMMANDS,
+               M.MISSION_TYPE_RALLY: RALLY_COMMANDS}.get(item.mission_type, frozenset())
     if item.command not in allowed:
         return MAV_MISSION_UNSUPPORTED
     if item.frame not in GLOBAL_FRAMES | LOCAL_FRAMES | {MISSION_FRAME}:
@@ -142,7 +143,7 @@ class MissionService:
                          "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL",
                          "MISSION_SET_CURRENT"})
 
-    def __init__(self, system_id: int, component_id: int = C.AUTOPILOT_COMPONENT_ID, vehicle: Any = None) -> None:
+    def __init__(self, system_id: int, component_id: int = M.AUTOPILOT_COMPONENT_ID, vehicle: Any = None) -> None:
         self.system_id = system_id
         self.component_id = component_id
         self.vehicle = vehicle
@@ -151,13 +152,13 @@ class MissionService:
         self._downloads: dict[tuple[str, int, int], _Download] = {}
 
     # ------------------------------------------------------------------------------------------ accessors
-    def items(self, mission_type: int = C.MISSION_TYPE_MISSION) -> tuple[MissionItem, ...]:
+    def items(self, mission_type: int = M.MISSION_TYPE_MISSION) -> tuple[MissionItem, ...]:
         return self.lists[mission_type]
 
-    def count(self, mission_type: int = C.MISSION_TYPE_MISSION) -> int:
+    def count(self, mission_type: int = M.MISSION_TYPE_MISSION) -> int:
         return len(self.lists[mission_type])
 
-    def opaque_id(self, mission_type: int = C.MISSION_TYPE_MISSION) -> int:
+    def opaque_id(self, mission_type: int = M.MISSION_TYPE_MISSION) -> int:
         return opaque_id(self.lists[mission_type])
 
     # ------------------------------------------------------------------------------------------- messages
@@ -259,7 +260,7 @@ class MissionService:
             return []
 
         # MISSION_CLEAR_ALL
-        types = list(self.lists) if mtype == C.MISSION_TYPE_ALL else [mtype]
+        types = list(self.lists) if mtype == M.MISSION_TYPE_ALL else [mtype]
         for t in types:
             self._commit(t, (), now_us)
         return [self._ack(link, sysid, compid, MAV_MISSION_ACCEPTED, mtype)]

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from sitl.mavlink.protocol.constants import AUTOPILOT_COMPONENT_ID
+from uwbproto.mavlink import AUTOPILOT_COMPONENT_ID
 
 ALL_LINKS: str | None = None
 

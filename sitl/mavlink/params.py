@@ -29,17 +29,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from uwbproto.dialect import uwb as dialect
 from sitl.mavlink.outbox import ALL_LINKS, Out
-from sitl.mavlink.protocol.constants import (
-    MAV_PARAM_TYPE_INT32,
-    MAV_PARAM_TYPE_REAL32,
-    MAV_PARAM_TYPE_UINT32,
-    PARAM_HASH_CHECK_INDEX,
-    PARAM_HASH_CHECK_NAME,
-    PARAM_LIST_INTERVAL_US,
-    MavSeverity,
-)
+from sitl.mavlink.protocol.constants import PARAM_HASH_CHECK_INDEX, PARAM_HASH_CHECK_NAME, PARAM_LIST_INTERVAL_US
+from uwbproto.dialect import uwb as dialect
+from uwbproto.mavlink import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, MAV_PARAM_TYPE_UINT32, MavSeverity
 
 DATA_FILE = Path(__file__).resolve().parent / "data" / "px4_v1_16_params.tsv"
 # Parameters PX4 marks volatile (excluded from the hash). Only COM_FLIGHT_UUID is known from the metadata read

@@ -21,11 +21,14 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from sitl.mavlink import frames
 from uwbproto.dialect import uwb as d
+from uwbproto.mavlink import MavResult, SysStatusSensor
+
+from sitl.mavlink import frames
 from sitl.mavlink.protocol import constants as C
-from sitl.mavlink.protocol.constants import MavResult, SysStatusSensor
 from sitl.mavlink.vehicle_interface import VehicleSnapshot
+from uwbproto import mavlink as M
+from uwbproto import px4 as PX4
 
 ONBOARD = "onboard"
 GCS = "gcs"
@@ -71,7 +74,7 @@ class BuildContext:
     """What the builders need besides the snapshot."""
 
     system_id: int
-    mav_type: int = C.MAV_TYPE_QUADROTOR
+    mav_type: int = M.MAV_TYPE_QUADROTOR
     mission_count: int = 0
     unix_epoch_offset_us: int = 0  # SYSTEM_TIME: unix time = offset + vehicle time (0: unknown -> 0)
     ping_seq: int = 0
@@ -91,9 +94,9 @@ class BuildContext:
 
 # --------------------------------------------------------------------------------------------------- builders
 def build_heartbeat(s: VehicleSnapshot, ctx: BuildContext) -> Any:
-    return d.MAVLink_heartbeat_message(ctx.mav_type, C.MAV_AUTOPILOT_PX4, C.px4_base_mode(s.main_mode, s.armed),
-                                       C.px4_custom_mode(s.main_mode, s.sub_mode), int(s.system_status),
-                                       C.MAVLINK_VERSION_FIELD)
+    return d.MAVLink_heartbeat_message(ctx.mav_type, M.MAV_AUTOPILOT_PX4, PX4.px4_base_mode(s.main_mode, s.armed),
+                                       PX4.px4_custom_mode(s.main_mode, s.sub_mode), int(s.system_status),
+                                       M.MAVLINK_VERSION_FIELD)
 
 
 def sys_status_bits(s: VehicleSnapshot) -> tuple[int, int, int]:

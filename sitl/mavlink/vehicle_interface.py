@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
-from sitl.mavlink.protocol.constants import LandedState, MavResult, MavSeverity, MavState
+from uwbproto.mavlink import LandedState, MavResult, MavSeverity, MavState
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]

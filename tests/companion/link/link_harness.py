@@ -20,15 +20,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "sitl" / "mavlink")
 from mavlink_fake_vehicle import FakeVehicle  # noqa: E402
 
 from sitl.clock import VirtualTimeLoop  # noqa: E402
-from uwbproto.dialect import uwb as sitl_dialect  # noqa: E402
 from sitl.mavlink.endpoint import MavlinkEndpoint  # noqa: E402
 from sitl.mavlink.params import ParameterTable  # noqa: E402
 from sitl.mavlink.transport import InMemoryTransport, pipe_pair  # noqa: E402
 from sitl.mavlink.vehicle_interface import CommandResult, ImuSample  # noqa: E402
+from uwbproto.dialect import uwb as sitl_dialect  # noqa: E402
 
 IMU_GYRO_FLU = (0.1, -0.2, 0.3)
 IMU_ACCEL_FLU = (0.5, 1.5, 9.81)
 ESC_RPM = (1000.0, 2000.0, 3000.0, 4000.0)
+ESC_SPEED_RAD_S = tuple(r * 2 * math.pi / 60 for r in ESC_RPM)  # the vehicle's unit; ESC_STATUS carries rpm
 
 
 class SensorVehicle(FakeVehicle):
@@ -40,12 +41,12 @@ class SensorVehicle(FakeVehicle):
     def snapshot(self, now_us: int):  # noqa: ANN201
         snap = super().snapshot(now_us)
         from dataclasses import replace
-        return replace(snap, imu=ImuSample(snap.time_us, IMU_GYRO_FLU, IMU_ACCEL_FLU), esc_rpm=ESC_RPM)
+        return replace(snap, imu=ImuSample(snap.time_us, IMU_GYRO_FLU, IMU_ACCEL_FLU), esc_speed_rad_s=ESC_SPEED_RAD_S)
 
     def command(self, request, now_us):  # noqa: ANN001, ANN201
         self._log("command", request.command)
         if request.command == 31000:
-            from sitl.mavlink.protocol.constants import MavResult
+            from uwbproto.mavlink import MavResult
             return CommandResult(MavResult.IN_PROGRESS, progress=10)
         return None
 

@@ -34,8 +34,8 @@ from companion.link import (
     registered_pipe,
 )
 from companion.link import frames as F
-from sitl.mavlink.protocol.constants import MavResult as SitlResult
 from sitl.mavlink.vehicle_interface import CommandResult
+from uwbproto.mavlink import MavResult as SitlResult
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 

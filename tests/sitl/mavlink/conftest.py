@@ -11,9 +11,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from mavlink_fake_vehicle import FakeVehicle  # noqa: E402
 
-from uwbproto.dialect import uwb as dialect  # noqa: E402
 from sitl.mavlink.endpoint import MavlinkEndpoint  # noqa: E402
 from sitl.mavlink.params import ParameterTable  # noqa: E402
+from uwbproto.dialect import uwb as dialect  # noqa: E402
 
 
 class Client:

@@ -10,14 +10,15 @@ import math
 from dataclasses import replace
 
 from sitl.mavlink.params import ParameterTable
-from sitl.mavlink.protocol.constants import LandedState, MavResult, MavSeverity, MavState, Px4MainMode
-from sitl.mavlink.protocol.constants import Px4AutoSubMode as Sub
 from sitl.mavlink.vehicle_interface import (
     CommandResult,
     ImuSample,
     StatusTextQueue,
     VehicleSnapshot,
 )
+from uwbproto.mavlink import LandedState, MavResult, MavSeverity, MavState
+from uwbproto.px4 import Px4AutoSubMode as Sub
+from uwbproto.px4 import Px4MainMode
 
 
 class FakeVehicle:
@@ -73,7 +74,7 @@ class FakeVehicle:
             time_us=self.t_us, position_enu_m=tuple(self.pos), velocity_enu_m_s=tuple(self.vel),
             armed=self.armed, main_mode=self.main, sub_mode=self.sub, system_status=status,
             landed_state=self.landed, statustexts=self.texts.items,
-            imu=ImuSample(self.t_us, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81)), esc_rpm=(0.0,) * 4)
+            imu=ImuSample(self.t_us, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81)), esc_speed_rad_s=(0.0,) * 4)
 
     # ---------------------------------------------------------------------------------------- commands
     def _log(self, *call: object) -> None:

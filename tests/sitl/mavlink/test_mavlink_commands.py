@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import math
 
-from uwbproto.dialect import uwb as d
 from sitl.mavlink.endpoint import MavlinkEndpoint
-from sitl.mavlink.protocol.constants import MavResult
+from uwbproto.dialect import uwb as d
+from uwbproto.mavlink import MavResult
 
 NAN = math.nan
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from uwbproto.dialect import uwb as d
 from sitl.mavlink.params import ParameterTable, float32
+from uwbproto.dialect import uwb as d
 
 CAPTURE_TSV = Path(__file__).resolve().parents[3] / "sitl" / "mavlink" / "data" / "px4_v1_16_sih_capture.tsv"
 

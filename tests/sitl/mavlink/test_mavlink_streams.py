@@ -8,9 +8,9 @@ from dataclasses import replace
 
 import pytest
 
-from uwbproto.dialect import uwb as d
 from sitl.mavlink.endpoint import MavlinkEndpoint
 from sitl.mavlink.vehicle_interface import GroundTruth
+from uwbproto.dialect import uwb as d
 
 # Measured in the v1.16.0 SIH capture (px4-v1.16-sih-wire.md), Hz, for the messages this SITL emits.
 CAPTURE_GCS = {"ALTITUDE": 1.0, "ATTITUDE": 48.94, "ATTITUDE_QUATERNION": 48.94, "ATTITUDE_TARGET": 48.94,
