@@ -25,9 +25,9 @@ import numpy as np
 
 from companion.link import LinkConfig, VehicleLinkCore
 from companion.link import frames as F
-from companion.link.codec import FrameParser
 from companion.link.messages import ImuSample
 from uwbproto.dialect import uwb as d
+from uwbproto.framing import FrameParser
 
 N_FRAMES = 2000
 

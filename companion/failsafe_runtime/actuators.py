@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass
 
 from companion.failsafe import MulticopterParams
-from companion.link.codec import SPEC_BY_NAME, Frame
+from uwbproto.framing import SPEC_BY_NAME, Frame
 
 __all__ = ["ActuatorOutputs", "ActuatorTap", "MotorModel", "SERVO_OUTPUT_RAW"]
 

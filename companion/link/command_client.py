@@ -26,9 +26,9 @@ import math
 from dataclasses import dataclass, field
 
 from companion.link import constants as C
-from companion.link.codec import SPEC_BY_NAME, FrameEncoder
 from companion.link.messages import CommandAck, CommandOutcome, CommandProgress
 from uwbproto import mavlink as M
+from uwbproto.framing import SPEC_BY_NAME, FrameEncoder
 from uwbproto.mavlink import MavResult
 
 _COMMAND_LONG = SPEC_BY_NAME["COMMAND_LONG"]

@@ -34,8 +34,8 @@ from collections.abc import Sequence
 from numpy.typing import ArrayLike
 
 from companion.link import frames
-from companion.link.codec import SPEC_BY_NAME
 from uwbproto import mavlink as M
+from uwbproto.framing import SPEC_BY_NAME
 
 ODOMETRY = SPEC_BY_NAME["ODOMETRY"]
 SET_POSITION_TARGET_LOCAL_NED = SPEC_BY_NAME["SET_POSITION_TARGET_LOCAL_NED"]

@@ -24,8 +24,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from companion.link import constants as C
-from companion.link.codec import SPEC_BY_NAME
 from companion.link.messages import CommandOutcome, RateWarning, StreamRate, StreamState
+from uwbproto.framing import SPEC_BY_NAME
 from uwbproto.mavlink import MavResult
 
 

@@ -51,7 +51,6 @@ from dataclasses import dataclass, field
 
 from companion.link import constants as C
 from companion.link import frames, outbound
-from companion.link.codec import SPEC_BY_NAME, SPECS, Frame, FrameEncoder, FrameParser, ParserStats
 from companion.link.command_client import CommandClient, NotConnected, Params, nan_params
 from companion.link.messages import (
     NAN3,
@@ -71,6 +70,7 @@ from companion.link.messages import (
 from companion.link.stream_rates import StreamManager
 from uwbproto import mavlink as M
 from uwbproto import px4 as PX4
+from uwbproto.framing import SPEC_BY_NAME, SPECS, Frame, FrameEncoder, FrameParser, ParserStats
 from uwbproto.mavlink import LandedState
 
 DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = {

@@ -20,7 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from companion.link import frames
-from companion.link.codec import SPEC_BY_NAME, Frame
+from uwbproto.framing import SPEC_BY_NAME, Frame
 
 __all__ = ["TruthSample", "TruthTap", "local_from_global", "EARTH_RADIUS_M"]
 

@@ -23,7 +23,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from sitl.mavlink import frames
-from sitl.mavlink.codec import MavlinkEncoder, MavlinkParser, Received, SigningState
 from sitl.mavlink.commands import CommandService
 from sitl.mavlink.mission import MissionService
 from sitl.mavlink.outbox import Out
@@ -53,6 +52,7 @@ from sitl.mavlink.vehicle_interface import (
 )
 from uwbproto import mavlink as M
 from uwbproto.dialect import uwb as d
+from uwbproto.framing import FrameEncoder, MessageParser, Received, SigningState
 from uwbproto.mavlink import MavResult
 
 DEFAULT_LINKS: Mapping[str, str] = {"onboard": ONBOARD, "gcs": GCS}
@@ -72,8 +72,8 @@ class _LinkState:
     name: str
     kind: str
     streams: LinkStreams
-    parser: MavlinkParser
-    encoders: dict[int, MavlinkEncoder] = field(default_factory=dict)
+    parser: MessageParser
+    encoders: dict[int, FrameEncoder] = field(default_factory=dict)
     last_gcs_heartbeat_us: int | None = None
     last_any_heartbeat_us: int | None = None
 
@@ -116,7 +116,7 @@ class MavlinkEndpoint:
         extra = extra_rates_hz or {}
         self.links: dict[str, _LinkState] = {
             name: _LinkState(name, kind, LinkStreams(kind, start_us, extra_rates_hz=dict(extra.get(kind, {}))),
-                             MavlinkParser(self.signing))
+                             MessageParser(self.signing))
             for name, kind in links.items()}
         self.ctx = BuildContext(self.system_id, mav_type=params.get_int("MAV_TYPE"),
                                 unix_epoch_offset_us=unix_epoch_offset_us)
@@ -138,10 +138,10 @@ class MavlinkEndpoint:
         self._uwb_seq = 0
 
     # ---------------------------------------------------------------------------------------------- encoding
-    def _encoder(self, link: _LinkState, compid: int) -> MavlinkEncoder:
+    def _encoder(self, link: _LinkState, compid: int) -> FrameEncoder:
         enc = link.encoders.get(compid)
         if enc is None:
-            enc = link.encoders[compid] = MavlinkEncoder(self.system_id, compid, self.signing)
+            enc = link.encoders[compid] = FrameEncoder(self.system_id, compid, self.signing)
         return enc
 
     def _gcs_connected(self, link: _LinkState, now_us: int) -> bool:
@@ -158,7 +158,7 @@ class MavlinkEndpoint:
                         lk, now_us):
                     continue
                 enc = self._encoder(lk, o.compid)
-                data = enc.encode(o.msg) if o.msg is not None else enc.encode_payload(*o.raw)  # type: ignore
+                data = enc.encode_message(o.msg) if o.msg is not None else enc.encode_payload(*o.raw)  # type: ignore
                 result.append((lk.name, data))
         self.stats.sent += len(result)
         return result

@@ -66,7 +66,7 @@ class BadInputPipe:
     N_NAN, N_SYSID, N_OLD, N_DUP, N_ATT, N_GARBAGE = 50, 50, 50, 500, 3000, 200
 
     def __init__(self, end: Any) -> None:
-        from companion.link.codec import SPEC_BY_NAME, FrameEncoder
+        from uwbproto.framing import SPEC_BY_NAME, FrameEncoder
 
         self.end = end
         self.vehicle = FrameEncoder(1, 1)     # pretends to be the autopilot

@@ -27,10 +27,10 @@ from companion.failsafe_runtime import (
 from companion.failsafe_runtime.actuators import ActuatorOutputs
 from companion.failsafe_runtime.calibration import HoverThrustCalibrator
 from companion.failsafe_runtime.straight_flight import CruiseTrajectory, start_x_m, straight_flight_legs
-from companion.link.codec import SPEC_BY_NAME, FrameEncoder, FrameParser
 from companion.runtime.config import ConfigError, load_config
 from companion.telemetry import FailsafeMode, FailsafeReason, Severity
 from companion.telemetry.records import decode_failsafe, encode_failsafe
+from uwbproto.framing import SPEC_BY_NAME, FrameEncoder, FrameParser
 
 TICK_US = 2000  # 500 Hz
 G = 9.81

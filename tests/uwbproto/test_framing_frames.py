@@ -7,9 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from companion.link.codec import SPEC_BY_NAME, FrameEncoder, FrameParser, crc16_mcrf4xx
-from sitl.mavlink.codec import MavlinkEncoder, SigningState, encode_v1
 from uwbproto.dialect import uwb as d
+from uwbproto.framing import SPEC_BY_NAME, FrameEncoder, FrameParser, SigningState, crc16_mcrf4xx, encode_v1
 
 
 def _pymavlink_decode(data: bytes):
@@ -44,7 +43,7 @@ def test_our_frames_decode_with_pymavlink_and_trim_trailing_zeros():
 def test_parser_reads_mavlink_1_and_2_signed_frames_and_zero_extends_payloads():
     v2 = bytes(_imu(42).pack(d.MAVLink(None, 1, 1)))
     v1 = encode_v1(d.MAVLink_attitude_message(7, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), 1, 1)
-    signed = MavlinkEncoder(1, 1, SigningState(bytes(range(32)))).encode(_imu(43))
+    signed = FrameEncoder(1, 1, SigningState(bytes(range(32)))).encode_message(_imu(43))
     p = FrameParser()
     frames = p.feed(v2 + v1 + signed)
     assert [(f.msgid, f.version, f.signed) for f in frames] == [(105, 2, False), (30, 1, False),
