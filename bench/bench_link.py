@@ -24,8 +24,8 @@ import time
 import numpy as np
 
 from companion.link import LinkConfig, VehicleLinkCore
-from companion.link import frames as F
 from companion.link.messages import ImuSample
+from uwbproto import frames as F
 from uwbproto.dialect import uwb as d
 from uwbproto.framing import FrameParser
 

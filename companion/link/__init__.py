@@ -14,7 +14,7 @@ Connect, wait for the vehicle, consume samples, command and send::
         link.send_position_target(position_enu_m=p, velocity_enu_m_s=v, acceleration_enu_m_s2=a,
                                   yaw_enu_rad=y)
 
-Project frames (ENU/FLU) and SI units everywhere on this side; :mod:`companion.link.frames` is the only place
+Project frames (ENU/FLU) and SI units everywhere on this side; :mod:`uwbproto.frames` is the only place
 that converts to and from NED/FRD. See ``companion/link/README.md`` for modules, decisions and PX4 settings.
 """
 

@@ -1,6 +1,6 @@
 """Payloads of what the companion sends: external-vision ODOMETRY and offboard setpoints (pure functions).
 
-Inputs are in project frames (world ENU, body FLU) and SI units; :mod:`companion.link.frames` converts them to
+Inputs are in project frames (world ENU, body FLU) and SI units; :mod:`uwbproto.frames` converts them to
 NED/FRD. Each builder returns the full-length payload of its message; the link frames it
 (:class:`~companion.link.codec.FrameEncoder`).
 
@@ -33,7 +33,7 @@ from collections.abc import Sequence
 
 from numpy.typing import ArrayLike
 
-from companion.link import frames
+from uwbproto import frames
 from uwbproto import mavlink as M
 from uwbproto.framing import SPEC_BY_NAME
 

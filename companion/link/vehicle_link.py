@@ -50,7 +50,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from companion.link import constants as C
-from companion.link import frames, outbound
+from companion.link import outbound
 from companion.link.command_client import CommandClient, NotConnected, Params, nan_params
 from companion.link.messages import (
     NAN3,
@@ -68,6 +68,7 @@ from companion.link.messages import (
     VehicleStatus,
 )
 from companion.link.stream_rates import StreamManager
+from uwbproto import frames
 from uwbproto import mavlink as M
 from uwbproto import px4 as PX4
 from uwbproto.framing import SPEC_BY_NAME, SPECS, Frame, FrameEncoder, FrameParser, ParserStats

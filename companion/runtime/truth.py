@@ -5,7 +5,7 @@ HIL_STATE_QUATERNION on the onboard link (25 Hz) with the position as latitude/l
 vehicle sends none, and then the summary simply has no estimation error. The global position is mapped to the
 local world frame with PX4's map projection (azimuthal equidistant on a sphere of radius 6 371 000 m) around
 the vehicle's GPS_GLOBAL_ORIGIN (requested once with MAV_CMD_REQUEST_MESSAGE); vectors and the attitude go
-through `companion.link.frames` (the companion's only NED/FRD ↔ ENU/FLU module).
+through `uwbproto.frames` (the only NED/FRD ↔ ENU/FLU module).
 
 `companion.link` decodes only the messages the runtime consumes and counts the rest as ``ignored``; this
 module registers two extra decoders on the link's sans-I/O core (`TruthTap.install`, through
@@ -19,8 +19,9 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from companion.link import frames
 from uwbproto.framing import SPEC_BY_NAME, Frame
+
+from uwbproto import frames
 
 __all__ = ["TruthSample", "TruthTap", "local_from_global", "EARTH_RADIUS_M"]
 

@@ -27,12 +27,12 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from uwbproto.frames import LocalProjection
 from uwbproto.mavlink import MavSeverity
 
 from sitl.fc.control import TrajectorySetpoint
 from sitl.fc.estimator import NavEstimate
 from sitl.fc.motion import LineMotion
-from sitl.mavlink.frames import LocalProjection
 
 __all__ = ["MissionTarget", "NavEvents", "Navigator"]
 

@@ -20,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from uwbproto.frames import LocalProjection
 from uwbproto.mavlink import MavResult, MavSeverity
 
 from sitl.constants import GRAVITY_M_S2
@@ -44,7 +45,6 @@ from sitl.fc.control import (
 from sitl.fc.estimator import NavEstimate, OnboardEstimator
 from sitl.fc.land_detector import LandDetector
 from sitl.fc.navigator import NavEvents, Navigator
-from sitl.mavlink.frames import LocalProjection
 from sitl.mavlink.params import ParameterTable
 from sitl.mavlink.vehicle_interface import (
     AttitudeTarget,

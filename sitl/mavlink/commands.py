@@ -26,10 +26,10 @@ import math
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from sitl.mavlink import frames
 from sitl.mavlink.outbox import ALL_LINKS, Out
 from sitl.mavlink.protocol import constants as C
 from sitl.mavlink.vehicle_interface import CommandRequest, CommandResult, GeoPoint, VehicleCommands
+from uwbproto import frames
 from uwbproto import mavlink as M
 from uwbproto.dialect import uwb as dialect
 from uwbproto.mavlink import MavResult, MavSeverity

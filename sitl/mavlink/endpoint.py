@@ -22,7 +22,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from sitl.mavlink import frames
 from sitl.mavlink.commands import CommandService
 from sitl.mavlink.mission import MissionService
 from sitl.mavlink.outbox import Out
@@ -50,6 +49,7 @@ from sitl.mavlink.vehicle_interface import (
     VehicleCommands,
     VehicleSnapshot,
 )
+from uwbproto import frames
 from uwbproto import mavlink as M
 from uwbproto.dialect import uwb as d
 from uwbproto.framing import FrameEncoder, MessageParser, Received, SigningState

@@ -12,7 +12,7 @@ Scheduling: each stream has an integer interval (µs) and a next-due time; when 
 time advances by exactly one interval (no float accumulation). A stream that fell more than one interval behind
 (a stalled caller) restarts from ``now`` instead of bursting.
 
-Builders convert the ENU/FLU :class:`VehicleSnapshot` to NED/FRD with ``sitl.mavlink.frames`` only.
+Builders convert the ENU/FLU :class:`VehicleSnapshot` to NED/FRD with :mod:`uwbproto.frames` only.
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ from typing import Any
 from uwbproto.dialect import uwb as d
 from uwbproto.mavlink import MavResult, SysStatusSensor
 
-from sitl.mavlink import frames
 from sitl.mavlink.protocol import constants as C
 from sitl.mavlink.vehicle_interface import VehicleSnapshot
+from uwbproto import frames
 from uwbproto import mavlink as M
 from uwbproto import px4 as PX4
 

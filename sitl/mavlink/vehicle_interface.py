@@ -1,6 +1,6 @@
 """The contract between the MAVLink layer and the flight stack (pure data + a Protocol; no I/O, no clock).
 
-Everything here is in **project frames (ENU world, FLU body) and SI units**; ``sitl.mavlink.frames`` converts
+Everything here is in **project frames (ENU world, FLU body) and SI units**; :mod:`uwbproto.frames` converts
 to and from NED/FRD at the wire. Times are integer microseconds of vehicle (boot) time, ``t_us``/``time_us``.
 
 - :class:`VehicleSnapshot` — what the streams publish, produced by the flight stack (frozen, cheap to build).

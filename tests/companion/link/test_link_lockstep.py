@@ -33,8 +33,8 @@ from companion.link import (
     VehicleLink,
     registered_pipe,
 )
-from companion.link import frames as F
 from sitl.mavlink.vehicle_interface import CommandResult
+from uwbproto import frames as F
 from uwbproto.mavlink import MavResult as SitlResult
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]

@@ -1,4 +1,5 @@
-"""The companion's one place where project frames (ENU world, FLU body) meet MAVLink frames (NED, FRD).
+"""The one place where project frames (ENU world, FLU body) meet MAVLink frames (NED, FRD): the vehicle's
+streams and the companion's link both convert here.
 
 ``docs/conventions.md``: ``p_NED = (p_y, p_x, -p_z)``, ``v_FRD = (v_x, -v_y, -v_z)``,
 ``R_NED_FRD = T_NED_ENU · R_ENU_FLU · T_FLU_FRD``, ``yaw_NED = π/2 − yaw_ENU``. A vehicle flying north has
@@ -30,9 +31,20 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from uwbproto.rotation import (
+    euler_zyx_from_quat,
+    quat_canonical,
+    quat_from_euler_zyx,
+    quat_mul,
+    quat_rotate,
+    wrap_pi,
+    yaw_from_quat,
+)
+
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
+EARTH_RADIUS_M = 6_371_000.0  # PX4 CONSTANTS_RADIUS_OF_EARTH
 _S = math.sqrt(0.5)
 Q_NED_ENU: Quat = (0.0, _S, _S, 0.0)
 Q_FLU_FRD: Quat = (0.0, 1.0, 0.0, 0.0)
@@ -49,7 +61,7 @@ __all__ = [
     "pose_covariance_enu_flu_to_ned_frd", "pose_covariance_ned_frd_to_enu_flu",
     "velocity_covariance_to_mavlink", "covariance_to_upper_triangle", "covariance_from_upper_triangle",
     "diagonal_covariance", "pose_covariance_mavlink_triangle", "velocity_covariance_mavlink_triangle",
-    "variances_mavlink_triangle",
+    "variances_mavlink_triangle", "ned_variances_to_enu", "LocalProjection", "EARTH_RADIUS_M",
 ]
 
 
@@ -85,63 +97,14 @@ def frd_to_flu(v: Sequence[float]) -> Vec3:
 
 
 # ------------------------------------------------------------------------------------------------ quaternions
-def quat_mul(a: Sequence[float], b: Sequence[float]) -> Quat:
-    """Hamilton product ``a ⊗ b`` (scalar first)."""
-    a0, a1, a2, a3 = (float(x) for x in a)
-    b0, b1, b2, b3 = (float(x) for x in b)
-    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
-            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
-
-
-def quat_rotate(q: Sequence[float], v: Sequence[float]) -> Vec3:
-    """``R(q) v`` for a unit quaternion ``q``."""
-    w, x, y, z = (float(c) for c in q)
-    vx, vy, vz = (float(c) for c in v)
-    tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
-    return (vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx))
-
-
-def _canonical(q: Quat) -> Quat:
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    if not (n > 0.0 and math.isfinite(n)):
-        return q  # NaN/zero stay visible to the caller
-    s = (1.0 if q[0] >= 0.0 else -1.0) / n
-    return (q[0] * s, q[1] * s, q[2] * s, q[3] * s)
-
-
 def quat_enu_flu_to_ned_frd(q_enu_flu: Sequence[float]) -> Quat:
     """Attitude ``q_ENU_FLU`` -> ``q_NED_FRD`` (normalised, scalar part >= 0)."""
-    return _canonical(quat_mul(quat_mul(Q_NED_ENU, q_enu_flu), Q_FLU_FRD))
+    return quat_canonical(quat_mul(quat_mul(Q_NED_ENU, q_enu_flu), Q_FLU_FRD))
 
 
 def quat_ned_frd_to_enu_flu(q_ned_frd: Sequence[float]) -> Quat:
     """Attitude ``q_NED_FRD`` -> ``q_ENU_FLU`` (normalised, scalar part >= 0)."""
-    return _canonical(quat_mul(quat_mul(Q_NED_ENU, q_ned_frd), Q_FLU_FRD))
-
-
-def quat_from_euler_zyx(roll: float, pitch: float, yaw: float) -> Quat:
-    """``R = Rz(yaw) Ry(pitch) Rx(roll)`` as a quaternion (MAVLink ATTITUDE angles for ``q_NED_FRD``)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-
-
-def euler_zyx_from_quat(q: Sequence[float]) -> Vec3:
-    """(roll, pitch, yaw) in rad of ``R = Rz(yaw) Ry(pitch) Rx(roll)``."""
-    w, x, y, z = (float(c) for c in q)
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return (roll, pitch, yaw)
-
-
-def wrap_pi(a: float) -> float:
-    """Angle wrapped to [-π, π)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    return quat_canonical(quat_mul(quat_mul(Q_NED_ENU, q_ned_frd), Q_FLU_FRD))
 
 
 def yaw_enu_to_ned(yaw_enu_rad: float) -> float:
@@ -171,7 +134,7 @@ def quat_from_yaw_enu(yaw_enu_rad: float) -> Quat:
 
 def yaw_enu_from_quat(q_enu_flu: Sequence[float]) -> float:
     """Heading (ENU yaw, rad) of an attitude ``q_ENU_FLU`` (ZYX Euler yaw)."""
-    return euler_zyx_from_quat(q_enu_flu)[2]
+    return yaw_from_quat(q_enu_flu)
 
 
 # ------------------------------------------------------------------------------------------------ covariances
@@ -300,3 +263,63 @@ def diagonal_covariance(first: Sequence[float] | None, second: Sequence[float] |
     if second is not None:
         d[3:] = [float(x) for x in second]
     return np.diag(d)
+
+
+def ned_variances_to_enu(var_ned: Sequence[float]) -> Vec3:
+    """Diagonal variances of a world vector (xx, yy, zz) NED -> ENU (a permutation; signs do not matter)."""
+    return (float(var_ned[1]), float(var_ned[0]), float(var_ned[2]))
+
+
+# ------------------------------------------------------------------------------------- geodetic projection
+class LocalProjection:
+    """PX4's map projection (azimuthal equidistant) around a reference point.
+
+    Parameters
+    ----------
+    lat0_deg, lon0_deg : float — reference latitude and longitude, degrees (WGS-84 values on a sphere)
+    alt0_m : float — reference altitude AMSL, m (local ``up = alt - alt0``)
+    """
+
+    __slots__ = ("lat0_deg", "lon0_deg", "alt0_m", "_lat0", "_lon0", "_sin0", "_cos0")
+
+    def __init__(self, lat0_deg: float, lon0_deg: float, alt0_m: float = 0.0) -> None:
+        if not (-90.0 <= lat0_deg <= 90.0 and -180.0 <= lon0_deg <= 180.0):
+            raise ValueError(f"reference outside the globe: lat {lat0_deg} deg, lon {lon0_deg} deg")
+        self.lat0_deg, self.lon0_deg, self.alt0_m = float(lat0_deg), float(lon0_deg), float(alt0_m)
+        self._lat0 = math.radians(lat0_deg)
+        self._lon0 = math.radians(lon0_deg)
+        self._sin0 = math.sin(self._lat0)
+        self._cos0 = math.cos(self._lat0)
+
+    def project(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        """Geodetic -> local ``(north_m, east_m)``."""
+        lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+        sin_lat, cos_lat = math.sin(lat), math.cos(lat)
+        cos_dlon = math.cos(lon - self._lon0)
+        arg = max(-1.0, min(1.0, self._sin0 * sin_lat + self._cos0 * cos_lat * cos_dlon))
+        c = math.acos(arg)
+        k = c / math.sin(c) if abs(c) > 0.0 else 1.0
+        north = k * (self._cos0 * sin_lat - self._sin0 * cos_lat * cos_dlon) * EARTH_RADIUS_M
+        east = k * cos_lat * math.sin(lon - self._lon0) * EARTH_RADIUS_M
+        return (north, east)
+
+    def reproject(self, north_m: float, east_m: float) -> tuple[float, float]:
+        """Local ``(north_m, east_m)`` -> geodetic ``(lat_deg, lon_deg)``."""
+        x, y = north_m / EARTH_RADIUS_M, east_m / EARTH_RADIUS_M
+        c = math.hypot(x, y)
+        if not abs(c) > 0.0:
+            return (self.lat0_deg, self.lon0_deg)
+        sin_c, cos_c = math.sin(c), math.cos(c)
+        lat = math.asin(cos_c * self._sin0 + x * sin_c * self._cos0 / c)
+        lon = self._lon0 + math.atan2(y * sin_c, c * self._cos0 * cos_c - x * self._sin0 * sin_c)
+        return (math.degrees(lat), (math.degrees(lon) + 180.0) % 360.0 - 180.0)
+
+    def enu_from_global(self, lat_deg: float, lon_deg: float, alt_m: float) -> Vec3:
+        """Geodetic + AMSL altitude -> local ENU position, m."""
+        north, east = self.project(lat_deg, lon_deg)
+        return (east, north, alt_m - self.alt0_m)
+
+    def global_from_enu(self, p_enu: Sequence[float]) -> tuple[float, float, float]:
+        """Local ENU position, m -> ``(lat_deg, lon_deg, alt_amsl_m)``."""
+        lat, lon = self.reproject(float(p_enu[1]), float(p_enu[0]))
+        return (lat, lon, self.alt0_m + float(p_enu[2]))

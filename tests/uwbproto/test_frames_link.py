@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from companion.link import frames as F
+from uwbproto import frames as F
 
 
 def test_a_vehicle_flying_north_and_up_is_plus_x_and_minus_z_in_ned():

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from sitl.mavlink import frames as f
+from uwbproto import frames as f
 
 
 def test_north_in_enu_is_north_in_ned():
