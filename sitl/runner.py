@@ -30,7 +30,6 @@ from sitl.mavlink.transport import (
 )
 from sitl.mavlink.vehicle_interface import GeoPoint, GroundTruth
 from sitl.scenario import FaultEvent, Scenario
-from sitl.sensors.esc import RAD_S_PER_RPM
 from sitl.vehicle import SimVehicle
 
 __all__ = ["LINK_TIMEOUT_PARAMS", "SitlInstance", "run_lockstep", "serve_udp", "UdpServer"]
@@ -94,7 +93,7 @@ class SitlInstance:
         if out.imu is not None:
             st.on_imu(t, out.imu.gyro_rad_s, out.imu.accel_m_s2)
         if out.esc is not None:
-            st.on_esc(tuple(w / RAD_S_PER_RPM for w in out.esc.omega_rad_s))
+            st.on_esc(out.esc.omega_rad_s)
         if out.gps is not None:
             st.on_gps(t, out.gps.position_m, out.gps.velocity_m_s, out.gps.eph_m)
         if out.mag_gauss is not None:
@@ -205,4 +204,3 @@ async def serve_udp(instance: SitlInstance, links: list[UdpLinkConfig] | None = 
 
     task = loop.create_task(physics_loop())
     return UdpServer(instance, transport, task)
-

@@ -16,7 +16,7 @@ from typing import Any
 from sitl.airframes import load_airframe
 from sitl.config import ConfigError, Section, merge_overrides, read_toml
 from sitl.physics.airframe import Airframe
-from sitl.sensors.esc import EscParams
+from sitl.sensors.esc import RAD_S_PER_RPM, EscParams
 from sitl.sensors.imu import ImuParams
 from sitl.sensors.navsensors import BaroParams, GpsParams, MagParams
 from sitl.sensors.uwb import P6_DEFAULT_ANCHORS, Anchor, UwbParams
@@ -361,9 +361,10 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
         imu = _parse_imu(imu_s)
         imu_s.finish()
         esc_s = s.table("esc")
+        # the scenario keys are in rpm, an ESC's data-sheet unit; the model works in rad/s
         esc = EscParams(rate_hz=esc_s.number("rate_hz", "Hz", 1000.0, gt=0),
-                        speed_noise_rpm=esc_s.number("speed_noise_rpm", "rpm", 0.0, ge=0),
-                        quantise_rpm=esc_s.boolean("quantise_rpm", True))
+                        speed_noise_rad_s=esc_s.number("speed_noise_rpm", "rpm", 0.0, ge=0) * RAD_S_PER_RPM,
+                        speed_resolution_rad_s=RAD_S_PER_RPM if esc_s.boolean("quantise_rpm", True) else 0.0)
         esc_s.finish()
         mocap_s = s.table("mocap")
         mocap_rate = mocap_s.number("rate_hz", "Hz", 200.0, gt=0)

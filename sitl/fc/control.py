@@ -21,6 +21,7 @@ import numpy as np
 
 from sitl.constants import GRAVITY_M_S2
 from sitl.physics.airframe import Airframe
+from uwbproto.rotation import quat_conj, quat_from_matrix, quat_mul, quat_rotate, quat_rotate_inverse
 
 __all__ = [
     "AttitudeController",
@@ -69,38 +70,15 @@ def quat_from_thrust_and_yaw(z_w: Vec3, yaw_rad: float) -> Quat:
     xx, xy, xz = xx / n, xy / n, xz / n
     yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
     R = ((xx, yx, zx), (xy, yy, zy), (xz, yz, zz))
-    return _quat_from_matrix(R)
+    return quat_from_matrix(R)
 
 
-def _quat_from_matrix(R) -> Quat:  # noqa: ANN001
-    tr = R[0][0] + R[1][1] + R[2][2]
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        return (0.25 * s, (R[2][1] - R[1][2]) / s, (R[0][2] - R[2][0]) / s, (R[1][0] - R[0][1]) / s)
-    if R[0][0] > R[1][1] and R[0][0] > R[2][2]:
-        s = 2.0 * math.sqrt(1.0 + R[0][0] - R[1][1] - R[2][2])
-        return ((R[2][1] - R[1][2]) / s, 0.25 * s, (R[0][1] + R[1][0]) / s, (R[0][2] + R[2][0]) / s)
-    if R[1][1] > R[2][2]:
-        s = 2.0 * math.sqrt(1.0 + R[1][1] - R[0][0] - R[2][2])
-        return ((R[0][2] - R[2][0]) / s, (R[0][1] + R[1][0]) / s, 0.25 * s, (R[1][2] + R[2][1]) / s)
-    s = 2.0 * math.sqrt(1.0 + R[2][2] - R[0][0] - R[1][1])
-    return ((R[1][0] - R[0][1]) / s, (R[0][2] + R[2][0]) / s, (R[1][2] + R[2][1]) / s, 0.25 * s)
-
-
-def _qmul(a: Quat, b: Quat) -> Quat:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
-
-
-def _qconj(q: Quat) -> Quat:
-    return (q[0], -q[1], -q[2], -q[3])
+_E3: Vec3 = (0.0, 0.0, 1.0)
 
 
 def _body_z(q: Quat) -> Vec3:
-    w, x, y, z = q
-    return (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
+    """The body z axis (thrust direction) in world axes, R(q) e3."""
+    return quat_rotate(q, _E3)
 
 
 class PositionController:
@@ -205,9 +183,9 @@ class AttitudeController:
             qr = (0.0, 1.0, 0.0, 0.0)
         n = math.sqrt(sum(c * c for c in qr))
         qr = tuple(c / n for c in qr)
-        q_red = _qmul(qr, q)  # type: ignore[arg-type]
+        q_red = quat_mul(qr, q)  # type: ignore[arg-type]
         # the remaining yaw rotation, scaled by the yaw weight
-        q_mix = _qmul(_qconj(q_red), q_sp)
+        q_mix = quat_mul(quat_conj(q_red), q_sp)
         w = _clip(q_mix[0], -1.0, 1.0)
         if w < 0:
             q_mix = (-q_mix[0], -q_mix[1], -q_mix[2], -q_mix[3])
@@ -215,15 +193,14 @@ class AttitudeController:
         angle_w = math.acos(_clip(w, -1.0, 1.0)) * yaw_w
         sz = q_mix[3]
         q_mix = (math.cos(angle_w), 0.0, 0.0, math.sin(angle_w) * (1.0 if sz >= 0 else -1.0))
-        q_d = _qmul(q_red, q_mix)
-        qe = _qmul(_qconj(q), q_d)
+        q_d = quat_mul(q_red, q_mix)
+        qe = quat_mul(quat_conj(q), q_d)
         sign = 1.0 if qe[0] >= 0 else -1.0
         e = (2 * sign * qe[1], 2 * sign * qe[2], 2 * sign * qe[3])
         rate = [gains[0] * e[0], gains[1] * e[1], gains[2] * e[2]]
         # yaw-rate feed-forward (world z in body axes)
         if yaw_rate_ff_rad_s and math.isfinite(yaw_rate_ff_rad_s):
-            qw, qx, qy, qz = q
-            zb = (2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy))  # Rᵀ e3
+            zb = quat_rotate_inverse(q, _E3)  # Rᵀ e3
             for j in range(3):
                 rate[j] += zb[j] * yaw_rate_ff_rad_s
         lim = (math.radians(P("MC_ROLLRATE_MAX")), math.radians(P("MC_PITCHRATE_MAX")),

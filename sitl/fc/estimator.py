@@ -27,6 +27,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl.constants import GRAVITY_M_S2
+from uwbproto.rotation import (
+    quat_from_rotvec,
+    quat_mul,
+    quat_normalize,
+    quat_rotate,
+    quat_rotate_inverse,
+    wrap_pi,
+    yaw_from_quat,
+)
 
 __all__ = ["EstimatorConfig", "NavEstimate", "OnboardEstimator"]
 
@@ -65,52 +74,7 @@ class NavEstimate:
 
     @property
     def yaw_rad(self) -> float:
-        w, x, y, z = self.q_wxyz
-        return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def _quat_mul(a, b):  # noqa: ANN001, ANN202 - 4-tuples
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw)
-
-
-def _quat_exp(v: Vec3):  # noqa: ANN202
-    """Quaternion of the rotation vector v (rad)."""
-    angle = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    if angle < 1e-12:
-        return (1.0, 0.5 * v[0], 0.5 * v[1], 0.5 * v[2])
-    s = math.sin(0.5 * angle) / angle
-    return (math.cos(0.5 * angle), s * v[0], s * v[1], s * v[2])
-
-
-def _rotate(q, v: Vec3) -> Vec3:  # noqa: ANN001
-    """R(q) v."""
-    w, x, y, z = q
-    r00 = 1 - 2 * (y * y + z * z)
-    r01 = 2 * (x * y - w * z)
-    r02 = 2 * (x * z + w * y)
-    r10 = 2 * (x * y + w * z)
-    r11 = 1 - 2 * (x * x + z * z)
-    r12 = 2 * (y * z - w * x)
-    r20 = 2 * (x * z - w * y)
-    r21 = 2 * (y * z + w * x)
-    r22 = 1 - 2 * (x * x + y * y)
-    return (r00 * v[0] + r01 * v[1] + r02 * v[2], r10 * v[0] + r11 * v[1] + r12 * v[2],
-            r20 * v[0] + r21 * v[1] + r22 * v[2])
-
-
-def _rotate_t(q, v: Vec3) -> Vec3:  # noqa: ANN001
-    """R(q)ᵀ v."""
-    w, x, y, z = q
-    return _rotate((w, -x, -y, -z), v)
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+        return yaw_from_quat(self.q_wxyz)
 
 
 class OnboardEstimator:
@@ -120,7 +84,7 @@ class OnboardEstimator:
                  yaw_rad: float = 0.0, gravity_m_s2: float = GRAVITY_M_S2) -> None:
         self.cfg = config or EstimatorConfig()
         self.g = gravity_m_s2
-        self.q = _quat_exp((0.0, 0.0, yaw_rad))
+        self.q = quat_from_rotvec((0.0, 0.0, yaw_rad))
         self.p = list(position_m)
         self.v = [0.0, 0.0, 0.0]
         self.a = (0.0, 0.0, 0.0)
@@ -156,7 +120,7 @@ class OnboardEstimator:
         self.omega = w
         if not self._aided(t_us):
             # unaided: pull the tilt towards the accelerometer's direction (near-hover assumption)
-            f_w = _rotate(self.q, accel_m_s2)
+            f_w = quat_rotate(self.q, accel_m_s2)
             norm = math.sqrt(f_w[0] ** 2 + f_w[1] ** 2 + f_w[2] ** 2)
             if norm > 0.5 * self.g:
                 # rotation that takes the measured specific-force direction to e3, scaled
@@ -165,17 +129,15 @@ class OnboardEstimator:
                 self._pending_corr[1] += k * (-f_w[0] / norm)
         # apply the world-frame correction in body axes, a little per step
         corr_w = self._pending_corr
-        corr_b = _rotate_t(self.q, (corr_w[0], corr_w[1], corr_w[2]))
+        corr_b = quat_rotate_inverse(self.q, (corr_w[0], corr_w[1], corr_w[2]))
         self._pending_corr = [0.0, 0.0, 0.0]
         # slow gyro bias from the corrections (bias = − mean correction rate)
         kb = dt / cfg.gyro_bias_tau_s
         for j in range(3):
             self.gyro_bias[j] -= kb * corr_b[j] / dt if dt > 0 else 0.0
         rot = (w[0] * dt + corr_b[0], w[1] * dt + corr_b[1], w[2] * dt + corr_b[2])
-        q = _quat_mul(self.q, _quat_exp(rot))
-        n = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-        self.q = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
-        f_w = _rotate(self.q, accel_m_s2)
+        self.q = quat_normalize(quat_mul(self.q, quat_from_rotvec(rot)))
+        f_w = quat_rotate(self.q, accel_m_s2)
         a = (f_w[0], f_w[1], f_w[2] - self.g)
         self.a = a
         for j in range(3):
@@ -266,12 +228,12 @@ class OnboardEstimator:
             return  # external-vision yaw wins while it is current (EKF2_EV_CTRL yaw bit)
         if source == "vision":
             self._last_heading_from_ev_us = t_us
-        err = _wrap(yaw_rad - self.yaw_rad)
+        err = wrap_pi(yaw_rad - self.yaw_rad)
         last = self._last_heading_us
         self._last_heading_us = t_us
         if abs(err) > math.radians(30.0) or last is None:
             # first heading, or a large disagreement (vision frame alignment): reset the heading
-            self.q = _quat_mul(_quat_exp((0.0, 0.0, err)), self.q)
+            self.q = quat_mul(quat_from_rotvec((0.0, 0.0, err)), self.q)
             return
         dt = min(max((t_us - last) * 1e-6, 0.0), 0.5)
         self._pending_corr[2] += err * min(1.0, dt / self.cfg.heading_tau_s)
@@ -279,8 +241,7 @@ class OnboardEstimator:
     # --------------------------------------------------------------------------------------------- outputs --
     @property
     def yaw_rad(self) -> float:
-        w, x, y, z = self.q
-        return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        return yaw_from_quat(self.q)
 
     def estimate(self) -> NavEstimate:
         if self._cached is not None and self._cached[0] == self._revision:

@@ -27,12 +27,12 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from uwbproto.frames import LocalProjection
-from uwbproto.mavlink import MavSeverity
-
 from sitl.fc.control import TrajectorySetpoint
 from sitl.fc.estimator import NavEstimate
 from sitl.fc.motion import LineMotion
+from uwbproto import frames
+from uwbproto.frames import LocalProjection
+from uwbproto.mavlink import MavSeverity
 
 __all__ = ["MissionTarget", "NavEvents", "Navigator"]
 
@@ -203,15 +203,15 @@ class Navigator:
                 else:
                     pos = self.projection.enu_from_global(lat, lon, alt)
             elif frame in LOCAL_NED_FRAMES:
-                pos = (float(it.y), float(it.x), -float(it.z))
+                pos = frames.ned_to_enu((it.x, it.y, it.z))   # the MAVLink boundary's one conversion
             else:
                 continue
             accept = float(it.param2) if cmd == NAV_WAYPOINT and math.isfinite(it.param2) and it.param2 > 0 \
                 else self.param("NAV_ACC_RAD")
             hold = float(it.param1) if cmd in (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_DELAY) and \
                 math.isfinite(it.param1) else 0.0
-            yaw_ned = float(it.param4) if cmd == NAV_WAYPOINT else NAN
-            yaw = math.pi / 2 - math.radians(yaw_ned) if math.isfinite(yaw_ned) else NAN
+            yaw_ned_deg = float(it.param4) if cmd == NAV_WAYPOINT else NAN    # MAV_CMD_NAV_WAYPOINT param4
+            yaw = frames.yaw_ned_to_enu(math.radians(yaw_ned_deg)) if math.isfinite(yaw_ned_deg) else NAN
             out.append(MissionTarget(int(it.seq), cmd, pos, accept, hold, yaw, speed))
             last = pos
         return out

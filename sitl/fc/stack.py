@@ -20,8 +20,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from uwbproto.frames import LocalProjection
-from uwbproto.mavlink import MavResult, MavSeverity
 
 from sitl.constants import GRAVITY_M_S2
 from sitl.fc.commander import (
@@ -67,6 +65,9 @@ from sitl.mavlink.vehicle_interface import (
 )
 from sitl.physics.airframe import Airframe
 from sitl.sensors.navsensors import Magnetometer
+from uwbproto.frames import LocalProjection
+from uwbproto.mavlink import MavResult, MavSeverity
+from uwbproto.rotation import euler_zyx_from_quat, yaw_from_quat
 
 __all__ = ["FlightStack", "FlightStackConfig", "FaultSink", "ParamView"]
 
@@ -172,7 +173,7 @@ class FlightStack:
         self._imu_n = 0
         self._last_imu: ImuSample | None = None
         self._last_gyro: Vec3 = (0.0, 0.0, 0.0)
-        self._esc_rpm: tuple[float, ...] = (0.0,) * airframe.n_rotors
+        self._esc_speed_rad_s: tuple[float, ...] = (0.0,) * airframe.n_rotors
         self._next_est_us = 0
         self._next_rate_us = 0
         self._next_att_us = 0
@@ -268,8 +269,9 @@ class FlightStack:
         self._last_gyro = gyro_rad_s
         self._last_imu = ImuSample(t_us, gyro_rad_s, accel_m_s2)
 
-    def on_esc(self, rpm: tuple[float, ...]) -> None:
-        self._esc_rpm = rpm
+    def on_esc(self, speed_rad_s: tuple[float, ...]) -> None:
+        """Measured rotor speed magnitudes |Ω_i| from the ESC telemetry, rad/s, motor order."""
+        self._esc_speed_rad_s = speed_rad_s
 
     def on_gps(self, t_us: int, position_m: Vec3, velocity_m_s: Vec3, eph_m: float) -> None:
         if self.faults.gps_off or self.cfg.aiding != "gps":
@@ -302,9 +304,8 @@ class FlightStack:
     def _failure_detector(self, est: NavEstimate) -> None:
         """PX4's attitude failure detector: roll or pitch beyond FD_FAIL_R / FD_FAIL_P for FD_FAIL_*_TTRI.
         With CBRK_FLIGHTTERM set (the v1.16 default) PX4 only reports it; so does this emulation."""
-        w, x, y, z = est.q_wxyz
-        roll = math.degrees(math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
-        pitch = math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))))
+        roll_rad, pitch_rad, _ = euler_zyx_from_quat(est.q_wxyz)
+        roll, pitch = math.degrees(roll_rad), math.degrees(pitch_rad)
         bad = self.cmdr.armed and (abs(roll) > self.param("FD_FAIL_R") or abs(pitch) > self.param("FD_FAIL_P"))
         if not bad:
             self._attitude_fail_since_us = None
@@ -745,8 +746,7 @@ class FlightStack:
                                               max(sigma, self.param("EKF2_EVP_NOISE"))):
             self._last_ev_us = now_us
         if bits & 8 and sample.q_enu_flu is not None:
-            w, x, y, z = sample.q_enu_flu
-            self.est.aid_heading(now_us, math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)), "vision")
+            self.est.aid_heading(now_us, yaw_from_quat(sample.q_enu_flu), "vision")
 
     def manual_control(self, control: ManualControlInput, now_us: int) -> None:
         self.manual = control
@@ -827,7 +827,7 @@ class FlightStack:
             epv_m=min(est.epv_m, 1e3),
             distance_to_ground_m=max(est.position_m[2], 0.0),
             imu=self._last_imu,
-            esc_rpm=self._esc_rpm,
+            esc_speed_rad_s=self._esc_speed_rad_s,
             actuator_outputs=tuple(self._motor_u),
             attitude_target=AttitudeTargetState(self._q_sp, self._rate_sp, self._thrust_sp),
             position_target=position_target,

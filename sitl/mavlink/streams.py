@@ -21,14 +21,14 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from uwbproto.dialect import uwb as d
-from uwbproto.mavlink import MavResult, SysStatusSensor
-
 from sitl.mavlink.protocol import constants as C
 from sitl.mavlink.vehicle_interface import VehicleSnapshot
+from sitl.sensors.esc import RAD_S_PER_RPM
 from uwbproto import frames
 from uwbproto import mavlink as M
 from uwbproto import px4 as PX4
+from uwbproto.dialect import uwb as d
+from uwbproto.mavlink import MavResult, SysStatusSensor
 
 ONBOARD = "onboard"
 GCS = "gcs"
@@ -294,11 +294,12 @@ def build_highres_imu(s: VehicleSnapshot, ctx: BuildContext) -> Any:
 
 
 def build_esc_status(s: VehicleSnapshot, ctx: BuildContext) -> list[Any] | None:
-    if not s.esc_rpm:
+    if not s.esc_speed_rad_s:
         return None
     out = []
-    for index in range(0, len(s.esc_rpm), 4):
-        rpm = [int(round(r)) if math.isfinite(r) else 0 for r in s.esc_rpm[index:index + 4]]
+    for index in range(0, len(s.esc_speed_rad_s), 4):
+        # ESC_STATUS.rpm is the wire's unit: the one rad/s -> rpm conversion of the vehicle
+        rpm = [int(round(w / RAD_S_PER_RPM)) if math.isfinite(w) else 0 for w in s.esc_speed_rad_s[index:index + 4]]
         rpm += [0] * (4 - len(rpm))
         out.append(d.MAVLink_esc_status_message(index, s.time_us, rpm, [0.0] * 4, [0.0] * 4))
     return out

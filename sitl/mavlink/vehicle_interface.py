@@ -180,7 +180,7 @@ class VehicleSnapshot:
     imu: ImuSample | None = None
     gps_fix_type: int = 3  # GPS_FIX_TYPE_3D_FIX
     gps_satellites: int = 10
-    esc_rpm: tuple[float, ...] = ()  # measured rotor speed magnitudes, rpm, motor order
+    esc_speed_rad_s: tuple[float, ...] = ()  # measured rotor speed magnitudes |Ω_i|, rad/s, motor order
     actuator_outputs: tuple[float, ...] = ()  # motor commands normalised 0..1 (SERVO_OUTPUT_RAW)
     attitude_target: AttitudeTargetState | None = None
     position_target: PositionTargetState | None = None

@@ -46,6 +46,8 @@ import numpy as np
 
 from sitl.constants import GRAVITY_M_S2
 from sitl.physics.airframe import Airframe
+from uwbproto import rotation
+from uwbproto.rotation import quat_mul_rotvec, quat_to_matrix9
 
 __all__ = ["ContactState", "Quadrotor", "RigidBodyState"]
 
@@ -81,11 +83,10 @@ class RigidBodyState:
     def at_rest(position_m: tuple[float, float, float] = (0.0, 0.0, 0.0), yaw_rad: float = 0.0,
                 n_rotors: int = 4) -> RigidBodyState:
         """Level, still, motors stopped, at ``position_m`` with heading ``yaw_rad`` (from east towards north)."""
-        half = 0.5 * yaw_rad
         return RigidBodyState(
             position_m=np.array(position_m, dtype=float),
             velocity_m_s=np.zeros(3),
-            quat_wxyz=np.array([math.cos(half), 0.0, 0.0, math.sin(half)]),
+            quat_wxyz=np.array(rotation.quat_from_euler_zyx(0.0, 0.0, yaw_rad)),
             omega_rad_s=np.zeros(3),
             rotor_omega_rad_s=np.zeros(n_rotors),
         )
@@ -95,16 +96,8 @@ class RigidBodyState:
         return quat_to_matrix(self.quat_wxyz)
 
 
-def _rotation(qw: float, qx: float, qy: float, qz: float) -> tuple[float, ...]:
-    """The nine elements of R(q), row by row, from plain floats (the hot paths use this, not numpy)."""
-    return (1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy),
-            2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx),
-            2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy))
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a unit quaternion ``q_wxyz``."""
-    return np.array(_rotation(*(float(c) for c in q))).reshape(3, 3)
+#: Rotation matrix of a unit quaternion ``q_wxyz`` (the one implementation, `uwbproto.rotation`).
+quat_to_matrix = rotation.quat_to_matrix
 
 
 class Quadrotor:
@@ -262,7 +255,7 @@ class Quadrotor:
         ax, ay, az = self._acc
         az += self.gravity_m_s2
         y = self._y
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(y[6], y[7], y[8], y[9])
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_matrix9(y[6], y[7], y[8], y[9])
         # Rᵀ v
         return (
             r00 * ax + r10 * ay + r20 * az,
@@ -372,7 +365,7 @@ class Quadrotor:
             dspin += drot[i]
         ipzz, m = self._ipzz, self._mass
 
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(qw, qx, qy, qz)  # R_WB
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_matrix9(qw, qx, qy, qz)  # R_WB
 
         # aerodynamic force (6.5) in body axes on the air-relative velocity
         ka = self._ka
@@ -465,19 +458,8 @@ class Quadrotor:
         y1 = [a + h * b for a, b in zip(y0[:13], k2[:13], strict=True)]
         y1 += [c + (w - c) * e_full for c, w in zip(cmd_signed, y0[13:13 + n], strict=True)]
         # attitude on the group with the midpoint body rate
-        p, q, r = ymid[10], ymid[11], ymid[12]
-        rate = math.sqrt(p * p + q * q + r * r)
-        half = 0.5 * h * rate
-        if rate > 1e-12:
-            sn = math.sin(half) / rate
-            dw, dx, dy, dz = math.cos(half), sn * p, sn * q, sn * r
-        else:
-            dw, dx, dy, dz = 1.0, 0.5 * h * p, 0.5 * h * q, 0.5 * h * r
-        qw, qx, qy, qz = y0[6], y0[7], y0[8], y0[9]
-        y1[6] = qw * dw - qx * dx - qy * dy - qz * dz
-        y1[7] = qw * dx + qx * dw + qy * dz - qz * dy
-        y1[8] = qw * dy - qx * dz + qy * dw + qz * dx
-        y1[9] = qw * dz + qx * dy - qy * dx + qz * dw
+        y1[6], y1[7], y1[8], y1[9] = quat_mul_rotvec(y0[6], y0[7], y0[8], y0[9],
+                                                     h * ymid[10], h * ymid[11], h * ymid[12])
         return y1, [k2[3], k2[4], k2[5]]
 
     def state_derivative(self) -> np.ndarray:
@@ -488,8 +470,7 @@ class Quadrotor:
 
     # ----------------------------------------------------------------------------------------- the floor --
     def _tilt_rad(self) -> float:
-        qx, qy = self._y[7], self._y[8]
-        r22 = 1 - 2 * (qx * qx + qy * qy)
+        r22 = quat_to_matrix9(*self._y[6:10])[8]
         return math.acos(max(-1.0, min(1.0, r22)))
 
     def _touch_down(self) -> None:

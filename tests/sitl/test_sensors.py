@@ -78,12 +78,15 @@ def test_a_seed_gives_identical_samples_and_another_seed_does_not():
     assert not np.array_equal(g1, g3)
 
 
-def test_esc_reports_whole_rpm_and_noise_when_configured():
+def test_esc_reports_whole_rpm_in_rad_s_and_noise_when_configured():
     esc = EscTelemetry(EscParams(), 4, np.random.default_rng(0))
     s = esc.sample(0, [437.4, 0.0, 500.0, 100.0], [2.0, 0.0, 2.5, 0.5], [437.4, 0.0, 500.0, 100.0])
-    assert s.rpm == (round(437.4 / RAD_S_PER_RPM), 0, round(500 / RAD_S_PER_RPM), round(100 / RAD_S_PER_RPM))
+    # the default resolution is 1 rpm, the speed stays in rad/s: exact multiples of 2π/60
+    whole = (round(437.4 / RAD_S_PER_RPM), 0, round(500 / RAD_S_PER_RPM), round(100 / RAD_S_PER_RPM))
+    assert s.omega_rad_s == tuple(n * RAD_S_PER_RPM for n in whole)
     assert s.omega_rad_s[0] == pytest.approx(437.4, abs=RAD_S_PER_RPM / 2)
-    noisy = EscTelemetry(EscParams(speed_noise_rpm=20.0, quantise_rpm=False), 1, np.random.default_rng(0))
+    noisy = EscTelemetry(EscParams(speed_noise_rad_s=20.0 * RAD_S_PER_RPM, speed_resolution_rad_s=0.0), 1,
+                         np.random.default_rng(0))
     rpm = np.array([noisy.sample(k, [400.0], [1.0], [400.0]).omega_rad_s[0] / RAD_S_PER_RPM for k in range(20000)])
     assert np.std(rpm) == pytest.approx(20.0, rel=0.03)
     assert np.mean(rpm) == pytest.approx(400.0 / RAD_S_PER_RPM, abs=1.0)
