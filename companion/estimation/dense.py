@@ -18,7 +18,7 @@ from uwbproto.rotation import quat_canonical, quat_from_rotvec, quat_mul
 from .attitude import exps, quat_to_matrix
 from .ekf import dynamics, jacobians, process_noise_scale
 from .params import EkfParams, Mode
-from .state import EkfState, FloatArray, ImuSample, Innovation, Reason, RotorInput, rejected
+from .state import EkfState, FloatArray, ImuSample, Innovation, Reason, RotorInput, innovation_test_ratio, rejected
 
 __all__ = ["predict_dense", "update_accel_dense", "update_range_dense", "reset_dense", "joseph_update"]
 
@@ -100,7 +100,7 @@ def update_range_dense(state: EkfState, range_m: float, anchor_W_m: FloatArray, 
     H[0, 0:3] = d / h
     nu = range_m - h
     S = float((H @ state.P @ H.T)[0, 0]) + params.uwb_var_m2
-    ratio = nu * nu / (S * params.uwb_gate_nis)
+    ratio = innovation_test_ratio(nu, S, params.uwb_gate_nis)
     if ratio > 1.0:
         return state, Innovation(nu, S, ratio, False, Reason.GATE)
     x, P, _ = joseph_update(state.x, state.P, H, np.array([nu]), np.array([[params.uwb_var_m2]]))

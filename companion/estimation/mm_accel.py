@@ -27,13 +27,21 @@ References
 
 from __future__ import annotations
 
-import math
-
 from uwbproto.rotation import quat_to_matrix9
 
 from .ekf import NumericalError, finalize, reset_attitude, scalar_update, sequential_update3
 from .params import EkfParams
-from .state import EkfState, ImuSample, Innovation, Reason, RotorInput, accepted, rejected
+from .state import (
+    EkfState,
+    ImuSample,
+    Innovation,
+    Reason,
+    RotorInput,
+    accepted,
+    all_finite,
+    innovation_test_ratio,
+    rejected,
+)
 
 __all__ = ["update_accel", "update_zero_velocity", "touchdown", "accel_gain", "accel_model"]
 
@@ -88,7 +96,7 @@ def update_accel(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: floa
     """
     z = imu.accel_m_s2
     z0, z1, z2 = z.tolist() if hasattr(z, "tolist") else z
-    if not (math.isfinite(z0) and math.isfinite(z1) and math.isfinite(z2)):
+    if not all_finite((z0, z1, z2)):
         bad = rejected(Reason.NON_FINITE)
         return state, (bad, bad, bad)
     rate = params.nominal_dt_s / dt_s
@@ -121,6 +129,7 @@ def update_accel(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: floa
         return state, (bad, bad, bad)
     n0, n1, n2 = nu_seq
     s0, s1, s2 = s
+    # `innovation_test_ratio` inlined (the default hot path; ν and s are finite here, s > 0)
     return EkfState(x, P, q), (accepted(n0, s0, n0 * n0 / (s0 * gate)),
                                accepted(n1, s1, n1 * n1 / (s1 * gate)),
                                accepted(n2, s2, n2 * n2 / (s2 * gate)))
@@ -141,7 +150,7 @@ def _update_accel_gated(state: EkfState, c0: int, H: tuple[float, ...], nu: tupl
         nu_k = nu[k] - (row[0] * dx[0] + row[1] * dx[1] + row[2] * dx[2])
         s_pred = float(sum(h[a] * h[b] * P[idx[a],
                                            idx[b]] for a in range(len(h)) for b in range(len(h)))) + r[k]
-        ratio = nu_k * nu_k / (s_pred * params.accel_gate_nis)
+        ratio = innovation_test_ratio(nu_k, s_pred, params.accel_gate_nis)
         if ratio > 1.0:
             out.append(Innovation(nu_k, s_pred, ratio, False, Reason.GATE))
             continue

@@ -27,7 +27,7 @@ from uwbproto.rotation import quat_to_matrix9
 
 from .ekf import finalize, reset_attitude
 from .params import EkfParams
-from .state import EkfState, FloatArray, Innovation, Reason, accepted, rejected
+from .state import EkfState, FloatArray, Innovation, Reason, accepted, innovation_test_ratio, rejected
 
 __all__ = ["update_range", "range_prediction"]
 
@@ -86,7 +86,7 @@ def update_range(state: EkfState, range_m: float, anchor_W_m: FloatArray | tuple
     if not s > 0.0 or not math.isfinite(s):
         return state, rejected(Reason.NUMERIC, nu, s)
     gate = params.uwb_gate_nis
-    ratio = nu * nu / (s * gate)
+    ratio = innovation_test_ratio(nu, s, gate)
     if nu * nu > gate * s:                                          # Mahalanobis test, no division
         return state, Innovation(nu, s, ratio, False, Reason.GATE)
     x_new = state.x + PHt * (nu / s)                                # x + K ν

@@ -19,6 +19,8 @@ index     name   meaning
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from enum import IntEnum, StrEnum
 from typing import NamedTuple
 
@@ -129,6 +131,26 @@ class Innovation(NamedTuple):
     def nis(self) -> float:
         """Normalised innovation squared ν²/S."""
         return self.nu * self.nu / self.S if self.S > 0.0 else float("nan")
+
+
+def innovation_test_ratio(nu: float, S: float, gate_nis: float) -> float:
+    """The innovation test ratio (ν²/S)/gate_nis: the normalised innovation squared over the χ² gate, as PX4's
+    EKF2 reports it (> 1: the gate rejects). NaN when S ≤ 0 or ν is not finite. The one implementation: the
+    range update, the dense baseline and the runtime's range telemetry all call it."""
+    if not (S > 0.0 and math.isfinite(nu)):
+        return math.nan
+    return nu * nu / (S * gate_nis)
+
+
+def all_finite(values: Sequence[float]) -> bool:
+    """True when no value is NaN or ±inf — the one input finiteness check of the estimation core.
+
+    Sums first (a NaN or inf anywhere makes the sum non-finite; one C loop, cheap per sample) and checks each
+    value only when the sum is not finite, so finite values whose sum overflows are still accepted.
+    """
+    if math.isfinite(sum(values)):
+        return True
+    return all(math.isfinite(v) for v in values)
 
 
 def accepted(nu: float, S: float, test_ratio: float) -> Innovation:

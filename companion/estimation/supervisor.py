@@ -22,7 +22,7 @@ from enum import StrEnum
 import numpy as np
 
 from .params import SupervisorParams
-from .state import EkfState, Innovation, Reason
+from .state import EkfState, Innovation, Reason, all_finite
 
 __all__ = ["Fault", "Flag", "check_state", "HealthMonitor", "HealthSummary", "AnchorHealth"]
 
@@ -63,7 +63,7 @@ def check_state(state: EkfState, params: SupervisorParams) -> Fault | None:
     xl = state.x.tolist()
     d = state.P.diagonal().tolist()
     ql = state.q_ref.tolist()
-    if not math.isfinite(sum(xl) + sum(d) + sum(ql)):
+    if not (all_finite(xl) and all_finite(d) and all_finite(ql)):
         return Fault.NON_FINITE
     lim = params.max_position_m
     if xl[0] > lim or xl[0] < -lim or xl[1] > lim or xl[1] < -lim or xl[2] > lim or xl[2] < -lim:
