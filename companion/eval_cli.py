@@ -30,7 +30,7 @@ from companion.estimation.params import (
     QDiscretisation,
 )
 from companion.estimation.replay import ReplayResult, config_for_log, replay
-from companion.flightlog import FlightLog, FlightLogError, load_flightlog
+from uwbproto.flightlog import FlightLog, FlightLogError, load_flightlog
 
 __all__ = ["main", "build_parser", "plot"]
 

@@ -1,6 +1,6 @@
 """Offline flight of a scenario: the vehicle core flown by the truth-feedback controller, recorded to a log.
 
-``fly(load_scenario("hover"))`` returns a :class:`~sitl.flightlog.FlightLog` with the truth and every sensor
+``fly(load_scenario("hover"))`` returns a :class:`~uwbproto.flightlog.FlightLog` with the truth and every sensor
 sample; the estimator replays such logs. This is a plain loop over integer-microsecond steps (no event loop,
 no I/O) and is bit-reproducible for a given scenario seed.
 """
@@ -14,11 +14,12 @@ from typing import Any
 
 import numpy as np
 
-from sitl.flightlog import FlightLog, FlightRecorder
+from sitl.flightlog import FlightRecorder
 from sitl.patterns import build_reference
 from sitl.scenario import Scenario
 from sitl.truth_controller import TruthController
 from sitl.vehicle import SimVehicle
+from uwbproto.flightlog import FlightLog
 
 __all__ = ["FlightSummary", "fly", "summarise"]
 

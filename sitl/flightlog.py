@@ -1,17 +1,12 @@
-"""Flight logs: truth + every sensor sample with timestamps, in the documented ``.npz`` format.
+"""The vehicle's flight recorder: collects truth and every sensor sample of a run into a flight log.
 
-The format is defined in ``docs/flightlog.md`` (format ``uwb-flightlog``, version 1). :class:`FlightRecorder`
-collects samples during a run; :meth:`FlightLog.save` writes them and :meth:`FlightLog.load` reads them back.
+The format (``uwb-flightlog`` v1, ``docs/flightlog.md``), its writer and its reader are in
+:mod:`uwbproto.flightlog`; :class:`FlightRecorder` packs a run into a :class:`~uwbproto.flightlog.FlightLog`.
 Saved files are byte-for-byte reproducible: array order, dtypes and zip timestamps are fixed.
 """
 
 from __future__ import annotations
 
-import io
-import json
-import zipfile
-from dataclasses import dataclass, fields
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -19,93 +14,9 @@ import numpy as np
 from sitl.sensors.esc import EscSample
 from sitl.sensors.imu import ImuSample
 from sitl.sensors.uwb import RangeMeasurement
+from uwbproto.flightlog import FORMAT, VERSION, FlightLog
 
-__all__ = ["FORMAT", "VERSION", "FlightLog", "FlightLogError", "FlightRecorder"]
-
-FORMAT = "uwb-flightlog"
-VERSION = 1
-
-
-class FlightLogError(ValueError):
-    """A file is not a flight log this code can read."""
-
-
-@dataclass(frozen=True)
-class FlightLog:
-    """All streams of one flight (see ``docs/flightlog.md`` for every field's frame and unit)."""
-
-    meta: dict[str, Any]
-    imu_t_us: np.ndarray
-    imu_gyro_rad_s: np.ndarray
-    imu_accel_m_s2: np.ndarray
-    esc_t_us: np.ndarray
-    esc_omega_rad_s: np.ndarray
-    esc_current_A: np.ndarray
-    motor_cmd_rad_s: np.ndarray
-    truth_t_us: np.ndarray
-    truth_pos_m: np.ndarray
-    truth_vel_m_s: np.ndarray
-    truth_quat_wxyz: np.ndarray
-    truth_omega_rad_s: np.ndarray
-    truth_acc_m_s2: np.ndarray
-    uwb_t_us: np.ndarray
-    uwb_rx_t_us: np.ndarray
-    uwb_anchor: np.ndarray
-    uwb_range_m: np.ndarray
-    uwb_true_range_m: np.ndarray
-    uwb_kind: np.ndarray
-    anchors_pos_m: np.ndarray
-    setpoint_t_us: np.ndarray
-    setpoint_pos_m: np.ndarray
-    setpoint_vel_m_s: np.ndarray
-    setpoint_acc_m_s2: np.ndarray
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "meta"}
-
-    def save(self, path: str | Path) -> Path:
-        """Write the log (an uncompressed zip of ``.npy`` members with fixed timestamps)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        members = {"meta_json": np.frombuffer(json.dumps(self.meta, sort_keys=True).encode(), dtype=np.uint8)}
-        members.update(self.arrays())
-        with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as zf:
-            for name, arr in members.items():
-                buf = io.BytesIO()
-                np.save(buf, np.ascontiguousarray(arr), allow_pickle=False)
-                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-                info.external_attr = 0o644 << 16
-                zf.writestr(info, buf.getvalue())
-        return path
-
-    @classmethod
-    def load(cls, path: str | Path) -> FlightLog:
-        path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                data = {k: npz[k] for k in npz.files}
-        except FileNotFoundError:
-            raise FlightLogError(f"{path}: no such file") from None
-        except (OSError, ValueError, zipfile.BadZipFile) as err:
-            raise FlightLogError(f"{path}: not a flight log ({err})") from None
-        if "meta_json" not in data:
-            raise FlightLogError(f"{path}: not a flight log (no meta_json)")
-        meta = json.loads(bytes(data.pop("meta_json")).decode())
-        if meta.get("format") != FORMAT:
-            raise FlightLogError(f"{path}: format {meta.get('format')!r} is not {FORMAT!r}")
-        if int(meta.get("version", 0)) > VERSION:
-            raise FlightLogError(f"{path}: version {meta.get('version')} is newer than this reader ({VERSION})")
-        missing = [f.name for f in fields(cls) if f.name != "meta" and f.name not in data]
-        if missing:
-            raise FlightLogError(f"{path}: missing streams {', '.join(missing)}")
-        return cls(meta=meta, **{f.name: data[f.name] for f in fields(cls) if f.name != "meta"})
-
-    def duration_s(self) -> float:
-        return float(self.truth_t_us[-1] - self.truth_t_us[0]) * 1e-6 if len(self.truth_t_us) > 1 else 0.0
-
-    def peak_speed_m_s(self) -> float:
-        return float(np.max(np.linalg.norm(self.truth_vel_m_s, axis=1))) if len(self.truth_vel_m_s) else 0.0
-
+__all__ = ["FlightRecorder"]
 
 class FlightRecorder:
     """Collects samples in Python lists (cheap appends) and packs them into a :class:`FlightLog`."""

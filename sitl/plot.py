@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.flightlog import FlightLog
+from uwbproto.flightlog import FlightLog
 
 __all__ = ["plot_flight"]
 

@@ -1,7 +1,7 @@
 """Replay a recorded flight through the estimator (offline, deterministic).
 
-`replay` takes any object with the flight-log arrays as attributes (`companion.flightlog.FlightLog`, or
-`sitl.flightlog.FlightLog`; docs/flightlog.md) — duck typed, so this pure core imports neither. Streams are
+`replay` takes any object with the flight-log arrays as attributes (`uwbproto.flightlog.FlightLog`, or
+an object of the same shape; docs/flightlog.md) — duck typed. Streams are
 merged in time order: before the IMU sample at t is processed, every ESC sample and every UWB range stamped
 ≤ t has been pushed (ranges are then applied at that tick with the delay compensation of `mm_uwb`).
 

@@ -17,7 +17,7 @@ from parity_flightjobs import FLIGHTS, fly_and_save  # noqa: E402
 
 @pytest.fixture(scope="session")
 def parity_logs(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    from companion.flightlog import load_flightlog
+    from uwbproto.flightlog import load_flightlog
 
     out = tmp_path_factory.mktemp("parity")
     ctx = multiprocessing.get_context("spawn")

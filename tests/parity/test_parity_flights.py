@@ -84,7 +84,7 @@ def test_health_counters_agree(lockstep_runs) -> None:
 
 
 def test_outlier_flight_gates_the_bursts_in_both(lockstep_runs, parity_logs) -> None:
-    from companion.flightlog import UwbKind
+    from uwbproto.flightlog import UwbKind
 
     log = parity_logs["outliers"]
     r = lockstep_runs[("outliers", "B")]

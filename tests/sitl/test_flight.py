@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from sitl.flight import fly, summarise
-from sitl.flightlog import FlightLog, FlightLogError
 from sitl.scenario import load_scenario
+from uwbproto.flightlog import FlightLog, FlightLogError
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +86,7 @@ def test_logs_round_trip_and_foreign_files_are_refused(tmp_path: Path):
     with pytest.raises(FlightLogError, match="not a flight log"):
         FlightLog.load(tmp_path / "junk.npz")
     np.savez(tmp_path / "other.npz", a=np.zeros(3))
-    with pytest.raises(FlightLogError, match="no meta_json"):
+    with pytest.raises(FlightLogError, match="no 'meta_json'"):
         FlightLog.load(tmp_path / "other.npz")
 
 

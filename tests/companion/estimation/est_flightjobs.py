@@ -62,9 +62,9 @@ def run_job(job: Job, out_dir: str) -> tuple[str, dict[tuple[str, bool], Any]]:
     """
     from companion.estimation.params import EkfParams, EstimatorConfig, Mode
     from companion.estimation.replay import config_for_log, replay
-    from companion.flightlog import load_flightlog
     from sitl.flight import fly
     from sitl.scenario import load_scenario
+    from uwbproto.flightlog import load_flightlog
 
     path = Path(out_dir) / f"{job.name}.npz"
     fly(load_scenario(job.scenario, job.overrides)).save(path)

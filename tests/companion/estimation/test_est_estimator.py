@@ -19,7 +19,7 @@ from companion.estimation.init import attitude_from_accel, multilaterate
 from companion.estimation.params import P6_DEFAULT_ANCHORS_M, InitParams
 from companion.estimation.replay import ReplayResult, config_for_log, replay
 from companion.estimation.supervisor import Fault, Flag
-from companion.flightlog import FlightLog, load_flightlog
+from uwbproto.flightlog import FlightLog, load_flightlog
 from uwbproto.rotation import euler_zyx_from_matrix_batch, quat_from_euler_zyx
 
 ANCHORS = np.array(P6_DEFAULT_ANCHORS_M)

@@ -1,4 +1,4 @@
-"""`companion.flightlog.load_flightlog` against the documented format (docs/flightlog.md)."""
+"""`uwbproto.flightlog.load_flightlog` against the documented format (docs/flightlog.md)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from est_synthetic import SynthConfig, simulate, write_flightlog
 
-from companion.flightlog import FlightLogError, load_flightlog
+from uwbproto.flightlog import FlightLogError, load_flightlog
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +30,7 @@ def test_reads_every_documented_key(tmp_path: Path, data: dict) -> None:
     assert log.esc_omega_rad_s.shape[1] == 4 and log.anchors_pos_m.shape == (5, 3)
     assert log.uwb_anchor.dtype == np.int16 and log.uwb_kind.dtype == np.int8
     assert np.array_equal(log.uwb_range_m, data["uwb_range_m"])
-    assert log.duration_s == pytest.approx(2.0) and log.vehicle["mass_kg"] == 0.56
+    assert log.duration_s() == pytest.approx(2.0) and log.vehicle["mass_kg"] == 0.56
 
 
 def test_rejects_another_format_and_a_newer_version(tmp_path: Path, data: dict) -> None:

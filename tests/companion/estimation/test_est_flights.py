@@ -20,7 +20,7 @@ from est_flightjobs import HOVER_MODES, HOVER_SEEDS, JOBS, run_job  # noqa: E402
 from companion.estimation.evaluate import Evaluation, evaluate, state_errors  # noqa: E402
 from companion.estimation.replay import ReplayResult, replay  # noqa: E402
 from companion.estimation.supervisor import Flag  # noqa: E402
-from companion.flightlog import FlightLog, UwbKind, load_flightlog  # noqa: E402
+from uwbproto.flightlog import FlightLog, UwbKind, load_flightlog  # noqa: E402
 
 pytestmark = pytest.mark.integration
 
