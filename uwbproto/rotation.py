@@ -51,6 +51,7 @@ IDENTITY: Quat = (1.0, 0.0, 0.0, 0.0)
 
 #: Below this angle (rad) the rotation-vector maps use their Taylor series (error < 1e-15), so 0/0 never occurs.
 _SMALL_ANGLE_RAD = 1e-3
+_SMALL_ANGLE2_RAD2 = _SMALL_ANGLE_RAD * _SMALL_ANGLE_RAD
 _NAN_QUAT: Quat = (math.nan, math.nan, math.nan, math.nan)
 #: |sin pitch| from which the Z-Y-X decomposition is treated as gimbal-locked (|cos pitch| < 1.5e-6).
 _GIMBAL_LOCK_SIN = 1.0 - 1e-12
@@ -168,7 +169,7 @@ def quat_from_matrix(R: Any) -> Quat:
 # ---------------------------------------------------------------------------------------- rotation vectors
 def _half_angle_coefficients(theta2: float) -> tuple[float, float]:
     """(cos(θ/2), sin(θ/2)/θ) from θ², with the series below 1e-3 rad."""
-    if theta2 < _SMALL_ANGLE_RAD * _SMALL_ANGLE_RAD:
+    if theta2 < _SMALL_ANGLE2_RAD2:
         return 1.0 - theta2 / 8.0, 0.5 - theta2 / 48.0
     theta = math.sqrt(theta2)
     return math.cos(0.5 * theta), math.sin(0.5 * theta) / theta
@@ -187,7 +188,12 @@ def quat_mul_rotvec(w: float, x: float, y: float, z: float, t0: float, t1: float
     ``R(q) exp([t×])``: the body-frame rotation ``t`` applied after ``q``. Not renormalised: the result is unit to
     rounding for a unit ``q``; callers that integrate for long renormalise (`quat_normalize`/`quat_canonical`).
     """
-    c, s = _half_angle_coefficients(t0 * t0 + t1 * t1 + t2 * t2)
+    theta2 = t0 * t0 + t1 * t1 + t2 * t2
+    if theta2 < _SMALL_ANGLE2_RAD2:        # `_half_angle_coefficients`, inlined: a hot path
+        c, s = 1.0 - theta2 / 8.0, 0.5 - theta2 / 48.0
+    else:
+        theta = math.sqrt(theta2)
+        c, s = math.cos(0.5 * theta), math.sin(0.5 * theta) / theta
     bx, by, bz = s * t0, s * t1, s * t2
     return (w * c - x * bx - y * by - z * bz,
             w * bx + x * c + y * bz - z * by,
