@@ -233,11 +233,16 @@ class _StreamTransport:
         task.add_done_callback(self._tasks.discard)
 
     async def close(self) -> None:
-        for task in list(self._tasks):
+        tasks = list(self._tasks)
+        for task in tasks:
             task.cancel()
-        for task in list(self._tasks):
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        if tasks:
+            # Joins the cancelled I/O tasks without swallowing a cancellation of close() itself (awaiting a child
+            # inside `suppress(CancelledError)` would also eat ours).
+            await asyncio.wait(tasks)
+            for task in tasks:
+                if not task.cancelled():
+                    task.exception()  # retrieved: a failed reader is reported by the link, not as a warning
         if self._writer is not None:
             self._writer.close()
             self._writer = None

@@ -128,12 +128,12 @@ class UdpTransport:
 
     async def close(self) -> None:
         if self._task is not None:
-            self._task.cancel()
-            try:
-                await self._task
-            except asyncio.CancelledError:
-                pass
-            self._task = None
+            task, self._task = self._task, None
+            task.cancel()
+            # Joins the ticker without swallowing a cancellation of close() itself.
+            await asyncio.wait([task])
+            if not task.cancelled():
+                task.exception()  # retrieved; the ticker only ends by cancellation or a send error
         for proto in self._protocols.values():
             if proto.transport is not None:
                 proto.transport.close()
