@@ -2,10 +2,10 @@
 
 - ``hover``: hold ``center_m`` ([P6] experiment 1).
 - ``vertical_rectangle``: a ``width_m`` × ``height_m`` rectangle in the vertical x–z plane with the setpoint moved
-  at a constant ``speed_m_s`` ([P6] experiment 2: 3.5 × 3 m at 1 m/s, L11260–L11268).
+  at a constant ``speed_m_s`` ([P6] experiment 2: 3.5 × 3 m at 1 m/s, [P6] §6.2).
 - ``fast_rectangle``: a ``width_m`` × ``height_m`` horizontal rectangle flown corner to corner with rest-to-rest
   quintic (minimum-jerk) edges of ``edge_long_s`` / ``edge_short_s`` ([P6] experiment 3: 4 × 3 m, 2.2 s / 1.9 s,
-  peak 3.4 m/s, L11270–L11284). A quintic edge of length d and duration T peaks at 1.875 d/T: 3.41 m/s.
+  peak 3.4 m/s, [P6] §6.2). A quintic edge of length d and duration T peaks at 1.875 d/T: 3.41 m/s.
 
 Every flight starts resting on the floor under the first point for ``ground_s`` (motors off), climbs to ``center_m``
 with a quintic of ``takeoff_s``, moves to the pattern's start, flies ``laps`` laps, then holds (or lands).

@@ -7,22 +7,21 @@ Pitch axis ([P4] §4.2), designed on the linearised (4.23) ``v̈_x ≈ g θ̇``,
     (4.26)  q̇ = k_q (q_c − q)     (the flight controller's rate loop)
     (4.27)  (1/k_q) v⃛_x + v̈_x + 2ζω_n v̇_x + ω_n² v_x = 0
 
-with k_q = 100 s⁻¹, ζ = 0.7, ω_n = 2 rad/s (L7650–L7652). "(4.24) is limited such that |θ| < 60°" (L7698) is
+with k_q = 100 s⁻¹, ζ = 0.7, ω_n = 2 rad/s ([P4] §4.2). "(4.24) is limited such that |θ| < 60°" is
 implemented by clipping θ_des to ±60° [R/D]. Roll axis [R]: ``v̇_y = −g φ`` flips the sign,
 ``p_c = −2ζω_n (φ̂ − φ_des)``, ``φ_des = +ω_n v̂_y/(2ζg)``. Yaw: ``r_c = 0`` (hold ψ̇ = 0).
 
 Collective (4.30): ``c = g/(cos θ̂ cos φ̂)`` keeps the vertical acceleration zero (c ≥ g). In crash landing
-``c = (g − 1 m/s²)`` (L7722), divided by ``cos θ̂ cos φ̂`` as well by default [D].
+``c = (g − 1 m/s²)`` ([P4] §4.3), divided by ``cos θ̂ cos φ̂`` as well by default [D].
 
 The runtime sends the command as SET_ATTITUDE_TARGET body rates + thrust (convert FLU → FRD at the MAVLink
 boundary: (p, −q, −r)); thrust in N is ``m c``, normalised thrust is the runtime's mapping.
 
-Also here: the closed-loop poles of (4.27) and the per-propeller thrust calibration (4.31) (§5.2,
-L7773–L7852).
+Also here: the closed-loop poles of (4.27) and the per-propeller thrust calibration (4.31) ([P4] §5.2).
 
 References
 ----------
-[P4] (4.23)–(4.31), L7598–L7698, L7773–L7852; [P4] §4.2, [P4] §5.2.
+[P4] (4.23)–(4.31); [P4] §4.2, [P4] §5.2.
 """
 
 from __future__ import annotations
@@ -71,7 +70,7 @@ def emergency_command(
     """(4.24) on both axes with the 60° limit and (4.30); ``descend``: the crash-landing collective."""
     g, zeta, wn = params.gravity_m_s2, params.zeta, params.omega_n_rad_s
     lim = params.angle_limit_rad
-    pitch_des = max(-lim, min(lim, -wn * est.velocity_x_m_s / (2.0 * zeta * g)))  # (4.24), limited (L7698)
+    pitch_des = max(-lim, min(lim, -wn * est.velocity_x_m_s / (2.0 * zeta * g)))  # (4.24), limited ([P4] §4.2)
     roll_des = max(-lim, min(lim, wn * est.velocity_y_m_s / (2.0 * zeta * g)))  # roll axis, sign flip [R]
     q_c = -2.0 * zeta * wn * (est.pitch_rad - pitch_des)
     p_c = -2.0 * zeta * wn * (est.roll_rad - roll_des)

@@ -2,11 +2,11 @@
 
 A relaxed hover keeps the body rates and propeller speeds constant in the body frame while the average
 acceleration is zero ((3.9)–(3.19)). There are ``N_p + 6`` unknowns and 7 constraints; the ``N_p − 1`` free
-degrees of freedom are fixed by **minimum mechanical power** (L6304–L6312).
+degrees of freedom are fixed by **minimum mechanical power** ([P3] §5.2).
 
 Formulation (implementation-grade reconstruction, [P3] §3.1): the unknowns are the signed air-relative
 speeds ``s_i`` of the working propellers, the body-fixed unit thrust direction ``n = (n_x, n_y, sqrt(1 − n_x²
-− n_y²))`` and the spin rate ``w`` about it, ``ω̄ = w n`` (so ``n ∥ ω̄`` with ``n·z_B > 0``, L6034–L6040). The
+− n_y²))`` and the spin rate ``w`` about it, ``ω̄ = w n`` (so ``n ∥ ω̄`` with ``n·z_B > 0``, [P3] §4.1). The
 constraints are
 
 - (3.15) ``Σ f̄_i · n_z = m‖g‖`` (the average thrust carries the weight; well defined at ``w → 0``), and
@@ -14,12 +14,12 @@ constraints are
 
 For ``N_p ≥ 2`` the mechanical power (3.7) is minimised with SLSQP from several starting points; for ``N_p =
 1`` the system is square and is solved by least squares. Of all converged local solutions the one with least
-power wins; a mirror solution with equal power (the adjacent failure, L6388–L6395) is broken in favour of the
-larger speed on the lowest-numbered working propeller (the thesis' "|Ω1| > |Ω2|", L6375–L6377).
+power wins; a mirror solution with equal power (the adjacent failure, [P3] (3.43)–(3.46)) is broken in favour of the
+larger speed on the lowest-numbered working propeller (the thesis' "|Ω1| > |Ω2|", [P3] §5.2).
 
 References
 ----------
-[P3] (3.9)–(3.19), (3.31)–(3.50), L5686–L6409; decisions in ``docs/failsafe.md``.
+[P3] (3.9)–(3.19), (3.31)–(3.50), §3–§5.2; decisions in ``docs/failsafe.md``.
 """
 
 from __future__ import annotations
@@ -90,7 +90,7 @@ class HoverSolution:
 
     @property
     def rotor_speed_table_rad_s(self) -> NDArray[np.float64]:
-        """The thesis' sign-normalised Ω = (−Ω_P1, Ω_P2, −Ω_P3, Ω_P4) = σ_i Ω_i (L6286–L6290), rad/s."""
+        """The thesis' sign-normalised Ω = (−Ω_P1, Ω_P2, −Ω_P3, Ω_P4) = σ_i Ω_i ([P3] §5.2), rad/s."""
         return self.vehicle.params.rotor_spin_array * self.rotor_speed_rad_s
 
     @property
@@ -114,18 +114,18 @@ class HoverSolution:
 
     @property
     def period_s(self) -> float:
-        """T_hvr = 2π/‖ω̄‖ (L5781), s; ``inf`` for a conventional hover."""
+        """T_hvr = 2π/‖ω̄‖ ([P3] §3.1), s; ``inf`` for a conventional hover."""
         norm = float(np.linalg.norm(self.body_rate_rad_s))
         return math.inf if norm == 0.0 else 2.0 * math.pi / norm
 
     @property
     def initial_attitude(self) -> NDArray[np.float64]:
-        """A C_EB(0) with C_EB(0) n = (0, 0, 1) (L5893, [P3] §3.1 step 5): the minimal rotation."""
+        """A C_EB(0) with C_EB(0) n = (0, 0, 1) ([P3] §3.1 step 5): the minimal rotation."""
         return minimal_rotation_to_z(self.thrust_direction_B)
 
     @property
     def infeasible_on_platform(self) -> bool:
-        """A working propeller's thrust lies outside the platform's static range (L6271, L6411–L6413)."""
+        """A working propeller's thrust lies outside the platform's static range ([P3] §5.1, §5.2)."""
         p = self.vehicle.params
         f = self.thrust_N[list(self.vehicle.active)]
         return bool(np.any(f > p.thrust_max_N) or np.any(f < p.thrust_min_N))
@@ -306,7 +306,7 @@ def solve_hover_branches(
 
 
 def conventional_hover(v: Multicopter) -> HoverSolution | None:
-    """The conventional hover (ω̄ = 0, z_B up, Σf = m‖g‖, zero moments; L5727–L5735), if it exists.
+    """The conventional hover (ω̄ = 0, z_B up, Σf = m‖g‖, zero moments; [P3] §3.1), if it exists.
 
     The moment and weight balance is linear in the forces; its least-squares (minimum-norm) solution is used
     and accepted when it is exact and every working propeller pushes (f > 0). For four propellers it is
@@ -323,7 +323,7 @@ def conventional_hover(v: Multicopter) -> HoverSolution | None:
 
 def _preference_key(sol: HoverSolution) -> tuple[float, ...]:
     # Among equal-power solutions (the adjacent mirror pair): the larger |s| on the lowest-numbered working
-    # propeller (L6375-L6377).
+    # propeller ([P3] §5.2).
     return tuple(-abs(float(x)) for x in sol.air_speed_rad_s)
 
 
@@ -350,7 +350,7 @@ def solve_hover(
     ValueError — if no starting point converged to a hover solution.
 
     If a conventional hover exists and needs no more power than the best relaxed solution, it is returned
-    (the no-failure minimum is the conventional hover, L6316–L6325).
+    (the no-failure minimum is the conventional hover, [P3] (3.31)–(3.34)).
     """
     branches = solve_hover_branches(v, guesses, n_random=n_random, seed=seed, max_iter=max_iter)
     conventional = conventional_hover(v)

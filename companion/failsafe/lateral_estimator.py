@@ -13,8 +13,8 @@ step Δt the estimator runs, for both axes at once ([P4] §4.1)::
     (4.19)  θ̂[k+1]  = θ̂[k] + q̂[k] Δt
     (4.20)  v̂_x[k+1] = v̂_x[k] + c[k] sin θ̂[k] cos φ̂[k] Δt     (and v̂_y with −c sin φ̂)
 
-An offboard update (the EKF's velocity and attitude, 10 Hz in the thesis, L7749) is valid ``N`` steps in the
-past (its age, L7584–L7590). On arrival at step k (4.21)–(4.22) replace the state by the update propagated
+An offboard update (the EKF's velocity and attitude, 10 Hz in the thesis, [P4] §5.1) is valid ``N`` steps in the
+past (its age, [P4] §4.1). On arrival at step k (4.21)–(4.22) replace the state by the update propagated
 over the stored last N steps l = k−N … k−1 (N terms, exact for the Euler model [D], [P4] §4.1)::
 
     θ̂[k] = θ̄ + Σ q̂[l] Δt,     v̂_x[k] = v̄_x + Σ c[l] sin θ'[l] cos φ'[l] Δt
@@ -34,7 +34,7 @@ in ticks.
 
 References
 ----------
-[P4] (4.11)–(4.22), L7487–L7596; [P4] §4.1, [P4] §5.2.
+[P4] (4.11)–(4.22); [P4] §4.1, [P4] §5.2.
 """
 
 from __future__ import annotations
@@ -166,7 +166,7 @@ def moment_accel_from_forces(
 
 
 class GyroBiasCalibrator:
-    """Mean of the gyro over a stationary window (first 2 s after power-on, refined in hover; L7784–L7791)."""
+    """Mean of the gyro over a stationary window (first 2 s after power-on, refined in hover; [P4] §5.2)."""
 
     def __init__(self) -> None:
         self._sum = np.zeros(3)

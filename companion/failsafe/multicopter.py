@@ -9,13 +9,13 @@ Propeller model (3.4)–(3.5) on the **air-relative** speed ``s_i = Ω_i + r`` (
     f_i = κ_fi s_i |s_i|          τ_i = −κ_τ s_i |s_i|  (= −(κ_τ/κ_fi) f_i)        P_i = −τ_i Ω_i   (3.7)
 
 Rotational dynamics (3.3) with the rotor inertia ``I_P = diag(0, 0, I_Pzz)`` and ``Ω̇_Pi`` neglected
-(L6143–L6147)::
+([P3] §4.2)::
 
     I_B ω̇ = Σ (r_i × z_B) f_i + z_B Σ τ_i − ‖ω‖ K_d ω − ω × (I_B ω + z_B I_Pzz Σ s_i)
 
 References
 ----------
-[P3] eq. (3.3)–(3.8), L5522–L5680; decisions in ``docs/failsafe.md``.
+[P3] eq. (3.3)–(3.8), §2; decisions in ``docs/failsafe.md``.
 """
 
 from __future__ import annotations
@@ -127,7 +127,7 @@ class Multicopter:
     def angular_acceleration(self, f: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
         """ω̇ from (3.3) for propeller forces f (N, shape (N,)) and body rate w (rad/s, shape (3,)), rad/s².
 
-        ``Ω̇_Pi`` is neglected (L6143–L6147) and the propeller angular momentum is ``I_Pzz s_i z_B``.
+        ``Ω̇_Pi`` is neglected ([P3] §4.2) and the propeller angular momentum is ``I_Pzz s_i z_B``.
         """
         w = np.asarray(w, dtype=float)
         s = self.speed_from_force(f)

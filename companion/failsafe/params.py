@@ -66,18 +66,18 @@ class MulticopterParams:
     Attributes
     ----------
     name : str
-    mass_kg : float — total mass m, propellers included (L6243).
-    inertia_kg_m2 : 3x3 tuple — body inertia I_B **without** propellers (L6253).
+    mass_kg : float — total mass m, propellers included ([P3] §5.1).
+    inertia_kg_m2 : 3x3 tuple — body inertia I_B **without** propellers ([P3] (3.28)).
     rotor_positions_m : tuple of (x, y, z) — r_Pi relative to the centre of mass, body frame.
     rotor_spin : tuple of ±1 — σ_i; thrust is σ_i κ_f s|s| with s the air-relative speed (κ_fi = (−1)^i κ_f,
         (3.53)).
-    rotor_inertia_zz_kg_m2 : float — I_Pzz, propeller + rotor inertia about its axis (L6263).
-    kappa_f_N_s2 : float — |κ_f|, N s²/rad² (L6267).
-    kappa_tau_N_m_s2 : float — κ_τ, N m s²/rad² (L6269).
-    rot_drag_N_m_s2 : 3x3 tuple — K_d in τ_d = −‖ω‖ K_d ω (3.8), N m s²/rad² (L6277).
-    thrust_min_N, thrust_max_N : float — static thrust range of one propeller (L6271); used for the
+    rotor_inertia_zz_kg_m2 : float — I_Pzz, propeller + rotor inertia about its axis ([P3] (3.29)).
+    kappa_f_N_s2 : float — |κ_f|, N s²/rad² ([P3] §5.1).
+    kappa_tau_N_m_s2 : float — κ_τ, N m s²/rad² ([P3] §5.1).
+    rot_drag_N_m_s2 : 3x3 tuple — K_d in τ_d = −‖ω‖ K_d ω (3.8), N m s²/rad² ([P3] (3.30)).
+    thrust_min_N, thrust_max_N : float — static thrust range of one propeller ([P3] §5.1); used for the
         ``infeasible_on_platform`` flag and for saturating commands.
-    tau_motor_s : float — first-order motor time constant (L6475).
+    tau_motor_s : float — first-order motor time constant ([P3] §5.3).
     gravity_m_s2 : float — ‖g‖.
     """
 
@@ -176,7 +176,7 @@ def _clean(v: Vec3) -> Vec3:
 
 
 def hummingbird() -> MulticopterParams:
-    """The AscTec Hummingbird of [P3] §5.1 (L6235–L6278): the thesis "+" quadrocopter.
+    """The AscTec Hummingbird of [P3] §5.1: the thesis "+" quadrocopter.
 
     m = 0.50 kg, l = 0.17 m, I_B = diag(2.7, 2.7, 5.2)e−3 kg m², I_Pzz = 1.5e−5 kg m², |κ_f| = 6.41e−6 N s²,
     κ_τ = 1.1e−7 N m s², K_d = diag(0.7, 0.7, 1.4)e−4 N m s², thrust 0.2–3.8 N per propeller,
@@ -199,12 +199,12 @@ def hummingbird() -> MulticopterParams:
 
 
 def quadspinner() -> MulticopterParams:
-    """[P3] §7.1 (L6933–L6951): the quadrocopter with two motors reversed, all propellers like propeller 1."""
+    """[P3] §7.1: the quadrocopter with two motors reversed, all propellers like propeller 1."""
     return hummingbird().with_changes(name="quadspinner", rotor_spin=(-1, -1, -1, -1))
 
 
 def trispinner() -> MulticopterParams:
-    """[P3] §7.2 (L6952–L6991): three propellers at 120°, 0.17 m, all like propeller 1; m = 0.44 kg,
+    """[P3] §7.2: three propellers at 120°, 0.17 m, all like propeller 1; m = 0.44 kg,
     I_B = diag(2.4, 2.3, 4.4)e−3 kg m², K_d = diag(0.55, 0.55, 1.1)e−4 N m s²."""
     return hummingbird().with_changes(
         name="trispinner",
@@ -217,7 +217,7 @@ def trispinner() -> MulticopterParams:
 
 
 def bispinner() -> MulticopterParams:
-    """[P3] §7.3 (L6992–L7026): two arms removed, propellers on the body x axis; m = 0.38 kg,
+    """[P3] §7.3: two arms removed, propellers on the body x axis; m = 0.38 kg,
     I_B = [[270, 65, 0], [65, 3300, 0], [0, 0, 3400]]e−6 kg m², K_d = diag(0, 3.6, 7.2)e−5 N m s²."""
     return hummingbird().with_changes(
         name="bispinner",
@@ -230,7 +230,7 @@ def bispinner() -> MulticopterParams:
 
 
 def hummingbird_with_point_mass(rho_m: float, point_mass_kg: float = 0.1) -> MulticopterParams:
-    """[P3] §6 (L6835–L6851): the quadrocopter plus a point mass at ρ along +x_B.
+    """[P3] §6: the quadrocopter plus a point mass at ρ along +x_B.
 
     The centre of mass moves to ρ m_p/(m + m_p) (ρ/6 for 0.1 kg), rotor positions are re-expressed about it
     and the inertia follows from the parallel-axis theorem; K_d is unchanged.
@@ -258,18 +258,18 @@ def hummingbird_with_point_mass(rho_m: float, point_mass_kg: float = 0.1) -> Mul
 
 @dataclass(frozen=True, slots=True)
 class RelaxedHoverParams:
-    """[P3] §5.3 control design (L6427–L6455; [P3] §4.1, [P3] §5.3).
+    """[P3] §5.3 control design ([P3] §4.1, [P3] §5.3).
 
     Attributes
     ----------
-    position_omega_n_rad_s : float — natural frequency of the position loop, 1.5 rad/s (L6441).
-    position_zeta : float — its damping ratio, 0.7 (L6441).
-    position_integral_gain_1_s : float — [D] optional integral term on the position error (L6513, L6553),
+    position_omega_n_rad_s : float — natural frequency of the position loop, 1.5 rad/s ([P3] §5.3).
+    position_zeta : float — its damping ratio, 0.7 ([P3] §5.3).
+    position_integral_gain_1_s : float — [D] optional integral term on the position error ([P3] Fig. 3.7, §5.4),
         as a fraction of ω_n: a_I = k_I ω_n² ∫e dt. 0 (off) by default, as in the thesis simulation.
     integral_limit_m_s2 : float — [D] anti-windup clamp of the integral acceleration.
-    q_eta : float — LQR cost on (η1, η2), 20 (L6451).
-    q_rate : float — LQR cost on (α1, α2, α3), 0 (L6452).
-    r_input_1_N2 : float — LQR input cost, identity in N⁻² (L6453–L6455).
+    q_eta : float — LQR cost on (η1, η2), 20 ([P3] §5.3).
+    q_rate : float — LQR cost on (α1, α2, α3), 0 ([P3] §5.3).
+    r_input_1_N2 : float — LQR input cost, identity in N⁻² ([P3] §5.3).
     q_yaw_rate_nominal : float — [D] LQR cost on α3 used only when the hover solution does not spin (w̄ = 0,
         no failure): otherwise that mode has eigenvalue 0 ([P3] §5.3). Pole ≈ −0.33 rad/s with 0.01.
     linearisation_step : float — central finite-difference step for (3.27) ([P3] §4.2).
@@ -277,7 +277,7 @@ class RelaxedHoverParams:
     max_tilt_rad : float — [D] limit on the angle between the desired direction n_des and the vertical.
     use_spin_up : bool — [D] after a propeller loss, first fly the untilted hover solution of a superset of
         the failed propellers (a single failure: also stop the opposite propeller, the p̄ = q̄ = 0 choice of
-        L6762–L6768) until the spin rate is established, then hand over to the minimum-power solution. With a
+        [P3] §5.5) until the spin rate is established, then hand over to the minimum-power solution. With a
         tilted n and no spin the instantaneous thrust points away from the average one; spinning up untilted
         halves the altitude lost in the transition (docs/failsafe.md).
     spin_up_band : float — hand over when |ω·n − w̄| < band · |w̄| of the spin-up solution ...
@@ -310,12 +310,12 @@ class RelaxedHoverParams:
 
 @dataclass(frozen=True, slots=True)
 class LateralEstimatorParams:
-    """[P4] §4.1 onboard lateral state estimator (L7537–L7596).
+    """[P4] §4.1 onboard lateral state estimator.
 
     Attributes
     ----------
-    dt_s : float — onboard step Δt; 1.25 ms (800 Hz) in the FMA (L7549). Our runtime: its fixed failsafe rate.
-    delay_steps : int — N, age of an offboard update in steps; 21 in the FMA (≈ 27 ms, L7763). Use
+    dt_s : float — onboard step Δt; 1.25 ms (800 Hz) in the FMA ([P4] §4.1). Our runtime: its fixed failsafe rate.
+    delay_steps : int — N, age of an offboard update in steps; 21 in the FMA (≈ 27 ms, [P4] §5.1). Use
         :func:`delay_steps_for` to convert a measured latency.
     filter_lambda : float — λ of (4.18); [D] 0.9 (not given in the thesis).
     replay : str — ``"repropagate"`` [D, default]: on an update, recompute the stored angle history from the
@@ -353,15 +353,15 @@ class LateralEstimatorParams:
 
 @dataclass(frozen=True, slots=True)
 class EmergencyParams:
-    """[P4] §4.2 emergency controller (L7598–L7698).
+    """[P4] §4.2 emergency controller.
 
     Attributes
     ----------
-    k_q_1_s : float — rate-loop gain of (4.26), 100 s⁻¹ (L7650). Used for the model prediction and (4.27).
-    zeta : float — 0.7 (L7650, L7761).
-    omega_n_rad_s : float — 2 rad/s (L7652, L7761).
-    angle_limit_rad : float — |θ| < 60° on the desired angle (L7698).
-    descent_accel_m_s2 : float — crash-landing descent acceleration, c = g − 1 m/s² (L7722–L7724).
+    k_q_1_s : float — rate-loop gain of (4.26), 100 s⁻¹ ([P4] §4.2). Used for the model prediction and (4.27).
+    zeta : float — 0.7 ([P4] §4.2, §5.1).
+    omega_n_rad_s : float — 2 rad/s ([P4] §4.2, §5.1).
+    angle_limit_rad : float — |θ| < 60° on the desired angle ([P4] §4.2).
+    descent_accel_m_s2 : float — crash-landing descent acceleration, c = g − 1 m/s² ([P4] §4.3).
     max_collective_m_s2 : float — [D] upper clamp of the tilt-compensated collective (4.30); 2g allows 60°.
     tilt_compensate_descent : bool — [D] divide the crash-landing collective by cos θ̂ cos φ̂ as in (4.30).
     """
@@ -385,12 +385,12 @@ class EmergencyParams:
 
     @property
     def second_order_valid(self) -> bool:
-        """k_q ≥ 10|ζω_n| (L7648): the dominant-pole approximation of (4.27) holds."""
+        """k_q ≥ 10|ζω_n| ([P4] §4.2): the dominant-pole approximation of (4.27) holds."""
         return self.k_q_1_s >= 10.0 * abs(self.zeta * self.omega_n_rad_s)
 
 
 def _thesis_relaxed_hover_cases() -> frozenset[frozenset[int]]:
-    # [P3] §5.4 (L6491–L6499): only the single and the opposing failures can be flown by the platform; the
+    # [P3] §5.4: only the single and the opposing failures can be flown by the platform; the
     # adjacent and three-failure solutions need 6.9 N and 7.4 N > 3.8 N. tests check this equals the table.
     singles = {frozenset({i}) for i in range(4)}
     opposing = {frozenset({0, 2}), frozenset({1, 3})}
@@ -399,15 +399,15 @@ def _thesis_relaxed_hover_cases() -> frozenset[frozenset[int]]:
 
 @dataclass(frozen=True, slots=True)
 class SupervisorParams:
-    """[P4] §4.3 switching logic (L7700–L7737) and the [P3] propeller-loss branch.
+    """[P4] §4.3 switching logic and the [P3] propeller-loss branch.
 
     Attributes
     ----------
-    gate_max_update_age_s : float — entry gate: last offboard update < 2 s old (L7710).
-    gate_max_angle_rad : float — entry gate: |φ̂| and |θ̂| < 60° each (L7711) [D: each angle].
-    gate_max_speed_m_s : float — entry gate: horizontal speed ‖(v̂x, v̂y)‖ < 10 m/s (L7712) [D: horizontal].
-    emergency_hover_s : float — 2 s of emergency hover (L7720).
-    descent_accel_m_s2 : float — crash-landing descent at 1 m/s²; duration sqrt(2h/a) (L7724–L7728).
+    gate_max_update_age_s : float — entry gate: last offboard update < 2 s old ([P4] §4.3).
+    gate_max_angle_rad : float — entry gate: |φ̂| and |θ̂| < 60° each ([P4] §4.3) [D: each angle].
+    gate_max_speed_m_s : float — entry gate: horizontal speed ‖(v̂x, v̂y)‖ < 10 m/s ([P4] §4.3) [D: horizontal].
+    emergency_hover_s : float — 2 s of emergency hover ([P4] §4.3).
+    descent_accel_m_s2 : float — crash-landing descent at 1 m/s²; duration sqrt(2h/a) ([P4] §4.3).
     command_timeout_s : float — [D] the ground command stream (Zenoh setpoints / GCS heartbeat) is lost when
         the last command is older than this. 0.5 s (the thesis gives none; ≈ 30 missed 60 Hz frames).
     data_timeout_s : float — [D] the data channel (EKF updates to the onboard estimator, 10 Hz) is lost when
@@ -444,7 +444,7 @@ class SupervisorParams:
 @dataclass(frozen=True, slots=True)
 class PropellerLossParams:
     """Propeller-loss detector (not in the thesis, which assumes the failure is known,
-    L6223–L6233; ``docs/failsafe.md`` §3). All values [D].
+    [P3] §5; ``docs/failsafe.md`` §3). All values [D].
 
     Two independent residuals; a propeller is declared lost when either fires (see
     :mod:`companion.failsafe.propeller_loss`).

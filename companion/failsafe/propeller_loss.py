@@ -1,4 +1,4 @@
-"""Propeller-loss detector from IMU and ESC speed residuals (the thesis leaves detection open, L6223–L6233).
+"""Propeller-loss detector from IMU and ESC speed residuals (the thesis leaves detection open, [P3] §5).
 
 **IMU residual** (model-based fault isolation). Each tick the detector predicts what the working propellers
 should produce from the **commanded** motor speeds: a first-order motor lag (τ of the airframe, 15 ms) gives

@@ -7,7 +7,7 @@ The control frame C is fixed in the body with ``C_CB n = (0, 0, 1)`` (3.21); we 
 
 and the inputs follow (3.25)–(3.26): ``f_i = f̄_i + u_i`` for the first ``N_p − 1`` working propellers and the
 last one takes ``−Σ u_i``, so the total thrust is constant; with one working propeller its force is the input
-(L6421–L6425). ``A`` and ``B`` are **central finite differences** of the nonlinear model ([P3] §4.2; forces
+([P3] §5.3). ``A`` and ``B`` are **central finite differences** of the nonlinear model ([P3] §4.2; forces
 are the inputs, ``Ω̇_Pi`` neglected, ``ṅ_des^E = 0``)::
 
     η̇ = −ω^C × η  (first two components),   α̇ = C_CB ω̇^B(f, ω^B)  with ω̇^B from (3.3)
@@ -16,7 +16,7 @@ The sign of B comes from the geometry, not from the printed (3.66) (sign erratum
 
 References
 ----------
-[P3] (3.21)–(3.27), (3.56)–(3.69), L6062–L6168, L6570–L6784; decisions in ``docs/failsafe.md``.
+[P3] (3.21)–(3.27), (3.56)–(3.69), §4.2, §5.5; decisions in ``docs/failsafe.md``.
 """
 
 from __future__ import annotations
@@ -194,7 +194,7 @@ class SimplifiedOpposingModel:
         return a, np.array([[0.0], [0.0], [0.0], [self.b], [0.0]])
 
     def reduced_matrices(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The 4-state, 1-input system without the uncontrollable, stable yaw rate (L6719–L6726)."""
+        """The 4-state, 1-input system without the uncontrollable, stable yaw rate ([P3] §5.5)."""
         a, b = self.matrices()
         return a[:4, :4], b[:4]
 

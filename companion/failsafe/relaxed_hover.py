@@ -1,6 +1,6 @@
 """[P3] relaxed-hover controller: position loop, thrust/direction split, reduced-attitude LQR, motor mapping.
 
-Cascade (Fig. 3.6, L6446–L6449; [P3] §4)::
+Cascade (Fig. 3.6; [P3] §4)::
 
     position error ─(position loop, ω_n 1.5, ζ 0.7)→ ã_des ─(3.20)→ f_Σ, n_des^E
         ─(ξ of (3.24), u = −K ξ)→ u ─(§3.8)→ f_i ─(inverse (3.4))→ s_i ─→ Ω_cmd,i = s_i − r_meas
@@ -23,7 +23,7 @@ per-motor command (thrust or signed speed) to the vehicle. Failed motors get zer
 
 References
 ----------
-[P3] (3.20)–(3.27), §5.3, L6001–L6168, L6415–L6455; [P3] §4.
+[P3] (3.20)–(3.27), §5.3; [P3] §4.
 """
 
 from __future__ import annotations
@@ -150,7 +150,7 @@ def desired_acceleration(
     memory: RelaxedHoverMemory,
     dt_s: float,
 ) -> tuple[NDArray[np.float64], RelaxedHoverMemory]:
-    """The position loop ([P3] §4.1): a damped second-order response, ω_n = 1.5 rad/s, ζ = 0.7 (L6441)."""
+    """The position loop ([P3] §4.1): a damped second-order response, ω_n = 1.5 rad/s, ζ = 0.7 ([P3] §5.3)."""
     wn, zeta = params.position_omega_n_rad_s, params.position_zeta
     err = np.asarray(state.position_m) - ref.position_m
     integral = memory.position_error_integral_m_s

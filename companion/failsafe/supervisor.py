@@ -11,9 +11,9 @@ Conditions (evaluated at ``now_s``)::
 
     COMMAND_LOST      now − last_ground_command_s > command_timeout_s                       [D: 0.5 s]
     POSITIONING_LOST  not positioning_ok
-    CAUSE             COMMAND_LOST or POSITIONING_LOST      (the emergency trigger, L7702–L7706)
+    CAUSE             COMMAND_LOST or POSITIONING_LOST      (the emergency trigger, [P4] §4.3)
     DATA_LOST         now − last_data_s > data_timeout_s and not CAUSE                      [D: 0.5 s]
-    GATE_OK           now − last_update_s < 2 s, |φ̂| < 60°, |θ̂| < 60°, speed < 10 m/s     (L7708–L7714)
+    GATE_OK           now − last_update_s < 2 s, |φ̂| < 60°, |θ̂| < 60°, speed < 10 m/s     ([P4] §4.3)
     PROP_LOST         failed_propellers non-empty and not the set being handled
     FEASIBLE          failed_propellers ∈ relaxed_hover_cases
 
@@ -40,23 +40,23 @@ RL RELAXED_LANDING, MO MOTORS_OFF, ID IDLE; "air" = airborne::
 
 Notes:
 
-- The gate (rows 5/6) is evaluated only when the emergency controller is entered (its "first run", L7708);
+- The gate (rows 5/6) is evaluated only when the emergency controller is entered (its "first run", [P4] §4.3);
   later degradation inside EMERGENCY_HOVER is handled by the 60° limit of the controller, not by a motor cut
   ([P4] §4.3). Each new emergency episode (after a hand-back) is gated again [D].
 - h is the last measured height (the lateral estimator's height from the last offboard update), latched on
   entry.
-- Recovery (row 4) hands back at the first tick at which the cause is gone (L7730–L7737). IDLE and MOTORS_OFF
+- Recovery (row 4) hands back at the first tick at which the cause is gone ([P4] §4.3). IDLE and MOTORS_OFF
   are not recovered in flight [D]; they reset to NORMAL once the vehicle is on the ground and disarmed (row
   14).
-- Data-channel loss alone lands under normal control (L7467–L7473) and returns to NORMAL when it is back.
+- Data-channel loss alone lands under normal control ([P4] §3) and returns to NORMAL when it is back.
 - Relaxed hover holds the position at detection; without positioning (or without ground commands) it descends
   at 1 m/s² for sqrt(2h) s with the relaxed controller [D]. A propeller loss outside ``relaxed_hover_cases``
-  cuts the motors [D] (the adjacent and three-failure solutions need 6.9 / 7.4 N > 3.8 N, L6411–L6413).
+  cuts the motors [D] (the adjacent and three-failure solutions need 6.9 / 7.4 N > 3.8 N, [P3] §5.2).
 - Triggers act only while ``airborne`` [D].
 
 References
 ----------
-[P4] §4.3, L7700–L7737 (Fig. 4.4, the state machine). Decisions: ``docs/failsafe.md``.
+[P4] §4.3 (Fig. 4.4, the state machine). Decisions: ``docs/failsafe.md``.
 """
 
 from __future__ import annotations
@@ -258,7 +258,7 @@ class _Ctx:
         return self.now_s - self.inputs.last_data_s > self.params.data_timeout_s and self.cause is None
 
     def gate_failure(self) -> tuple[Reason, str] | None:
-        """The entry gate (L7708–L7714); strict inequalities."""
+        """The entry gate ([P4] §4.3); strict inequalities."""
         p, i = self.params, self.inputs
         age = self.now_s - i.last_update_s
         if not age < p.gate_max_update_age_s:
@@ -282,7 +282,7 @@ class _Ctx:
         return self.inputs.failed_propellers in self.params.relaxed_hover_cases
 
     def descent_time_s(self, height_m: float) -> float:
-        """sqrt(2h/a) (L7724–L7728); 0 for h ≤ 0."""
+        """sqrt(2h/a) ([P4] §4.3); 0 for h ≤ 0."""
         return math.sqrt(2.0 * max(height_m, 0.0) / self.params.descent_accel_m_s2)
 
 
@@ -442,7 +442,7 @@ def _enter(c: _Ctx, t: Transition, reason: Reason) -> SupervisorState:
     if t.target is Mode.EMERGENCY_HOVER:
         deadline = at + p.emergency_hover_s
     elif t.target in (Mode.CRASH_LANDING, Mode.RELAXED_LANDING):
-        height = i.height_m  # the last measured height (L7726)
+        height = i.height_m  # the last measured height ([P4] §4.3)
         deadline = at + c.descent_time_s(height)
     return SupervisorState(
         mode=t.target,

@@ -14,7 +14,7 @@ fresh.
 
 References
 ----------
-[P3] §5.2–§5.3, L6280–L6467; decisions in ``docs/failsafe.md``.
+[P3] §5.2–§5.3; decisions in ``docs/failsafe.md``.
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ class FailureCase:
 
     @property
     def stabilisable(self) -> bool:
-        """Every uncontrollable mode is asymptotically stable (L6457–L6467)."""
+        """Every uncontrollable mode is asymptotically stable ([P3] §5.3)."""
         unc = uncontrollable_eigenvalues(self.model.A, self.model.B)
         return bool(np.all(unc.real < 0))
 
@@ -171,7 +171,7 @@ def spin_up_set(
 
     ``failed`` itself if its hover solution is untilted (n = z_B); otherwise the smallest superset in
     ``table`` whose solution is untilted, flyable on the platform and Hurwitz under the LQR (a single failure
-    of the quadrocopter: also stop the opposite propeller, the p̄ = q̄ = 0 choice of L6762–L6768). Falls back
+    of the quadrocopter: also stop the opposite propeller, the p̄ = q̄ = 0 choice of [P3] §5.5). Falls back
     to ``failed``.
     """
     case = table[failed]

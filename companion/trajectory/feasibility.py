@@ -1,6 +1,6 @@
 """[P1] feasibility tests of a generated primitive: the recursive input test and the affine position test.
 
-Input test ([P1] Sec. 4.1, L2395-L2720; [P1] §4.1)
+Input test ([P1] §4.1)
     On a section ``I = [t1, t2]`` the per-axis extrema of ``u_k = x_ddot_k - g_k`` (a cubic; its stationary
     points are the roots of the jerk, a quadratic) give ``M_k = max_I u_k^2`` (1.33) and ``m_k = min_I u_k^2``
     (1.34). With ``sum_k M_k`` and ``sum_k m_k`` bounding ``f^2`` (1.31)-(1.32) and
@@ -18,7 +18,7 @@ Input test ([P1] Sec. 4.1, L2395-L2720; [P1] §4.1)
     a provable infeasibility wherever it is. Safety-critical callers must treat INDETERMINABLE as infeasible
     (:attr:`InputFeasibility.is_feasible` is the only "go").
 
-Position test ([P1] Sec. 4.2, L2745-L2769)
+Position test ([P1] Sec. 4.2)
     ``a^T sigma(t)`` is a polynomial of degree <= 5; its exact minimum over ``[0, T]`` comes from
     :mod:`companion.trajectory.polynomial`. A plane ``(point P, normal n)`` is satisfied when
     ``n . (x(t) - P) >= 0`` for all ``t`` in ``[0, T]``; *touching counts as satisfied* (the non-strict
@@ -26,7 +26,7 @@ Position test ([P1] Sec. 4.2, L2745-L2769)
 
 References
 ----------
-.. [P1] thesis L2395-L2769; Fig. 1.3 caption L2635-L2645.
+.. [P1] §4.1–§4.2; Fig. 1.3 caption.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ _FEAS, _INDET, _HIGH, _LOW, _SPLIT = 0, 1, 2, 3, 4
 
 
 class InputFeasibility(IntEnum):
-    """Outcome of the recursive input test ([P1] L2679-L2702)."""
+    """Outcome of the recursive input test ([P1] §4.1)."""
 
     FEASIBLE = 0  #: provably feasible: thrust and body rates within limits on all of [0, T]
     INDETERMINABLE = 1  #: the sufficient tests decided nothing down to sections of length dtau
@@ -238,7 +238,7 @@ def section_bounds(primitive: MotionPrimitive, t1_s: float, t2_s: float) -> Sect
 
 def _section_thesis(d: _AxisData, t1: float, t2: float, fmin2: float, fmax2: float, wmax2: float,
                     dtau: float) -> int:
-    """Verdict of one section under the thesis-text logic (L2412-L2702)."""
+    """Verdict of one section under the thesis-text logic ([P1] §4.1)."""
     M, m, J, _, _ = _extrema(d, t1, t2)
     if M[0] > fmax2 or M[1] > fmax2 or M[2] > fmax2:  # (1.35)
         return _HIGH
@@ -550,7 +550,7 @@ def check_affine(
         ``b`` (units of the weighted sum).
     position_weights, velocity_weights, acceleration_weights : array_like, shape (3,)
         The position, velocity and acceleration parts of ``a``. Velocity bounds (vision) or acceleration
-        bounds (a tilt limit through (1.1)) are both of this form (L2757-L2769).
+        bounds (a tilt limit through (1.1)) are both of this form ([P1] §4.2).
     """
     p = primitive
     d = affine_polynomial(p._T, p._p0, p._v0, p._a0, p._alpha, p._beta, p._gamma,

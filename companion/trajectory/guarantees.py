@@ -1,4 +1,4 @@
-"""[P1] a-priori feasibility guarantees for rest-to-rest primitives (Sec. 6, L2793-L3166).
+"""[P1] a-priori feasibility guarantees for rest-to-rest primitives (Sec. 6).
 
 A rest-to-rest primitive over a distance ``d`` (zero velocity and acceleration at both ends) moves along the
 straight segment (1.55) with ``x(t) = d (6 xi^5 - 15 xi^4 + 10 xi^3)``, ``xi = t/T`` (1.53)-(1.54). Its
@@ -152,7 +152,7 @@ def shortest_tested_duration(
 ) -> float:
     """Shortest duration on a ``step_s`` grid at which the rest-to-rest primitive passes the input test, s.
 
-    This is the search of [P1] Sec. 7 (L3241-L3245: end times scanned in 1 ms increments, the first one
+    This is the search of [P1] Sec. 7 (Fig. 1.5: end times scanned in 1 ms increments, the first one
     whose primitive tests feasible). Feasibility need not be monotone in ``T``, so the whole grid up to the
     guaranteed duration (1.52) is tested (batched, in one call) and the first feasible point returned; the
     guarantee itself is the fallback. Typically 2-3x shorter than (1.52) ([P1] §7).

@@ -1,6 +1,6 @@
 """[P2] state-interception trajectories: per-axis discrete-time convex QPs with conservative boxes.
 
-Model ([P2] Sec. 2-3, L4493-L4877). Each axis is a triple integrator sampled at ``dt`` (default 0.02 s) with
+Model ([P2] Sec. 2-3). Each axis is a triple integrator sampled at ``dt`` (default 0.02 s) with
 piecewise-constant jerk: ``z[k+1] = Ad z[k] + Bd j[k]`` (2.22)-(2.24), ``z = (x, x_dot, x_ddot)``. The
 problem per axis is
 
@@ -12,7 +12,7 @@ problem per axis is
 with the conservative boxes (2.12)-(2.17): x and y accelerations in ``[-A, A]``, z in ``[f_min - g, A_z]``
 with ``A_x^2 + A_y^2 + (A_z + g)^2 <= f_max^2`` (2.15), and ``j_max = f_lo w_max / sqrt(3)`` (2.17), where
 ``f_lo = g + acc_min_z`` is the thrust the z box guarantees (``= f_min`` for the default box; the thesis
-raises it to 8.81 m/s^2 for its tightened example, L5132-L5136). Any solution then satisfies
+raises it to 8.81 m/s^2 for its tightened example, [P2] §4.3). Any solution then satisfies
 ``f_min <= f <= f_max`` and ``||omega|| <= w_max`` at *all* times, not only at the samples: the acceleration
 is piecewise linear, so it stays in the box between samples.
 
@@ -61,9 +61,9 @@ __all__ = [
 
 FArr = NDArray[np.float64]
 
-#: Time step of the discretisation, s (50 Hz, [P2] L747, L4909-L4918).
+#: Time step of the discretisation, s (50 Hz, [P2] §3.1, Fig. 2.3).
 DEFAULT_DT_S = 0.02
-#: Largest horizon considered by the thesis (4 s at 50 Hz, L4887).
+#: Largest horizon considered by the thesis (4 s at 50 Hz, [P2] §3.1).
 MAX_STEPS = 200
 #: Tightening of the acceleration box and jerk band inside the QP, m/s^2 (well above Clarabel's tolerance).
 BOX_MARGIN = 1e-7
@@ -107,7 +107,7 @@ class AxisBox:
 def equal_split_acceleration(f_max_m_s2: float, gravity_m_s2: float = GRAVITY_M_S2) -> float:
     """``A`` with ``2 A^2 + (A + g)^2 = f_max^2``: the upper thrust limit divided equally among the axes.
 
-    From (2.15) with all ``x_ddot_max`` equal (L5030-L5031); 7.3105 m/s^2 for ``f_max = 20`` (2.33).
+    From (2.15) with all ``x_ddot_max`` equal ([P2] §4.1); 7.3105 m/s^2 for ``f_max = 20`` (2.33).
     """
     g = float(gravity_m_s2)
     disc = 3.0 * f_max_m_s2 * f_max_m_s2 - 2.0 * g * g
@@ -133,7 +133,7 @@ def conservative_boxes(
 
     Examples
     --------
-    The thesis' tightened 4 m move (L5124-L5136): y and z within +/-1 m/s^2 give x +/-16.80 m/s^2, a thrust
+    The thesis' tightened 4 m move ([P2] §4.3): y and z within +/-1 m/s^2 give x +/-16.80 m/s^2, a thrust
     floor of 8.81 m/s^2 and j_max 127.16 m/s^3:
 
     >>> bx, by, bz = conservative_boxes(InputLimits(5, 20, 25), acc_max_y=1.0, acc_z=(-1.0, 1.0))
@@ -486,7 +486,7 @@ def minimum_duration_interception(
 
     Feasibility of the box-constrained problem need not be monotone in ``N``, so the horizons are scanned
     upwards (as the thesis does when it reports "the fastest end time for which a feasible trajectory is
-    found", L5118-L5120); at each ``N`` the axis that failed last is tried first, so most horizons cost one
+    found", [P2] §4.3); at each ``N`` the axis that failed last is tried first, so most horizons cost one
     QP. Returns the first solved result, or an INFEASIBLE/FAILED result for ``n_max``.
     """
     z0, zf = _states(p0, v0, a0), _states(pf, vf, af)

@@ -7,7 +7,7 @@ as inputs ([P1] (1.1)-(1.5), [P2] (2.1)-(2.10)). World frame ``W`` is ENU with z
 References
 ----------
 .. [P1] Mueller, Hehn, D'Andrea, "A computationally efficient motion primitive for quadrocopter
-   trajectory generation", IEEE T-RO 31(6), 2015 (thesis L1433-L4349).
+   trajectory generation", IEEE T-RO 31(6), 2015 (thesis Paper P1).
 """
 
 from __future__ import annotations
@@ -71,10 +71,10 @@ class InputLimits:
 
     @classmethod
     def thesis_p1_experiments(cls) -> InputLimits:
-        """Limits of the [P1] computation-time experiment and demos: 5, 25 m/s^2, 20 rad/s (L3307, L3495)."""
+        """Limits of the [P1] computation-time experiment and demos: 5, 25 m/s^2, 20 rad/s ([P1] §8, §9)."""
         return cls(5.0, 25.0, 20.0)
 
     @classmethod
     def thesis_p2_flight(cls) -> InputLimits:
-        """Limits of the [P2] flight experiments: 5, 20 m/s^2, 25 rad/s ((2.30)-(2.32), L5016-L5024)."""
+        """Limits of the [P2] flight experiments: 5, 20 m/s^2, 25 rad/s ((2.30)-(2.32))."""
         return cls(5.0, 20.0, 25.0)

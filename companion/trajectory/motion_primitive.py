@@ -16,8 +16,8 @@ that they give bit-identical results on Python floats and on numpy arrays; the b
 
 References
 ----------
-.. [P1] Mueller, Hehn, D'Andrea, IEEE T-RO 31(6), 2015; thesis L1433-L4349, Sec. 3 (L2100-L2375),
-   Appendix A (L3644-L3794).
+.. [P1] Mueller, Hehn, D'Andrea, IEEE T-RO 31(6), 2015; thesis Paper P1, Sec. 3.3,
+   Appendix A.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Exact minimum of a polynomial of degree <= 5 on [0, 1], scalar and batched twins.
 
-The affine position test of [P1] Sec. 4.2 (L2745-L2769) needs the range of ``c(t) = a^T sigma(t)``, a
+The affine position test of [P1] Sec. 4.2 needs the range of ``c(t) = a^T sigma(t)``, a
 polynomial of degree at most five, which means the real roots of its derivative (degree <= 4). The thesis
 points to closed-form quartic formulas; those divide by the leading coefficient and lose real roots to
 rounding, and the published code got exactly this wrong (C++ divides by a zero coefficient, Python

@@ -1,4 +1,4 @@
-"""Sampling-based selection of the best feasible [P1] primitive for a goal set ([P1] Sec. 9, L3339-L3581).
+"""Sampling-based selection of the best feasible [P1] primitive for a goal set ([P1] Sec. 9).
 
 The thesis' ball-catching generator evaluates up to 9 800 candidate end states per 50 Hz step (20 catch
 times x 49 end normals x 10 end thrusts), rejects candidates that fail the input test or leave the safe box,
@@ -49,7 +49,7 @@ __all__ = [
 
 FArr = NDArray[np.float64]
 
-#: Six stopping durations from 2 s down to 0.25 s (L3523-L3533); the thesis does not give the spacing,
+#: Six stopping durations from 2 s down to 0.25 s ([P1] §9); the thesis does not give the spacing,
 #: geometric spacing (ratio 2^(-3/5)) is our choice.
 DEFAULT_STOP_DURATIONS_S: tuple[float, ...] = tuple(float(x) for x in 2.0 * 0.125 ** (np.arange(6) / 5.0))
 
@@ -151,7 +151,7 @@ class Selection:
     n_input_feasible, n_position_feasible, n_with_stop : int
         Survivors after each filter.
     n_primitives_evaluated : int
-        Catch plus stopping primitives generated and tested (the thesis counts these, L3571-L3575).
+        Catch plus stopping primitives generated and tested (the thesis counts these, [P1] §9).
     """
 
     index: int
@@ -279,7 +279,7 @@ def select_best(
 
 
 def catch_times(time_to_impact_s: float, *, controller_period_s: float = 0.02, max_count: int = 20) -> FArr:
-    """Catch times: at most ``max_count``, spaced no closer than the controller period (L3443-L3449)."""
+    """Catch times: at most ``max_count``, spaced no closer than the controller period ([P1] §9)."""
     if not time_to_impact_s > 0.0:
         return np.empty(0)
     step = max(time_to_impact_s / max_count, controller_period_s)
@@ -325,7 +325,7 @@ def catch_goal_set(
     normal_half_angle_rad: float = math.radians(30.0),
     gravity: ArrayLike = GRAVITY_W,
 ) -> GoalSet:
-    """The thesis' catch candidates: per catch time, 49 end normals x ``n_thrusts`` end thrusts (L3451-L3491).
+    """The thesis' catch candidates: per catch time, 49 end normals x ``n_thrusts`` end thrusts ([P1] §9).
 
     Parameters
     ----------
@@ -336,7 +336,7 @@ def catch_goal_set(
     limits : InputLimits
         End thrusts are spaced uniformly in ``[f_min, f_max]``.
     net_offset_m : float
-        Net centre above the centre of mass along the thrust axis e3 (0.18 m in the thesis, L3376-L3380).
+        Net centre above the centre of mass along the thrust axis e3 (0.18 m in the thesis, [P1] §9).
     n_thrusts : int
     normal_half_angle_rad : float
         Opening of the normal pattern around the direction opposing the ball velocity (not in the thesis).

@@ -201,7 +201,7 @@ def test_reset_attitude_and_finalize_match_the_reference() -> None:
             xc, Pc, qc = C.reset_attitude(st.x, st.P, st.q_ref, params)
             assert_state_close(EkfState(xc, Pc, qc), EkfState(xp, Pp, qp))
             assert np.all(xc[6:9] == 0.0)
-            assert np.trace(Pc) == pytest.approx(np.trace(st.P), rel=1e-5)  # T orthogonal (L9093)
+            assert np.trace(Pc) == pytest.approx(np.trace(st.P), rel=1e-5)  # T orthogonal ([P5] §4.3)
     P = np.diag([1e-15, 1e-3, 200.0, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3])
     p = EkfParams()
     assert np.diag(C.finalize(P, p, ceiling=True)).tolist() == pytest.approx(

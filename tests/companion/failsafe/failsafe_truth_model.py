@@ -4,7 +4,7 @@
 ``s_i = Ω_i + r``; rotor inertia ``I_Pzz`` including the ``Σ I_P Ω̇_Pi z_B`` term of (3.3); rotational drag
 ``−‖ω‖K_d ω``; first-order motor lag (15 ms) on the body-relative speed; a removed propeller has no thrust, no
 torque and no inertia (docs/failsafe.md). Semi-implicit Euler with the exponential map for the attitude, dt = 0.2 ms.
-No ground, no noise, no translational drag (P3 neglects it, L5510).
+No ground, no noise, no translational drag (P3 neglects it, [P3] §2).
 
 The closed-loop tests run against this model and, when importable, against the lead's
 ``sitl.physics.Quadrotor`` through the same :class:`Plant` interface (``make_plant("test" | "sitl", ...)``).

@@ -50,7 +50,7 @@ def test_closed_loop_poles_of_4_27() -> None:
     assert poles[1].real == pytest.approx(-1.42, abs=0.005) and abs(poles[1].imag) == pytest.approx(
         1.45, abs=0.005
     )
-    # the ideal second-order pair of (4.25) and the k_q ≥ 10|ζω_n| rule (L7648)
+    # the ideal second-order pair of (4.25) and the k_q ≥ 10|ζω_n| rule ([P4] §4.2)
     ideal = -P.zeta * P.omega_n_rad_s + 1j * P.omega_n_rad_s * math.sqrt(1 - P.zeta**2)
     assert (ideal.real, ideal.imag) == pytest.approx((-1.40, 1.43), abs=0.005)
     assert P.second_order_valid and not EmergencyParams(k_q_1_s=10.0).second_order_valid
@@ -131,7 +131,7 @@ def test_crash_landing_collective_descends_at_1_m_s2() -> None:
     cmd = emergency_command(est(pitch=tilt), P, descend=True)
     assert cmd.collective_m_s2 * math.cos(tilt) - G == pytest.approx(
         -1.0
-    )  # c = g − 1 m/s² (L7722), compensated
+    )  # c = g − 1 m/s² ([P4] §4.3), compensated
     plain = emergency_command(est(pitch=tilt), EmergencyParams(tilt_compensate_descent=False), descend=True)
     assert plain.collective_m_s2 == pytest.approx(G - 1.0)
 
@@ -187,7 +187,7 @@ def test_calibration_rejects_a_bad_shape() -> None:
 def test_a_gyro_bias_in_the_loop_drifts_the_true_vehicle_as_predicted() -> None:
     # Truth (pitch axis): hover; the gyro reads q + b. The controller holds θ̂ ≈ 0, so the true θ ≈ −e_q t and
     # the
-    # true speed ≈ −½ g e_q t² (L7674-L7684), e_q the steady rate-estimate error: with the rate-loop model in
+    # true speed ≈ −½ g e_q t² ([P4] §4.2), e_q the steady rate-estimate error: with the rate-loop model in
     # (4.17)
     # the prediction rejects part of the bias, e_q = 0.47 b here (steady_rate_error).
     b, dt = 0.01, 1.25e-3

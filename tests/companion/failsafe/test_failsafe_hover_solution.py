@@ -100,7 +100,7 @@ def test_adjacent_failure_matches_3_43_and_is_flagged_infeasible() -> None:
     assert 1e3 * sol.circle_radius_m == pytest.approx(9.0, abs=1.0)
     assert sol.thrust_N[0] == pytest.approx(6.90, abs=0.01)
     assert sol.thrust_N[0] > QUAD.thrust_max_N
-    assert sol.infeasible_on_platform  # a flag, not an error (L6411-L6413)
+    assert sol.infeasible_on_platform  # a flag, not an error ([P3] §5.2)
 
 
 def test_adjacent_failure_has_a_mirror_solution_with_equal_power_spinning_the_other_way() -> None:
@@ -240,5 +240,5 @@ def test_relaxed_hover_power_stays_within_5_percent_of_nominal_with_a_com_offset
     params = hummingbird_with_point_mass(rho_m)
     assert params.rotor_positions_m[0][0] == pytest.approx(0.17 - rho_m / 6)  # CoM at ρ/6
     relaxed = solve_hover_branches(Multicopter.from_params(params), n_random=4)[0]
-    assert relaxed.power_W <= 1.05 * nominal.power_W  # L6871-L6873
+    assert relaxed.power_W <= 1.05 * nominal.power_W  # [P3] §6
     assert relaxed.power_W == pytest.approx({0.3: 49.75, 1.2: 48.47}[rho_m], abs=0.05)

@@ -20,7 +20,7 @@ from companion.failsafe.lateral_estimator import (
 from companion.failsafe.params import LateralEstimatorParams
 
 G = 9.81
-DT = 1.25e-3  # 800 Hz (L7549)
+DT = 1.25e-3  # 800 Hz ([P4] §4.1)
 
 
 def level(height_m: float = 2.0, **kw: float) -> OffboardUpdate:
@@ -69,7 +69,7 @@ def test_a_bias_estimate_removes_the_drift() -> None:
     b = np.array([0.01, -0.02, 0.005])
     cal = GyroBiasCalibrator()
     rng = np.random.default_rng(1)
-    for _ in range(1600):  # 2 s at rest after power-on (L7784-L7786)
+    for _ in range(1600):  # 2 s at rest after power-on ([P4] §5.2)
         cal.add(b + 0.003 * rng.standard_normal(3))
     assert cal.samples == 1600 and cal.bias_rad_s == pytest.approx(b, abs=3e-4)
     est = LateralEstimator(LateralEstimatorParams(dt_s=DT), bias_rad_s=b)

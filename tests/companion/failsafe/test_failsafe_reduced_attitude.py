@@ -81,7 +81,7 @@ def test_input_maps() -> None:
 
 def test_controllability_ranks_are_5_5_4_5_5() -> None:
     ranks = [case(n).controllable_dim for n in CASES]
-    assert ranks == [5, 5, 4, 5, 5]  # L6457-L6467: all but the opposing failure controllable
+    assert ranks == [5, 5, 4, 5, 5]  # [P3] §5.3: all but the opposing failure controllable
 
 
 def test_the_opposing_case_has_an_uncontrollable_stable_yaw_rate_mode() -> None:
@@ -123,7 +123,7 @@ def test_lqr_closed_loop_eigenvalues_match_the_reference_design(name: str, eig: 
 
 
 def test_lqr_weights_are_the_thesis_ones_except_the_nominal_yaw_rate() -> None:
-    assert np.allclose(case("single").weights, [20, 20, 0, 0, 0])  # L6451-L6455
+    assert np.allclose(case("single").weights, [20, 20, 0, 0, 0])  # [P3] §5.3
     assert np.allclose(case("opposing").gain, [[5.261, 3.511, -0.122, -0.225, 0.0]], atol=2e-3)
     nominal = case("none")
     assert np.allclose(nominal.weights, [20, 20, 0, 0, 0.01])  # [D] otherwise the yaw-rate mode stays at 0

@@ -130,7 +130,7 @@ def test_spin_up_flies_the_untilted_pair_then_hands_over_to_the_minimum_power_ca
 def _fly(plant_kind: str, name: str, ctrl_hz: float = 500.0, duration_s: float = 10.0):  # noqa: ANN202
     c = case(name)
     sol = c.solution
-    start = np.array([1.0, 0.0, 5.0])  # at the hover attitude, 1 m horizontal offset (L6479-L6481)
+    start = np.array([1.0, 0.0, 5.0])  # at the hover attitude, 1 m horizontal offset ([P3] §5.3)
     plant = make_plant(
         plant_kind,
         QUAD,
@@ -203,9 +203,9 @@ def test_an_unmodelled_yaw_torque_slows_the_spin_and_the_integral_term_removes_t
     spin = (log.body_rate_rad_s[late] @ sol.thrust_direction_B).mean()
     assert (
         spin < 0.97 * sol.spin_rate_rad_s
-    )  # slower than predicted, as in the experiment (15.8 vs 19.9, L6526)
+    )  # slower than predicted, as in the experiment (15.8 vs 19.9, [P3] §5.4)
     horiz = np.hypot(log.position_m[late, 0], log.position_m[late, 1])
-    assert horiz.max() <= sol.circle_radius_m + 0.003  # the horizontal error still goes to zero (L6557)
+    assert horiz.max() <= sol.circle_radius_m + 0.003  # the horizontal error still goes to zero ([P3] §5.4)
     vertical = abs(log.position_m[late, 2].mean())
     assert vertical < max_vertical_m
     if integral_gain == 0.0:

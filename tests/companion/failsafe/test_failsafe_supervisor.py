@@ -70,7 +70,7 @@ def test_command_loss_runs_hover_for_2_s_then_crash_lands_for_sqrt_2h_then_idles
     assert a1.mode is Mode.EMERGENCY_HOVER and a1.descent_accel_m_s2 == 0.0
     s2, a2 = step(s1, lost_commands(T0 + 2.01), T0 + 2.01, P)
     assert a2.mode is Mode.CRASH_LANDING and a2.controller is Controller.EMERGENCY_DESCENT
-    assert a2.descent_accel_m_s2 == pytest.approx(1.0)  # c = g - 1 m/s^2 (L7722)
+    assert a2.descent_accel_m_s2 == pytest.approx(1.0)  # c = g - 1 m/s^2 ([P4] §4.3)
     assert s2.entered_s == pytest.approx(T0 + 2.0)  # entered at the deadline, not at the tick
     # h = 2 m -> sqrt(2 h / 1 m/s^2) = 2 s of descent
     assert s2.deadline_s - s2.entered_s == pytest.approx(2.0)

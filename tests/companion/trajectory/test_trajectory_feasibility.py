@@ -163,7 +163,7 @@ def test_rate_only_problems_are_never_reported_infeasible() -> None:
 
 
 def test_sec8_statistics_reproduce_the_thesis() -> None:
-    # [P1]: n = 1e5, code logic, dtau = 0.02 s -> 91.6 / 6.4 / 2.0 % (thesis L3315-L3317)
+    # [P1]: n = 1e5, code logic, dtau = 0.02 s -> 91.6 / 6.4 / 2.0 % (thesis §8)
     rng = np.random.default_rng(20150801)
     n = 100_000
     s = sec8_samples(rng, n)
@@ -433,7 +433,7 @@ def test_affine_constraints_on_velocity_and_acceleration() -> None:
     assert check_affine(prim, amax + 1e-9, acceleration_weights=[1, 0, 0])
     assert not check_affine(prim, amax - 1e-6, acceleration_weights=[1, 0, 0])
     assert check_affine(prim, 1.0, position_weights=[1, 0, 0])  # x <= 1: touching at the end
-    # a tilt limit as an affine acceleration bound: -a_x + a_z ... stays >= -g tan(th) (L2767-L2769)
+    # a tilt limit as an affine acceleration bound: -a_x + a_z ... stays >= -g tan(th) ([P1] §4.2)
     assert check_affine(prim, amax + 1e-9, acceleration_weights=[1, 0, 0], position_weights=[0, 0, 0])
 
 

@@ -21,7 +21,7 @@ from companion.trajectory import (
 )
 from companion.trajectory.interception_mpc import propagate
 
-FIG23 = AxisBox(-7.0, 7.0, 70.0)  # L4907-L4918
+FIG23 = AxisBox(-7.0, 7.0, 70.0)  # [P2] Fig. 2.3
 FLIGHT = InputLimits(5.0, 20.0, 25.0)  # (2.30)-(2.32)
 REST = np.zeros(3)
 
@@ -53,7 +53,7 @@ def test_box_sizing_numbers() -> None:
     # (2.15) holds with equality for the equal split
     A = bx.acc_max_m_s2
     assert 2 * A**2 + (A + 9.81) ** 2 == pytest.approx(400.0, rel=1e-12)
-    # tightened 4 m example (L5124-L5136): y, z within +/-1 -> x +/-16.80, thrust floor 8.81, j_max 127.16
+    # tightened 4 m example ([P2] §4.3): y, z within +/-1 -> x +/-16.80, thrust floor 8.81, j_max 127.16
     tx, ty, tz = conservative_boxes(FLIGHT, acc_max_y=1.0, acc_z=(-1.0, 1.0))
     assert round(tx.acc_max_m_s2, 2) == 16.80 and tx.acc_min_m_s2 == -tx.acc_max_m_s2
     assert 9.81 + tz.acc_min_m_s2 == pytest.approx(8.81)

@@ -21,7 +21,7 @@ from companion.trajectory import (
 )
 from companion.trajectory.sampler import DEFAULT_STOP_DURATIONS_S
 
-LIMITS = InputLimits(5.0, 25.0, 20.0)  # demo limits (L3493-L3497)
+LIMITS = InputLimits(5.0, 25.0, 20.0)  # demo limits ([P1] §9)
 ROOM = box_planes([-3.0, -3.0, 0.0], [5.0, 3.0, 4.0])
 
 
@@ -43,7 +43,7 @@ def test_catch_goal_set_has_the_thesis_structure() -> None:
     t = catch_times(1.19)
     pb, ub = _ball(pb0, ub0, t)
     goals = catch_goal_set(t, pb, ub, LIMITS)
-    assert len(goals) == 20 * 49 * 10 == 9800  # at most 9 800 per step (L3486-L3491)
+    assert len(goals) == 20 * 49 * 10 == 9800  # at most 9 800 per step ([P1] §9)
     R = goals.R_WF
     np.testing.assert_allclose(
         np.einsum("nij,nkj->nik", R, R), np.broadcast_to(np.eye(3), R.shape), atol=1e-12
@@ -68,7 +68,7 @@ def test_catch_goal_set_has_the_thesis_structure() -> None:
 
 
 def _brute_force(p0, v0, a0, goals: GoalSet, planes):
-    """The selection rule of L3493-L3521 evaluated one candidate at a time with the single API."""
+    """The selection rule of [P1] §9 evaluated one candidate at a time with the single API."""
     best, best_cost = -1, np.inf
     for i in range(len(goals)):
         R = goals.R_WF[i]

@@ -1,6 +1,6 @@
 """Independent reference computations for the trajectory tests (not used by the package).
 
-- Sec. 8 sampling of [P1] (L3282-L3291).
+- Sec. 8 sampling of [P1].
 - Dense 1 ms sampling of thrust, true body rates and plane distances of batched primitives, written
   directly from (1.22) in t (not through the package's evaluation helpers).
 - An LP feasibility check of the [P2] per-axis problem in its textbook state-space form
