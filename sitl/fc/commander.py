@@ -26,11 +26,10 @@ import enum
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from sitl.mavlink.vehicle_interface import CommandResult
 from uwbproto.mavlink import LandedState, MavResult, MavSeverity, MavState
 from uwbproto.px4 import Px4AutoSubMode as Sub
 from uwbproto.px4 import Px4MainMode as Main
-
-from sitl.mavlink.vehicle_interface import CommandResult
 
 __all__ = ["Action", "Commander", "CommanderInputs", "Mode", "MODE_NAMES"]
 
