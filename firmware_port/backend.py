@@ -7,7 +7,8 @@
     types (`EkfState`, `Innovation`, ...); the C side computes in float32.
 (b) `CEkf`: exactly the runtime interface of `companion.estimation.Ekf` (`push_imu`, `push_esc`,
     `push_range`, `set_landed`, `estimate()`, `health()`, `state`, `t_us`, `phase`, `monitor.resets`,
-    `range_record`, `last_innovations`), so the companion runtime can select it (``--estimator c``).
+    `range_record`, `last_innovations`), so the launcher can inject it into the companion runtime
+    (`c_estimator`, ``--estimator c``).
     `replay` mirrors `companion.estimation.replay.replay` for offline flights.
 
 The shared library is built by ``pip install -e .`` (root ``setup.py``, a setuptools Extension compiled from
@@ -46,7 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.estimation.ekf import NumericalError
-from companion.estimation.estimator import Estimate, Phase
+from companion.estimation.estimator import Estimate, Phase, make_estimate
 from companion.estimation.init import MultilaterationResult
 from companion.estimation.params import (
     EkfParams,
@@ -89,6 +90,7 @@ __all__ = [
     "quat_to_rotation",
     "exps_coefficients",
     "CEkf",
+    "c_estimator",
     "replay",
     "EKF_OK",
     "EKF_ERR_ARG",
@@ -940,15 +942,9 @@ class CEkf:
         e = EstimateC()
         if not self._lib.ekf_get_state(self._ptr, ctypes.byref(e)):
             return None
-        return Estimate(
-            int(e.t_us),
-            np.array(e.pos_W_m[:], dtype=float),
-            np.array(e.vel_W_m_s[:], dtype=float),
-            np.array(e.vel_B_m_s[:], dtype=float),
-            np.array(e.q_WB[:], dtype=float),
-            np.ctypeslib.as_array(e.P).astype(np.float64),
-            PHASES[e.phase],
-        )
+        est = make_estimate(int(e.t_us), e.pos_W_m[:], e.vel_B_m_s[:], e.q_WB[:], np.ctypeslib.as_array(e.P),
+                            PHASES[e.phase])
+        return est._replace(vel_W_m_s=np.array(e.vel_W_m_s[:], dtype=float))  # the port's own R ρ
 
     def health(self) -> HealthSummary:
         """The health snapshot at the current filter time (a `HealthSummary`, as the reference)."""
@@ -1018,6 +1014,12 @@ def _to_f32(v: float) -> float:
 
 # keep Enum imported for type checkers of _fill's callers
 _ = (Enum, GateMode, QDiscretisation)
+
+
+def c_estimator(config: EstimatorConfig, *, filter: str = "ekf") -> CEkf:
+    """The C port as the companion runtime's estimator backend (ranges recorded, as the reference's factory
+    `companion.runtime.estimators.python_estimator`); the launcher injects it for ``--estimator c``."""
+    return CEkf(config, filter=filter, record_ranges=True)
 
 
 def replay(

@@ -31,6 +31,7 @@ from companion.runtime.flight import FlightPhase
 from companion.runtime.flightlog import FlightRecorder, load_log
 from companion.runtime.summary import plot, summarize
 from companion.telemetry.publisher import TelemetryError
+from launcher.estimators import estimator_factory
 
 __all__ = ["main", "build_parser"]
 
@@ -80,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--link-cut", action="append", default=[], metavar="T:D",
                      help="embedded: lose every MAVLink datagram from T s for D s (repeatable)")
     fly.add_argument("--failsafe", choices=("on", "off"), default="on",
-                     help="the on-board failsafe (issue 6; docs/failsafe.md): [P4] emergency hover and crash "
+                     help="the on-board failsafe (docs/failsafe.md): [P4] emergency hover and crash "
                           "landing, [P3] relaxed hover after a propeller loss; [failsafe] table of --config "
                           "(default on)")
     fly.add_argument("--no-plot", action="store_true", help="do not write the PNG")
@@ -301,7 +302,8 @@ def _fly_external(args: argparse.Namespace, cfg: RuntimeConfig) -> int:
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, on_signal)
-        comp = Companion(cfg, recorder=recorder, on_progress=printer, truth=True, **kw)
+        comp = Companion(cfg, recorder=recorder, on_progress=printer, truth=True,
+                         estimator_factory=estimator_factory(cfg), **kw)
         return await comp.run(args.connect, stop=stop)
 
     wall0 = time.perf_counter()

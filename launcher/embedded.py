@@ -30,6 +30,7 @@ from companion.runtime.config import AnchorConfig, RuntimeConfig, VehicleModel
 from companion.runtime.flightlog import FlightRecorder
 from companion.runtime.scheduler import loop_now_us
 from companion.telemetry.config import zenoh_config
+from launcher.estimators import estimator_factory
 from sitl.clock import ScaledTimeLoop, VirtualTimeLoop
 from sitl.mavlink.transport import PipeEnd, pipe_pair
 from sitl.runner import SitlInstance, run_lockstep
@@ -253,17 +254,23 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
         sitl.step = timed_step  # type: ignore[method-assign]
         await run_lockstep(sitl, {"onboard": vehicle_end}, on_step=on_step)
 
+    kw: dict[str, Any] = {"estimator_factory": estimator_factory(cfg), **(companion_kwargs or {})}
     companion = Companion(cfg, recorder=recorder, telemetry_session=telemetry_session,
-                          on_progress=on_progress, progress_hz=progress_hz, truth=False, fly=fly,
-                          **(companion_kwargs or {}))
+                          on_progress=on_progress, progress_hz=progress_hz, truth=False, fly=fly, **kw)
     wall0 = perf()
     t0_us = loop_now_us()
-    async with asyncio.TaskGroup() as tg:
-        task = tg.create_task(sitl_task(), name="sitl")
-        try:
-            report = await companion.run(end, stop=stop)
-        finally:
-            task.cancel()
+    try:
+        async with asyncio.TaskGroup() as tg:  # the SITL's lifetime is the companion's run
+            task = tg.create_task(sitl_task(), name="sitl")
+            try:
+                report = await companion.run(end, stop=stop)
+            finally:
+                task.cancel()
+    except BaseExceptionGroup as eg:  # one error (the companion's: VehicleNotFound, a crash) is raised as is
+        errors = [e for e in eg.exceptions if not isinstance(e, asyncio.CancelledError)]
+        if len(errors) == 1 and isinstance(errors[0], Exception):
+            raise errors[0] from None
+        raise
     wall = perf() - wall0
     end_us = companion.finished_us if companion.finished_us is not None else loop_now_us()
     result = EmbeddedResult(report, recorder, scenario, cfg, wall, (end_us - t0_us) * 1e-6, sitl_wall[0],

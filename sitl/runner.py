@@ -161,12 +161,15 @@ class UdpServer:
                 f"{gcs.bind_host}:{self.transport.local_ports.get('gcs', gcs.bind_port)})"]
 
     async def close(self) -> None:
+        """Stop the physics task and wait for it, then close the sockets. Our own cancellation (the caller's)
+        propagates; the physics task's crash, if it crashed, is raised after the sockets are closed."""
         self.task.cancel()
         try:
-            await self.task
-        except asyncio.CancelledError:
-            pass
-        await self.transport.close()
+            await asyncio.wait({self.task})  # the task's own CancelledError stays in the task
+        finally:
+            await self.transport.close()
+        if not self.task.cancelled() and self.task.exception() is not None:
+            raise self.task.exception()  # type: ignore[misc]
 
 
 async def serve_udp(instance: SitlInstance, links: list[UdpLinkConfig] | None = None) -> UdpServer:
@@ -204,3 +207,4 @@ async def serve_udp(instance: SitlInstance, links: list[UdpLinkConfig] | None = 
 
     task = loop.create_task(physics_loop())
     return UdpServer(instance, transport, task)
+

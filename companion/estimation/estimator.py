@@ -17,7 +17,8 @@ Life cycle
 3. **Flight phase.** P6: predict (6.14)–(6.17) at every IMU sample, accelerometer update (6.18), range
    updates with the Mahalanobis gate.
 
-Per IMU sample (one "tick", the order spec §6 item 6 suggests): predict → accelerometer → ranges due,
+Per IMU sample (one "tick", the order of Mueller, PhD thesis, ETH Zurich 2018, [P6] Sec. 6.3): predict →
+accelerometer → ranges due,
 in time-stamp order. A range stamped t_r ≤ t is applied at the tick t with the first-order delay
 compensation of `mm_uwb.update_range` (delay t − t_r); ranges older than `max_delay_s` behind the filter
 time are rejected as STALE, ranges older than the last applied one as OUT_OF_ORDER, future ranges wait in a
@@ -36,7 +37,6 @@ from __future__ import annotations
 import heapq
 import math
 from collections import deque
-from dataclasses import dataclass
 from enum import StrEnum
 from typing import NamedTuple
 
@@ -47,12 +47,14 @@ from . import ekf as ekf_core
 from . import mm_accel, mm_uwb
 from .attitude import quat_to_matrix
 from .ekf import NumericalError
+from .filter_core import FilterCore
 from .init import attitude_from_accel, initial_state, multilaterate
 from .params import EstimatorConfig
 from .state import EkfState, FloatArray, ImuSample, Innovation, Reason, RotorInput, rotor_input
 from .supervisor import Fault, HealthMonitor, HealthSummary, check_state
+from .ukfa import UKFA_CORE
 
-__all__ = ["Ekf", "Phase", "Estimate", "FilterCore", "EKF_CORE"]
+__all__ = ["Ekf", "Phase", "Estimate", "FilterCore", "EKF_CORE", "make_estimate"]
 
 
 class Phase(StrEnum):
@@ -64,7 +66,11 @@ class Phase(StrEnum):
 
 
 class Estimate(NamedTuple):
-    """What the runtime publishes (ODOMETRY, `uwb/<id>/est/state`).
+    """What the runtime publishes (ODOMETRY, `uwb/<id>/est/state`, the failsafe's inputs).
+
+    The covariances are given in the frames the consumers need, computed once here (`make_estimate`), so that
+    no consumer rotates: the filter's velocity state is the body-frame ρ ([P6] Eq. 6.3), its world-frame
+    covariance is R P_ρρ Rᵀ with R = R_WB.
 
     Attributes
     ----------
@@ -73,8 +79,11 @@ class Estimate(NamedTuple):
     vel_W_m_s : ndarray (3,) — velocity R ρ, m/s, world ENU
     vel_B_m_s : ndarray (3,) — ρ, m/s, body FLU
     q_WB : ndarray (4,) — attitude, scalar first
-    P : ndarray (9, 9) — covariance of (x, ρ, δ)
+    P : ndarray (9, 9) — the filter's covariance of (x, ρ, δ) (replay and parity studies)
     phase : Phase
+    pos_cov_W_m2 : ndarray (3, 3) — position covariance, world ENU, m²
+    vel_cov_W_m2_s2 : ndarray (3, 3) — velocity covariance R P_ρρ Rᵀ, world ENU, (m/s)²
+    att_cov_rad2 : ndarray (3, 3) — attitude-error covariance (δ, body FLU rotation vector), rad²
     """
 
     t_us: int
@@ -84,17 +93,22 @@ class Estimate(NamedTuple):
     q_WB: FloatArray
     P: FloatArray
     phase: Phase
+    pos_cov_W_m2: FloatArray
+    vel_cov_W_m2_s2: FloatArray
+    att_cov_rad2: FloatArray
 
 
-@dataclass(frozen=True, slots=True)
-class FilterCore:
-    """The four core functions a filter provides (the EKF here, the UKFA in `ukfa.py`)."""
-
-    name: str
-    predict: object
-    update_accel: object
-    update_zero_velocity: object
-    update_range: object
+def make_estimate(t_us: int, pos_W_m: ArrayLike, vel_B_m_s: ArrayLike, q_WB: ArrayLike, P: ArrayLike,
+                  phase: Phase) -> Estimate:
+    """An `Estimate` from the filter's state (x, ρ, q_ref, P): the world velocity and the world-frame
+    covariances are computed here, once, for every consumer (every backend builds its estimate with this)."""
+    pos = np.array(pos_W_m, dtype=float)
+    rho = np.array(vel_B_m_s, dtype=float)
+    q = np.array(q_WB, dtype=float)
+    Pm = np.array(P, dtype=float)
+    R = quat_to_matrix(q)
+    return Estimate(int(t_us), pos, R @ rho, rho, q, Pm, phase, Pm[0:3, 0:3].copy(), R @ Pm[3:6, 3:6] @ R.T,
+                    Pm[6:9, 6:9].copy())
 
 
 EKF_CORE = FilterCore("ekf", ekf_core.predict, mm_accel.update_accel, mm_accel.update_zero_velocity,
@@ -107,7 +121,6 @@ def _core(name: str | FilterCore) -> FilterCore:
     if name == "ekf":
         return EKF_CORE
     if name == "ukfa":
-        from .ukfa import UKFA_CORE
         return UKFA_CORE
     raise ValueError(f"filter: expected 'ekf' or 'ukfa', got {name!r}")
 
@@ -273,9 +286,7 @@ class Ekf:
         if self.state is None or self.t_us is None:
             return None
         st = self.state
-        R = quat_to_matrix(st.q_ref)
-        rho = st.x[3:6].copy()
-        return Estimate(self.t_us, st.x[0:3].copy(), R @ rho, rho, st.q_ref.copy(), st.P.copy(), self.phase)
+        return make_estimate(self.t_us, st.x[0:3], st.x[3:6], st.q_ref, st.P, self.phase)
 
     def health(self) -> HealthSummary:
         """The health snapshot at the current filter time."""

@@ -6,7 +6,7 @@ runtime treat both filters alike). Internally the attitude error is P5's **Rodri
 at δ = 0 the map rotation vector → Rodrigues has Jacobian ½ I, so the covariance is converted with
 J = diag(I₆, ½ I₃) on entry and J⁻¹ on exit (exact at the reset point δ = 0).
 
-Algorithm (L9933–L10155, with the typos of spec §2.8 corrected):
+Algorithm (Mueller, PhD thesis, ETH Zurich 2018, [P5] Sec. 5.5, (5.108)–(5.124), typos corrected):
 
 1. predict: sigma points of (x̂m, P̂m) (5.108)–(5.110), 2n = 18 equally weighted, no central point; each
    propagated through one Euler step of (6.14)–(6.16) with R = R_ref rot(δ[i]) and R_ref fixed (5.111);
@@ -17,7 +17,7 @@ Algorithm (L9933–L10155, with the typos of spec §2.8 corrected):
 4. measurement reset: sigma points of (x̂r, P̂r), Procedure 2; δ̂m then set exactly to 0 [I].
 
 Procedure 1 runs with N_max = 10 and e_min = 10⁻⁹ (Fig. 5.2 caption). The UKFA is ~20× slower than the EKF
-in Python; it exists to compare the two (spec §2.9), not for the 1 kHz runtime.
+in Python; it exists to compare the two filters as [P5] does, not for the 1 kHz runtime.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ from .attitude import (
     unscented_reset_full_state,
 )
 from .ekf import NumericalError, finalize, jacobians, process_noise_scale
+from .filter_core import FilterCore
 from .params import EkfParams
 from .state import EkfState, FloatArray, ImuSample, Innovation, Reason, RotorInput, rejected
 
@@ -204,9 +205,4 @@ def update_range(state: EkfState, range_m: float, anchor_W_m: FloatArray | tuple
     return st, Innovation(float(nu[0]), float(s[0]), ratio, ok, Reason.NONE if ok else Reason.GATE)
 
 
-def _make_core():  # type: ignore[no-untyped-def]
-    from .estimator import FilterCore
-    return FilterCore("ukfa", predict, update_accel, update_zero_velocity, update_range)
-
-
-UKFA_CORE = _make_core()
+UKFA_CORE = FilterCore("ukfa", predict, update_accel, update_zero_velocity, update_range)

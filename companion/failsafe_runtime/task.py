@@ -86,7 +86,8 @@ from companion.failsafe_runtime.config import FailsafeConfig, GroundLossAction
 from companion.failsafe_runtime.ground import GroundCommandWatchdog
 from companion.failsafe_runtime.timeline import Timeline, failsafe_record, severity_of
 from companion.link.messages import LinkState
-from companion.runtime.app import INCONSISTENT_HOLD_S, FlagHold
+from companion.runtime.components.failsafe import FailsafeHost, FailsafeInputs
+from companion.runtime.components.health import INCONSISTENT_HOLD_S, FlagHold
 from companion.runtime.scheduler import loop_now_us
 from companion.telemetry import Severity
 
@@ -139,7 +140,7 @@ class FailsafeTask:
     def __init__(self, cfg: FailsafeConfig | None = None, *, record_detector: bool = False,
                  trace: bool = False) -> None:
         self.cfg = cfg = cfg or FailsafeConfig()
-        self.companion: Any = None
+        self.host: FailsafeHost | None = None
         self.link: Any = None
         self.motor = MotorModel(cfg.airframe)
         self.tap = ActuatorTap(cfg.pwm_min_us, cfg.pwm_max_us, cfg.airframe.n_rotors)
@@ -227,23 +228,23 @@ class FailsafeTask:
         model at once (PX4's disarm reaches it with the next 1 Hz HEARTBEAT)."""
         return self.state.mode is Mode.IDLE
 
-    def attach(self, companion: Any) -> None:
+    def attach(self, host: FailsafeHost) -> None:
         """Called by the runtime once the vehicle link is connected (before the periodic tasks start)."""
-        self.companion = companion
-        self.link = companion.link
+        self.host = host
+        self.link = host.link
         self.tap.install(self.link)
-        if len(self.cfg.airframe.rotor_spin) == companion.cfg.vehicle.n_rotors:
-            companion.rotor_spin = self.cfg.airframe.rotor_spin  # the estimator's air-relative rotor speeds
-        hz = float(companion.cfg.companion.failsafe_hz)
+        settings = host.settings
+        if len(self.cfg.airframe.rotor_spin) == settings.n_rotors:
+            host.set_rotor_spin(self.cfg.airframe.rotor_spin)  # the estimator's air-relative rotor speeds
+        hz = settings.failsafe_hz
         if abs(hz - self.cfg.rate_hz) > 1e-9:
             raise ValueError(f"companion.failsafe_hz = {hz:g} Hz but the failsafe runs at "
                              f"{self.cfg.rate_hz:g} "
                              "Hz (set companion.failsafe_hz to failsafe.rate_hz)")
-        imu_hz = self._imu_hz = float(companion.cfg.link.imu_rate_hz)
-        veh = companion.cfg.vehicle  # the estimator's drag model (6.6): vertical drag at hover thrust
-        af = self.cfg.airframe
+        imu_hz = self._imu_hz = settings.imu_rate_hz
+        af = self.cfg.airframe  # the estimator's drag model (6.6): vertical drag at hover thrust
         speed_sum = af.n_rotors * math.sqrt(af.mass_kg * af.gravity_m_s2 / (af.n_rotors * af.kappa_f_N_s2))
-        self._vertical_drag_1_s = max(0.0, -float(getattr(veh, "kappa_par", 0.0)) * speed_sum / af.mass_kg)
+        self._vertical_drag_1_s = max(0.0, -settings.kappa_par * speed_sum / af.mass_kg)
         self._det_every = max(1, round(imu_hz / self.cfg.detector_hz))
         cfg = self.cfg
         cases: frozenset[frozenset[int]] = frozenset()
@@ -275,7 +276,7 @@ class FailsafeTask:
         from companion.link import CommandDenied, CommandTimeout, NotConnected
 
         self._queue = asyncio.Queue(QUEUE_SIZE)
-        timeout = float(self.companion.cfg.companion.command_timeout_s) if self.companion else 5.0
+        timeout = self.host.settings.command_timeout_s if self.host is not None else 5.0
         while True:
             kind, arg = await self._queue.get()
             try:
@@ -309,7 +310,7 @@ class FailsafeTask:
     def note_ground_command(self, name: str = "heartbeat", t_us: int | None = None) -> None:
         """A command from the ground arrived (vehicle time ``t_us``, default now)."""
         if t_us is None:
-            t_us = self.companion.vehicle_time_us() if self.companion is not None else 0
+            t_us = self.host.vehicle_time_us() if self.host is not None else 0
         was_lost = self._ground_lost
         self.ground.note(t_us * 1e-6, name)
         if was_lost:
@@ -445,19 +446,19 @@ class FailsafeTask:
         if c in _RELAXED and self._relaxed_cmd is not None:
             return self._relaxed_cmd.speed_rad_s
         a = self.tap.latest
-        if a is None or not a.armed or self.companion is None:
+        if a is None or not a.armed or self.host is None:
             return np.zeros(n)
         return np.array(self.motor.speed_rad_s(self.motor.thrust_N(a.u), r))
 
     # ===================================================================================== tick
-    def step(self, inputs: Any) -> None:
-        """One failsafe tick (`companion.runtime.app.FailsafeInputs`)."""
+    def step(self, inputs: FailsafeInputs) -> None:
+        """One failsafe tick."""
         t0 = time.perf_counter_ns()
         cfg = self.cfg
         now_us = int(inputs.t_us)
         now = now_us * 1e-6
         self._now_s = now
-        comp = self.companion
+        comp = self.host
         if inputs.armed and not self._armed and self._ground_z_m is None:
             pos = comp.estimate_position() if comp is not None else None
             self._ground_z_m = pos[2] if pos is not None else 0.0
@@ -513,7 +514,7 @@ class FailsafeTask:
         self.actions = act
         for ev in act.events:
             self._transition(ev, now_us)
-        if act.events or (comp is not None and comp.tel is not None):
+        if act.events or (comp is not None and comp.publishing):
             self._publish(now_us, force=bool(act.events))
         # the controller of the mode
         c = act.controller
@@ -535,7 +536,7 @@ class FailsafeTask:
         elif c is Controller.NORMAL_LANDING and not self._requested_land:
             self._requested_land = True
             if comp is not None:
-                comp.director.request_land()
+                comp.request_land()
         if c not in _RELAXED:
             self._relaxed_cmd = None
             self._propagate(gyro, inputs, c, lat)
@@ -678,8 +679,8 @@ class FailsafeTask:
             self._submit("kill", None)
             self._event(Severity.CRITICAL, "failsafe: motors off (kill: zero motor thrust, force disarm)")
             self.timeline.note(round(now * 1e6), "kill", "motors off")
-            if self.companion is not None:
-                self.companion.director.request_land()  # end the plan: the director waits for disarmed
+            if self.host is not None:
+                self.host.request_land()  # end the plan: the director waits for disarmed
 
     def _take_over(self) -> None:
         self._owns = True
@@ -693,7 +694,7 @@ class FailsafeTask:
     def _hand_back(self, now_us: int) -> None:
         self._owns = False
         self._relaxed_landing_since_s = None
-        comp = self.companion
+        comp = self.host
         if comp is not None:
             comp.send_setpoint_now()  # the director's setpoint at once: hand-back within the tick
         if self._mode_before is not None and self._armed and self._killed_at_s is None:
@@ -709,8 +710,8 @@ class FailsafeTask:
         self._event(Severity.CRITICAL if act is not GroundLossAction.REPORT else Severity.WARNING, text,
                     t_us=now_us)
         self.timeline.note(now_us, "ground_stream_lost", act.value, age_s=age)
-        if act is GroundLossAction.LAND and self._airborne and self.companion is not None:
-            self.companion.director.request_land()
+        if act is GroundLossAction.LAND and self._airborne and self.host is not None:
+            self.host.request_land()
 
     # ------------------------------------------------------------------------------------------ helpers
     def _transition(self, ev: Any, now_us: int) -> None:
@@ -721,15 +722,15 @@ class FailsafeTask:
         self._meta()
 
     def _publish(self, now_us: int, *, force: bool) -> None:
-        comp = self.companion
-        if comp is None or comp.tel is None or self.actions is None:
+        comp = self.host
+        if comp is None or not comp.publishing or self.actions is None:
             return
-        comp.tel.publish(failsafe_record(now_us, self.state, self.actions), force=force)
+        comp.publish(failsafe_record(now_us, self.state, self.actions), force=force)
         if force:
-            comp.tel.set_status(failsafe=self.state.mode.value)
+            comp.set_status(failsafe=self.state.mode.value)
 
     def _event(self, severity: int, text: str, *, t_us: int | None = None) -> None:
-        comp = self.companion
+        comp = self.host
         if comp is not None:
             comp.event("failsafe", severity, text)
         else:
@@ -747,12 +748,11 @@ class FailsafeTask:
         self.commands_sent[key] = self.commands_sent.get(key, 0) + 1
 
     def _meta(self) -> None:
-        comp = self.companion
-        if comp is None or comp.recorder is None:
+        comp = self.host
+        if comp is None:
             return
-        comp.recorder.meta["failsafe"] = {"config": self.cfg.as_dict(), **self.timeline.as_dict(),
-                                          "detections": list(self.detections),
-                                          "failed_propellers": sorted(self.failed)}
+        comp.set_meta("failsafe", {"config": self.cfg.as_dict(), **self.timeline.as_dict(),
+                                   "detections": list(self.detections), "failed_propellers": sorted(self.failed)})
 
     def report(self) -> dict[str, Any]:
         """Figures of the run (counts, detections, timeline, cost; wall-clock cost is not deterministic)."""

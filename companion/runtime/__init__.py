@@ -1,4 +1,4 @@
-"""The companion runtime (issue 5): the asyncio process that closes the loop — MAVLink link, the EKF on every
+"""The companion runtime: the asyncio process that closes the loop — MAVLink link, the EKF on every
 IMU sample, ODOMETRY to PX4, P1 trajectories in OFFBOARD, Zenoh telemetry, the flight log.
 
     from companion.runtime import Companion, FlightRecorder, RuntimeConfig, load_config, run
@@ -10,15 +10,13 @@ IMU sample, ODOMETRY to PX4, P1 trajectories in OFFBOARD, Zenoh telemetry, the f
 See ``README.md`` in this folder (tasks, rates, decisions, the flight-log format).
 """
 
-from companion.runtime.app import (
-    Companion,
-    FailsafeHook,
+from companion.runtime.app import Companion, Progress, RunReport, VehicleNotFound, run
+from companion.runtime.components.failsafe import (
+    FailsafeHost,
     FailsafeInputs,
-    Progress,
-    RunReport,
-    VehicleNotFound,
-    make_estimator,
-    run,
+    FailsafePort,
+    FailsafeSettings,
+    NullFailsafe,
 )
 from companion.runtime.config import (
     ESTIMATOR_BACKENDS,
@@ -33,6 +31,7 @@ from companion.runtime.config import (
     config_from_mapping,
     load_config,
 )
+from companion.runtime.estimators import EstimatorFactory, EstimatorLike, estimator_config, python_estimator
 from companion.runtime.flight import FlightDirector, FlightOutcome, FlightPhase, Setpoint
 from companion.runtime.flightlog import CompanionLog, CompanionLogError, FlightRecorder, load_log
 from companion.runtime.mission import Leg, pattern_legs, plan_goto
@@ -40,8 +39,9 @@ from companion.runtime.scheduler import Scheduler, TaskMeter, TaskSnapshot
 from companion.runtime.summary import FlightSummary, plot, summarize
 
 __all__ = [
-    "Companion", "FailsafeHook", "FailsafeInputs", "Progress", "RunReport", "VehicleNotFound",
-    "make_estimator", "run", "ESTIMATOR_BACKENDS", "AnchorConfig", "CompanionConfig", "ConfigError",
+    "Companion", "FailsafeHost", "FailsafeInputs", "FailsafePort", "FailsafeSettings", "NullFailsafe", "Progress",
+    "RunReport", "VehicleNotFound", "run", "EstimatorFactory", "EstimatorLike", "estimator_config",
+    "python_estimator", "ESTIMATOR_BACKENDS", "AnchorConfig", "CompanionConfig", "ConfigError",
     "EstimatorSettings", "FlightConfig", "LinkSettings", "RuntimeConfig", "VehicleModel",
     "config_from_mapping", "load_config", "FlightDirector", "FlightOutcome", "FlightPhase", "Setpoint",
     "CompanionLog", "CompanionLogError", "FlightRecorder", "load_log", "Leg", "pattern_legs", "plan_goto",

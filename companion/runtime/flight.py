@@ -135,6 +135,8 @@ class FlightContext(Protocol):
 
     def on_leg(self, leg: Leg, start_us: int, segment_id: int) -> None: ...
 
+    def failsafe_takes_landing(self) -> bool: ...
+
 
 class FlightDirector:
     """Flies a `FlightConfig` (module docstring); `setpoint(now_us)` is what the setpoint task sends."""
@@ -187,6 +189,13 @@ class FlightDirector:
             k += 1
         p, v, a = self.legs[k].trajectory.sample((t_us - starts[k]) * 1e-6)
         return k, p, v, a
+
+    @property
+    def active_leg_name(self) -> str:
+        """The name of the leg being flown ("" outside the plan)."""
+        if self.phase == FlightPhase.PLAN and 0 <= self._active < len(self.legs):
+            return self.legs[self._active].name
+        return ""
 
     def request_land(self) -> None:
         """Cut the plan short and land (telemetry command ``land``)."""
@@ -292,8 +301,7 @@ class FlightDirector:
         pos = ctx.estimate_position()
         self._hold = _t3(pos) if pos is not None else self._hold
         self._set(FlightPhase.LANDING)
-        takes = getattr(ctx, "failsafe_takes_landing", None)
-        if takes is not None and takes():  # issue 6: after a propeller loss the failsafe lands, not PX4
+        if ctx.failsafe_takes_landing():  # after a propeller loss the failsafe lands, not PX4
             ctx.event("flight", 5, "landing handed to the failsafe")
         else:
             await self._command(ctx.link.land(), "land()")

@@ -1,4 +1,4 @@
-"""`TelemetryPublisher`: the companion's side of the Zenoh telemetry bus (DESIGN §5).
+"""`TelemetryPublisher`: the companion's side of the Zenoh telemetry bus.
 
 It owns the zenoh session and, while open:
 
@@ -11,8 +11,8 @@ It owns the zenoh session and, while open:
 * the queryables ``<prefix>/<vehicle>/status`` (JSON snapshot), ``<prefix>/<vehicle>/param/**`` (get/set of
   a `ParameterRegistry`, if given) and ``<prefix>/<vehicle>/cmd/**`` (async command handlers, if given).
 
-Publishing never blocks the caller (style §8 items 10–12)
----------------------------------------------------------
+Publishing never blocks the caller
+----------------------------------
 ``publish_*`` is a plain function that never calls zenoh. It applies the topic's rate limit (on the
 record's own time stamp, so it is deterministic in lockstep runs), encodes the record with the next
 sequence number and appends it to the topic's bounded hand-off queue, then wakes the drain task. When the
@@ -207,6 +207,8 @@ class TelemetryPublisher:
         self._remove_listener: Callable[[], None] | None = None
         self.query_errors = 0
         self.command_counts: dict[str, int] = {}
+        #: threads of blocking zenoh calls (open, close) that outlived their timeout (left as daemons)
+        self.stray_threads: list[threading.Thread] = []
 
     # -- life cycle -------------------------------------------------------------------------------------
     async def __aenter__(self) -> TelemetryPublisher:
@@ -224,7 +226,7 @@ class TelemetryPublisher:
             where = (f"mode {c.mode}, listen {list(c.listen)}, connect {list(c.connect)}")
             try:
                 async with asyncio.timeout(c.open_timeout_s):
-                    self.session = await _in_daemon_thread(zenoh.open, conf)
+                    self.session = await self._blocking(zenoh.open, conf)
             except TimeoutError:
                 raise TelemetryError(f"opening the zenoh session ({where}) timed out after "
                                      f"{c.open_timeout_s:g} s") from None
@@ -299,11 +301,24 @@ class TelemetryPublisher:
 
         try:
             async with asyncio.timeout(self.config.close_timeout_s):
-                await _in_daemon_thread(shutdown)
+                await self._blocking(shutdown)
         except TimeoutError:
-            pass  # the daemon thread finishes (or not) on its own; never hang the caller's shutdown
+            pass  # the thread is left to finish as a daemon (`stray_threads`); never hang the shutdown
         for lane in self._order:
             lane.pub = None
+
+    async def _blocking(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """Run a blocking zenoh call in a thread of its own and join that thread when the call has returned
+        (it is then about to exit). If the awaiting task is cancelled first (a timeout), the thread is left to
+        finish as a daemon and counted in `stray_threads` — joining it would hang the caller's shutdown."""
+        fut, thread, finished = _start_thread(fn, *args)
+        try:
+            return await fut
+        finally:
+            if finished.is_set():
+                thread.join()
+            else:
+                self.stray_threads.append(thread)
 
     @property
     def is_open(self) -> bool:
@@ -312,7 +327,7 @@ class TelemetryPublisher:
     async def serve(self, ready: asyncio.Event | None = None) -> None:
         """Open, set `ready`, stay open until cancelled, then close: the runtime's ``telemetry_pub`` task.
 
-        ``tg.create_task(tel.serve(ready)); await ready.wait()`` (style §8 item 10). Other tasks call
+        ``tg.create_task(tel.serve(ready)); await ready.wait()``. Other tasks call
         ``tel.publish_*`` meanwhile (before `ready` they return False and are counted as ``closed``).
         """
         async with self:
@@ -643,10 +658,13 @@ def _reply_err(query: Any, obj: dict[str, Any]) -> None:
         pass
 
 
-def _in_daemon_thread(fn: Callable[..., Any], *args: Any) -> asyncio.Future[Any]:
-    """Run a blocking call in a daemon thread; the future resolves on the loop (never joins at exit)."""
+def _start_thread(fn: Callable[..., Any], *args: Any
+                  ) -> tuple[asyncio.Future[Any], threading.Thread, threading.Event]:
+    """Start ``fn(*args)`` in a daemon thread: (future resolved on the running loop, the thread, an event set
+    when ``fn`` has returned)."""
     loop = asyncio.get_running_loop()
     fut: asyncio.Future[Any] = loop.create_future()
+    finished = threading.Event()
 
     def settle(ok: bool, value: Any) -> None:
         if not fut.done():
@@ -662,10 +680,12 @@ def _in_daemon_thread(fn: Callable[..., Any], *args: Any) -> asyncio.Future[Any]
             ok, value = False, err
         else:
             ok, value = True, result
+        finished.set()
         try:
             loop.call_soon_threadsafe(settle, ok, value)
         except RuntimeError:
             pass  # loop closed: nobody is waiting
 
-    threading.Thread(target=run, name=f"telemetry-{getattr(fn, '__name__', 'call')}", daemon=True).start()
-    return fut
+    thread = threading.Thread(target=run, name=f"telemetry-{getattr(fn, '__name__', 'call')}", daemon=True)
+    thread.start()
+    return fut, thread, finished

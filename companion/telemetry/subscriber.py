@@ -260,7 +260,9 @@ class TelemetrySubscriber:
         return self
 
     def close(self) -> None:
+        """Undeclare every subscriber and drop the asyncio bridges (no callback reaches a queue after this)."""
         subs, self._subs = self._subs, []
+        self._bridges = []
         for s in subs:
             try:
                 s.undeclare()

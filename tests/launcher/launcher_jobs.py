@@ -19,6 +19,8 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
+from companion.runtime.components.failsafe import NullFailsafe  # noqa: E402
+
 
 @dataclass(frozen=True)
 class Job:
@@ -151,8 +153,8 @@ class BadInputPipe:
         return data
 
 
-class RecordingFailsafe:
-    """A stand-in for the issue-6 failsafe: records what the ``failsafe`` task hands it (transitions only)."""
+class RecordingFailsafe(NullFailsafe):
+    """A failsafe that never acts and records what the ``failsafe`` task hands it (transitions only)."""
 
     def __init__(self) -> None:
         self.steps = 0

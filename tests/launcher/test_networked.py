@@ -108,18 +108,19 @@ def test_the_companion_flies_uwb_sitl_over_udp_while_mavsdk_and_a_zenoh_monitor_
             watch = asyncio.ensure_future(_mavsdk_watch(gcs_port, seen, stop))
             run = asyncio.ensure_future(comp.run(f"udpin://127.0.0.1:{14540 + inst}"))
             t0 = time.monotonic()
-            while not (comp.tel is not None and comp.tel.is_open) and time.monotonic() - t0 < 20:
+            tel = comp.telemetry
+            while not (tel.publisher is not None and tel.publisher.is_open) and time.monotonic() - t0 < 20:
                 await asyncio.sleep(0.05)
             monitor = subprocess.Popen([sys.executable, "-m", "companion.telemetry.monitor", "--connect",
                                         zenoh_ep, "--prefix", prefix, "--json"],
                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-            while not comp.tel.has_subscribers(Topic.STATE) and time.monotonic() - t0 < 30:
+            while not comp.telemetry.publisher.has_subscribers(Topic.STATE) and time.monotonic() - t0 < 30:
                 await asyncio.sleep(0.05)
             sub_at = time.monotonic()
             report = await run
             end_at = time.monotonic()
             stats = {k: vars(v) if hasattr(v, "__dict__") else {f: getattr(v, f) for f in v.__slots__}
-                     for k, v in comp.tel.stats().items()}
+                     for k, v in comp.telemetry.publisher.stats().items()}
             stop.set()
             await watch
             monitor.send_signal(signal.SIGINT)

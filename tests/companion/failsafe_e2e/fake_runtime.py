@@ -1,5 +1,6 @@
-"""A stand-in for the runtime around `FailsafeTask`: what `companion.runtime.app.Companion` gives the hook
-(link with status and sends, director, events, recorder metadata, telemetry) on a fake clock. Used by the
+"""A stand-in for the runtime around `FailsafeTask`: a `FailsafeHost` (what `companion.runtime.app.Companion`
+gives the failsafe: link with status and sends, landing requests, events, recorder metadata, telemetry) on a
+fake clock. Used by the
 unit tests of the failsafe task and by ``bench/bench_failsafe_e2e.py`` (the task's cost per tick)."""
 
 from __future__ import annotations
@@ -12,9 +13,9 @@ from typing import Any
 import numpy as np
 
 from companion.estimation import Phase
-from companion.estimation.estimator import Estimate
+from companion.estimation.estimator import Estimate, make_estimate
 from companion.link import LinkState
-from companion.runtime.app import FailsafeInputs
+from companion.runtime.components.failsafe import FailsafeInputs, FailsafeSettings
 
 
 @dataclass
@@ -81,13 +82,12 @@ class FakeTelemetry:
 
 
 class FakeCompanion:
-    """Enough of `Companion` for `FailsafeTask` (attach, events, director, telemetry, recorder meta)."""
+    """A `FailsafeHost` for `FailsafeTask` (attach, events, landing requests, telemetry, recorder meta)."""
 
     def __init__(self, failsafe_hz: float = 500.0, imu_rate_hz: float = 1000.0,
                  telemetry: bool = False) -> None:
-        self.cfg = SimpleNamespace(companion=SimpleNamespace(failsafe_hz=failsafe_hz, command_timeout_s=5.0),
-                                   link=SimpleNamespace(imu_rate_hz=imu_rate_hz),
-                                   vehicle=SimpleNamespace(n_rotors=4, kappa_par=0.0))
+        self.settings = FailsafeSettings(failsafe_hz=failsafe_hz, imu_rate_hz=imu_rate_hz, n_rotors=4,
+                                         kappa_par=0.0, command_timeout_s=5.0)
         self.rotor_spin: tuple[int, ...] | None = None
         self.link = FakeLink()
         self.director = FakeDirector()
@@ -98,8 +98,29 @@ class FakeCompanion:
         self.pos = np.array([0.0, 0.0, 0.0])
         self.setpoints_now = 0
 
+    @property
+    def publishing(self) -> bool:
+        return self.tel is not None
+
     def vehicle_time_us(self) -> int:
         return self.t_us
+
+    def request_land(self) -> None:
+        self.director.request_land()
+
+    def set_rotor_spin(self, spin: tuple[int, ...]) -> None:
+        self.rotor_spin = tuple(spin)
+
+    def publish(self, record: Any, *, force: bool = False) -> None:
+        if self.tel is not None:
+            self.tel.publish(record, force=force)
+
+    def set_status(self, **fields: Any) -> None:
+        if self.tel is not None:
+            self.tel.set_status(**fields)
+
+    def set_meta(self, key: str, value: Any) -> None:
+        self.recorder.meta[key] = value
 
     def event(self, source: str, severity: int, text: str) -> None:
         self.events.append((self.t_us, source, int(severity), text))
@@ -116,9 +137,13 @@ class FakeCompanion:
 
 def estimate(t_us: int, pos: Any = (0.0, 0.0, 2.0), vel: Any = (0.0, 0.0, 0.0),
              q: Any = (1.0, 0.0, 0.0, 0.0)) -> Estimate:
-    v = np.asarray(vel, dtype=float)
-    return Estimate(int(t_us), np.asarray(pos, dtype=float), v, v.copy(), np.asarray(q, dtype=float),
-                    np.eye(9) * 1e-4, Phase.FLIGHT)
+    qa = np.asarray(q, dtype=float)
+    w, x, y, z = qa
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    rho = R.T @ np.asarray(vel, dtype=float)  # the body-frame velocity whose world velocity is ``vel``
+    return make_estimate(int(t_us), pos, rho, qa, np.eye(9) * 1e-4, Phase.FLIGHT)
 
 
 def inputs(t_us: int, *, est: Estimate | None = None, positioning_ok: bool = True, uwb_age_s: float = 0.005,

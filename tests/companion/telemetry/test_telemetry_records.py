@@ -295,16 +295,15 @@ def test_encode_refuses_what_is_not_a_record() -> None:
 # -- helpers on records ------------------------------------------------------------------------------------
 
 def test_state_record_from_estimate_rotates_the_body_velocity_variance_into_the_world() -> None:
-    class Est:  # duck-typed companion.estimation Estimate
-        t_us = 1_000_000
-        pos_W_m = np.array([1.0, 2.0, 3.0])
-        vel_W_m_s = np.array([0.0, 1.0, 0.0])
-        c = math.cos(math.pi / 4)
-        q_WB = np.array([c, 0.0, 0.0, c])  # yaw +90°: body x points north (world +y)
-        P = np.diag([0.01, 0.02, 0.03, 1.0, 4.0, 9.0, 1e-4, 2e-4, 3e-4])
-        phase = "flight"
+    from companion.estimation.estimator import Phase, make_estimate  # the rotation is done once, there
 
-    rec = R.state_record_from_estimate(Est(), omega_rad_s=(0.0, 0.0, 0.5),
+    c = math.cos(math.pi / 4)
+    q_WB = np.array([c, 0.0, 0.0, c])  # yaw +90°: body x points north (world +y)
+    P = np.diag([0.01, 0.02, 0.03, 1.0, 4.0, 9.0, 1e-4, 2e-4, 3e-4])
+    est = make_estimate(1_000_000, [1.0, 2.0, 3.0], [1.0, 0.0, 0.0], q_WB, P, Phase.FLIGHT)
+    assert est.vel_W_m_s == pytest.approx([0.0, 1.0, 0.0], abs=1e-12)
+
+    rec = R.state_record_from_estimate(est, omega_rad_s=(0.0, 0.0, 0.5),
                                        flags=R.StateFlag.INITIALISED | R.StateFlag.HEALTHY, anchors_active=4,
                                        mode="B")
     assert rec.cov_diag[0:3] == (0.01, 0.02, 0.03) and rec.cov_diag[6:9] == (1e-4, 2e-4, 3e-4)

@@ -1,0 +1,226 @@
+"""`EstimatorTask`: the ``estimator`` task — IMU samples, in blocks, into the injected estimator.
+
+Every IMU sample (HIGHRES_IMU, 1 kHz requested) is one filter tick: first every UWB range received so far
+(time-aligned by the filter: applied at the first tick at or after its stamp with the delay compensation of
+Mueller, PhD thesis, ETH Zurich 2018, [P6] Sec. 6.2.2; invalid-flagged ranges and unknown anchor ids are
+counted and dropped), then the latest ESC speeds, then ``push_imu`` (predict + accelerometer update). The task
+takes what the IMU queue holds as one block (at most `BLOCK` samples, then it yields) and hands it to
+`process_block`: a filter that consumes blocks (an IMU block, a range batch) can replace the per-sample loop
+there without changing the task. Lateness = the sample's age when the filter processes it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from companion.estimation.estimator import Estimate, Phase
+from companion.estimation.state import innovation_test_ratio
+from companion.estimation.supervisor import HealthSummary
+from companion.link import ImuSample, UwbRange
+from companion.runtime.components.runlog import RunLog
+from companion.runtime.components.telemetry import TelemetryComponent
+from companion.runtime.config import RuntimeConfig
+from companion.runtime.estimators import EstimatorFactory, EstimatorLike
+from companion.runtime.scheduler import Scheduler, loop_now_us
+from companion.telemetry import RangeReason, RangeRecord, Severity, enum_from_name
+
+__all__ = ["EstimatorTask", "BLOCK"]
+
+BLOCK = 32  # IMU samples taken from the queue as one block; the task yields after a full block (a backlog)
+
+ImuObserver = Callable[[ImuSample, Any], None]
+
+
+class EstimatorTask:
+    """Owns the estimator (built by the injected factory, rebuilt on a vehicle reboot) and its inputs."""
+
+    def __init__(self, cfg: RuntimeConfig, factory: EstimatorFactory, link: Any, *, runlog: RunLog,
+                 telemetry: TelemetryComponent, on_imu: ImuObserver) -> None:
+        self._cfg = cfg
+        self._factory = factory
+        self._est: EstimatorLike = factory(cfg)
+        self._log = runlog
+        self._telemetry = telemetry
+        self._on_imu = on_imu
+        self._link = link
+        self._anchor_index = {a.id: i for i, a in enumerate(cfg.anchors)}
+        self._gate_nis = self._est.params.uwb_gate_nis
+        self._gap_us = 1_500_000 / cfg.link.imu_rate_hz
+        self._rotor_w = [0.0] * cfg.vehicle.n_rotors
+        self._rotor_spin: tuple[int, ...] | None = None
+        self._pending_esc: Any = None
+        self._last_imu: ImuSample | None = None
+        self._last_imu_loop_us: int | None = None
+        self._last_index: int | None = None
+        self._last_range_t_us: int | None = None
+        self._restarts = 0
+
+    # ------------------------------------------------------------------------------------ read-only
+    @property
+    def params(self) -> Any:
+        return self._est.params
+
+    @property
+    def phase(self) -> Phase:
+        return self._est.phase
+
+    @property
+    def initialised(self) -> bool:
+        return self._est.state is not None
+
+    @property
+    def last_imu(self) -> ImuSample | None:
+        return self._last_imu
+
+    @property
+    def last_range_t_us(self) -> int | None:
+        """Vehicle time of the last valid UWB range pushed (None before the first)."""
+        return self._last_range_t_us
+
+    @property
+    def restarts(self) -> int:
+        return self._restarts
+
+    def estimate(self) -> Estimate | None:
+        return self._est.estimate()
+
+    def health(self) -> HealthSummary:
+        return self._est.health()
+
+    def position(self) -> tuple[float, float, float] | None:
+        st = self._est.state
+        if st is None:
+            return None
+        x = st.x
+        return (float(x[0]), float(x[1]), float(x[2]))
+
+    def imu_age_us(self, now_us: int | None = None) -> int | None:
+        """Loop time since the last IMU sample was processed (None before the first)."""
+        if self._last_imu_loop_us is None:
+            return None
+        return (loop_now_us() if now_us is None else now_us) - self._last_imu_loop_us
+
+    def reset_counter(self) -> int:
+        """Estimator resets + restarts (ODOMETRY ``reset_counter``)."""
+        return sum(self._est.monitor.resets.values()) + self._restarts
+
+    def vehicle_time_us(self) -> int:
+        """Vehicle time now (µs; loop time before the link has a vehicle clock)."""
+        t = self._link.vehicle_time_us()
+        return int(t) if t is not None else loop_now_us()
+
+    # ------------------------------------------------------------------------------------- commands
+    def set_landed(self, landed: bool | None) -> None:
+        self._est.set_landed(landed)
+
+    def set_rotor_spin(self, spin: tuple[int, ...]) -> None:
+        """Rotor spin signs σ_i: from now on the estimator gets the air-relative rotor speeds (`_push_esc`)."""
+        self._rotor_spin = tuple(spin)
+
+    # ----------------------------------------------------------------------------------------- task
+    async def run(self, sched: Scheduler, ready: asyncio.Event) -> None:
+        """The task body: blocks of IMU samples from the link's IMU queue until cancelled."""
+        q = self._link.imu
+        meter = sched.event_task("estimator", self._cfg.link.imu_rate_hz)
+        ready.set()
+        while True:
+            s: ImuSample | None = await q.get()
+            block = [s]
+            while len(block) < BLOCK and (s := q.get_nowait()) is not None:
+                block.append(s)
+            self.process_block(block, meter)
+            if len(block) >= BLOCK:
+                await asyncio.sleep(0)  # a backlog: let the other tasks run
+
+    def process_block(self, block: Sequence[ImuSample], meter: Any) -> None:
+        """One block of IMU samples, in order (ranges and ESC speeds received so far are pushed first)."""
+        period = meter.period_us
+        perf = time.perf_counter_ns
+        link = self._link
+        for s in block:
+            t0 = perf()
+            self._tick(s)
+            vt = link.vehicle_time_us()
+            late = vt - s.t_us if vt is not None else 0
+            if late > period:
+                meter.miss()
+            meter.record(late, perf() - t0, loop_now_us())
+
+    def _tick(self, s: ImuSample) -> None:
+        est = self._est
+        link = self._link
+        if est.t_us is not None and s.t_us < est.t_us - 1_000_000:
+            self._restart(f"vehicle clock went back {(est.t_us - s.t_us) / 1e6:.1f} s (reboot?)")
+            est = self._est
+        if self._last_index is not None and s.index > self._last_index + 1:
+            self._log.count("imu_dropped_in_queue", s.index - self._last_index - 1)
+        self._last_index = s.index
+        last = self._last_imu
+        if last is not None and s.t_us - last.t_us > self._gap_us:
+            self._log.count("imu_gaps")
+        for u in link.uwb.drain():
+            self._push_range(u)
+        e = self._pending_esc or link.esc.get_nowait()
+        esc_pushed = None
+        if e is not None:
+            if e.t_us <= s.t_us:
+                self._push_esc(e)
+                self._pending_esc = None
+                esc_pushed = e
+            else:
+                self._pending_esc = e
+        if not est.push_imu(s.t_us, s.gyro_flu_rad_s, s.accel_flu_m_s2):
+            self._log.count("imu_rejected")
+        rr = est.range_record
+        if rr:
+            tel = self._telemetry.publisher
+            if tel is not None:
+                gate = self._gate_nis
+                for (t_r, anchor, r, ok, nu, S, reason) in rr:
+                    tr = innovation_test_ratio(nu, S, gate)
+                    tel.publish_range(RangeRecord(t_r, anchor, r, nu, S, tr, ok,
+                                                  enum_from_name(RangeReason, reason, RangeReason.OTHER)))
+            rr.clear()
+        self._last_imu = s
+        self._last_imu_loop_us = loop_now_us()
+        self._on_imu(s, esc_pushed)  # the failsafe's propeller-loss detector runs at the IMU rate
+
+    def _push_range(self, u: UwbRange) -> None:
+        if u.invalid:
+            self._log.count("uwb_invalid")
+            return
+        idx = self._anchor_index.get(u.anchor_id)
+        if idx is None:
+            self._log.count("uwb_unknown_anchor")
+            return
+        if u.nlos_suspected:
+            self._log.count("uwb_nlos_flagged")  # fused: the Mahalanobis gate decides
+        self._last_range_t_us = u.t_us
+        self._est.push_range(u.t_us, idx, u.range_m)  # rejections are counted by the estimator
+
+    def _push_esc(self, e: Any) -> None:
+        """The ESC speeds into the estimator's rotor input. Thrust follows the *air-relative* speed s = Ω + r
+        (Mueller, PhD thesis, [P3] Sec. 3.2); the ESCs report the body-relative |Ω|. With the rotor spin signs
+        known (`set_rotor_spin`, the failsafe's airframe) the estimator gets | |Ω_i| + σ_i r |: the same in
+        normal flight (r ≈ 0), but spinning at 20 rad/s after a propeller loss the body-relative speeds
+        overstate the thrust by 4 % (measured: +0.3 m height bias of the estimate and a 0.7 m sag of the
+        relaxed hover)."""
+        n = len(self._rotor_w)
+        spin = self._rotor_spin
+        last = self._last_imu
+        r = last.gyro_flu_rad_s[2] if spin is not None and last is not None else 0.0
+        for k, w in enumerate(e.omega_rad_s):
+            i = e.first_index + k
+            if i < n:
+                self._rotor_w[i] = abs(w) if spin is None or w == 0.0 else abs(abs(w) + spin[i] * r)
+        if not self._est.push_esc(e.t_us, self._rotor_w):
+            self._log.count("esc_rejected")
+
+    def _restart(self, why: str) -> None:
+        self._est = self._factory(self._cfg)
+        self._restarts += 1
+        self._pending_esc = None
+        self._log.event("estimator", Severity.WARNING, f"estimator restarted: {why}")

@@ -1,0 +1,197 @@
+"""The failsafe's slot in the runtime: its protocol, the "off" object, its inputs and the task that feeds it.
+
+`FailsafePort` is everything the runtime calls on a failsafe (`companion.failsafe_runtime.FailsafeTask`
+implements it); `NullFailsafe` is the failsafe switched off. The runtime calls every member unconditionally —
+no capability discovery. In the other direction the failsafe sees the runtime only through `FailsafeHost`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Awaitable, Callable, Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol
+
+from companion.estimation.estimator import Estimate
+from companion.estimation.supervisor import HealthSummary
+from companion.link import ImuSample, LinkState
+from companion.runtime.scheduler import loop_now_us
+from companion.telemetry import StateFlag
+
+if TYPE_CHECKING:
+    from companion.runtime.components.estimator_task import EstimatorTask
+    from companion.runtime.components.health import HealthMonitorTask
+
+__all__ = ["FailsafeInputs", "FailsafeSettings", "FailsafeHost", "FailsafePort", "NullFailsafe", "FailsafeSlot",
+           "CommandHandler"]
+
+CommandHandler = Callable[[dict[str, Any]], Awaitable[Any]]
+
+
+@dataclass(frozen=True, slots=True)
+class FailsafeInputs:
+    """The signals the failsafe runs on, taken at vehicle time ``t_us``.
+
+    ``positioning_ok``: the estimate is initialised, healthy (UWB ranges fused, consistent), fresh (IMU within
+    ``imu_stale_s``) and the vehicle link is up — the position feedback loop of Mueller, PhD thesis, ETH Zurich
+    2018, [P4] is closed.
+    """
+
+    t_us: int
+    estimate: Estimate | None
+    health: HealthSummary | None
+    healthy: bool
+    positioning_ok: bool
+    link_state: LinkState
+    heartbeat_age_s: float
+    imu_age_s: float
+    gyro_flu_rad_s: tuple[float, float, float]
+    accel_flu_m_s2: tuple[float, float, float]
+    armed: bool
+    in_air: bool
+    #: age of the last valid UWB range (vehicle time now − its stamp), s; inf before the first
+    uwb_age_s: float = math.inf
+
+
+@dataclass(frozen=True, slots=True)
+class FailsafeSettings:
+    """What the failsafe is told about the runtime's configuration when it is attached."""
+
+    failsafe_hz: float
+    imu_rate_hz: float
+    n_rotors: int
+    kappa_par: float
+    command_timeout_s: float
+
+
+class FailsafeHost(Protocol):
+    """What the runtime offers the failsafe (given to `FailsafePort.attach`)."""
+
+    @property
+    def link(self) -> Any: ...
+
+    @property
+    def settings(self) -> FailsafeSettings: ...
+
+    @property
+    def publishing(self) -> bool: ...
+
+    def vehicle_time_us(self) -> int: ...
+
+    def event(self, source: str, severity: int, text: str) -> None: ...
+
+    def estimate_position(self) -> tuple[float, float, float] | None: ...
+
+    def request_land(self) -> None: ...
+
+    def send_setpoint_now(self) -> None: ...
+
+    def set_rotor_spin(self, spin: tuple[int, ...]) -> None: ...
+
+    def publish(self, record: Any, *, force: bool = False) -> None: ...
+
+    def set_status(self, **fields: Any) -> None: ...
+
+    def set_meta(self, key: str, value: Any) -> None: ...
+
+
+class FailsafePort(Protocol):
+    """Everything the runtime calls on a failsafe.
+
+    ``stream_rates_hz``: extra MAVLink streams to request; ``attach(host)``: once, when the vehicle is
+    connected; ``serve()``: a coroutine run in the runtime's TaskGroup until cancelled (or returning at once);
+    ``on_imu(sample, esc)``: every IMU sample with the ESC sample pushed with it (or None); ``step(inputs)``: at
+    ``companion.failsafe_hz``; ``owns_setpoints``: True while it commands the vehicle (the setpoint task sends
+    nothing); ``landed``: its landing ended and the motors are cut (the estimator's ground model);
+    ``ground_commands(commands)``: wraps the Zenoh ``cmd/*`` handlers; ``takes_landing()``: the flight director
+    hands its landing over when True.
+    """
+
+    @property
+    def stream_rates_hz(self) -> Mapping[str, float]: ...
+
+    @property
+    def owns_setpoints(self) -> bool: ...
+
+    @property
+    def landed(self) -> bool: ...
+
+    def attach(self, host: FailsafeHost) -> None: ...
+
+    async def serve(self) -> None: ...
+
+    def on_imu(self, sample: ImuSample, esc: Any) -> None: ...
+
+    def step(self, inputs: FailsafeInputs) -> None: ...
+
+    def ground_commands(self, commands: Mapping[str, CommandHandler]) -> dict[str, CommandHandler]: ...
+
+    def takes_landing(self) -> bool: ...
+
+
+class NullFailsafe:
+    """The failsafe switched off: requests nothing, never commands, never lands."""
+
+    stream_rates_hz: Mapping[str, float] = {}
+    owns_setpoints = False
+    landed = False
+
+    def attach(self, host: FailsafeHost) -> None:
+        pass
+
+    async def serve(self) -> None:
+        return None
+
+    def on_imu(self, sample: ImuSample, esc: Any) -> None:
+        pass
+
+    def step(self, inputs: FailsafeInputs) -> None:
+        pass
+
+    def ground_commands(self, commands: Mapping[str, CommandHandler]) -> dict[str, CommandHandler]:
+        return dict(commands)
+
+    def takes_landing(self) -> bool:
+        return False
+
+
+class FailsafeSlot:
+    """The ``failsafe`` periodic task: builds `FailsafeInputs` from the estimator and health components and the
+    link, and steps the failsafe with them."""
+
+    def __init__(self, failsafe: FailsafePort, estimator: EstimatorTask, health: HealthMonitorTask,
+                 link: Any) -> None:
+        self._failsafe = failsafe
+        self._est = estimator
+        self._health = health
+        self._link = link
+        self._inputs: FailsafeInputs | None = None
+
+    @property
+    def inputs(self) -> FailsafeInputs | None:
+        """The inputs of the last tick."""
+        return self._inputs
+
+    def tick(self, deadline_us: int) -> None:
+        link = self._link
+        est = self._est
+        now = loop_now_us()
+        flags, _fresh = self._health.flags(now)
+        last = est.last_imu
+        st = link.status
+        hb = link.core.last_heartbeat_us
+        age = est.imu_age_us(now)
+        vt = est.vehicle_time_us()
+        t_r = est.last_range_t_us
+        nan3 = (math.nan, math.nan, math.nan)
+        inputs = FailsafeInputs(
+            t_us=vt, estimate=est.estimate(), health=self._health.summary,
+            healthy=self._health.healthy, positioning_ok=bool(flags & StateFlag.HEALTHY),
+            link_state=link.state, heartbeat_age_s=(now - hb) / 1e6 if hb is not None else math.inf,
+            imu_age_s=age / 1e6 if age is not None else math.inf,
+            gyro_flu_rad_s=last.gyro_flu_rad_s if last is not None else nan3,  # type: ignore[arg-type]
+            accel_flu_m_s2=last.accel_flu_m_s2 if last is not None else nan3,  # type: ignore[arg-type]
+            armed=bool(st is not None and st.armed), in_air=bool(st is not None and st.in_air),
+            uwb_age_s=(vt - t_r) / 1e6 if t_r is not None else math.inf)
+        self._inputs = inputs
+        self._failsafe.step(inputs)
