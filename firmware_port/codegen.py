@@ -169,7 +169,7 @@ def _header() -> str:
     ]
     for k, v in CAPACITIES.items():
         lines.append(f"#define {k} {v}")
-    lines += ["", "/* Thesis constants (params.py, P6 §6.1, seed L11182–L11226), float32. */"]
+    lines += ["", "/* Thesis constants (params.py, P6 §6.1), float32. */"]
     for name in dir(P):
         if name.startswith(("THESIS_", "GRAVITY_")):
             val = getattr(P, name)

@@ -1,6 +1,6 @@
 """UWB + IMU state estimation (pure core): the P6 EKF with the P5 attitude-reset correction, and the UKFA.
 
-See `README.md` in this folder for the contract. Public API (mirrored by the C port, issue 7):
+See `README.md` in this folder for the contract. Public API (mirrored by the C port, `firmware_port/`):
 
 * state layout: `StateIdx`, `EkfState`, `ImuSample`, `RotorInput`, `Innovation`, `Reason`, `rotor_input`
 * core verbs: `predict`, `update_accel`, `update_zero_velocity`, `update_range`, `scalar_update`,

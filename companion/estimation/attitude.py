@@ -15,9 +15,9 @@ they are `uwbproto.rotation`, the project's one rotation module.
 References
 ----------
 [P5] M. W. Mueller, M. Hehn, R. D'Andrea, "Covariance correction step for Kalman filtering with an attitude",
-seed L7957–L10493: operators (5.2)–(5.13) L8285–L8456, kinematics (5.15)–(5.17) L8464–L8515, Theorem 1
-(5.28)–(5.29) L8673–L8694, T_reset (5.53)–(5.57) L9055–L9110, unscented reset (5.58)–(5.67) and
-Procedure 1 L9110–L9400, Procedure 2 L9540–L9690.
+thesis Paper P5: operators (5.2)–(5.13) §2.1–§2.3, kinematics (5.15)–(5.17) §2.4, Theorem 1
+(5.28)–(5.29) §4.1, T_reset (5.53)–(5.57) §4.3, unscented reset (5.58)–(5.67) and
+Procedure 1 §5.1–§5.2, Procedure 2 §5.3.
 """
 
 from __future__ import annotations
@@ -142,7 +142,7 @@ def logs(R: ArrayLike) -> FloatArray:
 def rot(d: ArrayLike) -> FloatArray:
     """rot(δ) := (I + S(δ))(I − S(δ))⁻¹ (5.5), the Cayley transform of the Rodrigues parameters δ (Fact 3).
 
-    Evaluated in the inverse-free closed form I + 2/(1 + |δ|²) (S + S²) (spec §2.1, §4.3).
+    Evaluated in the inverse-free closed form I + 2/(1 + |δ|²) (S + S²) ([P5] §2.3).
 
     Parameters
     ----------
@@ -168,7 +168,7 @@ def rot_batch(d: ArrayLike) -> FloatArray:
 def rot_inv(R: ArrayLike) -> FloatArray:
     """rot⁻¹(R) = (R32 − R23, R13 − R31, R21 − R12)/(1 + tr R) (5.9), the Rodrigues parameters of R.
 
-    Singular at a rotation by 180° (tr R = −1); raises ``ValueError`` there (explicit branch, spec §4.3).
+    Singular at a rotation by 180° (tr R = −1); raises ``ValueError`` there (explicit branch).
 
     Parameters
     ----------
@@ -215,7 +215,7 @@ def rotvec_from_rodrigues(d: ArrayLike) -> FloatArray:
 
 
 def compose_rodrigues(a: ArrayLike, b: ArrayLike) -> FloatArray:
-    """Gibbs composition: rot(a) rot(b) = rot((a + b + a × b)/(1 − a·b)) [spec §2.1, I/V].
+    """Gibbs composition: rot(a) rot(b) = rot((a + b + a × b)/(1 − a·b)) ([P5] §2.3).
 
     Works on one vector or on rows (broadcasting). Singular when a·b = 1 (a 180° result).
     """
@@ -312,7 +312,7 @@ def matrix_sqrt_rows(M: ArrayLike) -> FloatArray:
     """A matrix A with AᵀA = M for symmetric positive semi-definite M; the rows of A are the offsets.
 
     Uses the lower Cholesky factor (A = Lᵀ, rows of A = columns of L) and falls back to the symmetric
-    eigen-square-root when M is singular (the single example of (5.43) is; spec §2.6 [I]).
+    eigen-square-root when M is singular (the single example of (5.43) is; [P5] §5.1) [I].
     """
     M = np.asarray(M, dtype=float)
     try:
@@ -357,11 +357,11 @@ class UnscentedResetResult(NamedTuple):
 
 def unscented_reset(d_pre: ArrayLike, R_ref_pre: ArrayLike, n_max: int = 10, e_min: float = 1e-9
                     ) -> UnscentedResetResult:
-    """Procedure 1 (L9358–L9400): choose R_ref,post so that the transformed points have zero mean.
+    """Procedure 1 ([P5] §5.2): choose R_ref,post so that the transformed points have zero mean.
 
     δ_post[k] = rot⁻¹(R⁻¹ R_pre rot(δ_pre[k])) (5.65); the iteration counter starts at 1 and the loop stops
     when |mean| ≤ e_min or i ≥ n_max (so at most n_max − 1 passes); the first pass is Theorem 1's step.
-    Defaults N_max = 10, e_min = 10⁻⁹ (Fig. 5.2 caption, L9589).
+    Defaults N_max = 10, e_min = 10⁻⁹ ([P5] Fig. 5.2 caption).
 
     Parameters
     ----------
@@ -396,7 +396,7 @@ def unscented_reset(d_pre: ArrayLike, R_ref_pre: ArrayLike, n_max: int = 10, e_m
 
 def unscented_reset_full_state(x_pre: ArrayLike, R_ref_pre: ArrayLike, n_max: int = 10, e_min: float = 1e-9
                                ) -> UnscentedResetResult:
-    """Procedure 2 (L9540–L9690): the ξ parts of each point pass unchanged (5.77), the δ parts (last three
+    """Procedure 2 ([P5] §5.3): the ξ parts of each point pass unchanged (5.77), the δ parts (last three
     columns) go through Procedure 1. Returns the full points in `d_post`."""
     x_pre = np.asarray(x_pre, dtype=float)
     res = unscented_reset(x_pre[:, -3:], R_ref_pre, n_max, e_min)

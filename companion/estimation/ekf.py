@@ -5,7 +5,7 @@ Pure functions over an explicit `EkfState` (see `state.py` for the layout). The 
 supervision) in `estimator.py`. The C port mirrors these functions one to one:
 
 =========================  =========================  ==================================================
-Python                     C (issue 7)                what
+Python                     C (firmware_port)          what
 =========================  =========================  ==================================================
 ``predict``                ``ekf_predict``            (6.14)–(6.17), F = I + AΔt, Q = GΣGᵀΔt₀Δt, then the
                                                       prediction reset (mode A: P kept; B: T P Tᵀ)
@@ -14,7 +14,7 @@ Python                     C (issue 7)                what
 ``finalize``               ``ekf_finalize``           clamp the diagonal, NaN/inf check
 =========================  =========================  ==================================================
 
-Numerics (spec §4): sequential scalar updates (no matrix inverse), P −= v vᵀ with v = PHᵀ/√s (exactly
+Numerics: sequential scalar updates (no matrix inverse), P −= v vᵀ with v = PHᵀ/√s (exactly
 symmetric for symmetric P), symmetrisation after every prediction and mode-B reset, a clamped diagonal and a
 finiteness check after every step. The predict builds F from its 3×3 blocks in plain floats and does the
 two 9×9 products in numpy; the 3×3 algebra is scalar code because numpy's per-call overhead dominates there.
@@ -23,8 +23,7 @@ Frames: world W (ENU, z up), body B (FLU, z along thrust), g = (0, 0, −‖g‖
 
 References
 ----------
-[P6] (6.12)–(6.18), seed L10784–L10985; spec/estimation.md §3.4 (Jacobians, discretisation), §3.10
-(mode B), §4 (numerics).
+[P6] (6.12)–(6.18), §4–§4.2; `docs/estimation.md` §1 items 2–3 (mode B, discretisation).
 [P5] (5.53)–(5.57), (5.85)–(5.104) (EKFA), (5.133)/(5.142) (MEKF equivalence).
 """
 
@@ -92,7 +91,7 @@ def _poly_s(c0: float, c1: float, c2: float, t0: float, t1: float, t2: float) ->
 
 
 def _exps_half_neg(t0: float, t1: float, t2: float) -> tuple[float, ...]:
-    """E = exps(−½ t), the δ-block of T = diag(I₆, exps(−½ δ̂)) (spec §3.10), 9 floats."""
+    """E = exps(−½ t), the δ-block of T = diag(I₆, exps(−½ δ̂)) (mode B, `docs/estimation.md` §1 item 2), 9 floats."""
     h0, h1, h2 = -0.5 * t0, -0.5 * t1, -0.5 * t2
     a, b = exps_coefficients(math.sqrt(h0 * h0 + h1 * h1 + h2 * h2))
     return _poly_s(1.0, a, b, h0, h1, h2)
@@ -105,7 +104,7 @@ def _quat_times_rotvec(q: FloatArray, t0: float, t1: float, t2: float) -> FloatA
 
 
 def process_noise_scale(dt_s: float, params: EkfParams) -> float:
-    """The factor multiplying G Σ Gᵀ: Δt₀Δt (`DT2`, = Δt² at the nominal rate) or Δt (`PSD`) (spec §3.4)."""
+    """The factor multiplying G Σ Gᵀ: Δt₀Δt (`DT2`, = Δt² at the nominal rate) or Δt (`PSD`)."""
     if params.q_discretisation is QDiscretisation.DT2:
         return params.nominal_dt_s * dt_s
     return dt_s
@@ -137,7 +136,7 @@ def predict(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, pa
             *, on_ground: bool = False) -> EkfState:
     """One prediction step of Δt with the gyro as input, followed by the prediction reset.
 
-    Mean (Euler, spec §3.4), at δ̂ = 0:
+    Mean (Euler, [P6] §4.1), at δ̂ = 0:
 
     * x ← x + Δt R_ref ρ                                                            (6.14)
     * ρ ← ρ + Δt ((f/m) e3 + ((θ̇Σ/m) K_aero − [ω̂×]) ρ − ‖g‖ R_refᵀ e3)             (6.15)
@@ -149,7 +148,7 @@ def predict(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, pa
 
     Q = G Σ Gᵀ · `process_noise_scale`, G = [[0, 0], [−[ρ×], I], [−I, 0]], Σ = diag(Var η_gyro, Var η_a).
     Mode A: A_δδ = 0 and T = I (P6 as published). Mode B: A_δδ = −½[ω×] and T = diag(I₆, exps(−½ δ̂))
-    (P5 (5.92), spec §3.10); T is folded into F and G, which is the same product: T(FPFᵀ + Q)Tᵀ =
+    (P5 (5.92), `docs/estimation.md` §1 item 2); T is folded into F and G, which is the same product: T(FPFᵀ + Q)Tᵀ =
     (TF)P(TF)ᵀ + (TG)Σ(TG)ᵀ. Its δδ block T·F = exps(−½θ)(I − ½[θ×]), θ = ωΔt, equals c0 I − c1[θ×] + c2[θ×]².
 
     Ground phase (`on_ground`): the flight model does not hold (the ground carries the weight), so ρ̇ =
@@ -302,7 +301,7 @@ def scalar_update(x: FloatArray, P: FloatArray, idx: tuple[int, ...], h: tuple[f
     s = H P Hᵀ + r;  K = P Hᵀ / s;  x ← x + K ν;  P ← P − K (H P) = P − v vᵀ, v = P Hᵀ/√s.
 
     The v vᵀ form keeps a symmetric P exactly symmetric (a_i a_j = a_j a_i in IEEE arithmetic), so no
-    symmetrisation is needed after it; it is the cheap form recommended in spec §4 item 1 (Joseph form
+    symmetrisation is needed after it; it is the cheap form of the covariance update (Joseph form
     agrees to rounding, tested). No inverse: s ≥ r > 0 (explicit branch for s ≤ 0).
 
     Parameters
@@ -439,14 +438,14 @@ def reset_attitude(x: FloatArray, P: FloatArray, q_ref: FloatArray, params: EkfP
                    ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """The measurement reset: R_ref ← R_ref exps(δ̂), δ̂ ← 0; mode B also P ← T P Tᵀ, T = diag(I₆, exps(−½δ̂)).
 
-    Mode A leaves P unchanged (P6, L10883–L10887). Mode B is P5's (5.92)/(5.102) in rotation-vector form
-    (spec §3.10: δ_Rodrigues ≈ δ̂/2, so rot(−½ δ_Rodrigues) ≈ exps(−½ δ̂)). Only the δ rows and columns change
-    and the trace is preserved (T is orthogonal). T P Tᵀ comes out symmetric to about one ulp; the explicit
+    Mode A leaves P unchanged ([P6] §4). Mode B (`docs/estimation.md` §1 item 2) is P5's (5.92)/(5.102) in
+    rotation-vector form (δ_Rodrigues ≈ δ̂/2, so rot(−½ δ_Rodrigues) ≈ exps(−½ δ̂)). Only the δ rows and
+    columns change and the trace is preserved (T is orthogonal). T P Tᵀ comes out symmetric to about one ulp; the explicit
     symmetrisation happens once per filter tick, in `predict` (which every tick starts with).
 
     `EkfParams.measurement_reset_cov = False` skips the covariance rotation here (mode B then corrects P at
     the
-    prediction reset only, which is the MEKF-equivalent part (5.142)); P5's remark L10476–L10492 says the
+    prediction reset only, which is the MEKF-equivalent part (5.142)); P5's remark in App. A.4 says the
     measurement reset matters little for a well-tuned filter, and on the SITL fast rectangle it changes the
     mean
     NEES by < 1 % (docs/estimation.md). Default: True (the EKFA exactly).
@@ -531,9 +530,9 @@ def dynamics(xi: FloatArray, q_ref: FloatArray, gyro_rad_s: FloatArray, rotors: 
              noise: FloatArray | None = None, *, on_ground: bool = False) -> FloatArray:
     """Continuous-time right-hand side dξ/dt of (6.14)–(6.16) at an arbitrary ξ (δ need not be 0).
 
-    `noise` = (η_gyro, η_a), shape (6,): ω = z_gyro − η_gyro, ρ̇ += η_a (spec §3.4). Mode A uses δ̇ = ω
+    `noise` = (η_gyro, η_a), shape (6,): ω = z_gyro − η_gyro, ρ̇ += η_a ([P6] §4.1). Mode A uses δ̇ = ω
     (6.16) literally; mode B the rotation-vector kinematics δ̇ = ω + ½ δ × ω (first order in δ), whose
-    Jacobian is A_δδ = −½[ω×] (spec §3.10).
+    Jacobian is A_δδ = −½[ω×] (`docs/estimation.md` §1 item 2).
     """
     from .attitude import quat_to_matrix
 
@@ -559,7 +558,7 @@ def dynamics(xi: FloatArray, q_ref: FloatArray, gyro_rad_s: FloatArray, rotors: 
 
 def jacobians(state: EkfState, gyro_rad_s: FloatArray, rotors: RotorInput, params: EkfParams,
               *, on_ground: bool = False) -> tuple[FloatArray, FloatArray]:
-    """A = ∂f/∂ξ (9×9) and G = ∂f/∂η (9×6) of (6.14)–(6.16) at (ξ̂, R̂_ref), δ̂ = 0 (spec §3.4), dense."""
+    """A = ∂f/∂ξ (9×9) and G = ∂f/∂η (9×6) of (6.14)–(6.16) at (ξ̂, R̂_ref), δ̂ = 0 ([P6] §4.1), dense."""
     from .attitude import quat_to_matrix
 
     veh = params.vehicle

@@ -1,7 +1,7 @@
 """Evaluation metrics of a replayed flight against its ground truth.
 
 Per axis mean / standard deviation / RMS of the position and velocity error (world frame) and of the Z-Y-X
-attitude angles (yaw, pitch, roll differences, as Fig. 6.5 of P6), with ε_RMS² = ε_µ² + ε_σ² (L11232–L11237).
+attitude angles (yaw, pitch, roll differences, as Fig. 6.5 of P6), with ε_RMS² = ε_µ² + ε_σ² ([P6] §6.2).
 
 Consistency: the normalised estimation error squared NEES = eᵀ P⁻¹ e over the 9 filter states, with
 e = (x − x̂, ρ − ρ̂, δ) in the filter's own coordinates (ρ = R⁻¹ẋ body velocity, δ = log(R̂ᵀ R) the body-frame

@@ -1,6 +1,6 @@
 """Filter initialisation: least-squares multilateration of the first ranges and the attitude at rest.
 
-The thesis gives no initial state or P0 (spec §3.6, §6 item 11); this module is the stated choice [I]:
+The thesis gives no initial state or P0 ([P6] §6.1; `docs/estimation.md` §1 item 11); this module is the stated choice [I]:
 
 * position: Gauss–Newton least squares on the ranges (one averaged range per anchor), started from the
   closed-form linear solution (differences of squared ranges); covariance σ² (JᵀJ)⁻¹ with σ² the filter's
@@ -8,7 +8,7 @@ The thesis gives no initial state or P0 (spec §3.6, §6 item 11); this module i
 * roll and pitch from the mean accelerometer at rest (the specific force is R⁻¹(0, 0, ‖g‖) there),
   standard deviation σ_acc/(‖g‖√N) floored at `tilt_std_floor_rad`;
 * yaw from a stated prior (`InitParams.yaw_prior_rad` ± `yaw_prior_std_rad`): yaw is not observable at rest;
-  in flight the drag model and the ranges make it observable (P6 abstract, L10506–L10517);
+  in flight the drag model and the ranges make it observable (P6 abstract);
 * velocity zero (at rest) with `vel_std_m_s`.
 
 The attitude covariance is given in world axes (tilt, tilt, yaw) and mapped to the body-frame δ of the

@@ -22,7 +22,7 @@ by metres after a crash landing on dead reckoning.
 
 References
 ----------
-[P6] (6.4)–(6.9), (6.18), seed L10646–L10781, L10948–L10985; spec/estimation.md §3.3, §3.4, §6 items 6–7.
+[P6] (6.4)–(6.9), (6.18), §2–§3, §4.2; `docs/estimation.md` §1 items 3, 6–7.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def update_accel(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: floa
     """Accelerometer update: (6.18) in flight, the gravity (tilt) model on the ground; then the reset.
 
     R_acc = Var(η_acc) · Δt₀/Δt: the variance is per sample at Δt₀ = `nominal_dt_s`; at another filter rate
-    the caller passes the accelerometer mean over the step (spec §3.4 rate scaling).
+    the caller passes the accelerometer mean over the step (rate scaling, `docs/estimation.md` §1 item 3).
 
     Parameters
     ----------

@@ -3,10 +3,10 @@
     z_uwb,i = ‖p_i − x‖ + η_uwb                                                                  (6.10)
     h_i = ‖p_i − x̂‖,   H_uwb = [(x̂ − p_i)ᵀ/‖x̂ − p_i‖, 0₁ₓ₃, 0₁ₓ₃],   R = Var(η_uwb) = 0.0625 m²
 
-A scalar update with three nonzeros in H. The outlier test (L10992–L11010) compares the normalised innovation
+A scalar update with three nonzeros in H. The outlier test ([P6] §4.3) compares the normalised innovation
 squared ν²/s with the gate; `EkfParams.uwb_gate_mode` says whether the thesis' "3" is read literally
-(ν²/s > 3, default) or as 3σ (ν²/s > 9) (spec §6 item 4). The test is done as ν² > gate · s (no division,
-spec §4 item 4); `test_ratio` = ν²/(s · gate_nis) is the PX4-style ratio (> 1 rejected).
+(ν²/s > 3, default) or as 3σ (ν²/s > 9) (`docs/estimation.md` §1 item 4). The test is done as ν² > gate · s (no
+division); `test_ratio` = ν²/(s · gate_nis) is the PX4-style ratio (> 1 rejected).
 
 Late measurements: a range stamped `delay_s` before the filter time is compared with the position
 extrapolated back, x̂ − R_ref ρ̂ · delay (first order; H keeps its position part only). The runtime bounds the
@@ -14,7 +14,7 @@ delay (`SupervisorParams.max_delay_s`).
 
 References
 ----------
-[P6] (6.10), seed L10986–L11010, L11213–L11221; spec/estimation.md §3.4, §4 items 4–5.
+[P6] (6.10), §4.3, §6.1; `docs/estimation.md` §1 item 4.
 """
 
 from __future__ import annotations

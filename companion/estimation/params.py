@@ -1,16 +1,15 @@
 """Estimator parameters: the thesis constants verbatim and the frozen configuration dataclasses.
 
-The constants below are the P6 estimator parameters of the thesis, Section 6.1 (seed L11182–L11226,
-`spec/estimation.md` §3.6), written exactly as printed, with the misprinted units corrected in the
-comments (`spec` §6 item 9). Everything the thesis does not give is an engineering choice, tagged [I] and
-recorded in `docs/estimation.md`.
+The constants below are the P6 estimator parameters of the thesis, [P6] §6.1, written exactly as printed, with the
+misprinted units corrected in the comments (`docs/estimation.md` §1 item 9). Everything the thesis does not give is an
+engineering choice, tagged [I] and recorded in `docs/estimation.md`.
 
 Units go in field names (`mass_kg`, `uwb_var_m2`); where the unit is compound it is in the field comment.
 
 References
 ----------
 [P6] M. W. Mueller, M. Hamer, R. D'Andrea, "Fusing ultra-wideband range measurements with accelerometers
-and rate gyroscopes for quadrocopter state estimation", Section 6.1 (seed L11182–L11226).
+and rate gyroscopes for quadrocopter state estimation", Section 6.1.
 """
 
 from __future__ import annotations
@@ -25,13 +24,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 # --------------------------------------------------------------------------------------------------------
-# Thesis constants, verbatim (P6 §6.1).  T6.1 checks these against the seed.
+# Thesis constants, verbatim (P6 §6.1).  T6.1 checks these against the thesis.
 # --------------------------------------------------------------------------------------------------------
-#: Gravity; the seed gives no number, 9.81 reproduces its tables (docs/conventions.md).
+#: Gravity; the thesis gives no number, 9.81 reproduces its tables (docs/conventions.md).
 GRAVITY_M_S2 = 9.81
-#: Vehicle mass, "0.56 kg" (L11184).
+#: Vehicle mass, "0.56 kg" ([P6] §6.1).
 THESIS_MASS_KG = 0.56
-#: Propeller force coefficient κ, "6.41 µN s2 rad−2" (L11184–L11186), N/(rad/s)².
+#: Propeller force coefficient κ, "6.41 µN s2 rad−2" ([P6] §6.1), N/(rad/s)².
 THESIS_KAPPA_F_N_S2 = 6.41e-6
 #: In-plane aerodynamic coefficient κ⊥, "−0.000 11 N s2 rad−1 m" (6.22); unit really N/((rad/s)(m/s)).
 THESIS_KAPPA_PERP = -0.00011
@@ -41,38 +40,38 @@ THESIS_KAPPA_PAR = -0.00023
 THESIS_GYRO_VAR_RAD2_S2 = (0.01, 0.01, 0.25)
 #: Var(η_acc) = diag(9, 9, 81) m² s⁻⁴ (6.25).
 THESIS_ACCEL_VAR_M2_S4 = (9.0, 9.0, 81.0)
-#: Var(η_uwb) = 0.0625 m² (L11213), i.e. σ = 0.25 m, 10× the physical 0.025 m.
+#: Var(η_uwb) = 0.0625 m² ([P6] §6.1), i.e. σ = 0.25 m, 10× the physical 0.025 m.
 THESIS_UWB_VAR_M2 = 0.0625
-#: "The Mahalanobis distance for rejecting a UWB range measurement was set to 3" (L11219–L11221).
+#: "The Mahalanobis distance for rejecting a UWB range measurement was set to 3" ([P6] §6.1).
 THESIS_UWB_GATE = 3.0
-#: Acceleration process noise "9 I m2/s−4" (L11223–L11225); unit really m² s⁻⁴.
+#: Acceleration process noise "9 I m2/s−4" ([P6] §6.1); unit really m² s⁻⁴.
 THESIS_ACCEL_PROCESS_VAR_M2_S4 = (9.0, 9.0, 9.0)
-#: Two-way-ranging reply delay δ = 1 ms (L11047–L11049).
+#: Two-way-ranging reply delay δ = 1 ms ([P6] §5.1).
 THESIS_TWR_REPLY_DELAY_S = 1e-3
-#: std(n2 − n1) = 0.17 ns (L11074–L11076).
+#: std(n2 − n1) = 0.17 ns ([P6] §5.1).
 THESIS_TWR_TIMESTAMP_STD_S = 0.17e-9
-#: Physical UWB range noise σ ≈ 0.025 m (L11116–L11118).
+#: Physical UWB range noise σ ≈ 0.025 m ([P6] (6.21), §5.1).
 THESIS_UWB_PHYSICAL_SIGMA_M = 0.025
-#: IMU (accelerometer and gyro) sampling rate for the estimator, 1000 Hz (L11136–L11138).
+#: IMU (accelerometer and gyro) sampling rate for the estimator, 1000 Hz ([P6] §6).
 THESIS_IMU_RATE_HZ = 1000.0
-#: UWB ranging rate, one anchor at a time, 200 Hz (L11158–L11160).
+#: UWB ranging rate, one anchor at a time, 200 Hz ([P6] §6).
 THESIS_UWB_RATE_HZ = 200.0
-#: The five-anchor geometry of `spec` §3.11 [I, invented to match L11140–L11158], metres, world ENU.
+#: The five-anchor geometry [I, invented to match [P6] §6], metres, world ENU.
 P6_DEFAULT_ANCHORS_M = ((-4.0, -3.0, 0.0), (4.0, -3.0, 0.0), (0.0, 4.0, 0.0), (-4.0, 3.0, 1.7), (4.0, 3.0,
                                                                                                  1.7))
 
 
 class Mode(StrEnum):
-    """Attitude-reset mode of the EKF (`spec` §3.10)."""
+    """Attitude-reset mode of the EKF (`docs/estimation.md` §1 item 2)."""
 
-    #: Thesis-faithful P6: A_δδ = 0 and the covariance is left unchanged at each reset (L10883–L10887).
+    #: Thesis-faithful P6: A_δδ = 0 and the covariance is left unchanged at each reset ([P6] §4).
     A = "A"
     #: P5-corrected: A_δδ = −½[ω̂×] and P ← T P Tᵀ with T = diag(I₆, exps(−½ δ̂)) at each reset.
     B = "B"
 
 
 class GateMode(StrEnum):
-    """How the UWB Mahalanobis threshold is read (`spec` §3.4, ambiguity §6 item 4)."""
+    """How the UWB Mahalanobis threshold is read ([P6] §6.1; `docs/estimation.md` §1 item 4)."""
 
     #: Literal reading: reject when ν²/s > gate (gate 3 ≈ a 1.73σ gate).
     SQUARED = "squared"
@@ -81,7 +80,7 @@ class GateMode(StrEnum):
 
 
 class QDiscretisation(StrEnum):
-    """Process-noise discretisation (`spec` §3.4, ambiguity §6 item 3)."""
+    """Process-noise discretisation ([P6] §4; `docs/estimation.md` §1 item 3)."""
 
     #: Q = G Σ Gᵀ Δt₀ Δt: Σ is the variance of the zero-order-held input noise at the nominal rate
     #: (Δt₀ = 1 ms), the implied spectral density held constant at other rates (G Σ Gᵀ Δt² at 1 kHz).
@@ -167,7 +166,7 @@ class EkfParams:
     Attributes
     ----------
     mode : Mode
-        A (thesis-faithful) or B (P5-corrected, default), `spec` §3.10.
+        A (thesis-faithful) or B (P5-corrected, default), `docs/estimation.md` §1 item 2.
     measurement_reset_cov : bool
         Mode B only: also rotate P at the measurement resets (P5's EKFA step 4, default). False keeps the
         prediction-reset correction only (cheaper; no measurable difference in our flights,
@@ -179,11 +178,11 @@ class EkfParams:
     accel_var_m2_s4 : tuple of 3 float
         Var(η_acc), m²/s⁴, per sample at `nominal_dt_s` (6.25).
     accel_process_var_m2_s4 : tuple of 3 float
-        Acceleration process noise on ρ, m²/s⁴ (L11223).
+        Acceleration process noise on ρ, m²/s⁴ ([P6] §6.1).
     uwb_var_m2 : float
-        Var(η_uwb), m² (L11213).
+        Var(η_uwb), m² ([P6] §6.1).
     uwb_gate : float
-        Mahalanobis threshold (L11219), read per `uwb_gate_mode`.
+        Mahalanobis threshold ([P6] §6.1), read per `uwb_gate_mode`.
     uwb_gate_mode : GateMode
         `SQUARED` (literal, default) or `SIGMA`.
     q_discretisation : QDiscretisation
@@ -191,7 +190,7 @@ class EkfParams:
     nominal_dt_s : float
         Δt₀, the IMU period the thesis variances refer to (1 ms), s.
     gyro_noise_in_rho : bool
-        Keep the −[ρ̂×] gyro-noise coupling into ρ in G (`spec` §6 item 8) [I: yes].
+        Keep the −[ρ̂×] gyro-noise coupling into ρ in G (`docs/estimation.md` §1 item 8) [I: yes].
     accel_gating : bool
         Reject accelerometer samples whose NIS exceeds `accel_gate_nis` (the thesis does not gate; default
         off).
@@ -208,7 +207,7 @@ class EkfParams:
     max_abs_cov : float
         Clamp bound of every covariance entry in magnitude [I].
     range_min_distance_m : float
-        ε below which ‖p_i − x̂‖ is treated as degenerate in H_uwb (spec §4 item 5) [I].
+        ε below which ‖p_i − x̂‖ is treated as degenerate in H_uwb [I].
     max_range_m : float
         Ranges outside [0, max_range_m] are rejected before the gate (reason OUT_OF_RANGE) [I].
     """

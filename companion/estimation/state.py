@@ -1,6 +1,6 @@
 """State layout and the small value types the estimator core passes around.
 
-The layout is the contract with the C port (issue 7): `StateIdx` mirrors the C enum
+The layout is the contract with the C port (`firmware_port/`): `StateIdx` mirrors the C enum
 ``EKF_STATE_X ... EKF_STATE_DIM`` one to one.
 
 State ξ = (x, ρ, δ) of P6 (6.12) plus a reference attitude R_ref without covariance:
@@ -170,7 +170,7 @@ def rotor_input(omega_rad_s: NDArray[np.float64] | list[float] | tuple[float, ..
                 ) -> RotorInput:
     """f = κ Σ θ̇ᵢ² (6.4) and θ̇Σ = Σ|θ̇ᵢ| (6.7) from the rotor speeds (ESC-measured, rad/s).
 
-    The thesis' (6.18) prints "κ Σ θ̇ᵢ" with the square lost; (6.4) has it (spec §6 item 7).
+    The thesis' (6.18) prints "κ Σ θ̇ᵢ" with the square lost; (6.4) has it (`docs/estimation.md` §1 item 7).
     """
     s2 = 0.0
     s1 = 0.0

@@ -75,7 +75,7 @@ from uwbproto.framing import SPEC_BY_NAME, SPECS, Frame, FrameEncoder, FramePars
 from uwbproto.mavlink import LandedState
 
 DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = {
-    "HIGHRES_IMU": 1000.0,  # the estimator's prediction rate (1 kHz IMU, issue 5)
+    "HIGHRES_IMU": 1000.0,  # the estimator's prediction rate (1 kHz IMU)
     "ESC_STATUS": 100.0,  # rotor speeds for the drag model
     "ATTITUDE": 50.0,  # monitoring (PX4's onboard default is 100 Hz)
     "LOCAL_POSITION_NED": 30.0,  # monitoring: what PX4 makes of our ODOMETRY

@@ -14,7 +14,7 @@
  *   mm_accel.update_accel                ekf_update_accel         (6.18); gravity model on the ground
  *   mm_accel.update_zero_velocity        ekf_update_zero_velocity ρ = 0 pseudo-measurement (ground)
  *   mm_accel.touchdown                   ekf_touchdown            flight → ground: ρ reset to 0, decorrelated
- *   mm_uwb.update_range                  ekf_update_range         (6.10) + Mahalanobis gate (L10992–L11010)
+ *   mm_uwb.update_range                  ekf_update_range         (6.10) + Mahalanobis gate ([P6] §4.3)
  *   supervisor.check_state               ekf_check_state          bounds / finiteness
  *   supervisor.HealthMonitor/.summary    ekf_monitor_t / ekf_health
  *   init.multilaterate                   ekf_multilaterate        least squares from ≥ 4 ranges

@@ -13,7 +13,7 @@
 #define EKF_INIT_SAMPLES_MAX 200
 #define EKF_RECENT_MAX 5
 
-/* Thesis constants (params.py, P6 §6.1, seed L11182–L11226), float32. */
+/* Thesis constants (params.py, P6 §6.1), float32. */
 #define EKF_GRAVITY_M_S2 9.81f
 #define EKF_THESIS_IMU_RATE_HZ 1000.0f
 #define EKF_THESIS_KAPPA_F_N_S2 6.41e-06f

@@ -1,5 +1,5 @@
 /*
- * mm_uwb.c — UWB range model with the Mahalanobis gate (P6 (6.10), L10986–L11010; mirrors
+ * mm_uwb.c — UWB range model with the Mahalanobis gate (P6 (6.10), §4.3; mirrors
  * companion/estimation/mm_uwb.py).
  *
  *     z_uwb,i = ‖p_i − x‖ + η_uwb                                                                  (6.10)

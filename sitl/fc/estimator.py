@@ -1,6 +1,6 @@
 """The emulated PX4's on-board state estimate (pure core): an aided strapdown INS with complementary corrections.
 
-PX4 runs EKF2; this is a smaller filter with the same roles (DESIGN.md §2: the vehicle takes its attitude from its
+PX4 runs EKF2; this is a smaller filter with the same roles (`docs/architecture.md`: the vehicle takes its attitude from its
 own IMU filter and its position and velocity from external vision — the companion's ODOMETRY — or, for plain SITL
 use, from a GPS):
 

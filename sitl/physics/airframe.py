@@ -3,8 +3,8 @@
 Presets live in ``sitl/airframes/*.toml`` (loaded by :func:`sitl.airframes.load_airframe`) and cite the thesis line
 for every number:
 
-- ``p3``: the AscTec Hummingbird of [P3] §5.1 (spec/failsafe.md §1.6).
-- ``p6``: the Hummingbird with a Pixhawk of [P6] §6.1 (m = 0.56 kg, κ⊥, κ‖; spec/estimation.md §3.6). The thesis
+- ``p3``: the AscTec Hummingbird of [P3] §5.1.
+- ``p6``: the Hummingbird with a Pixhawk of [P6] §6.1 (m = 0.56 kg, κ⊥, κ‖). The thesis
   gives no inertia or drag for it; those are taken from the P3 Hummingbird (same airframe family).
 """
 
@@ -40,8 +40,8 @@ class Airframe:
     rot_drag_N_m_s2 : ndarray, shape (3,) — diagonal of K_d in τ_d = −‖ω‖ K_d ω (3.8), N m s²/rad².
     k_aero_N_s_m : ndarray, shape (3,) — diagonal of K_aero = diag(κ⊥, κ⊥, κ‖) in f_a = K_aero θ̇Σ R⁻¹ẋ (6.5),
         N/((rad/s)(m/s)); negative values oppose the air-relative velocity.
-    tau_motor_s : float — first-order motor time constant (15 ms, L6475).
-    thrust_min_N, thrust_max_N : float — static thrust range of one propeller while the motor runs (L6271).
+    tau_motor_s : float — first-order motor time constant (15 ms, [P3] §5.3).
+    thrust_min_N, thrust_max_N : float — static thrust range of one propeller while the motor runs ([P3] §5.1).
     esc_torque_constant_N_m_A : float — motor torque constant used to synthesise ESC current telemetry.
     esc_idle_current_A : float — no-load current of a spinning motor.
     """

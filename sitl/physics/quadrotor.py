@@ -13,14 +13,14 @@ Model (frames: world ENU, body FLU; ``docs/conventions.md``):
       (I_B + N_p I_P) ω̇ = M − ω × (I_B ω + Σ I_Pzz (Ω_i + r) e3) − I_Pzz Σ Ω̇_i e3
       M = Σ r_i × (f_i e3) + Σ τ_i e3 − ‖ω‖ K_d ω                                  (3.8)
 
-- Propellers (3.4)/(3.5) on the **air-relative** speed ``s_i = Ω_i + r`` (spec/failsafe.md §1.3)::
+- Propellers (3.4)/(3.5) on the **air-relative** speed ``s_i = Ω_i + r`` ([P3] §2.1)::
 
       f_i = σ_i κ_f s_i |s_i|,    τ_i = −κ_τ s_i |s_i|
 
-- Motors: first-order lag ``Ω̇_i = (Ω_cmd,i − Ω_i)/τ_m`` (15 ms, L6475). Commands are speed magnitudes; the motor
+- Motors: first-order lag ``Ω̇_i = (Ω_cmd,i − Ω_i)/τ_m`` (15 ms, [P3] §5.3). Commands are speed magnitudes; the motor
   spins with the sign σ_i of its rotor. A running motor is held to the static thrust range of the airframe
-  (``thrust_min_N`` … ``thrust_max_N``, L6271); a zero command stops it.
-- Propeller loss (spec/failsafe.md §1.7): a removed propeller produces no thrust, torque or inertia; its motor
+  (``thrust_min_N`` … ``thrust_max_N``, [P3] §5.1); a zero command stops it.
+- Propeller loss (`docs/failsafe.md` §1): a removed propeller produces no thrust, torque or inertia; its motor
   keeps following its command (unloaded), so ESC speed telemetry still shows it turning while the ESC current drops.
   A failed motor (``fail_motor``) additionally stops turning.
 - Ground contact: a flat floor at z = 0. The vehicle rests on it while the net vertical force does not lift it;

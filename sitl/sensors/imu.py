@@ -6,7 +6,7 @@ The default noise variances are [P6]'s per-sample values at 1 kHz, (6.24)/(6.25)
 
     Var(η_gyro) = diag(0.01, 0.01, 0.25) rad²/s²,   Var(η_acc) = diag(9, 9, 81) m²/s⁴
 
-(the thesis' estimator variances, inflated by vibration: spec/estimation.md §3.6). Faults: ``off`` (no samples),
+(the thesis' estimator variances, inflated by vibration; [P6] §6.1). Faults: ``off`` (no samples),
 ``stuck`` (last output repeated).
 """
 
@@ -21,8 +21,8 @@ from sitl.sensors.noise import GaussianBlock
 
 __all__ = ["Imu", "ImuParams", "ImuSample"]
 
-P6_GYRO_VAR_RAD2_S2 = (0.01, 0.01, 0.25)  # (6.24), L11199
-P6_ACCEL_VAR_M2_S4 = (9.0, 9.0, 81.0)  # (6.25), L11201
+P6_GYRO_VAR_RAD2_S2 = (0.01, 0.01, 0.25)  # (6.24), [P6] §6.1
+P6_ACCEL_VAR_M2_S4 = (9.0, 9.0, 81.0)  # (6.25), [P6] §6.1
 
 
 @dataclass(frozen=True, slots=True)

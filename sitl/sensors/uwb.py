@@ -1,6 +1,6 @@
 """UWB two-way-ranging tag with the repeated-reply algorithm of [P6] §5 (pure core).
 
-Protocol (spec/estimation.md §3.7, thesis (6.19)–(6.21), L11012–L11124). The tag (on the vehicle) sends M0 at
+Protocol ([P6] (6.19)–(6.21), §5). The tag (on the vehicle) sends M0 at
 ``Q_tx0`` on its own clock. The anchor timestamps its reception, waits its fixed reply delay δ = 1 ms **on its own
 clock**, sends M1, waits δ again and sends the repeated reply M2. The tag timestamps ``Q_rx1`` and ``Q_rx2`` and
 computes, in its clock ticks::
@@ -10,13 +10,13 @@ computes, in its clock ticks::
     z_TOF = (Q_rx1 − Q_tx0 − δ̂_Q) / 2              = f + (n1 + n0)/2        (6.20)
     z_uwb = c z_TOF                                 = ‖p_i − x‖ + η_uwb      (6.21)
 
-Emulation choices ([I] items of the spec, recorded here):
+Emulation choices ([I], recorded here):
 
 - Every radio has a clock with a rate offset ε (initially uniform in ±``clock_ppm_max``) that drifts as a random walk
   (``clock_random_walk_ppm_sqrt_s``). Clocks are 40-bit counters of DW1000 ticks (1/(128·499.2 MHz) ≈ 15.65 ps)
-  that wrap every 17.2 s; the tag does its timestamp arithmetic on integers modulo 2⁴⁰ (spec §4 item 5).
+  that wrap every 17.2 s; the tag does its timestamp arithmetic on integers modulo 2⁴⁰.
 - Each reception timestamp gets Gaussian noise of σ = 0.17 ns/√2, so that n2 − n1 and n1 + n0 both have
-  σ = 0.17 ns (L11074–L11076) and the range noise is c·0.17 ns/2 ≈ 0.0255 m.
+  σ = 0.17 ns ([P6] §5.1) and the range noise is c·0.17 ns/2 ≈ 0.0255 m.
 - δ̂_Q is a first-order low-pass (gain ``delta_q_filter_gain`` per exchange with that anchor, a running mean for
   the first 1/gain exchanges) with a gate that rejects z_δQ more than ``delta_q_gate_s`` from the estimate
   (the Fig. 6.3 outliers of n2 − n1). ``compensate_delta_q = False`` uses the nominal δ instead, which leaves the
@@ -24,7 +24,7 @@ Emulation choices ([I] items of the spec, recorded here):
 - Timing: an exchange starts at its slot time ``t0``; the range is valid at ``t0 + δ/2`` (the midpoint of the two
   legs it measures) and available at ``t0 + 2δ + processing_delay_s``. The vehicle moves during the exchange
   (each leg uses the position at its own time).
-- Field faults (spec §3.8, T6.7): per-anchor constant bias, an orientation-dependent bias
+- Field faults (the systematic bias discussed in [P6] §6.2): per-anchor constant bias, an orientation-dependent bias
   ``orientation_bias_m · (1 − |cos θ|)`` with θ the angle between the tag antenna axis (body z) and the line of
   sight (the thesis' suspected antenna group delay), outliers of three sizes at configurable rates (small ±0.3–0.7 m,
   medium +3–5 m, large +20–100 m), NLOS (positive bias) and dropouts per anchor, and garbage.
@@ -63,8 +63,8 @@ P6_DEFAULT_ANCHORS = (
     (-4.0, 3.0, 1.7),
     (4.0, 3.0, 1.7),
 )
-"""Five anchors as described in P6 (L11140–L11158: three on the floor in an approximately isosceles triangle, two
-at about 1.7 m). The thesis gives no coordinates; these are the spec's (§3.11) in an 8 × 7 m room, world ENU, m.
+"""Five anchors as described in [P6] §6 (three on the floor in an approximately isosceles triangle, two
+at about 1.7 m). The thesis gives no coordinates; these are invented ones [I] in an 8 × 7 m room, world ENU, m.
 The floor triangle has sides 8.00, 8.06 and 8.06 m."""
 
 
@@ -92,9 +92,9 @@ class Anchor:
 class UwbParams:
     """Two-way-ranging configuration (defaults: [P6] §5 and §6.1)."""
 
-    rate_hz: float = 200.0  # ranging requests per second, round-robin over the anchors (L11158–L11160)
-    reply_delay_s: float = 1e-3  # δ (L11047–L11049)
-    timestamp_noise_s: float = 0.17e-9 / math.sqrt(2.0)  # per reception; σ(n2 − n1) = 0.17 ns (L11074–L11076)
+    rate_hz: float = 200.0  # ranging requests per second, round-robin over the anchors ([P6] §6)
+    reply_delay_s: float = 1e-3  # δ ([P6] §5.1)
+    timestamp_noise_s: float = 0.17e-9 / math.sqrt(2.0)  # per reception; σ(n2 − n1) = 0.17 ns ([P6] §5.1)
     clock_ppm_max: float = 20.0
     clock_random_walk_ppm_sqrt_s: float = 0.002
     delta_q_filter_gain: float = 0.01
@@ -124,7 +124,7 @@ class UwbParams:
 
     @property
     def sigma_m(self) -> float:
-        """Nominal range noise c·σ(n1 + n0)/2 (≈ 0.0255 m with the defaults, L11116–L11118)."""
+        """Nominal range noise c·σ(n1 + n0)/2 (≈ 0.0255 m with the defaults, [P6] §5.1)."""
         return SPEED_OF_LIGHT_M_S * self.timestamp_noise_s * math.sqrt(2.0) / 2.0
 
 

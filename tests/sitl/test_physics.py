@@ -87,7 +87,7 @@ def test_single_failure_relaxed_hover_stays_bounded_for_one_period_in_open_loop(
         f0 = make(omega_b).state_derivative()[10:13]
         jac = np.column_stack([(make(omega_b + 1e-6 * e).state_derivative()[10:13] - f0) / 1e-6 for e in np.eye(3)])
         omega_b = omega_b - np.linalg.solve(jac, f0)
-    assert omega_b == pytest.approx([0.16, 4.28, 19.40], abs=0.02)  # the spec's reproduced ω̄
+    assert omega_b == pytest.approx([0.16, 4.28, 19.40], abs=0.02)  # ω̄ of [P3] §5.2, reproduced
     n_b = omega_b / np.linalg.norm(omega_b)
     q0 = _quat_from_two_vectors(n_b, np.array([0.0, 0.0, 1.0]))
     quad = make(omega_b)

@@ -34,8 +34,8 @@ class Job:
     replays: tuple[tuple[str, bool, bool], ...]
 
 
-#: mode each hover seed is replayed in: the default B, and the thesis-faithful A on seed 2 (T6.6 as spec
-#: states it)
+#: mode each hover seed is replayed in: the default B, and the thesis-faithful A on seed 2 (the thesis-faithful
+#: filter of the [P6] §6.2 hover)
 HOVER_MODES = {1: "B", 2: "A", 3: "B"}
 
 JOBS = (

@@ -153,14 +153,14 @@ def test_unscented_reset_single_example_is_exact() -> None:
     assert np.linalg.norm(at.sigma_mean(res.d_post)) < 1e-12
     S_post = at.sigma_var(res.d_post)
     assert np.allclose(S_post, EXACT_SIGMA_POST, atol=1e-12, rtol=0)
-    # the same R_ref,post as Theorem 1 (L9504)
+    # the same R_ref,post as Theorem 1 ([P5] §5.2)
     assert np.allclose(res.R_ref_post, at.reset_first_order(np.eye(3), SINGLE_MU, SINGLE_SIGMA)[0],
                        atol=1e-14)
 
 
 def test_unscented_reset_error_against_the_thesis_monte_carlo() -> None:
     # (5.72)/(5.73): εΣ ≈ 3.6e-5 against the 10⁹-sample Monte Carlo printed in the thesis, ~270× below the
-    # first-order reset's and ~2800× below the unchanged covariance's (L9517–L9523).
+    # first-order reset's and ~2800× below the unchanged covariance's ([P5] §5.2).
     thesis_mc = np.array([[0, 0, 0], [0, 9.8033, -0.9803], [0, -0.9803, 0.0980]]) * 1e-2
     S_ukf = at.sigma_var(at.unscented_reset(at.sigma_points(SINGLE_MU, SINGLE_SIGMA), np.eye(3)).d_post)
     _, S_first = at.reset_first_order(np.eye(3), SINGLE_MU, SINGLE_SIGMA)
@@ -217,7 +217,7 @@ def test_t_reset_is_orthogonal_and_keeps_the_trace() -> None:
         x = rng.normal(size=9)
         x[6:9] = mu
         x_post, P_post, R_post = at.reset_full_state_first_order(x, P, np.eye(3))
-        assert np.isclose(np.trace(P_post), np.trace(P), rtol=1e-13)                      # L9093
+        assert np.isclose(np.trace(P_post), np.trace(P), rtol=1e-13)                      # [P5] §4.3
         # ξ block untouched
         assert np.allclose(P_post[:6, :6], P[:6, :6])
         assert np.allclose(x_post[:6], x[:6]) and np.all(x_post[6:] == 0.0)                 # (5.55)

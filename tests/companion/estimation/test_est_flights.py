@@ -62,7 +62,7 @@ def test_hover_meets_the_thesis_bounds(flights, seed: int) -> None:
     assert max(ev.pos.std) < 0.025
     assert ev.resets == {} and np.all(res.phase[res.t_us > 4e6] == "flight")
     assert max(ev.att.rms[1:]) < np.radians(0.5)                 # roll/pitch
-    # yaw is only weakly observable in hover (corrective motions, L11288–L11294): its error stays inside the
+    # yaw is only weakly observable in hover (corrective motions, [P6] §6.2): its error stays inside the
     # filter's own 3σ, and the RMS is a few degrees (reference simulation 1.8–5.5°)
     yaw_err = state_errors(res, log)["att"][:, 0]
     yaw_sd = np.sqrt(res.P[:, 8, 8])
