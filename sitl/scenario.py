@@ -16,10 +16,11 @@ from typing import Any
 from sitl.airframes import load_airframe
 from sitl.config import ConfigError, Section, merge_overrides, read_toml
 from sitl.physics.airframe import Airframe
-from sitl.sensors.esc import RAD_S_PER_RPM, EscParams
+from sitl.sensors.esc import EscParams
 from sitl.sensors.imu import ImuParams
 from sitl.sensors.navsensors import BaroParams, GpsParams, MagParams
 from sitl.sensors.uwb import P6_DEFAULT_ANCHORS, Anchor, UwbParams
+from uwbproto.mavlink import RAD_S_PER_RPM
 
 __all__ = [
     "FAULT_KINDS",

@@ -84,7 +84,6 @@ DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = {
 }
 """What the companion asks for by default (SET_MESSAGE_INTERVAL on every (re)connect)."""
 
-RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 _UINT16_MAX = 65535
 _IMU = SPEC_BY_NAME["HIGHRES_IMU"].struct
 _ESC = SPEC_BY_NAME["ESC_STATUS"].struct
@@ -406,7 +405,7 @@ class VehicleLinkCore:
         if reason is not None:
             self.stats.drop(reason)
             return
-        k = RPM_TO_RAD_S
+        k = M.RAD_S_PER_RPM  # ESC_STATUS.rpm: the companion's one rpm -> rad/s conversion
         out.append(EscSample(t, now_us, index, (r0 * k, r1 * k, r2 * k, r3 * k), (r0, r1, r2, r3),
                              (v0, v1, v2, v3), (c0, c1, c2, c3)))
         self.stats.samples += 1

@@ -23,12 +23,11 @@ from typing import Any
 
 from sitl.mavlink.protocol import constants as C
 from sitl.mavlink.vehicle_interface import VehicleSnapshot
-from sitl.sensors.esc import RAD_S_PER_RPM
 from uwbproto import frames
 from uwbproto import mavlink as M
 from uwbproto import px4 as PX4
 from uwbproto.dialect import uwb as d
-from uwbproto.mavlink import MavResult, SysStatusSensor
+from uwbproto.mavlink import RAD_S_PER_RPM, MavResult, SysStatusSensor
 
 ONBOARD = "onboard"
 GCS = "gcs"

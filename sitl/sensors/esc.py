@@ -9,17 +9,14 @@ Section 6.2: "a measurement returned by the electronic speed controller").
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from sitl.sensors.noise import GaussianBlock
+from uwbproto.mavlink import RAD_S_PER_RPM  # 1 rpm in rad/s: the default ESC speed resolution
 
-__all__ = ["EscParams", "EscSample", "EscTelemetry", "RAD_S_PER_RPM"]
-
-#: 1 rpm in rad/s: the default ESC speed resolution, and the factor at the MAVLink ESC_STATUS.rpm encode.
-RAD_S_PER_RPM = 2.0 * math.pi / 60.0
+__all__ = ["EscParams", "EscSample", "EscTelemetry"]
 
 
 @dataclass(frozen=True, slots=True)

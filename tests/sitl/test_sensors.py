@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sitl.sensors import EscParams, EscTelemetry, Imu, ImuParams
-from sitl.sensors.esc import RAD_S_PER_RPM
+from uwbproto.mavlink import RAD_S_PER_RPM
 
 N = 40_000
 
