@@ -17,9 +17,8 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 from uwbproto.mavlink import LandedState, MavResult
+from uwbproto.rotation import Quat, Vec3
 
-Vec3 = tuple[float, float, float]
-Quat = tuple[float, float, float, float]
 NAN = math.nan
 NAN3: Vec3 = (NAN, NAN, NAN)
 

@@ -19,9 +19,8 @@ from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 from uwbproto.mavlink import LandedState, MavResult, MavSeverity, MavState
+from uwbproto.rotation import Quat, Vec3
 
-Vec3 = tuple[float, float, float]
-Quat = tuple[float, float, float, float]
 NAN = math.nan
 NAN3: Vec3 = (NAN, NAN, NAN)
 
