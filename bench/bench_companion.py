@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark of the companion runtime (issue 5): embedded real-time factor with a per-part profile, networked
+"""Benchmark of the companion runtime: embedded real-time factor with a per-part profile, networked
 lateness and ODOMETRY latency at 1x, Zenoh publish-to-receive latency beside bare zenoh.
 
     python bench/bench_companion.py                     # all three parts (~2 min)
@@ -46,7 +46,9 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 from companion.runtime import app as runtime_app  # noqa: E402
+from companion.runtime.components.telemetry import TelemetryComponent  # noqa: E402
 from companion.runtime.config import CompanionConfig, RuntimeConfig  # noqa: E402
+from companion.runtime.estimators import python_estimator  # noqa: E402
 from companion.runtime.flightlog import FlightRecorder  # noqa: E402
 from companion.telemetry import StateRecord, TelemetryConfig, Topic  # noqa: E402
 from companion.telemetry.config import zenoh_config  # noqa: E402
@@ -116,7 +118,7 @@ def ekf_alone(n_ticks: int) -> float:
     from companion.estimation import Ekf, EstimatorConfig
 
     cfg = RuntimeConfig()
-    est = runtime_app.make_estimator(cfg)
+    est = python_estimator(cfg)
     assert isinstance(est, Ekf) and isinstance(est.config, EstimatorConfig)
     rng = np.random.default_rng(0)
     anchors = np.array([a.position_m for a in cfg.anchors])
@@ -253,10 +255,10 @@ def networked(seconds: float) -> dict:
     rx = None
     pub_times: list[int] = []
     bare_pub: list[object] = []
-    orig_make = runtime_app.Companion._make_publisher
+    orig_make = TelemetryComponent.build
 
-    def make(self):  # noqa: ANN001, ANN202
-        tel = orig_make(self)
+    def make(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+        tel = orig_make(self, *args, **kwargs)
         orig_publish = tel.publish
 
         def publish(rec, *, force=False):  # noqa: ANN001, ANN202
@@ -283,7 +285,7 @@ def networked(seconds: float) -> dict:
         tel.publish = publish  # type: ignore[method-assign]
         return tel
 
-    runtime_app.Companion._make_publisher = make  # type: ignore[method-assign]
+    TelemetryComponent.build = make  # type: ignore[method-assign]
     try:
         assert "uwb-sitl" in sitl.stdout.readline()
         sc = load_scenario(tmp)
@@ -294,7 +296,7 @@ def networked(seconds: float) -> dict:
         async def main():  # noqa: ANN202
             nonlocal rx
             run = asyncio.ensure_future(comp.run(f"udpin://127.0.0.1:{14540 + inst}"))
-            while comp.tel is None or not comp.tel.is_open:
+            while comp.telemetry.publisher is None or not comp.telemetry.publisher.is_open:
                 await asyncio.sleep(0.05)
             rx = subprocess.Popen([sys.executable, __file__, "--receiver", endpoint, prefix],
                                   stdout=subprocess.PIPE, text=True)
@@ -307,7 +309,7 @@ def networked(seconds: float) -> dict:
         rx.send_signal(signal.SIGINT)
         data = json.loads(rx.communicate(timeout=20)[0].splitlines()[-1])
     finally:
-        runtime_app.Companion._make_publisher = orig_make  # type: ignore[method-assign]
+        TelemetryComponent.build = orig_make  # type: ignore[method-assign]
         for p in (rx, sitl):
             if p is not None and p.poll() is None:
                 p.send_signal(signal.SIGINT)

@@ -1,4 +1,4 @@
-"""Benchmark of the failsafe in the runtime (issue 6): cost per tick, propeller-loss detection latency in the
+"""Benchmark of the failsafe in the runtime: cost per tick, propeller-loss detection latency in the
 closed loop, altitude lost during the recovery.
 
 Prints, each against a baseline measured in the same run:
@@ -15,7 +15,7 @@ Prints, each against a baseline measured in the same run:
    flies 4 s past the loss. Latency = detection time − loss time; altitude lost = height at the loss − the
    lowest height after it; ground contacts counted.
 
-4. with ``--p4-seeds N``: the [P4] straight-flight protocol (spec §6.4) over N seeds per speed: |v| after the
+4. with ``--p4-seeds N``: the [P4] straight-flight protocol ([P4] Sec. 4.11) over N seeds per speed: |v| after the
    2 s of emergency hover (mean, max) against the thesis' means, and from 8 m/s the kinetic energy at contact.
 
 Run: ``.venv/bin/python bench/bench_failsafe_e2e.py --help`` (``--runs 0`` skips part 3; ~3 min for 50 runs on

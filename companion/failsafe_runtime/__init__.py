@@ -1,6 +1,6 @@
-"""The on-board failsafe in the companion runtime (issue 6): the cores of `companion.failsafe` at fixed rates.
+"""The on-board failsafe in the companion runtime: the cores of `companion.failsafe` at fixed rates.
 
-- `FailsafeTask` (`task.py`): the runtime's `FailsafeHook` — supervisor, [P4] lateral estimator and emergency
+- `FailsafeTask` (`task.py`): the runtime's `FailsafePort` — supervisor, [P4] lateral estimator and emergency
   controller, [P3] relaxed hover, propeller-loss detector, taking over and handing back the setpoint stream;
 - `FailsafeConfig` (`config.py`): rates, timeouts, the trigger mapping's parameters, the ``[failsafe]`` table;
 - `GroundCommandWatchdog` (`ground.py`): the ground command stream (Zenoh ``cmd/*``) and its timeout;

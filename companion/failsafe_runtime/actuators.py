@@ -15,7 +15,7 @@ flood limit and rate verification know it.
 
 Motor model (PX4 with THR_MDL_FAC = 0, as the SITL): thrust ``f_i = max(f_min, u_i f_max)`` N; the commanded
 body-relative speed (signed, σ_i Ω > 0 in the intended direction) ``Ω_i = σ_i sqrt(f_i/κ_f) − r`` (the
-air-relative speed ``s = Ω + r`` produces the thrust, spec/failsafe.md §1.3).
+air-relative speed ``s = Ω + r`` produces the thrust, Mueller, PhD thesis, ETH Zurich 2018, [P3] Sec. 3.2).
 """
 
 from __future__ import annotations

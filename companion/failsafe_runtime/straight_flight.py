@@ -1,6 +1,7 @@
 """The [P4] §4.11 experiment plan: straight flight along x at a constant speed v0 through the cut line x = 0.
 
-Protocol (L7743–L7771; spec §4.11, §6.4): fly along the inertial x axis at constant speed under position
+Protocol (Mueller, PhD thesis, ETH Zurich 2018, [P4] Sec. 4.11): fly along the inertial x axis at constant
+speed under position
 feedback; at x = 0 the feedback is cut (here: the UWB tag stops, injected by the test or benchmark when the
 truth crosses the line); the failsafe then brakes for 2 s (emergency hover) and descends. The plan flown under
 normal control is:

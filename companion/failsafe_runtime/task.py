@@ -1,12 +1,13 @@
 """The failsafe task: the cores of `companion.failsafe` wired into the runtime (`companion.runtime.app`).
 
-`FailsafeTask` is the runtime's `FailsafeHook` (``Companion(cfg, failsafe=FailsafeTask(fs_cfg))``). The
-runtime drives it through five calls (all on its one event loop, no threads):
+`FailsafeTask` is the runtime's `FailsafePort` (``Companion(cfg, failsafe=FailsafeTask(fs_cfg))``); it sees the
+runtime only through the `FailsafeHost` given to ``attach``. The runtime drives it through five calls (all on its
+one event loop, no threads):
 
 =================== ================ ======================================================================
 call                when             what
 =================== ================ ======================================================================
-``attach(c)``       link connected   installs the SERVO_OUTPUT_RAW decoder, builds the parameter sets and
+``attach(host)``    link connected   installs the SERVO_OUTPUT_RAW decoder, builds the parameter sets and
                                      the relaxed-hover table, checks ``companion.failsafe_hz == rate_hz``
 ``serve()``         in the TaskGroup the failsafe's commands that need an ACK (OFFBOARD on take-over, the
                                      mode back on hand-back, force-disarm = kill), from a bounded queue
@@ -452,7 +453,7 @@ class FailsafeTask:
 
     # ===================================================================================== tick
     def step(self, inputs: FailsafeInputs) -> None:
-        """One failsafe tick."""
+        """One failsafe tick (`FailsafeInputs`)."""
         t0 = time.perf_counter_ns()
         cfg = self.cfg
         now_us = int(inputs.t_us)

@@ -48,13 +48,8 @@ from typing import Any
 from companion.estimation.supervisor import HealthSummary
 from companion.link import CommandDenied, CommandTimeout, LinkConfig, NotConnected, VehicleLink
 from companion.runtime.components.estimator_task import EstimatorTask
-from companion.runtime.components.failsafe import (
-    FailsafeInputs,
-    FailsafePort,
-    FailsafeSettings,
-    FailsafeSlot,
-    NullFailsafe,
-)
+from companion.runtime.components.failsafe import FailsafeInputs, FailsafePort, FailsafeSettings, NullFailsafe
+from companion.runtime.components.failsafe_slot import FailsafeSlot
 from companion.runtime.components.health import INCONSISTENT_HOLD_S, FlagHold, HealthMonitorTask
 from companion.runtime.components.runlog import RunLog
 from companion.runtime.components.senders import OdometrySender, SetpointSender

@@ -3,11 +3,11 @@
 A companion configuration file (all tables optional; missing keys keep their defaults)::
 
     [companion]
-    estimator = "python"          # estimator backend ("python"; issue 7 adds "c")
+    estimator = "python"          # estimator backend: "python" | "c" (the C99 port, injected by the launcher)
     odometry_hz = 50.0            # ODOMETRY to the vehicle, Hz in [30, 50] (EKF2 wants < 200 ms gaps)
     setpoint_hz = 50.0            # offboard setpoints, Hz in [20, 100] (50 in the thesis)
     health_hz = 5.0               # estimator health evaluation + est/health, Hz in [1, 10]
-    failsafe_hz = 50.0            # the failsafe task's slot (issue 6), Hz in [0, 1000]; 0 = not scheduled
+    failsafe_hz = 50.0            # the failsafe task's rate, Hz in [0, 1000]; 0 = not scheduled
     state_hz = 100.0              # est/state telemetry + flight-log estimate rate, Hz in [1, 1000]
     sched_stats_hz = 1.0          # scheduler statistics (sched/stats), Hz in [0.1, 10]
     imu_stale_s = 0.02            # no IMU sample for this long: estimate flagged IMU_STALE, s
@@ -92,8 +92,8 @@ __all__ = [
     "load_config",
 ]
 
-#: Estimator backends the runtime can run (issue 7 adds "c", the C99 port loaded from Python).
-ESTIMATOR_BACKENDS = ("python", "c")  # c: the firmware_port C99 EKF through ctypes (issue 7)
+#: Estimator backends the launcher can inject ("c": the C99 port of firmware_port, loaded through ctypes).
+ESTIMATOR_BACKENDS = ("python", "c")
 PATTERNS = ("hover", "vertical_rectangle", "fast_rectangle", "none")
 
 # The P6 defaults (companion.estimation.params holds the same numbers; repeated here as plain data so that

@@ -1,6 +1,6 @@
 """Fixed-rate tasks on the injectable clock, with measured rates, lateness and missed deadlines.
 
-The clock is the **running event loop's** (DESIGN §3): ``loop.now_us`` when the loop has it (the SITL's
+The clock is the **running event loop's**: ``loop.now_us`` when the loop has it (the SITL's
 lockstep `VirtualTimeLoop` and `ScaledTimeLoop`), else ``round(loop.time() · 10⁶)``. The scheduler never reads
 the wall clock for scheduling; it reads ``time.perf_counter_ns`` only to measure how long a task's body took
 (the CPU profile, never logged into the deterministic flight log).

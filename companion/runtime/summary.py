@@ -256,7 +256,7 @@ def plot(log: CompanionLog, path: str | Path, *, window_us: tuple[int, int] | No
     if win is not None:
         for a in axes:
             a.axvspan(ts(win[0]), ts(win[1]), color="0.9", zorder=-1)
-    for e in log.events:  # issue 6: the failsafe's transitions ("failsafe: normal -> emergency_hover: ...")
+    for e in log.events:  # the failsafe's transitions ("failsafe: normal -> emergency_hover: ...")
         text = str(e.get("text", ""))
         if e.get("source") == "failsafe" and text.startswith("failsafe: ") and " -> " in text:
             x = float(ts(e["t_us"]))

@@ -19,9 +19,8 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from uwbproto.framing import SPEC_BY_NAME, Frame
-
 from uwbproto import frames
+from uwbproto.framing import SPEC_BY_NAME, Frame
 
 __all__ = ["TruthSample", "TruthTap", "local_from_global", "EARTH_RADIUS_M"]
 

@@ -56,7 +56,7 @@ JOBS = (
     Job("uwb_off", "hover", hover_s=8.0,
         faults=({"t_s": UWB_OFF[0], "kind": "uwb_off", "duration_s": UWB_OFF[1]},)),
     Job("bad_input", "hover", hover_s=10.0, bad_input=True),
-    Job("hover_c", "hover", hover_s=30.0, estimator="c"),  # the firmware_port C99 EKF (issue 7) in the loop
+    Job("hover_c", "hover", hover_s=30.0, estimator="c"),  # the firmware_port C99 EKF in the loop
 )
 
 

@@ -1,5 +1,5 @@
 """Faults in the embedded closed loop: losing the vehicle link, losing the UWB stream, bad input from the
-vehicle. The companion reports, flags and survives; the failsafe (issue 6) will act on the flags."""
+vehicle. The companion reports, flags and survives; the failsafe acts on the flags (tests/companion/failsafe_e2e)."""
 
 from __future__ import annotations
 

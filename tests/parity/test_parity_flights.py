@@ -1,8 +1,8 @@
 """Parity: recorded flights replayed through the Python reference (float64) and the C port (float32).
 
 Both estimators get the same pushes in the same order (`firmware_port.parity.lockstep`); after every IMU
-tick their states are compared. Tolerances are stated in float32 terms (spec §4 item 7, style guide §8
-item 16): states within 1e-4 relative / 1 mm (1 mm/s, 1e-4 rad), covariances within 2e-3 of the
+tick their states are compared. Tolerances are stated in float32 terms (the port computes in float32):
+states within 1e-4 relative / 1 mm (1 mm/s, 1e-4 rad), covariances within 2e-3 of the
 correlation scale √(P_ii P_jj), positive definite and symmetric throughout, the same gate decisions except
 where the test ratio sits on the threshold to float32 rounding (counted; zero in these flights).
 """

@@ -11,7 +11,8 @@ module             component
 `health`           `HealthMonitorTask`: health, the runtime's healthy flag, est/state and the log's estimate
 `senders`          `OdometrySender`, `SetpointSender`: ODOMETRY and the flight director's setpoints
 `vehicle`          `VehicleMonitor`: vehicle status, PX4 modes, STATUSTEXTs, link events, touchdown
-`failsafe`         `FailsafePort` (the failsafe's protocol), `NullFailsafe`, `FailsafeInputs`, `FailsafeSlot`
+`failsafe`         `FailsafePort` (the failsafe's protocol), `NullFailsafe`, `FailsafeInputs`, `FailsafeHost`
+`failsafe_slot`    `FailsafeSlot`: the ``failsafe`` task, builds the inputs and steps the port
 `telemetry`        `TelemetryComponent`: the Zenoh publisher, its parameters and ground commands
 ================== ======================================================================================
 """

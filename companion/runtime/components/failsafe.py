@@ -1,4 +1,4 @@
-"""The failsafe's slot in the runtime: its protocol, the "off" object, its inputs and the task that feeds it.
+"""The failsafe's port: its protocol, the "off" object, its inputs and what it sees of the runtime.
 
 `FailsafePort` is everything the runtime calls on a failsafe (`companion.failsafe_runtime.FailsafeTask`
 implements it); `NullFailsafe` is the failsafe switched off. The runtime calls every member unconditionally —
@@ -10,20 +10,13 @@ from __future__ import annotations
 import math
 from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 from companion.estimation.estimator import Estimate
 from companion.estimation.supervisor import HealthSummary
 from companion.link import ImuSample, LinkState
-from companion.runtime.scheduler import loop_now_us
-from companion.telemetry import StateFlag
 
-if TYPE_CHECKING:
-    from companion.runtime.components.estimator_task import EstimatorTask
-    from companion.runtime.components.health import HealthMonitorTask
-
-__all__ = ["FailsafeInputs", "FailsafeSettings", "FailsafeHost", "FailsafePort", "NullFailsafe", "FailsafeSlot",
-           "CommandHandler"]
+__all__ = ["FailsafeInputs", "FailsafeSettings", "FailsafeHost", "FailsafePort", "NullFailsafe", "CommandHandler"]
 
 CommandHandler = Callable[[dict[str, Any]], Awaitable[Any]]
 
@@ -153,45 +146,3 @@ class NullFailsafe:
 
     def takes_landing(self) -> bool:
         return False
-
-
-class FailsafeSlot:
-    """The ``failsafe`` periodic task: builds `FailsafeInputs` from the estimator and health components and the
-    link, and steps the failsafe with them."""
-
-    def __init__(self, failsafe: FailsafePort, estimator: EstimatorTask, health: HealthMonitorTask,
-                 link: Any) -> None:
-        self._failsafe = failsafe
-        self._est = estimator
-        self._health = health
-        self._link = link
-        self._inputs: FailsafeInputs | None = None
-
-    @property
-    def inputs(self) -> FailsafeInputs | None:
-        """The inputs of the last tick."""
-        return self._inputs
-
-    def tick(self, deadline_us: int) -> None:
-        link = self._link
-        est = self._est
-        now = loop_now_us()
-        flags, _fresh = self._health.flags(now)
-        last = est.last_imu
-        st = link.status
-        hb = link.core.last_heartbeat_us
-        age = est.imu_age_us(now)
-        vt = est.vehicle_time_us()
-        t_r = est.last_range_t_us
-        nan3 = (math.nan, math.nan, math.nan)
-        inputs = FailsafeInputs(
-            t_us=vt, estimate=est.estimate(), health=self._health.summary,
-            healthy=self._health.healthy, positioning_ok=bool(flags & StateFlag.HEALTHY),
-            link_state=link.state, heartbeat_age_s=(now - hb) / 1e6 if hb is not None else math.inf,
-            imu_age_s=age / 1e6 if age is not None else math.inf,
-            gyro_flu_rad_s=last.gyro_flu_rad_s if last is not None else nan3,  # type: ignore[arg-type]
-            accel_flu_m_s2=last.accel_flu_m_s2 if last is not None else nan3,  # type: ignore[arg-type]
-            armed=bool(st is not None and st.armed), in_air=bool(st is not None and st.in_air),
-            uwb_age_s=(vt - t_r) / 1e6 if t_r is not None else math.inf)
-        self._inputs = inputs
-        self._failsafe.step(inputs)

@@ -1,4 +1,4 @@
-"""Closed-loop failsafe flights (issue 6): SITL + companion + `FailsafeTask` in lockstep, in worker processes.
+"""Closed-loop failsafe flights: SITL + companion + `FailsafeTask` in lockstep, in worker processes.
 
 Every job flies the embedded stack once per session (`launcher.embedded.fly_embedded`), injects its fault from
 the SITL's physics loop (``on_sitl_step``: the UWB tag cut when the truth crosses x = 0, a propeller removed
@@ -45,7 +45,7 @@ class Job:
     fs: dict[str, Any] = field(default_factory=dict)              # FailsafeConfig overrides
 
 
-#: the [P4] §4.11 protocol (spec §6.4) and the thesis bounds on |v(2 s)|; P3 propeller loss in hover at 2 m
+#: the [P4] Sec. 4.11 protocol and the thesis bounds on |v(2 s)|; P3 propeller loss in hover at 2 m
 P4_BOUNDS_M_S = {0.0: 0.3, 1.0: 0.6, 2.0: 1.1, 4.0: 2.0}
 GYRO_BIAS_RAD_S = 0.05  # about body y (pitch), injected at the cut of a hover
 UWB_DROPOUT = (11.5, 1.0)       # ground job: the tag silent from 11.5 s for 1 s (emergency hover, hand-back)

@@ -1,4 +1,4 @@
-"""The ground command stream and the hand-back, end to end (issue 6): a ground station's ``cmd/heartbeat``
+"""The ground command stream and the hand-back, end to end: a ground station's ``cmd/heartbeat``
 every 0.25 s from 9 s to 16 s (noted on the failsafe as the Zenoh command handler does), a 1 s UWB dropout at
 11.5 s in between. The dropout: emergency hover, and the normal control back the moment positioning is; the
 silence after the last heartbeat: at the 1 s timeout the configured action (``land``) lands the vehicle under

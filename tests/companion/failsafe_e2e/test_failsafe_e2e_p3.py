@@ -1,4 +1,4 @@
-"""[P3] end to end (issue 6, "propeller loss in hover at 2 m"): the companion flies the P3 Hummingbird on its
+"""[P3] end to end ("propeller loss in hover at 2 m"): the companion flies the P3 Hummingbird on its
 UWB estimate; a propeller (or two opposing ones) comes off at 12 s; the detector (IMU residual at 250 Hz, the
 commanded motor speeds from PX4's SERVO_OUTPUT_RAW) isolates it, the supervisor enters the relaxed hover and
 the companion flies it with per-motor thrust (MOTOR_THRUST_SETPOINT, 500 Hz) on the EKF's estimate, holding

@@ -1,4 +1,4 @@
-"""[P4] end to end (spec §6.4; issue 6): the companion flies the P6 vehicle along x at v0 on its UWB estimate,
+"""[P4] end to end ([P4] Sec. 4.11): the companion flies the P6 vehicle along x at v0 on its UWB estimate,
 the UWB tag is cut when the truth crosses x = 0, and the on-board failsafe brakes (emergency hover on the
 gyro dead-reckoning fed by the EKF at 10 Hz), crash-lands and cuts the motors. Embedded lockstep SITL.
 
@@ -83,7 +83,7 @@ def test_from_8_m_s_the_kinetic_energy_at_ground_contact_is_at_most_20_percent(f
 
 
 def test_a_gyro_bias_injected_at_the_cut_drifts_the_vehicle_as_predicted(failsafe_flights) -> None:  # noqa: ANN001
-    # spec §6.3 item 1 / §4.8 in closed loop: the estimator integrates the bias b into the pitch, e_θ = b t,
+    # [P4] in closed loop: the estimator integrates the bias b into the pitch, e_θ = b t,
     # and the controller, holding the estimated pitch, accelerates the vehicle: v(t) ≈ −½ g b t² (the force
     # model (4.17) keeps the full bias, `steady_rate_error`); measured against the unbiased hover of the same
     # seed. Drag (P6 airframe) and the braking transient make it loose: within 35 %.

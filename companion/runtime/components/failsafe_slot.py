@@ -1,0 +1,56 @@
+"""`FailsafeSlot`: the ``failsafe`` periodic task — the failsafe's inputs, built from the components."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from companion.runtime.components.estimator_task import EstimatorTask
+from companion.runtime.components.failsafe import FailsafeInputs, FailsafePort
+from companion.runtime.components.health import HealthMonitorTask
+from companion.runtime.scheduler import loop_now_us
+from companion.telemetry import StateFlag
+
+__all__ = ["FailsafeSlot"]
+
+
+class FailsafeSlot:
+    """The ``failsafe`` periodic task: builds `FailsafeInputs` from the estimator and health components and the
+    link, and steps the failsafe with them."""
+
+    def __init__(self, failsafe: FailsafePort, estimator: EstimatorTask, health: HealthMonitorTask,
+                 link: Any) -> None:
+        self._failsafe = failsafe
+        self._est = estimator
+        self._health = health
+        self._link = link
+        self._inputs: FailsafeInputs | None = None
+
+    @property
+    def inputs(self) -> FailsafeInputs | None:
+        """The inputs of the last tick."""
+        return self._inputs
+
+    def tick(self, deadline_us: int) -> None:
+        link = self._link
+        est = self._est
+        now = loop_now_us()
+        flags, _fresh = self._health.flags(now)
+        last = est.last_imu
+        st = link.status
+        hb = link.core.last_heartbeat_us
+        age = est.imu_age_us(now)
+        vt = est.vehicle_time_us()
+        t_r = est.last_range_t_us
+        nan3 = (math.nan, math.nan, math.nan)
+        inputs = FailsafeInputs(
+            t_us=vt, estimate=est.estimate(), health=self._health.summary,
+            healthy=self._health.healthy, positioning_ok=bool(flags & StateFlag.HEALTHY),
+            link_state=link.state, heartbeat_age_s=(now - hb) / 1e6 if hb is not None else math.inf,
+            imu_age_s=age / 1e6 if age is not None else math.inf,
+            gyro_flu_rad_s=last.gyro_flu_rad_s if last is not None else nan3,  # type: ignore[arg-type]
+            accel_flu_m_s2=last.accel_flu_m_s2 if last is not None else nan3,  # type: ignore[arg-type]
+            armed=bool(st is not None and st.armed), in_air=bool(st is not None and st.in_air),
+            uwb_age_s=(vt - t_r) / 1e6 if t_r is not None else math.inf)
+        self._inputs = inputs
+        self._failsafe.step(inputs)
