@@ -47,6 +47,7 @@ from typing import Any
 
 from companion.estimation.supervisor import HealthSummary
 from companion.link import CommandDenied, CommandTimeout, LinkConfig, NotConnected, VehicleLink
+from companion.link.taps import TruthSample, TruthTap
 from companion.runtime.components.estimator_task import EstimatorTask
 from companion.runtime.components.failsafe import FailsafeInputs, FailsafePort, FailsafeSettings, NullFailsafe
 from companion.runtime.components.failsafe_slot import FailsafeSlot
@@ -61,7 +62,6 @@ from companion.runtime.flight import FlightDirector, FlightOutcome
 from companion.runtime.flightlog import FlightRecorder
 from companion.runtime.mission import Leg, leg_coefficients
 from companion.runtime.scheduler import Scheduler, TaskSnapshot, loop_now_us
-from companion.runtime.truth import TruthSample, TruthTap
 from companion.telemetry import Severity, TrajectoryRecord
 from uwbproto.mavlink import MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_NED
 
