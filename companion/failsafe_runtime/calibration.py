@@ -3,7 +3,7 @@
 "In stationary hover the thrust vector points exactly against gravity": the commanded per-motor forces f_i^c,
 averaged over a stationary window, give the factors γ_i with f_i = γ_i f_i^c from zero moments and total
 thrust m g (`companion.failsafe.calibrate_thrust_factors`, (4.31)). The thesis runs it "automatically whenever
-the vehicle is in stationary hover" (L7850–L7852); so does the failsafe, in normal flight, on PX4's actuator
+the vehicle is in stationary hover" ([P4] §5.2); so does the failsafe, in normal flight, on PX4's actuator
 outputs (SERVO_OUTPUT_RAW), whenever the estimate is still (speed and body rates small) for ``window_s``.
 
 What it corrects here: PX4's rate loop on a noisy gyro makes the motor commands jitter, and the motors' lag

@@ -18,7 +18,7 @@ optional; the runtime's own loader ignores it)::
     ground_action = "land"        # "land" (controlled landing) | "emergency" ([P4]) | "report" (event only)
     propeller_loss = true         # run the propeller-loss detector (and the [P3] branch when available)
     relaxed_hover = "auto"        # "auto": precomputed table if committed for the airframe | "solve" | "off"
-    calibration_s = 2.0           # gyro-bias calibration at rest before arming ([P4] L7784), s
+    calibration_s = 2.0           # gyro-bias calibration at rest before arming ([P4] §5.2), s
     descent_height = "dead_reckoned"  # crash-landing height: "dead_reckoned" (EKF) | "last_update" ([P4])
     airframe = "hummingbird"      # preset of companion.failsafe.params (the P3 Hummingbird) ...
     mass_kg = 0.5                 # ... with these overrides (any MulticopterParams number field)
@@ -94,7 +94,7 @@ class FailsafeConfig:
     relaxed_hover : str — "auto" | "solve" | "off" (docs/failsafe.md §6, "relaxed-hover table").
     calibration_s : float — gyro-bias calibration window at rest, s.
     descent_height : str — the height whose descent time the crash (and relaxed) landing lasts:
-        ``"last_update"`` — the thesis' last measured height (L7726), from the last EKF update before loss;
+        ``"last_update"`` — the thesis' last measured height ([P4] §4.3), from the last EKF update before loss;
         ``"dead_reckoned"`` (default) — the EKF's dead-reckoned height and vertical speed at the start of the
         descent, as the equivalent height of the descent time with the estimator's vertical drag, × 1.2; the
         descent then also ends at touchdown (estimated height within ``touchdown_margin_m`` of the floor).

@@ -3,9 +3,9 @@
 - **goto** — `plan_goto(p0, p1, limits)`: the [P1] rest-to-rest primitive with the *shortest duration
   guaranteed feasible* by (1.52) (`companion.trajectory.plan_rest_to_rest`, ``mode="guaranteed"``);
 - **hover** — [P6] experiment 1: goto the centre, hold it ``hover_s``;
-- **vertical rectangle** — [P6] experiment 2 (L11260–L11268): ``width_m`` × ``height_m`` in the vertical x–z
+- **vertical rectangle** — [P6] experiment 2 (§6.2): ``width_m`` × ``height_m`` in the vertical x–z
   plane, the setpoint moved at a constant ``speed_m_s`` (velocity feed-forward, corners as in the thesis);
-- **fast rectangle** — [P6] experiment 3 (L11270–L11284): ``width_m`` × ``height_m`` horizontal, corner to
+- **fast rectangle** — [P6] experiment 3 (§6.2): ``width_m`` × ``height_m`` horizontal, corner to
   corner with rest-to-rest [P1] edges of ``edge_long_s`` / ``edge_short_s`` (quintic; 4 m in 2.2 s peaks at
   3.41 m/s). Each edge is checked with the [P1] input test against `PATTERN_LIMITS` ([P2] flight limits 5 / 20
   m/s², 25 rad/s); a verdict other than FEASIBLE refuses the plan.

@@ -1,6 +1,6 @@
 """Embedded lockstep closed loop: the emulated PX4 flies on the companion's ODOMETRY (external vision, GPS
-off) while the companion estimates, commands and logs. Thesis bounds (spec/estimation.md, T6.6 and T6.8) on
-the estimation error against the simulation's ground truth; the tracking error is measured and reported."""
+off) while the companion estimates, commands and logs. Thesis bounds ([P6] §6.2: the hover and the fast
+rectangle) on the estimation error against the simulation's ground truth; the tracking error is measured and reported."""
 
 from __future__ import annotations
 
@@ -104,7 +104,7 @@ def test_fast_rectangle_3_laps_meets_the_thesis_bounds(flights) -> None:
     win = s.window_us
     sel = (log.setpoint_t_us >= win[0]) & (log.setpoint_t_us <= win[1])
     speed = np.linalg.norm(log.setpoint_vel_m_s[sel], axis=1)
-    assert speed.max() == pytest.approx(3.41, abs=0.02)  # quintic 4 m / 2.2 s edges, [P6] L11270-L11284
+    assert speed.max() == pytest.approx(3.41, abs=0.02)  # quintic 4 m / 2.2 s edges, [P6] §6.2
     # the truth reaches the far corners (the vehicle really flies the 4 x 3 m rectangle)
     tsel = (log.truth_t_us >= win[0]) & (log.truth_t_us <= win[1])
     span = np.ptp(log.truth_pos_m[tsel], axis=0)
@@ -147,7 +147,7 @@ def test_the_flight_log_is_what_the_readme_documents(flights) -> None:
 
 
 def test_the_c_estimator_backend_flies_the_closed_loop_within_the_same_bounds(flights) -> None:
-    """Issue 7: `--estimator c` (firmware_port's float32 C99 EKF through ctypes) in the embedded closed loop."""
+    """`--estimator c` (firmware_port's float32 C99 EKF through ctypes) in the embedded closed loop."""
     log, info = flights["hover_c"]
     assert info["phase"] == "landed", info["reason"]
     s = summarize(log)

@@ -2,7 +2,7 @@
 the UWB tag is cut when the truth crosses x = 0, and the on-board failsafe brakes (emergency hover on the
 gyro dead-reckoning fed by the EKF at 10 Hz), crash-lands and cuts the motors. Embedded lockstep SITL.
 
-Thesis experimental means (10 runs each, L7856–L7868) as upper bounds: |v| after 2 s of emergency control
+Thesis experimental means (10 runs each, [P4] §5.3) as upper bounds: |v| after 2 s of emergency control
 0.3 / 0.6 / 1.1 / 2.0 m/s from 0 / 1 / 2 / 4 m/s; from 8 m/s the kinetic energy at ground contact ≤ 20 % of
 the initial value. A gyro bias injected at the cut drifts the vehicle as (4.28)/(4.29) predict.
 """

@@ -162,7 +162,7 @@ def test_an_unhealthy_estimate_is_positioning_lost_even_while_ranges_arrive() ->
                                                      ("dead_reckoned", 1.2 * math.sqrt(2 * 2.0))])
 def test_emergency_hover_lasts_2_s_then_crash_landing_for_sqrt_2h_then_motors_off_and_kill(
         descent: str, duration_s: float) -> None:
-    # h = 2 m: the last update's height ([P4] L7726) or the EKF's (here the same, at rest vertically: the
+    # h = 2 m: the last update's height ([P4] §4.3) or the EKF's (here the same, at rest vertically: the
     # drag-free descent time × 1.2)
     r = airborne_rig(FailsafeConfig(airframe=hummingbird(), descent_height=descent))
     r.run(0.01, uwb_age_s=1.0)

@@ -58,7 +58,7 @@ def test_the_fast_rectangle_has_4_x_3_m_rest_to_rest_edges_of_2_2_and_1_9_s_peak
     assert [round(lg.duration_s, 9) for lg in edges[:4]] == [2.2, 1.9, 2.2, 1.9]
     assert sum(lg.duration_s for lg in edges) == pytest.approx(3 * 8.2)
     peak = max(np.linalg.norm(_dense(lg.trajectory)[2], axis=1).max() for lg in edges)
-    assert peak == pytest.approx(1.875 * 4.0 / 2.2, abs=2e-3)  # 3.41 m/s, [P6] L11270-L11284
+    assert peak == pytest.approx(1.875 * 4.0 / 2.2, abs=2e-3)  # 3.41 m/s, [P6] §6.2
     corners = rectangle_corners(f)
     assert np.allclose(np.ptp(np.array(corners), axis=0), [4.0, 3.0, 0.0])
     for lg in edges:  # rest to rest at the corners, every edge proven feasible by the input test
