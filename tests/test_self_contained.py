@@ -38,6 +38,7 @@ PATTERNS: tuple[tuple[str, re.Pattern[str]], ...] = (
      re.compile(r"\b(?:DESIGN|style)\.md\b|\bspec/(?:estimation|failsafe|trajectory)\.md\b")),
     ("a section of a document not in the repository", re.compile(r"\b(?:spec|DESIGN|style)(?:'s)?\s*§")),
     ("an internal tracker number", re.compile(r"(?<![/\w])issues?(?:\s+#?|\s*#)\d+", re.IGNORECASE)),
+    ("a line of the thesis' plain-text copy (cite part and section)", re.compile(r"\bL\d{4,5}\b")),
 )
 
 #: Generated or upstream files (MAVLink XML definitions and the module pymavlink generates from them).
@@ -105,6 +106,7 @@ def test_the_scan_sees_the_whole_tree(tracked_files: list[tuple[str, str]]) -> N
         ("fixed in issue 12", "an internal tracker number"),
         ("see Issue #3", "an internal tracker number"),
         ("issues 5-6 asked for it", "an internal tracker number"),
+        ("the hover bound (L11270-L11284)", "a line of the thesis' plain-text copy (cite part and section)"),
     ],
 )
 def test_each_pattern_catches_its_case(line: str, expected: str) -> None:
@@ -118,6 +120,7 @@ def test_each_pattern_catches_its_case(line: str, expected: str) -> None:
         "https://github.com/PX4/PX4-Autopilot/issues/21345",       # an upstream tracker, as a URL
         "an issue with the clock",                                   # the word without a number
         "[P6] §6.1 and [P3] Table 3.1",                              # thesis citations
+        "L1 and L2 norms, Lx = 3",                                   # not a thesis line number
         "the MAVLink spec: MAV_CMD_DO_SET_MODE",                     # 'spec' without a section sign
         "sitl/mavlink/data/px4_v1_16_params.tsv",                    # a relative path in the repository
         "the host shared library (ctypes)",                          # 'shared' as an ordinary word
