@@ -17,6 +17,7 @@ STATUSTEXT goes only to links with a current GCS heartbeat (PX4 behaviour, captu
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -55,7 +56,15 @@ from uwbproto.dialect import uwb as d
 from uwbproto.framing import FrameEncoder, MessageParser, Received, SigningState
 from uwbproto.mavlink import MavResult
 
+log = logging.getLogger("sitl.mavlink")
+
 DEFAULT_LINKS: Mapping[str, str] = {"onboard": ONBOARD, "gcs": GCS}
+#: MISSION_ITEM_REACHED is sent when an item is reached and then re-sent this many times, once a second
+#: (PX4 v1.16 ``MavlinkMissionManager``: 11 copies at ~1 Hz seen on the wire)
+REACHED_REPEATS = 10
+REACHED_REPEAT_INTERVAL_US = 1_000_000
+_MISSION_ERROR_ANSWERED = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
+                                     "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL"})
 Datagram = tuple[str, bytes]
 
 _POS_IGNORE = (0x1, 0x2, 0x4)
@@ -82,8 +91,9 @@ class _LinkState:
 class EndpointStats:
     received: int = 0
     sent: int = 0
-    unhandled: int = 0  # messages whose handling raised (malformed fields): counted, never fatal
-    last_error: str = ""  # what the last unhandled message raised, for diagnosis
+    unhandled: int = 0  # messages nobody handles, or whose handling raised: counted, never fatal
+    handler_errors: int = 0  # messages whose handler raised (answered with an error where the protocol has one)
+    last_error: str = ""  # what the last failing handler raised, for diagnosis
 
 
 class MavlinkEndpoint:
@@ -133,6 +143,9 @@ class MavlinkEndpoint:
         self._last_statustext_seq = -1
         self._statustext_id = 0
         self._last_reached_count = 0
+        self._reached_seq = -1
+        self._reached_repeats_left = 0
+        self._reached_next_us = 0
         self._last_offboard_us: int | None = None
         self._last_snapshot: VehicleSnapshot | None = None
         self._uwb_seq = 0
@@ -169,14 +182,47 @@ class MavlinkEndpoint:
         ``datagram=False``); returns the immediate answers (ACKs, PARAM_VALUEs, mission requests, ...)."""
         lk = self.links[link]
         outs: list[Out] = []
-        for rec in lk.parser.feed(data, datagram=datagram):
-            self.stats.received += 1
-            try:
-                outs.extend(self._handle(rec, lk, now_us))
-            except (ValueError, TypeError, OverflowError, IndexError) as err:
-                self.stats.unhandled += 1  # a malformed field never takes the vehicle down
-                self.stats.last_error = f"{rec.msg.get_type()}: {type(err).__name__}: {err}"
-        return self._emit(outs, now_us)
+        try:
+            for rec in lk.parser.feed(data, datagram=datagram):
+                self.stats.received += 1
+                try:
+                    outs.extend(self._handle(rec, lk, now_us))
+                except Exception as err:  # noqa: BLE001 - the guard: no exception escapes a datagram handler
+                    outs.extend(self._handler_failed(rec, lk, err))
+        except Exception as err:  # noqa: BLE001 - a parser fault loses this datagram, never the vehicle
+            self.stats.unhandled += 1
+            self.stats.handler_errors += 1
+            self.stats.last_error = f"parser: {type(err).__name__}: {err}"
+            log.warning("MAVLink parser failed on %d bytes from %s: %s", len(data), link, self.stats.last_error)
+        try:
+            return self._emit(outs, now_us)
+        except Exception as err:  # noqa: BLE001 - an answer that cannot be encoded is dropped and counted
+            self.stats.handler_errors += 1
+            self.stats.last_error = f"encode: {type(err).__name__}: {err}"
+            log.warning("an answer could not be encoded: %s", self.stats.last_error)
+            return []
+
+    def _handler_failed(self, rec: Received, lk: _LinkState, err: Exception) -> list[Out]:
+        """Log and count a handler that raised; answer with the protocol's error where it has one:
+        COMMAND_ACK FAILED for commands, MISSION_ACK ERROR for mission transfers (PARAM_* has none)."""
+        msg = rec.msg
+        kind = msg.get_type()
+        self.stats.unhandled += 1
+        self.stats.handler_errors += 1
+        self.stats.last_error = f"{kind}: {type(err).__name__}: {err}"
+        log.warning("handling %s from %d/%d on %s failed: %s", kind, rec.sysid, rec.compid, lk.name,
+                    self.stats.last_error)
+        try:
+            if kind in CommandService.HANDLED and self._targets_us(msg):
+                ack = d.MAVLink_command_ack_message(int(msg.command) & 0xFFFF, int(MavResult.FAILED), 0, 0,
+                                                    rec.sysid, rec.compid)
+                return [Out(lk.name, msg=ack)]
+            if kind in _MISSION_ERROR_ANSWERED and getattr(msg, "target_system", 0) == self.system_id:
+                mtype = int(getattr(msg, "mission_type", 0)) & 0xFF
+                return [Out(lk.name, msg=d.MAVLink_mission_ack_message(rec.sysid, rec.compid, 1, mtype))]
+        except Exception:  # noqa: BLE001 - a message too broken to even answer
+            return []
+        return []
 
     def _handle(self, rec: Received, lk: _LinkState, now_us: int) -> list[Out]:
         msg = rec.msg
@@ -222,6 +268,10 @@ class MavlinkEndpoint:
         outs += self.commands.on_tick(now_us)
         outs += self.param_service.on_tick(now_us)
         outs += self.mission.on_tick(now_us)
+        if self._reached_repeats_left > 0 and now_us >= self._reached_next_us:
+            self._reached_repeats_left -= 1
+            self._reached_next_us += REACHED_REPEAT_INTERVAL_US
+            outs.append(Out(None, msg=d.MAVLink_mission_item_reached_message(self._reached_seq)))
         due = [(lk, lk.streams.due(now_us)) for lk in self.links.values()]
         has_news = getattr(self.vehicle, "has_news", None)
         needed = snapshot is not None or any(names for _, names in due) or has_news is None or has_news(now_us)
@@ -232,7 +282,10 @@ class MavlinkEndpoint:
         outs += self._statustexts(snap)
         if snap.mission.reached_count != self._last_reached_count:
             self._last_reached_count = snap.mission.reached_count
-            outs.append(Out(None, msg=d.MAVLink_mission_item_reached_message(max(0, snap.mission.reached_seq))))
+            self._reached_seq = max(0, snap.mission.reached_seq) & 0xFFFF
+            self._reached_repeats_left = REACHED_REPEATS
+            self._reached_next_us = now_us + REACHED_REPEAT_INTERVAL_US
+            outs.append(Out(None, msg=d.MAVLink_mission_item_reached_message(self._reached_seq)))
         for lk, names in due:
             for name in names:
                 for m in build(name, snap, self.ctx):

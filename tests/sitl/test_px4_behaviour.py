@@ -166,7 +166,11 @@ def test_a_three_waypoint_mission_flies_reports_progress_and_finishes(gcs: Locks
     texts = gcs.texts(t0)
     assert texts.index("Executing Mission\t") < texts.index("Climb to 5.0 meters above home\t")
     reached = [r.msg.seq for r in gcs.messages("MISSION_ITEM_REACHED", "gcs", t0)]
-    assert reached == [0, 1, 2]
+    # each reached item is announced at once and then repeated at 1 Hz (PX4 v1.16): first copies in order
+    assert list(dict.fromkeys(reached)) == [0, 1, 2]
+    t0_copies = [r.t_us for r in gcs.messages("MISSION_ITEM_REACHED", "gcs", t0) if r.msg.seq == 0]
+    assert len(t0_copies) >= 3 and all(abs(b - a - 1_000_000) <= 25_000 for a, b in
+                                       zip(t0_copies, t0_copies[1:], strict=False))
     gcs.run(2.0)
     assert _mode(_hb(gcs)[-1]) == HOLD
     pos = gcs.truth()[0]

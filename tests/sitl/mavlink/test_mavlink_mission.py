@@ -88,4 +88,8 @@ def test_mission_current_and_item_reached_come_from_the_snapshot(gcs, endpoint, 
     cur = [m for m in out if m.get_type() == "MISSION_CURRENT"]
     assert cur and (cur[0].seq, cur[0].total) == (1, 3)
     assert [m.seq for m in out if m.get_type() == "MISSION_ITEM_REACHED"] == [0]
-    assert [m for m in gcs.decode(endpoint.on_tick(2_000_000, snap)) if m.get_type() == "MISSION_ITEM_REACHED"] == []
+    # PX4 v1.16 re-sends the last MISSION_ITEM_REACHED 10 more times at 1 Hz (11 copies on the wire), then stops
+    repeats = [[m.seq for m in gcs.decode(endpoint.on_tick(t_us, snap)) if m.get_type() == "MISSION_ITEM_REACHED"]
+               for t_us in range(1_500_000, 14_000_000, 500_000)]
+    assert sum(repeats, []) == [0] * 10
+    assert [k for k, r in enumerate(repeats) if r] == list(range(1, 21, 2))  # at 2.0, 3.0, ... 11.0 s
