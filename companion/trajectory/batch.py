@@ -28,10 +28,10 @@ from companion.trajectory.feasibility import (
     DEFAULT_DTAU_S,
     Logic,
     affine_polynomial,
-    plane_polynomial,
+    plane_polynomial_halves,
 )
 from companion.trajectory.limits import GRAVITY_W, InputLimits
-from companion.trajectory.motion_primitive import MotionPrimitive, _coefficients, _deltas, axis_cost
+from companion.trajectory.motion_primitive import MotionPrimitive, _coefficients, _deltas, axis_cost, end_values
 from companion.trajectory.polynomial import poly5_min_01_batch, poly5_nonnegative_01_batch
 
 __all__ = [
@@ -65,6 +65,8 @@ class PrimitiveBatch:
         Gravity in each candidate's problem frame, m/s^2.
     end_cases : ndarray of int8, shape (N, 3)
         :class:`~companion.trajectory.motion_primitive.EndCase` per axis.
+    pf, vf, af : ndarray, shape (N, 3)
+        The specified end components, NaN where free (the plane test's exact end state).
     """
 
     duration_s: FArr
@@ -76,6 +78,9 @@ class PrimitiveBatch:
     gamma: FArr
     gravity: FArr
     end_cases: NDArray[np.int8]
+    pf: FArr
+    vf: FArr
+    af: FArr
 
     def __len__(self) -> int:
         return int(self.duration_s.shape[0])
@@ -97,10 +102,14 @@ class PrimitiveBatch:
             x, y, z = a[i].tolist()
             return (x, y, z)
 
+        def g3(a: FArr) -> tuple[float | None, float | None, float | None]:
+            x, y, z = (None if v != v else v for v in a[i].tolist())
+            return (x, y, z)
+
         c = self.end_cases[i].tolist()
         return MotionPrimitive(float(self.duration_s[i]), t3(self.p0), t3(self.v0), t3(self.a0),
                                t3(self.alpha), t3(self.beta), t3(self.gamma), t3(self.gravity),
-                               (c[0], c[1], c[2]))
+                               (c[0], c[1], c[2]), (g3(self.pf), g3(self.vf), g3(self.af)))
 
     def take(self, index: ArrayLike) -> PrimitiveBatch:
         """The sub-batch ``index`` (integer or boolean index array)."""
@@ -126,7 +135,7 @@ class PrimitiveBatch:
         return ((((al / 120.0 * t + be / 24.0) * t + ga / 6.0) * t + 0.5 * a0) * t + v0) * t + p0
 
 
-_FIELDS = ("duration_s", "p0", "v0", "a0", "alpha", "beta", "gamma", "gravity", "end_cases")
+_FIELDS = ("duration_s", "p0", "v0", "a0", "alpha", "beta", "gamma", "gravity", "end_cases", "pf", "vf", "af")
 
 
 def _as_n3(x: ArrayLike | None, n: int, name: str, allow_nan: bool) -> FArr:
@@ -203,7 +212,8 @@ def generate_batch(
         alpha[mask] = al
         beta[mask] = be
         gamma[mask] = ga
-    return PrimitiveBatch(T, P0, V0, A0, alpha, beta, gamma, G, cases)
+    return PrimitiveBatch(T, P0, V0, A0, alpha, beta, gamma, G, cases, np.ascontiguousarray(PF),
+                          np.ascontiguousarray(VF), np.ascontiguousarray(AF))
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -382,15 +392,22 @@ def _cols(a: FArr) -> tuple[Any, Any, Any]:
     return (a[:, 0], a[:, 1], a[:, 2])
 
 
-def _plane_matrix(b: PrimitiveBatch, point: ArrayLike, normal: ArrayLike) -> FArr:
+def _plane_halves_matrix(b: PrimitiveBatch, point: ArrayLike, normal: ArrayLike) -> tuple[FArr, FArr]:
+    """Batched twin of the scalar plane halves: two (N, 6) coefficient matrices (first, second half)."""
     n = len(b)
     P = _as_n3(point, n, "point", False)
     N = _as_n3(normal, n, "normal", False)
     if np.any(np.all(N == 0.0, axis=1)):
         raise ValueError("normal must be non-zero")
-    d = plane_polynomial(b.duration_s, _cols(b.p0), _cols(b.v0), _cols(b.a0), _cols(b.alpha), _cols(b.beta),
-                         _cols(b.gamma), _cols(P), _cols(N))
-    return np.stack(d, axis=1)
+    T = b.duration_s[:, None]
+    pe, ve, ae = end_values(T, b.p0, b.v0, b.a0, b.alpha, b.beta, b.gamma)
+    pT = np.where(np.isnan(b.pf), pe, b.pf)
+    vT = np.where(np.isnan(b.vf), ve, b.vf)
+    aT = np.where(np.isnan(b.af), ae, b.af)
+    first, second = plane_polynomial_halves(
+        b.duration_s, _cols(b.p0), _cols(b.v0), _cols(b.a0), _cols(b.alpha), _cols(b.beta), _cols(b.gamma),
+        _cols(pT), _cols(vT), _cols(aT), _cols(P), _cols(N))
+    return np.stack(np.broadcast_arrays(*first), axis=1), np.stack(np.broadcast_arrays(*second), axis=1)
 
 
 def check_plane_batch(batch: PrimitiveBatch, point: ArrayLike, normal: ArrayLike) -> NDArray[np.bool_]:
@@ -401,13 +418,23 @@ def check_plane_batch(batch: PrimitiveBatch, point: ArrayLike, normal: ArrayLike
     ndarray of bool, shape (N,)
         True where ``n . (x(t) - P) >= 0`` on all of ``[0, T]``.
     """
-    return poly5_nonnegative_01_batch(_plane_matrix(batch, point, normal))
+    first, second = _plane_halves_matrix(batch, point, normal)
+    ok = poly5_nonnegative_01_batch(first)
+    sel = np.flatnonzero(ok)
+    if sel.size:
+        ok[sel] = poly5_nonnegative_01_batch(second[sel])
+    return ok
 
 
 def plane_minimum_batch(batch: PrimitiveBatch, point: ArrayLike, normal: ArrayLike) -> tuple[FArr, FArr]:
     """Batched :func:`~companion.trajectory.plane_minimum`: (minimum, time of it), shape (N,) each."""
-    value, s = poly5_min_01_batch(_plane_matrix(batch, point, normal))
-    return value, s * batch.duration_s
+    first, second = _plane_halves_matrix(batch, point, normal)
+    v1, u1 = poly5_min_01_batch(first)
+    v2, u2 = poly5_min_01_batch(second)
+    T = batch.duration_s
+    h = 0.5 * T
+    second_better = v2 < v1
+    return np.where(second_better, v2, v1), np.where(second_better, T - u2 * h, u1 * h)
 
 
 def check_box_batch(batch: PrimitiveBatch, lower: ArrayLike, upper: ArrayLike) -> NDArray[np.bool_]:

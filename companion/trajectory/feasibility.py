@@ -22,7 +22,9 @@ Position test ([P1] Sec. 4.2)
     ``a^T sigma(t)`` is a polynomial of degree <= 5; its exact minimum over ``[0, T]`` comes from
     :mod:`companion.trajectory.polynomial`. A plane ``(point P, normal n)`` is satisfied when
     ``n . (x(t) - P) >= 0`` for all ``t`` in ``[0, T]``; *touching counts as satisfied* (the non-strict
-    (1.8); the published code rejects touching). The normal need not be unit length.
+    (1.8); the published code rejects touching). The normal need not be unit length. The two halves of
+    ``[0, T]`` are tested separately, each expanded about its own end state (the known start and the
+    specified end), so touching at ``t = 0`` or ``t = T`` is exact rather than the sign of a rounded sum.
 
 References
 ----------
@@ -34,12 +36,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Literal
+from typing import Any, Literal
 
 from numpy.typing import ArrayLike
 
 from companion.trajectory.limits import InputLimits
-from companion.trajectory.motion_primitive import MotionPrimitive, _vec3
+from companion.trajectory.motion_primitive import MotionPrimitive, Vec3, _vec3, end_values
 from companion.trajectory.polynomial import poly5_min_01, poly5_nonnegative_01
 
 __all__ = [
@@ -51,6 +53,8 @@ __all__ = [
     "check_input_feasibility",
     "check_plane",
     "plane_minimum",
+    "plane_polynomial_halves",
+    "primitive_end_state",
     "section_bounds",
 ]
 
@@ -480,18 +484,85 @@ def _tuple3(x: ArrayLike, name: str) -> tuple[float, float, float]:
     return (a, b, c)
 
 
-def _plane_coeffs(primitive: MotionPrimitive, point: ArrayLike, normal: ArrayLike
-                  ) -> tuple[float, float, float, float, float, float]:
+def plane_polynomial_halves(
+    T: Any, p0: Any, v0: Any, a0: Any, al: Any, be: Any, ga: Any, pT: Any, vT: Any, aT: Any, point: Any,
+    normal: Any,
+) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+    """``c(t) = n . (x(t) - P)`` on the two halves of ``[0, T]``, each expanded about its own end state.
+
+    First half: ``c(u T/2)`` for ``u in [0, 1]``, Taylor coefficients at ``t = 0`` from ``(p0, v0, a0)``.
+    Second half: ``c(T - u T/2)``, Taylor coefficients at ``t = T`` from the end state ``(pT, vT, aT)`` (the
+    *specified* end components where there are any) and the jerk, snap and crackle at ``T``. The value (and
+    the first two derivatives) at each end of the primitive therefore come from the known state, not from a
+    sum of rounded coefficients: a rest-to-rest landing on the plane gives exactly ``c = c' = c'' = 0`` at
+    ``t = T`` and is feasible by construction (and a take-off from it at ``t = 0``). ``+ - * /`` only (floats
+    or arrays). Each tuple is lowest order first.
+    """
+    n0, n1, n2 = normal
+    h = 0.5 * T
+    h2 = h * h
+    h3 = h2 * h
+    h4 = h3 * h
+    h5 = h4 * h
+    na = n0 * al[0] + n1 * al[1] + n2 * al[2]
+    nb = n0 * be[0] + n1 * be[1] + n2 * be[2]
+    ng = n0 * ga[0] + n1 * ga[1] + n2 * ga[2]
+    first = (
+        n0 * (p0[0] - point[0]) + n1 * (p0[1] - point[1]) + n2 * (p0[2] - point[2]),
+        (n0 * v0[0] + n1 * v0[1] + n2 * v0[2]) * h,
+        (n0 * a0[0] + n1 * a0[1] + n2 * a0[2]) * 0.5 * h2,
+        ng / 6.0 * h3,
+        nb / 24.0 * h4,
+        na / 120.0 * h5,
+    )
+    nj = (0.5 * na * T + nb) * T + ng  # n . jerk(T)
+    ns = na * T + nb  # n . snap(T)
+    second = (
+        n0 * (pT[0] - point[0]) + n1 * (pT[1] - point[1]) + n2 * (pT[2] - point[2]),
+        -(n0 * vT[0] + n1 * vT[1] + n2 * vT[2]) * h,
+        (n0 * aT[0] + n1 * aT[1] + n2 * aT[2]) * 0.5 * h2,
+        -nj / 6.0 * h3,
+        ns / 24.0 * h4,
+        -na / 120.0 * h5,
+    )
+    return first, second
+
+
+def primitive_end_state(p: MotionPrimitive) -> tuple[Vec3, Vec3, Vec3]:
+    """State at ``T`` per axis: the specified end component where there is one, else (1.22) evaluated."""
+    pT: list[float] = [0.0, 0.0, 0.0]
+    vT: list[float] = [0.0, 0.0, 0.0]
+    aT: list[float] = [0.0, 0.0, 0.0]
+    T = p._T
+    for k in range(3):
+        pk, vk, ak = end_values(T, p._p0[k], p._v0[k], p._a0[k], p._alpha[k], p._beta[k], p._gamma[k])
+        fp, fv, fa = p._pf[k], p._vf[k], p._af[k]
+        pT[k] = pk if fp is None else fp
+        vT[k] = vk if fv is None else fv
+        aT[k] = ak if fa is None else fa
+    return (pT[0], pT[1], pT[2]), (vT[0], vT[1], vT[2]), (aT[0], aT[1], aT[2])
+
+
+def _plane_halves(primitive: MotionPrimitive, point: Vec3, normal: Vec3
+                  ) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    p = primitive
+    pT, vT, aT = primitive_end_state(p)
+    return plane_polynomial_halves(p._T, p._p0, p._v0, p._a0, p._alpha, p._beta, p._gamma, pT, vT, aT, point,
+                                   normal)
+
+
+def _normal3(normal: ArrayLike) -> tuple[float, float, float]:
     n = _tuple3(normal, "normal")
     if n == (0.0, 0.0, 0.0):
         raise ValueError("normal must be non-zero")
-    p = primitive
-    return plane_polynomial(p._T, p._p0, p._v0, p._a0, p._alpha, p._beta, p._gamma, _tuple3(point, "point"),
-                            n)
+    return n
 
 
 def check_plane(primitive: MotionPrimitive, point: ArrayLike, normal: ArrayLike) -> bool:
     """True iff ``n . (x(t) - P) >= 0`` on all of ``[0, T]`` (the primitive stays on the normal's side).
+
+    Touching counts as satisfied, at the ends by construction (each half of ``[0, T]`` is expanded about
+    its own known end state, :func:`plane_polynomial_halves`).
 
     Parameters
     ----------
@@ -501,13 +572,21 @@ def check_plane(primitive: MotionPrimitive, point: ArrayLike, normal: ArrayLike)
     normal : array_like, shape (3,)
         Normal ``n`` pointing into the allowed half space (any non-zero length).
     """
-    return poly5_nonnegative_01(_plane_coeffs(primitive, point, normal))
+    n = _normal3(normal)
+    first, second = _plane_halves(primitive, _tuple3(point, "point"), n)
+    return poly5_nonnegative_01(first) and poly5_nonnegative_01(second)  # type: ignore[arg-type]
 
 
 def plane_minimum(primitive: MotionPrimitive, point: ArrayLike, normal: ArrayLike) -> tuple[float, float]:
     """Exact ``min_{t in [0,T]} n . (x(t) - P)`` (m times ``|n|``) and a time attaining it, s."""
-    value, s = poly5_min_01(_plane_coeffs(primitive, point, normal))
-    return value, s * primitive._T
+    n = _normal3(normal)
+    first, second = _plane_halves(primitive, _tuple3(point, "point"), n)
+    h = 0.5 * primitive._T
+    v1, u1 = poly5_min_01(first)  # type: ignore[arg-type]
+    v2, u2 = poly5_min_01(second)  # type: ignore[arg-type]
+    if v2 < v1:
+        return v2, primitive._T - u2 * h
+    return v1, u1 * h
 
 
 def check_box(primitive: MotionPrimitive, lower: ArrayLike, upper: ArrayLike) -> bool:
@@ -520,16 +599,15 @@ def check_box(primitive: MotionPrimitive, lower: ArrayLike, upper: ArrayLike) ->
     """
     lo = _tuple3(lower, "lower")
     hi = _tuple3(upper, "upper")
-    p = primitive
     for k in range(3):
         n = [0.0, 0.0, 0.0]
         n[k] = 1.0
-        if not poly5_nonnegative_01(plane_polynomial(p._T, p._p0, p._v0, p._a0, p._alpha, p._beta, p._gamma,
-                                                     lo, (n[0], n[1], n[2]))):
+        first, second = _plane_halves(primitive, lo, (n[0], n[1], n[2]))
+        if not (poly5_nonnegative_01(first) and poly5_nonnegative_01(second)):  # type: ignore[arg-type]
             return False
         n[k] = -1.0
-        if not poly5_nonnegative_01(plane_polynomial(p._T, p._p0, p._v0, p._a0, p._alpha, p._beta, p._gamma,
-                                                     hi, (n[0], n[1], n[2]))):
+        first, second = _plane_halves(primitive, hi, (n[0], n[1], n[2]))
+        if not (poly5_nonnegative_01(first) and poly5_nonnegative_01(second)):  # type: ignore[arg-type]
             return False
     return True
 

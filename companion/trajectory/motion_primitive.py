@@ -38,6 +38,7 @@ __all__ = [
     "axis_coefficients",
     "axis_cost",
     "end_case",
+    "end_values",
     "generate_primitive",
 ]
 
@@ -187,7 +188,7 @@ def _vec3(value: ArrayLike, name: str) -> Vec3:
     return (x, y, z)
 
 
-def _goal3(value: Any, name: str) -> tuple[float | None, float | None, float | None]:
+def _goal3(value: Any, name: str) -> Goal3:
     """End components: None or NaN -> free (None); whole argument None -> all free."""
     if value is None:
         return (None, None, None)
@@ -219,6 +220,17 @@ def _goal3(value: Any, name: str) -> tuple[float | None, float | None, float | N
     return (x, y, z)
 
 
+Goal3 = tuple[float | None, float | None, float | None]
+
+
+def end_values(T: F, p0: F, v0: F, a0: F, alpha: F, beta: F, gamma: F) -> tuple[F, F, F]:
+    """Position, velocity and acceleration of one axis at ``t = T`` (1.22), ``+ - * /`` only."""
+    p = ((((alpha / 120.0 * T + beta / 24.0) * T + gamma / 6.0) * T + 0.5 * a0) * T + v0) * T + p0
+    v = (((alpha / 24.0 * T + beta / 6.0) * T + 0.5 * gamma) * T + a0) * T + v0
+    a = ((alpha / 6.0 * T + 0.5 * beta) * T + gamma) * T + a0
+    return p, v, a
+
+
 _GRAVITY_TUPLE: Vec3 = (float(GRAVITY_W[0]), float(GRAVITY_W[1]), float(GRAVITY_W[2]))
 
 
@@ -230,7 +242,7 @@ class MotionPrimitive:
     (result shape ``(M, 3)``); times are not clamped to ``[0, T]`` (the polynomials extend).
     """
 
-    __slots__ = ("_T", "_p0", "_v0", "_a0", "_alpha", "_beta", "_gamma", "_g", "_cases")
+    __slots__ = ("_T", "_p0", "_v0", "_a0", "_alpha", "_beta", "_gamma", "_g", "_cases", "_pf", "_vf", "_af")
 
     def __init__(
         self,
@@ -243,6 +255,7 @@ class MotionPrimitive:
         gamma: Vec3,
         gravity: Vec3,
         cases: tuple[int, int, int],
+        goal: tuple[Goal3, Goal3, Goal3] = ((None, None, None), (None, None, None), (None, None, None)),
     ) -> None:
         self._T = duration_s
         self._p0 = p0
@@ -253,6 +266,8 @@ class MotionPrimitive:
         self._gamma = gamma
         self._g = gravity
         self._cases = cases
+        # the specified end components (None = free): the plane test uses them as the exact end state
+        self._pf, self._vf, self._af = goal
 
     # --- data -------------------------------------------------------------------------------------
     @property
@@ -456,5 +471,5 @@ def generate_primitive(
             al[k], be[k], ga[k] = _coefficients(case, T, T2, T3, T4, T5, dp, dv, da)
     return MotionPrimitive(
         T, P0, V0, A0, (al[0], al[1], al[2]), (be[0], be[1], be[2]), (ga[0], ga[1], ga[2]), G,
-        (cases[0], cases[1], cases[2]),
+        (cases[0], cases[1], cases[2]), (PF, VF, AF),
     )

@@ -416,6 +416,66 @@ def test_tiny_leading_coefficient_and_roots_at_the_interval_ends() -> None:
     assert not check_plane(land, [0, 0, 1e-9], [0, 0, 1])
 
 
+def _landing_study(n: int, seed: int) -> dict[str, int]:
+    """Random rest-to-rest landings on (and take-offs from) a floor plane, scalar and batched verdicts.
+
+    Start at rest 0.05..5 m above a floor at a random height, end at rest exactly on it (random horizontal
+    offsets, durations 0.1..10 s); the take-off is the same pair reversed. Every one touches the plane at
+    one end and is strictly above it elsewhere (min-jerk rest-to-rest is monotone along the normal), so
+    every one is feasible; a hair above the floor (1e-6 m) every landing is infeasible.
+    """
+    rng = np.random.default_rng(seed)
+    floor = rng.uniform(-2.0, 2.0, n)
+    h = rng.uniform(0.05, 5.0, n)
+    T = rng.uniform(0.1, 10.0, n)
+    top = np.column_stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), floor + h])
+    bottom = np.column_stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), floor])
+    point = np.column_stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), floor])
+    up = np.array([0.0, 0.0, 1.0])
+    zeros = np.zeros((n, 3))
+    land = generate_batch(top, zeros, zeros, T, pf=bottom, vf=zeros, af=zeros)
+    take_off = generate_batch(bottom, zeros, zeros, T, pf=top, vf=zeros, af=zeros)
+    raised = point + np.array([0.0, 0.0, 1e-6])
+    out = {
+        "landing_rejected_batch": int(np.sum(~check_plane_batch(land, point, up))),
+        "take_off_rejected_batch": int(np.sum(~check_plane_batch(take_off, point, up))),
+        "raised_accepted_batch": int(np.sum(check_plane_batch(land, raised, up))),
+        "landing_rejected": 0,
+        "take_off_rejected": 0,
+    }
+    for i in range(n):
+        out["landing_rejected"] += not check_plane(land.primitive(i), point[i], up)
+        out["take_off_rejected"] += not check_plane(take_off.primitive(i), point[i], up)
+    value, t_min = plane_minimum_batch(land, point, up)
+    out["landing_min_not_zero_at_T"] = int(np.sum((value != 0.0) | (t_min != T)))
+    return out
+
+
+def test_rest_to_rest_landings_on_the_floor_are_feasible() -> None:
+    # the plane polynomial's end value summed from rounded coefficients came out near -1e-14 and rejected
+    # about half of these; expanded about the known end state the touch at T is exact
+    r = _landing_study(10_000, seed=7)
+    assert r == {"landing_rejected_batch": 0, "take_off_rejected_batch": 0, "raised_accepted_batch": 0,
+                 "landing_rejected": 0, "take_off_rejected": 0, "landing_min_not_zero_at_T": 0}
+
+
+@pytest.mark.slow
+def test_rest_to_rest_landings_on_the_floor_are_feasible_1e5() -> None:
+    r = _landing_study(100_000, seed=8)
+    print("landings (1e5):", r)
+    assert r == {"landing_rejected_batch": 0, "take_off_rejected_batch": 0, "raised_accepted_batch": 0,
+                 "landing_rejected": 0, "take_off_rejected": 0, "landing_min_not_zero_at_T": 0}
+
+
+def test_landing_touch_is_exact_at_many_durations() -> None:
+    for T in np.geomspace(0.05, 50.0, 400):
+        land = generate_primitive([0.3, -0.2, 1.7], ZERO, ZERO, T, pf=[1.1, 0.4, 0.25], vf=ZERO, af=ZERO)
+        assert check_plane(land, [0, 0, 0.25], [0, 0, 1]), T
+        assert plane_minimum(land, [0, 0, 0.25], [0, 0, 1]) == (0.0, T)
+        assert not check_plane(land, [0, 0, 0.25 + 1e-9], [0, 0, 1]), T
+        assert check_box(land, [-5, -5, 0.25], [5, 5, 1.7]), T
+
+
 def test_interior_touching_is_feasible_and_a_hair_below_is_not() -> None:
     # z(t) = (t - 0.5)^2 with exactly representable coefficients: free z from z0 = 0.25, v0 = -1, a0 = 2
     prim = generate_primitive([0, 0, 0.25], [0, 0, -1.0], [0, 0, 2.0], 1.0, pf=[1, 0, None])
