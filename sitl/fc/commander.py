@@ -145,7 +145,7 @@ class Commander:
         return MavState.UNINIT if self.preflight_failures(inp) else MavState.STANDBY
 
     # ---------------------------------------------------------------------------------------- commands --
-    def arm(self, force: bool, inp: CommanderInputs) -> CommandResult:
+    def arm(self, force: bool, inp: CommanderInputs, reason: str = "external command") -> CommandResult:
         if self.armed:
             return CommandResult.accepted()
         if not force:
@@ -158,7 +158,7 @@ class Commander:
         self.armed = True
         self.armed_us = inp.now_us
         self.took_off_since_arming = False
-        self.text(MavSeverity.INFO, "Armed by external command\t")
+        self.text(MavSeverity.INFO, f"Armed by {reason}\t")  # PX4 arm_disarm_reason_str: "mission start", ...
         return CommandResult.accepted()
 
     def disarm(self, force: bool, inp: CommanderInputs, reason: str = "external command") -> CommandResult:

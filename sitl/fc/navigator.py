@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from sitl.fc.control import TrajectorySetpoint
 from sitl.fc.estimator import NavEstimate
@@ -47,6 +47,7 @@ NAV_LAND = 21
 NAV_TAKEOFF = 22
 NAV_DELAY = 93
 DO_CHANGE_SPEED = 178
+FIRST_NON_NAV_COMMAND = 112  # MAV_CMD_CONDITION_DELAY: CONDITION_ and DO_ items from here on
 RELATIVE_ALT_FRAMES = {3, 6}
 AMSL_FRAMES = {0, 5}
 LOCAL_NED_FRAMES = {1}
@@ -63,6 +64,9 @@ class MissionTarget:
     hold_s: float
     yaw_rad: float
     speed_m_s: float = NAN
+    #: the seq MISSION_ITEM_REACHED reports for this item: PX4 v1.16 reports the last DO_/CONDITION_ item that
+    #: follows a navigation item (MAVSDK's DO_CHANGE_SPEED after waypoint 0 -> "reached 1"), else its own seq
+    reached_seq: int = -1
 
 
 @dataclass(slots=True)
@@ -186,6 +190,8 @@ class Navigator:
         speed = NAN
         for it in self.mission_items:
             cmd = int(it.command)
+            if cmd >= FIRST_NON_NAV_COMMAND and out:  # a DO_/CONDITION_ item: reached with the item before it
+                out[-1] = replace(out[-1], reached_seq=int(it.seq))
             if cmd == DO_CHANGE_SPEED:
                 speed = float(it.param2) if math.isfinite(it.param2) and it.param2 > 0 else NAN
                 continue
@@ -378,7 +384,7 @@ class Navigator:
             if tgt.command == NAV_LOITER_UNLIM:
                 return TrajectorySetpoint(tgt.position_m, (0.0, 0.0, 0.0), (NAN, NAN, NAN), self.hold_yaw)
             if (now_us - m.arrived_us) * 1e-6 >= tgt.hold_s:
-                m.reached_seq = tgt.seq
+                m.reached_seq = tgt.reached_seq if tgt.reached_seq >= 0 else tgt.seq
                 m.reached_count += 1
                 m.arrived_us = None
                 m.motion = None

@@ -557,10 +557,10 @@ class FlightStack:
         self.battery.remaining = max(self.cfg.battery_min_remaining, min(1.0, frac))
 
     # ------------------------------------------------------------------------------------- VehicleCommands --
-    def arm(self, force: bool, now_us: int) -> CommandResult:
+    def arm(self, force: bool, now_us: int, reason: str = "external command") -> CommandResult:
         self.now_us = max(self.now_us, now_us)
         inp = self._inputs()
-        res = self.cmdr.arm(force, inp)
+        res = self.cmdr.arm(force, inp, reason)
         if res.result == MavResult.ACCEPTED:
             est = self.est.estimate()
             self.landdet.reset_ground(est.position_m[2])
@@ -648,14 +648,27 @@ class FlightStack:
         return CommandResult.accepted()
 
     def mission_start(self, first_item: int, last_item: int, now_us: int) -> CommandResult:
+        """MAV_CMD_MISSION_START as PX4 v1.16's commander runs it: switch to AUTO.MISSION and arm ("Armed by
+        mission start") if the pre-arm checks pass. Stricter than v1.16: a mission with an out-of-range item
+        (``problem``, see sitl.mavlink.mission) is refused with PX4's "Mission start denied! No valid mission"."""
         self.now_us = max(self.now_us, now_us)
-        if not self.nav.mission_items:
-            return CommandResult.denied("Mission rejected: no valid mission available\t")
+        items = self.nav.mission_items
+        bad = next((it for it in items if getattr(it, "problem", "")), None)
+        if not items or bad is not None:
+            if bad is not None:
+                self._text(MavSeverity.CRITICAL, f"Mission item {int(bad.seq)}: {bad.problem}\t")
+            return CommandResult.denied("Mission start denied! No valid mission\t")
         res = self.cmdr.request_mode(MISSION, self._inputs())
-        if res.result == MavResult.ACCEPTED:
+        if res.result != MavResult.ACCEPTED:
+            return res
+        if not self.cmdr.armed:
+            armed = self.arm(False, now_us, reason="mission start")  # starts the mission (user mode MISSION)
+            if armed.result != MavResult.ACCEPTED:
+                return CommandResult.denied("Mission start denied\t", result=MavResult.TEMPORARILY_REJECTED)
+        else:
             self.nav.start_mission(self.est.estimate(), self.landdet.landed, now_us)
-            if first_item > 0:
-                self.nav.set_mission_current(first_item)
+        if first_item > 0:
+            self.nav.set_mission_current(first_item)
         return res
 
     def set_mission_current(self, seq: int, now_us: int) -> CommandResult:
@@ -754,7 +767,8 @@ class FlightStack:
     def mission_changed(self, mission_type: int, items: tuple, now_us: int) -> None:
         if mission_type == 0:
             self.nav.set_mission(items)
-            self.cmdr.set_mission_available(bool(items))
+            # an item out of range makes the mission unavailable (stricter than PX4 v1.16, which flies it)
+            self.cmdr.set_mission_available(bool(items) and not any(getattr(it, "problem", "") for it in items))
 
     # ---------------------------------------------------------------------------------------- snapshot --
     def has_news(self, now_us: int) -> bool:

@@ -15,6 +15,13 @@ Protocol (mavlink.io mission microservice; PX4 ``mavlink_mission.cpp``; px4-mavl
   unchanged; a committed list is handed to ``VehicleCommands.mission_changed``.
 
 Global coordinates are stored as MISSION_ITEM_INT does (degE7 integers); float MISSION_ITEMs are converted.
+
+Out-of-range items (latitude beyond ±90°, longitude beyond ±180°, a non-finite or beyond ±10 km altitude, a
+non-finite position) are ACKed as PX4 v1.16 ACKs them, but each carries a ``problem`` and the flight stack
+refuses to start such a mission ("Mission start denied! No valid mission"), where PX4 arms and climbs. Every
+stored item can be downloaded: a float MISSION_ITEM whose position does not fit MISSION_ITEM_INT (latitude
+1e9, NaN) is stored clamped to the int32 range (NaN as 0), its ``problem`` recording the value it came with.
+Unknown frames are refused at upload (MAV_MISSION_UNSUPPORTED_FRAME), as PX4 refuses them.
 """
 
 from __future__ import annotations
@@ -53,6 +60,11 @@ MISSION_COMMANDS = frozenset({
 })
 FENCE_COMMANDS = frozenset({5000, 5001, 5002, 5003, 5004})
 RALLY_COMMANDS = frozenset({5100})
+#: navigation commands whose x/y/z are a position the vehicle flies to (checked for range)
+POSITION_COMMANDS = frozenset({16, 17, 18, 19, 21, 22, 31, 84, 85})
+ALTITUDE_LIMIT_M = 10_000.0   # |z| beyond this (relative, AMSL or local) is no altitude a quadrocopter flies
+LOCAL_LIMIT_M = 1_000_000.0   # |x|, |y| of a local-frame item
+INT32_MIN, INT32_MAX = -(2 ** 31), 2 ** 31 - 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,6 +84,7 @@ class MissionItem:
     y: int | float
     z: float
     mission_type: int = 0
+    problem: str = ""  # why this item cannot be flown ("" = fine); a mission with one is never started
 
     @property
     def lat_deg(self) -> float:
@@ -82,14 +95,44 @@ class MissionItem:
         return self.y * 1e-7 if self.frame in GLOBAL_FRAMES else math.nan
 
 
+def _degE7(v: float) -> int:
+    """A float degree value as the MISSION_ITEM_INT integer, clamped to int32 (NaN: 0)."""
+    if not math.isfinite(v):
+        return 0 if math.isnan(v) else (INT32_MAX if v > 0 else INT32_MIN)
+    return max(INT32_MIN, min(INT32_MAX, int(round(v * 1e7))))
+
+
+def range_problem(command: int, frame: int, lat_deg: float, lon_deg: float, x: float, y: float, z: float,
+                  mission_type: int = 0) -> str:
+    """Why a mission item's position cannot be flown ("" if it can): the values as they arrived."""
+    if mission_type != M.MISSION_TYPE_MISSION or command not in POSITION_COMMANDS:
+        return ""
+    if frame in GLOBAL_FRAMES:
+        if not (math.isfinite(lat_deg) and abs(lat_deg) <= 90.0):
+            return f"latitude {lat_deg:g} deg out of range"
+        if not (math.isfinite(lon_deg) and abs(lon_deg) <= 180.0):
+            return f"longitude {lon_deg:g} deg out of range"
+    elif frame in LOCAL_FRAMES:
+        if not (math.isfinite(x) and math.isfinite(y) and abs(x) <= LOCAL_LIMIT_M and abs(y) <= LOCAL_LIMIT_M):
+            return f"local position ({x:g}, {y:g}) m out of range"
+    if command != 21 and not (math.isfinite(z) and abs(z) <= ALTITUDE_LIMIT_M):  # NAV_LAND may omit z
+        return f"altitude {z:g} m out of range"
+    return ""
+
+
 def _item_from_msg(msg: Any, mission_type: int) -> MissionItem:
     is_int = msg.get_type() == "MISSION_ITEM_INT"
     x, y = msg.x, msg.y
-    if not is_int and msg.frame in GLOBAL_FRAMES:
-        x = int(round(x * 1e7)) if math.isfinite(x) else 0
-        y = int(round(y * 1e7)) if math.isfinite(y) else 0
-    return MissionItem(int(msg.seq), int(msg.frame), int(msg.command), int(msg.current), int(msg.autocontinue),
-                       msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z, mission_type)
+    frame, command = int(msg.frame), int(msg.command)
+    if frame in GLOBAL_FRAMES:
+        lat, lon = (x * 1e-7, y * 1e-7) if is_int else (float(x), float(y))
+        if not is_int:
+            x, y = _degE7(x), _degE7(y)
+    else:
+        lat = lon = math.nan
+    problem = range_problem(command, frame, lat, lon, float(msg.x), float(msg.y), float(msg.z), mission_type)
+    return MissionItem(int(msg.seq), frame, command, int(msg.current), int(msg.autocontinue),
+                       msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z, mission_type, problem)
 
 
 def validate_item(item: MissionItem) -> int:

@@ -405,3 +405,115 @@ def test_offboard_body_rates_and_per_motor_thrust_setpoints_drive_the_vehicle():
     assert gcs.stack._control_kind == "motors"  # noqa: SLF001
     thrusts = gcs.instance.vehicle.quad.thrusts_N()
     assert sum(thrusts) == pytest.approx(af.mass_kg * 9.81, rel=0.05)
+
+
+# ------------------------------------------------------------------ mission semantics (PX4 v1.16 capture)
+_REF = __import__("json").loads((__import__("pathlib").Path(__file__).parent / "mavlink" / "data"
+                                 / "px4_v1_16_mission_reference.json").read_text())
+INT32_MAX, INT32_MIN = 2 ** 31 - 1, -(2 ** 31)
+
+
+def _do_change_speed(seq: int, speed_m_s: float):  # noqa: ANN202 - as MAVSDK inserts it (frame MISSION)
+    return mav.MAVLink_mission_item_int_message(1, 1, seq, 2, mav.MAV_CMD_DO_CHANGE_SPEED, 0, 1, 1.0, speed_m_s,
+                                                -1.0, 0.0, 0, 0, 0.0, 0)
+
+
+def _reached(gcs: LockstepGcs, t0: int) -> list:
+    return [(r.t_us, r.msg.seq) for r in gcs.messages("MISSION_ITEM_REACHED", "gcs", t0)]
+
+
+def test_mission_start_arms_reports_do_item_seqs_and_repeats_reached_at_1_hz(gcs: LockstepGcs):
+    ref = _REF["mission_item_reached"]
+    gcs.run(3.0, until=lambda: gcs.stack.home_m is not None)
+    proj = gcs.stack.projection
+    lat_n, lon0 = proj.reproject(8.0, 0.0)
+    lat_ne, lon_ne = proj.reproject(8.0, 8.0)
+    items = [waypoint(0, lat_n, lon0, 4.0), _do_change_speed(1, 3.0), waypoint(2, lat_ne, lon_ne, 4.0)]
+    assert upload_mission(gcs, items) == mav.MAV_MISSION_ACCEPTED
+    assert not gcs.armed
+    t0 = gcs.now_us
+    gcs.command(mav.MAV_CMD_MISSION_START, 0, 0)  # no arm command: PX4 v1.16 arms on the mission start
+    gcs.run(0.5)
+    assert gcs.acks(mav.MAV_CMD_MISSION_START, t0) == [ACCEPTED] and gcs.armed
+    texts = gcs.texts(t0)
+    assert texts[:2] == [_REF["mission_start"]["armed_text"], "Executing Mission\t"]
+    assert gcs.run(60.0, until=lambda: "Mission finished, loitering\t" in gcs.texts(t0))
+    t_end = gcs.now_us
+    gcs.run(ref["copies_per_reached_item"] * ref["repeat_interval_s"] + 1.0)
+    reached = _reached(gcs, t0)
+    seqs = [s for _, s in reached]
+    # waypoint 0 is reported with the seq of the DO_CHANGE_SPEED after it, never 0
+    assert 0 not in seqs and list(dict.fromkeys(seqs)) == [ref["reported_seq_for_waypoint_0"], 2]
+    last = [t for t, s in reached if s == 2]
+    assert len(last) == ref["copies_per_reached_item"] and last[0] <= t_end
+    gaps_s = [(b - a) / 1e6 for a, b in zip(last, last[1:], strict=False)]
+    assert all(g == pytest.approx(ref["repeat_interval_s"], abs=0.02) for g in gaps_s)
+    first = [t for t, s in reached if s == 1]
+    assert first and first[-1] < last[0] and len(first) <= ref["copies_per_reached_item"]
+
+
+def test_mission_start_does_not_arm_when_the_prearm_checks_fail(gcs: LockstepGcs):
+    gcs.run(3.0, until=lambda: gcs.stack.home_m is not None)
+    lat_n, lon0 = gcs.stack.projection.reproject(8.0, 0.0)
+    assert upload_mission(gcs, [waypoint(0, lat_n, lon0, 4.0)]) == mav.MAV_MISSION_ACCEPTED
+    gcs.stack.params.set("NAV_DLL_ACT", 2)  # the GCS-connection pre-arm check now applies
+    gcs.heartbeat = False
+    gcs.run(4.0)  # 2.5 s after the last GCS heartbeat the link no longer counts as connected
+    t0 = gcs.now_us
+    gcs.command(mav.MAV_CMD_MISSION_START, 0, 0)
+    gcs.run(1.0)
+    assert gcs.acks(mav.MAV_CMD_MISSION_START, t0) == [TEMPORARILY_REJECTED]
+    assert not gcs.armed
+
+
+def _item_int(x: int, y: int, z: float, frame: int = 6):  # noqa: ANN202
+    return mav.MAVLink_mission_item_int_message(1, 1, 0, frame, mav.MAV_CMD_NAV_WAYPOINT, 1, 1, 0.0, 1.0, 0.0,
+                                                math.nan, x, y, z, 0)
+
+
+def _item_float(lat: float, lon: float, z: float, frame: int = 3):  # noqa: ANN202
+    return mav.MAVLink_mission_item_message(1, 1, 0, frame, mav.MAV_CMD_NAV_WAYPOINT, 1, 1, 0.0, 1.0, 0.0,
+                                            math.nan, lat, lon, z, 0)
+
+
+OUT_OF_RANGE = {
+    "latitude 1e9 (float)": lambda: _item_float(1e9, 8.5, 5.0),
+    "latitude NaN (float)": lambda: _item_float(math.nan, 8.5, 5.0),
+    "longitude 200 (float)": lambda: _item_float(47.4, 200.0, 5.0),
+    "x int32 max": lambda: _item_int(INT32_MAX, 85_000_000, 5.0),
+    "y int32 min": lambda: _item_int(473_977_000, INT32_MIN, 5.0),
+    "altitude NaN": lambda: _item_int(473_977_000, 85_456_000, math.nan),
+    "altitude inf": lambda: _item_int(473_977_000, 85_456_000, math.inf),
+    "altitude 1e6 m": lambda: _item_int(473_977_000, 85_456_000, 1e6),
+    "local x 1e9 m": lambda: _item_float(1e9, 0.0, -5.0, frame=1),
+}
+
+
+@pytest.mark.parametrize("case", list(OUT_OF_RANGE))
+def test_an_out_of_range_item_is_acked_downloads_and_its_mission_start_is_refused(gcs: LockstepGcs, case: str):
+    ref = _REF["mission_start"]
+    gcs.run(1.0)
+    assert upload_mission(gcs, [OUT_OF_RANGE[case]()]) == _REF["out_of_range_items"]["px4_mission_ack"]
+    # every stored item downloads (clamped to what MISSION_ITEM_INT carries)
+    t0 = gcs.now_us
+    gcs.send(mav.MAVLink_mission_request_int_message(1, 1, 0, 0))
+    gcs.run(0.2)
+    got = gcs.messages("MISSION_ITEM_INT", "gcs", t0)
+    assert len(got) == 1 and INT32_MIN <= got[0].msg.x <= INT32_MAX
+    t0 = gcs.now_us
+    gcs.command(mav.MAV_CMD_MISSION_START, 0, 0)
+    gcs.run(1.0)
+    assert gcs.acks(mav.MAV_CMD_MISSION_START, t0) == [DENIED]
+    texts = gcs.texts(t0)
+    assert ref["denied_no_valid_mission_text"] in texts and any(t.startswith("Mission item 0:") for t in texts)
+    assert not gcs.armed and gcs.stack.cmdr.user_mode != MISSION
+    t0 = gcs.now_us
+    gcs.set_mode(4, 4)  # DO_SET_MODE AUTO.MISSION is refused as well
+    gcs.run(0.5)
+    assert gcs.acks(mav.MAV_CMD_DO_SET_MODE, t0)[-1] == TEMPORARILY_REJECTED
+
+
+def test_an_unknown_frame_is_refused_at_upload_as_px4_does(gcs: LockstepGcs):
+    gcs.run(1.0)
+    assert upload_mission(gcs, [_item_int(473_977_000, 85_456_000, 5.0, frame=42)]) == \
+        mav.MAV_MISSION_UNSUPPORTED_FRAME
