@@ -107,15 +107,18 @@ class _ProgressPrinter:
         if self.tty and wall - self.last_wall < 0.2:
             return
         self.last_wall, self.last_t = wall, p.t_us * 1e-6
-        pos = "(  -  ,   -  ,   -  )" if p.position_m is None else \
+        lost = p.link_state == "lost"  # the vehicle is gone: its last mode and the frozen estimate mean nothing
+        pos = "(  -  ,   -  ,   -  )" if p.position_m is None or lost else \
             "({:+6.2f},{:+6.2f},{:+6.2f})".format(*p.position_m)
         err = ""
-        if self.recorder is not None and p.position_m is not None:
+        if self.recorder is not None and p.position_m is not None and not lost:
             tr = self.recorder.last_truth()
             if tr is not None:
                 err = f" err {1000 * math.dist(tr, p.position_m):5.0f} mm"
         sd = f" σ {1000 * p.pos_std_m:4.0f} mm" if math.isfinite(p.pos_std_m) else ""
-        line = (f"t {p.t_us * 1e-6:6.1f} s  {p.flight_phase:<13} {p.vehicle_mode:<12} {pos}{sd}{err}"
+        mode = "LOST" if lost else p.vehicle_mode
+        sd = "" if lost else sd
+        line = (f"t {p.t_us * 1e-6:6.1f} s  {p.flight_phase:<13} {mode:<12} {pos}{sd}{err}"
                 f"{'' if p.healthy else '  UNHEALTHY'}{'  ' + p.leg if p.leg else ''}  [{wall:5.1f} s wall]")
         if self.tty:
             print("\r" + line.ljust(120)[:150], end="", flush=True)
@@ -227,6 +230,14 @@ def _wall_profile(report: RunReport) -> dict[str, Any]:
             for s in report.scheduler}
 
 
+def _outcome_line(report: RunReport) -> str:
+    """How the run ended, in one line (no traceback whatever the exit path)."""
+    out = report.outcome
+    if out is None:
+        return "uwb-companion: run ended (no flight)"
+    return f"uwb-companion: flight {out.phase.value}" + (f": {out.reason}" if out.reason else "")
+
+
 def _exit_code(report: RunReport, stopped: bool) -> int:
     out = report.outcome
     if out is None or stopped:
@@ -266,6 +277,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     _print_failsafe(kw)
     _print_truth(res.vehicle_events)
     print(f"flight log {path}" + (f", plot {png}" if png else "") + f", summary {js}")
+    print(_outcome_line(res.report))
     return 1 if res.crashed else _exit_code(res.report, False)
 
 
@@ -320,6 +332,7 @@ def _fly_external(args: argparse.Namespace, cfg: RuntimeConfig) -> int:
     print(summary.text())
     _print_failsafe(kw)
     print(f"flight log {path}" + (f", plot {png}" if png else "") + f", summary {js}")
+    print(_outcome_line(report))
     return _exit_code(report, stopped[0])
 
 

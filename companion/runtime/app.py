@@ -39,6 +39,7 @@ Time: loop time (integer µs, the injectable clock) schedules the tasks; vehicle
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -58,7 +59,7 @@ from companion.runtime.components.telemetry import TelemetryComponent
 from companion.runtime.components.vehicle import VEHICLE_HZ, VehicleMonitor
 from companion.runtime.config import ConfigError, RuntimeConfig
 from companion.runtime.estimators import EstimatorFactory, python_estimator
-from companion.runtime.flight import FlightDirector, FlightOutcome
+from companion.runtime.flight import FlightDirector, FlightOutcome, FlightPhase
 from companion.runtime.flightlog import FlightRecorder
 from companion.runtime.mission import Leg, leg_coefficients
 from companion.runtime.scheduler import Scheduler, TaskSnapshot, loop_now_us
@@ -67,6 +68,8 @@ from uwbproto.mavlink import MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_NED
 
 __all__ = ["Companion", "run", "RunReport", "FailsafeInputs", "FailsafePort", "NullFailsafe", "Progress",
            "VehicleNotFound", "INCONSISTENT_HOLD_S", "FlagHold", "link_config"]
+
+log = logging.getLogger("companion.runtime")
 
 
 class VehicleNotFound(ConnectionError):
@@ -266,6 +269,8 @@ class Companion:
     async def _run(self, target: Any, stop: asyncio.Event | None, wall0: float) -> RunReport:
         cfg = self.cfg
         outcome: FlightOutcome | None = None
+        ended: int | None = None
+        failure: BaseException | None = None
         async with VehicleLink.connect(target, config=link_config(cfg, self.failsafe.stream_rates_hz)) as link:
             parts = self._parts = _Components(self, link, self._factory)
             self._started_us = loop_now_us()
@@ -273,63 +278,74 @@ class Companion:
                 self._tap = TruthTap(self._on_truth)
                 self._tap.install(link)
             link.on_state_change(parts.vehicle.on_link_state)
-            async with asyncio.TaskGroup() as tg:
-                tasks: list[asyncio.Task[Any]] = []
-                if self.telemetry.enabled:
-                    tel = self.telemetry.build(self._request_land, self.failsafe)
-                    self.runlog.attach_publisher(tel)
+            try:
+                async with asyncio.TaskGroup() as tg:
+                    tasks: list[asyncio.Task[Any]] = []
+                    if self.telemetry.enabled:
+                        tel = self.telemetry.build(self._request_land, self.failsafe)
+                        self.runlog.attach_publisher(tel)
+                        ready = asyncio.Event()
+                        tasks.append(tg.create_task(tel.serve(ready), name="telemetry"))
+                        async with asyncio.timeout(cfg.telemetry.open_timeout_s + 1.0):
+                            await ready.wait()
+                    try:
+                        async with asyncio.timeout(cfg.companion.connect_timeout_s):
+                            await link.wait_connected()
+                    except TimeoutError:
+                        where = target if isinstance(target, str) else "the in-memory link"
+                        raise VehicleNotFound(f"no vehicle HEARTBEAT within "
+                                              f"{cfg.companion.connect_timeout_s:g} s on {where}") from None
+                    if self._tap is not None:
+                        tasks.append(tg.create_task(self._request_origin(link), name="origin"))
+                    self.failsafe.attach(_FailsafeHost(self, parts))
+                    tasks.append(tg.create_task(self.failsafe.serve(), name="failsafe-commands"))
                     ready = asyncio.Event()
-                    tasks.append(tg.create_task(tel.serve(ready), name="telemetry"))
-                    async with asyncio.timeout(cfg.telemetry.open_timeout_s + 1.0):
-                        await ready.wait()
-                try:
-                    async with asyncio.timeout(cfg.companion.connect_timeout_s):
-                        await link.wait_connected()
-                except TimeoutError:
-                    where = target if isinstance(target, str) else "the in-memory link"
-                    raise VehicleNotFound(f"no vehicle HEARTBEAT within "
-                                          f"{cfg.companion.connect_timeout_s:g} s on {where}") from None
-                if self._tap is not None:
-                    tasks.append(tg.create_task(self._request_origin(link), name="origin"))
-                self.failsafe.attach(_FailsafeHost(self, parts))
-                tasks.append(tg.create_task(self.failsafe.serve(), name="failsafe-commands"))
-                ready = asyncio.Event()
-                tasks.append(tg.create_task(parts.estimator.run(self.sched, ready), name="estimator"))
-                await ready.wait()
-                c = cfg.companion
-                periodic: list[tuple[str, float, Callable[[int], None]]] = [
-                    ("odometry", c.odometry_hz, parts.odometry.tick),
-                    ("setpoint", c.setpoint_hz, parts.setpoint.tick),
-                    ("health", c.health_hz, parts.health.health_tick),
-                    ("state", c.state_hz, parts.health.state_tick),
-                    ("vehicle", VEHICLE_HZ, parts.vehicle.tick),
-                    ("sched", c.sched_stats_hz, self._sched_tick),
-                ]
-                if c.failsafe_hz > 0:
-                    periodic.append(("failsafe", c.failsafe_hz, parts.failsafe.tick))
-                if self.on_progress is not None:
-                    periodic.append(("progress", self.progress_hz, self._progress_tick))
-                for name, hz, body in periodic:
-                    ready = asyncio.Event()
-                    tasks.append(tg.create_task(self.sched.run_periodic(name, hz, body, ready=ready),
-                                                name=name))
+                    tasks.append(tg.create_task(parts.estimator.run(self.sched, ready), name="estimator"))
                     await ready.wait()
-                self.runlog.event("runtime", Severity.INFO, f"running: vehicle {link.target_system}, "
-                                                            f"{len(tasks)} tasks")
-                try:
-                    outcome = await self._main(tg, stop)
-                finally:
-                    # everything the report and the log say is taken here, before the shutdown: closing the
-                    # telemetry session takes wall time, which a lockstep loop would fill with virtual time
-                    self.finished_us = ended = loop_now_us()
-                    rates = {k: {"requested_hz": r.requested_hz, "measured_hz": r.measured_hz, "ok": r.ok}
-                             for k, r in link.rates().items()}
-                    counts = self.count_summary()
-                    totals = self.sched.totals(ended)
-                    health = parts.estimator.health()
-                    offset = self.vehicle_time_us() - ended
-                    for t in tasks:
-                        t.cancel()
+                    c = cfg.companion
+                    periodic: list[tuple[str, float, Callable[[int], None]]] = [
+                        ("odometry", c.odometry_hz, parts.odometry.tick),
+                        ("setpoint", c.setpoint_hz, parts.setpoint.tick),
+                        ("health", c.health_hz, parts.health.health_tick),
+                        ("state", c.state_hz, parts.health.state_tick),
+                        ("vehicle", VEHICLE_HZ, parts.vehicle.tick),
+                        ("sched", c.sched_stats_hz, self._sched_tick),
+                    ]
+                    if c.failsafe_hz > 0:
+                        periodic.append(("failsafe", c.failsafe_hz, parts.failsafe.tick))
+                    if self.on_progress is not None:
+                        periodic.append(("progress", self.progress_hz, self._progress_tick))
+                    for name, hz, body in periodic:
+                        ready = asyncio.Event()
+                        tasks.append(tg.create_task(self.sched.run_periodic(name, hz, body, ready=ready),
+                                                    name=name))
+                        await ready.wait()
+                    self.runlog.event("runtime", Severity.INFO, f"running: vehicle {link.target_system}, "
+                                                                f"{len(tasks)} tasks")
+                    try:
+                        outcome = await self._main(tg, stop)
+                    finally:
+                        # everything the report and the log say is taken here, before the shutdown: closing the
+                        # telemetry session takes wall time, which a lockstep loop would fill with virtual time
+                        self.finished_us = ended = loop_now_us()
+                        rates = {k: {"requested_hz": r.requested_hz, "measured_hz": r.measured_hz, "ok": r.ok}
+                                 for k, r in link.rates().items()}
+                        counts = self.count_summary()
+                        totals = self.sched.totals(ended)
+                        health = parts.estimator.health()
+                        offset = self.vehicle_time_us() - ended
+                        for t in tasks:
+                            t.cancel()
+            except BaseExceptionGroup as eg:
+                # a task failed after the flight began: the run still ends with its report and its log
+                errors = [e for e in _leaves(eg) if not isinstance(e, asyncio.CancelledError)]
+                if ended is None or not errors or not all(isinstance(e, Exception) for e in errors) \
+                        or any(isinstance(e, VehicleNotFound) for e in errors):
+                    raise
+                failure = errors[0]
+                log.debug("companion task failed", exc_info=failure)
+        if failure is not None:
+            outcome = self._failed_outcome(failure)
         report = RunReport(outcome, self.runlog.events, counts, totals, self._started_us, ended,
                            time.perf_counter() - wall0, health, rates)
         if self.recorder is not None:
@@ -360,8 +376,20 @@ class Companion:
         if flight_task is not None:
             self.runlog.event("runtime", Severity.NOTICE, f"stopped during {self.director.phase.value}")
             self.director.outcome.phase = self.director.phase
+            self.director.outcome.reason = self.director.outcome.reason or \
+                f"stopped during {self.director.phase.value}"
             return self.director.outcome
         return None
+
+    def _failed_outcome(self, err: BaseException) -> FlightOutcome:
+        """The outcome of a run a task error ended: FAILED, with the phase and the error in one line."""
+        d = self.director
+        reason = " ".join(f"{type(err).__name__} during {d.phase.value}: {err}".split())
+        self.runlog.event("runtime", Severity.ERROR, f"companion stopped: {reason}")
+        out = d.outcome
+        out.phase = FlightPhase.FAILED
+        out.reason = reason
+        return out
 
     def _request_land(self) -> str:
         self.director.request_land()

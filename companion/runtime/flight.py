@@ -50,6 +50,7 @@ MODE_CONFIRM_S = 3.0
 LAND_TIMEOUT_S = 40.0
 MODE_GRACE_S = 0.5         # how long PX4 may report another mode before the plan counts as interrupted
 POLL_S = 0.05
+LINK_LOST_ABORT_S = 10.0   # a step waiting on the vehicle gives up once the link has been lost this long
 
 
 class FlightPhase(StrEnum):
@@ -212,11 +213,21 @@ class FlightDirector:
             self.ctx.event("flight", 4, f"plan abandoned: {err}")
             await self._after_interruption()
         except FlightError as err:
-            self._set(FlightPhase.FAILED)
-            out.reason = str(err)
-            self.ctx.event("flight", 3, f"flight failed: {err}")
+            self._fail(str(err))
+        except NotConnected as err:  # any link call the steps above do not wrap
+            self._fail(f"vehicle link lost during {self.phase.value}: {err}")
+        except Exception as err:  # noqa: BLE001 - every exit of the flight ends in an outcome with a reason
+            log.debug("flight task failed", exc_info=True)
+            self._fail(f"{type(err).__name__} during {self.phase.value}: {err}")
         out.phase = self.phase
         return out
+
+    def _fail(self, reason: str) -> None:
+        """End the flight as FAILED with a one-line ``reason``."""
+        reason = " ".join(reason.split()) or "unknown error"
+        self._set(FlightPhase.FAILED)
+        self.outcome.reason = reason
+        self.ctx.event("flight", 3, f"flight failed: {reason}")
 
     def _set(self, phase: FlightPhase) -> None:
         if phase != self.phase:
@@ -347,12 +358,27 @@ class FlightDirector:
                                                                        LandedState.UNDEFINED)
 
     async def _until(self, cond: Any, timeout_s: float, what: str) -> None:
+        """Wait for ``cond()``; FlightError after ``timeout_s``, or once the vehicle link has been lost for
+        LINK_LOST_ABORT_S (nothing the vehicle does can be seen or commanded then)."""
+        lost_since: int | None = None
         try:
             async with asyncio.timeout(timeout_s):
                 while not cond():
+                    if self.ctx.link.state == LinkState.LOST:
+                        now = loop_now_us()
+                        lost_since = now if lost_since is None else lost_since
+                        if now - lost_since >= LINK_LOST_ABORT_S * 1e6:
+                            raise FlightError(f"vehicle link lost for {LINK_LOST_ABORT_S:g} s during "
+                                              f"{self.phase.value} ({what})")
+                    else:
+                        lost_since = None
                     await asyncio.sleep(POLL_S)
         except TimeoutError:
-            raise FlightError(f"{what} within {timeout_s:g} s") from None
+            raise FlightError(f"{what} within {timeout_s:g} s{self._link_note()}") from None
+
+    def _link_note(self) -> str:
+        """" (vehicle link lost)" while the link is down: the likely reason a step timed out."""
+        return " (vehicle link lost)" if self.ctx.link.state == LinkState.LOST else ""
 
     async def _command(self, coro: Any, call: str) -> None:
         try:
@@ -361,7 +387,8 @@ class FlightDirector:
         except TimeoutError:
             raise FlightError(f"{call}: no answer within {self.ctx.command_timeout_s:g} s") from None
         except (CommandDenied, CommandTimeout, NotConnected) as err:
-            raise FlightError(f"{call}: {err}") from None
+            text = str(err)
+            raise FlightError((text if text.startswith(call) else f"{call}: {text}") + self._link_note()) from None
 
     async def _arm(self) -> None:
         link = self.ctx.link
@@ -374,9 +401,11 @@ class FlightDirector:
                         return
                     except (CommandDenied, CommandTimeout, TimeoutError) as err:
                         log.info("arm(): %s; retrying", err or "no answer")
+                    except NotConnected:
+                        raise FlightError("arm(): vehicle link lost while arming") from None
                     await asyncio.sleep(1.0)
         except TimeoutError:
-            raise FlightError(f"arm(): refused for {ARM_TIMEOUT_S:g} s") from None
+            raise FlightError(f"arm(): refused for {ARM_TIMEOUT_S:g} s{self._link_note()}") from None
 
 
 def _fit(legs: list[Leg], budget_s: float) -> list[Leg]:
