@@ -51,8 +51,13 @@ __all__ = [
 
 BUDGET_FILE = S.ROOT / "budget.json"
 HARNESS = S.ROOT / "tests" / "budget_harness.c"
+MP_HARNESS = S.ROOT / "tests" / "mp_budget_harness.c"
 
-#: The issue's targets (bytes, instructions per call).
+#: Targets per module (bytes, instructions per call); docs/firmware_port.md §3 derives them. The estimator
+#: (unprefixed keys) keeps its 16 KiB / 2 KiB / 1 KiB; the [P1] motion primitive (``mp_``) has its own
+#: 8 KiB flash, no static RAM, 1 KiB stack and 12 000 instructions per primitive (generate + input test +
+#: one plane test, the [P1] Sec. 8 mix). A module's stack is its own deepest chain: the two are called
+#: from different tasks, never one inside the other.
 TARGETS: dict[str, int] = {
     "flash_bytes": 16 * 1024,
     "static_ram_bytes": 2 * 1024,
@@ -61,6 +66,10 @@ TARGETS: dict[str, int] = {
     "instr_predict_accel_A": 4000,
     "instr_range_B": 1500,
     "instr_range_A": 1500,
+    "mp_flash_bytes": 8 * 1024,
+    "mp_static_ram_bytes": 0,
+    "mp_stack_bytes": 1024,
+    "instr_mp_primitive": 12000,
 }
 PROXY_FLAGS = (*S.HOST_FLAGS, "-fno-tree-vectorize", "-mavx", "-mfma", "-ffp-contract=fast")
 SSE2_FLAGS = (*S.HOST_FLAGS, "-fno-tree-vectorize")
@@ -92,6 +101,8 @@ class Measurement:
     f64_instructions: int = 0
     stack_path: list[str] = field(default_factory=list)
     struct_sizes_arm: dict[str, int] = field(default_factory=dict)
+    module_sections: dict[str, dict[str, int]] = field(default_factory=dict)
+    module_stack_paths: dict[str, list[str]] = field(default_factory=dict)
     function_sizes: dict[str, int] = field(default_factory=dict)
     vfp_mnemonics: dict[str, int] = field(default_factory=dict)
     info: dict[str, float] = field(default_factory=dict)
@@ -186,30 +197,48 @@ def _stack_depth(ci_files: list[Path]) -> tuple[int, list[str]]:
     return worst
 
 
+def _module_name(prefix: str) -> str:
+    return prefix.rstrip("_") or "ekf"
+
+
 def measure_arm(m: Measurement, work: Path) -> None:
     cc = _tool(S.ARM_CC)
     size = _tool("arm-none-eabi-size")
     nm = _tool("arm-none-eabi-nm")
     objdump = _tool("arm-none-eabi-objdump")
-    objs: list[Path] = []
-    for src in S.CORE_SOURCES:
-        obj = work / (Path(src).stem + ".o")
-        _run(
-            [cc, *S.ARM_FLAGS, f"-I{S.ROOT / S.INCLUDE_DIR}", "-c", str(S.ROOT / src), "-o", str(obj)],
-            cwd=work,
+    all_objs: list[Path] = []
+    for prefix, module_sources in S.MODULES:
+        mdir = work / _module_name(prefix)
+        mdir.mkdir()
+        objs: list[Path] = []
+        for src in module_sources:
+            obj = mdir / (Path(src).stem + ".o")
+            _run(
+                [cc, *S.ARM_FLAGS, f"-I{S.ROOT / S.INCLUDE_DIR}", "-c", str(S.ROOT / src), "-o", str(obj)],
+                cwd=mdir,
+            )
+            objs.append(obj)
+        all_objs += objs
+        sections: dict[str, int] = {}
+        for obj in objs:
+            for line in _run([size, "-A", str(obj)]).splitlines():
+                parts = line.split()
+                if len(parts) >= 2 and parts[0].startswith(".") and parts[1].isdigit():
+                    sections[parts[0]] = sections.get(parts[0], 0) + int(parts[1])
+        kept = {k: v for k, v in sections.items() if v and not k.startswith((".comment", ".ARM.attr"))}
+        m.module_sections[_module_name(prefix)] = kept
+        if not prefix:
+            m.sections = kept
+        m.values[f"{prefix}flash_bytes"] = sum(
+            v for k, v in sections.items() if k.startswith((".text", ".rodata", ".data"))
         )
-        objs.append(obj)
-    sections: dict[str, int] = {}
-    for obj in objs:
-        for line in _run([size, "-A", str(obj)]).splitlines():
-            parts = line.split()
-            if len(parts) >= 2 and parts[0].startswith(".") and parts[1].isdigit():
-                sections[parts[0]] = sections.get(parts[0], 0) + int(parts[1])
-    m.sections = {k: v for k, v in sections.items() if v and not k.startswith((".comment", ".ARM.attr"))}
-    flash = sum(v for k, v in sections.items() if k.startswith((".text", ".rodata", ".data")))
-    ram = sum(v for k, v in sections.items() if k.startswith((".data", ".bss")))
-    m.values["flash_bytes"] = flash
-    m.values["static_ram_bytes"] = ram
+        m.values[f"{prefix}static_ram_bytes"] = sum(v for k, v in sections.items() if k.startswith((".data", ".bss")))
+        depth, chain = _stack_depth(sorted(mdir.glob("*.ci")))
+        m.values[f"{prefix}stack_bytes"] = depth
+        m.module_stack_paths[_module_name(prefix)] = chain
+        if not prefix:
+            m.stack_path = chain
+    objs = all_objs
     defined: set[str] = set()
     undefined: set[str] = set()
     for obj in objs:
@@ -234,9 +263,6 @@ def measure_arm(m: Measurement, work: Path) -> None:
                 mnem[op] = mnem.get(op, 0) + 1
     m.f64_instructions = sum(v for k, v in mnem.items() if k.endswith(".f64"))
     m.vfp_mnemonics = dict(sorted(mnem.items(), key=lambda kv: -kv[1])[:8])
-    depth, chain = _stack_depth(sorted(work.glob("*.ci")))
-    m.values["stack_bytes"] = depth
-    m.stack_path = chain
     probe = work / "probe.c"
     probe.write_text(_PROBE)
     _run(
@@ -259,7 +285,14 @@ _BENCH = ("bench_predict_accel", "bench_range", "bench_tick")
 N_CALLS = 500
 
 
-def _build_harness(flags: tuple[str, ...], out: Path) -> Path:
+_MP_BENCH = ("bench_mp_primitive",)
+#: Primitives per callgrind run of the motion-primitive harness (a Sec. 8 sample: the mix of 1, 3, 5, ...
+#: input-test sections and plane shortcuts converges to < 1 % at this size).
+MP_N_CALLS = 5000
+
+
+def _build_harness(flags: tuple[str, ...], out: Path, sources: tuple[str, ...] = S.CORE_SOURCES,
+                   harness: Path = HARNESS) -> Path:
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         raise ToolMissing("no host C compiler (cc)")
@@ -268,8 +301,8 @@ def _build_harness(flags: tuple[str, ...], out: Path) -> Path:
             cc,
             *flags,
             f"-I{S.ROOT / S.INCLUDE_DIR}",
-            *[str(S.ROOT / s) for s in S.CORE_SOURCES],
-            str(HARNESS),
+            *[str(S.ROOT / s) for s in sources],
+            str(harness),
             "-o",
             str(out),
         ]
@@ -277,7 +310,8 @@ def _build_harness(flags: tuple[str, ...], out: Path) -> Path:
     return out
 
 
-def _callgrind(exe: Path, mode: str, work: Path) -> dict[str, float]:
+def _callgrind(exe: Path, mode: str, work: Path, bench: tuple[str, ...] = _BENCH, n_calls: int = N_CALLS
+               ) -> dict[str, float]:
     valgrind = _tool("valgrind")
     annotate = _tool("callgrind_annotate")
     out = work / f"cg.{exe.name}.{mode}.out"
@@ -286,32 +320,46 @@ def _callgrind(exe: Path, mode: str, work: Path) -> dict[str, float]:
             valgrind,
             "--tool=callgrind",
             f"--callgrind-out-file={out}",
-            *[f"--toggle-collect={b}" for b in _BENCH],
+            *[f"--toggle-collect={b}" for b in bench],
             str(exe),
             "count",
-            str(N_CALLS),
-            mode,
+            str(n_calls),
+            *([mode] if mode else []),
         ]
     )
     text = _run([annotate, "--inclusive=yes", "--threshold=100", str(out)])
     counts: dict[str, float] = {}
     for line in text.splitlines():
         mm = re.match(r"^\s*([\d,]+)\s.*\b(bench_\w+)\b", line)
-        if mm and mm.group(2) in _BENCH:
-            counts[mm.group(2)] = int(mm.group(1).replace(",", "")) / N_CALLS
-    missing = [b for b in _BENCH if b not in counts]
+        if mm and mm.group(2) in bench:
+            counts[mm.group(2)] = int(mm.group(1).replace(",", "")) / n_calls
+    missing = [b for b in bench if b not in counts]
     if missing:
         raise RuntimeError(f"callgrind output lacks {missing}")
     return counts
 
 
+def build_mp_harness(out: Path, flags: tuple[str, ...] = S.HOST_FLAGS) -> Path:
+    """The motion-primitive harness (``count N`` / ``time N``), e.g. for the benchmark."""
+    return _build_harness(flags, out, S.MP_SOURCES, MP_HARNESS)
+
+
 def measure_host(m: Measurement, work: Path) -> None:
     proxy = _build_harness(PROXY_FLAGS, work / "harness_proxy")
     sse2 = _build_harness(SSE2_FLAGS, work / "harness_sse2")
+    mp_proxy = build_mp_harness(work / "mp_harness_proxy", PROXY_FLAGS)
+    mp_sse2 = build_mp_harness(work / "mp_harness_sse2", SSE2_FLAGS)
     jobs = {("proxy", "B"): (proxy, "B"), ("proxy", "A"): (proxy, "A"), ("sse2", "B"): (sse2, "B")}
     with ThreadPoolExecutor(max_workers=2) as pool:
         futures = {k: pool.submit(_callgrind, exe, mode, work) for k, (exe, mode) in jobs.items()}
+        mp_futures = {k: pool.submit(_callgrind, exe, "", work, _MP_BENCH, MP_N_CALLS)
+                      for k, exe in (("proxy", mp_proxy), ("sse2", mp_sse2))}
         res = {k: f.result() for k, f in futures.items()}
+        mp_res = {k: f.result() for k, f in mp_futures.items()}
+    m.values["instr_mp_primitive"] = math.ceil(mp_res["proxy"]["bench_mp_primitive"])
+    m.values["instr_sse2_mp_primitive"] = math.ceil(mp_res["sse2"]["bench_mp_primitive"])
+    m.info["mp_us_per_primitive"] = m.values["instr_mp_primitive"] * CPI_ASSUMED / MCU_HZ * 1e6
+    m.info["mp_us_per_primitive_pessimistic"] = m.values["instr_mp_primitive"] * CPI_PESSIMISTIC / MCU_HZ * 1e6
     for mode in ("B", "A"):
         c = res[("proxy", mode)]
         m.values[f"instr_predict_accel_{mode}"] = math.ceil(c["bench_predict_accel"])
@@ -384,14 +432,20 @@ def check(m: Measurement, budget: dict[str, int]) -> BudgetReport:
         f"double-precision helpers: {m.double_helpers or 'none'}; .f64 instructions: "
         f"{m.f64_instructions}; undefined symbols: {m.undefined or 'none'}"
     )
-    if m.sections:
-        lines.append("sections (Cortex-M4F, -Os): " + ", ".join(f"{k} {v}" for k, v in m.sections.items()))
+    for name, secs in m.module_sections.items():
+        lines.append(f"sections {name} (Cortex-M4F, -Os): " + ", ".join(f"{k} {v}" for k, v in secs.items()))
+    if len(m.module_sections) > 1:
+        total = sum(m.values.get(f"{p}flash_bytes", 0) for p, _ in S.MODULES)
+        limit = sum(TARGETS.get(f"{p}flash_bytes", 0) for p, _ in S.MODULES)
+        lines.append(f"flash of all modules: {total} B (sum of the per-module targets {limit} B)")
     if m.struct_sizes_arm:
         lines.append(
             "caller-owned structs (Cortex-M4F): "
             + ", ".join(f"{k} {v} B" for k, v in m.struct_sizes_arm.items())
         )
-    if m.stack_path:
+    for name, chain in m.module_stack_paths.items():
+        lines.append(f"deepest call chain {name}: " + " → ".join(s.split(":")[-1] for s in chain))
+    if m.stack_path and not m.module_stack_paths:
         lines.append("deepest call chain: " + " → ".join(s.split(":")[-1] for s in m.stack_path))
     if m.vfp_mnemonics:
         lines.append(
@@ -404,6 +458,13 @@ def check(m: Measurement, budget: dict[str, int]) -> BudgetReport:
             f"{CPI_ASSUMED} cycles per proxy instruction: core {i['cpu_load_core_pct']:.2f} %, "
             f"whole runtime tick {i['cpu_load_runtime_pct']:.2f} % ({i['us_per_tick']:.1f} µs per tick); "
             f"at {CPI_PESSIMISTIC} cycles/instruction {i['cpu_load_runtime_pessimistic_pct']:.2f} %"
+        )
+    if "mp_us_per_primitive" in m.info:
+        i = m.info
+        lines.append(
+            f"[P1] primitive (generate + input test + 1 plane, Sec. 8 mix) on a {MCU_HZ / 1e6:.0f} MHz "
+            f"Cortex-M4F: {i['mp_us_per_primitive']:.1f} µs at {CPI_ASSUMED} cycles/instruction, "
+            f"{i['mp_us_per_primitive_pessimistic']:.1f} µs at {CPI_PESSIMISTIC} (thesis STM32-F4: 149 µs, [P1] §8)"
         )
     return BudgetReport(m, budget, failures, lines)
 

@@ -24,8 +24,19 @@ CORE_SOURCES = (
     "src/estimator.c",
     "src/ekf_defaults.c",
 )
+#: The [P1] motion primitive (generation, input and plane feasibility; companion/trajectory): its own
+#: module with its own budget line (independent of the estimator: no shared symbols).
+MP_SOURCES = (
+    "src/mp_motion_primitive.c",
+    "src/mp_polynomial.c",
+    "src/mp_feasibility.c",
+    "src/mp_batch.c",
+)
+#: The MCU modules the budget measures one by one: (budget key prefix, sources). The estimator keeps the
+#: unprefixed keys (flash_bytes, stack_bytes, ...) of the committed budget.
+MODULES = (("", CORE_SOURCES), ("mp_", MP_SOURCES))
 #: The host shared library adds the ctypes introspection glue.
-HOST_SOURCES = CORE_SOURCES + ("host/ekf_host.c",)
+HOST_SOURCES = CORE_SOURCES + MP_SOURCES + ("host/ekf_host.c",)
 INCLUDE_DIR = "include"
 
 #: The issue's warning set (float32 only: -Wdouble-promotion -Wfloat-conversion), as errors.

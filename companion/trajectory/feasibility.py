@@ -530,13 +530,16 @@ def plane_polynomial_halves(
 
 def primitive_end_state(p: MotionPrimitive) -> tuple[Vec3, Vec3, Vec3]:
     """State at ``T`` per axis: the specified end component where there is one, else (1.22) evaluated."""
+    if p._cases == (7, 7, 7):  # every end component specified (the common case): nothing to evaluate
+        return p._pf, p._vf, p._af  # type: ignore[return-value]
     pT: list[float] = [0.0, 0.0, 0.0]
     vT: list[float] = [0.0, 0.0, 0.0]
     aT: list[float] = [0.0, 0.0, 0.0]
     T = p._T
     for k in range(3):
-        pk, vk, ak = end_values(T, p._p0[k], p._v0[k], p._a0[k], p._alpha[k], p._beta[k], p._gamma[k])
         fp, fv, fa = p._pf[k], p._vf[k], p._af[k]
+        if fp is None or fv is None or fa is None:
+            pk, vk, ak = end_values(T, p._p0[k], p._v0[k], p._a0[k], p._alpha[k], p._beta[k], p._gamma[k])
         pT[k] = pk if fp is None else fp
         vT[k] = vk if fv is None else fv
         aT[k] = ak if fa is None else fa

@@ -33,6 +33,16 @@ def test_the_issue_targets(report: B.BudgetReport) -> None:
     assert report.measurement.undefined == []  # no libc at all (own sin/cos, builtin sqrt)
 
 
+def test_the_motion_primitive_module_budget(report: B.BudgetReport) -> None:
+    # the [P1] primitive port's own line: 8 KiB flash, no static RAM, 1 KiB stack, <= 12 000 instructions
+    # per primitive (generate + input test + one plane test, Sec. 8 mix) on the VFPv4-like proxy
+    v = report.measurement.values
+    assert v["mp_flash_bytes"] <= 8 * 1024 and v["mp_static_ram_bytes"] == 0 and v["mp_stack_bytes"] <= 1024
+    assert v["instr_mp_primitive"] <= 12000
+    assert v["flash_bytes"] + v["mp_flash_bytes"] <= 24 * 1024
+    assert report.measurement.module_stack_paths["mp"][0].endswith("mp_evaluate_batch")
+
+
 def test_the_committed_budget_covers_every_metric(report: B.BudgetReport) -> None:
     budget = B.load_budget()
     assert set(report.measurement.values) <= set(budget)

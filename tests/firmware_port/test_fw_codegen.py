@@ -18,6 +18,19 @@ def test_generated_files_are_fresh() -> None:
     assert codegen.main(["--check"]) == 0, "run: python -m firmware_port.codegen"
 
 
+def test_motion_primitive_constants_and_enums_are_mirrored() -> None:
+    from companion.trajectory import DEFAULT_DTAU_S, InputFeasibility
+    from companion.trajectory.motion_primitive import EndCase
+
+    header = codegen.MP_HEADER.read_text()
+    for m in EndCase:
+        assert f"MP_END_{m.name} = {int(m)}," in header
+    for m in InputFeasibility:
+        assert f"MP_INPUT_{m.name} = {int(m)}," in header
+    assert f"#define MP_DEFAULT_DTAU_S {DEFAULT_DTAU_S}f" in header
+    assert "    float f_min_m_s2;\n    float f_max_m_s2;\n    float w_max_rad_s;\n} mp_input_limits_t;" in header
+
+
 def test_state_layout_and_enums_are_mirrored() -> None:
     header = codegen.HEADER.read_text()
     for m in StateIdx:
