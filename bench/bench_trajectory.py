@@ -7,7 +7,10 @@ Prints
      measured in the same run (numpy per primitive, matrix solve for the coefficients, np.roots for the plane
      test: what a direct transcription of the paper looks like);
   2. batched throughput (primitives per second, one process, numpy) for generate + input test + one plane,
-     and generate + input test + the 6-plane Sec. 8 box;
+     and generate + input test + the 6-plane Sec. 8 box; next to it, in the same run, the C port
+     (firmware_port, float32, single thread): the C batch entry point through ctypes and the native harness
+     loop, with the ratio to the Python batch rate, and the C port's instructions per primitive on the
+     Cortex-M4F-like proxy build (callgrind; skipped with a note if valgrind is missing);
   3. [P2] per-axis QP solve times on a seeded subset of the thesis' 191 000-problem protocol (from rest,
      T = 0.2 ... 4 s in 20 ms steps, end states x in [-3, 3], v in [-2, 2], a in [-5, 5], +/-7 m/s^2,
      70 m/s^3), mean and max, with the share solved.
@@ -207,6 +210,48 @@ def bench_batch(n: int, seed: int, repeats: int) -> dict[str, float]:
     return {"plane_per_s": n / best_plane, "box_per_s": n / best_box}
 
 
+def bench_c_batch(n: int, seed: int, repeats: int) -> dict[str, float]:
+    """The C port on the same Sec. 8 draw: mp_evaluate_batch via ctypes, CPU time of this process (the
+    machine is shared; CPU time is what the single thread used), best of ``repeats``."""
+    from firmware_port import mp_backend
+
+    rng = np.random.default_rng(seed)
+    pf, vf, af, T = _sec8(rng, n)
+    z = np.zeros(3)
+    best = np.inf
+    best_py = np.inf
+    for _ in range(repeats):
+        t0 = time.process_time()
+        mp_backend.evaluate_batch(z, z, z, T, LIMITS, pf=pf, vf=vf, af=af, point=FLOOR_POINT, normal=FLOOR_NORMAL)
+        best = min(best, time.process_time() - t0)
+        t0 = time.process_time()
+        b = generate_batch(z, z, z, T, pf=pf, vf=vf, af=af)
+        check_input_feasibility_batch(b, LIMITS)
+        check_plane_batch(b, FLOOR_POINT, FLOOR_NORMAL)
+        best_py = min(best_py, time.process_time() - t0)
+    return {"c_per_s": n / best, "py_per_s": n / best_py}
+
+
+def bench_c_native() -> dict[str, float]:
+    """The native harness loop (no Python) and the proxy instruction count of one primitive."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    from firmware_port import budget, sources
+
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix="mpbench_") as tmp:
+        exe = budget.build_mp_harness(Path(tmp) / "mp_harness", sources.HOST_FLAGS)
+        res = subprocess.run([str(exe), "time", "20000"], capture_output=True, text=True, check=True)
+        out["native_ns"] = float(res.stdout.split()[1])
+        if shutil.which("valgrind") and shutil.which("callgrind_annotate"):
+            proxy = budget.build_mp_harness(Path(tmp) / "mp_proxy", budget.PROXY_FLAGS)
+            counts = budget._callgrind(proxy, "", Path(tmp), budget._MP_BENCH, budget.MP_N_CALLS)
+            out["instr_proxy"] = counts["bench_mp_primitive"]
+    return out
+
+
 def bench_sampler(repeats: int) -> dict[str, float]:
     """One step of the Sec. 9 catch generator: 20 catch times x 49 normals x 10 thrusts + stop primitives."""
     pb0, ub0 = np.array([4.0, 0.5, 1.0]), np.array([-3.0, 0.0, 5.0])
@@ -292,6 +337,19 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  generate + input + 6-plane box : {b['box_per_s']:8,.0f} primitives/s   (thesis C++: ~950 000/s)"
     )
+    cb = bench_c_batch(args.n_batch, args.seed + 1, args.batch_repeats)
+    print(f"[P1] C port (firmware_port, float32, 1 thread; CPU time), same Sec. 8 draw, N = {args.n_batch}")
+    print(f"  C batch via ctypes          : {cb['c_per_s']:12,.0f} primitives/s   (target >= 2 500 000/s)")
+    print(f"  Python batch (same run, CPU): {cb['py_per_s']:12,.0f} primitives/s   "
+          f"ratio C / Python {cb['c_per_s'] / cb['py_per_s']:.1f}x")
+    cn = bench_c_native()
+    print(f"  C native loop               : {1e9 / cn['native_ns']:12,.0f} primitives/s   "
+          f"({cn['native_ns']:.0f} ns/primitive, no Python)")
+    if "instr_proxy" in cn:
+        print(f"  instructions per primitive  : {cn['instr_proxy']:12,.0f}   (Cortex-M4F-like proxy build; "
+              f"target <= 12 000; thesis STM32-F4: 149 us per primitive)")
+    else:
+        print("  instructions per primitive  : valgrind not installed, not measured")
     c = bench_sampler(args.batch_repeats)
     print(
         f"[P1] Sec. 9 sampler step: {c['candidates']} catch candidates "
