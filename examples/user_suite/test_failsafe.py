@@ -27,21 +27,16 @@ def test_a_lost_propeller_is_caught_by_the_relaxed_hover(uwb_companion):
     assert_inside_box(flight, lo, hi, since_s=FAIL_S + 3.0)
 
 
-@pytest.mark.uwb_scenario("sitl_default", seed=3)
-def test_gps_loss_in_hold_is_reported_on_a_condition_trigger(uwb_vehicle):
+def _above_2_m(s):
+    return s.position_m[2] > 2.0
+
+
+@pytest.mark.uwb_scenario("sitl_default", seed=3, faults=[faults.gps_loss(when=_above_2_m)])
+def test_gps_loss_on_a_condition_trigger_happens_when_the_vehicle_climbs_past_2_m(uwb_vehicle):
     gcs = uwb_vehicle
     gcs.fly_to_hold()
-    t0 = gcs.now_us
-    fault = faults.gps_loss(when=lambda s: s.t_s >= t0 * 1e-6 + 1.0 and s.position_m[2] > 2.0, label="1 s in Hold")
-    from sitl.testing import FaultDriver
-
-    gcs.step_hooks.append(FaultDriver([(fault, _gps_event())]))
-    gcs.run(1.5)
-    kinds = [e.kind for e in gcs.instance.vehicle.events if e.t_us > t0]
-    assert kinds == ["fault_on"] and gcs.instance.vehicle.events[-1].detail == "gps_off"
-
-
-def _gps_event():
-    from sitl.scenario import FaultEvent
-
-    return FaultEvent(0, "gps_off")
+    gcs.run(1.0)
+    track = gcs.track()
+    (t_on,) = [t for t, kind, detail in track.events if kind == "fault_on" and detail == "gps_off"]
+    assert 2.0 < track.at(t_on)[2] < 2.1                  # the first 10 ms tick above 2 m
+    assert track.at(t_on - 0.02)[2] <= 2.0
