@@ -263,10 +263,16 @@ def _cmd_fly(args: argparse.Namespace) -> int:
           f"{cfg.flight.pattern}, estimator {cfg.companion.estimator}"
           + (f", telemetry {tel.prefix}/{tel.vehicle} on {', '.join(tel.listen)}"
              if cfg.companion.telemetry else "") + f", failsafe {'on' if kw else 'off'}", flush=True)
-    res = fly_embedded(scenario, cfg, speed=args.speed, recorder=recorder, on_progress=printer,
-                       link_cuts_s=cuts, handle_signals=True, companion_kwargs=kw)
-    printer.done()
     stem = f"companion_{scenario.name}_seed{scenario.seed}"
+    try:
+        res = fly_embedded(scenario, cfg, speed=args.speed, recorder=recorder, on_progress=printer,
+                           link_cuts_s=cuts, handle_signals=True, companion_kwargs=kw)
+    except (VehicleNotFound, TelemetryError, ConfigError):
+        raise
+    except Exception as err:  # noqa: BLE001 - the simulation itself failed: keep what was recorded
+        printer.done()
+        return _salvage(recorder, Path(args.out), stem, err)
+    printer.done()
     extra = {"wall_s": res.wall_s, "sim_s": res.sim_s, "real_time_factor": res.real_time_factor,
              "sitl_wall_s": res.sitl_wall_s, "task_exec_us": _wall_profile(res.report)}
     if kw:
@@ -278,7 +284,21 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     _print_truth(res.vehicle_events)
     print(f"flight log {path}" + (f", plot {png}" if png else "") + f", summary {js}")
     print(_outcome_line(res.report))
-    return 1 if res.crashed else _exit_code(res.report, False)
+    return 1 if res.crashed else _exit_code(res.report, bool(res.stopped_by))
+
+
+def _salvage(recorder: FlightRecorder, out_dir: Path, stem: str, err: Exception) -> int:
+    """The run raised outside the companion (the SITL): write the log recorded so far, say why in one line."""
+    reason = " ".join(f"{type(err).__name__}: {err}".split())
+    recorder.meta["flight"] = {"phase": "failed", "reason": f"run aborted: {reason}"}
+    try:
+        path, _png, js, summary = _write_outputs(recorder, out_dir, stem, False, {})
+        print(summary.text())
+        print(f"flight log {path}, summary {js}")
+    except Exception as werr:  # noqa: BLE001 - nothing usable was recorded
+        print(f"uwb-companion: no flight log written ({type(werr).__name__}: {werr})", file=sys.stderr)
+    print(f"uwb-companion: flight failed: run aborted: {reason}")
+    return 1
 
 
 def _fly_external(args: argparse.Namespace, cfg: RuntimeConfig) -> int:

@@ -179,6 +179,8 @@ class EmbeddedResult:
     sitl_wall_s: float = 0.0   #: wall time spent in the SITL's physics step and transport pump
     #: the simulated truth's events (t_us, kind, detail): fault_on/off, liftoff, touchdown, crash (impact speed)
     vehicle_events: list[tuple[int, str, str]] = field(default_factory=list)
+    #: the signal that stopped the run ("SIGINT", "SIGTERM"; "" if none), with ``handle_signals``
+    stopped_by: str = ""
 
     @property
     def crashed(self) -> bool:
@@ -215,10 +217,16 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
     if pipe_wrapper is not None:
         end = pipe_wrapper(end)
     stop = asyncio.Event()
+    signalled: list[str] = []
     if handle_signals:
         loop = asyncio.get_running_loop()
+
+        def on_signal(sig: signal.Signals) -> None:
+            signalled.append(sig.name)
+            stop.set()
+
         for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
+            loop.add_signal_handler(sig, on_signal, sig)
     cap_us = round((max_sim_s if max_sim_s is not None else scenario.duration_s + LANDING_GRACE_S) * 1e6)
     perf = time.perf_counter
     sitl_wall = [0.0]
@@ -274,7 +282,11 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
     wall = perf() - wall0
     end_us = companion.finished_us if companion.finished_us is not None else loop_now_us()
     result = EmbeddedResult(report, recorder, scenario, cfg, wall, (end_us - t0_us) * 1e-6, sitl_wall[0],
-                            [(e.t_us, e.kind, e.detail) for e in sitl.vehicle.events])
+                            [(e.t_us, e.kind, e.detail) for e in sitl.vehicle.events],
+                            signalled[0] if signalled else "")
+    if signalled and report.outcome is not None:
+        report.outcome.reason = f"stopped by {signalled[0]} during {report.outcome.phase.value}"
+        recorder.meta.get("flight", {})["reason"] = report.outcome.reason
     result.companion = companion  # type: ignore[attr-defined]
     result.sitl = sitl  # type: ignore[attr-defined]
     recorder.meta.setdefault("run", {}).update({
