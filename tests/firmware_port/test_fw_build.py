@@ -30,7 +30,8 @@ STRICT = (
 
 
 def _compile(cc: str, flags: tuple[str, ...], out: Path) -> None:
-    for src in (*S.CORE_SOURCES, "host/ekf_host.c") if "arm" not in cc else S.CORE_SOURCES:
+    mcu = (*S.CORE_SOURCES, *S.MP_SOURCES)
+    for src in (*mcu, "host/ekf_host.c") if "arm" not in cc else mcu:
         res = subprocess.run(
             [
                 cc,
