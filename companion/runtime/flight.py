@@ -295,10 +295,18 @@ class FlightDirector:
 
     async def _watch_offboard_until(self, t_end_us: int) -> None:
         off_since: int | None = None
+        lost_since: int | None = None
         while True:
             now = loop_now_us()
             if now >= t_end_us or self._land_requested.is_set():
                 return
+            # the last reported mode goes stale while the link is down: after LINK_LOST_ABORT_S the plan is over
+            if self.ctx.link.state == LinkState.LOST:
+                lost_since = now if lost_since is None else lost_since
+                if now - lost_since >= LINK_LOST_ABORT_S * 1e6:
+                    raise FlightInterrupted(f"vehicle link lost for {LINK_LOST_ABORT_S:g} s during the plan")
+            else:
+                lost_since = None
             if self._mode() != "OFFBOARD":
                 off_since = now if off_since is None else off_since
                 if now - off_since >= MODE_GRACE_S * 1e6:

@@ -43,9 +43,9 @@ class CutPipe(InterruptiblePipe):
         super().send(data)
 
 
-def _fly(phase: str, tmp_path, **kw: Any):  # noqa: ANN001, ANN202
+def _fly(phase: str, tmp_path, hover_s: float = 4.0, **kw: Any):  # noqa: ANN001, ANN202
     sc = embedded_scenario("hover", seed=3)
-    cfg = runtime_config_for(sc, RuntimeConfig(companion=CompanionConfig(telemetry=False)), hover_s=4.0)
+    cfg = runtime_config_for(sc, RuntimeConfig(companion=CompanionConfig(telemetry=False)), hover_s=hover_s)
     rec = FlightRecorder()
     holder: dict[str, CutPipe] = {}
 
@@ -78,21 +78,24 @@ def _fly(phase: str, tmp_path, **kw: Any):  # noqa: ANN001, ANN202
     ("arming", "arm(): vehicle link lost while arming"),
     ("takeoff", "take-off within 3 s (vehicle link lost)"),
     ("offboard", "set_mode(OFFBOARD): TIMEOUT (no COMMAND_ACK"),  # within 3 s of the cut: not yet declared lost
+    pytest.param("plan", "vehicle link lost for 10 s during the plan", marks=pytest.mark.slow),
     pytest.param("landing", "land", marks=pytest.mark.slow),  # flies the whole plan first (~20 s wall)
 ])
 def test_a_link_lost_for_good_at_each_phase_ends_with_a_log_and_a_one_line_reason(phase, expect, tmp_path):
-    res, pipe, log, summary, lines, js = _fly(phase, tmp_path)
+    res, pipe, log, summary, lines, js = _fly(phase, tmp_path, hover_s=30.0 if phase == "plan" else 4.0)
     out = res.report.outcome
     assert pipe.cut_at_us is not None
-    assert out is not None and out.phase.value == "failed" and expect in out.reason
+    assert out is not None and out.phase.value == ("interrupted" if phase == "plan" else "failed")
+    assert expect in out.reason
     assert "vehicle link lost" in out.reason or "no COMMAND_ACK" in out.reason  # lost, or not yet declared
     assert "\n" not in out.reason and "Traceback" not in out.reason
     assert js.exists() and log.meta["flight"]["reason"] == out.reason
-    assert f"flight: failed ({out.reason})" in summary.text()
-    assert cli._outcome_line(res.report) == f"uwb-companion: flight failed: {out.reason}"  # noqa: SLF001
+    assert f"flight: {out.phase.value} ({out.reason})" in summary.text()
+    assert cli._outcome_line(res.report) == f"uwb-companion: flight {out.phase.value}: {out.reason}"  # noqa: SLF001
     # the link is declared lost 2-3 s after the cut (last HEARTBEAT + 3 s) and the step gives up 10 s later
+    # (after an interrupted plan the companion waits up to 40 s more for the vehicle to be down)
     end_s = (res.report.ended_us - pipe.cut_at_us) * 1e-6
-    assert end_s <= 13.5
+    assert end_s <= (13.5 + 40.5 if phase == "plan" else 13.5)
     if phase == "wait_estimate":
         assert end_s >= 12.0
     # while the vehicle is gone the progress line says LOST, with no stale estimate or mode
