@@ -70,13 +70,15 @@ int32_t mp_poly5_nonnegative_01(const float d[6]);
 /* ---- feasibility.py ---- */
 void mp_stationary_times(float h2, float h1, float h0, float *r1, float *r2);
 /* Returns MP_INPUT_*; exhaustive as in the Python reference. A primitive needing more than MP_STACK_MAX
- * nested sections (T / dtau_s > 2^14) is INDETERMINABLE. dtau_s must be > 0 (else INDETERMINABLE). */
+ * nested sections (T / dtau_s > 2^14) is INDETERMINABLE. dtau_s must be > 0 (else INDETERMINABLE); limits
+ * outside InputLimits' domain (non-finite, f_min < 0, f_max <= f_min, w_max <= 0) give MP_ERR_ARG. */
 int32_t mp_check_input_feasibility(const mp_primitive_t *prim, const mp_input_limits_t *limits, float dtau_s,
                                    int32_t exhaustive);
 void mp_primitive_end_state(const mp_primitive_t *prim, float pT[3], float vT[3], float aT[3]);
 void mp_plane_polynomial_halves(const mp_primitive_t *prim, const float point[3], const float normal[3],
                                 float first[6], float second[6]);
-/* 1: n . (x(t) - P) >= 0 on all of [0, T] (touching allowed); 0: violated; MP_ERR_ARG: zero normal. */
+/* 1: n . (x(t) - P) >= 0 on all of [0, T] (touching allowed); 0: violated; MP_ERR_ARG: zero normal or a
+ * non-finite point / normal. */
 int32_t mp_check_plane(const mp_primitive_t *prim, const float point[3], const float normal[3]);
 /* Exact minimum of n . (x(t) - P) on [0, T] (float32) and a time attaining it. */
 float mp_plane_minimum(const mp_primitive_t *prim, const float point[3], const float normal[3], float *t_min_s);

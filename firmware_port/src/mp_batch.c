@@ -26,12 +26,17 @@ int32_t mp_evaluate_batch(int32_t n, const float *p0, const float *v0, const flo
             continue;
         }
         input_verdict[i] = (int8_t)mp_check_input_feasibility(&prim, limits, dtau_s, 0);
+        if (input_verdict[i] < 0) { /* invalid limits */
+            ++invalid;
+        }
         if (point && normal) {
             plane = mp_check_plane(&prim, point, normal);
             if (plane < 0) {
+                if (input_verdict[i] >= 0) {
+                    ++invalid;
+                }
                 input_verdict[i] = -1;
                 plane = 0;
-                ++invalid;
             }
         }
         plane_ok[i] = (uint8_t)plane;

@@ -129,6 +129,11 @@ int32_t mp_check_input_feasibility(const mp_primitive_t *prim, const mp_input_li
     if (!(dtau_s > 0.0f)) {
         return MP_INPUT_INDETERMINABLE;
     }
+    /* InputLimits' own validation: a NaN limit would make every comparison false (a false "feasible") */
+    if (!(MP_ISFINITE(limits->f_min_m_s2) && MP_ISFINITE(limits->f_max_m_s2) && MP_ISFINITE(limits->w_max_rad_s) &&
+          limits->f_min_m_s2 >= 0.0f && limits->f_max_m_s2 > limits->f_min_m_s2 && limits->w_max_rad_s > 0.0f)) {
+        return MP_ERR_ARG;
+    }
     for (k = 0; k < 3; ++k) {
         const float a = prim->alpha[k];
         const float b = prim->beta[k];
@@ -289,6 +294,12 @@ int32_t mp_check_plane(const mp_primitive_t *prim, const float point[3], const f
 {
     float first[6];
     float second[6];
+    int k;
+    for (k = 0; k < 3; ++k) {
+        if (!(MP_ISFINITE(point[k]) && MP_ISFINITE(normal[k]))) {
+            return MP_ERR_ARG;
+        }
+    }
     if (normal[0] == 0.0f && normal[1] == 0.0f && normal[2] == 0.0f) {
         return MP_ERR_ARG;
     }

@@ -249,6 +249,13 @@ def test_bad_input_gives_clear_errors() -> None:
     f3 = M._F3(0.0, 0.0, 0.0)
     assert lib.mp_generate_primitive(ctypes.byref(out), f3, f3, f3, -1.0, None, None, None, None) == -1
     assert lib.mp_check_plane(ctypes.byref(prim), f3, f3) == -1
+    nan3 = M._F3(0.0, float("nan"), 1.0)
+    assert lib.mp_check_plane(ctypes.byref(prim), f3, nan3) == -1
+    assert lib.mp_check_plane(ctypes.byref(prim), nan3, M._F3(0.0, 0.0, 1.0)) == -1
+    for bad in ((5.0, float("nan"), 20.0), (float("nan"), 25.0, 20.0), (5.0, 25.0, float("inf")), (5.0, 4.0, 20.0),
+                (-1.0, 25.0, 20.0), (5.0, 25.0, 0.0)):
+        lim = M.InputLimitsC(*bad)
+        assert lib.mp_check_input_feasibility(ctypes.byref(prim), ctypes.byref(lim), 0.02, 0) == -1, bad
     # free components and a NaN end component mean the same
     a = M.generate_primitive(z, z, z, 1.0, pf=[1.0, None, 0.0])
     b = M.generate_primitive(z, z, z, 1.0, pf=[1.0, float("nan"), 0.0])
