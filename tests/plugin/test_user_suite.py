@@ -2,7 +2,8 @@
 
 The whole suite (take-off/land, a mission, the propeller-loss failsafe, the estimation accuracy: two embedded
 companion flights) takes about 57 s of CPU, over 60 s of wall time on a shared two-core machine, so it is a
-``slow`` study; the default run flies two of its short lockstep tests, one per worker."""
+``slow`` study (``-m slow``). The default run checks the suite's shape here; the plugin's sessions (xdist
+included) are exercised by ``test_plugin_sessions.py`` and the plugin example of ``docs/testing.md``."""
 
 from __future__ import annotations
 
@@ -33,18 +34,6 @@ def test_the_example_suite_has_no_conftest_and_is_not_collected_by_the_project_r
     import tomllib
 
     assert tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["testpaths"] == ["tests"]
-
-
-@pytest.mark.integration
-@pytest.mark.timeout(300)
-def test_its_lockstep_tests_pass_with_two_workers(tmp_path: Path) -> None:
-    code, counts, out = _run(tmp_path, "examples/user_suite/test_takeoff_land.py::"
-                             "test_a_parameter_of_the_marker_sets_the_takeoff_altitude",
-                             "examples/user_suite/test_failsafe.py::"
-                             "test_gps_loss_on_a_condition_trigger_happens_when_the_vehicle_climbs_past_2_m",
-                             timeout_s=280)
-    assert code == 0 and counts == {"passed": 2}, out
-    assert re.search(r"\[gw0\].* PASSED", out) and re.search(r"\[gw1\].* PASSED", out)  # both workers flew
 
 
 @pytest.mark.slow
