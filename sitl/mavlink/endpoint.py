@@ -288,8 +288,12 @@ class MavlinkEndpoint:
             outs.append(Out(None, msg=d.MAVLink_mission_item_reached_message(self._reached_seq)))
         for lk, names in due:
             for name in names:
-                for m in build(name, snap, self.ctx):
-                    outs.append(Out(lk.name, msg=m))
+                try:
+                    outs += [Out(lk.name, msg=m) for m in build(name, snap, self.ctx)]
+                except Exception as err:  # noqa: BLE001 - one stream that cannot be built never stops the others
+                    self.stats.handler_errors += 1
+                    self.stats.last_error = f"stream {name}: {type(err).__name__}: {err}"
+                    log.warning("building %s failed: %s", name, self.stats.last_error)
         return self._emit(outs, now_us)
 
     def _statustexts(self, snap: VehicleSnapshot) -> list[Out]:
