@@ -105,6 +105,10 @@ GOOD = {
         def test_the_marker_seed_wins(uwb_vehicle):
             assert uwb_vehicle.instance.scenario.seed == 3
 
+        def test_a_thread_left_running_is_an_error_at_teardown(uwb_vehicle):
+            import threading, time
+            threading.Thread(target=time.sleep, args=(4.0,), name="leaker", daemon=True).start()
+
         def test_a_red_test_keeps_its_log(uwb_vehicle):
             uwb_vehicle.fly_to_hold()
             assert_inside_box(uwb_vehicle, [-1, -1, 0], [1, 1, 1.0])   # it climbs to 2.5 m: fails
@@ -112,15 +116,19 @@ GOOD = {
 }
 
 
-def test_a_failed_test_keeps_its_flight_log_plot_and_timeline_and_prints_their_paths(tmp_path: Path) -> None:
+def test_a_failed_test_keeps_its_flight_log_plot_and_timeline_and_a_leak_is_an_error(tmp_path: Path) -> None:
     code, out = _session(tmp_path, GOOD, "--uwb-seed", "11", "-p", "no:randomly")
-    assert code == 1 and "1 failed, 2 passed" in out, out
+    assert code == 1 and "1 failed, 3 passed, 1 error" in out, out
+    assert "uwb_vehicle left 1 thread(s) running: leaker" in out
     assert "left the box [-1.0, -1.0, 0.0] .. [1.0, 1.0, 1.0] m at" in out
     assert "uwb flight logs" in out and "uwb: kept flight logs" in out
-    paths = [Path(line.split(maxsplit=1)[1]) for line in out.splitlines()
-             if line.startswith(("  log ", "  plot ", "  timeline "))]
-    assert {p.suffix for p in paths} == {".npz", ".png", ".txt"} and all(p.is_file() for p in paths)
-    assert all("test_a_red_test_keeps_its_log" in str(p) for p in paths)  # under that test's tmp_path
+    paths = sorted({Path(line.split(maxsplit=1)[1]) for line in out.splitlines()  # report and summary
+                    if line.startswith(("  log ", "  plot ", "  timeline "))})
+    assert all(p.is_file() for p in paths)
+    # the red test's and the one that errored at teardown, each under its own tmp_path
+    assert {p.parent.parent.name[:24] for p in paths} == {"test_a_red_test_keeps_it", "test_a_thread_left_runni"}
+    paths = [p for p in paths if "test_a_red_test_keeps_its_log" in str(p)]
+    assert sorted(p.suffix for p in paths) == [".npz", ".png", ".txt"]
     from uwbproto.flightlog import load_flightlog
 
     log = load_flightlog(next(p for p in paths if p.suffix == ".npz"))
