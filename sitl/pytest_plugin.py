@@ -371,37 +371,47 @@ def _toml(data: dict[str, Any], prefix: str = "") -> str:
     return "\n".join(head) + "".join(tables) + "\n"
 
 
+def served_scenario_file(r: Resolved, out_dir: Path) -> str:
+    """The scenario file ``uwb-sitl serve`` loads for ``r``: the bundled file itself, or, when the spec changes
+    it (overrides, PX4 parameters, timed faults), that file with the changes written to ``out_dir``. The seed
+    goes on the command line."""
+    from sitl.config import merge_overrides, read_toml
+    from sitl.testing import FaultSchedule
+
+    spec = r.spec
+    if not (spec.faults or spec.overrides or spec.params):
+        return str(r.path)
+    data = merge_overrides(read_toml(r.path), spec.overrides)
+    if spec.params:
+        px4 = dict(data.get("px4", {}))
+        px4["params"] = {**px4.get("params", {}), **spec.params}
+        data["px4"] = px4
+    if spec.faults:
+        data["faults"] = FaultSchedule(spec.faults).scenario_faults(list(data.get("faults", [])))
+    f = out_dir / "scenario.toml"
+    f.parent.mkdir(parents=True, exist_ok=True)
+    f.write_text(_toml(data), encoding="utf-8")
+    return str(f)
+
+
 @pytest.fixture
 def uwb_sitl(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Any]:
     """``uwb-sitl serve`` on a free PX4 instance at ``--uwb-speed`` (`sitl.testing.ServedSitl`: ``mavsdk_url``,
     ``pymavlink_url``, ``instance``, ``system_id``). The scenario (its seed, parameters, timed faults) is written
     to a file under ``tmp_path`` when it differs from the bundled one."""
-    from sitl.config import merge_overrides, read_toml
     from sitl.testing import live_threads, serve_process, udp_port_free
 
     before = live_threads()
     r = _resolve_for(request, "uwb_sitl")
     speed = float(request.config.getoption("--uwb-speed", 4.0))
-    spec = r.spec
-    scenario_arg = str(r.path)
-    if spec.faults or spec.overrides or spec.params:
-        data = merge_overrides(read_toml(r.path), spec.overrides)
-        if spec.params:
-            px4 = dict(data.get("px4", {}))
-            px4["params"] = {**px4.get("params", {}), **spec.params}
-            data["px4"] = px4
-        if spec.faults:
-            from sitl.testing import FaultSchedule
-
-            data["faults"] = FaultSchedule(spec.faults).scenario_faults(list(data.get("faults", [])))
-        f = tmp_path / "uwb" / "scenario.toml"
-        f.parent.mkdir(parents=True, exist_ok=True)
-        f.write_text(_toml(data), encoding="utf-8")
-        scenario_arg = str(f)
+    scenario_arg = served_scenario_file(r, tmp_path / "uwb")
     extra: tuple[str, ...] = ("--seed", str(r.scenario.seed))
     cm = serve_process(speed=speed, scenario=scenario_arg, extra=extra)
     with _instance_lock():
-        served = cm.__enter__()
+        try:
+            served = cm.__enter__()
+        except RuntimeError as err:  # it did not come up: say what it printed, no traceback
+            pytest.fail(f"uwb_sitl: {err}", pytrace=False)
     served.scenario = r.scenario  # type: ignore[attr-defined]
 
     def save() -> list[str]:
