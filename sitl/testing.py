@@ -21,6 +21,13 @@ Example (lockstep)::
     assert gcs.run(20.0, until=lambda: abs(gcs.truth()[0][1] - 5.0) < 0.3)  # truth is ENU: north = y
     assert gcs.wait_for_mode("LOITER", 2.0)             # the HEARTBEAT's mode (1 Hz), as a GCS sees it
 
+For test suites: a fault schedule (`faults`: time- or condition-triggered, the scenario's ``[[faults]]`` kinds
+plus a harness link loss; `FaultDriver` applies the runtime ones from a physics-step hook), `FlightTrack` (a
+flight as truth, estimate, modes, contacts and a timeline) and assertion helpers that print the timeline when
+they fail (`assert_landed_and_disarmed`, `assert_inside_box`, `assert_position_error_below`,
+`assert_entered_mode`, `assert_no_ground_contact_above`). The pytest plugin (`sitl.pytest_plugin`) builds its
+fixtures from these.
+
 More in `docs/testing.md`.
 """
 
