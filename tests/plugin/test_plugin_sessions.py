@@ -117,7 +117,7 @@ GOOD = {
 
 
 def test_a_failed_test_keeps_its_flight_log_plot_and_timeline_and_a_leak_is_an_error(tmp_path: Path) -> None:
-    code, out = _session(tmp_path, GOOD, "--uwb-seed", "11", "-p", "no:randomly")
+    code, out = _session(tmp_path, GOOD, "--uwb-seed", "11", "-p", "no:randomly", "-n", "2")  # under xdist too
     assert code == 1 and "1 failed, 3 passed, 1 error" in out, out
     assert "uwb_vehicle left 1 thread(s) running: leaker" in out
     assert "left the box [-1.0, -1.0, 0.0] .. [1.0, 1.0, 1.0] m at" in out
