@@ -1,9 +1,9 @@
 """examples/user_suite — a user's suite on the plugin alone (no conftest) — runs green under pytest-xdist.
 
-The whole suite (take-off/land, a mission, the propeller-loss failsafe, the estimation accuracy: two embedded
-companion flights) takes about 57 s of CPU, over 60 s of wall time on a shared two-core machine, so it is a
-``slow`` study (``-m slow``). The default run checks the suite's shape here; the plugin's sessions (xdist
-included) are exercised by ``test_plugin_sessions.py`` and the plugin example of ``docs/testing.md``."""
+The whole suite (take-off/land over two seeds, a parameter, a mission, a condition-triggered GPS loss, the
+propeller-loss failsafe and the estimation accuracy: two embedded companion flights) takes 29 s with two
+workers on an idle two-core machine (47 s of CPU); on a machine shared with other runs (load 5-6) it took up
+to 134 s, hence the generous timeout."""
 
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ def test_the_example_suite_has_no_conftest_and_is_not_collected_by_the_project_r
     assert tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["testpaths"] == ["tests"]
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 @pytest.mark.timeout(900)
 def test_the_whole_example_suite_passes_with_two_workers(tmp_path: Path) -> None:
     code, counts, out = _run(tmp_path, "examples/user_suite", timeout_s=880)
