@@ -91,6 +91,8 @@ def test_bad_fixture_input_is_a_clear_error_at_collection_time(tmp_path: Path) -
     assert "the served vehicle (its own process) takes time-triggered vehicle faults only" in out
     assert "uwb_scenario: unknown key(s) 'seeds'" in out
     assert "Traceback" not in out and "pytest_plugin.py" not in out
+    code, out = _session(tmp_path, {}, "--uwb-speed", "0", "--collect-only", "-q", timeout_s=120.0)
+    assert code == 4 and "--uwb-speed 0: expected a speed factor > 0" in out and "Traceback" not in out, out
 
 
 GOOD = {
