@@ -228,15 +228,16 @@ class FrameParser:
                 st.bytes_discarded += nxt - pos
                 pos = nxt
                 continue
+            hlen = HEADER_LEN_V2 if b == STX_V2 else HEADER_LEN_V1
+            if n - pos < hlen:  # not even a whole header: incomplete, or garbage at the end of a datagram
+                if datagram:
+                    st.truncated += 1
+                    st.bytes_discarded += 1
+                    pos += 1
+                    continue
+                break
+            plen = buf[pos + 1]
             if b == STX_V2:
-                if n - pos < HEADER_LEN_V2:
-                    if datagram:
-                        st.truncated += 1
-                        st.bytes_discarded += 1
-                        pos += 1
-                        continue
-                    break
-                plen = buf[pos + 1]
                 iflags = buf[pos + 2]
                 if iflags & ~IFLAG_SIGNED:
                     st.bad_header += 1
@@ -245,21 +246,11 @@ class FrameParser:
                     continue
                 signed = iflags & IFLAG_SIGNED
                 total = HEADER_LEN_V2 + plen + 2 + (SIGNATURE_LEN if signed else 0)
-                hlen = HEADER_LEN_V2
                 msgid = buf[pos + 7] | buf[pos + 8] << 8 | buf[pos + 9] << 16
                 version = 2
             else:
-                if n - pos < HEADER_LEN_V1:
-                    if datagram:
-                        st.truncated += 1
-                        st.bytes_discarded += 1
-                        pos += 1
-                        continue
-                    break
-                plen = buf[pos + 1]
                 signed = 0
                 total = HEADER_LEN_V1 + plen + 2
-                hlen = HEADER_LEN_V1
                 msgid = buf[pos + 5]
                 version = 1
             if n - pos < total:
