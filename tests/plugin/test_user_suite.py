@@ -3,7 +3,9 @@
 The whole suite (take-off/land over two seeds, a parameter, a mission, a condition-triggered GPS loss, the
 propeller-loss failsafe and the estimation accuracy: two embedded companion flights) takes 29 s with two
 workers on an idle two-core machine (47 s of CPU); on a machine shared with other runs (load 5-6) it took up
-to 134 s, hence the generous timeout."""
+to 134 s, and 56 s inside a full run of this directory. Over the 60 s a default-run test may take, it is a
+``slow`` study (``-m slow``); the default run has the plugin's own -n 2 session of ``docs/testing.md``'s example
+(all three fixtures) and ``test_plugin_sessions.py``."""
 
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ def test_the_example_suite_has_no_conftest_and_is_not_collected_by_the_project_r
     assert tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["testpaths"] == ["tests"]
 
 
+@pytest.mark.slow
 @pytest.mark.integration
 @pytest.mark.timeout(900)
 def test_the_whole_example_suite_passes_with_two_workers(tmp_path: Path) -> None:
