@@ -1,6 +1,7 @@
 """``uwb-sitl``: the SITL vehicle's command line.
 
     uwb-sitl [serve] [--scenario NAME|FILE] [-i N] [--speed X] [--param NAME=VALUE ...]
+             [--signing-key FILE] [--signing-state FILE] [--setup-signing-links gcs,onboard|none]
     uwb-sitl simulate [--scenario NAME|FILE] [--seed N] [--duration S] [--log PATH] [--plot PATH]
     uwb-sitl scenarios
 
@@ -83,7 +84,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from sitl.clock import ScaledTimeLoop
-    from sitl.mavlink.transport import px4_sitl_links
+    from sitl.mavlink.transport import SigningFileError, SigningStateFile, px4_sitl_links, read_key_file
     from sitl.runner import SitlInstance, serve_udp
     from sitl.scenario import load_scenario
 
@@ -94,7 +95,19 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         overrides.setdefault("px4", {})["profile"] = args.profile
     scenario = load_scenario(args.scenario, overrides or None)
     params = _parse_params(args.param)
-    instance = SitlInstance(scenario, instance=args.instance, speed_factor=args.speed)
+    setup_links = tuple(n.strip() for n in args.setup_signing_links.split(",") if n.strip() not in ("", "none"))
+    for n in setup_links:
+        if n not in ("gcs", "onboard"):
+            raise ConfigError(f"--setup-signing-links {args.setup_signing_links!r}: links are 'gcs' and 'onboard' "
+                              "(comma-separated) or 'none'")
+    try:
+        key = read_key_file(args.signing_key) if args.signing_key else None
+        state_path = args.signing_state or (f"{args.signing_key}.state" if args.signing_key else None)
+        state = SigningStateFile(state_path, configured_key=key) if state_path else None
+    except SigningFileError as err:
+        raise ConfigError(str(err)) from None
+    instance = SitlInstance(scenario, instance=args.instance, speed_factor=args.speed, signing_key=key,
+                            signing_state=state, setup_signing_links=setup_links)
     for name, value in params.items():
         if name not in instance.params:
             raise ConfigError(f"--param {name}: not a PX4 v1.16 parameter")
@@ -110,6 +123,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
               f"(MAV_SYS_ID {instance.params.get_int('MAV_SYS_ID')}), speed x{args.speed:g}")
         for line in server.client_urls():
             print(f"  {line}")
+        if instance.endpoint.signing is not None:
+            print("  MAVLink 2 signing required: unsigned frames are refused except RADIO_STATUS, ADSB_VEHICLE, "
+                  "COLLISION")
         print("  Ctrl-C to stop", flush=True)
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
@@ -127,6 +143,11 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         finally:
             await server.close()
         print(f"uwb-sitl: stopped at t = {instance.now_us / 1e6:.1f} s", flush=True)
+        report = instance.endpoint.signing_report()
+        if instance.endpoint.signing is not None or any(v["signed"] for v in report.values()):
+            print("uwb-sitl: signing " + ", ".join(
+                f"{link}: {v['signed']} signed, {v['unsigned_rejected']} unsigned refused, "
+                f"{v['bad_signature']} bad signature" for link, v in report.items()), flush=True)
         return 0
 
     with asyncio.Runner(loop_factory=lambda: ScaledTimeLoop(args.speed)) as runner:
@@ -165,6 +186,13 @@ def build_parser() -> argparse.ArgumentParser:
     srv.add_argument("--gcs-remote-port", type=int, help="where the GCS link sends until a GCS talks to it "
                      "(default 14550, as PX4)")
     srv.add_argument("--duration", type=float, help="stop after this many wall-clock seconds")
+    srv.add_argument("--signing-key", metavar="FILE", help="require MAVLink 2 signing with the 32-byte key in FILE "
+                     "(64 hex digits, readable by its owner only)")
+    srv.add_argument("--signing-state", metavar="FILE", help="signing state file: the timestamp, and a key set by "
+                     "SETUP_SIGNING, kept across restarts (default: the key file's name + .state)")
+    srv.add_argument("--setup-signing-links", default="gcs", metavar="LINKS",
+                     help="links on which SETUP_SIGNING may set the key: comma-separated 'gcs', 'onboard', or "
+                     "'none' (default: gcs)")
     srv.set_defaults(func=_cmd_serve)
     sim = sub.add_parser("simulate", help="fly a scenario offline and record a flight log",
                          description="Fly a scenario with the truth-feedback controller, print a summary, "

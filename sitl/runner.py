@@ -14,6 +14,7 @@ motors, UWB ranges → the endpoint). The shells move bytes:
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -23,6 +24,7 @@ from sitl.mavlink.params import ParameterTable
 from sitl.mavlink.transport import (
     InMemoryTransport,
     PipeEnd,
+    SigningStateFile,
     UdpLinkConfig,
     UdpTransport,
     instance_system_id,
@@ -31,6 +33,7 @@ from sitl.mavlink.transport import (
 from sitl.mavlink.vehicle_interface import GeoPoint, GroundTruth
 from sitl.scenario import FaultEvent, Scenario
 from sitl.vehicle import SimVehicle
+from uwbproto.framing import signing_timestamp_from_unix
 
 __all__ = ["LINK_TIMEOUT_PARAMS", "SitlInstance", "run_lockstep", "serve_udp", "UdpServer"]
 
@@ -38,10 +41,18 @@ LINK_TIMEOUT_PARAMS = ("COM_DL_LOSS_T", "COM_OF_LOSS_T", "COM_RC_LOSS_T", "COM_O
 
 
 class SitlInstance:
-    """Vehicle + flight stack + MAVLink endpoint for one scenario (PX4 SITL instance ``instance``)."""
+    """Vehicle + flight stack + MAVLink endpoint for one scenario (PX4 SITL instance ``instance``).
+
+    Signing: ``signing_key`` (32 bytes) overrides the scenario's ``px4.signing_key_hex``; ``signing_state`` is the
+    state file that keeps the signing timestamp (and a key set by SETUP_SIGNING, which then wins) across
+    restarts, constructed with the configured key (else the signing clock starts at the wall clock);
+    ``setup_signing_links`` the links on which SETUP_SIGNING is honoured (default: the GCS link).
+    """
 
     def __init__(self, scenario: Scenario, *, instance: int = 0,
-                 param_overrides: dict[str, float] | None = None, speed_factor: float = 1.0) -> None:
+                 param_overrides: dict[str, float] | None = None, speed_factor: float = 1.0,
+                 signing_key: bytes | None = None, signing_state: SigningStateFile | None = None,
+                 setup_signing_links: tuple[str, ...] = ("gcs",)) -> None:
         self.scenario = scenario
         self.instance = instance
         overrides = dict(scenario.px4.params)
@@ -68,8 +79,15 @@ class SitlInstance:
                                 battery_min_remaining=px4.battery_min_remaining)
         self.stack = FlightStack(scenario.vehicle, self.params, cfg, faults=self._apply_fault,
                                  start_position_m=scenario.initial_position_m, start_yaw_rad=scenario.initial_yaw_rad)
-        key = bytes.fromhex(px4.signing_key_hex) if px4.signing_key_hex else None
-        self.endpoint = MavlinkEndpoint(self.stack, self.params, signing_key=key,
+        key = signing_key if signing_key is not None else (
+            bytes.fromhex(px4.signing_key_hex) if px4.signing_key_hex else None)
+        if signing_state is not None:
+            key = signing_state.key  # the configured key, or the one a SETUP_SIGNING set before the restart
+        self.signing_state = signing_state
+        ts0 = (signing_state.initial_timestamp() if signing_state is not None
+               else signing_timestamp_from_unix(time.time()))
+        self.endpoint = MavlinkEndpoint(self.stack, self.params, signing_key=key, signing_initial_timestamp=ts0,
+                                        signing_store=signing_state, setup_signing_links=setup_signing_links,
                                         extra_rates_hz={"onboard": {"HIL_STATE_QUATERNION": 25.0}})
         self.endpoint.gcs_heartbeat_timeout_us = round(self.endpoint.gcs_heartbeat_timeout_us * speed_factor)
         self._anchor_ids = [a.id for a in scenario.anchors]

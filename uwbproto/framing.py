@@ -37,11 +37,12 @@ from typing import Any, NamedTuple
 import fastcrc
 
 from uwbproto.dialect import uwb as dialect
-from uwbproto.mavlink import SIGNING_NEW_STREAM_WINDOW, SIGNING_UNSIGNED_ALLOWED_MSG_IDS
+from uwbproto.mavlink import SIGNING_EPOCH_OFFSET_S, SIGNING_NEW_STREAM_WINDOW, SIGNING_UNSIGNED_ALLOWED_MSG_IDS
 
 __all__ = [
     "Frame", "FrameEncoder", "FrameParser", "MessageParser", "MessageSpec", "ParserStats", "Received", "SPECS",
     "SPEC_BY_NAME", "SigningState", "crc16_mcrf4xx", "decode_message", "encode_v1", "message_payload",
+    "signing_timestamp_from_unix", "parse_signing_key", "key_permission_problem",
 ]
 
 STX_V1 = 0xFE
@@ -138,6 +139,42 @@ class SigningState:
         self.stream_timestamps[key] = timestamp
         self.timestamp = max(self.timestamp, timestamp)
         return True
+
+
+def signing_timestamp_from_unix(unix_s: float) -> int:
+    """MAVLink signing timestamp (10 µs ticks since 2015-01-01) of a unix time in s (0 before 2015)."""
+    return max(0, int((unix_s - SIGNING_EPOCH_OFFSET_S) * 100_000))
+
+
+def parse_signing_key(data: bytes) -> bytes:
+    """The 32-byte key of a key file: 64 hexadecimal digits (surrounding whitespace ignored) or 32 raw bytes.
+
+    Raises ``ValueError`` with a one-line reason otherwise (an all-zero key is refused: MAVLink uses it to
+    switch signing off).
+    """
+    text = data.strip()
+    key: bytes | None = None
+    if len(text) == 64:
+        try:
+            key = bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            key = None
+    if key is None and len(data) == 32:
+        key = bytes(data)
+    if key is None:
+        raise ValueError(f"a signing key file must hold 64 hexadecimal digits (or 32 raw bytes), got {len(data)} "
+                         "bytes")
+    if not any(key):
+        raise ValueError("an all-zero signing key is not a key (MAVLink uses it to switch signing off)")
+    return key
+
+
+def key_permission_problem(mode: int) -> str | None:
+    """Why a key file with POSIX mode bits ``mode`` must not be used (None: only its owner can read it)."""
+    if mode & 0o077:
+        return (f"mode {mode & 0o777:04o} lets other users read it; restrict it to its owner "
+                "(chmod 600)")
+    return None
 
 
 # ------------------------------------------------------------------------------------------------ parser

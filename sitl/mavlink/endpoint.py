@@ -13,15 +13,25 @@ messages are routed to the command, parameter and mission services, setpoints an
 to project frames and handed to :class:`VehicleCommands`; PING and TIMESYNC are answered here.
 STATUSTEXT goes only to links with a current GCS heartbeat (PX4 behaviour, capture §6), unless
 ``statustext_requires_gcs=False``.
+
+MAVLink 2 signing (mavlink.io "Message signing"; stricter than PX4 v1.16, as ArduPilot): with a key every frame
+sent is signed and every unsigned frame received is refused (counted per link, :meth:`signing_report`) except
+RADIO_STATUS, ADSB_VEHICLE and COLLISION. SETUP_SIGNING is honoured only on the links in
+``setup_signing_links`` (default the GCS link; once signing is on it must itself be signed): it sets the key
+(all zeros: signing off) and moves the timestamp forward to its ``initial_timestamp``. The signing timestamp
+only moves forward: own sends (+1 tick), accepted incoming frames, :meth:`set_signing_time` (the shell's wall
+clock). A ``signing_store`` (``save(key, timestamp)``) is given a timestamp *reserved ahead* of the one in use
+(``SIGNING_RESERVE_TICKS``) whenever the one in use comes within ``SIGNING_RENEW_TICKS`` of the last reservation,
+and on every key change, so a restarted vehicle that starts at the saved value never reuses a timestamp.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 from sitl.mavlink.commands import CommandService
 from sitl.mavlink.mission import MissionService
@@ -66,6 +76,16 @@ REACHED_REPEAT_INTERVAL_US = 1_000_000
 _MISSION_ERROR_ANSWERED = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
                                      "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL"})
 Datagram = tuple[str, bytes]
+#: a saved signing timestamp is this far ahead of the one in use (10 µs ticks: 10 s) and renewed when the one in
+#: use comes within SIGNING_RENEW_TICKS of it; well inside the 60 s a new stream may lag (SIGNING_NEW_STREAM_WINDOW)
+SIGNING_RESERVE_TICKS = 1_000_000
+SIGNING_RENEW_TICKS = 500_000
+
+
+class SigningStore(Protocol):
+    """Where the shell persists the signing key and the reserved timestamp (e.g. a state file)."""
+
+    def save(self, key: bytes | None, timestamp: int) -> None: ...
 
 _POS_IGNORE = (0x1, 0x2, 0x4)
 _VEL_IGNORE = (0x8, 0x10, 0x20)
@@ -94,6 +114,8 @@ class EndpointStats:
     unhandled: int = 0  # messages nobody handles, or whose handling raised: counted, never fatal
     handler_errors: int = 0  # messages whose handler raised (answered with an error where the protocol has one)
     last_error: str = ""  # what the last failing handler raised, for diagnosis
+    setup_signing_accepted: int = 0
+    setup_signing_refused: int = 0  # SETUP_SIGNING on a link not allowed to set keys (or not for us)
 
 
 class MavlinkEndpoint:
@@ -105,7 +127,10 @@ class MavlinkEndpoint:
     params : ParameterTable — shared with the flight stack; MAV_SYS_ID gives the system id
     links : mapping link name -> kind (``"onboard"`` / ``"gcs"``), default PX4 SITL's two links
     signing_key : 32-byte MAVLink 2 signing key or None; when set, unsigned frames are refused (PX4's exceptions)
-    signing_initial_timestamp : signing clock seed in 10 µs ticks since 2015 (the shell passes wall time)
+    signing_initial_timestamp : signing clock seed in 10 µs ticks since 2015 (the shell passes the larger of
+        wall time and the stored reservation)
+    signing_store : persists key changes and timestamp reservations (see the module docstring), or None
+    setup_signing_links : links on which SETUP_SIGNING may set the key (default: the GCS link only)
     unix_epoch_offset_us : SYSTEM_TIME offset (unix µs at vehicle time 0), 0 = unknown
     extra_rates_hz : per-link-kind extra default streams, e.g. ``{"onboard": {"HIL_STATE_QUATERNION": 25}}``
     """
@@ -114,7 +139,8 @@ class MavlinkEndpoint:
                  links: Mapping[str, str] = DEFAULT_LINKS, signing_key: bytes | None = None,
                  signing_initial_timestamp: int = 0, unix_epoch_offset_us: int = 0,
                  extra_rates_hz: Mapping[str, Mapping[str, float]] | None = None,
-                 statustext_requires_gcs: bool = True,
+                 statustext_requires_gcs: bool = True, signing_store: SigningStore | None = None,
+                 setup_signing_links: Collection[str] = ("gcs",),
                  second_ack_delay_us: int = C.DO_SET_MODE_SECOND_ACK_DELAY_US,
                  start_us: int = 0) -> None:
         self.vehicle = vehicle
@@ -123,6 +149,11 @@ class MavlinkEndpoint:
         self.component_id = M.AUTOPILOT_COMPONENT_ID
         self.signing = (SigningState(signing_key, timestamp=signing_initial_timestamp)
                         if signing_key is not None else None)
+        self.signing_store = signing_store
+        self.setup_signing_links = frozenset(setup_signing_links)
+        self._signing_timestamp = signing_initial_timestamp  # kept while signing is off (SETUP_SIGNING resumes)
+        self._signing_reserved = -1
+        self._signing_dirty = signing_store is not None
         extra = extra_rates_hz or {}
         self.links: dict[str, _LinkState] = {
             name: _LinkState(name, kind, LinkStreams(kind, start_us, extra_rates_hz=dict(extra.get(kind, {}))),
@@ -201,6 +232,62 @@ class MavlinkEndpoint:
             self.stats.last_error = f"encode: {type(err).__name__}: {err}"
             log.warning("an answer could not be encoded: %s", self.stats.last_error)
             return []
+        finally:
+            self._persist_signing()
+
+    # ---------------------------------------------------------------------------------------------- signing
+    def set_signing_time(self, timestamp: int) -> None:
+        """Move the signing timestamp forward to ``timestamp`` (10 µs ticks since 2015; never backwards)."""
+        if self.signing is not None:
+            self.signing.timestamp = max(self.signing.timestamp, int(timestamp))
+        self._signing_timestamp = max(self._signing_timestamp, int(timestamp))
+
+    @property
+    def signing_timestamp(self) -> int:
+        return self.signing.timestamp if self.signing is not None else self._signing_timestamp
+
+    def _persist_signing(self) -> None:
+        store = self.signing_store
+        if store is None:
+            return
+        ts = self.signing_timestamp
+        if self._signing_dirty or ts + SIGNING_RENEW_TICKS >= self._signing_reserved:
+            self._signing_reserved = max(self._signing_reserved, ts + SIGNING_RESERVE_TICKS)
+            self._signing_dirty = False
+            try:
+                store.save(self.signing.secret_key if self.signing is not None else None, self._signing_reserved)
+            except Exception as err:  # noqa: BLE001 - a full disk must not stop the vehicle; counted and logged
+                self.stats.handler_errors += 1
+                self.stats.last_error = f"signing store: {type(err).__name__}: {err}"
+                log.warning("the signing state could not be saved: %s", self.stats.last_error)
+
+    def _set_signing(self, state: SigningState | None) -> None:
+        self.signing = state
+        for lk in self.links.values():
+            lk.parser.frames.signing = state
+            for enc in lk.encoders.values():
+                enc.signing = state
+
+    def _on_setup_signing(self, rec: Received, lk: _LinkState) -> list[Out]:
+        msg = rec.msg
+        if lk.name not in self.setup_signing_links or msg.target_system != self.system_id:
+            self.stats.setup_signing_refused += 1
+            log.warning("SETUP_SIGNING from %d/%d on %s refused (%s)", rec.sysid, rec.compid, lk.name,
+                        "not for us" if msg.target_system != self.system_id else "link may not set keys")
+            return []
+        key = bytes(msg.secret_key)
+        ts = max(self.signing_timestamp, int(msg.initial_timestamp))
+        self._signing_timestamp = ts
+        self._set_signing(SigningState(key, timestamp=ts) if any(key) else None)
+        self._signing_dirty = True
+        self.stats.setup_signing_accepted += 1
+        log.info("SETUP_SIGNING on %s: signing %s", lk.name, "on" if any(key) else "off")
+        return []
+
+    def signing_report(self) -> dict[str, dict[str, int]]:
+        """Per link: signed frames accepted, unsigned frames refused, frames with a bad signature or replayed."""
+        return {name: {"signed": lk.parser.stats.signed, "unsigned_rejected": lk.parser.stats.unsigned_rejected,
+                       "bad_signature": lk.parser.stats.bad_signature} for name, lk in self.links.items()}
 
     def _handler_failed(self, rec: Received, lk: _LinkState, err: Exception) -> list[Out]:
         """Log and count a handler that raised; answer with the protocol's error where it has one:
@@ -229,6 +316,8 @@ class MavlinkEndpoint:
         kind = msg.get_type()
         if rec.sysid == self.system_id and rec.compid in (self.component_id, M.UWB_TAG_COMPONENT_ID):
             return []  # our own echo (e.g. a loopback) is never a command
+        if kind == "SETUP_SIGNING":
+            return self._on_setup_signing(rec, lk)
         if kind == "HEARTBEAT":
             if msg.type == M.MAV_TYPE_GCS:
                 lk.last_gcs_heartbeat_us = now_us
@@ -262,6 +351,12 @@ class MavlinkEndpoint:
         The vehicle's snapshot is only taken when something needs it: a stream is due, or the vehicle reports news
         (a new STATUSTEXT or mission progress) through an optional ``has_news(now_us)`` method.
         """
+        try:
+            return self._on_tick(now_us, snapshot)
+        finally:
+            self._persist_signing()
+
+    def _on_tick(self, now_us: int, snapshot: VehicleSnapshot | None) -> list[Datagram]:
         self.ctx.mission_count = self.mission.count()
         outs: list[Out] = list(self._queued)
         self._queued.clear()

@@ -17,18 +17,100 @@ bytes) in both directions, standard library only. The byte-pipe interface a comp
 
 :class:`InMemoryTransport.pump(now_us)` moves everything that is waiting into the endpoint and the endpoint's
 output for ``now_us`` back out, so a discrete-event scheduler can step vehicle and companion deterministically.
+
+Signing files (the shell side of the endpoint's MAVLink 2 signing): :func:`read_key_file` reads a 32-byte key
+(64 hex digits) from a file only its owner can read; :class:`SigningStateFile` is the small JSON state file that
+keeps the reserved signing timestamp (and a key set by SETUP_SIGNING) across restarts. The UDP transport moves
+the signing timestamp forward to the wall clock on every tick.
 """
 
 from __future__ import annotations
 
 import asyncio
 import collections
+import json
+import os
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 from sitl.mavlink.endpoint import MavlinkEndpoint
 from sitl.mavlink.protocol import constants as C
 from sitl.mavlink.streams import GCS, ONBOARD
+from uwbproto.framing import key_permission_problem, parse_signing_key, signing_timestamp_from_unix
+
+
+class SigningFileError(ValueError):
+    """A key or signing state file that cannot be used (one-line reason naming the file)."""
+
+
+def read_key_file(path: str | os.PathLike[str]) -> bytes:
+    """The signing key in ``path``; :class:`SigningFileError` if it is missing, malformed or readable by others."""
+    p = Path(path)
+    try:
+        mode = p.stat().st_mode
+        data = p.read_bytes()
+    except OSError as err:
+        raise SigningFileError(f"signing key file {p}: {err.strerror or err}") from None
+    problem = key_permission_problem(mode) if os.name == "posix" else None
+    if problem is not None:
+        raise SigningFileError(f"signing key file {p}: {problem}")
+    try:
+        return parse_signing_key(data)
+    except ValueError as err:
+        raise SigningFileError(f"signing key file {p}: {err}") from None
+
+
+class SigningStateFile:
+    """``{"timestamp": reserved_ticks, "key_hex": "..."}`` in a file written atomically (mode 600).
+
+    ``key_hex`` is present only when a SETUP_SIGNING changed the key (it then wins over the key file on the next
+    start) or is ``""`` when SETUP_SIGNING switched signing off.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, configured_key: bytes | None = None) -> None:
+        self.path = Path(path)
+        self.configured_key = configured_key
+        self.timestamp = 0
+        self.key: bytes | None = configured_key
+        self.saves = 0
+        if self.path.exists():
+            self._load()
+
+    def _load(self) -> None:
+        try:
+            doc = json.loads(self.path.read_text(encoding="utf-8"))
+            self.timestamp = int(doc.get("timestamp", 0))
+            if "key_hex" in doc:
+                self.key = bytes.fromhex(doc["key_hex"]) if doc["key_hex"] else None
+                if self.key is not None and len(self.key) != 32:
+                    raise ValueError("key_hex is not 64 hex digits")
+        except (OSError, ValueError, TypeError, AttributeError) as err:
+            raise SigningFileError(f"signing state file {self.path}: unreadable ({err}); remove it only if "
+                                   "no GCS still holds its timestamps") from None
+        if self.timestamp < 0:
+            raise SigningFileError(f"signing state file {self.path}: negative timestamp {self.timestamp}")
+
+    def initial_timestamp(self, unix_s: float | None = None) -> int:
+        """Where the signing clock starts: the wall clock, or the saved reservation if that is later."""
+        wall = signing_timestamp_from_unix(time.time() if unix_s is None else unix_s)
+        return max(wall, self.timestamp)
+
+    def save(self, key: bytes | None, timestamp: int) -> None:
+        self.timestamp = max(self.timestamp, int(timestamp))
+        doc: dict[str, object] = {"timestamp": self.timestamp}
+        if key != self.configured_key:
+            doc["key_hex"] = key.hex() if key is not None else ""
+        self.key = key
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(doc, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.path)
+        self.saves += 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,6 +187,7 @@ class UdpTransport:
 
     def tick(self, now_us: int) -> None:
         """Send everything due at ``now_us`` (for owners that drive the endpoint themselves)."""
+        self.endpoint.set_signing_time(signing_timestamp_from_unix(time.time()))
         self._send(self.endpoint.on_tick(now_us))
 
     def _send(self, out: list[tuple[str, bytes]]) -> None:
@@ -123,7 +206,7 @@ class UdpTransport:
 
     async def _run(self) -> None:
         while True:
-            self._send(self.endpoint.on_tick(self.clock_us()))
+            self.tick(self.clock_us())
             await asyncio.sleep(self.tick_us / 1e6)
 
     async def close(self) -> None:
