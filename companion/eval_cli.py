@@ -7,6 +7,7 @@ PNG of truth vs estimate with ±3σ bands (matplotlib) and optionally the number
     uwb-eval flight.npz                       # mode B EKF, plot next to the log
     uwb-eval flight.npz --mode A --plot a.png --json a.json
     uwb-eval flight.npz --filter ukfa --t-end 30
+    uwb-eval flight.mcap                      # the same log written as MCAP (FlightLog.save("x.mcap"))
 """
 
 from __future__ import annotations
@@ -38,13 +39,13 @@ __all__ = ["main", "build_parser", "plot"]
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="uwb-eval",
-        description="Replay a flight log (.npz, docs/flightlog.md) through the UWB + IMU estimator and "
+        description="Replay a flight log (.npz or .mcap, docs/flightlog.md) through the UWB + IMU estimator and "
                     "report "
                     "estimation errors, NEES and rejection counts; plot truth vs estimate ±3σ.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="Errors are estimate − truth. Attitude errors are differences of Z-Y-X (yaw, pitch, roll) "
                "angles.")
-    ap.add_argument("log", type=Path, help="flight log file (.npz)")
+    ap.add_argument("log", type=Path, help="flight log file (.npz or .mcap)")
     ap.add_argument("--filter", choices=("ekf", "ukfa"), default="ekf", help="estimator (default ekf)")
     ap.add_argument("--mode", choices=("A", "B"), default="B",
                     help="A: thesis-faithful P6 resets; B: P5-corrected (default)")

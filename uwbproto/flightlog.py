@@ -6,6 +6,9 @@ units, times in integer µs. The vehicle writes it (``sitl.flightlog.FlightRecor
 :func:`load_flightlog` checks the format name and version, every key's dtype and shape, that the arrays of a
 stream have the same length and that time stamps are in order, and raises :class:`FlightLogError` with a clear
 message otherwise.
+
+The same log is also written as MCAP (:meth:`FlightLog.save` to a ``.mcap`` path; Foxglove / Lichtblick open
+it), and :func:`load_flightlog` reads either form to equal arrays (``uwbproto.mcap_log``, ``docs/flightlog.md``).
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from uwbproto import mcap_log
 
 __all__ = ["FORMAT", "VERSION", "FlightLog", "FlightLogError", "UwbKind", "load_flightlog"]
 
@@ -75,6 +80,33 @@ _OPTIONAL = {"esc_current_A": "esc_omega_rad_s", "uwb_rx_t_us": "uwb_t_us"}
 measurement time)."""
 _TIME_KEYS = ("imu_t_us", "esc_t_us", "truth_t_us", "uwb_t_us", "setpoint_t_us")
 
+_RC = mcap_log.RawChannel
+MCAP_RAW = (
+    _RC("/imu", "uwb.Imu", "IMU samples, body frame FLU", (
+        ("t_us", "imu_t_us", "sample time, µs"), ("gyro_rad_s", "imu_gyro_rad_s", "rate gyro, rad/s, body"),
+        ("accel_m_s2", "imu_accel_m_s2", "specific force, m/s², body"))),
+    _RC("/esc", "uwb.Esc", "ESC telemetry and motor commands, one entry per rotor", (
+        ("t_us", "esc_t_us", "sample time, µs"), ("omega_rad_s", "esc_omega_rad_s", "rotor speed, rad/s"),
+        ("current_A", "esc_current_A", "ESC current, A"), ("cmd_rad_s", "motor_cmd_rad_s", "commanded rotor speed, rad/s"))),
+    _RC("/truth", "uwb.Truth", "ground truth of the centre of mass, world ENU / body FLU", (
+        ("t_us", "truth_t_us", "time, µs"), ("pos_m", "truth_pos_m", "position, m, world"),
+        ("vel_m_s", "truth_vel_m_s", "velocity, m/s, world"), ("quat_wxyz", "truth_quat_wxyz", "attitude R_WB"),
+        ("omega_rad_s", "truth_omega_rad_s", "body rate, rad/s, body"),
+        ("acc_m_s2", "truth_acc_m_s2", "acceleration, m/s², world"))),
+    _RC("/uwb", "uwb.UwbRange", "UWB ranges, tag to anchor", (
+        ("t_us", "uwb_t_us", "time the range refers to, µs"), ("rx_t_us", "uwb_rx_t_us", "time the tag has it, µs"),
+        ("anchor", "uwb_anchor", "anchor index"), ("range_m", "uwb_range_m", "measured range, m"),
+        ("true_range_m", "uwb_true_range_m", "true distance, m"),
+        ("kind", "uwb_kind", "0 nominal, 1 small, 2 medium, 3 large outlier, 4 NLOS, 5 garbage"))),
+    _RC("/anchors/positions", "uwb.AnchorPosition", "UWB anchor positions, one message per anchor index", (
+        ("pos_m", "anchors_pos_m", "position, m, world"),), timed=False),
+    _RC("/setpoint", "uwb.Setpoint", "reference trajectory the controller flew, world ENU", (
+        ("t_us", "setpoint_t_us", "time, µs"), ("pos_m", "setpoint_pos_m", "position, m"),
+        ("vel_m_s", "setpoint_vel_m_s", "velocity, m/s"), ("acc_m_s2", "setpoint_acc_m_s2", "acceleration, m/s²"))),
+)
+"""The lossless MCAP channels of the vehicle core's log (docs/flightlog.md, "MCAP")."""
+_EVENT_LEVEL = {"crash": 5, "fault": 3}
+
 
 @dataclass(frozen=True)
 class FlightLog:
@@ -122,8 +154,10 @@ class FlightLog:
 
     def save(self, path: str | Path) -> Path:
         """Write the log: an uncompressed zip of ``.npy`` members with fixed timestamps, so a seeded run gives a
-        byte-identical file."""
+        byte-identical file; MCAP when the path ends in ``.mcap`` (:meth:`save_mcap`)."""
         path = Path(path)
+        if path.suffix == ".mcap":
+            return self.save_mcap(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         members = {"meta_json": np.frombuffer(json.dumps(self.meta, sort_keys=True).encode(), dtype=np.uint8)}
         members.update(self.arrays())
@@ -135,6 +169,40 @@ class FlightLog:
                 info.external_attr = 0o644 << 16
                 zf.writestr(info, buf.getvalue())
         return path
+
+    def save_mcap(self, path: str | Path) -> Path:
+        """Write the log as MCAP: the lossless channels of :data:`MCAP_RAW`, Foxglove views (truth pose and
+        transform ``world`` → ``base_link``, setpoint pose, a scene with the anchors, events as log messages)
+        and metadata records (the metadata object, scenario, seed, vehicle, sensors, software version)."""
+        arrays = self.arrays()
+        t0 = int(self.truth_t_us[0]) if len(self.truth_t_us) else 0
+        ids = self.meta.get("uwb", {}).get("anchor_ids") or list(range(len(self.anchors_pos_m)))
+        if len(ids) != len(self.anchors_pos_m):
+            ids = list(range(len(self.anchors_pos_m)))
+        events = [(int(e.get("t_us", 0)), mcap_log.log_message(int(e.get("t_us", 0)),
+                                                               _EVENT_LEVEL.get(str(e.get("kind")), 2),
+                                                               "vehicle/" + str(e.get("kind", "event")),
+                                                               str(e.get("detail", ""))))
+                  for e in self.events if isinstance(e, dict)]
+        views = [
+            ("/truth/pose", "foxglove.PoseInFrame", mcap_log.pose_in_frame(self.truth_t_us, self.truth_pos_m,
+                                                                           self.truth_quat_wxyz)),
+            ("/tf", "foxglove.FrameTransform", mcap_log.frame_transform(self.truth_t_us, self.truth_pos_m,
+                                                                        self.truth_quat_wxyz, "base_link")),
+            ("/setpoint/pose", "foxglove.PoseInFrame", mcap_log.pose_in_frame(self.setpoint_t_us,
+                                                                              self.setpoint_pos_m, None)),
+            ("/anchors", "foxglove.SceneUpdate", [(t0, mcap_log.anchor_scene(t0, ids, self.anchors_pos_m))]),
+            ("/events", "foxglove.Log", sorted(events, key=lambda e: e[0])),
+        ]
+        meta_json = json.dumps(self.meta, sort_keys=True)
+        records = {
+            "flightlog": {"format": FORMAT, "version": str(VERSION), "meta_json": meta_json},
+            "run": {"scenario": str(self.meta.get("scenario", "")), "seed": str(self.meta.get("seed", "")),
+                    "software_version": mcap_log.software_version()},
+            "vehicle": {"json": json.dumps(self.meta.get("vehicle", {}), sort_keys=True)},
+            "sensors": {k: json.dumps(self.meta.get(k, {}), sort_keys=True) for k in ("imu", "uwb")},
+        }
+        return mcap_log.write_mcap(path, MCAP_RAW, arrays, views, records)
 
     @classmethod
     def load(cls, path: str | Path) -> FlightLog:
@@ -174,8 +242,28 @@ def _load_meta(data: Any, path: Path) -> dict[str, Any]:
     return meta
 
 
+class _Arrays(dict):  # type: ignore[type-arg]
+    """The arrays of an MCAP log, used like the ``NpzFile`` of the ``.npz`` form."""
+
+    def __enter__(self) -> _Arrays:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+def _load_mcap(path: Path) -> _Arrays:
+    chans, meta = mcap_log.read_mcap(path, [c.topic for c in MCAP_RAW])
+    if "flightlog" not in meta or "meta_json" not in meta["flightlog"]:
+        raise FlightLogError(f"{path}: not a flight log (MCAP without a 'flightlog' metadata record)")
+    data = _Arrays(mcap_log.arrays_from_channels(path, MCAP_RAW, chans, meta))
+    data["meta_json"] = np.frombuffer(meta["flightlog"]["meta_json"].encode("utf-8"), dtype=np.uint8)
+    return data
+
+
 def load_flightlog(path: str | Path) -> FlightLog:
-    """Read and validate a flight log (written by :meth:`FlightLog.save` or any other writer).
+    """Read and validate a flight log (written by :meth:`FlightLog.save` or any other writer), ``.npz`` or
+    MCAP (told apart by the file's magic bytes), to the same arrays.
 
     Raises
     ------
@@ -184,7 +272,12 @@ def load_flightlog(path: str | Path) -> FlightLog:
     """
     path = Path(path)
     try:
-        data = np.load(path, allow_pickle=False)
+        data = _load_mcap(path) if path.suffix == ".mcap" or mcap_log.is_mcap(path) else np.load(path,
+                                                                                                allow_pickle=False)
+    except FlightLogError:
+        raise
+    except mcap_log.McapLogError as exc:
+        raise FlightLogError(f"not a flight log: {exc}") from None
     except FileNotFoundError:
         raise FlightLogError(f"{path}: no such file") from None
     except (OSError, ValueError, zipfile.BadZipFile) as exc:
