@@ -85,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "landing, [P3] relaxed hover after a propeller loss; [failsafe] table of --config "
                           "(default on)")
     fly.add_argument("--no-plot", action="store_true", help="do not write the PNG")
+    fly.add_argument("--log-format", choices=("npz", "mcap", "both"), default="npz",
+                     help="flight log as .npz, as MCAP (Foxglove / Lichtblick, docs/flightlog.md) or both "
+                          "(default npz)")
     fly.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     return ap
 
@@ -203,9 +206,14 @@ def _has_failsafe_airframe(path: str) -> bool:
 
 
 def _write_outputs(recorder: FlightRecorder, out_dir: Path, stem: str, plot_png: bool,
-                   extra: dict[str, Any]) -> tuple[Path, Path | None, Path, Any]:
+                   extra: dict[str, Any], log_format: str = "npz") -> tuple[Path, Path | None, Path, Any]:
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = recorder.save(out_dir / f"{stem}.npz")
+    if log_format in ("mcap", "both"):
+        path = recorder.save(out_dir / f"{stem}.mcap")
+        if log_format == "both":
+            print(f"MCAP flight log {path}")
+    if log_format != "mcap":
+        path = recorder.save(out_dir / f"{stem}.npz")
     log = load_log(path)
     summary = summarize(log)
     summary.extra.update(extra)
@@ -278,7 +286,8 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     if kw:
         extra["failsafe"] = kw["failsafe"].report()
     extra["vehicle_events"] = [{"t_us": t, "kind": k, "detail": d} for t, k, d in res.vehicle_events]
-    path, png, js, summary = _write_outputs(recorder, Path(args.out), stem, not args.no_plot, extra)
+    path, png, js, summary = _write_outputs(recorder, Path(args.out), stem, not args.no_plot, extra,
+                                            args.log_format)
     print(summary.text())
     _print_failsafe(kw)
     _print_truth(res.vehicle_events)
@@ -348,7 +357,7 @@ def _fly_external(args: argparse.Namespace, cfg: RuntimeConfig) -> int:
     if kw:
         extra["failsafe"] = kw["failsafe"].report()
     path, png, js, summary = _write_outputs(recorder, Path(args.out), f"companion_{name}_external",
-                                            not args.no_plot, extra)
+                                            not args.no_plot, extra, args.log_format)
     print(summary.text())
     _print_failsafe(kw)
     print(f"flight log {path}" + (f", plot {png}" if png else "") + f", summary {js}")

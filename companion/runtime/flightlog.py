@@ -47,6 +47,9 @@ time), ``counts`` (link rejects by reason, estimator rejects and resets, runtime
 lockstep run gives a byte-identical file for a seed: the archive is written with fixed zip timestamps.
 
 Frames world ENU / body FLU, SI units, times integer µs of vehicle time (docs/conventions.md).
+
+:meth:`FlightRecorder.save` writes MCAP instead when the path ends in ``.mcap`` (Foxglove / Lichtblick open it;
+channel table in docs/flightlog.md, "MCAP"), and :func:`load_log` reads either form to equal arrays.
 """
 
 from __future__ import annotations
@@ -61,6 +64,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from uwbproto import mcap_log
 
 __all__ = ["FORMAT", "VERSION", "FlightRecorder", "CompanionLog", "CompanionLogError", "load_log", "KEYS"]
 
@@ -86,6 +91,40 @@ KEYS: dict[str, tuple[str, tuple[int, ...]]] = {
 _STREAMS = {"est": "est_t_us", "setpoint": "setpoint_t_us", "truth": "truth_t_us", "odom": "odom_t_us",
             "vehicle": "vehicle_t_us", "health": "health_t_us"}
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+
+_RC = mcap_log.RawChannel
+MCAP_RAW = (
+    _RC("/estimate", "uwb.Estimate", "the companion's estimate (EKF state and covariance diagonal), world ENU", (
+        ("t_us", "est_t_us", "filter time, µs"), ("pos_m", "est_pos_m", "position, m, world"),
+        ("vel_m_s", "est_vel_m_s", "velocity, m/s, world"), ("q_wxyz", "est_q_wxyz", "attitude R_WB"),
+        ("var", "est_var", "variances: position m², velocity (m/s)², attitude error rad², body"),
+        ("flags", "est_flags", "StateFlag bits"), ("phase", "est_phase", "0 uninitialised, 1 ground, 2 flight"),
+        ("loop_t_us", "est_loop_t_us", "vehicle time of the record, µs"))),
+    _RC("/setpoint", "uwb.CompanionSetpoint", "reference sent to the autopilot, world ENU", (
+        ("t_us", "setpoint_t_us", "send time, µs"), ("pos_m", "setpoint_pos_m", "position, m"),
+        ("vel_m_s", "setpoint_vel_m_s", "velocity, m/s"), ("acc_m_s2", "setpoint_acc_m_s2", "acceleration, m/s²"),
+        ("yaw_rad", "setpoint_yaw_rad", "yaw, rad, ENU from east"), ("leg", "setpoint_leg", "leg index, -1 hold"))),
+    _RC("/truth", "uwb.CompanionTruth", "ground truth of the simulated vehicle, world ENU", (
+        ("t_us", "truth_t_us", "time, µs"), ("pos_m", "truth_pos_m", "position, m"),
+        ("vel_m_s", "truth_vel_m_s", "velocity, m/s"), ("q_wxyz", "truth_q_wxyz", "attitude R_WB"))),
+    _RC("/odometry", "uwb.OdometrySent", "ODOMETRY messages sent to the autopilot", (
+        ("t_us", "odom_t_us", "send time, µs"), ("age_us", "odom_age_us", "age of the estimate carried, µs"))),
+    _RC("/vehicle", "uwb.VehicleStatus", "the autopilot's status as received", (
+        ("t_us", "vehicle_t_us", "time, µs"), ("custom_mode", "vehicle_custom_mode", "PX4 custom_mode"),
+        ("armed", "vehicle_armed", "armed"), ("landed", "vehicle_landed", "MAV_LANDED_STATE"),
+        ("link", "vehicle_link", "0 searching, 1 connected, 2 lost"),
+        ("pos_m", "vehicle_pos_m", "the autopilot's own position estimate, m, world ENU"))),
+    _RC("/health", "uwb.EstimatorHealth", "estimator health evaluations", (
+        ("t_us", "health_t_us", "time, µs"), ("healthy", "health_healthy", "healthy"),
+        ("active", "health_active", "active anchors"), ("nis", "health_nis", "running mean range NIS"))),
+)
+"""The lossless MCAP channels of the companion's log (docs/flightlog.md, "MCAP")."""
+
+
+def _log_level(mav_severity: int) -> int:
+    """MAV_SEVERITY (0 emergency … 7 debug) → foxglove.Log level (1 DEBUG … 5 FATAL)."""
+    return 5 if mav_severity <= 2 else 4 if mav_severity == 3 else 3 if mav_severity == 4 else \
+        2 if mav_severity <= 6 else 1
 
 
 class CompanionLogError(ValueError):
@@ -161,8 +200,11 @@ class FlightRecorder:
         return out
 
     def save(self, path: str | Path) -> Path:
-        """Write the log (deterministic bytes: fixed zip timestamps, sorted keys, no pickle)."""
+        """Write the log (deterministic bytes: fixed zip timestamps, sorted keys, no pickle); MCAP when the path
+        ends in ``.mcap`` (:meth:`save_mcap`)."""
         p = Path(path)
+        if p.suffix == ".mcap":
+            return self.save_mcap(p)
         p.parent.mkdir(parents=True, exist_ok=True)
         meta = {"format": FORMAT, "version": VERSION, **self.meta, "events": self.events}
         arrays = {"meta_json": np.frombuffer(json.dumps(_clean(meta), sort_keys=True).encode("utf-8"),
@@ -177,6 +219,44 @@ class FlightRecorder:
                 zf.writestr(info, buf.getvalue())
         tmp.replace(p)
         return p
+
+
+    def save_mcap(self, path: str | Path) -> Path:
+        """Write the log as MCAP: the lossless channels of :data:`MCAP_RAW`; Foxglove views (estimate, truth and
+        setpoint poses, transforms ``world`` → ``estimate`` / ``base_link``, a scene with the anchors, events as
+        log messages); metadata records (the metadata object, scenario, seed, config, software version)."""
+        meta = _clean({"format": FORMAT, "version": VERSION, **self.meta, "events": self.events})
+        a = self.arrays()
+        tf = sorted(mcap_log.frame_transform(a["est_t_us"], a["est_pos_m"], a["est_q_wxyz"], "estimate")
+                    + mcap_log.frame_transform(a["truth_t_us"], a["truth_pos_m"], a["truth_q_wxyz"], "base_link"),
+                    key=lambda m: m[0])
+        anchors = [x for x in meta.get("anchors", []) if isinstance(x, dict)]
+        t0 = int(min((int(a[k][0]) for k in ("est_t_us", "truth_t_us", "setpoint_t_us") if len(a[k])), default=0))
+        scene = mcap_log.anchor_scene(t0, [x.get("id", i) for i, x in enumerate(anchors)],
+                                      np.array([x.get("position_m", [0, 0, 0]) for x in anchors],
+                                               dtype=float).reshape(-1, 3))
+        events = sorted(((int(e["t_us"]), mcap_log.log_message(int(e["t_us"]), _log_level(int(e["severity"])),
+                                                               str(e["source"]), str(e["text"])))
+                         for e in self.events), key=lambda m: m[0])
+        views = [
+            ("/estimate/pose", "foxglove.PoseInFrame", mcap_log.pose_in_frame(a["est_t_us"], a["est_pos_m"],
+                                                                              a["est_q_wxyz"])),
+            ("/truth/pose", "foxglove.PoseInFrame", mcap_log.pose_in_frame(a["truth_t_us"], a["truth_pos_m"],
+                                                                           a["truth_q_wxyz"])),
+            ("/setpoint/pose", "foxglove.PoseInFrame", mcap_log.pose_in_frame(a["setpoint_t_us"],
+                                                                              a["setpoint_pos_m"], None)),
+            ("/tf", "foxglove.FrameTransform", tf),
+            ("/anchors", "foxglove.SceneUpdate", [(t0, scene)]),
+            ("/events", "foxglove.Log", events),
+        ]
+        run = meta.get("run", {}) if isinstance(meta.get("run"), dict) else {}
+        records = {
+            "flightlog": {"format": FORMAT, "version": str(VERSION), "meta_json": json.dumps(meta, sort_keys=True)},
+            "run": {"scenario": str(run.get("scenario", "")), "seed": str(run.get("seed", "")),
+                    "software_version": mcap_log.software_version()},
+            "config": {"json": json.dumps(meta.get("config", {}), sort_keys=True)},
+        }
+        return mcap_log.write_mcap(path, MCAP_RAW, a, views, records)
 
 
 def _clean(v: Any) -> Any:
@@ -215,11 +295,35 @@ class CompanionLog:
         return self.arrays["truth_t_us"].size > 0
 
 
+class _Arrays(dict):  # type: ignore[type-arg]
+    """The arrays of an MCAP log, used like the ``NpzFile`` of the ``.npz`` form."""
+
+    def __enter__(self) -> _Arrays:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+def _load_mcap(p: Path) -> _Arrays:
+    chans, meta = mcap_log.read_mcap(p, [c.topic for c in MCAP_RAW])
+    if "flightlog" not in meta or "meta_json" not in meta["flightlog"]:
+        raise CompanionLogError(f"{p}: not a companion flight log (MCAP without a 'flightlog' metadata record)")
+    data = _Arrays(mcap_log.arrays_from_channels(p, MCAP_RAW, chans, meta))
+    data["meta_json"] = np.frombuffer(meta["flightlog"]["meta_json"].encode("utf-8"), dtype=np.uint8)
+    return data
+
+
 def load_log(path: str | Path) -> CompanionLog:
-    """Read and validate a companion flight log (format, version, every key's dtype and shape, time order)."""
+    """Read and validate a companion flight log, ``.npz`` or MCAP (told apart by the file's magic bytes), to the
+    same arrays (format, version, every key's dtype and shape, time order)."""
     p = Path(path)
     try:
-        data = np.load(p, allow_pickle=False)
+        data = _load_mcap(p) if p.suffix == ".mcap" or mcap_log.is_mcap(p) else np.load(p, allow_pickle=False)
+    except CompanionLogError:
+        raise
+    except mcap_log.McapLogError as exc:
+        raise CompanionLogError(str(exc)) from None
     except (OSError, ValueError, zipfile.BadZipFile) as exc:
         raise CompanionLogError(f"{p}: cannot read as .npz ({exc})") from None
     with data:
