@@ -43,7 +43,9 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import dataclasses
 import logging
+import time
 from collections.abc import AsyncIterator, Callable, Sequence
 from typing import Any, Generic, TypeVar
 
@@ -64,6 +66,7 @@ from companion.link.messages import (
     UwbRange,
     VehicleStatus,
 )
+from companion.link.signing import load_signing_key, signing_timestamp_from_unix
 from companion.link.transport import BytePipe, Transport, open_transport
 from companion.link.urls import LinkUrl
 from companion.link.vehicle_link import LinkConfig, LinkStats, VehicleLinkCore
@@ -140,7 +143,8 @@ class VehicleLink:
         self._loop = asyncio.get_running_loop()
         self.transport = transport
         self.config = config
-        self.core = VehicleLinkCore(config, now_us=self.now_us())
+        self.core = VehicleLinkCore(config, now_us=self.now_us(),
+                                    signing_timestamp=signing_timestamp_from_unix(time.time()))
         self.imu: SampleQueue[ImuSample] = SampleQueue("imu", imu_queue_size)
         self.uwb: SampleQueue[UwbRange] = SampleQueue("uwb", uwb_queue_size)
         self.esc: SampleQueue[EscSample] = SampleQueue("esc", 1)
@@ -168,7 +172,11 @@ class VehicleLink:
                       uwb_queue_size: int = UWB_QUEUE_SIZE) -> AsyncIterator[VehicleLink]:
         """Open the transport (bind/connect errors are raised here), start the link, yield it; on exit stop
         both tasks and close the transport. ``target``: a URL (see :mod:`companion.link.urls`) or an in-memory
-        pipe end."""
+        pipe end. A ``config.signing_key_file`` is read first (:class:`~companion.link.signing.SigningKeyError`,
+        a ValueError, if it is unusable: the link does not start)."""
+        config = config or LinkConfig()
+        if config.signing_key is None and config.signing_key_file:
+            config = dataclasses.replace(config, signing_key=load_signing_key(config.signing_key_file))
         transport = open_transport(target)
         await transport.open()
         body_error: Exception | None = None

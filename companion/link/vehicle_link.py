@@ -28,7 +28,8 @@
   not_autopilot  a HEARTBEAT of the vehicle's system from a non-autopilot type on the autopilot's compid
   ============== =========================================================================================
 
-  plus the parser's ``bad_crc``, ``unknown_id``, ``bad_header``, ``truncated`` (``stats.parser``). A backwards
+  plus the parser's ``bad_crc``, ``unknown_id``, ``bad_header``, ``truncated`` and, with signing on,
+  ``bad_signature`` (wrong key, replayed or stale) and ``unsigned_rejected`` (``stats.parser``). A backwards
   jump of more than ``VEHICLE_TIME_RESET_US`` is a vehicle reboot: accepted, counted in ``stats.time_resets``.
 - **answers**: PING requests, TIMESYNC requests (with the estimated vehicle time, see
   :meth:`vehicle_time_us`), and ACK UNSUPPORTED to commands addressed to the companion;
@@ -71,7 +72,7 @@ from companion.link.stream_rates import StreamManager
 from uwbproto import frames
 from uwbproto import mavlink as M
 from uwbproto import px4 as PX4
-from uwbproto.framing import SPEC_BY_NAME, SPECS, Frame, FrameEncoder, FrameParser, ParserStats
+from uwbproto.framing import SPEC_BY_NAME, SPECS, Frame, FrameEncoder, FrameParser, ParserStats, SigningState
 from uwbproto.mavlink import LandedState
 
 DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = {
@@ -109,7 +110,11 @@ class LinkConfig:
     ``stream_rates_hz``: messages to request (0 Hz = ask the vehicle to stop sending it);
     ``expected_rates_hz``: messages to verify without requesting (e.g. ``{"UWB_RANGE": 40.0}``);
     ``target_system`` None = the first autopilot seen; ``odometry_frame``: ``MAV_FRAME_LOCAL_FRD`` (default)
-    or ``MAV_FRAME_LOCAL_NED``.
+    or ``MAV_FRAME_LOCAL_NED``. ``signing_key``: 32 bytes = MAVLink 2 signing on (every frame sent is signed,
+    unsigned frames received are refused except RADIO_STATUS, ADSB_VEHICLE, COLLISION; counted in
+    ``stats.rejected()``); ``signing_key_file``: read by :meth:`VehicleLink.connect
+    <companion.link.client.VehicleLink.connect>` when ``signing_key`` is not given
+    (:func:`companion.link.signing.load_signing_key`); ``signing_link_id``: the link id in our signatures.
     """
 
     system_id: int = C.DEFAULT_COMPANION_SYSTEM_ID
@@ -129,8 +134,15 @@ class LinkConfig:
     flood_factor: float = C.FLOOD_FACTOR
     flood_floor_hz: float = C.FLOOD_FLOOR_HZ
     answer_timesync: bool = True
+    signing_key: bytes | None = field(default=None, repr=False)
+    signing_key_file: str = ""
+    signing_link_id: int = 0
 
     def __post_init__(self) -> None:
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ValueError(f"signing_key must be 32 bytes, got {len(self.signing_key)}")
+        if not 0 <= self.signing_link_id <= 255:
+            raise ValueError(f"signing_link_id must be 0..255, got {self.signing_link_id}")
         if not 1 <= self.system_id <= 255 or not 1 <= self.component_id <= 255:
             raise ValueError(f"system_id and component_id must be 1..255, "
                              f"got {self.system_id}/{self.component_id}")
@@ -167,7 +179,7 @@ class LinkStats:
         """Every reason a frame or byte run was rejected, link and parser together."""
         p = self.parser
         out = dict(self.dropped)
-        for name in ("bad_crc", "unknown_id", "bad_header", "truncated"):
+        for name in ("bad_crc", "unknown_id", "bad_header", "truncated", "bad_signature", "unsigned_rejected"):
             v = getattr(p, name)
             if v:
                 out[name] = v
@@ -224,10 +236,13 @@ class _ClockOffset:
 class VehicleLinkCore:
     """See the module docstring."""
 
-    def __init__(self, config: LinkConfig | None = None, *, now_us: int = 0) -> None:
+    def __init__(self, config: LinkConfig | None = None, *, now_us: int = 0, signing_timestamp: int = 0) -> None:
+        """``signing_timestamp``: the signing clock's start (10 µs ticks since 2015; the shell passes wall time)."""
         self.config = cfg = config if config is not None else LinkConfig()
-        self.encoder = FrameEncoder(cfg.system_id, cfg.component_id)
-        self.parser = FrameParser()
+        self.signing = (SigningState(cfg.signing_key, link_id=cfg.signing_link_id, timestamp=signing_timestamp)
+                        if cfg.signing_key is not None else None)
+        self.encoder = FrameEncoder(cfg.system_id, cfg.component_id, self.signing)
+        self.parser = FrameParser(self.signing)
         self.stats = LinkStats(parser=self.parser.stats)
         self.commands = CommandClient(self.encoder, timeout_us=cfg.command_timeout_us,
                                       retries=cfg.command_retries)

@@ -115,7 +115,8 @@ def link_config(cfg: RuntimeConfig, extra_streams_hz: Mapping[str, float] | None
                          "LOCAL_POSITION_NED": 30.0, "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 5.0,
                          **(extra_streams_hz or {})},
         expected_rates_hz={"UWB_RANGE": ls.uwb_rate_hz} if ls.uwb_rate_hz > 0 else {},
-        odometry_frame=MAV_FRAME_LOCAL_FRD if ls.odometry_frame == "frd" else MAV_FRAME_LOCAL_NED)
+        odometry_frame=MAV_FRAME_LOCAL_FRD if ls.odometry_frame == "frd" else MAV_FRAME_LOCAL_NED,
+        signing_key_file=ls.signing_key_file)
 
 
 class _Components:

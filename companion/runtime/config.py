@@ -23,6 +23,7 @@ A companion configuration file (all tables optional; missing keys keep their def
     esc_rate_hz = 100.0           # ESC_STATUS requested (rotor speeds of the drag model), Hz
     uwb_rate_hz = 200.0           # UWB_RANGE expected (all anchors together, verified not requested), Hz
     odometry_frame = "frd"        # "frd" (MAV_FRAME_LOCAL_FRD, default) | "ned"
+    signing_key_file = ""         # MAVLink 2 signing key (64 hex digits, chmod 600); "" = no signing
 
     [estimator]
     filter = "ekf"                # "ekf" (P6) | "ukfa" (P5)
@@ -192,9 +193,12 @@ class LinkSettings:
     esc_rate_hz: float = 100.0
     uwb_rate_hz: float = 200.0
     odometry_frame: str = "frd"
+    signing_key_file: str = ""
 
     def __post_init__(self) -> None:
         w = "link."
+        if not isinstance(self.signing_key_file, str):
+            raise ConfigError(f"link.signing_key_file = {self.signing_key_file!r}: expected a path string")
         _int(w + "system_id", self.system_id, 1, 255)
         _int(w + "component_id", self.component_id, 1, 255)
         _int(w + "target_system", self.target_system, 0, 255)
