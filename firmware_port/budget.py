@@ -52,12 +52,16 @@ __all__ = [
 BUDGET_FILE = S.ROOT / "budget.json"
 HARNESS = S.ROOT / "tests" / "budget_harness.c"
 MP_HARNESS = S.ROOT / "tests" / "mp_budget_harness.c"
+FS_HARNESS = S.ROOT / "tests" / "fs_budget_harness.c"
 
 #: Targets per module (bytes, instructions per call); docs/firmware_port.md §3 derives them. The estimator
 #: (unprefixed keys) keeps its 16 KiB / 2 KiB / 1 KiB; the [P1] motion primitive (``mp_``) has its own
 #: 8 KiB flash, no static RAM, 1 KiB stack and 12 000 instructions per primitive (generate + input test +
 #: one plane test, the [P1] Sec. 8 mix). A module's stack is its own deepest chain: the two are called
-#: from different tasks, never one inside the other.
+#: from different tasks, never one inside the other. The [P4] failsafe core (``fs_``): 4 KiB flash, no static
+#: RAM, 512 B stack, 1500 instructions per 800 Hz tick (propagate + supervisor step + emergency command:
+#: 1.1 % of the 168 MHz Cortex-M4F at 1.5 cycles/instruction) and 4000 per 10 Hz delay-compensated update
+#: over N = 21 steps (docs/firmware_port.md §3).
 TARGETS: dict[str, int] = {
     "flash_bytes": 16 * 1024,
     "static_ram_bytes": 2 * 1024,
@@ -70,6 +74,11 @@ TARGETS: dict[str, int] = {
     "mp_static_ram_bytes": 0,
     "mp_stack_bytes": 1024,
     "instr_mp_primitive": 12000,
+    "fs_flash_bytes": 4 * 1024,
+    "fs_static_ram_bytes": 0,
+    "fs_stack_bytes": 512,
+    "instr_fs_tick": 1500,
+    "instr_fs_update": 4000,
 }
 PROXY_FLAGS = (*S.HOST_FLAGS, "-fno-tree-vectorize", "-mavx", "-mfma", "-ffp-contract=fast")
 SSE2_FLAGS = (*S.HOST_FLAGS, "-fno-tree-vectorize")
@@ -201,13 +210,13 @@ def _module_name(prefix: str) -> str:
     return prefix.rstrip("_") or "ekf"
 
 
-def measure_arm(m: Measurement, work: Path) -> None:
+def measure_arm(m: Measurement, work: Path, modules: tuple[tuple[str, tuple[str, ...]], ...] = S.MODULES) -> None:
     cc = _tool(S.ARM_CC)
     size = _tool("arm-none-eabi-size")
     nm = _tool("arm-none-eabi-nm")
     objdump = _tool("arm-none-eabi-objdump")
     all_objs: list[Path] = []
-    for prefix, module_sources in S.MODULES:
+    for prefix, module_sources in modules:
         mdir = work / _module_name(prefix)
         mdir.mkdir()
         objs: list[Path] = []
@@ -291,6 +300,15 @@ _MP_BENCH = ("bench_mp_primitive",)
 MP_N_CALLS = 5000
 
 
+_FS_BENCH = ("bench_fs_tick", "bench_fs_update")
+#: Ticks per callgrind run of the failsafe harness: 1600 of emergency hover and 800 of crash landing at
+#: 800 Hz (a positioning loss), and one update per 80 ticks (10 Hz).
+FS_N_CALLS = 2400
+FS_UPDATE_EVERY = 80
+FS_TICK_HZ = 800.0
+FS_UPDATE_HZ = 10.0
+
+
 def _build_harness(flags: tuple[str, ...], out: Path, sources: tuple[str, ...] = S.CORE_SOURCES,
                    harness: Path = HARNESS) -> Path:
     cc = shutil.which("cc") or shutil.which("gcc")
@@ -344,6 +362,31 @@ def build_mp_harness(out: Path, flags: tuple[str, ...] = S.HOST_FLAGS) -> Path:
     return _build_harness(flags, out, S.MP_SOURCES, MP_HARNESS)
 
 
+def build_fs_harness(out: Path, flags: tuple[str, ...] = S.HOST_FLAGS) -> Path:
+    """The failsafe harness (``count N`` / ``time N``), e.g. for the benchmark."""
+    return _build_harness(flags, out, S.FS_SOURCES, FS_HARNESS)
+
+
+def measure_fs_host(m: Measurement, work: Path) -> None:
+    """Instructions per failsafe tick and per delay-compensated update on the proxy build, and the CPU load."""
+    fs_res = _callgrind(build_fs_harness(work / "fs_harness_proxy", PROXY_FLAGS), "", work, _FS_BENCH, FS_N_CALLS)
+    # _callgrind divides by FS_N_CALLS; the update ran FS_N_CALLS // FS_UPDATE_EVERY times
+    m.values["instr_fs_tick"] = math.ceil(fs_res["bench_fs_tick"])
+    m.values["instr_fs_update"] = math.ceil(fs_res["bench_fs_update"] * FS_N_CALLS / (FS_N_CALLS // FS_UPDATE_EVERY))
+    fs_cycles = (m.values["instr_fs_tick"] * FS_TICK_HZ + m.values["instr_fs_update"] * FS_UPDATE_HZ) * CPI_ASSUMED
+    m.info["fs_cpu_load_pct"] = 100.0 * fs_cycles / MCU_HZ
+    m.info["fs_cpu_load_pessimistic_pct"] = 100.0 * fs_cycles / CPI_ASSUMED * CPI_PESSIMISTIC / MCU_HZ
+    m.info["fs_us_per_tick"] = m.values["instr_fs_tick"] * CPI_ASSUMED / MCU_HZ * 1e6
+
+
+def measure_fs(work: Path) -> Measurement:
+    """The failsafe module's budget line alone (Cortex-M4F object + proxy instruction counts)."""
+    m = Measurement()
+    measure_arm(m, work, tuple(mod for mod in S.MODULES if mod[0] == "fs_"))
+    measure_fs_host(m, work)
+    return m
+
+
 def measure_host(m: Measurement, work: Path) -> None:
     proxy = _build_harness(PROXY_FLAGS, work / "harness_proxy")
     sse2 = _build_harness(SSE2_FLAGS, work / "harness_sse2")
@@ -354,8 +397,10 @@ def measure_host(m: Measurement, work: Path) -> None:
         futures = {k: pool.submit(_callgrind, exe, mode, work) for k, (exe, mode) in jobs.items()}
         mp_futures = {k: pool.submit(_callgrind, exe, "", work, _MP_BENCH, MP_N_CALLS)
                       for k, exe in (("proxy", mp_proxy), ("sse2", mp_sse2))}
+        fs_future = pool.submit(measure_fs_host, m, work)
         res = {k: f.result() for k, f in futures.items()}
         mp_res = {k: f.result() for k, f in mp_futures.items()}
+        fs_future.result()
     m.values["instr_mp_primitive"] = math.ceil(mp_res["proxy"]["bench_mp_primitive"])
     m.values["instr_sse2_mp_primitive"] = math.ceil(mp_res["sse2"]["bench_mp_primitive"])
     m.info["mp_us_per_primitive"] = m.values["instr_mp_primitive"] * CPI_ASSUMED / MCU_HZ * 1e6
@@ -451,7 +496,7 @@ def check(m: Measurement, budget: dict[str, int]) -> BudgetReport:
         lines.append(
             "most frequent VFP instructions: " + ", ".join(f"{k} {v}" for k, v in m.vfp_mnemonics.items())
         )
-    if m.info:
+    if "cpu_load_core_pct" in m.info:
         i = m.info
         lines.append(
             f"CPU load at {IMU_HZ:.0f} Hz IMU + {UWB_HZ:.0f} Hz UWB on a {MCU_HZ / 1e6:.0f} MHz Cortex-M4F, "
@@ -465,6 +510,13 @@ def check(m: Measurement, budget: dict[str, int]) -> BudgetReport:
             f"[P1] primitive (generate + input test + 1 plane, Sec. 8 mix) on a {MCU_HZ / 1e6:.0f} MHz "
             f"Cortex-M4F: {i['mp_us_per_primitive']:.1f} µs at {CPI_ASSUMED} cycles/instruction, "
             f"{i['mp_us_per_primitive_pessimistic']:.1f} µs at {CPI_PESSIMISTIC} (thesis STM32-F4: 149 µs, [P1] §8)"
+        )
+    if "fs_cpu_load_pct" in m.info:
+        i = m.info
+        lines.append(
+            f"[P4] failsafe at {FS_TICK_HZ:.0f} Hz ticks + {FS_UPDATE_HZ:.0f} Hz updates on a {MCU_HZ / 1e6:.0f} MHz "
+            f"Cortex-M4F: {i['fs_cpu_load_pct']:.2f} % CPU ({i['fs_us_per_tick']:.1f} µs per tick) at {CPI_ASSUMED} "
+            f"cycles/instruction, {i['fs_cpu_load_pessimistic_pct']:.2f} % at {CPI_PESSIMISTIC}"
         )
     return BudgetReport(m, budget, failures, lines)
 

@@ -32,11 +32,20 @@ MP_SOURCES = (
     "src/mp_feasibility.c",
     "src/mp_batch.c",
 )
+#: The [P4] failsafe core (lateral estimator, emergency controller, supervisor switching logic;
+#: companion/failsafe): its own module with its own budget line (own sin/cos: no shared symbols).
+FS_SOURCES = (
+    "src/fs_math.c",
+    "src/fs_lateral_estimator.c",
+    "src/fs_emergency_controller.c",
+    "src/fs_supervisor.c",
+    "src/fs_defaults.c",
+)
 #: The MCU modules the budget measures one by one: (budget key prefix, sources). The estimator keeps the
 #: unprefixed keys (flash_bytes, stack_bytes, ...) of the committed budget.
-MODULES = (("", CORE_SOURCES), ("mp_", MP_SOURCES))
+MODULES = (("", CORE_SOURCES), ("mp_", MP_SOURCES), ("fs_", FS_SOURCES))
 #: The host shared library adds the ctypes introspection glue.
-HOST_SOURCES = CORE_SOURCES + MP_SOURCES + ("host/ekf_host.c",)
+HOST_SOURCES = CORE_SOURCES + MP_SOURCES + FS_SOURCES + ("host/ekf_host.c",)
 INCLUDE_DIR = "include"
 
 #: The issue's warning set (float32 only: -Wdouble-promotion -Wfloat-conversion), as errors.

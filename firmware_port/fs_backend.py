@@ -1,0 +1,381 @@
+"""ctypes binding of the C failsafe port (``include/fs.h``) with the Python reference's signatures.
+
+Mirrors `companion.failsafe` 1:1 (float32 inside): `LateralEstimatorC` has the methods and the state of
+`companion.failsafe.LateralEstimator` (``propagate``, ``apply_update``, ``reset``, ``set_bias``,
+``estimate``) and returns the same `LateralEstimate`; `emergency_command` returns a `RateThrustCommand`;
+`step` is `companion.failsafe.supervisor.step` on the C switching logic and returns the same
+`SupervisorState` / `SupervisorActions` (the events carry no ``detail`` text: the C port reports the row and
+the reason only). The parameter structs are built from the dataclasses with the field list that generates
+``fs_generated.h`` (`codegen.fs_struct_fields`). Inputs are validated here (clear ``ValueError``) before they
+reach C.
+
+Not wired into the runtime: `companion/failsafe_runtime` runs the Python cores.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+from ctypes import POINTER, Structure, c_float, c_int32, c_uint8, c_uint32
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from companion.failsafe.emergency_controller import RateThrustCommand
+from companion.failsafe.lateral_estimator import LateralEstimate, OffboardUpdate
+from companion.failsafe.params import EmergencyParams, LateralEstimatorParams, SupervisorParams
+from companion.failsafe.supervisor import (
+    Controller,
+    Mode,
+    Reason,
+    SupervisorActions,
+    SupervisorInputs,
+    SupervisorState,
+    TransitionEvent,
+)
+
+from . import backend as _backend
+from . import codegen
+
+__all__ = [
+    "LateralEstimatorC",
+    "emergency_command",
+    "library",
+    "moment_accel_from_forces",
+    "params_struct",
+    "rate_loop_accel",
+    "step",
+]
+
+DELAY_STEPS_MAX = codegen.FS_CAPACITIES["FS_DELAY_STEPS_MAX"]
+RELAXED_CASES_MAX = codegen.FS_CAPACITIES["FS_RELAXED_CASES_MAX"]
+PROPELLERS_MAX = codegen.FS_CAPACITIES["FS_PROPELLERS_MAX"]
+ROW_COUNT = len(codegen._fsup.TRANSITIONS)
+_MODES = list(Mode)
+_CONTROLLERS = list(Controller)
+_REASONS = list(Reason)
+
+
+def _ctype(f: codegen.Field) -> Any:
+    base = {"float": c_float, "int32": c_int32, "bool": c_uint8, "uint32": c_uint32}.get(f.kind, c_int32)
+    return base * f.length if f.length else base
+
+
+def _struct(cname: str, cls: type) -> type[Structure]:
+    fields = [(f.name, _ctype(f)) for f in codegen.fs_struct_fields(cls)]
+    return type(cname, (Structure,), {"_fields_": fields})
+
+
+_PARAM_TYPES = {cls: _struct(cname, cls) for cname, cls in codegen.FS_STRUCTS}
+LateralParamsC = _PARAM_TYPES[LateralEstimatorParams]
+EmergencyParamsC = _PARAM_TYPES[EmergencyParams]
+SupervisorParamsC = _PARAM_TYPES[SupervisorParams]
+
+
+class OffboardUpdateC(Structure):
+    _fields_ = [(n, c_float) for n in ("velocity_x_m_s", "velocity_y_m_s", "pitch_rad", "roll_rad", "yaw_rad",
+                                        "height_m")]
+
+
+_ESTIMATE_FLOATS = ("roll_rad", "pitch_rad", "yaw_rad", "roll_rate_rad_s", "pitch_rate_rad_s", "velocity_x_m_s",
+                    "velocity_y_m_s", "height_m")
+
+
+class LateralEstimateC(Structure):
+    _fields_ = [*((n, c_float) for n in _ESTIMATE_FLOATS), ("steps_since_update", c_int32)]
+
+
+class LateralEstimatorStateC(Structure):
+    """``fs_lateral_estimator_t``: the state of `LateralEstimator`, same layout."""
+
+    _fields_ = [
+        ("params", LateralParamsC),
+        ("bias_rad_s", c_float * 3),
+        ("rate", c_float * 2),
+        ("angle", c_float * 2),
+        ("vel", c_float * 2),
+        ("yaw", c_float),
+        ("height", c_float),
+        ("steps_since_update", c_int32),
+        ("hist", (c_float * 5) * DELAY_STEPS_MAX),
+        ("hist_size", c_int32),
+        ("head", c_int32),
+        ("filled", c_int32),
+    ]
+
+
+class RateThrustCommandC(Structure):
+    _fields_ = [("body_rate_rad_s", c_float * 3), ("collective_m_s2", c_float), ("roll_des_rad", c_float),
+                ("pitch_des_rad", c_float)]
+
+
+class SupervisorInputsC(Structure):
+    _fields_ = [
+        ("positioning_ok", c_uint8),
+        ("last_ground_command_s", c_float),
+        ("last_update_s", c_float),
+        ("last_data_s", c_float),
+        ("roll_rad", c_float),
+        ("pitch_rad", c_float),
+        ("speed_m_s", c_float),
+        ("height_m", c_float),
+        ("failed_propellers", c_uint32),
+        ("airborne", c_uint8),
+        ("armed", c_uint8),
+    ]
+
+
+class SupervisorStateC(Structure):
+    _fields_ = [("mode", c_int32), ("entered_s", c_float), ("deadline_s", c_float), ("reason", c_int32),
+                ("failed_propellers", c_uint32), ("descent_height_m", c_float)]
+
+
+class TransitionEventC(Structure):
+    _fields_ = [("time_s", c_float), ("from_mode", c_int32), ("to_mode", c_int32), ("reason", c_int32),
+                ("row", c_int32)]
+
+
+class SupervisorActionsC(Structure):
+    _fields_ = [
+        ("mode", c_int32),
+        ("controller", c_int32),
+        ("motors_off", c_uint8),
+        ("descent_accel_m_s2", c_float),
+        ("failed_propellers", c_uint32),
+        ("time_left_s", c_float),
+        ("n_events", c_int32),
+        ("events", TransitionEventC * ROW_COUNT),
+    ]
+
+
+_declared: ctypes.CDLL | None = None
+
+
+def library() -> ctypes.CDLL:
+    """The host library with the ``fs_*`` signatures declared."""
+    global _declared
+    lib = _backend.library()
+    if _declared is lib:
+        return lib
+    P_f = POINTER(c_float)
+    P_est = POINTER(LateralEstimatorStateC)
+    P_e = POINTER(LateralEstimateC)
+    P_u = POINTER(OffboardUpdateC)
+    sigs: dict[str, tuple[Any, list[Any]]] = {
+        "fs_lateral_estimator_init": (c_int32, [P_est, POINTER(LateralParamsC), P_f]),
+        "fs_lateral_estimator_set_bias": (None, [P_est, P_f]),
+        "fs_lateral_estimator_reset": (None, [P_est, P_u, P_f]),
+        "fs_lateral_estimator_estimate": (None, [P_est, P_e]),
+        "fs_lateral_estimator_propagate": (None, [P_est, P_f, P_f, c_float, P_e]),
+        "fs_lateral_estimator_apply_update": (c_int32, [P_est, P_u, c_int32, P_e]),
+        "fs_rate_loop_accel": (None, [P_f, P_f, c_float, P_f]),
+        "fs_moment_accel_from_forces": (None, [P_f, POINTER(LateralParamsC), P_f]),
+        "fs_emergency_command": (None, [P_e, POINTER(EmergencyParamsC), c_int32, POINTER(RateThrustCommandC)]),
+        "fs_supervisor_initial_state": (None, [POINTER(SupervisorStateC), c_float]),
+        "fs_supervisor_step": (
+            None,
+            [POINTER(SupervisorStateC), POINTER(SupervisorInputsC), c_float, POINTER(SupervisorParamsC),
+             POINTER(SupervisorActionsC)],
+        ),
+        "fs_lateral_estimator_params_default": (None, [POINTER(LateralParamsC)]),
+        "fs_emergency_params_default": (None, [POINTER(EmergencyParamsC)]),
+        "fs_supervisor_params_default": (None, [POINTER(SupervisorParamsC)]),
+    }
+    for name, (res, args) in sigs.items():
+        fn = getattr(lib, name)
+        fn.restype = res
+        fn.argtypes = args
+    _declared = lib
+    return lib
+
+
+# ------------------------------------------------------------------------------------------------------
+# conversions
+# ------------------------------------------------------------------------------------------------------
+def params_struct(params: LateralEstimatorParams | EmergencyParams | SupervisorParams) -> Structure:
+    """The C struct of one failsafe parameter dataclass (same fields, float32; sets as bit masks)."""
+    s = _PARAM_TYPES[type(params)]()
+    for f in codegen.fs_struct_fields(type(params)):
+        src = "relaxed_hover_cases" if f.name == "n_relaxed_hover_cases" else f.name
+        raw = getattr(params, src)
+        if src == "relaxed_hover_cases":
+            if len(raw) > RELAXED_CASES_MAX:
+                raise ValueError(f"relaxed_hover_cases: at most {RELAXED_CASES_MAX} cases, got {len(raw)}")
+            for case in raw:
+                _mask(case, "relaxed_hover_cases")
+        val = codegen.fs_c_value(f, raw)
+        if f.length:
+            arr = getattr(s, f.name)
+            for i, v in enumerate(val):
+                arr[i] = v
+        else:
+            setattr(s, f.name, val)
+    return s
+
+
+def _mask(props: Any, name: str) -> int:
+    items = list(props)
+    if any(isinstance(i, bool) or int(i) != i or not 0 <= int(i) < PROPELLERS_MAX for i in items):
+        raise ValueError(f"{name}: propeller indices must be integers in [0, {PROPELLERS_MAX}), got {sorted(items)}")
+    return codegen.fs_propeller_mask(items)
+
+
+def _props(mask: int) -> frozenset[int]:
+    return frozenset(i for i in range(PROPELLERS_MAX) if mask >> i & 1)
+
+
+def _vec(x: ArrayLike, n: int, name: str) -> Any:
+    arr = np.asarray(x, dtype=np.float64).reshape(-1)
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must have {n} elements, got shape {np.shape(x)}")
+    return (c_float * n)(*(float(v) for v in arr))
+
+
+def _update(update: OffboardUpdate) -> OffboardUpdateC:
+    return OffboardUpdateC(*(float(getattr(update, n)) for n, _ in OffboardUpdateC._fields_))
+
+
+def _estimate_py(e: LateralEstimateC) -> LateralEstimate:
+    return LateralEstimate(**{n: float(getattr(e, n)) for n in _ESTIMATE_FLOATS},
+                           steps_since_update=int(e.steps_since_update))
+
+
+def _estimate_c(est: LateralEstimate) -> LateralEstimateC:
+    return LateralEstimateC(*(float(getattr(est, n)) for n in _ESTIMATE_FLOATS), int(est.steps_since_update))
+
+
+# ------------------------------------------------------------------------------------------------------
+# lateral estimator
+# ------------------------------------------------------------------------------------------------------
+class LateralEstimatorC:
+    """`companion.failsafe.LateralEstimator` on the C port (float32); the same methods and results."""
+
+    def __init__(self, params: LateralEstimatorParams, bias_rad_s: ArrayLike | None = None) -> None:
+        if params.delay_steps > DELAY_STEPS_MAX:
+            raise ValueError(f"delay_steps {params.delay_steps} exceeds the C capacity {DELAY_STEPS_MAX}")
+        self.params = params
+        self._lib = library()
+        self._s = LateralEstimatorStateC()
+        bias = None if bias_rad_s is None else _vec(bias_rad_s, 3, "bias_rad_s")
+        rc = self._lib.fs_lateral_estimator_init(ctypes.byref(self._s), ctypes.byref(params_struct(params)), bias)
+        if rc != 0:
+            raise ValueError(f"LateralEstimatorParams outside the C port's domain (non-finite bias?): {params}")
+
+    @property
+    def state(self) -> LateralEstimatorStateC:
+        """The raw C state (``fs_lateral_estimator_t``)."""
+        return self._s
+
+    @property
+    def bias_rad_s(self) -> NDArray[np.float64]:
+        return np.array(list(self._s.bias_rad_s), dtype=np.float64)
+
+    @property
+    def estimate(self) -> LateralEstimate:
+        out = LateralEstimateC()
+        self._lib.fs_lateral_estimator_estimate(ctypes.byref(self._s), ctypes.byref(out))
+        return _estimate_py(out)
+
+    def set_bias(self, bias_rad_s: ArrayLike) -> None:
+        self._lib.fs_lateral_estimator_set_bias(ctypes.byref(self._s), _vec(bias_rad_s, 3, "bias_rad_s"))
+
+    def reset(self, update: OffboardUpdate, rates_rad_s: ArrayLike | None = None) -> None:
+        rates = None if rates_rad_s is None else _vec(np.asarray(rates_rad_s, dtype=float)[:2], 2, "rates_rad_s")
+        self._lib.fs_lateral_estimator_reset(ctypes.byref(self._s), ctypes.byref(_update(update)), rates)
+
+    def propagate(self, gyro_rad_s: ArrayLike, model_accel_rad_s2: ArrayLike, collective_m_s2: float
+                  ) -> LateralEstimate:
+        out = LateralEstimateC()
+        self._lib.fs_lateral_estimator_propagate(
+            ctypes.byref(self._s), _vec(gyro_rad_s, 3, "gyro_rad_s"),
+            _vec(model_accel_rad_s2, 2, "model_accel_rad_s2"), float(collective_m_s2), ctypes.byref(out)
+        )
+        return _estimate_py(out)
+
+    def apply_update(self, update: OffboardUpdate, age_steps: int | None = None) -> LateralEstimate:
+        n = -1 if age_steps is None else int(age_steps)
+        if age_steps is not None and n < 0:
+            raise ValueError(f"age_steps must be >= 0, got {n}")
+        n = min(n, 2**31 - 1)
+        out = LateralEstimateC()
+        self._lib.fs_lateral_estimator_apply_update(ctypes.byref(self._s), ctypes.byref(_update(update)), n,
+                                                    ctypes.byref(out))
+        return _estimate_py(out)
+
+
+def rate_loop_accel(rate_cmd_rad_s: ArrayLike, rate_est_rad_s: ArrayLike, k_q_1_s: float) -> NDArray[np.float64]:
+    """(4.26) for (p, q) on the C port."""
+    out = (c_float * 2)()
+    library().fs_rate_loop_accel(_vec(rate_cmd_rad_s, 2, "rate_cmd_rad_s"), _vec(rate_est_rad_s, 2, "rate_est_rad_s"),
+                                 float(k_q_1_s), out)
+    return np.array(list(out), dtype=np.float64)
+
+
+def moment_accel_from_forces(forces_N: ArrayLike, params: LateralEstimatorParams) -> NDArray[np.float64]:
+    """(ṗ, q̇) from the "+" quadrocopter's forces (4.4) on the C port."""
+    out = (c_float * 2)()
+    library().fs_moment_accel_from_forces(_vec(forces_N, 4, "forces_N"), ctypes.byref(params_struct(params)), out)
+    return np.array(list(out), dtype=np.float64)
+
+
+# ------------------------------------------------------------------------------------------------------
+# emergency controller
+# ------------------------------------------------------------------------------------------------------
+def emergency_command(est: LateralEstimate, params: EmergencyParams, *, descend: bool = False) -> RateThrustCommand:
+    """`companion.failsafe.emergency_command` on the C port."""
+    out = RateThrustCommandC()
+    library().fs_emergency_command(ctypes.byref(_estimate_c(est)), ctypes.byref(params_struct(params)),
+                                   1 if descend else 0, ctypes.byref(out))
+    return RateThrustCommand(
+        body_rate_rad_s=tuple(float(v) for v in out.body_rate_rad_s),  # type: ignore[arg-type]
+        collective_m_s2=float(out.collective_m_s2),
+        roll_des_rad=float(out.roll_des_rad),
+        pitch_des_rad=float(out.pitch_des_rad),
+    )
+
+
+# ------------------------------------------------------------------------------------------------------
+# supervisor switching logic
+# ------------------------------------------------------------------------------------------------------
+def _state_c(state: SupervisorState) -> SupervisorStateC:
+    return SupervisorStateC(
+        _MODES.index(state.mode), float(state.entered_s), float(state.deadline_s),
+        0 if state.reason is None else _REASONS.index(state.reason) + 1,
+        _mask(state.failed_propellers, "state.failed_propellers"), float(state.descent_height_m),
+    )
+
+
+def _inputs_c(i: SupervisorInputs) -> SupervisorInputsC:
+    return SupervisorInputsC(
+        1 if i.positioning_ok else 0, float(i.last_ground_command_s), float(i.last_update_s), float(i.last_data_s),
+        float(i.roll_rad), float(i.pitch_rad), float(i.speed_m_s), float(i.height_m),
+        _mask(i.failed_propellers, "inputs.failed_propellers"), 1 if i.airborne else 0, 1 if i.armed else 0,
+    )
+
+
+def step(state: SupervisorState, inputs: SupervisorInputs, now_s: float, params: SupervisorParams | None = None
+         ) -> tuple[SupervisorState, SupervisorActions]:
+    """`companion.failsafe.supervisor.step` on the C switching logic (events without ``detail``)."""
+    if not isinstance(now_s, (int, float)) or math.isnan(now_s):
+        raise ValueError(f"now_s must be a number of seconds, got {now_s!r}")
+    s = _state_c(state)
+    acts = SupervisorActionsC()
+    p = params_struct(params or SupervisorParams())
+    library().fs_supervisor_step(ctypes.byref(s), ctypes.byref(_inputs_c(inputs)), float(now_s), ctypes.byref(p),
+                                 ctypes.byref(acts))
+    new = SupervisorState(
+        mode=_MODES[s.mode], entered_s=float(s.entered_s), deadline_s=float(s.deadline_s),
+        reason=None if s.reason == 0 else _REASONS[s.reason - 1], failed_propellers=_props(s.failed_propellers),
+        descent_height_m=float(s.descent_height_m),
+    )
+    events = tuple(
+        TransitionEvent(float(e.time_s), _MODES[e.from_mode], _MODES[e.to_mode], _REASONS[e.reason - 1], "", e.row)
+        for e in acts.events[: acts.n_events]
+    )
+    actions = SupervisorActions(
+        mode=_MODES[acts.mode], controller=_CONTROLLERS[acts.controller], motors_off=bool(acts.motors_off),
+        descent_accel_m_s2=float(acts.descent_accel_m_s2), failed_propellers=_props(acts.failed_propellers),
+        time_left_s=float(acts.time_left_s), events=events,
+    )
+    return new, actions
