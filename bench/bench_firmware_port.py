@@ -187,6 +187,48 @@ def replay_times() -> tuple[float, float]:
     return t_py, time.perf_counter() - t0
 
 
+def failsafe(repeat: int) -> dict[str, float]:
+    """Seconds per 800 Hz failsafe tick (propagate + supervisor step + emergency command) and per 21-step
+    delay-compensated update: C native (fs_budget_harness), C through ctypes (fs_backend), Python."""
+    from companion.failsafe import supervisor as fsup
+    from companion.failsafe.emergency_controller import emergency_command
+    from companion.failsafe.lateral_estimator import LateralEstimator, OffboardUpdate
+    from companion.failsafe.params import EmergencyParams, LateralEstimatorParams, SupervisorParams
+    from firmware_port import fs_backend as F
+
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        exe = B.build_fs_harness(Path(tmp) / "fs_harness")
+        runs: dict[str, list[float]] = {}
+        for _ in range(repeat):
+            res = subprocess.run([str(exe), "time", "16000"], capture_output=True, text=True, check=True)
+            for line in res.stdout.split("\n"):
+                if line.strip():
+                    name, ns = line.split()
+                    runs.setdefault(name, []).append(float(ns) * 1e-9)
+        out["native_tick"] = statistics.median(runs["bench_fs_tick"])
+        out["native_update"] = statistics.median(runs["bench_fs_update"])
+    lp, ep, sp = LateralEstimatorParams(), EmergencyParams(), SupervisorParams()
+    rng = np.random.default_rng(0)
+    gyro, acc = rng.normal(0, 0.3, (2000, 3)), rng.normal(0, 3, (2000, 2))
+    upd = OffboardUpdate(0.5, -0.3, 0.05, -0.02, 0.0, 1.5)
+    for label, est_cls, step, cmd in (("py", LateralEstimator, fsup.step, emergency_command),
+                                      ("ctypes", F.LateralEstimatorC, F.step, F.emergency_command)):
+        est = est_cls(lp)
+        state = [fsup.initial_state()]
+
+        def tick(n: int, est=est, state=state, step=step, cmd=cmd) -> None:
+            for k in range(n):
+                e = est.propagate(gyro[k % 2000], acc[k % 2000], 9.81)
+                inp = fsup.SupervisorInputs(False, 0.0, 0.0, 0.0, e.roll_rad, e.pitch_rad, e.speed_m_s, 1.5)
+                state[0], _ = step(state[0], inp, k * lp.dt_s, sp)
+                cmd(e, ep, descend=state[0].mode is fsup.Mode.CRASH_LANDING)
+
+        out[f"{label}_tick"] = best_of(tick, 2000, repeat)
+        out[f"{label}_update"] = best_of(lambda n, est=est: [est.apply_update(upd) for _ in range(n)], 500, repeat)
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeat", type=int, default=5)
@@ -214,6 +256,11 @@ def main() -> int:
         f"{nat['tick'] * 1e6:.2f}; Python {py['predict_accel'] * 1e6:.1f} / {py['range'] * 1e6:.1f} / "
         f"{tick_py * 1e6:.1f})"
     )
+    fs = failsafe(args.repeat)
+    for key, label in (("tick", "[P4] failsafe tick (800 Hz)"), ("update", "[P4] delayed update (N = 21)")):
+        nat_s, ct_s, py_s = fs[f"native_{key}"], fs[f"ctypes_{key}"], fs[f"py_{key}"]
+        print(f"{label:<36} {1 / nat_s:>12,.0f} {1 / ct_s:>12,.0f} {1 / py_s:>12,.0f} "
+              f"{py_s / nat_s:>8.0f}× {py_s / ct_s:>8.1f}×")
     if args.replay:
         t_py, t_c = replay_times()
         print(f"replay of a 20 s SITL hover: Python {t_py:.2f} s, C backend {t_c:.2f} s ({t_py / t_c:.1f}×)")

@@ -149,6 +149,7 @@ class SupervisorActionsC(Structure):
     ]
 
 
+_DEFAULT_SUPERVISOR = SupervisorParams()
 _declared: ctypes.CDLL | None = None
 
 
@@ -193,10 +194,24 @@ def library() -> ctypes.CDLL:
 # ------------------------------------------------------------------------------------------------------
 # conversions
 # ------------------------------------------------------------------------------------------------------
+_FIELDS = {cls: codegen.fs_struct_fields(cls) for cls in _PARAM_TYPES}
+_PARAM_CACHE: dict[Any, Structure] = {}
+
+
+def _cached_params(params: Any) -> Structure:
+    """params_struct of a (frozen, hashable) dataclass, built once; treat the result as read-only."""
+    s = _PARAM_CACHE.get(params)
+    if s is None:
+        if len(_PARAM_CACHE) > 64:
+            _PARAM_CACHE.clear()
+        s = _PARAM_CACHE[params] = params_struct(params)
+    return s
+
+
 def params_struct(params: LateralEstimatorParams | EmergencyParams | SupervisorParams) -> Structure:
     """The C struct of one failsafe parameter dataclass (same fields, float32; sets as bit masks)."""
     s = _PARAM_TYPES[type(params)]()
-    for f in codegen.fs_struct_fields(type(params)):
+    for f in _FIELDS[type(params)]:
         src = "relaxed_hover_cases" if f.name == "n_relaxed_hover_cases" else f.name
         raw = getattr(params, src)
         if src == "relaxed_hover_cases":
@@ -315,7 +330,7 @@ def rate_loop_accel(rate_cmd_rad_s: ArrayLike, rate_est_rad_s: ArrayLike, k_q_1_
 def moment_accel_from_forces(forces_N: ArrayLike, params: LateralEstimatorParams) -> NDArray[np.float64]:
     """(ṗ, q̇) from the "+" quadrocopter's forces (4.4) on the C port."""
     out = (c_float * 2)()
-    library().fs_moment_accel_from_forces(_vec(forces_N, 4, "forces_N"), ctypes.byref(params_struct(params)), out)
+    library().fs_moment_accel_from_forces(_vec(forces_N, 4, "forces_N"), ctypes.byref(_cached_params(params)), out)
     return np.array(list(out), dtype=np.float64)
 
 
@@ -325,7 +340,7 @@ def moment_accel_from_forces(forces_N: ArrayLike, params: LateralEstimatorParams
 def emergency_command(est: LateralEstimate, params: EmergencyParams, *, descend: bool = False) -> RateThrustCommand:
     """`companion.failsafe.emergency_command` on the C port."""
     out = RateThrustCommandC()
-    library().fs_emergency_command(ctypes.byref(_estimate_c(est)), ctypes.byref(params_struct(params)),
+    library().fs_emergency_command(ctypes.byref(_estimate_c(est)), ctypes.byref(_cached_params(params)),
                                    1 if descend else 0, ctypes.byref(out))
     return RateThrustCommand(
         body_rate_rad_s=tuple(float(v) for v in out.body_rate_rad_s),  # type: ignore[arg-type]
@@ -361,7 +376,7 @@ def step(state: SupervisorState, inputs: SupervisorInputs, now_s: float, params:
         raise ValueError(f"now_s must be a number of seconds, got {now_s!r}")
     s = _state_c(state)
     acts = SupervisorActionsC()
-    p = params_struct(params or SupervisorParams())
+    p = _cached_params(params or _DEFAULT_SUPERVISOR)
     library().fs_supervisor_step(ctypes.byref(s), ctypes.byref(_inputs_c(inputs)), float(now_s), ctypes.byref(p),
                                  ctypes.byref(acts))
     new = SupervisorState(
