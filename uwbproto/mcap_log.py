@@ -9,7 +9,8 @@ ns and ``sequence`` = the row index:
   shortest round-trip ``repr``; NaN as ``null``, ±∞ as ``"Infinity"`` / ``"-Infinity"``);
 - **view channels** with Foxglove well-known schemas (``foxglove.PoseInFrame``, ``foxglove.FrameTransform``,
   ``foxglove.SceneUpdate``, ``foxglove.Log``) so Foxglove / Lichtblick show poses, frames, anchors and events
-  without configuration. Readers of this project ignore them: they are derived from the raw channels.
+  without configuration. Readers of this project ignore them: they are derived from the raw channels, poses and
+  transforms at most :data:`VIEW_MAX_HZ` (enough to display; it halves the writing cost of a flight).
 
 Metadata records: ``flightlog`` (``format``, ``version``, ``meta_json`` — the whole metadata object of the
 ``.npz`` form), ``arrays`` (each array's dtype and shape, so empty streams and integer widths round-trip) and
@@ -31,8 +32,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ["MAGIC", "RawChannel", "McapLogError", "FOXGLOVE_SCHEMAS", "is_mcap", "write_mcap", "read_mcap",
-           "arrays_from_channels", "raw_schema", "pose_in_frame", "frame_transform", "anchor_scene",
-           "log_message", "software_version"]
+           "arrays_from_channels", "raw_schema", "view_indices", "VIEW_MAX_HZ", "pose_in_frame", "frame_transform",
+           "anchor_scene", "log_message", "software_version"]
 
 MAGIC = b"\x89MCAP0\r\n"
 WORLD_FRAME = "world"
@@ -114,18 +115,66 @@ def _quat_xyzw(q_wxyz: Sequence[float]) -> dict[str, float]:
     return {"x": q_wxyz[1], "y": q_wxyz[2], "z": q_wxyz[3], "w": q_wxyz[0]}
 
 
+_POSE_T = ('{"timestamp":{"sec":%d,"nsec":%d},"frame_id":%s,"pose":{"position":{"x":%r,"y":%r,"z":%r},'
+           '"orientation":{"x":%r,"y":%r,"z":%r,"w":%r}}}')
+_TF_T = ('{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":%s,"child_frame_id":%s,'
+         '"translation":{"x":%r,"y":%r,"z":%r},"rotation":{"x":%r,"y":%r,"z":%r,"w":%r}}')
+
+
+VIEW_MAX_HZ = 50.0
+"""The Foxglove pose and transform views keep at most this rate (display; the raw channels keep every sample)."""
+
+
+def view_indices(t_us: NDArray[Any], max_hz: float = VIEW_MAX_HZ) -> NDArray[np.intp]:
+    """Indices of the samples a view keeps: the first, then each one at least 1/``max_hz`` after the last kept
+    (times in µs, in order)."""
+    min_dt = round(1e6 / max_hz)
+    keep: list[int] = []
+    last = None
+    for i, t in enumerate(np.asarray(t_us, dtype=np.int64).tolist()):
+        if last is None or t - last >= min_dt:
+            keep.append(i)
+            last = t
+    return np.array(keep, dtype=np.intp)
+
+
+def _finite(*arrays: NDArray[Any]) -> bool:
+    return all(bool(np.isfinite(a).all()) for a in arrays)
+
+
+def _sec_nsec(t_us: NDArray[Any]) -> list[tuple[int, int]]:
+    t = np.maximum(np.asarray(t_us, dtype=np.int64), 0)
+    return list(zip((t // 1_000_000).tolist(), ((t % 1_000_000) * 1000).tolist(), strict=True))
+
+
 def pose_in_frame(t_us: NDArray[Any], pos_m: NDArray[Any], q_wxyz: NDArray[Any] | None,
-                  frame_id: str = WORLD_FRAME) -> list[tuple[int, dict[str, Any]]]:
-    """``foxglove.PoseInFrame`` messages (identity orientation where ``q_wxyz`` is None)."""
-    qs = q_wxyz.tolist() if q_wxyz is not None else [[1.0, 0.0, 0.0, 0.0]] * len(t_us)
+                  frame_id: str = WORLD_FRAME) -> list[tuple[int, dict[str, Any] | bytes]]:
+    """``foxglove.PoseInFrame`` messages at :func:`view_indices` (identity orientation where ``q_wxyz`` is None);
+    already JSON-encoded (a fast template) when every number is finite."""
+    q = np.asarray(q_wxyz, dtype=float) if q_wxyz is not None else np.tile([1.0, 0.0, 0.0, 0.0], (len(t_us), 1))
+    k = view_indices(t_us)
+    t_us, pos_m, q = np.asarray(t_us)[k], np.asarray(pos_m, dtype=float).reshape(-1, 3)[k], q.reshape(-1, 4)[k]
+    if _finite(pos_m, q):
+        fid = json.dumps(frame_id)
+        return [(t, (_POSE_T % (s, ns, fid, *p, qq[1], qq[2], qq[3], qq[0])).encode())
+                for t, (s, ns), p, qq in zip(t_us.tolist(), _sec_nsec(t_us), pos_m.tolist(), q.tolist(), strict=True)]
     return [(t, {"timestamp": _time(t), "frame_id": frame_id,
-                 "pose": {"position": {"x": p[0], "y": p[1], "z": p[2]}, "orientation": _quat_xyzw(q)}})
-            for t, p, q in zip(t_us.tolist(), pos_m.tolist(), qs, strict=True)]
+                 "pose": {"position": {"x": p[0], "y": p[1], "z": p[2]}, "orientation": _quat_xyzw(qq)}})
+            for t, p, qq in zip(t_us.tolist(), pos_m.tolist(), q.tolist(), strict=True)]
 
 
 def frame_transform(t_us: NDArray[Any], pos_m: NDArray[Any], q_wxyz: NDArray[Any], child: str,
-                    parent: str = WORLD_FRAME) -> list[tuple[int, dict[str, Any]]]:
-    """``foxglove.FrameTransform`` messages parent → child (translation world, rotation R_WB)."""
+                    parent: str = WORLD_FRAME) -> list[tuple[int, dict[str, Any] | bytes]]:
+    """``foxglove.FrameTransform`` messages parent → child at :func:`view_indices` (translation world, rotation
+    R_WB); already JSON-encoded when every number is finite."""
+    k = view_indices(t_us)
+    t_us = np.asarray(t_us)[k]
+    pos_m, q_wxyz = np.asarray(pos_m, dtype=float).reshape(-1, 3)[k], np.asarray(q_wxyz, dtype=float).reshape(-1, 4)[k]
+    if _finite(pos_m, q_wxyz):
+        pj, cj = json.dumps(parent), json.dumps(child)
+        return [(t, (_TF_T % (s, ns, pj, cj, *p, q[1], q[2], q[3], q[0])).encode())
+                for t, (s, ns), p, q in zip(t_us.tolist(), _sec_nsec(t_us), pos_m.tolist(), q_wxyz.tolist(),
+                                            strict=True)]
     return [(t, {"timestamp": _time(t), "parent_frame_id": parent, "child_frame_id": child,
                  "translation": {"x": p[0], "y": p[1], "z": p[2]}, "rotation": _quat_xyzw(q)})
             for t, p, q in zip(t_us.tolist(), pos_m.tolist(), q_wxyz.tolist(), strict=True)]
@@ -197,6 +246,34 @@ def _dumps(obj: Any) -> bytes:
         return json.dumps({k: _clean(v) for k, v in obj.items()}, separators=(",", ":")).encode()
 
 
+def _encode_column(a: NDArray[Any]) -> list[str] | None:
+    """Each row of ``a`` as JSON text (a fast template), or None where the slow path must do it (non-finite
+    floats, more than two dimensions)."""
+    if a.ndim > 2 or (a.dtype.kind == "f" and not np.isfinite(a).all()):
+        return None
+    if a.dtype.kind == "b":
+        a = a.astype(np.int8)
+        conv = ("false", "true")
+        if a.ndim == 1:
+            return [conv[x] for x in a.tolist()]
+        return ["[" + ",".join(conv[x] for x in row) + "]" for row in a.tolist()]
+    one = "%r" if a.dtype.kind == "f" else "%d"
+    if a.ndim == 1:
+        return [one % x for x in a.tolist()]
+    fmt = "[" + ",".join([one] * a.shape[1]) + "]"
+    return [fmt % tuple(row) for row in a.tolist()]
+
+
+def _encode_rows(ch: RawChannel, arrays: dict[str, NDArray[Any]]) -> list[bytes]:
+    cols = [_encode_column(arrays[f[1]]) for f in ch.fields]
+    if all(c is not None for c in cols):
+        tmpl = "{" + ",".join(f"{json.dumps(f[0])}:%s" for f in ch.fields) + "}"
+        return [(tmpl % parts).encode() for parts in zip(*cols, strict=True)]  # type: ignore[misc]
+    names = [f[0] for f in ch.fields]
+    return [_dumps(dict(zip(names, row, strict=True)))
+            for row in zip(*(arrays[f[1]].tolist() for f in ch.fields), strict=True)]
+
+
 def is_mcap(path: Path) -> bool:
     """True when the file starts with the MCAP magic."""
     try:
@@ -207,11 +284,11 @@ def is_mcap(path: Path) -> bool:
 
 
 def write_mcap(path: str | Path, raw: Sequence[RawChannel], arrays: dict[str, NDArray[Any]],
-               views: Iterable[tuple[str, str, list[tuple[int, dict[str, Any]]]]],
+               views: Iterable[tuple[str, str, list[tuple[int, dict[str, Any] | bytes]]]],
                metadata: dict[str, dict[str, str]]) -> Path:
     """Write an MCAP flight log: the raw channels from ``arrays``, the view channels (topic, Foxglove schema
-    name, [(t_us, message)]), and the metadata records (``arrays`` is added: each array's dtype and shape).
-    The file is written beside ``path`` and renamed into place."""
+    name, [(t_us, message dict or JSON bytes)]), and the metadata records (``arrays`` is added: each array's
+    dtype and shape). The file is written beside ``path`` and renamed into place."""
     from mcap.writer import CompressionType, Writer
 
     p = Path(path)
@@ -224,11 +301,10 @@ def write_mcap(path: str | Path, raw: Sequence[RawChannel], arrays: dict[str, ND
         for ch in raw:
             sid = w.register_schema(ch.schema, "jsonschema", json.dumps(raw_schema(ch, arrays)).encode())
             cid = w.register_channel(ch.topic, "json", sid)
-            names = [f[0] for f in ch.fields]
-            cols = [arrays[f[1]].tolist() for f in ch.fields]
-            for seq, row in enumerate(zip(*cols, strict=True)):
-                t_ns = max(int(row[0]), 0) * 1000 if ch.timed else 0
-                w.add_message(cid, t_ns, _dumps(dict(zip(names, row, strict=True))), t_ns, seq)
+            times = (np.maximum(arrays[ch.fields[0][1]].astype(np.int64), 0) * 1000).tolist() if ch.timed else None
+            for seq, data in enumerate(_encode_rows(ch, arrays)):
+                t_ns = times[seq] if times is not None else 0
+                w.add_message(cid, t_ns, data, t_ns, seq)
         schema_ids: dict[str, int] = {}
         for topic, schema, msgs in views:
             if schema not in schema_ids:
@@ -237,7 +313,7 @@ def write_mcap(path: str | Path, raw: Sequence[RawChannel], arrays: dict[str, ND
             cid = w.register_channel(topic, "json", schema_ids[schema])
             for seq, (t_us, msg) in enumerate(msgs):
                 t_ns = max(int(t_us), 0) * 1000
-                w.add_message(cid, t_ns, _dumps(msg), t_ns, seq)
+                w.add_message(cid, t_ns, msg if isinstance(msg, bytes) else _dumps(msg), t_ns, seq)
         for name, record in {**metadata, "arrays": shapes}.items():
             w.add_metadata(name, {str(k): str(v) for k, v in record.items()})
         w.finish()

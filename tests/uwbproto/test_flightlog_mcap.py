@@ -15,6 +15,7 @@ from companion.eval_cli import main as eval_main
 from sitl.flight import fly
 from sitl.scenario import load_scenario
 from uwbproto.flightlog import FlightLog, FlightLogError, load_flightlog
+from uwbproto.mcap_log import view_indices
 
 
 @pytest.fixture(scope="module")
@@ -45,6 +46,8 @@ def test_every_channel_has_its_schema_count_and_time_range(flight: FlightLog, sa
     ch = _channels(saved[1])
     t = flight
     span = lambda a: (int(a[0]), int(a[-1]))  # noqa: E731
+    tv = t.truth_t_us[view_indices(t.truth_t_us)]  # the views keep at most 50 Hz
+    sv = t.setpoint_t_us[view_indices(t.setpoint_t_us)]
     want = {
         "/imu": ("uwb.Imu", len(t.imu_t_us), *span(t.imu_t_us)),
         "/esc": ("uwb.Esc", len(t.esc_t_us), *span(t.esc_t_us)),
@@ -52,14 +55,15 @@ def test_every_channel_has_its_schema_count_and_time_range(flight: FlightLog, sa
         "/uwb": ("uwb.UwbRange", len(t.uwb_t_us), *span(t.uwb_t_us)),
         "/anchors/positions": ("uwb.AnchorPosition", len(t.anchors_pos_m), 0, 0),
         "/setpoint": ("uwb.Setpoint", len(t.setpoint_t_us), *span(t.setpoint_t_us)),
-        "/truth/pose": ("foxglove.PoseInFrame", len(t.truth_t_us), *span(t.truth_t_us)),
-        "/tf": ("foxglove.FrameTransform", len(t.truth_t_us), *span(t.truth_t_us)),
-        "/setpoint/pose": ("foxglove.PoseInFrame", len(t.setpoint_t_us), *span(t.setpoint_t_us)),
+        "/truth/pose": ("foxglove.PoseInFrame", len(tv), *span(tv)),
+        "/tf": ("foxglove.FrameTransform", len(tv), *span(tv)),
+        "/setpoint/pose": ("foxglove.PoseInFrame", len(sv), *span(sv)),
         "/anchors": ("foxglove.SceneUpdate", 1, int(t.truth_t_us[0]), int(t.truth_t_us[0])),
         "/events": ("foxglove.Log", len(t.events), *span([e["t_us"] for e in t.events])),
     }
     assert ch == want
     assert len(t.imu_t_us) == 6000 and len(t.events) >= 1  # 1 kHz IMU over 6 s, the liftoff event
+    assert len(t.truth_t_us) == 1200 and len(tv) == 300 and np.all(np.diff(tv) == 20_000)  # 200 Hz -> 50 Hz
 
 
 def test_metadata_records_make_the_log_self_describing(flight: FlightLog, saved: tuple[Path, Path]) -> None:
@@ -76,12 +80,13 @@ def test_metadata_records_make_the_log_self_describing(flight: FlightLog, saved:
 def test_foxglove_views_carry_the_truth(flight: FlightLog, saved: tuple[Path, Path]) -> None:
     with open(saved[1], "rb") as fh:
         msgs = [json.loads(m.data) for _, _, m in make_reader(fh).iter_messages(topics=["/truth/pose"])]
-    k = len(msgs) // 2
-    p, q = msgs[k]["pose"]["position"], msgs[k]["pose"]["orientation"]
+    j = len(msgs) // 2
+    k = 4 * j  # 50 Hz view of the 200 Hz truth
+    p, q = msgs[j]["pose"]["position"], msgs[j]["pose"]["orientation"]
     assert [p["x"], p["y"], p["z"]] == flight.truth_pos_m[k].tolist()
     assert [q["w"], q["x"], q["y"], q["z"]] == flight.truth_quat_wxyz[k].tolist()  # Foxglove order x, y, z, w
-    ts = msgs[k]["timestamp"]
-    assert ts["sec"] * 1_000_000 + ts["nsec"] // 1000 == int(flight.truth_t_us[k]) and msgs[k]["frame_id"] == "world"
+    ts = msgs[j]["timestamp"]
+    assert ts["sec"] * 1_000_000 + ts["nsec"] // 1000 == int(flight.truth_t_us[k]) and msgs[j]["frame_id"] == "world"
 
 
 def test_both_forms_load_to_equal_arrays(saved: tuple[Path, Path]) -> None:

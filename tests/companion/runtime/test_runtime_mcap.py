@@ -13,6 +13,7 @@ from mcap.reader import make_reader
 from companion.runtime.config import CompanionConfig, RuntimeConfig
 from companion.runtime.flightlog import KEYS, CompanionLogError, FlightRecorder, load_log
 from launcher.embedded import embedded_scenario, fly_embedded, runtime_config_for
+from uwbproto.mcap_log import view_indices
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
@@ -41,21 +42,26 @@ def test_every_channel_has_its_schema_count_and_time_range(logs: tuple[FlightRec
     def want(schema: str, t: np.ndarray) -> list:
         return [schema, len(t), int(t.min()) * 1000, int(t.max()) * 1000]
 
-    tf = np.concatenate([a["est_t_us"], a["truth_t_us"]])
+    def view(key: str) -> np.ndarray:  # the pose and transform views keep at most 50 Hz
+        return a[key][view_indices(a[key])]
+
+    tf = np.concatenate([view("est_t_us"), view("truth_t_us")])
     ev = np.array([e["t_us"] for e in rec.events])
     t0 = min(int(a["est_t_us"][0]), int(a["truth_t_us"][0]), int(a["setpoint_t_us"][0]))
     assert got == {
         "/estimate": want("uwb.Estimate", a["est_t_us"]), "/setpoint": want("uwb.CompanionSetpoint", a["setpoint_t_us"]),
         "/truth": want("uwb.CompanionTruth", a["truth_t_us"]), "/odometry": want("uwb.OdometrySent", a["odom_t_us"]),
         "/vehicle": want("uwb.VehicleStatus", a["vehicle_t_us"]), "/health": want("uwb.EstimatorHealth", a["health_t_us"]),
-        "/estimate/pose": want("foxglove.PoseInFrame", a["est_t_us"]),
-        "/truth/pose": want("foxglove.PoseInFrame", a["truth_t_us"]),
-        "/setpoint/pose": want("foxglove.PoseInFrame", a["setpoint_t_us"]),
+        "/estimate/pose": want("foxglove.PoseInFrame", view("est_t_us")),
+        "/truth/pose": want("foxglove.PoseInFrame", view("truth_t_us")),
+        "/setpoint/pose": want("foxglove.PoseInFrame", view("setpoint_t_us")),
         "/tf": want("foxglove.FrameTransform", tf), "/anchors": ["foxglove.SceneUpdate", 1, t0 * 1000, t0 * 1000],
         "/events": want("foxglove.Log", ev),
     }
     # a real flight: estimates at the record rate, setpoints at 50 Hz, a few events (link up, take-off, ...)
     assert len(a["est_t_us"]) > 500 and len(a["setpoint_t_us"]) > 100 and len(ev) >= 2
+    vt = view("truth_t_us")  # 200 Hz truth shown at 50 Hz over the 12 s
+    assert len(a["truth_t_us"]) > 2000 and abs(len(vt) - 50 * (vt[-1] - vt[0]) * 1e-6) <= 2
 
 
 def test_metadata_and_scene_describe_the_run(logs: tuple[FlightRecorder, Path, Path]) -> None:
