@@ -242,21 +242,11 @@ def _load_meta(data: Any, path: Path) -> dict[str, Any]:
     return meta
 
 
-class _Arrays(dict):  # type: ignore[type-arg]
-    """The arrays of an MCAP log, used like the ``NpzFile`` of the ``.npz`` form."""
-
-    def __enter__(self) -> _Arrays:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        return None
-
-
-def _load_mcap(path: Path) -> _Arrays:
+def _load_mcap(path: Path) -> mcap_log.LogArrays:
     chans, meta = mcap_log.read_mcap(path, [c.topic for c in MCAP_RAW])
     if "flightlog" not in meta or "meta_json" not in meta["flightlog"]:
         raise FlightLogError(f"{path}: not a flight log (MCAP without a 'flightlog' metadata record)")
-    data = _Arrays(mcap_log.arrays_from_channels(path, MCAP_RAW, chans, meta))
+    data = mcap_log.arrays_from_channels(path, MCAP_RAW, chans, meta)
     data["meta_json"] = np.frombuffer(meta["flightlog"]["meta_json"].encode("utf-8"), dtype=np.uint8)
     return data
 

@@ -32,8 +32,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ["MAGIC", "RawChannel", "McapLogError", "FOXGLOVE_SCHEMAS", "is_mcap", "write_mcap", "read_mcap",
-           "arrays_from_channels", "raw_schema", "view_indices", "VIEW_MAX_HZ", "pose_in_frame", "frame_transform",
-           "anchor_scene", "log_message", "software_version"]
+           "arrays_from_channels", "LogArrays", "raw_schema", "view_indices", "VIEW_MAX_HZ", "pose_in_frame",
+           "frame_transform", "anchor_scene", "log_message", "software_version"]
 
 MAGIC = b"\x89MCAP0\r\n"
 WORLD_FRAME = "world"
@@ -353,12 +353,23 @@ def read_mcap(path: str | Path, topics: Iterable[str] | None = None
     return out, meta
 
 
+class LogArrays(dict):  # type: ignore[type-arg]
+    """The arrays of an MCAP log by key, usable like the ``NpzFile`` of the ``.npz`` form (``in``, ``[]``,
+    ``with``)."""
+
+    def __enter__(self) -> LogArrays:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
 def arrays_from_channels(path: Path, raw: Sequence[RawChannel], chans: dict[str, tuple[str, list[dict[str, Any]]]],
-                         meta: dict[str, dict[str, str]]) -> dict[str, NDArray[Any]]:
+                         meta: dict[str, dict[str, str]]) -> LogArrays:
     """Rebuild the arrays of the raw channels (dtype and trailing shape from the ``arrays`` metadata record).
     A key absent from the file is absent from the result (the format's reader decides whether it may be)."""
     shapes = meta.get("arrays", {})
-    out: dict[str, NDArray[Any]] = {}
+    out = LogArrays()
     for ch in raw:
         msgs = chans.get(ch.topic, ("", []))[1]
         for name, key, _ in ch.fields:

@@ -295,21 +295,11 @@ class CompanionLog:
         return self.arrays["truth_t_us"].size > 0
 
 
-class _Arrays(dict):  # type: ignore[type-arg]
-    """The arrays of an MCAP log, used like the ``NpzFile`` of the ``.npz`` form."""
-
-    def __enter__(self) -> _Arrays:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        return None
-
-
-def _load_mcap(p: Path) -> _Arrays:
+def _load_mcap(p: Path) -> mcap_log.LogArrays:
     chans, meta = mcap_log.read_mcap(p, [c.topic for c in MCAP_RAW])
     if "flightlog" not in meta or "meta_json" not in meta["flightlog"]:
         raise CompanionLogError(f"{p}: not a companion flight log (MCAP without a 'flightlog' metadata record)")
-    data = _Arrays(mcap_log.arrays_from_channels(p, MCAP_RAW, chans, meta))
+    data = mcap_log.arrays_from_channels(p, MCAP_RAW, chans, meta)
     data["meta_json"] = np.frombuffer(meta["flightlog"]["meta_json"].encode("utf-8"), dtype=np.uint8)
     return data
 
