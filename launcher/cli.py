@@ -5,11 +5,11 @@
     uwb-companion fly --speed 1                         # embedded on the wall clock (watch with uwb-monitor)
     uwb-companion fly --connect udpin://0.0.0.0:14540 --config vehicle.toml   # PX4's onboard port
 
-At the end it prints a summary (estimation error vs truth when the vehicle is simulated, tracking error,
-rates, lateness) and writes the flight log (``.npz`` and/or MCAP with ``--log-format``, companion/runtime/README.md "Flight log"), a PNG (truth,
-estimate, ±3σ, setpoint) and the summary as JSON. Exit status: 0 flight completed (or stopped), 1 the flight
-failed, was interrupted by the autopilot, or (embedded) the simulated vehicle crashed, 2 bad arguments or
-configuration, 3 no vehicle / no telemetry.
+At the end it prints a summary (estimation error vs truth when the vehicle is simulated, tracking error, rates,
+lateness) and writes the flight log (``.npz`` and/or MCAP with ``--log-format``; companion/runtime/README.md
+"Flight log"), a PNG (truth, estimate, ±3σ, setpoint) and the summary as JSON. Exit status: 0 flight completed (or
+stopped), 1 the flight failed, was interrupted by the autopilot, or (embedded) the simulated vehicle crashed, 2 bad
+arguments or configuration, 3 no vehicle / no telemetry.
 """
 
 from __future__ import annotations
