@@ -17,6 +17,7 @@ import asyncio
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 from sitl.fc.stack import FlightStack, FlightStackConfig
 from sitl.mavlink.endpoint import MavlinkEndpoint
@@ -32,6 +33,7 @@ from sitl.mavlink.transport import (
 )
 from sitl.mavlink.vehicle_interface import GeoPoint, GroundTruth
 from sitl.scenario import FaultEvent, Scenario
+from sitl.ulog import VehicleLogger
 from sitl.vehicle import SimVehicle
 from uwbproto.framing import signing_timestamp_from_unix
 
@@ -47,12 +49,16 @@ class SitlInstance:
     state file that keeps the signing timestamp (and a key set by SETUP_SIGNING, which then wins) across
     restarts, constructed with the configured key (else the signing clock starts at the wall clock);
     ``setup_signing_links`` the links on which SETUP_SIGNING is honoured (default: the GCS link).
+
+    ``log_dir``: write a ULog (``log_NNN.ulg``, :class:`sitl.ulog.VehicleLogger`) per armed period there and serve
+    the finished ones over MAVLink's log protocol; None (the default) logs nothing. :meth:`close_log` closes the
+    one being written (a shell calls it on shutdown).
     """
 
     def __init__(self, scenario: Scenario, *, instance: int = 0,
                  param_overrides: dict[str, float] | None = None, speed_factor: float = 1.0,
                  signing_key: bytes | None = None, signing_state: SigningStateFile | None = None,
-                 setup_signing_links: tuple[str, ...] = ("gcs",)) -> None:
+                 setup_signing_links: tuple[str, ...] = ("gcs",), log_dir: str | Path | None = None) -> None:
         self.scenario = scenario
         self.instance = instance
         overrides = dict(scenario.px4.params)
@@ -90,6 +96,10 @@ class SitlInstance:
                                         signing_store=signing_state, setup_signing_links=setup_signing_links,
                                         extra_rates_hz={"onboard": {"HIL_STATE_QUATERNION": 25.0}})
         self.endpoint.gcs_heartbeat_timeout_us = round(self.endpoint.gcs_heartbeat_timeout_us * speed_factor)
+        self.logger = (VehicleLogger(log_dir, self.params, system_id=self.params.get_int("MAV_SYS_ID"))
+                       if log_dir is not None else None)
+        if self.logger is not None:
+            self.endpoint.log_service.store = self.logger
         self._anchor_ids = [a.id for a in scenario.anchors]
         self._sigma_uwb = scenario.uwb.sigma_m
         self.events: list[str] = []
@@ -130,6 +140,12 @@ class SitlInstance:
             status = self.endpoint.gcs_link_status(t)
             st.set_link_status(status.gcs_connected, status.last_gcs_heartbeat_us)
         self.vehicle.set_rotor_commands(st.tick(t))
+        if self.logger is not None:
+            self.logger.on_step(t, st)
+
+    def close_log(self) -> Path | None:
+        """Close the ULog being written, if any (shutdown while armed); returns its path."""
+        return self.logger.close() if self.logger is not None else None
 
     def advance_to(self, t_us: int) -> int:
         """Step until the vehicle's time reaches ``t_us``; returns the number of steps."""

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from sitl.mavlink.commands import CommandService
+from sitl.mavlink.log_service import LogService
 from sitl.mavlink.mission import MissionService
 from sitl.mavlink.outbox import Out
 from sitl.mavlink.params import ParameterTable, ParamService
@@ -165,6 +166,7 @@ class MavlinkEndpoint:
                                        second_ack_delay_us=second_ack_delay_us)
         self.param_service = ParamService(params, self.system_id, self.component_id, tuple(self.links))
         self.mission = MissionService(self.system_id, self.component_id, vehicle)
+        self.log_service = LogService(self.system_id, self.component_id)  # the shell sets its store
         self.statustext_requires_gcs = statustext_requires_gcs
         # a link counts as GCS-connected until this long after its last GCS heartbeat (PX4: 2.5 s; a launcher
         # running faster than real time scales it, as PX4's SITL scripts scale the link-loss parameters)
@@ -329,6 +331,8 @@ class MavlinkEndpoint:
             return self.param_service.on_message(rec, lk.name, now_us)
         if kind in MissionService.HANDLED:
             return self.mission.on_message(rec, lk.name, now_us)
+        if kind in LogService.HANDLED:
+            return self.log_service.on_message(rec, lk.name, now_us)
         if kind == "PING":
             if msg.target_system == 0 and msg.target_component == 0:
                 return [Out(lk.name, msg=d.MAVLink_ping_message(msg.time_usec, msg.seq, rec.sysid, rec.compid))]
@@ -363,6 +367,7 @@ class MavlinkEndpoint:
         outs += self.commands.on_tick(now_us)
         outs += self.param_service.on_tick(now_us)
         outs += self.mission.on_tick(now_us)
+        outs += self.log_service.on_tick(now_us)
         if self._reached_repeats_left > 0 and now_us >= self._reached_next_us:
             self._reached_repeats_left -= 1
             self._reached_next_us += REACHED_REPEAT_INTERVAL_US
