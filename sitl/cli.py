@@ -106,8 +106,11 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         state = SigningStateFile(state_path, configured_key=key) if state_path else None
     except SigningFileError as err:
         raise ConfigError(str(err)) from None
-    instance = SitlInstance(scenario, instance=args.instance, speed_factor=args.speed, signing_key=key,
-                            signing_state=state, setup_signing_links=setup_links)
+    try:
+        instance = SitlInstance(scenario, instance=args.instance, speed_factor=args.speed, signing_key=key,
+                                signing_state=state, setup_signing_links=setup_links, log_dir=args.log_dir)
+    except OSError as err:
+        raise ConfigError(f"--log-dir {args.log_dir}: {err.strerror or err}") from None
     for name, value in params.items():
         if name not in instance.params:
             raise ConfigError(f"--param {name}: not a PX4 v1.16 parameter")
@@ -126,6 +129,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         if instance.endpoint.signing is not None:
             print("  MAVLink 2 signing required: unsigned frames are refused except RADIO_STATUS, ADSB_VEHICLE, "
                   "COLLISION")
+        if instance.logger is not None:
+            print(f"  ULog: one log_NNN.ulg per armed period in {instance.logger.log_dir} (MAVLink log download)")
         print("  Ctrl-C to stop", flush=True)
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
@@ -142,6 +147,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
                 await stop.wait()
         finally:
             await server.close()
+            closed = instance.close_log()
+            if closed is not None:
+                print(f"uwb-sitl: closed the log of the armed period, {closed}", flush=True)
         print(f"uwb-sitl: stopped at t = {instance.now_us / 1e6:.1f} s", flush=True)
         report = instance.endpoint.signing_report()
         if instance.endpoint.signing is not None or any(v["signed"] for v in report.values()):
@@ -186,6 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
     srv.add_argument("--gcs-remote-port", type=int, help="where the GCS link sends until a GCS talks to it "
                      "(default 14550, as PX4)")
     srv.add_argument("--duration", type=float, help="stop after this many wall-clock seconds")
+    srv.add_argument("--log-dir", metavar="DIR", help="write a ULog (log_NNN.ulg) per armed period to DIR and serve "
+                     "them over MAVLink's log protocol (default: no logging)")
     srv.add_argument("--signing-key", metavar="FILE", help="require MAVLink 2 signing with the 32-byte key in FILE "
                      "(64 hex digits, readable by its owner only)")
     srv.add_argument("--signing-state", metavar="FILE", help="signing state file: the timestamp, and a key set by "
