@@ -89,6 +89,18 @@ def build_parser() -> argparse.ArgumentParser:
                      help="flight log as .npz, as MCAP (Foxglove / Lichtblick, docs/flightlog.md) or both "
                           "(default npz)")
     fly.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    camp = sub.add_parser(
+        "campaign", help="a seeded Monte Carlo study of embedded flights on dask.distributed (docs/campaigns.md)",
+        description="Run scenarios x fault variations x seeds of embedded lockstep flights on a dask cluster "
+                    "(a LocalCluster, one worker process per core, or --scheduler); results are stored as "
+                    "they finish (a rerun skips finished runs), then aggregated into report.json and "
+                    "report.png.")
+    camp.add_argument("campaign", metavar="CAMPAIGN.toml", help="the campaign file (docs/campaigns.md)")
+    camp.add_argument("--out", default="out/campaign", metavar="DIR",
+                      help="folder for runs.jsonl and the report (default out/campaign)")
+    camp.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler, e.g. tcp://host:8786")
+    camp.add_argument("--workers", type=int, metavar="N", help="LocalCluster worker processes (default: cores)")
+    camp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     return ap
 
 
@@ -371,6 +383,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "fly":
             return _cmd_fly(args)
+        if args.command == "campaign":
+            from launcher.campaign import main_campaign
+
+            return main_campaign(args.campaign, args.out, args.scheduler, args.workers, args.quiet)
     except (ConfigError, ValueError) as err:
         print(f"uwb-companion: {str(err).splitlines()[0]}", file=sys.stderr)
         return 2

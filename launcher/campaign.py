@@ -1,0 +1,486 @@
+"""``uwb-companion campaign CAMPAIGN.toml``: a seeded Monte Carlo study of embedded flights on dask.distributed.
+
+A campaign is scenarios x fault variations x seeds; every combination is one **run**: the embedded lockstep
+flight of `launcher.embedded` (the same `embedded_scenario` / `runtime_config_for` / `fly_embedded` that
+``uwb-companion fly`` uses), bit-reproducible for its seed, reduced to the numbers of its run summary
+(`companion.runtime.summary.summarize`: estimation error per axis, the flight's outcome, the failsafe's
+transitions, whether the simulated vehicle crashed).
+
+The runs are submitted to a dask.distributed cluster — a `LocalCluster` with one single-threaded worker process
+per core by default, or an existing scheduler — with ``retries=`` for runs that raise; a run whose worker
+process dies is rescheduled by the scheduler onto another worker. Every finished run is appended as one JSON
+line to ``OUT/runs.jsonl`` as soon as it arrives (resumable: a rerun skips the runs already there); at the end
+``OUT/report.json`` and ``OUT/report.png`` aggregate all runs (error CDFs per axis, outcomes, failsafe
+transitions, crashes, the worst runs with their seeds). docs/campaigns.md describes the campaign file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+import tomllib
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+__all__ = ["CampaignError", "RunSpec", "Campaign", "load_campaign", "parse_campaign", "run_one",
+           "run_campaign", "read_results", "build_report", "RESULTS_NAME", "SUMMARY_KEYS"]
+
+RESULTS_NAME = "runs.jsonl"
+#: the keys of a run record that are the flight's numbers (bit-reproducible); the rest is bookkeeping
+SUMMARY_KEYS = ("outcome", "reason", "crashed", "sim_s", "estimation_error", "within_3sigma",
+                "tracking_norm_rms_m", "failsafe_transitions", "vehicle_events")
+
+_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: the worker processes of our LocalCluster: no statistical profiler (it samples the task thread's stack every
+#: 10 ms and holds the GIL doing so: a lockstep flight ran 3-4x slower with it)
+_WORKER_ENV = {**_THREAD_ENV, "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False"}
+
+
+class CampaignError(ValueError):
+    """A bad campaign file or option (one line, names the key)."""
+
+
+# -- the campaign file --------------------------------------------------------------------------------------
+
+_KEYS: dict[str, dict[str, type | tuple[type, ...]]] = {
+    "campaign": {"name": str, "scenarios": list, "seeds": list, "first_seed": int, "n_seeds": int},
+    "run": {"duration_s": (int, float), "hover_s": (int, float), "max_sim_s": (int, float), "laps": int,
+            "estimator": str, "failsafe": str},
+    "dask": {"retries": int, "n_workers": int},
+}
+_VARIATION_KEYS: dict[str, type | tuple[type, ...]] = {"name": str, "faults": list, "link_cuts_s": list}
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a campaign: plain data (it travels to the worker)."""
+
+    run_id: str
+    scenario: str
+    variation: str
+    seed: int
+    faults: tuple[dict[str, Any], ...] = ()
+    link_cuts_s: tuple[tuple[float, float], ...] = ()
+    duration_s: float | None = None
+    hover_s: float | None = None
+    max_sim_s: float | None = None
+    laps: int | None = None
+    estimator: str = "python"
+    failsafe: bool = True
+
+    def replay_command(self) -> str:
+        """The ``uwb-companion fly`` command of the same scenario and seed (see docs/campaigns.md for what it
+        does not carry over: fault variations and ``max_sim_s``)."""
+        parts = ["uwb-companion fly", f"--scenario {self.scenario}", f"--seed {self.seed}"]
+        if self.duration_s is not None:
+            parts.append(f"--duration {self.duration_s:g}")
+        if self.hover_s is not None:
+            parts.append(f"--hover {self.hover_s:g}")
+        if self.laps is not None:
+            parts.append(f"--laps {self.laps}")
+        parts += [f"--link-cut {a:g}:{d:g}" for a, d in self.link_cuts_s]
+        if self.estimator != "python":
+            parts.append(f"--estimator {self.estimator}")
+        if not self.failsafe:
+            parts.append("--failsafe off")
+        return " ".join(parts)
+
+
+@dataclass(frozen=True)
+class Campaign:
+    name: str
+    runs: tuple[RunSpec, ...]
+    retries: int = 2
+    n_workers: int | None = None
+    source: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    """Read and validate a campaign file (every run's scenario is loaded, so a bad fault fails here)."""
+    p = Path(path)
+    try:
+        doc = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise CampaignError(f"campaign file {p}: not found") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise CampaignError(f"campaign file {p}: {' '.join(str(err).split())}") from None
+    return parse_campaign(doc, str(p))
+
+
+def _check(table: Any, where: str, keys: dict[str, type | tuple[type, ...]], src: str) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise CampaignError(f"{src}: [{where}] must be a table")
+    for k, v in table.items():
+        if k not in keys:
+            raise CampaignError(f"{src}: unknown key '{where}.{k}' (known: {', '.join(keys)})")
+        t = keys[k]
+        if isinstance(v, bool) or not isinstance(v, t):
+            raise CampaignError(f"{src}: '{where}.{k}' has the wrong type ({type(v).__name__})")
+    return table
+
+
+def parse_campaign(doc: dict[str, Any], source: str = "<campaign>") -> Campaign:
+    """A `Campaign` from a parsed TOML document; unknown keys are refused (one line naming the key)."""
+    from sitl.scenario import ScenarioError
+
+    for k in doc:
+        if k not in (*_KEYS, "variation"):
+            raise CampaignError(f"{source}: unknown key '{k}' (known: campaign, run, variation, dask)")
+    camp = _check(doc.get("campaign", {}), "campaign", _KEYS["campaign"], source)
+    run = _check(doc.get("run", {}), "run", _KEYS["run"], source)
+    dsk = _check(doc.get("dask", {}), "dask", _KEYS["dask"], source)
+    variations = doc.get("variation", [{"name": "nominal"}])
+    if not isinstance(variations, list) or not variations:
+        raise CampaignError(f"{source}: [[variation]] must be an array of tables")
+    vars_ = [_check(v, f"variation[{i}]", _VARIATION_KEYS, source) for i, v in enumerate(variations)]
+    scenarios = camp.get("scenarios", ["hover"])
+    if not scenarios or not all(isinstance(s, str) and s for s in scenarios):
+        raise CampaignError(f"{source}: 'campaign.scenarios' must be a non-empty list of scenario names or paths")
+    if "seeds" in camp and ("first_seed" in camp or "n_seeds" in camp):
+        raise CampaignError(f"{source}: give 'campaign.seeds' or 'campaign.first_seed'/'n_seeds', not both")
+    if "seeds" in camp:
+        seeds = camp["seeds"]
+        if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
+            raise CampaignError(f"{source}: 'campaign.seeds' must be a non-empty list of integers >= 0")
+    else:
+        first, n = camp.get("first_seed", 1), camp.get("n_seeds", 1)
+        if first < 0 or n < 1:
+            raise CampaignError(f"{source}: 'campaign.first_seed' must be >= 0 and 'campaign.n_seeds' >= 1")
+        seeds = list(range(first, first + n))
+    if len(set(seeds)) != len(seeds):
+        raise CampaignError(f"{source}: 'campaign.seeds' has duplicates")
+    for k in ("duration_s", "hover_s", "max_sim_s"):
+        if k in run and not (math.isfinite(run[k]) and run[k] > 0):
+            raise CampaignError(f"{source}: 'run.{k}' must be > 0")
+    if run.get("failsafe", "on") not in ("on", "off"):
+        raise CampaignError(f"{source}: 'run.failsafe' must be \"on\" or \"off\"")
+    from companion.runtime.config import ESTIMATOR_BACKENDS
+
+    if run.get("estimator", "python") not in ESTIMATOR_BACKENDS:
+        raise CampaignError(f"{source}: 'run.estimator' must be one of {', '.join(ESTIMATOR_BACKENDS)}")
+    if dsk.get("retries", 2) < 0 or dsk.get("n_workers", 1) < 1:
+        raise CampaignError(f"{source}: 'dask.retries' must be >= 0 and 'dask.n_workers' >= 1")
+    names = [str(v.get("name", f"v{i}")) for i, v in enumerate(vars_)]
+    if len(set(names)) != len(names):
+        raise CampaignError(f"{source}: variation names must be unique")
+    runs: list[RunSpec] = []
+    for scen in scenarios:
+        for name, var in zip(names, vars_, strict=True):
+            cuts = []
+            for c in var.get("link_cuts_s", []):
+                if not (isinstance(c, list) and len(c) == 2 and all(isinstance(x, int | float) for x in c)
+                        and c[0] >= 0 and c[1] > 0):
+                    raise CampaignError(f"{source}: variation '{name}': link_cuts_s entries are [start_s, "
+                                        "duration_s] with start >= 0, duration > 0")
+                cuts.append((float(c[0]), float(c[1])))
+            faults = tuple(dict(f) for f in var.get("faults", []))
+            for seed in seeds:
+                spec = RunSpec(f"{Path(scen).stem}/{name}/seed{seed}", scen, name, int(seed), faults,
+                               tuple(cuts), run.get("duration_s"), run.get("hover_s"), run.get("max_sim_s"),
+                               run.get("laps"), run.get("estimator", "python"), run.get("failsafe", "on") == "on")
+                runs.append(spec)
+            try:  # validate the scenario with this variation's faults once, before any run starts
+                _scenario(runs[-1])
+            except (ScenarioError, ValueError) as err:
+                raise CampaignError(f"{source}: scenario {scen!r}, variation '{name}': "
+                                    f"{str(err).splitlines()[0]}") from None
+    return Campaign(str(camp.get("name", Path(source).stem)), tuple(runs), int(dsk.get("retries", 2)),
+                    dsk.get("n_workers"), source)
+
+
+# -- one run ------------------------------------------------------------------------------------------------
+
+def _scenario(spec: RunSpec) -> Any:
+    from launcher.embedded import embedded_scenario
+
+    overrides: dict[str, Any] = {"faults": [dict(f) for f in spec.faults]} if spec.faults else {}
+    return embedded_scenario(spec.scenario, seed=spec.seed, duration_s=spec.duration_s, overrides=overrides)
+
+
+def _finite(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {str(k): _finite(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_finite(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def run_one(spec: RunSpec) -> dict[str, Any]:
+    """Fly one run (embedded, lockstep) and return its record: plain JSON-able data."""
+    for k, v in _THREAD_ENV.items():
+        os.environ.setdefault(k, v)
+    from companion.runtime.config import CompanionConfig, RuntimeConfig
+    from companion.runtime.flightlog import CompanionLog, FlightRecorder
+    from companion.runtime.summary import summarize
+    from launcher.embedded import failsafe_config_for, fly_embedded, runtime_config_for
+
+    scenario = _scenario(spec)
+    base = RuntimeConfig(companion=CompanionConfig(telemetry=False, estimator=spec.estimator))
+    cfg = runtime_config_for(scenario, base, hover_s=spec.hover_s, laps=spec.laps)
+    kw: dict[str, Any] = {}
+    if spec.failsafe:
+        from companion.failsafe_runtime import FailsafeTask
+
+        fs = failsafe_config_for(scenario)
+        if fs.enabled:
+            cfg = replace(cfg, companion=replace(cfg.companion, failsafe_hz=fs.rate_hz))
+            kw["failsafe"] = FailsafeTask(fs)
+    recorder = FlightRecorder()
+    res = fly_embedded(scenario, cfg, recorder=recorder, link_cuts_s=spec.link_cuts_s, max_sim_s=spec.max_sim_s,
+                       companion_kwargs=kw)
+    log = CompanionLog({**recorder.meta, "events": recorder.events}, recorder.arrays())
+    summary = summarize(log)
+    out = res.report.outcome
+    est = summary.estimation
+    timeline = kw["failsafe"].report()["timeline"] if kw else []
+    rec = {
+        "run_id": spec.run_id, "scenario": spec.scenario, "variation": spec.variation, "seed": spec.seed,
+        "outcome": out.phase.value if out is not None else None, "reason": out.reason if out is not None else "",
+        "crashed": res.crashed, "sim_s": res.sim_s,
+        "estimation_error": est.as_dict() if est is not None and est.n else None,
+        "within_3sigma": list(summary.within_3sigma) if summary.within_3sigma else None,
+        "tracking_norm_rms_m": summary.tracking_norm_rms_m,
+        "failsafe_transitions": [{"t_us": e["t_us"], "from": e["from"], "to": e["to"], "reason": e["reason"]}
+                                 for e in timeline],
+        "vehicle_events": [[t, k, d] for t, k, d in res.vehicle_events],
+        "wall_s": res.wall_s, "worker_pid": os.getpid(),
+        "replay": spec.replay_command(),
+    }
+    return _finite(rec)
+
+
+# -- results file -------------------------------------------------------------------------------------------
+
+def read_results(out_dir: str | Path) -> dict[str, dict[str, Any]]:
+    """The finished runs in ``OUT/runs.jsonl`` by run id (a torn last line, from a killed client, is ignored)."""
+    p = Path(out_dir) / RESULTS_NAME
+    done: dict[str, dict[str, Any]] = {}
+    if not p.exists():
+        return done
+    for line in p.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(rec, dict) and "run_id" in rec:
+            done[rec["run_id"]] = rec
+    return done
+
+
+def _append(out_dir: Path, rec: dict[str, Any]) -> None:
+    with open(out_dir / RESULTS_NAME, "a") as fh:
+        fh.write(json.dumps(rec, sort_keys=True) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+# -- the cluster --------------------------------------------------------------------------------------------
+
+def _attempts_on_scheduler(dask_scheduler: Any, keys: list[str], retries: int) -> dict[str, int]:
+    """Attempts per task: 1 + worker deaths while it ran (``suspicious``) + retries spent on exceptions."""
+    out = {}
+    for k in keys:
+        ts = dask_scheduler.tasks.get(k)
+        if ts is not None:
+            out[k] = 1 + int(ts.suspicious) + max(0, retries - int(ts.retries or 0))
+    return out
+
+
+def run_campaign(campaign: Campaign, out_dir: str | Path, *, scheduler: str | None = None,
+                 n_workers: int | None = None, client: Any = None, progress: bool = True,
+                 on_result: Callable[[dict[str, Any], Any], None] | None = None) -> dict[str, Any]:
+    """Run every unfinished run of ``campaign`` on dask, append each record as it finishes, write the report.
+
+    ``client``: an existing `distributed.Client`; else ``scheduler`` (an address) or a fresh `LocalCluster` of
+    ``n_workers`` single-threaded processes (default: the campaign's, else one per core).
+    ``on_result(record, client)`` is called on the client for each finished run (tests kill workers from it).
+    Returns the report (also written to ``OUT/report.json`` and ``OUT/report.png``).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    done = read_results(out)
+    todo = [r for r in campaign.runs if r.run_id not in done]
+    stats = {"skipped": len(campaign.runs) - len(todo), "ran": 0, "retried_runs": 0, "extra_attempts": 0}
+    wall0 = time.perf_counter()
+    if todo:
+        own: list[Any] = []
+        try:
+            if client is None:
+                from distributed import Client, LocalCluster
+
+                if scheduler:
+                    client = Client(scheduler)
+                else:
+                    n = n_workers or campaign.n_workers or os.cpu_count() or 1
+                    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                           dashboard_address=None, env=dict(_WORKER_ENV),
+                                           silence_logs=40)
+                    own.append(cluster)
+                    client = Client(cluster)
+                own.insert(0, client)
+            _submit_all(campaign, todo, out, client, stats, progress, on_result)
+        finally:
+            for o in own:
+                o.close()
+    stats["wall_s"] = time.perf_counter() - wall0
+    report = build_report(campaign, read_results(out), stats)
+    (out / "report.json").write_text(json.dumps(report, indent=1, sort_keys=True))
+    plot_report(report, out / "report.png")
+    return report
+
+
+def _submit_all(campaign: Campaign, todo: list[RunSpec], out: Path, client: Any, stats: dict[str, Any],
+                progress: bool, on_result: Callable[[dict[str, Any], Any], None] | None) -> None:
+    from distributed import as_completed
+    from tqdm import tqdm
+
+    futures = {client.submit(run_one, spec, key=f"campaign-{campaign.name}-{spec.run_id}", pure=False,
+                             retries=campaign.retries): spec for spec in todo}
+    bar = tqdm(total=len(campaign.runs), initial=len(campaign.runs) - len(todo), unit="run", file=sys.stderr,
+               disable=not progress, desc=campaign.name)
+    try:
+        for fut in as_completed(futures):
+            rec = fut.result()
+            try:
+                att = client.run_on_scheduler(_attempts_on_scheduler, keys=[fut.key],
+                                              retries=campaign.retries).get(fut.key, 1)
+            except Exception:  # noqa: BLE001 - bookkeeping only (a scheduler without the task state)
+                att = 1
+            rec["attempts"] = att
+            if att > 1:
+                stats["retried_runs"] += 1
+                stats["extra_attempts"] += att - 1
+            _append(out, rec)
+            stats["ran"] += 1
+            bar.update(1)
+            if on_result is not None:
+                on_result(rec, client)
+            del futures[fut]
+    finally:
+        bar.close()
+        for fut in futures:
+            fut.cancel()
+
+
+# -- the report ---------------------------------------------------------------------------------------------
+
+def _norm_rms(rec: dict[str, Any]) -> float:
+    e = rec.get("estimation_error")
+    if not e or any(v is None for v in e["rms_m"]):
+        return math.inf
+    return math.sqrt(sum(v * v for v in e["rms_m"]))
+
+
+def build_report(campaign: Campaign, results: dict[str, dict[str, Any]], stats: dict[str, Any] | None = None,
+                 n_worst: int = 5) -> dict[str, Any]:
+    """The aggregate of the campaign's runs (in the campaign's order, whatever order they finished in)."""
+    recs = [results[r.run_id] for r in campaign.runs if r.run_id in results]
+    missing = [r.run_id for r in campaign.runs if r.run_id not in results]
+    rms = {ax: sorted(rec["estimation_error"]["rms_m"][i] for rec in recs
+                      if rec.get("estimation_error") and rec["estimation_error"]["rms_m"][i] is not None)
+           for i, ax in enumerate("xyz")}
+    fs_final = Counter(rec["failsafe_transitions"][-1]["to"] if rec["failsafe_transitions"] else "normal"
+                       for rec in recs)
+    worst = sorted(recs, key=lambda r: (not r["crashed"], -_norm_rms(r), r["run_id"]))[:n_worst]
+    return {
+        "campaign": campaign.name, "source": campaign.source, "n_runs": len(campaign.runs),
+        "n_finished": len(recs), "missing": missing,
+        "crashes": sum(1 for r in recs if r["crashed"]),
+        "outcomes": dict(sorted(Counter(str(r["outcome"]) for r in recs).items())),
+        "failsafe_final_state": dict(sorted(fs_final.items())),
+        "failsafe_runs_with_transitions": sum(1 for r in recs if r["failsafe_transitions"]),
+        "estimation_rms_m": {ax: {"median": _q(v, 0.5), "p90": _q(v, 0.9), "max": v[-1] if v else None,
+                                  "sorted": v} for ax, v in rms.items()},
+        "worst_runs": [{"run_id": r["run_id"], "seed": r["seed"], "scenario": r["scenario"],
+                        "variation": r["variation"], "crashed": r["crashed"], "outcome": r["outcome"],
+                        "estimation_norm_rms_m": _finite(_norm_rms(r)), "replay": r["replay"]} for r in worst],
+        "runs": {r["run_id"]: {k: r.get(k) for k in SUMMARY_KEYS} for r in recs},
+        "attempts": {r["run_id"]: r.get("attempts", 1) for r in recs if r.get("attempts", 1) > 1},
+        "stats": stats or {},
+    }
+
+
+def _q(v: list[float], q: float) -> float | None:
+    if not v:
+        return None
+    import numpy as np
+
+    return float(np.quantile(np.asarray(v), q))
+
+
+def plot_report(report: dict[str, Any], path: str | Path) -> Path:
+    """PNG: CDF across runs of the per-axis RMS estimation error; outcomes and failsafe final states."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    p = Path(path)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
+    ax = axes[0]
+    for axn, c in zip("xyz", ("tab:red", "tab:green", "tab:purple"), strict=True):
+        v = report["estimation_rms_m"][axn]["sorted"]
+        if v:
+            ax.step([1000 * x for x in v], [(i + 1) / len(v) for i in range(len(v))], where="post", color=c,
+                    label=f"{axn} (median {1000 * report['estimation_rms_m'][axn]['median']:.1f} mm)")
+    ax.set_xlabel("RMS estimation error of a run (mm)")
+    ax.set_ylabel("fraction of runs")
+    ax.set_title("estimation error CDF per axis")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    for ax, key, title in ((axes[1], "outcomes", "flight outcome"),
+                           (axes[2], "failsafe_final_state", "failsafe final state")):
+        items = report[key]
+        ax.bar(list(items), list(items.values()), color="tab:blue")
+        ax.set_title(title)
+        ax.set_ylabel("runs")
+        ax.tick_params(axis="x", rotation=20)
+    worst = report["worst_runs"][:3]
+    fig.suptitle(f"campaign {report['campaign']}: {report['n_finished']}/{report['n_runs']} runs, "
+                 f"{report['crashes']} crash(es); worst: "
+                 + ", ".join(f"{w['run_id']}" for w in worst), fontsize=10)
+    fig.tight_layout()
+    fig.savefig(p, dpi=100)
+    plt.close(fig)
+    return p
+
+
+def summary_text(report: dict[str, Any]) -> str:
+    lines = [f"campaign {report['campaign']}: {report['n_finished']}/{report['n_runs']} runs finished "
+             f"({report['stats'].get('skipped', 0)} skipped as already done, {report['stats'].get('ran', 0)} run, "
+             f"{report['stats'].get('retried_runs', 0)} retried), {report['crashes']} crash(es)",
+             "outcomes: " + ", ".join(f"{k} {v}" for k, v in report["outcomes"].items()),
+             "failsafe final state: " + ", ".join(f"{k} {v}" for k, v in report["failsafe_final_state"].items())]
+    for ax, s in report["estimation_rms_m"].items():
+        if s["median"] is not None:
+            lines.append(f"RMS estimation error {ax}: median {1000 * s['median']:.1f} mm, p90 "
+                         f"{1000 * s['p90']:.1f} mm, max {1000 * s['max']:.1f} mm")
+    lines.append("worst runs:")
+    for w in report["worst_runs"]:
+        e = w["estimation_norm_rms_m"]
+        err = "-" if e is None else f"{1000 * e:.1f} mm"
+        lines.append(f"  {w['run_id']}: {w['outcome']}{' CRASH' if w['crashed'] else ''}, |e| RMS {err}"
+                     f" — {w['replay']}")
+    return "\n".join(lines)
+
+
+def main_campaign(path: str, out_dir: str, scheduler: str | None, n_workers: int | None, quiet: bool) -> int:
+    """The ``campaign`` subcommand: exit 0 when every run finished, 1 otherwise."""
+    if n_workers is not None and n_workers < 1:
+        raise CampaignError(f"--workers {n_workers}: must be >= 1")
+    campaign = load_campaign(path)
+    report = run_campaign(campaign, out_dir, scheduler=scheduler, n_workers=n_workers, progress=not quiet)
+    print(summary_text(report))
+    print(f"results {Path(out_dir) / RESULTS_NAME}, report {Path(out_dir) / 'report.json'}, "
+          f"plot {Path(out_dir) / 'report.png'}")
+    return 0 if not report["missing"] else 1
+
