@@ -163,3 +163,13 @@ def test_the_writer_refuses_malformed_definitions():
     w.write(msg_id, (5, 1.0, 2.0))
     with pytest.raises(ValueError):
         ULogWriter(io.BytesIO(), -1)
+
+
+def test_serve_with_an_unusable_log_folder_is_a_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture):
+    from sitl.cli import main as cli_main
+
+    not_a_dir = tmp_path / "file"
+    not_a_dir.write_text("")
+    assert cli_main(["serve", "--log-dir", str(not_a_dir / "logs"), "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("uwb-sitl: error: --log-dir") and err.endswith("Not a directory") and "\n" not in err
