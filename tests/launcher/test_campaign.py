@@ -1,9 +1,10 @@
 """`uwb-companion campaign`: seeded Monte Carlo studies of embedded flights on dask.distributed.
 
-The default-run test flies six short hover flights (6 s simulated each) on a two-worker LocalCluster, kills one
-worker process after the first result, and checks that every run still finishes (the killed run rescheduled and
-counted), that the report's numbers equal a sequential in-process run of the same seeds bit for bit, and that
-a rerun skips every finished run. The 100-flight study is behind ``slow``.
+The default-run test flies six short hover flights (4.5 s simulated each: arming, lift-off, climb) on a
+two-worker LocalCluster, kills one worker process after the first result, and checks that every run still
+finishes (the killed run rescheduled and counted), that the report's numbers equal a sequential in-process run
+of the same seeds bit for bit, and that a rerun skips every finished run. The 100-flight study is behind
+``slow``.
 """
 
 from __future__ import annotations
@@ -11,14 +12,16 @@ from __future__ import annotations
 import json
 import os
 import signal
+import tomllib
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from launcher.campaign import SUMMARY_KEYS, CampaignError, load_campaign, read_results, run_campaign, run_one
+from launcher.campaign import SUMMARY_KEYS, CampaignError, load_campaign, parse_campaign, read_results, run_campaign, run_one
 from launcher.cli import main
 
+SIM_S = 4.5  # simulated seconds per flight of the default-run campaign (arm, lift-off at 1.5 s, climb)
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "campaigns"
 
 
@@ -77,7 +80,9 @@ def _numbers(rec: dict[str, Any]) -> dict[str, Any]:
 
 
 def test_parallel_campaign_survives_a_killed_worker_matches_sequential_and_resumes(tmp_path: Path) -> None:
-    campaign = load_campaign(EXAMPLES / "hover_smoke.toml")
+    doc = tomllib.loads((EXAMPLES / "hover_smoke.toml").read_text())
+    doc["run"]["max_sim_s"] = SIM_S  # shorter than the example's 6 s: keeps this test inside its time budget
+    campaign = parse_campaign(doc, "hover_smoke")
     assert len(campaign.runs) == 6
     out = tmp_path / "out"
     killed: list[int] = []
@@ -102,8 +107,8 @@ def test_parallel_campaign_survives_a_killed_worker_matches_sequential_and_resum
     assert killed[0] not in {r["worker_pid"] for r in recs.values() if r.get("attempts", 1) > 1}
     # every run flew: a take-off with an estimate compared against the truth
     for r in recs.values():
-        assert r["sim_s"] == pytest.approx(6.0, abs=0.01) and not r["crashed"]
-        assert r["estimation_error"]["n"] > 400
+        assert r["sim_s"] == pytest.approx(SIM_S, abs=0.01) and not r["crashed"]
+        assert r["estimation_error"]["n"] > 250
         assert all(0 < v < 0.1 for v in r["estimation_error"]["rms_m"])
     assert report["crashes"] == 0 and sum(report["outcomes"].values()) == 6
     assert len(report["estimation_rms_m"]["x"]["sorted"]) == 6
@@ -144,3 +149,9 @@ def test_hundred_flight_campaign(tmp_path: Path) -> None:
     for spec in campaign.runs[:: 33]:
         assert _numbers(run_one(spec)) == _numbers(report["runs"][spec.run_id])
     assert report["estimation_rms_m"]["z"]["p90"] < 0.1
+
+
+@pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.toml")), ids=lambda p: p.stem)
+def test_example_campaigns_parse(path: Path) -> None:
+    c = load_campaign(path)
+    assert c.runs and len({r.run_id for r in c.runs}) == len(c.runs)
