@@ -32,6 +32,7 @@ __all__ = ["CampaignError", "RunSpec", "Campaign", "load_campaign", "parse_campa
            "run_campaign", "read_results", "build_report", "RESULTS_NAME", "SUMMARY_KEYS"]
 
 RESULTS_NAME = "runs.jsonl"
+SCHEDULER_TIMEOUT_S = 10.0  #: connecting to an existing scheduler (--scheduler) gives up after this
 #: the keys of a run record that are the flight's numbers (bit-reproducible); the rest is bookkeeping
 SUMMARY_KEYS = ("outcome", "reason", "crashed", "sim_s", "estimation_error", "within_3sigma",
                 "tracking_norm_rms_m", "failsafe_transitions", "vehicle_events")
@@ -318,7 +319,11 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, *, scheduler: str | No
                 from distributed import Client, LocalCluster
 
                 if scheduler:
-                    client = Client(scheduler)
+                    try:
+                        client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+                    except (OSError, TimeoutError, ValueError) as err:
+                        raise CampaignError(f"--scheduler {scheduler}: cannot connect "
+                                            f"({' '.join(str(err).split()) or type(err).__name__})") from None
                 else:
                     n = n_workers or campaign.n_workers or os.cpu_count() or 1
                     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,

@@ -155,3 +155,17 @@ def test_hundred_flight_campaign(tmp_path: Path) -> None:
 def test_example_campaigns_parse(path: Path) -> None:
     c = load_campaign(path)
     assert c.runs and len({r.run_id for r in c.runs}) == len(c.runs)
+
+
+def test_an_unreachable_scheduler_is_a_one_line_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    import launcher.campaign as campaign_mod
+
+    monkeypatch.setattr(campaign_mod, "SCHEDULER_TIMEOUT_S", 1.0)
+    p = _write(tmp_path, "[campaign]\nseeds = [1]\n[run]\nmax_sim_s = 2.0\n")
+    assert main(["campaign", str(p), "--out", str(tmp_path / "out"), "--scheduler", "tcp://127.0.0.1:9",
+                 "-q"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--scheduler tcp://127.0.0.1:9: cannot connect" in err
+    assert read_results(tmp_path / "out") == {}
+    assert main(["campaign", str(p), "--workers", "0"]) == 2
