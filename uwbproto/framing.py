@@ -29,9 +29,11 @@ Units: signing timestamps are MAVLink's 10 µs ticks since 2015-01-01.
 from __future__ import annotations
 
 import hashlib
+import os
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import fastcrc
@@ -175,6 +177,31 @@ def key_permission_problem(mode: int) -> str | None:
         return (f"mode {mode & 0o777:04o} lets other users read it; restrict it to its owner "
                 "(chmod 600)")
     return None
+
+
+class SigningFileError(ValueError):
+    """A signing key (or signing state) file that must not be used; the message names the file and the reason."""
+
+
+def load_signing_key(path: str | os.PathLike[str]) -> bytes:
+    """The key in the file ``path`` (64 hexadecimal digits, owner-only permissions on POSIX).
+
+    The one key-file reader of both ends (the vehicle's ``--signing-key``, the companion's
+    ``[link] signing_key_file``); :class:`SigningFileError` if the file is missing, malformed or readable by others.
+    """
+    p = Path(path)
+    try:
+        mode = p.stat().st_mode
+        data = p.read_bytes()
+    except OSError as err:
+        raise SigningFileError(f"signing key file {p}: {err.strerror or err}") from None
+    problem = key_permission_problem(mode) if os.name == "posix" else None
+    if problem is not None:
+        raise SigningFileError(f"signing key file {p}: {problem}")
+    try:
+        return parse_signing_key(data)
+    except ValueError as err:
+        raise SigningFileError(f"signing key file {p}: {err}") from None
 
 
 # ------------------------------------------------------------------------------------------------ parser

@@ -38,28 +38,10 @@ from pathlib import Path
 from sitl.mavlink.endpoint import MavlinkEndpoint
 from sitl.mavlink.protocol import constants as C
 from sitl.mavlink.streams import GCS, ONBOARD
-from uwbproto.framing import key_permission_problem, parse_signing_key, signing_timestamp_from_unix
+from uwbproto.framing import SigningFileError, load_signing_key, signing_timestamp_from_unix
 
-
-class SigningFileError(ValueError):
-    """A key or signing state file that cannot be used (one-line reason naming the file)."""
-
-
-def read_key_file(path: str | os.PathLike[str]) -> bytes:
-    """The signing key in ``path``; :class:`SigningFileError` if it is missing, malformed or readable by others."""
-    p = Path(path)
-    try:
-        mode = p.stat().st_mode
-        data = p.read_bytes()
-    except OSError as err:
-        raise SigningFileError(f"signing key file {p}: {err.strerror or err}") from None
-    problem = key_permission_problem(mode) if os.name == "posix" else None
-    if problem is not None:
-        raise SigningFileError(f"signing key file {p}: {problem}")
-    try:
-        return parse_signing_key(data)
-    except ValueError as err:
-        raise SigningFileError(f"signing key file {p}: {err}") from None
+read_key_file = load_signing_key
+"""The vehicle's signing key file reader (:func:`uwbproto.framing.load_signing_key`)."""
 
 
 class SigningStateFile:
