@@ -243,12 +243,7 @@ def _load_meta(data: Any, path: Path) -> dict[str, Any]:
 
 
 def _load_mcap(path: Path) -> mcap_log.LogArrays:
-    chans, meta = mcap_log.read_mcap(path, [c.topic for c in MCAP_RAW])
-    if "flightlog" not in meta or "meta_json" not in meta["flightlog"]:
-        raise FlightLogError(f"{path}: not a flight log (MCAP without a 'flightlog' metadata record)")
-    data = mcap_log.arrays_from_channels(path, MCAP_RAW, chans, meta)
-    data["meta_json"] = np.frombuffer(meta["flightlog"]["meta_json"].encode("utf-8"), dtype=np.uint8)
-    return data
+    return mcap_log.load_log_arrays(path, MCAP_RAW, FlightLogError, "flight log")
 
 
 def load_flightlog(path: str | Path) -> FlightLog:

@@ -32,8 +32,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ["MAGIC", "RawChannel", "McapLogError", "FOXGLOVE_SCHEMAS", "is_mcap", "write_mcap", "read_mcap",
-           "arrays_from_channels", "LogArrays", "raw_schema", "view_indices", "VIEW_MAX_HZ", "pose_in_frame",
-           "frame_transform", "anchor_scene", "log_message", "software_version"]
+           "arrays_from_channels", "load_log_arrays", "LogArrays", "raw_schema", "view_indices", "VIEW_MAX_HZ",
+           "pose_in_frame", "frame_transform", "anchor_scene", "log_message", "software_version"]
 
 MAGIC = b"\x89MCAP0\r\n"
 WORLD_FRAME = "world"
@@ -396,3 +396,15 @@ def arrays_from_channels(path: Path, raw: Sequence[RawChannel], chans: dict[str,
                                    f"expected {trailing}")
             out[key] = a
     return out
+
+
+def load_log_arrays(path: Path, raw: Sequence[RawChannel], error: type[Exception], what: str) -> LogArrays:
+    """The arrays of a flight log written as MCAP (its raw channels plus ``meta_json`` from the ``flightlog``
+    metadata record), for the format's own reader to validate; ``error(f"... not a {what} ...")`` if the file
+    has no such record."""
+    chans, meta = read_mcap(path, [c.topic for c in raw])
+    if "flightlog" not in meta or "meta_json" not in meta["flightlog"]:
+        raise error(f"{path}: not a {what} (MCAP without a 'flightlog' metadata record)")
+    data = arrays_from_channels(path, raw, chans, meta)
+    data["meta_json"] = np.frombuffer(meta["flightlog"]["meta_json"].encode("utf-8"), dtype=np.uint8)
+    return data

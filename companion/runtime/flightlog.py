@@ -296,12 +296,7 @@ class CompanionLog:
 
 
 def _load_mcap(p: Path) -> mcap_log.LogArrays:
-    chans, meta = mcap_log.read_mcap(p, [c.topic for c in MCAP_RAW])
-    if "flightlog" not in meta or "meta_json" not in meta["flightlog"]:
-        raise CompanionLogError(f"{p}: not a companion flight log (MCAP without a 'flightlog' metadata record)")
-    data = mcap_log.arrays_from_channels(p, MCAP_RAW, chans, meta)
-    data["meta_json"] = np.frombuffer(meta["flightlog"]["meta_json"].encode("utf-8"), dtype=np.uint8)
-    return data
+    return mcap_log.load_log_arrays(p, MCAP_RAW, CompanionLogError, "companion flight log")
 
 
 def load_log(path: str | Path) -> CompanionLog:
