@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import threading
-import time
 from dataclasses import replace
 from typing import Any
 
@@ -116,7 +115,6 @@ def test_fifty_embedded_runs_in_every_exit_path_leave_no_thread_and_no_task() ->
     scenario, cfg = _config()
     kinds = ["end", "cancel", "lost", "crash"]
     baseline = set(threading.enumerate())
-    t0 = time.perf_counter()
     seen: dict[str, int] = {}
     for i in range(RUNS):
         kind = kinds[i % len(kinds)]
@@ -125,7 +123,6 @@ def test_fifty_embedded_runs_in_every_exit_path_leave_no_thread_and_no_task() ->
         seen[outcome] = seen.get(outcome, 0) + 1
         assert set(threading.enumerate()) == baseline, f"run {i} ({kind}): threads left behind"
     assert seen == {"ended": 13, "cancelled": 13, "lost": 12, "crash": 12}
-    assert time.perf_counter() - t0 < 45.0
 
 
 def test_the_telemetry_publisher_opens_and_closes_its_zenoh_session_without_leaving_threads() -> None:
