@@ -1,6 +1,7 @@
-"""A small test double of the flight stack: a kinematic point that arms, takes off, holds and lands.
+"""Test doubles of the MAVLink-layer tests: a small flight stack (a kinematic point that arms, takes off, holds and
+lands) and `Client`, a pymavlink codec acting as a GCS against an endpoint in memory.
 
-It implements :class:`sitl.mavlink.vehicle_interface.VehicleCommands` with PX4's wording for the few texts it
+The flight stack implements :class:`sitl.mavlink.vehicle_interface.VehicleCommands` with PX4's wording for the few texts it
 produces, so the MAVLink layer can be driven end to end by real clients without the real flight stack.
 """
 
@@ -9,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+from sitl.mavlink.endpoint import MavlinkEndpoint
 from sitl.mavlink.params import ParameterTable
 from sitl.mavlink.vehicle_interface import (
     CommandResult,
@@ -16,6 +18,7 @@ from sitl.mavlink.vehicle_interface import (
     StatusTextQueue,
     VehicleSnapshot,
 )
+from uwbproto.dialect import uwb as dialect
 from uwbproto.mavlink import LandedState, MavResult, MavSeverity, MavState
 from uwbproto.px4 import Px4AutoSubMode as Sub
 from uwbproto.px4 import Px4MainMode
@@ -191,3 +194,35 @@ class FakeVehicle:
 
 def snapshot_with(vehicle: FakeVehicle, now_us: int, **changes: object) -> VehicleSnapshot:
     return replace(vehicle.snapshot(now_us), **changes)
+
+
+class Client:
+    """A pymavlink codec acting as a GCS (sysid 255, compid 190) talking to an endpoint in memory."""
+
+    def __init__(self, endpoint: MavlinkEndpoint, link: str = "gcs", sysid: int = 255, compid: int = 190) -> None:
+        self.ep = endpoint
+        self.link = link
+        self.mav = dialect.MAVLink(None, sysid, compid)
+        self.mav.robust_parsing = True
+        self.now_us = 0
+
+    def send(self, msg, now_us: int | None = None) -> list:
+        if now_us is not None:
+            self.now_us = now_us
+        data = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return self.decode(self.ep.on_bytes(self.link, data, self.now_us))
+
+    def tick(self, now_us: int) -> list:
+        self.now_us = now_us
+        return self.decode(self.ep.on_tick(now_us))
+
+    def decode(self, datagrams) -> list:
+        out = []
+        for link, data in datagrams:
+            if link != self.link:
+                continue
+            for m in self.mav.parse_buffer(data) or []:
+                if m.get_type() != "BAD_DATA":
+                    out.append(m)
+        return out

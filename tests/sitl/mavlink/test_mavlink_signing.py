@@ -10,8 +10,7 @@ import os
 import time
 
 import pytest
-from conftest import Client
-from mavlink_fake_vehicle import FakeVehicle
+from mavlink_fake_vehicle import Client, FakeVehicle
 
 from sitl import cli
 from sitl.mavlink.endpoint import SIGNING_RESERVE_TICKS, MavlinkEndpoint
