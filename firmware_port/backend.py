@@ -295,6 +295,15 @@ def _open(path: Path) -> ctypes.CDLL:
     return lib
 
 
+def declare_signatures(lib: ctypes.CDLL, sigs: dict[str, tuple[Any, list[Any]]]) -> None:
+    """Set ``restype`` and ``argtypes`` of each ``name: (restype, argtypes)`` on the host library (every module's
+    binding declares its functions through this)."""
+    for name, (res, args) in sigs.items():
+        fn = getattr(lib, name)
+        fn.restype = res
+        fn.argtypes = args
+
+
 def _declare(lib: ctypes.CDLL) -> None:
     P_core, P_par = POINTER(CoreC), POINTER(ParamsC)
     P_f, P_inn = POINTER(c_float), POINTER(InnovationC)
@@ -335,10 +344,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "ekf_health": (None, [c_void_p, POINTER(HealthC)]),
         "ekf_reject": (None, [c_void_p, c_int32, c_int32, c_int32]),
     }
-    for name, (res, args) in sigs.items():
-        fn = getattr(lib, name)
-        fn.restype = res
-        fn.argtypes = args
+    declare_signatures(lib, sigs)
 
 
 def library_path() -> Path:

@@ -183,10 +183,7 @@ def library() -> ctypes.CDLL:
         "fs_emergency_params_default": (None, [POINTER(EmergencyParamsC)]),
         "fs_supervisor_params_default": (None, [POINTER(SupervisorParamsC)]),
     }
-    for name, (res, args) in sigs.items():
-        fn = getattr(lib, name)
-        fn.restype = res
-        fn.argtypes = args
+    _backend.declare_signatures(lib, sigs)
     _declared = lib
     return lib
 

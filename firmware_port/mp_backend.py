@@ -105,10 +105,7 @@ def library() -> ctypes.CDLL:
              POINTER(c_int8), POINTER(c_uint8), P_f],
         ),
     }
-    for name, (res, args) in sigs.items():
-        fn = getattr(lib, name)
-        fn.restype = res
-        fn.argtypes = args
+    _backend.declare_signatures(lib, sigs)
     _declared = lib
     return lib
 
