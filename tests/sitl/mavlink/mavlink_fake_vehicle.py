@@ -7,7 +7,9 @@ produces, so the MAVLink layer can be driven end to end by real clients without 
 
 from __future__ import annotations
 
+import asyncio
 import math
+import time
 from dataclasses import replace
 
 from sitl.mavlink.endpoint import MavlinkEndpoint
@@ -226,3 +228,15 @@ class Client:
                 if m.get_type() != "BAD_DATA":
                     out.append(m)
         return out
+
+
+async def recv_match(conn, kind: str, cond=lambda m: True, timeout_s: float = 3.0):  # noqa: ANN001 - pymavlink
+    """The next ``kind`` message on a pymavlink connection for which ``cond`` holds (polled off the event loop);
+    AssertionError after ``timeout_s`` of wall time."""
+    loop = asyncio.get_running_loop()
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        m = await loop.run_in_executor(None, lambda: conn.recv_match(type=kind, blocking=True, timeout=0.2))
+        if m is not None and cond(m):
+            return m
+    raise AssertionError(f"no {kind}")

@@ -10,7 +10,7 @@ import asyncio
 import time
 
 import pytest
-from mavlink_fake_vehicle import FakeVehicle
+from mavlink_fake_vehicle import FakeVehicle, recv_match
 
 from sitl.mavlink.endpoint import MavlinkEndpoint
 from sitl.mavlink.params import ParameterTable
@@ -94,16 +94,8 @@ def test_pymavlink_gcs_sees_px4_modes_sets_takeoff_and_arms():
     async def scenario():
         async with UdpTransport(endpoint, links, wall_clock_us()):
             gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
-            loop = asyncio.get_running_loop()
-
             async def recv(kind, cond=lambda m: True, timeout_s=3.0):
-                deadline = time.monotonic() + timeout_s
-                while time.monotonic() < deadline:
-                    m = await loop.run_in_executor(None, lambda: gcs.recv_match(type=kind, blocking=True,
-                                                                                timeout=0.2))
-                    if m is not None and cond(m):
-                        return m
-                raise AssertionError(f"no {kind}")
+                return await recv_match(gcs, kind, cond, timeout_s)
 
             await recv("HEARTBEAT")
             assert gcs.flightmode == "LOITER" and "TAKEOFF" in gcs.mode_mapping()

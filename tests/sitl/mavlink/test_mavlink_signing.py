@@ -10,7 +10,7 @@ import os
 import time
 
 import pytest
-from mavlink_fake_vehicle import Client, FakeVehicle
+from mavlink_fake_vehicle import Client, FakeVehicle, recv_match
 
 from sitl import cli
 from sitl.mavlink.endpoint import SIGNING_RESERVE_TICKS, MavlinkEndpoint
@@ -65,16 +65,8 @@ def test_a_pymavlink_gcs_with_signing_talks_to_the_vehicle_both_ways_over_udp():
     async def scenario():
         async with UdpTransport(endpoint, links, lambda: (time.monotonic_ns() - t0) // 1000):
             gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
-            loop = asyncio.get_running_loop()
-
             async def recv(kind, cond=lambda m: True, timeout_s=3.0):
-                deadline = time.monotonic() + timeout_s
-                while time.monotonic() < deadline:
-                    m = await loop.run_in_executor(None, lambda: gcs.recv_match(type=kind, blocking=True,
-                                                                                timeout=0.2))
-                    if m is not None and cond(m):
-                        return m
-                raise AssertionError(f"no {kind}")
+                return await recv_match(gcs, kind, cond, timeout_s)
 
             await recv("HEARTBEAT")  # mavutil switches its codec to MAVLink 2 on the first v2 frame: sign after it
             gcs.setup_signing(KEY, sign_outgoing=True)
