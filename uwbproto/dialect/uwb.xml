@@ -8,7 +8,7 @@
   - UWB_RANGE (52800): one two-way-ranging result of the vehicle's UWB tag, sent by the tag's own component.
   - MOTOR_THRUST_SETPOINT (52801): direct per-motor thrust setpoints from the companion (propeller-loss
     failsafe). PX4 v1.16 no longer acts on SET_ACTUATOR_CONTROL_TARGET (139): since the v1.14 control
-    allocation it is parsed but publishes a topic nothing consumes (PX4 issue 21058); direct motor control in
+    allocation it is parsed but publishes a topic nothing consumes (https://github.com/PX4/PX4-Autopilot/issues/21058); direct motor control in
     PX4 v1.16 is only available as uORB ActuatorMotors over the ROS 2 bridge. The message below carries the
     same information (one value per motor, NaN = motor off), in newtons.
 
