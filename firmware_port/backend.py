@@ -892,8 +892,9 @@ class CEkf:
             buf[i] = _to_f32(v)
         return bool(self._push_esc(self._ptr, _clamp_t(t_us), buf, self._n_rotors))
 
-    def push_range(self, t_us: int, anchor: int, range_m: float) -> Reason:
-        """Queue one UWB range; `Reason.NONE` if queued, else the (counted) rejection reason."""
+    def push_range(self, t_us: int, anchor: int, range_m: float, std_m: float = math.nan) -> Reason:
+        """Queue one UWB range; `Reason.NONE` if queued, else the (counted) rejection reason. ``std_m``, the
+        radio's reported 1-sigma (NaN: unknown), is accepted for interface parity and not yet used."""
         a = int(anchor)
         if not -(2**31) <= a < 2**31:
             a = -1

@@ -197,8 +197,11 @@ class Ekf:
         self._rotors = rotor_input(w, self.params.vehicle.kappa_f_N_s2)
         return True
 
-    def push_range(self, t_us: int, anchor: int, range_m: float) -> Reason:
-        """Queue one UWB range; returns `Reason.NONE` if queued, else the rejection reason (counted)."""
+    def push_range(self, t_us: int, anchor: int, range_m: float, std_m: float = math.nan) -> Reason:
+        """Queue one UWB range; returns `Reason.NONE` if queued, else the rejection reason (counted).
+
+        ``std_m`` is the 1-sigma the radio reports for this range (UWB_RANGE.range_std_m; NaN: unknown); it is
+        accepted here and not yet used by the measurement model."""
         t_us = int(t_us)
         anchor = int(anchor)
         sup = self.config.supervisor

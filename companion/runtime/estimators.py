@@ -10,6 +10,7 @@ them.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
@@ -43,7 +44,7 @@ class EstimatorLike(Protocol):
 
     def push_esc(self, t_us: int, omega_rad_s: ArrayLike) -> bool: ...
 
-    def push_range(self, t_us: int, anchor: int, range_m: float) -> Any: ...
+    def push_range(self, t_us: int, anchor: int, range_m: float, std_m: float = math.nan) -> Any: ...
 
     def set_landed(self, landed: bool | None) -> None: ...
 

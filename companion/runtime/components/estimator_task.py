@@ -199,7 +199,7 @@ class EstimatorTask:
         if u.nlos_suspected:
             self._log.count("uwb_nlos_flagged")  # fused: the Mahalanobis gate decides
         self._last_range_t_us = u.t_us
-        self._est.push_range(u.t_us, idx, u.range_m)  # rejections are counted by the estimator
+        self._est.push_range(u.t_us, idx, u.range_m, std_m=u.range_std_m)  # rejections counted by the estimator
 
     def _push_esc(self, e: Any) -> None:
         """The ESC speeds into the estimator's rotor input. Thrust follows the *air-relative* speed s = Ω + r
