@@ -182,6 +182,9 @@ class MavlinkEndpoint:
         self._last_offboard_us: int | None = None
         self._last_snapshot: VehicleSnapshot | None = None
         self._uwb_seq = 0
+        #: links whose output is handed over as ``uwbproto.framing.Frame`` records instead of bytes (set by the
+        #: in-memory transport for a typed pipe; the frames are what a parser would return for the bytes)
+        self.typed_links: frozenset[str] = frozenset()
 
     # ---------------------------------------------------------------------------------------------- encoding
     def _encoder(self, link: _LinkState, compid: int) -> FrameEncoder:
@@ -204,7 +207,10 @@ class MavlinkEndpoint:
                         lk, now_us):
                     continue
                 enc = self._encoder(lk, o.compid)
-                data = enc.encode_message(o.msg) if o.msg is not None else enc.encode_payload(*o.raw)  # type: ignore
+                if lk.name in self.typed_links:  # the in-process typed pipe: a Frame record, no bytes
+                    data = enc.frame_message(o.msg) if o.msg is not None else enc.frame_payload(*o.raw)  # type: ignore
+                else:
+                    data = enc.encode_message(o.msg) if o.msg is not None else enc.encode_payload(*o.raw)  # type: ignore
                 result.append((lk.name, data))
         self.stats.sent += len(result)
         return result
