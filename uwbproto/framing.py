@@ -44,7 +44,7 @@ from uwbproto.mavlink import SIGNING_EPOCH_OFFSET_S, SIGNING_NEW_STREAM_WINDOW, 
 __all__ = [
     "Frame", "FrameEncoder", "FrameParser", "MessageParser", "MessageSpec", "ParserStats", "Received", "SPECS",
     "SPEC_BY_NAME", "SigningState", "crc16_mcrf4xx", "decode_message", "encode_v1", "message_payload",
-    "signing_timestamp_from_unix", "parse_signing_key", "key_permission_problem",
+    "signing_timestamp_from_unix", "parse_signing_key", "key_permission_problem", "frame_wire_length",
 ]
 
 STX_V1 = 0xFE
@@ -374,6 +374,22 @@ class FrameParser:
         return out
 
 
+    def accept(self, frame: Frame) -> bool:
+        """Count a frame handed over in memory by the typed pipe (no bytes, no CRC) as :meth:`feed` counts a
+        parsed one, with the same rule for unsigned frames while signing is on; False if refused. A signed typed
+        frame is taken as verified: its sender is in this process."""
+        st = self.stats
+        signing = self.signing
+        if signing is not None and not frame.signed and not signing.accept_unsigned(frame.msgid):
+            st.unsigned_rejected += 1
+            st.bytes_discarded += frame_wire_length(frame)
+            return False
+        if frame.signed:
+            st.signed += 1
+        st.frames += 1
+        return True
+
+
 _DECODER = dialect.MAVLink(None)  # payload decoding only; it never checks signatures (no key)
 
 
@@ -498,6 +514,38 @@ class FrameEncoder:
     def encode_message(self, msg: Any) -> bytes:
         """Encode a pymavlink message object; ValueError if a field does not fit its wire type."""
         return self.encode_payload(msg.get_msgId(), msg.crc_extra, message_payload(msg))
+
+    # -------------------------------------------------------------------------------- typed (in-process) frames
+    def frame_payload(self, msgid: int, crc_extra: int, payload: bytes) -> Frame:
+        """The :class:`Frame` a parser would return for ``encode_payload(msgid, crc_extra, payload)``, without
+        the wire bytes (``raw`` is ``b""``): for the in-process typed pipe, which hands frames over instead of
+        bytes. Takes the next sequence number like :meth:`encode_payload`; with signing on it advances the signing
+        timestamp and marks the frame signed but computes no signature (nothing in memory could forge or check
+        one). ``crc_extra`` is unused (no CRC in memory); it keeps the signature of :meth:`encode_payload`."""
+        size = _SIZE.get(msgid)
+        if size is None:
+            raise ValueError(f"unknown message id {msgid}")
+        if len(payload) != size:  # as the wire would: trailing zeros trimmed, zero-extended to the full size
+            payload = (bytes(payload) + bytes(size))[:size]
+        signing = self.signing
+        signed = signing is not None and signing.sign_outgoing
+        if signed:
+            signing.next_timestamp()  # type: ignore[union-attr]
+        seq = self.seq
+        self.seq = (seq + 1) & 0xFF
+        return Frame(msgid, self.sysid, self.compid, seq, bytes(payload), 2, signed, b"")
+
+    def frame_message(self, msg: Any) -> Frame:
+        """:meth:`frame_payload` of a pymavlink message object; ValueError if a field does not fit its wire
+        type (as :meth:`encode_message`)."""
+        return self.frame_payload(msg.get_msgId(), msg.crc_extra, message_payload(msg))
+
+
+def frame_wire_length(frame: Frame) -> int:
+    """The bytes ``frame`` takes as a MAVLink 2 frame from :class:`FrameEncoder` (header, trimmed payload, CRC,
+    signature): what the byte link would have counted for a frame the typed pipe handed over."""
+    plen = len(frame.payload.rstrip(b"\0")) or 1
+    return HEADER_LEN_V2 + plen + 2 + (SIGNATURE_LEN if frame.signed else 0)
 
 
 def encode_v1(msg: Any, sysid: int, compid: int, seq: int = 0) -> bytes:
