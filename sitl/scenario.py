@@ -237,6 +237,10 @@ def _parse_imu(s: Section) -> ImuParams:
         accel_scale_error=_tuple3(s.vector("accel_scale_error", 3, "fraction", d.accel_scale_error)),
         gyro_range_rad_s=s.number("gyro_range_rad_s", "rad/s", d.gyro_range_rad_s, gt=0),
         accel_range_m_s2=s.number("accel_range_m_s2", "m/s^2", d.accel_range_m_s2, gt=0),
+        gyro_bias_random_walk_rad_s_sqrt_s=s.number("gyro_bias_random_walk_rad_s_sqrt_s", "rad/s/sqrt(s)",
+                                                    d.gyro_bias_random_walk_rad_s_sqrt_s, ge=0),
+        accel_bias_random_walk_m_s2_sqrt_s=s.number("accel_bias_random_walk_m_s2_sqrt_s", "m/s^2/sqrt(s)",
+                                                    d.accel_bias_random_walk_m_s2_sqrt_s, ge=0),
     )
 
 

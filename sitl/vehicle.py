@@ -62,15 +62,15 @@ class SimVehicle:
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
         # one child stream per sensor; appending children keeps the earlier ones' samples unchanged
-        seeds = np.random.SeedSequence(scenario.seed).spawn(7)
+        seeds = np.random.SeedSequence(scenario.seed).spawn(8)
         (self.rng_imu, self.rng_esc, self.rng_uwb, self.rng_misc, rng_gps, rng_mag,
-         rng_baro) = (np.random.default_rng(s) for s in seeds)
+         rng_baro, rng_imu_bias) = (np.random.default_rng(s) for s in seeds)
         af = scenario.vehicle
         ph = scenario.physics
         start = RigidBodyState.at_rest(scenario.initial_position_m, scenario.initial_yaw_rad, af.n_rotors)
         self.quad = Quadrotor(af, start, integrator=ph.integrator, crash_speed_m_s=ph.crash_speed_m_s,
                               crash_tilt_rad=ph.crash_tilt_rad, wind_m_s=ph.wind_m_s)
-        self.imu = Imu(scenario.imu, self.rng_imu)
+        self.imu = Imu(scenario.imu, self.rng_imu, rng_imu_bias)
         self.esc = EscTelemetry(scenario.esc, af.n_rotors, self.rng_esc)
         self.uwb = UwbTag(scenario.uwb, list(scenario.anchors), self.rng_uwb)
         self.gps = Gps(scenario.gps, rng_gps)

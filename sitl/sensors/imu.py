@@ -8,6 +8,13 @@ The default noise variances are [P6]'s per-sample values at 1 kHz, (6.24)/(6.25)
 
 (the thesis' estimator variances, inflated by vibration; [P6] §6.1). Faults: ``off`` (no samples),
 ``stuck`` (last output repeated).
+
+Bias model: each bias is a configured constant plus a random walk, ``b_k+1 = b_k + σ_rw √Δt ξ_k`` with Δt the
+sample period and ξ_k ~ N(0, I₃), so ``Var(b(t) − b(0)) = σ_rw² t`` per axis (``*_bias_random_walk_*_sqrt_s``,
+the bias-instability model of PX4's SITL sensor plugins and of MEMS data sheets). The walk advances at every
+sample, also while the IMU is off or stuck; the first sample carries exactly the configured constant. Its draws
+come from a generator of their own (``bias_rng``), so that enabling the walk leaves the white noise unchanged.
+:meth:`Imu.bias` gives the current biases (ground truth for tests and failsafe studies).
 """
 
 from __future__ import annotations
@@ -38,13 +45,25 @@ class ImuParams:
     accel_scale_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gyro_range_rad_s: float = math.radians(2000.0)  # ±2000 °/s, typical MEMS full scale
     accel_range_m_s2: float = 16 * 9.80665  # ±16 g
+    gyro_bias_random_walk_rad_s_sqrt_s: float = 0.0  # σ of the gyro bias random walk, rad/s/√s
+    accel_bias_random_walk_m_s2_sqrt_s: float = 0.0  # σ of the accelerometer bias random walk, m/s²/√s
 
     def __post_init__(self) -> None:
-        if not self.rate_hz > 0:
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise ValueError(f"imu rate_hz must be > 0, got {self.rate_hz}")
+        for name in ("gyro_noise_var_rad2_s2", "accel_noise_var_m2_s4", "gyro_bias_rad_s", "accel_bias_m_s2",
+                     "gyro_scale_error", "accel_scale_error"):
+            v = getattr(self, name)
+            if len(v) != 3 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v):
+                raise ValueError(f"imu {name} must be 3 finite numbers, got {v!r}")
         for name in ("gyro_noise_var_rad2_s2", "accel_noise_var_m2_s4"):
             if any(v < 0 for v in getattr(self, name)):
                 raise ValueError(f"imu {name} must be >= 0")
+        for name in ("gyro_bias_random_walk_rad_s_sqrt_s", "accel_bias_random_walk_m_s2_sqrt_s", "gyro_range_rad_s",
+                     "accel_range_m_s2"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"imu {name} must be a finite number >= 0, got {v!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,9 +78,17 @@ class ImuSample:
 class Imu:
     """Stateful IMU model; call :meth:`sample` at its rate with the true body rate and specific force."""
 
-    def __init__(self, params: ImuParams, rng: np.random.Generator) -> None:
+    def __init__(self, params: ImuParams, rng: np.random.Generator,
+                 bias_rng: np.random.Generator | None = None) -> None:
         self.params = params
         self._noise = GaussianBlock(rng, 6)
+        # bias random walk: σ√Δt per sample, drawn from its own stream (a child of ``rng`` unless given)
+        dt_s = 1.0 / params.rate_hz
+        self._rw_g = params.gyro_bias_random_walk_rad_s_sqrt_s * math.sqrt(dt_s)
+        self._rw_a = params.accel_bias_random_walk_m_s2_sqrt_s * math.sqrt(dt_s)
+        self._bias_noise: GaussianBlock | None = None
+        if self._rw_g > 0.0 or self._rw_a > 0.0:
+            self._bias_noise = GaussianBlock(bias_rng if bias_rng is not None else rng.spawn(1)[0], 6)
         self._sg = tuple(math.sqrt(v) for v in params.gyro_noise_var_rad2_s2)
         self._sa = tuple(math.sqrt(v) for v in params.accel_noise_var_m2_s4)
         self._gyro_bias = list(params.gyro_bias_rad_s)
@@ -77,10 +104,33 @@ class Imu:
             self._gyro_bias[j] += gyro_rad_s[j]
             self._accel_bias[j] += accel_m_s2[j]
 
+    def bias(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """The biases the next sample will carry: (gyro rad/s, accel m/s²), body FLU (ground truth)."""
+        bg, ba = self._gyro_bias, self._accel_bias
+        return (bg[0], bg[1], bg[2]), (ba[0], ba[1], ba[2])
+
+    def _walk_bias(self) -> None:
+        e = self._bias_noise.next()  # type: ignore[union-attr]
+        bg, ba, sg, sa = self._gyro_bias, self._accel_bias, self._rw_g, self._rw_a
+        bg[0] += sg * e[0]
+        bg[1] += sg * e[1]
+        bg[2] += sg * e[2]
+        ba[0] += sa * e[3]
+        ba[1] += sa * e[4]
+        ba[2] += sa * e[5]
+
     def sample(self, t_us: int, omega_rad_s: tuple[float, float, float],
                specific_force_m_s2: tuple[float, float, float]) -> ImuSample | None:
         """The sensor output for the true body rate and specific force at ``t_us`` (None when the IMU is off)."""
         n = self._noise.next()  # always draw, so faults do not shift later samples
+        if self._bias_noise is not None:
+            out = self._sample(t_us, n, omega_rad_s, specific_force_m_s2)
+            self._walk_bias()
+            return out
+        return self._sample(t_us, n, omega_rad_s, specific_force_m_s2)
+
+    def _sample(self, t_us: int, n: list[float], omega_rad_s: tuple[float, float, float],
+                specific_force_m_s2: tuple[float, float, float]) -> ImuSample | None:
         if self.off:
             return None
         if self.stuck and self._last is not None:
