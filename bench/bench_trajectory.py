@@ -146,36 +146,37 @@ def _sec8(rng: np.random.Generator, n: int):
 
 
 def bench_single(n: int, n_baseline: int, seed: int) -> dict[str, float]:
+    """CPU seconds of this process (time.process_time: the machine is shared), best of three passes."""
     rng = np.random.default_rng(seed)
     pf, vf, af, T = _sec8(rng, n)
     zero = [0.0, 0.0, 0.0]
     rows = [(pf[i].tolist(), vf[i].tolist(), af[i].tolist(), float(T[i])) for i in range(n)]
     ours = np.inf
     for _ in range(3):  # best of three passes (the machine may be shared)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for p, v, a, t in rows:
             prim = generate_primitive(zero, zero, zero, t, pf=p, vf=v, af=a)
             check_input_feasibility(prim, LIMITS)
             check_plane(prim, FLOOR_POINT, FLOOR_NORMAL)
-        ours = min(ours, (time.perf_counter() - t0) / n * 1e6)
+        ours = min(ours, (time.process_time() - t0) / n * 1e6)
     z = np.zeros(3)
     g = np.array([0.0, 0.0, -9.81])
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for i in range(n_baseline):
         _baseline_one(z, z, z, pf[i], vf[i], af[i], T[i], g)
-    base = (time.perf_counter() - t0) / n_baseline * 1e6
+    base = (time.process_time() - t0) / n_baseline * 1e6
     # the C++ demo primitive (needs 7 sections in the input test)
     demo = dict(pf=[1.0, 0.0, 1.0], vf=[0.0, 0.0, 1.0], af=[0.0, 0.0, 0.0])
     reps = 20000
     demo_us = np.inf
     for _ in range(3):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(reps):
             prim = generate_primitive([0.0, 0.0, 2.0], zero, zero, 1.3, **demo)
             check_input_feasibility(prim, LIMITS)
             check_plane(prim, (0.0, 0.0, 0.0), FLOOR_NORMAL)
-        demo_us = min(demo_us, (time.perf_counter() - t0) / reps * 1e6)
-    t0 = time.perf_counter()
+        demo_us = min(demo_us, (time.process_time() - t0) / reps * 1e6)
+    t0 = time.process_time()
     for _ in range(reps // 20):
         _baseline_one(
             np.array([0.0, 0, 2]),
@@ -187,7 +188,7 @@ def bench_single(n: int, n_baseline: int, seed: int) -> dict[str, float]:
             1.3,
             g,
         )
-    demo_base = (time.perf_counter() - t0) / (reps // 20) * 1e6
+    demo_base = (time.process_time() - t0) / (reps // 20) * 1e6
     return {"ours_us": ours, "baseline_us": base, "demo_us": demo_us, "demo_baseline_us": demo_base}
 
 
@@ -319,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     s = bench_single(args.n_single, args.n_baseline, args.seed)
-    print("[P1] single primitive: generate + input test + 1 plane test (Python)")
+    print("[P1] single primitive: generate + input test + 1 plane test (Python, CPU time)")
     print(f"  Sec. 8 distribution : {s['ours_us']:8.2f} us/primitive   (target <= 20 us)")
     print(
         f"  baseline (numpy)    : {s['baseline_us']:8.2f} us/primitive   "

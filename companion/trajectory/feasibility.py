@@ -41,7 +41,7 @@ from typing import Any, Literal
 from numpy.typing import ArrayLike
 
 from companion.trajectory.limits import InputLimits
-from companion.trajectory.motion_primitive import MotionPrimitive, Vec3, _vec3, end_values
+from companion.trajectory.motion_primitive import MotionPrimitive, Vec3, _floats3, _vec3, end_values
 from companion.trajectory.polynomial import poly5_min_01, poly5_nonnegative_01
 
 __all__ = [
@@ -314,8 +314,19 @@ def _check_code_fast(prim: MotionPrimitive, fmin2: float, fmax2: float, wmax2: f
     for k in range(3):
         a = al[k]
         b = be[k]
+        c = ga[k]
         h2 = 0.5 * a
-        r1, r2 = stationary_times(h2, b, ga[k])
+        # stationary_times(h2, b, c) inline (the same operations)
+        if h2 == 0.0:
+            r1, r2 = (nan, nan) if b == 0.0 else (-c / b, nan)
+        else:
+            disc = b * b - 4.0 * h2 * c
+            if disc < 0.0:
+                r1 = r2 = nan
+            else:
+                q = -0.5 * (b + math.copysign(math.sqrt(disc), b))
+                r1 = q / h2
+                r2 = c / q if q != 0.0 else r1
         # stationary times outside (0, T) can never fall inside a section: drop them once
         if not (0.0 < r1 < T):
             r1 = nan
@@ -326,16 +337,20 @@ def _check_code_fast(prim: MotionPrimitive, fmin2: float, fmax2: float, wmax2: f
             tv = nan
         ax.append((a / 6.0, 0.5 * b, ga[k], a0[k] - g[k], h2, b, ga[k], r1, r2, tv))
     A, B, C = ax
-    a3, a2, a1, a0_, ah2, ah1, ah0 = A[:7]
-    b3, b2, b1, b0_, bh2, bh1, bh0 = B[:7]
-    c3, c2, c1, c0_, ch2, ch1, ch0 = C[:7]
+    a3, a2, a1, a0_, ah2, ah1, ah0, _, _, _ = A
+    b3, b2, b1, b0_, bh2, bh1, bh0, _, _, _ = B
+    c3, c2, c1, c0_, ch2, ch1, ch0, _, _, _ = C
 
     def ends(t: float) -> tuple[float, ...]:
         return (t, ((a3 * t + a2) * t + a1) * t + a0_, ((b3 * t + b2) * t + b1) * t + b0_,
                 ((c3 * t + c2) * t + c1) * t + c0_, (ah2 * t + ah1) * t + ah0, (bh2 * t + bh1) * t + bh0,
                 (ch2 * t + ch1) * t + ch0)
 
-    stack = [(ends(0.0), ends(T))]
+    # the section [0, T]: ends(0.0) without the arithmetic, ends(T) inline
+    stack = [((0.0, a0_, b0_, c0_, ah0, bh0, ch0),
+              (T, ((a3 * T + a2) * T + a1) * T + a0_, ((b3 * T + b2) * T + b1) * T + b0_,
+               ((c3 * T + c2) * T + c1) * T + c0_, (ah2 * T + ah1) * T + ah0, (bh2 * T + bh1) * T + bh0,
+               (ch2 * T + ch1) * T + ch0))]
     indet = False
     while stack:
         e1, e2 = stack.pop()
@@ -575,8 +590,13 @@ def check_plane(primitive: MotionPrimitive, point: ArrayLike, normal: ArrayLike)
     normal : array_like, shape (3,)
         Normal ``n`` pointing into the allowed half space (any non-zero length).
     """
-    n = _normal3(normal)
-    first, second = _plane_halves(primitive, _tuple3(point, "point"), n)
+    n = _floats3(normal)
+    if n is None or n == (0.0, 0.0, 0.0):
+        n = _normal3(normal)
+    p = primitive
+    pT, vT, aT = (p._pf, p._vf, p._af) if p._cases == (7, 7, 7) else primitive_end_state(p)
+    first, second = plane_polynomial_halves(p._T, p._p0, p._v0, p._a0, p._alpha, p._beta, p._gamma, pT, vT, aT,
+                                            _floats3(point) or _tuple3(point, "point"), n)
     return poly5_nonnegative_01(first) and poly5_nonnegative_01(second)  # type: ignore[arg-type]
 
 

@@ -188,6 +188,23 @@ def _vec3(value: ArrayLike, name: str) -> Vec3:
     return (x, y, z)
 
 
+def _floats3(value: Any) -> Vec3 | None:
+    """``value`` as a tuple if it is a list or tuple of exactly three finite Python floats, else None.
+
+    The fast path of :func:`_vec3` / :func:`_goal3` for the common call (no conversion, one finiteness
+    test: ``x - x`` is 0 for finite ``x`` and NaN for inf or NaN).
+    """
+    kind = type(value)
+    if kind is list or kind is tuple:
+        try:
+            x, y, z = value
+        except ValueError:
+            return None
+        if type(x) is float and type(y) is float and type(z) is float and (x - x) + (y - y) + (z - z) == 0.0:
+            return (x, y, z)
+    return None
+
+
 def _goal3(value: Any, name: str) -> Goal3:
     """End components: None or NaN -> free (None); whole argument None -> all free."""
     if value is None:
@@ -444,17 +461,46 @@ def generate_primitive(
     T = float(duration_s)
     if not (T > 0.0 and math.isfinite(T)):
         raise ValueError(f"duration_s must be a finite positive number of seconds, got {duration_s!r}")
-    P0 = _vec3(p0, "p0")
-    V0 = _vec3(v0, "v0")
-    A0 = _vec3(a0, "a0")
+    P0 = _floats3(p0) or _vec3(p0, "p0")
+    V0 = _floats3(v0) or _vec3(v0, "v0")
+    A0 = _floats3(a0) or _vec3(a0, "a0")
     G = _GRAVITY_TUPLE if gravity is GRAVITY_W else _vec3(gravity, "gravity")
-    PF = _goal3(pf, "pf")
-    VF = _goal3(vf, "vf")
-    AF = _goal3(af, "af")
     T2 = T * T
     T3 = T2 * T
     T4 = T3 * T
     T5 = T4 * T
+    fp, fv, fa = _floats3(pf), _floats3(vf), _floats3(af)
+    if fp is not None and fv is not None and fa is not None:
+        # every end component specified (the common case): (1.24), (1.25) inline, the same operations in
+        # the same order as _deltas and _coefficients (bit-identical), without the per-axis dispatch
+        (x0, y0, z0), (u0, v0_, w0), (ax, ay, az) = P0, V0, A0
+        dpx = fp[0] - x0 - u0 * T - 0.5 * ax * T2
+        dpy = fp[1] - y0 - v0_ * T - 0.5 * ay * T2
+        dpz = fp[2] - z0 - w0 * T - 0.5 * az * T2
+        dvx = fv[0] - u0 - ax * T
+        dvy = fv[1] - v0_ - ay * T
+        dvz = fv[2] - w0 - az * T
+        dax = fa[0] - ax
+        day = fa[1] - ay
+        daz = fa[2] - az
+        k1 = 360.0 * T
+        k2 = 60.0 * T2
+        k3 = 168.0 * T2
+        k4 = 24.0 * T3
+        k5 = 3.0 * T4
+        return MotionPrimitive(
+            T, P0, V0, A0,
+            ((720.0 * dpx - k1 * dvx + k2 * dax) / T5, (720.0 * dpy - k1 * dvy + k2 * day) / T5,
+             (720.0 * dpz - k1 * dvz + k2 * daz) / T5),
+            ((-k1 * dpx + k3 * dvx - k4 * dax) / T5, (-k1 * dpy + k3 * dvy - k4 * day) / T5,
+             (-k1 * dpz + k3 * dvz - k4 * daz) / T5),
+            ((k2 * dpx - k4 * dvx + k5 * dax) / T5, (k2 * dpy - k4 * dvy + k5 * day) / T5,
+             (k2 * dpz - k4 * dvz + k5 * daz) / T5),
+            G, (7, 7, 7), (fp, fv, fa),
+        )
+    PF = _goal3(pf, "pf")
+    VF = _goal3(vf, "vf")
+    AF = _goal3(af, "af")
     al: list[float] = [0.0, 0.0, 0.0]
     be: list[float] = [0.0, 0.0, 0.0]
     ga: list[float] = [0.0, 0.0, 0.0]
