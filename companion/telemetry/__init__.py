@@ -21,6 +21,7 @@ A consumer::
 from .config import (
     DEFAULT_ENDPOINT,
     ConfigError,
+    TelemetryAuth,
     TelemetryConfig,
     TelemetryRates,
     config_from_mapping,
@@ -72,7 +73,7 @@ from .records import (
 from .subscriber import FleetState, QueryError, TelemetrySubscriber, TopicView, VehicleView, open_session
 
 __all__ = [
-    "DEFAULT_ENDPOINT", "ConfigError", "TelemetryConfig", "TelemetryRates", "config_from_mapping",
+    "DEFAULT_ENDPOINT", "ConfigError", "TelemetryAuth", "TelemetryConfig", "TelemetryRates", "config_from_mapping",
     "load_config", "zenoh_config", "Topic", "alive_key", "cmd_key", "param_key", "parse_key", "status_key",
     "topic_key", "ParameterError", "ParameterRegistry", "ParamSpec", "QUEUE_DEPTH", "CommandError",
     "TelemetryError", "TelemetryPublisher", "TopicStats", "ENCODING", "RECORD_SIZE", "RECORD_VERSION",

@@ -5,6 +5,18 @@ Defaults are safe for a laptop or a test run: **peer mode, listening on loopback
 router (``mode = "client"``, ``connect = ["tcp/192.168.1.10:7447"]``; see ``zenoh_router.example.toml``).
 Listening on every interface (``0.0.0.0``/``[::]``) needs the explicit ``listen_all_interfaces = true``.
 
+**Access control.** A session that listens anywhere but the default loopback address (``127.0.0.1``, ``::1``,
+``localhost``; other 127/8 addresses count as beyond it) needs authentication: a ``[telemetry.auth]`` table with
+a ``users_file`` (zenoh's user/password dictionary, one ``user:password`` per line, readable by its owner only).
+Peers that do not authenticate cannot connect at all. The command and parameter queryables
+(``<prefix>/<vehicle>/cmd/**``, ``param/**``: reads and writes) then answer only the identities named in
+``command_users``: every other user of the dictionary is denied by zenoh's own access-control list (zenoh 1.x
+``access_control``, ingress queries), so their queries never reach the companion. zenoh logs each refusal at
+trace level (``RUST_LOG=zenoh::net::routing::interceptor::access_control=trace``); zenoh's API does not expose
+them, so they are not counted here. ``allow_unauthenticated = true`` opts out explicitly (e.g. on an isolated
+test network). ``user`` + ``password_file`` are this session's own identity, for connecting to a peer or router
+that authenticates (e.g. `uwb-monitor` to a companion).
+
 The TOML table (``[telemetry]`` in a larger file, or the whole file)::
 
     prefix = "uwb"                      # key prefix, one or more chunks ("lab/uwb")
@@ -16,6 +28,7 @@ The TOML table (``[telemetry]`` in a larger file, or the whole file)::
     gossip_scouting = false
     listen_all_interfaces = false       # allow 0.0.0.0 / [::] listen endpoints
     drop_wait_us = 0                    # zenoh wait_before_drop on a full transmit queue, µs
+    allow_unauthenticated = false       # listen beyond loopback without [telemetry.auth]
     open_timeout_s = 5.0
     close_timeout_s = 2.0
     command_timeout_s = 5.0
@@ -28,6 +41,12 @@ The TOML table (``[telemetry]`` in a larger file, or the whole file)::
     failsafe_hz = 2.0
     sched_hz = 1.0
 
+    [telemetry.auth]                    # user/password authentication and command access (see above)
+    users_file = "zenoh_users.txt"      # "user:password" lines (chmod 600): who may connect
+    command_users = ["operator"]        # who may call cmd/* and read/write param/*
+    user = ""                           # this session's own user name when it connects out
+    password_file = ""                  # file holding that user's password (chmod 600)
+
 Every error is one line naming the key, the value and what was expected (`ConfigError`).
 """
 
@@ -36,6 +55,7 @@ from __future__ import annotations
 import ipaddress
 import json
 import math
+import os
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
@@ -43,18 +63,21 @@ from pathlib import Path
 from typing import Any
 
 from companion.tomlconfig import ConfigError, read_toml
+from uwbproto.framing import key_permission_problem
 
 from .keys import KeyExprError, check_chunk, check_prefix
 
 __all__ = [
     "ConfigError",
     "TelemetryRates",
+    "TelemetryAuth",
     "TelemetryConfig",
     "load_config",
     "config_from_mapping",
     "zenoh_config",
     "DEFAULT_ENDPOINT",
     "check_endpoint",
+    "read_users_file",
 ]
 
 #: Where the companion listens by default and where `uwb-monitor` connects by default.
@@ -83,6 +106,39 @@ class TelemetryRates:
 
 
 @dataclass(frozen=True, slots=True)
+class TelemetryAuth:
+    """User/password authentication of the zenoh session and who may use its command/parameter queryables.
+
+    The files are read when the session is configured (`zenoh_config`), not here: a `ConfigError` then names the
+    file and the problem (missing, readable by others, malformed, a command user it does not list).
+    """
+
+    users_file: str = ""
+    command_users: tuple[str, ...] = ()
+    user: str = ""
+    password_file: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("users_file", "user", "password_file"):
+            if not isinstance(getattr(self, name), str):
+                raise ConfigError(f"auth.{name} = {getattr(self, name)!r}: expected a string")
+        if isinstance(self.command_users, str) or not isinstance(self.command_users, tuple) \
+                or not all(isinstance(u, str) and _USER.match(u) for u in self.command_users):
+            raise ConfigError(f"auth.command_users = {self.command_users!r}: expected a list of user names "
+                              "(letters, digits, '_', '-', '.')")
+        if self.command_users and not self.users_file:
+            raise ConfigError("auth.command_users needs auth.users_file (the users who may connect)")
+        if self.user and not _USER.match(self.user):
+            raise ConfigError(f"auth.user = {self.user!r}: expected a user name (letters, digits, '_', '-', '.')")
+        if bool(self.user) != bool(self.password_file):
+            raise ConfigError("auth.user and auth.password_file go together: set both or neither")
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.users_file)
+
+
+@dataclass(frozen=True, slots=True)
 class TelemetryConfig:
     """Where and how the telemetry session talks (see the module docstring for each key)."""
 
@@ -98,7 +154,9 @@ class TelemetryConfig:
     open_timeout_s: float = 5.0
     close_timeout_s: float = 2.0
     command_timeout_s: float = 5.0
+    allow_unauthenticated: bool = False
     rates: TelemetryRates = field(default_factory=TelemetryRates)
+    auth: TelemetryAuth = field(default_factory=TelemetryAuth)
 
     def __post_init__(self) -> None:
         try:
@@ -122,7 +180,7 @@ class TelemetryConfig:
             if not self.connect:
                 raise ConfigError("connect = []: client mode needs at least one router endpoint, e.g. "
                                   "[\"tcp/192.168.1.10:7447\"]")
-        for name in ("multicast_scouting", "gossip_scouting", "listen_all_interfaces"):
+        for name in ("multicast_scouting", "gossip_scouting", "listen_all_interfaces", "allow_unauthenticated"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} = {getattr(self, name)!r}: expected true or false")
         if not self.listen_all_interfaces:
@@ -130,6 +188,13 @@ class TelemetryConfig:
                 if _is_wildcard(ep):
                     raise ConfigError(f"listen = {ep!r}: listens on every interface; name one address "
                                       "(e.g. tcp/127.0.0.1:7447) or set listen_all_interfaces = true")
+        if not isinstance(self.auth, TelemetryAuth):
+            raise ConfigError(f"auth = {self.auth!r}: expected a [telemetry.auth] table")
+        beyond = [ep for ep in self.listen if not _is_default_loopback(ep)]
+        if beyond and not self.auth.enabled and not self.allow_unauthenticated:
+            raise ConfigError(f"listen = {beyond[0]!r}: listening beyond loopback needs authentication: a "
+                              "[telemetry.auth] table with users_file (and command_users), or "
+                              "allow_unauthenticated = true")
         if isinstance(self.drop_wait_us, bool) or not isinstance(self.drop_wait_us, int) \
                 or not 0 <= self.drop_wait_us <= 1_000_000:
             raise ConfigError(f"drop_wait_us = {self.drop_wait_us!r}: expected an integer number of µs in "
@@ -144,6 +209,21 @@ class TelemetryConfig:
     def with_(self, **changes: Any) -> TelemetryConfig:
         """A copy with some fields changed (validated again)."""
         return replace(self, **changes)
+
+
+_USER = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+_LOOPBACK_HOSTS = {"127.0.0.1", "::1", "localhost"}
+
+
+def _is_default_loopback(endpoint: str) -> bool:
+    """True for an endpoint on 127.0.0.1 / ::1 / localhost (or a unix socket): nobody else can reach it."""
+    m = _ENDPOINT.match(endpoint)
+    if not m:
+        return False
+    if m.group(1) == "unixsock-stream":
+        return True
+    host = _HOSTPORT.match(m.group(2).split("#")[0])
+    return bool(host) and host.group(1).strip("[]").lower() in _LOOPBACK_HOSTS
 
 
 def _is_wildcard(endpoint: str) -> bool:
@@ -179,6 +259,7 @@ def check_endpoint(endpoint: object, what: str = "endpoint") -> str:
 
 _TOP_KEYS = {f.name for f in fields(TelemetryConfig)}
 _RATE_KEYS = {f.name for f in fields(TelemetryRates)}
+_AUTH_KEYS = {f.name for f in fields(TelemetryAuth)}
 
 
 def config_from_mapping(data: Mapping[str, Any], *, where: str = "telemetry",
@@ -202,6 +283,20 @@ def config_from_mapping(data: Mapping[str, Any], *, where: str = "telemetry",
                                   f"{', '.join(sorted(_RATE_KEYS))})")
             try:
                 kw["rates"] = replace(base.rates, **dict(v))
+            except ConfigError as err:
+                raise ConfigError(f"{where}.{err}") from None
+        elif k == "auth":
+            if not isinstance(v, Mapping):
+                raise ConfigError(f"{where}.auth = {v!r}: expected a table (users_file, command_users, ...)")
+            bad = sorted(set(v) - _AUTH_KEYS)
+            if bad:
+                raise ConfigError(f"{where}.auth.{bad[0]}: unknown key (expected one of "
+                                  f"{', '.join(sorted(_AUTH_KEYS))})")
+            a = dict(v)
+            if isinstance(a.get("command_users"), list):
+                a["command_users"] = tuple(a["command_users"])
+            try:
+                kw["auth"] = replace(base.auth, **a)
             except ConfigError as err:
                 raise ConfigError(f"{where}.{err}") from None
         elif k in ("listen", "connect"):
@@ -247,4 +342,64 @@ def zenoh_config(cfg: TelemetryConfig, *, listen: tuple[str, ...] | None = None)
     conf.insert_json5("connect/exit_on_failure", "false")
     conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
                       json.dumps(cfg.drop_wait_us))
+    auth = cfg.auth
+    if auth.user:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(auth.user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(_read_secret(auth.password_file)))
+    if auth.enabled:
+        users = read_users_file(auth.users_file)
+        unknown = [u for u in auth.command_users if u not in users]
+        if unknown:
+            raise ConfigError(f"auth.command_users: {unknown[0]!r} is not a user of {auth.users_file}")
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(Path(auth.users_file))))
+        denied = sorted(set(users) - set(auth.command_users))
+        if denied:
+            conf.insert_json5("access_control", json.dumps(_acl(cfg.prefix, cfg.vehicle, denied)))
     return conf
+
+
+def _acl(prefix: str, vehicle: str, denied_users: list[str]) -> dict[str, Any]:
+    """zenoh 1.x access control: ingress queries on the command and parameter keys denied to ``denied_users``
+    (every authenticated user not named in command_users; a deny rule wins over any allow in zenoh's ACL)."""
+    return {
+        "enabled": True,
+        "default_permission": "allow",
+        "rules": [{"id": "commands", "permission": "deny", "flows": ["ingress"], "messages": ["query"],
+                   "key_exprs": [f"{prefix}/{vehicle}/cmd/**", f"{prefix}/{vehicle}/param/**"]}],
+        "subjects": [{"id": "not_command_users", "usernames": denied_users}],
+        "policies": [{"rules": ["commands"], "subjects": ["not_command_users"]}],
+    }
+
+
+def _owner_only_text(path: str, what: str) -> str:
+    p = Path(path)
+    try:
+        mode = p.stat().st_mode
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{what} {p}: {getattr(err, 'strerror', None) or err}") from None
+    problem = key_permission_problem(mode) if os.name == "posix" else None
+    if problem is not None:
+        raise ConfigError(f"{what} {p}: {problem}")
+    return text
+
+
+def _read_secret(path: str) -> str:
+    lines = _owner_only_text(path, "auth.password_file").splitlines()
+    if not lines or not lines[0]:
+        raise ConfigError(f"auth.password_file {path}: expected the password on its first line")
+    return lines[0]
+
+
+def read_users_file(path: str) -> dict[str, str]:
+    """The users of a zenoh user/password dictionary (exactly zenoh's format: one ``user:password`` per line,
+    no comments); `ConfigError` if it is missing, readable by others, malformed or empty."""
+    users: dict[str, str] = {}
+    for n, line in enumerate(_owner_only_text(path, "auth.users_file").splitlines(), 1):
+        user, sep, pw = line.partition(":")
+        if not sep or not _USER.match(user) or not pw:
+            raise ConfigError(f"auth.users_file {path}, line {n}: expected user:password")
+        users[user] = pw
+    if not users:
+        raise ConfigError(f"auth.users_file {path}: lists no user")
+    return users

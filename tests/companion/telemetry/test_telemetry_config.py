@@ -119,7 +119,7 @@ def test_a_file_without_a_telemetry_table_is_read_whole_and_unset_keys_keep_defa
     ("[telemetry.rates]\nstate_hz = -1", r"telemetry\.rates\.state_hz = -1: expected a rate in Hz >= 0"),
     ('[telemetry.rates]\nstate_hz = "fast"', r"telemetry\.rates\.state_hz = 'fast': expected a rate in Hz"),
     ("[telemetry.rates]\nstat_hz = 1", r"telemetry\.rates\.stat_hz: unknown key \(expected one of"),
-    ("listne = []", r"telemetry\.listne: unknown key \(expected one of close_timeout_s"),
+    ("listne = []", r"telemetry\.listne: unknown key \(expected one of allow_unauthenticated, auth, close_timeout_s"),
     ("mode = ", r"not valid TOML"),
 ], ids=lambda x: x if len(x) < 30 else x[:30])
 def test_bad_values_give_one_line_errors_naming_key_value_and_expectation(tmp_path: Path, text: str,
@@ -139,9 +139,10 @@ def test_a_missing_file_is_a_config_error(tmp_path: Path) -> None:
 
 
 def test_listening_on_all_interfaces_needs_the_explicit_switch() -> None:
-    cfg = TelemetryConfig(listen=("tcp/0.0.0.0:7447",), listen_all_interfaces=True)
+    cfg = TelemetryConfig(listen=("tcp/0.0.0.0:7447",), listen_all_interfaces=True, allow_unauthenticated=True)
     assert _j(zenoh_config(cfg), "listen/endpoints") == ["tcp/0.0.0.0:7447"]
     with pytest.raises(ConfigError, match="listen_all_interfaces = true"):
         TelemetryConfig(listen=("tcp/0.0.0.0:7447",))
-    # a named interface address is fine without it
-    assert TelemetryConfig(listen=("tcp/192.168.1.20:7447",)).listen == ("tcp/192.168.1.20:7447",)
+    # a named interface address is fine without it (beyond loopback: with authentication, or its explicit opt-out)
+    assert TelemetryConfig(listen=("tcp/192.168.1.20:7447",), allow_unauthenticated=True).listen == \
+        ("tcp/192.168.1.20:7447",)
