@@ -415,6 +415,10 @@ class SupervisorParams:
     relaxed_hover_cases : frozenset of frozensets — failed-propeller sets (0-based) with a hover solution
         flyable on the platform; any other propeller loss cuts the motors [D]. Default: the thesis' single and
         opposing failures (checked against :mod:`companion.failsafe.tables` by the tests).
+    late_recover_s : float — [D] inputs late (the companion behind its own inputs, not a lost sensor): the
+        DEGRADED state hands back to NORMAL once the inputs have been on time this long (the hysteresis). 0.3 s.
+    late_max_s : float — [D] inputs late this long without a recovery: land under normal control (PX4's
+        landing on its own attitude estimate; never a motor cut in the air). 3 s.
     """
 
     gate_max_update_age_s: float = 2.0
@@ -425,9 +429,13 @@ class SupervisorParams:
     command_timeout_s: float = 0.5
     data_timeout_s: float = 0.5
     relaxed_hover_cases: frozenset[frozenset[int]] = field(default_factory=_thesis_relaxed_hover_cases)
+    late_recover_s: float = 0.3
+    late_max_s: float = 3.0
 
     def __post_init__(self) -> None:
         for name in (
+            "late_recover_s",
+            "late_max_s",
             "gate_max_update_age_s",
             "gate_max_speed_m_s",
             "emergency_hover_s",

@@ -14,29 +14,36 @@ Conditions (evaluated at ``now_s``)::
     CAUSE             COMMAND_LOST or POSITIONING_LOST      (the emergency trigger, [P4] §4.3)
     DATA_LOST         now − last_data_s > data_timeout_s and not CAUSE                      [D: 0.5 s]
     GATE_OK           now − last_update_s < 2 s, |φ̂| < 60°, |θ̂| < 60°, speed < 10 m/s     ([P4] §4.3)
+    LATE              inputs_late: the companion itself is behind its inputs (IMU samples queued, ticks
+                      skipped), not a sensor that stopped                                    [D]
+    ON_TIME           not LATE for late_recover_s (the hysteresis)                           [D: 0.3 s]
     PROP_LOST         failed_propellers non-empty and not the set being handled
     FEASIBLE          failed_propellers ∈ relaxed_hover_cases
 
 Transition table (first matching row wins; after a transition the rows are evaluated again, so the entry gate
 and timer cascades resolve within one call; timed rows enter the new state at the deadline, not at ``now``).
 States: N NORMAL, CL CONTROLLED_LANDING, EH EMERGENCY_HOVER, CR CRASH_LANDING, RH RELAXED_HOVER,
-RL RELAXED_LANDING, MO MOTORS_OFF, ID IDLE; "air" = airborne::
+RL RELAXED_LANDING, MO MOTORS_OFF, ID IDLE, DG DEGRADED; "air" = airborne::
 
     #   from             condition                           to   reason
-    1   N CL EH CR RH    air, PROP_LOST, FEASIBLE, pos. ok    RH   PROPELLER_LOST
-    2   N CL EH CR RH RL air, PROP_LOST, FEASIBLE             RL   PROPELLER_LOST
-    3   N CL EH CR RH RL air, PROP_LOST, not FEASIBLE         MO   RELAXED_HOVER_INFEASIBLE
+    1   N CL EH CR RH DG air, PROP_LOST, FEASIBLE, pos. ok    RH   PROPELLER_LOST
+    2   N CL EH CR RH RL DG air, PROP_LOST, FEASIBLE          RL   PROPELLER_LOST
+    3   N CL EH CR RH RL DG air, PROP_LOST, not FEASIBLE      MO   RELAXED_HOVER_INFEASIBLE
     4   EH CR            not CAUSE                            N    CAUSE_CLEARED
-    5   N CL             air, CAUSE, GATE_OK                  EH   the cause
-    6   N CL             air, CAUSE, not GATE_OK              MO   the failed gate check
+    5   N CL             air, not LATE, CAUSE, GATE_OK        EH   the cause
+    6   N CL             air, not LATE, CAUSE, not GATE_OK    MO   the failed gate check
     7   EH               now ≥ entry + 2 s                    CR   HOVER_TIMEOUT
     8   CR               now ≥ entry + sqrt(2h / 1 m s⁻²)     ID   DESCENT_COMPLETE
-    9   N                air, DATA_LOST                       CL   DATA_CHANNEL_LOST
-    10  CL               not DATA_LOST, not CAUSE             N    DATA_CHANNEL_RESTORED
+    9   N                air, not LATE, DATA_LOST             CL   DATA_CHANNEL_LOST
+    10  CL               not DATA_LOST, not CAUSE, not LATE   N    DATA_CHANNEL_RESTORED
     11  RH               CAUSE                                RL   the cause
     12  RL               now ≥ entry + sqrt(2h / 1 m s⁻²)     ID   DESCENT_COMPLETE
     13  CL EH CR RH RL   not air                              ID   LANDED
     14  ID MO            not air, not armed                   N    RESET
+    15  N                air, LATE                            DG   INPUTS_LATE
+    16  DG               not air                              N    LANDED
+    17  DG               ON_TIME                              N    INPUTS_ON_TIME
+    18  DG               now ≥ entry + late_max_s             CL   INPUTS_LATE_TOO_LONG
 
 Notes:
 
@@ -53,6 +60,13 @@ Notes:
   at 1 m/s² for sqrt(2h) s with the relaxed controller [D]. A propeller loss outside ``relaxed_hover_cases``
   cuts the motors [D] (the adjacent and three-failure solutions need 6.9 / 7.4 N > 3.8 N, [P3] §5.2).
 - Triggers act only while ``airborne`` [D].
+- Timing [D] (beyond the thesis): a late companion is not a lost sensor. While ``inputs_late`` the stream
+  timeouts (ground commands, data channel) and the positioning cause are not acted on from NORMAL: the
+  vehicle stays under normal control in DEGRADED (PX4 keeps flying its last setpoint on its own attitude
+  estimate), back to NORMAL once the inputs have been on time for ``late_recover_s`` — then the causes are
+  evaluated again (the cascade) with fresh ages — and landing under normal control (CL, PX4's landing) if that
+  takes ``late_max_s``. No path from DEGRADED cuts the motors in the air; only a propeller loss without a
+  flyable relaxed hover (row 3) does, as from every flying state.
 
 References
 ----------
@@ -64,7 +78,7 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from companion.failsafe.params import SupervisorParams
 
@@ -93,6 +107,7 @@ class Mode(enum.Enum):
     RELAXED_LANDING = "relaxed_landing"  #: [P3] relaxed controller descending at 1 m/s² for sqrt(2h) s
     MOTORS_OFF = "motors_off"  #: motors cut at once (bad estimate or infeasible failure): ballistic fall
     IDLE = "idle"  #: motors off after a completed landing
+    DEGRADED = "degraded"  #: inputs late (the companion behind, not a lost sensor): normal control, waiting
 
 
 class Controller(enum.Enum):
@@ -116,6 +131,7 @@ _CONTROLLER = {
     Mode.RELAXED_LANDING: Controller.RELAXED_DESCENT,
     Mode.MOTORS_OFF: Controller.MOTORS_OFF,
     Mode.IDLE: Controller.MOTORS_OFF,
+    Mode.DEGRADED: Controller.NORMAL,
 }
 
 
@@ -136,6 +152,9 @@ class Reason(enum.Enum):
     DATA_CHANNEL_RESTORED = "data channel restored"
     LANDED = "landed"
     RESET = "on the ground and disarmed"
+    INPUTS_LATE = "inputs late (companion behind its inputs, not a lost sensor)"
+    INPUTS_ON_TIME = "inputs on time again"
+    INPUTS_LATE_TOO_LONG = "inputs late too long: landing under normal control"
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,6 +174,8 @@ class SupervisorInputs:
     failed_propellers : frozenset of int — from the propeller-loss detector (0-based).
     airborne : bool — the vehicle is in the air (PX4 land detector).
     armed : bool
+    inputs_late : bool — the companion itself is behind its inputs (IMU samples queued but not yet processed,
+        failsafe ticks skipped): the ages above say "late", not "lost".
     """
 
     positioning_ok: bool
@@ -168,6 +189,7 @@ class SupervisorInputs:
     failed_propellers: frozenset[int] = frozenset()
     airborne: bool = True
     armed: bool = True
+    inputs_late: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -200,6 +222,7 @@ class SupervisorState:
     reason : Reason | None — why the mode was entered.
     failed_propellers : frozenset of int — the failure being handled by the relaxed-hover branch.
     descent_height_m : float — the height latched for the current descent.
+    on_time_since_s : float — in DEGRADED: since when the inputs have been on time, s (inf while late).
     """
 
     mode: Mode = Mode.NORMAL
@@ -208,6 +231,7 @@ class SupervisorState:
     reason: Reason | None = None
     failed_propellers: frozenset[int] = field(default_factory=frozenset)
     descent_height_m: float = 0.0
+    on_time_since_s: float = math.inf
 
 
 @dataclass(frozen=True, slots=True)
@@ -312,7 +336,7 @@ def _propellers(c: _Ctx) -> str:
 
 
 _M = Mode
-_FLYING_CTRL = frozenset({_M.NORMAL, _M.CONTROLLED_LANDING, _M.EMERGENCY_HOVER, _M.CRASH_LANDING})
+_FLYING_CTRL = frozenset({_M.NORMAL, _M.CONTROLLED_LANDING, _M.EMERGENCY_HOVER, _M.CRASH_LANDING, _M.DEGRADED})
 _PROP_SOURCES_HOVER = _FLYING_CTRL | {_M.RELAXED_HOVER}
 _PROP_SOURCES = _PROP_SOURCES_HOVER | {_M.RELAXED_LANDING}
 
@@ -351,14 +375,16 @@ TRANSITIONS: tuple[Transition, ...] = (
         5,
         frozenset({_M.NORMAL, _M.CONTROLLED_LANDING}),
         lambda c: _r(
-            c.cause if c.inputs.airborne and c.cause is not None and c.gate_failure() is None else None
+            c.cause
+            if c.inputs.airborne and not c.inputs.inputs_late and c.cause is not None and c.gate_failure() is None
+            else None
         ),
         _M.EMERGENCY_HOVER,
     ),
     Transition(
         6,
         frozenset({_M.NORMAL, _M.CONTROLLED_LANDING}),
-        lambda c: c.gate_failure() if c.inputs.airborne and c.cause is not None else None,
+        lambda c: c.gate_failure() if c.inputs.airborne and not c.inputs.inputs_late and c.cause is not None else None,
         _M.MOTORS_OFF,
     ),
     Transition(
@@ -378,13 +404,19 @@ TRANSITIONS: tuple[Transition, ...] = (
     Transition(
         9,
         frozenset({_M.NORMAL}),
-        lambda c: _r(Reason.DATA_CHANNEL_LOST if c.inputs.airborne and c.data_lost else None),
+        lambda c: _r(
+            Reason.DATA_CHANNEL_LOST if c.inputs.airborne and not c.inputs.inputs_late and c.data_lost else None
+        ),
         _M.CONTROLLED_LANDING,
     ),
     Transition(
         10,
         frozenset({_M.CONTROLLED_LANDING}),
-        lambda c: _r(Reason.DATA_CHANNEL_RESTORED if not c.data_lost and c.cause is None else None),
+        lambda c: _r(
+            Reason.DATA_CHANNEL_RESTORED
+            if not c.data_lost and c.cause is None and not c.inputs.inputs_late
+            else None
+        ),
         _M.NORMAL,
     ),
     Transition(11, frozenset({_M.RELAXED_HOVER}), lambda c: _r(c.cause), _M.RELAXED_LANDING),
@@ -415,6 +447,28 @@ TRANSITIONS: tuple[Transition, ...] = (
         lambda c: _r(Reason.RESET if not c.inputs.airborne and not c.inputs.armed else None),
         _M.NORMAL,
     ),
+    Transition(
+        15,
+        frozenset({_M.NORMAL}),
+        lambda c: _r(Reason.INPUTS_LATE if c.inputs.airborne and c.inputs.inputs_late else None),
+        _M.DEGRADED,
+    ),
+    Transition(16, frozenset({_M.DEGRADED}), lambda c: _r(Reason.LANDED if not c.inputs.airborne else None), _M.NORMAL),
+    Transition(
+        17,
+        frozenset({_M.DEGRADED}),
+        lambda c: _r(
+            Reason.INPUTS_ON_TIME if c.now_s - c.state.on_time_since_s >= c.params.late_recover_s - 1e-9 else None
+        ),
+        _M.NORMAL,
+    ),
+    Transition(
+        18,
+        frozenset({_M.DEGRADED}),
+        lambda c: _r(Reason.INPUTS_LATE_TOO_LONG if c.now_s >= c.state.deadline_s else None),
+        _M.CONTROLLED_LANDING,
+        timed=True,
+    ),
 )
 
 
@@ -441,6 +495,8 @@ def _enter(c: _Ctx, t: Transition, reason: Reason) -> SupervisorState:
         failed = frozenset()
     if t.target is Mode.EMERGENCY_HOVER:
         deadline = at + p.emergency_hover_s
+    elif t.target is Mode.DEGRADED:
+        deadline = at + p.late_max_s
     elif t.target in (Mode.CRASH_LANDING, Mode.RELAXED_LANDING):
         height = i.height_m  # the last measured height ([P4] §4.3)
         deadline = at + c.descent_time_s(height)
@@ -460,6 +516,12 @@ def step(
     """Advance the supervisor to ``now_s`` (pure). See the module docstring for the transition table."""
     params = params or SupervisorParams()
     events: list[TransitionEvent] = []
+    if state.mode is Mode.DEGRADED:  # the hysteresis timer: since when the inputs have been on time
+        if inputs.inputs_late:
+            if state.on_time_since_s != math.inf:
+                state = replace(state, on_time_since_s=math.inf)
+        elif state.on_time_since_s == math.inf:
+            state = replace(state, on_time_since_s=now_s)
     for _ in range(len(TRANSITIONS)):  # bounded cascade
         ctx = _Ctx(state, inputs, now_s, params)
         fired = None

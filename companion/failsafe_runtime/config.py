@@ -14,6 +14,7 @@ optional; the runtime's own loader ignores it)::
     degraded_max_pos_std_m = 0.25 # degraded UWB (anchors out) still flown on while every position sigma is
     degraded_min_anchors = 3      # below this and this many anchors are active; 0 m: degraded = lost
     data_timeout_s = 0.5          # no fresh EKF estimate for this long = data channel lost, s
+    late_after_s = 0.02           # IMU samples queued for this long, or ticks skipped: the companion is late, s
     ground_timeout_s = 1.0        # ground command stream (Zenoh cmd/*) silent this long = lost, s
     ground_action = "land"        # "land" (controlled landing) | "emergency" ([P4]) | "report" (event only)
     propeller_loss = true         # run the propeller-loss detector (and the [P3] branch when available)
@@ -85,6 +86,9 @@ class FailsafeConfig:
     detector_max_gyro_noise_rad_s, detector_max_accel_noise_m_s2 : float — the detector is switched off when
         the IMU noise measured at rest (calibration) exceeds either (1σ per sample, worst axis).
     uwb_timeout_s, data_timeout_s, ground_timeout_s : float — s.
+    late_after_s : float — the companion counts as *late* (not as having lost a sensor) while the IMU samples
+        queued but not yet processed span more than this, or the failsafe tick came more than this after the
+        previous one (the supervisor's DEGRADED state), s.
     degraded_max_pos_std_m : float — an estimate flagged only for anchors out (``anchor_dropout``,
         ``degraded_geometry``) counts as positioning OK (a WARNING event, no emergency) while every position
         σ is at most this and at least ``degraded_min_anchors`` anchors are active, m; 0 treats it as lost.
@@ -119,6 +123,7 @@ class FailsafeConfig:
     degraded_max_pos_std_m: float = 0.25
     degraded_min_anchors: int = 3
     data_timeout_s: float = 0.5
+    late_after_s: float = 0.02
     ground_timeout_s: float = 1.0
     ground_action: GroundLossAction = GroundLossAction.LAND
     propeller_loss: bool = True
@@ -147,6 +152,7 @@ class FailsafeConfig:
                "m/s^2", 0.0, 1000.0)
         _check(w + "uwb_timeout_s", self.uwb_timeout_s, "a time in s", 0.005, 10.0)
         _check(w + "data_timeout_s", self.data_timeout_s, "a time in s", 0.05, 10.0)
+        _check(w + "late_after_s", self.late_after_s, "a time in s", 0.002, 1.0)
         _check(w + "degraded_max_pos_std_m", self.degraded_max_pos_std_m, "a standard deviation in m", 0.0, 10.0)
         if isinstance(self.degraded_min_anchors, bool) or not isinstance(self.degraded_min_anchors, int) \
                 or not 1 <= self.degraded_min_anchors <= 64:
@@ -186,7 +192,8 @@ class FailsafeConfig:
                                        self.detector_max_accel_noise_m_s2],
                 "uwb_timeout_s": self.uwb_timeout_s,
                 "degraded": [self.degraded_max_pos_std_m, self.degraded_min_anchors],
-                "data_timeout_s": self.data_timeout_s, "ground_timeout_s": self.ground_timeout_s,
+                "data_timeout_s": self.data_timeout_s, "late_after_s": self.late_after_s,
+                "ground_timeout_s": self.ground_timeout_s,
                 "ground_action": self.ground_action.value, "propeller_loss": self.propeller_loss,
                 "relaxed_hover": self.relaxed_hover, "calibration_s": self.calibration_s,
                 "descent_height": self.descent_height,

@@ -216,6 +216,12 @@ class FailsafeTask:
         self._queue_drops = 0
         self._ground_z_m: float | None = None
         self._last_mode_name = ""
+        # timing: the companion behind its inputs (not a lost sensor)
+        self._prev_tick_us: int | None = None
+        self._late = False
+        self.late_ticks = 0
+        self.late_episodes = 0
+        self.max_backlog_s = 0.0
 
     # ================================================================================ runtime hook surface
     @property
@@ -475,8 +481,12 @@ class FailsafeTask:
         if e is not None and (self._last_est_t_us is None or e.t_us > self._last_est_t_us):
             self._last_est_t_us = e.t_us
             self._last_data_s = now
-        positioning_ok = self._positioning(inputs, now_us)
-        positioning_ok = positioning_ok and getattr(inputs, "uwb_age_s", 0.0) < cfg.uwb_timeout_s
+        late = self._inputs_late(now_us)
+        if late:  # the IMU and UWB ages say "queued", not "stopped": the estimate's own health decides
+            positioning_ok = bool(inputs.healthy and e is not None and inputs.link_state is LinkState.CONNECTED)
+        else:
+            positioning_ok = self._positioning(inputs, now_us)
+            positioning_ok = positioning_ok and getattr(inputs, "uwb_age_s", 0.0) < cfg.uwb_timeout_s
         ground_z = self._ground_z_m if self._ground_z_m is not None else 0.0
         if positioning_ok and e is not None and now_us >= self._next_update_us:
             self._apply_update(e, now_us, ground_z)
@@ -509,7 +519,7 @@ class FailsafeTask:
             last_data_s=self._last_data_s, roll_rad=lat.roll_rad, pitch_rad=lat.pitch_rad,
             speed_m_s=lat.speed_m_s, height_m=height,
             failed_propellers=self.failed if self.detector is not None else frozenset(),
-            airborne=sup_airborne, armed=bool(inputs.armed))
+            airborne=sup_airborne, armed=bool(inputs.armed), inputs_late=late)
         prev_controller = self.actions.controller if self.actions is not None else Controller.NORMAL
         self.state, act = supervisor_step(self.state, sin, now, self._sup_params)
         self.actions = act
@@ -548,6 +558,31 @@ class FailsafeTask:
             self.trace.append((now_us, self.state.mode.value, le.roll_rad, le.pitch_rad, le.velocity_x_m_s,
                                le.velocity_y_m_s, le.height_m, *self._rate_cmd.tolist(), self._collective))
         self.cost.add(f"tick_{c.value}", time.perf_counter_ns() - t0)
+
+    def _inputs_late(self, now_us: int) -> bool:
+        """The companion itself is behind its inputs: the IMU samples queued but not yet processed span more
+        than ``late_after_s``, or this tick came more than ``late_after_s`` after its grid slot (the loop
+        stalled). A sensor that stopped leaves the queue empty: it is *not* late, its ages grow (the thesis'
+        positioning-lost path)."""
+        cfg = self.cfg
+        prev = self._prev_tick_us
+        self._prev_tick_us = now_us
+        late = prev is not None and now_us - prev > self._tick_us + cfg.late_after_s * 1e6
+        q = getattr(self.link, "imu", None)
+        qsize = getattr(q, "qsize", None)
+        backlog_s = (qsize() / self._imu_hz) if callable(qsize) else 0.0
+        if backlog_s > self.max_backlog_s:
+            self.max_backlog_s = backlog_s
+        late = late or backlog_s > cfg.late_after_s
+        host_late = getattr(self.host, "companion_late", None)  # the runtime's own lateness state, if it has one
+        if callable(host_late) and host_late():
+            late = True
+        if late:
+            self.late_ticks += 1
+            if not self._late:
+                self.late_episodes += 1
+        self._late = late
+        return late
 
     # ------------------------------------------------------------------------------- [P4] estimator
     def _apply_update(self, e: Any, now_us: int, ground_z: float) -> None:
@@ -765,7 +800,9 @@ class FailsafeTask:
                 "bias_rad_s": self._bias.tolist(), "calibration_samples": self.calibrator.samples,
                 "imu_noise_at_rest": self.imu_noise, "detector_on": self.detector is not None,
                 "thrust_factors": self.thrust_cal.gamma.tolist(), "thrust_windows": self.thrust_cal.windows,
-                "queue_drops": self._queue_drops, "cost": self.cost.summary()}
+                "queue_drops": self._queue_drops, "late": {"ticks": self.late_ticks, "episodes": self.late_episodes,
+                                                           "max_imu_backlog_s": self.max_backlog_s},
+                "cost": self.cost.summary()}
 
     _now_s = 0.0
     _imu_hz = 1000.0

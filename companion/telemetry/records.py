@@ -273,6 +273,7 @@ class FailsafeMode(IntEnum):
     RELAXED_LANDING = 5
     MOTORS_OFF = 6
     IDLE = 7
+    DEGRADED = 8
     UNKNOWN = 255
 
 
@@ -307,6 +308,9 @@ class FailsafeReason(IntEnum):
     DATA_CHANNEL_RESTORED = 12
     LANDED = 13
     RESET = 14
+    INPUTS_LATE = 15
+    INPUTS_ON_TIME = 16
+    INPUTS_LATE_TOO_LONG = 17
     UNKNOWN = 255
 
 

@@ -298,6 +298,10 @@ ROW_CASES = {
     ),
     13: (_st(Mode.EMERGENCY_HOVER, T0 + 1), lost_commands(T0, airborne=False), Mode.IDLE),
     14: (_st(Mode.MOTORS_OFF), healthy(T0, airborne=False, armed=False), Mode.NORMAL),
+    15: (_st(Mode.NORMAL), lost_commands(T0, positioning_ok=False, inputs_late=True), Mode.DEGRADED),
+    16: (_st(Mode.DEGRADED, T0 + 1), healthy(T0, airborne=False), Mode.NORMAL),
+    17: (replace(_st(Mode.DEGRADED, T0 + 1), on_time_since_s=T0 - 0.3), healthy(T0), Mode.NORMAL),
+    18: (_st(Mode.DEGRADED, T0), healthy(T0, inputs_late=True), Mode.CONTROLLED_LANDING),
 }
 
 
@@ -332,6 +336,10 @@ NEGATIVE = {
     12: healthy(T0, failed_propellers=frozenset({2})),
     13: lost_commands(T0),  # still airborne
     14: healthy(T0, airborne=False, armed=True),  # still armed
+    15: lost_commands(T0),  # on time: the thesis' path (row 5)
+    16: healthy(T0, inputs_late=True),  # still airborne
+    17: healthy(T0, inputs_late=True),  # still late
+    18: healthy(T0, inputs_late=True),  # evaluated 10 ms before the deadline below
 }
 
 
@@ -339,6 +347,94 @@ NEGATIVE = {
 def test_no_row_fires_without_its_condition(row: int) -> None:
     state, _, _ = ROW_CASES[row]
     quiet = NEGATIVE[row]
-    now = T0 - 0.01 if row in (7, 8, 12) else T0  # timed rows: just before their deadline
+    now = T0 - 0.01 if row in (7, 8, 12, 18) else T0  # timed rows: just before their deadline
     _, a = step(state, quiet, now, P)
     assert all(e.row != row for e in a.events)
+
+
+# -- timing: a late companion is not a lost sensor
+# ------------------------------------------------------------------------
+
+
+def _stall_timeline(stall_s: float, catch_up: float = 4.0, dt: float = 0.02):  # noqa: ANN202
+    """Inputs of a vehicle hovering at 2 m whose companion stalls for ``stall_s`` at T0 (no failsafe tick at
+    all), then catches up on its queued inputs ``catch_up`` times faster than real time: while it does, every
+    age (ground commands, data, update) still reads ``stall_s`` old and positioning reads lost (IMU and UWB
+    stale), with the late flag set; then everything is on time again."""
+    backlog_end = T0 + stall_s + stall_s / catch_up
+    ticks = [T0 - 1.0 + k * dt for k in range(round(1.0 / dt))]
+    ticks += [T0 + stall_s + k * dt for k in range(round((backlog_end - T0 - stall_s) / dt) + 1)]
+    ticks += [backlog_end + k * dt for k in range(1, round(2.0 / dt))]
+
+    def inputs(t: float) -> SupervisorInputs:
+        if t < T0:
+            return healthy(t)
+        if t <= backlog_end:
+            return healthy(t, positioning_ok=False, last_ground_command_s=T0, last_update_s=T0, last_data_s=T0,
+                           inputs_late=True)
+        return healthy(t)
+
+    return ticks, inputs
+
+
+@pytest.mark.parametrize("stall_s", [0.5, 2.0])
+def test_a_stalled_then_recovering_companion_in_the_air_never_cuts_the_motors(stall_s: float) -> None:
+    ticks, inputs = _stall_timeline(stall_s)
+    state = initial_state(0.0)
+    modes, motors_off = [], []
+    for t in ticks:
+        state, act = step(state, inputs(t), t, P)
+        modes.append(act.mode)
+        motors_off.append(act.motors_off)
+    assert not any(motors_off)
+    assert set(modes) == {Mode.NORMAL, Mode.DEGRADED}  # never the emergency controller, never a landing
+    # entered at the first late tick, back to NORMAL 0.3 s (the hysteresis) after the backlog is gone
+    first_late = next(i for i, t in enumerate(ticks) if t >= T0)
+    assert modes[first_late] is Mode.DEGRADED
+    back = next(t for t, m in zip(ticks[first_late:], modes[first_late:], strict=True) if m is Mode.NORMAL)
+    assert back - (T0 + stall_s * 1.25) == pytest.approx(P.late_recover_s, abs=0.021)
+    assert modes[-1] is Mode.NORMAL
+
+
+def test_the_same_stall_read_as_a_lost_sensor_takes_the_thesis_path() -> None:
+    # without the late flag the 2 s stall is what the thesis sees: positioning lost with a 2 s old update ->
+    # the entry gate fails -> motors off (the motor cut under CPU load this path replaces)
+    ticks, inputs = _stall_timeline(2.0)
+    state = initial_state(0.0)
+    seen = set()
+    for t in ticks:
+        state, act = step(state, replace(inputs(t), inputs_late=False), t, P)
+        seen.add(act.mode)
+    assert Mode.MOTORS_OFF in seen
+
+
+def test_late_inputs_flickering_stay_degraded_until_on_time_for_the_hysteresis() -> None:
+    s, a = step(initial_state(), healthy(T0, inputs_late=True), T0, P)
+    assert a.mode is Mode.DEGRADED and a.controller is Controller.NORMAL and not a.motors_off
+    t = T0
+    for k in range(40):  # on time 0.2 s, late 0.02 s, repeatedly: never 0.3 s on time
+        t += 0.02
+        s, a = step(s, healthy(t, inputs_late=(k % 11 == 10)), t, P)
+        assert a.mode is Mode.DEGRADED
+    for _ in range(16):
+        t += 0.02
+        s, a = step(s, healthy(t), t, P)
+    assert a.mode is Mode.NORMAL
+
+
+def test_late_too_long_lands_under_normal_control_and_a_real_cause_after_recovery_is_gated() -> None:
+    s, _ = step(initial_state(), healthy(T0, inputs_late=True), T0, P)
+    s, a = step(s, healthy(T0 + 3.01, inputs_late=True), T0 + 3.01, P)
+    assert a.mode is Mode.CONTROLLED_LANDING and a.events[0].reason is Reason.INPUTS_LATE_TOO_LONG
+    assert a.events[0].time_s == pytest.approx(T0 + P.late_max_s) and not a.motors_off
+    # a real UWB loss found once on time again: the thesis' emergency hover, the gate on fresh ages
+    s, _ = step(initial_state(), healthy(T0, inputs_late=True), T0, P)
+    s, _ = step(s, healthy(T0 + 0.5, positioning_ok=False, last_update_s=T0 + 0.5), T0 + 0.5, P)
+    s, a = step(s, healthy(T0 + 0.8, positioning_ok=False, last_update_s=T0 + 0.5), T0 + 0.8, P)
+    assert [e.to_mode for e in a.events] == [Mode.NORMAL, Mode.EMERGENCY_HOVER]
+
+
+def test_a_propeller_loss_while_degraded_is_flown_out() -> None:
+    s, _ = step(initial_state(), healthy(T0, inputs_late=True), T0, P)
+    _, a = step(s, healthy(T0 + 0.1, inputs_late=True, failed_propellers=frozenset({1})), T0 + 0.1, P)
+    assert a.mode is Mode.RELAXED_HOVER

@@ -483,3 +483,45 @@ def test_the_straight_flight_reaches_v0_and_crosses_x0_after_the_ramp_and_the_fi
     da = (traj.sample(inner + h)[2] - traj.sample(inner - h)[2])[:, 0] / (2 * h)
     assert np.allclose(da, traj.jerk(inner)[:, 0], atol=1e-4)
     assert v[-1, 0] == 0.0 and traj.end_state[0][0] == pytest.approx(p[-1, 0])
+
+
+# ------------------------------------------------------------------------- timing: late is not lost
+class _Backlog:
+    """The link's IMU queue as the failsafe sees it: how many samples wait to be processed."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def qsize(self) -> int:
+        return self.n
+
+
+@pytest.mark.parametrize("stall_s", [0.5, 2.0])
+def test_a_stalled_companion_catching_up_in_the_air_stays_under_normal_control(stall_s: float) -> None:
+    r = airborne_rig()
+    q = _Backlog()
+    r.comp.link.imu = q  # type: ignore[attr-defined]
+    r.comp.t_us += round(stall_s * 1e6)  # the loop stalled: no tick, no IMU sample processed
+    modes = set()
+    n = round(stall_s * 1000)  # 1 kHz samples queued meanwhile, worked off at 4x real time
+    while n > 0:
+        q.n = n
+        # while catching up the runtime's view is stale: IMU and UWB old, the estimate behind
+        r.run(0.002, positioning_ok=False, uwb_age_s=stall_s, est_age_us=round(stall_s * 1e6))
+        modes.add(r.mode)
+        n -= 6  # 8 worked off per 2 ms tick, 2 new ones
+    q.n = 0
+    r.run(0.5)
+    modes.add(r.mode)
+    assert modes == {"degraded", "normal"} and r.mode == "normal"
+    assert r.sent("attitude") == [] and r.sent("motors") == [] and not r.fs.owns_setpoints
+    reasons = [e.reason for e in r.fs.timeline.transitions]
+    assert reasons == ["inputs_late", "inputs_on_time"]
+    assert r.fs.report()["late"]["episodes"] == 1
+
+
+def test_a_stopped_imu_with_nothing_queued_is_a_lost_sensor() -> None:
+    r = airborne_rig()
+    r.comp.link.imu = _Backlog()  # type: ignore[attr-defined]
+    r.run(0.01, positioning_ok=False)  # IMU stale, nothing waiting: the thesis' positioning-lost path
+    assert r.mode == "emergency_hover" and r.fs.timeline.transitions[-1].reason == "positioning_lost"
