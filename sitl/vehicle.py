@@ -23,6 +23,8 @@ from sitl.sensors.uwb import RangeMeasurement, UwbTag
 
 __all__ = ["SimVehicle", "StepOutput", "TruthSample", "VehicleEvent"]
 
+_NEVER_US = 1 << 62  # "no fault due": later than any simulated time
+
 
 @dataclass(frozen=True, slots=True)
 class TruthSample:
@@ -93,6 +95,7 @@ class SimVehicle:
                 self._schedule.append((ev.t_us + ev.duration_us, False, ev))
         self._schedule.sort(key=lambda item: (item[0], not item[1]))
         self._next_fault = 0
+        self._next_fault_us = self._schedule[0][0] if self._schedule else _NEVER_US
         self.events: list[VehicleEvent] = []
         self._contact = self.quad.contact
 
@@ -157,44 +160,46 @@ class SimVehicle:
     # -------------------------------------------------------------------------------------------- step --
     def step(self) -> StepOutput:
         """Advance one physics step and return what the sensors produced at the new time."""
-        self.quad.step(self._dt_s)
-        self.t_us += self.dt_us
-        t = self.t_us
+        q = self.quad
+        q.step(self._dt_s)
+        self.t_us = t = self.t_us + self.dt_us
         out = StepOutput(t)
-        sched = self._schedule
-        while self._next_fault < len(sched) and sched[self._next_fault][0] <= t:
-            _, on, ev = sched[self._next_fault]
-            self._next_fault += 1
-            out.events.append(self.apply_fault(ev, on))
-        contact = self.quad.contact
+        if t >= self._next_fault_us:
+            sched = self._schedule
+            while self._next_fault < len(sched) and sched[self._next_fault][0] <= t:
+                _, on, ev = sched[self._next_fault]
+                self._next_fault += 1
+                out.events.append(self.apply_fault(ev, on))
+            self._next_fault_us = sched[self._next_fault][0] if self._next_fault < len(sched) else _NEVER_US
+        contact = q.contact
         if contact is not self._contact:
             kind = {ContactState.CRASHED: "crash", ContactState.RESTING: "touchdown",
                     ContactState.AIRBORNE: "liftoff"}[contact]
-            speed = self.quad.impact_speed_m_s
+            speed = q.impact_speed_m_s
             detail = f"impact {speed:.2f} m/s" if speed is not None and kind != "liftoff" else ""
             event = VehicleEvent(t, kind, detail)
             self.events.append(event)
             out.events.append(event)
             self._contact = contact
-        q = self.quad
+        y = q._y  # the integrated state, read without copies (position, velocity, quaternion, body rate, rotors)
         if t % self._imu_period_us == 0:
-            out.imu = self.imu.sample(t, q.body_rate(), q.specific_force_body())
+            out.imu = self.imu.sample(t, (y[10], y[11], y[12]), q.specific_force_body())
         if t % self._esc_period_us == 0:
-            out.esc = self.esc.sample(t, q.rotor_speeds(), q.motor_currents_A(), q.rotor_commands())
+            out.esc = self.esc.sample(t, [w if w >= 0.0 else -w for w in y[13:]], q.motor_currents_A(), q._last_cmd)
         if t % self._truth_period_us == 0:
-            out.truth = TruthSample(t, *q.kinematics())
+            acc = q._acc
+            out.truth = TruthSample(t, (y[0], y[1], y[2]), (y[3], y[4], y[5]), (y[6], y[7], y[8], y[9]),
+                                    (y[10], y[11], y[12]), (acc[0], acc[1], acc[2]))
         if t % self._gps_period_us == 0 and not self.gps.off:
-            pos, vel, _, _, _ = q.kinematics()
-            out.gps = self.gps.sample(t, pos, vel)
+            out.gps = self.gps.sample(t, (y[0], y[1], y[2]), (y[3], y[4], y[5]))
         if t % self._mag_period_us == 0 and not self.mag.off:
-            out.mag_gauss = self.mag.sample(q.state.rotation_matrix())
+            out.mag_gauss = self.mag.sample(q.rotation_rows())
         if t % self._baro_period_us == 0 and not self.baro.off:
-            out.baro_alt_m = self.baro.sample(t, q.kinematics()[0][2])
+            out.baro_alt_m = self.baro.sample(t, y[2])
         uwb = self.uwb
         if uwb.due(t):
-            pos, vel, _, _, _ = q.kinematics()
-            r_wb = q.state.rotation_matrix() if uwb.params.orientation_bias_m else None
-            m = uwb.exchange(t, pos, vel, r_wb)
+            r_wb = q.rotation_rows() if uwb.params.orientation_bias_m else None
+            m = uwb.exchange(t, (y[0], y[1], y[2]), (y[3], y[4], y[5]), r_wb)
             if m is not None:
                 self._pending_ranges.append(m)
         if self._pending_ranges and self._pending_ranges[0].rx_t_us <= t:
@@ -202,3 +207,10 @@ class SimVehicle:
             self._pending_ranges = [m for m in self._pending_ranges if m.rx_t_us > t]
             out.ranges = ready
         return out
+
+    def step_block(self, n: int) -> list[StepOutput]:
+        """``n`` consecutive :meth:`step` calls (same rotor commands throughout); their outputs in order."""
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ValueError(f"step_block needs a whole number of steps >= 0, got {n!r}")
+        step = self.step
+        return [step() for _ in range(n)]

@@ -143,9 +143,12 @@ class Quadrotor:
         self._cmd = [0.0] * n  # commanded speed magnitudes, rad/s
         self._last_cmd = [0.0] * n  # what the motors were driven with in the last step
         self._cmd_version = 0
+        self._ok_version = 0  # bumped whenever _motor_ok changes (part of the effective-command cache key)
         self._cmd_key: tuple | None = None
         self._cmd_cached: list[float] = [0.0] * n
         self._signed_for: list[float] | None = None
+        self._lag_h = math.nan  # step of the cached closed-form motor-lag factors
+        self._lag_e = (1.0, 1.0)
         self._cmd_signed: list[float] = [0.0] * n
         self._update_inertia()
         self.contact = ContactState.RESTING
@@ -207,6 +210,7 @@ class Quadrotor:
     def fail_motor(self, i: int) -> None:
         """Motor ``i`` stops (PX4 ``INJECT_FAILURE`` motor off): treated like a removed propeller, speed 0."""
         self._motor_ok[i] = False
+        self._ok_version += 1
         self._attached[i] = False
         self._update_inertia()
 
@@ -214,6 +218,7 @@ class Quadrotor:
         """Undo :meth:`remove_propeller` / :meth:`fail_motor` for rotor ``i``."""
         self._attached[i] = True
         self._motor_ok[i] = True
+        self._ok_version += 1
         self._update_inertia()
 
     def stop_motors(self) -> None:
@@ -263,6 +268,13 @@ class Quadrotor:
             r02 * ax + r12 * ay + r22 * az,
         )
 
+    def rotation_rows(self) -> tuple[tuple[float, float, float], tuple[float, float, float],
+                                     tuple[float, float, float]]:
+        """R_WB (body → world) as three rows of plain floats (cheap; no arrays)."""
+        y = self._y
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_matrix9(y[6], y[7], y[8], y[9])
+        return (r00, r01, r02), (r10, r11, r12), (r20, r21, r22)
+
     def kinematics(self) -> tuple[tuple[float, float, float], tuple[float, float, float],
                                   tuple[float, float, float, float], tuple[float, float, float],
                                   tuple[float, float, float]]:
@@ -286,15 +298,10 @@ class Quadrotor:
     def motor_currents_A(self) -> list[float]:
         """Synthesised ESC current per motor from the reaction torque: |τ_i|/k_t + idle current."""
         af = self.airframe
+        kt, k_a, idle = self._kt, af.esc_torque_constant_N_m_A, af.esc_idle_current_A
         r = self._y[12]
-        out = []
-        for i, w in enumerate(self._y[13 : 13 + self._n]):
-            if not self._motor_ok[i] or w == 0.0:
-                out.append(0.0)
-                continue
-            load = af.kappa_tau_N_m_s2 * (w + r) ** 2 if self._attached[i] else 0.0
-            out.append(load / af.esc_torque_constant_N_m_A + af.esc_idle_current_A)
-        return out
+        return [0.0 if not ok or w == 0.0 else (kt * (w + r) ** 2 if att else 0.0) / k_a + idle
+                for w, ok, att in zip(self._y[13:], self._motor_ok, self._attached, strict=True)]
 
     def thrusts_N(self) -> list[float]:
         """Current thrust of each propeller along +z_B (zero for removed ones), N."""
@@ -331,7 +338,7 @@ class Quadrotor:
 
     def _effective_cmd(self) -> list[float]:
         """The motor commands after limits and faults (cached: commands change at the controller's rate)."""
-        key = (self._cmd_version, self._stopped, tuple(self._motor_ok))
+        key = (self._cmd_version, self._stopped, self._ok_version)
         if key != self._cmd_key:
             self._cmd_key = key
             self._cmd_cached = self._compute_effective_cmd()
@@ -344,15 +351,17 @@ class Quadrotor:
         return [min(max(c, wmin), wmax) if ok and c > 0.0 else 0.0
                 for c, ok in zip(self._cmd, self._motor_ok, strict=True)]
 
-    def _rhs(self, y: list[float], cmd_signed: list[float]) -> list[float]:
-        vx, vy, vz, qw, qx, qy, qz, p, q, r = y[3], y[4], y[5], y[6], y[7], y[8], y[9], y[10], y[11], y[12]
+    def _body_rhs(self, vx: float, vy: float, vz: float, qw: float, qx: float, qy: float, qz: float,
+                  p: float, q: float, r: float, rot: list[float],
+                  cmd_signed: list[float]) -> tuple[float, float, float, float, float, float]:
+        """The model's accelerations at one state: (ẍ world, ω̇ body) as 6 floats — the one copy of (3.1)–(3.8),
+        (6.5); ``rot`` are the signed motor speeds Ω_i, ``cmd_signed`` their signed commands."""
         inv_tau = self._inv_tau
-        drot = [(c - w) * inv_tau for c, w in zip(cmd_signed, y[13:], strict=True)]
         fsum = mx = my = mz = 0.0
         theta_sum = spin_momentum = dspin = 0.0
         kt = self._kt
         for i, spin_kf, rx, ry in self._props:
-            w = y[13 + i]
+            w = rot[i]
             s = w + r
             ss = s * abs(s)
             f = spin_kf * ss
@@ -362,16 +371,22 @@ class Quadrotor:
             mz -= kt * ss
             theta_sum += abs(w)
             spin_momentum += s
-            dspin += drot[i]
+            dspin += (cmd_signed[i] - w) * inv_tau
         ipzz, m = self._ipzz, self._mass
 
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_matrix9(qw, qx, qy, qz)  # R_WB
+        # R_WB (quat_to_matrix9 inlined: this is the hot path)
+        xx, yy, zz = qx * qx, qy * qy, qz * qz
+        xy, xz, yz = qx * qy, qx * qz, qy * qz
+        wx, wy, wz = qw * qx, qw * qy, qw * qz
+        r00, r01, r02 = 1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy)
+        r10, r11, r12 = 2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx)
+        r20, r21, r22 = 2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy)
 
         # aerodynamic force (6.5) in body axes on the air-relative velocity
-        ka = self._ka
         fbx = fby = 0.0
         fbz = fsum
         if theta_sum != 0.0 and self._has_aero:
+            ka = self._ka
             wx, wy, wz = self.wind_m_s
             ux, uy, uz = vx - wx, vy - wy, vz - wz
             bx = r00 * ux + r10 * uy + r20 * uz
@@ -400,10 +415,16 @@ class Quadrotor:
         ty = my - (r * hx - p * hz)
         tz = mz - (p * hy - q * hx) - ipzz * dspin
         ji = self._Jinv
-        dp = ji[0] * tx + ji[1] * ty + ji[2] * tz
-        dq = ji[3] * tx + ji[4] * ty + ji[5] * tz
-        dr = ji[6] * tx + ji[7] * ty + ji[8] * tz
+        return (ax, ay, az, ji[0] * tx + ji[1] * ty + ji[2] * tz, ji[3] * tx + ji[4] * ty + ji[5] * tz,
+                ji[6] * tx + ji[7] * ty + ji[8] * tz)
 
+    def _rhs(self, y: list[float], cmd_signed: list[float]) -> list[float]:
+        """d/dt of the flat state ``y`` (position, velocity, quat_wxyz, body rate, rotor speeds)."""
+        vx, vy, vz, qw, qx, qy, qz, p, q, r = y[3], y[4], y[5], y[6], y[7], y[8], y[9], y[10], y[11], y[12]
+        rot = y[13:]
+        inv_tau = self._inv_tau
+        drot = [(c - w) * inv_tau for c, w in zip(cmd_signed, rot, strict=True)]
+        ax, ay, az, dp, dq, dr = self._body_rhs(vx, vy, vz, qw, qx, qy, qz, p, q, r, rot, cmd_signed)
         # quaternion kinematics q̇ = ½ q ⊗ (0, ω)
         dqw = 0.5 * (-qx * p - qy * q - qz * r)
         dqx = 0.5 * (qw * p + qy * r - qz * q)
@@ -446,21 +467,31 @@ class Quadrotor:
     def _step_midpoint(self, y0: list[float], cmd_signed: list[float], h: float) -> tuple[list[float], list[float]]:
         """Explicit midpoint rule on the body states, with two exact parts: the linear motor lag is integrated in
         closed form (also at the midpoint), and the attitude is advanced on the group, q₁ = q₀ ⊗ exp(½ h ω_mid),
-        which is exact for a constant body rate (Munthe-Kaas RK2)."""
-        n = self._n
-        tau = self.airframe.tau_motor_s
-        e_half = math.exp(-0.5 * h / tau)
-        e_full = e_half * e_half
-        k1 = self._rhs(y0, cmd_signed)
-        ymid = [a + 0.5 * h * b for a, b in zip(y0[:13], k1[:13], strict=True)]
-        ymid += [c + (w - c) * e_half for c, w in zip(cmd_signed, y0[13:], strict=True)]
-        k2 = self._rhs(ymid, cmd_signed)
-        y1 = [a + h * b for a, b in zip(y0[:13], k2[:13], strict=True)]
-        y1 += [c + (w - c) * e_full for c, w in zip(cmd_signed, y0[13:13 + n], strict=True)]
+        which is exact for a constant body rate (Munthe-Kaas RK2). Plain floats throughout (the hot path)."""
+        if h != self._lag_h:
+            tau = self.airframe.tau_motor_s
+            e_half = math.exp(-0.5 * h / tau)
+            self._lag_h, self._lag_e = h, (e_half, e_half * e_half)
+        e_half, e_full = self._lag_e
+        px, py, pz, vx, vy, vz, qw, qx, qy, qz, p, q, r = y0[:13]
+        rot0 = y0[13:]
+        hh = 0.5 * h
+        ax, ay, az, dp, dq, dr = self._body_rhs(vx, vy, vz, qw, qx, qy, qz, p, q, r, rot0, cmd_signed)
+        # midpoint state (the quaternion by its kinematics q̇ = ½ q ⊗ (0, ω))
+        mvx, mvy, mvz = vx + hh * ax, vy + hh * ay, vz + hh * az
+        mqw = qw + hh * (0.5 * (-qx * p - qy * q - qz * r))
+        mqx = qx + hh * (0.5 * (qw * p + qy * r - qz * q))
+        mqy = qy + hh * (0.5 * (qw * q + qz * p - qx * r))
+        mqz = qz + hh * (0.5 * (qw * r + qx * q - qy * p))
+        mp, mq, mr = p + hh * dp, q + hh * dq, r + hh * dr
+        rot_mid = [c + (w - c) * e_half for c, w in zip(cmd_signed, rot0, strict=True)]
+        ax, ay, az, dp, dq, dr = self._body_rhs(mvx, mvy, mvz, mqw, mqx, mqy, mqz, mp, mq, mr, rot_mid, cmd_signed)
         # attitude on the group with the midpoint body rate
-        y1[6], y1[7], y1[8], y1[9] = quat_mul_rotvec(y0[6], y0[7], y0[8], y0[9],
-                                                     h * ymid[10], h * ymid[11], h * ymid[12])
-        return y1, [k2[3], k2[4], k2[5]]
+        nqw, nqx, nqy, nqz = quat_mul_rotvec(qw, qx, qy, qz, h * mp, h * mq, h * mr)
+        y1 = [px + h * mvx, py + h * mvy, pz + h * mvz, vx + h * ax, vy + h * ay, vz + h * az,
+              nqw, nqx, nqy, nqz, p + h * dp, q + h * dq, r + h * dr]
+        y1 += [c + (w - c) * e_full for c, w in zip(cmd_signed, rot0, strict=True)]
+        return y1, [ax, ay, az]
 
     def state_derivative(self) -> np.ndarray:
         """d/dt of the flat state (position, velocity, quat_wxyz, body rate, rotor speeds) at the current state

@@ -48,18 +48,19 @@ class EscTelemetry:
     def __init__(self, params: EscParams, n_rotors: int, rng: np.random.Generator) -> None:
         self.params = params
         self._noise = GaussianBlock(rng, n_rotors)
+        self._sn = float(params.speed_noise_rad_s)
+        self._res = float(params.speed_resolution_rad_s)
 
     def sample(self, t_us: int, speeds_rad_s: list[float], currents_A: list[float],
                cmd_rad_s: list[float]) -> EscSample:
-        p = self.params
-        if p.speed_noise_rad_s > 0.0:
+        sn, res = self._sn, self._res
+        if sn > 0.0:
             n = self._noise.next()
-            speeds = [w + p.speed_noise_rad_s * e if w > 0.0 else 0.0 for w, e in zip(speeds_rad_s, n, strict=True)]
+            speeds = [w + sn * e if w > 0.0 else 0.0 for w, e in zip(speeds_rad_s, n, strict=True)]
         else:
-            speeds = list(speeds_rad_s)
-        res = p.speed_resolution_rad_s
+            speeds = speeds_rad_s
         if res > 0.0:
-            out = [max(0.0, round(w / res) * res) for w in speeds]
+            out = [x if (x := round(w / res) * res) > 0.0 else 0.0 for w in speeds]
         else:
-            out = [max(0.0, w) for w in speeds]
+            out = [w if w > 0.0 else 0.0 for w in speeds]
         return EscSample(t_us, tuple(out), tuple(currents_A), tuple(cmd_rad_s))

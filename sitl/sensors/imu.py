@@ -81,7 +81,11 @@ class Imu:
     def __init__(self, params: ImuParams, rng: np.random.Generator,
                  bias_rng: np.random.Generator | None = None) -> None:
         self.params = params
-        self._noise = GaussianBlock(rng, 6)
+        self._sg = tuple(math.sqrt(v) for v in params.gyro_noise_var_rad2_s2)
+        self._sa = tuple(math.sqrt(v) for v in params.accel_noise_var_m2_s4)
+        self._noise = GaussianBlock(rng, 6, scale=self._sg + self._sa)  # rows σ ⊙ N(0, I)
+        self._gr, self._ar = float(params.gyro_range_rad_s), float(params.accel_range_m_s2)
+        self._kg, self._ka = tuple(map(float, params.gyro_scale_error)), tuple(map(float, params.accel_scale_error))
         # bias random walk: σ√Δt per sample, drawn from its own stream (a child of ``rng`` unless given)
         dt_s = 1.0 / params.rate_hz
         self._rw_g = params.gyro_bias_random_walk_rad_s_sqrt_s * math.sqrt(dt_s)
@@ -89,8 +93,6 @@ class Imu:
         self._bias_noise: GaussianBlock | None = None
         if self._rw_g > 0.0 or self._rw_a > 0.0:
             self._bias_noise = GaussianBlock(bias_rng if bias_rng is not None else rng.spawn(1)[0], 6)
-        self._sg = tuple(math.sqrt(v) for v in params.gyro_noise_var_rad2_s2)
-        self._sa = tuple(math.sqrt(v) for v in params.accel_noise_var_m2_s4)
         self._gyro_bias = list(params.gyro_bias_rad_s)
         self._accel_bias = list(params.accel_bias_m_s2)
         self.off = False
@@ -122,33 +124,31 @@ class Imu:
     def sample(self, t_us: int, omega_rad_s: tuple[float, float, float],
                specific_force_m_s2: tuple[float, float, float]) -> ImuSample | None:
         """The sensor output for the true body rate and specific force at ``t_us`` (None when the IMU is off)."""
-        n = self._noise.next()  # always draw, so faults do not shift later samples
-        if self._bias_noise is not None:
-            out = self._sample(t_us, n, omega_rad_s, specific_force_m_s2)
-            self._walk_bias()
-            return out
-        return self._sample(t_us, n, omega_rad_s, specific_force_m_s2)
-
-    def _sample(self, t_us: int, n: list[float], omega_rad_s: tuple[float, float, float],
-                specific_force_m_s2: tuple[float, float, float]) -> ImuSample | None:
+        n = self._noise.next()  # always draw, so faults do not shift later samples (rows are σ-scaled)
         if self.off:
-            return None
-        if self.stuck and self._last is not None:
-            self._last = ImuSample(t_us, self._last.gyro_rad_s, self._last.accel_m_s2)
-            return self._last
-        p = self.params
-        gr, ar = p.gyro_range_rad_s, p.accel_range_m_s2
-        sg, sa, bg, ba = self._sg, self._sa, self._gyro_bias, self._accel_bias
-        kg, ka = p.gyro_scale_error, p.accel_scale_error
-        wx, wy, wz = omega_rad_s
-        fx, fy, fz = specific_force_m_s2
-        gx = wx + kg[0] * wx + bg[0] + sg[0] * n[0]
-        gy = wy + kg[1] * wy + bg[1] + sg[1] * n[1]
-        gz = wz + kg[2] * wz + bg[2] + sg[2] * n[2]
-        ax = fx + ka[0] * fx + ba[0] + sa[0] * n[3]
-        ay = fy + ka[1] * fy + ba[1] + sa[1] * n[4]
-        az = fz + ka[2] * fz + ba[2] + sa[2] * n[5]
-        gyro = (min(gr, max(-gr, gx)), min(gr, max(-gr, gy)), min(gr, max(-gr, gz)))
-        accel = (min(ar, max(-ar, ax)), min(ar, max(-ar, ay)), min(ar, max(-ar, az)))
-        self._last = ImuSample(t_us, gyro, accel)  # type: ignore[arg-type]
-        return self._last
+            out = None
+        elif self.stuck and self._last is not None:
+            out = self._last = ImuSample(t_us, self._last.gyro_rad_s, self._last.accel_m_s2)
+        else:
+            gr, ar = self._gr, self._ar
+            bg, ba = self._gyro_bias, self._accel_bias
+            kg, ka = self._kg, self._ka
+            wx, wy, wz = omega_rad_s
+            fx, fy, fz = specific_force_m_s2
+            gx = wx + kg[0] * wx + bg[0] + n[0]
+            gy = wy + kg[1] * wy + bg[1] + n[1]
+            gz = wz + kg[2] * wz + bg[2] + n[2]
+            ax = fx + ka[0] * fx + ba[0] + n[3]
+            ay = fy + ka[1] * fy + ba[1] + n[4]
+            az = fz + ka[2] * fz + ba[2] + n[5]
+            # saturation at the full scale (a NaN reads as the negative limit, as min(r, max(-r, nan)) would)
+            out = self._last = ImuSample(
+                t_us,
+                (gx if -gr <= gx <= gr else (gr if gx > gr else -gr), gy if -gr <= gy <= gr else (gr if gy > gr else -gr),
+                 gz if -gr <= gz <= gr else (gr if gz > gr else -gr)),
+                (ax if -ar <= ax <= ar else (ar if ax > ar else -ar), ay if -ar <= ay <= ar else (ar if ay > ar else -ar),
+                 az if -ar <= az <= ar else (ar if az > ar else -ar)),
+            )
+        if self._bias_noise is not None:
+            self._walk_bias()
+        return out

@@ -78,10 +78,16 @@ class Magnetometer:
         self.off = not params.enabled
 
     def sample(self, r_wb: np.ndarray) -> tuple[float, float, float] | None:
+        """The body field for the attitude ``r_wb`` (body → world; a 3×3 array or three rows of floats)."""
         n = self._noise.next()
         if self.off:
             return None
-        bx, by, bz = (float(v) for v in np.asarray(r_wb).T @ np.array(self._field_w))
+        fx, fy, fz = self._field_w
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r_wb
+        # Rᵀ f in plain floats (this runs at 50 Hz inside the 1 kHz vehicle step)
+        bx = float(r00 * fx + r10 * fy + r20 * fz)
+        by = float(r01 * fx + r11 * fy + r21 * fz)
+        bz = float(r02 * fx + r12 * fy + r22 * fz)
         s = self.params.noise_gauss
         return (bx + s * n[0], by + s * n[1], bz + s * n[2])
 

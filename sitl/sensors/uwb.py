@@ -293,8 +293,11 @@ class UwbTag:
         range_m += anchor.bias_m
         if p.orientation_bias_m != 0.0 and r_wb is not None and true_range > 0.0:
             mid = 0.5 * p.reply_delay_s
-            d_w = np.array([ax - (px + vx * mid), ay - (py + vy * mid), az - (pz + vz * mid)]) / true_range
-            cos_theta = float((np.asarray(r_wb).T @ d_w)[2])
+            dx = (ax - (px + vx * mid)) / true_range
+            dy = (ay - (py + vy * mid)) / true_range
+            dz = (az - (pz + vz * mid)) / true_range
+            # (R_WBᵀ d)_z: the body z axis (third column of R_WB) against the unit line of sight
+            cos_theta = float(r_wb[0][2] * dx + r_wb[1][2] * dy + r_wb[2][2] * dz)
             range_m += p.orientation_bias_m * (1.0 - abs(cos_theta))
         kind = RangeKind.NOMINAL
         if i in faults.nlos_bias_m:

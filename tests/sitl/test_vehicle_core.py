@@ -1,0 +1,65 @@
+"""SimVehicle's fast paths: step_block equals repeated step, plain-float attitude paths equal the ndarray ones."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sitl.scenario import load_scenario
+from sitl.sensors.navsensors import Magnetometer, MagParams
+from sitl.vehicle import SimVehicle
+
+
+def _flying(integrator: str = "rk2") -> SimVehicle:
+    sc = load_scenario("hover", {"physics": {"integrator": integrator}, "uwb": {"orientation_bias_m": 0.1},
+                                 "faults": [{"t_s": 0.3, "kind": "propeller_loss", "rotor": 2}]})
+    v = SimVehicle(sc)
+    v.set_rotor_commands([sc.vehicle.hover_omega_rad_s() * 1.05] * 4)
+    return v
+
+
+def _key(out):  # everything a step returns, as comparable values
+    return (out.t_us, out.imu, out.esc, out.truth, out.ranges, [(e.kind, e.detail) for e in out.events], out.gps,
+            out.mag_gauss, out.baro_alt_m)
+
+
+@pytest.mark.parametrize("integrator", ["rk2", "rk4"])
+def test_step_block_gives_exactly_the_outputs_of_repeated_step(integrator: str):
+    a, b = _flying(integrator), _flying(integrator)
+    ref = [_key(a.step()) for _ in range(600)]
+    got = []
+    for n in (1, 7, 0, 92, 500):
+        block = b.step_block(n)
+        assert len(block) == n
+        got += [_key(o) for o in block]
+    assert got == ref
+    assert b.t_us == a.t_us == 600_000
+    kinds = [e[0] for k in ref for e in k[5]]
+    assert kinds == ["liftoff", "fault_on", "crash"]  # the run covered lift-off, a scheduled fault, a crash
+    assert sum(len(k[4]) for k in ref) > 100  # and UWB ranges with the orientation bias
+    assert np.array_equal(a.state.position_m, b.state.position_m)
+
+
+@pytest.mark.parametrize("n", [-1, 2.5, True, "3"])
+def test_step_block_rejects_a_bad_count(n):
+    v = _flying()
+    with pytest.raises(ValueError, match="step_block"):
+        v.step_block(n)
+    assert v.t_us == 0
+
+
+def test_magnetometer_rows_and_ndarray_give_the_same_field():
+    rng_a, rng_b = np.random.default_rng(4), np.random.default_rng(4)
+    ma, mb = Magnetometer(MagParams(), rng_a), Magnetometer(MagParams(), rng_b)
+    v = _flying()
+    for _ in range(300):
+        v.step()
+    rows = v.quad.rotation_rows()
+    r = v.quad.state.rotation_matrix()
+    assert np.allclose(np.array(rows), r, rtol=0, atol=1e-15)
+    fa, fb = ma.sample(rows), mb.sample(r)
+    assert fa == pytest.approx(fb, abs=1e-15)
+    # the field magnitude is the configured 0.5 G within the 0.005 G noise
+    assert math.sqrt(sum(c * c for c in fa)) == pytest.approx(0.5, abs=0.03)
