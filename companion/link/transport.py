@@ -16,6 +16,10 @@ decodes it, from the running loop.
 (one datagram each); ``recv_nowait() -> bytes | None`` is used when present to drain a burst without a
 scheduler round-trip. ``sitl.mavlink.transport.pipe_pair()`` ends satisfy it as they are (duck typing, no
 import). Pass the end itself to ``VehicleLink.connect`` or register it under a name for ``memory://NAME``.
+The end of a typed pipe (``pipe_pair(mode="typed")``) may also return :class:`uwbproto.framing.Frame` records:
+the link consumes them without parsing (``VehicleLinkCore.receive``); ``stats.rx_bytes`` counts for them the
+bytes the encoded frame would have had (:func:`uwbproto.framing.frame_wire_length`), so the counters of both
+modes agree.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 from companion.link.urls import LinkUrl, parse_url
+from uwbproto.framing import Frame, frame_wire_length
 
 RX_QUEUE_DATAGRAMS = 4096
 TCP_WRITE_BUFFER_LIMIT = 1 << 20  # bytes queued in the socket before sends are dropped
@@ -414,7 +419,7 @@ class PipeTransport:
     async def recv(self) -> bytes:
         data = await self.end.recv()
         self.stats.rx_datagrams += 1
-        self.stats.rx_bytes += len(data)
+        self.stats.rx_bytes += frame_wire_length(data) if data.__class__ is Frame else len(data)
         return data
 
     def recv_nowait(self) -> bytes | None:
@@ -423,7 +428,7 @@ class PipeTransport:
         data = self._nowait()
         if data is not None:
             self.stats.rx_datagrams += 1
-            self.stats.rx_bytes += len(data)
+            self.stats.rx_bytes += frame_wire_length(data) if data.__class__ is Frame else len(data)
         return data
 
     def send(self, data: bytes) -> None:

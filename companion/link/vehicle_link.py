@@ -72,7 +72,16 @@ from companion.link.stream_rates import StreamManager
 from uwbproto import frames
 from uwbproto import mavlink as M
 from uwbproto import px4 as PX4
-from uwbproto.framing import SPEC_BY_NAME, SPECS, Frame, FrameEncoder, FrameParser, ParserStats, SigningState
+from uwbproto.framing import (
+    SPEC_BY_NAME,
+    SPECS,
+    Frame,
+    FrameEncoder,
+    FrameParser,
+    ParserStats,
+    SigningState,
+    frame_wire_length,
+)
 from uwbproto.mavlink import LandedState
 
 DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = {
@@ -294,11 +303,20 @@ class VehicleLinkCore:
         if pm is not None:  # already seen: its cached handler too
             pm.handler = handler
 
-    def receive(self, data: bytes, now_us: int, *, datagram: bool = True) -> list[object]:
-        """Feed received bytes (one datagram, or a chunk of a byte stream with ``datagram=False``)."""
-        self.stats.rx_bytes += len(data)
-        self.stats.rx_chunks += 1
+    def receive(self, data: bytes | Frame, now_us: int, *, datagram: bool = True) -> list[object]:
+        """Feed received bytes (one datagram, or a chunk of a byte stream with ``datagram=False``), or one
+        :class:`~uwbproto.framing.Frame` handed over by the in-process typed pipe: that one skips the parser
+        (no CRC or signature to check in memory) but is counted as the parser counts a frame (``stats.parser``,
+        ``rx_bytes`` as its encoded length) and passes every check of the link as a parsed one would."""
+        st = self.stats
+        st.rx_chunks += 1
         out: list[object] = []
+        if data.__class__ is Frame:
+            st.rx_bytes += frame_wire_length(data)  # type: ignore[arg-type]
+            if self.parser.accept(data):  # type: ignore[arg-type]
+                self._frame(data, now_us, out)  # type: ignore[arg-type]
+            return out
+        st.rx_bytes += len(data)
         for f in self.parser.feed(data, datagram=datagram):
             self._frame(f, now_us, out)
         return out

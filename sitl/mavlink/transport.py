@@ -7,13 +7,24 @@ UDP (PX4 ``px4-rc.mavlink``): instance ``i`` binds the onboard link to ``14580 +
 talks to it (the source address of the latest datagram). Bind and partner hosts are configurable; port 0 binds
 an ephemeral port (tests).
 
-In-memory (:func:`pipe_pair`): a pair of :class:`PipeEnd` objects carrying whole datagrams (real encoded MAVLink
-bytes) in both directions, standard library only. The byte-pipe interface a companion needs is just::
+In-memory (:func:`pipe_pair`): a pair of :class:`PipeEnd` objects carrying whole datagrams in both directions,
+standard library only. ``pipe_pair(mode="bytes")`` (the default) carries real encoded MAVLink bytes both ways.
+``pipe_pair(mode="typed")`` is the in-process fast path: the vehicle's output is handed over as
+:class:`uwbproto.framing.Frame` records (what the companion's parser would have returned for the bytes: ids,
+sequence number, the full payload, the signed flag; ``raw`` is empty) instead of being framed, checksummed and
+parsed again; what the companion sends stays bytes (its ODOMETRY, setpoints, commands and heartbeats are a few
+dozen messages a second). Sequence numbers, order and every drop rule of the companion's link are unchanged;
+bypassed in memory are the CRC, trailing-zero trimming on the wire (the record's payload is the zero-extended one
+the parser would give) and the HMAC of signing (the signing timestamp still advances and signed frames are
+marked signed, but nothing computes or checks a signature: the peer is in this process). Everything that tests
+bytes, CRCs, resynchronisation or signatures uses the byte mode, as the UDP path always does. The pipe
+interface a companion needs is just::
 
-    end.send(data: bytes) -> None          # one datagram
-    end.recv_nowait() -> bytes | None      # next datagram or None
-    await end.recv() -> bytes              # waits for the next datagram
+    end.send(data: bytes) -> None          # one datagram (a typed end also takes a Frame)
+    end.recv_nowait() -> bytes | None      # next datagram or None (a typed end may return a Frame)
+    await end.recv() -> bytes              # waits for the next datagram (or Frame)
     len(end)                               # datagrams waiting
+    end.mode                               # "bytes" or "typed"
 
 :class:`InMemoryTransport.pump(now_us)` moves everything that is waiting into the endpoint and the endpoint's
 output for ``now_us`` back out, so a discrete-event scheduler can step vehicle and companion deterministically.
@@ -38,7 +49,7 @@ from pathlib import Path
 from sitl.mavlink.endpoint import MavlinkEndpoint
 from sitl.mavlink.protocol import constants as C
 from sitl.mavlink.streams import GCS, ONBOARD
-from uwbproto.framing import SigningFileError, load_signing_key, signing_timestamp_from_unix
+from uwbproto.framing import Frame, SigningFileError, load_signing_key, signing_timestamp_from_unix
 
 read_key_file = load_signing_key
 """The vehicle's signing key file reader (:func:`uwbproto.framing.load_signing_key`)."""
@@ -212,27 +223,41 @@ class UdpTransport:
         await self.close()
 
 
+PIPE_MODES = ("bytes", "typed")
+"""``pipe_pair`` modes: encoded MAVLink bytes both ways, or Frame records from the vehicle (module docstring)."""
+
+
 class PipeEnd:
     """One end of an in-memory datagram pipe (see module docstring)."""
 
-    def __init__(self) -> None:
-        self._inbox: collections.deque[bytes] = collections.deque()
+    def __init__(self, mode: str = "bytes") -> None:
+        if mode not in PIPE_MODES:
+            raise ValueError(f"pipe mode must be one of {', '.join(PIPE_MODES)}; got {mode!r}")
+        self.mode = mode
+        self._inbox: collections.deque[bytes | Frame] = collections.deque()
         self._event = asyncio.Event() if _has_loop() else None
         self.peer: PipeEnd | None = None
         self.sent = 0
+        self.frames_out = False  # set on the vehicle end of a typed pair: it may send Frame records
 
-    def send(self, data: bytes) -> None:
+    def send(self, data: bytes | Frame) -> None:
         if self.peer is None:
             raise RuntimeError("pipe end is not connected")
+        if data.__class__ is Frame:
+            if not self.frames_out:
+                raise TypeError("this pipe end sends bytes; only the vehicle end of pipe_pair(mode='typed') "
+                                "sends Frame records")
+        else:
+            data = bytes(data)  # type: ignore[arg-type]
         self.sent += 1
-        self.peer._inbox.append(bytes(data))
+        self.peer._inbox.append(data)
         if self.peer._event is not None:
             self.peer._event.set()
 
-    def recv_nowait(self) -> bytes | None:
+    def recv_nowait(self) -> bytes | Frame | None:
         return self._inbox.popleft() if self._inbox else None
 
-    async def recv(self) -> bytes:
+    async def recv(self) -> bytes | Frame:
         if self._event is None:
             self._event = asyncio.Event()
         while not self._inbox:
@@ -252,10 +277,13 @@ def _has_loop() -> bool:
         return False
 
 
-def pipe_pair() -> tuple[PipeEnd, PipeEnd]:
-    """Two connected pipe ends: what one sends, the other receives, datagram by datagram."""
-    a, b = PipeEnd(), PipeEnd()
+def pipe_pair(mode: str = "bytes") -> tuple[PipeEnd, PipeEnd]:
+    """Two connected pipe ends: what one sends, the other receives, datagram by datagram. ``mode``: ``"bytes"``
+    (encoded MAVLink both ways) or ``"typed"`` (the vehicle end's output as Frame records, see the module
+    docstring). The first end is the vehicle's: in typed mode only it may send Frame records."""
+    a, b = PipeEnd(mode), PipeEnd(mode)
     a.peer, b.peer = b, a
+    a.frames_out = mode == "typed"
     return a, b
 
 
@@ -263,8 +291,11 @@ class InMemoryTransport:
     """Connects an endpoint's links to pipe ends for lockstep runs (``pump`` once per scheduler step)."""
 
     def __init__(self, endpoint: MavlinkEndpoint, pipes: Mapping[str, PipeEnd]) -> None:
+        """A link whose pipe is the vehicle end of a typed pair gets the endpoint's output as Frame records."""
         self.endpoint = endpoint
         self.pipes = dict(pipes)
+        typed = {link for link, pipe in self.pipes.items() if getattr(pipe, "frames_out", False)}
+        endpoint.typed_links = frozenset(endpoint.typed_links | typed)
 
     def pump(self, now_us: int) -> int:
         """Deliver waiting datagrams to the endpoint, then send its answers and due output; returns datagrams
