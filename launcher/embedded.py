@@ -3,9 +3,9 @@
 Lockstep by default (`sitl.clock.VirtualTimeLoop`: integer-µs virtual time that jumps to the next timer when
 every task waits, so a run is bit-reproducible for a seed and as fast as the CPU allows); with ``speed`` the
 same loop runs on the wall clock times a speed factor (`sitl.clock.ScaledTimeLoop`), for real clients watching
-over Zenoh. The SITL (`sitl.runner.run_lockstep`) wakes once per block (4 ms) and steps the vehicle up to
-loop time, pumping real encoded MAVLink bytes through `sitl.mavlink.transport.pipe_pair`; the companion
-(`companion.runtime.app.Companion`) is connected to the other end exactly as it would be to a UDP socket.
+over Zenoh. The SITL (`sitl.runner.run_lockstep`) steps the vehicle every physics step and pumps real encoded
+MAVLink bytes through `sitl.mavlink.transport.pipe_pair`; the companion (`companion.runtime.app.Companion`) is
+connected to the other end exactly as it would be to a UDP socket.
 
 This module (with `launcher.cli`) is the only place that imports both ``sitl`` and ``companion``
 (``tests/test_architecture.py``). What the companion gets from the scenario is **configuration**, as on a real
@@ -33,7 +33,7 @@ from companion.telemetry.config import zenoh_config
 from launcher.estimators import estimator_factory
 from sitl.clock import ScaledTimeLoop, VirtualTimeLoop
 from sitl.mavlink.transport import PipeEnd, pipe_pair
-from sitl.runner import LOCKSTEP_BLOCK_US, SitlInstance, run_lockstep
+from sitl.runner import SitlInstance, run_lockstep
 from sitl.scenario import Scenario, load_scenario
 
 __all__ = ["embedded_scenario", "runtime_config_for", "InterruptiblePipe", "EmbeddedResult", "fly_embedded",
@@ -199,16 +199,14 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
                              max_sim_s: float | None = None, fly: bool = True, handle_signals: bool = False,
                              companion_kwargs: dict[str, Any] | None = None,
                              on_sitl_step: Callable[[SitlInstance], None] | None = None,
-                             link_mode: str | None = None,
-                             block_us: int = LOCKSTEP_BLOCK_US) -> EmbeddedResult:
+                             link_mode: str | None = None) -> EmbeddedResult:
     """Run SITL + companion on the running loop until the companion's flight ends (or ``max_sim_s``).
 
     ``link_cuts_s``: (start, duration) pairs in simulated seconds during which the MAVLink pipe loses every
     datagram. ``pipe_wrapper(end)`` may wrap the companion's pipe end further (tests inject bad input there).
     ``handle_signals``: SIGINT/SIGTERM stop the run cleanly (the log is kept). ``on_sitl_step(sitl)`` is
     called after every physics step (tests inject faults with ``sitl.vehicle.apply_fault`` from it, e.g. when
-    the truth crosses a line); it runs in the physics loop and must be cheap. ``block_us``: the SITL steps
-    the vehicle in blocks of this much simulated time per wake (`sitl.runner.run_lockstep`).
+    the truth crosses a line); it runs in the physics loop and must be cheap.
     """
     recorder = recorder if recorder is not None else FlightRecorder()
     sitl = SitlInstance(scenario)
@@ -264,7 +262,7 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
             sitl_wall[0] += perf() - t0
 
         sitl.step = timed_step  # type: ignore[method-assign]
-        await run_lockstep(sitl, {"onboard": vehicle_end}, on_step=on_step, block_us=block_us)
+        await run_lockstep(sitl, {"onboard": vehicle_end}, on_step=on_step)
 
     kw: dict[str, Any] = {"estimator_factory": estimator_factory(cfg), **(companion_kwargs or {})}
     companion = Companion(cfg, recorder=recorder, telemetry_session=telemetry_session,
