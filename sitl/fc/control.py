@@ -276,27 +276,27 @@ class ControlAllocator:
         self._thr = [float(self.mix[i, 0]) for i in range(self.n)]
 
     def allocate(self, thrust: float, torque: Vec3) -> tuple[list[float], tuple[bool, bool, bool]]:
-        n = self.n
         thrust = _clip(thrust, 0.0, 1.0)
-        rp = [self._rp[i][0] * torque[0] + self._rp[i][1] * torque[1] for i in range(n)]
-        base = [self._thr[i] * thrust for i in range(n)]
+        t0, t1, t2 = torque
+        rp = [a * t0 + b * t1 for a, b in self._rp]
+        base = [c * thrust for c in self._thr]
         # lower the collective (never raise it) until the largest motor fits, then scale roll/pitch down until the
         # smallest one does
-        shift = max(0.0, max(base[i] + rp[i] for i in range(n)) - 1.0)
+        shift = max(0.0, max([b + x for b, x in zip(base, rp, strict=True)]) - 1.0)
         base = [b - shift for b in base]
         scale = 1.0
-        for i in range(n):
-            if rp[i] < 0.0:
-                scale = min(scale, max(base[i], 0.0) / -rp[i])
-        u = [min(max(base[i] + scale * rp[i], 0.0), 1.0) for i in range(n)]
+        for b, x in zip(base, rp, strict=True):
+            if x < 0.0:
+                scale = min(scale, max(b, 0.0) / -x)
+        u = [min(max(b + scale * x, 0.0), 1.0) for b, x in zip(base, rp, strict=True)]
         sat_rp = scale < 1.0
         # yaw with what is left
-        yaw = [self._yaw[i] * torque[2] for i in range(n)]
+        yaw = [c * t2 for c in self._yaw]
         k_yaw = 1.0
-        for i in range(n):
-            if yaw[i] > 0:
-                k_yaw = min(k_yaw, max(0.0, 1.0 - u[i]) / yaw[i])
-            elif yaw[i] < 0:
-                k_yaw = min(k_yaw, max(0.0, u[i]) / -yaw[i])
-        u = [min(max(u[i] + k_yaw * yaw[i], 0.0), 1.0) for i in range(n)]
+        for ui, y in zip(u, yaw, strict=True):
+            if y > 0:
+                k_yaw = min(k_yaw, max(0.0, 1.0 - ui) / y)
+            elif y < 0:
+                k_yaw = min(k_yaw, max(0.0, ui) / -y)
+        u = [min(max(ui + k_yaw * y, 0.0), 1.0) for ui, y in zip(u, yaw, strict=True)]
         return u, (sat_rp, sat_rp, k_yaw < 1.0)

@@ -159,6 +159,9 @@ class FlightStack:
         self.att_ctrl = AttitudeController(self.param)
         self.rate_ctrl = RateController(self.param)
         self.alloc = ControlAllocator(airframe)
+        # the airframe's rotor constants as plain floats for the 500 Hz rate loop (no numpy scalars per step)
+        self._spin = tuple(float(x) for x in airframe.rotor_spin)
+        self._f_min_max_kf = (float(airframe.thrust_min_N), float(airframe.thrust_max_N), float(airframe.kappa_f_N_s2))
         self.landdet = LandDetector(self.param, self.hover_thrust)
         self.nav = Navigator(self.param, self._text, self.projection)
         self.cmdr = Commander(self.param, self._text)
@@ -536,13 +539,10 @@ class FlightStack:
         torque = self.rate_ctrl.update(dt, gyro, self._rate_sp, self.landdet.landed, self._saturated)
         u, self._saturated = self.alloc.allocate(self._thrust_sp, torque)
         self._motor_u = u
-        fmin, fmax, kf = af.thrust_min_N, af.thrust_max_N, af.kappa_f_N_s2
-        out = []
-        for i, ui in enumerate(u):
-            f = max(fmin, ui * fmax)
-            s = math.sqrt(f / kf)
-            out.append(abs(s - float(af.rotor_spin[i]) * r))
-        self._last_rotor_cmd = out
+        fmin, fmax, kf = self._f_min_max_kf
+        sqrt = math.sqrt
+        self._last_rotor_cmd = [abs(sqrt((ui * fmax if ui * fmax > fmin else fmin) / kf) - sg * r)
+                                for ui, sg in zip(u, self._spin, strict=True)]
 
     def _drain_battery(self, dt_s: float) -> None:
         if not self.cmdr.armed:

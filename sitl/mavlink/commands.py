@@ -102,6 +102,11 @@ class CommandService:
     def _text(severity: MavSeverity, text: str) -> Out:
         return Out(ALL_LINKS, msg=dialect.MAVLink_statustext_message(int(severity), text.encode()[:50]))
 
+    @property
+    def busy(self) -> bool:
+        """Whether :meth:`on_tick` has anything to do (delayed ACKs, or answered commands to forget)."""
+        return bool(self._pending or self._answered)
+
     def on_tick(self, now_us: int) -> list[Out]:
         out: list[Out] = []
         keep: list[_Pending] = []

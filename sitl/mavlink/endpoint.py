@@ -185,6 +185,8 @@ class MavlinkEndpoint:
         #: links whose output is handed over as ``uwbproto.framing.Frame`` records instead of bytes (set by the
         #: in-memory transport for a typed pipe; the frames are what a parser would return for the bytes)
         self.typed_links: frozenset[str] = frozenset()
+        self._link_list = list(self.links.values())
+        self._has_news = getattr(vehicle, "has_news", None)
 
     # ---------------------------------------------------------------------------------------------- encoding
     def _encoder(self, link: _LinkState, compid: int) -> FrameEncoder:
@@ -367,20 +369,33 @@ class MavlinkEndpoint:
             self._persist_signing()
 
     def _on_tick(self, now_us: int, snapshot: VehicleSnapshot | None) -> list[Datagram]:
+        links = self._link_list
+        if (snapshot is None and not self._queued and self._reached_repeats_left == 0
+                and not (self.commands.busy or self.param_service.busy or self.mission.busy
+                         or self.log_service.transferring)):
+            # the common step: nothing queued, no service busy; one comparison per link decides
+            for lk in links:
+                if now_us >= lk.streams.next_any_us:
+                    break
+            else:
+                if self._has_news is not None and not self._has_news(now_us):
+                    return []
         self.ctx.mission_count = self.mission.count()
         outs: list[Out] = list(self._queued)
         self._queued.clear()
-        outs += self.commands.on_tick(now_us)
-        outs += self.param_service.on_tick(now_us)
-        outs += self.mission.on_tick(now_us)
+        if self.commands.busy:
+            outs += self.commands.on_tick(now_us)
+        if self.param_service.busy:
+            outs += self.param_service.on_tick(now_us)
+        if self.mission.busy:
+            outs += self.mission.on_tick(now_us)
         outs += self.log_service.on_tick(now_us)
         if self._reached_repeats_left > 0 and now_us >= self._reached_next_us:
             self._reached_repeats_left -= 1
             self._reached_next_us += REACHED_REPEAT_INTERVAL_US
             outs.append(Out(None, msg=d.MAVLink_mission_item_reached_message(self._reached_seq)))
-        due = [(lk, lk.streams.due(now_us)) for lk in self.links.values()]
-        has_news = getattr(self.vehicle, "has_news", None)
-        needed = snapshot is not None or any(names for _, names in due) or has_news is None or has_news(now_us)
+        due = [(lk, names) for lk in links if (names := lk.streams.due(now_us))]
+        needed = snapshot is not None or due or self._has_news is None or self._has_news(now_us)
         if not needed:
             return self._emit(outs, now_us) if outs else []
         snap = snapshot if snapshot is not None else self.vehicle.snapshot(now_us)
@@ -392,15 +407,22 @@ class MavlinkEndpoint:
             self._reached_repeats_left = REACHED_REPEATS
             self._reached_next_us = now_us + REACHED_REPEAT_INTERVAL_US
             outs.append(Out(None, msg=d.MAVLink_mission_item_reached_message(self._reached_seq)))
+        result = self._emit(outs, now_us) if outs else []
+        # streams: built per link and encoded at once (no Out records; always the autopilot component, one link)
+        ctx = self.ctx
         for lk, names in due:
+            enc = self._encoder(lk, self.component_id)
+            typed = lk.name in self.typed_links
             for name in names:
                 try:
-                    outs += [Out(lk.name, msg=m) for m in build(name, snap, self.ctx)]
+                    for msg in build(name, snap, ctx):
+                        result.append((lk.name, enc.frame_message(msg) if typed else enc.encode_message(msg)))
+                        self.stats.sent += 1
                 except Exception as err:  # noqa: BLE001 - one stream that cannot be built never stops the others
                     self.stats.handler_errors += 1
                     self.stats.last_error = f"stream {name}: {type(err).__name__}: {err}"
                     log.warning("building %s failed: %s", name, self.stats.last_error)
-        return self._emit(outs, now_us)
+        return result
 
     def _statustexts(self, snap: VehicleSnapshot) -> list[Out]:
         out: list[Out] = []

@@ -308,6 +308,11 @@ class MissionService:
             self._commit(t, (), now_us)
         return [self._ack(link, sysid, compid, MAV_MISSION_ACCEPTED, mtype)]
 
+    @property
+    def busy(self) -> bool:
+        """Whether :meth:`on_tick` has anything to do (an upload or download under way)."""
+        return self._upload is not None or bool(self._downloads)
+
     def on_tick(self, now_us: int) -> list[Out]:
         out: list[Out] = []
         up = self._upload

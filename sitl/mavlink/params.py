@@ -325,6 +325,11 @@ class ParamService:
                     self._text(link, MavSeverity.WARNING, f"[pm] value out of range: {name}\t")]
         return [self._value_out(link, name)] + [self._value_out(lk, name) for lk in self.links if lk != link]
 
+    @property
+    def busy(self) -> bool:
+        """Whether :meth:`on_tick` has anything to do (a broadcast or a PARAM list transfer under way)."""
+        return bool(self._pending_broadcast or self._transfers)
+
     def on_tick(self, now_us: int) -> list[Out]:
         out: list[Out] = []
         while self._pending_broadcast:
