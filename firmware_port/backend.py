@@ -338,6 +338,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "ekf_set_range_hook": (None, [c_void_p, _HOOK, c_void_p]),
         "ekf_push_esc": (c_int, [c_void_p, c_int64, P_f, c_int32]),
         "ekf_push_range": (c_int, [c_void_p, c_int64, c_int32, c_float]),
+        "ekf_push_range_std": (c_int, [c_void_p, c_int64, c_int32, c_float, c_float]),
         "ekf_push_imu": (c_int, [c_void_p, c_int64, P_f, P_f]),
         "ekf_set_landed": (None, [c_void_p, c_int32]),
         "ekf_get_state": (c_int, [c_void_p, POINTER(EstimateC)]),
@@ -863,7 +864,7 @@ class CEkf:
         self._n_rotors = self.params.vehicle.n_rotors
         self._w = (c_float * self._n_rotors)()
         self._push_imu = lib.ekf_push_imu
-        self._push_range = lib.ekf_push_range
+        self._push_range = lib.ekf_push_range_std
         self._push_esc = lib.ekf_push_esc
         self.range_record: list[tuple[int, int, float, bool, float, float, str]] | None = (
             [] if record_ranges else None
@@ -894,11 +895,15 @@ class CEkf:
 
     def push_range(self, t_us: int, anchor: int, range_m: float, std_m: float = math.nan) -> Reason:
         """Queue one UWB range; `Reason.NONE` if queued, else the (counted) rejection reason. ``std_m``, the
-        radio's reported 1-sigma (NaN: unknown), is accepted for interface parity and not yet used."""
+        radio's reported 1-sigma (NaN: unknown), sets the range's variance with `UwbNoise.REPORTED`."""
         a = int(anchor)
         if not -(2**31) <= a < 2**31:
             a = -1
-        return REASONS[self._push_range(self._ptr, _clamp_t(t_us), a, _to_f32(float(range_m)))]
+        try:
+            std_m = float(std_m)
+        except (TypeError, ValueError):
+            std_m = math.nan
+        return REASONS[self._push_range(self._ptr, _clamp_t(t_us), a, _to_f32(float(range_m)), _to_f32(float(std_m)))]
 
     def set_landed(self, landed: bool | None) -> None:
         """Override the thrust-based ground detection; None = automatic."""

@@ -70,6 +70,7 @@ ENUMS: tuple[tuple[str, type[Enum], str], ...] = (
     ("EKF_MODE", P.Mode, "index"),
     ("EKF_GATE", P.GateMode, "index"),
     ("EKF_Q", P.QDiscretisation, "index"),
+    ("EKF_UWB_NOISE", P.UwbNoise, "index"),
     ("EKF_REASON", Reason, "index"),
     ("EKF_FAULT", Fault, "none_first"),
     ("EKF_FLAG", Flag, "bit"),

@@ -8,7 +8,7 @@ See `README.md` in this folder for the contract. Public API (mirrored by the C p
 * runtime: `Ekf` (life cycle, time ordering, ground/flight phase, supervision), `Estimate`, `Phase`,
   `HealthSummary`
 * configuration: `EstimatorConfig`, `EkfParams`, `VehicleParams`, `InitParams`, `SupervisorParams`,
-  `PhaseParams`, `Mode`, `GateMode`, `QDiscretisation`
+  `PhaseParams`, `Mode`, `GateMode`, `QDiscretisation`, `UwbNoise`, `ekf_profile` (named tunings)
 * offline: `replay`, `evaluate`
 """
 
@@ -17,6 +17,7 @@ from .estimator import Ekf, Estimate, Phase
 from .mm_accel import update_accel, update_zero_velocity
 from .mm_uwb import update_range
 from .params import (
+    EKF_PROFILES,
     EkfParams,
     EstimatorConfig,
     GateMode,
@@ -25,7 +26,9 @@ from .params import (
     PhaseParams,
     QDiscretisation,
     SupervisorParams,
+    UwbNoise,
     VehicleParams,
+    ekf_profile,
 )
 from .state import EkfState, ImuSample, Innovation, Reason, RotorInput, StateIdx, rotor_input
 from .supervisor import HealthSummary
@@ -36,5 +39,5 @@ __all__ = [
     "reset_attitude", "finalize", "NumericalError",
     "Ekf", "Estimate", "Phase", "HealthSummary",
     "EstimatorConfig", "EkfParams", "VehicleParams", "InitParams", "SupervisorParams", "PhaseParams", "Mode",
-    "GateMode", "QDiscretisation",
+    "GateMode", "QDiscretisation", "UwbNoise", "EKF_PROFILES", "ekf_profile",
 ]

@@ -51,7 +51,7 @@ from .filter_core import FilterCore
 from .init import attitude_from_accel, initial_state, multilaterate
 from .params import EstimatorConfig
 from .state import EkfState, FloatArray, ImuSample, Innovation, Reason, RotorInput, rotor_input
-from .supervisor import Fault, HealthMonitor, HealthSummary, check_state
+from .supervisor import Confidence, ConsistencyMonitor, Fault, HealthMonitor, HealthSummary, check_state
 from .ukfa import UKFA_CORE
 
 __all__ = ["Ekf", "Phase", "Estimate", "FilterCore", "EKF_CORE", "make_estimate"]
@@ -152,13 +152,15 @@ class Ekf:
         n_a = self.anchors.shape[0]
         sup = self.config.supervisor
         self.monitor = HealthMonitor(n_a, sup)
+        #: two-sided innovation test (over- and under-confidence) on every applied range
+        self.consistency_monitor = ConsistencyMonitor(window=sup.nis_window, min_samples=min(50, sup.nis_window))
         self.state: EkfState | None = None
         self.t_us: int | None = None
         self.phase = Phase.UNINITIALISED
         self._flight_phase_guess = Phase.GROUND
         self._rotors = RotorInput(0.0, 0.0)
         self._esc_t_us: int | None = None
-        self._queue: list[tuple[int, int, int, float]] = []
+        self._queue: list[tuple[int, int, int, float, float]] = []
         self._seq = 0
         self._last_range_t_us: int | None = None
         self._landed_override: bool | None = None
@@ -200,10 +202,14 @@ class Ekf:
     def push_range(self, t_us: int, anchor: int, range_m: float, std_m: float = math.nan) -> Reason:
         """Queue one UWB range; returns `Reason.NONE` if queued, else the rejection reason (counted).
 
-        ``std_m`` is the 1-sigma the radio reports for this range (UWB_RANGE.range_std_m; NaN: unknown); it is
-        accepted here and not yet used by the measurement model."""
+        ``std_m`` is the 1-sigma the radio reports for this range (UWB_RANGE.range_std_m; NaN: unknown). With
+        `UwbNoise.REPORTED` it sets the range's Var(η_uwb) (`EkfParams.range_var_m2`); FIXED ignores it."""
         t_us = int(t_us)
         anchor = int(anchor)
+        try:
+            std_m = float(std_m)
+        except (TypeError, ValueError):
+            std_m = math.nan                      # a malformed σ is an unknown one (the configured default)
         sup = self.config.supervisor
         reason = Reason.NONE
         if not 0 <= anchor < self.anchors.shape[0]:
@@ -223,7 +229,7 @@ class Ekf:
             heapq.heappop(self._queue)
             self.monitor.reject("uwb", Reason.QUEUE_OVERFLOW)
         self._seq += 1
-        heapq.heappush(self._queue, (t_us, self._seq, anchor, float(range_m)))
+        heapq.heappush(self._queue, (t_us, self._seq, anchor, float(range_m), self.params.range_var_m2(std_m)))
         return Reason.NONE
 
     def set_landed(self, landed: bool | None) -> None:
@@ -291,6 +297,10 @@ class Ekf:
         st = self.state
         return make_estimate(self.t_us, st.x[0:3], st.x[3:6], st.q_ref, st.P, self.phase)
 
+    def consistency(self) -> Confidence:
+        """Over-, under-confident or consistent: the two-sided range-innovation test (`ConsistencyMonitor`)."""
+        return self.consistency_monitor.verdict()
+
     def health(self) -> HealthSummary:
         """The health snapshot at the current filter time."""
         return self.monitor.summary(self.t_us or 0, self.state, self.phase.value, self.params.mode.value)
@@ -326,26 +336,28 @@ class Ekf:
                 self.state = mm_accel.touchdown(self.state, self.params)  # the contact stops the vehicle
             self.phase = guess
 
-    def _pop_due_ranges(self, t_us: int) -> list[tuple[int, int, float]]:
+    def _pop_due_ranges(self, t_us: int) -> list[tuple[int, int, float, float]]:
         out = []
         q = self._queue
         while q and q[0][0] <= t_us:
-            t_r, _, anchor, r = heapq.heappop(q)
-            out.append((t_r, anchor, r))
+            t_r, _, anchor, r, var = heapq.heappop(q)
+            out.append((t_r, anchor, r, var))
         return out
 
     def _apply_ranges(self, t_us: int) -> None:
         st = self.state
         assert st is not None
         update = self.core.update_range
-        for t_r, anchor, r in self._pop_due_ranges(t_us):
+        for t_r, anchor, r, var in self._pop_due_ranges(t_us):
             if self._last_range_t_us is not None and t_r < self._last_range_t_us:
                 self.monitor.reject("uwb", Reason.OUT_OF_ORDER, anchor)
                 continue
             self._last_range_t_us = t_r
             self._recent[anchor].append((t_r, r))
-            st, inn = update(st, r, self._anchor_tuples[anchor], self.params, delay_s=(t_us - t_r) * 1e-6)
+            st, inn = update(st, r, self._anchor_tuples[anchor], self.params, delay_s=(t_us - t_r) * 1e-6,
+                              var_m2=var)
             self.monitor.record_range(t_us, anchor, inn)
+            self.consistency_monitor.record(inn.nu, inn.S, inn.accepted)
             if self.range_record is not None:
                 self.range_record.append((t_r, anchor, r, inn.accepted, inn.nu, inn.S, inn.reason.value))
             self.last_innovations["uwb"] = inn
@@ -362,7 +374,7 @@ class Ekf:
     def _collect_for_init(self, t_us: int, gyro: list[float], accel: list[float]) -> None:
         self._init_gyro.append((gyro[0], gyro[1], gyro[2]))
         self._init_accel.append((accel[0], accel[1], accel[2]))
-        for t_r, anchor, r in self._pop_due_ranges(t_us):
+        for t_r, anchor, r, _var in self._pop_due_ranges(t_us):
             self._last_range_t_us = t_r
             self._recent[anchor].append((t_r, r))
         self._try_initialise(t_us)
@@ -392,7 +404,7 @@ class Ekf:
         idx, rng = self._latest_ranges(t_us, 2.0 if at_rest else 0.5, ini.ranges_per_anchor if at_rest else 1)
         if len(idx) < ini.min_anchors:
             return
-        ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.uwb_var_m2),
+        ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.range_var_m2()),
                            max_residual_m=ini.max_residual_m, z_min_m=float(self.anchors[:, 2].min()) - 0.5)
         if not ml.ok:
             return
@@ -417,6 +429,7 @@ class Ekf:
     def _reset(self, t_us: int, fault: Fault, *, reinitialise: bool = False) -> None:
         """Out-of-bounds / divergence reset (counted). In flight: re-multilaterate, keep attitude."""
         self.monitor.record_reset(t_us, fault)
+        self.consistency_monitor.clear()
         old = self.state
         if reinitialise or old is None or not np.all(np.isfinite(old.q_ref)):
             self._reinitialise()
@@ -426,10 +439,10 @@ class Ekf:
             self._reinitialise()
             return
         x0 = old.x[0:3] if np.all(np.isfinite(old.x[0:3])) else None
-        ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.uwb_var_m2), x0_W_m=x0,
+        ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.range_var_m2()), x0_W_m=x0,
                            max_residual_m=2.0)
         if not ml.ok:
-            ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.uwb_var_m2),
+            ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.range_var_m2()),
                                max_residual_m=2.0, z_min_m=float(self.anchors[:, 2].min()) - 0.5)
             if not ml.ok:
                 self._reinitialise()

@@ -30,7 +30,8 @@ from uwbproto.rotation import (
 
 from .replay import ReplayResult
 
-__all__ = ["AxisStats", "Evaluation", "truth_at", "evaluate", "state_errors", "nees_band", "sigma_bands"]
+__all__ = ["AxisStats", "Evaluation", "truth_at", "evaluate", "state_errors", "nees_band", "sigma_bands",
+           "Consistency", "ensemble_nees_band", "ensemble_consistency"]
 
 
 def nees_band(dof: int = 9, confidence: float = 0.95) -> tuple[float, float]:
@@ -238,3 +239,86 @@ def sigma_bands(result: ReplayResult) -> dict[str, NDArray[np.float64]]:
         "vel": np.sqrt(np.maximum(np.diagonal(cov_v, axis1=1, axis2=2), 0.0)),
         "att": sd_e[:, ::-1],
     }
+
+
+def ensemble_nees_band(runs: int, dof: int = 3, confidence: float = 0.95) -> tuple[float, float]:
+    """Two-sided band of the NEES averaged over `runs` independent runs: χ²(runs·dof)/runs ([1.68, 4.70] for
+    10 runs of the 3-DOF position NEES; Bar-Shalom, Li, Kirubarajan, *Estimation with Applications to Tracking
+    and Navigation*, §5.4)."""
+    a = 0.5 * (1.0 - confidence)
+    n = runs * dof
+    return float(chi2.ppf(a, n)) / runs, float(chi2.ppf(1.0 - a, n)) / runs
+
+
+@dataclass(frozen=True)
+class Consistency:
+    """Position consistency of an ensemble of replays over one common time window.
+
+    Attributes
+    ----------
+    runs, steps : int — replays and time steps per replay compared
+    anees : float — time mean of the run-averaged position NEES (ideal 3)
+    band : (float, float) — 95 % band of the run-averaged NEES (`ensemble_nees_band`)
+    in_band : float — fraction of time steps whose run-averaged NEES is inside the band
+    rms_m : tuple of 3 float — RMS position error per world axis over all runs and steps, m
+    sigma_m : tuple of 3 float — the filter's reported σ per axis, √(mean of P_ii), m
+    sigma_ratio : tuple of 3 float — sigma_m / rms_m (1 = honest; > 1 pessimistic)
+    mean_m : tuple of 3 float — mean position error (estimate − truth) per axis, m
+    """
+
+    runs: int
+    steps: int
+    anees: float
+    band: tuple[float, float]
+    in_band: float
+    rms_m: tuple[float, float, float]
+    sigma_m: tuple[float, float, float]
+    sigma_ratio: tuple[float, float, float]
+    mean_m: tuple[float, float, float]
+
+    @property
+    def anees_in_band(self) -> bool:
+        return self.band[0] <= self.anees <= self.band[1]
+
+    def row(self, name: str) -> str:
+        """One line of a study table: name, runs, ANEES (band), % in band, RMS, σ and σ/RMS per axis."""
+        r = " ".join(f"{v * 1e3:5.1f}" for v in self.rms_m)
+        s = " ".join(f"{v * 1e3:5.1f}" for v in self.sigma_m)
+        q = " ".join(f"{v:4.2f}" for v in self.sigma_ratio)
+        m = " ".join(f"{v * 1e3:+6.1f}" for v in self.mean_m)
+        return (f"{name:<26}{self.runs:>4}{self.anees:>7.2f} [{self.band[0]:.2f}, {self.band[1]:.2f}]"
+                f"{100 * self.in_band:>6.0f} %   rms {r}   sigma {s}   ratio {q}   mean {m}")
+
+
+def ensemble_consistency(runs: list[tuple[ReplayResult, Any]], *, t_start_s: float,
+                         t_end_s: float | None = None) -> Consistency:
+    """Run-averaged position NEES and σ/RMS per axis of replays (each with its log) over [t_start_s, t_end_s].
+
+    The replays are compared step by step (the k-th sample of the window in each run; runs recorded on the
+    same truth clock line up); each run is cut to the shortest window. Position error e = x − x̂ (world), its
+    NEES eᵀ P_xx⁻¹ e; the per-step NEES averaged over the runs is χ²(3R)/R distributed for a consistent filter.
+    """
+    if not runs:
+        raise ValueError("ensemble_consistency: no runs")
+    es, Ps = [], []
+    for result, log in runs:
+        t_s = result.t_us * 1e-6
+        sel = (t_s >= t_start_s) & (t_s <= (t_end_s if t_end_s is not None else math.inf))
+        if not np.any(sel):
+            raise ValueError(f"ensemble_consistency: a run has no samples from {t_start_s:.1f} s")
+        pos_t, _, _ = truth_at(log, result.t_us[sel])
+        es.append(pos_t - result.x[sel, 0:3])
+        Ps.append(result.P[sel, 0:3, 0:3])
+    n = min(e.shape[0] for e in es)
+    e = np.stack([x[:n] for x in es])                                    # (R, n, 3)
+    P = np.stack([x[:n] for x in Ps])                                    # (R, n, 3, 3)
+    nees = np.einsum("rni,rni->rn", e, np.linalg.solve(P, e[..., None])[..., 0])
+    avg = nees.mean(axis=0)
+    lo, hi = ensemble_nees_band(len(runs), 3)
+    rms = np.sqrt(np.mean(e**2, axis=(0, 1)))
+    sig = np.sqrt(np.mean(np.diagonal(P, axis1=2, axis2=3), axis=(0, 1)))
+    return Consistency(runs=len(runs), steps=n, anees=float(avg.mean()), band=(lo, hi),
+                       in_band=float(np.mean((avg >= lo) & (avg <= hi))),
+                       rms_m=tuple(rms.tolist()), sigma_m=tuple(sig.tolist()),  # type: ignore[arg-type]
+                       sigma_ratio=tuple((sig / np.maximum(rms, 1e-12)).tolist()),  # type: ignore[arg-type]
+                       mean_m=tuple((-e.mean(axis=(0, 1))).tolist()))  # type: ignore[arg-type]

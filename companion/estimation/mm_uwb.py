@@ -1,7 +1,10 @@
 """UWB range measurement model with the Mahalanobis gate (P6 (6.10), §4.3).
 
     z_uwb,i = ‖p_i − x‖ + η_uwb                                                                  (6.10)
-    h_i = ‖p_i − x̂‖,   H_uwb = [(x̂ − p_i)ᵀ/‖x̂ − p_i‖, 0₁ₓ₃, 0₁ₓ₃],   R = Var(η_uwb) = 0.0625 m²
+    h_i = ‖p_i − x̂‖,   H_uwb = [(x̂ − p_i)ᵀ/‖x̂ − p_i‖, 0₁ₓ₃, 0₁ₓ₃],   R = Var(η_uwb)
+
+R is the thesis' 0.0625 m² (`UwbNoise.FIXED`) or, per range, the radio's reported σ² floored and inflated
+(`UwbNoise.REPORTED`, `EkfParams.range_var_m2`).
 
 A scalar update with three nonzeros in H. The outlier test ([P6] §4.3) compares the normalised innovation
 squared ν²/s with the gate; `EkfParams.uwb_gate_mode` says whether the thesis' "3" is read literally
@@ -52,7 +55,8 @@ def range_prediction(state: EkfState, anchor_W_m: FloatArray | tuple[float, floa
 
 
 def update_range(state: EkfState, range_m: float, anchor_W_m: FloatArray | tuple[float, float, float],
-                 params: EkfParams, *, delay_s: float = 0.0) -> tuple[EkfState, Innovation]:
+                 params: EkfParams, *, delay_s: float = 0.0, var_m2: float | None = None
+                 ) -> tuple[EkfState, Innovation]:
     """One UWB range update with the Mahalanobis gate, then the measurement reset.
 
     Parameters
@@ -62,6 +66,7 @@ def update_range(state: EkfState, range_m: float, anchor_W_m: FloatArray | tuple
     anchor_W_m : ndarray or tuple, shape (3,) — anchor position p_i, m, frame W
     params : EkfParams
     delay_s : float — how long before the filter time the range was taken, s (≥ 0)
+    var_m2 : float, optional — Var(η_uwb) of this range, m² (`EkfParams.range_var_m2`); default `uwb_var_m2`
 
     Returns
     -------
@@ -80,7 +85,7 @@ def update_range(state: EkfState, range_m: float, anchor_W_m: FloatArray | tuple
     nu = range_m - h
     # The generic `ekf.scalar_update` with H = [uᵀ, 0, 0], written out: one P[:, 0:3] product.
     P = state.P
-    r = params.uwb_var_m2
+    r = params.uwb_var_m2 if var_m2 is None else var_m2
     PHt = P[:, 0:3] @ np.array((u0, u1, u2))                       # P Hᵀ
     s = u0 * float(PHt[0]) + u1 * float(PHt[1]) + u2 * float(PHt[2]) + r   # H P Hᵀ + R
     if not s > 0.0 or not math.isfinite(s):

@@ -79,6 +79,16 @@ class GateMode(StrEnum):
     SIGMA = "sigma"
 
 
+class UwbNoise(StrEnum):
+    """Where the range noise Var(η_uwb) of each update comes from (`docs/estimation.md`, honest covariance)."""
+
+    #: The thesis: one tuning constant `uwb_var_m2` for every range ([P6] §6.1, σ = 0.25 m, 10× physical).
+    FIXED = "fixed"
+    #: The ranging model the radio reports with each range (UWB_RANGE.range_std_m):
+    #: R = (uwb_std_inflation · max(std_m, uwb_std_floor_m))²; a NaN std_m (unknown) uses `uwb_default_std_m`.
+    REPORTED = "reported"
+
+
 class QDiscretisation(StrEnum):
     """Process-noise discretisation ([P6] §4; `docs/estimation.md` §1 item 3)."""
 
@@ -210,6 +220,15 @@ class EkfParams:
         ε below which ‖p_i − x̂‖ is treated as degenerate in H_uwb [I].
     max_range_m : float
         Ranges outside [0, max_range_m] are rejected before the gate (reason OUT_OF_RANGE) [I].
+    uwb_noise : UwbNoise
+        `FIXED` (the thesis: `uwb_var_m2` for every range, default) or `REPORTED` (the radio's σ per range).
+    uwb_std_floor_m : float
+        REPORTED: lower bound on the reported σ, m — a radio that claims millimetres does not make the filter
+        trust the anchor survey and the antenna delay calibration more than that [I].
+    uwb_std_inflation : float
+        REPORTED: factor ≥ 1 on the (floored) σ, for unmodelled errors a calibration does not capture [I].
+    uwb_default_std_m : float
+        REPORTED: σ used when the radio reports none (NaN), m; default the physical 0.025 m of [P6] (6.21).
     """
 
     mode: Mode = Mode.B
@@ -234,9 +253,14 @@ class EkfParams:
     max_abs_cov: float = 100.0
     range_min_distance_m: float = 1e-3
     max_range_m: float = 100.0
+    uwb_noise: UwbNoise = UwbNoise.FIXED
+    uwb_std_floor_m: float = 0.02
+    uwb_std_inflation: float = 1.0
+    uwb_default_std_m: float = THESIS_UWB_PHYSICAL_SIGMA_M
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mode", Mode(self.mode))
+        object.__setattr__(self, "uwb_noise", UwbNoise(self.uwb_noise))
         if not isinstance(self.vehicle, VehicleParams):
             raise ValueError(f"vehicle: expected VehicleParams, got {type(self.vehicle).__name__}")
         object.__setattr__(self, "uwb_gate_mode", GateMode(self.uwb_gate_mode))
@@ -245,8 +269,11 @@ class EkfParams:
                      "ground_accel_var_m2_s4", "ground_process_var_m2_s4"):
             object.__setattr__(self, name, _vec3(name, getattr(self, name)))
         for name in ("uwb_var_m2", "uwb_gate", "nominal_dt_s", "accel_gate_nis", "ground_velocity_var_m2_s2",
-                     "min_var", "max_var", "max_abs_cov", "range_min_distance_m", "max_range_m"):
+                     "min_var", "max_var", "max_abs_cov", "range_min_distance_m", "max_range_m",
+                     "uwb_std_floor_m", "uwb_default_std_m"):
             _positive(name, float(getattr(self, name)))
+        if not (math.isfinite(self.uwb_std_inflation) and self.uwb_std_inflation >= 1.0):
+            raise ValueError(f"uwb_std_inflation: expected a finite factor ≥ 1, got {self.uwb_std_inflation!r}")
         if self.min_var >= self.max_var:
             raise ValueError(f"min_var ({self.min_var}) must be below max_var ({self.max_var})")
 
@@ -255,11 +282,41 @@ class EkfParams:
         """The gate as a threshold on ν²/s (the normalised innovation squared)."""
         return self.uwb_gate if self.uwb_gate_mode is GateMode.SQUARED else self.uwb_gate * self.uwb_gate
 
+    def range_var_m2(self, std_m: float = math.nan) -> float:
+        """Var(η_uwb) of one range whose radio reported the 1-sigma ``std_m`` (NaN: unknown), m².
+
+        FIXED: `uwb_var_m2` whatever the radio says. REPORTED: (inflation · max(σ, floor))², σ = ``std_m`` when
+        finite and positive, else `uwb_default_std_m`."""
+        if self.uwb_noise is UwbNoise.FIXED:
+            return self.uwb_var_m2
+        sd = std_m if (std_m > 0.0 and std_m < math.inf) else self.uwb_default_std_m
+        sd = max(sd, self.uwb_std_floor_m) * self.uwb_std_inflation
+        return sd * sd
+
     def replace(self, **changes: Any) -> EkfParams:
         """A copy with some fields changed (validated again)."""
         values = {f.name: getattr(self, f.name) for f in fields(self)}
         values.update(changes)
         return EkfParams(**values)
+
+
+#: Named tunings of `EkfParams` (overrides of the defaults). "thesis": the [P6] §6.1 constants verbatim
+#: (σ_uwb = 0.25 m for every range, gate ν²/s > 3) — the thesis-reproduction tests use it. "reported": the range
+#: noise from the ranging model the radio reports (UWB_RANGE.range_std_m, floored at 0.02 m; 0.025 m when unknown)
+#: with a 3σ gate, the tuning under which the covariance is consistent (NEES in the χ² band, docs/estimation.md).
+EKF_PROFILES: dict[str, dict[str, Any]] = {
+    "thesis": {},
+    "reported": {"uwb_noise": UwbNoise.REPORTED, "uwb_gate_mode": GateMode.SIGMA},
+}
+
+
+def ekf_profile(name: str, **changes: Any) -> EkfParams:
+    """`EkfParams` of the named profile (`EKF_PROFILES`), with further field changes."""
+    try:
+        base = EKF_PROFILES[name]
+    except KeyError:
+        raise ValueError(f"unknown estimator profile {name!r}; expected one of {sorted(EKF_PROFILES)}") from None
+    return EkfParams(**{**base, **changes})
 
 
 @dataclass(frozen=True, slots=True)

@@ -2,7 +2,8 @@
 
 `replay` takes any object with the flight-log arrays as attributes (`uwbproto.flightlog.FlightLog`, or
 an object of the same shape; docs/flightlog.md) — duck typed. Streams are
-merged in time order: before the IMU sample at t is processed, every ESC sample and every UWB range stamped
+merged in time order (each range pushed with the log's nominal range σ, `meta["uwb"]["sigma_m"]`, as the vehicle
+reports it in UWB_RANGE.range_std_m): before the IMU sample at t is processed, every ESC sample and every UWB range stamped
 ≤ t has been pushed (ranges are then applied at that tick with the delay compensation of `mm_uwb`).
 
 The estimate is recorded after every IMU tick at or past each truth time stamp (200 Hz by default), so that
@@ -11,6 +12,7 @@ The estimate is recorded after every IMU tick at or past each truth time stamp (
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -96,6 +98,9 @@ def replay(log: Any, config: EstimatorConfig | None = None, *, filter: str = "ek
     uwb_t = np.asarray(log.uwb_t_us, dtype=np.int64)
     uwb_a = np.asarray(log.uwb_anchor).astype(int).tolist()
     uwb_r = np.asarray(log.uwb_range_m, dtype=float).tolist()
+    # the ranging model the vehicle reports with each range (UWB_RANGE.range_std_m): the log's nominal σ
+    uwb_meta = log.meta.get("uwb", {}) if hasattr(log, "meta") else {}
+    std_m = float(uwb_meta.get("sigma_m", math.nan)) if isinstance(uwb_meta, dict) else math.nan
     rec_t = np.asarray(log.truth_t_us if record_t_us is None else record_t_us, dtype=np.int64)
     n_imu = imu_t.size
     if t_end_us is not None:
@@ -119,7 +124,7 @@ def replay(log: Any, config: EstimatorConfig | None = None, *, filter: str = "ek
             i_esc = e_hi
         u_hi = int(uwb_upto[k])
         while i_uwb < u_hi:
-            est.push_range(uwb_tl[i_uwb], uwb_a[i_uwb], uwb_r[i_uwb])
+            est.push_range(uwb_tl[i_uwb], uwb_a[i_uwb], uwb_r[i_uwb], std_m)
             i_uwb += 1
         est.push_imu(t, gyro[k], acc[k])
         if on_tick is not None:

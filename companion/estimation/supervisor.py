@@ -9,6 +9,9 @@ reset when exceeded) and PX4's per-sensor innovation test ratios; the code is re
   and reason, the last test ratio per sensor, a running mean of the range NIS, the time each anchor last had
   a range accepted (dropout detection), and the innovation-fail timer (every range rejected for too long).
   It takes time as an argument and reads no clock.
+* `ConsistencyMonitor` — a two-sided innovation test: the mean NIS of the last ranges against a band around 1,
+  so it flags an over-confident filter (NIS too large) *and* an under-confident one (NIS too small: the
+  covariance is pessimistic, e.g. the thesis' σ_uwb = 0.25 m against a 0.025 m radio).
 * `HealthSummary` — the frozen snapshot the runtime publishes (`uwb/<id>/est/health`).
 """
 
@@ -24,7 +27,8 @@ import numpy as np
 from .params import SupervisorParams
 from .state import EkfState, Innovation, Reason, all_finite
 
-__all__ = ["Fault", "Flag", "check_state", "HealthMonitor", "HealthSummary", "AnchorHealth"]
+__all__ = ["Fault", "Flag", "check_state", "HealthMonitor", "HealthSummary", "AnchorHealth", "Confidence",
+           "ConsistencyMonitor"]
 
 
 
@@ -285,3 +289,84 @@ class HealthMonitor:
             range_test_ratio=self.range_ratio, range_nis_mean=self.nis_mean(),
             accel_test_ratio=self.accel_ratio, accepted=dict(self.accepted), rejected=dict(self.rejected),
             resets=dict(self.resets), anchors=anchors, active_anchors=n_active, flags=tuple(flags))
+
+
+class Confidence(StrEnum):
+    """Verdict of `ConsistencyMonitor`."""
+
+    UNKNOWN = "unknown"              #: fewer than `min_samples` ranges in the window
+    CONSISTENT = "consistent"        #: mean NIS inside [low, high]
+    OVERCONFIDENT = "overconfident"  #: mean NIS above `high` (or too many gated): the covariance is too small
+    UNDERCONFIDENT = "underconfident"  #: mean NIS below `low`: the covariance is too large
+
+
+class ConsistencyMonitor:
+    """Two-sided innovation consistency test over a sliding window of range updates [I].
+
+    For a consistent filter each accepted range's normalised innovation squared ν²/s is χ²₁ distributed
+    (mean 1; 0.97 inside a 3σ gate). The monitor keeps the last `window` applied ranges and compares the mean
+    NIS of the accepted ones (each clipped at NIS_CLIP) with [low, high]; ranges the gate rejected do not
+    enter the mean (an outlier burst is the radio's fault, not the filter's), but when more than
+    `max_gated_fraction` of the window was gated the filter no longer explains its measurements and reads
+    over-confident. The defaults [0.4, 2.5] are wider than the χ² band of independent samples (±0.3 at 200
+    samples, 99 %) because a flight's innovations are correlated in time; they are a factor ~1.6 in σ either
+    way and separate the thesis tuning (mean NIS ≈ 0.05) from the reported-noise one (≈ 1) with a wide margin
+    (docs/estimation.md). Pure: no clock, fed with (ν, s, accepted).
+    """
+
+    def __init__(self, window: int = 200, low: float = 0.4, high: float = 2.5, min_samples: int = 50,
+                 max_gated_fraction: float = 0.8) -> None:
+        if window < 1 or not 1 <= min_samples <= window:
+            raise ValueError("ConsistencyMonitor: expected window ≥ 1 and 1 ≤ min_samples ≤ window")
+        if not (0.0 < low < 1.0 < high and math.isfinite(high)):
+            raise ValueError(f"ConsistencyMonitor: expected 0 < low < 1 < high, got {low}, {high}")
+        if not 0.0 < max_gated_fraction <= 1.0:
+            raise ValueError(f"ConsistencyMonitor: max_gated_fraction must be in (0, 1], got {max_gated_fraction}")
+        self.low, self.high, self.min_samples = float(low), float(high), int(min_samples)
+        self.max_gated_fraction = float(max_gated_fraction)
+        self._win: deque[float] = deque(maxlen=window)    # clipped NIS of accepted ranges, NaN for gated ones
+        self._sum = 0.0
+        self._n_ok = 0
+
+    def record(self, nu: float, s: float, accepted: bool = True) -> None:
+        """Add one applied range: innovation ν (m), its variance s (m²), whether the gate accepted it.
+        A non-finite ν or s ≤ 0 (a range rejected before the gate) is ignored."""
+        if not (math.isfinite(nu) and math.isfinite(s) and s > 0.0):
+            return
+        v = min(nu * nu / s, NIS_CLIP) if accepted else math.nan
+        if len(self._win) == self._win.maxlen:
+            old = self._win[0]
+            if old == old:
+                self._sum -= old
+                self._n_ok -= 1
+        self._win.append(v)
+        if accepted:
+            self._sum += v
+            self._n_ok += 1
+
+    def clear(self) -> None:
+        self._win.clear()
+        self._sum = 0.0
+        self._n_ok = 0
+
+    @property
+    def mean_nis(self) -> float:
+        """Mean clipped NIS of the accepted ranges in the window (NaN when none)."""
+        return self._sum / self._n_ok if self._n_ok else math.nan
+
+    @property
+    def gated_fraction(self) -> float:
+        """Fraction of the window's ranges the gate rejected (NaN when empty)."""
+        return 1.0 - self._n_ok / len(self._win) if self._win else math.nan
+
+    def verdict(self) -> Confidence:
+        if len(self._win) < self.min_samples:
+            return Confidence.UNKNOWN
+        if self.gated_fraction > self.max_gated_fraction:
+            return Confidence.OVERCONFIDENT
+        m = self.mean_nis
+        if m > self.high:
+            return Confidence.OVERCONFIDENT
+        if m < self.low:
+            return Confidence.UNDERCONFIDENT
+        return Confidence.CONSISTENT

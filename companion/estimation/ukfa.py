@@ -182,7 +182,8 @@ def update_zero_velocity(state: EkfState, params: EkfParams) -> tuple[EkfState, 
 
 
 def update_range(state: EkfState, range_m: float, anchor_W_m: FloatArray | tuple[float, float, float],
-                 params: EkfParams, *, delay_s: float = 0.0) -> tuple[EkfState, Innovation]:
+                 params: EkfParams, *, delay_s: float = 0.0, var_m2: float | None = None
+                 ) -> tuple[EkfState, Innovation]:
     """UWB range (6.10), unscented, with the same gate and delay compensation as `mm_uwb.update_range`."""
     if not math.isfinite(range_m):
         return state, rejected(Reason.NON_FINITE)
@@ -200,7 +201,8 @@ def update_range(state: EkfState, range_m: float, anchor_W_m: FloatArray | tuple
         return np.linalg.norm(pos - p, axis=1)[:, None]
 
     gate = params.uwb_gate_nis
-    st, nu, s, ok = _update(state, h_fn, np.array([range_m]), np.array([params.uwb_var_m2]), params, gate)
+    st, nu, s, ok = _update(state, h_fn, np.array([range_m]), np.array([params.uwb_var_m2 if var_m2 is None else var_m2]),
+                              params, gate)
     ratio = float(nu[0] ** 2 / (s[0] * gate))
     return st, Innovation(float(nu[0]), float(s[0]), ratio, ok, Reason.NONE if ok else Reason.GATE)
 

@@ -65,6 +65,13 @@ enum {
     EKF_Q_COUNT = 2
 };
 
+/* companion.estimation.params.UwbNoise (definition order) */
+enum {
+    EKF_UWB_NOISE_FIXED = 0,
+    EKF_UWB_NOISE_REPORTED = 1,
+    EKF_UWB_NOISE_COUNT = 2
+};
+
 /* companion.estimation.state.Reason (definition order) */
 enum {
     EKF_REASON_NONE = 0,
@@ -156,6 +163,10 @@ typedef struct {
     float max_abs_cov;
     float range_min_distance_m;
     float max_range_m;
+    int32_t uwb_noise;  /* EKF_UWB_NOISE_* */
+    float uwb_std_floor_m;
+    float uwb_std_inflation;
+    float uwb_default_std_m;
 } ekf_params_t;
 
 /* companion.estimation.params.InitParams: same fields, same order. */

@@ -34,6 +34,10 @@ static const ekf_config_t EKF_CONFIG_DEFAULT = {
         .max_abs_cov = 100.0f,
         .range_min_distance_m = 0.001f,
         .max_range_m = 100.0f,
+        .uwb_noise = EKF_UWB_NOISE_FIXED,
+        .uwb_std_floor_m = 0.02f,
+        .uwb_std_inflation = 1.0f,
+        .uwb_default_std_m = 0.025f,
     },
     .init = {
         .yaw_prior_rad = 0.0f,
