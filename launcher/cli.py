@@ -25,11 +25,13 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from companion.runtime import flightlog
 from companion.runtime.app import Companion, Progress, RunReport, VehicleNotFound
 from companion.runtime.config import ESTIMATOR_BACKENDS, ConfigError, RuntimeConfig, load_config
 from companion.runtime.flight import FlightPhase
 from companion.runtime.flightlog import FlightRecorder, load_log
 from companion.runtime.summary import plot, summarize
+from companion.telemetry.foxglove_live import live_recorder
 from companion.telemetry.publisher import TelemetryError
 from launcher.estimators import estimator_factory
 
@@ -88,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--log-format", choices=("npz", "mcap", "both"), default="npz",
                      help="flight log as .npz, as MCAP (Foxglove / Lichtblick, docs/flightlog.md) or both "
                           "(default npz)")
+    fly.add_argument("--foxglove", nargs="?", type=int, const=8765, metavar="PORT",
+                     help="serve the log's channels live to Foxglove / Lichtblick on ws://127.0.0.1:PORT (default "
+                          "8765; docs/telemetry.md); for --speed 1 runs (lockstep goes far faster than real time)")
     fly.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     camp = sub.add_parser(
         "campaign", help="a seeded Monte Carlo study of embedded flights on dask.distributed (docs/campaigns.md)",
@@ -275,7 +280,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     scenario = embedded_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
     cfg = runtime_config_for(scenario, cfg, hover_s=args.hover, laps=args.laps)
     cfg, kw = _failsafe(args, cfg, scenario)
-    recorder = FlightRecorder()
+    recorder = live_recorder(FlightRecorder(), args.foxglove, flightlog, anchors=cfg.anchors)
     printer = _ProgressPrinter(args.quiet, recorder)
     mode = "lockstep" if args.speed is None else f"wall clock x{args.speed:g}"
     tel = cfg.telemetry
@@ -337,7 +342,7 @@ def _fly_external(args: argparse.Namespace, cfg: RuntimeConfig) -> int:
         name = Path(args.config).stem
     speed = args.speed if args.speed is not None else 1.0
     cfg, kw = _failsafe(args, cfg, scenario if args.config is None else None)
-    recorder = FlightRecorder()
+    recorder = live_recorder(FlightRecorder(), args.foxglove, flightlog, anchors=cfg.anchors)
     printer = _ProgressPrinter(args.quiet, recorder)
     print(f"uwb-companion: vehicle at {args.connect} (wall clock x{speed:g}), pattern {cfg.flight.pattern}, "
           f"estimator {cfg.companion.estimator}, failsafe {'on' if kw else 'off'}", flush=True)
