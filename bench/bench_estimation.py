@@ -9,6 +9,14 @@ replayed over a synthetic flight, and the core alone. Targets: ≤ 30 µs per pr
 
     .venv/bin/python bench/bench_estimation.py            # 10⁵ calls per figure (~2 min)
     .venv/bin/python bench/bench_estimation.py --calls 20000 --ukfa
+
+Consistency study (`--study`): each scenario of `STUDY` flown by the vehicle core over N seeds (default 10,
+seeds 101… that the test suite does not use), each log replayed with the thesis and the reported-noise profiles;
+per scenario and profile one table row: position ANEES (the run-averaged 3-DOF NEES, mean over time) against its
+95 % χ² band, the % of time steps in the band, RMS error, reported σ, σ/RMS and mean error per axis.
+`--plot FILE.png` also draws the run-averaged NEES over time with the band.
+
+    .venv/bin/python bench/bench_estimation.py --study --seeds 10 --workers 2 --plot /tmp/nees.png
 """
 
 from __future__ import annotations
@@ -165,6 +173,96 @@ def bench_ukfa(calls: int) -> tuple[float, float]:
     return _median_us(tick, calls), _median_us(lambda: ukfa.update_range(st, r, ANCHOR, params), calls)
 
 
+#: The consistency study's scenarios: (name, scenario file, overrides). Short flights (30 s: take-off at ~6 s,
+#: evaluated from 12 s) keep a 10-seed study at a few CPU-minutes.
+STUDY: tuple[tuple[str, str, dict], ...] = (
+    ("hover", "hover", {"duration_s": 30.0}),
+    ("fast rectangle", "fast_rectangle", {"duration_s": 30.0}),
+    ("dropout 2 anchors 15-23 s", "hover", {"duration_s": 30.0, "faults": [
+        {"t_s": 15.0, "kind": "uwb_dropout", "anchors": [0, 1], "duration_s": 8.0}]}),
+    ("outlier-heavy 15-27 s", "hover", {"duration_s": 30.0, "faults": [
+        {"t_s": 15.0, "kind": "uwb_outliers", "size": "small", "rate": 0.3, "duration_s": 4.0},
+        {"t_s": 19.0, "kind": "uwb_outliers", "size": "medium", "rate": 0.3, "duration_s": 4.0},
+        {"t_s": 23.0, "kind": "uwb_outliers", "size": "large", "rate": 0.3, "duration_s": 4.0}]}),
+)
+STUDY_PROFILES = ("thesis", "reported")
+STUDY_T_START_S = 12.0
+
+
+def _study_job(job: tuple[int, int]):
+    """Fly scenario `STUDY[i]` with `seed`, replay it with each profile: {profile: (ReplayResult, log)}."""
+    i, seed = job
+    from companion.estimation.params import ekf_profile
+    from companion.estimation.replay import config_for_log, replay
+    from sitl.flight import fly
+    from sitl.scenario import load_scenario
+
+    _, scen, over = STUDY[i]
+    log = fly(load_scenario(scen, {**over, "seed": seed}))
+    return i, {p: replay(log, config_for_log(log, EstimatorConfig(ekf=ekf_profile(p)))) for p in STUDY_PROFILES}, log
+
+
+def study(seeds: int, workers: int, plot: str | None) -> int:
+    """The consistency study (module docstring); prints one table row per scenario and profile."""
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    from companion.estimation.evaluate import ensemble_consistency
+
+    t0 = time.process_time()
+    jobs = [(i, 101 + k) for i in range(len(STUDY)) for k in range(seeds)]
+    runs: dict[tuple[int, str], list] = {}
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        for i, res, log in ex.map(_study_job, jobs):
+            for p, r in res.items():
+                runs.setdefault((i, p), []).append((r, log))
+    print(f"consistency study: {seeds} seeds (101…{100 + seeds}) per scenario, evaluated from {STUDY_T_START_S:.0f} s;"
+          f" position NEES averaged over the runs, its 95 % band chi2(3N)/N; errors and sigma in mm (x y z)")
+    print(f"{'scenario / profile':<26}{'N':>4}{'ANEES':>7} {'band':<14}{'in band':>7}")
+    table = {}
+    for i, (name, _, _) in enumerate(STUDY):
+        for p in STUDY_PROFILES:
+            c = ensemble_consistency(runs[(i, p)], t_start_s=STUDY_T_START_S)
+            table[(name, p)] = c
+            print(c.row(f"{name[:14]:<14} / {p}"))
+    print(f"(parent CPU {time.process_time() - t0:.0f} s; the flights and replays ran in {workers} worker(s))")
+    if plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        fig, axes = plt.subplots(len(STUDY), 1, figsize=(9, 2.6 * len(STUDY)), sharex=True)
+        for i, (name, _, _) in enumerate(STUDY):
+            ax = axes[i]
+            for p in STUDY_PROFILES:
+                t, avg = _run_averaged_nees(runs[(i, p)])
+                ax.semilogy(t, avg, label=p, lw=0.8)
+            lo, hi = table[(name, STUDY_PROFILES[0])].band
+            ax.axhspan(lo, hi, color="g", alpha=0.15, label="95 % band")
+            ax.set_title(name, fontsize=9)
+            ax.set_ylabel("avg NEES (pos)")
+        axes[0].legend(fontsize=8)
+        axes[-1].set_xlabel("t, s")
+        fig.tight_layout()
+        fig.savefig(plot, dpi=110)
+        print(f"plot: {plot}")
+    return 0
+
+
+def _run_averaged_nees(runs: list) -> tuple[np.ndarray, np.ndarray]:
+    from companion.estimation.evaluate import truth_at
+
+    vals, t_ref = [], None
+    for r, log in runs:
+        sel = r.t_us * 1e-6 >= STUDY_T_START_S
+        e = truth_at(log, r.t_us[sel])[0] - r.x[sel, 0:3]
+        P = r.P[sel, 0:3, 0:3]
+        vals.append(np.einsum("ni,ni->n", e, np.linalg.solve(P, e[..., None])[..., 0]))
+        t_ref = r.t_us[sel] * 1e-6 if t_ref is None or t_ref.size > sel.sum() else t_ref
+    n = min(v.size for v in vals)
+    return t_ref[:n], np.mean([v[:n] for v in vals], axis=0)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -174,7 +272,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runtime-seconds", type=float, default=30.0,
                     help="simulated seconds of the runtime-tick measurement (default 30)")
     ap.add_argument("--ukfa", action="store_true", help="also time the UKFA (slow)")
+    ap.add_argument("--study", action="store_true", help="run the NEES/RMS/sigma consistency study instead")
+    ap.add_argument("--seeds", type=int, default=10, help="study: seeds per scenario (default 10)")
+    ap.add_argument("--workers", type=int, default=2, help="study: worker processes (default 2)")
+    ap.add_argument("--plot", default=None, help="study: also save the run-averaged NEES plot to this PNG")
     args = ap.parse_args(argv)
+    if args.study:
+        if args.seeds < 1 or args.workers < 1:
+            ap.error("--seeds and --workers must be >= 1")
+        return study(args.seeds, args.workers, args.plot)
     dense_calls = args.dense_calls or max(2000, args.calls // 10)
 
     print(f"estimation benchmark — Python {platform.python_version()}, numpy {np.__version__}, "
