@@ -13,6 +13,7 @@ import asyncio
 import json
 import struct
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,9 +28,10 @@ class Received:
     messages: dict[str, list[tuple[int, Any]]] = field(default_factory=dict)  # topic -> [(log_time_ns, json)]
 
 
-async def collect(url: str, want: set[str], timeout_s: float, connect_timeout_s: float = 20.0) -> Received:
+async def collect(url: str, want: set[str], timeout_s: float, connect_timeout_s: float = 20.0,
+                  enough: Callable[[Received], bool] | None = None) -> Received:
     """Connect (retrying until the server is up), subscribe to every advertised channel, collect messages
-    until each topic of ``want`` has one or ``timeout_s`` passes."""
+    until each topic of ``want`` has one (or ``enough(received)`` is true) or ``timeout_s`` passes."""
     import websockets
 
     out = Received()
@@ -47,7 +49,7 @@ async def collect(url: str, want: set[str], timeout_s: float, connect_timeout_s:
     deadline = time.monotonic() + timeout_s
     try:
         while time.monotonic() < deadline:
-            if want and all(out.messages.get(t) for t in want):
+            if enough(out) if enough is not None else (want and all(out.messages.get(t) for t in want)):
                 break
             try:
                 frame = await asyncio.wait_for(ws.recv(), max(0.05, deadline - time.monotonic()))
