@@ -122,6 +122,15 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         if args.gcs_remote_port is not None:
             links = [replace(lk, remote_port=args.gcs_remote_port) if lk.name == "gcs" else lk for lk in links]
         server = await serve_udp(instance, links)
+        live = None
+        if args.foxglove is not None:
+            from sitl.foxglove_live import LiveStreamError, VehicleStream
+            try:
+                live = VehicleStream(instance, port=args.foxglove)
+            except LiveStreamError as err:
+                await server.close()
+                raise ConfigError(str(err)) from None
+            live_task = asyncio.create_task(live.run())
         print(f"uwb-sitl: PX4 v1.16 SITL emulation, scenario {scenario.name}, instance {args.instance} "
               f"(MAV_SYS_ID {instance.params.get_int('MAV_SYS_ID')}), speed x{args.speed:g}")
         for line in server.client_urls():
@@ -131,6 +140,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
                   "COLLISION")
         if instance.logger is not None:
             print(f"  ULog: one log_NNN.ulg per armed period in {instance.logger.log_dir} (MAVLink log download)")
+        if live is not None:
+            print(f"  Foxglove live stream (truth, anchors, events) on {live.url}")
         print("  Ctrl-C to stop", flush=True)
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
@@ -146,6 +157,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             else:
                 await stop.wait()
         finally:
+            if live is not None:
+                live_task.cancel()
             await server.close()
             closed = instance.close_log()
             if closed is not None:
@@ -196,6 +209,9 @@ def build_parser() -> argparse.ArgumentParser:
     srv.add_argument("--duration", type=float, help="stop after this many wall-clock seconds")
     srv.add_argument("--log-dir", metavar="DIR", help="write a ULog (log_NNN.ulg) per armed period to DIR and serve "
                      "them over MAVLink's log protocol (default: no logging)")
+    srv.add_argument("--foxglove", nargs="?", type=int, const=8765, metavar="PORT",
+                     help="serve the vehicle's truth, anchors and events live to Foxglove / Lichtblick on "
+                     "ws://127.0.0.1:PORT (default 8765; docs/telemetry.md)")
     srv.add_argument("--signing-key", metavar="FILE", help="require MAVLink 2 signing with the 32-byte key in FILE "
                      "(64 hex digits, readable by its owner only)")
     srv.add_argument("--signing-state", metavar="FILE", help="signing state file: the timestamp, and a key set by "
