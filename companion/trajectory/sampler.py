@@ -324,6 +324,7 @@ def catch_goal_set(
     n_thrusts: int = 10,
     normal_half_angle_rad: float = math.radians(30.0),
     gravity: ArrayLike = GRAVITY_W,
+    normal_centres: ArrayLike | None = None,
 ) -> GoalSet:
     """The thesis' catch candidates: per catch time, 49 end normals x ``n_thrusts`` end thrusts ([P1] §9).
 
@@ -341,6 +342,8 @@ def catch_goal_set(
     normal_half_angle_rad : float
         Opening of the normal pattern around the direction opposing the ball velocity (not in the thesis).
     gravity : array_like, shape (3,)
+    normal_centres : array_like, shape (K, 3), optional
+        Centre of each catch time's normal pattern (default: the direction opposing the ball velocity).
 
     Returns
     -------
@@ -355,10 +358,12 @@ def catch_goal_set(
     Ub = np.asarray(ball_velocities, dtype=np.float64).reshape(-1, 3)
     g = np.asarray(gravity, dtype=np.float64)
     thrusts = np.linspace(limits.f_min_m_s2, limits.f_max_m_s2, n_thrusts)
+    Nc = None if normal_centres is None else np.asarray(normal_centres, dtype=np.float64).reshape(-1, 3)
     durations, pfs, vfs, afs, Rs = [], [], [], [], []
     for k in range(T.size):
         R = _velocity_frame(Ub[k])
-        normals = _normal_pattern(-Ub[k], normal_half_angle_rad)  # (49, 3) in W
+        centre = -Ub[k] if normal_centres is None else Nc[k]
+        normals = _normal_pattern(centre, normal_half_angle_rad)  # (49, 3) in W
         pf_w = Pb[k][None, :] - net_offset_m * normals
         af_w = thrusts[None, :, None] * normals[:, None, :] + g  # (49, n_thrusts, 3)
         pf_w = np.repeat(pf_w, n_thrusts, axis=0)
