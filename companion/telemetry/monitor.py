@@ -297,6 +297,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true",
                    help="no live view; print per-vehicle statistics as JSON at the end")
     p.add_argument("--no-color", action="store_true", help="no ANSI colours")
+    p.add_argument("--web", action="store_true",
+                   help="serve the web dashboard (floor map, health, failsafe timeline, plots) instead of the "
+                        "terminal view; docs/telemetry.md")
+    p.add_argument("--host", default="127.0.0.1", help="--web: address to serve on (default 127.0.0.1, loopback)")
+    p.add_argument("--port", type=int, default=8080, help="--web: TCP port (default 8080)")
+    p.add_argument("--anchors", metavar="FILE",
+                   help="--web: TOML with [[anchors]] id, position_m (e.g. the companion configuration) for the map")
     return p
 
 
@@ -321,6 +328,24 @@ def _config(args: argparse.Namespace) -> TelemetryConfig:
                       listen=listen if mode == "peer" else (), listen_all_interfaces=True)
 
 
+def _serve_web(args: argparse.Namespace, cfg: TelemetryConfig, session: Any, anchors: tuple[Any, ...]) -> int:
+    from .web.server import serve
+
+    sel = ",".join(args.vehicle) if args.vehicle else "*"
+    try:
+        serve(session, prefix=cfg.prefix, vehicles=args.vehicle, host=args.host, port=args.port, anchors=anchors,
+              title=f"uwb-monitor {cfg.prefix}/{sel}", duration_s=args.duration,
+              on_ready=lambda url: print(f"uwb-monitor: dashboard of {cfg.prefix}/{sel}/** on {url}", flush=True))
+    except OSError as e:
+        print(f"uwb-monitor: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        pass
+    finally:
+        session.close()
+    return 0
+
+
 def _on_term(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
@@ -336,6 +361,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as e:
         print(f"uwb-monitor: error: {e}", file=err)
         return 2
+    anchors: tuple[Any, ...] = ()
+    if args.web:
+        from .web.model import anchors_from_file
+
+        if not 0 <= args.port <= 65535:
+            print(f"uwb-monitor: error: --port {args.port}: expected 0..65535", file=err)
+            return 2
+        if args.anchors:
+            try:
+                anchors = anchors_from_file(args.anchors)
+            except ValueError as e:
+                print(f"uwb-monitor: error: {str(e).splitlines()[0]}", file=err)
+                return 2
     import zenoh
 
     try:
@@ -344,6 +382,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"uwb-monitor: error: cannot open the zenoh session (connect {list(cfg.connect)}): "
               f"{str(e).split(' at /')[0]}", file=err)
         return 2
+    if args.web:
+        return _serve_web(args, cfg, session, anchors)
     previous = signal.signal(signal.SIGTERM, _on_term)
     tty = sys.stdout.isatty() and not args.json and not args.once
     color = sys.stdout.isatty() and not args.no_color and not args.json
