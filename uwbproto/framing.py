@@ -472,6 +472,9 @@ def message_payload(msg: Any) -> bytes:
         del msg._pack
 
 
+_new_frame = tuple.__new__  # Frame(...) without the NamedTuple's Python-level __new__ (the typed pipe's hot path)
+
+
 class FrameEncoder:
     """Frames payloads as MAVLink 2 from one (sysid, compid) with its own sequence counter.
 
@@ -527,18 +530,21 @@ class FrameEncoder:
             raise ValueError(f"unknown message id {msgid}")
         if len(payload) != size:  # as the wire would: trailing zeros trimmed, zero-extended to the full size
             payload = (bytes(payload) + bytes(size))[:size]
+        return self._frame(msgid, payload if payload.__class__ is bytes else bytes(payload))
+
+    def frame_message(self, msg: Any) -> Frame:
+        """:meth:`frame_payload` of a pymavlink message object; ValueError if a field does not fit its wire
+        type (as :meth:`encode_message`)."""
+        return self._frame(type(msg).id, message_payload(msg))  # the class's id: an instance may have an "id" field
+
+    def _frame(self, msgid: int, payload: bytes) -> Frame:
         signing = self.signing
         signed = signing is not None and signing.sign_outgoing
         if signed:
             signing.next_timestamp()  # type: ignore[union-attr]
         seq = self.seq
         self.seq = (seq + 1) & 0xFF
-        return Frame(msgid, self.sysid, self.compid, seq, bytes(payload), 2, signed, b"")
-
-    def frame_message(self, msg: Any) -> Frame:
-        """:meth:`frame_payload` of a pymavlink message object; ValueError if a field does not fit its wire
-        type (as :meth:`encode_message`)."""
-        return self.frame_payload(msg.get_msgId(), msg.crc_extra, message_payload(msg))
+        return _new_frame(Frame, (msgid, self.sysid, self.compid, seq, payload, 2, signed, b""))
 
 
 def frame_wire_length(frame: Frame) -> int:
