@@ -1,11 +1,14 @@
 #!/usr/bin/env python3
 """Benchmark of the emulated PX4 SITL: lockstep real-time factor, and COMMAND_LONG → COMMAND_ACK latency.
 
-    python bench/bench_sitl_px4.py [--seconds 20] [--commands 400]
+    python bench/bench_sitl_px4.py [--seconds 20] [--commands 400] [--baseline 47d2dd3] [--repeats 2]
 
 1. Lockstep: the whole vehicle (physics, sensors, flight stack, MAVLink endpoint encoding every stream of both
-   links, HIGHRES_IMU at 250 Hz on the onboard link) hovering in Hold, bytes drained by an in-memory client.
-   Printed beside the vehicle core alone (physics + sensors) measured in the same run, and the per-part split.
+   links, HIGHRES_IMU at 250 Hz on the onboard link) hovering in Hold, bytes drained by an in-memory client, in
+   simulated seconds per process CPU-second (``time.process_time``). Split into the MAVLink endpoint (the same run
+   with the endpoint's output switched off), the flight stack + runner, and the vehicle core alone (physics +
+   sensors, kept hovering). Measured for this tree and for ``--baseline`` (a temporary git worktree of that commit)
+   in separate processes, alternating, in the same run; printed side by side with their ratio.
 2. Wall clock (``uwb-sitl serve`` path, ScaledTimeLoop at 1x, UDP on loopback): time from sending a COMMAND_LONG
    to receiving its COMMAND_ACK, p50/p99/max over ``--commands`` commands (MAV_CMD_REQUEST_MESSAGE for
    HOME_POSITION, which is ACKed and answered at once), from a client in another process.
@@ -15,19 +18,38 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
+import json
+import os
 import socket
 import statistics
 import subprocess
 import sys
+import tempfile
 import textwrap
-import time
+from collections.abc import Iterator
+from pathlib import Path
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from sitl.mavlink.transport import InMemoryTransport, pipe_pair
 from sitl.runner import SitlInstance
 from sitl.scenario import load_scenario
+
+#: the commit before the lockstep speed work (the "before" figure)
+BASELINE = "47d2dd3"
+
+
+@contextlib.contextmanager
+def worktree(repo: Path, rev: str) -> Iterator[Path]:
+    """A temporary detached git worktree of ``rev`` (removed afterwards)."""
+    path = Path(tempfile.mkdtemp(prefix="bench_sitl_px4_base_"))
+    subprocess.run(["git", "-C", str(repo), "worktree", "add", "--detach", str(path), rev], check=True,
+                   capture_output=True)
+    try:
+        yield path
+    finally:
+        subprocess.run(["git", "-C", str(repo), "worktree", "remove", "--force", str(path)], capture_output=True)
 
 
 def hovering_instance() -> tuple[SitlInstance, InMemoryTransport, list]:
@@ -54,16 +76,26 @@ def hovering_instance() -> tuple[SitlInstance, InMemoryTransport, list]:
     return inst, tr, [run]
 
 
-def lockstep_factor(seconds: float) -> dict[str, float]:
-    inst, tr, (run,) = hovering_instance()
-    steps = round(seconds * 1000)
-    t0 = time.perf_counter()
-    run(steps)
-    total = time.perf_counter() - t0
-    # the same vehicle core alone (physics + sensors): put it back in an exact hover (fixed hover rotor speeds,
-    # no controller), so that it keeps flying rather than settling on the floor, where physics is cheap
+#: measures one tree's lockstep speed in its own process (CPU seconds: time.process_time), printing JSON; uses only
+#: ``hovering_instance()`` of that tree's bench, so the same code measures this tree and a baseline commit's
+MEASURE = textwrap.dedent('''
+    import json, sys, time
+    import numpy as np
+    sys.path.insert(0, "bench")
+    from bench_sitl_px4 import hovering_instance
     from sitl.physics import RigidBodyState
-
+    seconds = float(sys.argv[1])
+    steps = round(seconds * 1000)
+    inst, tr, (run,) = hovering_instance()
+    ep = inst.endpoint
+    t0 = time.process_time(); run(steps); whole = time.process_time() - t0
+    # the same, the endpoint's output switched off (on_tick answers nothing; the flight is the same)
+    tick = ep.on_tick
+    ep.on_tick = lambda now_us, snapshot=None: []
+    t0 = time.process_time(); run(steps); no_ep = time.process_time() - t0
+    ep.on_tick = tick
+    # the vehicle core alone (physics + sensors), put back in an exact hover (fixed hover rotor speeds, no
+    # controller) so that it keeps flying rather than settling on the floor, where physics is cheap
     veh = inst.vehicle
     af = veh.scenario.vehicle
     w = af.hover_omega_rad_s()
@@ -71,12 +103,31 @@ def lockstep_factor(seconds: float) -> dict[str, float]:
     veh.quad.reset(RigidBodyState(st.position_m, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3),
                                   af.rotor_spin * w))
     veh.set_rotor_commands([w] * af.n_rotors)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for _ in range(steps):
         veh.step()
-    core = time.perf_counter() - t0
+    core = time.process_time() - t0
     assert veh.quad.contact.value == "airborne", "the reference hover must stay in the air"
-    return {"whole": seconds / total, "core": seconds / core, "stack_and_mavlink_share": 1 - core / total}
+    print(json.dumps({"whole_cpu_s": whole, "no_endpoint_cpu_s": no_ep, "core_cpu_s": core, "seconds": seconds}))
+''')
+
+
+def measure_tree(tree: Path, seconds: float) -> dict[str, float]:
+    """Lockstep CPU time of ``tree``'s vehicle (its own process, its own sources first on the path)."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    out = subprocess.run([sys.executable, "-c", MEASURE, str(seconds)], cwd=tree, env=env, capture_output=True,
+                         text=True, timeout=600, check=True)
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    s = r["seconds"]
+    return {"whole": s / r["whole_cpu_s"], "core": s / r["core_cpu_s"],
+            "endpoint_ms_per_s": 1e3 * (r["whole_cpu_s"] - r["no_endpoint_cpu_s"]) / s,
+            "stack_ms_per_s": 1e3 * (r["no_endpoint_cpu_s"] - r["core_cpu_s"]) / s,
+            "core_ms_per_s": 1e3 * r["core_cpu_s"] / s}
+
+
+def best_of(tree: Path, seconds: float, runs: list[dict[str, float]]) -> dict[str, float]:
+    runs.append(measure_tree(tree, seconds))
+    return max(runs, key=lambda r: r["whole"])
 
 
 CLIENT = textwrap.dedent('''
@@ -128,12 +179,32 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=20.0, help="simulated seconds in lockstep")
     parser.add_argument("--commands", type=int, default=400, help="COMMAND_LONGs for the latency measurement")
+    parser.add_argument("--baseline", default=BASELINE, help="git revision measured beside this tree (in a temporary "
+                        "worktree); '' to skip")
+    parser.add_argument("--repeats", type=int, default=2, help="alternating runs per tree; the best is shown")
     args = parser.parse_args()
-    f = lockstep_factor(args.seconds)
-    print("Emulated PX4 SITL, lockstep, hovering in Hold, HIGHRES_IMU at 250 Hz, both links' streams encoded")
-    print(f"  whole vehicle        {f['whole']:7.1f} x real time   (target >= 20 x)")
-    print(f"  vehicle core alone   {f['core']:7.1f} x real time   (physics + sensors, same run)")
-    print(f"  flight stack + MAVLink take {100 * f['stack_and_mavlink_share']:.0f} % of the whole")
+    here = Path(__file__).resolve().parent.parent
+    with contextlib.ExitStack() as stack:
+        base_tree = stack.enter_context(worktree(here, args.baseline)) if args.baseline else None
+        now_runs: list[dict[str, float]] = []
+        base_runs: list[dict[str, float]] = []
+        for _ in range(max(1, args.repeats)):  # alternate, so that both see the same load of the machine
+            f = best_of(here, args.seconds, now_runs)
+            b = best_of(base_tree, args.seconds, base_runs) if base_tree is not None else None
+    print("Emulated PX4 SITL, lockstep, hovering in Hold, HIGHRES_IMU at 250 Hz, both links' streams encoded;")
+    print(f"x real time per process CPU-second, best of {max(1, args.repeats)} alternating runs of {args.seconds:g} s")
+    cols = f"{'':34s}{'this tree':>12s}" + (f"{'base ' + args.baseline:>16s}{'ratio':>8s}" if b else "")
+    print(cols)
+    rows = [("whole vehicle  [x real time]", "whole", "{:12.1f}"), ("vehicle core alone  [x real time]", "core", "{:12.1f}"),
+            ("MAVLink endpoint  [CPU ms / sim s]", "endpoint_ms_per_s", "{:12.1f}"),
+            ("flight stack + runner  [ms / s]", "stack_ms_per_s", "{:12.1f}"),
+            ("physics + sensors  [ms / s]", "core_ms_per_s", "{:12.1f}")]
+    for label, key, fmt in rows:
+        line = f"{label:34s}" + fmt.format(f[key])
+        if b:
+            line += f"{b[key]:16.1f}{f[key] / b[key]:8.2f}"
+        print(line)
+    print("  target: whole vehicle >= 20 x real time")
     lat = sorted(ack_latency(args.commands))
     if lat:
         p = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))]  # noqa: E731

@@ -175,6 +175,7 @@ class FlightStack:
         self._imu_sum = [0.0] * 6
         self._imu_n = 0
         self._last_imu: ImuSample | None = None
+        self._imu_raw: tuple[int, Vec3, Vec3] | None = None
         self._last_gyro: Vec3 = (0.0, 0.0, 0.0)
         self._esc_speed_rad_s: tuple[float, ...] = (0.0,) * airframe.n_rotors
         self._next_est_us = 0
@@ -225,7 +226,7 @@ class FlightStack:
             offboard_signal=self._offboard_signal(),
             gcs_connected=self._gcs_connected,
             last_gcs_heartbeat_us=self._last_gcs_hb_us,
-            sensors_ok=not self.faults.imu_off and self._last_imu is not None,
+            sensors_ok=not self.faults.imu_off and self._imu_raw is not None,
             battery_warning=self._battery_warning(),
             geofence_breached=self._geofence_breached(est),
             manual_control_present=self._manual_present(),
@@ -265,12 +266,24 @@ class FlightStack:
         if self.faults.imu_off:
             return
         s = self._imu_sum
-        for j in range(3):
-            s[j] += gyro_rad_s[j]
-            s[3 + j] += accel_m_s2[j]
+        s[0] += gyro_rad_s[0]
+        s[1] += gyro_rad_s[1]
+        s[2] += gyro_rad_s[2]
+        s[3] += accel_m_s2[0]
+        s[4] += accel_m_s2[1]
+        s[5] += accel_m_s2[2]
         self._imu_n += 1
         self._last_gyro = gyro_rad_s
-        self._last_imu = ImuSample(t_us, gyro_rad_s, accel_m_s2)
+        self._imu_raw = (t_us, gyro_rad_s, accel_m_s2)  # the ImuSample record is built only for a snapshot
+
+    def _imu_sample(self) -> ImuSample | None:
+        raw = self._imu_raw
+        if raw is None:
+            return None
+        last = self._last_imu
+        if last is None or last.t_us != raw[0]:
+            last = self._last_imu = ImuSample(*raw)
+        return last
 
     def on_esc(self, speed_rad_s: tuple[float, ...]) -> None:
         """Measured rotor speed magnitudes |Ω_i| from the ESC telemetry, rad/s, motor order."""
@@ -780,12 +793,17 @@ class FlightStack:
     def _slow_snapshot_fields(self, now_us: int) -> dict:
         """The parts of the snapshot that change at most at the commander's rate (50 Hz) or on an event:
         rebuilt only when the outer loop has run or a text was queued since."""
-        key = (self._outer_ticks, self.texts.items[-1].seq if self.texts.items else -1, self.cmdr.armed,
-               self.cmdr.nav_mode, self.cmdr.user_mode, self.nav.mission.reached_count)
+        cmd = self.cmdr
+        # while disarmed the pre-arm verdict (SYS_STATUS pre-arm bit, HEARTBEAT UNINIT/STANDBY) is evaluated for
+        # this very instant, with the inputs ARM would see: both agree at every step, not only every outer tick
+        inp = None if cmd.armed else self._inputs()
+        prearm = () if inp is None else tuple(cmd.preflight_failures(inp))
+        key = (self._outer_ticks, self.texts.items[-1].seq if self.texts.items else -1, cmd.armed,
+               cmd.nav_mode, cmd.user_mode, self.nav.mission.reached_count, prearm)
         if self._slow_key == key and self._slow_fields is not None:
             return self._slow_fields
-        cmd = self.cmdr
-        inp = self._inputs()
+        if inp is None:
+            inp = self._inputs()
         cells = self.cfg.battery_cells
         voltage = cells * (self.param("BAT1_V_EMPTY") + (self.param("BAT1_V_CHARGED") - self.param("BAT1_V_EMPTY"))
                            * self.battery.remaining)
@@ -797,7 +815,7 @@ class FlightStack:
             gps_present=self.cfg.aiding == "gps",
             vision_position=ev_fresh and not self.faults.vio_off, vision_present=self._ev_enabled(),
             motors=not self.faults.motors_failed, battery=warn < 2,
-            prearm_ok=not cmd.preflight_failures(inp),
+            prearm_ok=not cmd.preflight_failures(inp),  # armed: the checks of the current mode
             geofence_enabled=self.param("GF_MAX_HOR_DIST") > 0 or self.param("GF_MAX_VER_DIST") > 0,
             geofence_ok=not inp.geofence_breached,
         )
@@ -840,7 +858,7 @@ class FlightStack:
             eph_m=min(est.eph_m, 1e3),
             epv_m=min(est.epv_m, 1e3),
             distance_to_ground_m=max(est.position_m[2], 0.0),
-            imu=self._last_imu,
+            imu=self._imu_sample(),
             esc_speed_rad_s=self._esc_speed_rad_s,
             actuator_outputs=tuple(self._motor_u),
             attitude_target=AttitudeTargetState(self._q_sp, self._rate_sp, self._thrust_sp),

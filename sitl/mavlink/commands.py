@@ -10,7 +10,9 @@ Rules (px4-mavlink.md §6, v1.16 behaviour capture "Summary of observed rules"):
 - ``INJECT_FAILURE`` is ACKed to 0/0, as the capture shows;
 - MAVSDK retries with an unchanged ``confirmation``: an identical command from the same source within the retry
   window (``MAVSDK_COMMAND_TIMEOUT_S * (RETRIES + 1)``) is answered by replaying the first result; the handler
-  runs once;
+  runs once. A refusal (TEMPORARILY_REJECTED, DENIED, FAILED, UNSUPPORTED) is not replayed: the command is
+  evaluated again, as PX4 evaluates every COMMAND_LONG (an ARM refused while the pre-arm checks fail is accepted
+  by the first retry after they pass);
 - NaN parameters mean "default" and reach the flight stack as ``None``;
 - unknown commands are ``UNSUPPORTED``; ``IN_PROGRESS`` results can be finished later with :meth:`finish`;
 - REQUEST_MESSAGE (512), legacy REQUEST_AUTOPILOT_CAPABILITIES (520), REQUEST_PROTOCOL_VERSION (519),
@@ -34,6 +36,8 @@ from uwbproto import mavlink as M
 from uwbproto.dialect import uwb as dialect
 from uwbproto.mavlink import MavResult, MavSeverity
 
+_REFUSALS = frozenset({int(MavResult.TEMPORARILY_REJECTED), int(MavResult.DENIED), int(MavResult.FAILED),
+                       int(MavResult.UNSUPPORTED)})
 RETRY_WINDOW_US = int(M.COMMAND_TIMEOUT_US / 1e6 * (M.COMMAND_RETRIES + 1) * 1e6)
 
 # MAV_FRAME values of global COMMAND_INT frames and whether z is relative to home
@@ -98,9 +102,13 @@ class CommandService:
                                                   int(result.result_param2), sysid, compid)
         return Out(link, msg=msg)
 
-    @staticmethod
-    def _text(severity: MavSeverity, text: str) -> Out:
-        return Out(ALL_LINKS, msg=dialect.MAVLink_statustext_message(int(severity), text.encode()[:50]))
+    def _text(self, severity: MavSeverity, text: str) -> list[Out]:
+        """STATUSTEXT of a handler's verdict; a text longer than 50 bytes goes out in chunks sharing an id, as PX4
+        sends "Arming denied: Resolve system health failures first\\t" (52 bytes)."""
+        chunked = getattr(self.messages, "statustext_outs", None)
+        if chunked is not None:
+            return chunked(int(severity), text)
+        return [Out(ALL_LINKS, msg=dialect.MAVLink_statustext_message(int(severity), text.encode()[:50]))]
 
     @property
     def busy(self) -> bool:
@@ -125,7 +133,7 @@ class CommandService:
         if who is None:
             return []
         link, sysid, compid = who
-        out = [self._text(*result.statustext)] if result.statustext else []
+        out = self._text(*result.statustext) if result.statustext else []
         return out + [self._ack(link, command, result, sysid, compid)]
 
     # --------------------------------------------------------------------------------------------------
@@ -158,8 +166,14 @@ class CommandService:
 
         self._deferred = []
         out = self._dispatch(request, link, sysid, compid, now_us)
-        # a retry replays every ACK of the first answer, including DO_SET_MODE's deferred verdict
-        self._answered.append(_Answered(key, now_us + RETRY_WINDOW_US, out + self._deferred))
+        answer = out + self._deferred
+        # a retry replays every ACK of the first answer, including DO_SET_MODE's deferred verdict; a refusal is
+        # not replayed: it changed nothing, and PX4 evaluates every COMMAND_LONG afresh, so an ARM sent again
+        # 100 ms after "Arming denied" is accepted as soon as the pre-arm checks pass (and refused with the text
+        # again while they fail)
+        verdict = [o.msg.result for o in answer if o.msg is not None and o.msg.get_type() == "COMMAND_ACK"]
+        if not (verdict and verdict[-1] in _REFUSALS):
+            self._answered.append(_Answered(key, now_us + RETRY_WINDOW_US, answer))
         return out
 
     # --------------------------------------------------------------------------------------------------
@@ -206,7 +220,7 @@ class CommandService:
             sub = int(p[2]) if math.isfinite(p[2]) else 0
             verdict = v.set_mode(base, main, sub, now_us)
             first = self._ack(link, cmd, MavResult.ACCEPTED, sysid, compid)
-            second = ([self._text(*verdict.statustext)] if verdict.statustext else []) + [
+            second = (self._text(*verdict.statustext) if verdict.statustext else []) + [
                 self._ack(link, cmd, verdict, sysid, compid)]
             if self.second_ack_delay_us > 0:
                 self._pending.append(_Pending(now_us + self.second_ack_delay_us, second))
@@ -251,7 +265,7 @@ class CommandService:
                 result = CommandResult(MavResult.UNSUPPORTED)
         if result.result == MavResult.IN_PROGRESS:
             self._in_progress[cmd] = (link, ack_sys, ack_comp)
-        out = [self._text(*result.statustext)] if result.statustext else []
+        out = self._text(*result.statustext) if result.statustext else []
         return out + [self._ack(link, cmd, result, ack_sys, ack_comp)]
 
     # --------------------------------------------------------------------------------------------------
