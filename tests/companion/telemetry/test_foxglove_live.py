@@ -124,7 +124,9 @@ def test_fly_with_foxglove_streams_every_channel(tmp_path: Path) -> None:
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     t0 = time.monotonic()
     try:
-        got = asyncio.run(collect(f"ws://127.0.0.1:{port}", TOPICS, timeout_s=35.0, connect_timeout_s=30.0))
+        got = asyncio.run(collect(f"ws://127.0.0.1:{port}", TOPICS, timeout_s=35.0, connect_timeout_s=30.0,
+                                  enough=lambda r: all(r.messages.get(t) for t in TOPICS)
+                                  and len(r.messages["/estimate"]) >= 20))
     finally:
         proc.send_signal(signal.SIGINT)
         try:
@@ -139,7 +141,7 @@ def test_fly_with_foxglove_streams_every_channel(tmp_path: Path) -> None:
     # live data of a real flight: the estimate and the truth agree to a metre, the vehicle is at the scenario's
     # anchors' site (the scene advertises them), and times advance
     est = got.messages["/estimate"]
-    assert est[-1][0] > est[0][0]
+    assert len(est) >= 20 and est[-1][0] > est[0][0]
     truth = got.messages["/truth"][-1][1]["pos_m"]
     assert all(abs(a - b) < 1.0 for a, b in zip(est[-1][1]["pos_m"], truth, strict=True))
     assert len(got.messages["/anchors"][0][1]["entities"]) >= 4

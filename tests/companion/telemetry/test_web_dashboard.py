@@ -4,9 +4,9 @@
    timeline, rates, presence.
 2. The server: page, vendored assets (uPlot and its licence, no CDN) and ``/api/fleet`` over HTTP.
 3. In a real browser: headless Chromium (Debian's ``chromium``, driven by Playwright) opens the dashboard while an
-   embedded flight publishes on its own Zenoh endpoint (lockstep, faster than real time) with the UWB tag cut
-   after 9 s: the DOM shows the vehicle marker moving, the health panel reading OK, then a failsafe entry on the
-   timeline; a screenshot is saved under tmp_path.
+   embedded flight publishes on its own Zenoh endpoint (lockstep: as fast as the CPU allows) with the UWB tag
+   cut after 5 s (in the climb): the DOM shows the vehicle marker moving, the health panel reading OK, then a
+   failsafe entry on the timeline; a screenshot is saved under tmp_path.
 """
 
 from __future__ import annotations
@@ -156,7 +156,7 @@ def test_the_dashboard_in_chromium_during_an_embedded_failsafe_flight(tmp_path: 
     scen = tmp_path / "cut.toml"
     scen.write_text((ROOT / "sitl/scenarios/failsafe_uwb_cut.toml").read_text()
                     .replace('name = "failsafe_uwb_cut"', 'name = "web_uwb_cut"')
-                    .replace("duration_s = 40.0", "duration_s = 28.0").replace("t_s = 20.0", "t_s = 9.0"))
+                    .replace("duration_s = 40.0", "duration_s = 18.0").replace("t_s = 20.0", "t_s = 5.0"))
     anchors = _anchor_file(load_scenario(scen), tmp_path / "anchors.toml")
     cfg = tmp_path / "companion.toml"
     cfg.write_text(f'[telemetry]\nprefix = "{prefix}"\nvehicle = "7"\nlisten = ["tcp/127.0.0.1:{zport}"]\n')
@@ -167,15 +167,16 @@ def test_the_dashboard_in_chromium_during_an_embedded_failsafe_flight(tmp_path: 
     fly = None
     url = f"http://127.0.0.1:{wport}/"
     try:
-        _wait_http(url + "api/health", mon, 30)
-        fly = subprocess.Popen([sys.executable, "-m", "launcher.cli", "fly", "--scenario", str(scen), "--config",
-                                str(cfg), "--no-plot", "-q", "--out", str(tmp_path / "out")],
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=["--no-sandbox"])
             try:
+                _wait_http(url + "api/health", mon, 30)
                 page = browser.new_page(viewport={"width": 1280, "height": 900})
-                page.goto(url)
+                page.goto(url)  # the page is polling before the vehicle exists: it appears on the bus
+                assert page.locator("#marker-7").count() == 0
+                fly = subprocess.Popen([sys.executable, "-m", "launcher.cli", "fly", "--scenario", str(scen),
+                                        "--config", str(cfg), "--no-plot", "-q", "--out", str(tmp_path / "out")],
+                                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
                 marker = page.locator("#marker-7")
                 marker.wait_for(state="attached", timeout=60_000)
                 first = (float(marker.get_attribute("data-x-m")), float(marker.get_attribute("data-y-m")),
@@ -200,7 +201,7 @@ def test_the_dashboard_in_chromium_during_an_embedded_failsafe_flight(tmp_path: 
     finally:
         for p in (fly, mon):
             if p is not None and p.poll() is None:
-                p.terminate()
+                p.kill() if p is fly else p.terminate()  # the flight's own outputs are not needed
         outs = [p.communicate(timeout=30)[0] if p is not None else "" for p in (fly, mon)]
     assert math.hypot(moved[0] - first[0], moved[1] - first[1]) > 0.005
     assert health_ok == "OK"
