@@ -48,9 +48,10 @@ def make_app(fleet: Any, tracks: Tracks, *, anchors: Iterable[Anchor] = (), titl
 
 def serve(session: Any, *, prefix: str, vehicles: list[str] | None, host: str, port: int,
           anchors: Iterable[Anchor] = (), title: str = "uwb-monitor", duration_s: float | None = None,
-          on_ready: Callable[[str], None] | None = None) -> None:
-    """Subscribe to the fleet on ``session`` and serve the dashboard on ``host:port`` until interrupted (or
-    ``duration_s`` of wall time); the subscriber is closed on every exit path."""
+          on_ready: Callable[[str], None] | None = None, stop: Callable[[], bool] | None = None) -> None:
+    """Subscribe to the fleet on ``session`` and serve the dashboard on ``host:port`` until interrupted,
+    ``duration_s`` of wall time or ``stop()`` true (polled at 10 Hz); the subscriber is closed on every exit
+    path."""
     import asyncio
 
     import uvicorn
@@ -77,7 +78,7 @@ def serve(session: Any, *, prefix: str, vehicles: list[str] | None, host: str, p
         try:
             while not task.done():
                 now = time.monotonic()
-                if duration_s is not None and now - t0 >= duration_s:
+                if (duration_s is not None and now - t0 >= duration_s) or (stop is not None and stop()):
                     break
                 if now >= next_status:
                     await asyncio.to_thread(sub.query_status, 0.3)

@@ -209,3 +209,64 @@ def test_the_dashboard_in_chromium_during_an_embedded_failsafe_flight(tmp_path: 
     assert "POSITIONING_LOST" in entries[0]
     assert anchors_drawn == 5 and conn == "live"
     assert shot.read_bytes()[:4] == b"\x89PNG" and shot.stat().st_size > 10_000
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(90)
+async def test_the_server_shows_a_vehicle_that_comes_goes_and_comes_back(endpoint: str, prefix: str,
+                                                                         consumer: object) -> None:
+    """Over Zenoh: the dashboard's own server and subscriber, a publisher that opens, closes and opens again."""
+    import asyncio
+    import threading
+
+    from companion.telemetry import TelemetryConfig, TelemetryPublisher, TelemetryRates
+    from companion.telemetry.web.server import serve
+
+    wport = free_port()
+    ready: list[str] = []
+    done = threading.Event()
+    th = threading.Thread(target=serve, args=(consumer,), daemon=True,
+                          kwargs={"prefix": prefix, "vehicles": None, "host": "127.0.0.1", "port": wport,
+                                  "duration_s": 60.0, "on_ready": ready.append, "stop": done.is_set})
+    th.start()
+    api = f"http://127.0.0.1:{wport}/api/fleet"
+
+    async def until(pred: object, timeout_s: float = 20.0) -> dict:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            try:
+                doc = await asyncio.to_thread(_http_json, api)
+                if pred(doc):  # type: ignore[operator]
+                    return doc
+            except OSError:
+                pass
+            await asyncio.sleep(0.1)
+        raise AssertionError(f"not within {timeout_s} s: last {doc if 'doc' in locals() else None}")
+
+    cfg = TelemetryConfig(prefix=prefix, vehicle="3", listen=(endpoint,), rates=TelemetryRates(state_hz=0.0))
+
+    async def fly_a_bit(x_m: float) -> dict:
+        async with TelemetryPublisher(cfg) as tel:
+            for k in range(200):
+                tel.publish_state(StateRecord(time_us=10_000 * k, position_m=(x_m, 0.0, 1.0),
+                                              velocity_m_s=(0.0, 0.0, 0.0), q_wxyz=(1.0, 0.0, 0.0, 0.0)))
+                await asyncio.sleep(0.01)
+                if k > 20 and k % 10 == 0:
+                    doc = await asyncio.to_thread(_http_json, api)
+                    v = doc["vehicles"].get("3")
+                    if v and v["alive"] and v["state"] and v["state"]["position_m"][0] == x_m:
+                        return doc
+        raise AssertionError("the vehicle never showed up alive at its position")
+
+    await until(lambda d: d["vehicles"] == {}, 20.0)  # the server is up, nobody there yet
+    first = (await fly_a_bit(1.0))["vehicles"]["3"]
+    assert ready == [f"http://127.0.0.1:{wport}/"]
+    assert first["appeared"] == 1
+    gone = (await until(lambda d: d["vehicles"]["3"]["alive"] is False))["vehicles"]["3"]
+    assert gone["disappeared"] == 1
+    back = (await fly_a_bit(2.0))["vehicles"]["3"]
+    done.set()
+    await asyncio.to_thread(th.join, 10.0)
+    assert not th.is_alive()  # the server stopped and closed its subscriber
+    assert (back["alive"], back["appeared"], back["disappeared"]) == (True, 2, 1)
+    assert back["state"]["position_m"][0] == 2.0
