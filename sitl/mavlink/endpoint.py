@@ -64,7 +64,7 @@ from sitl.mavlink.vehicle_interface import (
 from uwbproto import frames
 from uwbproto import mavlink as M
 from uwbproto.dialect import uwb as d
-from uwbproto.framing import FrameEncoder, MessageParser, Received, SigningState
+from uwbproto.framing import FrameEncoder, MessageParser, Received, SigningState, message_payload
 from uwbproto.mavlink import MavResult
 
 log = logging.getLogger("sitl.mavlink")
@@ -408,15 +408,22 @@ class MavlinkEndpoint:
             self._reached_next_us = now_us + REACHED_REPEAT_INTERVAL_US
             outs.append(Out(None, msg=d.MAVLink_mission_item_reached_message(self._reached_seq)))
         result = self._emit(outs, now_us) if outs else []
-        # streams: built per link and encoded at once (no Out records; always the autopilot component, one link)
+        # streams: built and packed once per snapshot, framed per link (no Out records; the autopilot component).
+        # A stream due on both links in this step sends the same payload on both (PING keeps one count per build).
         ctx = self.ctx
+        packed: dict[str, list[tuple[int, int, bytes]]] = {}
         for lk, names in due:
             enc = self._encoder(lk, self.component_id)
-            typed = lk.name in self.typed_links
+            frame = enc.frame_payload if lk.name in self.typed_links else enc.encode_payload
             for name in names:
                 try:
-                    for msg in build(name, snap, ctx):
-                        result.append((lk.name, enc.frame_message(msg) if typed else enc.encode_message(msg)))
+                    payloads = packed.get(name)
+                    if payloads is None:
+                        payloads = [(type(m).id, m.crc_extra, message_payload(m)) for m in build(name, snap, ctx)]
+                        if name not in _BUILT_PER_LINK:
+                            packed[name] = payloads
+                    for msgid, crc_extra, payload in payloads:
+                        result.append((lk.name, frame(msgid, crc_extra, payload)))
                         self.stats.sent += 1
                 except Exception as err:  # noqa: BLE001 - one stream that cannot be built never stops the others
                     self.stats.handler_errors += 1
@@ -642,6 +649,8 @@ class MavlinkEndpoint:
                                                        axis(msg.r), int(msg.buttons)), now_us)
 
 
+#: streams whose builder keeps state per message (PING's sequence): built again for every link
+_BUILT_PER_LINK = frozenset({"PING"})
 _EV_NED_FRAMES = frozenset({1, 20})  # MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD
 _EV_ENU_FRAMES = frozenset({4, 21})  # MAV_FRAME_LOCAL_ENU, MAV_FRAME_LOCAL_FLU
 
