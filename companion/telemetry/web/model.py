@@ -6,7 +6,8 @@ thread); `fleet_json` turns a `FleetState` plus the tracks into the JSON documen
 
 The 3-sigma ellipse on the floor map is axis-aligned: the state record carries the covariance diagonal only
 (variances of east and north), so its semi-axes are 3·σ_east and 3·σ_north. The plotted "tracking error" is the
-horizontal distance between the estimate and the latest setpoint; an estimation error needs the truth, which the
+horizontal distance between the estimate and the latest setpoint; the active trajectory (``traj/active``) is
+drawn as its position polynomial sampled at `TRAJECTORY_POINTS` + 1 instants; an estimation error needs the truth, which the
 fleet bus does not carry.
 """
 
@@ -26,6 +27,7 @@ from ..records import (
     HealthRecord,
     SetpointRecord,
     StateRecord,
+    TrajectoryRecord,
     VehicleRecord,
     px4_mode_name,
 )
@@ -65,6 +67,7 @@ class VehicleTrack:
     last_t_us: int | None = None
     setpoint: SetpointRecord | None = None
     failsafe: FailsafeRecord | None = None
+    trajectory: TrajectoryRecord | None = None
 
     def on_state(self, rec: StateRecord) -> None:
         t = int(rec.time_us)
@@ -111,6 +114,8 @@ class Tracks:
                 tr.setpoint = r
             elif isinstance(r, FailsafeRecord):
                 tr.on_failsafe(r)
+            elif isinstance(r, TrajectoryRecord):
+                tr.trajectory = r
 
 
 def _state(r: StateRecord) -> dict[str, Any]:
@@ -129,6 +134,22 @@ def _health(r: HealthRecord | None, state: StateRecord | None) -> dict[str, Any]
     return {"status": "OK" if ok else ("INITIALISING" if not r.initialised else "UNHEALTHY"), "healthy": ok,
             "flags": list(r.flags), "active_anchors": int(r.active_anchors),
             "range_nis_mean": _num(r.range_nis_mean), "phase": r.phase, "mode": r.mode}
+
+
+TRAJECTORY_POINTS = 40
+"""Points of the active trajectory segment drawn on the map (its position polynomial, evenly in time)."""
+
+
+def _trajectory(r: TrajectoryRecord | None) -> dict[str, Any] | None:
+    if r is None or not r.duration_s > 0 or not math.isfinite(r.duration_s):
+        return None
+    n = TRAJECTORY_POINTS
+    pts = []
+    for i in range(n + 1):
+        p, _, _ = r.evaluate(r.t_start_us + round(1e6 * r.duration_s * i / n))
+        pts.append([_num(p[0]), _num(p[1]), _num(p[2])])
+    return {"t_start_us": int(r.t_start_us), "duration_s": float(r.duration_s), "kind": r.kind.name,
+            "segment_index": int(r.segment_index), "segment_count": int(r.segment_count), "points_m": pts}
 
 
 def _vehicle(r: VehicleRecord | None) -> dict[str, Any] | None:
@@ -156,6 +177,7 @@ def fleet_json(fleet: FleetState, tracks: Tracks, now_s: float, anchors: Iterabl
                 "age_s": None if age is None else round(age, 3),
                 "state": _state(st) if isinstance(st, StateRecord) else None,
                 "setpoint_m": [_num(x) for x in sp.position_m] if sp is not None else None,
+                "trajectory": _trajectory(tr.trajectory),
                 "health": _health(hl if isinstance(hl, HealthRecord) else None,
                                   st if isinstance(st, StateRecord) else None),
                 "vehicle": _vehicle(v.last.get(Topic.VEHICLE)),  # type: ignore[arg-type]

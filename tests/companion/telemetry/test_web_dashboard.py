@@ -34,6 +34,8 @@ from companion.telemetry.records import (
     HealthRecord,
     SetpointRecord,
     StateRecord,
+    TrajectoryKind,
+    TrajectoryRecord,
 )
 from companion.telemetry.subscriber import FleetState
 from companion.telemetry.web.model import Anchor, Tracks, anchors_from_file, fleet_json
@@ -60,6 +62,8 @@ def _recorded() -> tuple[FleetState, Tracks]:
 
     fleet.on_liveliness("7", True, 0.0, "uwb")
     feed(Topic.SETPOINT, 0, SetpointRecord(time_us=0, position_m=(1.0, 0.0, 1.5)), 0.0)
+    c = ((1.0, 0.5, 0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), (1.5, 0.0, 0.0, 0.0, 0.0, 0.0))
+    feed(Topic.TRAJECTORY, 0, TrajectoryRecord(t_start_us=0, duration_s=4.0, coeffs=c, kind=TrajectoryKind(3)), 0.0)
     for k in range(30):  # 3 s at 10 Hz
         t = 100_000 * k
         cov = (0.0004, 0.0009, 0.001) + (0.01,) * 6
@@ -92,6 +96,9 @@ def test_the_document_shows_estimate_sigma_health_timeline_and_rates() -> None:
     assert h["sigma3_m"][0] == pytest.approx(3 * 0.03, rel=1e-6)  # 3 sigma of the larger horizontal axis
     assert h["track_err_m"][10] == pytest.approx(math.hypot(0.1, 0.5), rel=1e-5)
     assert v["rates_hz"]["est/state"] == pytest.approx(10.0, rel=0.01)  # 30 records over 2.9 s
+    traj = v["trajectory"]  # the segment's polynomial x = 1 + 0.5 t over 4 s, at 41 instants
+    assert (traj["kind"], len(traj["points_m"])) == ("GOTO", 41)
+    assert traj["points_m"][0] == [1.0, 0.0, 1.5] and traj["points_m"][-1] == pytest.approx([3.0, 0.0, 1.5])
     assert json.loads(json.dumps(doc, allow_nan=False)) == doc  # strict JSON: no NaN reaches the page
     fleet.on_liveliness("7", False, 3.5, "uwb")  # the vehicle goes away, then comes back
     fleet.on_liveliness("7", True, 4.0, "uwb")
@@ -172,6 +179,8 @@ def test_the_dashboard_in_chromium_during_an_embedded_failsafe_flight(tmp_path: 
             try:
                 _wait_http(url + "api/health", mon, 30)
                 page = browser.new_page(viewport={"width": 1280, "height": 900})
+                js_errors: list[str] = []
+                page.on("pageerror", lambda exc: js_errors.append(str(exc)))
                 page.goto(url)  # the page is polling before the vehicle exists: it appears on the bus
                 assert page.locator("#marker-7").count() == 0
                 fly = subprocess.Popen([sys.executable, "-m", "launcher.cli", "fly", "--scenario", str(scen),
@@ -208,6 +217,7 @@ def test_the_dashboard_in_chromium_during_an_embedded_failsafe_flight(tmp_path: 
     assert modes and modes[0] == "EMERGENCY_HOVER", (entries, outs[0][-1500:])
     assert "POSITIONING_LOST" in entries[0]
     assert anchors_drawn == 5 and conn == "live"
+    assert js_errors == []
     assert shot.read_bytes()[:4] == b"\x89PNG" and shot.stat().st_size > 10_000
 
 

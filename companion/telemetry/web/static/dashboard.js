@@ -1,6 +1,6 @@
 // uwb-monitor --web: polls /api/fleet (4 Hz) and draws every vehicle of the fleet bus.
 // Map: SVG in world ENU metres (x east to the right, y north up), anchors, estimate with its axis-aligned 3-sigma
-// ellipse, recent track, setpoint. Panels: health, estimate, link rates, failsafe state and timeline, events,
+// ellipse, recent track, setpoint, active trajectory segment (dashed). Panels: health, estimate, link rates, failsafe state and timeline, events,
 // a uPlot chart of the horizontal 3-sigma and the tracking error. When the server is unreachable the page says
 // so and keeps retrying; a vehicle that goes away is greyed, one that comes back is live again.
 "use strict";
@@ -76,6 +76,11 @@
       if (h.x_m.length > 1) {
         const pts = h.x_m.map((x, k) => sx(x) + "," + sy(h.y_m[k])).join(" ");
         el("polyline", {points: pts, fill: "none", stroke: c, "stroke-opacity": 0.5, "stroke-width": 1}, gt);
+      }
+      if (v.trajectory) {
+        const pts = v.trajectory.points_m.filter(p => p[0] !== null && p[1] !== null).map(p => sx(p[0]) + "," + sy(p[1]));
+        el("polyline", {points: pts.join(" "), fill: "none", stroke: c, "stroke-dasharray": "4 3", "stroke-width": 1.5,
+                        class: "trajectory", "data-vehicle": id, "data-kind": v.trajectory.kind}, gt);
       }
       if (v.setpoint_m && v.setpoint_m[0] !== null) {
         const x = sx(v.setpoint_m[0]), y = sy(v.setpoint_m[1]);
