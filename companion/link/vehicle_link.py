@@ -1,5 +1,10 @@
 """The companion's MAVLink link to its vehicle, sans-I/O: bytes and time in, frames and events out.
 
+In-process (the embedded launcher's typed pipe, ``sitl.mavlink.transport.pipe_pair(mode="typed")``) the vehicle
+hands over :class:`~uwbproto.framing.Frame` records instead of bytes; :meth:`VehicleLinkCore.receive` takes
+them past the parser (no CRC, no HMAC in memory; the unsigned-frame rule of signing still applies) into the same
+checks, decoders and counters as parsed frames.
+
 :class:`VehicleLinkCore` composes the microservices of a MAVLink client (the MAVSDK core split):
 
 - **heartbeat**: a HEARTBEAT every second as a companion component (``MAV_TYPE_ONBOARD_CONTROLLER``, autopilot
