@@ -181,11 +181,13 @@ class SimVehicle:
             self.events.append(event)
             out.events.append(event)
             self._contact = contact
-        y = q._y  # the integrated state, read without copies (position, velocity, quaternion, body rate, rotors)
+        # the integrated state, read without copies (position, velocity, quaternion, body rate, rotor speeds): the
+        # vehicle and its physics are one unit; the accessors (kinematics(), state) copy, at 1 kHz that shows
+        y = q._y
         if t % self._imu_period_us == 0:
             out.imu = self.imu.sample(t, (y[10], y[11], y[12]), q.specific_force_body())
         if t % self._esc_period_us == 0:
-            out.esc = self.esc.sample(t, [w if w >= 0.0 else -w for w in y[13:]], q.motor_currents_A(), q._last_cmd)
+            out.esc = self.esc.sample(t, y[13:], q.motor_currents_A(), q._last_cmd_tuple)  # signed Ω_i: the ESC takes |Ω_i|
         if t % self._truth_period_us == 0:
             acc = q._acc
             out.truth = TruthSample(t, (y[0], y[1], y[2]), (y[3], y[4], y[5]), (y[6], y[7], y[8], y[9]),

@@ -142,11 +142,11 @@ class Quadrotor:
         self._stopped = False  # all motors forced off (crash, kill)
         self._cmd = [0.0] * n  # commanded speed magnitudes, rad/s
         self._last_cmd = [0.0] * n  # what the motors were driven with in the last step
+        self._last_cmd_tuple = (0.0,) * n
         self._cmd_version = 0
         self._ok_version = 0  # bumped whenever _motor_ok changes (part of the effective-command cache key)
-        self._cmd_key: tuple | None = None
-        self._cmd_cached: list[float] = [0.0] * n
-        self._signed_for: list[float] | None = None
+        # cache key of the effective commands (_refresh_cmd): command version, kill state, motor-fault version
+        self._key_cmd, self._key_stopped, self._key_ok = -1, False, -1
         self._lag_h = math.nan  # step of the cached closed-form motor-lag factors
         self._lag_e = (1.0, 1.0)
         self._cmd_signed: list[float] = [0.0] * n
@@ -178,6 +178,13 @@ class Quadrotor:
             (i, self._spin[i] * af.kappa_f_N_s2, self._rx[i], self._ry[i]) for i in range(self._n) if self._attached[i]
         )
         self._Jinv = [float(v) for v in np.linalg.inv(J).ravel()]
+        self._rotor_status = tuple(0 if not ok else 2 if att else 1 for ok, att in zip(self._motor_ok, self._attached,
+                                                                                       strict=True))
+        off = (1, 2, 3, 5, 6, 7)
+        self._diag_inertia = all(self._IB[k] == 0.0 and self._Jinv[k] == 0.0 for k in off)
+        # the constants of _body_rhs in one tuple (one attribute load in the hot path)
+        self._model = (self._inv_tau, self._kt, self._props, self._ipzz, self._mass, self._has_aero, self._ka,
+                       self._kd, self._IB, self._Jinv, self._diag_inertia)
 
     def reset(self, state: RigidBodyState) -> None:
         """Set the state (and clear contact/crash records). A state at or below z = 0 starts resting."""
@@ -300,8 +307,9 @@ class Quadrotor:
         af = self.airframe
         kt, k_a, idle = self._kt, af.esc_torque_constant_N_m_A, af.esc_idle_current_A
         r = self._y[12]
-        return [0.0 if not ok or w == 0.0 else (kt * (w + r) ** 2 if att else 0.0) / k_a + idle
-                for w, ok, att in zip(self._y[13:], self._motor_ok, self._attached, strict=True)]
+        # status 0: motor failed, 1: turning without its propeller (idle current only), 2: loaded
+        return [0.0 if st == 0 or w == 0.0 else (kt * (w + r) ** 2 / k_a + idle if st == 2 else idle)
+                for w, st in zip(self._y[13:], self._rotor_status, strict=True)]
 
     def thrusts_N(self) -> list[float]:
         """Current thrust of each propeller along +z_B (zero for removed ones), N."""
@@ -336,13 +344,13 @@ class Quadrotor:
         self._cmd = cmd
         self._cmd_version += 1
 
-    def _effective_cmd(self) -> list[float]:
-        """The motor commands after limits and faults (cached: commands change at the controller's rate)."""
-        key = (self._cmd_version, self._stopped, self._ok_version)
-        if key != self._cmd_key:
-            self._cmd_key = key
-            self._cmd_cached = self._compute_effective_cmd()
-        return self._cmd_cached
+    def _refresh_cmd(self) -> None:
+        """Recompute the effective commands (after limits and faults); ``step`` calls it when its key changed:
+        commands change at the controller's rate, not every step."""
+        self._key_cmd, self._key_stopped, self._key_ok = self._cmd_version, self._stopped, self._ok_version
+        cmd = self._last_cmd = self._compute_effective_cmd()
+        self._last_cmd_tuple = tuple(cmd)  # what the ESC telemetry reports, built once per command change
+        self._cmd_signed = [self._spin[i] * c for i, c in enumerate(cmd)]
 
     def _compute_effective_cmd(self) -> list[float]:
         if self._stopped:
@@ -356,11 +364,10 @@ class Quadrotor:
                   cmd_signed: list[float]) -> tuple[float, float, float, float, float, float]:
         """The model's accelerations at one state: (ẍ world, ω̇ body) as 6 floats — the one copy of (3.1)–(3.8),
         (6.5); ``rot`` are the signed motor speeds Ω_i, ``cmd_signed`` their signed commands."""
-        inv_tau = self._inv_tau
+        inv_tau, kt, props, ipzz, m, has_aero, ka, kd, ib, ji, diag = self._model
         fsum = mx = my = mz = 0.0
         theta_sum = spin_momentum = dspin = 0.0
-        kt = self._kt
-        for i, spin_kf, rx, ry in self._props:
+        for i, spin_kf, rx, ry in props:
             w = rot[i]
             s = w + r
             ss = s * abs(s)
@@ -372,7 +379,6 @@ class Quadrotor:
             theta_sum += abs(w)
             spin_momentum += s
             dspin += (cmd_signed[i] - w) * inv_tau
-        ipzz, m = self._ipzz, self._mass
 
         # R_WB (quat_to_matrix9 inlined: this is the hot path)
         xx, yy, zz = qx * qx, qy * qy, qz * qz
@@ -385,8 +391,7 @@ class Quadrotor:
         # aerodynamic force (6.5) in body axes on the air-relative velocity
         fbx = fby = 0.0
         fbz = fsum
-        if theta_sum != 0.0 and self._has_aero:
-            ka = self._ka
+        if theta_sum != 0.0 and has_aero:
             wx, wy, wz = self.wind_m_s
             ux, uy, uz = vx - wx, vy - wy, vz - wz
             bx = r00 * ux + r10 * uy + r20 * uz
@@ -400,21 +405,26 @@ class Quadrotor:
         az = (r20 * fbx + r21 * fby + r22 * fbz) / m - self.gravity_m_s2
 
         # rotational drag (3.8)
-        kd = self._kd
         wn = math.sqrt(p * p + q * q + r * r)
         mx -= wn * kd[0] * p
         my -= wn * kd[1] * q
         mz -= wn * kd[2] * r
 
         # (3.3): J ω̇ = M − ω × H − I_Pzz Σ Ω̇_i e3,  H = I_B ω + I_Pzz Σ s_i e3
-        ib = self._IB
+        if diag:  # the usual symmetric airframe: the same numbers without the zero products
+            hx = ib[0] * p
+            hy = ib[4] * q
+            hz = ib[8] * r + ipzz * spin_momentum
+            tx = mx - (q * hz - r * hy)
+            ty = my - (r * hx - p * hz)
+            tz = mz - (p * hy - q * hx) - ipzz * dspin
+            return ax, ay, az, ji[0] * tx, ji[4] * ty, ji[8] * tz
         hx = ib[0] * p + ib[1] * q + ib[2] * r
         hy = ib[3] * p + ib[4] * q + ib[5] * r
         hz = ib[6] * p + ib[7] * q + ib[8] * r + ipzz * spin_momentum
         tx = mx - (q * hz - r * hy)
         ty = my - (r * hx - p * hz)
         tz = mz - (p * hy - q * hx) - ipzz * dspin
-        ji = self._Jinv
         return (ax, ay, az, ji[0] * tx + ji[1] * ty + ji[2] * tz, ji[3] * tx + ji[4] * ty + ji[5] * tz,
                 ji[6] * tx + ji[7] * ty + ji[8] * tz)
 
@@ -434,69 +444,68 @@ class Quadrotor:
 
     def step(self, dt_s: float) -> None:
         """Advance the state by ``dt_s`` with the current rotor commands held constant."""
-        cmd = self._last_cmd = self._effective_cmd()
-        if cmd is not self._signed_for:
-            self._signed_for = cmd
-            self._cmd_signed = [self._spin[i] * c for i, c in enumerate(cmd)]
+        if (self._cmd_version != self._key_cmd or self._stopped is not self._key_stopped
+                or self._ok_version != self._key_ok):
+            self._refresh_cmd()
         cmd_signed = self._cmd_signed
-        y0 = self._y
         if self.contact is not ContactState.AIRBORNE:
             self._step_on_ground(dt_s, cmd_signed)
             return
-        h = dt_s
-        if self.integrator == "rk4":
+        y0 = self._y
+        if self.integrator != "rk4":
+            y1 = self._step_midpoint(y0, cmd_signed, dt_s)
+        else:
+            h = dt_s
             k1 = self._rhs(y0, cmd_signed)
             k2 = self._rhs([a + 0.5 * h * b for a, b in zip(y0, k1, strict=True)], cmd_signed)
             k3 = self._rhs([a + 0.5 * h * b for a, b in zip(y0, k2, strict=True)], cmd_signed)
             k4 = self._rhs([a + h * b for a, b in zip(y0, k3, strict=True)], cmd_signed)
             c = h / 6.0
             y1 = [a + c * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(y0, k1, k2, k3, k4, strict=True)]
-            acc = [(k1[3 + j] + 2.0 * (k2[3 + j] + k3[3 + j]) + k4[3 + j]) / 6.0 for j in range(3)]
-        else:
-            y1, acc = self._step_midpoint(y0, cmd_signed, h)
-        inv = 1.0 / math.sqrt(y1[6] * y1[6] + y1[7] * y1[7] + y1[8] * y1[8] + y1[9] * y1[9])
-        y1[6] *= inv
-        y1[7] *= inv
-        y1[8] *= inv
-        y1[9] *= inv
+            self._acc = [(k1[3 + j] + 2.0 * (k2[3 + j] + k3[3 + j]) + k4[3 + j]) / 6.0 for j in range(3)]
+            inv = 1.0 / math.sqrt(y1[6] * y1[6] + y1[7] * y1[7] + y1[8] * y1[8] + y1[9] * y1[9])
+            y1[6] *= inv
+            y1[7] *= inv
+            y1[8] *= inv
+            y1[9] *= inv
         self._y = y1
-        self._acc = acc
         if y1[2] < 0.0:
             self._touch_down()
 
-    def _step_midpoint(self, y0: list[float], cmd_signed: list[float], h: float) -> tuple[list[float], list[float]]:
+    def _step_midpoint(self, y0: list[float], cmd_signed: list[float], h: float) -> list[float]:
         """Explicit midpoint rule on the body states, with two exact parts: the linear motor lag is integrated in
         closed form (also at the midpoint), and the attitude is advanced on the group, q₁ = q₀ ⊗ exp(½ h ω_mid),
-        which is exact for a constant body rate (Munthe-Kaas RK2). Plain floats throughout (the hot path)."""
+        which is exact for a constant body rate (Munthe-Kaas RK2), then renormalised. Returns the new state and
+        sets the step's acceleration. Plain local floats throughout (the hot path)."""
         if h != self._lag_h:
             tau = self.airframe.tau_motor_s
             e_half = math.exp(-0.5 * h / tau)
             self._lag_h, self._lag_e = h, (e_half, e_half * e_half)
         e_half, e_full = self._lag_e
-        px, py, pz, vx, vy, vz, qw, qx, qy, qz, p, q, r = y0[:13]
-        rot0 = y0[13:]
+        px, py, pz, vx, vy, vz, qw, qx, qy, qz, p, q, r, *rot0 = y0
         hh = 0.5 * h
         ax, ay, az, dp, dq, dr = self._body_rhs(vx, vy, vz, qw, qx, qy, qz, p, q, r, rot0, cmd_signed)
         # midpoint state (the quaternion by its kinematics q̇ = ½ q ⊗ (0, ω))
         mvx, mvy, mvz = vx + hh * ax, vy + hh * ay, vz + hh * az
-        mqw = qw + hh * (0.5 * (-qx * p - qy * q - qz * r))
-        mqx = qx + hh * (0.5 * (qw * p + qy * r - qz * q))
-        mqy = qy + hh * (0.5 * (qw * q + qz * p - qx * r))
-        mqz = qz + hh * (0.5 * (qw * r + qx * q - qy * p))
         mp, mq, mr = p + hh * dp, q + hh * dq, r + hh * dr
-        rot_mid = [c + (w - c) * e_half for c, w in zip(cmd_signed, rot0, strict=True)]
-        ax, ay, az, dp, dq, dr = self._body_rhs(mvx, mvy, mvz, mqw, mqx, mqy, mqz, mp, mq, mr, rot_mid, cmd_signed)
-        # attitude on the group with the midpoint body rate
+        ax, ay, az, dp, dq, dr = self._body_rhs(
+            mvx, mvy, mvz,
+            qw + hh * (0.5 * (-qx * p - qy * q - qz * r)), qx + hh * (0.5 * (qw * p + qy * r - qz * q)),
+            qy + hh * (0.5 * (qw * q + qz * p - qx * r)), qz + hh * (0.5 * (qw * r + qx * q - qy * p)),
+            mp, mq, mr, [c + (w - c) * e_half for c, w in zip(cmd_signed, rot0, strict=True)], cmd_signed)
+        self._acc = [ax, ay, az]
+        # attitude on the group with the midpoint body rate, renormalised
         nqw, nqx, nqy, nqz = quat_mul_rotvec(qw, qx, qy, qz, h * mp, h * mq, h * mr)
+        inv = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
         y1 = [px + h * mvx, py + h * mvy, pz + h * mvz, vx + h * ax, vy + h * ay, vz + h * az,
-              nqw, nqx, nqy, nqz, p + h * dp, q + h * dq, r + h * dr]
+              nqw * inv, nqx * inv, nqy * inv, nqz * inv, p + h * dp, q + h * dq, r + h * dr]
         y1 += [c + (w - c) * e_full for c, w in zip(cmd_signed, rot0, strict=True)]
-        return y1, [ax, ay, az]
+        return y1
 
     def state_derivative(self) -> np.ndarray:
         """d/dt of the flat state (position, velocity, quat_wxyz, body rate, rotor speeds) at the current state
         and commands: the model's right-hand side, for tests and linearisation."""
-        cmd = self._effective_cmd()
+        cmd = self._compute_effective_cmd()
         return np.array(self._rhs(self._y, [self._spin[i] * c for i, c in enumerate(cmd)]))
 
     # ----------------------------------------------------------------------------------------- the floor --

@@ -53,14 +53,16 @@ class EscTelemetry:
 
     def sample(self, t_us: int, speeds_rad_s: list[float], currents_A: list[float],
                cmd_rad_s: list[float]) -> EscSample:
+        """One telemetry sample. ``speeds_rad_s``: the motors' true speeds Ω_i, signed or magnitudes (the ESC
+        measures |Ω_i|); ``currents_A`` and ``cmd_rad_s`` are reported as given."""
         sn, res = self._sn, self._res
         if sn > 0.0:
             n = self._noise.next()
-            speeds = [w + sn * e if w > 0.0 else 0.0 for w, e in zip(speeds_rad_s, n, strict=True)]
+            speeds = [a + sn * e if (a := abs(w)) > 0.0 else 0.0 for w, e in zip(speeds_rad_s, n, strict=True)]
         else:
             speeds = speeds_rad_s
         if res > 0.0:
-            out = [x if (x := round(w / res) * res) > 0.0 else 0.0 for w in speeds]
+            out = [x if (x := round(abs(w) / res) * res) > 0.0 else 0.0 for w in speeds]
         else:
-            out = [w if w > 0.0 else 0.0 for w in speeds]
+            out = [a if (a := abs(w)) > 0.0 else 0.0 for w in speeds]
         return EscSample(t_us, tuple(out), tuple(currents_A), tuple(cmd_rad_s))

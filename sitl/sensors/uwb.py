@@ -205,7 +205,8 @@ class UwbTag:
         self.params = params
         self.anchors = list(anchors)
         self._rng = rng
-        self._noise = GaussianBlock(rng, 3)
+        sigma = params.timestamp_noise_s
+        self._noise = GaussianBlock(rng, 3, scale=(sigma, sigma, sigma))  # n0, n1, n2 in s
         ppm = params.clock_ppm_max
         self._tag_clock = _RadioClock(float(rng.uniform(-ppm, ppm)), int(rng.integers(0, _WRAP)),
                                       params.clock_random_walk_ppm_sqrt_s, rng)
@@ -217,6 +218,10 @@ class UwbTag:
         self._filters = [_DeltaQFilter() for _ in anchors]
         self._reply_ticks = round(params.reply_delay_s / DW_TICK_S)
         self._slot_us = round(1e6 / params.rate_hz)
+        self._valid_after_us = round(0.5e6 * params.reply_delay_s)  # the range refers to the exchange's midpoint
+        self._rx_after_us = math.ceil((2 * params.reply_delay_s + params.processing_delay_s) * 1e6)
+        self._outliers_configured = any(r != 0.0 for r in (params.outlier_rate_small, params.outlier_rate_medium,
+                                                           params.outlier_rate_large))
         self._next_slot_us = 0
         self._slot = 0
         self.faults = UwbFaults()
@@ -269,7 +274,7 @@ class UwbTag:
         tag, anc = self._tag_clock, self._anchor_clocks[i]
         tag.advance_to(t0_us)
         anc.advance_to(t0_us)
-        n0, n1, n2 = (p.timestamp_noise_s * e for e in self._noise.next())
+        n0, n1, n2 = self._noise.next()
         q_tx0 = tag.stamp(0.0)
         tof0 = dist(0.0) / c
         a_rx0 = anc.stamp(tof0 + n0)
@@ -288,7 +293,7 @@ class UwbTag:
         round_trip = (q_rx1 - q_tx0) % _WRAP
         range_m = c * 0.5 * (round_trip - delta_q) * DW_TICK_S  # (6.20), (6.21)
 
-        t_valid_us = t0_us + round(0.5e6 * p.reply_delay_s)
+        t_valid_us = t0_us + self._valid_after_us
         true_range = dist(0.5 * p.reply_delay_s)
         range_m += anchor.bias_m
         if p.orientation_bias_m != 0.0 and r_wb is not None and true_range > 0.0:
@@ -307,8 +312,7 @@ class UwbTag:
         if faults.garbage:
             range_m = float(self._rng.uniform(-10.0, 200.0))
             kind = RangeKind.GARBAGE
-        rx_us = t0_us + math.ceil((2 * p.reply_delay_s + p.processing_delay_s) * 1e6)
-        return RangeMeasurement(t_valid_us, rx_us, i, range_m, true_range, kind)
+        return RangeMeasurement(t_valid_us, t0_us + self._rx_after_us, i, range_m, true_range, kind)
 
     def _filter_delta_q(self, i: int, z_ticks: int) -> float:
         f = self._filters[i]
@@ -329,6 +333,8 @@ class UwbTag:
 
     def _outliers(self, kind: RangeKind, range_m: float) -> tuple[RangeKind, float]:
         p, extra = self.params, self.faults.extra_outlier_rate
+        if not extra and not self._outliers_configured:
+            return kind, range_m
         rates = (
             (RangeKind.OUTLIER_LARGE, p.outlier_rate_large + extra.get("large", 0.0)),
             (RangeKind.OUTLIER_MEDIUM, p.outlier_rate_medium + extra.get("medium", 0.0)),

@@ -63,3 +63,18 @@ def test_magnetometer_rows_and_ndarray_give_the_same_field():
     assert fa == pytest.approx(fb, abs=1e-15)
     # the field magnitude is the configured 0.5 G within the 0.005 G noise
     assert math.sqrt(sum(c * c for c in fa)) == pytest.approx(0.5, abs=0.03)
+
+
+def test_esc_takes_signed_or_magnitude_speeds_alike():
+    from sitl.sensors import EscParams, EscTelemetry
+
+    for params in (EscParams(), EscParams(speed_noise_rad_s=2.0), EscParams(speed_resolution_rad_s=0.0)):
+        a = EscTelemetry(params, 4, np.random.default_rng(9))
+        b = EscTelemetry(params, 4, np.random.default_rng(9))
+        signed, mags = [-600.3, 600.3, -0.0, 12.7], [600.3, 600.3, 0.0, 12.7]
+        sa, sb = a.sample(5, signed, [1.0] * 4, [600.0] * 4), b.sample(5, mags, [1.0] * 4, [600.0] * 4)
+        assert sa == sb
+        assert sa.omega_rad_s[2] == 0.0 and all(w >= 0.0 for w in sa.omega_rad_s)
+        if params.speed_resolution_rad_s > 0 and params.speed_noise_rad_s == 0:
+            rpm = [w / params.speed_resolution_rad_s for w in sa.omega_rad_s]
+            assert rpm == pytest.approx([5732.0, 5732.0, 0.0, 121.0], abs=1e-6)  # whole rpm
