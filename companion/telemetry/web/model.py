@@ -118,6 +118,10 @@ class Tracks:
                 tr.trajectory = r
 
 
+_APERIODIC = (Topic.EVENT, Topic.TRAJECTORY)
+"""Topics sent as things happen (bursts): the page shows their counts, not a receive rate."""
+
+
 def _state(r: StateRecord) -> dict[str, Any]:
     cd = [_num(v) for v in r.cov_diag]
     sig = [None if v is None or v < 0 else math.sqrt(v) for v in cd[:3]]
@@ -181,7 +185,9 @@ def fleet_json(fleet: FleetState, tracks: Tracks, now_s: float, anchors: Iterabl
                 "health": _health(hl if isinstance(hl, HealthRecord) else None,
                                   st if isinstance(st, StateRecord) else None),
                 "vehicle": _vehicle(v.last.get(Topic.VEHICLE)),  # type: ignore[arg-type]
-                "rates_hz": {t.value: round(tv.rate_hz(now_s), 1) for t, tv in sorted(v.topics.items())},
+                "rates_hz": {t.value: round(tv.rate_hz(now_s), 1) for t, tv in sorted(v.topics.items())
+                             if t not in _APERIODIC},
+                "counts": {t.value: tv.count for t, tv in sorted(v.topics.items())},
                 "lost": {t.value: tv.lost for t, tv in v.topics.items() if tv.lost},
                 "failsafe": None if fs is None else {"mode": fs.mode.name, "reason": fs.reason.name,
                                                      "controller": fs.controller.name,

@@ -96,6 +96,7 @@ def test_the_document_shows_estimate_sigma_health_timeline_and_rates() -> None:
     assert h["sigma3_m"][0] == pytest.approx(3 * 0.03, rel=1e-6)  # 3 sigma of the larger horizontal axis
     assert h["track_err_m"][10] == pytest.approx(math.hypot(0.1, 0.5), rel=1e-5)
     assert v["rates_hz"]["est/state"] == pytest.approx(10.0, rel=0.01)  # 30 records over 2.9 s
+    assert "traj/active" not in v["rates_hz"] and v["counts"]["traj/active"] == 1  # aperiodic: a count
     traj = v["trajectory"]  # the segment's polynomial x = 1 + 0.5 t over 4 s, at 41 instants
     assert (traj["kind"], len(traj["points_m"])) == ("GOTO", 41)
     assert traj["points_m"][0] == [1.0, 0.0, 1.5] and traj["points_m"][-1] == pytest.approx([3.0, 0.0, 1.5])

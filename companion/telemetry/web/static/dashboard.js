@@ -139,6 +139,7 @@
     fsEl.textContent = fs ? `${fs.mode} (${fs.controller})` + (fs.reason !== "NONE" ? ": " + fs.reason : "") : "–";
     fsEl.dataset.mode = fs ? fs.mode : "";
     e.querySelector(".rates").textContent = Object.entries(v.rates_hz).map(([k, r]) => `${k} ${r} Hz`).join(", ") +
+        ["log/event", "traj/active"].filter(k => v.counts[k]).map(k => `, ${k} ×${v.counts[k]}`).join("") +
         (Object.keys(v.lost).length ? "  lost: " + Object.entries(v.lost).map(([k, n]) => `${k} ${n}`).join(", ") : "");
     const tl = e.querySelector(".timeline");
     tl.replaceChildren();
