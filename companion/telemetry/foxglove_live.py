@@ -101,14 +101,23 @@ class FoxgloveLive:
     def url(self) -> str:
         return f"ws://{self.host}:{self.port}"
 
+    def wanted(self, topic: str) -> bool:
+        """A client is subscribed to ``topic`` (nothing is encoded for a channel nobody watches)."""
+        return bool(self.channels[topic].has_sinks())
+
     def log(self, topic: str, t_us: int, msg: dict[str, Any] | bytes) -> None:
         """Send one message (a dict, or JSON already encoded) on ``topic`` at vehicle time ``t_us``."""
+        ch = self.channels[topic]
+        if not ch.has_sinks():
+            return
         data = msg if isinstance(msg, bytes) else mcap_log._dumps(msg)  # the log's JSON (NaN as null)
-        self.channels[topic].log(data, log_time=max(int(t_us), 0) * 1000)
+        ch.log(data, log_time=max(int(t_us), 0) * 1000)
         self.sent[topic] += 1
 
     def log_fields(self, topic: str, args: Sequence[Any]) -> None:
         """A raw-channel message from the recorder's positional arguments (first: time in µs)."""
+        if not self.wanted(topic):
+            return
         names = self.fields[topic]
         row = {n: (list(v) if isinstance(v, tuple | list | np.ndarray) else v)
                for n, v in zip(names, args, strict=False)}
@@ -165,7 +174,8 @@ class LiveRecorder:
         return True
 
     def _anchors(self, t_us: int) -> None:
-        if self._anchors_t_us is not None and 0 <= t_us - self._anchors_t_us < _ANCHOR_PERIOD_US:
+        if (self._anchors_t_us is not None and 0 <= t_us - self._anchors_t_us < _ANCHOR_PERIOD_US) \
+                or not self.live.wanted("/anchors"):
             return
         anchors = self._anchor_list or [a for a in self._rec.meta.get("anchors", []) if isinstance(a, dict)]
         if not anchors:
@@ -176,7 +186,7 @@ class LiveRecorder:
                                                               pos))
 
     def _pose(self, topic: str, t_us: int, pos: Any, q: Any, child: str | None) -> None:
-        if not self._due(topic, t_us):
+        if not (self.live.wanted(topic) or (child is not None and self.live.wanted("/tf"))) or not self._due(topic, t_us):
             return
         t = np.array([t_us], dtype=np.int64)
         p = np.asarray(pos, dtype=float).reshape(1, 3)
