@@ -5,7 +5,11 @@ lateness and ODOMETRY latency at 1x, Zenoh publish-to-receive latency beside bar
     python bench/bench_companion.py                     # all three parts (~2 min)
     python bench/bench_companion.py --part embedded --sim-s 60
     python bench/bench_companion.py --part networked --seconds 30
+    python bench/bench_companion.py --part closed-loop --baseline 47d2dd3   # sim s per CPU s vs a revision
 
+0. **closed-loop** — `uwb-companion fly` (hover, failsafe on, telemetry on; Python EKF and ``--estimator c``)
+   in a subprocess: simulated seconds per process CPU second; with ``--baseline REV`` the same flight in a
+   `git worktree` of REV in the same run, the ratio, and the RMS difference of the two flights' truth positions.
 1. **embedded** — SITL + companion in one lockstep `VirtualTimeLoop` over the in-memory MAVLink pipe, hover
    scenario, 1 kHz HIGHRES_IMU, the vehicle flying on the companion's ODOMETRY (take-off, OFFBOARD, hover):
    real-time factor unprofiled, then the same run under cProfile with the time split by part (SITL physics +
@@ -180,6 +184,87 @@ def embedded(sim_s: float, profile: bool) -> dict:
     return out
 
 
+# --------------------------------------------------------------------------------------------- closed loop
+# The flight `uwb-companion fly` makes (hover, failsafe on, telemetry on), run in a subprocess of a source tree
+# (this one, or a `git worktree` of another revision) with the CPU seconds of the process measured around the
+# flight only (time.process_time: every thread of the process, the Zenoh session's included; imports excluded).
+_FLY_DRIVER = r"""
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+import numpy as np
+from launcher import cli
+out = sys.argv[2]
+argv = ["fly", "--duration", sys.argv[3], "--no-plot", "-q", "--out", out, "--estimator", sys.argv[4],
+        "--config", sys.argv[5]]
+t0 = time.process_time()
+w0 = time.perf_counter()
+rc = cli.main(argv)
+cpu = time.process_time() - t0
+wall = time.perf_counter() - w0
+import glob
+summ = json.load(open(glob.glob(out + "/*_summary.json")[0]))
+print(json.dumps({"rc": rc, "cpu_s": cpu, "wall_s": wall, "sim_s": summ["sim_s"],
+                  "log": glob.glob(out + "/*.npz")[0]}))
+"""
+
+
+def fly_in_tree(tree: Path, duration_s: float, estimator: str, out: Path) -> dict:
+    """One `uwb-companion fly` hover of ``duration_s`` in a subprocess of ``tree``: its CPU and simulated s."""
+    out.mkdir(parents=True, exist_ok=True)
+    conf = out / "telemetry.toml"  # telemetry on, on a port of its own (7447 may be taken on a shared machine)
+    conf.write_text(f'[telemetry]\nprefix = "bench{os.getpid()}/uwb"\nlisten = ["tcp/127.0.0.1:{_free_tcp()}"]\n')
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    proc = subprocess.run([sys.executable, "-c", _FLY_DRIVER, str(tree), str(out), f"{duration_s:g}", estimator,
+                           str(conf)],
+                          cwd=tree, env=env, capture_output=True, text=True, timeout=3600)
+    last = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ""
+    if proc.returncode != 0 or not last.startswith("{"):
+        return {"error": f"exit {proc.returncode}: {(proc.stderr.strip().splitlines() or [''])[-1]}"}
+    r = json.loads(last)
+    r["sim_per_cpu"] = r["sim_s"] / r["cpu_s"]
+    return r
+
+
+def truth_rms_difference_m(log_a: str, log_b: str) -> tuple[float, float]:
+    """RMS and max of |p_a − p_b| (m) of two flights' truth positions on their common time stamps."""
+    import numpy as np
+
+    a, b = np.load(log_a), np.load(log_b)
+    ta, tb = a["truth_t_us"], b["truth_t_us"]
+    common, ia, ib = np.intersect1d(ta, tb, return_indices=True)
+    if len(common) == 0:
+        return float("nan"), float("nan")
+    d = np.linalg.norm(a["truth_pos_m"][ia] - b["truth_pos_m"][ib], axis=1)
+    return float(np.sqrt(np.mean(d ** 2))), float(np.max(d))
+
+
+def closed_loop(duration_s: float, baseline: str | None, estimators: tuple[str, ...]) -> dict:
+    """Simulated s per process CPU s of this tree (and of ``baseline``, a git revision, in a worktree)."""
+    import tempfile
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_companion_"))
+    res: dict = {"duration_s": duration_s}
+    wt = None
+    try:
+        if baseline:
+            wt = tmp / "baseline"
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), baseline],
+                           check=True, capture_output=True)
+        for est in estimators:
+            res[f"this_{est}"] = fly_in_tree(ROOT, duration_s, est, tmp / f"this_{est}")
+            if wt is not None:
+                res[f"baseline_{est}"] = fly_in_tree(wt, duration_s, est, tmp / f"base_{est}")
+                a, b = res[f"this_{est}"], res[f"baseline_{est}"]
+                if "error" not in a and "error" not in b:
+                    res[f"ratio_{est}"] = a["sim_per_cpu"] / b["sim_per_cpu"]
+                    res[f"truth_rms_diff_m_{est}"], res[f"truth_max_diff_m_{est}"] = \
+                        truth_rms_difference_m(a["log"], b["log"])
+    finally:
+        if wt is not None:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
+    return res
+
+
 # ------------------------------------------------------------------------------------------------ networked
 def _udp_free(port: int) -> bool:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -341,7 +426,11 @@ def networked(seconds: float) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--part", choices=("all", "embedded", "networked"), default="all")
+    ap.add_argument("--part", choices=("all", "embedded", "networked", "closed-loop"), default="all")
+    ap.add_argument("--baseline", metavar="REV", help="closed-loop: also fly REV (a git worktree) and print the ratio")
+    ap.add_argument("--duration", type=float, default=40.0,
+                    help="closed-loop: the scenario duration of `uwb-companion fly --duration` (40 s)")
+    ap.add_argument("--estimators", default="python,c", help="closed-loop: backends to fly (python,c)")
     ap.add_argument("--sim-s", type=float, default=40.0, help="simulated seconds of the embedded run (40)")
     ap.add_argument("--seconds", type=float, default=20.0, help="hover seconds of the networked run (20)")
     ap.add_argument("--no-profile", action="store_true", help="skip the cProfile run")
@@ -373,6 +462,27 @@ def main() -> None:
             print(f"   profile (cProfile, tottime shares; profiled run {e['profiled_wall_s']:.1f} s wall):")
             for k, v in sorted(e["profile"].items(), key=lambda kv: -kv[1]):
                 print(f"     {k:<44} {100 * v:5.1f} %")
+    if args.part in ("all", "closed-loop"):
+        ests = tuple(e for e in args.estimators.split(",") if e)
+        c = closed_loop(args.duration, args.baseline, ests)
+        figures["closed_loop"] = c
+        print(f"\n0. uwb-companion fly (lockstep), hover --duration {args.duration:g}, failsafe on, telemetry on:"
+              " simulated s per process CPU s")
+        for est in ests:
+            for who in ("this", "baseline"):
+                r = c.get(f"{who}_{est}")
+                if r is None:
+                    continue
+                name = "this tree" if who == "this" else f"baseline {args.baseline}"
+                if "error" in r:
+                    print(f"   {est:<6} {name:<22} {r['error']}")
+                    continue
+                print(f"   {est:<6} {name:<22} {r['sim_per_cpu']:6.2f} sim s / CPU s  ({r['sim_s']:.1f} sim s, "
+                      f"{r['cpu_s']:.1f} CPU s, {r['wall_s']:.1f} wall s)")
+            if f"ratio_{est}" in c:
+                print(f"   {est:<6} ratio this / baseline    {c[f'ratio_{est}']:6.2f} x;  truth position vs the "
+                      f"baseline's flight: RMS {1e3 * c[f'truth_rms_diff_m_{est}']:.1f} mm, max "
+                      f"{1e3 * c[f'truth_max_diff_m_{est}']:.1f} mm")
     if args.part in ("all", "networked"):
         n = networked(args.seconds)
         figures["networked"] = n

@@ -3,9 +3,9 @@
 Lockstep by default (`sitl.clock.VirtualTimeLoop`: integer-µs virtual time that jumps to the next timer when
 every task waits, so a run is bit-reproducible for a seed and as fast as the CPU allows); with ``speed`` the
 same loop runs on the wall clock times a speed factor (`sitl.clock.ScaledTimeLoop`), for real clients watching
-over Zenoh. The SITL (`sitl.runner.run_lockstep`) steps the vehicle every physics step and pumps real encoded
-MAVLink bytes through `sitl.mavlink.transport.pipe_pair`; the companion (`companion.runtime.app.Companion`) is
-connected to the other end exactly as it would be to a UDP socket.
+over Zenoh. The SITL (`sitl.runner.run_lockstep`) wakes once per block (4 ms) and steps the vehicle up to
+loop time, pumping real encoded MAVLink bytes through `sitl.mavlink.transport.pipe_pair`; the companion
+(`companion.runtime.app.Companion`) is connected to the other end exactly as it would be to a UDP socket.
 
 This module (with `launcher.cli`) is the only place that imports both ``sitl`` and ``companion``
 (``tests/test_architecture.py``). What the companion gets from the scenario is **configuration**, as on a real
@@ -33,7 +33,7 @@ from companion.telemetry.config import zenoh_config
 from launcher.estimators import estimator_factory
 from sitl.clock import ScaledTimeLoop, VirtualTimeLoop
 from sitl.mavlink.transport import PipeEnd, pipe_pair
-from sitl.runner import SitlInstance, run_lockstep
+from sitl.runner import LOCKSTEP_BLOCK_US, SitlInstance, run_lockstep
 from sitl.scenario import Scenario, load_scenario
 
 __all__ = ["embedded_scenario", "runtime_config_for", "InterruptiblePipe", "EmbeddedResult", "fly_embedded",
@@ -199,14 +199,16 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
                              max_sim_s: float | None = None, fly: bool = True, handle_signals: bool = False,
                              companion_kwargs: dict[str, Any] | None = None,
                              on_sitl_step: Callable[[SitlInstance], None] | None = None,
-                             link_mode: str | None = None) -> EmbeddedResult:
+                             link_mode: str | None = None,
+                             block_us: int = LOCKSTEP_BLOCK_US) -> EmbeddedResult:
     """Run SITL + companion on the running loop until the companion's flight ends (or ``max_sim_s``).
 
     ``link_cuts_s``: (start, duration) pairs in simulated seconds during which the MAVLink pipe loses every
     datagram. ``pipe_wrapper(end)`` may wrap the companion's pipe end further (tests inject bad input there).
     ``handle_signals``: SIGINT/SIGTERM stop the run cleanly (the log is kept). ``on_sitl_step(sitl)`` is
     called after every physics step (tests inject faults with ``sitl.vehicle.apply_fault`` from it, e.g. when
-    the truth crosses a line); it runs in the physics loop and must be cheap.
+    the truth crosses a line); it runs in the physics loop and must be cheap. ``block_us``: the SITL steps
+    the vehicle in blocks of this much simulated time per wake (`sitl.runner.run_lockstep`).
     """
     recorder = recorder if recorder is not None else FlightRecorder()
     sitl = SitlInstance(scenario)
@@ -233,11 +235,13 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
     perf = time.perf_counter
     sitl_wall = [0.0]
     n_events = [0]
+    vehicle_us = [0]  # the vehicle's time at the last step before the companion finished
 
     def on_step(inst: SitlInstance) -> None:
         t = inst.now_us
         if companion.finished_us is not None:
             return  # the companion is shutting down (telemetry close takes wall time): nothing more to log
+        vehicle_us[0] = t
         if t % TRUTH_PERIOD_US == 0:
             p, v, q, _w, _a = inst.vehicle.quad.kinematics()
             recorder.truth(t, p, v, q)
@@ -262,7 +266,7 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
             sitl_wall[0] += perf() - t0
 
         sitl.step = timed_step  # type: ignore[method-assign]
-        await run_lockstep(sitl, {"onboard": vehicle_end}, on_step=on_step)
+        await run_lockstep(sitl, {"onboard": vehicle_end}, on_step=on_step, block_us=block_us)
 
     kw: dict[str, Any] = {"estimator_factory": estimator_factory(cfg), **(companion_kwargs or {})}
     companion = Companion(cfg, recorder=recorder, telemetry_session=telemetry_session,
@@ -283,6 +287,8 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
         raise
     wall = perf() - wall0
     end_us = companion.finished_us if companion.finished_us is not None else loop_now_us()
+    # simulated time: the loop's, or the vehicle's when the SITL stepped to a block boundary just ahead of it
+    end_us = max(end_us, min(vehicle_us[0], end_us + 1))
     result = EmbeddedResult(report, recorder, scenario, cfg, wall, (end_us - t0_us) * 1e-6, sitl_wall[0],
                             [(e.t_us, e.kind, e.detail) for e in sitl.vehicle.events],
                             signalled[0] if signalled else "")

@@ -4,9 +4,10 @@ that run it in lockstep (one event loop, in-memory transport) or on the wall clo
 :class:`SitlInstance` is sans-I/O: :meth:`SitlInstance.step` advances one physics step (sensors → flight stack →
 motors, UWB ranges → the endpoint). The shells move bytes:
 
-- :func:`run_lockstep` — for a :class:`sitl.clock.VirtualTimeLoop`: steps the vehicle every physics step and pumps
-  the in-memory transport at the same instants, so a companion in the same loop sees every message on time and
-  the run is bit-reproducible.
+- :func:`run_lockstep` — for a :class:`sitl.clock.VirtualTimeLoop`: wakes every block (4 ms of loop time) and
+  steps the vehicle up to the loop's time, pumping the in-memory transport after every physics step, so a
+  companion in the same loop gets each block of messages at once, stamped per step, and the run is
+  bit-reproducible.
 - :func:`serve_udp` — for a :class:`sitl.clock.ScaledTimeLoop`: PX4's UDP links (onboard 14580→14540, GCS
   18570→14550, ``instance`` offsets), physics caught up to the scaled clock every millisecond.
 """
@@ -37,7 +38,7 @@ from sitl.ulog import VehicleLogger
 from sitl.vehicle import SimVehicle
 from uwbproto.framing import signing_timestamp_from_unix
 
-__all__ = ["LINK_TIMEOUT_PARAMS", "SitlInstance", "run_lockstep", "serve_udp", "UdpServer"]
+__all__ = ["LINK_TIMEOUT_PARAMS", "LOCKSTEP_BLOCK_US", "SitlInstance", "run_lockstep", "serve_udp", "UdpServer"]
 
 LINK_TIMEOUT_PARAMS = ("COM_DL_LOSS_T", "COM_OF_LOSS_T", "COM_RC_LOSS_T", "COM_OBC_LOSS_T")
 
@@ -157,21 +158,46 @@ class SitlInstance:
         return n
 
 
+LOCKSTEP_BLOCK_US = 4_000  #: simulated time the lockstep runner steps per wake (4 physics steps at 1 kHz)
+MAX_STEPS_PER_WAKE = 16    #: a catch-up (the loop woke late) yields after this many steps (< the estimator's block)
+
+
 async def run_lockstep(instance: SitlInstance, pipes: dict[str, PipeEnd], until_us: int | None = None,
-                       on_step: Callable[[SitlInstance], None] | None = None) -> None:
-    """Run ``instance`` on the running (virtual-time) loop: one physics step per ``dt``, the in-memory transport
-    pumped at the same instants. Stops at ``until_us`` (or runs until cancelled)."""
+                       on_step: Callable[[SitlInstance], None] | None = None, *,
+                       block_us: int = LOCKSTEP_BLOCK_US) -> None:
+    """Run ``instance`` on the running loop (virtual time, or the wall clock × a speed factor) in blocks.
+
+    The runner wakes once per ``block_us`` of loop time and steps the vehicle up to the block boundary, one
+    physics step at a time, pumping the in-memory transport after every step (every stream keeps its rate and
+    its per-step stamps; incoming commands are delivered at the first step of the next block, so they act up
+    to one block later than with per-step wakes). It wakes 1 µs before each boundary ``k · block_us``, so that
+    the block is in the companion's queues before the companion's tasks due at that boundary run (at one
+    instant the timer scheduled first would fire first). If the loop wakes late (a companion task blocked the
+    loop), the vehicle catches up — it does not wait for the companion, as on a real vehicle — in bursts of
+    at most `MAX_STEPS_PER_WAKE` steps with a yield in between, so the companion consumes the backlog as
+    blocks. ``block_us`` is rounded down to whole physics steps (at least one). Stops at ``until_us`` (or runs
+    until cancelled)."""
     loop = asyncio.get_running_loop()
     transport = InMemoryTransport(instance.endpoint, pipes)
     dt = instance.vehicle.dt_us
+    block = max(dt, (int(block_us) // dt) * dt)
+    has_now = hasattr(loop, "now_us")
     fut: asyncio.Future[None]
     while until_us is None or instance.now_us < until_us:
-        instance.step()
-        transport.pump(instance.now_us)
-        if on_step is not None:
-            on_step(instance)
+        now = (loop.now_us if has_now else round(loop.time() * 1e6)) + 1  # type: ignore[attr-defined]
+        target = now if until_us is None else min(now, until_us)
+        n = 0
+        while instance.now_us + dt <= target and n < MAX_STEPS_PER_WAKE:
+            instance.step()
+            transport.pump(instance.now_us)
+            if on_step is not None:
+                on_step(instance)
+            n += 1
+        if instance.now_us + dt <= target:
+            await asyncio.sleep(0)  # catching up: let the companion take the backlog
+            continue
         fut = loop.create_future()
-        loop.call_at((instance.now_us + dt) / 1e6, _done, fut)
+        loop.call_at((((now // block) + 1) * block - 1) / 1e6, _done, fut)
         await fut
 
 

@@ -10,8 +10,8 @@ accumulated floats, no drift). After each run the task sleeps until its next dea
 it wakes ``lateness = now − deadline`` (µs, loop time) is recorded; if it wakes a whole period late or more,
 the deadlines it slept through are **missed** (counted, not run in a burst) and the task resumes on the grid.
 
-Event-driven tasks (the estimator runs once per IMU sample) use :meth:`Scheduler.event_task` and report each
-run themselves with their own lateness (the sample's age when the filter processes it).
+Event-driven tasks (the estimator runs once per block of IMU samples) use :meth:`Scheduler.event_task` and report
+their runs themselves (`TaskMeter.record_block`: n samples, one lateness per block).
 
 Per task: runs, missed deadlines, the rate over the last statistics window, lateness p50/p99/max over the
 window and over the whole run, and the body's execution time (wall, µs). `Scheduler.sched_record` builds the
@@ -127,6 +127,12 @@ class TaskMeter:
         if self._keep_all:
             self._all_lateness.append(lateness_us)
             self._all_exec.append(exec_ns)
+
+    def record_block(self, n: int, lateness_us: int, exec_ns: int, t_us: int) -> None:
+        """``n`` runs handled as one block (one lateness and one execution time for the block)."""
+        self.runs += n - 1
+        self._win_runs += n - 1
+        self.record(lateness_us, exec_ns, t_us)
 
     def miss(self, n: int = 1) -> None:
         self.missed += n

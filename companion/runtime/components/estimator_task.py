@@ -6,7 +6,8 @@ Mueller, PhD thesis, ETH Zurich 2018, [P6] Sec. 6.2.2; invalid-flagged ranges an
 counted and dropped), then the latest ESC speeds, then ``push_imu`` (predict + accelerometer update). The task
 takes what the IMU queue holds as one block (at most `BLOCK` samples, then it yields) and hands it to
 `process_block`: a filter that consumes blocks (an IMU block, a range batch) can replace the per-sample loop
-there without changing the task. Lateness = the sample's age when the filter processes it.
+there without changing the task. Lateness = how far the filter is behind the newest sample received, per
+block; the deadline is one block period (`DEADLINE_US`).
 """
 
 from __future__ import annotations
@@ -27,9 +28,12 @@ from companion.runtime.estimators import EstimatorFactory, EstimatorLike
 from companion.runtime.scheduler import Scheduler, loop_now_us
 from companion.telemetry import RangeReason, RangeRecord, Severity, enum_from_name
 
-__all__ = ["EstimatorTask", "BLOCK"]
+__all__ = ["EstimatorTask", "BLOCK", "DEADLINE_US"]
 
 BLOCK = 32  # IMU samples taken from the queue as one block; the task yields after a full block (a backlog)
+#: the estimator's deadline: a block of IMU samples is due in the filter within this much vehicle time of its
+#: newest sample (one block period; a per-sample 1 ms deadline is not what an asyncio loop can promise)
+DEADLINE_US = 5_000
 
 ImuObserver = Callable[[ImuSample, Any], None]
 
@@ -57,6 +61,8 @@ class EstimatorTask:
         self._last_index: int | None = None
         self._last_range_t_us: int | None = None
         self._restarts = 0
+        #: the last block's lateness (µs of vehicle time; see `process_block`)
+        self.lateness_us = 0
 
     # ------------------------------------------------------------------------------------ read-only
     @property
@@ -136,18 +142,22 @@ class EstimatorTask:
                 await asyncio.sleep(0)  # a backlog: let the other tasks run
 
     def process_block(self, block: Sequence[ImuSample], meter: Any) -> None:
-        """One block of IMU samples, in order (ranges and ESC speeds received so far are pushed first)."""
-        period = meter.period_us
+        """One block of IMU samples, in order (ranges and ESC speeds received so far are pushed first).
+
+        The block's lateness is the vehicle time now minus its newest sample's stamp: how far the filter is
+        behind what the link has received (0 when it keeps up, whatever the transport's delay). The deadline is
+        the block period `DEADLINE_US`: every sample of a block later than that counts as missed."""
         perf = time.perf_counter_ns
-        link = self._link
+        t0 = perf()
         for s in block:
-            t0 = perf()
             self._tick(s)
-            vt = link.vehicle_time_us()
-            late = vt - s.t_us if vt is not None else 0
-            if late > period:
-                meter.miss()
-            meter.record(late, perf() - t0, loop_now_us())
+        vt = self._link.vehicle_time_us()
+        late = max(0, vt - block[-1].t_us) if vt is not None else 0
+        n = len(block)
+        if late > DEADLINE_US:
+            meter.miss(n)
+        meter.record_block(n, late, perf() - t0, loop_now_us())
+        self.lateness_us = late
 
     def _tick(self, s: ImuSample) -> None:
         est = self._est
