@@ -90,6 +90,13 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         if dt_us > 0:
             self._now_us += dt_us
 
+    def block_for_us(self, dt_us: int) -> None:
+        """A blocking call in virtual time: ``dt_us`` µs pass while the calling task keeps the loop (nothing
+        else runs meanwhile; timers due in between fire late). Tests model a starved process with it."""
+        if not isinstance(dt_us, int) or dt_us < 0:
+            raise ValueError(f"block_for_us: need a non-negative integer of µs, got {dt_us!r}")
+        self._advance_us(dt_us)
+
 
 class _ScaledSelector(selectors.DefaultSelector):  # type: ignore[misc, valid-type]
     def __init__(self, speed: float) -> None:

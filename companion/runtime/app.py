@@ -147,7 +147,7 @@ class _FailsafeHost:
         self.settings = FailsafeSettings(
             failsafe_hz=float(cfg.companion.failsafe_hz), imu_rate_hz=float(cfg.link.imu_rate_hz),
             n_rotors=int(cfg.vehicle.n_rotors), kappa_par=float(cfg.vehicle.kappa_par),
-            command_timeout_s=float(cfg.companion.command_timeout_s))
+            command_timeout_s=float(cfg.companion.command_timeout_s), kappa_perp=float(cfg.vehicle.kappa_perp))
 
     @property
     def link(self) -> Any:
@@ -165,6 +165,14 @@ class _FailsafeHost:
 
     def estimate_position(self) -> tuple[float, float, float] | None:
         return self._parts.estimator.position()
+
+    def companion_late(self) -> bool:
+        """The companion is behind its inputs (degraded timing with hysteresis, not a lost sensor)."""
+        return self._parts.health.late
+
+    def companion_lateness_us(self) -> int:
+        """How far the companion is behind its newest input now, µs (the estimator's block lateness or a stall)."""
+        return self._parts.health.timing.lateness_us
 
     def request_land(self) -> None:
         self._c.director.request_land()
@@ -250,6 +258,11 @@ class Companion:
     @property
     def health(self) -> HealthMonitorTask | None:
         return self._parts.health if self._parts is not None else None
+
+    @property
+    def companion_late(self) -> bool:
+        """The companion is behind its inputs (`components.health.LatenessMonitor`); False before connecting."""
+        return self._parts.health.late if self._parts is not None else False
 
     @property
     def failsafe_inputs(self) -> FailsafeInputs | None:
@@ -442,6 +455,9 @@ class Companion:
             out["link_queue_drops"] = {k: v for k, v in link.queue_drops().items() if v}
             out["link_time_resets"] = link.stats.time_resets
             out["link_frames"] = link.stats.rx_frames
+            tm = p.health.timing
+            out["timing"] = {"late_episodes": tm.episodes, "worst_lateness_us": tm.worst_us,
+                             "late_at_end": tm.late}
         if self._tap is not None:
             out["truth_samples"] = self._tap.samples
         return out

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.runtime.components.estimator_task import DEADLINE_US
 from companion.runtime.flightlog import CompanionLog
 
 __all__ = ["AxisError", "FlightSummary", "summarize", "plot", "evaluation_window_us"]
@@ -119,6 +120,18 @@ class FlightSummary:
                              f"{_f(s['lateness_p50_us']):>11} {_f(s['lateness_p99_us']):>7} "
                              f"{_f(s['lateness_max_us']):>8} {s['runs']:>6} {s['missed']:>7}")
         c = self.counts
+        est = next((s for s in self.scheduler if s["name"] == "estimator"), None)
+        if est is not None and est["runs"]:
+            lines.append(f"estimator deadlines (a block within {DEADLINE_US / 1e3:g} ms of its newest sample): "
+                         f"{100.0 * est['missed'] / est['runs']:.2f} % of {est['runs']} samples missed; lateness "
+                         f"p50 {_f(est['lateness_p50_us'])} µs, p99 {_f(est['lateness_p99_us'])} µs, "
+                         f"max {_f(est['lateness_max_us'])} µs")
+        tm = c.get("timing")
+        if tm:
+            rt = c.get("runtime", {})
+            lines.append(f"companion late: {tm['late_episodes']} episode(s), worst lateness "
+                         f"{tm['worst_lateness_us'] / 1e3:.1f} ms; ODOMETRY sent {rt.get('odometry_sent', 0)}, "
+                         f"late {rt.get('odometry_late', 0)}, not sent (stale) {rt.get('odometry_stale', 0)}")
         rej = {**{f"link:{k}": v for k, v in c.get("link_rejected", {}).items()},
                **{f"est:{k}": v for k, v in c.get("estimator_rejected", {}).items()}}
         if rej:

@@ -4,6 +4,13 @@
 after `INCONSISTENT_HOLD_S`), est/health, events on transitions and the log's health record. ``state``
 (100 Hz): est/state and the flight log's estimate record, with the flags of the estimator plus ``HEALTHY``,
 ``IN_FLIGHT``, ``VEHICLE_LINK_LOST``, ``IMU_STALE``.
+
+The ``state`` task also keeps the companion's own timing state (`LatenessMonitor`): *late* (degraded, not
+lost) when the estimator is more than `LATE_ENTER_US` behind the newest IMU sample received, or the loop
+stalled that long; on time again once it has stayed under `LATE_EXIT_US` for `LATE_EXIT_HOLD_S`. Each episode
+is an event (warning, then notice with its length and worst lateness), a run-log count (``late_episodes``)
+and the telemetry status field ``companion_late``; the failsafe reads it through its host
+(``companion_late()``, ``companion_lateness_us()``) to tell "the companion is late" from "a sensor is lost".
 """
 
 from __future__ import annotations
@@ -28,7 +35,8 @@ from companion.telemetry import (
     state_record_from_estimate,
 )
 
-__all__ = ["HealthMonitorTask", "FlagHold", "INCONSISTENT_HOLD_S"]
+__all__ = ["HealthMonitorTask", "FlagHold", "INCONSISTENT_HOLD_S", "LatenessMonitor", "LATE_ENTER_US",
+           "LATE_EXIT_US", "LATE_EXIT_HOLD_S"]
 
 INCONSISTENT_HOLD_S = 2.0  # the estimator's INCONSISTENT flag makes the estimate unhealthy after this long
 _UNHEALTHY = {Flag.NOT_INITIALISED.value, Flag.DEGRADED_GEOMETRY.value, Flag.NO_RANGES.value,
@@ -60,6 +68,60 @@ class FlagHold:
         return flags
 
 
+LATE_ENTER_US = 20_000   # the companion is late (degraded) beyond this lateness, µs
+LATE_EXIT_US = 5_000     # ... and on time again once under this ...
+LATE_EXIT_HOLD_S = 0.5   # ... for this long (hysteresis: one slow block does not toggle the state)
+
+
+class LatenessMonitor:
+    """The companion's timing state with hysteresis (pure: fed lateness samples with their loop time).
+
+    ``update(lateness_us, now_us)`` returns ``"late"`` when an episode begins, ``"on_time"`` when it ends,
+    else None. ``episodes``, ``worst_us`` (over the run), ``episode_worst_us`` and ``since_us`` describe them.
+    """
+
+    def __init__(self, enter_us: int = LATE_ENTER_US, exit_us: int = LATE_EXIT_US,
+                 exit_hold_s: float = LATE_EXIT_HOLD_S) -> None:
+        if not 0 <= exit_us <= enter_us:
+            raise ValueError(f"lateness thresholds: need 0 <= exit ({exit_us}) <= enter ({enter_us}) µs")
+        self.enter_us = int(enter_us)
+        self.exit_us = int(exit_us)
+        self.hold_us = round(exit_hold_s * 1e6)
+        self.late = False
+        self.lateness_us = 0
+        self.episodes = 0
+        self.worst_us = 0
+        self.episode_worst_us = 0
+        self.since_us: int | None = None
+        self._ok_since_us: int | None = None
+
+    def update(self, lateness_us: int, now_us: int) -> str | None:
+        lat = max(0, int(lateness_us))
+        self.lateness_us = lat
+        if lat > self.worst_us:
+            self.worst_us = lat
+        if not self.late:
+            if lat > self.enter_us:
+                self.late = True
+                self.episodes += 1
+                self.since_us = now_us
+                self.episode_worst_us = lat
+                self._ok_since_us = None
+                return "late"
+            return None
+        if lat > self.episode_worst_us:
+            self.episode_worst_us = lat
+        if lat >= self.exit_us:
+            self._ok_since_us = None
+            return None
+        if self._ok_since_us is None:
+            self._ok_since_us = now_us
+        if now_us - self._ok_since_us >= self.hold_us:
+            self.late = False
+            return "on_time"
+        return None
+
+
 class HealthMonitorTask:
     """Owns the last health summary, the healthy flag and the cached state flags."""
 
@@ -80,6 +142,16 @@ class HealthMonitorTask:
         self._mode = enum_from_name(EstimatorMode, cfg.estimator.mode, EstimatorMode.UNKNOWN)
         lim = cfg.telemetry.rates.state_hz
         self._state_unlimited = lim == 0 or lim >= cfg.companion.state_hz
+        self.timing = LatenessMonitor()
+        c = cfg.companion
+        self._period_us = {"state": round(1e6 / c.state_hz) if c.state_hz > 0 else 0,
+                           "health": round(1e6 / c.health_hz) if c.health_hz > 0 else 0}
+        self._last_tick_us: dict[str, int] = {}
+
+    @property
+    def late(self) -> bool:
+        """The companion is behind its inputs (degraded timing, `LatenessMonitor`)."""
+        return self.timing.late
 
     @property
     def summary(self) -> HealthSummary | None:
@@ -97,7 +169,7 @@ class HealthMonitorTask:
         est = self._est
         stale = False
         age = est.imu_age_us(now_us)
-        if age is None or age > self._stale_us:
+        if age is None or (age > self._stale_us and not self.timing.late):  # late: queued, not stopped
             f |= StateFlag.IMU_STALE
             stale = True
         if self._link.state != LinkState.CONNECTED:
@@ -121,9 +193,10 @@ class HealthMonitorTask:
         self._summary = h
         self._flags = StateFlag.from_names(h.flags)
         now = loop_now_us()
+        self.update_timing(now, "health")
         age = self._est.imu_age_us(now)
         connected = self._link.state == LinkState.CONNECTED
-        fresh = age is not None and age <= self._stale_us and connected
+        fresh = age is not None and (age <= self._stale_us or self.timing.late) and connected
         self._healthy = self._runtime_healthy(h, now)
         ok = self._healthy and fresh
         if ok != self._ok_prev:
@@ -149,8 +222,33 @@ class HealthMonitorTask:
             return False
         return not (_UNHEALTHY & self._inconsistent.apply(set(h.flags), now_us))
 
+    def update_timing(self, now_us: int, task: str = "state") -> None:
+        """Lateness now: the estimator's block lateness, or how late this task (``state``/``health``) woke
+        (the loop stalled: the inputs of the stall are not in the queues yet, but they will be)."""
+        est = self._est
+        last = self._last_tick_us.get(task)
+        self._last_tick_us[task] = now_us
+        stall = now_us - last - self._period_us[task] if last is not None else 0
+        change = self.timing.update(max(est.lateness_us, stall), now_us)
+        if change is None:
+            return
+        tm = self.timing
+        if change == "late":
+            self._log.count("late_episodes")
+            self._log.event("runtime", Severity.WARNING,
+                            f"companion late: {tm.lateness_us / 1e3:.0f} ms behind its inputs (degraded timing; "
+                            "the backlog is processed in blocks)")
+        else:
+            dur = (now_us - tm.since_us) / 1e6 if tm.since_us is not None else 0.0
+            self._log.event("runtime", Severity.NOTICE,
+                            f"companion on time again after {dur:.1f} s (worst {tm.episode_worst_us / 1e3:.0f} ms)")
+        tel = self._telemetry.publisher
+        if tel is not None:
+            tel.set_status(companion_late=tm.late, late_episodes=tm.episodes)
+
     def state_tick(self, deadline_us: int) -> None:
         est = self._est
+        self.update_timing(loop_now_us(), "state")
         e = est.estimate()
         if e is None:
             return

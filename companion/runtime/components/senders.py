@@ -2,8 +2,11 @@
 
 ``odometry`` (30–50 Hz): ODOMETRY as external vision — position, attitude, world velocity, body rates, the
 variances of the estimate's world-frame covariances (`Estimate.pos_cov_W_m2`, `vel_cov_W_m2_s2`,
-`att_cov_rad2`), ``quality`` 1–100 from σ_pos when healthy, 0 otherwise, ``reset_counter``; not sent when the
-estimate is older than `ODOMETRY_MAX_AGE_US` (the IMU stopped). ``setpoint`` (50 Hz): the flight director's
+`att_cov_rad2`), ``quality`` 1–100 from σ_pos when healthy, 0 otherwise, ``reset_counter``, always stamped with
+the estimate's own filter time. Not sent when the estimate is older than `ODOMETRY_MAX_AGE_US` *and* no IMU
+sample waits in the link's queue (the IMU stopped: the estimate is no longer valid); an old estimate with
+samples queued behind it is a late companion, and its ODOMETRY still goes out with its true timestamp (PX4's
+EKF2 fuses it on its delayed horizon; counted ``odometry_late``). ``setpoint`` (50 Hz): the flight director's
 setpoint as SET_POSITION_TARGET_LOCAL_NED (position + velocity + acceleration + yaw), unless the failsafe
 owns the setpoint stream.
 """
@@ -27,7 +30,7 @@ from companion.telemetry import SetpointRecord, StateFlag
 
 __all__ = ["OdometrySender", "SetpointSender", "ODOMETRY_MAX_AGE_US", "odometry_quality"]
 
-ODOMETRY_MAX_AGE_US = 100_000  # an estimate older than this is not sent (the IMU stopped)
+ODOMETRY_MAX_AGE_US = 100_000  # an estimate older than this, with no IMU sample queued, is not sent (IMU stopped)
 
 
 def odometry_quality(e: Estimate) -> int:
@@ -61,8 +64,11 @@ class OdometrySender:
         vt = est.vehicle_time_us()
         age = vt - e.t_us
         if age > ODOMETRY_MAX_AGE_US:
-            self._log.count("odometry_stale")
-            return
+            q = getattr(link, "imu", None)
+            if q is None or not q.qsize():
+                self._log.count("odometry_stale")
+                return
+            self._log.count("odometry_late")
         Pp, Pv, Pa = e.pos_cov_W_m2, e.vel_cov_W_m2_s2, e.att_cov_rad2
         flags, _fresh = self._health.flags(loop_now_us())
         quality = odometry_quality(e) if (flags & StateFlag.HEALTHY) else 0
