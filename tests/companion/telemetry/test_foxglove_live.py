@@ -105,15 +105,18 @@ def test_bad_port_and_taken_port_are_one_line_errors() -> None:
     assert live_recorder(plain, None, flightlog) is plain  # off by default: the recorder itself
 
 
-def test_cli_taken_port_exits_2_with_one_line() -> None:
+def test_cli_taken_port_exits_2_with_one_line(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    from launcher.cli import main
+
     rec = LiveRecorder(FlightRecorder(), flightlog, port=0)
     try:
-        p = subprocess.run([sys.executable, "-m", "launcher.cli", "fly", "--foxglove", str(rec.live.port),
-                            "--no-telemetry", "--no-plot", "-q"], capture_output=True, text=True, timeout=60)
+        code = main(["fly", "--foxglove", str(rec.live.port), "--no-telemetry", "--no-plot", "-q",
+                     "--out", str(tmp_path)])
     finally:
         rec.close()
-    assert p.returncode == 2
-    assert "cannot start the Foxglove server" in p.stderr and "Traceback" not in p.stderr
+    err = capsys.readouterr().err
+    assert code == 2 and not any(tmp_path.iterdir())  # refused before flying
+    assert err.startswith("uwb-companion: cannot start the Foxglove server") and err.count("\n") == 1
 
 
 def test_fly_with_foxglove_streams_every_channel(tmp_path: Path) -> None:

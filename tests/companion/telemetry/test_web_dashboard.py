@@ -107,14 +107,17 @@ def test_the_document_shows_estimate_sigma_health_timeline_and_rates() -> None:
     assert (v["alive"], v["appeared"], v["disappeared"]) == (True, 2, 1)
 
 
-def test_a_bad_anchors_file_is_a_one_line_error(tmp_path: Path) -> None:
+def test_a_bad_anchors_file_is_a_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from companion.telemetry.monitor import main
+
     p = tmp_path / "a.toml"
     p.write_text("[[anchors]]\nid = 1\nposition_m = [1.0, 2.0]\n")
     with pytest.raises(ValueError, match=r"anchors\[0\] needs id .* position_m \(3 finite numbers"):
         anchors_from_file(str(p))
-    r = subprocess.run([sys.executable, "-m", "companion.telemetry.monitor", "--web", "--anchors", str(p)],
-                       capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "Traceback" not in r.stderr and "anchors[0]" in r.stderr
+    assert main(["--web", "--anchors", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("uwb-monitor: error: --anchors") and "anchors[0]" in err and err.count("\n") == 1
+    assert main(["--web", "--port", "70000"]) == 2 and "--port 70000" in capsys.readouterr().err
     with pytest.raises(ValueError, match="not TOML"):
         p.write_text("[[anchors")
         anchors_from_file(str(p))
