@@ -323,7 +323,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "ekf_update_accel": (c_int, [P_core, P_f, POINTER(RotorInputC), c_float, P_par, c_int, P_inn]),
         "ekf_update_zero_velocity": (c_int, [P_core, P_par, P_inn]),
         "ekf_touchdown": (None, [P_core, P_par]),
-        "ekf_update_range": (None, [P_core, c_float, P_f, P_par, c_float, P_inn]),
+        "ekf_update_range": (None, [P_core, c_float, P_f, P_par, c_float, c_float, P_inn]),
         "ekf_check_state": (c_int, [P_core, POINTER(SupervisorC)]),
         "ekf_multilaterate": (
             c_int,
@@ -337,8 +337,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "ekf_init": (c_int, [c_void_p, POINTER(ConfigC)]),
         "ekf_set_range_hook": (None, [c_void_p, _HOOK, c_void_p]),
         "ekf_push_esc": (c_int, [c_void_p, c_int64, P_f, c_int32]),
-        "ekf_push_range": (c_int, [c_void_p, c_int64, c_int32, c_float]),
-        "ekf_push_range_std": (c_int, [c_void_p, c_int64, c_int32, c_float, c_float]),
+        "ekf_push_range": (c_int, [c_void_p, c_int64, c_int32, c_float, c_float]),
         "ekf_push_imu": (c_int, [c_void_p, c_int64, P_f, P_f]),
         "ekf_set_landed": (None, [c_void_p, c_int32]),
         "ekf_get_state": (c_int, [c_void_p, POINTER(EstimateC)]),
@@ -629,9 +628,10 @@ def touchdown(state: EkfState, params: EkfParams) -> EkfState:
 
 
 def update_range(
-    state: EkfState, range_m: float, anchor_W_m: ArrayLike, params: EkfParams, *, delay_s: float = 0.0
+    state: EkfState, range_m: float, anchor_W_m: ArrayLike, params: EkfParams, *, delay_s: float = 0.0,
+    var_m2: float | None = None,
 ) -> tuple[EkfState, Innovation]:
-    """ekf_update_range (mm_uwb.update_range)."""
+    """ekf_update_range (mm_uwb.update_range; ``var_m2`` default `params.uwb_var_m2`)."""
     core = _core_of(state)
     out = InnovationC()
     library().ekf_update_range(
@@ -640,6 +640,7 @@ def update_range(
         _vec3(anchor_W_m),
         ctypes.byref(params_struct(params)),
         float(delay_s),
+        float(params.uwb_var_m2 if var_m2 is None else var_m2),
         ctypes.byref(out),
     )
     inn = _inn(out)
@@ -864,7 +865,7 @@ class CEkf:
         self._n_rotors = self.params.vehicle.n_rotors
         self._w = (c_float * self._n_rotors)()
         self._push_imu = lib.ekf_push_imu
-        self._push_range = lib.ekf_push_range_std
+        self._push_range = lib.ekf_push_range
         self._push_esc = lib.ekf_push_esc
         self.range_record: list[tuple[int, int, float, bool, float, float, str]] | None = (
             [] if record_ranges else None
@@ -895,7 +896,8 @@ class CEkf:
 
     def push_range(self, t_us: int, anchor: int, range_m: float, std_m: float = math.nan) -> Reason:
         """Queue one UWB range; `Reason.NONE` if queued, else the (counted) rejection reason. ``std_m``, the
-        radio's reported 1-sigma (NaN: unknown), sets the range's variance with `UwbNoise.REPORTED`."""
+        radio's reported 1-sigma (NaN: unknown), sets the range's variance with `UwbNoise.REPORTED`: the noise
+        model is the reference's `EkfParams.range_var_m2` (one copy), the C filter takes the variance per range."""
         a = int(anchor)
         if not -(2**31) <= a < 2**31:
             a = -1
@@ -903,7 +905,8 @@ class CEkf:
             std_m = float(std_m)
         except (TypeError, ValueError):
             std_m = math.nan
-        return REASONS[self._push_range(self._ptr, _clamp_t(t_us), a, _to_f32(float(range_m)), _to_f32(float(std_m)))]
+        var = self.params.range_var_m2(std_m)
+        return REASONS[self._push_range(self._ptr, _clamp_t(t_us), a, _to_f32(float(range_m)), _to_f32(var))]
 
     def set_landed(self, landed: bool | None) -> None:
         """Override the thrust-based ground detection; None = automatic."""

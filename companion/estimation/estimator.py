@@ -404,7 +404,7 @@ class Ekf:
         idx, rng = self._latest_ranges(t_us, 2.0 if at_rest else 0.5, ini.ranges_per_anchor if at_rest else 1)
         if len(idx) < ini.min_anchors:
             return
-        ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.range_var_m2()),
+        ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.uwb_var_m2),
                            max_residual_m=ini.max_residual_m, z_min_m=float(self.anchors[:, 2].min()) - 0.5)
         if not ml.ok:
             return
@@ -439,10 +439,10 @@ class Ekf:
             self._reinitialise()
             return
         x0 = old.x[0:3] if np.all(np.isfinite(old.x[0:3])) else None
-        ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.range_var_m2()), x0_W_m=x0,
+        ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.uwb_var_m2), x0_W_m=x0,
                            max_residual_m=2.0)
         if not ml.ok:
-            ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.range_var_m2()),
+            ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.uwb_var_m2),
                                max_residual_m=2.0, z_min_m=float(self.anchors[:, 2].min()) - 0.5)
             if not ml.ok:
                 self._reinitialise()

@@ -173,14 +173,10 @@ int ekf_update_zero_velocity(ekf_core_t *core, const ekf_params_t *params, ekf_i
 void ekf_touchdown(ekf_core_t *core, const ekf_params_t *params);
 
 /* One UWB range update with the Mahalanobis gate, then the reset (update_range). The state is unchanged
- * unless out->accepted. delay_s ≥ 0: how long before the filter time the range was taken. */
+ * unless out->accepted. delay_s ≥ 0: how long before the filter time the range was taken; var_m2: its
+ * Var(η_uwb) (EkfParams.range_var_m2). */
 void ekf_update_range(ekf_core_t *core, float range_m, const float anchor_W_m[3], const ekf_params_t *params,
-                      float delay_s, ekf_innovation_t *out);
-/* The same with the range's own Var(η_uwb) var_m2 (mm_uwb.update_range(..., var_m2=)). */
-void ekf_update_range_var(ekf_core_t *core, float range_m, const float anchor_W_m[3], const ekf_params_t *params,
-                          float delay_s, float var_m2, ekf_innovation_t *out);
-/* Var(η_uwb) of a range whose radio reported the 1-sigma std_m (NaN: unknown), EkfParams.range_var_m2. */
-float ekf_range_var_m2(const ekf_params_t *params, float std_m);
+                      float delay_s, float var_m2, ekf_innovation_t *out);
 
 /* Bounds check (check_state): EKF_FAULT_NONE or the first fault found. */
 int ekf_check_state(const ekf_core_t *core, const ekf_supervisor_params_t *params);
@@ -205,7 +201,7 @@ void ekf_initial_state(ekf_core_t *core, const float pos_W_m[3], const float pos
 typedef struct {
     int64_t t_us;
     float range_m;
-    float var_m2; /* Var(η_uwb) of this range (ekf_range_var_m2 at push time) */
+    float var_m2; /* Var(η_uwb) of this range */
     int32_t anchor;
 } ekf_queued_range_t;
 
@@ -345,9 +341,9 @@ void ekf_set_range_hook(ekf_t *ekf, ekf_range_hook_t hook, void *ctx);
 int ekf_push_esc(ekf_t *ekf, int64_t t_us, const float *omega_rad_s, int32_t n);
 
 /* Queue one range; EKF_REASON_NONE if queued, else the (counted) rejection reason. */
-int ekf_push_range(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m);
-/* The same with the radio's reported 1-sigma std_m (UWB_RANGE.range_std_m; NaN: unknown), Ekf.push_range. */
-int ekf_push_range_std(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m, float std_m);
+/* var_m2: this range's Var(η_uwb) (the caller applies the noise model, EkfParams.range_var_m2); NaN or ≤ 0:
+ * the configured uwb_var_m2. */
+int ekf_push_range(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m, float var_m2);
 
 /* One filter tick at the IMU stamp: predict → accelerometer → ranges due → supervision. 1 if the sample
  * was used, 0 if rejected (NON_FINITE, OUT_OF_ORDER: counted). */

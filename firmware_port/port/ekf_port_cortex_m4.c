@@ -64,7 +64,7 @@ void ekf_port_on_esc(int64_t t_us, const float omega_rad_s[4])
 
 int ekf_port_on_range(int64_t t_us, int32_t anchor, float range_m)
 {
-    return ekf_push_range(&g_ekf, t_us, anchor, range_m);
+    return ekf_push_range(&g_ekf, t_us, anchor, range_m, 0.0f); /* 0: the configured Var(η_uwb) */
 }
 
 int ekf_port_on_imu(int64_t t_us, const float gyro_rad_s[3], const float accel_m_s2[3])

@@ -45,7 +45,6 @@ static const uint16_t POSITIVE_FLOATS[] = {
     CFG_OFF(ekf.ground_velocity_var_m2_s2), CFG_OFF(ekf.ground_process_var_m2_s4[0]),
     CFG_OFF(ekf.ground_process_var_m2_s4[1]), CFG_OFF(ekf.ground_process_var_m2_s4[2]), CFG_OFF(ekf.min_var),
     CFG_OFF(ekf.max_var), CFG_OFF(ekf.max_abs_cov), CFG_OFF(ekf.range_min_distance_m), CFG_OFF(ekf.max_range_m),
-    CFG_OFF(ekf.uwb_std_floor_m), CFG_OFF(ekf.uwb_default_std_m),
     CFG_OFF(init.yaw_prior_std_rad), CFG_OFF(init.max_rest_gyro_rad_s), CFG_OFF(init.max_rest_accel_dev_m_s2),
     CFG_OFF(init.pos_std_floor_m), CFG_OFF(init.vel_std_m_s), CFG_OFF(init.tilt_std_floor_rad),
     CFG_OFF(init.max_residual_m), CFG_OFF(supervisor.max_position_m), CFG_OFF(supervisor.max_velocity_m_s),
@@ -66,7 +65,6 @@ static const int_range_t INT_RANGES[] = {
     {CFG_OFF(ekf.mode), EKF_MODE_A, EKF_MODE_B},
     {CFG_OFF(ekf.uwb_gate_mode), EKF_GATE_SQUARED, EKF_GATE_SIGMA},
     {CFG_OFF(ekf.q_discretisation), EKF_Q_DT2, EKF_Q_PSD},
-    {CFG_OFF(ekf.uwb_noise), EKF_UWB_NOISE_FIXED, EKF_UWB_NOISE_REPORTED},
     {CFG_OFF(ekf.vehicle.n_rotors), 1, EKF_MAX_ROTORS},
     {CFG_OFF(init.min_anchors), 4, EKF_MAX_ANCHORS},
     {CFG_OFF(init.ranges_per_anchor), 1, EKF_RECENT_MAX},
@@ -99,7 +97,6 @@ int ekf_config_check(const ekf_config_t *cfg)
     ok = ok && e->min_var < e->max_var && cfg->phase.landed_thrust_ratio < cfg->phase.liftoff_thrust_ratio;
     ok = ok && EKF_ISFINITE(cfg->phase.landed_hold_s) && cfg->phase.landed_hold_s >= 0.0f;
     ok = ok && EKF_ISFINITE(cfg->init.yaw_prior_rad);
-    ok = ok && EKF_ISFINITE(e->uwb_std_inflation) && e->uwb_std_inflation >= 1.0f;
     for (i = 0u; ok && i < (uint32_t)cfg->n_anchors; ++i) {
         ok = ekf_all_finite(cfg->anchors_W_m[i], 3u);
     }
@@ -231,12 +228,7 @@ static void queue_push(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m, 
     ekf->queue_len += 1u;
 }
 
-int ekf_push_range(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m)
-{
-    return ekf_push_range_std(ekf, t_us, anchor, range_m, EKF_NANF);
-}
-
-int ekf_push_range_std(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m, float std_m)
+int ekf_push_range(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m, float var_m2)
 {
     int32_t reason = EKF_REASON_NONE;
     if (anchor < 0 || anchor >= ekf->cfg.n_anchors) {
@@ -254,7 +246,10 @@ int ekf_push_range_std(ekf_t *ekf, int64_t t_us, int32_t anchor, float range_m, 
         ekf_reject(ekf, EKF_SENSOR_UWB, reason, reason == EKF_REASON_UNKNOWN_ANCHOR ? -1 : anchor);
         return reason;
     }
-    queue_push(ekf, t_us, anchor, range_m, ekf_range_var_m2(&ekf->cfg.ekf, std_m));
+    if (!(var_m2 > 0.0f)) { /* NaN or ≤ 0: the configured Var(η_uwb); inf: rejected as NUMERIC at the update */
+        var_m2 = ekf->cfg.ekf.uwb_var_m2;
+    }
+    queue_push(ekf, t_us, anchor, range_m, var_m2);
     return EKF_REASON_NONE;
 }
 
@@ -364,7 +359,7 @@ static EKF_NOINLINE int fix_from_ranges(ekf_t *ekf, int64_t t_us, int64_t max_ag
     if (n < min_anchors) {
         return 0;
     }
-    return ekf_multilaterate((const float(*)[3])ekf->ml_anchors, ekf->ml_ranges, n, EKF_SQRTF(ekf_range_var_m2(&ekf->cfg.ekf, EKF_NANF)),
+    return ekf_multilaterate((const float(*)[3])ekf->ml_anchors, ekf->ml_ranges, n, EKF_SQRTF(ekf->cfg.ekf.uwb_var_m2),
                              x0, 20, max_residual_m, mirror ? &z_min : 0, &ekf->ml) == EKF_OK &&
            ekf->ml.ok;
 }
@@ -549,8 +544,7 @@ static EKF_NOINLINE void take_due_ranges(ekf_t *ekf, int64_t t_us, int apply)
         {
             ekf_innovation_t inn;
             const float delay_s = ekf_us_to_s(t_us - e.t_us);
-            ekf_update_range_var(&ekf->core, e.range_m, ekf->cfg.anchors_W_m[e.anchor], &ekf->cfg.ekf, delay_s, e.var_m2,
-                                 &inn);
+            ekf_update_range(&ekf->core, e.range_m, ekf->cfg.anchors_W_m[e.anchor], &ekf->cfg.ekf, delay_s, e.var_m2, &inn);
             ekf_monitor_record_range(&ekf->monitor, &ekf->cfg.supervisor, t_us, e.anchor, &inn);
             emit_range(ekf, e.t_us, e.anchor, e.range_m, &inn);
             ekf->last_range_innovation = inn;

@@ -21,28 +21,8 @@ static EKF_NOINLINE void reject(ekf_innovation_t *out, uint8_t reason, float nu,
     out->reason = reason;
 }
 
-float ekf_range_var_m2(const ekf_params_t *params, float std_m)
-{
-    float sd;
-    if (params->uwb_noise == EKF_UWB_NOISE_FIXED) {
-        return params->uwb_var_m2;
-    }
-    sd = (std_m > 0.0f && EKF_ISFINITE(std_m)) ? std_m : params->uwb_default_std_m;
-    if (sd < params->uwb_std_floor_m) {
-        sd = params->uwb_std_floor_m;
-    }
-    sd *= params->uwb_std_inflation;
-    return sd * sd;
-}
-
 void ekf_update_range(ekf_core_t *core, float range_m, const float anchor_W_m[3], const ekf_params_t *params,
-                      float delay_s, ekf_innovation_t *out)
-{
-    ekf_update_range_var(core, range_m, anchor_W_m, params, delay_s, params->uwb_var_m2, out);
-}
-
-void ekf_update_range_var(ekf_core_t *core, float range_m, const float anchor_W_m[3], const ekf_params_t *params,
-                          float delay_s, float var_m2, ekf_innovation_t *out)
+                      float delay_s, float var_m2, ekf_innovation_t *out)
 {
     float (*P)[EKF_STATE_DIM] = core->P;
     float *pht = core->pht;

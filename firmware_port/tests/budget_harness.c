@@ -78,7 +78,7 @@ static void predict_accel(int i)
 
 static void range_update(int i)
 {
-    ekf_update_range(&core, rng[i], cfg.anchors_W_m[anc[i]], &params, 0.0005f, inn);
+    ekf_update_range(&core, rng[i], cfg.anchors_W_m[anc[i]], &params, 0.0005f, params.uwb_var_m2, inn);
 }
 
 static void tick(int i, int64_t t_us)
@@ -86,7 +86,7 @@ static void tick(int i, int64_t t_us)
     static const float w_hover[4] = {462.9f, 462.9f, 462.9f, 462.9f};
     (void)ekf_push_esc(&rt, t_us - 100, w_hover, 4);
     if (i % 5 == 0) {
-        (void)ekf_push_range(&rt, t_us - 500, anc[i], rng[i]);
+        (void)ekf_push_range(&rt, t_us - 500, anc[i], rng[i], 0.0f);
     }
     (void)ekf_push_imu(&rt, t_us, gyro[i], acc[i]);
 }
@@ -152,7 +152,7 @@ int main(int argc, char **argv)
     for (i = 0; i < 600; ++i, t_us += 1000) {
         const float g_rest[3] = {0.0f, 0.0f, 0.0f};
         const float f_rest[3] = {0.0f, 0.0f, 9.81f};
-        (void)ekf_push_range(&rt, t_us - 500, anc[i], rng[i]);
+        (void)ekf_push_range(&rt, t_us - 500, anc[i], rng[i], 0.0f);
         (void)ekf_push_imu(&rt, t_us, g_rest, f_rest);
     }
     for (i = 0; i < 2000; ++i, t_us += 1000) {
