@@ -50,7 +50,8 @@ from sitl.scenario import load_scenario
 from uwbproto.frames import enu_to_ned, ned_xyz_to_enu
 from uwbproto.px4 import px4_custom_mode
 
-__all__ = ["CatchResult", "fly_catch", "catch_study", "main", "VEHICLE_PARAMS", "SCENARIO_OVERRIDES"]
+__all__ = ["CatchResult", "fly_catch", "catch_study", "main", "VEHICLE_PARAMS", "SCENARIO_OVERRIDES",
+           "SETPOINT_LEAD_S"]
 
 #: PX4 parameters of the catching vehicle: vertical velocity limits above the plan's (the defaults 1.5 / 3 m/s
 #: would clip the feed-forward of a catch that drops or climbs faster)
@@ -58,6 +59,11 @@ VEHICLE_PARAMS: dict[str, float] = {"MPC_Z_VEL_MAX_DN": 4.0, "MPC_Z_VEL_MAX_UP":
 #: the scenario's GPS at RTK-grade noise (the thesis flew under motion capture)
 SCENARIO_OVERRIDES: dict[str, Any] = {"gps": {"horizontal_noise_m": 0.01, "vertical_noise_m": 0.01,
                                               "velocity_noise_m_s": 0.02}}
+#: the setpoint sent is the reference this far ahead: it is held for one 20 ms cycle (10 ms late on average),
+#: reaches the flight stack up to one 4 ms lockstep block later and is tracked by the 50 Hz position loop and
+#: the attitude loop behind it. Measured on seeds 2 and 7: miss distances 14.8 / 15.6 cm without a lead,
+#: 3.5 / 2.5 cm at 30 ms, 5.4 / 8.5 cm at 60 ms.
+SETPOINT_LEAD_S = 0.03
 _SETPOINT_MASK = 0b0000_1100_0000_0000  # position, velocity and acceleration; yaw and yaw rate ignored
 _G = np.array([0.0, 0.0, -9.81])
 
@@ -186,7 +192,7 @@ def _body_z(q_wxyz: Any) -> np.ndarray:
 
 def fly_catch(seed: int, *, drag_per_m: float = 0.0, config: CatchConfig | None = None,
               scenario: str = "sitl_default", keep_tracks: bool = False, replan_from: str = "reference",
-              lead_s: float = 0.0) -> CatchResult:
+              lead_s: float = SETPOINT_LEAD_S) -> CatchResult:
     """Fly one seeded throw in closed loop; the verdict from the simulated truth.
 
     ``replan_from``: "reference" replans each cycle from the state of the reference being tracked (PX4's
@@ -244,19 +250,19 @@ def fly_catch(seed: int, *, drag_per_m: float = 0.0, config: CatchConfig | None 
     planner = CatchPlanner(cfg, ball_model)
     t_plan0 = gcs.now_us
     gcs.step_hooks.append(hook)
-    a_ref = np.zeros(3)
-    ref = ref_now = (hold, zero, zero)
+    ref = (hold, zero, zero)
     period = cfg.controller_period_s
     while not landed[0] and ball["t"] < 4.0:
         t = (gcs.now_us - t_plan0) * 1e-6
         st = _local_state(gcs)
         if st is not None:
+            # the reference at this instant (the state of the plan being tracked); its acceleration is the
+            # initial acceleration of the replanned primitive (the estimate carries none)
+            ref_now = planner.plan_.reference(t) if planner.plan_ is not None else (hold, zero, zero)
             p0, v0 = (st[0], st[1]) if replan_from == "estimate" or planner.plan_ is None else ref_now[:2]
-            plan = planner.plan(t, p0, v0, a_ref, ball["p"], ball["v"])
+            plan = planner.plan(t, p0, v0, ref_now[2], ball["p"], ball["v"])
             if plan is not None:
-                ref_now = plan.reference(t)
                 ref = plan.reference(t + lead_s)
-                a_ref = ref_now[2]
         _send_setpoint(gcs, *ref)
         gcs.run(period)
     # the stop primitive and a short hold after the ball is down (the vehicle must come to rest, not crash)

@@ -266,6 +266,7 @@ class CatchPlanner:
         self.cycles = 0
         self.cycles_without_candidate = 0
         self.primitives_evaluated = 0
+        self.keep_catch_instant = True
 
     def plan(self, t_s: float, p: ArrayLike, v: ArrayLike, a: ArrayLike, ball_p: ArrayLike, ball_v: ArrayLike
              ) -> CatchPlan | None:
@@ -284,6 +285,12 @@ class CatchPlanner:
             self.cycles_without_candidate += 1
             return self.plan_
         times = catch_times(t_hit, controller_period_s=cfg.controller_period_s, max_count=cfg.max_catch_times)
+        if self.plan_ is not None and self.keep_catch_instant:
+            # the current plan's catch instant stays a candidate: late in the manoeuvre the regular grid of
+            # catch instants no longer contains a feasible one, and the replanning would stop
+            left = self.plan_.catch_s - t_s
+            if left > cfg.controller_period_s and not np.any(np.abs(times - left) < 1e-9):
+                times = np.sort(np.append(times, left))
         if times.size == 0:
             self.cycles_without_candidate += 1
             return self.plan_
