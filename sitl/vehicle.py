@@ -5,7 +5,9 @@ and the lockstep or wall-clock SITL behind the MAVLink endpoint. It is determini
 each sensor draws from its own child stream of ``numpy.random.SeedSequence(scenario.seed)``.
 
 Each :meth:`SimVehicle.step` advances the physics by one step (``physics.rate_hz``, 1 kHz by default) with the
-rotor commands last set, applies the faults due, and returns the sensor samples due at the new time.
+rotor commands last set, applies the faults due, and returns the sensor samples due at the new time;
+:meth:`SimVehicle.step_block` does ``n`` of them (same outputs). The step is the simulator's hot path: plain
+Python floats throughout, sensor noise drawn in blocks, no numpy per step (``bench/bench_sitl_core.py``).
 """
 
 from __future__ import annotations

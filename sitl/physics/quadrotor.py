@@ -96,6 +96,11 @@ class RigidBodyState:
         return quat_to_matrix(self.quat_wxyz)
 
 
+# module constants for the hot path: an enum member read through its class costs ~0.1 µs on Python 3.11
+_AIRBORNE = ContactState.AIRBORNE
+_CRASHED = ContactState.CRASHED
+
+
 #: Rotation matrix of a unit quaternion ``q_wxyz`` (the one implementation, `uwbproto.rotation`).
 quat_to_matrix = rotation.quat_to_matrix
 
@@ -309,7 +314,7 @@ class Quadrotor:
         r = self._y[12]
         # status 0: motor failed, 1: turning without its propeller (idle current only), 2: loaded
         return [0.0 if st == 0 or w == 0.0 else (kt * (w + r) ** 2 / k_a + idle if st == 2 else idle)
-                for w, st in zip(self._y[13:], self._rotor_status, strict=True)]
+                for w, st in zip(self._y[13:], self._rotor_status)]  # noqa: B905
 
     def thrusts_N(self) -> list[float]:
         """Current thrust of each propeller along +z_B (zero for removed ones), N."""
@@ -448,7 +453,7 @@ class Quadrotor:
                 or self._ok_version != self._key_ok):
             self._refresh_cmd()
         cmd_signed = self._cmd_signed
-        if self.contact is not ContactState.AIRBORNE:
+        if self.contact is not _AIRBORNE:
             self._step_on_ground(dt_s, cmd_signed)
             return
         y0 = self._y
@@ -476,7 +481,8 @@ class Quadrotor:
         """Explicit midpoint rule on the body states, with two exact parts: the linear motor lag is integrated in
         closed form (also at the midpoint), and the attitude is advanced on the group, q₁ = q₀ ⊗ exp(½ h ω_mid),
         which is exact for a constant body rate (Munthe-Kaas RK2), then renormalised. Returns the new state and
-        sets the step's acceleration. Plain local floats throughout (the hot path)."""
+        sets the step's acceleration. Plain local floats throughout (the hot path; ``zip`` without ``strict``:
+        the lengths are equal by construction, and a keyword argument costs an argument parse per call)."""
         if h != self._lag_h:
             tau = self.airframe.tau_motor_s
             e_half = math.exp(-0.5 * h / tau)
@@ -492,14 +498,14 @@ class Quadrotor:
             mvx, mvy, mvz,
             qw + hh * (0.5 * (-qx * p - qy * q - qz * r)), qx + hh * (0.5 * (qw * p + qy * r - qz * q)),
             qy + hh * (0.5 * (qw * q + qz * p - qx * r)), qz + hh * (0.5 * (qw * r + qx * q - qy * p)),
-            mp, mq, mr, [c + (w - c) * e_half for c, w in zip(cmd_signed, rot0, strict=True)], cmd_signed)
+            mp, mq, mr, [c + (w - c) * e_half for c, w in zip(cmd_signed, rot0)], cmd_signed)  # noqa: B905
         self._acc = [ax, ay, az]
         # attitude on the group with the midpoint body rate, renormalised
         nqw, nqx, nqy, nqz = quat_mul_rotvec(qw, qx, qy, qz, h * mp, h * mq, h * mr)
         inv = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
         y1 = [px + h * mvx, py + h * mvy, pz + h * mvz, vx + h * ax, vy + h * ay, vz + h * az,
               nqw * inv, nqx * inv, nqy * inv, nqz * inv, p + h * dp, q + h * dq, r + h * dr]
-        y1 += [c + (w - c) * e_full for c, w in zip(cmd_signed, rot0, strict=True)]
+        y1 += [c + (w - c) * e_full for c, w in zip(cmd_signed, rot0)]  # noqa: B905
         return y1
 
     def state_derivative(self) -> np.ndarray:
@@ -546,7 +552,7 @@ class Quadrotor:
         decay = math.exp(-dt_s / self.airframe.tau_motor_s)
         for i in range(n):
             y[13 + i] = cmd_signed[i] + (y[13 + i] - cmd_signed[i]) * decay
-        if self.contact is ContactState.CRASHED:
+        if self.contact is _CRASHED:
             return
         # Lift-off when thrust (vehicle level on the floor) exceeds the weight.
         lift = sum(self.thrusts_N())

@@ -85,6 +85,7 @@ class Imu:
         self._sa = tuple(math.sqrt(v) for v in params.accel_noise_var_m2_s4)
         self._noise = GaussianBlock(rng, 6, scale=self._sg + self._sa)  # rows σ ⊙ N(0, I)
         self._gr, self._ar = float(params.gyro_range_rad_s), float(params.accel_range_m_s2)
+        self._ngr, self._nar = -self._gr, -self._ar
         self._kg, self._ka = tuple(map(float, params.gyro_scale_error)), tuple(map(float, params.accel_scale_error))
         # bias random walk: σ√Δt per sample, drawn from its own stream (a child of ``rng`` unless given)
         dt_s = 1.0 / params.rate_hz
@@ -130,7 +131,7 @@ class Imu:
         elif self.stuck and self._last is not None:
             out = self._last = ImuSample(t_us, self._last.gyro_rad_s, self._last.accel_m_s2)
         else:
-            gr, ar = self._gr, self._ar
+            gr, ar, ngr, nar = self._gr, self._ar, self._ngr, self._nar
             bg, ba = self._gyro_bias, self._accel_bias
             kg, ka = self._kg, self._ka
             wx, wy, wz = omega_rad_s
@@ -144,10 +145,10 @@ class Imu:
             # saturation at the full scale (a NaN reads as the negative limit, as min(r, max(-r, nan)) would)
             out = self._last = ImuSample(
                 t_us,
-                (gx if -gr <= gx <= gr else (gr if gx > gr else -gr), gy if -gr <= gy <= gr else (gr if gy > gr else -gr),
-                 gz if -gr <= gz <= gr else (gr if gz > gr else -gr)),
-                (ax if -ar <= ax <= ar else (ar if ax > ar else -ar), ay if -ar <= ay <= ar else (ar if ay > ar else -ar),
-                 az if -ar <= az <= ar else (ar if az > ar else -ar)),
+                (gx if ngr <= gx <= gr else (gr if gx > gr else ngr), gy if ngr <= gy <= gr else (gr if gy > gr else ngr),
+                 gz if ngr <= gz <= gr else (gr if gz > gr else ngr)),
+                (ax if nar <= ax <= ar else (ar if ax > ar else nar), ay if nar <= ay <= ar else (ar if ay > ar else nar),
+                 az if nar <= az <= ar else (ar if az > ar else nar)),
             )
         if self._bias_noise is not None:
             self._walk_bias()

@@ -144,6 +144,9 @@ class RangeMeasurement:
     kind: RangeKind
 
 
+_NOMINAL = RangeKind.NOMINAL  # hot path: an enum member read through its class costs ~0.1 µs on Python 3.11
+
+
 class _RadioClock:
     """A free-running 40-bit tick counter with a drifting rate offset."""
 
@@ -304,7 +307,7 @@ class UwbTag:
             # (R_WBᵀ d)_z: the body z axis (third column of R_WB) against the unit line of sight
             cos_theta = float(r_wb[0][2] * dx + r_wb[1][2] * dy + r_wb[2][2] * dz)
             range_m += p.orientation_bias_m * (1.0 - abs(cos_theta))
-        kind = RangeKind.NOMINAL
+        kind = _NOMINAL
         if i in faults.nlos_bias_m:
             range_m += faults.nlos_bias_m[i] * (1.0 + 0.5 * float(self._rng.random()))
             kind = RangeKind.NLOS
