@@ -77,7 +77,10 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         selector.loop = self
         self._now_us = int(start_us)
         self._allow_idle_block = allow_idle_block
-        self._clock_resolution = 1e-6
+        # asyncio runs every timer due before time() + resolution: 1 ns (far below 1 µs, far above the float
+        # noise of t_us / 1e6) so that a timer due at µs t never fires at t - 1 (the lockstep runner wakes
+        # 1 µs before a block boundary and must run before the tasks due at the boundary)
+        self._clock_resolution = 1e-9
 
     def time(self) -> float:
         return self._now_us / 1e6
