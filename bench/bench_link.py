@@ -183,7 +183,7 @@ def _embedded(hover_s: float, mode: str, record: bool = False) -> tuple[float, f
     sc = embedded_scenario("hover", seed=2, duration_s=200.0)
     cfg = runtime_config_for(sc, RuntimeConfig(companion=CompanionConfig(telemetry=False)), hover_s=hover_s)
     traffic: dict = {"down": [], "up": []}
-    cur: dict = {"now": -1, "ep": None}
+    cur: dict = {"now": -1, "ep": None, "inner": False}
     orig = (MavlinkEndpoint.on_tick, MavlinkEndpoint.on_bytes, FrameEncoder.encode_message, FrameEncoder.encode_payload)
     if record:  # every message the endpoint encodes for the companion's link ("onboard"), at its vehicle time
         def note(enc: FrameEncoder, item: tuple) -> None:
@@ -205,10 +205,15 @@ def _embedded(hover_s: float, mode: str, record: bool = False) -> tuple[float, f
 
         def encode_message(self, msg):  # noqa: ANN001, ANN202
             note(self, (msg,))
-            return orig[2](self, msg)
+            cur["inner"] = True  # encode_message frames through encode_payload: one message, recorded once
+            try:
+                return orig[2](self, msg)
+            finally:
+                cur["inner"] = False
 
         def encode_payload(self, msgid, crc_extra, payload):  # noqa: ANN001, ANN202
-            note(self, (msgid, crc_extra, payload))
+            if not cur["inner"]:
+                note(self, (msgid, crc_extra, payload))
             return orig[3](self, msgid, crc_extra, payload)
 
         MavlinkEndpoint.on_tick, MavlinkEndpoint.on_bytes = on_tick, on_bytes  # type: ignore[method-assign]
