@@ -189,9 +189,9 @@ STUDY_PROFILES = ("thesis", "reported")
 STUDY_T_START_S = 12.0
 
 
-def _study_job(job: tuple[int, int]):
-    """Fly scenario `STUDY[i]` with `seed`, replay it with each profile: {profile: (ReplayResult, log)}."""
-    i, seed = job
+def _study_job(job: tuple[int, int, tuple[str, ...]]):
+    """Fly scenario `STUDY[i]` with `seed`, replay it with each profile: (i, {profile: ReplayResult}, log)."""
+    i, seed, profiles = job
     from companion.estimation.params import ekf_profile
     from companion.estimation.replay import config_for_log, replay
     from sitl.flight import fly
@@ -199,10 +199,10 @@ def _study_job(job: tuple[int, int]):
 
     _, scen, over = STUDY[i]
     log = fly(load_scenario(scen, {**over, "seed": seed}))
-    return i, {p: replay(log, config_for_log(log, EstimatorConfig(ekf=ekf_profile(p)))) for p in STUDY_PROFILES}, log
+    return i, {p: replay(log, config_for_log(log, EstimatorConfig(ekf=ekf_profile(p)))) for p in profiles}, log
 
 
-def study(seeds: int, workers: int, plot: str | None) -> int:
+def study(seeds: int, workers: int, plot: str | None, profiles: tuple[str, ...] = STUDY_PROFILES) -> int:
     """The consistency study (module docstring); prints one table row per scenario and profile."""
     import concurrent.futures as cf
     import multiprocessing as mp
@@ -210,7 +210,7 @@ def study(seeds: int, workers: int, plot: str | None) -> int:
     from companion.estimation.evaluate import ensemble_consistency
 
     t0 = time.process_time()
-    jobs = [(i, 101 + k) for i in range(len(STUDY)) for k in range(seeds)]
+    jobs = [(i, 101 + k, profiles) for i in range(len(STUDY)) for k in range(seeds)]
     runs: dict[tuple[int, str], list] = {}
     with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
         for i, res, log in ex.map(_study_job, jobs):
@@ -221,7 +221,7 @@ def study(seeds: int, workers: int, plot: str | None) -> int:
     print(f"{'scenario / profile':<26}{'N':>4}{'ANEES':>7} {'band':<14}{'in band':>7}")
     table = {}
     for i, (name, _, _) in enumerate(STUDY):
-        for p in STUDY_PROFILES:
+        for p in profiles:
             c = ensemble_consistency(runs[(i, p)], t_start_s=STUDY_T_START_S)
             table[(name, p)] = c
             print(c.row(f"{name[:14]:<14} / {p}"))
@@ -234,10 +234,10 @@ def study(seeds: int, workers: int, plot: str | None) -> int:
         fig, axes = plt.subplots(len(STUDY), 1, figsize=(9, 2.6 * len(STUDY)), sharex=True)
         for i, (name, _, _) in enumerate(STUDY):
             ax = axes[i]
-            for p in STUDY_PROFILES:
+            for p in profiles:
                 t, avg = _run_averaged_nees(runs[(i, p)])
                 ax.semilogy(t, avg, label=p, lw=0.8)
-            lo, hi = table[(name, STUDY_PROFILES[0])].band
+            lo, hi = table[(name, profiles[0])].band
             ax.axhspan(lo, hi, color="g", alpha=0.15, label="95 % band")
             ax.set_title(name, fontsize=9)
             ax.set_ylabel("avg NEES (pos)")
@@ -275,12 +275,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--study", action="store_true", help="run the NEES/RMS/sigma consistency study instead")
     ap.add_argument("--seeds", type=int, default=10, help="study: seeds per scenario (default 10)")
     ap.add_argument("--workers", type=int, default=2, help="study: worker processes (default 2)")
+    ap.add_argument("--profiles", default=",".join(STUDY_PROFILES),
+                    help="study: comma-separated estimator profiles to replay (default thesis,reported)")
     ap.add_argument("--plot", default=None, help="study: also save the run-averaged NEES plot to this PNG")
     args = ap.parse_args(argv)
     if args.study:
         if args.seeds < 1 or args.workers < 1:
             ap.error("--seeds and --workers must be >= 1")
-        return study(args.seeds, args.workers, args.plot)
+        return study(args.seeds, args.workers, args.plot, tuple(p for p in args.profiles.split(",") if p))
     dense_calls = args.dense_calls or max(2000, args.calls // 10)
 
     print(f"estimation benchmark — Python {platform.python_version()}, numpy {np.__version__}, "

@@ -5,6 +5,12 @@ The thesis gives no initial state or P0 ([P6] §6.1; `docs/estimation.md` §1 it
 * position: Gauss–Newton least squares on the ranges (one averaged range per anchor), started from the
   closed-form linear solution (differences of squared ranges); covariance σ² (JᵀJ)⁻¹ with σ² the filter's
   Var(η_uwb), floored at `InitParams.pos_std_floor_m`;
+* coplanar (or nearly coplanar) anchors: the linear solution has no information along the plane normal n, and in
+  the plane the vertical is unobservable to first order. The start is then the in-plane least-squares point plus
+  the offset h = √mean(r_i² − d_i²) along n on the stated prior side: the vehicle is above the anchors'
+  plane (n oriented towards +z; `coplanar_side`). A weak prior row on n·(x − c) = h with σ `coplanar_prior_std_m`
+  keeps the normal equations regular, so the fix (with a large vertical σ) exists even in the plane;
+* `dilution_of_precision`: √diag((JᵀJ)⁻¹) per world axis at a position — the geometry check;
 * roll and pitch from the mean accelerometer at rest (the specific force is R⁻¹(0, 0, ‖g‖) there),
   standard deviation σ_acc/(‖g‖√N) floored at `tilt_std_floor_rad`;
 * yaw from a stated prior (`InitParams.yaw_prior_rad` ± `yaw_prior_std_rad`): yaw is not observable at rest;
@@ -30,7 +36,8 @@ from .ekf import make_state
 from .params import EkfParams, InitParams
 from .state import EkfState, FloatArray
 
-__all__ = ["MultilaterationResult", "multilaterate", "attitude_from_accel", "initial_state"]
+__all__ = ["MultilaterationResult", "multilaterate", "attitude_from_accel", "initial_state", "anchor_plane",
+           "dilution_of_precision"]
 
 
 class MultilaterationResult(NamedTuple):
@@ -52,9 +59,53 @@ class MultilaterationResult(NamedTuple):
     ok: bool
 
 
+#: Anchors whose RMS distance from their best-fit plane is below this count as coplanar, m [I].
+COPLANAR_TOL_M = 0.05
+
+
+def anchor_plane(anchors_W_m: ArrayLike) -> tuple[FloatArray, FloatArray, float]:
+    """Best-fit plane of the anchors: (centroid, unit normal with n_z ≥ 0, RMS distance from the plane in m)."""
+    p = np.asarray(anchors_W_m, dtype=float)
+    c = p.mean(axis=0)
+    _, sv, Vt = np.linalg.svd(p - c)
+    n = Vt[-1] if Vt[-1][2] >= 0.0 else -Vt[-1]
+    off = float(sv[-1]) / math.sqrt(p.shape[0]) if sv.size == 3 else 0.0
+    return c, n, off
+
+
+def dilution_of_precision(anchors_W_m: ArrayLike, pos_W_m: ArrayLike) -> tuple[float, float, float]:
+    """Per-axis DOP √diag((JᵀJ)⁻¹) of range measurements to the anchors at `pos_W_m` (J: unit line-of-sight
+    rows); σ_axis ≈ DOP · σ_range. inf on an axis the geometry does not observe (to first order)."""
+    p = np.asarray(anchors_W_m, dtype=float)
+    x = np.asarray(pos_W_m, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3 or x.shape != (3,) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(x))):
+        raise ValueError("dilution_of_precision: expected finite anchors (A, 3) and a position (3,)")
+    d = x - p
+    J = d / np.maximum(np.linalg.norm(d, axis=1), 1e-9)[:, None]
+    w, V = np.linalg.eigh(J.T @ J)
+    weak = w <= 1e-12 * max(float(w[-1]), 1e-300)
+    var = [math.inf if np.any(weak & (np.abs(V[a]) > 1e-6)) else float(np.sum(V[a] ** 2 / np.where(weak, 1.0, w)))
+           for a in range(3)]
+    return tuple(float(math.sqrt(v)) if math.isfinite(v) else math.inf for v in var)  # type: ignore[return-value]
+
+
+def _coplanar_start(p: FloatArray, r: FloatArray, c: FloatArray, n: FloatArray, side: float) -> tuple[FloatArray, float]:
+    """In-plane least squares from the range differences, then the offset h along n on `side` (±1)."""
+    _, _, Vt = np.linalg.svd(p - c)
+    E = Vt[0:2].T                                        # in-plane basis (3, 2)
+    q = (p - c) @ E                                      # anchors in plane coordinates (A, 2)
+    A = 2.0 * (q[1:] - q[0])
+    b = np.sum(q[1:] ** 2, axis=1) - np.sum(q[0] ** 2) - r[1:] ** 2 + r[0] ** 2
+    u, *_ = np.linalg.lstsq(A, b, rcond=None)
+    h2 = float(np.mean(r**2 - np.sum((q - u) ** 2, axis=1)))
+    h = math.sqrt(max(h2, 0.0))
+    return c + E @ u + side * h * n, h
+
+
 def multilaterate(anchors_W_m: ArrayLike, ranges_m: ArrayLike, *, sigma_m: float = 0.25,
                   x0_W_m: ArrayLike | None = None, max_iterations: int = 20, max_residual_m: float = 0.5,
-                  z_min_m: float | None = None) -> MultilaterationResult:
+                  z_min_m: float | None = None, coplanar_side: float = 1.0,
+                  coplanar_prior_std_m: float = 1.0) -> MultilaterationResult:
     """Least-squares position from ranges to ≥ 4 anchors.
 
     Parameters
@@ -65,6 +116,8 @@ def multilaterate(anchors_W_m: ArrayLike, ranges_m: ArrayLike, *, sigma_m: float
     x0_W_m : array_like, shape (3,), optional — start point; default: the linear solution
     z_min_m : float, optional — when the geometry leaves a mirror ambiguity (all anchors nearly coplanar),
         prefer the solution with z ≥ z_min_m
+    coplanar_side : float — coplanar anchors: +1 the vehicle is above their plane (the stated prior), −1 below
+    coplanar_prior_std_m : float — coplanar anchors: σ of the prior on the offset from the plane, m
 
     Returns
     -------
@@ -79,13 +132,22 @@ def multilaterate(anchors_W_m: ArrayLike, ranges_m: ArrayLike, *, sigma_m: float
         raise ValueError(f"multilaterate: 3-D position needs ≥ 4 anchors, got {p.shape[0]}")
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(r))):
         raise ValueError("multilaterate: anchors and ranges must be finite")
-    if x0_W_m is None:
+    c, n, off = anchor_plane(p)
+    coplanar = off < COPLANAR_TOL_M
+    h_prior = 0.0
+    if x0_W_m is not None:
+        x = np.array(x0_W_m, dtype=float)
+        h_prior = float((x - c) @ n)
+    elif coplanar:
+        x, h_prior = _coplanar_start(p, r, c, n, 1.0 if coplanar_side >= 0.0 else -1.0)
+        h_prior *= 1.0 if coplanar_side >= 0.0 else -1.0
+    else:
         # linear solution: 2 (p_i − p_0)ᵀ x = |p_i|² − |p_0|² − r_i² + r_0²
         A = 2.0 * (p[1:] - p[0])
         b = np.sum(p[1:] ** 2, axis=1) - np.sum(p[0] ** 2) - r[1:] ** 2 + r[0] ** 2
         x, *_ = np.linalg.lstsq(A, b, rcond=None)
-    else:
-        x = np.array(x0_W_m, dtype=float)
+    # coplanar: one prior row w nᵀ(x − c) = w h_prior (w = σ/σ_prior, weak) keeps JᵀJ regular in the plane
+    w = sigma_m / coplanar_prior_std_m if coplanar else 0.0
     it = 0
     J = np.zeros((p.shape[0], 3))
     for it in range(1, max_iterations + 1):  # noqa: B007 (`it` is reported)
@@ -94,16 +156,21 @@ def multilaterate(anchors_W_m: ArrayLike, ranges_m: ArrayLike, *, sigma_m: float
         dist = np.maximum(dist, 1e-9)
         J = d / dist[:, None]
         res = r - dist
+        if coplanar:
+            J = np.vstack([J, w * n])
+            res = np.append(res, w * (h_prior - float((x - c) @ n)))
         step, *_ = np.linalg.lstsq(J, res, rcond=None)
         x = x + step
         if np.linalg.norm(step) < 1e-9:
             break
+    if coplanar and x0_W_m is None and (float((x - c) @ n) * coplanar_side) < 0.0:
+        x = x - 2.0 * float((x - c) @ n) * n        # stay on the prior side of the plane (mirror image)
     dist = np.linalg.norm(x - p, axis=1)
     res = r - dist
     J = (x - p) / np.maximum(dist, 1e-9)[:, None]
-    JtJ = J.T @ J
+    JtJ = J.T @ J + (w * w) * np.outer(n, n)
     cond = np.linalg.cond(JtJ)
-    if z_min_m is not None and x[2] < z_min_m:
+    if z_min_m is not None and x[2] < z_min_m and not coplanar:
         # mirror the solution through the best-fit anchor plane and keep it if it fits as well
         centroid = p.mean(axis=0)
         _, _, Vt = np.linalg.svd(p - centroid)
