@@ -16,7 +16,7 @@ per scenario and profile one table row: position ANEES (the run-averaged 3-DOF N
 95 % χ² band, the % of time steps in the band, RMS error, reported σ, σ/RMS and mean error per axis.
 `--plot FILE.png` also draws the run-averaged NEES over time with the band.
 
-    .venv/bin/python bench/bench_estimation.py --study --seeds 10 --workers 2 --plot /tmp/nees.png
+    .venv/bin/python bench/bench_estimation.py --study --seeds 10 --workers 2 --plot nees.png
 """
 
 from __future__ import annotations
