@@ -126,8 +126,9 @@ def measure_tree(tree: Path, seconds: float) -> dict[str, float]:
 
 
 def best_of(tree: Path, seconds: float, runs: list[dict[str, float]]) -> dict[str, float]:
+    """Add a run; the best so far of each figure (highest factor, lowest CPU ms: the least disturbed by load)."""
     runs.append(measure_tree(tree, seconds))
-    return max(runs, key=lambda r: r["whole"])
+    return {k: (max if k in ("whole", "core") else min)(r[k] for r in runs) for k in runs[0]}
 
 
 CLIENT = textwrap.dedent('''
@@ -192,7 +193,8 @@ def main() -> None:
             f = best_of(here, args.seconds, now_runs)
             b = best_of(base_tree, args.seconds, base_runs) if base_tree is not None else None
     print("Emulated PX4 SITL, lockstep, hovering in Hold, HIGHRES_IMU at 250 Hz, both links' streams encoded;")
-    print(f"x real time per process CPU-second, best of {max(1, args.repeats)} alternating runs of {args.seconds:g} s")
+    print(f"x real time per process CPU-second; each figure the best of {max(1, args.repeats)} alternating runs "
+          f"of {args.seconds:g} s")
     cols = f"{'':34s}{'this tree':>12s}" + (f"{'base ' + args.baseline:>16s}{'ratio':>8s}" if b else "")
     print(cols)
     rows = [("whole vehicle  [x real time]", "whole", "{:12.1f}"), ("vehicle core alone  [x real time]", "core", "{:12.1f}"),
