@@ -1,5 +1,5 @@
 """The C port's per-range noise model (`UwbNoise.REPORTED`: the radio's σ per range, floored) against the Python
-reference on a replayed SITL hover, and the thesis profile unchanged (`ekf_push_range` = NaN σ)."""
+reference on a replayed SITL hover, and the thesis profile unchanged (every range at `uwb_var_m2`)."""
 
 from __future__ import annotations
 
