@@ -165,11 +165,22 @@ class AttitudeController:
 
     def __init__(self, params: ParamGetter) -> None:
         self.param = params
+        self._const_version: object = None
+        self._const: tuple[tuple[float, float, float], float, tuple[float, float, float]] | None = None
+
+    def _constants(self) -> tuple[tuple[float, float, float], float, tuple[float, float, float]]:
+        """(gains, yaw weight, rate limits in rad/s), read again whenever the parameter table changed."""
+        version = getattr(self.param, "version", None)
+        if self._const is None or version is None or version != self._const_version:
+            P = self.param
+            self._const = ((P("MC_ROLL_P"), P("MC_PITCH_P"), P("MC_YAW_P")), _clip(P("MC_YAW_WEIGHT"), 0.0, 1.0),
+                           (math.radians(P("MC_ROLLRATE_MAX")), math.radians(P("MC_PITCHRATE_MAX")),
+                            math.radians(P("MC_YAWRATE_MAX"))))
+            self._const_version = version
+        return self._const
 
     def update(self, q: Quat, q_sp: Quat, yaw_rate_ff_rad_s: float = 0.0) -> Vec3:
-        P = self.param
-        gains = (P("MC_ROLL_P"), P("MC_PITCH_P"), P("MC_YAW_P"))
-        yaw_w = _clip(P("MC_YAW_WEIGHT"), 0.0, 1.0)
+        gains, yaw_w, lim = self._constants()
         e_z = _body_z(q)
         e_z_d = _body_z(q_sp)
         # reduced attitude: the shortest rotation from the current thrust axis to the desired one (world frame)
@@ -203,8 +214,6 @@ class AttitudeController:
             zb = quat_rotate_inverse(q, _E3)  # Rᵀ e3
             for j in range(3):
                 rate[j] += zb[j] * yaw_rate_ff_rad_s
-        lim = (math.radians(P("MC_ROLLRATE_MAX")), math.radians(P("MC_PITCHRATE_MAX")),
-               math.radians(P("MC_YAWRATE_MAX")))
         return (_clip(rate[0], -lim[0], lim[0]), _clip(rate[1], -lim[1], lim[1]), _clip(rate[2], -lim[2], lim[2]))
 
 
@@ -276,27 +285,52 @@ class ControlAllocator:
         self._thr = [float(self.mix[i, 0]) for i in range(self.n)]
 
     def allocate(self, thrust: float, torque: Vec3) -> tuple[list[float], tuple[bool, bool, bool]]:
+        # plain loops at 500 Hz; each comparison is written as the min()/max() it stands for (same result, also
+        # for ties and signed zeros: max(a, b) is a unless b > a, min(a, b) is a unless b < a)
         thrust = _clip(thrust, 0.0, 1.0)
         t0, t1, t2 = torque
-        rp = [a * t0 + b * t1 for a, b in self._rp]
-        base = [c * thrust for c in self._thr]
+        rp: list[float] = []
+        base: list[float] = []
+        top = -math.inf
+        for (a, b), c in zip(self._rp, self._thr, strict=True):
+            x = a * t0 + b * t1
+            bb = c * thrust
+            rp.append(x)
+            base.append(bb)
+            if bb + x > top:
+                top = bb + x
         # lower the collective (never raise it) until the largest motor fits, then scale roll/pitch down until the
         # smallest one does
-        shift = max(0.0, max([b + x for b, x in zip(base, rp, strict=True)]) - 1.0)
-        base = [b - shift for b in base]
+        shift = top - 1.0 if top - 1.0 > 0.0 else 0.0
         scale = 1.0
-        for b, x in zip(base, rp, strict=True):
+        for i, x in enumerate(rp):
+            bb = base[i] - shift
+            base[i] = bb
             if x < 0.0:
-                scale = min(scale, max(b, 0.0) / -x)
-        u = [min(max(b + scale * x, 0.0), 1.0) for b, x in zip(base, rp, strict=True)]
+                r = (0.0 if 0.0 > bb else bb) / -x
+                if r < scale:
+                    scale = r
+        u: list[float] = []
+        for bb, x in zip(base, rp, strict=True):
+            v = bb + scale * x
+            v = 0.0 if 0.0 > v else v
+            u.append(1.0 if 1.0 < v else v)
         sat_rp = scale < 1.0
         # yaw with what is left
         yaw = [c * t2 for c in self._yaw]
         k_yaw = 1.0
         for ui, y in zip(u, yaw, strict=True):
             if y > 0:
-                k_yaw = min(k_yaw, max(0.0, 1.0 - ui) / y)
+                room = 1.0 - ui
+                r = (room if room > 0.0 else 0.0) / y
             elif y < 0:
-                k_yaw = min(k_yaw, max(0.0, ui) / -y)
-        u = [min(max(ui + k_yaw * y, 0.0), 1.0) for ui, y in zip(u, yaw, strict=True)]
+                r = (ui if ui > 0.0 else 0.0) / -y
+            else:
+                continue
+            if r < k_yaw:
+                k_yaw = r
+        for i, y in enumerate(yaw):
+            v = u[i] + k_yaw * y
+            v = 0.0 if 0.0 > v else v
+            u[i] = 1.0 if 1.0 < v else v
         return u, (sat_rp, sat_rp, k_yaw < 1.0)
