@@ -36,6 +36,9 @@ PATTERNS: tuple[tuple[str, re.Pattern[str]], ...] = (
     ("the thesis text file by name", re.compile(r"000_699518a6bf014dcc")),
     ("a design/spec document not in the repository",
      re.compile(r"\b(?:DESIGN|style)\.md\b|\bspec/(?:estimation|failsafe|trajectory)\.md\b")),
+    ("a reference brief not in the repository",
+     re.compile(r"\b(?:px4-mavlink|px4-v1\.16-sih-(?:behaviour|wire|params)|estimation-firmware-zenoh|layout-sketch)"
+                r"\.(?:md|tsv)\b")),
     ("a section of a document not in the repository", re.compile(r"\b(?:spec|DESIGN|style)(?:'s)?\s*§")),
     ("an internal tracker number", re.compile(r"(?<![/\w])issues?(?:\s+#?|\s*#)\d+", re.IGNORECASE)),
     ("a line of the thesis' plain-text copy (cite part and section)", re.compile(r"\bL\d{4,5}\b")),
@@ -100,6 +103,8 @@ def test_the_scan_sees_the_whole_tree(tracked_files: list[tuple[str, str]]) -> N
         ("out = '/tmp/run.jsonl'", "hard-coded /tmp path"),
         ("read ../shared/seed/x.txt", "the shared folder beside the clone"),
         ("from the spec (spec/failsafe.md)", "a design/spec document not in the repository"),
+        ("rules (px4-mavlink.md §6)", "a reference brief not in the repository"),
+        ("(``px4-v1.16-sih-wire.md``: 48.94 Hz)", "a reference brief not in the repository"),
         ("the gate (spec §4.6)", "a section of a document not in the repository"),
         ("DESIGN §2 says so", "a section of a document not in the repository"),
         ("as in style §8 item 10", "a section of a document not in the repository"),

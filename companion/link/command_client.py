@@ -1,6 +1,6 @@
 """COMMAND_LONG client (sans-I/O): retries, IN_PROGRESS, PX4's double ACK of DO_SET_MODE, typed errors.
 
-Rules (MAVSDK ``mavlink_command_sender``; px4-mavlink.md §6; ``constants``):
+Rules (MAVSDK ``mavlink_command_sender``; PX4's command handling; ``constants``):
 
 - a command is sent and waits ``COMMAND_TIMEOUT_US`` (0.5 s) for its COMMAND_ACK; without one it is re-sent up
   to ``COMMAND_RETRIES`` (3) times, then fails with TIMEOUT (after 4 sends, 2.0 s). Re-sends carry an

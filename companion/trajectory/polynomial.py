@@ -4,7 +4,7 @@ The affine position test of [P1] Sec. 4.2 needs the range of ``c(t) = a^T sigma(
 polynomial of degree at most five, which means the real roots of its derivative (degree <= 4). The thesis
 points to closed-form quartic formulas; those divide by the leading coefficient and lose real roots to
 rounding, and the published code got exactly this wrong (C++ divides by a zero coefficient, Python
-evaluates complex and out-of-interval roots; reference/estimation-firmware-zenoh.md §3.4). Here the roots
+evaluates complex and out-of-interval roots, as reviewed for this port). Here the roots
 are *isolated* instead, by the derivative cascade
 
 * ``c'''`` (degree <= 2): closed form (numerically stable quadratic formula, any degree down to 0);

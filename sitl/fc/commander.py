@@ -1,6 +1,6 @@
 """PX4-like commander (pure core): arming, modes, landed state and the failsafe framework.
 
-Emulates PX4 v1.16's observable behaviour (``reference/px4-v1.16-sih-behaviour.md``):
+Emulates PX4 v1.16's observable behaviour (as observed on PX4 v1.16.0 SITL with SIH, `docs/px4_emulation.md`):
 
 - **Arming** with pre-arm checks (sensors, battery, the mode's requirements: position for position modes, a
   recent offboard signal for OFFBOARD, a GCS link when NAV_DLL_ACT is enabled); refusals are ACKed

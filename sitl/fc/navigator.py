@@ -2,7 +2,7 @@
 
 Each auto mode turns the estimate into a :class:`~sitl.fc.control.TrajectorySetpoint` per control step and reports
 events the commander reacts to (takeoff complete, mission finished, landing phase). Parameters and texts are PX4's
-(``px4-v1.16-sih-behaviour.md``):
+(as observed on PX4 v1.16.0 SITL with SIH):
 
 - **Takeoff** (AUTO.TAKEOFF): after the spool-up (COM_SPOOLUP_TIME) climb at up to MPC_TKO_SPEED, ramped over
   MPC_TKO_RAMP_T, to MIS_TAKEOFF_ALT above home ("Using default takeoff altitude: 2.5 m"); complete within

@@ -1,6 +1,6 @@
 """COMMAND_LONG / COMMAND_INT dispatch of the autopilot component (sans-I/O).
 
-Rules (px4-mavlink.md §6, v1.16 behaviour capture "Summary of observed rules"):
+Rules (PX4 ``src/modules/mavlink/mavlink_receiver.cpp`` and commander, as observed on PX4 v1.16.0 SITL with SIH):
 
 - accepted if ``target_system`` is 0 or ours and ``target_component`` is 0 or ours; others are ignored;
 - every accepted command is answered with COMMAND_ACK (same ``command``, ``target_*`` = the requester) on the

@@ -1,6 +1,6 @@
 """Mission protocol, vehicle side (sans-I/O): upload, download and clear of mission, fence and rally lists.
 
-Protocol (mavlink.io mission microservice; PX4 ``mavlink_mission.cpp``; px4-mavlink.md §8):
+Protocol (mavlink.io mission microservice; PX4 ``src/modules/mavlink/mavlink_mission.cpp``):
 
 - upload: MISSION_COUNT -> MISSION_REQUEST_INT(0..n-1) <- MISSION_ITEM_INT ... -> MISSION_ACK; a client that
   answers with the legacy float MISSION_ITEM is served with legacy MISSION_REQUEST from then on;

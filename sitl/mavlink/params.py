@@ -5,7 +5,7 @@ loaded from ``data/px4_v1_16_params.tsv`` (all 916 parameters of the v1.16.0 SIH
 fresh-boot defaults; PX4 metadata ranges for the subset the flight stack reads, see ``data/derive_params.py``).
 
 :class:`ParamService` speaks PX4's flavour of the classic parameter protocol (PX4
-``src/modules/mavlink/mavlink_parameters.cpp``; px4-mavlink.md §7; v1.16 capture):
+``src/modules/mavlink/mavlink_parameters.cpp``; observed on PX4 v1.16.0 SITL with SIH, ``data/README.md``):
 
 - bytewise encoding: an INT32 travels as its 4 raw bytes in the float field (``PARAM_ENCODE_BYTEWISE``);
 - stable indices: alphabetical (byte order), ``param_count`` constant (916 for the full table);

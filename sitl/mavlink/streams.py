@@ -2,7 +2,7 @@
 
 Default rates are PX4's ``configure_streams_to_default()`` for the two SITL links (``mavlink_main.cpp``; the GCS
 link adds the ``mavlink stream`` overrides of ``px4-rc.mavlink``), checked against the v1.16 capture
-(``px4-v1.16-sih-wire.md``: e.g. 48.94 Hz measured for 50 Hz, PX4's clock ran at 0.96–0.97× wall time).
+(PX4 v1.16.0 SITL with SIH, observed on the wire: e.g. 48.94 Hz measured for 50 Hz, PX4's clock ran at 0.96–0.97× wall time).
 ``GPS_RAW_INT`` is "unlimited" on the onboard link in PX4 (sent per GPS sample); the SIH GPS gave 7.8 Hz, here
 it is an 8 Hz stream. Streams the capture shows but whose definitions are not in the pinned ``common.xml``
 (EVENT, CURRENT_EVENT_SEQUENCE, CURRENT_MODE, LINK_NODE_STATUS, TIME_ESTIMATE_TO_TARGET) and the Open Drone ID

@@ -9,7 +9,7 @@ to and from NED/FRD at the wire. Times are integer microseconds of vehicle (boot
 - :class:`GcsLinkStatus` — heartbeats seen per link, for the flight stack's link-loss failsafes.
 
 NaN in a float field means "not available / not controlled" (PX4 trajectory-setpoint semantics); command
-arguments that the client left at NaN arrive as ``None`` ("use the default", px4-mavlink.md §0 item 6).
+arguments that the client left at NaN arrive as ``None`` ("use the default", as PX4's commander reads them).
 """
 
 from __future__ import annotations

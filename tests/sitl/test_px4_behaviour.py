@@ -1,4 +1,4 @@
-"""The emulated PX4's behaviour against the v1.16 timelines (reference/px4-v1.16-sih-behaviour.md), in lockstep.
+"""The emulated PX4's behaviour against the timelines observed on PX4 v1.16.0 SITL with SIH, in lockstep.
 
 pymavlink is the client on the vehicle's in-memory links; simulated time only, so each flight takes seconds.
 """

@@ -12,7 +12,7 @@ from sitl.mavlink.endpoint import MavlinkEndpoint
 from sitl.mavlink.vehicle_interface import GroundTruth
 from uwbproto.dialect import uwb as d
 
-# Measured in the v1.16.0 SIH capture (px4-v1.16-sih-wire.md), Hz, for the messages this SITL emits.
+# Measured on PX4 v1.16.0 SITL with SIH (stream rates on the wire), Hz, for the messages this SITL emits.
 CAPTURE_GCS = {"ALTITUDE": 1.0, "ATTITUDE": 48.94, "ATTITUDE_QUATERNION": 48.94, "ATTITUDE_TARGET": 48.94,
                "BATTERY_STATUS": 0.5, "ESTIMATOR_STATUS": 0.5, "EXTENDED_SYS_STATE": 1.0,
                "GLOBAL_POSITION_INT": 48.94, "GPS_RAW_INT": 4.9, "HEARTBEAT": 0.95, "HOME_POSITION": 0.5,
