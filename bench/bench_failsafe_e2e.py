@@ -16,7 +16,9 @@ Prints, each against a baseline measured in the same run:
    lowest height after it; ground contacts counted.
 
 4. with ``--p4-seeds N``: the [P4] straight-flight protocol ([P4] Sec. 4.11) over N seeds per speed: |v| after the
-   2 s of emergency hover (mean, max) against the thesis' means, and from 8 m/s the kinetic energy at contact.
+   2 s of emergency hover (mean, max, the share within half the thesis' mean, the along-track residual over v0)
+   against the thesis' means, and from 8 m/s the kinetic energy at the first ground contact; ``--p4-bias`` with
+   the scenario gyro bias model, ``--p4-baseline`` also with the thesis' drag-free estimator in the same run.
 
 Run: ``.venv/bin/python bench/bench_failsafe_e2e.py --help`` (``--runs 0`` skips part 3; ~3 min for 50 runs on
 two cores).
@@ -225,31 +227,47 @@ def bench_detection(runs: int, seed: int, out_dir: str, workers: int) -> list[di
     return rows
 
 
-def bench_p4(seeds: int, out_dir: str, workers: int) -> None:
-    from failsafe_jobs import P4_BOUNDS_M_S, p4_seed_jobs
+def bench_p4(seeds: int, out_dir: str, workers: int, *, bias: bool = False, baseline: bool = False) -> None:
+    """Part 4: |v(2 s)| per speed over ``seeds`` seeds (first seed 101: not the tests' seeds), the share within
+    half the thesis' mean, the signed along-track residual over v0 (over-braking < 0) and, from 8 m/s, the
+    kinetic energy at the first ground contact (truth of the last physics step before it). ``bias``: the
+    scenario IMU bias (constant + random walk, `P4_GYRO_BIAS_IMU`); ``baseline``: the same flights with the
+    thesis' drag-free lateral estimator (``lateral_drag = false``) in the same run."""
+    from failsafe_jobs import P4_BOUNDS_M_S, P4_GYRO_BIAS_IMU, ke_ratio_at_contact, p4_residual_speed, p4_seed_jobs
 
     from companion.runtime.flightlog import load_log
 
-    jobs = p4_seed_jobs(tuple(range(1, seeds + 1)))
-    done = run_jobs_timed(jobs, out_dir, workers)
-    for v0 in (*P4_BOUNDS_M_S, 8.0):
-        speeds, ke = [], []
-        for s in range(1, seeds + 1):
-            path, info = done[f"p4s_v{int(v0)}_s{s}"]
-            log = load_log(path)
-            eh = next(e for e in info["failsafe"]["timeline"] if e["to"] == "emergency_hover")["t_us"]
-            i = int(np.searchsorted(log.truth_t_us, eh + 2_000_000))
-            speeds.append(math.hypot(*log.truth_vel_m_s[i, :2]))
-            contact = [c[0] for c in info["contacts"] if c[0] > info["cut_us"]]
-            if contact and v0 >= 8.0:  # the thesis criterion is for 8 m/s only (below, the descent dominates)
-                v_cut = np.array(info["cut_state"][1])
-                v = log.truth_vel_m_s[int(np.searchsorted(log.truth_t_us, contact[0] - 2000))]
-                ke.append(float(np.dot(v, v) / np.dot(v_cut, v_cut)))
-        bound = P4_BOUNDS_M_S.get(v0)
-        print(f"  v0 {v0:3.0f} m/s: |v(2 s)| mean {np.mean(speeds):.2f}  max {max(speeds):.2f} m/s"
-              + (f"   (thesis mean {bound:.1f})" if bound is not None else "")
-              + (f";  KE at contact: mean {100 * np.mean(ke):.0f} %, max {100 * max(ke):.0f} %"
-                 if ke else ""))
+    seed_list = tuple(range(101, 101 + seeds))
+    imu = P4_GYRO_BIAS_IMU if bias else None
+    variants = [("drag term", True)] + ([("thesis, no drag", False)] if baseline else [])
+    for label, drag in variants:
+        jobs = p4_seed_jobs(seed_list, imu=imu, fs={"lateral_drag": drag})
+        sub = Path(out_dir) / ("drag" if drag else "nodrag")
+        sub.mkdir(exist_ok=True)
+        done = run_jobs_timed(jobs, str(sub), workers)
+        print(f"  {label}" + (" (gyro bias: constant + random walk)" if bias else ""))
+        for v0 in (*P4_BOUNDS_M_S, 8.0):
+            speeds, along, ke = [], [], []
+            for s in seed_list:
+                path, info = done[f"p4s_v{int(v0)}_s{s}"]
+                log = load_log(path)
+                speeds.append(p4_residual_speed(log, info))
+                eh = next(e for e in info["failsafe"]["timeline"] if e["to"] == "emergency_hover")["t_us"]
+                i = min(int(np.searchsorted(log.truth_t_us, eh + 2_000_000)), log.truth_t_us.size - 1)
+                along.append(float(log.truth_vel_m_s[i, 0]))
+                if v0 >= 8.0:  # the thesis criterion is for 8 m/s only (below, the descent dominates)
+                    ke.append(ke_ratio_at_contact(info))
+            bound = P4_BOUNDS_M_S.get(v0)
+            line = f"    v0 {v0:3.0f} m/s: |v(2 s)| mean {np.mean(speeds):.2f}  max {max(speeds):.2f} m/s"
+            if bound is not None:
+                half = 0.5 * bound
+                share = sum(v <= half for v in speeds) / len(speeds)
+                line += (f"   thesis mean {bound:.1f}; <= half ({half:.2f}) in {100 * share:.0f} % of "
+                         f"{len(speeds)}; along-track v / v0 mean {np.mean(along) / v0:+.2f}" if v0 > 0 else
+                         f"   thesis mean {bound:.1f}; <= half ({half:.2f}) in {100 * share:.0f} % of {len(speeds)}")
+            if ke:
+                line += f";  KE at contact: mean {100 * np.nanmean(ke):.1f} %, max {100 * np.nanmax(ke):.1f} %"
+            print(line)
 
 
 def run_jobs_timed(jobs, out_dir: str, workers: int) -> dict:  # noqa: ANN001
@@ -269,6 +287,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=6, help="seed of the run generator (default 6)")
     ap.add_argument("--no-closed-loop-cost", action="store_true", help="skip part 2")
     ap.add_argument("--p4-seeds", type=int, default=0, help="part 4: seeds per speed (default 0: skip)")
+    ap.add_argument("--p4-bias", action="store_true", help="part 4: with the scenario gyro bias model")
+    ap.add_argument("--p4-baseline", action="store_true",
+                    help="part 4: also the thesis' drag-free lateral estimator, same seeds (the baseline)")
     args = ap.parse_args(argv)
 
     print("1. FailsafeTask cost per call (stand-in runtime, best of 3; baseline: the cores' calls alone)")
@@ -323,7 +344,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.p4_seeds > 0:
             print(f"\n4. [P4] straight flight, UWB cut at x = 0, {args.p4_seeds} seeds per speed "
                   "(P6 vehicle)")
-            bench_p4(args.p4_seeds, tmp, args.workers)
+            bench_p4(args.p4_seeds, tmp, args.workers, bias=args.p4_bias, baseline=args.p4_baseline)
     return 0
 
 

@@ -23,7 +23,13 @@ with θ'[l] the angle history re-propagated from θ̄ (``replay="repropagate"``,
 (the literal (4.22), ``replay="stored"``). Without updates (positioning or data channel lost) only
 (4.17)–(4.20) run.
 
-There is no aerodynamic drag in this estimator (P4 has none, [P4] §4.1).
+P4 has no aerodynamic drag ([P4] §4.1); on a vehicle with rotor drag ([P6] (6.5): a = κ⊥ θ̇Σ v / m) the
+drag-free (4.20) over-predicts the speed while braking and the vehicle over-brakes (measured on the P6 vehicle:
+it ends at about −0.23 v0). With ``params.drag_1_s`` = k_g > 0 [D] (4.20) and (4.22) gain the term::
+
+    v̂_x[k+1] = v̂_x[k] + (c[k] sin θ̂ cos φ̂ − k(c[k]) v̂_x[k]) Δt,   k(c) = k_g sqrt(c / g)
+
+(θ̇Σ ∝ sqrt(c) for equal rotors: the drag rate follows the collective.) ``drag_1_s = 0`` is the thesis.
 
 Runtime: call :meth:`LateralEstimator.propagate` once per failsafe tick (250–800 Hz, ``params.dt_s``) with
 the raw gyro sample (the bias estimate is subtracted inside), the model angular acceleration
@@ -276,9 +282,11 @@ class LateralEstimator:
         gyro = np.asarray(gyro_rad_s, dtype=float)
         # (4.19): Euler integration with the rate of step k
         new_angle = self._angle + self._rate * dt
-        # (4.20) with the (4.16) coupling: v̇_x = c sinθ cosφ, v̇_y = −c sinφ
-        self._vel[0] += collective_m_s2 * math.sin(theta) * math.cos(phi) * dt
-        self._vel[1] += -collective_m_s2 * math.sin(phi) * dt
+        # (4.20) with the (4.16) coupling: v̇_x = c sinθ cosφ, v̇_y = −c sinφ, and the drag term [D]
+        kd = self._drag_rate(collective_m_s2)
+        vx, vy = float(self._vel[0]), float(self._vel[1])
+        self._vel[0] = vx + (collective_m_s2 * math.sin(theta) * math.cos(phi) - kd * vx) * dt
+        self._vel[1] = vy + (-collective_m_s2 * math.sin(phi) - kd * vy) * dt
         # (4.17)-(4.18)
         prior = self._rate + dt * np.asarray(model_accel_rad_s2, dtype=float)
         self._rate = lam * prior + (1.0 - lam) * (gyro[:2] - self.bias_rad_s[:2])
@@ -286,6 +294,13 @@ class LateralEstimator:
         self._yaw += (float(gyro[2]) - float(self.bias_rad_s[2])) * dt
         self._steps_since_update += 1
         return self.estimate
+
+    def _drag_rate(self, collective_m_s2: float) -> float:
+        """k(c) = drag_1_s sqrt(c / g), 1/s (0 without drag or for c ≤ 0)."""
+        k = self.params.drag_1_s
+        if k == 0.0 or collective_m_s2 <= 0.0:
+            return 0.0
+        return k * math.sqrt(collective_m_s2 / self.params.gravity_m_s2)
 
     # -- (4.21)-(4.22)
     # -------------------------------------------------------------------------------------------
@@ -308,8 +323,10 @@ class LateralEstimator:
             else:  # the literal (4.22): the stored angle estimates
                 phi, theta = float(row[_PHI]), float(row[_THETA])
             c = float(row[_C])
-            vel[0] += c * math.sin(theta) * math.cos(phi) * dt  # (4.22)
-            vel[1] += -c * math.sin(phi) * dt
+            kd = self._drag_rate(c)
+            vx, vy = float(vel[0]), float(vel[1])
+            vel[0] = vx + (c * math.sin(theta) * math.cos(phi) - kd * vx) * dt  # (4.22), with the drag term
+            vel[1] = vy + (-c * math.sin(phi) - kd * vy) * dt
             angle += row[_P : _Q + 1] * dt  # (4.21)
         self._angle, self._vel = angle, vel
         self._yaw, self._height = update.yaw_rad, update.height_m

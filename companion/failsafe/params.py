@@ -322,6 +322,9 @@ class LateralEstimatorParams:
         fresh θ̄ before summing (4.22); ``"stored"``: the thesis' literal (4.22) with the stored θ̂[l].
     inertia_xx_kg_m2, inertia_yy_kg_m2 : float — for the model prediction (4.17) from motor forces.
     arm_length_m : float — l in (4.4).
+    drag_1_s : float — [D, beyond the thesis] linear horizontal drag rate of the vehicle at hover collective g,
+        1/s: v̇ = c sin θ cos φ − k v with k = drag_1_s · sqrt(c / g) (the rotor-drag model of [P6] (6.5),
+        a = κ⊥ θ̇Σ v / m, with θ̇Σ ∝ sqrt(c) for equal rotors). 0 = the thesis' drag-free (4.20).
     """
 
     dt_s: float = 1.25e-3
@@ -332,8 +335,11 @@ class LateralEstimatorParams:
     inertia_yy_kg_m2: float = 2.7e-3
     arm_length_m: float = 0.17
     gravity_m_s2: float = GRAVITY_M_S2
+    drag_1_s: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.drag_1_s) and self.drag_1_s >= 0.0):
+            raise ValueError(f"drag_1_s must be a finite rate >= 0 1/s, got {self.drag_1_s}")
         if self.dt_s <= 0:
             raise ValueError(f"dt_s must be > 0 s, got {self.dt_s}")
         if self.delay_steps < 0:

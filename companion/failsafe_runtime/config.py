@@ -21,6 +21,7 @@ optional; the runtime's own loader ignores it)::
     relaxed_hover = "auto"        # "auto": precomputed table if committed for the airframe | "solve" | "off"
     calibration_s = 2.0           # gyro-bias calibration at rest before arming ([P4] §5.2), s
     descent_height = "dead_reckoned"  # crash-landing height: "dead_reckoned" (EKF) | "last_update" ([P4])
+    lateral_drag = true           # the [P4] lateral estimator models the vehicle's rotor drag (false: the thesis)
     airframe = "hummingbird"      # preset of companion.failsafe.params (the P3 Hummingbird) ...
     mass_kg = 0.5                 # ... with these overrides (any MulticopterParams number field)
 
@@ -102,6 +103,8 @@ class FailsafeConfig:
         ``"dead_reckoned"`` (default) — the EKF's dead-reckoned height and vertical speed at the start of the
         descent, as the equivalent height of the descent time with the estimator's vertical drag, × 1.2; the
         descent then also ends at touchdown (estimated height within ``touchdown_margin_m`` of the floor).
+    lateral_drag : bool — the [P4] lateral speed estimate models the vehicle's horizontal rotor drag (κ⊥ of the
+        runtime's vehicle, [P6] (6.5)); false = the thesis' drag-free (4.20).
     airframe : MulticopterParams — the model of the detector and of the relaxed hover (the launcher builds it
         from the simulated airframe; on a real vehicle from the preset and overrides).
     thrust_full_N : float | None — total thrust at SET_ATTITUDE_TARGET thrust = 1, N (None: N · thrust_max_N,
@@ -130,6 +133,7 @@ class FailsafeConfig:
     relaxed_hover: str = "auto"
     calibration_s: float = 2.0
     descent_height: str = "dead_reckoned"
+    lateral_drag: bool = True
     airframe: MulticopterParams = field(default_factory=hummingbird)
     thrust_full_N: float | None = None
     pwm_min_us: int = 1000
@@ -196,7 +200,7 @@ class FailsafeConfig:
                 "ground_timeout_s": self.ground_timeout_s,
                 "ground_action": self.ground_action.value, "propeller_loss": self.propeller_loss,
                 "relaxed_hover": self.relaxed_hover, "calibration_s": self.calibration_s,
-                "descent_height": self.descent_height,
+                "descent_height": self.descent_height, "lateral_drag": self.lateral_drag,
                 "airframe": {"name": af.name, "mass_kg": af.mass_kg, "n_rotors": af.n_rotors,
                              "thrust_max_N": af.thrust_max_N}, "full_thrust_N": self.full_thrust_N}
 
@@ -220,7 +224,7 @@ def failsafe_config_from_mapping(doc: Mapping[str, Any], *, base: FailsafeConfig
         if k not in known:
             raise ConfigError(f"{where}.{k}: unknown key (expected one of {', '.join(sorted(known))})")
     kw: dict[str, Any] = {k: doc[k] for k in doc if k in simple}
-    for k in ("enabled", "propeller_loss"):
+    for k in ("enabled", "propeller_loss", "lateral_drag"):
         if k in kw and not isinstance(kw[k], bool):
             raise ConfigError(f"{where}.{k} = {kw[k]!r}: expected true or false")
     for k in ("pwm_min_us", "pwm_max_us"):

@@ -252,6 +252,11 @@ class FailsafeTask:
         af = self.cfg.airframe  # the estimator's drag model (6.6): vertical drag at hover thrust
         speed_sum = af.n_rotors * math.sqrt(af.mass_kg * af.gravity_m_s2 / (af.n_rotors * af.kappa_f_N_s2))
         self._vertical_drag_1_s = max(0.0, -settings.kappa_par * speed_sum / af.mass_kg)
+        # the [P4] estimator's horizontal drag rate at hover (the vehicle's κ⊥ of (6.5)): a = κ⊥ θ̇Σ v / m
+        drag = max(0.0, -float(getattr(settings, "kappa_perp", 0.0)) * speed_sum / af.mass_kg)
+        if self.cfg.lateral_drag and drag != self._lat_params.drag_1_s:
+            self._lat_params = replace(self._lat_params, drag_1_s=drag)
+            self.lateral = LateralEstimator(self._lat_params, self.lateral.bias_rad_s)
         self._det_every = max(1, round(imu_hz / self.cfg.detector_hz))
         cfg = self.cfg
         cases: frozenset[frozenset[int]] = frozenset()

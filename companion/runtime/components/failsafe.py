@@ -55,6 +55,8 @@ class FailsafeSettings:
     n_rotors: int
     kappa_par: float
     command_timeout_s: float
+    #: the vehicle's horizontal rotor-drag coefficient κ⊥ of [P6] (6.5), N/((rad/s)(m/s)) (≤ 0; 0 = unknown)
+    kappa_perp: float = 0.0
 
 
 class FailsafeHost(Protocol):

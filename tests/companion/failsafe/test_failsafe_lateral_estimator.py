@@ -234,3 +234,47 @@ def test_delay_steps_for_a_rate() -> None:
     assert LateralEstimatorParams.delay_steps_for(0.02625, 800.0) == 21
     with pytest.raises(ValueError, match="rate_hz"):
         LateralEstimatorParams.delay_steps_for(0.01, 0.0)
+
+
+# -- the drag term (beyond the thesis: the P6 vehicle has rotor drag)
+# ----------------------------------------------------------------------
+
+
+def _coast(drag_1_s: float, c: float, seconds: float = 2.0, dt: float = 0.002) -> float:
+    est = LateralEstimator(LateralEstimatorParams(dt_s=dt, delay_steps=5, drag_1_s=drag_1_s))
+    est.reset(OffboardUpdate(2.0, -1.0, 0.0, 0.0, 0.0, 2.0))
+    for _ in range(round(seconds / dt)):
+        est.propagate(np.zeros(3), np.zeros(2), c)
+    e = est.estimate
+    return math.hypot(e.velocity_x_m_s, e.velocity_y_m_s)
+
+
+def test_with_drag_a_level_coast_decays_as_the_vehicle_does_and_without_it_keeps_its_speed() -> None:
+    # level, c = g: the vehicle's speed decays as exp(-k t) with its drag rate k; the thesis' (4.20) keeps it
+    k = 0.35  # 1/s: the P6 vehicle's κ⊥ θ̇Σ / m at hover
+    v0 = math.hypot(2.0, -1.0)
+    assert _coast(k, G) == pytest.approx(v0 * math.exp(-k * 2.0), rel=2e-3)
+    assert _coast(0.0, G) == pytest.approx(v0, rel=1e-12)
+    # the rate follows θ̇Σ ∝ sqrt(c): at c = g/4 half the drag rate
+    assert _coast(k, G / 4) == pytest.approx(v0 * math.exp(-0.5 * k * 2.0), rel=2e-3)
+
+
+def test_the_delay_compensation_replays_the_drag_term() -> None:
+    # an update N steps old, replayed over N stored steps of a level coast, lands on the propagated estimate
+    dt, n = 0.002, 20
+    p = LateralEstimatorParams(dt_s=dt, delay_steps=n, drag_1_s=0.5)
+    a, b = LateralEstimator(p), LateralEstimator(p)
+    u0 = OffboardUpdate(3.0, 0.0, 0.0, 0.0, 0.0, 2.0)
+    a.reset(u0)
+    b.reset(u0)
+    for _ in range(n):
+        a.propagate(np.zeros(3), np.zeros(2), G)
+        b.propagate(np.zeros(3), np.zeros(2), G)
+    b.apply_update(u0, n)  # the same state, N steps old
+    assert b.estimate.velocity_x_m_s == pytest.approx(a.estimate.velocity_x_m_s, rel=1e-12)
+    assert a.estimate.velocity_x_m_s == pytest.approx(3.0 * (1 - 0.5 * dt) ** n, rel=1e-12)
+
+
+def test_a_negative_drag_rate_is_refused() -> None:
+    with pytest.raises(ValueError, match="drag_1_s"):
+        LateralEstimatorParams(drag_1_s=-0.1)

@@ -43,7 +43,12 @@ class Job:
     ground_heartbeats_s: tuple[float, float, float] | None = None  # (start, end, period) of cmd/heartbeat
     max_sim_s: float = 40.0
     fs: dict[str, Any] = field(default_factory=dict)              # FailsafeConfig overrides
+    imu: dict[str, Any] = field(default_factory=dict)             # scenario [imu] overrides (bias model)
 
+
+from companion.failsafe import EmergencyParams  # noqa: E402
+
+BROKEN_EMERGENCY = EmergencyParams(omega_n_rad_s=0.05)
 
 #: the [P4] Sec. 4.11 protocol and the thesis bounds on |v(2 s)|; P3 propeller loss in hover at 2 m
 P4_BOUNDS_M_S = {0.0: 0.3, 1.0: 0.6, 2.0: 1.1, 4.0: 2.0}
@@ -54,6 +59,9 @@ HEARTBEATS = (9.0, 16.0, 0.25)  # ground job: cmd/heartbeat every 0.25 s from 9 
 JOBS = (
     *(Job(f"p4_v{int(v)}", "straight", v, max_sim_s=22.0 if v == 0 else 24.0) for v in P4_BOUNDS_M_S),
     Job("p4_v8", "straight", 8.0, max_sim_s=26.0),
+    # the kinetic-energy check's negative: the emergency controller deliberately broken (ω_n 2 -> 0.05 rad/s:
+    # it barely brakes), so the vehicle reaches the floor still fast
+    Job("p4_v8_broken", "straight", 8.0, max_sim_s=26.0, fs={"emergency": BROKEN_EMERGENCY}),
     Job("p4_bias", "straight", 0.0, gyro_bias_rad_s=(0.0, GYRO_BIAS_RAD_S, 0.0), max_sim_s=22.0),
     Job("p3_single", "hover_p3", rotors=(4,), seed=1, max_sim_s=38.0),
     Job("p3_opposing", "hover_p3", rotors=(2, 4), seed=2, max_sim_s=38.0),
@@ -69,9 +77,23 @@ JOBS = (
 SLOW_SEEDS = (2, 3, 4, 5, 6)
 
 
-def p4_seed_jobs(seeds: tuple[int, ...] = SLOW_SEEDS) -> tuple[Job, ...]:
-    return tuple(Job(f"p4s_v{int(v)}_s{s}", "straight", v, seed=s, max_sim_s=26.0)
-                 for v in (*P4_BOUNDS_M_S, 8.0) for s in seeds)
+def p4_seed_jobs(seeds: tuple[int, ...] = SLOW_SEEDS, *, speeds: tuple[float, ...] = (*P4_BOUNDS_M_S, 8.0),
+                 imu: dict[str, Any] | None = None, fs: dict[str, Any] | None = None) -> tuple[Job, ...]:
+    return tuple(Job(f"p4s_v{int(v)}_s{s}", "straight", v, seed=s, max_sim_s=26.0,
+                     imu=dict(imu or {}), fs=dict(fs or {}))
+                 for v in speeds for s in seeds)
+
+
+#: the scenario IMU bias of the P4 study "with gyro bias on": a constant (removed by the calibration at rest,
+#: [P4] §5.2) plus a random walk the failsafe cannot calibrate (σ 2 mrad/s after 16 s of flight)
+P4_GYRO_BIAS_IMU = {"gyro_bias_rad_s": [0.01, -0.01, 0.005], "gyro_bias_random_walk_rad_s_sqrt_s": 0.0005}
+
+
+def p4_residual_speed(log: Any, info: dict[str, Any]) -> float:
+    """The thesis measure: horizontal truth speed 2 s after the emergency hover starts, m/s."""
+    eh = next(e for e in info["failsafe"]["timeline"] if e["to"] == "emergency_hover")["t_us"]
+    i = min(int(np.searchsorted(log.truth_t_us, eh + 2_000_000)), log.truth_t_us.size - 1)
+    return float(np.hypot(*log.truth_vel_m_s[i, :2]))
 
 
 SLOW_JOBS = (
@@ -131,8 +153,10 @@ def run_job(job: Job, out_dir: str) -> tuple[str, dict[str, Any]]:
 
     if job.kind == "straight":
         _install_plan(job)
-        scenario = embedded_scenario("failsafe_corridor", seed=job.seed, duration_s=job.max_sim_s, overrides={
-            "initial": {"position_m": [straight_start_x(job.v0_m_s), 0.0, 0.0]}})
+        ov: dict[str, Any] = {"initial": {"position_m": [straight_start_x(job.v0_m_s), 0.0, 0.0]}}
+        if job.imu:
+            ov["imu"] = dict(job.imu)
+        scenario = embedded_scenario("failsafe_corridor", seed=job.seed, duration_s=job.max_sim_s, overrides=ov)
     elif job.kind == "hover_p3":
         scenario = embedded_scenario("failsafe_hover_p3", seed=job.seed, duration_s=job.max_sim_s)
     else:
@@ -143,8 +167,9 @@ def run_job(job: Job, out_dir: str) -> tuple[str, dict[str, Any]]:
                                            failsafe_hz=fcfg.rate_hz if job.failsafe else 50.0))
     cfg = runtime_config_for(scenario, base, hover_s=job.max_sim_s)
     hook = FailsafeTask(fcfg) if job.failsafe else None
-    info: dict[str, Any] = {"cut_us": None, "fail_us": None, "contacts": [], "cut_state": None}
-    state = {"n_ev": 0, "next_hb_us": None}
+    info: dict[str, Any] = {"cut_us": None, "fail_us": None, "contacts": [], "cut_state": None,
+                            "contact_vel": None}
+    state: dict[str, Any] = {"n_ev": 0, "next_hb_us": None, "prev_v": None}
 
     def on_step(inst: Any) -> None:
         t = inst.now_us
@@ -153,7 +178,11 @@ def run_job(job: Job, out_dir: str) -> tuple[str, dict[str, Any]]:
             for ev in veh.events[state["n_ev"]:]:
                 if ev.kind in ("touchdown", "crash"):
                     info["contacts"].append((ev.t_us, ev.kind, ev.detail))
+                    if info["cut_us"] is not None and info["contact_vel"] is None:
+                        info["contact_vel"] = state["prev_v"]  # the truth of the last step before the contact
             state["n_ev"] = len(veh.events)
+        if info["cut_us"] is not None and info["contact_vel"] is None:
+            state["prev_v"] = list(map(float, veh.quad.kinematics()[1]))
         if job.kind == "straight" and info["cut_us"] is None:
             p, v, *_ = veh.quad.kinematics()
             due = (p[0] >= 0.0 and p[2] > 1.0 and t > 5e6) if job.v0_m_s > 0 else t >= HOVER_CUT_S * 1e6
@@ -196,6 +225,18 @@ def run_job(job: Job, out_dir: str) -> tuple[str, dict[str, Any]]:
                   for s in rep.scheduler},
     })
     return str(path), info
+
+
+def ke_ratio_at_contact(info: dict[str, Any]) -> float:
+    """Kinetic energy at the first ground contact after the cut over the kinetic energy at the cut: from the
+    truth velocity of the last physics step before the contact (recorded in the physics loop; a log sample
+    after the contact reads the vehicle already stopped). NaN without a contact."""
+    v, cut = info.get("contact_vel"), info.get("cut_state")
+    if v is None or cut is None:
+        return float("nan")
+    v_cut = np.asarray(cut[1], dtype=float)
+    v_hit = np.asarray(v, dtype=float)
+    return float(np.dot(v_hit, v_hit) / np.dot(v_cut, v_cut))
 
 
 def run_jobs(jobs: tuple[Job, ...] | list[Job], out_dir: str, workers: int = 2) -> dict[str, tuple[str, Any]]:

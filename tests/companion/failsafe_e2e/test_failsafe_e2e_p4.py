@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 import pytest
-from failsafe_jobs import GYRO_BIAS_RAD_S, P4_BOUNDS_M_S
+from failsafe_jobs import GYRO_BIAS_RAD_S, P4_BOUNDS_M_S, ke_ratio_at_contact
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
 
@@ -57,7 +57,7 @@ def test_uwb_cut_in_straight_flight_brakes_within_the_thesis_bound_then_lands_an
     speed = math.hypot(v2[0], v2[1])
     assert speed <= P4_BOUNDS_M_S[v0], f"|v(2 s)| = {speed:.2f} m/s from {v0} m/s"
     if v0 >= 2.0:
-        assert v2[0] < 0.0  # the documented overshoot: the final velocity opposes v0 (drag is unmodelled)
+        assert v2[0] < 0.0  # the documented overshoot: the final velocity opposes v0 (less with the drag term)
     # motors off: the kill, then PX4 disarmed on the floor; the crash landing ended near the floor
     assert any(n["kind"] == "kill" for n in info["failsafe"]["notes"])
     assert info["phase"] == "landed"
@@ -72,14 +72,30 @@ def test_uwb_cut_in_straight_flight_brakes_within_the_thesis_bound_then_lands_an
     assert info["failsafe"]["commands"]["set_attitude_target"] >= 0.99 * 500 * (idle["t_us"] - eh["t_us"]) / S
 
 
-def test_from_8_m_s_the_kinetic_energy_at_ground_contact_is_at_most_20_percent(failsafe_flights) -> None:  # noqa: ANN001
-    log, info = failsafe_flights["p4_v8"]
+def _ke_check(info: dict) -> float:
+    """The thesis' 8 m/s criterion: the kinetic energy at the first ground contact over the initial one, from
+    the truth velocity of the last physics step before the contact (a log sample after it reads zero)."""
     _, v_cut = info["cut_state"]
     assert np.linalg.norm(v_cut) == pytest.approx(8.0, abs=0.4)
-    t_contact = next(c[0] for c in info["contacts"] if c[0] > info["cut_us"])
-    _, v_hit = _truth_at(log, t_contact / S - 0.002)  # just before the contact
-    ratio = float(np.dot(v_hit, v_hit) / np.dot(v_cut, v_cut))
-    assert ratio <= 0.20, f"KE at contact {100 * ratio:.0f} % of the initial"
+    contact = next(c for c in info["contacts"] if c[0] > info["cut_us"])
+    v_hit = np.asarray(info["contact_vel"])
+    # the recorded velocity is the contact's: its vertical part is the vehicle's reported impact speed
+    assert -v_hit[2] == pytest.approx(float(contact[2].split()[1]), abs=0.02)
+    return ke_ratio_at_contact(info)
+
+
+def test_from_8_m_s_the_kinetic_energy_at_ground_contact_is_at_most_20_percent(failsafe_flights) -> None:  # noqa: ANN001
+    _, info = failsafe_flights["p4_v8"]
+    ratio = _ke_check(info)
+    assert 0.005 < ratio <= 0.20, f"KE at contact {100 * ratio:.0f} % of the initial"  # > 0: it is read
+
+
+def test_the_kinetic_energy_check_fails_on_a_broken_emergency_controller(failsafe_flights) -> None:  # noqa: ANN001
+    # the same flight with the emergency controller's natural frequency 2 -> 0.05 rad/s: it barely brakes and
+    # the vehicle reaches the floor at nearly its initial speed — the criterion must reject it
+    _, info = failsafe_flights["p4_v8_broken"]
+    ratio = _ke_check(info)
+    assert ratio > 0.5, f"KE at contact {100 * ratio:.0f} % of the initial"
 
 
 def test_a_gyro_bias_injected_at_the_cut_drifts_the_vehicle_as_predicted(failsafe_flights) -> None:  # noqa: ANN001

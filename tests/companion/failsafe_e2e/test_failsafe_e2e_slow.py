@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from failsafe_jobs import P4_BOUNDS_M_S, SLOW_SEEDS, spin_about_n
+from failsafe_jobs import P4_BOUNDS_M_S, SLOW_SEEDS, ke_ratio_at_contact, spin_about_n
 
 from companion.failsafe import failure_table
 
@@ -39,12 +39,10 @@ def test_over_more_seeds_the_mean_speed_after_2_s_stays_within_the_thesis_mean(
 def test_over_more_seeds_from_8_m_s_the_kinetic_energy_at_contact_stays_below_20_percent(
         failsafe_slow_flights) -> None:  # noqa: ANN001
     for s in SLOW_SEEDS:
-        log, info = failsafe_slow_flights[f"p4s_v8_s{s}"]
-        _, v_cut = info["cut_state"]
-        t_contact = next(c[0] for c in info["contacts"] if c[0] > info["cut_us"])
-        i = int(np.searchsorted(log.truth_t_us, t_contact - 2000))
-        v = log.truth_vel_m_s[i]
-        assert np.dot(v, v) / np.dot(v_cut, v_cut) <= 0.20
+        _, info = failsafe_slow_flights[f"p4s_v8_s{s}"]
+        # the truth of the last physics step before the first contact (a log sample after it reads zero)
+        ratio = ke_ratio_at_contact(info)
+        assert 0.0 < ratio <= 0.20, ratio
 
 
 @pytest.mark.parametrize("rotors", [(1,), (2,), (3,), (1, 3)])
