@@ -503,3 +503,55 @@ class PropellerLossParams:
             )
         if not (self.use_esc or self.use_imu):
             raise ValueError("enable at least one of use_esc, use_imu")
+
+
+@dataclass(frozen=True, slots=True)
+class GlrDetectorParams:
+    """The sequential (GLR) propeller-loss detector at vibration-level IMU noise (docs/failsafe.md §3,
+    :class:`companion.failsafe.propeller_loss.GlrPropellerLossDetector`). All values [D]; the thesis leaves
+    detection open ([P3] §5).
+
+    Attributes
+    ----------
+    gyro_sigma_rad_s : tuple of 3 floats — gyro white noise, 1 σ per IMU sample (body x, y, z), rad/s; the
+        default is the P6 thesis IMU ((6.24): variances 0.01 / 0.01 / 0.25 rad²/s²).
+    accel_sigma_m_s2 : tuple of 3 floats — accelerometer white noise, 1 σ per sample, m/s² ((6.25): 9 / 9 / 81);
+        only the z component enters the test.
+    anchor_hz : float — natural frequency of the complementary filter that anchors the integrated rate
+        prediction to the gyro (critically damped, with an angular-acceleration bias state), Hz.
+    window_s : float — the onsets the GLR maximises over span this long before the newest sample, s.
+    false_alarms : float — the expected number of false alarms over ``design_duration_s`` the threshold is
+        derived for (a union bound over samples × onsets × hypotheses; ``glr_threshold``).
+    design_duration_s : float — s.
+    design_rate_hz : float — the IMU rate the threshold is derived for, Hz.
+    min_gain, max_gain : float — the fitted amplitude of the winning signature (1 = the whole predicted thrust
+        of the lost set) must lie in this range (a loss cannot add thrust; rejects gross model errors).
+    esc_hold_s : float — with ESC telemetry: an IMU decision whose rotor's ESC shows nothing while another
+        rotor's ESC is off its prediction is held this long, then taken, s.
+    rearm_s : float — after a detection the test restarts on the remaining propellers after this long (the
+        spin-up is unmodelled), s.
+    """
+
+    gyro_sigma_rad_s: tuple[float, float, float] = (0.1, 0.1, 0.5)
+    accel_sigma_m_s2: tuple[float, float, float] = (3.0, 3.0, 9.0)
+    anchor_hz: float = 1.0
+    window_s: float = 0.15
+    false_alarms: float = 0.01
+    design_duration_s: float = 1800.0
+    design_rate_hz: float = 1000.0
+    min_gain: float = 0.3
+    max_gain: float = 3.0
+    esc_hold_s: float = 0.02
+    rearm_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        sig = (*self.gyro_sigma_rad_s, *self.accel_sigma_m_s2)
+        if len(self.gyro_sigma_rad_s) != 3 or len(self.accel_sigma_m_s2) != 3 or not all(
+                isinstance(s, int | float) and math.isfinite(s) and s > 0 for s in sig):
+            raise ValueError("need three positive finite gyro sigmas (rad/s) and three accelerometer sigmas (m/s^2)")
+        if not (0 < self.anchor_hz <= 50 and 0.005 <= self.window_s <= 2.0 and 0 < self.false_alarms
+                and self.design_duration_s > 0 and self.design_rate_hz > 0):
+            raise ValueError("need anchor_hz in (0, 50] Hz, window_s in [0.005, 2] s, false_alarms > 0, "
+                             "design_duration_s > 0 s, design_rate_hz > 0 Hz")
+        if not 0 < self.min_gain < 1 < self.max_gain or self.esc_hold_s < 0 or self.rearm_s < 0:
+            raise ValueError("need 0 < min_gain < 1 < max_gain, esc_hold_s >= 0 s, rearm_s >= 0 s")

@@ -372,6 +372,7 @@ def fly_propeller_loss(
     fault: str = "propeller",
     second_fail: tuple[float, frozenset[int]] | None = None,
     ref_step_m: tuple[float, np.ndarray] | None = None,
+    detector=None,  # noqa: ANN001  (an object with the PropellerLossDetector call contract; None: that one)
 ) -> FlightLog:
     """Hover under the no-failure LQR ("normal control"), remove ``fail`` at ``t_fail_s``; the detector feeds
     supervisor, which switches the runtime to the relaxed-hover tick holding the position at detection."""
@@ -391,7 +392,7 @@ def fly_propeller_loss(
     control = control or RelaxedHoverParams()
     table = failure_table()
     nominal = table[frozenset()]
-    detector = PropellerLossDetector(params, detector_params)
+    detector = detector if detector is not None else PropellerLossDetector(params, detector_params)
     detector.reset_motor_model(nominal.solution.rotor_speed_rad_s)
     sup_params = SupervisorParams()
     sup = initial_state(0.0)
