@@ -7,8 +7,12 @@ optional; the runtime's own loader ignores it)::
     enabled = true                # the failsafe task (uwb-companion fly --failsafe on|off)
     rate_hz = 500.0               # failsafe tick: supervisor, P4 estimator/controller, P3 motor thrust, Hz
     update_hz = 10.0              # EKF -> onboard lateral estimator "offboard updates" ([P4] 10 Hz), Hz
-    detector_hz = 250.0           # propeller-loss detector rate, Hz (the IMU rate divided by an integer)
-    detector_max_gyro_noise_rad_s = 0.03    # at-rest IMU noise above which the detector is switched off
+    detector_kind = "glr"         # "glr": the sequential test at every IMU sample (docs/failsafe.md §3) |
+                                  # "residual": the signature-match detector (vibration-damped IMUs only)
+    imu_gyro_noise_rad_s = [0.1, 0.1, 0.5]  # the IMU's white noise, 1 sigma per sample (x, y, z), the GLR's
+    imu_accel_noise_m_s2 = [3.0, 3.0, 9.0]  # weights and threshold; default: the P6 thesis IMU (6.24)/(6.25)
+    detector_hz = 250.0           # "residual" detector rate, Hz (the IMU rate divided by an integer)
+    detector_max_gyro_noise_rad_s = 0.03    # "residual": at-rest IMU noise above which it is switched off
     detector_max_accel_noise_m_s2 = 0.3     # (1 sigma per sample, any axis; measured while calibrating)
     uwb_timeout_s = 0.1           # no UWB range for this long = UWB positioning lost, s
     degraded_max_pos_std_m = 0.25 # degraded UWB (anchors out) still flown on while every position sigma is
@@ -31,7 +35,10 @@ Decisions (docs/failsafe.md §6): the tick rate 500 Hz serves both the [P3] per-
 [P4] loop (thesis 800 Hz; PX4's rate loop runs at 500 Hz, faster commands are not taken); the detector runs
 at 250 Hz (every fourth 1 kHz IMU sample: 7 ms median latency in the SITL, as at 1 kHz, a quarter of the
 cost); it is validated for IMU noise up to 0.02 rad/s and 0.1 m/s² and switches itself off above the
-``detector_max_*_noise`` limits measured at rest.
+``detector_max_*_noise`` limits measured at rest. The default ``"glr"`` detector sees every IMU sample and
+weights each axis by the configured noise; it is validated up to twice the P6 noise and switches itself off
+when the noise measured at rest exceeds twice the configured σ on any axis (the threshold's false-alarm rate
+would no longer hold) or twice the P6 figures.
 """
 
 from __future__ import annotations
@@ -49,6 +56,7 @@ from companion.failsafe import (
     RelaxedHoverParams,
     hummingbird,
 )
+from companion.failsafe.params import GlrDetectorParams
 from companion.tomlconfig import ConfigError, read_toml
 
 __all__ = ["FailsafeConfig", "GroundLossAction", "failsafe_config_from_mapping", "load_failsafe_config",
@@ -68,6 +76,9 @@ class GroundLossAction(enum.Enum):
 #: 1000, 500 and 250 Hz with a best-match ratio ≥ 0.84 (threshold 0.5) in hover and the fast rectangle;
 #: no retuning (longer filters, per-axis pre-filters) makes them safe at the P6 noise (docs/failsafe.md §6).
 DETECTOR_DEFAULTS = PropellerLossParams()
+#: The "glr" detector is validated up to twice the P6 IMU noise ((6.24)/(6.25), 1 σ per sample).
+GLR_MAX_GYRO_NOISE_RAD_S = (0.2, 0.2, 1.0)
+GLR_MAX_ACCEL_NOISE_M_S2 = (6.0, 6.0, 18.0)
 
 _PRESETS = {"hummingbird": hummingbird}
 _AIRFRAME_NUMBERS = ("mass_kg", "rotor_inertia_zz_kg_m2", "kappa_f_N_s2", "kappa_tau_N_m_s2", "thrust_min_N",
@@ -119,6 +130,9 @@ class FailsafeConfig:
     enabled: bool = True
     rate_hz: float = 500.0
     update_hz: float = 10.0
+    detector_kind: str = "glr"
+    imu_gyro_noise_rad_s: tuple[float, float, float] = (0.1, 0.1, 0.5)
+    imu_accel_noise_m_s2: tuple[float, float, float] = (3.0, 3.0, 9.0)
     detector_hz: float = 250.0
     detector_max_gyro_noise_rad_s: float = 0.03
     detector_max_accel_noise_m_s2: float = 0.3
@@ -144,6 +158,7 @@ class FailsafeConfig:
     emergency: EmergencyParams = field(default_factory=EmergencyParams)
     relaxed: RelaxedHoverParams = field(default_factory=RelaxedHoverParams)
     detector: PropellerLossParams = field(default_factory=lambda: DETECTOR_DEFAULTS)
+    glr: GlrDetectorParams = field(default_factory=GlrDetectorParams)
 
     def __post_init__(self) -> None:
         w = "failsafe."
@@ -167,6 +182,14 @@ class FailsafeConfig:
         _check(w + "touchdown_margin_m", self.touchdown_margin_m, "a height in m", 0.0, 1.0)
         _check(w + "relaxed_landing_speed_m_s", self.relaxed_landing_speed_m_s, "a speed in m/s", 0.05, 3.0)
         _check(w + "airborne_holdoff_s", self.airborne_holdoff_s, "a time in s", 0.0, 10.0)
+        if self.detector_kind not in ("glr", "residual"):
+            raise ConfigError(f"{w}detector_kind = {self.detector_kind!r}: expected 'glr' or 'residual'")
+        for key, lo_hi in (("imu_gyro_noise_rad_s", "rad/s"), ("imu_accel_noise_m_s2", "m/s^2")):
+            v = getattr(self, key)
+            if not isinstance(v, tuple | list) or len(v) != 3 or not all(
+                    not isinstance(x, bool) and isinstance(x, int | float) and math.isfinite(x) and 0 < x <= 1000
+                    for x in v):
+                raise ConfigError(f"{w}{key} = {v!r}: expected three positive noise sigmas in {lo_hi} (x, y, z)")
         if self.descent_height not in ("dead_reckoned", "last_update"):
             raise ConfigError(f"{w}descent_height = {self.descent_height!r}: expected 'dead_reckoned' or "
                               "'last_update'")
@@ -191,7 +214,8 @@ class FailsafeConfig:
         """JSON-able summary (for the flight log's metadata)."""
         af = self.airframe
         return {"enabled": self.enabled, "rate_hz": self.rate_hz, "update_hz": self.update_hz,
-                "detector_hz": self.detector_hz,
+                "detector_hz": self.detector_hz, "detector_kind": self.detector_kind,
+                "imu_noise": [list(self.imu_gyro_noise_rad_s), list(self.imu_accel_noise_m_s2)],
                 "detector_max_noise": [self.detector_max_gyro_noise_rad_s,
                                        self.detector_max_accel_noise_m_s2],
                 "uwb_timeout_s": self.uwb_timeout_s,
@@ -218,12 +242,15 @@ def failsafe_config_from_mapping(doc: Mapping[str, Any], *, base: FailsafeConfig
     if not isinstance(doc, Mapping):
         raise ConfigError(f"{where} = {doc!r}: expected a table [{where}]")
     simple = {f.name for f in fields(FailsafeConfig)} - {"airframe", "emergency", "relaxed", "detector",
-                                                         "ground_action"}
+                                                         "ground_action", "glr"}
     known = simple | {"ground_action", "airframe", *_AIRFRAME_NUMBERS}
     for k in doc:
         if k not in known:
             raise ConfigError(f"{where}.{k}: unknown key (expected one of {', '.join(sorted(known))})")
     kw: dict[str, Any] = {k: doc[k] for k in doc if k in simple}
+    for k in ("imu_gyro_noise_rad_s", "imu_accel_noise_m_s2"):
+        if k in kw and isinstance(kw[k], list):
+            kw[k] = tuple(kw[k])
     for k in ("enabled", "propeller_loss", "lateral_drag"):
         if k in kw and not isinstance(kw[k], bool):
             raise ConfigError(f"{where}.{k} = {kw[k]!r}: expected true or false")

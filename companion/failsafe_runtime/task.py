@@ -79,11 +79,17 @@ from companion.failsafe import (
     relaxed_hover_tick,
     supervisor_step,
 )
+from companion.failsafe.propeller_loss import GlrPropellerLossDetector
 from companion.failsafe.supervisor import SupervisorActions
 from companion.failsafe.tables import FailureCase
 from companion.failsafe_runtime.actuators import ActuatorTap, MotorModel
 from companion.failsafe_runtime.calibration import HoverThrustCalibrator
-from companion.failsafe_runtime.config import FailsafeConfig, GroundLossAction
+from companion.failsafe_runtime.config import (
+    GLR_MAX_ACCEL_NOISE_M_S2,
+    GLR_MAX_GYRO_NOISE_RAD_S,
+    FailsafeConfig,
+    GroundLossAction,
+)
 from companion.failsafe_runtime.ground import GroundCommandWatchdog
 from companion.failsafe_runtime.timeline import Timeline, failsafe_record, severity_of
 from companion.link.messages import LinkState
@@ -178,7 +184,7 @@ class FailsafeTask:
         self._sup_params = SupervisorParams(command_timeout_s=cfg.ground_timeout_s,
                                             data_timeout_s=cfg.data_timeout_s,
                                             relaxed_hover_cases=frozenset())
-        self.detector: PropellerLossDetector | None = None
+        self.detector: PropellerLossDetector | GlrPropellerLossDetector | None = None
         self._det_every = 1
         self._det_count = 0
         self._det_prev_t_us: int | None = None
@@ -257,7 +263,8 @@ class FailsafeTask:
         if self.cfg.lateral_drag and drag != self._lat_params.drag_1_s:
             self._lat_params = replace(self._lat_params, drag_1_s=drag)
             self.lateral = LateralEstimator(self._lat_params, self.lateral.bias_rad_s)
-        self._det_every = max(1, round(imu_hz / self.cfg.detector_hz))
+        glr = self.cfg.detector_kind == "glr"
+        self._det_every = 1 if glr else max(1, round(imu_hz / self.cfg.detector_hz))  # the GLR: every sample
         cfg = self.cfg
         cases: frozenset[frozenset[int]] = frozenset()
         table_note = "relaxed hover off"
@@ -275,7 +282,13 @@ class FailsafeTask:
                               "failsafe.relaxed_hover = 'solve' computes one at start-up")
         self._sup_params = replace(self._sup_params, relaxed_hover_cases=cases)
         if cfg.propeller_loss:
-            self.detector = PropellerLossDetector(cfg.airframe, cfg.detector)
+            if glr:  # noise weights from the configuration (the P6 thesis IMU by default), not the scenario
+                gp = replace(cfg.glr, gyro_sigma_rad_s=tuple(map(float, cfg.imu_gyro_noise_rad_s)),
+                             accel_sigma_m_s2=tuple(map(float, cfg.imu_accel_noise_m_s2)),
+                             design_rate_hz=float(imu_hz))
+                self.detector = GlrPropellerLossDetector(cfg.airframe, gp, cfg.detector)
+            else:
+                self.detector = PropellerLossDetector(cfg.airframe, cfg.detector)
         self._event(Severity.INFO if self._table is not None or not cfg.propeller_loss else Severity.WARNING,
                     f"failsafe armed: {cfg.rate_hz:g} Hz, EKF updates {cfg.update_hz:g} Hz, detector "
                     f"{imu_hz / self._det_every:g} Hz" + ("" if cfg.propeller_loss else " (off)")
@@ -436,15 +449,22 @@ class FailsafeTask:
             sd = np.sqrt(np.maximum(self._imu_sq / n - mean * mean, 0.0))
             self.imu_noise = tuple(float(x) for x in sd)
             cfg = self.cfg
-            if self.detector is not None and (max(sd[:3]) > cfg.detector_max_gyro_noise_rad_s
-                                              or max(sd[3:]) > cfg.detector_max_accel_noise_m_s2):
+            if cfg.detector_kind == "glr":  # validated up to 2x the configured sigma and 2x the P6 noise
+                lim = np.minimum(2.0 * np.concatenate((cfg.imu_gyro_noise_rad_s, cfg.imu_accel_noise_m_s2)),
+                                 np.concatenate((GLR_MAX_GYRO_NOISE_RAD_S, GLR_MAX_ACCEL_NOISE_M_S2)))
+                too_noisy = bool(np.any(sd > lim))
+                lim_g, lim_a = float(max(lim[:3])), float(max(lim[3:]))
+            else:
+                too_noisy = bool(max(sd[:3]) > cfg.detector_max_gyro_noise_rad_s
+                                 or max(sd[3:]) > cfg.detector_max_accel_noise_m_s2)
+                lim_g, lim_a = cfg.detector_max_gyro_noise_rad_s, cfg.detector_max_accel_noise_m_s2
+            if self.detector is not None and too_noisy:
                 self.detector = None
                 self._event(Severity.WARNING,
                             "failsafe: propeller-loss detector off: IMU noise at rest gyro "
                             f"{max(sd[:3]):.3f} rad/s, accelerometer {max(sd[3:]):.2f} m/s² (1 sigma per "
                             "sample) "
-                            f"exceeds its validated range ({cfg.detector_max_gyro_noise_rad_s:g} rad/s, "
-                            f"{cfg.detector_max_accel_noise_m_s2:g} m/s²)")
+                            f"exceeds its validated range ({lim_g:g} rad/s, {lim_a:g} m/s²)")
                 self.timeline.note(0, "detector_off", "IMU noise", gyro_sd=float(max(sd[:3])),
                                    accel_sd=float(max(sd[3:])))
             self._meta()

@@ -382,15 +382,34 @@ def test_without_a_committed_table_any_detected_loss_cuts_the_motors() -> None:
 
 
 def test_the_detector_switches_itself_off_when_the_imu_is_noisier_than_validated() -> None:
-    noisy = Rig(quiet_imu=False)
+    # the signature-match ("residual") detector: validated to 0.02 rad/s, off at 0.1 rad/s
+    residual = FailsafeConfig(detector_kind="residual")
+    noisy = Rig(residual, quiet_imu=False)
     noisy.run(1.0, armed=False, in_air=False)
     noisy.run(0.01)
     assert noisy.fs.detector is None and any("detector off" in t for t in noisy.texts())
     assert noisy.fs.imu_noise is not None and noisy.fs.imu_noise[0] == pytest.approx(0.1, rel=0.1)
-    quiet = Rig()
+    quiet = Rig(residual)
     quiet.run(1.0, armed=False, in_air=False)
     quiet.run(0.01)
     assert quiet.fs.detector is not None and quiet.fs.imu_noise[0] == 0.0  # type: ignore[index]
+
+
+def test_the_glr_detector_runs_at_every_sample_at_the_p6_noise_and_is_off_beyond_twice_its_configured_noise(
+) -> None:
+    from companion.failsafe.propeller_loss import GlrPropellerLossDetector
+
+    p6 = Rig(quiet_imu=False)  # 0.1 rad/s at rest: the P6 roll/pitch figure the default configuration states
+    p6.run(1.0, armed=False, in_air=False)
+    p6.run(0.01)
+    assert isinstance(p6.fs.detector, GlrPropellerLossDetector) and p6.fs._det_every == 1
+    assert not any("detector off" in t for t in p6.texts())
+    # a configuration claiming a 0.02 rad/s gyro: 0.1 measured is > 2x the stated noise, the threshold's
+    # false-alarm rate would not hold: off, with the reason
+    claimed = Rig(FailsafeConfig(imu_gyro_noise_rad_s=(0.02, 0.02, 0.02)), quiet_imu=False)
+    claimed.run(1.0, armed=False, in_air=False)
+    claimed.run(0.01)
+    assert claimed.fs.detector is None and any("detector off" in t for t in claimed.texts())
 
 
 # ------------------------------------------------------------------------------ timeline and telemetry
