@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["LineMotion"]
+__all__ = ["LineMotion", "WaypointMotion", "max_speed_from_distance", "max_speed_in_turn"]
 
 Vec3 = tuple[float, float, float]
 
@@ -62,3 +62,83 @@ class LineMotion:
 
     def done(self, now_us: int) -> bool:
         return (now_us - self.t0_us) * 1e-6 >= self.duration_s
+
+
+def max_speed_from_distance(jerk_m_s3: float, acc_m_s2: float, distance_m: float, final_speed_m_s: float) -> float:
+    """The highest speed from which a jerk- and acceleration-limited brake still ends at ``final_speed_m_s`` after
+    ``distance_m`` (PX4 v1.16 ``math::trajectory::computeMaxSpeedFromDistance``, re-derived): the root of
+    v² + (4 a²/j) v − (2 a d + v_f²) = 0."""
+    b = 4.0 * acc_m_s2 * acc_m_s2 / max(jerk_m_s3, 1e-3)
+    c = -2.0 * acc_m_s2 * max(distance_m, 0.0) - final_speed_m_s * final_speed_m_s
+    return 0.5 * (-b + math.sqrt(b * b - 4.0 * c))
+
+
+def max_speed_in_turn(turn_rad: float, acc_m_s2: float, acceptance_m: float) -> float:
+    """Speed through a waypoint whose legs meet at ``turn_rad`` (0: straight on, π: reverse), PX4 v1.16
+    ``computeMaxSpeedInWaypoint``: sqrt(a d tan(α/2)) with α = π − turn the angle between the legs."""
+    alpha = min(max(math.pi - turn_rad, 0.0), math.pi - 1e-6)
+    return math.sqrt(max(acc_m_s2 * acceptance_m * math.tan(alpha / 2.0), 0.0))
+
+
+#: the leg counts as flown when the reference is this close to its end (the vehicle's acceptance radius decides
+#: when the waypoint is reached)
+WAYPOINT_DONE_M = 0.1
+
+
+class WaypointMotion:
+    """PX4 v1.16's auto-mode leg (``FlightTaskAuto`` + ``PositionSmoothing`` + ``VelocitySmoothing``, re-derived):
+    a jerk-limited (``jerk_m_s3`` = MPC_JERK_AUTO, ``acc_m_s2`` = MPC_ACC_HOR) reference along the straight line
+    whose target speed is the cruise speed capped by the speed from which it can still brake to ``exit_m_s`` at
+    the end (`max_speed_from_distance`). While the vehicle lags the reference by ``err_max_m`` (MPC_XY_ERR_MAX)
+    the reference's time runs slower, 1 − lag / err_max, as PX4's time stretch. ``v0_m_s``: the speed along the
+    line at the start (Hold's braking). Same interface as `LineMotion`
+    (``at``, ``done``); stateful: ``at`` integrates from the previous call in 10 ms steps."""
+
+    STEP_US = 10_000
+
+    def __init__(self, start_m: Vec3, end_m: Vec3, speed_m_s: float, acc_m_s2: float, jerk_m_s3: float,
+                 t0_us: int, exit_m_s: float = 0.0, err_max_m: float = 0.0, v0_m_s: float = 0.0) -> None:
+        self.start_m, self.end_m, self.t0_us = start_m, end_m, t0_us
+        self.speed_m_s = max(speed_m_s, 1e-3)
+        self.acc_m_s2, self.jerk_m_s3 = max(acc_m_s2, 1e-3), max(jerk_m_s3, 1e-3)
+        self.exit_m_s = min(max(exit_m_s, 0.0), self.speed_m_s)
+        self.err_max_m = err_max_m
+        self.length_m = math.dist(start_m, end_m)
+        self._u = tuple((e - s) / self.length_m for s, e in zip(start_m, end_m, strict=True)) \
+            if self.length_m > 1e-9 else (0.0, 0.0, 0.0)
+        self._t_us = t0_us
+        self.s_m = self.a_m_s2 = 0.0
+        self.v_m_s = max(v0_m_s, 0.0) if self.length_m > 1e-9 else 0.0  # along the line (braking onto a point)
+
+    def _step(self, dt_s: float) -> None:
+        rem = self.length_m - self.s_m
+        v_t = min(self.speed_m_s, max_speed_from_distance(self.jerk_m_s3, self.acc_m_s2, rem, self.exit_m_s))
+        dv = v_t - self.v_m_s
+        # the acceleration that reaches v_t with zero acceleration under the jerk limit, then jerk-limited
+        a_des = math.copysign(min(self.acc_m_s2, math.sqrt(2.0 * self.jerk_m_s3 * abs(dv))), dv)
+        da = self.jerk_m_s3 * dt_s
+        self.a_m_s2 += min(max(a_des - self.a_m_s2, -da), da)
+        v_new = max(self.v_m_s + self.a_m_s2 * dt_s, 0.0)
+        self.s_m = min(self.s_m + 0.5 * (self.v_m_s + v_new) * dt_s, self.length_m)
+        self.v_m_s = v_new
+        if self.s_m >= self.length_m:
+            self.v_m_s = self.a_m_s2 = 0.0
+
+    def at(self, now_us: int, vehicle_m: Vec3 | None = None) -> tuple[Vec3, Vec3, Vec3]:
+        stretch = 1.0
+        if vehicle_m is not None and self.err_max_m > 0.0 and self.length_m > 1e-9:
+            ref = tuple(p + self.s_m * ui for p, ui in zip(self.start_m, self._u, strict=True))
+            lag = sum((r - q) * ui for r, q, ui in zip(ref, vehicle_m, self._u, strict=True))  # vehicle behind: > 0
+            err = math.hypot(ref[0] - vehicle_m[0], ref[1] - vehicle_m[1])
+            if lag >= 0.0:
+                stretch = 1.0 - min(max(err / self.err_max_m, 0.0), 1.0)
+        while self._t_us + self.STEP_US <= now_us:
+            self._t_us += self.STEP_US
+            if self.length_m > 1e-9:
+                self._step(self.STEP_US * 1e-6 * stretch)
+        pos = tuple(p + self.s_m * ui for p, ui in zip(self.start_m, self._u, strict=True))
+        return (pos, tuple(self.v_m_s * ui for ui in self._u),  # type: ignore[return-value]
+                tuple(self.a_m_s2 * ui for ui in self._u))
+
+    def done(self, now_us: int) -> bool:  # noqa: ARG002 - LineMotion's interface
+        return self.length_m - self.s_m <= WAYPOINT_DONE_M

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 
 from sitl.fc.control import TrajectorySetpoint
 from sitl.fc.estimator import NavEstimate
-from sitl.fc.motion import LineMotion
+from sitl.fc.motion import LineMotion, WaypointMotion, max_speed_in_turn
 from uwbproto import frames
 from uwbproto.frames import LocalProjection
 from uwbproto.mavlink import MavSeverity
@@ -89,7 +89,7 @@ class _RtlPlan:
 class _MissionState:
     targets: list[MissionTarget] = field(default_factory=list)
     index: int = 0
-    motion: LineMotion | None = None
+    motion: LineMotion | WaypointMotion | None = None
     arrived_us: int | None = None
     reached_seq: int = -1
     reached_count: int = 0
@@ -119,6 +119,10 @@ class Navigator:
         self.mission = _MissionState()
         self.mission_items: tuple = ()
         self.speed_override_m_s: float = NAN
+        #: mission legs follow PX4 v1.16's jerk-limited auto trajectory (`WaypointMotion`); False: `LineMotion`
+        self.jerk_limited_legs = True
+        #: Hold entered while moving brakes onto PX4's braking stop point (`enter_hold_braking`)
+        self.brake_on_hold = True
 
     # ------------------------------------------------------------------------------------------ requests --
     def set_home(self, home_m: Vec3) -> None:
@@ -151,6 +155,24 @@ class Navigator:
         self.hold_m = est.position_m
         self.hold_yaw = est.yaw_rad
         self.motion = None
+
+    def enter_hold_braking(self, est: NavEstimate, now_us: int) -> None:
+        """Hold (AUTO.LOITER) entered in the air: PX4 v1.16 loiters at the braking stop point
+        (``Navigator::calculate_breaking_stop``: v (v / (2 MPC_ACC_HOR) + 0.6 MPC_JERK_AUTO / MPC_JERK_AUTO) ahead
+        along the course) and brakes onto it with the auto trajectory, so a vehicle flying at 1 m/s stops about
+        0.77 m further on within about 1 s; with ``brake_on_hold`` False it holds where it is."""
+        self.enter_hold(est)
+        vx, vy = est.velocity_m_s[0], est.velocity_m_s[1]
+        v = math.hypot(vx, vy)
+        if not self.brake_on_hold or v < 0.2:
+            return
+        P = self.param
+        acc, jerk = P("MPC_ACC_HOR"), P("MPC_JERK_AUTO")
+        d = v * (v / (2.0 * acc) + 0.6)  # 0.6 jerk / jerk: PX4's accel_delay_max = 0.6 MPC_JERK_AUTO
+        p = est.position_m
+        stop = (p[0] + d * vx / v, p[1] + d * vy / v, p[2])
+        self.hold_m = stop
+        self.motion = WaypointMotion(p, stop, max(P("MPC_XY_CRUISE"), v), acc, jerk, now_us, v0_m_s=v)
 
     def enter_land(self, est: NavEstimate) -> None:
         self._land_xy = (est.position_m[0], est.position_m[1])
@@ -235,6 +257,30 @@ class Navigator:
                 else math.inf)
         acc = self.param("MPC_ACC_HOR") if horiz >= abs(vert) else self.param("MPC_ACC_UP_MAX")
         return LineMotion(start, end, v, acc, now_us)
+
+    def _leg_to(self, start: Vec3, tgt: MissionTarget, nxt: MissionTarget | None, now_us: int,
+                speed: float | None) -> LineMotion | WaypointMotion:
+        """A mission leg. Mostly horizontal legs follow PX4 v1.16's auto trajectory (`WaypointMotion`: jerk
+        MPC_JERK_AUTO, acceleration MPC_ACC_HOR, the speed limit from the distance to the waypoint and the speed
+        through it, time stretch at MPC_XY_ERR_MAX); with ``jerk_limited_legs`` False the acceleration-limited line of
+        `LineMotion` (the emulation before), as mostly vertical legs always are."""
+        P = self.param
+        end = tgt.position_m
+        horiz = math.hypot(end[0] - start[0], end[1] - start[1])
+        if horiz < abs(end[2] - start[2]) or not self.jerk_limited_legs:
+            return self._line_to(start, end, now_us, speed)
+        line = self._line_to(start, end, now_us, speed)  # the speed along the line within both limits
+        exit_m_s = 0.0
+        if nxt is not None and tgt.hold_s <= 0.0 and nxt.command == NAV_WAYPOINT and \
+                abs(nxt.position_m[2] - end[2]) < P("NAV_MC_ALT_RAD"):
+            a = (end[0] - start[0], end[1] - start[1])
+            b = (nxt.position_m[0] - end[0], nxt.position_m[1] - end[1])
+            nb = math.hypot(*b)
+            if nb > tgt.acceptance_m:
+                turn = math.acos(max(-1.0, min(1.0, (a[0] * b[0] + a[1] * b[1]) / (horiz * nb))))
+                exit_m_s = max_speed_in_turn(turn, P("MPC_XY_TRAJ_P") * P("MPC_ACC_HOR"), tgt.acceptance_m)
+        return WaypointMotion(start, end, line.speed_m_s, P("MPC_ACC_HOR"), P("MPC_JERK_AUTO"), now_us,
+                              exit_m_s=exit_m_s, err_max_m=P("MPC_XY_ERR_MAX"))
 
     def _land_speed(self, height_m: float) -> float:
         P = self.param
@@ -370,10 +416,12 @@ class Navigator:
             start = m.targets[m.index - 1].position_m if m.index > 0 else est.position_m
             if math.dist(start, est.position_m) > 2 * tgt.acceptance_m:
                 start = est.position_m
-            m.motion = self._line_to(start, tgt.position_m, now_us, speed)
+            m.motion = self._leg_to(start, tgt, m.targets[m.index + 1] if m.index + 1 < len(m.targets) else None,
+                                    now_us, speed)
             if math.isfinite(tgt.yaw_rad):
                 self.hold_yaw = tgt.yaw_rad
-        pos, vel, acc = m.motion.at(now_us)
+        pos, vel, acc = m.motion.at(now_us, est.position_m) if isinstance(m.motion, WaypointMotion) \
+            else m.motion.at(now_us)
         horiz = math.hypot(est.position_m[0] - tgt.position_m[0], est.position_m[1] - tgt.position_m[1])
         vert = abs(est.position_m[2] - tgt.position_m[2])
         if tgt.command == NAV_TAKEOFF:

@@ -455,7 +455,7 @@ class FlightStack:
 
     def _on_mode_entry(self, mode, est: NavEstimate) -> None:  # noqa: ANN001
         if mode == HOLD:
-            self.nav.enter_hold(est)
+            self.nav.enter_hold_braking(est, self.now_us)
         elif mode == LAND:
             self.nav.reset_land()
             self.nav.enter_land(est)
