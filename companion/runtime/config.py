@@ -210,15 +210,23 @@ class LinkSettings:
 
 @dataclass(frozen=True, slots=True)
 class EstimatorSettings:
-    """Which filter and how it starts."""
+    """Which filter, which tuning and how it starts.
+
+    ``profile``: ``"reported"`` (default) takes each range's noise from the 1-sigma the radio reports
+    (UWB_RANGE.range_std_m, floored), so the covariance is consistent with the actual error; ``"thesis"`` is the
+    tuning of Mueller's thesis ([P6] §6: sigma 0.25 m for every range, a covariance 3-5x pessimistic against
+    the emulated radio). See docs/estimation.md.
+    """
 
     filter: str = "ekf"
     mode: str = "B"
     yaw_prior_rad: float = 0.0
+    profile: str = "reported"
 
     def __post_init__(self) -> None:
         _choice("estimator.filter", self.filter, ("ekf", "ukfa"))
         _choice("estimator.mode", self.mode, ("A", "B"))
+        _choice("estimator.profile", self.profile, ("reported", "thesis"))
         _fnum(self, "estimator.", "yaw_prior_rad", "an angle in rad", -2 * math.pi, 2 * math.pi)
 
 

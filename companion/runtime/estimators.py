@@ -18,6 +18,7 @@ from numpy.typing import ArrayLike
 
 from companion.estimation import Ekf, EkfParams, EstimatorConfig, InitParams, Mode, VehicleParams
 from companion.estimation.estimator import Estimate, Phase
+from companion.estimation.params import ekf_profile
 from companion.estimation.supervisor import HealthSummary
 from companion.runtime.config import RuntimeConfig
 
@@ -61,7 +62,7 @@ def estimator_config(cfg: RuntimeConfig) -> EstimatorConfig:
     v = cfg.vehicle
     vehicle = VehicleParams(mass_kg=v.mass_kg, kappa_f_N_s2=v.kappa_f_N_s2, kappa_perp=v.kappa_perp,
                             kappa_par=v.kappa_par, n_rotors=v.n_rotors)
-    ekf = EkfParams(mode=Mode(cfg.estimator.mode), vehicle=vehicle)
+    ekf = ekf_profile(cfg.estimator.profile, mode=Mode(cfg.estimator.mode), vehicle=vehicle)
     init = InitParams(yaw_prior_rad=cfg.estimator.yaw_prior_rad)
     return EstimatorConfig(ekf=ekf, init=init, anchors_W_m=[a.position_m for a in cfg.anchors])
 
