@@ -517,8 +517,13 @@ class GlrDetectorParams:
         default is the P6 thesis IMU ((6.24): variances 0.01 / 0.01 / 0.25 rad²/s²).
     accel_sigma_m_s2 : tuple of 3 floats — accelerometer white noise, 1 σ per sample, m/s² ((6.25): 9 / 9 / 81);
         only the z component enters the test.
-    anchor_hz : float — natural frequency of the complementary filter that anchors the integrated rate
-        prediction to the gyro (critically damped, with an angular-acceleration bias state), Hz.
+    anchor_hz : float — natural frequency of the complementary filter that anchors the integrated roll and
+        pitch rate prediction to the gyro (critically damped, with an angular-acceleration bias state), Hz.
+        10 Hz: PX4's jittering commands (``command_tau_s``) leave a slow roll/pitch model error that a 1 Hz
+        anchor lets wander to 0.4 rad/s on take-off (Λ 6 000 against h ≈ 23); 10 Hz keeps it at 0.11 rad/s.
+    anchor_slow_hz : float — the same for the yaw rate and the z specific force (their residuals stay at the
+        noise level with 1 Hz; the slow anchor keeps the yaw ramp and thrust step that isolate opposing pairs),
+        Hz.
     window_s : float — the onsets the GLR maximises over span this long before the newest sample, s.
     false_alarms : float — the expected number of false alarms over ``design_duration_s`` the threshold is
         derived for (a union bound over samples × onsets × hypotheses; ``glr_threshold``).
@@ -528,30 +533,44 @@ class GlrDetectorParams:
         of the lost set) must lie in this range (a loss cannot add thrust; rejects gross model errors).
     esc_hold_s : float — with ESC telemetry: an IMU decision whose rotor's ESC shows nothing while another
         rotor's ESC is off its prediction is held this long, then taken, s.
-    rearm_s : float — after a detection the test restarts on the remaining propellers after this long (the
-        spin-up is unmodelled), s.
+    rearm_s : float — the test starts this long after take-off (ground effect, the climb's transients) and
+        restarts on the remaining propellers this long after a detection (the spin-up is unmodelled), s.
+    opposing_pairs : bool — also test the opposing pairs (moments cancel on roll/pitch: only the yaw ramp and
+        the thrust step carry them). Off by default: in the closed-loop SITL at the P6 noise their statistics
+        false-alarmed (Λ 25–64 against h ≈ 23, on take-off and in hover at 2 m) from the slow thrust/yaw model
+        error (ground effect, PX4's hover thrust, the commands' average); noise-free plants isolate them.
+    command_tau_s : float — time constant of the commanded speeds' average the rate prediction uses (instead of
+        the motor lag), s. The commands come from SERVO_OUTPUT_RAW snapshots (50 Hz in the SITL) of PX4's
+        mixer output, which at the P6 gyro noise jitters by σ ≈ 80 rad/s per rotor (the rate loop's reaction
+        to the noise): predicted from a snapshot the rate residual wanders by 0.6 rad/s (6× the noise) and the
+        test false-alarms on take-off; the 0.2 s average leaves 0.11 rad/s (measured on a recorded take-off).
     """
 
     gyro_sigma_rad_s: tuple[float, float, float] = (0.1, 0.1, 0.5)
     accel_sigma_m_s2: tuple[float, float, float] = (3.0, 3.0, 9.0)
-    anchor_hz: float = 1.0
+    anchor_hz: float = 10.0
+    anchor_slow_hz: float = 1.0
     window_s: float = 0.15
     false_alarms: float = 0.01
     design_duration_s: float = 1800.0
     design_rate_hz: float = 1000.0
-    min_gain: float = 0.3
+    min_gain: float = 0.5
     max_gain: float = 3.0
     esc_hold_s: float = 0.02
-    rearm_s: float = 1.0
+    rearm_s: float = 2.0
+    opposing_pairs: bool = False
+    command_tau_s: float = 0.2
 
     def __post_init__(self) -> None:
         sig = (*self.gyro_sigma_rad_s, *self.accel_sigma_m_s2)
         if len(self.gyro_sigma_rad_s) != 3 or len(self.accel_sigma_m_s2) != 3 or not all(
                 isinstance(s, int | float) and math.isfinite(s) and s > 0 for s in sig):
             raise ValueError("need three positive finite gyro sigmas (rad/s) and three accelerometer sigmas (m/s^2)")
-        if not (0 < self.anchor_hz <= 50 and 0.005 <= self.window_s <= 2.0 and 0 < self.false_alarms
-                and self.design_duration_s > 0 and self.design_rate_hz > 0):
+        if not (0 < self.anchor_hz <= 50 and 0 < self.anchor_slow_hz <= 50 and 0.005 <= self.window_s <= 2.0
+                and 0 < self.false_alarms and self.design_duration_s > 0 and self.design_rate_hz > 0):
             raise ValueError("need anchor_hz in (0, 50] Hz, window_s in [0.005, 2] s, false_alarms > 0, "
                              "design_duration_s > 0 s, design_rate_hz > 0 Hz")
-        if not 0 < self.min_gain < 1 < self.max_gain or self.esc_hold_s < 0 or self.rearm_s < 0:
-            raise ValueError("need 0 < min_gain < 1 < max_gain, esc_hold_s >= 0 s, rearm_s >= 0 s")
+        if not 0 < self.min_gain < 1 < self.max_gain or self.esc_hold_s < 0 or self.rearm_s < 0 \
+                or not 0 < self.command_tau_s <= 5.0:
+            raise ValueError("need 0 < min_gain < 1 < max_gain, esc_hold_s >= 0 s, rearm_s >= 0 s, "
+                             "command_tau_s in (0, 5] s")

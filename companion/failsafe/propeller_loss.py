@@ -256,11 +256,13 @@ class GlrPropellerLossDetector:
     **Residual** (every IMU sample). The commanded speeds pass the motor lag (τ_motor, as in
     :class:`PropellerLossDetector`) to the predicted forces ``f̂_i`` and (3.3) to the predicted angular
     acceleration ``ω̇̂``. The predicted rate integrates it and is anchored to the gyro by a critically damped
-    complementary filter with an angular-acceleration bias state (natural frequency ``anchor_hz``)::
+    complementary filter with an angular-acceleration bias state (natural frequency ω_n: ``anchor_hz`` on roll
+    and pitch, ``anchor_slow_hz`` on yaw)::
 
         ω̂⁻_k = ω̂_{k−1} + Δt (ω̇̂_{k−1} + b),   e_k = ω_k − ω̂⁻_k,   ω̂_k = ω̂⁻_k + 2ω_n Δt e_k,  b += ω_n² Δt e_k
 
-    and the z specific force residual ``e_a = a_z − Σ f̂ / m − b_a`` (b_a a first-order ``anchor_hz`` bias).
+    and the z specific force residual ``e_a = a_z − Σ f̂ / m − b_a`` (b_a a first-order ``anchor_slow_hz``
+    bias). The predicted speeds are the commands' ``command_tau_s`` average (see :class:`GlrDetectorParams`).
     Losing the set F at sample k0 adds a ramp ``α_F (k − k0 + 1) Δt`` to ``e`` (α_F = I⁻¹ of F's moment,
     −Σ_{j∈F} (r_j × z_B) f̂_j + z_B τ̂_j) and a step ``c_F = −Σ_{j∈F} f̂_j / m`` to ``e_a``.
 
@@ -292,6 +294,7 @@ class GlrPropellerLossDetector:
         self._w_gyro = 1.0 / np.square(np.asarray(p.gyro_sigma_rad_s, dtype=float))
         self._w_acc = 1.0 / float(p.accel_sigma_m_s2[2]) ** 2
         self._omega_pred = np.zeros(vehicle.n_rotors)
+        self._omega_lag = np.zeros(vehicle.n_rotors)  # the motor-lag prediction the ESC residual compares
         self._esc_count = np.zeros(vehicle.n_rotors, dtype=int)
         self._esc_bad_now = np.zeros(vehicle.n_rotors, dtype=bool)
         self._esc_seen = False
@@ -317,6 +320,7 @@ class GlrPropellerLossDetector:
     def reset_motor_model(self, motor_speed_rad_s: NDArray[np.float64]) -> None:
         """Initialise the motor-lag prediction (e.g. to the measured speeds at arming), signed rad/s."""
         self._omega_pred = np.asarray(motor_speed_rad_s, dtype=float).copy()
+        self._omega_lag = self._omega_pred.copy()
 
     def _set_failed(self, failed: frozenset[int]) -> None:
         self._failed = failed
@@ -331,7 +335,7 @@ class GlrPropellerLossDetector:
         arm = {j: self._model.moment_arm[k] for k, j in enumerate(working)}
         single = min(float(np.linalg.norm(a[:2])) for a in arm.values())
         hyps = [frozenset({j}) for j in working]
-        for a, b in itertools.combinations(working, 2):
+        for a, b in itertools.combinations(working, 2) if self.params.opposing_pairs else ():
             if np.linalg.norm((arm[a] + arm[b])[:2]) < 0.25 * single:
                 hyps.append(frozenset({a, b}))
         self._hyps = hyps
@@ -369,7 +373,7 @@ class GlrPropellerLossDetector:
         if self.esc.use_esc and airborne and esc_speed_rad_s is not None:
             self._esc_seen = True
             meas = np.abs(np.asarray(esc_speed_rad_s, dtype=float))
-            pred = np.abs(self._omega_pred)
+            pred = np.abs(self._omega_lag)
             bad = np.abs(meas - pred) > self.esc.esc_abs_threshold_rad_s + self.esc.esc_rel_threshold * pred
             self._esc_bad_now = bad
             self._esc_count = np.where(bad, self._esc_count + 1, 0)
@@ -387,13 +391,13 @@ class GlrPropellerLossDetector:
             if model is not None:
                 self._b_a = float(accel_m_s2[2]) - self._force_pred / veh.mass_kg if not airborne else 0.0
         else:
-            wn = 2.0 * math.pi * p.anchor_hz
+            wn = 2.0 * math.pi * np.array([p.anchor_hz, p.anchor_hz, p.anchor_slow_hz])
             w_minus = self._w_hat + dt * (self._wdot_pred + self._b_w)
             e = gyro - w_minus
-            self._w_hat = w_minus + min(2.0 * wn * dt, 1.0) * e
+            self._w_hat = w_minus + np.minimum(2.0 * wn * dt, 1.0) * e
             self._b_w += wn * wn * dt * e
             ea = float(accel_m_s2[2]) - self._force_pred / veh.mass_kg - self._b_a
-            self._b_a += min(wn * dt, 1.0) * ea
+            self._b_a += min(2.0 * math.pi * p.anchor_slow_hz * dt, 1.0) * ea
             resid = np.array([e[0], e[1], e[2], ea])
             self._armed_s += dt
             if self._hyps and not detected:
@@ -407,9 +411,10 @@ class GlrPropellerLossDetector:
                     else:
                         detected, source = best, "imu"
 
-        # prediction for the next sample: the motor lag, the forces (3.4) and (3.3)
-        alpha = min(dt / veh.tau_motor_s, 1.0)
+        # prediction for the next sample: the commands' average (command_tau_s ≥ the motor lag), (3.4), (3.3)
+        alpha = min(dt / max(p.command_tau_s, veh.tau_motor_s), 1.0)
         self._omega_pred = self._omega_pred + alpha * (cmd - self._omega_pred)
+        self._omega_lag = self._omega_lag + min(dt / veh.tau_motor_s, 1.0) * (cmd - self._omega_lag)
         if model is not None:
             active = list(model.active)
             f = np.maximum(model.force_from_speed(self._omega_pred[active] + gyro[2]), 0.0)

@@ -30,7 +30,11 @@ def test_the_threshold_is_the_union_bound_for_the_stated_false_alarm_rate() -> N
     assert tests * glr_tail_probability(h) == pytest.approx(0.01, rel=1e-6)
     assert 22.7 < h < 23.2  # ½ erfc(√h) = 1.2e-11
     assert glr_tail_probability(h) == pytest.approx(math.exp(-h) / (2 * math.sqrt(math.pi * h)), rel=0.03)
-    assert GlrPropellerLossDetector(QUAD, _params()).threshold == pytest.approx(h, rel=1e-9)
+    pairs = GlrPropellerLossDetector(QUAD, _params(opposing_pairs=True))
+    assert len(pairs.hypotheses) == 6 and pairs.threshold == pytest.approx(h, rel=1e-9)
+    singles = GlrPropellerLossDetector(QUAD, _params())  # the default: the 4 single losses
+    assert len(singles.hypotheses) == 4
+    assert singles.threshold == pytest.approx(glr_threshold(0.01, 1800.0, 1000.0, 150, 4), rel=1e-9)
 
 
 def _hover_detector(params: GlrDetectorParams) -> GlrPropellerLossDetector:
@@ -59,7 +63,7 @@ def test_one_onsets_statistic_on_pure_noise_is_half_chi_square_one() -> None:
 
 
 def test_the_whole_test_on_pure_noise_stays_below_the_union_bound() -> None:
-    # max over 150 onsets × 6 hypotheses per sample: the measured exceedance rate of a low threshold is below
+    # max over 150 onsets × 4 hypotheses per sample: the measured exceedance rate of a low threshold is below
     # the bound the threshold derivation uses (onsets overlap, so the bound is conservative)
     rng = np.random.default_rng(6)
     det = _hover_detector(_params())
@@ -67,33 +71,35 @@ def test_the_whole_test_on_pure_noise_stays_below_the_union_bound() -> None:
     n, h = 20_000, 8.0
     maxes = np.array([float(np.max(det.statistics(sig * rng.standard_normal(4), 1e-3)[0])) for _ in range(n)])
     rate = float(np.mean(maxes[150:] > h))
-    bound = 150 * 6 * glr_tail_probability(h)
-    assert rate < bound  # measured vs bound 0.27
+    bound = 150 * 4 * glr_tail_probability(h)
+    assert rate < bound  # bound 0.18
     assert float(np.max(maxes)) < det.threshold  # and 20 s of noise never reaches the 30-min threshold
 
 
-@pytest.mark.parametrize("k_noise, max_ms", [(1.0, 8.0), (2.0, 13.0)])
+@pytest.mark.parametrize("k_noise, max_ms", [(1.0, 30.0), (2.0, 70.0)])
 @pytest.mark.parametrize("fail", [frozenset({3}), frozenset({0}), frozenset({1})])
 def test_a_single_loss_in_hover_is_isolated_within_the_design_latency(fail: frozenset[int], k_noise: float,
                                                                         max_ms: float) -> None:
-    # design: Λ(n) ≈ (αΔt)² n³ / (6σ²) reaches h ≈ 23 after ≈ 6 samples at the P6 noise, ≈ 10 at twice it
+    # design: Λ(n) ≈ (αΔt)² n³ / (6σ²) reaches h ≈ 23 after ≈ 6 samples at the P6 noise, ≈ 10 at twice it; the
+    # 10 Hz roll/pitch anchor takes part of the ramp (goal: 30 ms at the P6 noise)
     det = GlrPropellerLossDetector(QUAD, _params(k_noise, rearm_s=0.3))
     log = fly_propeller_loss(hover_plant(), fail, t_fail_s=1.0, duration_s=1.2, stop_at_detection=True,
                              gyro_sigma_rad_s=k_noise * P6_GYRO, accel_sigma_m_s2=k_noise * P6_ACCEL,
                              rng=np.random.default_rng(sorted(fail)[0] + 10), detector=det)
     assert log.detected == fail and log.detections[0][2] == "imu"
-    assert 0.0 < (log.detect_time_s - 1.0) * 1e3 <= max_ms  # measured 6-7 ms (1x), 9-11 ms (2x)
+    assert 0.0 < (log.detect_time_s - 1.0) * 1e3 <= max_ms
+    print(f"latency {sorted(fail)} x{k_noise:g}: {(log.detect_time_s - 1.0) * 1e3:.0f} ms")
 
 
 def test_an_opposing_pair_is_isolated_by_yaw_and_thrust_but_slower() -> None:
     # the roll/pitch moments cancel: only the yaw ramp (σ 0.5 rad/s) and the thrust step (σ 9 m/s²) carry it
-    det = GlrPropellerLossDetector(QUAD, _params(rearm_s=0.3))
+    det = GlrPropellerLossDetector(QUAD, _params(rearm_s=0.3, opposing_pairs=True))
     fail = frozenset({1, 3})
     log = fly_propeller_loss(hover_plant(), fail, t_fail_s=1.0, duration_s=1.3, stop_at_detection=True,
                              gyro_sigma_rad_s=P6_GYRO, accel_sigma_m_s2=P6_ACCEL, rng=np.random.default_rng(3),
                              detector=det)
     assert log.detected == fail
-    assert 0.03 < log.detect_time_s - 1.0 <= 0.12  # measured 71-85 ms: beyond the 30 ms goal (documented)
+    assert 0.03 < log.detect_time_s - 1.0 <= 0.12  # beyond the 30 ms goal (documented); off by default
 
 
 def test_no_false_alarm_in_fault_free_hover_at_twice_the_p6_noise() -> None:
