@@ -190,17 +190,20 @@ def bench_closed_loop(out_dir: str) -> dict[str, dict]:
     return {name: info for name, (_path, info) in done.items()}
 
 
-def bench_detection(runs: int, seed: int, out_dir: str, workers: int) -> list[dict]:
-    from failsafe_jobs import Job, run_jobs
+def bench_detection(runs: int, seed: int, out_dir: str, workers: int, *, p6imu: bool = False) -> list[dict]:
+    """Seeded loss runs: the P3 hover with the vibration-damped IMU and the signature-match detector (singles
+    and opposing pairs), or (``p6imu``) at the P6 IMU noise with the default GLR detector (single losses)."""
+    from failsafe_jobs import P6_IMU_HOVER, Job, run_jobs
 
     rng = np.random.default_rng(seed)
-    cases = [(1,), (2,), (3,), (4,), (1, 3), (2, 4)]
+    cases = [(1,), (2,), (3,), (4,)] if p6imu else [(1,), (2,), (3,), (4,), (1, 3), (2, 4)]
     jobs = []
     for k in range(runs):
         rotors = cases[int(rng.integers(len(cases)))]
         t_fail = round(float(rng.uniform(11.5, 12.5)), 3)
-        jobs.append(Job(f"det_{k:03d}", "hover_p3", rotors=rotors, fail_s=t_fail,
-                        seed=int(rng.integers(1, 10_000)), max_sim_s=t_fail + 4.0))
+        jobs.append(Job(f"det_{k:03d}", P6_IMU_HOVER if p6imu else "hover_p3", rotors=rotors, fail_s=t_fail,
+                        seed=int(rng.integers(1, 10_000)), max_sim_s=t_fail + 4.0,
+                        fs={} if p6imu else {"detector_kind": "residual"}))
     t0 = time.perf_counter()
     done = run_jobs(jobs, out_dir, workers=workers)
     print(f"  {runs} runs in {time.perf_counter() - t0:.0f} s wall")
@@ -225,6 +228,24 @@ def bench_detection(runs: int, seed: int, out_dir: str, workers: int) -> list[di
                      "altitude_lost_m": lost, "contact": bool([c for c in info["contacts"] if c[0] > t_fail]),
                      "relaxed": any(e["to"] == "relaxed_hover" for e in fs["timeline"])})
     return rows
+
+
+def bench_fault_free(minutes: float, out_dir: str, workers: int) -> None:
+    """Fault-free flights at the P6 IMU noise with the GLR detector on: P3 hover at 2 m and the P6 fast
+    rectangle, half the simulated time each (60 s flights); every detection is a false alarm."""
+    from failsafe_jobs import P6_IMU_HOVER, Job
+
+    n = max(1, math.ceil(minutes * 60.0 / 2 / 60.0))
+    jobs = [Job(f"ff_{kind}_{k}", kind, seed=100 + k, max_sim_s=60.0)
+            for kind in (P6_IMU_HOVER, "fast_rectangle") for k in range(n)]
+    done = run_jobs_timed(jobs, out_dir, workers)
+    for kind in (P6_IMU_HOVER, "fast_rectangle"):
+        rows = [done[j.name][1] for j in jobs if j.kind == kind]
+        sim = sum(r["sim_s"] for r in rows)
+        fa = sum(len(r["failsafe"]["detections"]) for r in rows)
+        airborne = sum(1 for r in rows if r["failsafe"]["detector_on"])
+        print(f"  {kind:<22} {len(rows)} flights, {sim / 60:.1f} simulated min, detector on in {airborne}: "
+              f"false alarms {fa}; ground contacts {sum(len(r['contacts']) for r in rows)}")
 
 
 def bench_p4(seeds: int, out_dir: str, workers: int, *, bias: bool = False, baseline: bool = False) -> None:
@@ -286,6 +307,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="worker processes for the runs (default 2)")
     ap.add_argument("--seed", type=int, default=6, help="seed of the run generator (default 6)")
     ap.add_argument("--no-closed-loop-cost", action="store_true", help="skip part 2")
+    ap.add_argument("--p6imu-runs", type=int, default=0,
+                    help="part 5: seeded single-loss runs at the P6 IMU noise, GLR detector (default 0: skip)")
+    ap.add_argument("--fault-free-min", type=float, default=0.0,
+                    help="part 6: simulated minutes of fault-free flight at the P6 noise (default 0: skip)")
     ap.add_argument("--p4-seeds", type=int, default=0, help="part 4: seeds per speed (default 0: skip)")
     ap.add_argument("--p4-bias", action="store_true", help="part 4: with the scenario gyro bias model")
     ap.add_argument("--p4-baseline", action="store_true",
@@ -341,6 +366,20 @@ def main(argv: list[str] | None = None) -> int:
             d = sorted(r["altitude_lost_m"] for r in rows)
             print(f"  altitude lost, all      ({len(d):2d} runs): median {statistics.median(d):.2f} m  "
                   f"worst {d[-1]:.2f} m")
+        if args.p6imu_runs > 0:
+            print(f"\n5. propeller-loss detection over {args.p6imu_runs} seeded closed-loop runs at the P6 IMU "
+                  "noise (P3 hover at 2 m, GLR detector at every sample)")
+            rows = bench_detection(args.p6imu_runs, args.seed, tmp, args.workers, p6imu=True)
+            lat = sorted(r["latency_ms"] for r in rows if r["correct"])
+            print(f"  detected, correct rotor, once: {sum(r['correct'] for r in rows)}/{len(rows)}; relaxed "
+                  f"hover {sum(r['relaxed'] for r in rows)}/{len(rows)}; ground contacts "
+                  f"{sum(r['contact'] for r in rows)}")
+            if lat:
+                print(f"  latency ms: min {lat[0]:.1f}  median {statistics.median(lat):.1f}  "
+                      f"p95 {lat[int(0.95 * (len(lat) - 1))]:.1f}  max {lat[-1]:.1f}")
+        if args.fault_free_min > 0:
+            print(f"\n6. fault-free flight at the P6 IMU noise, {args.fault_free_min:g} simulated min in all")
+            bench_fault_free(args.fault_free_min, tmp, args.workers)
         if args.p4_seeds > 0:
             print(f"\n4. [P4] straight flight, UWB cut at x = 0, {args.p4_seeds} seeds per speed "
                   "(P6 vehicle)")
