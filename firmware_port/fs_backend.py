@@ -123,12 +123,13 @@ class SupervisorInputsC(Structure):
         ("failed_propellers", c_uint32),
         ("airborne", c_uint8),
         ("armed", c_uint8),
+        ("inputs_late", c_uint8),
     ]
 
 
 class SupervisorStateC(Structure):
     _fields_ = [("mode", c_int32), ("entered_s", c_float), ("deadline_s", c_float), ("reason", c_int32),
-                ("failed_propellers", c_uint32), ("descent_height_m", c_float)]
+                ("failed_propellers", c_uint32), ("descent_height_m", c_float), ("on_time_since_s", c_float)]
 
 
 class TransitionEventC(Structure):
@@ -355,6 +356,7 @@ def _state_c(state: SupervisorState) -> SupervisorStateC:
         _MODES.index(state.mode), float(state.entered_s), float(state.deadline_s),
         0 if state.reason is None else _REASONS.index(state.reason) + 1,
         _mask(state.failed_propellers, "state.failed_propellers"), float(state.descent_height_m),
+        float(state.on_time_since_s),
     )
 
 
@@ -363,6 +365,7 @@ def _inputs_c(i: SupervisorInputs) -> SupervisorInputsC:
         1 if i.positioning_ok else 0, float(i.last_ground_command_s), float(i.last_update_s), float(i.last_data_s),
         float(i.roll_rad), float(i.pitch_rad), float(i.speed_m_s), float(i.height_m),
         _mask(i.failed_propellers, "inputs.failed_propellers"), 1 if i.airborne else 0, 1 if i.armed else 0,
+        1 if i.inputs_late else 0,
     )
 
 
@@ -379,7 +382,7 @@ def step(state: SupervisorState, inputs: SupervisorInputs, now_s: float, params:
     new = SupervisorState(
         mode=_MODES[s.mode], entered_s=float(s.entered_s), deadline_s=float(s.deadline_s),
         reason=None if s.reason == 0 else _REASONS[s.reason - 1], failed_propellers=_props(s.failed_propellers),
-        descent_height_m=float(s.descent_height_m),
+        descent_height_m=float(s.descent_height_m), on_time_since_s=float(s.on_time_since_s),
     )
     events = tuple(
         TransitionEvent(float(e.time_s), _MODES[e.from_mode], _MODES[e.to_mode], _REASONS[e.reason - 1], "", e.row)

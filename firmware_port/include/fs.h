@@ -123,9 +123,11 @@ typedef struct {
     uint32_t failed_propellers;
     uint8_t airborne;
     uint8_t armed;
+    uint8_t inputs_late;
 } fs_supervisor_inputs_t;
 
-/* supervisor.SupervisorState: same fields, same order (reason FS_REASON_NONE for None; deadline +inf). */
+/* supervisor.SupervisorState: same fields, same order (reason FS_REASON_NONE for None; deadline and
+ * on_time_since_s +inf when unset). */
 typedef struct {
     int32_t mode;
     float entered_s;
@@ -133,6 +135,7 @@ typedef struct {
     int32_t reason;
     uint32_t failed_propellers;
     float descent_height_m;
+    float on_time_since_s;
 } fs_supervisor_state_t;
 
 /* supervisor.TransitionEvent without the text detail (row of supervisor.TRANSITIONS, 1-based). */

@@ -9,7 +9,7 @@
 #define FS_DELAY_STEPS_MAX 64
 #define FS_RELAXED_CASES_MAX 16
 #define FS_PROPELLERS_MAX 32
-#define FS_ROW_COUNT 14  /* supervisor.TRANSITIONS rows (= events per tick max) */
+#define FS_ROW_COUNT 18  /* supervisor.TRANSITIONS rows (= events per tick max) */
 
 /* Constants of the Python reference, float32. */
 #define FS_GRAVITY_M_S2 9.81f  /* params.GRAVITY_M_S2 */
@@ -33,7 +33,8 @@ enum {
     FS_MODE_RELAXED_LANDING = 5,
     FS_MODE_MOTORS_OFF = 6,
     FS_MODE_IDLE = 7,
-    FS_MODE_COUNT = 8
+    FS_MODE_DEGRADED = 8,
+    FS_MODE_COUNT = 9
 };
 
 /* companion.failsafe.supervisor.Controller (definition order) */
@@ -65,7 +66,10 @@ enum {
     FS_REASON_DATA_CHANNEL_RESTORED = 12,
     FS_REASON_LANDED = 13,
     FS_REASON_RESET = 14,
-    FS_REASON_COUNT = 15
+    FS_REASON_INPUTS_LATE = 15,
+    FS_REASON_INPUTS_ON_TIME = 16,
+    FS_REASON_INPUTS_LATE_TOO_LONG = 17,
+    FS_REASON_COUNT = 18
 };
 
 /* companion.failsafe.params.LateralEstimatorParams: same fields, same order. */
@@ -78,6 +82,7 @@ typedef struct {
     float inertia_yy_kg_m2;
     float arm_length_m;
     float gravity_m_s2;
+    float drag_1_s;
 } fs_lateral_estimator_params_t;
 
 /* companion.failsafe.params.EmergencyParams: same fields, same order. */
@@ -103,6 +108,8 @@ typedef struct {
     float data_timeout_s;
     int32_t n_relaxed_hover_cases;
     uint32_t relaxed_hover_cases[16];  /* bit masks, bit i = propeller i (0-based) */
+    float late_recover_s;
+    float late_max_s;
 } fs_supervisor_params_t;
 
 /* One row of supervisor.TRANSITIONS: sources as a FS_MODE_* bit mask, target FS_MODE_*, timed 0/1;

@@ -13,6 +13,7 @@ void fs_lateral_estimator_params_default(fs_lateral_estimator_params_t *p)
     p->inertia_yy_kg_m2 = 0.0027f;
     p->arm_length_m = 0.17f;
     p->gravity_m_s2 = 9.81f;
+    p->drag_1_s = 0.0f;
 }
 
 void fs_emergency_params_default(fs_emergency_params_t *p)
@@ -49,12 +50,14 @@ void fs_supervisor_params_default(fs_supervisor_params_t *p)
     p->relaxed_hover_cases[3] = 0x5u;
     p->relaxed_hover_cases[4] = 0x8u;
     p->relaxed_hover_cases[5] = 0xau;
+    p->late_recover_s = 0.3f;
+    p->late_max_s = 3.0f;
 }
 
 const fs_transition_t fs_transitions[FS_ROW_COUNT] = {
-    {0x001fu, FS_MODE_RELAXED_HOVER, 0u},  /* row 1 */
-    {0x003fu, FS_MODE_RELAXED_LANDING, 0u},  /* row 2 */
-    {0x003fu, FS_MODE_MOTORS_OFF, 0u},  /* row 3 */
+    {0x011fu, FS_MODE_RELAXED_HOVER, 0u},  /* row 1 */
+    {0x013fu, FS_MODE_RELAXED_LANDING, 0u},  /* row 2 */
+    {0x013fu, FS_MODE_MOTORS_OFF, 0u},  /* row 3 */
     {0x000cu, FS_MODE_NORMAL, 0u},  /* row 4 */
     {0x0003u, FS_MODE_EMERGENCY_HOVER, 0u},  /* row 5 */
     {0x0003u, FS_MODE_MOTORS_OFF, 0u},  /* row 6 */
@@ -66,6 +69,10 @@ const fs_transition_t fs_transitions[FS_ROW_COUNT] = {
     {0x0020u, FS_MODE_IDLE, 1u},  /* row 12 */
     {0x003eu, FS_MODE_IDLE, 0u},  /* row 13 */
     {0x00c0u, FS_MODE_NORMAL, 0u},  /* row 14 */
+    {0x0001u, FS_MODE_DEGRADED, 0u},  /* row 15 */
+    {0x0100u, FS_MODE_NORMAL, 0u},  /* row 16 */
+    {0x0100u, FS_MODE_NORMAL, 0u},  /* row 17 */
+    {0x0100u, FS_MODE_CONTROLLED_LANDING, 1u},  /* row 18 */
 };
 
 const int8_t fs_mode_controller[FS_MODE_COUNT] = {
@@ -77,4 +84,5 @@ const int8_t fs_mode_controller[FS_MODE_COUNT] = {
     FS_CONTROLLER_RELAXED_DESCENT,  /* FS_MODE_RELAXED_LANDING */
     FS_CONTROLLER_MOTORS_OFF,  /* FS_MODE_MOTORS_OFF */
     FS_CONTROLLER_MOTORS_OFF,  /* FS_MODE_IDLE */
+    FS_CONTROLLER_NORMAL,  /* FS_MODE_DEGRADED */
 };

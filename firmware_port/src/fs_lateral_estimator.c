@@ -2,8 +2,19 @@
  * fs_lateral_estimator.c — the [P4] §4.1 onboard lateral estimator (mirrors
  * companion/failsafe/lateral_estimator.py): gyro dead-reckoning with a bias estimate (4.17)-(4.20) and the
  * delay-compensated offboard update (4.21)-(4.22), for both lateral axes, one call = one step of dt_s.
+ * With params.drag_1_s = k_g > 0 (beyond the thesis; the rotor drag of [P6] (6.5)) (4.20) and (4.22) gain
+ * the term -k(c) v with k(c) = k_g sqrt(c / g); drag_1_s = 0 is the thesis' drag-free (4.20).
  */
 #include "fs_internal.h"
+
+/* k(c) = drag_1_s sqrt(c / g), 1/s (0 without drag or for c <= 0). */
+static float fs_drag_rate(const fs_lateral_estimator_params_t *p, float collective_m_s2)
+{
+    if (p->drag_1_s == 0.0f || collective_m_s2 <= 0.0f) {
+        return 0.0f;
+    }
+    return p->drag_1_s * FS_SQRTF(collective_m_s2 / p->gravity_m_s2);
+}
 
 int32_t fs_lateral_estimator_init(fs_lateral_estimator_t *est, const fs_lateral_estimator_params_t *params,
                                   const float bias_rad_s[3])
@@ -14,7 +25,8 @@ int32_t fs_lateral_estimator_init(fs_lateral_estimator_t *est, const fs_lateral_
     if (!(p->dt_s > 0.0f) || !FS_ISFINITE(p->dt_s) || p->delay_steps < 0 || p->delay_steps > FS_DELAY_STEPS_MAX
         || !(p->filter_lambda >= 0.0f && p->filter_lambda <= 1.0f)
         || (p->replay != FS_REPLAY_REPROPAGATE && p->replay != FS_REPLAY_STORED)
-        || !(p->inertia_xx_kg_m2 > 0.0f) || !(p->inertia_yy_kg_m2 > 0.0f)) {
+        || !(p->inertia_xx_kg_m2 > 0.0f) || !(p->inertia_yy_kg_m2 > 0.0f)
+        || !(FS_ISFINITE(p->drag_1_s) && p->drag_1_s >= 0.0f)) {
         return FS_ERR_ARG;
     }
     if (bias_rad_s) {
@@ -96,6 +108,9 @@ void fs_lateral_estimator_propagate(fs_lateral_estimator_t *est, const float gyr
     float sth;
     float cth;
     float prior;
+    float kd;
+    float vx;
+    float vy;
     int32_t i;
     /* store step k for the delay compensation (4.21)-(4.22) */
     row[FS_HIST_P] = est->rate[0];
@@ -109,9 +124,12 @@ void fs_lateral_estimator_propagate(fs_lateral_estimator_t *est, const float gyr
     }
     fs_sincosf(est->angle[0], &sphi, &cphi);
     fs_sincosf(est->angle[1], &sth, &cth);
-    /* (4.20) with the (4.16) coupling, on the angles of step k */
-    est->vel[0] += collective_m_s2 * sth * cphi * dt;
-    est->vel[1] += -collective_m_s2 * sphi * dt;
+    /* (4.20) with the (4.16) coupling, on the angles of step k, and the drag term */
+    kd = fs_drag_rate(&est->params, collective_m_s2);
+    vx = est->vel[0];
+    vy = est->vel[1];
+    est->vel[0] = vx + (collective_m_s2 * sth * cphi - kd * vx) * dt;
+    est->vel[1] = vy + (-collective_m_s2 * sphi - kd * vy) * dt;
     for (i = 0; i < 2; ++i) {
         /* (4.19): Euler integration with the rate of step k */
         est->angle[i] += est->rate[i] * dt;
@@ -150,6 +168,9 @@ int32_t fs_lateral_estimator_apply_update(fs_lateral_estimator_t *est, const fs_
     for (j = 0; j < n; ++j) { /* oldest first: l = k-N ... k-1 */
         const float *row = est->hist[(est->head - n + j + est->hist_size) % est->hist_size];
         const float c = row[FS_HIST_C];
+        const float kd = fs_drag_rate(&est->params, c);
+        const float vx = vel[0];
+        const float vy = vel[1];
         if (stored) { /* the literal (4.22): the stored angle estimates */
             fs_sincosf(row[FS_HIST_PHI], &s_phi, &c_phi);
             fs_sincosf(row[FS_HIST_THETA], &s_th, &c_th);
@@ -157,8 +178,8 @@ int32_t fs_lateral_estimator_apply_update(fs_lateral_estimator_t *est, const fs_
             fs_sincosf(angle[0], &s_phi, &c_phi);
             fs_sincosf(angle[1], &s_th, &c_th);
         }
-        vel[0] += c * s_th * c_phi * dt; /* (4.22) */
-        vel[1] += -c * s_phi * dt;
+        vel[0] = vx + (c * s_th * c_phi - kd * vx) * dt; /* (4.22), with the drag term */
+        vel[1] = vy + (-c * s_phi - kd * vy) * dt;
         angle[0] += row[FS_HIST_P] * dt; /* (4.21) */
         angle[1] += row[FS_HIST_Q] * dt;
     }

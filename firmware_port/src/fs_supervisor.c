@@ -4,6 +4,9 @@
  * branch as an ordered table (fs_transitions, generated from supervisor.TRANSITIONS: sources, target,
  * timed) whose guards are the switch below; first matching row wins, then the rows are evaluated again
  * (bounded by the row count), timed rows enter their target at the deadline. Pure: no clock, no I/O.
+ * Rows 15-18 (beyond the thesis): a late companion (inputs_late) is not a lost sensor: DEGRADED keeps normal
+ * control, hands back to NORMAL after late_recover_s on time (state.on_time_since_s, the hysteresis) and lands
+ * under normal control after late_max_s; rows 5, 6, 9 and 10 do not act while the inputs are late.
  */
 #include "fs_internal.h"
 
@@ -69,6 +72,7 @@ static int32_t fs_guard(int32_t row, const fs_ctx_t *c)
 {
     const fs_supervisor_inputs_t *i = c->inputs;
     const int32_t air = i->airborne != 0u;
+    const int32_t late = i->inputs_late != 0u;
     const int32_t prop_lost = i->failed_propellers != 0u && i->failed_propellers != c->state->failed_propellers;
     const int32_t cause = fs_cause(c);
     const int32_t timed_out = c->now_s >= c->state->deadline_s;
@@ -82,24 +86,35 @@ static int32_t fs_guard(int32_t row, const fs_ctx_t *c)
     case 4:
         return cause == FS_REASON_NONE ? FS_REASON_CAUSE_CLEARED : FS_REASON_NONE;
     case 5:
-        return air && cause != FS_REASON_NONE && fs_gate_failure(c) == FS_REASON_NONE ? cause : FS_REASON_NONE;
+        return air && !late && cause != FS_REASON_NONE && fs_gate_failure(c) == FS_REASON_NONE ? cause
+                                                                                              : FS_REASON_NONE;
     case 6:
-        return air && cause != FS_REASON_NONE ? fs_gate_failure(c) : FS_REASON_NONE;
+        return air && !late && cause != FS_REASON_NONE ? fs_gate_failure(c) : FS_REASON_NONE;
     case 7:
         return timed_out ? FS_REASON_HOVER_TIMEOUT : FS_REASON_NONE;
     case 8:
     case 12:
         return timed_out ? FS_REASON_DESCENT_COMPLETE : FS_REASON_NONE;
     case 9:
-        return air && fs_data_lost(c, cause) ? FS_REASON_DATA_CHANNEL_LOST : FS_REASON_NONE;
+        return air && !late && fs_data_lost(c, cause) ? FS_REASON_DATA_CHANNEL_LOST : FS_REASON_NONE;
     case 10:
-        return !fs_data_lost(c, cause) && cause == FS_REASON_NONE ? FS_REASON_DATA_CHANNEL_RESTORED : FS_REASON_NONE;
+        return !fs_data_lost(c, cause) && cause == FS_REASON_NONE && !late ? FS_REASON_DATA_CHANNEL_RESTORED
+                                                                          : FS_REASON_NONE;
     case 11:
         return cause;
     case 13:
         return !air ? FS_REASON_LANDED : FS_REASON_NONE;
     case 14:
         return !air && !i->armed ? FS_REASON_RESET : FS_REASON_NONE;
+    case 15:
+        return air && late ? FS_REASON_INPUTS_LATE : FS_REASON_NONE;
+    case 16:
+        return !air ? FS_REASON_LANDED : FS_REASON_NONE;
+    case 17: /* on time for late_recover_s (-inf while late: never) */
+        return c->now_s - c->state->on_time_since_s >= c->params->late_recover_s - 1e-9f ? FS_REASON_INPUTS_ON_TIME
+                                                                                        : FS_REASON_NONE;
+    case 18:
+        return timed_out ? FS_REASON_INPUTS_LATE_TOO_LONG : FS_REASON_NONE;
     default:
         return FS_REASON_NONE;
     }
@@ -120,6 +135,7 @@ void fs_supervisor_initial_state(fs_supervisor_state_t *state, float now_s)
     state->reason = FS_REASON_NONE;
     state->failed_propellers = 0u;
     state->descent_height_m = 0.0f;
+    state->on_time_since_s = FS_INFF;
 }
 
 void fs_supervisor_step(fs_supervisor_state_t *state, const fs_supervisor_inputs_t *inputs, float now_s,
@@ -138,6 +154,13 @@ void fs_supervisor_step(fs_supervisor_state_t *state, const fs_supervisor_inputs
     ctx.inputs = inputs;
     ctx.now_s = now_s;
     ctx.params = params;
+    if (state->mode == FS_MODE_DEGRADED) { /* the hysteresis timer: since when the inputs have been on time */
+        if (inputs->inputs_late) {
+            state->on_time_since_s = FS_INFF;
+        } else if (state->on_time_since_s == FS_INFF) {
+            state->on_time_since_s = now_s;
+        }
+    }
     for (pass = 0; pass < FS_ROW_COUNT; ++pass) { /* bounded cascade */
         const fs_transition_t *t = 0;
         int32_t reason = FS_REASON_NONE;
@@ -169,8 +192,11 @@ void fs_supervisor_step(fs_supervisor_state_t *state, const fs_supervisor_inputs
             state->failed_propellers = 0u;
         }
         state->deadline_s = FS_INFF;
+        state->on_time_since_s = FS_INFF;
         if (t->target == FS_MODE_EMERGENCY_HOVER) {
             state->deadline_s = at + params->emergency_hover_s;
+        } else if (t->target == FS_MODE_DEGRADED) {
+            state->deadline_s = at + params->late_max_s;
         } else if (t->target == FS_MODE_CRASH_LANDING || t->target == FS_MODE_RELAXED_LANDING) {
             state->descent_height_m = inputs->height_m; /* the last measured height ([P4] §4.3) */
             state->deadline_s = at + fs_descent_time_s(state->descent_height_m, params);

@@ -48,13 +48,15 @@ def _err(a: LateralEstimate, b: LateralEstimate) -> float:
 
 
 @pytest.mark.parametrize(
-    ("delay_steps", "replay"), [(21, "repropagate"), (21, "stored"), (7, "repropagate"), (0, "repropagate")]
+    ("delay_steps", "replay", "drag_1_s"),
+    [(21, "repropagate", 0.0), (21, "stored", 0.0), (7, "repropagate", 0.0), (0, "repropagate", 0.0),
+     (21, "repropagate", 0.35), (21, "stored", 0.35)],  # with the rotor-drag term of (4.20)/(4.22) too
 )
-def test_lateral_estimator_matches_on_random_sequences(delay_steps: int, replay: str) -> None:
+def test_lateral_estimator_matches_on_random_sequences(delay_steps: int, replay: str, drag_1_s: float) -> None:
     # 100 sequences of 25 steps (10^4 propagate steps over the four cases), an offboard update with a random
     # age (0..30, beyond the stored history too) every 5th step; compared after every call
     rng = np.random.default_rng(100 + delay_steps)
-    params = LateralEstimatorParams(delay_steps=delay_steps, replay=replay)
+    params = LateralEstimatorParams(delay_steps=delay_steps, replay=replay, drag_1_s=drag_1_s)
     worst = -1.0
     for _ in range(100):
         bias = f32(rng.normal(0, 0.02, 3))
@@ -147,6 +149,7 @@ def _random_supervisor_case(rng: np.random.Generator, quantised: bool):
         reason=None if rng.random() < 0.2 else reasons[int(rng.integers(len(reasons)))],
         failed_propellers=props[int(rng.integers(len(props)))] if rng.random() < 0.3 else frozenset(),
         descent_height_m=float(f32(rng.uniform(0, 3))),
+        on_time_since_s=math.inf if rng.random() < 0.4 else now - t(0, 0.6),  # DEGRADED's hysteresis timer
     )
     inputs = S.SupervisorInputs(
         positioning_ok=bool(rng.random() < 0.6),
@@ -160,6 +163,7 @@ def _random_supervisor_case(rng: np.random.Generator, quantised: bool):
         failed_propellers=props[int(rng.integers(len(props)))] if rng.random() < 0.3 else frozenset(),
         airborne=bool(rng.random() < 0.85),
         armed=bool(rng.random() < 0.8),
+        inputs_late=bool(rng.random() < 0.3),
     )
     return state, inputs, now
 
@@ -172,6 +176,7 @@ def _compare_step(py, c) -> None:
     (ps, pa), (cs, ca) = py, c
     assert (ps.mode, ps.reason, ps.failed_propellers) == (cs.mode, cs.reason, cs.failed_propellers)
     assert _same_time(ps.entered_s, cs.entered_s) and _same_time(ps.deadline_s, cs.deadline_s)
+    assert _same_time(ps.on_time_since_s, cs.on_time_since_s)
     assert ps.descent_height_m == pytest.approx(cs.descent_height_m, abs=1e-6)
     assert (pa.mode, pa.controller, pa.motors_off, pa.failed_propellers) == (
         ca.mode, ca.controller, ca.motors_off, ca.failed_propellers)
@@ -192,8 +197,34 @@ def test_supervisor_switching_matches_on_random_inputs() -> None:
         _compare_step(py, F.step(state, inputs, now, params))
         rows |= {e.row for e in py[1].events}
         cascades += len(py[1].events) > 1
-    assert rows == set(range(1, 15))  # every row of the table fired somewhere
+    assert rows == set(range(1, len(S.TRANSITIONS) + 1)) == set(range(1, 19))  # every row fired somewhere
     assert cascades > 100
+
+
+@pytest.mark.parametrize(("stall_s", "modes"), [
+    (0.5, [S.Mode.NORMAL, S.Mode.DEGRADED, S.Mode.NORMAL]),  # back on time: hands back after 0.3 s
+    (3.5, [S.Mode.NORMAL, S.Mode.DEGRADED, S.Mode.CONTROLLED_LANDING, S.Mode.NORMAL]),  # late 3 s: lands
+])
+def test_supervisor_late_timeline_matches(stall_s: float, modes: list) -> None:
+    # a companion stalled for stall_s in the air: every stream looks stale while it is behind (positioning
+    # lost, no commands, no data), then it catches up; stepped at 128 Hz on both sides, compared every tick
+    params = SupervisorParams()
+    py = c = S.initial_state()
+    seen, cut = [S.Mode.NORMAL], False
+    for k in range(int((stall_s + 1.5) * 128)):
+        now = 1.0 + k / 128  # exact in float32
+        late = 1.5 <= now < 1.5 + stall_s
+        fresh = 1.5 if late else now  # the streams' last samples stop at the stall
+        inputs = S.SupervisorInputs(positioning_ok=not late, last_ground_command_s=fresh, last_update_s=fresh,
+                                    last_data_s=fresh, height_m=1.5, inputs_late=late)
+        a, b = S.step(py, inputs, now, params), F.step(c, inputs, now, params)
+        _compare_step(a, b)
+        (py, pa), (c, _) = a, b
+        cut |= pa.motors_off
+        if py.mode is not seen[-1]:
+            seen.append(py.mode)
+    assert seen == modes
+    assert not cut  # never a motor cut in the air from late inputs
 
 
 def test_supervisor_parameters_reach_the_c_table() -> None:
