@@ -389,6 +389,11 @@ class FailsafeTask:
             esc_w = np.abs(np.asarray(esc.omega_rad_s[: cfg.airframe.n_rotors], dtype=float))
         airborne = self._airborne and self._airborne_since_us is not None and \
             s.t_us - self._airborne_since_us >= cfg.airborne_holdoff_s * 1e6
+        if isinstance(det, GlrPropellerLossDetector) and self.actions is not None \
+                and self.actions.controller is not Controller.NORMAL and not det.failed:
+            # the GLR's rate model is validated on PX4-flown flight only: while the [P4] emergency controller
+            # (or a landing it owns) commands the vehicle it pauses (and restarts after its take-off hold-off)
+            airborne = False
         out = det.step(gyro, accel, cmd, dt, esc_speed_rad_s=esc_w, airborne=airborne)
         if self.detector_record is not None:
             self.detector_record.append((s.t_us, tuple(gyro), tuple(accel), tuple(cmd),

@@ -27,6 +27,7 @@ CRUISE_BEFORE_S = 1.0   # constant v0 for this long before the cut line
 HEIGHT_M = 2.0          # flight height of every job
 HOVER_CUT_S = 13.0      # v0 = 0: the cut, during the hover at the cut point
 P3_FAIL_S = 12.0        # the propeller loss, hovering at 2 m since ~10.9 s
+P6_IMU_HOVER = "failsafe_hover_p6_imu"  # the P3 hover at the P6 thesis IMU noise
 
 
 @dataclass(frozen=True)
@@ -56,19 +57,26 @@ GYRO_BIAS_RAD_S = 0.05  # about body y (pitch), injected at the cut of a hover
 UWB_DROPOUT = (11.5, 1.0)       # ground job: the tag silent from 11.5 s for 1 s (emergency hover, hand-back)
 HEARTBEATS = (9.0, 16.0, 0.25)  # ground job: cmd/heartbeat every 0.25 s from 9 s to 16 s, then nothing
 
+#: the [P4] jobs keep the signature-match detector, which switches itself off at the P6 noise (their tests
+#: assert it); the GLR false-alarmed in these flights (docs/failsafe.md §3)
+P4_FS = {"detector_kind": "residual"}
+
 JOBS = (
-    *(Job(f"p4_v{int(v)}", "straight", v, max_sim_s=22.0 if v == 0 else 24.0) for v in P4_BOUNDS_M_S),
-    Job("p4_v8", "straight", 8.0, max_sim_s=26.0),
+    *(Job(f"p4_v{int(v)}", "straight", v, max_sim_s=22.0 if v == 0 else 24.0, fs=P4_FS) for v in P4_BOUNDS_M_S),
+    Job("p4_v8", "straight", 8.0, max_sim_s=26.0, fs=P4_FS),
     # the kinetic-energy check's negative: the emergency controller deliberately broken (ω_n 2 -> 0.05 rad/s:
     # it barely brakes), so the vehicle reaches the floor still fast
-    Job("p4_v8_broken", "straight", 8.0, max_sim_s=26.0, fs={"emergency": BROKEN_EMERGENCY}),
-    Job("p4_bias", "straight", 0.0, gyro_bias_rad_s=(0.0, GYRO_BIAS_RAD_S, 0.0), max_sim_s=22.0),
+    Job("p4_v8_broken", "straight", 8.0, max_sim_s=26.0, fs={"emergency": BROKEN_EMERGENCY, **P4_FS}),
+    Job("p4_bias", "straight", 0.0, gyro_bias_rad_s=(0.0, GYRO_BIAS_RAD_S, 0.0), max_sim_s=22.0, fs=P4_FS),
     Job("p3_single", "hover_p3", rotors=(4,), seed=1, max_sim_s=38.0),
-    Job("p3_opposing", "hover_p3", rotors=(2, 4), seed=2, max_sim_s=38.0),
+    # opposing pairs: the signature-match detector (vibration-damped IMU); the GLR tests single losses only
+    Job("p3_opposing", "hover_p3", rotors=(2, 4), seed=2, max_sim_s=38.0, fs={"detector_kind": "residual"}),
     Job("p3_off", "hover_p3", rotors=(4,), failsafe=False, max_sim_s=16.0),
     Job("ground", "hover_p3", uwb_dropout_s=UWB_DROPOUT, ground_heartbeats_s=HEARTBEATS, max_sim_s=36.0),
     # the P6 anchor_dropout scenario: anchors 1 and 2 (0-based 0, 1) silent from 40 s for 10 s, 3 of 5 left
     Job("anchors_out", "anchor_dropout", max_sim_s=54.0),
+    # the GLR detector at the P6 IMU noise (0.1 / 0.1 / 0.5 rad/s, 3 / 3 / 9 m/s²): a loss at 12 s, held 6 s
+    Job("p6imu_single", P6_IMU_HOVER, rotors=(4,), seed=1, max_sim_s=18.5),
 )
 
 
@@ -80,7 +88,7 @@ SLOW_SEEDS = (2, 3, 4, 5, 6)
 def p4_seed_jobs(seeds: tuple[int, ...] = SLOW_SEEDS, *, speeds: tuple[float, ...] = (*P4_BOUNDS_M_S, 8.0),
                  imu: dict[str, Any] | None = None, fs: dict[str, Any] | None = None) -> tuple[Job, ...]:
     return tuple(Job(f"p4s_v{int(v)}_s{s}", "straight", v, seed=s, max_sim_s=26.0,
-                     imu=dict(imu or {}), fs=dict(fs or {}))
+                     imu=dict(imu or {}), fs={**P4_FS, **(fs or {})})
                  for v in speeds for s in seeds)
 
 
@@ -98,8 +106,12 @@ def p4_residual_speed(log: Any, info: dict[str, Any]) -> float:
 
 SLOW_JOBS = (
     *p4_seed_jobs(),
-    *(Job(f"p3s_{'_'.join(map(str, r))}", "hover_p3", rotors=r, seed=10 + i, max_sim_s=38.0)
+    *(Job(f"p3s_{'_'.join(map(str, r))}", "hover_p3", rotors=r, seed=10 + i, max_sim_s=38.0,
+          fs={"detector_kind": "residual"})
       for i, r in enumerate(((1,), (2,), (3,), (1, 3)))),
+    # the GLR at the P6 IMU noise: every single loss (other seeds), and 60 s of fault-free hover
+    *(Job(f"p6imu_{r}", P6_IMU_HOVER, rotors=(r,), seed=20 + r, max_sim_s=18.5) for r in (1, 2, 3)),
+    Job("p6imu_nofault", P6_IMU_HOVER, seed=2, max_sim_s=60.0),
 )
 
 
