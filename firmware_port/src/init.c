@@ -18,9 +18,25 @@
 #define GN_STOP_STEP_M 1e-6f
 #define JACOBI_SWEEPS 12u
 
+/* The plane rotation (c, s) of lines p, q of a 3×3 matrix: M[r, p], M[r, q] ← c M[r, p] − s M[r, q],
+ * s M[r, p] + c M[r, q] with M[r, k] = m[sr r + sk k] (sr = 3, sk = 1: columns; sr = 1, sk = 3: rows). */
+static EKF_NOINLINE void rotate(float m[9], uint32_t sr, uint32_t sk, uint32_t p, uint32_t q, float c, float s)
+{
+    uint32_t r;
+    for (r = 0u; r < 3u; ++r) {
+        float *mp = &m[sr * r + sk * p];
+        float *mq = &m[sr * r + sk * q];
+        const float ap = *mp;
+        const float aq = *mq;
+        *mp = c * ap - s * aq;
+        *mq = s * ap + c * aq;
+    }
+}
+
 /* Eigen-decomposition of a symmetric 3×3 matrix (row major): A = V diag(w) Vᵀ, eigenvectors as the
  * columns of V. Cyclic Jacobi: each rotation J in the (p, q) plane zeroes a_pq, A ← Jᵀ A J, V ← V J
- * (a bounded number of sweeps; square roots only). */
+ * (a fixed number of sweeps, no convergence test: once a_pq is zero or negligible the rotation is the
+ * identity; square roots only). */
 static void sym3_eigen(const float A[9], float w[3], float V[9])
 {
     float a[9];
@@ -32,9 +48,6 @@ static void sym3_eigen(const float A[9], float w[3], float V[9])
         V[i] = (i % 4u == 0u) ? 1.0f : 0.0f;
     }
     for (sweep = 0u; sweep < JACOBI_SWEEPS; ++sweep) {
-        if (!(a[1] * a[1] + a[2] * a[2] + a[5] * a[5] > 1e-14f * (a[0] * a[0] + a[4] * a[4] + a[8] * a[8]))) {
-            break;
-        }
         for (k = 0u; k < 3u; ++k) {
             const uint32_t p = k == 2u ? 1u : 0u;
             const uint32_t q = k == 0u ? 1u : 2u;
@@ -43,7 +56,6 @@ static void sym3_eigen(const float A[9], float w[3], float V[9])
             float t;
             float c;
             float s;
-            uint32_t r;
             if (apq == 0.0f) {
                 continue;
             }
@@ -52,22 +64,9 @@ static void sym3_eigen(const float A[9], float w[3], float V[9])
             t = theta < 0.0f ? -t : t; /* tan of the rotation angle (the smaller root) */
             c = 1.0f / EKF_SQRTF(t * t + 1.0f);
             s = t * c;
-            for (r = 0u; r < 3u; ++r) { /* columns p, q of A J and V J */
-                const float ap = a[3u * r + p];
-                const float aq = a[3u * r + q];
-                const float vp = V[3u * r + p];
-                const float vq = V[3u * r + q];
-                a[3u * r + p] = c * ap - s * aq;
-                a[3u * r + q] = s * ap + c * aq;
-                V[3u * r + p] = c * vp - s * vq;
-                V[3u * r + q] = s * vp + c * vq;
-            }
-            for (r = 0u; r < 3u; ++r) { /* rows p, q of Jᵀ (A J) */
-                const float ap = a[3u * p + r];
-                const float aq = a[3u * q + r];
-                a[3u * p + r] = c * ap - s * aq;
-                a[3u * q + r] = s * ap + c * aq;
-            }
+            rotate(a, 3u, 1u, p, q, c, s); /* columns p, q of A J */
+            rotate(V, 3u, 1u, p, q, c, s); /* columns p, q of V J */
+            rotate(a, 1u, 3u, p, q, c, s); /* rows p, q of Jᵀ (A J) */
         }
     }
     w[0] = a[0];
@@ -95,10 +94,10 @@ static float sym3_pinv(const float A[9], float out[9])
     for (i = 0u; i < 3u; ++i) {
         inv[i] = (w[i] > PINV_RCOND * wmax && w[i] > 0.0f) ? 1.0f / w[i] : 0.0f;
     }
-    for (i = 0u; i < 3u; ++i) {
+    for (i = 0u; i < 9u; ++i) { /* V diag(inv) Vᵀ */
+        out[i] = 0.0f;
         for (j = 0u; j < 3u; ++j) {
-            out[3u * i + j] = V[3u * i] * inv[0] * V[3u * j] + V[3u * i + 1u] * inv[1] * V[3u * j + 1u] +
-                              V[3u * i + 2u] * inv[2] * V[3u * j + 2u];
+            out[i] += V[3u * (i / 3u) + j] * inv[j] * V[3u * (i % 3u) + j];
         }
     }
     if (!(wmin > 0.0f)) {
@@ -168,50 +167,46 @@ static float normal_equations(const float p[][3], const float *r, int32_t n, con
     return ss;
 }
 
-/* Gauss–Newton from x (in/out): step = lstsq(J, res) = pinv(JᵀJ) Jᵀ res; returns the iterations used. */
-static int32_t gauss_newton(const float p[][3], const float *r, int32_t n, float x[3], int32_t max_iterations)
-{
-    int32_t k;
-    for (k = 1; k <= max_iterations; ++k) {
-        float JtJ[9];
-        float Jtr[3];
-        float Pi[9];
-        float step[3];
-        (void)normal_equations(p, r, n, x, JtJ, Jtr);
-        (void)sym3_pinv(JtJ, Pi);
-        mv3(Pi, Jtr, step);
-        x[0] += step[0];
-        x[1] += step[1];
-        x[2] += step[2];
-        if (step[0] * step[0] + step[1] * step[1] + step[2] * step[2] < GN_STOP_STEP_M * GN_STOP_STEP_M) {
-            return k;
-        }
-    }
-    return max_iterations;
-}
-
-/* One multilateration from a start point (the reference's body without the mirror test). */
+/* One multilateration from a start point (the reference's body without the mirror test): Gauss–Newton,
+ * step = lstsq(J, res) = pinv(JᵀJ) Jᵀ res, until a step below GN_STOP_STEP_M or max_iterations; then
+ * σ² (JᵀJ)⁻¹ at the solution (the same normal equations, one more pass). */
 static void solve_from(const float p[][3], const float *r, int32_t n, float sigma_m, const float x_start[3],
                        int32_t max_iterations, float max_residual_m, ekf_multilateration_t *out)
 {
     float JtJ[9];
     float Jtr[3];
     float Pi[9];
+    float step[3];
     float ss;
     float cond;
+    float *x = out->pos_W_m;
+    int32_t k = 0;
+    int done = max_iterations <= 0;
     uint32_t a;
-    out->pos_W_m[0] = x_start[0];
-    out->pos_W_m[1] = x_start[1];
-    out->pos_W_m[2] = x_start[2];
-    out->iterations = gauss_newton(p, r, n, out->pos_W_m, max_iterations);
-    ss = normal_equations(p, r, n, out->pos_W_m, JtJ, Jtr);
-    cond = sym3_pinv(JtJ, Pi);
+    for (a = 0u; a < 3u; ++a) {
+        x[a] = x_start[a];
+    }
+    for (;;) {
+        ss = normal_equations(p, r, n, x, JtJ, Jtr);
+        cond = sym3_pinv(JtJ, Pi);
+        if (done) {
+            break;
+        }
+        mv3(Pi, Jtr, step);
+        ++k;
+        for (a = 0u; a < 3u; ++a) {
+            x[a] += step[a];
+        }
+        done = step[0] * step[0] + step[1] * step[1] + step[2] * step[2] < GN_STOP_STEP_M * GN_STOP_STEP_M ||
+               k >= max_iterations;
+    }
+    out->iterations = k;
     out->residual_rms_m = EKF_SQRTF(ss / (float)n);
     for (a = 0u; a < 9u; ++a) {
         out->cov_m2[a / 3u][a % 3u] = sigma_m * sigma_m * Pi[a]; /* σ² (JᵀJ)⁻¹ */
     }
     out->ok = (uint8_t)(EKF_ISFINITE(cond) && cond < 1e8f && out->residual_rms_m <= max_residual_m &&
-                        ekf_all_finite(out->pos_W_m, 3u));
+                        ekf_all_finite(x, 3u));
 }
 
 /* Start point: the linear difference-of-squares solution 2 (p_i − p_0)ᵀ x = |p_i|² − |p_0|² − r_i² + r_0²,
