@@ -246,18 +246,26 @@ def test_multilateration_matches_the_reference() -> None:
 
 
 def test_multilateration_mirror_ambiguity_with_coplanar_anchors() -> None:
-    # four floor anchors: the linear solution lands in the plane; the mirror test picks z ≥ z_min
+    # four floor anchors: the linear solution lands in the plane; the C port's mirror test picks z >= z_min
     anchors = np.array([[-4, -3, 0], [4, -3, 0], [4, 3, 0], [-4, 3, 0.0]])
     pos = np.array([0.5, -0.4, 1.6])
     ranges = np.linalg.norm(anchors - pos, axis=1)
-    p = py_init.multilaterate(anchors, ranges, x0_W_m=[0.5, -0.4, -1.6], z_min_m=-0.5)
     c = C.multilaterate(anchors, ranges, x0_W_m=[0.5, -0.4, -1.6], z_min_m=-0.5)
-    assert c.ok and p.ok and c.pos_W_m[2] == pytest.approx(1.6, abs=1e-4)
-    assert np.allclose(c.pos_W_m, p.pos_W_m, atol=1e-4)
-    # from the linear start the fix stays in the anchor plane (minimum-norm), rejected by both
+    assert c.ok and c.pos_W_m[2] == pytest.approx(1.6, abs=1e-4)
+    # from the linear start the C fix stays in the anchor plane (minimum-norm) and is rejected
+    c = C.multilaterate(anchors, ranges, z_min_m=-0.5)
+    assert not c.ok
+
+
+@pytest.mark.xfail(strict=True, reason="known gap: the Python initial fix has a coplanar-anchor path (in-plane least "
+                   "squares + the height above the plane, docs/estimation.md) that the C port lacks: it costs ~430 B "
+                   "of flash, over the estimator's 16 KiB budget")
+def test_coplanar_initial_fix_matches_the_python() -> None:
+    anchors = np.array([[-4, -3, 0], [4, -3, 0], [4, 3, 0], [-4, 3, 0.0]])
+    ranges = np.linalg.norm(anchors - np.array([0.5, -0.4, 1.6]), axis=1)
     p = py_init.multilaterate(anchors, ranges, z_min_m=-0.5)
     c = C.multilaterate(anchors, ranges, z_min_m=-0.5)
-    assert not c.ok and not p.ok and np.allclose(c.pos_W_m, p.pos_W_m, atol=1e-4)
+    assert c.ok == p.ok and np.allclose(c.pos_W_m, p.pos_W_m, atol=1e-4)
 
 
 def test_attitude_from_accel_and_initial_state_match_the_reference() -> None:
