@@ -390,9 +390,10 @@ class FailsafeTask:
         airborne = self._airborne and self._airborne_since_us is not None and \
             s.t_us - self._airborne_since_us >= cfg.airborne_holdoff_s * 1e6
         if isinstance(det, GlrPropellerLossDetector) and self.actions is not None \
-                and self.actions.controller is not Controller.NORMAL and not det.failed:
-            # the GLR's rate model is validated on PX4-flown flight only: while the [P4] emergency controller
-            # (or a landing it owns) commands the vehicle it pauses (and restarts after its take-off hold-off)
+                and self.actions.controller is not Controller.NORMAL:
+            # the GLR's rate model is validated on PX4-flown flight only: while the failsafe's own controllers
+            # fly ([P4] emergency hover, the relaxed hover after a loss, their landings) it pauses; a second
+            # loss in the relaxed hover is not detected (in the SITL it false-alarmed there, rotor 4 at 2.4 s)
             airborne = False
         out = det.step(gyro, accel, cmd, dt, esc_speed_rad_s=esc_w, airborne=airborne)
         if self.detector_record is not None:
