@@ -3,7 +3,7 @@
 Lockstep by default (`sitl.clock.VirtualTimeLoop`: integer-µs virtual time that jumps to the next timer when
 every task waits, so a run is bit-reproducible for a seed and as fast as the CPU allows); with ``speed`` the
 same loop runs on the wall clock times a speed factor (`sitl.clock.ScaledTimeLoop`), for real clients watching
-over Zenoh. The SITL (`sitl.runner.run_lockstep`) wakes once per block (4 ms) and steps the vehicle up to
+over Zenoh. The SITL (`sitl.runner.run_lockstep`) wakes once per block (2 ms) and steps the vehicle up to
 loop time, pumping real encoded MAVLink bytes through `sitl.mavlink.transport.pipe_pair`; the companion
 (`companion.runtime.app.Companion`) is connected to the other end exactly as it would be to a UDP socket.
 

@@ -4,7 +4,7 @@ that run it in lockstep (one event loop, in-memory transport) or on the wall clo
 :class:`SitlInstance` is sans-I/O: :meth:`SitlInstance.step` advances one physics step (sensors → flight stack →
 motors, UWB ranges → the endpoint). The shells move bytes:
 
-- :func:`run_lockstep` — for a :class:`sitl.clock.VirtualTimeLoop`: wakes every block (4 ms of loop time) and
+- :func:`run_lockstep` — for a :class:`sitl.clock.VirtualTimeLoop`: wakes every block (2 ms of loop time) and
   steps the vehicle up to the loop's time, pumping the in-memory transport after every physics step, so a
   companion in the same loop gets each block of messages at once, stamped per step, and the run is
   bit-reproducible.
@@ -158,7 +158,11 @@ class SitlInstance:
         return n
 
 
-LOCKSTEP_BLOCK_US = 4_000  #: simulated time the lockstep runner steps per wake (4 physics steps at 1 kHz)
+#: simulated time the lockstep runner steps per wake (2 physics steps at 1 kHz). Not longer than the period of the
+#: fastest controller on the other end of the link: the companion's failsafe flies the vehicle at 500 Hz in an
+#: emergency, and with 4 ms blocks its motor commands arrived up to a block late, so the [P4] emergency hover
+#: sank 0.45 m in 2 s (1.54 m instead of 1.86 m at the crash-landing start, seed 1); 2 ms and 1 ms give 1.86 m.
+LOCKSTEP_BLOCK_US = 2_000
 MAX_STEPS_PER_WAKE = 16    #: a catch-up (the loop woke late) yields after this many steps (< the estimator's block)
 
 

@@ -34,11 +34,6 @@ def _entry(info: dict, to: str) -> dict:
     return next(e for e in _entries(info) if e["to"] == to)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known regression, not yet explained: the vehicle now sinks ~0.45 m during the 2-s emergency hover (1.56 m at "
-    "the crash-landing start instead of 2 m, already at -0.3 m/s), so the crash landing ends after 1.59 s, below "
-    "the 1.9 s bound; the motors go off ~7 cm above the floor at 1.4 m/s. Identical with and without the drag term "
-    "and with either propeller-loss detector; absent before the block runner / failsafe changes of 2026-12-23"))
 @pytest.mark.parametrize("v0", list(P4_BOUNDS_M_S))
 def test_uwb_cut_in_straight_flight_brakes_within_the_thesis_bound_then_lands_and_cuts_the_motors(
         failsafe_flights, v0: float) -> None:  # noqa: ANN001
