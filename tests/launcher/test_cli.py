@@ -69,10 +69,11 @@ def test_a_short_embedded_flight_prints_a_summary_and_writes_log_plot_and_json(t
 @pytest.mark.integration
 @pytest.mark.timeout(180)
 def test_a_crash_of_the_simulated_vehicle_is_reported_and_exits_1(tmp_path: Path) -> None:
-    # propeller 4 off at 15 s on the P6-noise P3 scenario (the detector is off at that noise): PX4 lands the
-    # wreck and disarms ("landed"), but the simulated truth saw the impact; the CLI says so and fails
+    # propeller 4 off at 15 s on the P6-noise P3 scenario with the failsafe off (with it on, the propeller-loss
+    # detector now catches the loss at this noise and the relaxed hover saves the vehicle): PX4 lands the wreck
+    # and disarms ("landed"), but the simulated truth saw the impact; the CLI says so and fails
     r = subprocess.run([*CLI, "fly", "--scenario", "propeller_loss", "--no-telemetry", "-q", "--no-plot",
-                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=170)
+                        "--failsafe", "off", "--out", str(tmp_path)], capture_output=True, text=True, timeout=170)
     assert r.returncode == 1, r.stdout[-2000:] + r.stderr
     assert "simulated vehicle (truth):" in r.stdout
     assert "  t   15.000 s  fault_on: propeller_loss rotor 4" in r.stdout

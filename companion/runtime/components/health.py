@@ -163,13 +163,19 @@ class HealthMonitorTask:
         """The runtime's healthy flag (the estimator's, with the INCONSISTENT hold)."""
         return self._healthy
 
+    def _imu_queued(self) -> bool:
+        q = getattr(self._link, "imu", None)
+        qsize = getattr(q, "qsize", None)
+        return bool(callable(qsize) and qsize() > 0)
+
     def flags(self, now_us: int) -> tuple[StateFlag, bool]:
         """(state flags now, IMU fresh and link up)."""
         f = self._flags
         est = self._est
         stale = False
         age = est.imu_age_us(now_us)
-        if age is None or (age > self._stale_us and not self.timing.late):  # late: queued, not stopped
+        if age is None or (age > self._stale_us and not (self.timing.late and self._imu_queued())):
+            # late with samples queued: behind, not stopped; a link cut or a stopped IMU queues nothing
             f |= StateFlag.IMU_STALE
             stale = True
         if self._link.state != LinkState.CONNECTED:
