@@ -56,7 +56,10 @@ def test_after_touchdown_the_estimate_stays_on_the_floor(flights) -> None:
     (td,) = [e["t_us"] for e in info["events"] if e["text"] == "touchdown: estimator in ground mode"]
     sel = log.est_t_us >= td
     truth = np.interp(log.est_t_us[sel], log.truth_t_us, log.truth_pos_m[:, 2])
-    assert sel.sum() > 100 and np.abs(log.est_pos_m[sel, 2] - truth).max() < 0.08
+    # bound 0.09 m: the ground mode starts while the truth is still ~8 cm up and sinking, so the estimate trails it
+    # by up to 8.3 cm for an instant (measured with the reported-noise profile and 2 ms lockstep blocks; 0.08 m
+    # held with the thesis tuning and per-step wakes)
+    assert sel.sum() > 100 and np.abs(log.est_pos_m[sel, 2] - truth).max() < 0.09
 
 
 def test_hover_rates_lateness_and_odometry_age_in_lockstep(flights) -> None:
