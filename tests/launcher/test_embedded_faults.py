@@ -35,8 +35,9 @@ def test_losing_the_vehicle_link_is_reported_flagged_and_the_estimate_resumes(fl
     # reported unhealthy at the next health evaluation after the cut (5 Hz), because the IMU stopped
     stale_ev = _events(info, "estimator", "estimate unhealthy: IMU stale")
     assert stale_ev and cut0 < stale_ev[0] <= cut0 + 0.21
-    # from the cut on the IMU is stale, then the link is lost: never healthy, the filter time frozen
-    stale = _between(log, cut0 + 0.05, back[0] - 0.01)
+    # from the cut on the IMU is stale, then the link is lost: never healthy, the filter time frozen — until the
+    # cut ends (the IMU flows again at cut1; the link is declared back at the next HEARTBEAT, up to 1 s later)
+    stale = _between(log, cut0 + 0.05, min(cut1, back[0]) - 0.01)
     assert np.all(log.est_flags[stale] & StateFlag.IMU_STALE)
     assert not np.any(log.est_flags[stale] & StateFlag.HEALTHY)
     assert np.all(log.est_t_us[stale] <= cut0 * S + 1000)

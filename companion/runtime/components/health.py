@@ -174,8 +174,9 @@ class HealthMonitorTask:
         est = self._est
         stale = False
         age = est.imu_age_us(now_us)
-        if age is None or (age > self._stale_us and not (self.timing.late and self._imu_queued())):
-            # late with samples queued: behind, not stopped; a link cut or a stopped IMU queues nothing
+        behind = self.timing.late and self._link.state == LinkState.CONNECTED and self._imu_queued()
+        if age is None or (age > self._stale_us and not behind):
+            # late with samples queued on a live link: behind, not stopped (a link cut or a stopped IMU is stale)
             f |= StateFlag.IMU_STALE
             stale = True
         if self._link.state != LinkState.CONNECTED:
