@@ -55,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="examples:\n  uwb-companion fly\n  uwb-companion fly --scenario fast_rectangle --laps 3\n"
                "  uwb-companion fly --estimator c                       # the C99 EKF of firmware_port\n"
                "  uwb-companion fly --scenario failsafe_uwb_cut         # [P4] emergency hover, crash landing\n"
+               "  uwb-companion fly --scenario failsafe_uwb_cut --failsafe-impl c  # ... on the C99 failsafe\n"
                "  uwb-companion fly --scenario failsafe_propeller_loss  # [P3] relaxed hover (--failsafe off: crash)\n"
                "  uwb-companion fly --speed 1 &  uwb-monitor\n"
                "  uwb-sitl serve --scenario my_vision.toml -i 1 &\n"
@@ -86,6 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the on-board failsafe (docs/failsafe.md): [P4] emergency hover and crash "
                           "landing, [P3] relaxed hover after a propeller loss; [failsafe] table of --config "
                           "(default on)")
+    fly.add_argument("--failsafe-impl", choices=("python", "c"), default=None,
+                     help="failsafe cores: python, or c = the C99 float32 port of firmware_port (docs/"
+                          "firmware_port.md); default: [failsafe] implementation of --config, else python")
     fly.add_argument("--no-plot", action="store_true", help="do not write the PNG")
     fly.add_argument("--log-format", choices=("npz", "mcap", "both"), default="npz",
                      help="flight log as .npz, as MCAP (Foxglove / Lichtblick, docs/flightlog.md) or both "
@@ -176,17 +180,25 @@ def _failsafe(args: argparse.Namespace, cfg: RuntimeConfig, scenario: Any = None
     """The failsafe hook (``--failsafe on``) and the runtime configuration that schedules it at its rate."""
     if args.failsafe == "off":
         return cfg, {}
-    from companion.failsafe_runtime import FailsafeConfig, FailsafeTask, load_failsafe_config
+    from companion.failsafe_runtime import FailsafeConfig, load_failsafe_config
+    from launcher.estimators import failsafe_task
 
     fs = load_failsafe_config(args.config) if args.config else FailsafeConfig()
     if scenario is not None and not (args.config and _has_failsafe_airframe(args.config)):
         from launcher.embedded import failsafe_config_for
 
         fs = failsafe_config_for(scenario, fs)  # the simulated airframe's model
+    if getattr(args, "failsafe_impl", None):
+        fs = replace(fs, implementation=args.failsafe_impl)
     if not fs.enabled:
         return cfg, {}
     cfg = replace(cfg, companion=replace(cfg.companion, failsafe_hz=fs.rate_hz))
-    return cfg, {"failsafe": FailsafeTask(fs)}
+    return cfg, {"failsafe": failsafe_task(fs)}
+
+
+def _fs_label(kw: dict[str, Any]) -> str:
+    hook = kw.get("failsafe")
+    return f"on ({hook.cores.name})" if hook is not None else "off"
 
 
 def _print_failsafe(kw: dict[str, Any]) -> None:
@@ -287,7 +299,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     print(f"uwb-companion: embedded SITL ({mode}), scenario {scenario.name}, seed {scenario.seed}, pattern "
           f"{cfg.flight.pattern}, estimator {cfg.companion.estimator}"
           + (f", telemetry {tel.prefix}/{tel.vehicle} on {', '.join(tel.listen)}"
-             if cfg.companion.telemetry else "") + f", failsafe {'on' if kw else 'off'}", flush=True)
+             if cfg.companion.telemetry else "") + f", failsafe {_fs_label(kw)}", flush=True)
     stem = f"companion_{scenario.name}_seed{scenario.seed}"
     try:
         res = fly_embedded(scenario, cfg, speed=args.speed, recorder=recorder, on_progress=printer,
@@ -345,7 +357,7 @@ def _fly_external(args: argparse.Namespace, cfg: RuntimeConfig) -> int:
     recorder = live_recorder(FlightRecorder(), args.foxglove, flightlog, anchors=cfg.anchors)
     printer = _ProgressPrinter(args.quiet, recorder)
     print(f"uwb-companion: vehicle at {args.connect} (wall clock x{speed:g}), pattern {cfg.flight.pattern}, "
-          f"estimator {cfg.companion.estimator}, failsafe {'on' if kw else 'off'}", flush=True)
+          f"estimator {cfg.companion.estimator}, failsafe {_fs_label(kw)}", flush=True)
     from sitl.clock import ScaledTimeLoop
 
     stopped = [False]

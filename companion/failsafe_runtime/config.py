@@ -5,6 +5,8 @@ optional; the runtime's own loader ignores it)::
 
     [failsafe]
     enabled = true                # the failsafe task (uwb-companion fly --failsafe on|off)
+    implementation = "python"     # cores: "python" | "c" (firmware_port's C99 port, injected by the launcher;
+                                  # uwb-companion fly --failsafe-impl python|c)
     rate_hz = 500.0               # failsafe tick: supervisor, P4 estimator/controller, P3 motor thrust, Hz
     update_hz = 10.0              # EKF -> onboard lateral estimator "offboard updates" ([P4] 10 Hz), Hz
     detector_kind = "glr"         # "glr": the sequential test at every IMU sample (docs/failsafe.md §3) |
@@ -92,6 +94,8 @@ class FailsafeConfig:
     Attributes
     ----------
     enabled : bool
+    implementation : str — the cores: ``"python"`` (`companion.failsafe`) or ``"c"`` (the C99 float32 port,
+        built by the launcher: `launcher.estimators.failsafe_cores`; ``cores.py``).
     rate_hz : float — the failsafe tick (`companion.failsafe_hz` is set to it), Hz.
     update_hz : float — EKF updates fed to the [P4] lateral estimator while positioning is healthy, Hz.
     detector_hz : float — propeller-loss detector rate, Hz (the IMU rate / an integer; at most the IMU rate).
@@ -128,6 +132,7 @@ class FailsafeConfig:
     """
 
     enabled: bool = True
+    implementation: str = "python"
     rate_hz: float = 500.0
     update_hz: float = 10.0
     detector_kind: str = "glr"
@@ -182,6 +187,8 @@ class FailsafeConfig:
         _check(w + "touchdown_margin_m", self.touchdown_margin_m, "a height in m", 0.0, 1.0)
         _check(w + "relaxed_landing_speed_m_s", self.relaxed_landing_speed_m_s, "a speed in m/s", 0.05, 3.0)
         _check(w + "airborne_holdoff_s", self.airborne_holdoff_s, "a time in s", 0.0, 10.0)
+        if self.implementation not in ("python", "c"):
+            raise ConfigError(f"{w}implementation = {self.implementation!r}: expected 'python' or 'c'")
         if self.detector_kind not in ("glr", "residual"):
             raise ConfigError(f"{w}detector_kind = {self.detector_kind!r}: expected 'glr' or 'residual'")
         for key, lo_hi in (("imu_gyro_noise_rad_s", "rad/s"), ("imu_accel_noise_m_s2", "m/s^2")):
@@ -213,7 +220,8 @@ class FailsafeConfig:
     def as_dict(self) -> dict[str, Any]:
         """JSON-able summary (for the flight log's metadata)."""
         af = self.airframe
-        return {"enabled": self.enabled, "rate_hz": self.rate_hz, "update_hz": self.update_hz,
+        return {"enabled": self.enabled, "implementation": self.implementation, "rate_hz": self.rate_hz,
+                "update_hz": self.update_hz,
                 "detector_hz": self.detector_hz, "detector_kind": self.detector_kind,
                 "imu_noise": [list(self.imu_gyro_noise_rad_s), list(self.imu_accel_noise_m_s2)],
                 "detector_max_noise": [self.detector_max_gyro_noise_rad_s,

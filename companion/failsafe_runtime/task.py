@@ -59,7 +59,6 @@ from companion.estimation.supervisor import Flag
 from companion.failsafe import (
     Controller,
     GyroBiasCalibrator,
-    LateralEstimator,
     LateralEstimatorParams,
     Mode,
     MotorCommand,
@@ -70,14 +69,11 @@ from companion.failsafe import (
     SupervisorInputs,
     SupervisorParams,
     VehicleState,
-    emergency_command,
     failure_table,
     feasible_failure_sets,
     initial_state,
     moment_accel_from_forces,
     rate_loop_accel,
-    relaxed_hover_tick,
-    supervisor_step,
 )
 from companion.failsafe.propeller_loss import GlrPropellerLossDetector
 from companion.failsafe.supervisor import SupervisorActions
@@ -90,6 +86,7 @@ from companion.failsafe_runtime.config import (
     FailsafeConfig,
     GroundLossAction,
 )
+from companion.failsafe_runtime.cores import FailsafeCores, select_cores
 from companion.failsafe_runtime.ground import GroundCommandWatchdog
 from companion.failsafe_runtime.timeline import Timeline, failsafe_record, severity_of
 from companion.link.messages import LinkState
@@ -145,8 +142,9 @@ class FailsafeTask:
     """
 
     def __init__(self, cfg: FailsafeConfig | None = None, *, record_detector: bool = False,
-                 trace: bool = False) -> None:
+                 trace: bool = False, cores: FailsafeCores | None = None) -> None:
         self.cfg = cfg = cfg or FailsafeConfig()
+        self.cores = select_cores(cfg.implementation, cores)  # injected by the launcher for "c" (cores.py)
         self.host: FailsafeHost | None = None
         self.link: Any = None
         self.motor = MotorModel(cfg.airframe)
@@ -172,7 +170,7 @@ class FailsafeTask:
             inertia_xx_kg_m2=af.inertia_kg_m2[0][0], inertia_yy_kg_m2=af.inertia_kg_m2[1][1],
             arm_length_m=arm,
             gravity_m_s2=af.gravity_m_s2)
-        self.lateral = LateralEstimator(self._lat_params)
+        self.lateral = self.cores.lateral_estimator(self._lat_params)
         self.calibrator = GyroBiasCalibrator()
         self.thrust_cal = HoverThrustCalibrator(cfg.airframe)
         self._imu_sq = np.zeros(6)  # Σ gyro², Σ accel² at rest (the detector's noise check)
@@ -262,7 +260,7 @@ class FailsafeTask:
         drag = max(0.0, -float(getattr(settings, "kappa_perp", 0.0)) * speed_sum / af.mass_kg)
         if self.cfg.lateral_drag and drag != self._lat_params.drag_1_s:
             self._lat_params = replace(self._lat_params, drag_1_s=drag)
-            self.lateral = LateralEstimator(self._lat_params, self.lateral.bias_rad_s)
+            self.lateral = self.cores.lateral_estimator(self._lat_params, self.lateral.bias_rad_s)
         glr = self.cfg.detector_kind == "glr"
         self._det_every = 1 if glr else max(1, round(imu_hz / self.cfg.detector_hz))  # the GLR: every sample
         cfg = self.cfg
@@ -552,7 +550,7 @@ class FailsafeTask:
             failed_propellers=self.failed if self.detector is not None else frozenset(),
             airborne=sup_airborne, armed=bool(inputs.armed), inputs_late=late)
         prev_controller = self.actions.controller if self.actions is not None else Controller.NORMAL
-        self.state, act = supervisor_step(self.state, sin, now, self._sup_params)
+        self.state, act = self.cores.supervisor_step(self.state, sin, now, self._sup_params)
         self.actions = act
         for ev in act.events:
             self._transition(ev, now_us)
@@ -696,7 +694,7 @@ class FailsafeTask:
 
     # ------------------------------------------------------------------------------------ controllers
     def _emergency(self, descend: bool) -> None:
-        cmd = emergency_command(self._lat, self.cfg.emergency, descend=descend)
+        cmd = self.cores.emergency_command(self._lat, self.cfg.emergency, descend=descend)
         self._rate_cmd = np.array(cmd.body_rate_rad_s)
         self._collective = cmd.collective_m_s2
         # normalised thrust: m c over the full thrust, corrected by the hover calibration (4.31)
@@ -732,7 +730,7 @@ class FailsafeTask:
         else:
             ref = PositionReference(self._hold_m, use_position_feedback=positioning_ok)
         state = VehicleState(pos, np.asarray(e.vel_W_m_s, dtype=float), quat_to_matrix(e.q_WB), gyro)
-        self._relaxed_mem, cmd = relaxed_hover_tick(table, failed, self._relaxed_mem, state, ref,
+        self._relaxed_mem, cmd = self.cores.relaxed_hover_tick(table, failed, self._relaxed_mem, state, ref,
                                                     self.cfg.relaxed, self._dt_s)
         self._relaxed_cmd = cmd
         self.link.send_motor_thrust(cmd.thrust_N.tolist())
