@@ -83,7 +83,8 @@ class SitlInstance:
         cfg = FlightStackConfig(aiding=px4.aiding, profile=px4.profile,
                                 home=GeoPoint(px4.home_lat_deg, px4.home_lon_deg, px4.home_alt_m),
                                 battery_capacity_wh=px4.battery_capacity_wh,
-                                battery_min_remaining=px4.battery_min_remaining)
+                                battery_min_remaining=px4.battery_min_remaining, allocation=px4.allocation,
+                                boot=px4.boot)
         self.stack = FlightStack(scenario.vehicle, self.params, cfg, faults=self._apply_fault,
                                  start_position_m=scenario.initial_position_m, start_yaw_rad=scenario.initial_yaw_rad)
         key = signing_key if signing_key is not None else (
@@ -95,7 +96,8 @@ class SitlInstance:
                else signing_timestamp_from_unix(time.time()))
         self.endpoint = MavlinkEndpoint(self.stack, self.params, signing_key=key, signing_initial_timestamp=ts0,
                                         signing_store=signing_state, setup_signing_links=setup_signing_links,
-                                        extra_rates_hz={"onboard": {"HIL_STATE_QUATERNION": 25.0}})
+                                        extra_rates_hz={"onboard": {"HIL_STATE_QUATERNION": 25.0}},
+                                        start_us=self.stack.boot.mavlink_start_us)
         self.endpoint.gcs_heartbeat_timeout_us = round(self.endpoint.gcs_heartbeat_timeout_us * speed_factor)
         self.logger = (VehicleLogger(log_dir, self.params, system_id=self.params.get_int("MAV_SYS_ID"))
                        if log_dir is not None else None)

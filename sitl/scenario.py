@@ -89,6 +89,8 @@ class Px4Config:
     battery_min_remaining: float = 0.5
     params: tuple[tuple[str, float], ...] = ()  # PX4 parameter overrides, validated against the v1.16 table
     signing_key_hex: str = ""  # 64 hex digits: MAVLink 2 signing on, unsigned commands refused
+    allocation: str = "motor"  # torque normalisation of the control allocation: "motor" | "px4" (sitl.fc.control)
+    boot: str = "fast"  # "fast" (ready ~0.1 s after start) | "px4" (PX4 v1.16 SITL's boot timeline, sitl.fc.boot)
 
 
 FAULT_KINDS: dict[str, str] = {
@@ -297,6 +299,8 @@ def _parse_px4(s: Section) -> Px4Config:
         battery_min_remaining=s.number("battery_min_remaining", "fraction", d.battery_min_remaining, ge=0, le=1),
         params=tuple(pairs),
         signing_key_hex=key_hex,
+        allocation=s.string("allocation", d.allocation, choices=("motor", "px4")),
+        boot=s.string("boot", d.boot, choices=("fast", "px4")),
     )
 
 

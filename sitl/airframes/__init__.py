@@ -59,6 +59,7 @@ def parse_airframe(data: dict, source: str) -> Airframe:
         thrust_max_N=s.number("thrust_max_N", "N", gt=0),
         esc_torque_constant_N_m_A=s.number("esc_torque_constant_N_m_A", "N m/A", 0.01, gt=0),
         esc_idle_current_A=s.number("esc_idle_current_A", "A", 0.3, ge=0),
+        linear_drag_N_s_m=s.number("linear_drag_N_s_m", "N s/m", 0.0, ge=0),
     )
     s.finish()
     return af

@@ -264,18 +264,39 @@ class RateController:
 class ControlAllocator:
     """Per-motor normalised thrust u_i ∈ [0, 1] from collective thrust and normalised torque.
 
-    Effectiveness from the airframe geometry (f_i = u_i f_max): roll r_y f, pitch −r_x f, yaw −(κ_τ/κ_f) σ_i f,
-    each normalised by the largest single-motor contribution. Saturation handling as PX4 with MC_AIRMODE = 0:
-    roll and pitch come before yaw; the collective is lowered (never raised) to make room; what still does not fit
-    is scaled down. Reports per-axis saturation for the rate controllers' anti-windup.
+    Effectiveness from the airframe geometry (f_i = u_i f_max): roll r_y f, pitch −r_x f, yaw −(κ_τ/κ_f) σ_i f.
+    What a normalised torque of 1 means (``normalisation``):
+
+    - ``"motor"`` (the thesis vehicles' default): the largest torque one motor at full thrust produces about that
+      axis;
+    - ``"px4"``: PX4 v1.16's ``ControlAllocationPseudoInverse`` normalisation (re-derived): the pseudo-inverse's
+      roll and pitch columns share the scale √(max(‖m_roll‖², ‖m_pitch‖²) / (N/2)), the yaw column is scaled by
+      its largest entry — so PX4's rate gains (MC_*RATE_P/I/D) give the loop gain they give on PX4 (on a quad x:
+      √2/2 of full thrust differential per unit roll, 2.8 times the ``"motor"`` torque).
+
+    Saturation handling as PX4 with MC_AIRMODE = 0: roll and pitch come before yaw; the collective is lowered
+    (never raised) to make room; what still does not fit is scaled down. Reports per-axis saturation for the rate
+    controllers' anti-windup.
     """
 
-    def __init__(self, airframe: Airframe) -> None:
+    NORMALISATIONS = ("motor", "px4")
+
+    def __init__(self, airframe: Airframe, normalisation: str = "motor") -> None:
+        if normalisation not in self.NORMALISATIONS:
+            raise ValueError(f"normalisation must be one of {self.NORMALISATIONS}, got {normalisation!r}")
         r = airframe.rotor_positions_m
         k = airframe.kappa_tau_N_m_s2 / airframe.kappa_f_N_s2
         eff = np.vstack([r[:, 1], -r[:, 0], -k * airframe.rotor_spin])  # torque per unit thrust, N m / N
-        self.scale = np.max(np.abs(eff), axis=1)
-        self.scale[self.scale == 0] = 1.0
+        if normalisation == "px4":
+            m = np.linalg.pinv(np.vstack([np.ones(airframe.n_rotors), eff]))  # u per (thrust, torque in N m / N)
+            s_rp = math.sqrt(max(float(m[:, 1] @ m[:, 1]), float(m[:, 2] @ m[:, 2])) / (airframe.n_rotors / 2.0))
+            s_yaw = float(np.max(m[:, 3]))
+            # normalised torque 1 = the physical torque per unit thrust that the scaled column produces
+            self.scale = np.array([1.0 / s_rp if s_rp > 0 else 1.0, 1.0 / s_rp if s_rp > 0 else 1.0,
+                                   1.0 / s_yaw if s_yaw > 0 else 1.0])
+        else:
+            self.scale = np.max(np.abs(eff), axis=1)
+            self.scale[self.scale == 0] = 1.0
         eff_n = eff / self.scale[:, None]  # normalised torque per u (u in units of f_max)
         B = np.vstack([np.full(airframe.n_rotors, 1.0 / airframe.n_rotors), eff_n])
         self.mix = np.linalg.pinv(B)  # u = mix @ [thrust, roll, pitch, yaw]

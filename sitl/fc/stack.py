@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from sitl.constants import GRAVITY_M_S2
+from sitl.fc.boot import boot_timeline
 from sitl.fc.commander import (
     HOLD,
     LAND,
@@ -113,6 +114,8 @@ class FlightStackConfig:
     battery_cells: int = 3
     battery_min_remaining: float = 0.5  # like PX4 SITL's SIM_BAT_MIN_PCT: the simulated drain stops here
     electrical_efficiency: float = 0.6
+    allocation: str = "motor"  # torque normalisation: "motor" (thesis vehicles) | "px4" (PX4's; sitl.fc.control)
+    boot: str = "fast"  # boot timeline: "fast" | "px4" (PX4 v1.16 SITL's; sitl.fc.boot)
 
 
 @dataclass
@@ -158,7 +161,8 @@ class FlightStack:
         self.pos_ctrl = PositionController(self.param, self.hover_thrust, gravity_m_s2)
         self.att_ctrl = AttitudeController(self.param)
         self.rate_ctrl = RateController(self.param)
-        self.alloc = ControlAllocator(airframe)
+        self.alloc = ControlAllocator(airframe, self.cfg.allocation)
+        self.boot = boot_timeline(self.cfg.boot)
         # the airframe's rotor constants as plain floats for the 500 Hz rate loop (no numpy scalars per step)
         self._spin = tuple(float(x) for x in airframe.rotor_spin)
         self._f_min_max_kf = (float(airframe.thrust_min_N), float(airframe.thrust_max_N), float(airframe.kappa_f_N_s2))
@@ -219,7 +223,8 @@ class FlightStack:
         return CommanderInputs(
             now_us=self.now_us,
             landed=self.landdet.landed,
-            position_valid=est.position_valid and est.eph_m <= self.param("COM_POS_FS_EPH"),
+            position_valid=est.position_valid and est.eph_m <= self.param("COM_POS_FS_EPH")
+            and self.boot.position_ready(self.now_us),
             altitude_valid=est.altitude_valid,
             position_z_m=est.position_m[2],
             home_valid=self.home_m is not None,
@@ -361,7 +366,7 @@ class FlightStack:
     def _outer_loop(self, now_us: int) -> None:
         self._outer_ticks += 1
         est = self.est.estimate()
-        if self.home_m is None and est.position_valid:
+        if self.home_m is None and est.position_valid and self.boot.home_allowed(now_us):
             self.home_m = est.position_m
             self.home_yaw = est.yaw_rad
             self.nav.set_home(self.home_m)

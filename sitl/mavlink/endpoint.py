@@ -117,6 +117,7 @@ class EndpointStats:
     last_error: str = ""  # what the last failing handler raised, for diagnosis
     setup_signing_accepted: int = 0
     setup_signing_refused: int = 0  # SETUP_SIGNING on a link not allowed to set keys (or not for us)
+    dropped_before_start: int = 0  # datagrams that arrived before the MAVLink module started (``start_us``)
 
 
 class MavlinkEndpoint:
@@ -134,6 +135,8 @@ class MavlinkEndpoint:
     setup_signing_links : links on which SETUP_SIGNING may set the key (default: the GCS link only)
     unix_epoch_offset_us : SYSTEM_TIME offset (unix µs at vehicle time 0), 0 = unknown
     extra_rates_hz : per-link-kind extra default streams, e.g. ``{"onboard": {"HIL_STATE_QUATERNION": 25}}``
+    start_us : when the MAVLink module starts (PX4 v1.16 SITL: ≈ 1.4 s after boot, ``sitl.fc.boot``): nothing is
+        sent before it, and what arrives before it is dropped (counted), as no PX4 module listens yet
     """
 
     def __init__(self, vehicle: VehicleCommands, params: ParameterTable, *,
@@ -146,6 +149,7 @@ class MavlinkEndpoint:
                  start_us: int = 0) -> None:
         self.vehicle = vehicle
         self.params = params
+        self.start_us = int(start_us)
         self.system_id = params.get_int("MAV_SYS_ID")
         self.component_id = M.AUTOPILOT_COMPONENT_ID
         self.signing = (SigningState(signing_key, timestamp=signing_initial_timestamp)
@@ -222,6 +226,9 @@ class MavlinkEndpoint:
         """Feed received bytes of ``link`` (one UDP datagram, or a chunk of a byte stream with
         ``datagram=False``); returns the immediate answers (ACKs, PARAM_VALUEs, mission requests, ...)."""
         lk = self.links[link]
+        if now_us < self.start_us:
+            self.stats.dropped_before_start += 1
+            return []
         outs: list[Out] = []
         try:
             for rec in lk.parser.feed(data, datagram=datagram):
@@ -363,6 +370,8 @@ class MavlinkEndpoint:
         The vehicle's snapshot is only taken when something needs it: a stream is due, or the vehicle reports news
         (a new STATUSTEXT or mission progress) through an optional ``has_news(now_us)`` method.
         """
+        if now_us < self.start_us:
+            return []
         try:
             return self._on_tick(now_us, snapshot)
         finally:
@@ -453,7 +462,10 @@ class MavlinkEndpoint:
     # ------------------------------------------------------------------------------- API for flight stack
     def send_uwb_range(self, anchor_id: int, range_m: float, time_us: int, *, range_std_m: float = math.nan,
                        rssi_dbm: float = math.nan, flags: int = 0, link: str | None = None) -> None:
-        """Queue a UWB_RANGE from the tag component (sent at the next ``on_tick`` on the onboard links)."""
+        """Queue a UWB_RANGE from the tag component (sent at the next ``on_tick`` on the onboard links; none before
+        ``start_us``)."""
+        if time_us < self.start_us:
+            return
         self._uwb_seq = (self._uwb_seq + 1) & 0xFFFF
         msg = d.MAVLink_uwb_range_message(int(time_us), float(range_m), float(range_std_m), float(rssi_dbm),
                                           int(anchor_id), self._uwb_seq, int(flags))

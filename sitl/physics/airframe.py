@@ -10,6 +10,7 @@ for every number:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -41,6 +42,8 @@ class Airframe:
     k_aero_N_s_m : ndarray, shape (3,) — diagonal of K_aero = diag(κ⊥, κ⊥, κ‖) in f_a = K_aero θ̇Σ R⁻¹ẋ (6.5),
         N/((rad/s)(m/s)); negative values oppose the air-relative velocity.
     tau_motor_s : float — first-order motor time constant (15 ms, [P3] §5.3).
+    linear_drag_N_s_m : float — isotropic linear drag f = −k (ẋ − w) in world axes, N s/m (PX4 SIH's ``SIH_KDV``
+        first-order drag; 0 for the thesis airframes, whose drag is K_aero).
     thrust_min_N, thrust_max_N : float — static thrust range of one propeller while the motor runs ([P3] §5.1).
     esc_torque_constant_N_m_A : float — motor torque constant used to synthesise ESC current telemetry.
     esc_idle_current_A : float — no-load current of a spinning motor.
@@ -61,6 +64,7 @@ class Airframe:
     thrust_max_N: float
     esc_torque_constant_N_m_A: float = 0.01
     esc_idle_current_A: float = 0.3
+    linear_drag_N_s_m: float = 0.0
     description: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
@@ -75,6 +79,8 @@ class Airframe:
             raise AirframeError(f"airframe {self.name}: inertia_kg_m2 must be positive definite")
         if not 0 <= self.thrust_min_N < self.thrust_max_N:
             raise AirframeError(f"airframe {self.name}: need 0 <= thrust_min_N < thrust_max_N")
+        if not (math.isfinite(self.linear_drag_N_s_m) and self.linear_drag_N_s_m >= 0):
+            raise AirframeError(f"airframe {self.name}: linear_drag_N_s_m must be finite and >= 0")
 
     @property
     def n_rotors(self) -> int:

@@ -23,6 +23,8 @@ Model (frames: world ENU, body FLU; ``docs/conventions.md``):
 - Propeller loss (`docs/failsafe.md` §1): a removed propeller produces no thrust, torque or inertia; its motor
   keeps following its command (unloaded), so ESC speed telemetry still shows it turning while the ESC current drops.
   A failed motor (``fail_motor``) additionally stops turning.
+- Optional linear drag ``−k (ẋ − w)`` in world axes (``Airframe.linear_drag_N_s_m``; the PX4 SIH airframe's
+  first-order drag ``SIH_KDV``; zero, and skipped, for the thesis airframes).
 - Ground contact: a flat floor at z = 0. The vehicle rests on it while the net vertical force does not lift it;
   touching down faster than ``crash_speed_m_s`` or tilted beyond ``crash_tilt_rad`` is a crash (motors stop,
   vehicle stays down). The impact speed of the last touch-down is recorded.
@@ -187,9 +189,10 @@ class Quadrotor:
                                                                                        strict=True))
         off = (1, 2, 3, 5, 6, 7)
         self._diag_inertia = all(self._IB[k] == 0.0 and self._Jinv[k] == 0.0 for k in off)
+        self._kdv_m = float(af.linear_drag_N_s_m) / self._mass  # SIH-like linear drag per unit mass, 1/s
         # the constants of _body_rhs in one tuple (one attribute load in the hot path)
         self._model = (self._inv_tau, self._kt, self._props, self._ipzz, self._mass, self._has_aero, self._ka,
-                       self._kd, self._IB, self._Jinv, self._diag_inertia)
+                       self._kd, self._IB, self._Jinv, self._diag_inertia, self._kdv_m)
 
     def reset(self, state: RigidBodyState) -> None:
         """Set the state (and clear contact/crash records). A state at or below z = 0 starts resting."""
@@ -369,7 +372,7 @@ class Quadrotor:
                   cmd_signed: list[float]) -> tuple[float, float, float, float, float, float]:
         """The model's accelerations at one state: (ẍ world, ω̇ body) as 6 floats — the one copy of (3.1)–(3.8),
         (6.5); ``rot`` are the signed motor speeds Ω_i, ``cmd_signed`` their signed commands."""
-        inv_tau, kt, props, ipzz, m, has_aero, ka, kd, ib, ji, diag = self._model
+        inv_tau, kt, props, ipzz, m, has_aero, ka, kd, ib, ji, diag, kdv_m = self._model
         fsum = mx = my = mz = 0.0
         theta_sum = spin_momentum = dspin = 0.0
         for i, spin_kf, rx, ry in props:
@@ -408,6 +411,11 @@ class Quadrotor:
         ax = (r00 * fbx + r01 * fby + r02 * fbz) / m
         ay = (r10 * fbx + r11 * fby + r12 * fbz) / m
         az = (r20 * fbx + r21 * fby + r22 * fbz) / m - self.gravity_m_s2
+        if kdv_m != 0.0:  # linear drag on the air-relative velocity, world axes (PX4 SIH: F = -SIH_KDV v)
+            gx, gy, gz = self.wind_m_s
+            ax -= kdv_m * (vx - gx)
+            ay -= kdv_m * (vy - gy)
+            az -= kdv_m * (vz - gz)
 
         # rotational drag (3.8)
         wn = math.sqrt(p * p + q * q + r * r)

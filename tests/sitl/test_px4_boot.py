@@ -1,0 +1,82 @@
+"""PX4 v1.16 SITL's boot timeline (``[px4] boot = "px4"``) against the captured figures, seen with pymavlink in
+lockstep; the default ``"fast"`` boot keeps every other test's vehicle ready at once.
+
+Observed on PX4 v1.16.0 SITL with SIH, seconds after the process starts, 3 boots: first HEARTBEAT 1.34-1.47 s
+(system_status UNINIT), ARM accepted from 3.89-4.01 s and refused before with STATUSTEXT CRITICAL "Arming denied:
+Resolve system health failures first", HEARTBEAT MAV_STATE_STANDBY 4.38-4.51 s, SYS_STATUS pre-arm check healthy
+4.40-4.52 s (both at 1 Hz on the GCS link).
+"""
+
+from __future__ import annotations
+
+import pytest
+from pymavlink.dialects.v20 import common as mav
+
+from sitl.fc.boot import boot_timeline
+from sitl.testing import LockstepGcs
+from uwbproto.mavlink import SysStatusSensor
+
+DENIED_TEXT = "Arming denied: Resolve system health failures first\t"
+PX4 = {"heartbeat": (1.34, 1.47), "arm": (3.89, 4.01), "standby": (4.38, 4.51), "prearm_bit": (4.40, 4.52)}
+TOL_S = 0.5
+
+
+def _within(t_s: float, span: tuple[float, float]) -> bool:
+    return span[0] - TOL_S <= t_s <= span[1] + TOL_S
+
+
+def _px4_boot() -> LockstepGcs:
+    return LockstepGcs.for_scenario("sitl_default", overrides={"px4": {"boot": "px4"}})
+
+
+def test_boot_timeline_heartbeat_standby_and_prearm_bit_within_half_a_second_of_px4():
+    g = _px4_boot()
+    g.run(1.0)
+    g.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)  # before PX4's MAVLink runs: nobody answers
+    g.run(5.0)
+    hb = [(r.t_us / 1e6, r.msg.system_status) for r in g.messages("HEARTBEAT", "gcs")]
+    bits = [(r.t_us / 1e6, bool(r.msg.onboard_control_sensors_health & SysStatusSensor.PREARM_CHECK))
+            for r in g.messages("SYS_STATUS", "gcs")]
+    assert _within(hb[0][0], PX4["heartbeat"]) and hb[0][1] == mav.MAV_STATE_UNINIT  # 1.4 s
+    t_standby = next(t for t, s in hb if s == mav.MAV_STATE_STANDBY)
+    assert _within(t_standby, PX4["standby"])  # 4.4 s
+    assert all(s == mav.MAV_STATE_UNINIT for t, s in hb if t < t_standby)
+    t_bit = next(t for t, ok in bits if ok)
+    assert _within(t_bit, PX4["prearm_bit"]) and bits[0][0] == pytest.approx(hb[0][0], abs=0.01)
+    assert all(not ok for t, ok in bits if t < t_bit) and all(ok for t, ok in bits if t >= t_bit)
+    assert g.acks(mav.MAV_CMD_COMPONENT_ARM_DISARM) == [] and not g.armed
+    assert g.stack.home_m is not None  # home from 2.4 s, as PX4's HOME_POSITION
+    assert g.instance.endpoint.stats.dropped_before_start >= 1
+
+
+def test_arm_is_refused_with_px4s_text_until_the_estimator_is_ready_then_accepted():
+    g = _px4_boot()
+    # the GCS's 1 Hz heartbeats before 1.4 s are not heard (no MAVLink yet): its 2 s one is the first PX4 sees, and
+    # STATUSTEXT goes only to a link with a GCS heartbeat (PX4)
+    g.run(2.05)
+    t0 = g.now_us
+    while not g.armed and g.now_us < 6_000_000:
+        g.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        g.run(0.1)
+    acks = [(r.t_us / 1e6, r.msg.result) for r in g.messages("COMMAND_ACK", "gcs", t0)
+            if r.msg.command == mav.MAV_CMD_COMPONENT_ARM_DISARM]
+    t_accept = next(t for t, res in acks if res == mav.MAV_RESULT_ACCEPTED)
+    assert _within(t_accept, PX4["arm"])  # 4.0 s (the first ARM after 3.95 s)
+    refused = [t for t, res in acks if t < t_accept]
+    assert len(refused) >= 15 and {res for t, res in acks if t < t_accept} == {mav.MAV_RESULT_TEMPORARILY_REJECTED}
+    texts = g.texts(t0)
+    assert texts.count(DENIED_TEXT) == len(refused)  # every refusal with PX4's text
+    assert "Preflight Fail: No valid position estimate\t" in texts
+    assert "Armed by external command\t" in texts
+
+
+def test_the_fast_default_is_ready_at_once_and_the_names_are_checked():
+    g = LockstepGcs.for_scenario("sitl_default")
+    g.run(0.3)
+    g.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HEARTBEAT)
+    g.run(0.01)
+    hb = g.messages("HEARTBEAT", "gcs")
+    assert hb[0].t_us <= 10_000 and hb[-1].msg.system_status == mav.MAV_STATE_STANDBY  # within 0.3 s
+    assert boot_timeline("px4").ready_us == 3_950_000 and boot_timeline("fast").ready_us == 0
+    with pytest.raises(ValueError, match="unknown boot timeline"):
+        boot_timeline("slow")

@@ -1,0 +1,146 @@
+"""PX4 SITL's own airframe (SIH quadrotor x) under the emulated PX4: the same MAVSDK-like scripts move it as PX4
+v1.16's SIH moves, so a figure can be compared with PX4 on the same airframe.
+
+Figures observed on PX4 v1.16.0 SITL with SIH (MAVSDK 4.1, 1x):
+
+- offboard VelocityNed(1, 0, 0) from Hold at 2.5 m: vx 0.56 / 0.72 / 0.77 m/s at 0.8 / 1.8 / 2.8 s after
+  ``offboard.start()`` (the 1 Hz LOCAL_POSITION_NED series), north position -0.11 m just before the start and
+  1.47 m (vx 0.77 m/s) 0.25 s before ``offboard.stop()`` 3.01 s later: 1.76 m flown in offboard;
+- MAVSDK's 4 s of that step, then ``offboard.stop()``: 2.90 m north;
+- a 15 m N / 15 m NE / 15 m E mission at 5 m: the first leg peaks at about 3.8 m/s (1 Hz samples: 3.88).
+
+The airframe is SIH's defaults (SIH_MASS, SIH_I*, SIH_T_MAX, SIH_KDV ...; the v1.16 parameter table the emulator
+serves), flown with PX4's control-allocation normalisation (``[px4] allocation = "px4"``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sitl.airframes import load_airframe
+from sitl.fc.control import ControlAllocator
+from sitl.mavlink.params import ParameterTable
+from sitl.physics.quadrotor import Quadrotor, RigidBodyState
+from sitl.testing import LockstepGcs, upload_mission, waypoint
+
+SCENARIO = "sitl_sih"
+PX4_VX = {0.8: 0.56, 1.8: 0.72, 2.8: 0.77}  # m/s at s after offboard.start()
+PX4_OFFBOARD_3S_M = 1.47 + 0.77 * 0.25 - (-0.11)  # 1.76 m in the 3.01 s of scenario 1
+PX4_STEP_4S_M = 2.90
+PX4_FIRST_LEG_PEAK_M_S = 3.8
+
+
+# ------------------------------------------------------------------------------------------------ pure parts --
+def test_the_sih_airframe_is_px4s_sih_defaults():
+    af = load_airframe("sih")
+    p = ParameterTable.load()  # PX4 v1.16 SIH's parameter table, as the emulator serves it
+    assert af.mass_kg == pytest.approx(p.get("SIH_MASS"))
+    assert np.diag(af.inertia_kg_m2) == pytest.approx([p.get("SIH_IXX"), p.get("SIH_IYY"), p.get("SIH_IZZ")])
+    assert af.thrust_max_N == pytest.approx(p.get("SIH_T_MAX"))
+    assert af.linear_drag_N_s_m == pytest.approx(p.get("SIH_KDV"))
+    assert af.tau_motor_s == pytest.approx(p.get("SIH_T_TAU"))
+    assert np.abs(af.rotor_positions_m[:, :2]) == pytest.approx(p.get("SIH_L_ROLL"))
+    assert af.kappa_tau_N_m_s2 / af.kappa_f_N_s2 == pytest.approx(p.get("SIH_Q_MAX") / p.get("SIH_T_MAX"))
+    # hover thrust m g / (4 T_MAX) = 0.49: PX4's hover-thrust estimate on SIH (MPC_THR_HOVER 0.5 before it)
+    assert af.mass_kg * 9.81 / (4 * af.thrust_max_N) == pytest.approx(p.get("MPC_THR_HOVER"), abs=0.02)
+
+
+def test_linear_drag_slows_a_level_hovering_body_as_exp_minus_k_over_m():
+    """Rotors at hover thrust, level, moving 1 m/s east: with SIH_KDV = 1 N s/m on 1 kg the speed decays as e^-t;
+    without the drag term it stays."""
+
+    def speed_after(af, t_s: float) -> float:
+        q = Quadrotor(af, RigidBodyState.at_rest((0.0, 0.0, 10.0), n_rotors=4))
+        st = q.state
+        q.reset(RigidBodyState(st.position_m, np.array([1.0, 0.0, 0.0]), st.quat_wxyz, st.omega_rad_s,
+                               np.array([af.hover_omega_rad_s() * s for s in af.rotor_spin])))
+        q.set_rotor_commands([af.hover_omega_rad_s()] * 4)
+        for _ in range(round(t_s * 1000)):
+            q.step(0.001)
+        return float(q.state.velocity_m_s[0])
+
+    af = load_airframe("sih")
+    assert speed_after(af, 1.0) == pytest.approx(math.exp(-1.0), rel=1e-3)
+    assert speed_after(af.with_changes(linear_drag_N_s_m=0.0), 1.0) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_px4s_allocation_normalisation_on_a_quad_x_and_the_thesis_default():
+    sih = ControlAllocator(load_airframe("sih"), "px4")
+    # PX4's pseudo-inverse normalisation: roll/pitch columns ±√2/2, yaw ±1 (one unit = full differential)
+    assert np.abs(sih.mix[:, 1:3]) == pytest.approx(math.sqrt(0.5))
+    assert np.abs(sih.mix[:, 3]) == pytest.approx(1.0)
+    assert np.abs(ControlAllocator(load_airframe("sih")).mix[:, 1:]) == pytest.approx(0.25)  # "motor": 1 motor
+    p6 = ControlAllocator(load_airframe("p6"))  # the thesis vehicle keeps its normalisation (the default)
+    assert sorted(np.abs(p6.mix[:, 1])) == pytest.approx([0.0, 0.0, 0.5, 0.5])
+    with pytest.raises(ValueError, match="normalisation"):
+        ControlAllocator(load_airframe("sih"), "pixhawk")
+
+
+# --------------------------------------------------------------------------------------- lockstep flights --
+def _offboard_north(seconds: float) -> tuple[dict[float, float], float, float, float, float]:
+    """MAVSDK's sequence in lockstep from Hold: the setpoint, DO_SET_MODE OFFBOARD in the same tick, 20 Hz
+    setpoints for ``seconds``, then ``stop()`` (Hold). Returns vx at PX4's sample times, the distance north after
+    3 s, at ``stop()`` and 6 s later, and the speed 0.8 s after the stop."""
+    gcs = LockstepGcs.for_scenario(SCENARIO)
+    gcs.fly_to_hold()
+    gcs.run(5.0)
+    y0 = gcs.truth()[0][1]  # truth is ENU: north = y
+    gcs.setpoint_velocity(1.0, 0.0, 0.0)
+    gcs.set_mode(6)
+    vx: dict[float, float] = {}
+    for i in range(round(seconds / 0.05)):
+        if i:
+            gcs.setpoint_velocity(1.0, 0.0, 0.0)
+        gcs.run(0.05)
+        t = round((i + 1) * 0.05, 2)
+        if t in PX4_VX:
+            vx[t] = gcs.truth()[1][1]
+        if t == 3.0:
+            y_3s = gcs.truth()[0][1]
+    y_stop = gcs.truth()[0][1]
+    gcs.set_mode(4, 3)
+    gcs.run(0.8)
+    v_08 = math.hypot(*gcs.truth()[1][:2])
+    gcs.run(5.2)
+    assert gcs.stack.cmdr.nav_mode == (4, 3)
+    return vx, y_3s - y0, y_stop - y0, gcs.truth()[0][1] - y0, v_08
+
+
+def test_offboard_velocity_step_moves_as_px4_on_sih():
+    vx, after_3s, at_stop, total, v_08 = _offboard_north(4.0)
+    # the velocity response: 0.58 / 0.75 / 0.80 m/s here (PX4 0.56 / 0.72 / 0.77): within 10 %
+    for t, v_px4 in PX4_VX.items():
+        assert vx[t] == pytest.approx(v_px4, rel=0.10), t
+    # 4 s of it: 2.71 m until stop(), PX4 2.90 m
+    assert at_stop == pytest.approx(PX4_STEP_4S_M, rel=0.10)
+    # Hold then brakes onto PX4's braking stop point v (v / (2 MPC_ACC_HOR) + 0.6 s) = 0.64 m ahead from 0.86 m/s
+    # and overshoots it to 0.80 m (the velocity integrator that held off the drag): 3.50 m in all, 21 % more than
+    # PX4's 2.90 m (docs/px4_emulation.md: PX4's own braking rule puts a 4-s step plus Hold at >= 3.1 m)
+    assert total - at_stop == pytest.approx(0.80, abs=0.1)
+    assert total == pytest.approx(3.50, abs=0.15)
+    assert v_08 < 0.4
+    # the captured run's 3 s of offboard: 1.86 m here (the same flight after 3 s), 1.76 m on PX4
+    assert after_3s == pytest.approx(PX4_OFFBOARD_3S_M, rel=0.10)
+
+
+def test_the_first_mission_leg_peaks_at_px4s_speed_on_sih():
+    gcs = LockstepGcs.for_scenario(SCENARIO)
+    gcs.run(3.0, until=lambda: gcs.stack.home_m is not None)
+    proj = gcs.stack.projection
+    lat_n, _ = proj.reproject(15.0, 0.0)
+    lat_ne, lon_ne = proj.reproject(15.0, 15.0)
+    items = [waypoint(0, lat_n, proj.lon0_deg, 5.0), waypoint(1, lat_ne, lon_ne, 5.0)]
+    assert upload_mission(gcs, items) == 0
+    t0 = gcs.now_us
+    gcs.arm()
+    gcs.set_mode(4, 4)
+    peak = 0.0
+    while gcs.now_us - t0 < 30e6 and gcs.stack.nav.mission.index == 0:
+        gcs.run(0.05)
+        v = gcs.truth()[1]
+        peak = max(peak, math.hypot(v[0], v[1]))
+    assert gcs.stack.nav.mission.index == 1  # waypoint 0 reached
+    assert peak == pytest.approx(PX4_FIRST_LEG_PEAK_M_S, rel=0.10)  # 3.90 m/s here
