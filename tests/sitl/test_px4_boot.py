@@ -1,5 +1,6 @@
 """PX4 v1.16 SITL's boot timeline (``[px4] boot = "px4"``) against the captured figures, seen with pymavlink in
-lockstep; the default ``"fast"`` boot keeps every other test's vehicle ready at once.
+lockstep, on the ``sitl_sih`` scenario that selects it; the default ``"fast"`` boot keeps every other test's vehicle
+ready at once.
 
 Observed on PX4 v1.16.0 SITL with SIH, seconds after the process starts, 3 boots: first HEARTBEAT 1.34-1.47 s
 (system_status UNINIT), ARM accepted from 3.89-4.01 s and refused before with STATUSTEXT CRITICAL "Arming denied:
@@ -26,7 +27,10 @@ def _within(t_s: float, span: tuple[float, float]) -> bool:
 
 
 def _px4_boot() -> LockstepGcs:
-    return LockstepGcs.for_scenario("sitl_default", overrides={"px4": {"boot": "px4"}})
+    """The PX4 twin as a user serves it: SIH airframe, PX4's boot timeline (the scenario's ``[px4] boot``)."""
+    g = LockstepGcs.for_scenario("sitl_sih")
+    assert g.stack.boot.name == "px4"
+    return g
 
 
 def test_boot_timeline_heartbeat_standby_and_prearm_bit_within_half_a_second_of_px4():

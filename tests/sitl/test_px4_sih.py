@@ -10,7 +10,8 @@ Figures observed on PX4 v1.16.0 SITL with SIH (MAVSDK 4.1, 1x):
 - a 15 m N / 15 m NE / 15 m E mission at 5 m: the first leg peaks at about 3.8 m/s (1 Hz samples: 3.88).
 
 The airframe is SIH's defaults (SIH_MASS, SIH_I*, SIH_T_MAX, SIH_KDV ...; the v1.16 parameter table the emulator
-serves), flown with PX4's control-allocation normalisation (``[px4] allocation = "px4"``).
+serves), flown with PX4's control-allocation normalisation (``[px4] allocation = "px4"``); these flights use the
+fast boot (``tests/sitl/test_px4_boot.py`` covers PX4's).
 """
 
 from __future__ import annotations
@@ -22,11 +23,14 @@ import pytest
 
 from sitl.airframes import load_airframe
 from sitl.fc.control import ControlAllocator
+from sitl.fc.motion import WaypointMotion
 from sitl.mavlink.params import ParameterTable
 from sitl.physics.quadrotor import Quadrotor, RigidBodyState
 from sitl.testing import LockstepGcs, upload_mission, waypoint
 
 SCENARIO = "sitl_sih"
+#: these flights do not test the boot: they skip PX4's 3.95 s boot timeline (sitl_sih's default), as the suite does
+FAST_BOOT = {"px4": {"boot": "fast"}}
 PX4_VX = {0.8: 0.56, 1.8: 0.72, 2.8: 0.77}  # m/s at s after offboard.start()
 PX4_OFFBOARD_3S_M = 1.47 + 0.77 * 0.25 - (-0.11)  # 1.76 m in the 3.01 s of scenario 1
 PX4_STEP_4S_M = 2.90
@@ -79,12 +83,49 @@ def test_px4s_allocation_normalisation_on_a_quad_x_and_the_thesis_default():
         ControlAllocator(load_airframe("sih"), "pixhawk")
 
 
+def _px4_model_step(seconds: float) -> tuple[float, float]:
+    """PX4 v1.16's published algorithms on a 1-D SIH plant (drag 1/s, 0.1 s thrust lag): the velocity PID
+    (MPC_XY_VEL_P/I/D_ACC 1.8 / 0.4 / 0.2) for ``seconds`` of a 1 m/s setpoint, then Hold: the braking stop point
+    v (v / (2 MPC_ACC_HOR) + 0.6 s) ahead, reached with the jerk-limited reference under MPC_XY_P 0.95.
+    Returns the distance at the stop and 6 s later."""
+    x = v = a = th = vi = u = 0.0
+    t_us, ref, x_stop = 0, None, 0.0
+    while t_us < (seconds + 6.0) * 1e6:
+        t_us += 2_000
+        if t_us % 20_000 == 0:  # the 50 Hz position loop
+            if t_us <= seconds * 1e6:
+                e = 1.0 - v
+                vi += 0.4 * e * 0.02
+                u = 1.8 * e + vi - 0.2 * a
+            else:
+                if ref is None:
+                    x_stop, d = x, v * (v / 6.0 + 0.6)
+                    ref = WaypointMotion((0.0, x, 0.0), (0.0, x + d, 0.0), 5.0, 3.0, 4.0, t_us, v0_m_s=v)
+                p, vr, ar = ref.at(t_us, (0.0, x, 0.0))
+                e = 0.95 * (p[1] - x) + vr[1] - v
+                vi += 0.4 * e * 0.02
+                u = ar[1] + 1.8 * e + vi - 0.2 * a
+        th += (u - th) * 0.002 / 0.1
+        a = th - v
+        v += a * 0.002
+        x += v * 0.002
+    return x_stop, x
+
+
+def test_px4s_own_algorithms_put_a_4_s_step_plus_hold_beyond_the_observed_figure():
+    """The model of what PX4 v1.16 computes: 2.68 m at stop() (PX4 observed 2.90 m), 3.41 m once Hold has braked
+    (the integrator that held off the drag carries it past the stop point) — the emulation flies 3.50 m."""
+    at_stop, total = _px4_model_step(4.0)
+    assert at_stop == pytest.approx(PX4_STEP_4S_M, rel=0.10)
+    assert total == pytest.approx(3.41, abs=0.05) and total > PX4_STEP_4S_M * 1.15
+
+
 # --------------------------------------------------------------------------------------- lockstep flights --
 def _offboard_north(seconds: float) -> tuple[dict[float, float], float, float, float, float]:
     """MAVSDK's sequence in lockstep from Hold: the setpoint, DO_SET_MODE OFFBOARD in the same tick, 20 Hz
     setpoints for ``seconds``, then ``stop()`` (Hold). Returns vx at PX4's sample times, the distance north after
     3 s, at ``stop()`` and 6 s later, and the speed 0.8 s after the stop."""
-    gcs = LockstepGcs.for_scenario(SCENARIO)
+    gcs = LockstepGcs.for_scenario(SCENARIO, FAST_BOOT)
     gcs.fly_to_hold()
     gcs.run(5.0)
     y0 = gcs.truth()[0][1]  # truth is ENU: north = y
@@ -118,16 +159,16 @@ def test_offboard_velocity_step_moves_as_px4_on_sih():
     assert at_stop == pytest.approx(PX4_STEP_4S_M, rel=0.10)
     # Hold then brakes onto PX4's braking stop point v (v / (2 MPC_ACC_HOR) + 0.6 s) = 0.64 m ahead from 0.86 m/s
     # and overshoots it to 0.80 m (the velocity integrator that held off the drag): 3.50 m in all, 21 % more than
-    # PX4's 2.90 m (docs/px4_emulation.md: PX4's own braking rule puts a 4-s step plus Hold at >= 3.1 m)
+    # PX4's 2.90 m, within 3 % of the 3.41 m that PX4's own algorithms give (the model test above)
     assert total - at_stop == pytest.approx(0.80, abs=0.1)
-    assert total == pytest.approx(3.50, abs=0.15)
+    assert total == pytest.approx(_px4_model_step(4.0)[1], rel=0.05)
     assert v_08 < 0.4
     # the captured run's 3 s of offboard: 1.86 m here (the same flight after 3 s), 1.76 m on PX4
     assert after_3s == pytest.approx(PX4_OFFBOARD_3S_M, rel=0.10)
 
 
 def test_the_first_mission_leg_peaks_at_px4s_speed_on_sih():
-    gcs = LockstepGcs.for_scenario(SCENARIO)
+    gcs = LockstepGcs.for_scenario(SCENARIO, FAST_BOOT)
     gcs.run(3.0, until=lambda: gcs.stack.home_m is not None)
     proj = gcs.stack.projection
     lat_n, _ = proj.reproject(15.0, 0.0)
