@@ -67,6 +67,11 @@ _ATT_BLOCK_FLAT = np.array([60, 61, 62, 69, 70, 71, 78, 79, 80])
 _PACK_12 = struct.Struct("12d").pack
 
 
+def _att_block_flat(n: int) -> list[int]:
+    """Flat indices of the δδ block of an n×n row-major matrix (n > 9: the anchor-bias augmented state)."""
+    return [(6 + i) * n + 6 + j for i in range(3) for j in range(3)]
+
+
 
 
 class NumericalError(ArithmeticError):
@@ -280,6 +285,8 @@ def predict(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, pa
     F = np.ndarray((9, 9), np.float64, buf)
     L = np.ndarray((9, 6), np.float64, buf, 648)
 
+    if state.P.shape[0] != 9:
+        return _predict_augmented(state, F, L, (npx, npy, npz, nvx, nvy, nvz), q_new, dt, params)
     # ---- P ← F P Fᵀ + Q (5.86), symmetrised, clamped -----------------------------------------------------
     M = np.dot(np.dot(F, state.P), F.T)
     M += np.dot(L, L.T)
@@ -288,6 +295,35 @@ def predict(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: float, pa
     if not (math.isfinite(npx + npy + npz + nvx + nvy + nvz) and math.isfinite(q_new[0])):
         raise NumericalError("predicted mean is not finite")
     x_new = np.array((npx, npy, npz, nvx, nvy, nvz, 0.0, 0.0, 0.0))
+    return EkfState(x_new, finalize(P_new, params, ceiling=True), q_new)
+
+
+def _predict_augmented(state: EkfState, F: FloatArray, L: FloatArray, mean6: tuple[float, ...], q_new: FloatArray,
+                       dt: float, params: EkfParams) -> EkfState:
+    """The prediction of a state augmented with constant extra states (the anchor biases, `anchor_bias.py`).
+
+    The extra states b are constant with a random walk: F = diag(F₉, I), Q = diag(Q₉, q_b Δt I), so
+    P₉₉ ← F₉P₉₉F₉ᵀ + Q₉, P₉b ← F₉P₉b, P_bb ← P_bb + q_b Δt I; the means of b are unchanged.
+    """
+    P = state.P
+    n = P.shape[0]
+    P_new = np.empty((n, n))
+    M = np.dot(np.dot(F, P[0:9, 0:9]), F.T)
+    M += np.dot(L, L.T)
+    C = np.dot(F, P[0:9, 9:])
+    P_new[0:9, 0:9] = M
+    P_new[0:9, 9:] = C
+    P_new[9:, 0:9] = C.T
+    B = P[9:, 9:] + np.eye(n - 9) * (params.anchor_bias_rw_m2_s * dt)
+    P_new[9:, 9:] = B
+    P_new += P_new.T
+    P_new *= 0.5
+    if not (math.isfinite(sum(mean6)) and math.isfinite(q_new[0])):
+        raise NumericalError("predicted mean is not finite")
+    x_new = np.empty(n)
+    x_new[0:6] = mean6
+    x_new[6:9] = 0.0
+    x_new[9:] = state.x[9:]
     return EkfState(x_new, finalize(P_new, params, ceiling=True), q_new)
 
 
@@ -366,9 +402,10 @@ def sequential_update3(x: FloatArray, P: FloatArray, c0: int, H: tuple[float, ..
     """
     h00, h01, h02, h10, h11, h12, h20, h21, h22 = H
     item = P.item
-    k0 = c0 * 10                                        # flat index of P[c0, c0]
-    p00, p10, p11 = item(k0), item(k0 + 9), item(k0 + 10)
-    p20, p21, p22 = item(k0 + 18), item(k0 + 19), item(k0 + 20)
+    n = P.shape[0]                                      # 9, or 9 + A with the anchor-bias states
+    k0 = c0 * (n + 1)                                   # flat index of P[c0, c0]
+    p00, p10, p11 = item(k0), item(k0 + n), item(k0 + n + 1)
+    p20, p21, p22 = item(k0 + 2 * n), item(k0 + 2 * n + 1), item(k0 + 2 * n + 2)
     if h01 == 0.0 and h02 == 0.0 and h10 == 0.0 and h12 == 0.0 and h20 == 0.0 and h21 == 0.0:
         # diagonal H (the flight accelerometer): S = G P_bb G + R
         s00 = h00 * h00 * p00 + r[0]
@@ -467,7 +504,8 @@ def reset_attitude(x: FloatArray, P: FloatArray, q_ref: FloatArray, params: EkfP
     q_new = _quat_times_rotvec(q_ref, t0, t1, t2)
     x[6:9] = 0.0
     if params.mode is Mode.B and params.measurement_reset_cov:
-        T = _EYE9.copy()                                        # T = diag(I₆, exps(−½ δ̂))
+        n = P.shape[0]                                          # 9, or 9 + A (anchor biases: T is I there)
+        T = _EYE9.copy() if n == 9 else np.eye(n)               # T = diag(I₆, exps(−½ δ̂))
         h0, h1, h2 = -0.5 * t0, -0.5 * t1, -0.5 * t2
         n2 = h0 * h0 + h1 * h1 + h2 * h2
         if n2 < _SMALL * _SMALL:
@@ -477,7 +515,7 @@ def reset_attitude(x: FloatArray, P: FloatArray, q_ref: FloatArray, params: EkfP
         # exps(h) = I + a[h×] + b[h×]², [h×]² = h hᵀ − |h|² I
         d = 1.0 - b * n2
         b01, b02, b12 = b * h0 * h1, b * h0 * h2, b * h1 * h2
-        T.put(_ATT_BLOCK_FLAT, (d + b * h0 * h0, -a * h2 + b01, a * h1 + b02,
+        T.put(_ATT_BLOCK_FLAT if n == 9 else _att_block_flat(n), (d + b * h0 * h0, -a * h2 + b01, a * h1 + b02,
                                 a * h2 + b01, d + b * h1 * h1, -a * h0 + b12,
                                 -a * h1 + b02, a * h0 + b12, d + b * h2 * h2))
         # T P Tᵀ is symmetric to ~1 ulp (not exactly: two products); the next `predict` symmetrises.

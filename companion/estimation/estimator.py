@@ -45,6 +45,7 @@ from numpy.typing import ArrayLike
 
 from . import ekf as ekf_core
 from . import mm_accel, mm_uwb
+from .anchor_bias import BIAS0, augment_fix
 from .attitude import quat_to_matrix
 from .ekf import NumericalError
 from .filter_core import FilterCore
@@ -150,6 +151,13 @@ class Ekf:
         self.anchors = self.config.anchors_W_m
         self._anchor_tuples = [tuple(a) for a in self.anchors.tolist()]
         n_a = self.anchors.shape[0]
+        #: per-anchor range biases as states 9 … 9 + A − 1 (`anchor_bias.py`); the EKF core only
+        self._bias = bool(self.params.anchor_bias)
+        if self._bias and self.core is not EKF_CORE:
+            raise ValueError("anchor_bias: the anchor-bias states are implemented for the EKF core only "
+                             f"(filter {self.core.name!r})")
+        #: the bias block (mean, covariance) kept across a re-initialisation (the anchors did not change)
+        self._kept_bias: tuple[FloatArray, FloatArray] | None = None
         sup = self.config.supervisor
         self.monitor = HealthMonitor(n_a, sup)
         #: two-sided innovation test (over- and under-confidence) on every applied range
@@ -295,7 +303,15 @@ class Ekf:
         if self.state is None or self.t_us is None:
             return None
         st = self.state
-        return make_estimate(self.t_us, st.x[0:3], st.x[3:6], st.q_ref, st.P, self.phase)
+        return make_estimate(self.t_us, st.x[0:3], st.x[3:6], st.q_ref, st.P[0:9, 0:9], self.phase)
+
+    def anchor_biases(self) -> tuple[FloatArray, FloatArray] | None:
+        """(b̂, σ_b) per anchor, m — the estimated range biases and their standard deviations; None when the
+        anchor-bias states are off (`EkfParams.anchor_bias`) or before initialisation."""
+        if not self._bias or self.state is None:
+            return None
+        st = self.state
+        return st.x[BIAS0:].copy(), np.sqrt(np.maximum(np.diag(st.P)[BIAS0:], 0.0))
 
     def consistency(self) -> Confidence:
         """Over-, under-confident or consistent: the two-sided range-innovation test (`ConsistencyMonitor`)."""
@@ -348,14 +364,19 @@ class Ekf:
         st = self.state
         assert st is not None
         update = self.core.update_range
+        bias = self._bias
         for t_r, anchor, r, var in self._pop_due_ranges(t_us):
             if self._last_range_t_us is not None and t_r < self._last_range_t_us:
                 self.monitor.reject("uwb", Reason.OUT_OF_ORDER, anchor)
                 continue
             self._last_range_t_us = t_r
             self._recent[anchor].append((t_r, r))
-            st, inn = update(st, r, self._anchor_tuples[anchor], self.params, delay_s=(t_us - t_r) * 1e-6,
-                              var_m2=var)
+            if bias:
+                st, inn = update(st, r, self._anchor_tuples[anchor], self.params, delay_s=(t_us - t_r) * 1e-6,
+                                  var_m2=var, bias_index=BIAS0 + anchor)
+            else:
+                st, inn = update(st, r, self._anchor_tuples[anchor], self.params, delay_s=(t_us - t_r) * 1e-6,
+                                  var_m2=var)
             self.monitor.record_range(t_us, anchor, inn)
             self.consistency_monitor.record(inn.nu, inn.S, inn.accepted)
             if self.range_record is not None:
@@ -404,6 +425,7 @@ class Ekf:
         idx, rng = self._latest_ranges(t_us, 2.0 if at_rest else 0.5, ini.ranges_per_anchor if at_rest else 1)
         if len(idx) < ini.min_anchors:
             return
+        rng = self._bias_corrected(idx, rng, self._kept_bias)
         ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.uwb_var_m2),
                            max_residual_m=ini.max_residual_m, z_min_m=float(self.anchors[:, 2].min()) - 0.5)
         if not ml.ok:
@@ -420,9 +442,9 @@ class Ekf:
                                                                                   ini.yaw_prior_rad)
             tilt_std = math.radians(10.0)
             vel_std = 2.0
-        self.state = initial_state(ml.pos_W_m, ml.cov_m2, q, init=ini, params=self.params,
-                                   tilt_std_rad=tilt_std,
-                                   vel_std_m_s=vel_std)
+        self.state = self._with_bias(initial_state(ml.pos_W_m, ml.cov_m2, q, init=ini, params=self.params,
+                                                   tilt_std_rad=tilt_std, vel_std_m_s=vel_std),
+                                     self._kept_bias, idx)
         self.phase = self._flight_phase_guess
         self.monitor.first_reject_us = None
 
@@ -439,6 +461,8 @@ class Ekf:
             self._reinitialise()
             return
         x0 = old.x[0:3] if np.all(np.isfinite(old.x[0:3])) else None
+        kept = self._bias_of(old)
+        rng = self._bias_corrected(idx, rng, kept)
         ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.uwb_var_m2), x0_W_m=x0,
                            max_residual_m=2.0)
         if not ml.ok:
@@ -448,19 +472,43 @@ class Ekf:
                 self._reinitialise()
                 return
         sup = self.config.supervisor
-        rho = old.x[3:6]
+        rho = old.x[3:6].copy()
         if not (np.all(np.isfinite(rho)) and np.all(np.abs(rho) < sup.max_velocity_m_s)):
             rho = np.zeros(3)
         att_std = np.sqrt(np.clip(np.diag(old.P)[6:9], 0.0,
                                   None)) if np.all(np.isfinite(old.P)) else np.zeros(3)
         tilt = max(float(max(att_std[0], att_std[1])), math.radians(3.0))
         yaw = max(float(att_std[2]), math.radians(15.0))
-        self.state = initial_state(ml.pos_W_m, ml.cov_m2, old.q_ref, init=self.config.init,
-                                   params=self.params,
-                                   tilt_std_rad=tilt, vel_B_m_s=rho, vel_std_m_s=1.0, yaw_std_rad=yaw)
+        self.state = self._with_bias(initial_state(ml.pos_W_m, ml.cov_m2, old.q_ref, init=self.config.init,
+                                                   params=self.params, tilt_std_rad=tilt, vel_B_m_s=rho,
+                                                   vel_std_m_s=1.0, yaw_std_rad=yaw), kept, idx)
         self.monitor.first_reject_us = None
 
+    def _with_bias(self, state: EkfState, kept: tuple[FloatArray, FloatArray] | None, used: list[int]) -> EkfState:
+        """The 9-state `state` (a multilateration fix from the anchors ``used``) augmented by the anchor-bias
+        block (the kept one, else the prior) and the fix's correlation with it, when enabled."""
+        if not self._bias:
+            return state
+        return augment_fix(state, self.anchors.shape[0], self.params, self.anchors, used, kept)
+
+    def _bias_corrected(self, idx: list[int], rng: list[float], kept: tuple[FloatArray, FloatArray] | None
+                        ) -> list[float]:
+        """The ranges with the kept bias estimate subtracted (unchanged when the bias states are off)."""
+        if not self._bias or kept is None:
+            return rng
+        return [r - float(kept[0][a]) for a, r in zip(idx, rng, strict=True)]
+
+    def _bias_of(self, state: EkfState | None) -> tuple[FloatArray, FloatArray] | None:
+        """The bias block of a state, if it has one and it is finite (else the one kept before, if any)."""
+        if not self._bias or state is None or state.x.shape[0] <= BIAS0:
+            return self._kept_bias
+        b, B = state.x[BIAS0:].copy(), state.P[BIAS0:, BIAS0:].copy()
+        if not (np.all(np.isfinite(b)) and np.all(np.isfinite(B))):
+            return self._kept_bias
+        return b, B
+
     def _reinitialise(self) -> None:
+        self._kept_bias = self._bias_of(self.state)
         if self.state is not None and np.all(np.isfinite(self.state.q_ref)):
             self._kept_q = self.state.q_ref.copy()
         self.state = None

@@ -55,8 +55,8 @@ def range_prediction(state: EkfState, anchor_W_m: FloatArray | tuple[float, floa
 
 
 def update_range(state: EkfState, range_m: float, anchor_W_m: FloatArray | tuple[float, float, float],
-                 params: EkfParams, *, delay_s: float = 0.0, var_m2: float | None = None
-                 ) -> tuple[EkfState, Innovation]:
+                 params: EkfParams, *, delay_s: float = 0.0, var_m2: float | None = None,
+                 bias_index: int | None = None) -> tuple[EkfState, Innovation]:
     """One UWB range update with the Mahalanobis gate, then the measurement reset.
 
     Parameters
@@ -67,6 +67,8 @@ def update_range(state: EkfState, range_m: float, anchor_W_m: FloatArray | tuple
     params : EkfParams
     delay_s : float — how long before the filter time the range was taken, s (≥ 0)
     var_m2 : float, optional — Var(η_uwb) of this range, m² (`EkfParams.range_var_m2`); default `uwb_var_m2`
+    bias_index : int, optional — the state index of this anchor's range bias b_i (`anchor_bias.py`): then
+        h = ‖p_i − x̂‖ + b̂_i and H has a 1 in that column. None: the 9-state model (6.10).
 
     Returns
     -------
@@ -87,7 +89,12 @@ def update_range(state: EkfState, range_m: float, anchor_W_m: FloatArray | tuple
     P = state.P
     r = params.uwb_var_m2 if var_m2 is None else var_m2
     PHt = P[:, 0:3] @ np.array((u0, u1, u2))                       # P Hᵀ
-    s = u0 * float(PHt[0]) + u1 * float(PHt[1]) + u2 * float(PHt[2]) + r   # H P Hᵀ + R
+    if bias_index is None:
+        s = u0 * float(PHt[0]) + u1 * float(PHt[1]) + u2 * float(PHt[2]) + r   # H P Hᵀ + R
+    else:                                                           # H = [uᵀ, 0, 0, …, 1 at b_i, …]
+        nu -= float(state.x[bias_index])
+        PHt += P[:, bias_index]
+        s = u0 * float(PHt[0]) + u1 * float(PHt[1]) + u2 * float(PHt[2]) + float(PHt[bias_index]) + r
     if not s > 0.0 or not math.isfinite(s):
         return state, rejected(Reason.NUMERIC, nu, s)
     gate = params.uwb_gate_nis

@@ -229,6 +229,14 @@ class EkfParams:
         REPORTED: factor ≥ 1 on the (floored) σ, for unmodelled errors a calibration does not capture [I].
     uwb_default_std_m : float
         REPORTED: σ used when the radio reports none (NaN), m; default the physical 0.025 m of [P6] (6.21).
+    anchor_bias : bool
+        Estimate one constant range bias per anchor as extra states, z = ‖p_i − x‖ + b_i + η (the state grows
+        from 9 to 9 + A, `anchor_bias.py`, `docs/estimation.md` §4b) [I]. Off by default: the 9-state filter is
+        then bit-identical to the filter without this option.
+    anchor_bias_std_m : float
+        Prior σ of each anchor's bias, m (the calibration's antenna-delay uncertainty) [I].
+    anchor_bias_rw_m2_s : float
+        Random-walk rate of each bias, m²/s (Var grows by this × Δt; a slow drift, e.g. with temperature) [I].
     """
 
     mode: Mode = Mode.B
@@ -257,6 +265,9 @@ class EkfParams:
     uwb_std_floor_m: float = 0.02
     uwb_std_inflation: float = 1.0
     uwb_default_std_m: float = THESIS_UWB_PHYSICAL_SIGMA_M
+    anchor_bias: bool = False
+    anchor_bias_std_m: float = 0.2
+    anchor_bias_rw_m2_s: float = 1e-7
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mode", Mode(self.mode))
@@ -270,8 +281,11 @@ class EkfParams:
             object.__setattr__(self, name, _vec3(name, getattr(self, name)))
         for name in ("uwb_var_m2", "uwb_gate", "nominal_dt_s", "accel_gate_nis", "ground_velocity_var_m2_s2",
                      "min_var", "max_var", "max_abs_cov", "range_min_distance_m", "max_range_m",
-                     "uwb_std_floor_m", "uwb_default_std_m"):
+                     "uwb_std_floor_m", "uwb_default_std_m", "anchor_bias_std_m"):
             _positive(name, float(getattr(self, name)))
+        _positive("anchor_bias_rw_m2_s", float(self.anchor_bias_rw_m2_s), allow_zero=True)
+        if not isinstance(self.anchor_bias, bool):
+            raise ValueError(f"anchor_bias: expected true or false, got {self.anchor_bias!r}")
         if not (math.isfinite(self.uwb_std_inflation) and self.uwb_std_inflation >= 1.0):
             raise ValueError(f"uwb_std_inflation: expected a finite factor ≥ 1, got {self.uwb_std_inflation!r}")
         if self.min_var >= self.max_var:

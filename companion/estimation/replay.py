@@ -54,6 +54,9 @@ class ReplayResult:
     filter: str = "ekf"
     #: per applied range: t_us, anchor, range_m, accepted (0/1), nu, S — shape (M, 6), if recorded
     ranges: NDArray[np.float64] | None = None
+    #: estimated anchor range biases b̂ and their σ at each record, m — shape (N, A), with `EkfParams.anchor_bias`
+    bias_m: NDArray[np.float64] | None = None
+    bias_std_m: NDArray[np.float64] | None = None
 
 
 def config_for_log(log: Any, base: EstimatorConfig | None = None) -> EstimatorConfig:
@@ -113,6 +116,8 @@ def replay(log: Any, config: EstimatorConfig | None = None, *, filter: str = "ek
     imu_tl = imu_t.tolist()
     i_esc = i_uwb = i_rec = 0
     xs, qs, Ps, ts, phases = [], [], [], [], []
+    bs: list[NDArray[np.float64]] = []
+    bsd: list[NDArray[np.float64]] = []
     health: list[HealthSummary] = []
     next_health = imu_tl[0] if n_imu else 0
     step = max(1, n_imu // 100)
@@ -135,10 +140,13 @@ def replay(log: Any, config: EstimatorConfig | None = None, *, filter: str = "ek
             st = est.state
             if st is not None:
                 ts.append(t)
-                xs.append(st.x)
+                xs.append(st.x[0:9])
                 qs.append(st.q_ref)
-                Ps.append(st.P)
+                Ps.append(st.P[0:9, 0:9])
                 phases.append(est.phase.value)
+                if st.x.shape[0] > 9:
+                    bs.append(st.x[9:].copy())
+                    bsd.append(np.sqrt(np.maximum(np.diag(st.P)[9:], 0.0)))
         if t >= next_health:
             health.append(est.health())
             next_health = t + int(health_every_s * 1e6)
@@ -156,5 +164,7 @@ def replay(log: Any, config: EstimatorConfig | None = None, *, filter: str = "ek
         phase=np.asarray(phases, dtype=str),
         health=health, final_health=est.health(), mode=cfg.ekf.mode.value, filter=filter,
         ranges=None if rr is None else
-        np.array([(t, a, r, float(ok), nu, s) for (t, a, r, ok, nu, s, _) in rr], dtype=float).reshape(-1, 6))
+        np.array([(t, a, r, float(ok), nu, s) for (t, a, r, ok, nu, s, _) in rr], dtype=float).reshape(-1, 6),
+        bias_m=np.asarray(bs, dtype=float) if bs and len(bs) == n else None,
+        bias_std_m=np.asarray(bsd, dtype=float) if bsd and len(bsd) == n else None)
 

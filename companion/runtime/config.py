@@ -222,8 +222,12 @@ class EstimatorSettings:
     mode: str = "B"
     yaw_prior_rad: float = 0.0
     profile: str = "reported"
+    #: per-anchor range biases as estimated states (docs/estimation.md §4b); off: they help only after a
+    #: calibration flight through the room, and let a plain hover drift along the unobservable directions
+    anchor_bias: bool = False
 
     def __post_init__(self) -> None:
+        _bool("estimator.anchor_bias", self.anchor_bias)
         _choice("estimator.filter", self.filter, ("ekf", "ukfa"))
         _choice("estimator.mode", self.mode, ("A", "B"))
         _choice("estimator.profile", self.profile, ("reported", "thesis"))
