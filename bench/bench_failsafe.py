@@ -7,7 +7,10 @@ emergency_command
    + the rate-loop model), against a straightforward inline-float implementation of the same equations;
 2. the P3 relaxed-hover tick (spin-up schedule + LQR + motor mapping) for a single failure, against the same
    controller flying the nominal (no-failure) case;
-3. the propeller-loss detector cost per IMU sample;
+3. the propeller-loss detector cost per IMU sample; the GLR detector's (the runtime's default) per sample in
+   flight, against the per-sample numpy implementation it replaced (``tests/companion/failsafe/glr_reference.py``),
+   on the same recorded inputs (a hover on the truth plant at the P6 IMU noise), and the largest difference of
+   their statistics;
 4. the propeller-loss detection latency distribution over seeded runs (hover at 2 m, a random propeller
 removed at
    a random instant, gyro/accelerometer noise) and the altitude lost during the recovery (median, worst).
@@ -159,6 +162,60 @@ def bench_relaxed_hover(n: int) -> tuple[float, float, float]:
     return _time_per_call(tick, n), _time_per_call(nominal_tick, n), _time_per_call(detect, n)
 
 
+def bench_glr(seconds: float) -> dict[str, float]:
+    """CPU µs per in-flight IMU sample of the GLR detector (``advance``, the runtime's call; ``step``, with its
+    output record) and of the reference implementation, best of 3, on the inputs of a ``seconds`` hover on the
+    truth plant at the P6 IMU noise; and max |ΔΛ|/Λ between the two."""
+    from failsafe_truth_model import fly_propeller_loss
+    from glr_reference import ReferenceGlrDetector
+    from test_failsafe_propeller_loss import hover_plant
+
+    from companion.failsafe.params import GlrDetectorParams
+    from companion.failsafe.propeller_loss import GlrPropellerLossDetector
+
+    quad = hummingbird()
+    params = GlrDetectorParams(rearm_s=0.3)
+    samples: list[tuple] = []
+
+    class Recorder(GlrPropellerLossDetector):
+        def step(self, gyro, accel, cmd, dt, esc_speed_rad_s=None, airborne=True):  # noqa: ANN001, ANN201
+            samples.append((np.array(gyro), np.array(accel), np.array(cmd), dt,
+                            None if esc_speed_rad_s is None else np.array(esc_speed_rad_s), airborne))
+            return super().step(gyro, accel, cmd, dt, esc_speed_rad_s=esc_speed_rad_s, airborne=airborne)
+
+    fly_propeller_loss(hover_plant(), frozenset(), t_fail_s=1e9, duration_s=seconds,
+                       gyro_sigma_rad_s=np.array([0.1, 0.1, 0.5]), accel_sigma_m_s2=np.array([3.0, 3.0, 9.0]),
+                       rng=np.random.default_rng(1), detector=Recorder(quad, params))
+    w0 = failure_table()[frozenset()].solution.rotor_speed_rad_s
+    pt = time.process_time
+    lists = [(g.tolist(), a.tolist(), c.tolist(), dt, None if e is None else e.tolist(), air)
+             for g, a, c, dt, e, air in samples]
+
+    def run(kind: str) -> tuple[float, list[float]]:
+        det = (ReferenceGlrDetector if kind == "reference" else GlrPropellerLossDetector)(quad, params)
+        det.reset_motor_model(w0)
+        lam: list[float] = []
+        t0 = pt()
+        if kind == "advance":
+            for g, a, c, dt, e, air in lists:
+                lam.append(det.advance(g[0], g[1], g[2], a[2], c, dt, e, air, (a[0], a[1]))[3])
+        else:
+            for g, a, c, dt, e, air in samples:
+                lam.append(det.step(g, a, c, dt, esc_speed_rad_s=e, airborne=air).statistic)
+        return (pt() - t0) / len(samples) * 1e6, lam
+
+    out: dict[str, float] = {}
+    lams: dict[str, list[float]] = {}
+    for kind in ("reference", "step", "advance") * 3:
+        us, lams[kind] = run(kind)
+        out[kind] = min(out.get(kind, math.inf), us)
+    ref, new = np.array(lams["reference"]), np.array(lams["advance"])
+    pos = ref > 0
+    out["max_rel_diff"] = float(np.max(np.abs(new - ref)[pos] / ref[pos], initial=0.0))
+    out["samples"] = float(len(samples))
+    return out
+
+
 def bench_detection(runs: int, plant_kind: str, duration_s: float, seed: int) -> dict[str, list[float]]:
     """Seeded propeller-loss runs: latency (ms), altitude lost (m), ground contacts."""
     from failsafe_truth_model import fly_propeller_loss, make_plant
@@ -216,6 +273,8 @@ def main(argv: list[str] | None = None) -> int:
         help="closed-loop plant: sitl.physics, the test truth model, or sitl if importable",
     )
     parser.add_argument("--seed", type=int, default=6, help="seed of the run generator (default 6)")
+    parser.add_argument("--glr-s", type=float, default=2.0,
+                        help="hover seconds replayed into the GLR detector and its reference (default 2; 0 skips)")
     args = parser.parse_args(argv)
 
     print("failsafe loop cost per tick (Python, best of 3)")
@@ -237,6 +296,17 @@ def main(argv: list[str] | None = None) -> int:
         f"  propeller-loss detector per IMU sample (ESC + IMU residuals):   {det:8.1f} us"
         f"   (1 kHz: {100 * 1000 * det / 1e6:.1f} % of one core)"
     )
+
+    if args.glr_s > 0:
+        g = bench_glr(args.glr_s)
+        print(f"\nGLR propeller-loss detector (the runtime's default, every IMU sample), P6 IMU noise, in flight, "
+              f"{g['samples']:.0f} samples, CPU µs per sample, best of 3")
+        print(f"  reference: per-sample numpy (the implementation before the running sums): {g['reference']:7.1f} us")
+        print(f"  step (PropellerLossOutput per sample):                                    {g['step']:7.1f} us"
+              f"   ratio {g['reference'] / g['step']:5.2f}x")
+        print(f"  advance (the runtime's call on floats):                                   {g['advance']:7.1f} us"
+              f"   ratio {g['reference'] / g['advance']:5.2f}x   (1 kHz: {0.1 * g['advance']:.1f} % of one core)")
+        print(f"  statistic: max relative difference to the reference {g['max_rel_diff']:.1e}")
 
     if args.runs > 0:
         kind = args.plant

@@ -44,6 +44,9 @@ from numpy.typing import NDArray
 from companion.failsafe.multicopter import Multicopter
 from companion.failsafe.params import GlrDetectorParams, MulticopterParams, PropellerLossParams
 
+_NONE: frozenset[int] = frozenset()
+_ZERO4 = (0.0, 0.0, 0.0, 0.0)
+
 __all__ = ["GlrPropellerLossDetector", "PropellerLossDetector", "PropellerLossOutput", "glr_threshold",
            "glr_tail_probability"]
 
@@ -292,20 +295,33 @@ class GlrPropellerLossDetector:
         n_on = max(1, round(p.window_s * p.design_rate_hz))
         self._window = n_on
         self._w_gyro = 1.0 / np.square(np.asarray(p.gyro_sigma_rad_s, dtype=float))
+        self._wg = tuple(float(x) for x in self._w_gyro)
         self._w_acc = 1.0 / float(p.accel_sigma_m_s2[2]) ** 2
-        self._omega_pred = np.zeros(vehicle.n_rotors)
-        self._omega_lag = np.zeros(vehicle.n_rotors)  # the motor-lag prediction the ESC residual compares
-        self._esc_count = np.zeros(vehicle.n_rotors, dtype=int)
-        self._esc_bad_now = np.zeros(vehicle.n_rotors, dtype=bool)
+        self._wn = tuple(float(x) for x in 2.0 * math.pi * np.array([p.anchor_hz, p.anchor_hz, p.anchor_slow_hz]))
+        self._wn_slow = 2.0 * math.pi * p.anchor_slow_hz
+        ages = np.arange(n_on, 0, -1, dtype=float)  # onset ages in samples, oldest onset first, the newest 1
+        msum = ages * (ages + 1.0) * (2.0 * ages + 1.0) / 6.0  # Σ_{k=1..m} k²: the ramp's energy over m samples
+        self._ages, self._msum = ages, msum
+        self._tau_cmd_s = max(p.command_tau_s, vehicle.tau_motor_s)
+        self._tau_motor_s = vehicle.tau_motor_s
+        self._mass = float(vehicle.mass_kg)
+        n = vehicle.n_rotors
+        self._n = n
+        self._omega_pred = [0.0] * n
+        self._omega_lag = [0.0] * n  # the motor-lag prediction the ESC residual compares
+        self._esc_count = [0] * n
+        self._esc_bad_now = [False] * n
+        self._esc_flagged = False  # some _esc_bad_now is set
         self._esc_seen = False
-        self._w_hat: NDArray[np.float64] | None = None
-        self._b_w = np.zeros(3)
+        self._w_hat: list[float] | None = None
+        self._b_w = [0.0, 0.0, 0.0]
         self._b_a = 0.0
-        self._wdot_pred = np.zeros(3)
+        self._wdot_pred = (0.0, 0.0, 0.0)
         self._force_pred = 0.0
-        self._f_hat = np.zeros(vehicle.n_rotors)
+        self._f_hat = [0.0] * n
         self._armed_s = 0.0
         self._hold_s = 0.0
+        self._valid = 0
         self.threshold = 0.0
         self._set_failed(frozenset(known_failed))
 
@@ -319,34 +335,71 @@ class GlrPropellerLossDetector:
 
     def reset_motor_model(self, motor_speed_rad_s: NDArray[np.float64]) -> None:
         """Initialise the motor-lag prediction (e.g. to the measured speeds at arming), signed rad/s."""
-        self._omega_pred = np.asarray(motor_speed_rad_s, dtype=float).copy()
-        self._omega_lag = self._omega_pred.copy()
+        self._omega_pred = [float(x) for x in np.asarray(motor_speed_rad_s, dtype=float)]
+        self._omega_lag = list(self._omega_pred)
 
     def _set_failed(self, failed: frozenset[int]) -> None:
         self._failed = failed
         veh = self.vehicle
         self._reset_test()
+        self._hyps: list[frozenset[int]] = []
+        self._members: list[tuple[int, ...]] = []
         if len(failed) >= veh.n_rotors - 1:
-            self._hyps: list[frozenset[int]] = []
             self._model = Multicopter.from_params(veh, failed) if len(failed) < veh.n_rotors else None
+        else:
+            self._model = Multicopter.from_params(veh, failed)
+            working = self._model.active
+            arm = {j: self._model.moment_arm[k] for k, j in enumerate(working)}
+            single = min(float(np.linalg.norm(a[:2])) for a in arm.values())
+            hyps = [frozenset({j}) for j in working]
+            for a, b in itertools.combinations(working, 2) if self.params.opposing_pairs else ():
+                if np.linalg.norm((arm[a] + arm[b])[:2]) < 0.25 * single:
+                    hyps.append(frozenset({a, b}))
+            self._hyps = hyps
+            self._members = [tuple(sorted(h)) for h in hyps]
+            self.threshold = glr_threshold(self.params.false_alarms, self.params.design_duration_s,
+                                           self.params.design_rate_hz, self._window, max(len(hyps), 1))
+        model = self._model
+        if model is None:
             return
-        self._model = Multicopter.from_params(veh, failed)
-        working = self._model.active
-        arm = {j: self._model.moment_arm[k] for k, j in enumerate(working)}
-        single = min(float(np.linalg.norm(a[:2])) for a in arm.values())
-        hyps = [frozenset({j}) for j in working]
-        for a, b in itertools.combinations(working, 2) if self.params.opposing_pairs else ():
-            if np.linalg.norm((arm[a] + arm[b])[:2]) < 0.25 * single:
-                hyps.append(frozenset({a, b}))
-        self._hyps = hyps
-        self._inc = np.array([[1.0 if i in h else 0.0 for i in range(veh.n_rotors)] for h in hyps])
-        self.threshold = glr_threshold(self.params.false_alarms, self.params.design_duration_s,
-                                       self.params.design_rate_hz, self._window, max(len(hyps), 1))
+        # the model as plain floats (the per-sample path is scalar Python: 3- and 4-element numpy calls cost more
+        # than their arithmetic)
+        act = model.active
+        self._act = act
+        self._kf = tuple(float(x) for x in model.kappa_f)
+        self._arm = tuple(tuple(float(v) for v in row) for row in model.moment_arm)
+        self._inertia = tuple(tuple(float(v) for v in row) for row in model.inertia)
+        self._inertia_inv = tuple(tuple(float(v) for v in row) for row in model.inertia_inv)
+        self._drag = tuple(tuple(float(v) for v in row) for row in model.drag)
+        self._kappa_tau = float(model.kappa_tau)
+        self._i_pzz = float(model.rotor_inertia_zz)
+        # losing rotor j at the predicted force f_j: angular-acceleration ramp slope f_j u_j with
+        # u_j = I⁻¹ (−(r_j × z_B) + z_B κ_τ/κ_fj) (the moment and reaction torque it no longer makes) and
+        # specific-force step −f_j / m. Weighted: s_kᵀ W e_k = Σ_j f_j (u_j ⊙ w_g)·e, s_kᵀ W s_k from G = Uᵀ W_g U.
+        n = veh.n_rotors
+        u = np.zeros((n, 3))
+        for k, j in enumerate(act):
+            v = -model.moment_arm[k].copy()
+            v[2] += model.kappa_tau / model.kappa_f[k]
+            u[j] = model.inertia_inv @ v
+        uw = u * self._w_gyro
+        self._uw = tuple(tuple(float(v) for v in row) for row in uw)
+        self._gram = tuple(tuple(float(v) for v in row) for row in uw @ u.T)
+        n_h = self._n_h = max(len(self._hyps), 1)
+        self._rotor_terms = tuple((j, self._kf[k], *self._arm[k]) for k, j in enumerate(act))
+        self._singles = bool(self._members) and all(len(mem) == 1 for mem in self._members)
+        self._single_terms = tuple((mem[0], self._uw[mem[0]], self._gram[mem[0]][mem[0]]) for mem in self._members) \
+            if self._singles else ()
+        # running onset sums, one column per onset (oldest first; the newest sample's onset at _end − 1): rows
+        # 0..H−1 R_j = Σ_{k≥j} (k − j + 1) p_k, rows H..2H−1 Q_j = Σ_{k≥j} q_k; S_j = Δt R_j + Q_j
+        self._cap = 8 * self._window + 8
+        self._sums = np.zeros((2 * n_h, self._cap))
+        self._end = 0
+        self._incr_w = np.vstack((np.repeat(self._ages[None, :], n_h, axis=0), np.ones((n_h, self._window))))
+        self._energy_w = np.vstack((self._msum, self._ages))
+        self._tmp = np.empty((2 * n_h, self._window))
 
     def _reset_test(self) -> None:
-        n_h = max(len(getattr(self, "_hyps", [])), 6)
-        self._p = np.zeros((n_h, self._window))
-        self._q = np.zeros((n_h, self._window))
         self._valid = 0
         self._armed_s = 0.0
         self._hold_s = 0.0
@@ -355,124 +408,231 @@ class GlrPropellerLossDetector:
              motor_cmd_rad_s: NDArray[np.float64], dt_s: float, esc_speed_rad_s: NDArray[np.float64] | None = None,
              airborne: bool = True) -> PropellerLossOutput:
         """Advance one IMU sample (arguments as :meth:`PropellerLossDetector.step`)."""
-        p, veh, model = self.params, self.vehicle, self._model
-        gyro = np.asarray(gyro_rad_s, dtype=float)
-        cmd = np.asarray(motor_cmd_rad_s, dtype=float)
-        detected: frozenset[int] = frozenset()
+        g = np.asarray(gyro_rad_s, dtype=float).tolist()
+        a = np.asarray(accel_m_s2, dtype=float).tolist()
+        esc = None if esc_speed_rad_s is None else np.asarray(esc_speed_rad_s, dtype=float).tolist()
+        detected, source, best, lam_max, resid = self.advance(
+            g[0], g[1], g[2], a[2], np.asarray(motor_cmd_rad_s, dtype=float).tolist(), float(dt_s), esc,
+            bool(airborne), (a[0], a[1]))
+        return PropellerLossOutput(failed=self._failed, detected_now=detected, source=source, best_candidate=best,
+                                   match_ratio=self.threshold / lam_max if lam_max > 0 else float("inf"),
+                                   signature_N_m=np.array(resid), statistic=lam_max)
+
+    def advance(self, gx: float, gy: float, gz: float, az: float, cmd: list[float], dt_s: float,
+                esc: list[float] | None = None, airborne: bool = True, a_xy: tuple[float, float] = (0.0, 0.0)
+                ) -> tuple[frozenset[int], str, frozenset[int], float, tuple[float, float, float, float]]:
+        """:meth:`step` on plain floats, without its output record (the runtime's call, every IMU sample): the
+        gyro (rad/s, FLU), the z specific force (m/s²), ``cmd`` the R commanded signed speeds (rad/s), ``dt_s``,
+        ``esc`` the R measured |Ω| or None; ``a_xy`` the accelerometer's x, y (only checked for finiteness).
+        Returns (detected now, source, best hypothesis, largest statistic Λ, the residual: roll, pitch, yaw rate
+        rad/s and z specific force m/s²)."""
+        detected = best = _NONE
         source = ""
-        best: frozenset[int] = frozenset()
         lam_max = 0.0
-        resid = np.zeros(4)
-        if not (math.isfinite(dt_s) and dt_s > 0) or not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(cmd))
-                                                          and np.all(np.isfinite(accel_m_s2))):
-            return PropellerLossOutput(self._failed, detected, source, best, float("inf"), resid, 0.0)
-        dt = min(dt_s, 0.02)
+        chk = gx + gy + gz + az + a_xy[0] + a_xy[1] + sum(cmd)  # inf or NaN anywhere: not finite
+        if not (chk - chk == 0.0 and dt_s > 0.0 and dt_s - dt_s == 0.0):
+            return detected, source, best, 0.0, _ZERO4
+        dt = dt_s if dt_s <= 0.02 else 0.02
+        n = self._n
+        count, bad_now = self._esc_count, self._esc_bad_now
 
         # ESC residual (stopped motors), on the previous step's lag prediction
-        self._esc_bad_now[:] = False
-        if self.esc.use_esc and airborne and esc_speed_rad_s is not None:
+        if self._esc_flagged:
+            for i in range(n):
+                bad_now[i] = False
+            self._esc_flagged = False
+        if esc is not None and airborne and self.esc.use_esc:
             self._esc_seen = True
-            meas = np.abs(np.asarray(esc_speed_rad_s, dtype=float))
-            pred = np.abs(self._omega_lag)
-            bad = np.abs(meas - pred) > self.esc.esc_abs_threshold_rad_s + self.esc.esc_rel_threshold * pred
-            self._esc_bad_now = bad
-            self._esc_count = np.where(bad, self._esc_count + 1, 0)
-            hits = frozenset(int(i) for i in np.flatnonzero(self._esc_count >= self.esc.esc_persistence)) \
-                - self._failed
-            if hits:
-                detected, source = hits, "esc"
+            ep = self.esc
+            thr, rel, lag, persist = ep.esc_abs_threshold_rad_s, ep.esc_rel_threshold, self._omega_lag, \
+                ep.esc_persistence
+            hit = []
+            for i in range(n):
+                pred = abs(lag[i])
+                if abs(abs(esc[i]) - pred) > thr + rel * pred:
+                    bad_now[i] = self._esc_flagged = True
+                    count[i] += 1
+                    if count[i] >= persist and i not in self._failed:
+                        hit.append(i)
+                else:
+                    count[i] = 0
+            if hit:
+                detected, source = frozenset(hit), "esc"
 
         # residuals: measured minus the anchored prediction
-        if self._w_hat is None or not airborne or model is None:
-            self._w_hat = gyro.copy()
-            self._b_w[:] = 0.0
+        model, wh = self._model, self._w_hat
+        if wh is None or not airborne or model is None:
+            self._w_hat = [gx, gy, gz]
+            self._b_w = [0.0, 0.0, 0.0]
             self._valid = 0
             self._armed_s = 0.0
             if model is not None:
-                self._b_a = float(accel_m_s2[2]) - self._force_pred / veh.mass_kg if not airborne else 0.0
+                self._b_a = az - self._force_pred / self._mass if not airborne else 0.0
+            resid = _ZERO4
         else:
-            wn = 2.0 * math.pi * np.array([p.anchor_hz, p.anchor_hz, p.anchor_slow_hz])
-            w_minus = self._w_hat + dt * (self._wdot_pred + self._b_w)
-            e = gyro - w_minus
-            self._w_hat = w_minus + np.minimum(2.0 * wn * dt, 1.0) * e
-            self._b_w += wn * wn * dt * e
-            ea = float(accel_m_s2[2]) - self._force_pred / veh.mass_kg - self._b_a
-            self._b_a += min(2.0 * math.pi * p.anchor_slow_hz * dt, 1.0) * ea
-            resid = np.array([e[0], e[1], e[2], ea])
+            bw, wd, wn = self._b_w, self._wdot_pred, self._wn
+            m0 = wh[0] + dt * (wd[0] + bw[0])
+            m1 = wh[1] + dt * (wd[1] + bw[1])
+            m2 = wh[2] + dt * (wd[2] + bw[2])
+            e0, e1, e2 = gx - m0, gy - m1, gz - m2
+            self._w_hat = [m0 + min(2.0 * wn[0] * dt, 1.0) * e0, m1 + min(2.0 * wn[1] * dt, 1.0) * e1,
+                           m2 + min(2.0 * wn[2] * dt, 1.0) * e2]
+            self._b_w = [bw[0] + wn[0] * wn[0] * dt * e0, bw[1] + wn[1] * wn[1] * dt * e1,
+                         bw[2] + wn[2] * wn[2] * dt * e2]
+            ea = az - self._force_pred / self._mass - self._b_a
+            self._b_a += min(self._wn_slow * dt, 1.0) * ea
+            resid = (e0, e1, e2, ea)
             self._armed_s += dt
             if self._hyps and not detected:
-                best, lam_max, gain = self._test(resid, dt)
-                if best and lam_max >= self.threshold and p.min_gain <= gain <= p.max_gain \
-                        and self._armed_s >= p.rearm_s:
-                    other = bool(np.any(np.delete(self._esc_bad_now | (self._esc_count > 0), sorted(best))))
-                    mine = bool(np.any((self._esc_bad_now | (self._esc_count > 0))[sorted(best)]))
+                h, lam_max, gain = self._test(e0, e1, e2, ea, dt)
+                best = self._hyps[h]
+                p = self.params
+                if lam_max >= self.threshold and p.min_gain <= gain <= p.max_gain and self._armed_s >= p.rearm_s:
+                    flag = [bad_now[i] or count[i] > 0 for i in range(n)]
+                    other = any(flag[i] for i in range(n) if i not in best)
+                    mine = any(flag[i] for i in best)
                     if self._esc_seen and other and not mine and self._hold_s < p.esc_hold_s:
                         self._hold_s += dt  # the ESC disagrees: hold the decision one more window
                     else:
                         detected, source = best, "imu"
 
         # prediction for the next sample: the commands' average (command_tau_s ≥ the motor lag), (3.4), (3.3)
-        alpha = min(dt / max(p.command_tau_s, veh.tau_motor_s), 1.0)
-        self._omega_pred = self._omega_pred + alpha * (cmd - self._omega_pred)
-        self._omega_lag = self._omega_lag + min(dt / veh.tau_motor_s, 1.0) * (cmd - self._omega_lag)
+        a_c = min(dt / self._tau_cmd_s, 1.0)
+        a_m = min(dt / self._tau_motor_s, 1.0)
+        op = self._omega_pred = [o + a_c * (c - o) for o, c in zip(self._omega_pred, cmd, strict=True)]
+        self._omega_lag = [o + a_m * (c - o) for o, c in zip(self._omega_lag, cmd, strict=True)]
         if model is not None:
-            active = list(model.active)
-            f = np.maximum(model.force_from_speed(self._omega_pred[active] + gyro[2]), 0.0)
-            self._wdot_pred = model.angular_acceleration(f, gyro)
-            self._force_pred = float(np.sum(f))
-            self._f_hat[:] = 0.0
-            self._f_hat[active] = f
+            self._predict(op, gx, gy, gz)
         if detected:
             self._set_failed(self._failed | detected)
-            self._wdot_pred = np.zeros(3)
+            self._wdot_pred = (0.0, 0.0, 0.0)
             self._w_hat = None  # re-anchor on the next sample (the model changed)
-        return PropellerLossOutput(failed=self._failed, detected_now=detected, source=source, best_candidate=best,
-                                   match_ratio=self.threshold / lam_max if lam_max > 0 else float("inf"),
-                                   signature_N_m=resid, statistic=lam_max)
+        return detected, source, best, lam_max, resid
 
-    def _signatures(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Per hypothesis: the ramp slope α (rad/s², shape (H, 3)) and the specific-force step c (m/s², (H,))."""
-        model = self._model
-        assert model is not None
-        active = list(model.active)
-        f = self._f_hat[active]
-        m_single = np.zeros((self.vehicle.n_rotors, 3))
-        m_single[active] = -(model.moment_arm * f[:, None])
-        m_single[active, 2] += (model.kappa_tau / model.kappa_f) * f  # minus the lost reaction torque τ_j
-        moments = self._inc @ m_single
-        alpha = moments @ model.inertia_inv.T
-        c = -(self._inc @ self._f_hat) / self.vehicle.mass_kg
-        return alpha, c
+    def _predict(self, op: list[float], w0: float, w1: float, w2: float) -> None:
+        """The predicted propeller forces f̂ (3.4) on the air-relative speeds and the angular acceleration (3.3)
+        they give at the body rate w (as `Multicopter.angular_acceleration`, in floats)."""
+        f_hat = [0.0] * self._n
+        fsum = ssum = ss = mx = my = mz = 0.0
+        for j, kf, a0, a1, a2 in self._rotor_terms:
+            s = op[j] + w2  # air-relative ([P3] §2.1)
+            sa = s * abs(s)
+            f = kf * sa
+            if f > 0.0:  # else clipped to 0 N: no force, no speed (Multicopter.speed_from_force of 0)
+                f_hat[j] = f
+                fsum += f
+                ssum += s
+                ss += sa
+                mx += a0 * f
+                my += a1 * f
+                mz += a2 * f
+        mz -= self._kappa_tau * ss  # (3.5)
+        wn = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = self._drag
+        mx -= wn * (d00 * w0 + d01 * w1 + d02 * w2)  # (3.8)
+        my -= wn * (d10 * w0 + d11 * w1 + d12 * w2)
+        mz -= wn * (d20 * w0 + d21 * w1 + d22 * w2)
+        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = self._inertia
+        h0 = i00 * w0 + i01 * w1 + i02 * w2
+        h1 = i10 * w0 + i11 * w1 + i12 * w2
+        h2 = i20 * w0 + i21 * w1 + i22 * w2 + self._i_pzz * ssum
+        x0 = mx - (w1 * h2 - w2 * h1)  # − ω × (I_B ω + z_B I_Pzz Σ s_i)
+        x1 = my - (w2 * h0 - w0 * h2)
+        x2 = mz - (w0 * h1 - w1 * h0)
+        (v00, v01, v02), (v10, v11, v12), (v20, v21, v22) = self._inertia_inv
+        self._wdot_pred = (v00 * x0 + v01 * x1 + v02 * x2, v10 * x0 + v11 * x1 + v12 * x2,
+                           v20 * x0 + v21 * x1 + v22 * x2)
+        self._force_pred = fsum
+        self._f_hat = f_hat
 
-    def _test(self, resid: NDArray[np.float64], dt: float) -> tuple[frozenset[int], float, float]:
-        lam, s, energy = self.statistics(resid, dt)
-        h, j = np.unravel_index(int(np.argmax(lam)), lam.shape)
-        return self._hyps[h], float(lam[h, j]), float(s[h, j] / energy[h, j])
+    def _window_stats(self, e0: float, e1: float, e2: float, ea: float, dt: float
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Push one residual; returns 2Λ where S > 0 (S|S|/E: negative where S ≤ 0, never the maximum), S and E
+        per hypothesis (rows) and onset (columns, oldest first). A fixed number of numpy calls on (H, window)
+        arrays: the onset sums are running sums (a new sample adds age·p and q to every onset's), not recomputed
+        over the window."""
+        f, wa, m = self._f_hat, self._w_acc, self._mass
+        if self._singles:  # one rotor per hypothesis (the default)
+            pv: list[float] = []
+            qv: list[float] = []
+            av: list[float] = []
+            cv: list[float] = []
+            dt2, wq = dt * dt, wa * ea
+            for j, (u0, u1, u2), gjj in self._single_terms:
+                x = f[j]
+                c = -x / m
+                pv.append(x * (u0 * e0 + u1 * e1 + u2 * e2))  # s_kᵀ W_g e per unit ramp
+                qv.append(c * wq)
+                av.append(dt2 * (x * x * gjj))
+                cv.append(c * c * wa)
+            pv += qv
+            pv += av
+            pv += cv
+            coef = np.array(pv)
+            c2min = min(cv)
+        else:
+            uw, g = self._uw, self._gram
+            pv, qv, av, cv = [], [], [], []
+            for mem in self._members:
+                pk = a2 = fsum = 0.0
+                for a in mem:
+                    u = uw[a]
+                    pk += f[a] * (u[0] * e0 + u[1] * e1 + u[2] * e2)  # s_kᵀ W_g e per unit ramp
+                    fsum += f[a]
+                    for b in mem:
+                        a2 += f[a] * f[b] * g[a][b]
+                c = -fsum / m
+                pv.append(pk)
+                qv.append(c * wa * ea)
+                av.append(dt * dt * a2)
+                cv.append(c * c * wa)
+            coef = np.array(pv + qv + av + cv)
+            c2min = min(cv)
+        n_h = self._n_h
+        w = self._window
+        n = self._valid + 1 if self._valid < w else w
+        end = self._end
+        sums = self._sums
+        if end >= self._cap:  # compact: the window's onsets to the front, the rest zero (new onsets start at 0)
+            keep = n - 1
+            sums[:, :keep] = sums[:, end - keep:end]
+            sums[:, keep:] = 0.0
+            end = keep
+        win = sums[:, end - n + 1:end + 1]
+        ecoef = coef[2 * n_h:].reshape(2, n_h).T
+        if n == w:  # the full window (in flight, but the first window_s after a (re)start)
+            tmp = self._tmp
+            np.multiply(coef[:2 * n_h, None], self._incr_w, out=tmp)
+            win += tmp
+            energy = np.dot(ecoef, self._energy_w)
+        else:
+            win += coef[:2 * n_h, None] * self._incr_w[:, w - n:]
+            energy = np.dot(ecoef, self._energy_w[:, w - n:])
+        self._end = end + 1
+        self._valid = n
+        s = win[:n_h] * dt
+        s += win[n_h:]
+        if not c2min > 1e-200:  # else E ≥ c² w_a > 1e-200 at every onset
+            np.maximum(energy, 1e-300, out=energy)
+        lam2 = np.abs(s)
+        lam2 *= s
+        lam2 /= energy
+        return lam2, s, energy
+
+    def _test(self, e0: float, e1: float, e2: float, ea: float, dt: float) -> tuple[int, float, float]:
+        """(the best hypothesis' index, its largest Λ over the onsets, the fitted gain S/E there)."""
+        lam2, s, energy = self._window_stats(e0, e1, e2, ea, dt)
+        k = int(lam2.argmax())
+        h, j = divmod(k, lam2.shape[1])
+        top = float(lam2[h, j])
+        if not top > 0.0:  # no onset with S > 0: Λ = 0 everywhere, report the first (as an argmax over zeros)
+            return 0, 0.0, float(s[0, 0] / energy[0, 0])
+        return h, 0.5 * top, float(s[h, j] / energy[h, j])
 
     def statistics(self, resid: NDArray[np.float64], dt: float
                    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Push one residual (roll, pitch, yaw rate rad/s; z specific force m/s²) and return Λ, S and E per
         hypothesis (rows, ``hypotheses``) and onset (columns, oldest first; the last is the newest sample)."""
-        alpha, c = self._signatures()
-        n_h = len(self._hyps)
-        pk = (alpha * self._w_gyro) @ resid[:3]  # (H,)  s-direction correlation per unit ramp
-        qk = c * self._w_acc * resid[3]
-        self._p[:n_h, :-1] = self._p[:n_h, 1:]
-        self._q[:n_h, :-1] = self._q[:n_h, 1:]
-        self._p[:n_h, -1] = pk
-        self._q[:n_h, -1] = qk
-        self._valid = min(self._valid + 1, self._window)
-        n = self._valid
-        pw, qw = self._p[:n_h, -n:], self._q[:n_h, -n:]
-        idx = np.arange(n, dtype=float)
-        a_rev = np.cumsum(pw[:, ::-1], axis=1)[:, ::-1]           # Σ_{k≥j} p_k
-        b_rev = np.cumsum((pw * idx)[:, ::-1], axis=1)[:, ::-1]   # Σ_{k≥j} k p_k
-        q_rev = np.cumsum(qw[:, ::-1], axis=1)[:, ::-1]
-        s = dt * (b_rev - (idx - 1.0) * a_rev) + q_rev            # onset j: ramp weight (k − j + 1) Δt
-        m = n - idx                                               # samples since onset j
-        a2 = np.einsum("hi,hi,i->h", alpha, alpha, self._w_gyro)
-        c2 = c * c * self._w_acc
-        energy = dt * dt * a2[:, None] * (m * (m + 1.0) * (2.0 * m + 1.0) / 6.0) + c2[:, None] * m
-        energy = np.maximum(energy, 1e-300)
-        lam = np.where(s > 0.0, s * s / (2.0 * energy), 0.0)
-        return lam, s, energy
+        lam2, s, energy = self._window_stats(float(resid[0]), float(resid[1]), float(resid[2]), float(resid[3]),
+                                             float(dt))
+        return 0.5 * np.maximum(lam2, 0.0), s.copy(), energy

@@ -379,34 +379,41 @@ class FailsafeTask:
         if prev is None or s.t_us <= prev:
             return
         dt = (s.t_us - prev) * 1e-6
-        gyro = np.asarray(s.gyro_flu_rad_s, dtype=float) - self._bias
-        accel = np.asarray(s.accel_flu_m_s2, dtype=float)
-        cmd = self._commanded_speeds(float(gyro[2]))
+        g, b, acc = s.gyro_flu_rad_s, self._bias, s.accel_flu_m_s2
+        gx, gy, gz = g[0] - float(b[0]), g[1] - float(b[1]), g[2] - float(b[2])  # floats: no 3-element numpy
+        cmd = self._commanded_speeds(gz)
         esc_w = None
         if esc is not None and esc.first_index == 0:
-            esc_w = np.abs(np.asarray(esc.omega_rad_s[: cfg.airframe.n_rotors], dtype=float))
+            esc_w = [abs(float(w)) for w in esc.omega_rad_s[: cfg.airframe.n_rotors]]
         airborne = self._airborne and self._airborne_since_us is not None and \
             s.t_us - self._airborne_since_us >= cfg.airborne_holdoff_s * 1e6
-        if isinstance(det, GlrPropellerLossDetector) and self.actions is not None \
-                and self.actions.controller is not Controller.NORMAL:
+        glr = isinstance(det, GlrPropellerLossDetector)
+        if glr and self.actions is not None and self.actions.controller is not Controller.NORMAL:
             # the GLR's rate model is validated on PX4-flown flight only: while the failsafe's own controllers
             # fly ([P4] emergency hover, the relaxed hover after a loss, their landings) it pauses; a second
             # loss in the relaxed hover is not detected (in the SITL it false-alarmed there, rotor 4 at 2.4 s)
             airborne = False
-        out = det.step(gyro, accel, cmd, dt, esc_speed_rad_s=esc_w, airborne=airborne)
+        if glr:  # its per-sample path on floats (no output record unless something was detected)
+            detected, source, _, lam, _ = det.advance(gx, gy, gz, acc[2], cmd, dt, esc_w, airborne,
+                                                      (acc[0], acc[1]))
+            ratio = det.threshold / lam if lam > 0 else float("inf")
+        else:
+            out = det.step(np.array((gx, gy, gz)), np.asarray(acc, dtype=float), np.asarray(cmd, dtype=float), dt,
+                           esc_speed_rad_s=None if esc_w is None else np.array(esc_w), airborne=airborne)
+            detected, source, ratio = out.detected_now, out.source, out.match_ratio
         if self.detector_record is not None:
-            self.detector_record.append((s.t_us, tuple(gyro), tuple(accel), tuple(cmd),
+            self.detector_record.append((s.t_us, (gx, gy, gz), tuple(map(float, acc)), tuple(map(float, cmd)),
                                          None if esc_w is None else tuple(esc_w), airborne))
-        if out.detected_now:
-            self.failed = out.failed
-            props = ",".join(str(i + 1) for i in sorted(out.detected_now))
-            self.detections.append({"t_us": s.t_us, "propellers": sorted(out.detected_now),
-                                    "source": out.source,
-                                    "match_ratio": out.match_ratio})
+        if detected:
+            self.failed = det.failed
+            props = ",".join(str(i + 1) for i in sorted(detected))
+            self.detections.append({"t_us": s.t_us, "propellers": sorted(detected),
+                                    "source": source,
+                                    "match_ratio": ratio})
             self._event(Severity.CRITICAL, f"failsafe: propeller loss detected: propeller(s) {props} "
                                            f"(1-based, "
-                                           f"{out.source} residual)", t_us=s.t_us)
-            self.timeline.note(s.t_us, "propeller_loss_detected", props, source=out.source)
+                                           f"{source} residual)", t_us=s.t_us)
+            self.timeline.note(s.t_us, "propeller_loss_detected", props, source=source)
             self._meta()
         self.cost.add("detector", time.perf_counter_ns() - t0)
 
@@ -473,7 +480,7 @@ class FailsafeTask:
                                    accel_sd=float(max(sd[3:])))
             self._meta()
 
-    def _commanded_speeds(self, r: float) -> np.ndarray:
+    def _commanded_speeds(self, r: float) -> np.ndarray | list[float]:
         """Signed commanded body-relative motor speeds: ours in the relaxed/off states, else PX4's."""
         n = self.cfg.airframe.n_rotors
         c = self.actions.controller if self.actions is not None else Controller.NORMAL
@@ -484,7 +491,10 @@ class FailsafeTask:
         a = self.tap.latest
         if a is None or not a.armed or self.host is None:
             return np.zeros(n)
-        return np.array(self.motor.speed_rad_s(self.motor.thrust_N(a.u), r))
+        if a is not self._cmd_src:  # a new SERVO_OUTPUT_RAW: its speeds at r = 0, σ_i sqrt(f_i/κ_f) (0: motor at 0 N)
+            self._cmd_src = a
+            self._cmd_at_r0 = self.motor.speed_rad_s(self.motor.thrust_N(a.u), 0.0)
+        return [x - r if x != 0.0 else 0.0 for x in self._cmd_at_r0]  # = MotorModel.speed_rad_s at r
 
     # ===================================================================================== tick
     def step(self, inputs: FailsafeInputs) -> None:
@@ -835,6 +845,8 @@ class FailsafeTask:
 
     _now_s = 0.0
     _imu_hz = 1000.0
+    _cmd_src: Any = None  # the actuator outputs _cmd_at_r0 was computed from
+    _cmd_at_r0: list[float] = []
     _vertical_drag_1_s = 0.0
 
 
