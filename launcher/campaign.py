@@ -16,7 +16,9 @@ transitions, crashes, the worst runs with their seeds). docs/campaigns.md descri
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import math
 import os
 import sys
@@ -181,6 +183,9 @@ def parse_campaign(doc: dict[str, Any], source: str = "<campaign>") -> Campaign:
                     raise CampaignError(f"{source}: variation '{name}': link_cuts_s entries are [start_s, "
                                         "duration_s] with start >= 0, duration > 0")
                 cuts.append((float(c[0]), float(c[1])))
+            if not all(isinstance(f, dict) for f in var.get("faults", [])):
+                raise CampaignError(f"{source}: variation '{name}': faults entries are tables such as "
+                                    "{ t_s = 14.0, kind = \"uwb_off\", duration_s = 2.0 }")
             faults = tuple(dict(f) for f in var.get("faults", []))
             for seed in seeds:
                 spec = RunSpec(f"{Path(scen).stem}/{name}/seed{seed}", scen, name, int(seed), faults,
@@ -215,8 +220,37 @@ def _finite(v: Any) -> Any:
     return v
 
 
+#: the loggers a flight reports its events to (the companion's run log, the failsafe, the simulated vehicle)
+_FLIGHT_LOGGERS = ("companion", "sitl", "launcher")
+
+
+@contextlib.contextmanager
+def _quiet_flight() -> Any:
+    """No flight event reaches the terminal through Python's last-resort handler while a run flies.
+
+    A flight's events (e.g. the failsafe's "failsafe armed ..." warning, one per flight) are kept in its record
+    and flight log; unconfigured, `logging` prints every WARNING to stderr (``logging.lastResort``), dozens of
+    lines in a campaign's output. A `NullHandler` on the flight's loggers stops only that fallback: a handler
+    the user (or pytest's caplog) configured still receives every record.
+    """
+    null = logging.NullHandler()
+    loggers = [logging.getLogger(n) for n in _FLIGHT_LOGGERS]
+    for lg in loggers:
+        lg.addHandler(null)
+    try:
+        yield
+    finally:
+        for lg in loggers:
+            lg.removeHandler(null)
+
+
 def run_one(spec: RunSpec) -> dict[str, Any]:
-    """Fly one run (embedded, lockstep) and return its record: plain JSON-able data."""
+    """Fly one run (embedded, lockstep) and return its record: plain JSON-able data (quiet: see _quiet_flight)."""
+    with _quiet_flight():
+        return _run_one(spec)
+
+
+def _run_one(spec: RunSpec) -> dict[str, Any]:
     for k, v in _THREAD_ENV.items():
         os.environ.setdefault(k, v)
     from companion.runtime.config import CompanionConfig, RuntimeConfig

@@ -3,8 +3,9 @@
 The default-run test flies six short hover flights (4.5 s simulated each: arming, lift-off, climb) on a
 two-worker LocalCluster, kills one worker process after the first result, and checks that every run still
 finishes (the killed run rescheduled and counted), that the report's numbers equal a sequential in-process run
-of the same seeds bit for bit, and that a rerun skips every finished run. The 100-flight study is behind
-``slow``.
+of the same seeds bit for bit, and that a rerun skips every finished run. The 100-flight study (two
+campaigns, one with a worker killed half-way, and the sequential run) is tests/launcher/test_campaign_100.py,
+behind ``slow``.
 """
 
 from __future__ import annotations
@@ -57,6 +58,10 @@ def test_unknown_keys_are_refused_before_any_run(tmp_path: Path, text: str, key:
     ("[run]\nhover_s = 'long'\n", "wrong type"),
     ("[[variation]]\nname = 'x'\nfaults = [{t_s = 1.0, kind = 'no_such_fault'}]\n", "variation 'x'"),
     ("[[variation]]\nname = 'x'\nlink_cuts_s = [[1.0]]\n", "link_cuts_s"),
+    ("[[variation]]\nname = 'x'\nfaults = ['uwb_off']\n", "faults entries are tables"),
+    ("[[variation]]\nname = 'x'\nfaults = [{t_s = 1.0, kind = 'uwb_off', duraton_s = 2.0}]\n", "duraton_s"),
+    ("[campaign]\nscenarios = ['hovr']\n", "unknown scenario 'hovr'"),
+    ("[campaign]\nscenarios = ['no_such_dir/study.toml']\n", "no such file"),
     ("[campaign\n", "campaign file"),
 ])
 def test_bad_campaign_files_get_one_line_errors(tmp_path: Path, text: str, words: str) -> None:
@@ -79,7 +84,8 @@ def _numbers(rec: dict[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps({k: rec.get(k) for k in SUMMARY_KEYS}, sort_keys=True))
 
 
-def test_parallel_campaign_survives_a_killed_worker_matches_sequential_and_resumes(tmp_path: Path) -> None:
+def test_parallel_campaign_survives_a_killed_worker_matches_sequential_and_resumes(
+        tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
     doc = tomllib.loads((EXAMPLES / "hover_smoke.toml").read_text())
     doc["run"]["max_sim_s"] = SIM_S  # shorter than the example's 6 s: keeps this test inside its time budget
     campaign = parse_campaign(doc, "hover_smoke")
@@ -98,6 +104,7 @@ def test_parallel_campaign_survives_a_killed_worker_matches_sequential_and_resum
 
     report = run_campaign(campaign, out, n_workers=2, progress=False, on_result=kill_a_busy_worker)
     assert killed
+    assert "failsafe armed" not in capfd.readouterr().err  # no flight's events on the terminal (workers' stderr)
     assert report["n_finished"] == 6 and report["missing"] == []
     assert report["stats"]["ran"] == 6 and report["stats"]["skipped"] == 0
     assert report["stats"]["retried_runs"] >= 1          # the run on the killed worker was run again
@@ -136,19 +143,6 @@ def test_a_torn_last_line_is_ignored_and_that_run_is_redone(tmp_path: Path) -> N
     out.mkdir()
     (out / "runs.jsonl").write_text('{"run_id": "hover/nominal/seed1", "x": 1}\n{"run_id": "hover/nomi')
     assert list(read_results(out)) == ["hover/nominal/seed1"]
-
-
-@pytest.mark.slow
-def test_hundred_flight_campaign(tmp_path: Path) -> None:
-    p = _write(tmp_path, "[campaign]\nname = 'hover100'\nfirst_seed = 1\nn_seeds = 100\n"
-                         "[run]\nduration_s = 30.0\nhover_s = 2.0\nmax_sim_s = 8.0\n")
-    campaign = load_campaign(p)
-    report = run_campaign(campaign, tmp_path / "out", n_workers=2, progress=False)
-    assert report["n_finished"] == 100 and report["crashes"] == 0
-    assert len(report["worst_runs"]) == 5
-    for spec in campaign.runs[:: 33]:
-        assert _numbers(run_one(spec)) == _numbers(report["runs"][spec.run_id])
-    assert report["estimation_rms_m"]["z"]["p90"] < 0.1
 
 
 @pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.toml")), ids=lambda p: p.stem)

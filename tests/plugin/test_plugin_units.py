@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from sitl.config import read_toml
-from sitl.pytest_plugin import UwbSpec, UwbSpecError, _toml, resolve, served_scenario_file, uwb_spec
+from sitl.pytest_plugin import UwbSpec, UwbSpecError, _to_spec, _toml, resolve, served_scenario_file, uwb_spec
 from sitl.scenario import list_scenarios, load_scenario, scenario_path
 from sitl.testing import faults
 
@@ -49,10 +49,19 @@ def test_specs_merge_field_by_field_and_the_command_line_seed_fills_in() -> None
     (UwbSpec(faults=(faults.link_loss("gcs", at_s=1.0),)), "uwb_companion", "one link, 'onboard'"),
     (UwbSpec(faults=(faults.link_loss(at_s=1.0),)), "uwb_sitl", "time-triggered vehicle faults only"),
     (UwbSpec(faults=("uwb_off",)), "uwb_vehicle", "expected a sitl.testing.Fault"),
+    (UwbSpec(faults=({"kind": "uwb_off", "t_s": 1.0, "duraton_s": 2.0},)), "uwb_vehicle", "duraton_s is not a known key"),
+    (UwbSpec(overrides={"mision": {}}), "uwb_vehicle", "mision is not a known key"),
 ])
 def test_a_bad_spec_is_one_line_naming_the_value(spec: UwbSpec, fixture: str, message: str) -> None:
     with pytest.raises(UwbSpecError, match=message) as e:
         if spec.seed is not None and spec.seed < 0:
             uwb_spec(seed=spec.seed)
         resolve(spec, fixture)
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("value", [42, ["hover"], {"scenario": "hover", "sead": 3}])
+def test_a_fixture_parameter_that_is_not_a_spec_is_one_line(value: object) -> None:
+    with pytest.raises(UwbSpecError, match="uwb_vehicle parameter") as e:
+        _to_spec(value, "uwb_vehicle parameter")
     assert "\n" not in str(e.value)
