@@ -53,6 +53,7 @@ BUDGET_FILE = S.ROOT / "budget.json"
 HARNESS = S.ROOT / "tests" / "budget_harness.c"
 MP_HARNESS = S.ROOT / "tests" / "mp_budget_harness.c"
 FS_HARNESS = S.ROOT / "tests" / "fs_budget_harness.c"
+RH_HARNESS = S.ROOT / "tests" / "fs_rh_budget_harness.c"
 
 #: Targets per module (bytes, instructions per call); docs/firmware_port.md §3 derives them. The estimator
 #: (unprefixed keys) keeps its 16 KiB / 2 KiB / 1 KiB; the [P1] motion primitive (``mp_``) has its own
@@ -61,7 +62,10 @@ FS_HARNESS = S.ROOT / "tests" / "fs_budget_harness.c"
 #: from different tasks, never one inside the other. The [P4] failsafe core (``fs_``): 4 KiB flash, no static
 #: RAM, 512 B stack, 1500 instructions per 800 Hz tick (propagate + supervisor step + emergency command:
 #: 1.1 % of the 168 MHz Cortex-M4F at 1.5 cycles/instruction) and 4000 per 10 Hz delay-compensated update
-#: over N = 21 steps (docs/firmware_port.md §3).
+#: over N = 21 steps (docs/firmware_port.md §3). The [P3] relaxed-hover controller (``rh_``, with its
+#: committed 15-case failure table in flash): 8 KiB flash (the table is 3.5 KiB of it), no static RAM, 512 B
+#: stack (the same rate-control task as the [P4] failsafe, which never runs at the same time), 2500
+#: instructions per 500 Hz tick (0.75 % of the 168 MHz part at 1.5 cycles/instruction; docs/firmware_port.md §6c).
 TARGETS: dict[str, int] = {
     "flash_bytes": 16 * 1024,
     "static_ram_bytes": 2 * 1024,
@@ -79,6 +83,10 @@ TARGETS: dict[str, int] = {
     "fs_stack_bytes": 512,
     "instr_fs_tick": 1500,
     "instr_fs_update": 4000,
+    "rh_flash_bytes": 8 * 1024,
+    "rh_static_ram_bytes": 0,
+    "rh_stack_bytes": 512,
+    "instr_rh_tick": 2500,
 }
 PROXY_FLAGS = (*S.HOST_FLAGS, "-fno-tree-vectorize", "-mavx", "-mfma", "-ffp-contract=fast")
 SSE2_FLAGS = (*S.HOST_FLAGS, "-fno-tree-vectorize")
@@ -307,6 +315,11 @@ FS_N_CALLS = 2400
 FS_UPDATE_EVERY = 80
 FS_TICK_HZ = 800.0
 FS_UPDATE_HZ = 10.0
+_RH_BENCH = ("bench_rh_tick",)
+#: Relaxed-hover ticks per callgrind run: 0.5 s of spin-up on the opposing pair, the hand-over, then the
+#: minimum-power hover, at the runtime's 500 Hz.
+RH_N_CALLS = 2400
+RH_TICK_HZ = 500.0
 
 
 def _build_harness(flags: tuple[str, ...], out: Path, sources: tuple[str, ...] = S.CORE_SOURCES,
@@ -367,6 +380,28 @@ def build_fs_harness(out: Path, flags: tuple[str, ...] = S.HOST_FLAGS) -> Path:
     return _build_harness(flags, out, S.FS_SOURCES, FS_HARNESS)
 
 
+def build_rh_harness(out: Path, flags: tuple[str, ...] = S.HOST_FLAGS) -> Path:
+    """The relaxed-hover harness (``count N`` / ``time N``)."""
+    return _build_harness(flags, out, S.RH_SOURCES, RH_HARNESS)
+
+
+def measure_rh_host(m: Measurement, work: Path) -> None:
+    """Instructions per [P3] relaxed-hover tick on the proxy build, and its CPU load at 500 Hz."""
+    res = _callgrind(build_rh_harness(work / "rh_harness_proxy", PROXY_FLAGS), "", work, _RH_BENCH, RH_N_CALLS)
+    m.values["instr_rh_tick"] = math.ceil(res["bench_rh_tick"])
+    m.info["rh_us_per_tick"] = m.values["instr_rh_tick"] * CPI_ASSUMED / MCU_HZ * 1e6
+    m.info["rh_cpu_load_pct"] = 100.0 * m.values["instr_rh_tick"] * RH_TICK_HZ * CPI_ASSUMED / MCU_HZ
+    m.info["rh_cpu_load_pessimistic_pct"] = m.info["rh_cpu_load_pct"] / CPI_ASSUMED * CPI_PESSIMISTIC
+
+
+def measure_rh(work: Path) -> Measurement:
+    """The relaxed-hover module's budget line alone (Cortex-M4F object + proxy instruction count)."""
+    m = Measurement()
+    measure_arm(m, work, tuple(mod for mod in S.MODULES if mod[0] == "rh_"))
+    measure_rh_host(m, work)
+    return m
+
+
 def measure_fs_host(m: Measurement, work: Path) -> None:
     """Instructions per failsafe tick and per delay-compensated update on the proxy build, and the CPU load."""
     fs_res = _callgrind(build_fs_harness(work / "fs_harness_proxy", PROXY_FLAGS), "", work, _FS_BENCH, FS_N_CALLS)
@@ -398,9 +433,11 @@ def measure_host(m: Measurement, work: Path) -> None:
         mp_futures = {k: pool.submit(_callgrind, exe, "", work, _MP_BENCH, MP_N_CALLS)
                       for k, exe in (("proxy", mp_proxy), ("sse2", mp_sse2))}
         fs_future = pool.submit(measure_fs_host, m, work)
+        rh_future = pool.submit(measure_rh_host, m, work)
         res = {k: f.result() for k, f in futures.items()}
         mp_res = {k: f.result() for k, f in mp_futures.items()}
         fs_future.result()
+        rh_future.result()
     m.values["instr_mp_primitive"] = math.ceil(mp_res["proxy"]["bench_mp_primitive"])
     m.values["instr_sse2_mp_primitive"] = math.ceil(mp_res["sse2"]["bench_mp_primitive"])
     m.info["mp_us_per_primitive"] = m.values["instr_mp_primitive"] * CPI_ASSUMED / MCU_HZ * 1e6
@@ -517,6 +554,13 @@ def check(m: Measurement, budget: dict[str, int]) -> BudgetReport:
             f"[P4] failsafe at {FS_TICK_HZ:.0f} Hz ticks + {FS_UPDATE_HZ:.0f} Hz updates on a {MCU_HZ / 1e6:.0f} MHz "
             f"Cortex-M4F: {i['fs_cpu_load_pct']:.2f} % CPU ({i['fs_us_per_tick']:.1f} µs per tick) at {CPI_ASSUMED} "
             f"cycles/instruction, {i['fs_cpu_load_pessimistic_pct']:.2f} % at {CPI_PESSIMISTIC}"
+        )
+    if "rh_cpu_load_pct" in m.info:
+        i = m.info
+        lines.append(
+            f"[P3] relaxed hover at {RH_TICK_HZ:.0f} Hz on a {MCU_HZ / 1e6:.0f} MHz Cortex-M4F: "
+            f"{i['rh_cpu_load_pct']:.2f} % CPU ({i['rh_us_per_tick']:.1f} µs per tick) at {CPI_ASSUMED} "
+            f"cycles/instruction, {i['rh_cpu_load_pessimistic_pct']:.2f} % at {CPI_PESSIMISTIC}"
         )
     return BudgetReport(m, budget, failures, lines)
 

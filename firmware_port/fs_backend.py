@@ -9,7 +9,12 @@ the reason only). The parameter structs are built from the dataclasses with the 
 ``fs_generated.h`` (`codegen.fs_struct_fields`). Inputs are validated here (clear ``ValueError``) before they
 reach C.
 
-Not wired into the runtime: `companion/failsafe_runtime` runs the Python cores.
+`relaxed_hover_tick` is `companion.failsafe.relaxed_hover_tick` on the C [P3] relaxed-hover controller
+(``include/fs_relaxed.h``): the Python failure table is converted once per table (`codegen.rh_table_values`)
+and the `RelaxedHoverMemory` / `MotorCommand` types are returned.
+
+The runtime selects these cores with ``[failsafe] implementation = "c"`` (``--failsafe-impl c``): the launcher
+builds them (`launcher.estimators.c_failsafe_cores`); the companion never imports this module.
 """
 
 from __future__ import annotations
@@ -24,7 +29,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.failsafe.emergency_controller import RateThrustCommand
 from companion.failsafe.lateral_estimator import LateralEstimate, OffboardUpdate
-from companion.failsafe.params import EmergencyParams, LateralEstimatorParams, SupervisorParams
+from companion.failsafe.params import EmergencyParams, LateralEstimatorParams, RelaxedHoverParams, SupervisorParams
+from companion.failsafe.relaxed_hover import (
+    MotorCommand,
+    PositionReference,
+    RelaxedHoverMemory,
+    RelaxedHoverPhase,
+    VehicleState,
+)
 from companion.failsafe.supervisor import (
     Controller,
     Mode,
@@ -39,7 +51,11 @@ from . import backend as _backend
 from . import codegen
 
 __all__ = [
+    "FailureTableC",
     "LateralEstimatorC",
+    "default_table",
+    "relaxed_hover_tick",
+    "table_struct",
     "emergency_command",
     "library",
     "moment_accel_from_forces",
@@ -67,7 +83,8 @@ def _struct(cname: str, cls: type) -> type[Structure]:
     return type(cname, (Structure,), {"_fields_": fields})
 
 
-_PARAM_TYPES = {cls: _struct(cname, cls) for cname, cls in codegen.FS_STRUCTS}
+_PARAM_TYPES = {cls: _struct(cname, cls) for cname, cls in (*codegen.FS_STRUCTS,
+                                                             ("fs_relaxed_hover_params_t", RelaxedHoverParams))}
 LateralParamsC = _PARAM_TYPES[LateralEstimatorParams]
 EmergencyParamsC = _PARAM_TYPES[EmergencyParams]
 SupervisorParamsC = _PARAM_TYPES[SupervisorParams]
@@ -150,6 +167,58 @@ class SupervisorActionsC(Structure):
     ]
 
 
+RH_ROTORS_MAX = codegen.RH_CAPACITIES["FS_RH_ROTORS_MAX"]
+RH_INPUTS_MAX = codegen.RH_CAPACITIES["FS_RH_INPUTS_MAX"]
+RH_CASES_MAX = codegen.RH_CAPACITIES["FS_RH_CASES_MAX"]
+RelaxedHoverParamsC = _PARAM_TYPES[RelaxedHoverParams]
+_RH_CTYPES = {"uint32_t": c_uint32, "int32_t": c_int32, "float": c_float}
+_RH_DIMS = {"active": (RH_ROTORS_MAX,), "f_bar_N": (RH_ROTORS_MAX,), "kappa_f": (RH_ROTORS_MAX,),
+            "gain": (RH_INPUTS_MAX, 5), "input_map": (RH_ROTORS_MAX, RH_INPUTS_MAX)}
+
+
+def _rh_type(name: str, ctype: str, shape: tuple[int, ...]) -> Any:
+    t = _RH_CTYPES[ctype]
+    for d in reversed(_RH_DIMS.get(name, shape)):
+        t = t * d
+    return t
+
+
+class FailureCaseC(Structure):
+    """``fs_failure_case_t`` (fields: `codegen.RH_CASE_FIELDS`)."""
+
+    _fields_ = [(n, _rh_type(n, ct, sh)) for n, ct, sh, _ in codegen.RH_CASE_FIELDS]
+
+
+class FailureTableC(Structure):
+    """``fs_failure_table_t``: the airframe's numbers and its failure cases."""
+
+    _fields_ = [("n_rotors", c_int32), ("n_cases", c_int32), ("mass_kg", c_float), ("gravity_m_s2", c_float),
+                ("thrust_min_N", c_float), ("thrust_max_N", c_float), ("cases", FailureCaseC * RH_CASES_MAX)]
+
+
+class VehicleStateC(Structure):
+    _fields_ = [("position_m", c_float * 3), ("velocity_m_s", c_float * 3), ("R_WB", (c_float * 3) * 3),
+                ("body_rate_rad_s", c_float * 3)]
+
+
+class PositionReferenceC(Structure):
+    _fields_ = [("position_m", c_float * 3), ("velocity_m_s", c_float * 3), ("accel_m_s2", c_float * 3),
+                ("has_vertical_accel", c_uint8), ("vertical_accel_m_s2", c_float),
+                ("use_position_feedback", c_uint8)]
+
+
+class RelaxedMemoryC(Structure):
+    _fields_ = [("position_error_integral_m_s", c_float * 3), ("phase", c_int32), ("in_band_s", c_float),
+                ("has_spin_up_failed", c_uint8), ("spin_up_failed", c_uint32)]
+
+
+class MotorCommandC(Structure):
+    _fields_ = [("failed_set", c_uint32), ("thrust_N", c_float * RH_ROTORS_MAX),
+                ("speed_rad_s", c_float * RH_ROTORS_MAX), ("saturated", c_uint8), ("total_thrust_N", c_float),
+                ("n_des_W", c_float * 3), ("xi", c_float * 5), ("n_inputs", c_int32),
+                ("u_N", c_float * RH_INPUTS_MAX), ("accel_des_m_s2", c_float * 3)]
+
+
 _DEFAULT_SUPERVISOR = SupervisorParams()
 _declared: ctypes.CDLL | None = None
 
@@ -180,6 +249,13 @@ def library() -> ctypes.CDLL:
             [POINTER(SupervisorStateC), POINTER(SupervisorInputsC), c_float, POINTER(SupervisorParamsC),
              POINTER(SupervisorActionsC)],
         ),
+        "fs_relaxed_hover_tick": (
+            c_int32,
+            [POINTER(FailureTableC), c_uint32, POINTER(RelaxedMemoryC), POINTER(VehicleStateC),
+             POINTER(PositionReferenceC), POINTER(RelaxedHoverParamsC), c_float, POINTER(MotorCommandC)],
+        ),
+        "fs_relaxed_find_case": (c_int32, [POINTER(FailureTableC), c_uint32]),
+        "fs_relaxed_hover_params_default": (None, [POINTER(RelaxedHoverParamsC)]),
         "fs_lateral_estimator_params_default": (None, [POINTER(LateralParamsC)]),
         "fs_emergency_params_default": (None, [POINTER(EmergencyParamsC)]),
         "fs_supervisor_params_default": (None, [POINTER(SupervisorParamsC)]),
@@ -394,3 +470,90 @@ def step(state: SupervisorState, inputs: SupervisorInputs, now_s: float, params:
         time_left_s=float(acts.time_left_s), events=events,
     )
     return new, actions
+
+
+# ------------------------------------------------------------------------------------------------------
+# [P3] relaxed-hover controller
+# ------------------------------------------------------------------------------------------------------
+_TABLES: dict[int, tuple[Any, FailureTableC]] = {}
+_PHASES = list(RelaxedHoverPhase)
+
+
+def _fill(dst: Any, val: Any) -> None:
+    for i, v in enumerate(val):
+        if isinstance(v, list):
+            _fill(dst[i], v)
+        else:
+            dst[i] = v
+
+
+def table_struct(table: dict[frozenset[int], Any]) -> FailureTableC:
+    """The ``fs_failure_table_t`` of a Python failure table (`companion.failsafe.failure_table`)."""
+    vals = codegen.rh_table_values(table)
+    t = FailureTableC()
+    for k in ("n_rotors", "n_cases", "mass_kg", "gravity_m_s2", "thrust_min_N", "thrust_max_N"):
+        setattr(t, k, vals[k])
+    for i, case in enumerate(vals["cases"]):
+        dst = t.cases[i]
+        for name, _, _, _ in codegen.RH_CASE_FIELDS:
+            v = case[name]
+            if isinstance(v, list):
+                _fill(getattr(dst, name), v)
+            else:
+                setattr(dst, name, v)
+    return t
+
+
+def default_table() -> FailureTableC:
+    """The committed table of the C port (``fs_relaxed_table_default``, generated for the default airframe)."""
+    return FailureTableC.in_dll(library(), "fs_relaxed_table_default")
+
+
+def _table_c(table: dict[frozenset[int], Any]) -> FailureTableC:
+    hit = _TABLES.get(id(table))
+    if hit is None or hit[0] is not table:
+        if len(_TABLES) > 8:
+            _TABLES.clear()
+        hit = _TABLES[id(table)] = (table, table_struct(table))
+    return hit[1]
+
+
+def relaxed_hover_tick(table: dict[frozenset[int], Any], failed: frozenset[int], memory: RelaxedHoverMemory,
+                       state: VehicleState, ref: PositionReference, params: RelaxedHoverParams, dt_s: float
+                       ) -> tuple[RelaxedHoverMemory, MotorCommand]:
+    """`companion.failsafe.relaxed_hover_tick` on the C port (float32); the same types. KeyError (as the
+    reference's ``table[failed]``) when ``failed`` has no case in the table."""
+    t = _table_c(table)
+    mask = _mask(failed, "failed")
+    m = RelaxedMemoryC()
+    _fill(m.position_error_integral_m_s, [float(x) for x in memory.position_error_integral_m_s])
+    m.phase = _PHASES.index(memory.phase)
+    m.in_band_s = float(memory.in_band_s)
+    if memory.spin_up_failed is not None:
+        m.has_spin_up_failed, m.spin_up_failed = 1, _mask(memory.spin_up_failed, "memory.spin_up_failed")
+    st = VehicleStateC(_vec(state.position_m, 3, "position_m"), _vec(state.velocity_m_s, 3, "velocity_m_s"),
+                       ((c_float * 3) * 3)(*(_vec(row, 3, "R_WB") for row in np.asarray(state.R_WB))),
+                       _vec(state.body_rate_rad_s, 3, "body_rate_rad_s"))
+    va = ref.vertical_accel_m_s2
+    r = PositionReferenceC(_vec(ref.position_m, 3, "ref.position_m"), _vec(ref.velocity_m_s, 3, "ref.velocity_m_s"),
+                           _vec(ref.accel_m_s2, 3, "ref.accel_m_s2"), 0 if va is None else 1,
+                           0.0 if va is None else float(va), 1 if ref.use_position_feedback else 0)
+    out = MotorCommandC()
+    rc = library().fs_relaxed_hover_tick(ctypes.byref(t), mask, ctypes.byref(m), ctypes.byref(st), ctypes.byref(r),
+                                         ctypes.byref(_cached_params(params)), float(dt_s), ctypes.byref(out))
+    if rc != 0:
+        raise KeyError(failed)
+    n = t.n_rotors
+    new = RelaxedHoverMemory(
+        position_error_integral_m_s=np.array(list(m.position_error_integral_m_s), dtype=np.float64),
+        phase=_PHASES[m.phase], in_band_s=float(m.in_band_s),
+        spin_up_failed=_props(m.spin_up_failed) if m.has_spin_up_failed else None)
+    cmd = MotorCommand(
+        failed_set=_props(out.failed_set),
+        thrust_N=np.array(list(out.thrust_N)[:n], dtype=np.float64),
+        speed_rad_s=np.array(list(out.speed_rad_s)[:n], dtype=np.float64),
+        saturated=bool(out.saturated), total_thrust_N=float(out.total_thrust_N),
+        n_des_W=np.array(list(out.n_des_W), dtype=np.float64), xi=np.array(list(out.xi), dtype=np.float64),
+        u_N=np.array(list(out.u_N)[: out.n_inputs], dtype=np.float64),
+        accel_des_m_s2=np.array(list(out.accel_des_m_s2), dtype=np.float64))
+    return new, cmd

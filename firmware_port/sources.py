@@ -41,11 +41,18 @@ FS_SOURCES = (
     "src/fs_supervisor.c",
     "src/fs_defaults.c",
 )
+#: The [P3] relaxed-hover controller and its committed failure table (companion/failsafe/relaxed_hover.py,
+#: tables.py): its own budget line; it shares the failsafe's sin/cos (fs_math.c, counted in both lines).
+RH_SOURCES = (
+    "src/fs_math.c",
+    "src/fs_relaxed_hover.c",
+    "src/fs_relaxed_table.c",
+)
 #: The MCU modules the budget measures one by one: (budget key prefix, sources). The estimator keeps the
 #: unprefixed keys (flash_bytes, stack_bytes, ...) of the committed budget.
-MODULES = (("", CORE_SOURCES), ("mp_", MP_SOURCES), ("fs_", FS_SOURCES))
+MODULES = (("", CORE_SOURCES), ("mp_", MP_SOURCES), ("fs_", FS_SOURCES), ("rh_", RH_SOURCES))
 #: The host shared library adds the ctypes introspection glue.
-HOST_SOURCES = CORE_SOURCES + MP_SOURCES + FS_SOURCES + ("host/ekf_host.c",)
+HOST_SOURCES = CORE_SOURCES + MP_SOURCES + FS_SOURCES + RH_SOURCES[1:] + ("host/ekf_host.c",)
 INCLUDE_DIR = "include"
 
 #: The issue's warning set (float32 only: -Wdouble-promotion -Wfloat-conversion), as errors.

@@ -6,7 +6,8 @@ reference EKF, or the UKFA with ``[estimator] filter = "ukfa"``); ``c`` → `fir
 
 ``[failsafe] implementation`` / ``--failsafe-impl``: ``python`` → `companion.failsafe_runtime.cores.PYTHON_CORES`;
 ``c`` → `c_failsafe_cores` (``firmware_port.fs_backend``: the C99 float32 [P4] lateral estimator, emergency
-controller and switching logic; the [P3] relaxed-hover controller stays the Python one).
+controller and switching logic, the [P3] relaxed-hover controller on the runtime's failure table; the
+propeller-loss detector stays the Python one).
 `failsafe_task` builds the runtime's `FailsafeTask` with the configured cores.
 """
 
@@ -50,7 +51,7 @@ def c_failsafe_cores() -> FailsafeCores:
         raise ConfigError(f"failsafe.implementation = 'c': the C failsafe library is not available ({err}); "
                           "build it with pip install -e . (a C compiler is needed) or use 'python'") from None
     return FailsafeCores("c", fs_backend.LateralEstimatorC, fs_backend.emergency_command, fs_backend.step,
-                         PYTHON_CORES.relaxed_hover_tick)
+                         fs_backend.relaxed_hover_tick)
 
 
 def failsafe_cores(fs: FailsafeConfig) -> FailsafeCores:
