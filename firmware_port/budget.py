@@ -54,6 +54,7 @@ HARNESS = S.ROOT / "tests" / "budget_harness.c"
 MP_HARNESS = S.ROOT / "tests" / "mp_budget_harness.c"
 FS_HARNESS = S.ROOT / "tests" / "fs_budget_harness.c"
 RH_HARNESS = S.ROOT / "tests" / "fs_rh_budget_harness.c"
+GLR_HARNESS = S.ROOT / "tests" / "fs_glr_budget_harness.c"
 
 #: Targets per module (bytes, instructions per call); docs/firmware_port.md §3 derives them. The estimator
 #: (unprefixed keys) keeps its 16 KiB / 2 KiB / 1 KiB; the [P1] motion primitive (``mp_``) has its own
@@ -66,6 +67,9 @@ RH_HARNESS = S.ROOT / "tests" / "fs_rh_budget_harness.c"
 #: committed 15-case failure table in flash): 8 KiB flash (the table is 3.5 KiB of it), no static RAM, 512 B
 #: stack (the same rate-control task as the [P4] failsafe, which never runs at the same time), 2500
 #: instructions per 500 Hz tick (0.75 % of the 168 MHz part at 1.5 cycles/instruction; docs/firmware_port.md §6c).
+#: The GLR propeller-loss detector (``glr_``): 4 KiB flash, no static RAM (the caller owns the 6.8 KB state), 512
+#: B stack (the IMU task), 8000 instructions per 1 kHz IMU sample — 4 hypotheses x 150 onsets, the GLR's
+#: inherent cost: 7.1 % of the 168 MHz part at 1.5 cycles/instruction (docs/firmware_port.md §6d).
 TARGETS: dict[str, int] = {
     "flash_bytes": 16 * 1024,
     "static_ram_bytes": 2 * 1024,
@@ -87,6 +91,10 @@ TARGETS: dict[str, int] = {
     "rh_static_ram_bytes": 0,
     "rh_stack_bytes": 512,
     "instr_rh_tick": 2500,
+    "glr_flash_bytes": 4 * 1024,
+    "glr_static_ram_bytes": 0,
+    "glr_stack_bytes": 512,
+    "instr_glr_sample": 8000,
 }
 PROXY_FLAGS = (*S.HOST_FLAGS, "-fno-tree-vectorize", "-mavx", "-mfma", "-ffp-contract=fast")
 SSE2_FLAGS = (*S.HOST_FLAGS, "-fno-tree-vectorize")
@@ -320,6 +328,11 @@ _RH_BENCH = ("bench_rh_tick",)
 #: minimum-power hover, at the runtime's 500 Hz.
 RH_N_CALLS = 2400
 RH_TICK_HZ = 500.0
+_GLR_BENCH = ("bench_glr_sample",)
+#: Detector samples per callgrind run: fault-free hover at the P6 IMU noise, 1 kHz; after the first 150 every
+#: sample tests the full window.
+GLR_N_CALLS = 3000
+GLR_SAMPLE_HZ = 1000.0
 
 
 def _build_harness(flags: tuple[str, ...], out: Path, sources: tuple[str, ...] = S.CORE_SOURCES,
@@ -402,6 +415,28 @@ def measure_rh(work: Path) -> Measurement:
     return m
 
 
+def build_glr_harness(out: Path, flags: tuple[str, ...] = S.HOST_FLAGS) -> Path:
+    """The GLR detector harness (``count N`` / ``time N``)."""
+    return _build_harness(flags, out, S.GLR_SOURCES, GLR_HARNESS)
+
+
+def measure_glr_host(m: Measurement, work: Path) -> None:
+    """Instructions per GLR detector sample on the proxy build, and its CPU load at 1 kHz."""
+    res = _callgrind(build_glr_harness(work / "glr_harness_proxy", PROXY_FLAGS), "", work, _GLR_BENCH, GLR_N_CALLS)
+    m.values["instr_glr_sample"] = math.ceil(res["bench_glr_sample"])
+    m.info["glr_us_per_sample"] = m.values["instr_glr_sample"] * CPI_ASSUMED / MCU_HZ * 1e6
+    m.info["glr_cpu_load_pct"] = 100.0 * m.values["instr_glr_sample"] * GLR_SAMPLE_HZ * CPI_ASSUMED / MCU_HZ
+    m.info["glr_cpu_load_pessimistic_pct"] = m.info["glr_cpu_load_pct"] / CPI_ASSUMED * CPI_PESSIMISTIC
+
+
+def measure_glr(work: Path) -> Measurement:
+    """The GLR detector module's budget line alone (Cortex-M4F object + proxy instruction count)."""
+    m = Measurement()
+    measure_arm(m, work, tuple(mod for mod in S.MODULES if mod[0] == "glr_"))
+    measure_glr_host(m, work)
+    return m
+
+
 def measure_fs_host(m: Measurement, work: Path) -> None:
     """Instructions per failsafe tick and per delay-compensated update on the proxy build, and the CPU load."""
     fs_res = _callgrind(build_fs_harness(work / "fs_harness_proxy", PROXY_FLAGS), "", work, _FS_BENCH, FS_N_CALLS)
@@ -434,10 +469,12 @@ def measure_host(m: Measurement, work: Path) -> None:
                       for k, exe in (("proxy", mp_proxy), ("sse2", mp_sse2))}
         fs_future = pool.submit(measure_fs_host, m, work)
         rh_future = pool.submit(measure_rh_host, m, work)
+        glr_future = pool.submit(measure_glr_host, m, work)
         res = {k: f.result() for k, f in futures.items()}
         mp_res = {k: f.result() for k, f in mp_futures.items()}
         fs_future.result()
         rh_future.result()
+        glr_future.result()
     m.values["instr_mp_primitive"] = math.ceil(mp_res["proxy"]["bench_mp_primitive"])
     m.values["instr_sse2_mp_primitive"] = math.ceil(mp_res["sse2"]["bench_mp_primitive"])
     m.info["mp_us_per_primitive"] = m.values["instr_mp_primitive"] * CPI_ASSUMED / MCU_HZ * 1e6
@@ -561,6 +598,13 @@ def check(m: Measurement, budget: dict[str, int]) -> BudgetReport:
             f"[P3] relaxed hover at {RH_TICK_HZ:.0f} Hz on a {MCU_HZ / 1e6:.0f} MHz Cortex-M4F: "
             f"{i['rh_cpu_load_pct']:.2f} % CPU ({i['rh_us_per_tick']:.1f} µs per tick) at {CPI_ASSUMED} "
             f"cycles/instruction, {i['rh_cpu_load_pessimistic_pct']:.2f} % at {CPI_PESSIMISTIC}"
+        )
+    if "glr_cpu_load_pct" in m.info:
+        i = m.info
+        lines.append(
+            f"GLR propeller-loss detector at {GLR_SAMPLE_HZ:.0f} Hz on a {MCU_HZ / 1e6:.0f} MHz Cortex-M4F: "
+            f"{i['glr_cpu_load_pct']:.2f} % CPU ({i['glr_us_per_sample']:.1f} µs per sample) at {CPI_ASSUMED} "
+            f"cycles/instruction, {i['glr_cpu_load_pessimistic_pct']:.2f} % at {CPI_PESSIMISTIC}"
         )
     return BudgetReport(m, budget, failures, lines)
 

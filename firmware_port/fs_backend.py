@@ -13,6 +13,9 @@ reach C.
 (``include/fs_relaxed.h``): the Python failure table is converted once per table (`codegen.rh_table_values`)
 and the `RelaxedHoverMemory` / `MotorCommand` types are returned.
 
+`GlrDetectorC` is `companion.failsafe.propeller_loss.GlrPropellerLossDetector` on the C port (``include/fs_glr.h``;
+single-propeller hypotheses): ``advance``, ``step``, ``failed``, ``threshold``, ``reset_motor_model``.
+
 The runtime selects these cores with ``[failsafe] implementation = "c"`` (``--failsafe-impl c``): the launcher
 builds them (`launcher.estimators.c_failsafe_cores`); the companion never imports this module.
 """
@@ -29,7 +32,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.failsafe.emergency_controller import RateThrustCommand
 from companion.failsafe.lateral_estimator import LateralEstimate, OffboardUpdate
-from companion.failsafe.params import EmergencyParams, LateralEstimatorParams, RelaxedHoverParams, SupervisorParams
+from companion.failsafe.params import (
+    EmergencyParams,
+    GlrDetectorParams,
+    LateralEstimatorParams,
+    PropellerLossParams,
+    RelaxedHoverParams,
+    SupervisorParams,
+)
 from companion.failsafe.relaxed_hover import (
     MotorCommand,
     PositionReference,
@@ -52,6 +62,7 @@ from . import codegen
 
 __all__ = [
     "FailureTableC",
+    "GlrDetectorC",
     "LateralEstimatorC",
     "default_table",
     "relaxed_hover_tick",
@@ -557,3 +568,166 @@ def relaxed_hover_tick(table: dict[frozenset[int], Any], failed: frozenset[int],
         u_N=np.array(list(out.u_N)[: out.n_inputs], dtype=np.float64),
         accel_des_m_s2=np.array(list(out.accel_des_m_s2), dtype=np.float64))
     return new, cmd
+
+
+# ------------------------------------------------------------------------------------------------------
+# the GLR propeller-loss detector
+# ------------------------------------------------------------------------------------------------------
+GLR_ROTORS_MAX = codegen.GLR_CAPACITIES["FS_GLR_ROTORS_MAX"]
+GLR_WINDOW_MAX = codegen.GLR_CAPACITIES["FS_GLR_WINDOW_MAX"]
+_SOURCES = ("", "esc", "imu")
+
+
+def _glr_struct(cname: str, cls: type) -> type[Structure]:
+    return type(cname, (Structure,), {"_fields_": [(f.name, _ctype(f)) for f in codegen.glr_struct_fields(cls)]})
+
+
+GlrParamsC = _glr_struct("fs_glr_detector_params_t", GlrDetectorParams)
+PropellerLossParamsC = _glr_struct("fs_propeller_loss_params_t", PropellerLossParams)
+
+
+class GlrVehicleC(Structure):
+    _fields_ = [(n, _rh_type(n, ct, sh) if sh else _RH_CTYPES[ct]) for n, ct, sh in codegen.GLR_VEHICLE_FIELDS]
+
+
+class GlrOutputC(Structure):
+    _fields_ = [("detected_now", c_uint32), ("source", c_int32), ("best", c_uint32), ("statistic", c_float),
+                ("match_ratio", c_float), ("residual", c_float * 4)]
+
+
+_W = GLR_WINDOW_MAX
+_R = GLR_ROTORS_MAX
+
+
+class GlrDetectorStateC(Structure):
+    """``fs_glr_detector_t``."""
+
+    _fields_ = [
+        ("params", GlrParamsC), ("esc", PropellerLossParamsC), ("vehicle", GlrVehicleC), ("thresholds", c_float * _R),
+        ("window", c_int32), ("w_gyro", c_float * 3), ("w_acc", c_float), ("wn", c_float * 3), ("wn_slow", c_float),
+        ("tau_cmd_s", c_float), ("failed", c_uint32), ("has_model", c_uint8), ("n_act", c_int32),
+        ("act", c_int32 * _R), ("n_hyps", c_int32), ("hyp", c_int32 * _R), ("uw", (c_float * 3) * _R),
+        ("gjj", c_float * _R), ("threshold", c_float), ("omega_pred", c_float * _R), ("omega_lag", c_float * _R),
+        ("esc_count", c_int32 * _R), ("esc_bad_now", c_uint8 * _R), ("esc_flagged", c_uint8), ("esc_seen", c_uint8),
+        ("has_w_hat", c_uint8), ("w_hat", c_float * 3), ("b_w", c_float * 3), ("b_a", c_float),
+        ("wdot_pred", c_float * 3), ("force_pred", c_float), ("f_hat", c_float * _R), ("armed_s", c_float),
+        ("hold_s", c_float), ("valid", c_int32), ("head", c_int32), ("sum_r", (c_float * _W) * _R),
+        ("sum_q", (c_float * _W) * _R),
+    ]
+
+
+def _glr_params(cls_c: type[Structure], obj: Any) -> Structure:
+    st = cls_c()
+    for f in codegen.glr_struct_fields(type(obj)):
+        val = codegen.glr_c_value(f, getattr(obj, f.name))
+        if f.length:
+            _fill(getattr(st, f.name), val)
+        else:
+            setattr(st, f.name, val)
+    return st
+
+
+_glr_declared: ctypes.CDLL | None = None
+
+
+def _glr_library() -> ctypes.CDLL:
+    global _glr_declared
+    lib = library()
+    if _glr_declared is not lib:
+        _backend.declare_signatures(lib, {
+            "fs_glr_detector_init": (c_int32, [POINTER(GlrDetectorStateC), POINTER(GlrParamsC),
+                                               POINTER(PropellerLossParamsC), POINTER(GlrVehicleC), POINTER(c_float),
+                                               c_uint32]),
+            "fs_glr_detector_reset_motor_model": (None, [POINTER(GlrDetectorStateC), POINTER(c_float)]),
+            "fs_glr_detector_advance": (None, [POINTER(GlrDetectorStateC), c_float, c_float, c_float, c_float,
+                                               POINTER(c_float), c_float, POINTER(c_float), c_int32,
+                                               POINTER(c_float), POINTER(GlrOutputC)]),
+        })
+        _glr_declared = lib
+    return lib
+
+
+class GlrDetectorC:
+    """`GlrPropellerLossDetector` on the C port (float32): the same constructor, ``advance`` / ``step`` results."""
+
+    def __init__(self, vehicle: Any, params: GlrDetectorParams | None = None, esc: PropellerLossParams | None = None,
+                 known_failed: frozenset[int] = frozenset()) -> None:
+        self.vehicle = vehicle
+        self.params = params = params or GlrDetectorParams()
+        self.esc = esc = esc or PropellerLossParams()
+        if params.opposing_pairs:
+            raise ValueError("GlrDetectorC: the C port tests single propellers only (opposing_pairs = False)")
+        window = max(1, round(params.window_s * params.design_rate_hz))
+        if window > GLR_WINDOW_MAX:
+            raise ValueError(f"GlrDetectorC: window of {window} onsets exceeds the C capacity {GLR_WINDOW_MAX}")
+        self._n = vehicle.n_rotors
+        veh = GlrVehicleC()
+        vals = codegen.glr_vehicle_values(vehicle)
+        for name, _, shape in codegen.GLR_VEHICLE_FIELDS:
+            if shape:
+                _fill(getattr(veh, name), vals[name])
+            else:
+                setattr(veh, name, vals[name])
+        self._lib = _glr_library()
+        self._s = GlrDetectorStateC()
+        thr = (c_float * GLR_ROTORS_MAX)(*codegen.glr_thresholds(params))
+        rc = self._lib.fs_glr_detector_init(ctypes.byref(self._s), ctypes.byref(_glr_params(GlrParamsC, params)),
+                                            ctypes.byref(_glr_params(PropellerLossParamsC, esc)), ctypes.byref(veh),
+                                            thr, _mask(known_failed, "known_failed"))
+        if rc != 0:
+            raise ValueError("GlrDetectorC: parameters outside the C port's domain")
+        self._cmd = (c_float * self._n)()
+        self._esc = (c_float * self._n)()
+        self._axy = (c_float * 2)()
+        self._out = GlrOutputC()
+
+    @property
+    def state(self) -> GlrDetectorStateC:
+        return self._s
+
+    @property
+    def failed(self) -> frozenset[int]:
+        return _props(self._s.failed)
+
+    @property
+    def threshold(self) -> float:
+        return float(self._s.threshold)
+
+    def reset_motor_model(self, motor_speed_rad_s: ArrayLike) -> None:
+        self._lib.fs_glr_detector_reset_motor_model(ctypes.byref(self._s), _vec(motor_speed_rad_s, self._n,
+                                                                              "motor_speed_rad_s"))
+
+    def advance(self, gx: float, gy: float, gz: float, az: float, cmd: Any, dt_s: float, esc: Any = None,
+                airborne: bool = True, a_xy: tuple[float, float] = (0.0, 0.0)
+                ) -> tuple[frozenset[int], str, frozenset[int], float, tuple[float, float, float, float]]:
+        """`GlrPropellerLossDetector.advance` (the same arguments and results)."""
+        n = self._n
+        if len(cmd) != n or (esc is not None and len(esc) != n):
+            raise ValueError(f"cmd and esc must have {n} values")
+        for i in range(n):
+            self._cmd[i] = float(cmd[i])
+        if esc is not None:
+            for i in range(n):
+                self._esc[i] = float(esc[i])
+        self._axy[0], self._axy[1] = float(a_xy[0]), float(a_xy[1])
+        o = self._out
+        self._lib.fs_glr_detector_advance(ctypes.byref(self._s), float(gx), float(gy), float(gz), float(az), self._cmd,
+                                          float(dt_s), None if esc is None else self._esc, 1 if airborne else 0,
+                                          self._axy, ctypes.byref(o))
+        return (_props(o.detected_now), _SOURCES[o.source], _props(o.best), float(o.statistic),
+                (float(o.residual[0]), float(o.residual[1]), float(o.residual[2]), float(o.residual[3])))
+
+    def step(self, gyro_rad_s: ArrayLike, accel_m_s2: ArrayLike, motor_cmd_rad_s: ArrayLike, dt_s: float,
+             esc_speed_rad_s: ArrayLike | None = None, airborne: bool = True) -> Any:
+        """`GlrPropellerLossDetector.step`: a `PropellerLossOutput`."""
+        from companion.failsafe.propeller_loss import PropellerLossOutput
+
+        g = np.asarray(gyro_rad_s, dtype=float).tolist()
+        a = np.asarray(accel_m_s2, dtype=float).tolist()
+        esc = None if esc_speed_rad_s is None else np.asarray(esc_speed_rad_s, dtype=float).tolist()
+        det, source, best, lam, resid = self.advance(g[0], g[1], g[2], a[2],
+                                                     np.asarray(motor_cmd_rad_s, dtype=float).tolist(), dt_s, esc,
+                                                     airborne, (a[0], a[1]))
+        return PropellerLossOutput(failed=self.failed, detected_now=det, source=source, best_candidate=best,
+                                   match_ratio=float(self._out.match_ratio), signature_N_m=np.array(resid),
+                                   statistic=lam)

@@ -48,11 +48,17 @@ RH_SOURCES = (
     "src/fs_relaxed_hover.c",
     "src/fs_relaxed_table.c",
 )
+#: The GLR propeller-loss detector (companion/failsafe/propeller_loss.py GlrPropellerLossDetector): its own
+#: budget line (no sin/cos: no shared source).
+GLR_SOURCES = (
+    "src/fs_glr_detector.c",
+    "src/fs_glr_defaults.c",
+)
 #: The MCU modules the budget measures one by one: (budget key prefix, sources). The estimator keeps the
 #: unprefixed keys (flash_bytes, stack_bytes, ...) of the committed budget.
-MODULES = (("", CORE_SOURCES), ("mp_", MP_SOURCES), ("fs_", FS_SOURCES), ("rh_", RH_SOURCES))
+MODULES = (("", CORE_SOURCES), ("mp_", MP_SOURCES), ("fs_", FS_SOURCES), ("rh_", RH_SOURCES), ("glr_", GLR_SOURCES))
 #: The host shared library adds the ctypes introspection glue.
-HOST_SOURCES = CORE_SOURCES + MP_SOURCES + FS_SOURCES + RH_SOURCES[1:] + ("host/ekf_host.c",)
+HOST_SOURCES = CORE_SOURCES + MP_SOURCES + FS_SOURCES + RH_SOURCES[1:] + GLR_SOURCES + ("host/ekf_host.c",)
 INCLUDE_DIR = "include"
 
 #: The issue's warning set (float32 only: -Wdouble-promotion -Wfloat-conversion), as errors.
