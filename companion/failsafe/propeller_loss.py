@@ -391,9 +391,10 @@ class GlrPropellerLossDetector:
         self._single_terms = tuple((mem[0], self._uw[mem[0]], self._gram[mem[0]][mem[0]]) for mem in self._members) \
             if self._singles else ()
         # running onset sums, one column per onset (oldest first; the newest sample's onset at _end − 1): rows
-        # 0..H−1 R_j = Σ_{k≥j} (k − j + 1) p_k, rows H..2H−1 Q_j = Σ_{k≥j} q_k; S_j = Δt R_j + Q_j
+        # 0..H−1 Δt·R_j, R_j = Σ_{k≥j} (k − j + 1) p_k, rows H..2H−1 Q_j = Σ_{k≥j} q_k; S_j = Δt R_j + Q_j
         self._cap = 8 * self._window + 8
         self._sums = np.zeros((2 * n_h, self._cap))
+        self._sums_dt = 1e-3  # the Δt the ramp rows are scaled with
         self._end = 0
         self._incr_w = np.vstack((np.repeat(self._ages[None, :], n_h, axis=0), np.ones((n_h, self._window))))
         self._energy_w = np.vstack((self._msum, self._ages))
@@ -561,7 +562,7 @@ class GlrPropellerLossDetector:
             for j, (u0, u1, u2), gjj in self._single_terms:
                 x = f[j]
                 c = -x / m
-                pv.append(x * (u0 * e0 + u1 * e1 + u2 * e2))  # s_kᵀ W_g e per unit ramp
+                pv.append(x * (u0 * e0 + u1 * e1 + u2 * e2) * dt)  # Δt s_kᵀ W_g e per unit ramp
                 qv.append(c * wq)
                 av.append(dt2 * (x * x * gjj))
                 cv.append(c * c * wa)
@@ -582,7 +583,7 @@ class GlrPropellerLossDetector:
                     for b in mem:
                         a2 += f[a] * f[b] * g[a][b]
                 c = -fsum / m
-                pv.append(pk)
+                pv.append(pk * dt)
                 qv.append(c * wa * ea)
                 av.append(dt * dt * a2)
                 cv.append(c * c * wa)
@@ -599,6 +600,10 @@ class GlrPropellerLossDetector:
             sums[:, keep:] = 0.0
             end = keep
         win = sums[:, end - n + 1:end + 1]
+        if dt != self._sums_dt:  # the ramp rows hold Δt·R with this sample's Δt (S = Δt R + Q for every onset)
+            if n > 1:
+                win[:n_h, :-1] *= dt / self._sums_dt
+            self._sums_dt = dt
         ecoef = coef[2 * n_h:].reshape(2, n_h).T
         if n == w:  # the full window (in flight, but the first window_s after a (re)start)
             tmp = self._tmp
@@ -610,8 +615,7 @@ class GlrPropellerLossDetector:
             energy = np.dot(ecoef, self._energy_w[:, w - n:])
         self._end = end + 1
         self._valid = n
-        s = win[:n_h] * dt
-        s += win[n_h:]
+        s = win[:n_h] + win[n_h:]
         if not c2min > 1e-200:  # else E ≥ c² w_a > 1e-200 at every onset
             np.maximum(energy, 1e-300, out=energy)
         lam2 = np.abs(s)
