@@ -6,8 +6,8 @@ reference EKF, or the UKFA with ``[estimator] filter = "ukfa"``); ``c`` → `fir
 
 ``[failsafe] implementation`` / ``--failsafe-impl``: ``python`` → `companion.failsafe_runtime.cores.PYTHON_CORES`;
 ``c`` → `c_failsafe_cores` (``firmware_port.fs_backend``: the C99 float32 [P4] lateral estimator, emergency
-controller and switching logic, the [P3] relaxed-hover controller on the runtime's failure table; the
-propeller-loss detector stays the Python one).
+controller and switching logic, the [P3] relaxed-hover controller on the runtime's failure table, the GLR
+propeller-loss detector (single propellers); the ``"residual"`` detector kind stays the Python one).
 `failsafe_task` builds the runtime's `FailsafeTask` with the configured cores.
 """
 
@@ -43,15 +43,19 @@ def estimator_factory(cfg: RuntimeConfig) -> EstimatorFactory:
 
 def c_failsafe_cores() -> FailsafeCores:
     """The C port's failsafe cores; a `ConfigError` if its host library cannot be loaded (not built)."""
+    import subprocess
+
     try:
         from firmware_port import fs_backend
 
         fs_backend.library()
-    except (ImportError, OSError, RuntimeError) as err:
-        raise ConfigError(f"failsafe.implementation = 'c': the C failsafe library is not available ({err}); "
+    except (ImportError, OSError, RuntimeError, subprocess.CalledProcessError) as err:
+        why = f"its build failed: {err.stderr.splitlines()[0] if err.stderr else err}" \
+            if isinstance(err, subprocess.CalledProcessError) else str(err)
+        raise ConfigError(f"failsafe.implementation = 'c': the C failsafe library is not available ({why}); "
                           "build it with pip install -e . (a C compiler is needed) or use 'python'") from None
     return FailsafeCores("c", fs_backend.LateralEstimatorC, fs_backend.emergency_command, fs_backend.step,
-                         fs_backend.relaxed_hover_tick)
+                         fs_backend.relaxed_hover_tick, fs_backend.GlrDetectorC)
 
 
 def failsafe_cores(fs: FailsafeConfig) -> FailsafeCores:

@@ -24,6 +24,7 @@ from companion.failsafe import (
     relaxed_hover_tick,
     supervisor_step,
 )
+from companion.failsafe.propeller_loss import GlrPropellerLossDetector
 
 __all__ = ["IMPLEMENTATIONS", "PYTHON_CORES", "CoreRecorder", "CoreReplay", "FailsafeCores", "replay_core_log",
            "select_cores"]
@@ -43,6 +44,8 @@ class FailsafeCores:
     emergency_command : `companion.failsafe.emergency_command`.
     supervisor_step : `companion.failsafe.supervisor_step`.
     relaxed_hover_tick : `companion.failsafe.relaxed_hover_tick`.
+    glr_detector : ``(vehicle, params, esc) -> detector`` with ``advance``, ``step``, ``failed``, ``threshold``,
+        ``reset_motor_model`` (`companion.failsafe.propeller_loss.GlrPropellerLossDetector`; the ``"glr"`` kind).
     """
 
     name: str
@@ -50,9 +53,11 @@ class FailsafeCores:
     emergency_command: Callable[..., Any]
     supervisor_step: Callable[..., Any]
     relaxed_hover_tick: Callable[..., Any]
+    glr_detector: Callable[..., Any] = GlrPropellerLossDetector
 
 
-PYTHON_CORES = FailsafeCores("python", LateralEstimator, emergency_command, supervisor_step, relaxed_hover_tick)
+PYTHON_CORES = FailsafeCores("python", LateralEstimator, emergency_command, supervisor_step, relaxed_hover_tick,
+                             GlrPropellerLossDetector)
 
 
 class _RecordingEstimator:

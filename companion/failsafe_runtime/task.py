@@ -284,7 +284,7 @@ class FailsafeTask:
                 gp = replace(cfg.glr, gyro_sigma_rad_s=tuple(map(float, cfg.imu_gyro_noise_rad_s)),
                              accel_sigma_m_s2=tuple(map(float, cfg.imu_accel_noise_m_s2)),
                              design_rate_hz=float(imu_hz))
-                self.detector = GlrPropellerLossDetector(cfg.airframe, gp, cfg.detector)
+                self.detector = self.cores.glr_detector(cfg.airframe, gp, cfg.detector)
             else:
                 self.detector = PropellerLossDetector(cfg.airframe, cfg.detector)
         self._event(Severity.INFO if self._table is not None or not cfg.propeller_loss else Severity.WARNING,
@@ -387,7 +387,7 @@ class FailsafeTask:
             esc_w = [abs(float(w)) for w in esc.omega_rad_s[: cfg.airframe.n_rotors]]
         airborne = self._airborne and self._airborne_since_us is not None and \
             s.t_us - self._airborne_since_us >= cfg.airborne_holdoff_s * 1e6
-        glr = isinstance(det, GlrPropellerLossDetector)
+        glr = not isinstance(det, PropellerLossDetector)  # the GLR (of the configured cores)
         if glr and self.actions is not None and self.actions.controller is not Controller.NORMAL:
             # the GLR's rate model is validated on PX4-flown flight only: while the failsafe's own controllers
             # fly ([P4] emergency hover, the relaxed hover after a loss, their landings) it pauses; a second

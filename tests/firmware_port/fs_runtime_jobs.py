@@ -64,6 +64,58 @@ def fly_uwb_cut(impl: str, record: bool = False) -> dict[str, Any]:
     }
 
 
+P3_FAIL_S = 12.0   # propeller 4 (0-based 3) lost in the P3 hover at 2 m at the P6 IMU noise (the GLR detector)
+P3_MAX_SIM_S = 18.5
+
+
+def fly_p3_loss(impl: str) -> dict[str, Any]:
+    """The ``failsafe_hover_p6_imu`` hover (P3 Hummingbird at 2 m, P6 IMU noise), propeller 4 removed at
+    `P3_FAIL_S`: the GLR detector, then the relaxed hover, on the cores of ``impl``."""
+    import numpy as np
+
+    from companion.runtime.config import RuntimeConfig
+    from companion.runtime.flightlog import FlightRecorder
+    from launcher.embedded import embedded_scenario, failsafe_config_for, fly_embedded, runtime_config_for
+    from launcher.estimators import failsafe_task
+    from sitl.scenario import FaultEvent
+
+    t_cpu = time.process_time()
+    scenario = embedded_scenario("failsafe_hover_p6_imu", seed=1, duration_s=P3_MAX_SIM_S)
+    fs = replace(failsafe_config_for(scenario), implementation=impl)
+    hook = failsafe_task(fs)
+    base = RuntimeConfig()
+    base = replace(base, companion=replace(base.companion, telemetry=False, failsafe_hz=fs.rate_hz))
+    cfg = runtime_config_for(scenario, base, hover_s=P3_MAX_SIM_S)
+    truth: list[tuple[int, list[float]]] = []
+    done = [False]
+
+    def on_step(inst: Any) -> None:
+        t = inst.now_us
+        if not done[0] and t >= round(P3_FAIL_S * 1e6):
+            done[0] = True
+            inst.vehicle.apply_fault(FaultEvent(t, "propeller_loss", rotor=4), True)
+        if t >= P3_FAIL_S * 1e6 - 0.5e6 and t % 10_000 == 0:
+            p, *_ = inst.vehicle.quad.kinematics()
+            truth.append((t, list(map(float, p))))
+
+    res = fly_embedded(scenario, cfg, recorder=FlightRecorder(), max_sim_s=P3_MAX_SIM_S, on_sitl_step=on_step,
+                       companion_kwargs={"failsafe": hook})
+    return {"impl": hook.cores.name, "detector": type(hook.detector).__name__ if hook.detector else None,
+            "report": hook.report(), "truth_t_us": np.array([t for t, _ in truth], dtype=np.int64),
+            "truth_pos_m": np.array([p for _, p in truth]), "vehicle_events": list(res.vehicle_events),
+            "crashed": res.crashed, "cpu_s": time.process_time() - t_cpu}
+
+
+def fly_both_p3() -> dict[str, dict[str, Any]]:
+    import concurrent.futures
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=2, mp_context=ctx, max_tasks_per_child=1) as pool:
+        futures = {k: pool.submit(fly_p3_loss, k) for k in ("python", "c")}
+        return {k: f.result() for k, f in futures.items()}
+
+
 def fly_both(record: bool = True) -> dict[str, dict[str, Any]]:
     """The Python (recorded) and the C flight, in two fresh spawned processes at once."""
     import concurrent.futures

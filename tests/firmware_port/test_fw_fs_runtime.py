@@ -63,6 +63,15 @@ def test_an_unbuilt_c_library_is_a_config_error_naming_the_cause(monkeypatch: py
     with pytest.raises(ConfigError, match="C failsafe library is not available .*no host library"):
         failsafe_task(FailsafeConfig(implementation="c"))
 
+    def broken() -> Any:
+        import subprocess
+
+        raise subprocess.CalledProcessError(1, ["cc"], stderr="src/fs_supervisor.c:1: error: expected ';'\nmore")
+
+    monkeypatch.setattr(fs_backend, "library", broken)
+    with pytest.raises(ConfigError, match="its build failed: src/fs_supervisor.c:1: error: expected ';'\\);"):
+        failsafe_task(FailsafeConfig(implementation="c"))
+
 
 def test_the_cli_flag_selects_the_cores_and_overrides_the_config(tmp_path: Any) -> None:
     from companion.runtime.config import RuntimeConfig
@@ -191,3 +200,27 @@ def test_replay_with_the_cores_swapped_in_a_flight_uses_no_hidden_state() -> Non
     rep = replay_core_log(rec.calls, PYTHON_CORES)
     assert len(rep.estimates) == 84
     assert all(x == y for x, y in rep.estimates)
+
+
+@pytest.mark.slow
+def test_the_c_detector_and_relaxed_hover_fly_the_p3_loss_as_the_python_ones() -> None:
+    """``failsafe_hover_p6_imu`` (P3 Hummingbird at 2 m, P6 IMU noise), propeller 4 lost at 12 s: the C cores'
+    GLR detector and relaxed hover against the Python ones (~25 s CPU for the two flights)."""
+    from fs_runtime_jobs import P3_FAIL_S, fly_both_p3
+
+    r = fly_both_p3()
+    py, c = r["python"], r["c"]
+    assert (py["detector"], c["detector"]) == ("GlrPropellerLossDetector", "GlrDetectorC")
+    for f in (py, c):
+        det = f["report"]["detections"]
+        assert len(det) == 1 and det[0]["propellers"] == [3] and det[0]["source"] == "imu"
+        assert P3_FAIL_S * 1e6 <= det[0]["t_us"] <= P3_FAIL_S * 1e6 + 30_000  # isolated within 30 ms
+        assert [(e["from"], e["to"]) for e in f["report"]["timeline"]] == [("normal", "relaxed_hover")]
+        assert not f["crashed"] and f["truth_pos_m"][:, 2].min() > 0.5  # no ground contact
+    assert c["report"]["detections"][0]["t_us"] == py["report"]["detections"][0]["t_us"]  # the same sample
+    assert c["report"]["detections"][0]["match_ratio"] == pytest.approx(py["report"]["detections"][0]["match_ratio"],
+                                                                        rel=1e-3)
+    assert _transition(c, "relaxed_hover") == _transition(py, "relaxed_hover")
+    n = min(py["truth_t_us"].size, c["truth_t_us"].size)
+    assert n > 600
+    assert np.abs(c["truth_pos_m"][:n] - py["truth_pos_m"][:n]).max() <= 1e-3  # the relaxed hover, m
