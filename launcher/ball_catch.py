@@ -3,7 +3,8 @@ catch planner (`companion.trajectory.catching`), the vehicle flying the plan in 
 
 The companion runtime plans its legs ahead and offers no hook to replan every control cycle, so this module
 runs its own trajectory-following loop over the vehicle's MAVLink links, in lockstep: the real `SitlInstance`
-(physics, sensors, PX4-like flight stack, MAVLink endpoint) on in-memory pipes, pymavlink on the other end:
+(physics, sensors, PX4-like flight stack, MAVLink endpoint) on in-memory pipes, pymavlink on the other end
+(`sitl.lockstep_gcs.LockstepGcs`):
 
 1. arm, take off to Hold, stream the hold point and switch to OFFBOARD;
 2. release the ball (seeded `random_throw`: a random thrower position and a random release velocity aimed
@@ -44,7 +45,7 @@ from companion.trajectory.catching import (
     net_centre,
     random_throw,
 )
-from sitl.mavlink.transport import InMemoryTransport, pipe_pair
+from sitl.lockstep_gcs import LockstepGcs
 from sitl.runner import SitlInstance
 from sitl.scenario import load_scenario
 from uwbproto.frames import enu_to_ned, ned_xyz_to_enu
@@ -96,90 +97,17 @@ class CatchResult:
                 + ("; CRASHED" if self.crashed else ""))
 
 
-_HOLD = px4_custom_mode(4, 3)
 _OFFBOARD = px4_custom_mode(6)
-_IN_AIR = 2  # MAV_LANDED_STATE_IN_AIR
 
 
-class _VehicleLink:
-    """The vehicle's onboard and GCS MAVLink links in lockstep: pymavlink on in-memory pipes, stepping the
-    `SitlInstance` one physics step at a time (a GCS heartbeat every second); the latest message of each type."""
-
-    def __init__(self, instance: SitlInstance) -> None:
-        self.instance = instance
-        pipes, self.ends = {}, {}
-        for link in ("onboard", "gcs"):
-            pipes[link], self.ends[link] = pipe_pair()
-        self.transport = InMemoryTransport(instance.endpoint, pipes)
-        self.mav = {link: mav.MAVLink(None, srcSystem=255, srcComponent=190) for link in self.ends}
-        for m in self.mav.values():
-            m.robust_parsing = True
-        self.last: dict[tuple[str, str], Any] = {}
-        self.step_hooks: list[Any] = []
-        self._next_hb_us = 0
-
-    @property
-    def now_us(self) -> int:
-        return self.instance.now_us
-
-    def send(self, msg: Any, link: str = "onboard") -> None:
-        self.ends[link].send(msg.pack(self.mav[link]))
-
-    def command(self, command: int, *params: float) -> None:
-        p = list(params) + [0.0] * (7 - len(params))
-        self.send(mav.MAVLink_command_long_message(1, 1, command, 0, *p), "gcs")
-
-    def latest(self, kind: str, link: str = "onboard") -> Any:
-        return self.last.get((link, kind))
-
-    def run(self, seconds: float, until: Any = None) -> bool:
-        end = self.now_us + round(seconds * 1e6)
-        while self.now_us < end:
-            if self.now_us >= self._next_hb_us:
-                self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3),
-                          "gcs")
-                self._next_hb_us = self.now_us + 1_000_000
-            self.instance.step()
-            for hook in self.step_hooks:
-                hook(self.instance)
-            self.transport.pump(self.now_us)
-            for link, end_ in self.ends.items():
-                while (data := end_.recv_nowait()) is not None:
-                    for msg in self.mav[link].parse_buffer(data) or []:
-                        if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() != 1:
-                            continue
-                        self.last[(link, msg.get_type())] = msg
-            if until is not None and self.now_us % 10_000 == 0 and until():
-                return True
-        return until is None
-
-    def custom_mode(self) -> int:
-        hb = self.latest("HEARTBEAT", "gcs")
-        return -1 if hb is None else int(hb.custom_mode)
-
-    def fly_to_hold(self, timeout_s: float = 20.0) -> None:
-        """Arm, take off (MIS_TAKEOFF_ALT) and wait for Hold in the air (RuntimeError if not)."""
-        if not self.run(3.0, until=lambda: self.latest("HOME_POSITION", "gcs") is not None):
-            raise RuntimeError("no home position within 3 s")
-        self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        self.command(mav.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7))
-
-        def hovering() -> bool:
-            ext = self.latest("EXTENDED_SYS_STATE", "gcs")
-            return self.custom_mode() == _HOLD and ext is not None and ext.landed_state == _IN_AIR
-
-        if not self.run(timeout_s, until=hovering):
-            raise RuntimeError(f"not hovering in Hold {timeout_s:g} s after the takeoff command")
-
-
-def _local_state(gcs: _VehicleLink) -> tuple[np.ndarray, np.ndarray] | None:
+def _local_state(gcs: LockstepGcs) -> tuple[np.ndarray, np.ndarray] | None:
     lp = gcs.latest("LOCAL_POSITION_NED")
     if lp is None:
         return None
     return np.array(ned_xyz_to_enu(lp.x, lp.y, lp.z)), np.array(ned_xyz_to_enu(lp.vx, lp.vy, lp.vz))
 
 
-def _send_setpoint(gcs: _VehicleLink, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> None:
+def _send_setpoint(gcs: LockstepGcs, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> None:
     pn, vn, an = enu_to_ned(p), enu_to_ned(v), enu_to_ned(a)
     gcs.send(mav.MAVLink_set_position_target_local_ned_message(
         0, 1, 1, mav.MAV_FRAME_LOCAL_NED, _SETPOINT_MASK, *pn, *vn, *an, 0.0, 0.0), "onboard")
@@ -205,9 +133,10 @@ def fly_catch(seed: int, *, drag_per_m: float = 0.0, config: CatchConfig | None 
     cfg = config or CatchConfig()
     ball_model = BallModel(drag_per_m=drag_per_m)
     sc = load_scenario(scenario, {**SCENARIO_OVERRIDES, "seed": int(seed)})
-    gcs = _VehicleLink(SitlInstance(sc, param_overrides=VEHICLE_PARAMS))
+    # the lockstep links, keeping only the latest message of each type (a catch reads nothing else)
+    gcs = LockstepGcs(SitlInstance(sc, param_overrides=VEHICLE_PARAMS), keep_log=False)
     origin = np.asarray(sc.initial_position_m, dtype=np.float64)  # the local frame's origin in the world
-    gcs.fly_to_hold()
+    gcs.fly_to_hold(observed=True)  # on what the links report, as a GCS sees it
     gcs.run(1.0)
     st = _local_state(gcs)
     if st is None:

@@ -133,8 +133,9 @@ def test_launcher_is_the_only_package_importing_both_sitl_and_companion() -> Non
 
 
 def test_the_launcher_does_not_reach_into_the_pure_cores_of_the_sitl() -> None:
-    # it drives the SITL through its runner, clock, transport and scenario shells only
-    allowed = {"sitl", "sitl.clock", "sitl.mavlink", "sitl.mavlink.transport", "sitl.runner", "sitl.scenario"}
+    # it drives the SITL through its runner, clock, transport, scenario and lockstep-GCS shells only
+    allowed = {"sitl", "sitl.clock", "sitl.mavlink", "sitl.mavlink.transport", "sitl.runner", "sitl.scenario",
+               "sitl.lockstep_gcs"}
     offenders = []
     for path in _py_files("launcher"):
         for name in _imports(path):
