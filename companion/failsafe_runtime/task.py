@@ -106,6 +106,10 @@ _OWNING = {Controller.EMERGENCY_HOVER, Controller.EMERGENCY_DESCENT, Controller.
            Controller.RELAXED_DESCENT, Controller.MOTORS_OFF}
 _RELAXED = {Controller.RELAXED_HOVER, Controller.RELAXED_DESCENT}
 _EMERGENCY = {Controller.EMERGENCY_HOVER, Controller.EMERGENCY_DESCENT}
+# the detector feed runs at the IMU rate: enum members as module constants (an Enum class attribute or set lookup
+# costs a Python-level call each)
+_NORMAL, _MOTORS_OFF = Controller.NORMAL, Controller.MOTORS_OFF
+_RELAXED_HOVER, _RELAXED_DESCENT = Controller.RELAXED_HOVER, Controller.RELAXED_DESCENT
 _DEGRADED_FLAGS = {Flag.ANCHOR_DROPOUT.value, Flag.DEGRADED_GEOMETRY.value}  # anchors out, nothing else
 
 
@@ -388,7 +392,7 @@ class FailsafeTask:
         airborne = self._airborne and self._airborne_since_us is not None and \
             s.t_us - self._airborne_since_us >= cfg.airborne_holdoff_s * 1e6
         glr = not isinstance(det, PropellerLossDetector)  # the GLR (of the configured cores)
-        if glr and self.actions is not None and self.actions.controller is not Controller.NORMAL:
+        if glr and self.actions is not None and self.actions.controller is not _NORMAL:
             # the GLR's rate model is validated on PX4-flown flight only: while the failsafe's own controllers
             # fly ([P4] emergency hover, the relaxed hover after a loss, their landings) it pauses; a second
             # loss in the relaxed hover is not detected (in the SITL it false-alarmed there, rotor 4 at 2.4 s)
@@ -483,10 +487,10 @@ class FailsafeTask:
     def _commanded_speeds(self, r: float) -> np.ndarray | list[float]:
         """Signed commanded body-relative motor speeds: ours in the relaxed/off states, else PX4's."""
         n = self.cfg.airframe.n_rotors
-        c = self.actions.controller if self.actions is not None else Controller.NORMAL
-        if c is Controller.MOTORS_OFF:
+        c = self.actions.controller if self.actions is not None else _NORMAL
+        if c is _MOTORS_OFF:
             return np.zeros(n)
-        if c in _RELAXED and self._relaxed_cmd is not None:
+        if (c is _RELAXED_HOVER or c is _RELAXED_DESCENT) and self._relaxed_cmd is not None:
             return self._relaxed_cmd.speed_rad_s
         a = self.tap.latest
         if a is None or not a.armed or self.host is None:
