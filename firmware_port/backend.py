@@ -181,6 +181,12 @@ class CoreC(Structure):
         ("q_ref", c_float * 4),
         ("pht", c_float * DIM),
         ("scratch", PredictScratchC),
+        ("n_bias", c_int32),
+        ("b", c_float * CAP["EKF_MAX_ANCHORS"]),
+        ("Pxb", (c_float * CAP["EKF_MAX_ANCHORS"]) * DIM),
+        ("Pbb", (c_float * CAP["EKF_MAX_ANCHORS"]) * CAP["EKF_MAX_ANCHORS"]),
+        ("phtb", c_float * CAP["EKF_MAX_ANCHORS"]),
+        ("Wb", (c_float * 3) * CAP["EKF_MAX_ANCHORS"]),
     ]
 
 
@@ -323,7 +329,9 @@ def _declare(lib: ctypes.CDLL) -> None:
         "ekf_update_accel": (c_int, [P_core, P_f, POINTER(RotorInputC), c_float, P_par, c_int, P_inn]),
         "ekf_update_zero_velocity": (c_int, [P_core, P_par, P_inn]),
         "ekf_touchdown": (None, [P_core, P_par]),
-        "ekf_update_range": (None, [P_core, c_float, P_f, P_par, c_float, c_float, P_inn]),
+        "ekf_update_range": (None, [P_core, c_float, P_f, P_par, c_float, c_float, c_int32, P_inn]),
+        "ekf_augment_fix": (None, [P_core, P_par, P_f, c_int32, POINTER(c_int32), c_int32]),
+        "ekf_anchor_biases": (c_int32, [c_void_p, P_f, P_f]),
         "ekf_check_state": (c_int, [P_core, POINTER(SupervisorC)]),
         "ekf_multilaterate": (
             c_int,
@@ -484,11 +492,25 @@ def _core_of(
     Ps = state.P if state is not None else P
     qs = state.q_ref if state is not None else q
     if xs is not None:
-        ctypes.memmove(core.x, np.ascontiguousarray(xs, dtype=np.float32).ctypes.data, 4 * DIM)
+        ctypes.memmove(core.x, np.ascontiguousarray(np.asarray(xs)[:DIM], dtype=np.float32).ctypes.data, 4 * DIM)
     if Ps is not None:
-        ctypes.memmove(core.P, np.ascontiguousarray(Ps, dtype=np.float32).ctypes.data, 4 * DIM * DIM)
+        ctypes.memmove(core.P, np.ascontiguousarray(np.asarray(Ps)[:DIM, :DIM], dtype=np.float32).ctypes.data,
+                       4 * DIM * DIM)
     if qs is not None:
         ctypes.memmove(core.q_ref, np.ascontiguousarray(qs, dtype=np.float32).ctypes.data, 16)
+    if xs is not None and np.shape(xs)[0] > DIM:                 # anchor-bias states (anchor_bias.py)
+        xa = np.asarray(xs, dtype=np.float32)
+        Pa = np.asarray(Ps, dtype=np.float32)
+        nb = xa.shape[0] - DIM
+        if nb > CAP["EKF_MAX_ANCHORS"]:
+            raise ValueError(f"state: {nb} bias states exceed the C port's EKF_MAX_ANCHORS")
+        core.n_bias = nb
+        np.ctypeslib.as_array(core.b)[:nb] = xa[DIM:]
+        np.ctypeslib.as_array(core.Pxb)[:, :nb] = Pa[:DIM, DIM:]
+        np.ctypeslib.as_array(core.Pbb)[:nb, :nb] = Pa[DIM:, DIM:]
+    else:
+        if xs is not None:
+            ctypes.memmove(core.x, np.ascontiguousarray(xs, dtype=np.float32).ctypes.data, 4 * DIM)
     return core
 
 
@@ -511,7 +533,26 @@ def _q(core: CoreC) -> NDArray[np.float64]:
 
 
 def _state(core: CoreC) -> EkfState:
-    return EkfState(_x(core), _P(core), _q(core))
+    return EkfState(*_augmented(core, _x(core), _P(core)), _q(core))
+
+
+def _augmented(core: CoreC, x: NDArray[np.float64], P: NDArray[np.float64]
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(x, P) with the bias block appended in the reference's layout (entries 9 + i) when the core has one."""
+    nb = int(core.n_bias)
+    if nb <= 0:
+        return x, P
+    n = DIM + nb
+    xa = np.empty(n)
+    xa[:DIM] = x
+    xa[DIM:] = np.ctypeslib.as_array(core.b)[:nb]
+    Pa = np.empty((n, n))
+    Pa[:DIM, :DIM] = P
+    C = np.ctypeslib.as_array(core.Pxb)[:, :nb].astype(np.float64)
+    Pa[:DIM, DIM:] = C
+    Pa[DIM:, :DIM] = C.T
+    Pa[DIM:, DIM:] = np.ctypeslib.as_array(core.Pbb)[:nb, :nb]
+    return xa, Pa
 
 
 def _inn(c: InnovationC) -> Innovation:
@@ -629,9 +670,10 @@ def touchdown(state: EkfState, params: EkfParams) -> EkfState:
 
 def update_range(
     state: EkfState, range_m: float, anchor_W_m: ArrayLike, params: EkfParams, *, delay_s: float = 0.0,
-    var_m2: float | None = None,
+    var_m2: float | None = None, bias_index: int | None = None,
 ) -> tuple[EkfState, Innovation]:
-    """ekf_update_range (mm_uwb.update_range; ``var_m2`` default `params.uwb_var_m2`)."""
+    """ekf_update_range (mm_uwb.update_range; ``var_m2`` default `params.uwb_var_m2`; ``bias_index`` the state
+    index of the anchor's bias, None: the 9-state model)."""
     core = _core_of(state)
     out = InnovationC()
     library().ekf_update_range(
@@ -641,6 +683,7 @@ def update_range(
         ctypes.byref(params_struct(params)),
         float(delay_s),
         float(params.uwb_var_m2 if var_m2 is None else var_m2),
+        -1 if bias_index is None else int(bias_index),
         ctypes.byref(out),
     )
     inn = _inn(out)
@@ -943,9 +986,18 @@ class CEkf:
         """The filter state as float64 copies (None before initialisation)."""
         if not self._initialised.value:
             return None
-        return EkfState(
-            self._x_view.astype(np.float64), symmetric(self._P_view), self._q_view.astype(np.float64)
-        )
+        x, P = _augmented(self._core, self._x_view.astype(np.float64), symmetric(self._P_view))
+        return EkfState(x, P, self._q_view.astype(np.float64))
+
+    def anchor_biases(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """(b̂, σ_b) per anchor, m (`Ekf.anchor_biases`); None when the bias states are off or before
+        initialisation."""
+        n_a = self.anchors.shape[0]
+        b, sd = (c_float * CAP["EKF_MAX_ANCHORS"])(), (c_float * CAP["EKF_MAX_ANCHORS"])()
+        n = int(self._lib.ekf_anchor_biases(self._ptr, b, sd))
+        if n <= 0:
+            return None
+        return np.array(b[:n_a], dtype=float), np.array(sd[:n_a], dtype=float)
 
     @property
     def last_innovations(self) -> dict[str, Innovation]:

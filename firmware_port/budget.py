@@ -57,8 +57,9 @@ RH_HARNESS = S.ROOT / "tests" / "fs_rh_budget_harness.c"
 GLR_HARNESS = S.ROOT / "tests" / "fs_glr_budget_harness.c"
 
 #: Targets per module (bytes, instructions per call); docs/firmware_port.md §3 derives them. The estimator
-#: (unprefixed keys) keeps its 16 KiB / 2 KiB / 1 KiB; the [P1] motion primitive (``mp_``) has its own
-#: 8 KiB flash, no static RAM, 1 KiB stack and 12 000 instructions per primitive (generate + input test +
+#: (unprefixed keys) has 24 KiB flash (16 KiB until the anchor-bias states, docs/firmware_port.md §3a), 2 KiB
+#: static RAM, 1 KiB stack; the [P1] motion primitive (``mp_``) has its own 8 KiB flash, no static RAM,
+#: 1 KiB stack and 12 000 instructions per primitive (generate + input test +
 #: one plane test, the [P1] Sec. 8 mix). A module's stack is its own deepest chain: the two are called
 #: from different tasks, never one inside the other. The [P4] failsafe core (``fs_``): 4 KiB flash, no static
 #: RAM, 512 B stack, 1500 instructions per 800 Hz tick (propagate + supervisor step + emergency command:
@@ -71,7 +72,7 @@ GLR_HARNESS = S.ROOT / "tests" / "fs_glr_budget_harness.c"
 #: B stack (the IMU task), 8000 instructions per 1 kHz IMU sample — 4 hypotheses x 150 onsets, the GLR's
 #: inherent cost: 7.1 % of the 168 MHz part at 1.5 cycles/instruction (docs/firmware_port.md §6d).
 TARGETS: dict[str, int] = {
-    "flash_bytes": 16 * 1024,
+    "flash_bytes": 24 * 1024,  # restated from 16 KiB for the anchor-bias states: docs/firmware_port.md §3a
     "static_ram_bytes": 2 * 1024,
     "stack_bytes": 1024,
     "instr_predict_accel_B": 4000,

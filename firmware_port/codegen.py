@@ -23,6 +23,7 @@ from enum import Enum
 from pathlib import Path
 from typing import Any, get_type_hints
 
+from companion.estimation import anchor_bias as _anchor_bias
 from companion.estimation import params as P
 from companion.estimation import supervisor as _supervisor
 from companion.estimation.estimator import Phase
@@ -148,6 +149,8 @@ def enum_members(prefix: str) -> list[tuple[str, int]]:
 
 
 def _c_float(v: float) -> str:
+    if math.isnan(v):  # a parameter whose NaN means "unknown" (EkfParams.anchor_bias_ground_z_m)
+        return "EKF_NANF"
     if not math.isfinite(v):  # pragma: no cover - parameters are validated finite
         raise ValueError(v)
     text = repr(float(v))
@@ -201,7 +204,9 @@ def _header() -> str:
     ]
     for m in StateIdx:
         lines.append(f"    EKF_STATE_{m.name} = {int(m)},")
-    lines += ["} ekf_state_idx_t;", ""]
+    lines += ["} ekf_state_idx_t;", "",
+              "/* Anchor-bias states (anchor_bias.py): the bias of anchor i is the reference's state entry B0 + i. */",
+              f"#define EKF_STATE_B0 {_anchor_bias.BIAS0}", ""]
     for prefix, cls, kind in ENUMS:
         label = {
             "bit": "bit mask",

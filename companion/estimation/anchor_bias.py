@@ -26,12 +26,16 @@ only drops its correlation with the re-initialised position.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from .ekf import finalize, scalar_update
 from .params import EkfParams
 from .state import EkfState, FloatArray
 
-__all__ = ["BIAS0", "augment", "augment_fix", "bias_block", "strip", "bias_information", "unobservable_bias_directions"]
+__all__ = ["BIAS0", "augment", "augment_fix", "ground_reference", "bias_block", "strip", "bias_information",
+           "unobservable_bias_directions"]
 
 #: State index of the first anchor's bias.
 BIAS0 = 9
@@ -96,6 +100,20 @@ def augment_fix(state: EkfState, n_anchors: int, params: EkfParams, anchors_W_m:
     P[0:3, BIAS0:] = C
     P[BIAS0:, 0:3] = C.T
     return EkfState(aug.x, 0.5 * (P + P.T), aug.q_ref)
+
+
+def ground_reference(state: EkfState, params: EkfParams) -> EkfState:
+    """The known ground height as one measurement of z (`EkfParams.anchor_bias_ground_z_m`, σ
+    `anchor_bias_ground_std_m`), applied once when the filter starts at rest on the ground; unchanged when the
+    height is unknown (NaN). Through Cov(x, b) it also corrects the biases the fix absorbed vertically."""
+    z_g = params.anchor_bias_ground_z_m
+    if not math.isfinite(z_g):
+        return state
+    x, P, s = scalar_update(state.x, state.P, (2,), (1.0,), z_g - float(state.x[2]),
+                            params.anchor_bias_ground_std_m ** 2)
+    if not (s > 0.0 and math.isfinite(s)):
+        return state
+    return EkfState(x, finalize(P, params), state.q_ref)
 
 
 def bias_block(state: EkfState) -> tuple[FloatArray, FloatArray]:

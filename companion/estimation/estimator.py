@@ -45,7 +45,7 @@ from numpy.typing import ArrayLike
 
 from . import ekf as ekf_core
 from . import mm_accel, mm_uwb
-from .anchor_bias import BIAS0, augment_fix
+from .anchor_bias import BIAS0, augment_fix, ground_reference
 from .attitude import quat_to_matrix
 from .ekf import NumericalError
 from .filter_core import FilterCore
@@ -445,6 +445,8 @@ class Ekf:
         self.state = self._with_bias(initial_state(ml.pos_W_m, ml.cov_m2, q, init=ini, params=self.params,
                                                    tilt_std_rad=tilt_std, vel_std_m_s=vel_std),
                                      self._kept_bias, idx)
+        if self._bias and at_rest:
+            self.state = ground_reference(self.state, self.params)   # the known ground plane, once
         self.phase = self._flight_phase_guess
         self.monitor.first_reject_us = None
 

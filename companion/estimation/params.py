@@ -237,6 +237,13 @@ class EkfParams:
         Prior σ of each anchor's bias, m (the calibration's antenna-delay uncertainty) [I].
     anchor_bias_rw_m2_s : float
         Random-walk rate of each bias, m²/s (Var grows by this × Δt; a slow drift, e.g. with temperature) [I].
+    anchor_bias_ground_z_m : float
+        With `anchor_bias`: the known height (world z, m) of the vehicle's position while it rests on the ground
+        before take-off, applied once at the initialisation at rest as a measurement of z with σ
+        `anchor_bias_ground_std_m` — a known reference that removes the vertical part of the bias/position
+        ambiguity where the geometry is worst (on the floor, in the plane of floor anchors). NaN: unknown [I].
+    anchor_bias_ground_std_m : float
+        σ of that reference, m [I].
     """
 
     mode: Mode = Mode.B
@@ -268,6 +275,8 @@ class EkfParams:
     anchor_bias: bool = False
     anchor_bias_std_m: float = 0.2
     anchor_bias_rw_m2_s: float = 1e-7
+    anchor_bias_ground_z_m: float = math.nan
+    anchor_bias_ground_std_m: float = 0.02
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mode", Mode(self.mode))
@@ -281,9 +290,11 @@ class EkfParams:
             object.__setattr__(self, name, _vec3(name, getattr(self, name)))
         for name in ("uwb_var_m2", "uwb_gate", "nominal_dt_s", "accel_gate_nis", "ground_velocity_var_m2_s2",
                      "min_var", "max_var", "max_abs_cov", "range_min_distance_m", "max_range_m",
-                     "uwb_std_floor_m", "uwb_default_std_m", "anchor_bias_std_m"):
+                     "uwb_std_floor_m", "uwb_default_std_m", "anchor_bias_std_m", "anchor_bias_ground_std_m"):
             _positive(name, float(getattr(self, name)))
         _positive("anchor_bias_rw_m2_s", float(self.anchor_bias_rw_m2_s), allow_zero=True)
+        if math.isinf(self.anchor_bias_ground_z_m):
+            raise ValueError(f"anchor_bias_ground_z_m: expected a height in m or NaN, got {self.anchor_bias_ground_z_m!r}")
         if not isinstance(self.anchor_bias, bool):
             raise ValueError(f"anchor_bias: expected true or false, got {self.anchor_bias!r}")
         if not (math.isfinite(self.uwb_std_inflation) and self.uwb_std_inflation >= 1.0):

@@ -20,6 +20,7 @@
  *   init.multilaterate                   ekf_multilaterate        least squares from ≥ 4 ranges
  *   init.attitude_from_accel             ekf_attitude_from_accel  roll/pitch at rest + yaw prior
  *   init.initial_state                   ekf_initial_state        x̂(0), R_ref(0), P0
+ *   anchor_bias.augment_fix              ekf_augment_fix          the bias block + the fix's correlation with it
  *   estimator.Ekf                        ekf_t: ekf_init, ekf_push_esc, ekf_push_range, ekf_push_imu,
  *                                        ekf_set_landed, ekf_get_state (= estimate()), ekf_health
  *
@@ -105,6 +106,16 @@ typedef struct {
     float q_ref[4];
     float pht[EKF_STATE_DIM]; /* scratch: P Hᵀ of the scalar update in progress */
     ekf_predict_scratch_t scratch;
+    /* Anchor-bias states (EkfParams.anchor_bias, companion/estimation/anchor_bias.py): the reference's state
+     * entries EKF_STATE_B0 + i, i < n_bias, kept as separate blocks so that the 9-state filter's code and cost
+     * are unchanged when they are off (n_bias = 0). b_i: range bias of anchor i, m; Pxb = Cov(ξ, b) (9 × A);
+     * Pbb = Cov(b), both halves maintained; phtb, Wb: the b rows of P Hᵀ and of the three sequential gains. */
+    int32_t n_bias;
+    float b[EKF_MAX_ANCHORS];
+    float Pxb[EKF_STATE_DIM][EKF_MAX_ANCHORS];
+    float Pbb[EKF_MAX_ANCHORS][EKF_MAX_ANCHORS];
+    float phtb[EKF_MAX_ANCHORS];
+    float Wb[EKF_MAX_ANCHORS][3];
 } ekf_core_t;
 
 /* MultilaterationResult. */
@@ -174,9 +185,10 @@ void ekf_touchdown(ekf_core_t *core, const ekf_params_t *params);
 
 /* One UWB range update with the Mahalanobis gate, then the reset (update_range). The state is unchanged
  * unless out->accepted. delay_s ≥ 0: how long before the filter time the range was taken; var_m2: its
- * Var(η_uwb) (EkfParams.range_var_m2). */
+ * Var(η_uwb) (EkfParams.range_var_m2); bias_index: EKF_STATE_B0 + anchor to include that anchor's bias state
+ * (h = ‖p_i − x̂‖ + b_i), −1 for the 9-state model (Python's None). */
 void ekf_update_range(ekf_core_t *core, float range_m, const float anchor_W_m[3], const ekf_params_t *params,
-                      float delay_s, float var_m2, ekf_innovation_t *out);
+                      float delay_s, float var_m2, int32_t bias_index, ekf_innovation_t *out);
 
 /* Bounds check (check_state): EKF_FAULT_NONE or the first fault found. */
 int ekf_check_state(const ekf_core_t *core, const ekf_supervisor_params_t *params);
@@ -194,6 +206,12 @@ int ekf_attitude_from_accel(const float accel_mean_m_s2[3], float yaw_rad, float
 void ekf_initial_state(ekf_core_t *core, const float pos_W_m[3], const float pos_cov_m2[3][3], const float q[4],
                        const ekf_init_params_t *init, const ekf_params_t *params, float tilt_std_rad,
                        const float vel_B_m_s[3], float vel_std_m_s, float yaw_std_rad);
+
+/* After ekf_initial_state from a fix of the anchors used[0..n_used): n_anchors bias states (the block the core
+ * holds when core->n_bias > 0 and it is finite, else the prior 0 ± anchor_bias_std_m) and the fix's dependence
+ * on them, Cov(e_x) += G Σ_b Gᵀ, Cov(e_x, e_b) = −G Σ_b, G = (JᵀJ)⁻¹Jᵀ (anchor_bias.augment_fix). */
+void ekf_augment_fix(ekf_core_t *core, const ekf_params_t *params, const float anchors_W_m[][3], int32_t n_anchors,
+                     const int32_t *used, int32_t n_used);
 
 /* ------------------------------------------------------------------------------------------------------ */
 /* Runtime (estimator.py Ekf, supervisor.py HealthMonitor)                                                  */
@@ -284,6 +302,8 @@ typedef struct {
     /* scratch of the (re)initialisation: the anchors with recent ranges, their median ranges, the fix */
     float ml_anchors[EKF_MAX_ANCHORS][3];
     float ml_ranges[EKF_MAX_ANCHORS];
+    int32_t ml_index[EKF_MAX_ANCHORS]; /* their anchor indices */
+    int32_t ml_count;
     ekf_multilateration_t ml;
     ekf_queued_range_t queue[EKF_QUEUE_MAX]; /* sorted by t_us, FIFO among equal stamps: a heap's pop order */
     float init_gyro[EKF_INIT_SAMPLES_MAX][3]; /* ring of the last accel_samples IMU samples */
@@ -354,6 +374,10 @@ void ekf_set_landed(ekf_t *ekf, int32_t landed);
 
 /* The current estimate; 1 if there is one, 0 before initialisation. */
 int ekf_get_state(const ekf_t *ekf, ekf_estimate_t *out);
+
+/* The estimated anchor range biases and their σ, m (Ekf.anchor_biases): the count written (n_anchors), 0 when
+ * the bias states are off or before initialisation. */
+int32_t ekf_anchor_biases(const ekf_t *ekf, float *bias_m, float *std_m);
 
 /* The health snapshot at the current filter time. */
 void ekf_health(const ekf_t *ekf, ekf_health_t *out);

@@ -44,6 +44,9 @@ typedef enum {
     EKF_STATE_DIM = 9,
 } ekf_state_idx_t;
 
+/* Anchor-bias states (anchor_bias.py): the bias of anchor i is the reference's state entry B0 + i. */
+#define EKF_STATE_B0 9
+
 /* companion.estimation.params.Mode (definition order) */
 enum {
     EKF_MODE_A = 0,
@@ -167,6 +170,11 @@ typedef struct {
     float uwb_std_floor_m;
     float uwb_std_inflation;
     float uwb_default_std_m;
+    uint8_t anchor_bias;
+    float anchor_bias_std_m;
+    float anchor_bias_rw_m2_s;
+    float anchor_bias_ground_z_m;
+    float anchor_bias_ground_std_m;
 } ekf_params_t;
 
 /* companion.estimation.params.InitParams: same fields, same order. */

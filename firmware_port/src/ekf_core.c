@@ -237,6 +237,60 @@ static void mirror_upper(float P[N][N])
 #endif
 
 /* ------------------------------------------------------------------------------------------------------ */
+/* Anchor-bias block (anchor_bias.py): b, Cov(ξ, b), Cov(b); untouched (and never read) while n_bias = 0     */
+/* ------------------------------------------------------------------------------------------------------ */
+/* Prediction: b constant with a random walk, F = diag(F₉, I): Cov(ξ, b) ← F Cov(ξ, b) from the blocks of F in
+ * the scratch (x row [I, A, B], ρ row [0, C, D], δ row [0, 0, E]), Cov(b) += q_b Δt I (_predict_augmented). */
+static EKF_NOINLINE void bias_predict(ekf_core_t *core, float dt, const ekf_params_t *params)
+{
+    const ekf_predict_scratch_t *w = &core->scratch;
+    const float q = params->anchor_bias_rw_m2_s * dt;
+    int32_t a;
+    uint32_t i;
+    for (a = 0; a < core->n_bias; ++a) {
+        float c[N];
+        for (i = 0u; i < N; ++i) {
+            c[i] = core->Pxb[i][a];
+        }
+        for (i = 0u; i < 3u; ++i) {
+            const uint32_t r = 3u * i;
+            core->Pxb[i][a] = c[i] + w->A[r] * c[3] + w->A[r + 1u] * c[4] + w->A[r + 2u] * c[5] + w->B[r] * c[6] +
+                              w->B[r + 1u] * c[7] + w->B[r + 2u] * c[8];
+            core->Pxb[3u + i][a] = w->C[r] * c[3] + w->C[r + 1u] * c[4] + w->C[r + 2u] * c[5] + w->D[r] * c[6] +
+                                   w->D[r + 1u] * c[7] + w->D[r + 2u] * c[8];
+            core->Pxb[6u + i][a] = w->E[r] * c[6] + w->E[r + 1u] * c[7] + w->E[r + 2u] * c[8];
+        }
+        core->Pbb[a][a] += q;
+    }
+}
+
+/* The b rows of a scalar update: core->phtb holds the b rows of P Hᵀ, core->pht already v = P Hᵀ/√s of the
+ * nine states; b ← b + K_b ν, Cov(ξ, b) −= v v_bᵀ, Cov(b) −= v_b v_bᵀ. */
+static EKF_NOINLINE void bias_apply(ekf_core_t *core, float k, float inv)
+{
+    float *vb = core->phtb;
+    const float *v = core->pht;
+    const int32_t nb = core->n_bias;
+    int32_t a;
+    int32_t c;
+    uint32_t i;
+    for (a = 0; a < nb; ++a) {
+        core->b[a] += vb[a] * k;
+        vb[a] *= inv;
+    }
+    for (i = 0u; i < N; ++i) {
+        for (a = 0; a < nb; ++a) {
+            core->Pxb[i][a] -= v[i] * vb[a];
+        }
+    }
+    for (a = 0; a < nb; ++a) {
+        for (c = 0; c < nb; ++c) {
+            core->Pbb[a][c] -= vb[a] * vb[c];
+        }
+    }
+}
+
+/* ------------------------------------------------------------------------------------------------------ */
 /* Prediction (6.14)–(6.17) + prediction reset                                                             */
 /* ------------------------------------------------------------------------------------------------------ */
 /* Below this |angle|² the S² term of a small rotation I + c1 S + c2 S² (c2 ≤ ½) is under 5e-9 relative,
@@ -498,6 +552,9 @@ int ekf_predict(ekf_core_t *core, const float gyro_rad_s[3], const ekf_rotor_inp
     }
     mmt3(Nq, 3u, Nq, 3u, &P[6][6], N, 1, 1);
 
+    if (core->n_bias > 0) {
+        bias_predict(core, dt, params);
+    }
     /* ---- commit the mean -------------------------------------------------------------------------- */
     x[0] = npos[0];
     x[1] = npos[1];
@@ -550,6 +607,16 @@ static EKF_SIZE_NOINLINE float sparse_pht(ekf_core_t *core, const uint8_t *idx, 
     for (k = 0u; k < n; ++k) {
         s += h[k] * pht[idx[k]];
     }
+    if (core->n_bias > 0) { /* the b rows of P Hᵀ (H on the nine states) */
+        int32_t a;
+        for (a = 0; a < core->n_bias; ++a) {
+            float v = 0.0f;
+            for (k = 0u; k < n; ++k) {
+                v += core->Pxb[idx[k]][a] * h[k];
+            }
+            core->phtb[a] = v;
+        }
+    }
     return s;
 }
 
@@ -576,6 +643,9 @@ static EKF_SIZE_NOINLINE void apply_update_upper(ekf_core_t *core, float nu, flo
             P[i][j] -= vi * v[j]; /* P − K H P */
         }
     }
+    if (core->n_bias > 0) {
+        bias_apply(core, k, inv);
+    }
 }
 
 int ekf_scalar_update(ekf_core_t *core, const uint8_t *idx, const float *h, uint32_t n, float nu, float r,
@@ -597,6 +667,40 @@ int ekf_scalar_update(ekf_core_t *core, const uint8_t *idx, const float *h, uint
     apply_update_upper(core, nu, sv);
     return EKF_OK;
 }
+
+#if !EKF_SIZE_BUILD
+/* The b rows of the three sequential updates (one pass): W_b = Cov(b, ξ_block) Am, b += Cov(b, ξ_block) Am w,
+ * Cov(ξ, b) −= W W_bᵀ, Cov(b) −= W_b W_bᵀ; W (the gains of the nine states) is in the scratch. */
+static EKF_NOINLINE void bias_apply3(ekf_core_t *core, uint32_t c0, const float Am[9], const float aw[3])
+{
+    float (*W)[3] = core->scratch.W;
+    float (*Wb)[3] = core->Wb;
+    const int32_t nb = core->n_bias;
+    int32_t a;
+    int32_t c;
+    uint32_t i;
+    uint32_t m;
+    for (a = 0; a < nb; ++a) {
+        const float p0 = core->Pxb[c0][a];
+        const float p1 = core->Pxb[c0 + 1u][a];
+        const float p2 = core->Pxb[c0 + 2u][a];
+        for (m = 0u; m < 3u; ++m) {
+            Wb[a][m] = p0 * Am[m] + p1 * Am[3u + m] + p2 * Am[6u + m];
+        }
+        core->b[a] += p0 * aw[0] + p1 * aw[1] + p2 * aw[2];
+    }
+    for (i = 0u; i < N; ++i) {
+        for (a = 0; a < nb; ++a) {
+            core->Pxb[i][a] -= W[i][0] * Wb[a][0] + W[i][1] * Wb[a][1] + W[i][2] * Wb[a][2];
+        }
+    }
+    for (a = 0; a < nb; ++a) {
+        for (c = 0; c < nb; ++c) {
+            core->Pbb[a][c] -= Wb[a][0] * Wb[c][0] + Wb[a][1] * Wb[c][1] + Wb[a][2] * Wb[c][2];
+        }
+    }
+}
+#endif
 
 /* The three sequential updates on the upper triangle; EKF_ERR_NUMERIC before any change. */
 static int sequential_update3_upper(ekf_core_t *core, uint32_t c0, const float H[9], const float nu[3],
@@ -749,6 +853,11 @@ static int sequential_update3_upper(ekf_core_t *core, uint32_t c0, const float H
                 P[i][j] -= wi0 * W[j][0] + wi1 * W[j][1] + wi2 * W[j][2]; /* P − Σ w_k w_kᵀ */
             }
         }
+        if (core->n_bias > 0) {
+            const float Am[9] = {a00, a01, a02, a10, a11, a12, a20, a21, a22};
+            const float aw[3] = {aw0, aw1, aw2};
+            bias_apply3(core, c0, Am, aw);
+        }
         s[0] = s00;
         s[1] = d11;
         s[2] = d22;
@@ -808,6 +917,17 @@ static void reset_attitude_upper(ekf_core_t *core, const ekf_params_t *params)
         Pd[8] = P[8][8];
         mm3(E, 3u, Pd, 3u, EP, 3u, 0);
         mmt3(EP, 3u, E, 3u, &P[6][6], N, 0, 1);
+        if (core->n_bias > 0) { /* Cov(δ, b) ← E Cov(δ, b) (T = diag(I₆, E, I)) */
+            int32_t k;
+            for (k = 0; k < core->n_bias; ++k) {
+                const float c0 = core->Pxb[6][k];
+                const float c1 = core->Pxb[7][k];
+                const float c2 = core->Pxb[8][k];
+                core->Pxb[6][k] = E[0] * c0 + E[1] * c1 + E[2] * c2;
+                core->Pxb[7][k] = E[3] * c0 + E[4] * c1 + E[5] * c2;
+                core->Pxb[8][k] = E[6] * c0 + E[7] * c1 + E[8] * c2;
+            }
+        }
     }
 }
 
@@ -854,9 +974,13 @@ int ekf_finalize(ekf_core_t *core, const ekf_params_t *params, int ceiling)
     float (*P)[N] = core->P;
     float acc = 0.0f;
     uint32_t i;
+    int32_t a;
     EKF_UNROLL
     for (i = 0u; i < N; ++i) {
         acc += 0.0f * P[i][i];
+    }
+    for (a = 0; a < core->n_bias; ++a) {
+        acc += 0.0f * core->Pbb[a][a];
     }
     if (!(acc == 0.0f)) {
         return EKF_ERR_NUMERIC; /* a NaN/inf anywhere in P reaches the diagonal at the next F P Fᵀ */
@@ -868,6 +992,10 @@ int ekf_finalize(ekf_core_t *core, const ekf_params_t *params, int ceiling)
         } else if (ceiling && P[i][i] > params->max_var) {
             P[i][i] = params->max_var;
         }
+    }
+    for (a = 0; a < core->n_bias; ++a) { /* the whole diagonal, as the reference */
+        float *d = &core->Pbb[a][a];
+        *d = *d < params->min_var ? params->min_var : ((ceiling && *d > params->max_var) ? params->max_var : *d);
     }
     return EKF_OK;
 }

@@ -38,6 +38,11 @@ static const ekf_config_t EKF_CONFIG_DEFAULT = {
         .uwb_std_floor_m = 0.02f,
         .uwb_std_inflation = 1.0f,
         .uwb_default_std_m = 0.025f,
+        .anchor_bias = 0u,
+        .anchor_bias_std_m = 0.2f,
+        .anchor_bias_rw_m2_s = 1e-07f,
+        .anchor_bias_ground_z_m = EKF_NANF,
+        .anchor_bias_ground_std_m = 0.02f,
     },
     .init = {
         .yaw_prior_rad = 0.0f,

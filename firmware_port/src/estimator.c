@@ -51,7 +51,7 @@ static const uint16_t POSITIVE_FLOATS[] = {
     CFG_OFF(supervisor.max_pos_std_m), CFG_OFF(supervisor.max_vel_std_m_s), CFG_OFF(supervisor.max_att_std_rad),
     CFG_OFF(supervisor.anchor_timeout_s), CFG_OFF(supervisor.reject_timeout_s), CFG_OFF(supervisor.max_mean_nis),
     CFG_OFF(supervisor.max_delay_s), CFG_OFF(supervisor.max_dt_s), CFG_OFF(phase.landed_thrust_ratio),
-    CFG_OFF(phase.liftoff_thrust_ratio),
+    CFG_OFF(phase.liftoff_thrust_ratio), CFG_OFF(ekf.anchor_bias_std_m), CFG_OFF(ekf.anchor_bias_ground_std_m),
 };
 
 /* An int32 parameter within [lo, hi]. */
@@ -97,6 +97,8 @@ int ekf_config_check(const ekf_config_t *cfg)
     ok = ok && e->min_var < e->max_var && cfg->phase.landed_thrust_ratio < cfg->phase.liftoff_thrust_ratio;
     ok = ok && EKF_ISFINITE(cfg->phase.landed_hold_s) && cfg->phase.landed_hold_s >= 0.0f;
     ok = ok && EKF_ISFINITE(cfg->init.yaw_prior_rad);
+    ok = ok && EKF_ISFINITE(e->anchor_bias_rw_m2_s) && e->anchor_bias_rw_m2_s >= 0.0f && e->anchor_bias <= 1u;
+    ok = ok && !(e->anchor_bias_ground_z_m > 3.0e38f || e->anchor_bias_ground_z_m < -3.0e38f); /* NaN: unknown */
     for (i = 0u; ok && i < (uint32_t)cfg->n_anchors; ++i) {
         ok = ekf_all_finite(cfg->anchors_W_m[i], 3u);
     }
@@ -304,7 +306,7 @@ static void recent_append(ekf_t *ekf, int32_t anchor, int64_t t_us, float range_
 
 /* Per anchor with ≥ min_count ranges no older than max_age_us: the median range (_latest_ranges).
  * Returns the number of anchors; idx/anchors/rng filled in anchor order. */
-static int32_t latest_ranges(const ekf_t *ekf, int64_t t_us, int64_t max_age_us, int32_t min_count,
+static int32_t latest_ranges(ekf_t *ekf, int64_t t_us, int64_t max_age_us, int32_t min_count,
                              float anchors[][3], float *rng)
 {
     int32_t count = 0;
@@ -333,10 +335,20 @@ static int32_t latest_ranges(const ekf_t *ekf, int64_t t_us, int64_t max_age_us,
             anchors[count][1] = ekf->cfg.anchors_W_m[a][1];
             anchors[count][2] = ekf->cfg.anchors_W_m[a][2];
             rng[count] = (nv % 2 == 1) ? vals[nv / 2] : 0.5f * (vals[nv / 2 - 1] + vals[nv / 2]);
+            ekf->ml_index[count] = a;
+            if (ekf->core.n_bias > 0) {
+                rng[count] -= ekf->core.b[a]; /* the kept bias estimate (_bias_corrected) */
+            }
             ++count;
         }
     }
     return count;
+}
+
+/* How many anchors the last fix used (ekf->ml_index[0..n)). */
+static int32_t fix_anchors(const ekf_t *ekf)
+{
+    return ekf->ml_count;
 }
 
 static float min_anchor_z(const ekf_t *ekf)
@@ -356,6 +368,7 @@ static EKF_NOINLINE int fix_from_ranges(ekf_t *ekf, int64_t t_us, int64_t max_ag
 {
     const int32_t n = latest_ranges(ekf, t_us, max_age_us, min_count, ekf->ml_anchors, ekf->ml_ranges);
     const float z_min = min_anchor_z(ekf) - 0.5f;
+    ekf->ml_count = n;
     if (n < min_anchors) {
         return 0;
     }
@@ -443,6 +456,19 @@ static EKF_NOINLINE void try_initialise(ekf_t *ekf, int64_t t_us)
     }
     ekf_initial_state(&ekf->core, ml->pos_W_m, (const float(*)[3])ml->cov_m2, q, ini, p, tilt_std, zero3, vel_std,
                       -1.0f);
+    if (p->anchor_bias) {
+        ekf_augment_fix(&ekf->core, p, (const float(*)[3])ekf->cfg.anchors_W_m, ekf->cfg.n_anchors, ekf->ml_index,
+                        fix_anchors(ekf));
+        if (at_rest && EKF_ISFINITE(p->anchor_bias_ground_z_m)) { /* the known ground plane, once (ground_reference) */
+            static const uint8_t iz[1] = {(uint8_t)EKF_STATE_Z};
+            static const float hz[1] = {1.0f};
+            float s;
+            if (ekf_scalar_update(&ekf->core, iz, hz, 1u, p->anchor_bias_ground_z_m - ekf->core.x[EKF_STATE_Z],
+                                  p->anchor_bias_ground_std_m * p->anchor_bias_ground_std_m, &s) == EKF_OK) {
+                (void)ekf_finalize(&ekf->core, p, 0);
+            }
+        }
+    }
     ekf->initialised = 1u;
     ekf->phase = ekf->flight_phase_guess;
     ekf->monitor.first_reject_us = EKF_T_NONE;
@@ -465,6 +491,14 @@ static EKF_NOINLINE void reset(ekf_t *ekf, int64_t t_us, int32_t fault, int rein
     int rho_ok;
     uint32_t i;
     ekf_monitor_record_reset(&ekf->monitor, t_us, fault);
+    if (ekf->core.n_bias > 0) { /* a non-finite bias block is not kept: the next start takes the prior */
+        int32_t a;
+        float acc = 0.0f;
+        for (a = 0; a < ekf->core.n_bias; ++a) {
+            acc += 0.0f * ekf->core.b[a] + 0.0f * ekf->core.Pbb[a][a];
+        }
+        ekf->core.n_bias = acc == 0.0f ? ekf->core.n_bias : 0;
+    }
     /* what the reset keeps: the pre-tick copy after a failed step (put back), else the current state */
     if (from_backup) {
         ekf_copy_bytes(q, ekf->backup_q, (uint32_t)sizeof(ekf->backup_q));
@@ -501,6 +535,10 @@ static EKF_NOINLINE void reset(ekf_t *ekf, int64_t t_us, int32_t fault, int rein
     yaw = att_std[2] > 15.0f * DEG2RAD ? att_std[2] : 15.0f * DEG2RAD;
     ekf_initial_state(&ekf->core, ml->pos_W_m, (const float(*)[3])ml->cov_m2, q, &ekf->cfg.init, p, tilt, rho,
                       1.0f, yaw);
+    if (p->anchor_bias) { /* the bias block is kept (the anchors did not change), its correlations renewed */
+        ekf_augment_fix(&ekf->core, p, (const float(*)[3])ekf->cfg.anchors_W_m, ekf->cfg.n_anchors, ekf->ml_index,
+                        fix_anchors(ekf));
+    }
     ekf->monitor.first_reject_us = EKF_T_NONE;
 }
 
@@ -544,7 +582,8 @@ static EKF_NOINLINE void take_due_ranges(ekf_t *ekf, int64_t t_us, int apply)
         {
             ekf_innovation_t inn;
             const float delay_s = ekf_us_to_s(t_us - e.t_us);
-            ekf_update_range(&ekf->core, e.range_m, ekf->cfg.anchors_W_m[e.anchor], &ekf->cfg.ekf, delay_s, e.var_m2, &inn);
+            ekf_update_range(&ekf->core, e.range_m, ekf->cfg.anchors_W_m[e.anchor], &ekf->cfg.ekf, delay_s, e.var_m2,
+                             ekf->core.n_bias > 0 ? (int32_t)EKF_STATE_B0 + e.anchor : -1, &inn);
             ekf_monitor_record_range(&ekf->monitor, &ekf->cfg.supervisor, t_us, e.anchor, &inn);
             emit_range(ekf, e.t_us, e.anchor, e.range_m, &inn);
             ekf->last_range_innovation = inn;
@@ -668,6 +707,20 @@ int ekf_push_imu(ekf_t *ekf, int64_t t_us, const float gyro_rad_s[3], const floa
 /* ------------------------------------------------------------------------------------------------------ */
 /* outputs                                                                                                 */
 /* ------------------------------------------------------------------------------------------------------ */
+int32_t ekf_anchor_biases(const ekf_t *ekf, float *bias_m, float *std_m)
+{
+    int32_t a;
+    if (!ekf->initialised || !ekf->cfg.ekf.anchor_bias) {
+        return 0;
+    }
+    for (a = 0; a < ekf->core.n_bias; ++a) {
+        const float v = ekf->core.Pbb[a][a];
+        bias_m[a] = ekf->core.b[a];
+        std_m[a] = v > 0.0f ? EKF_SQRTF(v) : 0.0f;
+    }
+    return ekf->core.n_bias;
+}
+
 int ekf_get_state(const ekf_t *ekf, ekf_estimate_t *out)
 {
     float R[9];

@@ -408,3 +408,105 @@ void ekf_initial_state(ekf_core_t *core, const float pos_W_m[3], const float pos
         }
     }
 }
+
+/* The anchor-bias block after ekf_initial_state (anchor_bias.augment_fix): the kept block (core->n_bias > 0)
+ * or the prior b = 0, Σ_b = σ_b² I; Cov(ξ, b) = 0 except the position rows, which carry the fix's dependence
+ * on the biases: e_x = −G e_b, G = (JᵀJ)⁻¹Jᵀ over the anchors used, J's rows the unit vectors u_iᵀ at x̂. */
+void ekf_augment_fix(ekf_core_t *core, const ekf_params_t *params, const float anchors_W_m[][3], int32_t n_anchors,
+                     const int32_t *used, int32_t n_used)
+{
+    float (*P)[EKF_STATE_DIM] = core->P;
+    float U[EKF_MAX_ANCHORS][3];
+    float JtJ[9];
+    float Ji[9];
+    float G[3][EKF_MAX_ANCHORS];
+    float GS[3][EKF_MAX_ANCHORS];
+    float det;
+    float tr;
+    int32_t a;
+    int32_t c;
+    int32_t k;
+    uint32_t i;
+    uint32_t j;
+    if (core->n_bias != n_anchors) { /* a new filter: the prior */
+        const float v = params->anchor_bias_std_m * params->anchor_bias_std_m;
+        for (a = 0; a < EKF_MAX_ANCHORS; ++a) {
+            core->b[a] = 0.0f;
+            for (c = 0; c < EKF_MAX_ANCHORS; ++c) {
+                core->Pbb[a][c] = (a == c && a < n_anchors) ? v : 0.0f;
+            }
+        }
+        core->n_bias = n_anchors;
+    }
+    for (i = 0u; i < EKF_STATE_DIM; ++i) {
+        for (a = 0; a < EKF_MAX_ANCHORS; ++a) {
+            core->Pxb[i][a] = 0.0f;
+        }
+    }
+    if (n_used < 3) {
+        return;
+    }
+    for (k = 0; k < n_used; ++k) {
+        const float *p = anchors_W_m[used[k]];
+        const float dx = core->x[0] - p[0];
+        const float dy = core->x[1] - p[1];
+        const float dz = core->x[2] - p[2];
+        const float d = EKF_SQRTF(dx * dx + dy * dy + dz * dz);
+        const float inv = d > 0.0f ? 1.0f / d : 0.0f;
+        U[k][0] = dx * inv;
+        U[k][1] = dy * inv;
+        U[k][2] = dz * inv;
+    }
+    for (i = 0u; i < 3u; ++i) {
+        for (j = 0u; j < 3u; ++j) {
+            float v = 0.0f;
+            for (k = 0; k < n_used; ++k) {
+                v += U[k][i] * U[k][j];
+            }
+            JtJ[3u * i + j] = v;
+        }
+    }
+    /* (JᵀJ)⁻¹ by the adjugate; an ill-conditioned geometry keeps the uncorrelated start (as the reference) */
+    Ji[0] = JtJ[4] * JtJ[8] - JtJ[5] * JtJ[7];
+    Ji[1] = JtJ[2] * JtJ[7] - JtJ[1] * JtJ[8];
+    Ji[2] = JtJ[1] * JtJ[5] - JtJ[2] * JtJ[4];
+    Ji[3] = JtJ[5] * JtJ[6] - JtJ[3] * JtJ[8];
+    Ji[4] = JtJ[0] * JtJ[8] - JtJ[2] * JtJ[6];
+    Ji[5] = JtJ[2] * JtJ[3] - JtJ[0] * JtJ[5];
+    Ji[6] = JtJ[3] * JtJ[7] - JtJ[4] * JtJ[6];
+    Ji[7] = JtJ[1] * JtJ[6] - JtJ[0] * JtJ[7];
+    Ji[8] = JtJ[0] * JtJ[4] - JtJ[1] * JtJ[3];
+    det = JtJ[0] * Ji[0] + JtJ[1] * Ji[3] + JtJ[2] * Ji[6];
+    tr = JtJ[0] + JtJ[4] + JtJ[8];
+    if (!(det > 1e-6f * tr * tr * tr) || !EKF_ISFINITE(det)) {
+        return;
+    }
+    for (i = 0u; i < 3u; ++i) { /* G = (JᵀJ)⁻¹ Jᵀ on the used anchors' columns, 0 elsewhere */
+        for (a = 0; a < EKF_MAX_ANCHORS; ++a) {
+            G[i][a] = 0.0f;
+        }
+        for (k = 0; k < n_used; ++k) {
+            G[i][used[k]] = (Ji[3u * i] * U[k][0] + Ji[3u * i + 1u] * U[k][1] + Ji[3u * i + 2u] * U[k][2]) / det;
+        }
+    }
+    for (i = 0u; i < 3u; ++i) { /* GS = G Σ_b; Cov(e_x, e_b) = −GS */
+        for (a = 0; a < n_anchors; ++a) {
+            float v = 0.0f;
+            for (c = 0; c < n_anchors; ++c) {
+                v += G[i][c] * core->Pbb[c][a];
+            }
+            GS[i][a] = v;
+            core->Pxb[i][a] = -v;
+        }
+    }
+    for (i = 0u; i < 3u; ++i) { /* Cov(e_x) += G Σ_b Gᵀ (upper triangle and its mirror) */
+        for (j = i; j < 3u; ++j) {
+            float v = 0.0f;
+            for (a = 0; a < n_anchors; ++a) {
+                v += GS[i][a] * G[j][a];
+            }
+            P[i][j] += v;
+            P[j][i] = P[i][j];
+        }
+    }
+}

@@ -189,6 +189,9 @@ void ekf_touchdown(ekf_core_t *core, const ekf_params_t *params)
             core->P[j][i] = 0.0f;
         }
         core->P[j][j] = params->ground_velocity_var_m2_s2;
+        for (i = 0u; i < (uint32_t)core->n_bias; ++i) {
+            core->Pxb[j][i] = 0.0f; /* Cov(ρ, b) = 0 too */
+        }
     }
 }
 

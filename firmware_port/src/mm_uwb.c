@@ -22,7 +22,7 @@ static EKF_NOINLINE void reject(ekf_innovation_t *out, uint8_t reason, float nu,
 }
 
 void ekf_update_range(ekf_core_t *core, float range_m, const float anchor_W_m[3], const ekf_params_t *params,
-                      float delay_s, float var_m2, ekf_innovation_t *out)
+                      float delay_s, float var_m2, int32_t bias_index, ekf_innovation_t *out)
 {
     float (*P)[EKF_STATE_DIM] = core->P;
     float *pht = core->pht;
@@ -96,7 +96,27 @@ void ekf_update_range(ekf_core_t *core, float range_m, const float anchor_W_m[3]
         pht[i] = P[0][i] * u0 + P[1][i] * u1 + P[2][i] * u2;
     }
 #endif
-    s = u0 * pht[0] + u1 * pht[1] + u2 * pht[2] + r; /* H P Hᵀ + R */
+    if (bias_index >= (int32_t)EKF_STATE_B0 && bias_index - (int32_t)EKF_STATE_B0 < core->n_bias) {
+        /* H = [uᵀ, 0, 0, e_iᵀ]: h += b_i, P Hᵀ gains the bias column (anchor_bias.py) */
+        const int32_t ai = bias_index - (int32_t)EKF_STATE_B0;
+        int32_t a;
+        nu -= core->b[ai];
+        for (i = 0u; i < EKF_STATE_DIM; ++i) {
+            pht[i] += core->Pxb[i][ai];
+        }
+        for (a = 0; a < core->n_bias; ++a) {
+            core->phtb[a] = core->Pxb[0][a] * u0 + core->Pxb[1][a] * u1 + core->Pxb[2][a] * u2 + core->Pbb[ai][a];
+        }
+        s = u0 * pht[0] + u1 * pht[1] + u2 * pht[2] + core->phtb[ai] + r;
+    } else {
+        if (core->n_bias > 0) { /* the b rows of P Hᵀ for H = [uᵀ, 0, 0] */
+            int32_t a;
+            for (a = 0; a < core->n_bias; ++a) {
+                core->phtb[a] = core->Pxb[0][a] * u0 + core->Pxb[1][a] * u1 + core->Pxb[2][a] * u2;
+            }
+        }
+        s = u0 * pht[0] + u1 * pht[1] + u2 * pht[2] + r; /* H P Hᵀ + R */
+    }
     if (!(s > 0.0f) || !EKF_ISFINITE(s) || !ekf_all_finite(pht, EKF_STATE_DIM)) {
         reject(out, EKF_REASON_NUMERIC, nu, s, EKF_NANF);
         return;

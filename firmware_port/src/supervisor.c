@@ -22,6 +22,9 @@ int ekf_check_state(const ekf_core_t *core, const ekf_supervisor_params_t *param
     for (i = 0u; i < 4u; ++i) {
         acc += 0.0f * core->q_ref[i];
     }
+    for (i = 0u; i < (uint32_t)core->n_bias; ++i) { /* the whole mean and diagonal, as the reference */
+        acc += 0.0f * core->b[i] + 0.0f * core->Pbb[i][i];
+    }
     if (!(acc == 0.0f)) {
         return EKF_FAULT_NON_FINITE;
     }

@@ -78,7 +78,7 @@ static void predict_accel(int i)
 
 static void range_update(int i)
 {
-    ekf_update_range(&core, rng[i], cfg.anchors_W_m[anc[i]], &params, 0.0005f, params.uwb_var_m2, inn);
+    ekf_update_range(&core, rng[i], cfg.anchors_W_m[anc[i]], &params, 0.0005f, params.uwb_var_m2, -1, inn);
 }
 
 static void tick(int i, int64_t t_us)

@@ -1,4 +1,4 @@
-"""The budget check (firmware_port/budget.py) run by the default test run: flash ≤ 16 KiB, static RAM ≤ 2 KiB,
+"""The budget check (firmware_port/budget.py) run by the default test run: flash ≤ 24 KiB, static RAM ≤ 2 KiB,
 worst stack ≤ 1 KiB on the Cortex-M4F; ≤ 4000 host instructions per predict + accelerometer update and
 ≤ 1500 per range update; no double-precision helper; nothing above the committed budget (measured + 10 %)."""
 
@@ -26,7 +26,8 @@ def test_every_target_and_committed_budget_holds(report: B.BudgetReport) -> None
 
 def test_the_issue_targets(report: B.BudgetReport) -> None:
     v = report.measurement.values
-    assert v["flash_bytes"] <= 16 * 1024 and v["static_ram_bytes"] <= 2048 and v["stack_bytes"] <= 1024
+    # flash: 24 KiB since the anchor-bias states (16 KiB before; the reason in docs/firmware_port.md §3a)
+    assert v["flash_bytes"] <= 24 * 1024 and v["static_ram_bytes"] <= 2048 and v["stack_bytes"] <= 1024
     assert v["instr_predict_accel_B"] <= 4000 and v["instr_predict_accel_A"] <= 4000
     assert v["instr_range_B"] <= 1500 and v["instr_range_A"] <= 1500
     assert report.measurement.double_helpers == [] and report.measurement.f64_instructions == 0
@@ -39,7 +40,7 @@ def test_the_motion_primitive_module_budget(report: B.BudgetReport) -> None:
     v = report.measurement.values
     assert v["mp_flash_bytes"] <= 8 * 1024 and v["mp_static_ram_bytes"] == 0 and v["mp_stack_bytes"] <= 1024
     assert v["instr_mp_primitive"] <= 12000
-    assert v["flash_bytes"] + v["mp_flash_bytes"] <= 24 * 1024
+    assert v["flash_bytes"] + v["mp_flash_bytes"] <= 32 * 1024  # the two module targets (24 + 8 KiB)
     assert report.measurement.module_stack_paths["mp"][0].endswith("mp_evaluate_batch")
 
 

@@ -77,7 +77,7 @@ def test_c_defaults_equal_the_python_defaults() -> None:
     n = 0
     for part in ("ekf", "init", "supervisor", "phase"):
         for name, py, cv in _walk(getattr(c, part), getattr(ref, part), part + "."):
-            assert cv == pytest.approx(py, rel=1e-7), name
+            assert cv == pytest.approx(py, rel=1e-7, nan_ok=True), name  # NaN: "unknown" (anchor_bias_ground_z_m)
             n += 1
     assert n >= 55
     assert c.n_anchors == 5

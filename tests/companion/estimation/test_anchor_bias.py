@@ -17,6 +17,7 @@ from companion.estimation.anchor_bias import (
     augment,
     augment_fix,
     bias_information,
+    ground_reference,
     strip,
     unobservable_bias_directions,
 )
@@ -117,11 +118,21 @@ def test_the_setting_selects_the_state_and_is_validated() -> None:
     with pytest.raises(ValueError, match="EKF core only"):
         Ekf(cfg_on, filter="ukfa")
     for bad in ({"anchor_bias_std_m": 0.0}, {"anchor_bias_std_m": math.nan}, {"anchor_bias_rw_m2_s": -1.0},
-                {"anchor_bias": "yes"}):
+                {"anchor_bias": "yes"}, {"anchor_bias_ground_z_m": math.inf}, {"anchor_bias_ground_std_m": 0.0}):
         with pytest.raises(ValueError):
             EkfParams(**bad)
     with pytest.raises(ValueError):
         augment(_random_state(np.random.default_rng(1), BIAS0 + 5), 5, EkfParams())  # already augmented
+
+
+def test_ground_reference_fixes_z_and_moves_the_correlated_biases() -> None:
+    st = _random_state(np.random.default_rng(5), BIAS0 + 5)
+    assert ground_reference(st, EkfParams(anchor_bias=True)) is st            # unknown ground height: unchanged
+    params = EkfParams(anchor_bias=True, anchor_bias_ground_z_m=0.0, anchor_bias_ground_std_m=0.01)
+    new = ground_reference(st, params)
+    assert abs(new.x[2]) < abs(st.x[2]) and new.P[2, 2] < 1e-4              # z pulled to the floor, σ ≤ 1 cm
+    k = st.P[BIAS0:, 2] / (st.P[2, 2] + 1e-4)
+    assert np.allclose(new.x[BIAS0:] - st.x[BIAS0:], k * (0.0 - st.x[2]), atol=1e-12)  # through Cov(b, z)
 
 
 def test_fix_from_biased_ranges_carries_the_bias_correlation() -> None:
@@ -153,7 +164,8 @@ def calibration_flight():
     sc = load_scenario("anchor_bias_calibration")
     log = fly(sc)
     truth = np.array([a.bias_m for a in sc.anchors])
-    on = replay(log, config_for_log(log, EstimatorConfig(ekf=ekf_profile("reported", anchor_bias=True))))
+    on = replay(log, config_for_log(log, EstimatorConfig(ekf=ekf_profile("reported", anchor_bias=True,
+                                                                          anchor_bias_ground_z_m=0.0))))
     off = replay(log, config_for_log(log, EstimatorConfig(ekf=ekf_profile("reported"))))
     return log, truth, on, off
 
