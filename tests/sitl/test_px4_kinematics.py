@@ -5,7 +5,8 @@ Observed on PX4 v1.16.0 SITL with SIH (MAVSDK): offboard VelocityNed(1, 0, 0) fo
 0.1 m/s within 0.8 s of the stop. The first leg of a 15 m N / 15 m NE / 15 m E mission at 5 m peaks at about
 3.8 m/s and the legs take about 8 s (reached 16.30 / 24.95 / 32.77 s). SIH's airframe is 1 kg with a linear drag
 of 1 N s/m (SIH_MASS, SIH_KDV); the thesis vehicle flown here has no comparable translational drag, which is what
-the remaining differences come from (docs/px4_emulation.md).
+the remaining differences come from (docs/px4_emulation.md). The same figures on SIH's airframe (scenario
+``sitl_sih``) are asserted in tests/sitl/test_px4_sih.py.
 """
 
 from __future__ import annotations
