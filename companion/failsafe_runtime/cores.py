@@ -14,7 +14,7 @@ the replayed estimate's angles and speed), and returns their outputs next to the
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from companion.failsafe import (
@@ -97,24 +97,70 @@ class _RecordingEstimator:
         return out
 
 
+class _RecordingDetector:
+    def __init__(self, rec: CoreRecorder, inner: Any) -> None:
+        self._rec, self._inner = rec, inner
+
+    @property
+    def failed(self) -> frozenset[int]:
+        return self._inner.failed
+
+    @property
+    def threshold(self) -> float:
+        return self._inner.threshold
+
+    def reset_motor_model(self, motor_speed_rad_s: Any) -> None:
+        self._rec.calls.append(("detector_reset", tuple(map(float, motor_speed_rad_s))))
+        self._inner.reset_motor_model(motor_speed_rad_s)
+
+    def advance(self, gx: float, gy: float, gz: float, az: float, cmd: Any, dt_s: float, esc: Any = None,
+                airborne: bool = True, a_xy: tuple[float, float] = (0.0, 0.0)) -> Any:
+        out = self._inner.advance(gx, gy, gz, az, cmd, dt_s, esc, airborne, a_xy)
+        self._rec.calls.append(("detector", (float(gx), float(gy), float(gz), float(az)), tuple(map(float, cmd)),
+                                float(dt_s), None if esc is None else tuple(map(float, esc)), bool(airborne),
+                                (float(a_xy[0]), float(a_xy[1])), out))
+        return out
+
+
 class CoreRecorder:
     """A `FailsafeCores` that forwards to ``inner`` and records every call in ``calls`` (the core log).
 
     Records: ``("estimator", i, params, bias)``, ``("set_bias", i, bias)``, ``("reset", i, update, rates)``,
     ``("propagate", i, gyro, model_accel, collective, estimate)``, ``("apply_update", i, update, age, estimate)``,
     ``("supervisor", state, inputs, now_s, params, new_state, actions)``,
-    ``("emergency", estimate, params, descend, command)``; ``i`` numbers the estimators in creation order.
+    ``("emergency", estimate, params, descend, command)``; ``i`` numbers the estimators in creation order;
+    ``("relaxed_table", table)`` once per table, then ``("relaxed", failed, memory, state, ref, params, dt_s,
+    new_memory, command, chained)``; ``("glr_detector", vehicle, params, esc)``, ``("detector_reset", speeds)``,
+    ``("detector", (gx, gy, gz, az), cmd, dt_s, esc, airborne, a_xy, result)`` (the GLR's ``advance``).
     """
 
     def __init__(self, inner: FailsafeCores = PYTHON_CORES) -> None:
         self.inner = inner
         self.calls: list[tuple[Any, ...]] = []
         self._n = 0
+        self._table: Any = None
+        self._last_memory: Any = None
 
     def cores(self) -> FailsafeCores:
         """The recording cores to inject (``FailsafeTask(cfg, cores=recorder.cores())``)."""
         return replace(self.inner, lateral_estimator=self._estimator, emergency_command=self._emergency,
-                       supervisor_step=self._supervisor)
+                       supervisor_step=self._supervisor, relaxed_hover_tick=self._relaxed,
+                       glr_detector=self._detector)
+
+    def _relaxed(self, table: Any, failed: frozenset[int], memory: Any, state: Any, ref: Any, params: Any,
+                 dt_s: float) -> Any:
+        if table is not self._table:
+            self._table = table
+            self.calls.append(("relaxed_table", table))
+        new, cmd = self.inner.relaxed_hover_tick(table, failed, memory, state, ref, params, dt_s)
+        chained = memory is self._last_memory  # the previous tick's memory (else a new episode's)
+        self._last_memory = new
+        self.calls.append(("relaxed", failed, memory, state, ref, params, float(dt_s), new, cmd, chained))
+        return new, cmd
+
+    def _detector(self, vehicle: Any, params: Any = None, esc: Any = None) -> _RecordingDetector:
+        self.calls.append(("glr_detector", vehicle, params, esc))
+        return _RecordingDetector(self, self.inner.glr_detector(vehicle, params, esc))
 
     def _estimator(self, params: Any, bias_rad_s: Any = None) -> _RecordingEstimator:
         bias = None if bias_rad_s is None else tuple(map(float, bias_rad_s))
@@ -140,6 +186,8 @@ class CoreReplay:
     estimates: list[tuple[LateralEstimate, LateralEstimate]]  # (recorded, replayed) per propagate / update
     supervisor: list[tuple[Any, Any]]                          # (recorded, replayed) SupervisorActions per step
     commands: list[tuple[Any, Any]]                            # (recorded, replayed) RateThrustCommand
+    relaxed: list[tuple[Any, Any]] = field(default_factory=list)   # (recorded, replayed) (memory, MotorCommand)
+    detector: list[tuple[Any, Any]] = field(default_factory=list)  # (recorded, replayed) GLR advance results
 
 
 def replay_core_log(calls: list[tuple[Any, ...]], cores: FailsafeCores) -> CoreReplay:
@@ -148,10 +196,14 @@ def replay_core_log(calls: list[tuple[Any, ...]], cores: FailsafeCores) -> CoreR
     The estimators get the recorded inputs (gyro, model acceleration, collective, updates); the supervisor
     chains its own state and sees the recorded inputs with roll, pitch and speed taken from the replayed
     estimate (as the flight controller's ``fs_tick`` does); the emergency controller runs on the replayed
-    estimate of the estimator most recently created.
+    estimate of the estimator most recently created; the relaxed-hover controller chains its own memory on the
+    recorded states; the detector gets the recorded samples.
     """
     ests: list[Any] = []
     state: Any = None
+    table: Any = None
+    memory: Any = None
+    det: Any = None
     out = CoreReplay([], [], [])
     for call in calls:
         kind = call[0]
@@ -177,6 +229,21 @@ def replay_core_log(calls: list[tuple[Any, ...]], cores: FailsafeCores) -> CoreR
         elif kind == "emergency":
             est = ests[-1].estimate if ests else call[1]
             out.commands.append((call[4], cores.emergency_command(est, call[2], descend=call[3])))
+        elif kind == "relaxed_table":
+            table = call[1]
+        elif kind == "relaxed":
+            mem = memory if call[9] and memory is not None else call[2]  # a new episode starts from the log's
+            memory, cmd = cores.relaxed_hover_tick(table, call[1], mem, call[3], call[4], call[5], call[6])
+            out.relaxed.append(((call[7], call[8]), (memory, cmd)))
+        elif kind == "glr_detector":
+            det = cores.glr_detector(call[1], call[2], call[3])
+        elif kind == "detector_reset":
+            det.reset_motor_model(call[1])
+        elif kind == "detector":
+            g = call[1]
+            out.detector.append((call[7], det.advance(g[0], g[1], g[2], g[3], list(call[2]), call[3],
+                                                      None if call[4] is None else list(call[4]), call[5],
+                                                      call[6])))
     return out
 
 

@@ -68,21 +68,25 @@ P3_FAIL_S = 12.0   # propeller 4 (0-based 3) lost in the P3 hover at 2 m at the 
 P3_MAX_SIM_S = 18.5
 
 
-def fly_p3_loss(impl: str) -> dict[str, Any]:
+def fly_p3_loss(impl: str, record: bool = True) -> dict[str, Any]:
     """The ``failsafe_hover_p6_imu`` hover (P3 Hummingbird at 2 m, P6 IMU noise), propeller 4 removed at
-    `P3_FAIL_S`: the GLR detector, then the relaxed hover, on the cores of ``impl``."""
+    `P3_FAIL_S`: the GLR detector, then the relaxed hover, on the cores of ``impl`` (recorded: the core log)."""
     import numpy as np
 
+    from companion.failsafe_runtime import FailsafeTask
+    from companion.failsafe_runtime.cores import CoreRecorder
     from companion.runtime.config import RuntimeConfig
     from companion.runtime.flightlog import FlightRecorder
     from launcher.embedded import embedded_scenario, failsafe_config_for, fly_embedded, runtime_config_for
-    from launcher.estimators import failsafe_task
+    from launcher.estimators import failsafe_cores
     from sitl.scenario import FaultEvent
 
     t_cpu = time.process_time()
     scenario = embedded_scenario("failsafe_hover_p6_imu", seed=1, duration_s=P3_MAX_SIM_S)
     fs = replace(failsafe_config_for(scenario), implementation=impl)
-    hook = failsafe_task(fs)
+    cores = failsafe_cores(fs)
+    rec = CoreRecorder(cores) if record else None
+    hook = FailsafeTask(fs, cores=rec.cores() if rec is not None else cores)
     base = RuntimeConfig()
     base = replace(base, companion=replace(base.companion, telemetry=False, failsafe_hz=fs.rate_hz))
     cfg = runtime_config_for(scenario, base, hover_s=P3_MAX_SIM_S)
@@ -100,7 +104,9 @@ def fly_p3_loss(impl: str) -> dict[str, Any]:
 
     res = fly_embedded(scenario, cfg, recorder=FlightRecorder(), max_sim_s=P3_MAX_SIM_S, on_sitl_step=on_step,
                        companion_kwargs={"failsafe": hook})
-    return {"impl": hook.cores.name, "detector": type(hook.detector).__name__ if hook.detector else None,
+    det = getattr(hook.detector, "_inner", hook.detector)  # the recorder's proxy wraps the core's detector
+    return {"impl": hook.cores.name, "detector": type(det).__name__ if det is not None else None,
+            "calls": rec.calls if rec is not None else None,
             "report": hook.report(), "truth_t_us": np.array([t for t, _ in truth], dtype=np.int64),
             "truth_pos_m": np.array([p for _, p in truth]), "vehicle_events": list(res.vehicle_events),
             "crashed": res.crashed, "cpu_s": time.process_time() - t_cpu}

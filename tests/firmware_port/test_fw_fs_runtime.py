@@ -158,6 +158,19 @@ def _worst(rep: CoreReplay) -> tuple[float, int, float]:
     return est, modes, cmd
 
 
+def _check_detector_and_relaxed(rep: CoreReplay) -> None:
+    """The GLR's decisions and best hypothesis identical, Λ within the detector port's float32 tolerance
+    (test_fw_fs_glr.py); the relaxed hover's phase and case identical, thrusts within 2e-5 + 2e-5 relative."""
+    for (a, b) in rep.detector:
+        assert (a[0], a[1]) == (b[0], b[1])  # detected now, source
+        assert abs(a[3] - b[3]) <= 2e-3 + 2e-3 * abs(a[3])  # Λ
+        if a[3] > 1.0:
+            assert a[2] == b[2]  # the best hypothesis
+    for (ma, ca), (mb, cb) in rep.relaxed:
+        assert ma.phase is mb.phase and ca.failed_set == cb.failed_set and ca.saturated == cb.saturated
+        assert float(np.max(np.abs(ca.thrust_N - cb.thrust_N) - ATOL - RTOL * np.abs(ca.thrust_N))) <= 0.0
+
+
 @pytest.mark.parametrize("source", ["python", "c"])
 def test_the_recorded_core_log_replays_through_both_implementations(flights: dict[str, dict[str, Any]],
                                                                     source: str) -> None:
@@ -179,6 +192,8 @@ def test_the_recorded_core_log_replays_through_both_implementations(flights: dic
     modes_seen = {a.mode for a, _ in rep.supervisor}
     assert {Mode.NORMAL, Mode.EMERGENCY_HOVER, Mode.CRASH_LANDING, Mode.IDLE} <= modes_seen
     assert len(rep.commands) == kinds.count("emergency") and len(rep.supervisor) == kinds.count("supervisor")
+    assert len(rep.detector) == kinds.count("detector") > 5000  # the GLR ran in flight until the cut
+    _check_detector_and_relaxed(rep)
 
 
 def test_replay_with_the_cores_swapped_in_a_flight_uses_no_hidden_state() -> None:
@@ -224,3 +239,11 @@ def test_the_c_detector_and_relaxed_hover_fly_the_p3_loss_as_the_python_ones() -
     n = min(py["truth_t_us"].size, c["truth_t_us"].size)
     assert n > 600
     assert np.abs(c["truth_pos_m"][:n] - py["truth_pos_m"][:n]).max() <= 1e-3  # the relaxed hover, m
+    from launcher.estimators import c_failsafe_cores
+
+    for src, other in (("python", c_failsafe_cores()), ("c", PYTHON_CORES)):  # each core log through the other
+        rep = replay_core_log(r[src]["calls"], other)
+        assert len(rep.detector) > 15000 and len(rep.relaxed) > 3000
+        assert sum(bool(a[0]) for a, _ in rep.detector) == 1  # the one detection, replayed
+        _check_detector_and_relaxed(rep)
+        assert all(a.mode is b.mode for a, b in rep.supervisor)
