@@ -816,7 +816,8 @@ class FlightStack:
         ev_fresh = self._last_ev_us is not None and now_us - self._last_ev_us < 500_000
         health = SensorHealth(
             gyro=inp.sensors_ok, accel=inp.sensors_ok, mag=not self.faults.mag_off,
-            gps=self.cfg.aiding == "gps" and not self.faults.gps_off,
+            # PX4 reports the GPS healthy once its estimator's GPS checks pass (MAVSDK's position health reads it)
+            gps=self.cfg.aiding == "gps" and not self.faults.gps_off and self.boot.position_ready(now_us),
             gps_present=self.cfg.aiding == "gps",
             vision_position=ev_fresh and not self.faults.vio_off, vision_present=self._ev_enabled(),
             motors=not self.faults.motors_failed, battery=warn < 2,

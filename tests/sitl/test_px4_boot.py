@@ -48,6 +48,10 @@ def test_boot_timeline_heartbeat_standby_and_prearm_bit_within_half_a_second_of_
     t_bit = next(t for t, ok in bits if ok)
     assert _within(t_bit, PX4["prearm_bit"]) and bits[0][0] == pytest.approx(hb[0][0], abs=0.01)
     assert all(not ok for t, ok in bits if t < t_bit) and all(ok for t, ok in bits if t >= t_bit)
+    # the GPS bit (MAVSDK's position health) comes with it, as PX4 sets it when its estimator's GPS checks pass
+    gps = [(r.t_us / 1e6, bool(r.msg.onboard_control_sensors_health & SysStatusSensor.GPS))
+           for r in g.messages("SYS_STATUS", "gcs")]
+    assert [ok for _, ok in gps] == [ok for _, ok in bits]
     assert g.acks(mav.MAV_CMD_COMPONENT_ARM_DISARM) == [] and not g.armed
     assert g.stack.home_m is not None  # home from 2.4 s, as PX4's HOME_POSITION
     assert g.instance.endpoint.stats.dropped_before_start >= 1
@@ -84,3 +88,45 @@ def test_the_fast_default_is_ready_at_once_and_the_names_are_checked():
     assert boot_timeline("px4").ready_us == 3_950_000 and boot_timeline("fast").ready_us == 0
     with pytest.raises(ValueError, match="unknown boot timeline"):
         boot_timeline("slow")
+
+
+def test_mavsdk_on_the_served_twin_arms_once_health_all_ok_and_is_refused_before():
+    """MAVSDK 4.1 against ``uwb-sitl serve --scenario sitl_sih`` at 1x: an ARM right after ``first_autopilot`` is
+    refused (ActionError COMMAND_DENIED), ``health_all_ok`` comes once the estimator is ready (PX4: 3.0 s after
+    ``first_autopilot``, 1.5 -> 4.5 s; here 2.6 s measured: MAVSDK reads it from SYS_STATUS's GPS bit, which PX4
+    sets when its GPS checks pass) and the ARM sent then is accepted, as on PX4."""
+    import asyncio
+    import time
+
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk.plugins.action.action import ActionError
+
+    from sitl.testing import serve_process
+
+    async def main(instance: int) -> tuple[str, float]:
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{14540 + instance}")
+            drone = await mavsdk.first_autopilot(timeout_s=20.0)
+            assert drone is not None
+            t_first = time.monotonic()
+            tel, act = TelemetryAsync(drone), ActionAsync(drone)
+            early = "accepted"
+            try:
+                await act.arm()
+            except ActionError as err:
+                early = err.result.name
+            async with asyncio.timeout(15.0):
+                async for ok in tel.subscribe_health_all_ok():
+                    if ok:
+                        break
+            waited = time.monotonic() - t_first
+            await act.arm()  # raises if refused
+            return early, waited
+
+    with serve_process(scenario="sitl_sih") as served:
+        early, waited = asyncio.run(main(served.instance))
+    assert early == "COMMAND_DENIED"
+    assert 2.0 <= waited <= 4.5  # PX4 3.0 s (wall time on a loaded machine: a loose bound)
