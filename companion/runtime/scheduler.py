@@ -35,9 +35,17 @@ __all__ = ["loop_now_us", "sleep_until_us", "TaskMeter", "TaskSnapshot", "Schedu
 
 def loop_now_us(loop: asyncio.AbstractEventLoop | None = None) -> int:
     """The running loop's time in integer µs."""
-    lp = loop or asyncio.get_running_loop()
-    n = getattr(lp, "now_us", None)
+    lp = loop or _running_loop()
+    try:
+        n = lp.now_us  # type: ignore[attr-defined]
+    except AttributeError:
+        return round(lp.time() * 1e6)
+    if n.__class__ is int:
+        return n
     return int(n) if n is not None else round(lp.time() * 1e6)
+
+
+_running_loop = asyncio.get_running_loop
 
 
 async def sleep_until_us(t_us: int) -> None:

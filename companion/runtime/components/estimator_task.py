@@ -151,12 +151,13 @@ class EstimatorTask:
         t0 = perf()
         for s in block:
             self._tick(s)
+        now = self._last_imu_loop_us = loop_now_us()  # the loop time the block's samples were processed at
         vt = self._link.vehicle_time_us()
         late = max(0, vt - block[-1].t_us) if vt is not None else 0
         n = len(block)
         if late > DEADLINE_US:
             meter.miss(n)
-        meter.record_block(n, late, perf() - t0, loop_now_us())
+        meter.record_block(n, late, perf() - t0, now)
         self.lateness_us = late
 
     def _tick(self, s: ImuSample) -> None:
@@ -195,7 +196,6 @@ class EstimatorTask:
                                                   enum_from_name(RangeReason, reason, RangeReason.OTHER)))
             rr.clear()
         self._last_imu = s
-        self._last_imu_loop_us = loop_now_us()
         self._on_imu(s, esc_pushed)  # the failsafe's propeller-loss detector runs at the IMU rate
 
     def _push_range(self, u: UwbRange) -> None:
