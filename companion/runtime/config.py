@@ -228,6 +228,8 @@ class EstimatorSettings:
 
     def __post_init__(self) -> None:
         _bool("estimator.anchor_bias", self.anchor_bias)
+        if self.anchor_bias and self.filter == "ukfa":
+            raise ConfigError("estimator.anchor_bias = true: the anchor-bias states need filter = \"ekf\"")
         _choice("estimator.filter", self.filter, ("ekf", "ukfa"))
         _choice("estimator.mode", self.mode, ("A", "B"))
         _choice("estimator.profile", self.profile, ("reported", "thesis"))

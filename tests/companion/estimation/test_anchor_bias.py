@@ -185,3 +185,18 @@ def test_calibration_flight_estimates_the_biases_and_removes_the_mean_error(cali
     assert max(ev_on.pos.std) <= 0.025
     assert np.max(np.abs(ev_off.pos.mean)) > 0.10, ev_off.pos.mean          # what the bias-free filter makes of it
     assert on.final_health is not None and on.final_health.resets == {}
+
+
+def test_runtime_setting_reaches_the_filter_and_bad_values_are_refused(tmp_path) -> None:
+    from companion.runtime.config import ConfigError, EstimatorSettings, load_config
+    from companion.runtime.estimators import estimator_config
+
+    assert EstimatorSettings().anchor_bias is False                         # off by default (docs/estimation.md §4b)
+    good = tmp_path / "on.toml"
+    good.write_text("[estimator]\nanchor_bias = true\n")
+    assert estimator_config(load_config(good)).ekf.anchor_bias is True
+    for text in ("[estimator]\nanchor_bias = 1\n", '[estimator]\nanchor_bias = true\nfilter = "ukfa"\n'):
+        bad = tmp_path / "bad.toml"
+        bad.write_text(text)
+        with pytest.raises(ConfigError, match="anchor_bias"):
+            load_config(bad)
