@@ -42,6 +42,10 @@ INCONSISTENT_HOLD_S = 2.0  # the estimator's INCONSISTENT flag makes the estimat
 _UNHEALTHY = {Flag.NOT_INITIALISED.value, Flag.DEGRADED_GEOMETRY.value, Flag.NO_RANGES.value,
               Flag.INCONSISTENT.value, Flag.REJECTING.value}
 _PHASE_CODE = {Phase.UNINITIALISED: 0, Phase.GROUND: 1, Phase.FLIGHT: 2}
+_IMU_STALE, _LINK_LOST, _IN_FLIGHT, _INITIALISED, _HEALTHY = (
+    int(StateFlag.IMU_STALE), int(StateFlag.VEHICLE_LINK_LOST), int(StateFlag.IN_FLIGHT),
+    int(StateFlag.INITIALISED), int(StateFlag.HEALTHY))  # `flags` works on ints (500 Hz)
+_CONNECTED, _FLIGHT = LinkState.CONNECTED, Phase.FLIGHT
 
 
 class FlagHold:
@@ -170,30 +174,31 @@ class HealthMonitorTask:
 
     def flags(self, now_us: int) -> tuple[StateFlag, bool]:
         """(state flags now, IMU fresh and link up)."""
-        f = self._flags
+        f = int(self._flags)  # int bit operations: an IntFlag operator is a Python-level call (500 Hz here)
         est = self._est
         stale = False
         age = est.imu_age_us(now_us)
-        behind = self.timing.late and self._link.state == LinkState.CONNECTED and self._imu_queued()
+        connected = self._link.state == _CONNECTED
+        behind = self.timing.late and connected and self._imu_queued()
         if age is None or (age > self._stale_us and not behind):
             # late with samples queued on a live link: behind, not stopped (a link cut or a stopped IMU is stale)
-            f |= StateFlag.IMU_STALE
+            f |= _IMU_STALE
             stale = True
-        if self._link.state != LinkState.CONNECTED:
-            f |= StateFlag.VEHICLE_LINK_LOST
+        if not connected:
+            f |= _LINK_LOST
             stale = True
-        if est.phase is Phase.FLIGHT:
-            f |= StateFlag.IN_FLIGHT
+        if est.phase is _FLIGHT:
+            f |= _IN_FLIGHT
         init = est.initialised
         if init:
-            f |= StateFlag.INITIALISED
+            f |= _INITIALISED
         else:
-            f &= ~StateFlag.INITIALISED
+            f &= ~_INITIALISED
         if self._healthy and not stale and init:
-            f |= StateFlag.HEALTHY
+            f |= _HEALTHY
         else:
-            f &= ~StateFlag.HEALTHY
-        return f, not stale
+            f &= ~_HEALTHY
+        return StateFlag(f), not stale
 
     def health_tick(self, deadline_us: int) -> None:
         h = self._est.health()
