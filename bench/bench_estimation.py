@@ -249,6 +249,48 @@ def study(seeds: int, workers: int, plot: str | None, profiles: tuple[str, ...] 
     return 0
 
 
+def _bias_job(job: tuple[int, str]):
+    """Fly the calibration flight with seeded random biases, replay with and without the bias states."""
+    seed, profile = job
+    from companion.estimation.evaluate import evaluate
+    from companion.estimation.params import ekf_profile
+    from companion.estimation.replay import config_for_log, replay
+    from sitl.flight import fly
+    from sitl.scenario import load_scenario
+
+    truth = np.random.default_rng(seed).uniform(-0.15, 0.15, 5).round(4)
+    log = fly(load_scenario("anchor_bias_calibration", {"seed": seed, "uwb": {"anchor_bias_m": truth.tolist()}}))
+    out = {}
+    for on in (False, True):
+        p = ekf_profile(profile, anchor_bias=on, anchor_bias_ground_z_m=0.0 if on else float("nan"))
+        r = replay(log, config_for_log(log, EstimatorConfig(ekf=p)))
+        ev = evaluate(r, log, t_start_s=35.0)
+        err = float(np.max(np.abs(r.bias_m[-1] - truth))) if on else float("nan")
+        out[on] = (np.array(ev.pos.mean), np.array(ev.pos.rms), err)
+    return seed, out
+
+
+def bias_study(seeds: int, workers: int, profile: str) -> int:
+    """The calibration flight (sitl/scenarios/anchor_bias_calibration.toml) over seeds 201…, random per-anchor biases
+    uniform in [-0.15, 0.15] m: hover mean error and RMS from 35 s without / with the bias states, and the largest
+    bias error at 60 s (docs/estimation.md §4b)."""
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    t0 = time.process_time()
+    print(f"anchor-bias study: calibration flight, seeds 201…{200 + seeds}, profile {profile!r}; mm, x y z")
+    print(f"{'seed':<6}{'mean, bias-free':>24}{'mean, bias states':>24}{'RMS, bias states':>24}{'max |b err|':>12}")
+    worst = 0.0
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        for seed, out in ex.map(_bias_job, [(201 + k, profile) for k in range(seeds)]):
+            (m0, _, _), (m1, r1, e1) = out[False], out[True]
+            worst = max(worst, e1)
+            f = "{:>7.1f}{:>7.1f}{:>7.1f}   ".format
+            print(f"{seed:<6}{f(*(m0 * 1e3)):>24}{f(*(m1 * 1e3)):>24}{f(*(r1 * 1e3)):>24}{e1 * 1e3:>12.1f}")
+    print(f"largest bias error {worst * 1e3:.1f} mm (parent CPU {time.process_time() - t0:.0f} s)")
+    return 0
+
+
 def _run_averaged_nees(runs: list) -> tuple[np.ndarray, np.ndarray]:
     from companion.estimation.evaluate import truth_at
 
@@ -278,7 +320,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profiles", default=",".join(STUDY_PROFILES),
                     help="study: comma-separated estimator profiles to replay (default thesis,reported)")
     ap.add_argument("--plot", default=None, help="study: also save the run-averaged NEES plot to this PNG")
+    ap.add_argument("--bias-study", action="store_true",
+                    help="run the anchor-bias calibration-flight study (--seeds, --workers, first of --profiles)")
     args = ap.parse_args(argv)
+    if args.bias_study:
+        if args.seeds < 1 or args.workers < 1:
+            ap.error("--seeds and --workers must be >= 1")
+        return bias_study(args.seeds, args.workers, args.profiles.split(",")[0] or "reported")
     if args.study:
         if args.seeds < 1 or args.workers < 1:
             ap.error("--seeds and --workers must be >= 1")
