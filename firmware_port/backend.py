@@ -335,7 +335,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "ekf_check_state": (c_int, [P_core, POINTER(SupervisorC)]),
         "ekf_multilaterate": (
             c_int,
-            [P_f, P_f, c_int32, c_float, P_f, c_int32, c_float, P_f, POINTER(MultilaterationC)],
+            [P_f, P_f, c_int32, c_float, P_f, c_int32, c_float, P_f, c_float, c_float, POINTER(MultilaterationC)],
         ),
         "ekf_attitude_from_accel": (c_int, [P_f, c_float, P_f]),
         "ekf_initial_state": (
@@ -764,8 +764,10 @@ def multilaterate(
     max_iterations: int = 20,
     max_residual_m: float = 0.5,
     z_min_m: float | None = None,
+    coplanar_side: float = 1.0,
+    coplanar_prior_std_m: float = 1.0,
 ) -> MultilaterationResult:
-    """ekf_multilaterate (init.multilaterate)."""
+    """ekf_multilaterate (init.multilaterate; coplanar anchors: the fix on the `coplanar_side` of their plane)."""
     p = np.ascontiguousarray(anchors_W_m, dtype=np.float32)
     r = np.ascontiguousarray(ranges_m, dtype=np.float32)
     if p.ndim != 2 or p.shape[1] != 3 or r.shape != (p.shape[0],):
@@ -784,6 +786,8 @@ def multilaterate(
         int(max_iterations),
         float(max_residual_m),
         zm,
+        float(coplanar_side),
+        float(coplanar_prior_std_m),
         ctypes.byref(out),
     )
     if st != EKF_OK:

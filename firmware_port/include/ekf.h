@@ -193,10 +193,12 @@ void ekf_update_range(ekf_core_t *core, float range_m, const float anchor_W_m[3]
 /* Bounds check (check_state): EKF_FAULT_NONE or the first fault found. */
 int ekf_check_state(const ekf_core_t *core, const ekf_supervisor_params_t *params);
 
-/* Least-squares position from n ≥ 4 ranges (multilaterate). x0 and z_min_m may be NULL. */
+/* Least-squares position from n ≥ 4 ranges (multilaterate). x0 and z_min_m may be NULL. Coplanar anchors:
+ * coplanar_side +1 the vehicle is above their plane (the stated prior), −1 below; coplanar_prior_std_m the σ
+ * of the prior on the offset from the plane, m (the reference's defaults: 1, 1). */
 int ekf_multilaterate(const float anchors_W_m[][3], const float *ranges_m, int32_t n, float sigma_m,
                       const float *x0_W_m, int32_t max_iterations, float max_residual_m, const float *z_min_m,
-                      ekf_multilateration_t *out);
+                      float coplanar_side, float coplanar_prior_std_m, ekf_multilateration_t *out);
 
 /* Quaternion of R_WB from the mean specific force at rest and a yaw (attitude_from_accel). */
 int ekf_attitude_from_accel(const float accel_mean_m_s2[3], float yaw_rad, float q[4]);

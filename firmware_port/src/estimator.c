@@ -373,7 +373,7 @@ static EKF_NOINLINE int fix_from_ranges(ekf_t *ekf, int64_t t_us, int64_t max_ag
         return 0;
     }
     return ekf_multilaterate((const float(*)[3])ekf->ml_anchors, ekf->ml_ranges, n, EKF_SQRTF(ekf->cfg.ekf.uwb_var_m2),
-                             x0, 20, max_residual_m, mirror ? &z_min : 0, &ekf->ml) == EKF_OK &&
+                             x0, 20, max_residual_m, mirror ? &z_min : 0, 1.0f, 1.0f, &ekf->ml) == EKF_OK &&
            ekf->ml.ok;
 }
 

@@ -10,6 +10,13 @@
  * float32 differences from the float64 reference (documented in docs/firmware_port.md): eigenvalues below
  * 1e-6 λmax count as zero in the pseudo-inverses, the Gauss–Newton loop stops at a step below 1 µm (the
  * reference at 1 nm, below float32 resolution of a position in metres).
+ *
+ * Coplanar (or nearly coplanar) anchors (RMS distance from their best-fit plane below COPLANAR_TOL_M): the
+ * start is the in-plane least-squares point (the linear solution on the anchors projected into the plane)
+ * plus the offset h = √mean(r_i² − d_i²) along the plane normal n (n_z ≥ 0) on the stated prior side
+ * (coplanar_side, +1: above the plane); a weak prior row w nᵀ(x − c) = w h (w = σ/coplanar_prior_std_m)
+ * keeps JᵀJ regular in the plane, and a fix from the default start that ends on the other side is mirrored
+ * back. The z_min mirror test is skipped for such anchors (as in the reference).
  */
 #include "ekf.h"
 #include "ekf_math.h"
@@ -17,6 +24,33 @@
 #define PINV_RCOND 1e-6f
 #define GN_STOP_STEP_M 1e-6f
 #define JACOBI_SWEEPS 12u
+/* anchors whose RMS distance from their best-fit plane is below this count as coplanar, m (init.COPLANAR_TOL_M) */
+#define COPLANAR_TOL_M 0.05f
+
+/* The anchors' best-fit plane (centroid c, unit normal n) and the weak prior row w nᵀ(x − c) = w h of the
+ * coplanar path (w = 0 otherwise); flip ≠ 0: mirror a fix on the side −flip of the plane back to side flip. */
+typedef struct {
+    float c[3];
+    float n[3];
+    float w;
+    float h;
+    float flip;
+} plane_prior_t;
+
+static EKF_NOINLINE float plane_offset(const plane_prior_t *pl, const float x[3])
+{
+    return (x[0] - pl->c[0]) * pl->n[0] + (x[1] - pl->c[1]) * pl->n[1] + (x[2] - pl->c[2]) * pl->n[2];
+}
+
+/* out = x − 2 nᵀ(x − c) n: the mirror image of x through the plane (out may alias x) */
+static void reflect(const plane_prior_t *pl, const float x[3], float out[3])
+{
+    const float proj = plane_offset(pl, x);
+    uint32_t a;
+    for (a = 0u; a < 3u; ++a) {
+        out[a] = x[a] - 2.0f * proj * pl->n[a];
+    }
+}
 
 /* The plane rotation (c, s) of lines p, q of a 3×3 matrix: M[r, p], M[r, q] ← c M[r, p] − s M[r, q],
  * s M[r, p] + c M[r, q] with M[r, k] = m[sr r + sk k] (sr = 3, sk = 1: columns; sr = 1, sk = 3: rows). */
@@ -35,8 +69,7 @@ static EKF_NOINLINE void rotate(float m[9], uint32_t sr, uint32_t sk, uint32_t p
 
 /* Eigen-decomposition of a symmetric 3×3 matrix (row major): A = V diag(w) Vᵀ, eigenvectors as the
  * columns of V. Cyclic Jacobi: each rotation J in the (p, q) plane zeroes a_pq, A ← Jᵀ A J, V ← V J
- * (a fixed number of sweeps, no convergence test: once a_pq is zero or negligible the rotation is the
- * identity; square roots only). */
+ * (a bounded number of sweeps; square roots only). */
 static void sym3_eigen(const float A[9], float w[3], float V[9])
 {
     float a[9];
@@ -94,7 +127,7 @@ static float sym3_pinv(const float A[9], float out[9])
     for (i = 0u; i < 3u; ++i) {
         inv[i] = (w[i] > PINV_RCOND * wmax && w[i] > 0.0f) ? 1.0f / w[i] : 0.0f;
     }
-    for (i = 0u; i < 9u; ++i) { /* V diag(inv) Vᵀ */
+    for (i = 0u; i < 9u; ++i) {
         out[i] = 0.0f;
         for (j = 0u; j < 3u; ++j) {
             out[i] += V[3u * (i / 3u) + j] * inv[j] * V[3u * (i % 3u) + j];
@@ -141,13 +174,18 @@ static void mv3(const float Pi[9], const float v[3], float out[3])
 
 /* JᵀJ and Jᵀ res of the range residuals at x (res_i = r_i − ‖x − p_i‖, J_i = (x − p_i)/‖x − p_i‖);
  * returns Σ res_i². */
-static float normal_equations(const float p[][3], const float *r, int32_t n, const float x[3], float JtJ[9],
-                              float Jtr[3])
+static float normal_equations(const float p[][3], const float *r, int32_t n, const plane_prior_t *pl,
+                              const float x[3], float JtJ[9], float Jtr[3])
 {
     float ss = 0.0f;
+    float row[3];
     int32_t i;
     uint32_t a;
     clear12(JtJ, Jtr);
+    for (a = 0u; a < 3u; ++a) { /* the prior row (zero unless coplanar); not part of the range residuals */
+        row[a] = pl->w * pl->n[a];
+    }
+    accumulate(JtJ, Jtr, row, pl->w * (pl->h - plane_offset(pl, x)));
     for (i = 0; i < n; ++i) {
         float d[3];
         float dist;
@@ -168,10 +206,11 @@ static float normal_equations(const float p[][3], const float *r, int32_t n, con
 }
 
 /* One multilateration from a start point (the reference's body without the mirror test): Gauss–Newton,
- * step = lstsq(J, res) = pinv(JᵀJ) Jᵀ res, until a step below GN_STOP_STEP_M or max_iterations; then
- * σ² (JᵀJ)⁻¹ at the solution (the same normal equations, one more pass). */
-static void solve_from(const float p[][3], const float *r, int32_t n, float sigma_m, const float x_start[3],
-                       int32_t max_iterations, float max_residual_m, ekf_multilateration_t *out)
+ * step = lstsq(J, res) = pinv(JᵀJ) Jᵀ res, until a step below GN_STOP_STEP_M or max_iterations; then the
+ * coplanar side check and σ² (JᵀJ + w² n nᵀ)⁻¹ at the solution (the same normal equations, one more pass). */
+static void solve_from(const float p[][3], const float *r, int32_t n, float sigma_m, const plane_prior_t *pl,
+                       const float x_start[3], int32_t max_iterations, float max_residual_m,
+                       ekf_multilateration_t *out)
 {
     float JtJ[9];
     float Jtr[3];
@@ -187,7 +226,10 @@ static void solve_from(const float p[][3], const float *r, int32_t n, float sigm
         x[a] = x_start[a];
     }
     for (;;) {
-        ss = normal_equations(p, r, n, x, JtJ, Jtr);
+        if (done && plane_offset(pl, x) * pl->flip < 0.0f) { /* stay on the prior side of the plane */
+            reflect(pl, x, x);
+        }
+        ss = normal_equations(p, r, n, pl, x, JtJ, Jtr);
         cond = sym3_pinv(JtJ, Pi);
         if (done) {
             break;
@@ -233,68 +275,100 @@ static EKF_NOINLINE void linear_solution(const float p[][3], const float *ranges
     mv3(Pi, Atb, x);
 }
 
-/* The solution lies below z_min: mirror it through the best-fit anchor plane (normal = eigenvector of the
- * smallest eigenvalue of the anchors' scatter matrix, the SVD's last right vector) and keep the mirrored
- * solution if it fits as well. */
-static EKF_NOINLINE void mirror_test(const float p[][3], const float *ranges_m, int32_t n, float sigma_m,
-                                     int32_t max_iterations, float max_residual_m, float z_min_m,
-                                     const float x_start[3], ekf_multilateration_t *out)
+/* The solution lies below z_min: mirror it through the best-fit anchor plane and keep the mirrored solution
+ * if it fits as well. */
+static void mirror_test(const float p[][3], const float *ranges_m, int32_t n, float sigma_m,
+                                     const plane_prior_t *pl, int32_t max_iterations, float max_residual_m,
+                                     float z_min_m, const float x_start[3], ekf_multilateration_t *out)
 {
     float x[3];
     float rms;
-    uint32_t a;
-    {
-        /* block scope: the stack of the plane fit is reused by the second solve below */
-        float c[3] = {0.0f, 0.0f, 0.0f};
-        float S[9];
-        float w[3];
-        float V[9];
-        float proj;
-        uint32_t kmin = 0u;
-        int32_t i;
-        for (i = 0; i < n; ++i) {
-            for (a = 0u; a < 3u; ++a) {
-                c[a] += p[i][a];
-            }
-        }
-        for (a = 0u; a < 3u; ++a) {
-            c[a] /= (float)n;
-        }
-        clear12(S, w);
-        for (i = 0; i < n; ++i) {
-            float d[3];
-            for (a = 0u; a < 3u; ++a) {
-                d[a] = p[i][a] - c[a];
-            }
-            accumulate(S, w, d, 0.0f);
-        }
-        sym3_eigen(S, w, V);
-        for (a = 1u; a < 3u; ++a) {
-            if (w[a] < w[kmin]) {
-                kmin = a;
-            }
-        }
-        proj = (out->pos_W_m[0] - c[0]) * V[kmin] + (out->pos_W_m[1] - c[1]) * V[3u + kmin] +
-               (out->pos_W_m[2] - c[2]) * V[6u + kmin];
-        for (a = 0u; a < 3u; ++a) {
-            x[a] = out->pos_W_m[a] - 2.0f * proj * V[3u * a + kmin];
-        }
-    }
+    reflect(pl, out->pos_W_m, x);
     rms = out->residual_rms_m > 1e-3f ? out->residual_rms_m : 1e-3f;
     /* solve the mirrored start into out; if it does not fit as well, solve the original start again (the
      * same deterministic result as before, and no second result struct on the stack) */
-    solve_from(p, ranges_m, n, sigma_m, x, max_iterations, max_residual_m, out);
+    solve_from(p, ranges_m, n, sigma_m, pl, x, max_iterations, max_residual_m, out);
     if (!(out->pos_W_m[2] >= z_min_m && out->residual_rms_m <= rms * 1.5f)) {
-        solve_from(p, ranges_m, n, sigma_m, x_start, max_iterations, max_residual_m, out);
+        solve_from(p, ranges_m, n, sigma_m, pl, x_start, max_iterations, max_residual_m, out);
+    }
+}
+
+/* Best-fit plane of the anchors (anchor_plane): centroid, unit normal = eigenvector of the smallest
+ * eigenvalue of the scatter matrix (the SVD's last right vector) with n_z ≥ 0; returns that eigenvalue
+ * (the squared smallest singular value: RMS distance² · n). */
+static float anchor_plane(const float p[][3], int32_t n, plane_prior_t *pl)
+{
+    float S[9];
+    float w[3];
+    float V[9];
+    float sgn;
+    uint32_t kmin = 0u;
+    int32_t i;
+    uint32_t a;
+    clear12(S, pl->c);
+    for (i = 0; i < n; ++i) { /* c = mean p_i (S: scratch here) */
+        accumulate(S, pl->c, p[i], 1.0f / (float)n);
+    }
+    clear12(S, w);
+    for (i = 0; i < n; ++i) {
+        float d[3];
+        for (a = 0u; a < 3u; ++a) {
+            d[a] = p[i][a] - pl->c[a];
+        }
+        accumulate(S, w, d, 0.0f);
+    }
+    sym3_eigen(S, w, V);
+    for (a = 1u; a < 3u; ++a) {
+        if (w[a] < w[kmin]) {
+            kmin = a;
+        }
+    }
+    sgn = V[6u + kmin] >= 0.0f ? 1.0f : -1.0f;
+    for (a = 0u; a < 3u; ++a) {
+        pl->n[a] = sgn * V[3u * a + kmin];
+    }
+    return w[kmin];
+}
+
+/* Coplanar start (_coplanar_start): the linear solution u on the anchors projected into the plane (relative
+ * to c, so u ⊥ n), h = √max(mean(r_i² − ‖q_i − u‖²), 0), x = c + u + side h n; the prior offset pl->h = side h. */
+static void coplanar_start(const float p[][3], const float *ranges_m, int32_t n, float side,
+                                        plane_prior_t *pl, float x[3])
+{
+    float q[EKF_MAX_ANCHORS][3];
+    float h2 = 0.0f;
+    int32_t i;
+    uint32_t a;
+    for (i = 0; i < n; ++i) {
+        const float off = plane_offset(pl, p[i]);
+        for (a = 0u; a < 3u; ++a) {
+            q[i][a] = p[i][a] - pl->c[a] - off * pl->n[a];
+        }
+    }
+    linear_solution((const float(*)[3])q, ranges_m, n, x);
+    for (i = 0; i < n; ++i) {
+        float d2 = ranges_m[i] * ranges_m[i];
+        for (a = 0u; a < 3u; ++a) {
+            d2 -= (q[i][a] - x[a]) * (q[i][a] - x[a]);
+        }
+        h2 += d2;
+    }
+    h2 /= (float)n;
+    pl->h = side * EKF_SQRTF(h2 > 0.0f ? h2 : 0.0f);
+    for (a = 0u; a < 3u; ++a) {
+        x[a] += pl->c[a] + pl->h * pl->n[a];
     }
 }
 
 int ekf_multilaterate(const float anchors_W_m[][3], const float *ranges_m, int32_t n, float sigma_m,
                       const float *x0_W_m, int32_t max_iterations, float max_residual_m, const float *z_min_m,
-                      ekf_multilateration_t *out)
+                      float coplanar_side, float coplanar_prior_std_m, ekf_multilateration_t *out)
 {
     const float(*p)[3] = anchors_W_m;
+    const float side = coplanar_side >= 0.0f ? 1.0f : -1.0f;
+    plane_prior_t pl;
     float x[3];
+    int coplanar;
     int32_t i;
     if (n < 4 || n > EKF_MAX_ANCHORS) {
         return EKF_ERR_ARG;
@@ -304,16 +378,24 @@ int ekf_multilaterate(const float anchors_W_m[][3], const float *ranges_m, int32
             return EKF_ERR_ARG;
         }
     }
-    if (x0_W_m == 0) {
-        linear_solution(p, ranges_m, n, x);
-    } else {
+    coplanar = anchor_plane(p, n, &pl) < (float)n * (COPLANAR_TOL_M * COPLANAR_TOL_M);
+    pl.w = coplanar ? sigma_m / coplanar_prior_std_m : 0.0f;
+    pl.h = 0.0f;
+    pl.flip = 0.0f;
+    if (x0_W_m != 0) {
         x[0] = x0_W_m[0];
         x[1] = x0_W_m[1];
         x[2] = x0_W_m[2];
+        pl.h = plane_offset(&pl, x);
+    } else if (coplanar) {
+        coplanar_start(p, ranges_m, n, side, &pl, x);
+        pl.flip = coplanar_side;
+    } else {
+        linear_solution(p, ranges_m, n, x);
     }
-    solve_from(p, ranges_m, n, sigma_m, x, max_iterations, max_residual_m, out);
-    if (z_min_m != 0 && out->pos_W_m[2] < *z_min_m) {
-        mirror_test(p, ranges_m, n, sigma_m, max_iterations, max_residual_m, *z_min_m, x, out);
+    solve_from(p, ranges_m, n, sigma_m, &pl, x, max_iterations, max_residual_m, out);
+    if (z_min_m != 0 && out->pos_W_m[2] < *z_min_m && !coplanar) {
+        mirror_test(p, ranges_m, n, sigma_m, &pl, max_iterations, max_residual_m, *z_min_m, x, out);
     }
     return EKF_OK;
 }

@@ -246,21 +246,55 @@ def test_multilateration_matches_the_reference() -> None:
 
 
 def test_multilateration_mirror_ambiguity_with_coplanar_anchors() -> None:
-    # four floor anchors: the linear solution lands in the plane; the C port's mirror test picks z >= z_min
+    # four floor anchors (z = 0): the mirror ambiguity is resolved by the stated prior (above the plane)
     anchors = np.array([[-4, -3, 0], [4, -3, 0], [4, 3, 0], [-4, 3, 0.0]])
     pos = np.array([0.5, -0.4, 1.6])
     ranges = np.linalg.norm(anchors - pos, axis=1)
-    c = C.multilaterate(anchors, ranges, x0_W_m=[0.5, -0.4, -1.6], z_min_m=-0.5)
-    assert c.ok and c.pos_W_m[2] == pytest.approx(1.6, abs=1e-4)
-    # from the linear start the C fix stays in the anchor plane (minimum-norm) and is rejected
+    # from the default start both take the in-plane point + the offset above the plane, and agree
+    p = py_init.multilaterate(anchors, ranges, z_min_m=-0.5)
     c = C.multilaterate(anchors, ranges, z_min_m=-0.5)
-    assert not c.ok
+    assert c.ok and p.ok and c.pos_W_m[2] == pytest.approx(1.6, abs=1e-4)
+    assert np.allclose(c.pos_W_m, pos, atol=1e-4) and np.allclose(c.pos_W_m, p.pos_W_m, atol=1e-4)
+    assert c.residual_rms_m == pytest.approx(p.residual_rms_m, abs=2e-5)
+    assert np.allclose(c.cov_m2, p.cov_m2, rtol=1e-3, atol=1e-7)
+    # the vertical is the weakly observed axis over floor anchors: its σ is the largest
+    assert c.cov_m2[2, 2] > max(c.cov_m2[0, 0], c.cov_m2[1, 1])
+    # the prior side −1 (below the plane) gives the mirror image, in both
+    p = py_init.multilaterate(anchors, ranges, coplanar_side=-1.0)
+    c = C.multilaterate(anchors, ranges, coplanar_side=-1.0)
+    assert c.ok and p.ok and c.pos_W_m[2] == pytest.approx(-1.6, abs=1e-4)
+    assert np.allclose(c.pos_W_m, p.pos_W_m, atol=1e-4)
+    # an explicit start below the plane is honoured by both (the prior row sits at the start's offset; the
+    # z_min mirror test is not applied over coplanar anchors)
+    p = py_init.multilaterate(anchors, ranges, x0_W_m=[0.5, -0.4, -1.6], z_min_m=-0.5)
+    c = C.multilaterate(anchors, ranges, x0_W_m=[0.5, -0.4, -1.6], z_min_m=-0.5)
+    assert c.ok and p.ok and c.pos_W_m[2] == pytest.approx(-1.6, abs=1e-4)
+    assert np.allclose(c.pos_W_m, p.pos_W_m, atol=1e-4)
+    assert np.allclose(c.cov_m2, p.cov_m2, rtol=1e-3, atol=1e-7)
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: the Python initial fix has a coplanar-anchor path (in-plane least "
-                   "squares + the height above the plane, docs/estimation.md) that the C port lacks: it costs ~430 B "
-                   "of flash, over the estimator's 16 KiB budget")
+def test_multilateration_coplanar_and_nearly_coplanar_anchors_match_the_reference() -> None:
+    # noisy ranges over anchors within a few cm of a (tilted) plane: the coplanar path in both
+    rng = np.random.default_rng(23)
+    base = np.array([[-4, -3, 0], [4, -3, 0], [4, 3, 0], [-4, 3, 0], [0, 3.5, 0], [-1, -3.5, 0.0]])
+    for k in range(40):
+        anchors = base[: 4 + k % 3].copy()
+        anchors[:, 2] += rng.normal(0, 0.02, anchors.shape[0]) + 0.05 * anchors[:, 0] * (k % 2)
+        pos = rng.uniform([-3, -2, 0.4], [3, 2, 2.5])
+        ranges = np.linalg.norm(anchors - pos, axis=1) + rng.normal(0, 0.02, anchors.shape[0])
+        _, _, off = py_init.anchor_plane(anchors)
+        assert off < py_init.COPLANAR_TOL_M
+        p = py_init.multilaterate(anchors, ranges, sigma_m=0.25, z_min_m=-0.5)
+        c = C.multilaterate(anchors, ranges, sigma_m=0.25, z_min_m=-0.5)
+        assert c.ok == p.ok and p.ok
+        assert np.allclose(c.pos_W_m, p.pos_W_m, atol=2e-4)
+        assert c.residual_rms_m == pytest.approx(p.residual_rms_m, abs=2e-5)
+        assert np.allclose(c.cov_m2, p.cov_m2, rtol=2e-3, atol=1e-6)
+        assert np.linalg.norm(c.pos_W_m - pos) < 0.5
+
+
 def test_coplanar_initial_fix_matches_the_python() -> None:
+    # was a strict xfail while the C port lacked the coplanar path (flash budget); now ported 1:1
     anchors = np.array([[-4, -3, 0], [4, -3, 0], [4, 3, 0], [-4, 3, 0.0]])
     ranges = np.linalg.norm(anchors - np.array([0.5, -0.4, 1.6]), axis=1)
     p = py_init.multilaterate(anchors, ranges, z_min_m=-0.5)
