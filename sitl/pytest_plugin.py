@@ -430,6 +430,10 @@ def uwb_sitl(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Any]:
         problems = []
         if served.process.returncode is None:
             problems.append(f"process {served.process.pid} still running")
+        elif served.process.returncode != 0 or "uwb-sitl: stopped at" not in served.output:
+            # SIGTERM is a clean stop: it closes its links and its log, prints its stop line and exits 0
+            tail = " | ".join(served.output.strip().splitlines()[-3:])
+            problems.append(f"no clean stop (exit code {served.process.returncode}; last output: {tail})")
         deadline = time.monotonic() + 3.0
         busy = [p for p in (14580 + inst, 18570 + inst) if not udp_port_free(p)]
         while busy and time.monotonic() < deadline:
@@ -476,15 +480,22 @@ class CompanionRig:
 
     def fly(self, *, hover_s: float | None = None, laps: int | None = None, failsafe: bool = False,
             failsafe_options: dict[str, Any] | None = None, max_sim_s: float | None = None,
-            config: Any = None) -> CompanionFlight:
+            config: Any = None, on_sitl_step: Callable[[Any], None] | None = None) -> CompanionFlight:
         """Fly the scenario's pattern with the companion (telemetry off; ``failsafe`` adds the [P3]/[P4]
         failsafe task with ``failsafe_options`` over its defaults; ``config`` a base `RuntimeConfig`); stops
         at the companion's end or after ``max_sim_s`` of simulated time. The marker's faults happen once per
-        flight."""
+        flight. ``on_sitl_step(sitl)`` is called after every physics step with the `SitlInstance` (after the
+        fault driver; it must be cheap)."""
         from sitl.testing import FaultDriver
 
         driver = FaultDriver(list(self.resolved.driver.pending))
-        raw = self._flyer(self.scenario, on_sitl_step=driver if driver else None, link=driver,
+        step = driver if driver else None
+        if on_sitl_step is not None:
+            def step(sitl: Any, _driver: Any = step, _user: Callable[[Any], None] = on_sitl_step) -> None:
+                if _driver is not None:
+                    _driver(sitl)
+                _user(sitl)
+        raw = self._flyer(self.scenario, on_sitl_step=step, link=driver,
                           hover_s=hover_s, laps=laps, failsafe=failsafe, failsafe_options=failsafe_options,
                           max_sim_s=max_sim_s, config=config)
         flight = CompanionFlight(raw, driver.applied)

@@ -1,6 +1,7 @@
 """The companion flies a hover in embedded lockstep with MAVLink 2 signing required on the vehicle: the
 companion signs with the key of its configuration file, the vehicle refuses every unsigned frame, and nothing
-unsigned or badly signed is seen on either side."""
+unsigned or badly signed is seen on either side. The hover is the pytest plugin's ``uwb_companion`` fixture
+(the embedded SITL + companion; its teardown checks that no thread is left)."""
 
 from __future__ import annotations
 
@@ -16,19 +17,20 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 KEY = bytes(range(7, 39))
 
 
-def test_the_companion_hovers_with_signing_required_on_the_vehicle(tmp_path) -> None:
+@pytest.mark.uwb_scenario("hover", seed=3, overrides={"px4": {"signing_key_hex": KEY.hex()}})
+def test_the_companion_hovers_with_signing_required_on_the_vehicle(uwb_companion, tmp_path) -> None:
     key = tmp_path / "companion.key"
     key.write_text(KEY.hex() + "\n")
     key.chmod(0o600)
-    sc = embedded_scenario("hover", seed=3, overrides={"px4": {"signing_key_hex": KEY.hex()}})
-    cfg = runtime_config_for(sc, RuntimeConfig(companion=CompanionConfig(telemetry=False),
-                                               link=LinkSettings(signing_key_file=str(key))), hover_s=3.0)
     seen: dict[str, Any] = {}
 
     def on_step(sitl: Any) -> None:
         seen["sitl"] = sitl
 
-    res = fly_embedded(sc, cfg, on_sitl_step=on_step)
+    flight = uwb_companion.fly(hover_s=3.0, on_sitl_step=on_step,
+                               config=RuntimeConfig(companion=CompanionConfig(telemetry=False),
+                                                    link=LinkSettings(signing_key_file=str(key))))
+    res = flight.result
     assert res.report.outcome is not None and res.report.outcome.phase == "landed", res.report.outcome
     ep = seen["sitl"].endpoint
     assert ep.signing is not None and ep.signing.secret_key == KEY

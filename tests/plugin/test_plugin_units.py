@@ -65,3 +65,23 @@ def test_a_fixture_parameter_that_is_not_a_spec_is_one_line(value: object) -> No
     with pytest.raises(UwbSpecError, match="uwb_vehicle parameter") as e:
         _to_spec(value, "uwb_vehicle parameter")
     assert "\n" not in str(e.value)
+
+
+def test_the_companion_rig_runs_the_fault_driver_then_the_tests_own_step_hook() -> None:
+    from sitl.pytest_plugin import CompanionRig
+
+    r = resolve(UwbSpec("hover", faults=(faults.link_loss(at_s=0.01),)), "uwb_companion")
+    calls: list[tuple] = []
+
+    class Sitl:
+        now_us = 10_000
+
+    def flyer(scenario: object, *, on_sitl_step: object, link: object, **kw: object) -> object:
+        link.set_link = lambda name, cut: calls.append(("link", name, cut))  # type: ignore[attr-defined]
+        on_sitl_step(Sitl())  # type: ignore[operator]
+        return object()
+
+    rig = CompanionRig(r, flyer, lambda flight: None)
+    rig.fly(on_sitl_step=lambda sitl: calls.append(("test", sitl.now_us)))
+    assert calls == [("link", "onboard", True), ("test", 10_000)]
+    assert rig.flights[0].harness_events == [(0.01, "fault_on", "link_loss link=onboard at 0.01 s")]

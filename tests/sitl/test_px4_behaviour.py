@@ -1,6 +1,8 @@
 """The emulated PX4's behaviour against the timelines observed on PX4 v1.16.0 SITL with SIH, in lockstep.
 
 pymavlink is the client on the vehicle's in-memory links; simulated time only, so each flight takes seconds.
+The vehicle is the pytest plugin's ``uwb_vehicle`` fixture (`sitl.testing.LockstepGcs`, ``sitl_default``
+unless a test's ``uwb_scenario`` marker names another scenario or overrides), torn down with its thread check.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
+from sitl.pytest_plugin import uwb_spec
 from sitl.testing import LockstepGcs, upload_mission, waypoint
 
 ACCEPTED, TEMPORARILY_REJECTED, DENIED = 0, 1, 2
@@ -27,8 +30,9 @@ def _mode(hb) -> tuple[int, int]:  # noqa: ANN001
 
 
 @pytest.fixture
-def gcs() -> LockstepGcs:
-    return LockstepGcs.for_scenario()
+def gcs(uwb_vehicle: LockstepGcs) -> LockstepGcs:
+    """The plugin's lockstep vehicle: ``sitl_default`` or the test's ``uwb_scenario`` marker."""
+    return uwb_vehicle
 
 
 def test_takeoff_climbs_to_the_default_altitude_then_holds(gcs: LockstepGcs):
@@ -239,8 +243,8 @@ def _odometry(gcs: LockstepGcs) -> None:
                                           0, 0, 0, cov, cov, 0, mav.MAV_ESTIMATOR_TYPE_VISION, 100), "onboard")
 
 
-def test_losing_external_vision_in_vision_mode_triggers_position_loss_and_a_descent():
-    gcs = LockstepGcs.for_scenario("hover", {"px4": {"aiding": "vision"}})
+@pytest.mark.uwb_scenario("hover", overrides={"px4": {"aiding": "vision"}})
+def test_losing_external_vision_in_vision_mode_triggers_position_loss_and_a_descent(gcs: LockstepGcs):
     assert gcs.stack.params.get_int("EKF2_EV_CTRL") == 15
     assert gcs.run(2.0)
     assert gcs.stack.home_m is None  # no GPS: no position until vision arrives
@@ -265,8 +269,8 @@ def test_losing_external_vision_in_vision_mode_triggers_position_loss_and_a_desc
     assert gcs.truth()[0][2] < z0 - 0.5  # descending
 
 
-def test_a_critical_battery_triggers_the_low_battery_action():
-    gcs = LockstepGcs.for_scenario(overrides={"px4": {"battery_capacity_wh": 0.15, "battery_min_remaining": 0.0}})
+@pytest.mark.uwb_scenario(overrides={"px4": {"battery_capacity_wh": 0.15, "battery_min_remaining": 0.0}})
+def test_a_critical_battery_triggers_the_low_battery_action(gcs: LockstepGcs):
     gcs.fly_to_hold()
     assert gcs.stack.params.get_int("COM_LOW_BAT_ACT") == 3  # Return, then land (v1.16 default)
     t0 = gcs.now_us
@@ -277,8 +281,7 @@ def test_a_critical_battery_triggers_the_low_battery_action():
     assert levels[0] > levels[-1] >= 0
 
 
-def test_geofence_breach_triggers_gf_action():
-    gcs = LockstepGcs.for_scenario()
+def test_geofence_breach_triggers_gf_action(gcs: LockstepGcs):
     gcs.stack.params.set("GF_MAX_HOR_DIST", 6.0)
     gcs.stack.params.set("GF_ACTION", 3)  # Return
     gcs.fly_to_hold()
@@ -291,9 +294,11 @@ def test_geofence_breach_triggers_gf_action():
     assert 5.0 < math.hypot(pos[0] - home[0], pos[1] - home[1]) < 9.0  # caught just past the fence
 
 
-@pytest.mark.parametrize(("profile", "descends"), [("strict", True), ("headless", False)])
-def test_position_mode_without_sticks_descends_in_the_strict_profile_and_holds_headless(profile, descends):
-    gcs = LockstepGcs.for_scenario(overrides={"px4": {"profile": profile}})
+@pytest.mark.parametrize(("uwb_vehicle", "descends"),
+                         [(uwb_spec(overrides={"px4": {"profile": profile}}), descends)
+                          for profile, descends in (("strict", True), ("headless", False))],
+                         indirect=["uwb_vehicle"], ids=["strict", "headless"])
+def test_position_mode_without_sticks_descends_in_the_strict_profile_and_holds_headless(gcs: LockstepGcs, descends):
     gcs.fly_to_hold()
     gcs.set_mode(3)  # POSCTL, no MANUAL_CONTROL
     gcs.run(0.5)
@@ -306,9 +311,11 @@ def test_position_mode_without_sticks_descends_in_the_strict_profile_and_holds_h
         assert abs(dz) < 0.3
 
 
-def test_signed_links_refuse_unsigned_commands():
-    key = "00" * 31 + "2a"
-    gcs = LockstepGcs.for_scenario(overrides={"px4": {"signing_key_hex": key}})
+KEY_HEX = "00" * 31 + "2a"
+
+
+@pytest.mark.uwb_scenario(overrides={"px4": {"signing_key_hex": KEY_HEX}})
+def test_signed_links_refuse_unsigned_commands(gcs: LockstepGcs):
     gcs.run(3.0)
     gcs.arm()  # unsigned
     gcs.run(1.0)
@@ -316,9 +323,8 @@ def test_signed_links_refuse_unsigned_commands():
     assert gcs.acks(mav.MAV_CMD_COMPONENT_ARM_DISARM) == []
 
 
-def test_garbage_and_hostile_messages_never_crash_or_stall_the_flying_vehicle():
+def test_garbage_and_hostile_messages_never_crash_or_stall_the_flying_vehicle(gcs: LockstepGcs):
     rng = np.random.default_rng(20261213)
-    gcs = LockstepGcs.for_scenario()
     gcs.fly_to_hold()
     good = mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0).pack(gcs.mav["gcs"])
     hostile = [
@@ -360,8 +366,8 @@ def test_garbage_and_hostile_messages_never_crash_or_stall_the_flying_vehicle():
     assert gcs.instance.endpoint.stats.unhandled == 0, gcs.instance.endpoint.stats.last_error
 
 
-def test_manual_control_loss_after_flying_with_sticks_triggers_nav_rcl_act():
-    gcs = LockstepGcs.for_scenario(overrides={"px4": {"profile": "strict"}})
+@pytest.mark.uwb_scenario(overrides={"px4": {"profile": "strict"}})
+def test_manual_control_loss_after_flying_with_sticks_triggers_nav_rcl_act(gcs: LockstepGcs):
     gcs.stack.params.set("COM_RC_IN_MODE", 1)
     gcs.fly_to_hold()
     gcs.set_mode(3)  # POSCTL, sticks centred: holds
@@ -376,8 +382,7 @@ def test_manual_control_loss_after_flying_with_sticks_triggers_nav_rcl_act():
     assert (gcs.now_us - t0) / 1e6 == pytest.approx(0.5 + 5.0, abs=0.1)
 
 
-def test_offboard_body_rates_and_per_motor_thrust_setpoints_drive_the_vehicle():
-    gcs = LockstepGcs.for_scenario()
+def test_offboard_body_rates_and_per_motor_thrust_setpoints_drive_the_vehicle(gcs: LockstepGcs):
     gcs.fly_to_hold()
     af = gcs.instance.scenario.vehicle
     hover_thrust = gcs.stack.hover_thrust
