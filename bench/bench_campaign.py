@@ -9,7 +9,10 @@ into a fresh output folder and on a fresh LocalCluster: first with one worker pr
 seeded and bit-reproducible). The wall time includes starting the cluster (about 1-2 s). Other processes on
 the machine lower the ratio; the load average is printed with it.
 
-Run: ``.venv/bin/python bench/bench_campaign.py [--flights 8] [--sim 8]``.
+The plugin fixtures' setup/teardown time (the other figure of the testing-at-scale benchmark) is
+bench/bench_plugin.py; ``--plugin`` runs it after the campaigns, in the same process, and prints its table.
+
+Run: ``.venv/bin/python bench/bench_campaign.py [--flights 8] [--sim 8] [--plugin]``.
 """
 
 from __future__ import annotations
@@ -35,6 +38,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--flights", type=int, default=8)
     ap.add_argument("--sim", type=float, default=8.0, help="simulated seconds per flight")
+    ap.add_argument("--plugin", action="store_true",
+                    help="also run bench/bench_plugin.py (the plugin fixtures' setup/teardown) and print its table")
     args = ap.parse_args()
     if args.flights < 1 or args.sim <= 0:
         ap.error("--flights must be >= 1 and --sim > 0")
@@ -69,6 +74,12 @@ def main() -> None:
     pooled = {r["run_id"]: {k: r.get(k) for k in SUMMARY_KEYS} for r in pool_recs}
     same = rows[1][2] == rows[2][2] == json.loads(json.dumps(seq)) == json.loads(json.dumps(pooled))
     print(f"  same numbers in-process, with 1 and with 2 workers: {same}")
+    if args.plugin:
+        import bench_plugin  # the sibling script (bench/ is on sys.path when this file is run)
+
+        bench_plugin.main(["--repeat", "3"])
+    else:
+        print("plugin fixtures' setup/teardown: .venv/bin/python bench/bench_plugin.py (or this script with --plugin)")
 
 
 if __name__ == "__main__":

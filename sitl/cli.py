@@ -142,11 +142,11 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             print(f"  ULog: one log_NNN.ulg per armed period in {instance.logger.log_dir} (MAVLink log download)")
         if live is not None:
             print(f"  Foxglove live stream (truth, anchors, events) on {live.url}")
-        print("  Ctrl-C to stop", flush=True)
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in (signal.SIGINT, signal.SIGTERM):  # before the banner's last line: a stop right after it is clean
             loop.add_signal_handler(sig, stop.set)
+        print("  Ctrl-C to stop", flush=True)
         try:
             if args.duration is not None:
                 try:
