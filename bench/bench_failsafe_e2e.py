@@ -190,105 +190,163 @@ def bench_closed_loop(out_dir: str) -> dict[str, dict]:
     return {name: info for name, (_path, info) in done.items()}
 
 
-def bench_detection(runs: int, seed: int, out_dir: str, workers: int, *, p6imu: bool = False) -> list[dict]:
-    """Seeded loss runs: the P3 hover with the vibration-damped IMU and the signature-match detector (singles
-    and opposing pairs), or (``p6imu``) at the P6 IMU noise with the default GLR detector (single losses)."""
-    from failsafe_jobs import P6_IMU_HOVER, Job, run_jobs
+def bench_detection(runs: int, seed: int, out_dir: str, workers: int, *, p6imu: bool = False,
+                    height_m: float = 2.0, replay_gains: tuple[float, ...] = ()) -> list[dict]:
+    """Seeded loss runs (`failsafe_jobs.loss_jobs`: the P3 hover with the vibration-damped IMU and the
+    signature-match detector, singles and opposing pairs; or ``p6imu``: at the P6 IMU noise with the default GLR
+    detector, single losses, hover at ``height_m``), one row each (`failsafe_jobs.loss_row`). ``replay_gains``:
+    also the GLR replayed on each run's recorded inputs with these ``min_gain`` values (`failsafe_jobs.replay_glr`,
+    exact up to the run's own first detection: latency and rotor, not the recovery), printed as a table."""
+    from failsafe_jobs import loss_jobs, loss_row, replay_glr, run_jobs
 
-    rng = np.random.default_rng(seed)
-    cases = [(1,), (2,), (3,), (4,)] if p6imu else [(1,), (2,), (3,), (4,), (1, 3), (2, 4)]
-    jobs = []
-    for k in range(runs):
-        rotors = cases[int(rng.integers(len(cases)))]
-        t_fail = round(float(rng.uniform(11.5, 12.5)), 3)
-        jobs.append(Job(f"det_{k:03d}", P6_IMU_HOVER if p6imu else "hover_p3", rotors=rotors, fail_s=t_fail,
-                        seed=int(rng.integers(1, 10_000)), max_sim_s=t_fail + 4.0,
-                        fs={} if p6imu else {"detector_kind": "residual"}))
+    from companion.failsafe_runtime import FailsafeConfig
+    from companion.runtime.flightlog import load_log
+
+    jobs = loss_jobs(runs, seed, p6imu=p6imu, height_m=height_m, record_detector=bool(replay_gains))
     t0 = time.perf_counter()
     done = run_jobs(jobs, out_dir, workers=workers)
     print(f"  {runs} runs in {time.perf_counter() - t0:.0f} s wall")
-    from companion.runtime.flightlog import load_log
+    rows = [loss_row(job, load_log(done[job.name][0]), done[job.name][1]) for job in jobs]
+    if replay_gains:
+        from launcher.embedded import embedded_scenario, failsafe_config_for
 
-    rows = []
-    for job in jobs:
-        path, info = done[job.name]
-        log = load_log(path)
-        fs = info["failsafe"]
-        t_fail = info["fail_us"]
-        dets = fs["detections"]
-        want = frozenset(r - 1 for r in job.rotors)
-        first = dets[0] if dets else None
-        t = log.truth_t_us
-        z = log.truth_pos_m[:, 2]
-        z_fail = float(info["fail_state"][2])
-        lost = z_fail - float(z[t >= t_fail].min())
-        latency = (first["t_us"] - t_fail) / 1e3 if first else math.inf
-        rows.append({"rotors": job.rotors, "latency_ms": latency,
-                     "correct": bool(first) and frozenset(first["propellers"]) == want and len(dets) == 1,
-                     "altitude_lost_m": lost, "contact": bool([c for c in info["contacts"] if c[0] > t_fail]),
-                     "relaxed": any(e["to"] == "relaxed_hover" for e in fs["timeline"])})
+        cfg = failsafe_config_for(embedded_scenario(jobs[0].kind, seed=1))
+        assert isinstance(cfg, FailsafeConfig)
+        print(f"  GLR replayed on the recorded inputs (runtime min_gain {cfg.glr.min_gain:g}):")
+        for mg in replay_gains:
+            lat, ok, margin, h = [], 0, 0.0, 0.0
+            for job, row in zip(jobs, rows, strict=True):
+                info = done[job.name][1]
+                first_us = row["detections"][0]["t_us"] if row["detections"] else None
+                r = replay_glr(info["detector_record"], cfg, min_gain=mg, until_us=first_us, loss_us=info["fail_us"])
+                if r["first"] is None and first_us is not None:  # not earlier than the flight: the flight's own
+                    r["first"] = (first_us, row["detections"][0]["propellers"])
+                h, margin = r["threshold"], max(margin, r["max_before_loss"])
+                if r["first"] is None:
+                    lat.append(math.inf)
+                    continue
+                lat.append((r["first"][0] - info["fail_us"]) / 1e3)
+                ok += frozenset(r["first"][1]) == frozenset(x - 1 for x in job.rotors)
+            lat.sort()
+            n = len(lat)
+            print(f"    min_gain {mg:4.2f}: first detection names the lost rotor {ok}/{n}; latency median "
+                  f"{statistics.median(lat):.1f} ms, p95 {lat[min(n - 1, math.ceil(0.95 * n) - 1)]:.1f} ms, max "
+                  f"{lat[-1]:.1f} ms; largest statistic before any loss {margin:.1f} (threshold {h:.1f})")
     return rows
 
 
-def bench_fault_free(minutes: float, out_dir: str, workers: int) -> None:
-    """Fault-free flights at the P6 IMU noise with the GLR detector on: P3 hover at 2 m and the P6 fast
-    rectangle, half the simulated time each (60 s flights); every detection is a false alarm."""
-    from failsafe_jobs import P6_IMU_HOVER, Job
+def print_p6imu_rows(rows: list[dict]) -> None:
+    """Part 5's table: every run counts (a miss is an infinite latency in the percentiles)."""
+    n = len(rows)
+    lat_all = sorted(r["latency_ms"] for r in rows)
+    ok = [r for r in rows if r["correct"]]
+    back = [r["back_m"] for r in rows]
+    print(f"  detected, correct rotor, once: {len(ok)}/{n}; relaxed hover {sum(r['relaxed'] for r in rows)}/{n}; "
+          f"ground contacts {sum(r['contact'] for r in rows)}/{n}; within 0.3 m of the hover point from 5 s "
+          f"after the loss: {sum(b < 0.3 for b in back)}/{n}")
+    print(f"  latency ms over all {n} runs (a miss = inf): median {statistics.median(lat_all):.1f}  "
+          f"p95 {lat_all[min(n - 1, math.ceil(0.95 * n) - 1)]:.1f}  max {lat_all[-1]:.1f}")
+    d = sorted(r["min_z_m"] for r in rows)
+    good = [r for r in rows if r["correct"]]
+    dg = sorted(r["min_z_m"] for r in good) or [math.nan]
+    bg = [r["back_m"] for r in good] or [math.nan]
+    print(f"  lowest truth height after the loss: min {d[0]:.2f} m, median {statistics.median(d):.2f} m (the "
+          f"{len(good)} correctly detected runs: min {dg[0]:.2f} m, median {statistics.median(dg):.2f} m); distance to "
+          f"the hover point from 5 s (those runs): median {np.nanmedian(bg):.3f} m, max {np.nanmax(bg):.3f} m")
+    for r in rows:
+        if not r["correct"] or r["contact"] or not r["back_m"] < 0.3:
+            print(f"    run seed {r['seed']} rotor {r['rotors']} at {r['fail_s']:.3f} s: detections "
+                  f"{[(d['propellers'], d['source'], (d['t_us'] * 1e-6)) for d in r['detections']]}, contact "
+                  f"{r['contact']}, lowest {r['min_z_m']:.2f} m, back {r['back_m']:.2f} m")
 
-    n = max(1, math.ceil(minutes * 60.0 / 2 / 60.0))
-    jobs = [Job(f"ff_{kind}_{k}", kind, seed=100 + k, max_sim_s=60.0)
-            for kind in (P6_IMU_HOVER, "fast_rectangle") for k in range(n)]
+
+def bench_fault_free(minutes: float, out_dir: str, workers: int) -> dict[str, dict[str, float]]:
+    """Fault-free flights at the P6 IMU noise with the GLR detector on (`failsafe_jobs.fault_free_jobs`: the P3
+    hover at 2 m and the P6 fast rectangle, half the simulated time each, 60 s flights); every detection is a
+    false alarm. Airborne time: the truth more than 0.1 m above its start."""
+    from failsafe_jobs import P6_IMU_HOVER, fault_free_jobs
+
+    from companion.runtime.flightlog import load_log
+
+    jobs = fault_free_jobs(minutes)
     done = run_jobs_timed(jobs, out_dir, workers)
+    out = {}
     for kind in (P6_IMU_HOVER, "fast_rectangle"):
-        rows = [done[j.name][1] for j in jobs if j.kind == kind]
-        sim = sum(r["sim_s"] for r in rows)
-        fa = sum(len(r["failsafe"]["detections"]) for r in rows)
-        airborne = sum(1 for r in rows if r["failsafe"]["detector_on"])
-        print(f"  {kind:<22} {len(rows)} flights, {sim / 60:.1f} simulated min, detector on in {airborne}: "
-              f"false alarms {fa}; ground contacts {sum(len(r['contacts']) for r in rows)}")
+        sim = air = 0.0
+        fa = on = contacts = 0
+        for j in (j for j in jobs if j.kind == kind):
+            path, info = done[j.name]
+            log = load_log(path)
+            z = log.truth_pos_m[:, 2]
+            dt = np.diff(log.truth_t_us, prepend=log.truth_t_us[:1]) * 1e-6
+            air += float(dt[z > z[0] + 0.1].sum())
+            sim += info["sim_s"]
+            fa += len(info["failsafe"]["detections"])
+            on += bool(info["failsafe"]["detector_on"])
+            contacts += sum(1 for c in info["contacts"] if c[1] == "crash")
+        n = sum(1 for j in jobs if j.kind == kind)
+        out[kind] = {"flights": n, "sim_min": sim / 60, "air_min": air / 60, "false_alarms": fa, "crashes": contacts}
+        print(f"  {kind:<22} {n} flights, {sim / 60:.1f} simulated min ({air / 60:.1f} airborne), detector on in "
+              f"{on}: false alarms {fa}; crashes {contacts}")
+    return out
 
 
-def bench_p4(seeds: int, out_dir: str, workers: int, *, bias: bool = False, baseline: bool = False) -> None:
+def bench_p4(seeds: int, out_dir: str, workers: int, *, bias: bool = False, baseline: bool = False,
+             level_baseline: bool = False, speeds: tuple[float, ...] | None = None,
+             first_seed: int = 101) -> dict[str, dict[float, list[float]]]:
     """Part 4: |v(2 s)| per speed over ``seeds`` seeds (first seed 101: not the tests' seeds), the share within
     half the thesis' mean, the signed along-track residual over v0 (over-braking < 0) and, from 8 m/s, the
     kinetic energy at the first ground contact (truth of the last physics step before it). ``bias``: the
     scenario IMU bias (constant + random walk, `P4_GYRO_BIAS_IMU`); ``baseline``: the same flights with the
-    thesis' drag-free lateral estimator (``lateral_drag = false``) in the same run."""
+    thesis' drag-free lateral estimator (``lateral_drag = false``) in the same run; ``level_baseline``: the same
+    flights without the EKF's level/velocity offset calibration (``flight_calibration = false``). Returns
+    {variant: {v0: [|v(2 s)| per seed]}}."""
     from failsafe_jobs import P4_BOUNDS_M_S, P4_GYRO_BIAS_IMU, ke_ratio_at_contact, p4_residual_speed, p4_seed_jobs
 
     from companion.runtime.flightlog import load_log
 
-    seed_list = tuple(range(101, 101 + seeds))
+    seed_list = tuple(range(first_seed, first_seed + seeds))
     imu = P4_GYRO_BIAS_IMU if bias else None
-    variants = [("drag term", True)] + ([("thesis, no drag", False)] if baseline else [])
-    for label, drag in variants:
-        jobs = p4_seed_jobs(seed_list, imu=imu, fs={"lateral_drag": drag})
-        sub = Path(out_dir) / ("drag" if drag else "nodrag")
+    speeds = speeds if speeds is not None else (*P4_BOUNDS_M_S, 8.0)
+    variants = [("drag term, level calibration", {"lateral_drag": True, "flight_calibration": True})]
+    if level_baseline:
+        variants.append(("drag term, no level calibration", {"lateral_drag": True, "flight_calibration": False}))
+    if baseline:
+        variants.append(("thesis, no drag, no level calibration", {"lateral_drag": False,
+                                                                    "flight_calibration": False}))
+    results: dict[str, dict[float, list[float]]] = {}
+    for k, (label, fs) in enumerate(variants):
+        jobs = p4_seed_jobs(seed_list, imu=imu, fs=fs, speeds=speeds)
+        sub = Path(out_dir) / f"variant{k}"
         sub.mkdir(exist_ok=True)
         done = run_jobs_timed(jobs, str(sub), workers)
         print(f"  {label}" + (" (gyro bias: constant + random walk)" if bias else ""))
-        for v0 in (*P4_BOUNDS_M_S, 8.0):
-            speeds, along, ke = [], [], []
+        res = results[label] = {}
+        for v0 in speeds:
+            resid, along, ke = [], [], []
             for s in seed_list:
                 path, info = done[f"p4s_v{int(v0)}_s{s}"]
                 log = load_log(path)
-                speeds.append(p4_residual_speed(log, info))
+                resid.append(p4_residual_speed(log, info))
                 eh = next(e for e in info["failsafe"]["timeline"] if e["to"] == "emergency_hover")["t_us"]
                 i = min(int(np.searchsorted(log.truth_t_us, eh + 2_000_000)), log.truth_t_us.size - 1)
                 along.append(float(log.truth_vel_m_s[i, 0]))
                 if v0 >= 8.0:  # the thesis criterion is for 8 m/s only (below, the descent dominates)
                     ke.append(ke_ratio_at_contact(info))
+            res[v0] = resid
             bound = P4_BOUNDS_M_S.get(v0)
-            line = f"    v0 {v0:3.0f} m/s: |v(2 s)| mean {np.mean(speeds):.2f}  max {max(speeds):.2f} m/s"
+            line = f"    v0 {v0:3.0f} m/s: |v(2 s)| mean {np.mean(resid):.2f}  max {max(resid):.2f} m/s"
             if bound is not None:
                 half = 0.5 * bound
-                share = sum(v <= half for v in speeds) / len(speeds)
+                share = sum(v <= half for v in resid) / len(resid)
                 line += (f"   thesis mean {bound:.1f}; <= half ({half:.2f}) in {100 * share:.0f} % of "
-                         f"{len(speeds)}; along-track v / v0 mean {np.mean(along) / v0:+.2f}" if v0 > 0 else
-                         f"   thesis mean {bound:.1f}; <= half ({half:.2f}) in {100 * share:.0f} % of {len(speeds)}")
+                         f"{len(resid)}; along-track v / v0 mean {np.mean(along) / v0:+.2f}" if v0 > 0 else
+                         f"   thesis mean {bound:.1f}; <= half ({half:.2f}) in {100 * share:.0f} % of {len(resid)}")
             if ke:
                 line += f";  KE at contact: mean {100 * np.nanmean(ke):.1f} %, max {100 * np.nanmax(ke):.1f} %"
             print(line)
+            print("      per seed: " + " ".join(f"{v:.2f}" for v in resid))
+    return results
 
 
 def run_jobs_timed(jobs, out_dir: str, workers: int) -> dict:  # noqa: ANN001
@@ -309,12 +367,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-closed-loop-cost", action="store_true", help="skip part 2")
     ap.add_argument("--p6imu-runs", type=int, default=0,
                     help="part 5: seeded single-loss runs at the P6 IMU noise, GLR detector (default 0: skip)")
+    ap.add_argument("--p6imu-height", type=float, default=1.0,
+                    help="part 5: hover height, 1 (failsafe_hover_p6_imu_1m, default) or 2 m")
+    ap.add_argument("--p6imu-replay-gains", type=str, default="",
+                    help="part 5: also replay the GLR on the recorded inputs with these min_gain values, e.g. 0.5,0.3")
     ap.add_argument("--fault-free-min", type=float, default=0.0,
                     help="part 6: simulated minutes of fault-free flight at the P6 noise (default 0: skip)")
     ap.add_argument("--p4-seeds", type=int, default=0, help="part 4: seeds per speed (default 0: skip)")
     ap.add_argument("--p4-bias", action="store_true", help="part 4: with the scenario gyro bias model")
     ap.add_argument("--p4-baseline", action="store_true",
                     help="part 4: also the thesis' drag-free lateral estimator, same seeds (the baseline)")
+    ap.add_argument("--p4-level-baseline", action="store_true",
+                    help="part 4: also without the EKF level/velocity offset calibration, same seeds")
+    ap.add_argument("--p4-speeds", type=str, default="",
+                    help="part 4: comma-separated v0 subset in m/s (default 0,1,2,4,8)")
+    ap.add_argument("--p4-first-seed", type=int, default=101, help="part 4: first seed (default 101)")
     args = ap.parse_args(argv)
 
     print("1. FailsafeTask cost per call (stand-in runtime, best of 3; baseline: the cores' calls alone)")
@@ -368,22 +435,20 @@ def main(argv: list[str] | None = None) -> int:
                   f"worst {d[-1]:.2f} m")
         if args.p6imu_runs > 0:
             print(f"\n5. propeller-loss detection over {args.p6imu_runs} seeded closed-loop runs at the P6 IMU "
-                  "noise (P3 hover at 2 m, GLR detector at every sample)")
-            rows = bench_detection(args.p6imu_runs, args.seed, tmp, args.workers, p6imu=True)
-            lat = sorted(r["latency_ms"] for r in rows if r["correct"])
-            print(f"  detected, correct rotor, once: {sum(r['correct'] for r in rows)}/{len(rows)}; relaxed "
-                  f"hover {sum(r['relaxed'] for r in rows)}/{len(rows)}; ground contacts "
-                  f"{sum(r['contact'] for r in rows)}")
-            if lat:
-                print(f"  latency ms: min {lat[0]:.1f}  median {statistics.median(lat):.1f}  "
-                      f"p95 {lat[int(0.95 * (len(lat) - 1))]:.1f}  max {lat[-1]:.1f}")
+                  f"noise (P3 hover at {args.p6imu_height:g} m, GLR detector at every sample)")
+            gains = tuple(float(x) for x in args.p6imu_replay_gains.split(",")) if args.p6imu_replay_gains else ()
+            rows = bench_detection(args.p6imu_runs, args.seed, tmp, args.workers, p6imu=True,
+                                   height_m=args.p6imu_height, replay_gains=gains)
+            print_p6imu_rows(rows)
         if args.fault_free_min > 0:
             print(f"\n6. fault-free flight at the P6 IMU noise, {args.fault_free_min:g} simulated min in all")
             bench_fault_free(args.fault_free_min, tmp, args.workers)
         if args.p4_seeds > 0:
             print(f"\n4. [P4] straight flight, UWB cut at x = 0, {args.p4_seeds} seeds per speed "
                   "(P6 vehicle)")
-            bench_p4(args.p4_seeds, tmp, args.workers, bias=args.p4_bias, baseline=args.p4_baseline)
+            speeds = tuple(float(x) for x in args.p4_speeds.split(",")) if args.p4_speeds else None
+            bench_p4(args.p4_seeds, tmp, args.workers, bias=args.p4_bias, baseline=args.p4_baseline,
+                     level_baseline=args.p4_level_baseline, speeds=speeds, first_seed=args.p4_first_seed)
     return 0
 
 

@@ -28,6 +28,7 @@ optional; the runtime's own loader ignores it)::
     calibration_s = 2.0           # gyro-bias calibration at rest before arming ([P4] §5.2), s
     descent_height = "dead_reckoned"  # crash-landing height: "dead_reckoned" (EKF) | "last_update" ([P4])
     lateral_drag = true           # the [P4] lateral estimator models the vehicle's rotor drag (false: the thesis)
+    flight_calibration = true     # the EKF updates lose their level/velocity offsets; the gyro bias refined in flight
     airframe = "hummingbird"      # preset of companion.failsafe.params (the P3 Hummingbird) ...
     mass_kg = 0.5                 # ... with these overrides (any MulticopterParams number field)
 
@@ -81,6 +82,13 @@ DETECTOR_DEFAULTS = PropellerLossParams()
 #: The "glr" detector is validated up to twice the P6 IMU noise ((6.24)/(6.25), 1 σ per sample).
 GLR_MAX_GYRO_NOISE_RAD_S = (0.2, 0.2, 1.0)
 GLR_MAX_ACCEL_NOISE_M_S2 = (6.0, 6.0, 18.0)
+#: The runtime's GLR gain window starts at 0.3 (the core's default 0.5): in the closed loop PX4's rate loop
+#: answers a loss within the detection window, so the residual ramps slower than the open-loop signature
+#: (fitted gain 0.56 -> 0.43 -> 0.21 over the first 10-30 ms of a loss at the P6 noise). Measured on 10 seeded
+#: losses from 1 m (bench part 5, the GLR replayed on the recorded inputs): 0.5 missed 4 (then a wrong rotor
+#: 0.5-0.6 s later, the vehicle lost), 0.3 named the lost rotor in all 10 within 11 ms; the largest
+#: statistic before any loss with the gain in the window was 13.7 against the threshold 22.3 either way.
+GLR_MIN_GAIN = 0.3
 
 _PRESETS = {"hummingbird": hummingbird}
 _AIRFRAME_NUMBERS = ("mass_kg", "rotor_inertia_zz_kg_m2", "kappa_f_N_s2", "kappa_tau_N_m_s2", "thrust_min_N",
@@ -120,6 +128,12 @@ class FailsafeConfig:
         descent then also ends at touchdown (estimated height within ``touchdown_margin_m`` of the floor).
     lateral_drag : bool — the [P4] lateral speed estimate models the vehicle's horizontal rotor drag (κ⊥ of the
         runtime's vehicle, [P6] (6.5)); false = the thesis' drag-free (4.20).
+    flight_calibration : bool — in normal flight (calibration.py): the EKF updates' roll and pitch lose the
+        offset measured in stationary hover and their velocity the offset from the EKF's own position rate
+        (`HoverLevelCalibrator`: the EKF has no gyro-bias state and settles tilted with a biased gyro; calm air
+        assumed, a real hover tilt above 0.1 rad is rejected), and the [P4] estimator's gyro bias is the mean gyro
+        minus the EKF attitude's mean body rate (`FlightGyroBiasEstimator`); false = the EKF's values as they are
+        and the at-rest calibration.
     airframe : MulticopterParams — the model of the detector and of the relaxed hover (the launcher builds it
         from the simulated airframe; on a real vehicle from the preset and overrides).
     thrust_full_N : float | None — total thrust at SET_ATTITUDE_TARGET thrust = 1, N (None: N · thrust_max_N,
@@ -153,6 +167,7 @@ class FailsafeConfig:
     calibration_s: float = 2.0
     descent_height: str = "dead_reckoned"
     lateral_drag: bool = True
+    flight_calibration: bool = True
     airframe: MulticopterParams = field(default_factory=hummingbird)
     thrust_full_N: float | None = None
     pwm_min_us: int = 1000
@@ -163,7 +178,7 @@ class FailsafeConfig:
     emergency: EmergencyParams = field(default_factory=EmergencyParams)
     relaxed: RelaxedHoverParams = field(default_factory=RelaxedHoverParams)
     detector: PropellerLossParams = field(default_factory=lambda: DETECTOR_DEFAULTS)
-    glr: GlrDetectorParams = field(default_factory=GlrDetectorParams)
+    glr: GlrDetectorParams = field(default_factory=lambda: GlrDetectorParams(min_gain=GLR_MIN_GAIN))
 
     def __post_init__(self) -> None:
         w = "failsafe."
@@ -233,6 +248,7 @@ class FailsafeConfig:
                 "ground_action": self.ground_action.value, "propeller_loss": self.propeller_loss,
                 "relaxed_hover": self.relaxed_hover, "calibration_s": self.calibration_s,
                 "descent_height": self.descent_height, "lateral_drag": self.lateral_drag,
+                "flight_calibration": self.flight_calibration,
                 "airframe": {"name": af.name, "mass_kg": af.mass_kg, "n_rotors": af.n_rotors,
                              "thrust_max_N": af.thrust_max_N}, "full_thrust_N": self.full_thrust_N}
 
@@ -259,7 +275,7 @@ def failsafe_config_from_mapping(doc: Mapping[str, Any], *, base: FailsafeConfig
     for k in ("imu_gyro_noise_rad_s", "imu_accel_noise_m_s2"):
         if k in kw and isinstance(kw[k], list):
             kw[k] = tuple(kw[k])
-    for k in ("enabled", "propeller_loss", "lateral_drag"):
+    for k in ("enabled", "propeller_loss", "lateral_drag", "flight_calibration"):
         if k in kw and not isinstance(kw[k], bool):
             raise ConfigError(f"{where}.{k} = {kw[k]!r}: expected true or false")
     for k in ("pwm_min_us", "pwm_max_us"):

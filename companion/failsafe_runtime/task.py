@@ -79,7 +79,11 @@ from companion.failsafe.propeller_loss import GlrPropellerLossDetector
 from companion.failsafe.supervisor import SupervisorActions
 from companion.failsafe.tables import FailureCase
 from companion.failsafe_runtime.actuators import ActuatorTap, MotorModel
-from companion.failsafe_runtime.calibration import HoverThrustCalibrator
+from companion.failsafe_runtime.calibration import (
+    FlightGyroBiasEstimator,
+    HoverLevelCalibrator,
+    HoverThrustCalibrator,
+)
 from companion.failsafe_runtime.config import (
     GLR_MAX_ACCEL_NOISE_M_S2,
     GLR_MAX_GYRO_NOISE_RAD_S,
@@ -177,6 +181,8 @@ class FailsafeTask:
         self.lateral = self.cores.lateral_estimator(self._lat_params)
         self.calibrator = GyroBiasCalibrator()
         self.thrust_cal = HoverThrustCalibrator(cfg.airframe)
+        self.level_cal = HoverLevelCalibrator(gravity_m_s2=af.gravity_m_s2)  # the EKF's level offset
+        self.flight_bias = FlightGyroBiasEstimator()  # the gyro bias refined in flight
         self._imu_sq = np.zeros(6)  # Σ gyro², Σ accel² at rest (the detector's noise check)
         self._imu_sum = np.zeros(6)
         self.imu_noise: tuple[float, ...] | None = None  # σ gyro (3), accel (3) at rest
@@ -262,6 +268,7 @@ class FailsafeTask:
         self._vertical_drag_1_s = max(0.0, -settings.kappa_par * speed_sum / af.mass_kg)
         # the [P4] estimator's horizontal drag rate at hover (the vehicle's κ⊥ of (6.5)): a = κ⊥ θ̇Σ v / m
         drag = max(0.0, -float(getattr(settings, "kappa_perp", 0.0)) * speed_sum / af.mass_kg)
+        self.level_cal.drag_1_s = drag
         if self.cfg.lateral_drag and drag != self._lat_params.drag_1_s:
             self._lat_params = replace(self._lat_params, drag_1_s=drag)
             self.lateral = self.cores.lateral_estimator(self._lat_params, self.lateral.bias_rad_s)
@@ -362,6 +369,7 @@ class FailsafeTask:
         """Every IMU sample (`companion.link.ImuSample`) and the ESC sample pushed with it (or None)."""
         t0 = time.perf_counter_ns()
         cfg = self.cfg
+        self.flight_bias.add_gyro(s.gyro_flu_rad_s)
         if not self._calibrated and not self._armed:
             if self.calibrator.samples < cfg.calibration_s * self._imu_hz and not self._airborne:
                 g = np.asarray(s.gyro_flu_rad_s)
@@ -629,7 +637,20 @@ class FailsafeTask:
 
     # ------------------------------------------------------------------------------- [P4] estimator
     def _apply_update(self, e: Any, now_us: int, ground_z: float) -> None:
-        upd = OffboardUpdate.from_world(e.vel_W_m_s, quat_to_matrix(e.q_WB), float(e.pos_W_m[2]) - ground_z)
+        R_WB = quat_to_matrix(e.q_WB)
+        upd = OffboardUpdate.from_world(e.vel_W_m_s, R_WB, float(e.pos_W_m[2]) - ground_z)
+        if self.cfg.flight_calibration:  # level/velocity offsets and the gyro bias in normal flight (calibration.py)
+            le, since = self.lateral.estimate, self._airborne_since_us
+            flying = self._airborne and since is not None and (
+                self.actions is None or self.actions.controller is Controller.NORMAL)
+            still = flying and now_us - since > 3_000_000 \
+                and math.hypot(upd.velocity_x_m_s, upd.velocity_y_m_s) < self.level_cal.max_speed_m_s \
+                and math.hypot(le.roll_rate_rad_s, le.pitch_rate_rad_s) < self.level_cal.max_rate_rad_s
+            self.level_cal.add(now_us * 1e-6, upd, (float(e.pos_W_m[0]), float(e.pos_W_m[1])), stationary=still,
+                               flying=flying)
+            upd = self.level_cal.corrected(upd)
+            if self.flight_bias.add_attitude(e.t_us * 1e-6, R_WB, flying):
+                self.lateral.set_bias(self.flight_bias.bias_rad_s)  # type: ignore[arg-type]
         if not self._updated_once:
             self.lateral.reset(upd)
             self._updated_once = True
@@ -843,6 +864,10 @@ class FailsafeTask:
                 "bias_rad_s": self._bias.tolist(), "calibration_samples": self.calibrator.samples,
                 "imu_noise_at_rest": self.imu_noise, "detector_on": self.detector is not None,
                 "thrust_factors": self.thrust_cal.gamma.tolist(), "thrust_windows": self.thrust_cal.windows,
+                "level_offset_rad": list(self.level_cal.offset_rad), "level_windows": self.level_cal.windows,
+                "velocity_offset_m_s": list(self.level_cal.velocity_offset_m_s),
+                "flight_gyro_bias_rad_s": None if self.flight_bias.bias_rad_s is None
+                else self.flight_bias.bias_rad_s.tolist(),
                 "queue_drops": self._queue_drops, "late": {"ticks": self.late_ticks, "episodes": self.late_episodes,
                                                            "max_imu_backlog_s": self.max_backlog_s},
                 "cost": self.cost.summary()}

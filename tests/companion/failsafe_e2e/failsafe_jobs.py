@@ -12,6 +12,7 @@ pattern_legs``) in its own worker process.
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +29,7 @@ HEIGHT_M = 2.0          # flight height of every job
 HOVER_CUT_S = 13.0      # v0 = 0: the cut, during the hover at the cut point
 P3_FAIL_S = 12.0        # the propeller loss, hovering at 2 m since ~10.9 s
 P6_IMU_HOVER = "failsafe_hover_p6_imu"  # the P3 hover at the P6 thesis IMU noise
+P6_IMU_HOVER_1M = "failsafe_hover_p6_imu_1m"  # the same at 1 m
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,7 @@ class Job:
     max_sim_s: float = 40.0
     fs: dict[str, Any] = field(default_factory=dict)              # FailsafeConfig overrides
     imu: dict[str, Any] = field(default_factory=dict)             # scenario [imu] overrides (bias model)
+    record_detector: bool = False     # return the detector's inputs (info["detector_record"]) for offline replay
 
 
 from companion.failsafe import EmergencyParams  # noqa: E402
@@ -115,6 +118,98 @@ SLOW_JOBS = (
 )
 
 
+def loss_jobs(runs: int, seed: int = 6, *, p6imu: bool = True, height_m: float = 1.0,
+              record_detector: bool = False) -> tuple[Job, ...]:
+    """Seeded propeller-loss runs (a random rotor, or with the vibration-damped IMU also an opposing pair, lost at
+    a random instant in [11.5, 12.5] s, a random scenario seed), from one generator: the same ``(runs, seed)``
+    gives the same runs, and a longer list starts with the shorter one. ``p6imu``: the P3 hover at the P6 IMU
+    noise with the default GLR detector at ``height_m`` (1 m: `failsafe_hover_p6_imu_1m`; 2 m), flown 6.5 s past
+    the loss (the hover point is checked from 5 s after it); else the vibration-damped P3 hover at 2 m with the
+    signature-match detector, 4 s past the loss."""
+    rng = np.random.default_rng(seed)
+    cases = [(1,), (2,), (3,), (4,)] if p6imu else [(1,), (2,), (3,), (4,), (1, 3), (2, 4)]
+    kind = (P6_IMU_HOVER_1M if height_m < 1.5 else P6_IMU_HOVER) if p6imu else "hover_p3"
+    jobs = []
+    for k in range(runs):
+        rotors = cases[int(rng.integers(len(cases)))]
+        t_fail = round(float(rng.uniform(11.5, 12.5)), 3)
+        jobs.append(Job(f"det_{k:03d}", kind, rotors=rotors, fail_s=t_fail, seed=int(rng.integers(1, 10_000)),
+                        max_sim_s=t_fail + (6.5 if p6imu else 4.0), fs={} if p6imu else {"detector_kind": "residual"},
+                        record_detector=record_detector))
+    return tuple(jobs)
+
+
+def loss_row(job: Job, log: Any, info: dict[str, Any]) -> dict[str, Any]:
+    """One loss run's figures: latency of the first detection (inf: none), whether it named the lost rotor(s) and
+    was the only one, altitude lost, the lowest truth height, ground contact after the loss, relaxed hover
+    entered, and the largest 3-D distance to the failure point from 5 s after the loss (``back_m``)."""
+    fs = info["failsafe"]
+    t_fail = info["fail_us"]
+    dets = fs["detections"]
+    first = dets[0] if dets else None
+    t = log.truth_t_us
+    z = log.truth_pos_m[:, 2]
+    after = t >= t_fail
+    late = t >= t_fail + 5_000_000
+    back = float(np.linalg.norm(log.truth_pos_m[late] - np.array(info["fail_state"]), axis=1).max()) \
+        if late.any() else float("nan")
+    return {"rotors": job.rotors, "seed": job.seed, "fail_s": job.fail_s, "detections": dets,
+            "latency_ms": (first["t_us"] - t_fail) / 1e3 if first else float("inf"),
+            "correct": bool(first) and frozenset(first["propellers"]) == frozenset(r - 1 for r in job.rotors)
+            and len(dets) == 1,
+            "altitude_lost_m": float(info["fail_state"][2]) - float(z[after].min()), "min_z_m": float(z[after].min()),
+            "contact": any(c[0] > t_fail for c in info["contacts"]), "back_m": back,
+            "relaxed": any(e["to"] == "relaxed_hover" for e in fs["timeline"])}
+
+
+def replay_glr(record: list[tuple[Any, ...]], cfg: Any, *, min_gain: float, until_us: int | None = None,
+               loss_us: int | None = None) -> dict[str, Any]:
+    """The runtime's GLR detector (as `FailsafeTask.attach` builds it from ``cfg``, with ``min_gain``) replayed on a
+    flight's recorded detector inputs up to ``until_us``: the first detection (time, rotors) and the largest
+    statistic before ``loss_us`` among the decisions the gain window would pass (the false-alarm margin). Exact up
+    to the flight's own first detection (the closed loop is the same until the failsafe reacts)."""
+    from dataclasses import replace
+
+    from companion.failsafe.propeller_loss import GlrPropellerLossDetector
+
+    gp = replace(cfg.glr, gyro_sigma_rad_s=tuple(map(float, cfg.imu_gyro_noise_rad_s)),
+                 accel_sigma_m_s2=tuple(map(float, cfg.imu_accel_noise_m_s2)), design_rate_hz=1000.0,
+                 min_gain=float(min_gain))
+    det = GlrPropellerLossDetector(cfg.airframe, gp, cfg.detector)
+    seen: dict[str, Any] = {}
+    test = det._test  # noqa: SLF001 - the statistic and fitted gain of each step, read only
+
+    def spy(*a: Any) -> Any:
+        seen["r"] = r = test(*a)
+        return r
+
+    det._test = spy  # type: ignore[method-assign]  # noqa: SLF001
+    prev, first, margin = None, None, 0.0
+    for t, g, a, cmd, esc, air in record:
+        if until_us is not None and t > until_us:
+            break
+        dt = (t - prev) * 1e-6 if prev is not None else 1e-3
+        prev = t
+        seen.pop("r", None)
+        out = det.step(np.array(g), np.array(a), np.array(cmd), dt,
+                       esc_speed_rad_s=None if esc is None else np.array(esc), airborne=air)
+        r = seen.get("r")
+        if (loss_us is None or t < loss_us) and r is not None and gp.min_gain <= r[2] <= gp.max_gain \
+                and det._armed_s >= gp.rearm_s:  # noqa: SLF001
+            margin = max(margin, float(r[1]))
+        if out.detected_now and first is None:
+            first = (int(t), sorted(out.detected_now))
+    return {"first": first, "max_before_loss": margin, "threshold": det.threshold}
+
+
+def fault_free_jobs(minutes: float) -> tuple[Job, ...]:
+    """Fault-free 60 s flights at the P6 IMU noise with the GLR on, half the simulated time each: the P3 hover at
+    2 m and the P6 fast rectangle (seeds 100, 101, ...); every detection is a false alarm."""
+    n = max(1, math.ceil(minutes / 2.0))
+    return tuple(Job(f"ff_{kind}_{k}", kind, seed=100 + k, max_sim_s=60.0)
+                 for kind in (P6_IMU_HOVER, "fast_rectangle") for k in range(n))
+
+
 def spin_about_n(log: Any, failed: frozenset[int], t0_s: float, t1_s: float) -> float:
     """Mean body rate about the hover solution's thrust direction n, from the true attitude, rad/s."""
     from scipy.spatial.transform import Rotation
@@ -178,7 +273,7 @@ def run_job(job: Job, out_dir: str) -> tuple[str, dict[str, Any]]:
     base = replace(base, companion=replace(base.companion, telemetry=False,
                                            failsafe_hz=fcfg.rate_hz if job.failsafe else 50.0))
     cfg = runtime_config_for(scenario, base, hover_s=job.max_sim_s)
-    hook = FailsafeTask(fcfg) if job.failsafe else None
+    hook = FailsafeTask(fcfg, record_detector=job.record_detector) if job.failsafe else None
     info: dict[str, Any] = {"cut_us": None, "fail_us": None, "contacts": [], "cut_state": None,
                             "contact_vel": None}
     state: dict[str, Any] = {"n_ev": 0, "next_hb_us": None, "prev_v": None}
@@ -233,6 +328,7 @@ def run_job(job: Job, out_dir: str) -> tuple[str, dict[str, Any]]:
         "events": rep.events, "wall_s": res.wall_s, "sim_s": res.sim_s,
         "mass_kg": float(scenario.vehicle.mass_kg),
         "failsafe": hook.report() if hook is not None else None,
+        "detector_record": hook.detector_record if hook is not None else None,
         "sched": {s.name: {"rate_hz": s.rate_hz, "missed": s.missed, "exec_p50_us": s.exec_p50_us}
                   for s in rep.scheduler},
     })

@@ -57,7 +57,10 @@ def test_uwb_cut_in_straight_flight_brakes_within_the_thesis_bound_then_lands_an
     speed = math.hypot(v2[0], v2[1])
     assert speed <= P4_BOUNDS_M_S[v0], f"|v(2 s)| = {speed:.2f} m/s from {v0} m/s"
     if v0 >= 2.0:
-        assert v2[0] < 0.0  # the documented overshoot: the final velocity opposes v0 (less with the drag term)
+        # not still moving along v0. This was `v2[0] < 0.0`, the documented over-braking (about −0.23 v0 without
+        # the drag term); with the drag term and the flight calibration the along-track residual is ≈ 0 (seed 1:
+        # +0.006 m/s from 2 m/s, −0.068 from 4 m/s) and its sign is noise
+        assert v2[0] < 0.05 * v0
     # motors off: the kill, then PX4 disarmed on the floor; the crash landing ended near the floor
     assert any(n["kind"] == "kill" for n in info["failsafe"]["notes"])
     assert info["phase"] == "landed"
