@@ -214,14 +214,18 @@ def bench_detection(runs: int, seed: int, out_dir: str, workers: int, *, p6imu: 
         assert isinstance(cfg, FailsafeConfig)
         print(f"  GLR replayed on the recorded inputs (runtime min_gain {cfg.glr.min_gain:g}):")
         for mg in replay_gains:
-            lat, ok, margin, h = [], 0, 0.0, 0.0
+            lat, ok, margin, h, unknown = [], 0, 0.0, 0.0, 0
             for job, row in zip(jobs, rows, strict=True):
                 info = done[job.name][1]
                 first_us = row["detections"][0]["t_us"] if row["detections"] else None
                 r = replay_glr(info["detector_record"], cfg, min_gain=mg, until_us=first_us, loss_us=info["fail_us"])
-                if r["first"] is None and first_us is not None:  # not earlier than the flight: the flight's own
-                    r["first"] = (first_us, row["detections"][0]["propellers"])
                 h, margin = r["threshold"], max(margin, r["max_before_loss"])
+                if r["first"] is None and first_us is not None:  # nothing before the flight's own detection: a
+                    if mg <= cfg.glr.min_gain:  # looser window decides there too; a stricter one is unknown after it
+                        r["first"] = (first_us, row["detections"][0]["propellers"])
+                    else:
+                        unknown += 1
+                        continue
                 if r["first"] is None:
                     lat.append(math.inf)
                     continue
@@ -229,6 +233,11 @@ def bench_detection(runs: int, seed: int, out_dir: str, workers: int, *, p6imu: 
                 ok += frozenset(r["first"][1]) == frozenset(x - 1 for x in job.rotors)
             lat.sort()
             n = len(lat)
+            if not n:
+                print(f"    min_gain {mg:4.2f}: no detection before the flights' own in any run (undetermined)")
+                continue
+            if unknown:  # a stricter window than the flown one: no detection up to the flight's own, then unknown
+                print(f"    min_gain {mg:4.2f}: {unknown} run(s) undetermined (no detection before the flight's own)")
             print(f"    min_gain {mg:4.2f}: first detection names the lost rotor {ok}/{n}; latency median "
                   f"{statistics.median(lat):.1f} ms, p95 {lat[min(n - 1, math.ceil(0.95 * n) - 1)]:.1f} ms, max "
                   f"{lat[-1]:.1f} ms; largest statistic before any loss {margin:.1f} (threshold {h:.1f})")

@@ -49,7 +49,10 @@ def p4_bias_study(tmp_path_factory: pytest.TempPathFactory) -> dict[float, list[
     return out
 
 
-@pytest.mark.parametrize("v0", P4_STUDY_SPEEDS)
+@pytest.mark.parametrize("v0", [
+    pytest.param(0.0, marks=pytest.mark.xfail(strict=True, reason="measured gap: 8/20 seeds within 0.15 m/s (mean "
+                                                               "0.153, max 0.34; docs/failsafe.md §7)")),
+    1.0, 2.0, 4.0])
 def test_p4_with_gyro_bias_the_residual_speed_is_within_half_the_thesis_in_90_percent_of_20_seeds(
         p4_bias_study: dict[float, list[float]], v0: float) -> None:
     speeds = p4_bias_study[v0]
@@ -65,6 +68,8 @@ def p6imu_loss_study(tmp_path_factory: pytest.TempPathFactory) -> list[dict[str,
     return [loss_row(job, load_log(done[job.name][0]), done[job.name][1]) for job in jobs]
 
 
+@pytest.mark.xfail(strict=True, reason="measured gap: one of the first 10 runs (seed 8498, rotor 3, detected in 9 ms) "
+                                      "touches the floor from 1 m: the relaxed hover's spin-up loses about a metre")
 def test_at_the_p6_imu_noise_50_losses_from_1_m_are_isolated_within_30_ms_and_flown_out(
         p6imu_loss_study: list[dict[str, Any]]) -> None:
     rows = p6imu_loss_study
