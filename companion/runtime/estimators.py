@@ -63,7 +63,8 @@ def estimator_config(cfg: RuntimeConfig) -> EstimatorConfig:
     vehicle = VehicleParams(mass_kg=v.mass_kg, kappa_f_N_s2=v.kappa_f_N_s2, kappa_perp=v.kappa_perp,
                             kappa_par=v.kappa_par, n_rotors=v.n_rotors)
     ekf = ekf_profile(cfg.estimator.profile, mode=Mode(cfg.estimator.mode), vehicle=vehicle,
-                      anchor_bias=cfg.estimator.anchor_bias)
+                      anchor_bias=cfg.estimator.anchor_bias,
+                      anchor_bias_ground_z_m=float(cfg.estimator.anchor_bias_ground_z_m))
     init = InitParams(yaw_prior_rad=cfg.estimator.yaw_prior_rad)
     return EstimatorConfig(ekf=ekf, init=init, anchors_W_m=[a.position_m for a in cfg.anchors])
 
