@@ -360,9 +360,13 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, *, scheduler: str | No
                                             f"({' '.join(str(err).split()) or type(err).__name__})") from None
                 else:
                     n = n_workers or campaign.n_workers or os.cpu_count() or 1
+                    # quiet: no dashboard, and its HTTP server on a free port (two clusters at once would
+                    # warn about 8787); only CRITICAL log lines (a worker's heartbeat failing while the
+                    # cluster shuts down is logged as an ERROR; a run's own failure reaches us as its result)
                     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                            dashboard_address=None, env=dict(_WORKER_ENV),
-                                           silence_logs=40)
+                                           silence_logs=logging.CRITICAL,
+                                           scheduler_kwargs={"dashboard": False, "dashboard_address": ":0"})
                     own.append(cluster)
                     client = Client(cluster)
                 own.insert(0, client)
