@@ -269,7 +269,8 @@ def print_p6imu_rows(rows: list[dict]) -> None:
                   f"{r['contact']}, lowest {r['min_z_m']:.2f} m, back {r['back_m']:.2f} m")
 
 
-def bench_fault_free(minutes: float, out_dir: str, workers: int) -> dict[str, dict[str, float]]:
+def bench_fault_free(minutes: float, out_dir: str, workers: int, first_seed: int = 100
+                     ) -> dict[str, dict[str, float]]:
     """Fault-free flights at the P6 IMU noise with the GLR detector on (`failsafe_jobs.fault_free_jobs`: the P3
     hover at 2 m and the P6 fast rectangle, half the simulated time each, 60 s flights); every detection is a
     false alarm. Airborne time: the truth more than 0.1 m above its start."""
@@ -277,7 +278,7 @@ def bench_fault_free(minutes: float, out_dir: str, workers: int) -> dict[str, di
 
     from companion.runtime.flightlog import load_log
 
-    jobs = fault_free_jobs(minutes)
+    jobs = fault_free_jobs(minutes, first_seed)
     done = run_jobs_timed(jobs, out_dir, workers)
     out = {}
     for kind in (P6_IMU_HOVER, "fast_rectangle"):
@@ -378,6 +379,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="part 5: seeded single-loss runs at the P6 IMU noise, GLR detector (default 0: skip)")
     ap.add_argument("--p6imu-height", type=float, default=1.0,
                     help="part 5: hover height, 1 (failsafe_hover_p6_imu_1m, default) or 2 m")
+    ap.add_argument("--fault-free-first-seed", type=int, default=100,
+                    help="part 6: first scenario seed (default 100; a longer study includes the shorter one)")
     ap.add_argument("--p6imu-replay-gains", type=str, default="",
                     help="part 5: also replay the GLR on the recorded inputs with these min_gain values, e.g. 0.5,0.3")
     ap.add_argument("--fault-free-min", type=float, default=0.0,
@@ -451,7 +454,7 @@ def main(argv: list[str] | None = None) -> int:
             print_p6imu_rows(rows)
         if args.fault_free_min > 0:
             print(f"\n6. fault-free flight at the P6 IMU noise, {args.fault_free_min:g} simulated min in all")
-            bench_fault_free(args.fault_free_min, tmp, args.workers)
+            bench_fault_free(args.fault_free_min, tmp, args.workers, args.fault_free_first_seed)
         if args.p4_seeds > 0:
             print(f"\n4. [P4] straight flight, UWB cut at x = 0, {args.p4_seeds} seeds per speed "
                   "(P6 vehicle)")

@@ -202,11 +202,11 @@ def replay_glr(record: list[tuple[Any, ...]], cfg: Any, *, min_gain: float, unti
     return {"first": first, "max_before_loss": margin, "threshold": det.threshold}
 
 
-def fault_free_jobs(minutes: float) -> tuple[Job, ...]:
+def fault_free_jobs(minutes: float, first_seed: int = 100) -> tuple[Job, ...]:
     """Fault-free 60 s flights at the P6 IMU noise with the GLR on, half the simulated time each: the P3 hover at
-    2 m and the P6 fast rectangle (seeds 100, 101, ...); every detection is a false alarm."""
+    2 m and the P6 fast rectangle (seeds first_seed, first_seed + 1, ...); every detection is a false alarm."""
     n = max(1, math.ceil(minutes / 2.0))
-    return tuple(Job(f"ff_{kind}_{k}", kind, seed=100 + k, max_sim_s=60.0)
+    return tuple(Job(f"ff_{kind}_{k}", kind, seed=first_seed + k, max_sim_s=60.0)
                  for kind in (P6_IMU_HOVER, "fast_rectangle") for k in range(n))
 
 
