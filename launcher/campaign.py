@@ -263,12 +263,12 @@ def _run_one(spec: RunSpec) -> dict[str, Any]:
     cfg = runtime_config_for(scenario, base, hover_s=spec.hover_s, laps=spec.laps)
     kw: dict[str, Any] = {}
     if spec.failsafe:
-        from companion.failsafe_runtime import FailsafeTask
+        from launcher.estimators import failsafe_task
 
         fs = failsafe_config_for(scenario)
         if fs.enabled:
             cfg = replace(cfg, companion=replace(cfg.companion, failsafe_hz=fs.rate_hz))
-            kw["failsafe"] = FailsafeTask(fs)
+            kw["failsafe"] = failsafe_task(fs)  # the cores of [failsafe] implementation (python or c)
     recorder = FlightRecorder()
     res = fly_embedded(scenario, cfg, recorder=recorder, link_cuts_s=spec.link_cuts_s, max_sim_s=spec.max_sim_s,
                        companion_kwargs=kw)

@@ -98,10 +98,10 @@ def fly_for_test(scenario: Any, *, on_sitl_step: Callable[[Any], None] | None = 
     comp = replace(base.companion, telemetry=False)
     hook = None
     if failsafe:
-        from companion.failsafe_runtime import FailsafeTask
+        from launcher.estimators import failsafe_task
 
         fcfg = replace(failsafe_config_for(scenario), **(failsafe_options or {}))
-        hook = FailsafeTask(fcfg)
+        hook = failsafe_task(fcfg)  # the cores of failsafe_options' implementation (python or c)
         comp = replace(comp, failsafe_hz=fcfg.rate_hz)
     cfg = runtime_config_for(scenario, replace(base, companion=comp), hover_s=hover_s, laps=laps)
     pipes: list[InterruptiblePipe] = []
