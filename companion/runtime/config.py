@@ -227,15 +227,16 @@ class EstimatorSettings:
     anchor_bias: bool = False
     #: with ``anchor_bias``: the known height (world z, m) of the vehicle's position while it rests on the ground
     #: before take-off (e.g. 0.0 on the floor the anchors are surveyed from), applied once as a reference that
-    #: removes the vertical bias/position ambiguity; NaN (the default): unknown (docs/estimation.md §4b)
-    anchor_bias_ground_z_m: float = math.nan
+    #: removes the vertical bias/position ambiguity; None (the default, key absent): unknown (docs/estimation.md §4b)
+    anchor_bias_ground_z_m: float | None = None
 
     def __post_init__(self) -> None:
         _bool("estimator.anchor_bias", self.anchor_bias)
-        if not isinstance(self.anchor_bias_ground_z_m, (int, float)) or isinstance(self.anchor_bias_ground_z_m, bool) \
-                or math.isinf(self.anchor_bias_ground_z_m) or abs(self.anchor_bias_ground_z_m) > 1000.0:
-            raise ConfigError(f"estimator.anchor_bias_ground_z_m = {self.anchor_bias_ground_z_m!r}: expected a height "
-                              "in m (|z| <= 1000) or nan (unknown)")
+        z = self.anchor_bias_ground_z_m
+        if z is not None and (not isinstance(z, (int, float)) or isinstance(z, bool) or not math.isfinite(z)
+                              or abs(z) > 1000.0):
+            raise ConfigError(f"estimator.anchor_bias_ground_z_m = {z!r}: expected a height in m (|z| <= 1000); "
+                              "leave it out when the ground height is unknown")
         if self.anchor_bias and self.filter == "ukfa":
             raise ConfigError("estimator.anchor_bias = true: the anchor-bias states need filter = \"ekf\"")
         _choice("estimator.filter", self.filter, ("ekf", "ukfa"))

@@ -64,7 +64,8 @@ def estimator_config(cfg: RuntimeConfig) -> EstimatorConfig:
                             kappa_par=v.kappa_par, n_rotors=v.n_rotors)
     ekf = ekf_profile(cfg.estimator.profile, mode=Mode(cfg.estimator.mode), vehicle=vehicle,
                       anchor_bias=cfg.estimator.anchor_bias,
-                      anchor_bias_ground_z_m=float(cfg.estimator.anchor_bias_ground_z_m))
+                      anchor_bias_ground_z_m=(math.nan if cfg.estimator.anchor_bias_ground_z_m is None
+                                              else float(cfg.estimator.anchor_bias_ground_z_m)))
     init = InitParams(yaw_prior_rad=cfg.estimator.yaw_prior_rad)
     return EstimatorConfig(ekf=ekf, init=init, anchors_W_m=[a.position_m for a in cfg.anchors])
 

@@ -200,6 +200,7 @@ def test_runtime_setting_reaches_the_filter_and_bad_values_are_refused(tmp_path)
     assert estimator_config(load_config(good)).ekf.anchor_bias_ground_z_m == 0.25
     for text in ("[estimator]\nanchor_bias = 1\n", '[estimator]\nanchor_bias = true\nfilter = "ukfa"\n',
                  "[estimator]\nanchor_bias_ground_z_m = inf\n", '[estimator]\nanchor_bias_ground_z_m = "floor"\n',
+                 "[estimator]\nanchor_bias_ground_z_m = nan\n",
                  "[estimator]\nanchor_bias_ground_z_m = 5000.0\n"):
         bad = tmp_path / "bad.toml"
         bad.write_text(text)

@@ -152,7 +152,10 @@ def test_the_telemetry_publisher_opens_and_closes_its_zenoh_session_without_leav
         asyncio.run(cycle(free_port(socket.SOCK_STREAM)))
         now = set(threading.enumerate())
         ours = {t for t in now - baseline if not isinstance(t, threading._DummyThread)}  # type: ignore[attr-defined]
-        assert not ours, f"Python threads left behind: {[t.name for t in ours]}"
-        foreign |= {t.name for t in now - baseline}
+        for t in ours:  # zenoh's callback thread ("pyo3-closure") may still be returning from the closed session
+            t.join(timeout=2.0)
+        ours = {t for t in ours if t.is_alive()}
+        assert not ours, f"Python threads left behind (alive 2 s after close): {[t.name for t in ours]}"
+        foreign |= {t.name for t in set(threading.enumerate()) - baseline}  # after the joins above
     # zenoh's own (Rust) runtime threads are not Python threads: none of them may show up here either
     assert not foreign, f"foreign threads registered with Python: {sorted(foreign)}"
