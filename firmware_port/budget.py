@@ -394,6 +394,14 @@ def build_fs_harness(out: Path, flags: tuple[str, ...] = S.HOST_FLAGS) -> Path:
     return _build_harness(flags, out, S.FS_SOURCES, FS_HARNESS)
 
 
+def _cpu_load(m: Measurement, prefix: str, per: str, instructions: int, rate_hz: float) -> None:
+    """``<prefix>_us_per_<per>``, ``<prefix>_cpu_load_pct`` and its pessimistic twin from an instruction count
+    per call at ``rate_hz`` calls per second on the MCU."""
+    m.info[f"{prefix}_us_per_{per}"] = instructions * CPI_ASSUMED / MCU_HZ * 1e6
+    m.info[f"{prefix}_cpu_load_pct"] = 100.0 * instructions * rate_hz * CPI_ASSUMED / MCU_HZ
+    m.info[f"{prefix}_cpu_load_pessimistic_pct"] = m.info[f"{prefix}_cpu_load_pct"] / CPI_ASSUMED * CPI_PESSIMISTIC
+
+
 def build_rh_harness(out: Path, flags: tuple[str, ...] = S.HOST_FLAGS) -> Path:
     """The relaxed-hover harness (``count N`` / ``time N``)."""
     return _build_harness(flags, out, S.RH_SOURCES, RH_HARNESS)
@@ -403,9 +411,7 @@ def measure_rh_host(m: Measurement, work: Path) -> None:
     """Instructions per [P3] relaxed-hover tick on the proxy build, and its CPU load at 500 Hz."""
     res = _callgrind(build_rh_harness(work / "rh_harness_proxy", PROXY_FLAGS), "", work, _RH_BENCH, RH_N_CALLS)
     m.values["instr_rh_tick"] = math.ceil(res["bench_rh_tick"])
-    m.info["rh_us_per_tick"] = m.values["instr_rh_tick"] * CPI_ASSUMED / MCU_HZ * 1e6
-    m.info["rh_cpu_load_pct"] = 100.0 * m.values["instr_rh_tick"] * RH_TICK_HZ * CPI_ASSUMED / MCU_HZ
-    m.info["rh_cpu_load_pessimistic_pct"] = m.info["rh_cpu_load_pct"] / CPI_ASSUMED * CPI_PESSIMISTIC
+    _cpu_load(m, "rh", "tick", m.values["instr_rh_tick"], RH_TICK_HZ)
 
 
 def measure_rh(work: Path) -> Measurement:
@@ -425,9 +431,7 @@ def measure_glr_host(m: Measurement, work: Path) -> None:
     """Instructions per GLR detector sample on the proxy build, and its CPU load at 1 kHz."""
     res = _callgrind(build_glr_harness(work / "glr_harness_proxy", PROXY_FLAGS), "", work, _GLR_BENCH, GLR_N_CALLS)
     m.values["instr_glr_sample"] = math.ceil(res["bench_glr_sample"])
-    m.info["glr_us_per_sample"] = m.values["instr_glr_sample"] * CPI_ASSUMED / MCU_HZ * 1e6
-    m.info["glr_cpu_load_pct"] = 100.0 * m.values["instr_glr_sample"] * GLR_SAMPLE_HZ * CPI_ASSUMED / MCU_HZ
-    m.info["glr_cpu_load_pessimistic_pct"] = m.info["glr_cpu_load_pct"] / CPI_ASSUMED * CPI_PESSIMISTIC
+    _cpu_load(m, "glr", "sample", m.values["instr_glr_sample"], GLR_SAMPLE_HZ)
 
 
 def measure_glr(work: Path) -> Measurement:
