@@ -84,6 +84,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from sitl.clock import ScaledTimeLoop
+    from sitl.fc.boot import process_age_us
     from sitl.mavlink.transport import SigningFileError, SigningStateFile, px4_sitl_links, read_key_file
     from sitl.runner import SitlInstance, serve_udp
     from sitl.scenario import load_scenario
@@ -108,7 +109,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         raise ConfigError(str(err)) from None
     try:
         instance = SitlInstance(scenario, instance=args.instance, speed_factor=args.speed, signing_key=key,
-                                signing_state=state, setup_signing_links=setup_links, log_dir=args.log_dir)
+                                signing_state=state, setup_signing_links=setup_links, log_dir=args.log_dir,
+                                boot_elapsed_us=round(process_age_us() * args.speed))
     except OSError as err:
         raise ConfigError(f"--log-dir {args.log_dir}: {err.strerror or err}") from None
     for name, value in params.items():

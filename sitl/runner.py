@@ -59,7 +59,10 @@ class SitlInstance:
     def __init__(self, scenario: Scenario, *, instance: int = 0,
                  param_overrides: dict[str, float] | None = None, speed_factor: float = 1.0,
                  signing_key: bytes | None = None, signing_state: SigningStateFile | None = None,
-                 setup_signing_links: tuple[str, ...] = ("gcs",), log_dir: str | Path | None = None) -> None:
+                 setup_signing_links: tuple[str, ...] = ("gcs",), log_dir: str | Path | None = None,
+                 boot_elapsed_us: int = 0) -> None:
+        # boot_elapsed_us: vehicle µs that have passed since the process started when the vehicle clock starts
+        # (a served vehicle: the Python start-up); PX4's boot milestones count from the process start
         self.scenario = scenario
         self.instance = instance
         overrides = dict(scenario.px4.params)
@@ -87,6 +90,8 @@ class SitlInstance:
                                 boot=px4.boot)
         self.stack = FlightStack(scenario.vehicle, self.params, cfg, faults=self._apply_fault,
                                  start_position_m=scenario.initial_position_m, start_yaw_rad=scenario.initial_yaw_rad)
+        if boot_elapsed_us > 0:
+            self.stack.boot = self.stack.boot.elapsed(boot_elapsed_us)
         key = signing_key if signing_key is not None else (
             bytes.fromhex(px4.signing_key_hex) if px4.signing_key_hex else None)
         if signing_state is not None:

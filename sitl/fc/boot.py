@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["BOOT_TIMELINES", "BootTimeline", "boot_timeline"]
+__all__ = ["BOOT_TIMELINES", "BootTimeline", "boot_timeline", "process_age_us"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,6 +41,14 @@ class BootTimeline:
     def home_allowed(self, now_us: int) -> bool:
         return now_us >= self.home_us
 
+    def elapsed(self, elapsed_us: int) -> BootTimeline:
+        """The same milestones for a clock that starts ``elapsed_us`` after the process did: a served vehicle's
+        clock starts after the Python start-up, and PX4's figures count from the process start. Every milestone
+        moves earlier by the start-up, at most by the MAVLink start: a start-up slower than that (a loaded
+        machine) delays the first HEARTBEAT and keeps the gaps between the milestones, as a slow PX4 boot would."""
+        e = min(max(0, int(elapsed_us)), self.mavlink_start_us)
+        return BootTimeline(self.name, self.mavlink_start_us - e, self.home_us - e, self.ready_us - e)
+
 
 BOOT_TIMELINES: dict[str, BootTimeline] = {
     "fast": BootTimeline("fast", 0, 0, 0),
@@ -56,3 +64,19 @@ def boot_timeline(name: str) -> BootTimeline:
         return BOOT_TIMELINES[name]
     except KeyError:
         raise ValueError(f"unknown boot timeline {name!r}: expected one of {', '.join(BOOT_TIMELINES)}") from None
+
+
+def process_age_us() -> int:
+    """How long this process has been running, µs (Linux: /proc/self/stat's start time against /proc/uptime);
+    0 where that is not available."""
+    try:
+        import os
+
+        with open("/proc/self/stat", encoding="ascii") as f:
+            start_ticks = int(f.read().rsplit(")", 1)[1].split()[19])
+        with open("/proc/uptime", encoding="ascii") as f:
+            uptime_s = float(f.read().split()[0])
+        age_s = uptime_s - start_ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return 0
+    return max(0, round(age_s * 1e6)) if age_s < 3600.0 else 0

@@ -90,6 +90,18 @@ def test_the_fast_default_is_ready_at_once_and_the_names_are_checked():
         boot_timeline("slow")
 
 
+def test_a_served_vehicle_counts_the_boot_from_the_process_start():
+    from sitl.fc.boot import process_age_us
+
+    px4 = boot_timeline("px4")
+    quiet = px4.elapsed(700_000)      # 0.7 s of Python start-up: the milestones come 0.7 s earlier on its clock
+    assert (quiet.mavlink_start_us, quiet.home_us, quiet.ready_us) == (700_000, 1_700_000, 3_250_000)
+    slow = px4.elapsed(3_400_000)     # a start-up slower than PX4's first HEARTBEAT: MAVLink at once, gaps kept
+    assert (slow.mavlink_start_us, slow.home_us, slow.ready_us) == (0, 1_000_000, 2_550_000)
+    assert px4.elapsed(-5) == px4 and boot_timeline("fast").elapsed(2_000_000) == boot_timeline("fast")
+    assert 0 < process_age_us() < 3_600_000_000   # this test process's age, from /proc
+
+
 def test_mavsdk_on_the_served_twin_arms_once_health_all_ok_and_is_refused_before():
     """MAVSDK 4.1 against ``uwb-sitl serve --scenario sitl_sih`` at 1x: an ARM right after ``first_autopilot`` is
     refused (ActionError COMMAND_DENIED), ``health_all_ok`` comes once the estimator is ready (PX4: 3.0 s after
