@@ -91,14 +91,17 @@ class WaypointMotion:
     whose target speed is the cruise speed capped by the speed from which it can still brake to ``exit_m_s`` at
     the end (`max_speed_from_distance`). While the vehicle lags the reference by ``err_max_m`` (MPC_XY_ERR_MAX)
     the reference's time runs slower, 1 − lag / err_max, as PX4's time stretch. ``v0_m_s``: the speed along the
-    line at the start (Hold's braking). Same interface as `LineMotion`
+    line at the start (Hold's braking); ``done_m``: how close to the end the reference counts as done. Same interface
+    as `LineMotion`
     (``at``, ``done``); stateful: ``at`` integrates from the previous call in 10 ms steps."""
 
     STEP_US = 10_000
 
     def __init__(self, start_m: Vec3, end_m: Vec3, speed_m_s: float, acc_m_s2: float, jerk_m_s3: float,
-                 t0_us: int, exit_m_s: float = 0.0, err_max_m: float = 0.0, v0_m_s: float = 0.0) -> None:
+                 t0_us: int, exit_m_s: float = 0.0, err_max_m: float = 0.0, v0_m_s: float = 0.0,
+                 done_m: float = WAYPOINT_DONE_M) -> None:
         self.start_m, self.end_m, self.t0_us = start_m, end_m, t0_us
+        self.done_m = done_m
         self.speed_m_s = max(speed_m_s, 1e-3)
         self.acc_m_s2, self.jerk_m_s3 = max(acc_m_s2, 1e-3), max(jerk_m_s3, 1e-3)
         self.exit_m_s = min(max(exit_m_s, 0.0), self.speed_m_s)
@@ -141,4 +144,4 @@ class WaypointMotion:
                 tuple(self.a_m_s2 * ui for ui in self._u))
 
     def done(self, now_us: int) -> bool:  # noqa: ARG002 - LineMotion's interface
-        return self.length_m - self.s_m <= WAYPOINT_DONE_M
+        return self.length_m - self.s_m <= self.done_m

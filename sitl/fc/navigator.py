@@ -38,6 +38,8 @@ __all__ = ["MissionTarget", "NavEvents", "Navigator"]
 
 Vec3 = tuple[float, float, float]
 NAN = math.nan
+#: Hold's braking reference is followed until it is this close to the braking stop point (then the point itself)
+HOLD_DONE_M = 0.005
 
 NAV_WAYPOINT = 16
 NAV_LOITER_UNLIM = 17
@@ -172,7 +174,9 @@ class Navigator:
         p = est.position_m
         stop = (p[0] + d * vx / v, p[1] + d * vy / v, p[2])
         self.hold_m = stop
-        self.motion = WaypointMotion(p, stop, max(P("MPC_XY_CRUISE"), v), acc, jerk, now_us, v0_m_s=v)
+        # followed to its end (PX4's smoothed reference converges onto the point; no step onto it 0.1 m early)
+        self.motion = WaypointMotion(p, stop, max(P("MPC_XY_CRUISE"), v), acc, jerk, now_us, v0_m_s=v,
+                                     done_m=HOLD_DONE_M)
 
     def enter_land(self, est: NavEstimate) -> None:
         self._land_xy = (est.position_m[0], est.position_m[1])

@@ -7,6 +7,10 @@ Figures observed on PX4 v1.16.0 SITL with SIH (MAVSDK 4.1, 1x):
   ``offboard.start()`` (the 1 Hz LOCAL_POSITION_NED series), north position -0.11 m just before the start and
   1.47 m (vx 0.77 m/s) 0.25 s before ``offboard.stop()`` 3.01 s later: 1.76 m flown in offboard;
 - MAVSDK's 4 s of that step, then ``offboard.stop()``: 2.90 m north;
+- the capture's times are wall-clock seconds and PX4's own clock ran at 0.959-0.967 of it (two boots timed on the
+  same machine): the captured 3.01 s between ``start()`` and ``stop()`` are 2.89 s of PX4 time, the 0.75 s after
+  ``stop()`` to the next sample 0.72 s; ``land()`` came 0.51 s (0.49 s PX4 time) after ``stop()``, so that
+  sample (north 2.16 m, vx 0.10 m/s: 0.50 m from the stop) is already in LAND;
 - a 15 m N / 15 m NE / 15 m E mission at 5 m: the first leg peaks at about 3.8 m/s (1 Hz samples: 3.88).
 
 The airframe is SIH's defaults (SIH_MASS, SIH_I*, SIH_T_MAX, SIH_KDV ...; the v1.16 parameter table the emulator
@@ -35,6 +39,9 @@ PX4_VX = {0.8: 0.56, 1.8: 0.72, 2.8: 0.77}  # m/s at s after offboard.start()
 PX4_OFFBOARD_3S_M = 1.47 + 0.77 * 0.25 - (-0.11)  # 1.76 m in the 3.01 s of scenario 1
 PX4_STEP_4S_M = 2.90
 PX4_FIRST_LEG_PEAK_M_S = 3.8
+PX4_CLOCK = 0.96  # PX4 time per wall-clock second in the capture (0.959 and 0.967 measured)
+PX4_STOP_M = 1.47 + 0.77 * 0.25 - (-0.11)  # scenario 1: north of the start at stop() (1.77 m)
+PX4_BRAKE_072_M, PX4_V_072_M_S = 2.16 - (1.47 + 0.77 * 0.25), 0.10  # 0.72 s (PX4 time) after stop(), in LAND
 
 
 # ------------------------------------------------------------------------------------------------ pure parts --
@@ -113,8 +120,12 @@ def _px4_model_step(seconds: float) -> tuple[float, float]:
 
 
 def test_px4s_own_algorithms_put_a_4_s_step_plus_hold_beyond_the_observed_figure():
-    """The model of what PX4 v1.16 computes: 2.68 m at stop() (PX4 observed 2.90 m), 3.41 m once Hold has braked
-    (the integrator that held off the drag carries it past the stop point) — the emulation flies 3.50 m."""
+    """The model of what PX4 v1.16's code computes (read in PositionControl.cpp: the velocity PID whose integrator
+    is neither reset nor preloaded when the flight task changes, tracking anti-windup only in saturation;
+    FlightTaskAuto::activate: the smoothed reference starts at the vehicle's position and velocity with zero
+    acceleration when the previous setpoint (offboard: none) gives none; navigator's calculate_breaking_stop):
+    2.68 m at stop() (PX4 observed 2.90 m), 3.41 m once Hold has braked (the integrator that held off the drag
+    carries it past the stop point) — the emulation flies 3.50 m."""
     at_stop, total = _px4_model_step(4.0)
     assert at_stop == pytest.approx(PX4_STEP_4S_M, rel=0.10)
     assert total == pytest.approx(3.41, abs=0.05) and total > PX4_STEP_4S_M * 1.15
@@ -185,3 +196,47 @@ def test_the_first_mission_leg_peaks_at_px4s_speed_on_sih():
         peak = max(peak, math.hypot(v[0], v[1]))
     assert gcs.stack.nav.mission.index == 1  # waypoint 0 reached
     assert peak == pytest.approx(PX4_FIRST_LEG_PEAK_M_S, rel=0.10)  # 3.90 m/s here
+
+
+def _scenario_1_replica(step_s: float, land_after_s: float | None, sample_s: float) -> tuple[float, float, float]:
+    """Scenario 1 of the capture on PX4's clock: from Hold, ``step_s`` of offboard VelocityNed(1, 0, 0) (setpoints
+    at 20 Hz), ``stop()`` (Hold), ``land()`` after ``land_after_s`` (None: stay in Hold). Returns the distance north
+    at ``stop()``, the distance flown after it and the horizontal speed, both ``sample_s`` after ``stop()``."""
+    gcs = LockstepGcs.for_scenario(SCENARIO, FAST_BOOT)
+    gcs.fly_to_hold()
+    gcs.run(5.0)
+    y0 = gcs.truth()[0][1]
+    gcs.setpoint_velocity(1.0, 0.0, 0.0)
+    gcs.set_mode(6)
+    for k in range(1, round(step_s / 0.01) + 1):
+        gcs.run(0.01)
+        if k % 5 == 0:
+            gcs.setpoint_velocity(1.0, 0.0, 0.0)
+    y_stop = gcs.truth()[0][1]
+    gcs.set_mode(4, 3)
+    if land_after_s is not None:
+        gcs.run(land_after_s)
+        gcs.command(21, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan, link="onboard")  # MAVSDK land()
+        gcs.run(sample_s - land_after_s)
+        assert gcs.stack.cmdr.nav_mode[0] == 4 and gcs.stack.cmdr.nav_mode[1] == 6  # AUTO.LAND
+    else:
+        gcs.run(sample_s)
+    return y_stop - y0, gcs.truth()[0][1] - y_stop, math.hypot(*gcs.truth()[1][:2])
+
+
+def test_scenario_1_on_px4s_clock_flies_px4s_offboard_distance_and_braking_distance():
+    # 2.89 s of PX4 time (the captured 3.01 s): 1.77 m here, 1.77 m on PX4 (the +6 % of the 3-s figure above is the
+    # capture's clock)
+    at_stop, brake, speed = _scenario_1_replica(3.01 * PX4_CLOCK, 0.51 * PX4_CLOCK, 0.75 * PX4_CLOCK)
+    assert at_stop == pytest.approx(PX4_STOP_M, rel=0.03)
+    # 0.72 s after stop(), LAND from 0.49 s: 0.48 m flown since stop() here, 0.50 m on PX4
+    assert brake == pytest.approx(PX4_BRAKE_072_M, abs=0.1)
+    # still 0.38 m/s here (PX4: 0.10 m/s): the integrator that held off the drag keeps pushing (docs/px4_emulation.md)
+    assert speed < 0.45
+
+
+@pytest.mark.xfail(strict=True, reason="not matched: 0.38 m/s 0.72 s after stop() (PX4 0.10 m/s); PX4's "
+                   "PositionControl and FlightTaskAuto as read give the same push from the velocity integrator")
+def test_scenario_1_is_nearly_stopped_072_s_after_stop_as_px4():
+    _, _, speed = _scenario_1_replica(3.01 * PX4_CLOCK, 0.51 * PX4_CLOCK, 0.75 * PX4_CLOCK)
+    assert speed < 0.15
