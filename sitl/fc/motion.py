@@ -92,16 +92,21 @@ class WaypointMotion:
     the end (`max_speed_from_distance`). While the vehicle lags the reference by ``err_max_m`` (MPC_XY_ERR_MAX)
     the reference's time runs slower, 1 − lag / err_max, as PX4's time stretch. ``v0_m_s``: the speed along the
     line at the start (Hold's braking); ``done_m``: how close to the end the reference counts as done. Same interface
-    as `LineMotion`
-    (``at``, ``done``); stateful: ``at`` integrates from the previous call in 10 ms steps."""
+    as `LineMotion` (``at``, ``done``); stateful: ``at`` integrates from the previous call in 10 ms steps.
+
+    ``reversible``: the reference may move backwards along the line — it starts from ``v0_m_s`` and ``a0_m_s2`` of
+    either sign (a reference already moving, e.g. away from the point it must now stop on) and heads back onto the
+    end if it passes it, as PX4's smoothed reference continues from its state when the target changes within the
+    same flight task (Hold → Land: ``FlightTaskAuto`` keeps its ``PositionSmoothing`` state)."""
 
     STEP_US = 10_000
 
     def __init__(self, start_m: Vec3, end_m: Vec3, speed_m_s: float, acc_m_s2: float, jerk_m_s3: float,
                  t0_us: int, exit_m_s: float = 0.0, err_max_m: float = 0.0, v0_m_s: float = 0.0,
-                 done_m: float = WAYPOINT_DONE_M) -> None:
+                 done_m: float = WAYPOINT_DONE_M, a0_m_s2: float = 0.0, reversible: bool = False) -> None:
         self.start_m, self.end_m, self.t0_us = start_m, end_m, t0_us
         self.done_m = done_m
+        self.reversible = reversible
         self.speed_m_s = max(speed_m_s, 1e-3)
         self.acc_m_s2, self.jerk_m_s3 = max(acc_m_s2, 1e-3), max(jerk_m_s3, 1e-3)
         self.exit_m_s = min(max(exit_m_s, 0.0), self.speed_m_s)
@@ -111,10 +116,16 @@ class WaypointMotion:
             if self.length_m > 1e-9 else (0.0, 0.0, 0.0)
         self._t_us = t0_us
         self.s_m = self.a_m_s2 = 0.0
-        self.v_m_s = max(v0_m_s, 0.0) if self.length_m > 1e-9 else 0.0  # along the line (braking onto a point)
+        self.v_m_s = 0.0
+        if self.length_m > 1e-9:  # along the line (braking onto a point)
+            self.v_m_s = v0_m_s if reversible else max(v0_m_s, 0.0)
+            self.a_m_s2 = a0_m_s2 if reversible else 0.0
 
     def _step(self, dt_s: float) -> None:
         rem = self.length_m - self.s_m
+        if self.reversible:
+            self._step_reversible(dt_s, rem)
+            return
         v_t = min(self.speed_m_s, max_speed_from_distance(self.jerk_m_s3, self.acc_m_s2, rem, self.exit_m_s))
         dv = v_t - self.v_m_s
         # the acceleration that reaches v_t with zero acceleration under the jerk limit, then jerk-limited
@@ -126,6 +137,18 @@ class WaypointMotion:
         self.v_m_s = v_new
         if self.s_m >= self.length_m:
             self.v_m_s = self.a_m_s2 = 0.0
+
+    def _step_reversible(self, dt_s: float, rem: float) -> None:
+        """The same jerk-limited law with signed speeds: the target speed points at the end from either side."""
+        v_t = math.copysign(min(self.speed_m_s, max_speed_from_distance(self.jerk_m_s3, self.acc_m_s2, abs(rem),
+                                                                        self.exit_m_s)), rem)
+        dv = v_t - self.v_m_s
+        a_des = math.copysign(min(self.acc_m_s2, math.sqrt(2.0 * self.jerk_m_s3 * abs(dv))), dv)
+        da = self.jerk_m_s3 * dt_s
+        self.a_m_s2 += min(max(a_des - self.a_m_s2, -da), da)
+        v_new = self.v_m_s + self.a_m_s2 * dt_s
+        self.s_m += 0.5 * (self.v_m_s + v_new) * dt_s
+        self.v_m_s = v_new
 
     def at(self, now_us: int, vehicle_m: Vec3 | None = None) -> tuple[Vec3, Vec3, Vec3]:
         stretch = 1.0
@@ -144,4 +167,6 @@ class WaypointMotion:
                 tuple(self.a_m_s2 * ui for ui in self._u))
 
     def done(self, now_us: int) -> bool:  # noqa: ARG002 - LineMotion's interface
+        if self.reversible:
+            return abs(self.length_m - self.s_m) <= self.done_m and abs(self.v_m_s) <= 0.05
         return self.length_m - self.s_m <= self.done_m

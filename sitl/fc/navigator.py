@@ -118,6 +118,8 @@ class Navigator:
         self.takeoff_target_explicit = False
         self._rtl: _RtlPlan | None = None
         self._land_xy: tuple[float, float] | None = None
+        self._land_from: WaypointMotion | None = None  # Hold's braking reference still running when LAND began
+        self._land_motion: WaypointMotion | None = None
         self.mission = _MissionState()
         self.mission_items: tuple = ()
         self.speed_override_m_s: float = NAN
@@ -179,7 +181,13 @@ class Navigator:
                                      done_m=HOLD_DONE_M)
 
     def enter_land(self, est: NavEstimate) -> None:
+        """LAND at the current position (PX4: navigator's land item at the vehicle's position). If Hold's braking
+        reference is still running, the horizontal reference continues from its state onto the landing point
+        (`land_step`), as PX4's FlightTaskAuto keeps its smoothed trajectory when the target changes to the land
+        item (Loiter and Land are the same flight task); else the landing point is held at once."""
         self._land_xy = (est.position_m[0], est.position_m[1])
+        self._land_from = self.motion if isinstance(self.motion, WaypointMotion) else None
+        self._land_motion = None
         self.hold_yaw = est.yaw_rad
 
     def enter_rtl(self, est: NavEstimate) -> None:
@@ -341,13 +349,40 @@ class Navigator:
             return TrajectorySetpoint(pos, vel, acc, self.hold_yaw)
         return TrajectorySetpoint(self.hold_m, (0.0, 0.0, 0.0), (NAN, NAN, NAN), self.hold_yaw)
 
-    def land_step(self, est: NavEstimate, ev: NavEvents) -> TrajectorySetpoint:
+    def _land_reference(self, now_us: int, vz: float) -> TrajectorySetpoint | None:
+        """The horizontal reference continued from Hold's braking onto the landing point (None once it is there)."""
+        assert self._land_xy is not None
+        if self._land_from is not None:
+            pos, vel, acc = self._land_from.at(now_us)
+            self._land_from, self.motion = None, None
+            dx, dy = self._land_xy[0] - pos[0], self._land_xy[1] - pos[1]
+            d = math.hypot(dx, dy)
+            if d > 1e-3:
+                ux, uy = dx / d, dy / d
+                v0, a0 = vel[0] * ux + vel[1] * uy, acc[0] * ux + acc[1] * uy
+                P = self.param
+                self._land_motion = WaypointMotion(
+                    pos, (self._land_xy[0], self._land_xy[1], pos[2]), max(P("MPC_XY_CRUISE"), abs(v0)),
+                    P("MPC_ACC_HOR"), P("MPC_JERK_AUTO"), now_us, v0_m_s=v0, a0_m_s2=a0, done_m=HOLD_DONE_M,
+                    reversible=True)
+        if self._land_motion is None:
+            return None
+        pos, vel, acc = self._land_motion.at(now_us)
+        if self._land_motion.done(now_us):
+            self._land_motion = None
+        return TrajectorySetpoint((pos[0], pos[1], NAN), (vel[0], vel[1], vz), (acc[0], acc[1], NAN), self.hold_yaw)
+
+    def land_step(self, est: NavEstimate, ev: NavEvents, now_us: int | None = None) -> TrajectorySetpoint:
         if self._land_xy is None:
             self.enter_land(est)
         assert self._land_xy is not None
         ev.landing = True
         height = max(est.position_m[2], 0.0)
         vz = -self._land_speed(height)
+        if now_us is not None:
+            sp = self._land_reference(now_us, vz)
+            if sp is not None:
+                return sp
         return TrajectorySetpoint((self._land_xy[0], self._land_xy[1], NAN), (0.0, 0.0, vz), (NAN, NAN, NAN),
                                   self.hold_yaw)
 
@@ -470,3 +505,4 @@ class Navigator:
 
     def reset_land(self) -> None:
         self._land_xy = None
+        self._land_from = self._land_motion = None

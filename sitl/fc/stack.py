@@ -409,7 +409,7 @@ class FlightStack:
                                         (0.0, 0.0, NAN), self.nav.hold_yaw)
                 ev.landing = True
             else:
-                sp = self.nav.land_step(est, ev)
+                sp = self.nav.land_step(est, ev, now_us)
             if landed:
                 kind = "idle"
         elif mode == RTL:

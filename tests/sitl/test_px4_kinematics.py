@@ -54,6 +54,26 @@ def test_the_waypoint_reference_respects_jerk_acceleration_and_cruise_and_ends_a
     assert 8.0 < t / 1e6 < 10.5
 
 
+def test_a_reversible_reference_brakes_from_its_own_state_and_settles_on_a_point_behind_it():
+    """Hold's braking reference continued into LAND: moving at 1 m/s away from the point 1 m behind it, it brakes
+    within the jerk and acceleration limits (from 1 m/s with zero acceleration: jerk-limited, ≤ 0.5 m), turns back and
+    settles on the point without passing it."""
+    m = WaypointMotion((0.0, 0.0, 0.0), (0.0, -1.0, 0.0), CRUISE, ACC, JERK, 0, v0_m_s=-1.0, done_m=0.005,
+                       reversible=True)
+    t, prev_a, y_max, y_min, jerk_max, acc_max = 0, 0.0, 0.0, 0.0, 0.0, 0.0
+    while not m.done(t) and t < 20_000_000:
+        t += 20_000
+        pos, _, acc = m.at(t)
+        y_max, y_min = max(y_max, pos[1]), min(y_min, pos[1])
+        jerk_max, acc_max = max(jerk_max, abs(acc[1] - prev_a) / 0.02), max(acc_max, abs(acc[1]))
+        prev_a = acc[1]
+    assert 0.3 < y_max <= 0.5  # 0.47 m
+    assert jerk_max <= JERK + 1e-6 and acc_max <= ACC
+    assert m.done(t) and m.at(t)[0][1] == pytest.approx(-1.0, abs=0.006) and y_min >= -1.0 - 1e-3
+    # not reversible (a mission leg): the same start clamps the speed along the line to >= 0
+    assert WaypointMotion((0.0, 0.0, 0.0), (0.0, -1.0, 0.0), CRUISE, ACC, JERK, 0, v0_m_s=-1.0).v_m_s == 0.0
+
+
 def test_on_an_sih_like_airframe_the_reference_gives_px4s_first_leg_peak():
     """The generator under PX4's position/velocity gains (MPC_XY_P, MPC_XY_VEL_*_ACC) on a 1-D plant with SIH's
     linear drag (1 / s) and a 0.1 s thrust lag: the vehicle's peak is within 10 % of the observed 3.8 m/s; on a

@@ -132,10 +132,10 @@ def test_px4s_own_algorithms_put_a_4_s_step_plus_hold_beyond_the_observed_figure
 
 
 # --------------------------------------------------------------------------------------- lockstep flights --
-def _offboard_north(seconds: float) -> tuple[dict[float, float], float, float, float, float]:
+def _offboard_north(seconds: float) -> tuple[dict[float, float], float, float, float, float, float]:
     """MAVSDK's sequence in lockstep from Hold: the setpoint, DO_SET_MODE OFFBOARD in the same tick, 20 Hz
     setpoints for ``seconds``, then ``stop()`` (Hold). Returns vx at PX4's sample times, the distance north after
-    3 s, at ``stop()`` and 6 s later, and the speed 0.8 s after the stop."""
+    3 s, at ``stop()`` and 6 s later, the speed 0.8 s after the stop and the speed at the stop."""
     gcs = LockstepGcs.for_scenario(SCENARIO, FAST_BOOT)
     gcs.fly_to_hold()
     gcs.run(5.0)
@@ -152,17 +152,17 @@ def _offboard_north(seconds: float) -> tuple[dict[float, float], float, float, f
             vx[t] = gcs.truth()[1][1]
         if t == 3.0:
             y_3s = gcs.truth()[0][1]
-    y_stop = gcs.truth()[0][1]
+    y_stop, v_stop = gcs.truth()[0][1], math.hypot(*gcs.truth()[1][:2])
     gcs.set_mode(4, 3)
     gcs.run(0.8)
     v_08 = math.hypot(*gcs.truth()[1][:2])
     gcs.run(5.2)
     assert gcs.stack.cmdr.nav_mode == (4, 3)
-    return vx, y_3s - y0, y_stop - y0, gcs.truth()[0][1] - y0, v_08
+    return vx, y_3s - y0, y_stop - y0, gcs.truth()[0][1] - y0, v_08, v_stop
 
 
 def test_offboard_velocity_step_moves_as_px4_on_sih():
-    vx, after_3s, at_stop, total, v_08 = _offboard_north(4.0)
+    vx, after_3s, at_stop, total, v_08, v_stop = _offboard_north(4.0)
     # the velocity response: 0.58 / 0.75 / 0.80 m/s here (PX4 0.56 / 0.72 / 0.77): within 10 %
     for t, v_px4 in PX4_VX.items():
         assert vx[t] == pytest.approx(v_px4, rel=0.10), t
@@ -174,6 +174,11 @@ def test_offboard_velocity_step_moves_as_px4_on_sih():
     assert total - at_stop == pytest.approx(0.80, abs=0.1)
     assert total == pytest.approx(_px4_model_step(4.0)[1], rel=0.05)
     assert v_08 < 0.4
+    # 2.90 m cannot be both: PX4's braking stop point alone (navigator's calculate_breaking_stop) puts the vehicle
+    # v (v / (2 MPC_ACC_HOR) + 0.6 s) = 0.64 m beyond the 2.71 m of stop(), 3.35 m > 2.90 m + 10 %; and with
+    # at most 2.59 m at stop() a 0.8 m/s vehicle stops near 3.15 m, outside 2.90 m - 10 % at stop()
+    brake_point_m = v_stop * (v_stop / (2 * 3.0) + 0.6)
+    assert brake_point_m == pytest.approx(0.64, abs=0.03) and at_stop + brake_point_m > PX4_STEP_4S_M * 1.10
     # the captured run's 3 s of offboard: 1.86 m here (the same flight after 3 s), 1.76 m on PX4
     assert after_3s == pytest.approx(PX4_OFFBOARD_3S_M, rel=0.10)
 
@@ -231,11 +236,11 @@ def test_scenario_1_on_px4s_clock_flies_px4s_offboard_distance_and_braking_dista
     assert at_stop == pytest.approx(PX4_STOP_M, rel=0.03)
     # 0.72 s after stop(), LAND from 0.49 s: 0.48 m flown since stop() here, 0.50 m on PX4
     assert brake == pytest.approx(PX4_BRAKE_072_M, abs=0.1)
-    # still 0.38 m/s here (PX4: 0.10 m/s): the integrator that held off the drag keeps pushing (docs/px4_emulation.md)
-    assert speed < 0.45
+    # still 0.33 m/s here (PX4: 0.10 m/s): the integrator that held off the drag keeps pushing (docs/px4_emulation.md)
+    assert speed < 0.40
 
 
-@pytest.mark.xfail(strict=True, reason="not matched: 0.38 m/s 0.72 s after stop() (PX4 0.10 m/s); PX4's "
+@pytest.mark.xfail(strict=True, reason="not matched: 0.33 m/s 0.72 s after stop() (PX4 0.10 m/s); PX4's "
                    "PositionControl and FlightTaskAuto as read give the same push from the velocity integrator")
 def test_scenario_1_is_nearly_stopped_072_s_after_stop_as_px4():
     _, _, speed = _scenario_1_replica(3.01 * PX4_CLOCK, 0.51 * PX4_CLOCK, 0.75 * PX4_CLOCK)
