@@ -17,6 +17,7 @@ optional; the runtime's own loader ignores it)::
     detector_max_gyro_noise_rad_s = 0.03    # "residual": at-rest IMU noise above which it is switched off
     detector_max_accel_noise_m_s2 = 0.3     # (1 sigma per sample, any axis; measured while calibrating)
     uwb_timeout_s = 0.1           # no UWB range for this long = UWB positioning lost, s
+    update_max_range_age_s = 0.03 # an EKF update for the [P4] estimator: at most this much newer than the last range, s
     degraded_max_pos_std_m = 0.25 # degraded UWB (anchors out) still flown on while every position sigma is
     degraded_min_anchors = 3      # below this and this many anchors are active; 0 m: degraded = lost
     data_timeout_s = 0.5          # no fresh EKF estimate for this long = data channel lost, s
@@ -121,6 +122,10 @@ class FailsafeConfig:
     propeller_loss : bool — run the detector.
     relaxed_hover : str — "auto" | "solve" | "off" (docs/failsafe.md §6, "relaxed-hover table").
     calibration_s : float — gyro-bias calibration window at rest, s.
+    update_max_range_age_s : float — an EKF estimate becomes an update of the [P4] estimator only while it is at
+        most this much newer than the last UWB range: between the last range and the positioning-lost timeout
+        (``uwb_timeout_s``) the EKF dead-reckons on the raw gyro (no bias state, no level correction), worse than
+        the [P4] estimator itself (docs/failsafe.md §7), s.
     descent_height : str — the height whose descent time the crash (and relaxed) landing lasts:
         ``"last_update"`` — the thesis' last measured height ([P4] §4.3), from the last EKF update before loss;
         ``"dead_reckoned"`` (default) — the EKF's dead-reckoned height and vertical speed at the start of the
@@ -156,6 +161,7 @@ class FailsafeConfig:
     detector_max_gyro_noise_rad_s: float = 0.03
     detector_max_accel_noise_m_s2: float = 0.3
     uwb_timeout_s: float = 0.1
+    update_max_range_age_s: float = 0.03
     degraded_max_pos_std_m: float = 0.25
     degraded_min_anchors: int = 3
     data_timeout_s: float = 0.5
@@ -190,6 +196,7 @@ class FailsafeConfig:
         _check(w + "detector_max_accel_noise_m_s2", self.detector_max_accel_noise_m_s2, "an acceleration in "
                "m/s^2", 0.0, 1000.0)
         _check(w + "uwb_timeout_s", self.uwb_timeout_s, "a time in s", 0.005, 10.0)
+        _check(w + "update_max_range_age_s", self.update_max_range_age_s, "a time in s", 0.001, 10.0)
         _check(w + "data_timeout_s", self.data_timeout_s, "a time in s", 0.05, 10.0)
         _check(w + "late_after_s", self.late_after_s, "a time in s", 0.002, 1.0)
         _check(w + "degraded_max_pos_std_m", self.degraded_max_pos_std_m, "a standard deviation in m", 0.0, 10.0)
@@ -241,7 +248,7 @@ class FailsafeConfig:
                 "imu_noise": [list(self.imu_gyro_noise_rad_s), list(self.imu_accel_noise_m_s2)],
                 "detector_max_noise": [self.detector_max_gyro_noise_rad_s,
                                        self.detector_max_accel_noise_m_s2],
-                "uwb_timeout_s": self.uwb_timeout_s,
+                "uwb_timeout_s": self.uwb_timeout_s, "update_max_range_age_s": self.update_max_range_age_s,
                 "degraded": [self.degraded_max_pos_std_m, self.degraded_min_anchors],
                 "data_timeout_s": self.data_timeout_s, "late_after_s": self.late_after_s,
                 "ground_timeout_s": self.ground_timeout_s,

@@ -184,6 +184,8 @@ class FailsafeTask:
         self.level_cal = HoverLevelCalibrator(gravity_m_s2=af.gravity_m_s2)  # the EKF's level offset
         self.flight_bias = FlightGyroBiasEstimator()  # the gyro bias refined in flight
         self._imu_sq = np.zeros(6)  # Σ gyro², Σ accel² at rest (the detector's noise check)
+        self._gyro_tick = [0.0, 0.0, 0.0, 0]  # Σ gyro and count of the samples since the last tick ([P4] estimator)
+        self._gyro_mean: tuple[float, float, float] | None = None
         self._imu_sum = np.zeros(6)
         self.imu_noise: tuple[float, ...] | None = None  # σ gyro (3), accel (3) at rest
         self._bias = np.zeros(3)
@@ -370,6 +372,13 @@ class FailsafeTask:
         t0 = time.perf_counter_ns()
         cfg = self.cfg
         self.flight_bias.add_gyro(s.gyro_flu_rad_s)
+        g0, g1, g2 = s.gyro_flu_rad_s
+        if g0 == g0 and g1 == g1 and g2 == g2:  # finite (NaN != NaN; inf is caught by the mean's check)
+            acc = self._gyro_tick
+            acc[0] += g0
+            acc[1] += g1
+            acc[2] += g2
+            acc[3] += 1
         if not self._calibrated and not self._armed:
             if self.calibrator.samples < cfg.calibration_s * self._imu_hz and not self._airborne:
                 g = np.asarray(s.gyro_flu_rad_s)
@@ -539,7 +548,10 @@ class FailsafeTask:
             positioning_ok = self._positioning(inputs, now_us)
             positioning_ok = positioning_ok and getattr(inputs, "uwb_age_s", 0.0) < cfg.uwb_timeout_s
         ground_z = self._ground_z_m if self._ground_z_m is not None else 0.0
-        if positioning_ok and e is not None and now_us >= self._next_update_us:
+        # an update is the EKF aided by UWB: after the last range it dead-reckons on the raw gyro (no bias state)
+        aided = e is not None and e.t_us * 1e-6 - (now - getattr(inputs, "uwb_age_s", 0.0)) \
+            <= cfg.update_max_range_age_s
+        if positioning_ok and aided and now_us >= self._next_update_us:
             self._apply_update(e, now_us, ground_z)
         # the ground command stream
         ground_lost = self.ground.lost(now)
@@ -599,9 +611,16 @@ class FailsafeTask:
             self._requested_land = True
             if comp is not None:
                 comp.request_land()
+        acc = self._gyro_tick
+        if acc[3]:  # the [P4] estimator integrates the mean of every gyro sample since the last tick
+            n = acc[3]
+            m = (acc[0] / n, acc[1] / n, acc[2] / n)
+            self._gyro_mean = m if math.isfinite(m[0] + m[1] + m[2]) else None
+            acc[0] = acc[1] = acc[2] = 0.0
+            acc[3] = 0
         if c not in _RELAXED:
             self._relaxed_cmd = None
-            self._propagate(gyro, inputs, c, lat)
+            self._propagate(self._gyro_mean if self._gyro_mean is not None else gyro, inputs, c, lat)
         if c is not Controller.NORMAL_LANDING:
             self._requested_land = False
         if self.trace is not None:
