@@ -173,11 +173,14 @@ class Ekf:
         self._last_range_t_us: int | None = None
         self._landed_override: bool | None = None
         self._below_since_us: int | None = None
+        #: since when the estimate has been unhealthy in the ground phase (`_ground_recovery`)
+        self._unhealthy_since_us: int | None = None
         ini = self.config.init
         self._init_accel: deque[tuple[float, float, float]] = deque(maxlen=ini.accel_samples)
         self._init_gyro: deque[tuple[float, float, float]] = deque(maxlen=ini.accel_samples)
-        self._recent: list[deque[tuple[int, float]]] = [deque(maxlen=max(ini.ranges_per_anchor, 3))
-                                                         for _ in range(n_a)]
+        #: the latest (t_us, range_m, Var(η_uwb)) per anchor, for the (re)initialisation's fix
+        self._recent: list[deque[tuple[int, float, float]]] = [deque(maxlen=max(ini.ranges_per_anchor, 3))
+                                                                for _ in range(n_a)]
         self.last_innovations: dict[str, Innovation | tuple[Innovation, ...]] = {}
         self._kept_q: FloatArray | None = None
         #: (t_us of the range, anchor, range_m, accepted, nu, S, reason) of every range applied, if enabled
@@ -291,6 +294,9 @@ class Ekf:
             return True
         self.state = st
         self.t_us = t_us
+        if on_ground:       # the last samples at rest, for the ground recovery's at-rest test and attitude
+            self._init_gyro.append((gl[0], gl[1], gl[2]))
+            self._init_accel.append((al[0], al[1], al[2]))
         self._apply_ranges(t_us)
         self._supervise(t_us)
         return True
@@ -350,6 +356,9 @@ class Ekf:
         if self.state is not None:
             if guess is Phase.GROUND and self.phase is Phase.FLIGHT:
                 self.state = mm_accel.touchdown(self.state, self.params)  # the contact stops the vehicle
+            elif guess is Phase.FLIGHT and self.phase is Phase.GROUND:
+                self._init_gyro.clear()       # the ground recovery's samples are those since the last touchdown
+                self._init_accel.clear()
             self.phase = guess
 
     def _pop_due_ranges(self, t_us: int) -> list[tuple[int, int, float, float]]:
@@ -370,7 +379,7 @@ class Ekf:
                 self.monitor.reject("uwb", Reason.OUT_OF_ORDER, anchor)
                 continue
             self._last_range_t_us = t_r
-            self._recent[anchor].append((t_r, r))
+            self._recent[anchor].append((t_r, r, var))
             if bias:
                 st, inn = update(st, r, self._anchor_tuples[anchor], self.params, delay_s=(t_us - t_r) * 1e-6,
                                   var_m2=var, bias_index=BIAS0 + anchor)
@@ -391,49 +400,82 @@ class Ekf:
             fault = Fault.INNOVATION_FAIL
         if fault is not None:
             self._reset(t_us, fault)
+        elif self.phase is Phase.GROUND:
+            self._ground_recovery(t_us)
+        else:
+            self._unhealthy_since_us = None
 
     def _collect_for_init(self, t_us: int, gyro: list[float], accel: list[float]) -> None:
         self._init_gyro.append((gyro[0], gyro[1], gyro[2]))
         self._init_accel.append((accel[0], accel[1], accel[2]))
-        for t_r, anchor, r, _var in self._pop_due_ranges(t_us):
+        for t_r, anchor, r, var in self._pop_due_ranges(t_us):
             self._last_range_t_us = t_r
-            self._recent[anchor].append((t_r, r))
+            self._recent[anchor].append((t_r, r, var))
         self._try_initialise(t_us)
 
-    def _latest_ranges(self, t_us: int, max_age_s: float, min_count: int) -> tuple[list[int], list[float]]:
+    def _latest_ranges(self, t_us: int, max_age_s: float, min_count: int
+                       ) -> tuple[list[int], list[float], float]:
+        """Per anchor with ≥ ``min_count`` ranges no older than ``max_age_s``: the median range; and σ_fix, the
+        standard deviation the fix's covariance σ² (JᵀJ)⁻¹ is computed with — the largest Var(η_uwb) of the ranges
+        taken (the noise each range was queued with: `EkfParams.range_var_m2`, the radio's reported σ with
+        `UwbNoise.REPORTED`, `uwb_var_m2` with FIXED), so P0 is as honest as the range noise model."""
         idx, rng = [], []
+        var_max = 0.0
+        lim = max_age_s * 1e6
         for a, buf in enumerate(self._recent):
-            vals = [r for (t, r) in buf if t_us - t <= max_age_s * 1e6]
+            vals = [(r, v) for (t, r, v) in buf if t_us - t <= lim]
             if len(vals) >= min_count:
                 idx.append(a)
-                rng.append(float(np.median(vals)))
-        return idx, rng
+                rng.append(float(np.median([r for r, _ in vals])))
+                var_max = max(var_max, max(v for _, v in vals))
+        return idx, rng, math.sqrt(var_max) if var_max > 0.0 else math.sqrt(self.params.uwb_var_m2)
+
+    def _at_rest(self) -> tuple[bool, FloatArray]:
+        """(at rest, mean specific force) over the last `InitParams.accel_samples` IMU samples: the norm of the
+        mean gyro and the deviation of the mean specific force's norm from ‖g‖ within the `InitParams` limits."""
+        ini = self.config.init
+        acc = np.array(self._init_accel)
+        f_mean = acc.mean(axis=0)
+        at_rest = (float(np.linalg.norm(np.array(self._init_gyro).mean(axis=0))) <= ini.max_rest_gyro_rad_s
+                   and abs(float(np.linalg.norm(f_mean)) - self.params.vehicle.gravity_m_s2)
+                   <= ini.max_rest_accel_dev_m_s2)
+        return at_rest, f_mean
 
     def _try_initialise(self, t_us: int) -> None:
         ini = self.config.init
         if len(self._init_accel) < ini.accel_samples:
             return
-        acc = np.array(self._init_accel)
-        gyr = np.array(self._init_gyro)
-        f_mean = acc.mean(axis=0)
-        g = self.params.vehicle.gravity_m_s2
-        at_rest = (float(np.linalg.norm(gyr.mean(axis=0))) <= ini.max_rest_gyro_rad_s
-                   and abs(float(np.linalg.norm(f_mean)) - g) <= ini.max_rest_accel_dev_m_s2)
+        at_rest, f_mean = self._at_rest()
         in_flight = self._flight_phase_guess is Phase.FLIGHT
         if not at_rest and not in_flight:
             return
-        idx, rng = self._latest_ranges(t_us, 2.0 if at_rest else 0.5, ini.ranges_per_anchor if at_rest else 1)
-        if len(idx) < ini.min_anchors:
+        state = self._initial_fix(t_us, at_rest, f_mean, self._kept_bias)
+        if state is None:
             return
-        rng = self._bias_corrected(idx, rng, self._kept_bias)
-        ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.uwb_var_m2),
+        self.state = state
+        self.phase = self._flight_phase_guess
+        self.monitor.first_reject_us = None
+
+    def _initial_fix(self, t_us: int, at_rest: bool, f_mean: FloatArray,
+                     kept: tuple[FloatArray, FloatArray] | None) -> EkfState | None:
+        """The initial state from a fresh multilateration of the latest ranges (None when there is no fix): at
+        rest, the per-anchor medians of `ranges_per_anchor` ranges of the last 2 s and the attitude from the
+        mean specific force; in flight, one range per anchor of the last 0.5 s and the kept attitude."""
+        ini = self.config.init
+        g = self.params.vehicle.gravity_m_s2
+        idx, rng, sigma_m = self._latest_ranges(t_us, 2.0 if at_rest else 0.5,
+                                                ini.ranges_per_anchor if at_rest else 1)
+        if len(idx) < ini.min_anchors:
+            return None
+        rng = self._bias_corrected(idx, rng, kept)
+        ml = multilaterate(self.anchors[idx], rng, sigma_m=sigma_m,
                            max_residual_m=ini.max_residual_m, z_min_m=float(self.anchors[:, 2].min()) - 0.5)
         if not ml.ok:
-            return
+            return None
         if at_rest:
             q = attitude_from_accel(f_mean, ini.yaw_prior_rad)
             var_xy = max(self.params.ground_accel_var_m2_s4[0], self.params.ground_accel_var_m2_s4[1])
-            tilt_std = math.sqrt(var_xy / len(acc)) / g
+            tilt_std = math.sqrt(var_xy / len(self._init_accel)) / g
             vel_std = None
         else:
             # (re)initialisation in flight: the accelerometer does not see the tilt here (6.9); keep the last
@@ -442,13 +484,38 @@ class Ekf:
                                                                                   ini.yaw_prior_rad)
             tilt_std = math.radians(10.0)
             vel_std = 2.0
-        self.state = self._with_bias(initial_state(ml.pos_W_m, ml.cov_m2, q, init=ini, params=self.params,
-                                                   tilt_std_rad=tilt_std, vel_std_m_s=vel_std),
-                                     self._kept_bias, idx)
+        state = self._with_bias(initial_state(ml.pos_W_m, ml.cov_m2, q, init=ini, params=self.params,
+                                              tilt_std_rad=tilt_std, vel_std_m_s=vel_std), kept, idx)
         if self._bias and at_rest:
-            self.state = ground_reference(self.state, self.params)   # the known ground plane, once
-        self.phase = self._flight_phase_guess
-        self.monitor.first_reject_us = None
+            state = ground_reference(state, self.params)   # the known ground plane, once per fix at rest
+        return state
+
+    def _ground_recovery(self, t_us: int) -> None:
+        """Ground phase: an estimate unhealthy for `ground_reinit_s` while the vehicle rests is re-initialised
+        from a fresh multilateration (counted as the reset `ground_unhealthy`); without a fix (too few anchors)
+        or not at rest the estimate is kept and the test repeats after the next `ground_reinit_s`."""
+        if not self.monitor.unhealthy(t_us):
+            self._unhealthy_since_us = None
+            return
+        if self._unhealthy_since_us is None:
+            self._unhealthy_since_us = t_us
+            return
+        if t_us - self._unhealthy_since_us < self.config.supervisor.ground_reinit_s * 1e6:
+            return
+        self._unhealthy_since_us = t_us
+        if len(self._init_accel) < self.config.init.accel_samples:
+            return
+        at_rest, f_mean = self._at_rest()
+        if not at_rest:
+            return
+        kept = self._bias_of(self.state)
+        state = self._initial_fix(t_us, True, f_mean, kept)
+        if state is None:
+            return
+        self.monitor.record_reset(t_us, Fault.GROUND_UNHEALTHY)
+        self.consistency_monitor.clear()
+        self.state = state
+        self._unhealthy_since_us = None
 
     def _reset(self, t_us: int, fault: Fault, *, reinitialise: bool = False) -> None:
         """Out-of-bounds / divergence reset (counted). In flight: re-multilaterate, keep attitude."""
@@ -458,18 +525,17 @@ class Ekf:
         if reinitialise or old is None or not np.all(np.isfinite(old.q_ref)):
             self._reinitialise()
             return
-        idx, rng = self._latest_ranges(t_us, 0.5, 1)
+        idx, rng, sigma_m = self._latest_ranges(t_us, 0.5, 1)
         if len(idx) < 4:
             self._reinitialise()
             return
         x0 = old.x[0:3] if np.all(np.isfinite(old.x[0:3])) else None
         kept = self._bias_of(old)
         rng = self._bias_corrected(idx, rng, kept)
-        ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.uwb_var_m2), x0_W_m=x0,
-                           max_residual_m=2.0)
+        ml = multilaterate(self.anchors[idx], rng, sigma_m=sigma_m, x0_W_m=x0, max_residual_m=2.0)
         if not ml.ok:
-            ml = multilaterate(self.anchors[idx], rng, sigma_m=math.sqrt(self.params.uwb_var_m2),
-                               max_residual_m=2.0, z_min_m=float(self.anchors[:, 2].min()) - 0.5)
+            ml = multilaterate(self.anchors[idx], rng, sigma_m=sigma_m, max_residual_m=2.0,
+                               z_min_m=float(self.anchors[:, 2].min()) - 0.5)
             if not ml.ok:
                 self._reinitialise()
                 return

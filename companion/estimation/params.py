@@ -426,6 +426,11 @@ class SupervisorParams:
         An IMU gap longer than this is flagged and the prediction step clamped to it, s.
     queue_size : int
         Bounded queue of pending (future-stamped) range measurements; overflow drops the oldest.
+    ground_reinit_s : float
+        An estimate that stays unhealthy (degraded geometry, no ranges, inconsistent or rejecting: the flags
+        `HealthSummary.healthy` counts) for this long while the vehicle rests on the ground (ground phase, at rest
+        by the initialisation's test) is re-initialised from a fresh multilateration (reset reason
+        `ground_unhealthy`); never in flight, s [I].
     """
 
     max_position_m: float = 100.0
@@ -442,11 +447,12 @@ class SupervisorParams:
     max_delay_s: float = 0.05
     max_dt_s: float = 0.02
     queue_size: int = 64
+    ground_reinit_s: float = 2.5
 
     def __post_init__(self) -> None:
         for name in ("max_position_m", "max_velocity_m_s", "max_pos_std_m", "max_vel_std_m_s",
                      "max_att_std_rad", "anchor_timeout_s", "reject_timeout_s", "max_mean_nis",
-                     "max_delay_s", "max_dt_s"):
+                     "max_delay_s", "max_dt_s", "ground_reinit_s"):
             _positive(name, float(getattr(self, name)))
         if self.nis_window < 1 or self.queue_size < 1 or self.min_active_anchors < 1:
             raise ValueError("nis_window, queue_size and min_active_anchors must be ≥ 1")

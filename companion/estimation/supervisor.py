@@ -27,8 +27,8 @@ import numpy as np
 from .params import SupervisorParams
 from .state import EkfState, Innovation, Reason, all_finite
 
-__all__ = ["Fault", "Flag", "check_state", "HealthMonitor", "HealthSummary", "AnchorHealth", "Confidence",
-           "ConsistencyMonitor"]
+__all__ = ["Fault", "Flag", "UNHEALTHY_FLAGS", "check_state", "HealthMonitor", "HealthSummary", "AnchorHealth",
+           "Confidence", "ConsistencyMonitor"]
 
 
 
@@ -44,6 +44,8 @@ class Fault(StrEnum):
     COVARIANCE_BOUND = "covariance_bound"
     INNOVATION_FAIL = "innovation_fail"
     IMU_GAP = "imu_gap"
+    #: unhealthy for `SupervisorParams.ground_reinit_s` at rest on the ground: re-initialised from a fresh fix
+    GROUND_UNHEALTHY = "ground_unhealthy"
 
 
 class Flag(StrEnum):
@@ -56,6 +58,11 @@ class Flag(StrEnum):
     INCONSISTENT = "inconsistent"              #: running mean of the range NIS above `max_mean_nis`
     REJECTING = "rejecting"                    #: every recent range rejected
     RECENT_RESET = "recent_reset"              #: the filter was reset in the last second
+
+
+#: The flags `HealthSummary.healthy` counts against an estimate (ANCHOR_DROPOUT and RECENT_RESET do not).
+UNHEALTHY_FLAGS = frozenset({Flag.NOT_INITIALISED.value, Flag.DEGRADED_GEOMETRY.value, Flag.NO_RANGES.value,
+                             Flag.INCONSISTENT.value, Flag.REJECTING.value})
 
 
 def check_state(state: EkfState, params: SupervisorParams) -> Fault | None:
@@ -137,9 +144,7 @@ class HealthSummary:
     @property
     def healthy(self) -> bool:
         """Initialised and no flag other than an anchor dropout with enough anchors left."""
-        bad = {Flag.NOT_INITIALISED.value, Flag.DEGRADED_GEOMETRY.value, Flag.NO_RANGES.value,
-               Flag.INCONSISTENT.value, Flag.REJECTING.value}
-        return self.initialised and not bad.intersection(self.flags)
+        return self.initialised and not UNHEALTHY_FLAGS.intersection(self.flags)
 
     def as_dict(self) -> dict[str, object]:
         """Plain dict (JSON-serialisable) of the summary."""
@@ -252,6 +257,29 @@ class HealthMonitor:
     def nis_mean(self) -> float:
         return self._nis_sum / len(self._nis) if self._nis else math.nan
 
+    def _estimate_flags(self, t_us: int, active: list[bool]) -> list[str]:
+        """The flags of an initialised estimate at `t_us` (everything but NOT_INITIALISED and RECENT_RESET)."""
+        flags: list[str] = []
+        n_active = sum(active)
+        if not all(active):
+            flags.append(Flag.ANCHOR_DROPOUT.value)
+        if n_active == 0:
+            flags.append(Flag.NO_RANGES.value)
+        elif n_active < self.params.min_active_anchors:
+            flags.append(Flag.DEGRADED_GEOMETRY.value)
+        nis = self.nis_mean()
+        if math.isfinite(nis) and len(self._nis) >= min(50, self.params.nis_window) \
+                and nis > self.params.max_mean_nis:
+            flags.append(Flag.INCONSISTENT.value)
+        if self.first_reject_us is not None and t_us - self.first_reject_us > 0.25e6:
+            flags.append(Flag.REJECTING.value)
+        return flags
+
+    def unhealthy(self, t_us: int) -> bool:
+        """An initialised estimate raises a flag of `UNHEALTHY_FLAGS` at `t_us` (the test of
+        `HealthSummary.healthy`, without building the summary)."""
+        return not UNHEALTHY_FLAGS.isdisjoint(self._estimate_flags(t_us, self.active_anchors(t_us)))
+
     def summary(self, t_us: int, state: EkfState | None, phase: str, mode: str) -> HealthSummary:
         """The snapshot at filter time `t_us`."""
         active = self.active_anchors(t_us)
@@ -263,18 +291,7 @@ class HealthMonitor:
         else:
             sd = np.sqrt(np.maximum(np.diag(state.P), 0.0)).tolist()
             pos, vel, att = tuple(sd[0:3]), tuple(sd[3:6]), tuple(sd[6:9])
-            if not all(active):
-                flags.append(Flag.ANCHOR_DROPOUT.value)
-            if n_active == 0:
-                flags.append(Flag.NO_RANGES.value)
-            elif n_active < self.params.min_active_anchors:
-                flags.append(Flag.DEGRADED_GEOMETRY.value)
-            nis = self.nis_mean()
-            if math.isfinite(nis) and len(self._nis) >= min(50, self.params.nis_window) \
-                    and nis > self.params.max_mean_nis:
-                flags.append(Flag.INCONSISTENT.value)
-            if self.first_reject_us is not None and t_us - self.first_reject_us > 0.25e6:
-                flags.append(Flag.REJECTING.value)
+            flags = self._estimate_flags(t_us, active)
         if self.last_reset_us is not None and t_us - self.last_reset_us < 1e6:
             flags.append(Flag.RECENT_RESET.value)
         anchors = tuple(

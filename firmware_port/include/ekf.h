@@ -228,6 +228,7 @@ typedef struct {
 typedef struct {
     int64_t t_us;
     float range_m;
+    float var_m2; /* the Var(η_uwb) it was queued with: the (re)initialisation's fix takes the largest */
 } ekf_recent_range_t;
 
 /* HealthMonitor: counters and timers (time stamps EKF_T_NONE = never). */
@@ -279,7 +280,9 @@ typedef struct {
     int64_t esc_t_us;
     int64_t last_range_t_us;
     int64_t below_since_us;
+    int64_t unhealthy_since_us; /* since when the estimate is unhealthy on the ground (ground recovery) */
     /* integer-µs forms of the _s parameters (computed once by ekf_init) */
+    int64_t ground_reinit_us;
     int64_t anchor_timeout_us;
     int64_t reject_timeout_us;
     int64_t max_delay_us;
@@ -308,7 +311,9 @@ typedef struct {
     int32_t ml_count;
     ekf_multilateration_t ml;
     ekf_queued_range_t queue[EKF_QUEUE_MAX]; /* sorted by t_us, FIFO among equal stamps: a heap's pop order */
-    float init_gyro[EKF_INIT_SAMPLES_MAX][3]; /* ring of the last accel_samples IMU samples */
+    /* ring of the last accel_samples IMU samples: before the initialisation, and in the ground phase since the
+     * last touchdown (the ground recovery's at-rest test and attitude) */
+    float init_gyro[EKF_INIT_SAMPLES_MAX][3];
     float init_accel[EKF_INIT_SAMPLES_MAX][3];
 } ekf_t;
 

@@ -101,7 +101,8 @@ enum {
     EKF_FAULT_COVARIANCE_BOUND = 4,
     EKF_FAULT_INNOVATION_FAIL = 5,
     EKF_FAULT_IMU_GAP = 6,
-    EKF_FAULT_COUNT = 7
+    EKF_FAULT_GROUND_UNHEALTHY = 7,
+    EKF_FAULT_COUNT = 8
 };
 
 /* companion.estimation.supervisor.Flag (bit mask) */
@@ -208,6 +209,7 @@ typedef struct {
     float max_delay_s;
     float max_dt_s;
     int32_t queue_size;
+    float ground_reinit_s;
 } ekf_supervisor_params_t;
 
 /* companion.estimation.params.PhaseParams: same fields, same order. */

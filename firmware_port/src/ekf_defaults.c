@@ -72,6 +72,7 @@ static const ekf_config_t EKF_CONFIG_DEFAULT = {
         .max_delay_s = 0.05f,
         .max_dt_s = 0.02f,
         .queue_size = 64,
+        .ground_reinit_s = 2.5f,
     },
     .phase = {
         .liftoff_thrust_ratio = 0.98f,

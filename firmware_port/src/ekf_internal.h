@@ -14,6 +14,14 @@ void ekf_monitor_record_range(ekf_monitor_t *m, const ekf_supervisor_params_t *p
 void ekf_monitor_record_accel(ekf_monitor_t *m, const ekf_innovation_t inn[3]);
 void ekf_monitor_record_reset(ekf_monitor_t *m, int64_t t_us, int32_t fault);
 int ekf_monitor_innovation_fail(const ekf_monitor_t *m, int64_t t_us, int64_t reject_timeout_us);
+/* The EKF_FLAG_* of an initialised estimate at t_us (all but NOT_INITIALISED and RECENT_RESET;
+ * HealthMonitor._estimate_flags); anchor_timeout_us: SupervisorParams.anchor_timeout_s in µs. */
+uint32_t ekf_monitor_flags(const ekf_monitor_t *m, const ekf_supervisor_params_t *p, int64_t t_us, int32_t n_anchors,
+                           int64_t anchor_timeout_us);
+/* The flags HealthSummary.healthy counts against an estimate (supervisor.UNHEALTHY_FLAGS). */
+#define EKF_FLAGS_UNHEALTHY                                                                                        \
+    ((uint32_t)EKF_FLAG_NOT_INITIALISED | (uint32_t)EKF_FLAG_DEGRADED_GEOMETRY | (uint32_t)EKF_FLAG_NO_RANGES |     \
+     (uint32_t)EKF_FLAG_INCONSISTENT | (uint32_t)EKF_FLAG_REJECTING)
 
 /* Internal entry points of ekf_core.c shared with the measurement models. */
 int ekf_sequential_update3_upper(ekf_core_t *core, uint32_t c0, const float H[9], const float nu[3],

@@ -52,6 +52,7 @@ static const uint16_t POSITIVE_FLOATS[] = {
     CFG_OFF(supervisor.anchor_timeout_s), CFG_OFF(supervisor.reject_timeout_s), CFG_OFF(supervisor.max_mean_nis),
     CFG_OFF(supervisor.max_delay_s), CFG_OFF(supervisor.max_dt_s), CFG_OFF(phase.landed_thrust_ratio),
     CFG_OFF(phase.liftoff_thrust_ratio), CFG_OFF(ekf.anchor_bias_std_m), CFG_OFF(ekf.anchor_bias_ground_std_m),
+    CFG_OFF(supervisor.ground_reinit_s),
 };
 
 /* An int32 parameter within [lo, hi]. */
@@ -124,7 +125,9 @@ int ekf_init(ekf_t *ekf, const ekf_config_t *cfg)
     ekf->last_range_t_us = EKF_T_NONE;
     ekf->landed_override = -1;
     ekf->below_since_us = EKF_T_NONE;
+    ekf->unhealthy_since_us = EKF_T_NONE;
     ekf_monitor_init(&ekf->monitor);
+    ekf->ground_reinit_us = seconds_to_us(cfg->supervisor.ground_reinit_s);
     ekf->anchor_timeout_us = seconds_to_us(cfg->supervisor.anchor_timeout_s);
     ekf->reject_timeout_us = seconds_to_us(cfg->supervisor.reject_timeout_s);
     ekf->max_delay_us = seconds_to_us(cfg->supervisor.max_delay_s);
@@ -287,17 +290,21 @@ static void update_phase(ekf_t *ekf, int64_t t_us)
     if (ekf->initialised) {
         if (guess == EKF_PHASE_GROUND && ekf->phase == EKF_PHASE_FLIGHT) {
             ekf_touchdown(&ekf->core, &ekf->cfg.ekf); /* the contact stops the vehicle (mm_accel.touchdown) */
+        } else if (guess == EKF_PHASE_FLIGHT && ekf->phase == EKF_PHASE_GROUND) {
+            ekf->init_len = 0u; /* the ground recovery's samples are those since the last touchdown */
+            ekf->init_head = 0u;
         }
         ekf->phase = guess;
     }
 }
 
-static void recent_append(ekf_t *ekf, int32_t anchor, int64_t t_us, float range_m)
+static void recent_append(ekf_t *ekf, int32_t anchor, int64_t t_us, float range_m, float var_m2)
 {
     const uint32_t cap = (uint32_t)(ekf->cfg.init.ranges_per_anchor > 3 ? ekf->cfg.init.ranges_per_anchor : 3);
     const uint32_t head = ekf->recent_head[anchor];
     ekf->recent[anchor][head].t_us = t_us;
     ekf->recent[anchor][head].range_m = range_m;
+    ekf->recent[anchor][head].var_m2 = var_m2;
     ekf->recent_head[anchor] = head + 1u >= cap ? 0u : head + 1u;
     if (ekf->recent_len[anchor] < cap) {
         ekf->recent_len[anchor] += 1u;
@@ -305,21 +312,25 @@ static void recent_append(ekf_t *ekf, int32_t anchor, int64_t t_us, float range_
 }
 
 /* Per anchor with ≥ min_count ranges no older than max_age_us: the median range (_latest_ranges).
- * Returns the number of anchors; idx/anchors/rng filled in anchor order. */
+ * Returns the number of anchors; idx/anchors/rng filled in anchor order; *var_max: the largest Var(η_uwb) of
+ * the ranges taken (the fix's σ²). */
 static int32_t latest_ranges(ekf_t *ekf, int64_t t_us, int64_t max_age_us, int32_t min_count,
-                             float anchors[][3], float *rng)
+                             float anchors[][3], float *rng, float *var_max)
 {
     int32_t count = 0;
     int32_t a;
+    float vmax = 0.0f;
     for (a = 0; a < ekf->cfg.n_anchors; ++a) {
         float vals[EKF_RECENT_MAX];
         int32_t nv = 0;
         uint32_t i;
         int32_t j;
+        float va = 0.0f;
         for (i = 0u; i < ekf->recent_len[a]; ++i) {
             /* the ring's entries in insertion order do not matter for a median */
             const ekf_recent_range_t *e = &ekf->recent[a][i];
             if (t_us - e->t_us <= max_age_us) {
+                va = (e->var_m2 > va && EKF_ISFINITE(e->var_m2)) ? e->var_m2 : va; /* inf: the update rejects it */
                 /* insertion sort */
                 j = nv;
                 while (j > 0 && vals[j - 1] > e->range_m) {
@@ -331,6 +342,7 @@ static int32_t latest_ranges(ekf_t *ekf, int64_t t_us, int64_t max_age_us, int32
             }
         }
         if (nv >= min_count && nv > 0) {
+            vmax = va > vmax ? va : vmax;
             anchors[count][0] = ekf->cfg.anchors_W_m[a][0];
             anchors[count][1] = ekf->cfg.anchors_W_m[a][1];
             anchors[count][2] = ekf->cfg.anchors_W_m[a][2];
@@ -342,6 +354,7 @@ static int32_t latest_ranges(ekf_t *ekf, int64_t t_us, int64_t max_age_us, int32
             ++count;
         }
     }
+    *var_max = vmax;
     return count;
 }
 
@@ -366,14 +379,17 @@ static float min_anchor_z(const ekf_t *ekf)
 static EKF_NOINLINE int fix_from_ranges(ekf_t *ekf, int64_t t_us, int64_t max_age_us, int32_t min_count,
                                         int32_t min_anchors, const float *x0, float max_residual_m, int mirror)
 {
-    const int32_t n = latest_ranges(ekf, t_us, max_age_us, min_count, ekf->ml_anchors, ekf->ml_ranges);
+    float var_max;
+    const int32_t n = latest_ranges(ekf, t_us, max_age_us, min_count, ekf->ml_anchors, ekf->ml_ranges, &var_max);
     const float z_min = min_anchor_z(ekf) - 0.5f;
     ekf->ml_count = n;
     if (n < min_anchors) {
         return 0;
     }
-    return ekf_multilaterate((const float(*)[3])ekf->ml_anchors, ekf->ml_ranges, n, EKF_SQRTF(ekf->cfg.ekf.uwb_var_m2),
-                             x0, 20, max_residual_m, mirror ? &z_min : 0, 1.0f, 1.0f, &ekf->ml) == EKF_OK &&
+    /* σ of the fix's covariance σ²(JᵀJ)⁻¹: the noise the ranges were queued with (an honest P0) */
+    return ekf_multilaterate((const float(*)[3])ekf->ml_anchors, ekf->ml_ranges, n,
+                             EKF_SQRTF(var_max > 0.0f ? var_max : ekf->cfg.ekf.uwb_var_m2), x0, 20, max_residual_m,
+                             mirror ? &z_min : 0, 1.0f, 1.0f, &ekf->ml) == EKF_OK &&
            ekf->ml.ok;
 }
 
@@ -392,25 +408,18 @@ static void reinitialise(ekf_t *ekf)
     ekf->init_head = 0u;
 }
 
-static EKF_NOINLINE void try_initialise(ekf_t *ekf, int64_t t_us)
+/* The mean specific force of the IMU ring into fm; 1 when the vehicle is at rest (the norm of the mean gyro and
+ * the deviation of the mean specific force's norm from ‖g‖ within the InitParams limits; Ekf._at_rest). */
+static EKF_NOINLINE int rest_test(const ekf_t *ekf, float fm[3])
 {
     const ekf_init_params_t *ini = &ekf->cfg.init;
-    const ekf_params_t *p = &ekf->cfg.ekf;
-    const float g = p->vehicle.gravity_m_s2;
-    float fm[3] = {0.0f, 0.0f, 0.0f};
     float gm[3] = {0.0f, 0.0f, 0.0f};
-    const ekf_multilateration_t *ml = &ekf->ml;
-    float q[4];
-    float tilt_std;
-    float vel_std;
-    float fnorm;
-    int at_rest;
+    float dev;
     uint32_t i;
     uint32_t k;
-    static const float zero3[3] = {0.0f, 0.0f, 0.0f};
-    if (ekf->init_len < (uint32_t)ini->accel_samples) {
-        return;
-    }
+    fm[0] = 0.0f;
+    fm[1] = 0.0f;
+    fm[2] = 0.0f;
     for (i = 0u; i < ekf->init_len; ++i) {
         for (k = 0u; k < 3u; ++k) {
             fm[k] += ekf->init_accel[i][k];
@@ -421,19 +430,23 @@ static EKF_NOINLINE void try_initialise(ekf_t *ekf, int64_t t_us)
         fm[k] /= (float)ekf->init_len;
         gm[k] /= (float)ekf->init_len;
     }
-    fnorm = EKF_SQRTF(fm[0] * fm[0] + fm[1] * fm[1] + fm[2] * fm[2]);
-    {
-        const float dev = fnorm - g;
-        at_rest = EKF_SQRTF(gm[0] * gm[0] + gm[1] * gm[1] + gm[2] * gm[2]) <= ini->max_rest_gyro_rad_s &&
-                  (dev >= 0.0f ? dev : -dev) <= ini->max_rest_accel_dev_m_s2;
-    }
-    if (!at_rest && ekf->flight_phase_guess != EKF_PHASE_FLIGHT) {
-        return;
-    }
-    if (!fix_from_ranges(ekf, t_us, at_rest ? 2000000 : 500000, at_rest ? ini->ranges_per_anchor : 1,
-                         ini->min_anchors, 0, ini->max_residual_m, 1)) {
-        return;
-    }
+    dev = EKF_SQRTF(fm[0] * fm[0] + fm[1] * fm[1] + fm[2] * fm[2]) - ekf->cfg.ekf.vehicle.gravity_m_s2;
+    return EKF_SQRTF(gm[0] * gm[0] + gm[1] * gm[1] + gm[2] * gm[2]) <= ini->max_rest_gyro_rad_s &&
+           (dev >= 0.0f ? dev : -dev) <= ini->max_rest_accel_dev_m_s2;
+}
+
+/* The initial state from the fix in ekf->ml (Ekf._initial_fix after the multilateration): at rest the attitude
+ * from the mean specific force fm, in flight the kept attitude; P0; the anchor-bias block. 1 on success. */
+static EKF_NOINLINE int state_from_fix(ekf_t *ekf, int at_rest, const float fm[3])
+{
+    const ekf_init_params_t *ini = &ekf->cfg.init;
+    const ekf_params_t *p = &ekf->cfg.ekf;
+    const float g = p->vehicle.gravity_m_s2;
+    const ekf_multilateration_t *ml = &ekf->ml;
+    float q[4];
+    float tilt_std;
+    float vel_std;
+    static const float zero3[3] = {0.0f, 0.0f, 0.0f};
     if (!at_rest && ekf->has_kept_q) {
         /* (re)initialisation in flight: the accelerometer does not see the tilt (6.9): keep the last
          * attitude (else level), with a wide prior */
@@ -441,7 +454,7 @@ static EKF_NOINLINE void try_initialise(ekf_t *ekf, int64_t t_us)
     } else {
         const float up[3] = {0.0f, 0.0f, g};
         if (ekf_attitude_from_accel(at_rest ? fm : up, ini->yaw_prior_rad, q) != EKF_OK) {
-            return;
+            return 0;
         }
     }
     if (at_rest) {
@@ -459,7 +472,7 @@ static EKF_NOINLINE void try_initialise(ekf_t *ekf, int64_t t_us)
     if (p->anchor_bias) {
         ekf_augment_fix(&ekf->core, p, (const float(*)[3])ekf->cfg.anchors_W_m, ekf->cfg.n_anchors, ekf->ml_index,
                         fix_anchors(ekf));
-        if (at_rest && EKF_ISFINITE(p->anchor_bias_ground_z_m)) { /* the known ground plane, once (ground_reference) */
+        if (at_rest && EKF_ISFINITE(p->anchor_bias_ground_z_m)) { /* the known ground plane, once per fix at rest */
             static const uint8_t iz[1] = {(uint8_t)EKF_STATE_Z};
             static const float hz[1] = {1.0f};
             float s;
@@ -469,9 +482,58 @@ static EKF_NOINLINE void try_initialise(ekf_t *ekf, int64_t t_us)
             }
         }
     }
+    return 1;
+}
+
+static EKF_NOINLINE void try_initialise(ekf_t *ekf, int64_t t_us)
+{
+    const ekf_init_params_t *ini = &ekf->cfg.init;
+    float fm[3];
+    int at_rest;
+    if (ekf->init_len < (uint32_t)ini->accel_samples) {
+        return;
+    }
+    at_rest = rest_test(ekf, fm);
+    if (!at_rest && ekf->flight_phase_guess != EKF_PHASE_FLIGHT) {
+        return;
+    }
+    if (!fix_from_ranges(ekf, t_us, at_rest ? 2000000 : 500000, at_rest ? ini->ranges_per_anchor : 1,
+                         ini->min_anchors, 0, ini->max_residual_m, 1) ||
+        !state_from_fix(ekf, at_rest, fm)) {
+        return;
+    }
     ekf->initialised = 1u;
     ekf->phase = ekf->flight_phase_guess;
     ekf->monitor.first_reject_us = EKF_T_NONE;
+}
+
+/* Ground phase (Ekf._ground_recovery): an estimate unhealthy for ground_reinit_s while the vehicle rests is
+ * re-initialised from a fresh multilateration (reset EKF_FAULT_GROUND_UNHEALTHY); without a fix or not at rest
+ * it is kept and the test repeats after the next ground_reinit_s. */
+static EKF_NOINLINE void ground_recovery(ekf_t *ekf, int64_t t_us)
+{
+    const ekf_init_params_t *ini = &ekf->cfg.init;
+    float fm[3];
+    if ((ekf_monitor_flags(&ekf->monitor, &ekf->cfg.supervisor, t_us, ekf->cfg.n_anchors, ekf->anchor_timeout_us) &
+         EKF_FLAGS_UNHEALTHY) == 0u) {
+        ekf->unhealthy_since_us = EKF_T_NONE;
+        return;
+    }
+    if (ekf->unhealthy_since_us == EKF_T_NONE) {
+        ekf->unhealthy_since_us = t_us;
+        return;
+    }
+    if (t_us - ekf->unhealthy_since_us < ekf->ground_reinit_us) {
+        return;
+    }
+    ekf->unhealthy_since_us = t_us;
+    if (ekf->init_len < (uint32_t)ini->accel_samples || !rest_test(ekf, fm) ||
+        !fix_from_ranges(ekf, t_us, 2000000, ini->ranges_per_anchor, ini->min_anchors, 0, ini->max_residual_m, 1)) {
+        return;
+    }
+    ekf_monitor_record_reset(&ekf->monitor, t_us, EKF_FAULT_GROUND_UNHEALTHY);
+    (void)state_from_fix(ekf, 1, fm);
+    ekf->unhealthy_since_us = EKF_T_NONE;
 }
 
 /* Out-of-bounds / divergence reset (counted). In flight: re-multilaterate, keep velocity and attitude.
@@ -570,7 +632,7 @@ static EKF_NOINLINE void take_due_ranges(ekf_t *ekf, int64_t t_us, int apply)
         ++taken;
         if (!apply) {
             ekf->last_range_t_us = e.t_us;
-            recent_append(ekf, e.anchor, e.t_us, e.range_m);
+            recent_append(ekf, e.anchor, e.t_us, e.range_m, e.var_m2);
             continue;
         }
         if (ekf->last_range_t_us != EKF_T_NONE && e.t_us < ekf->last_range_t_us) {
@@ -578,7 +640,7 @@ static EKF_NOINLINE void take_due_ranges(ekf_t *ekf, int64_t t_us, int apply)
             continue;
         }
         ekf->last_range_t_us = e.t_us;
-        recent_append(ekf, e.anchor, e.t_us, e.range_m);
+        recent_append(ekf, e.anchor, e.t_us, e.range_m, e.var_m2);
         {
             ekf_innovation_t inn;
             const float delay_s = ekf_us_to_s(t_us - e.t_us);
@@ -603,10 +665,15 @@ static void supervise(ekf_t *ekf, int64_t t_us)
     }
     if (fault != EKF_FAULT_NONE) {
         reset(ekf, t_us, fault, 0, 0);
+    } else if (ekf->phase == EKF_PHASE_GROUND) {
+        ground_recovery(ekf, t_us);
+    } else {
+        ekf->unhealthy_since_us = EKF_T_NONE;
     }
 }
 
-static EKF_NOINLINE void collect_for_init(ekf_t *ekf, int64_t t_us, const float gyro[3], const float accel[3])
+/* Append one IMU sample to the ring of the last accel_samples samples. */
+static void ring_append(ekf_t *ekf, const float gyro[3], const float accel[3])
 {
     const uint32_t cap = (uint32_t)ekf->cfg.init.accel_samples;
     const uint32_t head = ekf->init_head;
@@ -619,6 +686,11 @@ static EKF_NOINLINE void collect_for_init(ekf_t *ekf, int64_t t_us, const float 
     if (ekf->init_len < cap) {
         ekf->init_len += 1u;
     }
+}
+
+static EKF_NOINLINE void collect_for_init(ekf_t *ekf, int64_t t_us, const float gyro[3], const float accel[3])
+{
+    ring_append(ekf, gyro, accel);
     take_due_ranges(ekf, t_us, 0);
     try_initialise(ekf, t_us);
 }
@@ -679,6 +751,9 @@ static EKF_NOINLINE void tick_initialised(ekf_t *ekf, int64_t t_us, const float 
         return;
     }
     ekf->t_us = t_us;
+    if (on_ground) { /* the last samples at rest, for the ground recovery's at-rest test and attitude */
+        ring_append(ekf, gyro_rad_s, accel_m_s2);
+    }
     take_due_ranges(ekf, t_us, 1);
     supervise(ekf, t_us);
 }

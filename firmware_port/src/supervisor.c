@@ -160,6 +160,35 @@ static float nis_mean(const ekf_monitor_t *m)
     return sum / (float)m->nis_len;
 }
 
+uint32_t ekf_monitor_flags(const ekf_monitor_t *m, const ekf_supervisor_params_t *p, int64_t t_us, int32_t n_anchors,
+                           int64_t anchor_timeout_us)
+{
+    const uint32_t min_len = p->nis_window < 50 ? (uint32_t)p->nis_window : 50u;
+    const float nis = nis_mean(m);
+    uint32_t flags = 0u;
+    int32_t n_active = 0;
+    int32_t a;
+    for (a = 0; a < n_anchors; ++a) {
+        const int64_t last = m->anchor_last_ok_us[a];
+        n_active += (last != EKF_T_NONE && t_us - last <= anchor_timeout_us) ? 1 : 0;
+    }
+    if (n_active < n_anchors) {
+        flags |= EKF_FLAG_ANCHOR_DROPOUT;
+    }
+    if (n_active == 0) {
+        flags |= EKF_FLAG_NO_RANGES;
+    } else if (n_active < p->min_active_anchors) {
+        flags |= EKF_FLAG_DEGRADED_GEOMETRY;
+    }
+    if (EKF_ISFINITE(nis) && m->nis_len >= min_len && nis > p->max_mean_nis) {
+        flags |= EKF_FLAG_INCONSISTENT;
+    }
+    if (m->first_reject_us != EKF_T_NONE && t_us - m->first_reject_us > 250000) {
+        flags |= EKF_FLAG_REJECTING;
+    }
+    return flags;
+}
+
 void ekf_health(const ekf_t *ekf, ekf_health_t *out)
 {
     const ekf_monitor_t *m = &ekf->monitor;
@@ -195,7 +224,6 @@ void ekf_health(const ekf_t *ekf, ekf_health_t *out)
             out->att_std_rad[i] = EKF_NANF;
         }
     } else {
-        const uint32_t min_len = p->nis_window < 50 ? (uint32_t)p->nis_window : 50u;
         for (i = 0u; i < 3u; ++i) {
             const float dp = ekf->core.P[i][i];
             const float dv = ekf->core.P[3u + i][3u + i];
@@ -204,20 +232,7 @@ void ekf_health(const ekf_t *ekf, ekf_health_t *out)
             out->vel_std_m_s[i] = EKF_SQRTF(dv > 0.0f ? dv : 0.0f);
             out->att_std_rad[i] = EKF_SQRTF(dd > 0.0f ? dd : 0.0f);
         }
-        if (n_active < n_a) {
-            flags |= EKF_FLAG_ANCHOR_DROPOUT;
-        }
-        if (n_active == 0) {
-            flags |= EKF_FLAG_NO_RANGES;
-        } else if (n_active < p->min_active_anchors) {
-            flags |= EKF_FLAG_DEGRADED_GEOMETRY;
-        }
-        if (EKF_ISFINITE(nis) && m->nis_len >= min_len && nis > p->max_mean_nis) {
-            flags |= EKF_FLAG_INCONSISTENT;
-        }
-        if (m->first_reject_us != EKF_T_NONE && t_us - m->first_reject_us > 250000) {
-            flags |= EKF_FLAG_REJECTING;
-        }
+        flags |= ekf_monitor_flags(m, p, t_us, n_a, ekf->anchor_timeout_us);
     }
     if (m->last_reset_us != EKF_T_NONE && t_us - m->last_reset_us < 1000000) {
         flags |= EKF_FLAG_RECENT_RESET;
