@@ -1,14 +1,21 @@
 """Benchmark of the estimator core: µs per predict + accelerometer update and per UWB range update.
 
-Median over N calls (default 10⁵) of each operation, for the fast core (`companion.estimation.ekf` /
-`mm_accel` / `mm_uwb`) beside the straightforward dense-numpy implementation of the same equations
-(`companion.estimation.dense`) measured in the same run, with the ratio; modes A and B. Then the highest IMU
-rate one core sustains: the full runtime tick (`Ekf.push_imu` with ranges at 200 Hz, supervision included)
-replayed over a synthetic flight, and the core alone. Targets: ≤ 30 µs per predict + accelerometer update,
-≤ 15 µs per range update.
+Median process CPU time per call over N calls (default 10⁵) of each operation, for the fast core
+(`companion.estimation.ekf` / `mm_accel` / `mm_uwb`) beside the straightforward dense-numpy implementation of
+the same equations (`companion.estimation.dense`) measured in the same run, with the ratio; modes A and B.
+Then the highest IMU rate one core sustains: the full runtime tick (`Ekf.push_imu` with ranges at 200 Hz,
+supervision included) replayed over a synthetic flight, and the core alone (CPU time). Targets: ≤ 30 µs per
+predict + accelerometer update, ≤ 15 µs per range update.
 
     .venv/bin/python bench/bench_estimation.py            # 10⁵ calls per figure (~2 min)
     .venv/bin/python bench/bench_estimation.py --calls 20000 --ukfa
+
+The fast core is compiled with numba (`companion/estimation/_kernels.py`); `--baseline DIR` also measures an
+earlier checkout of the project (e.g. ``git worktree add ../base <commit>`` of the numpy core) in a subprocess of
+the same run — the same figures from its own bench functions, printed beside ours — and `--parity` replays one
+simulated hover (20 s, mode B; once with the anchor-bias states) with both and prints the largest position,
+state and covariance differences. The first call's compile/load time of the kernels is printed first (cold:
+compiled, warm: loaded from numba's cache; `--cold` clears the cache first).
 
 Consistency study (`--study`): each scenario of `STUDY` flown by the vehicle core over N seeds (default 10,
 seeds 101… that the test suite does not use), each log replayed with the thesis and the reported-noise profiles;
@@ -46,16 +53,18 @@ HOVER_SPEED = math.sqrt(0.56 * 9.81 / (4 * 6.41e-6))
 ANCHOR = np.array(P6_DEFAULT_ANCHORS_M[4])
 
 
-def _median_us(fn, calls: int) -> float:
-    """Median wall time of one call, µs (each call timed on its own with perf_counter_ns)."""
-    clock = time.perf_counter_ns
+def _median_us(fn, calls: int, block: int = 50) -> float:
+    """Median process CPU time of one call, µs: the calls timed in blocks of `block` with process_time_ns (CPU
+    time, so other processes on a loaded machine do not count), the median over the blocks."""
+    clock = time.process_time_ns
     samples = []
     for _ in range(min(200, calls)):            # warm-up
         fn()
-    for _ in range(calls):
+    for _ in range(max(1, calls // block)):
         t0 = clock()
-        fn()
-        samples.append(clock() - t0)
+        for _ in range(block):
+            fn()
+        samples.append((clock() - t0) / block)
     return statistics.median(samples) * 1e-3
 
 
@@ -134,7 +143,7 @@ def bench_runtime(seconds: float) -> tuple[float, float]:
     uwb_t, uwb_a, uwb_r = data["uwb_t_us"].tolist(), data["uwb_anchor"].tolist(), data["uwb_range_m"].tolist()
     j = 0
     n = len(imu_t)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for k in range(n):
         t = imu_t[k]
         est.push_esc(t, esc[k])
@@ -142,12 +151,12 @@ def bench_runtime(seconds: float) -> tuple[float, float]:
             est.push_range(uwb_t[j], uwb_a[j], uwb_r[j])
             j += 1
         est.push_imu(t, gyro[k], acc[k])
-    full = (time.perf_counter() - t0) / n * 1e6
+    full = (time.process_time() - t0) / n * 1e6
     # the core alone on the same inputs, in flight
     params = EkfParams()
     st = est.state
     rotors = rotor_input(esc[-1], params.vehicle.kappa_f_N_s2)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     m = 0
     for k in range(min(n, 20000)):
         imu = ImuSample(gyro[k], acc[k])
@@ -157,8 +166,101 @@ def bench_runtime(seconds: float) -> tuple[float, float]:
             a = anchors[uwb_a[k // 5 % len(uwb_a)]]
             st, _ = update_range(st, float(np.linalg.norm(st.x[0:3] - a)), a, params)
         m += 1
-    core = (time.perf_counter() - t0) / m * 1e6
+    core = (time.process_time() - t0) / m * 1e6
     return full, core
+
+
+def _in_checkout(root: Path, code: str) -> str:
+    """Run `code` in a fresh interpreter with `root` first on sys.path (its `companion`, `bench`); its stdout."""
+    import subprocess
+    prog = f"import sys; sys.path[:0] = [{str(root)!r}, {str(root / 'bench')!r}]\n" + code
+    out = subprocess.run([sys.executable, "-c", prog], capture_output=True, text=True, cwd=str(root), check=False)
+    if out.returncode != 0:
+        raise SystemExit(f"baseline checkout {root}: {out.stderr.strip().splitlines()[-1] if out.stderr else '?'}")
+    return out.stdout
+
+
+def bench_baseline(root: Path, calls: int, dense_calls: int, seconds: float) -> dict[str, float]:
+    """`bench_core` and `bench_runtime` of another checkout (its own bench script), in a subprocess."""
+    import inspect
+    import json
+
+    # the baseline's own bench functions, timed with this script's CPU-time clock
+    code = ("import json, time, types, statistics, bench_estimation as b\n"
+            + inspect.getsource(_median_us) +
+            "b._median_us = _median_us\n"
+            "b.time = types.SimpleNamespace(perf_counter=time.process_time, process_time=time.process_time,\n"
+            "                               perf_counter_ns=time.process_time_ns, process_time_ns=time.process_time_ns)\n"
+            f"r = b.bench_core({calls}, {dense_calls})\n"
+            f"r['runtime full'], r['runtime core'] = b.bench_runtime({seconds})\n"
+            "print(json.dumps(r))")
+    return json.loads(_in_checkout(root, code).strip().splitlines()[-1])
+
+
+_REPLAY_CODE = """
+import numpy as np
+from uwbproto.flightlog import load_flightlog
+from companion.estimation.params import EkfParams, EstimatorConfig
+from companion.estimation.replay import config_for_log, replay
+log = load_flightlog({log!r})
+out = {{}}
+for tag, p in (("9", EkfParams()), ("bias", EkfParams(anchor_bias=True))):
+    r = replay(log, config_for_log(log, EstimatorConfig(ekf=p)))
+    out["x" + tag], out["P" + tag], out["q" + tag] = r.x, r.P, r.q
+    if r.bias_m is not None:
+        out["b" + tag] = r.bias_m
+np.savez({out!r}, **out)
+"""
+
+
+def parity(root: Path, seconds: float = 20.0) -> None:
+    """Replay one simulated hover with this checkout and with `root`; print the largest differences."""
+    import tempfile
+
+    from sitl.flight import fly
+    from sitl.scenario import load_scenario
+
+    with tempfile.TemporaryDirectory() as tmp:
+        log_path = str(Path(tmp) / "hover.npz")
+        fly(load_scenario("hover", {"duration_s": seconds})).save(log_path)
+        ours, theirs = str(Path(tmp) / "ours.npz"), str(Path(tmp) / "theirs.npz")
+        exec(_REPLAY_CODE.format(log=log_path, out=ours), {})
+        _in_checkout(root, _REPLAY_CODE.format(log=log_path, out=theirs))
+        a, b = np.load(ours), np.load(theirs)
+        print(f"parity: {seconds:.0f} s simulated hover replayed here and in {root} (mode B), max |difference|:")
+        for tag, name in (("9", "9 states"), ("bias", "with anchor-bias states")):
+            xa, xb = a["x" + tag], b["x" + tag]
+            if xa.shape != xb.shape:
+                print(f"  {name}: record shapes differ {xa.shape} vs {xb.shape}")
+                continue
+            dp = float(np.max(np.abs(xa[:, 0:3] - xb[:, 0:3])))
+            dx = float(np.max(np.abs(xa - xb)))
+            dP = float(np.max(np.abs(a["P" + tag] - b["P" + tag])))
+            rel = dP / float(np.max(np.abs(b["P" + tag])))
+            dq = float(np.max(np.abs(a["q" + tag] - b["q" + tag])))
+            extra = (f", bias {float(np.max(np.abs(a['b' + tag] - b['b' + tag]))):.1e} m"
+                     if "b" + tag in a and "b" + tag in b else "")
+            print(f"  {name:<24} position {dp:.1e} m, state {dx:.1e}, q_ref {dq:.1e}, "
+                  f"covariance {dP:.1e} ({rel:.1e} of max |P|){extra}")
+
+
+def first_call_cost(cold: bool) -> tuple[float, float]:
+    """CPU seconds of a fresh interpreter's (import of the estimation core, first kernel call = numba's import
+    and the compilation or the cache load of every kernel); `cold` clears numba's cache of the kernels first."""
+    import subprocess
+    if cold:
+        cache = ROOT / "companion" / "estimation" / "__pycache__"
+        for f in list(cache.glob("_kernels.*.nbi")) + list(cache.glob("_kernels.*.nbc")):
+            f.unlink()
+    code = (f"import time, sys; sys.path.insert(0, {str(ROOT)!r})\n"
+            "t = time.process_time()\n"
+            "import companion.estimation._kernels as k\n"
+            "t1 = time.process_time()\n"
+            "k.ensure_compiled()\n"
+            "print(t1 - t, time.process_time() - t1)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    imp, first = out.stdout.strip().splitlines()[-1].split()
+    return float(imp), float(first)
 
 
 def bench_ukfa(calls: int) -> tuple[float, float]:
@@ -322,6 +424,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot", default=None, help="study: also save the run-averaged NEES plot to this PNG")
     ap.add_argument("--bias-study", action="store_true",
                     help="run the anchor-bias calibration-flight study (--seeds, --workers, first of --profiles)")
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="also measure this checkout (e.g. a git worktree of an earlier commit) in a subprocess")
+    ap.add_argument("--parity", action="store_true",
+                    help="with --baseline: replay a simulated hover with both and print the largest differences")
+    ap.add_argument("--cold", action="store_true", help="clear numba's cache of the kernels before the first call")
     args = ap.parse_args(argv)
     if args.bias_study:
         if args.seeds < 1 or args.workers < 1:
@@ -333,26 +440,53 @@ def main(argv: list[str] | None = None) -> int:
         return study(args.seeds, args.workers, args.plot, tuple(p for p in args.profiles.split(",") if p))
     dense_calls = args.dense_calls or max(2000, args.calls // 10)
 
+    import companion.estimation._kernels as kernels
+
     print(f"estimation benchmark — Python {platform.python_version()}, numpy {np.__version__}, "
-          f"{platform.machine()}; median of {args.calls} calls (dense baseline: {dense_calls})")
+          f"kernels: {kernels.ensure_compiled()}, {platform.machine()}; "
+          f"median of {args.calls} calls (dense baseline: {dense_calls})")
+    imp, first = first_call_cost(args.cold)
+    _, warm = first_call_cost(False)
+    print(f"fresh process, CPU s: import of the estimation core {imp:.2f}; first kernel call (numba import + "
+          f"{'compile, cache cleared' if args.cold else 'cache load'}) {first:.2f}; again (cache load) {warm:.2f}")
     r = bench_core(args.calls, dense_calls)
-    print(f"{'':<6}{'operation':<26}{'fast µs':>10}{'dense µs':>10}{'ratio':>8}{'target':>10}")
+    base = None
+    if args.baseline is not None:
+        base = bench_baseline(args.baseline.resolve(), args.calls, dense_calls, args.runtime_seconds)
+        # the dense reference is unchanged, so both runs' dense figures measure the machine: their ratio scales
+        # the baseline's µs to this run's load
+    print(f"{'':<6}{'operation':<26}{'fast µs':>10}{'dense µs':>10}{'ratio':>8}{'target':>10}"
+          + ("   baseline fast µs (its dense µs) → ours faster by" if base else ""))
+
+    def _base_col(key: str, dense_key: str | None) -> str:
+        if base is None or key not in base:
+            return ""
+        dense_txt = f" ({base[dense_key]:.1f})" if dense_key and dense_key in base else ""
+        return f"   {base[key]:>8.1f}{dense_txt} → {base[key] / r[key]:.1f}×"
+
     for mode in "AB":
         for op, target in (("predict+accel", 30.0), ("range", 15.0)):
             f, d = r[f"{mode} {op} fast"], r[f"{mode} {op} dense"]
             ok = "ok" if f <= target else "MISSED"
-            print(f"{mode:<6}{op:<26}{f:>10.1f}{d:>10.1f}{d / f:>7.1f}×{target:>7.0f} µs {ok}")
-        print(f"{mode:<6}{'(predict alone)':<26}{r[f'{mode} predict fast']:>10.1f}")
-    bstar = r["B* predict+accel fast"]
-    print(f"{'B*':<6}{'predict+accel':<26}{bstar:>10.1f}{'':>18}{30:>7.0f} µs "
-          f"{'ok' if bstar <= 30 else 'MISSED'}   (B* = mode B with measurement_reset_cov=False)")
-    print(f"{'B*':<6}{'range':<26}{r['B* range fast']:>10.1f}{'':>18}{15:>7.0f} µs "
-          f"{'ok' if r['B* range fast'] <= 15 else 'MISSED'}")
+            print(f"{mode:<6}{op:<26}{f:>10.1f}{d:>10.1f}{d / f:>7.1f}×{target:>7.0f} µs {ok}"
+                  + _base_col(f"{mode} {op} fast", f"{mode} {op} dense"))
+        print(f"{mode:<6}{'(predict alone)':<26}{r[f'{mode} predict fast']:>10.1f}"
+              + (f"{'':>28}" + _base_col(f"{mode} predict fast", None) if base else ""))
+    # B* runs mode B's dense reference again (the dense core has no measurement_reset_cov switch)
+    for op, target in (("predict+accel", 30.0), ("range", 15.0)):
+        f, d = r[f"B* {op} fast"], r[f"B {op} dense"]
+        print(f"{'B*':<6}{op:<26}{f:>10.1f}{d:>10.1f}{d / f:>7.1f}×{target:>7.0f} µs "
+              f"{'ok' if f <= target else 'MISSED'}" + _base_col(f"B* {op} fast", None))
+    print("      (B* = mode B with measurement_reset_cov=False, against mode B's dense reference)")
     full, core = bench_runtime(args.runtime_seconds)
+    tail = (f"; baseline {base['runtime full']:.1f} µs → {base['runtime full'] / full:.2f}×" if base else "")
     print(f"runtime tick (Ekf.push_imu incl. ranges at 200 Hz, phase, supervision): {full:.1f} µs mean "
-          f"→ {1e6 / full:.0f} Hz sustained on one core")
+          f"→ {1e6 / full:.0f} Hz sustained on one core{tail}")
+    tail = (f"; baseline {base['runtime core']:.1f} µs → {base['runtime core'] / core:.2f}×" if base else "")
     print(f"core only (predict + accelerometer + 1/5 range, mode B):            {core:.1f} µs mean "
-          f"→ {1e6 / core:.0f} Hz")
+          f"→ {1e6 / core:.0f} Hz{tail}")
+    if args.parity and args.baseline is not None:
+        parity(args.baseline.resolve())
     if args.ukfa:
         tu, ru = bench_ukfa(max(200, args.calls // 100))
         print(f"UKFA: predict+accel {tu:.0f} µs ({tu / r['B predict+accel fast']:.0f}× the EKF), "

@@ -29,7 +29,9 @@ from __future__ import annotations
 
 from uwbproto.rotation import quat_to_matrix9
 
-from .ekf import NumericalError, finalize, reset_attitude, scalar_update, sequential_update3
+from . import _kernels as _k
+from ._kernels import empty as _empty
+from .ekf import NumericalError, finalize, reset_attitude, scalar_update
 from .params import EkfParams
 from .state import (
     EkfState,
@@ -99,40 +101,33 @@ def update_accel(state: EkfState, imu: ImuSample, rotors: RotorInput, dt_s: floa
     if not all_finite((z0, z1, z2)):
         bad = rejected(Reason.NON_FINITE)
         return state, (bad, bad, bad)
-    rate = params.nominal_dt_s / dt_s
-    var = params.ground_accel_var_m2_s4 if on_ground else params.accel_var_m2_s4
-    r = (var[0] * rate, var[1] * rate, var[2] * rate)
-    if on_ground:
-        (h0, h1, h2), c0, H = accel_model(state, rotors, params, on_ground=True)
-        nu = (z0 - h0, z1 - h1, z2 - h2)
-    else:                                                # accel_model inlined (hot path)
-        veh = params.vehicle
-        s_m = rotors.speed_sum_rad_s / veh.mass_kg
-        k0 = k1 = s_m * veh.kappa_perp
-        k2 = s_m * veh.kappa_par
-        v0, v1, v2 = state.x[3:6].tolist()
-        c0, H = 3, (k0, 0.0, 0.0, 0.0, k1, 0.0, 0.0, 0.0, k2)
-        nu = (z0 - k0 * v0, z1 - k1 * v1, z2 - rotors.thrust_N / veh.mass_kg - k2 * v2)   # (6.18)
     gate = params.accel_gate_nis
-    if params.accel_gating:
-        return _update_accel_gated(state, c0, H, nu, r, params)
-    try:
-        x, P, s, nu_seq = sequential_update3(state.x, state.P, c0, H, nu, r)
-    except NumericalError:
+    P = state.P
+    n = P.shape[0]
+    if not on_ground and not params.accel_gating:       # the flight hot path: (6.18) computed in the kernel
+        x, P_new, q = _empty(n), _empty((n, n)), _empty(4)
+        status, s0, s1, s2, n0, n1, n2 = _k.K.accel_update(state.x, P, state.q_ref, x, P_new, q, float(z0),
+                                                         float(z1), float(z2), float(rotors.thrust_N),
+                                                         float(rotors.speed_sum_rad_s), float(dt_s),
+                                                         _k.packed(params))
+    else:
+        rate = params.nominal_dt_s / dt_s
+        var = params.ground_accel_var_m2_s4 if on_ground else params.accel_var_m2_s4
+        r = (var[0] * rate, var[1] * rate, var[2] * rate)
+        (h0, h1, h2), c0, H = accel_model(state, rotors, params, on_ground=on_ground)
+        nu = (z0 - h0, z1 - h1, z2 - h2)
+        if params.accel_gating:
+            return _update_accel_gated(state, c0, H, nu, r, params)
+        x, P_new, q = _empty(n), _empty((n, n)), _empty(4)
+        status, s0, s1, s2, n0, n1, n2 = _k.K.update3_reset(state.x, P, state.q_ref, x, P_new, q, c0, H, nu, r,
+                                                          _k.packed(params))
+    if status:
         bad = rejected(Reason.NUMERIC)
         return state, (bad, bad, bad)
-    x, P, q = reset_attitude(x, P, state.q_ref, params)
-    try:
-        P = finalize(P, params)
-    except NumericalError:
-        bad = rejected(Reason.NUMERIC)
-        return state, (bad, bad, bad)
-    n0, n1, n2 = nu_seq
-    s0, s1, s2 = s
     # `innovation_test_ratio` inlined (the default hot path; ν and s are finite here, s > 0)
-    return EkfState(x, P, q), (accepted(n0, s0, n0 * n0 / (s0 * gate)),
-                               accepted(n1, s1, n1 * n1 / (s1 * gate)),
-                               accepted(n2, s2, n2 * n2 / (s2 * gate)))
+    return EkfState(x, P_new, q), (accepted(n0, s0, n0 * n0 / (s0 * gate)),
+                                   accepted(n1, s1, n1 * n1 / (s1 * gate)),
+                                   accepted(n2, s2, n2 * n2 / (s2 * gate)))
 
 
 def _update_accel_gated(state: EkfState, c0: int, H: tuple[float, ...], nu: tuple[float, float, float],
@@ -178,8 +173,12 @@ def update_zero_velocity(state: EkfState, params: EkfParams) -> tuple[EkfState, 
     """Ground phase: pseudo-measurement ρ = 0, variance `ground_velocity_var_m2_s2`, three scalars [I]."""
     r = params.ground_velocity_var_m2_s2
     v0, v1, v2 = state.x[3:6].tolist()
-    x, P, s, nu_seq = sequential_update3(state.x, state.P, 3, (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
-                                         (-v0, -v1, -v2), (r, r, r))
-    x, P, q = reset_attitude(x, P, state.q_ref, params)
-    out = tuple(Innovation(n, sk, 0.0, True) for n, sk in zip(nu_seq, s, strict=True))
-    return EkfState(x, finalize(P, params), q), (out[0], out[1], out[2])
+    n = state.P.shape[0]
+    x, P, q = _empty(n), _empty((n, n)), _empty(4)
+    status, s0, s1, s2, n0, n1, n2 = _k.K.update3_reset(
+        state.x, state.P, state.q_ref, x, P, q, 3, (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), (-v0, -v1, -v2),
+        (float(r), float(r), float(r)), _k.packed(params))
+    if status:
+        raise NumericalError("innovation variance not positive" if status == 1 else "covariance is not finite")
+    out = tuple(Innovation(n, sk, 0.0, True) for n, sk in ((n0, s0), (n1, s1), (n2, s2)))
+    return EkfState(x, P, q), (out[0], out[1], out[2])

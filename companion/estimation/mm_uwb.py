@@ -26,9 +26,8 @@ import math
 
 import numpy as np
 
-from uwbproto.rotation import quat_to_matrix9
-
-from .ekf import finalize, reset_attitude
+from . import _kernels as _k
+from ._kernels import empty as _empty
 from .params import EkfParams
 from .state import EkfState, FloatArray, Innovation, Reason, accepted, innovation_test_ratio, rejected
 
@@ -39,19 +38,9 @@ def range_prediction(state: EkfState, anchor_W_m: FloatArray | tuple[float, floa
                      delay_s: float = 0.0
                      ) -> tuple[float, tuple[float, float, float]]:
     """h = ‖x̂(t − delay) − p_i‖ and the unit vector u = (x̂ − p_i)/h (the position part of H_uwb)."""
-    px, py, pz = state.x[0:3].tolist()
-    if delay_s != 0.0:
-        vx, vy, vz = state.x[3:6].tolist()
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_matrix9(*state.q_ref.tolist())
-        px -= delay_s * (r00 * vx + r01 * vy + r02 * vz)
-        py -= delay_s * (r10 * vx + r11 * vy + r12 * vz)
-        pz -= delay_s * (r20 * vx + r21 * vy + r22 * vz)
     ax, ay, az = anchor_W_m.tolist() if isinstance(anchor_W_m, np.ndarray) else anchor_W_m
-    dx, dy, dz = px - ax, py - ay, pz - az
-    h = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if h == 0.0:
-        return 0.0, (0.0, 0.0, 0.0)
-    return h, (dx / h, dy / h, dz / h)
+    h, u0, u1, u2 = _k.K.range_prediction(state.x, state.q_ref, float(ax), float(ay), float(az), float(delay_s))
+    return h, (u0, u1, u2)
 
 
 def update_range(state: EkfState, range_m: float, anchor_W_m: FloatArray | tuple[float, float, float],
@@ -79,35 +68,20 @@ def update_range(state: EkfState, range_m: float, anchor_W_m: FloatArray | tuple
         return state, rejected(Reason.NON_FINITE)
     if range_m < 0.0 or range_m > params.max_range_m:
         return state, rejected(Reason.OUT_OF_RANGE)
-    h, (u0, u1, u2) = range_prediction(state, anchor_W_m, delay_s)
-    if not math.isfinite(h):
-        return state, rejected(Reason.NON_FINITE)
-    if h < params.range_min_distance_m:
-        return state, rejected(Reason.DEGENERATE)
-    nu = range_m - h
-    # The generic `ekf.scalar_update` with H = [uᵀ, 0, 0], written out: one P[:, 0:3] product.
-    P = state.P
+    ax, ay, az = anchor_W_m.tolist() if isinstance(anchor_W_m, np.ndarray) else anchor_W_m
     r = params.uwb_var_m2 if var_m2 is None else var_m2
-    PHt = P[:, 0:3] @ np.array((u0, u1, u2))                       # P Hᵀ
-    if bias_index is None:
-        s = u0 * float(PHt[0]) + u1 * float(PHt[1]) + u2 * float(PHt[2]) + r   # H P Hᵀ + R
-    else:                                                           # H = [uᵀ, 0, 0, …, 1 at b_i, …]
-        nu -= float(state.x[bias_index])
-        PHt += P[:, bias_index]
-        s = u0 * float(PHt[0]) + u1 * float(PHt[1]) + u2 * float(PHt[2]) + float(PHt[bias_index]) + r
-    if not s > 0.0 or not math.isfinite(s):
-        return state, rejected(Reason.NUMERIC, nu, s)
-    gate = params.uwb_gate_nis
-    ratio = innovation_test_ratio(nu, s, gate)
-    if nu * nu > gate * s:                                          # Mahalanobis test, no division
-        return state, Innovation(nu, s, ratio, False, Reason.GATE)
-    x_new = state.x + PHt * (nu / s)                                # x + K ν
-    v = PHt * (1.0 / math.sqrt(s))
-    P_new = P - np.outer(v, v)                                      # P − K H P
-    x_new, P_new, q = reset_attitude(x_new, P_new, state.q_ref, params)
-    try:
-        P_new = finalize(P_new, params)
-    except ArithmeticError:
-        return state, rejected(Reason.NUMERIC, nu, s)
-    return EkfState(x_new, P_new, q), accepted(nu, s, ratio)
+    P = state.P
+    n = P.shape[0]
+    x_new, P_new, q_new = _empty(n), _empty((n, n)), _empty(4)
+    status, nu, s = _k.K.range_update(state.x, P, state.q_ref, x_new, P_new, q_new, float(range_m), float(ax),
+                                    float(ay), float(az), float(delay_s), float(r),
+                                    -1 if bias_index is None else int(bias_index), _k.packed(params))
+    if status == _k.RANGE_OK:
+        return EkfState(x_new, P_new, q_new), accepted(nu, s, innovation_test_ratio(nu, s, params.uwb_gate_nis))
+    if status == _k.RANGE_GATE:
+        return state, Innovation(nu, s, innovation_test_ratio(nu, s, params.uwb_gate_nis), False, Reason.GATE)
+    return state, rejected(_RANGE_REASON[status], nu, s)
 
+
+_RANGE_REASON = {_k.RANGE_NON_FINITE: Reason.NON_FINITE, _k.RANGE_DEGENERATE: Reason.DEGENERATE,
+                 _k.RANGE_NUMERIC: Reason.NUMERIC}

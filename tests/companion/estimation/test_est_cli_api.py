@@ -78,6 +78,7 @@ def test_estimation_core_imports_only_numpy_scipy_and_the_standard_library() -> 
                 top = n.split(".")[0]
                 foreign = (n.startswith("companion.") and not n.startswith("companion.estimation")) or (
                     top == "uwbproto" and n not in ("uwbproto", "uwbproto.rotation"))
-                if top not in allowed or foreign:
+                compiler = top == "numba" and path.name == "_kernels.py"    # the hot-path kernels' compiler only
+                if (top not in allowed and not compiler) or foreign:
                     bad.append(f"{path.name}: {n}")
     assert bad == []
