@@ -566,7 +566,11 @@ RH_CASE_FIELDS: tuple[tuple[str, str, tuple[int, ...], str], ...] = (
     ("C_CB", "float", (3, 3), "model.C_CB"),
     ("gain", "float", (3, 5), "gain K (m x 5), u = −K ξ"),
     ("input_map", "float", (4, 3), "model.input_map (N_p x m)"),
+    ("spin_up_schedule", "int32_t", (), "index of its spin-up gain schedule in the table (-1: none)"),
 )
+#: The spin-up gain schedules (`relaxed_hover.spin_up_schedule`) of the cases flown while spinning up (the
+#: spin-up sets of the others: the quadrocopter's two opposing pairs), held once in the table.
+RH_SPIN_UP = {"FS_RH_SPIN_UP_MAX": 2, "FS_RH_SPIN_UP_GAINS": 8}
 
 
 def rh_table_values(table: dict[frozenset[int], Any]) -> dict[str, Any]:
@@ -613,11 +617,44 @@ def rh_table_values(table: dict[frozenset[int], Any]) -> dict[str, Any]:
             "gain": [pad(row, 5) for row in case.gain] + [[0.0] * 5] * (cap_m - m),
             "input_map": [pad(row, cap_m) for row in model.input_map]
             + [[0.0] * cap_m] * (cap_r - len(v.active)),
+            "spin_up_schedule": -1,
         })
+    spin_cases = sorted({spin_up_set(table, f) for f in table if spin_up_set(table, f) != f},
+                        key=lambda f: (len(f), sorted(f)))
+    rates, gains = _rh_spin_up_values(table, spin_cases, out_cases)
     p = v0.params
     return {"n_rotors": n_rotors, "n_cases": len(out_cases), "mass_kg": float(p.mass_kg),
             "gravity_m_s2": float(p.gravity_m_s2), "thrust_min_N": float(p.thrust_min_N),
-            "thrust_max_N": float(p.thrust_max_N), "cases": out_cases}
+            "thrust_max_N": float(p.thrust_max_N), "cases": out_cases,
+            "n_spin_up_schedules": sum(1 for c in out_cases if c["spin_up_schedule"] >= 0),
+            "spin_up_rate_rad_s": rates, "spin_up_gain": gains}
+
+
+def _rh_spin_up_values(table: dict[frozenset[int], Any], spin_cases: list[frozenset[int]],
+                       out_cases: list[dict[str, Any]]) -> tuple[list[list[float]], list[list[list[float]]]]:
+    """The table's spin-up schedules (zero-padded rates and gain rows), numbering each scheduled case's
+    ``spin_up_schedule`` in ``out_cases``."""
+    from companion.failsafe.relaxed_hover import SPIN_UP_GAIN_FRACTIONS, spin_up_schedule
+
+    k_max, g = RH_SPIN_UP["FS_RH_SPIN_UP_MAX"], RH_SPIN_UP["FS_RH_SPIN_UP_GAINS"]
+    if len(SPIN_UP_GAIN_FRACTIONS) != g:
+        raise ValueError(f"relaxed-hover table: the C port holds {g} spin-up gains, got {len(SPIN_UP_GAIN_FRACTIONS)}")
+    rates: list[list[float]] = []
+    gains: list[list[list[float]]] = []
+    for failed in spin_cases:
+        sched = spin_up_schedule(table[failed])
+        if sched is None:
+            continue
+        if len(rates) == k_max:
+            raise ValueError(f"relaxed-hover table: the C port holds {k_max} spin-up schedules")
+        mask = fs_propeller_mask(failed)
+        next(c for c in out_cases if c["failed"] == mask)["spin_up_schedule"] = len(rates)
+        rates.append([float(x) for x in sched[0]])
+        gains.append([[float(x) for x in row] for row in sched[1]])
+    while len(rates) < k_max:
+        rates.append([0.0] * g)
+        gains.append([[0.0] * 5] * g)
+    return rates, gains
 
 
 def _rh_header() -> str:
@@ -633,7 +670,7 @@ def _rh_header() -> str:
         "",
         "/* Compile-time capacities (no heap). */",
     ]
-    for k, v in RH_CAPACITIES.items():
+    for k, v in {**RH_CAPACITIES, **RH_SPIN_UP}.items():
         lines.append(f"#define {k} {v}")
     lines += ["", "/* companion.failsafe.relaxed_hover.RelaxedHoverPhase (definition order) */", "enum {"]
     for i, ph in enumerate(RelaxedHoverPhase):
@@ -671,6 +708,9 @@ def _rh_header() -> str:
         "    float thrust_min_N;",
         "    float thrust_max_N;",
         "    fs_failure_case_t cases[FS_RH_CASES_MAX];",
+        "    int32_t n_spin_up_schedules;",
+        "    float spin_up_rate_rad_s[FS_RH_SPIN_UP_MAX][FS_RH_SPIN_UP_GAINS]; /* |w| of each design, rad/s */",
+        "    float spin_up_gain[FS_RH_SPIN_UP_MAX][FS_RH_SPIN_UP_GAINS][5]; /* gain row K(w) of each design */",
         "} fs_failure_table_t;",
         "",
         "/* The committed failure table of the default airframe (params.hummingbird(), RelaxedHoverParams()). */",
@@ -728,7 +768,8 @@ def _rh_table_source() -> str:
             text = f"0x{val:x}u" if ctype == "uint32_t" else _rh_c(val)
             lines.append(f"            {text}, /* {name} */")
         lines.append("        },")
-    lines += ["    },", "};", ""]
+    lines += ["    },", f"    {t['n_spin_up_schedules']},", f"    {_rh_c(t['spin_up_rate_rad_s'])},",
+              f"    {_rh_c(t['spin_up_gain'])},", "};", ""]
     return "\n".join(lines)
 
 

@@ -200,11 +200,17 @@ class FailureCaseC(Structure):
     _fields_ = [(n, _rh_type(n, ct, sh)) for n, ct, sh, _ in codegen.RH_CASE_FIELDS]
 
 
+_RH_SPIN_MAX, _RH_SPIN_GAINS = codegen.RH_SPIN_UP["FS_RH_SPIN_UP_MAX"], codegen.RH_SPIN_UP["FS_RH_SPIN_UP_GAINS"]
+
+
 class FailureTableC(Structure):
     """``fs_failure_table_t``: the airframe's numbers and its failure cases."""
 
     _fields_ = [("n_rotors", c_int32), ("n_cases", c_int32), ("mass_kg", c_float), ("gravity_m_s2", c_float),
-                ("thrust_min_N", c_float), ("thrust_max_N", c_float), ("cases", FailureCaseC * RH_CASES_MAX)]
+                ("thrust_min_N", c_float), ("thrust_max_N", c_float), ("cases", FailureCaseC * RH_CASES_MAX),
+                ("n_spin_up_schedules", c_int32),
+                ("spin_up_rate_rad_s", (c_float * _RH_SPIN_GAINS) * _RH_SPIN_MAX),
+                ("spin_up_gain", ((c_float * 5) * _RH_SPIN_GAINS) * _RH_SPIN_MAX)]
 
 
 class VehicleStateC(Structure):
@@ -502,8 +508,10 @@ def table_struct(table: dict[frozenset[int], Any]) -> FailureTableC:
     """The ``fs_failure_table_t`` of a Python failure table (`companion.failsafe.failure_table`)."""
     vals = codegen.rh_table_values(table)
     t = FailureTableC()
-    for k in ("n_rotors", "n_cases", "mass_kg", "gravity_m_s2", "thrust_min_N", "thrust_max_N"):
+    for k in ("n_rotors", "n_cases", "mass_kg", "gravity_m_s2", "thrust_min_N", "thrust_max_N", "n_spin_up_schedules"):
         setattr(t, k, vals[k])
+    _fill(t.spin_up_rate_rad_s, vals["spin_up_rate_rad_s"])
+    _fill(t.spin_up_gain, vals["spin_up_gain"])
     for i, case in enumerate(vals["cases"]):
         dst = t.cases[i]
         for name, _, _, _ in codegen.RH_CASE_FIELDS:

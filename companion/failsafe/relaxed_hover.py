@@ -31,11 +31,13 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.failsafe.params import RelaxedHoverParams
+from companion.failsafe.reduced_attitude import linearise, lqr_gain
 from companion.failsafe.tables import FailureCase, spin_up_set
 
 __all__ = [
@@ -50,8 +52,14 @@ __all__ = [
     "relaxed_hover_step",
     "relaxed_hover_tick",
     "select_case",
+    "spin_up_gain",
+    "spin_up_schedule",
     "thrust_and_direction",
 ]
+
+#: spin rates (fractions of the spin-up case's w̄) at which the spin-up LQR is designed; below the first the
+#: first is used (at w = 0 the spin axis of the untilted pair solution is uncontrollable, [P3] §5.3)
+SPIN_UP_GAIN_FRACTIONS = (0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875, 1.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -230,6 +238,46 @@ def motor_command(
     return v.full_vector(f), v.full_vector(omega_cmd), saturated
 
 
+@lru_cache(maxsize=64)
+def spin_up_schedule(case: FailureCase, eps: float = 1e-6) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """The spin-up gain schedule of ``case`` [D]: (|w| at each of :data:`SPIN_UP_GAIN_FRACTIONS` of w̄, rad/s,
+    shape (G,); the gain row at each, shape (G, 5)) — the [P3] §5.3 LQR (the case's own Q, R = I N⁻²) on
+    (3.27) linearised about the case's forces with the body spinning at that fraction of ω̄. ``None`` unless
+    the case has one LQR input and spins (the quadrocopter's spin-up cases, the opposing pairs, have one:
+    u = Δf of (3.25)-(3.26))."""
+    sol = case.solution
+    if case.gain.shape[0] != 1 or abs(float(sol.spin_rate_rad_s)) <= 0.0:
+        return None
+    rates, gains = [], []
+    for frac in SPIN_UP_GAIN_FRACTIONS:
+        model = linearise(replace(sol, body_rate_rad_s=np.asarray(sol.body_rate_rad_s, dtype=float) * frac), eps)
+        gains.append(lqr_gain(model.A, model.B, np.diag(case.weights), np.eye(model.n_inputs))[0])
+        rates.append(abs(model.spin_rate_rad_s))
+    return np.array(rates), np.array(gains)
+
+
+def spin_up_gain(case: FailureCase, body_rate_rad_s: NDArray[np.float64], params: RelaxedHoverParams) -> NDArray[np.float64]:
+    """The LQR gain of the spin-up case at the measured spin w = n·ω [D]: linear in |w| between the designs of
+    :func:`spin_up_schedule` (the lowest below its rate), ``case.gain`` from the last (|w̄|) up.
+
+    Why: (3.27) and its LQR are linearised about the hover solution's spin w̄, but right after a loss the body
+    does not spin yet. For the P3 Hummingbird's spin-up pair (w̄ = −24.5 rad/s) the closed loop of ``case.gain``
+    on (3.27) linearised at spin w has an unstable real pole +3.3 / +4.7 / +4.4 s⁻¹ at |w| = 0 / 2 / 5 rad/s
+    (+0.53 ± 4j at 10; stable from ≈ 13), which tipped n over (≈ 70° in 0.45 s, measured) while the yaw spin
+    builds up at ≈ 20 rad/s²; with this schedule every pole is in the closed left half plane for |w| in
+    [0, |w̄|] (the slowest −0.02 … −1.3 s⁻¹: at w = 0 the spin axis is uncontrollable, [P3] §5.3)."""
+    sched = spin_up_schedule(case, params.linearisation_step)
+    if sched is None:
+        return case.gain
+    rates, gains = sched
+    w = abs(float(case.solution.thrust_direction_B @ np.asarray(body_rate_rad_s, dtype=float)))
+    if w >= rates[-1]:
+        return case.gain
+    k = int(np.clip(np.searchsorted(rates, w) - 1, 0, rates.size - 2))
+    a = float(np.clip((w - rates[k]) / (rates[k + 1] - rates[k]), 0.0, 1.0))
+    return ((1.0 - a) * gains[k] + a * gains[k + 1])[None, :]
+
+
 def relaxed_hover_step(
     case: FailureCase,
     memory: RelaxedHoverMemory,
@@ -237,6 +285,7 @@ def relaxed_hover_step(
     ref: PositionReference,
     params: RelaxedHoverParams,
     dt_s: float,
+    gain: NDArray[np.float64] | None = None,
 ) -> tuple[RelaxedHoverMemory, MotorCommand]:
     """One tick of the relaxed-hover controller (pure). ``dt_s`` is the tick period (for the integral term).
 
@@ -248,11 +297,12 @@ def relaxed_hover_step(
     ref : PositionReference — the hold point (typically the position at failure detection).
     params : RelaxedHoverParams.
     dt_s : float — tick period, s.
+    gain : ndarray, optional — the LQR gain to use instead of ``case.gain`` (the spin-up schedule).
     """
     accel, memory = desired_acceleration(state, ref, params, memory, dt_s)
     total, n_des = thrust_and_direction(accel, case, params)
     xi = reduced_attitude_error(case, state.R_WB, state.body_rate_rad_s, n_des)
-    u = -case.gain @ xi
+    u = -(case.gain if gain is None else gain) @ xi
     f, omega_cmd, saturated = motor_command(case, total, u, float(state.body_rate_rad_s[2]), params)
     return memory, MotorCommand(
         failed_set=case.failed,
@@ -313,4 +363,7 @@ def relaxed_hover_tick(
     This is what the runtime calls at ≥ 250 Hz in ``Controller.RELAXED_HOVER`` / ``RELAXED_DESCENT``.
     """
     case, memory = select_case(table, failed, memory, state.body_rate_rad_s, params, dt_s)
-    return relaxed_hover_step(case, memory, state, ref, params, dt_s)
+    spinning_up = memory.phase is RelaxedHoverPhase.SPIN_UP and case.failed != failed \
+        and spin_up_set(table, failed) == case.failed
+    gain = spin_up_gain(case, state.body_rate_rad_s, params) if spinning_up else None
+    return relaxed_hover_step(case, memory, state, ref, params, dt_s, gain)

@@ -9,6 +9,8 @@
 #define FS_RH_ROTORS_MAX 4
 #define FS_RH_INPUTS_MAX 3
 #define FS_RH_CASES_MAX 16
+#define FS_RH_SPIN_UP_MAX 2
+#define FS_RH_SPIN_UP_GAINS 8
 
 /* companion.failsafe.relaxed_hover.RelaxedHoverPhase (definition order) */
 enum {
@@ -51,6 +53,7 @@ typedef struct {
     float C_CB[3][3]; /* model.C_CB */
     float gain[FS_RH_INPUTS_MAX][5]; /* gain K (m x 5), u = −K ξ */
     float input_map[FS_RH_ROTORS_MAX][FS_RH_INPUTS_MAX]; /* model.input_map (N_p x m) */
+    int32_t spin_up_schedule; /* index of its spin-up gain schedule in the table (-1: none) */
 } fs_failure_case_t;
 
 /* tables.failure_table(params, control): the airframe's numbers and its cases (find by mask). */
@@ -62,6 +65,9 @@ typedef struct {
     float thrust_min_N;
     float thrust_max_N;
     fs_failure_case_t cases[FS_RH_CASES_MAX];
+    int32_t n_spin_up_schedules;
+    float spin_up_rate_rad_s[FS_RH_SPIN_UP_MAX][FS_RH_SPIN_UP_GAINS]; /* |w| of each design, rad/s */
+    float spin_up_gain[FS_RH_SPIN_UP_MAX][FS_RH_SPIN_UP_GAINS][5]; /* gain row K(w) of each design */
 } fs_failure_table_t;
 
 /* The committed failure table of the default airframe (params.hummingbird(), RelaxedHoverParams()). */

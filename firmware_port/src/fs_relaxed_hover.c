@@ -2,7 +2,8 @@
  * fs_relaxed_hover.c — the [P3] relaxed-hover controller (mirrors companion/failsafe/relaxed_hover.py):
  * position loop ([P3] §4.1) -> (3.20) f_Σ and n_des -> ξ of (3.24) -> u = −K ξ -> §3.8 motor forces ->
  * inverse (3.4) speeds, body-relative (Ω = s − r); the spin-up schedule of select_case first flies the
- * untilted case of tables.spin_up_set (precomputed per case in the table: `spin_up`).
+ * untilted case of tables.spin_up_set (precomputed per case in the table: `spin_up`), with the gain
+ * scheduled on the measured spin (relaxed_hover.spin_up_gain; the designs are the table's `spin_up_gain`).
  */
 #include "fs_internal.h"
 #include "fs_relaxed.h"
@@ -155,9 +156,11 @@ int32_t fs_relaxed_motor_command(const fs_failure_table_t *table, const fs_failu
     return saturated;
 }
 
-void fs_relaxed_hover_step(const fs_failure_table_t *table, int32_t case_index, fs_relaxed_memory_t *memory,
-                           const fs_vehicle_state_t *state, const fs_position_reference_t *ref,
-                           const fs_relaxed_hover_params_t *params, float dt_s, fs_motor_command_t *out)
+/* relaxed_hover_step with the gain rows `gain` (the case's own, or the spin-up schedule's). */
+static void fs_rh_step(const fs_failure_table_t *table, int32_t case_index, fs_relaxed_memory_t *memory,
+                       const fs_vehicle_state_t *state, const fs_position_reference_t *ref,
+                       const fs_relaxed_hover_params_t *params, float dt_s, const float (*gain)[5],
+                       fs_motor_command_t *out)
 {
     const fs_failure_case_t *fc = &table->cases[case_index];
     int32_t i;
@@ -172,7 +175,7 @@ void fs_relaxed_hover_step(const fs_failure_table_t *table, int32_t case_index, 
     for (i = 0; i < fc->n_inputs; ++i) { /* u = −K ξ */
         float u = 0.0f;
         for (j = 0; j < 5; ++j) {
-            u -= fc->gain[i][j] * out->xi[j];
+            u -= gain[i][j] * out->xi[j];
         }
         out->u_N[i] = u;
     }
@@ -180,6 +183,45 @@ void fs_relaxed_hover_step(const fs_failure_table_t *table, int32_t case_index, 
                                                        state->body_rate_rad_s[2], params, out->thrust_N,
                                                        out->speed_rad_s);
     out->failed_set = fc->failed;
+}
+
+void fs_relaxed_hover_step(const fs_failure_table_t *table, int32_t case_index, fs_relaxed_memory_t *memory,
+                           const fs_vehicle_state_t *state, const fs_position_reference_t *ref,
+                           const fs_relaxed_hover_params_t *params, float dt_s, fs_motor_command_t *out)
+{
+    fs_rh_step(table, case_index, memory, state, ref, params, dt_s, table->cases[case_index].gain, out);
+}
+
+/* relaxed_hover.spin_up_gain: the spin-up case's gain row at the measured spin |n·ω|, linear between the
+ * designs of its schedule in the table (the lowest below its rate); 0 (use the case's gain) from the last
+ * design up or without a schedule. */
+static int32_t fs_rh_spin_up_gain(const fs_failure_table_t *table, const fs_failure_case_t *fc,
+                                  const float body_rate_rad_s[3], float gain[5])
+{
+    const int32_t s = fc->spin_up_schedule;
+    const float *rate;
+    float w = fc->thrust_direction_B[0] * body_rate_rad_s[0] + fc->thrust_direction_B[1] * body_rate_rad_s[1]
+              + fc->thrust_direction_B[2] * body_rate_rad_s[2];
+    float a;
+    int32_t k = 0;
+    int32_t j;
+    if (s < 0 || s >= table->n_spin_up_schedules) {
+        return 0;
+    }
+    rate = table->spin_up_rate_rad_s[s];
+    w = w < 0.0f ? -w : w;
+    if (w >= rate[FS_RH_SPIN_UP_GAINS - 1]) {
+        return 0;
+    }
+    while (k < FS_RH_SPIN_UP_GAINS - 2 && rate[k + 1] < w) { /* searchsorted(rates, w) − 1, clipped */
+        ++k;
+    }
+    a = (w - rate[k]) / (rate[k + 1] - rate[k]);
+    a = a < 0.0f ? 0.0f : (a > 1.0f ? 1.0f : a);
+    for (j = 0; j < 5; ++j) {
+        gain[j] = (1.0f - a) * table->spin_up_gain[s][k][j] + a * table->spin_up_gain[s][k + 1][j];
+    }
+    return 1;
 }
 
 int32_t fs_relaxed_select_case(const fs_failure_table_t *table, uint32_t failed, fs_relaxed_memory_t *memory,
@@ -232,10 +274,18 @@ int32_t fs_relaxed_hover_tick(const fs_failure_table_t *table, uint32_t failed, 
 {
     fs_relaxed_memory_t m = *memory;
     const int32_t k = fs_relaxed_select_case(table, failed, &m, state->body_rate_rad_s, params, dt_s);
+    const float (*gain)[5];
+    float g[1][5]; /* a scheduled case has one input */
     if (k < 0) {
         return FS_ERR_ARG;
     }
-    fs_relaxed_hover_step(table, k, &m, state, ref, params, dt_s, out);
+    gain = table->cases[k].gain;
+    if (m.phase == FS_RH_PHASE_SPIN_UP && table->cases[k].failed != failed
+        && table->cases[fs_relaxed_find_case(table, failed)].spin_up == table->cases[k].failed
+        && fs_rh_spin_up_gain(table, &table->cases[k], state->body_rate_rad_s, g[0])) {
+        gain = (const float (*)[5])g;
+    }
+    fs_rh_step(table, k, &m, state, ref, params, dt_s, gain, out);
     *memory = m;
     return FS_OK;
 }
