@@ -29,7 +29,11 @@ Supervision: after every tick `supervisor.check_state` runs; on a fault (non-fin
 bound, covariance bound) or when every range has been gated out for `reject_timeout_s`, the filter is reset
 in flight: position re-multilaterated from the latest ranges, velocity kept with an inflated variance,
 attitude kept with inflated variance. Anchor dropout is flagged (the covariance grows by itself) and the
-anchor counts as active again as soon as one of its ranges is accepted.
+anchor counts as active again as soon as one of its ranges is accepted. In the ground phase, an estimate that
+stays unhealthy for `ground_reinit_s` while the vehicle is at rest is re-initialised from a fresh
+multilateration (`_ground_recovery`; never in flight), so a fix captured by an outlier delays the arming instead
+of preventing it. The fix's covariance uses the noise the ranges were queued with (the reported σ with
+`UwbNoise.REPORTED`), so one outlier right after the fix is gated (docs/estimation.md §5).
 """
 
 from __future__ import annotations

@@ -3,8 +3,9 @@
 The thesis gives no initial state or P0 ([P6] §6.1; `docs/estimation.md` §1 item 11); this module is the stated choice [I]:
 
 * position: Gauss–Newton least squares on the ranges (one averaged range per anchor), started from the
-  closed-form linear solution (differences of squared ranges); covariance σ² (JᵀJ)⁻¹ with σ² the filter's
-  Var(η_uwb), floored at `InitParams.pos_std_floor_m`;
+  closed-form linear solution (differences of squared ranges); covariance σ² (JᵀJ)⁻¹ with σ² the ranges'
+  Var(η_uwb) (the estimator passes the largest of the ranges in the fix: the reported noise with
+  `UwbNoise.REPORTED`, an honest P0), floored at `InitParams.pos_std_floor_m`;
 * coplanar (or nearly coplanar) anchors: the linear solution has no information along the plane normal n, and in
   the plane the vertical is unobservable to first order. The start is then the in-plane least-squares point plus
   the offset h = √mean(r_i² − d_i²) along n on the stated prior side: the vehicle is above the anchors'
