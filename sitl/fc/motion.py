@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["LineMotion", "WaypointMotion", "max_speed_from_distance", "max_speed_in_turn"]
+__all__ = ["LineMotion", "TakeoffClimb", "WaypointMotion", "max_speed_from_distance", "max_speed_in_turn"]
 
 Vec3 = tuple[float, float, float]
 
@@ -127,11 +127,7 @@ class WaypointMotion:
             self._step_reversible(dt_s, rem)
             return
         v_t = min(self.speed_m_s, max_speed_from_distance(self.jerk_m_s3, self.acc_m_s2, rem, self.exit_m_s))
-        dv = v_t - self.v_m_s
-        # the acceleration that reaches v_t with zero acceleration under the jerk limit, then jerk-limited
-        a_des = math.copysign(min(self.acc_m_s2, math.sqrt(2.0 * self.jerk_m_s3 * abs(dv))), dv)
-        da = self.jerk_m_s3 * dt_s
-        self.a_m_s2 += min(max(a_des - self.a_m_s2, -da), da)
+        self.a_m_s2 = _jerk_limited_acc(self.v_m_s, self.a_m_s2, v_t, self.acc_m_s2, self.jerk_m_s3, dt_s)
         v_new = max(self.v_m_s + self.a_m_s2 * dt_s, 0.0)
         self.s_m = min(self.s_m + 0.5 * (self.v_m_s + v_new) * dt_s, self.length_m)
         self.v_m_s = v_new
@@ -142,10 +138,7 @@ class WaypointMotion:
         """The same jerk-limited law with signed speeds: the target speed points at the end from either side."""
         v_t = math.copysign(min(self.speed_m_s, max_speed_from_distance(self.jerk_m_s3, self.acc_m_s2, abs(rem),
                                                                         self.exit_m_s)), rem)
-        dv = v_t - self.v_m_s
-        a_des = math.copysign(min(self.acc_m_s2, math.sqrt(2.0 * self.jerk_m_s3 * abs(dv))), dv)
-        da = self.jerk_m_s3 * dt_s
-        self.a_m_s2 += min(max(a_des - self.a_m_s2, -da), da)
+        self.a_m_s2 = _jerk_limited_acc(self.v_m_s, self.a_m_s2, v_t, self.acc_m_s2, self.jerk_m_s3, dt_s)
         v_new = self.v_m_s + self.a_m_s2 * dt_s
         self.s_m += 0.5 * (self.v_m_s + v_new) * dt_s
         self.v_m_s = v_new
@@ -170,3 +163,64 @@ class WaypointMotion:
         if self.reversible:
             return abs(self.length_m - self.s_m) <= self.done_m and abs(self.v_m_s) <= 0.05
         return self.length_m - self.s_m <= self.done_m
+
+
+def _jerk_limited_acc(v_m_s: float, a_m_s2: float, v_target_m_s: float, acc_m_s2: float, jerk_m_s3: float,
+                      dt_s: float) -> float:
+    """The next acceleration towards ``v_target_m_s``: the acceleration from which the jerk limit still reaches the
+    target speed with zero acceleration, approached at the jerk limit (PX4's VelocitySmoothing, re-derived)."""
+    dv = v_target_m_s - v_m_s
+    a_des = math.copysign(min(acc_m_s2, math.sqrt(2.0 * jerk_m_s3 * abs(dv))), dv)
+    da = jerk_m_s3 * dt_s
+    return a_m_s2 + min(max(a_des - a_m_s2, -da), da)
+
+
+class TakeoffClimb:
+    """PX4 v1.16's take-off climb from the ground (re-derived from ``FlightTaskAuto`` takeoff constraints,
+    ``TakeoffHandling`` and the position controller's take-off states), as a vertical velocity setpoint (up > 0):
+
+    - for COM_SPOOLUP_TIME after arming the motors idle (`at` returns None);
+    - then the take-off ramp (MPC_TKO_RAMP_T) raises the upward velocity limit from −g / MPC_Z_VEL_P_ACC (no
+      thrust) to MPC_TKO_SPEED, and no vertical acceleration feed-forward is given while it runs;
+    - the smoothed reference starts from FlightTaskAuto's on-ground state (``reActivate``: 0.7 m/s downward, zero
+      acceleration; FlightModeManager re-applies it until the take-off state reaches the ramp; the ramp starts at
+      the end of the spool-up, as PX4 SIH's "Takeoff detected" 0.9 s later shows) and accelerates upward, jerk-limited
+      (MPC_JERK_AUTO), at MPC_TKO_SPEED / MPC_TKO_RAMP_T, to MPC_TKO_SPEED, slowing onto the target altitude with
+      the same acceleration (`max_speed_from_distance`); its altitude follows the vehicle's (PX4 pins it there
+      while climbing near the ground), so the position error plays no part.
+
+    ``at(now_us, z_m)`` returns (vertical velocity setpoint, vertical acceleration feed-forward or NaN), or None
+    while the motors idle."""
+
+    STEP_US = 10_000
+    V0_DOWN_M_S = 0.7  # FlightTaskAuto::reActivate: the reference on the ground moves 0.7 m/s downward
+
+    def __init__(self, target_z_m: float, t0_us: int, *, spoolup_s: float, speed_m_s: float, ramp_s: float,
+                 jerk_m_s3: float, z_vel_p_acc: float, gravity_m_s2: float = 9.80665) -> None:
+        self.target_z_m = target_z_m
+        self.t_ramp_us = t0_us + round(max(spoolup_s, 0.0) * 1e6)
+        self.speed_m_s, self.ramp_s = max(speed_m_s, 1e-3), max(ramp_s, 0.0)
+        self.acc_m_s2 = self.speed_m_s / self.ramp_s if self.ramp_s > 0 else 1e3
+        self.jerk_m_s3 = max(jerk_m_s3, 1e-3)
+        self.v_init_m_s = -gravity_m_s2 / max(z_vel_p_acc, 0.01)  # TakeoffHandling: the ramp starts at no thrust
+        self._t_us = self.t_ramp_us
+        self.v_m_s, self.a_m_s2 = -self.V0_DOWN_M_S, 0.0
+
+    def ramp_limit_m_s(self, now_us: int) -> float:
+        if self.ramp_s <= 0:
+            return self.speed_m_s
+        progress = min(max((now_us - self.t_ramp_us) * 1e-6 / self.ramp_s, 0.0), 1.0)
+        return self.v_init_m_s + progress * (self.speed_m_s - self.v_init_m_s)
+
+    def at(self, now_us: int, z_m: float) -> tuple[float, float] | None:
+        if now_us < self.t_ramp_us:
+            return None
+        while self._t_us + self.STEP_US <= now_us:
+            self._t_us += self.STEP_US
+            dt = self.STEP_US * 1e-6
+            v_t = min(self.speed_m_s, max_speed_from_distance(self.jerk_m_s3, self.acc_m_s2, self.target_z_m - z_m,
+                                                              0.0))
+            self.a_m_s2 = _jerk_limited_acc(self.v_m_s, self.a_m_s2, v_t, self.acc_m_s2, self.jerk_m_s3, dt)
+            self.v_m_s += self.a_m_s2 * dt
+        in_ramp = now_us < self.t_ramp_us + round(self.ramp_s * 1e6)
+        return min(self.v_m_s, self.ramp_limit_m_s(now_us)), (math.nan if in_ramp else self.a_m_s2)

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 
 from sitl.fc.control import TrajectorySetpoint
 from sitl.fc.estimator import NavEstimate
-from sitl.fc.motion import LineMotion, WaypointMotion, max_speed_in_turn
+from sitl.fc.motion import LineMotion, TakeoffClimb, WaypointMotion, max_speed_in_turn
 from uwbproto import frames
 from uwbproto.frames import LocalProjection
 from uwbproto.mavlink import MavSeverity
@@ -96,6 +96,8 @@ class _MissionState:
     reached_seq: int = -1
     reached_count: int = 0
     climbing_first: bool = False
+    climb: TakeoffClimb | None = None  # the climb to the first item's altitude (PX4's take-off climb)
+    climb_xy: tuple[float, float] = (0.0, 0.0)
     finished: bool = False
     speed_m_s: float = NAN
 
@@ -127,6 +129,9 @@ class Navigator:
         self.jerk_limited_legs = True
         #: Hold entered while moving brakes onto PX4's braking stop point (`enter_hold_braking`)
         self.brake_on_hold = True
+        #: a mission item counts as reached once the vehicle is within its acceptance radius (PX4); False: also
+        #: wait until the reference has arrived (the emulation before)
+        self.reach_by_position = True
 
     # ------------------------------------------------------------------------------------------ requests --
     def set_home(self, home_m: Vec3) -> None:
@@ -255,6 +260,13 @@ class Navigator:
             out.append(MissionTarget(int(it.seq), cmd, pos, accept, hold, yaw, speed))
             last = pos
         return out
+
+    def takeoff_climb(self, target_z_m: float, now_us: int) -> TakeoffClimb:
+        """PX4's take-off climb from the ground to ``target_z_m`` (`TakeoffClimb`) with this vehicle's parameters."""
+        P = self.param
+        return TakeoffClimb(target_z_m, now_us, spoolup_s=P("COM_SPOOLUP_TIME"), speed_m_s=P("MPC_TKO_SPEED"),
+                            ramp_s=P("MPC_TKO_RAMP_T"), jerk_m_s3=P("MPC_JERK_AUTO"),
+                            z_vel_p_acc=P("MPC_Z_VEL_P_ACC"))
 
     def _line_to(self, start: Vec3, end: Vec3, now_us: int, speed: float | None = None) -> LineMotion:
         horiz = math.hypot(end[0] - start[0], end[1] - start[1])
@@ -430,15 +442,19 @@ class Navigator:
         if m.climbing_first:
             ev.climbing = True
             climb_z = tgt.position_m[2]
-            if m.motion is None:
-                start = est.position_m
-                m.motion = self._line_to(start, (start[0], start[1], climb_z), now_us, P("MPC_TKO_SPEED"))
+            if m.climb is None:
+                m.climb_xy = (est.position_m[0], est.position_m[1])
+                m.climb = self.takeoff_climb(climb_z, now_us)
             if est.position_m[2] >= climb_z - P("NAV_MC_ALT_RAD"):
                 m.climbing_first = False
-                m.motion = None
+                m.climb = None
             else:
-                pos, vel, acc = m.motion.at(now_us)
-                return TrajectorySetpoint(pos, vel, acc, self.hold_yaw)
+                out = m.climb.at(now_us, est.position_m[2])
+                if out is None:  # spool-up: PX4 sends no thrust (a large downward acceleration)
+                    return TrajectorySetpoint((NAN, NAN, NAN), (NAN, NAN, NAN), (0.0, 0.0, -100.0), self.hold_yaw)
+                vz, az = out
+                return TrajectorySetpoint((m.climb_xy[0], m.climb_xy[1], NAN), (0.0, 0.0, vz), (NAN, NAN, az),
+                                          self.hold_yaw)
         if tgt.command == NAV_RETURN_TO_LAUNCH:
             return self.rtl_step(est, now_us, ev)
         if tgt.command == NAV_LAND:
@@ -465,7 +481,10 @@ class Navigator:
         vert = abs(est.position_m[2] - tgt.position_m[2])
         if tgt.command == NAV_TAKEOFF:
             ev.climbing = True
-        if m.motion.done(now_us) and horiz <= tgt.acceptance_m and vert <= P("NAV_MC_ALT_RAD"):
+        # PX4 (MissionBlock::is_mission_item_reached): the vehicle within the item's acceptance radius and
+        # NAV_MC_ALT_RAD, then its hold time; the reference need not have crept onto the point
+        reached = horiz <= tgt.acceptance_m and vert <= P("NAV_MC_ALT_RAD")
+        if reached and (self.reach_by_position or m.motion.done(now_us)):
             if m.arrived_us is None:
                 m.arrived_us = now_us
             if tgt.command == NAV_LOITER_UNLIM:

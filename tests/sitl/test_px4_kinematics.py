@@ -15,7 +15,7 @@ import math
 
 import pytest
 
-from sitl.fc.motion import WaypointMotion, max_speed_from_distance, max_speed_in_turn
+from sitl.fc.motion import TakeoffClimb, WaypointMotion, max_speed_from_distance, max_speed_in_turn
 from sitl.testing import LockstepGcs, upload_mission, waypoint
 
 JERK, ACC, CRUISE = 4.0, 3.0, 5.0  # MPC_JERK_AUTO, MPC_ACC_HOR, MPC_XY_CRUISE (v1.16 defaults)
@@ -72,6 +72,28 @@ def test_a_reversible_reference_brakes_from_its_own_state_and_settles_on_a_point
     assert m.done(t) and m.at(t)[0][1] == pytest.approx(-1.0, abs=0.006) and y_min >= -1.0 - 1e-3
     # not reversible (a mission leg): the same start clamps the speed along the line to >= 0
     assert WaypointMotion((0.0, 0.0, 0.0), (0.0, -1.0, 0.0), CRUISE, ACC, JERK, 0, v0_m_s=-1.0).v_m_s == 0.0
+
+
+def test_the_takeoff_climb_is_px4s_spoolup_ramp_and_gentle_reference():
+    """COM_SPOOLUP_TIME 1 s idle, then the MPC_TKO_RAMP_T 3 s ramp of the upward velocity limit from −g / MPC_Z_VEL_P_ACC
+    (no thrust) to MPC_TKO_SPEED 1.5 m/s without vertical feed-forward, and a reference that starts 0.7 m/s
+    downward and accelerates at MPC_TKO_SPEED / MPC_TKO_RAMP_T = 0.5 m/s²."""
+    c = TakeoffClimb(5.0, 0, spoolup_s=1.0, speed_m_s=1.5, ramp_s=3.0, jerk_m_s3=JERK, z_vel_p_acc=4.0,
+                     gravity_m_s2=9.81)
+    assert c.at(990_000, 0.0) is None
+    vz, az = c.at(1_000_000, 0.0)
+    assert vz == pytest.approx(-9.81 / 4.0) and math.isnan(az)
+    assert c.ramp_limit_m_s(2_500_000) == pytest.approx(-2.4525 + 0.5 * (1.5 + 2.4525))
+    vz, az = c.at(3_000_000, 0.0)  # the ramp limits; the reference: −0.7 + 0.5 · 2 s less the jerk-limited start
+    assert vz == pytest.approx(c.ramp_limit_m_s(3_000_000)) == pytest.approx(0.1825) and math.isnan(az)
+    assert c.v_m_s == pytest.approx(0.27, abs=0.03)
+    vz, az = c.at(5_000_000, 0.0)
+    assert vz == pytest.approx(1.27, abs=0.03) and az == pytest.approx(0.5, abs=1e-6)  # the ramp is over
+    assert c.at(9_000_000, 0.0)[0] == pytest.approx(1.5, abs=1e-3)  # capped at MPC_TKO_SPEED
+    # near the altitude it slows with the same 0.5 m/s²: 0.25 m short, v² + 0.25 v = 0.25
+    for t_us in range(9_000_000, 12_000_000, 10_000):
+        vz, _ = c.at(t_us, 4.75)
+    assert vz == pytest.approx(0.5 * (-0.25 + math.sqrt(0.0625 + 1.0)), abs=0.02)
 
 
 def test_on_an_sih_like_airframe_the_reference_gives_px4s_first_leg_peak():
@@ -133,8 +155,11 @@ def _mission_legs(jerk_limited: bool) -> tuple[list[float], list[float]]:
 
 def test_mission_legs_follow_px4s_jerk_limited_profile():
     peaks, legs = _mission_legs(True)
-    # 8.0 s and 9.6 s; PX4 v1.16 SIH 8.65 s and 7.82 s; the acceleration-limited line before took 4.7 s each
-    assert legs[0] == pytest.approx(8.0, abs=0.5) and legs[1] == pytest.approx(9.6, abs=0.6)
+    # 5.98 s and 6.16 s since a waypoint counts as reached once the vehicle is within its acceptance radius, as on
+    # PX4 (8.0 s and 9.6 s while the reference also had to creep onto it); PX4 v1.16 SIH 8.65 s and 7.82 s with
+    # MAVSDK's 0.5 s hold and the SIH airframe's drag (tests/sitl/test_px4_sih.py); the acceleration-limited line
+    # before took 4.7 s each
+    assert legs[0] == pytest.approx(5.98, abs=0.5) and legs[1] == pytest.approx(6.16, abs=0.5)
     # first leg: 4.55 m/s here (5.06 with the line before); PX4 on SIH 3.8 m/s, lower by the airframe's drag
     assert 4.2 <= peaks[0] <= 4.8
     assert all(p <= CRUISE for p in peaks)

@@ -39,6 +39,11 @@ PX4_VX = {0.8: 0.56, 1.8: 0.72, 2.8: 0.77}  # m/s at s after offboard.start()
 PX4_OFFBOARD_3S_M = 1.47 + 0.77 * 0.25 - (-0.11)  # 1.76 m in the 3.01 s of scenario 1
 PX4_STEP_4S_M = 2.90
 PX4_FIRST_LEG_PEAK_M_S = 3.8
+#: the captured mission (15 m N, 15 m NE, 15 m E at 5 m, MAVSDK stop items: 0.5 s hold, 1 m acceptance), seconds
+#: after arming on PX4's clock (wall-clock times x PX4_CLOCK): 0.2 m above the ground at 4.6 s wall, climbing at
+#: 1.08-1.19 m/s, MISSION_ITEM_REACHED 0 / 1 / 2 at 16.30 / 24.95 / 32.77 s wall
+PX4_MISSION_CLIMB_START_WALL_S, PX4_MISSION_CLIMB_M_S = 4.6, (1.08, 1.19)  # speed: the samples' range
+PX4_MISSION_REACHED_WALL_S = (16.30, 24.95, 32.77)
 PX4_CLOCK = 0.96  # PX4 time per wall-clock second in the capture (0.959 and 0.967 measured)
 PX4_STOP_M = 1.47 + 0.77 * 0.25 - (-0.11)  # scenario 1: north of the start at stop() (1.77 m)
 PX4_BRAKE_072_M, PX4_V_072_M_S = 2.16 - (1.47 + 0.77 * 0.25), 0.10  # 0.72 s (PX4 time) after stop(), in LAND
@@ -245,3 +250,43 @@ def test_scenario_1_on_px4s_clock_flies_px4s_offboard_distance_and_braking_dista
 def test_scenario_1_is_nearly_stopped_072_s_after_stop_as_px4():
     _, _, speed = _scenario_1_replica(3.01 * PX4_CLOCK, 0.51 * PX4_CLOCK, 0.75 * PX4_CLOCK)
     assert speed < 0.15
+
+
+def test_the_captured_mission_keeps_px4s_timeline_on_sih():
+    """PX4's take-off climb (spool-up, MPC_TKO_RAMP_T ramp, the reference's MPC_TKO_SPEED / MPC_TKO_RAMP_T
+    acceleration) and waypoints reached by the vehicle's position: the climb starts 5.0 s after arming (PX4
+    4.42 s on its clock: +13 %, the one figure outside 10 %), climbs at 1.13 m/s, and MISSION_ITEM_REACHED comes
+    within 10 % of PX4's times."""
+    gcs = LockstepGcs.for_scenario(SCENARIO, FAST_BOOT)
+    gcs.run(3.0, until=lambda: gcs.stack.home_m is not None)
+    proj = gcs.stack.projection
+    lat_n, _ = proj.reproject(15.0, 0.0)
+    lat_ne, lon_ne = proj.reproject(15.0, 15.0)
+    _, lon_e = proj.reproject(0.0, 15.0)
+    items = [waypoint(0, lat_n, proj.lon0_deg, 5.0, hold_s=0.5), waypoint(1, lat_ne, lon_ne, 5.0, hold_s=0.5),
+             waypoint(2, proj.lat0_deg, lon_e, 5.0, hold_s=0.5)]
+    assert upload_mission(gcs, items) == 0
+    t0, z0 = gcs.now_us, gcs.truth()[0][2]
+    gcs.arm()
+    gcs.set_mode(4, 4)
+    climb_start, climb_speeds = None, []
+    while gcs.now_us - t0 < 45e6 and "Mission finished, loitering\t" not in gcs.texts(t0):
+        gcs.run(0.1)
+        p, v = gcs.truth()[:2]
+        if climb_start is None and p[2] - z0 > 0.2:
+            climb_start = (gcs.now_us - t0) / 1e6
+        if 1.0 < p[2] - z0 < 3.5 and gcs.stack.nav.mission.climbing_first:
+            climb_speeds.append(v[2])
+    reached = {}
+    for r in gcs.messages("MISSION_ITEM_REACHED", "gcs", t0):
+        reached.setdefault(r.msg.seq, (r.t_us - t0) / 1e6)
+    assert sorted(reached) == [0, 1, 2]
+    assert climb_start is not None and climb_start == pytest.approx(PX4_MISSION_CLIMB_START_WALL_S * PX4_CLOCK,
+                                                                    rel=0.15)
+    # between 1 m and 3.5 m: 0.95-1.29 m/s (mean 1.13) here, PX4's 1 Hz samples there 1.08 / 1.19 / 1.19 m/s
+    # (SIH's drag holds both below MPC_TKO_SPEED = 1.5 m/s)
+    assert sum(climb_speeds) / len(climb_speeds) == pytest.approx(sum(PX4_MISSION_CLIMB_M_S) / 2, rel=0.10)
+    assert max(climb_speeds) <= 1.3
+    # 15.93 / 23.17 / 30.77 s here; PX4 15.65 / 23.95 / 31.46 s on its clock
+    for seq, t_wall in enumerate(PX4_MISSION_REACHED_WALL_S):
+        assert reached[seq] == pytest.approx(t_wall * PX4_CLOCK, rel=0.10), seq
