@@ -76,12 +76,15 @@ def _recovery(cls: type, cfg: EstimatorConfig, **kw: bool) -> tuple[list[tuple[i
     return changes, est.estimate().pos_W_m
 
 
-def test_c_reinitialises_an_unhealthy_estimate_at_rest_when_python_does() -> None:
-    (ch_py, pos_py), (ch_c, pos_c) = (_recovery(cls, _config()) for cls in (Ekf, CEkf))
+@pytest.mark.parametrize("reinit_s", [2.5, 1.0])
+def test_c_reinitialises_an_unhealthy_estimate_at_rest_when_python_does(reinit_s: float) -> None:
+    cfg = _config(ground_reinit_s=reinit_s)
+    (ch_py, pos_py), (ch_c, pos_c) = (_recovery(cls, cfg) for cls in (Ekf, CEkf))
     assert ch_py == ch_c
     assert [r for _, r in ch_c] == [{}, {"ground_unhealthy": 1}]
     t_reset = ch_c[1][0]
-    assert 3.8e6 < t_reset < 3.9e6                       # displaced at 1.0 s, unhealthy from 1.35 s, + 2.5 s
+    # displaced at 1.0 s, unhealthy from 1.35 s, re-initialised ground_reinit_s later (sampled every 10 ms)
+    assert 1.35e6 + reinit_s * 1e6 <= t_reset <= 1.38e6 + reinit_s * 1e6, t_reset
     assert np.abs(pos_c - pos_py).max() < 1e-3
     assert np.abs(pos_c - TRUE_POS).max() < 0.02
 
