@@ -7,8 +7,8 @@ events the commander reacts to (takeoff complete, mission finished, landing phas
 - **Takeoff** (AUTO.TAKEOFF): after the spool-up (COM_SPOOLUP_TIME) climb at up to MPC_TKO_SPEED, ramped over
   MPC_TKO_RAMP_T, to MIS_TAKEOFF_ALT above home ("Using default takeoff altitude: 2.5 m"); complete within
   NAV_MC_ALT_RAD of it → Hold.
-- **Hold** (AUTO.LOITER): hold the position where the mode began; a reposition (goto) flies a straight line at
-  MPC_XY_CRUISE (or the requested speed) with MPC_ACC_HOR.
+- **Hold** (AUTO.LOITER): hold the position where the mode began (entered while moving: brake onto PX4's braking
+  stop point); a reposition (goto) flies a straight line at MPC_XY_CRUISE (or the requested speed) with MPC_ACC_HOR.
 - **Land** (AUTO.LAND): descend at MPC_Z_V_AUTO_DN above MPC_LAND_ALT1, blending to MPC_LAND_SPEED at
   MPC_LAND_ALT2 and MPC_LAND_CRWL below MPC_LAND_ALT3 (the floor distance is known, like SIH's distance sensor),
   holding the horizontal position.
@@ -17,8 +17,9 @@ events the commander reacts to (takeoff complete, mission finished, landing phas
   destination").
 - **Mission** (AUTO.MISSION): NAV_WAYPOINT, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH, NAV_LOITER_TIME,
   NAV_LOITER_UNLIM, NAV_DELAY, DO_CHANGE_SPEED; from the ground it first climbs to the first item's altitude
-  ("Climb to 5.0 meters above home"); items are reached within their acceptance radius (else NAV_ACC_RAD) and
-  NAV_MC_ALT_RAD; "Mission finished, loitering" at the end.
+  ("Climb to 5.0 meters above home") with PX4's take-off climb (`TakeoffClimb`); an item is reached once the
+  vehicle is within its acceptance radius (else NAV_ACC_RAD) and NAV_MC_ALT_RAD, then its hold time; "Mission
+  finished, loitering" at the end.
 """
 
 from __future__ import annotations
