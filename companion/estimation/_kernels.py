@@ -585,9 +585,15 @@ def ensure_compiled() -> str:
     try:
         for name, fn in _HELPERS.items():
             g[name] = numba.njit(fn)
+        try:
+            compiled = {name: numba.njit(cache=True)(_PY[name]) for name in _KERNELS}
+        except RuntimeError as exc:                         # no writable cache directory anywhere
+            _log.warning("numba cannot cache the EKF kernels (%s): compiling them in every process (~10 s CPU); "
+                         "set NUMBA_CACHE_DIR to a writable directory", str(exc).split(":")[0])
+            compiled = {name: numba.njit(_PY[name]) for name in _KERNELS}
         for name in _KERNELS:
-            g[name] = numba.njit(cache=True)(_PY[name])
-            setattr(K, name, g[name])
+            g[name] = compiled[name]
+            setattr(K, name, compiled[name])
         _warm_up()
     except Exception as exc:                                # a numba/llvmlite that cannot compile here
         _interpreted(f"numba {numba.__version__} failed to compile them: {type(exc).__name__}: "

@@ -16,8 +16,14 @@ Python                     C (firmware_port)          what
 
 Numerics: sequential scalar updates (no matrix inverse), P −= v vᵀ with v = PHᵀ/√s (exactly
 symmetric for symmetric P), symmetrisation after every prediction and mode-B reset, a clamped diagonal and a
-finiteness check after every step. The predict builds F from its 3×3 blocks in plain floats and does the
-two 9×9 products in numpy; the 3×3 algebra is scalar code because numpy's per-call overhead dominates there.
+finiteness check after every step.
+
+Speed: the arithmetic of `predict`, `scalar_update`, `sequential_update3`, `reset_attitude`, `finalize` (and of
+the flight accelerometer and range updates) is in `_kernels.py`, compiled by numba at the first call in a
+process and cached on disk; these functions check inputs, allocate the outputs and build the `EkfState`. At
+9×9, numpy's per-call overhead was most of the cost: compiled, predict + accelerometer runs at ~10 µs and a
+range update at ~4 µs, 25–50× and 15–20× the dense reference (`dense.py`; `docs/estimation.md` §3 has the
+figures). Without numba the same kernel source runs interpreted (correct, slower; one log line says so).
 
 Frames: world W (ENU, z up), body B (FLU, z along thrust), g = (0, 0, −‖g‖).
 

@@ -20,6 +20,9 @@ than measured. Measuring it instead (the ρ = 0 update on a state still correlat
 move the position by Cov(x, ρ) Var(ρ)⁻¹ ρ: the estimate jumped 0.15 m up at every landing at 0.25 m/s, and
 by metres after a crash landing on dead reckoning.
 
+In flight without gating (the default) h, H, R, the three sequential updates, the reset and the clamp run in
+one compiled kernel (`_kernels.accel_update`); the ground models use `_kernels.update3_reset`.
+
 References
 ----------
 [P6] (6.4)–(6.9), (6.18), §2–§3, §4.2; `docs/estimation.md` §1 items 3, 6–7.

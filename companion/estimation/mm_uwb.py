@@ -15,6 +15,9 @@ Late measurements: a range stamped `delay_s` before the filter time is compared 
 extrapolated back, x̂ − R_ref ρ̂ · delay (first order; H keeps its position part only). The runtime bounds the
 delay (`SupervisorParams.max_delay_s`).
 
+The update, the measurement reset and the clamp run in one compiled kernel (`_kernels.range_update`);
+`update_range` checks the inputs and builds the result.
+
 References
 ----------
 [P6] (6.10), §4.3, §6.1; `docs/estimation.md` §1 item 4.

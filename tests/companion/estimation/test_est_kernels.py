@@ -169,3 +169,24 @@ def test_without_numba_the_filter_runs_interpreted_with_one_log_line() -> None:
     p33, q1 = (float(v) for v in values.split())
     assert p33 == pytest.approx(float(ref.P[3, 3]), rel=1e-15)
     assert q1 == pytest.approx(float(ref.q_ref[1]), rel=1e-15)
+
+
+@pytest.mark.slow
+def test_without_a_writable_cache_the_kernels_compile_in_process_with_one_log_line() -> None:
+    """No cache directory anywhere (every numba locator refuses): compiled per process (~10 s CPU), not
+    interpreted, and one log line names NUMBA_CACHE_DIR."""
+    code = (
+        "import numba.core.caching as c\n"
+        "def refuse(self):\n"
+        "    raise OSError('read-only')\n"
+        "c._CacheLocator.ensure_cache_path = refuse\n"
+        "from companion.estimation import _kernels\n"
+        "print(_kernels.ensure_compiled())\n"
+        "print(type(_kernels.K.predict).__name__)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(ROOT),
+                          timeout=600, check=False)
+    assert proc.returncode == 0, proc.stderr
+    backend, kind = proc.stdout.strip().splitlines()[-2:]
+    assert backend.startswith("numba") and kind == "CPUDispatcher"
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "NUMBA_CACHE_DIR" in lines[0]
