@@ -119,13 +119,16 @@ class HoverLevelCalibrator:
     drag_1_s : float — the vehicle's horizontal drag rate at hover (0: drag-free), 1/s.
     max_offset_rad : float — a level offset above this on either axis is discarded (a real tilt: wind).
     max_velocity_offset_m_s : float — a velocity offset above this on either axis is discarded.
-    max_speed_m_s, max_rate_rad_s : float — "stationary" for the caller: horizontal speed and roll/pitch rate
+    max_speed_m_s, max_tilt_rad : float — "stationary" for the caller: horizontal speed and EKF roll and pitch
         below these (vertical motion does not tilt the thrust; the window's own acceleration and drag are
-        accounted for, so a slow drift still gives the offset).
+        accounted for, so a slow drift still gives the offset; the tilt bound keeps the small-angle mean valid).
+        No body-rate bound: at the P6 IMU noise PX4's hover itself jitters at 0.1-0.2 rad/s and the [P4]
+        estimator's rate estimate exceeded 0.3 rad/s in 1 of 8 hover updates (90th percentile 0.34 rad/s, seed
+        103), so a rate bound of 0.3 rad/s let no 2 s window complete in 2 of 7 diagnosis flights.
     """
 
     max_speed_m_s = 0.5
-    max_rate_rad_s = 0.3
+    max_tilt_rad = 0.2
 
     def __init__(self, *, window_s: float = 2.0, gravity_m_s2: float = 9.81, drag_1_s: float = 0.0,
                  max_offset_rad: float = 0.1, max_velocity_offset_m_s: float = 0.5) -> None:

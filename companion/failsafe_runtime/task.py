@@ -659,12 +659,12 @@ class FailsafeTask:
         R_WB = quat_to_matrix(e.q_WB)
         upd = OffboardUpdate.from_world(e.vel_W_m_s, R_WB, float(e.pos_W_m[2]) - ground_z)
         if self.cfg.flight_calibration:  # level/velocity offsets and the gyro bias in normal flight (calibration.py)
-            le, since = self.lateral.estimate, self._airborne_since_us
+            since = self._airborne_since_us
             flying = self._airborne and since is not None and (
                 self.actions is None or self.actions.controller is Controller.NORMAL)
             still = flying and now_us - since > 3_000_000 \
                 and math.hypot(upd.velocity_x_m_s, upd.velocity_y_m_s) < self.level_cal.max_speed_m_s \
-                and math.hypot(le.roll_rate_rad_s, le.pitch_rate_rad_s) < self.level_cal.max_rate_rad_s
+                and max(abs(upd.roll_rad), abs(upd.pitch_rad)) < self.level_cal.max_tilt_rad
             self.level_cal.add(now_us * 1e-6, upd, (float(e.pos_W_m[0]), float(e.pos_W_m[1])), stationary=still,
                                flying=flying)
             upd = self.level_cal.corrected(upd)
