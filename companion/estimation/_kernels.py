@@ -10,15 +10,17 @@ biases constant with a random walk, `anchor_bias.py`).
 
 Why compiled: at 9×9, numpy's per-call overhead (~1 µs per call, a few dozen calls per filter step) is most of
 the cost; the same loops compiled run in a few hundred nanoseconds. The source stays plain Python: without
-numba the kernels run interpreted (`NUMBA_DISABLE_JIT=1` does the same on purpose), correct but slower than
-numpy — one log line says so. Arithmetic is IEEE double without fast-math; results differ from the numpy
+numba the kernels run interpreted (`NUMBA_DISABLE_JIT=1` does the same on purpose), correct but slow — ~0.9 ms
+per predict + accelerometer step, ~90× the compiled time and ~2.5× the dense reference, barely real time at
+1 kHz — and one log line says so. Arithmetic is IEEE double without fast-math; results differ from the numpy
 formulation of the same equations at rounding level only (the summation order of the 9×9 products;
-`docs/estimation.md`, speed section, has the measured bound over a replayed flight).
+`docs/estimation.md` §3 has the measured bound over a replayed flight).
 
-Start-up: numba compiles a kernel at its first call (a few seconds for all of them) and, with
-``cache=True``, stores the machine code under ``companion/estimation/__pycache__`` — every later process
-(a flight, a pytest-xdist worker) loads it in well under a second. Where that directory is not writable numba
-uses its user-wide cache directory (or ``NUMBA_CACHE_DIR`` when set). The cache is keyed on this file's time
+Start-up: the first kernel call in a process compiles all of them (10–12 CPU s) and, with ``cache=True``,
+stores the machine code under ``companion/estimation/__pycache__`` — every later process (a flight, a
+pytest-xdist worker) loads it in ~0.8 CPU s, 0.4 s of which is numba's import. ``NUMBA_CACHE_DIR``, when set,
+takes precedence; where neither is writable numba uses its user-wide cache directory, and where nothing is,
+the kernels are compiled in every process (one log line says so). The cache is keyed on this file's time
 stamp: the helpers compiled into the kernels from `uwbproto.rotation` (quaternion product, canonical form,
 R(q)) and `attitude.exps_coefficients` are not tracked, so after editing those, touch this file (or delete
 the ``*.nbi``/``*.nbc`` files) to recompile.
@@ -541,7 +543,8 @@ def _interpreted(why: str) -> None:
         g[name] = _PY[name]
         setattr(K, name, _PY[name])
     BACKEND = f"python ({why})"
-    _log.warning("EKF kernels run interpreted, several times slower than compiled: %s", why)
+    _log.warning("EKF kernels run interpreted (~1 ms per predict + accelerometer step, ~90x the compiled "
+                 "time): %s", why)
 
 
 def _warm_up() -> None:
