@@ -74,8 +74,9 @@ def p6imu_loss_study(tmp_path_factory: pytest.TempPathFactory) -> list[dict[str,
 
 @pytest.mark.xfail(strict=True, reason="measured gap, 50 runs with the spin-up gain schedule: latency median 8, p95 "
                                       "11 ms, but 2 of 50 losses missed by the GLR (seeds 9573 and 848: the wrong "
-                                      "rotor after 509 / 525 ms) and on the floor; the 48 detected: 0 contacts, "
-                                      "lowest 0.65 m, back within 0.10 m (docs/failsafe.md §7)")
+                                      "rotor after 509 / 525 ms: fitted gain 0.24 / 0.25 under min_gain 0.3) and "
+                                      "on the floor; the 48 detected: 0 contacts, lowest 0.65 m, back within "
+                                      "0.10 m (docs/failsafe.md §7)")
 def test_at_the_p6_imu_noise_50_losses_from_1_m_are_isolated_within_30_ms_and_flown_out(
         p6imu_loss_study: list[dict[str, Any]]) -> None:
     rows = p6imu_loss_study
