@@ -138,7 +138,7 @@ def ctypes_core(params: EkfParams, repeat: int) -> dict[str, float]:
 
     def rg(n):
         for _ in range(n):
-            update_range(cp, rng_m, anchor, pp, 5e-4, ctypes.byref(inn))
+            update_range(cp, rng_m, anchor, pp, 5e-4, params.uwb_var_m2, -1, ctypes.byref(inn))  # 9-state model
 
     return {"predict_accel": best_of(pa, 20000, repeat), "range": best_of(rg, 20000, repeat)}
 
