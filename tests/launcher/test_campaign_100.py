@@ -106,9 +106,9 @@ def fly_study(tmp_path: Path, capfd: pytest.CaptureFixture[str], n: int = N_FLIG
     assert len({r["worker_pid"] for r in recs.values()}) >= 3  # two workers, then the killed one's successor
 
     # every run flew its 8 s without a crash, an estimate compared against the truth; nearly every run took off
-    # and hovered. Measured on seeds 1..100: 97 did; seeds 21 and 29 are still waiting on the ground for a
-    # healthy estimate at 8 s (an outlier range taken in right after the initial fix: docs/estimation.md §5), so
-    # they never arm; seed 64 is still in its take-off climb when the 8 s are up.
+    # and hovered. Measured on seeds 1..100: 97 did; seeds 21 and 29 were still waiting on the ground for a
+    # healthy estimate at 8 s (an outlier range taken in right after the initial fix, fixed since:
+    # docs/estimation.md §5); seed 64 is still in its take-off climb when the 8 s are up.
     for r in recs.values():
         assert r["sim_s"] == pytest.approx(sim_s, abs=0.01) and not r["crashed"]
         assert r["outcome"] in ("offboard", "wait_estimate", "takeoff"), r["run_id"]
