@@ -1,0 +1,281 @@
+"""The GLR propeller-loss detector's runtime gain window (``min_gain``): closed-loop flights at the P6 IMU noise
+with the detector's inputs recorded, then the detector replayed on those inputs with other ``min_gain`` values.
+
+Two parts, each resumable (one pickle per flight in ``--out``; a flight already there is not flown again):
+
+- ``fly``: the two seeded losses from 1 m the runtime's 0.3 missed (`failsafe_jobs.loss_jobs(50, 6)` runs 47 and 48:
+  seeds 9573 rotor 3, 848 rotor 2) and the fault-free flights of the false-alarm study (`fault_free_jobs`: P3
+  hovers at 2 m and P6 fast rectangles, seeds 100...), all flown with ``--fly-min-gain`` (default 0.2) and the
+  detector's inputs recorded. With no detection in a fault-free flight the closed loop does not depend on
+  ``min_gain`` (a lower ``min_gain`` can only add decisions), so its record replays any window exactly.
+- ``report``: per flight the flown outcome, and the GLR replayed on the record (`GlrPropellerLossDetector` built as
+  `FailsafeTask.attach` builds it): the largest statistic against the threshold, the threshold crossings by fitted
+  gain ([0.2, 0.3) is the margin the change spends) and the first decision with each ``--gains`` value.
+
+Usage::
+
+    python bench/bench_glr_min_gain.py fly --out /tmp/glr_mg --workers 2 [--fault-free-min 30] [--skip-losses]
+    python bench/bench_glr_min_gain.py report --out /tmp/glr_mg [--gains 0.2,0.3]
+    python bench/bench_glr_min_gain.py fixture --out /tmp/glr_mg --flight det_047 \
+        --dest tests/companion/failsafe_e2e/data/glr_loss_seed9573_rotor3.npz
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import math
+import multiprocessing
+import pickle
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+_JOBS_DIR = str(Path(__file__).resolve().parent.parent / "tests" / "companion" / "failsafe_e2e")
+if _JOBS_DIR not in sys.path:
+    sys.path.insert(0, _JOBS_DIR)
+
+LOSS_RUNS, LOSS_SEED = 50, 6
+MISSED_SEEDS = (9573, 848)  # the 0.3 misses of loss_jobs(50, 6) (docs/failsafe.md §7)
+
+
+def record_arrays(record: list[tuple[Any, ...]]) -> dict[str, np.ndarray]:
+    """`FailsafeTask.detector_record` (t_us, gyro, accel, cmd, esc | None, airborne) as arrays (esc: NaN = none)."""
+    n = len(record)
+    esc = np.full((n, 4), np.nan)
+    for i, r in enumerate(record):
+        if r[4] is not None:
+            esc[i] = r[4]
+    return {"t_us": np.array([r[0] for r in record], dtype=np.int64),
+            "gyro_rad_s": np.array([r[1] for r in record], dtype=float).reshape(n, 3),
+            "accel_m_s2": np.array([r[2] for r in record], dtype=float).reshape(n, 3),
+            "cmd_rad_s": np.array([r[3] for r in record], dtype=float).reshape(n, -1),
+            "esc_rad_s": esc, "airborne": np.array([bool(r[5]) for r in record])}
+
+
+def fly_one(job: Any, out_dir: str) -> str:
+    """Fly ``job`` (a worker process), save its outcome and detector record as ``<name>.pkl``; returns the path."""
+    from failsafe_jobs import loss_row, run_job
+
+    from companion.runtime.flightlog import load_log
+
+    c0 = time.process_time()
+    path, info = run_job(job, out_dir)
+    fs = info["failsafe"]
+    out = {"name": job.name, "kind": job.kind, "seed": job.seed, "rotors": job.rotors, "fail_us": info["fail_us"],
+           "sim_s": info["sim_s"], "wall_s": info["wall_s"], "cpu_s": time.process_time() - c0,
+           "min_gain_flown": job.fs["glr"].min_gain, "detector_on": fs["detector_on"],
+           "detections": fs["detections"], "timeline": fs["timeline"], "contacts": info["contacts"],
+           "record": record_arrays(info["detector_record"] or [])}
+    if job.rotors:
+        row = loss_row(job, load_log(path), info)
+        out["loss"] = {k: row[k] for k in ("latency_ms", "correct", "altitude_lost_m", "min_z_m", "contact", "back_m",
+                                            "relaxed")}
+    Path(path).unlink(missing_ok=True)  # the flight log is not needed here
+    dest = Path(out_dir) / f"{job.name}.pkl"
+    with open(dest, "wb") as f:
+        pickle.dump(out, f)
+    return str(dest)
+
+
+def study_jobs(fault_free_min: float, min_gain: float, losses: bool = True) -> list[Any]:
+    from failsafe_jobs import fault_free_jobs, loss_jobs
+
+    from companion.failsafe.params import GlrDetectorParams
+
+    fs = {"glr": GlrDetectorParams(min_gain=min_gain)}
+    jobs = [replace(j, fs={**j.fs, **fs}, record_detector=True)
+            for j in loss_jobs(LOSS_RUNS, LOSS_SEED) if losses and j.seed in MISSED_SEEDS]
+    ff = fault_free_jobs(fault_free_min)
+    half = len(ff) // 2
+    for k in range(half):  # hover and rectangle alternately: a partial study covers both
+        jobs += [replace(j, fs=fs, record_detector=True) for j in (ff[k], ff[half + k])]
+    return jobs
+
+
+def fly(args: argparse.Namespace) -> None:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [j for j in study_jobs(args.fault_free_min, args.fly_min_gain, not args.skip_losses)
+            if not (out / f"{j.name}.pkl").exists()]
+    print(f"flying {len(jobs)} flights, {args.workers} workers", flush=True)
+    ctx = multiprocessing.get_context("spawn")
+    t0 = time.perf_counter()
+    with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers, mp_context=ctx,
+                                                max_tasks_per_child=1) as pool:
+        futs = {pool.submit(fly_one, j, str(out)): j.name for j in jobs}
+        for f in concurrent.futures.as_completed(futs):
+            try:
+                print(f"  {futs[f]} done ({time.perf_counter() - t0:.0f} s wall): {f.result()}", flush=True)
+            except Exception as e:  # noqa: BLE001 - one failed flight is reported, the others go on
+                print(f"  {futs[f]} FAILED: {e!r}", flush=True)
+
+
+def glr_for(kind: str, min_gain: float) -> tuple[Any, Any]:
+    """The runtime's GLR detector for scenario ``kind`` (as `FailsafeTask.attach` builds it) with ``min_gain``."""
+    from companion.failsafe.propeller_loss import GlrPropellerLossDetector
+    from launcher.embedded import embedded_scenario, failsafe_config_for
+
+    cfg = failsafe_config_for(embedded_scenario(kind, seed=1))
+    gp = replace(cfg.glr, gyro_sigma_rad_s=tuple(map(float, cfg.imu_gyro_noise_rad_s)),
+                 accel_sigma_m_s2=tuple(map(float, cfg.imu_accel_noise_m_s2)), design_rate_hz=1000.0,
+                 min_gain=float(min_gain))
+    return GlrPropellerLossDetector(cfg.airframe, gp, cfg.detector), gp
+
+
+def replay(rec: dict[str, np.ndarray], kind: str, min_gain: float, *, start: int = 0,
+           stop: int | None = None) -> dict[str, Any]:
+    """The GLR on the recorded inputs ``rec[start:stop]``: every step's (statistic, fitted gain, armed) and the first
+    decision (time, 0-based rotors). Exact up to the flight's own first decision."""
+    det, gp = glr_for(kind, min_gain)
+    test = det._test  # noqa: SLF001 - the statistic and fitted gain of each step, read only
+    seen: dict[str, Any] = {}
+
+    def spy(*a: Any) -> Any:
+        seen["r"] = r = test(*a)
+        return r
+
+    det._test = spy  # type: ignore[method-assign]  # noqa: SLF001
+    t = rec["t_us"]
+    stop = t.size if stop is None else stop
+    lam, gain, armed, ts, hs = [], [], [], [], []
+    first = None
+    prev = None
+    for i in range(start, stop):
+        dt = (int(t[i]) - prev) * 1e-6 if prev is not None else 1e-3
+        prev = int(t[i])
+        esc = rec["esc_rad_s"][i]
+        seen.pop("r", None)
+        h_now = float(det.threshold)  # the step's threshold (a decision changes the hypotheses, then h)
+        o = det.step(rec["gyro_rad_s"][i], rec["accel_m_s2"][i], rec["cmd_rad_s"][i], dt,
+                     esc_speed_rad_s=None if np.isnan(esc).any() else esc, airborne=bool(rec["airborne"][i]))
+        r = seen.get("r")
+        if r is not None:
+            ts.append(int(t[i]))
+            lam.append(float(r[1]))
+            gain.append(float(r[2]))
+            armed.append(det._armed_s >= gp.rearm_s)  # noqa: SLF001
+            hs.append(h_now)
+        if o.detected_now and first is None:
+            first = (int(t[i]), sorted(int(x) for x in o.detected_now))
+    return {"t_us": np.array(ts, dtype=np.int64), "lam": np.array(lam), "gain": np.array(gain),
+            "armed": np.array(armed, dtype=bool), "first": first, "h": np.array(hs),
+            "threshold": float(hs[0]) if hs else float(det.threshold),
+            "max_gain": float(gp.max_gain)}
+
+
+def margin(rp: dict[str, Any], before_us: int | None = None) -> dict[str, Any]:
+    """Largest statistic and the threshold crossings by fitted gain (armed steps; before ``before_us`` if given)."""
+    sel = rp["armed"] & (rp["t_us"] < before_us if before_us is not None else True)
+    lam, g, hh = rp["lam"][sel], rp["gain"][sel], rp["h"][sel]
+    h = rp["threshold"]  # before any decision
+    cross = lam >= hh
+    return {"max_lam": float(lam.max()) if lam.size else float("nan"), "h": h,
+            "max_lam_gain_ge_0.2": float(lam[g >= 0.2].max()) if (g >= 0.2).any() else 0.0,
+            "cross_total": int(cross.sum()), "cross_0.2_0.3": int((cross & (g >= 0.2) & (g < 0.3)).sum()),
+            "cross_window_0.3": int((cross & (g >= 0.3) & (g <= rp["max_gain"])).sum()),
+            "steps": int(lam.size)}
+
+
+def report(args: argparse.Namespace) -> None:
+    gains = tuple(float(x) for x in args.gains.split(","))
+    flights = []
+    for p in sorted(Path(args.out).glob("*.pkl")):
+        with open(p, "rb") as f:
+            flights.append(pickle.load(f))
+    losses = [d for d in flights if d["rotors"]]
+    ff = [d for d in flights if not d["rotors"]]
+    if losses:
+        print("propeller losses from 1 m at the P6 IMU noise (flown with min_gain "
+              f"{losses[0]['min_gain_flown']:g}; replay up to the loss + 40 ms)")
+        print("  seed rotor | flown: first decision latency, right+only, contact, lowest z, back (5 s on) | "
+              + " | ".join(f"replay {g:g}: latency rotor" for g in gains))
+        for d in losses:
+            lo = d["loss"]
+            cells = []
+            t = d["record"]["t_us"]
+            stop = int(np.searchsorted(t, d["fail_us"] + 40_000))
+            for g in gains:
+                rp = replay(d["record"], d["kind"], g, stop=stop)
+                cells.append("none" if rp["first"] is None else
+                             f"{(rp['first'][0] - d['fail_us']) / 1e3:.0f} ms rotor {[x + 1 for x in rp['first'][1]]}")
+            print(f"  {d['seed']:5d} {d['rotors'][0]}     | {lo['latency_ms']:.0f} ms, {lo['correct']}, "
+                  f"{lo['contact']}, {lo['min_z_m']:.2f} m, {lo['back_m']:.3f} m | " + " | ".join(cells))
+    if ff:
+        sim = sum(d["sim_s"] for d in ff)
+        print(f"fault-free at the P6 IMU noise: {len(ff)} flights, {sim / 60:.1f} simulated min "
+              f"(flown with min_gain {ff[0]['min_gain_flown']:g})")
+        print("  flight             seed | flown detections | replay: max Λ / h, max Λ with gain >= 0.2, crossings: "
+              "all, gain in [0.2, 0.3), in [0.3, max] | " + " | ".join(f"first @ {g:g}" for g in gains))
+        tot = {"cross_0.2_0.3": 0, "cross_window_0.3": 0, "cross_total": 0}
+        worst, worst02, fa = 0.0, 0.0, {g: 0 for g in gains}
+        for d in ff:
+            rp = replay(d["record"], d["kind"], min(gains))
+            m = margin(rp)
+            firsts = []
+            for g in gains:
+                f = replay(d["record"], d["kind"], g)["first"] if g != min(gains) else rp["first"]
+                firsts.append("none" if f is None else f"{f[0] / 1e6:.3f} s {[x + 1 for x in f[1]]}")
+                fa[g] += f is not None
+            for k in tot:
+                tot[k] += m[k]
+            worst, worst02 = max(worst, m["max_lam"]), max(worst02, m["max_lam_gain_ge_0.2"])
+            print(f"  {d['name']:18s} {d['seed']:4d} | {len(d['detections'])} | {m['max_lam']:.1f} / {m['h']:.1f}, "
+                  f"{m['max_lam_gain_ge_0.2']:.1f}, {m['cross_total']}, {m['cross_0.2_0.3']}, {m['cross_window_0.3']} | "
+                  + " | ".join(firsts))
+        print(f"  total: flown detections {sum(len(d['detections']) for d in ff)}; replay false alarms "
+              + ", ".join(f"{g:g}: {fa[g]}" for g in gains)
+              + f"; largest Λ {worst:.1f} (with gain >= 0.2: {worst02:.1f}) against h {m['h']:.1f}; crossings "
+              f"{tot['cross_total']}, with gain in [0.2, 0.3): {tot['cross_0.2_0.3']}, in [0.3, max]: "
+              f"{tot['cross_window_0.3']}; CPU {sum(d['cpu_s'] for d in ff):.0f} s for {sim:.0f} simulated s")
+        if not math.isfinite(worst):
+            print("  (no statistic recorded)")
+
+
+FIXTURE_BEFORE_US, FIXTURE_AFTER_US = 2_200_000, 40_000  # > rearm_s 2 s of airborne samples before the loss
+
+
+def save_fixture(args: argparse.Namespace) -> None:
+    """A loss flight's detector record from 2.2 s before the loss to 40 ms after it, float32 (time int64), as the
+    compressed ``.npz`` the default-run test replays (tests/companion/failsafe_e2e/data/)."""
+    with open(Path(args.out) / f"{args.flight}.pkl", "rb") as f:
+        d = pickle.load(f)
+    r, t = d["record"], d["record"]["t_us"]
+    i0 = int(np.searchsorted(t, d["fail_us"] - FIXTURE_BEFORE_US))
+    i1 = int(np.searchsorted(t, d["fail_us"] + FIXTURE_AFTER_US))
+    seg = {k: (v[i0:i1].astype(np.float32) if v.dtype == float else v[i0:i1]) for k, v in r.items()}
+    prov = (f"GlrPropellerLossDetector inputs (FailsafeTask record_detector) of bench/bench_glr_min_gain.py fly: "
+            f"loss_jobs({LOSS_RUNS}, {LOSS_SEED}) {d['name']} (scenario {d['kind']}, seed {d['seed']}, rotor "
+            f"{d['rotors'][0]} lost at {d['fail_us']} us), flown with min_gain {d['min_gain_flown']:g}; samples "
+            f"{t[i0]}..{t[i1 - 1]} us, float32")
+    np.savez_compressed(args.dest, fail_us=np.int64(d["fail_us"]), rotor=np.int64(d["rotors"][0]),
+                        kind=np.str_(d["kind"]), provenance=np.str_(prov), **seg)
+    print(f"{args.dest}: {i1 - i0} samples, {Path(args.dest).stat().st_size / 1e3:.0f} kB; {prov}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="part", required=True)
+    f = sub.add_parser("fly")
+    f.add_argument("--out", required=True)
+    f.add_argument("--workers", type=int, default=2)
+    f.add_argument("--fault-free-min", type=float, default=30.0)
+    f.add_argument("--fly-min-gain", type=float, default=0.2)
+    f.add_argument("--skip-losses", action="store_true")
+    r = sub.add_parser("report")
+    r.add_argument("--out", required=True)
+    r.add_argument("--gains", default="0.2,0.3")
+    x = sub.add_parser("fixture")
+    x.add_argument("--out", required=True)
+    x.add_argument("--flight", default="det_047")
+    x.add_argument("--dest", required=True)
+    args = ap.parse_args()
+    {"fly": fly, "report": report, "fixture": save_fixture}[args.part](args)
+
+
+if __name__ == "__main__":
+    main()
