@@ -50,12 +50,12 @@ def p4_bias_study(tmp_path_factory: pytest.TempPathFactory) -> dict[float, list[
 
 
 @pytest.mark.parametrize("v0", [
-    pytest.param(0.0, marks=pytest.mark.xfail(strict=True, reason="measured gap: 8/20 seeds within 0.15 m/s (mean "
-                                                               "0.153, max 0.34; docs/failsafe.md §7)")),
-    pytest.param(1.0, marks=pytest.mark.xfail(strict=False, reason="measured gap on 5 seeds: 0/5 within 0.3 m/s "
-                                                                "(mean 0.48, still moving along v0: +0.17 v0)")),
-    pytest.param(2.0, marks=pytest.mark.xfail(strict=False, reason="measured on 5 seeds only: 4/5 within 0.55 m/s "
-                                                                "(mean 0.45); 20 seeds not flown")),
+    pytest.param(0.0, marks=pytest.mark.xfail(strict=True, reason="measured gap: 14/20 seeds within 0.15 m/s (mean "
+                                                               "0.129, max 0.247; docs/failsafe.md §7)")),
+    pytest.param(1.0, marks=pytest.mark.xfail(strict=True, reason="measured gap: 11/20 within 0.3 m/s (mean 0.321, "
+                                                               "max 0.529): the EKF's heading error at the cut, "
+                                                               "+6.8…+16.1° (docs/failsafe.md §7)")),
+    2.0,  # measured: 19/20 within 0.55 m/s (mean 0.340, max 0.561)
     4.0])
 def test_p4_with_gyro_bias_the_residual_speed_is_within_half_the_thesis_in_90_percent_of_20_seeds(
         p4_bias_study: dict[float, list[float]], v0: float) -> None:
