@@ -82,12 +82,20 @@ def fly_one(job: Any, out_dir: str) -> str:
     return str(dest)
 
 
-def study_jobs(fault_free_min: float, min_gain: float, losses: bool = True) -> list[Any]:
+TRUNCATED_AFTER_S = 0.1  # ``--all-losses``: flown this long past the loss (the first decisions come in 6-11 ms)
+
+
+def study_jobs(fault_free_min: float, min_gain: float, losses: bool = True, all_losses: bool = False) -> list[Any]:
+    """The flights of ``fly``; ``all_losses``: instead every other run of `loss_jobs(50, 6)`, each flown only
+    `TRUNCATED_AFTER_S` past its loss (enough for the first decision; the recovery is not flown)."""
     from failsafe_jobs import fault_free_jobs, loss_jobs
 
     from companion.failsafe.params import GlrDetectorParams
 
     fs = {"glr": GlrDetectorParams(min_gain=min_gain)}
+    if all_losses:
+        return [replace(j, fs={**j.fs, **fs}, record_detector=True, max_sim_s=round(j.fail_s + TRUNCATED_AFTER_S, 3))
+                for j in loss_jobs(LOSS_RUNS, LOSS_SEED) if j.seed not in MISSED_SEEDS]
     jobs = [replace(j, fs={**j.fs, **fs}, record_detector=True)
             for j in loss_jobs(LOSS_RUNS, LOSS_SEED) if losses and j.seed in MISSED_SEEDS]
     ff = fault_free_jobs(fault_free_min)
@@ -100,7 +108,7 @@ def study_jobs(fault_free_min: float, min_gain: float, losses: bool = True) -> l
 def fly(args: argparse.Namespace) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [j for j in study_jobs(args.fault_free_min, args.fly_min_gain, not args.skip_losses)
+    jobs = [j for j in study_jobs(args.fault_free_min, args.fly_min_gain, not args.skip_losses, args.all_losses)
             if not (out / f"{j.name}.pkl").exists()]
     print(f"flying {len(jobs)} flights, {args.workers} workers", flush=True)
     ctx = multiprocessing.get_context("spawn")
@@ -190,21 +198,39 @@ def report(args: argparse.Namespace) -> None:
     losses = [d for d in flights if d["rotors"]]
     ff = [d for d in flights if not d["rotors"]]
     if losses:
-        print("propeller losses from 1 m at the P6 IMU noise (flown with min_gain "
-              f"{losses[0]['min_gain_flown']:g}; replay up to the loss + 40 ms)")
-        print("  seed rotor | flown: first decision latency, right+only, contact, lowest z, back (5 s on) | "
-              + " | ".join(f"replay {g:g}: latency rotor" for g in gains))
+        flown_g = losses[0]["min_gain_flown"]
+        print(f"propeller losses from 1 m at the P6 IMU noise (flown with min_gain {flown_g:g}; the replay is exact "
+              "up to the flown first decision, after it the flown loop has reacted: 'none' means none until then)")
+        print("  seed rotor | flown: first decision (latency, rotor), right+only, [contact, lowest z, back 5 s on] | "
+              "pre-loss max Λ / h, crossings with gain in [0.2, 0.3) | "
+              + " | ".join(f"replay {g:g}" for g in gains) + " | changed")
+        n_changed, worst, n_pre = 0, 0.0, 0
         for d in losses:
             lo = d["loss"]
-            cells = []
             t = d["record"]["t_us"]
-            stop = int(np.searchsorted(t, d["fail_us"] + 40_000))
+            own = d["detections"][0]["t_us"] if d["detections"] else None
+            stop = int(np.searchsorted(t, own, side="right")) if own is not None else t.size
+            cells, firsts = [], []
             for g in gains:
                 rp = replay(d["record"], d["kind"], g, stop=stop)
+                firsts.append(None if rp["first"] is None else (rp["first"][0], tuple(rp["first"][1])))
                 cells.append("none" if rp["first"] is None else
-                             f"{(rp['first'][0] - d['fail_us']) / 1e3:.0f} ms rotor {[x + 1 for x in rp['first'][1]]}")
-            print(f"  {d['seed']:5d} {d['rotors'][0]}     | {lo['latency_ms']:.0f} ms, {lo['correct']}, "
-                  f"{lo['contact']}, {lo['min_z_m']:.2f} m, {lo['back_m']:.3f} m | " + " | ".join(cells))
+                             f"{(rp['first'][0] - d['fail_us']) / 1e3:.0f} ms {[x + 1 for x in rp['first'][1]]}")
+                if g == min(gains):
+                    m = margin(rp, before_us=d["fail_us"])
+            changed = len(set(firsts)) > 1
+            n_changed += changed
+            worst, n_pre = max(worst, m["max_lam"]), n_pre + m["cross_0.2_0.3"]
+            rec = "" if math.isnan(lo["back_m"]) else f", {lo['contact']}, {lo['min_z_m']:.2f} m, {lo['back_m']:.3f} m"
+            fd = d["detections"][0] if d["detections"] else None
+            flown = "none" if fd is None else f"{lo['latency_ms']:.0f} ms {[x + 1 for x in fd['propellers']]}"
+            print(f"  {d['seed']:5d} {d['rotors'][0]}     | {flown}, {lo['correct']}{rec} | {m['max_lam']:.1f} / "
+                  f"{m['h']:.1f}, {m['cross_0.2_0.3']} | " + " | ".join(cells) + f" | {'CHANGED' if changed else '-'}")
+        lat = sorted(d["loss"]["latency_ms"] for d in losses)
+        print(f"  {len(losses)} runs: flown right+only {sum(d['loss']['correct'] for d in losses)}, latency median "
+              f"{np.median(lat):.1f} / p95 {lat[math.ceil(0.95 * len(lat)) - 1]:.1f} / max {lat[-1]:.1f} ms; first "
+              f"decision changed between {', '.join(f'{g:g}' for g in gains)}: {n_changed}; pre-loss max Λ {worst:.1f}, "
+              f"crossings with gain in [0.2, 0.3) before a loss: {n_pre}")
     if ff:
         sim = sum(d["sim_s"] for d in ff)
         print(f"fault-free at the P6 IMU noise: {len(ff)} flights, {sim / 60:.1f} simulated min "
@@ -218,7 +244,8 @@ def report(args: argparse.Namespace) -> None:
             m = margin(rp)
             firsts = []
             for g in gains:
-                f = replay(d["record"], d["kind"], g)["first"] if g != min(gains) else rp["first"]
+                # no decision with the widest window: none with a narrower one (same statistic, fewer gains pass)
+                f = rp["first"] if g == min(gains) or rp["first"] is None else replay(d["record"], d["kind"], g)["first"]
                 firsts.append("none" if f is None else f"{f[0] / 1e6:.3f} s {[x + 1 for x in f[1]]}")
                 fa[g] += f is not None
             for k in tot:
@@ -266,6 +293,7 @@ def main() -> None:
     f.add_argument("--fault-free-min", type=float, default=30.0)
     f.add_argument("--fly-min-gain", type=float, default=0.2)
     f.add_argument("--skip-losses", action="store_true")
+    f.add_argument("--all-losses", action="store_true", help="the other 48 loss runs, truncated past the loss")
     r = sub.add_parser("report")
     r.add_argument("--out", required=True)
     r.add_argument("--gains", default="0.2,0.3")
