@@ -166,7 +166,8 @@ def replay(rec: dict[str, np.ndarray], kind: str, min_gain: float, *, start: int
             ts.append(int(t[i]))
             lam.append(float(r[1]))
             gain.append(float(r[2]))
-            armed.append(det._armed_s >= gp.rearm_s)  # noqa: SLF001
+            # a decision resets the rearm time: its own step counts as armed
+            armed.append(bool(o.detected_now) or det._armed_s >= gp.rearm_s)  # noqa: SLF001
             hs.append(h_now)
         if o.detected_now and first is None:
             first = (int(t[i]), sorted(int(x) for x in o.detected_now))
