@@ -14,9 +14,9 @@ Two parts, each resumable (one pickle per flight in ``--out``; a flight already 
 
 Usage::
 
-    python bench/bench_glr_min_gain.py fly --out /tmp/glr_mg --workers 2 [--fault-free-min 30] [--skip-losses]
-    python bench/bench_glr_min_gain.py report --out /tmp/glr_mg [--gains 0.2,0.3]
-    python bench/bench_glr_min_gain.py fixture --out /tmp/glr_mg --flight det_047 \
+    python bench/bench_glr_min_gain.py fly --out glr_runs --workers 2 [--fault-free-min 30] [--skip-losses]
+    python bench/bench_glr_min_gain.py report --out glr_runs [--gains 0.2,0.3]
+    python bench/bench_glr_min_gain.py fixture --out glr_runs --flight det_047 \
         --dest tests/companion/failsafe_e2e/data/glr_loss_seed9573_rotor3.npz
 """
 

@@ -49,6 +49,7 @@ from numpy.typing import ArrayLike
 
 from . import ekf as ekf_core
 from . import mm_accel, mm_uwb
+from ._kernels import ensure_compiled
 from .anchor_bias import BIAS0, augment_fix, ground_reference
 from .attitude import quat_to_matrix
 from .ekf import NumericalError
@@ -152,6 +153,10 @@ class Ekf:
         self.config = EstimatorConfig() if config is None else config
         self.params = self.config.ekf
         self.core = _core(filter)
+        if self.core is EKF_CORE:
+            # load (or compile) the EKF's compiled kernels now, not at the first IMU sample: on the wall clock
+            # the 0.8 s cache load (10 s compile on a fresh checkout) would otherwise stall the 1 kHz loop
+            ensure_compiled()
         self.anchors = self.config.anchors_W_m
         self._anchor_tuples = [tuple(a) for a in self.anchors.tolist()]
         n_a = self.anchors.shape[0]
