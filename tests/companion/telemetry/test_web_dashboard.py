@@ -167,7 +167,9 @@ def test_the_dashboard_in_chromium_during_an_embedded_failsafe_flight(tmp_path: 
     scen = tmp_path / "cut.toml"
     scen.write_text((ROOT / "sitl/scenarios/failsafe_uwb_cut.toml").read_text()
                     .replace('name = "failsafe_uwb_cut"', 'name = "web_uwb_cut"')
-                    .replace("duration_s = 40.0", "duration_s = 18.0").replace("t_s = 20.0", "t_s = 5.0"))
+                    .replace("duration_s = 40.0", "duration_s = 22.0").replace("t_s = 20.0", "t_s = 9.0"))
+    # the cut at 9 s: the page has to see health OK before it (a lockstep flight runs faster than the page's 4 Hz
+    # poll; with the cut at 5 s the OK window was ~1 s of wall time and a cold first run could miss it)
     anchors = _anchor_file(load_scenario(scen), tmp_path / "anchors.toml")
     cfg = tmp_path / "companion.toml"
     cfg.write_text(f'[telemetry]\nprefix = "{prefix}"\nvehicle = "7"\nlisten = ["tcp/127.0.0.1:{zport}"]\n')
