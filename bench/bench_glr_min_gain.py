@@ -123,31 +123,20 @@ def fly(args: argparse.Namespace) -> None:
                 print(f"  {futs[f]} FAILED: {e!r}", flush=True)
 
 
-def glr_for(kind: str, min_gain: float) -> tuple[Any, Any]:
-    """The runtime's GLR detector for scenario ``kind`` (as `FailsafeTask.attach` builds it) with ``min_gain``."""
-    from companion.failsafe.propeller_loss import GlrPropellerLossDetector
+def glr_for(kind: str, min_gain: float) -> tuple[Any, Any, dict[str, Any]]:
+    """The runtime's GLR detector for scenario ``kind`` with ``min_gain`` (`failsafe_jobs.spied_glr`)."""
+    from failsafe_jobs import spied_glr
+
     from launcher.embedded import embedded_scenario, failsafe_config_for
 
-    cfg = failsafe_config_for(embedded_scenario(kind, seed=1))
-    gp = replace(cfg.glr, gyro_sigma_rad_s=tuple(map(float, cfg.imu_gyro_noise_rad_s)),
-                 accel_sigma_m_s2=tuple(map(float, cfg.imu_accel_noise_m_s2)), design_rate_hz=1000.0,
-                 min_gain=float(min_gain))
-    return GlrPropellerLossDetector(cfg.airframe, gp, cfg.detector), gp
+    return spied_glr(failsafe_config_for(embedded_scenario(kind, seed=1)), min_gain)
 
 
 def replay(rec: dict[str, np.ndarray], kind: str, min_gain: float, *, start: int = 0,
            stop: int | None = None) -> dict[str, Any]:
     """The GLR on the recorded inputs ``rec[start:stop]``: every step's (statistic, fitted gain, armed) and the first
     decision (time, 0-based rotors). Exact up to the flight's own first decision."""
-    det, gp = glr_for(kind, min_gain)
-    test = det._test  # noqa: SLF001 - the statistic and fitted gain of each step, read only
-    seen: dict[str, Any] = {}
-
-    def spy(*a: Any) -> Any:
-        seen["r"] = r = test(*a)
-        return r
-
-    det._test = spy  # type: ignore[method-assign]  # noqa: SLF001
+    det, gp, seen = glr_for(kind, min_gain)
     t = rec["t_us"]
     stop = t.size if stop is None else stop
     lam, gain, armed, ts, hs = [], [], [], [], []

@@ -162,12 +162,10 @@ def loss_row(job: Job, log: Any, info: dict[str, Any]) -> dict[str, Any]:
             "relaxed": any(e["to"] == "relaxed_hover" for e in fs["timeline"])}
 
 
-def replay_glr(record: list[tuple[Any, ...]], cfg: Any, *, min_gain: float, until_us: int | None = None,
-               loss_us: int | None = None) -> dict[str, Any]:
-    """The runtime's GLR detector (as `FailsafeTask.attach` builds it from ``cfg``, with ``min_gain``) replayed on a
-    flight's recorded detector inputs up to ``until_us``: the first detection (time, rotors) and the largest
-    statistic before ``loss_us`` among the decisions the gain window would pass (the false-alarm margin). Exact up
-    to the flight's own first detection (the closed loop is the same until the failsafe reacts)."""
+def spied_glr(cfg: Any, min_gain: float) -> tuple[Any, Any, dict[str, Any]]:
+    """The runtime's GLR detector as `FailsafeTask.attach` builds it from the failsafe config ``cfg``, with
+    ``min_gain``, its parameters, and a dict whose ``"r"`` holds the last step's (decision, statistic, fitted gain)
+    test result (set by every step that ran the test; pop it before a step)."""
     from dataclasses import replace
 
     from companion.failsafe.propeller_loss import GlrPropellerLossDetector
@@ -184,6 +182,16 @@ def replay_glr(record: list[tuple[Any, ...]], cfg: Any, *, min_gain: float, unti
         return r
 
     det._test = spy  # type: ignore[method-assign]  # noqa: SLF001
+    return det, gp, seen
+
+
+def replay_glr(record: list[tuple[Any, ...]], cfg: Any, *, min_gain: float, until_us: int | None = None,
+               loss_us: int | None = None) -> dict[str, Any]:
+    """The runtime's GLR detector (as `FailsafeTask.attach` builds it from ``cfg``, with ``min_gain``) replayed on a
+    flight's recorded detector inputs up to ``until_us``: the first detection (time, rotors) and the largest
+    statistic before ``loss_us`` among the decisions the gain window would pass (the false-alarm margin). Exact up
+    to the flight's own first detection (the closed loop is the same until the failsafe reacts)."""
+    det, gp, seen = spied_glr(cfg, min_gain)
     prev, first, margin = None, None, 0.0
     for t, g, a, cmd, esc, air in record:
         if until_us is not None and t > until_us:

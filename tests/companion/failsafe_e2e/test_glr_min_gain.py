@@ -9,15 +9,13 @@ loss to 40 ms after it, float32; ``python bench/bench_glr_min_gain.py fixture`` 
 
 from __future__ import annotations
 
-from dataclasses import replace
 from functools import cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-
-from companion.failsafe.propeller_loss import GlrPropellerLossDetector
+from failsafe_jobs import spied_glr
 
 FIXTURE = Path(__file__).resolve().parent / "data" / "glr_loss_seed9573_rotor3.npz"
 
@@ -28,19 +26,8 @@ def _replay(min_gain: float) -> dict[str, Any]:
 
     d = np.load(FIXTURE)
     cfg = failsafe_config_for(embedded_scenario(str(d["kind"]), seed=1))
-    gp = replace(cfg.glr, gyro_sigma_rad_s=tuple(map(float, cfg.imu_gyro_noise_rad_s)),
-                 accel_sigma_m_s2=tuple(map(float, cfg.imu_accel_noise_m_s2)), design_rate_hz=1000.0,
-                 min_gain=min_gain)
-    det = GlrPropellerLossDetector(cfg.airframe, gp, cfg.detector)
+    det, gp, seen = spied_glr(cfg, min_gain)
     h0 = det.threshold
-    test = det._test  # noqa: SLF001 - the statistic and fitted gain of each step, read only
-    seen: dict[str, Any] = {}
-
-    def spy(*a: Any) -> Any:
-        seen["r"] = r = test(*a)
-        return r
-
-    det._test = spy  # type: ignore[method-assign]  # noqa: SLF001
     t = d["t_us"]
     fail_us = int(d["fail_us"])
     first, at_first, max_before = None, None, 0.0
