@@ -795,6 +795,10 @@ class FlightStack:
         return (bool(texts) and texts[-1].seq != self._snap_text_seq) or \
             self.nav.mission.reached_count != self._snap_reached
 
+    def imu_sample(self, now_us: int) -> ImuSample | None:
+        """The IMU sample :meth:`snapshot` would carry now (the endpoint's IMU-only streams read nothing else)."""
+        return self._imu_sample()
+
     def _slow_snapshot_fields(self, now_us: int) -> dict:
         """The parts of the snapshot that change at most at the commander's rate (50 Hz) or on an event:
         rebuilt only when the outer loop has run or a text was queued since."""

@@ -42,11 +42,15 @@ from sitl.mavlink.protocol import constants as C
 from sitl.mavlink.streams import (
     GCS,
     ID_BY_NAME,
+    IMU_STREAMS,
     NAME_BY_ID,
     ONBOARD,
     BuildContext,
     LinkStreams,
     build,
+    build_payloads,
+    imu_stream_payloads,
+    payload_packer,
 )
 from sitl.mavlink.vehicle_interface import (
     NAN3,
@@ -54,6 +58,7 @@ from sitl.mavlink.vehicle_interface import (
     CommandResult,
     ExternalVisionSample,
     GcsLinkStatus,
+    ImuSample,
     LinkHeartbeat,
     ManualControlInput,
     MotorThrustSetpoint,
@@ -64,7 +69,7 @@ from sitl.mavlink.vehicle_interface import (
 from uwbproto import frames
 from uwbproto import mavlink as M
 from uwbproto.dialect import uwb as d
-from uwbproto.framing import FrameEncoder, MessageParser, Received, SigningState, message_payload
+from uwbproto.framing import FrameEncoder, MessageParser, Received, SigningState
 from uwbproto.mavlink import MavResult
 
 log = logging.getLogger("sitl.mavlink")
@@ -190,7 +195,10 @@ class MavlinkEndpoint:
         #: in-memory transport for a typed pipe; the frames are what a parser would return for the bytes)
         self.typed_links: frozenset[str] = frozenset()
         self._link_list = list(self.links.values())
+        self._onboard_names = [n for n, lk in self.links.items() if lk.kind == ONBOARD]
         self._has_news = getattr(vehicle, "has_news", None)
+        #: optional ``imu_sample(now_us)``: the IMU sample a snapshot would carry (IMU-only steps take no snapshot)
+        self._imu_of = getattr(vehicle, "imu_sample", None)
 
     # ---------------------------------------------------------------------------------------------- encoding
     def _encoder(self, link: _LinkState, compid: int) -> FrameEncoder:
@@ -404,18 +412,27 @@ class MavlinkEndpoint:
             self._reached_next_us += REACHED_REPEAT_INTERVAL_US
             outs.append(Out(None, msg=d.MAVLink_mission_item_reached_message(self._reached_seq)))
         due = [(lk, names) for lk in links if (names := lk.streams.due(now_us))]
-        needed = snapshot is not None or due or self._has_news is None or self._has_news(now_us)
-        if not needed:
+        news = self._has_news is None or self._has_news(now_us)
+        if snapshot is None and not due and not news:
             return self._emit(outs, now_us) if outs else []
-        snap = snapshot if snapshot is not None else self.vehicle.snapshot(now_us)
-        self._last_snapshot = snap
-        outs += self._statustexts(snap)
-        if snap.mission.reached_count != self._last_reached_count:
-            self._last_reached_count = snap.mission.reached_count
-            self._reached_seq = max(0, snap.mission.reached_seq) & 0xFFFF
-            self._reached_repeats_left = REACHED_REPEATS
-            self._reached_next_us = now_us + REACHED_REPEAT_INTERVAL_US
-            outs.append(Out(None, msg=d.MAVLink_mission_item_reached_message(self._reached_seq)))
+        imu: ImuSample | None = None
+        if (snapshot is None and not news and self._imu_of is not None
+                and all(n in IMU_STREAMS for _lk, names in due for n in names)):
+            # only IMU streams due and no news: their builders read the IMU sample alone, no snapshot is taken
+            # (a body- or offset-frame setpoint arriving next takes a fresh one: ``_current``)
+            snap = None
+            imu = self._imu_of(now_us)
+            self._last_snapshot = None
+        else:
+            snap = snapshot if snapshot is not None else self.vehicle.snapshot(now_us)
+            self._last_snapshot = snap
+            outs += self._statustexts(snap)
+            if snap.mission.reached_count != self._last_reached_count:
+                self._last_reached_count = snap.mission.reached_count
+                self._reached_seq = max(0, snap.mission.reached_seq) & 0xFFFF
+                self._reached_repeats_left = REACHED_REPEATS
+                self._reached_next_us = now_us + REACHED_REPEAT_INTERVAL_US
+                outs.append(Out(None, msg=d.MAVLink_mission_item_reached_message(self._reached_seq)))
         result = self._emit(outs, now_us) if outs else []
         # streams: built and packed once per snapshot, framed per link (no Out records; the autopilot component).
         # A stream due on both links in this step sends the same payload on both (PING keeps one count per build).
@@ -428,7 +445,8 @@ class MavlinkEndpoint:
                 try:
                     payloads = packed.get(name)
                     if payloads is None:
-                        payloads = [(type(m).id, m.crc_extra, message_payload(m)) for m in build(name, snap, ctx)]
+                        payloads = (build_payloads(name, snap, ctx) if snap is not None
+                                    else imu_stream_payloads(name, imu))
                         if name not in _BUILT_PER_LINK:
                             packed[name] = payloads
                     for msgid, crc_extra, payload in payloads:
@@ -467,10 +485,10 @@ class MavlinkEndpoint:
         if time_us < self.start_us:
             return
         self._uwb_seq = (self._uwb_seq + 1) & 0xFFFF
-        msg = d.MAVLink_uwb_range_message(int(time_us), float(range_m), float(range_std_m), float(rssi_dbm),
-                                          int(anchor_id), self._uwb_seq, int(flags))
-        targets = [link] if link is not None else [n for n, lk in self.links.items() if lk.kind == ONBOARD]
-        self._queued += [Out(t, msg=msg, compid=M.UWB_TAG_COMPONENT_ID) for t in targets]
+        raw = _UWB_RANGE_PAYLOAD((int(time_us), float(range_m), float(range_std_m), float(rssi_dbm), int(anchor_id),
+                                  self._uwb_seq, int(flags)))
+        targets = [link] if link is not None else self._onboard_names
+        self._queued += [Out(t, raw=raw, compid=M.UWB_TAG_COMPONENT_ID) for t in targets]
 
     def send_statustext(self, severity: int, text: str) -> None:
         """Queue a STATUSTEXT outside the snapshot queue (e.g. from the launcher)."""
@@ -661,6 +679,8 @@ class MavlinkEndpoint:
                                                        axis(msg.r), int(msg.buttons)), now_us)
 
 
+#: UWB_RANGE's (msgid, crc_extra, payload) from its constructor arguments (queued as raw payloads: no object)
+_UWB_RANGE_PAYLOAD = payload_packer(d.MAVLink_uwb_range_message)
 #: streams whose builder keeps state per message (PING's sequence): built again for every link
 _BUILT_PER_LINK = frozenset({"PING"})
 _EV_NED_FRAMES = frozenset({1, 20})  # MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD

@@ -17,12 +17,16 @@ Builders convert the ENU/FLU :class:`VehicleSnapshot` to NED/FRD with :mod:`uwbp
 
 from __future__ import annotations
 
+import inspect
 import math
+import operator
+import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 from sitl.mavlink.protocol import constants as C
-from sitl.mavlink.vehicle_interface import VehicleSnapshot
+from sitl.mavlink.vehicle_interface import ImuSample, VehicleSnapshot
 from uwbproto import frames
 from uwbproto import mavlink as M
 from uwbproto import px4 as PX4
@@ -79,6 +83,43 @@ class BuildContext:
     ping_seq: int = 0
     _proj: frames.LocalProjection | None = None
     _proj_key: tuple[float, float, float] | None = None
+    # conversions several builders share, computed once per snapshot (``_of`` is the snapshot they belong to)
+    _of: VehicleSnapshot | None = None
+    _q_ned: tuple[float, float, float, float] | None = None
+    _euler_ned: tuple[float, float, float] | None = None
+    _global: tuple[float, float, float] | None = None
+    _global_done: bool = False
+
+    def _for(self, s: VehicleSnapshot) -> None:
+        if self._of is not s:
+            self._of = s
+            self._q_ned = self._euler_ned = self._global = None
+            self._global_done = False
+
+    def q_ned(self, s: VehicleSnapshot) -> tuple[float, float, float, float]:
+        """``s.q_enu_flu`` as ``q_NED_FRD``."""
+        self._for(s)
+        q = self._q_ned
+        if q is None:
+            q = self._q_ned = frames.quat_enu_flu_to_ned_frd(s.q_enu_flu)
+        return q
+
+    def euler_ned(self, s: VehicleSnapshot) -> tuple[float, float, float]:
+        """(roll, pitch, yaw) of :meth:`q_ned`."""
+        q = self.q_ned(s)
+        e = self._euler_ned
+        if e is None:
+            e = self._euler_ned = frames.euler_zyx_from_quat(q)
+        return e
+
+    def global_position(self, s: VehicleSnapshot) -> tuple[float, float, float] | None:
+        """(lat, lon, alt AMSL) of ``s.position_enu_m``, None without an origin."""
+        self._for(s)
+        if not self._global_done:
+            proj = self.projection(s)
+            self._global = None if proj is None else proj.global_from_enu(s.position_enu_m)
+            self._global_done = True
+        return self._global
 
     def projection(self, snap: VehicleSnapshot) -> frames.LocalProjection | None:
         o = snap.origin
@@ -92,8 +133,18 @@ class BuildContext:
 
 
 # --------------------------------------------------------------------------------------------------- builders
+# A builder returns ``(message class, constructor arguments)`` (or a list of them, or None): :func:`build` makes
+# the pymavlink message objects (answers to MAV_CMD_REQUEST_MESSAGE), :func:`build_payloads` packs the payload
+# straight from the arguments with the class's own ``struct`` (the streams' path: no message object per send).
+Spec = tuple[type, tuple]
+
+
+def _msg(cls: type, *args: Any) -> Spec:
+    return cls, args
+
+
 def build_heartbeat(s: VehicleSnapshot, ctx: BuildContext) -> Any:
-    return d.MAVLink_heartbeat_message(ctx.mav_type, M.MAV_AUTOPILOT_PX4, PX4.px4_base_mode(s.main_mode, s.armed),
+    return _msg(d.MAVLink_heartbeat_message, ctx.mav_type, M.MAV_AUTOPILOT_PX4, PX4.px4_base_mode(s.main_mode, s.armed),
                                        PX4.px4_custom_mode(s.main_mode, s.sub_mode), int(s.system_status),
                                        M.MAVLINK_VERSION_FIELD)
 
@@ -138,13 +189,13 @@ def build_sys_status(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     current = _i16(b.current_a * 100) if math.isfinite(b.current_a) else -1
     remaining = int(round(b.remaining * 100)) if math.isfinite(b.remaining) else -1
     load = int(max(0, min(1000, round(s.cpu_load * 1000))))
-    return d.MAVLink_sys_status_message(present, enabled, health, load, max(0, min(UINT16_MAX, voltage)),
+    return _msg(d.MAVLink_sys_status_message, present, enabled, health, load, max(0, min(UINT16_MAX, voltage)),
                                         current, max(-1, min(100, remaining)), 0, 0, 0, 0, 0, 0,
                                         0, 0, C.SYS_STATUS_HEALTH_EXTENDED_CAPTURED)
 
 
 def build_extended_sys_state(s: VehicleSnapshot, ctx: BuildContext) -> Any:
-    return d.MAVLink_extended_sys_state_message(0, int(s.landed_state))
+    return _msg(d.MAVLink_extended_sys_state_message, 0, int(s.landed_state))
 
 
 def _boot_ms(s: VehicleSnapshot) -> int:
@@ -152,37 +203,33 @@ def _boot_ms(s: VehicleSnapshot) -> int:
 
 
 def build_attitude(s: VehicleSnapshot, ctx: BuildContext) -> Any:
-    q = frames.quat_enu_flu_to_ned_frd(s.q_enu_flu)
-    roll, pitch, yaw = frames.euler_zyx_from_quat(q)
+    roll, pitch, yaw = ctx.euler_ned(s)
     p, qr, r = frames.flu_to_frd(s.omega_flu_rad_s)
-    return d.MAVLink_attitude_message(_boot_ms(s), roll, pitch, yaw, p, qr, r)
+    return _msg(d.MAVLink_attitude_message, _boot_ms(s), roll, pitch, yaw, p, qr, r)
 
 
 def build_attitude_quaternion(s: VehicleSnapshot, ctx: BuildContext) -> Any:
-    q = frames.quat_enu_flu_to_ned_frd(s.q_enu_flu)
+    q = ctx.q_ned(s)
     p, qr, r = frames.flu_to_frd(s.omega_flu_rad_s)
-    return d.MAVLink_attitude_quaternion_message(_boot_ms(s), q[0], q[1], q[2], q[3], p, qr, r, [0.0] * 4)
+    return _msg(d.MAVLink_attitude_quaternion_message, _boot_ms(s), q[0], q[1], q[2], q[3], p, qr, r, [0.0] * 4)
 
 
 def build_local_position_ned(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     x, y, z = frames.enu_to_ned(s.position_enu_m)
     vx, vy, vz = frames.enu_to_ned(s.velocity_enu_m_s)
-    return d.MAVLink_local_position_ned_message(_boot_ms(s), x, y, z, vx, vy, vz)
+    return _msg(d.MAVLink_local_position_ned_message, _boot_ms(s), x, y, z, vx, vy, vz)
 
 
 def _global(s: VehicleSnapshot, ctx: BuildContext) -> tuple[float, float, float] | None:
-    proj = ctx.projection(s)
-    if proj is None:
-        return None
-    return proj.global_from_enu(s.position_enu_m)
+    return ctx.global_position(s)
 
 
 def _home_up(s: VehicleSnapshot) -> float:
     return s.home_enu_m[2] if s.home_enu_m is not None else 0.0
 
 
-def _heading_cdeg(s: VehicleSnapshot) -> int:
-    yaw = frames.euler_zyx_from_quat(frames.quat_enu_flu_to_ned_frd(s.q_enu_flu))[2]
+def _heading_cdeg(s: VehicleSnapshot, ctx: BuildContext) -> int:
+    yaw = ctx.euler_ned(s)[2]
     if not math.isfinite(yaw):
         return UINT16_MAX
     return int(round(math.degrees(yaw) * 100)) % 36000
@@ -196,10 +243,10 @@ def build_global_position_int(s: VehicleSnapshot, ctx: BuildContext) -> Any:
         return None
     lat, lon, alt = g
     vx, vy, vz = frames.enu_to_ned(s.velocity_enu_m_s)
-    return d.MAVLink_global_position_int_message(
+    return _msg(d.MAVLink_global_position_int_message,
         _boot_ms(s), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
         int(round((s.position_enu_m[2] - _home_up(s)) * 1000)), _i16(vx * 100), _i16(vy * 100), _i16(vz * 100),
-        _heading_cdeg(s))
+        _heading_cdeg(s, ctx))
 
 
 def build_gps_raw_int(s: VehicleSnapshot, ctx: BuildContext) -> Any:
@@ -214,7 +261,7 @@ def build_gps_raw_int(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     cog = int(round(math.degrees(math.atan2(ve, vn)) * 100)) % 36000 if speed > 0.1 else UINT16_MAX
     eph = int(min(UINT16_MAX, round(s.eph_m * 100)))
     epv = int(min(UINT16_MAX, round(s.epv_m * 100)))
-    return d.MAVLink_gps_raw_int_message(
+    return _msg(d.MAVLink_gps_raw_int_message,
         s.time_us, s.gps_fix_type, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)), eph, epv,
         int(min(UINT16_MAX - 1, round(speed * 100))), cog, s.gps_satellites, int(round(alt * 1000)),
         int(s.eph_m * 1000), int(s.epv_m * 1000), 200, 0, 0)
@@ -228,7 +275,7 @@ def build_home_position(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     x, y, z = frames.enu_to_ned(s.home_enu_m)
     yaw = frames.yaw_enu_to_ned(s.home_yaw_enu_rad)
     q = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
-    return d.MAVLink_home_position_message(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+    return _msg(d.MAVLink_home_position_message, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
                                            x, y, z, list(q), 0.0, 0.0, 0.0, s.time_us)
 
 
@@ -236,7 +283,7 @@ def build_gps_global_origin(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     o = s.origin
     if o is None:
         return None
-    return d.MAVLink_gps_global_origin_message(int(round(o.lat_deg * 1e7)), int(round(o.lon_deg * 1e7)),
+    return _msg(d.MAVLink_gps_global_origin_message, int(round(o.lat_deg * 1e7)), int(round(o.lon_deg * 1e7)),
                                                int(round(o.alt_amsl_m * 1000)), s.time_us)
 
 
@@ -251,7 +298,7 @@ def build_battery_status(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     current = _i16(b.current_a * 100) if math.isfinite(b.current_a) else -1
     consumed = int(round(b.consumed_mah)) if math.isfinite(b.consumed_mah) else -1
     remaining = int(round(b.remaining * 100)) if math.isfinite(b.remaining) else -1
-    return d.MAVLink_battery_status_message(0, 0, 1, temp, cells, current, consumed, -1,
+    return _msg(d.MAVLink_battery_status_message, 0, 0, 1, temp, cells, current, consumed, -1,
                                             max(-1, min(100, remaining)), 0, int(b.warning), [0] * 4, 0, 0)
 
 
@@ -259,7 +306,7 @@ def build_altitude(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     up = s.position_enu_m[2]
     origin_alt = s.origin.alt_amsl_m if s.origin is not None else 0.0
     mono = s.imu.pressure_alt_m if (s.imu is not None and math.isfinite(s.imu.pressure_alt_m)) else origin_alt + up
-    return d.MAVLink_altitude_message(s.time_us, mono, origin_alt + up, up, up - _home_up(s), math.nan,
+    return _msg(d.MAVLink_altitude_message, s.time_us, mono, origin_alt + up, up, up - _home_up(s), math.nan,
                                       s.distance_to_ground_m if math.isfinite(s.distance_to_ground_m) else math.nan)
 
 
@@ -271,11 +318,15 @@ def build_estimator_status(s: VehicleSnapshot, ctx: BuildContext) -> Any:
         flags |= 8 | 32 | 256  # POS_HORIZ_REL | POS_VERT_ABS | PRED_POS_HORIZ_REL
         if s.global_valid:
             flags |= 16 | 512  # POS_HORIZ_ABS | PRED_POS_HORIZ_ABS
-    return d.MAVLink_estimator_status_message(s.time_us, flags, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, s.eph_m, s.epv_m)
+    return _msg(d.MAVLink_estimator_status_message, s.time_us, flags, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, s.eph_m, s.epv_m)
 
 
 def build_highres_imu(s: VehicleSnapshot, ctx: BuildContext) -> Any:
-    imu = s.imu
+    return highres_imu_spec(s.imu)
+
+
+def highres_imu_spec(imu: ImuSample | None) -> Spec | None:
+    """HIGHRES_IMU of one IMU sample (all it reads of the snapshot: see ``IMU_STREAMS``)."""
     if imu is None:
         return None
     ax, ay, az = frames.flu_to_frd(imu.accel_m_s2)
@@ -288,7 +339,7 @@ def build_highres_imu(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     palt = imu.pressure_alt_m if math.isfinite(imu.pressure_alt_m) else math.nan
     if math.isfinite(palt):
         fields |= 1 << 11
-    return d.MAVLink_highres_imu_message(imu.t_us, ax, ay, az, gx, gy, gz, mx, my, mz, imu.pressure_hpa, 0.0,
+    return _msg(d.MAVLink_highres_imu_message, imu.t_us, ax, ay, az, gx, gy, gz, mx, my, mz, imu.pressure_hpa, 0.0,
                                          palt, imu.temperature_c, fields, 0)
 
 
@@ -300,12 +351,12 @@ def build_esc_status(s: VehicleSnapshot, ctx: BuildContext) -> list[Any] | None:
         # ESC_STATUS.rpm is the wire's unit: the one rad/s -> rpm conversion of the vehicle
         rpm = [int(round(w / RAD_S_PER_RPM)) if math.isfinite(w) else 0 for w in s.esc_speed_rad_s[index:index + 4]]
         rpm += [0] * (4 - len(rpm))
-        out.append(d.MAVLink_esc_status_message(index, s.time_us, rpm, [0.0] * 4, [0.0] * 4))
+        out.append(_msg(d.MAVLink_esc_status_message, index, s.time_us, rpm, [0.0] * 4, [0.0] * 4))
     return out
 
 
 def build_odometry(s: VehicleSnapshot, ctx: BuildContext) -> Any:
-    q = frames.quat_enu_flu_to_ned_frd(s.q_enu_flu)
+    q = ctx.q_ned(s)
     x, y, z = frames.enu_to_ned(s.position_enu_m)
     v_ned = frames.enu_to_ned(s.velocity_enu_m_s)
     inv = (q[0], -q[1], -q[2], -q[3])
@@ -315,12 +366,12 @@ def build_odometry(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     pose_cov = [math.nan] * 21
     pose_cov[0], pose_cov[6], pose_cov[11] = pos_var, pos_var, s.epv_m ** 2
     vel_cov = [math.nan] * 21
-    return d.MAVLink_odometry_message(s.time_us, 1, 12, x, y, z, list(q), vx, vy, vz, p, qr, r, pose_cov, vel_cov,
+    return _msg(d.MAVLink_odometry_message, s.time_us, 1, 12, x, y, z, list(q), vx, vy, vz, p, qr, r, pose_cov, vel_cov,
                                       0, 0, 0)
 
 
 def build_autopilot_version(s: VehicleSnapshot, ctx: BuildContext) -> Any:
-    return d.MAVLink_autopilot_version_message(
+    return _msg(d.MAVLink_autopilot_version_message,
         C.PX4_CAPABILITIES, C.PX4_FLIGHT_SW_VERSION, C.PX4_MIDDLEWARE_SW_VERSION, C.PX4_OS_SW_VERSION,
         C.PX4_BOARD_VERSION, list(C.PX4_FLIGHT_CUSTOM_VERSION), list(C.PX4_MIDDLEWARE_CUSTOM_VERSION),
         list(C.PX4_OS_CUSTOM_VERSION), C.PX4_VENDOR_ID, C.PX4_PRODUCT_ID,
@@ -329,17 +380,17 @@ def build_autopilot_version(s: VehicleSnapshot, ctx: BuildContext) -> Any:
 
 def build_ping(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     ctx.ping_seq = (ctx.ping_seq + 1) & 0xFFFFFFFF
-    return d.MAVLink_ping_message(s.time_us, ctx.ping_seq, 0, 0)
+    return _msg(d.MAVLink_ping_message, s.time_us, ctx.ping_seq, 0, 0)
 
 
 def build_timesync(s: VehicleSnapshot, ctx: BuildContext) -> Any:
-    return d.MAVLink_timesync_message(0, s.time_us * 1000)
+    return _msg(d.MAVLink_timesync_message, 0, s.time_us * 1000)
 
 
 def build_mission_current(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     total = ctx.mission_count if ctx.mission_count > 0 else UINT16_MAX
     seq = s.mission.current_seq if ctx.mission_count > 0 else 0
-    return d.MAVLink_mission_current_message(seq, total, s.mission.mission_state, 0)
+    return _msg(d.MAVLink_mission_current_message, seq, total, s.mission.mission_state, 0)
 
 
 def build_attitude_target(s: VehicleSnapshot, ctx: BuildContext) -> Any:
@@ -347,7 +398,7 @@ def build_attitude_target(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     q_src, rates, thrust = (t.q_enu_flu, t.body_rate_flu_rad_s, t.thrust) if t else (s.q_enu_flu, (0.0,) * 3, 0.0)
     q = frames.quat_enu_flu_to_ned_frd(q_src)
     p, qr, r = frames.flu_to_frd(rates)
-    return d.MAVLink_attitude_target_message(_boot_ms(s), 0, list(q), p, qr, r, thrust)
+    return _msg(d.MAVLink_attitude_target_message, _boot_ms(s), 0, list(q), p, qr, r, thrust)
 
 
 def build_position_target_local_ned(s: VehicleSnapshot, ctx: BuildContext) -> Any:
@@ -362,7 +413,7 @@ def build_position_target_local_ned(s: VehicleSnapshot, ctx: BuildContext) -> An
     ax, ay, az = frames.enu_to_ned(acc)
     yaw_ned = frames.yaw_enu_to_ned(yaw) if math.isfinite(yaw) else math.nan
     yr_ned = frames.yaw_rate_enu_to_ned(yr) if math.isfinite(yr) else math.nan
-    return d.MAVLink_position_target_local_ned_message(_boot_ms(s), 1, 0, x, y, z, vx, vy, vz, ax, ay, az,
+    return _msg(d.MAVLink_position_target_local_ned_message, _boot_ms(s), 1, 0, x, y, z, vx, vy, vz, ax, ay, az,
                                                        yaw_ned, yr_ned)
 
 
@@ -370,40 +421,40 @@ def build_servo_output_raw(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     pwm = [0] * 16
     for i, u in enumerate(s.actuator_outputs[:16]):
         pwm[i] = int(round(1000 + 1000 * max(0.0, min(1.0, u)))) if (s.armed and math.isfinite(u)) else 900
-    return d.MAVLink_servo_output_raw_message(s.time_us & 0xFFFFFFFF, 0, *pwm)
+    return _msg(d.MAVLink_servo_output_raw_message, s.time_us & 0xFFFFFFFF, 0, *pwm)
 
 
 def build_vfr_hud(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     ve, vn, vu = s.velocity_enu_m_s
     ground = math.hypot(ve, vn)
-    heading = _heading_cdeg(s)
+    heading = _heading_cdeg(s, ctx)
     heading_deg = heading // 100 if heading != UINT16_MAX else 0
     origin_alt = s.origin.alt_amsl_m if s.origin is not None else 0.0
     thr = s.attitude_target.thrust if s.attitude_target is not None else 0.0
-    return d.MAVLink_vfr_hud_message(ground, ground, int(heading_deg), int(round(100 * max(0.0, min(1.0, thr)))),
+    return _msg(d.MAVLink_vfr_hud_message, ground, ground, int(heading_deg), int(round(100 * max(0.0, min(1.0, thr)))),
                                      origin_alt + s.position_enu_m[2], vu)
 
 
 def build_scaled_pressure(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     press = s.imu.pressure_hpa if s.imu is not None else 1013.25
     temp = s.imu.temperature_c if s.imu is not None else 25.0
-    return d.MAVLink_scaled_pressure_message(_boot_ms(s), press, 0.0, _i16(temp * 100), 0)
+    return _msg(d.MAVLink_scaled_pressure_message, _boot_ms(s), press, 0.0, _i16(temp * 100), 0)
 
 
 def build_vibration(s: VehicleSnapshot, ctx: BuildContext) -> Any:
-    return d.MAVLink_vibration_message(s.time_us, 0.0, 0.0, 0.0, 0, 0, 0)
+    return _msg(d.MAVLink_vibration_message, s.time_us, 0.0, 0.0, 0.0, 0, 0, 0)
 
 
 def build_system_time(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     unix = ctx.unix_epoch_offset_us + s.time_us if ctx.unix_epoch_offset_us else 0
-    return d.MAVLink_system_time_message(unix, _boot_ms(s))
+    return _msg(d.MAVLink_system_time_message, unix, _boot_ms(s))
 
 
 def build_distance_sensor(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     dist = s.distance_to_ground_m
     if not math.isfinite(dist):
         return None
-    return d.MAVLink_distance_sensor_message(_boot_ms(s), 10, 4000, int(round(dist * 100)), 0, 0, 25, 0,
+    return _msg(d.MAVLink_distance_sensor_message, _boot_ms(s), 10, 4000, int(round(dist * 100)), 0, 0, 25, 0,
                                              0.0, 0.0, [0.0] * 4, 0)
 
 
@@ -422,7 +473,7 @@ def build_hil_state_quaternion(s: VehicleSnapshot, ctx: BuildContext) -> Any:
     fx, fy, fz = frames.flu_to_frd(frames.quat_rotate(inv, f_enu))
     speed = math.sqrt(vx * vx + vy * vy + vz * vz)
     mg = 1000.0 / 9.81
-    return d.MAVLink_hil_state_quaternion_message(
+    return _msg(d.MAVLink_hil_state_quaternion_message,
         s.time_us, list(q), p, qr, r, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
         _i16(vx * 100), _i16(vy * 100), _i16(vz * 100), int(min(UINT16_MAX, speed * 100)),
         int(min(UINT16_MAX, speed * 100)), _i16(fx * mg), _i16(fy * mg), _i16(fz * mg))
@@ -452,7 +503,77 @@ def build(name: str, snap: VehicleSnapshot, ctx: BuildContext) -> list[Any]:
     m = BUILDERS[name](snap, ctx)
     if m is None:
         return []
-    return m if isinstance(m, list) else [m]
+    return [cls(*args) for cls, args in (m if isinstance(m, list) else [m])]
+
+
+def payload_packer(cls: type) -> Callable[[tuple], bytes]:
+    """``args -> payload`` for message class ``cls``: the bytes ``cls(*args).pack()`` puts in the frame (fields in
+    wire order, arrays flattened, omitted trailing extension fields at their defaults), without the object."""
+    params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+    n = len(params)
+    defaults = tuple(p.default for p in params)
+    order = [cls.fieldnames.index(f) for f in cls.ordered_fieldnames]
+    lengths = list(cls.array_lengths)
+    st = cls.unpacker
+    spec = (cls.id, cls.crc_extra)
+    if not any(lengths):
+        get = operator.itemgetter(*order)
+
+        def pack(args: tuple) -> bytes:
+            if len(args) < n:
+                args = args + defaults[len(args):]
+            return st.pack(*get(args))
+    else:
+        layout = list(zip(order, lengths, strict=True))
+
+        def pack(args: tuple) -> bytes:
+            if len(args) < n:
+                args = args + defaults[len(args):]
+            flat: list[Any] = []
+            for i, length in layout:
+                if length:
+                    flat.extend(args[i][:length])  # too few values: struct.error, as pack() would fail
+                else:
+                    flat.append(args[i])
+            return st.pack(*flat)
+
+    def payload(args: tuple) -> tuple[int, int, bytes]:
+        try:
+            return (*spec, pack(args))
+        except struct.error as exc:
+            raise ValueError(f"cannot encode {cls.msgname}: {exc}") from None
+    return payload
+
+
+_PACKERS: dict[type, Callable[[tuple], tuple[int, int, bytes]]] = {}
+#: streams built from the IMU sample alone: when nothing else is due (and the vehicle has no news) the endpoint
+#: builds them from ``vehicle.imu_sample(now_us)`` without taking a whole snapshot
+IMU_STREAMS = frozenset({"HIGHRES_IMU"})
+
+
+def build_payloads(name: str, snap: VehicleSnapshot, ctx: BuildContext) -> list[tuple[int, int, bytes]]:
+    """``(msgid, crc_extra, payload)`` of each message of stream ``name`` for ``snap`` (what
+    ``uwbproto.framing.message_payload`` gives for the messages of :func:`build`, packed without the objects)."""
+    return _pack(BUILDERS[name](snap, ctx))
+
+
+def imu_stream_payloads(name: str, imu: ImuSample | None) -> list[tuple[int, int, bytes]]:
+    """:func:`build_payloads` of an ``IMU_STREAMS`` stream from the IMU sample the snapshot would carry."""
+    if name != "HIGHRES_IMU":
+        raise ValueError(f"{name} is not built from the IMU sample alone")
+    return _pack(highres_imu_spec(imu))
+
+
+def _pack(m: Spec | list[Spec] | None) -> list[tuple[int, int, bytes]]:
+    if m is None:
+        return []
+    out = []
+    for cls, args in (m if isinstance(m, list) else [m]):
+        packer = _PACKERS.get(cls)
+        if packer is None:
+            packer = _PACKERS[cls] = payload_packer(cls)
+        out.append(packer(args))
+    return out
 
 
 @dataclass(slots=True)

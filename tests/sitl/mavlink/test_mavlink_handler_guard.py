@@ -95,14 +95,14 @@ def test_parser_or_encoder_faults_are_contained(gcs, endpoint, monkeypatch, stag
 
 
 def test_a_stream_that_cannot_be_built_does_not_stop_the_others(gcs, endpoint, monkeypatch):
-    orig = endpoint_module.build
+    orig = endpoint_module.build_payloads  # the streams' builder (packs payloads without message objects)
 
     def build(name, snap, ctx):  # noqa: ANN001, ANN202
         if name == "ATTITUDE":
             raise Boom("injected")
         return orig(name, snap, ctx)
 
-    monkeypatch.setattr(endpoint_module, "build", build)
+    monkeypatch.setattr(endpoint_module, "build_payloads", build)
     kinds = {m.get_type() for t in range(0, 3_000_000, 100_000) for m in gcs.tick(t)}
     assert "ATTITUDE" not in kinds and {"HEARTBEAT", "SYS_STATUS"} <= kinds
     assert endpoint.stats.handler_errors >= 2 and endpoint.stats.last_error == "stream ATTITUDE: Boom: injected"

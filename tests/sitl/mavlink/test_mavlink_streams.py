@@ -112,3 +112,34 @@ def test_long_statustext_is_chunked_with_one_id(endpoint, gcs, vehicle):
     vehicle.texts.push(6, "RTL: start return at 520 m (30 m above destination)\t")
     texts = [m for m in gcs.tick(0) if m.get_type() == "STATUSTEXT"]
     assert len(texts) == 2 and texts[0].id == texts[1].id != 0 and [t.chunk_seq for t in texts] == [0, 1]
+
+
+def test_stream_payloads_are_the_message_objects_bytes():
+    """The streams pack payloads straight from the builders' arguments: byte for byte what the pymavlink message
+    object of the same stream packs, for every builder, on a vehicle flying (armed, hovering) and on the ground."""
+    from sitl.mavlink import streams
+    from sitl.runner import SitlInstance
+    from sitl.scenario import load_scenario
+    from uwbproto.framing import message_payload
+
+    inst = SitlInstance(load_scenario("sitl_default"))
+    inst.advance_to(3_000_000)
+    snaps = [inst.stack.snapshot(inst.now_us)]
+    inst.stack.arm(False, inst.now_us)
+    inst.stack.takeoff(None, None, None, inst.now_us)
+    inst.advance_to(6_000_000)
+    snaps.append(inst.stack.snapshot(inst.now_us))
+    ctx = streams.BuildContext(1)
+    checked = 0
+    for snap in snaps:
+        for name in streams.BUILDERS:
+            seq = ctx.ping_seq
+            objs = [(type(m).id, m.crc_extra, message_payload(m)) for m in streams.build(name, snap, ctx)]
+            ctx.ping_seq = seq  # PING numbers its builds: the same number for both
+            assert streams.build_payloads(name, snap, ctx) == objs, name
+            checked += len(objs)
+    assert checked >= 2 * len(streams.BUILDERS) - 4  # (HIL_STATE_QUATERNION etc. may be absent on the ground)
+    packer = streams.payload_packer(d.MAVLink_highres_imu_message)
+    assert packer((5, *[0.5] * 13, 3)) == (105, 93, message_payload(d.MAVLink_highres_imu_message(5, *[0.5] * 13, 3)))
+    with pytest.raises(ValueError, match="HIGHRES_IMU"):
+        packer((-5, *[0.5] * 13, 3))  # a uint64 below zero: refused as pymavlink's pack refuses it
