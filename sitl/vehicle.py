@@ -6,16 +6,21 @@ each sensor draws from its own child stream of ``numpy.random.SeedSequence(scena
 
 Each :meth:`SimVehicle.step` advances the physics by one step (``physics.rate_hz``, 1 kHz by default) with the
 rotor commands last set, applies the faults due, and returns the sensor samples due at the new time;
-:meth:`SimVehicle.step_block` does ``n`` of them (same outputs). The step is the simulator's hot path: plain
-Python floats throughout, sensor noise drawn in blocks, no numpy per step (``bench/bench_sitl_core.py``).
+:meth:`SimVehicle.step_block` does ``n`` of them (same outputs). The step is the simulator's hot path: one call of
+the compiled kernel ``sitl._kernels.vehicle_step`` does the physics step and the IMU and ESC samples on the models'
+float64 arrays (sensor noise pre-drawn in blocks from each sensor's generator, in the order the models drew it
+before), then the outputs are built as named tuples (``bench/bench_sitl_core.py`` has the speed).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
+from sitl import _kernels as _k
+from sitl._kernels import K
 from sitl.physics.quadrotor import ContactState, Quadrotor, RigidBodyState
 from sitl.scenario import FaultEvent, Scenario
 from sitl.sensors.esc import EscSample, EscTelemetry
@@ -26,11 +31,12 @@ from sitl.sensors.uwb import RangeMeasurement, UwbTag
 __all__ = ["SimVehicle", "StepOutput", "TruthSample", "VehicleEvent"]
 
 _NEVER_US = 1 << 62  # "no fault due": later than any simulated time
+_new = tuple.__new__  # a named tuple without its keyword-argument parse (the hot path)
+_AIRBORNE = ContactState.AIRBORNE
 
 
-@dataclass(frozen=True, slots=True)
-class TruthSample:
-    """Ground truth ("motion capture"), world ENU / body FLU."""
+class TruthSample(NamedTuple):
+    """Ground truth ("motion capture"), world ENU / body FLU (immutable; a named tuple)."""
 
     t_us: int
     position_m: tuple[float, float, float]
@@ -100,6 +106,14 @@ class SimVehicle:
         self._next_fault_us = self._schedule[0][0] if self._schedule else _NEVER_US
         self.events: list[VehicleEvent] = []
         self._contact = self.quad.contact
+        # the per-step kernel's flags and arrays (sitl/_kernels.py): the physics step, the IMU sample (and its bias
+        # walk), the ESC sample (and its noise); the noise blocks are refilled in place, so references stay valid
+        self._phys_flags = _k.F_PHYSICS | (_k.F_RK4 if ph.integrator == "rk4" else 0)
+        self._imu_flags = _k.F_IMU | (_k.F_BIAS_WALK if self.imu._bias_noise is not None else 0)
+        self._esc_flags = _k.F_ESC | (_k.F_ESC_NOISE if self.esc.noisy else 0)
+        self._bias_noise_arr = self.imu._bias_noise.arr if self.imu._bias_noise is not None else np.zeros((1, 6))
+        self._n = af.n_rotors
+        self._out = np.zeros(6 + 2 * af.n_rotors)
 
     # ----------------------------------------------------------------------------------------- control --
     def set_rotor_commands(self, omega_cmd_rad_s: list[float]) -> None:
@@ -160,19 +174,57 @@ class SimVehicle:
         return event
 
     # -------------------------------------------------------------------------------------------- step --
+    def _kernel(self, flags: int, i_imu: int, i_bias: int, i_esc: int) -> int:
+        q, imu, esc = self.quad, self.imu, self.esc
+        return K.vehicle_step(q._ya, q._acca, q._cmda, q._par, q._rotors, q._work, self._dt_s, flags, imu.ipar,
+                              imu.bias_state, imu._noise.arr, i_imu, self._bias_noise_arr, i_bias, esc._noise.arr,
+                              i_esc, esc.kpar, self._out)
+
     def step(self) -> StepOutput:
         """Advance one physics step and return what the sensors produced at the new time."""
         q = self.quad
-        q.step(self._dt_s)
         self.t_us = t = self.t_us + self.dt_us
         out = StepOutput(t)
-        if t >= self._next_fault_us:
+        # the samples due now; their noise rows are taken whether or not a fault silences the sensor
+        sflags = i_imu = i_bias = i_esc = 0
+        if t % self._imu_period_us == 0:
+            imu = self.imu
+            sflags = self._imu_flags
+            i_imu = imu._noise.take()
+            if sflags & _k.F_BIAS_WALK:
+                i_bias = imu._bias_noise.take()  # type: ignore[union-attr]
+        if t % self._esc_period_us == 0:
+            sflags |= self._esc_flags
+            i_esc = self.esc.take_noise()
+        if (q._cmd_version != q._key_cmd or q._stopped is not q._key_stopped
+                or q._ok_version != q._key_ok):
+            q._refresh_cmd()
+        # sample in the same kernel call unless a fault is due (the faults act before this step's samples)
+        fault_due = t >= self._next_fault_us
+        if q.contact is _AIRBORNE:
+            dt_s = self._dt_s
+            if dt_s != q._lag_h:
+                q._set_lag(dt_s)
+            flags = self._phys_flags if fault_due else self._phys_flags | sflags
+            touched = self._kernel(flags, i_imu, i_bias, i_esc)
+            q._y = q._ya.tolist()
+            q._acc = q._acca.tolist()
+            if touched:
+                q._touch_down()
+                q._sync_arrays()
+        else:
+            q._step_on_ground(self._dt_s, q._cmd_signed)
+            q._sync_arrays()
+            flags = touched = 0
+        if fault_due:
             sched = self._schedule
             while self._next_fault < len(sched) and sched[self._next_fault][0] <= t:
                 _, on, ev = sched[self._next_fault]
                 self._next_fault += 1
                 out.events.append(self.apply_fault(ev, on))
             self._next_fault_us = sched[self._next_fault][0] if self._next_fault < len(sched) else _NEVER_US
+        if sflags and (touched or not flags & sflags):  # not sampled yet: the sensors alone
+            self._kernel(sflags, i_imu, i_bias, i_esc)
         contact = q.contact
         if contact is not self._contact:
             kind = {ContactState.CRASHED: "crash", ContactState.RESTING: "touchdown",
@@ -186,14 +238,21 @@ class SimVehicle:
         # the integrated state, read without copies (position, velocity, quaternion, body rate, rotor speeds): the
         # vehicle and its physics are one unit; the accessors (kinematics(), state) copy, at 1 kHz that shows
         y = q._y
-        if t % self._imu_period_us == 0:
-            out.imu = self.imu.sample(t, (y[10], y[11], y[12]), q.specific_force_body())
-        if t % self._esc_period_us == 0:
-            out.esc = self.esc.sample(t, y[13:], q.motor_currents_A(), q._last_cmd_tuple)  # signed Ω_i: the ESC takes |Ω_i|
+        if sflags:
+            o = self._out.tolist()
+            if sflags & _k.F_IMU:
+                imu = self.imu
+                if imu.off or imu.stuck:
+                    out.imu = imu.emit(t, (o[0], o[1], o[2]), (o[3], o[4], o[5]))
+                else:
+                    out.imu = imu._last = _new(ImuSample, (t, (o[0], o[1], o[2]), (o[3], o[4], o[5])))
+            if sflags & _k.F_ESC:
+                n = self._n
+                out.esc = _new(EscSample, (t, tuple(o[6:6 + n]), tuple(o[6 + n:6 + 2 * n]), q._last_cmd_tuple))
         if t % self._truth_period_us == 0:
             acc = q._acc
-            out.truth = TruthSample(t, (y[0], y[1], y[2]), (y[3], y[4], y[5]), (y[6], y[7], y[8], y[9]),
-                                    (y[10], y[11], y[12]), (acc[0], acc[1], acc[2]))
+            out.truth = _new(TruthSample, (t, (y[0], y[1], y[2]), (y[3], y[4], y[5]), (y[6], y[7], y[8], y[9]),
+                                           (y[10], y[11], y[12]), (acc[0], acc[1], acc[2])))
         if t % self._gps_period_us == 0 and not self.gps.off:
             out.gps = self.gps.sample(t, (y[0], y[1], y[2]), (y[3], y[4], y[5]))
         if t % self._mag_period_us == 0 and not self.mag.off:

@@ -34,8 +34,10 @@ the quaternion renormalised after each step. The default ``integrator="rk2"`` is
 (second order, two model evaluations per step): the motor lag is integrated in closed form and the attitude is
 advanced by the exponential map of the midpoint body rate, so a vehicle spinning at 25 rad/s accumulates no
 rotation error of its own. ``"rk4"`` is the classical fourth-order method at twice the cost.
-``bench/bench_sitl_core.py`` states the error of both against a 10 kHz RK4 reference. The hot path uses plain
-Python floats: at this size numpy's per-call overhead dominates.
+``bench/bench_sitl_core.py`` states the error of both against a 10 kHz RK4 reference. The arithmetic of a step
+(the model's accelerations and both integrators) is compiled with numba in ``sitl/_kernels.py`` and works on small
+float64 arrays held here (the state, the signed commands, the model constants); plain float lists of the state are
+kept beside them for the cheap accessors (``kinematics()``, ``state``) and the floor logic, which stay Python.
 """
 
 from __future__ import annotations
@@ -46,10 +48,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sitl import _kernels as _k
+from sitl._kernels import K
 from sitl.constants import GRAVITY_M_S2
 from sitl.physics.airframe import Airframe
 from uwbproto import rotation
-from uwbproto.rotation import quat_mul_rotvec, quat_to_matrix9
+from uwbproto.rotation import quat_to_matrix9
 
 __all__ = ["ContactState", "Quadrotor", "RigidBodyState"]
 
@@ -133,14 +137,25 @@ class Quadrotor:
     ) -> None:
         if integrator not in ("rk4", "rk2"):
             raise ValueError(f"integrator must be 'rk4' or 'rk2', got {integrator!r}")
+        _k.ensure_compiled()  # compile or load the step's kernels now, not inside the first timed step
         self.airframe = airframe
         self.integrator = integrator
+        self._rk4 = 1 if integrator == "rk4" else 0
         self.crash_speed_m_s = float(crash_speed_m_s)
         self.crash_tilt_rad = float(crash_tilt_rad)
-        self.gravity_m_s2 = float(gravity_m_s2)
-        self.wind_m_s = tuple(float(w) for w in wind_m_s)
         n = airframe.n_rotors
         self._n = n
+        # the kernels' arrays: state, step acceleration, signed commands, constants, per-rotor rows, scratch
+        self._ya = np.zeros(13 + n)
+        self._acca = np.zeros(3)
+        self._cmda = np.zeros(n)
+        self._par = np.zeros(_k.P_N)
+        self._rotors = np.zeros((n, _k.R_N))
+        self._work = np.zeros((5, 13 + n))
+        self._dy = np.zeros(13 + n)
+        self._par[_k.P_G] = self.gravity_m_s2 = float(gravity_m_s2)
+        self._par[_k.P_LAG_H] = math.nan
+        self.wind_m_s = tuple(float(w) for w in wind_m_s)
         self._rx = [float(v) for v in airframe.rotor_positions_m[:, 0]]
         self._ry = [float(v) for v in airframe.rotor_positions_m[:, 1]]
         self._spin = [float(v) for v in airframe.rotor_spin]
@@ -154,8 +169,7 @@ class Quadrotor:
         self._ok_version = 0  # bumped whenever _motor_ok changes (part of the effective-command cache key)
         # cache key of the effective commands (_refresh_cmd): command version, kill state, motor-fault version
         self._key_cmd, self._key_stopped, self._key_ok = -1, False, -1
-        self._lag_h = math.nan  # step of the cached closed-form motor-lag factors
-        self._lag_e = (1.0, 1.0)
+        self._lag_h = math.nan  # step of the closed-form motor-lag factors in the constants
         self._cmd_signed: list[float] = [0.0] * n
         self._update_inertia()
         self.contact = ContactState.RESTING
@@ -180,19 +194,45 @@ class Quadrotor:
         self._has_aero = any(v != 0.0 for v in self._ka)
         self._kd = tuple(float(v) for v in af.rot_drag_N_m_s2)
         self._wmin, self._wmax = af.omega_min_rad_s, af.omega_max_rad_s
-        # attached propellers: (index, σ_i κ_f, r_x, r_y)
-        self._props = tuple(
-            (i, self._spin[i] * af.kappa_f_N_s2, self._rx[i], self._ry[i]) for i in range(self._n) if self._attached[i]
-        )
         self._Jinv = [float(v) for v in np.linalg.inv(J).ravel()]
         self._rotor_status = tuple(0 if not ok else 2 if att else 1 for ok, att in zip(self._motor_ok, self._attached,
                                                                                        strict=True))
         off = (1, 2, 3, 5, 6, 7)
         self._diag_inertia = all(self._IB[k] == 0.0 and self._Jinv[k] == 0.0 for k in off)
         self._kdv_m = float(af.linear_drag_N_s_m) / self._mass  # SIH-like linear drag per unit mass, 1/s
-        # the constants of _body_rhs in one tuple (one attribute load in the hot path)
-        self._model = (self._inv_tau, self._kt, self._props, self._ipzz, self._mass, self._has_aero, self._ka,
-                       self._kd, self._IB, self._Jinv, self._diag_inertia, self._kdv_m)
+        # the constants of the kernels (sitl/_kernels.py has the layout)
+        par, k = self._par, _k
+        par[k.P_INV_TAU], par[k.P_KT], par[k.P_IPZZ], par[k.P_MASS] = self._inv_tau, self._kt, self._ipzz, self._mass
+        par[k.P_KA0:k.P_KA2 + 1] = self._ka
+        par[k.P_HAS_AERO] = 1.0 if self._has_aero else 0.0
+        par[k.P_KD0:k.P_KD2 + 1] = self._kd
+        par[k.P_IB:k.P_IB + 9] = self._IB
+        par[k.P_JI:k.P_JI + 9] = self._Jinv
+        par[k.P_DIAG] = 1.0 if self._diag_inertia else 0.0
+        par[k.P_KDV] = self._kdv_m
+        par[k.P_ESC_KA], par[k.P_ESC_IDLE] = af.esc_torque_constant_N_m_A, af.esc_idle_current_A
+        par[k.P_TWO] = 2.0
+        rows = self._rotors
+        for i in range(self._n):
+            rows[i, k.R_ATT] = 1.0 if self._attached[i] else 0.0
+            rows[i, k.R_SKF] = self._spin[i] * af.kappa_f_N_s2
+            rows[i, k.R_RX], rows[i, k.R_RY] = self._rx[i], self._ry[i]
+            rows[i, k.R_STATUS] = self._rotor_status[i]
+
+    @property
+    def wind_m_s(self) -> tuple[float, float, float]:
+        """Constant wind velocity, world ENU, m/s (settable: the ``wind`` fault)."""
+        return self._wind
+
+    @wind_m_s.setter
+    def wind_m_s(self, value) -> None:  # noqa: ANN001 - any 3 numbers
+        self._wind = tuple(float(w) for w in value)
+        self._par[_k.P_W0:_k.P_W2 + 1] = self._wind
+
+    def _sync_arrays(self) -> None:
+        """Copy the float lists of the state (changed by the Python floor logic or ``reset``) into the arrays."""
+        self._ya[:] = self._y
+        self._acca[:] = self._acc
 
     def reset(self, state: RigidBodyState) -> None:
         """Set the state (and clear contact/crash records). A state at or below z = 0 starts resting."""
@@ -215,6 +255,7 @@ class Quadrotor:
             self._y[2] = 0.0
             self._settle_on_ground()
         self._acc = [0.0, 0.0, 0.0]
+        self._sync_arrays()
 
     # ---------------------------------------------------------------------------------------------- faults --
     def remove_propeller(self, i: int) -> None:
@@ -311,13 +352,11 @@ class Quadrotor:
         return list(self._last_cmd)
 
     def motor_currents_A(self) -> list[float]:
-        """Synthesised ESC current per motor from the reaction torque: |τ_i|/k_t + idle current."""
-        af = self.airframe
-        kt, k_a, idle = self._kt, af.esc_torque_constant_N_m_A, af.esc_idle_current_A
-        r = self._y[12]
-        # status 0: motor failed, 1: turning without its propeller (idle current only), 2: loaded
-        return [0.0 if st == 0 or w == 0.0 else (kt * (w + r) ** 2 / k_a + idle if st == 2 else idle)
-                for w, st in zip(self._y[13:], self._rotor_status)]  # noqa: B905
+        """Synthesised ESC current per motor from the reaction torque: |τ_i|/k_t + idle current (zero for a failed
+        motor, the idle current for one turning without its propeller)."""
+        out = np.empty(self._n)
+        K.motor_currents(self._ya, self._par, self._rotors, out)
+        return out.tolist()
 
     def thrusts_N(self) -> list[float]:
         """Current thrust of each propeller along +z_B (zero for removed ones), N."""
@@ -359,6 +398,7 @@ class Quadrotor:
         cmd = self._last_cmd = self._compute_effective_cmd()
         self._last_cmd_tuple = tuple(cmd)  # what the ESC telemetry reports, built once per command change
         self._cmd_signed = [self._spin[i] * c for i, c in enumerate(cmd)]
+        self._cmda[:] = self._cmd_signed
 
     def _compute_effective_cmd(self) -> list[float]:
         if self._stopped:
@@ -367,154 +407,36 @@ class Quadrotor:
         return [min(max(c, wmin), wmax) if ok and c > 0.0 else 0.0
                 for c, ok in zip(self._cmd, self._motor_ok, strict=True)]
 
-    def _body_rhs(self, vx: float, vy: float, vz: float, qw: float, qx: float, qy: float, qz: float,
-                  p: float, q: float, r: float, rot: list[float],
-                  cmd_signed: list[float]) -> tuple[float, float, float, float, float, float]:
-        """The model's accelerations at one state: (ẍ world, ω̇ body) as 6 floats — the one copy of (3.1)–(3.8),
-        (6.5); ``rot`` are the signed motor speeds Ω_i, ``cmd_signed`` their signed commands."""
-        inv_tau, kt, props, ipzz, m, has_aero, ka, kd, ib, ji, diag, kdv_m = self._model
-        fsum = mx = my = mz = 0.0
-        theta_sum = spin_momentum = dspin = 0.0
-        for i, spin_kf, rx, ry in props:
-            w = rot[i]
-            s = w + r
-            ss = s * abs(s)
-            f = spin_kf * ss
-            fsum += f
-            mx += ry * f
-            my -= rx * f
-            mz -= kt * ss
-            theta_sum += abs(w)
-            spin_momentum += s
-            dspin += (cmd_signed[i] - w) * inv_tau
-
-        # R_WB (quat_to_matrix9 inlined: this is the hot path)
-        xx, yy, zz = qx * qx, qy * qy, qz * qz
-        xy, xz, yz = qx * qy, qx * qz, qy * qz
-        wx, wy, wz = qw * qx, qw * qy, qw * qz
-        r00, r01, r02 = 1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy)
-        r10, r11, r12 = 2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx)
-        r20, r21, r22 = 2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy)
-
-        # aerodynamic force (6.5) in body axes on the air-relative velocity
-        fbx = fby = 0.0
-        fbz = fsum
-        if theta_sum != 0.0 and has_aero:
-            wx, wy, wz = self.wind_m_s
-            ux, uy, uz = vx - wx, vy - wy, vz - wz
-            bx = r00 * ux + r10 * uy + r20 * uz
-            by = r01 * ux + r11 * uy + r21 * uz
-            bz = r02 * ux + r12 * uy + r22 * uz
-            fbx = ka[0] * theta_sum * bx
-            fby = ka[1] * theta_sum * by
-            fbz += ka[2] * theta_sum * bz
-        ax = (r00 * fbx + r01 * fby + r02 * fbz) / m
-        ay = (r10 * fbx + r11 * fby + r12 * fbz) / m
-        az = (r20 * fbx + r21 * fby + r22 * fbz) / m - self.gravity_m_s2
-        if kdv_m != 0.0:  # linear drag on the air-relative velocity, world axes (PX4 SIH: F = -SIH_KDV v)
-            gx, gy, gz = self.wind_m_s
-            ax -= kdv_m * (vx - gx)
-            ay -= kdv_m * (vy - gy)
-            az -= kdv_m * (vz - gz)
-
-        # rotational drag (3.8)
-        wn = math.sqrt(p * p + q * q + r * r)
-        mx -= wn * kd[0] * p
-        my -= wn * kd[1] * q
-        mz -= wn * kd[2] * r
-
-        # (3.3): J ω̇ = M − ω × H − I_Pzz Σ Ω̇_i e3,  H = I_B ω + I_Pzz Σ s_i e3
-        if diag:  # the usual symmetric airframe: the same numbers without the zero products
-            hx = ib[0] * p
-            hy = ib[4] * q
-            hz = ib[8] * r + ipzz * spin_momentum
-            tx = mx - (q * hz - r * hy)
-            ty = my - (r * hx - p * hz)
-            tz = mz - (p * hy - q * hx) - ipzz * dspin
-            return ax, ay, az, ji[0] * tx, ji[4] * ty, ji[8] * tz
-        hx = ib[0] * p + ib[1] * q + ib[2] * r
-        hy = ib[3] * p + ib[4] * q + ib[5] * r
-        hz = ib[6] * p + ib[7] * q + ib[8] * r + ipzz * spin_momentum
-        tx = mx - (q * hz - r * hy)
-        ty = my - (r * hx - p * hz)
-        tz = mz - (p * hy - q * hx) - ipzz * dspin
-        return (ax, ay, az, ji[0] * tx + ji[1] * ty + ji[2] * tz, ji[3] * tx + ji[4] * ty + ji[5] * tz,
-                ji[6] * tx + ji[7] * ty + ji[8] * tz)
-
     def _rhs(self, y: list[float], cmd_signed: list[float]) -> list[float]:
-        """d/dt of the flat state ``y`` (position, velocity, quat_wxyz, body rate, rotor speeds)."""
-        vx, vy, vz, qw, qx, qy, qz, p, q, r = y[3], y[4], y[5], y[6], y[7], y[8], y[9], y[10], y[11], y[12]
-        rot = y[13:]
-        inv_tau = self._inv_tau
-        drot = [(c - w) * inv_tau for c, w in zip(cmd_signed, rot, strict=True)]
-        ax, ay, az, dp, dq, dr = self._body_rhs(vx, vy, vz, qw, qx, qy, qz, p, q, r, rot, cmd_signed)
-        # quaternion kinematics q̇ = ½ q ⊗ (0, ω)
-        dqw = 0.5 * (-qx * p - qy * q - qz * r)
-        dqx = 0.5 * (qw * p + qy * r - qz * q)
-        dqy = 0.5 * (qw * q + qz * p - qx * r)
-        dqz = 0.5 * (qw * r + qx * q - qy * p)
-        return [vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz, dp, dq, dr, *drot]
+        """d/dt of the flat state ``y`` (position, velocity, quat_wxyz, body rate, rotor speeds): the kernel's."""
+        ya, dy = np.array(y, dtype=float), self._dy
+        K.rhs(ya, np.array(cmd_signed, dtype=float), self._par, self._rotors, dy)
+        return dy.tolist()
+
+    def _set_lag(self, h: float) -> None:
+        """The closed-form motor-lag factors over h/2 and h (the midpoint rule's), into the constants."""
+        e_half = math.exp(-0.5 * h / self.airframe.tau_motor_s)
+        self._lag_h = h
+        self._par[_k.P_E_HALF], self._par[_k.P_E_FULL], self._par[_k.P_LAG_H] = e_half, e_half * e_half, h
 
     def step(self, dt_s: float) -> None:
         """Advance the state by ``dt_s`` with the current rotor commands held constant."""
         if (self._cmd_version != self._key_cmd or self._stopped is not self._key_stopped
                 or self._ok_version != self._key_ok):
             self._refresh_cmd()
-        cmd_signed = self._cmd_signed
         if self.contact is not _AIRBORNE:
-            self._step_on_ground(dt_s, cmd_signed)
+            self._step_on_ground(dt_s, self._cmd_signed)
+            self._sync_arrays()
             return
-        y0 = self._y
-        if self.integrator != "rk4":
-            y1 = self._step_midpoint(y0, cmd_signed, dt_s)
-        else:
-            h = dt_s
-            k1 = self._rhs(y0, cmd_signed)
-            k2 = self._rhs([a + 0.5 * h * b for a, b in zip(y0, k1, strict=True)], cmd_signed)
-            k3 = self._rhs([a + 0.5 * h * b for a, b in zip(y0, k2, strict=True)], cmd_signed)
-            k4 = self._rhs([a + h * b for a, b in zip(y0, k3, strict=True)], cmd_signed)
-            c = h / 6.0
-            y1 = [a + c * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(y0, k1, k2, k3, k4, strict=True)]
-            self._acc = [(k1[3 + j] + 2.0 * (k2[3 + j] + k3[3 + j]) + k4[3 + j]) / 6.0 for j in range(3)]
-            inv = 1.0 / math.sqrt(y1[6] * y1[6] + y1[7] * y1[7] + y1[8] * y1[8] + y1[9] * y1[9])
-            y1[6] *= inv
-            y1[7] *= inv
-            y1[8] *= inv
-            y1[9] *= inv
-        self._y = y1
-        if y1[2] < 0.0:
+        if dt_s != self._lag_h:
+            self._set_lag(dt_s)
+        touched = K.physics_step(self._ya, self._acca, self._cmda, self._par, self._rotors, self._work, dt_s,
+                                 self._rk4)
+        self._y = self._ya.tolist()
+        self._acc = self._acca.tolist()
+        if touched:
             self._touch_down()
-
-    def _step_midpoint(self, y0: list[float], cmd_signed: list[float], h: float) -> list[float]:
-        """Explicit midpoint rule on the body states, with two exact parts: the linear motor lag is integrated in
-        closed form (also at the midpoint), and the attitude is advanced on the group, q₁ = q₀ ⊗ exp(½ h ω_mid),
-        which is exact for a constant body rate (Munthe-Kaas RK2), then renormalised. Returns the new state and
-        sets the step's acceleration. Plain local floats throughout (the hot path; ``zip`` without ``strict``:
-        the lengths are equal by construction, and a keyword argument costs an argument parse per call)."""
-        if h != self._lag_h:
-            tau = self.airframe.tau_motor_s
-            e_half = math.exp(-0.5 * h / tau)
-            self._lag_h, self._lag_e = h, (e_half, e_half * e_half)
-        e_half, e_full = self._lag_e
-        px, py, pz, vx, vy, vz, qw, qx, qy, qz, p, q, r, *rot0 = y0
-        hh = 0.5 * h
-        ax, ay, az, dp, dq, dr = self._body_rhs(vx, vy, vz, qw, qx, qy, qz, p, q, r, rot0, cmd_signed)
-        # midpoint state (the quaternion by its kinematics q̇ = ½ q ⊗ (0, ω))
-        mvx, mvy, mvz = vx + hh * ax, vy + hh * ay, vz + hh * az
-        mp, mq, mr = p + hh * dp, q + hh * dq, r + hh * dr
-        ax, ay, az, dp, dq, dr = self._body_rhs(
-            mvx, mvy, mvz,
-            qw + hh * (0.5 * (-qx * p - qy * q - qz * r)), qx + hh * (0.5 * (qw * p + qy * r - qz * q)),
-            qy + hh * (0.5 * (qw * q + qz * p - qx * r)), qz + hh * (0.5 * (qw * r + qx * q - qy * p)),
-            mp, mq, mr, [c + (w - c) * e_half for c, w in zip(cmd_signed, rot0)], cmd_signed)  # noqa: B905
-        self._acc = [ax, ay, az]
-        # attitude on the group with the midpoint body rate, renormalised
-        nqw, nqx, nqy, nqz = quat_mul_rotvec(qw, qx, qy, qz, h * mp, h * mq, h * mr)
-        inv = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
-        y1 = [px + h * mvx, py + h * mvy, pz + h * mvz, vx + h * ax, vy + h * ay, vz + h * az,
-              nqw * inv, nqx * inv, nqy * inv, nqz * inv, p + h * dp, q + h * dq, r + h * dr]
-        y1 += [c + (w - c) * e_full for c, w in zip(cmd_signed, rot0)]  # noqa: B905
-        return y1
+            self._sync_arrays()
 
     def state_derivative(self) -> np.ndarray:
         """d/dt of the flat state (position, velocity, quat_wxyz, body rate, rotor speeds) at the current state

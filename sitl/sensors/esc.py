@@ -10,9 +10,12 @@ Section 6.2: "a measurement returned by the electronic speed controller").
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
+from sitl import _kernels as _k
+from sitl._kernels import K
 from sitl.sensors.noise import GaussianBlock
 from uwbproto.mavlink import RAD_S_PER_RPM  # 1 rpm in rad/s: the default ESC speed resolution
 
@@ -36,8 +39,9 @@ class EscParams:
             raise ValueError("esc speed_resolution_rad_s must be >= 0")
 
 
-@dataclass(frozen=True, slots=True)
-class EscSample:
+class EscSample(NamedTuple):
+    """One ESC telemetry sample (immutable; a named tuple, cheap to build at 1 kHz)."""
+
     t_us: int
     omega_rad_s: tuple[float, ...]  # measured |Ω_i|
     current_A: tuple[float, ...]
@@ -45,24 +49,31 @@ class EscSample:
 
 
 class EscTelemetry:
+    """The ESCs' telemetry; :meth:`sample` at its rate. The arithmetic is the compiled kernel ``esc_apply`` of
+    ``sitl/_kernels.py`` (``SimVehicle`` runs it inside its per-step kernel with this model's noise block)."""
+
     def __init__(self, params: EscParams, n_rotors: int, rng: np.random.Generator) -> None:
+        _k.ensure_compiled()
         self.params = params
         self._noise = GaussianBlock(rng, n_rotors)
         self._sn = float(params.speed_noise_rad_s)
         self._res = float(params.speed_resolution_rad_s)
+        #: the kernel's constants: speed noise σ, resolution
+        self.kpar = np.array([self._sn, self._res])
+        self.noisy = self._sn > 0.0
+        self._out = np.zeros(n_rotors)
+
+    def take_noise(self) -> int:
+        """The noise row of the next sample (0 when noise-free: nothing is drawn)."""
+        return self._noise.take() if self.noisy else 0
 
     def sample(self, t_us: int, speeds_rad_s: list[float], currents_A: list[float],
                cmd_rad_s: list[float]) -> EscSample:
         """One telemetry sample. ``speeds_rad_s``: the motors' true speeds Ω_i, signed or magnitudes (the ESC
         measures |Ω_i|); ``currents_A`` and ``cmd_rad_s`` are reported as given."""
-        sn, res = self._sn, self._res
-        if sn > 0.0:
-            n = self._noise.next()
-            speeds = [a + sn * e if (a := abs(w)) > 0.0 else 0.0 for w, e in zip(speeds_rad_s, n, strict=True)]
-        else:
-            speeds = speeds_rad_s
-        if res > 0.0:
-            out = [x if (x := round(abs(w) / res) * res) > 0.0 else 0.0 for w in speeds]
-        else:
-            out = [a if (a := abs(w)) > 0.0 else 0.0 for w in speeds]
-        return EscSample(t_us, tuple(out), tuple(currents_A), tuple(cmd_rad_s))
+        speeds = np.asarray(speeds_rad_s, dtype=float)
+        if speeds.shape != self._out.shape:
+            raise ValueError(f"expected {self._out.shape[0]} motor speeds, got {speeds.shape}")
+        out = self._out
+        K.esc_apply(speeds, out, self._sn, self._res, self._noise.arr, self.take_noise(), 1 if self.noisy else 0)
+        return EscSample(t_us, tuple(out.tolist()), tuple(currents_A), tuple(cmd_rad_s))

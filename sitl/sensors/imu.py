@@ -21,9 +21,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
+from sitl import _kernels as _k
+from sitl._kernels import K
 from sitl.sensors.noise import GaussianBlock
 
 __all__ = ["Imu", "ImuParams", "ImuSample"]
@@ -66,20 +69,28 @@ class ImuParams:
                 raise ValueError(f"imu {name} must be a finite number >= 0, got {v!r}")
 
 
-@dataclass(frozen=True, slots=True)
-class ImuSample:
-    """One IMU sample. ``t_us``: simulated time; vectors body FLU."""
+class ImuSample(NamedTuple):
+    """One IMU sample (immutable; a named tuple: built 1000 times per simulated second, at a third of a frozen
+    dataclass's cost). ``t_us``: simulated time; vectors body FLU."""
 
     t_us: int
     gyro_rad_s: tuple[float, float, float]
     accel_m_s2: tuple[float, float, float]
 
 
+_new = tuple.__new__  # ImuSample without the keyword-argument parse of its __new__ (the hot path)
+
+
 class Imu:
-    """Stateful IMU model; call :meth:`sample` at its rate with the true body rate and specific force."""
+    """Stateful IMU model; call :meth:`sample` at its rate with the true body rate and specific force.
+
+    The arithmetic is the compiled kernel ``imu_apply`` of ``sitl/_kernels.py``; ``SimVehicle`` runs it inside its
+    per-step kernel on this model's arrays (``ipar``, ``bias_state``, the noise blocks) and hands the values to
+    :meth:`emit`, which applies the faults."""
 
     def __init__(self, params: ImuParams, rng: np.random.Generator,
                  bias_rng: np.random.Generator | None = None) -> None:
+        _k.ensure_compiled()
         self.params = params
         self._sg = tuple(math.sqrt(v) for v in params.gyro_noise_var_rad2_s2)
         self._sa = tuple(math.sqrt(v) for v in params.accel_noise_var_m2_s4)
@@ -94,8 +105,14 @@ class Imu:
         self._bias_noise: GaussianBlock | None = None
         if self._rw_g > 0.0 or self._rw_a > 0.0:
             self._bias_noise = GaussianBlock(bias_rng if bias_rng is not None else rng.spawn(1)[0], 6)
-        self._gyro_bias = list(params.gyro_bias_rad_s)
-        self._accel_bias = list(params.accel_bias_m_s2)
+        #: the kernel's constants (``sitl/_kernels.py``: I_*) and the current biases (gyro 3, accel 3)
+        self.ipar = np.zeros(_k.I_N)
+        self.ipar[_k.I_KG0:_k.I_KG2 + 1] = self._kg
+        self.ipar[_k.I_KA0:_k.I_KA2 + 1] = self._ka
+        self.ipar[_k.I_GR], self.ipar[_k.I_AR] = self._gr, self._ar
+        self.ipar[_k.I_RWG], self.ipar[_k.I_RWA] = self._rw_g, self._rw_a
+        self.bias_state = np.array([*params.gyro_bias_rad_s, *params.accel_bias_m_s2], dtype=float)
+        self._out = np.zeros(6)
         self.off = False
         self.stuck = False
         self._last: ImuSample | None = None
@@ -103,53 +120,39 @@ class Imu:
     def add_bias(self, gyro_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  accel_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
         """Add a step to the biases (fault injection)."""
+        b = self.bias_state
         for j in range(3):
-            self._gyro_bias[j] += gyro_rad_s[j]
-            self._accel_bias[j] += accel_m_s2[j]
+            b[j] += gyro_rad_s[j]
+            b[3 + j] += accel_m_s2[j]
 
     def bias(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """The biases the next sample will carry: (gyro rad/s, accel m/s²), body FLU (ground truth)."""
-        bg, ba = self._gyro_bias, self._accel_bias
-        return (bg[0], bg[1], bg[2]), (ba[0], ba[1], ba[2])
-
-    def _walk_bias(self) -> None:
-        e = self._bias_noise.next()  # type: ignore[union-attr]
-        bg, ba, sg, sa = self._gyro_bias, self._accel_bias, self._rw_g, self._rw_a
-        bg[0] += sg * e[0]
-        bg[1] += sg * e[1]
-        bg[2] += sg * e[2]
-        ba[0] += sa * e[3]
-        ba[1] += sa * e[4]
-        ba[2] += sa * e[5]
+        b = self.bias_state.tolist()
+        return (b[0], b[1], b[2]), (b[3], b[4], b[5])
 
     def sample(self, t_us: int, omega_rad_s: tuple[float, float, float],
                specific_force_m_s2: tuple[float, float, float]) -> ImuSample | None:
         """The sensor output for the true body rate and specific force at ``t_us`` (None when the IMU is off)."""
-        n = self._noise.next()  # always draw, so faults do not shift later samples (rows are σ-scaled)
-        if self.off:
-            out = None
-        elif self.stuck and self._last is not None:
-            out = self._last = ImuSample(t_us, self._last.gyro_rad_s, self._last.accel_m_s2)
-        else:
-            gr, ar, ngr, nar = self._gr, self._ar, self._ngr, self._nar
-            bg, ba = self._gyro_bias, self._accel_bias
-            kg, ka = self._kg, self._ka
-            wx, wy, wz = omega_rad_s
-            fx, fy, fz = specific_force_m_s2
-            gx = wx + kg[0] * wx + bg[0] + n[0]
-            gy = wy + kg[1] * wy + bg[1] + n[1]
-            gz = wz + kg[2] * wz + bg[2] + n[2]
-            ax = fx + ka[0] * fx + ba[0] + n[3]
-            ay = fy + ka[1] * fy + ba[1] + n[4]
-            az = fz + ka[2] * fz + ba[2] + n[5]
-            # saturation at the full scale (a NaN reads as the negative limit, as min(r, max(-r, nan)) would)
-            out = self._last = ImuSample(
-                t_us,
-                (gx if ngr <= gx <= gr else (gr if gx > gr else ngr), gy if ngr <= gy <= gr else (gr if gy > gr else ngr),
-                 gz if ngr <= gz <= gr else (gr if gz > gr else ngr)),
-                (ax if nar <= ax <= ar else (ar if ax > ar else nar), ay if nar <= ay <= ar else (ar if ay > ar else nar),
-                 az if nar <= az <= ar else (ar if az > ar else nar)),
-            )
+        i = self._noise.take()  # always draw, so faults do not shift later samples (rows are σ-scaled)
+        wx, wy, wz = omega_rad_s
+        fx, fy, fz = specific_force_m_s2
+        out = self._out
+        K.imu_apply(out, float(wx), float(wy), float(wz), float(fx), float(fy), float(fz), self.ipar,
+                    self.bias_state, self._noise.arr, i)
         if self._bias_noise is not None:
-            self._walk_bias()
+            K.walk_bias(self.bias_state, self.ipar, self._bias_noise.arr, self._bias_noise.take())
+        o = out.tolist()
+        return self.emit(t_us, (o[0], o[1], o[2]), (o[3], o[4], o[5]))
+
+    def emit(self, t_us: int, gyro_rad_s: tuple[float, float, float],
+             accel_m_s2: tuple[float, float, float]) -> ImuSample | None:
+        """The sample for the computed values, after the faults: None when ``off``, the last output again when
+        ``stuck``."""
+        if self.off:
+            return None
+        last = self._last
+        if self.stuck and last is not None:
+            out = self._last = _new(ImuSample, (t_us, last.gyro_rad_s, last.accel_m_s2))
+        else:
+            out = self._last = _new(ImuSample, (t_us, gyro_rad_s, accel_m_s2))
         return out

@@ -12,6 +12,8 @@ class GaussianBlock:
     of ``block`` rows.
 
     The sequence of rows depends only on the generator's seed, ``width`` and ``block``: runs are reproducible.
+    Python callers take rows as float lists (:meth:`next`); the compiled kernels read the block array ``arr``
+    at the row index :meth:`take` returns (the same floats). A block is drawn when the first row of it is needed.
     """
 
     def __init__(self, rng: np.random.Generator, width: int, block: int = 4096,
@@ -22,16 +24,33 @@ class GaussianBlock:
         # optional per-column factor applied to the whole block (σ ⊙ N(0, 1): the same floats as scaling each
         # draw in Python, at a fraction of the cost)
         self._scale = None if scale is None else np.asarray(scale, dtype=float).reshape(width)
-        self._rows: list[list[float]] = []
-        self._i = 0
+        #: the current block, refilled in place (its identity never changes: kernels may keep a reference)
+        self.arr = np.zeros((block, width))
+        self._rows: list[list[float]] | None = None
+        self._i = block  # used up: the first row draws the first block
+
+    def _refill(self) -> None:
+        self._rng.standard_normal(out=self.arr)
+        if self._scale is not None:
+            self.arr *= self._scale
+        self._rows = None
+
+    def take(self) -> int:
+        """The index in ``arr`` of the next row (drawing the next block when this one is used up)."""
+        i = self._i
+        if i >= self._block:
+            self._refill()
+            i = 0
+        self._i = i + 1
+        return i
 
     def next(self) -> list[float]:
-        if self._i >= len(self._rows):
-            block = self._rng.standard_normal((self._block, self._width))
-            if self._scale is not None:
-                block *= self._scale
-            self._rows = block.tolist()
-            self._i = 0
-        row = self._rows[self._i]
-        self._i += 1
-        return row
+        i = self._i
+        if i >= self._block:
+            self._refill()
+            i = 0
+        self._i = i + 1
+        rows = self._rows
+        if rows is None:
+            rows = self._rows = self.arr.tolist()
+        return rows[i]

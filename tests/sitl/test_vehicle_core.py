@@ -78,3 +78,50 @@ def test_esc_takes_signed_or_magnitude_speeds_alike():
         if params.speed_resolution_rad_s > 0 and params.speed_noise_rad_s == 0:
             rpm = [w / params.speed_resolution_rad_s for w in sa.omega_rad_s]
             assert rpm == pytest.approx([5732.0, 5732.0, 0.0, 121.0], abs=1e-6)  # whole rpm
+
+
+_RUN_FLIGHT = """
+import hashlib, math, sys
+from sitl.scenario import load_scenario
+from sitl.vehicle import SimVehicle
+sc = load_scenario("hover", {"physics": {"integrator": sys.argv[1]},
+                             "imu": {"gyro_bias_random_walk_rad_s_sqrt_s": 0.01, "gyro_scale_error": [0.01, 0, 0]},
+                             "esc": {"speed_noise_rpm": 20.0},
+                             "faults": [{"t_s": 0.25, "kind": "propeller_loss", "rotor": 2},
+                                        {"t_s": 0.1, "kind": "imu_stuck", "duration_s": 0.02},
+                                        {"t_s": 0.15, "kind": "wind", "velocity_m_s": [2.0, 1.0, 0.0]}]})
+v = SimVehicle(sc)
+w = sc.vehicle.hover_omega_rad_s()
+h = hashlib.sha256()
+for k in range(int(sys.argv[2])):
+    if k % 4 == 0:
+        v.set_rotor_commands([w * (1.08 + 0.01 * math.sin(k / 30)) * (1 + 0.003 * (j % 2)) for j in range(4)])
+    o = v.step()
+    h.update(repr((o.t_us, o.imu, o.esc, o.truth, o.ranges, [(e.kind, e.detail) for e in o.events])).encode())
+print(h.hexdigest(), v.t_us, ",".join(e.kind for e in v.events))
+"""
+
+
+@pytest.mark.parametrize("integrator", ["rk2", "rk4"])
+def test_the_compiled_kernels_give_the_floats_of_the_interpreted_ones(integrator: str):
+    # the same flight (lift-off, a stuck IMU, wind, a lost propeller; bias walk and ESC noise) with the kernels
+    # compiled and with NUMBA_DISABLE_JIT=1 (the plain-Python fallback): every output of every step is the same float
+    import os
+    import subprocess
+    import sys
+
+    from sitl import _kernels
+
+    steps = "450"
+    runs = {}
+    for jit in ("compiled", "interpreted"):
+        env = {k: v for k, v in os.environ.items() if k != "NUMBA_DISABLE_JIT"}
+        if jit == "interpreted":
+            env["NUMBA_DISABLE_JIT"] = "1"
+        res = subprocess.run([sys.executable, "-c", _RUN_FLIGHT, integrator, steps], env=env, capture_output=True,
+                             text=True, timeout=120, check=True)
+        runs[jit] = res.stdout.split()
+    assert runs["compiled"] == runs["interpreted"]
+    # the flight covered lift-off, the faults on and off, the loss of the propeller
+    assert runs["compiled"][1:] == ["450000", "liftoff,fault_on,fault_off,fault_on,fault_on"]
+    assert _kernels.ensure_compiled().startswith("numba")

@@ -1,0 +1,392 @@
+"""Compiled per-step arithmetic of the vehicle core (numba): the rigid body and rotors of ``sitl.physics``
+(the model's accelerations, the Lie-group midpoint and RK4 integrators) and the IMU and ESC sampling of
+``sitl.sensors``, in one module so that one file's time stamp keys numba's cache for all of them.
+
+``Quadrotor``, ``Imu`` and ``EscTelemetry`` keep their state in small float64 arrays and call these kernels;
+``SimVehicle.step`` calls :func:`vehicle_step`, which does the physics step and the sensor samples due in one call
+(one dispatch per step: at this size the call overhead, not the arithmetic, is the cost). The arithmetic is the
+plain-Python model written once: the same expressions, in the same order, as IEEE double without fast-math, so the
+compiled kernels give the floats of the interpreted ones (``tests/sitl/test_vehicle_core.py`` checks it).
+
+Without numba, or when it cannot compile here, the kernels run as the Python they are written in (correct, a few
+times slower than compiled; one log line says so; ``NUMBA_DISABLE_JIT=1`` does the same on purpose).
+
+Start-up: :func:`ensure_compiled` (called when a ``Quadrotor`` is built) compiles every kernel once per machine
+(``cache=True`` stores the machine code under ``sitl/__pycache__``, or ``NUMBA_CACHE_DIR``) and loads it in every
+later process; ``sitl/physics/README.md`` has the measured times. The cache is keyed on this file's time stamp:
+the helpers compiled in from ``uwbproto.rotation`` are not tracked, so after editing those touch this file.
+
+Array layouts (the ``P_*``, ``R_*`` and ``I_*`` indices below): ``par`` the physics constants, ``rotors`` one row per
+rotor, ``ipar`` the IMU constants; the state ``y`` is (position, velocity, quat_wxyz, body rate, rotor speeds Ω_i).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from uwbproto.rotation import quat_mul_rotvec, quat_to_matrix9
+
+_log = logging.getLogger(__name__)
+
+# the helpers from other modules the kernels call; `ensure_compiled` replaces them by compiled versions
+_q2m = quat_to_matrix9
+_qmul_rotvec = quat_mul_rotvec
+_HELPERS = {"_q2m": quat_to_matrix9, "_qmul_rotvec": quat_mul_rotvec}
+
+# ------------------------------------------------------------------------------------------------ layouts
+#: physics constants: 1/τ_m, κ_τ, I_Pzz, m, K_aero (3), aero on, K_d (3), I_B (9), J⁻¹ (9), I_B diagonal, k_v/m, g,
+#: wind (3), the closed-form motor-lag factors over h/2 and h and the step h they belong to, the ESC's torque
+#: constant and idle current, and the number 2.0 (see `motor_currents`)
+(P_INV_TAU, P_KT, P_IPZZ, P_MASS, P_KA0, P_KA1, P_KA2, P_HAS_AERO, P_KD0, P_KD1, P_KD2) = range(11)
+P_IB = 11
+P_JI = 20
+(P_DIAG, P_KDV, P_G, P_W0, P_W1, P_W2, P_E_HALF, P_E_FULL, P_LAG_H, P_ESC_KA, P_ESC_IDLE, P_TWO, P_N) = range(29, 42)
+#: per rotor: propeller attached (0/1), σ_i κ_f, r_x, r_y, ESC status (0 failed, 1 unloaded, 2 loaded)
+(R_ATT, R_SKF, R_RX, R_RY, R_STATUS, R_N) = range(6)
+#: IMU constants: scale errors (gyro 3, accel 3), full scales, bias random-walk steps
+(I_KG0, I_KG1, I_KG2, I_KA0, I_KA1, I_KA2, I_GR, I_AR, I_RWG, I_RWA, I_N) = range(11)
+
+#: `vehicle_step` flags
+F_PHYSICS, F_RK4, F_IMU, F_BIAS_WALK, F_ESC, F_ESC_NOISE = 1, 2, 4, 8, 16, 32
+#: `vehicle_step` result: the step ended below the floor (the caller handles the contact, then the sensors)
+TOUCHED_FLOOR = 1
+
+
+# ---------------------------------------------------------------------------------------------- physics
+def body_rhs(par, rotors, vx, vy, vz, qw, qx, qy, qz, p, q, r, rot, cmd):
+    """The model's accelerations at one state: (ẍ world, ω̇ body) as 6 floats — the one copy of [P3] (3.1)–(3.8)
+    and [P6] (6.5) (``sitl/physics/quadrotor.py`` states the model); ``rot`` are the signed motor speeds Ω_i,
+    ``cmd`` their signed commands."""
+    inv_tau, kt, ipzz, m = par[P_INV_TAU], par[P_KT], par[P_IPZZ], par[P_MASS]
+    fsum = mx = my = mz = 0.0
+    theta_sum = spin_momentum = dspin = 0.0
+    for i in range(rotors.shape[0]):
+        if rotors[i, R_ATT] == 0.0:
+            continue
+        spin_kf, rx, ry = rotors[i, R_SKF], rotors[i, R_RX], rotors[i, R_RY]
+        w = rot[i]
+        s = w + r
+        ss = s * abs(s)
+        f = spin_kf * ss
+        fsum += f
+        mx += ry * f
+        my -= rx * f
+        mz -= kt * ss
+        theta_sum += abs(w)
+        spin_momentum += s
+        dspin += (cmd[i] - w) * inv_tau
+
+    # R_WB (quat_to_matrix9 inlined)
+    xx, yy, zz = qx * qx, qy * qy, qz * qz
+    xy, xz, yz = qx * qy, qx * qz, qy * qz
+    wx, wy, wz = qw * qx, qw * qy, qw * qz
+    r00, r01, r02 = 1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy)
+    r10, r11, r12 = 2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx)
+    r20, r21, r22 = 2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy)
+
+    # aerodynamic force (6.5) in body axes on the air-relative velocity
+    fbx = fby = 0.0
+    fbz = fsum
+    if theta_sum != 0.0 and par[P_HAS_AERO] != 0.0:
+        ux, uy, uz = vx - par[P_W0], vy - par[P_W1], vz - par[P_W2]
+        bx = r00 * ux + r10 * uy + r20 * uz
+        by = r01 * ux + r11 * uy + r21 * uz
+        bz = r02 * ux + r12 * uy + r22 * uz
+        fbx = par[P_KA0] * theta_sum * bx
+        fby = par[P_KA1] * theta_sum * by
+        fbz += par[P_KA2] * theta_sum * bz
+    ax = (r00 * fbx + r01 * fby + r02 * fbz) / m
+    ay = (r10 * fbx + r11 * fby + r12 * fbz) / m
+    az = (r20 * fbx + r21 * fby + r22 * fbz) / m - par[P_G]
+    kdv_m = par[P_KDV]
+    if kdv_m != 0.0:  # linear drag on the air-relative velocity, world axes (PX4 SIH: F = -SIH_KDV v)
+        ax -= kdv_m * (vx - par[P_W0])
+        ay -= kdv_m * (vy - par[P_W1])
+        az -= kdv_m * (vz - par[P_W2])
+
+    # rotational drag (3.8)
+    wn = math.sqrt(p * p + q * q + r * r)
+    mx -= wn * par[P_KD0] * p
+    my -= wn * par[P_KD1] * q
+    mz -= wn * par[P_KD2] * r
+
+    # (3.3): J ω̇ = M − ω × H − I_Pzz Σ Ω̇_i e3,  H = I_B ω + I_Pzz Σ s_i e3
+    ib, ji = P_IB, P_JI
+    if par[P_DIAG] != 0.0:  # the usual symmetric airframe: the same numbers without the zero products
+        hx = par[ib] * p
+        hy = par[ib + 4] * q
+        hz = par[ib + 8] * r + ipzz * spin_momentum
+        tx = mx - (q * hz - r * hy)
+        ty = my - (r * hx - p * hz)
+        tz = mz - (p * hy - q * hx) - ipzz * dspin
+        return ax, ay, az, par[ji] * tx, par[ji + 4] * ty, par[ji + 8] * tz
+    hx = par[ib] * p + par[ib + 1] * q + par[ib + 2] * r
+    hy = par[ib + 3] * p + par[ib + 4] * q + par[ib + 5] * r
+    hz = par[ib + 6] * p + par[ib + 7] * q + par[ib + 8] * r + ipzz * spin_momentum
+    tx = mx - (q * hz - r * hy)
+    ty = my - (r * hx - p * hz)
+    tz = mz - (p * hy - q * hx) - ipzz * dspin
+    return (ax, ay, az, par[ji] * tx + par[ji + 1] * ty + par[ji + 2] * tz,
+            par[ji + 3] * tx + par[ji + 4] * ty + par[ji + 5] * tz,
+            par[ji + 6] * tx + par[ji + 7] * ty + par[ji + 8] * tz)
+
+
+def rhs(y, cmd, par, rotors, dy):
+    """d/dt of the flat state ``y`` into ``dy`` (the quaternion by its kinematics q̇ = ½ q ⊗ (0, ω))."""
+    vx, vy, vz, qw, qx, qy, qz, p, q, r = y[3], y[4], y[5], y[6], y[7], y[8], y[9], y[10], y[11], y[12]
+    inv_tau = par[P_INV_TAU]
+    n = rotors.shape[0]
+    for i in range(n):
+        dy[13 + i] = (cmd[i] - y[13 + i]) * inv_tau
+    ax, ay, az, dp, dq, dr = body_rhs(par, rotors, vx, vy, vz, qw, qx, qy, qz, p, q, r, y[13:], cmd)
+    dy[0], dy[1], dy[2], dy[3], dy[4], dy[5] = vx, vy, vz, ax, ay, az
+    dy[6] = 0.5 * (-qx * p - qy * q - qz * r)
+    dy[7] = 0.5 * (qw * p + qy * r - qz * q)
+    dy[8] = 0.5 * (qw * q + qz * p - qx * r)
+    dy[9] = 0.5 * (qw * r + qx * q - qy * p)
+    dy[10], dy[11], dy[12] = dp, dq, dr
+
+
+def step_midpoint(y, acc, cmd, par, rotors, work, h):
+    """One explicit-midpoint step of ``h`` on the body states with the motor lag in closed form (also at the
+    midpoint) and the attitude advanced on the group, q₁ = q₀ ⊗ exp(½ h ω_mid), renormalised (Munthe-Kaas RK2);
+    ``y`` in place, the step's acceleration into ``acc``. ``par`` holds the lag factors for this ``h``."""
+    e_half, e_full = par[P_E_HALF], par[P_E_FULL]
+    n = rotors.shape[0]
+    px, py, pz, vx, vy, vz = y[0], y[1], y[2], y[3], y[4], y[5]
+    qw, qx, qy, qz, p, q, r = y[6], y[7], y[8], y[9], y[10], y[11], y[12]
+    hh = 0.5 * h
+    ax, ay, az, dp, dq, dr = body_rhs(par, rotors, vx, vy, vz, qw, qx, qy, qz, p, q, r, y[13:], cmd)
+    mvx, mvy, mvz = vx + hh * ax, vy + hh * ay, vz + hh * az
+    mp, mq, mr = p + hh * dp, q + hh * dq, r + hh * dr
+    rot_mid = work[:n]
+    for i in range(n):
+        c = cmd[i]
+        rot_mid[i] = c + (y[13 + i] - c) * e_half
+    ax, ay, az, dp, dq, dr = body_rhs(
+        par, rotors, mvx, mvy, mvz,
+        qw + hh * (0.5 * (-qx * p - qy * q - qz * r)), qx + hh * (0.5 * (qw * p + qy * r - qz * q)),
+        qy + hh * (0.5 * (qw * q + qz * p - qx * r)), qz + hh * (0.5 * (qw * r + qx * q - qy * p)),
+        mp, mq, mr, rot_mid, cmd)
+    acc[0], acc[1], acc[2] = ax, ay, az
+    nqw, nqx, nqy, nqz = _qmul_rotvec(qw, qx, qy, qz, h * mp, h * mq, h * mr)
+    inv = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
+    y[0], y[1], y[2] = px + h * mvx, py + h * mvy, pz + h * mvz
+    y[3], y[4], y[5] = vx + h * ax, vy + h * ay, vz + h * az
+    y[6], y[7], y[8], y[9] = nqw * inv, nqx * inv, nqy * inv, nqz * inv
+    y[10], y[11], y[12] = p + h * dp, q + h * dq, r + h * dr
+    for i in range(n):
+        c = cmd[i]
+        y[13 + i] = c + (y[13 + i] - c) * e_full
+
+
+def step_rk4(y, acc, cmd, par, rotors, work, h):
+    """One classical RK4 step of ``h`` (``y`` in place, the step's mean acceleration into ``acc``), the quaternion
+    renormalised; ``work`` holds 5 rows of the state's length."""
+    ny = y.shape[0]
+    k1, k2, k3, k4, tmp = work[0, :ny], work[1, :ny], work[2, :ny], work[3, :ny], work[4, :ny]
+    rhs(y, cmd, par, rotors, k1)
+    for j in range(ny):
+        tmp[j] = y[j] + 0.5 * h * k1[j]
+    rhs(tmp, cmd, par, rotors, k2)
+    for j in range(ny):
+        tmp[j] = y[j] + 0.5 * h * k2[j]
+    rhs(tmp, cmd, par, rotors, k3)
+    for j in range(ny):
+        tmp[j] = y[j] + h * k3[j]
+    rhs(tmp, cmd, par, rotors, k4)
+    c = h / 6.0
+    for j in range(ny):
+        y[j] = y[j] + c * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j])
+    for j in range(3):
+        acc[j] = (k1[3 + j] + 2.0 * (k2[3 + j] + k3[3 + j]) + k4[3 + j]) / 6.0
+    inv = 1.0 / math.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
+    y[6] *= inv
+    y[7] *= inv
+    y[8] *= inv
+    y[9] *= inv
+
+
+def physics_step(y, acc, cmd, par, rotors, work, h, rk4):
+    """One airborne step of ``h`` with either integrator; returns `TOUCHED_FLOOR` when it ended below z = 0."""
+    if rk4:
+        step_rk4(y, acc, cmd, par, rotors, work, h)
+    else:
+        step_midpoint(y, acc, cmd, par, rotors, work[0], h)
+    return TOUCHED_FLOOR if y[2] < 0.0 else 0
+
+
+def motor_currents(y, par, rotors, out):
+    """Synthesised ESC current per motor from the reaction torque: |τ_i|/k_t + idle current (status 0: motor
+    failed, 1: turning without its propeller, idle current only, 2: loaded)."""
+    kt, k_a, idle = par[P_KT], par[P_ESC_KA], par[P_ESC_IDLE]
+    two = par[P_TWO]  # s² as libm's pow(s, 2.0), like Python's s ** 2 (a literal 2 compiles to s * s, which can
+    r = y[12]         # differ in the last bit): the compiled currents equal the interpreted ones
+    for i in range(rotors.shape[0]):
+        w = y[13 + i]
+        st = rotors[i, R_STATUS]
+        if st == 0.0 or w == 0.0:
+            out[i] = 0.0
+        elif st == 2.0:
+            out[i] = kt * math.pow(w + r, two) / k_a + idle
+        else:
+            out[i] = idle
+
+
+# ---------------------------------------------------------------------------------------------- sensors
+def _saturate(v, lo, hi):
+    # a NaN reads as the lower limit, as min(hi, max(lo, nan)) would
+    return v if lo <= v <= hi else (hi if v > hi else lo)
+
+
+def imu_apply(out, wx, wy, wz, fx, fy, fz, ipar, bias, noise, i):
+    """Gyro and accelerometer into ``out[0:6]``: ``(1 + s) ⊙ x + b + η`` saturated at the full scale, with η the
+    σ-scaled noise row ``noise[i]`` and ``bias`` = (b_g, b_a) ([P6] (6.8)/(6.9); ``sitl/sensors/imu.py``)."""
+    gr, ar = ipar[I_GR], ipar[I_AR]
+    ngr, nar = -gr, -ar
+    out[0] = _saturate(wx + ipar[I_KG0] * wx + bias[0] + noise[i, 0], ngr, gr)
+    out[1] = _saturate(wy + ipar[I_KG1] * wy + bias[1] + noise[i, 1], ngr, gr)
+    out[2] = _saturate(wz + ipar[I_KG2] * wz + bias[2] + noise[i, 2], ngr, gr)
+    out[3] = _saturate(fx + ipar[I_KA0] * fx + bias[3] + noise[i, 3], nar, ar)
+    out[4] = _saturate(fy + ipar[I_KA1] * fy + bias[4] + noise[i, 4], nar, ar)
+    out[5] = _saturate(fz + ipar[I_KA2] * fz + bias[5] + noise[i, 5], nar, ar)
+
+
+def walk_bias(bias, ipar, noise, i):
+    """One step of the bias random walk: b += σ√Δt ξ with ξ the row ``noise[i]`` (gyro 3, accel 3)."""
+    sg, sa = ipar[I_RWG], ipar[I_RWA]
+    bias[0] += sg * noise[i, 0]
+    bias[1] += sg * noise[i, 1]
+    bias[2] += sg * noise[i, 2]
+    bias[3] += sa * noise[i, 3]
+    bias[4] += sa * noise[i, 4]
+    bias[5] += sa * noise[i, 5]
+
+
+def esc_apply(speeds, out, sn, res, noise, i, noisy):
+    """Measured speed magnitudes into ``out``: |Ω_i| plus σ-noise (``noise[i]``, when ``noisy``), quantised to the
+    resolution ``res`` (0: none); a stopped motor reads exactly 0."""
+    for k in range(speeds.shape[0]):
+        w = speeds[k]
+        if noisy:
+            a = abs(w)
+            w = a + sn * noise[i, k] if a > 0.0 else 0.0
+        if res > 0.0:
+            x = np.rint(abs(w) / res) * res
+            out[k] = x if x > 0.0 else 0.0
+        else:
+            a = abs(w)
+            out[k] = a if a > 0.0 else 0.0
+
+
+def vehicle_step(y, acc, cmd, par, rotors, work, h, flags, ipar, bias, imu_noise, i_imu, bias_noise, i_bias,
+                 esc_noise, i_esc, esc_par, out):
+    """One vehicle step: the airborne physics step (``F_PHYSICS``), then the samples due — IMU into ``out[0:6]``
+    (``F_IMU``; the bias walk after it with ``F_BIAS_WALK``), ESC speeds into ``out[6:6+n]`` and currents into
+    ``out[6+n:6+2n]`` (``F_ESC``). Returns `TOUCHED_FLOOR` without sampling when the step ended below the floor
+    (the caller settles the contact and calls again without ``F_PHYSICS``)."""
+    if flags & F_PHYSICS:
+        if physics_step(y, acc, cmd, par, rotors, work, h, flags & F_RK4) == TOUCHED_FLOOR:
+            return TOUCHED_FLOOR
+    if flags & F_IMU:
+        ax, ay, az = acc[0], acc[1], acc[2] + par[P_G]
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _q2m(y[6], y[7], y[8], y[9])
+        imu_apply(out, y[10], y[11], y[12], r00 * ax + r10 * ay + r20 * az, r01 * ax + r11 * ay + r21 * az,
+                  r02 * ax + r12 * ay + r22 * az, ipar, bias, imu_noise, i_imu)
+        if flags & F_BIAS_WALK:
+            walk_bias(bias, ipar, bias_noise, i_bias)
+    if flags & F_ESC:
+        n = rotors.shape[0]
+        esc_apply(y[13:], out[6:6 + n], esc_par[0], esc_par[1], esc_noise, i_esc, flags & F_ESC_NOISE)
+        motor_currents(y, par, rotors, out[6 + n:6 + 2 * n])
+    return 0
+
+
+# ------------------------------------------------------------------------------------------ compilation
+#: The kernels, callees first.
+_KERNELS = ("body_rhs", "rhs", "step_midpoint", "step_rk4", "physics_step", "motor_currents", "_saturate",
+            "imu_apply", "walk_bias", "esc_apply", "vehicle_step")
+_PY = {name: globals()[name] for name in _KERNELS}
+
+#: "numba <version>" once compiled, "python (<why>)" when the kernels run interpreted, None before.
+BACKEND: str | None = None
+
+
+class _Kernels:
+    """The callables the models use (`K.vehicle_step(...)`): the interpreted source until `ensure_compiled`
+    replaces them by the compiled dispatchers."""
+
+
+K = _Kernels()
+for _name in _KERNELS:
+    setattr(K, _name, _PY[_name])
+
+
+def _interpreted(why: str) -> None:
+    global BACKEND
+    g = globals()
+    g.update(_HELPERS)
+    for name in _KERNELS:
+        g[name] = _PY[name]
+        setattr(K, name, _PY[name])
+    BACKEND = f"python ({why})"
+    _log.warning("vehicle-core kernels run interpreted (a few times slower than compiled): %s", why)
+
+
+def _warm_up() -> None:
+    """Call every entry point with the argument types the models pass (4 rotors): compiles them, or loads them
+    from numba's cache."""
+    n = 4
+    y = np.zeros(13 + n)
+    y[6] = 1.0
+    par = np.zeros(P_N)
+    par[P_MASS] = par[P_DIAG] = par[P_TWO] = 1.0
+    rotors = np.zeros((n, R_N))
+    work = np.zeros((5, 13 + n))
+    cmd, acc, out = np.zeros(n), np.zeros(3), np.zeros(6 + 2 * n)
+    ipar, bias = np.zeros(I_N), np.zeros(6)
+    noise6, noise_n, esc_par = np.zeros((2, 6)), np.zeros((2, n)), np.zeros(2)
+    K.physics_step(y, acc, cmd, par, rotors, work, 1e-3, 0)
+    K.rhs(y, cmd, par, rotors, work[0])
+    K.motor_currents(y, par, rotors, out[:n])
+    K.imu_apply(out, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ipar, bias, noise6, 0)
+    K.walk_bias(bias, ipar, noise6, 0)
+    K.esc_apply(y[13:], out[:n], 0.0, 1.0, noise_n, 0, 0)
+    K.vehicle_step(y, acc, cmd, par, rotors, work, 1e-3, F_PHYSICS | F_IMU | F_ESC, ipar, bias, noise6, 0, noise6,
+                   0, noise_n, 0, esc_par, out)
+
+
+def ensure_compiled() -> str:
+    """Compile the kernels (first call in a process; loads numba's cache when it is there) and return the
+    backend: "numba <version>" or "python (<why>)"."""
+    global BACKEND
+    if BACKEND is not None:
+        return BACKEND
+    try:
+        import numba
+    except ImportError:
+        _interpreted("numba is not installed (pip install numba)")
+        return BACKEND
+    g = globals()
+    try:
+        for name, fn in _HELPERS.items():
+            g[name] = numba.njit(fn)
+        try:
+            compiled = {name: numba.njit(cache=True)(_PY[name]) for name in _KERNELS}
+        except RuntimeError as exc:                         # no writable cache directory anywhere
+            _log.warning("numba cannot cache the vehicle-core kernels (%s): compiling them in every process; "
+                         "set NUMBA_CACHE_DIR to a writable directory", str(exc).split(":")[0])
+            compiled = {name: numba.njit(_PY[name]) for name in _KERNELS}
+        for name in _KERNELS:
+            g[name] = compiled[name]
+            setattr(K, name, compiled[name])
+        _warm_up()
+    except Exception as exc:                                # a numba/llvmlite that cannot compile here
+        _interpreted(f"numba {numba.__version__} failed to compile them: {type(exc).__name__}: "
+                     f"{str(exc).strip().splitlines()[0] if str(exc).strip() else ''}")
+        return BACKEND
+    BACKEND = f"numba {numba.__version__}"
+    return BACKEND
