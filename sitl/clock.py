@@ -33,6 +33,10 @@ __all__ = [
 ]
 
 
+#: a busy lockstep loop (callbacks ready every iteration) polls its file descriptors at least this often
+BUSY_POLL_EVERY = 64
+
+
 class VirtualTimeDeadlock(RuntimeError):
     """The lockstep loop has nothing to run and no timer pending: every task waits on something that never comes."""
 
@@ -43,8 +47,19 @@ class _VirtualSelector(selectors.DefaultSelector):  # type: ignore[misc, valid-t
     def __init__(self) -> None:
         super().__init__()
         self.loop: VirtualTimeLoop | None = None
+        self._busy = 0
 
     def select(self, timeout: float | None = None) -> list:  # type: ignore[override]
+        if timeout == 0:
+            # Callbacks are ready: the descriptors (the loop's self-pipe: signals, call_soon_threadsafe wake-ups)
+            # are polled when the loop next waits, and at least every `BUSY_POLL_EVERY` busy iterations, instead
+            # of one epoll call per iteration. The callbacks themselves are already queued when a thread wakes
+            # the loop, so nothing runs later in virtual time; only a signal is seen up to that many iterations
+            # later.
+            self._busy += 1
+            if self._busy < BUSY_POLL_EVERY:
+                return []
+        self._busy = 0
         events = super().select(0)
         if events or timeout == 0:
             return events

@@ -95,20 +95,27 @@ class SampleQueue(Generic[T]):
         self.dropped = 0
         self.put_count = 0
         self._q: collections.deque[T] = collections.deque()
-        self._event = asyncio.Event()
+        # the consumer waiting in `get` (a bare future per wait, resolved by the first put after it: one
+        # wake-up per burst, like an asyncio.Event, without the Event's waiter bookkeeping)
+        self._waiter: asyncio.Future[None] | None = None
         self._warned = False
 
     def put(self, item: T) -> None:
         self.put_count += 1
-        if len(self._q) >= self.maxsize:
-            self._q.popleft()
+        q = self._q
+        if len(q) >= self.maxsize:
+            q.popleft()
             self.dropped += 1
             if self.maxsize > 1 and not self._warned:
                 self._warned = True
                 log.warning("link queue %s full (%d): dropping the oldest items (counted in .dropped)",
                             self.name, self.maxsize)
-        self._q.append(item)
-        self._event.set()
+        q.append(item)
+        w = self._waiter
+        if w is not None:
+            self._waiter = None
+            if not w.done():
+                w.set_result(None)
 
     def qsize(self) -> int:
         return len(self._q)
@@ -123,10 +130,13 @@ class SampleQueue(Generic[T]):
         return items
 
     async def get(self) -> T:
-        while not self._q:
-            self._event.clear()
-            await self._event.wait()
-        return self._q.popleft()
+        q = self._q
+        while not q:
+            w = self._waiter
+            if w is None or w.done():
+                w = self._waiter = asyncio.get_running_loop().create_future()
+            await w
+        return q.popleft()
 
     def __aiter__(self) -> AsyncIterator[T]:
         return self

@@ -142,7 +142,10 @@ class VehicleStatus:
 
     @property
     def in_air(self) -> bool:
-        return self.landed_state in (LandedState.IN_AIR, LandedState.TAKEOFF, LandedState.LANDING)
+        return self.landed_state in _IN_AIR
+
+
+_IN_AIR = frozenset((LandedState.IN_AIR, LandedState.TAKEOFF, LandedState.LANDING))
 
 
 @dataclass(frozen=True, slots=True)

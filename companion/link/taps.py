@@ -98,7 +98,10 @@ class ActuatorOutputs:
 
     @property
     def armed(self) -> bool:
-        return not any(math.isnan(x) for x in self.u)
+        for x in self.u:
+            if x != x:  # NaN
+                return False
+        return True
 
 
 class ActuatorTap:
@@ -126,6 +129,6 @@ class ActuatorTap:
             self._wraps += 1  # the 32-bit µs stamp wrapped (every 71.6 min)
         self._last_t32 = t32
         lo, span = self.pwm_min, self.span
-        u = tuple((p - lo) / span if p >= lo else math.nan for p in pwm[: self.n])
+        u = tuple([(p - lo) / span if p >= lo else math.nan for p in pwm[: self.n]])
         self.samples += 1
         self.latest = ActuatorOutputs(t32 + (self._wraps << 32), now_us, u)

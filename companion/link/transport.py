@@ -85,9 +85,16 @@ class _RxBuffer:
     def __init__(self, stats: TransportStats, maxlen: int = RX_QUEUE_DATAGRAMS) -> None:
         self._q: collections.deque[bytes] = collections.deque()
         self._maxlen = maxlen
-        self._event = asyncio.Event()
+        self._waiter: asyncio.Future[None] | None = None  # the consumer waiting in `get` (one future per wait)
         self._stats = stats
         self._error: BaseException | None = None
+
+    def _wake(self) -> None:
+        w = self._waiter
+        if w is not None:
+            self._waiter = None
+            if not w.done():
+                w.set_result(None)
 
     def put(self, data: bytes) -> None:
         st = self._stats
@@ -97,11 +104,11 @@ class _RxBuffer:
             self._q.popleft()
             st.rx_dropped += 1
         self._q.append(data)
-        self._event.set()
+        self._wake()
 
     def fail(self, exc: BaseException) -> None:
         self._error = exc
-        self._event.set()
+        self._wake()
 
     def get_nowait(self) -> bytes | None:
         return self._q.popleft() if self._q else None
@@ -110,8 +117,10 @@ class _RxBuffer:
         while not self._q:
             if self._error is not None:
                 raise self._error
-            self._event.clear()
-            await self._event.wait()
+            w = self._waiter
+            if w is None or w.done():
+                w = self._waiter = asyncio.get_running_loop().create_future()
+            await w
         return self._q.popleft()
 
 

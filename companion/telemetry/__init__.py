@@ -67,6 +67,7 @@ from .records import (
     enum_from_name,
     px4_mode_name,
     record_to_dict,
+    state_flag,
     state_record_from_estimate,
     topic_of,
 )
@@ -82,6 +83,6 @@ __all__ = [
     "LandedState", "LinkState", "RangeReason", "RangeRecord", "Record", "SchedRecord", "SetpointRecord",
     "Severity", "StateFlag", "StateRecord", "TaskStats", "TrajectoryKind", "TrajectoryRecord",
     "VehicleRecord", "decode", "decode_payload", "encode", "enum_from_name", "px4_mode_name",
-    "record_to_dict", "state_record_from_estimate", "topic_of", "FleetState", "QueryError",
+    "record_to_dict", "state_flag", "state_record_from_estimate", "topic_of", "FleetState", "QueryError",
     "TelemetrySubscriber", "TopicView", "VehicleView", "open_session",
 ]

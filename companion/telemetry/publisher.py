@@ -15,11 +15,12 @@ Publishing never blocks the caller
 ----------------------------------
 ``publish_*`` is a plain function that never calls zenoh. It applies the topic's rate limit (on the
 record's own time stamp, so it is deterministic in lockstep runs), encodes the record with the next
-sequence number and appends it to the topic's bounded hand-off queue, then wakes the drain task. When the
+sequence number and appends it to the topic's bounded hand-off queue; the first record queued since the last
+flush schedules one flush on the event loop (``loop.call_soon``: a plain callback, no task to wake). When the
 queue is full the **oldest** entry is dropped and counted (``dropped``); depth 1 (state, health, setpoint,
 vehicle, sched) is "latest wins", the event-like streams keep a few (ranges 32, events 64, trajectory and
-failsafe 4) so a burst in one tick is not lost. The drain task, inside the publisher's own TaskGroup,
-hands every queued payload to zenoh (``put`` ≈ 1 µs with DROP). Consumers see drops as gaps in ``seq``.
+failsafe 4) so a burst in one tick is not lost. The flush hands every queued payload to zenoh (``put`` ≈ 1 µs
+with DROP) once the publishing callers have returned to the loop. Consumers see drops as gaps in ``seq``.
 Calling ``publish_*`` from a thread other than the event loop's is allowed (it is forwarded with
 ``call_soon_threadsafe``).
 
@@ -126,7 +127,7 @@ class TopicStats:
     offered: int = 0      #: publish calls
     decimated: int = 0    #: skipped by the rate limit
     queued: int = 0       #: encoded and put into the hand-off queue (= sequence numbers used)
-    dropped: int = 0      #: overwritten in the hand-off before the drain task sent them
+    dropped: int = 0      #: overwritten in the hand-off before the flush sent them
     sent: int = 0         #: handed to zenoh
     errors: int = 0       #: zenoh refused the put
     closed: int = 0       #: offered while the publisher was not open
@@ -196,7 +197,8 @@ class TelemetryPublisher:
         self._open = False
         self._loop: asyncio.AbstractEventLoop | None = None
         self._loop_thread: int | None = None
-        self._wake: asyncio.Event | None = None
+        self._flush_handle: asyncio.Handle | None = None  # the flush scheduled by the first record queued
+        self._zerror: type[BaseException] = Exception   # zenoh.ZError once open
         self._tg: asyncio.TaskGroup | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._token: Any = None
@@ -237,11 +239,11 @@ class TelemetryPublisher:
         except BaseException:
             await self._close_session()
             raise
-        self._wake = asyncio.Event()
+        self._zerror = zenoh.ZError
         self._cmd_queue = asyncio.Queue(_COMMAND_QUEUE)
         self._tg = asyncio.TaskGroup()
         await self._tg.__aenter__()
-        self._tasks = [self._tg.create_task(self._drain(), name="telemetry-drain")]
+        self._tasks = []
         if self.commands:
             self._tasks.append(self._tg.create_task(self._command_worker(), name="telemetry-commands"))
         self._opened_at = time.monotonic()
@@ -273,6 +275,9 @@ class TelemetryPublisher:
             return
         self._flush()
         self._open = False
+        if self._flush_handle is not None:
+            self._flush_handle.cancel()
+            self._flush_handle = None
         if self._remove_listener is not None:
             self._remove_listener()
         for t in self._tasks:
@@ -378,9 +383,8 @@ class TelemetryPublisher:
         st.queued += 1
         st.last_time_us = t
         lane.last = rec
-        wake = self._wake
-        if wake is not None and not wake.is_set():
-            wake.set()
+        if self._flush_handle is None and self._loop is not None:
+            self._flush_handle = self._loop.call_soon(self._flush_soon)
         return True
 
     def publish_state(self, rec: StateRecord) -> bool:
@@ -414,18 +418,13 @@ class TelemetryPublisher:
         """Add or replace JSON-able fields of the status snapshot (``"status"`` object)."""
         self._extra = {**self._extra, **fields}
 
-    # -- drain -----------------------------------------------------------------------------------------
-    async def _drain(self) -> None:
-        wake = self._wake
-        assert wake is not None
-        while True:
-            await wake.wait()
-            wake.clear()
-            self._flush()
+    # -- flush -----------------------------------------------------------------------------------------
+    def _flush_soon(self) -> None:
+        self._flush_handle = None
+        self._flush()
 
     def _flush(self) -> None:
-        import zenoh
-
+        zerror = self._zerror
         perf = time.perf_counter_ns
         for lane in self._order:
             q = lane.queue
@@ -438,7 +437,7 @@ class TelemetryPublisher:
                 t0 = perf()
                 try:
                     pub.put(payload)
-                except zenoh.ZError:
+                except zerror:
                     st.errors += 1
                     continue
                 dt = (perf() - t0) * 1e-3

@@ -65,6 +65,7 @@ __all__ = [
     "Severity",
     "enum_from_name",
     "px4_mode_name",
+    "state_flag",
     # records
     "StateRecord",
     "AnchorHealthRecord",
@@ -174,19 +175,38 @@ def enum_from_name(cls: type[E], name: object, default: E | None = None) -> E:
     """
     if isinstance(name, cls):
         return name
+    try:
+        ck = (cls, name.__class__, name)
+        hit = _ENUM_CACHE.get(ck)
+    except TypeError:  # an unhashable name: looked up every time
+        ck = hit = None
+    if hit is not None:
+        return hit  # type: ignore[return-value]
     key = name.name if isinstance(name, Enum) else str(name)
     try:
-        return cls[key.upper()]
+        found = cls[key.upper()]
     except KeyError:
+        found = None
         if isinstance(name, Enum) and isinstance(name.value, str):
             try:
-                return cls[name.value.upper()]
+                found = cls[name.value.upper()]
             except KeyError:
                 pass
-        if default is not None:
-            return default
-        raise ValueError(f"{key!r} is not a {cls.__name__} (expected one of "
-                         f"{', '.join(m.name.lower() for m in cls)})") from None
+        if found is None:
+            if default is not None:
+                return default
+            raise ValueError(f"{key!r} is not a {cls.__name__} (expected one of "
+                             f"{', '.join(m.name.lower() for m in cls)})") from None
+    if ck is not None:
+        if len(_ENUM_CACHE) > 4096:
+            _ENUM_CACHE.clear()
+        _ENUM_CACHE[ck] = found
+    return found
+
+
+#: (enum class, type of the name, name) -> member: the names met so far (the runtime converts the estimator's
+#: phase and range verdicts at up to the IMU rate); misses are not cached (they return the default each time)
+_ENUM_CACHE: dict[tuple[type, type, object], Enum] = {}
 
 
 class StateFlag(IntFlag):
@@ -750,13 +770,18 @@ def _enum(cls: type[E], code: int, topic: Topic, what: str) -> E:
 _FLAGS: dict[int, StateFlag] = {}
 
 
-def _state_flag(v: int) -> StateFlag:
+def state_flag(v: int) -> StateFlag:
+    """``StateFlag(v)`` from a cache of the values seen (an IntFlag construction is a Python-level enum call;
+    the state flags are built at up to 500 Hz)."""
     f = _FLAGS.get(v)
     if f is None:
         if len(_FLAGS) > 4096:
             _FLAGS.clear()
         f = _FLAGS[v] = StateFlag(v)
     return f
+
+
+_state_flag = state_flag
 
 
 def _hdr(rtype: RecordType, size: int, seq: int) -> tuple[int, int, int, int]:
@@ -801,17 +826,30 @@ def state_record_from_estimate(est: Any, *, omega_rad_s: Sequence[float] = (0.0,
     and ``est.phase``.
     """
     Pp, Pv, Pa = est.pos_cov_W_m2, est.vel_cov_W_m2_s2, est.att_cov_rad2
-    w, x, y, z = (float(c) for c in est.q_WB)
     phase = getattr(est, "phase", EstimatorPhase.UNINITIALISED)
     return StateRecord(
-        time_us=int(est.t_us), position_m=tuple(map(float, est.pos_W_m)),  # type: ignore[arg-type]
-        velocity_m_s=tuple(map(float, est.vel_W_m_s)),  # type: ignore[arg-type]
-        q_wxyz=(w, x, y, z), omega_rad_s=tuple(map(float, omega_rad_s)),  # type: ignore[arg-type]
-        cov_diag=(float(Pp[0][0]), float(Pp[1][1]), float(Pp[2][2]), float(Pv[0][0]), float(Pv[1][1]),
-                  float(Pv[2][2]), float(Pa[0][0]), float(Pa[1][1]), float(Pa[2][2])),
-        flags=StateFlag(int(flags)), anchors_active=int(anchors_active),
+        time_us=int(est.t_us), position_m=_floats(est.pos_W_m),  # type: ignore[arg-type]
+        velocity_m_s=_floats(est.vel_W_m_s),  # type: ignore[arg-type]
+        q_wxyz=_floats(est.q_WB), omega_rad_s=_floats(omega_rad_s),  # type: ignore[arg-type]
+        cov_diag=_diag3(Pp) + _diag3(Pv) + _diag3(Pa),
+        flags=state_flag(int(flags)), anchors_active=int(anchors_active),
         phase=enum_from_name(EstimatorPhase, phase, EstimatorPhase.UNINITIALISED),
         mode=enum_from_name(EstimatorMode, mode, EstimatorMode.UNKNOWN))
+
+
+def _floats(v: Any) -> tuple[float, ...]:
+    """A vector as a tuple of Python floats (numpy's ``tolist`` when it has one: the same values, one call)."""
+    if getattr(v, "ndim", 0) == 1 and v.dtype.kind == "f":
+        return tuple(v.tolist())
+    return tuple(map(float, v))
+
+
+def _diag3(m: Any) -> tuple[float, float, float]:
+    """The first three diagonal elements of a matrix (numpy array or nested sequences) as Python floats."""
+    if getattr(m, "ndim", 0) == 2 and m.dtype.kind == "f":
+        d = m.diagonal().tolist()
+        return (d[0], d[1], d[2])
+    return (float(m[0][0]), float(m[1][1]), float(m[2][2]))
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -235,46 +235,44 @@ class PipeEnd:
             raise ValueError(f"pipe mode must be one of {', '.join(PIPE_MODES)}; got {mode!r}")
         self.mode = mode
         self._inbox: collections.deque[bytes | Frame] = collections.deque()
-        self._event = asyncio.Event() if _has_loop() else None
+        # the receiver waiting in `recv` (a bare future: one per wait, resolved by the first datagram after it,
+        # so a burst of sends costs one wake-up, as an asyncio.Event would, without the Event's waiter list)
+        self._waiter: asyncio.Future[None] | None = None
         self.peer: PipeEnd | None = None
         self.sent = 0
         self.frames_out = False  # set on the vehicle end of a typed pair: it may send Frame records
 
     def send(self, data: bytes | Frame) -> None:
-        if self.peer is None:
+        peer = self.peer
+        if peer is None:
             raise RuntimeError("pipe end is not connected")
         if data.__class__ is Frame:
             if not self.frames_out:
                 raise TypeError("this pipe end sends bytes; only the vehicle end of pipe_pair(mode='typed') "
                                 "sends Frame records")
-        else:
+        elif data.__class__ is not bytes:
             data = bytes(data)  # type: ignore[arg-type]
         self.sent += 1
-        self.peer._inbox.append(data)
-        if self.peer._event is not None:
-            self.peer._event.set()
+        peer._inbox.append(data)
+        w = peer._waiter
+        if w is not None:
+            peer._waiter = None
+            if not w.done():
+                w.set_result(None)
 
     def recv_nowait(self) -> bytes | Frame | None:
         return self._inbox.popleft() if self._inbox else None
 
     async def recv(self) -> bytes | Frame:
-        if self._event is None:
-            self._event = asyncio.Event()
         while not self._inbox:
-            self._event.clear()
-            await self._event.wait()
+            w = self._waiter
+            if w is None or w.done():
+                w = self._waiter = asyncio.get_running_loop().create_future()
+            await w
         return self._inbox.popleft()
 
     def __len__(self) -> int:
         return len(self._inbox)
-
-
-def _has_loop() -> bool:
-    try:
-        asyncio.get_running_loop()
-        return True
-    except RuntimeError:
-        return False
 
 
 def pipe_pair(mode: str = "bytes") -> tuple[PipeEnd, PipeEnd]:

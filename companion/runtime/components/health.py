@@ -32,6 +32,7 @@ from companion.telemetry import (
     Severity,
     StateFlag,
     enum_from_name,
+    state_flag,
     state_record_from_estimate,
 )
 
@@ -141,6 +142,7 @@ class HealthMonitorTask:
         self._summary: HealthSummary | None = None
         self._healthy = False
         self._flags = StateFlag(0)
+        self._flags_int = 0
         self._ok_prev: bool | None = None
         self._inconsistent = FlagHold(Flag.INCONSISTENT.value, INCONSISTENT_HOLD_S)
         self._mode = enum_from_name(EstimatorMode, cfg.estimator.mode, EstimatorMode.UNKNOWN)
@@ -174,7 +176,7 @@ class HealthMonitorTask:
 
     def flags(self, now_us: int) -> tuple[StateFlag, bool]:
         """(state flags now, IMU fresh and link up)."""
-        f = int(self._flags)  # int bit operations: an IntFlag operator is a Python-level call (500 Hz here)
+        f = self._flags_int  # int bit operations: an IntFlag operator is a Python-level call (500 Hz here)
         est = self._est
         stale = False
         age = est.imu_age_us(now_us)
@@ -198,12 +200,13 @@ class HealthMonitorTask:
             f |= _HEALTHY
         else:
             f &= ~_HEALTHY
-        return StateFlag(f), not stale
+        return state_flag(f), not stale
 
     def health_tick(self, deadline_us: int) -> None:
         h = self._est.health()
         self._summary = h
         self._flags = StateFlag.from_names(h.flags)
+        self._flags_int = int(self._flags)
         now = loop_now_us()
         self.update_timing(now, "health")
         age = self._est.imu_age_us(now)
