@@ -53,6 +53,10 @@ P_JI = 20
 F_PHYSICS, F_RK4, F_IMU, F_BIAS_WALK, F_ESC, F_ESC_NOISE = 1, 2, 4, 8, 16, 32
 #: `vehicle_step` result: the step ended below the floor (the caller handles the contact, then the sensors)
 TOUCHED_FLOOR = 1
+#: `vehicle_step_packed`'s layout vector: the offsets in the arena of y, acc, out, cmd, par, rotors, work, ipar,
+#: bias, esc_par and the three noise blocks (IMU, bias walk, ESC), then n, len(y) and the noise blocks' rows
+(L_Y, L_ACC, L_OUT, L_CMD, L_PAR, L_ROT, L_WORK, L_IPAR, L_BIAS, L_ESCPAR, L_NIMU, L_NBIAS, L_NESC, L_NROT, L_NY,
+ L_RIMU, L_RBIAS, L_RESC, L_N) = range(19)
 
 
 # ---------------------------------------------------------------------------------------------- physics
@@ -305,10 +309,32 @@ def vehicle_step(y, acc, cmd, par, rotors, work, h, flags, ipar, bias, imu_noise
     return 0
 
 
+def vehicle_step_packed(arena, lay, flags, i_imu, i_bias, i_esc):
+    """`vehicle_step` on one float64 arena holding all its arrays (at the offsets of ``lay``, see ``L_*``), with
+    the step h = ``par[P_LAG_H]``: six arguments instead of eighteen (a call's cost grows with its arguments)."""
+    n, ny = lay[L_NROT], lay[L_NY]
+    y = arena[lay[L_Y]:lay[L_Y] + ny]
+    acc = arena[lay[L_ACC]:lay[L_ACC] + 3]
+    out = arena[lay[L_OUT]:lay[L_OUT] + 6 + 2 * n]
+    cmd = arena[lay[L_CMD]:lay[L_CMD] + n]
+    par = arena[lay[L_PAR]:lay[L_PAR] + P_N]
+    rotors = arena[lay[L_ROT]:lay[L_ROT] + n * R_N].reshape((n, R_N))
+    work = arena[lay[L_WORK]:lay[L_WORK] + 5 * ny].reshape((5, ny))
+    ipar = arena[lay[L_IPAR]:lay[L_IPAR] + I_N]
+    bias = arena[lay[L_BIAS]:lay[L_BIAS] + 6]
+    esc_par = arena[lay[L_ESCPAR]:lay[L_ESCPAR] + 2]
+    r_imu, r_bias, r_esc = lay[L_RIMU], lay[L_RBIAS], lay[L_RESC]
+    imu_noise = arena[lay[L_NIMU]:lay[L_NIMU] + r_imu * 6].reshape((r_imu, 6))
+    bias_noise = arena[lay[L_NBIAS]:lay[L_NBIAS] + r_bias * 6].reshape((r_bias, 6))
+    esc_noise = arena[lay[L_NESC]:lay[L_NESC] + r_esc * n].reshape((r_esc, n))
+    return vehicle_step(y, acc, cmd, par, rotors, work, par[P_LAG_H], flags, ipar, bias, imu_noise, i_imu,
+                        bias_noise, i_bias, esc_noise, i_esc, esc_par, out)
+
+
 # ------------------------------------------------------------------------------------------ compilation
 #: The kernels, callees first.
 _KERNELS = ("body_rhs", "rhs", "step_midpoint", "step_rk4", "physics_step", "motor_currents", "_saturate",
-            "imu_apply", "walk_bias", "esc_apply", "vehicle_step")
+            "imu_apply", "walk_bias", "esc_apply", "vehicle_step", "vehicle_step_packed")
 _PY = {name: globals()[name] for name in _KERNELS}
 
 #: "numba <version>" once compiled, "python (<why>)" when the kernels run interpreted, None before.
@@ -357,6 +383,28 @@ def _warm_up() -> None:
     K.esc_apply(y[13:], out[:n], 0.0, 1.0, noise_n, 0, 0)
     K.vehicle_step(y, acc, cmd, par, rotors, work, 1e-3, F_PHYSICS | F_IMU | F_ESC, ipar, bias, noise6, 0, noise6,
                    0, noise_n, 0, esc_par, out)
+    arena, lay, _ = pack([y, acc, out, cmd, par, rotors, work, ipar, bias, esc_par, noise6, noise6, noise_n], n)
+    K.vehicle_step_packed(arena, lay, F_PHYSICS | F_IMU | F_ESC, 0, 0, 0)
+
+
+def pack(arrays, n_rotors):
+    """One float64 arena holding copies of ``arrays`` (in the ``L_*`` order: y, acc, out, cmd, par, rotors, work,
+    ipar, bias, esc_par, IMU noise, bias noise, ESC noise), its layout vector, and the arena views of the arrays
+    (same shapes) that replace them."""
+    sizes = [a.size for a in arrays]
+    arena = np.zeros(sum(sizes))
+    lay = np.zeros(L_N, dtype=np.int64)
+    views = []
+    off = 0
+    for k, (a, size) in enumerate(zip(arrays, sizes, strict=True)):
+        view = arena[off:off + size].reshape(a.shape)
+        view[...] = a
+        views.append(view)
+        lay[k] = off
+        off += size
+    lay[L_NROT], lay[L_NY] = n_rotors, arrays[0].size
+    lay[L_RIMU], lay[L_RBIAS], lay[L_RESC] = arrays[10].shape[0], arrays[11].shape[0], arrays[12].shape[0]
+    return arena, lay, views
 
 
 def ensure_compiled() -> str:

@@ -66,6 +66,12 @@ class StepOutput:
     baro_alt_m: float | None = None
 
 
+class _NoBiasWalk:
+    """Stands in for the IMU's bias-walk noise block when the walk is off (the kernel's argument is never read)."""
+
+    arr = np.zeros((1, 6))
+
+
 class SimVehicle:
     """Physics, sensors and faults of one vehicle for one scenario."""
 
@@ -111,9 +117,21 @@ class SimVehicle:
         self._phys_flags = _k.F_PHYSICS | (_k.F_RK4 if ph.integrator == "rk4" else 0)
         self._imu_flags = _k.F_IMU | (_k.F_BIAS_WALK if self.imu._bias_noise is not None else 0)
         self._esc_flags = _k.F_ESC | (_k.F_ESC_NOISE if self.esc.noisy else 0)
-        self._bias_noise_arr = self.imu._bias_noise.arr if self.imu._bias_noise is not None else np.zeros((1, 6))
-        self._n = af.n_rotors
-        self._out = np.zeros(6 + 2 * af.n_rotors)
+        self._n = n = af.n_rotors
+        self._ny = ny = 13 + n
+        self._out = np.zeros(6 + 2 * n)
+        # one arena holds every array the kernel reads (one argument instead of sixteen): the models' arrays are
+        # replaced by views of it (they only ever write into them in place, so the views stay theirs)
+        q, imu, esc = self.quad, self.imu, self.esc
+        bias_holder = imu._bias_noise if imu._bias_noise is not None else _NoBiasWalk()
+        owners = [(q, "_ya"), (q, "_acca"), (self, "_out"), (q, "_cmda"), (q, "_par"), (q, "_rotors"), (q, "_work"),
+                  (imu, "ipar"), (imu, "bias_state"), (esc, "kpar"), (imu._noise, "arr"), (bias_holder, "arr"),
+                  (esc._noise, "arr")]
+        self._arena, self._lay, views = _k.pack([getattr(o, a) for o, a in owners], n)
+        for (o, a), view in zip(owners, views, strict=True):
+            setattr(o, a, view)
+        # y | acc | out are contiguous at the arena's start: one tolist() reads a step's results
+        self._head = self._arena[:ny + 3 + 6 + 2 * n]
 
     # ----------------------------------------------------------------------------------------- control --
     def set_rotor_commands(self, omega_cmd_rad_s: list[float]) -> None:
@@ -174,12 +192,6 @@ class SimVehicle:
         return event
 
     # -------------------------------------------------------------------------------------------- step --
-    def _kernel(self, flags: int, i_imu: int, i_bias: int, i_esc: int) -> int:
-        q, imu, esc = self.quad, self.imu, self.esc
-        return K.vehicle_step(q._ya, q._acca, q._cmda, q._par, q._rotors, q._work, self._dt_s, flags, imu.ipar,
-                              imu.bias_state, imu._noise.arr, i_imu, self._bias_noise_arr, i_bias, esc._noise.arr,
-                              i_esc, esc.kpar, self._out)
-
     def step(self) -> StepOutput:
         """Advance one physics step and return what the sensors produced at the new time."""
         q = self.quad
@@ -206,9 +218,11 @@ class SimVehicle:
             if dt_s != q._lag_h:
                 q._set_lag(dt_s)
             flags = self._phys_flags if fault_due else self._phys_flags | sflags
-            touched = self._kernel(flags, i_imu, i_bias, i_esc)
-            q._y = q._ya.tolist()
-            q._acc = q._acca.tolist()
+            touched = K.vehicle_step_packed(self._arena, self._lay, flags, i_imu, i_bias, i_esc)
+            head = self._head.tolist()
+            ny = self._ny
+            q._y = head[:ny]
+            q._acc = head[ny:ny + 3]
             if touched:
                 q._touch_down()
                 q._sync_arrays()
@@ -224,7 +238,8 @@ class SimVehicle:
                 out.events.append(self.apply_fault(ev, on))
             self._next_fault_us = sched[self._next_fault][0] if self._next_fault < len(sched) else _NEVER_US
         if sflags and (touched or not flags & sflags):  # not sampled yet: the sensors alone
-            self._kernel(sflags, i_imu, i_bias, i_esc)
+            K.vehicle_step_packed(self._arena, self._lay, sflags, i_imu, i_bias, i_esc)
+            head = self._head.tolist()
         contact = q.contact
         if contact is not self._contact:
             kind = {ContactState.CRASHED: "crash", ContactState.RESTING: "touchdown",
@@ -239,16 +254,17 @@ class SimVehicle:
         # vehicle and its physics are one unit; the accessors (kinematics(), state) copy, at 1 kHz that shows
         y = q._y
         if sflags:
-            o = self._out.tolist()
+            o = self._ny + 3  # the sensor outputs' start in head
             if sflags & _k.F_IMU:
                 imu = self.imu
+                gyro, accel = (head[o], head[o + 1], head[o + 2]), (head[o + 3], head[o + 4], head[o + 5])
                 if imu.off or imu.stuck:
-                    out.imu = imu.emit(t, (o[0], o[1], o[2]), (o[3], o[4], o[5]))
+                    out.imu = imu.emit(t, gyro, accel)
                 else:
-                    out.imu = imu._last = _new(ImuSample, (t, (o[0], o[1], o[2]), (o[3], o[4], o[5])))
+                    out.imu = imu._last = _new(ImuSample, (t, gyro, accel))
             if sflags & _k.F_ESC:
-                n = self._n
-                out.esc = _new(EscSample, (t, tuple(o[6:6 + n]), tuple(o[6 + n:6 + 2 * n]), q._last_cmd_tuple))
+                n, o = self._n, o + 6
+                out.esc = _new(EscSample, (t, tuple(head[o:o + n]), tuple(head[o + n:o + 2 * n]), q._last_cmd_tuple))
         if t % self._truth_period_us == 0:
             acc = q._acc
             out.truth = _new(TruthSample, (t, (y[0], y[1], y[2]), (y[3], y[4], y[5]), (y[6], y[7], y[8], y[9]),

@@ -35,6 +35,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -128,9 +129,8 @@ class UwbParams:
         return SPEED_OF_LIGHT_M_S * self.timestamp_noise_s * math.sqrt(2.0) / 2.0
 
 
-@dataclass(frozen=True, slots=True)
-class RangeMeasurement:
-    """One range produced by the tag.
+class RangeMeasurement(NamedTuple):
+    """One range produced by the tag (immutable; a named tuple).
 
     ``t_us``: time the range refers to (validity); ``rx_t_us``: when the tag has it; ``anchor``: index into the
     tag's anchor list; ``kind``: ground truth of what produced it.
@@ -145,6 +145,8 @@ class RangeMeasurement:
 
 
 _NOMINAL = RangeKind.NOMINAL  # hot path: an enum member read through its class costs ~0.1 µs on Python 3.11
+_OUTLIER_SIZES = (RangeKind.OUTLIER_LARGE, RangeKind.OUTLIER_MEDIUM, RangeKind.OUTLIER_SMALL)  # the draw order
+_new = tuple.__new__  # RangeMeasurement without the keyword-argument parse of its __new__
 
 
 class _RadioClock:
@@ -157,6 +159,9 @@ class _RadioClock:
         self.t_us = 0
         self._rw = rw_ppm_sqrt_s * 1e-6
         self._rng = rng
+        self._randn = rng.standard_normal  # one scalar draw per advance (a Python float)
+        self._rw_dt_us = -1  # the last interval and its σ√Δt: exchanges come at a fixed slot period
+        self._rw_step = 0.0
 
     def advance_to(self, t_us: int) -> None:
         dt_us = t_us - self.t_us
@@ -168,7 +173,9 @@ class _RadioClock:
         self.frac = ticks - whole
         self.t_us = t_us
         if self._rw > 0.0:
-            self.eps += self._rw * math.sqrt(dt_us * 1e-6) * float(self._rng.standard_normal())
+            if dt_us != self._rw_dt_us:
+                self._rw_dt_us, self._rw_step = dt_us, self._rw * math.sqrt(dt_us * 1e-6)
+            self.eps += self._rw_step * self._randn()
 
     def stamp(self, dt_s: float) -> int:
         """Timestamp (integer ticks mod 2⁴⁰) of an event ``dt_s`` after ``t_us``."""
@@ -223,8 +230,11 @@ class UwbTag:
         self._slot_us = round(1e6 / params.rate_hz)
         self._valid_after_us = round(0.5e6 * params.reply_delay_s)  # the range refers to the exchange's midpoint
         self._rx_after_us = math.ceil((2 * params.reply_delay_s + params.processing_delay_s) * 1e6)
-        self._outliers_configured = any(r != 0.0 for r in (params.outlier_rate_small, params.outlier_rate_medium,
-                                                           params.outlier_rate_large))
+        self._outlier_rates = (params.outlier_rate_large, params.outlier_rate_medium, params.outlier_rate_small)
+        self._outliers_configured = any(r != 0.0 for r in self._outlier_rates)
+        self._random = rng.random
+        self._gate_ticks = params.delta_q_gate_s / DW_TICK_S
+        self._mid_s = 0.5 * params.reply_delay_s
         self._next_slot_us = 0
         self._slot = 0
         self.faults = UwbFaults()
@@ -270,25 +280,27 @@ class UwbTag:
         px, py, pz = position_m
         vx, vy, vz = velocity_m_s
         c = SPEED_OF_LIGHT_M_S
-
-        def dist(dt: float) -> float:
-            return math.sqrt((px + vx * dt - ax) ** 2 + (py + vy * dt - ay) ** 2 + (pz + vz * dt - az) ** 2)
+        dx0, dy0, dz0 = px - ax, py - ay, pz - az  # the tag relative to the anchor at t0
 
         tag, anc = self._tag_clock, self._anchor_clocks[i]
         tag.advance_to(t0_us)
         anc.advance_to(t0_us)
         n0, n1, n2 = self._noise.next()
         q_tx0 = tag.stamp(0.0)
-        tof0 = dist(0.0) / c
+        # each leg at the tag's position at its own time: ‖p + v dt − a‖ (summed in this order, squared with ** as
+        # before, so that the ranges are the same floats)
+        tof0 = math.sqrt(dx0 ** 2 + dy0 ** 2 + dz0 ** 2) / c
         a_rx0 = anc.stamp(tof0 + n0)
         a_tx1 = (a_rx0 + self._reply_ticks) % _WRAP
         t_tx1 = anc.time_of(a_tx1)
-        q_rx1 = tag.stamp(t_tx1 + dist(t_tx1) / c + n1)
+        ex, ey, ez = px + vx * t_tx1 - ax, py + vy * t_tx1 - ay, pz + vz * t_tx1 - az
+        q_rx1 = tag.stamp(t_tx1 + math.sqrt(ex ** 2 + ey ** 2 + ez ** 2) / c + n1)
         a_tx2 = (a_tx1 + self._reply_ticks) % _WRAP
         t_tx2 = anc.time_of(a_tx2)
         if p.timestamp_outlier_rate > 0.0 and self._rng.random() < p.timestamp_outlier_rate:
             n2 += float(self._rng.uniform(2e-9, 10e-9))  # a late first-path detection on M2 (Fig. 6.3)
-        q_rx2 = tag.stamp(t_tx2 + dist(t_tx2) / c + n2)
+        ex, ey, ez = px + vx * t_tx2 - ax, py + vy * t_tx2 - ay, pz + vz * t_tx2 - az
+        q_rx2 = tag.stamp(t_tx2 + math.sqrt(ex ** 2 + ey ** 2 + ez ** 2) / c + n2)
 
         # --- what the tag computes, in integer ticks modulo 2^40 ---
         z_dq = (q_rx2 - q_rx1) % _WRAP  # (6.19)
@@ -297,10 +309,11 @@ class UwbTag:
         range_m = c * 0.5 * (round_trip - delta_q) * DW_TICK_S  # (6.20), (6.21)
 
         t_valid_us = t0_us + self._valid_after_us
-        true_range = dist(0.5 * p.reply_delay_s)
+        mid = self._mid_s
+        ex, ey, ez = px + vx * mid - ax, py + vy * mid - ay, pz + vz * mid - az
+        true_range = math.sqrt(ex ** 2 + ey ** 2 + ez ** 2)
         range_m += anchor.bias_m
         if p.orientation_bias_m != 0.0 and r_wb is not None and true_range > 0.0:
-            mid = 0.5 * p.reply_delay_s
             dx = (ax - (px + vx * mid)) / true_range
             dy = (ay - (py + vy * mid)) / true_range
             dz = (az - (pz + vz * mid)) / true_range
@@ -311,18 +324,16 @@ class UwbTag:
         if i in faults.nlos_bias_m:
             range_m += faults.nlos_bias_m[i] * (1.0 + 0.5 * float(self._rng.random()))
             kind = RangeKind.NLOS
-        kind, range_m = self._outliers(kind, range_m)
+        if self._outliers_configured or faults.extra_outlier_rate:
+            kind, range_m = self._outliers(kind, range_m)
         if faults.garbage:
             range_m = float(self._rng.uniform(-10.0, 200.0))
             kind = RangeKind.GARBAGE
-        return RangeMeasurement(t_valid_us, t0_us + self._rx_after_us, i, range_m, true_range, kind)
+        return _new(RangeMeasurement, (t_valid_us, t0_us + self._rx_after_us, i, range_m, true_range, kind))
 
     def _filter_delta_q(self, i: int, z_ticks: int) -> float:
         f = self._filters[i]
-        p = self.params
-        gate = p.delta_q_gate_s / DW_TICK_S
-        settled = f.count >= 10
-        if settled and abs(z_ticks - f.estimate_ticks) > gate:
+        if f.count >= 10 and abs(z_ticks - f.estimate_ticks) > self._gate_ticks:
             f.rejected += 1
             f.rejected_in_row += 1
             if f.rejected_in_row < 20:
@@ -330,24 +341,23 @@ class UwbTag:
             f.count = 0  # persistent disagreement: the clock jumped, start again
         f.rejected_in_row = 0
         f.count += 1
-        gain = max(p.delta_q_filter_gain, 1.0 / f.count)
+        gain = max(self.params.delta_q_filter_gain, 1.0 / f.count)
         f.estimate_ticks += gain * (z_ticks - f.estimate_ticks)
         return f.estimate_ticks
 
     def _outliers(self, kind: RangeKind, range_m: float) -> tuple[RangeKind, float]:
-        p, extra = self.params, self.faults.extra_outlier_rate
-        if not extra and not self._outliers_configured:
+        extra = self.faults.extra_outlier_rate
+        r_large, r_medium, r_small = self._outlier_rates
+        if extra:
+            r_large += extra.get("large", 0.0)
+            r_medium += extra.get("medium", 0.0)
+            r_small += extra.get("small", 0.0)
+        if r_large == 0.0 and r_medium == 0.0 and r_small == 0.0:
             return kind, range_m
-        rates = (
-            (RangeKind.OUTLIER_LARGE, p.outlier_rate_large + extra.get("large", 0.0)),
-            (RangeKind.OUTLIER_MEDIUM, p.outlier_rate_medium + extra.get("medium", 0.0)),
-            (RangeKind.OUTLIER_SMALL, p.outlier_rate_small + extra.get("small", 0.0)),
-        )
-        if all(rate == 0.0 for _, rate in rates):
-            return kind, range_m
-        u = float(self._rng.random())
+        u = self._random()
+        # one uniform draw picks the size: large, then medium, then small (cumulative rates)
         acc = 0.0
-        for k, rate in rates:
+        for k, rate in zip(_OUTLIER_SIZES, (r_large, r_medium, r_small)):  # noqa: B905 - both have 3
             acc += rate
             if u < acc:
                 if k is RangeKind.OUTLIER_SMALL:
