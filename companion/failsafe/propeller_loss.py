@@ -36,11 +36,13 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.failsafe import _glr_kernels as _gk
 from companion.failsafe.multicopter import Multicopter
 from companion.failsafe.params import GlrDetectorParams, MulticopterParams, PropellerLossParams
 
@@ -295,34 +297,41 @@ class GlrPropellerLossDetector:
         n_on = max(1, round(p.window_s * p.design_rate_hz))
         self._window = n_on
         self._w_gyro = 1.0 / np.square(np.asarray(p.gyro_sigma_rad_s, dtype=float))
-        self._wg = tuple(float(x) for x in self._w_gyro)
-        self._w_acc = 1.0 / float(p.accel_sigma_m_s2[2]) ** 2
-        self._wn = tuple(float(x) for x in 2.0 * math.pi * np.array([p.anchor_hz, p.anchor_hz, p.anchor_slow_hz]))
-        self._wn_slow = 2.0 * math.pi * p.anchor_slow_hz
         ages = np.arange(n_on, 0, -1, dtype=float)  # onset ages in samples, oldest onset first, the newest 1
         msum = ages * (ages + 1.0) * (2.0 * ages + 1.0) / 6.0  # Σ_{k=1..m} k²: the ramp's energy over m samples
         self._ages, self._msum = ages, msum
-        self._tau_cmd_s = max(p.command_tau_s, vehicle.tau_motor_s)
-        self._tau_motor_s = vehicle.tau_motor_s
-        self._mass = float(vehicle.mass_kg)
         n = vehicle.n_rotors
         self._n = n
-        self._omega_pred = [0.0] * n
-        self._omega_lag = [0.0] * n  # the motor-lag prediction the ESC residual compares
+        #: the kernels' state (companion.failsafe._glr_kernels: layout there): filter, test and motor-model state
+        self._st = np.zeros(_gk.state_size(n))
+        self._cmd_at = _gk.cmd_at(n)
+        self._cmd_end = self._cmd_at + n
+        k = self._k = np.zeros(_gk.K_N)
+        k[_gk.K_WN0:_gk.K_WN2 + 1] = 2.0 * math.pi * np.array([p.anchor_hz, p.anchor_hz, p.anchor_slow_hz])
+        k[_gk.K_WN_SLOW] = 2.0 * math.pi * p.anchor_slow_hz
+        k[_gk.K_MASS] = float(vehicle.mass_kg)
+        k[_gk.K_TAU_CMD] = max(p.command_tau_s, vehicle.tau_motor_s)
+        k[_gk.K_TAU_MOTOR] = vehicle.tau_motor_s
+        k[_gk.K_WACC] = 1.0 / float(p.accel_sigma_m_s2[2]) ** 2
+        k[_gk.K_MIN_GAIN], k[_gk.K_MAX_GAIN], k[_gk.K_REARM] = p.min_gain, p.max_gain, p.rearm_s
+        self.kernels = _gk.ensure_compiled()  # once per process (numba's cache after the first), never in the loop
+        self._advance = _gk.K.advance
         self._esc_count = [0] * n
         self._esc_bad_now = [False] * n
         self._esc_flagged = False  # some _esc_bad_now is set
         self._esc_seen = False
-        self._w_hat: list[float] | None = None
-        self._b_w = [0.0, 0.0, 0.0]
-        self._b_a = 0.0
-        self._wdot_pred = (0.0, 0.0, 0.0)
-        self._force_pred = 0.0
-        self._f_hat = [0.0] * n
-        self._armed_s = 0.0
         self._hold_s = 0.0
-        self._valid = 0
+        #: (best hypothesis index, Λ, fitted gain) of the last `advance` that ran the test, else None
+        self.last_test: tuple[int, float, float] | None = None
         self.threshold = 0.0
+        # the model's arrays (rebuilt by _set_failed; these placeholders stay when every rotor is known lost)
+        self._rt = np.zeros((0, 5))
+        self._ug = np.zeros((n, 3 + n))
+        self._hidx = np.full((1, 1), -1, dtype=np.int64)
+        self._n_h, self._singles = 1, False
+        self._sums = np.zeros((2, 8 * n_on + 8))
+        self._wts = np.ones((4, n_on))
+        self._out = np.zeros((3, n_on))
         self._set_failed(frozenset(known_failed))
 
     @property
@@ -333,10 +342,22 @@ class GlrPropellerLossDetector:
     def hypotheses(self) -> list[frozenset[int]]:
         return list(self._hyps)
 
+    @property
+    def _armed_s(self) -> float:
+        """Time since the test (re)started, s (the rearm time counts from here)."""
+        return float(self._st[_gk.S_ARMED])
+
+    @property
+    def _end(self) -> int:
+        """The running sums' column after the newest onset (compacted to the front when the buffer is full)."""
+        return int(self._st[_gk.S_END])
+
     def reset_motor_model(self, motor_speed_rad_s: NDArray[np.float64]) -> None:
         """Initialise the motor-lag prediction (e.g. to the measured speeds at arming), signed rad/s."""
-        self._omega_pred = [float(x) for x in np.asarray(motor_speed_rad_s, dtype=float)]
-        self._omega_lag = list(self._omega_pred)
+        w = np.asarray(motor_speed_rad_s, dtype=float)
+        n, st = self._n, self._st
+        st[_gk.omega_pred_at(n):_gk.omega_pred_at(n) + n] = w
+        st[_gk.omega_lag_at(n):_gk.omega_lag_at(n) + n] = w
 
     def _set_failed(self, failed: frozenset[int]) -> None:
         self._failed = failed
@@ -359,50 +380,52 @@ class GlrPropellerLossDetector:
             self._members = [tuple(sorted(h)) for h in hyps]
             self.threshold = glr_threshold(self.params.false_alarms, self.params.design_duration_s,
                                            self.params.design_rate_hz, self._window, max(len(hyps), 1))
+        self._k[_gk.K_THRESH] = self.threshold
         model = self._model
         if model is None:
             return
-        # the model as plain floats (the per-sample path is scalar Python: 3- and 4-element numpy calls cost more
-        # than their arithmetic)
+        # the model for the kernels: per working rotor (index, κ_f, (r × z_B) and the reaction torque's sign row)
         act = model.active
-        self._act = act
-        self._kf = tuple(float(x) for x in model.kappa_f)
-        self._arm = tuple(tuple(float(v) for v in row) for row in model.moment_arm)
-        self._inertia = tuple(tuple(float(v) for v in row) for row in model.inertia)
-        self._inertia_inv = tuple(tuple(float(v) for v in row) for row in model.inertia_inv)
-        self._drag = tuple(tuple(float(v) for v in row) for row in model.drag)
-        self._kappa_tau = float(model.kappa_tau)
-        self._i_pzz = float(model.rotor_inertia_zz)
+        self._rt = np.array([(j, float(model.kappa_f[k]), *map(float, model.moment_arm[k])) for k, j in enumerate(act)],
+                            dtype=float).reshape(len(act), 5)
+        k = self._k
+        k[_gk.K_KTAU] = float(model.kappa_tau)
+        k[_gk.K_IPZZ] = float(model.rotor_inertia_zz)
+        k[_gk.K_DRAG:_gk.K_DRAG + 9] = np.asarray(model.drag, dtype=float).ravel()
+        k[_gk.K_INERTIA:_gk.K_INERTIA + 9] = np.asarray(model.inertia, dtype=float).ravel()
+        k[_gk.K_INERTIA_INV:_gk.K_INERTIA_INV + 9] = np.asarray(model.inertia_inv, dtype=float).ravel()
         # losing rotor j at the predicted force f_j: angular-acceleration ramp slope f_j u_j with
         # u_j = I⁻¹ (−(r_j × z_B) + z_B κ_τ/κ_fj) (the moment and reaction torque it no longer makes) and
         # specific-force step −f_j / m. Weighted: s_kᵀ W e_k = Σ_j f_j (u_j ⊙ w_g)·e, s_kᵀ W s_k from G = Uᵀ W_g U.
         n = veh.n_rotors
         u = np.zeros((n, 3))
-        for k, j in enumerate(act):
-            v = -model.moment_arm[k].copy()
-            v[2] += model.kappa_tau / model.kappa_f[k]
+        for kk, j in enumerate(act):
+            v = -model.moment_arm[kk].copy()
+            v[2] += model.kappa_tau / model.kappa_f[kk]
             u[j] = model.inertia_inv @ v
         uw = u * self._w_gyro
-        self._uw = tuple(tuple(float(v) for v in row) for row in uw)
-        self._gram = tuple(tuple(float(v) for v in row) for row in uw @ u.T)
+        self._ug = np.hstack((uw, uw @ u.T))  # (n, 3 + n): u_j ⊙ w_g, then the Gram row G_j
         n_h = self._n_h = max(len(self._hyps), 1)
-        self._rotor_terms = tuple((j, self._kf[k], *self._arm[k]) for k, j in enumerate(act))
         self._singles = bool(self._members) and all(len(mem) == 1 for mem in self._members)
-        self._single_terms = tuple((mem[0], self._uw[mem[0]], self._gram[mem[0]][mem[0]]) for mem in self._members) \
-            if self._singles else ()
-        # running onset sums, one column per onset (oldest first; the newest sample's onset at _end − 1): rows
+        width = max((len(mem) for mem in self._members), default=1)
+        self._hidx = np.full((n_h, width), -1, dtype=np.int64)
+        for h, mem in enumerate(self._members):
+            self._hidx[h, :len(mem)] = mem
+        # running onset sums, one column per onset (oldest first; the newest sample's onset at end − 1): rows
         # 0..H−1 Δt·R_j, R_j = Σ_{k≥j} (k − j + 1) p_k, rows H..2H−1 Q_j = Σ_{k≥j} q_k; S_j = Δt R_j + Q_j
-        self._cap = 8 * self._window + 8
-        self._sums = np.zeros((2 * n_h, self._cap))
-        self._sums_dt = 1e-3  # the Δt the ramp rows are scaled with
-        self._end = 0
-        self._incr_w = np.vstack((np.repeat(self._ages[None, :], n_h, axis=0), np.ones((n_h, self._window))))
-        self._energy_w = np.vstack((self._msum, self._ages))
-        self._tmp = np.empty((2 * n_h, self._window))
+        w = self._window
+        self._sums = np.zeros((2 * n_h, 8 * w + 8))
+        self._st[_gk.S_SUMS_DT] = 1e-3  # the Δt the ramp rows are scaled with
+        self._st[_gk.S_END] = 0.0
+        # per-onset weights: the new sample's increments (age·p for the ramp rows, q for the step rows) and the
+        # energy's (Σ k² for the ramp, the count for the step)
+        self._wts = np.vstack((np.repeat(self._ages[None, :], n_h, axis=0), np.ones((n_h, w)), self._msum[None, :],
+                               self._ages[None, :]))
+        self._out = np.zeros((3 * n_h, w))  # 2Λ, S, E of the last sample
 
     def _reset_test(self) -> None:
-        self._valid = 0
-        self._armed_s = 0.0
+        self._st[_gk.S_VALID] = 0.0
+        self._st[_gk.S_ARMED] = 0.0
         self._hold_s = 0.0
 
     def step(self, gyro_rad_s: NDArray[np.float64], accel_m_s2: NDArray[np.float64],
@@ -419,8 +442,8 @@ class GlrPropellerLossDetector:
                                    match_ratio=self.threshold / lam_max if lam_max > 0 else float("inf"),
                                    signature_N_m=np.array(resid), statistic=lam_max)
 
-    def advance(self, gx: float, gy: float, gz: float, az: float, cmd: list[float], dt_s: float,
-                esc: list[float] | None = None, airborne: bool = True, a_xy: tuple[float, float] = (0.0, 0.0)
+    def advance(self, gx: float, gy: float, gz: float, az: float, cmd: Sequence[float], dt_s: float,
+                esc: Sequence[float] | None = None, airborne: bool = True, a_xy: tuple[float, float] = (0.0, 0.0)
                 ) -> tuple[frozenset[int], str, frozenset[int], float, tuple[float, float, float, float]]:
         """:meth:`step` on plain floats, without its output record (the runtime's call, every IMU sample): the
         gyro (rad/s, FLU), the z specific force (m/s²), ``cmd`` the R commanded signed speeds (rad/s), ``dt_s``,
@@ -429,12 +452,15 @@ class GlrPropellerLossDetector:
         rad/s and z specific force m/s²)."""
         detected = best = _NONE
         source = ""
-        lam_max = 0.0
+        self.last_test = None
+        n = self._n
+        if len(cmd) != n or (esc is not None and len(esc) < n):
+            raise ValueError(f"GLR detector: cmd needs {n} values and esc at least {n} (got {len(cmd)}"
+                             + ("" if esc is None else f" and {len(esc)}") + ")")
         chk = gx + gy + gz + az + a_xy[0] + a_xy[1] + sum(cmd)  # inf or NaN anywhere: not finite
         if not (chk - chk == 0.0 and dt_s > 0.0 and dt_s - dt_s == 0.0):
             return detected, source, best, 0.0, _ZERO4
         dt = dt_s if dt_s <= 0.02 else 0.02
-        n = self._n
         count, bad_now = self._esc_count, self._esc_bad_now
 
         # ESC residual (stopped motors), on the previous step's lag prediction
@@ -445,8 +471,8 @@ class GlrPropellerLossDetector:
         if esc is not None and airborne and self.esc.use_esc:
             self._esc_seen = True
             ep = self.esc
-            thr, rel, lag, persist = ep.esc_abs_threshold_rad_s, ep.esc_rel_threshold, self._omega_lag, \
-                ep.esc_persistence
+            thr, rel, persist = ep.esc_abs_threshold_rad_s, ep.esc_rel_threshold, ep.esc_persistence
+            lag = self._st[_gk.omega_lag_at(n):_gk.omega_lag_at(n) + n].tolist()
             hit = []
             for i in range(n):
                 pred = abs(lag[i])
@@ -460,183 +486,40 @@ class GlrPropellerLossDetector:
             if hit:
                 detected, source = frozenset(hit), "esc"
 
-        # residuals: measured minus the anchored prediction
-        model, wh = self._model, self._w_hat
-        if wh is None or not airborne or model is None:
-            self._w_hat = [gx, gy, gz]
-            self._b_w = [0.0, 0.0, 0.0]
-            self._valid = 0
-            self._armed_s = 0.0
-            if model is not None:
-                self._b_a = az - self._force_pred / self._mass if not airborne else 0.0
-            resid = _ZERO4
-        else:
-            bw, wd, wn = self._b_w, self._wdot_pred, self._wn
-            m0 = wh[0] + dt * (wd[0] + bw[0])
-            m1 = wh[1] + dt * (wd[1] + bw[1])
-            m2 = wh[2] + dt * (wd[2] + bw[2])
-            e0, e1, e2 = gx - m0, gy - m1, gz - m2
-            self._w_hat = [m0 + min(2.0 * wn[0] * dt, 1.0) * e0, m1 + min(2.0 * wn[1] * dt, 1.0) * e1,
-                           m2 + min(2.0 * wn[2] * dt, 1.0) * e2]
-            self._b_w = [bw[0] + wn[0] * wn[0] * dt * e0, bw[1] + wn[1] * wn[1] * dt * e1,
-                         bw[2] + wn[2] * wn[2] * dt * e2]
-            ea = az - self._force_pred / self._mass - self._b_a
-            self._b_a += min(self._wn_slow * dt, 1.0) * ea
-            resid = (e0, e1, e2, ea)
-            self._armed_s += dt
-            if self._hyps and not detected:
-                h, lam_max, gain = self._test(e0, e1, e2, ea, dt)
-                best = self._hyps[h]
-                p = self.params
-                if lam_max >= self.threshold and p.min_gain <= gain <= p.max_gain and self._armed_s >= p.rearm_s:
-                    flag = [bad_now[i] or count[i] > 0 for i in range(n)]
-                    other = any(flag[i] for i in range(n) if i not in best)
-                    mine = any(flag[i] for i in best)
-                    if self._esc_seen and other and not mine and self._hold_s < p.esc_hold_s:
-                        self._hold_s += dt  # the ESC disagrees: hold the decision one more window
-                    else:
-                        detected, source = best, "imu"
-
-        # prediction for the next sample: the commands' average (command_tau_s ≥ the motor lag), (3.4), (3.3)
-        a_c = min(dt / self._tau_cmd_s, 1.0)
-        a_m = min(dt / self._tau_motor_s, 1.0)
-        op = self._omega_pred = [o + a_c * (c - o) for o, c in zip(self._omega_pred, cmd, strict=True)]
-        self._omega_lag = [o + a_m * (c - o) for o, c in zip(self._omega_lag, cmd, strict=True)]
-        if model is not None:
-            self._predict(op, gx, gy, gz)
+        # the kernel: residual (measured minus the anchored prediction), the test, the next sample's prediction
+        st = self._st
+        st[self._cmd_at:self._cmd_end] = cmd
+        model = self._model
+        tested, h, lam_max, gain, cand, e0, e1, e2, ea = self._advance(
+            st, self._k, self._rt, self._ug, self._hidx, self._sums, self._wts, self._out, gx, gy, gz, az, dt,
+            airborne is True or bool(airborne), model is not None, bool(self._hyps) and not detected, self._singles, n, self._n_h,
+            self._window)
+        resid = (e0, e1, e2, ea)
+        if tested:
+            self.last_test = (h, lam_max, gain)
+            best = self._hyps[h]
+            if cand:
+                flag = [bad_now[i] or count[i] > 0 for i in range(n)]
+                other = any(flag[i] for i in range(n) if i not in best)
+                mine = any(flag[i] for i in best)
+                if self._esc_seen and other and not mine and self._hold_s < self.params.esc_hold_s:
+                    self._hold_s += dt  # the ESC disagrees: hold the decision one more window
+                else:
+                    detected, source = best, "imu"
         if detected:
             self._set_failed(self._failed | detected)
-            self._wdot_pred = (0.0, 0.0, 0.0)
-            self._w_hat = None  # re-anchor on the next sample (the model changed)
+            st[_gk.S_WD0] = st[_gk.S_WD1] = st[_gk.S_WD2] = 0.0
+            st[_gk.S_HAS_W] = 0.0  # re-anchor on the next sample (the model changed)
         return detected, source, best, lam_max, resid
-
-    def _predict(self, op: list[float], w0: float, w1: float, w2: float) -> None:
-        """The predicted propeller forces f̂ (3.4) on the air-relative speeds and the angular acceleration (3.3)
-        they give at the body rate w (as `Multicopter.angular_acceleration`, in floats)."""
-        f_hat = [0.0] * self._n
-        fsum = ssum = ss = mx = my = mz = 0.0
-        for j, kf, a0, a1, a2 in self._rotor_terms:
-            s = op[j] + w2  # air-relative ([P3] §2.1)
-            sa = s * abs(s)
-            f = kf * sa
-            if f > 0.0:  # else clipped to 0 N: no force, no speed (Multicopter.speed_from_force of 0)
-                f_hat[j] = f
-                fsum += f
-                ssum += s
-                ss += sa
-                mx += a0 * f
-                my += a1 * f
-                mz += a2 * f
-        mz -= self._kappa_tau * ss  # (3.5)
-        wn = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-        (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = self._drag
-        mx -= wn * (d00 * w0 + d01 * w1 + d02 * w2)  # (3.8)
-        my -= wn * (d10 * w0 + d11 * w1 + d12 * w2)
-        mz -= wn * (d20 * w0 + d21 * w1 + d22 * w2)
-        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = self._inertia
-        h0 = i00 * w0 + i01 * w1 + i02 * w2
-        h1 = i10 * w0 + i11 * w1 + i12 * w2
-        h2 = i20 * w0 + i21 * w1 + i22 * w2 + self._i_pzz * ssum
-        x0 = mx - (w1 * h2 - w2 * h1)  # − ω × (I_B ω + z_B I_Pzz Σ s_i)
-        x1 = my - (w2 * h0 - w0 * h2)
-        x2 = mz - (w0 * h1 - w1 * h0)
-        (v00, v01, v02), (v10, v11, v12), (v20, v21, v22) = self._inertia_inv
-        self._wdot_pred = (v00 * x0 + v01 * x1 + v02 * x2, v10 * x0 + v11 * x1 + v12 * x2,
-                           v20 * x0 + v21 * x1 + v22 * x2)
-        self._force_pred = fsum
-        self._f_hat = f_hat
-
-    def _window_stats(self, e0: float, e1: float, e2: float, ea: float, dt: float
-                      ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """Push one residual; returns 2Λ where S > 0 (S|S|/E: negative where S ≤ 0, never the maximum), S and E
-        per hypothesis (rows) and onset (columns, oldest first). A fixed number of numpy calls on (H, window)
-        arrays: the onset sums are running sums (a new sample adds age·p and q to every onset's), not recomputed
-        over the window."""
-        f, wa, m = self._f_hat, self._w_acc, self._mass
-        if self._singles:  # one rotor per hypothesis (the default)
-            pv: list[float] = []
-            qv: list[float] = []
-            av: list[float] = []
-            cv: list[float] = []
-            dt2, wq = dt * dt, wa * ea
-            for j, (u0, u1, u2), gjj in self._single_terms:
-                x = f[j]
-                c = -x / m
-                pv.append(x * (u0 * e0 + u1 * e1 + u2 * e2) * dt)  # Δt s_kᵀ W_g e per unit ramp
-                qv.append(c * wq)
-                av.append(dt2 * (x * x * gjj))
-                cv.append(c * c * wa)
-            pv += qv
-            pv += av
-            pv += cv
-            coef = np.array(pv)
-            c2min = min(cv)
-        else:
-            uw, g = self._uw, self._gram
-            pv, qv, av, cv = [], [], [], []
-            for mem in self._members:
-                pk = a2 = fsum = 0.0
-                for a in mem:
-                    u = uw[a]
-                    pk += f[a] * (u[0] * e0 + u[1] * e1 + u[2] * e2)  # s_kᵀ W_g e per unit ramp
-                    fsum += f[a]
-                    for b in mem:
-                        a2 += f[a] * f[b] * g[a][b]
-                c = -fsum / m
-                pv.append(pk * dt)
-                qv.append(c * wa * ea)
-                av.append(dt * dt * a2)
-                cv.append(c * c * wa)
-            coef = np.array(pv + qv + av + cv)
-            c2min = min(cv)
-        n_h = self._n_h
-        w = self._window
-        n = self._valid + 1 if self._valid < w else w
-        end = self._end
-        sums = self._sums
-        if end >= self._cap:  # compact: the window's onsets to the front, the rest zero (new onsets start at 0)
-            keep = n - 1
-            sums[:, :keep] = sums[:, end - keep:end]
-            sums[:, keep:] = 0.0
-            end = keep
-        win = sums[:, end - n + 1:end + 1]
-        if dt != self._sums_dt:  # the ramp rows hold Δt·R with this sample's Δt (S = Δt R + Q for every onset)
-            if n > 1:
-                win[:n_h, :-1] *= dt / self._sums_dt
-            self._sums_dt = dt
-        ecoef = coef[2 * n_h:].reshape(2, n_h).T
-        if n == w:  # the full window (in flight, but the first window_s after a (re)start)
-            tmp = self._tmp
-            np.multiply(coef[:2 * n_h, None], self._incr_w, out=tmp)
-            win += tmp
-            energy = np.dot(ecoef, self._energy_w)
-        else:
-            win += coef[:2 * n_h, None] * self._incr_w[:, w - n:]
-            energy = np.dot(ecoef, self._energy_w[:, w - n:])
-        self._end = end + 1
-        self._valid = n
-        s = win[:n_h] + win[n_h:]
-        if not c2min > 1e-200:  # else E ≥ c² w_a > 1e-200 at every onset
-            np.maximum(energy, 1e-300, out=energy)
-        lam2 = np.abs(s)
-        lam2 *= s
-        lam2 /= energy
-        return lam2, s, energy
-
-    def _test(self, e0: float, e1: float, e2: float, ea: float, dt: float) -> tuple[int, float, float]:
-        """(the best hypothesis' index, its largest Λ over the onsets, the fitted gain S/E there)."""
-        lam2, s, energy = self._window_stats(e0, e1, e2, ea, dt)
-        k = int(lam2.argmax())
-        h, j = divmod(k, lam2.shape[1])
-        top = float(lam2[h, j])
-        if not top > 0.0:  # no onset with S > 0: Λ = 0 everywhere, report the first (as an argmax over zeros)
-            return 0, 0.0, float(s[0, 0] / energy[0, 0])
-        return h, 0.5 * top, float(s[h, j] / energy[h, j])
 
     def statistics(self, resid: NDArray[np.float64], dt: float
                    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Push one residual (roll, pitch, yaw rate rad/s; z specific force m/s²) and return Λ, S and E per
         hypothesis (rows, ``hypotheses``) and onset (columns, oldest first; the last is the newest sample)."""
-        lam2, s, energy = self._window_stats(float(resid[0]), float(resid[1]), float(resid[2]), float(resid[3]),
-                                             float(dt))
-        return 0.5 * np.maximum(lam2, 0.0), s.copy(), energy
+        n_h = self._n_h
+        nv = _gk.K.window_only(self._st, self._k, self._ug, self._hidx, self._sums, self._wts, self._out,
+                               float(resid[0]), float(resid[1]), float(resid[2]), float(resid[3]), float(dt),
+                               self._singles, self._n, n_h, self._window)
+        out = self._out
+        return (0.5 * np.maximum(out[:n_h, :nv], 0.0), out[n_h:2 * n_h, :nv].copy(),
+                out[2 * n_h:3 * n_h, :nv].copy())

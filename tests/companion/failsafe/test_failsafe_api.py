@@ -22,9 +22,11 @@ def test_every_public_name_is_documented(name: str) -> None:
 
 
 def test_the_cores_import_only_numpy_scipy_the_stdlib_and_themselves() -> None:
-    allowed = {"numpy", "scipy", "companion"} | set(sys.stdlib_module_names)
+    # and numba in the GLR detector's compiled kernels only (imported there inside ensure_compiled, optional)
     offenders = []
     for path in sorted(PKG.glob("*.py")):
+        allowed = {"numpy", "scipy", "companion"} | set(sys.stdlib_module_names) \
+            | ({"numba"} if path.name == "_glr_kernels.py" else set())
         for node in ast.walk(ast.parse(path.read_text())):
             names = []
             if isinstance(node, ast.Import):

@@ -175,13 +175,15 @@ def spied_glr(cfg: Any, min_gain: float) -> tuple[Any, Any, dict[str, Any]]:
                  min_gain=float(min_gain))
     det = GlrPropellerLossDetector(cfg.airframe, gp, cfg.detector)
     seen: dict[str, Any] = {}
-    test = det._test  # noqa: SLF001 - the statistic and fitted gain of each step, read only
+    advance = det.advance
 
     def spy(*a: Any) -> Any:
-        seen["r"] = r = test(*a)
+        r = advance(*a)
+        if det.last_test is not None:  # the statistic and fitted gain of a step that ran the test, read only
+            seen["r"] = det.last_test
         return r
 
-    det._test = spy  # type: ignore[method-assign]  # noqa: SLF001
+    det.advance = spy  # type: ignore[method-assign]  # step() calls it
     return det, gp, seen
 
 
