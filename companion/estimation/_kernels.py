@@ -57,7 +57,7 @@ empty = np.empty
 #: Layout of the packed parameter vector.
 (_MASS, _KPERP, _KPAR, _G, _DT0, _QDT2, _GV0, _GV1, _GV2, _AP0, _AP1, _AP2, _GP0, _GP1, _GP2, _MODE_B,
  _GYRO_RHO, _BIAS_RW, _MIN_VAR, _MAX_VAR, _RESET_COV, _UWB_VAR, _GATE, _MIN_DIST, _AV0, _AV1, _AV2,
- _NPACK) = range(28)
+ _MAX_RANGE, _NPACK) = range(29)
 
 _packed_cache: dict[int, tuple[EkfParams, np.ndarray]] = {}
 
@@ -82,6 +82,7 @@ def packed(params: EkfParams) -> np.ndarray:
     pp[_RESET_COV] = 1.0 if (params.mode is Mode.B and params.measurement_reset_cov) else 0.0
     pp[_UWB_VAR], pp[_GATE], pp[_MIN_DIST] = params.uwb_var_m2, params.uwb_gate_nis, params.range_min_distance_m
     pp[_AV0:_AV2 + 1] = params.accel_var_m2_s4
+    pp[_MAX_RANGE] = params.max_range_m
     if len(_packed_cache) > 64:                           # params objects are few; never grow without bound
         _packed_cache.clear()
     _packed_cache[id(params)] = (params, pp)
@@ -504,11 +505,180 @@ def range_update(x, P, q, x_new, P_new, q_new, range_m, ax, ay, az, delay_s, r, 
     return RANGE_OK, nu, s
 
 
+# ------------------------------------------------------------------------------------ a block of flight ticks
+#: Layout of the supervision vector of `flight_block` (`Ekf._block_sup`).
+(_S_MAX_DT, _S_MAX_POS, _S_MAX_VEL, _S_COV_BOUND, _S_PV, _S_VV, _S_AV, _S_LANDED_RATIO, _S_LANDED_HOLD_US,
+ _S_REJECT_US, _S_OVERRIDE_FLIGHT, _NSUP) = range(12)
+#: Layout of the integer timer vector of `flight_block` (in and out): the landed-thrust timer, the first gated
+#: range of the innovation-fail timer and the last applied range's stamp, each with a "set" flag.
+(_T_BELOW_SET, _T_BELOW_US, _T_REJ_SET, _T_REJ_US, _T_LAST_SET, _T_LAST_US, _NTIMERS) = range(7)
+#: Per-range outcome codes of `flight_block` beyond the `RANGE_*` ones.
+RANGE_OUT_OF_RANGE, RANGE_OUT_OF_ORDER = 5, 6
+
+
+def _free_set(c, cur):
+    """A buffer set of the three that is neither the committed one nor the current one."""
+    if c == cur:
+        return (c + 1) % 3
+    return 3 - c - cur
+
+
+def flight_block(x, P, q, x_out, P_out, q_out, ts, gyro, accel, thrust, speed, i0, t_prev, rng_t, rng_a, rng_r,
+                 rng_var, anchors, bias0, rng_status, rng_nu, rng_s, rng_tick, timers, sup, pp):
+    """`Ekf.push_imu` of the flight phase (no accelerometer gating) for samples i0, i0 + 1, … of a block, in one
+    call: per sample the phase's landed-thrust test, the sub-stepped prediction, the accelerometer update (6.18),
+    the ranges due (rng_* in the filter's queue order, applied at the first sample at or after their stamp),
+    the state bounds and the innovation-fail timer — the same kernels in the same order as the per-sample path,
+    so the result is bit-identical.
+
+    It stops *before* the first sample that needs the Python path (a rejected sample, a phase change, an IMU gap,
+    a non-finite step, a fault, the innovation-fail timer): that sample is not committed (the caller runs it
+    through `push_imu`, which takes the same steps and then resets or rejects). The committed state goes to
+    x_out, P_out, q_out, the timers back into `timers`, each consumed range's outcome into rng_status/nu/s/tick.
+
+    Returns (k, n_ranges, n0, n1, n2, s0, s1, s2): the first sample not processed (len(ts) when all were), the
+    ranges consumed, and the last committed sample's sequential accelerometer innovations and variances."""
+    n = P.shape[0]
+    X = np.empty((3, n))
+    PP = np.empty((3, n, n))
+    Q = np.empty((3, 4))
+    for i in range(n):
+        X[0, i] = x[i]
+        for j in range(n):
+            PP[0, i, j] = P[i, j]
+    for i in range(4):
+        Q[0, i] = q[i]
+    c = 0                                                   # the committed buffer set
+    below_set, below_us = timers[_T_BELOW_SET] != 0, timers[_T_BELOW_US]
+    rej_set, rej_us = timers[_T_REJ_SET] != 0, timers[_T_REJ_US]
+    last_set, last_us = timers[_T_LAST_SET] != 0, timers[_T_LAST_US]
+    n_rng = rng_t.shape[0]
+    jr = 0                                                  # ranges consumed (committed)
+    nan = math.nan
+    ln0 = ln1 = ln2 = ls0 = ls1 = ls2 = nan
+    mass_g = pp[_MASS] * pp[_G]
+    max_dt = sup[_S_MAX_DT]
+    k = i0
+    m = ts.shape[0]
+    while k < m:
+        t = ts[k]
+        g0, g1, g2 = gyro[k, 0], gyro[k, 1], gyro[k, 2]
+        z0, z1, z2 = accel[k, 0], accel[k, 1], accel[k, 2]
+        if t <= t_prev or not math.isfinite(g0 + g1 + g2 + z0 + z1 + z2):
+            break
+        nb_set, nb_us = below_set, below_us                 # `Ekf._update_phase`, in flight
+        if sup[_S_OVERRIDE_FLIGHT] == 0.0:
+            if thrust[k] / mass_g < sup[_S_LANDED_RATIO]:
+                if not nb_set:
+                    nb_set, nb_us = True, t
+                if t - nb_us >= sup[_S_LANDED_HOLD_US]:
+                    break                                   # touchdown: the Python path
+            else:
+                nb_set = False
+        dt = (t - t_prev) * 1e-6
+        if dt > 1.0:
+            break
+        n_sub = 1 if dt <= max_dt else int(math.ceil(dt / max_dt))
+        cur = c
+        bad = False
+        for _ in range(n_sub):
+            o = _free_set(c, cur)
+            if predict(X[cur], PP[cur], Q[cur], X[o], PP[o], Q[o], g0, g1, g2, thrust[k], speed[k], dt / n_sub,
+                       False, pp) != 0:
+                bad = True
+                break
+            cur = o
+        if bad:
+            break
+        o = _free_set(c, cur)
+        st, s0, s1, s2, n0, n1, n2 = accel_update(X[cur], PP[cur], Q[cur], X[o], PP[o], Q[o], z0, z1, z2,
+                                                  thrust[k], speed[k], dt, pp)
+        if st != 0:
+            break
+        cur = o
+        j = jr                                              # `Ekf._apply_ranges`
+        r_set, r_us, l_set, l_us = rej_set, rej_us, last_set, last_us
+        while j < n_rng and rng_t[j] <= t:
+            t_r = rng_t[j]
+            rng_tick[j] = k
+            if l_set and t_r < l_us:
+                rng_status[j] = RANGE_OUT_OF_ORDER
+                rng_nu[j] = nan
+                rng_s[j] = nan
+                j += 1
+                continue
+            l_set, l_us = True, t_r
+            r_m = rng_r[j]
+            a = rng_a[j]
+            if not math.isfinite(r_m):
+                status, nu, s = RANGE_NON_FINITE, nan, nan
+            elif r_m < 0.0 or r_m > pp[_MAX_RANGE]:
+                status, nu, s = RANGE_OUT_OF_RANGE, nan, nan
+            else:
+                o = _free_set(c, cur)
+                status, nu, s = range_update(X[cur], PP[cur], Q[cur], X[o], PP[o], Q[o], r_m, anchors[a, 0],
+                                             anchors[a, 1], anchors[a, 2], (t - t_r) * 1e-6, rng_var[j],
+                                             bias0 + a if bias0 >= 0 else -1, pp)
+                if status == RANGE_OK:
+                    cur = o
+            rng_status[j] = status
+            rng_nu[j] = nu
+            rng_s[j] = s
+            if status == RANGE_OK:                          # `HealthMonitor.record_range`'s timer
+                r_set = False
+            elif status == RANGE_GATE and not r_set:
+                r_set, r_us = True, t
+            j += 1
+        # `supervisor.check_state`, then the innovation-fail timer (`Ekf._supervise`)
+        xs, Ps, qs = X[cur], PP[cur], Q[cur]
+        acc = 0.0
+        for i in range(n):
+            acc += xs[i]
+        dsum = 0.0
+        for i in range(n):
+            dsum += Ps[i, i]
+        if not (math.isfinite(acc) and math.isfinite(dsum) and math.isfinite(qs[0] + qs[1] + qs[2] + qs[3])):
+            break                                           # (a sum that overflows: the Python path decides)
+        lim = sup[_S_MAX_POS]
+        if xs[0] > lim or xs[0] < -lim or xs[1] > lim or xs[1] < -lim or xs[2] > lim or xs[2] < -lim:
+            break
+        lim = sup[_S_MAX_VEL]
+        if xs[3] > lim or xs[3] < -lim or xs[4] > lim or xs[4] < -lim or xs[5] > lim or xs[5] < -lim:
+            break
+        if sup[_S_COV_BOUND] != 0.0:
+            if max(Ps[0, 0], Ps[1, 1], Ps[2, 2]) > sup[_S_PV] or max(Ps[3, 3], Ps[4, 4], Ps[5, 5]) > sup[_S_VV] \
+                    or max(Ps[6, 6], Ps[7, 7], Ps[8, 8]) > sup[_S_AV]:
+                break
+        if r_set and t - r_us > sup[_S_REJECT_US]:
+            break
+        # commit the sample
+        c = cur
+        t_prev = t
+        below_set, below_us = nb_set, nb_us
+        rej_set, rej_us, last_set, last_us = r_set, r_us, l_set, l_us
+        jr = j
+        ln0, ln1, ln2, ls0, ls1, ls2 = n0, n1, n2, s0, s1, s2
+        k += 1
+    for i in range(n):
+        x_out[i] = X[c, i]
+        for j in range(n):
+            P_out[i, j] = PP[c, i, j]
+    for i in range(4):
+        q_out[i] = Q[c, i]
+    timers[_T_BELOW_SET] = 1 if below_set else 0
+    timers[_T_BELOW_US] = below_us
+    timers[_T_REJ_SET] = 1 if rej_set else 0
+    timers[_T_REJ_US] = rej_us
+    timers[_T_LAST_SET] = 1 if last_set else 0
+    timers[_T_LAST_US] = last_us
+    return k, jr, ln0, ln1, ln2, ls0, ls1, ls2
+
+
 # ------------------------------------------------------------------------------------------ compilation
 #: The kernels, in the order they are compiled (callees first).
 _KERNELS = ("poly_s", "exps_half_neg", "finalize_check", "finalize_inplace", "reset_inplace", "predict",
             "scalar_update", "sequential_update3", "update3_reset", "accel_update", "range_prediction",
-            "range_update")
+            "range_update", "_free_set", "flight_block")
 _PY = {name: globals()[name] for name in _KERNELS}
 
 #: "numba <version>" once compiled, "python (<why>)" when the kernels run interpreted, None before the first call.
@@ -570,6 +740,14 @@ def _warm_up() -> None:
         K.finalize_check(P, 1e-12, 1.0, True)
         K.finalize_inplace(Po, 1e-12, 1.0, True)
         K.range_prediction(x, q, 1.0, 1.0, 1.0, 0.0)
+        m = 2
+        sup = np.zeros(_NSUP)
+        sup[_S_MAX_DT] = sup[_S_MAX_POS] = sup[_S_MAX_VEL] = sup[_S_REJECT_US] = 1.0
+        i64 = np.int64
+        K.flight_block(x, P, q, xo, Po, qo, np.arange(1, m + 1, dtype=i64), np.zeros((m, 3)), np.zeros((m, 3)),
+                       np.ones(m), np.ones(m), 0, 0, np.zeros(1, dtype=i64), np.zeros(1, dtype=i64), np.ones(1),
+                       np.ones(1), np.ones((1, 3)), 9 if n > 9 else -1, np.zeros(1, dtype=i64), np.zeros(1),
+                       np.zeros(1), np.zeros(1, dtype=i64), np.zeros(_NTIMERS, dtype=i64), sup, pp)
 
 
 def ensure_compiled() -> str:

@@ -41,12 +41,14 @@ from __future__ import annotations
 import heapq
 import math
 from collections import deque
+from collections.abc import Sequence
 from enum import StrEnum
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from . import _kernels as _k
 from . import ekf as ekf_core
 from . import mm_accel, mm_uwb
 from ._kernels import ensure_compiled
@@ -56,11 +58,22 @@ from .ekf import NumericalError
 from .filter_core import FilterCore
 from .init import attitude_from_accel, initial_state, multilaterate
 from .params import EstimatorConfig
-from .state import EkfState, FloatArray, ImuSample, Innovation, Reason, RotorInput, rotor_input
+from .state import (
+    EkfState,
+    FloatArray,
+    ImuSample,
+    Innovation,
+    Reason,
+    RotorInput,
+    accepted,
+    innovation_test_ratio,
+    rejected,
+    rotor_input,
+)
 from .supervisor import Confidence, ConsistencyMonitor, Fault, HealthMonitor, HealthSummary, check_state
 from .ukfa import UKFA_CORE
 
-__all__ = ["Ekf", "Phase", "Estimate", "FilterCore", "EKF_CORE", "make_estimate"]
+__all__ = ["Ekf", "Phase", "Estimate", "BlockResult", "FilterCore", "EKF_CORE", "make_estimate"]
 
 
 class Phase(StrEnum):
@@ -116,6 +129,21 @@ def make_estimate(t_us: int, pos_W_m: ArrayLike, vel_B_m_s: ArrayLike, q_WB: Arr
     return Estimate(int(t_us), pos, R @ rho, rho, q, Pm, phase, Pm[0:3, 0:3].copy(), R @ Pm[3:6, 3:6] @ R.T,
                     Pm[6:9, 6:9].copy())
 
+
+class BlockResult(NamedTuple):
+    """What `Ekf.push_imu_block` rejected: IMU samples (counted by reason in the health monitor) and ESC pushes."""
+
+    imu_rejected: int
+    esc_rejected: int
+
+
+#: `_kernels.flight_block`'s range codes other than OK and GATE, as rejection reasons (`mm_uwb.update_range`)
+_BLOCK_RANGE_REASON = {_k.RANGE_NON_FINITE: Reason.NON_FINITE, _k.RANGE_DEGENERATE: Reason.DEGENERATE,
+                       _k.RANGE_NUMERIC: Reason.NUMERIC, _k.RANGE_OUT_OF_RANGE: Reason.OUT_OF_RANGE}
+
+
+_NO_INT = np.empty(0, dtype=np.int64)
+_NO_FLOAT = np.empty(0)
 
 EKF_CORE = FilterCore("ekf", ekf_core.predict, mm_accel.update_accel, mm_accel.update_zero_velocity,
                       mm_uwb.update_range)
@@ -195,6 +223,12 @@ class Ekf:
         #: (t_us of the range, anchor, range_m, accepted, nu, S, reason) of every range applied, if enabled
         self.range_record: list[tuple[int, int, float, bool, float, float, str]] | None = \
             [] if record_ranges else None
+        #: (state, t_us, phase, Estimate) of the last `estimate()`
+        self._est_cache: tuple[EkfState, int, Phase, Estimate] | None = None
+        self._anchor_array = np.array(self.anchors, dtype=np.float64).reshape(-1, 3)  # writable: one kernel type
+        self._timers = np.zeros(_k._NTIMERS, dtype=np.int64)
+        self._sup_key: tuple[EstimatorConfig, bool | None] | None = None
+        self._sup_vec = np.zeros(_k._NSUP)
 
     # ------------------------------------------------------------------------------------------------
     # inputs
@@ -310,15 +344,185 @@ class Ekf:
         self._supervise(t_us)
         return True
 
+    def push_imu_block(self, t_us: ArrayLike, gyro_rad_s: ArrayLike, accel_m_s2: ArrayLike,
+                       esc: Sequence[tuple[int, int, ArrayLike]] = ()) -> BlockResult:
+        """A block of IMU samples in one call, with the same result as `push_imu` per sample (bit-identical).
+
+        ``t_us`` (N,), ``gyro_rad_s`` and ``accel_m_s2`` (N, 3): the samples in arrival order. ``esc``: ESC
+        speeds ``(k, t_us, omega_rad_s)`` to `push_esc` just before sample k (k ascending). Ranges are the
+        ones pushed so far (`push_range`), each applied at the first sample at or after its stamp, as per
+        sample. The flight phase of the EKF (no accelerometer gating) runs as one compiled kernel call per run
+        of samples (`_kernels.flight_block`: predict, accelerometer, ranges due, supervision); whatever needs
+        the Python path (initialisation, the ground phase, a phase change, a rejected sample, a fault and its
+        reset, the UKFA) takes `push_imu` for that sample and the kernel resumes after it.
+
+        Returns the counts of rejected IMU samples and rejected ESC pushes (`BlockResult`)."""
+        t_a = np.asarray(t_us, dtype=np.int64).reshape(-1)
+        g_a = np.ascontiguousarray(gyro_rad_s, dtype=np.float64)
+        a_a = np.ascontiguousarray(accel_m_s2, dtype=np.float64)
+        m = t_a.shape[0]
+        if g_a.shape != (m, 3) or a_a.shape != (m, 3):
+            raise ValueError(f"push_imu_block: expected t_us (N,), gyro and accel (N, 3); got {t_a.shape}, "
+                             f"{g_a.shape}, {a_a.shape}")
+        # the rotor input in force at each sample (push_esc only sets the rotor input: all pushed first)
+        esc_bad = 0
+        rot: list[RotorInput] = []
+        ev = iter(esc)
+        nxt = next(ev, None)
+        for k in range(m):
+            while nxt is not None and nxt[0] <= k:
+                if not self.push_esc(nxt[1], nxt[2]):
+                    esc_bad += 1
+                nxt = next(ev, None)
+            rot.append(self._rotors)
+        while nxt is not None:                            # events past the block: pushed after it
+            if not self.push_esc(nxt[1], nxt[2]):
+                esc_bad += 1
+            nxt = next(ev, None)
+        final_rotors = self._rotors
+        imu_bad = 0
+        fast = self.core is EKF_CORE and not self.params.accel_gating
+        thrust = speed = None
+        k = 0
+        while k < m:
+            if fast and self.state is not None and self.phase is Phase.FLIGHT \
+                    and self._flight_phase_guess is Phase.FLIGHT and self._landed_override is not True:
+                if thrust is None:
+                    thrust = np.array([r.thrust_N for r in rot])
+                    speed = np.array([r.speed_sum_rad_s for r in rot])
+                k = self._flight_block(k, t_a, g_a, a_a, thrust, speed)
+                if k >= m:
+                    break
+            self._rotors = rot[k]
+            if not self.push_imu(int(t_a[k]), g_a[k], a_a[k]):
+                imu_bad += 1
+            k += 1
+        self._rotors = final_rotors
+        return BlockResult(imu_bad, esc_bad)
+
+    def _flight_block(self, k0: int, t_a: np.ndarray, g_a: np.ndarray, a_a: np.ndarray, thrust: np.ndarray,
+                      speed: np.ndarray) -> int:
+        """Samples k0, k0 + 1, … of a block through `_kernels.flight_block`; the first sample not processed."""
+        st = self.state
+        assert st is not None and self.t_us is not None
+        q = self._queue
+        t_hi = int(t_a[k0:].max())
+        popped = []
+        while q and q[0][0] <= t_hi:
+            popped.append(heapq.heappop(q))
+        n_r = len(popped)
+        if n_r:
+            rng_t = np.array([p[0] for p in popped], dtype=np.int64)
+            rng_a = np.array([p[2] for p in popped], dtype=np.int64)
+            rng_r = np.array([p[3] for p in popped], dtype=np.float64)
+            rng_var = np.array([p[4] for p in popped], dtype=np.float64)
+            status, tick = np.empty(n_r, dtype=np.int64), np.empty(n_r, dtype=np.int64)
+            nu_a, s_a = np.empty(n_r), np.empty(n_r)
+        else:                                             # no range due: the same empty arrays every time
+            rng_t = rng_a = status = tick = _NO_INT
+            rng_r = rng_var = nu_a = s_a = _NO_FLOAT
+        mon = self.monitor
+        timers = self._timers
+        below, rej, last = self._below_since_us, mon.first_reject_us, self._last_range_t_us
+        timers[0], timers[1] = (0, 0) if below is None else (1, below)
+        timers[2], timers[3] = (0, 0) if rej is None else (1, rej)
+        timers[4], timers[5] = (0, 0) if last is None else (1, last)
+        n = st.P.shape[0]
+        x_o, P_o, q_o = _k.empty(n), _k.empty((n, n)), _k.empty(4)
+        k, n_used, n0, n1, n2, s0, s1, s2 = _k.K.flight_block(
+            st.x, st.P, st.q_ref, x_o, P_o, q_o, t_a, g_a, a_a, thrust, speed, k0, self.t_us, rng_t, rng_a, rng_r,
+            rng_var, self._anchor_array, BIAS0 if self._bias else -1, status, nu_a, s_a, tick, timers,
+            self._supervision_vector(), _k.packed(self.params))
+        for p in popped[n_used:]:                         # not due yet (or after the stop): back in the queue
+            heapq.heappush(q, p)
+        done = k - k0
+        if done == 0:
+            return k
+        self.state = EkfState(x_o, P_o, q_o)
+        self.t_us = int(t_a[k - 1])
+        self._below_since_us = int(timers[1]) if timers[0] else None
+        self._unhealthy_since_us = None
+        acc = mon.accepted
+        acc["imu"] += done
+        acc["accel"] += done
+        gate = self.params.accel_gate_nis
+        mon.accel_ratio = (n0 * n0 / (s0 * gate), n1 * n1 / (s1 * gate), n2 * n2 / (s2 * gate))
+        if n_used:
+            self._record_block_ranges(popped, n_used, status, nu_a, s_a, tick, t_a)
+        return k
+
+    def _record_block_ranges(self, popped: list, n_used: int, status: np.ndarray, nu_a: np.ndarray,
+                             s_a: np.ndarray, tick: np.ndarray, t_a: np.ndarray) -> None:
+        """The bookkeeping of `_apply_ranges` for the ranges the kernel consumed, in the same order."""
+        mon = self.monitor
+        cons = self.consistency_monitor
+        rec = self.range_record
+        gate = self.params.uwb_gate_nis
+        st_l, nu_l, s_l, tk_l = status.tolist(), nu_a.tolist(), s_a.tolist(), tick.tolist()
+        t_l = t_a.tolist()
+        inn = None
+        for j in range(n_used):
+            t_r, _, anchor, r, var = popped[j]
+            code = st_l[j]
+            if code == _k.RANGE_OUT_OF_ORDER:
+                mon.reject("uwb", Reason.OUT_OF_ORDER, anchor)
+                continue
+            self._last_range_t_us = t_r
+            self._recent[anchor].append((t_r, r, var))
+            nu, s = nu_l[j], s_l[j]
+            if code == _k.RANGE_OK:
+                inn = accepted(nu, s, innovation_test_ratio(nu, s, gate))
+            elif code == _k.RANGE_GATE:
+                inn = Innovation(nu, s, innovation_test_ratio(nu, s, gate), False, Reason.GATE)
+            else:
+                inn = rejected(_BLOCK_RANGE_REASON[code], nu, s)
+            mon.record_range(t_l[tk_l[j]], anchor, inn)
+            cons.record(inn.nu, inn.S, inn.accepted)
+            if rec is not None:
+                rec.append((t_r, anchor, r, inn.accepted, inn.nu, inn.S, inn.reason.value))
+        if inn is not None:
+            self.last_innovations["uwb"] = inn
+
+    def _supervision_vector(self) -> np.ndarray:
+        """The supervision and phase limits `_kernels.flight_block` reads (built once per configuration)."""
+        key = (self.config, self._landed_override)
+        if self._sup_key is not None and self._sup_key[0] is key[0] and self._sup_key[1] == key[1]:
+            return self._sup_vec
+        sup, ph = self.config.supervisor, self.config.phase
+        v = np.zeros(_k._NSUP)
+        v[_k._S_MAX_DT] = sup.max_dt_s
+        v[_k._S_MAX_POS] = sup.max_position_m
+        v[_k._S_MAX_VEL] = sup.max_velocity_m_s
+        v[_k._S_COV_BOUND] = 1.0 if sup.reset_on_cov_bound else 0.0
+        v[_k._S_PV], v[_k._S_VV], v[_k._S_AV] = sup.max_pos_std_m ** 2, sup.max_vel_std_m_s ** 2, \
+            sup.max_att_std_rad ** 2
+        v[_k._S_LANDED_RATIO] = ph.landed_thrust_ratio
+        v[_k._S_LANDED_HOLD_US] = ph.landed_hold_s * 1e6
+        v[_k._S_REJECT_US] = sup.reject_timeout_s * 1e6
+        v[_k._S_OVERRIDE_FLIGHT] = 1.0 if self._landed_override is False else 0.0
+        self._sup_key, self._sup_vec = key, v
+        return v
+
     # ------------------------------------------------------------------------------------------------
     # outputs
     # ------------------------------------------------------------------------------------------------
     def estimate(self) -> Estimate | None:
-        """The current estimate, or None before initialisation."""
-        if self.state is None or self.t_us is None:
-            return None
+        """The current estimate, or None before initialisation.
+
+        Built when read and cached until the filter moves on (a new state, time or phase): the runtime reads it
+        at 50–500 Hz, the filter ticks at 1 kHz. Its arrays are read-only (every reader gets the same object)."""
         st = self.state
-        return make_estimate(self.t_us, st.x[0:3], st.x[3:6], st.q_ref, st.P[0:9, 0:9], self.phase)
+        if st is None or self.t_us is None:
+            return None
+        c = self._est_cache
+        if c is not None and c[0] is st and c[1] == self.t_us and c[2] is self.phase:
+            return c[3]
+        e = make_estimate(self.t_us, st.x[0:3], st.x[3:6], st.q_ref, st.P[0:9, 0:9], self.phase)
+        for a in (e.pos_W_m, e.vel_W_m_s, e.vel_B_m_s, e.q_WB, e.P, e.pos_cov_W_m2, e.vel_cov_W_m2_s2,
+                  e.att_cov_rad2):
+            a.flags.writeable = False
+        self._est_cache = (st, self.t_us, self.phase, e)
+        return e
 
     def anchor_biases(self) -> tuple[FloatArray, FloatArray] | None:
         """(b̂, σ_b) per anchor, m — the estimated range biases and their standard deviations; None when the

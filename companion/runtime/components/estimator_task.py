@@ -5,8 +5,9 @@ Every IMU sample (HIGHRES_IMU, 1 kHz requested) is one filter tick: first every 
 Mueller, PhD thesis, ETH Zurich 2018, [P6] Sec. 6.2.2; invalid-flagged ranges and unknown anchor ids are
 counted and dropped), then the latest ESC speeds, then ``push_imu`` (predict + accelerometer update). The task
 takes what the IMU queue holds as one block (at most `BLOCK` samples, then it yields) and hands it to
-`process_block`: a filter that consumes blocks (an IMU block, a range batch) can replace the per-sample loop
-there without changing the task. Lateness = how far the filter is behind the newest sample received, per
+`process_block`, which gives an estimator with ``push_imu_block`` the whole block in one call (the same
+ticks, bit-identical: the Python EKF runs a block's flight ticks in one compiled kernel call) and drives any
+other one sample by sample. Lateness = how far the filter is behind the newest sample received, per
 block; the deadline is one block period (`DEADLINE_US`).
 """
 
@@ -15,7 +16,10 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Callable, Sequence
+from itertools import chain
 from typing import Any
+
+import numpy as np
 
 from companion.estimation.estimator import Estimate, Phase
 from companion.estimation.state import innovation_test_ratio
@@ -149,8 +153,9 @@ class EstimatorTask:
         the block period `DEADLINE_US`: every sample of a block later than that counts as missed."""
         perf = time.perf_counter_ns
         t0 = perf()
-        for s in block:
-            self._tick(s)
+        if not self._block_tick(block):
+            for s in block:
+                self._tick(s)
         now = self._last_imu_loop_us = loop_now_us()  # the loop time the block's samples were processed at
         vt = self._link.vehicle_time_us()
         late = max(0, vt - block[-1].t_us) if vt is not None else 0
@@ -159,6 +164,85 @@ class EstimatorTask:
             meter.miss(n)
         meter.record_block(n, late, perf() - t0, now)
         self.lateness_us = late
+
+    def _block_tick(self, block: Sequence[ImuSample]) -> bool:
+        """The block in one `push_imu_block` call, with the same inputs in the same order as `_tick` per sample
+        (False, nothing done: the estimator has no block path, or the block's stamps do not increase, or its
+        first sample is a vehicle reboot — then `_tick` takes each sample).
+
+        Per sample, as `_tick`: the queue-drop and gap counts, the ranges received so far (all before the first
+        sample: nothing arrives while the block runs), the ESC speeds due at it (with the previous sample's yaw
+        rate); then the filter over the whole block; then the range telemetry and the IMU observer (the
+        failsafe) per sample, which read nothing the filter changed."""
+        est = self._est
+        push_block = getattr(est, "push_imu_block", None)
+        if push_block is None:
+            return False
+        t_prev = est.t_us
+        if t_prev is not None and block[0].t_us < t_prev - 1_000_000:
+            return False                                  # a reboot: `_tick` restarts the estimator
+        t_l = [s.t_us for s in block]
+        for a, b in zip(t_l, t_l[1:], strict=False):
+            if b <= a:
+                return False
+        m = len(block)
+        try:
+            gyro = np.fromiter(chain.from_iterable(s.gyro_flu_rad_s for s in block), float, 3 * m).reshape(m, 3)
+            accel = np.fromiter(chain.from_iterable(s.accel_flu_m_s2 for s in block), float, 3 * m).reshape(m, 3)
+        except (TypeError, ValueError):                    # a malformed sample: `_tick` rejects it, counted
+            return False
+        link = self._link
+        log = self._log
+        gap = self._gap_us
+        last = self._last_imu
+        last_index = self._last_index
+        for u in link.uwb.drain():
+            self._push_range(u)
+        esc_events: list[tuple[int, int, list[float]]] = []
+        esc_at: list[Any] = [None] * len(block)
+        pending = self._pending_esc
+        for k, s in enumerate(block):
+            if last_index is not None and s.index > last_index + 1:
+                log.count("imu_dropped_in_queue", s.index - last_index - 1)
+            last_index = s.index
+            if last is not None and s.t_us - last.t_us > gap:
+                log.count("imu_gaps")
+            e = pending or link.esc.get_nowait()
+            if e is not None:
+                if e.t_us <= s.t_us:
+                    self._last_imu = last
+                    esc_events.append((k, e.t_us, list(self._rotor_speeds(e))))
+                    esc_at[k] = e
+                    pending = None
+                else:
+                    pending = e
+            last = s
+        self._last_index = last_index
+        self._pending_esc = pending
+        res = push_block(t_l, gyro, accel, esc_events)
+        if res.esc_rejected:
+            log.count("esc_rejected", res.esc_rejected)
+        if res.imu_rejected:
+            log.count("imu_rejected", res.imu_rejected)
+        self._publish_ranges()
+        on_imu = self._on_imu
+        for s, e in zip(block, esc_at, strict=True):
+            self._last_imu = s
+            on_imu(s, e)  # the failsafe's propeller-loss detector runs at the IMU rate
+        return True
+
+    def _publish_ranges(self) -> None:
+        """The ranges the estimator applied since the last call, as range telemetry (then forgotten)."""
+        rr = self._est.range_record
+        if rr:
+            tel = self._telemetry.publisher
+            if tel is not None:
+                gate = self._gate_nis
+                for (t_r, anchor, r, ok, nu, S, reason) in rr:
+                    tr = innovation_test_ratio(nu, S, gate)
+                    tel.publish_range(RangeRecord(t_r, anchor, r, nu, S, tr, ok,
+                                                  enum_from_name(RangeReason, reason, RangeReason.OTHER)))
+            rr.clear()
 
     def _tick(self, s: ImuSample) -> None:
         est = self._est
@@ -185,16 +269,7 @@ class EstimatorTask:
                 self._pending_esc = e
         if not est.push_imu(s.t_us, s.gyro_flu_rad_s, s.accel_flu_m_s2):
             self._log.count("imu_rejected")
-        rr = est.range_record
-        if rr:
-            tel = self._telemetry.publisher
-            if tel is not None:
-                gate = self._gate_nis
-                for (t_r, anchor, r, ok, nu, S, reason) in rr:
-                    tr = innovation_test_ratio(nu, S, gate)
-                    tel.publish_range(RangeRecord(t_r, anchor, r, nu, S, tr, ok,
-                                                  enum_from_name(RangeReason, reason, RangeReason.OTHER)))
-            rr.clear()
+        self._publish_ranges()
         self._last_imu = s
         self._on_imu(s, esc_pushed)  # the failsafe's propeller-loss detector runs at the IMU rate
 
@@ -218,6 +293,12 @@ class EstimatorTask:
         normal flight (r ≈ 0), but spinning at 20 rad/s after a propeller loss the body-relative speeds
         overstate the thrust by 4 % (measured: +0.3 m height bias of the estimate and a 0.7 m sag of the
         relaxed hover)."""
+        if not self._est.push_esc(e.t_us, self._rotor_speeds(e)):
+            self._log.count("esc_rejected")
+
+    def _rotor_speeds(self, e: Any) -> list[float]:
+        """The rotor speeds the estimator gets for the ESC sample ``e`` (`_push_esc`), with the yaw rate of the
+        last IMU sample; the task's rotor-speed list, updated in place (the estimator copies it)."""
         n = len(self._rotor_w)
         spin = self._rotor_spin
         last = self._last_imu
@@ -226,8 +307,7 @@ class EstimatorTask:
             i = e.first_index + k
             if i < n:
                 self._rotor_w[i] = abs(w) if spin is None or w == 0.0 else abs(abs(w) + spin[i] * r)
-        if not self._est.push_esc(e.t_us, self._rotor_w):
-            self._log.count("esc_rejected")
+        return self._rotor_w
 
     def _restart(self, why: str) -> None:
         self._est = self._factory(self._cfg)
