@@ -381,8 +381,6 @@ def _warm_up() -> None:
     K.imu_apply(out, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ipar, bias, noise6, 0)
     K.walk_bias(bias, ipar, noise6, 0)
     K.esc_apply(y[13:], out[:n], 0.0, 1.0, noise_n, 0, 0)
-    K.vehicle_step(y, acc, cmd, par, rotors, work, 1e-3, F_PHYSICS | F_IMU | F_ESC, ipar, bias, noise6, 0, noise6,
-                   0, noise_n, 0, esc_par, out)
     arena, lay, _ = pack([y, acc, out, cmd, par, rotors, work, ipar, bias, esc_par, noise6, noise6, noise_n], n)
     K.vehicle_step_packed(arena, lay, F_PHYSICS | F_IMU | F_ESC, 0, 0, 0)
 
