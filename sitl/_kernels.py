@@ -27,6 +27,7 @@ import math
 
 import numpy as np
 
+from sitl.constants import SPEED_OF_LIGHT_M_S
 from uwbproto.rotation import quat_mul_rotvec, quat_to_matrix9
 
 _log = logging.getLogger(__name__)
@@ -309,6 +310,72 @@ def vehicle_step(y, acc, cmd, par, rotors, work, h, flags, ipar, bias, imu_noise
     return 0
 
 
+# ---------------------------------------------------------------------------------------- UWB ranging
+#: DW1000 timestamp resolution (1/(128·499.2 MHz) ≈ 15.65 ps), the 40-bit wrap, ticks per µs (``sitl/sensors/uwb.py``)
+DW_TICK_S = 1.0 / (128 * 499.2e6)
+WRAP = 1 << 40
+TICKS_PER_US = 1e-6 / DW_TICK_S
+#: the radio clocks' rows: integer (phase ticks, time µs) and float (fractional ticks, rate offset ε, σ_rw)
+(C_PHASE, C_T_US) = range(2)
+(C_FRAC, C_EPS, C_RW) = range(3)
+
+
+def clock_advance(ci, cf, k, t_us, draw):
+    """Clock ``k`` runs to ``t_us``: its tick count advances at (1 + ε), then ε takes a random-walk step
+    σ_rw √Δt · ``draw`` (the caller's N(0, 1) draw, taken only when Δt > 0 and σ_rw > 0)."""
+    dt_us = t_us - ci[k, C_T_US]
+    if dt_us <= 0:
+        return
+    ticks = cf[k, C_FRAC] + dt_us * TICKS_PER_US * (1.0 + cf[k, C_EPS])
+    whole = math.floor(ticks)
+    ci[k, C_PHASE] = (ci[k, C_PHASE] + whole) % WRAP
+    cf[k, C_FRAC] = ticks - whole
+    ci[k, C_T_US] = t_us
+    if cf[k, C_RW] > 0.0:
+        cf[k, C_EPS] += cf[k, C_RW] * math.sqrt(dt_us * 1e-6) * draw
+
+
+def clock_stamp(ci, cf, k, dt_s):
+    """Timestamp (integer ticks mod 2⁴⁰) of clock ``k`` of an event ``dt_s`` after its time."""
+    return (ci[k, C_PHASE] + math.floor(cf[k, C_FRAC] + dt_s * (1.0 + cf[k, C_EPS]) / DW_TICK_S)) % WRAP
+
+
+def clock_time_of(ci, cf, k, stamp):
+    """True time after clock ``k``'s time (s) at which it reads ``stamp`` (within one wrap)."""
+    delta = (stamp - ci[k, C_PHASE]) % WRAP
+    return (delta - cf[k, C_FRAC]) * DW_TICK_S / (1.0 + cf[k, C_EPS])
+
+
+def uwb_legs(ci, cf, k, t0_us, draw_tag, draw_anc, noise, i, n2_extra, px, py, pz, vx, vy, vz, ax, ay, az,
+             reply_ticks, mid_s, two):
+    """The timestamps of one repeated-reply exchange with anchor clock ``k`` (the tag is clock 0) and what the
+    tag computes from them ([P6] (6.19)–(6.21); ``sitl/sensors/uwb.py`` states the protocol): returns
+    (z_δQ, round trip Q_rx1 − Q_tx0, both integer ticks mod 2⁴⁰, and the true range at the validity time). Each
+    leg uses the tag's position at its own time; the reception noises are ``noise[i]`` (s), plus ``n2_extra`` on
+    M2. Distances square with libm's pow(x, ``two``), as the Python model's ``** 2`` does (the same floats)."""
+    c = SPEED_OF_LIGHT_M_S
+    clock_advance(ci, cf, 0, t0_us, draw_tag)
+    clock_advance(ci, cf, k, t0_us, draw_anc)
+    n0, n1, n2 = noise[i, 0], noise[i, 1], noise[i, 2] + n2_extra
+    q_tx0 = clock_stamp(ci, cf, 0, 0.0)
+    ex, ey, ez = px + vx * 0.0 - ax, py + vy * 0.0 - ay, pz + vz * 0.0 - az
+    tof0 = math.sqrt(math.pow(ex, two) + math.pow(ey, two) + math.pow(ez, two)) / c
+    a_rx0 = clock_stamp(ci, cf, k, tof0 + n0)
+    a_tx1 = (a_rx0 + reply_ticks) % WRAP
+    t_tx1 = clock_time_of(ci, cf, k, a_tx1)
+    ex, ey, ez = px + vx * t_tx1 - ax, py + vy * t_tx1 - ay, pz + vz * t_tx1 - az
+    q_rx1 = clock_stamp(ci, cf, 0, t_tx1 + math.sqrt(math.pow(ex, two) + math.pow(ey, two) + math.pow(ez, two)) / c
+                        + n1)
+    a_tx2 = (a_tx1 + reply_ticks) % WRAP
+    t_tx2 = clock_time_of(ci, cf, k, a_tx2)
+    ex, ey, ez = px + vx * t_tx2 - ax, py + vy * t_tx2 - ay, pz + vz * t_tx2 - az
+    q_rx2 = clock_stamp(ci, cf, 0, t_tx2 + math.sqrt(math.pow(ex, two) + math.pow(ey, two) + math.pow(ez, two)) / c
+                        + n2)
+    ex, ey, ez = px + vx * mid_s - ax, py + vy * mid_s - ay, pz + vz * mid_s - az
+    true_range = math.sqrt(math.pow(ex, two) + math.pow(ey, two) + math.pow(ez, two))
+    return (q_rx2 - q_rx1) % WRAP, (q_rx1 - q_tx0) % WRAP, true_range
+
+
 def vehicle_step_packed(arena, lay, flags, i_imu, i_bias, i_esc):
     """`vehicle_step` on one float64 arena holding all its arrays (at the offsets of ``lay``, see ``L_*``), with
     the step h = ``par[P_LAG_H]``: six arguments instead of eighteen (a call's cost grows with its arguments)."""
@@ -334,7 +401,8 @@ def vehicle_step_packed(arena, lay, flags, i_imu, i_bias, i_esc):
 # ------------------------------------------------------------------------------------------ compilation
 #: The kernels, callees first.
 _KERNELS = ("body_rhs", "rhs", "step_midpoint", "step_rk4", "physics_step", "motor_currents", "_saturate",
-            "imu_apply", "walk_bias", "esc_apply", "vehicle_step", "vehicle_step_packed")
+            "imu_apply", "walk_bias", "esc_apply", "vehicle_step", "vehicle_step_packed", "clock_advance",
+            "clock_stamp", "clock_time_of", "uwb_legs")
 _PY = {name: globals()[name] for name in _KERNELS}
 
 #: "numba <version>" once compiled, "python (<why>)" when the kernels run interpreted, None before.
@@ -383,6 +451,9 @@ def _warm_up() -> None:
     K.esc_apply(y[13:], out[:n], 0.0, 1.0, noise_n, 0, 0)
     arena, lay, _ = pack([y, acc, out, cmd, par, rotors, work, ipar, bias, esc_par, noise6, noise6, noise_n], n)
     K.vehicle_step_packed(arena, lay, F_PHYSICS | F_IMU | F_ESC, 0, 0, 0)
+    ci, cf = np.zeros((2, 2), dtype=np.int64), np.zeros((2, 3))
+    K.uwb_legs(ci, cf, 1, 5000, 0.0, 0.0, np.zeros((2, 3)), 0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0,
+               64000, 5e-4, 2.0)
 
 
 def pack(arrays, n_rotors):

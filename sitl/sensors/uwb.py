@@ -39,6 +39,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from sitl import _kernels as _k
+from sitl._kernels import K
 from sitl.constants import SPEED_OF_LIGHT_M_S
 from sitl.sensors.noise import GaussianBlock
 
@@ -52,10 +54,9 @@ __all__ = [
     "UwbTag",
 ]
 
-DW_TICK_S = 1.0 / (128 * 499.2e6)
-"""DW1000 timestamp resolution, ≈ 15.65 ps."""
-_TICKS_PER_US = 1e-6 / DW_TICK_S  # 63897.6
-_WRAP = 1 << 40
+DW_TICK_S = _k.DW_TICK_S
+"""DW1000 timestamp resolution, 1/(128·499.2 MHz) ≈ 15.65 ps."""
+_WRAP = _k.WRAP  # 2⁴⁰
 
 P6_DEFAULT_ANCHORS = (
     (-4.0, -3.0, 0.0),
@@ -149,42 +150,18 @@ _OUTLIER_SIZES = (RangeKind.OUTLIER_LARGE, RangeKind.OUTLIER_MEDIUM, RangeKind.O
 _new = tuple.__new__  # RangeMeasurement without the keyword-argument parse of its __new__
 
 
-class _RadioClock:
-    """A free-running 40-bit tick counter with a drifting rate offset."""
-
-    def __init__(self, ppm: float, phase_ticks: int, rw_ppm_sqrt_s: float, rng: np.random.Generator) -> None:
-        self.eps = ppm * 1e-6
-        self.phase = phase_ticks % _WRAP  # integer part of the reading at ``t_us``
-        self.frac = 0.0  # fractional ticks
-        self.t_us = 0
-        self._rw = rw_ppm_sqrt_s * 1e-6
-        self._rng = rng
-        self._randn = rng.standard_normal  # one scalar draw per advance (a Python float)
-        self._rw_dt_us = -1  # the last interval and its σ√Δt: exchanges come at a fixed slot period
-        self._rw_step = 0.0
-
-    def advance_to(self, t_us: int) -> None:
-        dt_us = t_us - self.t_us
-        if dt_us <= 0:
-            return
-        ticks = self.frac + dt_us * _TICKS_PER_US * (1.0 + self.eps)
-        whole = math.floor(ticks)
-        self.phase = (self.phase + whole) % _WRAP
-        self.frac = ticks - whole
-        self.t_us = t_us
-        if self._rw > 0.0:
-            if dt_us != self._rw_dt_us:
-                self._rw_dt_us, self._rw_step = dt_us, self._rw * math.sqrt(dt_us * 1e-6)
-            self.eps += self._rw_step * self._randn()
-
-    def stamp(self, dt_s: float) -> int:
-        """Timestamp (integer ticks mod 2⁴⁰) of an event ``dt_s`` after ``t_us``."""
-        return (self.phase + math.floor(self.frac + dt_s * (1.0 + self.eps) / DW_TICK_S)) % _WRAP
-
-    def time_of(self, stamp: int) -> float:
-        """True time after ``t_us`` (s) at which this clock reads ``stamp`` (within one wrap)."""
-        delta = (stamp - self.phase) % _WRAP
-        return (delta - self.frac) * DW_TICK_S / (1.0 + self.eps)
+def _clock_rows(rng: np.random.Generator, n: int, ppm: float,
+                rw_ppm_sqrt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` free-running 40-bit tick counters with drifting rate offsets (the tag's, then one per anchor): integer
+    rows (phase ticks, time µs) and float rows (fractional ticks, ε, σ_rw) for the kernels (``clock_advance``,
+    ``clock_stamp``, ``clock_time_of`` in ``sitl/_kernels.py``); ε starts uniform in ±``ppm``, the phase uniform."""
+    ci = np.zeros((n, 2), dtype=np.int64)
+    cf = np.zeros((n, 3))
+    for k in range(n):
+        cf[k, _k.C_EPS] = float(rng.uniform(-ppm, ppm)) * 1e-6
+        ci[k, _k.C_PHASE] = int(rng.integers(0, _WRAP)) % _WRAP
+        cf[k, _k.C_RW] = rw_ppm_sqrt_s * 1e-6
+    return ci, cf
 
 
 @dataclass
@@ -217,14 +194,15 @@ class UwbTag:
         self._rng = rng
         sigma = params.timestamp_noise_s
         self._noise = GaussianBlock(rng, 3, scale=(sigma, sigma, sigma))  # n0, n1, n2 in s
-        ppm = params.clock_ppm_max
-        self._tag_clock = _RadioClock(float(rng.uniform(-ppm, ppm)), int(rng.integers(0, _WRAP)),
-                                      params.clock_random_walk_ppm_sqrt_s, rng)
-        self._anchor_clocks = [
-            _RadioClock(float(rng.uniform(-ppm, ppm)), int(rng.integers(0, _WRAP)),
-                        params.clock_random_walk_ppm_sqrt_s, rng)
-            for _ in anchors
-        ]
+        _k.ensure_compiled()
+        # clock 0 the tag's, clock 1 + i anchor i's; their time (µs) mirrored here: a clock that advances draws
+        # its random-walk step from ``rng`` (tag first, then the anchor), in the model's order
+        self._clk_i, self._clk_f = _clock_rows(rng, 1 + len(anchors), params.clock_ppm_max,
+                                               params.clock_random_walk_ppm_sqrt_s)
+        self._clk_t_us = [0] * (1 + len(anchors))
+        self._clk_walks = params.clock_random_walk_ppm_sqrt_s * 1e-6 > 0.0
+        self._randn = rng.standard_normal
+        self._anchor_xyz = [tuple(float(v) for v in a.position_m) for a in anchors]
         self._filters = [_DeltaQFilter() for _ in anchors]
         self._reply_ticks = round(params.reply_delay_s / DW_TICK_S)
         self._slot_us = round(1e6 / params.rate_hz)
@@ -244,7 +222,8 @@ class UwbTag:
     # ------------------------------------------------------------------------------------------- queries --
     def clock_offsets_ppm(self) -> tuple[float, list[float]]:
         """Current rate offsets (tag, anchors) in ppm (ground truth)."""
-        return self._tag_clock.eps * 1e6, [c.eps * 1e6 for c in self._anchor_clocks]
+        eps = (self._clk_f[:, _k.C_EPS] * 1e6).tolist()
+        return eps[0], eps[1:]
 
     def delta_q_estimates_s(self) -> list[float]:
         """The tag's current δ̂_Q per anchor, s (NaN before the first exchange)."""
@@ -276,42 +255,40 @@ class UwbTag:
             self.dropouts += 1
             return None
         anchor = self.anchors[i]
-        ax, ay, az = anchor.position_m
+        ax, ay, az = self._anchor_xyz[i]
         px, py, pz = position_m
         vx, vy, vz = velocity_m_s
         c = SPEED_OF_LIGHT_M_S
-        dx0, dy0, dz0 = px - ax, py - ay, pz - az  # the tag relative to the anchor at t0
 
-        tag, anc = self._tag_clock, self._anchor_clocks[i]
-        tag.advance_to(t0_us)
-        anc.advance_to(t0_us)
-        n0, n1, n2 = self._noise.next()
-        q_tx0 = tag.stamp(0.0)
-        # each leg at the tag's position at its own time: ‖p + v dt − a‖ (summed in this order, squared with ** as
-        # before, so that the ranges are the same floats)
-        tof0 = math.sqrt(dx0 ** 2 + dy0 ** 2 + dz0 ** 2) / c
-        a_rx0 = anc.stamp(tof0 + n0)
-        a_tx1 = (a_rx0 + self._reply_ticks) % _WRAP
-        t_tx1 = anc.time_of(a_tx1)
-        ex, ey, ez = px + vx * t_tx1 - ax, py + vy * t_tx1 - ay, pz + vz * t_tx1 - az
-        q_rx1 = tag.stamp(t_tx1 + math.sqrt(ex ** 2 + ey ** 2 + ez ** 2) / c + n1)
-        a_tx2 = (a_tx1 + self._reply_ticks) % _WRAP
-        t_tx2 = anc.time_of(a_tx2)
+        # the draws, in the model's order: the clocks' random-walk steps (tag, anchor; when they advance), the
+        # reception noise row, a timestamp outlier of M2; then the exchange's timestamps, compiled
+        clk_t, k = self._clk_t_us, 1 + i
+        draw_tag = draw_anc = 0.0
+        if t0_us > clk_t[0]:
+            clk_t[0] = t0_us
+            if self._clk_walks:
+                draw_tag = self._randn()
+        if t0_us > clk_t[k]:
+            clk_t[k] = t0_us
+            if self._clk_walks:
+                draw_anc = self._randn()
+        row = self._noise.take()
+        n2_extra = 0.0
         if p.timestamp_outlier_rate > 0.0 and self._rng.random() < p.timestamp_outlier_rate:
-            n2 += float(self._rng.uniform(2e-9, 10e-9))  # a late first-path detection on M2 (Fig. 6.3)
-        ex, ey, ez = px + vx * t_tx2 - ax, py + vy * t_tx2 - ay, pz + vz * t_tx2 - az
-        q_rx2 = tag.stamp(t_tx2 + math.sqrt(ex ** 2 + ey ** 2 + ez ** 2) / c + n2)
+            n2_extra = float(self._rng.uniform(2e-9, 10e-9))  # a late first-path detection on M2 (Fig. 6.3)
+        z_dq, round_trip, true_range = K.uwb_legs(
+            self._clk_i, self._clk_f, k, t0_us, draw_tag, draw_anc, self._noise.arr, row, n2_extra,
+            float(px), float(py), float(pz), float(vx), float(vy), float(vz), ax, ay, az, self._reply_ticks,
+            self._mid_s, 2.0)
+        z_dq, round_trip, true_range = int(z_dq), int(round_trip), float(true_range)  # (numpy scalars when interpreted)
 
         # --- what the tag computes, in integer ticks modulo 2^40 ---
-        z_dq = (q_rx2 - q_rx1) % _WRAP  # (6.19)
+        # z_dq = Q_rx2 − Q_rx1 (6.19)
         delta_q = self._filter_delta_q(i, z_dq) if p.compensate_delta_q else float(self._reply_ticks)
-        round_trip = (q_rx1 - q_tx0) % _WRAP
         range_m = c * 0.5 * (round_trip - delta_q) * DW_TICK_S  # (6.20), (6.21)
 
         t_valid_us = t0_us + self._valid_after_us
         mid = self._mid_s
-        ex, ey, ez = px + vx * mid - ax, py + vy * mid - ay, pz + vz * mid - az
-        true_range = math.sqrt(ex ** 2 + ey ** 2 + ez ** 2)
         range_m += anchor.bias_m
         if p.orientation_bias_m != 0.0 and r_wb is not None and true_range > 0.0:
             dx = (ax - (px + vx * mid)) / true_range
