@@ -54,8 +54,9 @@ P_JI = 20
 F_PHYSICS, F_RK4, F_IMU, F_BIAS_WALK, F_ESC, F_ESC_NOISE = 1, 2, 4, 8, 16, 32
 #: `vehicle_step` result: the step ended below the floor (the caller handles the contact, then the sensors)
 TOUCHED_FLOOR = 1
-#: `vehicle_step_packed`'s layout vector: the offsets in the arena of y, acc, out, cmd, par, rotors, work, ipar,
-#: bias, esc_par and the three noise blocks (IMU, bias walk, ESC), then n, len(y) and the noise blocks' rows
+#: `vehicle_step_packed`'s layout, the arena's last L_N entries: the offsets in the arena of y, acc, out, cmd, par,
+#: rotors, work, ipar, bias, esc_par and the three noise blocks (IMU, bias walk, ESC), then n, len(y) and the noise
+#: blocks' rows (small whole numbers, exact as floats)
 (L_Y, L_ACC, L_OUT, L_CMD, L_PAR, L_ROT, L_WORK, L_IPAR, L_BIAS, L_ESCPAR, L_NIMU, L_NBIAS, L_NESC, L_NROT, L_NY,
  L_RIMU, L_RBIAS, L_RESC, L_N) = range(19)
 
@@ -376,9 +377,11 @@ def uwb_legs(ci, cf, k, t0_us, draw_tag, draw_anc, noise, i, n2_extra, px, py, p
     return (q_rx2 - q_rx1) % WRAP, (q_rx1 - q_tx0) % WRAP, true_range
 
 
-def vehicle_step_packed(arena, lay, flags, i_imu, i_bias, i_esc):
-    """`vehicle_step` on one float64 arena holding all its arrays (at the offsets of ``lay``, see ``L_*``), with
-    the step h = ``par[P_LAG_H]``: six arguments instead of eighteen (a call's cost grows with its arguments)."""
+def vehicle_step_packed(arena, flags, i_imu, i_bias, i_esc):
+    """`vehicle_step` on one float64 arena holding all its arrays and, at its end, their layout (``L_*``), with
+    the step h = ``par[P_LAG_H]``: five arguments instead of eighteen (numba's call costs ~0.3 µs per array
+    argument, a few ns per integer)."""
+    lay = arena[arena.shape[0] - L_N:].astype(np.int64)
     n, ny = lay[L_NROT], lay[L_NY]
     y = arena[lay[L_Y]:lay[L_Y] + ny]
     acc = arena[lay[L_ACC]:lay[L_ACC] + 3]
@@ -449,8 +452,8 @@ def _warm_up() -> None:
     K.imu_apply(out, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ipar, bias, noise6, 0)
     K.walk_bias(bias, ipar, noise6, 0)
     K.esc_apply(y[13:], out[:n], 0.0, 1.0, noise_n, 0, 0)
-    arena, lay, _ = pack([y, acc, out, cmd, par, rotors, work, ipar, bias, esc_par, noise6, noise6, noise_n], n)
-    K.vehicle_step_packed(arena, lay, F_PHYSICS | F_IMU | F_ESC, 0, 0, 0)
+    arena, _ = pack([y, acc, out, cmd, par, rotors, work, ipar, bias, esc_par, noise6, noise6, noise_n], n)
+    K.vehicle_step_packed(arena, F_PHYSICS | F_IMU | F_ESC, 0, 0, 0)
     ci, cf = np.zeros((2, 2), dtype=np.int64), np.zeros((2, 3))
     K.uwb_legs(ci, cf, 1, 5000, 0.0, 0.0, np.zeros((2, 3)), 0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0,
                64000, 5e-4, 2.0)
@@ -458,11 +461,11 @@ def _warm_up() -> None:
 
 def pack(arrays, n_rotors):
     """One float64 arena holding copies of ``arrays`` (in the ``L_*`` order: y, acc, out, cmd, par, rotors, work,
-    ipar, bias, esc_par, IMU noise, bias noise, ESC noise), its layout vector, and the arena views of the arrays
+    ipar, bias, esc_par, IMU noise, bias noise, ESC noise) and then their layout, and the arena views of the arrays
     (same shapes) that replace them."""
     sizes = [a.size for a in arrays]
-    arena = np.zeros(sum(sizes))
-    lay = np.zeros(L_N, dtype=np.int64)
+    arena = np.zeros(sum(sizes) + L_N)
+    lay = arena[arena.shape[0] - L_N:]
     views = []
     off = 0
     for k, (a, size) in enumerate(zip(arrays, sizes, strict=True)):
@@ -473,7 +476,7 @@ def pack(arrays, n_rotors):
         off += size
     lay[L_NROT], lay[L_NY] = n_rotors, arrays[0].size
     lay[L_RIMU], lay[L_RBIAS], lay[L_RESC] = arrays[10].shape[0], arrays[11].shape[0], arrays[12].shape[0]
-    return arena, lay, views
+    return arena, views
 
 
 def ensure_compiled() -> str:

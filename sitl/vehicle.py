@@ -127,7 +127,7 @@ class SimVehicle:
         owners = [(q, "_ya"), (q, "_acca"), (self, "_out"), (q, "_cmda"), (q, "_par"), (q, "_rotors"), (q, "_work"),
                   (imu, "ipar"), (imu, "bias_state"), (esc, "kpar"), (imu._noise, "arr"), (bias_holder, "arr"),
                   (esc._noise, "arr")]
-        self._arena, self._lay, views = _k.pack([getattr(o, a) for o, a in owners], n)
+        self._arena, views = _k.pack([getattr(o, a) for o, a in owners], n)
         for (o, a), view in zip(owners, views, strict=True):
             setattr(o, a, view)
         # y | acc | out are contiguous at the arena's start: one tolist() reads a step's results
@@ -218,7 +218,7 @@ class SimVehicle:
             if dt_s != q._lag_h:
                 q._set_lag(dt_s)
             flags = self._phys_flags if fault_due else self._phys_flags | sflags
-            touched = K.vehicle_step_packed(self._arena, self._lay, flags, i_imu, i_bias, i_esc)
+            touched = K.vehicle_step_packed(self._arena, flags, i_imu, i_bias, i_esc)
             head = self._head.tolist()
             ny = self._ny
             q._y = head[:ny]
@@ -238,7 +238,7 @@ class SimVehicle:
                 out.events.append(self.apply_fault(ev, on))
             self._next_fault_us = sched[self._next_fault][0] if self._next_fault < len(sched) else _NEVER_US
         if sflags and (touched or not flags & sflags):  # not sampled yet: the sensors alone
-            K.vehicle_step_packed(self._arena, self._lay, sflags, i_imu, i_bias, i_esc)
+            K.vehicle_step_packed(self._arena, sflags, i_imu, i_bias, i_esc)
             head = self._head.tolist()
         contact = q.contact
         if contact is not self._contact:
