@@ -7,7 +7,11 @@ Every value is in **project frames** (world ENU, body FLU) and **SI units**; nam
   ``time_boot_ms`` × 1000 for ATTITUDE/LOCAL_POSITION_NED); the estimator runs on these;
 - ``rx_us`` — the companion's loop time when the frame was decoded (µs; virtual time in lockstep runs).
 
-All types are frozen dataclasses with slots (cheap to build at 1 kHz, safe to share between tasks).
+All types are immutable (safe to share between tasks): the per-sample ones (`ImuSample`, `EscSample`,
+`UwbRange`, built at up to 1 kHz) are named tuples — one tuple construction each, a third of the cost of a
+frozen dataclass's field-by-field ``__init__`` — the others frozen dataclasses with slots. Read them by
+attribute; the tuple behaviour of the sample types (unpacking, ``==`` with a plain tuple) is not part of the
+interface.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import NamedTuple
 
 from uwbproto.mavlink import LandedState, MavResult
 from uwbproto.rotation import Quat, Vec3
@@ -24,8 +29,7 @@ NAN3: Vec3 = (NAN, NAN, NAN)
 
 
 # ------------------------------------------------------------------------------------------------- samples
-@dataclass(frozen=True, slots=True)
-class ImuSample:
+class ImuSample(NamedTuple):
     """One HIGHRES_IMU sample, body FLU.
 
     ``index`` counts the IMU samples the link accepted (0, 1, 2, …); a gap seen by a consumer means samples
@@ -44,8 +48,7 @@ class ImuSample:
     index: int = 0
 
 
-@dataclass(frozen=True, slots=True)
-class EscSample:
+class EscSample(NamedTuple):
     """One ESC_STATUS message: up to four ESCs starting at ``first_index`` (motor order).
 
     ``omega_rad_s`` is the reported rotor speed converted from rpm (× 2π/60), signed as reported (negative for
@@ -61,8 +64,7 @@ class EscSample:
     current_a: tuple[float, float, float, float] = (NAN, NAN, NAN, NAN)
 
 
-@dataclass(frozen=True, slots=True)
-class UwbRange:
+class UwbRange(NamedTuple):
     """One UWB_RANGE (project dialect): a two-way-ranging result of the vehicle's tag to anchor ``anchor_id``.
 
     ``range_std_m``/``rssi_dbm`` are NaN when the tag does not know them. Ranges the tag flagged ``invalid``

@@ -113,6 +113,7 @@ _ACK_SPEC = SPEC_BY_NAME["COMMAND_ACK"]
 _CMD = SPEC_BY_NAME["COMMAND_LONG"].struct
 _TSYNC_SPEC = SPEC_BY_NAME["TIMESYNC"]
 _PING_SPEC = SPEC_BY_NAME["PING"]
+_new = tuple.__new__  # the sample named tuples built from all their fields, without the keyword parse of __new__
 _MAG_FIELDS = 0x1C0  # HIGHRES_IMU fields_updated bits 6..8: xmag, ymag, zmag
 _NOT_AUTOPILOT_TYPES = frozenset({M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER})
 
@@ -412,8 +413,8 @@ class VehicleLinkCore:
             st.drop(reason)
             return
         mag = frames.frd_xyz_to_flu(mx, my, mz) if fields & _MAG_FIELDS == _MAG_FIELDS else NAN3
-        out.append(ImuSample(t, now_us, frames.frd_xyz_to_flu(gx, gy, gz), frames.frd_xyz_to_flu(ax, ay, az),
-                             mag, pabs, temp, fields, self._imu_index))
+        out.append(_new(ImuSample, (t, now_us, frames.frd_xyz_to_flu(gx, gy, gz), frames.frd_xyz_to_flu(ax, ay, az),
+                                    mag, pabs, temp, fields, self._imu_index)))
         self._imu_index += 1
         self._offset.add(t, now_us)
         st.samples += 1
@@ -434,7 +435,7 @@ class VehicleLinkCore:
                 st.drop(reason)
                 return
         self._last_uwb_seq[f.compid] = seq
-        out.append(UwbRange(t, now_us, anchor, rng, std, rssi, seq, flags, f.compid))
+        out.append(_new(UwbRange, (t, now_us, anchor, rng, std, rssi, seq, flags, f.compid)))
         st.samples += 1
 
     def _on_esc_status(self, f: Frame, now_us: int, out: list[object]) -> None:
@@ -444,8 +445,8 @@ class VehicleLinkCore:
             self.stats.drop(reason)
             return
         k = M.RAD_S_PER_RPM  # ESC_STATUS.rpm: the companion's one rpm -> rad/s conversion
-        out.append(EscSample(t, now_us, index, (r0 * k, r1 * k, r2 * k, r3 * k), (r0, r1, r2, r3),
-                             (v0, v1, v2, v3), (c0, c1, c2, c3)))
+        out.append(_new(EscSample, (t, now_us, index, (r0 * k, r1 * k, r2 * k, r3 * k), (r0, r1, r2, r3),
+                                    (v0, v1, v2, v3), (c0, c1, c2, c3))))
         self.stats.samples += 1
 
     def _on_attitude(self, f: Frame, now_us: int, out: list[object]) -> None:
