@@ -381,6 +381,13 @@ def vehicle_step_packed(arena, flags, i_imu, i_bias, i_esc):
     """`vehicle_step` on one float64 arena holding all its arrays and, at its end, their layout (``L_*``), with
     the step h = ``par[P_LAG_H]``: five arguments instead of eighteen (numba's call costs ~0.3 µs per array
     argument, a few ns per integer)."""
+    (y, acc, cmd, par, rotors, work, ipar, bias, imu_noise, bias_noise, esc_noise, esc_par, out) = _unpack(arena)
+    return vehicle_step(y, acc, cmd, par, rotors, work, par[P_LAG_H], flags, ipar, bias, imu_noise, i_imu,
+                        bias_noise, i_bias, esc_noise, i_esc, esc_par, out)
+
+
+def _unpack(arena):
+    """The views of the arena's arrays (its layout at its end, ``L_*``)."""
     lay = arena[arena.shape[0] - L_N:].astype(np.int64)
     n, ny = lay[L_NROT], lay[L_NY]
     y = arena[lay[L_Y]:lay[L_Y] + ny]
@@ -397,14 +404,57 @@ def vehicle_step_packed(arena, flags, i_imu, i_bias, i_esc):
     imu_noise = arena[lay[L_NIMU]:lay[L_NIMU] + r_imu * 6].reshape((r_imu, 6))
     bias_noise = arena[lay[L_NBIAS]:lay[L_NBIAS] + r_bias * 6].reshape((r_bias, 6))
     esc_noise = arena[lay[L_NESC]:lay[L_NESC] + r_esc * n].reshape((r_esc, n))
-    return vehicle_step(y, acc, cmd, par, rotors, work, par[P_LAG_H], flags, ipar, bias, imu_noise, i_imu,
-                        bias_noise, i_bias, esc_noise, i_esc, esc_par, out)
+    return y, acc, cmd, par, rotors, work, ipar, bias, imu_noise, bias_noise, esc_noise, esc_par, out
+
+
+def vehicle_block(arena, rows, n_steps, t_us, dt_us, imu_period_us, esc_period_us, phys_flags, imu_flags,
+                  esc_flags, i_imu, i_bias, i_esc, next_fault_us):
+    """Up to ``n_steps`` airborne `vehicle_step` calls after ``t_us`` (the samples due at each step's time, the
+    noise rows from ``i_imu``, ``i_bias``, ``i_esc`` on), each step's y | acc | out and its sample flags into a row
+    of ``rows``. Stops before a step at or after ``next_fault_us`` or one whose noise rows are used up (the caller
+    steps those one by one), and after a step that ended below the floor (its samples not taken yet: its noise
+    rows are the returned indices). Returns (steps done, 1 if the last one touched the floor, the next noise
+    rows)."""
+    (y, acc, cmd, par, rotors, work, ipar, bias, imu_noise, bias_noise, esc_noise, esc_par, out) = _unpack(arena)
+    ny, no = y.shape[0], out.shape[0]
+    h = par[P_LAG_H]
+    walk, esc_noisy = imu_flags & F_BIAS_WALK, esc_flags & F_ESC_NOISE
+    for s in range(n_steps):
+        t = t_us + (s + 1) * dt_us
+        if t >= next_fault_us:
+            return s, 0, i_imu, i_bias, i_esc
+        sflags = 0
+        if t % imu_period_us == 0:
+            if i_imu >= imu_noise.shape[0] or (walk and i_bias >= bias_noise.shape[0]):
+                return s, 0, i_imu, i_bias, i_esc
+            sflags |= imu_flags
+        if t % esc_period_us == 0:
+            if esc_noisy and i_esc >= esc_noise.shape[0]:
+                return s, 0, i_imu, i_bias, i_esc
+            sflags |= esc_flags
+        touched = vehicle_step(y, acc, cmd, par, rotors, work, h, phys_flags | sflags, ipar, bias, imu_noise, i_imu,
+                               bias_noise, i_bias, esc_noise, i_esc, esc_par, out)
+        row = rows[s]
+        row[:ny] = y
+        row[ny:ny + 3] = acc
+        row[ny + 3:ny + 3 + no] = out
+        row[ny + 3 + no] = sflags
+        if touched == TOUCHED_FLOOR:
+            return s + 1, 1, i_imu, i_bias, i_esc
+        if sflags & F_IMU:
+            i_imu += 1
+            if walk:
+                i_bias += 1
+        if sflags & F_ESC and esc_noisy:
+            i_esc += 1
+    return n_steps, 0, i_imu, i_bias, i_esc
 
 
 # ------------------------------------------------------------------------------------------ compilation
 #: The kernels, callees first.
 _KERNELS = ("body_rhs", "rhs", "step_midpoint", "step_rk4", "physics_step", "motor_currents", "_saturate",
-            "imu_apply", "walk_bias", "esc_apply", "vehicle_step", "vehicle_step_packed", "clock_advance",
+            "imu_apply", "walk_bias", "esc_apply", "vehicle_step", "_unpack", "vehicle_step_packed", "vehicle_block",
+            "clock_advance",
             "clock_stamp", "clock_time_of", "uwb_legs")
 _PY = {name: globals()[name] for name in _KERNELS}
 
@@ -454,6 +504,8 @@ def _warm_up() -> None:
     K.esc_apply(y[13:], out[:n], 0.0, 1.0, noise_n, 0, 0)
     arena, _ = pack([y, acc, out, cmd, par, rotors, work, ipar, bias, esc_par, noise6, noise6, noise_n], n)
     K.vehicle_step_packed(arena, F_PHYSICS | F_IMU | F_ESC, 0, 0, 0)
+    K.vehicle_block(arena, np.zeros((2, 13 + n + 3 + 6 + 2 * n + 1)), 2, 0, 1000, 1000, 1000, F_PHYSICS,
+                    F_IMU | F_BIAS_WALK, F_ESC | F_ESC_NOISE, 0, 0, 0, 1 << 62)
     ci, cf = np.zeros((2, 2), dtype=np.int64), np.zeros((2, 3))
     K.uwb_legs(ci, cf, 1, 5000, 0.0, 0.0, np.zeros((2, 3)), 0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0,
                64000, 5e-4, 2.0)

@@ -132,6 +132,7 @@ class SimVehicle:
             setattr(o, a, view)
         # y | acc | out are contiguous at the arena's start: one tolist() reads a step's results
         self._head = self._arena[:ny + 3 + 6 + 2 * n]
+        self._rows = np.zeros((64, ny + 3 + 6 + 2 * n + 1))  # step_block: one step's head and sample flags per row
 
     # ----------------------------------------------------------------------------------------- control --
     def set_rotor_commands(self, omega_cmd_rad_s: list[float]) -> None:
@@ -240,6 +241,13 @@ class SimVehicle:
         if sflags and (touched or not flags & sflags):  # not sampled yet: the sensors alone
             K.vehicle_step_packed(self._arena, sflags, i_imu, i_bias, i_esc)
             head = self._head.tolist()
+        self._finish(t, out, head if sflags else None, sflags)
+        return out
+
+    def _finish(self, t: int, out: StepOutput, head: list[float] | None, sflags: int) -> None:
+        """The rest of a step at ``t``, after its physics and kernel samples (``head``: y | acc | outputs, the
+        samples of ``sflags``): contact events, the IMU and ESC samples, truth, GPS, magnetometer, barometer, UWB."""
+        q = self.quad
         contact = q.contact
         if contact is not self._contact:
             kind = {ContactState.CRASHED: "crash", ContactState.RESTING: "touchdown",
@@ -254,6 +262,7 @@ class SimVehicle:
         # vehicle and its physics are one unit; the accessors (kinematics(), state) copy, at 1 kHz that shows
         y = q._y
         if sflags:
+            assert head is not None
             o = self._ny + 3  # the sensor outputs' start in head
             if sflags & _k.F_IMU:
                 imu = self.imu
@@ -285,11 +294,57 @@ class SimVehicle:
             ready = [m for m in self._pending_ranges if m.rx_t_us <= t]
             self._pending_ranges = [m for m in self._pending_ranges if m.rx_t_us > t]
             out.ranges = ready
-        return out
 
     def step_block(self, n: int) -> list[StepOutput]:
-        """``n`` consecutive :meth:`step` calls (same rotor commands throughout); their outputs in order."""
+        """``n`` consecutive :meth:`step` calls (same rotor commands throughout); their outputs in order.
+
+        The fast path: airborne stretches without a fault due run in one ``vehicle_block`` kernel call per up to
+        64 steps; the steps it leaves (on the floor, a fault due, a noise block used up) go through :meth:`step`.
+        The outputs are those of :meth:`step`, float for float (``tests/sitl/test_vehicle_core.py``)."""
         if isinstance(n, bool) or not isinstance(n, int) or n < 0:
             raise ValueError(f"step_block needs a whole number of steps >= 0, got {n!r}")
-        step = self.step
-        return [step() for _ in range(n)]
+        outs: list[StepOutput] = []
+        q, imu, esc = self.quad, self.imu, self.esc
+        imu_noise, bias_noise, esc_noise = imu._noise, imu._bias_noise, esc._noise
+        ny, dt_us, block_rows = self._ny, self.dt_us, self._rows
+        while len(outs) < n:
+            if q.contact is not _AIRBORNE:
+                outs.append(self.step())
+                continue
+            if (q._cmd_version != q._key_cmd or q._stopped is not q._key_stopped
+                    or q._ok_version != q._key_ok):
+                q._refresh_cmd()
+            if self._dt_s != q._lag_h:
+                q._set_lag(self._dt_s)
+            done, touched, i_imu, i_bias, i_esc = K.vehicle_block(
+                self._arena, block_rows, min(n - len(outs), block_rows.shape[0]), self.t_us, dt_us,
+                self._imu_period_us, self._esc_period_us, self._phys_flags, self._imu_flags, self._esc_flags,
+                imu_noise._i, bias_noise._i if bias_noise is not None else 0, esc_noise._i, self._next_fault_us)
+            if done == 0:
+                outs.append(self.step())
+                continue
+            imu_noise._i, esc_noise._i = i_imu, i_esc
+            if bias_noise is not None:
+                bias_noise._i = i_bias
+            rows = block_rows[:done].tolist()
+            for j, head in enumerate(rows):
+                self.t_us = t = self.t_us + dt_us
+                out = StepOutput(t)
+                sflags = int(head[-1])
+                q._y = head[:ny]
+                q._acc = head[ny:ny + 3]
+                if touched and j == done - 1:  # below the floor: settle, then this step's samples
+                    q._touch_down()
+                    q._sync_arrays()
+                    if sflags:
+                        K.vehicle_step_packed(self._arena, sflags, i_imu, i_bias, i_esc)
+                        head = self._head.tolist()
+                        if sflags & _k.F_IMU:
+                            imu_noise._i = i_imu + 1
+                            if bias_noise is not None:
+                                bias_noise._i = i_bias + 1
+                        if sflags & _k.F_ESC and esc.noisy:
+                            esc_noise._i = i_esc + 1
+                self._finish(t, out, head, sflags)
+                outs.append(out)
+        return outs

@@ -125,3 +125,29 @@ def test_the_compiled_kernels_give_the_floats_of_the_interpreted_ones(integrator
     # the flight covered lift-off, the faults on and off, the loss of the propeller
     assert runs["compiled"][1:] == ["450000", "liftoff,fault_on,fault_off,fault_on,fault_on"]
     assert _kernels.ensure_compiled().startswith("numba")
+
+
+def test_step_block_equals_step_across_noise_block_refills():
+    # 9 s of open-loop hover at 1.5 m: the IMU noise block (4096 rows) is refilled twice inside step_block's
+    # compiled stretches, with the bias walk and ESC noise on; every output equals the step-by-step run's
+    from sitl.physics import RigidBodyState
+
+    def hovering() -> SimVehicle:
+        sc = load_scenario("hover", {"initial": {"position_m": [0, 0, 1.5]},
+                                     "imu": {"accel_bias_random_walk_m_s2_sqrt_s": 0.02},
+                                     "esc": {"speed_noise_rpm": 10.0}})
+        v = SimVehicle(sc)
+        w = sc.vehicle.hover_omega_rad_s()
+        st = v.quad.state
+        v.quad.reset(RigidBodyState(st.position_m, st.velocity_m_s, st.quat_wxyz, st.omega_rad_s,
+                                    sc.vehicle.rotor_spin * w))
+        v.set_rotor_commands([w] * 4)
+        return v
+
+    a, b = hovering(), hovering()
+    ref = [_key(a.step()) for _ in range(9000)]
+    got = [_key(o) for _ in range(450) for o in b.step_block(20)]
+    assert got == ref
+    assert a.quad.contact is b.quad.contact is a.quad.contact.AIRBORNE  # the whole run in the compiled stretch
+    assert sum(o[1] is not None for o in ref) == 9000 and sum(len(o[4]) for o in ref) > 1700
+    assert a.imu.bias() == b.imu.bias() and a.imu.bias() != ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
