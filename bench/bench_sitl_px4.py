@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Benchmark of the emulated PX4 SITL: lockstep real-time factor, and COMMAND_LONG → COMMAND_ACK latency.
 
-    python bench/bench_sitl_px4.py [--seconds 20] [--commands 400] [--baseline 47d2dd3] [--repeats 2]
+    python bench/bench_sitl_px4.py [--seconds 20] [--commands 400] [--baseline cc840d0] [--repeats 2]
 
 1. Lockstep: the whole vehicle (physics, sensors, flight stack, MAVLink endpoint encoding every stream of both
    links, HIGHRES_IMU at 250 Hz on the onboard link) hovering in Hold, bytes drained by an in-memory client, in
@@ -36,8 +36,8 @@ from sitl.mavlink.transport import InMemoryTransport, pipe_pair
 from sitl.runner import SitlInstance
 from sitl.scenario import load_scenario
 
-#: the commit before the lockstep speed work (the "before" figure)
-BASELINE = "47d2dd3"
+#: the commit before the current lockstep speed work (the "before" figure)
+BASELINE = "cc840d0"
 
 
 @contextlib.contextmanager

@@ -20,8 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl.constants import GRAVITY_M_S2
+from sitl.fc import _kernels as _k
 from sitl.physics.airframe import Airframe
-from uwbproto.rotation import quat_conj, quat_from_matrix, quat_mul, quat_rotate, quat_rotate_inverse
+from uwbproto.rotation import quat_from_matrix, quat_rotate
 
 __all__ = [
     "AttitudeController",
@@ -36,6 +37,8 @@ Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 NAN = math.nan
 ParamGetter = Callable[[str], float]
+
+_k.load()  # at import, before a served vehicle measures its start-up (sitl.fc.boot.process_age_us)
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,6 +167,7 @@ class AttitudeController:
     """PX4 ``AttitudeControl``: rate setpoint from the quaternion error, tilt prioritised over yaw."""
 
     def __init__(self, params: ParamGetter) -> None:
+        _k.load()
         self.param = params
         self._const_version: object = None
         self._const: tuple[tuple[float, float, float], float, tuple[float, float, float]] | None = None
@@ -181,40 +185,8 @@ class AttitudeController:
 
     def update(self, q: Quat, q_sp: Quat, yaw_rate_ff_rad_s: float = 0.0) -> Vec3:
         gains, yaw_w, lim = self._constants()
-        e_z = _body_z(q)
-        e_z_d = _body_z(q_sp)
-        # reduced attitude: the shortest rotation from the current thrust axis to the desired one (world frame)
-        cx = e_z[1] * e_z_d[2] - e_z[2] * e_z_d[1]
-        cy = e_z[2] * e_z_d[0] - e_z[0] * e_z_d[2]
-        cz = e_z[0] * e_z_d[1] - e_z[1] * e_z_d[0]
-        dot = e_z[0] * e_z_d[0] + e_z[1] * e_z_d[1] + e_z[2] * e_z_d[2]
-        if dot > -0.999999:
-            qr = (1.0 + dot, cx, cy, cz)
-        else:
-            qr = (0.0, 1.0, 0.0, 0.0)
-        n = math.sqrt(sum(c * c for c in qr))
-        qr = tuple(c / n for c in qr)
-        q_red = quat_mul(qr, q)  # type: ignore[arg-type]
-        # the remaining yaw rotation, scaled by the yaw weight
-        q_mix = quat_mul(quat_conj(q_red), q_sp)
-        w = _clip(q_mix[0], -1.0, 1.0)
-        if w < 0:
-            q_mix = (-q_mix[0], -q_mix[1], -q_mix[2], -q_mix[3])
-            w = -w
-        angle_w = math.acos(_clip(w, -1.0, 1.0)) * yaw_w
-        sz = q_mix[3]
-        q_mix = (math.cos(angle_w), 0.0, 0.0, math.sin(angle_w) * (1.0 if sz >= 0 else -1.0))
-        q_d = quat_mul(q_red, q_mix)
-        qe = quat_mul(quat_conj(q), q_d)
-        sign = 1.0 if qe[0] >= 0 else -1.0
-        e = (2 * sign * qe[1], 2 * sign * qe[2], 2 * sign * qe[3])
-        rate = [gains[0] * e[0], gains[1] * e[1], gains[2] * e[2]]
-        # yaw-rate feed-forward (world z in body axes)
-        if yaw_rate_ff_rad_s and math.isfinite(yaw_rate_ff_rad_s):
-            zb = quat_rotate_inverse(q, _E3)  # Rᵀ e3
-            for j in range(3):
-                rate[j] += zb[j] * yaw_rate_ff_rad_s
-        return (_clip(rate[0], -lim[0], lim[0]), _clip(rate[1], -lim[1], lim[1]), _clip(rate[2], -lim[2], lim[2]))
+        return _k.attitude(q[0], q[1], q[2], q[3], q_sp[0], q_sp[1], q_sp[2], q_sp[3], yaw_rate_ff_rad_s,
+                           gains[0], gains[1], gains[2], yaw_w, lim[0], lim[1], lim[2])
 
 
 class RateController:
@@ -226,11 +198,13 @@ class RateController:
               ("MC_YAWRATE_P", "MC_YAWRATE_I", "MC_YAWRATE_D", "MC_YAWRATE_K", "MC_YAWRATE_FF", "MC_YR_INT_LIM"))
 
     def __init__(self, params: ParamGetter) -> None:
+        _k.load()
         self.param = params
         self.integral = [0.0, 0.0, 0.0]
         self._last_rate: Vec3 | None = None
         self._gain_version: object = object()
         self._gain_cache: list[tuple[float, ...]] = []
+        self._gain_array = np.zeros(18)
 
     def reset(self) -> None:
         self.integral = [0.0, 0.0, 0.0]
@@ -240,25 +214,38 @@ class RateController:
         version = getattr(self.param, "version", None)
         if version is None or version != self._gain_version:
             self._gain_cache = [tuple(self.param(n) for n in names) for names in self._NAMES]
+            self._gain_array = np.array([g for axis in self._gain_cache for g in axis], dtype=float)
             self._gain_version = version
         return self._gain_cache
 
     def update(self, dt_s: float, rate: Vec3, rate_sp: Vec3, landed: bool, saturated: tuple[bool, bool, bool]) -> Vec3:
         last = self._last_rate or rate
         self._last_rate = rate
-        out = []
-        gains = self._gains()
-        for j in range(3):
-            kp, ki, kd, k, ff, ilim = gains[j]
-            err = rate_sp[j] - rate[j]
-            deriv = (rate[j] - last[j]) / dt_s if dt_s > 0 else 0.0
-            torque = k * (kp * err + self.integral[j] - kd * deriv) + ff * rate_sp[j]
-            if not landed and not saturated[j]:
-                self.integral[j] = _clip(self.integral[j] + k * ki * err * dt_s, -ilim, ilim)
-            elif landed:
-                self.integral[j] = 0.0
-            out.append(torque)
-        return (out[0], out[1], out[2])
+        self._gains()
+        i = self.integral
+        t0, t1, t2, i[0], i[1], i[2] = _k.rate_pid(
+            self._gain_array, dt_s, rate[0], rate[1], rate[2], last[0], last[1], last[2], rate_sp[0], rate_sp[1],
+            rate_sp[2], i[0], i[1], i[2], bool(landed), bool(saturated[0]), bool(saturated[1]), bool(saturated[2]))
+        return (t0, t1, t2)
+
+    def update_and_allocate(self, alloc: ControlAllocator, dt_s: float, rate: Vec3, rate_sp: Vec3, landed: bool,
+                            saturated: tuple[bool, bool, bool], thrust: float, spin: np.ndarray, f_min_n: float,
+                            f_max_n: float, kappa_f: float, yaw_rate_rad_s: float
+                            ) -> tuple[list[float], tuple[bool, bool, bool], list[float]]:
+        """:meth:`update`, then ``alloc.allocate(thrust, torque)``, then the rotor speed commands |Ω_i| (rad/s)
+        for u_i f_max (at least ``f_min_n``) with the spin directions ``spin`` and the body yaw rate, in one
+        compiled call: (u per motor, saturation, rotor speed commands)."""
+        last = self._last_rate or rate
+        self._last_rate = rate
+        self._gains()
+        i = self.integral
+        roll, pitch, thr, yaw = alloc._cols  # noqa: SLF001 - the allocator's mix, handed to the fused kernel
+        cmd = alloc._cmd  # noqa: SLF001
+        i[0], i[1], i[2], sat_rp, sat_yaw = _k.rate_loop(
+            self._gain_array, dt_s, rate[0], rate[1], rate[2], last[0], last[1], last[2], rate_sp[0], rate_sp[1],
+            rate_sp[2], i[0], i[1], i[2], bool(landed), bool(saturated[0]), bool(saturated[1]), bool(saturated[2]),
+            thrust, roll, pitch, thr, yaw, alloc._u, spin, f_min_n, f_max_n, kappa_f, yaw_rate_rad_s, cmd)  # noqa: SLF001
+        return alloc._u.tolist(), (sat_rp, sat_rp, sat_yaw), cmd.tolist()  # noqa: SLF001
 
 
 class ControlAllocator:
@@ -301,57 +288,14 @@ class ControlAllocator:
         B = np.vstack([np.full(airframe.n_rotors, 1.0 / airframe.n_rotors), eff_n])
         self.mix = np.linalg.pinv(B)  # u = mix @ [thrust, roll, pitch, yaw]
         self.n = airframe.n_rotors
-        self._rp = [[float(self.mix[i, 1]), float(self.mix[i, 2])] for i in range(self.n)]
-        self._yaw = [float(self.mix[i, 3]) for i in range(self.n)]
-        self._thr = [float(self.mix[i, 0]) for i in range(self.n)]
+        # the mix's columns as contiguous float64 vectors for the kernel, and its output buffer
+        self._cols = tuple(np.ascontiguousarray(self.mix[:, j], dtype=float) for j in (1, 2, 0, 3))
+        self._u = np.zeros(self.n)
+        self._cmd = np.zeros(self.n)  # rotor speed commands of RateController.update_and_allocate
+        _k.load()
 
     def allocate(self, thrust: float, torque: Vec3) -> tuple[list[float], tuple[bool, bool, bool]]:
-        # plain loops at 500 Hz; each comparison is written as the min()/max() it stands for (same result, also
-        # for ties and signed zeros: max(a, b) is a unless b > a, min(a, b) is a unless b < a)
-        thrust = _clip(thrust, 0.0, 1.0)
-        t0, t1, t2 = torque
-        rp: list[float] = []
-        base: list[float] = []
-        top = -math.inf
-        for (a, b), c in zip(self._rp, self._thr, strict=True):
-            x = a * t0 + b * t1
-            bb = c * thrust
-            rp.append(x)
-            base.append(bb)
-            if bb + x > top:
-                top = bb + x
-        # lower the collective (never raise it) until the largest motor fits, then scale roll/pitch down until the
-        # smallest one does
-        shift = top - 1.0 if top - 1.0 > 0.0 else 0.0
-        scale = 1.0
-        for i, x in enumerate(rp):
-            bb = base[i] - shift
-            base[i] = bb
-            if x < 0.0:
-                r = (0.0 if 0.0 > bb else bb) / -x
-                if r < scale:
-                    scale = r
-        u: list[float] = []
-        for bb, x in zip(base, rp, strict=True):
-            v = bb + scale * x
-            v = 0.0 if 0.0 > v else v
-            u.append(1.0 if 1.0 < v else v)
-        sat_rp = scale < 1.0
-        # yaw with what is left
-        yaw = [c * t2 for c in self._yaw]
-        k_yaw = 1.0
-        for ui, y in zip(u, yaw, strict=True):
-            if y > 0:
-                room = 1.0 - ui
-                r = (room if room > 0.0 else 0.0) / y
-            elif y < 0:
-                r = (ui if ui > 0.0 else 0.0) / -y
-            else:
-                continue
-            if r < k_yaw:
-                k_yaw = r
-        for i, y in enumerate(yaw):
-            v = u[i] + k_yaw * y
-            v = 0.0 if 0.0 > v else v
-            u[i] = 1.0 if 1.0 < v else v
-        return u, (sat_rp, sat_rp, k_yaw < 1.0)
+        """(u_i per motor, (roll, pitch, yaw) saturated) for collective ``thrust`` and normalised ``torque``."""
+        roll, pitch, thr, yaw = self._cols
+        sat_rp, sat_yaw = _k.allocate(thrust, torque[0], torque[1], torque[2], roll, pitch, thr, yaw, self._u)
+        return self._u.tolist(), (sat_rp, sat_rp, sat_yaw)

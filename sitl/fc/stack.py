@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -165,6 +165,7 @@ class FlightStack:
         self.boot = boot_timeline(self.cfg.boot)
         # the airframe's rotor constants as plain floats for the 500 Hz rate loop (no numpy scalars per step)
         self._spin = tuple(float(x) for x in airframe.rotor_spin)
+        self._spin_array = np.array(self._spin, dtype=float)
         self._f_min_max_kf = (float(airframe.thrust_min_N), float(airframe.thrust_max_N), float(airframe.kappa_f_N_s2))
         self.landdet = LandDetector(self.param, self.hover_thrust)
         self.nav = Navigator(self.param, self._text, self.projection)
@@ -218,11 +219,11 @@ class FlightStack:
     def _text(self, severity: int, text: str) -> None:
         self.texts.push(MavSeverity(severity), text)
 
-    def _inputs(self) -> CommanderInputs:
+    def _inputs(self, landed: bool | None = None) -> CommanderInputs:
         est = self.est.estimate()
         return CommanderInputs(
             now_us=self.now_us,
-            landed=self.landdet.landed,
+            landed=self.landdet.landed if landed is None else landed,
             position_valid=est.position_valid and est.eph_m <= self.param("COM_POS_FS_EPH")
             and self.boot.position_ready(self.now_us),
             altitude_valid=est.altitude_valid,
@@ -373,10 +374,11 @@ class FlightStack:
         self._drain_battery(0.02)
         self._failure_detector(est)
         cmd = self.cmdr
-        inp = self._inputs()
+        # the land detector first: the commander's inputs carry its verdict of this tick (the other inputs do not
+        # depend on it)
         landed = self.landdet.update(now_us, cmd.armed, est.position_m[2], est.velocity_m_s, est.omega_rad_s,
                                   self._thrust_sp if self._control_kind not in ("off", "idle") else 0.0)
-        inp = replace(inp, landed=landed)
+        inp = self._inputs(landed)
         cmd.tick(inp)
         mode = cmd.nav_mode
         if mode != self._prev_mode:
@@ -554,13 +556,10 @@ class FlightStack:
             return
         gyro = (self._last_gyro[0] - self.est.gyro_bias[0], self._last_gyro[1] - self.est.gyro_bias[1],
                 self._last_gyro[2] - self.est.gyro_bias[2])
-        torque = self.rate_ctrl.update(dt, gyro, self._rate_sp, self.landdet.landed, self._saturated)
-        u, self._saturated = self.alloc.allocate(self._thrust_sp, torque)
-        self._motor_u = u
         fmin, fmax, kf = self._f_min_max_kf
-        sqrt = math.sqrt
-        self._last_rotor_cmd = [abs(sqrt((ui * fmax if ui * fmax > fmin else fmin) / kf) - sg * r)
-                                for ui, sg in zip(u, self._spin, strict=True)]
+        self._motor_u, self._saturated, self._last_rotor_cmd = self.rate_ctrl.update_and_allocate(
+            self.alloc, dt, gyro, self._rate_sp, self.landdet.landed, self._saturated, self._thrust_sp,
+            self._spin_array, fmin, fmax, kf, r)
 
     def _drain_battery(self, dt_s: float) -> None:
         if not self.cmdr.armed:

@@ -380,6 +380,8 @@ class MavlinkEndpoint:
         """
         if now_us < self.start_us:
             return []
+        if self.signing_store is None:
+            return self._on_tick(now_us, snapshot)
         try:
             return self._on_tick(now_us, snapshot)
         finally:
@@ -387,9 +389,9 @@ class MavlinkEndpoint:
 
     def _on_tick(self, now_us: int, snapshot: VehicleSnapshot | None) -> list[Datagram]:
         links = self._link_list
-        if (snapshot is None and not self._queued and self._reached_repeats_left == 0
-                and not (self.commands.busy or self.param_service.busy or self.mission.busy
-                         or self.log_service.transferring)):
+        busy = (self.commands.busy or self.param_service.busy or self.mission.busy
+                or self.log_service.transferring)
+        if snapshot is None and not self._queued and self._reached_repeats_left == 0 and not busy:
             # the common step: nothing queued, no service busy; one comparison per link decides
             for lk in links:
                 if now_us >= lk.streams.next_any_us:
@@ -400,24 +402,36 @@ class MavlinkEndpoint:
         self.ctx.mission_count = self.mission.count()
         outs: list[Out] = list(self._queued)
         self._queued.clear()
-        if self.commands.busy:
-            outs += self.commands.on_tick(now_us)
-        if self.param_service.busy:
-            outs += self.param_service.on_tick(now_us)
-        if self.mission.busy:
-            outs += self.mission.on_tick(now_us)
-        outs += self.log_service.on_tick(now_us)
+        if busy:
+            if self.commands.busy:
+                outs += self.commands.on_tick(now_us)
+            if self.param_service.busy:
+                outs += self.param_service.on_tick(now_us)
+            if self.mission.busy:
+                outs += self.mission.on_tick(now_us)
+            if self.log_service.transferring:
+                outs += self.log_service.on_tick(now_us)
         if self._reached_repeats_left > 0 and now_us >= self._reached_next_us:
             self._reached_repeats_left -= 1
             self._reached_next_us += REACHED_REPEAT_INTERVAL_US
             outs.append(Out(None, msg=d.MAVLink_mission_item_reached_message(self._reached_seq)))
-        due = [(lk, names) for lk in links if (names := lk.streams.due(now_us))]
+        due = []
+        imu_only = True  # every stream due is an IMU stream
+        for lk in links:
+            if now_us >= lk.streams.next_any_us:
+                names = lk.streams.due(now_us)
+                if names:
+                    due.append((lk, names))
+                    if imu_only:
+                        for n in names:
+                            if n not in IMU_STREAMS:
+                                imu_only = False
+                                break
         news = self._has_news is None or self._has_news(now_us)
         if snapshot is None and not due and not news:
             return self._emit(outs, now_us) if outs else []
         imu: ImuSample | None = None
-        if (snapshot is None and not news and self._imu_of is not None
-                and all(n in IMU_STREAMS for _lk, names in due for n in names)):
+        if snapshot is None and not news and imu_only and self._imu_of is not None:
             # only IMU streams due and no news: their builders read the IMU sample alone, no snapshot is taken
             # (a body- or offset-frame setpoint arriving next takes a fresh one: ``_current``)
             snap = None
@@ -437,10 +451,12 @@ class MavlinkEndpoint:
         # streams: built and packed once per snapshot, framed per link (no Out records; the autopilot component).
         # A stream due on both links in this step sends the same payload on both (PING keeps one count per build).
         ctx = self.ctx
+        n_emitted = len(result)
         packed: dict[str, list[tuple[int, int, bytes]]] = {}
         for lk, names in due:
             enc = self._encoder(lk, self.component_id)
             frame = enc.frame_payload if lk.name in self.typed_links else enc.encode_payload
+            name_of_link = lk.name
             for name in names:
                 try:
                     payloads = packed.get(name)
@@ -450,12 +466,12 @@ class MavlinkEndpoint:
                         if name not in _BUILT_PER_LINK:
                             packed[name] = payloads
                     for msgid, crc_extra, payload in payloads:
-                        result.append((lk.name, frame(msgid, crc_extra, payload)))
-                        self.stats.sent += 1
+                        result.append((name_of_link, frame(msgid, crc_extra, payload)))
                 except Exception as err:  # noqa: BLE001 - one stream that cannot be built never stops the others
                     self.stats.handler_errors += 1
                     self.stats.last_error = f"stream {name}: {type(err).__name__}: {err}"
                     log.warning("building %s failed: %s", name, self.stats.last_error)
+        self.stats.sent += len(result) - n_emitted
         return result
 
     def _statustexts(self, snap: VehicleSnapshot) -> list[Out]:

@@ -333,7 +333,7 @@ def highres_imu_spec(imu: ImuSample | None) -> Spec | None:
     gx, gy, gz = frames.flu_to_frd(imu.gyro_rad_s)
     mx, my, mz = frames.flu_to_frd(imu.mag_gauss)
     fields = 0b111111  # accel, gyro
-    if all(math.isfinite(c) for c in (mx, my, mz)):
+    if math.isfinite(mx) and math.isfinite(my) and math.isfinite(mz):
         fields |= 0b111 << 6
     fields |= 1 << 9 | 1 << 12  # abs pressure, temperature
     palt = imu.pressure_alt_m if math.isfinite(imu.pressure_alt_m) else math.nan
@@ -515,18 +515,21 @@ def payload_packer(cls: type) -> Callable[[tuple], bytes]:
     order = [cls.fieldnames.index(f) for f in cls.ordered_fieldnames]
     lengths = list(cls.array_lengths)
     st = cls.unpacker
-    spec = (cls.id, cls.crc_extra)
+    msgid, crc_extra, name = cls.id, cls.crc_extra, cls.msgname
     if not any(lengths):
         get = operator.itemgetter(*order)
 
-        def pack(args: tuple) -> bytes:
+        def payload(args: tuple) -> tuple[int, int, bytes]:
             if len(args) < n:
                 args = args + defaults[len(args):]
-            return st.pack(*get(args))
+            try:
+                return msgid, crc_extra, st.pack(*get(args))
+            except struct.error as exc:
+                raise ValueError(f"cannot encode {name}: {exc}") from None
     else:
         layout = list(zip(order, lengths, strict=True))
 
-        def pack(args: tuple) -> bytes:
+        def payload(args: tuple) -> tuple[int, int, bytes]:
             if len(args) < n:
                 args = args + defaults[len(args):]
             flat: list[Any] = []
@@ -535,13 +538,10 @@ def payload_packer(cls: type) -> Callable[[tuple], bytes]:
                     flat.extend(args[i][:length])  # too few values: struct.error, as pack() would fail
                 else:
                     flat.append(args[i])
-            return st.pack(*flat)
-
-    def payload(args: tuple) -> tuple[int, int, bytes]:
-        try:
-            return (*spec, pack(args))
-        except struct.error as exc:
-            raise ValueError(f"cannot encode {cls.msgname}: {exc}") from None
+            try:
+                return msgid, crc_extra, st.pack(*flat)
+            except struct.error as exc:
+                raise ValueError(f"cannot encode {name}: {exc}") from None
     return payload
 
 
