@@ -218,6 +218,8 @@ class VehicleLink:
     def now_us(self) -> int:
         """Loop time in integer µs."""
         n = getattr(self._loop, "now_us", None)
+        if n.__class__ is int:
+            return n  # type: ignore[return-value]
         return int(n) if n is not None else round(self._loop.time() * 1e6)
 
     def vehicle_time_us(self) -> int | None:

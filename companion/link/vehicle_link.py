@@ -225,27 +225,31 @@ class _ClockOffset:
     """Vehicle time − receive time, as the maximum of ``t_sample − t_rx`` over two alternating windows
     (the sample with the least latency is the closest to the true offset)."""
 
-    __slots__ = ("window_us", "block_start", "cur", "prev")
+    __slots__ = ("window_us", "block_start", "cur", "prev", "_est")
 
     def __init__(self, window_us: int) -> None:
         self.window_us = window_us
         self.block_start: int | None = None
         self.cur: int | None = None
         self.prev: int | None = None
+        self._est: int | None = None  # max(cur, prev), kept up to date by `add` (read far more often)
 
     def add(self, t_vehicle_us: int, rx_us: int) -> None:
         if self.block_start is None or rx_us - self.block_start >= self.window_us:
             self.prev, self.cur, self.block_start = self.cur, None, rx_us
+            self._est = self.prev
         s = t_vehicle_us - rx_us
         if self.cur is None or s > self.cur:
             self.cur = s
+            e = self._est
+            if e is None or s > e:
+                self._est = s
 
     def reset(self) -> None:
-        self.block_start = self.cur = self.prev = None
+        self.block_start = self.cur = self.prev = self._est = None
 
     def estimate(self) -> int | None:
-        vals = [v for v in (self.cur, self.prev) if v is not None]
-        return max(vals) if vals else None
+        return self._est
 
 
 class VehicleLinkCore:

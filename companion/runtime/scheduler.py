@@ -58,8 +58,9 @@ async def sleep_until_us(t_us: int) -> None:
     handle = loop.call_at(t_us / 1e6, _wake, fut)
     try:
         await fut
-    finally:
-        handle.cancel()
+    except BaseException:
+        handle.cancel()  # woken otherwise (cancelled): the timer must not stay armed; after it fired there is none
+        raise
 
 
 def _wake(fut: asyncio.Future[None]) -> None:
@@ -75,6 +76,16 @@ def percentile(values: array | list[int] | list[float], q: float) -> float:
     s = sorted(values)
     k = min(n - 1, max(0, math.ceil(q / 100.0 * n) - 1))
     return float(s[k])
+
+
+def _p50_p99_max(values: array) -> tuple[float, float, float]:
+    """`percentile` 50 and 99 and the maximum of ``values`` from one sort (NaN if empty)."""
+    n = len(values)
+    if n == 0:
+        return math.nan, math.nan, math.nan
+    s = sorted(values)
+    return (float(s[min(n - 1, max(0, math.ceil(0.5 * n) - 1))]),
+            float(s[min(n - 1, max(0, math.ceil(0.99 * n) - 1))]), float(s[-1]))
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,17 +158,25 @@ class TaskMeter:
 
     def window(self, now_us: int) -> TaskSnapshot:
         """Figures over the window since the last call (then a new window starts)."""
+        rate, p50, p99, mx = self._next_window(now_us)
+        return TaskSnapshot(self.name, self.target_rate_hz, rate, p50, p99, mx, self.runs, self.missed,
+                            self._exec_percentile(50), self._exec_max())
+
+    def window_stats(self, now_us: int) -> TaskStats:
+        """`window` as the ``sched/stats`` entry (loop-time figures only: the run's execution-time percentile,
+        a sort of every run so far, is not computed)."""
+        rate, p50, p99, mx = self._next_window(now_us)
+        return TaskStats(self.name[:16], self.target_rate_hz, rate, p50, p99, mx, self.runs, self.missed)
+
+    def _next_window(self, now_us: int) -> tuple[float, float, float, float]:
         start = self._win_start_us
         dt = (now_us - start) * 1e-6 if start is not None else 0.0
         rate = self._win_runs / dt if dt > 0 else math.nan
-        lat = self._win_lateness
-        snap = TaskSnapshot(self.name, self.target_rate_hz, rate, percentile(lat, 50), percentile(lat, 99),
-                            float(max(lat)) if lat else math.nan, self.runs, self.missed,
-                            self._exec_percentile(50), self._exec_max())
+        p50, p99, mx = _p50_p99_max(self._win_lateness)
         self._win_runs = 0
         self._win_lateness = array("q")
         self._win_start_us = now_us
-        return snap
+        return rate, p50, p99, mx
 
     def total(self, duration_s: float) -> TaskSnapshot:
         """Figures over the whole run (``duration_s`` of loop time since the task started)."""
@@ -251,5 +270,5 @@ class Scheduler:
 
     def sched_record(self, now_us: int, window_s: float) -> SchedRecord:
         """``sched/stats`` record of the current window (starts a new window)."""
-        tasks = tuple(s.as_task_stats() for s in self.windows(now_us))
+        tasks = tuple(self.meters[n].window_stats(now_us) for n in self._order)
         return SchedRecord(int(now_us), float(window_s), tasks)
