@@ -108,6 +108,7 @@ def test_mavsdk_on_the_served_twin_arms_once_health_all_ok_and_is_refused_before
     ``first_autopilot``, 1.5 -> 4.5 s; here 2.6 s measured: MAVSDK reads it from SYS_STATUS's GPS bit, which PX4
     sets when its GPS checks pass) and the ARM sent then is accepted, as on PX4."""
     import asyncio
+    import contextlib
     import time
 
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -115,12 +116,15 @@ def test_mavsdk_on_the_served_twin_arms_once_health_all_ok_and_is_refused_before
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
     from mavsdk.plugins.action.action import ActionError
 
-    from sitl.testing import serve_process
+    from sitl.testing import free_px4_instance, serve_process
 
-    async def main(instance: int) -> tuple[str, float]:
+    async def main(instance: int, stack: contextlib.ExitStack) -> tuple[str, float]:
         cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         async with Mavsdk(cfg) as mavsdk:
             await mavsdk.add_any_connection(f"udpin://127.0.0.1:{14540 + instance}")
+            # the ground station listens before the vehicle starts (as QGC before PX4), so it sees the first
+            # HEARTBEAT: a served twin whose start-up took longer than PX4's 1.4 s sends it as its clock starts
+            await asyncio.to_thread(stack.enter_context, serve_process(instance, scenario="sitl_sih"))
             drone = await mavsdk.first_autopilot(timeout_s=20.0)
             assert drone is not None
             t_first = time.monotonic()
@@ -138,7 +142,7 @@ def test_mavsdk_on_the_served_twin_arms_once_health_all_ok_and_is_refused_before
             await act.arm()  # raises if refused
             return early, waited
 
-    with serve_process(scenario="sitl_sih") as served:
-        early, waited = asyncio.run(main(served.instance))
+    with contextlib.ExitStack() as stack:
+        early, waited = asyncio.run(main(free_px4_instance(), stack))
     assert early == "COMMAND_DENIED"
     assert 2.0 <= waited <= 4.5  # PX4 3.0 s (wall time on a loaded machine: a loose bound)
