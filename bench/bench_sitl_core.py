@@ -2,16 +2,16 @@
 """Benchmark of the SITL vehicle core: simulated seconds per CPU-second, beside RotorPy and a baseline commit, and
 the integration error.
 
-    python bench/bench_sitl_core.py [--seconds 20] [--rotorpy-seconds 3] [--repeats 3] [--baseline 47d2dd3]
+    python bench/bench_sitl_core.py [--seconds 20] [--rotorpy-seconds 3] [--repeats 3] [--baseline cc840d0]
 
 Measures, in the same run (speeds are simulated s per CPU-second of the process running the loop,
 ``time.process_time``, so that other load on the machine counts little; median of ``--repeats`` interleaved runs):
 1. physics + sensors (1 kHz IMU, 1 kHz ESC, 200 Hz truth, 200 Hz UWB two-way ranging) of ``sitl.vehicle.SimVehicle``
    in lockstep, hovering, with the default Lie-group midpoint integrator (``step()`` by ``step()`` and through
    ``step_block(20)``) and with RK4;
-2. the "before" figure: the same loop, same source, at the baseline commit (``--baseline``, default 47d2dd3, the
-   commit before the vehicle-core speed work) in a temporary ``git worktree``, in a subprocess; ``--baseline ''``
-   skips it;
+2. the "before" figure: the same loop, same source, at the baseline commit (``--baseline``, default cc840d0, the
+   last pure-Python vehicle core, before its compiled kernels; 47d2dd3 is the one before the plain-float work) in
+   a temporary ``git worktree``, in a subprocess; ``--baseline ''`` skips it;
 3. the same hover in RotorPy (pip ``rotorpy``, the ``bench`` extra): ``Multirotor.step`` at 1 kHz plus its
    ``Imu.measurement`` (RotorPy integrates each step with scipy's ``solve_ivp``, RK45);
 4. the integration error of both of our integrators at 1 kHz on a reference manoeuvre (opposing-propeller relaxed
@@ -154,7 +154,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=20.0, help="simulated seconds for our vehicle")
     parser.add_argument("--rotorpy-seconds", type=float, default=3.0, help="simulated seconds for RotorPy")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved repeats per figure (median)")
-    parser.add_argument("--baseline", default="47d2dd3", help="commit of the 'before' figure ('' to skip)")
+    parser.add_argument("--baseline", default="cc840d0", help="commit of the 'before' figure ('' to skip)")
     args = parser.parse_args()
     if not (args.seconds > 0 and args.rotorpy_seconds > 0 and args.repeats >= 1):
         parser.error("--seconds and --rotorpy-seconds must be > 0 and --repeats >= 1")
@@ -183,7 +183,7 @@ def main() -> None:
     ours = med["ours"]
     print(f"SITL vehicle core, hover, physics + sensors at 1 kHz, simulated s per CPU-second "
           f"(median of {args.repeats})")
-    print(f"  ours (midpoint, default)  {ours:8.1f} x real time   (target >= 30 x)")
+    print(f"  ours (midpoint, default)  {ours:8.1f} x real time   (target >= 100 x)")
     print(f"  ours, step_block(20)      {med['block']:8.1f} x real time")
     print(f"  ours (RK4)                {med['rk4']:8.1f} x real time")
     if "before" in med:
