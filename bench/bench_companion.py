@@ -10,6 +10,8 @@ lateness and ODOMETRY latency at 1x, Zenoh publish-to-receive latency beside bar
 0. **closed-loop** — `uwb-companion fly` (hover, failsafe on, telemetry on; Python EKF and ``--estimator c``)
    in a subprocess: simulated seconds per process CPU second; with ``--baseline REV`` the same flight in a
    `git worktree` of REV in the same run, the ratio, and the RMS difference of the two flights' truth positions.
+   Each timed flight follows a 2 s warm-up flight in the same tree (``--no-warm-up`` skips it): a fresh worktree
+   compiles its numba kernels at the first flight, which would otherwise be timed in the baseline's figure.
 1. **embedded** — SITL + companion in one lockstep `VirtualTimeLoop` over the in-memory MAVLink pipe, hover
    scenario, 1 kHz HIGHRES_IMU, the vehicle flying on the companion's ODOMETRY (take-off, OFFBOARD, hover):
    real-time factor unprofiled, then the same run under cProfile with the time split by part (SITL physics +
@@ -208,12 +210,34 @@ print(json.dumps({"rc": rc, "cpu_s": cpu, "wall_s": wall, "sim_s": summ["sim_s"]
 """
 
 
-def fly_in_tree(tree: Path, duration_s: float, estimator: str, out: Path) -> dict:
-    """One `uwb-companion fly` hover of ``duration_s`` in a subprocess of ``tree``: its CPU and simulated s."""
+# A short flight (2 s simulated) before the timed one, in the same tree: the numba kernels of a fresh tree (the
+# baseline's new worktree) are compiled and cached there, not inside the timed flight (a compile is ~20 CPU-s,
+# more than half of a 20 s flight's CPU).
+_WARM_DRIVER = r"""
+import sys
+sys.path.insert(0, sys.argv[1])
+import launcher.embedded as E
+from launcher import cli
+_orig = E.fly_embedded_async
+async def _short(*a, **k):
+    k["max_sim_s"] = 2.0
+    return await _orig(*a, **k)
+E.fly_embedded_async = _short
+cli.main(["fly", "--no-plot", "-q", "--out", sys.argv[2], "--estimator", sys.argv[3], "--config", sys.argv[4]])
+"""
+
+
+def fly_in_tree(tree: Path, duration_s: float, estimator: str, out: Path, *, warm_up: bool = True) -> dict:
+    """One `uwb-companion fly` hover of ``duration_s`` in a subprocess of ``tree``: its CPU and simulated s
+    (after a 2 s warm-up flight that compiles the tree's numba kernels, with ``warm_up``)."""
     out.mkdir(parents=True, exist_ok=True)
     conf = out / "telemetry.toml"  # telemetry on, on a port of its own (7447 may be taken on a shared machine)
     conf.write_text(f'[telemetry]\nprefix = "bench{os.getpid()}/uwb"\nlisten = ["tcp/127.0.0.1:{_free_tcp()}"]\n')
     env = {**os.environ, "PYTHONPATH": str(tree)}
+    if warm_up:
+        (out / "warm").mkdir(exist_ok=True)
+        subprocess.run([sys.executable, "-c", _WARM_DRIVER, str(tree), str(out / "warm"), estimator, str(conf)],
+                       cwd=tree, env=env, capture_output=True, text=True, timeout=3600)
     proc = subprocess.run([sys.executable, "-c", _FLY_DRIVER, str(tree), str(out), f"{duration_s:g}", estimator,
                            str(conf)],
                           cwd=tree, env=env, capture_output=True, text=True, timeout=3600)
@@ -238,7 +262,7 @@ def truth_rms_difference_m(log_a: str, log_b: str) -> tuple[float, float]:
     return float(np.sqrt(np.mean(d ** 2))), float(np.max(d))
 
 
-def closed_loop(duration_s: float, baseline: str | None, estimators: tuple[str, ...]) -> dict:
+def closed_loop(duration_s: float, baseline: str | None, estimators: tuple[str, ...], *, warm_up: bool = True) -> dict:
     """Simulated s per process CPU s of this tree (and of ``baseline``, a git revision, in a worktree)."""
     import tempfile
 
@@ -251,9 +275,9 @@ def closed_loop(duration_s: float, baseline: str | None, estimators: tuple[str, 
             subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), baseline],
                            check=True, capture_output=True)
         for est in estimators:
-            res[f"this_{est}"] = fly_in_tree(ROOT, duration_s, est, tmp / f"this_{est}")
+            res[f"this_{est}"] = fly_in_tree(ROOT, duration_s, est, tmp / f"this_{est}", warm_up=warm_up)
             if wt is not None:
-                res[f"baseline_{est}"] = fly_in_tree(wt, duration_s, est, tmp / f"base_{est}")
+                res[f"baseline_{est}"] = fly_in_tree(wt, duration_s, est, tmp / f"base_{est}", warm_up=warm_up)
                 a, b = res[f"this_{est}"], res[f"baseline_{est}"]
                 if "error" not in a and "error" not in b:
                     res[f"ratio_{est}"] = a["sim_per_cpu"] / b["sim_per_cpu"]
@@ -434,6 +458,8 @@ def main() -> None:
     ap.add_argument("--sim-s", type=float, default=40.0, help="simulated seconds of the embedded run (40)")
     ap.add_argument("--seconds", type=float, default=20.0, help="hover seconds of the networked run (20)")
     ap.add_argument("--no-profile", action="store_true", help="skip the cProfile run")
+    ap.add_argument("--no-warm-up", action="store_true",
+                    help="closed-loop: no 2 s warm-up flight (compiles each tree's numba kernels) before the timed one")
     ap.add_argument("--json", metavar="FILE", help="write the figures as JSON")
     ap.add_argument("--receiver", nargs=2, metavar=("ENDPOINT", "PREFIX"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -464,7 +490,7 @@ def main() -> None:
                 print(f"     {k:<44} {100 * v:5.1f} %")
     if args.part in ("all", "closed-loop"):
         ests = tuple(e for e in args.estimators.split(",") if e)
-        c = closed_loop(args.duration, args.baseline, ests)
+        c = closed_loop(args.duration, args.baseline, ests, warm_up=not args.no_warm_up)
         figures["closed_loop"] = c
         print(f"\n0. uwb-companion fly (lockstep), hover --duration {args.duration:g}, failsafe on, telemetry on:"
               " simulated s per process CPU s")
