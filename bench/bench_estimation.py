@@ -4,8 +4,11 @@ Median process CPU time per call over N calls (default 10⁵) of each operation,
 (`companion.estimation.ekf` / `mm_accel` / `mm_uwb`) beside the straightforward dense-numpy implementation of
 the same equations (`companion.estimation.dense`) measured in the same run, with the ratio; modes A and B.
 Then the highest IMU rate one core sustains: the full runtime tick (`Ekf.push_imu` with ranges at 200 Hz,
-supervision included) replayed over a synthetic flight, and the core alone (CPU time). Targets: ≤ 30 µs per
-predict + accelerometer update, ≤ 15 µs per range update.
+supervision included) replayed over a synthetic flight, and the core alone (CPU time). Then the block path:
+CPU µs per IMU sample of ``Ekf.push_imu_block`` (blocks of 1, 2, 8, 32) against ``push_esc`` + ``push_imu`` per
+sample and the dense reference's predict + accelerometer update, for the Python EKF and the C port (checked
+bit-identical at the end of the flight). Targets: ≤ 30 µs per predict + accelerometer update, ≤ 15 µs per range
+update.
 
     .venv/bin/python bench/bench_estimation.py            # 10⁵ calls per figure (~2 min)
     .venv/bin/python bench/bench_estimation.py --calls 20000 --ukfa
@@ -168,6 +171,66 @@ def bench_runtime(seconds: float) -> tuple[float, float]:
         m += 1
     core = (time.process_time() - t0) / m * 1e6
     return full, core
+
+
+def bench_block(seconds: float, blocks: tuple[int, ...] = (1, 8, 32)) -> dict[str, float]:
+    """CPU µs per IMU sample of the runtime's estimator path on a synthetic hover (ranges at 200 Hz, ESC speeds at
+    100 Hz): ``push_esc`` + ``push_imu`` per sample against ``push_imu_block`` with blocks of each size (the
+    ranges of a block pushed before it, as the runtime's estimator task does), for the Python EKF and, when its
+    host library loads, the C port. Both paths give the same filter (tests/companion/estimation/test_est_block.py);
+    the flight is checked equal at the end here too."""
+    sys.path.insert(0, str(ROOT / "tests" / "companion" / "estimation"))
+    from est_synthetic import SynthConfig, simulate
+
+    data = simulate(SynthConfig(kind="hover", duration_s=seconds, seed=11))
+    cfg = EstimatorConfig(anchors_W_m=data["anchors_pos_m"])
+    t_all, g_all, a_all = data["imu_t_us"], data["imu_gyro_rad_s"], data["imu_accel_m_s2"]
+    esc = data["esc_omega_rad_s"]
+    ut, ua, ur = data["uwb_t_us"].tolist(), data["uwb_anchor"].tolist(), data["uwb_range_m"].tolist()
+    n = len(t_all)
+    g_l = [tuple(v) for v in g_all.tolist()]
+    a_l = [tuple(v) for v in a_all.tolist()]
+    t_l = t_all.tolist()
+
+    def fly(make, block: int | None) -> tuple[float, object]:
+        est = make(cfg)
+        j = 0
+        clock = time.process_time
+        cpu = 0.0
+        size = block or 32
+        for b0 in range(0, n, size):
+            b1 = min(n, b0 + size)
+            while j < len(ut) and ut[j] <= t_l[b1 - 1]:
+                est.push_range(ut[j], ua[j], ur[j])
+                j += 1
+            t0 = clock()
+            if block is None:
+                for k in range(b0, b1):
+                    if k % 10 == 0:
+                        est.push_esc(t_l[k], esc[k])
+                    est.push_imu(t_l[k], g_l[k], a_l[k])
+            else:
+                ev = [(k - b0, t_l[k], esc[k]) for k in range(b0, b1) if k % 10 == 0]
+                est.push_imu_block(t_all[b0:b1], g_all[b0:b1], a_all[b0:b1], ev)
+            cpu += clock() - t0
+        return cpu / n * 1e6, est.state
+
+    makers = {"python": Ekf}
+    try:
+        from firmware_port.backend import CEkf
+
+        CEkf(cfg)
+        makers["c"] = CEkf
+    except Exception as exc:                              # no host library here: the Python EKF only
+        print(f"(C port not measured: {type(exc).__name__}: {exc})")
+    out: dict[str, float] = {}
+    for name, make in makers.items():
+        out[f"{name} push_imu"], ref = fly(make, None)
+        for b in blocks:
+            out[f"{name} block {b}"], st = fly(make, b)
+            same = np.array_equal(st.x, ref.x) and np.array_equal(st.P, ref.P) and np.array_equal(st.q_ref, ref.q_ref)
+            out[f"{name} block {b} same"] = float(same)
+    return out
 
 
 def _in_checkout(root: Path, code: str) -> str:
@@ -485,6 +548,19 @@ def main(argv: list[str] | None = None) -> int:
     tail = (f"; baseline {base['runtime core']:.1f} µs → {base['runtime core'] / core:.2f}×" if base else "")
     print(f"core only (predict + accelerometer + 1/5 range, mode B):            {core:.1f} µs mean "
           f"→ {1e6 / core:.0f} Hz{tail}")
+    blk = bench_block(min(args.runtime_seconds, 20.0), (1, 2, 8, 32))
+    dense_tick = r["B predict+accel dense"]
+    print("block path (per IMU sample, CPU µs, ranges 200 Hz, ESC 100 Hz; push_imu_block vs push_esc + push_imu; "
+          f"dense numpy predict+accel {dense_tick:.1f} µs):")
+    for name in ("python", "c"):
+        if f"{name} push_imu" not in blk:
+            continue
+        ref = blk[f"{name} push_imu"]
+        cols = "; ".join(f"block {b}: {blk[f'{name} block {b}']:.1f} µs ({ref / blk[f'{name} block {b}']:.2f}× "
+                         f"push_imu, {dense_tick / blk[f'{name} block {b}']:.1f}× dense"
+                         f"{'' if blk[f'{name} block {b} same'] else ', STATE DIFFERS'})"
+                         for b in (1, 2, 8, 32))
+        print(f"   {name:<7} push_imu {ref:.1f} µs; {cols}")
     if args.parity and args.baseline is not None:
         parity(args.baseline.resolve())
     if args.ukfa:

@@ -24,7 +24,7 @@ from __future__ import annotations
 import ctypes
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from ctypes import (
     CFUNCTYPE,
     POINTER,
@@ -47,7 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.estimation.ekf import NumericalError
-from companion.estimation.estimator import Estimate, Phase, make_estimate
+from companion.estimation.estimator import BlockResult, Estimate, Phase, make_estimate
 from companion.estimation.init import MultilaterationResult
 from companion.estimation.params import (
     EkfParams,
@@ -347,6 +347,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "ekf_push_esc": (c_int, [c_void_p, c_int64, P_f, c_int32]),
         "ekf_push_range": (c_int, [c_void_p, c_int64, c_int32, c_float, c_float]),
         "ekf_push_imu": (c_int, [c_void_p, c_int64, P_f, P_f]),
+        "ekf_push_imu_block": (c_int32, [c_void_p, c_int32, c_void_p, c_void_p, c_void_p]),  # addresses
         "ekf_set_landed": (None, [c_void_p, c_int32]),
         "ekf_get_state": (c_int, [c_void_p, POINTER(EstimateC)]),
         "ekf_health": (None, [c_void_p, POINTER(HealthC)]),
@@ -912,6 +913,9 @@ class CEkf:
         self._n_rotors = self.params.vehicle.n_rotors
         self._w = (c_float * self._n_rotors)()
         self._push_imu = lib.ekf_push_imu
+        self._push_imu_block = lib.ekf_push_imu_block
+        self._blk_cap = 64  # the block path's float32 input buffers (grown for a longer block)
+        self._blk_t, self._blk_g, self._blk_a = (c_int64 * 64)(), (c_float * 192)(), (c_float * 192)()
         self._push_range = lib.ekf_push_range
         self._push_esc = lib.ekf_push_esc
         self.range_record: list[tuple[int, int, float, bool, float, float, str]] | None = (
@@ -923,6 +927,7 @@ class CEkf:
         self.monitor = _MonitorView(self)
         self._gen = 0  # bumped by every call that can change the filter state (push_imu)
         self._state_cache: tuple[int, EkfState | None] = (-1, None)
+        self._est_cache: tuple[int, Estimate | None] = (-1, None)
 
     # ---- inputs --------------------------------------------------------------------------------------
     def push_esc(self, t_us: int, omega_rad_s: ArrayLike) -> bool:
@@ -975,6 +980,69 @@ class CEkf:
         self._gen += 1
         return bool(self._push_imu(self._ptr, _clamp_t(t_us), gb, ab))
 
+    def push_imu_block(self, t_us: ArrayLike, gyro_rad_s: ArrayLike, accel_m_s2: ArrayLike,
+                       esc: Sequence[tuple[int, int, ArrayLike]] = ()) -> BlockResult:
+        """A block of IMU samples (`Ekf.push_imu_block`: ``t_us`` (N,), gyro and accel (N, 3), ESC speeds
+        ``(k, t_us, omega)`` pushed before sample k): one ``ekf_push_imu_block`` call per run of samples between
+        ESC pushes, each sample exactly as `push_imu` (the same float32 inputs, in buffers kept by this object).
+        Input the buffers cannot take (a wrong shape, a value that is no number) goes through `push_imu` sample
+        by sample, which rejects and counts it."""
+        ts = t_us.tolist() if isinstance(t_us, np.ndarray) else list(t_us)  # type: ignore[union-attr]
+        gs = gyro_rad_s.tolist() if isinstance(gyro_rad_s, np.ndarray) else list(gyro_rad_s)  # type: ignore
+        as_ = accel_m_s2.tolist() if isinstance(accel_m_s2, np.ndarray) else list(accel_m_s2)  # type: ignore
+        n = len(ts)
+        if n > self._blk_cap:
+            self._blk_cap = cap = max(n, 2 * self._blk_cap)
+            self._blk_t, self._blk_g, self._blk_a = (c_int64 * cap)(), (c_float * (3 * cap))(), \
+                (c_float * (3 * cap))()
+        tb, gb, ab = self._blk_t, self._blk_g, self._blk_a
+        f32 = _to_f32
+        try:
+            if len(gs) != n or len(as_) != n:
+                raise ValueError
+            for k in range(n):
+                g, a = gs[k], as_[k]
+                if len(g) != 3 or len(a) != 3:
+                    raise ValueError
+                tb[k] = _clamp_t(ts[k])
+                j = 3 * k
+                gb[j], gb[j + 1], gb[j + 2] = f32(float(g[0])), f32(float(g[1])), f32(float(g[2]))
+                ab[j], ab[j + 1], ab[j + 2] = f32(float(a[0])), f32(float(a[1])), f32(float(a[2]))
+        except (TypeError, ValueError):
+            return self._push_imu_each(ts, gs, as_, esc)
+        at, ag, aa = ctypes.addressof(tb), ctypes.addressof(gb), ctypes.addressof(ab)
+        esc_bad = used = 0
+        k0 = 0
+        for k, t_e, w in (*esc, (n, None, None)):
+            k = min(max(int(k), k0), n)
+            if k > k0:
+                self._gen += 1
+                used += int(self._push_imu_block(self._ptr, k - k0, at + 8 * k0, ag + 12 * k0, aa + 12 * k0))
+                k0 = k
+            if t_e is not None and not self.push_esc(t_e, w):
+                esc_bad += 1
+        return BlockResult(n - used, esc_bad)
+
+    def _push_imu_each(self, t_us: Any, gyro_rad_s: Any, accel_m_s2: Any,
+                       esc: Sequence[tuple[int, int, ArrayLike]]) -> BlockResult:
+        """`push_imu_block` one sample at a time (malformed input: each sample rejected and counted as per
+        sample)."""
+        ts, gs, as_ = list(t_us), list(gyro_rad_s), list(accel_m_s2)
+        if not len(ts) == len(gs) == len(as_):
+            raise ValueError(f"push_imu_block: {len(ts)} stamps, {len(gs)} gyro and {len(as_)} accelerometer "
+                             "samples")
+        ev = sorted(esc, key=lambda e: e[0])
+        imu_bad = esc_bad = 0
+        j = 0
+        for k in range(len(ts)):
+            while j < len(ev) and ev[j][0] <= k:
+                esc_bad += not self.push_esc(ev[j][1], ev[j][2])
+                j += 1
+            imu_bad += not self.push_imu(ts[k], gs[k], as_[k])
+        for e in ev[j:]:
+            esc_bad += not self.push_esc(e[1], e[2])
+        return BlockResult(imu_bad, esc_bad)
+
     # ---- outputs -------------------------------------------------------------------------------------
     @property
     def t_us(self) -> int | None:
@@ -1009,13 +1077,22 @@ class CEkf:
         return {} if math.isnan(inn.nu) and not inn.accepted and inn.reason == 0 else {"uwb": _inn(inn)}
 
     def estimate(self) -> Estimate | None:
-        """The current estimate, or None before initialisation."""
+        """The current estimate, or None before initialisation; built when read and cached until the next IMU
+        sample (its arrays read-only: every reader gets the same object)."""
+        gen, cached = self._est_cache
+        if gen == self._gen:
+            return cached
         e = EstimateC()
         if not self._lib.ekf_get_state(self._ptr, ctypes.byref(e)):
-            return None
-        est = make_estimate(int(e.t_us), e.pos_W_m[:], e.vel_B_m_s[:], e.q_WB[:], np.ctypeslib.as_array(e.P),
-                            PHASES[e.phase])
-        return est._replace(vel_W_m_s=np.array(e.vel_W_m_s[:], dtype=float))  # the port's own R ρ
+            est = None
+        else:
+            est = make_estimate(int(e.t_us), e.pos_W_m[:], e.vel_B_m_s[:], e.q_WB[:], np.ctypeslib.as_array(e.P),
+                                PHASES[e.phase])
+            est = est._replace(vel_W_m_s=np.array(e.vel_W_m_s[:], dtype=float))  # the port's own R ρ
+            for arr in (*est[1:6], *est[7:]):
+                arr.flags.writeable = False
+        self._est_cache = (self._gen, est)
+        return est
 
     def health(self) -> HealthSummary:
         """The health snapshot at the current filter time (a `HealthSummary`, as the reference)."""

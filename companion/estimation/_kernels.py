@@ -57,7 +57,7 @@ empty = np.empty
 #: Layout of the packed parameter vector.
 (_MASS, _KPERP, _KPAR, _G, _DT0, _QDT2, _GV0, _GV1, _GV2, _AP0, _AP1, _AP2, _GP0, _GP1, _GP2, _MODE_B,
  _GYRO_RHO, _BIAS_RW, _MIN_VAR, _MAX_VAR, _RESET_COV, _UWB_VAR, _GATE, _MIN_DIST, _AV0, _AV1, _AV2,
- _MAX_RANGE, _NPACK) = range(29)
+ _MAX_RANGE, _GAV0, _GAV1, _GAV2, _GVEL, _NPACK) = range(33)
 
 _packed_cache: dict[int, tuple[EkfParams, np.ndarray]] = {}
 
@@ -83,6 +83,8 @@ def packed(params: EkfParams) -> np.ndarray:
     pp[_UWB_VAR], pp[_GATE], pp[_MIN_DIST] = params.uwb_var_m2, params.uwb_gate_nis, params.range_min_distance_m
     pp[_AV0:_AV2 + 1] = params.accel_var_m2_s4
     pp[_MAX_RANGE] = params.max_range_m
+    pp[_GAV0:_GAV2 + 1] = params.ground_accel_var_m2_s4
+    pp[_GVEL] = params.ground_velocity_var_m2_s2
     if len(_packed_cache) > 64:                           # params objects are few; never grow without bound
         _packed_cache.clear()
     _packed_cache[id(params)] = (params, pp)
@@ -508,10 +510,11 @@ def range_update(x, P, q, x_new, P_new, q_new, range_m, ax, ay, az, delay_s, r, 
 # ------------------------------------------------------------------------------------ a block of flight ticks
 #: Layout of the supervision vector of `flight_block` (`Ekf._block_sup`).
 (_S_MAX_DT, _S_MAX_POS, _S_MAX_VEL, _S_COV_BOUND, _S_PV, _S_VV, _S_AV, _S_LANDED_RATIO, _S_LANDED_HOLD_US,
- _S_REJECT_US, _S_OVERRIDE_FLIGHT, _NSUP) = range(12)
+ _S_REJECT_US, _S_OVERRIDE_FLIGHT, _S_LIFTOFF_RATIO, _S_OVERRIDE_GROUND, _NSUP) = range(14)
 #: Layout of the integer timer vector of `flight_block` (in and out): the landed-thrust timer, the first gated
-#: range of the innovation-fail timer and the last applied range's stamp, each with a "set" flag.
-(_T_BELOW_SET, _T_BELOW_US, _T_REJ_SET, _T_REJ_US, _T_LAST_SET, _T_LAST_US, _NTIMERS) = range(7)
+#: range of the innovation-fail timer and the last applied range's stamp, each with a "set" flag; in the ground
+#: phase, the last stamp at which the estimate is still healthy without a new range (`Ekf._healthy_until`).
+(_T_BELOW_SET, _T_BELOW_US, _T_REJ_SET, _T_REJ_US, _T_LAST_SET, _T_LAST_US, _T_HEALTHY_US, _NTIMERS) = range(8)
 #: Per-range outcome codes of `flight_block` beyond the `RANGE_*` ones.
 RANGE_OUT_OF_RANGE, RANGE_OUT_OF_ORDER = 5, 6
 
@@ -524,12 +527,17 @@ def _free_set(c, cur):
 
 
 def flight_block(x, P, q, x_out, P_out, q_out, ts, gyro, accel, thrust, speed, i0, t_prev, rng_t, rng_a, rng_r,
-                 rng_var, anchors, bias0, rng_status, rng_nu, rng_s, rng_tick, timers, sup, pp):
+                 rng_var, anchors, bias0, rng_status, rng_nu, rng_s, rng_tick, timers, sup, pp, ground):
     """`Ekf.push_imu` of the flight phase (no accelerometer gating) for samples i0, i0 + 1, … of a block, in one
     call: per sample the phase's landed-thrust test, the sub-stepped prediction, the accelerometer update (6.18),
     the ranges due (rng_* in the filter's queue order, applied at the first sample at or after their stamp),
     the state bounds and the innovation-fail timer — the same kernels in the same order as the per-sample path,
     so the result is bit-identical.
+
+    With ``ground`` (1) the ground phase instead: the lift-off test, the ground prediction, the accelerometer's
+    gravity (tilt) model and the zero-velocity pseudo-measurement (`mm_accel`), the bounds; it also stops at a
+    sample past ``timers[_T_HEALTHY_US]`` and stops *after* a sample with ranges (the ground recovery's health
+    test is Python's: `Ekf._flight_block` runs it for that sample, as `_supervise` would next).
 
     It stops *before* the first sample that needs the Python path (a rejected sample, a phase change, an IMU gap,
     a non-finite step, a fault, the innovation-fail timer): that sample is not committed (the caller runs it
@@ -567,7 +575,12 @@ def flight_block(x, P, q, x_out, P_out, q_out, ts, gyro, accel, thrust, speed, i
         if t <= t_prev or not math.isfinite(g0 + g1 + g2 + z0 + z1 + z2):
             break
         nb_set, nb_us = below_set, below_us                 # `Ekf._update_phase`, in flight
-        if sup[_S_OVERRIDE_FLIGHT] == 0.0:
+        if ground:
+            if t > timers[_T_HEALTHY_US]:
+                break
+            if sup[_S_OVERRIDE_GROUND] == 0.0 and thrust[k] / mass_g >= sup[_S_LIFTOFF_RATIO]:
+                break                                       # lift-off: the Python path
+        elif sup[_S_OVERRIDE_FLIGHT] == 0.0:
             if thrust[k] / mass_g < sup[_S_LANDED_RATIO]:
                 if not nb_set:
                     nb_set, nb_us = True, t
@@ -584,18 +597,36 @@ def flight_block(x, P, q, x_out, P_out, q_out, ts, gyro, accel, thrust, speed, i
         for _ in range(n_sub):
             o = _free_set(c, cur)
             if predict(X[cur], PP[cur], Q[cur], X[o], PP[o], Q[o], g0, g1, g2, thrust[k], speed[k], dt / n_sub,
-                       False, pp) != 0:
+                       ground != 0, pp) != 0:
                 bad = True
                 break
             cur = o
         if bad:
             break
         o = _free_set(c, cur)
-        st, s0, s1, s2, n0, n1, n2 = accel_update(X[cur], PP[cur], Q[cur], X[o], PP[o], Q[o], z0, z1, z2,
-                                                  thrust[k], speed[k], dt, pp)
+        if ground:                                          # `mm_accel.update_accel(on_ground=True)`
+            gg = pp[_G]
+            qc = Q[cur]
+            _, _, _, _, _, _, b0, b1, b2 = _q2m(qc[0], qc[1], qc[2], qc[3])
+            H = (0.0, -gg * b2, gg * b1, gg * b2, 0.0, -gg * b0, -gg * b1, gg * b0, 0.0)
+            rate = pp[_DT0] / dt
+            st, s0, s1, s2, n0, n1, n2 = update3_reset(
+                X[cur], PP[cur], Q[cur], X[o], PP[o], Q[o], 6, H, (z0 - gg * b0, z1 - gg * b1, z2 - gg * b2),
+                (pp[_GAV0] * rate, pp[_GAV1] * rate, pp[_GAV2] * rate), pp)
+        else:
+            st, s0, s1, s2, n0, n1, n2 = accel_update(X[cur], PP[cur], Q[cur], X[o], PP[o], Q[o], z0, z1, z2,
+                                                      thrust[k], speed[k], dt, pp)
         if st != 0:
             break
         cur = o
+        if ground:                                          # `mm_accel.update_zero_velocity`
+            o = _free_set(c, cur)
+            xc = X[cur]
+            rv = pp[_GVEL]
+            if update3_reset(xc, PP[cur], Q[cur], X[o], PP[o], Q[o], 3, (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
+                             (-xc[3], -xc[4], -xc[5]), (rv, rv, rv), pp)[0] != 0:
+                break
+            cur = o
         j = jr                                              # `Ekf._apply_ranges`
         r_set, r_us, l_set, l_us = rej_set, rej_us, last_set, last_us
         while j < n_rng and rng_t[j] <= t:
@@ -656,9 +687,12 @@ def flight_block(x, P, q, x_out, P_out, q_out, ts, gyro, accel, thrust, speed, i
         t_prev = t
         below_set, below_us = nb_set, nb_us
         rej_set, rej_us, last_set, last_us = r_set, r_us, l_set, l_us
+        had_ranges = j > jr
         jr = j
         ln0, ln1, ln2, ls0, ls1, ls2 = n0, n1, n2, s0, s1, s2
         k += 1
+        if ground and had_ranges:
+            break                                           # the ground recovery's health test: Python's
     for i in range(n):
         x_out[i] = X[c, i]
         for j in range(n):
@@ -747,7 +781,7 @@ def _warm_up() -> None:
         K.flight_block(x, P, q, xo, Po, qo, np.arange(1, m + 1, dtype=i64), np.zeros((m, 3)), np.zeros((m, 3)),
                        np.ones(m), np.ones(m), 0, 0, np.zeros(1, dtype=i64), np.zeros(1, dtype=i64), np.ones(1),
                        np.ones(1), np.ones((1, 3)), 9 if n > 9 else -1, np.zeros(1, dtype=i64), np.zeros(1),
-                       np.zeros(1), np.zeros(1, dtype=i64), np.zeros(_NTIMERS, dtype=i64), sup, pp)
+                       np.zeros(1), np.zeros(1, dtype=i64), np.zeros(_NTIMERS, dtype=i64), sup, pp, 0)
 
 
 def ensure_compiled() -> str:

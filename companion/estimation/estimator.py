@@ -229,6 +229,7 @@ class Ekf:
         self._timers = np.zeros(_k._NTIMERS, dtype=np.int64)
         self._sup_key: tuple[EstimatorConfig, bool | None] | None = None
         self._sup_vec = np.zeros(_k._NSUP)
+        self._rot_cache: tuple[RotorInput, int, np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------------------------------------
     # inputs
@@ -366,47 +367,64 @@ class Ekf:
                              f"{g_a.shape}, {a_a.shape}")
         # the rotor input in force at each sample (push_esc only sets the rotor input: all pushed first)
         esc_bad = 0
-        rot: list[RotorInput] = []
-        ev = iter(esc)
-        nxt = next(ev, None)
-        for k in range(m):
-            while nxt is not None and nxt[0] <= k:
+        rot: list[RotorInput] | None = None
+        if esc:
+            rot = []
+            ev = iter(esc)
+            nxt = next(ev, None)
+            for k in range(m):
+                while nxt is not None and nxt[0] <= k:
+                    if not self.push_esc(nxt[1], nxt[2]):
+                        esc_bad += 1
+                    nxt = next(ev, None)
+                rot.append(self._rotors)
+            while nxt is not None:                        # events past the block: pushed after it
                 if not self.push_esc(nxt[1], nxt[2]):
                     esc_bad += 1
                 nxt = next(ev, None)
-            rot.append(self._rotors)
-        while nxt is not None:                            # events past the block: pushed after it
-            if not self.push_esc(nxt[1], nxt[2]):
-                esc_bad += 1
-            nxt = next(ev, None)
         final_rotors = self._rotors
         imu_bad = 0
         fast = self.core is EKF_CORE and not self.params.accel_gating
         thrust = speed = None
         k = 0
         while k < m:
-            if fast and self.state is not None and self.phase is Phase.FLIGHT \
-                    and self._flight_phase_guess is Phase.FLIGHT and self._landed_override is not True:
+            ground = self.phase is Phase.GROUND
+            if fast and self.state is not None and self._flight_phase_guess is self.phase and (
+                    (not ground and self._landed_override is not True)
+                    or (ground and self._landed_override is not False and not self.monitor.unhealthy(int(t_a[k])))):
                 if thrust is None:
-                    thrust = np.array([r.thrust_N for r in rot])
-                    speed = np.array([r.speed_sum_rad_s for r in rot])
-                k = self._flight_block(k, t_a, g_a, a_a, thrust, speed)
+                    thrust, speed = self._rotor_arrays(rot, m, final_rotors)
+                k = self._flight_block(k, t_a, g_a, a_a, thrust, speed, ground)
                 if k >= m:
                     break
-            self._rotors = rot[k]
+            if rot is not None:
+                self._rotors = rot[k]
             if not self.push_imu(int(t_a[k]), g_a[k], a_a[k]):
                 imu_bad += 1
             k += 1
         self._rotors = final_rotors
         return BlockResult(imu_bad, esc_bad)
 
+    def _rotor_arrays(self, rot: list[RotorInput] | None, m: int, rotors: RotorInput) -> tuple[np.ndarray, np.ndarray]:
+        """(thrust, θ̇Σ) per sample of a block; without an ESC push in the block the arrays of the last such block
+        are reused while the rotor input and the length are the same (the kernel only reads them)."""
+        if rot is not None:
+            return np.array([r.thrust_N for r in rot]), np.array([r.speed_sum_rad_s for r in rot])
+        c = self._rot_cache
+        if c is not None and c[0] is rotors and c[1] == m:
+            return c[2], c[3]
+        thrust, speed = np.full(m, rotors.thrust_N), np.full(m, rotors.speed_sum_rad_s)
+        self._rot_cache = (rotors, m, thrust, speed)
+        return thrust, speed
+
     def _flight_block(self, k0: int, t_a: np.ndarray, g_a: np.ndarray, a_a: np.ndarray, thrust: np.ndarray,
-                      speed: np.ndarray) -> int:
-        """Samples k0, k0 + 1, … of a block through `_kernels.flight_block`; the first sample not processed."""
+                      speed: np.ndarray, ground: bool) -> int:
+        """Samples k0, k0 + 1, … of a block through `_kernels.flight_block` (flight or, healthy, the ground phase);
+        the first sample not processed."""
         st = self.state
         assert st is not None and self.t_us is not None
         q = self._queue
-        t_hi = int(t_a[k0:].max())
+        t_hi = max(t_a[k0:].tolist())
         popped = []
         while q and q[0][0] <= t_hi:
             popped.append(heapq.heappop(q))
@@ -427,12 +445,13 @@ class Ekf:
         timers[0], timers[1] = (0, 0) if below is None else (1, below)
         timers[2], timers[3] = (0, 0) if rej is None else (1, rej)
         timers[4], timers[5] = (0, 0) if last is None else (1, last)
+        timers[6] = self._healthy_until(int(t_a[k0])) if ground else 0
         n = st.P.shape[0]
         x_o, P_o, q_o = _k.empty(n), _k.empty((n, n)), _k.empty(4)
         k, n_used, n0, n1, n2, s0, s1, s2 = _k.K.flight_block(
             st.x, st.P, st.q_ref, x_o, P_o, q_o, t_a, g_a, a_a, thrust, speed, k0, self.t_us, rng_t, rng_a, rng_r,
             rng_var, self._anchor_array, BIAS0 if self._bias else -1, status, nu_a, s_a, tick, timers,
-            self._supervision_vector(), _k.packed(self.params))
+            self._supervision_vector(), _k.packed(self.params), 1 if ground else 0)
         for p in popped[n_used:]:                         # not due yet (or after the stop): back in the queue
             heapq.heappush(q, p)
         done = k - k0
@@ -441,7 +460,9 @@ class Ekf:
         self.state = EkfState(x_o, P_o, q_o)
         self.t_us = int(t_a[k - 1])
         self._below_since_us = int(timers[1]) if timers[0] else None
-        self._unhealthy_since_us = None
+        recover = ground and n_used > 0 and int(tick[n_used - 1]) == k - 1
+        if not recover or done > 1:
+            self._unhealthy_since_us = None               # healthy samples (a last one with ranges: see below)
         acc = mon.accepted
         acc["imu"] += done
         acc["accel"] += done
@@ -449,7 +470,26 @@ class Ekf:
         mon.accel_ratio = (n0 * n0 / (s0 * gate), n1 * n1 / (s1 * gate), n2 * n2 / (s2 * gate))
         if n_used:
             self._record_block_ranges(popped, n_used, status, nu_a, s_a, tick, t_a)
+        if ground:          # the last samples at rest, for the ground recovery's at-rest test and attitude
+            self._init_gyro.extend(map(tuple, g_a[k0:k].tolist()))
+            self._init_accel.extend(map(tuple, a_a[k0:k].tolist()))
+            if recover:
+                self._ground_recovery(int(t_a[k - 1]))    # the rest of `_supervise` for a sample with ranges
         return k
+
+    def _healthy_until(self, t_us: int) -> int:
+        """The last stamp from `t_us` on at which the (healthy) estimate stays healthy without a new range: an
+        active anchor times out after `anchor_timeout_s`, a gated range raises REJECTING after 0.25 s; nothing
+        else in `HealthMonitor.unhealthy` moves without a range."""
+        mon = self.monitor
+        lim = int(math.floor(mon.params.anchor_timeout_s * 1e6))
+        until = 2**62
+        for t_ok in mon.anchor_last_ok_us:
+            if t_ok is not None and t_us - t_ok <= lim:
+                until = min(until, t_ok + lim)
+        if mon.first_reject_us is not None:
+            until = min(until, mon.first_reject_us + 250_000)
+        return until
 
     def _record_block_ranges(self, popped: list, n_used: int, status: np.ndarray, nu_a: np.ndarray,
                              s_a: np.ndarray, tick: np.ndarray, t_a: np.ndarray) -> None:
@@ -500,6 +540,8 @@ class Ekf:
         v[_k._S_LANDED_HOLD_US] = ph.landed_hold_s * 1e6
         v[_k._S_REJECT_US] = sup.reject_timeout_s * 1e6
         v[_k._S_OVERRIDE_FLIGHT] = 1.0 if self._landed_override is False else 0.0
+        v[_k._S_OVERRIDE_GROUND] = 1.0 if self._landed_override is True else 0.0
+        v[_k._S_LIFTOFF_RATIO] = ph.liftoff_thrust_ratio
         self._sup_key, self._sup_vec = key, v
         return v
 

@@ -1,7 +1,8 @@
 /*
  * ekf_host.c — host-only glue of the shared library that Python loads with ctypes (not part of the MCU
- * build): the build hash of the C sources (so the loader can tell a stale library) and the sizes and field
- * offsets of the public structs (so the ctypes mirrors are checked against the compiler's layout).
+ * build): the build hash of the C sources (so the loader can tell a stale library), the sizes and field
+ * offsets of the public structs (so the ctypes mirrors are checked against the compiler's layout) and the
+ * block entry point of the IMU path (one foreign call per block of samples).
  */
 #include <stddef.h>
 
@@ -13,6 +14,23 @@
 
 const char *ekf_host_build_hash(void);
 size_t ekf_host_layout(size_t i, const char **name);
+int32_t ekf_push_imu_block(ekf_t *ekf, int32_t n, const int64_t *t_us, const float *gyro_rad_s,
+                           const float *accel_m_s2);
+
+/* n IMU samples in one foreign call, each exactly as ekf_push_imu (t_us[k], gyro_rad_s[3k..3k+2],
+ * accel_m_s2[3k..3k+2]): the host's block path (CEkf.push_imu_block). Host-only: on the MCU the IMU driver
+ * calls ekf_push_imu per sample, so the firmware's call depth (the stack budget) stays as it is. The number of
+ * samples used (the others rejected and counted). */
+int32_t ekf_push_imu_block(ekf_t *ekf, int32_t n, const int64_t *t_us, const float *gyro_rad_s,
+                           const float *accel_m_s2)
+{
+    int32_t k;
+    int32_t used = 0;
+    for (k = 0; k < n; ++k) {
+        used += ekf_push_imu(ekf, t_us[k], &gyro_rad_s[3 * k], &accel_m_s2[3 * k]);
+    }
+    return used;
+}
 
 const char *ekf_host_build_hash(void)
 {

@@ -29,10 +29,12 @@ def flight(seed: int) -> dict:
             "ur": r.tolist(), "anchors": data["anchors_pos_m"]}
 
 
-def fly(make: Callable[[], Any], d: dict, sizes: list[int], block: bool) -> tuple[Any, list, list]:
+def fly(make: Callable[[], Any], d: dict, sizes: list[int], block: bool, landed: dict[int, bool | None] | None = None
+        ) -> tuple[Any, list, list]:
     """The flight through ``make()`` in blocks of ``sizes``: `push_imu_block` per block (``block``) or `push_esc`
     and `push_imu` per sample; the ranges of a block pushed before it. (estimator, state after each block,
-    (rejected IMU, rejected ESC) per block)."""
+    (rejected IMU, rejected ESC) per block). ``landed``: `set_landed` values before the block at those sample
+    indices."""
     est = make()
     t, g, a = d["t"], d["g"], d["a"]
     n = t.size
@@ -43,6 +45,9 @@ def fly(make: Callable[[], Any], d: dict, sizes: list[int], block: bool) -> tupl
         b1 = min(n, b0 + size)
         if b0 >= b1:
             break
+        for k_set, value in (landed or {}).items():
+            if b0 <= k_set < b1:
+                est.set_landed(value)
         while j < len(d["ut"]) and d["ut"][j] <= t[b1 - 1]:   # the ranges received before the block
             est.push_range(d["ut"][j], d["ua"][j], d["ur"][j], 0.025)
             j += 1

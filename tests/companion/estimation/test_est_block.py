@@ -42,6 +42,21 @@ def test_block_path_is_bit_identical_to_per_sample(seed: int, bias: bool) -> Non
         assert np.array_equal(u, v) if isinstance(u, np.ndarray) else u == v
 
 
+def test_block_path_with_the_landed_override_is_bit_identical() -> None:
+    """The runtime's land detector overrides the thrust test: landed in flight (the touchdown, then the ground
+    model in the block path), flying again, automatic again."""
+    d = flight(6)
+    cfg = EstimatorConfig(anchors_W_m=d["anchors"])
+    sizes = [2] * (d["t"].size // 2 + 1)
+    landed = {6_000: True, 7_500: False, 9_000: None}
+    e1, s1, r1 = fly(lambda: Ekf(cfg, record_ranges=True), d, sizes, False, landed)
+    e2, s2, r2 = fly(lambda: Ekf(cfg, record_ranges=True), d, sizes, True, landed)
+    same_states(s1, s2)
+    assert r1 == r2 and e1.health() == e2.health() and e1.range_record == e2.range_record
+    assert [s[1].value for s in (s2[3_000], s2[3_700])] == ["ground", "ground"]   # landed by the override
+    assert s2[3_760][1].value == "flight"
+
+
 def test_estimate_is_built_once_per_filter_step_and_read_only() -> None:
     d = flight(4)
     cfg = EstimatorConfig(anchors_W_m=d["anchors"])
