@@ -7,15 +7,19 @@ docstring has the equations. The state lives in float64 arrays the detector owns
 return arrays, floats, ints and bools only.
 
 Why compiled: at 4 hypotheses × 150 onsets the test is a few thousand multiply-adds, but done as a dozen numpy
-calls on (8, 150) arrays plus ~100 lines of scalar Python per sample it cost ~37 µs; compiled, the whole sample
-takes a few µs. The arithmetic follows the Python formulation operation by operation (IEEE double, no fast-math,
+calls on (8, 150) arrays plus ~100 lines of scalar Python per sample it cost ~35 µs; compiled, `advance` with its
+Python decisions takes ~8 µs (``bench/bench_failsafe.py``), the kernel call itself ~4 µs.
+The arithmetic follows the Python formulation operation by operation (IEEE double, no fast-math,
 no contraction); the only summation that differs is the energy E = a·m(m+1)(2m+1)/6 + c·m, which numpy handed to
 BLAS (`tests/companion/failsafe/test_glr_kernels.py` bounds the difference of Λ on replayed flights).
 
-Without numba (or ``NUMBA_DISABLE_JIT=1``) the same source runs interpreted: correct, ~10× slower than the
-former numpy formulation (one log line says so). Compiled once per process at the first detector's construction
-(``ensure_compiled``); ``cache=True`` stores the machine code under ``companion/failsafe/__pycache__`` for the next
-process (the same cache rules as `companion.estimation._kernels`).
+Without numba (or ``NUMBA_DISABLE_JIT=1``) the same source runs interpreted: the same statistics bit for bit,
+but ~1.1 ms per sample (measured; ~30× the former numpy formulation, ~130× compiled) — not real time at a 1 kHz
+IMU, so a wall-clock flight needs numba (a dependency of the project); one log line says so.
+Compiled once per process at the first detector's construction
+(``ensure_compiled``: 5.9 CPU s the first time); ``cache=True`` stores the machine code under
+``companion/failsafe/__pycache__``, from which every later process loads it in 0.3–0.4 CPU s (the same cache rules as
+`companion.estimation._kernels`).
 """
 
 from __future__ import annotations
@@ -331,7 +335,7 @@ def _interpreted(why: str) -> None:
         g[name] = _PY[name]
         setattr(K, name, _PY[name])
     BACKEND = f"python ({why})"
-    _log.warning("GLR detector kernels run interpreted (~10x the former numpy per-sample cost): %s", why)
+    _log.warning("GLR detector kernels run interpreted (~1 ms per IMU sample: not real time at 1 kHz): %s", why)
 
 
 def _warm_up() -> None:

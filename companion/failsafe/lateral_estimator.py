@@ -218,11 +218,16 @@ class LateralEstimator:
         self._hist = np.zeros((size, 5))
         self._head = 0  # next slot to write
         self._filled = 0
+        self._est: LateralEstimate | None = None  # the cached estimate (None: rebuilt at the next read)
 
     # -- state -----------------------------------------------------------------------------------------------
     @property
     def estimate(self) -> LateralEstimate:
-        return LateralEstimate(
+        """The current estimate (built once per state change: the runtime reads it several times a tick)."""
+        est = self._est
+        if est is not None:
+            return est
+        est = self._est = LateralEstimate(
             roll_rad=float(self._angle[0]),
             pitch_rad=float(self._angle[1]),
             yaw_rad=self._yaw,
@@ -233,6 +238,7 @@ class LateralEstimator:
             height_m=self._height,
             steps_since_update=self._steps_since_update,
         )
+        return est
 
     def set_bias(self, bias_rad_s: NDArray[np.float64]) -> None:
         """Replace the gyro bias estimate q̂_0 (e.g. from :class:`GyroBiasCalibrator` or the EKF), rad/s."""
@@ -247,6 +253,7 @@ class LateralEstimator:
         self._filled = 0
         self._head = 0
         self._steps_since_update = 0
+        self._est = None
 
     # -- (4.17)-(4.20)
     # -------------------------------------------------------------------------------------------
@@ -266,33 +273,33 @@ class LateralEstimator:
         """
         p = self.params
         dt, lam = p.dt_s, p.filter_lambda
+        # the 2-vectors as floats (the same IEEE operations as the array expressions, element by element, without
+        # numpy's per-call cost at 500 Hz)
+        rate, angle, vel = self._rate, self._angle, self._vel
+        r0, r1 = rate.tolist()
+        phi, theta = angle.tolist()
         # store step k for the delay compensation (4.21)-(4.22)
         row = self._hist[self._head]
-        row[_P], row[_Q], row[_PHI], row[_THETA], row[_C] = (
-            self._rate[0],
-            self._rate[1],
-            self._angle[0],
-            self._angle[1],
-            collective_m_s2,
-        )
+        row[_P], row[_Q], row[_PHI], row[_THETA], row[_C] = r0, r1, phi, theta, collective_m_s2
         if p.delay_steps > 0:
             self._head = (self._head + 1) % self._hist.shape[0]
             self._filled = min(self._filled + 1, self._hist.shape[0])
-        phi, theta = float(self._angle[0]), float(self._angle[1])
-        gyro = np.asarray(gyro_rad_s, dtype=float)
+        g0, g1, g2 = (float(x) for x in gyro_rad_s)
+        m0, m1 = (float(x) for x in model_accel_rad_s2)
+        b0, b1, b2 = self.bias_rad_s.tolist()
         # (4.19): Euler integration with the rate of step k
-        new_angle = self._angle + self._rate * dt
+        angle[0], angle[1] = phi + r0 * dt, theta + r1 * dt
         # (4.20) with the (4.16) coupling: v̇_x = c sinθ cosφ, v̇_y = −c sinφ, and the drag term [D]
         kd = self._drag_rate(collective_m_s2)
-        vx, vy = float(self._vel[0]), float(self._vel[1])
-        self._vel[0] = vx + (collective_m_s2 * math.sin(theta) * math.cos(phi) - kd * vx) * dt
-        self._vel[1] = vy + (-collective_m_s2 * math.sin(phi) - kd * vy) * dt
+        vx, vy = vel.tolist()
+        vel[0] = vx + (collective_m_s2 * math.sin(theta) * math.cos(phi) - kd * vx) * dt
+        vel[1] = vy + (-collective_m_s2 * math.sin(phi) - kd * vy) * dt
         # (4.17)-(4.18)
-        prior = self._rate + dt * np.asarray(model_accel_rad_s2, dtype=float)
-        self._rate = lam * prior + (1.0 - lam) * (gyro[:2] - self.bias_rad_s[:2])
-        self._angle = new_angle
-        self._yaw += (float(gyro[2]) - float(self.bias_rad_s[2])) * dt
+        rate[0] = lam * (r0 + dt * m0) + (1.0 - lam) * (g0 - b0)
+        rate[1] = lam * (r1 + dt * m1) + (1.0 - lam) * (g1 - b1)
+        self._yaw += (g2 - b2) * dt
         self._steps_since_update += 1
+        self._est = None
         return self.estimate
 
     def _drag_rate(self, collective_m_s2: float) -> float:
@@ -331,4 +338,5 @@ class LateralEstimator:
         self._angle, self._vel = angle, vel
         self._yaw, self._height = update.yaw_rad, update.height_m
         self._steps_since_update = n
+        self._est = None
         return self.estimate

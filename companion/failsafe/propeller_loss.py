@@ -492,8 +492,8 @@ class GlrPropellerLossDetector:
         model = self._model
         tested, h, lam_max, gain, cand, e0, e1, e2, ea = self._advance(
             st, self._k, self._rt, self._ug, self._hidx, self._sums, self._wts, self._out, gx, gy, gz, az, dt,
-            airborne is True or bool(airborne), model is not None, bool(self._hyps) and not detected, self._singles, n, self._n_h,
-            self._window)
+            airborne is True or bool(airborne), model is not None, bool(self._hyps) and not detected, self._singles,
+            n, self._n_h, self._window)
         resid = (e0, e1, e2, ea)
         if tested:
             self.last_test = (h, lam_max, gain)

@@ -73,9 +73,10 @@ class HoverThrustCalibrator:
     def add(self, now_s: float, forces_N: list[float], stationary: bool) -> bool:
         """One sample of commanded forces (N); True when a window completed and γ was updated."""
         if not stationary:
-            self._sum[:] = 0.0
-            self._n = 0
-            self._since_s = None
+            if self._n or self._since_s is not None:  # (else already reset: nothing to clear, every tick)
+                self._sum[:] = 0.0
+                self._n = 0
+                self._since_s = None
             return False
         if self._since_s is None:
             self._since_s = now_s

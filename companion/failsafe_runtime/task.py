@@ -92,7 +92,7 @@ from companion.failsafe_runtime.config import (
 )
 from companion.failsafe_runtime.cores import FailsafeCores, select_cores
 from companion.failsafe_runtime.ground import GroundCommandWatchdog
-from companion.failsafe_runtime.timeline import Timeline, failsafe_record, severity_of
+from companion.failsafe_runtime.timeline import RecordBuilder, Timeline, severity_of
 from companion.link.messages import LinkState
 from companion.runtime.components.failsafe import FailsafeHost, FailsafeInputs
 from companion.runtime.components.health import INCONSISTENT_HOLD_S, FlagHold
@@ -115,6 +115,9 @@ _EMERGENCY = {Controller.EMERGENCY_HOVER, Controller.EMERGENCY_DESCENT}
 _NORMAL, _MOTORS_OFF = Controller.NORMAL, Controller.MOTORS_OFF
 _RELAXED_HOVER, _RELAXED_DESCENT = Controller.RELAXED_HOVER, Controller.RELAXED_DESCENT
 _DEGRADED_FLAGS = {Flag.ANCHOR_DROPOUT.value, Flag.DEGRADED_GEOMETRY.value}  # anchors out, nothing else
+_NORMAL_LANDING = Controller.NORMAL_LANDING
+_TICK_KEY = {c: f"tick_{c.value}" for c in Controller}  # TaskCost kinds per controller
+_TICK_NORMAL = _TICK_KEY[Controller.NORMAL]
 
 
 class TaskCost:
@@ -161,6 +164,7 @@ class FailsafeTask:
         self.stream_rates_hz: dict[str, float] = {"SERVO_OUTPUT_RAW": min(cfg.rate_hz, 500.0)}
         self.ground = GroundCommandWatchdog(cfg.ground_timeout_s)
         self.timeline = Timeline()
+        self._records = RecordBuilder()
         self.cost = TaskCost()
         self.state = initial_state(0.0)
         self.actions: SupervisorActions | None = None
@@ -189,6 +193,7 @@ class FailsafeTask:
         self._imu_sum = np.zeros(6)
         self.imu_noise: tuple[float, ...] | None = None  # σ gyro (3), accel (3) at rest
         self._bias = np.zeros(3)
+        self._bias_f = (0.0, 0.0, 0.0)  # the same as floats (the detector feed, every IMU sample)
         self._calibrated = False
         self._table: dict[frozenset[int], FailureCase] | None = None
         self._sup_params = SupervisorParams(command_timeout_s=cfg.ground_timeout_s,
@@ -400,8 +405,9 @@ class FailsafeTask:
         if prev is None or s.t_us <= prev:
             return
         dt = (s.t_us - prev) * 1e-6
-        g, b, acc = s.gyro_flu_rad_s, self._bias, s.accel_flu_m_s2
-        gx, gy, gz = g[0] - float(b[0]), g[1] - float(b[1]), g[2] - float(b[2])  # floats: no 3-element numpy
+        g, acc = s.gyro_flu_rad_s, s.accel_flu_m_s2
+        b0, b1, b2 = self._bias_f
+        gx, gy, gz = g[0] - b0, g[1] - b1, g[2] - b2  # floats: no 3-element numpy
         cmd = self._commanded_speeds(gz)
         esc_w = None
         if esc is not None and esc.first_index == 0:
@@ -471,6 +477,7 @@ class FailsafeTask:
         n = self.calibrator.samples
         if n:
             self._bias = self.calibrator.bias_rad_s
+            self._bias_f = tuple(float(x) for x in self._bias)
             self.lateral.set_bias(self._bias)
         self._calibrated = True
         b = self._bias
@@ -503,19 +510,25 @@ class FailsafeTask:
 
     def _commanded_speeds(self, r: float) -> np.ndarray | list[float]:
         """Signed commanded body-relative motor speeds: ours in the relaxed/off states, else PX4's."""
-        n = self.cfg.airframe.n_rotors
         c = self.actions.controller if self.actions is not None else _NORMAL
         if c is _MOTORS_OFF:
-            return np.zeros(n)
+            return np.zeros(self.motor.n)
         if (c is _RELAXED_HOVER or c is _RELAXED_DESCENT) and self._relaxed_cmd is not None:
             return self._relaxed_cmd.speed_rad_s
         a = self.tap.latest
-        if a is None or not a.armed or self.host is None:
-            return np.zeros(n)
-        if a is not self._cmd_src:  # a new SERVO_OUTPUT_RAW: its speeds at r = 0, σ_i sqrt(f_i/κ_f) (0: motor at 0 N)
-            self._cmd_src = a
-            self._cmd_at_r0 = self.motor.speed_rad_s(self.motor.thrust_N(a.u), 0.0)
+        if a is None or not self._actuator_armed(a) or self.host is None:
+            return np.zeros(self.motor.n)
         return [x - r if x != 0.0 else 0.0 for x in self._cmd_at_r0]  # = MotorModel.speed_rad_s at r
+
+    def _actuator_armed(self, a: Any) -> bool:
+        """Whether the SERVO_OUTPUT_RAW ``a`` is armed; its per-motor thrust (``_cmd_thrust``, N) and speeds at r = 0
+        (``_cmd_at_r0``, σ_i sqrt(f_i/κ_f), 0 for a motor at 0 N) computed once per sample, not per tick."""
+        if a is not self._cmd_src:
+            self._cmd_src = a
+            self._cmd_armed = a.armed
+            f = self._cmd_thrust = self.motor.thrust_N(a.u)
+            self._cmd_at_r0 = self.motor.speed_rad_s(f, 0.0)
+        return self._cmd_armed
 
     # ===================================================================================== tick
     def step(self, inputs: FailsafeInputs) -> None:
@@ -595,19 +608,24 @@ class FailsafeTask:
         gyro = inputs.gyro_flu_rad_s
         if not (math.isfinite(gyro[0]) and math.isfinite(gyro[1]) and math.isfinite(gyro[2])):
             gyro = (0.0, 0.0, 0.0)
-        if c in _OWNING and not self._owns:
+        normal = c is _NORMAL  # the common case, by identity (an Enum's hash, for the set lookups, is Python code)
+        owning = not normal and c in _OWNING
+        relaxed = c is _RELAXED_HOVER or c is _RELAXED_DESCENT
+        if owning and not self._owns:
             self._take_over()
-        elif c not in _OWNING and self._owns:
+        elif not owning and self._owns:
             self._hand_back(now_us)
-        if c in _EMERGENCY:
+        if normal:
+            pass
+        elif c in _EMERGENCY:
             self._emergency(c is Controller.EMERGENCY_DESCENT)
-        elif c in _RELAXED:
+        elif relaxed:
             b = self._bias
             gyro_c = np.array((gyro[0] - b[0], gyro[1] - b[1], gyro[2] - b[2]))
             self._relaxed(act, e, gyro_c, now, ground_z, positioning_ok, prev_controller)
         elif c is Controller.MOTORS_OFF:
             self._motors_off(now)
-        elif c is Controller.NORMAL_LANDING and not self._requested_land:
+        elif c is _NORMAL_LANDING and not self._requested_land:
             self._requested_land = True
             if comp is not None:
                 comp.request_land()
@@ -618,16 +636,16 @@ class FailsafeTask:
             self._gyro_mean = m if math.isfinite(m[0] + m[1] + m[2]) else None
             acc[0] = acc[1] = acc[2] = 0.0
             acc[3] = 0
-        if c not in _RELAXED:
+        if not relaxed:
             self._relaxed_cmd = None
             self._propagate(self._gyro_mean if self._gyro_mean is not None else gyro, inputs, c, lat)
-        if c is not Controller.NORMAL_LANDING:
+        if c is not _NORMAL_LANDING:
             self._requested_land = False
         if self.trace is not None:
             le = self.lateral.estimate
             self.trace.append((now_us, self.state.mode.value, le.roll_rad, le.pitch_rad, le.velocity_x_m_s,
                                le.velocity_y_m_s, le.height_m, *self._rate_cmd.tolist(), self._collective))
-        self.cost.add(f"tick_{c.value}", time.perf_counter_ns() - t0)
+        self.cost.add(_TICK_NORMAL if normal else _TICK_KEY[c], time.perf_counter_ns() - t0)
 
     def _inputs_late(self, now_us: int) -> bool:
         """The companion itself is behind its inputs: the IMU samples queued but not yet processed span more
@@ -682,10 +700,10 @@ class FailsafeTask:
     def _propagate(self, gyro: tuple[float, float, float], inputs: Any, c: Controller, est: Any) -> None:
         af = self.cfg.airframe
         a = self.tap.latest
-        fresh = a is not None and a.armed and _loop_us() - a.rx_us <= ACTUATOR_MAX_AGE_US
-        f_cmd = self.motor.thrust_N(a.u) if fresh else None  # type: ignore[union-attr]
+        fresh = a is not None and self._actuator_armed(a) and _loop_us() - a.rx_us <= ACTUATOR_MAX_AGE_US
+        f_cmd = self._cmd_thrust if fresh else None
         model: Any
-        if fresh and c is Controller.NORMAL and self._airborne_since_us is not None and self._airborne:
+        if fresh and c is _NORMAL and self._airborne_since_us is not None and self._airborne:
             e = inputs.estimate
             still = e is not None and math.hypot(*e.vel_W_m_s.tolist()) < self.thrust_cal.max_speed_m_s \
                 and math.hypot(est.roll_rate_rad_s, est.pitch_rate_rad_s) < self.thrust_cal.max_rate_rad_s \
@@ -695,7 +713,7 @@ class FailsafeTask:
                     g = self.thrust_cal.gamma
                     self._event(Severity.INFO, "failsafe: thrust factors (4.31) from stationary hover: "
                                                + ", ".join(f"{x:.3f}" for x in g))
-        gamma = self.thrust_cal.gamma
+        gamma = self.thrust_cal.gamma.tolist()  # floats: the same products as on the array, without numpy scalars
         if fresh and self._plus:
             alpha, fl = self._alpha_motor, self._forces_lagged
             for i, f in enumerate(f_cmd):  # type: ignore[arg-type]
@@ -714,7 +732,7 @@ class FailsafeTask:
                                     self.cfg.emergency.k_q_1_s)  # (4.26)
             az = float(inputs.accel_flu_m_s2[2])
             collective = az if math.isfinite(az) else af.gravity_m_s2
-        if c in _EMERGENCY:
+        if c is not _NORMAL and c in _EMERGENCY:
             collective = self._collective  # (4.20): the commanded collective
         elif not inputs.armed:
             collective = 0.0
@@ -844,7 +862,7 @@ class FailsafeTask:
         comp = self.host
         if comp is None or not comp.publishing or self.actions is None:
             return
-        comp.publish(failsafe_record(now_us, self.state, self.actions), force=force)
+        comp.publish(self._records.record(now_us, self.state, self.actions), force=force)
         if force:
             comp.set_status(failsafe=self.state.mode.value)
 
@@ -893,7 +911,9 @@ class FailsafeTask:
 
     _now_s = 0.0
     _imu_hz = 1000.0
-    _cmd_src: Any = None  # the actuator outputs _cmd_at_r0 was computed from
+    _cmd_src: Any = None  # the actuator outputs _cmd_armed, _cmd_thrust and _cmd_at_r0 were computed from
+    _cmd_armed = False
+    _cmd_thrust: list[float] = []
     _cmd_at_r0: list[float] = []
     _vertical_drag_1_s = 0.0
 

@@ -29,7 +29,7 @@ from companion.telemetry import (
     enum_from_name,
 )
 
-__all__ = ["Timeline", "TimelineEntry", "failsafe_record", "severity_of"]
+__all__ = ["RecordBuilder", "Timeline", "TimelineEntry", "failsafe_record", "severity_of"]
 
 _EMERGENCY = {Mode.EMERGENCY_HOVER, Mode.CRASH_LANDING, Mode.RELAXED_HOVER, Mode.RELAXED_LANDING,
               Mode.MOTORS_OFF}
@@ -83,11 +83,28 @@ class Timeline:
 
 def failsafe_record(t_us: int, state: SupervisorState, actions: SupervisorActions) -> FailsafeRecord:
     """The ``failsafe/state`` record of the supervisor after a tick."""
-    return FailsafeRecord(
-        time_us=int(t_us), mode=enum_from_name(FailsafeMode, state.mode, FailsafeMode.UNKNOWN),
-        since_us=round(state.entered_s * 1e6),
-        reason=enum_from_name(FailsafeReason, state.reason, FailsafeReason.UNKNOWN)
-        if state.reason is not None else FailsafeReason.NONE,
-        controller=enum_from_name(FailsafeController, actions.controller, FailsafeController.UNKNOWN),
-        time_left_s=actions.time_left_s, descent_accel_m_s2=actions.descent_accel_m_s2,
-        failed_propellers=actions.failed_propellers, motors_off=actions.motors_off)
+    return RecordBuilder().record(t_us, state, actions)
+
+
+class RecordBuilder:
+    """`failsafe_record` for a tick stream (500 Hz): the record's enum fields are converted once per supervisor
+    state and controller, not on every tick (the same record field by field)."""
+
+    def __init__(self) -> None:
+        self._key: tuple[Any, ...] | None = None
+        self._fields: tuple[Any, ...] = ()
+
+    def record(self, t_us: int, state: SupervisorState, actions: SupervisorActions) -> FailsafeRecord:
+        key = (state.mode, state.entered_s, state.reason, actions.controller)
+        if key != self._key:
+            self._key = key
+            self._fields = (
+                enum_from_name(FailsafeMode, state.mode, FailsafeMode.UNKNOWN), round(state.entered_s * 1e6),
+                enum_from_name(FailsafeReason, state.reason, FailsafeReason.UNKNOWN)
+                if state.reason is not None else FailsafeReason.NONE,
+                enum_from_name(FailsafeController, actions.controller, FailsafeController.UNKNOWN))
+        mode, since_us, reason, controller = self._fields
+        return FailsafeRecord(
+            time_us=int(t_us), mode=mode, since_us=since_us, reason=reason, controller=controller,
+            time_left_s=actions.time_left_s, descent_accel_m_s2=actions.descent_accel_m_s2,
+            failed_propellers=actions.failed_propellers, motors_off=actions.motors_off)
