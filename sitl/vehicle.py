@@ -229,7 +229,7 @@ class SimVehicle:
                 q._sync_arrays()
         else:
             q._step_on_ground(self._dt_s, q._cmd_signed)
-            q._sync_arrays()
+            q._sync_after_ground_step()
             flags = touched = 0
         if fault_due:
             sched = self._schedule

@@ -229,6 +229,15 @@ class Quadrotor:
         self._wind = tuple(float(w) for w in value)
         self._par[_k.P_W0:_k.P_W2 + 1] = self._wind
 
+    def _sync_after_ground_step(self) -> None:
+        """After a step on the floor: only the rotor speeds changed, unless it lifted off."""
+        if self.contact is _AIRBORNE:
+            self._sync_arrays()
+            return
+        y, mv = self._y, memoryview(self._ya)
+        for i in range(13, 13 + self._n):
+            mv[i] = y[i]
+
     def _sync_arrays(self) -> None:
         """Copy the float lists of the state (changed by the Python floor logic or ``reset``) into the arrays."""
         self._ya[:] = self._y
@@ -397,15 +406,18 @@ class Quadrotor:
         self._key_cmd, self._key_stopped, self._key_ok = self._cmd_version, self._stopped, self._ok_version
         cmd = self._last_cmd = self._compute_effective_cmd()
         self._last_cmd_tuple = tuple(cmd)  # what the ESC telemetry reports, built once per command change
-        self._cmd_signed = [self._spin[i] * c for i, c in enumerate(cmd)]
-        self._cmda[:] = self._cmd_signed
+        self._cmd_signed = [s * c for s, c in zip(self._spin, cmd)]  # noqa: B905 - both have n
+        mv = memoryview(self._cmda)  # item by item: half the cost of a slice assignment from a list
+        for i, c in enumerate(self._cmd_signed):
+            mv[i] = c
 
     def _compute_effective_cmd(self) -> list[float]:
         if self._stopped:
             return [0.0] * self._n
         wmin, wmax = self._wmin, self._wmax
-        return [min(max(c, wmin), wmax) if ok and c > 0.0 else 0.0
-                for c, ok in zip(self._cmd, self._motor_ok, strict=True)]
+        # min(max(c, wmin), wmax) as conditionals (the same float; the builtins cost ~10x more at 1 kHz)
+        return [(wmax if wmax < (m := (wmin if wmin > c else c)) else m) if ok and c > 0.0 else 0.0
+                for c, ok in zip(self._cmd, self._motor_ok)]  # noqa: B905 - both have n
 
     def _rhs(self, y: list[float], cmd_signed: list[float]) -> list[float]:
         """d/dt of the flat state ``y`` (position, velocity, quat_wxyz, body rate, rotor speeds): the kernel's."""
@@ -426,7 +438,7 @@ class Quadrotor:
             self._refresh_cmd()
         if self.contact is not _AIRBORNE:
             self._step_on_ground(dt_s, self._cmd_signed)
-            self._sync_arrays()
+            self._sync_after_ground_step()
             return
         if dt_s != self._lag_h:
             self._set_lag(dt_s)
