@@ -1,6 +1,6 @@
 """Compiled kernels (numba) of the emulated flight stack's fast loops: the body-rate PID (500 Hz), the control
 allocation with saturation handling (500 Hz), both fused with the rotor speed commands into the stack's one
-500 Hz call (`rate_loop`), and the attitude controller (250 Hz).
+500 Hz call (`rate_loop`), the attitude controller (250 Hz) and the onboard estimator's prediction (250 Hz).
 
 `sitl.fc.control`'s `RateController`, `ControlAllocator` and `AttitudeController` are thin wrappers over these:
 they cache the gains and hold the state; the arithmetic is here, once, as plain Python on floats and float64
@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from uwbproto.rotation import quat_conj, quat_mul, quat_rotate
+from uwbproto.rotation import quat_conj, quat_mul, quat_mul_rotvec, quat_normalize, quat_rotate
 
 _log = logging.getLogger(__name__)
 
@@ -31,7 +31,10 @@ _log = logging.getLogger(__name__)
 _qmul = quat_mul
 _qconj = quat_conj
 _qrot = quat_rotate
-_HELPERS = {"_qmul": quat_mul, "_qconj": quat_conj, "_qrot": quat_rotate}
+_qmul_rotvec = quat_mul_rotvec
+_qnorm = quat_normalize
+_HELPERS = {"_qmul": quat_mul, "_qconj": quat_conj, "_qrot": quat_rotate, "_qmul_rotvec": quat_mul_rotvec,
+            "_qnorm": quat_normalize}
 
 
 def rate_pid(gains: np.ndarray, dt_s: float, r0: float, r1: float, r2: float, l0: float, l1: float, l2: float,
@@ -178,9 +181,48 @@ def rate_loop(gains: np.ndarray, dt_s: float, r0: float, r1: float, r2: float, l
     return i0, i1, i2, sat_rp, sat_yaw
 
 
+def predict(dt: float, q0: float, q1: float, q2: float, q3: float, w0: float, w1: float, w2: float, f0: float,
+            f1: float, f2: float, b0: float, b1: float, b2: float, c0: float, c1: float, c2: float, aided: bool,
+            g: float, tilt_tau_s: float, bias_tau_s: float, p0: float, p1: float, p2: float, v0: float, v1: float,
+            v2: float) -> tuple[float, ...]:
+    """One prediction step of `sitl.fc.estimator.OnboardEstimator` (its ``predict`` checks ``dt`` and the sample):
+    attitude ``q`` with gyro ``w`` (bias ``b`` removed, the pending world-frame correction ``c`` applied in body
+    axes, unaided: the tilt pulled towards the accelerometer's ``f``), the bias from the corrections, then position
+    and velocity with the specific force rotated to the world minus gravity. Returns q x4, bias x3, body rate x3,
+    world acceleration x3, position x3, velocity x3."""
+    w = (w0 - b0, w1 - b1, w2 - b2)
+    q = (q0, q1, q2, q3)
+    if not aided:
+        # unaided: pull the tilt towards the accelerometer's direction (near-hover assumption)
+        f_w = _qrot(q, (f0, f1, f2))
+        norm = math.sqrt(f_w[0] ** 2 + f_w[1] ** 2 + f_w[2] ** 2)
+        if norm > 0.5 * g:
+            k = dt / tilt_tau_s
+            c0 += k * (f_w[1] / norm)
+            c1 += k * (-f_w[0] / norm)
+    # apply the world-frame correction in body axes
+    corr_b = _qrot((q0, -q1, -q2, -q3), (c0, c1, c2))
+    # slow gyro bias from the corrections (bias = − mean correction rate)
+    kb = dt / bias_tau_s
+    b0 -= kb * corr_b[0] / dt if dt > 0 else 0.0
+    b1 -= kb * corr_b[1] / dt if dt > 0 else 0.0
+    b2 -= kb * corr_b[2] / dt if dt > 0 else 0.0
+    qn = _qnorm(_qmul_rotvec(q0, q1, q2, q3, w[0] * dt + corr_b[0], w[1] * dt + corr_b[1], w[2] * dt + corr_b[2]))
+    f_w = _qrot(qn, (f0, f1, f2))
+    a0, a1, a2 = f_w[0], f_w[1], f_w[2] - g
+    p0 += dt * v0 + 0.5 * dt * dt * a0
+    v0 += dt * a0
+    p1 += dt * v1 + 0.5 * dt * dt * a1
+    v1 += dt * a1
+    p2 += dt * v2 + 0.5 * dt * dt * a2
+    v2 += dt * a2
+    return (qn[0], qn[1], qn[2], qn[3], b0, b1, b2, w[0], w[1], w[2], a0, a1, a2, p0, p1, p2, v0, v1, v2)
+
+
 _rate_pid = rate_pid
 _allocate = allocate
-_PY = {"rate_pid": rate_pid, "allocate": allocate, "attitude": attitude, "rate_loop": rate_loop}
+_PY = {"rate_pid": rate_pid, "allocate": allocate, "attitude": attitude, "rate_loop": rate_loop,
+       "predict": predict}
 _SIGNATURES = {
     "rate_pid": "UniTuple(f8, 6)(f8[::1], " + ", ".join(["f8"] * 13) + ", b1, b1, b1, b1)",
     "allocate": "UniTuple(b1, 2)(f8, f8, f8, f8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1])",
@@ -188,6 +230,7 @@ _SIGNATURES = {
     "rate_loop": "Tuple((f8, f8, f8, b1, b1))(f8[::1], " + ", ".join(["f8"] * 13) + ", b1, b1, b1, b1, f8, "
                  "f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8, f8, f8, f8, f8[::1])",
 }
+_SIGNATURES["predict"] = ("UniTuple(f8, 19)(" + ", ".join(["f8"] * 17) + ", b1, " + ", ".join(["f8"] * 9) + ")")
 #: compiled first: the kernels the later ones call (under their ``_`` names)
 _CALLED = {"rate_pid": "_rate_pid", "allocate": "_allocate"}
 BACKEND: str | None = None

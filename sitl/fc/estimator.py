@@ -27,12 +27,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl.constants import GRAVITY_M_S2
+from sitl.fc import _kernels as _k
 from uwbproto.rotation import (
     quat_from_rotvec,
     quat_mul,
-    quat_normalize,
-    quat_rotate,
-    quat_rotate_inverse,
     wrap_pi,
     yaw_from_quat,
 )
@@ -116,33 +114,17 @@ class OnboardEstimator:
         if not all(math.isfinite(c) for c in (*gyro_rad_s, *accel_m_s2)):
             return
         cfg = self.cfg
-        w = (gyro_rad_s[0] - self.gyro_bias[0], gyro_rad_s[1] - self.gyro_bias[1], gyro_rad_s[2] - self.gyro_bias[2])
-        self.omega = w
-        if not self._aided(t_us):
-            # unaided: pull the tilt towards the accelerometer's direction (near-hover assumption)
-            f_w = quat_rotate(self.q, accel_m_s2)
-            norm = math.sqrt(f_w[0] ** 2 + f_w[1] ** 2 + f_w[2] ** 2)
-            if norm > 0.5 * self.g:
-                # rotation that takes the measured specific-force direction to e3, scaled
-                k = dt / cfg.tilt_from_accel_tau_s
-                self._pending_corr[0] += k * (f_w[1] / norm)
-                self._pending_corr[1] += k * (-f_w[0] / norm)
-        # apply the world-frame correction in body axes, a little per step
-        corr_w = self._pending_corr
-        corr_b = quat_rotate_inverse(self.q, (corr_w[0], corr_w[1], corr_w[2]))
+        q, b, c, p, v = self.q, self.gyro_bias, self._pending_corr, self.p, self.v
+        r = _k.predict(dt, q[0], q[1], q[2], q[3], gyro_rad_s[0], gyro_rad_s[1], gyro_rad_s[2], accel_m_s2[0],
+                       accel_m_s2[1], accel_m_s2[2], b[0], b[1], b[2], c[0], c[1], c[2], self._aided(t_us), self.g,
+                       cfg.tilt_from_accel_tau_s, cfg.gyro_bias_tau_s, p[0], p[1], p[2], v[0], v[1], v[2])
         self._pending_corr = [0.0, 0.0, 0.0]
-        # slow gyro bias from the corrections (bias = − mean correction rate)
-        kb = dt / cfg.gyro_bias_tau_s
-        for j in range(3):
-            self.gyro_bias[j] -= kb * corr_b[j] / dt if dt > 0 else 0.0
-        rot = (w[0] * dt + corr_b[0], w[1] * dt + corr_b[1], w[2] * dt + corr_b[2])
-        self.q = quat_normalize(quat_mul(self.q, quat_from_rotvec(rot)))
-        f_w = quat_rotate(self.q, accel_m_s2)
-        a = (f_w[0], f_w[1], f_w[2] - self.g)
-        self.a = a
-        for j in range(3):
-            self.p[j] += dt * self.v[j] + 0.5 * dt * dt * a[j]
-            self.v[j] += dt * a[j]
+        self.q = r[0:4]
+        self.gyro_bias = list(r[4:7])
+        self.omega = r[7:10]
+        self.a = r[10:13]
+        self.p = list(r[13:16])
+        self.v = list(r[16:19])
 
     # ---------------------------------------------------------------------------------------------- aiding --
     def _aided(self, t_us: int) -> bool:
