@@ -288,19 +288,23 @@ class LateralEstimator:
         m0, m1 = (float(x) for x in model_accel_rad_s2)
         b0, b1, b2 = self.bias_rad_s.tolist()
         # (4.19): Euler integration with the rate of step k
-        angle[0], angle[1] = phi + r0 * dt, theta + r1 * dt
+        a0 = angle[0] = phi + r0 * dt
+        a1 = angle[1] = theta + r1 * dt
         # (4.20) with the (4.16) coupling: v̇_x = c sinθ cosφ, v̇_y = −c sinφ, and the drag term [D]
         kd = self._drag_rate(collective_m_s2)
         vx, vy = vel.tolist()
-        vel[0] = vx + (collective_m_s2 * math.sin(theta) * math.cos(phi) - kd * vx) * dt
-        vel[1] = vy + (-collective_m_s2 * math.sin(phi) - kd * vy) * dt
+        v0 = vel[0] = vx + (collective_m_s2 * math.sin(theta) * math.cos(phi) - kd * vx) * dt
+        v1 = vel[1] = vy + (-collective_m_s2 * math.sin(phi) - kd * vy) * dt
         # (4.17)-(4.18)
-        rate[0] = lam * (r0 + dt * m0) + (1.0 - lam) * (g0 - b0)
-        rate[1] = lam * (r1 + dt * m1) + (1.0 - lam) * (g1 - b1)
+        p0 = rate[0] = lam * (r0 + dt * m0) + (1.0 - lam) * (g0 - b0)
+        p1 = rate[1] = lam * (r1 + dt * m1) + (1.0 - lam) * (g1 - b1)
         self._yaw += (g2 - b2) * dt
         self._steps_since_update += 1
-        self._est = None
-        return self.estimate
+        est = self._est = LateralEstimate(  # the floats just stored (float64 both: the same numbers)
+            roll_rad=float(a0), pitch_rad=float(a1), yaw_rad=self._yaw, roll_rate_rad_s=float(p0),
+            pitch_rate_rad_s=float(p1), velocity_x_m_s=float(v0), velocity_y_m_s=float(v1), height_m=self._height,
+            steps_since_update=self._steps_since_update)
+        return est
 
     def _drag_rate(self, collective_m_s2: float) -> float:
         """k(c) = drag_1_s sqrt(c / g), 1/s (0 without drag or for c ≤ 0)."""

@@ -476,6 +476,10 @@ TRANSITIONS: tuple[Transition, ...] = (
 _ROWS_FROM: dict[Mode, tuple[Transition, ...]] = {m: tuple(t for t in TRANSITIONS if m in t.sources) for m in Mode}
 _MOTORS_OFF_MODES = frozenset({Mode.MOTORS_OFF, Mode.IDLE})
 _DESCENT_MODES = frozenset({Mode.CRASH_LANDING, Mode.RELAXED_LANDING})
+# the same tables keyed by the member's name (a str hash; an Enum member's hash is a Python-level call, and `step`
+# runs at the failsafe rate): the rows out of a mode, and its (controller, descends, motors off)
+_ROWS_BY_NAME = {m._name_: rows for m, rows in _ROWS_FROM.items()}
+_OUT_BY_NAME = {m._name_: (_CONTROLLER[m], m in _DESCENT_MODES, m in _MOTORS_OFF_MODES) for m in Mode}
 
 
 def initial_state(now_s: float = 0.0) -> SupervisorState:
@@ -525,7 +529,7 @@ def step(
     for _ in range(len(TRANSITIONS)):  # bounded cascade
         ctx = _Ctx(state, inputs, now_s, params)
         fired = None
-        for t in _ROWS_FROM[state.mode]:
+        for t in _ROWS_BY_NAME[state.mode._name_]:
             hit = t.guard(ctx)
             if hit is not None:
                 fired = (t, hit)
@@ -537,11 +541,12 @@ def step(
         events.append(TransitionEvent(new.entered_s, state.mode, new.mode, reason, detail, t.row))
         state = new
     mode = state.mode
-    descent = params.descent_accel_m_s2 if mode in _DESCENT_MODES else 0.0
+    controller, descends, motors_off = _OUT_BY_NAME[mode._name_]
+    descent = params.descent_accel_m_s2 if descends else 0.0
     actions = SupervisorActions(
         mode=mode,
-        controller=_CONTROLLER[mode],
-        motors_off=mode in _MOTORS_OFF_MODES,
+        controller=controller,
+        motors_off=motors_off,
         descent_accel_m_s2=descent,
         failed_propellers=state.failed_propellers,
         time_left_s=max(state.deadline_s - now_s, 0.0),

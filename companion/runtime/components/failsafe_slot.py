@@ -13,6 +13,8 @@ from companion.telemetry import StateFlag
 
 __all__ = ["FailsafeSlot"]
 
+_HEALTHY = int(StateFlag.HEALTHY)  # int bit operations: an IntFlag operator is a Python-level call (500 Hz here)
+
 
 class FailsafeSlot:
     """The ``failsafe`` periodic task: builds `FailsafeInputs` from the estimator and health components and the
@@ -45,7 +47,7 @@ class FailsafeSlot:
         nan3 = (math.nan, math.nan, math.nan)
         inputs = FailsafeInputs(
             t_us=vt, estimate=est.estimate(), health=self._health.summary,
-            healthy=self._health.healthy, positioning_ok=bool(flags & StateFlag.HEALTHY),
+            healthy=self._health.healthy, positioning_ok=bool(int(flags) & _HEALTHY),
             link_state=link.state, heartbeat_age_s=(now - hb) / 1e6 if hb is not None else math.inf,
             imu_age_s=age / 1e6 if age is not None else math.inf,
             gyro_flu_rad_s=last.gyro_flu_rad_s if last is not None else nan3,  # type: ignore[arg-type]
