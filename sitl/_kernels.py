@@ -1,15 +1,18 @@
 """Compiled per-step arithmetic of the vehicle core (numba): the rigid body and rotors of ``sitl.physics``
-(the model's accelerations, the Lie-group midpoint and RK4 integrators) and the IMU and ESC sampling of
-``sitl.sensors``, in one module so that one file's time stamp keys numba's cache for all of them.
+(the model's accelerations, the Lie-group midpoint and RK4 integrators), the IMU and ESC sampling of
+``sitl.sensors`` and the UWB exchange's timestamp arithmetic (radio clocks, legs), in one module so that one
+file's time stamp keys numba's cache for all of them.
 
-``Quadrotor``, ``Imu`` and ``EscTelemetry`` keep their state in small float64 arrays and call these kernels;
-``SimVehicle.step`` calls :func:`vehicle_step`, which does the physics step and the sensor samples due in one call
-(one dispatch per step: at this size the call overhead, not the arithmetic, is the cost). The arithmetic is the
+``Quadrotor``, ``Imu``, ``EscTelemetry`` and ``UwbTag`` keep their state in small float64 arrays and call these
+kernels; ``SimVehicle.step`` calls :func:`vehicle_step_packed` (:func:`vehicle_step` on one arena), which does
+the physics step and the sensor samples due in one call (one dispatch per step: at this size the call overhead,
+not the arithmetic, is the cost; ``step_block`` runs many steps per call, :func:`vehicle_block`). The arithmetic is the
 plain-Python model written once: the same expressions, in the same order, as IEEE double without fast-math, so the
 compiled kernels give the floats of the interpreted ones (``tests/sitl/test_vehicle_core.py`` checks it).
 
-Without numba, or when it cannot compile here, the kernels run as the Python they are written in (correct, a few
-times slower than compiled; one log line says so; ``NUMBA_DISABLE_JIT=1`` does the same on purpose).
+Without numba, or when it cannot compile here, the kernels run as the Python they are written in (correct, ~10x
+slower than compiled and ~0.4x the speed of the pure-Python core before them; one log line says so;
+``NUMBA_DISABLE_JIT=1`` does the same on purpose).
 
 Start-up: :func:`ensure_compiled` (called when a ``Quadrotor`` is built) compiles every kernel once per machine
 (``cache=True`` stores the machine code under ``sitl/__pycache__``, or ``NUMBA_CACHE_DIR``) and loads it in every
@@ -480,7 +483,7 @@ def _interpreted(why: str) -> None:
         g[name] = _PY[name]
         setattr(K, name, _PY[name])
     BACKEND = f"python ({why})"
-    _log.warning("vehicle-core kernels run interpreted (a few times slower than compiled): %s", why)
+    _log.warning("vehicle-core kernels run interpreted (~10x slower than compiled): %s", why)
 
 
 def _warm_up() -> None:
