@@ -109,3 +109,21 @@ def test_the_sched_record_carries_every_task_and_round_trips() -> None:
     assert by["estimator"].runs == 1000
     seq, back = decode_payload("sched/stats", encode(rec, 3))
     assert [t.name for t in back.tasks] == names and seq == 3
+
+
+def test_the_sched_stats_window_has_the_loop_time_figures_of_the_full_window() -> None:
+    a, b = TaskMeter("failsafe", 500.0), TaskMeter("failsafe", 500.0)
+    for m in (a, b):
+        m.start(0)
+        for k in range(700):
+            m.record(lateness_us=(k * 37) % 1000, exec_ns=1000 + k, t_us=k * 2000)
+        m.miss(3)
+    full, stats = a.window(1_400_000), b.window_stats(1_400_000)
+    assert stats == full.as_task_stats()
+    assert (stats.lateness_p50_us, stats.lateness_p99_us, stats.lateness_max_us) == (
+        percentile([(k * 37) % 1000 for k in range(700)], 50),
+        percentile([(k * 37) % 1000 for k in range(700)], 99), 999.0)
+    assert stats.runs == 700 and stats.missed_deadlines == 3 and stats.rate_hz == pytest.approx(500.0)
+    b.record(5, 1, 1_500_000)  # the next window starts empty
+    nxt = b.window_stats(2_000_000)
+    assert nxt.lateness_max_us == 5.0 and nxt.rate_hz == pytest.approx(1 / 0.6)

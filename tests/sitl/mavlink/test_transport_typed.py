@@ -143,3 +143,39 @@ def test_the_in_memory_transport_makes_the_endpoint_hand_frames_to_a_typed_link_
         assert xt._replace(raw=b"") == parsed._replace(raw=b"")
         n_frames += 1
     assert n_frames > 50 and ep_b.stats.sent == ep_t.stats.sent
+
+
+def test_a_waiting_receiver_is_woken_once_per_burst_and_survives_a_cancelled_wait() -> None:
+    from sitl.clock import VirtualTimeLoop
+
+    async def main() -> tuple[list[bytes], int, int]:
+        vehicle, companion = pipe_pair("bytes")
+        got: list[bytes] = []
+        wakes = 0
+
+        async def reader() -> None:
+            nonlocal wakes
+            while True:
+                got.append(await companion.recv())
+                wakes += 1
+                while (more := companion.recv_nowait()) is not None:
+                    got.append(more)
+
+        # a wait cancelled before anything arrives leaves the end usable
+        first = asyncio.ensure_future(companion.recv())
+        await asyncio.sleep(0.001)
+        first.cancel()
+        await asyncio.sleep(0.001)
+        task = asyncio.ensure_future(reader())
+        await asyncio.sleep(0.001)
+        for burst in range(3):
+            for k in range(5):
+                vehicle.send(bytes([burst, k]))
+            await asyncio.sleep(0.002)
+        task.cancel()
+        return got, wakes, len(companion)
+
+    with asyncio.Runner(loop_factory=VirtualTimeLoop) as r:
+        got, wakes, left = r.run(main())
+    assert got == [bytes([b, k]) for b in range(3) for k in range(5)]
+    assert wakes == 3 and left == 0  # one wake-up per burst of 5 datagrams, nothing lost or duplicated
