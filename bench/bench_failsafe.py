@@ -7,10 +7,10 @@ emergency_command
    + the rate-loop model), against a straightforward inline-float implementation of the same equations;
 2. the P3 relaxed-hover tick (spin-up schedule + LQR + motor mapping) for a single failure, against the same
    controller flying the nominal (no-failure) case;
-3. the propeller-loss detector cost per IMU sample; the GLR detector's (the runtime's default) per sample in
-   flight, against the per-sample numpy implementation it replaced (``tests/companion/failsafe/glr_reference.py``),
-   on the same recorded inputs (a hover on the truth plant at the P6 IMU noise), and the largest difference of
-   their statistics;
+3. the propeller-loss detector cost per IMU sample; the GLR detector's (the runtime's default: its per-sample path
+   compiled, ``companion/failsafe/_glr_kernels.py``) per sample in flight, against the per-sample numpy
+   implementation it replaced (``tests/companion/failsafe/glr_reference.py``), on the same recorded inputs (a hover
+   on the truth plant at the P6 IMU noise), the largest difference of their statistics, and the kernels' load time;
 4. the propeller-loss detection latency distribution over seeded runs (hover at 2 m, a random propeller
 removed at
    a random instant, gyro/accelerometer noise) and the altitude lost during the recovery (median, worst).
@@ -170,9 +170,13 @@ def bench_glr(seconds: float) -> dict[str, float]:
     from glr_reference import ReferenceGlrDetector
     from test_failsafe_propeller_loss import hover_plant
 
+    from companion.failsafe import _glr_kernels
     from companion.failsafe.params import GlrDetectorParams
     from companion.failsafe.propeller_loss import GlrPropellerLossDetector
 
+    t_load = time.process_time()
+    backend = _glr_kernels.ensure_compiled()  # numba's cache load (or the first compile) in this process
+    t_load = time.process_time() - t_load
     quad = hummingbird()
     params = GlrDetectorParams(rearm_s=0.3)
     samples: list[tuple] = []
@@ -213,6 +217,7 @@ def bench_glr(seconds: float) -> dict[str, float]:
     pos = ref > 0
     out["max_rel_diff"] = float(np.max(np.abs(new - ref)[pos] / ref[pos], initial=0.0))
     out["samples"] = float(len(samples))
+    out["backend"], out["load_s"] = backend, t_load  # type: ignore[assignment]
     return out
 
 
@@ -307,6 +312,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  advance (the runtime's call on floats):                                   {g['advance']:7.1f} us"
               f"   ratio {g['reference'] / g['advance']:5.2f}x   (1 kHz: {0.1 * g['advance']:.1f} % of one core)")
         print(f"  statistic: max relative difference to the reference {g['max_rel_diff']:.1e}")
+        print(f"  kernels: {g['backend']}, compiled or loaded from numba's cache in {g['load_s']:.2f} CPU s "
+              "(once per process, at the first detector's construction)")
 
     if args.runs > 0:
         kind = args.plant
