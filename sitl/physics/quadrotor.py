@@ -234,9 +234,7 @@ class Quadrotor:
         if self.contact is _AIRBORNE:
             self._sync_arrays()
             return
-        y, mv = self._y, memoryview(self._ya)
-        for i in range(13, 13 + self._n):
-            mv[i] = y[i]
+        self._ya[13:] = self._y[13:]
 
     def _sync_arrays(self) -> None:
         """Copy the float lists of the state (changed by the Python floor logic or ``reset``) into the arrays."""
@@ -407,9 +405,7 @@ class Quadrotor:
         cmd = self._last_cmd = self._compute_effective_cmd()
         self._last_cmd_tuple = tuple(cmd)  # what the ESC telemetry reports, built once per command change
         self._cmd_signed = [s * c for s, c in zip(self._spin, cmd)]  # noqa: B905 - both have n
-        mv = memoryview(self._cmda)  # item by item: half the cost of a slice assignment from a list
-        for i, c in enumerate(self._cmd_signed):
-            mv[i] = c
+        self._cmda[:] = self._cmd_signed
 
     def _compute_effective_cmd(self) -> list[float]:
         if self._stopped:
