@@ -98,6 +98,16 @@ def test_pure_core_imports_no_io_or_clock(core: str) -> None:
     assert offenders == []
 
 
+
+def test_numba_is_imported_only_by_kernel_modules() -> None:
+    """The compiled hot paths live in ``*_kernels.py`` modules (each with its plain-Python fallback, CONTRIBUTING.md);
+    every other module calls them through their wrappers and never imports numba itself."""
+    offenders = [f"{p.relative_to(ROOT)} imports numba" for p in _project_files()
+                 if not p.name.endswith("_kernels.py") and any(n.split(".")[0] == "numba" for n in _imports(p))]
+    assert offenders == []
+    kernels = [p for p in _project_files() if p.name.endswith("_kernels.py")]
+    assert kernels, "no kernel module found: the check would pass vacuously"
+
 def test_uwbproto_imports_nothing_of_the_project() -> None:
     offenders = [f"{p.relative_to(ROOT)} imports {n}" for p in _py_files("uwbproto") for n in _imports(p)
                  if n.split(".")[0] in PACKAGES and n.split(".")[0] != "uwbproto"]
