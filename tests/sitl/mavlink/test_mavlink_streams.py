@@ -143,3 +143,27 @@ def test_stream_payloads_are_the_message_objects_bytes():
     assert packer((5, *[0.5] * 13, 3)) == (105, 93, message_payload(d.MAVLink_highres_imu_message(5, *[0.5] * 13, 3)))
     with pytest.raises(ValueError, match="HIGHRES_IMU"):
         packer((-5, *[0.5] * 13, 3))  # a uint64 below zero: refused as pymavlink's pack refuses it
+
+
+def test_build_snapshot_is_the_constructor():
+    """The flight stack's cheap snapshot builder gives the dataclass the constructor gives: every field, its
+    defaults, equality and hash; a missing time or an unknown field is a TypeError, as for the constructor."""
+    from dataclasses import fields
+
+    from sitl.mavlink.vehicle_interface import AttitudeTargetState, VehicleSnapshot, build_snapshot
+
+    kw = {"time_us": 123_456, "q_enu_flu": (0.5, 0.5, 0.5, 0.5), "armed": True, "eph_m": 0.25,
+          "actuator_outputs": (0.1, 0.2, 0.3, 0.4),
+          "attitude_target": AttitudeTargetState((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.1), 0.5)}
+    built, made = build_snapshot(kw), VehicleSnapshot(**kw)
+    assert type(built) is VehicleSnapshot
+    assert [getattr(built, f.name) for f in fields(VehicleSnapshot)] == [getattr(made, f.name)
+                                                                         for f in fields(VehicleSnapshot)]
+    assert built == made and built.gps_satellites == 10 and built.cpu_load == 0.137
+    assert replace(built, eph_m=1.0).eph_m == 1.0
+    with pytest.raises(AttributeError):
+        built.armed = False  # still frozen
+    with pytest.raises(TypeError, match="time_us"):
+        build_snapshot({"armed": True})
+    with pytest.raises(TypeError, match="no_such_field"):
+        build_snapshot({"time_us": 1, "no_such_field": 2})
