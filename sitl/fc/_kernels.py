@@ -1,6 +1,7 @@
 """Compiled kernels (numba) of the emulated flight stack's fast loops: the body-rate PID (500 Hz), the control
 allocation with saturation handling (500 Hz), both fused with the rotor speed commands into the stack's one
-500 Hz call (`rate_loop`), the attitude controller (250 Hz) and the onboard estimator's prediction (250 Hz).
+500 Hz call (`rate_step`, its state kept in its one array), the attitude controller (250 Hz) and the onboard
+estimator's prediction (250 Hz).
 
 `sitl.fc.control`'s `RateController`, `ControlAllocator` and `AttitudeController` are thin wrappers over these:
 they cache the gains and hold the state; the arithmetic is here, once, as plain Python on floats and float64
@@ -164,21 +165,43 @@ def attitude(qw: float, qx: float, qy: float, qz: float, pw: float, px: float, p
             -lim2 if r2 < -lim2 else lim2 if r2 > lim2 else r2)
 
 
-def rate_loop(gains: np.ndarray, dt_s: float, r0: float, r1: float, r2: float, l0: float, l1: float, l2: float,
-              s0: float, s1: float, s2: float, i0: float, i1: float, i2: float, landed: bool, sat0: bool, sat1: bool,
-              sat2: bool, thrust: float, mix_roll: np.ndarray, mix_pitch: np.ndarray, mix_thrust: np.ndarray,
-              mix_yaw: np.ndarray, u: np.ndarray, spin: np.ndarray, f_min: float, f_max: float, kappa_f: float,
-              yaw_rate: float, cmd: np.ndarray) -> tuple[float, float, float, bool, bool]:
-    """One pass of the 500 Hz loop: `rate_pid`, then `allocate` into ``u``, then the rotor speed commands into
-    ``cmd`` (|Ω_i| from u_i f_max, at least f_min, minus the spin direction σ_i times the yaw rate).
-    Returns (new integrators x3, roll/pitch saturated, yaw saturated)."""
-    t0, t1, t2, i0, i1, i2 = _rate_pid(gains, dt_s, r0, r1, r2, l0, l1, l2, s0, s1, s2, i0, i1, i2, landed, sat0,
-                                       sat1, sat2)
-    sat_rp, sat_yaw = _allocate(thrust, t0, t1, t2, mix_roll, mix_pitch, mix_thrust, mix_yaw, u)
-    for i in range(u.shape[0]):
+#: the layout of `rate_step`'s one array (`sitl.fc.control.RateController` builds it): the gains, the loop's state,
+#: its constants, then the allocator's mix columns, the spin directions and the outputs, ``n`` motors each
+RS_GAINS, RS_INT, RS_LAST, RS_HAS_LAST, RS_SAT, RS_FMIN, RS_FMAX, RS_KF, RS_MIX = 0, 18, 21, 24, 25, 28, 29, 30, 31
+
+
+def rate_step(a: np.ndarray, n: int, dt_s: float, r0: float, r1: float, r2: float, s0: float, s1: float, s2: float,
+              landed: bool, thrust: float, yaw_rate: float) -> None:
+    """One pass of the 500 Hz loop on the array ``a`` (layout ``RS_*``; the state stays in it between calls, so
+    the call passes one array instead of eight and the state's fourteen scalars): `rate_pid` with the previous
+    rate (the current one on the first call after a reset) and the previous call's saturation, then `allocate`
+    into u, then the rotor speed commands into cmd (|Ω_i| from u_i f_max, at least f_min, minus the spin
+    direction σ_i times the yaw rate). u and cmd are the array's last 2 n entries."""
+    if a[RS_HAS_LAST] != 0.0:
+        l0, l1, l2 = a[RS_LAST], a[RS_LAST + 1], a[RS_LAST + 2]
+    else:
+        l0, l1, l2 = r0, r1, r2
+    a[RS_LAST] = r0
+    a[RS_LAST + 1] = r1
+    a[RS_LAST + 2] = r2
+    a[RS_HAS_LAST] = 1.0
+    t0, t1, t2, i0, i1, i2 = _rate_pid(a[RS_GAINS:RS_GAINS + 18], dt_s, r0, r1, r2, l0, l1, l2, s0, s1, s2,
+                                       a[RS_INT], a[RS_INT + 1], a[RS_INT + 2], landed, a[RS_SAT] != 0.0,
+                                       a[RS_SAT + 1] != 0.0, a[RS_SAT + 2] != 0.0)
+    a[RS_INT] = i0
+    a[RS_INT + 1] = i1
+    a[RS_INT + 2] = i2
+    m = RS_MIX
+    u = a[m + 5 * n:m + 6 * n]
+    sat_rp, sat_yaw = _allocate(thrust, t0, t1, t2, a[m:m + n], a[m + n:m + 2 * n], a[m + 2 * n:m + 3 * n],
+                                a[m + 3 * n:m + 4 * n], u)
+    a[RS_SAT] = 1.0 if sat_rp else 0.0
+    a[RS_SAT + 1] = 1.0 if sat_rp else 0.0
+    a[RS_SAT + 2] = 1.0 if sat_yaw else 0.0
+    f_min, f_max, kappa_f = a[RS_FMIN], a[RS_FMAX], a[RS_KF]
+    for i in range(n):
         f = u[i] * f_max
-        cmd[i] = abs(math.sqrt((f if f > f_min else f_min) / kappa_f) - spin[i] * yaw_rate)
-    return i0, i1, i2, sat_rp, sat_yaw
+        a[m + 6 * n + i] = abs(math.sqrt((f if f > f_min else f_min) / kappa_f) - a[m + 4 * n + i] * yaw_rate)
 
 
 def predict(dt: float, q0: float, q1: float, q2: float, q3: float, w0: float, w1: float, w2: float, f0: float,
@@ -221,14 +244,13 @@ def predict(dt: float, q0: float, q1: float, q2: float, q3: float, w0: float, w1
 
 _rate_pid = rate_pid
 _allocate = allocate
-_PY = {"rate_pid": rate_pid, "allocate": allocate, "attitude": attitude, "rate_loop": rate_loop,
+_PY = {"rate_pid": rate_pid, "allocate": allocate, "attitude": attitude, "rate_step": rate_step,
        "predict": predict}
 _SIGNATURES = {
     "rate_pid": "UniTuple(f8, 6)(f8[::1], " + ", ".join(["f8"] * 13) + ", b1, b1, b1, b1)",
     "allocate": "UniTuple(b1, 2)(f8, f8, f8, f8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1])",
     "attitude": "UniTuple(f8, 3)(" + ", ".join(["f8"] * 16) + ")",
-    "rate_loop": "Tuple((f8, f8, f8, b1, b1))(f8[::1], " + ", ".join(["f8"] * 13) + ", b1, b1, b1, b1, f8, "
-                 "f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8, f8, f8, f8, f8[::1])",
+    "rate_step": "none(f8[::1], i8, " + ", ".join(["f8"] * 7) + ", b1, f8, f8)",
 }
 _SIGNATURES["predict"] = ("UniTuple(f8, 19)(" + ", ".join(["f8"] * 17) + ", b1, " + ", ".join(["f8"] * 9) + ")")
 #: compiled first: the kernels the later ones call (under their ``_`` names)

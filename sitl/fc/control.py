@@ -200,52 +200,72 @@ class RateController:
     def __init__(self, params: ParamGetter) -> None:
         _k.load()
         self.param = params
-        self.integral = [0.0, 0.0, 0.0]
-        self._last_rate: Vec3 | None = None
         self._gain_version: object = object()
         self._gain_cache: list[tuple[float, ...]] = []
-        self._gain_array = np.zeros(18)
+        # the compiled loop's one array (layout `_kernels.RS_*`): gains, integrators, previous rate, saturation;
+        # bound to an allocator by `bind` (until then without motors)
+        self._arena = np.zeros(_k.RS_MIX)
+        self._n = 0
+        self._out = self._arena[_k.RS_MIX:]
+
+    @property
+    def integral(self) -> np.ndarray:
+        """The three integrators (roll, pitch, yaw), a view of the loop's state."""
+        return self._arena[_k.RS_INT:_k.RS_INT + 3]
 
     def reset(self) -> None:
-        self.integral = [0.0, 0.0, 0.0]
-        self._last_rate = None
+        self._arena[_k.RS_INT:_k.RS_INT + 3] = 0.0
+        self._arena[_k.RS_HAS_LAST] = 0.0
+
+    def bind(self, alloc: ControlAllocator, spin: np.ndarray, f_min_n: float, f_max_n: float, kappa_f: float) -> None:
+        """Hand the fused loop (:meth:`step`) the allocator's mix, the spin directions σ_i and the rotor thrust
+        range f_min..f_max (N) with κ_f (N s²), keeping the controller's state."""
+        n = alloc.n
+        a = np.zeros(_k.RS_MIX + 7 * n)
+        a[:_k.RS_MIX] = self._arena[:_k.RS_MIX]
+        a[_k.RS_FMIN], a[_k.RS_FMAX], a[_k.RS_KF] = f_min_n, f_max_n, kappa_f
+        roll, pitch, thr, yaw = alloc._cols  # noqa: SLF001 - the allocator's mix, handed to the fused kernel
+        m = _k.RS_MIX
+        for j, col in enumerate((roll, pitch, thr, yaw, np.asarray(spin, dtype=float))):
+            a[m + j * n:m + (j + 1) * n] = col
+        self._arena, self._n = a, n
+        self._out = a[m + 5 * n:]  # u then the rotor speed commands
+        self._gain_version = object()  # the gains into the new array at the next call
 
     def _gains(self) -> list[tuple[float, ...]]:
         version = getattr(self.param, "version", None)
         if version is None or version != self._gain_version:
             self._gain_cache = [tuple(self.param(n) for n in names) for names in self._NAMES]
-            self._gain_array = np.array([g for axis in self._gain_cache for g in axis], dtype=float)
+            self._arena[:18] = [g for axis in self._gain_cache for g in axis]
             self._gain_version = version
         return self._gain_cache
 
     def update(self, dt_s: float, rate: Vec3, rate_sp: Vec3, landed: bool, saturated: tuple[bool, bool, bool]) -> Vec3:
-        last = self._last_rate or rate
-        self._last_rate = rate
+        a = self._arena
+        last = (float(a[_k.RS_LAST]), float(a[_k.RS_LAST + 1]), float(a[_k.RS_LAST + 2])) \
+            if a[_k.RS_HAS_LAST] else rate
+        a[_k.RS_LAST:_k.RS_LAST + 3] = rate
+        a[_k.RS_HAS_LAST] = 1.0
         self._gains()
-        i = self.integral
-        t0, t1, t2, i[0], i[1], i[2] = _k.rate_pid(
-            self._gain_array, dt_s, rate[0], rate[1], rate[2], last[0], last[1], last[2], rate_sp[0], rate_sp[1],
-            rate_sp[2], i[0], i[1], i[2], bool(landed), bool(saturated[0]), bool(saturated[1]), bool(saturated[2]))
+        t0, t1, t2, i0, i1, i2 = _k.rate_pid(
+            a[:18], dt_s, rate[0], rate[1], rate[2], last[0], last[1], last[2], rate_sp[0], rate_sp[1],
+            rate_sp[2], a[_k.RS_INT], a[_k.RS_INT + 1], a[_k.RS_INT + 2], bool(landed), bool(saturated[0]),
+            bool(saturated[1]), bool(saturated[2]))
+        a[_k.RS_INT], a[_k.RS_INT + 1], a[_k.RS_INT + 2] = i0, i1, i2
         return (t0, t1, t2)
 
-    def update_and_allocate(self, alloc: ControlAllocator, dt_s: float, rate: Vec3, rate_sp: Vec3, landed: bool,
-                            saturated: tuple[bool, bool, bool], thrust: float, spin: np.ndarray, f_min_n: float,
-                            f_max_n: float, kappa_f: float, yaw_rate_rad_s: float
-                            ) -> tuple[list[float], tuple[bool, bool, bool], list[float]]:
-        """:meth:`update`, then ``alloc.allocate(thrust, torque)``, then the rotor speed commands |Ω_i| (rad/s)
-        for u_i f_max (at least ``f_min_n``) with the spin directions ``spin`` and the body yaw rate, in one
-        compiled call: (u per motor, saturation, rotor speed commands)."""
-        last = self._last_rate or rate
-        self._last_rate = rate
+    def step(self, dt_s: float, r0: float, r1: float, r2: float, rate_sp: Vec3, landed: bool, thrust: float,
+             yaw_rate_rad_s: float) -> tuple[list[float], list[float]]:
+        """:meth:`update` (with the previous step's saturation), then the bound allocator's allocation of
+        ``thrust`` and the torque, then the rotor speed commands |Ω_i| (rad/s) for u_i f_max (at least f_min) with
+        the spin directions and the body yaw rate, in one compiled call on one array: (u per motor, rotor speed
+        commands). Requires :meth:`bind`."""
         self._gains()
-        i = self.integral
-        roll, pitch, thr, yaw = alloc._cols  # noqa: SLF001 - the allocator's mix, handed to the fused kernel
-        cmd = alloc._cmd  # noqa: SLF001
-        i[0], i[1], i[2], sat_rp, sat_yaw = _k.rate_loop(
-            self._gain_array, dt_s, rate[0], rate[1], rate[2], last[0], last[1], last[2], rate_sp[0], rate_sp[1],
-            rate_sp[2], i[0], i[1], i[2], bool(landed), bool(saturated[0]), bool(saturated[1]), bool(saturated[2]),
-            thrust, roll, pitch, thr, yaw, alloc._u, spin, f_min_n, f_max_n, kappa_f, yaw_rate_rad_s, cmd)  # noqa: SLF001
-        return alloc._u.tolist(), (sat_rp, sat_rp, sat_yaw), cmd.tolist()  # noqa: SLF001
+        n = self._n
+        _k.rate_step(self._arena, n, dt_s, r0, r1, r2, rate_sp[0], rate_sp[1], rate_sp[2], bool(landed), thrust,
+                     yaw_rate_rad_s)
+        out = self._out.tolist()
+        return out[:n], out[n:]
 
 
 class ControlAllocator:
@@ -291,7 +311,6 @@ class ControlAllocator:
         # the mix's columns as contiguous float64 vectors for the kernel, and its output buffer
         self._cols = tuple(np.ascontiguousarray(self.mix[:, j], dtype=float) for j in (1, 2, 0, 3))
         self._u = np.zeros(self.n)
-        self._cmd = np.zeros(self.n)  # rotor speed commands of RateController.update_and_allocate
         _k.load()
 
     def allocate(self, thrust: float, torque: Vec3) -> tuple[list[float], tuple[bool, bool, bool]]:

@@ -166,8 +166,8 @@ class FlightStack:
         self.boot = boot_timeline(self.cfg.boot)
         # the airframe's rotor constants as plain floats for the 500 Hz rate loop (no numpy scalars per step)
         self._spin = tuple(float(x) for x in airframe.rotor_spin)
-        self._spin_array = np.array(self._spin, dtype=float)
-        self._f_min_max_kf = (float(airframe.thrust_min_N), float(airframe.thrust_max_N), float(airframe.kappa_f_N_s2))
+        self.rate_ctrl.bind(self.alloc, np.array(self._spin, dtype=float), float(airframe.thrust_min_N),
+                            float(airframe.thrust_max_N), float(airframe.kappa_f_N_s2))
         self.landdet = LandDetector(self.param, self.hover_thrust)
         self.nav = Navigator(self.param, self._text, self.projection)
         self.cmdr = Commander(self.param, self._text)
@@ -193,7 +193,6 @@ class FlightStack:
         self._rate_sp: Vec3 = (0.0, 0.0, 0.0)
         self._yaw_rate_ff = 0.0
         self._motor_u = [0.0] * airframe.n_rotors
-        self._saturated = (False, False, False)
         self._control_kind = "off"  # off | idle | trajectory | attitude | rates | motors
         self._traj_sp: TrajectorySetpoint | None = None
         self._events = NavEvents()
@@ -555,12 +554,10 @@ class FlightStack:
             self._last_rotor_cmd = cmd
             self._motor_u = [min(1.0, c / af.omega_max_rad_s) for c in cmd]
             return
-        gyro = (self._last_gyro[0] - self.est.gyro_bias[0], self._last_gyro[1] - self.est.gyro_bias[1],
-                self._last_gyro[2] - self.est.gyro_bias[2])
-        fmin, fmax, kf = self._f_min_max_kf
-        self._motor_u, self._saturated, self._last_rotor_cmd = self.rate_ctrl.update_and_allocate(
-            self.alloc, dt, gyro, self._rate_sp, self.landdet.landed, self._saturated, self._thrust_sp,
-            self._spin_array, fmin, fmax, kf, r)
+        g, b = self._last_gyro, self.est.gyro_bias
+        self._motor_u, self._last_rotor_cmd = self.rate_ctrl.step(dt, g[0] - b[0], g[1] - b[1], g[2] - b[2],
+                                                                  self._rate_sp, self.landdet.landed,
+                                                                  self._thrust_sp, r)
 
     def _drain_battery(self, dt_s: float) -> None:
         if not self.cmdr.armed:
