@@ -14,7 +14,7 @@ before), then the outputs are built as named tuples (``bench/bench_sitl_core.py`
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -53,14 +53,16 @@ class VehicleEvent:
     detail: str
 
 
-@dataclass(slots=True)
-class StepOutput:
+class StepOutput(NamedTuple):
+    """What one step produced (immutable; a named tuple, built with one tuple construction per step): the samples
+    due at ``t_us`` (None when not due), the ranges received and the vehicle events, as tuples (empty: none)."""
+
     t_us: int
     imu: ImuSample | None = None
     esc: EscSample | None = None
     truth: TruthSample | None = None
-    ranges: list[RangeMeasurement] = field(default_factory=list)
-    events: list[VehicleEvent] = field(default_factory=list)
+    ranges: tuple[RangeMeasurement, ...] = ()
+    events: tuple[VehicleEvent, ...] = ()
     gps: GpsSample | None = None
     mag_gauss: tuple[float, float, float] | None = None
     baro_alt_m: float | None = None
@@ -197,7 +199,7 @@ class SimVehicle:
         """Advance one physics step and return what the sensors produced at the new time."""
         q = self.quad
         self.t_us = t = self.t_us + self.dt_us
-        out = StepOutput(t)
+        events: list[VehicleEvent] | None = None
         # the samples due now; their noise rows are taken whether or not a fault silences the sensor
         sflags = i_imu = i_bias = i_esc = 0
         if t % self._imu_period_us == 0:
@@ -233,21 +235,24 @@ class SimVehicle:
             flags = touched = 0
         if fault_due:
             sched = self._schedule
+            events = []
             while self._next_fault < len(sched) and sched[self._next_fault][0] <= t:
                 _, on, ev = sched[self._next_fault]
                 self._next_fault += 1
-                out.events.append(self.apply_fault(ev, on))
+                events.append(self.apply_fault(ev, on))
             self._next_fault_us = sched[self._next_fault][0] if self._next_fault < len(sched) else _NEVER_US
         if sflags and (touched or not flags & sflags):  # not sampled yet: the sensors alone
             K.vehicle_step_packed(self._arena, sflags, i_imu, i_bias, i_esc)
             head = self._head.tolist()
-        self._finish(t, out, head if sflags else None, sflags)
-        return out
+        return self._finish(t, events, head if sflags else None, sflags)
 
-    def _finish(self, t: int, out: StepOutput, head: list[float] | None, sflags: int) -> None:
+    def _finish(self, t: int, events: list[VehicleEvent] | None, head: list[float] | None,
+                sflags: int) -> StepOutput:
         """The rest of a step at ``t``, after its physics and kernel samples (``head``: y | acc | outputs, the
-        samples of ``sflags``): contact events, the IMU and ESC samples, truth, GPS, magnetometer, barometer, UWB."""
+        samples of ``sflags``; ``events``: the step's fault events so far, or None): contact events, the IMU and ESC
+        samples, truth, GPS, magnetometer, barometer, UWB; returns the step's output."""
         q = self.quad
+        imu_s = esc_s = truth = gps = mag = baro = None
         contact = q.contact
         if contact is not self._contact:
             kind = {ContactState.CRASHED: "crash", ContactState.RESTING: "touchdown",
@@ -256,7 +261,9 @@ class SimVehicle:
             detail = f"impact {speed:.2f} m/s" if speed is not None and kind != "liftoff" else ""
             event = VehicleEvent(t, kind, detail)
             self.events.append(event)
-            out.events.append(event)
+            if events is None:
+                events = []
+            events.append(event)
             self._contact = contact
         # the integrated state, read without copies (position, velocity, quaternion, body rate, rotor speeds): the
         # vehicle and its physics are one unit; the accessors (kinematics(), state) copy, at 1 kHz that shows
@@ -268,32 +275,33 @@ class SimVehicle:
                 imu = self.imu
                 gyro, accel = (head[o], head[o + 1], head[o + 2]), (head[o + 3], head[o + 4], head[o + 5])
                 if imu.off or imu.stuck:
-                    out.imu = imu.emit(t, gyro, accel)
+                    imu_s = imu.emit(t, gyro, accel)
                 else:
-                    out.imu = imu._last = _new(ImuSample, (t, gyro, accel))
+                    imu_s = imu._last = _new(ImuSample, (t, gyro, accel))
             if sflags & _k.F_ESC:
                 n, o = self._n, o + 6
-                out.esc = _new(EscSample, (t, tuple(head[o:o + n]), tuple(head[o + n:o + 2 * n]), q._last_cmd_tuple))
+                esc_s = _new(EscSample, (t, tuple(head[o:o + n]), tuple(head[o + n:o + 2 * n]), q._last_cmd_tuple))
         if t % self._truth_period_us == 0:
             acc = q._acc
-            out.truth = _new(TruthSample, (t, (y[0], y[1], y[2]), (y[3], y[4], y[5]), (y[6], y[7], y[8], y[9]),
+            truth = _new(TruthSample, (t, (y[0], y[1], y[2]), (y[3], y[4], y[5]), (y[6], y[7], y[8], y[9]),
                                            (y[10], y[11], y[12]), (acc[0], acc[1], acc[2])))
         if t % self._gps_period_us == 0 and not self.gps.off:
-            out.gps = self.gps.sample(t, (y[0], y[1], y[2]), (y[3], y[4], y[5]))
+            gps = self.gps.sample(t, (y[0], y[1], y[2]), (y[3], y[4], y[5]))
         if t % self._mag_period_us == 0 and not self.mag.off:
-            out.mag_gauss = self.mag.sample(q.rotation_rows())
+            mag = self.mag.sample(q.rotation_rows())
         if t % self._baro_period_us == 0 and not self.baro.off:
-            out.baro_alt_m = self.baro.sample(t, y[2])
+            baro = self.baro.sample(t, y[2])
         uwb = self.uwb
         if uwb.due(t):
             r_wb = q.rotation_rows() if uwb.params.orientation_bias_m else None
             m = uwb.exchange(t, (y[0], y[1], y[2]), (y[3], y[4], y[5]), r_wb)
             if m is not None:
                 self._pending_ranges.append(m)
+        ranges = ()
         if self._pending_ranges and self._pending_ranges[0].rx_t_us <= t:
-            ready = [m for m in self._pending_ranges if m.rx_t_us <= t]
+            ranges = tuple([m for m in self._pending_ranges if m.rx_t_us <= t])
             self._pending_ranges = [m for m in self._pending_ranges if m.rx_t_us > t]
-            out.ranges = ready
+        return _new(StepOutput, (t, imu_s, esc_s, truth, ranges, tuple(events) if events else (), gps, mag, baro))
 
     def step_block(self, n: int) -> list[StepOutput]:
         """``n`` consecutive :meth:`step` calls (same rotor commands throughout); their outputs in order.
@@ -329,7 +337,6 @@ class SimVehicle:
             rows = block_rows[:done].tolist()
             for j, head in enumerate(rows):
                 self.t_us = t = self.t_us + dt_us
-                out = StepOutput(t)
                 sflags = int(head[-1])
                 q._y = head[:ny]
                 q._acc = head[ny:ny + 3]
@@ -345,6 +352,5 @@ class SimVehicle:
                                 bias_noise._i = i_bias + 1
                         if sflags & _k.F_ESC and esc.noisy:
                             esc_noise._i = i_esc + 1
-                self._finish(t, out, head, sflags)
-                outs.append(out)
+                outs.append(self._finish(t, None, head, sflags))
         return outs

@@ -176,6 +176,11 @@ class MavlinkEndpoint:
         self.param_service = ParamService(params, self.system_id, self.component_id, tuple(self.links))
         self.mission = MissionService(self.system_id, self.component_id, vehicle)
         self.log_service = LogService(self.system_id, self.component_id)  # the shell sets its store
+        # whether a service may have work (the four ``busy`` checks are due): a service only becomes busy by what
+        # arrives (on_bytes), a command completed later (complete_command) or a parameter changed locally (its
+        # broadcast); the tick clears the flag once every service reports idle
+        self._services_dirty = True
+        params.subscribe(self._mark_services)
         self.statustext_requires_gcs = statustext_requires_gcs
         # a link counts as GCS-connected until this long after its last GCS heartbeat (PX4: 2.5 s; a launcher
         # running faster than real time scales it, as PX4's SITL scripts scale the link-loss parameters)
@@ -237,6 +242,7 @@ class MavlinkEndpoint:
         if now_us < self.start_us:
             self.stats.dropped_before_start += 1
             return []
+        self._services_dirty = True
         outs: list[Out] = []
         try:
             for rec in lk.parser.feed(data, datagram=datagram):
@@ -389,8 +395,10 @@ class MavlinkEndpoint:
 
     def _on_tick(self, now_us: int, snapshot: VehicleSnapshot | None) -> list[Datagram]:
         links = self._link_list
-        busy = (self.commands.busy or self.param_service.busy or self.mission.busy
-                or self.log_service.transferring)
+        busy = False
+        if self._services_dirty:
+            busy = self._services_dirty = (self.commands.busy or self.param_service.busy or self.mission.busy
+                                           or self.log_service.transferring)
         if snapshot is None and not self._queued and self._reached_repeats_left == 0 and not busy:
             # the common step: nothing queued, no service busy; one comparison per link decides
             for lk in links:
@@ -503,8 +511,9 @@ class MavlinkEndpoint:
         self._uwb_seq = (self._uwb_seq + 1) & 0xFFFF
         raw = _UWB_RANGE_PAYLOAD((int(time_us), float(range_m), float(range_std_m), float(rssi_dbm), int(anchor_id),
                                   self._uwb_seq, int(flags)))
-        targets = [link] if link is not None else self._onboard_names
-        self._queued += [Out(t, raw=raw, compid=M.UWB_TAG_COMPONENT_ID) for t in targets]
+        # Out(link, raw=raw, compid=UWB tag) per target, as one tuple construction each
+        for t in ((link,) if link is not None else self._onboard_names):
+            self._queued.append(_new(Out, (t, None, raw, _UWB_COMPID)))
 
     def send_statustext(self, severity: int, text: str) -> None:
         """Queue a STATUSTEXT outside the snapshot queue (e.g. from the launcher)."""
@@ -512,7 +521,11 @@ class MavlinkEndpoint:
 
     def complete_command(self, command: int, result: CommandResult) -> None:
         """Final ACK for a command previously answered IN_PROGRESS."""
+        self._services_dirty = True
         self._queued += self.commands.finish(command, result)
+
+    def _mark_services(self, *_args: object) -> None:
+        self._services_dirty = True
 
     def gcs_link_status(self, now_us: int) -> GcsLinkStatus:
         links = tuple(LinkHeartbeat(lk.name, lk.last_gcs_heartbeat_us, lk.last_any_heartbeat_us,
@@ -697,6 +710,8 @@ class MavlinkEndpoint:
 
 #: UWB_RANGE's (msgid, crc_extra, payload) from its constructor arguments (queued as raw payloads: no object)
 _UWB_RANGE_PAYLOAD = payload_packer(d.MAVLink_uwb_range_message)
+_UWB_COMPID = M.UWB_TAG_COMPONENT_ID
+_new = tuple.__new__  # an Out (a named tuple) without its keyword-argument parse (UWB_RANGE, at the ranging rate)
 #: streams whose builder keeps state per message (PING's sequence): built again for every link
 _BUILT_PER_LINK = frozenset({"PING"})
 _EV_NED_FRAMES = frozenset({1, 20})  # MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD

@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from uwbproto.mavlink import AUTOPILOT_COMPONENT_ID
 
 ALL_LINKS: str | None = None
 
 
-@dataclass(frozen=True, slots=True)
-class Out:
-    """One outgoing message.
+class Out(NamedTuple):
+    """One outgoing message (immutable; a named tuple: one tuple construction, where a frozen dataclass set its
+    four fields one ``object.__setattr__`` at a time).
 
     ``link`` is the link name (``"onboard"``, ``"gcs"``, ...) or ``None`` for every link. Either ``msg`` (a
     pymavlink message object of the project dialect) or ``raw`` = ``(msgid, crc_extra, payload)`` is set; raw

@@ -163,6 +163,7 @@ class Quadrotor:
         self._motor_ok = [True] * n  # motor able to turn
         self._stopped = False  # all motors forced off (crash, kill)
         self._cmd = [0.0] * n  # commanded speed magnitudes, rad/s
+        self._cmd_in: list | None = None  # a copy of the last command list as given (set_rotor_commands' skip)
         self._last_cmd = [0.0] * n  # what the motors were driven with in the last step
         self._last_cmd_tuple = (0.0,) * n
         self._cmd_version = 0
@@ -388,7 +389,12 @@ class Quadrotor:
 
     # ------------------------------------------------------------------------------------------- dynamics --
     def set_rotor_commands(self, omega_cmd_rad_s) -> None:  # noqa: ANN001 - any sequence of floats
-        """Commanded motor speed magnitudes (rad/s, ≥ 0), one per rotor; NaN/inf or negative count as 0."""
+        """Commanded motor speed magnitudes (rad/s, ≥ 0), one per rotor; NaN/inf or negative count as 0.
+
+        A list equal to the last one set changes nothing (the closed loop sets the commands every physics step and
+        its rate loop changes them every other step): one list comparison, no new command version."""
+        if type(omega_cmd_rad_s) is list and omega_cmd_rad_s == self._cmd_in:
+            return
         cmd = []
         for c in omega_cmd_rad_s:
             c = float(c)
@@ -396,6 +402,7 @@ class Quadrotor:
         if len(cmd) != self._n:
             raise ValueError(f"expected {self._n} rotor commands, got {len(cmd)}")
         self._cmd = cmd
+        self._cmd_in = list(omega_cmd_rad_s) if type(omega_cmd_rad_s) is list else None
         self._cmd_version += 1
 
     def _refresh_cmd(self) -> None:
