@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Callable
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from sitl.mavlink.vehicle_interface import CommandResult
 from uwbproto.mavlink import LandedState, MavResult, MavSeverity, MavState
@@ -76,8 +76,7 @@ ACTION_MODE: dict[Action, Mode] = {
 }
 
 
-@dataclass(frozen=True, slots=True)
-class CommanderInputs:
+class CommanderInputs(NamedTuple):
     """What the commander reads each tick."""
 
     now_us: int

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -53,8 +54,7 @@ class EstimatorConfig:
     dead_reckoning_accel_sigma_m_s2: float = 0.5  # eph growth while unaided
 
 
-@dataclass(frozen=True, slots=True)
-class NavEstimate:
+class NavEstimate(NamedTuple):
     """The vehicle's estimate, world ENU relative to the local origin / body FLU."""
 
     time_us: int

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import MISSING, dataclass, field, fields
-from typing import Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
 
 from uwbproto.mavlink import LandedState, MavResult, MavSeverity, MavState
 from uwbproto.rotation import Quat, Vec3
@@ -35,8 +35,7 @@ class GeoPoint:
     alt_amsl_m: float
 
 
-@dataclass(frozen=True, slots=True)
-class ImuSample:
+class ImuSample(NamedTuple):
     """One IMU sample in body FLU: rate gyro (rad/s), accelerometer specific force (m/s²), magnetometer
     (gauss, NaN if none), static pressure (hPa), temperature (°C)."""
 
@@ -110,8 +109,7 @@ class MissionProgress:
     mission_state: int = 0  # MISSION_STATE (PX4 v1.16 sent 0)
 
 
-@dataclass(frozen=True, slots=True)
-class GroundTruth:
+class GroundTruth(NamedTuple):
     """True state from the physics (published as HIL_STATE_QUATERNION)."""
 
     q_enu_flu: Quat
