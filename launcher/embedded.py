@@ -33,7 +33,7 @@ from companion.telemetry.config import zenoh_config
 from launcher.estimators import estimator_factory
 from sitl.clock import ScaledTimeLoop, VirtualTimeLoop
 from sitl.mavlink.transport import PipeEnd, pipe_pair
-from sitl.runner import LOCKSTEP_BLOCK_US, SitlInstance, run_lockstep
+from sitl.runner import SitlInstance, run_lockstep
 from sitl.scenario import Scenario, load_scenario
 
 __all__ = ["embedded_scenario", "runtime_config_for", "InterruptiblePipe", "EmbeddedResult", "fly_embedded",
@@ -200,7 +200,8 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
                              companion_kwargs: dict[str, Any] | None = None,
                              on_sitl_step: Callable[[SitlInstance], None] | None = None,
                              link_mode: str | None = None,
-                             block_us: int = LOCKSTEP_BLOCK_US) -> EmbeddedResult:
+                             block_us: int | None = None,
+                             sitl: SitlInstance | None = None) -> EmbeddedResult:
     """Run SITL + companion on the running loop until the companion's flight ends (or ``max_sim_s``).
 
     ``link_cuts_s``: (start, duration) pairs in simulated seconds during which the MAVLink pipe loses every
@@ -208,10 +209,13 @@ async def fly_embedded_async(scenario: Scenario, cfg: RuntimeConfig, *,
     ``handle_signals``: SIGINT/SIGTERM stop the run cleanly (the log is kept). ``on_sitl_step(sitl)`` is
     called after every physics step (tests inject faults with ``sitl.vehicle.apply_fault`` from it, e.g. when
     the truth crosses a line); it runs in the physics loop and must be cheap. ``block_us``: the SITL steps
-    the vehicle in blocks of this much simulated time per wake (`sitl.runner.run_lockstep`).
+    the vehicle in blocks of this much simulated time per wake (`sitl.runner.run_lockstep`; None: 2 ms in lockstep,
+    one physics step on the wall clock). ``sitl``: the vehicle, built for ``scenario`` before the loop started
+    (`fly_embedded` does so on the wall clock: its construction loads compiled kernels, which would otherwise
+    take loop time the vehicle then catches up in a burst); None builds it here.
     """
     recorder = recorder if recorder is not None else FlightRecorder()
-    sitl = SitlInstance(scenario)
+    sitl = sitl if sitl is not None else SitlInstance(scenario)
     # link_mode "typed" (default; "bytes" with a pipe_wrapper, which sees MAVLink bytes) or "bytes": sitl pipe_pair
     vehicle_end, companion_end = pipe_pair(link_mode or ("bytes" if pipe_wrapper is not None else "typed"))
     end: Any = companion_end
@@ -309,12 +313,15 @@ def fly_embedded(scenario: Scenario, cfg: RuntimeConfig, *, speed: float | None 
     """`fly_embedded_async` on a fresh loop: lockstep (``speed=None``, as fast as possible) or at ``speed``
     × the wall clock.
 
-    In lockstep the Zenoh session (if telemetry is on) is opened before virtual time starts (opening takes
-    wall time, which virtual time would otherwise race through) and closed after the run.
+    The Zenoh session (if telemetry is on) is opened before the loop starts and closed after the run: opening
+    takes wall time, which virtual time would otherwise race through, and which on the wall clock held the
+    loop while the vehicle ran (its samples then reached the companion's estimator in a late burst). On the
+    wall clock the vehicle and the estimator backend are also built before the loop starts, so their compiled
+    kernels are loaded (once per process) before the clock runs.
     """
     session = kwargs.pop("telemetry_session", None)
     own_session = None
-    if cfg.companion.telemetry and session is None and speed is None:
+    if cfg.companion.telemetry and session is None:
         import zenoh
 
         own_session = session = zenoh.open(zenoh_config(cfg.telemetry))
@@ -323,6 +330,9 @@ def fly_embedded(scenario: Scenario, cfg: RuntimeConfig, *, speed: float | None 
         factory = VirtualTimeLoop
     else:
         factory = lambda: ScaledTimeLoop(speed)  # noqa: E731
+        if kwargs.get("sitl") is None:
+            kwargs["sitl"] = SitlInstance(scenario)
+        estimator_factory(cfg)(cfg)  # loads the backend's kernels; the companion builds its own estimator
     try:
         with asyncio.Runner(loop_factory=factory) as runner:
             return runner.run(fly_embedded_async(scenario, cfg, telemetry_session=session, **kwargs))

@@ -20,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from sitl.clock import VirtualTimeLoop
 from sitl.fc.stack import FlightStack, FlightStackConfig
 from sitl.mavlink.endpoint import MavlinkEndpoint
 from sitl.mavlink.params import ParameterTable
@@ -38,7 +39,8 @@ from sitl.ulog import VehicleLogger
 from sitl.vehicle import SimVehicle
 from uwbproto.framing import signing_timestamp_from_unix
 
-__all__ = ["LINK_TIMEOUT_PARAMS", "LOCKSTEP_BLOCK_US", "SitlInstance", "run_lockstep", "serve_udp", "UdpServer"]
+__all__ = ["LINK_TIMEOUT_PARAMS", "LOCKSTEP_BLOCK_US", "WALL_BLOCK_US", "SitlInstance", "run_lockstep", "serve_udp",
+           "UdpServer"]
 
 LINK_TIMEOUT_PARAMS = ("COM_DL_LOSS_T", "COM_OF_LOSS_T", "COM_RC_LOSS_T", "COM_OBC_LOSS_T")
 
@@ -170,12 +172,16 @@ class SitlInstance:
 #: emergency, and with 4 ms blocks its motor commands arrived up to a block late, so the [P4] emergency hover
 #: sank 0.45 m in 2 s (1.54 m instead of 1.86 m at the crash-landing start, seed 1); 2 ms and 1 ms give 1.86 m.
 LOCKSTEP_BLOCK_US = 2_000
+#: the block on the wall clock (a `sitl.clock.ScaledTimeLoop`): one physics step per wake, so a sample reaches the
+#: companion one step's compute after its stamp rather than after a whole block's (the 2 ms block put the newest
+#: sample of each block a block's compute and a timer's lateness behind; nothing here is bit-reproducible anyway)
+WALL_BLOCK_US = 1_000
 MAX_STEPS_PER_WAKE = 16    #: a catch-up (the loop woke late) yields after this many steps (< the estimator's block)
 
 
 async def run_lockstep(instance: SitlInstance, pipes: dict[str, PipeEnd], until_us: int | None = None,
                        on_step: Callable[[SitlInstance], None] | None = None, *,
-                       block_us: int = LOCKSTEP_BLOCK_US) -> None:
+                       block_us: int | None = None) -> None:
     """Run ``instance`` on the running loop (virtual time, or the wall clock × a speed factor) in blocks.
 
     The runner wakes once per ``block_us`` of loop time and steps the vehicle up to the block boundary, one
@@ -186,11 +192,14 @@ async def run_lockstep(instance: SitlInstance, pipes: dict[str, PipeEnd], until_
     instant the timer scheduled first would fire first). If the loop wakes late (a companion task blocked the
     loop), the vehicle catches up — it does not wait for the companion, as on a real vehicle — in bursts of
     at most `MAX_STEPS_PER_WAKE` steps with a yield in between, so the companion consumes the backlog as
-    blocks. ``block_us`` is rounded down to whole physics steps (at least one). Stops at ``until_us`` (or runs
-    until cancelled)."""
+    blocks. ``block_us`` is rounded down to whole physics steps (at least one); None (the default) is
+    `LOCKSTEP_BLOCK_US` on a `sitl.clock.VirtualTimeLoop` and `WALL_BLOCK_US` on any other loop. Stops at
+    ``until_us`` (or runs until cancelled)."""
     loop = asyncio.get_running_loop()
     transport = InMemoryTransport(instance.endpoint, pipes)
     dt = instance.vehicle.dt_us
+    if block_us is None:
+        block_us = LOCKSTEP_BLOCK_US if isinstance(loop, VirtualTimeLoop) else WALL_BLOCK_US
     block = max(dt, (int(block_us) // dt) * dt)
     has_now = hasattr(loop, "now_us")
     fut: asyncio.Future[None]
@@ -246,8 +255,8 @@ class UdpServer:
 async def serve_udp(instance: SitlInstance, links: list[UdpLinkConfig] | None = None) -> UdpServer:
     """Start ``instance`` on PX4's UDP links on the running loop (wall clock × speed factor).
 
-    Physics is caught up to ``loop.time()`` every millisecond of simulated time. Returns a handle; ``close()``
-    stops it.
+    Physics is caught up to ``loop.time()`` when each physics step is due (every millisecond of simulated time).
+    Returns a handle; ``close()`` stops it.
     """
     loop = asyncio.get_running_loop()
     t0 = loop.time()
@@ -274,7 +283,14 @@ async def serve_udp(instance: SitlInstance, links: list[UdpLinkConfig] | None = 
             while instance.now_us + dt <= target:
                 instance.step()
                 transport.tick(instance.now_us)
-            await asyncio.sleep(dt / 1e6)
+            # wake when the next step is due (not a fixed dt after this one's compute, which let the steps drift
+            # up to a step behind the clock and sent each sample that much later)
+            fut = loop.create_future()
+            handle = loop.call_at(origin[0] + (instance.now_us + dt) / 1e6, _done, fut)
+            try:
+                await fut
+            finally:
+                handle.cancel()
 
     task = loop.create_task(physics_loop())
     return UdpServer(instance, transport, task)
