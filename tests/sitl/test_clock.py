@@ -98,3 +98,73 @@ def test_clock_modes_are_validated():
         ScaledTimeLoop(0.0)
     with pytest.raises(ValueError, match="clock mode"):
         new_event_loop("sundial")
+
+
+def test_scaled_loop_waits_at_least_its_timeout_and_wakes_at_once_on_a_ready_descriptor():
+    """The scaled loop's selector waits with select(2) on epoll's descriptor (microsecond timeouts instead of
+    epoll's whole milliseconds rounded up): a timeout is still waited in full (scaled by the speed factor), and
+    a descriptor that becomes ready ends the wait with its event."""
+    import socket
+    import threading
+
+    loop = ScaledTimeLoop(2.0)
+    try:
+        sel = loop._selector  # noqa: SLF001
+        a, b = socket.socketpair()
+        with a, b:
+            a.setblocking(False)
+            import selectors
+            sel.register(a, selectors.EVENT_READ)
+            for timeout_s in (0.0015, 0.004):  # loop seconds: 0.75 ms and 2 ms of wall time at 2x
+                t0 = time.perf_counter()
+                assert sel.select(timeout_s) == []
+                assert time.perf_counter() - t0 >= timeout_s / 2.0 - 50e-6  # the clocks' granularity
+            threading.Timer(0.05, b.send, args=(b"x",)).start()
+            t0 = time.perf_counter()
+            events = sel.select(20.0)  # 10 s of wall time at most: woken by the datagram after ~50 ms
+            assert time.perf_counter() - t0 < 5.0
+            assert [key.fileobj for key, _ in events] == [a]
+            assert sel.select(0) != []  # still readable: nothing was consumed by the wait
+            sel.unregister(a)
+    finally:
+        loop.close()
+
+
+def test_the_sitl_runner_steps_in_2_ms_blocks_in_lockstep_and_one_step_per_wake_on_the_wall_clock():
+    """run_lockstep's default block: 2 ms (two physics steps) on a VirtualTimeLoop, so the lockstep flight is
+    unchanged; one physics step on a ScaledTimeLoop, so each sample reaches the companion one step's compute
+    after its stamp. Checked on the wake times the runner asks for (1 µs before each block boundary)."""
+    from sitl.mavlink.transport import pipe_pair
+    from sitl.runner import LOCKSTEP_BLOCK_US, WALL_BLOCK_US, SitlInstance, run_lockstep
+    from sitl.scenario import load_scenario
+
+    assert (LOCKSTEP_BLOCK_US, WALL_BLOCK_US) == (2_000, 1_000)
+    scenario = load_scenario("hover")
+
+    def wakes(loop_factory, until_us: int) -> list[int]:
+        asked: list[int] = []
+
+        async def main() -> None:
+            loop = asyncio.get_running_loop()
+            call_at = loop.call_at
+
+            def spy(when, cb, *args, **kw):
+                asked.append(round(when * 1e6))
+                return call_at(when, cb, *args, **kw)
+
+            loop.call_at = spy  # type: ignore[method-assign]
+            vehicle_end, _companion_end = pipe_pair("typed")
+            await run_lockstep(sitl, {"onboard": vehicle_end}, until_us=until_us)
+            assert sitl.now_us == until_us
+
+        sitl = SitlInstance(scenario)  # before the loop: its start-up takes no loop time
+        with asyncio.Runner(loop_factory=loop_factory) as runner:
+            runner.run(main())
+        return asked
+
+    lockstep = wakes(VirtualTimeLoop, 40_000)
+    # every boundary 1 µs early, none skipped, up to the one after the end (the wake that sees until_us reached)
+    assert lockstep == [k * 2_000 - 1 for k in range(1, 22)]
+    wall = wakes(ScaledTimeLoop, 200_000)  # 0.2 s of wall time
+    assert wall and all((t + 1) % 1_000 == 0 for t in wall)
+    assert any((t + 1) % 2_000 for t in wall)  # odd milliseconds too: one step per wake
