@@ -120,9 +120,13 @@ def quat_to_matrix9(w: float, x: float, y: float, z: float) -> tuple[float, floa
             2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy))
 
 
+_F64 = np.dtype(np.float64)
+
+
 def quat_to_matrix(q: Sequence[float]) -> FloatArray:
-    """``R(q)`` as a 3×3 ndarray."""
-    w, x, y, z = (float(c) for c in q)
+    """``R(q)`` as a 3×3 ndarray (a float64 array's components by one ``tolist``, others by ``float``: the same
+    floats either way, without a generator per call)."""
+    w, x, y, z = q.tolist() if type(q) is np.ndarray and q.dtype is _F64 else map(float, q)
     return np.array(quat_to_matrix9(w, x, y, z)).reshape(3, 3)
 
 

@@ -41,9 +41,9 @@ from __future__ import annotations
 import heapq
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from enum import StrEnum
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -84,12 +84,22 @@ class Phase(StrEnum):
     FLIGHT = "flight"
 
 
-class Estimate(NamedTuple):
+_EST_FIELDS = ("t_us", "pos_W_m", "vel_W_m_s", "vel_B_m_s", "q_WB", "P", "phase", "pos_cov_W_m2", "vel_cov_W_m2_s2",
+               "att_cov_rad2")
+_F64 = np.dtype(np.float64)
+
+
+class Estimate:
     """What the runtime publishes (ODOMETRY, `uwb/<id>/est/state`, the failsafe's inputs).
 
-    The covariances are given in the frames the consumers need, computed once here (`make_estimate`), so that
-    no consumer rotates: the filter's velocity state is the body-frame ρ ([P6] Eq. 6.3), its world-frame
-    covariance is R P_ρρ Rᵀ with R = R_WB.
+    The covariances are given in the frames the consumers need, so that no consumer rotates: the filter's
+    velocity state is the body-frame ρ ([P6] Eq. 6.3), its world-frame covariance is R P_ρρ Rᵀ with R = R_WB.
+    They are computed on first read (then kept): the failsafe takes an estimate at 500 Hz and reads only the
+    time, position, velocity and attitude; the covariance readers (ODOMETRY, est/state) come at 50–100 Hz.
+
+    A named tuple in use: the fields in this order (``_fields``), ``_replace``, ``_asdict``, iteration,
+    indexing and slicing, ``==`` and pickling as a tuple of the ten values. Treated as immutable; the
+    estimators' own estimates have read-only arrays (so have the covariances computed from a read-only P).
 
     Attributes
     ----------
@@ -105,6 +115,9 @@ class Estimate(NamedTuple):
     att_cov_rad2 : ndarray (3, 3) — attitude-error covariance (δ, body FLU rotation vector), rad²
     """
 
+    __slots__ = ("t_us", "pos_W_m", "vel_W_m_s", "vel_B_m_s", "q_WB", "P", "phase", "_R", "_cov")
+    _fields = _EST_FIELDS
+
     t_us: int
     pos_W_m: FloatArray
     vel_W_m_s: FloatArray
@@ -112,22 +125,119 @@ class Estimate(NamedTuple):
     q_WB: FloatArray
     P: FloatArray
     phase: Phase
-    pos_cov_W_m2: FloatArray
-    vel_cov_W_m2_s2: FloatArray
-    att_cov_rad2: FloatArray
+
+    def __init__(self, t_us: int, pos_W_m: FloatArray, vel_W_m_s: FloatArray, vel_B_m_s: FloatArray,
+                 q_WB: FloatArray, P: FloatArray, phase: Phase, pos_cov_W_m2: FloatArray | None = None,
+                 vel_cov_W_m2_s2: FloatArray | None = None, att_cov_rad2: FloatArray | None = None) -> None:
+        self.t_us, self.pos_W_m, self.vel_W_m_s, self.vel_B_m_s = t_us, pos_W_m, vel_W_m_s, vel_B_m_s
+        self.q_WB, self.P, self.phase = q_WB, P, phase
+        self._R: FloatArray | None = None
+        given = (pos_cov_W_m2 is not None) + (vel_cov_W_m2_s2 is not None) + (att_cov_rad2 is not None)
+        if given not in (0, 3):
+            raise TypeError("Estimate: give all three covariances (pos_cov_W_m2, vel_cov_W_m2_s2, att_cov_rad2) "
+                            "or none (then they are computed from P and q_WB when read)")
+        self._cov: tuple[FloatArray, FloatArray, FloatArray] | None = (
+            (pos_cov_W_m2, vel_cov_W_m2_s2, att_cov_rad2) if given else None)  # type: ignore[assignment]
+
+    # ------------------------------------------------------------------------- the covariances, when read
+    def _covariances(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        c = self._cov
+        if c is None:
+            Pm = np.asarray(self.P, dtype=float)
+            R = self._R if self._R is not None else quat_to_matrix(np.asarray(self.q_WB, dtype=float))
+            c = (Pm[0:3, 0:3].copy(), R @ Pm[3:6, 3:6] @ R.T, Pm[6:9, 6:9].copy())
+            if not Pm.flags.writeable:
+                for a in c:
+                    a.flags.writeable = False
+            self._cov = c
+        return c
+
+    @property
+    def pos_cov_W_m2(self) -> FloatArray:
+        return (self._cov or self._covariances())[0]
+
+    @property
+    def vel_cov_W_m2_s2(self) -> FloatArray:
+        return (self._cov or self._covariances())[1]
+
+    @property
+    def att_cov_rad2(self) -> FloatArray:
+        return (self._cov or self._covariances())[2]
+
+    # --------------------------------------------------------------------------- the named-tuple protocol
+    def _values(self) -> tuple[Any, ...]:
+        c = self._cov or self._covariances()
+        return (self.t_us, self.pos_W_m, self.vel_W_m_s, self.vel_B_m_s, self.q_WB, self.P, self.phase, *c)
+
+    def __iter__(self) -> Iterator[Any]:
+        return iter(self._values())
+
+    def __len__(self) -> int:
+        return 10
+
+    def __getitem__(self, i: Any) -> Any:
+        return self._values()[i]
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, Estimate):
+            return self._values() == other._values()
+        if isinstance(other, tuple):
+            return self._values() == other
+        return NotImplemented
+
+    def __hash__(self) -> int:
+        return hash(self._values())
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (Estimate, self._values())
+
+    def __repr__(self) -> str:
+        return "Estimate(" + ", ".join(f"{f}={v!r}" for f, v in zip(_EST_FIELDS, self._values(), strict=True)) + ")"
+
+    @classmethod
+    def _make(cls, values: Iterable[Any]) -> Estimate:
+        v = tuple(values)
+        if len(v) != 10:
+            raise TypeError(f"Estimate._make: expected 10 values, got {len(v)}")
+        return cls(*v)
+
+    def _asdict(self) -> dict[str, Any]:
+        return dict(zip(_EST_FIELDS, self._values(), strict=True))
+
+    def _replace(self, **changes: Any) -> Estimate:
+        """A copy with some fields replaced (as a named tuple's): covariances not yet computed stay lazy unless P or
+        q_WB change (then the old ones are computed first: the other fields keep their values, as in a tuple)."""
+        bad = changes.keys() - set(_EST_FIELDS)
+        if bad:
+            raise ValueError(f"Estimate._replace: unexpected field names {sorted(bad)!r}")
+        lazy = self._cov is None and not (changes.keys() & {"P", "q_WB", "pos_cov_W_m2", "vel_cov_W_m2_s2",
+                                                               "att_cov_rad2"})
+        if lazy:
+            new = Estimate(*(changes.get(f, getattr(self, f)) for f in _EST_FIELDS[:7]))
+            new._R = self._R
+            return new
+        return Estimate(*(changes.get(f, v) for f, v in zip(_EST_FIELDS, self._values(), strict=True)))
+
+
+def _f64_copy(v: ArrayLike) -> FloatArray:
+    """A float64 copy (an ndarray's own ``copy`` when it is one already: the same values, less overhead)."""
+    return v.copy() if type(v) is np.ndarray and v.dtype is _F64 else np.array(v, dtype=float)
 
 
 def make_estimate(t_us: int, pos_W_m: ArrayLike, vel_B_m_s: ArrayLike, q_WB: ArrayLike, P: ArrayLike,
                   phase: Phase) -> Estimate:
-    """An `Estimate` from the filter's state (x, ρ, q_ref, P): the world velocity and the world-frame
-    covariances are computed here, once, for every consumer (every backend builds its estimate with this)."""
-    pos = np.array(pos_W_m, dtype=float)
-    rho = np.array(vel_B_m_s, dtype=float)
-    q = np.array(q_WB, dtype=float)
-    Pm = np.array(P, dtype=float)
+    """An `Estimate` from the filter's state (x, ρ, q_ref, P), on copies of the arrays: the world velocity R ρ is
+    computed here, the world-frame covariances when first read, once, for every consumer (every backend builds its
+    estimate with this)."""
+    return _estimate_on(int(t_us), _f64_copy(pos_W_m), _f64_copy(vel_B_m_s), _f64_copy(q_WB), _f64_copy(P), phase)
+
+
+def _estimate_on(t_us: int, pos: FloatArray, rho: FloatArray, q: FloatArray, Pm: FloatArray, phase: Phase) -> Estimate:
+    """`make_estimate` on arrays the estimate may keep (no copies)."""
     R = quat_to_matrix(q)
-    return Estimate(int(t_us), pos, R @ rho, rho, q, Pm, phase, Pm[0:3, 0:3].copy(), R @ Pm[3:6, 3:6] @ R.T,
-                    Pm[6:9, 6:9].copy())
+    e = Estimate(t_us, pos, R @ rho, rho, q, Pm, phase)
+    e._R = R
+    return e
 
 
 class BlockResult(NamedTuple):
@@ -559,10 +669,14 @@ class Ekf:
         c = self._est_cache
         if c is not None and c[0] is st and c[1] == self.t_us and c[2] is self.phase:
             return c[3]
-        e = make_estimate(self.t_us, st.x[0:3], st.x[3:6], st.q_ref, st.P[0:9, 0:9], self.phase)
-        for a in (e.pos_W_m, e.vel_W_m_s, e.vel_B_m_s, e.q_WB, e.P, e.pos_cov_W_m2, e.vel_cov_W_m2_s2,
-                  e.att_cov_rad2):
-            a.flags.writeable = False
+        xs = st.x[0:6].copy()                             # one copy for x and ρ, read-only before the views
+        xs.flags.writeable = False
+        q = st.q_ref.copy()
+        q.flags.writeable = False
+        Pm = st.P[0:9, 0:9].copy()
+        Pm.flags.writeable = False                        # the covariances computed from it: read-only too
+        e = _estimate_on(self.t_us, xs[0:3], xs[3:6], q, Pm, self.phase)
+        e.vel_W_m_s.flags.writeable = False
         self._est_cache = (st, self.t_us, self.phase, e)
         return e
 
