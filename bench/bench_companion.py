@@ -355,7 +355,10 @@ def networked(seconds: float) -> dict:
     if inst is None:
         return {"error": "no free PX4 instance"}
     tmp = Path(os.environ.get("TMPDIR", "/tmp")) / f"bench_companion_{os.getpid()}.toml"
-    tmp.write_text((ROOT / "sitl/scenarios/hover.toml").read_text() + '\n[px4]\naiding = "vision"\n')
+    hover = (ROOT / "sitl/scenarios/hover.toml").read_text()
+    if 'aiding = "vision"' not in hover:  # the companion's ODOMETRY must be what PX4 navigates on
+        raise RuntimeError("sitl/scenarios/hover.toml no longer flies on the companion's ODOMETRY (px4.aiding)")
+    tmp.write_text(hover)
     sitl = subprocess.Popen([sys.executable, "-m", "sitl", "serve", "--scenario", str(tmp), "-i", str(inst),
                              "--speed", "1", "--gcs-remote-port", str(_free_tcp()), "--duration",
                              str(seconds + 60)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -438,7 +441,8 @@ def networked(seconds: float) -> dict:
     return {
         "instance": inst, "imu_rate_hz": st["estimator"].rate_hz,
         "estimator_lateness_p50_us": _pct(lat, 50), "estimator_lateness_p99_us": _pct(lat, 99),
-        "estimator_exec_p50_us": st["estimator"].exec_p50_us,
+        "estimator_exec_p50_us": st["estimator"].exec_p50_us, "estimator_lateness_max_us": max(lat, default=float("nan")),
+        "estimator_missed_pct": 100.0 * st["estimator"].missed / max(1, st["estimator"].runs),
         "odometry_age_p50_us": _pct(odom_age, 50), "odometry_age_p99_us": _pct(odom_age, 99),
         "odometry_rate_hz": st["odometry"].rate_hz,
         "odometry_lateness_p99_us": st["odometry"].lateness_p99_us,
@@ -518,7 +522,8 @@ def main() -> None:
         else:
             print(f"   HIGHRES_IMU measured      {n['imu_rate_hz']:7.1f} Hz (requested 1000)")
             print(f"   estimator lateness        p50 {n['estimator_lateness_p50_us']:7.0f} µs  p99 "
-                  f"{n['estimator_lateness_p99_us']:7.0f} µs  (IMU sample age at the filter)")
+                  f"{n['estimator_lateness_p99_us']:7.0f} µs  max {n['estimator_lateness_max_us']:7.0f} µs  "
+                  f"(IMU sample age at the filter), {n['estimator_missed_pct']:.2f} % of deadlines missed")
             print(f"   ODOMETRY latency          p50 {n['odometry_age_p50_us']:7.0f} µs  p99 "
                   f"{n['odometry_age_p99_us']:7.0f} µs  (estimate age at the send), "
                   f"{n['odometry_rate_hz']:.1f} Hz")

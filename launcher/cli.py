@@ -360,6 +360,8 @@ def _fly_external(args: argparse.Namespace, cfg: RuntimeConfig) -> int:
           f"estimator {cfg.companion.estimator}, failsafe {_fs_label(kw)}", flush=True)
     from sitl.clock import ScaledTimeLoop
 
+    est_factory = estimator_factory(cfg)
+    est_factory(cfg)  # loads the backend's compiled kernels before the clock runs (not while the vehicle streams)
     stopped = [False]
 
     async def main() -> RunReport:
@@ -373,7 +375,7 @@ def _fly_external(args: argparse.Namespace, cfg: RuntimeConfig) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, on_signal)
         comp = Companion(cfg, recorder=recorder, on_progress=printer, truth=True,
-                         estimator_factory=estimator_factory(cfg), **kw)
+                         estimator_factory=est_factory, **kw)
         return await comp.run(args.connect, stop=stop)
 
     wall0 = time.perf_counter()
