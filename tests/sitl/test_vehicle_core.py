@@ -151,3 +151,32 @@ def test_step_block_equals_step_across_noise_block_refills():
     assert a.quad.contact is b.quad.contact is a.quad.contact.AIRBORNE  # the whole run in the compiled stretch
     assert sum(o[1] is not None for o in ref) == 9000 and sum(len(o[4]) for o in ref) > 1700
     assert a.imu.bias() == b.imu.bias() and a.imu.bias() != ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+
+def test_setting_the_same_rotor_commands_every_step_changes_nothing_and_an_edited_list_is_taken():
+    # the closed loop sets the commands every step (a new list every other step): an equal list is skipped (no
+    # new command version, no refresh), a list edited in place and set again is a new command
+    a, b = _flying(), _flying()
+    w = a.scenario.vehicle.hover_omega_rad_s()
+    cmd = [w * 1.05] * 4
+    ref, got = [], []
+    for k in range(400):
+        if k % 2 == 0:
+            cmd = [w * (1.05 + 0.02 * math.sin(k / 25)) * (1 + 0.01 * j) for j in range(4)]
+            a.set_rotor_commands(list(cmd))  # only on change
+        version = b.quad._cmd_version
+        b.set_rotor_commands(list(cmd))  # every step, an equal copy on the odd steps
+        assert (b.quad._cmd_version == version) == (k % 2 == 1)
+        ref.append(_key(a.step()))
+        got.append(_key(b.step()))
+    assert got == ref
+    assert a.quad._last_cmd == b.quad._last_cmd
+    held = list(cmd)
+    b.set_rotor_commands(held)
+    held[1] = 0.5 * held[1]  # edited in place: the copy kept for the comparison still holds the old value
+    b.set_rotor_commands(held)
+    b.step()
+    assert b.quad._last_cmd[1] == pytest.approx(0.5 * cmd[1])
+    b.set_rotor_commands([float("nan")] * 4)  # unequal to itself: never skipped, counts as 0
+    b.step()
+    assert b.quad._last_cmd == [0.0] * 4
