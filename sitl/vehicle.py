@@ -9,7 +9,9 @@ rotor commands last set, applies the faults due, and returns the sensor samples 
 :meth:`SimVehicle.step_block` does ``n`` of them (same outputs). The step is the simulator's hot path: one call of
 the compiled kernel ``sitl._kernels.vehicle_step`` does the physics step and the IMU and ESC samples on the models'
 float64 arrays (sensor noise pre-drawn in blocks from each sensor's generator, in the order the models drew it
-before), then the outputs are built as named tuples (``bench/bench_sitl_core.py`` has the speed).
+before), then the outputs are built as named tuples, the step's :class:`StepOutput` last, in one tuple construction
+(``bench/bench_sitl_core.py`` has the speed). The rotor commands are set every step by the closed loop; an equal
+list is skipped (``Quadrotor.set_rotor_commands``), so the effective commands are refreshed only when they change.
 """
 
 from __future__ import annotations
