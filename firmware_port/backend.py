@@ -1091,8 +1091,8 @@ class CEkf:
             est = make_estimate(int(e.t_us), e.pos_W_m[:], e.vel_B_m_s[:], e.q_WB[:], np.ctypeslib.as_array(e.P),
                                 PHASES[e.phase])
             est = est._replace(vel_W_m_s=np.array(e.vel_W_m_s[:], dtype=float))  # the port's own R ρ
-            for arr in (*est[1:6], *est[7:]):
-                arr.flags.writeable = False
+            for arr in (est.pos_W_m, est.vel_W_m_s, est.vel_B_m_s, est.q_WB, est.P):  # the covariances, computed
+                arr.flags.writeable = False                                          # when read, follow P's flag
         self._est_cache = (self._gen, est)
         return est
 
