@@ -167,9 +167,10 @@ def test_the_dashboard_in_chromium_during_an_embedded_failsafe_flight(tmp_path: 
     scen = tmp_path / "cut.toml"
     scen.write_text((ROOT / "sitl/scenarios/failsafe_uwb_cut.toml").read_text()
                     .replace('name = "failsafe_uwb_cut"', 'name = "web_uwb_cut"')
-                    .replace("duration_s = 40.0", "duration_s = 22.0").replace("t_s = 20.0", "t_s = 9.0"))
-    # the cut at 9 s: the page has to see health OK before it (a lockstep flight runs faster than the page's 4 Hz
-    # poll; with the cut at 5 s the OK window was ~1 s of wall time and a cold first run could miss it)
+                    .replace("duration_s = 40.0", "duration_s = 28.0").replace("t_s = 20.0", "t_s = 15.0"))
+    # the cut at 15 s: the page has to see health OK before it, through Zenoh discovery and its 4 Hz poll, and a
+    # lockstep flight runs ~3x faster than real time (the whole 22 s flight with the cut at 9 s took ~2.5 s of wall
+    # time, the monitor saw its first record at 2.7 m altitude: the OK window was under 1 s of wall time)
     anchors = _anchor_file(load_scenario(scen), tmp_path / "anchors.toml")
     cfg = tmp_path / "companion.toml"
     cfg.write_text(f'[telemetry]\nprefix = "{prefix}"\nvehicle = "7"\nlisten = ["tcp/127.0.0.1:{zport}"]\n')
