@@ -131,7 +131,7 @@ class SitlInstance:
         if out.imu is not None:
             st.on_imu(t, out.imu.gyro_rad_s, out.imu.accel_m_s2)
         if out.esc is not None:
-            st.on_esc(out.esc.omega_rad_s)
+            st.on_esc(out.esc.omega_rad_s, out.esc.current_A)
         if out.gps is not None:
             st.on_gps(t, out.gps.position_m, out.gps.velocity_m_s, out.gps.eph_m)
         if out.mag_gauss is not None:

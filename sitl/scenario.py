@@ -373,7 +373,9 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
         # the scenario keys are in rpm, an ESC's data-sheet unit; the model works in rad/s
         esc = EscParams(rate_hz=esc_s.number("rate_hz", "Hz", 1000.0, gt=0),
                         speed_noise_rad_s=esc_s.number("speed_noise_rpm", "rpm", 0.0, ge=0) * RAD_S_PER_RPM,
-                        speed_resolution_rad_s=RAD_S_PER_RPM if esc_s.boolean("quantise_rpm", True) else 0.0)
+                        speed_resolution_rad_s=RAD_S_PER_RPM if esc_s.boolean("quantise_rpm", True) else 0.0,
+                        current_noise_A=esc_s.number("current_noise_a", "A", 0.2, ge=0),
+                        current_resolution_A=esc_s.number("current_resolution_a", "A", 0.01, ge=0))
         esc_s.finish()
         mocap_s = s.table("mocap")
         mocap_rate = mocap_s.number("rate_hz", "Hz", 200.0, gt=0)

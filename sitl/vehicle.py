@@ -82,16 +82,16 @@ class SimVehicle:
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
         # one child stream per sensor; appending children keeps the earlier ones' samples unchanged
-        seeds = np.random.SeedSequence(scenario.seed).spawn(8)
+        seeds = np.random.SeedSequence(scenario.seed).spawn(9)
         (self.rng_imu, self.rng_esc, self.rng_uwb, self.rng_misc, rng_gps, rng_mag,
-         rng_baro, rng_imu_bias) = (np.random.default_rng(s) for s in seeds)
+         rng_baro, rng_imu_bias, rng_esc_current) = (np.random.default_rng(s) for s in seeds)
         af = scenario.vehicle
         ph = scenario.physics
         start = RigidBodyState.at_rest(scenario.initial_position_m, scenario.initial_yaw_rad, af.n_rotors)
         self.quad = Quadrotor(af, start, integrator=ph.integrator, crash_speed_m_s=ph.crash_speed_m_s,
                               crash_tilt_rad=ph.crash_tilt_rad, wind_m_s=ph.wind_m_s)
         self.imu = Imu(scenario.imu, self.rng_imu, rng_imu_bias)
-        self.esc = EscTelemetry(scenario.esc, af.n_rotors, self.rng_esc)
+        self.esc = EscTelemetry(scenario.esc, af.n_rotors, self.rng_esc, rng_esc_current)
         self.uwb = UwbTag(scenario.uwb, list(scenario.anchors), self.rng_uwb)
         self.gps = Gps(scenario.gps, rng_gps)
         self.mag = Magnetometer(scenario.mag, rng_mag)
@@ -282,7 +282,8 @@ class SimVehicle:
                     imu_s = imu._last = _new(ImuSample, (t, gyro, accel))
             if sflags & _k.F_ESC:
                 n, o = self._n, o + 6
-                esc_s = _new(EscSample, (t, tuple(head[o:o + n]), tuple(head[o + n:o + 2 * n]), q._last_cmd_tuple))
+                esc_s = _new(EscSample, (t, tuple(head[o:o + n]), self.esc.measure_currents(head[o + n:o + 2 * n]),
+                                         q._last_cmd_tuple))
         if t % self._truth_period_us == 0:
             acc = q._acc
             truth = _new(TruthSample, (t, (y[0], y[1], y[2]), (y[3], y[4], y[5]), (y[6], y[7], y[8], y[9]),

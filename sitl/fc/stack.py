@@ -184,6 +184,7 @@ class FlightStack:
         self._imu_raw: tuple[int, Vec3, Vec3] | None = None
         self._last_gyro: Vec3 = (0.0, 0.0, 0.0)
         self._esc_speed_rad_s: tuple[float, ...] = (0.0,) * airframe.n_rotors
+        self._esc_current_A: tuple[float, ...] = ()
         self._next_est_us = 0
         self._next_rate_us = 0
         self._next_att_us = 0
@@ -291,9 +292,10 @@ class FlightStack:
             last = self._last_imu = ImuSample(*raw)
         return last
 
-    def on_esc(self, speed_rad_s: tuple[float, ...]) -> None:
-        """Measured rotor speed magnitudes |Ω_i| from the ESC telemetry, rad/s, motor order."""
+    def on_esc(self, speed_rad_s: tuple[float, ...], current_A: tuple[float, ...] = ()) -> None:
+        """Measured rotor speed magnitudes |Ω_i| (rad/s) and currents (A) from the ESC telemetry, motor order."""
         self._esc_speed_rad_s = speed_rad_s
+        self._esc_current_A = current_A
 
     def on_gps(self, t_us: int, position_m: Vec3, velocity_m_s: Vec3, eph_m: float) -> None:
         if self.faults.gps_off or self.cfg.aiding != "gps":
@@ -867,6 +869,7 @@ class FlightStack:
             "distance_to_ground_m": max(est.position_m[2], 0.0),
             "imu": self._imu_sample(),
             "esc_speed_rad_s": self._esc_speed_rad_s,
+            "esc_current_A": self._esc_current_A,
             "actuator_outputs": tuple(self._motor_u),
             "attitude_target": AttitudeTargetState(self._q_sp, self._rate_sp, self._thrust_sp),
             "position_target": position_target,

@@ -344,14 +344,23 @@ def highres_imu_spec(imu: ImuSample | None) -> Spec | None:
 
 
 def build_esc_status(s: VehicleSnapshot, ctx: BuildContext) -> list[Any] | None:
+    """ESC_STATUS per four motors, as PX4's stream fills it from esc_status: rpm, each ESC's voltage (here the
+    battery's, V) and current (A; 0 where not measured, as PX4 sends an ESC without current telemetry)."""
     if not s.esc_speed_rad_s:
         return None
     out = []
+    cur = s.esc_current_A
+    volt = s.battery.voltage_v
+    volt = float(volt) if math.isfinite(volt) else 0.0
     for index in range(0, len(s.esc_speed_rad_s), 4):
         # ESC_STATUS.rpm is the wire's unit: the one rad/s -> rpm conversion of the vehicle
         rpm = [int(round(w / RAD_S_PER_RPM)) if math.isfinite(w) else 0 for w in s.esc_speed_rad_s[index:index + 4]]
-        rpm += [0] * (4 - len(rpm))
-        out.append(_msg(d.MAVLink_esc_status_message, index, s.time_us, rpm, [0.0] * 4, [0.0] * 4))
+        k = len(rpm)
+        amps = [float(c) if math.isfinite(c) else 0.0 for c in cur[index:index + k]]
+        amps += [0.0] * (4 - len(amps))
+        volts = [volt] * k + [0.0] * (4 - k)
+        rpm += [0] * (4 - k)
+        out.append(_msg(d.MAVLink_esc_status_message, index, s.time_us, rpm, volts, amps))
     return out
 
 

@@ -178,6 +178,7 @@ class VehicleSnapshot:
     gps_fix_type: int = 3  # GPS_FIX_TYPE_3D_FIX
     gps_satellites: int = 10
     esc_speed_rad_s: tuple[float, ...] = ()  # measured rotor speed magnitudes |Ω_i|, rad/s, motor order
+    esc_current_A: tuple[float, ...] = ()  # measured motor currents, A, motor order (empty: not measured)
     actuator_outputs: tuple[float, ...] = ()  # motor commands normalised 0..1 (SERVO_OUTPUT_RAW)
     attitude_target: AttitudeTargetState | None = None
     position_target: PositionTargetState | None = None
