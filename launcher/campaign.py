@@ -37,7 +37,8 @@ RESULTS_NAME = "runs.jsonl"
 SCHEDULER_TIMEOUT_S = 10.0  #: connecting to an existing scheduler (--scheduler) gives up after this
 #: the keys of a run record that are the flight's numbers (bit-reproducible); the rest is bookkeeping
 SUMMARY_KEYS = ("outcome", "reason", "crashed", "sim_s", "estimation_error", "within_3sigma",
-                "tracking_norm_rms_m", "failsafe_transitions", "vehicle_events")
+                "tracking_norm_rms_m", "failsafe_transitions", "vehicle_events", "fault_truth",
+                "failsafe_detections", "contact_speed_m_s")
 
 _THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 #: the worker processes of our LocalCluster: no statistical profiler (it samples the task thread's stack every
@@ -57,7 +58,10 @@ _KEYS: dict[str, dict[str, type | tuple[type, ...]]] = {
             "estimator": str, "failsafe": str},
     "dask": {"retries": int, "n_workers": int},
 }
-_VARIATION_KEYS: dict[str, type | tuple[type, ...]] = {"name": str, "faults": list, "link_cuts_s": list}
+_VARIATION_KEYS: dict[str, type | tuple[type, ...]] = {"name": str, "faults": list, "link_cuts_s": list,
+                                                       "scenario": dict}
+#: scenario keys a variation's ``scenario`` table may not set: the campaign sets them (seed, duration, faults)
+_RESERVED_SCENARIO_KEYS = ("seed", "duration_s", "faults")
 
 
 @dataclass(frozen=True)
@@ -76,10 +80,12 @@ class RunSpec:
     laps: int | None = None
     estimator: str = "python"
     failsafe: bool = True
+    #: the variation's ``scenario`` table, merged over the scenario file's tables (validated by its parser)
+    scenario_overrides: dict[str, Any] = field(default_factory=dict)
 
     def replay_command(self) -> str:
         """The ``uwb-companion fly`` command of the same scenario and seed (see docs/campaigns.md for what it
-        does not carry over: fault variations and ``max_sim_s``)."""
+        does not carry over: a variation's faults and scenario overrides, and ``max_sim_s``)."""
         parts = ["uwb-companion fly", f"--scenario {self.scenario}", f"--seed {self.seed}"]
         if self.duration_s is not None:
             parts.append(f"--duration {self.duration_s:g}")
@@ -187,10 +193,17 @@ def parse_campaign(doc: dict[str, Any], source: str = "<campaign>") -> Campaign:
                 raise CampaignError(f"{source}: variation '{name}': faults entries are tables such as "
                                     "{ t_s = 14.0, kind = \"uwb_off\", duration_s = 2.0 }")
             faults = tuple(dict(f) for f in var.get("faults", []))
+            scen_ov = var.get("scenario", {})
+            for k in _RESERVED_SCENARIO_KEYS:
+                if k in scen_ov:
+                    hint = "the variation's 'faults'" if k == "faults" else "the [campaign] and [run] keys"
+                    raise CampaignError(f"{source}: variation '{name}': 'scenario.{k}' is set by the campaign "
+                                        f"(use {hint})")
             for seed in seeds:
                 spec = RunSpec(f"{Path(scen).stem}/{name}/seed{seed}", scen, name, int(seed), faults,
                                tuple(cuts), run.get("duration_s"), run.get("hover_s"), run.get("max_sim_s"),
-                               run.get("laps"), run.get("estimator", "python"), run.get("failsafe", "on") == "on")
+                               run.get("laps"), run.get("estimator", "python"), run.get("failsafe", "on") == "on",
+                               scen_ov)
                 runs.append(spec)
             try:  # validate the scenario with this variation's faults once, before any run starts
                 _scenario(runs[-1])
@@ -206,7 +219,9 @@ def parse_campaign(doc: dict[str, Any], source: str = "<campaign>") -> Campaign:
 def _scenario(spec: RunSpec) -> Any:
     from launcher.embedded import embedded_scenario
 
-    overrides: dict[str, Any] = {"faults": [dict(f) for f in spec.faults]} if spec.faults else {}
+    overrides: dict[str, Any] = dict(spec.scenario_overrides)
+    if spec.faults:
+        overrides["faults"] = [dict(f) for f in spec.faults]
     return embedded_scenario(spec.scenario, seed=spec.seed, duration_s=spec.duration_s, overrides=overrides)
 
 
@@ -272,11 +287,13 @@ def _run_one(spec: RunSpec) -> dict[str, Any]:
     recorder = FlightRecorder()
     res = fly_embedded(scenario, cfg, recorder=recorder, link_cuts_s=spec.link_cuts_s, max_sim_s=spec.max_sim_s,
                        companion_kwargs=kw)
-    log = CompanionLog({**recorder.meta, "events": recorder.events}, recorder.arrays())
+    arrays = recorder.arrays()
+    log = CompanionLog({**recorder.meta, "events": recorder.events}, arrays)
     summary = summarize(log)
     out = res.report.outcome
     est = summary.estimation
-    timeline = kw["failsafe"].report()["timeline"] if kw else []
+    fs_report = kw["failsafe"].report() if kw else {"timeline": [], "detections": []}
+    timeline = fs_report["timeline"]
     rec = {
         "run_id": spec.run_id, "scenario": spec.scenario, "variation": spec.variation, "seed": spec.seed,
         "outcome": out.phase.value if out is not None else None, "reason": out.reason if out is not None else "",
@@ -287,10 +304,44 @@ def _run_one(spec: RunSpec) -> dict[str, Any]:
         "failsafe_transitions": [{"t_us": e["t_us"], "from": e["from"], "to": e["to"], "reason": e["reason"]}
                                  for e in timeline],
         "vehicle_events": [[t, k, d] for t, k, d in res.vehicle_events],
+        "fault_truth": fault_truth(res.vehicle_events, arrays),
+        "failsafe_detections": [{"t_us": int(d["t_us"]), "propellers": [int(i) + 1 for i in d["propellers"]]}
+                                for d in fs_report["detections"]],
+        "contact_speed_m_s": contact_speed_m_s(res.vehicle_events),
         "wall_s": res.wall_s, "worker_pid": os.getpid(),
         "replay": spec.replay_command(),
     }
     return _finite(rec)
+
+
+def fault_truth(vehicle_events: Any, arrays: dict[str, Any]) -> list[dict[str, Any]]:
+    """The simulated truth when each fault came on: its time and text, the height above the floor and the
+    horizontal speed (the 200 Hz truth sample at or just before the fault; None without truth samples)."""
+    import numpy as np
+
+    t = arrays["truth_t_us"]
+    out = []
+    for t_us, kind, detail in vehicle_events:
+        if kind != "fault_on":
+            continue
+        rec: dict[str, Any] = {"t_us": int(t_us), "fault": str(detail), "height_m": None, "speed_h_m_s": None}
+        i = int(np.searchsorted(t, t_us, side="right")) - 1
+        if 0 <= i < len(t):
+            p, v = arrays["truth_pos_m"][i], arrays["truth_vel_m_s"][i]
+            rec["height_m"] = float(p[2])
+            rec["speed_h_m_s"] = float(math.hypot(float(v[0]), float(v[1])))
+        out.append(rec)
+    return out
+
+
+def contact_speed_m_s(vehicle_events: Any) -> float | None:
+    """The largest vertical speed of the vehicle's ground contacts (touchdown or crash; None without one)."""
+    speeds = []
+    for _t, kind, detail in vehicle_events:
+        if kind in ("touchdown", "crash") and detail.startswith("impact "):
+            with contextlib.suppress(ValueError, IndexError):
+                speeds.append(float(detail.split()[1]))
+    return max(speeds) if speeds else None
 
 
 # -- results file -------------------------------------------------------------------------------------------
