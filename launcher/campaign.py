@@ -38,8 +38,12 @@ SCHEDULER_TIMEOUT_S = 10.0  #: connecting to an existing scheduler (--scheduler)
 #: the keys of a run record that are the flight's numbers (bit-reproducible); the rest is bookkeeping
 SUMMARY_KEYS = ("outcome", "reason", "crashed", "sim_s", "estimation_error", "within_3sigma",
                 "tracking_norm_rms_m", "failsafe_transitions", "vehicle_events", "fault_truth",
-                "failsafe_detections", "contact_speed_m_s")
+                "failsafe_detections", "failsafe_detector_on", "contact_speed_m_s", "settle_s")
 
+#: after the companion's flight ends with the motors cut by its failsafe (IDLE, MOTORS_OFF) while the vehicle is
+#: still in the air (the [P4] crash landing cuts them when its timer, not the floor, says landed), the simulated
+#: vehicle is flown on alone until it rests on the floor, for at most this long: its contact speed decides the crash
+SETTLE_MAX_S = 5.0
 _THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 #: the worker processes of our LocalCluster: no statistical profiler (it samples the task thread's stack every
 #: 10 ms and holds the GIL doing so: a lockstep flight ran 3-4x slower with it)
@@ -284,9 +288,12 @@ def _run_one(spec: RunSpec) -> dict[str, Any]:
         if fs.enabled:
             cfg = replace(cfg, companion=replace(cfg.companion, failsafe_hz=fs.rate_hz))
             kw["failsafe"] = failsafe_task(fs)  # the cores of [failsafe] implementation (python or c)
+    from sitl.runner import SitlInstance
+
     recorder = FlightRecorder()
+    sitl = SitlInstance(scenario)
     res = fly_embedded(scenario, cfg, recorder=recorder, link_cuts_s=spec.link_cuts_s, max_sim_s=spec.max_sim_s,
-                       companion_kwargs=kw)
+                       companion_kwargs=kw, sitl=sitl)
     arrays = recorder.arrays()
     log = CompanionLog({**recorder.meta, "events": recorder.events}, arrays)
     summary = summarize(log)
@@ -294,24 +301,43 @@ def _run_one(spec: RunSpec) -> dict[str, Any]:
     est = summary.estimation
     fs_report = kw["failsafe"].report() if kw else {"timeline": [], "detections": []}
     timeline = fs_report["timeline"]
+    settle_s = 0.0
+    if timeline and timeline[-1]["to"] in ("idle", "motors_off"):
+        settle_s = fly_to_rest(sitl, SETTLE_MAX_S)
+    events = [(e.t_us, e.kind, e.detail) for e in sitl.vehicle.events]
     rec = {
         "run_id": spec.run_id, "scenario": spec.scenario, "variation": spec.variation, "seed": spec.seed,
         "outcome": out.phase.value if out is not None else None, "reason": out.reason if out is not None else "",
-        "crashed": res.crashed, "sim_s": res.sim_s,
+        "crashed": any(k == "crash" for _, k, _ in events), "sim_s": res.sim_s, "settle_s": settle_s,
         "estimation_error": est.as_dict() if est is not None and est.n else None,
         "within_3sigma": list(summary.within_3sigma) if summary.within_3sigma else None,
         "tracking_norm_rms_m": summary.tracking_norm_rms_m,
         "failsafe_transitions": [{"t_us": e["t_us"], "from": e["from"], "to": e["to"], "reason": e["reason"]}
                                  for e in timeline],
-        "vehicle_events": [[t, k, d] for t, k, d in res.vehicle_events],
-        "fault_truth": fault_truth(res.vehicle_events, arrays),
+        "vehicle_events": [[t, k, d] for t, k, d in events],
+        "fault_truth": fault_truth(events, arrays),
         "failsafe_detections": [{"t_us": int(d["t_us"]), "propellers": [int(i) + 1 for i in d["propellers"]]}
                                 for d in fs_report["detections"]],
-        "contact_speed_m_s": contact_speed_m_s(res.vehicle_events),
+        # the propeller-loss detector still on after its noise check at rest (None: no failsafe task)
+        "failsafe_detector_on": fs_report.get("detector_on"),
+        "contact_speed_m_s": contact_speed_m_s(events),
         "wall_s": res.wall_s, "worker_pid": os.getpid(),
         "replay": spec.replay_command(),
     }
     return _finite(rec)
+
+
+def fly_to_rest(sitl: Any, max_s: float) -> float:
+    """Step the vehicle (physics and flight stack, no companion) while it is airborne, at most ``max_s``
+    simulated seconds; returns the simulated seconds stepped (0 when it already rests or crashed)."""
+    from sitl.physics.quadrotor import ContactState
+
+    quad = sitl.vehicle.quad
+    t0 = sitl.now_us
+    end_us = t0 + round(max_s * 1e6)
+    while quad.contact is ContactState.AIRBORNE and sitl.now_us < end_us:
+        sitl.step()
+    return (sitl.now_us - t0) * 1e-6
 
 
 def fault_truth(vehicle_events: Any, arrays: dict[str, Any]) -> list[dict[str, Any]]:
