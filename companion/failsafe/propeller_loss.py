@@ -49,8 +49,8 @@ from companion.failsafe.params import GlrDetectorParams, MulticopterParams, Prop
 _NONE: frozenset[int] = frozenset()
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 
-__all__ = ["GlrPropellerLossDetector", "PropellerLossDetector", "PropellerLossOutput", "glr_threshold",
-           "glr_tail_probability"]
+__all__ = ["EscCurrentParams", "GlrPropellerLossDetector", "PropellerLossDetector", "PropellerLossOutput",
+           "EscCurrentCheck", "glr_threshold", "glr_tail_probability"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -231,6 +231,121 @@ class PropellerLossDetector:
         )
 
 
+# ============================================================================ ESC current cross-check
+@dataclass(frozen=True, slots=True)
+class EscCurrentParams:
+    """The ESC current cross-check of :class:`GlrPropellerLossDetector` (docs/failsafe.md §3, "The ESC current
+    cross-check"). All values [D]; the thesis leaves detection open ([P3] §5).
+
+    A motor that loses its propeller keeps following its speed command unloaded: its speed says nothing, its current
+    falls to the idle (no-load) current. A loaded motor draws ``I = I_0 + m_i Ω²`` (the reaction torque κ_τ Ω² of
+    [P3] (3.5) over the motor's torque constant, plus the no-load current); :class:`EscCurrentCheck` learns each
+    rotor's ``m_i`` in flight (least squares with forgetting on the measured speed and current) and calls rotor i
+    *low* on an ESC sample when ``I < I_0 + ratio_threshold · m_i Ω²`` while the expected load current ``m_i Ω²``
+    is at least ``min_load_A``.
+
+    Attributes
+    ----------
+    use_current : bool — run the cross-check (when the ESCs report currents).
+    idle_current_A : float — the motors' no-load current I_0, A (the SITL airframes' 0.3 A; a motor's data sheet).
+    ratio_threshold : float — low below this fraction of the expected load current (0.5: the midpoint between a
+        loaded motor and one without its propeller).
+    min_load_A : float — the test runs for a rotor only when its expected load current is at least this, A (the
+        midpoint then lies 0.8 A = 4 σ of a 0.2 A current noise from both; at the P6 hover, 2.4 A, 5.9 σ).
+    min_speed_rad_s : float — rotors slower than this (measured) are neither tested nor learned, rad/s.
+    learn_samples : int — ESC samples a rotor's ratio is learned from before its test starts.
+    memory_samples : float — the learning's forgetting time constant, in ESC samples.
+    persistence : int — consecutive low ESC samples that declare the rotor lost on the current alone.
+    confirm_min_gain : float — a GLR decision (Λ ≥ h) whose fitted gain is in [confirm_min_gain, min_gain) is
+        taken when the ESC current of every rotor it names is low on the latest ESC sample.
+    """
+
+    use_current: bool = True
+    idle_current_A: float = 0.3
+    ratio_threshold: float = 0.5
+    min_load_A: float = 1.6
+    min_speed_rad_s: float = 100.0
+    learn_samples: int = 100
+    memory_samples: float = 500.0
+    persistence: int = 2
+    confirm_min_gain: float = 0.15
+
+    def __post_init__(self) -> None:
+        nums = (self.idle_current_A, self.ratio_threshold, self.min_load_A, self.min_speed_rad_s,
+                self.memory_samples, self.confirm_min_gain)
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in nums):
+            raise ValueError("ESC current cross-check: the thresholds must be finite numbers")
+        if not (self.idle_current_A >= 0.0 and 0.0 < self.ratio_threshold < 1.0 and self.min_load_A > 0.0
+                and self.min_speed_rad_s >= 0.0 and self.memory_samples >= 1.0 and 0.0 < self.confirm_min_gain < 1.0):
+            raise ValueError("ESC current cross-check: need idle_current_A >= 0 A, 0 < ratio_threshold < 1, "
+                             "min_load_A > 0 A, min_speed_rad_s >= 0 rad/s, memory_samples >= 1, "
+                             "0 < confirm_min_gain < 1")
+        for name in ("persistence", "learn_samples"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"ESC current cross-check: {name} must be an integer >= 1, got {v!r}")
+
+
+class EscCurrentCheck:
+    """The per-rotor current model ``I = I_0 + m_i Ω²`` learned in flight and the low-current test (pure: no
+    clock; one :meth:`test` per ESC sample). ``m_i = A_i / B_i`` with ``A_i ← λ A_i + (I_i − I_0) Ω_i²``,
+    ``B_i ← λ B_i + Ω_i⁴`` (least squares through the origin, forgetting λ = 1 − 1/memory_samples), updated
+    only on samples where the rotor is not low (a loss is not learned)."""
+
+    def __init__(self, n_rotors: int) -> None:
+        self._n = n_rotors
+        self.reset()
+
+    def reset(self) -> None:
+        n = self._n
+        self._a = [0.0] * n
+        self._b = [0.0] * n
+        self.samples = [0] * n
+
+    def ratio(self, i: int) -> float:
+        """The learned m_i, A s²/rad² (NaN before any sample)."""
+        return self._a[i] / self._b[i] if self._b[i] > 0.0 else math.nan
+
+    def test(self, speed_rad_s: Sequence[float], current_A: Sequence[float], working: Sequence[int],
+             p: EscCurrentParams) -> list[int] | None:
+        """One ESC sample: per rotor (motor order) 1 low, 0 not low, −1 not tested (too slow, too light a load,
+        still learning, or not in ``working``); None when the sample carries no current (a value not finite, or
+        every current ≤ 0: an ESC without current telemetry sends zeros)."""
+        n = self._n
+        if len(current_A) < n or len(speed_rad_s) < n:
+            return None
+        ok_any = False
+        for i in range(n):
+            c = current_A[i]
+            if not (c - c == 0.0):  # NaN or inf
+                return None
+            if c > 0.0:
+                ok_any = True
+        if not ok_any:
+            return None
+        lam = 1.0 - 1.0 / p.memory_samples
+        i0 = p.idle_current_A
+        out = [-1] * n
+        a, b, samples = self._a, self._b, self.samples
+        for i in working:
+            w = abs(speed_rad_s[i])
+            if not (w >= p.min_speed_rad_s and w - w == 0.0):
+                continue
+            w2 = w * w
+            c = current_A[i]
+            low = False
+            if samples[i] >= p.learn_samples and b[i] > 0.0:
+                load = a[i] / b[i] * w2
+                if load >= p.min_load_A:
+                    low = c < i0 + p.ratio_threshold * load
+                    out[i] = 1 if low else 0
+            if not low:
+                a[i] = lam * a[i] + (c - i0) * w2
+                b[i] = lam * b[i] + w2 * w2
+                samples[i] += 1
+        return out
+
+
 # ============================================================================ sequential (GLR) detector
 def glr_tail_probability(h: float) -> float:
     """P(Λ > h) under H0 for one onset and hypothesis: Λ = ½ Z² counted only when the fitted amplitude is
@@ -285,14 +400,24 @@ class GlrPropellerLossDetector:
     :class:`PropellerLossParams`); with ESC telemetry an IMU decision is held ``esc_hold_s`` when another
     rotor's ESC is off its prediction and the named rotor's is not.
 
+    **ESC current** (:class:`EscCurrentParams`; Python only, the C port has none). Each new ESC sample's currents
+    (:meth:`note_esc_current`, before the IMU sample's :meth:`advance`) are tested by :class:`EscCurrentCheck`: a
+    rotor low on ``persistence`` consecutive ESC samples is declared lost (source ``"esc_current"``), and a GLR decision
+    whose gain is in the lower band [``confirm_min_gain``, ``min_gain``) is taken when the current of its rotor is
+    low on the latest sample (source ``"imu+current"``). A low current also counts as an ESC disagreement for
+    ``esc_hold_s``. Without currents (none reported, or ``use_current``/``use_esc`` off) nothing changes.
+
     The same call contract as :class:`PropellerLossDetector` (``step``, ``failed``, ``reset_motor_model``).
     """
 
     def __init__(self, vehicle: MulticopterParams, params: GlrDetectorParams | None = None,
-                 esc: PropellerLossParams | None = None, known_failed: frozenset[int] = frozenset()) -> None:
+                 esc: PropellerLossParams | None = None, known_failed: frozenset[int] = frozenset(),
+                 current: EscCurrentParams | None = None) -> None:
         self.vehicle = vehicle
         self.params = params or GlrDetectorParams()
         self.esc = esc or PropellerLossParams()
+        #: the ESC current cross-check's parameters (may be replaced before the flight)
+        self.current = current or EscCurrentParams()
         p = self.params
         n_on = max(1, round(p.window_s * p.design_rate_hz))
         self._window = n_on
@@ -321,6 +446,9 @@ class GlrPropellerLossDetector:
         self._esc_flagged = False  # some _esc_bad_now is set
         self._esc_seen = False
         self._hold_s = 0.0
+        self._cur_check = EscCurrentCheck(n)  # the learned current model, kept across detections
+        self._cur_count = [0] * n  # consecutive low-current ESC samples per rotor (0: not low on the latest)
+        self._cur_hits: list[int] = []  # rotors the current alone declares at the next advance
         #: (best hypothesis index, Λ, fitted gain) of the last `advance` that ran the test, else None
         self.last_test: tuple[int, float, float] | None = None
         self.threshold = 0.0
@@ -427,14 +555,47 @@ class GlrPropellerLossDetector:
         self._st[_gk.S_VALID] = 0.0
         self._st[_gk.S_ARMED] = 0.0
         self._hold_s = 0.0
+        if hasattr(self, "_cur_count"):
+            self._cur_count = [0] * self._n
+            self._cur_hits = []
+
+    def note_esc_current(self, speed_rad_s: Sequence[float], current_A: Sequence[float] | None,
+                         airborne: bool = True) -> None:
+        """A new ESC sample's measured speed magnitudes (rad/s) and currents (A), motor order: the current test
+        (:func:`current_low`); call it before that IMU sample's :meth:`advance`. Ignored without currents
+        (None, a non-finite value, all zero), with ``use_current`` or the ESC (``use_esc``) off, or on the
+        ground (the counts restart)."""
+        p = self.current
+        count = self._cur_count
+        if not (p.use_current and self.esc.use_esc) or current_A is None:
+            return
+        n = self._n
+        low = self._cur_check.test(speed_rad_s, current_A, [i for i in range(n) if i not in self._failed], p) \
+            if airborne else None
+        if low is None:
+            for i in range(n):
+                count[i] = 0
+            return
+        hits = []
+        for i in range(n):
+            if low[i] == 1:
+                count[i] += 1
+                if count[i] >= p.persistence:
+                    hits.append(i)
+            else:
+                count[i] = 0
+        self._cur_hits = hits
 
     def step(self, gyro_rad_s: NDArray[np.float64], accel_m_s2: NDArray[np.float64],
              motor_cmd_rad_s: NDArray[np.float64], dt_s: float, esc_speed_rad_s: NDArray[np.float64] | None = None,
-             airborne: bool = True) -> PropellerLossOutput:
-        """Advance one IMU sample (arguments as :meth:`PropellerLossDetector.step`)."""
+             airborne: bool = True, esc_current_A: NDArray[np.float64] | None = None) -> PropellerLossOutput:
+        """Advance one IMU sample (arguments as :meth:`PropellerLossDetector.step`; ``esc_current_A`` the new ESC
+        sample's currents, A, with its speeds: :meth:`note_esc_current`)."""
         g = np.asarray(gyro_rad_s, dtype=float).tolist()
         a = np.asarray(accel_m_s2, dtype=float).tolist()
         esc = None if esc_speed_rad_s is None else np.asarray(esc_speed_rad_s, dtype=float).tolist()
+        if esc is not None and esc_current_A is not None:
+            self.note_esc_current(esc, np.asarray(esc_current_A, dtype=float).tolist(), bool(airborne))
         detected, source, best, lam_max, resid = self.advance(
             g[0], g[1], g[2], a[2], np.asarray(motor_cmd_rad_s, dtype=float).tolist(), float(dt_s), esc,
             bool(airborne), (a[0], a[1]))
@@ -485,6 +646,12 @@ class GlrPropellerLossDetector:
                     count[i] = 0
             if hit:
                 detected, source = frozenset(hit), "esc"
+        cur_hits = self._cur_hits
+        if cur_hits:  # the ESC current alone (persistence consecutive low samples)
+            self._cur_hits = []
+            new = [i for i in cur_hits if i not in self._failed]
+            if new and not detected and airborne:
+                detected, source = frozenset(new), "esc_current"
 
         # the kernel: residual (measured minus the anchored prediction), the test, the next sample's prediction
         st = self._st
@@ -499,13 +666,17 @@ class GlrPropellerLossDetector:
             self.last_test = (h, lam_max, gain)
             best = self._hyps[h]
             if cand:
-                flag = [bad_now[i] or count[i] > 0 for i in range(n)]
+                cur = self._cur_count
+                flag = [bad_now[i] or count[i] > 0 or cur[i] > 0 for i in range(n)]
                 other = any(flag[i] for i in range(n) if i not in best)
                 mine = any(flag[i] for i in best)
                 if self._esc_seen and other and not mine and self._hold_s < self.params.esc_hold_s:
                     self._hold_s += dt  # the ESC disagrees: hold the decision one more window
                 else:
                     detected, source = best, "imu"
+            elif lam_max >= self.threshold and self.current.confirm_min_gain <= gain < self.params.min_gain \
+                    and st[_gk.S_ARMED] >= self.params.rearm_s and all(self._cur_count[i] > 0 for i in best):
+                detected, source = best, "imu+current"  # the lower gain band, confirmed by the ESC current
         if detected:
             self._set_failed(self._failed | detected)
             st[_gk.S_WD0] = st[_gk.S_WD1] = st[_gk.S_WD2] = 0.0

@@ -25,6 +25,7 @@ optional; the runtime's own loader ignores it)::
     ground_timeout_s = 1.0        # ground command stream (Zenoh cmd/*) silent this long = lost, s
     ground_action = "land"        # "land" (controlled landing) | "emergency" ([P4]) | "report" (event only)
     propeller_loss = true         # run the propeller-loss detector (and the [P3] branch when available)
+    esc_current_check = true      # the GLR's ESC current cross-check, when the ESCs report currents
     relaxed_hover = "auto"        # "auto": precomputed table if committed for the airframe | "solve" | "off"
     calibration_s = 2.0           # gyro-bias calibration at rest before arming ([P4] §5.2), s
     descent_height = "dead_reckoned"  # crash-landing height: "dead_reckoned" (EKF) | "last_update" ([P4])
@@ -148,6 +149,8 @@ class FailsafeConfig:
     relaxed_landing_speed_m_s : float — relaxed landing descent speed on a landing request, m/s.
     airborne_holdoff_s : float — the detector starts this long after PX4 reports the vehicle in the air, s.
     emergency, relaxed, detector : the cores' parameter sets.
+    esc_current_check : bool — the GLR detector's ESC current cross-check (`companion.failsafe.propeller_loss.
+        EscCurrentParams`; Python cores only) when the ESCs report currents; false: the speed residual alone.
     """
 
     enabled: bool = True
@@ -185,6 +188,7 @@ class FailsafeConfig:
     relaxed: RelaxedHoverParams = field(default_factory=RelaxedHoverParams)
     detector: PropellerLossParams = field(default_factory=lambda: DETECTOR_DEFAULTS)
     glr: GlrDetectorParams = field(default_factory=lambda: GlrDetectorParams(min_gain=GLR_MIN_GAIN))
+    esc_current_check: bool = True
 
     def __post_init__(self) -> None:
         w = "failsafe."
@@ -282,7 +286,7 @@ def failsafe_config_from_mapping(doc: Mapping[str, Any], *, base: FailsafeConfig
     for k in ("imu_gyro_noise_rad_s", "imu_accel_noise_m_s2"):
         if k in kw and isinstance(kw[k], list):
             kw[k] = tuple(kw[k])
-    for k in ("enabled", "propeller_loss", "lateral_drag", "flight_calibration"):
+    for k in ("enabled", "propeller_loss", "lateral_drag", "flight_calibration", "esc_current_check"):
         if k in kw and not isinstance(kw[k], bool):
             raise ConfigError(f"{where}.{k} = {kw[k]!r}: expected true or false")
     for k in ("pwm_min_us", "pwm_max_us"):

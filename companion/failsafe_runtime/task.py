@@ -420,6 +420,10 @@ class FailsafeTask:
             # fly ([P4] emergency hover, the relaxed hover after a loss, their landings) it pauses; a second
             # loss in the relaxed hover is not detected (in the SITL it false-alarmed there, rotor 4 at 2.4 s)
             airborne = False
+        if esc_w is not None and glr and cfg.esc_current_check:
+            note = getattr(det, "note_esc_current", None)  # the Python GLR's ESC current cross-check (not in C)
+            if note is not None:
+                note(esc_w, esc.current_a[: cfg.airframe.n_rotors], airborne)
         if glr:  # its per-sample path on floats (no output record unless something was detected)
             detected, source, _, lam, _ = det.advance(gx, gy, gz, acc[2], cmd, dt, esc_w, airborne,
                                                       (acc[0], acc[1]))
