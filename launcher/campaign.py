@@ -38,7 +38,7 @@ SCHEDULER_TIMEOUT_S = 10.0  #: connecting to an existing scheduler (--scheduler)
 #: the keys of a run record that are the flight's numbers (bit-reproducible); the rest is bookkeeping
 SUMMARY_KEYS = ("outcome", "reason", "crashed", "sim_s", "estimation_error", "within_3sigma",
                 "tracking_norm_rms_m", "failsafe_transitions", "vehicle_events", "fault_truth",
-                "failsafe_detections", "failsafe_detector_on", "contact_speed_m_s", "settle_s")
+                "failsafe_detections", "failsafe_detector_on", "contact_speed_m_s", "settle_s", "end_position_m")
 
 #: after the companion's flight ends with the motors cut by its failsafe (IDLE, MOTORS_OFF) while the vehicle is
 #: still in the air (the [P4] crash landing cuts them when its timer, not the floor, says landed), the simulated
@@ -321,6 +321,7 @@ def _run_one(spec: RunSpec) -> dict[str, Any]:
         # the propeller-loss detector still on after its noise check at rest (None: no failsafe task)
         "failsafe_detector_on": fs_report.get("detector_on"),
         "contact_speed_m_s": contact_speed_m_s(events),
+        "end_position_m": [float(x) for x in sitl.vehicle.quad.kinematics()[0]],  # where it rests (or flies)
         "wall_s": res.wall_s, "worker_pid": os.getpid(),
         "replay": spec.replay_command(),
     }
@@ -350,12 +351,14 @@ def fault_truth(vehicle_events: Any, arrays: dict[str, Any]) -> list[dict[str, A
     for t_us, kind, detail in vehicle_events:
         if kind != "fault_on":
             continue
-        rec: dict[str, Any] = {"t_us": int(t_us), "fault": str(detail), "height_m": None, "speed_h_m_s": None}
+        rec: dict[str, Any] = {"t_us": int(t_us), "fault": str(detail), "height_m": None, "speed_h_m_s": None,
+                               "position_m": None}
         i = int(np.searchsorted(t, t_us, side="right")) - 1
         if 0 <= i < len(t):
             p, v = arrays["truth_pos_m"][i], arrays["truth_vel_m_s"][i]
             rec["height_m"] = float(p[2])
             rec["speed_h_m_s"] = float(math.hypot(float(v[0]), float(v[1])))
+            rec["position_m"] = [float(x) for x in p]
         out.append(rec)
     return out
 
