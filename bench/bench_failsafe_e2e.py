@@ -27,6 +27,7 @@ two cores).
 from __future__ import annotations
 
 import argparse
+import collections
 import math
 import statistics
 import sys
@@ -255,6 +256,14 @@ def print_p6imu_rows(rows: list[dict]) -> None:
           f"after the loss: {sum(b < 0.3 for b in back)}/{n}")
     print(f"  latency ms over all {n} runs (a miss = inf): median {statistics.median(lat_all):.1f}  "
           f"p95 {lat_all[min(n - 1, math.ceil(0.95 * n) - 1)]:.1f}  max {lat_all[-1]:.1f}")
+    src = collections.Counter(r["detections"][0]["source"] for r in rows if r["detections"])
+    print("  first detection by source: " + ", ".join(f"{k} {v}" for k, v in sorted(src.items())))
+    for label, key, rev in (("latency", "latency_ms", True), ("lowest point", "min_z_m", False),
+                            ("distance from 5 s", "back_m", True)):
+        worst = sorted(rows, key=lambda r: r[key], reverse=rev)[:3]
+        print(f"  worst {label}: " + ", ".join(
+            f"seed {r['seed']} rotor {r['rotors']} {r[key]:.3g} ({r['detections'][0]['source'] if r['detections'] else '-'})"
+            for r in worst))
     d = sorted(r["min_z_m"] for r in rows)
     good = [r for r in rows if r["correct"]]
     dg = sorted(r["min_z_m"] for r in good) or [math.nan]

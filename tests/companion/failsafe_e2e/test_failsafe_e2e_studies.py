@@ -72,13 +72,11 @@ def p6imu_loss_study(tmp_path_factory: pytest.TempPathFactory) -> list[dict[str,
     return [loss_row(job, load_log(done[job.name][0]), done[job.name][1]) for job in jobs]
 
 
-@pytest.mark.xfail(strict=True, reason="measured gap, 50 runs with the spin-up gain schedule: latency median 8, p95 "
-                                      "11 ms, but 2 of 50 losses missed by the GLR (seeds 9573 and 848: the wrong "
-                                      "rotor after 509 / 525 ms: fitted gain 0.24 / 0.25 under min_gain 0.3) and "
-                                      "on the floor; the 48 detected: 0 contacts, lowest 0.65 m, back within "
-                                      "0.10 m (docs/failsafe.md §7)")
 def test_at_the_p6_imu_noise_50_losses_from_1_m_are_isolated_within_30_ms_and_flown_out(
         p6imu_loss_study: list[dict[str, Any]]) -> None:
+    # measured with the ESC current cross-check (docs/failsafe.md §7): latency median 8 / p95 10 / max 11 ms, the
+    # right rotor 50/50 (48 by the GLR, seeds 9573 and 848 by its lower gain band confirmed by the ESC current),
+    # 0 contacts, lowest point 0.66 m, back within 0.110 m; before it those two were missed (gain 0.24 / 0.25)
     rows = p6imu_loss_study
     n = len(rows)
     lat = sorted(r["latency_ms"] for r in rows)  # a miss is inf
