@@ -27,6 +27,8 @@ from uwbproto.mavlink import RAD_S_PER_RPM  # 1 rpm in rad/s: the default ESC sp
 
 __all__ = ["EscParams", "EscSample", "EscTelemetry"]
 
+_floor = math.floor
+
 
 @dataclass(frozen=True, slots=True)
 class EscParams:
@@ -78,22 +80,27 @@ class EscTelemetry:
         self._out = np.zeros(n_rotors)
         self._cn = float(params.current_noise_A)
         self._cres = float(params.current_resolution_A)
+        self._cinv = 1.0 / self._cres if self._cres > 0.0 else 0.0
+        self._zeros = [0.0] * n_rotors
         # the current noise: its own stream (the speeds' draws stay those of a model without it)
         self._cnoise = GaussianBlock(rng_current if rng_current is not None else np.random.default_rng(0), n_rotors,
                                      scale=(self._cn,) * n_rotors) if self._cn > 0.0 else None
 
     def measure_currents(self, currents_A: list[float] | tuple[float, ...]) -> tuple[float, ...]:
-        """The currents the ESCs report for the model's ``currents_A``: plus the noise, quantised, at least 0 A
-        (a non-finite model current is reported as given). Called per ESC sample (1 kHz): plain float arithmetic."""
-        if self._cnoise is not None:
-            cur = [c + e for c, e in zip(currents_A, self._cnoise.next(), strict=False)]
-        else:
-            cur = currents_A
-        res = self._cres
-        if res > 0.0:
-            inv = 1.0 / res
-            return tuple([round(c * inv) * res if 0.0 < c < 1e6 else (0.0 if c <= 0.0 else c) for c in cur])
-        return tuple([c if c > 0.0 else (0.0 if c <= 0.0 else c) for c in cur])
+        """The currents the ESCs report for the model's ``currents_A``: plus the noise, quantised (to the nearest
+        step), at least 0 A (a non-finite model current is reported as given). Called per ESC sample (1 kHz):
+        plain float arithmetic, one loop."""
+        noise = self._cnoise.next() if self._cnoise is not None else self._zeros
+        res, inv = self._cres, self._cinv
+        out = []
+        for c, e in zip(currents_A, noise, strict=False):
+            x = c + e
+            if x <= 0.0:
+                x = 0.0
+            elif res > 0.0 and x < 1e6:  # finite: quantised to the telemetry's unit
+                x = _floor(x * inv + 0.5) * res
+            out.append(x)
+        return tuple(out)
 
     def take_noise(self) -> int:
         """The noise row of the next sample (0 when noise-free: nothing is drawn)."""
