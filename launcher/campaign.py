@@ -63,7 +63,7 @@ _KEYS: dict[str, dict[str, type | tuple[type, ...]]] = {
     "dask": {"retries": int, "n_workers": int},
 }
 _VARIATION_KEYS: dict[str, type | tuple[type, ...]] = {"name": str, "faults": list, "link_cuts_s": list,
-                                                       "scenario": dict}
+                                                       "scenario": dict, "failsafe": dict}
 #: scenario keys a variation's ``scenario`` table may not set: the campaign sets them (seed, duration, faults)
 _RESERVED_SCENARIO_KEYS = ("seed", "duration_s", "faults")
 
@@ -86,10 +86,12 @@ class RunSpec:
     failsafe: bool = True
     #: the variation's ``scenario`` table, merged over the scenario file's tables (validated by its parser)
     scenario_overrides: dict[str, Any] = field(default_factory=dict)
+    #: the variation's ``failsafe`` table: keys of the companion configuration's [failsafe] table over the defaults
+    failsafe_overrides: dict[str, Any] = field(default_factory=dict)
 
     def replay_command(self) -> str:
         """The ``uwb-companion fly`` command of the same scenario and seed (see docs/campaigns.md for what it
-        does not carry over: a variation's faults and scenario overrides, and ``max_sim_s``)."""
+        does not carry over: a variation's faults, scenario and failsafe tables, and ``max_sim_s``)."""
         parts = ["uwb-companion fly", f"--scenario {self.scenario}", f"--seed {self.seed}"]
         if self.duration_s is not None:
             parts.append(f"--duration {self.duration_s:g}")
@@ -207,10 +209,11 @@ def parse_campaign(doc: dict[str, Any], source: str = "<campaign>") -> Campaign:
                 spec = RunSpec(f"{Path(scen).stem}/{name}/seed{seed}", scen, name, int(seed), faults,
                                tuple(cuts), run.get("duration_s"), run.get("hover_s"), run.get("max_sim_s"),
                                run.get("laps"), run.get("estimator", "python"), run.get("failsafe", "on") == "on",
-                               scen_ov)
+                               scen_ov, var.get("failsafe", {}))
                 runs.append(spec)
             try:  # validate the scenario with this variation's faults once, before any run starts
-                _scenario(runs[-1])
+                scenario = _scenario(runs[-1])
+                _failsafe_config(runs[-1], scenario)
             except (ScenarioError, ValueError) as err:
                 raise CampaignError(f"{source}: scenario {scen!r}, variation '{name}': "
                                     f"{str(err).splitlines()[0]}") from None
@@ -227,6 +230,18 @@ def _scenario(spec: RunSpec) -> Any:
     if spec.faults:
         overrides["faults"] = [dict(f) for f in spec.faults]
     return embedded_scenario(spec.scenario, seed=spec.seed, duration_s=spec.duration_s, overrides=overrides)
+
+
+def _failsafe_config(spec: RunSpec, scenario: Any) -> Any:
+    """The failsafe's configuration of a run: the defaults for the scenario's airframe, the variation's table over
+    them (checked as the [failsafe] table of a companion configuration file)."""
+    from companion.failsafe_runtime.config import failsafe_config_from_mapping
+    from launcher.embedded import failsafe_config_for
+
+    fs = failsafe_config_for(scenario)
+    if spec.failsafe_overrides:
+        fs = failsafe_config_from_mapping(spec.failsafe_overrides, base=fs, where="failsafe")
+    return fs
 
 
 def _finite(v: Any) -> Any:
@@ -275,7 +290,7 @@ def _run_one(spec: RunSpec) -> dict[str, Any]:
     from companion.runtime.config import CompanionConfig, RuntimeConfig
     from companion.runtime.flightlog import CompanionLog, FlightRecorder
     from companion.runtime.summary import summarize
-    from launcher.embedded import failsafe_config_for, fly_embedded, runtime_config_for
+    from launcher.embedded import fly_embedded, runtime_config_for
 
     scenario = _scenario(spec)
     base = RuntimeConfig(companion=CompanionConfig(telemetry=False, estimator=spec.estimator))
@@ -284,7 +299,7 @@ def _run_one(spec: RunSpec) -> dict[str, Any]:
     if spec.failsafe:
         from launcher.estimators import failsafe_task
 
-        fs = failsafe_config_for(scenario)
+        fs = _failsafe_config(spec, scenario)
         if fs.enabled:
             cfg = replace(cfg, companion=replace(cfg.companion, failsafe_hz=fs.rate_hz))
             kw["failsafe"] = failsafe_task(fs)  # the cores of [failsafe] implementation (python or c)

@@ -18,7 +18,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from launcher.campaign import CampaignError, _scenario, contact_speed_m_s, fault_truth, load_campaign, run_campaign
+from launcher.campaign import (
+    CampaignError,
+    _failsafe_config,
+    _scenario,
+    contact_speed_m_s,
+    fault_truth,
+    load_campaign,
+    run_campaign,
+)
 from launcher.cli import main
 from sitl.airframes import load_airframe
 
@@ -88,6 +96,9 @@ def test_propeller_loss_campaign_covers_height_speed_noise_and_loss_time() -> No
         a = np.sqrt(s.imu.accel_noise_var_m2_s4)
         assert np.all(g >= GYRO_P3 * (1 - 1e-5)) and np.all(g <= GYRO_2P6 * (1 + 1e-5))
         assert np.all(a >= ACCEL_P3 * (1 - 1e-5)) and np.all(a <= ACCEL_2P6 * (1 + 1e-5))
+        fs = _failsafe_config(r, s)  # configured for the IMU fitted: its sigma, floored at the P6 figures
+        assert fs.imu_gyro_noise_rad_s == pytest.approx(np.maximum(g, GYRO_2P6 / 2), rel=1e-5)
+        assert fs.imu_accel_noise_m_s2 == pytest.approx(np.maximum(a, ACCEL_2P6 / 2), rel=1e-5)
         (loss,) = s.faults
         assert loss.kind == "propeller_loss"
         t = loss.t_us * 1e-6
@@ -119,6 +130,18 @@ def test_a_variations_scenario_table_reaches_the_scenario(tmp_path: Path) -> Non
     assert as_is.mission.center_m == (0.0, 0.0, 2.0) and as_is.imu.gyro_noise_var_rad2_s2 == (0.01, 0.01, 0.25)
 
 
+def test_a_variations_failsafe_table_configures_the_failsafe(tmp_path: Path) -> None:
+    p = tmp_path / "c.toml"
+    p.write_text("[campaign]\nscenarios = ['failsafe_propeller_loss_speed']\n"
+                 "[[variation]]\nname = 'noisy'\nfailsafe.imu_gyro_noise_rad_s = [0.2, 0.2, 1.0]\n"
+                 "[[variation]]\nname = 'default'\n")
+    noisy, default = load_campaign(p).runs
+    fs = _failsafe_config(noisy, _scenario(noisy))
+    assert fs.imu_gyro_noise_rad_s == (0.2, 0.2, 1.0) and fs.imu_accel_noise_m_s2 == (3.0, 3.0, 9.0)
+    assert fs.airframe == _failsafe_config(default, _scenario(default)).airframe  # the scenario's airframe kept
+    assert _failsafe_config(default, _scenario(default)).imu_gyro_noise_rad_s == (0.1, 0.1, 0.5)
+
+
 @pytest.mark.parametrize("table, words", [
     ("scenario.mision.center_m = [0.0, 0.0, 1.0]", "mision"),
     ("scenario.mission.hieght_m = 3.0", "hieght_m"),
@@ -126,6 +149,8 @@ def test_a_variations_scenario_table_reaches_the_scenario(tmp_path: Path) -> Non
     ("scenario.seed = 4", "scenario.seed"),
     ("scenario.faults = []", "scenario.faults"),
     ("scenario = 3", "wrong type"),
+    ("failsafe.imu_gyro_noise = [0.1, 0.1, 0.5]", "failsafe.imu_gyro_noise"),
+    ("failsafe.imu_gyro_noise_rad_s = [0.1, 0.1]", "imu_gyro_noise_rad_s"),
 ])
 def test_a_bad_scenario_override_is_a_one_line_error_naming_it(tmp_path: Path, table: str, words: str,
                                                                capsys: pytest.CaptureFixture[str]) -> None:
