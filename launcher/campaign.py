@@ -357,8 +357,10 @@ def fly_to_rest(sitl: Any, max_s: float) -> float:
 
 
 def fault_truth(vehicle_events: Any, arrays: dict[str, Any]) -> list[dict[str, Any]]:
-    """The simulated truth when each fault came on: its time and text, the height above the floor and the
-    horizontal speed (the 200 Hz truth sample at or just before the fault; None without truth samples)."""
+    """The simulated truth when each fault came on: its time and text, the height above the floor, the horizontal
+    speed and the position (the 200 Hz truth sample at or just before the fault), and the lowest height from the
+    fault to the next ground contact or the log's end (``min_height_m``: how far a recovery fell). None without
+    truth samples."""
     import numpy as np
 
     t = arrays["truth_t_us"]
@@ -367,13 +369,17 @@ def fault_truth(vehicle_events: Any, arrays: dict[str, Any]) -> list[dict[str, A
         if kind != "fault_on":
             continue
         rec: dict[str, Any] = {"t_us": int(t_us), "fault": str(detail), "height_m": None, "speed_h_m_s": None,
-                               "position_m": None}
+                               "position_m": None, "min_height_m": None}
         i = int(np.searchsorted(t, t_us, side="right")) - 1
         if 0 <= i < len(t):
             p, v = arrays["truth_pos_m"][i], arrays["truth_vel_m_s"][i]
             rec["height_m"] = float(p[2])
             rec["speed_h_m_s"] = float(math.hypot(float(v[0]), float(v[1])))
             rec["position_m"] = [float(x) for x in p]
+            contact = min((tc for tc, k, _ in vehicle_events if k in ("touchdown", "crash") and tc > t_us),
+                          default=None)
+            stop = len(t) if contact is None else int(np.searchsorted(t, contact, side="left"))
+            rec["min_height_m"] = float(np.min(arrays["truth_pos_m"][i:max(stop, i + 1), 2]))
         out.append(rec)
     return out
 

@@ -179,11 +179,15 @@ def test_the_truth_at_a_fault_and_the_contact_speed() -> None:
     assert ft["t_us"] == 6_002_000 and ft["fault"] == "propeller_loss rotor 3"
     assert ft["height_m"] == pytest.approx(1.2) and ft["speed_h_m_s"] == pytest.approx(3.0)  # the sample at 6.000 s
     assert ft["position_m"] == pytest.approx([0.0, 0.0, 1.2])
+    assert ft["min_height_m"] == pytest.approx(1.2)  # climbing until the touchdown (logged truth, not the floor)
+    pos[:, 2] = np.abs(1e-6 * t - 7.0) + 0.5      # down to 0.5 m at 7 s, then up again
+    (ft,) = fault_truth(events, arrays)
+    assert ft["height_m"] == pytest.approx(1.5) and ft["min_height_m"] == pytest.approx(0.5)
     assert contact_speed_m_s(events) == pytest.approx(3.40)
     assert contact_speed_m_s(events[:2]) is None
     empty = {k: v[:0] for k, v in arrays.items()}
     assert fault_truth(events, empty) == [{"t_us": 6_002_000, "fault": "propeller_loss rotor 3", "height_m": None,
-                                           "speed_h_m_s": None, "position_m": None}]
+                                           "speed_h_m_s": None, "position_m": None, "min_height_m": None}]
 
 
 # -- the full campaigns (slow) ------------------------------------------------------------------------------
