@@ -6,7 +6,9 @@ Default run (a few seconds, no flight): both files load and expand to 100 runs e
 instants inside the flight), the generator reproduces the committed propeller-loss file, a variation's
 ``scenario`` table reaches the scenario (a bad key is a one-line error naming it, exit 2), and the per-run truth
 figures (height and speed at the fault, contact speed) are read right. Behind ``slow``: each campaign flown in
-full on a 2-worker LocalCluster, 0 crashes asserted.
+full on a 2-worker LocalCluster, 0 crashes asserted (measured with the CLI on the same cluster: UWB cut 0 of 100,
+contact speed max 2.70 m/s, 1331 s wall; propeller loss 0 of 100, the right rotor 100 of 100, 1684 s wall;
+docs/campaigns.md).
 """
 
 from __future__ import annotations
