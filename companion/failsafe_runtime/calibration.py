@@ -28,7 +28,9 @@ body z — points against gravity plus the horizontal acceleration, so the true 
 drag rate). The window mean of the EKF's angles minus that is the EKF's level offset (a sliding window: the
 freshest of a walking bias); the failsafe subtracts the latest one from every update's roll and pitch. An
 offset above ``max_offset_rad`` (a steady wind tilts the vehicle for real) is rejected. Assumed: the error is
-fixed in the yawed frame (a body-fixed bias at constant yaw)."""
+fixed in the yawed frame (a body-fixed bias at constant yaw). Since the runtime removes the gyro offset learned
+at rest before the EKF sees a sample (companion/runtime/imu_calibration.py) the level offset is what the bias'
+random walk and that offset's error leave (measured at the cut, 40 flights: roll −1.8…+1.0°, pitch −1.0…+1.1°)."""
 
 from __future__ import annotations
 
@@ -216,13 +218,14 @@ class HoverLevelCalibrator:
 class FlightGyroBiasEstimator:
     """The gyro bias in normal flight: the mean gyro minus the mean body rate of the EKF's attitude over a window.
 
-    The at-rest calibration ([P4] §5.2) averages the gyro over the second or so between power-on and arming: at the
-    P6 noise (σ 0.1 / 0.1 / 0.5 rad/s per 1 kHz sample) that is ±3 / 3 / 16 mrad/s (1σ), and the bias walks after
-    it. In flight the EKF's attitude follows the truth up to an error that changes slowly (the level offset of
-    `HoverLevelCalibrator`), so over a window of T seconds its body-frame rotation log(R₀ᵀR)/T is the true mean
-    body rate to (δ(T) − δ(0))/T, and mean(gyro) − that is the bias: ±1.1 / 1.1 / 5.6 mrad/s from the noise over
-    8 s at 1 kHz. Windows span ``min_window_s`` … ``max_window_s`` of normal flight (the newest samples; a
-    non-flying update empties the window and keeps the last estimate)."""
+    The runtime removes the gyro offset learned at rest (companion/runtime/imu_calibration.py, [P4] §5.2) from every
+    sample before the failsafe sees it; this estimates what is left: over the 2 s rest before arming at the P6 noise
+    (σ 0.1 / 0.1 / 0.5 rad/s per 1 kHz sample) the offset is known to ±2.2 / 2.2 mrad/s (1σ; the yaw axis, ±11,
+    is left 0), and the bias walks after it. In flight the EKF's attitude follows the truth up to an error that
+    changes slowly (the level offset of `HoverLevelCalibrator`), so over a window of T seconds its body-frame
+    rotation log(R₀ᵀR)/T is the true mean body rate to (δ(T) − δ(0))/T, and mean(gyro) − that is the bias:
+    ±1.1 / 1.1 / 5.6 mrad/s from the noise over 8 s at 1 kHz. Windows span ``min_window_s`` … ``max_window_s`` of
+    normal flight (the newest samples; a non-flying update empties the window and keeps the last estimate)."""
 
     def __init__(self, *, min_window_s: float = 4.0, max_window_s: float = 10.0) -> None:
         if not 0.0 < min_window_s <= max_window_s:

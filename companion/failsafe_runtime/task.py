@@ -479,14 +479,20 @@ class FailsafeTask:
 
     def _finish_calibration(self) -> None:
         n = self.calibrator.samples
-        if n:
+        # the runtime's gyro offset at rest is already out of the samples (settings.gyro_offset_upstream): its
+        # window overlaps this one, whose samples are partly raw, partly corrected, so this one is not applied
+        upstream = self.host is not None and bool(getattr(self.host.settings, "gyro_offset_upstream", False))
+        if n and not upstream:
             self._bias = self.calibrator.bias_rad_s
             self._bias_f = tuple(float(x) for x in self._bias)
             self.lateral.set_bias(self._bias)
         self._calibrated = True
         b = self._bias
-        self._event(Severity.INFO, f"failsafe: gyro bias calibrated over {n} samples: "
-                                   f"({b[0]:+.4f}, {b[1]:+.4f}, {b[2]:+.4f}) rad/s")
+        if upstream:
+            self._event(Severity.INFO, "failsafe: gyro offset at rest removed by the runtime (IMU calibration)")
+        else:
+            self._event(Severity.INFO, f"failsafe: gyro bias calibrated over {n} samples: "
+                                       f"({b[0]:+.4f}, {b[1]:+.4f}, {b[2]:+.4f}) rad/s")
         if n >= 100:  # the detector's noise check at rest
             mean = self._imu_sum / n
             sd = np.sqrt(np.maximum(self._imu_sq / n - mean * mean, 0.0))

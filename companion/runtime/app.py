@@ -147,7 +147,8 @@ class _FailsafeHost:
         self.settings = FailsafeSettings(
             failsafe_hz=float(cfg.companion.failsafe_hz), imu_rate_hz=float(cfg.link.imu_rate_hz),
             n_rotors=int(cfg.vehicle.n_rotors), kappa_par=float(cfg.vehicle.kappa_par),
-            command_timeout_s=float(cfg.companion.command_timeout_s), kappa_perp=float(cfg.vehicle.kappa_perp))
+            command_timeout_s=float(cfg.companion.command_timeout_s), kappa_perp=float(cfg.vehicle.kappa_perp),
+            gyro_offset_upstream=True)
 
     @property
     def link(self) -> Any:
@@ -425,7 +426,8 @@ class Companion:
 
     def estimate_ok(self) -> bool:
         p = self._parts
-        return p is not None and p.health.healthy and p.estimator.initialised
+        return p is not None and p.health.healthy and p.estimator.initialised \
+            and p.estimator.imu_calibration_settled()  # the gyro offset learned at rest before arming
 
     def failsafe_takes_landing(self) -> bool:
         """The flight director asks before NAV_LAND: True if the failsafe lands the vehicle."""
@@ -519,6 +521,7 @@ class Companion:
             "scheduler": [_snap_dict(s) for s in report.scheduler],
             "counts": report.counts,
             "link_rates": report.link_rates,
+            "imu_calibration": self._parts.estimator.imu_calibration.report() if self._parts is not None else None,
         })
 
 

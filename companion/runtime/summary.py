@@ -71,6 +71,8 @@ class FlightSummary:
     counts: dict[str, Any] = field(default_factory=dict)
     flight: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
+    #: the gyro offset learned at rest (the log's ``meta.imu_calibration``; companion/runtime/imu_calibration.py)
+    imu_calibration: dict[str, Any] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -82,7 +84,7 @@ class FlightSummary:
             "tracking_norm_rms_m": self.tracking_norm_rms_m, "tracking_norm_max_m": self.tracking_norm_max_m,
             "odometry_age_p50_us": self.odometry_age_p50_us, "odometry_age_p99_us": self.odometry_age_p99_us,
             "odometry_rate_hz": self.odometry_rate_hz, "scheduler": self.scheduler, "counts": self.counts,
-            "flight": self.flight, **self.extra,
+            "flight": self.flight, "imu_calibration": self.imu_calibration, **self.extra,
         }
 
     def text(self) -> str:
@@ -111,6 +113,12 @@ class FlightSummary:
             nrms, nmax = 1000 * self.tracking_norm_rms_m, 1000 * self.tracking_norm_max_m
             lines.append(f"  RMS                           {mm(t.rms)}   |e| RMS {nrms:.1f}")
             lines.append(f"  max                           {mm(t.max_abs)}   |e| max {nmax:.1f}")
+        ic = self.imu_calibration
+        if ic:
+            b = ic.get("offset_rad_s") or [0.0, 0.0, 0.0]
+            lines.append(f"gyro offset at rest: ({b[0]:+.4f}, {b[1]:+.4f}, {b[2]:+.4f}) rad/s over "
+                         f"{ic.get('samples', 0)} samples ({ic.get('updates', 0)} updates, "
+                         f"{ic.get('rejected_windows', 0)} windows rejected as moving)")
         lines.append(f"ODOMETRY: {self.odometry_rate_hz:.1f} Hz, estimate age p50 "
                      f"{self.odometry_age_p50_us:.0f} µs, p99 {self.odometry_age_p99_us:.0f} µs")
         if self.scheduler:
@@ -223,7 +231,7 @@ def summarize(log: CompanionLog, window_us: tuple[int, int] | None = None) -> Fl
     p99 = float(np.percentile(age, 99)) if age.size else math.nan
     return FlightSummary(win, est, inside, track, nrms, nmax, ref, p50, p99, od_rate,
                          list(log.meta.get("scheduler", [])), dict(log.meta.get("counts", {})),
-                         dict(log.meta.get("flight", {})))
+                         dict(log.meta.get("flight", {})), imu_calibration=log.meta.get("imu_calibration"))
 
 
 def plot(log: CompanionLog, path: str | Path, *, window_us: tuple[int, int] | None = None) -> Path:

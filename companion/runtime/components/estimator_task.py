@@ -24,11 +24,12 @@ import numpy as np
 from companion.estimation.estimator import Estimate, Phase
 from companion.estimation.state import innovation_test_ratio
 from companion.estimation.supervisor import HealthSummary
-from companion.link import ImuSample, UwbRange
+from companion.link import ImuSample, LandedState, UwbRange
 from companion.runtime.components.runlog import RunLog
 from companion.runtime.components.telemetry import TelemetryComponent
 from companion.runtime.config import RuntimeConfig
 from companion.runtime.estimators import EstimatorFactory, EstimatorLike
+from companion.runtime.imu_calibration import GyroOffsetCalibration, ImuCalibrationParams
 from companion.runtime.scheduler import Scheduler, loop_now_us
 from companion.telemetry import RangeReason, RangeRecord, Severity, enum_from_name
 
@@ -38,6 +39,9 @@ BLOCK = 32  # IMU samples taken from the queue as one block; the task yields aft
 #: the estimator's deadline: a block of IMU samples is due in the filter within this much vehicle time of its
 #: newest sample (one block period; a per-sample 1 ms deadline is not what an asyncio loop can promise)
 DEADLINE_US = 5_000
+#: the pre-arm wait for the gyro offset calibration at rest (`EstimatorTask.imu_calibration_settled`), s of
+#: vehicle time from the first IMU sample
+IMU_CAL_WAIT_S = 5.0
 
 ImuObserver = Callable[[ImuSample, Any], None]
 
@@ -65,6 +69,12 @@ class EstimatorTask:
         self._last_index: int | None = None
         self._last_range_t_us: int | None = None
         self._restarts = 0
+        #: the gyro offset learned at rest (companion/runtime/imu_calibration.py), subtracted from every gyro
+        #: sample before the estimator and the IMU observer (the failsafe) see it
+        self.imu_calibration = GyroOffsetCalibration(ImuCalibrationParams(
+            imu_rate_hz=cfg.link.imu_rate_hz))
+        self._first_imu_t_us: int | None = None
+        self._cal_gave_up = False
         #: the last block's lateness (µs of vehicle time; see `process_block`)
         self.lateness_us = 0
 
@@ -112,6 +122,21 @@ class EstimatorTask:
         if self._last_imu_loop_us is None:
             return None
         return (loop_now_us() if now_us is None else now_us) - self._last_imu_loop_us
+
+    def imu_calibration_settled(self) -> bool:
+        """The pre-arm wait for the gyro offset: True once it is learned, or once ``IMU_CAL_WAIT_S`` of vehicle
+        time passed since the first IMU sample without a rest long enough (the vehicle then arms with the offset
+        it has, zeros at first: logged once)."""
+        cal = self.imu_calibration
+        if cal.ready or self._cal_gave_up:
+            return True
+        first, last = self._first_imu_t_us, self._last_imu
+        if first is None or last is None or last.t_us - first < IMU_CAL_WAIT_S * 1e6:
+            return False
+        self._cal_gave_up = True
+        self._log.event("imu", Severity.WARNING, f"no {cal.params.min_rest_s:g} s at rest within {IMU_CAL_WAIT_S:g} s "
+                        f"({cal.rejected_windows} windows moving): arming without a gyro offset calibration")
+        return True
 
     def reset_counter(self) -> int:
         """Estimator resets + restarts (ODOMETRY ``reset_counter``)."""
@@ -192,6 +217,18 @@ class EstimatorTask:
         except (TypeError, ValueError):                    # a malformed sample: `_tick` rejects it, counted
             return False
         link = self._link
+        cal = self.imu_calibration
+        if self._first_imu_t_us is None:
+            self._first_imu_t_us = t_l[0]
+        self._calibration_state()
+        if cal.learning and cal.add_block(t_l, gyro, accel):
+            self._calibrated()
+        if cal.updates:
+            gyro = gyro - cal.offset_rad_s
+            b0, b1, b2 = cal.offset_tuple
+            make = ImuSample._make  # the observer's samples with the offset out too (1.8 us each, not _replace's 3.3)
+            block = [make((s[0], s[1], (g[0] - b0, g[1] - b1, g[2] - b2), *s[3:]))
+                     for s in block for g in (s.gyro_flu_rad_s,)]
         log = self._log
         gap = self._gap_us
         last = self._last_imu
@@ -258,6 +295,26 @@ class EstimatorTask:
             self._log.count("imu_gaps")
         for u in link.uwb.drain():
             self._push_range(u)
+        cal = self.imu_calibration
+        if self._first_imu_t_us is None:
+            self._first_imu_t_us = s.t_us
+        self._calibration_state()
+        if cal.learning:
+            try:
+                g_a = np.array([s.gyro_flu_rad_s], dtype=float)
+                a_a = np.array([s.accel_flu_m_s2], dtype=float)
+            except (TypeError, ValueError):
+                g_a = None
+            if g_a is not None and g_a.shape == (1, 3) and a_a.shape == (1, 3) \
+                    and cal.add_block((s.t_us,), g_a, a_a):
+                self._calibrated()
+        if cal.updates:
+            b0, b1, b2 = cal.offset_tuple
+            g = s.gyro_flu_rad_s
+            try:
+                s = s._replace(gyro_flu_rad_s=(g[0] - b0, g[1] - b1, g[2] - b2))
+            except (TypeError, IndexError):
+                pass                                       # malformed: the estimator rejects it, counted
         e = self._pending_esc or link.esc.get_nowait()
         esc_pushed = None
         if e is not None:
@@ -272,6 +329,25 @@ class EstimatorTask:
         self._publish_ranges()
         self._last_imu = s
         self._on_imu(s, esc_pushed)  # the failsafe's propeller-loss detector runs at the IMU rate
+
+    def _calibration_state(self) -> None:
+        """The vehicle's state for the gyro offset calibration: it learns while PX4 reports disarmed and on the
+        ground and the rotors are stopped (the latest ESC speeds), at rest by its own test."""
+        st = getattr(self._link, "status", None)
+        if st is None:
+            self.imu_calibration.set_vehicle_state(False, False)
+            return
+        still = not any(self._rotor_w)
+        self.imu_calibration.set_vehicle_state(bool(st.armed), still and st.landed_state == LandedState.ON_GROUND)
+
+    def _calibrated(self) -> None:
+        cal = self.imu_calibration
+        if cal.updates == 1 or cal.updates % 40 == 0:  # the first offset, then every 10 s of a long rest
+            b, se = cal.offset_rad_s, cal.std_error_rad_s
+            self._log.event("imu", Severity.INFO,
+                            f"gyro offset at rest over {cal.samples} samples: ({b[0]:+.4f}, {b[1]:+.4f}, "
+                            f"{b[2]:+.4f}) rad/s (standard error {se[0]:.4f}, {se[1]:.4f}, {se[2]:.4f}; an axis "
+                            f"under {cal.params.significant_sigmas:g} standard errors is left 0)")
 
     def _push_range(self, u: UwbRange) -> None:
         if u.invalid:
@@ -311,6 +387,7 @@ class EstimatorTask:
 
     def _restart(self, why: str) -> None:
         self._est = self._factory(self._cfg)
+        self.imu_calibration.end_run()
         self._restarts += 1
         self._pending_esc = None
         self._log.event("estimator", Severity.WARNING, f"estimator restarted: {why}")

@@ -57,6 +57,9 @@ class FailsafeSettings:
     command_timeout_s: float
     #: the vehicle's horizontal rotor-drag coefficient κ⊥ of [P6] (6.5), N/((rad/s)(m/s)) (≤ 0; 0 = unknown)
     kappa_perp: float = 0.0
+    #: the runtime subtracts its gyro offset learned at rest (companion/runtime/imu_calibration.py) from every
+    #: IMU sample before ``on_imu`` and the failsafe inputs: the failsafe's own at-rest bias is not applied on top
+    gyro_offset_upstream: bool = False
 
 
 class FailsafeHost(Protocol):

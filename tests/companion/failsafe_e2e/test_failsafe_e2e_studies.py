@@ -44,19 +44,17 @@ def p4_bias_study(tmp_path_factory: pytest.TempPathFactory) -> dict[float, list[
     out: dict[float, list[float]] = {v: [] for v in P4_STUDY_SPEEDS}
     for job in jobs:
         path, info = done[job.name]
+        log = load_log(path)
         assert info["failsafe"]["level_windows"] > 0  # the level calibration ran before the cut
-        out[job.v0_m_s].append(p4_residual_speed(load_log(path), info))
+        assert log.meta["imu_calibration"]["samples"] >= 2000  # the gyro offset learned at rest
+        out[job.v0_m_s].append(p4_residual_speed(log, info))
     return out
 
 
-@pytest.mark.parametrize("v0", [
-    pytest.param(0.0, marks=pytest.mark.xfail(strict=True, reason="measured gap: 14/20 seeds within 0.15 m/s (mean "
-                                                               "0.129, max 0.247; docs/failsafe.md §7)")),
-    pytest.param(1.0, marks=pytest.mark.xfail(strict=True, reason="measured gap: 11/20 within 0.3 m/s (mean 0.321, "
-                                                               "max 0.529): the EKF's heading error at the cut, "
-                                                               "+6.8…+16.1° (docs/failsafe.md §7)")),
-    2.0,  # measured: 19/20 within 0.55 m/s (mean 0.340, max 0.561)
-    4.0])
+# measured with the runtime's gyro offset calibration at rest (docs/failsafe.md §7): within half the thesis in
+# 18 / 19 / 20 / 20 of 20 seeds, mean 0.093 / 0.136 / 0.168 / 0.210 m/s, worst 0.190 / 0.380 / 0.403 / 0.420 m/s
+# at 0 / 1 / 2 / 4 m/s (before it: 14 / 11 / 19 / 20, the EKF integrating the biased gyro)
+@pytest.mark.parametrize("v0", [0.0, 1.0, 2.0, 4.0])
 def test_p4_with_gyro_bias_the_residual_speed_is_within_half_the_thesis_in_90_percent_of_20_seeds(
         p4_bias_study: dict[float, list[float]], v0: float) -> None:
     speeds = p4_bias_study[v0]
