@@ -346,14 +346,20 @@ def _run_one(spec: RunSpec) -> dict[str, Any]:
 def fly_to_rest(sitl: Any, max_s: float) -> float:
     """Step the vehicle (physics and flight stack, no companion) while it is airborne, at most ``max_s``
     simulated seconds; returns the simulated seconds stepped (0 when it already rests or crashed)."""
-    from sitl.physics.quadrotor import ContactState
-
-    quad = sitl.vehicle.quad
+    events = sitl.vehicle.events  # the vehicle's own record: liftoff, touchdown, crash (appended as they happen)
     t0 = sitl.now_us
     end_us = t0 + round(max_s * 1e6)
-    while quad.contact is ContactState.AIRBORNE and sitl.now_us < end_us:
+    while _airborne(events) and sitl.now_us < end_us:
         sitl.step()
     return (sitl.now_us - t0) * 1e-6
+
+
+def _airborne(events: Any) -> bool:
+    """Whether the vehicle's last ground-contact event is a lift-off (no contact event yet: at rest)."""
+    for e in reversed(events):
+        if e.kind in ("liftoff", "touchdown", "crash"):
+            return bool(e.kind == "liftoff")
+    return False
 
 
 def fault_truth(vehicle_events: Any, arrays: dict[str, Any]) -> list[dict[str, Any]]:

@@ -205,28 +205,29 @@ def test_the_fault_campaign_has_no_crash_in_100_runs(path: Path, tmp_path: Path)
 
 
 def test_a_vehicle_still_falling_when_the_companion_ends_is_flown_to_the_floor() -> None:
-    from sitl.physics.quadrotor import ContactState
+    from launcher.campaign import fly_to_rest
 
-    class Quad:
-        contact = ContactState.AIRBORNE
+    class Event:
+        def __init__(self, kind: str) -> None:
+            self.kind = kind
 
     class Vehicle:
-        quad = Quad()
+        events = [Event("liftoff"), Event("fault_on")]
 
-    class Sitl:  # 1 kHz steps; touches the floor on the 137th
+    class Sitl:  # 1 kHz steps; hits the floor on the 137th
         vehicle = Vehicle()
         now_us = 21_000_000
 
         def step(self) -> None:
             self.now_us += 1000
-            if self.now_us >= 21_137_000:
-                self.vehicle.quad.contact = ContactState.CRASHED
-
-    from launcher.campaign import fly_to_rest
+            if self.now_us == 21_137_000:
+                self.vehicle.events.append(Event("crash"))
 
     s = Sitl()
     assert fly_to_rest(s, 5.0) == pytest.approx(0.137)
     assert fly_to_rest(s, 5.0) == 0.0  # at rest (or crashed): nothing to fly
-    s.vehicle.quad.contact = ContactState.AIRBORNE
+    s.vehicle.events.append(Event("liftoff"))
     s.step = lambda: setattr(s, "now_us", s.now_us + 1000)  # never lands: stopped after max_s
     assert fly_to_rest(s, 0.5) == pytest.approx(0.5)
+    s.vehicle.events = []  # never lifted off: at rest
+    assert fly_to_rest(s, 5.0) == 0.0
