@@ -46,6 +46,7 @@ def fly_hover(job: HoverJob) -> dict[str, Any]:
     out: dict[str, Any] = {
         "seed": job.seed, "estimator": job.estimator, "phase": o.phase.value, "reason": o.reason,
         "armed_us": o.armed_us, "takeoff_done_us": o.takeoff_done_us, "plan_start_us": o.plan_start_us,
+        "healthy_us": next((e["t_us"] for e in res.report.events if e["text"].startswith("estimate healthy")), None),
         "resets": dict(res.report.counts.get("estimator_resets", {})),
         "cpu_s": time.process_time() - c0, "rms_m": None, "std_m": None, "mean_m": None, "window_s": 0.0,
     }

@@ -29,11 +29,14 @@ def _hovered(r: dict) -> None:
 
 
 def test_hover_seeds_21_and_29_arm_and_hover() -> None:
-    # 22 s: arm at 0.4 s, take-off until 7 s, OFFBOARD and the goto, 10 s of hover from 9.5 s
+    # 22 s: healthy at 0.4 s, armed after the 2 s rest, take-off, OFFBOARD and the goto, then the hover
     for r in fly_seeds([HoverJob(21, 22.0), HoverJob(29, 22.0)]):
         _hovered(r)
         assert r["resets"] == {}, r      # the outlier is gated by the honest P0: no re-initialisation needed
-        assert r["armed_us"] < 1_000_000, r
+        # the estimate healthy within the first second (it used to arm then); the flight director now arms after
+        # the companion's 2 s gyro offset calibration at rest (companion/runtime/imu_calibration.py)
+        assert r["healthy_us"] is not None and r["healthy_us"] < 1_000_000, r
+        assert r["armed_us"] < 2_500_000, r
 
 
 @pytest.mark.slow
