@@ -7,7 +7,8 @@ instants inside the flight), the generator reproduces the committed propeller-lo
 ``scenario`` table reaches the scenario (a bad key is a one-line error naming it, exit 2), and the per-run truth
 figures (height and speed at the fault, contact speed) are read right. Behind ``slow``: each campaign flown in
 full on a 2-worker LocalCluster, 0 crashes asserted (measured with the CLI on the same cluster: UWB cut 0 of 100
-at 985f25a, contact speed max 2.70 m/s, 1331 s wall; propeller loss 0 of 100 at acf9e44 but 5 of 100 at bda0ee9,
+at 985f25a, contact speed max 2.70 m/s, 1331 s wall; with the cuts at 15.5 / 19.6 s 0 of 100 at efe832e, max
+2.47 m/s, 674 s wall; propeller loss 0 of 100 at acf9e44 but 5 of 100 at bda0ee9,
 the right rotor 100 of 100 in both, 1684 / 1175 s wall: a strict xfail; docs/campaigns.md).
 """
 
