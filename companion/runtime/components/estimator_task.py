@@ -218,17 +218,13 @@ class EstimatorTask:
             return False
         link = self._link
         cal = self.imu_calibration
-        if self._first_imu_t_us is None:
-            self._first_imu_t_us = t_l[0]
-        self._calibration_state()
+        self._calibration_state(t_l[0])
         if cal.learning and cal.add_block(t_l, gyro, accel):
             self._calibrated()
         if cal.updates:
             gyro = gyro - cal.offset_rad_s
-            b0, b1, b2 = cal.offset_tuple
-            make = ImuSample._make  # the observer's samples with the offset out too (1.8 us each, not _replace's 3.3)
-            block = [make((s[0], s[1], (g[0] - b0, g[1] - b1, g[2] - b2), *s[3:]))
-                     for s in block for g in (s.gyro_flu_rad_s,)]
+            make = ImuSample._make  # the observer's samples with the same corrected gyro (not _replace: slower)
+            block = [make((s[0], s[1], tuple(g), *s[3:])) for s, g in zip(block, gyro.tolist(), strict=True)]
         log = self._log
         gap = self._gap_us
         last = self._last_imu
@@ -296,9 +292,7 @@ class EstimatorTask:
         for u in link.uwb.drain():
             self._push_range(u)
         cal = self.imu_calibration
-        if self._first_imu_t_us is None:
-            self._first_imu_t_us = s.t_us
-        self._calibration_state()
+        self._calibration_state(s.t_us)
         if cal.learning:
             try:
                 g_a = np.array([s.gyro_flu_rad_s], dtype=float)
@@ -330,9 +324,12 @@ class EstimatorTask:
         self._last_imu = s
         self._on_imu(s, esc_pushed)  # the failsafe's propeller-loss detector runs at the IMU rate
 
-    def _calibration_state(self) -> None:
-        """The vehicle's state for the gyro offset calibration: it learns while PX4 reports disarmed and on the
-        ground and the rotors are stopped (the latest ESC speeds), at rest by its own test."""
+    def _calibration_state(self, t_us: int) -> None:
+        """The vehicle's state for the gyro offset calibration before the samples from ``t_us`` on: it learns
+        while PX4 reports disarmed and on the ground and the rotors are stopped (the latest ESC speeds), at rest
+        by its own test; the first sample's time starts the pre-arm wait (`imu_calibration_settled`)."""
+        if self._first_imu_t_us is None:
+            self._first_imu_t_us = t_us
         st = getattr(self._link, "status", None)
         if st is None:
             self.imu_calibration.set_vehicle_state(False, False)
