@@ -555,14 +555,13 @@ class GlrPropellerLossDetector:
         self._st[_gk.S_VALID] = 0.0
         self._st[_gk.S_ARMED] = 0.0
         self._hold_s = 0.0
-        if hasattr(self, "_cur_count"):
-            self._cur_count = [0] * self._n
-            self._cur_hits = []
+        self._cur_count = [0] * self._n
+        self._cur_hits = []
 
     def note_esc_current(self, speed_rad_s: Sequence[float], current_A: Sequence[float] | None,
                          airborne: bool = True) -> None:
         """A new ESC sample's measured speed magnitudes (rad/s) and currents (A), motor order: the current test
-        (:func:`current_low`); call it before that IMU sample's :meth:`advance`. Ignored without currents
+        (:meth:`EscCurrentCheck.test`); call it before that IMU sample's :meth:`advance`. Ignored without currents
         (None, a non-finite value, all zero), with ``use_current`` or the ESC (``use_esc``) off, or on the
         ground (the counts restart)."""
         p = self.current
