@@ -392,11 +392,10 @@ def fault_truth(vehicle_events: Any, arrays: dict[str, Any]) -> list[dict[str, A
 
 def contact_speed_m_s(vehicle_events: Any) -> float | None:
     """The largest vertical speed of the vehicle's ground contacts (touchdown or crash; None without one)."""
-    speeds = []
-    for _t, kind, detail in vehicle_events:
-        if kind in ("touchdown", "crash") and detail.startswith("impact "):
-            with contextlib.suppress(ValueError, IndexError):
-                speeds.append(float(detail.split()[1]))
+    from sitl.runner import impact_speed_m_s
+
+    speeds = [v for _t, kind, detail in vehicle_events if kind in ("touchdown", "crash")
+              and not math.isnan(v := impact_speed_m_s(detail))]
     return max(speeds) if speeds else None
 
 

@@ -48,6 +48,7 @@ class EmbeddedFlight:
     def track_data(self) -> dict[str, Any]:
         """The fields of a `sitl.testing.FlightTrack`: truth and estimate (world ENU), the PX4 modes and armed
         state the companion saw, the failsafe's modes, ground contacts and the events."""
+        from sitl.runner import impact_speed_m_s
         from uwbproto.px4 import px4_mode_name
 
         a = self.result.recorder.arrays()
@@ -72,11 +73,7 @@ class EmbeddedFlight:
         for tu, kind, detail in self.result.vehicle_events:
             events.append((tu * 1e-6, kind, detail))
             if kind in ("touchdown", "crash"):
-                try:
-                    v = float(detail.split()[1])
-                except (IndexError, ValueError):
-                    v = float("nan")
-                contacts.append((tu * 1e-6, kind, v))
+                contacts.append((tu * 1e-6, kind, impact_speed_m_s(detail)))
         sc = self.result.scenario
         return {"t_s": a["truth_t_us"] * 1e-6, "position_m": a["truth_pos_m"], "velocity_m_s": a["truth_vel_m_s"],
                 "estimate_t_s": a["est_t_us"] * 1e-6, "estimate_m": a["est_pos_m"], "modes": modes, "armed": armed,

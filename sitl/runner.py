@@ -36,11 +36,11 @@ from sitl.mavlink.transport import (
 from sitl.mavlink.vehicle_interface import GeoPoint, GroundTruth
 from sitl.scenario import FaultEvent, Scenario
 from sitl.ulog import VehicleLogger
-from sitl.vehicle import SimVehicle
+from sitl.vehicle import SimVehicle, impact_speed_m_s
 from uwbproto.framing import signing_timestamp_from_unix
 
 __all__ = ["LINK_TIMEOUT_PARAMS", "LOCKSTEP_BLOCK_US", "WALL_BLOCK_US", "SitlInstance", "run_lockstep", "serve_udp",
-           "UdpServer"]
+           "UdpServer", "impact_speed_m_s"]
 
 LINK_TIMEOUT_PARAMS = ("COM_DL_LOSS_T", "COM_OF_LOSS_T", "COM_RC_LOSS_T", "COM_OBC_LOSS_T")
 

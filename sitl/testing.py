@@ -50,7 +50,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from sitl.lockstep_gcs import NAV_STATE_HOLD, Received
 from sitl.lockstep_gcs import LockstepGcs as _LockstepGcs
-from sitl.runner import SitlInstance
+from sitl.runner import SitlInstance, impact_speed_m_s
 from sitl.scenario import FAULT_KINDS, FaultEvent, ScenarioError
 from uwbproto.px4 import PX4_MODE_ALIASES, PX4_MODES, px4_mode
 
@@ -96,7 +96,7 @@ class LockstepGcs(_LockstepGcs):
         for e in self.instance.vehicle.events:
             events.append((e.t_us * 1e-6, e.kind, e.detail))
         events.extend(getattr(self, "harness_events", ()))  # a FaultDriver's link faults
-        contacts = [(e.t_us * 1e-6, e.kind, _impact(e.detail)) for e in self.instance.vehicle.events
+        contacts = [(e.t_us * 1e-6, e.kind, impact_speed_m_s(e.detail)) for e in self.instance.vehicle.events
                     if e.kind in ("touchdown", "crash")]
         events.sort(key=lambda e: e[0])
         return FlightTrack(t, pos, vel, modes=modes, armed=armed, events=events, contacts=contacts,
@@ -677,13 +677,6 @@ def _joined_texts(records: list[Received]) -> list[str | None]:
             out.append(m.text)
             open_i, open_id = len(out) - 1, (m.id if m.id else None)
     return out
-
-
-def _impact(detail: str) -> float:
-    try:
-        return float(detail.split()[1])
-    except (IndexError, ValueError):
-        return math.nan
 
 
 def live_threads() -> set[threading.Thread]:

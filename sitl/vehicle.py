@@ -16,6 +16,7 @@ list is skipped (``Quadrotor.set_rotor_commands``), so the effective commands ar
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -30,7 +31,7 @@ from sitl.sensors.imu import Imu, ImuSample
 from sitl.sensors.navsensors import Barometer, Gps, GpsSample, Magnetometer
 from sitl.sensors.uwb import RangeMeasurement, UwbTag
 
-__all__ = ["SimVehicle", "StepOutput", "TruthSample", "VehicleEvent"]
+__all__ = ["SimVehicle", "StepOutput", "TruthSample", "VehicleEvent", "impact_speed_m_s"]
 
 _NEVER_US = 1 << 62  # "no fault due": later than any simulated time
 _new = tuple.__new__  # a named tuple without its keyword-argument parse (the hot path)
@@ -53,6 +54,17 @@ class VehicleEvent:
     t_us: int
     kind: str  # "fault_on" | "fault_off" | "touchdown" | "crash" | "liftoff"
     detail: str
+
+
+def impact_speed_m_s(detail: str) -> float:
+    """The vertical impact speed, m/s, of a touchdown or crash event's ``detail`` ("impact 1.25 m/s", written by
+    `SimVehicle`); NaN when it carries none (a lift-off, a contact without a speed)."""
+    if not detail.startswith("impact "):
+        return math.nan
+    try:
+        return float(detail.split()[1])
+    except (IndexError, ValueError):
+        return math.nan
 
 
 class StepOutput(NamedTuple):
