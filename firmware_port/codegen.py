@@ -570,7 +570,7 @@ RH_CASE_FIELDS: tuple[tuple[str, str, tuple[int, ...], str], ...] = (
 )
 #: The spin-up gain schedules (`relaxed_hover.spin_up_schedule`) of the cases flown while spinning up (the
 #: spin-up sets of the others: the quadrocopter's two opposing pairs), held once in the table.
-RH_SPIN_UP = {"FS_RH_SPIN_UP_MAX": 2, "FS_RH_SPIN_UP_GAINS": 8}
+RH_SPIN_UP = {"FS_RH_SPIN_UP_MAX": 2, "FS_RH_SPIN_UP_GAINS": 9}
 
 
 def rh_table_values(table: dict[frozenset[int], Any]) -> dict[str, Any]:

@@ -282,6 +282,11 @@ class RelaxedHoverParams:
         halves the altitude lost in the transition (docs/failsafe.md).
     spin_up_band : float — hand over when |ω·n − w̄| < band · |w̄| of the spin-up solution ...
     spin_up_hold_s : float — ... for this long, s.
+    spin_up_q_rate : float — [D] LQR cost on (α1, α2) of the spin-up gain schedule's designs, s²: added to
+        ``q_rate`` at no spin and tapered linearly to none at the spin-up solution's w̄ (whose gain is the
+        case's own). Without it a loss while tilted about the axis the remaining pair cannot torque (the pair
+        reaches it only through the rotors' gyroscopic coupling at low spin) makes the schedule command roll
+        rates of 13-19 rad/s and tip the vehicle over (docs/failsafe.md §3).
     """
 
     position_omega_n_rad_s: float = 1.5
@@ -298,12 +303,15 @@ class RelaxedHoverParams:
     use_spin_up: bool = True
     spin_up_band: float = 0.1
     spin_up_hold_s: float = 0.3
+    spin_up_q_rate: float = 2.0
 
     def __post_init__(self) -> None:
         if self.position_omega_n_rad_s <= 0 or self.position_zeta <= 0:
             raise ValueError("position_omega_n_rad_s and position_zeta must be > 0")
         if self.q_eta <= 0 or self.q_rate < 0 or self.r_input_1_N2 <= 0 or self.q_yaw_rate_nominal < 0:
             raise ValueError("need q_eta > 0, q_rate >= 0, r_input_1_N2 > 0, q_yaw_rate_nominal >= 0")
+        if not self.spin_up_q_rate >= 0:
+            raise ValueError("spin_up_q_rate must be >= 0")
         if not 0 < self.max_tilt_rad < math.pi / 2:
             raise ValueError("max_tilt_rad must be in (0, pi/2) rad")
 

@@ -59,7 +59,7 @@ __all__ = [
 
 #: spin rates (fractions of the spin-up case's w̄) at which the spin-up LQR is designed; below the first the
 #: first is used (at w = 0 the spin axis of the untilted pair solution is uncontrollable, [P3] §5.3)
-SPIN_UP_GAIN_FRACTIONS = (0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875, 1.0)
+SPIN_UP_GAIN_FRACTIONS = (0.0625, 0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875, 1.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -239,19 +239,29 @@ def motor_command(
 
 
 @lru_cache(maxsize=64)
-def spin_up_schedule(case: FailureCase, eps: float = 1e-6) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+def spin_up_schedule(case: FailureCase, eps: float = 1e-6, q_rate_s2: float | None = None,
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
     """The spin-up gain schedule of ``case`` [D]: (|w| at each of :data:`SPIN_UP_GAIN_FRACTIONS` of w̄, rad/s,
-    shape (G,); the gain row at each, shape (G, 5)) — the [P3] §5.3 LQR (the case's own Q, R = I N⁻²) on
-    (3.27) linearised about the case's forces with the body spinning at that fraction of ω̄. ``None`` unless
-    the case has one LQR input and spins (the quadrocopter's spin-up cases, the opposing pairs, have one:
-    u = Δf of (3.25)-(3.26))."""
+    shape (G,); the gain row at each, shape (G, 5)) — the [P3] §5.3 LQR (R = I N⁻²) on (3.27) linearised about
+    the case's forces with the body spinning at that fraction of ω̄. ``None`` unless the case has one LQR input
+    and spins (the quadrocopter's spin-up cases, the opposing pairs, have one: u = Δf of (3.25)-(3.26)).
+
+    Q is the case's own plus a cost ``q_rate_s2 · (1 − fraction)`` on the body rates (α1, α2) (default
+    ``RelaxedHoverParams().spin_up_q_rate``): at no spin the pair reaches the axis it cannot torque only
+    through the rotors' gyroscopic coupling (α̇2 = 6.9 α1 at w = 0 for the P3 Hummingbird), and the thesis'
+    rate-free Q then buys a tilt correction about that axis with roll rates that tip the vehicle over at large
+    errors; the cost vanishes at w̄, whose design is the case's own gain."""
     sol = case.solution
     if case.gain.shape[0] != 1 or abs(float(sol.spin_rate_rad_s)) <= 0.0:
         return None
+    if q_rate_s2 is None:
+        q_rate_s2 = RelaxedHoverParams().spin_up_q_rate
     rates, gains = [], []
     for frac in SPIN_UP_GAIN_FRACTIONS:
         model = linearise(replace(sol, body_rate_rad_s=np.asarray(sol.body_rate_rad_s, dtype=float) * frac), eps)
-        gains.append(lqr_gain(model.A, model.B, np.diag(case.weights), np.eye(model.n_inputs))[0])
+        q = np.array(case.weights, dtype=float)
+        q[2:4] += q_rate_s2 * (1.0 - frac)
+        gains.append(lqr_gain(model.A, model.B, np.diag(q), np.eye(model.n_inputs))[0])
         rates.append(abs(model.spin_rate_rad_s))
     return np.array(rates), np.array(gains)
 
@@ -266,7 +276,7 @@ def spin_up_gain(case: FailureCase, body_rate_rad_s: NDArray[np.float64], params
     (+0.53 ± 4j at 10; stable from ≈ 13), which tipped n over (≈ 70° in 0.45 s, measured) while the yaw spin
     builds up at ≈ 20 rad/s²; with this schedule every pole is in the closed left half plane for |w| in
     [0, |w̄|] (the slowest −0.02 … −1.3 s⁻¹: at w = 0 the spin axis is uncontrollable, [P3] §5.3)."""
-    sched = spin_up_schedule(case, params.linearisation_step)
+    sched = spin_up_schedule(case, params.linearisation_step, params.spin_up_q_rate)
     if sched is None:
         return case.gain
     rates, gains = sched

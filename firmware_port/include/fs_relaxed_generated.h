@@ -10,7 +10,7 @@
 #define FS_RH_INPUTS_MAX 3
 #define FS_RH_CASES_MAX 16
 #define FS_RH_SPIN_UP_MAX 2
-#define FS_RH_SPIN_UP_GAINS 8
+#define FS_RH_SPIN_UP_GAINS 9
 
 /* companion.failsafe.relaxed_hover.RelaxedHoverPhase (definition order) */
 enum {
@@ -35,6 +35,7 @@ typedef struct {
     uint8_t use_spin_up;
     float spin_up_band;
     float spin_up_hold_s;
+    float spin_up_q_rate;
 } fs_relaxed_hover_params_t;
 
 /* One tables.FailureCase, as the controller needs it (per working propeller i < n_active). */

@@ -87,3 +87,35 @@ def test_a_single_loss_spins_up_upright_and_loses_half_the_height(plant_kind: st
     print(f"height lost {lost:.3f} m (fixed gain {lost_fixed:.3f}), max tilt {tilt:.1f} deg ({tilt_fixed:.1f})")
     assert tilt_fixed > 55.0 and lost_fixed > 0.5  # the fixed gain tips n over while the spin builds up
     assert tilt < 45.0 and lost < 0.5 * lost_fixed
+
+
+def _loss_while_accelerating(step_m: float, q_rate: float) -> tuple[float, float, float, bool]:
+    """Hover at 3 m, a reference step of ``step_m`` along x at 0.25 s (the vehicle pitches toward +x), propeller
+    0 (at +x) lost at 0.35 s: the spin-up pair {0, 2} cannot torque that pitch. (tilt at the loss, deg; height
+    lost, m; max tilt after it, deg; ground contact)."""
+    sol = failure_table()[frozenset()].solution
+    plant = make_plant("sitl", hummingbird(), np.array([0.0, 0.0, 3.0]), sol.initial_attitude,
+                       sol.body_rate_rad_s, sol.rotor_speed_rad_s)
+    log = fly_propeller_loss(plant, frozenset({0}), t_fail_s=0.35, duration_s=2.85,
+                             ref_step_m=(0.25, np.array([step_m, 0.0, 0.0])),
+                             control=RelaxedHoverParams(spin_up_q_rate=q_rate))
+    assert log.detected == frozenset({0})
+    i = int(np.searchsorted(log.t_s, 0.35))
+    tilt = np.degrees(np.arccos(np.clip(log.z_B_W[i:, 2], -1.0, 1.0)))
+    return float(tilt[0]), float(log.position_m[i, 2] - log.position_m[i:, 2].min()), float(tilt.max()), \
+        bool(log.ground_contact)
+
+
+@pytest.mark.skipif(not sitl_physics_available(), reason="sitl.physics not importable")
+@pytest.mark.parametrize("step_m", [1.5, 2.0])
+def test_a_loss_while_tilted_about_the_pairs_untorqued_axis_is_caught_with_the_rate_cost(step_m: float) -> None:
+    """The campaign's crashes (a rotor on the x axis lost while accelerating along x out of a corner, tilted
+    14-20 deg): without a rate cost the low-spin designs buy the pitch correction through the rotors' gyroscopic
+    coupling with roll rates that tip the vehicle over; the default cost on (α1, α2) keeps it within half the tilt."""
+    assert RelaxedHoverParams().spin_up_q_rate == 2.0
+    tilt0, lost, tilt, contact = _loss_while_accelerating(step_m, 2.0)
+    tilt0_free, lost_free, tilt_free, _ = _loss_while_accelerating(step_m, 0.0)
+    print(f"step {step_m} m: tilt at the loss {tilt0:.1f} deg; height lost {lost:.2f} m (no rate cost "
+          f"{lost_free:.2f}), max tilt {tilt:.1f} deg ({tilt_free:.1f})")
+    assert tilt0 == pytest.approx(tilt0_free) and tilt0 > 12.0  # the same flight up to the loss, tilted
+    assert not contact and tilt < 0.7 * tilt_free and lost < 0.5 * lost_free
