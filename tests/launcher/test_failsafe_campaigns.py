@@ -8,8 +8,9 @@ instants inside the flight), the generator reproduces the committed propeller-lo
 figures (height and speed at the fault, contact speed) are read right. Behind ``slow``: each campaign flown in
 full on a 2-worker LocalCluster, 0 crashes asserted (measured with the CLI on the same cluster: UWB cut 0 of 100
 at 985f25a, contact speed max 2.70 m/s, 1331 s wall; with the cuts at 15.5 / 19.6 s 0 of 100 at efe832e, max
-2.47 m/s, 674 s wall; propeller loss 0 of 100 at acf9e44 but 5 of 100 at bda0ee9,
-the right rotor 100 of 100 in both, 1684 / 1175 s wall: a strict xfail; docs/campaigns.md).
+2.47 m/s, 674 s wall; propeller loss 0 of 100 at acf9e44, 5 of 100 at bda0ee9 after the arming delay moved the
+loss instants, 0 of 100 again with the spin-up's rate cost (ac0c2f2: no ground contact after a loss, height lost
+max 0.92 m), the right rotor 100 of 100 in all three, 1684 / 1175 / 594 s wall; docs/campaigns.md).
 """
 
 from __future__ import annotations
@@ -197,11 +198,7 @@ def test_the_truth_at_a_fault_and_the_contact_speed() -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(3600)
-@pytest.mark.parametrize("path", [UWB_CUT, pytest.param(PROP_LOSS, marks=pytest.mark.xfail(strict=True, reason=(
-    "measured at bda0ee9 (with the IMU calibration at rest, fae7841): 5 crashes in 100 - v04 and v30 (rotor 1 at "
-    "1.0-1.15 m) both seeds touch the floor 0.7 s after the loss at 1.5-2.4 m/s, bounce, lose positioning, relaxed "
-    "landing, motors off in the air (8-12 m/s); v46 seed 2 (rotor 3 at 2.9 m, 1.9x P6 noise) falls 2.9 m (4.2 m/s). "
-    "0 of 100 at acf9e44")))], ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", [UWB_CUT, PROP_LOSS], ids=lambda p: p.stem)
 def test_the_fault_campaign_has_no_crash_in_100_runs(path: Path, tmp_path: Path) -> None:
     report = run_campaign(load_campaign(path), tmp_path / "out", n_workers=2, progress=False)
     assert report["n_finished"] == 100 and not report["missing"]
