@@ -286,7 +286,8 @@ class RelaxedHoverParams:
         ``q_rate`` at no spin and tapered linearly to none at the spin-up solution's w̄ (whose gain is the
         case's own). Without it a loss while tilted about the axis the remaining pair cannot torque (the pair
         reaches it only through the rotors' gyroscopic coupling at low spin) makes the schedule command roll
-        rates of 13-19 rad/s and tip the vehicle over (docs/failsafe.md §3).
+        rates of 13-19 rad/s and tip the vehicle over (docs/failsafe.md §3). The C port flies the designs of
+        its generated table (the default).
     """
 
     position_omega_n_rad_s: float = 1.5

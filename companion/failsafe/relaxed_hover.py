@@ -58,7 +58,9 @@ __all__ = [
 ]
 
 #: spin rates (fractions of the spin-up case's w̄) at which the spin-up LQR is designed; below the first the
-#: first is used (at w = 0 the spin axis of the untilted pair solution is uncontrollable, [P3] §5.3)
+#: first is used (at w = 0 the spin axis of the untilted pair solution is uncontrollable, [P3] §5.3); w̄/16 is
+#: there for the designs' rate cost (:func:`spin_up_schedule`): without it the w̄/8 design applied below
+#: 0.8 rad/s leaves a +0.07 1/s pole
 SPIN_UP_GAIN_FRACTIONS = (0.0625, 0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875, 1.0)
 
 
