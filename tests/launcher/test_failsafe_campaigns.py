@@ -120,6 +120,22 @@ def test_propeller_loss_campaign_covers_height_speed_noise_and_loss_time() -> No
                                                        for k in (1, 2, 3, 4))
 
 
+def test_the_generator_writes_an_independent_set_on_request(tmp_path: Path) -> None:
+    """`--draw-seed 7 --seeds 3,4`: other draws over the same ranges, flown with other scenario seeds (the
+    robustness check of docs/campaigns.md); a bad --seeds is a usage error (exit 2), not a traceback."""
+    gen = _generator()
+    out = tmp_path / "alt.toml"
+    assert gen.main(["--draw-seed", "7", "--seeds", "3,4", "--name", "pl_alt7", "-o", str(out)]) == 0
+    alt, ref = load_campaign(out), load_campaign(PROP_LOSS)
+    assert alt.name == "pl_alt7" and len(alt.runs) == 100 and {r.seed for r in alt.runs} == {3, 4}
+    assert not {r.variation for r in alt.runs} & {r.variation for r in ref.runs}  # other draws
+    heights = [_scenario(r).mission.center_m[2] for r in alt.runs]
+    assert min(heights) < 1.05 and max(heights) > 2.95 and all(1.0 <= h <= 3.0 for h in heights)
+    with pytest.raises(SystemExit) as e:
+        gen.main(["--seeds", "x", "-o", str(out)])
+    assert e.value.code == 2
+
+
 def test_a_variations_scenario_table_reaches_the_scenario(tmp_path: Path) -> None:
     p = tmp_path / "c.toml"
     p.write_text("[campaign]\nscenarios = ['failsafe_propeller_loss_speed']\nseeds = [3]\n"
