@@ -199,6 +199,11 @@ class MavlinkEndpoint:
         #: links whose output is handed over as ``uwbproto.framing.Frame`` records instead of bytes (set by the
         #: in-memory transport for a typed pipe; the frames are what a parser would return for the bytes)
         self.typed_links: frozenset[str] = frozenset()
+        #: links with nothing attached (set by the in-memory transport for a link it has no pipe for): their
+        #: output would be dropped, so it is not built. Their stream schedules still advance (a link attached
+        #: later starts in phase) and their PING builds still count (the PING sequence of the other links is
+        #: unchanged), but their streams take no snapshot and no STATUSTEXT is framed for them
+        self.detached_links: frozenset[str] = frozenset()
         self._link_list = list(self.links.values())
         self._onboard_names = [n for n, lk in self.links.items() if lk.kind == ONBOARD]
         self._has_news = getattr(vehicle, "has_news", None)
@@ -220,7 +225,7 @@ class MavlinkEndpoint:
         result: list[Datagram] = []
         for o in outs:
             is_text = o.msg is not None and o.msg.get_type() == "STATUSTEXT"
-            targets = [self.links[o.link]] if o.link is not None else list(self.links.values())
+            targets = [self.links[o.link]] if o.link is not None else self._attached_links()
             for lk in targets:
                 if is_text and o.link is None and self.statustext_requires_gcs and not self._gcs_connected(
                         lk, now_us):
@@ -425,10 +430,16 @@ class MavlinkEndpoint:
             outs.append(Out(None, msg=d.MAVLink_mission_item_reached_message(self._reached_seq)))
         due = []
         imu_only = True  # every stream due is an IMU stream
+        detached = self.detached_links
+        detached_pings: list[int] = []  # per detached PING due: the position in `due` its build would have had
         for lk in links:
             if now_us >= lk.streams.next_any_us:
                 names = lk.streams.due(now_us)
                 if names:
+                    if detached and lk.name in detached:  # nothing attached: the schedule advances, no build
+                        if "PING" in names:
+                            detached_pings.append(len(due))
+                        continue
                     due.append((lk, names))
                     if imu_only:
                         for n in names:
@@ -437,6 +448,8 @@ class MavlinkEndpoint:
                                 break
         news = self._has_news is None or self._has_news(now_us)
         if snapshot is None and not due and not news:
+            if detached_pings:
+                self.ctx.ping_seq = (self.ctx.ping_seq + len(detached_pings)) & 0xFFFFFFFF
             return self._emit(outs, now_us) if outs else []
         imu: ImuSample | None = None
         if snapshot is None and not news and imu_only and self._imu_of is not None:
@@ -461,7 +474,11 @@ class MavlinkEndpoint:
         ctx = self.ctx
         n_emitted = len(result)
         packed: dict[str, list[tuple[int, int, bytes]]] = {}
-        for lk, names in due:
+        for k, (lk, names) in enumerate(due):
+            if detached_pings and detached_pings[0] == k:  # a detached link's PING, built before this link's
+                while detached_pings and detached_pings[0] == k:
+                    del detached_pings[0]
+                    ctx.ping_seq = (ctx.ping_seq + 1) & 0xFFFFFFFF
             enc = self._encoder(lk, self.component_id)
             frame = enc.frame_payload if lk.name in self.typed_links else enc.encode_payload
             name_of_link = lk.name
@@ -479,8 +496,16 @@ class MavlinkEndpoint:
                     self.stats.handler_errors += 1
                     self.stats.last_error = f"stream {name}: {type(err).__name__}: {err}"
                     log.warning("building %s failed: %s", name, self.stats.last_error)
+        if detached_pings:  # after this step's builds: where the detached link's PING build would have counted
+            ctx.ping_seq = (ctx.ping_seq + len(detached_pings)) & 0xFFFFFFFF
         self.stats.sent += len(result) - n_emitted
         return result
+
+    def _attached_links(self) -> list[_LinkState]:
+        """The links a message for every link goes to (all but the detached ones)."""
+        if not self.detached_links:
+            return self._link_list
+        return [lk for lk in self._link_list if lk.name not in self.detached_links]
 
     def _statustexts(self, snap: VehicleSnapshot) -> list[Out]:
         out: list[Out] = []

@@ -289,11 +289,16 @@ class InMemoryTransport:
     """Connects an endpoint's links to pipe ends for lockstep runs (``pump`` once per scheduler step)."""
 
     def __init__(self, endpoint: MavlinkEndpoint, pipes: Mapping[str, PipeEnd]) -> None:
-        """A link whose pipe is the vehicle end of a typed pair gets the endpoint's output as Frame records."""
+        """A link whose pipe is the vehicle end of a typed pair gets the endpoint's output as Frame records; a
+        link of the endpoint without a pipe here is detached (``endpoint.detached_links``): its streams and
+        broadcasts, which `pump` would drop, are not built (the embedded launcher attaches the onboard link
+        only, so the GCS link's ~20 streams at up to 50 Hz cost nothing)."""
         self.endpoint = endpoint
         self.pipes = dict(pipes)
         typed = {link for link, pipe in self.pipes.items() if getattr(pipe, "frames_out", False)}
         endpoint.typed_links = frozenset(endpoint.typed_links | typed)
+        # a link without a pipe is detached: `pump` would drop its output, so the endpoint does not build it
+        endpoint.detached_links = frozenset(set(endpoint.links) - set(self.pipes))
 
     def pump(self, now_us: int) -> int:
         """Deliver waiting datagrams to the endpoint, then send its answers and due output; returns datagrams
