@@ -14,7 +14,8 @@ reach C.
 and the `RelaxedHoverMemory` / `MotorCommand` types are returned.
 
 `GlrDetectorC` is `companion.failsafe.propeller_loss.GlrPropellerLossDetector` on the C port (``include/fs_glr.h``;
-single-propeller hypotheses): ``advance``, ``step``, ``failed``, ``threshold``, ``reset_motor_model``.
+single-propeller hypotheses): ``advance``, ``step``, ``failed``, ``threshold``, ``reset_motor_model`` and the ESC
+current cross-check (``note_esc_current``, the ``current`` parameters: `EscCurrentParams`).
 
 The runtime selects these cores with ``[failsafe] implementation = "c"`` (``--failsafe-impl c``): the launcher
 builds them (`launcher.estimators.c_failsafe_cores`); the companion never imports this module.
@@ -40,6 +41,7 @@ from companion.failsafe.params import (
     RelaxedHoverParams,
     SupervisorParams,
 )
+from companion.failsafe.propeller_loss import EscCurrentParams
 from companion.failsafe.relaxed_hover import (
     MotorCommand,
     PositionReference,
@@ -583,7 +585,7 @@ def relaxed_hover_tick(table: dict[frozenset[int], Any], failed: frozenset[int],
 # ------------------------------------------------------------------------------------------------------
 GLR_ROTORS_MAX = codegen.GLR_CAPACITIES["FS_GLR_ROTORS_MAX"]
 GLR_WINDOW_MAX = codegen.GLR_CAPACITIES["FS_GLR_WINDOW_MAX"]
-_SOURCES = ("", "esc", "imu")
+_SOURCES = ("", "esc", "imu", "esc_current", "imu+current")
 
 
 def _glr_struct(cname: str, cls: type) -> type[Structure]:
@@ -592,6 +594,7 @@ def _glr_struct(cname: str, cls: type) -> type[Structure]:
 
 GlrParamsC = _glr_struct("fs_glr_detector_params_t", GlrDetectorParams)
 PropellerLossParamsC = _glr_struct("fs_propeller_loss_params_t", PropellerLossParams)
+EscCurrentParamsC = _glr_struct("fs_esc_current_params_t", EscCurrentParams)
 
 
 class GlrVehicleC(Structure):
@@ -619,8 +622,9 @@ class GlrDetectorStateC(Structure):
         ("esc_count", c_int32 * _R), ("esc_bad_now", c_uint8 * _R), ("esc_flagged", c_uint8), ("esc_seen", c_uint8),
         ("has_w_hat", c_uint8), ("w_hat", c_float * 3), ("b_w", c_float * 3), ("b_a", c_float),
         ("wdot_pred", c_float * 3), ("force_pred", c_float), ("f_hat", c_float * _R), ("armed_s", c_float),
-        ("hold_s", c_float), ("valid", c_int32), ("head", c_int32), ("sum_r", (c_float * _W) * _R),
-        ("sum_q", (c_float * _W) * _R),
+        ("hold_s", c_float), ("valid", c_int32), ("head", c_int32), ("current", EscCurrentParamsC),
+        ("cur_a", c_float * _R), ("cur_b", c_float * _R), ("cur_samples", c_int32 * _R), ("cur_count", c_int32 * _R),
+        ("cur_hits", c_uint32), ("sum_r", (c_float * _W) * _R), ("sum_q", (c_float * _W) * _R),
     ]
 
 
@@ -647,6 +651,9 @@ def _glr_library() -> ctypes.CDLL:
                                                POINTER(PropellerLossParamsC), POINTER(GlrVehicleC), POINTER(c_float),
                                                c_uint32]),
             "fs_glr_detector_reset_motor_model": (None, [POINTER(GlrDetectorStateC), POINTER(c_float)]),
+            "fs_glr_detector_set_current": (c_int32, [POINTER(GlrDetectorStateC), POINTER(EscCurrentParamsC)]),
+            "fs_glr_detector_note_esc_current": (None, [POINTER(GlrDetectorStateC), POINTER(c_float),
+                                                        POINTER(c_float), c_int32]),
             "fs_glr_detector_advance": (None, [POINTER(GlrDetectorStateC), c_float, c_float, c_float, c_float,
                                                POINTER(c_float), c_float, POINTER(c_float), c_int32,
                                                POINTER(c_float), POINTER(GlrOutputC)]),
@@ -656,10 +663,11 @@ def _glr_library() -> ctypes.CDLL:
 
 
 class GlrDetectorC:
-    """`GlrPropellerLossDetector` on the C port (float32): the same constructor, ``advance`` / ``step`` results."""
+    """`GlrPropellerLossDetector` on the C port (float32): the same constructor, ``advance`` / ``step`` results,
+    ``note_esc_current`` and the replaceable ``current`` parameters of the ESC current cross-check."""
 
     def __init__(self, vehicle: Any, params: GlrDetectorParams | None = None, esc: PropellerLossParams | None = None,
-                 known_failed: frozenset[int] = frozenset()) -> None:
+                 known_failed: frozenset[int] = frozenset(), current: EscCurrentParams | None = None) -> None:
         self.vehicle = vehicle
         self.params = params = params or GlrDetectorParams()
         self.esc = esc = esc or PropellerLossParams()
@@ -686,6 +694,10 @@ class GlrDetectorC:
             raise ValueError("GlrDetectorC: parameters outside the C port's domain")
         self._cmd = (c_float * self._n)()
         self._esc = (c_float * self._n)()
+        self._cur_w = (c_float * self._n)()
+        self._cur_i = (c_float * self._n)()
+        self._current = EscCurrentParams()
+        self.current = current or self._current
         self._axy = (c_float * 2)()
         self._out = GlrOutputC()
 
@@ -700,6 +712,36 @@ class GlrDetectorC:
     @property
     def threshold(self) -> float:
         return float(self._s.threshold)
+
+    @property
+    def current(self) -> EscCurrentParams:
+        """The ESC current cross-check's parameters (may be replaced before the flight; the learned model stays)."""
+        return self._current
+
+    @current.setter
+    def current(self, params: EscCurrentParams) -> None:
+        if not isinstance(params, EscCurrentParams):
+            raise ValueError(f"GlrDetectorC.current must be an EscCurrentParams, got {type(params).__name__}")
+        if self._lib.fs_glr_detector_set_current(ctypes.byref(self._s),
+                                                 ctypes.byref(_glr_params(EscCurrentParamsC, params))) != 0:
+            raise ValueError("GlrDetectorC: ESC current parameters outside the C port's domain")
+        self._current = params
+
+    def note_esc_current(self, speed_rad_s: Any, current_A: Any, airborne: bool = True) -> None:
+        """`GlrPropellerLossDetector.note_esc_current`: a new ESC sample's speed magnitudes (rad/s) and currents
+        (A), before that IMU sample's ``advance``; None currents: nothing; fewer values than rotors: a sample
+        without currents (the counts restart)."""
+        if current_A is None:
+            return
+        n = self._n
+        w, c = self._cur_w, self._cur_i
+        if len(current_A) < n or len(speed_rad_s) < n:
+            for i in range(n):
+                w[i], c[i] = 0.0, math.nan
+        else:
+            for i in range(n):
+                w[i], c[i] = float(speed_rad_s[i]), float(current_A[i])
+        self._lib.fs_glr_detector_note_esc_current(ctypes.byref(self._s), w, c, 1 if airborne else 0)
 
     def reset_motor_model(self, motor_speed_rad_s: ArrayLike) -> None:
         self._lib.fs_glr_detector_reset_motor_model(ctypes.byref(self._s), _vec(motor_speed_rad_s, self._n,
@@ -726,13 +768,17 @@ class GlrDetectorC:
                 (float(o.residual[0]), float(o.residual[1]), float(o.residual[2]), float(o.residual[3])))
 
     def step(self, gyro_rad_s: ArrayLike, accel_m_s2: ArrayLike, motor_cmd_rad_s: ArrayLike, dt_s: float,
-             esc_speed_rad_s: ArrayLike | None = None, airborne: bool = True) -> Any:
-        """`GlrPropellerLossDetector.step`: a `PropellerLossOutput`."""
+             esc_speed_rad_s: ArrayLike | None = None, airborne: bool = True, esc_current_A: ArrayLike | None = None
+             ) -> Any:
+        """`GlrPropellerLossDetector.step`: a `PropellerLossOutput` (``esc_current_A`` with the ESC speeds:
+        `note_esc_current`)."""
         from companion.failsafe.propeller_loss import PropellerLossOutput
 
         g = np.asarray(gyro_rad_s, dtype=float).tolist()
         a = np.asarray(accel_m_s2, dtype=float).tolist()
         esc = None if esc_speed_rad_s is None else np.asarray(esc_speed_rad_s, dtype=float).tolist()
+        if esc is not None and esc_current_A is not None:
+            self.note_esc_current(esc, np.asarray(esc_current_A, dtype=float).tolist(), bool(airborne))
         det, source, best, lam, resid = self.advance(g[0], g[1], g[2], a[2],
                                                      np.asarray(motor_cmd_rad_s, dtype=float).tolist(), dt_s, esc,
                                                      airborne, (a[0], a[1]))

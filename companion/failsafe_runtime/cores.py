@@ -113,6 +113,13 @@ class _RecordingDetector:
         self._rec.calls.append(("detector_reset", tuple(map(float, motor_speed_rad_s))))
         self._inner.reset_motor_model(motor_speed_rad_s)
 
+    def note_esc_current(self, speed_rad_s: Any, current_A: Any, airborne: bool = True) -> None:
+        note = getattr(self._inner, "note_esc_current", None)  # the ESC current cross-check, when the core has it
+        if note is not None:
+            self._rec.calls.append(("detector_current", tuple(map(float, speed_rad_s)),
+                                    None if current_A is None else tuple(map(float, current_A)), bool(airborne)))
+            note(speed_rad_s, current_A, airborne)
+
     def advance(self, gx: float, gy: float, gz: float, az: float, cmd: Any, dt_s: float, esc: Any = None,
                 airborne: bool = True, a_xy: tuple[float, float] = (0.0, 0.0)) -> Any:
         out = self._inner.advance(gx, gy, gz, az, cmd, dt_s, esc, airborne, a_xy)
@@ -131,6 +138,7 @@ class CoreRecorder:
     ``("emergency", estimate, params, descend, command)``; ``i`` numbers the estimators in creation order;
     ``("relaxed_table", table)`` once per table, then ``("relaxed", failed, memory, state, ref, params, dt_s,
     new_memory, command, chained)``; ``("glr_detector", vehicle, params, esc)``, ``("detector_reset", speeds)``,
+    ``("detector_current", speeds, currents, airborne)`` (the GLR's ``note_esc_current``),
     ``("detector", (gx, gy, gz, az), cmd, dt_s, esc, airborne, a_xy, result)`` (the GLR's ``advance``).
     """
 
@@ -239,6 +247,8 @@ def replay_core_log(calls: list[tuple[Any, ...]], cores: FailsafeCores) -> CoreR
             det = cores.glr_detector(call[1], call[2], call[3])
         elif kind == "detector_reset":
             det.reset_motor_model(call[1])
+        elif kind == "detector_current":
+            det.note_esc_current(list(call[1]), None if call[2] is None else list(call[2]), call[3])
         elif kind == "detector":
             g = call[1]
             out.detector.append((call[7], det.advance(g[0], g[1], g[2], g[3], list(call[2]), call[3],

@@ -5,6 +5,8 @@
  * residual; per hypothesis j and onset, S = Δt R + Q and E = a2 Σk² + c2 k from running onset sums, Λ = S²/(2E)
  * for S > 0 (the best found by cross-multiplication: one division per sample); the decision with the gain range,
  * the re-arm time and the ESC hold; then the next sample's prediction ((3.4) forces, (3.3) angular acceleration).
+ * The ESC current cross-check (EscCurrentCheck.test, note_esc_current): per rotor the current model
+ * I = I0 + m_i Ω² by least squares with forgetting, a low-current count, and its two uses in the decision.
  */
 #include "fs_glr.h"
 #include "fs_internal.h"
@@ -19,14 +21,14 @@ static float fs_glr_abs(float a)
     return a < 0.0f ? -a : a;
 }
 
-/* struct copy as a loop (no memcpy call in the freestanding object) */
+/* struct copy as a loop (no memcpy call in the freestanding object); src NULL: all bits zero (0.0f, 0) */
 static void fs_glr_copy(void *dst, const void *src, uint32_t n)
 {
     uint8_t *d = (uint8_t *)dst;
     const uint8_t *s = (const uint8_t *)src;
     uint32_t i;
     for (i = 0; i < n; ++i) {
-        d[i] = s[i];
+        d[i] = s ? s[i] : 0u;
     }
 }
 
@@ -42,9 +44,11 @@ static void fs_glr_set_failed(fs_glr_detector_t *d, uint32_t failed)
     d->valid = 0; /* _reset_test */
     d->armed_s = 0.0f;
     d->hold_s = 0.0f;
+    d->cur_hits = 0u;
     d->head = 0;
     d->n_act = 0;
     for (i = 0; i < n; ++i) {
+        d->cur_count[i] = 0;
         if (failed >> i & 1u) {
             ++n_failed;
         } else {
@@ -82,7 +86,6 @@ int32_t fs_glr_detector_init(fs_glr_detector_t *det, const fs_glr_detector_param
     const float two_pi = 6.283185307179586f;
     const float win = params->window_s * params->design_rate_hz;
     int32_t i;
-    int32_t k;
     if (vehicle->n_rotors < 1 || vehicle->n_rotors > FS_GLR_ROTORS_MAX || params->opposing_pairs
         || !(win >= 0.5f && win < (float)FS_GLR_WINDOW_MAX + 0.5f) || !(vehicle->mass_kg > 0.0f)
         || !(vehicle->tau_motor_s > 0.0f) || !(params->command_tau_s > 0.0f)
@@ -94,12 +97,11 @@ int32_t fs_glr_detector_init(fs_glr_detector_t *det, const fs_glr_detector_param
             return FS_ERR_ARG;
         }
     }
+    fs_glr_copy(det, 0, (uint32_t)sizeof *det); /* every running state and the current model start at zero */
     fs_glr_copy(&det->params, params, (uint32_t)sizeof *params);
     fs_glr_copy(&det->esc, esc, (uint32_t)sizeof *esc);
     fs_glr_copy(&det->vehicle, vehicle, (uint32_t)sizeof *vehicle);
-    for (i = 0; i < FS_GLR_ROTORS_MAX; ++i) {
-        det->thresholds[i] = thresholds[i];
-    }
+    fs_glr_copy(det->thresholds, thresholds, (uint32_t)sizeof det->thresholds);
     det->window = (int32_t)(win + 0.5f); /* round(window_s design_rate_hz) (ties: the reference rounds to even) */
     for (i = 0; i < 3; ++i) {
         det->w_gyro[i] = 1.0f / (params->gyro_sigma_rad_s[i] * params->gyro_sigma_rad_s[i]);
@@ -110,30 +112,73 @@ int32_t fs_glr_detector_init(fs_glr_detector_t *det, const fs_glr_detector_param
     det->wn[2] = two_pi * params->anchor_slow_hz;
     det->wn_slow = two_pi * params->anchor_slow_hz;
     det->tau_cmd_s = params->command_tau_s > vehicle->tau_motor_s ? params->command_tau_s : vehicle->tau_motor_s;
-    for (i = 0; i < FS_GLR_ROTORS_MAX; ++i) {
-        det->omega_pred[i] = 0.0f;
-        det->omega_lag[i] = 0.0f;
-        det->esc_count[i] = 0;
-        det->esc_bad_now[i] = 0u;
-        det->f_hat[i] = 0.0f;
-        for (k = 0; k < FS_GLR_WINDOW_MAX; ++k) {
-            det->sum_r[i][k] = 0.0f;
-            det->sum_q[i][k] = 0.0f;
-        }
-    }
-    det->esc_flagged = 0u;
-    det->esc_seen = 0u;
-    det->has_w_hat = 0u;
-    for (i = 0; i < 3; ++i) {
-        det->w_hat[i] = 0.0f;
-        det->b_w[i] = 0.0f;
-        det->wdot_pred[i] = 0.0f;
-    }
-    det->b_a = 0.0f;
-    det->force_pred = 0.0f;
-    det->threshold = 0.0f;
+    fs_esc_current_params_default(&det->current);
     fs_glr_set_failed(det, known_failed);
     return FS_OK;
+}
+
+int32_t fs_glr_detector_set_current(fs_glr_detector_t *det, const fs_esc_current_params_t *c)
+{
+    /* NaN fails every comparison; an infinite min_load_A, min_speed_rad_s or memory_samples is safe (no test, no
+     * forgetting), an infinite idle current is not (every rotor low). Not checked, as safe at any value: a
+     * min_speed_rad_s < 0 (a stopped rotor's expected load is 0, below min_load_A) and learn_samples < 1 (the
+     * test waits for B_i > 0). */
+    if (!(c->idle_current_A >= 0.0f && c->idle_current_A < FS_INFF && c->ratio_threshold > 0.0f
+          && c->ratio_threshold < 1.0f && c->min_load_A > 0.0f && c->memory_samples >= 1.0f
+          && c->confirm_min_gain > 0.0f && c->confirm_min_gain < 1.0f && c->persistence >= 1)) {
+        return FS_ERR_ARG;
+    }
+    fs_glr_copy(&det->current, c, (uint32_t)sizeof *c);
+    return FS_OK;
+}
+
+void fs_glr_detector_note_esc_current(fs_glr_detector_t *det, const float speed_rad_s[], const float current_A[],
+                                      int32_t airborne)
+{
+    const fs_esc_current_params_t *p = &det->current;
+    const int32_t n = det->vehicle.n_rotors;
+    uint32_t hits = 0u;
+    int32_t ok = 0;
+    int32_t i;
+    if (!p->use_current || !det->esc.use_esc || !current_A) {
+        return;
+    }
+    for (i = 0; i < n && airborne; ++i) { /* a sample without currents: NaN or inf anywhere, or all <= 0 A */
+        const float c = current_A[i];
+        if (!(c - c == 0.0f)) {
+            ok = -n;
+        }
+        ok += c > 0.0f;
+    }
+    for (i = 0; i < n; ++i) { /* without a test (ok <= 0) the counts restart */
+        const float w = fs_glr_abs(speed_rad_s[i]);
+        const float w2 = w * w;
+        const float c = current_A[i];
+        int32_t low = 0;
+        if (ok > 0 && !(det->failed >> i & 1u) && w >= p->min_speed_rad_s && w - w == 0.0f) {
+            if (det->cur_samples[i] >= p->learn_samples && det->cur_b[i] > 0.0f) {
+                const float load = det->cur_a[i] / det->cur_b[i] * w2;
+                low = load >= p->min_load_A && c < p->idle_current_A + p->ratio_threshold * load;
+            }
+            if (!low) { /* learn (a loss is not learned) */
+                const float lam = 1.0f - 1.0f / p->memory_samples;
+                det->cur_a[i] = lam * det->cur_a[i] + (c - p->idle_current_A) * w2;
+                det->cur_b[i] = lam * det->cur_b[i] + w2 * w2;
+                det->cur_samples[i] += det->cur_samples[i] < 2147483647;
+            }
+        }
+        if (low) {
+            det->cur_count[i] += 1;
+            if (det->cur_count[i] >= p->persistence) {
+                hits |= 1u << i;
+            }
+        } else {
+            det->cur_count[i] = 0;
+        }
+    }
+    if (ok > 0) {
+        det->cur_hits = hits;
+    }
 }
 
 void fs_glr_detector_reset_motor_model(fs_glr_detector_t *det, const float motor_speed_rad_s[])
@@ -347,6 +392,14 @@ void fs_glr_detector_advance(fs_glr_detector_t *det, float gx, float gy, float g
             out->source = FS_GLR_SOURCE_ESC;
         }
     }
+    if (det->cur_hits) { /* the ESC current alone (persistence consecutive low samples) */
+        const uint32_t fresh = det->cur_hits & ~det->failed;
+        det->cur_hits = 0u;
+        if (fresh && !detected && airborne) {
+            detected = fresh;
+            out->source = FS_GLR_SOURCE_ESC_CURRENT;
+        }
+    }
     /* residuals: measured minus the anchored prediction */
     if (!det->has_w_hat || !airborne || !det->has_model) {
         det->w_hat[0] = gx;
@@ -386,11 +439,13 @@ void fs_glr_detector_advance(fs_glr_detector_t *det, float gx, float gy, float g
             const uint32_t best = 1u << det->hyp[h];
             out->best = best;
             out->statistic = lam;
-            if (lam >= det->threshold && p->min_gain <= gain && gain <= p->max_gain && det->armed_s >= p->rearm_s) {
+            if (!(lam >= det->threshold && det->armed_s >= p->rearm_s)) {
+                /* no decision */
+            } else if (p->min_gain <= gain && gain <= p->max_gain) {
                 int32_t other = 0;
                 int32_t mine = 0;
                 for (i = 0; i < n; ++i) {
-                    const int32_t flag = det->esc_bad_now[i] || det->esc_count[i] > 0;
+                    const int32_t flag = det->esc_bad_now[i] || det->esc_count[i] > 0 || det->cur_count[i] > 0;
                     if (best >> i & 1u) {
                         mine |= flag;
                     } else {
@@ -403,6 +458,9 @@ void fs_glr_detector_advance(fs_glr_detector_t *det, float gx, float gy, float g
                     detected = best;
                     out->source = FS_GLR_SOURCE_IMU;
                 }
+            } else if (det->current.confirm_min_gain <= gain && gain < p->min_gain && det->cur_count[det->hyp[h]] > 0) {
+                detected = best; /* the lower gain band, confirmed by the ESC current */
+                out->source = FS_GLR_SOURCE_IMU_CURRENT;
             }
         }
     }

@@ -8,7 +8,8 @@
  *
  * bench_glr_sample = one 1 kHz IMU sample of fs_glr_detector_advance in fault-free hover at the P6 IMU noise
  * (gyro σ 0.1 / 0.1 / 0.5 rad/s, accelerometer σ 3 / 3 / 9 m/s²), the default parameters and the P3
- * Hummingbird, ESC telemetry every sample: after the first 150 samples every call tests 4 hypotheses over the
+ * Hummingbird, ESC telemetry with currents every sample (fs_glr_detector_note_esc_current first: the ESC current
+ * cross-check learns, then tests every rotor): after the first 150 samples every call tests 4 hypotheses over the
  * full 150-onset window (the steady-state cost). Inputs from a fixed LCG, precomputed outside the calls.
  */
 #define _POSIX_C_SOURCE 199309L
@@ -37,6 +38,7 @@ static float gyro[N_MAX][3];
 static float accel[N_MAX][3];
 static float cmd[N_MAX][4];
 static float esc[N_MAX][4];
+static float current[N_MAX][4];
 static fs_glr_detector_t det;
 static fs_glr_detector_params_t params;
 static fs_propeller_loss_params_t esc_params;
@@ -47,6 +49,7 @@ __attribute__((noinline)) void bench_glr_sample(int i);
 
 void bench_glr_sample(int i)
 {
+    fs_glr_detector_note_esc_current(&det, esc[i], current[i], 1);
     fs_glr_detector_advance(&det, gyro[i][0], gyro[i][1], gyro[i][2], accel[i][2], cmd[i], 1e-3f, esc[i], 1,
                             accel[i], &out);
     sink = out.statistic;
@@ -72,6 +75,7 @@ static void setup(int n)
         for (j = 0; j < 4; ++j) {
             cmd[i][j] = hover[j] * (1.0f + 0.02f * noise());
             esc[i][j] = (hover[j] < 0.0f ? -hover[j] : hover[j]) * (1.0f + 0.01f * noise());
+            current[i][j] = 1.1e-5f * esc[i][j] * esc[i][j] + 0.3f + 0.2f * noise(); /* κ_τ Ω²/k_t + idle */
         }
     }
 }
