@@ -798,6 +798,10 @@ class FlightStack:
         """The IMU sample :meth:`snapshot` would carry now (the endpoint's IMU-only streams read nothing else)."""
         return self._imu_sample()
 
+    def actuator_state(self, now_us: int) -> tuple[bool, tuple[float, ...]]:
+        """``(armed, actuator_outputs)`` as :meth:`snapshot` would carry them now (all SERVO_OUTPUT_RAW reads)."""
+        return self.cmdr.armed, tuple(self._motor_u)
+
     def _slow_snapshot_fields(self, now_us: int) -> dict:
         """The parts of the snapshot that change at most at the commander's rate (50 Hz) or on an event:
         rebuilt only when the outer loop has run or a text was queued since."""

@@ -40,6 +40,7 @@ from sitl.mavlink.outbox import Out
 from sitl.mavlink.params import ParameterTable, ParamService
 from sitl.mavlink.protocol import constants as C
 from sitl.mavlink.streams import (
+    ACTUATOR_STREAMS,
     GCS,
     ID_BY_NAME,
     IMU_STREAMS,
@@ -47,6 +48,7 @@ from sitl.mavlink.streams import (
     ONBOARD,
     BuildContext,
     LinkStreams,
+    actuator_stream_payloads,
     build,
     build_payloads,
     imu_stream_payloads,
@@ -209,6 +211,16 @@ class MavlinkEndpoint:
         self._has_news = getattr(vehicle, "has_news", None)
         #: optional ``imu_sample(now_us)``: the IMU sample a snapshot would carry (IMU-only steps take no snapshot)
         self._imu_of = getattr(vehicle, "imu_sample", None)
+        #: optional ``actuator_state(now_us)``: (armed, actuator outputs) as a snapshot would carry them; with it
+        #: (and ``imu_sample``) steps where only HIGHRES_IMU and SERVO_OUTPUT_RAW are due take no snapshot either
+        self._actuators_of = getattr(vehicle, "actuator_state", None)
+        self._light = IMU_STREAMS | ACTUATOR_STREAMS if self._actuators_of is not None else IMU_STREAMS
+        #: the last step took no snapshot where one was taken before the actuator streams were light: a setpoint
+        #: arriving next that reads no snapshot value takes none (`_current`), as it then used that snapshot
+        self._snapshot_skipped = False
+        #: a snapshot was taken outside `on_tick` (`_snapshot`) since its last one: its news (a STATUSTEXT, mission
+        #: progress) may not be reported by ``has_news`` any more, so an actuator stream's step takes a snapshot
+        self._outside_snapshot = False
 
     # ---------------------------------------------------------------------------------------------- encoding
     def _encoder(self, link: _LinkState, compid: int) -> FrameEncoder:
@@ -429,7 +441,8 @@ class MavlinkEndpoint:
             self._reached_next_us += REACHED_REPEAT_INTERVAL_US
             outs.append(Out(None, msg=d.MAVLink_mission_item_reached_message(self._reached_seq)))
         due = []
-        imu_only = True  # every stream due is an IMU stream
+        imu_only = True  # every stream due is light: an IMU stream (or an actuator stream, with actuator_state)
+        light = self._light
         detached = self.detached_links
         detached_pings: list[int] = []  # per detached PING due: the position in `due` its build would have had
         for lk in links:
@@ -443,7 +456,7 @@ class MavlinkEndpoint:
                     due.append((lk, names))
                     if imu_only:
                         for n in names:
-                            if n not in IMU_STREAMS:
+                            if n not in light:
                                 imu_only = False
                                 break
         news = self._has_news is None or self._has_news(now_us)
@@ -452,15 +465,31 @@ class MavlinkEndpoint:
                 self.ctx.ping_seq = (self.ctx.ping_seq + len(detached_pings)) & 0xFFFFFFFF
             return self._emit(outs, now_us) if outs else []
         imu: ImuSample | None = None
+        actuators: tuple[bool, tuple[float, ...]] | None = None
         if snapshot is None and not news and imu_only and self._imu_of is not None:
-            # only IMU streams due and no news: their builders read the IMU sample alone, no snapshot is taken
-            # (a body- or offset-frame setpoint arriving next takes a fresh one: ``_current``)
-            snap = None
-            imu = self._imu_of(now_us)
-            self._last_snapshot = None
+            # only light streams due and no news: their builders read the IMU sample or the actuator state alone,
+            # no snapshot is taken (a setpoint arriving next takes a fresh one if it needs one: ``_current``)
+            actuator_step = False
+            if self._actuators_of is not None:
+                for _lk, names in due:
+                    for n in names:
+                        if n in ACTUATOR_STREAMS:
+                            actuator_step = True
+            if actuator_step and self._outside_snapshot:
+                imu_only = False  # news a snapshot outside on_tick took may be pending: the snapshot path
+            else:
+                snap = None
+                imu = self._imu_of(now_us)
+                if actuator_step:
+                    actuators = self._actuators_of(now_us)  # type: ignore[misc]
+                self._last_snapshot = None
+                self._snapshot_skipped = actuator_step
         else:
+            imu_only = False
+        if not imu_only:
             snap = snapshot if snapshot is not None else self.vehicle.snapshot(now_us)
             self._last_snapshot = snap
+            self._snapshot_skipped = self._outside_snapshot = False
             outs += self._statustexts(snap)
             if snap.mission.reached_count != self._last_reached_count:
                 self._last_reached_count = snap.mission.reached_count
@@ -487,7 +516,8 @@ class MavlinkEndpoint:
                     payloads = packed.get(name)
                     if payloads is None:
                         payloads = (build_payloads(name, snap, ctx) if snap is not None
-                                    else imu_stream_payloads(name, imu))
+                                    else imu_stream_payloads(name, imu) if name in IMU_STREAMS
+                                    else actuator_stream_payloads(name, now_us, actuators))  # type: ignore[arg-type]
                         if name not in _BUILT_PER_LINK:
                             packed[name] = payloads
                     for msgid, crc_extra, payload in payloads:
@@ -562,6 +592,7 @@ class MavlinkEndpoint:
 
     # ---------------------------------------------------------------- MessageProvider (command service)
     def _snapshot(self, now_us: int) -> VehicleSnapshot:
+        self._outside_snapshot = True
         return self.vehicle.snapshot(now_us)
 
     def request_message(self, msgid: int, link: str, params: tuple[float, ...], now_us: int) -> list[Out] | None:
@@ -594,8 +625,15 @@ class MavlinkEndpoint:
         return (getattr(msg, "target_system", 0) in (0, self.system_id)
                 and getattr(msg, "target_component", 0) in (0, self.component_id))
 
-    def _current(self, now_us: int) -> VehicleSnapshot:
-        return self._last_snapshot if self._last_snapshot is not None else self._snapshot(now_us)
+    def _current(self, now_us: int, reads: bool = True) -> VehicleSnapshot | None:
+        """The snapshot of the last step, else a fresh one. ``reads=False``: the caller reads no value of it; then
+        after a step that skipped the snapshot only for light actuator streams there is none (None), as the
+        snapshot such a step took before was merely kept, not read (a fresh one would also consume news)."""
+        if self._last_snapshot is not None:
+            return self._last_snapshot
+        if self._snapshot_skipped and not reads:
+            return None
+        return self._snapshot(now_us)
 
     def _on_set_position_target_local_ned(self, rec: Received, now_us: int) -> None:
         msg = rec.msg
@@ -610,7 +648,7 @@ class MavlinkEndpoint:
         acc = _masked((msg.afx, msg.afy, msg.afz), tm, _ACC_IGNORE)
         if tm & _FORCE_SET and not all(math.isnan(c) for c in acc):
             return  # PX4: "SET_POSITION_TARGET_LOCAL_NED force not supported"
-        snap = self._current(now_us)
+        snap = self._current(now_us, reads=frame != "local")
         if frame in ("body",):
             yaw = frames.euler_zyx_from_quat(frames.quat_enu_flu_to_ned_frd(snap.q_enu_flu))[2]
             pos, vel, acc = (_rotate_yaw(v, yaw) for v in (pos, vel, acc))

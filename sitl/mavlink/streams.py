@@ -21,7 +21,7 @@ import inspect
 import math
 import operator
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -427,10 +427,15 @@ def build_position_target_local_ned(s: VehicleSnapshot, ctx: BuildContext) -> An
 
 
 def build_servo_output_raw(s: VehicleSnapshot, ctx: BuildContext) -> Any:
+    return servo_output_raw_spec(s.time_us, s.armed, s.actuator_outputs)
+
+
+def servo_output_raw_spec(time_us: int, armed: bool, actuator_outputs: Sequence[float]) -> Spec:
+    """SERVO_OUTPUT_RAW of the armed flag and the normalised motor outputs (all it reads of the snapshot)."""
     pwm = [0] * 16
-    for i, u in enumerate(s.actuator_outputs[:16]):
-        pwm[i] = int(round(1000 + 1000 * max(0.0, min(1.0, u)))) if (s.armed and math.isfinite(u)) else 900
-    return _msg(d.MAVLink_servo_output_raw_message, s.time_us & 0xFFFFFFFF, 0, *pwm)
+    for i, u in enumerate(actuator_outputs[:16]):
+        pwm[i] = int(round(1000 + 1000 * max(0.0, min(1.0, u)))) if (armed and math.isfinite(u)) else 900
+    return _msg(d.MAVLink_servo_output_raw_message, time_us & 0xFFFFFFFF, 0, *pwm)
 
 
 def build_vfr_hud(s: VehicleSnapshot, ctx: BuildContext) -> Any:
@@ -558,6 +563,9 @@ _PACKERS: dict[type, Callable[[tuple], tuple[int, int, bytes]]] = {}
 #: streams built from the IMU sample alone: when nothing else is due (and the vehicle has no news) the endpoint
 #: builds them from ``vehicle.imu_sample(now_us)`` without taking a whole snapshot
 IMU_STREAMS = frozenset({"HIGHRES_IMU"})
+#: streams built from the vehicle's ``actuator_state(now_us)`` alone (armed flag, motor outputs), the other stream
+#: the endpoint builds without a snapshot (the failsafe asks for it at 500 Hz)
+ACTUATOR_STREAMS = frozenset({"SERVO_OUTPUT_RAW"})
 
 
 def build_payloads(name: str, snap: VehicleSnapshot, ctx: BuildContext) -> list[tuple[int, int, bytes]]:
@@ -571,6 +579,14 @@ def imu_stream_payloads(name: str, imu: ImuSample | None) -> list[tuple[int, int
     if name != "HIGHRES_IMU":
         raise ValueError(f"{name} is not built from the IMU sample alone")
     return _pack(highres_imu_spec(imu))
+
+
+def actuator_stream_payloads(name: str, time_us: int, state: tuple[bool, Sequence[float]]
+                             ) -> list[tuple[int, int, bytes]]:
+    """:func:`build_payloads` of an ``ACTUATOR_STREAMS`` stream from ``(armed, actuator_outputs)`` at ``time_us``."""
+    if name != "SERVO_OUTPUT_RAW":
+        raise ValueError(f"{name} is not built from the actuator state alone")
+    return _pack(servo_output_raw_spec(time_us, *state))
 
 
 def _pack(m: Spec | list[Spec] | None) -> list[tuple[int, int, bytes]]:
