@@ -301,3 +301,31 @@ def test_the_core_log_records_the_currents_and_the_c_cores_replay_the_same_decis
     for cores in (PYTHON_CORES, replace(PYTHON_CORES, glr_detector=fb.GlrDetectorC)):
         rep = replay_core_log(rec.calls, cores)
         assert [(k, r[0], r[1]) for k, (_, r) in enumerate(rep.detector) if r[0]] == decided
+
+
+@pytest.mark.slow
+def test_the_c_cores_isolate_the_campaign_loss_at_1_9x_the_p6_noise_with_the_currents() -> None:
+    """Closed loop (~12 s CPU per flight): variation v46 of examples/campaigns/failsafe_propeller_loss.toml (rotor 3
+    lost at 19.187 s on the rectangle, 2.9 m up, 1.4 m/s, IMU at 1.9x the P6 noise), seed 2, on the C cores: rotor
+    3 isolated within 30 ms (measured 18 ms, the current alone), no crash; without the currents (the C cores
+    before the port) they named rotor 1 at 20.024 s and crashed at 7.57 m/s."""
+    from launcher.campaign import parse_campaign, run_one
+
+    variation = {
+        "name": "v46_rotor3_h2.97m_t19.19s_noise0.96",
+        "faults": [{"t_s": 19.187, "kind": "propeller_loss", "rotor": 3}],
+        "scenario": {"mission": {"center_m": [0.0, 0.0, 2.972]},
+                     "imu": {"gyro_noise_var_rad2_s2": [0.0323742, 0.0323742, 0.722416],
+                             "accel_noise_var_m2_s4": [26.9621, 26.9621, 224.548]}},
+        "failsafe": {"imu_gyro_noise_rad_s": [0.179928, 0.179928, 0.84995],
+                     "imu_accel_noise_m_s2": [5.1925, 5.1925, 14.9849], "implementation": "c"},
+    }
+    camp = parse_campaign({"campaign": {"name": "v46_c", "scenarios": ["failsafe_propeller_loss_speed"], "seeds": [2]},
+                           "run": {"duration_s": 60.0, "laps": 2, "max_sim_s": 30.0, "failsafe": "on"},
+                           "variation": [variation]})
+    rec = run_one(camp.runs[0])
+    det = rec["failsafe_detections"]
+    assert [d["propellers"] for d in det] == [[3]], det
+    assert 19_187_000 <= det[0]["t_us"] <= 19_217_000, det
+    assert not rec["crashed"] and rec["contact_speed_m_s"] == 0.0
+    assert [t["to"] for t in rec["failsafe_transitions"]] == ["relaxed_hover"]
