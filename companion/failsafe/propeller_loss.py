@@ -400,8 +400,9 @@ class GlrPropellerLossDetector:
     :class:`PropellerLossParams`); with ESC telemetry an IMU decision is held ``esc_hold_s`` when another
     rotor's ESC is off its prediction and the named rotor's is not.
 
-    **ESC current** (:class:`EscCurrentParams`; Python only, the C port has none). Each new ESC sample's currents
-    (:meth:`note_esc_current`, before the IMU sample's :meth:`advance`) are tested by :class:`EscCurrentCheck`: a
+    **ESC current** (:class:`EscCurrentParams`; mirrored by the C port's `fs_glr_detector_note_esc_current`). Each
+    new ESC sample's currents (:meth:`note_esc_current`, before the IMU sample's :meth:`advance`) are tested by
+    :class:`EscCurrentCheck`: a
     rotor low on ``persistence`` consecutive ESC samples is declared lost (source ``"esc_current"``), and a GLR decision
     whose gain is in the lower band [``confirm_min_gain``, ``min_gain``) is taken when the current of its rotor is
     low on the latest sample (source ``"imu+current"``). A low current also counts as an ESC disagreement for

@@ -150,7 +150,7 @@ class FailsafeConfig:
     airborne_holdoff_s : float — the detector starts this long after PX4 reports the vehicle in the air, s.
     emergency, relaxed, detector : the cores' parameter sets.
     esc_current_check : bool — the GLR detector's ESC current cross-check (`companion.failsafe.propeller_loss.
-        EscCurrentParams`; Python cores only) when the ESCs report currents; false: the speed residual alone.
+        EscCurrentParams`; the Python and the C cores) when the ESCs report currents; false: the speed residual alone.
     """
 
     enabled: bool = True
