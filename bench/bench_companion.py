@@ -6,12 +6,15 @@ lateness and ODOMETRY latency at 1x, Zenoh publish-to-receive latency beside bar
     python bench/bench_companion.py --part embedded --sim-s 60
     python bench/bench_companion.py --part networked --seconds 30
     python bench/bench_companion.py --part closed-loop --baseline 47d2dd3   # sim s per CPU s vs a revision
+    python bench/bench_companion.py --part closed-loop --baseline 47d2dd3 --estimators python --repeats 4
 
 0. **closed-loop** — `uwb-companion fly` (hover, failsafe on, telemetry on; Python EKF and ``--estimator c``)
    in a subprocess: simulated seconds per process CPU second; with ``--baseline REV`` the same flight in a
    `git worktree` of REV in the same run, the ratio, and the RMS difference of the two flights' truth positions.
    Each timed flight follows a 2 s warm-up flight in the same tree (``--no-warm-up`` skips it): a fresh worktree
    compiles its numba kernels at the first flight, which would otherwise be timed in the baseline's figure.
+   ``--repeats N`` flies N pairs in alternating order (this tree first, then the baseline first, ...) and prints
+   the median of the pairs' ratios: one pair is within the machine's run-to-run spread of a few per cent.
 1. **embedded** — SITL + companion in one lockstep `VirtualTimeLoop` over the in-memory MAVLink pipe, hover
    scenario, 1 kHz HIGHRES_IMU, the vehicle flying on the companion's ODOMETRY (take-off, OFFBOARD, hover):
    real-time factor unprofiled, then the same run under cProfile with the time split by part (SITL physics +
@@ -262,8 +265,14 @@ def truth_rms_difference_m(log_a: str, log_b: str) -> tuple[float, float]:
     return float(np.sqrt(np.mean(d ** 2))), float(np.max(d))
 
 
-def closed_loop(duration_s: float, baseline: str | None, estimators: tuple[str, ...], *, warm_up: bool = True) -> dict:
-    """Simulated s per process CPU s of this tree (and of ``baseline``, a git revision, in a worktree)."""
+def closed_loop(duration_s: float, baseline: str | None, estimators: tuple[str, ...], *, warm_up: bool = True,
+                repeats: int = 1) -> dict:
+    """Simulated s per process CPU s of this tree (and of ``baseline``, a git revision, in a worktree).
+
+    ``repeats`` > 1 (with a baseline): that many pairs of flights, the order alternating (this tree first in even
+    pairs, the baseline first in odd ones; a warm-up before each tree's first flight only); ``ratio_<est>`` is the
+    median of the pairs' ratios (``ratios_<est>``: each pair's), ``this_<est>``/``baseline_<est>`` the first pair's
+    flights. The machine's run-to-run spread (±5 % on a shared 2-core machine) needs several pairs."""
     import tempfile
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_companion_"))
@@ -275,14 +284,27 @@ def closed_loop(duration_s: float, baseline: str | None, estimators: tuple[str, 
             subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), baseline],
                            check=True, capture_output=True)
         for est in estimators:
-            res[f"this_{est}"] = fly_in_tree(ROOT, duration_s, est, tmp / f"this_{est}", warm_up=warm_up)
-            if wt is not None:
-                res[f"baseline_{est}"] = fly_in_tree(wt, duration_s, est, tmp / f"base_{est}", warm_up=warm_up)
-                a, b = res[f"this_{est}"], res[f"baseline_{est}"]
-                if "error" not in a and "error" not in b:
-                    res[f"ratio_{est}"] = a["sim_per_cpu"] / b["sim_per_cpu"]
-                    res[f"truth_rms_diff_m_{est}"], res[f"truth_max_diff_m_{est}"] = \
-                        truth_rms_difference_m(a["log"], b["log"])
+            ratios: list[float] = []
+            for k in range(max(1, repeats) if wt is not None else 1):
+                order = [("this", ROOT), ("base", wt)] if k % 2 == 0 else [("base", wt), ("this", ROOT)]
+                got: dict[str, dict] = {}
+                for who, tree in order:
+                    if tree is None:
+                        continue
+                    got[who] = fly_in_tree(tree, duration_s, est, tmp / f"{who}_{est}_{k}", warm_up=warm_up and k == 0)
+                if k == 0:
+                    res[f"this_{est}"] = got["this"]
+                    if "base" in got:
+                        res[f"baseline_{est}"] = got["base"]
+                a, b = got["this"], got.get("base")
+                if b is not None and "error" not in a and "error" not in b:
+                    ratios.append(a["sim_per_cpu"] / b["sim_per_cpu"])
+                    if k == 0:
+                        res[f"truth_rms_diff_m_{est}"], res[f"truth_max_diff_m_{est}"] = \
+                            truth_rms_difference_m(a["log"], b["log"])
+            if ratios:
+                res[f"ratios_{est}"] = ratios
+                res[f"ratio_{est}"] = float(statistics.median(ratios))
     finally:
         if wt is not None:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
@@ -464,6 +486,8 @@ def main() -> None:
     ap.add_argument("--no-profile", action="store_true", help="skip the cProfile run")
     ap.add_argument("--no-warm-up", action="store_true",
                     help="closed-loop: no 2 s warm-up flight (compiles each tree's numba kernels) before the timed one")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="closed-loop with --baseline: pairs of flights, in alternating order; the median ratio (1)")
     ap.add_argument("--json", metavar="FILE", help="write the figures as JSON")
     ap.add_argument("--receiver", nargs=2, metavar=("ENDPOINT", "PREFIX"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -494,7 +518,7 @@ def main() -> None:
                 print(f"     {k:<44} {100 * v:5.1f} %")
     if args.part in ("all", "closed-loop"):
         ests = tuple(e for e in args.estimators.split(",") if e)
-        c = closed_loop(args.duration, args.baseline, ests, warm_up=not args.no_warm_up)
+        c = closed_loop(args.duration, args.baseline, ests, warm_up=not args.no_warm_up, repeats=args.repeats)
         figures["closed_loop"] = c
         print(f"\n0. uwb-companion fly (lockstep), hover --duration {args.duration:g}, failsafe on, telemetry on:"
               " simulated s per process CPU s")
@@ -510,9 +534,12 @@ def main() -> None:
                 print(f"   {est:<6} {name:<22} {r['sim_per_cpu']:6.2f} sim s / CPU s  ({r['sim_s']:.1f} sim s, "
                       f"{r['cpu_s']:.1f} CPU s, {r['wall_s']:.1f} wall s)")
             if f"ratio_{est}" in c:
-                print(f"   {est:<6} ratio this / baseline    {c[f'ratio_{est}']:6.2f} x;  truth position vs the "
-                      f"baseline's flight: RMS {1e3 * c[f'truth_rms_diff_m_{est}']:.1f} mm, max "
-                      f"{1e3 * c[f'truth_max_diff_m_{est}']:.1f} mm")
+                rs = c[f"ratios_{est}"]
+                print(f"   {est:<6} ratio this / baseline    {c[f'ratio_{est}']:6.2f} x"
+                      + (f" (median of {len(rs)} alternating pairs: {', '.join(f'{r:.3f}' for r in rs)})"
+                         if len(rs) > 1 else "")
+                      + f";  truth position vs the baseline's flight: RMS {1e3 * c[f'truth_rms_diff_m_{est}']:.1f} mm, "
+                      f"max {1e3 * c[f'truth_max_diff_m_{est}']:.1f} mm")
     if args.part in ("all", "networked"):
         n = networked(args.seconds)
         figures["networked"] = n
