@@ -148,7 +148,7 @@ class _FailsafeHost:
             failsafe_hz=float(cfg.companion.failsafe_hz), imu_rate_hz=float(cfg.link.imu_rate_hz),
             n_rotors=int(cfg.vehicle.n_rotors), kappa_par=float(cfg.vehicle.kappa_par),
             command_timeout_s=float(cfg.companion.command_timeout_s), kappa_perp=float(cfg.vehicle.kappa_perp),
-            gyro_offset_upstream=True)
+            gyro_offset_upstream=bool(cfg.companion.gyro_calibration))
 
     @property
     def link(self) -> Any:

@@ -14,6 +14,8 @@ A companion configuration file (all tables optional; missing keys keep their def
     connect_timeout_s = 15.0      # first HEARTBEAT of the vehicle, s
     command_timeout_s = 5.0       # bound on one command (arm, mode, takeoff, land) incl. PX4's retries, s
     telemetry = true              # publish over Zenoh ([telemetry] table, companion/telemetry/config.py)
+    gyro_calibration = true       # learn the gyro offset at rest before arming (arming waits for 2 s of rest,
+                                  # at most 5 s); false: no offset, no wait (the failsafe calibrates its own)
 
     [link]
     system_id = 1                 # our MAVLink identity (companion computer 1/191)
@@ -166,6 +168,7 @@ class CompanionConfig:
     connect_timeout_s: float = 15.0
     command_timeout_s: float = 5.0
     telemetry: bool = True
+    gyro_calibration: bool = True
 
     def __post_init__(self) -> None:
         w = "companion."
@@ -180,6 +183,7 @@ class CompanionConfig:
         _fnum(self, w, "connect_timeout_s", "a time in s", 0.0, 600, lo_open=True)
         _fnum(self, w, "command_timeout_s", "a time in s", 0.0, 60, lo_open=True)
         _bool(w + "telemetry", self.telemetry)
+        _bool(w + "gyro_calibration", self.gyro_calibration)
 
 
 @dataclass(frozen=True, slots=True)

@@ -64,6 +64,7 @@ class ImuCalibrationParams:
     significant_sigmas: float = 2.5   # an axis' offset is applied when it is at least this many σ/√N
     gravity_m_s2: float = 9.81
     imu_rate_hz: float = 1000.0       # the nominal rate: the window in samples (stamps decide the span)
+    enabled: bool = True              # false: never learns (offset zero; `ready` stays False)
 
     def __post_init__(self) -> None:
         for name in ("window_s", "min_rest_s", "max_rest_s", "max_rate_rad_s", "max_accel_dev_m_s2",
@@ -108,7 +109,7 @@ class GyroOffsetCalibration:
     def set_vehicle_state(self, armed: bool, on_ground: bool) -> None:
         """The vehicle's state: learning only while disarmed and on the ground; arming or leaving the ground
         ends the rest run (the applied offset is kept, frozen)."""
-        learn = (not armed) and on_ground
+        learn = self.params.enabled and (not armed) and on_ground
         if not learn and self.learning:
             self._end_run()
         self.learning = learn
@@ -155,7 +156,8 @@ class GyroOffsetCalibration:
 
     def report(self) -> dict[str, Any]:
         """Plain data for the run summary and the flight log."""
-        return {"offset_rad_s": self.offset_rad_s.tolist(), "mean_rad_s": self.mean_rad_s.tolist(),
+        return {"enabled": bool(self.params.enabled), "offset_rad_s": self.offset_rad_s.tolist(),
+                "mean_rad_s": self.mean_rad_s.tolist(),
                 "std_error_rad_s": [None if not math.isfinite(x) else float(x) for x in self.std_error_rad_s],
                 "samples": self.samples, "updates": self.updates, "rejected_windows": self.rejected_windows,
                 "nonfinite_samples": self.nonfinite}

@@ -114,7 +114,9 @@ class FlightSummary:
             lines.append(f"  RMS                           {mm(t.rms)}   |e| RMS {nrms:.1f}")
             lines.append(f"  max                           {mm(t.max_abs)}   |e| max {nmax:.1f}")
         ic = self.imu_calibration
-        if ic:
+        if ic and ic.get("enabled") is False:
+            lines.append("gyro offset at rest: not learned (companion.gyro_calibration = false)")
+        elif ic:
             b = ic.get("offset_rad_s") or [0.0, 0.0, 0.0]
             lines.append(f"gyro offset at rest: ({b[0]:+.4f}, {b[1]:+.4f}, {b[2]:+.4f}) rad/s over "
                          f"{ic.get('samples', 0)} samples ({ic.get('updates', 0)} updates, "

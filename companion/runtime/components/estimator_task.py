@@ -72,7 +72,7 @@ class EstimatorTask:
         #: the gyro offset learned at rest (companion/runtime/imu_calibration.py), subtracted from every gyro
         #: sample before the estimator and the IMU observer (the failsafe) see it
         self.imu_calibration = GyroOffsetCalibration(ImuCalibrationParams(
-            imu_rate_hz=cfg.link.imu_rate_hz))
+            imu_rate_hz=cfg.link.imu_rate_hz, enabled=cfg.companion.gyro_calibration))
         self._first_imu_t_us: int | None = None
         self._cal_gave_up = False
         #: the last block's lateness (µs of vehicle time; see `process_block`)
@@ -126,9 +126,9 @@ class EstimatorTask:
     def imu_calibration_settled(self) -> bool:
         """The pre-arm wait for the gyro offset: True once it is learned, or once ``IMU_CAL_WAIT_S`` of vehicle
         time passed since the first IMU sample without a rest long enough (the vehicle then arms with the offset
-        it has, zeros at first: logged once)."""
+        it has, zeros at first: logged once). Always True with ``companion.gyro_calibration = false``."""
         cal = self.imu_calibration
-        if cal.ready or self._cal_gave_up:
+        if cal.ready or self._cal_gave_up or not cal.params.enabled:
             return True
         first, last = self._first_imu_t_us, self._last_imu
         if first is None or last is None or last.t_us - first < IMU_CAL_WAIT_S * 1e6:

@@ -52,3 +52,24 @@ def test_a_hover_with_a_biased_gyro_has_its_heading_within_15_deg_at_20_s() -> N
     assert a["vehicle_armed"].any() and armed >= 2_000_000  # PX4 armed only after the 2 s rest
     heading, _roll, _pitch = _errors_deg(a, 20_000_000)
     assert abs(heading) <= 15.0, heading  # measured 11.5° (24.1° without the calibration)
+
+
+def test_with_the_calibration_switched_off_the_vehicle_arms_without_the_rest_wait() -> None:
+    """``[companion] gyro_calibration = false``: no offset is learned, PX4 is armed as soon as the estimate is
+    healthy (before the 2 s rest the default waits for), and the failsafe calibrates its own gyro bias (it is told
+    no offset is removed upstream)."""
+    from companion.runtime.config import RuntimeConfig, config_from_mapping
+    from companion.runtime.flightlog import FlightRecorder
+    from launcher.embedded import embedded_scenario, fly_embedded, runtime_config_for
+
+    sc = embedded_scenario("hover", seed=1, duration_s=8.0, overrides={"imu": IMU})
+    base = config_from_mapping({"companion": {"telemetry": False, "gyro_calibration": False}}, base=RuntimeConfig())
+    assert base.companion.gyro_calibration is False
+    rec = FlightRecorder()
+    fly_embedded(sc, runtime_config_for(sc, base), recorder=rec, max_sim_s=8.0)
+    cal = rec.meta["imu_calibration"]
+    assert cal["enabled"] is False and cal["samples"] == 0 and cal["updates"] == 0
+    assert cal["offset_rad_s"] == [0.0, 0.0, 0.0]
+    a = rec.arrays()
+    armed = a["vehicle_t_us"][np.argmax(a["vehicle_armed"])]
+    assert a["vehicle_armed"].any() and armed < 1_600_000, armed  # the default arms at >= 2 s (test above)

@@ -147,3 +147,27 @@ def test_the_pre_arm_wait_gives_up_after_its_timeout_with_a_warning() -> None:
     assert task.imu_calibration_settled() and not task.imu_calibration.ready
     assert any(e["severity"] == 4 and "arming without a gyro offset" in e["text"] for e in runlog.events)
     assert np.all(task.imu_calibration.offset_rad_s == 0.0)
+
+
+def test_switched_off_it_never_learns_and_the_pre_arm_wait_is_over_at_once() -> None:
+    from dataclasses import replace
+
+    import pytest
+
+    from companion.runtime.config import ConfigError, config_from_mapping
+
+    base = RuntimeConfig()
+    cfg = replace(base, companion=replace(base.companion, gyro_calibration=False))
+    est, link = _Est(), _Link()
+    seen: list[ImuSample] = []
+    task = EstimatorTask(cfg, lambda c: est, link, runlog=RunLog(lambda: 0, None),
+                         telemetry=SimpleNamespace(publisher=None), on_imu=lambda s, e: seen.append(s))
+    link.status = _status(False)
+    assert task.imu_calibration_settled()  # before any sample: no wait
+    _fly(task, np.random.default_rng(5), 0, 3000)  # 3 s at rest with the biased gyro
+    assert not task.imu_calibration.learning and task.imu_calibration.updates == 0
+    assert np.all(task.imu_calibration.offset_rad_s == 0.0) and task.imu_calibration.report()["enabled"] is False
+    g = np.vstack(est.gyro)
+    assert abs(float(g[:, 0].mean()) - BIAS[0]) < 0.01  # the raw gyro reaches the estimator, offset not removed
+    with pytest.raises(ConfigError, match="companion.gyro_calibration"):
+        config_from_mapping({"companion": {"gyro_calibration": "no"}})
