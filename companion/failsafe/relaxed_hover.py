@@ -241,23 +241,22 @@ def motor_command(
 
 
 @lru_cache(maxsize=64)
-def spin_up_schedule(case: FailureCase, eps: float = 1e-6, q_rate_s2: float | None = None,
+def spin_up_schedule(case: FailureCase, eps: float = 1e-6, q_rate_s2: float = RelaxedHoverParams().spin_up_q_rate,
                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
     """The spin-up gain schedule of ``case`` [D]: (|w| at each of :data:`SPIN_UP_GAIN_FRACTIONS` of w̄, rad/s,
     shape (G,); the gain row at each, shape (G, 5)) — the [P3] §5.3 LQR (R = I N⁻²) on (3.27) linearised about
     the case's forces with the body spinning at that fraction of ω̄. ``None`` unless the case has one LQR input
     and spins (the quadrocopter's spin-up cases, the opposing pairs, have one: u = Δf of (3.25)-(3.26)).
 
-    Q is the case's own plus a cost ``q_rate_s2 · (1 − fraction)`` on the body rates (α1, α2) (default
-    ``RelaxedHoverParams().spin_up_q_rate``): at no spin the pair reaches the axis it cannot torque only
-    through the rotors' gyroscopic coupling (α̇2 = 6.9 α1 at w = 0 for the P3 Hummingbird), and the thesis'
-    rate-free Q then buys a tilt correction about that axis with roll rates that tip the vehicle over at large
-    errors; the cost vanishes at w̄, whose design is the case's own gain."""
+    Q is the case's own plus a cost ``q_rate_s2 · (1 − fraction)`` on the body rates (α1, α2) (the default:
+    ``RelaxedHoverParams().spin_up_q_rate``, what the C port's generated table is designed with): at no spin
+    the pair reaches the axis it cannot torque only through the rotors' gyroscopic coupling (α̇2 = 6.9 α1 at
+    w = 0 for the P3 Hummingbird), and the thesis' rate-free Q then buys a tilt correction about that axis with
+    roll rates that tip the vehicle over at large errors; the cost vanishes at w̄, whose design is the case's
+    own gain."""
     sol = case.solution
     if case.gain.shape[0] != 1 or abs(float(sol.spin_rate_rad_s)) <= 0.0:
         return None
-    if q_rate_s2 is None:
-        q_rate_s2 = RelaxedHoverParams().spin_up_q_rate
     rates, gains = [], []
     for frac in SPIN_UP_GAIN_FRACTIONS:
         model = linearise(replace(sol, body_rate_rad_s=np.asarray(sol.body_rate_rad_s, dtype=float) * frac), eps)
