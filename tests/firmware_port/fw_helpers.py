@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -34,3 +35,33 @@ def start(
 
 def config() -> EstimatorConfig:
     return EstimatorConfig()
+
+
+# -- the GLR propeller-loss detector's parity tests (test_fw_fs_glr.py, test_fw_fs_current.py) -------------------
+
+#: the P6 IMU noise the detectors' parity flights run at (1σ per 1 kHz sample: gyro rad/s, accelerometer m/s²)
+P6_GYRO = np.array([0.1, 0.1, 0.5])
+P6_ACCEL = np.array([3.0, 3.0, 9.0])
+#: Λ: float32 running sums over 150 onsets (ages to 150, squared energies to 1.1e6) against float64: measured
+#: ≤ 3e-4 relative where Λ > 1 (a cancellation S = Δt R + Q of two terms); decisions compared exactly
+LAM_RTOL, LAM_ATOL = 2e-3, 2e-3
+
+
+class DetectorPair:
+    """A Python detector (``py``, whose output drives the plant) and its C port (``c``) given the same inputs: the
+    truth model's detector contract (``failed``, ``reset_motor_model``) and the per-sample record both parity tests
+    keep (Λ of each, each one's decisions as (sample, propellers, source))."""
+
+    def __init__(self, py: Any, c: Any) -> None:
+        self.py, self.c = py, c
+        self.lam: list[tuple[float, float]] = []
+        self.det_py: list[tuple[int, frozenset[int], str]] = []
+        self.det_c: list[tuple[int, frozenset[int], str]] = []
+
+    @property
+    def failed(self) -> frozenset[int]:
+        return self.py.failed
+
+    def reset_motor_model(self, w: np.ndarray) -> None:
+        self.py.reset_motor_model(w)
+        self.c.reset_motor_model(w)

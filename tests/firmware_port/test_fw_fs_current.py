@@ -33,16 +33,16 @@ from companion.failsafe.propeller_loss import EscCurrentParams, GlrPropellerLoss
 
 fb = pytest.importorskip("firmware_port.fs_backend")
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from fw_helpers import LAM_ATOL, LAM_RTOL, P6_ACCEL, P6_GYRO, DetectorPair  # noqa: E402
+
 QUAD = hummingbird()
-P6_GYRO = np.array([0.1, 0.1, 0.5])
-P6_ACCEL = np.array([3.0, 3.0, 9.0])
 K_CUR = 1.1e-7 / 0.01  # the SITL's current per speed² (κ_τ / k_t), A s²/rad²
 IDLE_A = 0.3
 SIGMA_A = 0.2
 #: the current model's sums A_i (up to ~2.5e8 A rad²/s²) and B_i (~2e13 rad⁴/s⁴) accumulated in float32 against
 #: float64 over ≤ 6600 samples with forgetting λ = 0.995 .. 0.998: measured ≤ 1.2e-5 relative; compared at 1e-4
 CUR_RTOL = 1e-4
-LAM_RTOL, LAM_ATOL = 2e-3, 2e-3  # Λ, as in test_fw_fs_glr.py
 
 
 def _params(**kw: Any) -> GlrDetectorParams:
@@ -56,7 +56,7 @@ def _currents(speed: np.ndarray, rng: np.random.Generator, lost: frozenset[int])
     return [max(0.0, round(x * 100.0) / 100.0) for x in c]
 
 
-class CurrentTwin:
+class CurrentTwin(DetectorPair):
     """The Python detector (whose output drives the plant) and the C port, stepped with the same inputs; with
     ESC currents every ``esc_every`` samples (``lost_at(k)``: the rotors whose current reads idle at sample k),
     the current model compared after each."""
@@ -64,25 +64,14 @@ class CurrentTwin:
     def __init__(self, params: GlrDetectorParams, current: EscCurrentParams | None = None, *, esc_every: int = 5,
                  lost_at: Any = None, seed: int = 0, esc: PropellerLossParams | None = None, vehicle: Any = QUAD
                  ) -> None:
-        self.py = GlrPropellerLossDetector(vehicle, params, esc, current=current)
-        self.c = fb.GlrDetectorC(vehicle, params, esc, current=current)
+        super().__init__(GlrPropellerLossDetector(vehicle, params, esc, current=current),
+                         fb.GlrDetectorC(vehicle, params, esc, current=current))
         self.esc_every = esc_every
         self.lost_at = lost_at
         self.rng = np.random.default_rng(seed)
         self.k = 0
-        self.lam: list[tuple[float, float]] = []
-        self.det_py: list[tuple[int, frozenset[int], str]] = []
-        self.det_c: list[tuple[int, frozenset[int], str]] = []
         self.n_compared = 0
         self.cur_err = 0.0
-
-    @property
-    def failed(self) -> frozenset[int]:
-        return self.py.failed
-
-    def reset_motor_model(self, w: np.ndarray) -> None:
-        self.py.reset_motor_model(w)
-        self.c.reset_motor_model(w)
 
     def compare_current_state(self) -> None:
         chk, s = self.py._cur_check, self.c.state  # noqa: SLF001

@@ -22,12 +22,10 @@ from companion.failsafe.propeller_loss import GlrPropellerLossDetector
 
 fb = pytest.importorskip("firmware_port.fs_backend")
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from fw_helpers import LAM_ATOL, LAM_RTOL, P6_ACCEL, P6_GYRO, DetectorPair  # noqa: E402
+
 QUAD = hummingbird()
-P6_GYRO = np.array([0.1, 0.1, 0.5])
-P6_ACCEL = np.array([3.0, 3.0, 9.0])
-#: Λ: float32 running sums over 150 onsets (ages to 150, squared energies to 1.1e6) against float64: measured
-#: ≤ 3e-4 relative where Λ > 1 (a cancellation S = Δt R + Q of two terms); decisions compared exactly
-LAM_RTOL, LAM_ATOL = 2e-3, 2e-3
 RES_ATOL = 2e-4  # residuals (rad/s, m/s²): float32 filter states
 
 
@@ -35,24 +33,12 @@ def _params(k: float = 1.0, **kw: Any) -> GlrDetectorParams:
     return GlrDetectorParams(gyro_sigma_rad_s=tuple(k * P6_GYRO), accel_sigma_m_s2=tuple(k * P6_ACCEL), **kw)
 
 
-class Twin:
+class Twin(DetectorPair):
     """Steps the Python detector (whose output drives the plant) and the C port with the same inputs."""
 
     def __init__(self, params: GlrDetectorParams, esc: PropellerLossParams | None = None) -> None:
-        self.py = GlrPropellerLossDetector(QUAD, params, esc)
-        self.c = fb.GlrDetectorC(QUAD, params, esc)
-        self.lam: list[tuple[float, float]] = []
-        self.det_py: list[tuple[int, frozenset[int], str]] = []
-        self.det_c: list[tuple[int, frozenset[int], str]] = []
+        super().__init__(GlrPropellerLossDetector(QUAD, params, esc), fb.GlrDetectorC(QUAD, params, esc))
         self.res_err = 0.0
-
-    @property
-    def failed(self) -> frozenset[int]:
-        return self.py.failed
-
-    def reset_motor_model(self, w: np.ndarray) -> None:
-        self.py.reset_motor_model(w)
-        self.c.reset_motor_model(w)
 
     def step(self, *args: Any, **kwargs: Any) -> Any:
         a = self.py.step(*args, **kwargs)
