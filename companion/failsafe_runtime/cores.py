@@ -114,11 +114,9 @@ class _RecordingDetector:
         self._inner.reset_motor_model(motor_speed_rad_s)
 
     def note_esc_current(self, speed_rad_s: Any, current_A: Any, airborne: bool = True) -> None:
-        note = getattr(self._inner, "note_esc_current", None)  # the ESC current cross-check, when the core has it
-        if note is not None:
-            self._rec.calls.append(("detector_current", tuple(map(float, speed_rad_s)),
-                                    None if current_A is None else tuple(map(float, current_A)), bool(airborne)))
-            note(speed_rad_s, current_A, airborne)
+        self._rec.calls.append(("detector_current", tuple(map(float, speed_rad_s)),
+                                None if current_A is None else tuple(map(float, current_A)), bool(airborne)))
+        self._inner.note_esc_current(speed_rad_s, current_A, airborne)
 
     def advance(self, gx: float, gy: float, gz: float, az: float, cmd: Any, dt_s: float, esc: Any = None,
                 airborne: bool = True, a_xy: tuple[float, float] = (0.0, 0.0)) -> Any:

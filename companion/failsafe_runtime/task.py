@@ -421,9 +421,7 @@ class FailsafeTask:
             # loss in the relaxed hover is not detected (in the SITL it false-alarmed there, rotor 4 at 2.4 s)
             airborne = False
         if esc_w is not None and glr and cfg.esc_current_check:
-            note = getattr(det, "note_esc_current", None)  # the GLR's ESC current cross-check (Python and C)
-            if note is not None:
-                note(esc_w, esc.current_a[: cfg.airframe.n_rotors], airborne)
+            det.note_esc_current(esc_w, esc.current_a[: cfg.airframe.n_rotors], airborne)  # the current check
         if glr:  # its per-sample path on floats (no output record unless something was detected)
             detected, source, _, lam, _ = det.advance(gx, gy, gz, acc[2], cmd, dt, esc_w, airborne,
                                                       (acc[0], acc[1]))
