@@ -92,6 +92,8 @@ __all__ = [
     "TRANSITIONS",
     "TransitionEvent",
     "initial_state",
+    "normal_actions",
+    "quiet_normal",
     "step",
 ]
 
@@ -514,11 +516,52 @@ def _enter(c: _Ctx, t: Transition, reason: Reason) -> SupervisorState:
     )
 
 
+def quiet_normal(state: SupervisorState, now_s: float, params: SupervisorParams, positioning_ok: bool,
+                 last_ground_command_s: float, last_data_s: float, failed_propellers: frozenset[int],
+                 airborne: bool, inputs_late: bool) -> bool:
+    """True if ``state`` is NORMAL and no row out of NORMAL (1, 2, 3, 5, 6, 9, 15) fires on these inputs (the
+    fields of `SupervisorInputs` the rows read): `step` then returns ``state`` unchanged with `normal_actions`.
+    The monitoring case of every tick in normal flight, decided without the table's per-row guard calls."""
+    if state.mode is not Mode.NORMAL:
+        return False
+    if not airborne:  # every row out of NORMAL needs airborne
+        return True
+    if failed_propellers and failed_propellers != state.failed_propellers:  # rows 1-3: PROP_LOST
+        return False
+    if inputs_late:  # row 15
+        return False
+    if not positioning_ok or now_s - last_ground_command_s > params.command_timeout_s:  # rows 5/6: CAUSE
+        return False
+    return not now_s - last_data_s > params.data_timeout_s  # row 9: DATA_LOST (CAUSE is None here)
+
+
+_NORMAL_ACTIONS: dict[tuple[frozenset[int], float], SupervisorActions] = {}
+
+
+def normal_actions(state: SupervisorState, now_s: float) -> SupervisorActions:
+    """The actions of a NORMAL ``state`` after a tick without transitions (one frozen object per failed set and
+    time left; NORMAL has no deadline, so the time left is inf)."""
+    left = max(state.deadline_s - now_s, 0.0)
+    key = (state.failed_propellers, left)
+    act = _NORMAL_ACTIONS.get(key) if left == math.inf else None
+    if act is None:
+        act = SupervisorActions(mode=Mode.NORMAL, controller=Controller.NORMAL, motors_off=False,
+                                descent_accel_m_s2=0.0, failed_propellers=state.failed_propellers,
+                                time_left_s=left, events=())
+        if left == math.inf and len(_NORMAL_ACTIONS) < 64:
+            _NORMAL_ACTIONS[key] = act
+    return act
+
+
 def step(
     state: SupervisorState, inputs: SupervisorInputs, now_s: float, params: SupervisorParams | None = None
 ) -> tuple[SupervisorState, SupervisorActions]:
     """Advance the supervisor to ``now_s`` (pure). See the module docstring for the transition table."""
     params = params or SupervisorParams()
+    i = inputs
+    if quiet_normal(state, now_s, params, i.positioning_ok, i.last_ground_command_s, i.last_data_s,
+                    i.failed_propellers, i.airborne, i.inputs_late):
+        return state, normal_actions(state, now_s)
     events: list[TransitionEvent] = []
     if state.mode is Mode.DEGRADED:  # the hysteresis timer: since when the inputs have been on time
         if inputs.inputs_late:

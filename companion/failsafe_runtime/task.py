@@ -76,7 +76,8 @@ from companion.failsafe import (
     rate_loop_accel,
 )
 from companion.failsafe.propeller_loss import GlrPropellerLossDetector
-from companion.failsafe.supervisor import SupervisorActions
+from companion.failsafe.supervisor import SupervisorActions, normal_actions, quiet_normal
+from companion.failsafe.supervisor import step as supervisor_step
 from companion.failsafe.tables import FailureCase
 from companion.failsafe_runtime.actuators import ActuatorTap, MotorModel
 from companion.failsafe_runtime.calibration import (
@@ -116,6 +117,7 @@ _NORMAL, _MOTORS_OFF = Controller.NORMAL, Controller.MOTORS_OFF
 _RELAXED_HOVER, _RELAXED_DESCENT = Controller.RELAXED_HOVER, Controller.RELAXED_DESCENT
 _DEGRADED_FLAGS = {Flag.ANCHOR_DROPOUT.value, Flag.DEGRADED_GEOMETRY.value}  # anchors out, nothing else
 _NORMAL_LANDING = Controller.NORMAL_LANDING
+_NO_FAILURE: frozenset[int] = frozenset()
 _TICK_KEY = {c: f"tick_{c.value}" for c in Controller}  # TaskCost kinds per controller
 _TICK_NORMAL = _TICK_KEY[Controller.NORMAL]
 
@@ -183,6 +185,9 @@ class FailsafeTask:
             arm_length_m=arm,
             gravity_m_s2=af.gravity_m_s2)
         self.lateral = self.cores.lateral_estimator(self._lat_params)
+        # the reference supervisor: its monitoring case (NORMAL, no row fires) is decided without a SupervisorInputs
+        # (quiet_normal); other cores (the C port, a recorder) get every call
+        self._python_supervisor = self.cores.supervisor_step is supervisor_step
         self.calibrator = GyroBiasCalibrator()
         self.thrust_cal = HoverThrustCalibrator(cfg.airframe)
         self.level_cal = HoverLevelCalibrator(gravity_m_s2=af.gravity_m_s2)  # the EKF's level offset
@@ -597,15 +602,20 @@ class FailsafeTask:
                 (mode is Mode.EMERGENCY_HOVER and now >= self.state.deadline_s - 1e-9)
                 or (mode is Mode.RELAXED_HOVER and not positioning_ok)):
             height = self._descent_height(e, ground_z)  # only when a descent can start at this tick
-        sin = SupervisorInputs(
-            positioning_ok=positioning_ok, last_ground_command_s=last_ground,
-            last_update_s=self._last_update_s,
-            last_data_s=self._last_data_s, roll_rad=lat.roll_rad, pitch_rad=lat.pitch_rad,
-            speed_m_s=lat.speed_m_s, height_m=height,
-            failed_propellers=self.failed if self.detector is not None else frozenset(),
-            airborne=sup_airborne, armed=bool(inputs.armed), inputs_late=late)
+        failed = self.failed if self.detector is not None else _NO_FAILURE
         prev_controller = self.actions.controller if self.actions is not None else Controller.NORMAL
-        self.state, act = self.cores.supervisor_step(self.state, sin, now, self._sup_params)
+        if self._python_supervisor and quiet_normal(self.state, now, self._sup_params, positioning_ok, last_ground,
+                                                    self._last_data_s, failed, sup_airborne, late):
+            act = normal_actions(self.state, now)  # what supervisor_step returns here, without its inputs record
+        else:
+            sin = SupervisorInputs(
+                positioning_ok=positioning_ok, last_ground_command_s=last_ground,
+                last_update_s=self._last_update_s,
+                last_data_s=self._last_data_s, roll_rad=lat.roll_rad, pitch_rad=lat.pitch_rad,
+                speed_m_s=lat.speed_m_s, height_m=height,
+                failed_propellers=failed,
+                airborne=sup_airborne, armed=bool(inputs.armed), inputs_late=late)
+            self.state, act = self.cores.supervisor_step(self.state, sin, now, self._sup_params)
         self.actions = act
         for ev in act.events:
             self._transition(ev, now_us)
