@@ -91,7 +91,9 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         selector = _VirtualSelector()
         super().__init__(selector)
         selector.loop = self
-        self._now_us = int(start_us)
+        #: the virtual time, integer µs (a plain attribute, read at every scheduling step; only `_advance_us`
+        #: moves it)
+        self.now_us = int(start_us)
         self._allow_idle_block = allow_idle_block
         # asyncio runs every timer due before time() + resolution: 1 ns (far below 1 µs, far above the float
         # noise of t_us / 1e6) so that a timer due at µs t never fires at t - 1 (the lockstep runner wakes
@@ -99,15 +101,11 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         self._clock_resolution = 1e-9
 
     def time(self) -> float:
-        return self._now_us / 1e6
-
-    @property
-    def now_us(self) -> int:
-        return self._now_us
+        return self.now_us / 1e6
 
     def _advance_us(self, dt_us: int) -> None:
         if dt_us > 0:
-            self._now_us += dt_us
+            self.now_us += dt_us
 
     def block_for_us(self, dt_us: int) -> None:
         """A blocking call in virtual time: ``dt_us`` µs pass while the calling task keeps the loop (nothing

@@ -89,6 +89,8 @@ class GyroOffsetCalibration:
         #: the applied offset (zeros until a rest run spans min_rest_s), rad/s
         self.offset_rad_s: NDArray[np.float64] = np.zeros(3)
         self.offset_tuple: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        #: the offset is +0.0 on every axis: subtracting it changes no sample, bit for bit (consumers skip it)
+        self.offset_zero = True
         #: its per-axis standard error σ/√N (inf: not learned), rad/s
         self.std_error_rad_s: NDArray[np.float64] = np.full(3, math.inf)
         #: the rest run's mean gyro behind it, every axis (applied or not), rad/s
@@ -218,6 +220,7 @@ class GyroOffsetCalibration:
         se = np.sqrt(var / N)
         self.offset_rad_s = np.where(np.abs(mean) >= p.significant_sigmas * se, mean, 0.0)
         self.offset_tuple = (float(self.offset_rad_s[0]), float(self.offset_rad_s[1]), float(self.offset_rad_s[2]))
+        self.offset_zero = all(b == 0.0 and math.copysign(1.0, b) > 0 for b in self.offset_tuple)
         self.std_error_rad_s = se
         self.mean_rad_s = mean
         self.samples = N

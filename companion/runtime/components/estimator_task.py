@@ -17,6 +17,7 @@ import asyncio
 import time
 from collections.abc import Callable, Sequence
 from itertools import chain
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -44,6 +45,8 @@ DEADLINE_US = 5_000
 IMU_CAL_WAIT_S = 5.0
 
 ImuObserver = Callable[[ImuSample, Any], None]
+#: an `ImuSample`'s fields by position (a named tuple's attribute is a Python-level descriptor call per read)
+_T_US, _GYRO, _ACCEL = (itemgetter(ImuSample._fields.index(f)) for f in ("t_us", "gyro_flu_rad_s", "accel_flu_m_s2"))
 
 
 class EstimatorTask:
@@ -206,14 +209,14 @@ class EstimatorTask:
         t_prev = est.t_us
         if t_prev is not None and block[0].t_us < t_prev - 1_000_000:
             return False                                  # a reboot: `_tick` restarts the estimator
-        t_l = [s.t_us for s in block]
+        t_l = list(map(_T_US, block))
         for a, b in zip(t_l, t_l[1:], strict=False):
             if b <= a:
                 return False
         m = len(block)
         try:
-            gyro = np.fromiter(chain.from_iterable(s.gyro_flu_rad_s for s in block), float, 3 * m).reshape(m, 3)
-            accel = np.fromiter(chain.from_iterable(s.accel_flu_m_s2 for s in block), float, 3 * m).reshape(m, 3)
+            gyro = np.fromiter(chain.from_iterable(map(_GYRO, block)), float, 3 * m).reshape(m, 3)
+            accel = np.fromiter(chain.from_iterable(map(_ACCEL, block)), float, 3 * m).reshape(m, 3)
         except (TypeError, ValueError):                    # a malformed sample: `_tick` rejects it, counted
             return False
         link = self._link
@@ -221,7 +224,7 @@ class EstimatorTask:
         self._calibration_state(t_l[0])
         if cal.learning and cal.add_block(t_l, gyro, accel):
             self._calibrated()
-        if cal.updates:
+        if cal.updates and not cal.offset_zero:  # a zero offset (no axis significant) changes nothing
             gyro = gyro - cal.offset_rad_s
             make = ImuSample._make  # the observer's samples with the same corrected gyro (not _replace: slower)
             block = [make((s[0], s[1], tuple(g), *s[3:])) for s, g in zip(block, gyro.tolist(), strict=True)]
@@ -302,7 +305,7 @@ class EstimatorTask:
             if g_a is not None and g_a.shape == (1, 3) and a_a.shape == (1, 3) \
                     and cal.add_block((s.t_us,), g_a, a_a):
                 self._calibrated()
-        if cal.updates:
+        if cal.updates and not cal.offset_zero:
             b0, b1, b2 = cal.offset_tuple
             g = s.gyro_flu_rad_s
             try:
