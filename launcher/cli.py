@@ -358,7 +358,7 @@ def _fly_external(args: argparse.Namespace, cfg: RuntimeConfig) -> int:
     printer = _ProgressPrinter(args.quiet, recorder)
     print(f"uwb-companion: vehicle at {args.connect} (wall clock x{speed:g}), pattern {cfg.flight.pattern}, "
           f"estimator {cfg.companion.estimator}, failsafe {_fs_label(kw)}", flush=True)
-    from sitl.clock import ScaledTimeLoop
+    from sitl.clock import ScaledTimeLoop, frozen_startup_heap
 
     est_factory = estimator_factory(cfg)
     est_factory(cfg)  # loads the backend's compiled kernels before the clock runs (not while the vehicle streams)
@@ -379,7 +379,7 @@ def _fly_external(args: argparse.Namespace, cfg: RuntimeConfig) -> int:
         return await comp.run(args.connect, stop=stop)
 
     wall0 = time.perf_counter()
-    with asyncio.Runner(loop_factory=lambda: ScaledTimeLoop(speed)) as runner:
+    with frozen_startup_heap(), asyncio.Runner(loop_factory=lambda: ScaledTimeLoop(speed)) as runner:
         report = runner.run(main())
     printer.done()
     recorder.meta.setdefault("run", {}).update({"mode": "external", "url": args.connect, "speed": speed,

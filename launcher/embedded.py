@@ -31,7 +31,7 @@ from companion.runtime.flightlog import FlightRecorder
 from companion.runtime.scheduler import loop_now_us
 from companion.telemetry.config import zenoh_config
 from launcher.estimators import estimator_factory
-from sitl.clock import ScaledTimeLoop, VirtualTimeLoop
+from sitl.clock import ScaledTimeLoop, VirtualTimeLoop, frozen_startup_heap
 from sitl.mavlink.transport import PipeEnd, pipe_pair
 from sitl.runner import SitlInstance, run_lockstep
 from sitl.scenario import Scenario, load_scenario
@@ -317,7 +317,8 @@ def fly_embedded(scenario: Scenario, cfg: RuntimeConfig, *, speed: float | None 
     takes wall time, which virtual time would otherwise race through, and which on the wall clock held the
     loop while the vehicle ran (its samples then reached the companion's estimator in a late burst). On the
     wall clock the vehicle and the estimator backend are also built before the loop starts, so their compiled
-    kernels are loaded (once per process) before the clock runs.
+    kernels are loaded (once per process) before the clock runs. The objects that exist when the run starts are
+    frozen out of the garbage collector's full collections for the run (`sitl.clock.frozen_startup_heap`).
     """
     session = kwargs.pop("telemetry_session", None)
     own_session = None
@@ -334,7 +335,7 @@ def fly_embedded(scenario: Scenario, cfg: RuntimeConfig, *, speed: float | None 
             kwargs["sitl"] = SitlInstance(scenario)
         estimator_factory(cfg)(cfg)  # loads the backend's kernels; the companion builds its own estimator
     try:
-        with asyncio.Runner(loop_factory=factory) as runner:
+        with frozen_startup_heap(), asyncio.Runner(loop_factory=factory) as runner:
             return runner.run(fly_embedded_async(scenario, cfg, telemetry_session=session, **kwargs))
     finally:
         if own_session is not None:

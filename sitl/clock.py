@@ -18,10 +18,13 @@ companion's tasks when they share the process) uses the same time through the st
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import gc
 import math
 import select
 import selectors
 import time
+from collections.abc import Iterator
 from typing import Protocol
 
 __all__ = [
@@ -31,6 +34,7 @@ __all__ = [
     "VirtualTimeLoop",
     "VirtualTimeDeadlock",
     "new_event_loop",
+    "frozen_startup_heap",
 ]
 
 
@@ -211,3 +215,18 @@ class LoopClock:
 def _set_done(fut: asyncio.Future) -> None:
     if not fut.done():
         fut.set_result(None)
+
+
+@contextlib.contextmanager
+def frozen_startup_heap() -> Iterator[None]:
+    """Run a flight with the objects that exist at its start moved out of the cyclic garbage collector's reach
+    (`gc.freeze`; `gc.unfreeze` after). A full collection otherwise walks every module, table and compiled
+    kernel the process loaded: measured 117 ms for one such collection inside a 30 s hover (two per flight),
+    which on the wall clock is 117 ms of every task late at once; frozen, 3.6 ms. The garbage made during the
+    flight is collected as before."""
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()

@@ -168,3 +168,24 @@ def test_the_sitl_runner_steps_in_2_ms_blocks_in_lockstep_and_one_step_per_wake_
     wall = wakes(ScaledTimeLoop, 200_000)  # 0.2 s of wall time
     assert wall and all((t + 1) % 1_000 == 0 for t in wall)
     assert any((t + 1) % 2_000 for t in wall)  # odd milliseconds too: one step per wake
+
+
+def test_frozen_startup_heap_freezes_the_objects_of_the_start_and_unfreezes_after():
+    import gc
+
+    from sitl.clock import frozen_startup_heap
+
+    before = gc.get_freeze_count()
+    with frozen_startup_heap():
+        frozen = gc.get_freeze_count()
+        made = [[k] for k in range(1000)]          # made during the run: not frozen, still collectable
+        assert gc.get_freeze_count() == frozen
+        gc.collect()
+    assert frozen > before + 1000                   # every module, table and function that existed at the start
+    assert gc.get_freeze_count() == 0               # unfrozen after the run (also on an exception: see below)
+    try:
+        with frozen_startup_heap():
+            raise RuntimeError("flight failed")
+    except RuntimeError:
+        pass
+    assert gc.get_freeze_count() == 0 and len(made) == 1000
