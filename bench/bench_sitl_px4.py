@@ -8,7 +8,9 @@
    simulated seconds per process CPU-second (``time.process_time``). Split into the MAVLink endpoint (the same run
    with the endpoint's output switched off), the flight stack + runner, and the vehicle core alone (physics +
    sensors, kept hovering). Measured for this tree and for ``--baseline`` (a temporary git worktree of that commit)
-   in separate processes, alternating, in the same run; printed side by side with their ratio.
+   in separate processes, alternating, in the same run; printed side by side with their ratio. The clients' frames
+   of the warm-up (boot, arming, take-off, hover; both links) are hashed in each run: equal hashes for this tree and
+   the baseline mean byte-identical MAVLink output (and the runs of one tree must agree).
 2. Wall clock (``uwb-sitl serve`` path, ScaledTimeLoop at 1x, UDP on loopback): time from sending a COMMAND_LONG
    to receiving its COMMAND_ACK, p50/p99/max over ``--commands`` commands (MAV_CMD_REQUEST_MESSAGE for
    HOME_POSITION, which is ACKed and answered at once), from a client in another process.
@@ -79,14 +81,27 @@ def hovering_instance() -> tuple[SitlInstance, InMemoryTransport, list]:
 #: measures one tree's lockstep speed in its own process (CPU seconds: time.process_time), printing JSON; uses only
 #: ``hovering_instance()`` of that tree's bench, so the same code measures this tree and a baseline commit's
 MEASURE = textwrap.dedent('''
-    import json, sys, time
+    import hashlib, json, sys, time
     import numpy as np
     sys.path.insert(0, "bench")
     from bench_sitl_px4 import hovering_instance
+    from sitl.mavlink.transport import PipeEnd
     from sitl.physics import RigidBodyState
     seconds = float(sys.argv[1])
     steps = round(seconds * 1000)
+    # the clients' frames of the warm-up (boot, arming, take-off, 9 s of hover; both links, in order) hashed: the
+    # same hash for two trees means byte-identical MAVLink output; the timed runs below read the pipes unhashed
+    digest = hashlib.sha256()
+    recv_nowait = PipeEnd.recv_nowait
+
+    def hashed(self):
+        data = recv_nowait(self)
+        if data is not None:
+            digest.update(data)
+        return data
+    PipeEnd.recv_nowait = hashed
     inst, tr, (run,) = hovering_instance()
+    PipeEnd.recv_nowait = recv_nowait
     ep = inst.endpoint
     t0 = time.process_time(); run(steps); whole = time.process_time() - t0
     # the same, the endpoint's output switched off (on_tick answers nothing; the flight is the same)
@@ -108,7 +123,8 @@ MEASURE = textwrap.dedent('''
         veh.step()
     core = time.process_time() - t0
     assert veh.quad.contact.value == "airborne", "the reference hover must stay in the air"
-    print(json.dumps({"whole_cpu_s": whole, "no_endpoint_cpu_s": no_ep, "core_cpu_s": core, "seconds": seconds}))
+    print(json.dumps({"whole_cpu_s": whole, "no_endpoint_cpu_s": no_ep, "core_cpu_s": core, "seconds": seconds,
+                      "frames_sha256": digest.hexdigest()}))
 ''')
 
 
@@ -119,7 +135,7 @@ def measure_tree(tree: Path, seconds: float) -> dict[str, float]:
                          text=True, timeout=600, check=True)
     r = json.loads(out.stdout.strip().splitlines()[-1])
     s = r["seconds"]
-    return {"whole": s / r["whole_cpu_s"], "core": s / r["core_cpu_s"],
+    return {"frames_sha256": r["frames_sha256"], "whole": s / r["whole_cpu_s"], "core": s / r["core_cpu_s"],
             "endpoint_ms_per_s": 1e3 * (r["whole_cpu_s"] - r["no_endpoint_cpu_s"]) / s,
             "stack_ms_per_s": 1e3 * (r["no_endpoint_cpu_s"] - r["core_cpu_s"]) / s,
             "core_ms_per_s": 1e3 * r["core_cpu_s"] / s}
@@ -128,7 +144,10 @@ def measure_tree(tree: Path, seconds: float) -> dict[str, float]:
 def best_of(tree: Path, seconds: float, runs: list[dict[str, float]]) -> dict[str, float]:
     """Add a run; the best so far of each figure (highest factor, lowest CPU ms: the least disturbed by load)."""
     runs.append(measure_tree(tree, seconds))
-    return {k: (max if k in ("whole", "core") else min)(r[k] for r in runs) for k in runs[0]}
+    if len({r["frames_sha256"] for r in runs}) != 1:
+        raise SystemExit(f"{tree}: the clients' frames differ between two runs of the same tree (not reproducible)")
+    return {k: runs[0][k] if k == "frames_sha256" else (max if k in ("whole", "core") else min)(r[k] for r in runs)
+            for k in runs[0]}
 
 
 CLIENT = textwrap.dedent('''
@@ -207,6 +226,9 @@ def main() -> None:
             line += f"{b[key]:16.1f}{f[key] / b[key]:8.2f}"
         print(line)
     print("  target: whole vehicle >= 20 x real time")
+    print(f"clients' frames of the warm-up (sha256): this tree {f['frames_sha256'][:16]}"
+          + (f", base {b['frames_sha256'][:16]}: {'identical' if f['frames_sha256'] == b['frames_sha256'] else 'DIFFERENT'}"
+             if b else ""))
     lat = sorted(ack_latency(args.commands))
     if lat:
         p = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))]  # noqa: E731

@@ -424,9 +424,9 @@ class MavlinkEndpoint:
             else:
                 if self._has_news is not None and not self._has_news(now_us):
                     return []
-        self.ctx.mission_count = self.mission.count()
-        outs: list[Out] = list(self._queued)
-        self._queued.clear()
+        outs: list[Out] = []
+        if self._queued:
+            outs, self._queued = self._queued, outs
         if busy:
             if self.commands.busy:
                 outs += self.commands.on_tick(now_us)
@@ -454,11 +454,8 @@ class MavlinkEndpoint:
                             detached_pings.append(len(due))
                         continue
                     due.append((lk, names))
-                    if imu_only:
-                        for n in names:
-                            if n not in light:
-                                imu_only = False
-                                break
+                    if imu_only and not light.issuperset(names):
+                        imu_only = False
         news = self._has_news is None or self._has_news(now_us)
         if snapshot is None and not due and not news:
             if detached_pings:
@@ -472,9 +469,9 @@ class MavlinkEndpoint:
             actuator_step = False
             if self._actuators_of is not None:
                 for _lk, names in due:
-                    for n in names:
-                        if n in ACTUATOR_STREAMS:
-                            actuator_step = True
+                    if not ACTUATOR_STREAMS.isdisjoint(names):
+                        actuator_step = True
+                        break
             if actuator_step and self._outside_snapshot:
                 imu_only = False  # news a snapshot outside on_tick took may be pending: the snapshot path
             else:
@@ -487,6 +484,7 @@ class MavlinkEndpoint:
         else:
             imu_only = False
         if not imu_only:
+            self.ctx.mission_count = self.mission.count()  # what the snapshot's builders read of the mission service
             snap = snapshot if snapshot is not None else self.vehicle.snapshot(now_us)
             self._last_snapshot = snap
             self._snapshot_skipped = self._outside_snapshot = False

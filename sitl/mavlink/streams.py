@@ -137,6 +137,7 @@ class BuildContext:
 # the pymavlink message objects (answers to MAV_CMD_REQUEST_MESSAGE), :func:`build_payloads` packs the payload
 # straight from the arguments with the class's own ``struct`` (the streams' path: no message object per send).
 Spec = tuple[type, tuple]
+_isfinite = math.isfinite
 
 
 def _msg(cls: type, *args: Any) -> Spec:
@@ -432,9 +433,14 @@ def build_servo_output_raw(s: VehicleSnapshot, ctx: BuildContext) -> Any:
 
 def servo_output_raw_spec(time_us: int, armed: bool, actuator_outputs: Sequence[float]) -> Spec:
     """SERVO_OUTPUT_RAW of the armed flag and the normalised motor outputs (all it reads of the snapshot)."""
-    pwm = [0] * 16
-    for i, u in enumerate(actuator_outputs[:16]):
-        pwm[i] = int(round(1000 + 1000 * max(0.0, min(1.0, u)))) if (armed and math.isfinite(u)) else 900
+    # 1000 + 1000 u clamped to [0, 1] (round() of a float is an int), 900 for a disarmed or non-finite output
+    if armed:
+        pwm = [round(1000 + 1000 * (0.0 if u < 0.0 else 1.0 if u > 1.0 else u)) if _isfinite(u) else 900
+               for u in actuator_outputs[:16]]
+    else:
+        pwm = [900] * len(actuator_outputs[:16])
+    if len(pwm) < 16:
+        pwm += [0] * (16 - len(pwm))
     return _msg(d.MAVLink_servo_output_raw_message, time_us & 0xFFFFFFFF, 0, *pwm)
 
 
@@ -560,6 +566,10 @@ def payload_packer(cls: type) -> Callable[[tuple], bytes]:
 
 
 _PACKERS: dict[type, Callable[[tuple], tuple[int, int, bytes]]] = {}
+#: the packers of the light streams (built at every step or every other: looked up once)
+_HIGHRES_IMU_PAYLOAD = _PACKERS[d.MAVLink_highres_imu_message] = payload_packer(d.MAVLink_highres_imu_message)
+_SERVO_OUTPUT_RAW_PAYLOAD = _PACKERS[d.MAVLink_servo_output_raw_message] = payload_packer(
+    d.MAVLink_servo_output_raw_message)
 #: streams built from the IMU sample alone: when nothing else is due (and the vehicle has no news) the endpoint
 #: builds them from ``vehicle.imu_sample(now_us)`` without taking a whole snapshot
 IMU_STREAMS = frozenset({"HIGHRES_IMU"})
@@ -578,7 +588,8 @@ def imu_stream_payloads(name: str, imu: ImuSample | None) -> list[tuple[int, int
     """:func:`build_payloads` of an ``IMU_STREAMS`` stream from the IMU sample the snapshot would carry."""
     if name != "HIGHRES_IMU":
         raise ValueError(f"{name} is not built from the IMU sample alone")
-    return _pack(highres_imu_spec(imu))
+    spec = highres_imu_spec(imu)
+    return [] if spec is None else [_HIGHRES_IMU_PAYLOAD(spec[1])]
 
 
 def actuator_stream_payloads(name: str, time_us: int, state: tuple[bool, Sequence[float]]
@@ -586,7 +597,7 @@ def actuator_stream_payloads(name: str, time_us: int, state: tuple[bool, Sequenc
     """:func:`build_payloads` of an ``ACTUATOR_STREAMS`` stream from ``(armed, actuator_outputs)`` at ``time_us``."""
     if name != "SERVO_OUTPUT_RAW":
         raise ValueError(f"{name} is not built from the actuator state alone")
-    return _pack(servo_output_raw_spec(time_us, *state))
+    return [_SERVO_OUTPUT_RAW_PAYLOAD(servo_output_raw_spec(time_us, *state)[1])]
 
 
 def _pack(m: Spec | list[Spec] | None) -> list[tuple[int, int, bytes]]:
@@ -599,6 +610,10 @@ def _pack(m: Spec | list[Spec] | None) -> list[tuple[int, int, bytes]]:
             packer = _PACKERS[cls] = payload_packer(cls)
         out.append(packer(args))
     return out
+
+
+#: `LinkStreams.due` checks streams with a shorter interval than this alone while no other stream is due
+FAST_STREAM_US = 10_000
 
 
 @dataclass(slots=True)
@@ -616,6 +631,11 @@ class LinkStreams:
     streams: dict[str, _Stream] = field(default_factory=dict)
     extra_rates_hz: dict[str, float] = field(default_factory=dict)
     next_any_us: int = 0  # earliest next_due_us over all streams (a fast "nothing due" check)
+    #: the streams faster than `FAST_STREAM_US` as (name, stream) in ``streams`` order, and the earliest due time of
+    #: all the others: a step before that checks the fast ones alone (HIGHRES_IMU is due every step, the other
+    #: ~25 streams of a link at most every 10 ms). None: to be rebuilt (the stream set or an interval changed)
+    _fast: list[tuple[str, _Stream]] | None = field(default=None, repr=False, compare=False)
+    _slow_next_us: int = field(default=0, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.reset(self.start_us)
@@ -629,13 +649,30 @@ class LinkStreams:
         self.streams = {name: _Stream(interval_us_from_hz(hz), now_us) for name, hz in self.defaults().items()
                         if hz > 0}
         self.next_any_us = now_us
+        self._fast = None
 
     def due(self, now_us: int) -> list[str]:
-        """Names due at ``now_us``; advances their schedule by one interval."""
+        """Names due at ``now_us`` (in ``streams`` order); advances their schedule by one interval."""
         if now_us < self.next_any_us:
             return []
         out = []
+        fast = self._fast
+        if fast is not None and now_us < self._slow_next_us:  # none of the slower streams is due: the fast alone
+            earliest = self._slow_next_us
+            for name, st in fast:
+                if st.next_due_us <= now_us:
+                    out.append(name)
+                    st.next_due_us += st.interval_us
+                    if st.next_due_us <= now_us:
+                        st.next_due_us = now_us + st.interval_us
+                if st.next_due_us < earliest:
+                    earliest = st.next_due_us
+            self.next_any_us = earliest
+            return out
         earliest = None
+        slow_next = None
+        if fast is None:
+            fast = self._fast = [(name, st) for name, st in self.streams.items() if st.interval_us < FAST_STREAM_US]
         for name, st in self.streams.items():
             if st.next_due_us <= now_us:
                 out.append(name)
@@ -644,12 +681,16 @@ class LinkStreams:
                     st.next_due_us = now_us + st.interval_us
             if earliest is None or st.next_due_us < earliest:
                 earliest = st.next_due_us
+            if st.interval_us >= FAST_STREAM_US and (slow_next is None or st.next_due_us < slow_next):
+                slow_next = st.next_due_us
         self.next_any_us = earliest if earliest is not None else now_us + 1_000_000
+        self._slow_next_us = slow_next if slow_next is not None else now_us + 1_000_000
         return out
 
     def set_interval(self, name: str, interval_us: float, now_us: int) -> MavResult:
         """SET_MESSAGE_INTERVAL semantics: -1 stop, 0 default, >0 interval in µs (capped at 1 kHz)."""
         self.next_any_us = min(self.next_any_us, now_us)
+        self._fast = None
         if name in FIXED_RATE:
             return MavResult.ACCEPTED
         if interval_us < 0:
