@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -110,9 +111,11 @@ class OffboardUpdate:
         )
 
 
-@dataclass(frozen=True, slots=True)
-class LateralEstimate:
-    """The onboard estimate (yawed frame). Angles and rates in rad, rad/s; velocities m/s; height m."""
+class LateralEstimate(NamedTuple):
+    """The onboard estimate (yawed frame). Angles and rates in rad, rad/s; velocities m/s; height m.
+
+    Immutable; a named tuple rather than a frozen dataclass because the estimator builds one per step (500 Hz)
+    and a frozen dataclass sets every field through ``object.__setattr__`` (several times the cost)."""
 
     roll_rad: float
     pitch_rad: float
@@ -300,10 +303,9 @@ class LateralEstimator:
         p1 = rate[1] = lam * (r1 + dt * m1) + (1.0 - lam) * (g1 - b1)
         self._yaw += (g2 - b2) * dt
         self._steps_since_update += 1
-        est = self._est = LateralEstimate(  # the floats just stored (float64 both: the same numbers)
-            roll_rad=float(a0), pitch_rad=float(a1), yaw_rad=self._yaw, roll_rate_rad_s=float(p0),
-            pitch_rate_rad_s=float(p1), velocity_x_m_s=float(v0), velocity_y_m_s=float(v1), height_m=self._height,
-            steps_since_update=self._steps_since_update)
+        # the floats just stored (float64 both: the same numbers), in the field order of LateralEstimate
+        est = self._est = LateralEstimate(float(a0), float(a1), self._yaw, float(p0), float(p1), float(v0), float(v1),
+                                          self._height, self._steps_since_update)
         return est
 
     def _drag_rate(self, collective_m_s2: float) -> float:

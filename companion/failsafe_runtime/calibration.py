@@ -59,7 +59,7 @@ class HoverThrustCalibrator:
         self.max_rate_rad_s = max_rate_rad_s
         self.gamma: NDArray[np.float64] = np.ones(airframe.n_rotors)
         self.windows = 0
-        self._sum = np.zeros(airframe.n_rotors)
+        self._sum = [0.0] * airframe.n_rotors  # floats: the same sums as a float64 array, without its per-call cost
         self._n = 0
         self._since_s: float | None = None
         arm = max(math.hypot(r[0], r[1]) for r in airframe.rotor_positions_m)
@@ -76,18 +76,22 @@ class HoverThrustCalibrator:
         """One sample of commanded forces (N); True when a window completed and γ was updated."""
         if not stationary:
             if self._n or self._since_s is not None:  # (else already reset: nothing to clear, every tick)
-                self._sum[:] = 0.0
+                self._sum = [0.0] * len(self._sum)
                 self._n = 0
                 self._since_s = None
             return False
         if self._since_s is None:
             self._since_s = now_s
-        self._sum += forces_N
+        acc = self._sum
+        if len(forces_N) != len(acc):
+            raise ValueError(f"thrust calibration: {len(forces_N)} forces for {len(acc)} rotors")
+        for i, x in enumerate(forces_N):
+            acc[i] += x
         self._n += 1
         if now_s - self._since_s < self.window_s:
             return False
-        f = self._sum / self._n
-        self._sum[:] = 0.0
+        f = np.array(acc) / self._n
+        self._sum = [0.0] * len(acc)
         self._n = 0
         self._since_s = None
         af = self.airframe

@@ -675,13 +675,18 @@ class FailsafeTask:
         self._prev_tick_us = now_us
         late = prev is not None and now_us - prev > self._tick_us + cfg.late_after_s * 1e6
         q = getattr(self.link, "imu", None)
-        qsize = getattr(q, "qsize", None)
-        backlog_s = (qsize() / self._imu_hz) if callable(qsize) else 0.0
+        src = self._late_src
+        if src[0] is not q or src[1] is not self.host:  # the IMU queue's size and the host's lateness looked up
+            self._late_src = (q, self.host)             # once per queue and host (not per tick)
+            qsize = getattr(q, "qsize", None)
+            host_late = getattr(self.host, "companion_late", None)  # the runtime's own lateness state, if it has one
+            self._late_fns = (qsize if callable(qsize) else None, host_late if callable(host_late) else None)
+        qsize, host_late = self._late_fns
+        backlog_s = (qsize() / self._imu_hz) if qsize is not None else 0.0
         if backlog_s > self.max_backlog_s:
             self.max_backlog_s = backlog_s
         late = late or backlog_s > cfg.late_after_s
-        host_late = getattr(self.host, "companion_late", None)  # the runtime's own lateness state, if it has one
-        if callable(host_late) and host_late():
+        if host_late is not None and host_late():
             late = True
         if late:
             self.late_ticks += 1
@@ -731,7 +736,10 @@ class FailsafeTask:
                     g = self.thrust_cal.gamma
                     self._event(Severity.INFO, "failsafe: thrust factors (4.31) from stationary hover: "
                                                + ", ".join(f"{x:.3f}" for x in g))
-        gamma = self.thrust_cal.gamma.tolist()  # floats: the same products as on the array, without numpy scalars
+        g_arr = self.thrust_cal.gamma  # as floats (the same products as on the array, without numpy scalars), listed
+        if g_arr is not self._gamma_src:  # once per calibrated γ (the calibrator assigns a new array), not per tick
+            self._gamma_src, self._gamma = g_arr, g_arr.tolist()
+        gamma = self._gamma
         if fresh and self._plus:
             alpha, fl = self._alpha_motor, self._forces_lagged
             for i, f in enumerate(f_cmd):  # type: ignore[arg-type]
@@ -934,6 +942,10 @@ class FailsafeTask:
     _cmd_thrust: list[float] = []
     _cmd_at_r0: list[float] = []
     _vertical_drag_1_s = 0.0
+    _gamma_src: Any = None  # the thrust calibrator's γ array _gamma (floats) was listed from
+    _gamma: list[float] = []
+    _late_src: tuple[Any, Any] = (None, None)  # the (IMU queue, host) _late_fns were looked up on
+    _late_fns: tuple[Any, Any] = (None, None)
 
 
 def _loop_us() -> int:

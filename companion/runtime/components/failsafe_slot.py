@@ -14,6 +14,7 @@ from companion.telemetry import StateFlag
 __all__ = ["FailsafeSlot"]
 
 _HEALTHY = int(StateFlag.HEALTHY)  # int bit operations: an IntFlag operator is a Python-level call (500 Hz here)
+_NAN3 = (math.nan, math.nan, math.nan)  # gyro and accelerometer before the first IMU sample
 
 
 class FailsafeSlot:
@@ -36,23 +37,23 @@ class FailsafeSlot:
     def tick(self, deadline_us: int) -> None:
         link = self._link
         est = self._est
+        health = self._health
         now = loop_now_us()
-        flags, _fresh = self._health.flags(now)
+        flags, _fresh = health.flag_bits(now)
         last = est.last_imu
         st = link.status
         hb = link.core.last_heartbeat_us
         age = est.imu_age_us(now)
         vt = est.vehicle_time_us()
         t_r = est.last_range_t_us
-        nan3 = (math.nan, math.nan, math.nan)
+        if last is not None:
+            gyro, accel = last.gyro_flu_rad_s, last.accel_flu_m_s2
+        else:
+            gyro = accel = _NAN3
         inputs = FailsafeInputs(
-            t_us=vt, estimate=est.estimate(), health=self._health.summary,
-            healthy=self._health.healthy, positioning_ok=bool(int(flags) & _HEALTHY),
-            link_state=link.state, heartbeat_age_s=(now - hb) / 1e6 if hb is not None else math.inf,
-            imu_age_s=age / 1e6 if age is not None else math.inf,
-            gyro_flu_rad_s=last.gyro_flu_rad_s if last is not None else nan3,  # type: ignore[arg-type]
-            accel_flu_m_s2=last.accel_flu_m_s2 if last is not None else nan3,  # type: ignore[arg-type]
-            armed=bool(st is not None and st.armed), in_air=bool(st is not None and st.in_air),
-            uwb_age_s=(vt - t_r) / 1e6 if t_r is not None else math.inf)
+            vt, est.estimate(), health.summary, health.healthy, bool(flags & _HEALTHY), link.state,
+            (now - hb) / 1e6 if hb is not None else math.inf, age / 1e6 if age is not None else math.inf,
+            gyro, accel, bool(st is not None and st.armed), bool(st is not None and st.in_air),
+            (vt - t_r) / 1e6 if t_r is not None else math.inf)  # the fields in order (FailsafeInputs)
         self._inputs = inputs
         self._failsafe.step(inputs)

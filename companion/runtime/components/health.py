@@ -176,6 +176,11 @@ class HealthMonitorTask:
 
     def flags(self, now_us: int) -> tuple[StateFlag, bool]:
         """(state flags now, IMU fresh and link up)."""
+        f, fresh = self.flag_bits(now_us)
+        return state_flag(f), fresh
+
+    def flag_bits(self, now_us: int) -> tuple[int, bool]:
+        """`flags` as the int of its `StateFlag` bits (the failsafe's 500 Hz tick tests one bit)."""
         f = self._flags_int  # int bit operations: an IntFlag operator is a Python-level call (500 Hz here)
         est = self._est
         stale = False
@@ -200,7 +205,7 @@ class HealthMonitorTask:
             f |= _HEALTHY
         else:
             f &= ~_HEALTHY
-        return state_flag(f), not stale
+        return f, not stale
 
     def health_tick(self, deadline_us: int) -> None:
         h = self._est.health()
