@@ -48,7 +48,7 @@ import asyncio
 import logging
 import math
 import time
-from collections.abc import Awaitable, Callable, Mapping
+from collections.abc import Awaitable, Callable, Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -379,77 +379,120 @@ class FailsafeTask:
     # ====================================================================================== IMU rate
     def on_imu(self, s: Any, esc: Any) -> None:
         """Every IMU sample (`companion.link.ImuSample`) and the ESC sample pushed with it (or None)."""
+        self.on_imu_block((s,), (esc,))
+
+    def on_imu_block(self, samples: Sequence[Any], escs: Sequence[Any]) -> None:
+        """A block of IMU samples in time order with the ESC sample pushed with each (or None): the same as
+        ``on_imu(s, esc)`` for each pair in turn (the estimator task hands its blocks over at once). What does not
+        change within a block is looked up once: the controller, the actuator outputs and the commanded speeds
+        at r = 0 derived from them (no step, no link input runs between the samples of a block)."""
+        n_s = len(samples)
+        if len(escs) != n_s:
+            raise ValueError(f"on_imu_block: {n_s} IMU samples but {len(escs)} ESC entries")
+        if not n_s:
+            return
         t0 = time.perf_counter_ns()
         cfg = self.cfg
-        self.flight_bias.add_gyro(s.gyro_flu_rad_s)
-        g0, g1, g2 = s.gyro_flu_rad_s
-        if g0 == g0 and g1 == g1 and g2 == g2:  # finite (NaN != NaN; inf is caught by the mean's check)
-            acc = self._gyro_tick
-            acc[0] += g0
-            acc[1] += g1
-            acc[2] += g2
-            acc[3] += 1
-        if not self._calibrated and not self._armed:
-            if self.calibrator.samples < cfg.calibration_s * self._imu_hz and not self._airborne:
-                g = np.asarray(s.gyro_flu_rad_s)
-                self.calibrator.add(g)
-                x = np.concatenate((g, np.asarray(s.accel_flu_m_s2)))
-                self._imu_sum += x
-                self._imu_sq += x * x
-        elif not self._calibrated:
-            self._finish_calibration()
-        det = self.detector
-        if det is None:
-            return
-        self._det_count += 1
-        if self._det_count < self._det_every:
-            return
-        self._det_count = 0
-        prev = self._det_prev_t_us
-        self._det_prev_t_us = s.t_us
-        if prev is None or s.t_us <= prev:
-            return
-        dt = (s.t_us - prev) * 1e-6
-        g, acc = s.gyro_flu_rad_s, s.accel_flu_m_s2
-        b0, b1, b2 = self._bias_f
-        gx, gy, gz = g[0] - b0, g[1] - b1, g[2] - b2  # floats: no 3-element numpy
-        cmd = self._commanded_speeds(gz)
-        esc_w = None
-        if esc is not None and esc.first_index == 0:
-            esc_w = [abs(float(w)) for w in esc.omega_rad_s[: cfg.airframe.n_rotors]]
-        airborne = self._airborne and self._airborne_since_us is not None and \
-            s.t_us - self._airborne_since_us >= cfg.airborne_holdoff_s * 1e6
-        glr = not isinstance(det, PropellerLossDetector)  # the GLR (of the configured cores)
-        if glr and self.actions is not None and self.actions.controller is not _NORMAL:
-            # the GLR's rate model is validated on PX4-flown flight only: while the failsafe's own controllers
-            # fly ([P4] emergency hover, the relaxed hover after a loss, their landings) it pauses; a second
-            # loss in the relaxed hover is not detected (in the SITL it false-alarmed there, rotor 4 at 2.4 s)
-            airborne = False
-        if esc_w is not None and glr and cfg.esc_current_check:
-            det.note_esc_current(esc_w, esc.current_a[: cfg.airframe.n_rotors], airborne)  # the current check
-        if glr:  # its per-sample path on floats (no output record unless something was detected)
-            detected, source, _, lam, _ = det.advance(gx, gy, gz, acc[2], cmd, dt, esc_w, airborne,
-                                                      (acc[0], acc[1]))
-            ratio = det.threshold / lam if lam > 0 else float("inf")
+        n_rot = cfg.airframe.n_rotors
+        add_gyro = self.flight_bias.add_gyro
+        acc_g = self._gyro_tick
+        # the commanded speeds' source (_commanded_speeds): ours in the relaxed/off states, else PX4's outputs
+        c = self.actions.controller if self.actions is not None else _NORMAL
+        r0: list[float] | None = None
+        fixed: Any = None  # an array of commanded speeds that does not depend on r (None: zeros per sample)
+        if c is _MOTORS_OFF:
+            pass
+        elif (c is _RELAXED_HOVER or c is _RELAXED_DESCENT) and self._relaxed_cmd is not None:
+            fixed = self._relaxed_cmd.speed_rad_s
         else:
-            out = det.step(np.array((gx, gy, gz)), np.asarray(acc, dtype=float), np.asarray(cmd, dtype=float), dt,
-                           esc_speed_rad_s=None if esc_w is None else np.array(esc_w), airborne=airborne)
-            detected, source, ratio = out.detected_now, out.source, out.match_ratio
-        if self.detector_record is not None:
-            self.detector_record.append((s.t_us, (gx, gy, gz), tuple(map(float, acc)), tuple(map(float, cmd)),
-                                         None if esc_w is None else tuple(esc_w), airborne))
-        if detected:
-            self.failed = det.failed
-            props = ",".join(str(i + 1) for i in sorted(detected))
-            self.detections.append({"t_us": s.t_us, "propellers": sorted(detected),
-                                    "source": source,
-                                    "match_ratio": ratio})
-            self._event(Severity.CRITICAL, f"failsafe: propeller loss detected: propeller(s) {props} "
-                                           f"(1-based, "
-                                           f"{source} residual)", t_us=s.t_us)
-            self.timeline.note(s.t_us, "propeller_loss_detected", props, source=source)
-            self._meta()
-        self.cost.add("detector", time.perf_counter_ns() - t0)
+            a = self.tap.latest
+            if a is not None and self._actuator_armed(a) and self.host is not None:
+                r0 = self._cmd_at_r0  # = MotorModel.speed_rad_s at r = 0
+        paused = self.actions is not None and self.actions.controller is not _NORMAL
+        holdoff_us = cfg.airborne_holdoff_s * 1e6
+        since = self._airborne_since_us
+        flying = self._airborne and since is not None
+        det = self.detector
+        glr = det is not None and not isinstance(det, PropellerLossDetector)  # the GLR (of the configured cores)
+        b0, b1, b2 = self._bias_f
+        record = self.detector_record
+        for s, esc in zip(samples, escs):  # noqa: B905 (lengths checked above)
+            g = s.gyro_flu_rad_s
+            add_gyro(g)
+            g0, g1, g2 = g
+            if g0 == g0 and g1 == g1 and g2 == g2:  # finite (NaN != NaN; inf is caught by the mean's check)
+                acc_g[0] += g0
+                acc_g[1] += g1
+                acc_g[2] += g2
+                acc_g[3] += 1
+            if not self._calibrated:
+                if not self._armed:
+                    if self.calibrator.samples < cfg.calibration_s * self._imu_hz and not self._airborne:
+                        ga = np.asarray(g)
+                        self.calibrator.add(ga)
+                        x = np.concatenate((ga, np.asarray(s.accel_flu_m_s2)))
+                        self._imu_sum += x
+                        self._imu_sq += x * x
+                else:
+                    self._finish_calibration()  # may switch the detector off and sets the bias
+                    det = self.detector
+                    glr = det is not None and not isinstance(det, PropellerLossDetector)
+                    b0, b1, b2 = self._bias_f
+            if det is None:
+                continue
+            self._det_count += 1
+            if self._det_count < self._det_every:
+                continue
+            self._det_count = 0
+            prev = self._det_prev_t_us
+            t_us = s.t_us
+            self._det_prev_t_us = t_us
+            if prev is None or t_us <= prev:
+                continue
+            dt = (t_us - prev) * 1e-6
+            acc = s.accel_flu_m_s2
+            gx, gy, gz = g[0] - b0, g[1] - b1, g[2] - b2  # floats: no 3-element numpy
+            if r0 is not None:
+                cmd: Any = [x - gz if x != 0.0 else 0.0 for x in r0]
+            elif fixed is not None:
+                cmd = fixed
+            else:
+                cmd = np.zeros(self.motor.n)
+            esc_w = None
+            if esc is not None and esc.first_index == 0:
+                esc_w = [abs(float(w)) for w in esc.omega_rad_s[:n_rot]]
+            airborne = flying and t_us - since >= holdoff_us  # type: ignore[operator]
+            if glr and paused:
+                # the GLR's rate model is validated on PX4-flown flight only: while the failsafe's own controllers
+                # fly ([P4] emergency hover, the relaxed hover after a loss, their landings) it pauses; a second
+                # loss in the relaxed hover is not detected (in the SITL it false-alarmed there, rotor 4 at 2.4 s)
+                airborne = False
+            if glr:  # its per-sample path on floats (no output record unless something was detected)
+                if esc_w is not None and cfg.esc_current_check:
+                    det.note_esc_current(esc_w, esc.current_a[:n_rot], airborne)  # the current check
+                detected, source, _, lam, _ = det.advance(gx, gy, gz, acc[2], cmd, dt, esc_w, airborne,
+                                                          (acc[0], acc[1]))
+                ratio = det.threshold / lam if lam > 0 else float("inf")
+            else:
+                out = det.step(np.array((gx, gy, gz)), np.asarray(acc, dtype=float), np.asarray(cmd, dtype=float),
+                               dt, esc_speed_rad_s=None if esc_w is None else np.array(esc_w), airborne=airborne)
+                detected, source, ratio = out.detected_now, out.source, out.match_ratio
+            if record is not None:
+                record.append((t_us, (gx, gy, gz), tuple(map(float, acc)), tuple(map(float, cmd)),
+                               None if esc_w is None else tuple(esc_w), airborne))
+            if detected:
+                self.failed = det.failed
+                props = ",".join(str(i + 1) for i in sorted(detected))
+                self.detections.append({"t_us": t_us, "propellers": sorted(detected),
+                                        "source": source,
+                                        "match_ratio": ratio})
+                self._event(Severity.CRITICAL, f"failsafe: propeller loss detected: propeller(s) {props} "
+                                               f"(1-based, "
+                                               f"{source} residual)", t_us=t_us)
+                self.timeline.note(t_us, "propeller_loss_detected", props, source=source)
+                self._meta()
+        # wall-clock cost per IMU sample, averaged over the block
+        self.cost.add("detector", (time.perf_counter_ns() - t0) // n_s)
 
     def _positioning(self, inputs: Any, now_us: int) -> bool:
         """The runtime's positioning_ok, or anchors out with the rest still fused and the covariance small:

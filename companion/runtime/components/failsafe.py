@@ -8,7 +8,7 @@ no capability discovery. In the other direction the failsafe sees the runtime on
 from __future__ import annotations
 
 import math
-from collections.abc import Awaitable, Callable, Mapping
+from collections.abc import Awaitable, Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol
 
@@ -101,7 +101,8 @@ class FailsafePort(Protocol):
 
     ``stream_rates_hz``: extra MAVLink streams to request; ``attach(host)``: once, when the vehicle is
     connected; ``serve()``: a coroutine run in the runtime's TaskGroup until cancelled (or returning at once);
-    ``on_imu(sample, esc)``: every IMU sample with the ESC sample pushed with it (or None); ``step(inputs)``: at
+    ``on_imu(sample, esc)``: every IMU sample with the ESC sample pushed with it (or None); ``on_imu_block(samples,
+    escs)``: the same for a block of samples in time order (equal to ``on_imu`` pair by pair); ``step(inputs)``: at
     ``companion.failsafe_hz``; ``owns_setpoints``: True while it commands the vehicle (the setpoint task sends
     nothing); ``landed``: its landing ended and the motors are cut (the estimator's ground model);
     ``ground_commands(commands)``: wraps the Zenoh ``cmd/*`` handlers; ``takes_landing()``: the flight director
@@ -122,6 +123,8 @@ class FailsafePort(Protocol):
     async def serve(self) -> None: ...
 
     def on_imu(self, sample: ImuSample, esc: Any) -> None: ...
+
+    def on_imu_block(self, samples: Sequence[ImuSample], escs: Sequence[Any]) -> None: ...
 
     def step(self, inputs: FailsafeInputs) -> None: ...
 
@@ -144,6 +147,9 @@ class NullFailsafe:
         return None
 
     def on_imu(self, sample: ImuSample, esc: Any) -> None:
+        pass
+
+    def on_imu_block(self, samples: Sequence[ImuSample], escs: Sequence[Any]) -> None:
         pass
 
     def step(self, inputs: FailsafeInputs) -> None:
