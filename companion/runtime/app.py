@@ -126,7 +126,8 @@ class _Components:
         cfg = c.cfg
         self.link = link
         self.estimator = EstimatorTask(cfg, factory, link, runlog=c.runlog, telemetry=c.telemetry,
-                                       on_imu=c.failsafe.on_imu)
+                                       on_imu=c.failsafe.on_imu,
+                                       on_imu_block=getattr(c.failsafe, "on_imu_block", None))
         self.health = HealthMonitorTask(cfg, self.estimator, link, runlog=c.runlog, telemetry=c.telemetry,
                                         recorder=c.recorder)
         self.odometry = OdometrySender(self.estimator, self.health, link, runlog=c.runlog, recorder=c.recorder)

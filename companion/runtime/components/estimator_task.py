@@ -34,7 +34,7 @@ from companion.runtime.imu_calibration import GyroOffsetCalibration, ImuCalibrat
 from companion.runtime.scheduler import Scheduler, loop_now_us
 from companion.telemetry import RangeReason, RangeRecord, Severity, enum_from_name
 
-__all__ = ["EstimatorTask", "BLOCK", "DEADLINE_US"]
+__all__ = ["EstimatorTask", "BLOCK", "DEADLINE_US", "ImuObserver", "ImuBlockObserver"]
 
 BLOCK = 32  # IMU samples taken from the queue as one block; the task yields after a full block (a backlog)
 #: the estimator's deadline: a block of IMU samples is due in the filter within this much vehicle time of its
@@ -45,6 +45,7 @@ DEADLINE_US = 5_000
 IMU_CAL_WAIT_S = 5.0
 
 ImuObserver = Callable[[ImuSample, Any], None]
+ImuBlockObserver = Callable[[Sequence[ImuSample], Sequence[Any]], None]
 #: an `ImuSample`'s fields by position (a named tuple's attribute is a Python-level descriptor call per read)
 _T_US, _GYRO, _ACCEL = (itemgetter(ImuSample._fields.index(f)) for f in ("t_us", "gyro_flu_rad_s", "accel_flu_m_s2"))
 
@@ -53,13 +54,16 @@ class EstimatorTask:
     """Owns the estimator (built by the injected factory, rebuilt on a vehicle reboot) and its inputs."""
 
     def __init__(self, cfg: RuntimeConfig, factory: EstimatorFactory, link: Any, *, runlog: RunLog,
-                 telemetry: TelemetryComponent, on_imu: ImuObserver) -> None:
+                 telemetry: TelemetryComponent, on_imu: ImuObserver,
+                 on_imu_block: ImuBlockObserver | None = None) -> None:
         self._cfg = cfg
         self._factory = factory
         self._est: EstimatorLike = factory(cfg)
         self._log = runlog
         self._telemetry = telemetry
         self._on_imu = on_imu
+        #: the observer's block form (``on_imu`` pair by pair, in one call), for the blocks of `_block_tick`
+        self._on_imu_block = on_imu_block
         self._link = link
         self._anchor_index = {a.id: i for i, a in enumerate(cfg.anchors)}
         self._gate_nis = self._est.params.uwb_gate_nis
@@ -201,7 +205,8 @@ class EstimatorTask:
         Per sample, as `_tick`: the queue-drop and gap counts, the ranges received so far (all before the first
         sample: nothing arrives while the block runs), the ESC speeds due at it (with the previous sample's yaw
         rate); then the filter over the whole block; then the range telemetry and the IMU observer (the
-        failsafe) per sample, which read nothing the filter changed."""
+        failsafe: its block form ``on_imu_block`` once when given, else ``on_imu`` per sample), which read
+        nothing the filter changed."""
         est = self._est
         push_block = getattr(est, "push_imu_block", None)
         if push_block is None:
@@ -261,6 +266,11 @@ class EstimatorTask:
         if res.imu_rejected:
             log.count("imu_rejected", res.imu_rejected)
         self._publish_ranges()
+        on_block = self._on_imu_block
+        if on_block is not None:          # the failsafe's propeller-loss detector, at the IMU rate, in one call
+            self._last_imu = block[-1]
+            on_block(block, esc_at)
+            return True
         on_imu = self._on_imu
         for s, e in zip(block, esc_at, strict=True):
             self._last_imu = s
