@@ -37,9 +37,25 @@ class MotorModel:
         self.spin = tuple(float(s) for s in airframe.rotor_spin)
 
     def thrust_N(self, u: tuple[float, ...]) -> list[float]:
-        """Per-motor thrust f_i = max(f_min, u_i f_max), N (0 for a NaN output)."""
+        """Per-motor thrust f_i = max(f_min, u_i f_max), N, with u_i clipped to 0…1 (0 for a NaN output).
+
+        The clips as conditional expressions: ``max(a, b)`` is ``b if b > a else a`` and ``min(a, b)`` is ``b if
+        b < a else a`` (the same values, NaN excluded first; without three built-in calls per motor)."""
         fmin, fmax = self.f_min, self.f_max
-        return [0.0 if x != x else max(fmin, min(1.0, max(0.0, x)) * fmax) for x in u[: self.n]]
+        out = []
+        for x in u[: self.n]:
+            if x != x:
+                out.append(0.0)
+                continue
+            y = x if x > 0.0 else 0.0        # max(0.0, x)
+            y = (y if y < 1.0 else 1.0) * fmax  # min(1.0, ·) f_max
+            out.append(y if y > fmin else fmin)  # max(f_min, ·)
+        return out
+
+    def thrust_and_speed_N(self, u: tuple[float, ...]) -> tuple[list[float], list[float]]:
+        """(`thrust_N` (u), `speed_rad_s` of it at r = 0): what the failsafe derives from each actuator sample."""
+        f = self.thrust_N(u)
+        return f, self.speed_rad_s(f, 0.0)
 
     def speed_rad_s(self, thrust_N: list[float], yaw_rate_rad_s: float) -> list[float]:
         """Commanded body-relative speeds, signed: σ_i sqrt(f_i/κ_f) − r (rad/s); 0 for a motor at 0 N."""

@@ -208,6 +208,7 @@ class FailsafeTask:
         self._det_every = 1
         self._det_count = 0
         self._det_prev_t_us: int | None = None
+        self._holdoff_us = cfg.airborne_holdoff_s * 1e6  # the detector's airborne hold-off, µs (float, as before)
         self._airborne_since_us: int | None = None
         self._airborne = False
         self._armed = False
@@ -393,10 +394,10 @@ class FailsafeTask:
             return
         t0 = time.perf_counter_ns()
         cfg = self.cfg
-        n_rot = cfg.airframe.n_rotors
+        n_rot = self.motor.n
         add_gyro = self.flight_bias.add_gyro
         acc_g = self._gyro_tick
-        # the commanded speeds' source (_commanded_speeds): ours in the relaxed/off states, else PX4's outputs
+        # the signed commanded body-relative motor speeds: ours in the relaxed/off states, else PX4's outputs
         c = self.actions.controller if self.actions is not None else _NORMAL
         r0: list[float] | None = None
         fixed: Any = None  # an array of commanded speeds that does not depend on r (None: zeros per sample)
@@ -409,7 +410,7 @@ class FailsafeTask:
             if a is not None and self._actuator_armed(a) and self.host is not None:
                 r0 = self._cmd_at_r0  # = MotorModel.speed_rad_s at r = 0
         paused = self.actions is not None and self.actions.controller is not _NORMAL
-        holdoff_us = cfg.airborne_holdoff_s * 1e6
+        holdoff_us = self._holdoff_us
         since = self._airborne_since_us
         flying = self._airborne and since is not None
         det = self.detector
@@ -564,26 +565,13 @@ class FailsafeTask:
                                    accel_sd=float(max(sd[3:])))
             self._meta()
 
-    def _commanded_speeds(self, r: float) -> np.ndarray | list[float]:
-        """Signed commanded body-relative motor speeds: ours in the relaxed/off states, else PX4's."""
-        c = self.actions.controller if self.actions is not None else _NORMAL
-        if c is _MOTORS_OFF:
-            return np.zeros(self.motor.n)
-        if (c is _RELAXED_HOVER or c is _RELAXED_DESCENT) and self._relaxed_cmd is not None:
-            return self._relaxed_cmd.speed_rad_s
-        a = self.tap.latest
-        if a is None or not self._actuator_armed(a) or self.host is None:
-            return np.zeros(self.motor.n)
-        return [x - r if x != 0.0 else 0.0 for x in self._cmd_at_r0]  # = MotorModel.speed_rad_s at r
-
     def _actuator_armed(self, a: Any) -> bool:
         """Whether the SERVO_OUTPUT_RAW ``a`` is armed; its per-motor thrust (``_cmd_thrust``, N) and speeds at r = 0
         (``_cmd_at_r0``, σ_i sqrt(f_i/κ_f), 0 for a motor at 0 N) computed once per sample, not per tick."""
         if a is not self._cmd_src:
             self._cmd_src = a
             self._cmd_armed = a.armed
-            f = self._cmd_thrust = self.motor.thrust_N(a.u)
-            self._cmd_at_r0 = self.motor.speed_rad_s(f, 0.0)
+            self._cmd_thrust, self._cmd_at_r0 = self.motor.thrust_and_speed_N(a.u)
         return self._cmd_armed
 
     # ===================================================================================== tick
