@@ -369,7 +369,7 @@ def receiver(endpoint: str, prefix: str) -> None:
 
 
 def networked(seconds: float) -> dict:
-    from sitl.clock import ScaledTimeLoop
+    from sitl.clock import ScaledTimeLoop, frozen_startup_heap
     from sitl.scenario import load_scenario
 
     inst = next((i for i in range(2, 10)
@@ -437,7 +437,10 @@ def networked(seconds: float) -> dict:
             await asyncio.to_thread(rx.stdout.readline)  # "ready"
             return await run
 
-        with asyncio.Runner(loop_factory=lambda: ScaledTimeLoop(1.0)) as r:
+        # as `uwb-companion fly --connect` does: the estimator's kernels loaded before the clock runs, the
+        # start-up heap frozen out of the garbage collector's full collections
+        python_estimator(cfg)
+        with frozen_startup_heap(), asyncio.Runner(loop_factory=lambda: ScaledTimeLoop(1.0)) as r:
             report = r.run(main())
         time.sleep(0.3)
         rx.send_signal(signal.SIGINT)

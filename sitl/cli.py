@@ -83,7 +83,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     import signal
     from dataclasses import replace
 
-    from sitl.clock import ScaledTimeLoop
+    from sitl.clock import ScaledTimeLoop, frozen_startup_heap
     from sitl.fc.boot import process_age_us
     from sitl.mavlink.transport import SigningFileError, SigningStateFile, px4_sitl_links, read_key_file
     from sitl.runner import SitlInstance, serve_udp
@@ -173,8 +173,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
                 f"{v['bad_signature']} bad signature" for link, v in report.items()), flush=True)
         return 0
 
-    with asyncio.Runner(loop_factory=lambda: ScaledTimeLoop(args.speed)) as runner:
-        return runner.run(main())
+    with frozen_startup_heap(), asyncio.Runner(loop_factory=lambda: ScaledTimeLoop(args.speed)) as runner:
+        return runner.run(main())  # the start-up heap frozen: no full collection walks it while serving
 
 
 def _cmd_scenarios(_: argparse.Namespace) -> int:
