@@ -655,7 +655,10 @@ class GlrPropellerLossDetector:
 
         # the kernel: residual (measured minus the anchored prediction), the test, the next sample's prediction
         st = self._st
-        st[self._cmd_at:self._cmd_end] = cmd
+        i = self._cmd_at
+        for c in cmd:  # element by element: a slice assignment from a list converts it to an array first
+            st[i] = c
+            i += 1
         model = self._model
         tested, h, lam_max, gain, cand, e0, e1, e2, ea = self._advance(
             st, self._k, self._rt, self._ug, self._hidx, self._sums, self._wts, self._out, gx, gy, gz, az, dt,

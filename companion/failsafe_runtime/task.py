@@ -473,7 +473,7 @@ class FailsafeTask:
                     det.note_esc_current(esc_w, esc.current_a[:n_rot], airborne)  # the current check
                 detected, source, _, lam, _ = det.advance(gx, gy, gz, acc[2], cmd, dt, esc_w, airborne,
                                                           (acc[0], acc[1]))
-                ratio = det.threshold / lam if lam > 0 else float("inf")
+                ratio = (det.threshold / lam if lam > 0 else float("inf")) if detected else 0.0  # reported only
             else:
                 out = det.step(np.array((gx, gy, gz)), np.asarray(acc, dtype=float), np.asarray(cmd, dtype=float),
                                dt, esc_speed_rad_s=None if esc_w is None else np.array(esc_w), airborne=airborne)

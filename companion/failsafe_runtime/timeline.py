@@ -104,7 +104,6 @@ class RecordBuilder:
                 if state.reason is not None else FailsafeReason.NONE,
                 enum_from_name(FailsafeController, actions.controller, FailsafeController.UNKNOWN))
         mode, since_us, reason, controller = self._fields
-        return FailsafeRecord(
-            time_us=int(t_us), mode=mode, since_us=since_us, reason=reason, controller=controller,
-            time_left_s=actions.time_left_s, descent_accel_m_s2=actions.descent_accel_m_s2,
-            failed_propellers=actions.failed_propellers, motors_off=actions.motors_off)
+        return FailsafeRecord(  # positional, in the record's field order (time_us, mode, since_us, ...)
+            int(t_us), mode, since_us, reason, controller, actions.time_left_s, actions.descent_accel_m_s2,
+            actions.failed_propellers, actions.motors_off)
