@@ -125,27 +125,29 @@ class SitlInstance:
 
     def step(self) -> None:
         """One physics step: sensors → flight stack → motor commands; ranges → the endpoint."""
-        out = self.vehicle.step()
+        # the StepOutput's fields in one unpacking (t_us, imu, esc, truth, ranges, events, gps, mag, baro)
+        t, imu, esc, tr, ranges, events, gps, mag, baro = self.vehicle.step()
         st = self.stack
-        t = out.t_us
-        if out.imu is not None:
-            st.on_imu(t, out.imu.gyro_rad_s, out.imu.accel_m_s2)
-        if out.esc is not None:
-            st.on_esc(out.esc.omega_rad_s, out.esc.current_A)
-        if out.gps is not None:
-            st.on_gps(t, out.gps.position_m, out.gps.velocity_m_s, out.gps.eph_m)
-        if out.mag_gauss is not None:
-            st.on_mag(t, out.mag_gauss)
-        if out.baro_alt_m is not None:
-            st.on_baro(t, out.baro_alt_m)
-        if out.truth is not None:
-            tr = out.truth
+        if imu is not None:
+            st.on_imu(t, imu.gyro_rad_s, imu.accel_m_s2)
+        if esc is not None:
+            st.on_esc(esc.omega_rad_s, esc.current_A)
+        if gps is not None:
+            st.on_gps(t, gps.position_m, gps.velocity_m_s, gps.eph_m)
+        if mag is not None:
+            st.on_mag(t, mag)
+        if baro is not None:
+            st.on_baro(t, baro)
+        if tr is not None:
             st.on_ground_truth(GroundTruth(tr.quat_wxyz, tr.omega_rad_s, tr.position_m, tr.velocity_m_s,
                                            tr.acceleration_m_s2))
-        for e in out.events:
-            st.on_vehicle_event(e.kind, e.detail)
-        for m in out.ranges:
-            self.endpoint.send_uwb_range(self._anchor_ids[m.anchor], m.range_m, m.t_us, range_std_m=self._sigma_uwb)
+        if events:
+            for e in events:
+                st.on_vehicle_event(e.kind, e.detail)
+        if ranges:
+            for m in ranges:
+                self.endpoint.send_uwb_range(self._anchor_ids[m.anchor], m.range_m, m.t_us,
+                                             range_std_m=self._sigma_uwb)
         if t % 20_000 == 0:
             status = self.endpoint.gcs_link_status(t)
             st.set_link_status(status.gcs_connected, status.last_gcs_heartbeat_us)

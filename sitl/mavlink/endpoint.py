@@ -113,6 +113,8 @@ class _LinkState:
     encoders: dict[int, FrameEncoder] = field(default_factory=dict)
     last_gcs_heartbeat_us: int | None = None
     last_any_heartbeat_us: int | None = None
+    #: the streams' framer (the autopilot component's encoder, typed or bytes) and the ``typed_links`` it is for
+    stream_framer: tuple[frozenset[str], Any] | None = None
 
 
 @dataclass(slots=True)
@@ -506,8 +508,12 @@ class MavlinkEndpoint:
                 while detached_pings and detached_pings[0] == k:
                     del detached_pings[0]
                     ctx.ping_seq = (ctx.ping_seq + 1) & 0xFFFFFFFF
-            enc = self._encoder(lk, self.component_id)
-            frame = enc.frame_payload if lk.name in self.typed_links else enc.encode_payload
+            framer = lk.stream_framer
+            if framer is None or framer[0] is not self.typed_links:
+                enc = self._encoder(lk, self.component_id)
+                framer = lk.stream_framer = (self.typed_links, enc.frame_payload if lk.name in self.typed_links
+                                             else enc.encode_payload)
+            frame = framer[1]
             name_of_link = lk.name
             for name in names:
                 try:
