@@ -12,7 +12,8 @@ call                when             what
 ``serve()``         in the TaskGroup the failsafe's commands that need an ACK (OFFBOARD on take-over, the
                                      mode back on hand-back, force-disarm = kill), from a bounded queue
 ``on_imu(s, esc)``  every IMU sample gyro-bias calibration at rest; the propeller-loss detector at
-                                     ``detector_hz`` (every n-th sample) with the commanded motor speeds
+                                     ``detector_hz`` (every n-th sample) with the commanded motor speeds;
+                                     ``on_imu_block(samples, escs)``: the same for the estimator task's block
 ``step(inputs)``    ``rate_hz``      [P4] lateral estimator (EKF updates at ``update_hz`` with delay
                                      compensation), supervisor, the active controller's command, timeline
 ``ground_commands`` telemetry open   wraps the Zenoh ``cmd/*`` handlers (adds ``cmd/heartbeat``): the
