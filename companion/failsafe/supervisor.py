@@ -538,9 +538,15 @@ def quiet_normal(state: SupervisorState, now_s: float, params: SupervisorParams,
 _NORMAL_ACTIONS: dict[tuple[frozenset[int], float], SupervisorActions] = {}
 
 
+_LAST_NORMAL: list[object] = [None, None]  # (state, its actions): a quiet NORMAL state stays the same object
+
+
 def normal_actions(state: SupervisorState, now_s: float) -> SupervisorActions:
     """The actions of a NORMAL ``state`` after a tick without transitions (one frozen object per failed set and
     time left; NORMAL has no deadline, so the time left is inf)."""
+    last = _LAST_NORMAL
+    if last[0] is state and state.deadline_s == math.inf and now_s - now_s == 0.0:  # (a finite now: inf left)
+        return last[1]  # type: ignore[return-value]
     left = max(state.deadline_s - now_s, 0.0)
     key = (state.failed_propellers, left)
     act = _NORMAL_ACTIONS.get(key) if left == math.inf else None
@@ -550,6 +556,8 @@ def normal_actions(state: SupervisorState, now_s: float) -> SupervisorActions:
                                 time_left_s=left, events=())
         if left == math.inf and len(_NORMAL_ACTIONS) < 64:
             _NORMAL_ACTIONS[key] = act
+    if left == math.inf:
+        last[0], last[1] = state, act
     return act
 
 

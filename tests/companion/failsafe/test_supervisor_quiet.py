@@ -88,3 +88,12 @@ def test_normal_actions_equal_the_tables_actions() -> None:
     # a NORMAL state with a finite deadline (not produced by the table) keeps its time left
     odd = SupervisorState(mode=Mode.NORMAL, deadline_s=12.0)
     assert normal_actions(odd, 10.0).time_left_s == 2.0 and normal_actions(odd, 13.0).time_left_s == 0.0
+
+
+def test_normal_actions_repeat_for_the_same_state_and_follow_a_non_finite_time() -> None:
+    state = initial_state(0.0)
+    a1, a2 = normal_actions(state, 1.0), normal_actions(state, 2.0)
+    assert a1 is a2 and a1.time_left_s == math.inf
+    assert math.isnan(normal_actions(state, math.nan).time_left_s)  # as the table's max(deadline - now, 0)
+    assert math.isnan(normal_actions(state, math.inf).time_left_s)
+    assert normal_actions(state, 3.0).time_left_s == math.inf
