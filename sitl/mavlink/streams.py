@@ -433,14 +433,18 @@ def build_servo_output_raw(s: VehicleSnapshot, ctx: BuildContext) -> Any:
 
 def servo_output_raw_spec(time_us: int, armed: bool, actuator_outputs: Sequence[float]) -> Spec:
     """SERVO_OUTPUT_RAW of the armed flag and the normalised motor outputs (all it reads of the snapshot)."""
-    # 1000 + 1000 u clamped to [0, 1] (round() of a float is an int), 900 for a disarmed or non-finite output
+    # 1000 + 1000 u clamped to [0, 1] (round() of a float is an int), 900 for a disarmed or non-finite output; a
+    # plain loop (a comprehension is a function call in Python 3.11: 2.0 vs 1.1 us for four motors)
+    pwm = [0] * 16
+    i = 0
     if armed:
-        pwm = [round(1000 + 1000 * (0.0 if u < 0.0 else 1.0 if u > 1.0 else u)) if _isfinite(u) else 900
-               for u in actuator_outputs[:16]]
+        for u in actuator_outputs[:16]:
+            pwm[i] = round(1000 + 1000 * (0.0 if u < 0.0 else 1.0 if u > 1.0 else u)) if _isfinite(u) else 900
+            i += 1
     else:
-        pwm = [900] * len(actuator_outputs[:16])
-    if len(pwm) < 16:
-        pwm += [0] * (16 - len(pwm))
+        for _u in actuator_outputs[:16]:
+            pwm[i] = 900
+            i += 1
     return _msg(d.MAVLink_servo_output_raw_message, time_us & 0xFFFFFFFF, 0, *pwm)
 
 

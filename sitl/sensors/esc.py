@@ -92,10 +92,15 @@ class EscTelemetry:
         plain float arithmetic, one loop."""
         noise = self._cnoise.next() if self._cnoise is not None else self._zeros
         res, inv = self._cres, self._cinv
-        if res > 0.0:  # finite (< 1e6 A): quantised to the telemetry's unit; NaN and inf as they are
-            return tuple([0.0 if (x := c + e) <= 0.0 else _floor(x * inv + 0.5) * res if x < 1e6 else x
-                          for c, e in zip(currents_A, noise, strict=False)])
-        return tuple([0.0 if (x := c + e) <= 0.0 else x for c, e in zip(currents_A, noise, strict=False)])
+        out = []
+        for c, e in zip(currents_A, noise, strict=False):
+            x = c + e
+            if x <= 0.0:
+                x = 0.0
+            elif res > 0.0 and x < 1e6:  # finite: quantised to the telemetry's unit
+                x = _floor(x * inv + 0.5) * res
+            out.append(x)
+        return tuple(out)
 
     def take_noise(self) -> int:
         """The noise row of the next sample (0 when noise-free: nothing is drawn)."""

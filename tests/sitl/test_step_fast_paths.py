@@ -1,6 +1,6 @@
-"""The vehicle's per-step fast paths give what the plain definitions give, value for value.
+"""The vehicle's per-step sensor arithmetic gives what the plain definitions give, value for value.
 
-`EscTelemetry.measure_currents` (one comprehension per ESC sample): the model current plus the noise row,
+`EscTelemetry.measure_currents` (one loop per 1 kHz ESC sample): the model current plus the noise row,
 quantised to the resolution (``floor(x / res + 0.5) * res``) when finite and below 1e6 A, at least 0 A, a NaN or
 infinite current as it is; equal to that loop on edge values, with and without noise and resolution, and the noise
 stream consumed row by row as before.
