@@ -305,7 +305,9 @@ class FailsafeTask:
             if self._table is not None:
                 cases = feasible_failure_sets(cfg.airframe, cfg.relaxed)
                 table_note = (f"relaxed-hover table for {cfg.airframe.name} ({len(cases)} flyable failure "
-                              f"sets, {time.perf_counter() - t0:.1f} s)")
+                              "sets)")
+                # the wall time it took goes to the process log only: the flight log stays the same for a seed
+                log.debug("relaxed-hover table for %s ready in %.1f s", cfg.airframe.name, time.perf_counter() - t0)
             else:
                 table_note = (f"no precomputed relaxed-hover table for airframe {cfg.airframe.name} "
                               f"(m = {cfg.airframe.mass_kg:g} kg): a detected propeller loss cuts the "
