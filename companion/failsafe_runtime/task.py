@@ -99,7 +99,7 @@ from companion.link.messages import LinkState
 from companion.runtime.components.failsafe import FailsafeHost, FailsafeInputs
 from companion.runtime.components.health import INCONSISTENT_HOLD_S, FlagHold
 from companion.runtime.scheduler import loop_now_us
-from companion.telemetry import Severity
+from companion.telemetry import Severity, Topic
 
 __all__ = ["FailsafeTask", "TaskCost"]
 
@@ -932,9 +932,16 @@ class FailsafeTask:
 
     def _publish(self, now_us: int, *, force: bool) -> None:
         comp = self.host
-        if comp is None or not comp.publishing or self.actions is None:
+        act = self.actions
+        if comp is None or not comp.publishing or act is None:
             return
-        comp.publish(self._records.record(now_us, self.state, self.actions), force=force)
+        st = self.state
+        rb = self._records
+        if not force:   # a record the topic's rate would drop (same change key, not due) is not built
+            decimates = getattr(comp, "decimates", None)
+            if decimates is not None and decimates(Topic.FAILSAFE, now_us, rb.change_key(st, act)):
+                return
+        comp.publish(rb.record(now_us, st, act), force=force)
         if force:
             comp.set_status(failsafe=self.state.mode.value)
 

@@ -94,7 +94,21 @@ class RecordBuilder:
         self._key: tuple[Any, ...] | None = None
         self._fields: tuple[Any, ...] = ()
 
+    def change_key(self, state: SupervisorState, actions: SupervisorActions) -> tuple[Any, ...]:
+        """The change key of the record `record` would build (the telemetry publisher's for the failsafe topic:
+        mode, reason, controller, motors off, failed propellers), without building it."""
+        self._convert(state, actions)
+        mode, _since, reason, controller = self._fields
+        return (mode, reason, controller, actions.motors_off, actions.failed_propellers)
+
     def record(self, t_us: int, state: SupervisorState, actions: SupervisorActions) -> FailsafeRecord:
+        self._convert(state, actions)
+        mode, since_us, reason, controller = self._fields
+        return FailsafeRecord(  # positional, in the record's field order (time_us, mode, since_us, ...)
+            int(t_us), mode, since_us, reason, controller, actions.time_left_s, actions.descent_accel_m_s2,
+            actions.failed_propellers, actions.motors_off)
+
+    def _convert(self, state: SupervisorState, actions: SupervisorActions) -> None:
         key = (state.mode, state.entered_s, state.reason, actions.controller)
         if key != self._key:
             self._key = key
@@ -103,7 +117,3 @@ class RecordBuilder:
                 enum_from_name(FailsafeReason, state.reason, FailsafeReason.UNKNOWN)
                 if state.reason is not None else FailsafeReason.NONE,
                 enum_from_name(FailsafeController, actions.controller, FailsafeController.UNKNOWN))
-        mode, since_us, reason, controller = self._fields
-        return FailsafeRecord(  # positional, in the record's field order (time_us, mode, since_us, ...)
-            int(t_us), mode, since_us, reason, controller, actions.time_left_s, actions.descent_accel_m_s2,
-            actions.failed_propellers, actions.motors_off)

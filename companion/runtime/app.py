@@ -190,6 +190,10 @@ class _FailsafeHost:
         if tel is not None:
             tel.publish(record, force=force)
 
+    def decimates(self, topic: Any, t_us: int, change: object = None) -> bool:
+        tel = self._c.telemetry.publisher
+        return tel is not None and tel.decimates(topic, t_us, change)
+
     def set_status(self, **fields: Any) -> None:
         tel = self._c.telemetry.publisher
         if tel is not None:

@@ -341,6 +341,25 @@ class TelemetryPublisher:
             await asyncio.Event().wait()
 
     # -- publishing (never blocks) ---------------------------------------------------------------------
+    def decimates(self, topic: Topic, t_us: int, change: object = None) -> bool:
+        """True if `publish` (not forced) would rate-limit a record of ``topic`` stamped ``t_us`` whose change key
+        (a topic with one: the failsafe's and the vehicle's) is ``change``: then it is counted as offered and
+        decimated, exactly as `publish` counts it, so a producer far above the topic's rate (the failsafe's 500 Hz
+        tick for a 2 Hz topic) need not build the record. False otherwise (build it and `publish` it), and always
+        False off the loop's thread."""
+        if not self._open or (self._loop_thread is not None and threading.get_ident() != self._loop_thread):
+            return False
+        lane = self._lanes[topic]
+        if lane.change_key is not None and change != lane.last_change:
+            return False
+        period, nd = lane.period_us, lane.next_due_us
+        if not period or nd is None or t_us >= nd or t_us < nd - 2 * period:
+            return False
+        st = lane.stats
+        st.offered += 1
+        st.decimated += 1
+        return True
+
     def publish(self, rec: Record, *, force: bool = False) -> bool:
         """Queue any record for its topic. True if accepted (not rate-limited, publisher open).
 

@@ -14,6 +14,7 @@ from telemetry_helpers import same, sample_records
 
 from companion.telemetry import (
     CommandError,
+    FailsafeController,
     FailsafeMode,
     FailsafeReason,
     FailsafeRecord,
@@ -173,6 +174,44 @@ async def test_the_rate_limit_runs_on_record_time(pub_config: TelemetryConfig) -
         assert [r.time_us for r in sent] == [0, 500_000, 800_000, 1_300_000, 1_800_000]
         assert sent[2].mode is FailsafeMode.EMERGENCY_HOVER
         tel._lanes[Topic.STATE].pub, tel._lanes[Topic.FAILSAFE].pub = real, fs_real
+
+
+
+async def test_decimates_skips_exactly_the_records_publish_would_drop(pub_config: TelemetryConfig) -> None:
+    """A 500 Hz failsafe stream into the 2 Hz topic, with mode changes: asking `decimates` first and publishing
+    only when it says no gives the same records on the wire and the same counters as publishing every record."""
+    cfg = pub_config.with_(rates=TelemetryRates(failsafe_hz=2.0))
+
+    def stream():
+        for k in range(2000):                             # 4 s at 500 Hz
+            t = k * 2_000
+            emergency = 1_234_000 <= t < 2_500_000 or t >= 3_100_000
+            mode = FailsafeMode.EMERGENCY_HOVER if emergency else FailsafeMode.NORMAL
+            reason = FailsafeReason.POSITIONING_LOST if emergency else FailsafeReason.NONE
+            yield FailsafeRecord(t, mode, 0, reason), (mode, reason, FailsafeController.NORMAL, False, frozenset())
+
+    got = []
+    for ask in (False, True):
+        async with TelemetryPublisher(cfg) as tel:
+            fake, real = FakePut(), tel._lanes[Topic.FAILSAFE].pub
+            tel._lanes[Topic.FAILSAFE].pub = fake
+            skipped = 0
+            for rec, change in stream():
+                if ask and tel.decimates(Topic.FAILSAFE, rec.time_us, change):
+                    skipped += 1
+                    continue
+                tel.publish_failsafe(rec)
+                await asyncio.sleep(0)
+            await asyncio.sleep(0)
+            st = tel.stats()[Topic.FAILSAFE.value]
+            got.append(([decode_payload(Topic.FAILSAFE, p)[1].time_us for p in fake.payloads],
+                        (st.offered, st.queued, st.decimated), skipped))
+            tel._lanes[Topic.FAILSAFE].pub = real
+    (sent_a, counts_a, _), (sent_b, counts_b, skipped_b) = got
+    assert sent_a == sent_b and counts_a == counts_b
+    assert counts_a[0] == 2000 and 10 <= len(sent_a) <= 14     # 2 Hz for 4 s plus the three changes
+    assert skipped_b == counts_b[2] > 1900                      # every dropped record was never built
+    assert 1_234_000 in sent_b and 2_500_000 in sent_b and 3_100_000 in sent_b  # each change at once
 
 
 # -- end to end in one process ----------------------------------------------------------------------------
