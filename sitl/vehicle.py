@@ -313,9 +313,13 @@ class SimVehicle:
             if m is not None:
                 self._pending_ranges.append(m)
         ranges = ()
-        if self._pending_ranges and self._pending_ranges[0].rx_t_us <= t:
-            ranges = tuple([m for m in self._pending_ranges if m.rx_t_us <= t])
-            self._pending_ranges = [m for m in self._pending_ranges if m.rx_t_us > t]
+        pending = self._pending_ranges
+        if pending and pending[0].rx_t_us <= t:
+            received, later = [], []
+            for m in pending:
+                (received if m.rx_t_us <= t else later).append(m)
+            ranges = tuple(received)
+            self._pending_ranges = later
         return _new(StepOutput, (t, imu_s, esc_s, truth, ranges, tuple(events) if events else (), gps, mag, baro))
 
     def step_block(self, n: int) -> list[StepOutput]:

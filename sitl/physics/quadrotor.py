@@ -411,16 +411,20 @@ class Quadrotor:
         self._key_cmd, self._key_stopped, self._key_ok = self._cmd_version, self._stopped, self._ok_version
         cmd = self._last_cmd = self._compute_effective_cmd()
         self._last_cmd_tuple = tuple(cmd)  # what the ESC telemetry reports, built once per command change
-        self._cmd_signed = [s * c for s, c in zip(self._spin, cmd)]  # noqa: B905 - both have n
-        self._cmda[:] = self._cmd_signed
+        signed = self._cmd_signed = []  # loops, not comprehensions: a comprehension is a function call in 3.11
+        for s, c in zip(self._spin, cmd):  # noqa: B905 - both have n
+            signed.append(s * c)
+        self._cmda[:] = signed
 
     def _compute_effective_cmd(self) -> list[float]:
         if self._stopped:
             return [0.0] * self._n
         wmin, wmax = self._wmin, self._wmax
         # min(max(c, wmin), wmax) as conditionals (the same float; the builtins cost ~10x more at 1 kHz)
-        return [(wmax if wmax < (m := (wmin if wmin > c else c)) else m) if ok and c > 0.0 else 0.0
-                for c, ok in zip(self._cmd, self._motor_ok)]  # noqa: B905 - both have n
+        out = []
+        for c, ok in zip(self._cmd, self._motor_ok):  # noqa: B905 - both have n
+            out.append((wmax if wmax < (m := (wmin if wmin > c else c)) else m) if ok and c > 0.0 else 0.0)
+        return out
 
     def _rhs(self, y: list[float], cmd_signed: list[float]) -> list[float]:
         """d/dt of the flat state ``y`` (position, velocity, quat_wxyz, body rate, rotor speeds): the kernel's."""
