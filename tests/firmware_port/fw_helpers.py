@@ -65,3 +65,12 @@ class DetectorPair:
     def reset_motor_model(self, w: np.ndarray) -> None:
         self.py.reset_motor_model(w)
         self.c.reset_motor_model(w)
+
+    def check_parity(self) -> np.ndarray:
+        """The two ports' decisions equal and every Λ of the C port within the tolerances of the Python one; the
+        (sample, [Python, C]) array of Λ."""
+        assert self.det_c == self.det_py
+        lam = np.array(self.lam)
+        err = np.abs(lam[:, 1] - lam[:, 0]) - LAM_ATOL - LAM_RTOL * lam[:, 0]
+        assert float(err.max()) <= 0.0, (float(err.max()), int(err.argmax()))
+        return lam

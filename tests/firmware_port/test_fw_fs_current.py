@@ -34,7 +34,7 @@ from companion.failsafe.propeller_loss import EscCurrentParams, GlrPropellerLoss
 fb = pytest.importorskip("firmware_port.fs_backend")
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from fw_helpers import LAM_ATOL, LAM_RTOL, P6_ACCEL, P6_GYRO, DetectorPair  # noqa: E402
+from fw_helpers import P6_ACCEL, P6_GYRO, DetectorPair  # noqa: E402
 
 QUAD = hummingbird()
 K_CUR = 1.1e-7 / 0.01  # the SITL's current per speed² (κ_τ / k_t), A s²/rad²
@@ -112,10 +112,7 @@ class CurrentTwin(DetectorPair):
         return out
 
     def check(self) -> None:
-        assert self.det_c == self.det_py
-        lam = np.array(self.lam)
-        err = np.abs(lam[:, 1] - lam[:, 0]) - LAM_ATOL - LAM_RTOL * lam[:, 0]
-        assert float(err.max()) <= 0.0, (float(err.max()), int(err.argmax()))
+        self.check_parity()
         assert self.cur_err <= CUR_RTOL, self.cur_err
         assert self.n_compared > 0
 

@@ -23,7 +23,7 @@ from companion.failsafe.propeller_loss import GlrPropellerLossDetector
 fb = pytest.importorskip("firmware_port.fs_backend")
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from fw_helpers import LAM_ATOL, LAM_RTOL, P6_ACCEL, P6_GYRO, DetectorPair  # noqa: E402
+from fw_helpers import P6_ACCEL, P6_GYRO, DetectorPair  # noqa: E402
 
 QUAD = hummingbird()
 RES_ATOL = 2e-4  # residuals (rad/s, m/s²): float32 filter states
@@ -56,10 +56,7 @@ class Twin(DetectorPair):
         return a
 
     def check(self) -> float:
-        assert self.det_c == self.det_py
-        lam = np.array(self.lam)
-        err = np.abs(lam[:, 1] - lam[:, 0]) - LAM_ATOL - LAM_RTOL * lam[:, 0]
-        assert float(err.max()) <= 0.0, (float(err.max()), int(err.argmax()))
+        lam = self.check_parity()
         assert self.res_err <= RES_ATOL, self.res_err
         return float(lam[:, 0].max())
 
