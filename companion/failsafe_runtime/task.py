@@ -132,17 +132,11 @@ class TaskCost:
         self.ns: dict[str, list[int]] = {}
 
     def add(self, kind: str, ns: int) -> None:
-        lst = self.series(kind)
-        if len(lst) < TaskCost.CAP:
-            lst.append(ns)
-
-    def series(self, kind: str) -> list[int]:
-        """The list of `kind`'s values (created empty): the 500 Hz / IMU-rate callers append to it directly while
-        it is shorter than `CAP` (a method call per tick costs about as much as the append)."""
         lst = self.ns.get(kind)
         if lst is None:
             lst = self.ns[kind] = []
-        return lst
+        if len(lst) < TaskCost.CAP:
+            lst.append(ns)
 
     def summary(self) -> dict[str, dict[str, float]]:
         out = {}
@@ -420,7 +414,7 @@ class FailsafeTask:
             a = self.tap.latest
             if a is not None and self._actuator_armed(a) and self.host is not None:
                 r0 = self._cmd_at_r0  # = MotorModel.speed_rad_s at r = 0
-        paused = self.actions is not None and self.actions.controller is not _NORMAL
+        paused = c is not _NORMAL
         holdoff_us = self._holdoff_us
         since = self._airborne_since_us
         flying = self._airborne and since is not None
@@ -503,10 +497,7 @@ class FailsafeTask:
                                                f"{source} residual)", t_us=t_us)
                 self.timeline.note(t_us, "propeller_loss_detected", props, source=source)
                 self._meta()
-        # wall-clock cost per IMU sample, averaged over the block (TaskCost.add, inline)
-        lst = self.cost.ns.get("detector") or self.cost.series("detector")
-        if len(lst) < TaskCost.CAP:
-            lst.append((time.perf_counter_ns() - t0) // n_s)
+        self.cost.add("detector", (time.perf_counter_ns() - t0) // n_s)  # per IMU sample, averaged over the block
 
     def _positioning(self, inputs: Any, now_us: int) -> bool:
         """The runtime's positioning_ok, or anchors out with the rest still fused and the covariance small:
@@ -707,9 +698,7 @@ class FailsafeTask:
             le = self.lateral.estimate
             self.trace.append((now_us, self.state.mode.value, le.roll_rad, le.pitch_rad, le.velocity_x_m_s,
                                le.velocity_y_m_s, le.height_m, *self._rate_cmd.tolist(), self._collective))
-        lst = self.cost.ns.get(_TICK_NORMAL if normal else _TICK_KEY[c]) or self.cost.series(_TICK_KEY[c])
-        if len(lst) < TaskCost.CAP:  # TaskCost.add, inline
-            lst.append(time.perf_counter_ns() - t0)
+        self.cost.add(_TICK_NORMAL if normal else _TICK_KEY[c], time.perf_counter_ns() - t0)
 
     def _inputs_late(self, now_us: int) -> bool:
         """The companion itself is behind its inputs: the IMU samples queued but not yet processed span more
