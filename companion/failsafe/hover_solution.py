@@ -30,7 +30,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import least_squares, minimize
 
 from companion.failsafe.multicopter import Z_AXIS, Multicopter
 
@@ -226,6 +225,9 @@ def hover_solution_from_state(
 
 
 def _solve_from(v: Multicopter, x0: NDArray[np.float64], max_iter: int) -> HoverSolution | None:
+    # imported at the first solve: a flight uses the committed tables (`companion.failsafe.hover_table_data`)
+    from scipy.optimize import least_squares, minimize
+
     n_act = v.n_active
     if n_act == 1:
         res = least_squares(

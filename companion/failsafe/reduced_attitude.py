@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import solve_continuous_are
 
 from companion.failsafe.hover_solution import HoverSolution, minimal_rotation_to_z
 from companion.failsafe.multicopter import Multicopter, cross3
@@ -102,6 +101,8 @@ def lqr_gain(
     a: NDArray[np.float64], b: NDArray[np.float64], q: NDArray[np.float64], r: NDArray[np.float64]
 ) -> NDArray[np.float64]:
     """Continuous-time LQR gain K = R⁻¹ Bᵀ P with P from the CARE ([P3] §5.3); u = −K ξ."""
+    from scipy.linalg import solve_continuous_are  # imported at the first design: a flight uses committed tables
+
     p = solve_continuous_are(a, b, q, r)
     return np.linalg.solve(r, b.T @ p)
 

@@ -33,14 +33,16 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
-import clarabel
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from companion.trajectory.limits import GRAVITY_M_S2, InputLimits
 from companion.trajectory.trajectories import Trajectory
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 __all__ = [
     "DEFAULT_DT_S",
@@ -178,6 +180,7 @@ def conservative_boxes(
 @lru_cache(maxsize=512)
 def _structure(n_steps: int) -> tuple[sp.csc_matrix, sp.csc_matrix]:
     """Cost matrix P (upper triangle) and constraint matrix A for horizon N (independent of the data)."""
+    import scipy.sparse as sp  # imported at the first solve: a flight that never plans an interception skips it
     N = n_steps
     n = N - 1
     main = np.full(n, 4.0)
@@ -296,6 +299,8 @@ def solve_axis(
     b_dn[0] -= a0
     b_dn[-1] += af
     b = np.concatenate(([b_vel, b_pos], np.full(n, ahi), np.full(n, -alo), b_up, b_dn))
+    import clarabel  # with scipy.sparse (`_structure`): imported at the first solve
+
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     solver = clarabel.DefaultSolver(P, q, A, b, [clarabel.ZeroConeT(2), clarabel.NonnegativeConeT(4 * n + 2)],
