@@ -504,9 +504,11 @@ class Ekf:
                     or (ground and self._landed_override is not False and not self.monitor.unhealthy(int(t_a[k])))):
                 if thrust is None:
                     thrust, speed = self._rotor_arrays(rot, m, final_rotors)
-                k = self._flight_block(k, t_a, g_a, a_a, thrust, speed, ground)
+                k, resume = self._flight_block(k, t_a, g_a, a_a, thrust, speed, ground)
                 if k >= m:
                     break
+                if resume:      # stopped after a ground sample with ranges: sample k is the kernel's again
+                    continue
             if rot is not None:
                 self._rotors = rot[k]
             if not self.push_imu(int(t_a[k]), g_a[k], a_a[k]):
@@ -528,9 +530,11 @@ class Ekf:
         return thrust, speed
 
     def _flight_block(self, k0: int, t_a: np.ndarray, g_a: np.ndarray, a_a: np.ndarray, thrust: np.ndarray,
-                      speed: np.ndarray, ground: bool) -> int:
-        """Samples k0, k0 + 1, … of a block through `_kernels.flight_block` (flight or, healthy, the ground phase);
-        the first sample not processed."""
+                      speed: np.ndarray, ground: bool) -> tuple[int, bool]:
+        """Samples k0, k0 + 1, … of a block through `_kernels.flight_block` (flight or, healthy, the ground phase):
+        the first sample not processed, and whether the kernel may take it (True when the ground phase stopped
+        *after* a sample with ranges for the ground recovery's Python health test, not before a sample that
+        needs `push_imu`: the caller checks the fast-path conditions again and resumes the kernel there)."""
         st = self.state
         assert st is not None and self.t_us is not None
         q = self._queue
@@ -566,7 +570,7 @@ class Ekf:
             heapq.heappush(q, p)
         done = k - k0
         if done == 0:
-            return k
+            return k, False
         self.state = EkfState(x_o, P_o, q_o)
         self.t_us = int(t_a[k - 1])
         self._below_since_us = int(timers[1]) if timers[0] else None
@@ -585,7 +589,7 @@ class Ekf:
             self._init_accel.extend(map(tuple, a_a[k0:k].tolist()))
             if recover:
                 self._ground_recovery(int(t_a[k - 1]))    # the rest of `_supervise` for a sample with ranges
-        return k
+        return k, recover
 
     def _healthy_until(self, t_us: int) -> int:
         """The last stamp from `t_us` on at which the (healthy) estimate stays healthy without a new range: an

@@ -75,3 +75,27 @@ def test_bad_block_shapes_are_a_clear_error() -> None:
     est = Ekf(EstimatorConfig())
     with pytest.raises(ValueError, match="push_imu_block"):
         est.push_imu_block([1000, 2000], np.zeros((2, 3)), np.zeros((3, 3)))
+
+
+def test_ground_phase_resumes_the_kernel_after_a_sample_with_ranges() -> None:
+    """The ground-phase kernel stops after each sample with ranges (the ground recovery's health test runs in
+    Python); the samples after it go back into the kernel, not through `push_imu` one by one: on the ground, once
+    initialised and healthy, `push_imu` takes no sample — and the states stay bit-identical to the per-sample path."""
+    d = flight(5)
+    cfg = EstimatorConfig(anchors_W_m=d["anchors"])
+    n_ground = 1_500                                          # the synthetic flight's first 1.5 s: on the ground
+    d = {**d, "t": d["t"][:n_ground], "g": d["g"][:n_ground], "a": d["a"][:n_ground]}
+    sizes = [40] * (n_ground // 40 + 1)
+    _, s1, _ = fly(lambda: Ekf(cfg, record_ranges=True), d, sizes, block=False)
+    calls: list[str] = []
+
+    class Counting(Ekf):
+        def push_imu(self, t_us, gyro_rad_s, accel_m_s2):  # type: ignore[no-untyped-def]
+            if self.state is not None and not self.monitor.unhealthy(int(t_us)):
+                calls.append(self.phase.value)
+            return super().push_imu(t_us, gyro_rad_s, accel_m_s2)
+
+    e2, s2, _ = fly(lambda: Counting(cfg, record_ranges=True), d, sizes, block=True)
+    same_states(s1, s2)
+    assert e2.phase.value == "ground" and len(e2.range_record) > 200
+    assert calls == []
