@@ -395,24 +395,43 @@ class VehicleLink:
             log.warning("%s arrives at %.1f Hz, requested %.1f Hz", r.name, r.measured_hz, r.requested_hz)
 
     async def _rx_loop(self) -> None:
+        """What the transport has: the first datagram awaited, then what is already waiting (at most
+        `RX_BATCH` more) without a scheduler round-trip. The burst is decoded at one loop time into one output
+        list and dispatched once: the same outputs in the same order as datagram by datagram (nothing else runs
+        in between), except that a datagram which changed the link's state or deadline (a HEARTBEAT that
+        connects, a COMMAND_ACK: ``core.deadline_changed``) has its outputs dispatched before the next one is
+        decoded, so the state callbacks see the link as of that datagram."""
         tr = self.transport
         core = self.core
+        receive = core.receive
         datagram = tr.datagram
         nowait = getattr(tr, "recv_nowait", None)
         while True:
             data = await tr.recv()
-            self._dispatch(core.receive(data, self.now_us(), datagram=datagram))
+            now = self.now_us()
+            out = receive(data, now, datagram=datagram)
             if nowait is not None:
                 for _ in range(RX_BATCH):
                     more = nowait()
                     if more is None:
                         break
-                    self._dispatch(core.receive(more, self.now_us(), datagram=datagram))
+                    if core.deadline_changed:
+                        self._dispatch(out)
+                        out = []
+                        self._rearm_tick()
+                    receive(more, now, datagram=datagram, out=out)
                 else:
+                    self._dispatch(out)
+                    out = []
                     await asyncio.sleep(0)  # a long burst: let the other tasks run
+            self._dispatch(out)
             if core.deadline_changed:
-                core.deadline_changed = False
-                self._wake.set()
+                self._rearm_tick()
+
+    def _rearm_tick(self) -> None:
+        """Received input moved the core's next deadline: wake the tick task to re-arm its timer."""
+        self.core.deadline_changed = False
+        self._wake.set()
 
     async def _tick_loop(self) -> None:
         core = self.core

@@ -313,14 +313,19 @@ class VehicleLinkCore:
         if pm is not None:  # already seen: its cached handler too
             pm.handler = handler
 
-    def receive(self, data: bytes | Frame, now_us: int, *, datagram: bool = True) -> list[object]:
+    def receive(self, data: bytes | Frame, now_us: int, *, datagram: bool = True,
+                out: list[object] | None = None) -> list[object]:
         """Feed received bytes (one datagram, or a chunk of a byte stream with ``datagram=False``), or one
         :class:`~uwbproto.framing.Frame` handed over by the in-process typed pipe: that one skips the parser
         (no CRC or signature to check in memory) but is counted as the parser counts a frame (``stats.parser``,
-        ``rx_bytes`` as its encoded length) and passes every check of the link as a parsed one would."""
+        ``rx_bytes`` as its encoded length) and passes every check of the link as a parsed one would.
+
+        ``out``: the list to append the outputs to (and return), so that a burst of datagrams received together
+        gives one list, in order (the shell's rx task dispatches it once); a new list when None."""
         st = self.stats
         st.rx_chunks += 1
-        out: list[object] = []
+        if out is None:
+            out = []
         if data.__class__ is Frame:
             st.rx_bytes += frame_wire_length(data)  # type: ignore[arg-type]
             if self.parser.accept(data):  # type: ignore[arg-type]

@@ -4,11 +4,12 @@ a real SITL vehicle in lockstep gives the same events and statistics in both pip
 
 from __future__ import annotations
 
+import asyncio
 import math
 
 from link_harness import d
 
-from companion.link import LinkConfig, LinkState, VehicleLinkCore
+from companion.link import LinkConfig, LinkState, VehicleLink, VehicleLinkCore
 from companion.link.transport import PipeTransport
 from sitl.mavlink.transport import InMemoryTransport, pipe_pair
 from sitl.runner import SitlInstance
@@ -134,3 +135,44 @@ def test_a_sitl_vehicle_gives_the_same_events_and_statistics_over_both_pipe_mode
     assert by["HIGHRES_IMU"] > 2500 and by["UWB_RANGE"] > 80 and by["HEARTBEAT"] >= 3, by
     assert sum(1 for line in trace_t if line.startswith("ImuSample(")) > 2500
     assert core_t.stats.dropped == core_b.stats.dropped
+
+
+def test_receive_into_one_list_gives_the_outputs_of_receive_per_frame() -> None:
+    """`receive(..., out=)` (one list for a burst, as the shell's rx task uses it) appends exactly what separate
+    calls return, in order, with the same statistics."""
+    cfg = LinkConfig(stream_rates_hz={"HIGHRES_IMU": 1000.0, "ATTITUDE": 50.0})
+    core_1, core_2 = VehicleLinkCore(cfg), VehicleLinkCore(cfg)
+    enc = FrameEncoder(1, 1)
+    frames = [enc.frame_message(msg) for sysid, _, msg in _traffic() if sysid == 1]
+    per_frame: list[object] = []
+    burst: list[object] = []
+    for k, f in enumerate(frames):
+        now = 10 * MS + (k // 4) * 100                       # bursts of four at one loop time
+        per_frame += core_1.receive(f, now)
+        assert core_2.receive(f, now, out=burst) is burst
+    assert [repr(o) for o in burst] == [repr(o) for o in per_frame] and len(burst) > 40
+    assert _stats(core_2) == _stats(core_1)
+
+
+def test_a_burst_is_dispatched_with_state_callbacks_as_of_their_frame() -> None:
+    """Frames waiting together are decoded in one rx wake-up; the HEARTBEAT that connects has its outputs
+    dispatched before the IMU frames after it are decoded: its state callback sees no sample yet, and the
+    IMU queue gets every sample of the burst in order."""
+    async def main() -> tuple[list[tuple[object, int, int | None]], list[int]]:
+        vehicle, companion = pipe_pair("typed")
+        enc = FrameEncoder(1, 1)
+        seen: list[tuple[object, int, int | None]] = []
+        async with VehicleLink.connect(companion, config=LinkConfig(stream_rates_hz={})) as link:
+            link.on_state_change(lambda ev: seen.append((ev.state, link.stats.samples, link.vehicle_time_us())))
+            burst = [_imu(1000), d.MAVLink_heartbeat_message(2, 12, 29, 0x03040000, 3, 3)]
+            burst += [_imu(1000 + k * 1000) for k in range(1, 6)]
+            for msg in burst:
+                vehicle.send(enc.frame_message(msg))
+            await link.wait_connected()
+            while link.imu.qsize() < 5:
+                await asyncio.sleep(0)
+            return seen, [s.t_us for s in link.imu.drain()]
+
+    seen, stamps = asyncio.run(main())
+    assert seen == [(LinkState.CONNECTED, 0, None)]
+    assert stamps == [2000, 3000, 4000, 5000, 6000]
