@@ -252,6 +252,11 @@ _BLOCK_RANGE_REASON = {_k.RANGE_NON_FINITE: Reason.NON_FINITE, _k.RANGE_DEGENERA
                        _k.RANGE_NUMERIC: Reason.NUMERIC, _k.RANGE_OUT_OF_RANGE: Reason.OUT_OF_RANGE}
 
 
+#: `push_imu_block`'s result when nothing was rejected (one object: a named tuple's keyword parse per block)
+_NOTHING_REJECTED = BlockResult(0, 0)
+#: a named tuple built from all its fields, without the keyword parse of its __new__
+_new = tuple.__new__
+
 _NO_INT = np.empty(0, dtype=np.int64)
 _NO_FLOAT = np.empty(0)
 
@@ -468,7 +473,10 @@ class Ekf:
         reset, the UKFA) takes `push_imu` for that sample and the kernel resumes after it.
 
         Returns the counts of rejected IMU samples and rejected ESC pushes (`BlockResult`)."""
-        t_a = np.asarray(t_us, dtype=np.int64).reshape(-1)
+        t_a = np.array(t_us, dtype=np.int64)              # a copy: the kernel reads it (np.array: the fastest)
+        if t_a.ndim != 1:
+            t_a = t_a.reshape(-1)
+        t_l = t_a.tolist()                                # the stamps as ints, for the Python side
         g_a = np.ascontiguousarray(gyro_rad_s, dtype=np.float64)
         a_a = np.ascontiguousarray(accel_m_s2, dtype=np.float64)
         m = t_a.shape[0]
@@ -501,21 +509,21 @@ class Ekf:
             ground = self.phase is Phase.GROUND
             if fast and self.state is not None and self._flight_phase_guess is self.phase and (
                     (not ground and self._landed_override is not True)
-                    or (ground and self._landed_override is not False and not self.monitor.unhealthy(int(t_a[k])))):
+                    or (ground and self._landed_override is not False and not self.monitor.unhealthy(t_l[k]))):
                 if thrust is None:
                     thrust, speed = self._rotor_arrays(rot, m, final_rotors)
-                k, resume = self._flight_block(k, t_a, g_a, a_a, thrust, speed, ground)
+                k, resume = self._flight_block(k, t_a, t_l, g_a, a_a, thrust, speed, ground)
                 if k >= m:
                     break
                 if resume:      # stopped after a ground sample with ranges: sample k is the kernel's again
                     continue
             if rot is not None:
                 self._rotors = rot[k]
-            if not self.push_imu(int(t_a[k]), g_a[k], a_a[k]):
+            if not self.push_imu(t_l[k], g_a[k], a_a[k]):
                 imu_bad += 1
             k += 1
         self._rotors = final_rotors
-        return BlockResult(imu_bad, esc_bad)
+        return BlockResult(imu_bad, esc_bad) if imu_bad or esc_bad else _NOTHING_REJECTED
 
     def _rotor_arrays(self, rot: list[RotorInput] | None, m: int, rotors: RotorInput) -> tuple[np.ndarray, np.ndarray]:
         """(thrust, θ̇Σ) per sample of a block; without an ESC push in the block the arrays of the last such block
@@ -529,8 +537,8 @@ class Ekf:
         self._rot_cache = (rotors, m, thrust, speed)
         return thrust, speed
 
-    def _flight_block(self, k0: int, t_a: np.ndarray, g_a: np.ndarray, a_a: np.ndarray, thrust: np.ndarray,
-                      speed: np.ndarray, ground: bool) -> tuple[int, bool]:
+    def _flight_block(self, k0: int, t_a: np.ndarray, t_l: list[int], g_a: np.ndarray, a_a: np.ndarray,
+                      thrust: np.ndarray, speed: np.ndarray, ground: bool) -> tuple[int, bool]:
         """Samples k0, k0 + 1, … of a block through `_kernels.flight_block` (flight or, healthy, the ground phase):
         the first sample not processed, and whether the kernel may take it (True when the ground phase stopped
         *after* a sample with ranges for the ground recovery's Python health test, not before a sample that
@@ -538,7 +546,7 @@ class Ekf:
         st = self.state
         assert st is not None and self.t_us is not None
         q = self._queue
-        t_hi = max(t_a[k0:].tolist())
+        t_hi = max(t_l[k0:])
         popped = []
         while q and q[0][0] <= t_hi:
             popped.append(heapq.heappop(q))
@@ -559,7 +567,7 @@ class Ekf:
         timers[0], timers[1] = (0, 0) if below is None else (1, below)
         timers[2], timers[3] = (0, 0) if rej is None else (1, rej)
         timers[4], timers[5] = (0, 0) if last is None else (1, last)
-        timers[6] = self._healthy_until(int(t_a[k0])) if ground else 0
+        timers[6] = self._healthy_until(t_l[k0]) if ground else 0
         n = st.P.shape[0]
         x_o, P_o, q_o = _k.empty(n), _k.empty((n, n)), _k.empty(4)
         k, n_used, n0, n1, n2, s0, s1, s2 = _k.K.flight_block(
@@ -571,8 +579,8 @@ class Ekf:
         done = k - k0
         if done == 0:
             return k, False
-        self.state = EkfState(x_o, P_o, q_o)
-        self.t_us = int(t_a[k - 1])
+        self.state = _new(EkfState, (x_o, P_o, q_o))
+        self.t_us = t_l[k - 1]
         self._below_since_us = int(timers[1]) if timers[0] else None
         recover = ground and n_used > 0 and int(tick[n_used - 1]) == k - 1
         if not recover or done > 1:
@@ -583,12 +591,12 @@ class Ekf:
         gate = self.params.accel_gate_nis
         mon.accel_ratio = (n0 * n0 / (s0 * gate), n1 * n1 / (s1 * gate), n2 * n2 / (s2 * gate))
         if n_used:
-            self._record_block_ranges(popped, n_used, status, nu_a, s_a, tick, t_a)
+            self._record_block_ranges(popped, n_used, status, nu_a, s_a, tick, t_l)
         if ground:          # the last samples at rest, for the ground recovery's at-rest test and attitude
             self._init_gyro.extend(map(tuple, g_a[k0:k].tolist()))
             self._init_accel.extend(map(tuple, a_a[k0:k].tolist()))
             if recover:
-                self._ground_recovery(int(t_a[k - 1]))    # the rest of `_supervise` for a sample with ranges
+                self._ground_recovery(t_l[k - 1])         # the rest of `_supervise` for a sample with ranges
         return k, recover
 
     def _healthy_until(self, t_us: int) -> int:
@@ -606,14 +614,13 @@ class Ekf:
         return until
 
     def _record_block_ranges(self, popped: list, n_used: int, status: np.ndarray, nu_a: np.ndarray,
-                             s_a: np.ndarray, tick: np.ndarray, t_a: np.ndarray) -> None:
+                             s_a: np.ndarray, tick: np.ndarray, t_l: list[int]) -> None:
         """The bookkeeping of `_apply_ranges` for the ranges the kernel consumed, in the same order."""
         mon = self.monitor
         cons = self.consistency_monitor
         rec = self.range_record
         gate = self.params.uwb_gate_nis
         st_l, nu_l, s_l, tk_l = status.tolist(), nu_a.tolist(), s_a.tolist(), tick.tolist()
-        t_l = t_a.tolist()
         inn = None
         for j in range(n_used):
             t_r, _, anchor, r, var = popped[j]
