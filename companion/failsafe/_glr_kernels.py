@@ -67,6 +67,15 @@ def cmd_at(n_rotors: int) -> int:
     return S_N + 3 * n_rotors
 
 
+#: rows: one IMU sample per row of a block (`advance_run`, `GlrPropellerLossDetector.advance_block`): the gyro
+#: (rad/s, FLU), the accelerometer (m/s², FLU), Δt (s), airborne (1.0 or 0.0), then the n commanded signed speeds.
+(B_GX, B_GY, B_GZ, B_AX, B_AY, B_AZ, B_DT, B_AIR, B_CMD) = range(9)
+
+
+def row_size(n_rotors: int) -> int:
+    return B_CMD + n_rotors
+
+
 # ----------------------------------------------------------------------------------------------- kernels
 def window_stats(st, k, ug, hidx, sums, wts, out, e0, e1, e2, ea, dt, singles, n_rot, n_h, w, full):  # noqa: ANN001, ANN201, E501
     """Push one residual into the running onset sums. Returns (m the onsets in the window, the hypothesis with the
@@ -141,8 +150,10 @@ def window_stats(st, k, ug, hidx, sums, wts, out, e0, e1, e2, ea, dt, singles, n
     off = w - nv
     for r in range(rows):
         cr = coef[r]
+        row = sums[r, base:base + nv]  # on 1-D row views the compiler vectorises the loop (~4x, measured)
+        wr = wts[r, off:off + nv]
         for c in range(nv):
-            sums[r, base + c] += cr * wts[r, off + c]
+            row[c] += cr * wr[c]
     st[S_END] = end + 1
     st[S_VALID] = nv
     floor = not c2min > 1e-200  # else E ≥ c² w_a > 1e-200 at every onset
@@ -305,6 +316,44 @@ def advance(st, k, rt, ug, hidx, sums, wts, out, gx, gy, gz, az, dt, airborne, h
     return tested, hb, lam, gain, cand, e0, e1, e2, ea
 
 
+def advance_run(st, k, rt, ug, hidx, sums, wts, out, rows, i0, i1, has_model, run_test, singles, n_rot, n_h, w,  # noqa: ANN001, ANN201, E501
+                thresh, confirm_gain):
+    """`advance` for the rows i0, i0 + 1, … < i1 of a block (layout ``B_*``) as long as nothing needs the detector's
+    Python decisions: it stops *before* a row that is not plain (a value not finite or ≥ 1e300 in magnitude, or
+    Δt ≤ 0: the per-sample path decides what to do with it) and *after* a row whose test may decide (Λ ≥ h with
+    the fitted gain in [min_gain, max_gain] and the rearm time passed, or Λ ≥ ``thresh`` with the gain in
+    [``confirm_gain``, min_gain) and the rearm time passed). The caller runs no ESC residual on these rows
+    (no ESC sample, none pending). Returns (the row after the last one run, then `advance`'s tested, best
+    hypothesis, Λ, fitted gain, candidate of that row, and whether it needs the decision)."""
+    tested = False
+    hb = 0
+    lam = 0.0
+    gain = 0.0
+    cand = False
+    cm = S_N + 3 * n_rot
+    i = i0
+    while i < i1:
+        plain = rows[i, B_DT] > 0.0
+        for c in range(B_CMD + n_rot):
+            if not abs(rows[i, c]) < 1e300:  # NaN fails too; below 1e300 no sum of the inputs overflows
+                plain = False
+        if not plain:
+            break
+        for c in range(n_rot):
+            st[cm + c] = rows[i, B_CMD + c]
+        dt = rows[i, B_DT]
+        if not dt <= 0.02:
+            dt = 0.02
+        tested, hb, lam, gain, cand, _e0, _e1, _e2, _ea = advance(
+            st, k, rt, ug, hidx, sums, wts, out, rows[i, B_GX], rows[i, B_GY], rows[i, B_GZ], rows[i, B_AZ], dt,
+            rows[i, B_AIR] != 0.0, has_model, run_test, singles, n_rot, n_h, w)
+        i += 1
+        if tested and (cand or (lam >= thresh and confirm_gain <= gain and gain < k[K_MIN_GAIN]
+                                and st[S_ARMED] >= k[K_REARM])):
+            return i, tested, hb, lam, gain, cand, True
+    return i, tested, hb, lam, gain, cand, False
+
+
 def window_only(st, k, ug, hidx, sums, wts, out, e0, e1, e2, ea, dt, singles, n_rot, n_h, w):  # noqa: ANN001, ANN201
     """`window_stats` as its own entry point (`GlrPropellerLossDetector.statistics`)."""
     return window_stats(st, k, ug, hidx, sums, wts, out, e0, e1, e2, ea, dt, singles, n_rot, n_h, w, True)[0]
@@ -312,7 +361,7 @@ def window_only(st, k, ug, hidx, sums, wts, out, e0, e1, e2, ea, dt, singles, n_
 
 # ------------------------------------------------------------------------------------------ compilation
 #: The kernels, in the order they are compiled (callees first).
-_KERNELS = ("window_stats", "predict", "advance", "window_only")
+_KERNELS = ("window_stats", "predict", "advance", "advance_run", "window_only")
 _PY = {name: globals()[name] for name in _KERNELS}
 
 #: "numba <version>" once compiled, "python (<why>)" when the kernels run interpreted, None before the first call.
@@ -355,6 +404,8 @@ def _warm_up() -> None:
         K.advance(st, kk, rt, ug, hidx, sums, wts, out, 0.0, 0.0, 0.0, 0.0, 1e-3, True, True, True, singles, n,
                   n_h, w)
         K.window_only(st, kk, ug, hidx, sums, wts, out, 0.0, 0.0, 0.0, 0.0, 1e-3, singles, n, n_h, w)
+        K.advance_run(st, kk, rt, ug, hidx, sums, wts, out, np.zeros((2, row_size(n))), 0, 2, True, True, singles, n,
+                      n_h, w, 1.0, 0.5)
 
 
 def ensure_compiled() -> str:

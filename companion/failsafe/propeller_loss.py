@@ -38,6 +38,7 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -50,7 +51,7 @@ _NONE: frozenset[int] = frozenset()
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 
 __all__ = ["EscCurrentParams", "GlrPropellerLossDetector", "PropellerLossDetector", "PropellerLossOutput",
-           "EscCurrentCheck", "glr_threshold", "glr_tail_probability"]
+           "EscCurrentCheck", "advance_rows", "glr_threshold", "glr_tail_probability"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -442,6 +443,7 @@ class GlrPropellerLossDetector:
         k[_gk.K_MIN_GAIN], k[_gk.K_MAX_GAIN], k[_gk.K_REARM] = p.min_gain, p.max_gain, p.rearm_s
         self.kernels = _gk.ensure_compiled()  # once per process (numba's cache after the first), never in the loop
         self._advance = _gk.K.advance
+        self._run = _gk.K.advance_run
         self._esc_count = [0] * n
         self._esc_bad_now = [False] * n
         self._esc_flagged = False  # some _esc_bad_now is set
@@ -668,23 +670,96 @@ class GlrPropellerLossDetector:
         if tested:
             self.last_test = (h, lam_max, gain)
             best = self._hyps[h]
-            if cand:
-                cur = self._cur_count
-                flag = [bad_now[i] or count[i] > 0 or cur[i] > 0 for i in range(n)]
-                other = any(flag[i] for i in range(n) if i not in best)
-                mine = any(flag[i] for i in best)
-                if self._esc_seen and other and not mine and self._hold_s < self.params.esc_hold_s:
-                    self._hold_s += dt  # the ESC disagrees: hold the decision one more window
-                else:
-                    detected, source = best, "imu"
-            elif lam_max >= self.threshold and self.current.confirm_min_gain <= gain < self.params.min_gain \
-                    and st[_gk.S_ARMED] >= self.params.rearm_s and all(self._cur_count[i] > 0 for i in best):
-                detected, source = best, "imu+current"  # the lower gain band, confirmed by the ESC current
+            if cand or lam_max >= self.threshold:  # nothing was detected before a test
+                detected, source = self._decide(best, lam_max, gain, cand, dt)
         if detected:
-            self._set_failed(self._failed | detected)
-            st[_gk.S_WD0] = st[_gk.S_WD1] = st[_gk.S_WD2] = 0.0
-            st[_gk.S_HAS_W] = 0.0  # re-anchor on the next sample (the model changed)
+            self._fail(detected)
         return detected, source, best, lam_max, resid
+
+    def _decide(self, best: frozenset[int], lam_max: float, gain: float, cand: bool, dt: float
+                ) -> tuple[frozenset[int], str]:
+        """The decision on a sample whose test ran (best hypothesis ``best``; ``cand``: Λ ≥ h with the gain in
+        [min_gain, max_gain] and the rearm time passed): (detected, source), or (empty, "")."""
+        n = self._n
+        if cand:
+            count, bad_now, cur = self._esc_count, self._esc_bad_now, self._cur_count
+            flag = [bad_now[i] or count[i] > 0 or cur[i] > 0 for i in range(n)]
+            other = any(flag[i] for i in range(n) if i not in best)
+            mine = any(flag[i] for i in best)
+            if self._esc_seen and other and not mine and self._hold_s < self.params.esc_hold_s:
+                self._hold_s += dt  # the ESC disagrees: hold the decision one more window
+            else:
+                return best, "imu"
+        elif lam_max >= self.threshold and self.current.confirm_min_gain <= gain < self.params.min_gain \
+                and self._st[_gk.S_ARMED] >= self.params.rearm_s and all(self._cur_count[i] > 0 for i in best):
+            return best, "imu+current"  # the lower gain band, confirmed by the ESC current
+        return _NONE, ""
+
+    def _fail(self, detected: frozenset[int]) -> None:
+        """Add ``detected`` to the lost set: the model and the test restart on the remaining propellers."""
+        self._set_failed(self._failed | detected)
+        st = self._st
+        st[_gk.S_WD0] = st[_gk.S_WD1] = st[_gk.S_WD2] = 0.0
+        st[_gk.S_HAS_W] = 0.0  # re-anchor on the next sample (the model changed)
+
+    def advance_block(self, rows: NDArray[np.float64], esc: Sequence[Sequence[float] | None] | None = None,
+                      current: Sequence[Sequence[float] | None] | None = None
+                      ) -> list[tuple[int, frozenset[int], str, float, frozenset[int]]]:
+        """:meth:`advance` for a block of IMU samples in time order, exactly as sample by sample, each with its
+        :meth:`note_esc_current` first when it has an ESC sample and currents (the runtime's call, once per
+        block).
+
+        ``rows`` (m, ``_glr_kernels.row_size(R)``): one sample per row, the columns ``_glr_kernels.B_*`` (the
+        gyro, rad/s; the accelerometer, m/s², both FLU; Δt, s; airborne 1.0 or 0.0; the R commanded signed
+        speeds, rad/s); ``esc[i]``: sample i's measured |Ω| (R values) or None; ``current[i]``: its currents (A)
+        for the current check, or None. Returns one (row, detected now, source, match ratio h/Λ or inf, the
+        lost set after it) per row that detected something.
+
+        Why: per sample, :meth:`advance` is a few µs of Python around a compiled kernel call. Here the rows
+        without an ESC sample run in one compiled call (`_glr_kernels.advance_run`) until one needs a decision of
+        the test (a candidate, the current-confirmed band), which is taken in Python as in :meth:`advance`; a row
+        with an ESC sample, with a current hit pending, or with an input the kernel does not take as plain (not
+        finite, Δt ≤ 0) goes through :meth:`advance` itself."""
+        m = len(rows)
+        n = self._n
+        if rows.ndim != 2 or rows.shape[1] != _gk.row_size(n) or (esc is not None and len(esc) != m) \
+                or (current is not None and len(current) != m):
+            raise ValueError(f"GLR detector: advance_block needs rows of shape (m, {_gk.row_size(n)}) and m ESC and "
+                             f"current entries (got {rows.shape}"
+                             + ("" if esc is None else f", {len(esc)}") + ("" if current is None else f", {len(current)}")
+                             + ")")
+        out = []
+        run = self._run
+        i = 0
+        while i < m:
+            e = None if esc is None else esc[i]
+            if e is None and not self._cur_hits:
+                j = i + 1
+                while j < m and (esc is None or esc[j] is None):
+                    j += 1
+                done, tested, h, lam, gain, cand, decide = run(
+                    self._st, self._k, self._rt, self._ug, self._hidx, self._sums, self._wts, self._out, rows, i, j,
+                    self._model is not None, bool(self._hyps), self._singles, n, self._n_h, self._window,
+                    self.threshold, self.current.confirm_min_gain)
+                if done > i:
+                    if self._esc_flagged:  # what advance does first on a sample it runs
+                        bad_now = self._esc_bad_now
+                        for r in range(n):
+                            bad_now[r] = False
+                        self._esc_flagged = False
+                    self.last_test = (h, lam, gain) if tested else None
+                    if decide:
+                        dt = float(rows[done - 1, _gk.B_DT])
+                        detected, source = self._decide(self._hyps[h], lam, gain, cand, dt if dt <= 0.02 else 0.02)
+                        if detected:
+                            self._fail(detected)
+                            out.append((done - 1, detected, source, self.threshold / lam if lam > 0 else math.inf,
+                                        self._failed))
+                    i = done
+                    continue
+            _advance_row(self, rows, i, e, None if current is None else current[i], out)
+            i += 1
+        return out
 
     def statistics(self, resid: NDArray[np.float64], dt: float
                    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -697,3 +772,29 @@ class GlrPropellerLossDetector:
         out = self._out
         return (0.5 * np.maximum(out[:n_h, :nv], 0.0), out[n_h:2 * n_h, :nv].copy(),
                 out[2 * n_h:3 * n_h, :nv].copy())
+
+
+def advance_rows(det: Any, rows: NDArray[np.float64], esc: Sequence[Sequence[float] | None] | None = None,
+                 current: Sequence[Sequence[float] | None] | None = None
+                 ) -> list[tuple[int, frozenset[int], str, float, frozenset[int]]]:
+    """`GlrPropellerLossDetector.advance_block` sample by sample, for any detector with its ``advance`` and
+    ``note_esc_current`` (the C port's has no block entry): the same arguments, the same result."""
+    out: list[tuple[int, frozenset[int], str, float, frozenset[int]]] = []
+    for i in range(len(rows)):
+        _advance_row(det, rows, i, None if esc is None else esc[i], None if current is None else current[i], out)
+    return out
+
+
+def _advance_row(det: Any, rows: NDArray[np.float64], i: int, esc: Sequence[float] | None,
+                 current: Sequence[float] | None, out: list[tuple[int, frozenset[int], str, float, frozenset[int]]]
+                 ) -> None:
+    """Row i of a block (`GlrPropellerLossDetector.advance_block`) through the per-sample calls: the current
+    check first when the row has an ESC sample and currents, then ``advance``; a detection appended to out."""
+    r = rows[i].tolist()
+    air = r[_gk.B_AIR] != 0.0
+    if esc is not None and current is not None:
+        det.note_esc_current(esc, current, air)
+    detected, source, _, lam, _ = det.advance(r[_gk.B_GX], r[_gk.B_GY], r[_gk.B_GZ], r[_gk.B_AZ], r[_gk.B_CMD:],
+                                              r[_gk.B_DT], esc, air, (r[_gk.B_AX], r[_gk.B_AY]))
+    if detected:
+        out.append((i, detected, source, det.threshold / lam if lam > 0 else math.inf, det.failed))

@@ -76,7 +76,7 @@ from companion.failsafe import (
     moment_accel_from_forces,
     rate_loop_accel,
 )
-from companion.failsafe.propeller_loss import GlrPropellerLossDetector
+from companion.failsafe.propeller_loss import GlrPropellerLossDetector, advance_rows
 from companion.failsafe.supervisor import SupervisorActions, normal_actions, quiet_normal
 from companion.failsafe.supervisor import step as supervisor_step
 from companion.failsafe.tables import FailureCase
@@ -422,6 +422,12 @@ class FailsafeTask:
         glr = det is not None and not isinstance(det, PropellerLossDetector)  # the GLR (of the configured cores)
         b0, b1, b2 = self._bias_f
         record = self.detector_record
+        current = cfg.esc_current_check
+        # the GLR's inputs, one row per sample (advance_block's layout), given to it in one call after the loop
+        rows: list[Any] = []
+        esc_ws: list[Any] = []
+        currents: list[Any] = []
+        stamps: list[int] = []
         for s, esc in zip(samples, escs):  # noqa: B905 (lengths checked above)
             g = s.gyro_flu_rad_s
             add_gyro(g)
@@ -440,6 +446,9 @@ class FailsafeTask:
                         self._imu_sum += x
                         self._imu_sq += x * x
                 else:
+                    if stamps:  # the samples so far to the detector it had
+                        self._advance_glr(det, rows, esc_ws, currents, stamps)
+                        rows, esc_ws, currents, stamps = [], [], [], []
                     self._finish_calibration()  # may switch the detector off and sets the bias
                     det = self.detector
                     glr = det is not None and not isinstance(det, PropellerLossDetector)
@@ -473,31 +482,46 @@ class FailsafeTask:
                 # fly ([P4] emergency hover, the relaxed hover after a loss, their landings) it pauses; a second
                 # loss in the relaxed hover is not detected (in the SITL it false-alarmed there, rotor 4 at 2.4 s)
                 airborne = False
-            if glr:  # its per-sample path on floats (no output record unless something was detected)
-                if esc_w is not None and cfg.esc_current_check:
-                    det.note_esc_current(esc_w, esc.current_a[:n_rot], airborne)  # the current check
-                detected, source, _, lam, _ = det.advance(gx, gy, gz, acc[2], cmd, dt, esc_w, airborne,
-                                                          (acc[0], acc[1]))
-                ratio = (det.threshold / lam if lam > 0 else float("inf")) if detected else 0.0  # reported only
-            else:
-                out = det.step(np.array((gx, gy, gz)), np.asarray(acc, dtype=float), np.asarray(cmd, dtype=float),
-                               dt, esc_speed_rad_s=None if esc_w is None else np.array(esc_w), airborne=airborne)
-                detected, source, ratio = out.detected_now, out.source, out.match_ratio
             if record is not None:
                 record.append((t_us, (gx, gy, gz), tuple(map(float, acc)), tuple(map(float, cmd)),
                                None if esc_w is None else tuple(esc_w), airborne))
-            if detected:
-                self.failed = det.failed
-                props = ",".join(str(i + 1) for i in sorted(detected))
-                self.detections.append({"t_us": t_us, "propellers": sorted(detected),
-                                        "source": source,
-                                        "match_ratio": ratio})
-                self._event(Severity.CRITICAL, f"failsafe: propeller loss detected: propeller(s) {props} "
-                                               f"(1-based, "
-                                               f"{source} residual)", t_us=t_us)
-                self.timeline.note(t_us, "propeller_loss_detected", props, source=source)
-                self._meta()
+            if glr:  # collected: the block goes to the detector after the loop
+                rows.extend((gx, gy, gz, acc[0], acc[1], acc[2], dt, 1.0 if airborne else 0.0))
+                rows.extend(cmd)
+                esc_ws.append(esc_w)
+                currents.append(esc.current_a[:n_rot] if esc_w is not None and current else None)  # the current check
+                stamps.append(t_us)
+            else:
+                out = det.step(np.array((gx, gy, gz)), np.asarray(acc, dtype=float), np.asarray(cmd, dtype=float),
+                               dt, esc_speed_rad_s=None if esc_w is None else np.array(esc_w), airborne=airborne)
+                if out.detected_now:
+                    self._detected(t_us, out.detected_now, out.source, out.match_ratio, det.failed)
+        if stamps:
+            self._advance_glr(det, rows, esc_ws, currents, stamps)
         self.cost.add("detector", (time.perf_counter_ns() - t0) // n_s)  # per IMU sample, averaged over the block
+
+    def _advance_glr(self, det: Any, rows: list[Any], esc_ws: list[Any], currents: list[Any], stamps: list[int]
+                     ) -> None:
+        """The GLR detector on the samples `on_imu_block` collected (``rows`` flat, `advance_block`'s layout),
+        in one `advance_block` call: the same as `advance` per sample (with `note_esc_current` first on an ESC
+        sample with currents)."""
+        m = len(stamps)
+        block = np.array(rows, dtype=float).reshape(m, len(rows) // m)
+        run = getattr(det, "advance_block", None)  # a core without the block entry (the C port's): per sample
+        for i, detected, source, ratio, failed in (run(block, esc_ws, currents) if run is not None
+                                                   else advance_rows(det, block, esc_ws, currents)):
+            self._detected(stamps[i], detected, source, ratio, failed)
+
+    def _detected(self, t_us: int, detected: frozenset[int], source: str, ratio: float, failed: frozenset[int]
+                  ) -> None:
+        """The detector declared ``detected`` lost at the sample ``t_us`` (``failed``: every propeller lost now)."""
+        self.failed = failed
+        props = ",".join(str(i + 1) for i in sorted(detected))
+        self.detections.append({"t_us": t_us, "propellers": sorted(detected), "source": source, "match_ratio": ratio})
+        self._event(Severity.CRITICAL, f"failsafe: propeller loss detected: propeller(s) {props} (1-based, "
+                                       f"{source} residual)", t_us=t_us)
+        self.timeline.note(t_us, "propeller_loss_detected", props, source=source)
+        self._meta()
 
     def _positioning(self, inputs: Any, now_us: int) -> bool:
         """The runtime's positioning_ok, or anchors out with the rest still fused and the covariance small:
