@@ -282,13 +282,16 @@ class LateralEstimator:
         r0, r1 = rate.tolist()
         phi, theta = angle.tolist()
         # store step k for the delay compensation (4.21)-(4.22)
-        row = self._hist[self._head]
-        row[_P], row[_Q], row[_PHI], row[_THETA], row[_C] = r0, r1, phi, theta, collective_m_s2
+        hist, head = self._hist, self._head
+        hist[head] = (r0, r1, phi, theta, collective_m_s2)  # the columns _P, _Q, _PHI, _THETA, _C
         if p.delay_steps > 0:
-            self._head = (self._head + 1) % self._hist.shape[0]
-            self._filled = min(self._filled + 1, self._hist.shape[0])
-        g0, g1, g2 = (float(x) for x in gyro_rad_s)
-        m0, m1 = (float(x) for x in model_accel_rad_s2)
+            size = hist.shape[0]
+            head += 1
+            self._head = head if head < size else 0
+            if self._filled < size:
+                self._filled += 1
+        g0, g1, g2 = map(float, gyro_rad_s)
+        m0, m1 = map(float, model_accel_rad_s2)
         b0, b1, b2 = self.bias_rad_s.tolist()
         # (4.19): Euler integration with the rate of step k
         a0 = angle[0] = phi + r0 * dt
