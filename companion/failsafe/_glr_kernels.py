@@ -2,8 +2,9 @@
 onset sums with the statistic's maximum, and the (3.3)/(3.4) prediction for the next sample.
 
 `companion.failsafe.propeller_loss.GlrPropellerLossDetector` keeps the decisions (ESC residual, the threshold, the
-fitted-gain window, the rearm time, the ESC hold) in Python and calls `advance` once per IMU sample; its
-docstring has the equations. The state lives in float64 arrays the detector owns (layout below); kernels take and
+fitted-gain window, the rearm time, the ESC hold) in Python and calls `advance` once per IMU sample, or
+`advance_run` once for the samples of a block that need none of those decisions (`advance_block`); its docstring
+has the equations. The state lives in float64 arrays the detector owns (layout below); kernels take and
 return arrays, floats, ints and bools only.
 
 Why compiled: at 4 hypotheses × 150 onsets the test is a few thousand multiply-adds, but done as a dozen numpy

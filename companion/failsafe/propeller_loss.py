@@ -25,7 +25,8 @@ runs: median 7.5 ms, max 8.0 ms).
 
 Runtime: call :meth:`PropellerLossDetector.step` at the IMU rate (≥ 250 Hz, 1 kHz preferred) with the gyro,
 the accelerometer, the commanded signed motor speeds and, when a new ESC sample exists, the measured speed
-magnitudes. Feed the cumulative ``failed`` set to the supervisor.
+magnitudes. Feed the cumulative ``failed`` set to the supervisor. :class:`GlrPropellerLossDetector` also takes a
+block of samples at once (:meth:`GlrPropellerLossDetector.advance_block`, the failsafe runtime's call).
 
 References
 ----------
