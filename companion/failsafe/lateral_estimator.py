@@ -329,22 +329,24 @@ class LateralEstimator:
         n = min(n, self._filled)
         size = self._hist.shape[0]
         idx = [(self._head - n + j) % size for j in range(n)]  # oldest first: l = k−N … k−1
-        hist = self._hist[idx] if n else np.zeros((0, 5))
+        hist = self._hist[idx].tolist() if n else []
         dt = p.dt_s
-        angle = np.array([update.roll_rad, update.pitch_rad])
-        vel = np.array([update.velocity_x_m_s, update.velocity_y_m_s])
-        for row in hist:
-            if p.replay == "repropagate":
-                phi, theta = float(angle[0]), float(angle[1])
+        repropagate = p.replay == "repropagate"
+        # on floats (float64 as the arrays: the same operations element by element, without numpy per row)
+        a0, a1 = float(update.roll_rad), float(update.pitch_rad)
+        v0, v1 = float(update.velocity_x_m_s), float(update.velocity_y_m_s)
+        for rp, rq, rphi, rtheta, c in hist:  # the columns _P, _Q, _PHI, _THETA, _C
+            if repropagate:
+                phi, theta = a0, a1
             else:  # the literal (4.22): the stored angle estimates
-                phi, theta = float(row[_PHI]), float(row[_THETA])
-            c = float(row[_C])
+                phi, theta = rphi, rtheta
             kd = self._drag_rate(c)
-            vx, vy = float(vel[0]), float(vel[1])
-            vel[0] = vx + (c * math.sin(theta) * math.cos(phi) - kd * vx) * dt  # (4.22), with the drag term
-            vel[1] = vy + (-c * math.sin(phi) - kd * vy) * dt
-            angle += row[_P : _Q + 1] * dt  # (4.21)
-        self._angle, self._vel = angle, vel
+            vx, vy = v0, v1
+            v0 = vx + (c * math.sin(theta) * math.cos(phi) - kd * vx) * dt  # (4.22), with the drag term
+            v1 = vy + (-c * math.sin(phi) - kd * vy) * dt
+            a0 += rp * dt  # (4.21)
+            a1 += rq * dt
+        self._angle, self._vel = np.array([a0, a1]), np.array([v0, v1])
         self._yaw, self._height = update.yaw_rad, update.height_m
         self._steps_since_update = n
         self._est = None
