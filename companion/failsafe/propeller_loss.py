@@ -720,7 +720,7 @@ class GlrPropellerLossDetector:
         without an ESC sample run in one compiled call (`_glr_kernels.advance_run`) until one needs a decision of
         the test (a candidate, the current-confirmed band), which is taken in Python as in :meth:`advance`; a row
         with an ESC sample, with a current hit pending, or with an input the kernel does not take as plain (not
-        finite, Δt ≤ 0) goes through :meth:`advance` itself."""
+        finite or ≥ 1e300 in magnitude, Δt ≤ 0) goes through :meth:`advance` itself."""
         m = len(rows)
         n = self._n
         if rows.ndim != 2 or rows.shape[1] != _gk.row_size(n) or (esc is not None and len(esc) != m) \
