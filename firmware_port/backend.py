@@ -1056,12 +1056,28 @@ class CEkf:
         return PHASES[self._phase.value]
 
     @property
+    def initialised(self) -> bool:
+        """Whether the filter has a state (`Ekf.initialised`), without building it (`state` copies the C storage
+        into float64 arrays and the full covariance: the runtime asks at 500 Hz)."""
+        return bool(self._initialised.value)
+
+    @property
     def state(self) -> EkfState | None:
-        """The filter state as float64 copies (None before initialisation)."""
-        if not self._initialised.value:
-            return None
-        x, P = _augmented(self._core, self._x_view.astype(np.float64), symmetric(self._P_view))
-        return EkfState(x, P, self._q_view.astype(np.float64))
+        """The filter state as float64 copies (None before initialisation); built when read and cached until the
+        next IMU sample, like `estimate` (its arrays read-only: every reader gets the same object; a build costs
+        about 12 µs)."""
+        gen, cached = self._state_cache
+        if gen == self._gen:
+            return cached
+        st = None
+        if self._initialised.value:
+            x, P = _augmented(self._core, self._x_view.astype(np.float64), symmetric(self._P_view))
+            q = self._q_view.astype(np.float64)
+            for arr in (x, P, q):
+                arr.flags.writeable = False
+            st = EkfState(x, P, q)
+        self._state_cache = (self._gen, st)
+        return st
 
     def anchor_biases(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         """(b̂, σ_b) per anchor, m (`Ekf.anchor_biases`); None when the bias states are off or before

@@ -691,6 +691,11 @@ class Ekf:
         self._est_cache = (st, self.t_us, self.phase, e)
         return e
 
+    @property
+    def initialised(self) -> bool:
+        """Whether the filter has a state (False before the initial fix and after a reset)."""
+        return self.state is not None
+
     def anchor_biases(self) -> tuple[FloatArray, FloatArray] | None:
         """(b̂, σ_b) per anchor, m — the estimated range biases and their standard deviations; None when the
         anchor-bias states are off (`EkfParams.anchor_bias`) or before initialisation."""

@@ -37,6 +37,8 @@ class EstimatorLike(Protocol):
     t_us: int | None
     phase: Phase
     state: Any
+    #: ``state is not None``, without building the state (a backend's ``state`` may copy it out: the C port's)
+    initialised: bool
     monitor: _Resets
     #: (t_us, anchor, range_m, accepted, nu, S, reason) of every applied range (the factory enables it)
     range_record: list[tuple[int, int, float, bool, float, float, str]] | None

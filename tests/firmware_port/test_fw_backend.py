@@ -66,6 +66,28 @@ def test_outputs_have_the_reference_types_and_values() -> None:
     assert c.push_range(t, 9, 1.0) is Reason.UNKNOWN_ANCHOR
 
 
+def test_state_is_cached_until_the_next_imu_sample_and_read_only() -> None:
+    """`CEkf.state` is built once per filter tick: the same read-only object until the next IMU sample, then a
+    new one equal to the C storage's float64 copy; `initialised` (read at 500 Hz by the runtime) says whether
+    there is one, as the reference's does, without building it."""
+    c, p = C.CEkf(config()), Ekf(config())
+    assert c.state is None and c.state is None and not c.initialised and not p.initialised
+    t = start([c, p])
+    s1 = c.state
+    assert s1 is c.state and s1 is not None and c.initialised and p.initialised
+    for arr in s1:
+        assert not arr.flags.writeable
+    xv, Pv, qv = c.state_views()
+    np.testing.assert_array_equal(s1.x[:xv.size], xv.astype(np.float64))
+    np.testing.assert_array_equal(s1.P[:Pv.shape[0], :Pv.shape[0]], C.symmetric(Pv))
+    np.testing.assert_array_equal(s1.q_ref, qv.astype(np.float64))
+    c.push_imu(t, [0.01, -0.02, 0.0], [0.1, 0.0, 9.91])
+    s2 = c.state
+    assert s2 is not s1 and s2 is c.state
+    assert not np.array_equal(s2.x, s1.x) and not np.array_equal(s2.P, s1.P)
+    np.testing.assert_array_equal(s2.q_ref, qv.astype(np.float64))
+
+
 def test_set_landed_overrides_the_phase() -> None:
     c = C.CEkf(config())
     t = start([c])

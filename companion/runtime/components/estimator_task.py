@@ -96,7 +96,7 @@ class EstimatorTask:
 
     @property
     def initialised(self) -> bool:
-        return self._est.state is not None
+        return self._est.initialised
 
     @property
     def last_imu(self) -> ImuSample | None:

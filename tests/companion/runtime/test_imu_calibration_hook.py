@@ -49,6 +49,7 @@ class _Est:
         self.params = SimpleNamespace(uwb_gate_nis=9.0)
         self.t_us: int | None = None
         self.state = None
+        self.initialised = False
         self.range_record: list[Any] = []
         self.gyro: list[np.ndarray] = []
 
