@@ -50,6 +50,14 @@ ImuBlockObserver = Callable[[Sequence[ImuSample], Sequence[Any]], None]
 _T_US, _GYRO, _ACCEL = (itemgetter(ImuSample._fields.index(f)) for f in ("t_us", "gyro_flu_rad_s", "accel_flu_m_s2"))
 
 
+def _three_vectors(s: ImuSample) -> bool:
+    """Whether the sample's gyro and accelerometer are three values each (whatever their values)."""
+    try:
+        return len(s.gyro_flu_rad_s) == 3 and len(s.accel_flu_m_s2) == 3
+    except TypeError:
+        return False
+
+
 class EstimatorTask:
     """Owns the estimator (built by the injected factory, rebuilt on a vehicle reboot) and its inputs."""
 
@@ -219,11 +227,15 @@ class EstimatorTask:
             if b <= a:
                 return False
         m = len(block)
+        g_it = chain.from_iterable(map(_GYRO, block))
+        a_it = chain.from_iterable(map(_ACCEL, block))
         try:
-            gyro = np.fromiter(chain.from_iterable(map(_GYRO, block)), float, 3 * m).reshape(m, 3)
-            accel = np.fromiter(chain.from_iterable(map(_ACCEL, block)), float, 3 * m).reshape(m, 3)
+            gyro = np.fromiter(g_it, float, 3 * m).reshape(m, 3)
+            accel = np.fromiter(a_it, float, 3 * m).reshape(m, 3)
         except (TypeError, ValueError):                    # a malformed sample: `_tick` rejects it, counted
             return False
+        if next(g_it, None) is not None or next(a_it, None) is not None:
+            return False                                   # a vector longer than 3 (fromiter stopped at 3 m)
         link = self._link
         cal = self.imu_calibration
         self._calibration_state(t_l[0])
@@ -333,6 +345,9 @@ class EstimatorTask:
                 self._pending_esc = e
         if not est.push_imu(s.t_us, s.gyro_flu_rad_s, s.accel_flu_m_s2):
             self._log.count("imu_rejected")
+            if not _three_vectors(s):  # malformed (rejected and counted): the IMU observer and `last_imu` do not
+                self._publish_ranges()  # get it (they unpack three axes); a NaN sample still reaches them
+                return
         self._publish_ranges()
         self._last_imu = s
         self._on_imu(s, esc_pushed)  # the failsafe's propeller-loss detector runs at the IMU rate

@@ -172,3 +172,28 @@ def test_switched_off_it_never_learns_and_the_pre_arm_wait_is_over_at_once() -> 
     assert abs(float(g[:, 0].mean()) - BIAS[0]) < 0.01  # the raw gyro reaches the estimator, offset not removed
     with pytest.raises(ConfigError, match="companion.gyro_calibration"):
         config_from_mapping({"companion": {"gyro_calibration": "no"}})
+
+
+def test_a_sample_with_a_wrong_vector_length_is_rejected_not_shifted_into_the_block() -> None:
+    """A block with one sample whose gyro or accelerometer has 4 (or 2) values goes sample by sample: that
+    sample is rejected and counted (``imu:bad_shape``), the others are filtered with their own values; the IMU
+    observer (the failsafe, which unpacks three axes) gets the seven good samples only."""
+    from companion.runtime.estimators import python_estimator
+
+    for bad in (dict(g=(0.0, 0.0, 0.0, 0.5)), dict(a=(0.0, 0.0, 9.81, 1.0)), dict(g=(0.0, 0.0))):
+        link = _Link()
+        seen: list[int] = []
+        task = EstimatorTask(RuntimeConfig(), python_estimator, link, runlog=RunLog(lambda: 0, None),
+                             telemetry=SimpleNamespace(publisher=None),
+                             on_imu=lambda s, e, seen=seen: seen.append(s.index))
+        block = [ImuSample(1_000 * (k + 1), 0, bad.get("g", (0.0, 0.0, 0.0)) if k == 3 else (0.0, 0.0, 0.0),
+                           bad.get("a", (0.0, 0.0, 9.81)) if k == 3 else (0.0, 0.0, 9.81), index=k)
+                 for k in range(8)]
+
+        async def go(b: list[ImuSample] = block, t: EstimatorTask = task) -> None:
+            t.process_block(b, _Meter())
+
+        asyncio.run(go())
+        assert task.health().rejected == {"imu:bad_shape": 1}, bad
+        assert task._est.t_us == 8_000  # the samples after the bad one were filtered
+        assert seen == [0, 1, 2, 4, 5, 6, 7] and task.last_imu is not None and task.last_imu.index == 7
