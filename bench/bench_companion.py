@@ -7,6 +7,7 @@ lateness and ODOMETRY latency at 1x, Zenoh publish-to-receive latency beside bar
     python bench/bench_companion.py --part networked --seconds 30
     python bench/bench_companion.py --part closed-loop --baseline 47d2dd3   # sim s per CPU s vs a revision
     python bench/bench_companion.py --part closed-loop --baseline 47d2dd3 --estimators python --repeats 4
+    python bench/bench_companion.py --part closed-loop --baseline cc840d0 --repeats 4 --simultaneous
 
 0. **closed-loop** — `uwb-companion fly` (hover, failsafe on, telemetry on; Python EKF and ``--estimator c``)
    in a subprocess: simulated seconds per process CPU second; with ``--baseline REV`` the same flight in a
@@ -15,6 +16,10 @@ lateness and ODOMETRY latency at 1x, Zenoh publish-to-receive latency beside bar
    compiles its numba kernels at the first flight, which would otherwise be timed in the baseline's figure.
    ``--repeats N`` flies N pairs in alternating order (this tree first, then the baseline first, ...) and prints
    the median of the pairs' ratios: one pair is within the machine's run-to-run spread of a few per cent.
+   ``--simultaneous`` flies the two flights of each pair at the same time, one per CPU (cores swapped every pair):
+   a drift of a shared machine's speed (seen here: 1.7 x within an hour) then hits both flights of a pair, not one
+   of them (the faster flight's tail still runs alone; on 2026-12-24, 4 pairs against cc840d0 spread 1.33-1.79 x,
+   sequential ones 1.31-1.72 x).
 1. **embedded** — SITL + companion in one lockstep `VirtualTimeLoop` over the in-memory MAVLink pipe, hover
    scenario, 1 kHz HIGHRES_IMU, the vehicle flying on the companion's ODOMETRY (take-off, OFFBOARD, hover):
    real-time factor unprofiled, then the same run under cProfile with the time split by part (SITL physics +
@@ -230,23 +235,42 @@ cli.main(["fly", "--no-plot", "-q", "--out", sys.argv[2], "--estimator", sys.arg
 """
 
 
-def fly_in_tree(tree: Path, duration_s: float, estimator: str, out: Path, *, warm_up: bool = True) -> dict:
+def fly_in_tree(tree: Path, duration_s: float, estimator: str, out: Path, *, warm_up: bool = True,
+                cpu: int | None = None) -> dict:
     """One `uwb-companion fly` hover of ``duration_s`` in a subprocess of ``tree``: its CPU and simulated s
-    (after a 2 s warm-up flight that compiles the tree's numba kernels, with ``warm_up``)."""
+    (after a 2 s warm-up flight that compiles the tree's numba kernels, with ``warm_up``); on CPU ``cpu`` only if
+    given."""
+    return _fly_finish(_fly_start(tree, duration_s, estimator, out, warm_up=warm_up, cpu=cpu))
+
+
+def _fly_start(tree: Path, duration_s: float, estimator: str, out: Path, *, warm_up: bool = True,
+               cpu: int | None = None) -> subprocess.Popen:
+    """`fly_in_tree`'s warm-up (waited for), then its timed flight started (not waited for)."""
     out.mkdir(parents=True, exist_ok=True)
-    conf = out / "telemetry.toml"  # telemetry on, on a port of its own (7447 may be taken on a shared machine)
-    conf.write_text(f'[telemetry]\nprefix = "bench{os.getpid()}/uwb"\nlisten = ["tcp/127.0.0.1:{_free_tcp()}"]\n')
+    conf = out / "telemetry.toml"  # telemetry on, on a port and prefix of its own (7447 may be taken)
+    conf.write_text(f'[telemetry]\nprefix = "bench{os.getpid()}{out.name}/uwb"\n'
+                    f'listen = ["tcp/127.0.0.1:{_free_tcp()}"]\n')
     env = {**os.environ, "PYTHONPATH": str(tree)}
+    pin = (lambda: os.sched_setaffinity(0, {cpu})) if cpu is not None else None
     if warm_up:
         (out / "warm").mkdir(exist_ok=True)
         subprocess.run([sys.executable, "-c", _WARM_DRIVER, str(tree), str(out / "warm"), estimator, str(conf)],
                        cwd=tree, env=env, capture_output=True, text=True, timeout=3600)
-    proc = subprocess.run([sys.executable, "-c", _FLY_DRIVER, str(tree), str(out), f"{duration_s:g}", estimator,
-                           str(conf)],
-                          cwd=tree, env=env, capture_output=True, text=True, timeout=3600)
-    last = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ""
+    return subprocess.Popen([sys.executable, "-c", _FLY_DRIVER, str(tree), str(out), f"{duration_s:g}", estimator,
+                             str(conf)], cwd=tree, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=pin)
+
+
+def _fly_finish(proc: subprocess.Popen) -> dict:
+    """The figures of a flight `_fly_start` started (waits for it)."""
+    try:
+        stdout, stderr = proc.communicate(timeout=3600)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        stdout, stderr = proc.communicate()
+    last = stdout.strip().splitlines()[-1] if stdout.strip() else ""
     if proc.returncode != 0 or not last.startswith("{"):
-        return {"error": f"exit {proc.returncode}: {(proc.stderr.strip().splitlines() or [''])[-1]}"}
+        return {"error": f"exit {proc.returncode}: {(stderr.strip().splitlines() or [''])[-1]}"}
     r = json.loads(last)
     r["sim_per_cpu"] = r["sim_s"] / r["cpu_s"]
     return r
@@ -266,13 +290,16 @@ def truth_rms_difference_m(log_a: str, log_b: str) -> tuple[float, float]:
 
 
 def closed_loop(duration_s: float, baseline: str | None, estimators: tuple[str, ...], *, warm_up: bool = True,
-                repeats: int = 1) -> dict:
+                repeats: int = 1, simultaneous: bool = False) -> dict:
     """Simulated s per process CPU s of this tree (and of ``baseline``, a git revision, in a worktree).
 
     ``repeats`` > 1 (with a baseline): that many pairs of flights, the order alternating (this tree first in even
     pairs, the baseline first in odd ones; a warm-up before each tree's first flight only); ``ratio_<est>`` is the
     median of the pairs' ratios (``ratios_<est>``: each pair's), ``this_<est>``/``baseline_<est>`` the first pair's
-    flights. The machine's run-to-run spread (±5 % on a shared 2-core machine) needs several pairs."""
+    flights. The machine's run-to-run spread (±5 % on a quiet shared 2-core machine; its speed was seen to drift
+    by 1.7 × within an hour) needs several pairs. ``simultaneous``: the two flights of a pair run at the same time,
+    each pinned to one of CPUs 0 and 1 (swapped every pair), so that a drift of the machine's speed hits both alike
+    (both then share the memory bus and caches: their CPU s are higher than alone)."""
     import tempfile
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_companion_"))
@@ -288,8 +315,13 @@ def closed_loop(duration_s: float, baseline: str | None, estimators: tuple[str, 
             for k in range(max(1, repeats) if wt is not None else 1):
                 order = [("this", ROOT), ("base", wt)] if k % 2 == 0 else [("base", wt), ("this", ROOT)]
                 got: dict[str, dict] = {}
+                if simultaneous and wt is not None:
+                    procs = {who: _fly_start(tree, duration_s, est, tmp / f"{who}_{est}_{k}",
+                                             warm_up=warm_up and k == 0, cpu=(i + k) % 2)
+                             for i, (who, tree) in enumerate(order)}
+                    got = {who: _fly_finish(p) for who, p in procs.items()}
                 for who, tree in order:
-                    if tree is None:
+                    if tree is None or who in got:
                         continue
                     got[who] = fly_in_tree(tree, duration_s, est, tmp / f"{who}_{est}_{k}", warm_up=warm_up and k == 0)
                 if k == 0:
@@ -491,6 +523,9 @@ def main() -> None:
                     help="closed-loop: no 2 s warm-up flight (compiles each tree's numba kernels) before the timed one")
     ap.add_argument("--repeats", type=int, default=1,
                     help="closed-loop with --baseline: pairs of flights, in alternating order; the median ratio (1)")
+    ap.add_argument("--simultaneous", action="store_true",
+                    help="closed-loop with --baseline: fly each pair at the same time, one flight per CPU (a drift "
+                         "of the machine's speed then hits both flights of a pair)")
     ap.add_argument("--json", metavar="FILE", help="write the figures as JSON")
     ap.add_argument("--receiver", nargs=2, metavar=("ENDPOINT", "PREFIX"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -521,7 +556,8 @@ def main() -> None:
                 print(f"     {k:<44} {100 * v:5.1f} %")
     if args.part in ("all", "closed-loop"):
         ests = tuple(e for e in args.estimators.split(",") if e)
-        c = closed_loop(args.duration, args.baseline, ests, warm_up=not args.no_warm_up, repeats=args.repeats)
+        c = closed_loop(args.duration, args.baseline, ests, warm_up=not args.no_warm_up, repeats=args.repeats,
+                        simultaneous=args.simultaneous)
         figures["closed_loop"] = c
         print(f"\n0. uwb-companion fly (lockstep), hover --duration {args.duration:g}, failsafe on, telemetry on:"
               " simulated s per process CPU s")
@@ -539,7 +575,8 @@ def main() -> None:
             if f"ratio_{est}" in c:
                 rs = c[f"ratios_{est}"]
                 print(f"   {est:<6} ratio this / baseline    {c[f'ratio_{est}']:6.2f} x"
-                      + (f" (median of {len(rs)} alternating pairs: {', '.join(f'{r:.3f}' for r in rs)})"
+                      + (f" (median of {len(rs)} {'simultaneous' if args.simultaneous else 'alternating'} pairs: "
+                         f"{', '.join(f'{r:.3f}' for r in rs)})"
                          if len(rs) > 1 else "")
                       + f";  truth position vs the baseline's flight: RMS {1e3 * c[f'truth_rms_diff_m_{est}']:.1f} mm, "
                       f"max {1e3 * c[f'truth_max_diff_m_{est}']:.1f} mm")
