@@ -50,6 +50,9 @@ ImuBlockObserver = Callable[[Sequence[ImuSample], Sequence[Any]], None]
 _T_US, _GYRO, _ACCEL = (itemgetter(ImuSample._fields.index(f)) for f in ("t_us", "gyro_flu_rad_s", "accel_flu_m_s2"))
 
 
+_THREE = {3}  # the length of every vector of a well-formed block
+
+
 def _three_vectors(s: ImuSample) -> bool:
     """Whether the sample's gyro and accelerometer are three values each (whatever their values)."""
     try:
@@ -227,15 +230,15 @@ class EstimatorTask:
             if b <= a:
                 return False
         m = len(block)
-        g_it = chain.from_iterable(map(_GYRO, block))
-        a_it = chain.from_iterable(map(_ACCEL, block))
+        gl = list(map(_GYRO, block))
+        al = list(map(_ACCEL, block))
         try:
-            gyro = np.fromiter(g_it, float, 3 * m).reshape(m, 3)
-            accel = np.fromiter(a_it, float, 3 * m).reshape(m, 3)
+            if {*map(len, gl)} != _THREE or {*map(len, al)} != _THREE:
+                return False                               # a vector of another length: `_tick` rejects it
+            gyro = np.fromiter(chain.from_iterable(gl), float, 3 * m).reshape(m, 3)
+            accel = np.fromiter(chain.from_iterable(al), float, 3 * m).reshape(m, 3)
         except (TypeError, ValueError):                    # a malformed sample: `_tick` rejects it, counted
             return False
-        if next(g_it, None) is not None or next(a_it, None) is not None:
-            return False                                   # a vector longer than 3 (fromiter stopped at 3 m)
         link = self._link
         cal = self.imu_calibration
         self._calibration_state(t_l[0])

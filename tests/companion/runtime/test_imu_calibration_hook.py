@@ -177,10 +177,12 @@ def test_switched_off_it_never_learns_and_the_pre_arm_wait_is_over_at_once() -> 
 def test_a_sample_with_a_wrong_vector_length_is_rejected_not_shifted_into_the_block() -> None:
     """A block with one sample whose gyro or accelerometer has 4 (or 2) values goes sample by sample: that
     sample is rejected and counted (``imu:bad_shape``), the others are filtered with their own values; the IMU
-    observer (the failsafe, which unpacks three axes) gets the seven good samples only."""
+    observer (the failsafe, which unpacks three axes) gets the good samples only; a 4-value and a 2-value vector in
+    one block (3 m values in all) are both caught."""
     from companion.runtime.estimators import python_estimator
 
-    for bad in (dict(g=(0.0, 0.0, 0.0, 0.5)), dict(a=(0.0, 0.0, 9.81, 1.0)), dict(g=(0.0, 0.0))):
+    for bad in (dict(g=(0.0, 0.0, 0.0, 0.5)), dict(a=(0.0, 0.0, 9.81, 1.0)), dict(g=(0.0, 0.0)),
+                dict(g=(0.0, 0.0, 0.0, 0.5), short=True)):
         link = _Link()
         seen: list[int] = []
         task = EstimatorTask(RuntimeConfig(), python_estimator, link, runlog=RunLog(lambda: 0, None),
@@ -189,11 +191,15 @@ def test_a_sample_with_a_wrong_vector_length_is_rejected_not_shifted_into_the_bl
         block = [ImuSample(1_000 * (k + 1), 0, bad.get("g", (0.0, 0.0, 0.0)) if k == 3 else (0.0, 0.0, 0.0),
                            bad.get("a", (0.0, 0.0, 9.81)) if k == 3 else (0.0, 0.0, 9.81), index=k)
                  for k in range(8)]
+        if bad.get("short"):  # and a 2-value gyro later: 3 values per sample on average, still two bad samples
+            block[5] = block[5]._replace(gyro_flu_rad_s=(0.0, 0.0))
 
         async def go(b: list[ImuSample] = block, t: EstimatorTask = task) -> None:
             t.process_block(b, _Meter())
 
         asyncio.run(go())
-        assert task.health().rejected == {"imu:bad_shape": 1}, bad
+        n_bad = 2 if bad.get("short") else 1
+        assert task.health().rejected == {"imu:bad_shape": n_bad}, bad
         assert task._est.t_us == 8_000  # the samples after the bad one were filtered
-        assert seen == [0, 1, 2, 4, 5, 6, 7] and task.last_imu is not None and task.last_imu.index == 7
+        assert seen == [k for k in range(8) if k != 3 and not (n_bad == 2 and k == 5)]
+        assert task.last_imu is not None and task.last_imu.index == 7
