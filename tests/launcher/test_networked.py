@@ -82,6 +82,12 @@ async def _mavsdk_watch(port: int, seen: dict, stop: asyncio.Event) -> None:
             await asyncio.gather(*tasks, return_exceptions=True)
 
 
+# On the wall clock, with four processes (vehicle, companion, mavsdk_server, monitor) on a shared 2-core machine, a
+# minute in which the machine runs slow can push the estimator's lateness past its bound with nothing wrong in the
+# code (seen in CI on 2026-12-24: p99 23 ms, 8 % of deadlines missed, in a suite run 16 instead of 12 minutes long;
+# the test passed 7 times of 8 right after). That timing failure, and only it, flies the test once more: a real
+# regression fails both flights; every functional assertion fails at once.
+@pytest.mark.flaky(reruns=1, only_rerun=["wall-clock timing"])
 def test_the_companion_flies_uwb_sitl_over_udp_while_mavsdk_and_a_zenoh_monitor_watch(tmp_path: Path) -> None:
     scen = tmp_path / "net_hover.toml"
     scen.write_text(SCENARIO)
@@ -148,7 +154,7 @@ def test_the_companion_flies_uwb_sitl_over_udp_while_mavsdk_and_a_zenoh_monitor_
     assert s.odometry_rate_hz == pytest.approx(50.0, rel=0.02)
     est = {t.name: t for t in report.scheduler}["estimator"]
     assert est.rate_hz > 500  # uwb-sitl serve delivers 900-1000 Hz HIGHRES_IMU at 1x (runtime README); loaded CI boxes less
-    assert est.lateness_p99_us < 20_000
+    assert est.lateness_p99_us < 20_000, f"wall-clock timing: estimator lateness p99 {est.lateness_p99_us:.0f} µs, {est}"
 
     # MAVSDK on the GCS link saw OFFBOARD, and the vehicle where the companion put it (NED: north first)
     assert "OFFBOARD" in seen.get("modes", []), seen.get("modes")
