@@ -629,9 +629,7 @@ class GlrPropellerLossDetector:
 
         # ESC residual (stopped motors), on the previous step's lag prediction
         if self._esc_flagged:
-            for i in range(n):
-                bad_now[i] = False
-            self._esc_flagged = False
+            self._clear_esc_flags()
         if esc is not None and airborne and self.esc.use_esc:
             self._esc_seen = True
             ep = self.esc
@@ -676,6 +674,13 @@ class GlrPropellerLossDetector:
         if detected:
             self._fail(detected)
         return detected, source, best, lam_max, resid
+
+    def _clear_esc_flags(self) -> None:
+        """The previous sample's ESC residual flags are cleared before a sample runs (`advance`, `advance_block`)."""
+        bad_now = self._esc_bad_now
+        for i in range(self._n):
+            bad_now[i] = False
+        self._esc_flagged = False
 
     def _decide(self, best: frozenset[int], lam_max: float, gain: float, cand: bool, dt: float
                 ) -> tuple[frozenset[int], str]:
@@ -744,10 +749,7 @@ class GlrPropellerLossDetector:
                     self.threshold, self.current.confirm_min_gain)
                 if done > i:
                     if self._esc_flagged:  # what advance does first on a sample it runs
-                        bad_now = self._esc_bad_now
-                        for r in range(n):
-                            bad_now[r] = False
-                        self._esc_flagged = False
+                        self._clear_esc_flags()
                     self.last_test = (h, lam, gain) if tested else None
                     if decide:
                         dt = float(rows[done - 1, _gk.B_DT])
