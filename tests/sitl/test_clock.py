@@ -179,7 +179,9 @@ def test_frozen_startup_heap_freezes_the_objects_of_the_start_and_unfreezes_afte
     with frozen_startup_heap():
         frozen = gc.get_freeze_count()
         made = [[k] for k in range(1000)]          # made during the run: not frozen, still collectable
-        assert gc.get_freeze_count() == frozen
+        # nothing made during the run joins the frozen set; frozen objects freed meanwhile (a frame, a cache entry)
+        # leave it, so the count may drop (by 2 in one CI run), never grow by the 1000 lists
+        assert gc.get_freeze_count() <= frozen
         gc.collect()
     assert frozen > before + 1000                   # every module, table and function that existed at the start
     assert gc.get_freeze_count() == 0               # unfrozen after the run (also on an exception: see below)

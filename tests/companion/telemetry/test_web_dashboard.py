@@ -153,6 +153,17 @@ def _anchor_file(scenario: object, path: Path) -> Path:
     return path
 
 
+# every health text the vehicle's card shows, in order (a change only): installed before the page's own scripts
+_RECORD_HEALTH_JS = """
+window.__healthShown = [];
+new MutationObserver(() => {
+  const h = document.querySelector('#vehicle-7 .health');
+  const seen = window.__healthShown;
+  if (h && h.textContent && seen[seen.length - 1] !== h.textContent) seen.push(h.textContent);
+}).observe(document, {subtree: true, childList: true, characterData: true});
+"""
+
+
 @pytest.mark.integration
 @pytest.mark.timeout(150)
 def test_the_dashboard_in_chromium_during_an_embedded_failsafe_flight(tmp_path: Path) -> None:
@@ -168,9 +179,11 @@ def test_the_dashboard_in_chromium_during_an_embedded_failsafe_flight(tmp_path: 
     scen.write_text((ROOT / "sitl/scenarios/failsafe_uwb_cut.toml").read_text()
                     .replace('name = "failsafe_uwb_cut"', 'name = "web_uwb_cut"')
                     .replace("duration_s = 40.0", "duration_s = 28.0").replace("t_s = 20.0", "t_s = 15.0"))
-    # the cut at 15 s: the page has to see health OK before it, through Zenoh discovery and its 4 Hz poll, and a
-    # lockstep flight runs ~3x faster than real time (the whole 22 s flight with the cut at 9 s took ~2.5 s of wall
-    # time, the monitor saw its first record at 2.7 m altitude: the OK window was under 1 s of wall time)
+    # the cut at 15 s: the page has to show health OK before it, through Zenoh discovery and its 4 Hz poll, and a
+    # lockstep flight runs 5x real time and more (the OK window is 2-3 s of wall time). The page records every health
+    # text it shows from its first moment (an init script's MutationObserver), so the test does not have to poll the
+    # DOM inside that window: in one CI run the window passed while the test still waited for the marker to move.
+    # Lockstep, not the wall clock: a flight at --speed 2 on a loaded machine goes DEGRADED (its inputs late) first.
     anchors = _anchor_file(load_scenario(scen), tmp_path / "anchors.toml")
     cfg = tmp_path / "companion.toml"
     cfg.write_text(f'[telemetry]\nprefix = "{prefix}"\nvehicle = "7"\nlisten = ["tcp/127.0.0.1:{zport}"]\n')
@@ -188,6 +201,7 @@ def test_the_dashboard_in_chromium_during_an_embedded_failsafe_flight(tmp_path: 
                 page = browser.new_page(viewport={"width": 1280, "height": 900})
                 js_errors: list[str] = []
                 page.on("pageerror", lambda exc: js_errors.append(str(exc)))
+                page.add_init_script(_RECORD_HEALTH_JS)
                 page.goto(url)  # the page is polling before the vehicle exists: it appears on the bus
                 assert page.locator("#marker-7").count() == 0
                 fly = subprocess.Popen([sys.executable, "-m", "launcher.cli", "fly", "--scenario", str(scen),
@@ -202,9 +216,8 @@ def test_the_dashboard_in_chromium_during_an_embedded_failsafe_flight(tmp_path: 
                          return m && Math.hypot(+m.dataset.xM - x, +m.dataset.yM - y) > 0.005; }""",
                     arg=[first[0], first[1]], timeout=60_000)
                 moved = (float(marker.get_attribute("data-x-m")), float(marker.get_attribute("data-y-m")))
-                page.wait_for_function(
-                    "() => document.querySelector('#vehicle-7 .health')?.textContent === 'OK'", timeout=60_000)
-                health_ok = page.inner_text("#vehicle-7 .health")
+                page.wait_for_function("() => window.__healthShown.includes('OK')", timeout=60_000)
+                health_shown = page.evaluate("() => window.__healthShown")
                 page.wait_for_selector("#vehicle-7 .timeline li.transition", timeout=90_000)
                 entries = page.locator("#vehicle-7 .timeline li.transition").all_inner_texts()
                 modes = [m.get_attribute("data-mode") for m in page.locator("#vehicle-7 .timeline li.transition").all()]
@@ -220,7 +233,7 @@ def test_the_dashboard_in_chromium_during_an_embedded_failsafe_flight(tmp_path: 
                 p.kill() if p is fly else p.terminate()  # the flight's own outputs are not needed
         outs = [p.communicate(timeout=30)[0] if p is not None else "" for p in (fly, mon)]
     assert math.hypot(moved[0] - first[0], moved[1] - first[1]) > 0.005
-    assert health_ok == "OK"
+    assert health_shown[0] == "OK", health_shown  # the first health the page showed, before the cut
     assert modes and modes[0] == "EMERGENCY_HOVER", (entries, outs[0][-1500:])
     assert "POSITIONING_LOST" in entries[0]
     assert anchors_drawn == 5 and conn == "live"
