@@ -47,6 +47,11 @@ K_INERTIA = 23
 K_INERTIA_INV = 32
 K_N = 41
 
+#: the longest step the filter integrates (s): a longer gap between IMU samples (a lost sample, a stall) counts as
+#: this much, and so does a non-finite one (the detector's per-sample, block and kernel paths all clamp with it;
+#: the C port, firmware_port/src/fs_glr_detector.c, at the same 0.02 s)
+MAX_DT_S = 0.02
+
 
 def state_size(n_rotors: int) -> int:
     return S_N + 4 * n_rotors
@@ -343,8 +348,8 @@ def advance_run(st, k, rt, ug, hidx, sums, wts, out, rows, i0, i1, has_model, ru
         for c in range(n_rot):
             st[cm + c] = rows[i, B_CMD + c]
         dt = rows[i, B_DT]
-        if not dt <= 0.02:
-            dt = 0.02
+        if not dt <= MAX_DT_S:
+            dt = MAX_DT_S
         tested, hb, lam, gain, cand, _e0, _e1, _e2, _ea = advance(
             st, k, rt, ug, hidx, sums, wts, out, rows[i, B_GX], rows[i, B_GY], rows[i, B_GZ], rows[i, B_AZ], dt,
             rows[i, B_AIR] != 0.0, has_model, run_test, singles, n_rot, n_h, w)

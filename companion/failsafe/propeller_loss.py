@@ -624,7 +624,7 @@ class GlrPropellerLossDetector:
         chk = gx + gy + gz + az + a_xy[0] + a_xy[1] + sum(cmd)  # inf or NaN anywhere: not finite
         if not (chk - chk == 0.0 and dt_s > 0.0 and dt_s - dt_s == 0.0):
             return detected, source, best, 0.0, _ZERO4
-        dt = dt_s if dt_s <= 0.02 else 0.02
+        dt = dt_s if dt_s <= _gk.MAX_DT_S else _gk.MAX_DT_S
         count, bad_now = self._esc_count, self._esc_bad_now
 
         # ESC residual (stopped motors), on the previous step's lag prediction
@@ -753,7 +753,8 @@ class GlrPropellerLossDetector:
                     self.last_test = (h, lam, gain) if tested else None
                     if decide:
                         dt = float(rows[done - 1, _gk.B_DT])
-                        detected, source = self._decide(self._hyps[h], lam, gain, cand, dt if dt <= 0.02 else 0.02)
+                        dt = dt if dt <= _gk.MAX_DT_S else _gk.MAX_DT_S
+                        detected, source = self._decide(self._hyps[h], lam, gain, cand, dt)
                         if detected:
                             self._fail(detected)
                             out.append((done - 1, detected, source, self.threshold / lam if lam > 0 else math.inf,
