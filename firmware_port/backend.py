@@ -47,7 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.estimation.ekf import NumericalError
-from companion.estimation.estimator import BlockResult, Estimate, Phase, make_estimate
+from companion.estimation.estimator import BlockResult, Estimate, Phase
 from companion.estimation.init import MultilaterationResult
 from companion.estimation.params import (
     EkfParams,
@@ -223,6 +223,13 @@ class EstimateC(Structure):
         ("P", (c_float * DIM) * DIM),
         ("phase", c_int32),
     ]
+
+
+#: EstimateC's float fields, contiguous from pos_W_m to P: their count and byte offset (`CEkf.estimate`)
+_EST_FLOATS = 3 + 3 + 3 + 4 + DIM * DIM
+_EST_OFFSET = EstimateC.pos_W_m.offset
+assert EstimateC.P.offset == _EST_OFFSET + 4 * (_EST_FLOATS - DIM * DIM)
+assert EstimateC.phase.offset >= _EST_OFFSET + 4 * _EST_FLOATS
 
 
 class AnchorHealthC(Structure):
@@ -854,7 +861,8 @@ class _MonitorView:
 
     @property
     def resets(self) -> dict[str, int]:
-        return dict(self._owner.health().resets)
+        # the resets alone (ODOMETRY's reset_counter reads them at 50 Hz): not the whole health snapshot
+        return self._owner.resets()
 
     @property
     def accepted(self) -> dict[str, int]:
@@ -863,6 +871,11 @@ class _MonitorView:
     @property
     def rejected(self) -> dict[str, int]:
         return dict(self._owner.health().rejected)
+
+
+def _resets_of(h: HealthC) -> dict[str, int]:
+    """The resets by fault (the reference's `HealthMonitor.resets`: faults with a count only) of a HealthC."""
+    return {FAULTS[i].value: int(h.resets[i]) for i in range(1, N_FAULTS) if h.resets[i]}  # type: ignore
 
 
 def _clamp_t(t_us: int) -> int:
@@ -1104,11 +1117,11 @@ class CEkf:
         if not self._lib.ekf_get_state(self._ptr, ctypes.byref(e)):
             est = None
         else:
-            est = make_estimate(int(e.t_us), e.pos_W_m[:], e.vel_B_m_s[:], e.q_WB[:], np.ctypeslib.as_array(e.P),
-                                PHASES[e.phase])
-            est = est._replace(vel_W_m_s=np.array(e.vel_W_m_s[:], dtype=float))  # the port's own R ρ
-            for arr in (est.pos_W_m, est.vel_W_m_s, est.vel_B_m_s, est.q_WB, est.P):  # the covariances, computed
-                arr.flags.writeable = False                                          # when read, follow P's flag
+            # the struct's floats (position, the port's own R ρ, ρ, q, P) in one float64 array (float32 -> float64
+            # is exact), read-only, the fields as views of it; the covariances, computed when read, follow P's flag
+            f = np.frombuffer(e, dtype=np.float32, count=_EST_FLOATS, offset=_EST_OFFSET).astype(float)
+            f.flags.writeable = False
+            est = Estimate(int(e.t_us), f[0:3], f[3:6], f[6:9], f[9:13], f[13:].reshape(DIM, DIM), PHASES[e.phase])
         self._est_cache = (self._gen, est)
         return est
 
@@ -1122,7 +1135,7 @@ class CEkf:
             for r, reason in enumerate(REASONS):
                 if row[r]:
                     rejected[f"{sensor}:{reason.value}"] = int(row[r])
-        resets = {FAULTS[i].value: int(h.resets[i]) for i in range(1, N_FAULTS) if h.resets[i]}  # type: ignore
+        resets = _resets_of(h)
         anchors = tuple(
             AnchorHealth(
                 i, bool(a.active), float(a.age_s), int(a.accepted), int(a.rejected), float(a.last_test_ratio)
@@ -1148,6 +1161,12 @@ class CEkf:
             active_anchors=int(h.active_anchors),
             flags=flags,
         )
+
+    def resets(self) -> dict[str, int]:
+        """The estimator resets by fault, as in `health` (``resets``), without building the rest of it."""
+        h = HealthC()
+        self._lib.ekf_health(self._ptr, ctypes.byref(h))
+        return _resets_of(h)
 
     # ---- internals -----------------------------------------------------------------------------------
     def _on_range(self, _ctx: Any, rec_p: Any) -> None:
