@@ -182,14 +182,19 @@ def test_the_dashboard_in_chromium_during_an_embedded_failsafe_flight(tmp_path: 
     # the cut at 15 s: the page has to show health OK before it, through Zenoh discovery and its 4 Hz poll, and a
     # lockstep flight runs 5x real time and more (the OK window is 2-3 s of wall time). The page records every health
     # text it shows from its first moment (an init script's MutationObserver), so the test does not have to poll the
-    # DOM inside that window: in one CI run the window passed while the test still waited for the marker to move.
+    # DOM inside that window.
     # Lockstep, not the wall clock: a flight at --speed 2 on a loaded machine goes DEGRADED (its inputs late) first.
     anchors = _anchor_file(load_scenario(scen), tmp_path / "anchors.toml")
     cfg = tmp_path / "companion.toml"
-    cfg.write_text(f'[telemetry]\nprefix = "{prefix}"\nvehicle = "7"\nlisten = ["tcp/127.0.0.1:{zport}"]\n')
+    # the monitor listens and the flight connects: the flight's session is linked to it when it opens, before the
+    # loop starts, so the page sees the flight from its first record. The other way round (the monitor connecting to
+    # the flight's listener) the monitor's Zenoh connect retries backed off while the lockstep flight ran: in two CI
+    # runs the page saw the vehicle first after the cut, health never OK
+    cfg.write_text(f'[telemetry]\nprefix = "{prefix}"\nvehicle = "7"\nlisten = []\n'
+                   f'connect = ["tcp/127.0.0.1:{zport}"]\n')
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     mon = subprocess.Popen([sys.executable, "-m", "companion.telemetry.monitor", "--web", "--port", str(wport),
-                            "--connect", f"tcp/127.0.0.1:{zport}", "--prefix", prefix, "--anchors", str(anchors)],
+                            "--listen", f"tcp/127.0.0.1:{zport}", "--prefix", prefix, "--anchors", str(anchors)],
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     fly = None
     url = f"http://127.0.0.1:{wport}/"
@@ -233,7 +238,9 @@ def test_the_dashboard_in_chromium_during_an_embedded_failsafe_flight(tmp_path: 
                 p.kill() if p is fly else p.terminate()  # the flight's own outputs are not needed
         outs = [p.communicate(timeout=30)[0] if p is not None else "" for p in (fly, mon)]
     assert math.hypot(moved[0] - first[0], moved[1] - first[1]) > 0.005
-    assert health_shown[0] == "OK", health_shown  # the first health the page showed, before the cut
+    # OK before the cut, after nothing but the start-up states (the page may catch the estimator initialising)
+    assert "OK" in health_shown and set(health_shown[:health_shown.index("OK")]) <= {"NO DATA", "INITIALISING"}, \
+        health_shown
     assert modes and modes[0] == "EMERGENCY_HOVER", (entries, outs[0][-1500:])
     assert "POSITIONING_LOST" in entries[0]
     assert anchors_drawn == 5 and conn == "live"
