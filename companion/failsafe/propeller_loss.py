@@ -355,6 +355,11 @@ def glr_tail_probability(h: float) -> float:
     return 0.5 * math.erfc(math.sqrt(max(h, 0.0)))
 
 
+def _match_ratio(threshold: float, lam: float) -> float:
+    """The GLR's reported match ratio h/Λ of a test (below 1 when Λ passed the threshold h); inf for Λ ≤ 0."""
+    return threshold / lam if lam > 0 else math.inf
+
+
 def glr_threshold(false_alarms: float, duration_s: float, rate_hz: float, n_onsets: int, n_hypotheses: int
                   ) -> float:
     """The threshold h for an expected ``false_alarms`` over ``duration_s`` of samples at ``rate_hz``, each
@@ -603,7 +608,7 @@ class GlrPropellerLossDetector:
             g[0], g[1], g[2], a[2], np.asarray(motor_cmd_rad_s, dtype=float).tolist(), float(dt_s), esc,
             bool(airborne), (a[0], a[1]))
         return PropellerLossOutput(failed=self._failed, detected_now=detected, source=source, best_candidate=best,
-                                   match_ratio=self.threshold / lam_max if lam_max > 0 else float("inf"),
+                                   match_ratio=_match_ratio(self.threshold, lam_max),
                                    signature_N_m=np.array(resid), statistic=lam_max)
 
     def advance(self, gx: float, gy: float, gz: float, az: float, cmd: Sequence[float], dt_s: float,
@@ -757,8 +762,7 @@ class GlrPropellerLossDetector:
                         detected, source = self._decide(self._hyps[h], lam, gain, cand, dt)
                         if detected:
                             self._fail(detected)
-                            out.append((done - 1, detected, source, self.threshold / lam if lam > 0 else math.inf,
-                                        self._failed))
+                            out.append((done - 1, detected, source, _match_ratio(self.threshold, lam), self._failed))
                     i = done
                     continue
             _advance_row(self, rows, i, e, None if current is None else current[i], out)
@@ -801,4 +805,4 @@ def _advance_row(det: Any, rows: NDArray[np.float64], i: int, esc: Sequence[floa
     detected, source, _, lam, _ = det.advance(r[_gk.B_GX], r[_gk.B_GY], r[_gk.B_GZ], r[_gk.B_AZ], r[_gk.B_CMD:],
                                               r[_gk.B_DT], esc, air, (r[_gk.B_AX], r[_gk.B_AY]))
     if detected:
-        out.append((i, detected, source, det.threshold / lam if lam > 0 else math.inf, det.failed))
+        out.append((i, detected, source, _match_ratio(det.threshold, lam), det.failed))
