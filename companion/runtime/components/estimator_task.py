@@ -50,9 +50,6 @@ ImuBlockObserver = Callable[[Sequence[ImuSample], Sequence[Any]], None]
 _T_US, _GYRO, _ACCEL = (itemgetter(ImuSample._fields.index(f)) for f in ("t_us", "gyro_flu_rad_s", "accel_flu_m_s2"))
 
 
-_THREE = {3}  # the length of every vector of a well-formed block
-
-
 def _three_vectors(s: ImuSample) -> bool:
     """Whether the sample's gyro and accelerometer are three values each (whatever their values)."""
     try:
@@ -230,13 +227,11 @@ class EstimatorTask:
             if b <= a:
                 return False
         m = len(block)
-        gl = list(map(_GYRO, block))
-        al = list(map(_ACCEL, block))
+        if not all(map(_three_vectors, block)):
+            return False                                   # a vector of another length: `_tick` rejects it
         try:
-            if {*map(len, gl)} != _THREE or {*map(len, al)} != _THREE:
-                return False                               # a vector of another length: `_tick` rejects it
-            gyro = np.fromiter(chain.from_iterable(gl), float, 3 * m).reshape(m, 3)
-            accel = np.fromiter(chain.from_iterable(al), float, 3 * m).reshape(m, 3)
+            gyro = np.fromiter(chain.from_iterable(map(_GYRO, block)), float, 3 * m).reshape(m, 3)
+            accel = np.fromiter(chain.from_iterable(map(_ACCEL, block)), float, 3 * m).reshape(m, 3)
         except (TypeError, ValueError):                    # a malformed sample: `_tick` rejects it, counted
             return False
         link = self._link
