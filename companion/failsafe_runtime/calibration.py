@@ -5,7 +5,7 @@ offset, both from stationary hover.
 averaged over a stationary window, give the factors γ_i with f_i = γ_i f_i^c from zero moments and total
 thrust m g (`companion.failsafe.calibrate_thrust_factors`, (4.31)). The thesis runs it "automatically whenever
 the vehicle is in stationary hover" ([P4] §5.2); so does the failsafe, in normal flight, on PX4's actuator
-outputs (SERVO_OUTPUT_RAW), whenever the estimate is still (speed and body rates small) for ``window_s``.
+outputs (SERVO_OUTPUT_RAW), whenever the estimate is still (its speed below ``max_speed_m_s``) for ``window_s``.
 
 What it corrects here: PX4's rate loop on a noisy gyro makes the motor commands jitter, and the motors' lag
 averages the *speed*, so the mean thrust falls short of the mean commanded thrust (f ∝ Ω², Jensen): in the
@@ -49,14 +49,22 @@ GAMMA_RANGE = (0.8, 1.25)
 
 
 class HoverThrustCalibrator:
-    """Block averages of the commanded forces over stationary windows → γ_i of (4.31)."""
+    """Block averages of the commanded forces over stationary windows → γ_i of (4.31).
 
-    def __init__(self, airframe: MulticopterParams, *, window_s: float = 2.0, max_speed_m_s: float = 0.25,
-                 max_rate_rad_s: float = 0.3) -> None:
+    "Stationary" (the caller's test, per failsafe tick): airborne for 3 s and the estimate's speed below
+    ``max_speed_m_s``. A speed held that low for ``window_s`` bounds the window's mean acceleration, and so its
+    tilt, by ``2 max_speed_m_s / window_s`` (0.25 m/s²): the thrust points against gravity. There is no body-rate
+    bound, as in `HoverLevelCalibrator`: PX4's hover at the P6 IMU noise jitters at the 0.3 rad/s such a bound had
+    (the hover's body-rate p95 in truth), so a per-tick bound emptied the window at random. In `failsafe_uwb_cut`,
+    seeds 1-12, it let 0 windows complete in 3 flights (γ = 1: the emergency hover sank 0.20, 0.42 and 0.30 m in
+    its 2 s) and 1-3 in the others; without it every flight completed 3-5 windows and the emergency hover's height
+    changed by -0.11 ... +0.21 m (RMS 0.12 m, 0.20 m with the bound).
+    """
+
+    def __init__(self, airframe: MulticopterParams, *, window_s: float = 2.0, max_speed_m_s: float = 0.25) -> None:
         self.airframe = airframe
         self.window_s = window_s
         self.max_speed_m_s = max_speed_m_s
-        self.max_rate_rad_s = max_rate_rad_s
         self.gamma: NDArray[np.float64] = np.ones(airframe.n_rotors)
         self.windows = 0
         self._sum = [0.0] * airframe.n_rotors  # floats: the same sums as a float64 array, without its per-call cost
@@ -104,11 +112,6 @@ class HoverThrustCalibrator:
         self.gamma = np.asarray(g, dtype=float)
         self.windows += 1
         return True
-
-    @staticmethod
-    def is_stationary(speed_m_s: float, rate_rad_s: float, max_speed_m_s: float,
-                      max_rate_rad_s: float) -> bool:
-        return speed_m_s < max_speed_m_s and rate_rad_s < max_rate_rad_s
 
 
 class HoverLevelCalibrator:

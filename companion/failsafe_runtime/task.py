@@ -788,7 +788,6 @@ class FailsafeTask:
         if fresh and c is _NORMAL and self._airborne_since_us is not None and self._airborne:
             e = inputs.estimate
             still = e is not None and math.hypot(*e.vel_W_m_s.tolist()) < self.thrust_cal.max_speed_m_s \
-                and math.hypot(est.roll_rate_rad_s, est.pitch_rate_rad_s) < self.thrust_cal.max_rate_rad_s \
                 and inputs.t_us - self._airborne_since_us > 3_000_000
             if self.thrust_cal.add(inputs.t_us * 1e-6, f_cmd, still):  # type: ignore[arg-type]
                 if self.thrust_cal.windows == 1:

@@ -338,6 +338,22 @@ def test_the_calibrated_factors_scale_the_emergency_collective() -> None:
     assert thrust == pytest.approx(1.04 * 0.5 * G / (4 * 3.8), rel=0.01)
 
 
+def test_the_thrust_calibration_completes_in_a_hover_whose_body_rates_jitter() -> None:
+    """PX4's hover on a noisy gyro jitters in roll and pitch rate (0.3 rad/s at its p95 on the P6 vehicle); the
+    window is "stationary" by the estimate's speed alone, so the jitter does not empty it (a per-tick rate bound
+    of 0.3 rad/s let no window complete in 3 of 12 `failsafe_uwb_cut` flights)."""
+    r = Rig(quiet_imu=False)
+    r.gyro_sd = 2.0  # rad/s per sample and axis: the [P4] estimator's filtered roll/pitch rate is above 0.3 rad/s
+    r.run(1.0, armed=False, in_air=False)
+    u = 1.04 * 0.5 * G / 4 / 3.8
+    rates = []
+    for _ in range(2750):  # 5.5 s airborne: 3 s settling, then one 2 s window
+        r.run(0.002, outputs=(u,) * 4)
+        rates.append(math.hypot(r.fs._lat.roll_rate_rad_s, r.fs._lat.pitch_rate_rad_s))
+    assert np.mean(np.array(rates) > 0.3) > 0.5
+    assert r.fs.thrust_cal.windows >= 1 and r.fs.thrust_cal.collective_factor == pytest.approx(1 / 1.04)
+
+
 # ------------------------------------------------------------------------------------ propeller branch
 def test_a_detected_single_loss_flies_the_relaxed_hover_with_per_motor_thrust() -> None:
     r = airborne_rig()
