@@ -29,7 +29,7 @@ from companion.runtime.app import Companion, Progress, RunReport
 from companion.runtime.config import AnchorConfig, RuntimeConfig, VehicleModel
 from companion.runtime.flightlog import FlightRecorder
 from companion.runtime.scheduler import loop_now_us
-from companion.telemetry.config import zenoh_config
+from companion.telemetry.publisher import open_session
 from launcher.estimators import estimator_factory
 from sitl.clock import ScaledTimeLoop, VirtualTimeLoop, frozen_startup_heap
 from sitl.mavlink.transport import PipeEnd, pipe_pair
@@ -323,9 +323,7 @@ def fly_embedded(scenario: Scenario, cfg: RuntimeConfig, *, speed: float | None 
     session = kwargs.pop("telemetry_session", None)
     own_session = None
     if cfg.companion.telemetry and session is None:
-        import zenoh
-
-        own_session = session = zenoh.open(zenoh_config(cfg.telemetry))
+        own_session = session = open_session(cfg.telemetry)  # a taken port: TelemetryError, before any flight
     factory: Callable[[], asyncio.AbstractEventLoop]
     if speed is None:
         factory = VirtualTimeLoop

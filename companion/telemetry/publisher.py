@@ -79,6 +79,7 @@ from .records import (
 __all__ = [
     "TelemetryPublisher",
     "TelemetryError",
+    "open_session",
     "CommandError",
     "CommandHandler",
     "TopicStats",
@@ -114,6 +115,21 @@ _COMMAND_QUEUE = 8
 
 class TelemetryError(RuntimeError):
     """The telemetry session could not be opened (the message names the endpoints and zenoh's reason)."""
+
+
+def open_session(config: TelemetryConfig) -> Any:
+    """A zenoh session for ``config`` (blocking); zenoh's refusal (a taken port, a bad endpoint) is a
+    `TelemetryError` naming the endpoints and zenoh's reason in one line."""
+    import zenoh
+
+    try:
+        return zenoh.open(zenoh_config(config))
+    except zenoh.ZError as err:
+        raise TelemetryError(f"cannot open the zenoh session ({_where(config)}): {_first_line(err)}") from None
+
+
+def _where(c: TelemetryConfig) -> str:
+    return f"mode {c.mode}, listen {list(c.listen)}, connect {list(c.connect)}"
 
 
 class CommandError(Exception):
@@ -224,16 +240,12 @@ class TelemetryPublisher:
         if self._external_session is not None:
             self.session = self._external_session
         else:
-            conf = zenoh_config(c)
-            where = (f"mode {c.mode}, listen {list(c.listen)}, connect {list(c.connect)}")
             try:
                 async with asyncio.timeout(c.open_timeout_s):
-                    self.session = await self._blocking(zenoh.open, conf)
+                    self.session = await self._blocking(open_session, c)
             except TimeoutError:
-                raise TelemetryError(f"opening the zenoh session ({where}) timed out after "
+                raise TelemetryError(f"opening the zenoh session ({_where(c)}) timed out after "
                                      f"{c.open_timeout_s:g} s") from None
-            except zenoh.ZError as err:
-                raise TelemetryError(f"cannot open the zenoh session ({where}): {_first_line(err)}") from None
         try:
             self._declare(zenoh)
         except BaseException:

@@ -64,3 +64,28 @@ def test_the_simulation_raising_still_writes_the_log_and_one_line(tmp_path: Path
     log = load_log(tmp_path / "companion_hover_seed5.npz")
     assert log.meta["flight"]["reason"] == "run aborted: RuntimeError: injected SITL fault"
     assert log.est_loop_t_us.size > 100
+
+
+@pytest.mark.timeout(60)
+def test_a_taken_telemetry_port_is_one_clear_line_before_any_flight(tmp_path: Path,
+                                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """A second `uwb-companion fly` beside a first one (or a zenoh router) finds the listen port taken: the run
+    stops before it starts with exit code 3 and one line naming the endpoint, zenoh's reason and the way out; no
+    traceback, no flight log of a flight that never was."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        cfg = tmp_path / "companion.toml"
+        cfg.write_text(f'[telemetry]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
+        out_dir = tmp_path / "out"
+        code = main(["fly", "--config", str(cfg), "--no-plot", "-q", "--out", str(out_dir)])
+    out, err = capsys.readouterr()
+    assert code == 3
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("uwb-companion: cannot open the zenoh session")
+    assert f"tcp/127.0.0.1:{port}" in lines[0] and "Address already in use" in lines[0] and "--no-telemetry" in lines[0]
+    assert "Traceback" not in out + err and "run aborted" not in out + err and " at /" not in lines[0]
+    assert not out_dir.exists()
