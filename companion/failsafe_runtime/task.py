@@ -391,7 +391,9 @@ class FailsafeTask:
         """A block of IMU samples in time order with the ESC sample pushed with each (or None): the same as
         ``on_imu(s, esc)`` for each pair in turn (the estimator task hands its blocks over at once). What does not
         change within a block is looked up once: the controller, the actuator outputs and the commanded speeds
-        at r = 0 derived from them (no step, no link input runs between the samples of a block)."""
+        at r = 0 derived from them (no step, no link input runs between the samples of a block), except PX4's
+        actuator outputs: each sample is paired with the newest one sent by its stamp (`ActuatorTap.at`), so a
+        block of any length sees the commands a per-sample run would have seen."""
         n_s = len(samples)
         if len(escs) != n_s:
             raise ValueError(f"on_imu_block: {n_s} IMU samples but {len(escs)} ESC entries")
@@ -406,14 +408,14 @@ class FailsafeTask:
         c = self.actions.controller if self.actions is not None else _NORMAL
         r0: list[float] | None = None
         fixed: Any = None  # an array of commanded speeds that does not depend on r (None: zeros per sample)
+        tap_at: Any = None  # PX4's outputs by each sample's stamp (`ActuatorTap.at`), when they are the command
+        a_prev: Any = None
         if c is _MOTORS_OFF:
             pass
         elif (c is _RELAXED_HOVER or c is _RELAXED_DESCENT) and self._relaxed_cmd is not None:
             fixed = self._relaxed_cmd.speed_rad_s
-        else:
-            a = self.tap.latest
-            if a is not None and self._actuator_armed(a) and self.host is not None:
-                r0 = self._cmd_at_r0  # = MotorModel.speed_rad_s at r = 0
+        elif self.host is not None:
+            tap_at = self.tap.at
         paused = c is not _NORMAL
         holdoff_us = self._holdoff_us
         since = self._airborne_since_us
@@ -467,6 +469,11 @@ class FailsafeTask:
             dt = (t_us - prev) * 1e-6
             acc = s.accel_flu_m_s2
             gx, gy, gz = g[0] - b0, g[1] - b1, g[2] - b2  # floats: no 3-element numpy
+            if tap_at is not None:  # the output PX4 had sent by this sample (one per 2 ms: mostly the last one)
+                a = tap_at(t_us)
+                if a is not a_prev:
+                    a_prev = a
+                    r0 = self._cmd_at_r0 if a is not None and self._actuator_armed(a) else None
             if r0 is not None:
                 cmd: Any = [x - gz if x != 0.0 else 0.0 for x in r0]
             elif fixed is not None:

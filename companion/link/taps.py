@@ -17,6 +17,7 @@ and rate verification know it, then calls ``tap.install(link)``.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -105,13 +106,19 @@ class ActuatorOutputs:
 
 
 class ActuatorTap:
-    """Decodes SERVO_OUTPUT_RAW into `ActuatorOutputs` (``latest``); PWM → u with the configured range."""
+    """Decodes SERVO_OUTPUT_RAW into `ActuatorOutputs` (``latest``); PWM → u with the configured range.
+
+    The last `HISTORY` outputs are kept (``history``, oldest first) so that a consumer of a block of IMU samples
+    pairs each sample with the output the vehicle had sent by its stamp (`at`), whatever the block's length."""
+
+    HISTORY = 32  #: outputs kept: 64 ms at PX4's 500 Hz, more than any block of IMU samples
 
     def __init__(self, pwm_min_us: int = 1000, pwm_max_us: int = 2000, n_motors: int = 4) -> None:
         self.pwm_min = pwm_min_us
         self.span = float(pwm_max_us - pwm_min_us)
         self.n = n_motors
         self.latest: ActuatorOutputs | None = None
+        self.history: deque[ActuatorOutputs] = deque(maxlen=self.HISTORY)
         self.samples = 0
         self._link: object | None = None
         self._last_t32: int | None = None
@@ -130,5 +137,24 @@ class ActuatorTap:
         self._last_t32 = t32
         lo, span = self.pwm_min, self.span
         u = tuple([(p - lo) / span if p >= lo else math.nan for p in pwm[: self.n]])
+        self.record(ActuatorOutputs(t32 + (self._wraps << 32), now_us, u))
+
+    def record(self, a: ActuatorOutputs) -> None:
+        """One decoded output: the new ``latest``, appended to ``history``."""
         self.samples += 1
-        self.latest = ActuatorOutputs(t32 + (self._wraps << 32), now_us, u)
+        self.latest = a
+        self.history.append(a)
+
+    def at(self, t_us: int) -> ActuatorOutputs | None:
+        """The newest output received with a stamp at or before ``t_us`` (the oldest kept when every one is
+        newer, None before the first): ``latest`` when the outputs are no newer than ``t_us``."""
+        a = self.latest
+        if a is None or a.t_us <= t_us:
+            return a
+        h = self.history
+        if not h or h[-1] is not a:  # ``latest`` set from outside (a test's stand-in): nothing to search
+            return a
+        for k in range(len(h) - 2, -1, -1):
+            if h[k].t_us <= t_us:
+                return h[k]
+        return h[0]

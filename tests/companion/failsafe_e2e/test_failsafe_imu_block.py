@@ -108,3 +108,66 @@ def test_a_block_with_mismatched_esc_entries_is_refused() -> None:
         fs.on_imu_block([imu(1000), imu(2000)], [None])
     fs.on_imu_block([], [])  # an empty block is nothing
     assert fs._gyro_tick == [0.0, 0.0, 0.0, 0]
+
+
+def _fly_outputs_between(block_ms: int) -> FailsafeTask:
+    """The P3 vehicle armed and in the air from 1 s; PX4's outputs change every 2 ms (odd ms, as the SITL streams
+    them); the IMU samples reach the task in blocks of ``block_ms`` samples, after the outputs of the whole block
+    arrived; the 500 Hz ticks run on time."""
+    comp = FakeCompanion(telemetry=True)
+    task_mod._loop_us = lambda: comp.t_us
+    fs = FailsafeTask(FailsafeConfig(airframe=hummingbird()), record_detector=True)
+    fs.attach(comp)
+    rng = np.random.default_rng(4)
+    t = 0
+    pending = []
+    for t_ms in range(1, 4001):
+        t = t_ms * 1000
+        armed = t > 1_000_000
+        if t_ms % 2 == 1:  # SERVO_OUTPUT_RAW at 500 Hz, a new command each time
+            u = tuple(0.45 + 0.05 * rng.standard_normal() for _ in range(4)) if armed else (math.nan,) * 4
+            fs.tap.record(ActuatorOutputs(t, t, u))
+        pending.append(imu(t, gyro=tuple(0.05 * rng.standard_normal(3))))
+        if len(pending) == block_ms:
+            fs.on_imu_block(pending, [None] * len(pending))
+            pending = []
+        if t_ms % 2 == 0:  # the 500 Hz tick (with a 10 ms block, before the block's samples arrive)
+            comp.t_us = t
+            fs.step(inputs(t, est=estimate(t - 1000), armed=armed, in_air=armed))
+    return fs
+
+
+def test_each_sample_of_a_long_block_is_paired_with_the_output_sent_by_its_stamp() -> None:
+    """A 10-sample block carries five different commands: each sample gets the output PX4 had sent by its stamp
+    (`ActuatorTap.at`), as with 2-sample blocks, not the block's newest for all (which fed the detector up to 9 ms
+    of stale commands and, in a 10 ms lockstep block, flagged a propeller loss at a touchdown)."""
+    two, ten = _fly_outputs_between(2), _fly_outputs_between(10)
+    assert two.detector_record is not None and ten.detector_record is not None
+    assert len(two.detector_record) > 2500
+    # the commanded speeds at r = 0 (the record's command is them minus the sample's bias-corrected yaw rate, and
+    # the two runs' at-rest gyro bias differs: their ticks saw the arming at different samples)
+    def at_r0(fs: FailsafeTask) -> dict[int, tuple[float, ...]]:
+        return {row[0]: tuple(round(c + row[1][2], 9) for c in row[3]) for row in fs.detector_record}
+
+    cmd2, cmd10 = at_r0(two), at_r0(ten)
+    common = sorted(t for t in set(cmd2) & set(cmd10) if t > 1_500_000)  # well after the arming
+    assert len(common) > 2400 and all(cmd2[t] == cmd10[t] for t in common)
+    # and the commands really change within a block: the newest output for all would differ
+    assert len({cmd10[t] for t in common[:10]}) >= 5
+
+
+def test_the_actuator_tap_answers_the_output_sent_by_a_stamp() -> None:
+    from companion.link.taps import ActuatorTap
+
+    tap = ActuatorTap()
+    assert tap.at(5_000) is None  # nothing received yet
+    outs = [ActuatorOutputs(t, t, (0.4,) * 4) for t in range(1_000, 100_000, 2_000)]  # 50 outputs, 32 kept
+    for a in outs:
+        tap.record(a)
+    assert len(tap.history) == ActuatorTap.HISTORY and tap.samples == 50
+    assert tap.at(99_500) is outs[-1] and tap.at(200_000) is outs[-1]  # newest at or before the stamp
+    assert tap.at(98_999) is outs[-2] and tap.at(97_000) is outs[-2]
+    assert tap.at(0) is tap.history[0] is outs[-ActuatorTap.HISTORY]  # older than every kept one: the oldest
+    stand_in = ActuatorOutputs(150_000, 150_000, (0.5,) * 4)
+    tap.latest = stand_in  # set from outside (not recorded): no history to search
+    assert tap.at(10_000) is stand_in
