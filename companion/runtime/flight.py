@@ -35,7 +35,7 @@ import numpy as np
 from companion.link import CommandDenied, CommandTimeout, LandedState, LinkState, NotConnected
 from companion.runtime.config import FlightConfig
 from companion.runtime.mission import Leg, pattern_legs
-from companion.runtime.scheduler import loop_now_us, sleep_until_us
+from companion.runtime.scheduler import WakeableSleep, loop_now_us
 
 __all__ = ["FlightPhase", "FlightOutcome", "FlightError", "FlightInterrupted", "Setpoint", "FlightDirector",
            "FlightContext"]
@@ -154,6 +154,7 @@ class FlightDirector:
         self._active = -1
         self._segment_id = 0
         self._land_requested = asyncio.Event()
+        self._poll = WakeableSleep()  # the plan watch's sleep until its next poll, cut short by `request_land`
         self._lead_us = round(cfg.setpoint_lead_s * 1e6)
 
     # ----------------------------------------------------------------------------------- setpoints
@@ -199,8 +200,10 @@ class FlightDirector:
         return ""
 
     def request_land(self) -> None:
-        """Cut the plan short and land (telemetry command ``land``)."""
+        """Cut the plan short and land (telemetry command ``land``, the failsafe's ground-stream loss): at once,
+        not at the plan watch's next poll."""
         self._land_requested.set()
+        self._poll.wake()
 
     # --------------------------------------------------------------------------------------- flight
     async def fly(self) -> FlightOutcome:
@@ -313,7 +316,8 @@ class FlightDirector:
                     raise FlightInterrupted(f"PX4 left OFFBOARD for {self._mode() or 'no heartbeat'}")
             else:
                 off_since = None
-            await sleep_until_us(min(t_end_us, now + round(POLL_S * 1e6)))
+            await self._poll.until_us(min(t_end_us, now + round(POLL_S * 1e6)))
+
 
     async def _land(self) -> None:
         ctx, out = self.ctx, self.outcome
@@ -448,3 +452,4 @@ def _t3(v: Any) -> tuple[float, float, float]:
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         raise FlightError(f"non-finite setpoint {a.tolist()}")
     return (x, y, z)
+

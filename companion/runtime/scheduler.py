@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 from companion.telemetry.records import SchedRecord, TaskStats
 
-__all__ = ["loop_now_us", "sleep_until_us", "TaskMeter", "TaskSnapshot", "Scheduler", "percentile"]
+__all__ = ["loop_now_us", "sleep_until_us", "WakeableSleep", "TaskMeter", "TaskSnapshot", "Scheduler", "percentile"]
 
 
 def loop_now_us(loop: asyncio.AbstractEventLoop | None = None) -> int:
@@ -66,6 +66,33 @@ async def sleep_until_us(t_us: int) -> None:
 def _wake(fut: asyncio.Future[None]) -> None:
     if not fut.done():
         fut.set_result(None)
+
+
+class WakeableSleep:
+    """`sleep_until_us` that another task (or a callback in the loop) can cut short with `wake` — one timer per
+    sleep, like `sleep_until_us`, so the loop runs the same callbacks in the same order when nothing wakes it."""
+
+    def __init__(self) -> None:
+        self._fut: asyncio.Future[None] | None = None
+
+    async def until_us(self, t_us: int) -> None:
+        """Sleep until loop time ``t_us`` or the next `wake`, whichever comes first."""
+        loop = asyncio.get_running_loop()
+        if t_us <= loop_now_us(loop):
+            await asyncio.sleep(0)
+            return
+        self._fut = fut = loop.create_future()
+        handle = loop.call_at(t_us / 1e6, _wake, fut)
+        try:
+            await fut
+        finally:
+            handle.cancel()  # woken early (or cancelled): the timer must not stay armed
+            self._fut = None
+
+    def wake(self) -> None:
+        """End the current sleep now (nothing when none is running)."""
+        if self._fut is not None:
+            _wake(self._fut)
 
 
 def percentile(values: array | list[int] | list[float], q: float) -> float:

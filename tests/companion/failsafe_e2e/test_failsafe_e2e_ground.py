@@ -52,7 +52,9 @@ def test_losing_the_ground_command_stream_lands_at_its_timeout_and_is_reported(f
     assert len(ev) == 1 and ev[0]["severity"] == 2 and "action land" in ev[0]["text"]
     # the action: the director lands with PX4 (NAV_LAND) at once; the vehicle lands and disarms
     landing = [e for e in info["events"] if e["source"] == "flight" and e["text"] == "landing"]
-    assert landing and 0 <= landing[0]["t_us"] - lost["t_us"] <= 20_000
+    # at once: the request wakes the director's plan poll (50 ms), and the NAV_LAND is acknowledged within the next
+    # lockstep block (2.0 ms measured; 18 ms when the director only saw the request at its next poll)
+    assert landing and 0 <= landing[0]["t_us"] - lost["t_us"] <= 4_000
     assert info["phase"] == "landed"
     assert any(e["source"] == "flight" and e["text"] == "landed and disarmed" for e in info["events"])
     touch = [c for c in info["contacts"] if c[0] > lost["t_us"]]

@@ -7,7 +7,7 @@ import asyncio
 
 import pytest
 
-from companion.runtime.scheduler import Scheduler, TaskMeter, loop_now_us, percentile, sleep_until_us
+from companion.runtime.scheduler import Scheduler, TaskMeter, WakeableSleep, loop_now_us, percentile, sleep_until_us
 from companion.telemetry import decode_payload, encode
 from companion.telemetry.records import SchedRecord
 from sitl.clock import VirtualTimeLoop
@@ -127,3 +127,27 @@ def test_the_sched_stats_window_has_the_loop_time_figures_of_the_full_window() -
     b.record(5, 1, 1_500_000)  # the next window starts empty
     nxt = b.window_stats(2_000_000)
     assert nxt.lateness_max_us == 5.0 and nxt.rate_hz == pytest.approx(1 / 0.6)
+
+
+def test_a_wakeable_sleep_ends_at_its_time_or_at_the_wake_and_leaves_no_timer() -> None:
+    """The flight director's plan poll (`FlightDirector.request_land` wakes it): 50 ms polls on the virtual
+    clock end on time; a wake at 12.5 ms into a poll ends that poll then, and its timer is gone."""
+
+    async def main() -> tuple[list[int], int, int]:
+        loop = asyncio.get_running_loop()
+        s = WakeableSleep()
+        ends = []
+        for k in range(1, 4):
+            await s.until_us(k * 50_000)
+            ends.append(loop_now_us())
+        loop.call_at(0.1625, s.wake)  # 12.5 ms into the next poll
+        await s.until_us(200_000)
+        woke = loop_now_us()
+        s.wake()  # no sleep running: nothing happens
+        armed = [h for h in loop._scheduled if not h.cancelled()]  # noqa: SLF001 - the cut poll's timer
+        return ends, woke, len(armed)
+
+    ends, woke, armed = run_virtual(main)
+    assert ends == [50_000, 100_000, 150_000]
+    assert woke == 162_500
+    assert armed == 0  # the 200 ms timer of the cut poll was cancelled, not left to fire
