@@ -409,7 +409,6 @@ class FailsafeTask:
         r0: list[float] | None = None
         fixed: Any = None  # an array of commanded speeds that does not depend on r (None: zeros per sample)
         tap_at: Any = None  # PX4's outputs by each sample's stamp (`ActuatorTap.at`), when they are the command
-        a_prev: Any = None
         if c is _MOTORS_OFF:
             pass
         elif (c is _RELAXED_HOVER or c is _RELAXED_DESCENT) and self._relaxed_cmd is not None:
@@ -469,11 +468,9 @@ class FailsafeTask:
             dt = (t_us - prev) * 1e-6
             acc = s.accel_flu_m_s2
             gx, gy, gz = g[0] - b0, g[1] - b1, g[2] - b2  # floats: no 3-element numpy
-            if tap_at is not None:  # the output PX4 had sent by this sample (one per 2 ms: mostly the last one)
+            if tap_at is not None:  # the output PX4 had sent by this sample (`_actuator_armed` caches its speeds)
                 a = tap_at(t_us)
-                if a is not a_prev:
-                    a_prev = a
-                    r0 = self._cmd_at_r0 if a is not None and self._actuator_armed(a) else None
+                r0 = self._cmd_at_r0 if a is not None and self._actuator_armed(a) else None
             if r0 is not None:
                 cmd: Any = [x - gz if x != 0.0 else 0.0 for x in r0]
             elif fixed is not None:

@@ -452,4 +452,3 @@ def _t3(v: Any) -> tuple[float, float, float]:
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         raise FlightError(f"non-finite setpoint {a.tolist()}")
     return (x, y, z)
-
